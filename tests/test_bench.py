@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import semantics_cli.usd  # noqa: F401  (registers the schema plugin before pxr loads)
-from semantics_cli.bench import SECTIONS, BenchConfig, pareto_mask, run_bench
 from semantics_cli.errors import ScenesemError
+from semantics_cli.tools.bench import SECTIONS, BenchConfig, pareto_mask, run_bench
 from tests.conftest import TABLE
 
 QUICK_SECTIONS = ("encode", "coverage", "bits", "render", "storage", "decode", "peers")

@@ -3,7 +3,7 @@
 import pytest
 from click.testing import CliRunner
 
-from semantics_cli.cli import cli
+from semantics_cli.cli.app import cli
 from tests.conftest import TABLE
 
 COMMANDS = ["info", "example", "encode", "render", "decode", "show", "run", "bench", "corpus"]

@@ -5,8 +5,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from semantics_cli.codec import BlockGrid, check_bits, preview_value, square_sections
 from semantics_cli.errors import CodecError
+from semantics_cli.frameblock.codec import BlockGrid, check_bits, preview_value, square_sections
 
 
 def test_paper_grid_8_bits():

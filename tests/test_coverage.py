@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from semantics_cli import coverage
-from semantics_cli.codec import BlockGrid
+from semantics_cli.frameblock import coverage
+from semantics_cli.frameblock.codec import BlockGrid
 from tests.conftest import look_camera, make_frame
 
 

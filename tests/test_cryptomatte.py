@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from semantics_cli import cryptomatte as cm
 from semantics_cli.errors import DecodeError, RenderError
+from semantics_cli.io import cryptomatte as cm
 
 # Test vectors from the Cryptomatte 1.2.0 specification.
 SPEC_VECTORS = [

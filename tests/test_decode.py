@@ -3,7 +3,7 @@
 Renders are made by ray casting pixel centres through the encoding's camera
 (``Camera.pixel_centre_rays``, the renderer's own primary rays) against the
 stage's triangles with a vectorised Moller-Trumbore test, then written with
-:func:`semantics_cli.exr.write_exr` following :mod:`semantics_cli.aovs`.
+:func:`semantics_cli.io.exr.write_exr` following :mod:`semantics_cli.model.aovs`.
 """
 
 from __future__ import annotations
@@ -18,10 +18,12 @@ import pytest
 from conftest import CORPUS, ROOT
 
 import semantics_cli.usd
-from semantics_cli import aovs, cryptomatte, exr
-from semantics_cli import semantics as sem
-from semantics_cli.codec import BlockGrid
-from semantics_cli.decode import (
+from semantics_cli.errors import DecodeError, ScenesemError
+from semantics_cli.frameblock.codec import BlockGrid
+from semantics_cli.io import cryptomatte, exr
+from semantics_cli.model import aovs
+from semantics_cli.pipeline import semantics as sem
+from semantics_cli.pipeline.decode import (
     DecodeConfig,
     MaskImage,
     attribute_crypto,
@@ -31,8 +33,7 @@ from semantics_cli.decode import (
     lookup_codes,
     read_mask,
 )
-from semantics_cli.encode import EncodeConfig, encode_scene
-from semantics_cli.errors import DecodeError, ScenesemError
+from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 from semantics_cli.usd import schema as usd_schema
 from semantics_cli.usd.stage import StageScene
 
@@ -681,8 +682,8 @@ def test_lookup_codes_is_exact_with_crowded_slots():
 
 def test_decodes_what_the_renderer_writes(scene, tmp_path):
     """The renderer's own arrays and EXR writer (render_frame + render_job.build_parts)."""
+    from semantics_cli.pipeline.render import RenderJobConfig, build_parts, plan_render
     from semantics_cli.render import RenderConfig, render_frame
-    from semantics_cli.render_job import RenderJobConfig, build_parts, plan_render
 
     stage = StageScene.open(scene["enc"])
     job = RenderJobConfig(scene=scene["enc"], output=str(tmp_path / "r.####.exr"), spp=4, max_depth=0)
@@ -710,7 +711,7 @@ def test_decodes_what_the_renderer_writes(scene, tmp_path):
 
 
 def test_pair_reduce_dense_and_sorted_paths_agree(monkeypatch):
-    import semantics_cli.decode as dec
+    import semantics_cli.pipeline.decode as dec
 
     rng = np.random.default_rng(9)
     k, nb, n = 7, 50, 5000
@@ -731,7 +732,7 @@ def test_pair_reduce_dense_and_sorted_paths_agree(monkeypatch):
 
 
 def test_decode_frame_files_for_run(scene, tmp_path):
-    from semantics_cli.decode import decode_frame_files
+    from semantics_cli.pipeline.decode import decode_frame_files
 
     out = str(tmp_path / "j.####.json")
     ok, path = decode_frame_files(scene["enc"], scene["dir"] / "r.0002.exr", out, 2.0)
@@ -757,8 +758,8 @@ def test_summary_lines(scene, tmp_path):
 
 
 def test_filter_spill_only_excuses_pixels_near_claimed_blocks():
-    from semantics_cli.codec import BlockGrid
-    from semantics_cli.decode import claimed_keys, filter_spill
+    from semantics_cli.frameblock.codec import BlockGrid
+    from semantics_cli.pipeline.decode import claimed_keys, filter_spill
 
     grid = BlockGrid(8, "seed", 160, 80)  # 16 x 8 blocks of 10 x 10 px
     codes = grid.encode_blocks([0]).reshape(1, 3)  # object 0 claims block (0, 0) only

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from pxr import Gf, Usd, UsdGeom  # noqa: I001
 
-from semantics_cli import coverage
-from semantics_cli.codec import BlockGrid
-from semantics_cli.encode import CoverageEngine, EncodeConfig, encode_scene
 from semantics_cli.errors import CodecError, SceneError
+from semantics_cli.frameblock import coverage
+from semantics_cli.frameblock.codec import BlockGrid
+from semantics_cli.pipeline.encode import CoverageEngine, EncodeConfig, encode_scene
 from semantics_cli.usd import schema as S
 from semantics_cli.usd.stage import StageScene
 from tests.conftest import CORPUS, TABLE, needs_corpus

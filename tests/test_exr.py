@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from semantics_cli import cryptomatte as cm
-from semantics_cli import exr
 from semantics_cli.errors import ImageError
+from semantics_cli.io import cryptomatte as cm
+from semantics_cli.io import exr
 
 CORPUS = Path("/work/shared/corpus/cryptomatte")
 needs_corpus = pytest.mark.skipif(

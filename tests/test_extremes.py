@@ -22,13 +22,14 @@ import numpy as np
 import pytest
 
 import semantics_cli.usd
-from semantics_cli import aovs, cryptomatte, exr
-from semantics_cli.codec import BlockGrid
-from semantics_cli.decode import DecodeConfig, decode_sequence
-from semantics_cli.encode import EncodeConfig, encode_scene
 from semantics_cli.errors import CodecError, SceneError, ScenesemError
+from semantics_cli.frameblock.codec import BlockGrid
+from semantics_cli.io import cryptomatte, exr
+from semantics_cli.model import aovs
+from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence
+from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
+from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
 from semantics_cli.render import has_embree
-from semantics_cli.render_job import RenderJobConfig, render_sequence
 from semantics_cli.usd import schema as usd_schema
 from semantics_cli.usd.stage import StageScene
 
@@ -367,7 +368,7 @@ def lit_floor(run: Run) -> np.ndarray:
 
 
 def test_trace_origin_leaves_ordinary_scenes_alone(tmp_path):
-    from semantics_cli.visible import recentre, trace_origin
+    from semantics_cli.frameblock.visible import recentre, trace_origin
 
     near = StageScene.open(table_stage(tmp_path / "a.usda")).frame(1.0)
     assert not trace_origin(near).any()
@@ -595,7 +596,7 @@ def test_time_codes_at_plus_minus_1e7(tmp_path):
 
 
 def test_sample_frame_index_is_unsigned_and_distinct():
-    from semantics_cli.render_job import sample_frame_index
+    from semantics_cli.pipeline.render import sample_frame_index
 
     idx = [sample_frame_index(t) for t in (-1e7, -1.0, 0.0, 1.0, 1.5, 1e7, -1e300, 1e307)]
     assert all(0 <= i < 2**64 for i in idx) and len(set(idx)) == len(idx)
@@ -728,8 +729,8 @@ def test_gaussian_cryptomatte_spill_is_not_a_miss(tmp_path):
 
 
 def test_neighbour_table_too_large_is_refused_in_one_line():
-    from semantics_cli import semantics as sem
     from semantics_cli.errors import DecodeError
+    from semantics_cli.pipeline import semantics as sem
 
     pos = np.random.default_rng(1).uniform(0.0, 10.0, (10_000, 3))
     with pytest.raises(DecodeError) as info:
@@ -743,7 +744,7 @@ def test_neighbour_table_too_large_is_refused_in_one_line():
 
 
 def test_too_many_neighbours_fail_the_frame_in_one_line(tmp_path, monkeypatch):
-    from semantics_cli import semantics as sem
+    from semantics_cli.pipeline import semantics as sem
 
     src = table_stage(tmp_path / "src.usda")
     run = pipeline(src, tmp_path / "out", spp=1, depth=1, decode=False)

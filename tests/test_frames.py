@@ -2,7 +2,13 @@
 
 import pytest
 
-from semantics_cli.frames import MAX_FRAMES, expand_pattern, format_frame, has_frame_placeholder, parse_frames
+from semantics_cli.model.frames import (
+    MAX_FRAMES,
+    expand_pattern,
+    format_frame,
+    has_frame_placeholder,
+    parse_frames,
+)
 
 
 @pytest.mark.parametrize(

@@ -10,9 +10,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from semantics_cli.decode import DecodeConfig, decode_sequence
-from semantics_cli.encode import EncodeConfig, encode_scene
 from semantics_cli.errors import ScenesemError
+from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence
+from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 
 SEED_USDA = """#usda 1.0
 (
@@ -87,7 +87,7 @@ def test_mutated_usda_encode(tmp_path_factory, text):
 
 @pytest.fixture(scope="module")
 def rendered(tmp_path_factory):
-    from semantics_cli.render_job import RenderJobConfig, render_sequence
+    from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
 
     d = tmp_path_factory.mktemp("fzexr")
     src = d / "s.usda"

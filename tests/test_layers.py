@@ -10,8 +10,8 @@ PKG = Path(__file__).resolve().parents[1] / "semantics_cli"
 RULES = {
     "pxr": lambda rel: rel.startswith("usd/"),
     "embreex": lambda rel: rel == "render/accel_embree.py",
-    "click": lambda rel: rel == "cli.py",
-    "OpenImageIO": lambda rel: rel == "exr.py",
+    "click": lambda rel: rel.startswith("cli/"),
+    "OpenImageIO": lambda rel: rel.startswith("io/"),
 }
 
 
@@ -40,5 +40,5 @@ def test_rules_are_live():
     # each rule's allowed file really imports its module: the check above can fail
     assert "pxr" in _imports(PKG / "usd" / "stage.py")
     assert "embreex" in _imports(PKG / "render" / "accel_embree.py")
-    assert "click" in _imports(PKG / "cli.py")
-    assert "OpenImageIO" in _imports(PKG / "exr.py")
+    assert "click" in _imports(PKG / "cli" / "app.py")
+    assert "OpenImageIO" in _imports(PKG / "io" / "exr.py")

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from semantics_cli import mesh
+from semantics_cli.model import mesh
 
 
 def fan_reference(counts, indices, holes=(), left_handed=False):

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from semantics_cli.errors import RenderError
+from semantics_cli.model.scene import Camera, FrameScene, Light, Material
 from semantics_cli.render import (
     RenderConfig,
     RenderPool,
@@ -28,7 +29,6 @@ from semantics_cli.render.testscenes import (
     translate,
     uv_sphere,
 )
-from semantics_cli.scene import Camera, FrameScene, Light, Material
 
 pytestmark = pytest.mark.skipif(not has_embree, reason="embreex not installed")
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from semantics_cli.render import has_embree
-from semantics_cli.render.bench import run_render_bench
 from semantics_cli.render.testscenes import table_camera, table_frame
+from semantics_cli.tools.render_bench import run_render_bench
 
 pytestmark = pytest.mark.skipif(not has_embree, reason="embreex not installed")
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from semantics_cli.model.scene import Light, Material
 from semantics_cli.render import RenderConfig, has_embree, render_frame
 from semantics_cli.render.testscenes import (
     GLASS_CLEAR,
@@ -16,7 +17,6 @@ from semantics_cli.render.testscenes import (
     translate,
     uv_sphere,
 )
-from semantics_cli.scene import Light, Material
 
 pytestmark = pytest.mark.skipif(not has_embree, reason="embreex not installed")
 

@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from semantics_cli import aovs
-from semantics_cli.codec import BlockGrid
-from semantics_cli.encode import EncodeConfig, encode_scene
-from semantics_cli.exr import read_exr
-from semantics_cli.render_job import RenderJobConfig, render_sequence
+from semantics_cli.frameblock.codec import BlockGrid
+from semantics_cli.io.exr import read_exr
+from semantics_cli.model import aovs
+from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
+from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
 from semantics_cli.usd import schema as S
 from semantics_cli.usd.stage import StageScene
 from tests.conftest import TABLE

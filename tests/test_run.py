@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 
 from semantics_cli.errors import ScenesemError
-from semantics_cli.exr import read_exr
-from semantics_cli.run import LOCK_NAME, RunConfig, run_pipeline
+from semantics_cli.io.exr import read_exr
+from semantics_cli.pipeline.run import LOCK_NAME, RunConfig, run_pipeline
 from tests.conftest import TABLE
 
 DASK = Path(sys.executable).with_name("dask")

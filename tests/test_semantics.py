@@ -9,9 +9,9 @@ import pytest
 from conftest import look_camera, make_frame
 
 import semantics_cli.usd
-from semantics_cli import semantics as sem
-from semantics_cli.codec import BlockGrid
 from semantics_cli.errors import DecodeError
+from semantics_cli.frameblock.codec import BlockGrid
+from semantics_cli.pipeline import semantics as sem
 
 # pxr must load after semantics_cli.usd (it registers the schema plugin); this
 # statement keeps the import sorter from moving pxr above it

@@ -14,9 +14,9 @@ PLUGIN_DIR = semantics_cli.usd.SCHEMA_DIR
 
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdRender, UsdSemantics, UsdShade, Vt  # noqa: E402
 
-from semantics_cli import mesh as meshlib  # noqa: E402
 from semantics_cli.errors import SceneError  # noqa: E402
-from semantics_cli.frames import parse_frames  # noqa: E402
+from semantics_cli.model import mesh as meshlib  # noqa: E402
+from semantics_cli.model.frames import parse_frames  # noqa: E402
 from semantics_cli.usd.stage import StageScene  # noqa: E402
 
 # the shared corpus (as tests/conftest.py finds it); tests using it skip when it is absent

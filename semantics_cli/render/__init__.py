@@ -13,8 +13,8 @@ Modules (imports flow downwards):
 * ``bench`` - ``run_render_bench``; ``testscenes`` - numpy-built frames.
 """
 
-from .accel import BACKENDS, has_embree, make_accelerator
-from .integrator import (
+from semantics_cli.render.accel import BACKENDS, has_embree, make_accelerator
+from semantics_cli.render.integrator import (
     AOV_NAMES,
     RenderConfig,
     RenderResult,
@@ -23,8 +23,8 @@ from .integrator import (
     primary_hits,
     render_frame,
 )
-from .parallel import RenderPool
-from .rays import HitBatch, RayBatch
+from semantics_cli.render.parallel import RenderPool
+from semantics_cli.render.rays import HitBatch, RayBatch
 
 __all__ = [
     "AOV_NAMES",

@@ -16,14 +16,14 @@ from typing import Protocol
 
 import numpy as np
 
-from ..errors import RenderError
-from ..scene import FrameScene
-from . import accel_numpy
-from .rays import HitBatch
-from .surface import SurfaceTable
+from semantics_cli.errors import RenderError
+from semantics_cli.model.scene import FrameScene
+from semantics_cli.render import accel_numpy
+from semantics_cli.render.rays import HitBatch
+from semantics_cli.render.surface import SurfaceTable
 
 try:
-    from . import accel_embree
+    from semantics_cli.render import accel_embree
 except ImportError as _exc:  # pragma: no cover - depends on the environment
     accel_embree = None
     _EMBREE_ERROR: str = str(_exc)

@@ -22,10 +22,10 @@ import numpy as np
 from embreex import rtcore_scene
 from embreex.mesh_construction import TriangleMesh
 
-from ..errors import RenderError
-from ..scene import FrameScene
-from .rays import HitBatch
-from .surface import SurfaceTable
+from semantics_cli.errors import RenderError
+from semantics_cli.model.scene import FrameScene
+from semantics_cli.render.rays import HitBatch
+from semantics_cli.render.surface import SurfaceTable
 
 _EMBREE_DTYPE = np.float32
 #: Largest ray extent handed to Embree (embreex's own "no limit").

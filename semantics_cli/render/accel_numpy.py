@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import RenderError
-from ..scene import FrameScene
-from .rays import HitBatch
-from .surface import SurfaceTable
+from semantics_cli.errors import RenderError
+from semantics_cli.model.scene import FrameScene
+from semantics_cli.render.rays import HitBatch
+from semantics_cli.render.surface import SurfaceTable
 
 _CHUNK_ELEMENTS = 1 << 22
 

@@ -34,8 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..scene import Material
-from .sampling import cosine_hemisphere
+from semantics_cli.model.scene import Material
+from semantics_cli.render.sampling import cosine_hemisphere
 
 KIND_LAMBERT, KIND_GLOSSY, KIND_GLASS = 0, 1, 2
 #: Smallest GGX alpha (roughness^2) used: below it the lobe is a near-delta float32 cannot hold.

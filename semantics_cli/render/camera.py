@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..scene import APERTURE_UNIT, Camera
-from .rays import RayBatch
+from semantics_cli.model.scene import APERTURE_UNIT, Camera
+from semantics_cli.render.rays import RayBatch
 
 
 def generate_camera_rays(camera: Camera, pixel_index: np.ndarray, offsets: np.ndarray) -> RayBatch:

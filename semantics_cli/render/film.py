@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import RenderError
+from semantics_cli.errors import RenderError
 
 FILTERS = ("box", "gaussian")
 GAUSSIAN_SIGMA = 0.5

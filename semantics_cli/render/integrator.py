@@ -52,11 +52,11 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from ..errors import RenderError
-from ..scene import Camera, FrameScene
-from . import vec
-from .accel import BACKENDS, AcceleratorLike, make_accelerator
-from .bsdf import (
+from semantics_cli.errors import RenderError
+from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.render import vec
+from semantics_cli.render.accel import BACKENDS, AcceleratorLike, make_accelerator
+from semantics_cli.render.bsdf import (
     KIND_GLASS,
     KIND_GLOSSY,
     GlossyLobes,
@@ -64,11 +64,11 @@ from .bsdf import (
     dielectric_sample,
     lambert_eval,
 )
-from .camera import generate_camera_rays, rays_through
-from .film import FILTERS, FrameFilm, PixelFilter, TileFilm
-from .lights import LightTable
-from .parallel import RenderPool
-from .sampling import (
+from semantics_cli.render.camera import generate_camera_rays, rays_through
+from semantics_cli.render.film import FILTERS, FrameFilm, PixelFilter, TileFilm
+from semantics_cli.render.lights import LightTable
+from semantics_cli.render.parallel import RenderPool
+from semantics_cli.render.sampling import (
     PAIR_BSDF,
     PAIR_FILTER,
     PAIR_LIGHT,
@@ -82,7 +82,7 @@ from .sampling import (
     to_local,
     to_world,
 )
-from .surface import Interaction, SurfaceTable, interact
+from semantics_cli.render.surface import Interaction, SurfaceTable, interact
 
 #: AOVs ``render_frame`` can produce (``mask`` comes with ``object_id``).
 AOV_NAMES = ("beauty", "object_id", "depth", "normal", "crypto")

@@ -49,9 +49,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..scene import Light
-from . import vec
-from .sampling import concentric_disk, cosine_hemisphere, orthonormal_basis, to_world, uniform_cone
+from semantics_cli.model.scene import Light
+from semantics_cli.render import vec
+from semantics_cli.render.sampling import (
+    concentric_disk,
+    cosine_hemisphere,
+    orthonormal_basis,
+    to_world,
+    uniform_cone,
+)
 
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
 _F32 = np.float32

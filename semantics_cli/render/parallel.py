@@ -38,9 +38,9 @@ import queue
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 
-from ..errors import RenderError
-from ..scene import Camera, FrameScene
-from .accel import make_accelerator
+from semantics_cli.errors import RenderError
+from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.render.accel import make_accelerator
 
 #: Seconds to wait for a worker message before checking the workers are alive.
 _POLL_SECONDS = 5.0
@@ -51,7 +51,7 @@ _WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THR
 
 def _worker_main(worker_id: int, inbox, outbox, backend: str) -> None:
     """Worker process loop: ('job', ...) sets the frame, ('task', ...) traces a tile, ('stop',) ends."""
-    from .integrator import FrameContext
+    from semantics_cli.render.integrator import FrameContext
 
     accel = None
     ctx = None
@@ -136,7 +136,7 @@ class RenderPool:
         return self._run_processes(frame, camera, config, tiles, sink)
 
     def _run_threads(self, frame, camera, config, tiles, sink, accel):
-        from .integrator import FrameContext
+        from semantics_cli.render.integrator import FrameContext
 
         if accel is None:
             if self._accel is None:

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import vec
+from semantics_cli.render import vec
 
 _U32 = np.uint32
 _U64 = np.uint64

@@ -24,8 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..scene import FrameScene
-from . import vec
+from semantics_cli.model.scene import FrameScene
+from semantics_cli.render import vec
 
 #: Origin offset relative to the triangle's coordinate magnitude.
 RAY_OFFSET_RELATIVE = 2.0**-16

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..scene import Camera, FrameScene, Light, Material
+from semantics_cli.model.scene import Camera, FrameScene, Light, Material
 
 
 @dataclass(frozen=True)

@@ -54,7 +54,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdRender, UsdSemantics, UsdShade, Vt
 
-from ..errors import SceneError
+from semantics_cli.errors import SceneError
 
 #: Semantic taxonomy used for the part labels (``semantics:labels:class``).
 LABEL_TAXONOMY = "class"

@@ -30,7 +30,7 @@ from collections.abc import Sequence
 import numpy as np
 from pxr import Gf, Sdr, Usd, UsdGeom, UsdLux, UsdShade  # the package __init__ registered our plugin first
 
-from ..scene import Light, Material
+from semantics_cli.model.scene import Light, Material
 
 #: UsdPreviewSurface inputs the renderer reads -> Material field.
 _INPUTS = {

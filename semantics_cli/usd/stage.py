@@ -1,14 +1,14 @@
-"""Read a USD stage into the numpy scene model (:mod:`semantics_cli.scene`).
+"""Read a USD stage into the numpy scene model (:mod:`semantics_cli.model.scene`).
 
 :class:`StageScene` owns one opened ``Usd.Stage`` and turns it, one time code at
-a time, into a :class:`~semantics_cli.scene.FrameScene` of world-space triangles,
+a time, into a :class:`~semantics_cli.model.scene.FrameScene` of world-space triangles,
 plus cameras and stage metadata. Nothing outside ``semantics_cli/usd/`` sees pxr.
 
 What is an object
 -----------------
 Every renderable gprim: ``UsdGeom.Mesh`` and the implicit Sphere, Cube,
 Cylinder, Cone, Capsule, Plane, Cylinder_1 and Capsule_1 (tessellated with
-:mod:`semantics_cli.mesh` at the :class:`~semantics_cli.mesh.Tessellation`
+:mod:`semantics_cli.model.mesh` at the :class:`~semantics_cli.model.mesh.Tessellation`
 given to :meth:`StageScene.open`). Points, curves, volumes and NURBS are not
 rendered (a warning counts them). The table is built once, when the stage is
 opened, and is the same for every frame:
@@ -52,7 +52,7 @@ opened, and is the same for every frame:
 
 Geometry
 --------
-* Meshes are fan-triangulated (:func:`semantics_cli.mesh.triangulate`), hole
+* Meshes are fan-triangulated (:func:`semantics_cli.model.mesh.triangulate`), hole
   faces dropped. ``orientation = leftHanded`` and a world transform with a
   negative determinant each flip the winding (both: no flip), so output
   triangles are always counter-clockwise from the outside.
@@ -70,7 +70,7 @@ Geometry
   ``constant`` is broadcast. A size that does not match the interpolation is
   ignored with a warning. Without authored normals, normals are
   corner-angle weighted and split at edges sharper than
-  ``Tessellation.crease_angle`` (:func:`semantics_cli.mesh.crease_normals`;
+  ``Tessellation.crease_angle`` (:func:`semantics_cli.model.mesh.crease_normals`;
   subdivision cages: never split), so ``FrameScene.vertices`` may hold copies
   of one point. Normals go to world space with the inverse transpose.
 * Skinning (UsdSkel) is not applied: skinned meshes show their rest points.
@@ -105,13 +105,13 @@ try:  # UsdSemantics is recent (usd-core 24.11+): without it objects are unlabel
 except ImportError:  # pragma: no cover - depends on the installed usd-core
     UsdSemantics = None
 
-from semantics_cli import mesh as meshlib
-from semantics_cli import scene
 from semantics_cli.errors import SceneError
+from semantics_cli.model import mesh as meshlib
+from semantics_cli.model import scene
 
 __all__ = ["RENDER_CONFORM_POLICIES", "StageScene"]
 
-#: UsdRender ``aspectRatioConformPolicy`` -> :data:`semantics_cli.scene.CONFORM_POLICIES`.
+#: UsdRender ``aspectRatioConformPolicy`` -> :data:`semantics_cli.model.scene.CONFORM_POLICIES`.
 RENDER_CONFORM_POLICIES = {
     "expandAperture": "expand",
     "cropAperture": "crop",
@@ -501,7 +501,7 @@ def _might_vary(prim, names) -> bool:
 
 # ---------------------------------------------------------------- the scene
 class StageScene:
-    """One opened USD stage, read frame by frame into :class:`~semantics_cli.scene.FrameScene`.
+    """One opened USD stage, read frame by frame into :class:`~semantics_cli.model.scene.FrameScene`.
 
     Use :meth:`open`; the constructor is internal.
 
@@ -514,7 +514,7 @@ class StageScene:
         are cached / re-evaluated), ``prim_reads`` (times geometry was read
         from a USD prim), ``frames`` (frames built), ``sources`` (distinct prims
         read), ``groups``.
-    tessellation : semantics_cli.mesh.Tessellation
+    tessellation : semantics_cli.model.mesh.Tessellation
     """
 
     def __init__(self, stage, tessellation: meshlib.Tessellation, warnings: list[str]):
@@ -556,7 +556,7 @@ class StageScene:
         Parameters
         ----------
         path : str or Path
-        tessellation : semantics_cli.mesh.Tessellation, optional
+        tessellation : semantics_cli.model.mesh.Tessellation, optional
             Resolution of implicit gprims and crease angle (defaults: 32 slices,
             16 stacks, 30 degrees).
 
@@ -1079,7 +1079,7 @@ class StageScene:
 
         Returns
         -------
-        semantics_cli.scene.FrameScene
+        semantics_cli.model.scene.FrameScene
             ``materials`` is empty and ``material_index`` all -1 (filled by the
             materials module from :meth:`material_binding_paths`); ``lights`` empty.
         """
@@ -1239,11 +1239,11 @@ class StageScene:
         width, height : int
             Image resolution in pixels.
         conform : str
-            One of :data:`semantics_cli.scene.CONFORM_POLICIES`.
+            One of :data:`semantics_cli.model.scene.CONFORM_POLICIES`.
 
         Returns
         -------
-        semantics_cli.scene.Camera
+        semantics_cli.model.scene.Camera
             ``world_from_cam`` is rigid: like ``Gf.Frustum`` (USD's own frustum,
             ``SetPositionAndRotationFromMatrix``), the scale and shear of the
             camera's transform are dropped, so clipping range and orthographic
@@ -1304,7 +1304,7 @@ class StageScene:
         -------
         dict or None
             ``path`` (str), ``resolution`` ((w, h) ints), ``camera`` (path or ""),
-            ``conform`` (a :data:`semantics_cli.scene.CONFORM_POLICIES` name),
+            ``conform`` (a :data:`semantics_cli.model.scene.CONFORM_POLICIES` name),
             ``pixel_aspect_ratio`` (float); None when the stage has none.
         """
         settings = UsdRender.Settings.GetStageRenderSettings(self._stage)

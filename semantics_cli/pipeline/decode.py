@@ -1,7 +1,7 @@
 """``scenesem decode``: read renders back, verify their masks, write per-frame semantics.
 
 Per frame: read the object pixels of the render, check them against the
-encoding, compute the frame's semantics (:mod:`semantics_cli.semantics`) and
+encoding, compute the frame's semantics (:mod:`semantics_cli.pipeline.semantics`) and
 write them as JSON (atomically); at the end write a JSON Lines index of the whole
 sequence. A frame that cannot be decoded (missing, truncated or foreign file, a
 render made for another encoding or resolution, a mask format too narrow for the
@@ -9,7 +9,7 @@ encoding's bits) is recorded with one line and the run goes on.
 
 Where object pixels come from
 -----------------------------
-* scenesem's EXR (:mod:`semantics_cli.aovs`): the exact UINT ``mask`` part
+* scenesem's EXR (:mod:`semantics_cli.model.aovs`): the exact UINT ``mask`` part
   (``mask.R/G/B``, 32-bit words joined for n > 32) and, when present, the
   ``id.object`` channel that names each pixel's object (the ``scenesem/idManifest``
   header maps its values to prim paths), and the ``aux`` part's ``Z``.
@@ -54,11 +54,12 @@ from pathlib import Path
 
 import numpy as np
 
-from semantics_cli import aovs, cryptomatte, exr
-from semantics_cli import semantics as sem
-from semantics_cli.codec import LAYOUTS, BlockGrid, check_bits
 from semantics_cli.errors import DecodeError, ImageError
-from semantics_cli.frames import expand_pattern, has_frame_placeholder, parse_frames
+from semantics_cli.frameblock.codec import LAYOUTS, BlockGrid, check_bits
+from semantics_cli.io import cryptomatte, exr
+from semantics_cli.model import aovs
+from semantics_cli.model.frames import expand_pattern, has_frame_placeholder, parse_frames
+from semantics_cli.pipeline import semantics as sem
 
 #: ``progress(n, total=None, info=None)``: n more frames done; ``total`` once, first.
 Progress = Callable[..., None]
@@ -84,7 +85,7 @@ class DecodeConfig:
         The encoded stage (a layer written by ``scenesem encode``). None decodes
         Cryptomatte renders without a stage (image-space fields only).
     renders : str
-        Render file pattern (``####`` etc., see :func:`semantics_cli.frames.expand_pattern`).
+        Render file pattern (``####`` etc., see :func:`semantics_cli.model.frames.expand_pattern`).
     output : str
         Semantics JSON pattern.
     name : str or None
@@ -137,7 +138,7 @@ class FrameOutcome:
     failures : list of str
         One line per failed verification check.
     summary : dict
-        Verification counts (:meth:`semantics_cli.semantics.Verification.summary`).
+        Verification counts (:meth:`semantics_cli.pipeline.semantics.Verification.summary`).
     seconds : dict of str to float
         ``read`` (image and header), ``scene`` (stage frame and camera), ``verify``
         (attribution and checks), ``semantics`` (per-object statistics and the
@@ -184,7 +185,7 @@ class DecodeReport:
     ----------
     encoding : str or None
     grid : dict or None
-        :meth:`semantics_cli.codec.BlockGrid.describe` of the encoding (None stage-less).
+        :meth:`semantics_cli.frameblock.codec.BlockGrid.describe` of the encoding (None stage-less).
     frames : list of FrameOutcome
     index : Path or None
     strict : bool

@@ -29,8 +29,8 @@ import math
 
 import numpy as np
 
-from semantics_cli.codec import BlockGrid
-from semantics_cli.scene import Camera, FrameScene
+from semantics_cli.frameblock.codec import BlockGrid
+from semantics_cli.model.scene import Camera, FrameScene
 
 #: Rays cast per batch (bounds memory at any resolution and sample count).
 RAY_BATCH = 1 << 20

@@ -7,7 +7,7 @@ the ``ranks`` objects that cover it most and their coverage (filter weight ×
 opacity summed per ID and divided by the pixel's total weight), two ranks per RGBA
 layer ``{name}00``, ``{name}01``, ….
 
-This module is pure numpy; file I/O lives in :mod:`semantics_cli.exr`. Nothing here
+This module is pure numpy; file I/O lives in :mod:`semantics_cli.io.exr`. Nothing here
 loops over pixels, samples or names: hashing runs column-wise over all names at
 once, accumulation and ranking use sorts, ``np.unique`` and ``np.bincount``.
 """

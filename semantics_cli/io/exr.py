@@ -32,8 +32,8 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 import OpenImageIO as oiio
 
-from semantics_cli import cryptomatte
 from semantics_cli.errors import DecodeError, ImageError
+from semantics_cli.io import cryptomatte
 
 __all__ = [
     "CryptoLayer",
@@ -1005,7 +1005,7 @@ def cryptomatte_attributes(layer_name: str, names: Sequence[str]) -> dict[str, s
     attributes : dict[str, str]
         ``cryptomatte/<key>/name``, ``/hash`` (``MurmurHash3_32``), ``/conversion``
         (``uint32_to_float32``) and ``/manifest`` (JSON ``{name: hex}``), with
-        ``<key>`` = :func:`semantics_cli.cryptomatte.layer_key`.
+        ``<key>`` = :func:`semantics_cli.io.cryptomatte.layer_key`.
     """
     if not isinstance(layer_name, str) or not layer_name:
         raise ImageError(f"Cryptomatte layer name must be a non-empty string, got {layer_name!r}")

@@ -54,10 +54,10 @@ from pathlib import Path
 
 import numpy as np
 
-from semantics_cli.codec import BlockGrid
-from semantics_cli.coverage import clip_to_frustum_depth, object_screen_rects
 from semantics_cli.errors import DecodeError
-from semantics_cli.scene import Camera, FrameScene
+from semantics_cli.frameblock.codec import BlockGrid
+from semantics_cli.frameblock.coverage import clip_to_frustum_depth, object_screen_rects
+from semantics_cli.model.scene import Camera, FrameScene
 
 SCHEMA_VERSION = "scenesem.semantics/1"
 

@@ -1,6 +1,6 @@
 """PNG plots of the bench trades (matplotlib: the optional ``plot`` extra).
 
-Imported lazily by :mod:`semantics_cli.bench`; without matplotlib the import
+Imported lazily by :mod:`semantics_cli.tools.bench`; without matplotlib the import
 fails and the report is written without pictures. Only the object-oriented
 API is used (``Figure`` + the Agg canvas): no pyplot, no global backend switch.
 """

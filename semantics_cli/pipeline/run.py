@@ -32,9 +32,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from semantics_cli import __version__
-from semantics_cli.encode import file_sha256
 from semantics_cli.errors import ScenesemError
-from semantics_cli.render_job import pid_alive
+from semantics_cli.pipeline.encode import file_sha256
+from semantics_cli.pipeline.render import pid_alive
 
 LOCK_NAME = ".scenesem.lock"
 Progress = Callable[..., None]
@@ -177,7 +177,7 @@ _SESSIONS: dict = {}  # per worker process: (encoded path, mtime, options) -> Re
 
 def _session(job: dict):
     """The worker's RenderSession for this job (the stage is opened once per process)."""
-    from semantics_cli.render_job import RenderJobConfig, RenderSession
+    from semantics_cli.pipeline.render import RenderJobConfig, RenderSession
 
     enc = Path(job["encoded"])
     key = (str(enc), enc.stat().st_mtime_ns, job["spp"], job["max_depth"], job["seed"], job["clamp"],
@@ -222,7 +222,7 @@ def _tune_malloc() -> None:
 
 def frame_task(job: dict, t: float) -> dict:
     """Render and decode one frame; raises on failure (Dask retries it)."""
-    from semantics_cli.decode import decode_frame_files
+    from semantics_cli.pipeline.decode import decode_frame_files
 
     _tune_malloc()
     t0 = _time.perf_counter()
@@ -243,7 +243,7 @@ def frame_task(job: dict, t: float) -> dict:
 
 # --------------------------------------------------------------------- helpers
 def _atomic_text(path: Path, text: str) -> None:
-    from semantics_cli.semantics import write_text_atomic
+    from semantics_cli.pipeline.semantics import write_text_atomic
 
     write_text_atomic(path, text)
 
@@ -268,8 +268,8 @@ def _encode_if_needed(cfg: RunConfig, paths: dict, notes: list[str]) -> float:
     batch), the stage is re-encoded over the union of both frame sets: codes are
     a function of the frame alone, so frames rendered earlier stay valid.
     """
-    from semantics_cli.encode import EncodeConfig, encode_scene
-    from semantics_cli.frames import parse_frames
+    from semantics_cli.model.frames import parse_frames
+    from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
     from semantics_cli.usd.schema import encoding_meta
 
     enc_path = Path(paths["encoded"])
@@ -312,7 +312,7 @@ def _encoding_matches(cfg: RunConfig, enc_path: Path) -> bool:
 
 def _encoded_frames(enc_path: Path, name: str | None, spec: str | None) -> tuple[list[float], str]:
     """The frames to process (the requested ones, else all encoded) and the encoding name."""
-    from semantics_cli.frames import parse_frames
+    from semantics_cli.model.frames import parse_frames
     from semantics_cli.usd.schema import encoding_meta
 
     meta = encoding_meta(enc_path, name)
@@ -400,7 +400,7 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None) -> RunReport:
         done = [f for f in report.frames if f.exr and f.status != "failed"]
         if done:
             try:
-                from semantics_cli.show import write_sheet
+                from semantics_cli.tools.show import write_sheet
 
                 write_sheet(done[0].exr, paths["sheet"])
             except ScenesemError as exc:

@@ -30,7 +30,7 @@ prints its baseline, measured in the same run, side by side:
 A section that fails records its error and the run goes on. Results go to
 ``report.md``, ``results.json``, ``results.csv`` (long format: section,
 variant, metric, value, unit) and one PNG per trade with its Pareto front
-(when matplotlib is importable, see :mod:`semantics_cli.bench_plots`).
+(when matplotlib is importable, see :mod:`semantics_cli.tools.bench_plots`).
 """
 
 from __future__ import annotations
@@ -250,7 +250,7 @@ class SectionResult:
     traceback : str or None
         The full traceback of a failure (results.json only).
     plot : dict or None
-        The trade plot: file name, axes and series (see :mod:`semantics_cli.bench_plots`).
+        The trade plot: file name, axes and series (see :mod:`semantics_cli.tools.bench_plots`).
     """
 
     name: str
@@ -482,14 +482,14 @@ class _Ctx:
         return self._stage
 
     def camera_path(self) -> str:
-        from semantics_cli.encode import choose_camera
+        from semantics_cli.pipeline.encode import choose_camera
 
         st = self.stage()
         return choose_camera(st.cameras(), None, st.render_settings())
 
     def times(self, spec: str | None) -> list[float]:
         """Frames of a spec on the source stage ('quick': first and middle; 'every15')."""
-        from semantics_cli.frames import parse_frames
+        from semantics_cli.model.frames import parse_frames
 
         st = self.stage()
         a, b = float(st.start_time), float(st.end_time)
@@ -537,7 +537,7 @@ def _shaded_frame(stage, t: float, notes: list[str]):
 
 # ====================================================================== 1. encode
 def _section_encode(ctx: _Ctx, sec: SectionResult) -> None:
-    from semantics_cli.encode import EncodeConfig, encode_scene
+    from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 
     p = ctx.plan
     w, h = p.resolution
@@ -618,10 +618,10 @@ def _section_encode(ctx: _Ctx, sec: SectionResult) -> None:
 
 # ==================================================================== 2. coverage
 def _section_coverage(ctx: _Ctx, sec: SectionResult) -> None:
-    from semantics_cli import coverage
-    from semantics_cli.codec import BlockGrid
+    from semantics_cli.frameblock import coverage
+    from semantics_cli.frameblock.codec import BlockGrid
+    from semantics_cli.frameblock.visible import cover_visible
     from semantics_cli.render import make_accelerator
-    from semantics_cli.visible import cover_visible
 
     p = ctx.plan
     w, h = p.resolution
@@ -725,8 +725,8 @@ def _exact_matrix(blocks: list[np.ndarray], k: int, nb: int) -> np.ndarray:
 
 
 def _section_bits(ctx: _Ctx, sec: SectionResult) -> None:
-    from semantics_cli.codec import BlockGrid
-    from semantics_cli.encode import EncodeConfig, encode_scene
+    from semantics_cli.frameblock.codec import BlockGrid
+    from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
     from semantics_cli.usd import schema as usd_schema
     from semantics_cli.usd.stage import StageScene
 
@@ -868,8 +868,8 @@ def _fallback_render_bench(ctx: _Ctx, frame, cam, table: Table, pool) -> float:
     (a) is then scenesem's ``Accelerator.intersect`` on the pixel-centre camera
     rays (embreex behind our wrapper: a lower bound of the raw ceiling).
     """
-    from semantics_cli import coverage
-    from semantics_cli.codec import BlockGrid
+    from semantics_cli.frameblock import coverage
+    from semantics_cli.frameblock.codec import BlockGrid
     from semantics_cli.render import RenderConfig, make_accelerator, render_frame
     from semantics_cli.render.camera import generate_camera_rays
 
@@ -917,7 +917,7 @@ def _fallback_render_bench(ctx: _Ctx, frame, cam, table: Table, pool) -> float:
     ctx.record("render", "render_frame", "target_ge_1M_samples_per_second", ok_c, "")
     table.notes += [
         f"targets: (b) ≥ 70% of (a): {_met(ok_b)}; (c) ≥ 1.0 M samples/s: {_met(ok_c)}.",
-        "Measured with the public renderer API because semantics_cli.render.bench is absent: (a) goes through "
+        "Measured with the public renderer API because semantics_cli.tools.render_bench is absent: (a) goes through "
         "scenesem's accelerator wrapper, so it is a lower bound of the raw embreex ceiling.",
     ]
     return s.samples_per_second
@@ -950,10 +950,10 @@ def _render_throughput(ctx: _Ctx, sec: SectionResult, frame, t: float, pool) -> 
     bw, bh = p.beauty_resolution
     cam = st.camera(ctx.camera_path(), t, bw, bh)
     try:
-        from semantics_cli.render.bench import run_render_bench
+        from semantics_cli.tools.render_bench import run_render_bench
     except ImportError as exc:
         run_render_bench = None
-        sec.notes.append(f"semantics_cli.render.bench is not importable ({exc}): (a)-(c) measured with the "
+        sec.notes.append(f"semantics_cli.tools.render_bench is not importable ({exc}): (a)-(c) measured with the "
                          "public renderer API instead")
     sps = None
     if run_render_bench is not None:
@@ -1163,7 +1163,8 @@ def _decode_unit(values: np.ndarray, n: int) -> np.ndarray:
 
 def _storage_round_trip(kind: str, codes: np.ndarray, n: int, path: Path) -> tuple[np.ndarray, int]:
     """Write ``codes`` in one storage, read it back as decode does; returns (decoded, file bytes)."""
-    from semantics_cli import aovs, exr
+    from semantics_cli.io import exr
+    from semantics_cli.model import aovs
 
     full = float((1 << n) - 1)
     unit = codes.astype(np.float64) / full
@@ -1188,9 +1189,9 @@ def _storage_round_trip(kind: str, codes: np.ndarray, n: int, path: Path) -> tup
 
 
 def _decode_accepts(kind: str, n: int) -> bool:
-    """Does semantics_cli.decode accept this storage for n bits (its declared limit)?"""
-    from semantics_cli.decode import codes_from_samples
+    """Does semantics_cli.pipeline.decode accept this storage for n bits (its declared limit)?"""
     from semantics_cli.errors import DecodeError
+    from semantics_cli.pipeline.decode import codes_from_samples
 
     if kind == "EXR UINT":
         return True  # the UINT part holds 64 bits in two words (aovs.mask_words)
@@ -1253,12 +1254,12 @@ def _section_storage(ctx: _Ctx, sec: SectionResult) -> None:
     for row, opt in zip(table.rows, front, strict=True):
         row[-1] = "★" if opt else ""
     table.notes += [
-        "Written with semantics_cli.exr (write_exr / write_png, zip compression), read back with read_exr / "
+        "Written with semantics_cli.io.exr (write_exr / write_png, zip compression), read back with read_exr / "
         "read_image_any as decode does; float and PNG storages hold the paper's shader colour code/(2^N−1) "
         "(PNG: rounded to the 8/16-bit range) and decode as rint(v·(2^N−1)); UINT holds the code itself, two "
         "32-bit words per channel above N = 32.",
         "Codes per N: 0, 1, 2^N−1, 2^N−2, 2^(N−1), every single bit, then uniform random N-bit words.",
-        "'decode accepts' = the limit semantics_cli.decode enforces before decoding (codes_from_samples); "
+        "'decode accepts' = the limit semantics_cli.pipeline.decode enforces before decoding (codes_from_samples); "
         "'agrees' = it equals the measured largest exact N.",
         "★ = Pareto-optimal in (bytes/px ↓, largest exact N ↑); bytes/px of random codes (a worst case for compression).",
     ]
@@ -1275,7 +1276,7 @@ def _section_storage(ctx: _Ctx, sec: SectionResult) -> None:
 # ===================================================================== 6. decode
 def _render_exr(encoded: Path, pattern: str, t: float, spp: int, workers: int, notes: list[str]) -> Path:
     """Render frame ``t`` of an encoded stage to one EXR as ``scenesem render`` does; returns its path."""
-    from semantics_cli.render_job import RenderJobConfig, RenderSession
+    from semantics_cli.pipeline.render import RenderJobConfig, RenderSession
 
     jcfg = RenderJobConfig(scene=encoded, output=pattern, frames=_label(t), spp=spp, workers=workers)
     session = RenderSession(jcfg)
@@ -1283,9 +1284,9 @@ def _render_exr(encoded: Path, pattern: str, t: float, spp: int, workers: int, n
         return session.render(t).path
     except ImportError:
         # the shading reader is not there yet: the same parts, without materials and lights
-        from semantics_cli.exr import write_exr
+        from semantics_cli.io.exr import write_exr
+        from semantics_cli.pipeline.render import build_parts
         from semantics_cli.render import RenderConfig, render_frame
-        from semantics_cli.render_job import build_parts
 
         plan, stage = session.plan, session.stage
         frame = _shaded_frame(stage, t, notes)
@@ -1301,9 +1302,9 @@ def _render_exr(encoded: Path, pattern: str, t: float, spp: int, workers: int, n
 
 
 def _section_decode(ctx: _Ctx, sec: SectionResult) -> None:
-    from semantics_cli import exr
-    from semantics_cli.decode import DecodeConfig, decode_sequence, read_mask
-    from semantics_cli.encode import EncodeConfig, encode_scene
+    from semantics_cli.io import exr
+    from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence, read_mask
+    from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 
     p = ctx.plan
     w, h = p.resolution
@@ -1367,10 +1368,10 @@ def _section_decode(ctx: _Ctx, sec: SectionResult) -> None:
 
 # ==================================================================== 7. scaling
 def _section_scaling(ctx: _Ctx, sec: SectionResult) -> None:
-    from semantics_cli.decode import decode_frame_files
-    from semantics_cli.encode import EncodeConfig, encode_scene
-    from semantics_cli.render_job import RenderJobConfig, RenderSession
-    from semantics_cli.run import RunConfig, run_pipeline
+    from semantics_cli.pipeline.decode import decode_frame_files
+    from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
+    from semantics_cli.pipeline.render import RenderJobConfig, RenderSession
+    from semantics_cli.pipeline.run import RunConfig, run_pipeline
 
     p = ctx.plan
     st = ctx.stage()
@@ -1809,7 +1810,7 @@ def run_bench(cfg: BenchConfig, progress: Progress | None = None) -> BenchReport
 def _plots(report: BenchReport) -> dict[str, str]:
     """Write one PNG per trade; returns {section: file name or why not}."""
     try:
-        from semantics_cli import bench_plots
+        from semantics_cli.tools import bench_plots
     except ImportError as exc:  # matplotlib missing: the report stands without pictures
         return {s.name: f"no plot ({exc})" for s in report.sections if s.plot}
     written = {}

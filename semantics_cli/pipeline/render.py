@@ -2,7 +2,7 @@
 
 Per frame: read the FrameScene and camera, update the accelerator (static
 geometry is built once for the whole sequence), render beauty and the
-primary-hit AOVs, then write one multi-part EXR (see :mod:`semantics_cli.aovs`)
+primary-hit AOVs, then write one multi-part EXR (see :mod:`semantics_cli.model.aovs`)
 to a temporary name and rename it into place. ``resume`` skips frames whose file
 exists and reads back valid for the same encoding and settings.
 """
@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from semantics_cli import aovs
 from semantics_cli.errors import ImageError, RenderError, SceneError
-from semantics_cli.frames import expand_pattern, parse_frames
-from semantics_cli.visible import recentre, trace_origin
+from semantics_cli.frameblock.visible import recentre, trace_origin
+from semantics_cli.model import aovs
+from semantics_cli.model.frames import expand_pattern, parse_frames
 
 Progress = Callable[..., None]
 
@@ -80,7 +80,7 @@ class RenderPlan:
 
 def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
     """Resolve camera, resolution and frames from options, encoding and stage."""
-    from semantics_cli.encode import DEFAULT_RESOLUTION, choose_camera
+    from semantics_cli.pipeline.encode import DEFAULT_RESOLUTION, choose_camera
     from semantics_cli.usd import schema as usd_schema
 
     notes: list[str] = []
@@ -189,14 +189,14 @@ def crypto_collisions(objects) -> list[tuple[str, str]]:
     list of (str, str)
         Every colliding pair once; usually empty (about 1.2 % of 10,000-name tables hold one).
     """
-    from semantics_cli import cryptomatte
+    from semantics_cli.io import cryptomatte
 
     return cryptomatte.collisions(list(objects))
 
 
 def collision_warning(a: str, b: str) -> str:
     """The one-line warning naming two colliding objects."""
-    from semantics_cli import cryptomatte
+    from semantics_cli.io import cryptomatte
 
     hex_id = cryptomatte.float_to_hex(cryptomatte.id_float([a]))[0]
     return (f"Cryptomatte IDs collide: {a} and {b} both hash to {hex_id}, so the {aovs.CRYPTO_LAYER} layer "
@@ -204,14 +204,14 @@ def collision_warning(a: str, b: str) -> str:
 
 
 def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, objects, codes, collisions=None):
-    """Turn a RenderResult into the EXR parts of :mod:`semantics_cli.aovs`.
+    """Turn a RenderResult into the EXR parts of :mod:`semantics_cli.model.aovs`.
 
     ``collisions`` are the Cryptomatte ID collisions among ``objects``
     (:func:`crypto_collisions`, computed when None); they are named in the
     Cryptomatte part's ``scenesem/cryptomatteCollisions`` header (JSON list of pairs).
     """
-    from semantics_cli import cryptomatte
-    from semantics_cli.exr import ExrPart, cryptomatte_attributes, cryptomatte_part_channels
+    from semantics_cli.io import cryptomatte
+    from semantics_cli.io.exr import ExrPart, cryptomatte_attributes, cryptomatte_part_channels
 
     want = set(cfg.aovs)
     head = _headers(plan, cfg, t, objects, codes)
@@ -273,7 +273,7 @@ def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, object
 
 def _valid_existing(path: Path, plan: RenderPlan, cfg: RenderJobConfig, t: float) -> bool:
     """True when ``path`` reads back whole and was made for this frame and encoding."""
-    from semantics_cli.exr import read_exr
+    from semantics_cli.io.exr import read_exr
 
     try:
         parts = read_exr(path)
@@ -334,7 +334,7 @@ class RenderSession:
 
     def render(self, t: float) -> FrameResult:
         """Render frame ``t`` to its file (or keep a valid one under ``resume``)."""
-        from semantics_cli.exr import write_exr
+        from semantics_cli.io.exr import write_exr
         from semantics_cli.render import RenderConfig, render_frame
         from semantics_cli.usd.shading import read_lights, read_materials
 

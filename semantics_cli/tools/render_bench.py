@@ -31,11 +31,11 @@ import time
 
 import numpy as np
 
-from ..scene import Camera, FrameScene, conform_aperture
-from .accel import has_embree, make_accelerator
-from .camera import generate_camera_rays
-from .integrator import RenderConfig, render_frame
-from .parallel import RenderPool
+from semantics_cli.model.scene import Camera, FrameScene, conform_aperture
+from semantics_cli.render.accel import has_embree, make_accelerator
+from semantics_cli.render.camera import generate_camera_rays
+from semantics_cli.render.integrator import RenderConfig, render_frame
+from semantics_cli.render.parallel import RenderPool
 
 
 def _resized(camera: Camera, width: int, height: int) -> Camera:
@@ -53,7 +53,7 @@ def _best(fn, repeats: int) -> float:
 
 
 def _raw_embree(frame: FrameScene, camera: Camera, repeats: int) -> dict:
-    from . import accel_embree
+    from semantics_cli.render import accel_embree
 
     accel = accel_embree.Accelerator(frame)
     n = camera.width * camera.height

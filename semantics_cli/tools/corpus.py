@@ -69,9 +69,9 @@ def _step(result: StageResult, name: str, fn):
 
 
 def run_stage(path: Path, out: Path, spp: int, resolution: tuple[int, int]) -> StageResult:
-    from semantics_cli.decode import DecodeConfig, decode_sequence
-    from semantics_cli.encode import EncodeConfig, encode_scene
-    from semantics_cli.render_job import RenderJobConfig, render_sequence
+    from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence
+    from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
+    from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
     from semantics_cli.usd.stage import StageScene
 
     res = StageResult(str(path))

@@ -16,12 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from semantics_cli import coverage
-from semantics_cli.autocam import AUTO_CAMERA_PATH, frame_bounds
-from semantics_cli.codec import BlockGrid
 from semantics_cli.errors import SceneError
-from semantics_cli.frames import parse_frames
-from semantics_cli.scene import Camera, FrameScene, restrict_frame
+from semantics_cli.frameblock import coverage
+from semantics_cli.frameblock.autocam import AUTO_CAMERA_PATH, frame_bounds
+from semantics_cli.frameblock.codec import BlockGrid
+from semantics_cli.model.frames import parse_frames
+from semantics_cli.model.scene import Camera, FrameScene, restrict_frame
 
 DEFAULT_RESOLUTION = (1920, 1080)
 
@@ -128,7 +128,7 @@ class CoverageEngine:
 
     def __call__(self, frame: FrameScene, camera: Camera) -> np.ndarray:
         if self.method == "visible":
-            from semantics_cli.visible import cover_visible
+            from semantics_cli.frameblock.visible import cover_visible
 
             if self._accel is None:
                 self._accel = self._accel_factory()

@@ -1,7 +1,7 @@
 """Which frameblocks each object covers: the ``bbox``, ``edges`` and ``exact`` methods.
 
-All three work on a :class:`~semantics_cli.scene.FrameScene` seen through a
-:class:`~semantics_cli.scene.Camera` and return a ``(objects, blocks)`` boolean
+All three work on a :class:`~semantics_cli.model.scene.FrameScene` seen through a
+:class:`~semantics_cli.model.scene.Camera` and return a ``(objects, blocks)`` boolean
 matrix. Everything is vectorised over triangles, edges and blocks.
 
 ``bbox``
@@ -24,15 +24,15 @@ matrix. Everything is vectorised over triangles, edges and blocks.
     near and far planes, with every block rectangle. Never misses a block any
     ray through the block could see the triangle in; may include blocks where
     the triangle is hidden behind another object (that is ``visible``'s job,
-    which ray-casts, in ``semantics_cli.visible``).
+    which ray-casts, in ``semantics_cli.frameblock.visible``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from semantics_cli.codec import BlockGrid
-from semantics_cli.scene import Camera, FrameScene
+from semantics_cli.frameblock.codec import BlockGrid
+from semantics_cli.model.scene import Camera, FrameScene
 
 METHODS = ("bbox", "edges", "exact", "visible")
 

@@ -69,7 +69,7 @@ def _resolution(ctx, param, value):
 def _frames(ctx, param, value):
     if value is None:
         return None
-    from semantics_cli.frames import parse_frames
+    from semantics_cli.model.frames import parse_frames
 
     try:
         parse_frames(value, 0.0, 0.0)
@@ -201,8 +201,8 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
       scenesem encode data/table.usda -o out/t16.usdc --bits 16 --layout square --frames 1-120x2
       scenesem encode data/table.usda -o out/vis.usda --method visible --samples 4
     """
-    from semantics_cli.codec import check_bits
-    from semantics_cli.encode import EncodeConfig, encode_scene
+    from semantics_cli.frameblock.codec import check_bits
+    from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 
     try:
         check_bits(bits)
@@ -257,7 +257,7 @@ def render(scene, output, name, frames, spp, max_depth, resolution, camera, aov_
       scenesem render out/table.encoded.usda -o 'r/t.####.exr' --frames 1-24 --spp 16 --resume
       scenesem render data/table.usda -o 'r/plain.####.exr' --aovs beauty,id,crypto --resolution 640x360
     """
-    from semantics_cli.render_job import RenderJobConfig, render_sequence
+    from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
 
     kinds = tuple(a.strip() for a in aov_list.split(",") if a.strip())
     cfg = RenderJobConfig(
@@ -303,7 +303,7 @@ def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, c
       scenesem decode out/table.encoded.usda 'karma.####.exr' -o 's/k.####.json' --cryptomatte
       scenesem decode 'karma.####.exr' -o 's/k.####.json' --cryptomatte CryptoObject --bits 8
     """
-    from semantics_cli.decode import DecodeConfig, decode_sequence
+    from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence
 
     if renders is None:  # one positional: the render pattern alone (stage-less Cryptomatte decode)
         encoded, renders = None, encoded
@@ -335,7 +335,7 @@ def show(frame, output, prim):
       scenesem show out/renders/table.0001.exr -o out/table.0001.png
       scenesem show out/renders/table.0001.exr -o sheet.png --prim /Table/Rings/Outer
     """
-    from semantics_cli.show import write_sheet
+    from semantics_cli.tools.show import write_sheet
 
     w, h = write_sheet(frame, output, prim)
     click.echo(f"wrote {output} ({w}x{h})")
@@ -376,8 +376,8 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
       scenesem run data/table.usda -o out/ --resume
       scenesem run scene.usda -o /shared/out --scheduler tcp://head:8786
     """
-    from semantics_cli.codec import check_bits
-    from semantics_cli.run import RunConfig, run_pipeline
+    from semantics_cli.frameblock.codec import check_bits
+    from semantics_cli.pipeline.run import RunConfig, run_pipeline
 
     try:
         check_bits(bits)
@@ -420,7 +420,7 @@ def corpus(folder, out_dir, spp, resolution):
     Examples:
       scenesem corpus ../shared/corpus/usd --out out/corpus
     """
-    from semantics_cli.corpus import run_corpus
+    from semantics_cli.tools.corpus import run_corpus
 
     results = _run_with_bar(lambda cb: run_corpus(Path(folder), Path(out_dir), spp, resolution, cb), "stages")
     for r in results:
@@ -456,7 +456,7 @@ def bench(scene, out_dir, sections, peers, quick, workers):
       scenesem bench data/table.usda --section coverage --section bits
       scenesem bench --quick --out /tmp/b
     """
-    from semantics_cli.bench import DEFAULT_SCENE, SECTIONS, BenchConfig, run_bench
+    from semantics_cli.tools.bench import DEFAULT_SCENE, SECTIONS, BenchConfig, run_bench
 
     chosen = tuple(sections) if sections else tuple(s for s in SECTIONS if s != "peers" or peers)
     cfg = BenchConfig(scene=Path(scene) if scene else DEFAULT_SCENE, out=Path(out_dir), quick=quick, peers=peers,

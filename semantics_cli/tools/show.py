@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from semantics_cli import aovs
-from semantics_cli.codec import BlockGrid
 from semantics_cli.errors import DecodeError
+from semantics_cli.frameblock.codec import BlockGrid
+from semantics_cli.model import aovs
 
 # 3x5 bitmap digits, rows top to bottom, 3 bits each (MSB = left column)
 _DIGITS = np.array(
@@ -77,7 +77,7 @@ def stamp_numbers(img: np.ndarray, x: np.ndarray, y: np.ndarray, values: np.ndar
 
 def load_frame(exr_path: Path) -> SheetInputs:
     """Read what the sheet needs from one of scenesem's EXRs."""
-    from semantics_cli.exr import read_exr
+    from semantics_cli.io.exr import read_exr
 
     parts = read_exr(exr_path)
     beauty = preview = object_id = codes = None
@@ -188,7 +188,7 @@ def _tint_prim(img: np.ndarray, inp: SheetInputs, prim: str, pix_block: np.ndarr
 
 def write_sheet(exr_path: str | Path, out_png: str | Path, prim: str | None = None) -> tuple[int, int]:
     """Write the contact sheet PNG of ``exr_path``; returns its (width, height)."""
-    from semantics_cli.exr import write_png
+    from semantics_cli.io.exr import write_png
 
     sheet = contact_sheet(load_frame(Path(exr_path)), prim)
     write_png(out_png, sheet)
