@@ -31,3 +31,7 @@ class DecodeError(ScenesemError):
 
 class ImageError(ScenesemError):
     """An image file is missing, truncated, foreign or of the wrong storage."""
+
+
+class OutputError(ScenesemError):
+    """An output file or folder cannot be written."""
