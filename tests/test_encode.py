@@ -69,7 +69,7 @@ def test_encode_writes_sublayer_and_exact_masks(tmp_path):
     prim = stage.GetPrimAtPath("/World/ball")
     assert prim.HasAPI(S.API_NAME, "Cam0")
     assert prim.GetAttribute(S.attr_name("Cam0", "r")).GetTimeSamples() == [1.0, 2.0, 3.0, 4.0]
-    assert enc.meta["method"] == "exact" and enc.meta["resolution"] == [320, 180]
+    assert enc.meta.method == "exact" and enc.meta.resolution == (320, 180)
 
 
 def test_bundled_table_methods_and_static_reuse(tmp_path):

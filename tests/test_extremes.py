@@ -141,7 +141,7 @@ class Run:
     @property
     def grid(self) -> BlockGrid:
         m = self.enc.meta
-        return BlockGrid(int(m["bits"]), m["layout"], *(int(v) for v in m["resolution"]))
+        return BlockGrid(m.bits, m.layout, *m.resolution)
 
 
 def encode(src: Path, out: Path, **kw):
@@ -217,7 +217,7 @@ def render_blocks(run: Run, t: float) -> np.ndarray:
 def encoded_blocks(enc, f: int) -> np.ndarray:
     """(k, num_blocks) bool of encoding frame ``f``."""
     m = enc.meta
-    nb = int(m["cols"]) * int(m["rows"])
+    nb = m.cols * m.rows
     covered = np.zeros((len(enc.objects), nb), dtype=bool)
     for k, blocks in enumerate(enc.blocks[f]):  # loop over objects
         covered[k, blocks.astype(np.int64)] = True

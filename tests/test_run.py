@@ -22,7 +22,7 @@ from tests.conftest import TABLE
 
 DASK = Path(sys.executable).with_name("dask")
 FRAMES = "1-6"
-OPTS = dict(frames=FRAMES, bits=8, resolution=(96, 54), spp=2, max_depth=3, retries=1)
+OPTS = dict(frames=FRAMES, encode=dict(bits=8, resolution=(96, 54)), render=dict(spp=2, max_depth=3), retries=1)
 
 pytestmark = pytest.mark.skipif(not DASK.exists(), reason="dask CLI not installed")
 
@@ -80,7 +80,7 @@ def cluster(tmp_path_factory):
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory, cluster):
     out = tmp_path_factory.mktemp("ref") / "out"
-    rep = run_pipeline(RunConfig(scene=TABLE, out_dir=out, scheduler=cluster.address, **OPTS))
+    rep = run_pipeline(RunConfig.of(TABLE, out, scheduler=cluster.address, **OPTS))
     assert rep.exit_code == 0, [f.error for f in rep.frames]
     return out
 
@@ -112,14 +112,14 @@ def test_reference_layout(reference):
 
 def test_deterministic_rerun(reference, cluster, tmp_path):
     out = tmp_path / "again"
-    assert run_pipeline(RunConfig(scene=TABLE, out_dir=out, scheduler=cluster.address, **OPTS)).exit_code == 0
+    assert run_pipeline(RunConfig.of(TABLE, out, scheduler=cluster.address, **OPTS)).exit_code == 0
     assert _outputs(out) == _outputs(reference)
 
 
 def test_frame_that_fails_is_retried_then_reported(reference, cluster, tmp_path):
     out = tmp_path / "fail"
     (out / "renders" / "table.0003.exr").mkdir(parents=True)  # the EXR cannot be written there
-    rep = run_pipeline(RunConfig(scene=TABLE, out_dir=out, scheduler=cluster.address, **OPTS))
+    rep = run_pipeline(RunConfig.of(TABLE, out, scheduler=cluster.address, **OPTS))
     assert rep.exit_code == 1
     status = {f.frame: f.status for f in rep.frames}
     assert status[3.0] == "failed" and "table.0003.exr" in (rep.frames[2].error or "")
@@ -135,7 +135,7 @@ def test_lock_keeps_two_runs_apart(cluster, tmp_path):
     out.mkdir()
     (out / LOCK_NAME).write_text(json.dumps({"pid": os.getpid(), "host": os.uname().nodename}))
     with pytest.raises(ScenesemError, match="another scenesem run"):
-        run_pipeline(RunConfig(scene=TABLE, out_dir=out, scheduler=cluster.address, **OPTS))
+        run_pipeline(RunConfig.of(TABLE, out, scheduler=cluster.address, **OPTS))
     assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]
 
 
@@ -146,7 +146,7 @@ def test_outputs_outside_out_dir_are_refused(cluster, tmp_path):
     elsewhere.mkdir()
     (out / "renders").symlink_to(elsewhere)
     with pytest.raises(ScenesemError, match="outside"):
-        run_pipeline(RunConfig(scene=TABLE, out_dir=out, scheduler=cluster.address, **OPTS))
+        run_pipeline(RunConfig.of(TABLE, out, scheduler=cluster.address, **OPTS))
     assert not any(elsewhere.iterdir())
 
 
@@ -162,7 +162,7 @@ def test_read_only_out_dir_is_a_clear_error(cluster, tmp_path):
         pytest.skip("cannot mount a tmpfs here")
     try:
         with pytest.raises(ScenesemError, match="cannot write"):
-            run_pipeline(RunConfig(scene=TABLE, out_dir=mnt, scheduler=cluster.address, **OPTS))
+            run_pipeline(RunConfig.of(TABLE, mnt, scheduler=cluster.address, **OPTS))
     finally:
         subprocess.run(["umount", str(mnt)], check=False)
 
@@ -172,7 +172,7 @@ def test_full_disk_fails_frames_cleanly(cluster, tmp_path):
     if not _mount_tmpfs(mnt, "900k"):
         pytest.skip("cannot mount a tmpfs here")
     try:
-        rep = run_pipeline(RunConfig(scene=TABLE, out_dir=mnt / "out", scheduler=cluster.address, **OPTS))
+        rep = run_pipeline(RunConfig.of(TABLE, mnt / "out", scheduler=cluster.address, **OPTS))
         assert rep.exit_code == 1
         failed = [f for f in rep.frames if f.status == "failed"]
         assert failed and all("space" in (f.error or "").lower() or "write" in (f.error or "").lower() for f in failed)
@@ -211,7 +211,7 @@ def test_worker_killed_mid_run(reference, cluster, tmp_path):
     out = tmp_path / "lost"
     result = {}
     th = threading.Thread(target=lambda: result.setdefault(
-        "rep", run_pipeline(RunConfig(scene=TABLE, out_dir=out, scheduler=cluster.address, **OPTS))))
+        "rep", run_pipeline(RunConfig.of(TABLE, out, scheduler=cluster.address, **OPTS))))
     th.start()
     deadline = time.time() + 120
     while time.time() < deadline and not (out / "renders").exists():
@@ -231,14 +231,14 @@ def test_worker_killed_mid_run(reference, cluster, tmp_path):
 
 def test_local_cluster_default(tmp_path):
     out = tmp_path / "local"
-    rep = run_pipeline(RunConfig(scene=TABLE, out_dir=out, workers=2, **dict(OPTS, frames="1-2")))
+    rep = run_pipeline(RunConfig.of(TABLE, out, workers=2, **dict(OPTS, frames="1-2")))
     assert rep.exit_code == 0 and rep.workers == 2
 
 
 def test_batch_chunks_share_one_out_dir(reference, tmp_path):
     out = tmp_path / "batch"
-    one = run_pipeline(RunConfig(scene=TABLE, out_dir=out, workers=1, resume=True, **dict(OPTS, frames="1-3")))
-    two = run_pipeline(RunConfig(scene=TABLE, out_dir=out, workers=1, resume=True, **dict(OPTS, frames="4-6")))
+    one = run_pipeline(RunConfig.of(TABLE, out, workers=1, resume=True, **dict(OPTS, frames="1-3")))
+    two = run_pipeline(RunConfig.of(TABLE, out, workers=1, resume=True, **dict(OPTS, frames="4-6")))
     assert one.exit_code == 0 and two.exit_code == 0
     assert [f.frame for f in two.frames] == [4.0, 5.0, 6.0]
     assert any("re-encoded" in n for n in two.notes)

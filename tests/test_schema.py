@@ -9,6 +9,7 @@ import pytest
 from pxr import Sdf, Usd, UsdGeom  # noqa: I001  (semantics_cli.usd registers the plugin first)
 
 from semantics_cli.errors import SchemaError
+from semantics_cli.model.encoding import EncodingMeta
 from semantics_cli.usd import SCHEMA_DIR
 from semantics_cli.usd import schema as S
 
@@ -31,7 +32,7 @@ def _encoding(bits=64, frames=(1.0, 2.0, 3.0)):
     codes[0, 0] = [2**64 - 1, 2**64 - 1, 2**63]  # the extremes
     blocks = [[np.sort(rng.choice(65536, size=5, replace=False)).astype(np.uint32) for _ in objects] for _ in frames]
     blocks[1][2] = np.zeros(0, np.uint32)  # an object covering nothing
-    meta = {"camera": "/cam", "resolution": [1920, 1080], "bits": bits, "layout": "seed", "cols": 128, "rows": 512}
+    meta = EncodingMeta("cam", camera="/cam", resolution=(1920, 1080), bits=bits, layout="seed", cols=128, rows=512)
     return S.Encoding("cam", meta, list(frames), objects, anchors, codes, blocks)
 
 
@@ -65,7 +66,7 @@ def test_round_trip_exact(tmp_path, ext):
     for f in range(3):
         for k, j in enumerate(order):
             assert np.array_equal(back.blocks[f][j], enc.blocks[f][k])
-    assert back.meta["bits"] == 64 and back.meta["resolution"] == [1920, 1080]
+    assert back.meta.bits == 64 and back.meta.resolution == (1920, 1080)
     prim = stage.GetPrimAtPath("/World/a")
     assert prim.HasAPI(S.API_NAME, "cam")
     assert prim.GetAttribute(S.attr_name("cam", "n")).Get() == 64

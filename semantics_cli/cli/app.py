@@ -383,10 +383,12 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
         check_bits(bits)
     except ScenesemError as exc:
         raise click.BadParameter(str(exc), param_hint="--bits") from None
-    cfg = RunConfig(
-        scene=Path(scene), out_dir=Path(out_dir), frames=frames, camera=camera, name=name, bits=bits, layout=layout,
-        method=method, samples=samples, resolution=resolution, spp=spp, max_depth=max_depth, seed=seed, clamp=clamp,
-        cutoff=cutoff, strict=strict, scheduler=scheduler, workers=workers, retries=retries, resume=resume,
+    cfg = RunConfig.of(
+        Path(scene), Path(out_dir), frames=frames, name=name, resume=resume,
+        encode=dict(camera=camera, bits=bits, layout=layout, method=method, samples=samples, resolution=resolution),
+        render=dict(spp=spp, max_depth=max_depth, seed=seed, clamp=clamp),
+        decode=dict(cutoff=cutoff, strict=strict),
+        scheduler=scheduler, workers=workers, retries=retries,
     )  # fmt: skip
     report = _run_with_bar(lambda cb: run_pipeline(cfg, cb), "frames")
     for n in report.notes:

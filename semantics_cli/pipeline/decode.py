@@ -1148,13 +1148,9 @@ class _Sequence:
         self.stage = StageScene.open(cfg.encoded)
         self.enc = usd_schema.read_encoding(self.stage.stage, cfg.name)
         meta = self.enc.meta
-        try:
-            width, height = (int(v) for v in meta["resolution"])
-            self.grid = BlockGrid(int(meta["bits"]), str(meta.get("layout", "seed")), width, height)
-            self.camera_path = str(meta["camera"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise DecodeError(f"encoding {self.enc.name!r} in {cfg.encoded} lacks a valid {exc} description") from exc
-        self.conform = str(meta.get("conform", "expand"))
+        self.grid = BlockGrid(meta.bits, meta.layout, meta.width, meta.height)
+        self.camera_path = meta.camera
+        self.conform = meta.conform
         g = self.grid
         for opt, given, have in (("--bits", cfg.bits, g.bits), ("--layout", cfg.layout, g.layout),
                                  ("--resolution", tuple(cfg.resolution) if cfg.resolution else None, (g.width, g.height))):

@@ -20,6 +20,7 @@ from semantics_cli.errors import SceneError
 from semantics_cli.frameblock import coverage
 from semantics_cli.frameblock.autocam import AUTO_CAMERA_PATH, frame_bounds
 from semantics_cli.frameblock.codec import BlockGrid
+from semantics_cli.model.encoding import EncodingMeta
 from semantics_cli.model.frames import parse_frames
 from semantics_cli.model.scene import Camera, FrameScene, restrict_frame
 
@@ -47,7 +48,9 @@ class EncodeConfig:
 
 
 @dataclass
-class FrameStats:
+class EncodeFrameResult:
+    """What encoding one frame did (for the summary and benchmarks)."""
+
     time: float
     objects_covering: int
     blocks_set: int
@@ -65,7 +68,7 @@ class EncodeReport:
     grid: dict
     method: str
     objects: int
-    frames: list[FrameStats] = field(default_factory=list)
+    frames: list[EncodeFrameResult] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     open_seconds: float = 0.0
     write_seconds: float = 0.0
@@ -238,28 +241,30 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
         blocks.append(split)
         ghosts = int(grid.ghosts(covered).sum())
         report.frames.append(
-            FrameStats(t, int(covered.any(axis=1).sum()), int(covered.sum()), ghosts, _time.perf_counter() - t0)
+            EncodeFrameResult(t, int(covered.any(axis=1).sum()), int(covered.sum()), ghosts, _time.perf_counter() - t0)
         )
         if progress:
             progress(1)
     report.warnings = list(dict.fromkeys(stage.warnings))
     report.reused_static = engine.reused
 
-    meta = {
-        "camera": camera_path,
-        "resolution": [int(width), int(height)],
-        "conform": conform,
-        "bits": int(cfg.bits),
-        "layout": cfg.layout,
-        "cols": int(grid.cols),
-        "rows": int(grid.rows),
-        "sectionRows": int(grid.section_shape[0]),
-        "sectionCols": int(grid.section_shape[1]),
-        "method": cfg.method,
-        "samples": int(cfg.samples),
-        "source": src.name,
-        "source_sha256": file_sha256(src),
-    }
+    meta = EncodingMeta(
+        name=name,
+        camera=camera_path,
+        resolution=(int(width), int(height)),
+        conform=conform,
+        bits=int(cfg.bits),
+        layout=cfg.layout,
+        cols=int(grid.cols),
+        rows=int(grid.rows),
+        section_rows=int(grid.section_shape[0]),
+        section_cols=int(grid.section_shape[1]),
+        method=cfg.method,
+        samples=int(cfg.samples),
+        source=src.name,
+        source_sha256=file_sha256(src),
+        frames=tuple(times),
+    )
     enc = usd_schema.Encoding(name, meta, times, tuple(objects), tuple(anchors), codes, blocks)
     t_write = _time.perf_counter()
     usd_schema.write_encoding(src, out, enc, (AUTO_CAMERA_PATH, auto_cam) if auto else None)

@@ -49,7 +49,9 @@ class RenderJobConfig:
 
 
 @dataclass
-class FrameResult:
+class RenderFrameResult:
+    """What rendering one frame did: its file, whether an existing one was kept, its speed."""
+
     time: float
     path: Path
     skipped: bool
@@ -59,7 +61,7 @@ class FrameResult:
 
 @dataclass
 class RenderReport:
-    frames: list[FrameResult] = field(default_factory=list)
+    frames: list[RenderFrameResult] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     encoding: str | None = None
@@ -85,7 +87,7 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
 
     notes: list[str] = []
     enc = None
-    meta: dict = {}
+    meta = None
     if usd_schema.list_encodings(stage.stage):
         enc = usd_schema.read_encoding(stage.stage, cfg.name, with_blocks=False)
         meta = enc.meta
@@ -94,18 +96,18 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
     else:
         notes.append("the stage was never encoded: the mask AOV is left out (run `scenesem encode` first)")
     settings = stage.render_settings()
-    camera = cfg.camera or meta.get("camera") or choose_camera(stage.cameras(), None, settings)
+    camera = cfg.camera or (meta.camera if meta else None) or choose_camera(stage.cameras(), None, settings)
     if camera not in stage.cameras():
         choose_camera(stage.cameras(), camera, settings)  # raises with the listing
     if cfg.resolution:
         width, height = cfg.resolution
-    elif meta.get("resolution"):
-        width, height = (int(v) for v in meta["resolution"])
+    elif meta is not None:
+        width, height = meta.resolution
     elif settings and settings.get("resolution"):
         width, height = settings["resolution"]
     else:
         width, height = DEFAULT_RESOLUTION
-    conform = meta.get("conform") or (settings or {}).get("conform") or "expand"
+    conform = (meta.conform if meta else None) or (settings or {}).get("conform") or "expand"
     if enc is not None and cfg.frames is None:
         times = list(enc.frames)
     else:
@@ -115,10 +117,10 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
             raise SceneError(str(exc)) from exc
     code_rows = None
     if enc is not None:
-        if tuple(meta.get("resolution", (width, height))) != (width, height) or meta.get("camera") != camera:
+        if meta.resolution != (width, height) or meta.camera != camera:
             notes.append(
                 f"rendering {camera} at {width}x{height}, but encoding {enc.name!r} is for "
-                f"{meta.get('camera')} at {meta['resolution'][0]}x{meta['resolution'][1]}: the mask AOV is left out"
+                f"{meta.camera} at {meta.width}x{meta.height}: the mask AOV is left out"
             )
         else:
             index = {p: i for i, p in enumerate(enc.objects)}
@@ -166,10 +168,10 @@ def _headers(plan: RenderPlan, cfg: RenderJobConfig, t: float, objects, codes) -
         m = plan.encoding.meta
         h.update({
             aovs.H_ENCODING: plan.encoding.name,
-            aovs.H_BITS: int(m["bits"]),
-            aovs.H_LAYOUT: str(m["layout"]),
-            aovs.H_COLS: int(m["cols"]),
-            aovs.H_ROWS: int(m["rows"]),
+            aovs.H_BITS: m.bits,
+            aovs.H_LAYOUT: m.layout,
+            aovs.H_COLS: m.cols,
+            aovs.H_ROWS: m.rows,
         })  # fmt: skip
     if codes is not None:
         h[aovs.H_CODES_DIGEST] = aovs.codes_digest(codes)
@@ -332,7 +334,7 @@ class RenderSession:
     def output_path(self, t: float) -> Path:
         return Path(expand_pattern(self.cfg.output, t))
 
-    def render(self, t: float) -> FrameResult:
+    def render(self, t: float) -> RenderFrameResult:
         """Render frame ``t`` to its file (or keep a valid one under ``resume``)."""
         from semantics_cli.io.exr import write_exr
         from semantics_cli.render import RenderConfig, render_frame
@@ -341,7 +343,7 @@ class RenderSession:
         cfg, plan, stage = self.cfg, self.plan, self.stage
         path = self.output_path(t)
         if cfg.resume and path.exists() and _valid_existing(path, plan, cfg, t):
-            return FrameResult(t, path, True, 0.0)
+            return RenderFrameResult(t, path, True, 0.0)
         t0 = _time.perf_counter()
         frame = stage.frame(t)
         mat_warn: list[str] = []
@@ -374,7 +376,7 @@ class RenderSession:
         write_exr(path, parts)
         dt = _time.perf_counter() - t0
         sps = plan.width * plan.height * cfg.spp / dt if dt > 0 else 0.0
-        return FrameResult(t, path, False, dt, sps)
+        return RenderFrameResult(t, path, False, dt, sps)
 
 
 def pid_alive(pid: int) -> bool:

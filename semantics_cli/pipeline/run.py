@@ -28,47 +28,121 @@ import platform
 import socket
 import time as _time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 from semantics_cli import __version__
 from semantics_cli.errors import ScenesemError
-from semantics_cli.pipeline.encode import file_sha256
-from semantics_cli.pipeline.render import pid_alive
+from semantics_cli.model.frames import parse_frames
+from semantics_cli.pipeline.decode import DecodeConfig, decode_frame_files
+from semantics_cli.pipeline.encode import EncodeConfig, encode_scene, file_sha256
+from semantics_cli.pipeline.render import RenderJobConfig, RenderSession, pid_alive
+from semantics_cli.usd.schema import encoding_meta
 
 LOCK_NAME = ".scenesem.lock"
 Progress = Callable[..., None]
 
 
 @dataclass(frozen=True)
+class RunPaths:
+    """Where a run writes inside OUT_DIR (see the module docstring)."""
+
+    encoded: Path
+    renders: str
+    semantics: str
+    index: Path
+    sheet: Path
+    manifest: Path
+
+    @classmethod
+    def of(cls, scene: Path, out_dir: Path) -> RunPaths:
+        stem = Path(scene).name.split(".")[0]
+        out = Path(out_dir)
+        return cls(
+            encoded=out / f"{stem}.encoded.usda",
+            renders=str(out / "renders" / f"{stem}.####.exr"),
+            semantics=str(out / "semantics" / f"{stem}.####.json"),
+            index=out / "semantics" / "index.jsonl",
+            sheet=out / f"{stem}.sheet.png",
+            manifest=out / "run.json",
+        )
+
+    def all(self) -> list[Path | str]:
+        return [getattr(self, f.name) for f in fields(self)]
+
+
+@dataclass(frozen=True)
 class RunConfig:
-    """Options of ``scenesem run`` (encode, render and decode options together)."""
+    """Options of ``scenesem run``: the encode, render and decode configs it runs, and the cluster.
+
+    The stage configs' own paths are the run's (:class:`RunPaths`); build one with
+    :meth:`of`, which fills them in from SCENE and OUT_DIR.
+    """
 
     scene: Path
     out_dir: Path
-    frames: str | None = None
-    camera: str | None = None
-    name: str | None = None
-    bits: int = 8
-    layout: str = "seed"
-    method: str = "exact"
-    samples: int = 1
-    resolution: tuple[int, int] | None = None
-    spp: int = 16
-    max_depth: int = 8
-    seed: int = 0
-    clamp: float = 0.0
-    aovs: tuple[str, ...] = ("beauty", "mask", "id", "depth", "normal", "crypto")
-    cutoff: float = 100.0
-    strict: bool = False
+    encode: EncodeConfig
+    render: RenderJobConfig
+    decode: DecodeConfig
     scheduler: str | None = None
     workers: int = 0
     retries: int = 2
     resume: bool = False
 
+    @property
+    def paths(self) -> RunPaths:
+        return RunPaths.of(self.scene, self.out_dir)
+
+    @classmethod
+    def of(
+        cls,
+        scene: Path,
+        out_dir: Path,
+        *,
+        frames: str | None = None,
+        name: str | None = None,
+        resume: bool = False,
+        encode: dict | None = None,
+        render: dict | None = None,
+        decode: dict | None = None,
+        **cluster,
+    ) -> RunConfig:
+        """A run of ``scene`` into ``out_dir``; ``encode``/``render``/``decode`` hold each stage's own options.
+
+        ``frames``, ``name`` and ``resume`` are the run's and go to every stage;
+        ``cluster`` holds ``scheduler``, ``workers`` and ``retries``.
+        """
+        scene, out_dir = Path(scene), Path(out_dir)
+        paths = RunPaths.of(scene, out_dir)
+        return cls(
+            scene=scene,
+            out_dir=out_dir,
+            encode=EncodeConfig(scene=scene, output=paths.encoded, frames=frames, name=name, **(encode or {})),
+            render=RenderJobConfig(scene=paths.encoded, output=paths.renders, frames=frames, name=name,
+                                   workers=1, resume=resume, **(render or {})),
+            decode=DecodeConfig(encoded=paths.encoded, renders=paths.renders, output=paths.semantics,
+                                frames=frames, name=name, index=paths.index, **(decode or {})),
+            resume=resume,
+            **cluster,
+        )
+
+
+@dataclass(frozen=True)
+class FrameJob:
+    """What a Dask task needs to render and decode frames of one run (absolute paths)."""
+
+    render: RenderJobConfig
+    semantics: str
+    name: str
+    cutoff: float
+    strict: bool
+    resume: bool
+
 
 @dataclass
-class FrameStatus:
+class RunFrameResult:
+    """One frame of a run, as the manifest and the index record it."""
+
     frame: float
     status: str  # "done", "kept", "failed"
     exr: str | None = None
@@ -84,7 +158,7 @@ class FrameStatus:
 @dataclass
 class RunReport:
     out_dir: Path
-    frames: list[FrameStatus] = field(default_factory=list)
+    frames: list[RunFrameResult] = field(default_factory=list)
     encode_seconds: float = 0.0
     cluster_seconds: float = 0.0  # starting (or connecting to) the cluster
     frames_seconds: float = 0.0  # first submit to last result
@@ -99,19 +173,6 @@ class RunReport:
 
 
 # ----------------------------------------------------------------------- paths
-def layout(cfg: RunConfig) -> dict[str, Path | str]:
-    stem = Path(cfg.scene).name.split(".")[0]
-    out = Path(cfg.out_dir)
-    return {
-        "encoded": out / f"{stem}.encoded.usda",
-        "renders": str(out / "renders" / f"{stem}.####.exr"),
-        "semantics": str(out / "semantics" / f"{stem}.####.json"),
-        "index": out / "semantics" / "index.jsonl",
-        "sheet": out / f"{stem}.sheet.png",
-        "manifest": out / "run.json",
-    }
-
-
 def check_inside(out_dir: Path, paths) -> None:
     """Refuse output paths that would resolve outside OUT_DIR."""
     root = Path(out_dir).resolve()
@@ -172,24 +233,15 @@ class OutDirLock:
 
 
 # ------------------------------------------------------------------ the tasks
-_SESSIONS: dict = {}  # per worker process: (encoded path, mtime, options) -> RenderSession
+_SESSIONS: dict = {}  # per worker process: (job's render config, encoded layer's mtime) -> RenderSession
 
 
-def _session(job: dict):
+def _session(job: FrameJob):
     """The worker's RenderSession for this job (the stage is opened once per process)."""
-    from semantics_cli.pipeline.render import RenderJobConfig, RenderSession
-
-    enc = Path(job["encoded"])
-    key = (str(enc), enc.stat().st_mtime_ns, job["spp"], job["max_depth"], job["seed"], job["clamp"],
-           tuple(job["aovs"]), job["resume"])
+    key = (job.render, Path(job.render.scene).stat().st_mtime_ns)
     if key not in _SESSIONS:
         _SESSIONS.clear()
-        cfg = RenderJobConfig(
-            scene=enc, output=job["renders"], spp=job["spp"], max_depth=job["max_depth"], seed=job["seed"],
-            clamp=job["clamp"],
-            aovs=tuple(job["aovs"]), workers=1, resume=job["resume"], name=job["name"],
-        )  # fmt: skip
-        _SESSIONS[key] = RenderSession(cfg)
+        _SESSIONS[key] = RenderSession(job.render)
     return _SESSIONS[key]
 
 
@@ -220,25 +272,23 @@ def _tune_malloc() -> None:
     libc.mallopt(m_trim_threshold, 1 << 30)
 
 
-def frame_task(job: dict, t: float) -> dict:
+def frame_task(job: FrameJob, t: float) -> RunFrameResult:
     """Render and decode one frame; raises on failure (Dask retries it)."""
-    from semantics_cli.pipeline.decode import decode_frame_files
-
     _tune_malloc()
     t0 = _time.perf_counter()
     session = _session(job)
     res = session.render(t)
     t1 = _time.perf_counter()
     verified, json_path = decode_frame_files(
-        encoded=Path(job["encoded"]), exr=res.path, output=job["semantics"], time=t, name=job["name"],
-        cutoff=job["cutoff"], strict=job["strict"], resume=job["resume"],
+        encoded=Path(job.render.scene), exr=res.path, output=job.semantics, time=t, name=job.name,
+        cutoff=job.cutoff, strict=job.strict, resume=job.resume,
     )  # fmt: skip
     t2 = _time.perf_counter()
-    return {
-        "frame": t, "exr": str(res.path), "json": str(json_path), "verified": bool(verified),
-        "kept": bool(res.skipped), "render_seconds": t1 - t0, "decode_seconds": t2 - t1,
-        "task_seconds": t2 - t0, "worker": f"{socket.gethostname()}:{os.getpid()}",
-    }  # fmt: skip
+    return RunFrameResult(
+        frame=t, status="kept" if res.skipped else "done", exr=str(res.path), json=str(json_path),
+        verified=bool(verified), render_seconds=t1 - t0, decode_seconds=t2 - t1, task_seconds=t2 - t0,
+        worker=f"{socket.gethostname()}:{os.getpid()}",
+    )  # fmt: skip
 
 
 # --------------------------------------------------------------------- helpers
@@ -261,63 +311,51 @@ def _versions() -> dict:
     return out
 
 
-def _encode_if_needed(cfg: RunConfig, paths: dict, notes: list[str]) -> float:
+def _encode_if_needed(cfg: RunConfig, notes: list[str]) -> float:
     """Encode unless ``resume`` finds a matching encoding that holds every requested frame.
 
     When a matching encoding lacks some requested frames (the next chunk of a
     batch), the stage is re-encoded over the union of both frame sets: codes are
     a function of the frame alone, so frames rendered earlier stay valid.
     """
-    from semantics_cli.model.frames import parse_frames
-    from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
-    from semantics_cli.usd.schema import encoding_meta
-
-    enc_path = Path(paths["encoded"])
-    frames = cfg.frames
-    if cfg.resume and enc_path.exists() and _encoding_matches(cfg, enc_path):
-        have = [float(t) for t in encoding_meta(enc_path, cfg.name)["frames"]]
-        if cfg.frames is None:
+    enc_cfg = cfg.encode
+    enc_path = Path(enc_cfg.output)
+    frames = enc_cfg.frames
+    if cfg.resume and enc_path.exists() and _encoding_matches(enc_cfg):
+        have = list(encoding_meta(enc_path, enc_cfg.name).frames)
+        if enc_cfg.frames is None:
             notes.append(f"kept the existing encoding {enc_path}")
             return 0.0
-        want = parse_frames(cfg.frames, 0.0, 0.0)
+        want = parse_frames(enc_cfg.frames, 0.0, 0.0)
         if set(want) <= set(have):
             notes.append(f"kept the existing encoding {enc_path}")
             return 0.0
         frames = ",".join(repr(t) for t in sorted(set(have) | set(want)))
         notes.append(f"re-encoded {enc_path} over {len(set(have) | set(want))} frames to add the requested ones")
     t0 = _time.perf_counter()
-    encode_scene(EncodeConfig(
-        scene=Path(cfg.scene), output=enc_path, camera=cfg.camera, name=cfg.name, bits=cfg.bits,
-        layout=cfg.layout, method=cfg.method, frames=frames, resolution=cfg.resolution, samples=cfg.samples,
-    ))  # fmt: skip
+    encode_scene(replace(enc_cfg, frames=frames))
     return _time.perf_counter() - t0
 
 
-def _encoding_matches(cfg: RunConfig, enc_path: Path) -> bool:
-    from semantics_cli.usd.schema import encoding_meta
-
+def _encoding_matches(cfg: EncodeConfig) -> bool:
+    """True when the layer at ``cfg.output`` was encoded with ``cfg``'s options from today's scene."""
     try:
-        meta = encoding_meta(enc_path, cfg.name)
+        meta = encoding_meta(cfg.output, cfg.name)
     except ScenesemError:
         return False
-    want = {"bits": cfg.bits, "layout": cfg.layout, "method": cfg.method}
-    if any(meta.get(k) != v for k, v in want.items()):
+    if (meta.bits, meta.layout, meta.method) != (cfg.bits, cfg.layout, cfg.method):
         return False
-    if cfg.resolution and tuple(meta.get("resolution", ())) != tuple(cfg.resolution):
+    if cfg.resolution and meta.resolution != tuple(cfg.resolution):
         return False
-    if cfg.camera and meta.get("camera") != cfg.camera:
+    if cfg.camera and meta.camera != cfg.camera:
         return False
-    return meta.get("source_sha256") in (None, file_sha256(Path(cfg.scene)))
+    return meta.source_sha256 in (None, file_sha256(Path(cfg.scene)))
 
 
 def _encoded_frames(enc_path: Path, name: str | None, spec: str | None) -> tuple[list[float], str]:
     """The frames to process (the requested ones, else all encoded) and the encoding name."""
-    from semantics_cli.model.frames import parse_frames
-    from semantics_cli.usd.schema import encoding_meta
-
     meta = encoding_meta(enc_path, name)
-    encoded = [float(t) for t in meta["frames"]]
-    return (parse_frames(spec, 0.0, 0.0) if spec else encoded), meta["name"]
+    return (parse_frames(spec, 0.0, 0.0) if spec else list(meta.frames)), meta.name
 
 
 # ------------------------------------------------------------------------ run
@@ -335,21 +373,20 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None) -> RunReport:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ScenesemError(f"cannot create {out}: {exc.strerror}") from None
-    paths = layout(cfg)
-    check_inside(out, [paths[k] for k in ("encoded", "renders", "semantics", "index", "sheet", "manifest")])
+    paths = cfg.paths
+    check_inside(out, paths.all())
     report = RunReport(out_dir=out)
     t_wall = _time.perf_counter()
     with OutDirLock(out):
         _remove_stale_temps(out)  # left by a killed run or a lost worker; nobody else writes here now
-        report.encode_seconds = _encode_if_needed(cfg, paths, report.notes)
-        times, enc_name = _encoded_frames(Path(paths["encoded"]), cfg.name, cfg.frames)
-        job = {
-            "encoded": str(Path(paths["encoded"]).resolve()),
-            "renders": str(Path(paths["renders"]).resolve()),
-            "semantics": str(Path(paths["semantics"]).resolve()),
-            "name": enc_name, "spp": cfg.spp, "max_depth": cfg.max_depth, "seed": cfg.seed, "clamp": cfg.clamp,
-            "aovs": list(cfg.aovs), "cutoff": cfg.cutoff, "strict": cfg.strict, "resume": cfg.resume,
-        }  # fmt: skip
+        report.encode_seconds = _encode_if_needed(cfg, report.notes)
+        times, enc_name = _encoded_frames(paths.encoded, cfg.encode.name, cfg.encode.frames)
+        job = FrameJob(
+            render=replace(cfg.render, scene=paths.encoded.resolve(), output=str(Path(paths.renders).resolve()),
+                           name=enc_name, frames=None),
+            semantics=str(Path(paths.semantics).resolve()),
+            name=enc_name, cutoff=cfg.decode.cutoff, strict=cfg.decode.strict, resume=cfg.resume,
+        )  # fmt: skip
         workers = cfg.workers or (os.cpu_count() or 1)
         if progress:
             progress(0, total=len(times))
@@ -374,19 +411,14 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None) -> RunReport:
             t_frames = _time.perf_counter()
             futures = {client.submit(frame_task, job, t, retries=cfg.retries, pure=False, key=f"frame-{t:g}-{os.getpid()}-{_time.time_ns()}"): t
                        for t in times}  # fmt: skip
-            results: dict[float, FrameStatus] = {}
+            results: dict[float, RunFrameResult] = {}
             for fut in as_completed(futures):
                 t = futures[fut]
                 try:
-                    r = fut.result()
-                    results[t] = FrameStatus(
-                        frame=t, status="kept" if r["kept"] else "done", exr=r["exr"], json=r["json"],
-                        verified=r["verified"], render_seconds=r["render_seconds"],
-                        decode_seconds=r["decode_seconds"], task_seconds=r["task_seconds"], worker=r["worker"],
-                    )  # fmt: skip
+                    results[t] = fut.result()
                 except Exception as exc:  # noqa: BLE001 - reported per frame
                     msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-                    results[t] = FrameStatus(frame=t, status="failed", error=f"{type(exc).__name__}: {msg}")
+                    results[t] = RunFrameResult(frame=t, status="failed", error=f"{type(exc).__name__}: {msg}")
                 if progress:
                     progress(1)
             report.frames_seconds = _time.perf_counter() - t_frames
@@ -396,13 +428,13 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None) -> RunReport:
                 cluster.close()
         report.frames = [results[t] for t in times]
         _remove_stale_temps(out)  # a worker killed mid-write leaves its temp file behind
-        _write_index(report, Path(paths["index"]))
+        _write_index(report, paths.index)
         done = [f for f in report.frames if f.exr and f.status != "failed"]
         if done:
             try:
                 from semantics_cli.tools.show import write_sheet
 
-                write_sheet(done[0].exr, paths["sheet"])
+                write_sheet(done[0].exr, paths.sheet)
             except ScenesemError as exc:
                 report.notes.append(f"no contact sheet: {exc}")
         report.wall_seconds = _time.perf_counter() - t_wall
@@ -429,14 +461,22 @@ def _write_index(report: RunReport, path: Path) -> None:
     _atomic_text(path, "\n".join(lines) + "\n")
 
 
-def _write_manifest(cfg: RunConfig, report: RunReport, paths: dict) -> None:
+def _plain(value):
+    """Dataclass fields -> JSON values (paths as strings, tuples as lists)."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return str(value) if isinstance(value, Path) else value
+
+
+def _write_manifest(cfg: RunConfig, report: RunReport, paths: RunPaths) -> None:
     scene = Path(cfg.scene)
-    options = {k: (list(v) if isinstance(v, tuple) else (str(v) if isinstance(v, Path) else v))
-               for k, v in asdict(cfg).items()}
+    options = _plain(asdict(cfg))
     manifest = {
         "schema": "scenesem.run/1",
         "inputs": {"scene": {"path": str(scene.resolve()), "sha256": file_sha256(scene)}},
-        "encoded": {"path": str(paths["encoded"]), "sha256": file_sha256(Path(paths["encoded"]))},
+        "encoded": {"path": str(paths.encoded), "sha256": file_sha256(paths.encoded)},
         "options": options,
         "versions": _versions(),
         "workers": report.workers,
@@ -446,4 +486,4 @@ def _write_manifest(cfg: RunConfig, report: RunReport, paths: dict) -> None:
         "notes": report.notes,
         "exit_code": report.exit_code,
     }
-    _atomic_text(Path(paths["manifest"]), json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    _atomic_text(paths.manifest, json.dumps(manifest, indent=2, sort_keys=True) + "\n")

@@ -46,7 +46,7 @@ import sys
 import time as _time
 import traceback
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -1369,8 +1369,8 @@ def _section_decode(ctx: _Ctx, sec: SectionResult) -> None:
 # ==================================================================== 7. scaling
 def _section_scaling(ctx: _Ctx, sec: SectionResult) -> None:
     from semantics_cli.pipeline.decode import decode_frame_files
-    from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
-    from semantics_cli.pipeline.render import RenderJobConfig, RenderSession
+    from semantics_cli.pipeline.encode import encode_scene
+    from semantics_cli.pipeline.render import RenderSession
     from semantics_cli.pipeline.run import RunConfig, run_pipeline
 
     p = ctx.plan
@@ -1379,15 +1379,14 @@ def _section_scaling(ctx: _Ctx, sec: SectionResult) -> None:
     n = p.scaling_frames
     spec = f"{_label(a)}-{_label(a + n - 1)}"
     w, h = p.scaling_resolution
-    run_cfg = RunConfig(scene=Path(ctx.cfg.scene), out_dir=ctx.work, frames=spec, resolution=(w, h), spp=p.scaling_spp)
+    run_options = dict(frames=spec, encode=dict(resolution=(w, h)), render=dict(spp=p.scaling_spp))
+    run_cfg = RunConfig.of(Path(ctx.cfg.scene), ctx.work, **run_options)
     # the same frames rendered and decoded alone in this process (stage open, accelerator and decoder warm),
     # before and after the Dask runs, as the baseline of the per-task overhead
     alone_dir = ctx.dir("scaling_alone")
     enc = alone_dir / "alone.encoded.usda"
-    encode_scene(EncodeConfig(scene=Path(ctx.cfg.scene), output=enc, bits=run_cfg.bits, layout=run_cfg.layout,
-                              method=run_cfg.method, frames=spec, resolution=(w, h)))
-    session = RenderSession(RenderJobConfig(scene=enc, output=str(alone_dir / "f.####.exr"), spp=p.scaling_spp,
-                                            max_depth=run_cfg.max_depth, aovs=run_cfg.aovs, workers=1, frames=spec))
+    encode_scene(replace(run_cfg.encode, output=enc))
+    session = RenderSession(replace(run_cfg.render, scene=enc, output=str(alone_dir / "f.####.exr")))
     json_pattern = str(alone_dir / "f.####.json")
     probe = [a + i for i in range(1, min(n, 4))] or [a]
 
@@ -1408,8 +1407,7 @@ def _section_scaling(ctx: _Ctx, sec: SectionResult) -> None:
     try:
         for workers in (1, 2):  # loop over worker counts
             out = ctx.work / f"scaling_{workers}w"
-            rep = run_pipeline(RunConfig(scene=Path(ctx.cfg.scene), out_dir=out, frames=spec, resolution=(w, h),
-                                         spp=p.scaling_spp, workers=workers))
+            rep = run_pipeline(RunConfig.of(Path(ctx.cfg.scene), out, workers=workers, **run_options))
             failed = [f for f in rep.frames if f.status == "failed"]
             if failed:
                 raise ScenesemError(f"scenesem run with {workers} worker(s): {len(failed)} frames failed, "

@@ -20,6 +20,7 @@ import numpy as np
 from pxr import Sdf, Tf, Usd, Vt  # the package __init__ registered our plugin first
 
 from semantics_cli.errors import SceneError, SchemaError
+from semantics_cli.model.encoding import EncodingMeta
 from semantics_cli.usd import SCHEMA_DIR
 from semantics_cli.usd.stage import usd_errors
 
@@ -27,7 +28,6 @@ API_NAME = "FrameBlockAPI"
 NAMESPACE = "frameblock"
 #: customLayerData key prefix of an encoding's description.
 META_PREFIX = "frameblock:"
-FORMAT_VERSION = 1
 
 ATTR_R, ATTR_G, ATTR_B, ATTR_N, ATTR_BLOCKS = "r", "g", "b", "n", "blocks"
 ATTR_MEMBER_PATHS = "memberPaths"
@@ -65,7 +65,7 @@ class Encoding:
     ----------
     name : str
         Instance name of the applied schema.
-    meta : dict
+    meta : EncodingMeta
         The customLayerData description (camera, resolution, bits, layout, ...).
     frames : list of float
         Encoded time codes.
@@ -80,7 +80,7 @@ class Encoding:
     """
 
     name: str
-    meta: dict
+    meta: EncodingMeta
     frames: list[float]
     objects: tuple[str, ...]
     anchors: tuple[str, ...]
@@ -89,7 +89,7 @@ class Encoding:
 
     @property
     def bits(self) -> int:
-        return int(self.meta["bits"])
+        return self.meta.bits
 
     def frame_index(self, time: float) -> int:
         for idx, t in enumerate(self.frames):
@@ -182,9 +182,8 @@ def write_encoding(source: str | Path, out: str | Path, enc: Encoding, camera_pr
     layer.subLayerPaths.append(_relative_sublayer(source, out))
     _copy_time_rates(source, layer)
     data = dict(layer.customLayerData)
-    meta = {k: _typed(v) for k, v in enc.meta.items()}
-    meta["frames"] = Vt.DoubleArray([float(t) for t in enc.frames])
-    meta["version"] = FORMAT_VERSION
+    meta = {k: _typed(v) for k, v in enc.meta.with_frames(enc.frames).to_layer_dict().items()}
+    meta["frames"] = Vt.DoubleArray([float(t) for t in enc.frames])  # typed even when empty
     data[META_PREFIX + enc.name] = meta
     layer.customLayerData = data
     layer.documentation = f"scenesem frameblock encoding '{enc.name}' of {source.name}"
@@ -251,21 +250,32 @@ def write_encoding(source: str | Path, out: str | Path, enc: Encoding, camera_pr
 
 # ------------------------------------------------------------------- reading
 @usd_errors
-def list_encodings(stage: Usd.Stage) -> dict[str, dict]:
-    """Encodings described in the stage's layer stack: name -> meta dict."""
-    found: dict[str, dict] = {}
+def list_encodings(stage: Usd.Stage) -> dict[str, EncodingMeta]:
+    """Encodings described in the stage's layer stack: name -> description."""
+    found: dict[str, EncodingMeta] = {}
     for layer in stage.GetLayerStack(includeSessionLayers=False):
         for name, meta in _layer_encodings(layer).items():
             found.setdefault(name, meta)  # the strongest layer wins
     return found
 
 
-def _layer_encodings(layer: Sdf.Layer) -> dict[str, dict]:
-    """Encodings described in one layer's customLayerData: name -> meta dict."""
-    return {k[len(META_PREFIX):]: _plain(v) for k, v in dict(layer.customLayerData).items() if k.startswith(META_PREFIX)}
+def _layer_encodings(layer: Sdf.Layer) -> dict[str, EncodingMeta]:
+    """Encodings described in one layer's customLayerData: name -> description."""
+    found = {}
+    for key, value in dict(layer.customLayerData).items():
+        if not key.startswith(META_PREFIX):
+            continue
+        name = key[len(META_PREFIX):]
+        try:
+            found[name] = EncodingMeta.from_layer_dict(name, _plain(value))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise SchemaError(
+                f"{layer.identifier}: the description of encoding {name!r} is damaged ({type(exc).__name__}: {exc})"
+            ) from None
+    return found
 
 
-def _pick_encoding(encs: dict[str, dict], name: str | None, where: str) -> str:
+def _pick_encoding(encs: dict[str, EncodingMeta], name: str | None, where: str) -> str:
     """The named encoding, or the only one; one-line SchemaErrors otherwise."""
     if not encs:
         raise SchemaError(f"{where} holds no frameblock encoding: run `scenesem encode` first")
@@ -289,7 +299,7 @@ def _plain(value):
         return value
 
 
-def choose_encoding(stage: Usd.Stage, name: str | None) -> tuple[str, dict]:
+def choose_encoding(stage: Usd.Stage, name: str | None) -> tuple[str, EncodingMeta]:
     """Pick the named encoding, or the only one; one-line errors otherwise."""
     encs = list_encodings(stage)
     name = _pick_encoding(encs, name, "the stage")
@@ -311,7 +321,7 @@ def read_encoding(stage: Usd.Stage, name: str | None = None, with_blocks: bool =
         No encoding, an ambiguous name, or the schema is not registered.
     """
     name, meta = choose_encoding(stage, name)
-    frames = [float(t) for t in meta.get("frames", [])]
+    frames = list(meta.frames)
     objects: list[str] = []
     anchors: list[str] = []
     per_obj_codes: list[np.ndarray] = []  # (f, 3) each
@@ -360,11 +370,11 @@ def read_encoding(stage: Usd.Stage, name: str | None = None, with_blocks: bool =
     return Encoding(name, meta, frames, tuple(objects), tuple(anchors), codes, blocks)
 
 
-def encoding_meta(layer_path: str | Path, name: str | None = None) -> dict:
+def encoding_meta(layer_path: str | Path, name: str | None = None) -> EncodingMeta:
     """An encoding's description read from a layer file alone (no stage composition).
 
-    Returns the customLayerData dict plus ``name``; raises SchemaError when the
-    layer holds no (or no such) encoding, SceneError when it cannot be read.
+    Raises SchemaError when the layer holds no (or no such) encoding, SceneError
+    when it cannot be read.
     """
     try:
         layer = Sdf.Layer.FindOrOpen(str(layer_path))
@@ -373,7 +383,4 @@ def encoding_meta(layer_path: str | Path, name: str | None = None) -> dict:
     if layer is None:
         raise SceneError(f"cannot read the layer {layer_path}")
     encs = _layer_encodings(layer)
-    name = _pick_encoding(encs, name, str(layer_path))
-    meta = dict(encs[name])
-    meta["name"] = name
-    return meta
+    return encs[_pick_encoding(encs, name, str(layer_path))]

@@ -1,0 +1,167 @@
+"""The description of one frameblock encoding: what ``encode`` wrote and every later stage reads.
+
+:class:`EncodingMeta` is the one typed hand-off between the stages: ``encode``
+builds it, :mod:`semantics_cli.usd.schema` writes it into the layer's
+``customLayerData["frameblock:<name>"]`` and reads it back (the only two places
+that know the layer's keys), and ``render``, ``decode`` and ``run`` use its
+attributes. Plain data: it imports nothing else of the project.
+
+Layer keys are listed once, in :data:`LAYER_KEYS`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+
+#: Version of the layer description (``customLayerData[...]["version"]``).
+FORMAT_VERSION = 1
+
+#: The key each field is stored under, in the order they are documented.
+LAYER_KEYS = {
+    "camera": "camera",
+    "resolution": "resolution",
+    "conform": "conform",
+    "bits": "bits",
+    "layout": "layout",
+    "cols": "cols",
+    "rows": "rows",
+    "section_rows": "sectionRows",
+    "section_cols": "sectionCols",
+    "method": "method",
+    "samples": "samples",
+    "source": "source",
+    "source_sha256": "source_sha256",
+    "frames": "frames",
+    "version": "version",
+}
+#: Keys of older layers, read as the field they name.
+_LEGACY_KEYS: dict[str, str] = {}
+
+
+@dataclass(frozen=True)
+class EncodingMeta:
+    """One encoding of a stage: camera, image, block grid, method, source and frames.
+
+    Attributes
+    ----------
+    name : str
+        Instance name of the applied ``FrameBlockAPI`` schema (not stored in the
+        description: it is the dictionary key's suffix).
+    camera : str
+        Camera prim path the blocks are laid over.
+    resolution : (int, int)
+        Image width and height in pixels.
+    conform : str
+        Aperture conform policy (``expand``, ``crop``, ...).
+    bits : int
+        Bits per channel N.
+    layout : str
+        Block grid layout (``seed`` or ``square``).
+    cols, rows : int
+        Block grid size.
+    section_rows, section_cols : int
+        Grid of sections (the g bits).
+    method : str
+        Coverage method (``bbox``, ``edges``, ``exact``, ``visible``).
+    samples : int
+        Rays per pixel of ``visible``.
+    source : str or None
+        File name of the encoded scene.
+    source_sha256 : str or None
+        SHA-256 of the encoded scene's bytes (None for layers that did not record it).
+    frames : tuple of float
+        Encoded time codes, in order.
+    version : int
+        :data:`FORMAT_VERSION` of the description.
+    """
+
+    name: str
+    camera: str
+    resolution: tuple[int, int]
+    bits: int
+    layout: str = "seed"
+    cols: int = 0
+    rows: int = 0
+    section_rows: int = 0
+    section_cols: int = 0
+    conform: str = "expand"
+    method: str = "exact"
+    samples: int = 1
+    source: str | None = None
+    source_sha256: str | None = None
+    frames: tuple[float, ...] = ()
+    version: int = FORMAT_VERSION
+
+    @property
+    def width(self) -> int:
+        return self.resolution[0]
+
+    @property
+    def height(self) -> int:
+        return self.resolution[1]
+
+    def with_frames(self, frames) -> EncodingMeta:
+        return replace(self, frames=tuple(float(t) for t in frames))
+
+    def to_layer_dict(self) -> dict:
+        """The description as stored in the layer: plain values under :data:`LAYER_KEYS`."""
+        values = {
+            "camera": self.camera,
+            "resolution": [int(v) for v in self.resolution],
+            "conform": self.conform,
+            "bits": int(self.bits),
+            "layout": self.layout,
+            "cols": int(self.cols),
+            "rows": int(self.rows),
+            "section_rows": int(self.section_rows),
+            "section_cols": int(self.section_cols),
+            "method": self.method,
+            "samples": int(self.samples),
+            "source": self.source,
+            "source_sha256": self.source_sha256,
+            "frames": [float(t) for t in self.frames],
+            "version": int(self.version),
+        }
+        return {LAYER_KEYS[k]: v for k, v in values.items() if v is not None}
+
+    @classmethod
+    def from_layer_dict(cls, name: str, data: Mapping) -> EncodingMeta:
+        """Read a stored description (plain Python values); missing optional keys take defaults.
+
+        Raises
+        ------
+        KeyError
+            ``camera``, ``resolution`` or ``bits`` is missing.
+        ValueError, TypeError
+            A value of the wrong type.
+        """
+
+        def get(field_name, default=None):
+            key = LAYER_KEYS[field_name]
+            if key in data:
+                return data[key]
+            legacy = _LEGACY_KEYS.get(field_name)
+            return data.get(legacy, default) if legacy else default
+
+        width, height = (int(v) for v in data["resolution"])
+        sha = get("source_sha256")
+        source = get("source")
+        return cls(
+            name=name,
+            camera=str(data["camera"]),
+            resolution=(width, height),
+            bits=int(data["bits"]),
+            layout=str(get("layout", "seed")),
+            cols=int(get("cols", 0)),
+            rows=int(get("rows", 0)),
+            section_rows=int(get("section_rows", 0)),
+            section_cols=int(get("section_cols", 0)),
+            conform=str(get("conform", "expand")),
+            method=str(get("method", "exact")),
+            samples=int(get("samples", 1)),
+            source=None if source is None else str(source),
+            source_sha256=None if sha is None else str(sha),
+            frames=tuple(float(t) for t in get("frames", ())),
+            version=int(get("version", FORMAT_VERSION)),
+        )
