@@ -6,7 +6,9 @@ builds it, :mod:`semantics_cli.usd.schema` writes it into the layer's
 that know the layer's keys), and ``render``, ``decode`` and ``run`` use its
 attributes. Plain data: it imports nothing else of the project.
 
-Layer keys are listed once, in :data:`LAYER_KEYS`.
+Layer keys are listed once, in :data:`LAYER_KEYS`, all camelCase as USD's own
+are (``sectionRows``, ``sourceSha256``). Layers written before the keys were
+unified spelled the source hash ``source_sha256``; they still read.
 """
 
 from __future__ import annotations
@@ -31,12 +33,12 @@ LAYER_KEYS = {
     "method": "method",
     "samples": "samples",
     "source": "source",
-    "source_sha256": "source_sha256",
+    "source_sha256": "sourceSha256",
     "frames": "frames",
     "version": "version",
 }
 #: Keys of older layers, read as the field they name.
-_LEGACY_KEYS: dict[str, str] = {}
+_LEGACY_KEYS = {"source_sha256": "source_sha256"}
 
 
 @dataclass(frozen=True)
