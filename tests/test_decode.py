@@ -20,7 +20,7 @@ from conftest import CORPUS, ROOT
 import semantics_cli.usd
 from semantics_cli.errors import DecodeError, ScenesemError
 from semantics_cli.frameblock.codec import BlockGrid
-from semantics_cli.io import cryptomatte, exr
+from semantics_cli.io import cryptomatte, cryptomatte_layers, exr, images
 from semantics_cli.model import aovs
 from semantics_cli.pipeline import semantics as sem
 from semantics_cli.pipeline.decode import (
@@ -188,7 +188,7 @@ class Render:
         hit = self.obj >= 0
         ids[..., 0][hit] = cryptomatte.id_float(names)[self.obj[hit]]
         cov[..., 0][hit] = 1.0
-        return exr.cryptomatte_part(aovs.CRYPTO_LAYER, ids, cov, names)
+        return cryptomatte_layers.cryptomatte_part(aovs.CRYPTO_LAYER, ids, cov, names)
 
     def counts(self) -> np.ndarray:
         return np.bincount(self.obj[self.obj >= 0], minlength=len(self.enc.objects))
@@ -396,7 +396,7 @@ def test_truncated_file_fails_with_one_line(scene, tmp_path):
 
 def test_png_masks_limits(scene, tmp_path):
     r = scene["renders"][1.0]
-    exr.write_png(tmp_path / "p.0001.png", r.codes.astype(np.uint8))  # n = 8: value == code
+    images.write_png(tmp_path / "p.0001.png", r.codes.astype(np.uint8))  # n = 8: value == code
     report = run(scene["enc"], tmp_path / "p.####.png", tmp_path / "s.####.json", frames="1")
     assert report.exit_code == 0, report.frames[0].line
     doc = check_outputs(report)[1.0]
@@ -407,12 +407,12 @@ def test_png_masks_limits(scene, tmp_path):
     # the same scene encoded with 16 bits: 8-bit PNG refused, 16-bit PNG accepted
     enc16 = encode(scene["src"], tmp_path / "enc16.usda", bits=16)
     r16 = Render(enc16, 1.0)
-    exr.write_png(tmp_path / "q.0001.png", (r16.codes & np.uint64(0xFF)).astype(np.uint8))
+    images.write_png(tmp_path / "q.0001.png", (r16.codes & np.uint64(0xFF)).astype(np.uint8))
     report = run(enc16, tmp_path / "q.####.png", tmp_path / "t.####.json", frames="1")
     (f,) = report.frames
     assert report.exit_code == 1 and f.output is None
     assert f.error.endswith("8-bit PNG holds masks of at most 8 bits; this encoding uses 16")
-    exr.write_png(tmp_path / "w.0001.png", r16.codes.astype(np.uint16))
+    images.write_png(tmp_path / "w.0001.png", r16.codes.astype(np.uint16))
     report = run(enc16, tmp_path / "w.####.png", tmp_path / "u.####.json", frames="1")
     assert report.exit_code == 0, report.frames[0].line
     assert check_outputs(report)[1.0]["source"]["detail"].startswith("16-bit PNG")
@@ -442,7 +442,7 @@ def test_render_for_another_encoding_or_resolution(scene, tmp_path):
     assert f.status == "failed" and "\n" not in f.error
     assert "render was made for encoding 'other' (8 bits, seed, 16x8 blocks) at 64x48, " \
            "the encoding is 'cam' (8 bits, seed, 16x8 blocks) at 128x96" in f.error
-    exr.write_png(tmp_path / "p.0001.png", np.zeros((48, 64, 3), np.uint8))
+    images.write_png(tmp_path / "p.0001.png", np.zeros((48, 64, 3), np.uint8))
     report = run(scene["enc"], tmp_path / "p.####.png", tmp_path / "s.####.json", frames="1")
     assert report.frames[0].error.endswith("render is 64x48, the encoding is 128x96")
     # a render of frame 2 named as frame 1
@@ -492,7 +492,7 @@ def test_shared_codes_told_apart_by_the_id_aov(tmp_path):
     assert [o["visible_pixels"] for o in doc["objects"]] == r.counts().tolist()
     assert doc["objects"][kl]["shares_code_with"] == ["/World/right"]
     # without an id AOV (PNG) the group goes to its first object, and the JSON says so
-    exr.write_png(tmp_path / "p.0001.png", r.codes.astype(np.uint8))
+    images.write_png(tmp_path / "p.0001.png", r.codes.astype(np.uint8))
     report = run(enc, tmp_path / "p.####.png", tmp_path / "t.####.json")
     doc = check_outputs(report)[1.0]
     assert doc["verification"]["shared_codes"]["items"][0]["resolved_by_id"] is False
@@ -527,7 +527,7 @@ def test_cryptomatte_render_with_stage(scene, tmp_path):
 
 def test_cryptomatte_attribution_sums_ranks():
     ids = cryptomatte.id_float(["/a", "/b", "/c"])
-    layer = exr.CryptoLayer("L", "k", np.zeros((2, 8, 4), np.float32), np.zeros((2, 8, 4), np.float32), {}, ("R",), "p")
+    layer = cryptomatte_layers.CryptoLayer("L", "k", np.zeros((2, 8, 4), np.float32), np.zeros((2, 8, 4), np.float32), {}, ("R",), "p")
     # pixel 0: /a 0.3 + 0.3 (two ranks) beats /b 0.4; pixel 1: /b wins; pixel 2: the background (0.0) wins
     layer.ids[0, 0] = [ids[1], ids[0], ids[0], 0]
     layer.coverage[0, 0] = [0.4, 0.3, 0.3, 0]
@@ -546,7 +546,7 @@ def test_cryptomatte_attribution_sums_ranks():
 @pytest.mark.skipif(not (CRYPTO / "multichannel.exr").exists(), reason="Cryptomatte samples not present")
 def test_cryptomatte_corpus_stage_less(tmp_path):
     path = CRYPTO / "multichannel.exr"
-    layer = exr.read_cryptomatte(path, "crypto_object")
+    layer = cryptomatte_layers.read_cryptomatte(path, "crypto_object")
     names = sorted(layer.manifest)
     report = decode_sequence(DecodeConfig(encoded=None, renders=str(path), output=str(tmp_path / "m.json"),
                                           cryptomatte="crypto_object", bits=8))

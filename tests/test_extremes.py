@@ -24,7 +24,7 @@ import pytest
 import semantics_cli.usd
 from semantics_cli.errors import CodecError, SceneError, ScenesemError
 from semantics_cli.frameblock.codec import BlockGrid
-from semantics_cli.io import cryptomatte, exr
+from semantics_cli.io import cryptomatte, cryptomatte_layers, exr
 from semantics_cli.model import aovs
 from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
@@ -697,7 +697,7 @@ def test_cryptomatte_ten_thousand_instances(tmp_path):
                                              filter="box", aovs=("mask", "id", "crypto")))
     # the manifest names every instance; a collision (none among these names) would be a warning
     pairs = cryptomatte.collisions(names)
-    layer = exr.read_cryptomatte(report.frames[0].path)
+    layer = cryptomatte_layers.read_cryptomatte(report.frames[0].path)
     assert len(layer.manifest) == 10_000 and len(set(layer.manifest.values())) == 10_000 - len(pairs)
     assert not pairs and not [w for w in report.warnings if "collide" in w]
     rank0 = layer.ids[..., 0][layer.coverage[..., 0] > 0].view(np.uint32)

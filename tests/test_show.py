@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from semantics_cli.errors import DecodeError
-from semantics_cli.io.exr import read_image_any
+from semantics_cli.io.images import read_image_any
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
 from semantics_cli.tools.show import _GLYPHS, contact_sheet, load_frame, stamp_numbers, write_sheet

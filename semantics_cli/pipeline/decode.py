@@ -56,7 +56,7 @@ import numpy as np
 
 from semantics_cli.errors import DecodeError, ImageError
 from semantics_cli.frameblock.codec import LAYOUTS, BlockGrid, check_bits
-from semantics_cli.io import cryptomatte, exr
+from semantics_cli.io import cryptomatte, cryptomatte_layers, exr, images
 from semantics_cli.model import aovs
 from semantics_cli.model.frames import expand_pattern, has_frame_placeholder, parse_frames
 from semantics_cli.pipeline import semantics as sem
@@ -254,7 +254,7 @@ class MaskImage:
         ``id.object - 1`` -> prim path (the ``scenesem/idManifest`` header).
     depth : (h, w) float32 or None
         The ``Z`` AOV.
-    crypto : exr.CryptoLayer or None
+    crypto : cryptomatte_layers.CryptoLayer or None
     attributes : dict
         The ``scenesem/*`` header attributes (empty for foreign files).
     source : semantics.SourceInfo
@@ -267,7 +267,7 @@ class MaskImage:
     ids: np.ndarray | None
     id_paths: dict | None
     depth: np.ndarray | None
-    crypto: exr.CryptoLayer | None
+    crypto: cryptomatte_layers.CryptoLayer | None
     attributes: dict
     source: sem.SourceInfo
 
@@ -369,14 +369,14 @@ def read_mask(path: str | Path, bits: int, cryptomatte_layer: str | bool | None 
     is_exr = path.suffix.lower() == ".exr"
     if cryptomatte_layer:
         headers = exr.read_exr_header(path)
-        layer = exr.read_cryptomatte(path, None if cryptomatte_layer is True else str(cryptomatte_layer))
+        layer = cryptomatte_layers.read_cryptomatte(path, None if cryptomatte_layer is True else str(cryptomatte_layer))
         h, w = layer.ids.shape[:2]
         depth = _read_depth(path, headers)
         source = sem.SourceInfo("cryptomatte", f"Cryptomatte layer {layer.name!r} ({layer.ranks} ranks)",
                                 depth_aov=depth is not None, cryptomatte_layer=layer.name)
         return MaskImage(w, h, None, None, None, None, depth, layer, _exr_header_attributes(headers), source)
     if not is_exr:
-        values, info = exr.read_image_any(path)
+        values, info = images.read_image_any(path)
         fmt = _FORMAT_NAMES.get(info.format_name, info.format_name.upper())
         return _image_mask(path, values, info, fmt, bits)
     headers = exr.read_exr_header(path)
@@ -428,7 +428,7 @@ def read_mask(path: str | Path, bits: int, cryptomatte_layer: str | bool | None 
     return MaskImage(rgb.width, rgb.height, codes, invalid, None, None, depth, None, {}, source)
 
 
-def _image_mask(path: Path, values: np.ndarray, info: exr.ImageInfo, fmt: str, bits: int) -> MaskImage:
+def _image_mask(path: Path, values: np.ndarray, info: images.ImageInfo, fmt: str, bits: int) -> MaskImage:
     if values.shape[2] < 3:
         raise DecodeError(f"{path}: a {fmt} mask needs R, G, B channels, the file has {values.shape[2]}")
     dt = values.dtype

@@ -211,7 +211,8 @@ def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, object
     Cryptomatte part's ``scenesem/cryptomatteCollisions`` header (JSON list of pairs).
     """
     from semantics_cli.io import cryptomatte
-    from semantics_cli.io.exr import ExrPart, cryptomatte_attributes, cryptomatte_part_channels
+    from semantics_cli.io.cryptomatte_layers import cryptomatte_attributes, cryptomatte_part_channels
+    from semantics_cli.io.exr import ExrPart
 
     want = set(cfg.aovs)
     head = _headers(plan, cfg, t, objects, codes)

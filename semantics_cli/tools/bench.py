@@ -1163,7 +1163,7 @@ def _decode_unit(values: np.ndarray, n: int) -> np.ndarray:
 
 def _storage_round_trip(kind: str, codes: np.ndarray, n: int, path: Path) -> tuple[np.ndarray, int]:
     """Write ``codes`` in one storage, read it back as decode does; returns (decoded, file bytes)."""
-    from semantics_cli.io import exr
+    from semantics_cli.io import exr, images
     from semantics_cli.model import aovs
 
     full = float((1 << n) - 1)
@@ -1182,8 +1182,8 @@ def _storage_round_trip(kind: str, codes: np.ndarray, n: int, path: Path) -> tup
     else:  # PNG 8 / PNG 16
         dtype = np.uint8 if kind == "PNG 8-bit" else np.uint16
         top = float(np.iinfo(dtype).max)
-        exr.write_png(path, np.rint(unit * top).astype(dtype))
-        back, _ = exr.read_image_any(path)
+        images.write_png(path, np.rint(unit * top).astype(dtype))
+        back, _ = images.read_image_any(path)
         out = _decode_unit(back[..., :3].astype(np.float64) / top, n)
     return out, path.stat().st_size
 

@@ -188,7 +188,7 @@ def _tint_prim(img: np.ndarray, inp: SheetInputs, prim: str, pix_block: np.ndarr
 
 def write_sheet(exr_path: str | Path, out_png: str | Path, prim: str | None = None) -> tuple[int, int]:
     """Write the contact sheet PNG of ``exr_path``; returns its (width, height)."""
-    from semantics_cli.io.exr import write_png
+    from semantics_cli.io.images import write_png
 
     sheet = contact_sheet(load_frame(Path(exr_path)), prim)
     write_png(out_png, sheet)
