@@ -1,4 +1,4 @@
-"""Cryptomatte IDs, manifests, rank accumulation and mattes (pure numpy, no files)."""
+"""Cryptomatte IDs, manifests, collisions and mattes (pure numpy, no files)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from semantics_cli.errors import DecodeError, RenderError
+from semantics_cli.errors import DecodeError
 from semantics_cli.io import cryptomatte as cm
 
 # Test vectors from the Cryptomatte 1.2.0 specification.
@@ -43,27 +43,6 @@ def reference_murmur3_32(data: bytes) -> int:
     h ^= h >> 13
     h = (h * 0xC2B2AE35) & mask
     return h ^ (h >> 16)
-
-
-def reference_ranks(pixel, ids, weights, num_pixels, ranks):
-    """Brute-force per-pixel dictionaries (loops are fine in a test reference)."""
-    out_ids = np.zeros((num_pixels, ranks), np.float32)
-    out_cov = np.zeros((num_pixels, ranks), np.float32)
-    for p in range(num_pixels):
-        total = 0.0
-        per_id: dict[int, float] = {}
-        for q, i, w in zip(pixel, ids, weights, strict=True):
-            if q != p:
-                continue
-            total += w
-            if i != 0:
-                bits = int(np.float32(i).view(np.uint32))
-                per_id[bits] = per_id.get(bits, 0.0) + w
-        ranked = sorted(per_id.items(), key=lambda kv: (-np.float32(kv[1] / total), kv[0]))
-        for r, (bits, w) in enumerate(ranked[:ranks]):
-            out_ids[p, r] = np.uint32(bits).view(np.float32)
-            out_cov[p, r] = w / total
-    return out_ids, out_cov
 
 
 # --- hashing -----------------------------------------------------------------------------------
@@ -180,91 +159,6 @@ def test_layer_key_matches_producers():
     assert cm.layer_key("special_chars") == "fbb35e3"
 
 
-# --- accumulation --------------------------------------------------------------------------------
-
-
-def random_samples(rng, num_pixels, num_samples, num_objects):
-    ids = np.concatenate([[0.0], cm.id_float([f"/obj{i}" for i in range(num_objects)])]).astype(np.float32)
-    pixel = rng.integers(0, num_pixels, num_samples)
-    sample_ids = ids[rng.integers(0, num_objects + 1, num_samples)]  # index 0 = background
-    weights = rng.random(num_samples)
-    return pixel, sample_ids, weights
-
-
-def test_accumulate_ranks_matches_brute_force():
-    rng = np.random.default_rng(3)
-    pixel, ids, weights = random_samples(rng, 12, 400, 9)
-    weights[::7] = 0.25  # equal weights -> coverage ties resolved by ID bits
-    got_ids, got_cov = cm.accumulate_ranks(pixel, ids, weights, 12, ranks=4)
-    ref_ids, ref_cov = reference_ranks(pixel, ids, weights, 12, 4)
-    np.testing.assert_array_equal(got_ids.view(np.uint32), ref_ids.view(np.uint32))
-    np.testing.assert_allclose(got_cov, ref_cov, rtol=1e-6, atol=1e-7)
-
-
-def test_accumulate_ranks_duplicates_background_and_normalisation():
-    a, b, c = cm.id_float(["a", "b", "c"])
-    # pixel 0: a twice (0.3 + 0.3), b 0.2, background 0.2 ; pixel 2: only background ; pixel 3: c
-    pixel = np.array([0, 0, 0, 0, 2, 3])
-    ids = np.array([a, a, b, 0.0, 0.0, c], np.float32)
-    weights = np.array([0.3, 0.3, 0.2, 0.2, 1.0, 2.0])
-    out_ids, out_cov = cm.accumulate_ranks(pixel, ids, weights, 4, ranks=3)
-    assert out_ids.shape == (4, 3) and out_ids.dtype == np.float32 and out_cov.dtype == np.float32
-    np.testing.assert_array_equal(out_ids[0], [a, b, 0.0])
-    np.testing.assert_allclose(out_cov[0], [0.6, 0.2, 0.0], rtol=1e-6)  # background keeps 0.2 of the weight
-    np.testing.assert_array_equal(out_ids[1], 0)  # no samples
-    np.testing.assert_array_equal(out_ids[2], 0)  # background only: no rank
-    np.testing.assert_array_equal(out_cov[2], 0)
-    np.testing.assert_allclose(out_cov[3], [1.0, 0.0, 0.0])
-
-
-def test_accumulate_ranks_invariants_on_a_large_random_case():
-    rng = np.random.default_rng(11)
-    pixel, ids, weights = random_samples(rng, 5000, 200_000, 40)
-    out_ids, out_cov = cm.accumulate_ranks(pixel, ids, weights, 5000, ranks=6)
-    assert np.all(out_cov.sum(axis=1) <= 1 + 1e-6)
-    assert np.all(np.diff(out_cov, axis=1) <= 0)  # descending
-    assert np.all((out_ids == 0) == (out_cov == 0))
-    # Each ID at most once per pixel.
-    bits = np.sort(out_ids.view(np.uint32), axis=1)
-    assert not np.any((bits[:, 1:] == bits[:, :-1]) & (bits[:, 1:] != 0))
-    # With 40 objects over ~40 samples per pixel, all six ranks are used.
-    assert np.count_nonzero(out_ids[:, 5]) > 4000
-
-
-def test_streaming_accumulator_equals_one_batch_and_stays_compact():
-    rng = np.random.default_rng(5)
-    pixel, ids, weights = random_samples(rng, 300, 30_000, 12)
-    one_ids, one_cov = cm.accumulate_ranks(pixel, ids, weights, 300)
-    acc = cm.CryptoAccumulator(300)
-    for chunk in np.array_split(np.arange(pixel.size), 7):  # seven sample passes
-        acc.add(pixel[chunk], ids[chunk], weights[chunk])
-    stream_ids, stream_cov = acc.finish(6)
-    np.testing.assert_array_equal(stream_ids.view(np.uint32), one_ids.view(np.uint32))
-    np.testing.assert_allclose(stream_cov, one_cov, rtol=1e-6)
-    distinct = np.unique(np.stack([pixel[ids != 0], ids[ids != 0].view(np.uint32)]), axis=1).shape[1]
-    assert acc.num_pairs == distinct
-    for _ in range(5):  # more passes over the same pairs do not grow the table
-        acc.add(pixel, ids, weights)
-    assert acc.num_pairs == distinct
-    again_ids, again_cov = acc.finish(6)
-    np.testing.assert_array_equal(again_ids.view(np.uint32), one_ids.view(np.uint32))
-    np.testing.assert_allclose(again_cov, one_cov, rtol=1e-6)
-
-
-def test_accumulator_rejects_bad_samples():
-    acc = cm.CryptoAccumulator(4)
-    good_ids = cm.id_float(["a", "b"])
-    with pytest.raises(RenderError, match="non-negative"):
-        acc.add(np.array([0, 1]), good_ids, np.array([0.5, -0.1]))
-    with pytest.raises(RenderError, match="out of range"):
-        acc.add(np.array([0, 4]), good_ids, np.array([0.5, 0.5]))
-    with pytest.raises(RenderError, match="float32"):
-        acc.add(np.array([0, 1]), good_ids.astype(np.float64), np.array([0.5, 0.5]))
-    with pytest.raises(RenderError, match="equal 1-D"):
-        acc.add(np.array([0, 1, 2]), good_ids, np.array([0.5, 0.5]))
-    assert acc.num_pairs == 0
-
-
 # --- decoding ---------------------------------------------------------------------------------
 
 
@@ -280,21 +174,25 @@ def test_matte_sums_unsorted_and_repeated_ranks():
         cm.matte(ids.astype(np.float64), cov, a)
 
 
+def random_ranks(rng, height, width, ranks, num_objects):
+    """Rank arrays as a film gives them: IDs of ``/obj<i>`` or 0.0, coverage 0 where the ID is 0."""
+    objects = np.concatenate([[0.0], cm.id_float([f"/obj{i}" for i in range(num_objects)])]).astype(np.float32)
+    ids = objects[rng.integers(0, num_objects + 1, (height, width, ranks))]  # index 0 = no object
+    coverage = np.where(ids != 0, rng.random((height, width, ranks)) / ranks, 0).astype(np.float32)
+    return ids, coverage
+
+
 def test_decode_layers_equals_per_id_mattes():
     rng = np.random.default_rng(2)
-    pixel, ids, weights = random_samples(rng, 20 * 30, 20_000, 15)
-    out_ids, out_cov = cm.accumulate_ranks(pixel, ids, weights, 600, ranks=6)
-    ids3, cov3 = out_ids.reshape(20, 30, 6), out_cov.reshape(20, 30, 6)
+    ids3, cov3 = random_ranks(rng, 20, 30, 6, 15)
     wanted = cm.id_float([f"/obj{i}" for i in (3, 0, 14, 3)] + ["/absent"])
     mattes = cm.decode_layers(ids3, cov3, wanted)
     assert mattes.shape == (5, 20, 30) and mattes.dtype == np.float32
     for k in range(5):
         np.testing.assert_allclose(mattes[k], cm.matte(ids3, cov3, wanted[k]), rtol=1e-6)
     assert mattes[0].max() > 0 and np.all(mattes[4] == 0)
-    np.testing.assert_array_equal(mattes[0], mattes[3])
+    np.testing.assert_array_equal(mattes[0], mattes[3])  # repeats share the first occurrence's row
     # Everything an ID covers plus nothing else: the mattes of all objects sum to the ranked coverage.
     everything = cm.decode_layers(ids3, cov3, cm.id_float([f"/obj{i}" for i in range(15)])).sum(axis=0)
     np.testing.assert_allclose(everything, cov3.sum(axis=-1), rtol=1e-5, atol=1e-6)
-    value_index, pixel_index, values = cm.decode_sparse(ids3, cov3, wanted)
-    assert np.all(values > 0) and np.all(value_index != 3)  # repeats map to the first occurrence
-    np.testing.assert_allclose(mattes.reshape(5, -1)[value_index, pixel_index], values)
+    assert cm.decode_layers(ids3, cov3, np.zeros(0, np.float32)).shape == (0, 20, 30)

@@ -1,4 +1,4 @@
-"""Cryptomatte 1.2.0 in numpy: object IDs, manifests, per-pixel ranks and mattes.
+"""Cryptomatte 1.2.0 maths in numpy: object IDs, manifests, collisions and mattes.
 
 An object's ID is the MurmurHash3_x86_32 (seed 0) of the UTF-8 bytes of its name,
 turned into a float32 whose exponent is never 0 or 255 (so no denormal, inf, NaN or
@@ -7,9 +7,15 @@ the ``ranks`` objects that cover it most and their coverage (filter weight ×
 opacity summed per ID and divided by the pixel's total weight), two ranks per RGBA
 layer ``{name}00``, ``{name}01``, ….
 
-This module is pure numpy; file I/O lives in :mod:`semantics_cli.io.exr`. Nothing here
-loops over pixels, samples or names: hashing runs column-wise over all names at
-once, accumulation and ranking use sorts, ``np.unique`` and ``np.bincount``.
+Owns the MurmurHash3 of names, the ``uint32_to_float32`` ID conversion, the
+manifest's hex spelling, ID collisions, layer header keys, and mattes from rank
+arrays. The ranks themselves are accumulated by the render film
+(:mod:`semantics_cli.render.film`); how a layer sits in an EXR (channels, header
+attributes, reading) is :mod:`semantics_cli.io.cryptomatte_layers`.
+
+This module is pure numpy (no OpenImageIO). Nothing here loops over pixels or
+names: hashing runs column-wise over all names at once, mattes use
+``np.unique``, ``np.searchsorted`` and ``np.bincount``.
 """
 
 from __future__ import annotations
@@ -18,14 +24,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from semantics_cli.errors import DecodeError, RenderError
+from semantics_cli.errors import DecodeError
 
 __all__ = [
-    "CryptoAccumulator",
-    "accumulate_ranks",
     "collisions",
     "decode_layers",
-    "decode_sparse",
     "float_to_hex",
     "hash_to_float",
     "hex_to_float",
@@ -50,9 +53,6 @@ _HEX_VALUE = np.full(256, 255, dtype=np.uint8)  # ASCII code -> nibble value, 25
 _HEX_VALUE[np.frombuffer(b"0123456789", dtype=np.uint8)] = np.arange(10, dtype=np.uint8)
 _HEX_VALUE[np.frombuffer(b"abcdef", dtype=np.uint8)] = np.arange(10, 16, dtype=np.uint8)
 _HEX_VALUE[np.frombuffer(b"ABCDEF", dtype=np.uint8)] = np.arange(10, 16, dtype=np.uint8)
-
-_ID_MASK = np.uint64(0xFFFFFFFF)
-_PIXEL_SHIFT = np.uint64(32)
 
 
 def _rotl32(x: np.ndarray, r: int) -> np.ndarray:
@@ -294,183 +294,6 @@ def layer_key(layer_name: str) -> str:
     return f"{int(murmurhash3_32([layer_name])[0]):08x}"[:7]
 
 
-class CryptoAccumulator:
-    """Per-(pixel, ID) coverage sums over several sample passes.
-
-    Each :meth:`add` merges the pass into a sorted table of distinct
-    ``(pixel, ID)`` keys, so memory is bounded by the number of distinct pairs
-    (plus one pass), not by the number of samples. :meth:`finish` can be called
-    at any time, any number of times.
-
-    Parameters
-    ----------
-    num_pixels : int
-        Number of pixels (``height * width``); pixel indices are row-major.
-    """
-
-    def __init__(self, num_pixels: int) -> None:
-        if not 0 < int(num_pixels) < 2**32:
-            raise RenderError(f"Cryptomatte accumulator needs 1 to 2**32 - 1 pixels, got {num_pixels}")
-        self.num_pixels = int(num_pixels)
-        self._total = np.zeros(self.num_pixels, dtype=np.float64)  # all weight, background included
-        self._keys = np.zeros(0, dtype=np.uint64)  # pixel << 32 | ID bits, sorted, unique
-        self._sums = np.zeros(0, dtype=np.float64)  # summed weight per key
-
-    @property
-    def num_pairs(self) -> int:
-        """Number of distinct (pixel, object ID) pairs held."""
-        return int(self._keys.size)
-
-    def add(self, pixel_index: np.ndarray, ids: np.ndarray, weights: np.ndarray) -> None:
-        """Add one pass of samples.
-
-        Parameters
-        ----------
-        pixel_index : (s,) int
-            Row-major pixel of each sample; repeats are summed.
-        ids : (s,) float32
-            Object ID of each sample; ``0.0`` is the background: it adds to the
-            pixel's total weight but never takes a rank.
-        weights : (s,) float
-            Non-negative sample weight (filter weight × opacity × transmittance).
-        """
-        pixel = np.asarray(pixel_index)
-        ids = np.asarray(ids)
-        weights = np.asarray(weights, dtype=np.float64)
-        if pixel.ndim != 1 or ids.shape != pixel.shape or weights.shape != pixel.shape:
-            raise RenderError(
-                f"Cryptomatte samples need equal 1-D arrays, got pixel_index {pixel.shape}, "
-                f"ids {ids.shape}, weights {weights.shape}"
-            )
-        if ids.dtype != np.float32:
-            raise RenderError(f"Cryptomatte sample ids must be float32 (from id_float), got {ids.dtype}")
-        if pixel.size == 0:
-            return
-        if not np.issubdtype(pixel.dtype, np.integer):
-            raise RenderError(f"Cryptomatte pixel_index must be integers, got {pixel.dtype}")
-        if pixel.min() < 0 or pixel.max() >= self.num_pixels:
-            raise RenderError(
-                f"Cryptomatte pixel_index out of range [0, {self.num_pixels}): {pixel.min()}..{pixel.max()}"
-            )
-        if not np.all(np.isfinite(weights)) or np.any(weights < 0):
-            raise RenderError("Cryptomatte sample weights must be finite and non-negative")
-        pixel = pixel.astype(np.int64)
-        self._total += np.bincount(pixel, weights=weights, minlength=self.num_pixels)
-        foreground = ids != 0  # +0.0 and -0.0 are "no object"
-        keys = (pixel[foreground].astype(np.uint64) << _PIXEL_SHIFT) | np.ascontiguousarray(
-            ids[foreground]
-        ).view(np.uint32).astype(np.uint64)
-        self._keys, self._sums = _merge_keys(
-            np.concatenate((self._keys, keys)), np.concatenate((self._sums, weights[foreground]))
-        )
-
-    def finish(self, ranks: int = 6) -> tuple[np.ndarray, np.ndarray]:
-        """Top-``ranks`` IDs and coverages per pixel.
-
-        Parameters
-        ----------
-        ranks : int
-            Ranks kept per pixel (6 = three RGBA layers).
-
-        Returns
-        -------
-        ids : (num_pixels, ranks) float32
-            IDs by decreasing coverage (ties: ascending ID bits); 0.0 where a
-            pixel has fewer objects.
-        coverage : (num_pixels, ranks) float32
-            Coverage in [0, 1], each ID's weight over the pixel's total weight
-            (background included, so a row sums to at most 1).
-        """
-        if int(ranks) < 1:
-            raise RenderError(f"Cryptomatte needs at least 1 rank, got {ranks}")
-        ranks = int(ranks)
-        pixel = (self._keys >> _PIXEL_SHIFT).astype(np.int64)
-        bits = (self._keys & _ID_MASK).astype(np.uint32)
-        total = self._total[pixel]
-        coverage64 = np.zeros(self._sums.size, dtype=np.float64)
-        np.divide(self._sums, total, out=coverage64, where=total > 0)
-        coverage = coverage64.astype(np.float32)  # rank on the values that will be stored
-        # Rank within each pixel: pixel ascending, then stored coverage descending (the bits
-        # of a non-negative float32 grow with its value, so invert them), then ID bits
-        # ascending: keys are sorted by (pixel, ID bits) already and the sort is stable.
-        rank_key = (pixel.astype(np.uint64) << _PIXEL_SHIFT) | (
-            np.uint32(0xFFFFFFFF) - coverage.view(np.uint32)
-        ).astype(np.uint64)
-        order = np.argsort(rank_key, kind="stable")
-        pixel_sorted = pixel[order]
-        position = np.arange(order.size)
-        run_start = np.ones(order.size, dtype=bool)
-        run_start[1:] = pixel_sorted[1:] != pixel_sorted[:-1]
-        rank = position - np.maximum.accumulate(np.where(run_start, position, 0))
-        keep = rank < ranks
-        out_ids = np.zeros((self.num_pixels, ranks), dtype=np.float32)
-        out_coverage = np.zeros((self.num_pixels, ranks), dtype=np.float32)
-        rows, cols = pixel_sorted[keep], rank[keep]
-        out_ids[rows, cols] = bits[order][keep].view(np.float32)
-        out_coverage[rows, cols] = coverage[order][keep]
-        return out_ids, out_coverage
-
-
-def _merge_keys(keys: np.ndarray, sums: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sort (pixel, ID) keys and add the sums of equal keys.
-
-    Parameters
-    ----------
-    keys : (m,) uint64
-        ``pixel << 32 | ID bits``; usually a few sorted runs (the table so far, then
-        one pass in pixel order), which the stable sort (timsort/radix) merges fast.
-    sums : (m,) float64
-
-    Returns
-    -------
-    unique_keys : (u,) uint64
-        Sorted, distinct.
-    summed : (u,) float64
-    """
-    if keys.size == 0:
-        return keys, sums
-    order = np.argsort(keys, kind="stable")
-    sorted_keys = keys[order]
-    run_start = np.ones(sorted_keys.size, dtype=bool)
-    run_start[1:] = sorted_keys[1:] != sorted_keys[:-1]
-    starts = np.flatnonzero(run_start)
-    return sorted_keys[starts], np.add.reduceat(sums[order], starts)
-
-
-def accumulate_ranks(
-    pixel_index: np.ndarray,
-    ids: np.ndarray,
-    weights: np.ndarray,
-    num_pixels: int,
-    ranks: int = 6,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Cryptomatte ranks from one batch of samples (see :class:`CryptoAccumulator`).
-
-    Parameters
-    ----------
-    pixel_index : (s,) int
-        Row-major pixel of each sample; repeats are summed.
-    ids : (s,) float32
-        Object ID per sample, ``0.0`` for background (counted in the weight only).
-    weights : (s,) float
-        Non-negative filter weight × opacity per sample.
-    num_pixels : int
-        ``height * width``.
-    ranks : int
-        Ranks kept per pixel.
-
-    Returns
-    -------
-    ids : (num_pixels, ranks) float32
-        IDs by decreasing coverage, 0.0 where unused.
-    coverage : (num_pixels, ranks) float32
-        Normalised coverage; each row sums to at most 1.
-    """
-    accumulator = CryptoAccumulator(num_pixels)
-    accumulator.add(pixel_index, ids, weights)
-    return accumulator.finish(ranks)
-
-
 def _check_rank_arrays(ids: np.ndarray, coverage: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ids = np.asarray(ids)
     coverage = np.asarray(coverage)
@@ -503,48 +326,6 @@ def matte(ids: np.ndarray, coverage: np.ndarray, id_value: float | np.floating) 
     return np.where(hit, coverage, 0).sum(axis=-1, dtype=np.float64).astype(np.float32)
 
 
-def decode_sparse(
-    ids: np.ndarray, coverage: np.ndarray, id_values: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Coverage of many IDs at once, as sparse (ID, pixel, coverage) triples.
-
-    Parameters
-    ----------
-    ids : (h, w, ranks) float32
-    coverage : (h, w, ranks) float
-    id_values : (k,) float32
-        IDs wanted (repeats allowed).
-
-    Returns
-    -------
-    value_index : (m,) int64
-        Index into ``id_values`` (the first of equal values).
-    pixel_index : (m,) int64
-        Row-major pixel.
-    coverage : (m,) float32
-        Coverage summed over ranks; each (value, pixel) pair appears once.
-    """
-    ids, coverage = _check_rank_arrays(ids, coverage)
-    wanted = np.ascontiguousarray(id_values, dtype=np.float32).ravel().view(np.uint32)
-    num_pixels = ids.shape[0] * ids.shape[1]
-    if wanted.size == 0 or num_pixels == 0:
-        empty = np.zeros(0, dtype=np.int64)
-        return empty, empty.copy(), np.zeros(0, dtype=np.float32)
-    unique_wanted, first = np.unique(wanted, return_index=True)
-    flat_bits = ids.reshape(num_pixels, -1).view(np.uint32)
-    slot = np.minimum(np.searchsorted(unique_wanted, flat_bits), unique_wanted.size - 1)
-    hit = unique_wanted[slot] == flat_bits
-    pixel = np.broadcast_to(np.arange(num_pixels, dtype=np.int64)[:, None], flat_bits.shape)[hit]
-    key = slot[hit].astype(np.int64) * num_pixels + pixel
-    unique_key, inverse = np.unique(key, return_inverse=True)
-    summed = np.bincount(inverse, weights=coverage.reshape(num_pixels, -1)[hit].astype(np.float64))
-    return (
-        first[unique_key // num_pixels].astype(np.int64),
-        unique_key % num_pixels,
-        summed.astype(np.float32),
-    )
-
-
 def decode_layers(ids: np.ndarray, coverage: np.ndarray, id_values: np.ndarray) -> np.ndarray:
     """Dense mattes of many IDs at once.
 
@@ -553,8 +334,7 @@ def decode_layers(ids: np.ndarray, coverage: np.ndarray, id_values: np.ndarray) 
     ids : (h, w, ranks) float32
     coverage : (h, w, ranks) float
     id_values : (k,) float32
-        IDs wanted; the output has ``k * h * w`` floats, so for many IDs on large
-        images prefer :func:`decode_sparse`.
+        IDs wanted (repeats allowed); the output has ``k * h * w`` floats.
 
     Returns
     -------
@@ -564,11 +344,19 @@ def decode_layers(ids: np.ndarray, coverage: np.ndarray, id_values: np.ndarray) 
     ids, coverage = _check_rank_arrays(ids, coverage)
     wanted = np.ascontiguousarray(id_values, dtype=np.float32).ravel()
     h, w = ids.shape[:2]
-    value_index, pixel_index, values = decode_sparse(ids, coverage, wanted)
-    mattes = np.zeros((wanted.size, h * w), dtype=np.float32)
-    mattes[value_index, pixel_index] = values
+    num_pixels = h * w
+    mattes = np.zeros((wanted.size, num_pixels), dtype=np.float32)
+    if wanted.size == 0 or num_pixels == 0:
+        return mattes.reshape(wanted.size, h, w)
+    # Sparse first: every (wanted ID, pixel) pair some rank holds, its coverage summed over ranks.
+    unique_wanted, first, repeat_of = np.unique(wanted.view(np.uint32), return_index=True, return_inverse=True)
+    flat_bits = ids.reshape(num_pixels, -1).view(np.uint32)
+    slot = np.minimum(np.searchsorted(unique_wanted, flat_bits), unique_wanted.size - 1)
+    hit = unique_wanted[slot] == flat_bits
+    pixel = np.broadcast_to(np.arange(num_pixels, dtype=np.int64)[:, None], flat_bits.shape)[hit]
+    key = slot[hit].astype(np.int64) * num_pixels + pixel
+    unique_key, inverse = np.unique(key, return_inverse=True)
+    summed = np.bincount(inverse, weights=coverage.reshape(num_pixels, -1)[hit].astype(np.float64))
+    mattes[first[unique_key // num_pixels], unique_key % num_pixels] = summed.astype(np.float32)
     # Repeated wanted values share the first occurrence's row.
-    bits = wanted.view(np.uint32)
-    _, first, inverse = np.unique(bits, return_index=True, return_inverse=True)
-    mattes = mattes[first[inverse]]
-    return mattes.reshape(wanted.size, h, w)
+    return mattes[first[repeat_of]].reshape(wanted.size, h, w)
