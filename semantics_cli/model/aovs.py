@@ -17,14 +17,17 @@ cannot write mixed uint/float parts exactly from Python):
     ``mask.R0, mask.R1`` ...; ``id.object`` - object index + 1 (0 = background),
     named by the ``scenesem/idManifest`` header (JSON ``{"index": "prim path"}``).
 ``CryptoObject`` (FLOAT)
-    Cryptomatte 1.2 ranks ``CryptoObject00.R/G/B/A`` ... (6 ranks), with the
+    Cryptomatte 1.2 ranks ``CryptoObject00.R/G/B/A`` ... (:data:`CRYPTO_RANKS` ranks), with the
     ``cryptomatte/<key>/...`` header attributes and a JSON manifest.
 
-Every part carries the ``scenesem/*`` header keys below.
+Every part carries the ``scenesem/*`` header keys below. This module is the one
+definition of these names, of the AOV kinds a render may request
+(:data:`AOV_KINDS`) and of the Cryptomatte rank count (:data:`CRYPTO_RANKS`).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 
@@ -105,6 +108,4 @@ def id_manifest_json(paths) -> str:
 
 def codes_digest(codes: np.ndarray) -> str:
     """A short fingerprint of one frame's (k, 3) uint64 codes, to detect stale renders."""
-    import hashlib
-
     return hashlib.sha1(np.ascontiguousarray(codes, dtype=np.uint64).tobytes()).hexdigest()[:16]

@@ -53,6 +53,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from semantics_cli.errors import RenderError
+from semantics_cli.model.aovs import CRYPTO_RANKS
 from semantics_cli.model.scene import Camera, FrameScene
 from semantics_cli.render import vec
 from semantics_cli.render.accel import BACKENDS, AcceleratorLike, make_accelerator
@@ -138,7 +139,7 @@ class RenderConfig:
     parallel: str = "process"
     aovs: frozenset[str] = frozenset(AOV_NAMES)
     rr_depth: int = 3
-    crypto_ranks: int = 6
+    crypto_ranks: int = CRYPTO_RANKS
     backend: str = "embree"
     clamp: float = 0.0
 
