@@ -1,6 +1,7 @@
 """`scenesem render` on the bundled scene: the mask AOV against the encoding, resume after a kill."""
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -91,3 +92,22 @@ def test_resume_redoes_a_corrupt_frame(visible_render, tmp_path):
                                           resume=True, frames="1"))
     assert [f.skipped for f in rep.frames] == [False]
     assert (out / "r.0001.exr").read_bytes() == good  # same seed, same pixels, same bytes
+
+
+def test_resume_removes_temps_of_dead_renders_only(visible_render, tmp_path):
+    from semantics_cli.io.atomic import TEMP_TAG
+
+    d, enc, _ = visible_render
+    out = tmp_path / "s"
+    out.mkdir()
+    (out / "r.0001.exr").write_bytes((d / "r.0001.exr").read_bytes())
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    stale = out / f".r.0002.exr.{dead.pid}.0123abcd.{TEMP_TAG}.exr"
+    live = out / f".r.0002.exr.{os.getpid()}.0123abcd.{TEMP_TAG}.exr"
+    stale.write_bytes(b"half a frame")
+    live.write_bytes(b"being written")
+    rep = render_sequence(RenderJobConfig(scene=enc, output=str(out / "r.####.exr"), spp=2, max_depth=2, workers=1,
+                                          resume=True, frames="1"))
+    assert not stale.exists() and live.exists()
+    assert any("removed 1 temporary file" in n for n in rep.notes)

@@ -10,8 +10,6 @@ exists and reads back valid for the same encoding and settings.
 from __future__ import annotations
 
 import json
-import os
-import re
 import time as _time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -21,6 +19,7 @@ import numpy as np
 
 from semantics_cli.errors import ImageError, RenderError, SceneError
 from semantics_cli.frameblock.visible import recentre, trace_origin
+from semantics_cli.io.atomic import remove_stale_temps
 from semantics_cli.model import aovs
 from semantics_cli.model.frames import expand_pattern, parse_frames
 
@@ -318,19 +317,8 @@ class RenderSession:
             self.warnings.extend(collision_warning(a, b) for a, b in self.crypto_collisions)
 
     def remove_stale_temps(self) -> int:
-        """Delete temp files of renders killed mid-write (``.<stem>.tmp-<pid>-*``, pid gone)."""
-        removed = 0
-        folders = {self.output_path(t).parent for t in self.plan.times}
-        for folder in folders:
-            if not folder.is_dir():
-                continue
-            for p in folder.glob(".*.tmp-*"):
-                m = re.match(r"^\..*\.tmp-(\d+)-", p.name)
-                if m is None or pid_alive(int(m.group(1))):
-                    continue
-                p.unlink(missing_ok=True)
-                removed += 1
-        return removed
+        """Delete temp files of renders killed mid-write (see :func:`semantics_cli.io.atomic.remove_stale_temps`)."""
+        return sum(remove_stale_temps(folder) for folder in {self.output_path(t).parent for t in self.plan.times})
 
     def output_path(self, t: float) -> Path:
         return Path(expand_pattern(self.cfg.output, t))
@@ -378,17 +366,6 @@ class RenderSession:
         dt = _time.perf_counter() - t0
         sps = plan.width * plan.height * cfg.spp / dt if dt > 0 else 0.0
         return RenderFrameResult(t, path, False, dt, sps)
-
-
-def pid_alive(pid: int) -> bool:
-    """True when a process with this id exists on this host (or cannot be signalled by us)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def render_sequence(cfg: RenderJobConfig, progress: Progress | None = None) -> RenderReport:

@@ -33,10 +33,11 @@ from pathlib import Path
 
 from semantics_cli import __version__
 from semantics_cli.errors import ScenesemError
+from semantics_cli.io.atomic import TEMP_TAG, parse_temp_name, pid_alive
 from semantics_cli.model.frames import parse_frames
 from semantics_cli.pipeline.decode import DecodeConfig, decode_frame_files
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene, file_sha256
-from semantics_cli.pipeline.render import RenderJobConfig, RenderSession, pid_alive
+from semantics_cli.pipeline.render import RenderJobConfig, RenderSession
 from semantics_cli.usd.schema import encoding_meta
 
 LOCK_NAME = ".scenesem.lock"
@@ -443,13 +444,15 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None) -> RunReport:
 
 
 def _remove_stale_temps(out: Path) -> int:
-    """Delete hidden temporary files of interrupted atomic writes under OUT_DIR."""
+    """Delete every temporary file of an interrupted atomic write under OUT_DIR.
+
+    Called under the OUT_DIR lock, so no other run writes here: a temp of any
+    pid (also of a worker on another host) belongs to a dead writer.
+    """
     removed = 0
     for sub in (out, out / "renders", out / "semantics"):
-        if not sub.is_dir():
-            continue
-        for p in sub.iterdir():
-            if p.name.startswith(".") and p.name != LOCK_NAME and p.is_file() and ("tmp" in p.name or p.suffix in (".exr", ".usda", ".usdc", ".png", ".json")):
+        for p in sub.glob(f".*.{TEMP_TAG}*") if sub.is_dir() else ():
+            if parse_temp_name(p.name) is not None:
                 p.unlink(missing_ok=True)
                 removed += 1
     return removed
