@@ -730,7 +730,7 @@ def test_gaussian_cryptomatte_spill_is_not_a_miss(tmp_path):
 
 def test_neighbour_table_too_large_is_refused_in_one_line():
     from semantics_cli.errors import DecodeError
-    from semantics_cli.pipeline import semantics as sem
+    from semantics_cli.pipeline.semantics import geometry as sem
 
     pos = np.random.default_rng(1).uniform(0.0, 10.0, (10_000, 3))
     with pytest.raises(DecodeError) as info:
@@ -744,7 +744,7 @@ def test_neighbour_table_too_large_is_refused_in_one_line():
 
 
 def test_too_many_neighbours_fail_the_frame_in_one_line(tmp_path, monkeypatch):
-    from semantics_cli.pipeline import semantics as sem
+    from semantics_cli.pipeline.semantics import geometry as sem
 
     src = table_stage(tmp_path / "src.usda")
     run = pipeline(src, tmp_path / "out", spp=1, depth=1, decode=False)

@@ -243,9 +243,10 @@ def frame_task(job: dict, t: float) -> dict:
 
 # --------------------------------------------------------------------- helpers
 def _atomic_text(path: Path, text: str) -> None:
-    from semantics_cli.pipeline.semantics import write_text_atomic
+    from semantics_cli.errors import DecodeError
+    from semantics_cli.io.atomic import write_text
 
-    write_text_atomic(path, text)
+    write_text(path, text, error=DecodeError)
 
 
 def _versions() -> dict:

@@ -1,17 +1,13 @@
-"""The semantics model: transform decomposition, image-space statistics, distances, JSON output."""
+"""semantics/geometry: transform decomposition, block-centre rays and distances, neighbour search."""
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
-import pytest
-from conftest import look_camera, make_frame
+from conftest import look_camera
 
 import semantics_cli.usd
-from semantics_cli.errors import DecodeError
 from semantics_cli.frameblock.codec import BlockGrid
-from semantics_cli.pipeline import semantics as sem
+from semantics_cli.pipeline.semantics import geometry as sem
 
 # pxr must load after semantics_cli.usd (it registers the schema plugin); this
 # statement keeps the import sorter from moving pxr above it
@@ -119,82 +115,6 @@ def test_shear_is_discarded_for_the_polar_rotation():
     assert np.isfinite(out.scale).all() and (out.scale > 0).all()
 
 
-# ---------------------------------------------------------------- image space
-def test_pixel_bboxes_match_brute_force():
-    rng = np.random.default_rng(5)
-    w, h, k = 37, 23, 6
-    obj = rng.integers(-1, k - 1, size=h * w)  # object k - 1 never appears
-    boxes, has = sem.pixel_bboxes(obj, k, w, h)
-    img = obj.reshape(h, w)
-    for i in range(k):  # test-side reference per object
-        ys, xs = np.nonzero(img == i)
-        assert has[i] == bool(xs.size)
-        if xs.size:
-            assert boxes[i].tolist() == [xs.min(), ys.min(), xs.max() + 1, ys.max() + 1]
-    assert not has[k - 1] and boxes[k - 1].tolist() == [0, 0, 0, 0]
-
-
-def _quad(cx, cy, z, half):
-    p = [[cx - half, cy - half, z], [cx + half, cy - half, z], [cx + half, cy + half, z], [cx - half, cy + half, z]]
-    return np.array([[p[0], p[1], p[2]], [p[0], p[2], p[3]]])
-
-
-def _inside_count(tris_pix, w, h):
-    """Pixel centres inside any of the 2D triangles (test-side brute force over all pixels)."""
-    ys, xs = np.mgrid[0:h, 0:w]
-    p = np.stack([xs.ravel() + 0.5, ys.ravel() + 0.5], axis=1)
-    inside = np.zeros(p.shape[0], bool)
-    for a, b, c in tris_pix:  # a handful of triangles
-        def e(u, v):
-            return (v[0] - u[0]) * (p[:, 1] - u[1]) - (v[1] - u[1]) * (p[:, 0] - u[0])
-        e0, e1, e2 = e(a, b), e(b, c), e(c, a)
-        inside |= ((e0 >= 0) & (e1 >= 0) & (e2 >= 0)) | ((e0 <= 0) & (e1 <= 0) & (e2 <= 0))
-    return inside
-
-
-def test_unoccluded_pixels_count_own_triangles():
-    w, h = 64, 48
-    cam = look_camera(width=w, height=h)
-    front = _quad(0.0, 0.0, -5.0, 0.6)  # hides the middle of "back"
-    back = _quad(0.3, 0.2, -8.0, 1.5)
-    rotated = np.array([[[1.2, -1.0, -6.0], [2.5, -0.4, -6.5], [1.6, 0.6, -6.2]]])
-    behind = _quad(0.0, 0.0, 5.0, 1.0)  # behind the camera: nothing
-    frame = make_frame([front, back, rotated, behind])
-    k = 4
-    expect = []
-    for soup in (front, back, rotated):
-        pix, _, _ = cam.project(soup.reshape(-1, 3))
-        expect.append(int(_inside_count(pix.reshape(-1, 3, 2), w, h).sum()))
-    visible = np.full(w * h, -1)  # no visible pixels: pure raster counts
-    got = sem.unoccluded_pixels(frame, cam, np.arange(k), k, visible)
-    assert got.tolist() == expect + [0]
-    assert all(e > 20 for e in expect)
-    # visible pixels outside the object's own triangles are added (a stale render)
-    visible[0] = 3  # pixel (0, 0), far from the "behind" object
-    visible[1] = 0  # pixel (1, 0): not inside "front"
-    got2 = sem.unoccluded_pixels(frame, cam, np.arange(k), k, visible)
-    assert got2.tolist() == [expect[0] + 1, expect[1], expect[2], 1]
-    # tiny budgets split the work into many chunks and batches, same answer
-    old = sem.RASTER_BUDGET, sem.PAIR_BUDGET
-    try:
-        sem.RASTER_BUDGET, sem.PAIR_BUDGET = 100, 37
-        assert sem.unoccluded_pixels(frame, cam, np.arange(k), k, visible).tolist() == got2.tolist()
-    finally:
-        sem.RASTER_BUDGET, sem.PAIR_BUDGET = old
-    # objects left out of the table are ignored
-    table = np.array([0, -1, 1, -1])
-    assert sem.unoccluded_pixels(frame, cam, table, 2, np.full(w * h, -1)).tolist() == [expect[0], expect[2]]
-
-
-def test_loose_boxes_clamped_and_off_screen():
-    cam = look_camera(width=64, height=48)
-    frame = make_frame([_quad(0, 0, -5, 0.5), _quad(0, 0, -5, 50.0), _quad(100, 0, -5, 0.5)])
-    rects, valid = sem.loose_bboxes(frame, cam, np.arange(3), 3)
-    assert valid.tolist() == [True, True, False]
-    assert rects[1].tolist() == [0.0, 0.0, 64.0, 48.0]
-    assert 0 < rects[0, 0] < rects[0, 2] < 64 and 0 < rects[0, 1] < rects[0, 3] < 48
-
-
 # -------------------------------------------------------------- world space
 def test_point_ray_distances():
     o = np.zeros((3, 3))
@@ -230,43 +150,3 @@ def test_neighbour_lists_match_brute_force():
         want = [j for j in np.argsort(d, kind="stable") if j != i and present[j] and j != 3 and d[j] <= 6.0]
         assert idx.tolist() == want and np.allclose(dist, d[want])
 
-
-# ---------------------------------------------------------------------- JSON
-def _semantics(codes: np.ndarray, bits: int) -> sem.FrameSemantics:
-    grid = BlockGrid(bits, "seed", 32, 32) if bits <= 16 else BlockGrid(bits, "square", 256, 256)
-    k = codes.shape[0]
-    table = sem.ObjectTable(tuple(f"/o{i}" for i in range(k)), tuple(f"/o{i}" for i in range(k)), ((),) * k,
-                            np.ones(k, bool), np.tile(np.eye(4), (k, 1, 1)), codes, bits)
-    stats = sem.PixelStats(np.zeros(k, np.int64), np.zeros((k, 4), np.int64), np.zeros(k, bool))
-    pairs = sem.BlockPairs(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0),
-                           np.zeros(0), np.zeros(0, bool), np.zeros(0, np.int8), np.zeros(0, bool))
-    return sem.FrameSemantics(1.0, "r.exr", grid, "cam", sem.SourceInfo("mask", "test"), None, table, stats, pairs,
-                              sem.Verification(status="verified"), 10.0, np.ones(grid.num_blocks, np.int64))
-
-
-def test_64_bit_codes_survive_json_as_integers_and_hex():
-    codes = np.array([[2**64 - 1, 2**53 + 1, 1], [2**63, 0, 2**62 + 3]], dtype=np.uint64)
-    text = sem.dumps(_semantics(codes, 64).to_dict())
-    doc = json.loads(text)
-    for o, code in zip(doc["objects"], codes.tolist(), strict=True):
-        m = o["mask"]
-        assert [m["r"], m["g"], m["b"]] == code
-        assert [int(m[c + "_hex"], 16) for c in "rgb"] == code and all(len(m[c + "_hex"]) == 16 for c in "rgb")
-    assert doc["objects"][0]["mask"]["r_hex"] == "f" * 16
-    assert doc["objects"][0]["neighbours"] == [{"index": 1, "path": "/o1", "distance": 0.0}]
-
-
-def test_dumps_refuses_nan_and_is_stable():
-    with pytest.raises(DecodeError, match="non-finite"):
-        sem.dumps({"x": float("nan")})
-    assert sem.dumps({"b": 1, "a": [1.5, None]}) == '{"a":[1.5,null],"b":1}\n'
-
-
-def test_write_text_atomic_leaves_no_temp(tmp_path):
-    target = tmp_path / "deep" / "s.json"
-    sem.write_text_atomic(target, "one\n")
-    sem.write_text_atomic(target, "two\n")
-    assert target.read_text() == "two\n" and sorted(p.name for p in target.parent.iterdir()) == ["s.json"]
-    (tmp_path / "file").write_text("x")
-    with pytest.raises(DecodeError, match="cannot write"):
-        sem.write_text_atomic(tmp_path / "file" / "s.json", "x")

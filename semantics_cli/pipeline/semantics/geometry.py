@@ -1,0 +1,264 @@
+"""World-space geometry of a frame's semantics: transform decomposition, block rays, neighbours.
+
+Owns the decomposition of ``world_from_object`` into translate / rotation / scale
+(polar decomposition, USD ``rotateXYZ`` angles, quaternions), the primary rays
+through block centres with point-to-ray distances (the pair table's ``d`` and
+``ray_distance``), and the neighbour search within a cutoff. The conventions are
+those of :mod:`semantics_cli.pipeline.semantics.model`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from semantics_cli.errors import DecodeError
+from semantics_cli.frameblock.codec import BlockGrid
+from semantics_cli.model.scene import Camera
+
+
+@dataclass(frozen=True)
+class Transforms:
+    """Decomposed world transforms of k objects.
+
+    Attributes
+    ----------
+    translate : (k, 3) float64
+        World position (scene units).
+    rotate_xyz : (k, 3) float64
+        Euler angles in degrees, ``R = Rz @ Ry @ Rx``.
+    orientation : (k, 4) float64
+        Unit quaternion ``[w, x, y, z]``, ``w >= 0``.
+    scale : (k, 3) float64
+        Per-axis scale (one may be negative for a mirror; 0 for a flat axis).
+    rotation : (k, 3, 3) float64
+        The rotation matrices (det +1).
+    """
+
+    translate: np.ndarray
+    rotate_xyz: np.ndarray
+    orientation: np.ndarray
+    scale: np.ndarray
+    rotation: np.ndarray
+
+
+def decompose_transforms(world_from_object: np.ndarray) -> Transforms:
+    """Split 4x4 column-vector transforms into translate, rotation and scale.
+
+    Parameters
+    ----------
+    world_from_object : (k, 4, 4) float64
+        Affine object-to-world matrices (column vectors).
+
+    Returns
+    -------
+    Transforms
+        ``world_from_object[:, :3, :3] ~= rotation @ diag(scale)`` exactly when the
+        matrix has no shear; with shear, the nearest rotation (polar
+        decomposition) and the scale along its axes.
+    """
+    m = np.asarray(world_from_object, dtype=np.float64).reshape(-1, 4, 4)
+    k = m.shape[0]
+    translate = m[:, :3, 3].copy()
+    a = m[:, :3, :3]
+    norms = np.linalg.norm(a, axis=1)  # (k, 3) column norms
+    zero = norms <= 1e-12 * norms.max(axis=1, keepdims=True)
+    cols = np.where(zero[:, None, :], 0.0, a / np.where(zero, 1.0, norms)[:, None, :])
+    live = (~zero).sum(axis=1)
+    identity = np.broadcast_to(np.eye(3), (k, 3, 3))
+
+    # one flat axis: complete the basis with the cross product of the other two
+    flat = np.flatnonzero(live == 2)
+    if flat.size:
+        axis = np.argmax(zero[flat], axis=1)
+        c1 = cols[flat, :, (axis + 1) % 3]
+        c2 = cols[flat, :, (axis + 2) % 3]
+        cross = np.cross(c1, c2)
+        length = np.linalg.norm(cross, axis=1)
+        ok = length > 1e-12
+        cols[flat[ok], :, axis[ok]] = cross[ok] / length[ok, None]
+        live[flat[~ok]] = 1  # the two axes are parallel: rank 1
+    degenerate = live < 2
+    cols = np.where(degenerate[:, None, None], identity, cols)
+
+    # nearest orthogonal matrix (polar decomposition through the SVD)
+    u, _, vt = np.linalg.svd(cols)
+    rot = u @ vt
+    mirrored = np.linalg.det(rot) < 0
+    if mirrored.any():
+        rows = np.flatnonzero(mirrored)
+        axis = np.argmin(np.diagonal(rot[rows], axis1=1, axis2=2), axis=1)
+        rot[rows, :, axis] *= -1.0
+    scale = np.einsum("kij,kij->kj", rot, a)  # diag(R^T A): signed scale along R's axes
+    scale = np.where(zero, 0.0, np.where(degenerate[:, None], norms, scale)) + 0.0
+    return Transforms(translate, euler_xyz_degrees(rot), quaternion_wxyz(rot), scale, rot)
+
+
+def euler_xyz_degrees(rotation: np.ndarray) -> np.ndarray:
+    """USD ``rotateXYZ`` angles of rotation matrices.
+
+    Parameters
+    ----------
+    rotation : (k, 3, 3) float64
+        Rotations acting on column vectors, ``R = Rz(z) @ Ry(y) @ Rx(x)``.
+
+    Returns
+    -------
+    angles : (k, 3) float64
+        ``x, y, z`` in degrees; ``y`` in [-90, 90]. At gimbal lock (``|y| = 90``)
+        ``z`` is 0 and ``x`` carries the whole remaining rotation.
+    """
+    r = np.asarray(rotation, dtype=np.float64).reshape(-1, 3, 3)
+    sy = np.clip(-r[:, 2, 0], -1.0, 1.0)
+    y = np.arcsin(sy)
+    locked = np.abs(sy) > 1.0 - 1e-12
+    x = np.where(locked, np.arctan2(-r[:, 1, 2], r[:, 1, 1]), np.arctan2(r[:, 2, 1], r[:, 2, 2]))
+    z = np.where(locked, 0.0, np.arctan2(r[:, 1, 0], r[:, 0, 0]))
+    return np.degrees(np.stack([x, y, z], axis=1)) + 0.0  # + 0.0: no -0.0 in the JSON
+
+
+def quaternion_wxyz(rotation: np.ndarray) -> np.ndarray:
+    """Unit quaternions of rotation matrices (Shepperd's method).
+
+    Parameters
+    ----------
+    rotation : (k, 3, 3) float64
+
+    Returns
+    -------
+    q : (k, 4) float64
+        ``[w, x, y, z]`` with ``w >= 0``.
+    """
+    r = np.asarray(rotation, dtype=np.float64).reshape(-1, 3, 3)
+    m00, m11, m22 = r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]
+    trace = m00 + m11 + m22
+    cands = np.stack([trace, m00, m11, m22], axis=1)
+    pick = np.argmax(cands, axis=1)
+    # each candidate's 4*component^2 = 1 + 2*cand - trace (for w: 1 + trace)
+    s = 2.0 * np.sqrt(np.maximum(1.0 + 2.0 * cands[np.arange(r.shape[0]), pick] - trace, 1e-300))
+    q = np.zeros((r.shape[0], 4))
+    d21, d02, d10 = r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]
+    s21, s02, s10 = r[:, 2, 1] + r[:, 1, 2], r[:, 0, 2] + r[:, 2, 0], r[:, 1, 0] + r[:, 0, 1]
+    options = [
+        np.stack([0.25 * s, d21 / s, d02 / s, d10 / s], axis=1),
+        np.stack([d21 / s, 0.25 * s, s10 / s, s02 / s], axis=1),
+        np.stack([d02 / s, s10 / s, 0.25 * s, s21 / s], axis=1),
+        np.stack([d10 / s, s02 / s, s21 / s, 0.25 * s], axis=1),
+    ]
+    for case, value in enumerate(options):  # four formulas, not a loop over data
+        q = np.where((pick == case)[:, None], value, q)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q = np.where(q[:, :1] < 0, -q, q)
+    return q + 0.0
+
+
+def block_centre_rays(grid: BlockGrid, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """Primary rays through every block's centre.
+
+    Parameters
+    ----------
+    grid : BlockGrid
+    camera : Camera
+
+    Returns
+    -------
+    origins : (num_blocks, 3) float64
+        World points of the block centres on the near plane.
+    directions : (num_blocks, 3) float64
+        Unit directions.
+    """
+    bounds = grid.block_pixel_bounds(np.arange(grid.num_blocks)).astype(np.float64)
+    cx = 0.5 * (bounds[:, 0] + bounds[:, 2])
+    cy = 0.5 * (bounds[:, 1] + bounds[:, 3])
+    origins, directions, _ = camera.rays(cx, cy)
+    return origins, directions
+
+
+def point_ray_distances(
+    points: np.ndarray, origins: np.ndarray, directions: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Distances of points to ray origins and to the rays (half lines).
+
+    Parameters
+    ----------
+    points, origins, directions : (n, 3) float64
+        Directions are unit length.
+
+    Returns
+    -------
+    to_origin : (n,) float64
+    to_ray : (n,) float64
+        Distance to the closest point ``origin + t * direction`` with ``t >= 0``.
+    """
+    v = points - origins
+    to_origin = np.linalg.norm(v, axis=1)
+    t = np.maximum(np.einsum("ij,ij->i", v, directions), 0.0)
+    to_ray = np.linalg.norm(v - t[:, None] * directions, axis=1)
+    return to_origin, to_ray
+
+
+#: Most (object, neighbour) entries one frame's JSON may list (about 60 bytes each).
+MAX_NEIGHBOUR_PAIRS = 2_000_000
+
+
+def neighbour_lists(positions: np.ndarray, present: np.ndarray, cutoff: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Objects within ``cutoff`` of each object (centre to centre).
+
+    Parameters
+    ----------
+    positions : (k, 3) float64
+        World positions.
+    present : (k,) bool
+        Absent objects have no neighbours and are nobody's neighbour.
+    cutoff : float
+        Largest distance kept (inclusive), scene units.
+
+    Returns
+    -------
+    lists : list of k (indices (m,) int64, distances (m,) float64)
+        Sorted by distance then index; the object itself is excluded.
+
+    Raises
+    ------
+    DecodeError
+        More than :data:`MAX_NEIGHBOUR_PAIRS` entries in all (e.g. 10,000 objects
+        within the cutoff of each other make 10^8): the cutoff must be lowered.
+    """
+    k = positions.shape[0]
+    empty = (np.zeros(0, np.int64), np.zeros(0))
+    out: list[tuple[np.ndarray, np.ndarray]] = [empty] * k
+    idx = np.flatnonzero(present & np.all(np.isfinite(positions), axis=1))
+    if idx.size < 2 or not cutoff >= 0:
+        return out
+    # sorted by x, a chunk of objects is only compared with those whose x lies within the
+    # cutoff of the chunk's x range (a sweep: scenes of many small objects stay fast)
+    order = np.argsort(positions[idx, 0], kind="stable")
+    idx = idx[order]
+    pts = positions[idx]
+    xs = pts[:, 0]
+    rows = max(1, (1 << 22) // idx.size)
+    total = 0
+    for start in range(0, idx.size, rows):  # chunks of objects
+        stop = min(idx.size, start + rows)
+        lo = int(np.searchsorted(xs, xs[start] - cutoff, side="left"))
+        hi = int(np.searchsorted(xs, xs[stop - 1] + cutoff, side="right"))
+        d = np.linalg.norm(pts[start:stop, None, :] - pts[None, lo:hi, :], axis=2)
+        near = d <= cutoff
+        near[np.arange(stop - start), np.arange(start, stop) - lo] = False
+        total += int(np.count_nonzero(near))
+        if total > MAX_NEIGHBOUR_PAIRS:
+            raise DecodeError(
+                f"{idx.size} objects have more than {MAX_NEIGHBOUR_PAIRS} neighbour entries within "
+                f"--cutoff {cutoff:g}: lower the cutoff (scene units)"
+            )
+        r, c = np.nonzero(near)
+        dist = d[r, c]
+        c = c + lo
+        order = np.lexsort((idx[c], dist, r))
+        r, c, dist = r[order], c[order], dist[order]
+        splits = np.searchsorted(r, np.arange(1, stop - start))
+        for local, (cc, dd) in enumerate(zip(np.split(c, splits), np.split(dist, splits), strict=True)):
+            out[idx[start + local]] = (idx[cc], dd)  # loop over objects
+    return out
+

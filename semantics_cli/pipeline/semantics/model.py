@@ -1,0 +1,505 @@
+"""The per-frame semantics document of ``scenesem decode``: its model and its JSON form.
+
+One JSON document per decoded frame (``schemas/semantics.schema.json``,
+:data:`SCHEMA_VERSION`) says, for every frameblock, which objects lie in it and
+how far they are, and for every object where it is, how it is placed, how much of
+it is seen and what is near it: the paper's section IV.C semantics (``d``, ``t``,
+``r``, ``s`` and neighbours within a cutoff), plus the verification of the mask.
+
+Everything here is numpy over arrays of objects, blocks, pixels or (object,
+block) pairs; Python loops run over objects only (building their JSON records)
+and over chunks of objects (bounded memory). The block table and the
+(block, object) pair table are written **column-wise** (one JSON array per field)
+so no Python code ever loops over blocks.
+
+Conventions (the JSON schema repeats them)
+------------------------------------------
+* Matrices are 4x4, row-major nested lists, acting on **column** vectors
+  (``p_world = world_from_object @ p_object``, translation in the last column):
+  the transpose of USD's row-vector ``GfMatrix4d``.
+* Pixels: x right, y down from the top-left corner; pixel (x, y) covers
+  ``[x, x+1) x [y, y+1)``. Integer boxes ``[x0, y0, x1, y1]`` have exclusive
+  upper bounds; continuous boxes are in pixel units.
+* Lengths and distances are in scene units; angles in degrees; depth is the
+  camera-space distance along the view axis (the ``Z`` AOV).
+* Decomposition: ``world_from_object = T @ R @ S`` with ``R`` a rotation
+  (det +1), ``S = diag(scale)``, shear discarded. ``rotate_xyz`` are USD
+  ``xformOp:rotateXYZ`` angles (X applied first, then Y, then Z: ``R = Rz @ Ry @ Rx``);
+  ``orientation`` is the same rotation as a unit quaternion ``[w, x, y, z]``
+  with ``w >= 0``. A mirrored transform (negative determinant) gets one negative
+  scale (the axis whose flip leaves the rotation closest to identity). A zero
+  scale axis gets scale 0 and the rotation is completed from the other two axes
+  (or is the identity when fewer than two axes are non-degenerate): never NaN.
+* Occlusion: ``1 - visible_pixels / unoccluded_pixels``, where
+  ``unoccluded_pixels`` counts the pixel centres covered by the object's own
+  projected, near/far-clipped triangles (what a render of the object alone
+  would show at one sample per pixel, the mask AOV's sampling), united with the
+  object's visible pixels so the ratio always lies in [0, 1]; null when
+  ``unoccluded_pixels`` is 0.
+* ``d`` (the paper's "distance to centre of frameblock"): from the object's
+  world position (its ``world_from_object`` translation) to the world point of
+  the block centre on the camera's near plane (the origin of the primary ray
+  through the block's centre pixel coordinate). ``ray_distance``: from the
+  object's position to that ray (a half line starting on the near plane).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from semantics_cli.errors import DecodeError
+from semantics_cli.frameblock.codec import BlockGrid
+from semantics_cli.model.scene import Camera
+from semantics_cli.pipeline.semantics.geometry import (
+    Transforms,
+    block_centre_rays,
+    decompose_transforms,
+    neighbour_lists,
+    point_ray_distances,
+)
+
+SCHEMA_VERSION = "scenesem.semantics/1"
+
+#: Longest list written for any verification category (the full count is always given).
+LIST_CAP = 20
+
+#: Ghost kinds of a (block, object) pair, as stored in ``BlockPairs.ghost``.
+GHOST_NONE, GHOST_OCCLUDED, GHOST_AMBIGUITY = 0, 1, 2
+GHOST_NAMES = (None, "occluded", "ambiguity")
+
+
+@dataclass
+class ObjectTable:
+    """The objects a frame's semantics describe, index = JSON ``objects[i].index``.
+
+    Attributes
+    ----------
+    paths : tuple of str or None
+        Prim paths (Cryptomatte names without a stage; None for an unnamed ID).
+    anchors : tuple of str or None
+        Editable prim of each object (None without a stage).
+    labels : tuple of tuple of str
+    present : (k,) bool
+        Has geometry at this time (stage), or is listed by the manifest / image.
+    world_from_object : (k, 4, 4) float64 or None
+        None without a stage; rows of objects missing from the stage are NaN.
+    codes : (k, 3) uint64 or None
+        The encoding's r, g, b at this frame.
+    bits : int
+    crypto_ids : (k,) uint32 or None
+        Cryptomatte ID bits (Cryptomatte decoding only).
+    bounds : (k, 2, 3) float64 or None
+        World axis-aligned bounds of each object's triangles (NaN: none).
+    """
+
+    paths: tuple
+    anchors: tuple
+    labels: tuple
+    present: np.ndarray
+    world_from_object: np.ndarray | None
+    codes: np.ndarray | None
+    bits: int
+    crypto_ids: np.ndarray | None = None
+    bounds: np.ndarray | None = None
+
+    @property
+    def size(self) -> int:
+        return len(self.paths)
+
+
+@dataclass
+class BlockPairs:
+    """The (block, object) pair table, sorted by block then object.
+
+    Attributes
+    ----------
+    block, obj : (m,) int64
+    pixels : (m,) int64
+        Pixels of the block attributed to the object.
+    coverage : (m,) float64
+        Fraction of the block's pixels the object covers (mask: pixels / block
+        pixels; Cryptomatte: summed matte / block pixels).
+    nearest_depth : (m,) float64
+        Smallest ``Z`` of the object's pixels in the block; NaN when none / no Z.
+    claimed : (m,) bool or None
+        The encoding's code claims the block (None without an encoding).
+    ghost : (m,) int8
+        :data:`GHOST_NONE`, :data:`GHOST_OCCLUDED` or :data:`GHOST_AMBIGUITY`.
+    visible : (m,) bool
+    """
+
+    block: np.ndarray
+    obj: np.ndarray
+    pixels: np.ndarray
+    coverage: np.ndarray
+    nearest_depth: np.ndarray
+    claimed: np.ndarray | None
+    ghost: np.ndarray
+    visible: np.ndarray
+
+
+@dataclass
+class PixelStats:
+    """Per-object image-space results.
+
+    Attributes
+    ----------
+    visible : (k,) int64
+    tight : (k, 4) int64 ; has_tight : (k,) bool
+    loose : (k, 4) float64 or None ; has_loose : (k,) bool or None
+    unoccluded : (k,) int64 or None
+    """
+
+    visible: np.ndarray
+    tight: np.ndarray
+    has_tight: np.ndarray
+    loose: np.ndarray | None = None
+    has_loose: np.ndarray | None = None
+    unoccluded: np.ndarray | None = None
+
+
+@dataclass
+class Verification:
+    """What checking a render against its encoding found (JSON ``verification``).
+
+    ``status`` is ``"verified"``, ``"failed"`` or ``"unverified"`` (no encoding to
+    check against). ``failures`` holds one line per failed check, ``notes`` one
+    line per remark that does not fail the frame. Each category is JSON-ready:
+    counts plus a list capped at :data:`LIST_CAP` items (``count`` is the full
+    number of items, ``more`` how many were left out).
+    """
+
+    status: str = "unverified"
+    failures: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    object_pixels: int = 0
+    background_pixels: int = 0
+    foreign_codes: dict = field(default_factory=lambda: {"pixels": 0, **capped([], 0)})
+    code_mismatches: dict = field(default_factory=lambda: {"pixels": 0, **capped([], 0)})
+    foreign_objects: dict = field(default_factory=lambda: {"pixels": 0, **capped([], 0)})
+    misses: dict = field(default_factory=lambda: {"pixels": 0, "pairs": 0, **capped([], 0)})
+    ghosts: dict = field(default_factory=lambda: {"occluded": 0, "ambiguity": 0, **capped([], 0)})
+    exact_set: dict = field(default_factory=lambda: {"not_claimed": 0, "visible_outside": 0, **capped([], 0)})
+    shared_codes: dict = field(default_factory=lambda: capped([], 0))
+    header: dict = field(default_factory=dict)
+
+    @property
+    def ghost_total(self) -> int:
+        return int(self.ghosts["occluded"]) + int(self.ghosts["ambiguity"])
+
+    def summary(self) -> dict:
+        """Counts only, for the sequence index and the CLI."""
+        return {
+            "foreign_code_pixels": int(self.foreign_codes["pixels"]),
+            "foreign_codes": int(self.foreign_codes["count"]),
+            "code_mismatch_pixels": int(self.code_mismatches["pixels"]),
+            "foreign_object_pixels": int(self.foreign_objects["pixels"]),
+            "missed_pixels": int(self.misses["pixels"]),
+            "missed_blocks": int(self.misses["pairs"]),
+            "ghost_occluded": int(self.ghosts["occluded"]),
+            "ghost_ambiguity": int(self.ghosts["ambiguity"]),
+            "exact_not_claimed": int(self.exact_set["not_claimed"]),
+            "shared_code_groups": int(self.shared_codes["count"]),
+            "object_pixels": int(self.object_pixels),
+            "background_pixels": int(self.background_pixels),
+        }
+
+    def to_dict(self) -> dict:
+        return {
+            "status": self.status,
+            "failures": list(self.failures),
+            "notes": list(self.notes),
+            "object_pixels": int(self.object_pixels),
+            "background_pixels": int(self.background_pixels),
+            "foreign_codes": self.foreign_codes,
+            "code_mismatches": self.code_mismatches,
+            "foreign_objects": self.foreign_objects,
+            "misses": self.misses,
+            "ghosts": self.ghosts,
+            "exact_set": self.exact_set,
+            "shared_codes": self.shared_codes,
+            "header": self.header,
+        }
+
+
+def capped(items: list, count: int, cap: int = LIST_CAP) -> dict:
+    """``{"count": total, "items": the first cap items, "more": total - shown}``."""
+    shown = list(items[:cap])
+    return {"count": int(count), "items": shown, "more": int(count) - len(shown)}
+
+
+@dataclass
+class SourceInfo:
+    """Where the object pixels came from (JSON ``source``)."""
+
+    kind: str  # "mask", "mask_preview", "image", "cryptomatte"
+    detail: str
+    id_aov: bool = False
+    depth_aov: bool = False
+    cryptomatte_layer: str | None = None
+
+    def to_dict(self) -> dict:
+        return {
+            "kind": self.kind,
+            "detail": self.detail,
+            "id_aov": bool(self.id_aov),
+            "depth_aov": bool(self.depth_aov),
+            "cryptomatte_layer": self.cryptomatte_layer,
+        }
+
+
+@dataclass
+class FrameSemantics:
+    """Everything one frame's JSON holds, as arrays; :meth:`to_dict` makes the JSON.
+
+    Attributes
+    ----------
+    time : float
+        USD time code.
+    render : str
+        The decoded image file.
+    grid : BlockGrid
+    encoding : str or None
+    source : SourceInfo
+    camera : Camera or None
+    objects : ObjectTable
+    stats : PixelStats
+    pairs : BlockPairs
+    verification : Verification
+    cutoff : float
+        Neighbour distance cutoff (scene units).
+    block_pixels : (num_blocks,) int64
+    """
+
+    time: float
+    render: str
+    grid: BlockGrid
+    encoding: str | None
+    source: SourceInfo
+    camera: Camera | None
+    objects: ObjectTable
+    stats: PixelStats
+    pairs: BlockPairs
+    verification: Verification
+    cutoff: float
+    block_pixels: np.ndarray
+    shares: list = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        """The JSON document (plain Python types; null where a value does not exist)."""
+        grid = self.grid
+        rays = block_centre_rays(grid, self.camera) if self.camera is not None else None
+        tf = None
+        if self.objects.world_from_object is not None:
+            finite = np.all(np.isfinite(self.objects.world_from_object.reshape(self.objects.size, -1)), axis=1)
+            safe = np.where(finite[:, None, None], self.objects.world_from_object, np.eye(4))
+            tf = (decompose_transforms(safe), finite)
+        doc = {
+            "schema": SCHEMA_VERSION,
+            "frame": frame_number(self.time),
+            "time_code": float(self.time),
+            "render": self.render,
+            "resolution": [int(grid.width), int(grid.height)],
+            "encoding": self.encoding,
+            "bits": int(grid.bits),
+            "layout": grid.layout,
+            "cols": int(grid.cols),
+            "rows": int(grid.rows),
+            "block_size": [grid.width / grid.cols, grid.height / grid.rows],
+            "neighbour_cutoff": float(self.cutoff),
+            "source": self.source.to_dict(),
+            "camera": _camera_dict(self.camera) if self.camera is not None else None,
+            "objects": self._objects(tf),
+            "blocks": self._blocks(rays),
+            "block_objects": self._pairs(rays, tf),
+            "verification": self.verification.to_dict(),
+        }
+        return doc
+
+    # -------------------------------------------------------------- pieces
+    def _objects(self, tf) -> list[dict]:
+        objs, st = self.objects, self.stats
+        k = objs.size
+        bits = objs.bits
+        pairs = self.pairs
+        # per-object block counts from the pair table
+        claimed_n = np.bincount(pairs.obj[pairs.claimed], minlength=k) if pairs.claimed is not None else None
+        visible_n = np.bincount(pairs.obj[pairs.visible], minlength=k)
+        occl_n = np.bincount(pairs.obj[pairs.ghost == GHOST_OCCLUDED], minlength=k)
+        amb_n = np.bincount(pairs.obj[pairs.ghost == GHOST_AMBIGUITY], minlength=k)
+        missed = (pairs.pixels > 0) & ~pairs.claimed if pairs.claimed is not None else None
+        missed_n = np.bincount(pairs.obj[missed], minlength=k) if missed is not None else None
+        neighbours = None
+        if tf is not None:
+            neighbours = neighbour_lists(tf[0].translate, objs.present & tf[1], self.cutoff)
+        share_of: dict[int, list[int]] = {}
+        for group in self.shares:  # groups of objects with one code (few)
+            for member in group:
+                share_of[member] = [g for g in group if g != member]
+        occlusion = None
+        if st.unoccluded is not None:
+            occlusion = np.where(st.unoccluded > 0, 1.0 - st.visible / np.maximum(st.unoccluded, 1), np.nan)
+        out = []
+        for i in range(k):  # loop over objects
+            rec: dict = {
+                "index": i,
+                "path": objs.paths[i],
+                "anchor": objs.anchors[i],
+                "labels": list(objs.labels[i]) if i < len(objs.labels) else [],
+                "present": bool(objs.present[i]),
+                "visible_pixels": int(st.visible[i]),
+                "bbox_tight": [int(v) for v in st.tight[i]] if st.has_tight[i] else None,
+                "bbox_loose": _float_list(st.loose[i]) if st.loose is not None and st.has_loose[i] else None,
+                "unoccluded_pixels": int(st.unoccluded[i]) if st.unoccluded is not None else None,
+                "occlusion": _finite_or_none(occlusion[i]) if occlusion is not None else None,
+                "blocks": {
+                    "claimed": int(claimed_n[i]) if claimed_n is not None else None,
+                    "visible": int(visible_n[i]),
+                    "missed": int(missed_n[i]) if missed_n is not None else None,
+                    "ghost_occluded": int(occl_n[i]),
+                    "ghost_ambiguity": int(amb_n[i]),
+                },
+                "shares_code_with": [objs.paths[j] for j in share_of.get(i, [])],
+            }
+            if objs.codes is not None:
+                code = [int(c) for c in objs.codes[i]]
+                digits = max(1, bits // 4)
+                rec["mask"] = {
+                    "r": code[0], "g": code[1], "b": code[2],
+                    "r_hex": f"{code[0]:0{digits}x}", "g_hex": f"{code[1]:0{digits}x}", "b_hex": f"{code[2]:0{digits}x}",
+                }  # fmt: skip
+            else:
+                rec["mask"] = None
+            rec["cryptomatte_id"] = f"{int(objs.crypto_ids[i]):08x}" if objs.crypto_ids is not None else None
+            bounds = objs.bounds[i] if objs.bounds is not None else None
+            has_bounds = bounds is not None and bool(np.all(np.isfinite(bounds)))
+            rec["world_bounds"] = [_float_list(bounds[0]), _float_list(bounds[1])] if has_bounds else None
+            if tf is not None and tf[1][i]:
+                t: Transforms = tf[0]
+                rec["translate"] = _float_list(t.translate[i])
+                rec["rotate_xyz"] = _float_list(t.rotate_xyz[i])
+                rec["orientation"] = _float_list(t.orientation[i])
+                rec["scale"] = _float_list(t.scale[i])
+                rec["world_from_object"] = _matrix(objs.world_from_object[i])
+                idx, dist = neighbours[i]
+                rec["neighbours"] = [
+                    {"index": int(j), "path": objs.paths[j], "distance": float(d)}
+                    for j, d in zip(idx.tolist(), dist.tolist(), strict=True)
+                ]
+            else:
+                rec["translate"] = rec["rotate_xyz"] = rec["orientation"] = rec["scale"] = None
+                rec["world_from_object"] = None
+                rec["neighbours"] = None
+            out.append(rec)
+        return out
+
+    def _blocks(self, rays) -> dict:
+        grid = self.grid
+        nb = grid.num_blocks
+        ids = np.arange(nb, dtype=np.int64)
+        r, g, b = grid.bit_indices(grid.block_rows, grid.block_cols)
+        first = np.searchsorted(self.pairs.block, np.arange(nb + 1))
+        return {
+            "count": int(nb),
+            "i": grid.block_rows.tolist(),
+            "j": grid.block_cols.tolist(),
+            "bounds": grid.block_pixel_bounds(ids).tolist(),
+            "bits": np.stack([r, g, b], axis=1).tolist(),
+            "pixel_count": self.block_pixels.tolist(),
+            "centre_near_plane": _float_rows(rays[0]) if rays is not None else None,
+            "centre_direction": _float_rows(rays[1]) if rays is not None else None,
+            "pairs_start": first.tolist(),
+        }
+
+    def _pairs(self, rays, tf) -> dict:
+        p = self.pairs
+        m = p.block.size
+        d = ray_d = None
+        if rays is not None and tf is not None:
+            pos = tf[0].translate[p.obj]
+            d, ray_d = point_ray_distances(pos, rays[0][p.block], rays[1][p.block])
+            bad = ~tf[1][p.obj]
+            d = np.where(bad, np.nan, d)
+            ray_d = np.where(bad, np.nan, ray_d)
+        ghost = np.array(GHOST_NAMES, dtype=object)[p.ghost]
+        return {
+            "count": int(m),
+            "block": p.block.tolist(),
+            "object": p.obj.tolist(),
+            "d": _nullable(d) if d is not None else None,
+            "ray_distance": _nullable(ray_d) if ray_d is not None else None,
+            "nearest_depth": _nullable(p.nearest_depth),
+            "pixels": p.pixels.tolist(),
+            "coverage": p.coverage.astype(np.float64).tolist(),
+            "visible": p.visible.tolist(),
+            "claimed": p.claimed.tolist() if p.claimed is not None else None,
+            "ghost": ghost.tolist(),
+        }
+
+
+def frame_number(t: float) -> float | int:
+    return int(t) if float(t).is_integer() else float(t)
+
+
+def _finite_or_none(v) -> float | None:
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _float_list(a) -> list:
+    return [_finite_or_none(v) for v in np.asarray(a, dtype=np.float64).tolist()]
+
+
+def _float_rows(a: np.ndarray) -> list:
+    a = np.asarray(a, dtype=np.float64)
+    if np.all(np.isfinite(a)):
+        return (a + 0.0).tolist()
+    return _nullable(a)
+
+
+def _nullable(a: np.ndarray) -> list:
+    """A float array as (nested) lists with None where not finite (vectorised)."""
+    a = np.asarray(a, dtype=np.float64) + 0.0
+    obj = a.astype(object)
+    obj[~np.isfinite(a)] = None
+    return obj.tolist()
+
+
+def _matrix(m: np.ndarray) -> list:
+    return [_float_list(row) for row in np.asarray(m, dtype=np.float64)]
+
+
+def _camera_dict(cam: Camera) -> dict:
+    return {
+        "path": cam.path,
+        "projection": cam.projection,
+        "world_from_camera": _matrix(cam.world_from_cam),
+        "projection_matrix": _matrix(cam.clip_from_cam),
+        "focal_length": float(cam.focal_length),
+        "horizontal_aperture": float(cam.horizontal_aperture),
+        "vertical_aperture": float(cam.vertical_aperture),
+        "horizontal_aperture_offset": float(cam.horizontal_offset),
+        "vertical_aperture_offset": float(cam.vertical_offset),
+        "clipping_range": [float(cam.near), float(cam.far)],
+        "position": _float_list(cam.position),
+    }
+
+
+# ---------------------------------------------------------------------- output
+def dumps(doc: dict) -> str:
+    """Deterministic JSON text of a document (sorted keys, no NaN, trailing newline).
+
+    Raises
+    ------
+    DecodeError
+        The document holds a NaN or infinity (a bug: every such value must be null).
+    """
+    try:
+        return json.dumps(doc, sort_keys=True, allow_nan=False, separators=(",", ":"), ensure_ascii=False) + "\n"
+    except ValueError as exc:
+        raise DecodeError(f"semantics JSON holds a non-finite number ({exc})") from exc
+

@@ -1,0 +1,84 @@
+"""semantics/raster: pixel boxes, projected bounds boxes and the scanline rasteriser."""
+
+from __future__ import annotations
+
+import numpy as np
+from conftest import look_camera, make_frame
+
+from semantics_cli.pipeline.semantics import raster as sem
+
+
+def test_pixel_bboxes_match_brute_force():
+    rng = np.random.default_rng(5)
+    w, h, k = 37, 23, 6
+    obj = rng.integers(-1, k - 1, size=h * w)  # object k - 1 never appears
+    boxes, has = sem.pixel_bboxes(obj, k, w, h)
+    img = obj.reshape(h, w)
+    for i in range(k):  # test-side reference per object
+        ys, xs = np.nonzero(img == i)
+        assert has[i] == bool(xs.size)
+        if xs.size:
+            assert boxes[i].tolist() == [xs.min(), ys.min(), xs.max() + 1, ys.max() + 1]
+    assert not has[k - 1] and boxes[k - 1].tolist() == [0, 0, 0, 0]
+
+
+def _quad(cx, cy, z, half):
+    p = [[cx - half, cy - half, z], [cx + half, cy - half, z], [cx + half, cy + half, z], [cx - half, cy + half, z]]
+    return np.array([[p[0], p[1], p[2]], [p[0], p[2], p[3]]])
+
+
+def _inside_count(tris_pix, w, h):
+    """Pixel centres inside any of the 2D triangles (test-side brute force over all pixels)."""
+    ys, xs = np.mgrid[0:h, 0:w]
+    p = np.stack([xs.ravel() + 0.5, ys.ravel() + 0.5], axis=1)
+    inside = np.zeros(p.shape[0], bool)
+    for a, b, c in tris_pix:  # a handful of triangles
+        def e(u, v):
+            return (v[0] - u[0]) * (p[:, 1] - u[1]) - (v[1] - u[1]) * (p[:, 0] - u[0])
+        e0, e1, e2 = e(a, b), e(b, c), e(c, a)
+        inside |= ((e0 >= 0) & (e1 >= 0) & (e2 >= 0)) | ((e0 <= 0) & (e1 <= 0) & (e2 <= 0))
+    return inside
+
+
+def test_unoccluded_pixels_count_own_triangles():
+    w, h = 64, 48
+    cam = look_camera(width=w, height=h)
+    front = _quad(0.0, 0.0, -5.0, 0.6)  # hides the middle of "back"
+    back = _quad(0.3, 0.2, -8.0, 1.5)
+    rotated = np.array([[[1.2, -1.0, -6.0], [2.5, -0.4, -6.5], [1.6, 0.6, -6.2]]])
+    behind = _quad(0.0, 0.0, 5.0, 1.0)  # behind the camera: nothing
+    frame = make_frame([front, back, rotated, behind])
+    k = 4
+    expect = []
+    for soup in (front, back, rotated):
+        pix, _, _ = cam.project(soup.reshape(-1, 3))
+        expect.append(int(_inside_count(pix.reshape(-1, 3, 2), w, h).sum()))
+    visible = np.full(w * h, -1)  # no visible pixels: pure raster counts
+    got = sem.unoccluded_pixels(frame, cam, np.arange(k), k, visible)
+    assert got.tolist() == expect + [0]
+    assert all(e > 20 for e in expect)
+    # visible pixels outside the object's own triangles are added (a stale render)
+    visible[0] = 3  # pixel (0, 0), far from the "behind" object
+    visible[1] = 0  # pixel (1, 0): not inside "front"
+    got2 = sem.unoccluded_pixels(frame, cam, np.arange(k), k, visible)
+    assert got2.tolist() == [expect[0] + 1, expect[1], expect[2], 1]
+    # tiny budgets split the work into many chunks and batches, same answer
+    old = sem.RASTER_BUDGET, sem.PAIR_BUDGET
+    try:
+        sem.RASTER_BUDGET, sem.PAIR_BUDGET = 100, 37
+        assert sem.unoccluded_pixels(frame, cam, np.arange(k), k, visible).tolist() == got2.tolist()
+    finally:
+        sem.RASTER_BUDGET, sem.PAIR_BUDGET = old
+    # objects left out of the table are ignored
+    table = np.array([0, -1, 1, -1])
+    assert sem.unoccluded_pixels(frame, cam, table, 2, np.full(w * h, -1)).tolist() == [expect[0], expect[2]]
+
+
+def test_loose_boxes_clamped_and_off_screen():
+    cam = look_camera(width=64, height=48)
+    frame = make_frame([_quad(0, 0, -5, 0.5), _quad(0, 0, -5, 50.0), _quad(100, 0, -5, 0.5)])
+    rects, valid = sem.loose_bboxes(frame, cam, np.arange(3), 3)
+    assert valid.tolist() == [True, True, False]
+    assert rects[1].tolist() == [0.0, 0.0, 64.0, 48.0]
+    assert 0 < rects[0, 0] < rects[0, 2] < 64 and 0 < rects[0, 1] < rects[0, 3] < 48
+
