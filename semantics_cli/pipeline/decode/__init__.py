@@ -10,8 +10,9 @@ encoding's bits) is recorded with one line and the run goes on.
 Modules, in the order a frame passes them:
 
 * :mod:`~semantics_cli.pipeline.decode.read`: image input (mask / id / Z AOVs,
-  previews, PNG / TIFF, Cryptomatte) and its storage limits;
-* :mod:`~semantics_cli.pipeline.decode.codes`: exact codes from samples, codes to objects;
+  previews, PNG / TIFF, Cryptomatte);
+* :mod:`~semantics_cli.pipeline.decode.codes`: storage limits, exact codes from
+  samples, codes to objects;
 * :mod:`~semantics_cli.pipeline.decode.header`: the render belongs to this encoding;
 * :mod:`~semantics_cli.pipeline.decode.attribute`: the object of every pixel;
 * :mod:`~semantics_cli.pipeline.decode.pairs`: (block, object) pair reductions;

@@ -113,7 +113,6 @@ class _Sequence:
         self.stage = None
         self.enc = None
         self.grid: BlockGrid | None = None
-        self.warnings: list[str] = []
         if cfg.layout is not None and cfg.layout not in LAYOUTS:
             raise DecodeError(f"--layout must be one of {', '.join(LAYOUTS)}, got {cfg.layout!r}")
         if cfg.bits is not None:

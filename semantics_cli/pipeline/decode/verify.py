@@ -168,12 +168,13 @@ def build_pairs(
                     f"{int(spill.sum())} Cryptomatte pixels lie within {CRYPTO_FILTER_REACH} px of a block their "
                     "object claims (pixel-filter spill), not counted as misses"
                 )
-        _block_checks(ver, grid, keys, blk, ob, miss_pixels, claimed, miss_vis, ghost, ekeys, ckeys, k, paths, strict)
+        _block_checks(ver, keys, blk, ob, miss_pixels, claimed, miss_vis, ghost, ekeys, ckeys, k, paths, strict)
     pairs = BlockPairs(blk, ob, pixels, coverage, zmin, claimed, ghost, visible)
     return pairs, block_pixels
 
 
-def _block_checks(ver, grid, keys, blk, ob, pixels, claimed, is_vis, ghost, ekeys, ckeys, k, paths, strict) -> None:
+def _block_checks(ver, keys, blk, ob, pixels, claimed, is_vis, ghost, ekeys, ckeys, k, paths, strict) -> None:
+    """Misses, ghosts and exact-set disagreements of the pair table into ``ver``, then its verdict."""
     # misses: visible pairs the code does not claim
     missed = is_vis & ~claimed
     mp = np.bincount(ob[missed], weights=pixels[missed], minlength=k).astype(np.int64)
