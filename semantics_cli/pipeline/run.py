@@ -33,7 +33,7 @@ from pathlib import Path
 
 from semantics_cli import __version__
 from semantics_cli.errors import ScenesemError
-from semantics_cli.io.atomic import TEMP_TAG, parse_temp_name, pid_alive
+from semantics_cli.io.atomic import TEMP_TAG, parse_temp_name, pid_alive, write_text
 from semantics_cli.model.frames import parse_frames
 from semantics_cli.pipeline.decode import DecodeConfig, decode_frame_files
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene, file_sha256
@@ -293,12 +293,6 @@ def frame_task(job: FrameJob, t: float) -> RunFrameResult:
 
 
 # --------------------------------------------------------------------- helpers
-def _atomic_text(path: Path, text: str) -> None:
-    from semantics_cli.pipeline.semantics import write_text_atomic
-
-    write_text_atomic(path, text)
-
-
 def _versions() -> dict:
     """Installed versions of scenesem's dependencies (package metadata, nothing imported)."""
     from importlib import metadata
@@ -461,7 +455,7 @@ def _remove_stale_temps(out: Path) -> int:
 def _write_index(report: RunReport, path: Path) -> None:
     lines = [json.dumps({"frame": f.frame, "status": f.status, "exr": f.exr, "json": f.json,
                          "verified": f.verified, "error": f.error}, sort_keys=True) for f in report.frames]
-    _atomic_text(path, "\n".join(lines) + "\n")
+    write_text(path, "\n".join(lines) + "\n")
 
 
 def _plain(value):
@@ -489,4 +483,4 @@ def _write_manifest(cfg: RunConfig, report: RunReport, paths: RunPaths) -> None:
         "notes": report.notes,
         "exit_code": report.exit_code,
     }
-    _atomic_text(paths.manifest, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    write_text(paths.manifest, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
