@@ -11,7 +11,10 @@ import pytest
 
 import semantics_cli.usd  # noqa: F401  (registers the schema plugin before pxr loads)
 from semantics_cli.errors import ScenesemError
-from semantics_cli.tools.bench import SECTIONS, BenchConfig, pareto_mask, run_bench
+from semantics_cli.tools.bench.config import BenchConfig
+from semantics_cli.tools.bench.report import pareto_mask
+from semantics_cli.tools.bench.run import run_bench
+from semantics_cli.tools.bench.sections import SECTIONS
 from tests.conftest import TABLE
 
 QUICK_SECTIONS = ("encode", "coverage", "bits", "render", "storage", "decode", "peers")

@@ -6,15 +6,14 @@ import pytest
 
 from semantics_cli.render import has_embree
 from semantics_cli.render.testscenes import table_camera, table_frame
-from semantics_cli.tools.render_bench import run_render_bench
+from semantics_cli.tools.bench.throughput import run_render_bench
 
 pytestmark = pytest.mark.skipif(not has_embree, reason="embreex not installed")
 
 
 def test_bench_reports_every_measurement():
     frame = table_frame(detail=1)
-    out = run_render_bench(frame, table_camera(64, 36), quick=True, beauty_size=(48, 27), raw_size=(96, 54),
-                           reference_spp=8, spp_list=(2,))
+    out = run_render_bench(frame, table_camera(64, 36), quick=True, beauty_size=(48, 27), raw_size=(96, 54))
     assert out["triangles"] == frame.triangles.shape[0]
     raw = out["raw_embree"]
     assert raw["rays"] == 96 * 54 and raw["rays_per_second_1_thread"] > 0 and 0 < raw["hit_fraction"] <= 1

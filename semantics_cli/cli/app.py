@@ -456,7 +456,9 @@ def bench(scene, out_dir, sections, peers, quick, workers):
       scenesem bench data/table.usda --section coverage --section bits
       scenesem bench --quick --out /tmp/b
     """
-    from semantics_cli.tools.bench import DEFAULT_SCENE, SECTIONS, BenchConfig, run_bench
+    from semantics_cli.tools.bench.config import DEFAULT_SCENE, BenchConfig
+    from semantics_cli.tools.bench.run import run_bench
+    from semantics_cli.tools.bench.sections import SECTIONS
 
     chosen = tuple(sections) if sections else tuple(s for s in SECTIONS if s != "peers" or peers)
     cfg = BenchConfig(scene=Path(scene) if scene else DEFAULT_SCENE, out=Path(out_dir), quick=quick, peers=peers,

@@ -1,18 +1,20 @@
 """PNG plots of the bench trades (matplotlib: the optional ``plot`` extra).
 
-Imported lazily by :mod:`semantics_cli.tools.bench`; without matplotlib the import
-fails and the report is written without pictures. Only the object-oriented
+:func:`plot_trade` draws one section's ``plot`` spec. This module imports
+matplotlib at its top; :mod:`.output` imports it lazily, so that without
+matplotlib the report is written without pictures. Only the object-oriented
 API is used (``Figure`` + the Agg canvas): no pyplot, no global backend switch.
 """
 
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+
+from semantics_cli.io.atomic import atomic_output
 
 _MARKERS = ("o", "s", "^", "D", "v", "P")
 
@@ -27,7 +29,7 @@ def plot_trade(spec: dict, path: str | os.PathLike[str]) -> None:
         ``{"label", "x": [..], "y": [..], "names": [..], "pareto": [bool, ..]}``;
         optionally ``hline: {"y", "label"}`` (a reference level).
     path : path-like
-        The PNG to write (through a temporary file and a rename).
+        The PNG to write (atomically, see :func:`semantics_cli.io.atomic.atomic_output`).
     """
     fig = Figure(figsize=(7.5, 5.0), dpi=110)
     FigureCanvasAgg(fig)
@@ -71,12 +73,5 @@ def plot_trade(spec: dict, path: str | os.PathLike[str]) -> None:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.png")
-    try:
+    with atomic_output(path) as tmp:
         fig.savefig(tmp, format="png")
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise

@@ -1,0 +1,98 @@
+"""What every section reads and writes during one run: :class:`Context`.
+
+The context holds the config and its plan, the source stage (opened once),
+the work folder, the recorded :class:`~semantics_cli.tools.bench.report.Result`
+rows and the render section's reference image (reused by ``peers``).
+:func:`shaded_frame` reads a frame with its materials and lights, as
+``scenesem render`` does.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from semantics_cli.model.frames import parse_frames
+from semantics_cli.model.scene import FrameScene
+from semantics_cli.pipeline.encode import choose_camera
+from semantics_cli.tools.bench.report import Result, time_label
+from semantics_cli.usd.shading import read_lights, read_materials
+from semantics_cli.usd.stage import StageScene
+
+if TYPE_CHECKING:
+    # types only: config imports the section registry, whose sections import this module
+    from semantics_cli.tools.bench.config import BenchConfig, Plan
+
+
+class Context:
+    """Shared state of one run: config, plan, work folder, results, the source stage."""
+
+    def __init__(self, cfg: BenchConfig, plan: Plan):
+        self.cfg = cfg
+        self.plan = plan
+        self.work = Path(cfg.out) / "work"
+        self.results: list[Result] = []
+        self._stage: StageScene | None = None
+        self.reference: dict | None = None  # the render section's converged image, reused by peers
+
+    def record(self, section: str, variant: str, metric: str, value, unit: str = "") -> None:
+        """Add one Result (numpy scalars made plain, NaN/inf recorded as None)."""
+        if isinstance(value, np.generic):
+            value = value.item()
+        if isinstance(value, float) and not math.isfinite(value):
+            value = None
+        self.results.append(Result(section, str(variant), metric, value, unit))
+
+    def stage(self) -> StageScene:
+        """The source stage, opened on first use."""
+        if self._stage is None:
+            self._stage = StageScene.open(self.cfg.scene)
+        return self._stage
+
+    def camera_path(self) -> str:
+        """The camera ``scenesem encode`` would pick on the source stage."""
+        st = self.stage()
+        return choose_camera(st.cameras(), None, st.render_settings())
+
+    def times(self, spec: str | None) -> list[float]:
+        """Frames of a spec on the source stage ('quick': first and middle; 'every15')."""
+        st = self.stage()
+        a, b = float(st.start_time), float(st.end_time)
+        if spec == "quick":
+            return sorted({a, float(math.floor((a + b) / 2))})
+        if spec == "every15":
+            return parse_frames(f"{time_label(a)}-{time_label(b)}x15", a, b)
+        return parse_frames(spec, a, b)
+
+    def frame_spec(self, spec: str | None) -> str | None:
+        """A spec the encoder understands (the pseudo specs expanded)."""
+        if spec in ("quick", "every15"):
+            return ",".join(time_label(t) for t in self.times(spec))
+        return spec
+
+    def render_time(self) -> float:
+        """Time code of the render, decode and peers sections (``cfg.frame``, else 30, else the first)."""
+        st = self.stage()
+        if self.cfg.frame is not None:
+            return float(self.cfg.frame)
+        return 30.0 if st.start_time <= 30.0 <= st.end_time else float(st.start_time)
+
+    def dir(self, name: str) -> Path:
+        """The work sub-folder ``name`` (created)."""
+        d = self.work / name
+        d.mkdir(parents=True, exist_ok=True)
+        return d
+
+
+def shaded_frame(stage: StageScene, t: float) -> FrameScene:
+    """The stage's FrameScene at ``t`` with its materials and lights, as ``scenesem render`` reads them."""
+    frame = stage.frame(t)
+    materials, mat_index = read_materials(stage.stage, stage.material_binding_paths(), t)
+    lights, _ = read_lights(stage.stage, t)
+    frame.materials = materials
+    frame.material_index = mat_index
+    frame.lights = lights
+    return frame

@@ -1,0 +1,158 @@
+"""Mitsuba 3 exporter of one scenesem frame, and the Mitsuba renders of the ``peers`` section.
+
+:func:`scene_dict` maps a :class:`~semantics_cli.model.scene.FrameScene` and its
+camera to a Mitsuba scene dict (meshes as PLY files written by :func:`write_ply`),
+:func:`render_mitsuba` renders it at a few sample counts. This module imports
+``mitsuba`` (not a dependency of scenesem) at its top: the ``peers`` section
+imports it only when Mitsuba is installed.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from pathlib import Path
+
+import mitsuba as mi
+import numpy as np
+
+from semantics_cli.io.atomic import write_bytes
+from semantics_cli.model.scene import Camera, FrameScene
+
+#: The Mitsuba variant the peers section renders with (CPU, no JIT).
+VARIANT = "scalar_rgb"
+
+
+def write_ply(path: Path, vertices: np.ndarray, normals: np.ndarray | None, triangles: np.ndarray) -> None:
+    """A binary little-endian PLY of one triangle mesh (float32 positions/normals, int32 indices)."""
+    names = ["x", "y", "z"] + (["nx", "ny", "nz"] if normals is not None else [])
+    vtx = np.zeros(vertices.shape[0], dtype=[(n, "<f4") for n in names])
+    for i, n in enumerate(names[:3]):
+        vtx[n] = vertices[:, i]
+    if normals is not None:
+        for i, n in enumerate(names[3:]):
+            vtx[n] = normals[:, i]
+    faces = np.zeros(triangles.shape[0], dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    faces["n"] = 3
+    faces["i"] = triangles
+    header = ["ply", "format binary_little_endian 1.0", f"element vertex {vtx.size}"]
+    header += [f"property float {n}" for n in names]
+    header += [f"element face {faces.size}", "property list uchar int vertex_indices", "end_header"]
+    write_bytes(path, ("\n".join(header) + "\n").encode("ascii") + vtx.tobytes() + faces.tobytes())
+
+
+def scene_dict(frame: FrameScene, camera: Camera, spp: int, max_depth: int, seed: int, folder: Path,
+               notes: list[str], lambert: bool = False) -> dict:
+    """The frame as a Mitsuba 3 scene dict, mapped as scenesem's renderer reads it.
+
+    Meshes go through PLY files in ``folder`` (one per object); glass ->
+    ``dielectric``, the diffuse + GGX lobes -> ``principled``, no material ->
+    grey ``diffuse``; lights follow ``render/lights.py``'s units (Mitsuba's sphere
+    emitters occlude, scenesem's do not). Depth: Mitsuba counts the camera
+    segment, so its ``max_depth`` is scenesem's + 1. ``lambert`` maps every
+    opaque material to ``diffuse`` (the units check of the ``peers`` section).
+    What cannot be mapped is said in ``notes``.
+    """
+    def xf(m: np.ndarray):
+        return mi.ScalarTransform4f(np.asarray(m, dtype=np.float64).tolist())
+
+    d: dict = {"type": "scene"}
+    ha, fl = camera.horizontal_aperture, camera.focal_length
+    if camera.is_orthographic or camera.horizontal_offset or camera.vertical_offset:
+        notes.append("the camera is orthographic or has film offsets: Mitsuba gets a centred perspective camera")
+    pos = camera.world_from_cam[:3, 3]
+    fwd = -camera.world_from_cam[:3, 2]
+    up = camera.world_from_cam[:3, 1]
+    d["camera"] = {
+        "type": "perspective", "fov_axis": "x", "fov": float(np.degrees(2.0 * np.arctan(0.5 * ha / fl))),
+        "near_clip": float(max(camera.near, 1e-4)), "far_clip": float(camera.far),
+        "to_world": mi.ScalarTransform4f().look_at(origin=pos.tolist(), target=(pos + fwd).tolist(), up=up.tolist()),
+        "film": {"type": "hdrfilm", "width": int(camera.width), "height": int(camera.height),
+                 "rfilter": {"type": "gaussian"}, "pixel_format": "rgb"},
+        "sampler": {"type": "independent", "sample_count": int(spp), "seed": int(seed)},
+    }  # fmt: skip
+    d["integrator"] = {"type": "path", "max_depth": int(max_depth) + 1, "rr_depth": 4}
+    mats = list(frame.materials)
+    for k in range(frame.num_objects):  # loop over objects (prims)
+        tris = frame.triangles[frame.tri_object == k]
+        if tris.shape[0] == 0:
+            continue
+        used, local = np.unique(tris.ravel(), return_inverse=True)
+        ply = folder / f"object_{k:05d}.ply"
+        normals = frame.normals[used] if frame.normals is not None else None
+        write_ply(ply, frame.vertices[used], normals, local.reshape(-1, 3).astype(np.int32))
+        mi_index = int(frame.material_index[k]) if k < len(frame.material_index) else -1
+        mat = mats[mi_index] if 0 <= mi_index < len(mats) else None
+        shape: dict = {"type": "ply", "filename": str(ply), "face_normals": normals is None}
+        if mat is None:
+            shape["bsdf"] = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.18, 0.18, 0.18]}}
+        elif mat.is_dielectric:
+            shape["bsdf"] = {"type": "dielectric", "int_ior": float(mat.ior if mat.ior > 0 else 1.5), "ext_ior": 1.0}
+        elif lambert:
+            shape["bsdf"] = {"type": "diffuse", "reflectance": {"type": "rgb", "value": list(mat.diffuse_color)}}
+        else:
+            shape["bsdf"] = {"type": "principled", "base_color": {"type": "rgb", "value": list(mat.diffuse_color)},
+                             "roughness": float(mat.roughness), "metallic": float(mat.metallic),
+                             "eta": float(mat.ior if mat.ior > 1 else 1.5)}
+        if mat is not None and any(c > 0 for c in mat.emissive_color):
+            shape["emitter"] = {"type": "area", "radiance": {"type": "rgb", "value": list(mat.emissive_color)}}
+        d[f"object_{k}"] = shape
+    flip = np.diag([1.0, -1.0, -1.0, 1.0])  # Mitsuba's rectangle/disk face +Z, UsdLux ones emit along -Z
+    for i, light in enumerate(frame.lights):  # loop over lights
+        m = np.asarray(light.world_from_light, dtype=np.float64)
+        lin = np.asarray(light.radiance, dtype=np.float64)
+        scale = abs(np.linalg.det(m[:3, :3])) ** (1.0 / 3.0)
+        if light.kind == "distant":
+            half = np.radians(light.angle) / 2.0
+            if light.normalize or light.angle == 0:
+                irr = lin
+            elif half <= np.pi / 2:
+                irr = lin * np.pi * np.sin(half) ** 2
+            else:
+                irr = lin * (2.0 - np.sin(half) ** 2) * np.pi
+            d[f"light_{i}"] = {"type": "directional", "direction": (-m[:3, 2]).tolist(),
+                               "irradiance": {"type": "rgb", "value": irr.tolist()}}
+        elif light.kind == "sphere":
+            r = light.radius * scale
+            area = 4.0 * np.pi * r * r
+            if light.treat_as_point:
+                inten = lin / 4.0 if light.normalize else lin * np.pi * r * r
+                d[f"light_{i}"] = {"type": "point", "position": m[:3, 3].tolist(),
+                                   "intensity": {"type": "rgb", "value": inten.tolist()}}
+            else:
+                rad = lin / area if light.normalize else lin
+                d[f"light_{i}"] = {"type": "sphere", "center": m[:3, 3].tolist(), "radius": float(r),
+                                   "emitter": {"type": "area", "radiance": {"type": "rgb", "value": rad.tolist()}},
+                                   "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0, 0, 0]}}}
+        elif light.kind in ("rect", "disk"):
+            sx, sy = (light.width / 2, light.height / 2) if light.kind == "rect" else (light.radius, light.radius)
+            to_world = m @ np.diag([sx, sy, 1.0, 1.0]) @ flip
+            area = (4 * sx * sy if light.kind == "rect" else np.pi * sx * sy) * abs(np.linalg.det(m[:3, :3])) ** (2 / 3)
+            rad = lin / area if light.normalize else lin
+            d[f"light_{i}"] = {"type": "rectangle" if light.kind == "rect" else "disk", "to_world": xf(to_world),
+                               "emitter": {"type": "area", "radiance": {"type": "rgb", "value": rad.tolist()}}}
+        elif light.kind == "dome":
+            d[f"light_{i}"] = {"type": "constant", "radiance": {"type": "rgb", "value": lin.tolist()}}
+    return d
+
+
+def render_mitsuba(frame: FrameScene, camera: Camera, spps: tuple[int, ...], depth: int, seed: int, folder: Path,
+                   notes: list[str], lambert: bool = False) -> list[dict]:
+    """Render ``frame`` with Mitsuba once per sample count.
+
+    Returns
+    -------
+    list of dict
+        ``spp``, ``seconds`` (the render alone, not the scene load), ``image``
+        ((height, width, c) float64) and ``renderer`` (name, version, variant).
+    """
+    mi.set_variant(VARIANT)
+    runs = []
+    for spp in spps:  # loop over sample counts
+        scene = mi.load_dict(scene_dict(frame, camera, spp, depth, seed, folder, notes, lambert))
+        t0 = _time.perf_counter()
+        img = mi.render(scene, spp=spp)
+        arr = np.array(img, dtype=np.float64)
+        runs.append({"spp": spp, "seconds": _time.perf_counter() - t0,
+                     "image": arr.reshape(camera.height, camera.width, -1),
+                     "renderer": f"Mitsuba {mi.__version__} {VARIANT}"})
+    return runs

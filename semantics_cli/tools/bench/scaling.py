@@ -1,0 +1,128 @@
+"""Section ``scaling``: ``scenesem run`` on 1 vs 2 Dask workers and the per-task overhead.
+
+The baseline is the same frames rendered and decoded alone in this process,
+warm, before and after the Dask runs.
+"""
+
+from __future__ import annotations
+
+import os
+import time as _time
+from pathlib import Path
+
+import numpy as np
+
+from semantics_cli.errors import ScenesemError
+from semantics_cli.pipeline.decode import decode_frame_files
+from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
+from semantics_cli.pipeline.render import RenderJobConfig, RenderSession
+from semantics_cli.pipeline.run import RunConfig, run_pipeline
+from semantics_cli.tools.bench.context import Context
+from semantics_cli.tools.bench.report import SectionResult, Table, fmt, met, time_label
+
+TITLE = "Scaling on Dask: 1 vs 2 workers, per-task overhead (issue 6 §4)"
+
+
+def run(ctx: Context, sec: SectionResult) -> None:
+    """Measure the Dask scaling into ``sec`` (see the module docstring)."""
+    p = ctx.plan
+    st = ctx.stage()
+    a = float(st.start_time)
+    n = p.scaling_frames
+    spec = f"{time_label(a)}-{time_label(a + n - 1)}"
+    w, h = p.scaling_resolution
+    run_cfg = RunConfig(scene=Path(ctx.cfg.scene), out_dir=ctx.work, frames=spec, resolution=(w, h), spp=p.scaling_spp)
+    # the same frames rendered and decoded alone in this process (stage open, accelerator and decoder warm),
+    # before and after the Dask runs, as the baseline of the per-task overhead
+    alone_dir = ctx.dir("scaling_alone")
+    enc = alone_dir / "alone.encoded.usda"
+    encode_scene(EncodeConfig(scene=Path(ctx.cfg.scene), output=enc, bits=run_cfg.bits, layout=run_cfg.layout,
+                              method=run_cfg.method, frames=spec, resolution=(w, h)))
+    session = RenderSession(RenderJobConfig(scene=enc, output=str(alone_dir / "f.####.exr"), spp=p.scaling_spp,
+                                            max_depth=run_cfg.max_depth, aovs=run_cfg.aovs, workers=1, frames=spec))
+    json_pattern = str(alone_dir / "f.####.json")
+    probe = [a + i for i in range(1, min(n, 4))] or [a]
+
+    def alone_times() -> list[float]:
+        out = []
+        for t in probe:  # loop over a few frames
+            t0 = _time.perf_counter()
+            res = session.render(t)
+            decode_frame_files(encoded=enc, exr=res.path, output=json_pattern, time=t)
+            out.append(_time.perf_counter() - t0)
+        return out
+
+    warm = session.render(a)
+    decode_frame_files(encoded=enc, exr=warm.path, output=json_pattern, time=a)
+    before = alone_times()
+    runs = {}
+    saved_env = dict(os.environ)  # a LocalCluster's nanny writes its pre-spawn environment into this process
+    try:
+        for workers in (1, 2):  # loop over worker counts
+            out = ctx.work / f"scaling_{workers}w"
+            rep = run_pipeline(RunConfig(scene=Path(ctx.cfg.scene), out_dir=out, frames=spec, resolution=(w, h),
+                                         spp=p.scaling_spp, workers=workers))
+            failed = [f for f in rep.frames if f.status == "failed"]
+            if failed:
+                raise ScenesemError(f"scenesem run with {workers} worker(s): {len(failed)} frames failed, "
+                                    f"e.g. {failed[0].error}")
+            runs[workers] = rep
+    finally:
+        os.environ.clear()
+        os.environ.update(saved_env)
+    after = alone_times()
+    # dask is the optional `dist` extra: imported here, where run_pipeline has just needed it, so that
+    # the bench package (and its other sections) import without it
+    import dask
+
+    pre_spawn = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}) or {})
+    alone = float(np.median(before + after))
+    table = Table(
+        f"`scenesem run` of {n} frames at {w}×{h}, {p.scaling_spp} spp (LocalCluster, one single-threaded worker "
+        f"process per worker); baseline: 1 worker",
+        ["workers", "wall (s)", "encode (s)", "frames wall (s)", "speed-up", "cluster start (s)",
+         "submit→last result (s)", "speed-up (frames only)", "task median (s)", "frames/s"],
+    )
+    base = runs[1]
+    for workers, rep in runs.items():
+        frames_wall = rep.wall_seconds - rep.encode_seconds
+        tasks = [f.task_seconds for f in rep.frames if f.status == "done"]
+        sp = (base.wall_seconds - base.encode_seconds) / frames_wall if frames_wall > 0 else None
+        ctx.record("scaling", f"{workers} workers", "wall_seconds", rep.wall_seconds, "s")
+        ctx.record("scaling", f"{workers} workers", "encode_seconds", rep.encode_seconds, "s")
+        ctx.record("scaling", f"{workers} workers", "speedup_vs_1", sp, "×")
+        ctx.record("scaling", f"{workers} workers", "task_median_seconds", float(np.median(tasks)), "s")
+        sp_frames = base.frames_seconds / rep.frames_seconds if rep.frames_seconds > 0 else None
+        ctx.record("scaling", f"{workers} workers", "cluster_seconds", rep.cluster_seconds, "s")
+        ctx.record("scaling", f"{workers} workers", "frames_seconds", rep.frames_seconds, "s")
+        ctx.record("scaling", f"{workers} workers", "speedup_frames_only_vs_1", sp_frames, "×")
+        table.rows.append([str(workers), fmt(rep.wall_seconds), fmt(rep.encode_seconds), fmt(frames_wall),
+                           fmt(sp, 3) + "×" if sp else "—", fmt(rep.cluster_seconds), fmt(rep.frames_seconds),
+                           fmt(sp_frames, 3) + "×" if sp_frames else "—",
+                           fmt(float(np.median(tasks))), fmt(n / frames_wall)])
+    sp2 = (base.wall_seconds - base.encode_seconds) / (runs[2].wall_seconds - runs[2].encode_seconds)
+    ok = sp2 >= 1.7
+    ctx.record("scaling", "2 workers", "target_speedup_ge_1.7", ok, "")
+    tasks1 = [f.task_seconds for f in base.frames if f.status == "done"]
+    in_task = float(np.median(tasks1))
+    per_task_wall = (base.wall_seconds - base.encode_seconds) / n
+    ctx.record("scaling", "alone", "frame_seconds", alone, "s")
+    ctx.record("scaling", "alone", "frame_seconds_before", float(np.median(before)), "s")
+    ctx.record("scaling", "alone", "frame_seconds_after", float(np.median(after)), "s")
+    ctx.record("scaling", "1 worker", "task_overhead_seconds", in_task - alone, "s")
+    ctx.record("scaling", "1 worker", "scheduler_overhead_per_frame_seconds", per_task_wall - in_task, "s")
+    table.notes += [
+        f"speed-up (2 vs 1 worker, frames wall = wall − encode, cluster start-up included): {sp2:.2f}× — "
+        f"target ≥ 1.7×: {met(ok)}. Without the cluster start-up (first submit to last result): "
+        f"{base.frames_seconds / max(runs[2].frames_seconds, 1e-9):.2f}×.",
+        f"per-task overhead: a frame's median time inside a task (1 worker) {in_task:.3f} s vs the same work "
+        f"alone — render + decode of frames {', '.join(time_label(t) for t in probe)} in this process, warm — "
+        f"{alone:.3f} s (median; {np.median(before):.3f} s before the runs, {np.median(after):.3f} s after): "
+        f"{in_task - alone:+.3f} s; scheduler + cluster share per frame on 1 worker "
+        f"((frames wall)/frames − task) {per_task_wall - in_task:+.3f} s.",
+        "Dask starts its worker processes with the environment "
+        + (", ".join(f"{k}={v}" for k, v in pre_spawn.items()) or "(none)")
+        + " (distributed.nanny.pre-spawn-environ); the alone baseline runs in this process without it.",
+    ]
+    sec.tables.append(table)
+

@@ -1,0 +1,44 @@
+"""The registry of bench sections: name -> (title, function), in run and report order.
+
+A section is a module with ``TITLE`` (its report heading) and
+``run(ctx, sec)``, which measures into ``sec``
+(:class:`~semantics_cli.tools.bench.report.SectionResult`: tables, notes,
+plot) and records numbers with ``ctx.record``; an exception marks the section
+failed and the run goes on. Adding a section is that module plus one line in
+:data:`REGISTRY` (and its name in the ``--section`` choices of ``scenesem bench``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+from semantics_cli.tools.bench import bits, coverage, decode, encode, peers, render, scaling, storage
+from semantics_cli.tools.bench.context import Context
+from semantics_cli.tools.bench.report import SectionResult
+
+
+class Section(NamedTuple):
+    """One registered section: its report title and the function that measures it."""
+
+    title: str
+    run: Callable[[Context, SectionResult], None]
+
+
+REGISTRY: dict[str, Section] = {
+    "encode": Section(encode.TITLE, encode.run),
+    "coverage": Section(coverage.TITLE, coverage.run),
+    "bits": Section(bits.TITLE, bits.run),
+    "render": Section(render.TITLE, render.run),
+    "storage": Section(storage.TITLE, storage.run),
+    "decode": Section(decode.TITLE, decode.run),
+    "scaling": Section(scaling.TITLE, scaling.run),
+    "peers": Section(peers.TITLE, peers.run),
+    # Hook for the next section, "stages": per-stage timing of the integrator (camera rays, intersect,
+    # shading, light sampling, ...), once render/ exposes its stages as named functions. It goes in
+    # bench/stages.py (TITLE, run) and here as:
+    #   "stages": Section(stages.TITLE, stages.run),
+}
+
+#: Section names in run order (``BenchConfig.sections`` is a subset).
+SECTIONS: tuple[str, ...] = tuple(REGISTRY)
