@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 
 import semantics_cli.usd  # noqa: F401  (registers the schema plugin before pxr loads)
+from semantics_cli.cli.app import cli
 from semantics_cli.errors import ScenesemError
 from semantics_cli.tools.bench.config import BenchConfig
 from semantics_cli.tools.bench.report import pareto_mask
 from semantics_cli.tools.bench.run import run_bench
-from semantics_cli.tools.bench.sections import SECTIONS
+from semantics_cli.tools.bench.sections import REGISTRY, SECTIONS
 from tests.conftest import TABLE
 
 QUICK_SECTIONS = ("encode", "coverage", "bits", "render", "storage", "decode", "peers")
@@ -143,3 +144,10 @@ def test_pareto_mask():
     assert pareto_mask(pts, (True, True)).tolist() == [True, True, False, True, False, True]
     # maximise the second objective instead
     assert pareto_mask(pts, (True, False)).tolist() == [True, False, False, False, False, False]
+
+
+def test_registry_is_what_the_cli_offers():
+    # one registry line per section: every entry has a title and a runner, and `--section` offers exactly them
+    assert SECTIONS == tuple(REGISTRY) and all(s.title and callable(s.run) for s in REGISTRY.values())
+    option = next(p for p in cli.commands["bench"].params if p.name == "sections")
+    assert tuple(option.type.choices) == SECTIONS
