@@ -119,9 +119,9 @@ class Render:
         enc = usd_schema.read_encoding(ss.stage)
         meta = enc.meta
         self.enc, self.t = enc, t
-        self.width, self.height = meta["resolution"]
-        self.bits = int(meta["bits"])
-        cam = ss.camera(meta["camera"], t, self.width, self.height, meta.get("conform", "expand"))
+        self.width, self.height = meta.resolution
+        self.bits = meta.bits
+        cam = ss.camera(meta.camera, t, self.width, self.height, meta.conform)
         frame = ss.frame(t)
         obj_f, depth = raycast(frame, cam)
         table = {p: i for i, p in enumerate(enc.objects)}
@@ -139,8 +139,8 @@ class Render:
     def headers(self, **override) -> dict:
         m = self.enc.meta
         h = {aovs.H_VERSION: aovs.FORMAT_VERSION, aovs.H_ENCODING: self.enc.name, aovs.H_BITS: self.bits,
-             aovs.H_LAYOUT: m["layout"], aovs.H_COLS: int(m["cols"]), aovs.H_ROWS: int(m["rows"]),
-             aovs.H_FRAME: repr(float(self.t)), aovs.H_CAMERA: m["camera"]}
+             aovs.H_LAYOUT: m.layout, aovs.H_COLS: m.cols, aovs.H_ROWS: m.rows,
+             aovs.H_FRAME: repr(float(self.t)), aovs.H_CAMERA: m.camera}
         h.update(override)
         return h
 

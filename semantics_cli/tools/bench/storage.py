@@ -131,7 +131,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
     for row, opt in zip(table.rows, front, strict=True):
         row[-1] = "★" if opt else ""
     table.notes += [
-        "Written with semantics_cli.io.exr (write_exr / write_png, zip compression), read back with read_exr / "
+        "Written with semantics_cli.io (exr.write_exr / images.write_png, zip compression), read back with read_exr / "
         "read_image_any as decode does; float and PNG storages hold the paper's shader colour code/(2^N−1) "
         "(PNG: rounded to the 8/16-bit range) and decode as rint(v·(2^N−1)); UINT holds the code itself, two "
         "32-bit words per channel above N = 32.",
