@@ -325,7 +325,6 @@ def test_native_instances_share_one_prototype_read(tmp_path):
     assert s.stats["prim_reads"] == 1 and s.stats["sources"] == 1
     for k, p in enumerate(s.objects):
         np.testing.assert_allclose(fs.world_from_object[k], world_matrix(stage, p, 0))
-    assert s.prim_for_object(1).IsInstanceProxy()
     # same as a TraverseInstanceProxies walk
     walked = [str(p.GetPath()) for p in stage.Traverse(Usd.TraverseInstanceProxies()) if p.IsA(UsdGeom.Mesh)]
     assert list(s.objects) == walked
@@ -707,10 +706,6 @@ def test_labels_materials_and_info(tmp_path):
     assert by_path["/World/PI/instance_3/Spike"] == ("swarm",)  # prototype outside: instancer's labels
     bindings = dict(zip(s.objects, s.material_binding_paths(), strict=True))
     assert bindings["/Chair/Leg"] == "/Looks/Red" and bindings["/Ball"] == ""
-    assert (
-        str(s.prim_for_object(s.objects.index("/World/PI/instance_2/Box")).GetPath())
-        == "/World/PI/Protos/Box"
-    )
     info = s.info()
     assert info["materials"] == ["/Looks/Red"]
     assert info["lights"] == [{"path": "/Sun", "type": "DistantLight"}]
@@ -748,7 +743,7 @@ def test_corpus_ngon_and_left_handed():
     fs = s.frame(14)
     assert np.bincount(fs.tri_object).tolist() == [453, 453]  # 208- and 249-gons fanned
     assert s.stats["prim_reads"] == 1
-    mesh = UsdGeom.Mesh(s.prim_for_object(0))
+    mesh = UsdGeom.Mesh(s.stage.GetPrimAtPath(s.objects[0]))
     tc = Usd.TimeCode(14)
     pts = np.array(mesh.GetPointsAttr().Get(tc), dtype=np.float64)
     ref, _ = meshlib.triangulate(
@@ -764,7 +759,7 @@ def test_corpus_ngon_and_left_handed():
     s = StageScene.open(CORPUS / "openusd_LeftHandedSubdiv/lefthandedMesh.usda")
     fs = s.frame(0)
     assert fs.triangles.shape[0] == 868
-    mesh = UsdGeom.Mesh(s.prim_for_object(0))
+    mesh = UsdGeom.Mesh(s.stage.GetPrimAtPath(s.objects[0]))
     counts = np.array(mesh.GetFaceVertexCountsAttr().Get())
     indices = np.array(mesh.GetFaceVertexIndicesAttr().Get())
     pts = np.array(mesh.GetPointsAttr().Get(), dtype=np.float64)

@@ -21,7 +21,7 @@ from pxr import Sdf, Tf, Usd, Vt  # the package __init__ registered our plugin f
 
 from semantics_cli.errors import SceneError, SchemaError
 from semantics_cli.usd import SCHEMA_DIR
-from semantics_cli.usd.stage import usd_errors
+from semantics_cli.usd.diagnostics import usd_errors
 
 API_NAME = "FrameBlockAPI"
 NAMESPACE = "frameblock"

@@ -1,0 +1,402 @@
+"""Gprims read into numpy arrays: local-space triangles, then placed in world space.
+
+Owns what one renderable prim's geometry becomes. :class:`GprimReader` reads a
+``UsdGeom.Mesh`` or an implicit gprim (Sphere, Cube, Cylinder, Cone, Capsule,
+Plane, Cylinder_1, Capsule_1, tessellated with :mod:`semantics_cli.model.mesh`
+at the reader's :class:`~semantics_cli.model.mesh.Tessellation`) into a
+:class:`Local` at one time code; :func:`place_copies` puts a ``Local`` at the
+world transforms of its copies (a :class:`Placed`). Which prims are read, and
+how often, is decided by :mod:`semantics_cli.usd.traversal` and the facade
+:mod:`semantics_cli.usd.stage`.
+
+Geometry
+--------
+* Meshes are fan-triangulated (:func:`semantics_cli.model.mesh.triangulate`), hole
+  faces dropped. ``orientation = leftHanded`` and a world transform with a
+  negative determinant each flip the winding (both: no flip), so output
+  triangles are always counter-clockwise from the outside.
+* Subdivision surfaces (``subdivisionScheme`` catmullClark / loop, which is
+  also the fallback when unauthored) are used as their **control cage**,
+  not refined; their computed normals are smooth everywhere.
+* Invalid topology, non-finite points (on any point a face uses) and empty
+  meshes are skipped with a warning naming the prim, listed in
+  ``FrameScene.warnings`` of every frame it affects and in
+  :attr:`StageScene.warnings <semantics_cli.usd.stage.StageScene>`.
+* Shading normals: authored ``primvars:normals`` (else ``normals``) are used.
+  ``vertex``/``varying`` normals stay per point; ``faceVarying`` and
+  ``uniform`` normals split the mesh per face corner (positions duplicated,
+  so the triangles are unchanged but vertices are not shared across faces);
+  ``constant`` is broadcast. A size that does not match the interpolation is
+  ignored with a warning. Without authored normals, normals are
+  corner-angle weighted and split at edges sharper than
+  ``Tessellation.crease_angle`` (:func:`semantics_cli.model.mesh.crease_normals`;
+  subdivision cages: never split), so ``FrameScene.vertices`` may hold copies
+  of one point. Normals go to world space with the inverse transpose.
+* Copies whose transform is not finite or scaled to zero are absent.
+* Skinning (UsdSkel) is not applied: skinned meshes show their rest points.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pxr import UsdGeom  # the package __init__ registered our plugin first
+
+from semantics_cli.model import mesh as meshlib
+
+__all__ = [
+    "IDENTITY",
+    "GprimReader",
+    "Local",
+    "Placed",
+    "gf_to_np",
+    "gprim_kind",
+    "might_vary",
+    "place_copies",
+    "source_attrs",
+]
+
+# implicit gprims: kind -> (schema class, attribute names in tessellator order)
+_IMPLICIT_ATTRS = {
+    "Sphere": ("radius",),
+    "Cube": ("size",),
+    "Cylinder": ("radius", "height", "axis"),
+    "Cylinder_1": ("radiusBottom", "radiusTop", "height", "axis"),
+    "Cone": ("radius", "height", "axis"),
+    "Capsule": ("radius", "height", "axis"),
+    "Capsule_1": ("radiusBottom", "radiusTop", "height", "axis"),
+    "Plane": ("width", "length", "axis"),
+}
+# schemas missing from an older usd-core (Plane, the _1 variants) are left out
+IMPLICIT = {
+    kind: (getattr(UsdGeom, kind), names) for kind, names in _IMPLICIT_ATTRS.items() if hasattr(UsdGeom, kind)
+}
+MESH_ATTRS = (
+    "points",
+    "faceVertexCounts",
+    "faceVertexIndices",
+    "holeIndices",
+    "orientation",
+    "normals",
+    "primvars:normals",
+    "primvars:normals:indices",
+)
+_SMOOTH_SCHEMES = ("catmullClark", "loop")
+_IMPLICIT_CACHE_SIZE = 256
+
+
+def gf_to_np(m) -> np.ndarray:
+    """USD row-vector Gf.Matrix4d -> (4, 4) float64 acting on column vectors."""
+    return np.array(m, dtype=np.float64).T
+
+
+IDENTITY = np.eye(4)
+
+
+def might_vary(prim, names) -> bool:
+    """Whether any of the attributes ``names`` of ``prim`` might have time samples (or a varying value)."""
+    for name in names:
+        attr = prim.GetAttribute(name)
+        if attr and attr.ValueMightBeTimeVarying():
+            return True
+    return False
+
+
+def gprim_kind(prim) -> str | None:
+    """``"Mesh"``, an implicit gprim's type name, or None for a prim this reader does not render."""
+    if prim.IsA(UsdGeom.Mesh):
+        return "Mesh"
+    for kind, (cls, _) in IMPLICIT.items():
+        if prim.IsA(cls):
+            return kind
+    return None
+
+
+def source_attrs(kind: str) -> tuple[str, ...]:
+    """Names of the attributes a gprim of ``kind`` is read from (whether its geometry may vary)."""
+    return MESH_ATTRS if kind == "Mesh" else IMPLICIT[kind][1]
+
+
+def polygon_edge_mask(corner_points: np.ndarray, face_of_tri: np.ndarray) -> np.ndarray:
+    """(t, 3) bool: which triangle edges are authored polygon edges.
+
+    An edge of a fan-triangulated face is a diagonal exactly when another
+    triangle of the same face shares it; authored edges appear once per face.
+
+    Parameters
+    ----------
+    corner_points : (t, 3) int64
+        Authored point index of every triangle corner.
+    face_of_tri : (t,) int64
+        Authored face of every triangle.
+    """
+    a = corner_points
+    b = np.roll(corner_points, -1, axis=1)
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    keys = np.stack([np.repeat(face_of_tri, 3), lo.reshape(-1), hi.reshape(-1)], axis=1)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    return (counts[inverse.reshape(-1)] == 1).reshape(-1, 3)
+
+
+@dataclass
+class Local:
+    """Local-space render geometry of one source prim at one time."""
+
+    points: np.ndarray  # (v, 3) float64
+    triangles: np.ndarray  # (t, 3) int64, counter-clockwise (leftHanded already flipped)
+    normals: np.ndarray  # (v, 3) float64 unit
+    # (t, 3) bool: edge e (corner e -> corner e+1) is an authored polygon edge, not a fan diagonal
+    polygon_edges: np.ndarray | None = None
+
+
+@dataclass
+class Placed:
+    """World-space copies of one :class:`Local` at one time (see :func:`place_copies`)."""
+
+    vertices: np.ndarray  # (n, 3)
+    triangles: np.ndarray  # (t, 3) indices into this group's vertices
+    tri_object: np.ndarray  # (t,) int32 global object index
+    normals: np.ndarray  # (n, 3)
+    mats: np.ndarray  # (count, 4, 4)
+    present: np.ndarray  # (count,) bool
+    bounds: np.ndarray  # (count, 2, 3)
+    warnings: list[str] = field(default_factory=list)
+    edge_mask: np.ndarray | None = None  # (t, 3) bool, aligned with triangles
+
+
+class GprimReader:
+    """Reads gprims into :class:`Local` geometry at one tessellation.
+
+    Equal implicit gprims (same kind and dimensions) share one tessellation
+    (a small cache, emptied when full).
+    """
+
+    def __init__(self, tessellation: meshlib.Tessellation):
+        self.tessellation = tessellation
+        self._implicit_cache: dict[tuple, Local] = {}
+
+    def read(self, prim, kind: str, name: str, tc) -> tuple[Local | None, str | None]:
+        """Local geometry of ``prim`` (a gprim of :func:`gprim_kind` ``kind``) at time code ``tc``.
+
+        Returns ``(local, warning)``: ``local`` is None when the prim is skipped
+        (``warning`` says why, naming it ``name``); a warning may also come
+        with geometry (e.g. authored normals that do not fit).
+        """
+        if kind == "Mesh":
+            return self._read_mesh(prim, name, tc)
+        return self._read_implicit(prim, kind, name, tc)
+
+    def _read_mesh(self, prim, name: str, tc) -> tuple[Local | None, str | None]:
+        mesh = UsdGeom.Mesh(prim)
+        points = mesh.GetPointsAttr().Get(tc)
+        counts = mesh.GetFaceVertexCountsAttr().Get(tc)
+        indices = mesh.GetFaceVertexIndicesAttr().Get(tc)
+        if points is None or counts is None or indices is None:
+            return None, f"{name}: empty mesh (no points or faces): skipped"
+        try:
+            points = np.asarray(points, dtype=np.float64)
+            counts = np.asarray(counts, dtype=np.int64).reshape(-1)
+            indices = np.asarray(indices, dtype=np.int64).reshape(-1)
+        except (TypeError, ValueError):
+            return None, f"{name}: points or face arrays of an unusable type: skipped"
+        if points.ndim != 2 or points.shape[1] != 3:
+            return None, f"{name}: its points do not hold 3-vectors (shape {points.shape}): skipped"
+        if points.shape[0] == 0 or counts.size == 0:
+            return None, f"{name}: empty mesh (no points or faces): skipped"
+        holes = mesh.GetHoleIndicesAttr().Get(tc)
+        holes = np.asarray(holes, dtype=np.int64).reshape(-1) if holes is not None else None
+        problem = meshlib.validate_topology(counts, indices, points.shape[0], holes)
+        if problem is not None:
+            return None, f"{name}: invalid topology ({problem}): skipped"
+        left_handed = mesh.GetOrientationAttr().Get(tc) == UsdGeom.Tokens.leftHanded
+        corner_tris, face_of_tri = meshlib.triangulate(counts, np.arange(indices.size), holes, left_handed)
+        if corner_tris.shape[0] == 0:
+            return None, f"{name}: no triangles (every face is a hole or has fewer than 3 vertices): skipped"
+        polygon_edges = polygon_edge_mask(indices[corner_tris], face_of_tri)
+        warning = None
+        normals, interp = self._authored_normals(mesh, tc)
+        if normals is not None:
+            n = normals.shape[0]
+            if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and n == points.shape[0]:
+                verts, tris = points, indices[corner_tris]
+            elif interp == UsdGeom.Tokens.faceVarying and n == indices.size:
+                verts, tris = points[indices], corner_tris
+            elif interp == UsdGeom.Tokens.uniform and n == counts.size:
+                verts, tris = points[indices], corner_tris
+                normals = normals[np.repeat(np.arange(counts.size), counts)]
+            elif interp == UsdGeom.Tokens.constant and n >= 1:
+                verts, tris = points, indices[corner_tris]
+                normals = np.broadcast_to(normals[:1], points.shape)
+            else:
+                warning = f"{name}: {n} {interp} normals do not fit the mesh: normals computed instead"
+                normals = None
+        if normals is None:
+            verts, tris = points, indices[corner_tris]
+        # keep only the vertices triangles use
+        used = np.unique(tris)
+        remap = np.zeros(verts.shape[0], dtype=np.int64)
+        remap[used] = np.arange(used.size)
+        verts, tris = verts[used], remap[tris]
+        if not np.isfinite(verts).all():
+            return None, f"{name}: non-finite point positions: skipped"
+        if normals is None:
+            angle = (
+                180.0
+                if mesh.GetSubdivisionSchemeAttr().Get(tc) in _SMOOTH_SCHEMES
+                else self.tessellation.crease_angle
+            )
+            verts, tris, vn, _ = meshlib.crease_normals(verts, tris, angle)
+        else:
+            vn = np.asarray(normals, dtype=np.float64)[used]
+            length = np.linalg.norm(vn, axis=1)
+            bad = ~(np.isfinite(length) & (length > 0))
+            if bad.any():
+                vn = np.where(bad[:, None], meshlib.vertex_normals(verts, tris), vn)
+                length = np.linalg.norm(vn, axis=1)
+            vn = vn / length[:, None]
+        return Local(verts, tris, vn, polygon_edges), warning
+
+    @staticmethod
+    def _authored_normals(mesh, tc) -> tuple[np.ndarray | None, str]:
+        primvar = UsdGeom.PrimvarsAPI(mesh.GetPrim()).GetPrimvar("normals")
+        if primvar and primvar.HasAuthoredValue():
+            values = primvar.ComputeFlattened(tc)
+            interp = primvar.GetInterpolation()
+        else:
+            attr = mesh.GetNormalsAttr()
+            if not attr.HasAuthoredValue():
+                return None, ""
+            values = attr.Get(tc)
+            interp = mesh.GetNormalsInterpolation()
+        if values is None:
+            return None, ""
+        try:
+            arr = np.asarray(values, dtype=np.float64)
+        except (TypeError, ValueError):
+            return None, ""
+        if arr.ndim != 2 or arr.shape[1] != 3 or arr.shape[0] == 0:
+            return None, ""  # not usable normals: computed from the geometry instead
+        return arr, str(interp)
+
+    def _read_implicit(self, prim, kind: str, name: str, tc) -> tuple[Local | None, str | None]:
+        names = IMPLICIT[kind][1]
+        values = [prim.GetAttribute(n).Get(tc) for n in names]
+        dims = [float(v) if v is not None else float("nan") for v in values if not isinstance(v, str)]
+        if not all(math.isfinite(d) and d >= 0.0 for d in dims):
+            return None, f"{name}: {kind} dimensions {dims} are not finite and >= 0: skipped"
+        key = (kind, *values)
+        if key in self._implicit_cache:
+            return self._implicit_cache[key], None
+        try:
+            points, tris = self._tessellate(kind, dims, values)
+        except ValueError as exc:
+            return None, f"{name}: {exc}: skipped"
+        if not np.any(np.linalg.norm(meshlib.triangle_normals(points, tris, unit=False), axis=1) > 0):
+            return None, f"{name}: {kind} has zero size: skipped"
+        points, tris, normals, _ = meshlib.crease_normals(points, tris, self.tessellation.crease_angle)
+        local = Local(points, tris, normals)
+        if len(self._implicit_cache) >= _IMPLICIT_CACHE_SIZE:
+            self._implicit_cache.clear()
+        self._implicit_cache[key] = local
+        return local, None
+
+    def _tessellate(self, kind: str, dims: list[float], values: list) -> tuple[np.ndarray, np.ndarray]:
+        t = self.tessellation
+        if kind == "Sphere":
+            points, tris = meshlib.tessellate_sphere(dims[0], t.slices, t.stacks)
+        elif kind == "Cube":
+            points, tris = meshlib.tessellate_cube(dims[0])
+        elif kind == "Cylinder":
+            points, tris = meshlib.tessellate_cylinder(dims[0], dims[0], dims[1], values[2], t.slices)
+        elif kind == "Cylinder_1":
+            points, tris = meshlib.tessellate_cylinder(dims[0], dims[1], dims[2], values[3], t.slices)
+        elif kind == "Cone":
+            points, tris = meshlib.tessellate_cone(dims[0], dims[1], values[2], t.slices)
+        elif kind == "Capsule":
+            points, tris = meshlib.tessellate_capsule(dims[0], dims[1], values[2], t.slices, t.stacks)
+        elif kind == "Capsule_1":
+            points, tris = meshlib.tessellate_capsule(
+                dims[0], dims[2], values[3], t.slices, t.stacks, radius_top=dims[1]
+            )
+        else:
+            points, tris = meshlib.tessellate_plane(dims[0], dims[1], values[2])
+        return points, tris
+
+
+def place_copies(
+    local: Local | None, warning: str | None, mats, present, first: int, paths: list[str], time: float
+) -> Placed:
+    """World-space triangles of the copies of one ``local`` geometry.
+
+    Parameters
+    ----------
+    local : Local or None
+        The geometry (None: the prim was skipped, every copy is absent).
+    warning : str or None
+        The reader's warning, passed on in ``Placed.warnings``.
+    mats : (count, 4, 4) float64
+        Column-vector local-to-world transform of every copy.
+    present : (count,) bool
+        Copies shown at this time.
+    first : int
+        Object index of the first copy (copy ``i`` is object ``first + i``).
+    paths : list of str
+        Object path of every copy (named in warnings).
+    time : float
+        The time code (named in warnings).
+    """
+    mats = np.asarray(mats, dtype=np.float64)
+    present = np.array(present, dtype=bool)
+    warnings = [warning] if warning else []
+    if local is None:
+        present[:] = False
+    finite = np.isfinite(mats).all(axis=(1, 2))
+    if (present & ~finite).any():
+        bad = int(np.flatnonzero(present & ~finite)[0])
+        warnings.append(f"{paths[bad]}: non-finite transform at time {time:g}: skipped")
+    lin = np.where(finite[:, None, None], mats[:, :3, :3], 0.0)
+    det = np.linalg.det(lin)
+    present &= finite & (np.abs(det) > 1e-300)  # zero scale (a common way to hide instances): absent
+    idx = np.flatnonzero(present)
+    bounds = np.full((len(paths), 2, 3), np.nan)
+    if idx.size == 0 or local is None:
+        zero3 = np.zeros((0, 3))
+        return Placed(
+            zero3,
+            np.zeros((0, 3), np.int64),
+            np.zeros(0, np.int32),
+            zero3,
+            mats,
+            present,
+            bounds,
+            warnings,
+        )
+    m = lin[idx]
+    world = local.points @ m.transpose(0, 2, 1) + mats[idx, None, :3, 3]  # (r, v, 3)
+    normals = local.normals @ np.linalg.inv(m)  # rows times M^-1 = (M^-T n) per row
+    normals /= np.maximum(np.linalg.norm(normals, axis=2, keepdims=True), 1e-300)
+    nv, nt = local.points.shape[0], local.triangles.shape[0]
+    tris = local.triangles[None] + (np.arange(idx.size, dtype=np.int64) * nv)[:, None, None]
+    flip = det[idx] < 0.0
+    base_mask = local.polygon_edges if local.polygon_edges is not None else np.ones((nt, 3), dtype=bool)
+    edge_mask = np.broadcast_to(base_mask, (idx.size, nt, 3)).copy()
+    if flip.any():
+        tris[flip] = tris[flip][:, :, [0, 2, 1]]
+        # corners (0, 2, 1): new edge 0 is old edge 2, edge 1 stays, edge 2 is old edge 0
+        edge_mask[flip] = edge_mask[flip][:, :, [2, 1, 0]]
+    bounds[idx, 0] = world.min(axis=1)
+    bounds[idx, 1] = world.max(axis=1)
+    tri_object = np.repeat((first + idx).astype(np.int32), nt)
+    return Placed(
+        world.reshape(-1, 3),
+        tris.reshape(-1, 3),
+        tri_object,
+        normals.reshape(-1, 3),
+        mats,
+        present,
+        bounds,
+        warnings,
+        edge_mask.reshape(-1, 3),
+    )
