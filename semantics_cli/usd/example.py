@@ -40,13 +40,16 @@ functions of period 120 frames, so frame 121 repeats frame 1 and frame 0
 repeats frame 120: the 1..120 range loops and motion blur at either end has
 samples to interpolate. Geometry is generated with numpy (no Python loops over
 vertices or faces) and rounded before it is authored, so a rebuild reproduces
-the same bytes.
+the same bytes; :func:`build_table` writes it through the one atomic writer.
+
+This module is about 600 lines because it is the whole description of one
+scene: the shape generators, the layout constants, the materials and the
+animation refer to each other's dimensions, and split they would scatter one
+table's measurements over several files.
 """
 
 from __future__ import annotations
 
-import os
-import secrets
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -55,6 +58,7 @@ import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdRender, UsdSemantics, UsdShade, Vt
 
 from semantics_cli.errors import SceneError
+from semantics_cli.io.atomic import atomic_output
 
 #: Semantic taxonomy used for the part labels (``semantics:labels:class``).
 LABEL_TAXONOMY = "class"
@@ -567,8 +571,8 @@ def _compose(stage: Usd.Stage) -> None:
 def build_table(path: str | Path) -> None:
     """Write the example "Table" stage to ``path``, atomically and reproducibly.
 
-    The stage is composed in memory, exported to a temporary file in the
-    destination folder and renamed over ``path``, so a reader never sees a
+    The stage is composed in memory and exported through
+    :func:`semantics_cli.io.atomic.atomic_output`, so a reader never sees a
     half-written file. Rebuilding gives identical bytes (no timestamps, no
     absolute paths).
 
@@ -594,22 +598,13 @@ def build_table(path: str | Path) -> None:
         raise SceneError(f"{path}: folder {folder} does not exist")
     stage = Usd.Stage.CreateInMemory(f"table{suffix}")
     _compose(stage)
-    # a fresh hidden name beside the target (same file system, so os.replace is atomic);
-    # Export creates it with the usual permissions, unlike mkstemp's 0600
-    tmp_name = str(folder / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp{suffix}")
-    try:
+    with atomic_output(path, error=SceneError, create_parents=False) as tmp:
         try:
-            exported = stage.GetRootLayer().Export(tmp_name)
+            exported = stage.GetRootLayer().Export(str(tmp))
         except Tf.ErrorException as err:
             raise SceneError(f"{path}: USD could not write the scene: {str(err).splitlines()[-1]}") from err
         if not exported:
             raise SceneError(f"{path}: USD could not write the scene")
-        os.replace(tmp_name, path)
-    except OSError as err:
-        raise SceneError(f"{path}: cannot write the scene: {err.strerror or err}") from err
-    finally:
-        if os.path.exists(tmp_name):
-            os.unlink(tmp_name)
 
 
 #: Example scenes by name, for ``scenesem example NAME -o PATH``.
