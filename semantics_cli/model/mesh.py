@@ -1,6 +1,6 @@
 """Polygon meshes as numpy arrays: triangulation, implicit-gprim tessellation, normals.
 
-Pure numpy; nothing here knows about USD objects (``usd/stage.py`` reads the
+Pure numpy; nothing here knows about USD objects (``usd/geometry.py`` reads the
 attributes and calls these functions).
 
 Conventions

@@ -1,12 +1,13 @@
 """Backend-free scene model: the numpy view of one USD time code.
 
-Nothing here imports pxr. ``semantics_cli.usd.stage`` fills these dataclasses;
-the codec, the coverage methods, the renderer and the decoder read them.
+Nothing here imports pxr (nor anything of the project). ``semantics_cli.usd``
+fills these dataclasses (:class:`~semantics_cli.usd.stage.StageScene`); the
+codec, the coverage methods, the renderer and the decoder read them.
 
 Conventions
 -----------
 * Matrices are 4x4 float64 acting on **column** vectors: ``p_world = world_from_cam @ p_cam``.
-  (USD's row-vector matrices are transposed once, in ``usd/stage.py``.)
+  (USD's row-vector matrices are transposed once, in ``usd/geometry.py``'s ``gf_to_np``.)
 * Camera space is USD's: the camera looks down -Z, +Y is up, +X right.
 * Pixel space: x to the right, y **down** from the top-left corner of the image.
   Pixel (x, y) covers the square [x, x+1) x [y, y+1); its centre is (x+0.5, y+0.5).
@@ -109,11 +110,6 @@ class Camera:
             m[2, 3] = -2.0 * f * n / (f - n)
             m[3, 2] = -1.0
         return m
-
-    @property
-    def clip_from_world(self) -> np.ndarray:
-        """(4, 4) float64: world to homogeneous clip coordinates."""
-        return self.clip_from_cam @ self.cam_from_world
 
     # --------------------------------------------------------------- projection
     def to_camera(self, points: np.ndarray) -> np.ndarray:
@@ -288,10 +284,6 @@ class Material:
         return self.opacity < 1.0
 
 
-#: Light kinds the renderer understands.
-LIGHT_KINDS = ("distant", "sphere", "rect", "disk", "dome")
-
-
 @dataclass(frozen=True)
 class Light:
     """A UsdLux light at one time code, reduced to what the integrator needs.
@@ -301,7 +293,7 @@ class Light:
     """
 
     path: str
-    kind: str
+    kind: str  # "distant", "sphere", "rect", "disk" or "dome"
     world_from_light: np.ndarray  # (4, 4) float64
     radiance: tuple[float, float, float]
     normalize: bool = False
@@ -383,11 +375,6 @@ class FrameScene:
     @property
     def num_objects(self) -> int:
         return len(self.paths)
-
-    @property
-    def triangle_points(self) -> np.ndarray:
-        """(t, 3, 3) float64: the triangle soup."""
-        return self.vertices[self.triangles]
 
 
 def restrict_frame(frame: FrameScene, keep: np.ndarray) -> FrameScene:
