@@ -31,6 +31,7 @@ One ``UsdGeom.XformCache`` is made per frame.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +47,69 @@ from semantics_cli.usd.instancing import Frame
 from semantics_cli.usd.traversal import WORLD_PREDICATE, Group, ObjectTable, Source
 
 __all__ = ["StageScene"]
+
+
+@dataclass
+class _Block:
+    """Placed groups concatenated: per-object transforms, bounds and presence, one triangle soup."""
+
+    mats: np.ndarray  # (k, 4, 4)
+    bounds: np.ndarray  # (k, 2, 3)
+    present: np.ndarray  # (k,) bool
+    vertices: np.ndarray  # (v, 3)
+    triangles: np.ndarray  # (t, 3) int64 into vertices
+    tri_object: np.ndarray  # (t,) int32
+    normals: np.ndarray  # (v, 3)
+    edge_mask: np.ndarray  # (t, 3) bool
+    warnings: list[str]
+
+    @classmethod
+    def empty(cls, k: int) -> _Block:
+        """``k`` objects, none placed (identity transforms, NaN bounds, absent)."""
+        return cls(
+            np.tile(IDENTITY, (k, 1, 1)),
+            np.full((k, 2, 3), np.nan),
+            np.zeros(k, bool),
+            np.zeros((0, 3)),
+            np.zeros((0, 3), np.int64),
+            np.zeros(0, np.int32),
+            np.zeros((0, 3)),
+            np.zeros((0, 3), dtype=bool),
+            [],
+        )
+
+
+_SOUP = ("vertices", "triangles", "tri_object", "normals", "edge_mask")
+
+
+class _Soup:
+    """A :class:`_Block` being extended group by group (the block itself is not changed)."""
+
+    def __init__(self, start: _Block):
+        self.mats = start.mats.copy()
+        self.bounds = start.bounds.copy()
+        self.present = start.present.copy()
+        self.parts: dict[str, list[np.ndarray]] = {name: [getattr(start, name)] for name in _SOUP}
+        self.warnings = list(start.warnings)
+        self.offset = start.vertices.shape[0]
+
+    def add(self, g: Group, placed: Placed) -> None:
+        s = slice(g.first, g.first + g.count)
+        self.mats[s], self.bounds[s], self.present[s] = placed.mats, placed.bounds, placed.present
+        nt = placed.triangles.shape[0]
+        edge_mask = placed.edge_mask if placed.edge_mask is not None else np.ones((nt, 3), dtype=bool)
+        for name, part in zip(
+            _SOUP,
+            (placed.vertices, placed.triangles + self.offset, placed.tri_object, placed.normals, edge_mask),
+            strict=True,
+        ):
+            self.parts[name].append(part)
+        self.warnings.extend(placed.warnings)
+        self.offset += placed.vertices.shape[0]
+
+    def block(self) -> _Block:
+        parts = {name: np.concatenate(arrays) for name, arrays in self.parts.items()}
+        return _Block(self.mats, self.bounds, self.present, warnings=self.warnings, **parts)
 
 
 class StageScene:
@@ -72,7 +136,7 @@ class StageScene:
         self._seen: set[str] = set()
         self._add_warnings(warnings)
         self._reader = GprimReader(tessellation)
-        self._static_block: dict | None = None
+        self._static_block: _Block | None = None
         self._cameras: list[str] | None = None
         self.stats = {
             "static_objects": 0,
@@ -244,63 +308,41 @@ class StageScene:
         k = len(table.paths)
         with trap() as caught:
             if self._static_block is None:
-                self._static_block = self._build_static_block(fr)
-            block = self._static_block
-            mats = block["mats"].copy()
-            bounds = block["bounds"].copy()
-            present = block["present"].copy()
-            verts, tris, tri_obj, norms, emasks = (
-                [block["vertices"]],
-                [block["triangles"]],
-                [block["tri_object"]],
-                [block["normals"]],
-                [block["edge_mask"]],
-            )
-            warnings = list(block["warnings"])
-            offset = block["vertices"].shape[0]
+                static = _Soup(_Block.empty(k))
+                for g in table.groups:
+                    if g.static:
+                        static.add(g, self._place_group(g, fr))
+                self._static_block = static.block()
+            soup = _Soup(self._static_block)
             for g in table.groups:
-                if g.static:
-                    continue
-                placed = self._place_group(g, fr)
-                s = slice(g.first, g.first + g.count)
-                mats[s], bounds[s], present[s] = placed.mats, placed.bounds, placed.present
-                verts.append(placed.vertices)
-                placed.triangles += offset  # a fresh array: dynamic results are not kept
-                tris.append(placed.triangles)
-                tri_obj.append(placed.tri_object)
-                norms.append(placed.normals)
-                emasks.append(
-                    placed.edge_mask
-                    if placed.edge_mask is not None
-                    else np.ones((placed.triangles.shape[0], 3), dtype=bool)
-                )
-                warnings.extend(placed.warnings)
-                offset += placed.vertices.shape[0]
+                if not g.static:
+                    soup.add(g, self._place_group(g, fr))
             labels = table.labels(fr.tc)
-            warnings.extend(fr.warnings)
-            warnings.extend(diagnostic_lines(caught))
-        warnings = list(dict.fromkeys(warnings))
+            soup.warnings.extend(fr.warnings)
+            soup.warnings.extend(diagnostic_lines(caught))
+        block = soup.block()
+        warnings = list(dict.fromkeys(block.warnings))
         self._add_warnings(warnings)
         self.stats["frames"] += 1
-        tri_object = np.concatenate(tri_obj).astype(np.int32, copy=False)
+        tri_object = block.tri_object.astype(np.int32, copy=False)
+        present = block.present
         present &= np.bincount(tri_object, minlength=k)[:k] > 0
         dynamic = table.dynamic.copy()
-        all_tris = np.concatenate(tris).astype(np.int64, copy=False)
-        emask = np.concatenate(emasks)
-        tri_idx, edge_idx = np.nonzero(emask)
+        all_tris = block.triangles.astype(np.int64, copy=False)
+        tri_idx, edge_idx = np.nonzero(block.edge_mask)
         edges = np.stack([all_tris[tri_idx, edge_idx], all_tris[tri_idx, (edge_idx + 1) % 3]], axis=1)
         return scene.FrameScene(
             time=time,
             paths=tuple(table.paths),
             anchors=tuple(table.anchors),
-            vertices=np.concatenate(verts),
+            vertices=block.vertices,
             triangles=all_tris,
             tri_object=tri_object,
-            world_from_object=mats,
-            bounds=bounds,
+            world_from_object=block.mats,
+            bounds=block.bounds,
             present=present,
             material_index=np.full(k, -1, dtype=np.int32),
-            normals=np.concatenate(norms),
+            normals=block.normals,
             materials=(),
             labels=labels,
             lights=(),
@@ -309,50 +351,6 @@ class StageScene:
             edges=edges,
             edge_object=tri_object[tri_idx],
         )
-
-    def _build_static_block(self, fr: Frame) -> dict:
-        """Evaluate every static group once and concatenate them."""
-        k = len(self._table.paths)
-        mats = np.tile(IDENTITY, (k, 1, 1))
-        bounds = np.full((k, 2, 3), np.nan)
-        present = np.zeros(k, bool)
-        verts, tris, tri_obj, norms, emasks, warnings = (
-            [np.zeros((0, 3))],
-            [np.zeros((0, 3), np.int64)],
-            [],
-            [np.zeros((0, 3))],
-            [np.zeros((0, 3), dtype=bool)],
-            [],
-        )
-        offset = 0
-        for g in self._table.groups:
-            if not g.static:
-                continue
-            placed = self._place_group(g, fr)
-            s = slice(g.first, g.first + g.count)
-            mats[s], bounds[s], present[s] = placed.mats, placed.bounds, placed.present
-            verts.append(placed.vertices)
-            tris.append(placed.triangles + offset)
-            tri_obj.append(placed.tri_object)
-            norms.append(placed.normals)
-            emasks.append(
-                placed.edge_mask
-                if placed.edge_mask is not None
-                else np.ones((placed.triangles.shape[0], 3), dtype=bool)
-            )
-            warnings.extend(placed.warnings)
-            offset += placed.vertices.shape[0]
-        return {
-            "mats": mats,
-            "bounds": bounds,
-            "present": present,
-            "vertices": np.concatenate(verts),
-            "triangles": np.concatenate(tris),
-            "tri_object": np.concatenate(tri_obj) if tri_obj else np.zeros(0, np.int32),
-            "normals": np.concatenate(norms),
-            "edge_mask": np.concatenate(emasks),
-            "warnings": warnings,
-        }
 
     # ------------------------------------------------------------ cameras
     @usd_errors
