@@ -2,16 +2,18 @@
 
 usdGenSchema (shipped by usd-core, needs jinja2) writes CMake placeholders into
 plugInfo.json; a resource-only plugin needs them replaced by "" / "." / ".".
-Run as ``python -m semantics_cli.usd.genschema [OUT_DIR]``.
+Run as ``python -m semantics_cli.usd.genschema [OUT_DIR]``; both files are
+written through :mod:`semantics_cli.io.atomic`.
 """
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+from semantics_cli.io.atomic import write_bytes, write_text
 
 PLACEHOLDERS = {
     "@PLUG_INFO_LIBRARY_PATH@": "",
@@ -21,6 +23,7 @@ PLACEHOLDERS = {
 
 
 def generate(source: Path, out_dir: Path) -> None:
+    """Run usdGenSchema on ``source`` and write plugInfo.json and generatedSchema.usda into ``out_dir``."""
     with tempfile.TemporaryDirectory() as tmp:
         subprocess.run(
             [sys.executable, "-m", "pxr.Usd.usdGenSchema", str(source), tmp],
@@ -31,9 +34,8 @@ def generate(source: Path, out_dir: Path) -> None:
         plug = Path(tmp, "plugInfo.json").read_text()
         for k, v in PLACEHOLDERS.items():
             plug = plug.replace(k, v)
-        out_dir.mkdir(parents=True, exist_ok=True)
-        Path(out_dir, "plugInfo.json").write_text(plug)
-        shutil.copyfile(Path(tmp, "generatedSchema.usda"), Path(out_dir, "generatedSchema.usda"))
+        write_text(Path(out_dir, "plugInfo.json"), plug)
+        write_bytes(Path(out_dir, "generatedSchema.usda"), Path(tmp, "generatedSchema.usda").read_bytes())
 
 
 if __name__ == "__main__":
