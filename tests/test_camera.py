@@ -111,9 +111,9 @@ def test_cameras_and_render_settings(tmp_path):
     assert s.cameras() == ["/A/Cam", "/Inst/InnerCam"]
     assert s.camera("/Inst/InnerCam", 0, 64, 48).path == "/Inst/InnerCam"  # an instance proxy
     rset = s.render_settings()
-    assert rset["resolution"] == (640, 360) and rset["camera"] == "/A/Cam" and rset["conform"] == "crop"
-    assert rset["path"] == "/Render/Settings"
+    assert rset.resolution == (640, 360) and rset.camera == "/A/Cam" and rset.conform == "crop"
+    assert rset.path == "/Render/Settings"
     info = s.info()
-    assert [c["path"] for c in info["cameras"]] == ["/A/Cam", "/Inst/InnerCam"]
-    assert info["cameras"][0]["focal_length"] == pytest.approx(50.0)
-    assert info["render_settings"] == rset
+    assert [c.path for c in info.cameras] == ["/A/Cam", "/Inst/InnerCam"]
+    assert info.cameras[0].focal_length == pytest.approx(50.0)
+    assert info.render_settings == rset

@@ -632,7 +632,7 @@ def test_time_codes_per_second_48(tmp_path):
     # 48 time codes per second played at 24 fps: frames are time codes, step 1
     src = _moving_cube_stage(tmp_path / "src.usda", 1, 4, {1: -3.0, 4: 3.0}, tcps=48, fps=24)
     info = StageScene.open(src).info()
-    assert info["time_codes_per_second"] == 48 and info["frames_per_second"] == 24
+    assert info.time_codes_per_second == 48 and info.frames_per_second == 24
     run = pipeline(src, tmp_path / "out", spp=1, depth=1, frames="1-4,2.5")
     assert run.enc.frames == [1.0, 2.0, 3.0, 4.0, 2.5]
     assert_exact_pipeline(run)

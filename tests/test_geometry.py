@@ -182,7 +182,7 @@ def test_implicit_prims_are_watertight_with_schema_extents(tmp_path):
     np.testing.assert_allclose(fs.bounds[1] - [1, -2, 3], [[-1, -1, -1], [1, 1, 1]])
     np.testing.assert_allclose(fs.bounds[2][:, 0] - 1, [-1.5, 1.5])
     info = s.info()
-    assert [o["type"] for o in info["objects"]] == [
+    assert [o.type for o in info.objects] == [
         "Sphere", "Cube", "Cylinder", "Cone", "Capsule", "Cylinder_1", "Capsule_1", "Plane"
     ]  # fmt: skip
 

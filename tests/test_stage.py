@@ -58,7 +58,7 @@ def test_empty_stage_fallbacks(tmp_path):
     assert fs.num_objects == 0 and fs.triangles.shape == (0, 3) and fs.vertices.shape == (0, 3)
     assert parse_frames(None, s.start_time, s.end_time) == [0.0]
     info = s.info()
-    assert info["objects"] == [] and info["has_authored_range"] is False and info["bounds"] is None
+    assert info.objects == [] and info.has_authored_range is False and info.bounds is None
 
 
 def test_metadata_is_read(tmp_path):
@@ -144,11 +144,11 @@ def test_labels_materials_and_info(tmp_path):
     bindings = dict(zip(s.objects, s.material_binding_paths(), strict=True))
     assert bindings["/Chair/Leg"] == "/Looks/Red" and bindings["/Ball"] == ""
     info = s.info()
-    assert info["materials"] == ["/Looks/Red"]
-    assert info["lights"] == [{"path": "/Sun", "type": "DistantLight"}]
-    tri = {o["path"]: o["triangles"] for o in info["objects"]}
+    assert info.materials == ["/Looks/Red"]
+    assert [(li.path, li.type) for li in info.lights] == [("/Sun", "DistantLight")]
+    tri = {o.path: o.triangles for o in info.objects}
     assert tri["/Chair/Leg"] == 12 and tri["/World/PI/instance_3/Box"] == 0
-    np.testing.assert_allclose(info["bounds"], s.bounds_world(0))
+    np.testing.assert_allclose(info.bounds, s.bounds_world(0))
 
 
 def test_bounds_world_matches_bbox_cache(tmp_path):

@@ -128,35 +128,30 @@ def info(scene, as_json):
 
     data = StageScene.open(scene).info()
     if as_json:
-        click.echo(json.dumps(data, indent=2, sort_keys=True, default=str))
+        click.echo(json.dumps(data.to_json(), indent=2, sort_keys=True, default=str))
         return
     click.echo(f"stage      {scene}")
     click.echo(
-        f"time       {data.get('start_time')} .. {data.get('end_time')} "
-        f"@ {data.get('time_codes_per_second')} codes/s ({data.get('frames_per_second')} fps)"
+        f"time       {data.start_time} .. {data.end_time} "
+        f"@ {data.time_codes_per_second} codes/s ({data.frames_per_second} fps)"
     )
-    click.echo(f"up axis    {data.get('up_axis')}   metersPerUnit {data.get('meters_per_unit')}")
-    cams = data.get("cameras", [])
-    click.echo(f"cameras    {len(cams)}")
-    for c in cams:
+    click.echo(f"up axis    {data.up_axis}   metersPerUnit {data.meters_per_unit}")
+    click.echo(f"cameras    {len(data.cameras)}")
+    for c in data.cameras:
         click.echo(
-            f"  {c.get('path')}  {c.get('projection')}  focal {c.get('focal_length')}  "
-            f"aperture {c.get('horizontal_aperture')}x{c.get('vertical_aperture')}  clip {c.get('clipping_range')}"
+            f"  {c.path}  {c.projection}  focal {c.focal_length}  "
+            f"aperture {c.horizontal_aperture}x{c.vertical_aperture}  clip {list(c.clipping_range)}"
         )
-    objs = data.get("objects", [])
-    total = sum(int(o.get("triangles", 0)) for o in objs)
-    click.echo(f"objects    {len(objs)} renderable, {total} triangles")
-    for o in objs:
-        click.echo(f"  {o.get('path')}  {o.get('type', '')}  {o.get('triangles', 0)} tris")
-    mats = data.get("materials", [])
-    click.echo(f"materials  {len(mats)}")
-    for m in mats:
-        click.echo(f"  {m if isinstance(m, str) else m.get('path')}")
-    lights = data.get("lights", [])
-    click.echo(f"lights     {len(lights)}")
-    for li in lights:
-        click.echo(f"  {li.get('path')}  {li.get('type')}")
-    for w in data.get("warnings", []):
+    click.echo(f"objects    {len(data.objects)} renderable, {data.triangles} triangles")
+    for o in data.objects:
+        click.echo(f"  {o.path}  {o.type}  {o.triangles} tris")
+    click.echo(f"materials  {len(data.materials)}")
+    for m in data.materials:
+        click.echo(f"  {m}")
+    click.echo(f"lights     {len(data.lights)}")
+    for li in data.lights:
+        click.echo(f"  {li.path}  {li.type}")
+    for w in data.warnings:
         click.echo(f"warning: {w}", err=True)
 
 

@@ -3,12 +3,15 @@
 :mod:`semantics_cli.usd.stage` fills them in; the CLI prints them as text or, with
 ``--json``, as :meth:`StageInfo.to_json` (field names are the JSON keys).
 :class:`RenderSettings` is also what ``encode`` and ``render`` take their camera,
-resolution and conform policy from when no option names them.
+resolution and conform policy from when no option names them (:func:`choose_camera`,
+:func:`pick_resolution`). Imports nothing of the project but its errors.
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+
+from semantics_cli.errors import SceneError
 
 
 @dataclass(frozen=True)
@@ -82,3 +85,38 @@ class StageInfo:
     def to_json(self) -> dict:
         """Plain JSON values, tuples as lists."""
         return asdict(self)
+
+
+#: The image size when neither an option, an encoding nor the render settings give one.
+DEFAULT_RESOLUTION = (1920, 1080)
+
+
+def pick_resolution(*candidates: tuple[int, int] | None) -> tuple[int, int]:
+    """The first given of ``candidates`` (option, encoding, render settings, ...), else the default."""
+    for size in candidates:
+        if size:
+            return (int(size[0]), int(size[1]))
+    return DEFAULT_RESOLUTION
+
+
+def choose_camera(cameras: list[str], requested: str | None, settings: RenderSettings | None) -> str:
+    """The camera to use: the requested one, the render settings' one, or the only one.
+
+    Raises
+    ------
+    SceneError
+        The requested camera does not exist, or there is no camera or several and
+        nothing chooses (the message lists them).
+    """
+    if requested:
+        if requested not in cameras:
+            listing = ", ".join(cameras) if cameras else "none"
+            raise SceneError(f"no camera at {requested}; cameras on the stage: {listing}")
+        return requested
+    if settings is not None and settings.camera in cameras:
+        return settings.camera
+    if len(cameras) == 1:
+        return cameras[0]
+    if not cameras:
+        raise SceneError("the stage has no camera: add one or pass --camera auto to frame the stage's bounds")
+    raise SceneError(f"the stage has {len(cameras)} cameras, choose one with --camera: {', '.join(cameras)}")

@@ -20,11 +20,11 @@ from semantics_cli.errors import SceneError
 from semantics_cli.frameblock import coverage
 from semantics_cli.frameblock.autocam import AUTO_CAMERA_PATH, frame_bounds
 from semantics_cli.frameblock.codec import BlockGrid
+from semantics_cli.io.digest import file_sha256
 from semantics_cli.model.encoding import EncodingMeta
 from semantics_cli.model.frames import parse_frames
+from semantics_cli.model.info import choose_camera, pick_resolution
 from semantics_cli.model.scene import Camera, FrameScene, restrict_frame
-
-DEFAULT_RESOLUTION = (1920, 1080)
 
 #: ``progress(n, total=None, info=None)``: n more units done; ``total`` once, first.
 Progress = Callable[..., None]
@@ -78,33 +78,6 @@ class EncodeReport:
     @property
     def mean_frame_ms(self) -> float:
         return 1e3 * float(np.mean([f.seconds for f in self.frames])) if self.frames else 0.0
-
-
-def file_sha256(path: Path) -> str:
-    """Hex SHA-256 of a file's bytes (recorded so a stale encoding can be told)."""
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def choose_camera(cameras: list[str], requested: str | None, settings: dict | None) -> str:
-    """The camera to encode: the requested one, the render settings' one, or the only one."""
-    if requested:
-        if requested not in cameras:
-            listing = ", ".join(cameras) if cameras else "none"
-            raise SceneError(f"no camera at {requested}; cameras on the stage: {listing}")
-        return requested
-    if settings and settings.get("camera") in cameras:
-        return settings["camera"]
-    if len(cameras) == 1:
-        return cameras[0]
-    if not cameras:
-        raise SceneError("the stage has no camera: add one or pass --camera auto to frame the stage's bounds")
-    raise SceneError(f"the stage has {len(cameras)} cameras, choose one with --camera: {', '.join(cameras)}")
 
 
 def camera_key(cam: Camera) -> tuple:
@@ -195,13 +168,8 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
     settings = stage.render_settings()
     auto = cfg.camera == "auto"
     camera_path = AUTO_CAMERA_PATH if auto else choose_camera(stage.cameras(), cfg.camera, settings)
-    if cfg.resolution:
-        width, height = cfg.resolution
-    elif settings and settings.get("resolution"):
-        width, height = settings["resolution"]
-    else:
-        width, height = DEFAULT_RESOLUTION
-    conform = cfg.conform or (settings or {}).get("conform") or "expand"
+    width, height = pick_resolution(cfg.resolution, settings.resolution if settings else None)
+    conform = cfg.conform or (settings.conform if settings else None) or "expand"
     name = cfg.name or camera_path.rsplit("/", 1)[-1]
     if not usd_schema.valid_encoding_name(name):
         raise SceneError(f"encoding name {name!r} is not a valid identifier: pass --name")

@@ -22,6 +22,7 @@ from semantics_cli.frameblock.visible import recentre, trace_origin
 from semantics_cli.io.atomic import remove_stale_temps
 from semantics_cli.model import aovs
 from semantics_cli.model.frames import expand_pattern, parse_frames
+from semantics_cli.model.info import choose_camera, pick_resolution
 
 Progress = Callable[..., None]
 
@@ -81,7 +82,6 @@ class RenderPlan:
 
 def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
     """Resolve camera, resolution and frames from options, encoding and stage."""
-    from semantics_cli.pipeline.encode import DEFAULT_RESOLUTION, choose_camera
     from semantics_cli.usd import schema as usd_schema
 
     notes: list[str] = []
@@ -98,15 +98,9 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
     camera = cfg.camera or (meta.camera if meta else None) or choose_camera(stage.cameras(), None, settings)
     if camera not in stage.cameras():
         choose_camera(stage.cameras(), camera, settings)  # raises with the listing
-    if cfg.resolution:
-        width, height = cfg.resolution
-    elif meta is not None:
-        width, height = meta.resolution
-    elif settings and settings.get("resolution"):
-        width, height = settings["resolution"]
-    else:
-        width, height = DEFAULT_RESOLUTION
-    conform = (meta.conform if meta else None) or (settings or {}).get("conform") or "expand"
+    width, height = pick_resolution(cfg.resolution, meta.resolution if meta else None,
+                                    settings.resolution if settings else None)
+    conform = (meta.conform if meta else None) or (settings.conform if settings else None) or "expand"
     if enc is not None and cfg.frames is None:
         times = list(enc.frames)
     else:

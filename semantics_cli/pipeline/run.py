@@ -34,9 +34,10 @@ from pathlib import Path
 from semantics_cli import __version__
 from semantics_cli.errors import ScenesemError
 from semantics_cli.io.atomic import TEMP_TAG, parse_temp_name, pid_alive, write_text
+from semantics_cli.io.digest import file_sha256
 from semantics_cli.model.frames import parse_frames
 from semantics_cli.pipeline.decode import DecodeConfig, decode_frame_files
-from semantics_cli.pipeline.encode import EncodeConfig, encode_scene, file_sha256
+from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 from semantics_cli.pipeline.render import RenderJobConfig, RenderSession
 from semantics_cli.usd.schema import encoding_meta
 

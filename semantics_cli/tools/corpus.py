@@ -78,16 +78,15 @@ def run_stage(path: Path, out: Path, spp: int, resolution: tuple[int, int]) -> S
     info = _step(res, "info", lambda: StageScene.open(path).info())
     if info is None:
         return res
-    objects = info.get("objects", [])
-    if not any(int(o.get("triangles", 0)) > 0 for o in objects):
+    if info.triangles == 0:
         res.steps.append(StepResult("encode", "skipped", "no renderable triangles"))
         return res
-    camera = None if info.get("cameras") else "auto"
-    if info.get("cameras") and len(info["cameras"]) > 1:
-        camera = info["cameras"][0]["path"]
+    camera = None if info.cameras else "auto"
+    if len(info.cameras) > 1:
+        camera = info.cameras[0].path
     tag = "_".join(path.with_suffix("").parts[-3:])
     work = out / tag
-    frames = f"{info.get('start_time', 0):g}"
+    frames = f"{info.start_time:g}"
     encoded = None
     for method in METHODS:
         enc_path = work / f"{method}.usda"

@@ -17,6 +17,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdRender  # the package __init__ registe
 
 from semantics_cli.errors import SceneError
 from semantics_cli.model import scene
+from semantics_cli.model.info import CameraInfo, RenderSettings
 from semantics_cli.usd.diagnostics import trap
 from semantics_cli.usd.geometry import gf_to_np
 from semantics_cli.usd.traversal import WORLD_PREDICATE
@@ -121,22 +122,22 @@ def camera_at(prim, path: str, time: float, width: int, height: int, conform: st
     )
 
 
-def camera_summary(stage, path: str, time: float) -> dict:
-    """The authored lens of the camera at ``path`` at a time code, as plain data (for ``info``)."""
+def camera_summary(stage, path: str, time: float) -> CameraInfo:
+    """The authored lens of the camera at ``path`` at a time code (for ``info``)."""
     gf = UsdGeom.Camera(stage.GetPrimAtPath(path)).GetCamera(Usd.TimeCode(time))
-    return {
-        "path": path,
-        "projection": "orthographic" if gf.projection == Gf.Camera.Orthographic else "perspective",
-        "focal_length": float(gf.focalLength),
-        "horizontal_aperture": float(gf.horizontalAperture),
-        "vertical_aperture": float(gf.verticalAperture),
-        "horizontal_offset": float(gf.horizontalApertureOffset),
-        "vertical_offset": float(gf.verticalApertureOffset),
-        "clipping_range": [float(gf.clippingRange.min), float(gf.clippingRange.max)],
-    }
+    return CameraInfo(
+        path=path,
+        projection="orthographic" if gf.projection == Gf.Camera.Orthographic else "perspective",
+        focal_length=float(gf.focalLength),
+        horizontal_aperture=float(gf.horizontalAperture),
+        vertical_aperture=float(gf.verticalAperture),
+        horizontal_offset=float(gf.horizontalApertureOffset),
+        vertical_offset=float(gf.verticalApertureOffset),
+        clipping_range=(float(gf.clippingRange.min), float(gf.clippingRange.max)),
+    )
 
 
-def read_render_settings(stage) -> dict | None:
+def read_render_settings(stage) -> RenderSettings | None:
     """The stage's UsdRender.Settings; see :meth:`semantics_cli.usd.stage.StageScene.render_settings`."""
     settings = UsdRender.Settings.GetStageRenderSettings(stage)
     if not settings:
@@ -149,10 +150,10 @@ def read_render_settings(stage) -> dict | None:
     res = settings.GetResolutionAttr().Get()
     targets = settings.GetCameraRel().GetForwardedTargets()
     policy = str(settings.GetAspectRatioConformPolicyAttr().Get())
-    return {
-        "path": str(settings.GetPath()),
-        "resolution": (int(res[0]), int(res[1])),
-        "camera": str(targets[0]) if targets else "",
-        "conform": RENDER_CONFORM_POLICIES.get(policy, "expand"),
-        "pixel_aspect_ratio": float(settings.GetPixelAspectRatioAttr().Get()),
-    }
+    return RenderSettings(
+        path=str(settings.GetPath()),
+        resolution=(int(res[0]), int(res[1])),
+        camera=str(targets[0]) if targets else "",
+        conform=RENDER_CONFORM_POLICIES.get(policy, "expand"),
+        pixel_aspect_ratio=float(settings.GetPixelAspectRatioAttr().Get()),
+    )

@@ -40,6 +40,7 @@ from pxr import Tf, Usd, UsdGeom, UsdLux, UsdShade  # the package __init__ regis
 from semantics_cli.errors import SceneError
 from semantics_cli.model import mesh as meshlib
 from semantics_cli.model import scene
+from semantics_cli.model.info import LightInfo, ObjectInfo, RenderSettings, StageInfo
 from semantics_cli.usd import camera as usdcam
 from semantics_cli.usd.diagnostics import diagnostic_lines, tf_error_message, trap, usd_errors
 from semantics_cli.usd.geometry import IDENTITY, GprimReader, Local, Placed, place_copies
@@ -397,16 +398,8 @@ class StageScene:
         return usdcam.camera_at(prim, path, time, width, height, conform)
 
     @usd_errors
-    def render_settings(self) -> dict | None:
-        """The stage's UsdRender.Settings (the nominated one, else the first found).
-
-        Returns
-        -------
-        dict or None
-            ``path`` (str), ``resolution`` ((w, h) ints), ``camera`` (path or ""),
-            ``conform`` (a :data:`semantics_cli.model.scene.CONFORM_POLICIES` name),
-            ``pixel_aspect_ratio`` (float); None when the stage has none.
-        """
+    def render_settings(self) -> RenderSettings | None:
+        """The stage's UsdRender.Settings (the nominated one, else the first found); None when it has none."""
         return usdcam.read_render_settings(self._stage)
 
     # ------------------------------------------------------- info, bounds
@@ -438,32 +431,20 @@ class StageScene:
         return np.stack([b[:, 0].min(axis=0), b[:, 1].max(axis=0)])
 
     @usd_errors
-    def info(self) -> dict:
-        """Plain data describing the stage, for ``scenesem info``.
-
-        Returns
-        -------
-        dict
-            ``path``, ``start_time``, ``end_time``, ``has_authored_range``,
-            ``time_codes_per_second``, ``frames_per_second``, ``up_axis``, ``meters_per_unit``, ``cameras``
-            (path, projection, focal_length, apertures, offsets, clipping_range
-            at the start time), ``render_settings``, ``objects`` (path, anchor,
-            type, triangles at the start time, present, dynamic), ``materials``
-            (paths), ``lights`` (path, type), ``bounds`` ((2, 3) list or None),
-            ``stats``, ``warnings``.
-        """
+    def info(self) -> StageInfo:
+        """What ``scenesem info`` reports: metadata, cameras and objects at the start time, materials, lights."""
         t0 = self.start_time
         fs = self.frame(t0)
         tri_counts = np.bincount(fs.tri_object, minlength=fs.num_objects)
         objects = [
-            {
-                "path": fs.paths[k],
-                "anchor": fs.anchors[k],
-                "type": str(self._table.groups[self._table.object_group[k]].source.kind),
-                "triangles": int(tri_counts[k]),
-                "present": bool(fs.present[k]),
-                "dynamic": bool(fs.dynamic[k]),
-            }
+            ObjectInfo(
+                path=fs.paths[k],
+                anchor=fs.anchors[k],
+                type=str(self._table.groups[self._table.object_group[k]].source.kind),
+                triangles=int(tri_counts[k]),
+                present=bool(fs.present[k]),
+                dynamic=bool(fs.dynamic[k]),
+            )
             for k in range(fs.num_objects)
         ]
         cameras = [usdcam.camera_summary(self._stage, path, t0) for path in self.cameras()]
@@ -472,23 +453,23 @@ class StageScene:
             if prim.IsA(UsdShade.Material):
                 materials.append(str(prim.GetPath()))
             if prim.HasAPI(UsdLux.LightAPI):
-                lights.append({"path": str(prim.GetPath()), "type": str(prim.GetTypeName())})
+                lights.append(LightInfo(path=str(prim.GetPath()), type=str(prim.GetTypeName())))
         box = self.bounds_world(t0)
-        return {
-            "path": self.root_layer_path,
-            "start_time": self.start_time,
-            "end_time": self.end_time,
-            "has_authored_range": self.has_authored_range,
-            "time_codes_per_second": self.time_codes_per_second,
-            "frames_per_second": self.frames_per_second,
-            "up_axis": self.up_axis,
-            "meters_per_unit": self.meters_per_unit,
-            "cameras": cameras,
-            "render_settings": self.render_settings(),
-            "objects": objects,
-            "materials": materials,
-            "lights": lights,
-            "bounds": box.tolist() if np.isfinite(box).all() else None,
-            "stats": dict(self.stats),
-            "warnings": list(self.warnings),
-        }
+        return StageInfo(
+            path=self.root_layer_path,
+            start_time=self.start_time,
+            end_time=self.end_time,
+            has_authored_range=self.has_authored_range,
+            time_codes_per_second=self.time_codes_per_second,
+            frames_per_second=self.frames_per_second,
+            up_axis=self.up_axis,
+            meters_per_unit=self.meters_per_unit,
+            cameras=cameras,
+            render_settings=self.render_settings(),
+            objects=objects,
+            materials=materials,
+            lights=lights,
+            bounds=box.tolist() if np.isfinite(box).all() else None,
+            stats=dict(self.stats),
+            warnings=list(self.warnings),
+        )

@@ -16,8 +16,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from semantics_cli.model.frames import parse_frames
+from semantics_cli.model.info import choose_camera
 from semantics_cli.model.scene import FrameScene
-from semantics_cli.pipeline.encode import choose_camera
 from semantics_cli.tools.bench.report import Result, time_label
 from semantics_cli.usd.shading import read_lights, read_materials
 from semantics_cli.usd.stage import StageScene
