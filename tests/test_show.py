@@ -7,7 +7,7 @@ from semantics_cli.errors import DecodeError
 from semantics_cli.io.images import read_image_any
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
-from semantics_cli.tools.show import _GLYPHS, contact_sheet, load_frame, stamp_numbers, write_sheet
+from semantics_cli.pipeline.sheet import _GLYPHS, contact_sheet, load_frame, stamp_numbers, write_sheet
 from tests.conftest import TABLE
 
 

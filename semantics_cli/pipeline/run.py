@@ -428,7 +428,7 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None) -> RunReport:
         done = [f for f in report.frames if f.exr and f.status != "failed"]
         if done:
             try:
-                from semantics_cli.tools.show import write_sheet
+                from semantics_cli.pipeline.sheet import write_sheet
 
                 write_sheet(done[0].exr, paths.sheet)
             except ScenesemError as exc:

@@ -1,4 +1,4 @@
-"""``scenesem show``: a contact sheet of one rendered frame (cf. the paper's Figure 10).
+"""The contact sheet of one rendered frame (cf. the paper's Figure 10): `scenesem show` and the end of `scenesem run`.
 
 Four panels, left to right and top to bottom: the beauty (clamped, sRGB), the
 mask preview (the paper's shader colour code / (2**n - 1)), the object ids in

@@ -1,0 +1,170 @@
+"""What every command shares: error handling, option parsing, progress bars, option groups.
+
+Exit codes (one place for all commands): 0 success; 1 a pipeline failure or bad
+input (one line on stderr, never a traceback; ``SCENESEM_DEBUG=1`` shows it);
+2 a usage error (click's own, and bad option values via ``click.BadParameter``);
+130 interrupted. ``decode`` and ``run`` also exit 1 when a frame fails verification.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import sys
+
+import click
+
+from semantics_cli.errors import ScenesemError
+from semantics_cli.model.aovs import AOV_KINDS
+
+
+def guarded(fn):
+    """Turn library errors into one-line messages with exit code 1."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except (click.ClickException, click.exceptions.Exit, click.Abort):
+            raise
+        except ScenesemError as exc:
+            raise click.ClickException(str(exc)) from exc
+        except KeyboardInterrupt:
+            click.echo("interrupted", err=True)
+            sys.exit(130)
+        except BrokenPipeError:  # e.g. `scenesem info ... | head`
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            sys.exit(0)
+        except Exception as exc:  # noqa: BLE001 - the user must never see a traceback
+            if os.environ.get("SCENESEM_DEBUG"):
+                raise
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+            raise click.ClickException(
+                f"internal error ({type(exc).__name__}: {first}); rerun with SCENESEM_DEBUG=1 for details"
+            ) from exc
+
+    return wrapper
+
+
+def parse_resolution(ctx, param, value):
+    if value is None:
+        return None
+    try:
+        w, h = value.lower().split("x")
+        w, h = int(w), int(h)
+    except ValueError:
+        raise click.BadParameter("expected WIDTHxHEIGHT, e.g. 1920x1080") from None
+    if w < 1 or h < 1 or w * h > 1 << 28:
+        raise click.BadParameter("width and height must be positive (and at most 2^28 pixels)")
+    return (w, h)
+
+
+def check_frames(ctx, param, value):
+    if value is None:
+        return None
+    from semantics_cli.model.frames import parse_frames
+
+    try:
+        parse_frames(value, 0.0, 0.0)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc)) from None
+    return value
+
+
+class _Progress:
+    """A click progress bar on stderr, usable as a ``progress(n)`` callback."""
+
+    def __init__(self, length: int, label: str):
+        self.bar = click.progressbar(length=length, label=label, file=sys.stderr, show_pos=True)
+
+    def __enter__(self):
+        self.bar.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        return self.bar.__exit__(*exc)
+
+    def __call__(self, n: int = 1, info: str | None = None) -> None:
+        if info:
+            self.bar.label = info
+        self.bar.update(n)
+
+
+def check_bits(ctx, param, value):
+    """``--bits``: a multiple of 4 in 4..64, else a usage error naming the rule."""
+    from semantics_cli.frameblock.codec import check_bits as codec_check_bits
+
+    if value is None:
+        return None
+    try:
+        codec_check_bits(value)
+    except ScenesemError as exc:
+        raise click.BadParameter(str(exc)) from None
+    return value
+
+
+def parse_aovs(ctx, param, value):
+    """``--aovs``: a comma-separated list of AOV kinds, as a tuple."""
+    return tuple(a.strip() for a in value.split(",") if a.strip())
+
+
+def _stack(*decorators):
+    def apply(fn):
+        for deco in reversed(decorators):
+            fn = deco(fn)
+        return fn
+
+    return apply
+
+
+#: --frames, shared by encode, render, decode and run.
+frames_option = functools.partial(click.option, "--frames", default=None, callback=check_frames)
+
+#: The encoding options of ``encode`` and ``run``.
+encode_options = _stack(
+    click.option("--camera", default=None,
+                 help="Camera prim path (default: the render settings' camera or the only one; 'auto' frames the stage)."),
+    click.option("--name", default=None, help="Encoding name, the schema's instance name (default: the camera prim's name)."),
+    click.option("--bits", default=8, show_default=True, type=int, callback=check_bits,
+                 help="Bits per channel N: a multiple of 4 in 4..64."),
+    click.option("--layout", default="seed", show_default=True, type=click.Choice(["seed", "square"]), help="Block grid layout."),
+    click.option("--method", default="exact", show_default=True, type=click.Choice(["bbox", "edges", "exact", "visible"]),
+                 help="Coverage method."),
+    click.option("--samples", default=1, show_default=True, type=click.IntRange(1, 1024),
+                 help="Sub-pixel rays per pixel for --method visible."),
+)  # fmt: skip
+
+#: The path-tracing options of ``render`` and ``run``.
+render_options = _stack(
+    click.option("--max-depth", default=8, show_default=True, type=click.IntRange(1, 64), help="Path length limit (bounces)."),
+    click.option("--seed", default=0, show_default=True, type=int, help="Sampling seed; the same seed gives identical pixels."),
+    click.option("--clamp", default=0.0, show_default=True, type=click.FloatRange(0.0),
+                 help="Clamp each sample's radiance to this (0 = unbiased); fewer fireflies, darker caustics."),
+    click.option("--aovs", "aov_kinds", default=",".join(AOV_KINDS), show_default=True, callback=parse_aovs,
+                 help="Comma-separated AOVs: " + ",".join(AOV_KINDS) + "."),
+)  # fmt: skip
+
+#: The verification options of ``decode`` and ``run``.
+decode_options = _stack(
+    click.option("--cutoff", default=100.0, show_default=True, type=float, help="Neighbour distance cutoff in scene units."),
+    click.option("--strict", is_flag=True, help="Also fail on ghost blocks."),
+)  # fmt: skip
+
+
+def run_with_bar(job, label: str):
+    """Run ``job(progress)``; the bar appears once the job reports its length."""
+    state: dict = {"bar": None}
+
+    def progress(n=1, total=None, info=None):
+        if state["bar"] is None and total and sys.stderr.isatty():
+            state["ctx"] = _Progress(total, label)
+            state["bar"] = state["ctx"].__enter__()
+        if state["bar"] is not None:
+            state["bar"](n, info)
+
+    try:
+        return job(progress)
+    finally:
+        if state["bar"] is not None:
+            state["ctx"].__exit__(None, None, None)
