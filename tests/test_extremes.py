@@ -368,7 +368,7 @@ def lit_floor(run: Run) -> np.ndarray:
 
 
 def test_trace_origin_leaves_ordinary_scenes_alone(tmp_path):
-    from semantics_cli.frameblock.visible import recentre, trace_origin
+    from semantics_cli.render.recentre import recentre, trace_origin
 
     near = StageScene.open(table_stage(tmp_path / "a.usda")).frame(1.0)
     assert not trace_origin(near).any()

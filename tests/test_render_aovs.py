@@ -191,14 +191,19 @@ def test_invalid_inputs_raise_render_errors():
     assert primary_hits(frame, cam, acc, np.array([24.0]), np.array([16.0])).dtype == np.int32
 
 
-def test_accelerator_keeps_its_worker_pool_between_frames():
+def test_caller_owned_pool_keeps_its_workers_between_frames():
     frame, cam = _scene()
     acc = make_accelerator(frame)
     cfg = RenderConfig(spp=2, workers=2, aovs={"object_id"})
-    a = render_frame(frame, cam, cfg, accel=acc)
-    pool = acc._render_pool
-    b = render_frame(frame, cam, cfg, accel=acc)
-    assert acc._render_pool is pool and pool.matches(2, "process", "embree")
+    pool = RenderPool(2, "process", "embree")
+    assert not pool.started  # the workers start on first use
+    a = render_frame(frame, cam, cfg, accel=acc, pool=pool)
+    pids = [p.pid for p in pool._procs]
+    b = render_frame(frame, cam, cfg, accel=acc, pool=pool)
+    assert pool.started and [p.pid for p in pool._procs] == pids
+    assert not hasattr(acc, "_render_pool")  # the pool is the caller's, not stashed on the accelerator
     np.testing.assert_array_equal(a.object_id, b.object_id)
     pool.close()
-    assert not pool.matches(2, "process", "embree")
+    assert not pool.started
+    with pytest.raises(RenderError, match="closed"):
+        render_frame(frame, cam, cfg, pool=pool)

@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from semantics_cli.errors import ImageError, RenderError, SceneError
-from semantics_cli.frameblock.visible import recentre, trace_origin
 from semantics_cli.model import aovs
 from semantics_cli.model.frames import expand_pattern, parse_frames
+from semantics_cli.render.recentre import recentre, trace_origin
 
 Progress = Callable[..., None]
 
@@ -296,7 +296,7 @@ class RenderSession:
     """
 
     def __init__(self, cfg: RenderJobConfig):
-        from semantics_cli.render import make_accelerator
+        from semantics_cli.render import RenderPool, make_accelerator
         from semantics_cli.usd.stage import StageScene
 
         bad = set(cfg.aovs) - set(aovs.AOV_KINDS)
@@ -308,6 +308,7 @@ class RenderSession:
         self.stage = StageScene.open(cfg.scene)
         self.plan, self.notes = plan_render(self.stage, cfg)
         self.accel = make_accelerator()
+        self.pool = RenderPool(cfg.workers) if cfg.workers > 1 else None  # workers start on the first frame
         self.warnings: list[str] = []
         self.crypto_collisions: list[tuple[str, str]] = []
         if "crypto" in cfg.aovs:
@@ -366,7 +367,7 @@ class RenderSession:
         frame, camera = recentre(frame, camera, trace_origin(frame))
         self.accel.update(frame)
         try:
-            result = render_frame(frame, camera, rcfg, accel=self.accel, object_masks=codes)
+            result = render_frame(frame, camera, rcfg, accel=self.accel, object_masks=codes, pool=self.pool)
         except MemoryError as exc:
             raise RenderError(f"out of memory rendering frame {t:g}: lower --spp or the resolution") from exc
         parts = build_parts(result, plan, cfg, t, stage.objects, codes, self.crypto_collisions)

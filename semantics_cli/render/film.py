@@ -187,7 +187,7 @@ class FrameFilm:
     ----------
     width, height : int
     aovs : frozenset of str
-        Requested AOVs (``integrator.AOV_NAMES``).
+        Requested AOVs (``config.AOV_NAMES``).
     ranks : int
         Coverage ranks.
     """

@@ -1,46 +1,46 @@
-"""Running tiles on several cores: worker processes or threads.
+"""The worker pool: tracing a frame's tiles on several cores, in worker processes or threads.
 
-Tiles (``integrator.plan_tiles``) depend only on the image size and the
-config, every sample is a pure function of (seed, frame, pixel, sample,
-dimension), and each pixel's samples are accumulated inside one tile in a
-fixed order; so the image is bit-identical for any worker count and any
-scheduling order.
+Tiles (``tiles.plan_tiles``) depend only on the image size and the config,
+every sample is a pure function of (seed, frame, pixel, sample, dimension),
+and each pixel's samples are accumulated inside one tile in a fixed order; so
+the image is bit-identical for any worker count and any scheduling order.
 
 ``RenderPool(workers, "process")`` (default) starts ``workers`` spawned
-processes once; each keeps its own accelerator across frames, so its static
-Embree scene is built once per worker and only dynamic objects are rebuilt
-per frame. A frame is sent to every worker once; tiles are then handed out
-dynamically (two in flight per worker) and come back as small per-tile
-arrays. ``RenderPool(workers, "thread")`` shares one accelerator between
-threads (embreex and large numpy operations release the GIL, the rest of
-the Python-level shading does not).
+processes on first use; each keeps its own accelerator across frames, so its
+static Embree scene is built once per worker and only dynamic objects are
+rebuilt per frame. A frame is sent to every worker once; tiles are then
+handed out dynamically (two in flight per worker) and come back as small
+per-tile arrays (``tiles.TileOutput``). ``RenderPool(workers, "thread")``
+shares one accelerator between threads (embreex and large numpy operations
+release the GIL, the rest of the Python-level shading does not), which is why
+processes are the default (``tools/render_bench.py`` measures both).
 
-Measured on this 2-core machine (640x360, 16 spp, max depth 8, beauty only,
-camera samples/s, best of two idle runs):
-
-==============================  ========  =========  ===========
-frame                           1 worker  2 threads  2 processes
-==============================  ========  =========  ===========
-data/table.usda (10,082 tris)   0.69 M    0.93 M     1.24 M
-testscenes.table_frame (9,980)  0.98 M    1.34 M     1.69 M
-==============================  ========  =========  ===========
-
-so processes are the default. Spawned workers re-import the caller's main
+The pool belongs to whoever made it: pass it to every ``render_frame`` of a
+sequence so the workers start once, and close it (or use it as a context
+manager) when done; an unclosed pool stops its workers when it is garbage
+collected or at interpreter exit. Spawned workers re-import the caller's main
 module: scripts that render with ``workers > 1`` need the usual
 ``if __name__ == "__main__":`` guard (the ``scenesem`` CLI has it).
 """
 
 from __future__ import annotations
 
+import functools
 import multiprocessing as mp
 import os
 import queue
+import weakref
 from collections import deque
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
 from semantics_cli.errors import RenderError
 from semantics_cli.model.scene import Camera, FrameScene
-from semantics_cli.render.accel import make_accelerator
+from semantics_cli.render.accel import AcceleratorLike, make_accelerator
+from semantics_cli.render.config import PARALLEL_KINDS, RenderConfig
+from semantics_cli.render.path import trace_tile
+from semantics_cli.render.tiles import Tile, TileOutput
+from semantics_cli.render.wavefront import FrameContext
 
 #: Seconds to wait for a worker message before checking the workers are alive.
 _POLL_SECONDS = 5.0
@@ -51,8 +51,6 @@ _WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THR
 
 def _worker_main(worker_id: int, inbox, outbox, backend: str) -> None:
     """Worker process loop: ('job', ...) sets the frame, ('task', ...) traces a tile, ('stop',) ends."""
-    from semantics_cli.render.integrator import FrameContext
-
     accel = None
     ctx = None
     job = -1
@@ -70,13 +68,32 @@ def _worker_main(worker_id: int, inbox, outbox, backend: str) -> None:
                 outbox.put(("ready", worker_id, job, ctx.lights.warnings, accel.static_builds))
             elif msg[0] == "task":
                 _, job, number, tile = msg
-                outbox.put(("ok", worker_id, job, number, ctx.run(tile)))
+                outbox.put(("ok", worker_id, job, number, trace_tile(ctx, tile)))
         except Exception as exc:  # reported to the parent, which raises RenderError
             outbox.put(("error", worker_id, job, f"{type(exc).__name__}: {exc}"))
 
 
+def _shutdown(executor, procs: list, inboxes: list, outbox) -> None:
+    """Stop a pool's threads or processes (its finalizer: holds no reference to the pool)."""
+    if executor is not None:
+        executor.shutdown(wait=True)
+    for inbox, proc in zip(inboxes, procs, strict=False):
+        if proc.is_alive():
+            inbox.put(("stop",))
+    for p in procs:
+        p.join(timeout=10)
+        if p.is_alive():
+            p.terminate()
+            p.join(timeout=5)
+    # never block interpreter exit on messages nobody will read
+    for q in [*inboxes, outbox]:
+        if q is not None:
+            q.cancel_join_thread()
+            q.close()
+
+
 class RenderPool:
-    """A reusable pool of render workers.
+    """A reusable pool of render workers; they start on the first :meth:`run`.
 
     Parameters
     ----------
@@ -90,61 +107,81 @@ class RenderPool:
     def __init__(self, workers: int, kind: str = "process", backend: str = "embree") -> None:
         if workers < 1:
             raise RenderError(f"workers must be >= 1, got {workers}")
-        if kind not in ("process", "thread"):
+        if kind not in PARALLEL_KINDS:
             raise RenderError(f"unknown parallel mode {kind!r}; expected process or thread")
         self.workers = workers
         self.kind = kind
         self.backend = backend
-        self._job = 0
-        self._accel = None
-        self._executor = None
-        self._procs: list = []
         self.static_builds: list[int] = []
-        if kind == "thread":
-            self._executor = ThreadPoolExecutor(max_workers=workers)
-            return
-        ctx = mp.get_context("spawn")
-        self._outbox = ctx.Queue()
-        self._inboxes = [ctx.Queue() for _ in range(workers)]
-        saved = {k: os.environ.get(k) for k in _WORKER_ENV}
-        os.environ.update(_WORKER_ENV)
-        try:
-            for i in range(workers):
-                p = ctx.Process(target=_worker_main, args=(i, self._inboxes[i], self._outbox, backend), daemon=True)
-                p.start()
-                self._procs.append(p)
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
+        self._job = 0
+        self._accel: AcceleratorLike | None = None
+        self._executor: ThreadPoolExecutor | None = None
+        self._procs: list = []
+        self._inboxes: list = []
+        self._outbox = None
+        self._finalizer: weakref.finalize | None = None
+        self._closed = False
 
-    def matches(self, workers: int, kind: str, backend: str) -> bool:
-        """Whether this open pool has the given shape."""
-        alive = self._executor is not None or bool(self._procs)
-        return alive and (self.workers, self.kind, self.backend) == (workers, kind, backend)
+    @property
+    def started(self) -> bool:
+        """Whether the workers are running."""
+        return self._finalizer is not None and self._finalizer.alive
+
+    def _start(self) -> None:
+        if self._closed:
+            raise RenderError("the render pool is closed")
+        if self.kind == "thread":
+            self._executor = ThreadPoolExecutor(max_workers=self.workers)
+        else:
+            ctx = mp.get_context("spawn")
+            self._outbox = ctx.Queue()
+            self._inboxes = [ctx.Queue() for _ in range(self.workers)]
+            saved = {k: os.environ.get(k) for k in _WORKER_ENV}
+            os.environ.update(_WORKER_ENV)
+            try:
+                for i in range(self.workers):
+                    p = ctx.Process(
+                        target=_worker_main, args=(i, self._inboxes[i], self._outbox, self.backend), daemon=True
+                    )
+                    p.start()
+                    self._procs.append(p)
+            finally:
+                for k, v in saved.items():
+                    if v is None:
+                        os.environ.pop(k, None)
+                    else:
+                        os.environ[k] = v
+        self._finalizer = weakref.finalize(self, _shutdown, self._executor, self._procs, self._inboxes, self._outbox)
 
     # ------------------------------------------------------------------ running
-    def run(self, frame: FrameScene, camera: Camera, config, tiles: list, sink, accel=None) -> tuple:
+    def run(
+        self,
+        frame: FrameScene,
+        camera: Camera,
+        config: RenderConfig,
+        tiles: list[Tile],
+        sink: Callable[[TileOutput], None],
+        accel: AcceleratorLike | None = None,
+    ) -> tuple[str, ...]:
         """Trace ``tiles`` of one frame, handing each ``TileOutput`` to ``sink`` as it completes.
 
-        Returns the frame's light warnings.
+        ``accel`` is shared by thread workers (the pool keeps its own when None);
+        worker processes always use their own. Returns the frame's light warnings.
         """
+        if not self.started:
+            self._start()
         if self.kind == "thread":
             return self._run_threads(frame, camera, config, tiles, sink, accel)
         return self._run_processes(frame, camera, config, tiles, sink)
 
     def _run_threads(self, frame, camera, config, tiles, sink, accel):
-        from semantics_cli.render.integrator import FrameContext
-
         if accel is None:
             if self._accel is None:
                 self._accel = make_accelerator(None, self.backend)
             accel = self._accel
         accel.update(frame)
         ctx = FrameContext(frame, camera, config, accel)
-        for output in self._executor.map(ctx.run, tiles):
+        for output in self._executor.map(functools.partial(trace_tile, ctx), tiles):
             sink(output)
         return ctx.lights.warnings
 
@@ -202,23 +239,11 @@ class RenderPool:
 
     # ------------------------------------------------------------------ lifetime
     def close(self) -> None:
-        """Stop the workers (idempotent)."""
-        if self._executor is not None:
-            self._executor.shutdown(wait=True)
-            self._executor = None
-        for inbox, proc in zip(getattr(self, "_inboxes", []), self._procs, strict=False):
-            if proc.is_alive():
-                inbox.put(("stop",))
-        for p in self._procs:
-            p.join(timeout=10)
-            if p.is_alive():
-                p.terminate()
-                p.join(timeout=5)
-        # never block interpreter exit on messages nobody will read
-        for q in [*getattr(self, "_inboxes", []), getattr(self, "_outbox", None)]:
-            if q is not None:
-                q.cancel_join_thread()
-                q.close()
+        """Stop the workers (idempotent); the pool cannot run again."""
+        self._closed = True
+        if self._finalizer is not None:
+            self._finalizer()
+        self._executor = None
         self._procs = []
         self._inboxes = []
         self._outbox = None

@@ -34,7 +34,8 @@ import numpy as np
 from semantics_cli.model.scene import Camera, FrameScene, conform_aperture
 from semantics_cli.render.accel import has_embree, make_accelerator
 from semantics_cli.render.camera import generate_camera_rays
-from semantics_cli.render.integrator import RenderConfig, render_frame
+from semantics_cli.render.config import RenderConfig
+from semantics_cli.render.integrator import render_frame
 from semantics_cli.render.parallel import RenderPool
 
 

@@ -1,0 +1,98 @@
+"""How to render a frame: the frozen ``RenderConfig`` and the names it accepts.
+
+``RenderConfig`` is built once per frame by the caller (the ``render`` command,
+the bench, tests) and passed down unchanged to the tile planner, the worker
+pool and every worker; it is validated here, so nothing below re-checks it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from semantics_cli.errors import RenderError
+from semantics_cli.render.accel import BACKENDS
+from semantics_cli.render.film import FILTERS
+
+#: AOVs ``render_frame`` can produce (``mask`` comes with ``object_id``).
+AOV_NAMES = ("beauty", "object_id", "depth", "normal", "crypto")
+#: How ``workers > 1`` run (``parallel.RenderPool``).
+PARALLEL_KINDS = ("process", "thread")
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """How to render one frame.
+
+    Attributes
+    ----------
+    spp : int
+        Camera samples per pixel.
+    max_depth : int
+        Maximum number of scattering events per path (1 = direct lighting).
+    seed : int
+        Noise seed.
+    frame_index : int
+        Frame number mixed into every sample (decorrelates frames).
+    filter : {"box", "gaussian"}
+        Pixel filter (importance sampled; see ``film.py``).
+    batch_size : int
+        Maximum number of paths traced together (memory bound).
+    workers : int
+        Worker count (1 = in this process).
+    parallel : {"process", "thread"}
+        How ``workers > 1`` run: worker processes (default) or threads.
+    aovs : frozenset of str
+        Subset of ``AOV_NAMES``.
+    rr_depth : int
+        Russian roulette starts at this path vertex (0 = first hit).
+    crypto_ranks : int
+        Coverage ranks kept per pixel.
+    backend : {"embree", "numpy"}
+        Accelerator used when ``render_frame`` builds one.
+    clamp : float
+        0 (default): unbiased. Otherwise every camera sample's radiance is scaled
+        down so its largest RGB component is at most ``clamp``: trades a bias
+        (darker highlights and caustics) for far fewer fireflies.
+    """
+
+    spp: int = 64
+    max_depth: int = 8
+    seed: int = 0
+    frame_index: int = 0
+    filter: str = "box"
+    batch_size: int = 1 << 18
+    workers: int = 1
+    parallel: str = "process"
+    aovs: frozenset[str] = frozenset(AOV_NAMES)
+    rr_depth: int = 3
+    crypto_ranks: int = 6
+    backend: str = "embree"
+    clamp: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "aovs", frozenset(self.aovs))
+        for name in ("spp", "batch_size", "workers", "crypto_ranks"):
+            if int(getattr(self, name)) < 1:
+                raise RenderError(f"render option {name} must be >= 1, got {getattr(self, name)}")
+        if self.max_depth < 0 or self.rr_depth < 0:
+            raise RenderError(f"max_depth and rr_depth must be >= 0, got {self.max_depth}, {self.rr_depth}")
+        if self.filter not in FILTERS:
+            raise RenderError(f"unknown pixel filter {self.filter!r}; expected one of {', '.join(FILTERS)}")
+        if self.parallel not in PARALLEL_KINDS:
+            raise RenderError(f"unknown parallel mode {self.parallel!r}; expected one of {', '.join(PARALLEL_KINDS)}")
+        if self.backend not in BACKENDS:
+            raise RenderError(f"unknown backend {self.backend!r}; expected one of {', '.join(BACKENDS)}")
+        unknown = self.aovs - set(AOV_NAMES)
+        if unknown:
+            raise RenderError(f"unknown AOV(s) {', '.join(sorted(unknown))}; expected some of {', '.join(AOV_NAMES)}")
+        if not (self.clamp >= 0.0 and np.isfinite(self.clamp)):
+            raise RenderError(f"clamp must be a finite number >= 0, got {self.clamp}")
+        if not 0 <= self.seed < 2**64 or not 0 <= self.frame_index < 2**64:
+            raise RenderError("seed and frame_index must be in [0, 2**64)")
+
+    @property
+    def shades(self) -> bool:
+        """Whether beauty tiles path-trace (else they only record primary-hit coverage)."""
+        return "beauty" in self.aovs

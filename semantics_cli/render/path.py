@@ -1,0 +1,434 @@
+"""The per-tile path-tracing kernel: the wavefront stages and the loop that calls them.
+
+A beauty tile's paths advance together, one bounce at a time (pbrt's
+``WavefrontPathIntegrator::Render``); :func:`trace_pass` is the list of stages::
+
+    generate_camera_paths                # filter-importance-sampled offsets, one path per sample
+    for depth in 0 .. max_depth:
+        intersect                        # closest hits
+        record_primary                   # depth 0: alpha and Cryptomatte coverage
+        add_light_emission               # area lights are transparent emitters (MIS)
+        handle_escaped                   # dome radiance (MIS); escaped paths end
+        compact_to_hits                  # one gather of the path state per bounce, grouped by kind
+        surface_interactions             # hit points, normals, materials
+        add_surface_emission             # emissiveColor (weight 1)
+        stop at max_depth
+        scatter_by_kind, per kind present:   # diffuse / glossy / dielectric: nothing else runs
+            sample_light + trace_shadow_rays     (NEE + MIS, not at glass)
+            scatter_diffuse | scatter_glossy | scatter_dielectric
+        russian_roulette                 # from depth >= rr_depth
+        spawn_next_bounce                # offset rays for the survivors (compacted after the next intersect)
+    splat_to_film                        # clamp, accumulate the tile's film
+
+Every stage is a function of the frame's tables (:class:`FrameContext`) and of
+the pass's arrays, so each can be called alone on a small batch
+(``tests/test_render_stages.py``); :func:`trace_pass` times each call
+(``tiles.StageClock``, names in :data:`STAGE_NAMES`).
+
+Variables: ``wo`` points back along the incoming ray, ``wi`` away from the
+surface; ``ns``/``ng`` are the shading/geometric normals; ``beta`` is the path
+throughput; ``prev_pdf`` is the solid-angle pdf of the BSDF sample that
+produced the current ray (0 = camera ray or a delta bounce: emission found by
+it gets MIS weight 1); ``PathState.radiance`` is what a path gathered so far,
+written once, when the path ends, into its column ``slot`` (unique per path)
+of the per-sample ``PassSamples.radiance``. All 3-vectors are ``(3, n)``
+structure-of-arrays (``vec.py``).
+
+The estimator: next-event estimation at every non-delta vertex with one light
+chosen by ``LightTable.choose``; area and dome lights combine light and BSDF
+sampling by the power heuristic; delta and distant lights are NEE only.
+Russian roulette survives with probability ``min(1, max(beta * eta_scale))``.
+``max_depth`` is the number of scattering events (pbrt's convention):
+``max_depth = 1`` is direct lighting only.
+
+Centre tiles (:func:`trace_centre_tile`) trace one ray per pixel centre for
+the ``object_id``, ``depth`` and ``normal`` AOVs: never filtered or averaged.
+``depth`` is the camera-space Z distance (along the view axis, -z_cam) of the
+hit, ``inf`` on background; ``normal`` is the world shading normal flipped
+towards the camera, zeros on background. The per-material scattering and light
+sampling stages are in ``scatter.py``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import fields
+
+import numpy as np
+
+from semantics_cli.render import vec
+from semantics_cli.render.bsdf import KIND_GLASS, KIND_GLOSSY, KIND_LAMBERT
+from semantics_cli.render.camera import generate_camera_rays
+from semantics_cli.render.film import TileFilm
+from semantics_cli.render.rays import HitBatch
+from semantics_cli.render.sampling import PAIR_FILTER, PAIR_ROULETTE, pair_index, power_heuristic
+from semantics_cli.render.scatter import (
+    prepare_opaque,
+    sample_light,
+    scatter_dielectric,
+    scatter_diffuse,
+    scatter_glossy,
+    trace_shadow_rays,
+)
+from semantics_cli.render.surface import Interaction, interact
+from semantics_cli.render.tiles import SamplePass, StageClock, Tile, TileOutput, TileStats, plan_passes
+from semantics_cli.render.wavefront import (
+    FrameContext,
+    PassSamples,
+    PathState,
+    Scattered,
+    Wavefront,
+    add_columns,
+    end_paths,
+)
+
+_F32 = np.float32
+#: Stage names of ``TileStats.stage_seconds``, in loop order (``centre_*``: centre tiles).
+STAGE_NAMES = (
+    "camera_rays",
+    "intersect",
+    "primary_coverage",
+    "light_emission",
+    "escaped",
+    "compact",
+    "interaction",
+    "surface_emission",
+    "light_sampling",
+    "shadow_rays",
+    "scatter_diffuse",
+    "scatter_glossy",
+    "scatter_dielectric",
+    "roulette",
+    "spawn",
+    "film",
+    "centre_intersect",
+    "centre_aovs",
+)
+#: The scattering stage of each material kind.
+_SCATTER_STAGE = {KIND_LAMBERT: "scatter_diffuse", KIND_GLOSSY: "scatter_glossy", KIND_GLASS: "scatter_dielectric"}
+
+
+# ====================================================================== tiles
+def trace_tile(ctx: FrameContext, tile: Tile) -> TileOutput:
+    """Trace one tile (what a worker does with each task)."""
+    stats = TileStats()
+    clock = StageClock(stats.stage_seconds)
+    if tile.kind == "centre":
+        arrays = trace_centre_tile(ctx, tile, clock)
+        stats.closest_rays += tile.count
+    else:
+        arrays = trace_beauty_tile(ctx, tile, stats, clock)
+    return TileOutput(tile, arrays, stats)
+
+
+def trace_centre_tile(ctx: FrameContext, tile: Tile, clock: StageClock) -> dict:
+    """``object_id`` (and ``depth``/``normal`` when asked) of one ray per pixel centre."""
+    pixel = np.arange(tile.start, tile.start + tile.count, dtype=np.int64)
+    rays = generate_camera_rays(ctx.camera, pixel, np.array([0.5, 0.5]))
+    clock.lap("centre_aovs")
+    hits = ctx.accel.intersect(rays.origins, rays.directions, rays.tmax)
+    clock.lap("centre_intersect")
+    arrays = {"object_id": hits.object.astype(np.int32)}
+    aovs = ctx.config.aovs
+    if "depth" in aovs or "normal" in aovs:
+        hit = np.flatnonzero(hits.hit)
+        h = hits.take(hit)
+        si = interact(ctx.table, h.prim, h.u, h.v, h.ng, h.object, vec.take(rays.directions, hit))
+        if "depth" in aovs:
+            depth = np.full(tile.count, np.inf, dtype=np.float32)
+            m = ctx.cam_from_world
+            depth[hit] = -(vec.dot(si.p, m[2, :3]) + m[2, 3])
+            arrays["depth"] = depth
+        if "normal" in aovs:
+            normal = np.zeros((tile.count, 3), dtype=np.float32)
+            normal[hit] = si.ns.T
+            arrays["normal"] = normal
+    clock.lap("centre_aovs")
+    return arrays
+
+
+def trace_beauty_tile(ctx: FrameContext, tile: Tile, stats: TileStats, clock: StageClock) -> dict:
+    """Beauty sums (``weight``, ``rgb``, ``alpha``) and/or coverage ranks of one tile, pass by pass."""
+    cfg = ctx.config
+    film = TileFilm(tile.start, tile.count, ctx.frame.num_objects)
+    for sample_pass in plan_passes(tile.count, cfg):  # loop over sample passes
+        trace_pass(ctx, tile, sample_pass, film, stats, clock)
+    arrays = {}
+    if "beauty" in cfg.aovs:
+        arrays["weight"] = film.weight
+        arrays["rgb"] = film.rgb
+        arrays["alpha"] = film.alpha
+    if "crypto" in cfg.aovs:
+        ids, cov = film.coverage_ranks(cfg.crypto_ranks)
+        arrays["crypto_ids"] = ids
+        arrays["crypto_coverage"] = cov
+    clock.lap("film")
+    return arrays
+
+
+# ====================================================================== the wavefront loop
+def trace_pass(
+    ctx: FrameContext, tile: Tile, sample_pass: SamplePass, film: TileFilm, stats: TileStats, clock: StageClock
+) -> None:
+    """Trace one sample pass of a beauty tile into ``film``; wall time per stage goes to ``clock``."""
+    cfg = ctx.config
+    max_depth = cfg.max_depth if "beauty" in cfg.aovs else 0
+    # Camera rays through filter-importance-sampled sub-pixel offsets: one path per sample
+    samples, wave = generate_camera_paths(ctx, tile, sample_pass)
+    clock.lap("camera_rays")
+    for depth in range(max_depth + 1):  # loop over bounces
+        # Closest hits of the wavefront's rays
+        hits = intersect(ctx, wave)
+        stats.closest_rays += len(hits)
+        clock.lap("intersect")
+        if depth == 0:
+            # Primary hits: alpha and Cryptomatte coverage
+            record_primary(ctx, film, samples, hits)
+            clock.lap("primary_coverage")
+            if "beauty" not in cfg.aovs:
+                break
+        # Emission of the area lights the rays crossed (transparent emitters, MIS with light sampling)
+        add_light_emission(ctx, wave, hits)
+        clock.lap("light_emission")
+        # Dome radiance of escaped rays (MIS); escaped paths end
+        handle_escaped(ctx, wave, hits, samples.radiance)
+        clock.lap("escaped")
+        # Compaction to the hits, grouped by material kind (one gather of the path state)
+        compacted = compact_to_hits(ctx, wave, hits)
+        clock.lap("compact")
+        if compacted is None:  # every path escaped
+            wave = None
+            break
+        paths, hits, directions, kind_bounds = compacted
+        # Surface interactions: points, normals, materials
+        si, mat = surface_interactions(ctx, hits, directions)
+        clock.lap("interaction")
+        # Emission of emissive surfaces (not light-sampled: weight 1)
+        add_surface_emission(ctx, paths, mat)
+        clock.lap("surface_emission")
+        if depth == max_depth:
+            end_paths(samples.radiance, paths, None)
+            wave = None
+            break
+        # Scattering per material kind present: NEE + BSDF sampling, or the dielectric's Fresnel choice
+        scattered = scatter_by_kind(ctx, depth, paths, si, directions, mat, kind_bounds, stats, clock)
+        # Russian roulette: survivors' throughput divided by their survival probability
+        if depth >= cfg.rr_depth:
+            russian_roulette(ctx, depth, scattered)
+            clock.lap("roulette")
+        # Next bounce: offset rays for the survivors; the others end
+        wave = spawn_next_bounce(scattered, si, samples.radiance)
+        clock.lap("spawn")
+        if wave is None:
+            break
+    if wave is not None:
+        end_paths(samples.radiance, wave.paths, wave.live)
+    # Per-sample clamp, then the tile's film
+    splat_to_film(ctx, film, samples)
+    clock.lap("film")
+
+
+# ====================================================================== stages
+def generate_camera_paths(ctx: FrameContext, tile: Tile, sample_pass: SamplePass) -> tuple[PassSamples, Wavefront]:
+    """Camera rays and fresh paths for every (pixel, sample) of the pass, pixel-major.
+
+    Returns the pass's per-sample arrays (slot ``i`` is pixel ``i // samples``)
+    and the wavefront: beta 1, nothing gathered, ``prev_pdf`` 0 (camera rays).
+    """
+    samples_per_pixel = sample_pass.samples
+    n_total = tile.count * samples_per_pixel
+    slot = np.arange(n_total, dtype=np.int64)
+    local_pixel, sample = np.divmod(slot, samples_per_pixel)
+    sample += sample_pass.first_sample
+    keys = ctx.sampler.path_keys(local_pixel + tile.start, sample)
+    fu0, fu1 = ctx.sampler.get2d(PAIR_FILTER, keys)
+    offsets, weights = ctx.filter.sample(fu0, fu1)
+    rays = generate_camera_rays(ctx.camera, local_pixel + tile.start, offsets)
+    samples = PassSamples(local_pixel, weights, np.zeros((3, n_total), dtype=np.float32))
+    paths = PathState(
+        slot=slot,
+        keys=keys,
+        beta=np.ones((3, n_total), dtype=np.float32),
+        radiance=np.zeros((3, n_total), dtype=np.float32),
+        prev_pdf=np.zeros(n_total, dtype=np.float32),
+        prev_ns=np.zeros((3, n_total), dtype=np.float32) if ctx.dome is not None else None,
+        eta_scale=np.ones(n_total, dtype=np.float32) if ctx.any_glass else None,
+    )
+    return samples, Wavefront(paths, rays.origins, rays.directions, rays.tmax, None)
+
+
+def intersect(ctx: FrameContext, wave: Wavefront) -> HitBatch:
+    """Closest hits of the wavefront's rays."""
+    return ctx.accel.intersect(wave.origins, wave.directions, wave.tmax)
+
+
+def record_primary(ctx: FrameContext, film: TileFilm, samples: PassSamples, hits: HitBatch) -> None:
+    """Keep which camera rays hit (alpha) and, for Cryptomatte, record their objects' coverage."""
+    samples.primary_hit = hits.hit
+    if "crypto" in ctx.config.aovs:
+        film.add_coverage(samples.pixel, hits.object, samples.weight)
+
+
+def mis_weight_bsdf(prev_pdf: np.ndarray, light_pdf: np.ndarray) -> np.ndarray:
+    """Weight (n,) float32 of emission found by BSDF sampling: 1 after camera/delta bounces."""
+    return np.where(prev_pdf > 0, power_heuristic(prev_pdf, light_pdf), _F32(1.0)).astype(np.float32, copy=False)
+
+
+def add_light_emission(ctx: FrameContext, wave: Wavefront, hits: HitBatch) -> None:
+    """Add the radiance of every area light a ray crossed before its hit, MIS-weighted against light sampling."""
+    paths, live = wave.paths, wave.live
+    for light in ctx.hittable:  # loop over lights
+        crossed, pdf_l = light.intersect(wave.origins, wave.directions, hits.t)
+        sel = np.flatnonzero(crossed)
+        if sel.size:
+            rows = sel if live is None else live[sel]
+            light_pdf = (light.select_prob * np.take(pdf_l, sel)).astype(np.float32)
+            w = mis_weight_bsdf(np.take(paths.prev_pdf, rows), light_pdf)
+            add_columns(paths.radiance, rows, vec.take(paths.beta, rows) * (light.radiance32 * w))
+
+
+def handle_escaped(ctx: FrameContext, wave: Wavefront, hits: HitBatch, sample_radiance: np.ndarray) -> None:
+    """Add the dome's radiance to rays that hit nothing (MIS-weighted) and end those paths."""
+    hit = hits.hit
+    if hit.all():
+        return
+    paths, live = wave.paths, wave.live
+    esc = np.flatnonzero(~hit)
+    rows = esc if live is None else live[esc]
+    if ctx.dome is not None:
+        dome = ctx.dome
+        pdf_d = dome.select_prob * dome.pdf(vec.take(paths.prev_ns, rows), vec.take(wave.directions, esc))
+        w = mis_weight_bsdf(np.take(paths.prev_pdf, rows), pdf_d.astype(np.float32))
+        add_columns(paths.radiance, rows, vec.take(paths.beta, rows) * (dome.radiance32 * w))
+    end_paths(sample_radiance, paths, rows)
+
+
+def compact_to_hits(
+    ctx: FrameContext, wave: Wavefront, hits: HitBatch
+) -> tuple[PathState, HitBatch, np.ndarray, np.ndarray | None] | None:
+    """Gather the paths whose rays hit, grouped by material kind when several are present.
+
+    Returns
+    -------
+    (paths, hits, directions, kind_bounds) or None
+        Aligned columns; ``kind_bounds`` (3,) int64 are the cumulative counts of
+        kinds 0, 1, 2 (None: one kind). None when no ray hit.
+    """
+    hit = hits.hit
+    all_hit = bool(hit.all())
+    if ctx.multi_kind:
+        kind = np.take(ctx.object_kind, hits.object)
+        keep = np.flatnonzero(hit) if not all_hit else np.arange(hit.shape[0])
+        order = keep[np.argsort(kind[keep], kind="stable")]
+        kind_bounds = np.cumsum(np.bincount(kind[order], minlength=3))
+    else:
+        order = None if all_hit else np.flatnonzero(hit)
+        kind_bounds = None
+    if order is not None and order.size == 0:
+        return None
+    live, directions = wave.live, wave.directions
+    if order is not None:
+        hits = hits.take(order)
+        directions = vec.take(directions, order)
+        live = order if live is None else live[order]
+    paths = wave.paths if live is None else wave.paths.take(live)
+    return paths, hits, directions, kind_bounds
+
+
+def surface_interactions(ctx: FrameContext, hits: HitBatch, directions: np.ndarray) -> tuple[Interaction, np.ndarray]:
+    """Surface data at the hits and each hit's material row (``MaterialTable`` column)."""
+    si = interact(ctx.table, hits.prim, hits.u, hits.v, hits.ng, hits.object, directions)
+    return si, np.take(ctx.object_material, si.object)
+
+
+def add_surface_emission(ctx: FrameContext, paths: PathState, mat: np.ndarray) -> None:
+    """Add ``beta * emissiveColor`` (emissive surfaces are not light-sampled, so their weight is 1)."""
+    if ctx.any_emission:
+        paths.radiance += paths.beta * np.take(ctx.materials.emission, mat, axis=1)
+
+
+def material_groups(ctx: FrameContext, mat: np.ndarray, kind_bounds: np.ndarray | None) -> list[tuple[int, slice]]:
+    """(kind, columns) of each material kind present, in kind order."""
+    if kind_bounds is None:
+        return [(int(ctx.materials.kind[mat[0]]), slice(None))]
+    starts = np.concatenate([[0], kind_bounds[:-1]])
+    return [(k, slice(int(a), int(b))) for k, (a, b) in enumerate(zip(starts, kind_bounds, strict=True)) if b > a]
+
+
+def scatter_by_kind(
+    ctx: FrameContext,
+    depth: int,
+    paths: PathState,
+    si: Interaction,
+    directions: np.ndarray,
+    mat: np.ndarray,
+    kind_bounds: np.ndarray | None,
+    stats: TileStats,
+    clock: StageClock,
+) -> Scattered:
+    """Run each material kind's stages on its columns, each stage timed; the results in column order.
+
+    Diffuse and glossy: ``prepare_opaque``, ``sample_light``, ``trace_shadow_rays``,
+    ``scatter_diffuse`` / ``scatter_glossy``; dielectric: ``scatter_dielectric``.
+    """
+    parts = []
+    for kind, rows in material_groups(ctx, mat, kind_bounds):  # loop over material kinds present (at most 3)
+        sub_paths, sub_si = paths.slice(rows), _slice_interaction(si, rows)
+        sub_dirs, sub_mat = directions[:, rows], mat[rows]
+        stage = _SCATTER_STAGE[kind]
+        if kind == KIND_GLASS:
+            parts.append(scatter_dielectric(ctx, depth, sub_paths, sub_si, sub_dirs, sub_mat))
+            clock.lap(stage)
+            continue
+        vertices = prepare_opaque(ctx, depth, kind, sub_paths, sub_si, sub_dirs, sub_mat)
+        clock.lap(stage)
+        shadow = sample_light(ctx, depth, sub_paths, vertices)
+        clock.lap("light_sampling")
+        stats.shadow_rays += trace_shadow_rays(ctx, sub_paths, shadow)
+        clock.lap("shadow_rays")
+        parts.append((scatter_glossy if kind == KIND_GLOSSY else scatter_diffuse)(ctx, depth, sub_paths, vertices))
+        clock.lap(stage)
+    return Scattered.concat(parts)
+
+
+def russian_roulette(ctx: FrameContext, depth: int, scattered: Scattered) -> None:
+    """End paths with probability ``1 - min(1, max(beta * eta_scale))``; divide survivors' beta by it."""
+    paths, alive = scattered.paths, scattered.alive
+    q = paths.beta if paths.eta_scale is None else paths.beta * paths.eta_scale
+    survive = np.minimum(np.maximum(np.maximum(q[0], q[1]), q[2]), _F32(1.0))
+    ru, _ = ctx.sampler.get2d(pair_index(depth, PAIR_ROULETTE), paths.keys)
+    alive &= ru < survive
+    paths.beta /= np.where(alive, survive, _F32(1.0))
+
+
+def spawn_next_bounce(scattered: Scattered, si: Interaction, sample_radiance: np.ndarray) -> Wavefront | None:
+    """Rays of the surviving paths, from their hit points offset to the side they leave on; the others end.
+
+    Origins are ``p + ng * (offset * side)`` (``side`` +1: along the face-forward
+    geometric normal, -1: against it, refraction). None when no path survives.
+    The path state itself is compacted after the next intersection.
+    """
+    paths, alive = scattered.paths, scattered.alive
+    p, ng, offset, side, directions = si.p, si.ng, si.offset, scattered.side, scattered.directions
+    live = None
+    if not alive.all():
+        end_paths(sample_radiance, paths, np.flatnonzero(~alive))
+        live = np.flatnonzero(alive)
+        if live.size == 0:
+            return None
+        p, ng, directions = vec.take(p, live), vec.take(ng, live), vec.take(directions, live)
+        offset, side = np.take(offset, live), np.take(side, live)
+    return Wavefront(paths, p + ng * (offset * side), directions, np.inf, live)
+
+
+def splat_to_film(ctx: FrameContext, film: TileFilm, samples: PassSamples) -> None:
+    """Clamp each sample's radiance (``config.clamp``) and accumulate the pass into the tile's film."""
+    shade = "beauty" in ctx.config.aovs
+    radiance = samples.radiance
+    if shade and ctx.config.clamp > 0.0:
+        peak = radiance.max(axis=0)
+        radiance *= np.minimum(_F32(1.0), _F32(ctx.config.clamp) / np.maximum(peak, _F32(1e-30)))
+    film.add(samples.pixel, samples.weight, radiance if shade else None, samples.primary_hit)
+
+
+def _slice_interaction(si: Interaction, rows: slice) -> Interaction:
+    return Interaction(*(getattr(si, f.name)[..., rows] for f in fields(si)))
