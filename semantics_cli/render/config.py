@@ -91,8 +91,3 @@ class RenderConfig:
             raise RenderError(f"clamp must be a finite number >= 0, got {self.clamp}")
         if not 0 <= self.seed < 2**64 or not 0 <= self.frame_index < 2**64:
             raise RenderError("seed and frame_index must be in [0, 2**64)")
-
-    @property
-    def shades(self) -> bool:
-        """Whether beauty tiles path-trace (else they only record primary-hit coverage)."""
-        return "beauty" in self.aovs
