@@ -167,6 +167,16 @@ def format_frame(t: float, width: int = 4, precision: int | None = None) -> str:
 _PLACEHOLDER = re.compile(r"(?P<hash>#+(?:\.#+)?)|%(?P<pad>0?)(?P<width>\d*)d")
 
 
+def strip_placeholders(pattern: str) -> str:
+    """``pattern`` with every frame placeholder removed (``t.####.exr`` -> ``t..exr``)."""
+    return _PLACEHOLDER.sub("", pattern)
+
+
+def frame_label(t: float) -> str:
+    """A time code as frame specs and messages write it: ``12``, ``1.5``."""
+    return str(int(t)) if float(t).is_integer() else f"{t:g}"
+
+
 def has_frame_placeholder(pattern: str) -> bool:
     """True when ``pattern`` contains ``#``, ``###.##``, ``%d`` or ``%0Nd``."""
     return _PLACEHOLDER.search(pattern) is not None

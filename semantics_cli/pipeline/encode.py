@@ -10,7 +10,6 @@ lists. Static objects seen by an unchanged camera keep last frame's coverage
 from __future__ import annotations
 
 import time as _time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,10 +23,8 @@ from semantics_cli.io.digest import file_sha256
 from semantics_cli.model.encoding import EncodingMeta
 from semantics_cli.model.frames import parse_frames
 from semantics_cli.model.info import choose_camera, pick_resolution
+from semantics_cli.model.progress import Progress
 from semantics_cli.model.scene import Camera, FrameScene, restrict_frame
-
-#: ``progress(n, total=None, info=None)``: n more units done; ``total`` once, first.
-Progress = Callable[..., None]
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import time as _time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,11 +19,10 @@ import numpy as np
 from semantics_cli.errors import ImageError, RenderError, SceneError
 from semantics_cli.io.atomic import remove_stale_temps
 from semantics_cli.model import aovs
-from semantics_cli.model.frames import expand_pattern, parse_frames
+from semantics_cli.model.frames import expand_pattern, has_frame_placeholder, parse_frames
 from semantics_cli.model.info import choose_camera, pick_resolution
+from semantics_cli.model.progress import Progress
 from semantics_cli.render.recentre import recentre, trace_origin
-
-Progress = Callable[..., None]
 
 
 @dataclass(frozen=True)
@@ -298,7 +296,7 @@ class RenderSession:
         bad = set(cfg.aovs) - set(aovs.AOV_KINDS)
         if bad:
             raise RenderError(f"unknown AOV(s) {', '.join(sorted(bad))}; choose from {', '.join(aovs.AOV_KINDS)}")
-        if "#" not in cfg.output and "%" not in cfg.output:
+        if not has_frame_placeholder(cfg.output):
             raise RenderError(f"output pattern {cfg.output!r} needs #### (or %04d) for the frame number")
         self.cfg = cfg
         self.stage = StageScene.open(cfg.scene)

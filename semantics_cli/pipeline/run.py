@@ -27,7 +27,6 @@ import os
 import platform
 import socket
 import time as _time
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
@@ -35,14 +34,14 @@ from semantics_cli import __version__
 from semantics_cli.errors import ScenesemError
 from semantics_cli.io.atomic import TEMP_TAG, parse_temp_name, pid_alive, write_text
 from semantics_cli.io.digest import file_sha256
-from semantics_cli.model.frames import parse_frames
+from semantics_cli.model.frames import expand_pattern, parse_frames
+from semantics_cli.model.progress import Progress
 from semantics_cli.pipeline.decode import DecodeConfig, decode_frame_files
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 from semantics_cli.pipeline.render import RenderJobConfig, RenderSession
 from semantics_cli.usd.schema import encoding_meta
 
 LOCK_NAME = ".scenesem.lock"
-Progress = Callable[..., None]
 
 
 @dataclass(frozen=True)
@@ -179,7 +178,7 @@ def check_inside(out_dir: Path, paths) -> None:
     """Refuse output paths that would resolve outside OUT_DIR."""
     root = Path(out_dir).resolve()
     for p in paths:
-        q = Path(str(p).replace("#", "0")).resolve()
+        q = Path(expand_pattern(str(p), 0.0)).resolve()
         if root != q and root not in q.parents:
             raise ScenesemError(f"output {p} would be written outside {out_dir}")
 

@@ -13,8 +13,8 @@ from pathlib import Path
 from semantics_cli.errors import DecodeError
 from semantics_cli.frameblock.codec import BlockGrid
 from semantics_cli.model import aovs
+from semantics_cli.model.frames import frame_label
 from semantics_cli.pipeline.decode.read import MaskImage
-from semantics_cli.pipeline.decode.report import frame_label
 
 
 def check_header(path: Path, img: MaskImage, encoding: str | None, grid: BlockGrid, time: float | None) -> dict:

@@ -1,6 +1,6 @@
 """What a decode run did: one outcome per frame, the run's report, the lines the user reads.
 
-Owns :class:`FrameOutcome` (a frame's status, one-line error or failures,
+Owns :class:`DecodeFrameResult` (a frame's status, one-line error or failures,
 verification counts, timings, and its record in the sequence index) and
 :class:`DecodeReport` (the run's exit code and summary lines).
 """
@@ -10,16 +10,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from semantics_cli.model.frames import frame_label
 from semantics_cli.pipeline.semantics.model import frame_number
 
 
-def frame_label(t: float) -> str:
-    """A time code as messages write it: ``12``, ``1.5``."""
-    return str(int(t)) if float(t).is_integer() else f"{t:g}"
-
-
 @dataclass
-class FrameOutcome:
+class DecodeFrameResult:
     """What happened to one frame.
 
     Attributes
@@ -85,7 +81,7 @@ class DecodeReport:
     encoding : str or None
     grid : dict or None
         :meth:`semantics_cli.frameblock.codec.BlockGrid.describe` of the encoding (None stage-less).
-    frames : list of FrameOutcome
+    frames : list of DecodeFrameResult
     index : Path or None
     strict : bool
     warnings : list of str
@@ -94,14 +90,14 @@ class DecodeReport:
 
     encoding: str | None
     grid: dict | None
-    frames: list[FrameOutcome] = field(default_factory=list)
+    frames: list[DecodeFrameResult] = field(default_factory=list)
     index: Path | None = None
     strict: bool = False
     warnings: list[str] = field(default_factory=list)
     total_seconds: float = 0.0
 
     @property
-    def failed(self) -> list[FrameOutcome]:
+    def failed(self) -> list[DecodeFrameResult]:
         return [f for f in self.frames if f.status == "failed"]
 
     @property

@@ -14,7 +14,6 @@ import math
 import os
 import re
 import time as _time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,7 +24,14 @@ from semantics_cli.frameblock.codec import LAYOUTS, BlockGrid, check_bits
 from semantics_cli.io import cryptomatte
 from semantics_cli.io.atomic import write_text
 from semantics_cli.model import aovs
-from semantics_cli.model.frames import expand_pattern, has_frame_placeholder, parse_frames
+from semantics_cli.model.frames import (
+    expand_pattern,
+    frame_label,
+    has_frame_placeholder,
+    parse_frames,
+    strip_placeholders,
+)
+from semantics_cli.model.progress import Progress
 from semantics_cli.pipeline.decode.attribute import (
     attribute_codes,
     attribute_crypto,
@@ -34,7 +40,7 @@ from semantics_cli.pipeline.decode.attribute import (
 )
 from semantics_cli.pipeline.decode.header import check_header
 from semantics_cli.pipeline.decode.read import MaskImage, read_mask
-from semantics_cli.pipeline.decode.report import DecodeReport, FrameOutcome, frame_label
+from semantics_cli.pipeline.decode.report import DecodeFrameResult, DecodeReport
 from semantics_cli.pipeline.decode.verify import build_pairs
 from semantics_cli.pipeline.semantics.model import (
     SCHEMA_VERSION,
@@ -44,11 +50,6 @@ from semantics_cli.pipeline.semantics.model import (
     dumps,
 )
 from semantics_cli.pipeline.semantics.raster import loose_bboxes, pixel_bboxes, unoccluded_pixels
-
-#: ``progress(n, total=None, info=None)``: n more frames done; ``total`` once, first.
-Progress = Callable[..., None]
-
-_PLACEHOLDER = re.compile(r"#+(?:\.#+)?|%0?\d*d")
 
 
 @dataclass(frozen=True)
@@ -98,7 +99,7 @@ class DecodeConfig:
 def default_index_path(output: str) -> Path:
     """``<dir>/<output name without placeholders>.index.jsonl`` for an output pattern."""
     p = Path(output)
-    stem = _PLACEHOLDER.sub("", p.name)
+    stem = strip_placeholders(p.name)
     if stem.lower().endswith(".json"):
         stem = stem[:-5]
     stem = re.sub(r"[._-]{2,}", ".", stem).strip("._- ") or "semantics"
@@ -183,12 +184,12 @@ class _Sequence:
         return self._grids[key]
 
     # --------------------------------------------------------------- frames
-    def decode_frame(self, t: float) -> FrameOutcome:
+    def decode_frame(self, t: float) -> DecodeFrameResult:
         cfg = self.cfg
         render = expand_pattern(cfg.renders, t)
         out_path = expand_pattern(cfg.output, t)
         seconds: dict[str, float] = {}
-        outcome = FrameOutcome(t, render, None, "failed", seconds=seconds)
+        outcome = DecodeFrameResult(t, render, None, "failed", seconds=seconds)
         t0 = _time.perf_counter()
         f_index = None
         if self.enc is not None:

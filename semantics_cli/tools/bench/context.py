@@ -15,10 +15,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from semantics_cli.model.frames import parse_frames
+from semantics_cli.model.frames import frame_label, parse_frames
 from semantics_cli.model.info import choose_camera
 from semantics_cli.model.scene import FrameScene
-from semantics_cli.tools.bench.report import Result, time_label
+from semantics_cli.tools.bench.report import Result
 from semantics_cli.usd.shading import read_lights, read_materials
 from semantics_cli.usd.stage import StageScene
 
@@ -64,13 +64,13 @@ class Context:
         if spec == "quick":
             return sorted({a, float(math.floor((a + b) / 2))})
         if spec == "every15":
-            return parse_frames(f"{time_label(a)}-{time_label(b)}x15", a, b)
+            return parse_frames(f"{frame_label(a)}-{frame_label(b)}x15", a, b)
         return parse_frames(spec, a, b)
 
     def frame_spec(self, spec: str | None) -> str | None:
         """A spec the encoder understands (the pseudo specs expanded)."""
         if spec in ("quick", "every15"):
-            return ",".join(time_label(t) for t in self.times(spec))
+            return ",".join(frame_label(t) for t in self.times(spec))
         return spec
 
     def render_time(self) -> float:

@@ -14,9 +14,10 @@ import numpy as np
 from semantics_cli.frameblock import coverage
 from semantics_cli.frameblock.codec import BlockGrid
 from semantics_cli.frameblock.visible import cover_visible
+from semantics_cli.model.frames import frame_label
 from semantics_cli.render import make_accelerator
 from semantics_cli.tools.bench.context import Context
-from semantics_cli.tools.bench.report import SectionResult, Table, fmt, pareto_mask, time_label
+from semantics_cli.tools.bench.report import SectionResult, Table, fmt, pareto_mask
 
 TITLE = "Coverage methods: time and precision/recall against visible@16 (issue 5 §1)"
 
@@ -60,7 +61,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
     paths = st.objects
     table = Table(
         f"Coverage at {w}×{h}, N = {grid.bits} seed ({grid.cols}×{grid.rows} blocks), {len(times)} frames "
-        f"({', '.join(time_label(t) for t in times)}); reference: visible@16",
+        f"({', '.join(frame_label(t) for t in times)}); reference: visible@16",
         ["method", "ms/frame", "precision", "recall", "worst precision (object)", "worst recall (object)",
          "blocks/object-frame", "Pareto"],
     )

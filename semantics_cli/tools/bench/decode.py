@@ -14,18 +14,19 @@ import numpy as np
 
 from semantics_cli.errors import ScenesemError
 from semantics_cli.io import exr
+from semantics_cli.model.frames import frame_label
 from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence, read_mask
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 from semantics_cli.pipeline.render import RenderJobConfig, RenderSession
 from semantics_cli.tools.bench.context import Context
-from semantics_cli.tools.bench.report import SectionResult, Table, fmt, met, size_text, time_label
+from semantics_cli.tools.bench.report import SectionResult, Table, fmt, met, size_text
 
 TITLE = "Decode time per frame (issue 4 §6)"
 
 
 def _render_exr(encoded: Path, pattern: str, t: float, spp: int, workers: int) -> Path:
     """Render frame ``t`` of an encoded stage to one EXR as ``scenesem render`` does; returns its path."""
-    jcfg = RenderJobConfig(scene=encoded, output=pattern, frames=time_label(t), spp=spp, workers=workers)
+    jcfg = RenderJobConfig(scene=encoded, output=pattern, frames=frame_label(t), spp=spp, workers=workers)
     return RenderSession(jcfg).render(t).path
 
 
@@ -38,7 +39,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
     stem = Path(ctx.cfg.scene).stem
     encoded = work / f"{stem}.encoded.usda"
     encode_scene(EncodeConfig(scene=Path(ctx.cfg.scene), output=encoded, bits=p.decode_bits, method="exact",
-                              frames=time_label(t), resolution=(w, h)))
+                              frames=frame_label(t), resolution=(w, h)))
     pattern = str(work / "renders" / f"{stem}.####.exr")
     exr_path = _render_exr(encoded, pattern, t, 1, p.workers)
     out_pattern = str(work / "semantics" / f"{stem}.####.json")
@@ -57,7 +58,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
         calls.append(_time.perf_counter() - t0)
         fo = rep.frames[0]
         if fo.error:
-            raise ScenesemError(f"decode of frame {time_label(t)} failed: {fo.error}")
+            raise ScenesemError(f"decode of frame {frame_label(t)} failed: {fo.error}")
         statuses.append(fo.status)
         for k in keys:
             per[k].append(float(fo.seconds.get(k, 0.0)))
@@ -86,7 +87,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
     ctx.record("decode", "decode_sequence", "seconds", float(np.median(calls)), "s")
     ctx.record("decode", "frame", "status", statuses[-1], "")
     ctx.record("decode", "frame", "exr_bytes", exr_path.stat().st_size, "B")
-    table.notes.append(f"Render: frame {time_label(t)}, 1 spp, every AOV ({size_text(exr_path.stat().st_size)} EXR); "
+    table.notes.append(f"Render: frame {frame_label(t)}, 1 spp, every AOV ({size_text(exr_path.stat().st_size)} EXR); "
                        f"decode status: {statuses[-1]}.")
     sec.tables.append(table)
 

@@ -16,11 +16,12 @@ from dataclasses import replace
 
 import numpy as np
 
+from semantics_cli.model.frames import frame_label
 from semantics_cli.model.scene import FrameScene
 from semantics_cli.render import RenderConfig, RenderPool, render_frame
 from semantics_cli.tools.bench.context import Context, shaded_frame
 from semantics_cli.tools.bench.render import rmse_tonemapped
-from semantics_cli.tools.bench.report import SectionResult, Table, fmt, time_label
+from semantics_cli.tools.bench.report import SectionResult, Table, fmt
 
 TITLE = "Peers on the same frame (optional)"
 
@@ -86,7 +87,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
             ref_what = f"a {ref_spp}-spp, depth {p.reference_depth} scenesem image"
         ours(frame, 1, ctx.cfg.seed, 1)  # warm: the pool's workers build their accelerators here
         cmp = Table(
-            f"Same frame {time_label(t)}, {rw}×{rh}, max depth {depth}; RMSE of tonemapped x/(1+x) against {ref_what} "
+            f"Same frame {frame_label(t)}, {rw}×{rh}, max depth {depth}; RMSE of tonemapped x/(1+x) against {ref_what} "
             "(baseline: scenesem)",
             ["renderer", "spp", "seconds", "M samples/s", "RMSE tonemapped", "mean pixel value"],
         )

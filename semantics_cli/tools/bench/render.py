@@ -14,10 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
+from semantics_cli.model.frames import frame_label
 from semantics_cli.render import RenderConfig, RenderPool, render_frame
 from semantics_cli.tools.bench import throughput
 from semantics_cli.tools.bench.context import Context, shaded_frame
-from semantics_cli.tools.bench.report import SectionResult, Table, fmt, pareto_mask, time_label
+from semantics_cli.tools.bench.report import SectionResult, Table, fmt, pareto_mask
 
 TITLE = "Render: Embree ceiling, mask pass, path tracing; samples and depth vs RMSE (issue 3 §6, issue 5 §1)"
 
@@ -37,7 +38,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
     t = ctx.render_time()
     frame = shaded_frame(st, t)
     tri = int(frame.triangles.shape[0])
-    sec.notes.append(f"Frame {time_label(t)} of {Path(ctx.cfg.scene).name}: {frame.num_objects} objects, {tri:,} triangles, "
+    sec.notes.append(f"Frame {frame_label(t)} of {Path(ctx.cfg.scene).name}: {frame.num_objects} objects, {tri:,} triangles, "
                      f"{len(frame.materials)} materials, {len(frame.lights)} lights; {p.workers} render worker(s) "
                      "(one pool of worker processes, started once, for every render below).")
     pool = RenderPool(p.workers) if p.workers > 1 else None

@@ -181,11 +181,6 @@ def met(ok: bool | None) -> str:
     return "—" if ok is None else ("met" if ok else "**missed**")
 
 
-def time_label(t: float) -> str:
-    """A time code as a frame spec writes it (``30``, ``12.5``)."""
-    return str(int(t)) if float(t).is_integer() else f"{t:g}"
-
-
 def one_line(exc: BaseException) -> str:
     """``Type: first line of the message`` of an exception."""
     text = str(exc).strip().splitlines()

@@ -11,19 +11,16 @@ import os
 import platform
 import time as _time
 import traceback
-from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
 
 from semantics_cli.errors import ScenesemError
+from semantics_cli.model.progress import Progress
 from semantics_cli.tools.bench.config import BenchConfig, make_plan
 from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.output import write_outputs
 from semantics_cli.tools.bench.report import BenchReport, SectionResult, one_line
 from semantics_cli.tools.bench.sections import REGISTRY, SECTIONS
-
-#: ``progress(n, total=None, info=None)``: n more sections done; ``total`` once, first.
-Progress = Callable[..., None]
 
 
 def machine_info() -> dict:

@@ -14,12 +14,13 @@ from pathlib import Path
 import numpy as np
 
 from semantics_cli.errors import ScenesemError
+from semantics_cli.model.frames import frame_label
 from semantics_cli.pipeline.decode import decode_frame_files
 from semantics_cli.pipeline.encode import encode_scene
 from semantics_cli.pipeline.render import RenderSession
 from semantics_cli.pipeline.run import RunConfig, run_pipeline
 from semantics_cli.tools.bench.context import Context
-from semantics_cli.tools.bench.report import SectionResult, Table, fmt, met, time_label
+from semantics_cli.tools.bench.report import SectionResult, Table, fmt, met
 
 TITLE = "Scaling on Dask: 1 vs 2 workers, per-task overhead (issue 6 §4)"
 
@@ -30,7 +31,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
     st = ctx.stage()
     a = float(st.start_time)
     n = p.scaling_frames
-    spec = f"{time_label(a)}-{time_label(a + n - 1)}"
+    spec = f"{frame_label(a)}-{frame_label(a + n - 1)}"
     w, h = p.scaling_resolution
     run_options = dict(frames=spec, encode=dict(resolution=(w, h)), render=dict(spp=p.scaling_spp))
     run_cfg = RunConfig.of(Path(ctx.cfg.scene), ctx.work, **run_options)
@@ -115,7 +116,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
         f"target ≥ 1.7×: {met(ok)}. Without the cluster start-up (first submit to last result): "
         f"{base.frames_seconds / max(runs[2].frames_seconds, 1e-9):.2f}×.",
         f"per-task overhead: a frame's median time inside a task (1 worker) {in_task:.3f} s vs the same work "
-        f"alone — render + decode of frames {', '.join(time_label(t) for t in probe)} in this process, warm — "
+        f"alone — render + decode of frames {', '.join(frame_label(t) for t in probe)} in this process, warm — "
         f"{alone:.3f} s (median; {np.median(before):.3f} s before the runs, {np.median(after):.3f} s after): "
         f"{in_task - alone:+.3f} s; scheduler + cluster share per frame on 1 worker "
         f"((frames wall)/frames − task) {per_task_wall - in_task:+.3f} s.",
