@@ -1,5 +1,14 @@
-"""Layer boundaries: pxr only in usd/, embreex only in the ray-tracing adapter, click only in the CLI,
-OpenImageIO only in the image I/O module."""
+"""Layer boundaries, read from the code's own imports (ast), so the tree keeps reading as the pipeline.
+
+Third-party engines stay in one place each: pxr only in usd/, embreex only in the Embree adapter,
+click only in cli/, OpenImageIO only in io/. Between the project's packages imports flow one way:
+
+    cli -> tools -> pipeline -> {usd, frameblock, io} -> render -> model -> errors
+
+(``frameblock`` may use ``render``: the ``visible`` coverage casts the renderer's own primary rays;
+``usd`` may use ``io`` for the one atomic writer.) ``model`` holds plain data and imports nothing
+of the project but the error types.
+"""
 
 import ast
 from pathlib import Path
@@ -7,38 +16,83 @@ from pathlib import Path
 import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "semantics_cli"
-RULES = {
+
+ENGINES = {
     "pxr": lambda rel: rel.startswith("usd/"),
     "embreex": lambda rel: rel == "render/accel_embree.py",
     "click": lambda rel: rel.startswith("cli/"),
     "OpenImageIO": lambda rel: rel.startswith("io/"),
 }
 
+#: package -> the project's packages it may import (besides itself)
+ALLOWED = {
+    "errors": set(),
+    "model": {"errors"},
+    "render": {"errors", "model"},
+    "io": {"errors", "model"},
+    "frameblock": {"errors", "model", "render"},
+    "usd": {"errors", "model", "io"},
+    "pipeline": {"errors", "model", "render", "io", "frameblock", "usd"},
+    "tools": {"errors", "model", "render", "io", "frameblock", "usd", "pipeline"},
+    "cli": {"errors", "model", "render", "io", "frameblock", "usd", "pipeline", "tools"},
+}
+TOP_LEVEL_FILES = {"__init__.py", "__main__.py", "errors.py", "dataset.py"}
+
 
 def _imports(path: Path) -> set[str]:
-    tree = ast.parse(path.read_text())
+    """Dotted names of every absolute import in a file (function-local ones too)."""
     found = set()
-    for node in ast.walk(tree):
+    for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.Import):
-            found.update(a.name.split(".")[0] for a in node.names)
+            found.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            found.add(node.module.split(".")[0])
+            found.add(node.module)
     return found
 
 
-@pytest.mark.parametrize("module", sorted(RULES))
-def test_only_allowed_modules_import(module):
+def _package(rel: str) -> str:
+    first = rel.split("/")[0]
+    return first[:-3] if first.endswith(".py") else first
+
+
+def _files():
+    return sorted(p for p in PKG.rglob("*.py"))
+
+
+@pytest.mark.parametrize("engine", sorted(ENGINES))
+def test_engines_stay_in_their_package(engine):
     offenders = [
         p.relative_to(PKG).as_posix()
-        for p in PKG.rglob("*.py")
-        if module in _imports(p) and not RULES[module](p.relative_to(PKG).as_posix())
+        for p in _files()
+        if engine in {m.split(".")[0] for m in _imports(p)} and not ENGINES[engine](p.relative_to(PKG).as_posix())
     ]
-    assert not offenders, f"{module} imported by {offenders}"
+    assert not offenders, f"{engine} imported by {offenders}"
+
+
+def test_packages_import_downward_only():
+    offenders = []
+    for p in _files():
+        rel = p.relative_to(PKG).as_posix()
+        if rel in TOP_LEVEL_FILES and rel != "errors.py":
+            continue
+        src = _package(rel)
+        assert src in ALLOWED, f"{rel}: a new package, give it a place in ALLOWED"
+        for mod in _imports(p):
+            parts = mod.split(".")
+            if parts[0] != "semantics_cli" or len(parts) < 2:
+                continue
+            dst = parts[1]
+            if dst != src and dst not in ALLOWED[src]:
+                offenders.append(f"{rel} imports {mod}")
+    assert not offenders, offenders
 
 
 def test_rules_are_live():
-    # each rule's allowed file really imports its module: the check above can fail
-    assert "pxr" in _imports(PKG / "usd" / "stage.py")
+    # each allowed file really imports its engine, and a forbidden edge would be seen: the checks above can fail
+    assert "pxr" in {m.split(".")[0] for m in _imports(PKG / "usd" / "stage.py")}
     assert "embreex" in _imports(PKG / "render" / "accel_embree.py")
     assert "click" in _imports(PKG / "cli" / "app.py")
     assert "OpenImageIO" in _imports(PKG / "io" / "exr.py")
+    assert "semantics_cli.pipeline.sheet" in _imports(PKG / "pipeline" / "run.py")
+    assert "pipeline" not in ALLOWED["model"] and "tools" not in ALLOWED["pipeline"]
+    assert any(m.startswith("semantics_cli.tools") for m in _imports(PKG / "cli" / "tools.py"))

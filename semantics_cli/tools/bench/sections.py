@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import NamedTuple
 
-from semantics_cli.tools.bench import bits, coverage, decode, encode, peers, render, scaling, storage
+from semantics_cli.tools.bench import bits, coverage, decode, encode, peers, render, scaling, stages, storage
 from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.report import SectionResult
 
@@ -30,14 +30,11 @@ REGISTRY: dict[str, Section] = {
     "coverage": Section(coverage.TITLE, coverage.run),
     "bits": Section(bits.TITLE, bits.run),
     "render": Section(render.TITLE, render.run),
+    "stages": Section(stages.TITLE, stages.run),
     "storage": Section(storage.TITLE, storage.run),
     "decode": Section(decode.TITLE, decode.run),
     "scaling": Section(scaling.TITLE, scaling.run),
     "peers": Section(peers.TITLE, peers.run),
-    # Hook for the next section, "stages": per-stage timing of the integrator (camera rays, intersect,
-    # shading, light sampling, ...), once render/ exposes its stages as named functions. It goes in
-    # bench/stages.py (TITLE, run) and here as:
-    #   "stages": Section(stages.TITLE, stages.run),
 }
 
 #: Section names in run order (``BenchConfig.sections`` is a subset).
