@@ -80,6 +80,12 @@ class Context:
             return float(self.cfg.frame)
         return 30.0 if st.start_time <= 30.0 <= st.end_time else float(st.start_time)
 
+    def render_scene(self, size: tuple[int, int]) -> tuple[float, FrameScene, object]:
+        """The render frame's time code, its shaded FrameScene and the camera at ``size`` (w, h)."""
+        st = self.stage()
+        t = self.render_time()
+        return t, shaded_frame(st, t), st.camera(self.camera_path(), t, *size)
+
     def dir(self, name: str) -> Path:
         """The work sub-folder ``name`` (created)."""
         d = self.work / name

@@ -19,7 +19,7 @@ import numpy as np
 from semantics_cli.model.frames import frame_label
 from semantics_cli.model.scene import FrameScene
 from semantics_cli.render import RenderConfig, RenderPool, render_frame
-from semantics_cli.tools.bench.context import Context, shaded_frame
+from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.render import rmse_tonemapped
 from semantics_cli.tools.bench.report import SectionResult, Table, fmt
 
@@ -63,11 +63,8 @@ def run(ctx: Context, sec: SectionResult) -> None:
     from semantics_cli.tools.bench import mitsuba_export
 
     p = ctx.plan
-    st = ctx.stage()
-    t = ctx.render_time()
-    frame = shaded_frame(st, t)
+    t, frame, cam = ctx.render_scene(p.render_resolution)
     rw, rh = p.render_resolution
-    cam = st.camera(ctx.camera_path(), t, rw, rh)
     spps = (4,) if ctx.cfg.quick else (16, 64)
     depth = p.trade_depth
     pool = RenderPool(p.workers) if p.workers > 1 else None

@@ -15,7 +15,7 @@ import time as _time
 from semantics_cli.model.frames import frame_label
 from semantics_cli.render import RenderConfig, make_accelerator, render_frame
 from semantics_cli.render.path import STAGE_NAMES
-from semantics_cli.tools.bench.context import Context, shaded_frame
+from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.report import SectionResult, Table, fmt
 
 TITLE = "Integrator stages: seconds per stage of one frame (issue 9 §3)"
@@ -24,11 +24,8 @@ TITLE = "Integrator stages: seconds per stage of one frame (issue 9 §3)"
 def run(ctx: Context, sec: SectionResult) -> None:
     """Time every stage of one frame into ``sec`` (see the module docstring)."""
     p = ctx.plan
-    t = ctx.render_time()
-    st = ctx.stage()
-    frame = shaded_frame(st, t)
+    t, frame, camera = ctx.render_scene(p.beauty_resolution)
     w, h = p.beauty_resolution
-    camera = st.camera(ctx.camera_path(), t, w, h)
     accel = make_accelerator(frame)
     cfg = RenderConfig(spp=p.beauty_spp, max_depth=8, frame_index=int(round(t * 1000)),
                        aovs=frozenset({"beauty", "object_id", "depth", "normal", "crypto"}))
