@@ -9,10 +9,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdRender
 
 from semantics_cli.errors import SceneError
 from semantics_cli.usd.stage import StageScene
-from tests.usd_helpers import (
-    new_stage,
-    world_matrix,
-)
+from tests import usd_helpers as H
 
 
 # ------------------------------------------------------------------ camera
@@ -26,7 +23,7 @@ def gf_pixels(gfcam, points, width, height):
 
 @pytest.mark.parametrize("projection", ["perspective", "orthographic"])
 def test_camera_projection_matches_gf(tmp_path, projection):
-    stage, path = new_stage(tmp_path)
+    stage, path = H.new_stage(tmp_path)
     cam = UsdGeom.Camera.Define(stage, "/Rig/Cam")
     UsdGeom.Xform.Define(stage, "/Rig").AddRotateYOp().Set(25.0)
     cam.AddTranslateOp().Set(Gf.Vec3d(1, 2, 10))
@@ -44,7 +41,7 @@ def test_camera_projection_matches_gf(tmp_path, projection):
     c = s.camera("/Rig/Cam", 0, width, height)
     assert c.projection == projection and c.path == "/Rig/Cam"
     assert c.horizontal_aperture / c.vertical_aperture == pytest.approx(width / height)
-    np.testing.assert_allclose(c.world_from_cam, world_matrix(stage, "/Rig/Cam", 0), atol=1e-12)
+    np.testing.assert_allclose(c.world_from_cam, H.world_matrix(stage, "/Rig/Cam", 0), atol=1e-12)
     gfcam = cam.GetCamera(Usd.TimeCode(0))
     gfcam.horizontalAperture = c.horizontal_aperture
     gfcam.verticalAperture = c.vertical_aperture
@@ -67,7 +64,7 @@ def test_camera_projection_matches_gf(tmp_path, projection):
 
 
 def test_conform_policies_and_rays(tmp_path):
-    stage, path = new_stage(tmp_path)
+    stage, path = H.new_stage(tmp_path)
     cam = UsdGeom.Camera.Define(stage, "/Cam")
     cam.CreateHorizontalApertureAttr(36.0)
     cam.CreateVerticalApertureAttr(24.0)
@@ -95,7 +92,7 @@ def test_conform_policies_and_rays(tmp_path):
 
 
 def test_cameras_and_render_settings(tmp_path):
-    stage, path = new_stage(tmp_path)
+    stage, path = H.new_stage(tmp_path)
     UsdGeom.Camera.Define(stage, "/A/Cam")
     UsdGeom.Camera.Define(stage, "/Proto/InnerCam")
     stage.GetPrimAtPath("/Proto").SetSpecifier(Sdf.SpecifierClass)

@@ -7,21 +7,13 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 from semantics_cli.usd.stage import StageScene
-from tests.usd_helpers import (
-    CORPUS,
-    CUBE_POINTS,
-    add_cube_mesh,
-    build_point_instancer,
-    needs_corpus,
-    new_stage,
-    world_matrix,
-)
+from tests import usd_helpers as H
 
 
 # -------------------------------------------------------------- instancing
 def test_native_instances_share_one_prototype_read(tmp_path):
-    stage, path = new_stage(tmp_path)
-    add_cube_mesh(stage, "/Proto/Geo/Cube")
+    stage, path = H.new_stage(tmp_path)
+    H.add_cube_mesh(stage, "/Proto/Geo/Cube")
     stage.GetPrimAtPath("/Proto").SetSpecifier(Sdf.SpecifierClass)
     for name, x in (("A", -3.0), ("B", 4.0)):
         inst = UsdGeom.Xform.Define(stage, f"/World/{name}")
@@ -37,19 +29,19 @@ def test_native_instances_share_one_prototype_read(tmp_path):
     np.testing.assert_allclose(centres, [[-3, 0, 0], [4, 0, 0]], atol=1e-12)
     assert s.stats["prim_reads"] == 1 and s.stats["sources"] == 1
     for k, p in enumerate(s.objects):
-        np.testing.assert_allclose(fs.world_from_object[k], world_matrix(stage, p, 0))
+        np.testing.assert_allclose(fs.world_from_object[k], H.world_matrix(stage, p, 0))
     # same as a TraverseInstanceProxies walk
     walked = [str(p.GetPath()) for p in stage.Traverse(Usd.TraverseInstanceProxies()) if p.IsA(UsdGeom.Mesh)]
     assert list(s.objects) == walked
 
 
 def test_animated_prototype_is_read_once_per_frame(tmp_path):
-    stage, path = new_stage(tmp_path)
-    proto = add_cube_mesh(stage, "/Proto/Cube")
+    stage, path = H.new_stage(tmp_path)
+    proto = H.add_cube_mesh(stage, "/Proto/Cube")
     stage.GetPrimAtPath("/Proto").SetSpecifier(Sdf.SpecifierClass)
     for t in range(3):
         proto.GetPointsAttr().Set(
-            Vt.Vec3fArray.FromNumpy((np.array(CUBE_POINTS) * (t + 1)).astype(np.float32)), t
+            Vt.Vec3fArray.FromNumpy((np.array(H.CUBE_POINTS) * (t + 1)).astype(np.float32)), t
         )
     for i in range(4):
         inst = UsdGeom.Xform.Define(stage, f"/I{i}")
@@ -67,7 +59,7 @@ def test_animated_prototype_is_read_once_per_frame(tmp_path):
 
 
 def test_instancer_inside_its_own_prototype_is_refused(tmp_path):
-    stage, path = new_stage(tmp_path)
+    stage, path = H.new_stage(tmp_path)
     UsdGeom.Sphere.Define(stage, "/R/Ball")
     inner = UsdGeom.PointInstancer.Define(stage, "/R/P")  # instances its own ancestor: a cycle
     inner.CreatePrototypesRel().SetTargets([Sdf.Path("/R")])
@@ -85,8 +77,8 @@ def test_instancer_inside_its_own_prototype_is_refused(tmp_path):
 
 
 def test_point_instancer(tmp_path):
-    stage, path = new_stage(tmp_path)
-    pi = build_point_instancer(stage)
+    stage, path = H.new_stage(tmp_path)
+    pi = H.build_point_instancer(stage)
     UsdGeom.Cube.Define(stage, "/World/Plain")
     stage.Save()
     s = StageScene.open(path)
@@ -118,7 +110,7 @@ def test_point_instancer(tmp_path):
         "/World/Plain",
     }
     xfs = np.array(pi.ComputeInstanceTransformsAtTime(Usd.TimeCode(0), Usd.TimeCode(0))).transpose(0, 2, 1)
-    world = world_matrix(stage, "/World/PI", 0)
+    world = H.world_matrix(stage, "/World/PI", 0)
     for inst, path_ in ((0, "/World/PI/instance_0/Ball/Sphere"), (2, "/World/PI/instance_2/Box")):
         np.testing.assert_allclose(fs.world_from_object[k[path_]], world @ xfs[inst])
         np.testing.assert_allclose(fs.bounds[k[path_]].mean(0), [2 * inst, 10, 0], atol=1e-9)
@@ -130,7 +122,7 @@ def test_point_instancer(tmp_path):
 
 
 def test_point_instancer_velocities_and_scales(tmp_path):
-    stage, path = new_stage(tmp_path)
+    stage, path = H.new_stage(tmp_path)
     stage.SetTimeCodesPerSecond(24)
     pi = UsdGeom.PointInstancer.Define(stage, "/PI")
     UsdGeom.Cube.Define(stage, "/PI/P/Cube")
@@ -146,9 +138,9 @@ def test_point_instancer_velocities_and_scales(tmp_path):
     assert fs.dynamic.all()
 
 
-@needs_corpus
+@H.needs_corpus
 def test_corpus_point_instancers():
-    base = CORPUS / "openusd_PointInstancers"
+    base = H.CORPUS / "openusd_PointInstancers"
     s = StageScene.open(base / "testUsdImagingGLPointInstancer/pi_varying.usda")
     assert not any("/Protos/" in p for p in s.objects)
     # purpose proxy and guide instancers are pruned with their instances

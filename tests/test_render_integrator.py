@@ -7,16 +7,7 @@ import pytest
 
 from semantics_cli.model.scene import Light, Material
 from semantics_cli.render import RenderConfig, has_embree, render_frame
-from semantics_cli.render.testscenes import (
-    GLASS_CLEAR,
-    box,
-    frame_from_meshes,
-    look_at_camera,
-    quad,
-    rotate_x,
-    translate,
-    uv_sphere,
-)
+from semantics_cli.render import testscenes as ts
 
 pytestmark = pytest.mark.skipif(not has_embree, reason="embreex not installed")
 
@@ -31,18 +22,18 @@ def dome(radiance: float = 1.0) -> Light:
 
 
 #: Orthographic view of a 2 cm patch around the origin from 45 degrees: radiance of a Lambert plane is view-independent.
-PATCH_CAMERA = look_at_camera((3.0, 0.0, 3.0), (0.0, 0.0, 0.0), width=16, height=16, orthographic_height=0.02)
+PATCH_CAMERA = ts.look_at_camera((3.0, 0.0, 3.0), (0.0, 0.0, 0.0), width=16, height=16, orthographic_height=0.02)
 
 
 def plane_under(light: Light, rho: float = 0.5):
-    return frame_from_meshes([quad(10.0, 10.0)], materials=(lambert(rho),), material_index=[0], lights=(light,))
+    return ts.frame_from_meshes([ts.quad(10.0, 10.0)], materials=(lambert(rho),), material_index=[0], lights=(light,))
 
 
 @pytest.mark.parametrize("normalize", [True, False])
 def test_diffuse_plane_under_distant_light(normalize):
     theta = np.radians(30.0)
-    sun = Light("/sun", "distant", rotate_x(theta), (2.0, 2.0, 2.0), angle=5.0, normalize=normalize)
-    cam = look_at_camera((0, 0, 5), (0, 0, 0), up=(0, 1, 0), width=16, height=16, orthographic_height=1.0)
+    sun = Light("/sun", "distant", ts.rotate_x(theta), (2.0, 2.0, 2.0), angle=5.0, normalize=normalize)
+    cam = ts.look_at_camera((0, 0, 5), (0, 0, 0), up=(0, 1, 0), width=16, height=16, orthographic_height=1.0)
     res = render_frame(plane_under(sun), cam, RenderConfig(spp=16, max_depth=1))
     # UsdLux: irradiance = L * pi sin^2(theta_max) * cos(theta) unnormalized, intensity * cos(theta) normalized
     irradiance = 2.0 * np.cos(theta) * (1.0 if normalize else np.pi * np.sin(np.radians(2.5)) ** 2)
@@ -53,8 +44,8 @@ def test_diffuse_plane_under_distant_light(normalize):
 
 
 def test_white_furnace_conserves_energy():
-    frame = frame_from_meshes([uv_sphere(1.0, 24, 48)], materials=(lambert(1.0),), material_index=[0], lights=(dome(),))
-    cam = look_at_camera((0, -4, 0), (0, 0, 0), width=32, height=32, vertical_fov_deg=40)
+    frame = ts.frame_from_meshes([ts.uv_sphere(1.0, 24, 48)], materials=(lambert(1.0),), material_index=[0], lights=(dome(),))
+    cam = ts.look_at_camera((0, -4, 0), (0, 0, 0), width=32, height=32, vertical_fov_deg=40)
     res = render_frame(frame, cam, RenderConfig(spp=32))
     rgb = res.beauty[..., :3]
     assert rgb.mean() == pytest.approx(1.0, abs=2e-3)
@@ -66,8 +57,8 @@ def test_white_furnace_conserves_energy():
 
 
 def test_glass_furnace_conserves_energy():
-    frame = frame_from_meshes([uv_sphere(1.0, 24, 48)], materials=(GLASS_CLEAR,), material_index=[0], lights=(dome(),))
-    cam = look_at_camera((0, -4, 0), (0, 0, 0), width=24, height=24, vertical_fov_deg=40)
+    frame = ts.frame_from_meshes([ts.uv_sphere(1.0, 24, 48)], materials=(ts.GLASS_CLEAR,), material_index=[0], lights=(dome(),))
+    cam = ts.look_at_camera((0, -4, 0), (0, 0, 0), width=24, height=24, vertical_fov_deg=40)
     res = render_frame(frame, cam, RenderConfig(spp=32, max_depth=16))
     assert res.beauty[..., :3].mean() == pytest.approx(1.0, abs=3e-3)
 
@@ -78,9 +69,9 @@ def test_glass_slab_transmission_matches_fresnel_series():
     F = ((n - 1) / (n + 1))^2 = 0.04 for n = 1.5; the 1/eta^2 radiance factors of entering and
     leaving cancel. The camera sees a rect light of radiance 1 behind the slab, nothing else.
     """
-    backlight = Light("/back", "rect", translate(0, 0, -2) @ rotate_x(np.pi), (1.0,) * 3, width=20.0, height=20.0)
-    frame = frame_from_meshes([box((4.0, 4.0, 0.5))], materials=(GLASS_CLEAR,), material_index=[0], lights=(backlight,))
-    cam = look_at_camera((0, 0, 5), (0, 0, 0), up=(0, 1, 0), width=32, height=32, orthographic_height=1.0)
+    backlight = Light("/back", "rect", ts.translate(0, 0, -2) @ ts.rotate_x(np.pi), (1.0,) * 3, width=20.0, height=20.0)
+    frame = ts.frame_from_meshes([ts.box((4.0, 4.0, 0.5))], materials=(ts.GLASS_CLEAR,), material_index=[0], lights=(backlight,))
+    cam = ts.look_at_camera((0, 0, 5), (0, 0, 0), up=(0, 1, 0), width=32, height=32, orthographic_height=1.0)
     f = 0.04
     for max_depth in (2, 4):
         res = render_frame(frame, cam, RenderConfig(spp=64, max_depth=max_depth))
@@ -95,7 +86,7 @@ def test_glass_slab_transmission_matches_fresnel_series():
 @pytest.mark.parametrize("normalize", [False, True])
 def test_sphere_light_irradiance(normalize, treat_as_point):
     r, d, radiance, rho = 0.5, 2.0, 3.0, 0.5
-    light = Light("/bulb", "sphere", translate(0, 0, d), (radiance,) * 3, radius=r, normalize=normalize,
+    light = Light("/bulb", "sphere", ts.translate(0, 0, d), (radiance,) * 3, radius=r, normalize=normalize,
                   treat_as_point=treat_as_point)
     res = render_frame(plane_under(light, rho), PATCH_CAMERA, RenderConfig(spp=32, max_depth=1))
     emitted = radiance / (4 * np.pi * r * r) if normalize else radiance
@@ -111,14 +102,14 @@ def test_rect_and_disk_light_irradiance(normalize):
         return (x / np.sqrt(1 + x * x) * np.arctan(y / np.sqrt(1 + x * x))
                 + y / np.sqrt(1 + y * y) * np.arctan(x / np.sqrt(1 + y * y))) / (2 * np.pi)
 
-    rect = Light("/rect", "rect", translate(0, 0, h), (radiance,) * 3, width=a, height=b, normalize=normalize)
+    rect = Light("/rect", "rect", ts.translate(0, 0, h), (radiance,) * 3, width=a, height=b, normalize=normalize)
     res = render_frame(plane_under(rect, rho), PATCH_CAMERA, RenderConfig(spp=128, max_depth=1))
     emitted = radiance / (a * b) if normalize else radiance
     irradiance = np.pi * emitted * 4 * corner_form_factor(a / 2 / h, b / 2 / h)
     assert res.beauty[..., 0].mean() == pytest.approx(rho / np.pi * irradiance, rel=3e-3)
 
     radius = 0.7
-    disk = Light("/disk", "disk", translate(0, 0, h), (radiance,) * 3, radius=radius, normalize=normalize)
+    disk = Light("/disk", "disk", ts.translate(0, 0, h), (radiance,) * 3, radius=radius, normalize=normalize)
     res = render_frame(plane_under(disk, rho), PATCH_CAMERA, RenderConfig(spp=128, max_depth=1))
     emitted = radiance / (np.pi * radius**2) if normalize else radiance
     # E = pi L R^2 / (h^2 + R^2) on the axis of a disk
@@ -126,14 +117,14 @@ def test_rect_and_disk_light_irradiance(normalize):
 
 
 def test_one_sided_rect_light_is_dark_behind():
-    up = Light("/rect", "rect", translate(0, 0, 1.5) @ rotate_x(np.pi), (3.0,) * 3)  # emits upwards, away from the plane
+    up = Light("/rect", "rect", ts.translate(0, 0, 1.5) @ ts.rotate_x(np.pi), (3.0,) * 3)  # emits upwards, away from the plane
     res = render_frame(plane_under(up), PATCH_CAMERA, RenderConfig(spp=8, max_depth=1))
     assert res.beauty[..., :3].max() == 0.0
 
 
 def test_no_light_uses_default_dome_and_warns():
-    frame = frame_from_meshes([uv_sphere(1.0, 12, 24)], materials=(lambert(1.0),), material_index=[0])
-    cam = look_at_camera((0, -4, 0), (0, 0, 0), width=16, height=16)
+    frame = ts.frame_from_meshes([ts.uv_sphere(1.0, 12, 24)], materials=(lambert(1.0),), material_index=[0])
+    cam = ts.look_at_camera((0, -4, 0), (0, 0, 0), width=16, height=16)
     res = render_frame(frame, cam, RenderConfig(spp=8))
     assert any("no usable light" in w for w in res.warnings)
     assert res.beauty[..., :3].mean() == pytest.approx(1.0, abs=0.01)
@@ -142,11 +133,11 @@ def test_no_light_uses_default_dome_and_warns():
 def test_emissive_surface_and_glossy_metal_stay_bounded():
     emitter = Material(diffuse_color=(0, 0, 0), emissive_color=(2.0, 1.0, 0.5), use_specular_workflow=True)
     metal = Material(diffuse_color=(0.9, 0.9, 0.9), metallic=1.0, roughness=0.2)
-    frame = frame_from_meshes(
-        [uv_sphere(0.5, 12, 24).transformed(translate(0, 0, 1.0)), quad(6, 6)],
+    frame = ts.frame_from_meshes(
+        [ts.uv_sphere(0.5, 12, 24).transformed(ts.translate(0, 0, 1.0)), ts.quad(6, 6)],
         materials=(emitter, metal), material_index=[0, 1],
     )
-    cam = look_at_camera((0, -4, 2), (0, 0, 0.5), width=24, height=24)
+    cam = ts.look_at_camera((0, -4, 2), (0, 0, 0.5), width=24, height=24)
     res = render_frame(frame, cam, RenderConfig(spp=16))
     emit = (res.crypto_ids[..., 0] == 0) & (res.crypto_coverage[..., 0] == 1.0)  # fully covered pixels
     assert emit.sum() > 20

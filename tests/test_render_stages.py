@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from semantics_cli.model.scene import Light, Material
-from semantics_cli.render import RenderConfig, RenderPool, make_accelerator, render_frame
+from semantics_cli.render import RenderConfig, RenderPool, make_accelerator, render_frame, scatter
+from semantics_cli.render import testscenes as ts
 from semantics_cli.render.bsdf import KIND_GLASS, KIND_GLOSSY, KIND_LAMBERT
 from semantics_cli.render.camera import generate_camera_rays
 from semantics_cli.render.film import PixelFilter
@@ -24,25 +25,7 @@ from semantics_cli.render.path import (
     surface_interactions,
 )
 from semantics_cli.render.sampling import PAIR_FILTER, PAIR_ROULETTE, PathSampler, pair_index
-from semantics_cli.render.scatter import (
-    ShadowRays,
-    prepare_opaque,
-    sample_light,
-    scatter_dielectric,
-    scatter_diffuse,
-    scatter_glossy,
-    trace_shadow_rays,
-)
 from semantics_cli.render.surface import Interaction
-from semantics_cli.render.testscenes import (
-    GLASS_CLEAR,
-    frame_from_meshes,
-    look_at_camera,
-    quad,
-    rotate_x,
-    translate,
-    uv_sphere,
-)
 from semantics_cli.render.tiles import SamplePass, Tile
 from semantics_cli.render.wavefront import FrameContext, PathState, Scattered
 
@@ -50,14 +33,14 @@ LAMBERT = Material(diffuse_color=(0.5, 0.5, 0.5), use_specular_workflow=True, sp
 MIRROR = Material(diffuse_color=(0.9, 0.9, 0.9), metallic=1.0, roughness=0.0)
 EMITTER = Material(diffuse_color=(0.0, 0.0, 0.0), emissive_color=(2.0, 1.0, 0.5), use_specular_workflow=True)
 DOME = Light("/dome", "dome", np.eye(4), (0.2, 0.3, 0.4))
-#: Looking straight down at the unit quad from z = 5: the middle of the 4x4 image hits it, the border misses.
-CAMERA = look_at_camera((0, 0, 5), (0, 0, 0), up=(0, 1, 0), width=4, height=4, orthographic_height=2.0)
+#: Looking straight down at the unit ts.quad from z = 5: the middle of the 4x4 image hits it, the border misses.
+CAMERA = ts.look_at_camera((0, 0, 5), (0, 0, 0), up=(0, 1, 0), width=4, height=4, orthographic_height=2.0)
 TILE = Tile("beauty", 0, 16)
 
 
 def _context(material=LAMBERT, lights=(DOME,), meshes=None, materials=None, material_index=None, **cfg):
-    meshes = meshes if meshes is not None else [quad(1.0, 1.0)]
-    frame = frame_from_meshes(
+    meshes = meshes if meshes is not None else [ts.quad(1.0, 1.0)]
+    frame = ts.frame_from_meshes(
         meshes,
         materials=materials if materials is not None else (material,),
         material_index=material_index if material_index is not None else [0] * len(meshes),
@@ -100,7 +83,7 @@ def test_intersect_is_the_accelerators_closest_hit():
     ref = ctx.accel.intersect(wave.origins, wave.directions, wave.tmax)
     np.testing.assert_array_equal(hits.object, ref.object)
     np.testing.assert_array_equal(hits.t, ref.t)
-    assert 0 < hits.hit.sum() < len(hits)  # the quad is in the middle of the image
+    assert 0 < hits.hit.sum() < len(hits)  # the ts.quad is in the middle of the image
 
 
 def test_escaped_camera_rays_get_the_dome_radiance_exactly_and_end():
@@ -144,7 +127,7 @@ def test_escaped_paths_without_a_dome_end_dark():
 
 def _rect_light_context():
     # a 0.5 x 0.5 rect light at z = 1 emitting upwards (+z, towards the camera), radiance 3
-    rect = Light("/rect", "rect", translate(0, 0, 1) @ rotate_x(np.pi), (3.0, 3.0, 3.0), width=0.5, height=0.5)
+    rect = Light("/rect", "rect", ts.translate(0, 0, 1) @ ts.rotate_x(np.pi), (3.0, 3.0, 3.0), width=0.5, height=0.5)
     return _context(lights=(rect,))
 
 
@@ -184,8 +167,8 @@ def test_surface_emission_adds_beta_times_emissive_colour():
 
 
 def test_compaction_keeps_the_hits_grouped_by_material_kind():
-    meshes = [quad(1.0, 1.0).transformed(translate(-0.25, 0, 0)), quad(1.0, 1.0).transformed(translate(0.5, 0, 0.1))]
-    ctx = _context(meshes=meshes, materials=(LAMBERT, GLASS_CLEAR), material_index=[0, 1])
+    meshes = [ts.quad(1.0, 1.0).transformed(ts.translate(-0.25, 0, 0)), ts.quad(1.0, 1.0).transformed(ts.translate(0.5, 0, 0.1))]
+    ctx = _context(meshes=meshes, materials=(LAMBERT, ts.GLASS_CLEAR), material_index=[0, 1])
     assert ctx.multi_kind
     _, wave = generate_camera_paths(ctx, TILE, SamplePass(0, 4))
     hits = intersect(ctx, wave)
@@ -200,8 +183,8 @@ def test_compaction_keeps_the_hits_grouped_by_material_kind():
 def test_diffuse_scattering_leaves_above_the_surface_with_beta_times_albedo():
     ctx = _context()
     _, _, _, paths, si, mat, dirs = _first_vertices(ctx, samples=8)
-    v = prepare_opaque(ctx, 1, KIND_LAMBERT, paths, si, dirs, mat)
-    out = scatter_diffuse(ctx, 1, paths, v)
+    v = scatter.prepare_opaque(ctx, 1, KIND_LAMBERT, paths, si, dirs, mat)
+    out = scatter.scatter_diffuse(ctx, 1, paths, v)
     assert out.alive.all()
     np.testing.assert_array_equal(out.paths.beta, np.full_like(out.paths.beta, 0.5))
     cos = np.sum(out.directions * si.ns, axis=0)
@@ -215,8 +198,8 @@ def test_glossy_scattering_of_a_smooth_metal_is_a_mirror():
     ctx = _context(material=MIRROR)
     _, _, _, paths, si, mat, dirs = _first_vertices(ctx, samples=8)
     assert ctx.materials.kind[mat[0]] == KIND_GLOSSY
-    v = prepare_opaque(ctx, 1, KIND_GLOSSY, paths, si, dirs, mat)
-    out = scatter_glossy(ctx, 1, paths, v)
+    v = scatter.prepare_opaque(ctx, 1, KIND_GLOSSY, paths, si, dirs, mat)
+    out = scatter.scatter_glossy(ctx, 1, paths, v)
     mirror = dirs - 2.0 * np.sum(dirs * si.ns, axis=0) * si.ns
     assert (np.sum(out.directions * mirror, axis=0) > 0.999).all()
     assert ((out.paths.beta > 0.85) & (out.paths.beta <= 1.0)).all()  # F(0.9 metal) / pdf, up to the lobe's tail
@@ -224,9 +207,9 @@ def test_glossy_scattering_of_a_smooth_metal_is_a_mirror():
 
 
 def test_dielectric_refracts_through_with_one_over_eta_squared():
-    ctx = _context(material=GLASS_CLEAR)
+    ctx = _context(material=ts.GLASS_CLEAR)
     _, _, _, paths, si, mat, dirs = _first_vertices(ctx, samples=16)
-    out = scatter_dielectric(ctx, 1, paths, si, dirs, mat)
+    out = scatter.scatter_dielectric(ctx, 1, paths, si, dirs, mat)
     refracted = out.side < 0
     assert refracted.any() and out.alive.all()
     assert (np.sum(out.directions[:, refracted] * si.ng[:, refracted], axis=0) < -0.999).all()  # straight through
@@ -241,14 +224,14 @@ def test_nee_from_a_delta_light_adds_rho_over_pi_times_irradiance():
     sun = Light("/sun", "distant", np.eye(4), (2.0, 2.0, 2.0), angle=0.0)  # a delta light of irradiance 2 along -z
     ctx = _context(lights=(sun,))
     _, _, _, paths, si, mat, dirs = _first_vertices(ctx)
-    v = prepare_opaque(ctx, 0, KIND_LAMBERT, paths, si, dirs, mat)
-    shadow = sample_light(ctx, 0, paths, v)
+    v = scatter.prepare_opaque(ctx, 0, KIND_LAMBERT, paths, si, dirs, mat)
+    shadow = scatter.sample_light(ctx, 0, paths, v)
     assert shadow.rows.size == len(paths)
     np.testing.assert_allclose(shadow.contribution, 0.5 / np.pi * 2.0, rtol=1e-6)
     assert (shadow.directions[2] > 0.9999).all() and np.isinf(shadow.tmax).all()
     assert (np.sum((shadow.origins - si.p) * si.ng, axis=0) > 0).all()  # shadow rays start above the surface
     assert not paths.radiance.any()  # nothing is added before the shadow rays are traced
-    assert trace_shadow_rays(ctx, paths, shadow) == len(paths)
+    assert scatter.trace_shadow_rays(ctx, paths, shadow) == len(paths)
     np.testing.assert_allclose(paths.radiance, 0.5 / np.pi * 2.0, rtol=1e-6)
 
 
@@ -257,9 +240,9 @@ def test_shadow_rays_add_only_unoccluded_contributions():
     paths = PathState(np.arange(2), np.arange(2, dtype=np.uint64), np.ones((3, 2), np.float32),
                       np.zeros((3, 2), np.float32), np.zeros(2, np.float32), None, None)  # fmt: skip
     up = np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 1.0]], dtype=np.float32)
-    origins = np.array([[0.0, 0.0], [0.0, 0.0], [-1.0, 1.0]], dtype=np.float32)  # below / above the quad
-    shadow = ShadowRays(np.array([0, 1]), origins, up, np.full(2, np.inf), np.ones((3, 2), np.float32))
-    assert trace_shadow_rays(ctx, paths, shadow) == 2
+    origins = np.array([[0.0, 0.0], [0.0, 0.0], [-1.0, 1.0]], dtype=np.float32)  # below / above the ts.quad
+    shadow = scatter.ShadowRays(np.array([0, 1]), origins, up, np.full(2, np.inf), np.ones((3, 2), np.float32))
+    assert scatter.trace_shadow_rays(ctx, paths, shadow) == 2
     np.testing.assert_array_equal(paths.radiance, [[0.0, 1.0]] * 3)
 
 
@@ -310,11 +293,11 @@ def test_spawn_offsets_origins_to_the_side_the_ray_leaves_and_ends_the_dead():
 
 @pytest.mark.parametrize("workers,parallel", [(1, "process"), (2, "thread")])
 def test_stage_seconds_cover_every_stage_and_add_up(workers, parallel):
-    meshes = [quad(6.0, 6.0), uv_sphere(0.5, 8, 16).transformed(translate(-0.6, 0, 0.5)),
-              uv_sphere(0.4, 8, 16).transformed(translate(0.6, 0, 0.4))]  # fmt: skip
-    lights = (Light("/sun", "distant", rotate_x(0.3), (2.0, 2.0, 2.0)), DOME)
-    frame = frame_from_meshes(meshes, materials=(LAMBERT, MIRROR, GLASS_CLEAR), material_index=[0, 1, 2], lights=lights)
-    cam = look_at_camera((0, -4, 2), (0, 0, 0.4), width=12, height=8)
+    meshes = [ts.quad(6.0, 6.0), ts.uv_sphere(0.5, 8, 16).transformed(ts.translate(-0.6, 0, 0.5)),
+              ts.uv_sphere(0.4, 8, 16).transformed(ts.translate(0.6, 0, 0.4))]  # fmt: skip
+    lights = (Light("/sun", "distant", ts.rotate_x(0.3), (2.0, 2.0, 2.0)), DOME)
+    frame = ts.frame_from_meshes(meshes, materials=(LAMBERT, MIRROR, ts.GLASS_CLEAR), material_index=[0, 1, 2], lights=lights)
+    cam = ts.look_at_camera((0, -4, 2), (0, 0, 0.4), width=12, height=8)
     cfg = RenderConfig(spp=2, max_depth=4, rr_depth=1, workers=workers, parallel=parallel, backend="numpy")
     with RenderPool(workers, parallel, "numpy") as pool:
         stats = render_frame(frame, cam, cfg, pool=pool).stats

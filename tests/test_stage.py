@@ -12,15 +12,7 @@ from pxr import UsdGeom, UsdSemantics, UsdShade, Vt
 from semantics_cli.errors import SceneError
 from semantics_cli.model.frames import parse_frames
 from semantics_cli.usd.stage import StageScene
-from tests.usd_helpers import (
-    CORPUS,
-    CUBE_POINTS,
-    add_cube_mesh,
-    build_point_instancer,
-    needs_corpus,
-    new_stage,
-    world_matrix,
-)
+from tests import usd_helpers as H
 
 
 # ------------------------------------------------------------- open & metadata
@@ -45,7 +37,7 @@ def test_open_errors_are_one_line_scene_errors(tmp_path, capfd):
 
 
 def test_empty_stage_fallbacks(tmp_path):
-    stage, path = new_stage(tmp_path)
+    stage, path = H.new_stage(tmp_path)
     UsdGeom.Xform.Define(stage, "/World")
     stage.Save()
     s = StageScene.open(path)
@@ -62,7 +54,7 @@ def test_empty_stage_fallbacks(tmp_path):
 
 
 def test_metadata_is_read(tmp_path):
-    stage, path = new_stage(tmp_path)
+    stage, path = H.new_stage(tmp_path)
     stage.SetStartTimeCode(-5)
     stage.SetEndTimeCode(7)
     stage.SetTimeCodesPerSecond(48)
@@ -82,25 +74,25 @@ def test_metadata_is_read(tmp_path):
 
 # ---------------------------------------------------------------- caching
 def test_static_prims_are_read_once(tmp_path):
-    stage, path = new_stage(tmp_path)
+    stage, path = H.new_stage(tmp_path)
     for i in range(3):
-        add_cube_mesh(stage, f"/Static{i}", translate=(3 * i, 0, 0))
-    animated = add_cube_mesh(stage, "/Animated")
-    pts = np.array(CUBE_POINTS)
+        H.add_cube_mesh(stage, f"/Static{i}", translate=(3 * i, 0, 0))
+    animated = H.add_cube_mesh(stage, "/Animated")
+    pts = np.array(H.CUBE_POINTS)
     for t in range(10):
         animated.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy((pts * (1 + 0.1 * t)).astype(np.float32)), t)
     spin = UsdGeom.Xform.Define(stage, "/Spin")
     op = spin.AddRotateZOp()
     op.Set(0.0, 0)
     op.Set(90.0, 9)
-    add_cube_mesh(stage, "/Spin/Child", translate=(2, 0, 0))  # own ops static: parent spins
+    H.add_cube_mesh(stage, "/Spin/Child", translate=(2, 0, 0))  # own ops static: parent spins
     stage.Save()
     s = StageScene.open(path)
     assert s.stats["static_objects"] == 3 and s.stats["dynamic_objects"] == 2
     for t in range(10):
         fs = s.frame(t)
         k = s.objects.index("/Spin/Child")
-        np.testing.assert_allclose(fs.world_from_object[k], world_matrix(stage, "/Spin/Child", t), atol=1e-12)
+        np.testing.assert_allclose(fs.world_from_object[k], H.world_matrix(stage, "/Spin/Child", t), atol=1e-12)
         k = s.objects.index("/Animated")
         np.testing.assert_allclose(np.ptp(fs.bounds[k], axis=0), 1 + 0.1 * t, rtol=1e-6)
     # 3 static meshes once, the spinning child's (static) mesh once, the animated mesh every frame
@@ -108,9 +100,9 @@ def test_static_prims_are_read_once(tmp_path):
     assert fs.dynamic.tolist() == [False, False, False, True, True]
 
 
-@needs_corpus
+@H.needs_corpus
 def test_corpus_varying_topology():
-    s = StageScene.open(CORPUS / "openusd_VaryingTopology/meshVaryingTopologyWithSharing.usda")
+    s = StageScene.open(H.CORPUS / "openusd_VaryingTopology/meshVaryingTopologyWithSharing.usda")
     counts = {1: [4, 8, 12], 2: [8, 12, 4], 3: [12, 4, 8]}
     for t, expect in counts.items():
         fs = s.frame(t)
@@ -120,16 +112,16 @@ def test_corpus_varying_topology():
 
 # --------------------------------------------------------- labels, materials
 def test_labels_materials_and_info(tmp_path):
-    stage, path = new_stage(tmp_path)
+    stage, path = H.new_stage(tmp_path)
     chair = UsdGeom.Xform.Define(stage, "/Chair")
     UsdSemantics.LabelsAPI.Apply(chair.GetPrim(), "class").CreateLabelsAttr(["chair"])
-    leg = add_cube_mesh(stage, "/Chair/Leg")
+    leg = H.add_cube_mesh(stage, "/Chair/Leg")
     UsdSemantics.LabelsAPI.Apply(leg.GetPrim(), "class").CreateLabelsAttr(["leg", "chair"])
     UsdSemantics.LabelsAPI.Apply(leg.GetPrim(), "material").CreateLabelsAttr(["wood"])
     UsdGeom.Sphere.Define(stage, "/Ball")
     mat = UsdShade.Material.Define(stage, "/Looks/Red")
     UsdShade.MaterialBindingAPI.Apply(chair.GetPrim()).Bind(mat)
-    pi = build_point_instancer(stage)
+    pi = H.build_point_instancer(stage)
     UsdSemantics.LabelsAPI.Apply(pi.GetPrim(), "class").CreateLabelsAttr(["swarm"])
     light = stage.DefinePrim("/Sun", "DistantLight")
     assert light
@@ -152,8 +144,8 @@ def test_labels_materials_and_info(tmp_path):
 
 
 def test_bounds_world_matches_bbox_cache(tmp_path):
-    stage, path = new_stage(tmp_path)
-    add_cube_mesh(stage, "/A", translate=(5, 0, 0))
+    stage, path = H.new_stage(tmp_path)
+    H.add_cube_mesh(stage, "/A", translate=(5, 0, 0))
     UsdGeom.Sphere.Define(stage, "/B").CreateRadiusAttr(2.0)
     stage.Save()
     s = StageScene.open(path)
@@ -163,9 +155,9 @@ def test_bounds_world_matches_bbox_cache(tmp_path):
     np.testing.assert_allclose([b[:, 0].min(0), b[:, 1].max(0)], s.bounds_world(0), atol=1e-9)
 
 
-@needs_corpus
+@H.needs_corpus
 def test_corpus_time_metadata():
-    base = CORPUS / "usdwg_foundation/test_assets/foundation/stage_configuration"
+    base = H.CORPUS / "usdwg_foundation/test_assets/foundation/stage_configuration"
     s = StageScene.open(base / "start_end_timeCode/large_start_end_timeCodes.usda")
     assert (s.start_time, s.end_time) == (-1e7, 1e7)
     with pytest.raises(ValueError, match="at most"):

@@ -7,24 +7,21 @@ import numpy as np
 from pxr import UsdGeom
 
 from semantics_cli.usd.stage import StageScene
-from tests.usd_helpers import (
-    add_cube_mesh,
-    new_stage,
-)
+from tests import usd_helpers as H
 
 
 # ------------------------------------------------------ visibility, purpose
 def test_visibility_inherited_and_animated(tmp_path):
-    stage, path = new_stage(tmp_path)
+    stage, path = H.new_stage(tmp_path)
     parent = UsdGeom.Xform.Define(stage, "/Blink")
     vis = parent.CreateVisibilityAttr()
     vis.Set(UsdGeom.Tokens.inherited, 1)
     vis.Set(UsdGeom.Tokens.invisible, 2)
     vis.Set(UsdGeom.Tokens.inherited, 3)
-    add_cube_mesh(stage, "/Blink/Child/Cube")
+    H.add_cube_mesh(stage, "/Blink/Child/Cube")
     hidden = UsdGeom.Xform.Define(stage, "/Hidden")
     hidden.CreateVisibilityAttr(UsdGeom.Tokens.invisible)
-    add_cube_mesh(stage, "/Hidden/Cube")
+    H.add_cube_mesh(stage, "/Hidden/Cube")
     UsdGeom.Cube.Define(stage, "/Plain")
     stage.Save()
     s = StageScene.open(path)
@@ -36,7 +33,7 @@ def test_visibility_inherited_and_animated(tmp_path):
 
 
 def test_purpose_guide_and_proxy_pruned(tmp_path):
-    stage, path = new_stage(tmp_path)
+    stage, path = H.new_stage(tmp_path)
     for name, purpose in (("Default", None), ("Render", "render"), ("Guide", "guide"), ("Proxy", "proxy")):
         x = UsdGeom.Xform.Define(stage, f"/{name}")
         if purpose:
@@ -47,7 +44,7 @@ def test_purpose_guide_and_proxy_pruned(tmp_path):
 
 
 def test_inactive_prims_skipped(tmp_path):
-    stage, path = new_stage(tmp_path)
+    stage, path = H.new_stage(tmp_path)
     UsdGeom.Cube.Define(stage, "/On")
     UsdGeom.Cube.Define(stage, "/Off/Cube")
     stage.GetPrimAtPath("/Off").SetActive(False)
