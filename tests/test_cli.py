@@ -70,3 +70,23 @@ def test_encode_summary(runner, tmp_path):
     assert res.exit_code == 0, res.output
     assert "encoded 23 objects over 5 frames" in res.output and "ghost blocks per frame" in res.output
     assert out.exists()
+
+
+def test_frames_outside_the_stage_range_warn_once(runner, tmp_path):
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(TABLE))
+    authored = f"time range {stage.GetStartTimeCode():g}..{stage.GetEndTimeCode():g}"  # USD's own answer
+    enc = tmp_path / "t.usda"
+    small = ["--resolution", "96x54"]
+    res = runner.invoke(cli, ["encode", str(TABLE), "-o", str(enc), "--frames", "500-501", *small])
+    assert res.exit_code == 0, res.output
+    warns = [ln for ln in res.stderr.splitlines() if "outside the stage's" in ln]
+    assert len(warns) == 1 and authored in warns[0] and warns[0].startswith("warning: --frames 500-501:")
+    res = runner.invoke(cli, ["render", str(enc), "-o", str(tmp_path / "r.####.exr"), "--frames", "120-121",
+                              "--spp", "1", "--aovs", "beauty"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    warns = [ln for ln in res.stderr.splitlines() if "outside the stage's" in ln]
+    assert len(warns) == 1 and authored in warns[0] and "1 of 2 frame(s) (121)" in warns[0]
+    res = runner.invoke(cli, ["encode", str(TABLE), "-o", str(enc), "--frames", "1,120", *small])
+    assert res.exit_code == 0 and "outside the stage's" not in res.stderr

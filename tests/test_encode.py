@@ -55,6 +55,8 @@ def test_encode_writes_sublayer_and_exact_masks(tmp_path):
     assert rep.name == "Cam0" and rep.objects == 2 and len(rep.frames) == 4
     stage = Usd.Stage.Open(str(out))
     assert stage.GetRootLayer().subLayerPaths[0] == "../scene.usda"
+    # a stage's time range is its root layer's alone: the encoded stage carries the scene's
+    assert stage.HasAuthoredTimeCodeRange() and (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (1.0, 4.0)
     enc = S.read_encoding(stage)
     grid = BlockGrid(8, "seed", 320, 180)
     for f in range(4):

@@ -7,6 +7,7 @@ from semantics_cli.model.frames import (
     expand_pattern,
     format_frame,
     has_frame_placeholder,
+    outside_range_warning,
     parse_frames,
 )
 
@@ -116,3 +117,31 @@ def test_expand_pattern(pattern, frame, expected):
 def test_pattern_is_consistent_with_printf_for_integers():
     for f in (-120, -1, 0, 3, 99999):
         assert expand_pattern("####", f) == "%04d" % f  # noqa: UP031 (printf is the reference)
+
+
+# --------------------------------------------------------- outside the range
+@pytest.mark.parametrize(
+    "spec, authored, outside",
+    [
+        ("500-600", (1.0, 120.0), "101 of 101 frame(s) (500..600)"),
+        ("118-122", (1.0, 120.0), "2 of 5 frame(s) (121..122)"),
+        ("0", (1.0, 120.0), "1 of 1 frame(s) (0)"),
+        ("1-120", (1.0, 120.0), None),  # both ends are inside
+        ("1-2x0.25,120", (1.0, 120.0), None),
+        ("119.5-120.5x0.5", (1.0, 120.0), "1 of 3 frame(s) (120.5)"),
+        ("-5--1", (-10.0, -1.0), None),
+        ("500-600", None, None),  # no authored range: every time code is as good as another
+    ],
+)
+def test_frames_outside_the_authored_range_get_one_warning(spec, authored, outside):
+    times = parse_frames(spec, 0.0, 0.0)
+    w = outside_range_warning(spec, times, authored)
+    if outside is None:
+        assert w is None
+        return
+    assert outside in w and f"--frames {spec}:" in w and "\n" not in w
+    assert f"time range {authored[0]:g}..{authored[1]:g}" in w
+
+
+def test_the_stage_range_itself_never_warns():
+    assert outside_range_warning(None, parse_frames(None, 1.0, 120.0), (1.0, 120.0)) is None

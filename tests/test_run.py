@@ -19,52 +19,12 @@ from semantics_cli.errors import ScenesemError
 from semantics_cli.io.exr import read_exr
 from semantics_cli.pipeline.run import LOCK_NAME, RunConfig, run_pipeline
 from tests.conftest import TABLE
+from tests.dask_helpers import DASK, Cluster
 
-DASK = Path(sys.executable).with_name("dask")
 FRAMES = "1-6"
 OPTS = dict(frames=FRAMES, encode=dict(bits=8, resolution=(96, 54)), render=dict(spp=2, max_depth=3), retries=1)
 
 pytestmark = pytest.mark.skipif(not DASK.exists(), reason="dask CLI not installed")
-
-
-class Cluster:
-    def __init__(self, tmp: Path):
-        self.tmp = tmp
-        self.file = tmp / "scheduler.json"
-        env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON="False")
-        self.env = env
-        self.scheduler = subprocess.Popen(
-            [str(DASK), "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
-             "--scheduler-file", str(self.file)],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
-        )  # fmt: skip
-        self.workers: list[subprocess.Popen] = []
-        deadline = time.time() + 60
-        while not self.file.exists() and time.time() < deadline:
-            time.sleep(0.2)
-        self.address = json.loads(self.file.read_text())["address"]
-        assert self.address.startswith("tcp://127.0.0.1:")
-
-    def add_worker(self, name: str) -> subprocess.Popen:
-        w = subprocess.Popen(
-            [str(DASK), "worker", "--scheduler-file", str(self.file), "--nthreads", "1", "--no-nanny",
-             "--no-dashboard", "--name", name, "--host", "127.0.0.1"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=self.env,
-        )  # fmt: skip
-        self.workers.append(w)
-        return w
-
-    def wait_workers(self, n: int) -> None:
-        from dask.distributed import Client
-
-        with Client(self.address, timeout="30s") as c:
-            c.wait_for_workers(n, timeout=60)
-
-    def close(self) -> None:
-        for p in self.workers + [self.scheduler]:
-            if p.poll() is None:
-                p.kill()
-            p.wait(timeout=20)
 
 
 @pytest.fixture(scope="module")

@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 import os
 import sys
+from pathlib import Path
 
 import click
 
@@ -149,6 +150,27 @@ render_options = _stack(
 decode_options = _stack(
     click.option("--cutoff", default=100.0, show_default=True, type=float, help="Neighbour distance cutoff in scene units."),
     click.option("--strict", is_flag=True, help="Also fail on ghost blocks."),
+)  # fmt: skip
+
+
+def tls_files(ca_file, cert, key):
+    """--tls-ca-file, --tls-cert, --tls-key -> a TLSFiles, or None when none is given; half a set is a usage error."""
+    if ca_file is None and cert is None and key is None:
+        return None
+    if ca_file is None or cert is None:
+        raise click.UsageError("--tls-ca-file and --tls-cert go together (with --tls-key unless the key is in --tls-cert)")
+    from semantics_cli.pipeline.cluster import TLSFiles
+
+    return TLSFiles(Path(ca_file), Path(cert), Path(key) if key else None)
+
+
+_PEM = click.Path(exists=True, dir_okay=False)
+
+#: The TLS files of ``run``, named as ``dask scheduler`` and ``dask worker`` name them.
+tls_options = _stack(
+    click.option("--tls-ca-file", type=_PEM, default=None, help="PEM of the CA that signed the cluster's certificates."),
+    click.option("--tls-cert", type=_PEM, default=None, help="This client's certificate (PEM)."),
+    click.option("--tls-key", type=_PEM, default=None, help="This client's private key (PEM), unless it is in --tls-cert."),
 )  # fmt: skip
 
 

@@ -22,6 +22,8 @@ from semantics_cli.cli.options import (
     parse_resolution,
     render_options,
     run_with_bar,
+    tls_files,
+    tls_options,
 )
 
 
@@ -223,34 +225,48 @@ def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, c
 @click.option("--spp", default=16, show_default=True, type=click.IntRange(1, 1 << 16))
 @render_options
 @decode_options
-@click.option("--scheduler", default=None, help="Dask scheduler address, e.g. tcp://10.0.0.5:8786 (default: a local cluster).")
+@click.option("--scheduler", default=None, help="Dask scheduler address, e.g. tls://head:8786 (default: a local cluster on 127.0.0.1).")
+@tls_options
 @click.option("--workers", default=0, show_default=True, type=click.IntRange(0, 1024), help="Local workers (0 = one per core).")
+@click.option("--dashboard", default=None, is_flag=False, flag_value="", metavar="[HOST:PORT]",
+              help="Serve the local cluster's Dask dashboard (default 127.0.0.1 and a free port; off without this).")
 @click.option("--retries", default=2, show_default=True, type=click.IntRange(0, 100), help="Retries of a failing frame.")
 @click.option("--resume", is_flag=True, help="Keep finished frames that read back valid; redo the rest.")
 @guarded
 def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples, resolution, spp, max_depth, seed,
-            clamp, aov_kinds, cutoff, strict, scheduler, workers, retries, resume):
+            clamp, aov_kinds, cutoff, strict, scheduler, tls_ca_file, tls_cert, tls_key, workers, dashboard, retries,
+            resume):
     """Encode once, then render and decode every frame as Dask tasks.
 
     Writes the encoded layer, renders/, semantics/, the sequence index, a contact
     sheet and run.json into OUT_DIR. Exit 0 when every frame verifies, 1 otherwise.
 
+    The local cluster listens on 127.0.0.1 only. An existing cluster is reached
+    with Dask's TLS: the --tls-* files, else Dask's own configuration
+    (distributed.comm.tls.*, DASK_DISTRIBUTED__COMM__TLS__* variables); with
+    --tls-* and no --scheduler the local cluster uses TLS too.
+
     \b
     Examples:
       scenesem run data/table.usda -o out/ --frames 1-120x30 --spp 16
-      scenesem run data/table.usda -o out/ --resume
-      scenesem run scene.usda -o /shared/out --scheduler tcp://head:8786
+      scenesem run data/table.usda -o out/ --resume --dashboard
+      scenesem run scene.usda -o /shared/out --scheduler tls://head:8786 \\
+          --tls-ca-file ca.pem --tls-cert node.pem --tls-key node.key
     """
+    from semantics_cli.pipeline.cluster import ClusterError
     from semantics_cli.pipeline.run import RunConfig, run_pipeline
 
-    cfg = RunConfig.of(
-        Path(scene), Path(out_dir), frames=frames, name=name, resume=resume,
-        encode=dict(camera=camera, bits=bits, layout=layout, method=method, samples=samples, resolution=resolution),
-        render=dict(spp=spp, max_depth=max_depth, seed=seed, clamp=clamp, aovs=aov_kinds),
-        decode=dict(cutoff=cutoff, strict=strict),
-        scheduler=scheduler, workers=workers, retries=retries,
-    )  # fmt: skip
-    report = run_with_bar(lambda cb: run_pipeline(cfg, cb), "frames")
+    try:
+        cfg = RunConfig.of(
+            Path(scene), Path(out_dir), frames=frames, name=name, resume=resume, retries=retries,
+            encode=dict(camera=camera, bits=bits, layout=layout, method=method, samples=samples, resolution=resolution),
+            render=dict(spp=spp, max_depth=max_depth, seed=seed, clamp=clamp, aovs=aov_kinds),
+            decode=dict(cutoff=cutoff, strict=strict),
+            scheduler=scheduler, workers=workers, dashboard=dashboard, tls=tls_files(tls_ca_file, tls_cert, tls_key),
+        )  # fmt: skip
+    except ClusterError as exc:
+        raise click.UsageError(str(exc)) from None
+    report = run_with_bar(lambda cb: run_pipeline(cfg, cb, announce=lambda line: click.echo(line, err=True)), "frames")
     for n in report.notes:
         click.echo(f"note: {n}", err=True)
     for f in report.frames:

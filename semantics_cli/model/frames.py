@@ -128,6 +128,39 @@ def parse_frames(spec: str | None, start: float, end: float) -> list[float]:
     return _expand(items, f"frame spec {spec!r}")
 
 
+def outside_range_warning(spec: str | None, times: list[float], authored: tuple[float, float] | None) -> str | None:
+    """The one-line warning for ``--frames`` outside the stage's authored time range, else None.
+
+    USD holds the first and last authored values outside the range, so such
+    frames are legal (they repeat the ends of the animation) but nearly always a
+    typo (``500-600`` on a ``1..120`` stage). ``encode``, ``render`` and ``run``
+    all call this.
+
+    Parameters
+    ----------
+    spec : str or None
+        The frame spec as written; None (the stage's own range) never warns.
+    times : list of float
+        The time codes ``spec`` selects.
+    authored : (float, float) or None
+        The stage's authored start and end time codes; None (no range authored:
+        any time code is as good as another) never warns.
+    """
+    if spec is None or authored is None:
+        return None
+    start, end = authored
+    eps = 1e-9 * max(1.0, abs(start), abs(end))
+    outside = [t for t in times if t < start - eps or t > end + eps]
+    if not outside:
+        return None
+    lo, hi = min(outside), max(outside)
+    which = f"{lo:g}" if lo == hi else f"{lo:g}..{hi:g}"
+    return (
+        f"--frames {spec}: {len(outside)} of {len(times)} frame(s) ({which}) lie outside the stage's time "
+        f"range {start:g}..{end:g}; USD holds the end values there (a typo?)"
+    )
+
+
 def _fraction_digits(t: float) -> str:
     """Shortest decimal fraction of ``|t|`` (no leading '.'), '' for an integer."""
     text = f"{abs(t):.{_DECIMALS}f}".rstrip("0")

@@ -22,7 +22,7 @@ from semantics_cli.frameblock.autocam import AUTO_CAMERA_PATH, frame_bounds
 from semantics_cli.frameblock.codec import BlockGrid
 from semantics_cli.io.digest import file_sha256
 from semantics_cli.model.encoding import EncodingMeta
-from semantics_cli.model.frames import parse_frames
+from semantics_cli.model.frames import outside_range_warning, parse_frames
 from semantics_cli.model.info import choose_camera, pick_resolution
 from semantics_cli.model.scene import Camera, FrameScene, restrict_frame
 
@@ -213,7 +213,8 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
         )
         if progress:
             progress(1)
-    report.warnings = list(dict.fromkeys(stage.warnings))
+    range_warning = outside_range_warning(cfg.frames, times, stage.authored_range)
+    report.warnings = list(dict.fromkeys(([range_warning] if range_warning else []) + stage.warnings))
     report.reused_static = engine.reused
 
     meta = EncodingMeta(

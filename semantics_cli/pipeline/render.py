@@ -21,7 +21,7 @@ from semantics_cli.errors import ImageError, RenderError, SceneError
 from semantics_cli.frameblock.visible import recentre, trace_origin
 from semantics_cli.io.atomic import remove_stale_temps
 from semantics_cli.model import aovs
-from semantics_cli.model.frames import expand_pattern, parse_frames
+from semantics_cli.model.frames import expand_pattern, outside_range_warning, parse_frames
 from semantics_cli.model.info import choose_camera, pick_resolution
 
 Progress = Callable[..., None]
@@ -78,6 +78,7 @@ class RenderPlan:
     times: list[float]
     encoding: object | None  # usd.schema.Encoding
     code_rows: np.ndarray | None  # (f, k_stage, 3) uint64 in stage object order
+    warnings: tuple[str, ...] = ()  # e.g. --frames outside the stage's time range
 
 
 def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
@@ -108,6 +109,7 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
             times = parse_frames(cfg.frames, stage.start_time, stage.end_time)
         except ValueError as exc:
             raise SceneError(str(exc)) from exc
+    range_warning = outside_range_warning(cfg.frames, times, stage.authored_range)
     code_rows = None
     if enc is not None:
         if meta.resolution != (width, height) or meta.camera != camera:
@@ -124,7 +126,8 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
             missing = [t for t in times if not any(abs(t - e) < 1e-9 for e in enc.frames)]
             if missing:
                 notes.append(f"{len(missing)} frame(s) were not encoded; their mask AOV is left out")
-    return RenderPlan(camera, int(width), int(height), conform, times, enc, code_rows), notes
+    warnings = (range_warning,) if range_warning else ()
+    return RenderPlan(camera, int(width), int(height), conform, times, enc, code_rows, warnings), notes
 
 
 def sample_frame_index(t: float) -> int:
@@ -304,7 +307,7 @@ class RenderSession:
         self.stage = StageScene.open(cfg.scene)
         self.plan, self.notes = plan_render(self.stage, cfg)
         self.accel = make_accelerator()
-        self.warnings: list[str] = []
+        self.warnings: list[str] = list(self.plan.warnings)
         self.crypto_collisions: list[tuple[str, str]] = []
         if "crypto" in cfg.aovs:
             self.crypto_collisions = crypto_collisions(self.stage.objects)

@@ -1,9 +1,10 @@
 """``scenesem run``: encode once, then render + decode every frame as Dask tasks.
 
 Frames are independent, so they scale out on Dask distributed: by default a
-local cluster with one single-threaded worker process per core, or an existing
-cluster given by ``scheduler`` (``tcp://host:8786``). Workers need scenesem
-installed and the same paths to the scene and OUT_DIR (a shared file system).
+local cluster on loopback with one single-threaded worker process per core, or
+an existing cluster given by ``scheduler`` (``tls://host:8786``); see
+:mod:`semantics_cli.pipeline.cluster`. Workers need scenesem installed and the
+same paths to the scene and OUT_DIR (a shared file system).
 
 OUT_DIR layout::
 
@@ -35,7 +36,8 @@ from semantics_cli import __version__
 from semantics_cli.errors import ScenesemError
 from semantics_cli.io.atomic import TEMP_TAG, parse_temp_name, pid_alive, write_text
 from semantics_cli.io.digest import file_sha256
-from semantics_cli.model.frames import parse_frames
+from semantics_cli.model.frames import outside_range_warning, parse_frames
+from semantics_cli.pipeline.cluster import ClusterConfig, RunCluster
 from semantics_cli.pipeline.decode import DecodeConfig, decode_frame_files
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 from semantics_cli.pipeline.render import RenderJobConfig, RenderSession
@@ -43,6 +45,7 @@ from semantics_cli.usd.schema import encoding_meta
 
 LOCK_NAME = ".scenesem.lock"
 Progress = Callable[..., None]
+Announce = Callable[[str], None]  # shows a line at once: the dashboard's address, warnings
 
 
 @dataclass(frozen=True)
@@ -75,7 +78,7 @@ class RunPaths:
 
 @dataclass(frozen=True)
 class RunConfig:
-    """Options of ``scenesem run``: the encode, render and decode configs it runs, and the cluster.
+    """Options of ``scenesem run``: the encode, render and decode configs it runs, and the cluster it runs on.
 
     The stage configs' own paths are the run's (:class:`RunPaths`); build one with
     :meth:`of`, which fills them in from SCENE and OUT_DIR.
@@ -86,8 +89,7 @@ class RunConfig:
     encode: EncodeConfig
     render: RenderJobConfig
     decode: DecodeConfig
-    scheduler: str | None = None
-    workers: int = 0
+    cluster: ClusterConfig = field(default_factory=ClusterConfig)
     retries: int = 2
     resume: bool = False
 
@@ -104,6 +106,7 @@ class RunConfig:
         frames: str | None = None,
         name: str | None = None,
         resume: bool = False,
+        retries: int = 2,
         encode: dict | None = None,
         render: dict | None = None,
         decode: dict | None = None,
@@ -112,7 +115,8 @@ class RunConfig:
         """A run of ``scene`` into ``out_dir``; ``encode``/``render``/``decode`` hold each stage's own options.
 
         ``frames``, ``name`` and ``resume`` are the run's and go to every stage;
-        ``cluster`` holds ``scheduler``, ``workers`` and ``retries``.
+        ``cluster`` holds :class:`~semantics_cli.pipeline.cluster.ClusterConfig`'s fields
+        (``scheduler``, ``workers``, ``dashboard``, ``tls``, ``timeout``).
         """
         scene, out_dir = Path(scene), Path(out_dir)
         paths = RunPaths.of(scene, out_dir)
@@ -124,8 +128,9 @@ class RunConfig:
                                    workers=1, resume=resume, **(render or {})),
             decode=DecodeConfig(encoded=paths.encoded, renders=paths.renders, output=paths.semantics,
                                 frames=frames, name=name, index=paths.index, **(decode or {})),
+            cluster=ClusterConfig(**cluster),
+            retries=retries,
             resume=resume,
-            **cluster,
         )
 
 
@@ -166,7 +171,11 @@ class RunReport:
     frames_seconds: float = 0.0  # first submit to last result
     wall_seconds: float = 0.0
     workers: int = 0
+    scheduler: str | None = None  # the scheduler's address
+    dashboard: str | None = None  # the local cluster's dashboard link, when asked for
+    tls: bool = False
     notes: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def exit_code(self) -> int:
@@ -355,10 +364,14 @@ def _encoded_frames(enc_path: Path, name: str | None, spec: str | None) -> tuple
 
 
 # ------------------------------------------------------------------------ run
-def run_pipeline(cfg: RunConfig, progress: Progress | None = None) -> RunReport:
-    """Encode once, then render + decode all frames on Dask; write the manifest."""
+def run_pipeline(cfg: RunConfig, progress: Progress | None = None, announce: Announce | None = None) -> RunReport:
+    """Encode once, then render + decode all frames on Dask; write the manifest.
+
+    ``announce`` shows a line as soon as it is known (the dashboard's address,
+    ``warning: ...``); warnings are also in the report and the manifest.
+    """
     try:
-        from dask.distributed import Client, LocalCluster, as_completed
+        from dask.distributed import as_completed
     except ImportError as exc:  # pragma: no cover - dask is a declared dependency of `run`
         raise ScenesemError("scenesem run needs dask and distributed: pip install 'scenesem[dist]'") from exc
 
@@ -372,38 +385,38 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None) -> RunReport:
     paths = cfg.paths
     check_inside(out, paths.all())
     report = RunReport(out_dir=out)
+
+    def warn(message: str) -> None:
+        report.warnings.append(message)
+        if announce:
+            announce(f"warning: {message}")
+
     t_wall = _time.perf_counter()
     with OutDirLock(out):
         _remove_stale_temps(out)  # left by a killed run or a lost worker; nobody else writes here now
-        report.encode_seconds = _encode_if_needed(cfg, report.notes)
-        times, enc_name = _encoded_frames(paths.encoded, cfg.encode.name, cfg.encode.frames)
-        job = FrameJob(
-            render=replace(cfg.render, scene=paths.encoded.resolve(), output=str(Path(paths.renders).resolve()),
-                           name=enc_name, frames=None),
-            semantics=str(Path(paths.semantics).resolve()),
-            name=enc_name, cutoff=cfg.decode.cutoff, strict=cfg.decode.strict, resume=cfg.resume,
-        )  # fmt: skip
-        workers = cfg.workers or (os.cpu_count() or 1)
-        if progress:
-            progress(0, total=len(times))
+        _check_frames(cfg, warn)
         t_cluster = _time.perf_counter()
-        if cfg.scheduler:
-            cluster = None
-            try:
-                client = Client(cfg.scheduler, timeout="10s")
-            except OSError as exc:
-                raise ScenesemError(f"cannot reach the Dask scheduler at {cfg.scheduler}: {exc}") from None
-        else:
-            cluster = LocalCluster(
-                n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                silence_logs=40,
-            )  # fmt: skip
-            client = Client(cluster)
-        try:
-            report.workers = len(client.scheduler_info().get("workers", {})) or workers
-            if cluster is not None:
-                client.wait_for_workers(workers, timeout=120)
+        # the cluster first: a scheduler that refuses us fails the run before any work
+        with RunCluster(cfg.cluster, warn) as cluster:
+            client = cluster.client
+            report.scheduler, report.dashboard, report.tls = cluster.address, cluster.dashboard, cluster.tls
+            if cluster.dashboard and announce:
+                announce(f"dashboard: {cluster.dashboard}")
             report.cluster_seconds = _time.perf_counter() - t_cluster
+            report.encode_seconds = _encode_if_needed(cfg, report.notes)
+            times, enc_name = _encoded_frames(paths.encoded, cfg.encode.name, cfg.encode.frames)
+            job = FrameJob(
+                render=replace(cfg.render, scene=paths.encoded.resolve(), output=str(Path(paths.renders).resolve()),
+                               name=enc_name, frames=None),
+                semantics=str(Path(paths.semantics).resolve()),
+                name=enc_name, cutoff=cfg.decode.cutoff, strict=cfg.decode.strict, resume=cfg.resume,
+            )  # fmt: skip
+            t_wait = _time.perf_counter()
+            cluster.wait_for_workers()
+            report.workers = cluster.workers
+            report.cluster_seconds += _time.perf_counter() - t_wait
+            if progress:
+                progress(0, total=len(times))
             t_frames = _time.perf_counter()
             futures = {client.submit(frame_task, job, t, retries=cfg.retries, pure=False, key=f"frame-{t:g}-{os.getpid()}-{_time.time_ns()}"): t
                        for t in times}  # fmt: skip
@@ -418,10 +431,6 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None) -> RunReport:
                 if progress:
                     progress(1)
             report.frames_seconds = _time.perf_counter() - t_frames
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
         report.frames = [results[t] for t in times]
         _remove_stale_temps(out)  # a worker killed mid-write leaves its temp file behind
         _write_index(report, paths.index)
@@ -436,6 +445,18 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None) -> RunReport:
         report.wall_seconds = _time.perf_counter() - t_wall
         _write_manifest(cfg, report, paths)
     return report
+
+
+def _check_frames(cfg: RunConfig, warn: Callable[[str], None]) -> None:
+    """Warn once when ``--frames`` reaches outside the scene's authored time range (before any work)."""
+    from semantics_cli.usd.stage import authored_time_range
+
+    spec = cfg.encode.frames
+    if spec is None:
+        return
+    warning = outside_range_warning(spec, parse_frames(spec, 0.0, 0.0), authored_time_range(cfg.scene))
+    if warning:
+        warn(warning)
 
 
 def _remove_stale_temps(out: Path) -> int:
@@ -478,10 +499,12 @@ def _write_manifest(cfg: RunConfig, report: RunReport, paths: RunPaths) -> None:
         "options": options,
         "versions": _versions(),
         "workers": report.workers,
+        "cluster": {"scheduler": report.scheduler, "dashboard": report.dashboard, "tls": report.tls},
         "timings": {"encode_seconds": report.encode_seconds, "cluster_seconds": report.cluster_seconds,
                     "frames_seconds": report.frames_seconds, "wall_seconds": report.wall_seconds},
         "frames": [asdict(f) for f in report.frames],
         "notes": report.notes,
+        "warnings": report.warnings,
         "exit_code": report.exit_code,
     }
     write_text(paths.manifest, json.dumps(manifest, indent=2, sort_keys=True) + "\n")

@@ -150,12 +150,14 @@ def _define_camera(layer: Sdf.Layer, path: str, cam) -> None:
     attr("projection", Sdf.ValueTypeNames.Token, "perspective")
 
 
-def _copy_time_rates(source: Path, layer: Sdf.Layer) -> None:
-    """Give the new layer the source's authored timeCodesPerSecond / framesPerSecond.
+def _copy_time_metadata(source: Path, layer: Sdf.Layer) -> None:
+    """Give the new layer the source's authored timeCodesPerSecond / framesPerSecond and time range.
 
     USD scales a sublayer's time samples by (root rate / sublayer rate): without
     this, a 48 tcps scene sublayered by a layer at the default 24 would be
-    evaluated at half its time codes by render and decode.
+    evaluated at half its time codes by render and decode. A stage's time range
+    is its root layer's alone, so the range is copied too: the encoded stage
+    then has the scene's range (``render --frames`` is checked against it).
     """
     src = Sdf.Layer.FindOrOpen(str(source))
     if src is None:
@@ -164,6 +166,9 @@ def _copy_time_rates(source: Path, layer: Sdf.Layer) -> None:
         layer.timeCodesPerSecond = src.timeCodesPerSecond
     if src.HasFramesPerSecond():
         layer.framesPerSecond = src.framesPerSecond
+    if src.HasStartTimeCode() and src.HasEndTimeCode():
+        layer.startTimeCode = src.startTimeCode
+        layer.endTimeCode = src.endTimeCode
 
 
 @usd_errors
@@ -180,7 +185,7 @@ def write_encoding(source: str | Path, out: str | Path, enc: Encoding, camera_pr
         raise SceneError(f"output must end in .usda, .usdc or .usd: {out}")
     layer = Sdf.Layer.CreateAnonymous(out.suffix)
     layer.subLayerPaths.append(_relative_sublayer(source, out))
-    _copy_time_rates(source, layer)
+    _copy_time_metadata(source, layer)
     data = dict(layer.customLayerData)
     meta = {k: _typed(v) for k, v in enc.meta.with_frames(enc.frames).to_layer_dict().items()}
     meta["frames"] = Vt.DoubleArray([float(t) for t in enc.frames])  # typed even when empty

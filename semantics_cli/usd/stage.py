@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pxr import Tf, Usd, UsdGeom, UsdLux, UsdShade  # the package __init__ registered our plugin first
+from pxr import Sdf, Tf, Usd, UsdGeom, UsdLux, UsdShade  # the package __init__ registered our plugin first
 
 from semantics_cli.errors import SceneError
 from semantics_cli.model import mesh as meshlib
@@ -111,6 +111,24 @@ class _Soup:
     def block(self) -> _Block:
         parts = {name: np.concatenate(arrays) for name, arrays in self.parts.items()}
         return _Block(self.mats, self.bounds, self.present, warnings=self.warnings, **parts)
+
+
+def authored_time_range(path: str | Path) -> tuple[float, float] | None:
+    """The time range a USD file authors, as :attr:`StageScene.authored_range`, without composing the stage.
+
+    A stage's range is its root layer's ``startTimeCode``/``endTimeCode`` (both
+    must be authored), so reading that one layer is enough. None when either is
+    missing or the file cannot be read (opening it later reports why).
+    """
+    with trap() as caught:
+        try:
+            layer = Sdf.Layer.FindOrOpen(str(path))
+        except Tf.ErrorException:
+            layer = None
+        caught.Clear()
+    if layer is None or not (layer.HasStartTimeCode() and layer.HasEndTimeCode()):
+        return None
+    return float(layer.startTimeCode), float(layer.endTimeCode)
 
 
 class StageScene:
@@ -222,6 +240,11 @@ class StageScene:
     @property
     def has_authored_range(self) -> bool:
         return bool(self._stage.HasAuthoredTimeCodeRange())
+
+    @property
+    def authored_range(self) -> tuple[float, float] | None:
+        """(start, end) when the stage authors its time range, else None (what ``--frames`` is checked against)."""
+        return (self.start_time, self.end_time) if self.has_authored_range else None
 
     @property
     def time_codes_per_second(self) -> float:
