@@ -199,20 +199,32 @@ def test_cli_without_the_right_certificates_is_refused(tls_cluster, tmp_path, cl
                                         "--tls-key", str(other_key)],
     }[client]  # fmt: skip
     out = tmp_path / "out"
-    res = _cli(["-o", str(out), *CLI_OPTS, "--scheduler", tls_cluster.address, *tls])
-    assert res.returncode == 1, (res.stdout, res.stderr)
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("Error: "), res.stderr
-    assert "Traceback" not in res.stderr
-    expect = {"no certificates": "needs TLS certificates", "another CA": "TLS handshake failed",
-              "a certificate of another CA": "TLS handshake failed"}[client]  # fmt: skip
+    args = ["-o", str(out), *CLI_OPTS, "--scheduler", tls_cluster.address, *tls]
+    if client == "another CA":  # a real process: exit code and stderr as a shell sees them
+        res = _cli(args)
+        code, stderr = res.returncode, res.stderr
+    else:
+        from click.testing import CliRunner
+
+        from semantics_cli.cli.app import cli
+
+        res = CliRunner().invoke(cli, ["run", str(TABLE), *args])
+        code, stderr = res.exit_code, res.stderr
+    assert code == 1, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("Error: "), stderr
+    assert "Traceback" not in stderr
+    expect = {"no certificates": "needs TLS certificates",
+              "another CA": "TLS handshake failed: the scheduler's certificate is not signed by the CA this client",
+              "a certificate of another CA": "TLS handshake failed: the scheduler refused this client's certificate",
+              }[client]  # fmt: skip
     assert expect in lines[0] and tls_cluster.address in lines[0]
     assert not (out / "renders").exists() and not list(out.glob("*.usda"))  # refused before any work
 
 
 def test_plain_tcp_to_a_tls_scheduler_is_a_clear_error(tls_cluster):
     plain = tls_cluster.address.replace("tls://", "tcp://")
-    with pytest.raises(ClusterError, match="cannot connect to the Dask scheduler") as err:
+    with pytest.raises(ClusterError, match="cannot connect to the Dask scheduler.*does the scheduler require tls") as err:
         with RunCluster(ClusterConfig(scheduler=plain, timeout=5)):
             pass
     assert "\n" not in str(err.value)
@@ -230,3 +242,25 @@ def test_tls_files_need_a_tls_address(tmp_path):
     with pytest.raises(ClusterError, match="cannot load the TLS certificates"):
         with RunCluster(ClusterConfig(scheduler="tls://127.0.0.1:1", tls=TLSFiles(files.ca_file, bad, files.key))):
             pass
+
+
+def test_cli_option_clashes_are_usage_errors(tmp_path):
+    from click.testing import CliRunner
+
+    from semantics_cli.cli.app import cli
+
+    files = make_tls_files(tmp_path / "certs")
+    base = ["run", str(TABLE), "-o", str(tmp_path / "out")]
+    cases = {
+        "--dashboard is for the local cluster": ["--scheduler", "tcp://127.0.0.1:8786", "--dashboard"],
+        "--tls-ca-file and --tls-cert go together": ["--tls-ca-file", str(files.ca_file)],
+        "use tls://": ["--scheduler", "tcp://127.0.0.1:8786", "--tls-ca-file", str(files.ca_file),
+                       "--tls-cert", str(files.cert), "--tls-key", str(files.key)],
+        "expected [HOST:]PORT": ["--dashboard", "somewhere"],
+        "expected [SCHEME://]HOST:PORT": ["--scheduler", "head"],
+        "unknown scheme http://": ["--scheduler", "http://head:8786"],
+    }  # fmt: skip
+    for message, args in cases.items():
+        res = CliRunner().invoke(cli, base + args)
+        assert res.exit_code == 2 and message in res.output, (args, res.output)
+    assert not (tmp_path / "out").exists()

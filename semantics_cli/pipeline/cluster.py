@@ -28,6 +28,7 @@ A refused handshake fails at once; an unreachable scheduler after ``timeout`` se
 from __future__ import annotations
 
 import ipaddress
+import re
 import socket
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -90,6 +91,7 @@ class ClusterConfig:
             if self.scheduler:
                 raise ClusterError("--dashboard is for the local cluster; an existing scheduler serves its own")
         if self.scheduler:
+            check_address(self.scheduler)
             scheme = _scheme(self.scheduler)
             if self.tls is not None and scheme not in _SECURE_SCHEMES:
                 raise ClusterError(f"TLS certificates were given, but the scheduler address {self.scheduler} is "
@@ -106,8 +108,34 @@ def _scheme(address: str) -> str:
     if "://" in address:
         return address.split("://", 1)[0].lower()
     import dask
+    import distributed  # noqa: F401 - loads distributed's defaults into Dask's configuration
 
-    return str(dask.config.get("distributed.comm.default-scheme") or "tcp")
+    return str(dask.config.get("distributed.comm.default-scheme", default=None) or "tcp")
+
+
+def check_address(address: str) -> None:
+    """Refuse a scheduler address that is not ``[SCHEME://]HOST:PORT`` with a scheme Dask speaks."""
+    from distributed.comm.addressing import parse_host_port
+
+    scheme = _scheme(address)
+    if scheme not in known_schemes():
+        raise ClusterError(f"--scheduler {address!r}: unknown scheme {scheme}:// (choose from "
+                           f"{', '.join(s + '://' for s in known_schemes())})")  # fmt: skip
+    if scheme not in _SECURE_SCHEMES + _PLAIN_SCHEMES:
+        return  # inproc://, ucx://, ...: Dask checks those
+    try:
+        host, _ = parse_host_port(address.split("://", 1)[-1])
+    except ValueError:
+        host = None
+    if not host:
+        raise ClusterError(f"--scheduler {address!r}: expected [SCHEME://]HOST:PORT, e.g. tls://head:8786")
+
+
+def known_schemes() -> list[str]:
+    """The address schemes this Dask installation speaks (tcp, tls, ws, wss, ucx, inproc, ...)."""
+    from distributed.comm.registry import backends
+
+    return sorted(backends)
 
 
 def address_host(address: str) -> str:
@@ -205,24 +233,30 @@ def _check_security(security, address: str | None) -> None:
 
 
 def _connect_error(address: str, exc: BaseException) -> ClusterError:
-    """One line saying why the client could not reach ``address``."""
+    """One line saying why the client could not reach ``address``.
+
+    Under TLS 1.3 the server checks the client's certificate after the client
+    has finished its side of the handshake, so a refused certificate shows up
+    as an "unknown CA" alert or as the connection closing mid-handshake.
+    """
     import ssl
 
     chain, e = [], exc
     while e is not None and len(chain) < 8:
         chain.append(e)
         e = e.__cause__ or e.__context__
-    text = " ".join(str(e) for e in chain)
+    text = " ".join(f"{type(e).__name__}: {e}" for e in chain)
     hint = " (check --tls-ca-file, --tls-cert and --tls-key: the scheduler and this client must trust one CA)"
+    scheme = _scheme(address)
     if any(isinstance(e, ssl.SSLCertVerificationError) for e in chain) or "certificate does not match" in text:
         why = "TLS handshake failed: the scheduler's certificate is not signed by the CA this client trusts" + hint
-    elif "UNKNOWN_CA" in text or "CERTIFICATE_REQUIRED" in text or "BAD_CERTIFICATE" in text:
+    elif scheme in _SECURE_SCHEMES and any(k in text for k in ("SSL", "EOF", "Connection reset", "CommClosed")):
         why = "TLS handshake failed: the scheduler refused this client's certificate" + hint
-    elif _scheme(address) in _PLAIN_SCHEMES and ("reset by peer" in text or "WRONG_VERSION" in text):
+    elif scheme in _PLAIN_SCHEMES and ("reset by peer" in text or "WRONG_VERSION" in text):
         why = "the connection was reset (does the scheduler require tls://?)"
     else:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        why = first
+        why = re.sub(r"^in <[^>]*>: ", "", first)
     return ClusterError(f"cannot connect to the Dask scheduler at {address}: {why}")
 
 
