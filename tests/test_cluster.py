@@ -24,6 +24,7 @@ from semantics_cli.pipeline.cluster import (
     RunCluster,
     TLSFiles,
     address_host,
+    dashboard_warning,
     parse_dashboard,
     plain_address_warning,
 )
@@ -119,12 +120,15 @@ def test_dashboard_addresses():
     assert parse_dashboard("8787") == "127.0.0.1:8787"
     assert parse_dashboard(":8787") == "127.0.0.1:8787"  # Dask itself would take ':8787' as every interface
     assert parse_dashboard("0.0.0.0:8787") == "0.0.0.0:8787"
-    assert parse_dashboard("[::1]:8787") == "[::1]:8787"
-    for bad in ("host", "1:2:x", "127.0.0.1:99999"):
+    assert parse_dashboard("localhost:0") == "localhost:0"
+    for bad in ("host", "1:2:x", "127.0.0.1:99999", "[::1]:8787"):
         with pytest.raises(ClusterError, match="--dashboard"):
             parse_dashboard(bad)
     with pytest.raises(ClusterError, match="local cluster"):
         ClusterConfig(scheduler="tcp://127.0.0.1:8786", dashboard="")
+    assert dashboard_warning("127.0.0.1:0") is None and dashboard_warning("localhost:8787") is None
+    assert "anyone who can reach this machine" in dashboard_warning("0.0.0.0:8787")
+    assert dashboard_warning("192.0.2.7:8787")
 
 
 def test_plain_addresses_to_other_hosts_are_warned_about():
@@ -235,6 +239,7 @@ def test_tls_files_need_a_tls_address(tmp_path):
     tls = TLSFiles(files.ca_file, files.cert, files.key)
     with pytest.raises(ClusterError, match="use tls://"):
         ClusterConfig(scheduler="tcp://127.0.0.1:8786", tls=tls)
+    assert ClusterConfig(scheduler="127.0.0.1:8786", tls=tls).scheduler == "tls://127.0.0.1:8786"
     with pytest.raises(ClusterError, match="no such file"):
         ClusterConfig(scheduler="tls://127.0.0.1:8786", tls=TLSFiles(tmp_path / "missing.pem", files.cert))
     bad = tmp_path / "bad.pem"

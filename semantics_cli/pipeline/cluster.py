@@ -91,6 +91,8 @@ class ClusterConfig:
             if self.scheduler:
                 raise ClusterError("--dashboard is for the local cluster; an existing scheduler serves its own")
         if self.scheduler:
+            if self.tls is not None and "://" not in self.scheduler:  # head:8786 with certificates: tls://head:8786
+                object.__setattr__(self, "scheduler", f"tls://{self.scheduler}")
             check_address(self.scheduler)
             scheme = _scheme(self.scheduler)
             if self.tls is not None and scheme not in _SECURE_SCHEMES:
@@ -171,26 +173,21 @@ def plain_address_warning(address: str) -> str | None:
 def parse_dashboard(value: str | None) -> str:
     """``--dashboard`` value -> ``HOST:PORT``: empty -> 127.0.0.1 and a free port; ``PORT`` or ``:PORT`` -> on 127.0.0.1.
 
-    Raises ClusterError for anything else than ``[HOST]:PORT`` or ``PORT`` (``[::1]:8787`` for IPv6).
+    Raises ClusterError for anything else than ``[HOST:]PORT`` (Dask's dashboard takes IPv4 hosts and names only).
     """
     text = (value or "").strip()
     if not text:
         return DEFAULT_DASHBOARD
-    if text.startswith("["):
-        host, _, port = text[1:].partition("]:")
-        host = f"[{host}]"
-    elif ":" in text:
-        host, _, port = text.rpartition(":")
-    else:
-        host, port = "", text
-    if not port.isdigit() or not 0 <= int(port) <= 65535:
+    host, _, port = text.rpartition(":")
+    if not port.isdigit() or not 0 <= int(port) <= 65535 or ":" in host or "[" in host:
         raise ClusterError(f"--dashboard {value!r}: expected [HOST:]PORT, e.g. 127.0.0.1:8787")
     return f"{host or LOOPBACK}:{int(port)}"
 
 
-def _dashboard_warning(address: str) -> str | None:
-    host = address.rsplit(":", 1)[0].strip("[]")
-    if host in ("0.0.0.0", "::") or not is_loopback(host):
+def dashboard_warning(address: str) -> str | None:
+    """The warning for a dashboard that other machines can reach, else None."""
+    host = address.rsplit(":", 1)[0]
+    if host == "0.0.0.0" or not is_loopback(host):
         return (f"the dashboard listens on {address}: anyone who can reach this machine there can see the run's "
                 f"tasks, logs and workers")  # fmt: skip
     return None
@@ -335,7 +332,7 @@ class RunCluster:
         if cfg.dashboard is not None:
             if importlib.util.find_spec("bokeh") is None:
                 raise ClusterError("--dashboard needs bokeh: pip install 'bokeh>=3.1'")
-            warning = _dashboard_warning(cfg.dashboard)
+            warning = dashboard_warning(cfg.dashboard)
             if warning:
                 self.warn(warning)
         self.workers = cfg.workers or (os.cpu_count() or 1)
@@ -352,7 +349,7 @@ class RunCluster:
         if cfg.dashboard is not None:
             port = self.client.scheduler_info().get("services", {}).get("dashboard")
             host = cfg.dashboard.rsplit(":", 1)[0]
-            shown = LOOPBACK if host.strip("[]") in ("0.0.0.0", "::") else host
+            shown = LOOPBACK if host == "0.0.0.0" else host
             self.dashboard = f"http://{shown}:{port}/status" if port else None
 
     def wait_for_workers(self, timeout: float = 120) -> None:
