@@ -19,7 +19,12 @@ import numpy as np
 from semantics_cli.errors import ImageError, RenderError, SceneError
 from semantics_cli.io.atomic import remove_stale_temps
 from semantics_cli.model import aovs
-from semantics_cli.model.frames import expand_pattern, has_frame_placeholder, parse_frames
+from semantics_cli.model.frames import (
+    expand_pattern,
+    has_frame_placeholder,
+    outside_range_warning,
+    parse_frames,
+)
 from semantics_cli.model.info import choose_camera, pick_resolution
 from semantics_cli.model.progress import Progress
 from semantics_cli.render.recentre import recentre, trace_origin
@@ -76,6 +81,7 @@ class RenderPlan:
     times: list[float]
     encoding: object | None  # usd.schema.Encoding
     code_rows: np.ndarray | None  # (f, k_stage, 3) uint64 in stage object order
+    warnings: tuple[str, ...] = ()  # e.g. --frames outside the stage's time range
 
 
 def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
@@ -106,6 +112,7 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
             times = parse_frames(cfg.frames, stage.start_time, stage.end_time)
         except ValueError as exc:
             raise SceneError(str(exc)) from exc
+    range_warning = outside_range_warning(cfg.frames, times, stage.authored_range)
     code_rows = None
     if enc is not None:
         if meta.resolution != (width, height) or meta.camera != camera:
@@ -122,7 +129,8 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
             missing = [t for t in times if not any(abs(t - e) < 1e-9 for e in enc.frames)]
             if missing:
                 notes.append(f"{len(missing)} frame(s) were not encoded; their mask AOV is left out")
-    return RenderPlan(camera, int(width), int(height), conform, times, enc, code_rows), notes
+    warnings = (range_warning,) if range_warning else ()
+    return RenderPlan(camera, int(width), int(height), conform, times, enc, code_rows, warnings), notes
 
 
 def sample_frame_index(t: float) -> int:
@@ -303,7 +311,7 @@ class RenderSession:
         self.plan, self.notes = plan_render(self.stage, cfg)
         self.accel = make_accelerator()
         self.pool = RenderPool(cfg.workers) if cfg.workers > 1 else None  # workers start on the first frame
-        self.warnings: list[str] = []
+        self.warnings: list[str] = list(self.plan.warnings)
         self.crypto_collisions: list[tuple[str, str]] = []
         if "crypto" in cfg.aovs:
             self.crypto_collisions = crypto_collisions(self.stage.objects)
