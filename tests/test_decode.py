@@ -296,7 +296,7 @@ def test_honest_sequence_verifies(scene, tmp_path):
                 assert bo["nearest_depth"][row] is None and bo["ghost"][row] in ("occluded", "ambiguity")
             x0, y0, x1, y1 = blocks["bounds"][b]
             origin, _, _ = r.camera.rays(np.array([(x0 + x1) / 2]), np.array([(y0 + y1) / 2]))
-            pos = np.array(doc["objects"][o]["translate"])
+            pos = np.array(doc["objects"][o]["centre"])
             assert bo["d"][row] == pytest.approx(float(np.linalg.norm(pos - origin[0])), rel=1e-9)
             assert bo["ray_distance"][row] <= bo["d"][row] + 1e-12
         # a code claims exactly its blocks

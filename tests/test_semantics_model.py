@@ -16,7 +16,8 @@ def _semantics(codes: np.ndarray, bits: int) -> sem.FrameSemantics:
     grid = BlockGrid(bits, "seed", 32, 32) if bits <= 16 else BlockGrid(bits, "square", 256, 256)
     k = codes.shape[0]
     table = sem.ObjectTable(tuple(f"/o{i}" for i in range(k)), tuple(f"/o{i}" for i in range(k)), ((),) * k,
-                            np.ones(k, bool), np.tile(np.eye(4), (k, 1, 1)), codes, bits)
+                            np.ones(k, bool), np.tile(np.eye(4), (k, 1, 1)), codes, bits,
+                            bounds=np.tile([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], (k, 1, 1)))
     stats = sem.PixelStats(np.zeros(k, np.int64), np.zeros((k, 4), np.int64), np.zeros(k, bool))
     pairs = sem.BlockPairs(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0),
                            np.zeros(0), np.zeros(0, bool), np.zeros(0, np.int8), np.zeros(0, bool))
@@ -33,7 +34,7 @@ def test_64_bit_codes_survive_json_as_integers_and_hex():
         assert [m["r"], m["g"], m["b"]] == code
         assert [int(m[c + "_hex"], 16) for c in "rgb"] == code and all(len(m[c + "_hex"]) == 16 for c in "rgb")
     assert doc["objects"][0]["mask"]["r_hex"] == "f" * 16
-    assert doc["objects"][0]["neighbours"] == [{"index": 1, "path": "/o1", "distance": 0.0}]
+    assert doc["objects"][0]["neighbours"] == [{"index": 1, "path": "/o1", "distance": 0.0, "gap": 0.0}]
 
 
 def test_dumps_refuses_nan_and_is_stable():

@@ -202,6 +202,43 @@ def point_ray_distances(
 MAX_NEIGHBOUR_PAIRS = 2_000_000
 
 
+def bounds_centres(bounds: np.ndarray) -> np.ndarray:
+    """World centres of axis-aligned bounds boxes.
+
+    Parameters
+    ----------
+    bounds : (k, 2, 3) float64
+        Min and max corners (NaN: no geometry).
+
+    Returns
+    -------
+    centres : (k, 3) float64
+        ``(min + max) / 2``; NaN rows where the box is not finite.
+    """
+    b = np.asarray(bounds, dtype=np.float64).reshape(-1, 2, 3)
+    ok = np.all(np.isfinite(b.reshape(-1, 6)), axis=1)
+    return np.where(ok[:, None], 0.5 * (b[:, 0] + b[:, 1]), np.nan)
+
+
+def box_gaps(bounds: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Euclidean distances between pairs of axis-aligned boxes (0 when they touch or overlap).
+
+    Parameters
+    ----------
+    bounds : (k, 2, 3) float64
+    a, b : (m,) int
+        Box indices of each pair.
+
+    Returns
+    -------
+    gaps : (m,) float64
+        ``|max(0, lo_a - hi_b, lo_b - hi_a)|`` per axis, then the norm.
+    """
+    lo, hi = bounds[:, 0], bounds[:, 1]
+    sep = np.maximum(0.0, np.maximum(lo[a] - hi[b], lo[b] - hi[a]))
+    return np.linalg.norm(sep, axis=1) + 0.0
+
+
 def neighbour_lists(positions: np.ndarray, present: np.ndarray, cutoff: float) -> list[tuple[np.ndarray, np.ndarray]]:
     """Objects within ``cutoff`` of each object (centre to centre).
 

@@ -36,11 +36,18 @@ Conventions (the JSON schema repeats them)
   would show at one sample per pixel, the mask AOV's sampling), united with the
   object's visible pixels so the ratio always lies in [0, 1]; null when
   ``unoccluded_pixels`` is 0.
+* ``centre``: the centre of the object's world axis-aligned bounds (its
+  triangles' world vertices at the frame's time code; per instance for native
+  and PointInstancer instances). It is where the object *is*, whatever its
+  transform: geometry authored in world space has an identity transform and a
+  ``translate`` at the origin, but its true ``centre``.
 * ``d`` (the paper's "distance to centre of frameblock"): from the object's
-  world position (its ``world_from_object`` translation) to the world point of
-  the block centre on the camera's near plane (the origin of the primary ray
-  through the block's centre pixel coordinate). ``ray_distance``: from the
-  object's position to that ray (a half line starting on the near plane).
+  ``centre`` to the world point of the block centre on the camera's near plane
+  (the origin of the primary ray through the block's centre pixel coordinate).
+  ``ray_distance``: from the object's ``centre`` to that ray (a half line
+  starting on the near plane). Neighbours: centre-to-centre distance within the
+  cutoff, with ``gap`` the distance between the two world bounds boxes (0 when
+  they touch or overlap).
 """
 
 from __future__ import annotations
@@ -57,6 +64,8 @@ from semantics_cli.model.scene import Camera
 from semantics_cli.pipeline.semantics.geometry import (
     Transforms,
     block_centre_rays,
+    bounds_centres,
+    box_gaps,
     decompose_transforms,
     neighbour_lists,
     point_ray_distances,
@@ -321,6 +330,12 @@ class FrameSemantics:
         return doc
 
     # -------------------------------------------------------------- pieces
+    def _centres(self) -> np.ndarray | None:
+        """(k, 3) world centres of the objects' bounds (NaN: no geometry); None without a stage."""
+        if self.objects.bounds is None or self.objects.world_from_object is None:
+            return None
+        return bounds_centres(self.objects.bounds)
+
     def _objects(self, tf) -> list[dict]:
         objs, st = self.objects, self.stats
         k = objs.size
@@ -334,8 +349,9 @@ class FrameSemantics:
         missed = (pairs.pixels > 0) & ~pairs.claimed if pairs.claimed is not None else None
         missed_n = np.bincount(pairs.obj[missed], minlength=k) if missed is not None else None
         neighbours = None
-        if tf is not None:
-            neighbours = neighbour_lists(tf[0].translate, objs.present & tf[1], self.cutoff)
+        centres = self._centres()
+        if tf is not None and centres is not None:
+            neighbours = neighbour_lists(centres, objs.present & tf[1], self.cutoff)
         share_of: dict[int, list[int]] = {}
         for group in self.shares:  # groups of objects with one code (few)
             for member in group:
@@ -378,6 +394,7 @@ class FrameSemantics:
             bounds = objs.bounds[i] if objs.bounds is not None else None
             has_bounds = bounds is not None and bool(np.all(np.isfinite(bounds)))
             rec["world_bounds"] = [_float_list(bounds[0]), _float_list(bounds[1])] if has_bounds else None
+            rec["centre"] = _float_list(centres[i]) if has_bounds and centres is not None else None
             if tf is not None and tf[1][i]:
                 t: Transforms = tf[0]
                 rec["translate"] = _float_list(t.translate[i])
@@ -385,10 +402,11 @@ class FrameSemantics:
                 rec["orientation"] = _float_list(t.orientation[i])
                 rec["scale"] = _float_list(t.scale[i])
                 rec["world_from_object"] = _matrix(objs.world_from_object[i])
-                idx, dist = neighbours[i]
+                idx, dist = neighbours[i] if neighbours is not None else (np.zeros(0, np.int64), np.zeros(0))
+                gap = box_gaps(objs.bounds, np.full(idx.size, i), idx) if idx.size else np.zeros(0)
                 rec["neighbours"] = [
-                    {"index": int(j), "path": objs.paths[j], "distance": float(d)}
-                    for j, d in zip(idx.tolist(), dist.tolist(), strict=True)
+                    {"index": int(j), "path": objs.paths[j], "distance": float(d), "gap": float(g)}
+                    for j, d, g in zip(idx.tolist(), dist.tolist(), gap.tolist(), strict=True)
                 ]
             else:
                 rec["translate"] = rec["rotate_xyz"] = rec["orientation"] = rec["scale"] = None
@@ -419,10 +437,11 @@ class FrameSemantics:
         p = self.pairs
         m = p.block.size
         d = ray_d = None
-        if rays is not None and tf is not None:
-            pos = tf[0].translate[p.obj]
-            d, ray_d = point_ray_distances(pos, rays[0][p.block], rays[1][p.block])
-            bad = ~tf[1][p.obj]
+        centres = self._centres()
+        if rays is not None and tf is not None and centres is not None:
+            pos = centres[p.obj]
+            d, ray_d = point_ray_distances(np.nan_to_num(pos), rays[0][p.block], rays[1][p.block])
+            bad = ~tf[1][p.obj] | ~np.all(np.isfinite(pos), axis=1)
             d = np.where(bad, np.nan, d)
             ray_d = np.where(bad, np.nan, ray_d)
         ghost = np.array(GHOST_NAMES, dtype=object)[p.ghost]
