@@ -60,6 +60,32 @@ H_SPP = "scenesem/spp"
 H_SEED = "scenesem/seed"
 H_ID_MANIFEST = "scenesem/idManifest"
 H_CODES_DIGEST = "scenesem/codesDigest"
+#: provenance: what made the render (``render --resume`` keeps a frame only when all of it matches)
+H_LAYER_DIGEST = "scenesem/encodedLayerSha256"
+H_RESOLUTION = "scenesem/resolution"
+H_CONFORM = "scenesem/conform"
+H_MAX_DEPTH = "scenesem/maxDepth"
+H_CLAMP = "scenesem/clamp"
+H_FILTER = "scenesem/filter"
+H_AOVS = "scenesem/aovs"
+H_SCENESEM_VERSION = "scenesem/scenesemVersion"
+#: header key -> the semantics JSON ``provenance`` field it fills
+PROVENANCE_KEYS = {
+    H_LAYER_DIGEST: "encoded_layer_sha256",
+    H_LAYER: "encoded_layer",
+    H_ENCODING: "encoding",
+    H_CAMERA: "camera",
+    H_RESOLUTION: "resolution",
+    H_CONFORM: "conform",
+    H_SPP: "spp",
+    H_MAX_DEPTH: "max_depth",
+    H_SEED: "seed",
+    H_CLAMP: "clamp",
+    H_FILTER: "filter",
+    H_AOVS: "aovs",
+    H_SCENESEM_VERSION: "scenesem_version",
+    H_CODES_DIGEST: "codes_digest",
+}
 #: JSON list of [path, path] pairs whose Cryptomatte IDs collide (CryptoObject part, only when any do)
 H_CRYPTO_COLLISIONS = "scenesem/cryptomatteCollisions"
 

@@ -19,6 +19,7 @@ import numpy as np
 
 from semantics_cli.errors import ImageError, RenderError, SceneError
 from semantics_cli.io.atomic import remove_stale_temps
+from semantics_cli.io.digest import file_sha256
 from semantics_cli.model import aovs
 from semantics_cli.model.frames import expand_pattern, parse_frames
 from semantics_cli.model.info import choose_camera, pick_resolution
@@ -78,6 +79,7 @@ class RenderPlan:
     times: list[float]
     encoding: object | None  # usd.schema.Encoding
     code_rows: np.ndarray | None  # (f, k_stage, 3) uint64 in stage object order
+    layer_digest: str = ""  # SHA-256 of the rendered layer's bytes
 
 
 def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
@@ -124,7 +126,8 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
             missing = [t for t in times if not any(abs(t - e) < 1e-9 for e in enc.frames)]
             if missing:
                 notes.append(f"{len(missing)} frame(s) were not encoded; their mask AOV is left out")
-    return RenderPlan(camera, int(width), int(height), conform, times, enc, code_rows), notes
+    digest = file_sha256(Path(cfg.scene))
+    return RenderPlan(camera, int(width), int(height), conform, times, enc, code_rows, digest), notes
 
 
 def sample_frame_index(t: float) -> int:
@@ -148,14 +151,34 @@ def _frame_codes(plan: RenderPlan, t: float) -> np.ndarray | None:
         return None
 
 
-def _headers(plan: RenderPlan, cfg: RenderJobConfig, t: float, objects, codes) -> dict:
-    h: dict = {
+def provenance(plan: RenderPlan, cfg: RenderJobConfig) -> dict:
+    """The header attributes that say what made a render (all but the frame and its codes).
+
+    A kept frame (``--resume``) must carry every one of them unchanged.
+    """
+    from semantics_cli import __version__
+
+    return {
         aovs.H_VERSION: aovs.FORMAT_VERSION,
-        aovs.H_FRAME: repr(float(t)),  # a string: EXR attributes from Python are float32 at best
         aovs.H_CAMERA: plan.camera,
         aovs.H_SPP: int(cfg.spp),
         aovs.H_SEED: str(int(cfg.seed)),
         aovs.H_LAYER: Path(cfg.scene).name,
+        aovs.H_LAYER_DIGEST: plan.layer_digest,
+        aovs.H_RESOLUTION: f"{plan.width}x{plan.height}",
+        aovs.H_CONFORM: plan.conform,
+        aovs.H_MAX_DEPTH: int(cfg.max_depth),
+        aovs.H_CLAMP: repr(float(cfg.clamp)),
+        aovs.H_FILTER: str(cfg.filter),
+        aovs.H_AOVS: ",".join(cfg.aovs),
+        aovs.H_SCENESEM_VERSION: __version__,
+    }
+
+
+def _headers(plan: RenderPlan, cfg: RenderJobConfig, t: float, objects, codes) -> dict:
+    h: dict = {
+        **provenance(plan, cfg),
+        aovs.H_FRAME: repr(float(t)),  # a string: EXR attributes from Python are float32 at best
     }
     if plan.encoding is not None:
         m = plan.encoding.meta
@@ -267,18 +290,42 @@ def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, object
     return parts
 
 
+def stale_reason(head: dict, plan: RenderPlan, cfg: RenderJobConfig, t: float, codes) -> str | None:
+    """Why an existing render's header does not match what this render would write (None: it matches).
+
+    Compares the frame, every provenance attribute (:func:`provenance`: layer digest,
+    encoding, camera, resolution, spp, max depth, seed, clamp, filter, AOVs, version)
+    and the frame's codes digest.
+    """
+    try:
+        frame = float(head.get(aovs.H_FRAME, "nan"))
+    except (TypeError, ValueError):
+        frame = float("nan")
+    if not abs(frame - t) <= 1e-9:
+        return "another frame"
+    want = dict(provenance(plan, cfg))
+    if plan.encoding is not None:
+        want[aovs.H_ENCODING] = plan.encoding.name
+    if codes is not None:
+        want[aovs.H_CODES_DIGEST] = aovs.codes_digest(codes)
+    for key, value in want.items():  # a dozen keys
+        if str(head.get(key)) != str(value):
+            return f"{key.split('/', 1)[-1]} {head.get(key)!r} != {value!r}"
+    return None
+
+
 def _valid_existing(path: Path, plan: RenderPlan, cfg: RenderJobConfig, t: float) -> bool:
-    """True when ``path`` reads back whole and was made for this frame and encoding."""
+    """True when ``path`` reads back whole and was made for this frame by these settings from this layer."""
     from semantics_cli.io.exr import read_exr
 
     try:
         parts = read_exr(path)
     except ImageError:
         return False
-    head = next(iter(parts.values())).attributes if parts else {}
-    if abs(float(head.get(aovs.H_FRAME, float("nan"))) - t) > 1e-9:
+    if not parts:
         return False
-    if plan.encoding is not None and head.get(aovs.H_ENCODING) != plan.encoding.name:
+    head = next(iter(parts.values())).attributes
+    if stale_reason(head, plan, cfg, t, _frame_codes(plan, t)) is not None:
         return False
     part = next(iter(parts.values()))
     return part.pixels.shape[:2] == (plan.height, plan.width)

@@ -24,6 +24,7 @@ from semantics_cli.errors import DecodeError, ImageError
 from semantics_cli.frameblock.codec import LAYOUTS, BlockGrid, check_bits
 from semantics_cli.io import cryptomatte
 from semantics_cli.io.atomic import write_text
+from semantics_cli.io.digest import file_sha256
 from semantics_cli.model import aovs
 from semantics_cli.model.frames import expand_pattern, has_frame_placeholder, parse_frames
 from semantics_cli.pipeline.decode.attribute import (
@@ -32,6 +33,7 @@ from semantics_cli.pipeline.decode.attribute import (
     shared_code_list,
     shared_groups,
 )
+from semantics_cli.pipeline.decode import checks
 from semantics_cli.pipeline.decode.header import check_header
 from semantics_cli.pipeline.decode.read import MaskImage, read_mask
 from semantics_cli.pipeline.decode.report import DecodeReport, FrameOutcome, frame_label
@@ -151,6 +153,8 @@ class _Sequence:
 
         cfg = self.cfg
         self.stage = StageScene.open(cfg.encoded)
+        self.layer_digest = file_sha256(cfg.encoded)
+        self.recaster = checks.Recaster()
         self.enc = usd_schema.read_encoding(self.stage.stage, cfg.name)
         meta = self.enc.meta
         self.grid = BlockGrid(meta.bits, meta.layout, meta.width, meta.height)
@@ -292,9 +296,11 @@ class _Sequence:
             stage_order[ok_rows] = codes[table_of_frame[ok_rows]]
             match = header_digest in (aovs.codes_digest(codes), aovs.codes_digest(stage_order))
             header["codes_digest_match"] = bool(match)
-            if not match:
-                ver.notes.append("the render's codes digest differs from the encoding's: it was rendered from another encode")
+        else:
+            match = None
         pairs, block_pixels = build_pairs(grid, att, k, img.depth, codes, exact, paths, cfg.strict)
+        if codes is not None:
+            self._checks(ver, img, frame, camera, grid, pairs, codes, exact, table_of_frame, paths, match, seconds)
         if codes is None:
             ver.status = "unverified"
             ver.failures.clear()
@@ -311,8 +317,24 @@ class _Sequence:
         return FrameSemantics(
             time=t, render=render, grid=grid, encoding=self.enc.name if self.enc else None, source=img.source,
             camera=camera, objects=table, stats=stats, pairs=pairs, verification=ver, cutoff=float(cfg.cutoff),
-            block_pixels=block_pixels, shares=att.shares,
+            block_pixels=block_pixels, shares=att.shares, provenance=checks.provenance_of(img.attributes),
         )
+
+    def _checks(self, ver, img, frame, camera, grid, pairs, codes, exact, table_of_frame, paths, match, seconds):
+        """The checks of :mod:`~semantics_cli.pipeline.decode.checks` (provenance, erased, re-cast), then the verdict."""
+        t0 = _time.perf_counter()
+        checks.check_provenance(ver, img.attributes, self.layer_digest, match)
+        seconds["check_provenance"] = _time.perf_counter() - t0
+        t1 = _time.perf_counter()
+        meta = self.enc.meta
+        if meta.method == "visible" and int(meta.samples) == 1:
+            checks.check_erased(ver, pairs, exact, len(paths), paths)
+        seconds["check_erased"] = _time.perf_counter() - t1
+        if img.codes is not None:
+            seconds["check_recast"] = self.recaster.check(ver, frame, camera, grid, img.codes, codes,
+                                                          table_of_frame, paths)
+        if ver.failures:
+            ver.status = "failed"
 
     def _crypto_table(self, img: MaskImage) -> ObjectTable:
         """Stage-less objects: every manifest name, then IDs the image holds that no name explains."""

@@ -195,6 +195,9 @@ class Verification:
     exact_set: dict = field(default_factory=lambda: {"not_claimed": 0, "visible_outside": 0, **capped([], 0)})
     shared_codes: dict = field(default_factory=lambda: capped([], 0))
     header: dict = field(default_factory=dict)
+    provenance: dict | None = None
+    erased: dict | None = None
+    recast: dict | None = None
 
     @property
     def ghost_total(self) -> int:
@@ -213,6 +216,8 @@ class Verification:
             "ghost_ambiguity": int(self.ghosts["ambiguity"]),
             "exact_not_claimed": int(self.exact_set["not_claimed"]),
             "shared_code_groups": int(self.shared_codes["count"]),
+            "erased_blocks": int(self.erased["blocks"]) if self.erased else 0,
+            "recast_mismatches": int(self.recast["mismatches"]) if self.recast else 0,
             "object_pixels": int(self.object_pixels),
             "background_pixels": int(self.background_pixels),
         }
@@ -232,6 +237,9 @@ class Verification:
             "exact_set": self.exact_set,
             "shared_codes": self.shared_codes,
             "header": self.header,
+            "provenance": self.provenance,
+            "erased": self.erased,
+            "recast": self.recast,
         }
 
 
@@ -297,6 +305,7 @@ class FrameSemantics:
     cutoff: float
     block_pixels: np.ndarray
     shares: list = field(default_factory=list)
+    provenance: dict | None = None
 
     def to_dict(self) -> dict:
         """The JSON document (plain Python types; null where a value does not exist)."""
@@ -321,6 +330,7 @@ class FrameSemantics:
             "block_size": [grid.width / grid.cols, grid.height / grid.rows],
             "neighbour_cutoff": float(self.cutoff),
             "source": self.source.to_dict(),
+            "provenance": self.provenance,
             "camera": _camera_dict(self.camera) if self.camera is not None else None,
             "objects": self._objects(tf),
             "blocks": self._blocks(rays),

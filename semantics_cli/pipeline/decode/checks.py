@@ -1,0 +1,163 @@
+"""Checks that catch a broken render: wrong provenance, erased objects, swapped frames.
+
+The block-level checks of :mod:`~semantics_cli.pipeline.decode.verify` prove that every
+object pixel lies in a block its code claims; they cannot see pixels that are *not*
+there. These checks do, each adding one failure line and its prims / blocks to the
+JSON ``verification``:
+
+* provenance (``verification.provenance``): the render's header names the SHA-256 of
+  the encoded layer it was rendered from and the digest of the frame's codes; a render
+  of another encoding, or of another version of the scene (re-encoded, so another
+  layer), fails.
+* erased (``verification.erased``, ``--method visible`` encodings cast with one ray per
+  pixel): every block of an object's exact ``:blocks`` holds at least one pixel
+  centre whose primary ray hits the object; such a block without any of the object's
+  pixels fails.
+* re-cast (``verification.recast``, every stage decode with a mask AOV): a fixed
+  sample of :data:`RECAST_SAMPLES` pixel centres is traced again through the stage
+  (the renderer's camera and primary-hit pass, Embree) and the object hit is compared
+  with the pixel's code. More than :func:`recast_tolerance` mismatches fail (an
+  erased or painted-over object, a frame swapped with another of a moving scene).
+"""
+
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass
+
+import numpy as np
+
+from semantics_cli.frameblock.codec import BlockGrid
+from semantics_cli.model import aovs
+from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.pipeline.semantics.model import LIST_CAP, BlockPairs, Verification, capped
+
+#: Pixel centres re-cast per frame (deterministic sample, the same for every frame of a size).
+RECAST_SAMPLES = 4096
+
+
+def recast_tolerance(n: int) -> int:
+    """Mismatching re-cast samples a frame may have and still verify: 0.1 % of them, at least 2.
+
+    Honest renders measure 0 (the same rays through the same accelerator); the slack is for a
+    silhouette pixel whose hit flips between float32 BVH builds.
+    """
+    return max(2, n // 1000)
+
+
+def provenance_of(attrs: dict) -> dict | None:
+    """The semantics JSON ``provenance`` of a render from its ``scenesem/*`` header (None: foreign file)."""
+    if not attrs or aovs.H_LAYER_DIGEST not in attrs:
+        return None
+    out = {}
+    for key, field in aovs.PROVENANCE_KEYS.items():  # a dozen keys
+        v = attrs.get(key)
+        if field in ("spp", "max_depth") and v is not None:
+            v = int(v)
+        elif field == "seed" and v is not None:
+            v = int(v)
+        elif field == "clamp" and v is not None:
+            v = float(v)
+        elif field == "aovs" and v is not None:
+            v = [a for a in str(v).split(",") if a]
+        elif v is not None:
+            v = str(v)
+        out[field] = v
+    return out
+
+
+def check_provenance(ver: Verification, attrs: dict, layer_digest: str | None, codes_match: bool | None) -> None:
+    """Fail a render made from another encoded layer, or with other codes than this frame's."""
+    got = attrs.get(aovs.H_LAYER_DIGEST)
+    rec = {"render_layer_sha256": got, "layer_sha256": layer_digest,
+           "layer_match": None if got is None or layer_digest is None else got == layer_digest,
+           "codes_match": codes_match}
+    ver.provenance = rec
+    if rec["layer_match"] is False:
+        ver.failures.append(
+            f"the render was made from another encoded layer (sha256 {got[:12]}..., this one is "
+            f"{layer_digest[:12]}...): another encoding or version of the scene; render it again"
+        )
+    if codes_match is False:
+        ver.failures.append("the render's codes digest differs from the encoding's at this frame: "
+                            "it was rendered from another encode or frame")
+
+
+def check_erased(ver: Verification, pairs: BlockPairs, exact: list[np.ndarray] | None, k: int, paths: tuple) -> None:
+    """``--method visible`` (one ray per pixel): a block of ``:blocks`` without any of the object's pixels fails."""
+    if exact is None:
+        return
+    sizes = np.array([b.size for b in exact], dtype=np.int64)
+    if k == 0 or sizes.sum() == 0:
+        ver.erased = {"blocks": 0, **capped([], 0)}
+        return
+    ekeys = np.repeat(np.arange(k, dtype=np.int64), sizes) + np.concatenate(exact).astype(np.int64) * k
+    vis = pairs.block[pairs.pixels > 0] * k + pairs.obj[pairs.pixels > 0]
+    empty = ekeys[~np.isin(ekeys, vis)]
+    obj = empty % k
+    counts = np.bincount(obj, minlength=k)
+    bad = np.flatnonzero(counts)
+    items = [{"index": int(i), "path": paths[i], "block_count": int(counts[i]),
+              "blocks": (empty[obj == i] // k)[:LIST_CAP].tolist()} for i in bad[:LIST_CAP].tolist()]  # capped
+    ver.erased = {"blocks": int(empty.size), **capped(items, int(bad.size))}
+    if empty.size:
+        names = ", ".join(str(paths[i]) for i in bad[:3].tolist())
+        ver.failures.append(
+            f"{int(empty.size)} blocks of {int(bad.size)} objects' exact :blocks show none of their pixels "
+            f"(erased from the render?): {names}{' ...' if bad.size > 3 else ''}"
+        )
+
+
+@dataclass
+class Recaster:
+    """Re-casts a fixed sample of pixel centres through the stage, one accelerator for the sequence."""
+
+    samples: int = RECAST_SAMPLES
+    accel: object | None = None
+
+    def sample(self, width: int, height: int) -> np.ndarray:
+        """Flat pixel indices of the sample (sorted, without repeats; every pixel when the image is small)."""
+        n = width * height
+        if n <= self.samples:
+            return np.arange(n, dtype=np.int64)
+        rng = np.random.default_rng(0x5CE5E)
+        return np.sort(rng.choice(n, size=self.samples, replace=False)).astype(np.int64)
+
+    def check(self, ver: Verification, frame: FrameScene, camera: Camera, grid: BlockGrid,
+              pixel_codes: np.ndarray, codes: np.ndarray, table_of_frame: np.ndarray, paths: tuple) -> float:
+        """Compare the re-cast hits with the render's codes; returns the seconds taken."""
+        from semantics_cli.render import make_accelerator
+        from semantics_cli.render.integrator import primary_hits
+        from semantics_cli.render.recentre import recentre, trace_origin
+
+        t0 = _time.perf_counter()
+        pix = self.sample(grid.width, grid.height)
+        y, x = np.divmod(pix, grid.width)
+        traced, cam = recentre(frame, camera, trace_origin(frame))
+        if self.accel is None:
+            self.accel = make_accelerator()
+        hit = primary_hits(traced, cam, self.accel, x + 0.5, y + 0.5).astype(np.int64)
+        table = np.where(hit >= 0, table_of_frame[np.maximum(hit, 0)], -1)
+        want = np.zeros((pix.size, 3), dtype=np.uint64)
+        ok = table >= 0
+        want[ok] = codes[table[ok]]
+        got = pixel_codes.reshape(-1, 3)[pix]
+        bad = np.flatnonzero(np.any(want != got, axis=1))
+        tol = recast_tolerance(pix.size)
+        lost = table[bad]
+        lost = lost[lost >= 0]
+        objs, counts = np.unique(lost, return_counts=True)
+        order = np.argsort(-counts, kind="stable")
+        items = [{"index": int(i), "path": paths[i], "samples": int(c)}
+                 for i, c in zip(objs[order][:LIST_CAP].tolist(), counts[order][:LIST_CAP].tolist(), strict=True)]
+        ver.recast = {"samples": int(pix.size), "mismatches": int(bad.size), "tolerance": int(tol),
+                      "pixels": [[int(v) for v in p] for p in np.stack([x[bad], y[bad]], 1)[:LIST_CAP].tolist()],
+                      **capped(items, int(objs.size))}
+        if bad.size > tol:
+            names = ", ".join(str(it["path"]) for it in items[:3])
+            ver.failures.append(
+                f"{int(bad.size)} of {int(pix.size)} re-cast pixel centres show another object than the stage "
+                f"puts there (tolerance {tol}; a swapped frame or an erased object?)"
+                + (f": {names}" if names else "")
+            )
+        return _time.perf_counter() - t0
