@@ -1,0 +1,183 @@
+"""Broken renders fail verification, each with its one-line reason and the prims concerned.
+
+Every broken render is made for real: an honest render of the bundled scene is read
+with ``io.exr``, changed the way a broken pipeline would change it, and written back
+as an EXR; then ``decode`` must fail it.
+"""
+
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import semantics_cli.usd  # noqa: F401  (registers the schema plugin before pxr loads)
+from semantics_cli.io import exr
+from semantics_cli.model import aovs
+from semantics_cli.pipeline.decode.sequence import DecodeConfig, decode_sequence
+from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
+from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
+from tests.conftest import TABLE
+
+from pxr import Gf, Sdf, Usd, UsdGeom  # noqa: E402, I001
+
+W, H = 192, 108
+LEG = "/Table/OuterTable/Legs/Leg_03"
+
+
+@pytest.fixture(scope="module")
+def honest(tmp_path_factory):
+    """Encodings (visible and exact) of frames 1 and 31 and their honest renders, which verify."""
+    d = tmp_path_factory.mktemp("honest")
+    for method in ("visible", "exact"):
+        encode_scene(EncodeConfig(scene=TABLE, output=d / f"{method}.usda", frames="1,31", resolution=(W, H),
+                                  bits=8, method=method))
+        render_sequence(RenderJobConfig(scene=d / f"{method}.usda", output=str(d / f"{method}.####.exr"), spp=1,
+                                        max_depth=1, aovs=("mask", "id", "depth")))
+        rep = decode(d / f"{method}.usda", d / f"{method}.####.exr", d / f"{method}.####.json")
+        assert rep.exit_code == 0, [f.line for f in rep.frames]
+    return d
+
+
+def decode(enc, renders, out, **kw):
+    return decode_sequence(DecodeConfig(encoded=enc, renders=str(renders), output=str(out), **kw))
+
+
+def decode_one(enc, render, out, t):
+    rep = decode(enc, render, out, frames=repr(float(t)))
+    (frame,) = rep.frames
+    return frame, (json.loads(Path(frame.output).read_text()) if frame.output else None)
+
+
+def object_index(part: exr.ExrPart, path: str) -> int:
+    manifest = json.loads(part.attributes[aovs.H_ID_MANIFEST])
+    return next(int(i) for i, p in manifest.items() if p == path)
+
+
+def erase(src: Path, dst: Path, path: str) -> int:
+    """Write ``src`` with every pixel of ``path`` set to background in the mask and id AOVs; returns the pixels."""
+    parts = exr.read_exr(src)
+    mask = parts[aovs.PART_MASK]
+    ids = mask.pixels[..., mask.channels.index(aovs.ID_CHANNEL)]
+    hit = ids == object_index(mask, path) + 1
+    pixels = mask.pixels.copy()
+    pixels[hit] = 0
+    parts[aovs.PART_MASK] = dataclasses.replace(mask, pixels=pixels)
+    exr.write_exr(dst, list(parts.values()))
+    return int(hit.sum())
+
+
+def test_honest_renders_have_no_recast_mismatch(honest):
+    for method in ("visible", "exact"):
+        for t in (1, 31):
+            doc = json.loads((honest / f"{method}.{t:04d}.json").read_text())
+            v = doc["verification"]
+            assert v["status"] == "verified" and v["recast"]["mismatches"] == 0 and v["recast"]["samples"] == 4096
+            assert v["provenance"]["layer_match"] is True and v["provenance"]["codes_match"] is True
+            assert (v["erased"] is not None) == (method == "visible")
+
+
+def test_erased_object_fails_with_visible_method(honest, tmp_path):
+    n = erase(honest / "visible.0001.exr", tmp_path / "r.0001.exr", LEG)
+    assert n > 0
+    frame, doc = decode_one(honest / "visible.usda", tmp_path / "r.####.exr", tmp_path / "s.####.json", 1)
+    v = doc["verification"]
+    assert frame.status == "failed" and v["status"] == "failed"
+    line = next(f for f in v["failures"] if "erased" in f)
+    assert LEG in line and "exact :blocks show none of their pixels" in line
+    assert [it["path"] for it in v["erased"]["items"]] == [LEG] and v["erased"]["blocks"] >= 1
+
+
+def test_erased_object_fails_with_a_geometric_method(honest, tmp_path):
+    ring = "/Table/OuterTable/OuterRing"
+    n = erase(honest / "exact.0001.exr", tmp_path / "r.0001.exr", ring)
+    assert n > 200
+    frame, doc = decode_one(honest / "exact.usda", tmp_path / "r.####.exr", tmp_path / "s.####.json", 1)
+    v = doc["verification"]
+    assert frame.status == "failed"
+    line = next(f for f in v["failures"] if "re-cast" in f)
+    assert ring in line
+    assert v["recast"]["mismatches"] > v["recast"]["tolerance"] and v["recast"]["items"][0]["path"] == ring
+    # the re-cast samples that mismatch are pixels of the ring (the test's own pixel count bounds them)
+    assert v["recast"]["mismatches"] <= n
+
+
+def _moved_leg_scene(d: Path) -> Path:
+    """The bundled scene with one leg moved by a tenth of its width (measured here with BBoxCache)."""
+    src = d / "table.usda"
+    shutil.copy(TABLE, src)
+    stage = Usd.Stage.Open(str(src))
+    leg = stage.GetPrimAtPath(LEG)
+    box = UsdGeom.BBoxCache(Usd.TimeCode(1), [UsdGeom.Tokens.default_]).ComputeWorldBound(leg).ComputeAlignedRange()
+    width = box.GetSize()[0]
+    UsdGeom.Xformable(leg).AddTranslateOp().Set(Gf.Vec3d(0.1 * width, 0, 0))
+    stage.GetRootLayer().Save()
+    assert Sdf.Layer.FindOrOpen(str(src)) is not None
+    return src
+
+
+def test_render_of_another_version_of_the_scene_fails(honest, tmp_path):
+    src = _moved_leg_scene(tmp_path)
+    encode_scene(EncodeConfig(scene=src, output=tmp_path / "enc.usda", frames="1,31", resolution=(W, H), bits=8,
+                              method="visible"))
+    frame, doc = decode_one(tmp_path / "enc.usda", honest / "visible.####.exr", tmp_path / "s.####.json", 1)
+    v = doc["verification"]
+    assert frame.status == "failed" and v["provenance"]["layer_match"] is False
+    assert any("another encoded layer" in f for f in v["failures"])
+
+
+def test_render_of_another_encoding_fails(honest, tmp_path):
+    encode_scene(EncodeConfig(scene=TABLE, output=tmp_path / "enc.usda", frames="1,31", resolution=(W, H), bits=8,
+                              method="visible", layout="square"))
+    frame, _ = decode_one(tmp_path / "enc.usda", honest / "visible.####.exr", tmp_path / "s.####.json", 1)
+    # the header names another grid: the frame fails before any pixel is read
+    assert frame.status == "failed" or frame.error
+    assert "render was made for encoding" in frame.line
+
+
+def test_codes_digest_mismatch_fails(honest, tmp_path):
+    parts = exr.read_exr(honest / "exact.0001.exr")
+    parts = {n: dataclasses.replace(p, attributes={**p.attributes, aovs.H_CODES_DIGEST: "0" * 16})
+             for n, p in parts.items()}
+    exr.write_exr(tmp_path / "r.0001.exr", list(parts.values()))
+    frame, doc = decode_one(honest / "exact.usda", tmp_path / "r.####.exr", tmp_path / "s.####.json", 1)
+    assert frame.status == "failed" and doc["verification"]["provenance"]["codes_match"] is False
+    assert any("codes digest differs" in f for f in doc["verification"]["failures"])
+
+
+def test_swapped_frame_fails(honest, tmp_path):
+    # frame 31's render under frame 1's name: the header says so
+    shutil.copy(honest / "exact.0031.exr", tmp_path / "r.0001.exr")
+    frame, _ = decode_one(honest / "exact.usda", tmp_path / "r.####.exr", tmp_path / "s.####.json", 1)
+    assert frame.error and "render is of frame 31, expected frame 1" in frame.line
+    # and with its header rewritten to frame 1 (digests dropped): the re-cast rays see the moved parts
+    parts = exr.read_exr(honest / "exact.0031.exr")
+    strip = {aovs.H_FRAME: repr(1.0)}
+    parts = {n: dataclasses.replace(p, attributes={**{k: v for k, v in p.attributes.items()
+                                                      if k != aovs.H_CODES_DIGEST}, **strip})
+             for n, p in parts.items()}
+    exr.write_exr(tmp_path / "q.0001.exr", list(parts.values()))
+    frame, doc = decode_one(honest / "exact.usda", tmp_path / "q.####.exr", tmp_path / "t.####.json", 1)
+    v = doc["verification"]
+    assert frame.status == "failed"
+    assert any("re-cast" in f for f in v["failures"]), v["failures"]
+    assert v["recast"]["mismatches"] > v["recast"]["tolerance"]
+
+
+def test_pixels_painted_into_a_foreign_block_fail(honest, tmp_path):
+    parts = exr.read_exr(honest / "exact.0001.exr")
+    mask = parts[aovs.PART_MASK]
+    idx = object_index(mask, LEG)
+    ids = mask.pixels[..., mask.channels.index(aovs.ID_CHANNEL)]
+    src = np.argwhere(ids == idx + 1)[0]
+    pixels = mask.pixels.copy()
+    pixels[0, 0] = pixels[src[0], src[1]]  # the leg's code and id in the top-left corner (sky)
+    parts[aovs.PART_MASK] = dataclasses.replace(mask, pixels=pixels)
+    exr.write_exr(tmp_path / "r.0001.exr", list(parts.values()))
+    frame, doc = decode_one(honest / "exact.usda", tmp_path / "r.####.exr", tmp_path / "s.####.json", 1)
+    v = doc["verification"]
+    assert frame.status == "failed"
+    assert any("blocks their codes do not claim" in f for f in v["failures"])
+    assert [it["path"] for it in v["misses"]["items"]] == [LEG] and v["misses"]["items"][0]["blocks"] == [0]
