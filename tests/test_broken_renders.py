@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pxr import Gf, Sdf, Usd, UsdGeom  # noqa: E402, I001
 
 import semantics_cli.usd  # noqa: F401  (registers the schema plugin before pxr loads)
 from semantics_cli.io import exr
@@ -20,8 +21,6 @@ from semantics_cli.pipeline.decode.sequence import DecodeConfig, decode_sequence
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
 from tests.conftest import TABLE
-
-from pxr import Gf, Sdf, Usd, UsdGeom  # noqa: E402, I001
 
 W, H = 192, 108
 LEG = "/Table/OuterTable/Legs/Leg_03"
@@ -76,6 +75,7 @@ def test_honest_renders_have_no_recast_mismatch(honest):
             v = doc["verification"]
             assert v["status"] == "verified" and v["recast"]["mismatches"] == 0 and v["recast"]["samples"] == 4096
             assert v["provenance"]["layer_match"] is True and v["provenance"]["codes_match"] is True
+            assert v["provenance"]["source_match"] is True and doc["provenance"]["spp"] == 1
             assert (v["erased"] is not None) == (method == "visible")
 
 
@@ -125,7 +125,19 @@ def test_render_of_another_version_of_the_scene_fails(honest, tmp_path):
     frame, doc = decode_one(tmp_path / "enc.usda", honest / "visible.####.exr", tmp_path / "s.####.json", 1)
     v = doc["verification"]
     assert frame.status == "failed" and v["provenance"]["layer_match"] is False
-    assert any("another encoded layer" in f for f in v["failures"])
+    assert v["provenance"]["source_match"] is False
+    assert any("another version of the scene" in f for f in v["failures"])
+
+
+def test_re_encoding_that_adds_frames_keeps_earlier_renders_valid(honest, tmp_path):
+    # a batch run adds frames: the layer changes, this frame's codes and the scene do not
+    encode_scene(EncodeConfig(scene=TABLE, output=tmp_path / "enc.usda", frames="1,31,61", resolution=(W, H),
+                              bits=8, method="visible"))
+    frame, doc = decode_one(tmp_path / "enc.usda", honest / "visible.####.exr", tmp_path / "s.####.json", 1)
+    v = doc["verification"]
+    assert frame.status == "verified", v["failures"]
+    assert v["provenance"] == {**v["provenance"], "layer_match": False, "source_match": True, "codes_match": True}
+    assert any("re-encoded after this render" in n for n in v["notes"])
 
 
 def test_render_of_another_encoding_fails(honest, tmp_path):

@@ -12,8 +12,9 @@ from semantics_cli.errors import ImageError
 from semantics_cli.io import cryptomatte as cm
 from semantics_cli.io import cryptomatte_layers as layers
 from semantics_cli.io import exr
+from tests.conftest import CORPUS as SHARED_CORPUS
 
-CORPUS = Path("/work/shared/corpus/cryptomatte")
+CORPUS = SHARED_CORPUS / "cryptomatte"
 needs_corpus = pytest.mark.skipif(
     not (CORPUS / "multichannel.exr").exists(), reason="Cryptomatte corpus absent"
 )

@@ -184,20 +184,16 @@ def test_atomic_write_leaves_nothing_on_failure(tmp_path, frame_parts):
         exr.write_exr(tmp_path / "f.tif", parts)
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root ignores directory permissions")
-def test_atomic_write_in_read_only_directory(tmp_path, frame_parts):
+def test_atomic_write_in_an_unwritable_folder(tmp_path, frame_parts):
+    # a folder beneath a regular file: no one, root included, can create files there
     parts, _ = frame_parts
-    locked = tmp_path / "locked"
-    locked.mkdir()
-    locked.chmod(0o555)
-    try:
-        with pytest.raises(ImageError, match="cannot write"):
-            exr.write_exr(locked / "f.exr", parts)
-        with pytest.raises(ImageError, match="cannot write"):
-            images.write_png(locked / "f.png", np.zeros((2, 2, 3), np.uint8))
-        assert os.listdir(locked) == []
-    finally:
-        locked.chmod(0o755)
+    blocker = tmp_path / "file"
+    blocker.write_bytes(b"x")
+    with pytest.raises(ImageError, match="cannot write"):
+        exr.write_exr(blocker / "f.exr", parts)
+    with pytest.raises(ImageError, match="cannot write"):
+        images.write_png(blocker / "f.png", np.zeros((2, 2, 3), np.uint8))
+    assert sorted(os.listdir(tmp_path)) == ["file"] and blocker.read_bytes() == b"x"
 
 
 def test_replacing_an_existing_file(tmp_path, frame_parts):

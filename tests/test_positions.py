@@ -10,14 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pxr import Usd, UsdGeom  # noqa: E402, I001
 
 import semantics_cli.usd  # noqa: F401  (registers the schema plugin before pxr loads)
 from semantics_cli.pipeline.decode.sequence import DecodeConfig, decode_sequence
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
 from tests.conftest import TABLE, validate_semantics
-
-from pxr import Usd, UsdGeom  # noqa: E402, I001
 
 FRAMES = (1.0, 31.0)
 

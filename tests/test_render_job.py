@@ -111,3 +111,47 @@ def test_resume_removes_temps_of_dead_renders_only(visible_render, tmp_path):
                                           resume=True, frames="1"))
     assert not stale.exists() and live.exists()
     assert any("removed 1 temporary file" in n for n in rep.notes)
+
+
+def _resume(enc, out, **kw):
+    cfg = dict(spp=2, max_depth=2, workers=1, resume=True, frames="1")
+    cfg.update(kw)
+    (res,) = render_sequence(RenderJobConfig(scene=enc, output=str(out / "r.####.exr"), **cfg)).frames
+    head = read_exr(res.path)[aovs.PART_MASK].attributes
+    return res.skipped, head
+
+
+@pytest.mark.parametrize("change, header", [
+    (dict(spp=8), (aovs.H_SPP, 8)),
+    (dict(seed=7), (aovs.H_SEED, "7")),
+    (dict(max_depth=3), (aovs.H_MAX_DEPTH, 3)),
+    (dict(clamp=4.0), (aovs.H_CLAMP, "4.0")),
+    (dict(filter="box"), (aovs.H_FILTER, "box")),
+])
+def test_resume_redoes_a_frame_made_with_other_settings(visible_render, tmp_path, change, header):
+    d, enc, _ = visible_render
+    out = tmp_path / "p"
+    out.mkdir()
+    (out / "r.0001.exr").write_bytes((d / "r.0001.exr").read_bytes())
+    assert _resume(enc, out)[0] is True  # same settings: kept
+    skipped, head = _resume(enc, out, **change)
+    assert skipped is False and head[header[0]] == header[1]
+    assert _resume(enc, out, **change)[0] is True  # and now kept under the new settings
+
+
+def test_resume_redoes_a_frame_of_a_re_encoded_layer(visible_render, tmp_path):
+    d, enc, _ = visible_render
+    layer = tmp_path / "vis.usda"
+    layer.write_bytes(enc.read_bytes())
+    out = tmp_path / "p"
+    out.mkdir()
+    (out / "r.0001.exr").write_bytes((d / "r.0001.exr").read_bytes())
+    assert _resume(layer, out)[0] is True  # a copy of the layer: the same bytes, kept
+    before = read_exr(out / "r.0001.exr")[aovs.PART_MASK].attributes[aovs.H_LAYER_DIGEST]
+    encode_scene(EncodeConfig(scene=TABLE, output=layer, bits=8, method="visible", resolution=(192, 108),
+                              frames="1,37"))
+    skipped, head = _resume(layer, out)
+    assert skipped is False and head[aovs.H_BITS] == 8 and head[aovs.H_LAYER_DIGEST] != before
+    from semantics_cli.io.digest import file_sha256
+
+    assert head[aovs.H_LAYER_DIGEST] == file_sha256(layer)

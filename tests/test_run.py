@@ -6,6 +6,7 @@ tiny (96x54, 2 spp) so each test runs in seconds.
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -128,6 +129,42 @@ def test_frame_that_fails_is_retried_then_reported(reference, cluster, tmp_path)
     ref = _outputs(reference)
     assert all(got[k] == ref[k] for k in got)
     assert "renders/table.0003.exr" not in got
+    attempts = {f["frame"]: f["attempts"] for f in json.loads((out / "run.json").read_text())["frames"]}
+    assert attempts == {1.0: 1, 2.0: 1, 3.0: 2, 4.0: 1, 5.0: 1, 6.0: 1}  # retries=1: tried twice
+
+
+def test_frame_that_fails_once_succeeds_on_its_retry(reference, cluster, tmp_path):
+    out = tmp_path / "once"
+    obstacle = out / "renders" / "table.0003.exr"
+    obstacle.mkdir(parents=True)  # the first attempt cannot write its EXR
+    seen = []
+
+    def progress(n=1, total=None, info=None):
+        if info and "frame 3 failed on attempt 1" in info:
+            seen.append(info)
+            obstacle.rmdir()  # cleared before the retry is submitted: a transient fault
+
+    rep = run_pipeline(RunConfig.of(TABLE, out, scheduler=cluster.address, **OPTS), progress=progress)
+    assert rep.exit_code == 0, [f.error for f in rep.frames]
+    assert len(seen) == 1 and "cannot write" in seen[0]
+    manifest = json.loads((out / "run.json").read_text())
+    assert {f["frame"]: f["attempts"] for f in manifest["frames"]} == {1.0: 1, 2.0: 1, 3.0: 2, 4.0: 1, 5.0: 1, 6.0: 1}
+    assert all(f["status"] == "done" for f in manifest["frames"])
+    assert _outputs(out) == _outputs(reference)
+
+
+def test_run_resume_redoes_frames_rendered_with_other_settings(reference, cluster, tmp_path):
+    out = tmp_path / "settings"
+    shutil.copytree(reference, out)
+    again = run_pipeline(RunConfig.of(TABLE, out, scheduler=cluster.address, resume=True, **OPTS))
+    assert [f.status for f in again.frames] == ["kept"] * 6  # same settings: every frame kept
+    opts = dict(OPTS, render=dict(spp=4, max_depth=3))
+    rep = run_pipeline(RunConfig.of(TABLE, out, scheduler=cluster.address, resume=True, **opts))
+    assert rep.exit_code == 0 and [f.status for f in rep.frames] == ["done"] * 6
+    for p in sorted((out / "renders").glob("*.exr")):
+        assert read_exr(p)["mask"].attributes["scenesem/spp"] == 4
+    for p in sorted((out / "semantics").glob("table.*.json")):
+        assert json.loads(p.read_text())["provenance"]["spp"] == 4
 
 
 def test_lock_keeps_two_runs_apart(cluster, tmp_path):
@@ -150,35 +187,38 @@ def test_outputs_outside_out_dir_are_refused(cluster, tmp_path):
     assert not any(elsewhere.iterdir())
 
 
-def _mount_tmpfs(path: Path, size: str, ro: bool = False) -> bool:
-    path.mkdir(parents=True, exist_ok=True)
-    opts = f"size={size}" + (",ro" if ro else "")
-    return subprocess.run(["mount", "-t", "tmpfs", "-o", opts, "tmpfs", str(path)], capture_output=True).returncode == 0
+def test_unwritable_out_dir_is_a_clear_error(cluster, tmp_path):
+    # a folder beneath a regular file cannot be made, by root or anyone
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    with pytest.raises(ScenesemError, match="cannot create .*file/out: Not a directory"):
+        run_pipeline(RunConfig.of(TABLE, blocker / "out", scheduler=cluster.address, **OPTS))
+    assert blocker.read_text() == "not a folder"
 
 
-def test_read_only_out_dir_is_a_clear_error(cluster, tmp_path):
-    mnt = tmp_path / "ro"
-    if not _mount_tmpfs(mnt, "1m", ro=True):
-        pytest.skip("cannot mount a tmpfs here")
-    try:
-        with pytest.raises(ScenesemError, match="cannot write"):
-            run_pipeline(RunConfig.of(TABLE, mnt, scheduler=cluster.address, **OPTS))
-    finally:
-        subprocess.run(["umount", str(mnt)], check=False)
+def _limit_file_size(limit: int):
+    """preexec_fn: files larger than ``limit`` bytes cannot be written (EFBIG, as on a full disk)."""
+    import resource
+
+    def apply():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    return apply
 
 
-def test_full_disk_fails_frames_cleanly(cluster, tmp_path):
-    mnt = tmp_path / "small"
-    if not _mount_tmpfs(mnt, "900k"):
-        pytest.skip("cannot mount a tmpfs here")
-    try:
-        rep = run_pipeline(RunConfig.of(TABLE, mnt / "out", scheduler=cluster.address, **OPTS))
-        assert rep.exit_code == 1
-        failed = [f for f in rep.frames if f.status == "failed"]
-        assert failed and all("space" in (f.error or "").lower() or "write" in (f.error or "").lower() for f in failed)
-        _no_partial(mnt / "out")
-    finally:
-        subprocess.run(["umount", str(mnt)], check=False)
+def test_full_disk_fails_frames_cleanly(tmp_path):
+    # a child process whose files may not grow past 60 kB: the encoded layer fits, EXRs of 96x54 do not
+    out = tmp_path / "full"
+    cmd = [str(Path(sys.executable).with_name("scenesem")), "run", str(TABLE), "-o", str(out), "--frames", "1-2",
+           "--bits", "8", "--resolution", "96x54", "--spp", "2", "--max-depth", "3", "--workers", "1",
+           "--retries", "0"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, preexec_fn=_limit_file_size(60_000))
+    assert res.returncode == 1, res.stderr
+    assert "Traceback" not in res.stderr + res.stdout
+    manifest = json.loads((out / "run.json").read_text())
+    failed = [f for f in manifest["frames"] if f["status"] == "failed"]
+    assert failed and all("File too large" in f["error"] and "cannot write" in f["error"] for f in failed), failed
+    _no_partial(out)
 
 
 def test_killed_client_then_resume(reference, cluster, tmp_path):
@@ -242,4 +282,18 @@ def test_batch_chunks_share_one_out_dir(reference, tmp_path):
     assert one.exit_code == 0 and two.exit_code == 0
     assert [f.frame for f in two.frames] == [4.0, 5.0, 6.0]
     assert any("re-encoded" in n for n in two.notes)
-    assert _outputs(out) == _outputs(reference)  # chunks 1-3 then 4-6 equal one 1-6 run
+    # chunks 1-3 then 4-6 equal one 1-6 run, but for the layer digests their provenance names
+    assert _without_layer_digests(out) == _without_layer_digests(reference)
+
+
+def _without_layer_digests(out: Path) -> dict:
+    got = {}
+    for p in sorted((out / "renders").glob("*.exr")):
+        got[p.name] = {n: part.pixels.tobytes() for n, part in read_exr(p).items()}
+    for p in sorted((out / "semantics").glob("table.*.json")):
+        doc = json.loads(p.read_text())
+        doc["provenance"].pop("encoded_layer_sha256")
+        for key in ("render_layer_sha256", "layer_sha256"):
+            doc["verification"]["provenance"].pop(key)
+        got[p.name] = doc
+    return got

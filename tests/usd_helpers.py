@@ -1,12 +1,11 @@
 """Helpers for the StageScene tests: tiny USD stages built in temp dirs, and the USD corpus."""
 
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 import semantics_cli.usd
+from tests.conftest import CORPUS as SHARED_CORPUS
 
 # pxr must load after semantics_cli.usd (it registers the schema plugin); this
 # statement keeps the import sorter from moving pxr above it
@@ -15,9 +14,7 @@ PLUGIN_DIR = semantics_cli.usd.SCHEMA_DIR
 from pxr import Gf, Sdf, Usd, UsdGeom  # noqa: E402
 
 # the shared corpus (as tests/conftest.py finds it); tests using it skip when it is absent
-CORPUS = (
-    Path(os.environ.get("SCENESEM_CORPUS", Path(__file__).resolve().parents[2] / "shared" / "corpus")) / "usd"
-)
+CORPUS = SHARED_CORPUS / "usd"
 needs_corpus = pytest.mark.skipif(not CORPUS.exists(), reason="USD corpus not available")
 
 # a closed unit cube as quads, counter-clockwise from outside (right-handed)

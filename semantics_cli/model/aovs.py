@@ -62,6 +62,7 @@ H_ID_MANIFEST = "scenesem/idManifest"
 H_CODES_DIGEST = "scenesem/codesDigest"
 #: provenance: what made the render (``render --resume`` keeps a frame only when all of it matches)
 H_LAYER_DIGEST = "scenesem/encodedLayerSha256"
+H_SOURCE_DIGEST = "scenesem/sourceSha256"  # the encoding's source scene (EncodingMeta.source_sha256)
 H_RESOLUTION = "scenesem/resolution"
 H_CONFORM = "scenesem/conform"
 H_MAX_DEPTH = "scenesem/maxDepth"
@@ -73,6 +74,7 @@ H_SCENESEM_VERSION = "scenesem/scenesemVersion"
 PROVENANCE_KEYS = {
     H_LAYER_DIGEST: "encoded_layer_sha256",
     H_LAYER: "encoded_layer",
+    H_SOURCE_DIGEST: "source_sha256",
     H_ENCODING: "encoding",
     H_CAMERA: "camera",
     H_RESOLUTION: "resolution",

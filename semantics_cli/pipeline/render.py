@@ -184,6 +184,7 @@ def _headers(plan: RenderPlan, cfg: RenderJobConfig, t: float, objects, codes) -
         m = plan.encoding.meta
         h.update({
             aovs.H_ENCODING: plan.encoding.name,
+            aovs.H_SOURCE_DIGEST: str(m.source_sha256 or ""),
             aovs.H_BITS: m.bits,
             aovs.H_LAYOUT: m.layout,
             aovs.H_COLS: m.cols,
@@ -306,6 +307,7 @@ def stale_reason(head: dict, plan: RenderPlan, cfg: RenderJobConfig, t: float, c
     want = dict(provenance(plan, cfg))
     if plan.encoding is not None:
         want[aovs.H_ENCODING] = plan.encoding.name
+        want[aovs.H_SOURCE_DIGEST] = str(plan.encoding.meta.source_sha256 or "")
     if codes is not None:
         want[aovs.H_CODES_DIGEST] = aovs.codes_digest(codes)
     for key, value in want.items():  # a dozen keys

@@ -155,6 +155,7 @@ class RunFrameResult:
     task_seconds: float = 0.0
     worker: str | None = None
     error: str | None = None
+    attempts: int = 1  # tasks run for this frame (1 + retries used)
 
 
 @dataclass
@@ -396,7 +397,7 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None) -> RunReport:
         else:
             cluster = LocalCluster(
                 n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                silence_logs=40,
+                silence_logs=50,  # CRITICAL: failed tasks are reported per frame, not as worker tracebacks
             )  # fmt: skip
             client = Client(cluster)
         try:
@@ -405,16 +406,32 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None) -> RunReport:
                 client.wait_for_workers(workers, timeout=120)
             report.cluster_seconds = _time.perf_counter() - t_cluster
             t_frames = _time.perf_counter()
-            futures = {client.submit(frame_task, job, t, retries=cfg.retries, pure=False, key=f"frame-{t:g}-{os.getpid()}-{_time.time_ns()}"): t
-                       for t in times}  # fmt: skip
+            attempts = dict.fromkeys(times, 1)
+
+            def submit(t):  # retried here, not by Dask, so run.json records each frame's attempts
+                return client.submit(frame_task, job, t, pure=False,
+                                     key=f"frame-{t:g}-{attempts[t]}-{os.getpid()}-{_time.time_ns()}")
+
+            futures = {submit(t): t for t in times}
             results: dict[float, RunFrameResult] = {}
-            for fut in as_completed(futures):
-                t = futures[fut]
+            pending = as_completed(list(futures))
+            for fut in pending:
+                t = futures.pop(fut)
                 try:
                     results[t] = fut.result()
+                    results[t].attempts = attempts[t]
                 except Exception as exc:  # noqa: BLE001 - reported per frame
                     msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-                    results[t] = RunFrameResult(frame=t, status="failed", error=f"{type(exc).__name__}: {msg}")
+                    if attempts[t] <= cfg.retries:
+                        if progress:
+                            progress(0, info=f"frame {t:g} failed on attempt {attempts[t]} ({msg}): retrying")
+                        attempts[t] += 1
+                        again = submit(t)
+                        futures[again] = t
+                        pending.add(again)
+                        continue
+                    results[t] = RunFrameResult(frame=t, status="failed", error=f"{type(exc).__name__}: {msg}",
+                                                attempts=attempts[t])
                 if progress:
                     progress(1)
             report.frames_seconds = _time.perf_counter() - t_frames

@@ -66,21 +66,40 @@ def provenance_of(attrs: dict) -> dict | None:
     return out
 
 
-def check_provenance(ver: Verification, attrs: dict, layer_digest: str | None, codes_match: bool | None) -> None:
-    """Fail a render made from another encoded layer, or with other codes than this frame's."""
+def check_provenance(ver: Verification, attrs: dict, layer_digest: str | None, source_digest: str | None,
+                     codes_match: bool | None) -> None:
+    """Fail a render made from another version of the scene, another encoding, or with other codes.
+
+    * the header's source-scene digest differs from the encoding's: another version of the scene;
+    * the frame's codes digest differs: another encoding (or frame);
+    * the encoded-layer digest differs while both of those match: the layer was re-encoded
+      since (e.g. frames added by a batch run), this frame's codes are unchanged: a note.
+      Without a source digest in the header, a layer mismatch fails.
+    """
     got = attrs.get(aovs.H_LAYER_DIGEST)
+    src = attrs.get(aovs.H_SOURCE_DIGEST) or None
     rec = {"render_layer_sha256": got, "layer_sha256": layer_digest,
            "layer_match": None if got is None or layer_digest is None else got == layer_digest,
+           "source_match": None if src is None or not source_digest else src == source_digest,
            "codes_match": codes_match}
     ver.provenance = rec
-    if rec["layer_match"] is False:
+    if rec["source_match"] is False:
         ver.failures.append(
-            f"the render was made from another encoded layer (sha256 {got[:12]}..., this one is "
-            f"{layer_digest[:12]}...): another encoding or version of the scene; render it again"
+            f"the render was made from another version of the scene (source sha256 {src[:12]}..., the "
+            f"encoding's is {source_digest[:12]}...): render it again"
         )
     if codes_match is False:
         ver.failures.append("the render's codes digest differs from the encoding's at this frame: "
-                            "it was rendered from another encode or frame")
+                            "it was rendered from another encoding or frame")
+    if rec["layer_match"] is False and not ver.failures:
+        if rec["source_match"] and codes_match:
+            ver.notes.append("the encoded layer was re-encoded after this render (same scene, same codes at "
+                             "this frame)")
+        else:
+            ver.failures.append(
+                f"the render was made from another encoded layer (sha256 {got[:12]}..., this one is "
+                f"{layer_digest[:12]}...): another encoding or version of the scene; render it again"
+            )
 
 
 def check_erased(ver: Verification, pairs: BlockPairs, exact: list[np.ndarray] | None, k: int, paths: tuple) -> None:

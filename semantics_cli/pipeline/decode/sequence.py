@@ -27,13 +27,13 @@ from semantics_cli.io.atomic import write_text
 from semantics_cli.io.digest import file_sha256
 from semantics_cli.model import aovs
 from semantics_cli.model.frames import expand_pattern, has_frame_placeholder, parse_frames
+from semantics_cli.pipeline.decode import checks
 from semantics_cli.pipeline.decode.attribute import (
     attribute_codes,
     attribute_crypto,
     shared_code_list,
     shared_groups,
 )
-from semantics_cli.pipeline.decode import checks
 from semantics_cli.pipeline.decode.header import check_header
 from semantics_cli.pipeline.decode.read import MaskImage, read_mask
 from semantics_cli.pipeline.decode.report import DecodeReport, FrameOutcome, frame_label
@@ -323,7 +323,7 @@ class _Sequence:
     def _checks(self, ver, img, frame, camera, grid, pairs, codes, exact, table_of_frame, paths, match, seconds):
         """The checks of :mod:`~semantics_cli.pipeline.decode.checks` (provenance, erased, re-cast), then the verdict."""
         t0 = _time.perf_counter()
-        checks.check_provenance(ver, img.attributes, self.layer_digest, match)
+        checks.check_provenance(ver, img.attributes, self.layer_digest, self.enc.meta.source_sha256, match)
         seconds["check_provenance"] = _time.perf_counter() - t0
         t1 = _time.perf_counter()
         meta = self.enc.meta
@@ -387,7 +387,8 @@ def decode_frame_files(
         As in :class:`DecodeConfig`.
     resume : bool
         Keep an existing JSON made from this render (same render path and time
-        code, newer than the render) instead of decoding again.
+        code, newer than the render, rendered from this encoded layer) instead of
+        decoding again.
 
     Returns
     -------
@@ -407,8 +408,9 @@ def decode_frame_files(
         try:
             doc = json.loads(out.read_text(encoding="utf-8"))
             ref = Path(os.path.relpath(exr.resolve(), out.resolve().parent)).as_posix()
+            made_from = (doc.get("provenance") or {}).get("encoded_layer_sha256")
             if doc.get("schema") == SCHEMA_VERSION and doc.get("render") == ref \
-                    and float(doc.get("time_code")) == float(time):
+                    and float(doc.get("time_code")) == float(time) and made_from == file_sha256(encoded):
                 return doc["verification"]["status"] == "verified", out
         except (OSError, ValueError, TypeError, KeyError, AttributeError):
             pass  # not a usable earlier result: decode again
