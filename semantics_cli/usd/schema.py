@@ -166,6 +166,26 @@ def _copy_time_rates(source: Path, layer: Sdf.Layer) -> None:
         layer.framesPerSecond = src.framesPerSecond
 
 
+def _copy_stage_metadata(source: Path, layer: Sdf.Layer) -> None:
+    """Give the new layer the source's defaultPrim, metersPerUnit and upAxis (OpenUSD's validators need them).
+
+    Values the source does not author are written as USD's fallbacks (0.01 m, Y up;
+    the first root prim as defaultPrim), so the encoded layer means the same thing
+    and still passes ``UsdValidation``.
+    """
+    src = Sdf.Layer.FindOrOpen(str(source))
+    if src is None:
+        raise SceneError(f"cannot read the source layer {source}")
+    root = src.pseudoRoot
+    layer.pseudoRoot.SetInfo("metersPerUnit", float(root.GetInfo("metersPerUnit")) if root.HasInfo("metersPerUnit")
+                             else 0.01)
+    layer.pseudoRoot.SetInfo("upAxis", str(root.GetInfo("upAxis")) if root.HasInfo("upAxis") else "Y")
+    if src.defaultPrim:
+        layer.defaultPrim = src.defaultPrim
+    elif len(src.rootPrims):
+        layer.defaultPrim = src.rootPrims[0].name
+
+
 @usd_errors
 def write_encoding(source: str | Path, out: str | Path, enc: Encoding, camera_prim: tuple[str, object] | None = None) -> None:
     """Write ``enc`` to a new layer at ``out`` that sublayers ``source``.
@@ -181,6 +201,7 @@ def write_encoding(source: str | Path, out: str | Path, enc: Encoding, camera_pr
     layer = Sdf.Layer.CreateAnonymous(out.suffix)
     layer.subLayerPaths.append(_relative_sublayer(source, out))
     _copy_time_rates(source, layer)
+    _copy_stage_metadata(source, layer)
     data = dict(layer.customLayerData)
     meta = {k: _typed(v) for k, v in enc.meta.with_frames(enc.frames).to_layer_dict().items()}
     meta["frames"] = Vt.DoubleArray([float(t) for t in enc.frames])  # typed even when empty
