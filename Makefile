@@ -8,7 +8,7 @@ OUT    ?= out
 FRAMES ?= 1-24
 SPP    ?= 16
 
-.PHONY: all venv demo test lint bench bench-peers corpus batch schema example clean
+.PHONY: all venv demo test test-wheel lint bench bench-peers corpus batch schema example clean
 
 all: test
 
@@ -27,8 +27,18 @@ demo: venv
 	$(SCENESEM) run data/table.usda -o $(OUT) --frames 1-120x30 --spp $(SPP) --bits 16 --resolution $(DEMO_RES) --resume
 	@echo "demo outputs in $(OUT)/: table.encoded.usda renders/ semantics/ table.sheet.png run.json"
 
-test: venv
+test: venv test-wheel
 	$(PY) -m pytest -q -n 2 -p no:cacheprovider
+
+# the wheel installs into a fresh venv and runs encode -> render -> decode from outside the checkout
+# (about 25 s with a warm pip cache; redone only when the package or pyproject.toml change)
+WHEEL_STAMP := $(VENV)/.wheel-stamp
+PACKAGE_FILES := $(shell find semantics_cli -type f \( -name '*.py' -o -name '*.json' -o -name '*.usda' \) 2>/dev/null)
+$(WHEEL_STAMP): pyproject.toml $(PACKAGE_FILES) data/table.usda .ci/wheel-check | venv
+	.ci/wheel-check $(PY)
+	touch $(WHEEL_STAMP)
+
+test-wheel: $(WHEEL_STAMP)
 
 lint: venv
 	$(VENV)/bin/ruff check semantics_cli tests

@@ -13,16 +13,15 @@ from pathlib import Path
 
 
 def schema_dir() -> Path:
-    """Folder holding plugInfo.json and generatedSchema.usda."""
-    here = Path(__file__).resolve()
-    candidates = [
-        here.parents[2] / "schemas",  # source checkout / editable install
-        Path(sys.prefix) / "share" / "scenesem" / "schemas",  # wheel install
-    ]
-    for c in candidates:
-        if (c / "plugInfo.json").is_file():
-            return c
-    return candidates[0]
+    """Folder holding plugInfo.json and generatedSchema.usda: the package's own ``schema_plugin/``.
+
+    It ships inside the package (package data), so a wheel or ``pip install .`` finds it
+    wherever it is installed; ``SCENESEM_SCHEMA_DIR`` overrides it (a schema under development).
+    """
+    override = os.environ.get("SCENESEM_SCHEMA_DIR")
+    if override and (Path(override) / "plugInfo.json").is_file():
+        return Path(override)
+    return Path(__file__).resolve().parent / "schema_plugin"
 
 
 SCHEMA_DIR = schema_dir()

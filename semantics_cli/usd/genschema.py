@@ -1,4 +1,4 @@
-"""Regenerate ``schemas/generatedSchema.usda`` and ``plugInfo.json`` from ``schema.usda``.
+"""Regenerate ``semantics_cli/usd/schema_plugin/generatedSchema.usda`` and ``plugInfo.json`` from ``schema.usda``.
 
 usdGenSchema (shipped by usd-core, needs jinja2) writes CMake placeholders into
 plugInfo.json; a resource-only plugin needs them replaced by "" / "." / ".".
@@ -39,6 +39,6 @@ def generate(source: Path, out_dir: Path) -> None:
 
 
 if __name__ == "__main__":
-    root = Path(__file__).resolve().parents[2] / "schemas"
+    root = Path(__file__).resolve().parent / "schema_plugin"
     out = Path(sys.argv[1]) if len(sys.argv) > 1 else root
     generate(root / "schema.usda", out)
