@@ -87,6 +87,26 @@ _SMOOTH_SCHEMES = ("catmullClark", "loop")
 _IMPLICIT_CACHE_SIZE = 256
 
 
+def subdivision_warning(prims, names) -> list[str]:
+    """One line for the stage's subdivision meshes (used as their control cage, not refined), or none.
+
+    Parameters
+    ----------
+    prims : sequence of Usd.Prim
+        The prims whose geometry is read (each prototype once).
+    names : sequence of str
+        The path shown for each (its first object).
+    """
+    smooth = [n for p, n in zip(prims, names, strict=True)  # loop over source prims
+              if p.IsA(UsdGeom.Mesh) and UsdGeom.Mesh(p).GetSubdivisionSchemeAttr().Get() in _SMOOTH_SCHEMES]
+    if not smooth:
+        return []
+    more = f" and {len(smooth) - 1} more" if len(smooth) > 1 else ""
+    return [f"{smooth[0]}{more}: subdivision meshes (subdivisionScheme catmullClark or loop, USD's default when "
+            "unauthored) are used as their control cage, not refined; author subdivisionScheme = \"none\" on "
+            "polygonal meshes"]
+
+
 def gf_to_np(m) -> np.ndarray:
     """USD row-vector Gf.Matrix4d -> (4, 4) float64 acting on column vectors."""
     return np.array(m, dtype=np.float64).T

@@ -188,6 +188,10 @@ def read_materials(
         }
         row_of[path] = len(materials)
         materials.append(Material(path=path, **values))
+    coated = [m.path for m in materials if m.clearcoat > 0]
+    if coated:
+        more = f" and {len(coated) - 1} more" if len(coated) > 1 else ""
+        notes.append(f"{coated[0]}{more}: inputs:clearcoat is not rendered (the coat layer is ignored)")
     index = np.array([row_of.get(p, -1) if p else -1 for p in material_paths], dtype=np.int32)
     return tuple(materials), index
 

@@ -43,7 +43,7 @@ from semantics_cli.model import scene
 from semantics_cli.model.info import LightInfo, ObjectInfo, RenderSettings, StageInfo
 from semantics_cli.usd import camera as usdcam
 from semantics_cli.usd.diagnostics import diagnostic_lines, tf_error_message, trap, usd_errors
-from semantics_cli.usd.geometry import IDENTITY, GprimReader, Local, Placed, place_copies
+from semantics_cli.usd.geometry import IDENTITY, GprimReader, Local, Placed, place_copies, subdivision_warning
 from semantics_cli.usd.instancing import Frame
 from semantics_cli.usd.traversal import WORLD_PREDICATE, Group, ObjectTable, Source
 
@@ -150,6 +150,8 @@ class StageScene:
         with trap() as caught:
             self._table = ObjectTable(stage, self.root_layer_path)
             self._add_warnings(self._table.warnings)
+            self._add_warnings(subdivision_warning([src.prim for src in self._table.sources.values()],
+                                                   [src.name for src in self._table.sources.values()]))
             self._add_warnings(diagnostic_lines(caught))
         table = self._table
         static = int(np.count_nonzero(~table.dynamic))

@@ -190,9 +190,11 @@ class ObjectTable:
             if prim.IsActive() and prim.IsA(UsdGeom.PointInstancer):
                 for target in UsdGeom.PointInstancer(prim).GetPrototypesRel().GetForwardedTargets():
                     self._targets.add(str(target))
-            if UsdSemantics is not None and any(
-                name.startswith("SemanticsLabelsAPI") for name in prim.GetAppliedSchemas()
-            ):
+            labelled = any(name.startswith("SemanticsLabelsAPI") for name in prim.GetAppliedSchemas())
+            if labelled and UsdSemantics is None and not any("UsdSemantics" in w for w in self.warnings):
+                self.warnings.append(f"{prim.GetPath()}: this usd-core has no UsdSemantics (it needs 24.11 or "
+                                     "newer): SemanticsLabelsAPI labels cannot be read, objects come out unlabelled")
+            if UsdSemantics is not None and labelled:
                 self._has_labels = True
                 for attr in prim.GetAttributes():
                     if attr.GetName().startswith("semantics:labels:") and attr.ValueMightBeTimeVarying():

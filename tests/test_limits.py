@@ -1,0 +1,94 @@
+"""Limits that speak: one warning per stage for subdivision cages and for ignored clearcoat."""
+
+from pathlib import Path
+
+import semantics_cli.usd  # noqa: F401  (registers the schema plugin before pxr loads)
+from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
+from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
+from semantics_cli.usd.stage import StageScene
+from tests.conftest import TABLE
+
+QUAD = """
+        point3f[] points = [(-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0)]
+        int[] faceVertexCounts = [4]
+        int[] faceVertexIndices = [0, 1, 2, 3]
+"""
+
+
+def scene(d: Path, scheme_a: str, scheme_b: str, clearcoat: float) -> Path:
+    path = d / "s.usda"
+    path.write_text(f"""#usda 1.0
+(
+    defaultPrim = "World"
+    startTimeCode = 1
+    endTimeCode = 2
+)
+def Xform "World"
+{{
+    def Camera "Cam"
+    {{
+        double3 xformOp:translate = (0, 0, 6)
+        uniform token[] xformOpOrder = ["xformOp:translate"]
+    }}
+    def DistantLight "Sun"
+    {{
+        float inputs:intensity = 3
+    }}
+    def Material "Coat"
+    {{
+        token outputs:surface.connect = </World/Coat/S.outputs:surface>
+        def Shader "S"
+        {{
+            uniform token info:id = "UsdPreviewSurface"
+            float inputs:clearcoat = {clearcoat}
+            token outputs:surface
+        }}
+    }}
+    def Mesh "A" (prepend apiSchemas = ["MaterialBindingAPI"])
+    {{{QUAD}        {scheme_a}
+        rel material:binding = </World/Coat>
+        double3 xformOp:translate = (-1.2, 0, 0)
+        uniform token[] xformOpOrder = ["xformOp:translate"]
+    }}
+    def Mesh "B" (prepend apiSchemas = ["MaterialBindingAPI"])
+    {{{QUAD}        {scheme_b}
+        rel material:binding = </World/Coat>
+        double3 xformOp:translate = (1.2, 0, 0)
+        uniform token[] xformOpOrder = ["xformOp:translate"]
+    }}
+}}
+""")
+    return path
+
+
+def cage_lines(warnings):
+    return [w for w in warnings if "control cage" in w]
+
+
+def test_subdivision_meshes_get_one_warning_per_stage(tmp_path):
+    # one mesh leaves the scheme unauthored (USD's fallback: catmullClark), one authors loop
+    src = scene(tmp_path, "", 'uniform token subdivisionScheme = "loop"', 0.0)
+    (line,) = cage_lines(StageScene.open(src).warnings)
+    assert line.startswith("/World/A and 1 more: ") and "catmullClark" in line
+    report = encode_scene(EncodeConfig(scene=src, output=tmp_path / "e.usda", resolution=(32, 24)))
+    assert len(cage_lines(report.warnings)) == 1
+
+
+def test_polygonal_meshes_and_the_bundled_scene_have_no_cage_warning(tmp_path):
+    none = 'uniform token subdivisionScheme = "none"'
+    assert cage_lines(StageScene.open(scene(tmp_path, none, none, 0.0)).warnings) == []
+    assert cage_lines(StageScene.open(TABLE).warnings) == []
+
+
+def test_clearcoat_gets_one_warning_per_render(tmp_path):
+    none = 'uniform token subdivisionScheme = "none"'
+    src = scene(tmp_path, none, none, 0.8)
+    rep = render_sequence(RenderJobConfig(scene=src, output=str(tmp_path / "r.####.exr"), frames="1-2", spp=1,
+                                          max_depth=1, resolution=(16, 12), aovs=("beauty",)))
+    assert len(rep.frames) == 2
+    coat = [w for w in rep.warnings if "clearcoat" in w]
+    assert coat == ["/World/Coat: inputs:clearcoat is not rendered (the coat layer is ignored)"]
+    plain = scene(tmp_path, none, none, 0.0)
+    rep = render_sequence(RenderJobConfig(scene=plain, output=str(tmp_path / "p.####.exr"), frames="1", spp=1,
+                                          max_depth=1, resolution=(16, 12), aovs=("beauty",)))
+    assert not [w for w in rep.warnings if "clearcoat" in w]
