@@ -3,12 +3,11 @@
 from pathlib import Path
 
 import pytest
+from pxr import Usd, UsdGeom, UsdValidation  # noqa: E402, I001
 
 import semantics_cli.usd  # noqa: F401  (registers the schema plugin before pxr loads)
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 from tests.conftest import TABLE
-
-from pxr import Usd, UsdGeom, UsdValidation  # noqa: E402, I001
 
 
 def validation_errors(path: Path) -> list[str]:
