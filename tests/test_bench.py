@@ -70,11 +70,79 @@ def test_files_and_formats(quick):
             assert f"]({png})" in md
 
 
+QUAD_SCENE = """#usda 1.0
+(
+    defaultPrim = "World"
+    metersPerUnit = 1
+    upAxis = "Y"
+)
+def Xform "World"
+{
+    def Camera "Cam"
+    {
+        token projection = "orthographic"
+        float horizontalAperture = 320
+        float verticalAperture = 180
+        double3 xformOp:translate = (0, 0, 10)
+        uniform token[] xformOpOrder = ["xformOp:translate"]
+    }
+    def Mesh "Quad"
+    {
+        uniform token subdivisionScheme = "none"
+        point3f[] points = [(X0, Y1, 0), (X1, Y1, 0), (X1, Y0, 0), (X0, Y0, 0)]
+        int[] faceVertexCounts = [4]
+        int[] faceVertexIndices = [0, 1, 2, 3]
+    }
+}
+"""
+
+
+def _blocks_overlapping(grid, x0, x1, y0, y1) -> set:
+    """Blocks whose pixel box meets the open rectangle [x0, x1) x [y0, y1) (pixel units)."""
+    out = set()
+    for b in range(grid.num_blocks):  # a few hundred blocks, test side
+        bx0, by0, bx1, by1 = grid.block_pixel_bounds(np.array([b]))[0].tolist()
+        if bx0 < x1 and x0 < bx1 and by0 < y1 and y0 < by1:
+            out.add(b)
+    return out
+
+
+def test_coverage_against_a_closed_form_ground_truth(tmp_path):
+    # an orthographic camera 32 x 18 units over 320 x 180 px (0.1 unit per pixel) sees one quad covering the
+    # pixel rectangle [40.3, 200.1) x [20.3, 100.1): the sub-pixel samples (x + (i + 0.5) / 4) that fall inside
+    # are those of pixel columns 40..199 and rows 20..99, so visible@16 and visible@1 claim the blocks meeting
+    # [40, 200) x [20, 100); exact and bbox the blocks meeting the quad's own rectangle
+    from semantics_cli.frameblock.codec import BlockGrid
+
+    px0, px1, py0, py1 = 40.3, 200.1, 20.3, 100.1
+    world = {"X0": -16 + 0.1 * px0, "X1": -16 + 0.1 * px1, "Y1": 9 - 0.1 * py0, "Y0": 9 - 0.1 * py1}
+    text = QUAD_SCENE
+    for key, value in world.items():
+        text = text.replace(key, repr(round(value, 6)))
+    scene = tmp_path / "quad.usda"
+    scene.write_text(text)
+    report = run_bench(BenchConfig(scene=scene, out=tmp_path / "b", quick=True, sections=("coverage",)))
+    assert report.section("coverage").status == "ok", report.section("coverage").traceback
+    v = report.value
+    grid = BlockGrid(16, "seed", 320, 180)
+    seen = _blocks_overlapping(grid, 40, 200, 20, 100)
+    geometric = _blocks_overlapping(grid, px0, px1, py0, py1)
+    assert seen < geometric  # the quad's far edges reach into blocks no sample of it falls in
+    assert v("coverage", "visible@16", "blocks") == len(seen)
+    assert v("coverage", "visible@1", "blocks") == len(seen)
+    for m in ("exact", "bbox"):
+        assert v("coverage", m, "blocks") == len(geometric), m
+        assert v("coverage", m, "precision") == pytest.approx(len(seen) / len(geometric)), m
+        assert v("coverage", m, "recall") == 1.0, m
+    assert v("coverage", "visible@1", "precision") == v("coverage", "visible@1", "recall") == 1.0
+
+
 def test_coverage_values(quick):
     report, _, _ = quick
     v = report.value
-    assert v("coverage", "visible@16", "precision") == 1.0
-    assert v("coverage", "visible@16", "recall") == 1.0
+    # geometric methods are conservative: every block where a sub-pixel ray sees an object is claimed
+    for m in ("bbox", "edges", "exact"):
+        assert v("coverage", m, "recall") == 1.0, m
     for m in ("bbox", "edges", "exact", "visible@1", "visible@4"):
         for metric in ("precision", "recall", "worst_object_precision", "worst_object_recall"):
             assert 0.0 <= v("coverage", m, metric) <= 1.0, (m, metric)
