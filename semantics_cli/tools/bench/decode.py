@@ -29,6 +29,20 @@ def _render_exr(encoded: Path, pattern: str, t: float, spp: int, workers: int) -
     return RenderSession(jcfg).render(t).path
 
 
+def _visible_erased_check(ctx: Context, work: Path, stem: str, t: float, w: int, h: int) -> float | None:
+    """Seconds of the erased-blocks check when the frame is encoded with ``--method visible`` (one decode)."""
+    p = ctx.plan
+    encoded = work / f"{stem}.visible.usda"
+    encode_scene(EncodeConfig(scene=Path(ctx.cfg.scene), output=encoded, bits=p.decode_bits, method="visible",
+                              frames=time_label(t), resolution=(w, h)))
+    pattern = str(work / "renders-visible" / f"{stem}.####.exr")
+    _render_exr(encoded, pattern, t, 1, p.workers)
+    rep = decode_sequence(DecodeConfig(encoded=encoded, renders=pattern,
+                                       output=str(work / "semantics-visible" / f"{stem}.####.json")))
+    fo = rep.frames[0]
+    return None if fo.error else float(fo.seconds.get("check_erased", 0.0))
+
+
 def run(ctx: Context, sec: SectionResult) -> None:
     """Measure the decode time into ``sec`` (see the module docstring)."""
     p = ctx.plan
@@ -43,7 +57,8 @@ def run(ctx: Context, sec: SectionResult) -> None:
     exr_path = _render_exr(encoded, pattern, t, 1, p.workers)
     out_pattern = str(work / "semantics" / f"{stem}.####.json")
     keys = ("read", "scene", "verify", "semantics", "write")
-    per = {k: [] for k in keys}
+    checks = ("check_provenance", "check_erased", "check_recast")  # inside "verify"
+    per = {k: [] for k in keys + checks}
     calls, reads, masks, statuses = [], [], [], []
     for _ in range(p.decode_repeats):  # loop over repeats
         t0 = _time.perf_counter()
@@ -59,10 +74,11 @@ def run(ctx: Context, sec: SectionResult) -> None:
         if fo.error:
             raise ScenesemError(f"decode of frame {time_label(t)} failed: {fo.error}")
         statuses.append(fo.status)
-        for k in keys:
+        for k in keys + checks:
             per[k].append(float(fo.seconds.get(k, 0.0)))
+    erased = _visible_erased_check(ctx, work, stem, t, w, h)
     med = {k: float(np.median(v)) for k, v in per.items()}
-    frame_total = sum(med.values())
+    frame_total = sum(med[k] for k in keys)
     table = Table(
         f"Decode of one {w}×{h} frame at N = {p.decode_bits} ({p.decode_repeats} run(s), medians; "
         f"baseline: reading the EXR alone)",
@@ -74,6 +90,15 @@ def run(ctx: Context, sec: SectionResult) -> None:
     for k in keys:
         table.rows.append([labels[k], fmt(med[k]), f"{100 * med[k] / frame_total:.0f}%" if frame_total else "—"])
         ctx.record("decode", "frame", f"{k}_seconds", med[k], "s")
+    check_labels = {"check_provenance": "… of which: provenance (layer, source and codes digests)",
+                    "check_erased": "… of which: erased blocks (visible encodings only: 0 here)",
+                    "check_recast": "… of which: re-cast of 4096 pixel centres (Embree)"}
+    for k in checks:
+        table.rows.append([check_labels[k], fmt(med[k]), f"{100 * med[k] / frame_total:.0f}%" if frame_total else "—"])
+        ctx.record("decode", "frame", f"{k}_seconds", med[k], "s")
+    if erased is not None:
+        table.rows.append(["… erased-blocks check of a --method visible encoding of the frame", fmt(erased), ""])
+        ctx.record("decode", "visible", "check_erased_seconds", erased, "s")
     ok = frame_total < 0.5
     table.rows.append(["**per frame (sum)**", fmt(frame_total), met(ok) + " (< 0.5 s)"])
     table.rows.append(["baseline: exr.read_exr of every part", fmt(float(np.median(reads))), ""])
