@@ -338,7 +338,7 @@ def test_scaled_and_far_scenes_match_the_unit_scene(tmp_path, unit_table, scale,
     differ = int((ids != ref_ids).sum())
     # measured: 0 pixels differ, except 1 of 14400 (an edge pixel) for 1e-6 units at 1e6 from the origin,
     # where 1e-6 is 2**-20 of the distance and float64 rounding of the placed points differs
-    assert differ <= 0.005 * ids.size
+    assert differ <= 1
     if differ == 0:
         assert by_path(run.enc) == by_path(ref.enc)
     # no acne: the lit floor (away from its silhouette, where the pixel filter mixes in other

@@ -163,8 +163,9 @@ def test_scale_invariance(scale):
     big = render_frame(*_scene(scale), cfg)
     np.testing.assert_array_equal(big.object_id, ref.object_id)
     diff = np.abs(big.beauty - ref.beauty)
-    assert diff.mean() < 1e-4 * ref.beauty[..., :3].mean()
-    assert (diff.max(axis=-1) < 1e-4).mean() > 0.995  # every pixel identical up to rounding
+    # measured: largest difference 1.9e-6 (1e5) and 2.2e-7 (1e-4), mean 1.8e-8 of the mean: float32 rounding
+    assert diff.mean() < 1e-6 * ref.beauty[..., :3].mean()
+    assert diff.max() < 1e-5  # every pixel identical up to rounding
 
 
 def test_tiles_bound_memory_and_cover_the_image():
