@@ -387,8 +387,9 @@ def decode_frame_files(
         As in :class:`DecodeConfig`.
     resume : bool
         Keep an existing JSON made from this render (same render path and time
-        code, newer than the render, rendered from this encoded layer) instead of
-        decoding again.
+        code, newer than the render, rendered from this encoded layer — by the
+        render's provenance digest, or newer than the layer for a render without
+        provenance) instead of decoding again.
 
     Returns
     -------
@@ -408,9 +409,13 @@ def decode_frame_files(
         try:
             doc = json.loads(out.read_text(encoding="utf-8"))
             ref = Path(os.path.relpath(exr.resolve(), out.resolve().parent)).as_posix()
-            made_from = (doc.get("provenance") or {}).get("encoded_layer_sha256")
+            prov = doc.get("provenance")
+            if prov is None:  # a render without provenance: the JSON must be newer than the layer too
+                same_layer = out.stat().st_mtime_ns >= Path(encoded).stat().st_mtime_ns
+            else:
+                same_layer = prov.get("encoded_layer_sha256") == file_sha256(encoded)
             if doc.get("schema") == SCHEMA_VERSION and doc.get("render") == ref \
-                    and float(doc.get("time_code")) == float(time) and made_from == file_sha256(encoded):
+                    and float(doc.get("time_code")) == float(time) and same_layer:
                 return doc["verification"]["status"] == "verified", out
         except (OSError, ValueError, TypeError, KeyError, AttributeError):
             pass  # not a usable earlier result: decode again
