@@ -143,8 +143,14 @@ class Recaster:
         return np.sort(rng.choice(n, size=self.samples, replace=False)).astype(np.int64)
 
     def check(self, ver: Verification, frame: FrameScene, camera: Camera, grid: BlockGrid,
-              pixel_codes: np.ndarray, codes: np.ndarray, table_of_frame: np.ndarray, paths: tuple) -> float:
-        """Compare the re-cast hits with the render's codes; returns the seconds taken."""
+              pixel_codes: np.ndarray, codes: np.ndarray, table_of_frame: np.ndarray, paths: tuple,
+              own: bool = True) -> float:
+        """Compare the re-cast hits with the render's codes; returns the seconds taken.
+
+        ``own``: the pixels are scenesem's exact mask AOV (its pixel-centre primary rays), so
+        mismatches beyond :func:`recast_tolerance` fail. Another renderer's mask image samples
+        and filters pixels its own way: its mismatches are a note.
+        """
         from semantics_cli.render import make_accelerator
         from semantics_cli.render.integrator import primary_hits
         from semantics_cli.render.recentre import recentre, trace_origin
@@ -172,7 +178,10 @@ class Recaster:
         ver.recast = {"samples": int(pix.size), "mismatches": int(bad.size), "tolerance": int(tol),
                       "pixels": [[int(v) for v in p] for p in np.stack([x[bad], y[bad]], 1)[:LIST_CAP].tolist()],
                       **capped(items, int(objs.size))}
-        if bad.size > tol:
+        if bad.size > tol and not own:
+            ver.notes.append(f"{int(bad.size)} of {int(pix.size)} re-cast pixel centres show another object than "
+                             "this image (another renderer's sampling: not checked)")
+        elif bad.size > tol:
             names = ", ".join(str(it["path"]) for it in items[:3])
             ver.failures.append(
                 f"{int(bad.size)} of {int(pix.size)} re-cast pixel centres show another object than the stage "

@@ -331,8 +331,9 @@ class _Sequence:
             checks.check_erased(ver, pairs, exact, len(paths), paths)
         seconds["check_erased"] = _time.perf_counter() - t1
         if img.codes is not None:
+            own = img.source.kind == "mask" and aovs.H_LAYER_DIGEST in img.attributes
             seconds["check_recast"] = self.recaster.check(ver, frame, camera, grid, img.codes, codes,
-                                                          table_of_frame, paths)
+                                                          table_of_frame, paths, own)
         if ver.failures:
             ver.status = "failed"
 
