@@ -92,3 +92,31 @@ def test_clearcoat_gets_one_warning_per_render(tmp_path):
     rep = render_sequence(RenderJobConfig(scene=plain, output=str(tmp_path / "p.####.exr"), frames="1", spp=1,
                                           max_depth=1, resolution=(16, 12), aovs=("beauty",)))
     assert not [w for w in rep.warnings if "clearcoat" in w]
+
+
+def test_labels_that_cannot_be_read_are_a_warning(tmp_path):
+    # usd-core before 24.11 has no pxr.UsdSemantics: a child process where that module cannot be imported
+    import json
+    import subprocess
+    import sys
+
+    script = f"""
+import importlib.abc, json, sys
+class NoUsdSemantics(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name == "pxr.UsdSemantics":
+            raise ImportError("no UsdSemantics in this usd-core")
+sys.meta_path.insert(0, NoUsdSemantics())
+from semantics_cli.usd.stage import StageScene
+st = StageScene.open({str(TABLE)!r})
+print(json.dumps({{"warnings": st.warnings, "labels": [list(x) for x in st.frame(1).labels]}}))
+"""
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    lines = [w for w in out["warnings"] if "UsdSemantics" in w]
+    assert len(lines) == 1 and "24.11" in lines[0] and "labels cannot be read" in lines[0]
+    assert all(not labels for labels in out["labels"])
+    # and with UsdSemantics (this usd-core) the same stage has labels and no such warning
+    st = StageScene.open(TABLE)
+    assert not [w for w in st.warnings if "UsdSemantics" in w] and any(st.frame(1).labels)
