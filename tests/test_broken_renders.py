@@ -193,3 +193,14 @@ def test_pixels_painted_into_a_foreign_block_fail(honest, tmp_path):
     assert frame.status == "failed"
     assert any("blocks their codes do not claim" in f for f in v["failures"])
     assert [it["path"] for it in v["misses"]["items"]] == [LEG] and v["misses"]["items"][0]["blocks"] == [0]
+
+
+def test_damaged_provenance_values_are_null_not_a_crash(honest, tmp_path):
+    parts = exr.read_exr(honest / "exact.0001.exr")
+    bad = {aovs.H_SPP: "many", aovs.H_CLAMP: "nan", aovs.H_SEED: "x"}
+    parts = {n: dataclasses.replace(p, attributes={**p.attributes, **bad}) for n, p in parts.items()}
+    exr.write_exr(tmp_path / "r.0001.exr", list(parts.values()))
+    frame, doc = decode_one(honest / "exact.usda", tmp_path / "r.####.exr", tmp_path / "s.####.json", 1)
+    assert frame.status == "verified", doc["verification"]["failures"]
+    assert doc["provenance"]["spp"] is None and doc["provenance"]["clamp"] is None and doc["provenance"]["seed"] is None
+    assert doc["provenance"]["max_depth"] == 1

@@ -22,6 +22,7 @@ JSON ``verification``:
 
 from __future__ import annotations
 
+import math
 import time as _time
 from dataclasses import dataclass
 
@@ -52,16 +53,19 @@ def provenance_of(attrs: dict) -> dict | None:
     out = {}
     for key, field in aovs.PROVENANCE_KEYS.items():  # a dozen keys
         v = attrs.get(key)
-        if field in ("spp", "max_depth") and v is not None:
-            v = int(v)
-        elif field == "seed" and v is not None:
-            v = int(v)
-        elif field == "clamp" and v is not None:
-            v = float(v)
-        elif field == "aovs" and v is not None:
-            v = [a for a in str(v).split(",") if a]
-        elif v is not None:
-            v = str(v)
+        if v is not None:
+            try:
+                if field in ("spp", "max_depth", "seed"):
+                    v = int(v)
+                elif field == "clamp":
+                    v = float(v)
+                    v = v if math.isfinite(v) else None
+                elif field == "aovs":
+                    v = [a for a in str(v).split(",") if a]
+                else:
+                    v = str(v)
+            except (TypeError, ValueError):  # a foreign or damaged header value: not known
+                v = None
         out[field] = v
     return out
 
