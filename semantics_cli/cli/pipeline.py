@@ -139,7 +139,7 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
 @click.option("--filter", "pixel_filter", default="gaussian", show_default=True, type=click.Choice(["box", "gaussian"]), help="Beauty pixel filter.")
 @click.option("--beauty-float", is_flag=True, help="Store the beauty as FLOAT instead of HALF.")
 @render_options
-@click.option("--resume", is_flag=True, help="Skip frames whose output exists and reads back valid.")
+@click.option("--resume", is_flag=True, help="Keep frames whose file reads back whole and whose header says they were made from this layer with these settings (spp, depth, seed, clamp, filter, AOVs, camera, resolution); redo the rest.")
 @guarded
 def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_filter, beauty_float, max_depth,
            seed, clamp, aov_kinds, resume):
@@ -226,7 +226,7 @@ def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, c
 @click.option("--scheduler", default=None, help="Dask scheduler address, e.g. tcp://10.0.0.5:8786 (default: a local cluster).")
 @click.option("--workers", default=0, show_default=True, type=click.IntRange(0, 1024), help="Local workers (0 = one per core).")
 @click.option("--retries", default=2, show_default=True, type=click.IntRange(0, 100), help="Retries of a failing frame.")
-@click.option("--resume", is_flag=True, help="Keep finished frames that read back valid; redo the rest.")
+@click.option("--resume", is_flag=True, help="Keep finished frames that read back whole and were made from this encoding with these settings; redo the rest.")
 @guarded
 def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples, resolution, spp, max_depth, seed,
             clamp, aov_kinds, cutoff, strict, scheduler, workers, retries, resume):
