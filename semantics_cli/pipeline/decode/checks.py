@@ -106,11 +106,19 @@ def check_provenance(ver: Verification, attrs: dict, layer_digest: str | None, s
             )
 
 
-def check_erased(ver: Verification, pairs: BlockPairs, exact: list[np.ndarray] | None, k: int, paths: tuple) -> None:
-    """``--method visible`` (one ray per pixel): a block of ``:blocks`` without any of the object's pixels fails."""
+def check_erased(ver: Verification, pairs: BlockPairs, exact: list[np.ndarray] | None, k: int, paths: tuple,
+                 unsure=()) -> None:
+    """``--method visible`` (one ray per pixel): a block of ``:blocks`` without any of the object's pixels fails.
+
+    ``unsure``: objects whose pixels cannot be attributed to them alone (they share their code with
+    another object and the render has no id AOV); they are not checked.
+    """
     if exact is None:
         return
     sizes = np.array([b.size for b in exact], dtype=np.int64)
+    if len(unsure):
+        sizes[np.asarray(list(unsure), dtype=np.int64)] = 0
+        exact = [b if sizes[i] else b[:0] for i, b in enumerate(exact)]
     if k == 0 or sizes.sum() == 0:
         ver.erased = {"blocks": 0, **capped([], 0)}
         return

@@ -300,7 +300,8 @@ class _Sequence:
             match = None
         pairs, block_pixels = build_pairs(grid, att, k, img.depth, codes, exact, paths, cfg.strict)
         if codes is not None:
-            self._checks(ver, img, frame, camera, grid, pairs, codes, exact, table_of_frame, paths, match, seconds)
+            self._checks(ver, img, frame, camera, grid, pairs, codes, exact, table_of_frame, paths, match, seconds,
+                         att.shares)
         if codes is None:
             ver.status = "unverified"
             ver.failures.clear()
@@ -320,7 +321,8 @@ class _Sequence:
             block_pixels=block_pixels, shares=att.shares, provenance=checks.provenance_of(img.attributes),
         )
 
-    def _checks(self, ver, img, frame, camera, grid, pairs, codes, exact, table_of_frame, paths, match, seconds):
+    def _checks(self, ver, img, frame, camera, grid, pairs, codes, exact, table_of_frame, paths, match, seconds,
+                shares):
         """The checks of :mod:`~semantics_cli.pipeline.decode.checks` (provenance, erased, re-cast), then the verdict."""
         t0 = _time.perf_counter()
         checks.check_provenance(ver, img.attributes, self.layer_digest, self.enc.meta.source_sha256, match)
@@ -328,7 +330,9 @@ class _Sequence:
         t1 = _time.perf_counter()
         meta = self.enc.meta
         if meta.method == "visible" and int(meta.samples) == 1:
-            checks.check_erased(ver, pairs, exact, len(paths), paths)
+            # without the id AOV, objects sharing one code cannot be told apart: their pixels go to one of them
+            unsure = [m for group in shares for m in group] if img.ids is None else []
+            checks.check_erased(ver, pairs, exact, len(paths), paths, unsure)
         seconds["check_erased"] = _time.perf_counter() - t1
         if img.codes is not None:
             own = img.source.kind == "mask" and aovs.H_LAYER_DIGEST in img.attributes
