@@ -204,3 +204,61 @@ def test_damaged_provenance_values_are_null_not_a_crash(honest, tmp_path):
     assert frame.status == "verified", doc["verification"]["failures"]
     assert doc["provenance"]["spp"] is None and doc["provenance"]["clamp"] is None and doc["provenance"]["seed"] is None
     assert doc["provenance"]["max_depth"] == 1
+
+
+TWO_IN_ONE_BLOCK = """#usda 1.0
+(
+    defaultPrim = "World"
+)
+def Xform "World"
+{
+    def Camera "Cam"
+    {
+        token projection = "orthographic"
+        float horizontalAperture = 64
+        float verticalAperture = 32
+        double3 xformOp:translate = (0, 0, 10)
+        uniform token[] xformOpOrder = ["xformOp:translate"]
+    }
+    def Mesh "A"
+    {
+        uniform token subdivisionScheme = "none"
+        point3f[] points = [(-3.18, 1.42, 0), (-3.02, 1.42, 0), (-3.02, 1.58, 0), (-3.18, 1.58, 0)]
+        int[] faceVertexCounts = [4]
+        int[] faceVertexIndices = [0, 1, 2, 3]
+    }
+    def Mesh "B"
+    {
+        uniform token subdivisionScheme = "none"
+        point3f[] points = [(-2.98, 1.42, 0), (-2.82, 1.42, 0), (-2.82, 1.58, 0), (-2.98, 1.58, 0)]
+        int[] faceVertexCounts = [4]
+        int[] faceVertexIndices = [0, 1, 2, 3]
+    }
+}
+"""
+
+
+@pytest.mark.parametrize("with_id", [False, True])
+def test_objects_sharing_a_code_are_not_called_erased(tmp_path, with_id):
+    # two quads in one 4x4-pixel block (0.1 unit per pixel): both claim block 0 only, so they share one code;
+    # without the id AOV the pixels of both go to one of them, and the other's block is not an erasure
+    src = tmp_path / "two.usda"
+    src.write_text(TWO_IN_ONE_BLOCK)
+    encode_scene(EncodeConfig(scene=src, output=tmp_path / "enc.usda", resolution=(64, 32), bits=8,
+                              method="visible"))
+    render_sequence(RenderJobConfig(scene=tmp_path / "enc.usda", output=str(tmp_path / "r.####.exr"), spp=1,
+                                    max_depth=1, aovs=("mask", "depth")))
+    if not with_id:  # the mask alone, as a tool that writes no id AOV would leave it
+        parts = exr.read_exr(tmp_path / "r.0000.exr")
+        mask = parts[aovs.PART_MASK]
+        keep = [i for i, c in enumerate(mask.channels) if c != aovs.ID_CHANNEL]
+        parts[aovs.PART_MASK] = dataclasses.replace(mask, channels=tuple(mask.channels[i] for i in keep),
+                                                    pixels=np.ascontiguousarray(mask.pixels[..., keep]))
+        exr.write_exr(tmp_path / "r.0000.exr", list(parts.values()))
+    rep = decode(tmp_path / "enc.usda", tmp_path / "r.####.exr", tmp_path / "s.####.json")
+    (frame,) = rep.frames
+    doc = json.loads(Path(frame.output).read_text())
+    v = doc["verification"]
+    assert v["shared_codes"]["count"] == 1 and v["erased"]["blocks"] == 0
+    assert frame.status == "verified", v["failures"]
+    assert [o["blocks"]["claimed"] for o in doc["objects"]] == [1, 1]
