@@ -341,7 +341,8 @@ class RunCluster:
         self.cluster = LocalCluster(
             n_workers=self.workers, threads_per_worker=1, processes=True, host=LOOPBACK,
             dashboard_address=cfg.dashboard, worker_dashboard_address=None, scheduler_kwargs=http,
-            security=security, protocol="tls://" if security.require_encryption else "tcp://", silence_logs=40,
+            security=security, protocol="tls://" if security.require_encryption else "tcp://",
+            silence_logs=50,  # CRITICAL: failed tasks are reported per frame (run.json), not as worker tracebacks
         )  # fmt: skip
         self.client = Client(self.cluster, security=security)
         self.address = self.cluster.scheduler_address

@@ -23,6 +23,7 @@ from semantics_cli.errors import DecodeError, ImageError
 from semantics_cli.frameblock.codec import LAYOUTS, BlockGrid, check_bits
 from semantics_cli.io import cryptomatte
 from semantics_cli.io.atomic import write_text
+from semantics_cli.io.digest import file_sha256
 from semantics_cli.model import aovs
 from semantics_cli.model.frames import (
     expand_pattern,
@@ -32,6 +33,7 @@ from semantics_cli.model.frames import (
     strip_placeholders,
 )
 from semantics_cli.model.progress import Progress
+from semantics_cli.pipeline.decode import checks
 from semantics_cli.pipeline.decode.attribute import (
     attribute_codes,
     attribute_crypto,
@@ -152,6 +154,8 @@ class _Sequence:
 
         cfg = self.cfg
         self.stage = StageScene.open(cfg.encoded)
+        self.layer_digest = file_sha256(cfg.encoded)
+        self.recaster = checks.Recaster()
         self.enc = usd_schema.read_encoding(self.stage.stage, cfg.name)
         meta = self.enc.meta
         self.grid = BlockGrid(meta.bits, meta.layout, meta.width, meta.height)
@@ -293,9 +297,12 @@ class _Sequence:
             stage_order[ok_rows] = codes[table_of_frame[ok_rows]]
             match = header_digest in (aovs.codes_digest(codes), aovs.codes_digest(stage_order))
             header["codes_digest_match"] = bool(match)
-            if not match:
-                ver.notes.append("the render's codes digest differs from the encoding's: it was rendered from another encode")
+        else:
+            match = None
         pairs, block_pixels = build_pairs(grid, att, k, img.depth, codes, exact, paths, cfg.strict)
+        if codes is not None:
+            self._checks(ver, img, frame, camera, grid, pairs, codes, exact, table_of_frame, paths, match, seconds,
+                         att.shares)
         if codes is None:
             ver.status = "unverified"
             ver.failures.clear()
@@ -312,8 +319,28 @@ class _Sequence:
         return FrameSemantics(
             time=t, render=render, grid=grid, encoding=self.enc.name if self.enc else None, source=img.source,
             camera=camera, objects=table, stats=stats, pairs=pairs, verification=ver, cutoff=float(cfg.cutoff),
-            block_pixels=block_pixels, shares=att.shares,
+            block_pixels=block_pixels, shares=att.shares, provenance=checks.provenance_of(img.attributes),
         )
+
+    def _checks(self, ver, img, frame, camera, grid, pairs, codes, exact, table_of_frame, paths, match, seconds,
+                shares):
+        """The checks of :mod:`~semantics_cli.pipeline.decode.checks` (provenance, erased, re-cast), then the verdict."""
+        t0 = _time.perf_counter()
+        checks.check_provenance(ver, img.attributes, self.layer_digest, self.enc.meta.source_sha256, match)
+        seconds["check_provenance"] = _time.perf_counter() - t0
+        t1 = _time.perf_counter()
+        meta = self.enc.meta
+        if meta.method == "visible" and int(meta.samples) == 1:
+            # without the id AOV, objects sharing one code cannot be told apart: their pixels go to one of them
+            unsure = [m for group in shares for m in group] if img.ids is None else []
+            checks.check_erased(ver, pairs, exact, len(paths), paths, unsure)
+        seconds["check_erased"] = _time.perf_counter() - t1
+        if img.codes is not None:
+            own = img.source.kind == "mask" and aovs.H_LAYER_DIGEST in img.attributes
+            seconds["check_recast"] = self.recaster.check(ver, frame, camera, grid, img.codes, codes,
+                                                          table_of_frame, paths, own)
+        if ver.failures:
+            ver.status = "failed"
 
     def _crypto_table(self, img: MaskImage) -> ObjectTable:
         """Stage-less objects: every manifest name, then IDs the image holds that no name explains."""
@@ -366,7 +393,9 @@ def decode_frame_files(
         As in :class:`DecodeConfig`.
     resume : bool
         Keep an existing JSON made from this render (same render path and time
-        code, newer than the render) instead of decoding again.
+        code, newer than the render, rendered from this encoded layer — by the
+        render's provenance digest, or newer than the layer for a render without
+        provenance) instead of decoding again.
 
     Returns
     -------
@@ -386,8 +415,13 @@ def decode_frame_files(
         try:
             doc = json.loads(out.read_text(encoding="utf-8"))
             ref = Path(os.path.relpath(exr.resolve(), out.resolve().parent)).as_posix()
+            prov = doc.get("provenance")
+            if prov is None:  # a render without provenance: the JSON must be newer than the layer too
+                same_layer = out.stat().st_mtime_ns >= Path(encoded).stat().st_mtime_ns
+            else:
+                same_layer = prov.get("encoded_layer_sha256") == file_sha256(encoded)
             if doc.get("schema") == SCHEMA_VERSION and doc.get("render") == ref \
-                    and float(doc.get("time_code")) == float(time):
+                    and float(doc.get("time_code")) == float(time) and same_layer:
                 return doc["verification"]["status"] == "verified", out
         except (OSError, ValueError, TypeError, KeyError, AttributeError):
             pass  # not a usable earlier result: decode again

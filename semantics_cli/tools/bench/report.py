@@ -4,7 +4,7 @@ Owns :class:`Result` (one measured number, a row of results.csv),
 :class:`Table` (one printed table of formatted cells), :class:`SectionResult`
 (what one section measured, or why not), :class:`BenchReport` (the whole run),
 the cell formatters every section shares (:func:`fmt`, :func:`mega`,
-:func:`size_text`, :func:`met`, :func:`time_label`), :func:`pareto_mask` (the
+:func:`size_text`, :func:`met`), :func:`pareto_mask` (the
 ★ column of every trade table) and :func:`one_line` (an error in one line).
 Nothing here measures or writes a file (see :mod:`.output`).
 """
