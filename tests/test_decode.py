@@ -271,6 +271,7 @@ def test_honest_sequence_verifies(scene, tmp_path):
         assert np.allclose(a["translate"], [-2.0 + 0.3 * (t - 1), 0, 0])
         assert np.allclose(a["rotate_xyz"], [10, 20, 30]) and np.allclose(a["scale"], 1)
         assert a["labels"] == ["chair"] and objs["/World/b"]["labels"] == []
+        assert a["taxonomies"] == {"class": ["chair"]} and objs["/World/b"]["taxonomies"] == {}
         lo, hi = np.array(a["world_bounds"])
         assert np.all(lo < a["translate"]) and np.all(np.array(a["translate"]) < hi) and np.all(hi - lo < 1.8)
         # neighbours: symmetric, within the cutoff, nearest first

@@ -141,6 +141,12 @@ def test_labels_materials_and_info(tmp_path):
     assert by_path["/Ball"] == ()
     assert by_path["/World/PI/instance_2/Box"] == ("swarm",)
     assert by_path["/World/PI/instance_3/Spike"] == ("swarm",)  # prototype outside: instancer's labels
+    # per taxonomy, nearest first: the leg's own labels as authored, then the chair's (already listed)
+    tax = dict(zip(fs.paths, fs.taxonomies, strict=True))
+    assert tax["/Chair/Leg"] == (("class", ("leg", "chair")), ("material", ("wood",)))
+    assert tax["/Ball"] == ()
+    assert tax["/World/PI/instance_3/Spike"] == (("class", ("swarm",)),)
+    assert {lab for _, labs in tax["/Chair/Leg"] for lab in labs} == set(by_path["/Chair/Leg"])
     bindings = dict(zip(s.objects, s.material_binding_paths(), strict=True))
     assert bindings["/Chair/Leg"] == "/Looks/Red" and bindings["/Ball"] == ""
     info = s.info()

@@ -342,7 +342,10 @@ class FrameScene:
         Index into ``materials`` (-1: default material).
     materials : tuple of Material
     labels : tuple of tuple of str
-        UsdSemantics class labels per object (empty when unlabelled).
+        UsdSemantics labels per object, every taxonomy (empty when unlabelled).
+    taxonomies : tuple of tuple of (str, tuple of str)
+        Per object, ``(taxonomy, labels nearest first)`` pairs in taxonomy order
+        (the prim's own labels, then its ancestors'); empty when unlabelled.
     lights : tuple of Light
     dynamic : (k,) bool
         The object's geometry or transform varies over time.
@@ -367,6 +370,7 @@ class FrameScene:
     materials: tuple[Material, ...] = ()
     labels: tuple[tuple[str, ...], ...] = ()
     lights: tuple[Light, ...] = ()
+    taxonomies: tuple[tuple[tuple[str, tuple[str, ...]], ...], ...] = ()
     dynamic: np.ndarray | None = None
     warnings: list[str] = field(default_factory=list)
     edges: np.ndarray | None = None
@@ -400,6 +404,7 @@ def restrict_frame(frame: FrameScene, keep: np.ndarray) -> FrameScene:
         materials=frame.materials,
         labels=frame.labels,
         lights=frame.lights,
+        taxonomies=frame.taxonomies,
         dynamic=frame.dynamic,
         edges=None if frame.edges is None else frame.edges[keep[frame.edge_object]],
         edge_object=None if frame.edge_object is None else frame.edge_object[keep[frame.edge_object]],

@@ -319,6 +319,7 @@ class StageScene:
                 if not g.static:
                     soup.add(g, self._place_group(g, fr))
             labels = table.labels(fr.tc)
+            taxonomies = table.taxonomies(fr.tc)
             soup.warnings.extend(fr.warnings)
             soup.warnings.extend(diagnostic_lines(caught))
         block = soup.block()
@@ -347,6 +348,7 @@ class StageScene:
             materials=(),
             labels=labels,
             lights=(),
+            taxonomies=taxonomies,
             dynamic=dynamic,
             warnings=warnings,
             edges=edges,

@@ -46,9 +46,12 @@ The table is built once, when the stage is opened, and is the same for every fra
   transforms come from ``ComputeInstanceTransformsAtTime`` (see
   :mod:`semantics_cli.usd.instancing`). Instances scaled to zero are absent.
 * Labels: per object, the unique ``UsdSemantics`` labels of every taxonomy
-  inherited by its prim (taxonomies sorted, each taxonomy's labels in
-  authored order); PointInstancer instances add the instancer's inherited
-  labels. Materials and lights are left to other modules
+  inherited by its prim (taxonomies sorted, each taxonomy's labels sorted, as
+  ``LabelsQuery.ComputeUniqueInheritedLabels`` gives them); PointInstancer
+  instances add the instancer's inherited labels. Per taxonomy
+  (:meth:`ObjectTable.taxonomies`) the same labels nearest first: the prim's
+  own (authored order), then its parent's, up to the root, then the
+  instancer's chain, so the first is the object's most specific label. Materials and lights are left to other modules
   (:meth:`StageScene.material_binding_paths <semantics_cli.usd.stage.StageScene.material_binding_paths>`,
   :mod:`semantics_cli.usd.shading`).
 """
@@ -164,6 +167,7 @@ class ObjectTable:
         self._has_labels = False
         self._labels_vary = False
         self._static_labels: tuple[tuple[str, ...], ...] | None = None
+        self._static_taxonomies: tuple[tuple[tuple[str, tuple[str, ...]], ...], ...] | None = None
         self._ignored: dict[str, list[str]] = {}
         self._build(where)
 
@@ -316,21 +320,39 @@ class ObjectTable:
 
     def labels(self, tc: Usd.TimeCode) -> tuple[tuple[str, ...], ...]:
         """UsdSemantics labels per object: every taxonomy's inherited labels, unique."""
+        return self._labels(tc)[0]
+
+    def taxonomies(self, tc: Usd.TimeCode) -> tuple[tuple[tuple[str, tuple[str, ...]], ...], ...]:
+        """Per object, ``((taxonomy, labels nearest first), ...)`` in taxonomy order (see the module docstring)."""
+        return self._labels(tc)[1]
+
+    def _labels(self, tc: Usd.TimeCode):
+        k = len(self.paths)
         if not self._has_labels:
-            return ((),) * len(self.paths)
+            return ((),) * k, ((),) * k
         if not self._labels_vary and self._static_labels is not None:
-            return self._static_labels
+            return self._static_labels, self._static_taxonomies
         queries: dict[str, object] = {}
         out: list[tuple[str, ...]] = []
+        out_tax: list[tuple[tuple[str, tuple[str, ...]], ...]] = []
         for g in self.groups:
             labels: list[str] = []
+            nearest: dict[str, dict[str, None]] = {}
             for prim in g.label_prims:
                 for taxonomy in sorted(UsdSemantics.LabelsAPI.ComputeInheritedTaxonomies(prim)):
                     if taxonomy not in queries:
                         queries[taxonomy] = UsdSemantics.LabelsQuery(taxonomy, tc)
                     labels.extend(str(x) for x in queries[taxonomy].ComputeUniqueInheritedLabels(prim))
+                    chain = nearest.setdefault(taxonomy, {})
+                    up = prim
+                    while up.IsValid() and not up.IsPseudoRoot():  # loop over the prim's ancestors
+                        own = UsdSemantics.LabelsAPI(up, taxonomy).GetLabelsAttr()
+                        own = own.Get(tc) if own else None  # authored order (the queries sort)
+                        chain.update(dict.fromkeys(str(x) for x in own or ()))
+                        up = up.GetParent()
             out.extend([tuple(dict.fromkeys(labels))] * g.count)
-        result = tuple(out)
+            out_tax.extend([tuple((t, tuple(nearest[t])) for t in sorted(nearest))] * g.count)
+        result, result_tax = tuple(out), tuple(out_tax)
         if not self._labels_vary:
-            self._static_labels = result
-        return result
+            self._static_labels, self._static_taxonomies = result, result_tax
+        return result, result_tax

@@ -258,9 +258,11 @@ class _Sequence:
             present = np.zeros(k, dtype=bool)
             present[exists] = frame.present[frame_of_table[exists]]
             labels = tuple(tuple(frame.labels[j]) if j >= 0 and j < len(frame.labels) else () for j in frame_of_table)
+            taxonomies = tuple(frame.taxonomies[j] if 0 <= j < len(frame.taxonomies) else () for j in frame_of_table)
             bounds = np.full((k, 2, 3), np.nan)
             bounds[exists] = frame.bounds[frame_of_table[exists]]
-            table = ObjectTable(paths, tuple(enc.anchors), labels, present, wfo, codes, grid.bits, bounds=bounds)
+            table = ObjectTable(paths, tuple(enc.anchors), labels, present, wfo, codes, grid.bits, bounds=bounds,
+                                taxonomies=taxonomies)
             missing = [p for p, e in zip(paths, exists, strict=True) if not e]
         else:
             codes = exact = None

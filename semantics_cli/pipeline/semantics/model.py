@@ -83,6 +83,7 @@ class ObjectTable:
     anchors : tuple of str or None
         Editable prim of each object (None without a stage).
     labels : tuple of tuple of str
+        UsdSemantics labels of every taxonomy.
     present : (k,) bool
         Has geometry at this time (stage), or is listed by the manifest / image.
     world_from_object : (k, 4, 4) float64 or None
@@ -94,6 +95,8 @@ class ObjectTable:
         Cryptomatte ID bits (Cryptomatte decoding only).
     bounds : (k, 2, 3) float64 or None
         World axis-aligned bounds of each object's triangles (NaN: none).
+    taxonomies : tuple of tuple of (str, tuple of str)
+        Per object, ``(taxonomy, labels nearest first)`` pairs; empty: unknown or unlabelled.
     """
 
     paths: tuple
@@ -105,6 +108,7 @@ class ObjectTable:
     bits: int
     crypto_ids: np.ndarray | None = None
     bounds: np.ndarray | None = None
+    taxonomies: tuple = ()
 
     @property
     def size(self) -> int:
@@ -350,6 +354,7 @@ class FrameSemantics:
                 "path": objs.paths[i],
                 "anchor": objs.anchors[i],
                 "labels": list(objs.labels[i]) if i < len(objs.labels) else [],
+                "taxonomies": {t: list(v) for t, v in objs.taxonomies[i]} if i < len(objs.taxonomies) else {},
                 "present": bool(objs.present[i]),
                 "visible_pixels": int(st.visible[i]),
                 "bbox_tight": [int(v) for v in st.tight[i]] if st.has_tight[i] else None,
