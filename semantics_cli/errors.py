@@ -35,3 +35,7 @@ class ImageError(ScenesemError):
 
 class OutputError(ScenesemError):
     """An output file or folder cannot be written."""
+
+
+class DatasetError(ScenesemError):
+    """Semantics JSONs or their renders are missing, foreign or disagree (dataset reading and export)."""

@@ -122,6 +122,21 @@ def test_read_channels_native_types(tmp_path, frame_parts):
         exr.read_exr_channels(path, ["R"], part="nope")
 
 
+def test_read_parts_chosen_channels_in_one_open(tmp_path, frame_parts):
+    parts, _ = frame_parts
+    path = tmp_path / "frame.exr"
+    exr.write_exr(path, parts)
+    got = exr.read_exr_parts(path, {"mask": ["mask.w2", "mask.w0"], "beauty": None, "absent": None})
+    assert list(got) == ["mask", "beauty"]  # asked order; a missing part is left out
+    assert got["mask"].channels == ("mask.w2", "mask.w0") and got["mask"].dtype == "uint"
+    np.testing.assert_array_equal(got["mask"].pixels, parts[2].pixels[:, :, [2, 0]])
+    assert json.loads(got["mask"].attributes["scenesem/semantics"])["/World/obj_7"]["tile"] == 7
+    assert got["beauty"].pixels.dtype == np.float16
+    np.testing.assert_array_equal(bits(got["beauty"].select(("R", "G", "B", "A"))), bits(parts[0].pixels))
+    with pytest.raises(ImageError, match="channel 'Q' not found in part 'beauty'"):
+        exr.read_exr_parts(path, {"beauty": ["Q"]})
+
+
 # --- refusals -----------------------------------------------------------------------------------
 
 

@@ -57,6 +57,24 @@ def test_png_round_trip_exact_with_alpha(tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["a.png", "b.png"]
 
 
+def test_png_compression_and_filter_keep_pixels(tmp_path):
+    rng = np.random.default_rng(5)
+    smooth = np.broadcast_to(np.arange(W, dtype=np.uint8)[None, :, None] * 5, (H, W, 3)).copy()
+    noisy = rng.integers(0, 256, (H, W, 3), dtype=np.uint16).astype(np.uint8)
+    sizes = {}
+    for name, rgb in (("smooth", smooth), ("noisy", noisy)):
+        for level, filt in ((0, "none"), (4, "sub"), (9, "all"), (None, None)):
+            path = tmp_path / f"{name}.{level}.{filt}.png"
+            images.write_png(path, rgb, compression=level, png_filter=filt)
+            np.testing.assert_array_equal(images.read_image_any(path)[0], rgb)
+            sizes[name, level] = path.stat().st_size
+    assert sizes["smooth", 0] > sizes["smooth", 9]  # level 0 stores, 9 compresses: the option is applied
+    with pytest.raises(ImageError, match="zlib level"):
+        images.write_png(tmp_path / "x.png", noisy, compression=12)
+    with pytest.raises(ImageError, match="PNG filter"):
+        images.write_png(tmp_path / "x.png", noisy, png_filter="best")
+
+
 def test_png_refuses_lossy_input(tmp_path):
     with pytest.raises(ImageError, match="uint8 or uint16"):
         images.write_png(tmp_path / "f.png", np.zeros((2, 2, 3), np.float32))

@@ -2,7 +2,8 @@
 
 Owns :class:`ExrPart` (one homogeneous part: name, channels, pixels, storage type,
 header attributes) and :class:`ExrPartHeader`, :func:`write_exr`, and the readers
-:func:`read_exr`, :func:`read_exr_header` and :func:`read_exr_channels`, with the
+:func:`read_exr`, :func:`read_exr_header`, :func:`read_exr_channels` and
+:func:`read_exr_parts` (chosen parts and channels in one open), with the
 storage rules below. Cryptomatte layers inside EXR parts are
 :mod:`semantics_cli.io.cryptomatte_layers`; PNG and the any-format reader are
 :mod:`semantics_cli.io.images`.
@@ -46,6 +47,7 @@ __all__ = [
     "read_exr",
     "read_exr_channels",
     "read_exr_header",
+    "read_exr_parts",
     "write_exr",
 ]
 
@@ -572,6 +574,56 @@ def read_exr_channels(
         begin, end = min(index), max(index) + 1
         block = part_pixels(path, image_input, header, begin, end, storage)
         return np.ascontiguousarray(block[:, :, [i - begin for i in index]])
+    finally:
+        image_input.close()
+
+
+@foreign_input_errors
+def read_exr_parts(
+    path: str | os.PathLike[str], wanted: Mapping[str, Sequence[str] | None]
+) -> dict[str, ExrPart]:
+    """Read chosen channels of chosen parts in one open, each part in its native type.
+
+    Parameters
+    ----------
+    path : path-like
+    wanted : mapping of part name to sequence of str or None
+        The channels to read of each part (None: all of them); a part missing
+        from the file is left out of the result, a channel missing from a
+        present part raises.
+
+    Returns
+    -------
+    parts : dict[str, ExrPart]
+        By part name, in the order of ``wanted``, with the part's header
+        attributes; channels in the order asked for (None: the file's order).
+
+    Raises
+    ------
+    ImageError
+        Missing file, not an EXR, a missing channel, uint mixed with float
+        channels in one request, truncated or corrupt data.
+    """
+    path, image_input = open_exr(path)
+    try:
+        headers = {h.name: h for h in part_headers(path, image_input)}
+        parts: dict[str, ExrPart] = {}
+        for name, channels in wanted.items():  # loop over the requested parts (a few)
+            header = headers.get(name)
+            if header is None:
+                continue
+            channels = list(header.channels if channels is None else channels)
+            missing = next((c for c in channels if c not in header.channels), None)
+            if missing is not None:
+                raise ImageError(f"{path}: channel {missing!r} not found in part {name!r}")
+            index = [header.channels.index(c) for c in channels]
+            storage = _common_storage(path, header, [header.channel_types[i] for i in index])
+            begin, end = min(index), max(index) + 1
+            block = part_pixels(path, image_input, header, begin, end, storage)
+            if [i - begin for i in index] != list(range(end - begin)):
+                block = np.ascontiguousarray(block[:, :, [i - begin for i in index]])
+            parts[name] = ExrPart(name, tuple(channels), block, storage, _writable(header.attributes))
+        return parts
     finally:
         image_input.close()
 
