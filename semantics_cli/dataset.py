@@ -86,7 +86,11 @@ def _index_path(folder: Path) -> Path | None:
 
 
 def _read_index(index: Path) -> tuple[list[SemanticsRef], int]:
-    """The JSONs an index lists (moved folders are followed: a missing path is looked for beside the index)."""
+    """The JSONs an index lists (moved folders are followed: a missing path is looked for beside the index).
+
+    Reads both index forms: ``scenesem run``'s (``json``, ``exr``) and ``scenesem decode``'s
+    (``output``, ``render``); a null path is a frame that failed.
+    """
     refs: list[SemanticsRef] = []
     failed = 0
     try:
@@ -99,9 +103,11 @@ def _read_index(index: Path) -> tuple[list[SemanticsRef], int]:
         try:
             rec = json.loads(line)
             frame = rec.get("frame")
-            name = rec.get("json")
-        except (ValueError, AttributeError):
-            raise DatasetError(f"{index}:{number}: not a scenesem index line (JSON with 'frame' and 'json')") from None
+            name = rec["json"] if "json" in rec else rec["output"]  # run's index / decode's index
+        except (ValueError, AttributeError, KeyError, TypeError):
+            raise DatasetError(
+                f"{index}:{number}: not a scenesem index line (JSON with 'frame' and 'json' or 'output')"
+            ) from None
         if not name:
             failed += 1  # the frame failed in the run: no semantics were written
             continue

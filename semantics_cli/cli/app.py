@@ -19,11 +19,12 @@ def cli():
       scenesem encode data/table.usda -o out/table.encoded.usda --bits 16
       scenesem render out/table.encoded.usda -o 'out/renders/table.####.exr' --spp 16
       scenesem decode out/table.encoded.usda 'out/renders/table.####.exr' -o 'out/semantics/table.####.json'
+      scenesem export coco 'out/semantics/table.####.json' -o out/coco
     """
 
 
 for command in (pipeline.info, pipeline.example, pipeline.encode, pipeline.render, pipeline.decode, pipeline.run_cmd,
-                tools.show, tools.corpus, tools.bench):
+                tools.show, tools.corpus, tools.bench, tools.export):
     cli.add_command(command)
 
 

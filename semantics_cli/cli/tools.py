@@ -1,4 +1,5 @@
-"""The tool commands: ``show`` (contact sheet), ``corpus`` (every stage of a folder), ``bench`` (trade-offs)."""
+"""The tool commands: ``show`` (contact sheet), ``corpus`` (every stage of a folder), ``bench`` (trade-offs),
+``export coco`` (a COCO dataset)."""
 
 from __future__ import annotations
 
@@ -95,3 +96,69 @@ def bench(scene, out_dir, sections, peers, quick, workers):
             line += f"  {sec.error}"
         click.echo(line)
     click.echo(f"report: {Path(out_dir) / 'report.md'}")
+
+
+@click.group()
+def export():
+    """Export rendered frames and their semantics to the formats trainers read.
+
+    \b
+    Examples:
+      scenesem export coco out/ -o out/coco
+      scenesem export coco 'out/semantics/table.####.json' -o coco --tonemap aces --blocks
+    """
+
+
+@export.command("coco")
+@click.argument("semantics")
+@click.option("-o", "--output", required=True, type=click.Path(file_okay=False),
+              help="Dataset folder: annotations.json and images/ (new, empty or an earlier export).")
+@click.option("--tonemap", default="clamp", show_default=True, type=click.Choice(["clamp", "reinhard", "aces"]),
+              help="Linear beauty -> 8-bit sRGB, per channel: clamp = min(x, 1); reinhard = x / (1 + x); "
+                   "aces = Narkowicz's ACES filmic fit.")
+@click.option("--exposure", default=0.0, show_default=True, type=click.FloatRange(-64, 64),
+              help="Stops: the beauty is multiplied by 2**EXPOSURE before the tonemap.")
+@click.option("--taxonomy", default="class", show_default=True,
+              help="UsdSemantics taxonomy the categories come from.")
+@click.option("--skip-unlabeled", is_flag=True,
+              help="No annotation for objects without a label (default: category 'unlabeled').")
+@click.option("--include-unverified", is_flag=True,
+              help="Also export frames whose verification status is not 'verified'.")
+@click.option("--blocks", is_flag=True,
+              help="Add the frameblock grid to every image (block bounds, per-block annotation ids and pixels).")
+@click.option("--workers", default=0, show_default=True, type=click.IntRange(0, 256),
+              help="Processes (0 = one per core).")
+@guarded
+def export_coco_cmd(semantics, output, tonemap, exposure, taxonomy, skip_unlabeled, include_unverified, blocks,
+                    workers):
+    """Write a COCO instance-segmentation dataset from SEMANTICS.
+
+    SEMANTICS is a `scenesem run` output folder (its semantics/index.jsonl), a
+    decode index (*.index.jsonl), a JSON pattern such as
+    'out/semantics/table.####.json' or one semantics JSON.
+
+    Writes OUTPUT/annotations.json and OUTPUT/images/<name>.png: one image per
+    verified frame (the beauty tonemapped to 8-bit sRGB; the linear EXR is
+    referenced by exr_file), one annotation per object with pixels: COCO RLE
+    segmentation, area and tight bbox [x, y, w, h] from the exact id AOV,
+    iscrowd 0, the prim path in attributes. Categories are the objects' labels
+    in --taxonomy (an object's own label first). Frames that did not verify are
+    skipped and counted unless --include-unverified.
+
+    The RLE is scenesem's own (numpy), checked byte for byte against
+    pycocotools in the test suite: pycocotools (pip install 'scenesem[coco]')
+    is only needed to load the dataset with the COCO API, not to write it.
+
+    \b
+    Examples:
+      scenesem export coco out/ -o out/coco
+      scenesem export coco 'out/semantics/table.####.json' -o coco --tonemap aces --exposure -1
+      scenesem export coco out/ -o coco --blocks --skip-unlabeled --include-unverified
+    """
+    from semantics_cli.tools.export.coco import CocoConfig, export_coco
+
+    cfg = CocoConfig(source=semantics, output=Path(output), tonemap=tonemap, exposure=exposure, taxonomy=taxonomy,
+                     skip_unlabeled=skip_unlabeled, include_unverified=include_unverified, blocks=blocks,
+                     workers=workers)
+    report = run_with_bar(lambda cb: export_coco(cfg, cb), "frames")
+    click.echo(report.summary())
