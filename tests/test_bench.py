@@ -18,7 +18,7 @@ from semantics_cli.tools.bench.run import run_bench
 from semantics_cli.tools.bench.sections import REGISTRY, SECTIONS
 from tests.conftest import TABLE
 
-QUICK_SECTIONS = ("encode", "coverage", "bits", "render", "storage", "decode", "peers")
+QUICK_SECTIONS = ("encode", "coverage", "bits", "render", "storage", "decode", "export", "peers")
 HAVE_MPL = importlib.util.find_spec("matplotlib") is not None
 
 
@@ -120,6 +120,15 @@ def test_render_and_decode_values(quick):
     assert v("render", "reference", "noise_floor_rmse") > 0
     assert v("decode", "frame", "status") == "verified"
     assert v("decode", "frame", "frame_seconds") > 0
+
+
+def test_export_values(quick):
+    report, _, _ = quick
+    v = report.value
+    for variant in ("baseline", "export 1 worker"):
+        assert v("export", variant, "seconds_per_frame") > 0 and v("export", variant, "peak_rss_bytes") > 0
+    assert v("export", "memory", "peak_ratio_all_vs_quarter") > 0
+    assert v("export", "target", "lt_30s_120_frames_1080p") is None  # a quick run measures no target
 
 
 def test_failing_section_is_recorded_and_the_run_goes_on(tmp_path):

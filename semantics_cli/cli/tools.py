@@ -62,7 +62,7 @@ def corpus(folder, out_dir, spp, resolution):
 @click.argument("scene", type=click.Path(dir_okay=False), required=False)
 @click.option("--out", "out_dir", default="bench-out", show_default=True, type=click.Path(file_okay=False), help="Report folder.")
 @click.option("--section", "sections", multiple=True,
-              type=click.Choice(["encode", "coverage", "bits", "render", "storage", "decode", "scaling", "peers"]),
+              type=click.Choice(["encode", "coverage", "bits", "render", "storage", "decode", "scaling", "export", "peers"]),
               help="Run only these sections (repeatable; default: all but peers).")
 @click.option("--peers", is_flag=True, help="Also render with Blender (bpy) or Mitsuba 3 when installed.")
 @click.option("--quick", is_flag=True, help="Tiny sizes: checks that every section runs, numbers are meaningless.")
@@ -74,7 +74,8 @@ def bench(scene, out_dir, sections, peers, quick, workers):
     Sections: encode speed and layer size; coverage methods (precision/recall
     against visible@16); bits and layout (block size, ghosts, bytes); render
     throughput and samples/depth vs RMSE; mask storage limits found by trying;
-    decode time; Dask scaling; optional peers. Baselines are measured in the same run.
+    decode time; Dask scaling; COCO export speed and memory; optional peers.
+    Baselines are measured in the same run.
 
     \b
     Examples:

@@ -53,6 +53,8 @@ class BenchConfig:
         Samples per pixel of the depth sweep (64; quick 4).
     scaling_frames : int or None
         Frames of the scaling run (24; quick 4).
+    export_frames : int or None
+        Frames of the run the export section exports (120 at 1920x1080; quick 4 at 96x54).
     workers : int
         Render workers (0 = every core; the quick mode uses 1).
     seed : int
@@ -75,6 +77,7 @@ class BenchConfig:
     depths: tuple[int, ...] | None = None
     depth_spp: int | None = None
     scaling_frames: int | None = None
+    export_frames: int | None = None
     workers: int = 0
     seed: int = 0
 
@@ -106,6 +109,8 @@ class Plan:
     scaling_frames: int
     scaling_resolution: tuple[int, int]
     scaling_spp: int
+    export_frames: int
+    export_resolution: tuple[int, int]
     workers: int
     cold_cli: bool
 
@@ -138,6 +143,8 @@ def make_plan(cfg: BenchConfig) -> Plan:
         scaling_frames=int(cfg.scaling_frames or (4 if q else 24)),
         scaling_resolution=(64, 36) if q else (320, 180),
         scaling_spp=2 if q else 8,
+        export_frames=int(cfg.export_frames or (4 if q else 120)),
+        export_resolution=(96, 54) if q else (1920, 1080),
         workers=int(workers),
         cold_cli=not q,
     )

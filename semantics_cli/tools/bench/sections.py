@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import NamedTuple
 
-from semantics_cli.tools.bench import bits, coverage, decode, encode, peers, render, scaling, storage
+from semantics_cli.tools.bench import bits, coverage, decode, encode, export, peers, render, scaling, storage
 from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.report import SectionResult
 
@@ -33,6 +33,7 @@ REGISTRY: dict[str, Section] = {
     "storage": Section(storage.TITLE, storage.run),
     "decode": Section(decode.TITLE, decode.run),
     "scaling": Section(scaling.TITLE, scaling.run),
+    "export": Section(export.TITLE, export.run),
     "peers": Section(peers.TITLE, peers.run),
     # Hook for the next section, "stages": per-stage timing of the integrator (camera rays, intersect,
     # shading, light sampling, ...), once render/ exposes its stages as named functions. It goes in
