@@ -214,3 +214,19 @@ def test_refuses_a_folder_that_is_not_an_export(run, tmp_path):
     with pytest.raises(DatasetError, match="no frame to export"):
         export_coco(CocoConfig(source=run["pattern"].replace("####", "0002"), output=tmp_path / "none", workers=1))
     assert not (tmp_path / "none").exists()
+
+
+def test_json_without_taxonomies_uses_its_flat_labels(run, tmp_path):
+    """A semantics JSON written before `taxonomies` existed: the first flat label, whatever the taxonomy."""
+    folder = tmp_path / "old"
+    shutil.copytree(run["tmp"] / "renders", folder / "renders")
+    (folder / "semantics").mkdir()
+    doc = json.loads(json.dumps(run["docs"][1]))
+    for o in doc["objects"]:
+        del o["taxonomies"]
+    (folder / "semantics" / "scene.0001.json").write_text(json.dumps(doc))
+    out, report = export({"tmp": tmp_path}, "old-out", source=str(folder / "semantics" / "scene.0001.json"))
+    coco = load_coco(out)
+    flat = {o["path"]: (o["labels"] or [UNLABELED])[0] for o in doc["objects"]}
+    assert all(coco.cats[a["category_id"]]["name"] == flat[a["attributes"]["prim_path"]] for a in coco.anns.values())
+    assert report.flat_label_frames == 1 and "used their flat labels" in report.summary()

@@ -75,8 +75,9 @@ def write_png(
         the pixels are lossless at every level.
     png_filter : str or None
         Row filter(s) zlib may use, a key of :data:`PNG_FILTERS` (None: libpng's
-        adaptive choice). ``"sub"`` at level 4 writes a 1920x1080 RGB render about
-        4x faster than the defaults, at a similar size.
+        adaptive choice). Noisy renders compress best without filters: ``"none"`` at
+        level 4 writes a 1920x1080 path-traced frame about 4x faster than the
+        defaults and smaller.
 
     Raises
     ------

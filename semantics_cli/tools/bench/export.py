@@ -32,6 +32,18 @@ TITLE = "COCO export: seconds per frame and peak memory (issue 13 §5)"
 TARGET_SECONDS = 30.0  # 120 frames at 1920x1080 on 2 cores
 
 
+def _peak_rss_kib() -> int:
+    """This process's peak resident set (VmHWM: its own, unlike ``ru_maxrss``, which keeps the forking
+    parent's size across exec)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():  # a few dozen lines
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # Linux: KiB
+
+
 def _measure(kind: str, source: str, out: str, workers: int) -> dict:
     """One measurement in this (fresh) process: ``read`` (the baseline) or ``export``."""
     from semantics_cli.dataset import Frame, semantics_files
@@ -57,8 +69,9 @@ def _measure(kind: str, source: str, out: str, workers: int) -> dict:
         images = Path(out) / "images"
         result["png_bytes"] = sum(p.stat().st_size for p in images.iterdir())
         result["json_bytes"] = (Path(out) / "annotations.json").stat().st_size
-    result["rss_self_kib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # Linux: KiB
-    result["rss_children_kib"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # the largest worker
+    result["rss_self_kib"] = _peak_rss_kib()
+    # the largest worker; an upper bound (it includes this process's size when the worker was started)
+    result["rss_children_kib"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     return result
 
 
@@ -120,7 +133,8 @@ def run(ctx: Context, sec: SectionResult) -> None:
     ]  # fmt: skip
     table = Table(
         f"`scenesem export coco` of a {n}-frame run at {w}×{h} (each row a fresh process; peak RSS of the "
-        "process and of its largest worker); baseline: reading the same EXR parts alone",
+        "process (VmHWM) and of its largest worker (ru_maxrss, an upper bound)); baseline: reading the same EXR "
+        "parts alone",
         ["run", "frames", "seconds", "s/frame", "× baseline", "peak RSS (process)", "peak RSS (largest worker)"],
     )
     base = rows[0][1]["seconds"] / max(rows[0][1]["frames"], 1)
