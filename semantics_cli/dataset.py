@@ -218,6 +218,7 @@ class Frame:
         self._ids: np.ndarray | None = None
         self._mask: np.ndarray | None = None
         self._id_aov: np.ndarray | None = None
+        self._table: np.ndarray | None = None
         self._object_pixels: np.ndarray | None = None
         self._manifest: dict[int, str] | None = None
 
@@ -280,7 +281,7 @@ class Frame:
         if beauty and self._beauty_native is None:
             wanted[aovs.PART_BEAUTY] = None
         codes = codes and ids
-        if (ids and self._ids is None) or (codes and self._mask is None):
+        if (ids and self._id_aov is None) or (codes and self._mask is None):
             wanted[aovs.PART_MASK] = None if codes else [aovs.ID_CHANNEL]
         if not wanted:
             return self
@@ -316,7 +317,7 @@ class Frame:
         names = [c for c in aovs.BEAUTY_CHANNELS if c in part.channels]
         if names[:3] != ["R", "G", "B"]:
             raise DatasetError(f"{render}: the beauty part has no R, G, B channels")
-        self._beauty_native = part.select(names)
+        self._beauty_native = part.pixels if list(part.channels) == names else part.select(names)
         self._beauty = None
 
     def _set_mask(self, render: Path, part) -> None:
@@ -329,6 +330,8 @@ class Frame:
         doc = self.semantics
         raw = part.channel(aovs.ID_CHANNEL)
         manifest = _manifest(render, part.attributes)
+        if len(set(manifest.values())) != len(manifest):
+            raise DatasetError(f"{render}: the id manifest names one object under several ids")
         objects = doc["objects"]
         k = len(objects)
         index_of_path = {o["path"]: int(o["index"]) for o in objects if o.get("path") is not None}
@@ -345,7 +348,6 @@ class Frame:
         unnamed = np.flatnonzero((counts > 0) & ~known)
         if unnamed.size:
             raise DatasetError(f"{render}: id {int(unnamed[0])} has pixels but the id manifest does not name it")
-        ids = table[raw]
         listed = table >= 0  # per id value, so the counts below need no second pass over the pixels
         per_object = np.bincount(table[listed], weights=counts[listed], minlength=k)[:k].astype(np.int64)
         source = doc.get("source") or {}
@@ -371,7 +373,8 @@ class Frame:
         self._object_pixels = per_object
         self._id_aov = raw
         self._manifest = manifest
-        self._ids = ids
+        self._table = table
+        self._ids = None  # made from the table on first use
         bits = int(doc["bits"])
         names = aovs.mask_channels(bits)
         if all(c in part.channels for c in names):
@@ -396,7 +399,7 @@ class Frame:
     def ids(self) -> np.ndarray:
         """(h, w) int32 object index per pixel (``semantics["objects"]``), -1 background, -2 unlisted."""
         if self._ids is None:
-            self.load(beauty=False, ids=True, codes=False)
+            self._ids = self._object_table()[self.id_aov]
         return self._ids
 
     @property
@@ -414,6 +417,20 @@ class Frame:
         if self._mask is None:
             raise DatasetError(f"{self.render_path}: no exact mask channels for {self.semantics['bits']} bits")
         return self._mask
+
+    def _object_table(self) -> np.ndarray:
+        """(m,) int32: JSON object index of every id value (-1 background, -2 unlisted)."""
+        if self._table is None:
+            self.load(beauty=False, ids=True, codes=False)
+        return self._table
+
+    def id_values(self, indices) -> np.ndarray:
+        """The ``id.object`` value of each JSON object index (0 for an object the render does not name)."""
+        table = self._object_table()
+        value_of = np.zeros(len(self.semantics["objects"]), np.int64)
+        listed = np.flatnonzero(table >= 0)
+        value_of[table[listed]] = listed
+        return value_of[np.asarray(indices, dtype=np.int64)]
 
     @property
     def object_pixels(self) -> np.ndarray:
@@ -441,6 +458,7 @@ class Frame:
     def release(self) -> None:
         """Forget the pixels read so far (the JSON stays)."""
         self._beauty_native = self._beauty = self._ids = self._mask = self._id_aov = self._object_pixels = None
+        self._table = None
 
 
 def _manifest(render: Path, attributes: dict) -> dict[int, str]:

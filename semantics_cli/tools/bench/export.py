@@ -44,6 +44,11 @@ def _peak_rss_kib() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # Linux: KiB
 
 
+def _cpu_seconds() -> float:
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def _measure(kind: str, source: str, out: str, workers: int) -> dict:
     """One measurement in this (fresh) process: ``read`` (the baseline) or ``export``."""
     from semantics_cli.dataset import Frame, semantics_files
@@ -52,6 +57,7 @@ def _measure(kind: str, source: str, out: str, workers: int) -> dict:
 
     refs, _ = semantics_files(source)
     result: dict = {"frames": len(refs)}
+    cpu0 = _cpu_seconds()
     if kind == "read":
         renders = [Frame(r).render_path for r in refs]  # the JSONs are read before the clock starts
         t0 = _time.perf_counter()
@@ -69,6 +75,7 @@ def _measure(kind: str, source: str, out: str, workers: int) -> dict:
         images = Path(out) / "images"
         result["png_bytes"] = sum(p.stat().st_size for p in images.iterdir())
         result["json_bytes"] = (Path(out) / "annotations.json").stat().st_size
+    result["cpu_seconds"] = _cpu_seconds() - cpu0  # this process and its finished workers (their start-up too)
     result["rss_self_kib"] = _peak_rss_kib()
     # the largest worker; an upper bound (it includes this process's size when the worker was started)
     result["rss_children_kib"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
@@ -135,17 +142,20 @@ def run(ctx: Context, sec: SectionResult) -> None:
         f"`scenesem export coco` of a {n}-frame run at {w}×{h} (each row a fresh process; peak RSS of the "
         "process (VmHWM) and of its largest worker (ru_maxrss, an upper bound)); baseline: reading the same EXR "
         "parts alone",
-        ["run", "frames", "seconds", "s/frame", "× baseline", "peak RSS (process)", "peak RSS (largest worker)"],
+        ["run", "frames", "seconds", "s/frame", "× baseline", "CPU s/frame", "peak RSS (process)",
+         "peak RSS (largest worker)"],
     )
     base = rows[0][1]["seconds"] / max(rows[0][1]["frames"], 1)
     for label, r in rows:  # loop over the measurements
         per = r["seconds"] / max(r["frames"], 1)
-        table.rows.append([label, str(r["frames"]), fmt(r["seconds"]), fmt(per), fmt(per / base, 3) + "×",
+        cpu = r["cpu_seconds"] / max(r["frames"], 1)
+        table.rows.append([label, str(r["frames"]), fmt(r["seconds"]), fmt(per), fmt(per / base, 3) + "×", fmt(cpu),
                            size_text(r["rss_self_kib"] * 1024),
                            size_text(r["rss_children_kib"] * 1024) if r["rss_children_kib"] else "—"])
         variant = label.split(":")[0].replace(", ", " ")
         ctx.record("export", variant, "seconds", r["seconds"], "s")
         ctx.record("export", variant, "seconds_per_frame", per, "s")
+        ctx.record("export", variant, "cpu_seconds_per_frame", cpu, "s")
         ctx.record("export", variant, "peak_rss_bytes", r["rss_self_kib"] * 1024, "B")
         ctx.record("export", variant, "peak_worker_rss_bytes", r["rss_children_kib"] * 1024, "B")
     full, part = rows[2][1], rows[3][1]
@@ -154,7 +164,11 @@ def run(ctx: Context, sec: SectionResult) -> None:
     peak = max(full["rss_self_kib"], full["rss_children_kib"])
     peak_part = max(part["rss_self_kib"], part["rss_children_kib"])
     ctx.record("export", "memory", "peak_ratio_all_vs_quarter", peak / max(peak_part, 1), "×")
+    cpu_all = full["cpu_seconds"]
     table.notes += [
+        f"CPU time (the process and its workers, the workers' start-up included) is the load-independent figure: "
+        f"exporting "
+        f"{full['frames']} frames took {cpu_all:.1f} CPU s, i.e. {cpu_all / 2:.1f} s of wall time on 2 idle cores.",
         f"target: {n} frames in {full['seconds']:.1f} s on {p.workers} worker(s) — under {TARGET_SECONDS:.0f} s "
         f"for 120 frames at 1920×1080 on 2 cores: {met(ok) if n >= 120 else '— (quick run)'}.",
         f"memory: the largest process peaked at {size_text(peak * 1024)} exporting {full['frames']} frames and "

@@ -201,12 +201,12 @@ def _export_frame(ref: SemanticsRef, cfg: CocoConfig, staging: Path, out: Path, 
     beauty = frame.beauty_native
     write_png(staging / f"{name}.png", tonemap_srgb8(beauty[:, :, :3], cfg.tonemap, cfg.exposure),
               compression=PNG_COMPRESSION, png_filter=PNG_FILTER)
-    ids = frame.ids
     k = len(objects)
     with_pixels = np.flatnonzero(frame.object_pixels > 0)
     labelled = np.array([named[i][0] is not None for i in with_pixels.tolist()], dtype=bool)
     annotated = with_pixels if not cfg.skip_unlabeled else with_pixels[labelled]
-    batch = encode_labels(ids, annotated)
+    # the id AOV as stored, each annotated object by its id value: no per-pixel remapping
+    batch = encode_labels(frame.id_aov, frame.id_values(annotated))
     local_of_object = np.full(k, -1, np.int64)
     local_of_object[annotated] = np.arange(annotated.size)
     annotations = []
@@ -222,7 +222,7 @@ def _export_frame(ref: SemanticsRef, cfg: CocoConfig, staging: Path, out: Path, 
             "attributes": {"prim_path": o["path"], "object_index": i, "labels": labels,
                            "occlusion": o.get("occlusion")},
         })  # fmt: skip
-    h, w = ids.shape
+    h, w = frame.id_aov.shape
     image = {
         "file_name": f"{name}.png", "width": int(w), "height": int(h),
         "frame": doc.get("frame"), "time_code": doc.get("time_code"),
