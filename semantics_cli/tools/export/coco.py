@@ -346,6 +346,10 @@ def export_coco(cfg: CocoConfig, progress=None) -> CocoReport:
     progress : callable or None
         ``progress(n, total=...)`` after every frame.
 
+    With more than one worker, frames go to spawned processes (never forked: a
+    fork would copy OpenImageIO's thread pools): a script calling this must do
+    so under ``if __name__ == "__main__":``, as with any ``multiprocessing`` use.
+
     Returns
     -------
     CocoReport
