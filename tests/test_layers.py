@@ -33,10 +33,12 @@ ALLOWED = {
     "frameblock": {"errors", "model", "render"},
     "usd": {"errors", "model", "io"},
     "pipeline": {"errors", "model", "render", "io", "frameblock", "usd"},
-    "tools": {"errors", "model", "render", "io", "frameblock", "usd", "pipeline"},
-    "cli": {"errors", "model", "render", "io", "frameblock", "usd", "pipeline", "tools"},
+    # the Python API over a run's outputs (JSON + EXR only: no pxr, no Embree)
+    "dataset": {"errors", "model", "io"},
+    "tools": {"errors", "model", "render", "io", "frameblock", "usd", "pipeline", "dataset"},
+    "cli": {"errors", "model", "render", "io", "frameblock", "usd", "pipeline", "tools", "dataset"},
 }
-TOP_LEVEL_FILES = {"__init__.py", "__main__.py", "errors.py", "dataset.py"}
+TOP_LEVEL_FILES = {"__init__.py", "__main__.py"}
 
 
 def _imports(path: Path) -> set[str]:
@@ -73,7 +75,7 @@ def test_packages_import_downward_only():
     offenders = []
     for p in _files():
         rel = p.relative_to(PKG).as_posix()
-        if rel in TOP_LEVEL_FILES and rel != "errors.py":
+        if rel in TOP_LEVEL_FILES:
             continue
         src = _package(rel)
         assert src in ALLOWED, f"{rel}: a new package, give it a place in ALLOWED"

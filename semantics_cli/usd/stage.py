@@ -344,6 +344,7 @@ class StageScene:
                 if not g.static:
                     soup.add(g, self._place_group(g, fr))
             labels = table.labels(fr.tc)
+            taxonomies = table.taxonomies(fr.tc)
             soup.warnings.extend(fr.warnings)
             soup.warnings.extend(diagnostic_lines(caught))
         block = soup.block()
@@ -372,6 +373,7 @@ class StageScene:
             materials=(),
             labels=labels,
             lights=(),
+            taxonomies=taxonomies,
             dynamic=dynamic,
             warnings=warnings,
             edges=edges,
