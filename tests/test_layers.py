@@ -3,7 +3,7 @@
 Third-party engines stay in one place each: pxr only in usd/, embreex only in the Embree adapter,
 click only in cli/, OpenImageIO only in io/. Between the project's packages imports flow one way:
 
-    cli -> tools -> pipeline -> {usd, frameblock, io} -> render -> model -> errors
+    cli -> tools -> {pipeline, dataset} -> {usd, frameblock, io} -> render -> model -> errors
 
 (``frameblock`` may use ``render``: the ``visible`` coverage casts the renderer's own primary rays;
 ``usd`` may use ``io`` for the one atomic writer.) ``model`` holds plain data and imports nothing
