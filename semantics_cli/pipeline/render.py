@@ -225,25 +225,36 @@ def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, object
         aux_channels.extend(aovs.NORMAL_CHANNELS)
         aux_planes.append(result.normal)
     bits = plan.encoding.bits if plan.encoding is not None else 0
-    if "mask" in want and codes is not None:
-        code_img = result.mask if result.mask is not None else np.zeros(result.object_id.shape + (3,), np.uint64)
+    with_mask = "mask" in want and codes is not None
+    # Every mask/id pixel is a function of its centre object alone, so each part's per-object row is
+    # computed once ((k + 1) rows, the last for the background) and the image is one gather of them.
+    oid = np.asarray(result.object_id)
+    rows = np.where(oid < 0, len(objects), oid).astype(np.intp) if oid.size else oid.astype(np.intp)
+    if with_mask:
+        table = np.zeros((len(objects) + 1, 3), dtype=np.uint64)
+        table[:-1] = np.asarray(codes, dtype=np.uint64)
         aux_channels.extend(aovs.PREVIEW_CHANNELS)
-        aux_planes.append((code_img.astype(np.float64) / float(2**bits - 1)).astype(np.float32))
+        preview = (table.astype(np.float64) / float(2**bits - 1)).astype(np.float32)
+        aux_planes.append(np.take(preview, rows, axis=0))
     if aux_channels:
-        aux = np.ascontiguousarray(np.concatenate(aux_planes, axis=-1), dtype=np.float32)
+        aux = aux_planes[0] if len(aux_planes) == 1 else np.concatenate(aux_planes, axis=-1)
+        aux = np.ascontiguousarray(aux, dtype=np.float32)
         parts.append(ExrPart(aovs.PART_AUX, tuple(aux_channels), aux, "float", dict(head)))
     uint_channels: list[str] = []
-    uint_planes: list[np.ndarray] = []
-    if "mask" in want and codes is not None:
+    uint_columns: list[np.ndarray] = []
+    if with_mask:
         uint_channels.extend(aovs.mask_channels(bits))
-        uint_planes.append(aovs.split_words(result.mask, bits))
-    if "id" in want or ("mask" in want and codes is not None):
+        uint_columns.append(aovs.split_words(table, bits))
+    if "id" in want or with_mask:
         uint_channels.append(aovs.ID_CHANNEL)
-        uint_planes.append((result.object_id.astype(np.int64) + 1).astype(np.uint32)[..., None])
+        ids = np.arange(1, len(objects) + 2, dtype=np.int64)
+        ids[-1] = 0  # background
+        uint_columns.append(ids.astype(np.uint32)[:, None])
     if uint_channels:
         mh = dict(head)
         mh[aovs.H_ID_MANIFEST] = aovs.id_manifest_json(objects)
-        data = np.ascontiguousarray(np.concatenate(uint_planes, axis=-1), dtype=np.uint32)
+        per_object = np.ascontiguousarray(np.concatenate(uint_columns, axis=-1), dtype=np.uint32)
+        data = np.take(per_object, rows, axis=0)
         parts.append(ExrPart(aovs.PART_MASK, tuple(uint_channels), data, "uint", mh))
     if "crypto" in want and result.crypto_ids is not None:
         names = list(objects)
@@ -352,7 +363,8 @@ class RenderSession:
         frame, camera = recentre(frame, camera, trace_origin(frame))
         self.accel.update(frame)
         try:
-            result = render_frame(frame, camera, rcfg, accel=self.accel, object_masks=codes, pool=self.pool)
+            # the mask words are gathered per object by build_parts, not by the film
+            result = render_frame(frame, camera, rcfg, accel=self.accel, pool=self.pool)
         except MemoryError as exc:
             raise RenderError(f"out of memory rendering frame {t:g}: lower --spp or the resolution") from exc
         parts = build_parts(result, plan, cfg, t, stage.objects, codes, self.crypto_collisions)

@@ -59,6 +59,7 @@ class _EmbreePart:
         TriangleMesh(self.scene, soup)
         # sentinel: primID -1 (miss) maps to -1
         self.global_index = np.append(global_index.astype(np.int64), -1)
+        self.objects: np.ndarray | None = None  # (m + 1,) int32 object of each triangle, -1 sentinel (update)
         # commit now (the BVH is built on the first run), so concurrent queries never race the build
         probe = np.zeros((1, 3), dtype=_EMBREE_DTYPE)
         self.scene.run(probe, probe + np.float32(1.0), dists=np.zeros(1, _EMBREE_DTYPE))
@@ -140,6 +141,9 @@ class Accelerator:
         else:
             self._dynamic = None
         self.surfaces = SurfaceTable.from_frame(frame)
+        for part in (self._static, self._dynamic):  # the centre pass maps primID -> object in one take
+            if part is not None:
+                part.objects = np.append(tri_object[part.global_index[:-1]], -1).astype(np.int32)
         self.frame = frame
 
     # ------------------------------------------------------------------ queries
@@ -189,6 +193,41 @@ class Accelerator:
         if table is None:
             raise RenderError("accelerator used before update(frame)")
         return HitBatch(t, prim, np.take(table.tri_object, prim), u, v, np.take(table.ng, prim, axis=1))
+
+    def closest_objects(self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float) -> np.ndarray:
+        """Object index of each ray's closest hit (-1: miss); the same hits as :meth:`intersect`.
+
+        The pixel-centre pass needs nothing else, so neither the barycentrics nor
+        the normals are gathered: the static scene is traced for its distances
+        (which clip the dynamic scene's rays, as in :meth:`intersect`), the
+        dynamic one for its triangle indices only, and each part's primID maps
+        to its object through one precomputed table.
+
+        Returns
+        -------
+        (n,) int32
+        """
+        if self.surfaces is None:
+            raise RenderError("accelerator used before update(frame)")
+        n = origins.shape[1]
+        o = _rows(origins)
+        d = _rows(directions)
+        tfar = _extent(tmax, n)
+        obj: np.ndarray | None = None
+        for part in (self._static, self._dynamic):
+            if part is None:
+                continue
+            if obj is None:
+                if self._dynamic is not None and part is self._static:
+                    prim = part.intersect(o, d, tfar)["primID"]  # tfar shrinks in place on hits
+                else:  # the last part traced: its triangle indices are all we need
+                    prim = part.scene.run(o, d, dists=tfar)
+                obj = np.take(part.objects, prim)  # primID -1 -> the sentinel -1
+                continue
+            prim = part.scene.run(o, d, dists=tfar)  # clipped to the static hit: a hit here is closer
+            got = np.flatnonzero(prim != -1)
+            obj[got] = np.take(part.objects, prim[got])
+        return np.full(n, -1, dtype=np.int32) if obj is None else obj
 
     def raw_closest_hits(self, origin_rows: np.ndarray, direction_rows: np.ndarray) -> np.ndarray:
         """Benchmark hook: Embree closest hits on prepared rays through both scenes, nothing else.

@@ -125,10 +125,15 @@ def trace_centre_tile(ctx: FrameContext, tile: Tile, clock: StageClock) -> dict:
     pixel = np.arange(tile.start, tile.start + tile.count, dtype=np.int64)
     rays = generate_camera_rays(ctx.camera, pixel, np.array([0.5, 0.5]))
     clock.lap("centre_aovs")
+    aovs = ctx.config.aovs
+    if "depth" not in aovs and "normal" not in aovs and hasattr(ctx.accel, "closest_objects"):
+        # the mask/id pass: the hit objects alone (same hits as intersect, nothing else gathered)
+        arrays = {"object_id": ctx.accel.closest_objects(rays.origins, rays.directions, rays.tmax)}
+        clock.lap("centre_intersect")
+        return arrays
     hits = ctx.accel.intersect(rays.origins, rays.directions, rays.tmax)
     clock.lap("centre_intersect")
     arrays = {"object_id": hits.object.astype(np.int32)}
-    aovs = ctx.config.aovs
     if "depth" in aovs or "normal" in aovs:
         hit = np.flatnonzero(hits.hit)
         h = hits.take(hit)
