@@ -226,10 +226,12 @@ def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, c
 @click.option("--scheduler", default=None, help="Dask scheduler address, e.g. tcp://10.0.0.5:8786 (default: a local cluster).")
 @click.option("--workers", default=0, show_default=True, type=click.IntRange(0, 1024), help="Local workers (0 = one per core).")
 @click.option("--retries", default=2, show_default=True, type=click.IntRange(0, 100), help="Retries of a failing frame.")
+@click.option("--batch", default=0, show_default=True, type=click.IntRange(0, 10000),
+              help="Frames per Dask task (0 = about four tasks per worker).")
 @click.option("--resume", is_flag=True, help="Keep finished frames that read back valid; redo the rest.")
 @guarded
 def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples, resolution, spp, max_depth, seed,
-            clamp, aov_kinds, cutoff, strict, scheduler, workers, retries, resume):
+            clamp, aov_kinds, cutoff, strict, scheduler, workers, retries, batch, resume):
     """Encode once, then render and decode every frame as Dask tasks.
 
     Writes the encoded layer, renders/, semantics/, the sequence index, a contact
@@ -240,6 +242,7 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
       scenesem run data/table.usda -o out/ --frames 1-120x30 --spp 16
       scenesem run data/table.usda -o out/ --resume
       scenesem run scene.usda -o /shared/out --scheduler tcp://head:8786
+      scenesem run data/table.usda -o sem/ --aovs mask,id --bits 16 --resolution 1920x1080
     """
     from semantics_cli.pipeline.run import RunConfig, run_pipeline
 
@@ -248,7 +251,7 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
         encode=dict(camera=camera, bits=bits, layout=layout, method=method, samples=samples, resolution=resolution),
         render=dict(spp=spp, max_depth=max_depth, seed=seed, clamp=clamp, aovs=aov_kinds),
         decode=dict(cutoff=cutoff, strict=strict),
-        scheduler=scheduler, workers=workers, retries=retries,
+        scheduler=scheduler, workers=workers, retries=retries, batch=batch,
     )  # fmt: skip
     report = run_with_bar(lambda cb: run_pipeline(cfg, cb), "frames")
     for n in report.notes:

@@ -90,6 +90,7 @@ class RunConfig:
     workers: int = 0
     retries: int = 2
     resume: bool = False
+    batch: int = 0  # frames per Dask task; 0 = about four tasks per worker (see batch_size)
 
     @property
     def paths(self) -> RunPaths:
@@ -112,7 +113,7 @@ class RunConfig:
         """A run of ``scene`` into ``out_dir``; ``encode``/``render``/``decode`` hold each stage's own options.
 
         ``frames``, ``name`` and ``resume`` are the run's and go to every stage;
-        ``cluster`` holds ``scheduler``, ``workers`` and ``retries``.
+        ``cluster`` holds ``scheduler``, ``workers``, ``retries`` and ``batch``.
         """
         scene, out_dir = Path(scene), Path(out_dir)
         paths = RunPaths.of(scene, out_dir)
@@ -293,6 +294,39 @@ def frame_task(job: FrameJob, t: float) -> RunFrameResult:
     )  # fmt: skip
 
 
+def frames_task(job: FrameJob, times: list[float]) -> list[RunFrameResult | str]:
+    """Render and decode several frames in one task: a result per frame, or its error as one line.
+
+    Frames of a second or less cost about as much in Dask's task overhead as in
+    work, so :func:`run_pipeline` hands each task a batch. A frame that raises
+    does not stop the batch: its one-line error comes back in its place and the
+    client retries that frame alone (:func:`frame_task`).
+    """
+    out: list[RunFrameResult | str] = []
+    for t in times:  # loop over the batch's frames
+        try:
+            out.append(frame_task(job, t))
+        except Exception as exc:  # noqa: BLE001 - reported per frame, retried alone by the client
+            out.append(_one_line(exc))
+    return out
+
+
+def _one_line(exc: BaseException) -> str:
+    msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return f"{type(exc).__name__}: {msg}"
+
+
+def batch_size(frames: int, workers: int, requested: int = 0) -> int:
+    """Frames per task: ``requested`` if positive, else about four tasks per worker, at most 32 frames.
+
+    Four tasks per worker keep the load balanced when frames differ in cost (and
+    the last tasks short); 32 bounds what a lost worker takes with it.
+    """
+    if requested > 0:
+        return requested
+    return max(1, min(32, -(-frames // (4 * max(workers, 1)))))
+
+
 # --------------------------------------------------------------------- helpers
 def _versions() -> dict:
     """Installed versions of scenesem's dependencies (package metadata, nothing imported)."""
@@ -358,7 +392,7 @@ def _encoded_frames(enc_path: Path, name: str | None, spec: str | None) -> tuple
 def run_pipeline(cfg: RunConfig, progress: Progress | None = None) -> RunReport:
     """Encode once, then render + decode all frames on Dask; write the manifest."""
     try:
-        from dask.distributed import Client, LocalCluster, as_completed
+        from dask.distributed import Client, LocalCluster
     except ImportError as exc:  # pragma: no cover - dask is a declared dependency of `run`
         raise ScenesemError("scenesem run needs dask and distributed: pip install 'scenesem[dist]'") from exc
 
@@ -405,18 +439,7 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None) -> RunReport:
                 client.wait_for_workers(workers, timeout=120)
             report.cluster_seconds = _time.perf_counter() - t_cluster
             t_frames = _time.perf_counter()
-            futures = {client.submit(frame_task, job, t, retries=cfg.retries, pure=False, key=f"frame-{t:g}-{os.getpid()}-{_time.time_ns()}"): t
-                       for t in times}  # fmt: skip
-            results: dict[float, RunFrameResult] = {}
-            for fut in as_completed(futures):
-                t = futures[fut]
-                try:
-                    results[t] = fut.result()
-                except Exception as exc:  # noqa: BLE001 - reported per frame
-                    msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-                    results[t] = RunFrameResult(frame=t, status="failed", error=f"{type(exc).__name__}: {msg}")
-                if progress:
-                    progress(1)
+            results = _run_frames(client, job, times, cfg, report.workers or workers, progress)
             report.frames_seconds = _time.perf_counter() - t_frames
         finally:
             client.close()
@@ -436,6 +459,52 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None) -> RunReport:
         report.wall_seconds = _time.perf_counter() - t_wall
         _write_manifest(cfg, report, paths)
     return report
+
+
+def _run_frames(client, job: FrameJob, times: list[float], cfg: RunConfig, workers: int,
+                progress: Progress | None) -> dict[float, RunFrameResult]:
+    """Every frame's result: batches of frames as tasks, then each failed frame alone with the retries left.
+
+    A frame gets ``1 + retries`` attempts in all, as when every frame was its own
+    task: the first inside its batch (a batch lost with its worker is rerun by
+    Dask), the rest as single-frame tasks.
+    """
+    from dask.distributed import as_completed
+
+    size = batch_size(len(times), workers, cfg.batch)
+    batches = [times[i : i + size] for i in range(0, len(times), size)]
+    tag = f"{os.getpid()}-{_time.time_ns()}"
+    futures = {client.submit(frames_task, job, b, retries=cfg.retries, pure=False, key=f"frames-{b[0]:g}-{tag}"): b
+               for b in batches}  # fmt: skip
+    results: dict[float, RunFrameResult] = {}
+    again: dict = {}
+    for fut in as_completed(futures):
+        batch = futures[fut]
+        try:
+            outcome = fut.result()
+        except Exception as exc:  # noqa: BLE001 - the whole batch failed its retries: reported per frame
+            outcome = [_one_line(exc)] * len(batch)
+        for t, res in zip(batch, outcome, strict=True):
+            if isinstance(res, RunFrameResult):
+                results[t] = res
+                if progress:
+                    progress(1)
+            elif cfg.retries > 0:
+                again[client.submit(frame_task, job, t, retries=cfg.retries - 1, pure=False,
+                                    key=f"frame-{t:g}-{tag}")] = t  # fmt: skip
+            else:
+                results[t] = RunFrameResult(frame=t, status="failed", error=res)
+                if progress:
+                    progress(1)
+    for fut in as_completed(again):
+        t = again[fut]
+        try:
+            results[t] = fut.result()
+        except Exception as exc:  # noqa: BLE001 - reported per frame
+            results[t] = RunFrameResult(frame=t, status="failed", error=_one_line(exc))
+        if progress:
+            progress(1)
+    return results
 
 
 def _remove_stale_temps(out: Path) -> int:
