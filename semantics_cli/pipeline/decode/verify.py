@@ -33,6 +33,7 @@ import numpy as np
 from semantics_cli.frameblock.codec import BlockGrid
 from semantics_cli.pipeline.decode.attribute import Attribution
 from semantics_cli.pipeline.decode.pairs import claimed_keys, exact_keys, member, pair_reduce
+from semantics_cli.pipeline.semantics.raster import pixel_runs
 from semantics_cli.pipeline.semantics.model import (
     GHOST_AMBIGUITY,
     GHOST_NONE,
@@ -122,7 +123,12 @@ def build_pairs(
     if depth is not None:
         zsel = depth.reshape(-1)[sel].astype(np.float64)
         zsel = np.where(np.isfinite(zsel), zsel, np.inf)
-    vkeys, vcount, _, vzmin = pair_reduce(pb[sel], obj[sel], k, nb, mins=zsel)
+    if zsel is None:  # counts only: over runs of one (block, object) along the rows, weighted by length
+        r_start, r_len, r_obj = pixel_runs(obj, grid.width, cuts=pb)
+        vkeys, _, vsum, vzmin = pair_reduce(pb[r_start], r_obj, k, nb, weights=r_len)
+        vcount = np.rint(vsum).astype(np.int64) if vsum is not None else vsum
+    else:
+        vkeys, vcount, _, vzmin = pair_reduce(pb[sel], obj[sel], k, nb, mins=zsel)
     ver = att.verification
     ver.object_pixels = int(sel.size)
     ver.background_pixels = int(np.count_nonzero(obj == -1))

@@ -21,8 +21,42 @@ RASTER_BUDGET = 1 << 24
 PAIR_BUDGET = 1 << 22
 
 
+def pixel_runs(object_of_pixel: np.ndarray, width: int, cuts: np.ndarray | None = None):
+    """Runs of one object along the rows of a row-major object image: (start, length, object), objects >= 0.
+
+    An id image is flat over whole spans of a row, so reductions over its pixels
+    can run over its runs (tens of thousands at 1920x1080) instead of its two
+    million pixels. Runs never cross a row end, nor a position where ``cuts``
+    (the same shape) changes value (e.g. the block index of each pixel).
+
+    Returns
+    -------
+    start, length : (r,) int64
+        First flat pixel index and pixel count of each run.
+    obj : (r,) int64
+        The run's object.
+    """
+    obj = np.asarray(object_of_pixel).reshape(-1)
+    n = obj.size
+    if n == 0:
+        z = np.zeros(0, np.int64)
+        return z, z.copy(), z.copy()
+    change = np.empty(n, dtype=bool)
+    change[0] = True
+    np.not_equal(obj[1:], obj[:-1], out=change[1:])
+    if cuts is not None:
+        c = np.asarray(cuts).reshape(-1)
+        change[1:] |= c[1:] != c[:-1]
+    change[::width] = True
+    start = np.flatnonzero(change)
+    length = np.diff(np.append(start, n))
+    run_obj = obj[start].astype(np.int64, copy=False)
+    keep = run_obj >= 0
+    return start[keep], length[keep], run_obj[keep]
+
+
 def pixel_bboxes(object_of_pixel: np.ndarray, k: int, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
-    """Tight pixel boxes of each object's pixels, with bincounts only (no sort).
+    """Tight pixel boxes of each object's pixels, from the image's runs (:func:`pixel_runs`).
 
     Parameters
     ----------
@@ -39,24 +73,22 @@ def pixel_bboxes(object_of_pixel: np.ndarray, k: int, width: int, height: int) -
     has : (k,) bool
         The object owns at least one pixel.
     """
-    obj = np.asarray(object_of_pixel).reshape(-1)
-    sel = np.flatnonzero(obj >= 0)
+    start, length, obj = pixel_runs(object_of_pixel, width)
     boxes = np.zeros((k, 4), dtype=np.int64)
-    counts = np.bincount(obj[sel], minlength=k)[:k] if sel.size else np.zeros(k, np.int64)
-    has = counts > 0
-    if not sel.size:
+    has = np.bincount(obj, minlength=k)[:k] > 0 if obj.size else np.zeros(k, dtype=bool)
+    if not obj.size:
         return boxes, has
     vis = np.flatnonzero(has)
-    compact = np.zeros(k, dtype=np.int64)
-    compact[vis] = np.arange(vis.size)
-    cobj = compact[obj[sel]]
-    ys, xs = np.divmod(sel, width)
-    rows = np.bincount(cobj * height + ys, minlength=vis.size * height).reshape(vis.size, height) > 0
-    cols = np.bincount(cobj * width + xs, minlength=vis.size * width).reshape(vis.size, width) > 0
-    boxes[vis, 0] = np.argmax(cols, axis=1)
-    boxes[vis, 2] = width - np.argmax(cols[:, ::-1], axis=1)
-    boxes[vis, 1] = np.argmax(rows, axis=1)
-    boxes[vis, 3] = height - np.argmax(rows[:, ::-1], axis=1)
+    big = np.iinfo(np.int64).max
+    ys, xs = np.divmod(start, width)
+    lo = np.full((k, 2), big, dtype=np.int64)
+    hi = np.full((k, 2), -1, dtype=np.int64)
+    np.minimum.at(lo, obj, np.stack([xs, ys], axis=1))
+    np.maximum.at(hi, obj, np.stack([xs + length, ys + 1], axis=1))
+    boxes[vis, 0] = lo[vis, 0]
+    boxes[vis, 1] = lo[vis, 1]
+    boxes[vis, 2] = hi[vis, 0]
+    boxes[vis, 3] = hi[vis, 1]
     return boxes, has
 
 
@@ -175,8 +207,8 @@ def unoccluded_pixels(
     # chunks of objects whose buffers fit the budget (one object may exceed it alone)
     chunk_of = np.full(k, -1, dtype=np.int64)
     chunk_of[objs] = np.cumsum(area[objs]) // RASTER_BUDGET
-    sel_px = np.flatnonzero(obj_px >= 0)
-    px_obj = obj_px[sel_px]
+    r_start, r_len, r_obj = pixel_runs(obj_px, w)
+    r_y, r_x = np.divmod(r_start, w)
     order_t = np.argsort(chunk_of[tobj], kind="stable")
     tri_chunk = chunk_of[tobj][order_t]
     box = (bx0, by0, stride)
@@ -187,11 +219,14 @@ def unoccluded_pixels(
         size = int(area[members].sum())
         lo_t, hi_t = np.searchsorted(tri_chunk, [chunk, chunk + 1])
         diff = _span_differences(order_t[lo_t:hi_t], pix, tobj, y0, y1, w, offset, box, size)
+        # the object's visible pixels, one more span per run of them (the union, after the cumsum)
+        mine = chunk_of[r_obj] == chunk
+        o = r_obj[mine]
+        first = offset[o] + (r_y[mine] - by0[o]) * stride[o] + (r_x[mine] - bx0[o])
+        ones = np.ones(o.size, dtype=np.int32)
+        np.add.at(diff, first, ones)
+        np.subtract.at(diff, first + r_len[mine], ones)
         covered = np.cumsum(diff, dtype=np.int32) > 0
-        mine = chunk_of[px_obj] == chunk
-        p_obj = px_obj[mine]
-        py, px = np.divmod(sel_px[mine], w)
-        covered[offset[p_obj] + (py - by0[p_obj]) * stride[p_obj] + (px - bx0[p_obj])] = True
         counts[members] = np.add.reduceat(covered, offset[members], dtype=np.int64)
     return counts
 
