@@ -90,12 +90,16 @@ def attribute_codes(img: MaskImage, codes: np.ndarray, paths: tuple, bits: int) 
         for rid, path in img.id_paths.items():  # loop over the render's objects
             if 0 <= rid < top:
                 table_of_id[rid + 1] = index.get(path, -2)
-        obj = table_of_id[raw]
-        # the code each pixel must carry: its object's, zero on background (row k)
+        raw = raw.astype(np.intp, copy=False)
+        obj = np.take(table_of_id, raw)
+        # the code each pixel must carry: its object's, zero on background (row k); per id value, then
+        # one gather and one comparison per channel (no (n, 3) temporaries)
         row_of_id = np.where(table_of_id >= 0, table_of_id, k)
-        expected = np.concatenate([codes, np.zeros((1, 3), np.uint64)])[row_of_id[raw]]
-        bad = pix != expected
-        differs = np.flatnonzero(bad[:, 0] | bad[:, 1] | bad[:, 2] | invalid)
+        expected = np.concatenate([codes, np.zeros((1, 3), np.uint64)])[row_of_id]
+        bad = invalid.copy()
+        for c in range(3):  # the three channels
+            bad |= pix[:, c] != np.take(np.ascontiguousarray(expected[:, c]), raw)
+        differs = np.flatnonzero(bad)
         sub = pix[differs]
         found = lookup_codes(sub, uniq)
         sub_foreign = invalid[differs] | ((found < 0) & np.any(sub != 0, axis=1))
