@@ -243,3 +243,47 @@ def test_batch_chunks_share_one_out_dir(reference, tmp_path):
     assert [f.frame for f in two.frames] == [4.0, 5.0, 6.0]
     assert any("re-encoded" in n for n in two.notes)
     assert _outputs(out) == _outputs(reference)  # chunks 1-3 then 4-6 equal one 1-6 run
+
+
+def test_batched_tasks_give_the_same_outputs_and_retry_a_failed_frame_alone(reference, cluster, tmp_path):
+    ok = run_pipeline(RunConfig.of(TABLE, tmp_path / "b3", scheduler=cluster.address, batch=3, **OPTS))
+    assert ok.exit_code == 0 and [f.status for f in ok.frames] == ["done"] * 6
+    assert len({f.worker for f in ok.frames[:3]}) == 1  # frames 1-3 ran in one task
+    assert _outputs(tmp_path / "b3") == _outputs(reference)
+    out = tmp_path / "b3fail"
+    (out / "renders" / "table.0002.exr").mkdir(parents=True)  # frame 2 fails inside its batch, then alone
+    rep = run_pipeline(RunConfig.of(TABLE, out, scheduler=cluster.address, batch=3, **OPTS))
+    status = {f.frame: f.status for f in rep.frames}
+    assert rep.exit_code == 1 and status[2.0] == "failed" and "table.0002.exr" in (rep.frames[1].error or "")
+    assert all(s == "done" for t, s in status.items() if t != 2.0)
+
+
+def test_batch_size_rule():
+    from semantics_cli.pipeline.run import batch_size
+
+    assert batch_size(120, 2) == 15  # about four tasks per worker
+    assert batch_size(6, 2) == 1
+    assert batch_size(10_000, 2) == 32  # bounded: a lost worker takes at most 32 frames with it
+    assert batch_size(120, 2, requested=7) == 7
+
+
+def test_semantics_only_run_then_resume(tmp_path):
+    """`run --aovs mask,id`: no beauty part, every frame verified from the mask/id AOVs, a 3-panel sheet."""
+    from semantics_cli.io.images import read_image_any
+
+    out = tmp_path / "sem"
+    opts = dict(OPTS, frames="1-4", render=dict(spp=2, aovs=("mask", "id")), batch=2)
+    rep = run_pipeline(RunConfig.of(TABLE, out, workers=1, **opts))
+    assert rep.exit_code == 0 and [f.status for f in rep.frames] == ["done"] * 4
+    parts = read_exr(out / "renders" / "table.0001.exr")
+    assert sorted(parts) == ["aux", "mask"]  # the mask preview and the UINT mask + id: no beauty
+    sem = json.loads((out / "semantics" / "table.0001.json").read_text())
+    assert sem["verification"]["status"] == "verified"
+    sheet, _ = read_image_any(out / "table.sheet.png")
+    assert sheet.shape[1] == 3 * 96 + 2 * 4 and sheet.shape[0] == 54  # preview, ids, grid in one row
+    before = _outputs(out)
+    again = run_pipeline(RunConfig.of(TABLE, out, workers=1, resume=True, **opts))
+    assert again.exit_code == 0 and [f.status for f in again.frames] == ["kept"] * 4
+    assert _outputs(out) == before
+    manifest = json.loads((out / "run.json").read_text())
+    assert manifest["options"]["render"]["aovs"] == ["mask", "id"] and manifest["options"]["batch"] == 2

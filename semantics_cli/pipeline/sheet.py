@@ -3,7 +3,9 @@
 Four panels, left to right and top to bottom: the beauty (clamped, sRGB), the
 mask preview (the paper's shader colour code / (2**n - 1)), the object ids in
 hashed colours, and the block grid over a dimmed beauty with the number of
-distinct objects visible in every block. With ``prim`` the prim's decoded blocks
+distinct objects visible in every block. A render without some of these AOVs
+(``--aovs mask,id``: no beauty) shows only the panels it has, in one row, and
+the grid over the dimmed ids (else the preview). With ``prim`` the prim's decoded blocks
 are tinted: green where it shows pixels, red where its code claims a block it
 shows no pixel in (a ghost: occluded, off-screen or codec ambiguity).
 """
@@ -127,12 +129,12 @@ def contact_sheet(inp: SheetInputs, prim: str | None = None, max_panel_width: in
     shape = next(a for a in (inp.beauty, inp.preview, inp.object_id) if a is not None).shape[:2]
     h, w = shape
     step = max(1, int(np.ceil(w / max_panel_width)))
-    blank = np.zeros((h, w, 3), dtype=np.uint8)
-    beauty8 = to_srgb8(inp.beauty) if inp.beauty is not None else blank
-    preview8 = to_srgb8(inp.preview) if inp.preview is not None else blank
-    ids8 = id_colours(inp.object_id) if inp.object_id is not None else blank
-
-    grid_img = (beauty8.astype(np.float32) * 0.45).astype(np.uint8)
+    beauty8 = to_srgb8(inp.beauty) if inp.beauty is not None else None
+    preview8 = to_srgb8(inp.preview) if inp.preview is not None else None
+    ids8 = id_colours(inp.object_id) if inp.object_id is not None else None
+    # the grid is drawn over the dimmed beauty, else over what exists (a semantics-only render)
+    under = next(p for p in (beauty8, ids8, preview8) if p is not None)
+    grid_img = (under.astype(np.float32) * 0.45).astype(np.uint8)
     if inp.grid is not None:
         g = inp.grid
         pix_block = g.pixel_block_image
@@ -153,12 +155,14 @@ def contact_sheet(inp: SheetInputs, prim: str | None = None, max_panel_width: in
         show = counts > 0
         stamp_numbers(grid_img, bounds[show, 0] + 2, bounds[show, 1] + 2, counts[show], scale, (255, 230, 0))
     panels = [_downscale(p, step, average=(p is beauty8 or p is preview8)).astype(np.uint8)
-              for p in (beauty8, preview8, ids8, grid_img)]
+              for p in (beauty8, preview8, ids8, grid_img) if p is not None]
     ph, pw = panels[0].shape[:2]
     gap = 4
-    sheet = np.full((2 * ph + gap, 2 * pw + gap, 3), 32, dtype=np.uint8)
+    cols = 2 if len(panels) == 4 else len(panels)  # 2x2 with every AOV, else one row of what exists
+    nrows = -(-len(panels) // cols)
+    sheet = np.full((nrows * ph + (nrows - 1) * gap, cols * pw + (cols - 1) * gap, 3), 32, dtype=np.uint8)
     for k, p in enumerate(panels):
-        r, c = divmod(k, 2)
+        r, c = divmod(k, cols)
         sheet[r * (ph + gap) : r * (ph + gap) + ph, c * (pw + gap) : c * (pw + gap) + pw] = p[:ph, :pw]
     return sheet
 

@@ -1,0 +1,82 @@
+"""The mask/id pass's and decode's fast paths against the general code and brute force."""
+
+import dataclasses
+
+import numpy as np
+
+from semantics_cli.pipeline.decode.pairs import pair_reduce
+from semantics_cli.pipeline.semantics.raster import pixel_bboxes, pixel_runs
+from semantics_cli.render.accel_embree import Accelerator
+from semantics_cli.render.camera import generate_camera_rays
+from semantics_cli.usd.stage import StageScene
+from tests.conftest import TABLE
+
+
+def _blocky_image(rng, h=37, w=53, k=6):
+    """Objects in rectangles and noise: long runs, short runs, background (-1) and a foreign value (-2)."""
+    img = np.full((h, w), -1, dtype=np.int64)
+    for i in range(k):
+        y0, x0 = rng.integers(0, h - 5), rng.integers(0, w - 5)
+        img[y0 : y0 + rng.integers(2, 20), x0 : x0 + rng.integers(2, 30)] = i
+    noise = rng.random((h, w)) < 0.05
+    img[noise] = rng.integers(-2, k, size=noise.sum())
+    return img
+
+
+def test_pixel_runs_cover_exactly_the_object_pixels():
+    rng = np.random.default_rng(1)
+    img = _blocky_image(rng)
+    cuts = (np.arange(img.shape[1]) // 8)[None, :].repeat(img.shape[0], 0)
+    start, length, obj = pixel_runs(img, img.shape[1], cuts=cuts)
+    flat = img.reshape(-1)
+    rebuilt = np.full(flat.size, -1)
+    for s, n, o in zip(start, length, obj, strict=True):  # brute force over runs
+        assert (s % img.shape[1]) + n <= img.shape[1]  # no run crosses a row end
+        assert len(set(cuts.reshape(-1)[s : s + n])) == 1  # nor a cut
+        assert (flat[s : s + n] == o).all()
+        rebuilt[s : s + n] = o
+    assert np.array_equal(rebuilt, np.where(flat >= 0, flat, -1))
+
+
+def test_pixel_bboxes_match_brute_force():
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        img = _blocky_image(rng)
+        k = 7  # object 6 never appears
+        boxes, has = pixel_bboxes(img.reshape(-1), k, img.shape[1], img.shape[0])
+        for i in range(k):  # brute force per object
+            ys, xs = np.nonzero(img == i)
+            assert has[i] == bool(ys.size)
+            want = [xs.min(), ys.min(), xs.max() + 1, ys.max() + 1] if ys.size else [0, 0, 0, 0]
+            assert boxes[i].tolist() == want
+
+
+def test_run_weighted_pairs_equal_pixel_pairs():
+    rng = np.random.default_rng(3)
+    img = _blocky_image(rng)
+    h, w = img.shape
+    block = ((np.arange(h) // 9)[:, None] * 7 + (np.arange(w) // 8)[None, :]).reshape(-1)
+    obj = img.reshape(-1)
+    sel = np.flatnonzero(obj >= 0)
+    keys, counts, _, _ = pair_reduce(block[sel], obj[sel], 6, int(block.max()) + 1)
+    start, length, robj = pixel_runs(obj, w, cuts=block)
+    rkeys, _, sums, _ = pair_reduce(block[start], robj, 6, int(block.max()) + 1, weights=length)
+    assert np.array_equal(keys, rkeys) and np.array_equal(counts, np.rint(sums).astype(np.int64))
+
+
+def test_closest_objects_are_the_intersect_objects():
+    """The mask/id pass's object-only query against the full closest-hit query, on the table's frames."""
+    stage = StageScene.open(TABLE)
+    cam_path = stage.cameras()[0]
+    for t in (1.0, 60.0):
+        frame = stage.frame(t)
+        camera = stage.camera(cam_path, t, 160, 90, "expand")
+        rays = generate_camera_rays(camera, np.arange(160 * 90), np.array([0.5, 0.5]))
+        hits = rays.tmax * np.linspace(0.0, 1.2, rays.tmax.size)  # far planes from 0 to beyond the scene
+        for f in (frame, dataclasses.replace(frame, dynamic=None)):  # static + dynamic, all static
+            acc = Accelerator(f)
+            for tmax in (rays.tmax, hits):
+                want = acc.intersect(rays.origins, rays.directions, tmax).object
+                got = acc.closest_objects(rays.origins, rays.directions, tmax)
+                assert got.dtype == np.int32 and np.array_equal(got, want)
+                assert (want >= 0).any() and (tmax is rays.tmax or (want < 0).any())
