@@ -33,7 +33,6 @@ import numpy as np
 from semantics_cli.frameblock.codec import BlockGrid
 from semantics_cli.pipeline.decode.attribute import Attribution
 from semantics_cli.pipeline.decode.pairs import claimed_keys, exact_keys, member, pair_reduce
-from semantics_cli.pipeline.semantics.raster import pixel_runs
 from semantics_cli.pipeline.semantics.model import (
     GHOST_AMBIGUITY,
     GHOST_NONE,
@@ -41,6 +40,7 @@ from semantics_cli.pipeline.semantics.model import (
     LIST_CAP,
     BlockPairs,
 )
+from semantics_cli.pipeline.semantics.raster import pixel_runs
 
 #: Cryptomatte coverage is filtered: a renderer's pixel filter spreads an object's ID
 #: up to its radius beyond the geometry (scenesem's Gaussian: 1.5 px; common production

@@ -41,7 +41,7 @@ def pixel_runs(object_of_pixel: np.ndarray, width: int, cuts: np.ndarray | None 
     if n == 0:
         z = np.zeros(0, np.int64)
         return z, z.copy(), z.copy()
-    change = np.empty(n, dtype=bool)
+    change = np.zeros(n, dtype=bool)
     change[0] = True
     np.not_equal(obj[1:], obj[:-1], out=change[1:])
     if cuts is not None:

@@ -106,6 +106,7 @@ class Plan:
     scaling_frames: int
     scaling_resolution: tuple[int, int]
     scaling_spp: int
+    semantics_frames: int
     workers: int
     cold_cli: bool
 
@@ -138,6 +139,7 @@ def make_plan(cfg: BenchConfig) -> Plan:
         scaling_frames=int(cfg.scaling_frames or (4 if q else 24)),
         scaling_resolution=(64, 36) if q else (320, 180),
         scaling_spp=2 if q else 8,
+        semantics_frames=4 if q else 120,
         workers=int(workers),
         cold_cli=not q,
     )

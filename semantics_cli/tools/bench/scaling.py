@@ -124,4 +124,59 @@ def run(ctx: Context, sec: SectionResult) -> None:
         + " (distributed.nanny.pre-spawn-environ); the alone baseline runs in this process without it.",
     ]
     sec.tables.append(table)
+    sec.tables.append(semantics_job(ctx))
+
+
+def semantics_job(ctx: Context) -> Table:
+    """The whole semantics job (encode + ``--aovs mask,id`` + decode) at ``resolution``, N = 16, 1 and 2 workers.
+
+    Each is one ``run_pipeline`` call timed as a whole (the CLI adds only its
+    import time); baselines in the same run: 1 worker, and 2 workers with one
+    frame per task (what ``run`` submitted before frames were batched).
+    """
+    p = ctx.plan
+    a = float(ctx.stage().start_time)
+    n = p.semantics_frames
+    w, h = p.resolution
+    opts = dict(frames=f"{time_label(a)}-{time_label(a + n - 1)}", encode=dict(bits=16, resolution=(w, h)),
+                render=dict(aovs=("mask", "id")))
+    rows = []
+    saved_env = dict(os.environ)
+    try:
+        for label, workers, batch in (("1 worker", 1, 0), ("2 workers, 1 frame per task", 2, 1),
+                                      ("2 workers, batched", 2, 0)):  # the three runs
+            out = ctx.work / f"semantics_{workers}w_{batch}"
+            t0 = _time.perf_counter()
+            rep = run_pipeline(RunConfig.of(Path(ctx.cfg.scene), out, workers=workers, batch=batch, **opts))
+            wall = _time.perf_counter() - t0
+            bad = [f for f in rep.frames if f.status == "failed" or not f.verified]
+            if bad:
+                raise ScenesemError(f"semantics job ({label}): {len(bad)} frames failed or did not verify")
+            rows.append((label, workers, wall, rep))
+    finally:
+        os.environ.clear()
+        os.environ.update(saved_env)
+    table = Table(
+        f"The semantics job: `scenesem run --aovs mask,id --bits 16`, {n} frames at {w}×{h}, verified "
+        "(one run_pipeline call each, in this process); baseline: 1 worker",
+        ["run", "wall (s)", "encode (s)", "cluster start (s)", "frames (s)", "render / frame (s)",
+         "decode / frame (s)", "speed-up vs 1 worker"],
+    )
+    base = rows[0][2]
+    for label, _workers, wall, rep in rows:
+        render = float(np.median([f.render_seconds for f in rep.frames]))
+        decode = float(np.median([f.decode_seconds for f in rep.frames]))
+        ctx.record("semantics_job", label, "wall_seconds", wall, "s")
+        ctx.record("semantics_job", label, "speedup_vs_1", base / wall, "×")
+        table.rows.append([label, fmt(wall), fmt(rep.encode_seconds), fmt(rep.cluster_seconds),
+                           fmt(rep.frames_seconds), fmt(render), fmt(decode), fmt(base / wall, 3) + "×"])
+    sp = base / rows[2][2]
+    table.notes += [
+        f"2 workers (batched) vs 1 worker: {sp:.2f}× — target ≥ 1.8×: {met(sp >= 1.8)}; whole job on 2 workers "
+        f"{rows[2][2]:.1f} s — target < 40 s at 1920×1080 × 120 frames: "
+        f"{met(rows[2][2] < 40.0) if (n, w, h) == (120, 1920, 1080) else 'n/a (not that job)'}.",
+        f"batching: 2 workers with one frame per task took {rows[1][2]:.1f} s, batched {rows[2][2]:.1f} s "
+        f"({rows[1][2] / rows[2][2]:.2f}×).",
+    ]
+    return table
 
