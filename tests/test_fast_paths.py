@@ -80,3 +80,26 @@ def test_closest_objects_are_the_intersect_objects():
                 got = acc.closest_objects(rays.origins, rays.directions, tmax)
                 assert got.dtype == np.int32 and np.array_equal(got, want)
                 assert (want >= 0).any() and (tmax is rays.tmax or (want < 0).any())
+
+
+def test_centre_pass_reuses_a_still_cameras_rays_and_stays_exact():
+    """Frames of a still camera trace the cached rays; the ids equal a fresh intersect of fresh rays."""
+    from semantics_cli.render import path
+    from semantics_cli.render.config import RenderConfig
+    from semantics_cli.render.integrator import render_frame
+
+    stage = StageScene.open(TABLE)
+    cam_path = stage.cameras()[0]
+    path._CENTRE_RAYS.clear()
+    for t in (1.0, 30.0, 90.0):
+        frame = stage.frame(t)
+        camera = stage.camera(cam_path, t, 96, 54, "expand")
+        acc = Accelerator(frame)
+        got = render_frame(frame, camera, RenderConfig(aovs=frozenset({"object_id"})), accel=acc).object_id
+        rays = generate_camera_rays(camera, np.arange(96 * 54), np.array([0.5, 0.5]))
+        want = Accelerator(frame).intersect(rays.origins, rays.directions, rays.tmax).object.reshape(54, 96)
+        assert np.array_equal(got, want)
+    assert len({k[0] for k in path._CENTRE_RAYS}) == 1  # one camera's rays kept
+    wide = stage.camera(cam_path, 1.0, 64, 36, "expand")
+    render_frame(stage.frame(1.0), wide, RenderConfig(aovs=frozenset({"object_id"})))
+    assert all(k[2] <= 64 * 36 for k in path._CENTRE_RAYS)  # a new camera replaced them

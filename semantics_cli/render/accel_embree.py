@@ -207,12 +207,23 @@ class Accelerator:
         -------
         (n,) int32
         """
+        return self.closest_objects_prepared(*self.prepare_rays(origins, directions, tmax))
+
+    @staticmethod
+    def prepare_rays(origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float):
+        """Rays as Embree reads them: (n, 3) float32 origin and direction rows, (n,) float32 extents.
+
+        A caller that traces the same rays every frame (a still camera's pixel
+        centres) prepares them once; pass a copy of the extents to each query
+        (Embree shrinks them in place).
+        """
+        return _rows(origins), _rows(directions), _extent(tmax, origins.shape[1])
+
+    def closest_objects_prepared(self, o: np.ndarray, d: np.ndarray, tfar: np.ndarray) -> np.ndarray:
+        """:meth:`closest_objects` of rays from :meth:`prepare_rays`; ``tfar`` is overwritten."""
         if self.surfaces is None:
             raise RenderError("accelerator used before update(frame)")
-        n = origins.shape[1]
-        o = _rows(origins)
-        d = _rows(directions)
-        tfar = _extent(tmax, n)
+        n = o.shape[0]
         obj: np.ndarray | None = None
         for part in (self._static, self._dynamic):
             if part is None:

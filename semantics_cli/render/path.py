@@ -122,15 +122,18 @@ def trace_tile(ctx: FrameContext, tile: Tile) -> TileOutput:
 
 def trace_centre_tile(ctx: FrameContext, tile: Tile, clock: StageClock) -> dict:
     """``object_id`` (and ``depth``/``normal`` when asked) of one ray per pixel centre."""
+    aovs = ctx.config.aovs
+    if "depth" not in aovs and "normal" not in aovs and hasattr(ctx.accel, "closest_objects_prepared"):
+        # the mask/id pass: the hit objects alone (same hits as intersect, nothing else gathered), through
+        # the same pixel-centre rays as every other frame of a still camera (prepared once per process)
+        o, d, tfar = _centre_rays(ctx, tile)
+        clock.lap("centre_aovs")
+        arrays = {"object_id": ctx.accel.closest_objects_prepared(o, d, tfar.copy())}
+        clock.lap("centre_intersect")
+        return arrays
     pixel = np.arange(tile.start, tile.start + tile.count, dtype=np.int64)
     rays = generate_camera_rays(ctx.camera, pixel, np.array([0.5, 0.5]))
     clock.lap("centre_aovs")
-    aovs = ctx.config.aovs
-    if "depth" not in aovs and "normal" not in aovs and hasattr(ctx.accel, "closest_objects"):
-        # the mask/id pass: the hit objects alone (same hits as intersect, nothing else gathered)
-        arrays = {"object_id": ctx.accel.closest_objects(rays.origins, rays.directions, rays.tmax)}
-        clock.lap("centre_intersect")
-        return arrays
     hits = ctx.accel.intersect(rays.origins, rays.directions, rays.tmax)
     clock.lap("centre_intersect")
     arrays = {"object_id": hits.object.astype(np.int32)}
@@ -149,6 +152,28 @@ def trace_centre_tile(ctx: FrameContext, tile: Tile, clock: StageClock) -> dict:
             arrays["normal"] = normal
     clock.lap("centre_aovs")
     return arrays
+
+
+#: Per process: (camera key, tile start, tile count) -> prepared pixel-centre rays of the last camera seen.
+_CENTRE_RAYS: dict = {}
+
+
+def _camera_key(camera) -> tuple:
+    return tuple(v.tobytes() if isinstance(v, np.ndarray) else v
+                 for v in (getattr(camera, f.name) for f in fields(camera)))
+
+
+def _centre_rays(ctx: FrameContext, tile: Tile) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The tile's pixel-centre rays as Embree reads them, generated once per camera (and tile)."""
+    key = (_camera_key(ctx.camera), tile.start, tile.count)
+    got = _CENTRE_RAYS.get(key)
+    if got is None:
+        if any(k[0] != key[0] for k in _CENTRE_RAYS):  # another camera: keep one camera's rays only
+            _CENTRE_RAYS.clear()
+        pixel = np.arange(tile.start, tile.start + tile.count, dtype=np.int64)
+        rays = generate_camera_rays(ctx.camera, pixel, np.array([0.5, 0.5]))
+        got = _CENTRE_RAYS[key] = ctx.accel.prepare_rays(rays.origins, rays.directions, rays.tmax)
+    return got
 
 
 def trace_beauty_tile(ctx: FrameContext, tile: Tile, stats: TileStats, clock: StageClock) -> dict:
