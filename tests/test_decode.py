@@ -651,3 +651,30 @@ def test_summary_lines(scene, tmp_path):
     ghosts = report.frames[0].summary["ghost_occluded"] + report.frames[0].summary["ghost_ambiguity"]
     assert lines[-1] == (f"decoded 2 frames of encoding 'cam': 1 verified, 1 failed; {ghosts} ghost blocks; "
                          f"index {tmp_path / 's.index.jsonl'}")
+
+
+def test_gzip_output_holds_the_same_json_and_resumes(scene, tmp_path):
+    import gzip
+
+    from semantics_cli.pipeline.decode import decode_frame_files, read_semantics
+
+    plain = tmp_path / "p"
+    small = tmp_path / "p" / "gz"
+    run(scene["enc"], scene["pattern"], plain / "s.####.json")
+    rep = run(scene["enc"], scene["pattern"], small / "s.####.json.gz")
+    assert rep.exit_code == 0 and (small / "s.index.jsonl").exists()
+    for t in (1, 2):
+        raw = (small / f"s.{t:04d}.json.gz").read_bytes()
+        assert raw[:2] == b"\x1f\x8b" and len(raw) < (plain / f"s.{t:04d}.json").stat().st_size / 2
+        a, b = json.loads(gzip.decompress(raw)), json.loads((plain / f"s.{t:04d}.json").read_text())
+        assert a.pop("render") != b.pop("render") and a == b  # only the relative render path differs
+        assert read_semantics(small / f"s.{t:04d}.json.gz") == json.loads(gzip.decompress(raw))
+    first = [(small / f"s.{t:04d}.json.gz").read_bytes() for t in (1, 2)]
+    (small / "s.0001.json.gz").unlink()
+    (small / "s.0002.json.gz").unlink()
+    assert run(scene["enc"], scene["pattern"], small / "s.####.json.gz").exit_code == 0
+    assert [(small / f"s.{t:04d}.json.gz").read_bytes() for t in (1, 2)] == first  # deterministic gzip bytes
+    before = (small / "s.0001.json.gz").stat().st_mtime_ns
+    ok, path = decode_frame_files(encoded=scene["enc"], exr=scene["dir"] / "r.0001.exr",
+                                  output=str(small / "s.####.json.gz"), time=1.0, resume=True)
+    assert ok and path.stat().st_mtime_ns == before  # kept: read back through gzip

@@ -175,7 +175,7 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
 @click.command()
 @click.argument("encoded", type=click.Path(dir_okay=False), required=False)
 @click.argument("renders", required=False)
-@click.option("-o", "--output", required=True, help="JSON pattern with #### for the frame, e.g. 'semantics/table.####.json'.")
+@click.option("-o", "--output", required=True, help="JSON pattern with #### for the frame, e.g. 'semantics/table.####.json' (.json.gz: gzip-compressed).")
 @click.option("--name", default=None, help="Encoding name (default: the only one).")
 @frames_option(help="Frames (default: the encoded frames).")
 @decode_options
@@ -194,6 +194,7 @@ def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, c
       scenesem decode out/table.encoded.usda 'out/renders/table.####.exr' -o 'out/semantics/table.####.json'
       scenesem decode out/table.encoded.usda 'karma.####.exr' -o 's/k.####.json' --cryptomatte
       scenesem decode 'karma.####.exr' -o 's/k.####.json' --cryptomatte CryptoObject --bits 8
+      scenesem decode out/table.encoded.usda 'out/renders/table.####.exr' -o 'small/table.####.json.gz'
     """
     from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence
 

@@ -25,6 +25,13 @@ The semantics a frame's JSON holds are :mod:`semantics_cli.pipeline.semantics`.
 
 from semantics_cli.pipeline.decode.codes import codes_from_samples
 from semantics_cli.pipeline.decode.read import read_mask
-from semantics_cli.pipeline.decode.sequence import DecodeConfig, decode_frame_files, decode_sequence
+from semantics_cli.pipeline.decode.sequence import (
+    DecodeConfig,
+    decode_frame_files,
+    decode_sequence,
+    read_semantics,
+    write_semantics,
+)
 
-__all__ = ["DecodeConfig", "codes_from_samples", "decode_frame_files", "decode_sequence", "read_mask"]
+__all__ = ["DecodeConfig", "codes_from_samples", "decode_frame_files", "decode_sequence", "read_mask",
+           "read_semantics", "write_semantics"]

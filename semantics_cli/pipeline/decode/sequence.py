@@ -9,6 +9,7 @@ A frame that cannot be decoded is recorded with one line and the run goes on.
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
 import os
@@ -23,7 +24,7 @@ import numpy as np
 from semantics_cli.errors import DecodeError, ImageError
 from semantics_cli.frameblock.codec import LAYOUTS, BlockGrid, check_bits
 from semantics_cli.io import cryptomatte
-from semantics_cli.io.atomic import write_text
+from semantics_cli.io.atomic import write_bytes, write_text
 from semantics_cli.model import aovs
 from semantics_cli.model.frames import expand_pattern, has_frame_placeholder, parse_frames
 from semantics_cli.pipeline.decode.attribute import (
@@ -99,10 +100,38 @@ def default_index_path(output: str) -> Path:
     """``<dir>/<output name without placeholders>.index.jsonl`` for an output pattern."""
     p = Path(output)
     stem = _PLACEHOLDER.sub("", p.name)
-    if stem.lower().endswith(".json"):
-        stem = stem[:-5]
+    for suffix in (".json.gz", ".json"):
+        if stem.lower().endswith(suffix):
+            stem = stem[: -len(suffix)]
+            break
     stem = re.sub(r"[._-]{2,}", ".", stem).strip("._- ") or "semantics"
     return p.parent / f"{stem}.index.jsonl"
+
+
+def write_semantics(path: Path, text: str) -> None:
+    """Write a frame's semantics JSON atomically; gzip-compressed when ``path`` ends in ``.json.gz``.
+
+    The gzip stream is deterministic (no file name, mtime 0), so identical
+    semantics give identical files in either form.
+    """
+    if Path(path).name.lower().endswith(".gz"):
+        write_bytes(path, gzip.compress(text.encode("utf-8"), compresslevel=6, mtime=0), error=DecodeError)
+    else:
+        write_text(path, text, error=DecodeError)
+
+
+def read_semantics(path: str | os.PathLike[str]) -> dict:
+    """A semantics JSON written by decode, plain (``.json``) or gzip-compressed (``.json.gz``).
+
+    Raises
+    ------
+    OSError, ValueError
+        Unreadable file, not gzip where ``.gz`` says so, or not JSON.
+    """
+    data = Path(path).read_bytes()
+    if data[:2] == b"\x1f\x8b":  # the gzip magic, whatever the name says
+        data = gzip.decompress(data)
+    return json.loads(data.decode("utf-8"))
 
 
 class _Sequence:
@@ -228,7 +257,7 @@ class _Sequence:
             return outcome
         seconds["semantics"] = seconds.get("semantics", 0.0) + _time.perf_counter() - t3
         t4 = _time.perf_counter()
-        write_text(out_path, dumps(doc), error=DecodeError)
+        write_semantics(out_path, dumps(doc))
         seconds["write"] = _time.perf_counter() - t4
         outcome.output = out_path
         outcome.status = ver.status
@@ -383,7 +412,7 @@ def decode_frame_files(
     exr = Path(exr)
     if resume and out.exists() and exr.exists() and out.stat().st_mtime_ns >= exr.stat().st_mtime_ns:
         try:
-            doc = json.loads(out.read_text(encoding="utf-8"))
+            doc = read_semantics(out)
             ref = Path(os.path.relpath(exr.resolve(), out.resolve().parent)).as_posix()
             if doc.get("schema") == SCHEMA_VERSION and doc.get("render") == ref \
                     and float(doc.get("time_code")) == float(time):
