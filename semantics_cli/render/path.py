@@ -158,6 +158,11 @@ def trace_centre_tile(ctx: FrameContext, tile: Tile, clock: StageClock) -> dict:
 _CENTRE_RAYS: dict = {}
 
 
+def clear_centre_rays() -> None:
+    """Forget the prepared pixel-centre rays (benchmarks of a moving camera; memory)."""
+    _CENTRE_RAYS.clear()
+
+
 def _camera_key(camera) -> tuple:
     return tuple(v.tobytes() if isinstance(v, np.ndarray) else v
                  for v in (getattr(camera, f.name) for f in fields(camera)))

@@ -35,6 +35,7 @@ from semantics_cli.render.camera import generate_camera_rays
 from semantics_cli.render.config import RenderConfig
 from semantics_cli.render.integrator import render_frame
 from semantics_cli.render.parallel import RenderPool
+from semantics_cli.render.path import clear_centre_rays
 from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.report import SectionResult, Table, fmt, mega, met, one_line
 
@@ -159,10 +160,17 @@ def run_render_bench(
         render_frame(frame, big, id_cfg, accel=acc)  # warm-up (BVH build)
         n = big.width * big.height
         one = _best(lambda: render_frame(frame, big, id_cfg, accel=acc), repeats)
+
+        def fresh_rays() -> None:  # a new camera every frame: the rays are generated, not reused
+            clear_centre_rays()
+            render_frame(frame, big, id_cfg, accel=acc)
+
+        fresh = _best(fresh_rays, repeats)
         par_cfg = dataclasses.replace(id_cfg, workers=workers)
         render_frame(frame, big, par_cfg, pool=pool)
         par = _best(lambda: render_frame(frame, big, par_cfg, pool=pool), repeats)
-        mask = {"rays_per_second_1_worker": n / one, f"rays_per_second_{workers}_workers": n / par}
+        mask = {"rays_per_second_1_worker": n / one, f"rays_per_second_{workers}_workers": n / par,
+                "rays_per_second_1_worker_fresh_rays": n / fresh}
         if "raw_embree" in out:
             mask["fraction_of_raw_1_thread"] = mask["rays_per_second_1_worker"] / out["raw_embree"]["rays_per_second_1_thread"]
             mask[f"fraction_of_raw_{workers}_threads"] = (
@@ -252,8 +260,13 @@ def _tables(ctx: Context, sec: SectionResult, raw: dict) -> float | None:
                ["measurement", "1 thread / 1 worker", f"2 threads (a) / {w} worker processes (b)", "target"])
     ab.rows.append(["(a) raw embreex closest hit (baseline)", mega(a1) + " rays/s", mega(a2) + " rays/s", "—"])
     ab.rows.append(["(b) mask + id pass (render_frame, 1 spp)", mega(b1) + " rays/s", mega(b2) + " rays/s", ""])
-    ok = None if f1 is None else bool(max(f1, f2 or 0) >= 0.7)
-    ab.rows.append(["(b) / (a)", fmt(f1), fmt(f2), f"≥ 0.70: {met(ok)}"])
+    ok = None if f2 is None else bool(f2 >= 0.7)
+    ab.rows.append(["(b) / (a)", fmt(f1), fmt(f2), f"≥ 0.70 on {w}: {met(ok)}"])
+    fr = mask.get("rays_per_second_1_worker_fresh_rays")
+    ab.rows.append(["(b) with the rays generated every frame (a moving camera)", mega(fr) + " rays/s",
+                    "—", f"{fmt(fr / a1 if fr and a1 else None)} of (a)"])
+    ab.notes.append("(b) traces a still camera's pixel-centre rays, prepared once per process as in a sequence "
+                    "(the last row generates them every frame); both (a) and (b) take the same rays.")
     ctx.record("render", "render_bench", "target_mask_ratio_ge_0.7", ok, "")
     sec.tables.append(ab)
     runs = [(k, v) for k, v in beauty.items() if isinstance(v, dict)]
