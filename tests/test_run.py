@@ -287,3 +287,9 @@ def test_semantics_only_run_then_resume(tmp_path):
     assert _outputs(out) == before
     manifest = json.loads((out / "run.json").read_text())
     assert manifest["options"]["render"]["aovs"] == ["mask", "id"] and manifest["options"]["batch"] == 2
+
+
+def test_run_without_the_mask_aov_is_refused_before_any_work(tmp_path):
+    with pytest.raises(ScenesemError, match="decodes the mask AOV"):
+        run_pipeline(RunConfig.of(TABLE, tmp_path / "x", workers=1, **dict(OPTS, render=dict(aovs=("id",)))))
+    assert not (tmp_path / "x").exists()

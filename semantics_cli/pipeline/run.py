@@ -399,6 +399,9 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None) -> RunReport:
     out = Path(cfg.out_dir)
     if not Path(cfg.scene).is_file():
         raise ScenesemError(f"scene not found: {cfg.scene}")
+    if "mask" not in cfg.render.aovs:
+        raise ScenesemError(f"scenesem run decodes the mask AOV, but --aovs is {','.join(cfg.render.aovs)}: "
+                            "add mask (e.g. --aovs mask,id for the semantics alone)")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
