@@ -177,7 +177,7 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
 @click.command()
 @click.argument("encoded", type=click.Path(dir_okay=False), required=False)
 @click.argument("renders", required=False)
-@click.option("-o", "--output", required=True, help="JSON pattern with #### for the frame, e.g. 'semantics/table.####.json'.")
+@click.option("-o", "--output", required=True, help="JSON pattern with #### for the frame, e.g. 'semantics/table.####.json' (.json.gz: gzip-compressed).")
 @click.option("--name", default=None, help="Encoding name (default: the only one).")
 @frames_option(help="Frames (default: the encoded frames).")
 @decode_options
@@ -196,6 +196,7 @@ def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, c
       scenesem decode out/table.encoded.usda 'out/renders/table.####.exr' -o 'out/semantics/table.####.json'
       scenesem decode out/table.encoded.usda 'karma.####.exr' -o 's/k.####.json' --cryptomatte
       scenesem decode 'karma.####.exr' -o 's/k.####.json' --cryptomatte CryptoObject --bits 8
+      scenesem decode out/table.encoded.usda 'out/renders/table.####.exr' -o 'small/table.####.json.gz'
     """
     from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence
 
@@ -231,11 +232,13 @@ def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, c
 @click.option("--dashboard", default=None, is_flag=False, flag_value="", metavar="[HOST:PORT]",
               help="Serve the local cluster's Dask dashboard (default 127.0.0.1 and a free port; off without this).")
 @click.option("--retries", default=2, show_default=True, type=click.IntRange(0, 100), help="Retries of a failing frame.")
+@click.option("--batch", default=0, show_default=True, type=click.IntRange(0, 10000),
+              help="Frames per Dask task (0 = about four tasks per worker).")
 @click.option("--resume", is_flag=True, help="Keep finished frames that read back whole and were made from this encoding with these settings; redo the rest.")
 @guarded
 def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples, resolution, spp, max_depth, seed,
             clamp, aov_kinds, cutoff, strict, scheduler, tls_ca_file, tls_cert, tls_key, workers, dashboard, retries,
-            resume):
+            batch, resume):
     """Encode once, then render and decode every frame as Dask tasks.
 
     Writes the encoded layer, renders/, semantics/, the sequence index, a contact
@@ -250,6 +253,7 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
     Examples:
       scenesem run data/table.usda -o out/ --frames 1-120x30 --spp 16
       scenesem run data/table.usda -o out/ --resume --dashboard
+      scenesem run data/table.usda -o sem/ --aovs mask,id --bits 16 --resolution 1920x1080
       scenesem run scene.usda -o /shared/out --scheduler tls://head:8786 \\
           --tls-ca-file ca.pem --tls-cert node.pem --tls-key node.key
     """
@@ -258,7 +262,7 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
 
     try:
         cfg = RunConfig.of(
-            Path(scene), Path(out_dir), frames=frames, name=name, resume=resume, retries=retries,
+            Path(scene), Path(out_dir), frames=frames, name=name, resume=resume, retries=retries, batch=batch,
             encode=dict(camera=camera, bits=bits, layout=layout, method=method, samples=samples, resolution=resolution),
             render=dict(spp=spp, max_depth=max_depth, seed=seed, clamp=clamp, aovs=aov_kinds),
             decode=dict(cutoff=cutoff, strict=strict),

@@ -92,6 +92,7 @@ class RunConfig:
     cluster: ClusterConfig = field(default_factory=ClusterConfig)
     retries: int = 2
     resume: bool = False
+    batch: int = 0  # frames per Dask task; 0 = about four tasks per worker (see batch_size)
 
     @property
     def paths(self) -> RunPaths:
@@ -107,6 +108,7 @@ class RunConfig:
         name: str | None = None,
         resume: bool = False,
         retries: int = 2,
+        batch: int = 0,
         encode: dict | None = None,
         render: dict | None = None,
         decode: dict | None = None,
@@ -116,7 +118,8 @@ class RunConfig:
 
         ``frames``, ``name`` and ``resume`` are the run's and go to every stage;
         ``cluster`` holds :class:`~semantics_cli.pipeline.cluster.ClusterConfig`'s fields
-        (``scheduler``, ``workers``, ``dashboard``, ``tls``, ``timeout``).
+        (``scheduler``, ``workers``, ``dashboard``, ``tls``, ``timeout``); ``batch`` is frames per task
+        (0: :func:`batch_size` chooses).
         """
         scene, out_dir = Path(scene), Path(out_dir)
         paths = RunPaths.of(scene, out_dir)
@@ -131,6 +134,7 @@ class RunConfig:
             cluster=ClusterConfig(**cluster),
             retries=retries,
             resume=resume,
+            batch=batch,
         )
 
 
@@ -303,6 +307,39 @@ def frame_task(job: FrameJob, t: float) -> RunFrameResult:
     )  # fmt: skip
 
 
+def frames_task(job: FrameJob, times: list[float]) -> list[RunFrameResult | str]:
+    """Render and decode several frames in one task: a result per frame, or its error as one line.
+
+    Frames of a second or less cost about as much in Dask's task overhead as in
+    work, so :func:`run_pipeline` hands each task a batch. A frame that raises
+    does not stop the batch: its one-line error comes back in its place and the
+    client retries that frame alone (:func:`frame_task`).
+    """
+    out: list[RunFrameResult | str] = []
+    for t in times:  # loop over the batch's frames
+        try:
+            out.append(frame_task(job, t))
+        except Exception as exc:  # noqa: BLE001 - reported per frame, retried alone by the client
+            out.append(_one_line(exc))
+    return out
+
+
+def _one_line(exc: BaseException) -> str:
+    msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return f"{type(exc).__name__}: {msg}"
+
+
+def batch_size(frames: int, workers: int, requested: int = 0) -> int:
+    """Frames per task: ``requested`` if positive, else about four tasks per worker, at most 32 frames.
+
+    Four tasks per worker keep the load balanced when frames differ in cost (and
+    the last tasks short); 32 bounds what a lost worker takes with it.
+    """
+    if requested > 0:
+        return requested
+    return max(1, min(32, -(-frames // (4 * max(workers, 1)))))
+
+
 # --------------------------------------------------------------------- helpers
 def _versions() -> dict:
     """Installed versions of scenesem's dependencies (package metadata, nothing imported)."""
@@ -372,13 +409,16 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None, announce: Ann
     ``warning: ...``); warnings are also in the report and the manifest.
     """
     try:
-        from dask.distributed import as_completed
+        from dask.distributed import as_completed  # noqa: F401 - fail early with the install hint
     except ImportError as exc:  # pragma: no cover - dask is a declared dependency of `run`
         raise ScenesemError("scenesem run needs dask and distributed: pip install 'scenesem[dist]'") from exc
 
     out = Path(cfg.out_dir)
     if not Path(cfg.scene).is_file():
         raise ScenesemError(f"scene not found: {cfg.scene}")
+    if "mask" not in cfg.render.aovs:
+        raise ScenesemError(f"scenesem run decodes the mask AOV, but --aovs is {','.join(cfg.render.aovs)}: "
+                            "add mask (e.g. --aovs mask,id for the semantics alone)")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -419,34 +459,7 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None, announce: Ann
             if progress:
                 progress(0, total=len(times))
             t_frames = _time.perf_counter()
-            attempts = dict.fromkeys(times, 1)
-
-            def submit(t):  # retried here, not by Dask, so run.json records each frame's attempts
-                return client.submit(frame_task, job, t, pure=False,
-                                     key=f"frame-{t:g}-{attempts[t]}-{os.getpid()}-{_time.time_ns()}")
-
-            futures = {submit(t): t for t in times}
-            results: dict[float, RunFrameResult] = {}
-            pending = as_completed(list(futures))
-            for fut in pending:
-                t = futures.pop(fut)
-                try:
-                    results[t] = fut.result()
-                    results[t].attempts = attempts[t]
-                except Exception as exc:  # noqa: BLE001 - reported per frame
-                    msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-                    if attempts[t] <= cfg.retries:
-                        if progress:
-                            progress(0, info=f"frame {t:g} failed on attempt {attempts[t]} ({msg}): retrying")
-                        attempts[t] += 1
-                        again = submit(t)
-                        futures[again] = t
-                        pending.add(again)
-                        continue
-                    results[t] = RunFrameResult(frame=t, status="failed", error=f"{type(exc).__name__}: {msg}",
-                                                attempts=attempts[t])
-                if progress:
-                    progress(1)
+            results = _run_frames(client, job, times, cfg, report.workers, progress)
             report.frames_seconds = _time.perf_counter() - t_frames
         report.frames = [results[t] for t in times]
         _remove_stale_temps(out)  # a worker killed mid-write leaves its temp file behind
@@ -474,6 +487,51 @@ def _check_frames(cfg: RunConfig, warn: Callable[[str], None]) -> None:
     warning = outside_range_warning(spec, parse_frames(spec, 0.0, 0.0), authored_time_range(cfg.scene))
     if warning:
         warn(warning)
+
+
+def _run_frames(client, job: FrameJob, times: list[float], cfg: RunConfig, workers: int,
+                progress: Progress | None) -> dict[float, RunFrameResult]:
+    """Every frame's result: batches of frames as tasks, then each failed frame alone while retries are left.
+
+    A frame gets ``1 + retries`` attempts in all, as when every frame was its own
+    task: the first inside its batch, the rest as single-frame tasks. Retries are
+    made here, not by Dask, so ``run.json`` records each frame's attempts (a batch
+    lost with its worker is rerun by Dask and does not count).
+    """
+    from dask.distributed import as_completed
+
+    size = batch_size(len(times), workers, cfg.batch)
+    tag = f"{os.getpid()}-{_time.time_ns()}"
+    attempts = dict.fromkeys(times, 1)
+    futures = {client.submit(frames_task, job, times[i : i + size], pure=False, key=f"frames-{times[i]:g}-{tag}"):
+               times[i : i + size] for i in range(0, len(times), size)}  # fmt: skip
+    results: dict[float, RunFrameResult] = {}
+    pending = as_completed(list(futures))
+    for fut in pending:
+        batch = futures.pop(fut)
+        try:
+            outcome = fut.result()
+        except Exception as exc:  # noqa: BLE001 - the whole task failed: reported per frame
+            outcome = [_one_line(exc)] * len(batch)
+        if isinstance(outcome, RunFrameResult):  # a single-frame retry
+            outcome = [outcome]
+        for t, res in zip(batch, outcome, strict=True):
+            if isinstance(res, RunFrameResult):
+                res.attempts = attempts[t]
+                results[t] = res
+            elif attempts[t] <= cfg.retries:
+                if progress:
+                    progress(0, info=f"frame {t:g} failed on attempt {attempts[t]} ({res}): retrying")
+                attempts[t] += 1
+                again = client.submit(frame_task, job, t, pure=False, key=f"frame-{t:g}-{attempts[t]}-{tag}")
+                futures[again] = [t]
+                pending.add(again)
+                continue
+            else:
+                results[t] = RunFrameResult(frame=t, status="failed", error=res, attempts=attempts[t])
+            if progress:
+                progress(1)
+    return results
 
 
 def _remove_stale_temps(out: Path) -> int:

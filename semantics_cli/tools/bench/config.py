@@ -111,6 +111,7 @@ class Plan:
     scaling_spp: int
     export_frames: int
     export_resolution: tuple[int, int]
+    semantics_frames: int
     workers: int
     cold_cli: bool
 
@@ -145,6 +146,7 @@ def make_plan(cfg: BenchConfig) -> Plan:
         scaling_spp=2 if q else 8,
         export_frames=int(cfg.export_frames or (4 if q else 120)),
         export_resolution=(96, 54) if q else (1920, 1080),
+        semantics_frames=4 if q else 120,
         workers=int(workers),
         cold_cli=not q,
     )
