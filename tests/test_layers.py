@@ -12,6 +12,7 @@ RULES = {
     "embreex": lambda rel: rel == "render/accel_embree.py",
     "click": lambda rel: rel.startswith("cli/"),
     "OpenImageIO": lambda rel: rel.startswith("io/"),
+    "pyoidn": lambda rel: rel == "render/denoise.py",
 }
 
 
@@ -42,3 +43,4 @@ def test_rules_are_live():
     assert "embreex" in _imports(PKG / "render" / "accel_embree.py")
     assert "click" in _imports(PKG / "cli" / "app.py")
     assert "OpenImageIO" in _imports(PKG / "io" / "exr.py")
+    assert "pyoidn" in _imports(PKG / "render" / "denoise.py")

@@ -143,6 +143,9 @@ render_options = _stack(
                  help="Clamp each sample's radiance to this (0 = unbiased); fewer fireflies, darker caustics."),
     click.option("--aovs", "aov_kinds", default=",".join(AOV_KINDS), show_default=True, callback=parse_aovs,
                  help="Comma-separated AOVs: " + ",".join(AOV_KINDS) + "."),
+    click.option("--denoise", is_flag=True,
+                 help="Also write the beauty denoised by Intel Open Image Denoise (EXR part beauty_denoised; "
+                      "needs pip install 'scenesem[denoise]')."),
 )  # fmt: skip
 
 #: The verification options of ``decode`` and ``run``.

@@ -142,7 +142,7 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
 @click.option("--resume", is_flag=True, help="Skip frames whose output exists and reads back valid.")
 @guarded
 def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_filter, beauty_float, max_depth,
-           seed, clamp, aov_kinds, resume):
+           seed, clamp, aov_kinds, denoise, resume):
     """Path-trace frames into multi-part EXRs with beauty, mask, id, depth, normal and Cryptomatte.
 
     \b
@@ -150,13 +150,14 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
       scenesem render out/table.encoded.usda -o 'out/renders/table.####.exr'
       scenesem render out/table.encoded.usda -o 'r/t.####.exr' --frames 1-24 --spp 16 --resume
       scenesem render data/table.usda -o 'r/plain.####.exr' --aovs beauty,id,crypto --resolution 640x360
+      scenesem render out/table.encoded.usda -o 'r/t.####.exr' --spp 8 --denoise
     """
     from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
 
     cfg = RenderJobConfig(
         scene=Path(scene), output=output, name=name, frames=frames, spp=spp, max_depth=max_depth,
         resolution=resolution, camera=camera, aovs=aov_kinds, workers=workers or (os.cpu_count() or 1), seed=seed,
-        resume=resume, beauty_float=beauty_float, filter=pixel_filter, clamp=clamp,
+        resume=resume, beauty_float=beauty_float, filter=pixel_filter, clamp=clamp, denoise=denoise,
     )  # fmt: skip
     report = run_with_bar(lambda cb: render_sequence(cfg, cb), "rendering")
     for n in report.notes:
@@ -229,7 +230,7 @@ def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, c
 @click.option("--resume", is_flag=True, help="Keep finished frames that read back valid; redo the rest.")
 @guarded
 def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples, resolution, spp, max_depth, seed,
-            clamp, aov_kinds, cutoff, strict, scheduler, workers, retries, resume):
+            clamp, aov_kinds, denoise, cutoff, strict, scheduler, workers, retries, resume):
     """Encode once, then render and decode every frame as Dask tasks.
 
     Writes the encoded layer, renders/, semantics/, the sequence index, a contact
@@ -239,6 +240,7 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
     Examples:
       scenesem run data/table.usda -o out/ --frames 1-120x30 --spp 16
       scenesem run data/table.usda -o out/ --resume
+      scenesem run data/table.usda -o out/ --spp 8 --denoise
       scenesem run scene.usda -o /shared/out --scheduler tcp://head:8786
     """
     from semantics_cli.pipeline.run import RunConfig, run_pipeline
@@ -246,7 +248,7 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
     cfg = RunConfig.of(
         Path(scene), Path(out_dir), frames=frames, name=name, resume=resume,
         encode=dict(camera=camera, bits=bits, layout=layout, method=method, samples=samples, resolution=resolution),
-        render=dict(spp=spp, max_depth=max_depth, seed=seed, clamp=clamp, aovs=aov_kinds),
+        render=dict(spp=spp, max_depth=max_depth, seed=seed, clamp=clamp, aovs=aov_kinds, denoise=denoise),
         decode=dict(cutoff=cutoff, strict=strict),
         scheduler=scheduler, workers=workers, retries=retries,
     )  # fmt: skip

@@ -8,8 +8,12 @@ cannot write mixed uint/float parts exactly from Python):
 ``aux`` (FLOAT)
     ``Z`` - camera-space depth (distance along the view axis) of the pixel-centre
     primary hit, +inf for background; ``N.X, N.Y, N.Z`` - its world shading
-    normal; ``mask_preview.R, .G, .B`` - the paper's shader colour
+    normal; ``albedo.R, .G, .B`` - the first-hit albedo averaged over the beauty's samples
+    (filtered like the beauty: the denoiser's guide, also useful alone); ``mask_preview.R, .G, .B`` - the paper's shader colour
     ``code / (2**n - 1)`` (Appendix A) for viewing only, exact for n <= 24.
+``beauty_denoised`` (same pixel type as ``beauty``, only with ``--denoise``)
+    ``R, G, B, A`` - the beauty denoised by Intel Open Image Denoise (guided by
+    the first-hit albedo and normal of the beauty's samples); A is the beauty's.
 ``mask`` (UINT)
     ``mask.R, mask.G, mask.B`` - the exact r, g, b code of the object hit by the
     pixel-centre primary ray (one deterministic sample, never filtered). For
@@ -34,6 +38,7 @@ import math
 import numpy as np
 
 PART_BEAUTY = "beauty"
+PART_BEAUTY_DENOISED = "beauty_denoised"
 PART_AUX = "aux"
 PART_MASK = "mask"
 PART_CRYPTO = "CryptoObject"
@@ -43,6 +48,7 @@ CRYPTO_RANKS = 6
 BEAUTY_CHANNELS = ("R", "G", "B", "A")
 DEPTH_CHANNEL = "Z"
 NORMAL_CHANNELS = ("N.X", "N.Y", "N.Z")
+ALBEDO_CHANNELS = ("albedo.R", "albedo.G", "albedo.B")
 PREVIEW_CHANNELS = ("mask_preview.R", "mask_preview.G", "mask_preview.B")
 ID_CHANNEL = "id.object"
 
@@ -63,7 +69,7 @@ H_CODES_DIGEST = "scenesem/codesDigest"
 #: JSON list of [path, path] pairs whose Cryptomatte IDs collide (CryptoObject part, only when any do)
 H_CRYPTO_COLLISIONS = "scenesem/cryptomatteCollisions"
 
-AOV_KINDS = ("beauty", "mask", "id", "depth", "normal", "crypto")
+AOV_KINDS = ("beauty", "mask", "id", "depth", "normal", "albedo", "crypto")
 FORMAT_VERSION = 1
 
 

@@ -46,6 +46,7 @@ class RenderJobConfig:
     beauty_float: bool = False
     filter: str = "gaussian"
     clamp: float = 0.0
+    denoise: bool = False
 
 
 @dataclass
@@ -198,8 +199,11 @@ def collision_warning(a: str, b: str) -> str:
             f"cannot tell them apart (the mask and id.object AOVs can)")
 
 
-def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, objects, codes, collisions=None):
+def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, objects, codes, collisions=None,
+                denoised=None):
     """Turn a RenderResult into the EXR parts of :mod:`semantics_cli.model.aovs`.
+
+    ``denoised`` (h, w, 3) float32, when given, becomes the ``beauty_denoised`` part (alpha: the beauty's).
 
     ``collisions`` are the Cryptomatte ID collisions among ``objects``
     (:func:`crypto_collisions`, computed when None); they are named in the
@@ -216,6 +220,11 @@ def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, object
         beauty = np.ascontiguousarray(result.beauty, dtype=np.float32)
         parts.append(ExrPart(aovs.PART_BEAUTY, aovs.BEAUTY_CHANNELS, beauty if cfg.beauty_float else beauty.astype(np.float16),
                              "float" if cfg.beauty_float else "half", dict(head)))
+    if denoised is not None:
+        rgba = np.concatenate([denoised, result.beauty[..., 3:]], axis=-1).astype(np.float32)
+        parts.append(ExrPart(aovs.PART_BEAUTY_DENOISED, aovs.BEAUTY_CHANNELS,
+                             rgba if cfg.beauty_float else rgba.astype(np.float16),
+                             "float" if cfg.beauty_float else "half", dict(head)))
     aux_channels: list[str] = []
     aux_planes: list[np.ndarray] = []
     if "depth" in want:
@@ -224,6 +233,9 @@ def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, object
     if "normal" in want:
         aux_channels.extend(aovs.NORMAL_CHANNELS)
         aux_planes.append(result.normal)
+    if "albedo" in want and result.albedo is not None:
+        aux_channels.extend(aovs.ALBEDO_CHANNELS)
+        aux_planes.append(result.albedo)
     bits = plan.encoding.bits if plan.encoding is not None else 0
     if "mask" in want and codes is not None:
         code_img = result.mask if result.mask is not None else np.zeros(result.object_id.shape + (3,), np.uint64)
@@ -300,6 +312,12 @@ class RenderSession:
             raise RenderError(f"unknown AOV(s) {', '.join(sorted(bad))}; choose from {', '.join(aovs.AOV_KINDS)}")
         if "#" not in cfg.output and "%" not in cfg.output:
             raise RenderError(f"output pattern {cfg.output!r} needs #### (or %04d) for the frame number")
+        if cfg.denoise:
+            from semantics_cli.render.denoise import require_denoiser
+
+            require_denoiser()
+            if "beauty" not in cfg.aovs:
+                raise RenderError("--denoise needs the beauty AOV")
         self.cfg = cfg
         self.stage = StageScene.open(cfg.scene)
         self.plan, self.notes = plan_render(self.stage, cfg)
@@ -343,6 +361,8 @@ class RenderSession:
         want = set(cfg.aovs)
         # only the passes asked for run; mask and id both come from the primary-hit object pass
         passes = {"object_id"} | ({"beauty"} & want) | ({"depth", "normal", "crypto"} & want)
+        if "beauty" in want and ("albedo" in want or cfg.denoise):
+            passes.add("albedo")  # the albedo AOV and the denoiser's guides come from the beauty's samples
         rcfg = RenderConfig(
             aovs=frozenset(passes),
             spp=cfg.spp, max_depth=cfg.max_depth, seed=cfg.seed, frame_index=sample_frame_index(t),
@@ -355,7 +375,12 @@ class RenderSession:
             result = render_frame(frame, camera, rcfg, accel=self.accel, object_masks=codes, pool=self.pool)
         except MemoryError as exc:
             raise RenderError(f"out of memory rendering frame {t:g}: lower --spp or the resolution") from exc
-        parts = build_parts(result, plan, cfg, t, stage.objects, codes, self.crypto_collisions)
+        denoised = None
+        if cfg.denoise:
+            from semantics_cli.render.denoise import denoise_beauty
+
+            denoised = denoise_beauty(result.beauty[..., :3], result.albedo, result.guide_normal)
+        parts = build_parts(result, plan, cfg, t, stage.objects, codes, self.crypto_collisions, denoised)
         path.parent.mkdir(parents=True, exist_ok=True)
         write_exr(path, parts)
         dt = _time.perf_counter() - t0

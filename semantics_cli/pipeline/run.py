@@ -365,6 +365,10 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None) -> RunReport:
     out = Path(cfg.out_dir)
     if not Path(cfg.scene).is_file():
         raise ScenesemError(f"scene not found: {cfg.scene}")
+    if cfg.render.denoise:  # fail before encoding, not in every frame's task
+        from semantics_cli.render.denoise import require_denoiser
+
+        require_denoiser()
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -73,6 +73,12 @@ class MaterialTable:
     emission: np.ndarray
     paths: tuple[str, ...]
 
+    def first_hit_albedo(self) -> np.ndarray:
+        """(3, m + 1) float32 albedo for the denoiser: diffuse + specular reflectance clipped to 1; glass 1."""
+        albedo = np.minimum(self.diffuse + self.f0, np.float32(1.0))
+        albedo[:, self.kind == KIND_GLASS] = 1.0
+        return albedo.astype(np.float32)
+
     @classmethod
     def from_materials(cls, materials: Sequence[Material]) -> MaterialTable:
         mats = [*materials, Material()]

@@ -17,7 +17,7 @@ from semantics_cli.render.accel import BACKENDS
 from semantics_cli.render.film import FILTERS
 
 #: AOVs ``render_frame`` can produce (``mask`` comes with ``object_id``).
-AOV_NAMES = ("beauty", "object_id", "depth", "normal", "crypto")
+AOV_NAMES = ("beauty", "object_id", "depth", "normal", "albedo", "crypto")
 #: How ``workers > 1`` run (``parallel.RenderPool``).
 PARALLEL_KINDS = ("process", "thread")
 
@@ -45,7 +45,8 @@ class RenderConfig:
     parallel : {"process", "thread"}
         How ``workers > 1`` run: worker processes (default) or threads.
     aovs : frozenset of str
-        Subset of ``AOV_NAMES``.
+        Subset of ``AOV_NAMES``. ``albedo`` (needs ``beauty``): the first-hit
+        albedo and shading normal averaged over the beauty's samples (the denoiser's guides).
     rr_depth : int
         Russian roulette starts at this path vertex (0 = first hit).
     crypto_ranks : int
@@ -88,6 +89,8 @@ class RenderConfig:
         unknown = self.aovs - set(AOV_NAMES)
         if unknown:
             raise RenderError(f"unknown AOV(s) {', '.join(sorted(unknown))}; expected some of {', '.join(AOV_NAMES)}")
+        if "albedo" in self.aovs and "beauty" not in self.aovs:
+            raise RenderError("the albedo AOV comes from the beauty's samples: request beauty too")
         if not (self.clamp >= 0.0 and np.isfinite(self.clamp)):
             raise RenderError(f"clamp must be a finite number >= 0, got {self.clamp}")
         if not 0 <= self.seed < 2**64 or not 0 <= self.frame_index < 2**64:

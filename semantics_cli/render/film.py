@@ -95,20 +95,27 @@ class TileFilm:
         Weighted radiance sums.
     alpha : (count,) float64
         Weighted count of samples whose primary ray hit an object.
+    albedo, normal : (count, 3) float64 or None
+        Weighted sums of the first-hit albedo and shading normal (``guides``: the albedo AOV).
     """
 
     start: int
     count: int
     num_objects: int
+    guides: bool = False
     weight: np.ndarray = field(init=False)
     rgb: np.ndarray = field(init=False)
     alpha: np.ndarray = field(init=False)
+    albedo: np.ndarray | None = field(init=False)
+    normal: np.ndarray | None = field(init=False)
     _crypto: list = field(init=False)
 
     def __post_init__(self) -> None:
         self.weight = np.zeros(self.count)
         self.rgb = np.zeros((self.count, 3))
         self.alpha = np.zeros(self.count)
+        self.albedo = np.zeros((self.count, 3)) if self.guides else None
+        self.normal = np.zeros((self.count, 3)) if self.guides else None
         self._crypto = []
 
     def add(self, pixel: np.ndarray, weight: np.ndarray, rgb: np.ndarray | None, hit: np.ndarray | None) -> None:
@@ -133,6 +140,14 @@ class TileFilm:
                 self.rgb[:, ch] += np.bincount(pixel, w * rgb[ch], minlength=c)
         if hit is not None:
             self.alpha += np.bincount(pixel, w * hit, minlength=c)
+
+    def add_guides(self, pixel: np.ndarray, weight: np.ndarray, albedo: np.ndarray, normal: np.ndarray) -> None:
+        """Add samples' first-hit albedo and normal (3, n) float32 at tile-local ``pixel`` (weighted like rgb)."""
+        c = self.count
+        w = weight.astype(np.float64)
+        for ch in range(3):  # three components
+            self.albedo[:, ch] += np.bincount(pixel, w * albedo[ch], minlength=c)
+            self.normal[:, ch] += np.bincount(pixel, w * normal[ch], minlength=c)
 
     def add_coverage(self, pixel: np.ndarray, obj: np.ndarray, weight: np.ndarray) -> None:
         """Record each sample's primary object (n,) int32 (-1 background) at tile-local ``pixel``."""
@@ -200,6 +215,9 @@ class FrameFilm:
             self.arrays["weight"] = np.zeros(num)
             self.arrays["rgb"] = np.zeros((num, 3))
             self.arrays["alpha"] = np.zeros(num)
+        if "albedo" in aovs:
+            self.arrays["albedo"] = np.zeros((num, 3))
+            self.arrays["guide_normal"] = np.zeros((num, 3))
         if "crypto" in aovs:
             self.arrays["crypto_ids"] = np.full((num, ranks), -1, dtype=np.int32)
             self.arrays["crypto_coverage"] = np.zeros((num, ranks), dtype=np.float32)
@@ -229,6 +247,13 @@ class FrameFilm:
             beauty[:, :3] = a["rgb"] * inv[:, None]
             beauty[:, 3] = a["alpha"] * inv
             out["beauty"] = beauty.reshape(h, w, 4)
+        if "albedo" in self.aovs:
+            inv = np.where(a["weight"] > 0, 1.0 / np.where(a["weight"] > 0, a["weight"], 1.0), 0.0)
+            out["albedo"] = (a["albedo"] * inv[:, None]).astype(np.float32).reshape(h, w, 3)
+            normal = a["guide_normal"] * inv[:, None]
+            length = np.linalg.norm(normal, axis=1, keepdims=True)
+            normal = np.where(length > 0, normal / np.where(length > 0, length, 1.0), 0.0)
+            out["guide_normal"] = normal.astype(np.float32).reshape(h, w, 3)
         if "crypto" in self.aovs:
             out["crypto_ids"] = a["crypto_ids"].reshape(h, w, self.ranks)
             out["crypto_coverage"] = a["crypto_coverage"].reshape(h, w, self.ranks)

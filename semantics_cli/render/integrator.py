@@ -101,6 +101,10 @@ class RenderResult:
         Their weighted coverage (same samples and weights as ``beauty``).
     stats : RenderStats
     warnings : tuple of str
+    albedo : (h, w, 3) float32
+        First-hit albedo averaged over the beauty's samples (zeros where they all missed).
+    guide_normal : (h, w, 3) float32
+        Unit average of the beauty samples' first-hit shading normals (zeros on background).
     """
 
     beauty: np.ndarray | None
@@ -112,6 +116,8 @@ class RenderResult:
     crypto_coverage: np.ndarray | None
     stats: RenderStats
     warnings: tuple[str, ...] = ()
+    albedo: np.ndarray | None = None
+    guide_normal: np.ndarray | None = None
 
 
 def render_frame(
@@ -209,6 +215,8 @@ def render_frame(
         crypto_coverage=arrays.get("crypto_coverage"),
         stats=stats,
         warnings=tuple(frame.warnings) + tuple(warnings),
+        albedo=arrays.get("albedo"),
+        guide_normal=arrays.get("guide_normal"),
     )
 
 

@@ -11,6 +11,7 @@ A beauty tile's paths advance together, one bounce at a time (pbrt's
         handle_escaped                   # dome radiance (MIS); escaped paths end
         compact_to_hits                  # one gather of the path state per bounce, grouped by kind
         surface_interactions             # hit points, normals, materials
+        record_guides                    # depth 0, albedo AOV: first-hit albedo and normal
         add_surface_emission             # emissiveColor (weight 1)
         stop at max_depth
         scatter_by_kind, per kind present:   # diffuse / glossy / dielectric: nothing else runs
@@ -149,7 +150,7 @@ def trace_centre_tile(ctx: FrameContext, tile: Tile, clock: StageClock) -> dict:
 def trace_beauty_tile(ctx: FrameContext, tile: Tile, stats: TileStats, clock: StageClock) -> dict:
     """Beauty sums (``weight``, ``rgb``, ``alpha``) and/or coverage ranks of one tile, pass by pass."""
     cfg = ctx.config
-    film = TileFilm(tile.start, tile.count, ctx.frame.num_objects)
+    film = TileFilm(tile.start, tile.count, ctx.frame.num_objects, guides=ctx.guides)
     for sample_pass in plan_passes(tile.count, cfg):  # loop over sample passes
         trace_pass(ctx, tile, sample_pass, film, stats, clock)
     arrays = {}
@@ -157,6 +158,9 @@ def trace_beauty_tile(ctx: FrameContext, tile: Tile, stats: TileStats, clock: St
         arrays["weight"] = film.weight
         arrays["rgb"] = film.rgb
         arrays["alpha"] = film.alpha
+    if "albedo" in cfg.aovs:
+        arrays["albedo"] = film.albedo
+        arrays["guide_normal"] = film.normal
     if "crypto" in cfg.aovs:
         ids, cov = film.coverage_ranks(cfg.crypto_ranks)
         arrays["crypto_ids"] = ids
@@ -201,6 +205,8 @@ def trace_pass(
         paths, hits, directions, kind_bounds = compacted
         # Surface interactions: points, normals, materials
         si, mat = surface_interactions(ctx, hits, directions)
+        if depth == 0 and ctx.guides:
+            record_guides(ctx, samples, paths, si, mat)
         clock.lap("interaction")
         # Emission of emissive surfaces (not light-sampled: weight 1)
         add_surface_emission(ctx, paths, mat)
@@ -244,6 +250,9 @@ def generate_camera_paths(ctx: FrameContext, tile: Tile, sample_pass: SamplePass
     offsets, weights = ctx.filter.sample(fu0, fu1)
     rays = generate_camera_rays(ctx.camera, local_pixel + tile.start, offsets)
     samples = PassSamples(local_pixel, weights, np.zeros((3, n_total), dtype=np.float32))
+    if ctx.guides:
+        samples.albedo = np.zeros((3, n_total), dtype=np.float32)
+        samples.normal = np.zeros((3, n_total), dtype=np.float32)
     paths = PathState(
         slot=slot,
         keys=keys,
@@ -340,6 +349,14 @@ def surface_interactions(ctx: FrameContext, hits: HitBatch, directions: np.ndarr
     return si, np.take(ctx.object_material, si.object)
 
 
+def record_guides(ctx: FrameContext, samples: PassSamples, paths: PathState, si: Interaction, mat: np.ndarray) -> None:
+    """Keep the first-hit albedo (``MaterialTable.first_hit_albedo``) and shading normal of each camera sample."""
+    albedo = np.take(ctx.first_hit_albedo, mat, axis=1)
+    for comp in range(3):  # three components
+        samples.albedo[comp, paths.slot] = albedo[comp]
+        samples.normal[comp, paths.slot] = si.ns[comp]
+
+
 def add_surface_emission(ctx: FrameContext, paths: PathState, mat: np.ndarray) -> None:
     """Add ``beta * emissiveColor`` (emissive surfaces are not light-sampled, so their weight is 1)."""
     if ctx.any_emission:
@@ -428,6 +445,8 @@ def splat_to_film(ctx: FrameContext, film: TileFilm, samples: PassSamples) -> No
         peak = radiance.max(axis=0)
         radiance *= np.minimum(_F32(1.0), _F32(ctx.config.clamp) / np.maximum(peak, _F32(1e-30)))
     film.add(samples.pixel, samples.weight, radiance if shade else None, samples.primary_hit)
+    if samples.albedo is not None:
+        film.add_guides(samples.pixel, samples.weight, samples.albedo, samples.normal)
 
 
 def _slice_interaction(si: Interaction, rows: slice) -> Interaction:

@@ -67,6 +67,8 @@ class FrameContext:
         # material kind per object (+1 sentinel for misses); several kinds -> group hits by kind
         self.object_kind = np.append(self.materials.kind[self.object_material], np.int8(0)).astype(np.int64)
         self.multi_kind = np.unique(self.object_kind[:-1]).shape[0] > 1
+        self.guides = "albedo" in config.aovs
+        self.first_hit_albedo = self.materials.first_hit_albedo() if self.guides else None
 
 
 
@@ -159,12 +161,16 @@ class PassSamples:
         Radiance estimate, written as paths end.
     primary_hit : (n,) bool or None
         The camera ray hit an object (set at depth 0).
+    albedo, normal : (3, n) float32 or None
+        First-hit albedo and shading normal (zeros on a miss), only with the ``albedo`` AOV.
     """
 
     pixel: np.ndarray
     weight: np.ndarray
     radiance: np.ndarray
     primary_hit: np.ndarray | None = None
+    albedo: np.ndarray | None = None
+    normal: np.ndarray | None = None
 
 
 @dataclass
