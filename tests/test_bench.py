@@ -18,7 +18,7 @@ from semantics_cli.tools.bench.run import run_bench
 from semantics_cli.tools.bench.sections import REGISTRY, SECTIONS
 from tests.conftest import TABLE
 
-QUICK_SECTIONS = ("encode", "coverage", "bits", "render", "storage", "decode", "peers")
+QUICK_SECTIONS = ("encode", "coverage", "bits", "render", "denoise", "storage", "decode", "peers")
 HAVE_MPL = importlib.util.find_spec("matplotlib") is not None
 
 

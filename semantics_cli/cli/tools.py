@@ -61,7 +61,7 @@ def corpus(folder, out_dir, spp, resolution):
 @click.argument("scene", type=click.Path(dir_okay=False), required=False)
 @click.option("--out", "out_dir", default="bench-out", show_default=True, type=click.Path(file_okay=False), help="Report folder.")
 @click.option("--section", "sections", multiple=True,
-              type=click.Choice(["encode", "coverage", "bits", "render", "storage", "decode", "scaling", "peers"]),
+              type=click.Choice(["encode", "coverage", "bits", "render", "denoise", "storage", "decode", "scaling", "peers"]),
               help="Run only these sections (repeatable; default: all but peers).")
 @click.option("--peers", is_flag=True, help="Also render with Blender (bpy) or Mitsuba 3 when installed.")
 @click.option("--quick", is_flag=True, help="Tiny sizes: checks that every section runs, numbers are meaningless.")

@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import NamedTuple
 
-from semantics_cli.tools.bench import bits, coverage, decode, encode, peers, render, scaling, storage
+from semantics_cli.tools.bench import bits, coverage, decode, denoise, encode, peers, render, scaling, storage
 from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.report import SectionResult
 
@@ -30,6 +30,7 @@ REGISTRY: dict[str, Section] = {
     "coverage": Section(coverage.TITLE, coverage.run),
     "bits": Section(bits.TITLE, bits.run),
     "render": Section(render.TITLE, render.run),
+    "denoise": Section(denoise.TITLE, denoise.run),
     "storage": Section(storage.TITLE, storage.run),
     "decode": Section(decode.TITLE, decode.run),
     "scaling": Section(scaling.TITLE, scaling.run),
