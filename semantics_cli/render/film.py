@@ -8,7 +8,7 @@ coverage. ``box``: uniform over the pixel square. ``gaussian``: separable,
 sigma 0.5 px, truncated at radius 1.5 px around the centre (so samples may fall
 in neighbouring pixel squares), drawn through a tabulated inverse CDF (the
 effective filter is the Gaussian whose CDF is linearly interpolated on 1025
-knots). ``PixelFilter.sample`` returns both offsets and weights; a future
+uniformly spaced knots in u, looked up directly). ``PixelFilter.sample`` returns both offsets and weights; a future
 non-importance-sampled filter would return non-unit weights and everything
 downstream (beauty, alpha, coverage) already divides by the weight sum.
 
@@ -38,6 +38,9 @@ GAUSSIAN_SIGMA = 0.5
 GAUSSIAN_RADIUS = 1.5
 
 
+_KNOTS = 1024
+
+
 class PixelFilter:
     """Sample offsets inside a pixel (importance-sampled filter).
 
@@ -55,8 +58,8 @@ class PixelFilter:
             pdf = np.exp(-0.5 * (x / GAUSSIAN_SIGMA) ** 2)
             cdf = np.concatenate([[0.0], np.cumsum(0.5 * (pdf[1:] + pdf[:-1]) * np.diff(x))])
             cdf /= cdf[-1]
-            self._u = np.linspace(0.0, 1.0, 1025)
-            self._x = np.interp(self._u, cdf, x)
+            self._x = np.interp(np.linspace(0.0, 1.0, _KNOTS + 1), cdf, x)
+            self._dx = np.diff(self._x)
 
     def sample(self, u0: np.ndarray, u1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Offsets from the pixel's top-left corner and weights.
@@ -78,9 +81,19 @@ class PixelFilter:
             out[:, 0] = u0
             out[:, 1] = u1
         else:
-            out[:, 0] = 0.5 + np.interp(u0, self._u, self._x)
-            out[:, 1] = 0.5 + np.interp(u1, self._u, self._x)
+            out[:, 0] = 0.5 + self._inverse_cdf(u0)
+            out[:, 1] = 0.5 + self._inverse_cdf(u1)
         return out, np.ones(n, dtype=np.float32)
+
+    def _inverse_cdf(self, u: np.ndarray) -> np.ndarray:
+        """The tabulated inverse CDF at ``u`` (n,) in [0, 1): linear between uniformly spaced knots.
+
+        The same piecewise-linear function as ``np.interp`` on the knots, without its binary search.
+        """
+        s = np.asarray(u, dtype=np.float64) * _KNOTS
+        k = np.minimum(s.astype(np.int64), _KNOTS - 1)
+        s -= k
+        return np.take(self._x, k) + np.take(self._dx, k) * s
 
 
 @dataclass

@@ -325,10 +325,11 @@ def compact_to_hits(
     hit = hits.hit
     all_hit = bool(hit.all())
     if ctx.multi_kind:
+        # a stable counting sort by kind (3 kinds; misses carry the sentinel kind and are dropped)
         kind = np.take(ctx.object_kind, hits.object)
-        keep = np.flatnonzero(hit) if not all_hit else np.arange(hit.shape[0])
-        order = keep[np.argsort(kind[keep], kind="stable")]
-        kind_bounds = np.cumsum(np.bincount(kind[order], minlength=3))
+        groups = [np.flatnonzero((kind == k) & hit) for k in range(3)]
+        order = np.concatenate(groups)
+        kind_bounds = np.cumsum([g.shape[0] for g in groups])
     else:
         order = None if all_hit else np.flatnonzero(hit)
         kind_bounds = None
@@ -404,7 +405,15 @@ def scatter_by_kind(
         clock.lap("shadow_rays")
         parts.append((scatter_glossy if kind == KIND_GLOSSY else scatter_diffuse)(ctx, depth, sub_paths, vertices))
         clock.lap(stage)
-    return Scattered.concat(parts)
+    if len(parts) == 1:
+        return parts[0]
+    # the kinds updated their columns of ``paths`` in place: only the next rays are joined
+    return Scattered(
+        paths,
+        np.concatenate([q.directions for q in parts], axis=1),
+        np.concatenate([q.alive for q in parts]),
+        np.concatenate([q.side for q in parts]),
+    )
 
 
 def russian_roulette(ctx: FrameContext, depth: int, scattered: Scattered) -> None:

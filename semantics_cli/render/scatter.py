@@ -11,7 +11,8 @@ refraction by Fresnel and does no light sampling (shadow rays are blocked by
 glass, light reaches through it only along sampled paths).
 
 Every stage works on one kind's columns (``PathState.slice`` views: what it
-adds to the gathered radiance reaches the pass's state) and returns a
+adds to the gathered radiance and its updates of ``beta``, ``prev_pdf``,
+``prev_ns`` and ``eta_scale``, made in place, reach the pass's state) and returns a
 ``Scattered``; the BSDF physics is in ``bsdf.py``, the lights' in ``lights.py``.
 Notation as in ``path.py``.
 """
@@ -144,7 +145,7 @@ def sample_light(ctx: FrameContext, depth: int, paths: PathState, v: OpaqueVerti
     contrib *= w
     ok = (vec.dot(wi, ng) > 0) & v.facing & (np.maximum(np.maximum(contrib[0], contrib[1]), contrib[2]) > 0)
     send = np.flatnonzero(ok)
-    origins = vec.take(p, send) + vec.take(ng * si.offset, send)
+    origins = vec.take(p, send) + vec.take(ng, send) * np.take(si.offset, send)
     d = np.take(dist, send)
     tmax = np.where(np.isfinite(d), d * SHADOW_SHORTEN, np.inf)
     return ShadowRays(send, origins, vec.take(wi, send), tmax, vec.take(contrib, send))
@@ -167,11 +168,12 @@ def _leave_opaque(
     si = v.si
     wi = to_world(wi_l, v.t, v.b, si.ns)
     good &= (vec.dot(wi, si.ng) > 0) & v.facing
-    paths.beta = paths.beta * weight
+    # in place: ``paths`` may be a view of one kind's columns of the pass's state
+    paths.beta *= weight
     paths.beta *= good
-    paths.prev_pdf = pdf
+    paths.prev_pdf[...] = pdf
     if paths.prev_ns is not None:
-        paths.prev_ns = si.ns
+        paths.prev_ns[...] = si.ns
     return Scattered(paths, wi, good, np.ones(good.shape[0], dtype=np.float32))
 
 
@@ -213,11 +215,12 @@ def scatter_dielectric(
         refracted[bad] = refr_g
         side[bad] = vec.dot(wi_g, vec.take(ng, bad))
     alive = np.where(refracted, side < 0, side > 0)
-    paths.beta = paths.beta * scale
+    # in place: ``paths`` may be a view of one kind's columns of the pass's state
+    paths.beta *= scale
     paths.beta *= alive
-    paths.prev_pdf = np.zeros(paths.prev_pdf.shape[0], dtype=np.float32)
+    paths.prev_pdf[...] = 0.0
     if paths.prev_ns is not None:
-        paths.prev_ns = ns
+        paths.prev_ns[...] = ns
     if paths.eta_scale is not None:
-        paths.eta_scale = paths.eta_scale * np.where(refracted, eta * eta, _F32(1.0))
+        paths.eta_scale *= np.where(refracted, eta * eta, _F32(1.0))
     return Scattered(paths, wi, alive, np.where(side >= 0, _F32(1.0), _F32(-1.0)))
