@@ -108,6 +108,9 @@ def run(ctx: Context, sec: SectionResult) -> None:
             "first-hit albedo and shading normal averaged over the beauty's samples.",
             f"rel. RMSE: linear, divided by the reference mean, {100 * (1 - keep.mean()):.1f}% of pixels (within 2 px "
             "of the visible bulb) left out; tonemapped RMSE: x/(1+x), every pixel.",
+            "The raw linear error is dominated by rare, very bright samples (caustic paths through the glass "
+            "to the small sphere light) and jumps between sample counts; the denoiser spreads them out, so its "
+            "linear error is far lower while the tonemapped one shows the gain on ordinary pixels.",
             f"Denoise time per {bw}×{bh} frame (colour + albedo + normal): {dt_big:.3f} s.",
         ]
         sec.tables.append(table)
