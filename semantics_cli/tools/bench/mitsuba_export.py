@@ -9,6 +9,8 @@ imports it only when Mitsuba is installed.
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time as _time
 from pathlib import Path
 
@@ -18,8 +20,9 @@ import numpy as np
 from semantics_cli.io.atomic import write_bytes
 from semantics_cli.model.scene import Camera, FrameScene
 
-#: The Mitsuba variant the peers section renders with (CPU, no JIT).
+#: The Mitsuba variants the peers section renders with: CPU without a JIT, and the LLVM JIT (when it loads).
 VARIANT = "scalar_rgb"
+LLVM_VARIANT = "llvm_ad_rgb"
 
 
 def write_ply(path: Path, vertices: np.ndarray, normals: np.ndarray | None, triangles: np.ndarray) -> None:
@@ -135,8 +138,33 @@ def scene_dict(frame: FrameScene, camera: Camera, spp: int, max_depth: int, seed
     return d
 
 
+_LLVM_PROBE = (
+    "import mitsuba as mi\n"
+    f"mi.set_variant({LLVM_VARIANT!r})\n"
+    "mi.render(mi.load_dict(mi.cornell_box()), spp=1)\n"
+)
+
+
+def llvm_available(timeout: float = 300.0) -> tuple[bool, str]:
+    """Whether Mitsuba's ``llvm_ad_rgb`` variant renders here, and why not.
+
+    Probed in a child process: Dr.Jit needs an LLVM shared library (it picks the
+    newest it finds, or ``DRJIT_LIBLLVM_PATH``), and some LLVM versions abort the
+    process while compiling a kernel for this CPU (seen with LLVM 14/15 and AVX-512).
+    """
+    try:
+        res = subprocess.run([sys.executable, "-c", _LLVM_PROBE], capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return False, f"the llvm_ad_rgb probe did not finish in {timeout:g} s"
+    if res.returncode == 0:
+        return True, ""
+    lines = [ln for ln in (res.stderr or "").splitlines() if ln.strip()]
+    first = next((ln for ln in lines if "LLVM" in ln or "error" in ln.lower()), lines[0] if lines else "")
+    return False, f"the llvm_ad_rgb probe failed (exit {res.returncode}): {first.strip()[:160]}"
+
+
 def render_mitsuba(frame: FrameScene, camera: Camera, spps: tuple[int, ...], depth: int, seed: int, folder: Path,
-                   notes: list[str], lambert: bool = False) -> list[dict]:
+                   notes: list[str], lambert: bool = False, variant: str = VARIANT) -> list[dict]:
     """Render ``frame`` with Mitsuba once per sample count.
 
     Returns
@@ -145,14 +173,14 @@ def render_mitsuba(frame: FrameScene, camera: Camera, spps: tuple[int, ...], dep
         ``spp``, ``seconds`` (the render alone, not the scene load), ``image``
         ((height, width, c) float64) and ``renderer`` (name, version, variant).
     """
-    mi.set_variant(VARIANT)
+    mi.set_variant(variant)
     runs = []
     for spp in spps:  # loop over sample counts
         scene = mi.load_dict(scene_dict(frame, camera, spp, depth, seed, folder, notes, lambert))
         t0 = _time.perf_counter()
-        img = mi.render(scene, spp=spp)
+        img = mi.render(scene, spp=spp, seed=seed)
         arr = np.array(img, dtype=np.float64)
         runs.append({"spp": spp, "seconds": _time.perf_counter() - t0,
                      "image": arr.reshape(camera.height, camera.width, -1),
-                     "renderer": f"Mitsuba {mi.__version__} {VARIANT}"})
+                     "renderer": f"Mitsuba {mi.__version__} {variant}"})
     return runs

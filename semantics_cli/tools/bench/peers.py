@@ -1,17 +1,25 @@
-"""Section ``peers`` (optional): Mitsuba 3 on the same frame at the same spp.
+"""Section ``peers`` (optional): Mitsuba 3 on the same frame, each renderer against its own reference.
 
 Run only when asked (``peers=True`` / ``scenesem bench --peers``), else
 recorded as skipped. Mitsuba renders when ``mitsuba`` is importable (the frame
-exported by :mod:`.mitsuba_export`, materials and lights mapped, a Lambert
-units check); Blender's ``bpy`` is only detected (its USD importer makes glass
-cut-out). The error is measured against the render section's reference when
-that section ran at the same size and time.
+exported by :mod:`.mitsuba_export`, materials and lights mapped): its
+``scalar_rgb`` variant, and ``llvm_ad_rgb`` when an LLVM library loads.
+Blender's ``bpy`` is only detected (its USD importer makes glass cut-out).
+
+At the throughput resolution (640x360), every renderer renders its own
+reference (two halves with other seeds) and 16/64/256 spp, interleaved; the
+table gives samples per second, relative RMSE against the renderer's own
+reference (visible bulb masked), the time each needs to reach scenesem's
+64-spp error, and the error each reaches in 10 s and 60 s (equal time). A
+Lambert, direct-light-only render checks that camera, geometry and light units
+agree.
 """
 
 from __future__ import annotations
 
 import copy
 import importlib.util
+import os
 from dataclasses import replace
 
 import numpy as np
@@ -19,8 +27,8 @@ import numpy as np
 from semantics_cli.model.scene import FrameScene
 from semantics_cli.render import RenderConfig, RenderPool, render_frame
 from semantics_cli.tools.bench.context import Context, shaded_frame
-from semantics_cli.tools.bench.render import rmse_tonemapped
-from semantics_cli.tools.bench.report import SectionResult, Table, fmt, time_label
+from semantics_cli.tools.bench.denoise import bright_mask, rel_rmse
+from semantics_cli.tools.bench.report import SectionResult, Table, time_label
 
 TITLE = "Peers on the same frame (optional)"
 
@@ -65,67 +73,163 @@ def run(ctx: Context, sec: SectionResult) -> None:
     st = ctx.stage()
     t = ctx.render_time()
     frame = shaded_frame(st, t)
-    rw, rh = p.render_resolution
-    cam = st.camera(ctx.camera_path(), t, rw, rh)
-    spps = (4,) if ctx.cfg.quick else (16, 64)
-    depth = p.trade_depth
     pool = RenderPool(p.workers) if p.workers > 1 else None
-
-    def ours(fr, spp: int, seed: int, max_depth: int = depth):
-        rc = RenderConfig(spp=spp, max_depth=max_depth, seed=seed, frame_index=int(round(t * 1000)),
-                          workers=p.workers, aovs=frozenset({"beauty"}), filter="gaussian")
-        return render_frame(fr, cam, rc, pool=pool)
-
     try:
-        ref = ctx.reference
-        if ref is not None and ref["size"] == (rw, rh) and ref["time"] == t:
-            reference, ref_what = ref["image"], f"the render section's {ref['spp']}-spp, depth {ref['depth']} reference"
-        else:
-            ref_spp = 16 if ctx.cfg.quick else max(64, p.reference_spp // 4)
-            reference = ours(frame, ref_spp, ctx.cfg.seed + 3003, p.reference_depth).beauty.astype(np.float64)
-            ref_what = f"a {ref_spp}-spp, depth {p.reference_depth} scenesem image"
-        ours(frame, 1, ctx.cfg.seed, 1)  # warm: the pool's workers build their accelerators here
-        cmp = Table(
-            f"Same frame {time_label(t)}, {rw}×{rh}, max depth {depth}; RMSE of tonemapped x/(1+x) against {ref_what} "
-            "(baseline: scenesem)",
-            ["renderer", "spp", "seconds", "M samples/s", "RMSE tonemapped", "mean pixel value"],
-        )
-        for spp in spps:  # loop over sample counts
-            r = ours(frame, spp, ctx.cfg.seed)
-            e = rmse_tonemapped(r.beauty, reference)
-            cmp.rows.append([f"scenesem ({p.workers} worker(s))", str(spp), fmt(r.stats.seconds),
-                             f"{r.stats.samples_per_second / 1e6:.2f}", f"{e:.4g}", fmt(float(np.mean(r.beauty[..., :3])))])
-            ctx.record("peers", f"scenesem spp={spp}", "seconds", r.stats.seconds, "s")
-            ctx.record("peers", f"scenesem spp={spp}", "rmse_tonemapped", e, "")
-        for mi_run in mitsuba_export.render_mitsuba(frame, cam, spps, depth, ctx.cfg.seed, ctx.dir("peers/mitsuba"),
-                                                 sec.notes):
-            e = rmse_tonemapped(mi_run["image"], reference)
-            sps = rw * rh * mi_run["spp"] / mi_run["seconds"]
-            cmp.rows.append([mi_run["renderer"], str(mi_run["spp"]), fmt(mi_run["seconds"]), f"{sps / 1e6:.2f}", f"{e:.4g}",
-                             fmt(float(np.mean(mi_run["image"][..., :3])))])
-            ctx.record("peers", f"mitsuba spp={mi_run['spp']}", "seconds", mi_run["seconds"], "s")
-            ctx.record("peers", f"mitsuba spp={mi_run['spp']}", "rmse_tonemapped", e, "")
-        # the units check: Lambert instead of the glossy lobes, direct light only -> the images must agree
-        lam = lambert_frame(frame)
-        check_spp = 16 if ctx.cfg.quick else 64
-        ours_lam = float(np.mean(ours(lam, check_spp, ctx.cfg.seed, max_depth=1).beauty[..., :3]))
-        mi_runs = mitsuba_export.render_mitsuba(lam, cam, (check_spp,), 1, ctx.cfg.seed, ctx.dir("peers/mitsuba"),
-                                                sec.notes, lambert=True)
-        mi_lam = float(np.mean(mi_runs[0]["image"][..., :3]))
-        ctx.record("peers", "lambert depth=1", "scenesem_mean", ours_lam, "")
-        ctx.record("peers", "lambert depth=1", "mitsuba_mean", mi_lam, "")
-        ctx.record("peers", "lambert depth=1", "ratio", ours_lam / mi_lam if mi_lam else None, "")
-        cmp.notes += [
-            f"Units check (opaque materials made Lambert, glass kept, max depth 1, {check_spp} spp): mean pixel "
-            f"value scenesem {ours_lam:.4g} vs Mitsuba {mi_lam:.4g} (ratio {ours_lam / mi_lam:.4f}): camera, "
-            "geometry and light units agree when the BSDFs do.",
-            "Mitsuba gets `principled` for scenesem's diffuse + GGX lobes (Disney diffuse differs, most at grazing "
-            "angles), `dielectric` for glass, and an occluding sphere for the sphere light; so its RMSE against "
-            "scenesem's reference includes model differences and levels off.",
-            "Mitsuba runs its scalar_rgb variant on its own thread pool (every core).",
-        ]
-        sec.tables.append(cmp)
+        _equal_error(ctx, sec, frame, t, pool, mitsuba_export)
+        _units_check(ctx, sec, frame, t, pool, mitsuba_export)
     finally:
         if pool is not None:
             pool.close()
 
+
+def time_to_error(points: list[tuple[float, float]], target: float) -> tuple[float, bool]:
+    """Seconds at which the error reaches ``target``, from (seconds, error) points; and whether it was extrapolated.
+
+    Log-log interpolation between the two measured points around ``target``;
+    outside the measured range, the nearest point extrapolated with error ∝ 1/sqrt(time)
+    (the Monte Carlo rate).
+    """
+    pts = sorted((s, e) for s, e in points if s > 0 and e > 0)
+    if not pts or not target > 0:
+        return float("nan"), False
+    for (s0, e0), (s1, e1) in zip(pts, pts[1:], strict=False):  # loop over measured intervals
+        if min(e0, e1) <= target <= max(e0, e1) and e0 != e1:
+            f = (np.log(target) - np.log(e0)) / (np.log(e1) - np.log(e0))
+            return float(np.exp(np.log(s0) + f * (np.log(s1) - np.log(s0)))), False
+    s, e = min(pts, key=lambda q: abs(np.log(q[1] / target)))
+    return float(s * (e / target) ** 2), True
+
+
+def error_at_time(points: list[tuple[float, float]], seconds: float) -> tuple[float, bool]:
+    """Error at a time budget from (seconds, error) points (log-log interpolation, 1/sqrt(time) outside)."""
+    pts = sorted((s, e) for s, e in points if s > 0 and e > 0)
+    if not pts:
+        return float("nan"), False
+    for (s0, e0), (s1, e1) in zip(pts, pts[1:], strict=False):  # loop over measured intervals
+        if s0 <= seconds <= s1 and s1 > s0:
+            f = (np.log(seconds) - np.log(s0)) / (np.log(s1) - np.log(s0))
+            return float(np.exp(np.log(e0) + f * (np.log(e1) - np.log(e0)))), False
+    s, e = pts[0] if seconds < pts[0][0] else pts[-1]
+    return float(e * np.sqrt(s / seconds)), True
+
+
+def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba_export) -> None:
+    """Every renderer at 16/64/256 spp against its own reference, interleaved; samples/s, error, equal error/time."""
+    p = ctx.plan
+    bw, bh = p.beauty_resolution
+    cam = ctx.stage().camera(ctx.camera_path(), t, bw, bh)
+    spps = (4,) if ctx.cfg.quick else (16, 64, 256)
+    half = max(2, p.reference_spp // 2)
+    depth = p.trade_depth
+    folder = ctx.dir("peers/mitsuba")
+
+    def scenesem(spp: int, seed: int):
+        rc = RenderConfig(spp=spp, max_depth=depth, seed=seed, frame_index=int(round(t * 1000)),
+                          workers=p.workers, aovs=frozenset({"beauty"}), filter="gaussian")
+        r = render_frame(frame, cam, rc, pool=pool)
+        return r.beauty[..., :3].astype(np.float64), r.stats.seconds
+
+    def mitsuba(variant: str):
+        def render(spp: int, seed: int):
+            run_ = mitsuba_export.render_mitsuba(frame, cam, (spp,), depth, seed, folder, sec.notes, variant=variant)[0]
+            return run_["image"][..., :3], run_["seconds"]
+        return render
+
+    renderers = {f"scenesem ({p.workers} worker(s))": scenesem,
+                 f"Mitsuba {mitsuba_export.mi.__version__} {mitsuba_export.VARIANT}": mitsuba(mitsuba_export.VARIANT)}
+    llvm_ok, why = mitsuba_export.llvm_available()
+    if llvm_ok:
+        renderers[f"Mitsuba {mitsuba_export.mi.__version__} {mitsuba_export.LLVM_VARIANT}"] = mitsuba(
+            mitsuba_export.LLVM_VARIANT)
+    else:
+        sec.notes.append(f"Mitsuba llvm_ad_rgb left out: {why} (Debian's libllvm19 worked on this kind of "
+                         "machine; DRJIT_LIBLLVM_PATH selects the library).")
+    load_start = os.getloadavg()
+    for render in renderers.values():  # warm-up: pool workers build accelerators, the LLVM kernels compile
+        render(1, 0)
+    # each renderer's own reference: two independent halves with other seeds; then the sweep, interleaved
+    refs: dict[str, list] = {name: [] for name in renderers}
+    ref_seconds: dict[str, float] = dict.fromkeys(renderers, 0.0)
+    for seed in (ctx.cfg.seed + 1001, ctx.cfg.seed + 2002):  # the two halves
+        for name, render in renderers.items():  # interleaved
+            img, secs = render(half, seed)
+            refs[name].append(img)
+            ref_seconds[name] += secs
+    reference = {name: 0.5 * (a + b) for name, (a, b) in refs.items()}
+    bright = np.zeros((bh, bw), dtype=bool)
+    for ref in reference.values():  # the visible bulb, as any renderer sees it
+        bright |= bright_mask(ref)
+    keep = ~bright
+    runs: dict[str, list[tuple[int, float, float]]] = {name: [] for name in renderers}
+    for spp in spps:  # loop over sample counts
+        for name, render in renderers.items():  # interleaved
+            img, secs = render(spp, ctx.cfg.seed)
+            e = rel_rmse(img, reference[name], keep)
+            runs[name].append((spp, secs, e))
+            ctx.record("peers", f"{name} spp={spp}", "seconds", secs, "s")
+            ctx.record("peers", f"{name} spp={spp}", "samples_per_second", bw * bh * spp / secs, "samples/s")
+            ctx.record("peers", f"{name} spp={spp}", "rel_rmse", e, "")
+    load_end = os.getloadavg()
+    ours = next(iter(renderers))
+    target_spp = 64 if 64 in spps else spps[-1]
+    target = next(e for spp, _, e in runs[ours] if spp == target_spp)
+    budgets = (10.0, 60.0)
+    table = Table(
+        f"Frame {time_label(t)} at {bw}×{bh}, max depth {depth} (Mitsuba max_depth {depth + 1}), Gaussian pixel "
+        f"filter, beauty only; each renderer against its own {2 * half}-spp reference (two {half}-spp halves)",
+        ["renderer", *(f"M samples/s @{s}" for s in spps), *(f"rel. RMSE @{s}" for s in spps),
+         f"time to scenesem's {target_spp}-spp error", *(f"rel. RMSE in {b:g} s" for b in budgets)],
+    )
+    for name, rs in runs.items():  # one row per renderer
+        pts = [(secs, e) for _, secs, e in rs]
+        t_eq, extra = time_to_error(pts, target)
+        at = [error_at_time(pts, b) for b in budgets]
+        ctx.record("peers", name, "seconds_to_target_error", t_eq, "s")
+        for b, (e, _) in zip(budgets, at, strict=True):
+            ctx.record("peers", name, f"rel_rmse_at_{b:g}s", e, "")
+        table.rows.append([name, *(f"{bw * bh * spp / secs / 1e6:.2f}" for spp, secs, _ in rs),
+                           *(f"{e:.3f}" for _, _, e in rs), f"{'~' if extra else ''}{t_eq:.3g} s",
+                           *(f"{'~' if x else ''}{e:.3f}" for e, x in at)])
+    table.notes += [
+        "rel. RMSE = linear RMSE against the renderer's own reference divided by that reference's mean, over the "
+        f"pixels away from the visible bulb ({100 * bright.mean():.1f}% left out: within 2 px of a pixel brighter "
+        "than 4x the 99th percentile in any reference); the renderers' brightness differs (BSDF models), so each "
+        "is measured against itself.",
+        "Seconds are the render call alone (Mitsuba: mi.render, not the scene load; scenesem: render_frame with a "
+        "pool started once), after one warm-up render each; renders interleaved (references, then each spp for "
+        "every renderer in turn).",
+        "Time to error and error at a budget: log-log interpolation between measured points; '~' = extrapolated "
+        "with error ∝ 1/sqrt(time).",
+        "Reference seconds: " + ", ".join(f"{n} {s:.0f} s" for n, s in ref_seconds.items()) + ".",
+        f"Load average (1/5/15 min) at start {tuple(round(x, 2) for x in load_start)}, at end "
+        f"{tuple(round(x, 2) for x in load_end)}: other jobs on the machine slow every renderer alike only "
+        "if the load stays level.",
+        f"Mitsuba threads: its own pool on every core ({os.cpu_count()}); scenesem: {p.workers} worker process(es).",
+    ]
+    sec.tables.append(table)
+
+
+def _units_check(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba_export) -> None:
+    """Lambert instead of the glossy lobes, direct light only: the two images' means must agree."""
+    p = ctx.plan
+    rw, rh = p.render_resolution
+    cam = ctx.stage().camera(ctx.camera_path(), t, rw, rh)
+    lam = lambert_frame(frame)
+    check_spp = 16 if ctx.cfg.quick else 64
+    rc = RenderConfig(spp=check_spp, max_depth=1, seed=ctx.cfg.seed, frame_index=int(round(t * 1000)),
+                      workers=p.workers, aovs=frozenset({"beauty"}), filter="gaussian")
+    ours_lam = float(np.mean(render_frame(lam, cam, rc, pool=pool).beauty[..., :3]))
+    mi_runs = mitsuba_export.render_mitsuba(lam, cam, (check_spp,), 1, ctx.cfg.seed, ctx.dir("peers/mitsuba"),
+                                            sec.notes, lambert=True)
+    mi_lam = float(np.mean(mi_runs[0]["image"][..., :3]))
+    ctx.record("peers", "lambert depth=1", "scenesem_mean", ours_lam, "")
+    ctx.record("peers", "lambert depth=1", "mitsuba_mean", mi_lam, "")
+    ctx.record("peers", "lambert depth=1", "ratio", ours_lam / mi_lam if mi_lam else None, "")
+    sec.notes += [
+        f"Units check ({rw}×{rh}, opaque materials made Lambert, glass kept, max depth 1, {check_spp} spp): mean "
+        f"pixel value scenesem {ours_lam:.4g} vs Mitsuba {mi_lam:.4g} (ratio {ours_lam / mi_lam:.4f}): camera, "
+        "geometry and light units agree when the BSDFs do.",
+        "Mitsuba gets `principled` for scenesem's diffuse + GGX lobes (Disney diffuse differs, most at grazing "
+        "angles), `dielectric` for glass, and an occluding sphere for the sphere light; each renderer is "
+        "therefore measured against its own reference.",
+    ]
