@@ -151,3 +151,16 @@ def test_registry_is_what_the_cli_offers():
     assert SECTIONS == tuple(REGISTRY) and all(s.title and callable(s.run) for s in REGISTRY.values())
     option = next(p for p in cli.commands["bench"].params if p.name == "sections")
     assert tuple(option.type.choices) == SECTIONS
+
+
+def test_time_to_error_and_error_at_time_follow_the_monte_carlo_rate():
+    from semantics_cli.tools.bench.peers import error_at_time, time_to_error
+
+    # error = 2 / sqrt(seconds): log-log interpolation is exact, so is the 1/sqrt extrapolation
+    pts = [(s, 2.0 / np.sqrt(s)) for s in (1.0, 4.0, 16.0)]
+    assert time_to_error(pts, 0.8) == (pytest.approx(6.25), False)
+    assert time_to_error(pts, 0.25) == (pytest.approx(64.0), True)
+    assert error_at_time(pts, 9.0) == (pytest.approx(2.0 / 3.0), False)
+    assert error_at_time(pts, 100.0) == (pytest.approx(0.2), True)
+    # a noisier renderer needs more time for the same error
+    assert time_to_error([(s, 2 * e) for s, e in pts], 0.8)[0] == pytest.approx(25.0)
