@@ -204,21 +204,22 @@ class SphereLight(_Light):
         return 1.0 / (_TWO_PI * np.maximum(omc, 1e-300))
 
     def sample(self, p, ns, u0, u1):
-        v = vec.column(self.centre) - p
-        d2 = vec.dot(v, v)
+        # 3-vectors in float32 (like the hit points), the cone and the distance in float64
+        v = vec.column(self.centre, np.float32) - p
+        d2 = vec.dot(v, v).astype(np.float64)
         r2 = self.r * self.r
         outside = d2 > r2
         safe_d2 = np.where(outside, d2, 1.0)
         d = np.sqrt(safe_d2)
-        w = v / d
+        w32 = v * (1.0 / d).astype(np.float32)
         omc = _one_minus_cos_from_sin2(np.minimum(1.0, r2 / safe_d2))
         local = uniform_cone(u0, u1, omc.astype(np.float32))
-        w32 = w.astype(np.float32)
         t, b = orthonormal_basis(w32)
         wi = to_world(local, t, b, w32)
-        # distance to the near side of the sphere along wi
-        cos_t = 1.0 - u0 * omc
-        disc = r2 - safe_d2 * np.maximum(0.0, 1.0 - cos_t * cos_t)
+        # distance to the near side of the sphere along wi; sin^2 from 1 - cos without cancellation
+        omc_t = u0 * omc
+        cos_t = 1.0 - omc_t
+        disc = r2 - safe_d2 * (omc_t * (2.0 - omc_t))
         dist = d * cos_t - np.sqrt(np.maximum(disc, 0.0))
         pdf = np.where(outside, 1.0 / (_TWO_PI * np.maximum(omc, 1e-300)), 0.0)
         le = self.radiance32 * ((_TWO_PI * omc) * outside).astype(np.float32)
