@@ -75,7 +75,7 @@ class OpaqueVertices:
 
 @dataclass
 class ShadowRays:
-    """Light samples to test for occlusion: ``rows`` of the paths and their rays and contributions (m columns)."""
+    """Light samples to test for occlusion: ``rows`` of the paths (ascending) and their rays and contributions (m columns)."""
 
     rows: np.ndarray
     origins: np.ndarray
@@ -144,11 +144,15 @@ def sample_light(ctx: FrameContext, depth: int, paths: PathState, v: OpaqueVerti
     contrib *= le
     contrib *= w
     ok = (vec.dot(wi, ng) > 0) & v.facing & (np.maximum(np.maximum(contrib[0], contrib[1]), contrib[2]) > 0)
-    send = np.flatnonzero(ok)
-    origins = vec.take(p, send) + vec.take(ng, send) * np.take(si.offset, send)
-    d = np.take(dist, send)
+    if ok.all():  # common (e.g. every first hit under the sun): no gathers
+        send, origins, d = np.arange(n), p + ng * si.offset, np.asarray(dist)
+    else:
+        send = np.flatnonzero(ok)
+        origins = vec.take(p, send) + vec.take(ng, send) * np.take(si.offset, send)
+        d = np.take(dist, send)
+        wi, contrib = vec.take(wi, send), vec.take(contrib, send)
     tmax = np.where(np.isfinite(d), d * SHADOW_SHORTEN, np.inf)
-    return ShadowRays(send, origins, vec.take(wi, send), tmax, vec.take(contrib, send))
+    return ShadowRays(send, origins, wi, tmax, contrib)
 
 
 def trace_shadow_rays(ctx: FrameContext, paths: PathState, shadow: ShadowRays) -> int:
@@ -156,6 +160,9 @@ def trace_shadow_rays(ctx: FrameContext, paths: PathState, shadow: ShadowRays) -
     if shadow.rows.size == 0:
         return 0
     blocked = ctx.accel.occluded(shadow.origins, shadow.directions, shadow.tmax)
+    if shadow.rows.size == len(paths):  # every path sent one (rows = 0 .. n-1): add in place, no gathers
+        paths.radiance += np.where(blocked, _F32(0.0), shadow.contribution)
+        return int(shadow.rows.size)
     visible = np.flatnonzero(~blocked)
     add_columns(paths.radiance, shadow.rows[visible], vec.take(shadow.contribution, visible))
     return int(shadow.rows.size)
