@@ -106,10 +106,19 @@ def test_render_denoise_writes_its_own_part_and_keeps_the_raw_beauty(tmp_path):
     assert d.channels == aovs.BEAUTY_CHANNELS and d.pixels.shape == (32, 48, 4)
     assert np.array_equal(d.pixels[..., 3], plain[aovs.PART_BEAUTY].pixels[..., 3])  # alpha: the beauty's
     assert not np.array_equal(d.pixels[..., :3], plain[aovs.PART_BEAUTY].pixels[..., :3])
-    aux = plain[aovs.PART_AUX]
+    # albedo is opt-in (--aovs ...,albedo); --denoise writes the guide it used
+    assert not any(c in plain[aovs.PART_AUX].channels for c in aovs.ALBEDO_CHANNELS)
+    aux = dn[aovs.PART_AUX]
     assert all(c in aux.channels for c in aovs.ALBEDO_CHANNELS)
     albedo = aux.select(aovs.ALBEDO_CHANNELS)
     assert albedo.min() >= 0.0 and albedo.max() <= 1.0 and albedo.max() > 0.1
+    # asked for alone, the albedo AOV is the same image
+    res = subprocess.run(_render_cmd(tmp_path / "alb", "--aovs", "beauty,albedo"), capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr
+    alone = read_exr(tmp_path / "alb" / "t.0030.exr")
+    assert aovs.PART_BEAUTY_DENOISED not in alone
+    assert np.array_equal(alone[aovs.PART_AUX].select(aovs.ALBEDO_CHANNELS), albedo)
 
 
 def test_denoise_without_the_extra_fails_with_one_line_naming_it(tmp_path):

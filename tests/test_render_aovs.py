@@ -182,7 +182,7 @@ def test_invalid_inputs_raise_render_errors():
     with pytest.raises(RenderError, match="spp"):
         RenderConfig(spp=0)
     with pytest.raises(RenderError, match="unknown AOV"):
-        RenderConfig(aovs={"beauty", "albedo"})
+        RenderConfig(aovs={"beauty", "glow"})
     with pytest.raises(RenderError, match="pixel filter"):
         RenderConfig(filter="mitchell")
     with pytest.raises(RenderError, match="object_masks"):

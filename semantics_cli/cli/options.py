@@ -15,7 +15,7 @@ import sys
 import click
 
 from semantics_cli.errors import ScenesemError
-from semantics_cli.model.aovs import AOV_KINDS
+from semantics_cli.model.aovs import AOV_KINDS, DEFAULT_AOV_KINDS
 
 
 def guarded(fn):
@@ -141,7 +141,7 @@ render_options = _stack(
     click.option("--seed", default=0, show_default=True, type=int, help="Sampling seed; the same seed gives identical pixels."),
     click.option("--clamp", default=0.0, show_default=True, type=click.FloatRange(0.0),
                  help="Clamp each sample's radiance to this (0 = unbiased); fewer fireflies, darker caustics."),
-    click.option("--aovs", "aov_kinds", default=",".join(AOV_KINDS), show_default=True, callback=parse_aovs,
+    click.option("--aovs", "aov_kinds", default=",".join(DEFAULT_AOV_KINDS), show_default=True, callback=parse_aovs,
                  help="Comma-separated AOVs: " + ",".join(AOV_KINDS) + "."),
     click.option("--denoise", is_flag=True,
                  help="Also write the beauty denoised by Intel Open Image Denoise (EXR part beauty_denoised; "

@@ -26,7 +26,7 @@ cannot write mixed uint/float parts exactly from Python):
 
 Every part carries the ``scenesem/*`` header keys below. This module is the one
 definition of these names, of the AOV kinds a render may request
-(:data:`AOV_KINDS`) and of the Cryptomatte rank count (:data:`CRYPTO_RANKS`).
+(:data:`AOV_KINDS`, by default :data:`DEFAULT_AOV_KINDS`) and of the Cryptomatte rank count (:data:`CRYPTO_RANKS`).
 """
 
 from __future__ import annotations
@@ -70,6 +70,8 @@ H_CODES_DIGEST = "scenesem/codesDigest"
 H_CRYPTO_COLLISIONS = "scenesem/cryptomatteCollisions"
 
 AOV_KINDS = ("beauty", "mask", "id", "depth", "normal", "albedo", "crypto")
+#: What a render writes when not told (``albedo`` is opt-in; ``--denoise`` computes it and writes it too).
+DEFAULT_AOV_KINDS = tuple(k for k in AOV_KINDS if k != "albedo")
 FORMAT_VERSION = 1
 
 

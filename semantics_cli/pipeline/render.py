@@ -39,7 +39,7 @@ class RenderJobConfig:
     max_depth: int = 8
     resolution: tuple[int, int] | None = None
     camera: str | None = None
-    aovs: tuple[str, ...] = aovs.AOV_KINDS
+    aovs: tuple[str, ...] = aovs.DEFAULT_AOV_KINDS
     workers: int = 1
     seed: int = 0
     resume: bool = False
@@ -233,7 +233,7 @@ def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, object
     if "normal" in want:
         aux_channels.extend(aovs.NORMAL_CHANNELS)
         aux_planes.append(result.normal)
-    if "albedo" in want and result.albedo is not None:
+    if ("albedo" in want or cfg.denoise) and result.albedo is not None:  # with --denoise: the guide it used
         aux_channels.extend(aovs.ALBEDO_CHANNELS)
         aux_planes.append(result.albedo)
     bits = plan.encoding.bits if plan.encoding is not None else 0
