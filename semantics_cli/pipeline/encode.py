@@ -10,7 +10,6 @@ lists. Static objects seen by an unchanged camera keep last frame's coverage
 from __future__ import annotations
 
 import time as _time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,12 +21,10 @@ from semantics_cli.frameblock.autocam import AUTO_CAMERA_PATH, frame_bounds
 from semantics_cli.frameblock.codec import BlockGrid
 from semantics_cli.io.digest import file_sha256
 from semantics_cli.model.encoding import EncodingMeta
-from semantics_cli.model.frames import parse_frames
+from semantics_cli.model.frames import outside_range_warning, parse_frames
 from semantics_cli.model.info import choose_camera, pick_resolution
+from semantics_cli.model.progress import Progress
 from semantics_cli.model.scene import Camera, FrameScene, restrict_frame
-
-#: ``progress(n, total=None, info=None)``: n more units done; ``total`` once, first.
-Progress = Callable[..., None]
 
 
 @dataclass(frozen=True)
@@ -213,7 +210,8 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
         )
         if progress:
             progress(1)
-    report.warnings = list(dict.fromkeys(stage.warnings))
+    range_warning = outside_range_warning(cfg.frames, times, stage.authored_range)
+    report.warnings = list(dict.fromkeys(([range_warning] if range_warning else []) + stage.warnings))
     report.reused_static = engine.reused
 
     meta = EncodingMeta(

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import time as _time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,11 +19,15 @@ import numpy as np
 from semantics_cli.errors import ImageError, RenderError, SceneError
 from semantics_cli.io.atomic import remove_stale_temps
 from semantics_cli.model import aovs
-from semantics_cli.model.frames import expand_pattern, parse_frames
+from semantics_cli.model.frames import (
+    expand_pattern,
+    has_frame_placeholder,
+    outside_range_warning,
+    parse_frames,
+)
 from semantics_cli.model.info import choose_camera, pick_resolution
+from semantics_cli.model.progress import Progress
 from semantics_cli.render.recentre import recentre, trace_origin
-
-Progress = Callable[..., None]
 
 
 @dataclass(frozen=True)
@@ -79,6 +82,7 @@ class RenderPlan:
     times: list[float]
     encoding: object | None  # usd.schema.Encoding
     code_rows: np.ndarray | None  # (f, k_stage, 3) uint64 in stage object order
+    warnings: tuple[str, ...] = ()  # e.g. --frames outside the stage's time range
 
 
 def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
@@ -109,6 +113,7 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
             times = parse_frames(cfg.frames, stage.start_time, stage.end_time)
         except ValueError as exc:
             raise SceneError(str(exc)) from exc
+    range_warning = outside_range_warning(cfg.frames, times, stage.authored_range)
     code_rows = None
     if enc is not None:
         if meta.resolution != (width, height) or meta.camera != camera:
@@ -125,7 +130,8 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
             missing = [t for t in times if not any(abs(t - e) < 1e-9 for e in enc.frames)]
             if missing:
                 notes.append(f"{len(missing)} frame(s) were not encoded; their mask AOV is left out")
-    return RenderPlan(camera, int(width), int(height), conform, times, enc, code_rows), notes
+    warnings = (range_warning,) if range_warning else ()
+    return RenderPlan(camera, int(width), int(height), conform, times, enc, code_rows, warnings), notes
 
 
 def sample_frame_index(t: float) -> int:
@@ -310,7 +316,7 @@ class RenderSession:
         bad = set(cfg.aovs) - set(aovs.AOV_KINDS)
         if bad:
             raise RenderError(f"unknown AOV(s) {', '.join(sorted(bad))}; choose from {', '.join(aovs.AOV_KINDS)}")
-        if "#" not in cfg.output and "%" not in cfg.output:
+        if not has_frame_placeholder(cfg.output):
             raise RenderError(f"output pattern {cfg.output!r} needs #### (or %04d) for the frame number")
         if cfg.denoise:
             from semantics_cli.render.denoise import require_denoiser
@@ -323,7 +329,7 @@ class RenderSession:
         self.plan, self.notes = plan_render(self.stage, cfg)
         self.accel = make_accelerator()
         self.pool = RenderPool(cfg.workers) if cfg.workers > 1 else None  # workers start on the first frame
-        self.warnings: list[str] = []
+        self.warnings: list[str] = list(self.plan.warnings)
         self.crypto_collisions: list[tuple[str, str]] = []
         if "crypto" in cfg.aovs:
             self.crypto_collisions = crypto_collisions(self.stage.objects)

@@ -18,11 +18,12 @@ import time
 
 import numpy as np
 
+from semantics_cli.model.frames import frame_label
 from semantics_cli.render import RenderConfig, RenderPool, render_frame
 from semantics_cli.render.denoise import denoise_beauty, denoiser_available, denoiser_version
 from semantics_cli.tools.bench.context import Context, shaded_frame
 from semantics_cli.tools.bench.render import rmse_tonemapped
-from semantics_cli.tools.bench.report import SectionResult, Table, time_label
+from semantics_cli.tools.bench.report import SectionResult, Table
 
 TITLE = "Denoise: raw vs Open Image Denoise beauty at 4/16/64 spp, denoise time per frame (issue 11 §3)"
 SPPS = (4, 16, 64)
@@ -77,7 +78,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
         keep = ~bright_mask(ref)
         table = Table(
             f"Raw vs denoised beauty at {rw}×{rh}, max depth {depth}, Gaussian filter, against a {2 * half}-spp "
-            f"reference; frame {time_label(t)}",
+            f"reference; frame {frame_label(t)}",
             ["spp", "render s", "denoise s", "rel. RMSE raw", "rel. RMSE denoised", "tonemapped RMSE raw",
              "tonemapped RMSE denoised"],
         )

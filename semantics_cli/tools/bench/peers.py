@@ -24,11 +24,12 @@ from dataclasses import replace
 
 import numpy as np
 
+from semantics_cli.model.frames import frame_label
 from semantics_cli.model.scene import FrameScene
 from semantics_cli.render import RenderConfig, RenderPool, render_frame
 from semantics_cli.tools.bench.context import Context, shaded_frame
 from semantics_cli.tools.bench.denoise import bright_mask, rel_rmse
-from semantics_cli.tools.bench.report import SectionResult, Table, time_label
+from semantics_cli.tools.bench.report import SectionResult, Table
 
 TITLE = "Peers on the same frame (optional)"
 
@@ -175,7 +176,7 @@ def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
     target = next(e for spp, _, e in runs[ours] if spp == target_spp)
     budgets = (10.0, 60.0)
     table = Table(
-        f"Frame {time_label(t)} at {bw}×{bh}, max depth {depth} (Mitsuba max_depth {depth + 1}), Gaussian pixel "
+        f"Frame {frame_label(t)} at {bw}×{bh}, max depth {depth} (Mitsuba max_depth {depth + 1}), Gaussian pixel "
         f"filter, beauty only; each renderer against its own {2 * half}-spp reference (two {half}-spp halves)",
         ["renderer", *(f"M samples/s @{s}" for s in spps), *(f"rel. RMSE @{s}" for s in spps),
          f"time to scenesem's {target_spp}-spp error", *(f"rel. RMSE in {b:g} s" for b in budgets)],
