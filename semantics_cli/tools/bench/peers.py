@@ -29,6 +29,7 @@ from semantics_cli.model.scene import FrameScene
 from semantics_cli.render import RenderConfig, RenderPool, render_frame
 from semantics_cli.tools.bench.context import Context, shaded_frame
 from semantics_cli.tools.bench.denoise import bright_mask, rel_rmse
+from semantics_cli.tools.bench.render import rmse_tonemapped
 from semantics_cli.tools.bench.report import SectionResult, Table
 
 TITLE = "Peers on the same frame (optional)"
@@ -161,41 +162,49 @@ def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
     for ref in reference.values():  # the visible bulb, as any renderer sees it
         bright |= bright_mask(ref)
     keep = ~bright
-    runs: dict[str, list[tuple[int, float, float]]] = {name: [] for name in renderers}
+    # two error measures: linear (relative, bulb masked; firefly-dominated here) and tonemapped x/(1+x)
+    metrics = {"rel. RMSE": lambda img, ref: rel_rmse(img, ref, keep), "tonemapped RMSE": rmse_tonemapped}
+    runs: dict[str, list[tuple[int, float, dict]]] = {name: [] for name in renderers}
     for spp in spps:  # loop over sample counts
         for name, render in renderers.items():  # interleaved
             img, secs = render(spp, ctx.cfg.seed)
-            e = rel_rmse(img, reference[name], keep)
-            runs[name].append((spp, secs, e))
+            errs = {m: f(img, reference[name]) for m, f in metrics.items()}
+            runs[name].append((spp, secs, errs))
             ctx.record("peers", f"{name} spp={spp}", "seconds", secs, "s")
             ctx.record("peers", f"{name} spp={spp}", "samples_per_second", bw * bh * spp / secs, "samples/s")
-            ctx.record("peers", f"{name} spp={spp}", "rel_rmse", e, "")
+            ctx.record("peers", f"{name} spp={spp}", "rel_rmse", errs["rel. RMSE"], "")
+            ctx.record("peers", f"{name} spp={spp}", "rmse_tonemapped", errs["tonemapped RMSE"], "")
     load_end = os.getloadavg()
     ours = next(iter(renderers))
     target_spp = 64 if 64 in spps else spps[-1]
-    target = next(e for spp, _, e in runs[ours] if spp == target_spp)
     budgets = (10.0, 60.0)
-    table = Table(
-        f"Frame {frame_label(t)} at {bw}×{bh}, max depth {depth} (Mitsuba max_depth {depth + 1}), Gaussian pixel "
-        f"filter, beauty only; each renderer against its own {2 * half}-spp reference (two {half}-spp halves)",
-        ["renderer", *(f"M samples/s @{s}" for s in spps), *(f"rel. RMSE @{s}" for s in spps),
-         f"time to scenesem's {target_spp}-spp error", *(f"rel. RMSE in {b:g} s" for b in budgets)],
-    )
-    for name, rs in runs.items():  # one row per renderer
-        pts = [(secs, e) for _, secs, e in rs]
-        t_eq, extra = time_to_error(pts, target)
-        at = [error_at_time(pts, b) for b in budgets]
-        ctx.record("peers", name, "seconds_to_target_error", t_eq, "s")
-        for b, (e, _) in zip(budgets, at, strict=True):
-            ctx.record("peers", name, f"rel_rmse_at_{b:g}s", e, "")
-        table.rows.append([name, *(f"{bw * bh * spp / secs / 1e6:.2f}" for spp, secs, _ in rs),
-                           *(f"{e:.3f}" for _, _, e in rs), f"{'~' if extra else ''}{t_eq:.3g} s",
-                           *(f"{'~' if x else ''}{e:.3f}" for e, x in at)])
+    for metric in metrics:  # one table per error measure
+        target = next(errs[metric] for spp, _, errs in runs[ours] if spp == target_spp)
+        table = Table(
+            f"{metric}: frame {frame_label(t)} at {bw}×{bh}, max depth {depth} (Mitsuba max_depth {depth + 1}), "
+            f"Gaussian pixel filter, beauty only; each renderer against its own {2 * half}-spp reference "
+            f"(two {half}-spp halves)",
+            ["renderer", *(f"M samples/s @{s}" for s in spps), *(f"{metric} @{s}" for s in spps),
+             f"time to scenesem's {target_spp}-spp error", *(f"{metric} in {b:g} s" for b in budgets)],
+        )
+        key = "rel_rmse" if metric == "rel. RMSE" else "rmse_tonemapped"
+        for name, rs in runs.items():  # one row per renderer
+            pts = [(secs, errs[metric]) for _, secs, errs in rs]
+            t_eq, extra = time_to_error(pts, target)
+            at = [error_at_time(pts, b) for b in budgets]
+            ctx.record("peers", name, f"seconds_to_target_{key}", t_eq, "s")
+            for b, (e, _) in zip(budgets, at, strict=True):
+                ctx.record("peers", name, f"{key}_at_{b:g}s", e, "")
+            table.rows.append([name, *(f"{bw * bh * spp / secs / 1e6:.2f}" for spp, secs, _ in rs),
+                               *(f"{errs[metric]:.4f}" for _, _, errs in rs), f"{'~' if extra else ''}{t_eq:.3g} s",
+                               *(f"{'~' if x else ''}{e:.4f}" for e, x in at)])
+        sec.tables.append(table)
     table.notes += [
         "rel. RMSE = linear RMSE against the renderer's own reference divided by that reference's mean, over the "
         f"pixels away from the visible bulb ({100 * bright.mean():.1f}% left out: within 2 px of a pixel brighter "
         "than 4x the 99th percentile in any reference); the renderers' brightness differs (BSDF models), so each "
-        "is measured against itself.",
+        "is measured against itself. On this scene it is dominated by rare, very bright caustic samples (in the "
+        "references too); tonemapped RMSE = RMSE of x/(1+x) over every pixel, far less so.",
         "Seconds are the render call alone (Mitsuba: mi.render, not the scene load; scenesem: render_frame with a "
         "pool started once), after one warm-up render each; renders interleaved (references, then each spp for "
         "every renderer in turn).",
@@ -207,7 +216,6 @@ def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
         "if the load stays level.",
         f"Mitsuba threads: its own pool on every core ({os.cpu_count()}); scenesem: {p.workers} worker process(es).",
     ]
-    sec.tables.append(table)
 
 
 def _units_check(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba_export) -> None:
