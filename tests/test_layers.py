@@ -22,6 +22,7 @@ ENGINES = {
     "embreex": lambda rel: rel == "render/accel_embree.py",
     "click": lambda rel: rel.startswith("cli/"),
     "OpenImageIO": lambda rel: rel.startswith("io/"),
+    "pyoidn": lambda rel: rel == "render/denoise.py",
 }
 
 #: package -> the project's packages it may import (besides itself)
@@ -95,6 +96,7 @@ def test_rules_are_live():
     assert "embreex" in _imports(PKG / "render" / "accel_embree.py")
     assert "click" in _imports(PKG / "cli" / "app.py")
     assert "OpenImageIO" in _imports(PKG / "io" / "exr.py")
+    assert "pyoidn" in _imports(PKG / "render" / "denoise.py")
     assert "semantics_cli.pipeline.sheet" in _imports(PKG / "pipeline" / "run.py")
     assert "pipeline" not in ALLOWED["model"] and "tools" not in ALLOWED["pipeline"]
     assert any(m.startswith("semantics_cli.tools") for m in _imports(PKG / "cli" / "tools.py"))

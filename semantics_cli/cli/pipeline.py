@@ -144,7 +144,7 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
 @click.option("--resume", is_flag=True, help="Keep frames whose file reads back whole and whose header says they were made from this layer with these settings (spp, depth, seed, clamp, filter, AOVs, camera, resolution); redo the rest.")
 @guarded
 def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_filter, beauty_float, max_depth,
-           seed, clamp, aov_kinds, resume):
+           seed, clamp, aov_kinds, denoise, resume):
     """Path-trace frames into multi-part EXRs with beauty, mask, id, depth, normal and Cryptomatte.
 
     \b
@@ -152,13 +152,14 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
       scenesem render out/table.encoded.usda -o 'out/renders/table.####.exr'
       scenesem render out/table.encoded.usda -o 'r/t.####.exr' --frames 1-24 --spp 16 --resume
       scenesem render data/table.usda -o 'r/plain.####.exr' --aovs beauty,id,crypto --resolution 640x360
+      scenesem render out/table.encoded.usda -o 'r/t.####.exr' --spp 8 --denoise
     """
     from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
 
     cfg = RenderJobConfig(
         scene=Path(scene), output=output, name=name, frames=frames, spp=spp, max_depth=max_depth,
         resolution=resolution, camera=camera, aovs=aov_kinds, workers=workers or (os.cpu_count() or 1), seed=seed,
-        resume=resume, beauty_float=beauty_float, filter=pixel_filter, clamp=clamp,
+        resume=resume, beauty_float=beauty_float, filter=pixel_filter, clamp=clamp, denoise=denoise,
     )  # fmt: skip
     report = run_with_bar(lambda cb: render_sequence(cfg, cb), "rendering")
     for n in report.notes:
@@ -237,8 +238,8 @@ def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, c
 @click.option("--resume", is_flag=True, help="Keep finished frames that read back whole and were made from this encoding with these settings; redo the rest.")
 @guarded
 def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples, resolution, spp, max_depth, seed,
-            clamp, aov_kinds, cutoff, strict, scheduler, tls_ca_file, tls_cert, tls_key, workers, dashboard, retries,
-            batch, resume):
+            clamp, aov_kinds, denoise, cutoff, strict, scheduler, tls_ca_file, tls_cert, tls_key, workers, dashboard,
+            retries, batch, resume):
     """Encode once, then render and decode every frame as Dask tasks.
 
     Writes the encoded layer, renders/, semantics/, the sequence index, a contact
@@ -254,6 +255,7 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
       scenesem run data/table.usda -o out/ --frames 1-120x30 --spp 16
       scenesem run data/table.usda -o out/ --resume --dashboard
       scenesem run data/table.usda -o sem/ --aovs mask,id --bits 16 --resolution 1920x1080
+      scenesem run data/table.usda -o out/ --spp 8 --denoise
       scenesem run scene.usda -o /shared/out --scheduler tls://head:8786 \\
           --tls-ca-file ca.pem --tls-cert node.pem --tls-key node.key
     """
@@ -264,7 +266,7 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
         cfg = RunConfig.of(
             Path(scene), Path(out_dir), frames=frames, name=name, resume=resume, retries=retries, batch=batch,
             encode=dict(camera=camera, bits=bits, layout=layout, method=method, samples=samples, resolution=resolution),
-            render=dict(spp=spp, max_depth=max_depth, seed=seed, clamp=clamp, aovs=aov_kinds),
+            render=dict(spp=spp, max_depth=max_depth, seed=seed, clamp=clamp, aovs=aov_kinds, denoise=denoise),
             decode=dict(cutoff=cutoff, strict=strict),
             scheduler=scheduler, workers=workers, dashboard=dashboard, tls=tls_files(tls_ca_file, tls_cert, tls_key),
         )  # fmt: skip

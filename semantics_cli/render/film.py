@@ -8,7 +8,7 @@ coverage. ``box``: uniform over the pixel square. ``gaussian``: separable,
 sigma 0.5 px, truncated at radius 1.5 px around the centre (so samples may fall
 in neighbouring pixel squares), drawn through a tabulated inverse CDF (the
 effective filter is the Gaussian whose CDF is linearly interpolated on 1025
-knots). ``PixelFilter.sample`` returns both offsets and weights; a future
+uniformly spaced knots in u, looked up directly). ``PixelFilter.sample`` returns both offsets and weights; a future
 non-importance-sampled filter would return non-unit weights and everything
 downstream (beauty, alpha, coverage) already divides by the weight sum.
 
@@ -38,6 +38,9 @@ GAUSSIAN_SIGMA = 0.5
 GAUSSIAN_RADIUS = 1.5
 
 
+_KNOTS = 1024
+
+
 class PixelFilter:
     """Sample offsets inside a pixel (importance-sampled filter).
 
@@ -55,8 +58,8 @@ class PixelFilter:
             pdf = np.exp(-0.5 * (x / GAUSSIAN_SIGMA) ** 2)
             cdf = np.concatenate([[0.0], np.cumsum(0.5 * (pdf[1:] + pdf[:-1]) * np.diff(x))])
             cdf /= cdf[-1]
-            self._u = np.linspace(0.0, 1.0, 1025)
-            self._x = np.interp(self._u, cdf, x)
+            self._x = np.interp(np.linspace(0.0, 1.0, _KNOTS + 1), cdf, x)
+            self._dx = np.diff(self._x)
 
     def sample(self, u0: np.ndarray, u1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Offsets from the pixel's top-left corner and weights.
@@ -78,9 +81,19 @@ class PixelFilter:
             out[:, 0] = u0
             out[:, 1] = u1
         else:
-            out[:, 0] = 0.5 + np.interp(u0, self._u, self._x)
-            out[:, 1] = 0.5 + np.interp(u1, self._u, self._x)
+            out[:, 0] = 0.5 + self._inverse_cdf(u0)
+            out[:, 1] = 0.5 + self._inverse_cdf(u1)
         return out, np.ones(n, dtype=np.float32)
+
+    def _inverse_cdf(self, u: np.ndarray) -> np.ndarray:
+        """The tabulated inverse CDF at ``u`` (n,) in [0, 1): linear between uniformly spaced knots.
+
+        The same piecewise-linear function as ``np.interp`` on the knots, without its binary search.
+        """
+        s = np.asarray(u, dtype=np.float64) * _KNOTS
+        k = np.minimum(s.astype(np.int64), _KNOTS - 1)
+        s -= k
+        return np.take(self._x, k) + np.take(self._dx, k) * s
 
 
 @dataclass
@@ -95,20 +108,27 @@ class TileFilm:
         Weighted radiance sums.
     alpha : (count,) float64
         Weighted count of samples whose primary ray hit an object.
+    albedo, normal : (count, 3) float64 or None
+        Weighted sums of the first-hit albedo and shading normal (``guides``: the albedo AOV).
     """
 
     start: int
     count: int
     num_objects: int
+    guides: bool = False
     weight: np.ndarray = field(init=False)
     rgb: np.ndarray = field(init=False)
     alpha: np.ndarray = field(init=False)
+    albedo: np.ndarray | None = field(init=False)
+    normal: np.ndarray | None = field(init=False)
     _crypto: list = field(init=False)
 
     def __post_init__(self) -> None:
         self.weight = np.zeros(self.count)
         self.rgb = np.zeros((self.count, 3))
         self.alpha = np.zeros(self.count)
+        self.albedo = np.zeros((self.count, 3)) if self.guides else None
+        self.normal = np.zeros((self.count, 3)) if self.guides else None
         self._crypto = []
 
     def add(self, pixel: np.ndarray, weight: np.ndarray, rgb: np.ndarray | None, hit: np.ndarray | None) -> None:
@@ -133,6 +153,14 @@ class TileFilm:
                 self.rgb[:, ch] += np.bincount(pixel, w * rgb[ch], minlength=c)
         if hit is not None:
             self.alpha += np.bincount(pixel, w * hit, minlength=c)
+
+    def add_guides(self, pixel: np.ndarray, weight: np.ndarray, albedo: np.ndarray, normal: np.ndarray) -> None:
+        """Add samples' first-hit albedo and normal (3, n) float32 at tile-local ``pixel`` (weighted like rgb)."""
+        c = self.count
+        w = weight.astype(np.float64)
+        for ch in range(3):  # three components
+            self.albedo[:, ch] += np.bincount(pixel, w * albedo[ch], minlength=c)
+            self.normal[:, ch] += np.bincount(pixel, w * normal[ch], minlength=c)
 
     def add_coverage(self, pixel: np.ndarray, obj: np.ndarray, weight: np.ndarray) -> None:
         """Record each sample's primary object (n,) int32 (-1 background) at tile-local ``pixel``."""
@@ -200,6 +228,9 @@ class FrameFilm:
             self.arrays["weight"] = np.zeros(num)
             self.arrays["rgb"] = np.zeros((num, 3))
             self.arrays["alpha"] = np.zeros(num)
+        if "albedo" in aovs:
+            self.arrays["albedo"] = np.zeros((num, 3))
+            self.arrays["guide_normal"] = np.zeros((num, 3))
         if "crypto" in aovs:
             self.arrays["crypto_ids"] = np.full((num, ranks), -1, dtype=np.int32)
             self.arrays["crypto_coverage"] = np.zeros((num, ranks), dtype=np.float32)
@@ -229,6 +260,13 @@ class FrameFilm:
             beauty[:, :3] = a["rgb"] * inv[:, None]
             beauty[:, 3] = a["alpha"] * inv
             out["beauty"] = beauty.reshape(h, w, 4)
+        if "albedo" in self.aovs:
+            inv = np.where(a["weight"] > 0, 1.0 / np.where(a["weight"] > 0, a["weight"], 1.0), 0.0)
+            out["albedo"] = (a["albedo"] * inv[:, None]).astype(np.float32).reshape(h, w, 3)
+            normal = a["guide_normal"] * inv[:, None]
+            length = np.linalg.norm(normal, axis=1, keepdims=True)
+            normal = np.where(length > 0, normal / np.where(length > 0, length, 1.0), 0.0)
+            out["guide_normal"] = normal.astype(np.float32).reshape(h, w, 3)
         if "crypto" in self.aovs:
             out["crypto_ids"] = a["crypto_ids"].reshape(h, w, self.ranks)
             out["crypto_coverage"] = a["crypto_coverage"].reshape(h, w, self.ranks)

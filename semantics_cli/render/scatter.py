@@ -11,7 +11,8 @@ refraction by Fresnel and does no light sampling (shadow rays are blocked by
 glass, light reaches through it only along sampled paths).
 
 Every stage works on one kind's columns (``PathState.slice`` views: what it
-adds to the gathered radiance reaches the pass's state) and returns a
+adds to the gathered radiance and its updates of ``beta``, ``prev_pdf``,
+``prev_ns`` and ``eta_scale``, made in place, reach the pass's state) and returns a
 ``Scattered``; the BSDF physics is in ``bsdf.py``, the lights' in ``lights.py``.
 Notation as in ``path.py``.
 """
@@ -74,7 +75,7 @@ class OpaqueVertices:
 
 @dataclass
 class ShadowRays:
-    """Light samples to test for occlusion: ``rows`` of the paths and their rays and contributions (m columns)."""
+    """Light samples to test for occlusion: ``rows`` of the paths (ascending) and their rays and contributions (m columns)."""
 
     rows: np.ndarray
     origins: np.ndarray
@@ -143,11 +144,15 @@ def sample_light(ctx: FrameContext, depth: int, paths: PathState, v: OpaqueVerti
     contrib *= le
     contrib *= w
     ok = (vec.dot(wi, ng) > 0) & v.facing & (np.maximum(np.maximum(contrib[0], contrib[1]), contrib[2]) > 0)
-    send = np.flatnonzero(ok)
-    origins = vec.take(p, send) + vec.take(ng * si.offset, send)
-    d = np.take(dist, send)
+    if ok.all():  # common (e.g. every first hit under the sun): no gathers
+        send, origins, d = np.arange(n), p + ng * si.offset, np.asarray(dist)
+    else:
+        send = np.flatnonzero(ok)
+        origins = vec.take(p, send) + vec.take(ng, send) * np.take(si.offset, send)
+        d = np.take(dist, send)
+        wi, contrib = vec.take(wi, send), vec.take(contrib, send)
     tmax = np.where(np.isfinite(d), d * SHADOW_SHORTEN, np.inf)
-    return ShadowRays(send, origins, vec.take(wi, send), tmax, vec.take(contrib, send))
+    return ShadowRays(send, origins, wi, tmax, contrib)
 
 
 def trace_shadow_rays(ctx: FrameContext, paths: PathState, shadow: ShadowRays) -> int:
@@ -155,6 +160,9 @@ def trace_shadow_rays(ctx: FrameContext, paths: PathState, shadow: ShadowRays) -
     if shadow.rows.size == 0:
         return 0
     blocked = ctx.accel.occluded(shadow.origins, shadow.directions, shadow.tmax)
+    if shadow.rows.size == len(paths):  # every path sent one (rows = 0 .. n-1): add in place, no gathers
+        paths.radiance += np.where(blocked, _F32(0.0), shadow.contribution)
+        return int(shadow.rows.size)
     visible = np.flatnonzero(~blocked)
     add_columns(paths.radiance, shadow.rows[visible], vec.take(shadow.contribution, visible))
     return int(shadow.rows.size)
@@ -167,11 +175,12 @@ def _leave_opaque(
     si = v.si
     wi = to_world(wi_l, v.t, v.b, si.ns)
     good &= (vec.dot(wi, si.ng) > 0) & v.facing
-    paths.beta = paths.beta * weight
+    # in place: ``paths`` may be a view of one kind's columns of the pass's state
+    paths.beta *= weight
     paths.beta *= good
-    paths.prev_pdf = pdf
+    paths.prev_pdf[...] = pdf
     if paths.prev_ns is not None:
-        paths.prev_ns = si.ns
+        paths.prev_ns[...] = si.ns
     return Scattered(paths, wi, good, np.ones(good.shape[0], dtype=np.float32))
 
 
@@ -213,11 +222,12 @@ def scatter_dielectric(
         refracted[bad] = refr_g
         side[bad] = vec.dot(wi_g, vec.take(ng, bad))
     alive = np.where(refracted, side < 0, side > 0)
-    paths.beta = paths.beta * scale
+    # in place: ``paths`` may be a view of one kind's columns of the pass's state
+    paths.beta *= scale
     paths.beta *= alive
-    paths.prev_pdf = np.zeros(paths.prev_pdf.shape[0], dtype=np.float32)
+    paths.prev_pdf[...] = 0.0
     if paths.prev_ns is not None:
-        paths.prev_ns = ns
+        paths.prev_ns[...] = ns
     if paths.eta_scale is not None:
-        paths.eta_scale = paths.eta_scale * np.where(refracted, eta * eta, _F32(1.0))
+        paths.eta_scale *= np.where(refracted, eta * eta, _F32(1.0))
     return Scattered(paths, wi, alive, np.where(side >= 0, _F32(1.0), _F32(-1.0)))
