@@ -466,9 +466,8 @@ def _manifest(render: Path, attributes: dict) -> dict[int, str]:
     if text is None:
         raise DatasetError(f"{render}: the id AOV has no {aovs.H_ID_MANIFEST} header naming its objects")
     try:
-        data = json.loads(text)
-        return {int(k): str(v) for k, v in data.items()}
-    except (TypeError, ValueError, AttributeError):
+        return aovs.parse_id_manifest(text)
+    except ValueError:
         raise DatasetError(f"{render}: the {aovs.H_ID_MANIFEST} header is not a JSON object of index to path") from None
 
 

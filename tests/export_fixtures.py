@@ -18,6 +18,7 @@ from semantics_cli.model import aovs
 from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
+from tests.usd_helpers import add_perspective_camera
 
 from pxr import Gf, Usd, UsdGeom, UsdLux, UsdSemantics  # noqa: E402  isort: skip
 
@@ -30,12 +31,7 @@ def build_stage(path: Path) -> Path:
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     stage.SetStartTimeCode(1)
     stage.SetEndTimeCode(2)
-    cam = UsdGeom.Camera.Define(stage, "/World/cam")
-    cam.AddTranslateOp().Set(Gf.Vec3d(0, 0, 12))
-    cam.CreateFocalLengthAttr(35.0)
-    cam.CreateHorizontalApertureAttr(36.0)
-    cam.CreateVerticalApertureAttr(24.0)
-    cam.CreateClippingRangeAttr(Gf.Vec2f(0.1, 100.0))
+    add_perspective_camera(stage, "/World/cam", z=12, vertical_aperture=24.0)
     UsdLux.DistantLight.Define(stage, "/World/sun").CreateIntensityAttr(3.0)
     UsdLux.DomeLight.Define(stage, "/World/sky").CreateIntensityAttr(0.5)
     table = UsdGeom.Xform.Define(stage, "/World/Table")

@@ -121,7 +121,7 @@ def test_foreign_style_layer_with_exr_prefix_and_sidecar(tmp_path):
     [
         ({"manif_file": "../asset.json"}, "without ./ or ../"),
         ({"manif_file": "./asset.json"}, "without ./ or ../"),
-        ({"manif_file": "/tmp/asset.json"}, "without ./ or ../"),
+        ({"manif_file": "/abs/asset.json"}, "without ./ or ../"),  # an absolute path is refused
         ({"manif_file": "asset.txt"}, "must be a .json path"),
         ({"manif_file": "absent.json"}, "cannot read sidecar manifest"),
         ({"manifest": '{"a": "nothex!!"}'}, "not 8 hex digits"),

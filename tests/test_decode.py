@@ -28,6 +28,7 @@ from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 from semantics_cli.pipeline.semantics.model import SCHEMA_VERSION
 from semantics_cli.usd import schema as usd_schema
 from semantics_cli.usd.stage import StageScene
+from tests.usd_helpers import add_perspective_camera
 
 # pxr must load after semantics_cli.usd (it registers the schema plugin); this
 # statement keeps the import sorter from moving pxr above it
@@ -57,12 +58,7 @@ def make_stage(path: Path, cubes=CUBES, frames=(1, 2)) -> Path:
     stage.SetStartTimeCode(frames[0])
     stage.SetEndTimeCode(frames[-1])
     UsdGeom.Xform.Define(stage, "/World")
-    cam = UsdGeom.Camera.Define(stage, "/World/cam")
-    cam.AddTranslateOp().Set(Gf.Vec3d(0, 0, 10))
-    cam.CreateFocalLengthAttr(35.0)
-    cam.CreateHorizontalApertureAttr(36.0)
-    cam.CreateVerticalApertureAttr(27.0)
-    cam.CreateClippingRangeAttr(Gf.Vec2f(0.1, 100.0))
+    add_perspective_camera(stage, "/World/cam", z=10, vertical_aperture=27.0)
     for name, size, pos, labels in cubes:
         cube = UsdGeom.Cube.Define(stage, f"/World/{name}")
         cube.CreateSizeAttr(size)

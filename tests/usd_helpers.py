@@ -94,3 +94,15 @@ def build_point_instancer(stage):
     inv.Set([1], 5)
     pi.DeactivateId(3)
     return pi
+
+
+def add_perspective_camera(stage, path, z, vertical_aperture, horizontal_aperture=36.0, focal_length=35.0,
+                           clipping=(0.1, 100.0)):
+    """A perspective camera at (0, 0, z) looking down -Z."""
+    cam = UsdGeom.Camera.Define(stage, path)
+    cam.AddTranslateOp().Set(Gf.Vec3d(0, 0, z))
+    cam.CreateFocalLengthAttr(focal_length)
+    cam.CreateHorizontalApertureAttr(horizontal_aperture)
+    cam.CreateVerticalApertureAttr(vertical_aperture)
+    cam.CreateClippingRangeAttr(Gf.Vec2f(*clipping))
+    return cam

@@ -142,6 +142,21 @@ def id_manifest_json(paths) -> str:
     return json.dumps({str(i): p for i, p in enumerate(paths)}, sort_keys=False, separators=(",", ":"))
 
 
+def parse_id_manifest(text: str) -> dict[int, str]:
+    """The ``scenesem/idManifest`` header read back: ``id.object - 1`` -> prim path.
+
+    Raises
+    ------
+    ValueError
+        ``text`` is not a JSON object of integer keys to paths.
+    """
+    try:
+        data = json.loads(text)
+        return {int(k): str(v) for k, v in data.items()}
+    except (TypeError, ValueError, AttributeError) as exc:
+        raise ValueError(f"not a JSON object of index to path ({exc})") from None
+
+
 def codes_digest(codes: np.ndarray) -> str:
     """A short fingerprint of one frame's (k, 3) uint64 codes, to detect stale renders."""
     return hashlib.sha1(np.ascontiguousarray(codes, dtype=np.uint64).tobytes()).hexdigest()[:16]

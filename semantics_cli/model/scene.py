@@ -18,7 +18,7 @@ Conventions
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -389,23 +389,7 @@ def restrict_frame(frame: FrameScene, keep: np.ndarray) -> FrameScene:
     """
     keep = np.asarray(keep, dtype=bool)
     tri_keep = keep[frame.tri_object]
-    return FrameScene(
-        time=frame.time,
-        paths=frame.paths,
-        anchors=frame.anchors,
-        vertices=frame.vertices,
-        triangles=frame.triangles[tri_keep],
-        tri_object=frame.tri_object[tri_keep],
-        world_from_object=frame.world_from_object,
-        bounds=frame.bounds,
-        present=frame.present & keep,
-        material_index=frame.material_index,
-        normals=frame.normals,
-        materials=frame.materials,
-        labels=frame.labels,
-        lights=frame.lights,
-        taxonomies=frame.taxonomies,
-        dynamic=frame.dynamic,
-        edges=None if frame.edges is None else frame.edges[keep[frame.edge_object]],
-        edge_object=None if frame.edge_object is None else frame.edge_object[keep[frame.edge_object]],
-    )
+    edges = None if frame.edges is None else frame.edges[keep[frame.edge_object]]
+    edge_object = None if frame.edge_object is None else frame.edge_object[keep[frame.edge_object]]
+    return replace(frame, triangles=frame.triangles[tri_keep], tri_object=frame.tri_object[tri_keep],
+                   present=frame.present & keep, edges=edges, edge_object=edge_object, warnings=[])

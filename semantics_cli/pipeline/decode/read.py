@@ -23,7 +23,6 @@ Where object pixels come from
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -206,8 +205,7 @@ def _id_manifest(path: Path, attributes: dict) -> dict[int, str]:
     if text is None:
         raise DecodeError(f"{path}: the id.object AOV has no {aovs.H_ID_MANIFEST} header naming its objects")
     try:
-        data = json.loads(text)
-        return {int(k): str(v) for k, v in data.items()}
-    except (TypeError, ValueError, AttributeError) as exc:
+        return aovs.parse_id_manifest(text)
+    except ValueError as exc:
         raise DecodeError(f"{path}: the {aovs.H_ID_MANIFEST} header is not a JSON object of index to path") from exc
 

@@ -185,4 +185,4 @@ def run(ctx: Context, sec: SectionResult) -> None:
 
 if __name__ == "__main__":
     kind_, source_, out_, workers_ = sys.argv[1:5]
-    print(json.dumps(_measure(kind_, source_, out_, int(workers_))))  # noqa: T201 - the measurement's output
+    sys.stdout.write(json.dumps(_measure(kind_, source_, out_, int(workers_))) + "\n")  # the child's one result line
