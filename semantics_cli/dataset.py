@@ -462,13 +462,10 @@ class Frame:
 
 
 def _manifest(render: Path, attributes: dict) -> dict[int, str]:
-    text = attributes.get(aovs.H_ID_MANIFEST)
-    if text is None:
-        raise DatasetError(f"{render}: the id AOV has no {aovs.H_ID_MANIFEST} header naming its objects")
     try:
-        return aovs.parse_id_manifest(text)
-    except ValueError:
-        raise DatasetError(f"{render}: the {aovs.H_ID_MANIFEST} header is not a JSON object of index to path") from None
+        return aovs.id_manifest_of(attributes)
+    except ValueError as exc:
+        raise DatasetError(f"{render}: {exc}") from None
 
 
 class Dataset(Sequence):

@@ -142,19 +142,22 @@ def id_manifest_json(paths) -> str:
     return json.dumps({str(i): p for i, p in enumerate(paths)}, sort_keys=False, separators=(",", ":"))
 
 
-def parse_id_manifest(text: str) -> dict[int, str]:
-    """The ``scenesem/idManifest`` header read back: ``id.object - 1`` -> prim path.
+def id_manifest_of(attributes: dict) -> dict[int, str]:
+    """The ``scenesem/idManifest`` header of a part read back: ``id.object - 1`` -> prim path.
 
     Raises
     ------
     ValueError
-        ``text`` is not a JSON object of integer keys to paths.
+        The header is missing, or not a JSON object of integer keys to paths (the
+        message says which; callers prefix the file).
     """
+    text = attributes.get(H_ID_MANIFEST)
+    if text is None:
+        raise ValueError(f"the id.object AOV has no {H_ID_MANIFEST} header naming its objects")
     try:
-        data = json.loads(text)
-        return {int(k): str(v) for k, v in data.items()}
-    except (TypeError, ValueError, AttributeError) as exc:
-        raise ValueError(f"not a JSON object of index to path ({exc})") from None
+        return {int(k): str(v) for k, v in json.loads(text).items()}
+    except (TypeError, ValueError, AttributeError):
+        raise ValueError(f"the {H_ID_MANIFEST} header is not a JSON object of index to path") from None
 
 
 def codes_digest(codes: np.ndarray) -> str:

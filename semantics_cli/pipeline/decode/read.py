@@ -201,11 +201,8 @@ def _image_mask(path: Path, values: np.ndarray, info: images.ImageInfo, fmt: str
 
 
 def _id_manifest(path: Path, attributes: dict) -> dict[int, str]:
-    text = attributes.get(aovs.H_ID_MANIFEST)
-    if text is None:
-        raise DecodeError(f"{path}: the id.object AOV has no {aovs.H_ID_MANIFEST} header naming its objects")
     try:
-        return aovs.parse_id_manifest(text)
+        return aovs.id_manifest_of(attributes)
     except ValueError as exc:
-        raise DecodeError(f"{path}: the {aovs.H_ID_MANIFEST} header is not a JSON object of index to path") from exc
+        raise DecodeError(f"{path}: {exc}") from exc
 
