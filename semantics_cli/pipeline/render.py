@@ -406,21 +406,13 @@ class RenderSession:
         """Render frame ``t`` to its file (or keep a valid one under ``resume``)."""
         from semantics_cli.io.exr import write_exr
         from semantics_cli.render import RenderConfig, render_frame
-        from semantics_cli.usd.shading import read_lights, read_materials
 
         cfg, plan, stage = self.cfg, self.plan, self.stage
         path = self.output_path(t)
         if cfg.resume and path.exists() and _valid_existing(path, plan, cfg, t):
             return RenderFrameResult(t, path, True, 0.0)
         t0 = _time.perf_counter()
-        frame = stage.frame(t)
-        mat_warn: list[str] = []
-        materials, mat_index = read_materials(stage.stage, stage.material_binding_paths(), t, mat_warn)
-        lights, light_warn = read_lights(stage.stage, t)
-        light_warn = list(mat_warn) + list(light_warn)
-        frame.materials = materials
-        frame.material_index = mat_index
-        frame.lights = lights
+        frame, light_warn = shaded_frame(stage, t)
         self.warnings.extend(w for w in list(light_warn) + list(stage.warnings) if w not in self.warnings)
         camera = stage.camera(plan.camera, t, plan.width, plan.height, plan.conform)
         codes = _frame_codes(plan, t)
@@ -453,6 +445,23 @@ class RenderSession:
         dt = _time.perf_counter() - t0
         sps = plan.width * plan.height * cfg.spp / dt if dt > 0 else 0.0
         return RenderFrameResult(t, path, False, dt, sps)
+
+
+def shaded_frame(stage, t: float):
+    """The stage's FrameScene at ``t`` with its materials and lights, and the warnings reading them gave.
+
+    What every render of a frame starts from (``scenesem render``, ``run``'s tasks, the bench).
+    """
+    from semantics_cli.usd.shading import read_lights, read_materials
+
+    frame = stage.frame(t)
+    mat_warn: list[str] = []
+    materials, mat_index = read_materials(stage.stage, stage.material_binding_paths(), t, mat_warn)
+    lights, light_warn = read_lights(stage.stage, t)
+    frame.materials = materials
+    frame.material_index = mat_index
+    frame.lights = lights
+    return frame, list(mat_warn) + list(light_warn)
 
 
 def render_sequence(cfg: RenderJobConfig, progress: Progress | None = None) -> RenderReport:

@@ -3,7 +3,7 @@
 The context holds the config and its plan, the source stage (opened once),
 the work folder, the recorded :class:`~semantics_cli.tools.bench.report.Result`
 rows and the render section's reference image (reused by ``peers``).
-:func:`shaded_frame` reads a frame with its materials and lights, as
+:func:`semantics_cli.pipeline.render.shaded_frame` reads a frame with its materials and lights, as
 ``scenesem render`` does.
 """
 
@@ -18,8 +18,8 @@ import numpy as np
 from semantics_cli.model.frames import frame_label, parse_frames
 from semantics_cli.model.info import choose_camera
 from semantics_cli.model.scene import FrameScene
+from semantics_cli.pipeline.render import shaded_frame
 from semantics_cli.tools.bench.report import Result
-from semantics_cli.usd.shading import read_lights, read_materials
 from semantics_cli.usd.stage import StageScene
 
 if TYPE_CHECKING:
@@ -84,21 +84,10 @@ class Context:
         """The render frame's time code, its shaded FrameScene and the camera at ``size`` (w, h)."""
         st = self.stage()
         t = self.render_time()
-        return t, shaded_frame(st, t), st.camera(self.camera_path(), t, *size)
+        return t, shaded_frame(st, t)[0], st.camera(self.camera_path(), t, *size)
 
     def dir(self, name: str) -> Path:
         """The work sub-folder ``name`` (created)."""
         d = self.work / name
         d.mkdir(parents=True, exist_ok=True)
         return d
-
-
-def shaded_frame(stage: StageScene, t: float) -> FrameScene:
-    """The stage's FrameScene at ``t`` with its materials and lights, as ``scenesem render`` reads them."""
-    frame = stage.frame(t)
-    materials, mat_index = read_materials(stage.stage, stage.material_binding_paths(), t)
-    lights, _ = read_lights(stage.stage, t)
-    frame.materials = materials
-    frame.material_index = mat_index
-    frame.lights = lights
-    return frame

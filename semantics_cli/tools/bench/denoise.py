@@ -19,9 +19,10 @@ import time
 import numpy as np
 
 from semantics_cli.model.frames import frame_label
+from semantics_cli.pipeline.render import shaded_frame
 from semantics_cli.render import RenderConfig, RenderPool, render_frame
 from semantics_cli.render.denoise import denoise_beauty, denoiser_available, denoiser_version
-from semantics_cli.tools.bench.context import Context, shaded_frame
+from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.render import rmse_tonemapped
 from semantics_cli.tools.bench.report import SectionResult, Table
 
@@ -59,7 +60,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
     p = ctx.plan
     st = ctx.stage()
     t = ctx.render_time()
-    frame = shaded_frame(st, t)
+    frame, _ = shaded_frame(st, t)
     rw, rh = p.render_resolution
     cam = st.camera(ctx.camera_path(), t, rw, rh)
     depth = p.trade_depth

@@ -26,8 +26,9 @@ import numpy as np
 
 from semantics_cli.model.frames import frame_label
 from semantics_cli.model.scene import FrameScene
+from semantics_cli.pipeline.render import shaded_frame
 from semantics_cli.render import RenderConfig, RenderPool, render_frame
-from semantics_cli.tools.bench.context import Context, shaded_frame
+from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.denoise import bright_mask, rel_rmse
 from semantics_cli.tools.bench.render import rmse_tonemapped
 from semantics_cli.tools.bench.report import SectionResult, Table
@@ -74,7 +75,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
     p = ctx.plan
     st = ctx.stage()
     t = ctx.render_time()
-    frame = shaded_frame(st, t)
+    frame, _ = shaded_frame(st, t)
     pool = RenderPool(p.workers) if p.workers > 1 else None
     try:
         _equal_error(ctx, sec, frame, t, pool, mitsuba_export)

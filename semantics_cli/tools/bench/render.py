@@ -15,9 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from semantics_cli.model.frames import frame_label
+from semantics_cli.pipeline.render import shaded_frame
 from semantics_cli.render import RenderConfig, RenderPool, render_frame
 from semantics_cli.tools.bench import throughput
-from semantics_cli.tools.bench.context import Context, shaded_frame
+from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.report import SectionResult, Table, fmt, pareto_mask
 
 TITLE = "Render: Embree ceiling, mask pass, path tracing; samples and depth vs RMSE (issue 3 §6, issue 5 §1)"
@@ -36,7 +37,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
     p = ctx.plan
     st = ctx.stage()
     t = ctx.render_time()
-    frame = shaded_frame(st, t)
+    frame, _ = shaded_frame(st, t)
     tri = int(frame.triangles.shape[0])
     sec.notes.append(f"Frame {frame_label(t)} of {Path(ctx.cfg.scene).name}: {frame.num_objects} objects, {tri:,} triangles, "
                      f"{len(frame.materials)} materials, {len(frame.lights)} lights; {p.workers} render worker(s) "
