@@ -290,11 +290,11 @@ def test_semantics_only_run_then_resume(tmp_path):
     rep = run_pipeline(RunConfig.of(TABLE, out, workers=1, **opts))
     assert rep.exit_code == 0 and [f.status for f in rep.frames] == ["done"] * 4
     parts = read_exr(out / "renders" / "table.0001.exr")
-    assert sorted(parts) == ["aux", "mask"]  # the mask preview and the UINT mask + id: no beauty
+    assert sorted(parts) == ["mask"]  # the UINT mask + id alone: no beauty, no float preview
     sem = json.loads((out / "semantics" / "table.0001.json").read_text())
     assert sem["verification"]["status"] == "verified"
     sheet, _ = read_image_any(out / "table.sheet.png")
-    assert sheet.shape[1] == 3 * 96 + 2 * 4 and sheet.shape[0] == 54  # preview, ids, grid in one row
+    assert sheet.shape[1] == 3 * 96 + 2 * 4 and sheet.shape[0] == 54  # preview (from the codes), ids, grid
     before = _outputs(out)
     again = run_pipeline(RunConfig.of(TABLE, out, workers=1, resume=True, **opts))
     assert again.exit_code == 0 and [f.status for f in again.frames] == ["kept"] * 4

@@ -6,6 +6,7 @@ import click
 
 from semantics_cli import __version__
 from semantics_cli.cli import pipeline, tools
+from semantics_cli.render.memory import tune_allocator
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -29,4 +30,5 @@ for command in (pipeline.info, pipeline.example, pipeline.encode, pipeline.rende
 
 
 def main():
+    tune_allocator()
     cli(prog_name="scenesem")

@@ -183,6 +183,13 @@ class BlockGrid:
         ri = (np.arange(self.height, dtype=np.int64) * self.rows) // self.height
         return ri[:, None] * self.cols + ci[None, :]
 
+    @cached_property
+    def block_pixel_counts(self) -> np.ndarray:
+        """(num_blocks,) int64: pixels of every block (blocks are rectangles of the row and column edges)."""
+        heights = np.diff(self.row_edges).astype(np.int64)
+        widths = np.diff(self.col_edges).astype(np.int64)
+        return (heights[:, None] * widths[None, :]).reshape(-1)
+
     def block_pixel_bounds(self, blocks: np.ndarray) -> np.ndarray:
         """(n, 4) int64 ``x0, y0, x1, y1`` (exclusive upper) of block indices."""
         blocks = np.asarray(blocks, dtype=np.int64)

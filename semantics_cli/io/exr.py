@@ -538,6 +538,24 @@ def _writable(attributes: Mapping[str, AttributeValue]) -> dict[str, AttributeVa
     return out
 
 
+def attributes_as_read(attributes: Mapping[str, AttributeValue]) -> dict[str, AttributeValue]:
+    """The header attributes a reader of the written file gets back: floats through float32, big ints as text.
+
+    What :func:`write_exr` stores for ``attributes`` (see :func:`_writable`), as
+    Python values, so a consumer of the parts just written sees what it would
+    see reading the file.
+    """
+    out: dict[str, AttributeValue] = {}
+    for name, value in _writable(attributes).items():
+        if isinstance(value, np.floating):
+            out[name] = float(np.float32(value))
+        elif isinstance(value, np.integer):
+            out[name] = int(value)
+        else:
+            out[name] = value
+    return out
+
+
 @foreign_input_errors
 def read_exr_channels(
     path: str | os.PathLike[str], channels: Sequence[str], part: str | int | None = None
@@ -573,6 +591,8 @@ def read_exr_channels(
         storage = _common_storage(path, header, [header.channel_types[i] for i in index])
         begin, end = min(index), max(index) + 1
         block = part_pixels(path, image_input, header, begin, end, storage)
+        if index == list(range(begin, end)):  # asked in the file's order: no reordering copy
+            return block
         return np.ascontiguousarray(block[:, :, [i - begin for i in index]])
     finally:
         image_input.close()

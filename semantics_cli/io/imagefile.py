@@ -30,6 +30,19 @@ from semantics_cli.io.atomic import atomic_output
 UNASSOCIATED_ALPHA = "oiio:UnassociatedAlpha"  # keep RGB as stored, never (un)premultiply
 
 
+def set_threads(threads: int) -> int:
+    """Threads OpenImageIO (and OpenEXR's codecs) may use in this process (0 = one per core); returns the old count.
+
+    A worker process that is one of several sharing the cores (``scenesem run``'s
+    single-threaded Dask workers) sets 1, so compressing and decompressing EXR
+    chunks does not oversubscribe the cores the other workers are using.
+    """
+    before = oiio.get_int_attribute("threads")
+    oiio.attribute("threads", int(threads))
+    oiio.attribute("exr_threads", int(threads))
+    return before
+
+
 def _one_line(message: str) -> str:
     return " ".join(message.split()) or "unknown OpenImageIO error"
 

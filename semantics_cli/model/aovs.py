@@ -10,7 +10,8 @@ cannot write mixed uint/float parts exactly from Python):
     primary hit, +inf for background; ``N.X, N.Y, N.Z`` - its world shading
     normal; ``albedo.R, .G, .B`` - the first-hit albedo averaged over the beauty's samples
     (filtered like the beauty: the denoiser's guide, also useful alone); ``mask_preview.R, .G, .B`` - the paper's shader colour
-    ``code / (2**n - 1)`` (Appendix A) for viewing only, exact for n <= 24.
+    ``code / (2**n - 1)`` (Appendix A) for viewing only, exact for n <= 24 (AOV kind
+    ``preview``: written with the mask when asked for, as by default).
 ``beauty_denoised`` (same pixel type as ``beauty``, only with ``--denoise``)
     ``R, G, B, A`` - the beauty denoised by Intel Open Image Denoise (guided by
     the first-hit albedo and normal of the beauty's samples); A is the beauty's.
@@ -97,8 +98,11 @@ PROVENANCE_KEYS = {
 #: JSON list of [path, path] pairs whose Cryptomatte IDs collide (CryptoObject part, only when any do)
 H_CRYPTO_COLLISIONS = "scenesem/cryptomatteCollisions"
 
-AOV_KINDS = ("beauty", "mask", "id", "depth", "normal", "albedo", "crypto")
+AOV_KINDS = ("beauty", "mask", "id", "depth", "normal", "albedo", "crypto", "preview")
 #: What a render writes when not told (``albedo`` is opt-in; ``--denoise`` computes it and writes it too).
+#: ``preview`` (the float ``mask_preview`` channels, for looking at the mask in any EXR viewer) is in the
+#: default set but not implied by ``mask``: a semantics-only job (``--aovs mask,id``) does not pay for
+#: writing a second, float copy of the codes (as costly as tracing the mask rays at 1080p).
 DEFAULT_AOV_KINDS = tuple(k for k in AOV_KINDS if k != "albedo")
 FORMAT_VERSION = 1
 

@@ -30,6 +30,11 @@ from semantics_cli.model.info import choose_camera, pick_resolution
 from semantics_cli.model.progress import Progress
 from semantics_cli.render.recentre import recentre, trace_origin
 
+#: EXR codec per part (lossless): PIZ for the UINT mask part - on a 1080p mask it reads back in about half
+#: zip's time for the same write time, in a file about 3x zip's (still ~0.5 MB); zip for the rest.
+#: ``scenesem bench --section storage`` measures every lossless codec on a real mask part.
+EXR_COMPRESSION = {aovs.PART_MASK: "piz", "*": "zip"}
+
 
 @dataclass(frozen=True)
 class RenderJobConfig:
@@ -62,6 +67,8 @@ class RenderFrameResult:
     skipped: bool
     seconds: float
     samples_per_second: float = 0.0
+    #: the EXR parts written (``render(t, keep_parts=True)``; None for a kept frame)
+    parts: list | None = None
 
 
 @dataclass
@@ -275,9 +282,10 @@ def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, object
     if with_mask:
         table = np.zeros((len(objects) + 1, 3), dtype=np.uint64)
         table[:-1] = np.asarray(codes, dtype=np.uint64)
-        aux_channels.extend(aovs.PREVIEW_CHANNELS)
-        preview = (table.astype(np.float64) / float(2**bits - 1)).astype(np.float32)
-        aux_planes.append(np.take(preview, rows, axis=0))
+        if "preview" in want:
+            aux_channels.extend(aovs.PREVIEW_CHANNELS)
+            preview = (table.astype(np.float64) / float(2**bits - 1)).astype(np.float32)
+            aux_planes.append(np.take(preview, rows, axis=0))
     if aux_channels:
         aux = aux_planes[0] if len(aux_planes) == 1 else np.concatenate(aux_planes, axis=-1)
         aux = np.ascontiguousarray(aux, dtype=np.float32)
@@ -402,8 +410,11 @@ class RenderSession:
     def output_path(self, t: float) -> Path:
         return Path(expand_pattern(self.cfg.output, t))
 
-    def render(self, t: float) -> RenderFrameResult:
-        """Render frame ``t`` to its file (or keep a valid one under ``resume``)."""
+    def render(self, t: float, keep_parts: bool = False) -> RenderFrameResult:
+        """Render frame ``t`` to its file (or keep a valid one under ``resume``).
+
+        ``keep_parts``: also return the parts written (``run`` decodes them without reading the file back).
+        """
         from semantics_cli.io.exr import write_exr
         from semantics_cli.render import RenderConfig, render_frame
 
@@ -441,10 +452,10 @@ class RenderSession:
             denoised = denoise_beauty(result.beauty[..., :3], result.albedo, result.guide_normal)
         parts = build_parts(result, plan, cfg, t, stage.objects, codes, self.crypto_collisions, denoised)
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_exr(path, parts)
+        write_exr(path, parts, compression=EXR_COMPRESSION)
         dt = _time.perf_counter() - t0
         sps = plan.width * plan.height * cfg.spp / dt if dt > 0 else 0.0
-        return RenderFrameResult(t, path, False, dt, sps)
+        return RenderFrameResult(t, path, False, dt, sps, parts if keep_parts else None)
 
 
 def shaded_frame(stage, t: float):

@@ -36,12 +36,14 @@ from semantics_cli import __version__
 from semantics_cli.errors import ScenesemError
 from semantics_cli.io.atomic import TEMP_TAG, parse_temp_name, pid_alive, write_text
 from semantics_cli.io.digest import file_sha256
+from semantics_cli.io.imagefile import set_threads
 from semantics_cli.model.frames import expand_pattern, outside_range_warning, parse_frames
 from semantics_cli.model.progress import Progress
 from semantics_cli.pipeline.cluster import ClusterConfig, RunCluster
 from semantics_cli.pipeline.decode import DecodeConfig, decode_frame_files
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 from semantics_cli.pipeline.render import RenderJobConfig, RenderSession
+from semantics_cli.render.memory import tune_allocator
 from semantics_cli.usd.schema import encoding_meta
 
 LOCK_NAME = ".scenesem.lock"
@@ -261,43 +263,23 @@ def _session(job: FrameJob):
     return _SESSIONS[key]
 
 
-_MALLOC_TUNED = False
-
-
-def _tune_malloc() -> None:
-    """Undo the effect of Dask's ``MALLOC_TRIM_THRESHOLD_=65536`` worker environment.
-
-    Setting that variable turns off glibc's dynamic mmap threshold, so every numpy
-    array above 128 KiB is mmapped and unmapped again: frames rendered 2-3x slower
-    inside tasks than alone (measured in ``scenesem bench``'s scaling section).
-    Raising both thresholds in the worker restores the plain-process speed, also
-    on workers started by hand.
-    """
-    global _MALLOC_TUNED
-    if _MALLOC_TUNED:
-        return
-    _MALLOC_TUNED = True
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL("libc.so.6")
-    except OSError:  # not glibc: nothing to undo
-        return
-    m_trim_threshold, m_mmap_threshold = -1, -3
-    libc.mallopt(m_mmap_threshold, 1 << 28)
-    libc.mallopt(m_trim_threshold, 1 << 30)
+_WORKER_TUNED: list = []  # per worker process: tuned once
 
 
 def frame_task(job: FrameJob, t: float) -> RunFrameResult:
     """Render and decode one frame; raises on failure (run_pipeline retries it)."""
-    _tune_malloc()
+    if not _WORKER_TUNED:
+        tune_allocator()  # also undoes Dask's MALLOC_TRIM_THRESHOLD_ (tasks ran 2-3x slower than frames alone)
+        set_threads(1)  # one single-threaded worker per core: EXR codecs must not take the other's core
+        _WORKER_TUNED.append(True)
     t0 = _time.perf_counter()
     session = _session(job)
-    res = session.render(t)
+    res = session.render(t, keep_parts=True)
     t1 = _time.perf_counter()
+    # a frame just rendered is decoded from the parts written (the same JSON as reading the file back)
     verified, json_path = decode_frame_files(
         encoded=Path(job.render.scene), exr=res.path, output=job.semantics, time=t, name=job.name,
-        cutoff=job.cutoff, strict=job.strict, resume=job.resume,
+        cutoff=job.cutoff, strict=job.strict, resume=job.resume, parts=res.parts,
     )  # fmt: skip
     t2 = _time.perf_counter()
     return RunFrameResult(

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from semantics_cli.errors import DecodeError
-from semantics_cli.frameblock.codec import BlockGrid
+from semantics_cli.frameblock.codec import BlockGrid, preview_value
 from semantics_cli.model import aovs
 
 # 3x5 bitmap digits, rows top to bottom, 3 bits each (MSB = left column)
@@ -105,6 +105,8 @@ def load_frame(exr_path: Path) -> SheetInputs:
         names = aovs.mask_channels(bits) if bits else ()
         if bits and all(c in p.channels for c in names):
             codes = aovs.join_words(p.select(names), bits)
+    if preview is None and codes is not None:  # rendered without the preview AOV: the same colours from the codes
+        preview = preview_value(codes, bits).astype(np.float32)
     if beauty is None and preview is None and object_id is None:
         raise DecodeError(f"{exr_path}: no beauty, mask or id AOV to show")
     shape = next(a for a in (beauty, preview, object_id) if a is not None).shape[:2]

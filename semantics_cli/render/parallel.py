@@ -38,6 +38,7 @@ from semantics_cli.errors import RenderError
 from semantics_cli.model.scene import Camera, FrameScene
 from semantics_cli.render.accel import AcceleratorLike, make_accelerator
 from semantics_cli.render.config import PARALLEL_KINDS, RenderConfig
+from semantics_cli.render.memory import tune_allocator
 from semantics_cli.render.path import trace_tile
 from semantics_cli.render.tiles import Tile, TileOutput
 from semantics_cli.render.wavefront import FrameContext
@@ -51,6 +52,7 @@ _WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THR
 
 def _worker_main(worker_id: int, inbox, outbox, backend: str) -> None:
     """Worker process loop: ('job', ...) sets the frame, ('task', ...) traces a tile, ('stop',) ends."""
+    tune_allocator()
     accel = None
     ctx = None
     job = -1

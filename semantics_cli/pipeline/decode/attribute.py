@@ -32,6 +32,9 @@ class Attribution:
     object_of_pixel: np.ndarray
     verification: Verification
     shares: list = field(default_factory=list)
+    #: (start, length, object) of the runs of one object (>= 0) along the rows, as
+    #: :func:`~semantics_cli.pipeline.semantics.raster.pixel_runs` finds them (None: not known)
+    runs: tuple | None = None
     crypto_keys: np.ndarray | None = None
     crypto_sums: np.ndarray | None = None
 
@@ -60,8 +63,32 @@ def shared_groups(codes: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[list[
     return uniq, first, groups
 
 
+def value_runs(columns: list[np.ndarray], width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Runs along the rows over which every one of ``columns`` (flat, row-major) stays the same.
+
+    A mask image is flat over whole spans of a row (about 7 thousand runs in the
+    two million pixels of a 1080p frame of the bundled scene), so the per-pixel
+    checks run once per run, weighted by its length.
+
+    Returns
+    -------
+    start, length : (r,) int64
+        First flat pixel index and pixel count of each run (runs never cross a row end).
+    """
+    n = columns[0].size
+    change = np.zeros(n, dtype=bool)
+    for col in columns:  # the channels (a few)
+        change[1:] |= col[1:] != col[:-1]
+    change[::width] = True
+    start = np.flatnonzero(change)
+    return start, np.diff(np.append(start, n))
+
+
 def attribute_codes(img: MaskImage, codes: np.ndarray, paths: tuple, bits: int) -> Attribution:
     """Object per pixel from the mask (and the id AOV), with the code checks.
+
+    Every check is made once per run of identical pixels (:func:`value_runs`)
+    and weighted by the run's length: the same counts as pixel by pixel.
 
     Parameters
     ----------
@@ -76,13 +103,28 @@ def attribute_codes(img: MaskImage, codes: np.ndarray, paths: tuple, bits: int) 
     Attribution
     """
     k = codes.shape[0]
-    pix = img.codes.reshape(-1, 3)
-    n = pix.shape[0]
+    pix_all = img.codes.reshape(-1, 3)
+    n = pix_all.shape[0]
     ver = Verification()
-    invalid = img.invalid.reshape(-1) if img.invalid is not None else np.zeros(n, dtype=bool)
+    if img.words is not None and img.words.shape[-1] % 2 == 0 and img.words.flags.c_contiguous:
+        # every stored channel (codes and ids): two 32-bit words compared at once
+        pairs = img.words.view(np.uint64).reshape(n, -1)
+        columns = [pairs[:, c] for c in range(pairs.shape[1])]
+    else:
+        columns = [pix_all[:, c] for c in range(3)]
+        if img.words is not None:
+            words = img.words.reshape(n, -1)
+            columns = [words[:, c] for c in range(words.shape[1])]
+        if img.invalid is not None:
+            columns.append(img.invalid.reshape(-1))
+        if img.ids is not None:
+            columns.append(img.ids.reshape(-1))
+    start, length = value_runs(columns, img.width) if n else (np.zeros(0, np.int64), np.zeros(0, np.int64))
+    pix = pix_all[start].astype(np.uint64)  # (r, 3): one code per run
+    invalid = img.invalid.reshape(-1)[start] if img.invalid is not None else np.zeros(start.size, dtype=bool)
     uniq, first, groups = shared_groups(codes) if k else (np.zeros((0, 3), np.uint64), np.zeros(0, np.int64), [])
     if img.ids is not None:
-        raw = img.ids.reshape(-1)
+        raw = img.ids.reshape(-1)[start].astype(np.int64)  # one id per run
         index = {p: i for i, p in enumerate(paths)}
         top = max(int(raw.max(initial=0)), max(img.id_paths, default=-1) + 1)
         table_of_id = np.full(top + 1, -2, dtype=np.int64)  # id value -> table index
@@ -92,33 +134,31 @@ def attribute_codes(img: MaskImage, codes: np.ndarray, paths: tuple, bits: int) 
                 table_of_id[rid + 1] = index.get(path, -2)
         raw = raw.astype(np.intp, copy=False)
         obj = np.take(table_of_id, raw)
-        # the code each pixel must carry: its object's, zero on background (row k); per id value, then
-        # one gather and one comparison per channel (no (n, 3) temporaries)
+        # the code each run must carry: its object's, zero on background (row k)
         row_of_id = np.where(table_of_id >= 0, table_of_id, k)
         expected = np.concatenate([codes, np.zeros((1, 3), np.uint64)])[row_of_id]
-        bad = invalid.copy()
-        for c in range(3):  # the three channels
-            bad |= pix[:, c] != np.take(np.ascontiguousarray(expected[:, c]), raw)
+        bad = invalid | np.any(pix != np.take(expected, raw, axis=0), axis=1)
         differs = np.flatnonzero(bad)
         sub = pix[differs]
         found = lookup_codes(sub, uniq)
         sub_foreign = invalid[differs] | ((found < 0) & np.any(sub != 0, axis=1))
-        foreign = np.zeros(n, dtype=bool)
+        foreign = np.zeros(start.size, dtype=bool)
         foreign[differs] = sub_foreign
         mm = differs[~sub_foreign & (obj[differs] != -2)]
         # foreign objects: id values the encoding does not know
         fo = np.flatnonzero(obj == -2) if (table_of_id == -2).any() else np.zeros(0, np.int64)
         if fo.size:
-            vals, cnt = np.unique(raw[fo], return_counts=True)
+            vals, inv = np.unique(raw[fo], return_inverse=True)
+            cnt = np.bincount(inv.reshape(-1), weights=length[fo], minlength=vals.size).astype(np.int64)
             items = [{"name": img.id_paths.get(int(v) - 1), "id": int(v), "pixels": int(c)}
                      for v, c in zip(vals.tolist(), cnt.tolist(), strict=True)]  # distinct foreign ids (few)
-            ver.foreign_objects = {"pixels": int(fo.size), **capped(items, len(items))}
+            ver.foreign_objects = {"pixels": int(length[fo].sum()), **capped(items, len(items))}
         if mm.size:
             who = np.where(obj[mm] >= 0, obj[mm], k)  # k: background
-            cnt = np.bincount(who, minlength=k + 1)
+            cnt = np.bincount(who, weights=length[mm], minlength=k + 1).astype(np.int64)
             items = [{"index": int(i) if i < k else None, "path": paths[i] if i < k else None, "pixels": int(cnt[i])}
                      for i in np.flatnonzero(cnt).tolist()]  # objects with mismatches
-            ver.code_mismatches = {"pixels": int(mm.size), **capped(items, len(items))}
+            ver.code_mismatches = {"pixels": int(length[mm].sum()), **capped(items, len(items))}
         resolved = True
     else:
         nonzero = np.any(pix != 0, axis=1)
@@ -134,13 +174,30 @@ def attribute_codes(img: MaskImage, codes: np.ndarray, paths: tuple, bits: int) 
             )
     fp = np.flatnonzero(foreign)
     if fp.size:
-        fcodes, cnt = np.unique(pix[fp], axis=0, return_counts=True)
+        fcodes, inv = np.unique(pix[fp], axis=0, return_inverse=True)
+        cnt = np.bincount(inv.reshape(-1), weights=length[fp], minlength=fcodes.shape[0]).astype(np.int64)
         order = np.argsort(-cnt, kind="stable")[: LIST_CAP]
         items = [{**_hex_code(fcodes[i], bits), "pixels": int(cnt[i])} for i in order.tolist()]  # capped list
-        ver.foreign_codes = {"pixels": int(fp.size), "count": int(fcodes.shape[0]), "items": items,
+        ver.foreign_codes = {"pixels": int(length[fp].sum()), "count": int(fcodes.shape[0]), "items": items,
                              "more": int(fcodes.shape[0]) - len(items)}
     ver.shared_codes = shared_code_list(groups, codes, paths, bits, resolved)
-    return Attribution(obj.astype(np.int64, copy=False), ver, groups)
+    obj = obj.astype(np.int64, copy=False)
+    object_of_pixel = np.repeat(obj, length) if n else np.zeros(0, np.int64)
+    return Attribution(object_of_pixel, ver, groups, runs=_object_runs(start, obj, n, img.width))
+
+
+def _object_runs(start: np.ndarray, obj: np.ndarray, n: int, width: int) -> tuple:
+    """The runs of one object (>= 0) along the rows, merged from runs of identical pixels."""
+    if start.size == 0:
+        z = np.zeros(0, np.int64)
+        return z, z.copy(), z.copy()
+    new = np.ones(start.size, dtype=bool)
+    new[1:] = (obj[1:] != obj[:-1]) | (start[1:] % width == 0)
+    first = start[new]
+    length = np.diff(np.append(first, n))
+    run_obj = obj[new]
+    keep = run_obj >= 0
+    return first[keep], length[keep], run_obj[keep]
 
 
 def attribute_crypto(img: MaskImage, table_ids: np.ndarray, paths: tuple, grid: BlockGrid) -> Attribution:

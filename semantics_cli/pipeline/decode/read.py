@@ -44,11 +44,12 @@ class MaskImage:
     Attributes
     ----------
     width, height : int
-    codes : (h, w, 3) uint64 or None
-        r, g, b per pixel (None for Cryptomatte).
+    codes : (h, w, 3) uint32 or uint64, or None
+        r, g, b per pixel (None for Cryptomatte); uint32 (possibly a view into
+        the channels read) when every code fits one 32-bit word, else uint64.
     invalid : (h, w) bool or None
         Pixels whose stored value is no code (NaN, negative, above 1).
-    ids : (h, w) int64 or None
+    ids : (h, w) uint32 or int64, or None
         The ``id.object`` AOV (object index + 1, 0 = background).
     id_paths : dict of int to str or None
         ``id.object - 1`` -> prim path (the ``scenesem/idManifest`` header).
@@ -58,6 +59,9 @@ class MaskImage:
     attributes : dict
         The ``scenesem/*`` header attributes (empty for foreign files).
     source : semantics.model.SourceInfo
+    words : (h, w, c) uint32 or None
+        Every UINT channel read from the mask part, as stored (``codes`` and
+        ``ids`` are views into it): runs of identical pixels are found over it.
     """
 
     width: int
@@ -70,6 +74,7 @@ class MaskImage:
     crypto: cryptomatte_layers.CryptoLayer | None
     attributes: dict
     source: SourceInfo
+    words: np.ndarray | None = None
 
 
 def _exr_header_attributes(headers: list[exr.ExrPartHeader]) -> dict:
@@ -142,15 +147,11 @@ def read_mask(path: str | Path, bits: int, cryptomatte_layer: str | bool | None 
         types = {mask_part.channel_types[mask_part.channels.index(c)] for c in names}
         if types != {"uint"}:
             raise DecodeError(f"{path}: the mask channels are {'/'.join(sorted(types))}, expected UINT")
-        has_id = aovs.ID_CHANNEL in mask_part.channels
-        wanted = names + ([aovs.ID_CHANNEL] if has_id else [])
-        raw = exr.read_exr_channels(path, wanted, part=mask_part.name)
-        codes = aovs.join_words(raw[:, :, : len(names)], bits)
-        ids = raw[:, :, len(names)].astype(np.int64) if has_id else None
-        id_paths = _id_manifest(path, mask_part.attributes) if has_id else None
-        source = SourceInfo("mask", f"EXR part {mask_part.name!r} UINT {', '.join(names)}", id_aov=has_id,
-                            depth_aov=depth is not None)
-        return MaskImage(mask_part.width, mask_part.height, codes, None, ids, id_paths, depth, None, attributes, source)
+        wanted = names + ([aovs.ID_CHANNEL] if aovs.ID_CHANNEL in mask_part.channels else [])
+        # read in the file's channel order (EXR sorts channels by name: id.object first): codes and ids are views
+        stored = sorted(wanted, key=mask_part.channels.index)
+        raw = exr.read_exr_channels(path, stored, part=mask_part.name)
+        return _uint_mask(path, mask_part.name, stored, raw, bits, mask_part.attributes, attributes, depth)
     preview = _find_channel_part(headers, list(aovs.PREVIEW_CHANNELS), aovs.PART_AUX)
     if preview is not None:
         kinds = {preview.channel_types[preview.channels.index(c)] for c in aovs.PREVIEW_CHANNELS}
@@ -180,6 +181,54 @@ def read_mask(path: str | Path, bits: int, cryptomatte_layer: str | bool | None 
     codes, invalid = codes_from_samples(values, bits, f"{path}: {kind} EXR")
     source = SourceInfo("image", f"{kind} EXR part {rgb.name!r} R, G, B", depth_aov=depth is not None)
     return MaskImage(rgb.width, rgb.height, codes, invalid, None, None, depth, None, {}, source)
+
+
+def _uint_mask(path: Path, part: str, channels: list[str], raw: np.ndarray, bits: int, part_attributes: dict,
+               attributes: dict, depth: np.ndarray | None) -> MaskImage:
+    """The MaskImage of a UINT mask part's channels ``raw`` (h, w, c) in the order ``channels``."""
+    names = list(aovs.mask_channels(bits))
+    column = {c: i for i, c in enumerate(channels)}
+    cols = [column[c] for c in names]
+    if aovs.mask_words(bits) == 1 and abs(cols[2] - cols[0]) == 2 and cols[1] == (cols[0] + cols[2]) // 2:
+        # one word per channel, stored side by side: a view, no copy
+        step = 1 if cols[2] > cols[0] else -1
+        codes = raw[:, :, cols[0]: (cols[2] + step if cols[2] + step >= 0 else None): step]
+    else:
+        codes = aovs.join_words(raw[:, :, cols], bits)
+    has_id = aovs.ID_CHANNEL in column
+    ids = raw[:, :, column[aovs.ID_CHANNEL]] if has_id else None
+    id_paths = _id_manifest(path, part_attributes) if has_id else None
+    source = SourceInfo("mask", f"EXR part {part!r} UINT {', '.join(names)}", id_aov=has_id,
+                        depth_aov=depth is not None)
+    return MaskImage(raw.shape[1], raw.shape[0], codes, None, ids, id_paths, depth, None, attributes, source,
+                     words=raw)
+
+
+def mask_of_parts(path: str | Path, parts: list[exr.ExrPart], bits: int) -> MaskImage | None:
+    """:func:`read_mask` of the parts just written to ``path``, without reading the file back.
+
+    The same MaskImage (codes, ids, manifest, depth, header values as a reader
+    gets them) as reading the file; None when the parts hold no UINT mask of
+    ``bits`` bits (the caller reads the file).
+    """
+    path = Path(path)
+    by_name = {p.name: p for p in parts}
+    mask = by_name.get(aovs.PART_MASK)
+    names = aovs.mask_channels(bits)
+    if mask is None or mask.dtype != "uint" or not all(c in mask.channels for c in names):
+        return None
+    head = exr.attributes_as_read(mask.attributes)
+    if aovs.H_ENCODING not in head:
+        return None
+    attributes = {k: v for k, v in head.items() if k.startswith("scenesem/")}
+    depth = None
+    aux = by_name.get(aovs.PART_AUX)
+    if aux is not None and aovs.DEPTH_CHANNEL in aux.channels and aux.dtype != "uint":
+        depth = aux.pixels[:, :, aux.channels.index(aovs.DEPTH_CHANNEL)].astype(np.float32)
+    wanted = [c for c in mask.channels if c in names or c == aovs.ID_CHANNEL]
+    raw = mask.pixels if list(mask.channels) == wanted else \
+        np.ascontiguousarray(mask.pixels[:, :, [mask.channels.index(c) for c in wanted]])
+    return _uint_mask(path, mask.name, wanted, raw, bits, head, attributes, depth)
 
 
 def _image_mask(path: Path, values: np.ndarray, info: images.ImageInfo, fmt: str, bits: int) -> MaskImage:

@@ -42,7 +42,7 @@ from semantics_cli.pipeline.decode.attribute import (
     shared_groups,
 )
 from semantics_cli.pipeline.decode.header import check_header
-from semantics_cli.pipeline.decode.read import MaskImage, read_mask
+from semantics_cli.pipeline.decode.read import MaskImage, mask_of_parts, read_mask
 from semantics_cli.pipeline.decode.report import DecodeFrameResult, DecodeReport
 from semantics_cli.pipeline.decode.verify import build_pairs
 from semantics_cli.pipeline.semantics.model import (
@@ -217,7 +217,8 @@ class _Sequence:
         return self._grids[key]
 
     # --------------------------------------------------------------- frames
-    def decode_frame(self, t: float) -> DecodeFrameResult:
+    def decode_frame(self, t: float, parts: list | None = None) -> DecodeFrameResult:
+        """Decode frame ``t``; ``parts``: the EXR parts just written to its render (not read back)."""
         cfg = self.cfg
         render = expand_pattern(cfg.renders, t)
         out_path = expand_pattern(cfg.output, t)
@@ -238,7 +239,8 @@ class _Sequence:
             return outcome
         bits = self.grid.bits if self.grid is not None else int(cfg.bits)
         try:
-            img = read_mask(render, bits, cfg.cryptomatte)
+            img = mask_of_parts(render, parts, bits) if parts is not None and not cfg.cryptomatte else None
+            img = img or read_mask(render, bits, cfg.cryptomatte)
             grid = self.grid_for(img.width, img.height)
             header = check_header(Path(render), img, self.enc.name if self.enc else None, grid,
                                   t if self.enc is not None else None)
@@ -338,14 +340,15 @@ class _Sequence:
             ver.status = "unverified"
             ver.failures.clear()
         obj_px = att.object_of_pixel
-        tight, has_tight = pixel_bboxes(obj_px, k, grid.width, grid.height)
+        tight, has_tight = pixel_bboxes(obj_px, k, grid.width, grid.height, att.runs)
         visible = np.bincount(pairs.obj, weights=pairs.pixels, minlength=k).astype(np.int64)
         stats = PixelStats(visible, tight, has_tight)
         seconds["verify"] = _time.perf_counter() - t2
         t3 = _time.perf_counter()
         if frame is not None:
             stats.loose, stats.has_loose = loose_bboxes(frame, camera, table_of_frame, k)
-            stats.unoccluded = unoccluded_pixels(frame, camera, table_of_frame, k, obj_px, (tight, has_tight))
+            stats.unoccluded = unoccluded_pixels(frame, camera, table_of_frame, k, obj_px, (tight, has_tight),
+                                                 att.runs)
         seconds["semantics"] = _time.perf_counter() - t3
         return FrameSemantics(
             time=t, render=render, grid=grid, encoding=self.enc.name if self.enc else None, source=img.source,
@@ -404,6 +407,7 @@ def decode_frame_files(
     strict: bool = False,
     resume: bool = False,
     cryptomatte: str | bool | None = None,
+    parts: list | None = None,
 ) -> tuple[bool, Path]:
     """Decode one rendered frame into its JSON (the per-frame task of ``scenesem run``).
 
@@ -422,6 +426,10 @@ def decode_frame_files(
         Time code.
     name, cutoff, strict, cryptomatte
         As in :class:`DecodeConfig`.
+    parts : list of ExrPart, optional
+        The parts just written to ``exr`` (by the same task): decoded without
+        reading the file back, with the same result (the header values as a
+        reader gets them; tested byte for byte against decoding the file).
     resume : bool
         Keep an existing JSON made from this render (same render path and time
         code, newer than the render, rendered from this encoded layer — by the
@@ -466,7 +474,7 @@ def decode_frame_files(
         _FRAME_DECODERS.clear()
         seq = _FRAME_DECODERS[key] = _Sequence(cfg)
     seq.cfg = cfg  # this frame's files; stage, encoding and grid are shared
-    outcome = seq.decode_frame(float(time))
+    outcome = seq.decode_frame(float(time), parts)
     if outcome.error:
         raise DecodeError(outcome.line)
     return outcome.status == "verified", out

@@ -116,7 +116,7 @@ def build_pairs(
     """
     nb = grid.num_blocks
     pb = grid.pixel_block_image.reshape(-1)
-    block_pixels = np.bincount(pb, minlength=nb).astype(np.int64)
+    block_pixels = grid.block_pixel_counts
     obj = att.object_of_pixel
     sel = np.flatnonzero(obj >= 0)
     zsel = None

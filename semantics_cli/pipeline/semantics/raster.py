@@ -55,7 +55,8 @@ def pixel_runs(object_of_pixel: np.ndarray, width: int, cuts: np.ndarray | None 
     return start[keep], length[keep], run_obj[keep]
 
 
-def pixel_bboxes(object_of_pixel: np.ndarray, k: int, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+def pixel_bboxes(object_of_pixel: np.ndarray, k: int, width: int, height: int,
+                 runs: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Tight pixel boxes of each object's pixels, from the image's runs (:func:`pixel_runs`).
 
     Parameters
@@ -65,6 +66,8 @@ def pixel_bboxes(object_of_pixel: np.ndarray, k: int, width: int, height: int) -
     k : int
         Number of objects.
     width, height : int
+    runs : (start, length, obj), optional
+        :func:`pixel_runs` of ``object_of_pixel`` when already known.
 
     Returns
     -------
@@ -73,7 +76,7 @@ def pixel_bboxes(object_of_pixel: np.ndarray, k: int, width: int, height: int) -
     has : (k,) bool
         The object owns at least one pixel.
     """
-    start, length, obj = pixel_runs(object_of_pixel, width)
+    start, length, obj = runs if runs is not None else pixel_runs(object_of_pixel, width)
     boxes = np.zeros((k, 4), dtype=np.int64)
     has = np.bincount(obj, minlength=k)[:k] > 0 if obj.size else np.zeros(k, dtype=bool)
     if not obj.size:
@@ -128,6 +131,7 @@ def unoccluded_pixels(
     k: int,
     object_of_pixel: np.ndarray,
     visible_boxes: tuple[np.ndarray, np.ndarray] | None = None,
+    runs: tuple | None = None,
 ) -> np.ndarray:
     """Pixel centres each object would cover if it were alone, united with its visible pixels.
 
@@ -150,6 +154,8 @@ def unoccluded_pixels(
         Output-table index of the object seen in each pixel (negative: none).
     visible_boxes : ((k, 4) int64, (k,) bool), optional
         :func:`pixel_bboxes` of ``object_of_pixel`` when already computed.
+    runs : (start, length, obj), optional
+        :func:`pixel_runs` of ``object_of_pixel`` when already known.
 
     Returns
     -------
@@ -207,7 +213,7 @@ def unoccluded_pixels(
     # chunks of objects whose buffers fit the budget (one object may exceed it alone)
     chunk_of = np.full(k, -1, dtype=np.int64)
     chunk_of[objs] = np.cumsum(area[objs]) // RASTER_BUDGET
-    r_start, r_len, r_obj = pixel_runs(obj_px, w)
+    r_start, r_len, r_obj = runs if runs is not None else pixel_runs(obj_px, w)
     r_y, r_x = np.divmod(r_start, w)
     order_t = np.argsort(chunk_of[tobj], kind="stable")
     tri_chunk = chunk_of[tobj][order_t]

@@ -14,6 +14,7 @@ import numpy as np
 
 from semantics_cli.errors import ScenesemError
 from semantics_cli.io import exr
+from semantics_cli.model import aovs
 from semantics_cli.model.frames import frame_label
 from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence, read_mask
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
@@ -151,5 +152,53 @@ def _semantics_frame(ctx: Context, encoded: Path, work: Path, stem: str, t: floa
                        met(dec <= 0.1) + " (≤ 0.1 s); " + ("verified" if ok else "NOT verified")])
     table.rows.append(["baseline: decode.read_mask alone", fmt(base), f"{100 * base / dec:.0f}% of the decode"])
     table.rows.append(["semantics JSON", size_text(size), "the same bytes as before the speed-ups"])
+    table.notes.append(_mask_codecs(ctx, exr_path, work))
     return table
+
+
+MASK_CODECS = ("zip", "piz", "zips", "rle", "none")
+
+
+def _mask_codecs(ctx: Context, exr_path: Path, work: Path) -> str:
+    """The lossless EXR codecs on the frame's UINT mask part: bytes, write and read-back seconds (1 thread).
+
+    One image thread, as in a ``run`` worker (two single-threaded workers share the cores); codecs
+    interleaved per repeat, minima; baseline: zip (the mask part's codec before it became PIZ).
+    """
+    from semantics_cli.io.imagefile import set_threads
+    from semantics_cli.pipeline.render import EXR_COMPRESSION
+
+    p = ctx.plan
+    part = exr.read_exr_parts(exr_path, {aovs.PART_MASK: None})[aovs.PART_MASK]
+    writes = {c: [] for c in MASK_CODECS}
+    reads = {c: [] for c in MASK_CODECS}
+    sizes = {}
+    before = set_threads(1)
+    try:
+        for _ in range(max(3, p.decode_repeats)):  # loop over repeats
+            for codec in MASK_CODECS:  # interleaved
+                path = work / f"codec_{codec}.exr"
+                t0 = _time.perf_counter()
+                exr.write_exr(path, [part], compression=codec)
+                writes[codec].append(_time.perf_counter() - t0)
+                t0 = _time.perf_counter()
+                back = read_mask(path, p.decode_bits)
+                reads[codec].append(_time.perf_counter() - t0)
+                sizes[codec] = path.stat().st_size
+                if back.codes is None or not np.array_equal(
+                        back.ids, part.channel(aovs.ID_CHANNEL).astype(np.int64)):
+                    raise ScenesemError(f"EXR codec {codec} did not round-trip the id channel")
+    finally:
+        set_threads(before)
+    base = min(writes["zip"]) + min(reads["zip"])
+    cells = []
+    for codec in MASK_CODECS:
+        w_s, r_s = min(writes[codec]), min(reads[codec])
+        for metric, value, unit in (("write_seconds", w_s, "s"), ("read_seconds", r_s, "s"),
+                                    ("bytes", sizes[codec], "B"), ("write_read_vs_zip", base / (w_s + r_s), "×")):
+            ctx.record("decode", f"mask codec {codec}", metric, value, unit)
+        cells.append(f"{codec} {size_text(sizes[codec])}, write {w_s:.3f} s + read {r_s:.3f} s "
+                     f"({base / (w_s + r_s):.2f}× zip)")
+    return ("Mask part codecs (1 image thread as in a run worker, minima of interleaved repeats; write + read-back "
+            f"vs zip): {'; '.join(cells)}. render writes it with {EXR_COMPRESSION[aovs.PART_MASK]}.")
 
