@@ -14,9 +14,15 @@ to the ones it was built from (checked exactly, so a wrong ``dynamic`` flag
 costs a rebuild, never a wrong image); only the dynamic scene is rebuilt per
 frame. Closest hits are merged by tracing the dynamic scene with ``tfar``
 clipped to the static hit; a ray is occluded if either scene occludes it.
+The dynamic scene is built when a query first needs it. The pixel-centre
+pass (:meth:`Accelerator.closest_objects`) traces one scene of every triangle
+instead, built once per frame when it is first asked for: one traversal and
+primitive ids only cost less than two traversals and a full hit record.
 """
 
 from __future__ import annotations
+
+import threading
 
 import numpy as np
 from embreex import rtcore_scene
@@ -97,6 +103,10 @@ class Accelerator:
         self.dynamic_builds = 0
         self._static: _EmbreePart | None = None
         self._dynamic: _EmbreePart | None = None
+        self._whole: _EmbreePart | None = None
+        self._dynamic_src: tuple[np.ndarray, np.ndarray] | None = None
+        self._tri_object = np.zeros(0, dtype=np.int64)
+        self._build_lock = threading.Lock()  # lazy builds: threads of one pool share the accelerator
         self.frame: FrameScene | None = None
         self.surfaces: SurfaceTable | None = None
         if frame is not None:
@@ -135,16 +145,53 @@ class Accelerator:
         else:
             # same triangles, possibly at other positions in this frame's triangle list
             self._static.global_index = np.append(static_index, -1)
-        if dynamic_index.size:
-            self._dynamic = _EmbreePart(_as_embree(verts[tris[dynamic_index]]), dynamic_index)
-            self.dynamic_builds += 1
-        else:
-            self._dynamic = None
+        # the moving triangles' scene is built when a query first needs it (see _parts, _whole_part)
+        self._dynamic = None
+        self._whole = None
+        self._dynamic_src = (_as_embree(verts[tris[dynamic_index]]), dynamic_index) if dynamic_index.size else None
+        self._tri_object = tri_object
         self.surfaces = SurfaceTable.from_frame(frame)
-        for part in (self._static, self._dynamic):  # the centre pass maps primID -> object in one take
-            if part is not None:
-                part.objects = np.append(tri_object[part.global_index[:-1]], -1).astype(np.int32)
+        if self._static is not None:  # the centre pass maps primID -> object in one take
+            self._static.objects = self._objects_of(self._static)
         self.frame = frame
+
+    def _objects_of(self, part: _EmbreePart) -> np.ndarray:
+        return np.append(self._tri_object[part.global_index[:-1]], -1).astype(np.int32)
+
+    def _parts(self) -> tuple[_EmbreePart | None, _EmbreePart | None]:
+        """The static scene and this frame's dynamic one (built on first use)."""
+        if self._dynamic is None and self._dynamic_src is not None:
+            with self._build_lock:
+                if self._dynamic is None:
+                    part = _EmbreePart(*self._dynamic_src)
+                    part.objects = self._objects_of(part)
+                    self.dynamic_builds += 1
+                    self._dynamic = part
+        return self._static, self._dynamic
+
+    def _whole_part(self) -> _EmbreePart | None:
+        """One scene of every triangle of the frame, for the pixel-centre pass (built on first use per frame).
+
+        Tracing one scene costs less than tracing the static and then the dynamic
+        one (measured on the bundled scene at 1080p: the whole build included, in
+        ``scenesem bench``'s mask-pass row), and needs only the primitive ids.
+        The closest hit of a ray is the same either way: each ray-triangle test
+        does not depend on the scene it is in.
+        """
+        if self._dynamic_src is None:
+            return self._static
+        if self._whole is None:
+            with self._build_lock:
+                if self._whole is None:
+                    soup, index = self._dynamic_src
+                    if self._static is not None:
+                        soup = np.concatenate([self._static.soup, soup])
+                        index = np.concatenate([self._static.global_index[:-1], index])
+                    part = _EmbreePart(soup, index)
+                    part.objects = self._objects_of(part)
+                    self.dynamic_builds += 1
+                    self._whole = part
+        return self._whole
 
     # ------------------------------------------------------------------ queries
     def intersect(self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float) -> HitBatch:
@@ -173,7 +220,7 @@ class Accelerator:
         v = np.zeros(n, dtype=np.float32)
         t = np.full(n, np.inf, dtype=np.float32)
         first = True
-        for part in (self._static, self._dynamic):
+        for part in self._parts():
             if part is None:
                 continue
             if first:
@@ -220,45 +267,25 @@ class Accelerator:
         return _rows(origins), _rows(directions), _extent(tmax, origins.shape[1])
 
     def closest_objects_prepared(self, o: np.ndarray, d: np.ndarray, tfar: np.ndarray) -> np.ndarray:
-        """:meth:`closest_objects` of rays from :meth:`prepare_rays`; ``tfar`` is overwritten."""
+        """:meth:`closest_objects` of rays from :meth:`prepare_rays`; ``tfar`` may be overwritten."""
         if self.surfaces is None:
             raise RenderError("accelerator used before update(frame)")
-        n = o.shape[0]
-        obj: np.ndarray | None = None
-        for part in (self._static, self._dynamic):
-            if part is None:
-                continue
-            if obj is None:
-                if self._dynamic is not None and part is self._static:
-                    prim = part.intersect(o, d, tfar)["primID"]  # tfar shrinks in place on hits
-                else:  # the last part traced: its triangle indices are all we need
-                    prim = part.scene.run(o, d, dists=tfar)
-                obj = np.take(part.objects, prim)  # primID -1 -> the sentinel -1
-                continue
-            prim = part.scene.run(o, d, dists=tfar)  # clipped to the static hit: a hit here is closer
-            got = np.flatnonzero(prim != -1)
-            obj[got] = np.take(part.objects, prim[got])
-        return np.full(n, -1, dtype=np.int32) if obj is None else obj
+        whole = self._whole_part()
+        if whole is None:
+            return np.full(o.shape[0], -1, dtype=np.int32)
+        return np.take(whole.objects, whole.scene.run(o, d, dists=tfar))  # primID -1 -> the sentinel -1
 
-    def raw_closest_hits(self, origin_rows: np.ndarray, direction_rows: np.ndarray) -> np.ndarray:
-        """Benchmark hook: Embree closest hits on prepared rays through both scenes, nothing else.
+    def raw_closest_prims(self, origin_rows: np.ndarray, direction_rows: np.ndarray) -> np.ndarray:
+        """Benchmark hook: Embree closest hits on prepared rays through one scene of the whole frame.
 
-        Parameters
-        ----------
-        origin_rows, direction_rows : (n, 3) float32
-            Writable C-contiguous rows (see ``_rows``).
-
-        Returns
-        -------
-        (n,) bool
-            Hit anything (static scene, then the dynamic one up to the static hit).
+        The leanest query Embree offers (primitive ids only), on the scene the
+        pixel-centre pass traces; its scene build is not included.
         """
-        got = np.zeros(origin_rows.shape[0], dtype=bool)
+        whole = self._whole_part()
         tfar = np.full(origin_rows.shape[0], _EMBREE_FAR, dtype=_EMBREE_DTYPE)
-        for part in (self._static, self._dynamic):
-            if part is not None:
-                got |= part.scene.run(origin_rows, direction_rows, dists=tfar, output=1)["geomID"] != -1
-        return got
+        if whole is None:
+            return np.full(origin_rows.shape[0], -1, dtype=np.int32)
+        return whole.scene.run(origin_rows, direction_rows, dists=tfar)
 
     def occluded(self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float) -> np.ndarray:
         """Whether anything lies along each ray within ``(0, tmax)``.
@@ -278,12 +305,13 @@ class Accelerator:
         d = _rows(directions)
         tfar = _extent(tmax, n)
         blocked = np.zeros(n, dtype=bool)
-        if self._static is not None:
-            blocked = self._static.occluded(o, d, tfar)
-        if self._dynamic is not None:
+        static, dynamic = self._parts()
+        if static is not None:
+            blocked = static.occluded(o, d, tfar)
+        if dynamic is not None:
             rest = np.flatnonzero(~blocked)
             if rest.size:
-                blocked[rest] = self._dynamic.occluded(
+                blocked[rest] = dynamic.occluded(
                     np.take(o, rest, axis=0), np.take(d, rest, axis=0), np.take(tfar, rest)
                 )
         return blocked

@@ -32,11 +32,11 @@ class Attribution:
     object_of_pixel: np.ndarray
     verification: Verification
     shares: list = field(default_factory=list)
+    crypto_keys: np.ndarray | None = None
+    crypto_sums: np.ndarray | None = None
     #: (start, length, object) of the runs of one object (>= 0) along the rows, as
     #: :func:`~semantics_cli.pipeline.semantics.raster.pixel_runs` finds them (None: not known)
     runs: tuple | None = None
-    crypto_keys: np.ndarray | None = None
-    crypto_sums: np.ndarray | None = None
 
 
 def _hex_code(code, bits: int) -> dict:

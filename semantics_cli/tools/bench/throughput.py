@@ -3,9 +3,10 @@
 :func:`run_render_bench` measures, on one frame:
 
 (a) ``raw_embree``: Embree closest-hit rays/s on the frame's 1920x1080 pixel-centre
-    camera rays, already float32 (n, 3) rows: nothing but ``EmbreeScene.run`` on
-    the static scene then the dynamic one (as every query does); one thread,
-    and two threads over halves of the batch.
+    camera rays, already float32 (n, 3) rows: nothing but ``EmbreeScene.run``
+    (primitive ids only) on the one scene of the whole frame that the pixel-centre
+    pass traces, its build not timed; one thread, and two threads over halves of
+    the batch.
 (b) ``mask_pass``: the object-id / mask AOV pass alone (one pixel-centre ray per
     pixel through ``render_frame``, camera rays and result handling included) in
     rays/s, and its ratio to (a) on the same number of workers.
@@ -74,19 +75,20 @@ def _raw_embree(frame: FrameScene, camera: Camera, repeats: int) -> dict:
     rays = generate_camera_rays(camera, np.arange(n), np.array([0.5, 0.5]))
     o = embree._rows(rays.origins)
     d = embree._rows(rays.directions)
-    one = _best(lambda: acc.raw_closest_hits(o, d), repeats)
+    acc.raw_closest_prims(o[:1], d[:1])  # build the frame's one scene outside the timing
+    one = _best(lambda: acc.raw_closest_prims(o, d), repeats)
     half = n // 2
 
     def two_threads() -> None:
         parts = [(o[:half], d[:half]), (o[half:], d[half:])]
-        threads = [threading.Thread(target=acc.raw_closest_hits, args=p) for p in parts]
+        threads = [threading.Thread(target=acc.raw_closest_prims, args=p) for p in parts]
         for th in threads:
             th.start()
         for th in threads:
             th.join()
 
     two = _best(two_threads, repeats)
-    hits = acc.raw_closest_hits(o, d)
+    hits = acc.raw_closest_prims(o, d) >= 0
     return {
         "rays": n,
         "hit_fraction": float(np.mean(hits)),
