@@ -157,6 +157,7 @@ def semantics_job(ctx: Context) -> Table:
     finally:
         os.environ.clear()
         os.environ.update(saved_env)
+    three = _three_commands(ctx, opts, n, w, h)
     table = Table(
         f"The semantics job: `scenesem run --aovs mask,id --bits 16`, {n} frames at {w}×{h}, verified "
         "(one run_pipeline call each, in this process); baseline: 1 worker",
@@ -172,7 +173,14 @@ def semantics_job(ctx: Context) -> Table:
         table.rows.append([label, fmt(wall), fmt(rep.encode_seconds), fmt(rep.cluster_seconds),
                            fmt(rep.frames_seconds), fmt(render), fmt(decode), fmt(base / wall, 3) + "×"])
     sp = base / rows[2][2]
+    ctx.record("semantics_job", "three commands", "wall_seconds", three, "s")
+    ctx.record("semantics_job", "2 workers, batched", "speedup_vs_three_commands", three / rows[2][2], "×")
+    table.rows.append(["baseline: encode, render (2 workers), decode as three commands", fmt(three), "", "", "",
+                       "", "", fmt(base / three, 3) + "×"])
     table.notes += [
+        f"`run` on 2 workers vs the same job as three commands (encode_scene, render_sequence with 2 render "
+        f"workers, decode_sequence; what the CLI's encode, render and decode do): {three:.1f} s vs "
+        f"{rows[2][2]:.1f} s, {three / rows[2][2]:.2f}×.",
         f"2 workers (batched) vs 1 worker: {sp:.2f}× — target ≥ 1.8×: {met(sp >= 1.8)}; whole job on 2 workers "
         f"{rows[2][2]:.1f} s — target < 40 s at 1920×1080 × 120 frames: "
         f"{met(rows[2][2] < 40.0) if (n, w, h) == (120, 1920, 1080) else 'n/a (not that job)'}.",
@@ -181,3 +189,22 @@ def semantics_job(ctx: Context) -> Table:
     ]
     return table
 
+
+
+def _three_commands(ctx: Context, opts: dict, n: int, w: int, h: int) -> float:
+    """Wall seconds of the semantics job as ``scenesem encode``, ``render --aovs mask,id`` and ``decode`` do it."""
+    from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence
+    from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
+
+    out = ctx.dir("semantics_three_commands")
+    enc = out / "table.encoded.usda"
+    renders = str(out / "renders" / "table.####.exr")
+    t0 = _time.perf_counter()
+    encode_scene(replace(RunConfig.of(Path(ctx.cfg.scene), out, **opts).encode, output=enc))
+    render_sequence(RenderJobConfig(scene=enc, output=renders, aovs=("mask", "id"), workers=2))
+    rep = decode_sequence(DecodeConfig(encoded=enc, renders=renders, output=str(out / "semantics" / "table.####.json")))
+    wall = _time.perf_counter() - t0
+    bad = [f for f in rep.frames if f.status != "verified"]
+    if bad or len(rep.frames) != n:
+        raise ScenesemError(f"semantics job as three commands: {len(bad)} of {len(rep.frames)} frames not verified")
+    return wall
