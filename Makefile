@@ -46,10 +46,14 @@ lint: venv
 bench: venv
 	$(SCENESEM) bench --out bench-out
 
-# the same frame rendered by Mitsuba 3 beside scenesem (installs mitsuba into the venv: opt-in)
+# the same frame rendered by Mitsuba 3 and Blender Cycles beside scenesem (downloads: opt-in). mitsuba goes
+# into the venv; bpy (Python 3.11 only, pins numpy < 2) into its own $(BPY_VENV), run as a child process
+BPY_VENV := .venv-bpy
 bench-peers: venv
 	$(PY) -m pip install --quiet 'mitsuba>=3.5'
-	$(SCENESEM) bench --out bench-out/peers-run --section peers --peers
+	test -x $(BPY_VENV)/bin/python || $(PYTHON) -m venv $(BPY_VENV)
+	$(BPY_VENV)/bin/python -m pip install --quiet 'bpy==5.0.1' || echo "bpy not installable here: Cycles left out"
+	SCENESEM_BPY_PYTHON=$(abspath $(BPY_VENV))/bin/python $(SCENESEM) bench --out bench-out/peers-run --section peers --peers
 
 corpus: venv
 	$(SCENESEM) corpus ../shared/corpus/usd --out $(OUT)/corpus

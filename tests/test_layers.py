@@ -1,7 +1,8 @@
 """Layer boundaries, read from the code's own imports (ast), so the tree keeps reading as the pipeline.
 
 Third-party engines stay in one place each: pxr only in usd/, embreex only in the Embree adapter,
-click only in cli/, OpenImageIO only in io/. Between the project's packages imports flow one way:
+click only in cli/, OpenImageIO only in io/, Blender's bpy (and its mathutils) only in the Cycles exporter.
+Between the project's packages imports flow one way:
 
     cli -> tools -> {pipeline, dataset} -> {usd, frameblock, io} -> render -> model -> errors
 
@@ -23,6 +24,8 @@ ENGINES = {
     "click": lambda rel: rel.startswith("cli/"),
     "OpenImageIO": lambda rel: rel.startswith("io/"),
     "pyoidn": lambda rel: rel == "render/denoise.py",
+    "bpy": lambda rel: rel == "tools/bench/cycles_export.py",
+    "mathutils": lambda rel: rel == "tools/bench/cycles_export.py",
 }
 
 #: package -> the project's packages it may import (besides itself)
@@ -97,6 +100,7 @@ def test_rules_are_live():
     assert "click" in _imports(PKG / "cli" / "app.py")
     assert "OpenImageIO" in _imports(PKG / "io" / "exr.py")
     assert "pyoidn" in _imports(PKG / "render" / "denoise.py")
+    assert "bpy" in _imports(PKG / "tools" / "bench" / "cycles_export.py")
     assert "semantics_cli.pipeline.sheet" in _imports(PKG / "pipeline" / "run.py")
     assert "pipeline" not in ALLOWED["model"] and "tools" not in ALLOWED["pipeline"]
     assert any(m.startswith("semantics_cli.tools") for m in _imports(PKG / "cli" / "tools.py"))
