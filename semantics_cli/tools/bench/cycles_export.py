@@ -317,7 +317,9 @@ def render_cycles(frame: FrameScene, camera: Camera, spps: tuple[int, ...], dept
     """
     from semantics_cli.io.exr import read_exr_channels
 
-    scene = blender_scene(frame, camera, notes, lambert)
+    said: list[str] = []
+    scene = blender_scene(frame, camera, said, lambert)
+    notes.extend(n for n in dict.fromkeys(said) if n not in notes)  # once per run, not once per render
     renders = [{"settings": cycles_settings(spp, depth, seed, threads), "exr": str(folder / f"spp{spp}_s{seed}.exr"),
                 "spp": int(spp)} for spp in spps]
     job = write_job(folder, scene, renders)

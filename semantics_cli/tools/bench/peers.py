@@ -1,10 +1,12 @@
-"""Section ``peers`` (optional): Mitsuba 3 on the same frame, each renderer against its own reference.
+"""Section ``peers`` (optional): Mitsuba 3 and Blender Cycles on the same frame, each against its own reference.
 
 Run only when asked (``peers=True`` / ``scenesem bench --peers``), else
 recorded as skipped. Mitsuba renders when ``mitsuba`` is importable (the frame
 exported by :mod:`.mitsuba_export`, materials and lights mapped): its
 ``scalar_rgb`` variant, and ``llvm_ad_rgb`` when an LLVM library loads.
-Blender's ``bpy`` is only detected (its USD importer makes glass cut-out).
+Blender Cycles (CPU) renders when a Python with ``bpy`` is found
+(``SCENESEM_BPY_PYTHON``, see :mod:`.cycles_export`: the frame built through
+bpy's data API, rendered in a child process).
 
 At the throughput resolution (640x360), every renderer renders its own
 reference (two halves with other seeds) and 16/64/256 spp, interleaved; the
@@ -28,6 +30,7 @@ from semantics_cli.model.frames import frame_label
 from semantics_cli.model.scene import FrameScene
 from semantics_cli.pipeline.render import shaded_frame
 from semantics_cli.render import RenderConfig, RenderPool, render_frame
+from semantics_cli.tools.bench import cycles_export
 from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.denoise import bright_mask, rel_rmse
 from semantics_cli.tools.bench.render import rmse_tonemapped
@@ -37,7 +40,7 @@ TITLE = "Peers on the same frame (optional)"
 
 
 def _peer_modules() -> list[str]:
-    return [m for m in ("mitsuba", "bpy") if importlib.util.find_spec(m) is not None]
+    return [m for m in ("mitsuba",) if importlib.util.find_spec(m) is not None]
 
 
 def lambert_frame(frame: FrameScene) -> FrameScene:
@@ -55,22 +58,26 @@ def run(ctx: Context, sec: SectionResult) -> None:
         sec.notes.append("not requested (pass peers=True / `scenesem bench --peers`)")
         return
     found = _peer_modules()
+    bpy_python, bpy_version = cycles_export.bpy_python()  # (None, why not) without bpy
+    cycles = (bpy_python, bpy_version) if bpy_python else None
     table = Table("Peers found", ["renderer", "status"])
     for m in ("mitsuba", "bpy"):
         status = "not installed"
-        if m in found:
-            status = "importable: compared below" if m == "mitsuba" else (
-                "importable, not compared: Blender's USD importer turns opacity into cut-out alpha, so it would "
-                "not render the same glass")
+        if m == "mitsuba" and m in found:
+            status = "importable: compared below"
+        elif m == "bpy":
+            status = f"Blender {bpy_version} in {bpy_python}: compared below" if cycles else bpy_version
         table.rows.append([m, status])
-        ctx.record("peers", m, "installed", m in found, "")
+        ctx.record("peers", m, "installed", m in found if m == "mitsuba" else cycles is not None, "")
     sec.tables.append(table)
-    if "mitsuba" not in found:
-        sec.notes.append("mitsuba is not installed: no side-by-side render here. The render section's reference "
-                         "numbers were measured earlier on this machine (peers.md).")
+    if "mitsuba" not in found and cycles is None:
+        sec.notes.append("neither mitsuba nor bpy is installed: no side-by-side render here. The render section's "
+                         "reference numbers were measured earlier on this machine (peers.md).")
         return
     # mitsuba is not a dependency of scenesem: its exporter (which imports it) is imported once it is found
-    from semantics_cli.tools.bench import mitsuba_export
+    mitsuba_export = None
+    if "mitsuba" in found:
+        from semantics_cli.tools.bench import mitsuba_export
 
     p = ctx.plan
     st = ctx.stage()
@@ -78,8 +85,8 @@ def run(ctx: Context, sec: SectionResult) -> None:
     frame, _ = shaded_frame(st, t)
     pool = RenderPool(p.workers) if p.workers > 1 else None
     try:
-        _equal_error(ctx, sec, frame, t, pool, mitsuba_export)
-        _units_check(ctx, sec, frame, t, pool, mitsuba_export)
+        _equal_error(ctx, sec, frame, t, pool, mitsuba_export, cycles)
+        _units_check(ctx, sec, frame, t, pool, mitsuba_export, cycles)
     finally:
         if pool is not None:
             pool.close()
@@ -116,7 +123,7 @@ def error_at_time(points: list[tuple[float, float]], seconds: float) -> tuple[fl
     return float(e * np.sqrt(s / seconds)), True
 
 
-def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba_export) -> None:
+def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba_export, cycles=None) -> None:
     """Every renderer at 16/64/256 spp against its own reference, interleaved; samples/s, error, equal error/time."""
     p = ctx.plan
     bw, bh = p.beauty_resolution
@@ -138,15 +145,25 @@ def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
             return run_["image"][..., :3], run_["seconds"]
         return render
 
-    renderers = {f"scenesem ({p.workers} worker(s))": scenesem,
-                 f"Mitsuba {mitsuba_export.mi.__version__} {mitsuba_export.VARIANT}": mitsuba(mitsuba_export.VARIANT)}
-    llvm_ok, why = mitsuba_export.llvm_available()
-    if llvm_ok:
-        renderers[f"Mitsuba {mitsuba_export.mi.__version__} {mitsuba_export.LLVM_VARIANT}"] = mitsuba(
-            mitsuba_export.LLVM_VARIANT)
-    else:
-        sec.notes.append(f"Mitsuba llvm_ad_rgb left out: {why} (Debian's libllvm19 worked on this kind of "
-                         "machine; DRJIT_LIBLLVM_PATH selects the library).")
+    def blender(spp: int, seed: int):
+        run_ = cycles_export.render_cycles(frame, cam, (spp,), depth, seed, ctx.dir("peers/cycles"), sec.notes,
+                                           cycles[0], threads=p.workers)[0]
+        cycles_warmup.append(run_["warmup_seconds"])
+        return run_["image"], run_["seconds"]
+
+    renderers = {f"scenesem ({p.workers} worker(s))": scenesem}
+    if mitsuba_export is not None:
+        renderers[f"Mitsuba {mitsuba_export.mi.__version__} {mitsuba_export.VARIANT}"] = mitsuba(mitsuba_export.VARIANT)
+        llvm_ok, why = mitsuba_export.llvm_available()
+        if llvm_ok:
+            renderers[f"Mitsuba {mitsuba_export.mi.__version__} {mitsuba_export.LLVM_VARIANT}"] = mitsuba(
+                mitsuba_export.LLVM_VARIANT)
+        else:
+            sec.notes.append(f"Mitsuba llvm_ad_rgb left out: {why} (Debian's libllvm19 worked on this kind of "
+                             "machine; DRJIT_LIBLLVM_PATH selects the library).")
+    cycles_warmup: list[float] = []
+    if cycles is not None:
+        renderers[f"Blender {cycles[1]} Cycles CPU"] = blender
     load_start = os.getloadavg()
     for render in renderers.values():  # warm-up: pool workers build accelerators, the LLVM kernels compile
         render(1, 0)
@@ -182,7 +199,8 @@ def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
     for metric in metrics:  # one table per error measure
         target = next(errs[metric] for spp, _, errs in runs[ours] if spp == target_spp)
         table = Table(
-            f"{metric}: frame {frame_label(t)} at {bw}×{bh}, max depth {depth} (Mitsuba max_depth {depth + 1}), "
+            f"{metric}: frame {frame_label(t)} at {bw}×{bh}, max depth {depth} (Mitsuba max_depth {depth + 1}, "
+            f"Cycles max_bounces {cycles_export.max_bounces(depth)}), "
             f"Gaussian pixel filter, beauty only; each renderer against its own {2 * half}-spp reference "
             f"(two {half}-spp halves)",
             ["renderer", *(f"M samples/s @{s}" for s in spps), *(f"{metric} @{s}" for s in spps),
@@ -207,20 +225,35 @@ def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
         "is measured against itself. On this scene it is dominated by rare, very bright caustic samples (in the "
         "references too); tonemapped RMSE = RMSE of x/(1+x) over every pixel, far less so.",
         "Seconds are the render call alone (Mitsuba: mi.render, not the scene load; scenesem: render_frame with a "
-        "pool started once), after one warm-up render each; renders interleaved (references, then each spp for "
-        "every renderer in turn).",
+        "pool started once; Cycles: bpy.ops.render.render in a child process after a 1-spp warm-up render there, "
+        "not the bpy import nor the scene build, but with Cycles' own scene sync and BVH build), after one warm-up "
+        "render each; renders interleaved (references, then each spp for every renderer in turn).",
         "Time to error and error at a budget: log-log interpolation between measured points; '~' = extrapolated "
         "with error ∝ 1/sqrt(time).",
         "Reference seconds: " + ", ".join(f"{n} {s:.0f} s" for n, s in ref_seconds.items()) + ".",
         f"Load average (1/5/15 min) at start {tuple(round(x, 2) for x in load_start)}, at end "
         f"{tuple(round(x, 2) for x in load_end)}: other jobs on the machine slow every renderer alike only "
         "if the load stays level.",
-        f"Mitsuba threads: its own pool on every core ({os.cpu_count()}); scenesem: {p.workers} worker process(es).",
+        f"Mitsuba threads: its own pool on every core ({os.cpu_count()}); scenesem: {p.workers} worker process(es)"
+        + (f"; Cycles: {p.workers} thread(s)." if cycles else "."),
+        "Mean of each reference relative to scenesem's (bulb masked): " + ", ".join(
+            f"{n} {float(np.mean(r[keep])) / float(np.mean(reference[ours][keep])):.3f}" for n, r in reference.items())
+        + " (the BSDF models differ; the units check below compares Lambert surfaces).",
     ]
+    if cycles is not None:
+        b = cycles_export.max_bounces(depth)
+        table.notes.append(
+            f"Cycles: CPU, {p.workers} thread(s), max_bounces {b} (every bounce type {b}: Cycles' 0 is direct light), "
+            "clamps off (sample_clamp_direct/indirect 0), filter glossy 0, caustics on, no denoising, no adaptive "
+            "sampling, light threshold 0, fixed seed, light tree on, Gaussian pixel filter width "
+            f"{cycles_export.FILTER_WIDTH:g} px (sigma {cycles_export.SCENESEM_GAUSSIAN_SIGMA:g} px, scenesem's); "
+            "Principled BSDF (glass: transmission 1, roughness 0, the material's IOR), the sun as a delta sun, the "
+            "sphere light as a point light of that radius (soft falloff off); a 1-spp Cycles render took "
+            f"{min(cycles_warmup):.2f}-{max(cycles_warmup):.2f} s (the most its sync and BVH build can add).")
 
 
-def _units_check(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba_export) -> None:
-    """Lambert instead of the glossy lobes, direct light only: the two images' means must agree."""
+def _units_check(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba_export, cycles=None) -> None:
+    """Lambert instead of the glossy lobes, direct light only: the images' means must agree."""
     p = ctx.plan
     rw, rh = p.render_resolution
     cam = ctx.stage().camera(ctx.camera_path(), t, rw, rh)
@@ -229,6 +262,15 @@ def _units_check(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
     rc = RenderConfig(spp=check_spp, max_depth=1, seed=ctx.cfg.seed, frame_index=int(round(t * 1000)),
                       workers=p.workers, aovs=frozenset({"beauty"}), filter="gaussian")
     ours_lam = float(np.mean(render_frame(lam, cam, rc, pool=pool).beauty[..., :3]))
+    if cycles is not None:
+        cy_lam = float(np.mean(cycles_export.render_cycles(lam, cam, (check_spp,), 1, ctx.cfg.seed, ctx.dir(
+            "peers/cycles"), sec.notes, cycles[0], lambert=True, threads=p.workers)[0]["image"]))
+        ctx.record("peers", "lambert depth=1", "cycles_mean", cy_lam, "")
+        sec.notes.append(f"Units check, Cycles ({rw}×{rh}, the same Lambert frame, max_bounces 0, {check_spp} spp): "
+                         f"mean pixel value scenesem {ours_lam:.4g} vs Cycles {cy_lam:.4g} (ratio "
+                         f"{ours_lam / cy_lam:.4f}).")
+    if mitsuba_export is None:
+        return
     mi_runs = mitsuba_export.render_mitsuba(lam, cam, (check_spp,), 1, ctx.cfg.seed, ctx.dir("peers/mitsuba"),
                                             sec.notes, lambert=True)
     mi_lam = float(np.mean(mi_runs[0]["image"][..., :3]))
