@@ -65,7 +65,8 @@ def corpus(folder, out_dir, spp, resolution):
               type=click.Choice(["encode", "coverage", "bits", "render", "denoise", "stages", "storage", "decode",
                                  "scaling", "export", "peers"]),
               help="Run only these sections (repeatable; default: all but peers).")
-@click.option("--peers", is_flag=True, help="Also render with Blender (bpy) or Mitsuba 3 when installed.")
+@click.option("--peers", is_flag=True,
+              help="Also render with Mitsuba 3 and Blender Cycles when installed (SCENESEM_BPY_PYTHON: a Python with bpy).")
 @click.option("--quick", is_flag=True, help="Tiny sizes: checks that every section runs, numbers are meaningless.")
 @click.option("--workers", default=0, show_default=True, type=click.IntRange(0, 256), help="Render workers (0 = every core).")
 @guarded

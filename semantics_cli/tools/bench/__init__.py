@@ -23,8 +23,9 @@ prints its baseline, measured in the same run, side by side:
              (baseline: the same frame rendered and decoded alone).
 ``peers``    optional (``peers=True``): Mitsuba 3 on the same frame at the same
              spp when ``mitsuba`` is importable (the frame exported to PLY,
-             materials and lights mapped, a Lambert units check); Blender's
-             ``bpy`` is only detected (its USD importer makes glass cut-out).
+             materials and lights mapped, a Lambert units check), and Blender
+             Cycles when a Python with ``bpy`` is found (``SCENESEM_BPY_PYTHON``;
+             the frame built through bpy's data API, rendered in a child process).
 
 A section that fails records its error and the run goes on. Results go to
 ``report.md``, ``results.json``, ``results.csv`` (long format: section,
@@ -39,7 +40,8 @@ Modules (imports flow downwards; this file only documents the package):
 * ``sections`` - the registry: name -> (title, function); ``SECTIONS``.
 * one module per section: ``encode``, ``coverage``, ``bits``, ``render`` (with
   ``throughput``: ``run_render_bench``), ``storage``, ``decode``, ``scaling``,
-  ``peers`` (with ``mitsuba_export``, the Mitsuba 3 exporter).
+  ``peers`` (with ``mitsuba_export``, the Mitsuba 3 exporter, and ``cycles_export``,
+  the Blender Cycles one).
 * ``context`` - :class:`~.context.Context`, the state every section shares.
 * ``report`` - the report model (results, tables, section results), cell
   formatting and the Pareto mask.
