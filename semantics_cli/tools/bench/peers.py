@@ -264,7 +264,7 @@ def _units_check(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
     ours_lam = float(np.mean(render_frame(lam, cam, rc, pool=pool).beauty[..., :3]))
     if cycles is not None:
         cy_lam = float(np.mean(cycles_export.render_cycles(lam, cam, (check_spp,), 1, ctx.cfg.seed, ctx.dir(
-            "peers/cycles"), sec.notes, cycles[0], lambert=True, threads=p.workers)[0]["image"]))
+            "peers/cycles-lambert"), sec.notes, cycles[0], lambert=True, threads=p.workers)[0]["image"]))
         ctx.record("peers", "lambert depth=1", "cycles_mean", cy_lam, "")
         sec.notes.append(f"Units check, Cycles ({rw}×{rh}, the same Lambert frame, max_bounces 0, {check_spp} spp): "
                          f"mean pixel value scenesem {ours_lam:.4g} vs Cycles {cy_lam:.4g} (ratio "
