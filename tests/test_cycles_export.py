@@ -195,18 +195,5 @@ def test_material_workflows_emission_and_the_default():
     assert scene["world"] == [0.0, 0.0, 0.0]
 
 
-def test_cycles_renders_the_lambert_frame_as_bright_as_scenesem(table, tmp_path):
-    python, why = ce.bpy_python()
-    if python is None:
-        pytest.skip(why)
-    from semantics_cli.render import RenderConfig, render_frame
-    from semantics_cli.tools.bench.peers import lambert_frame
-
-    st, frame = table
-    cam = st.camera("/Camera", T, 48, 27)
-    lam = lambert_frame(frame)
-    run = ce.render_cycles(lam, cam, (32,), 1, 3, tmp_path, [], python, lambert=True, threads=1)[0]
-    assert run["image"].shape == (27, 48, 3) and run["seconds"] > 0
-    ours = render_frame(lam, cam, RenderConfig(spp=32, max_depth=1, seed=3, aovs=frozenset({"beauty"}))).beauty
-    # direct light on Lambert surfaces: camera, geometry and light units agree when the BSDFs do
-    assert float(np.mean(run["image"])) == pytest.approx(float(np.mean(ours[..., :3])), rel=0.03)
+# Rendering with Cycles itself needs bpy, which the suite does not install: `make bench-peers` makes the same
+# Lambert units check on every run (the peers section's units table), with Cycles rendering for real.
