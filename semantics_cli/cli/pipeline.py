@@ -138,7 +138,7 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
 @click.option("--resolution", default=None, callback=parse_resolution, help="WIDTHxHEIGHT (default: the encoding's).")
 @click.option("--camera", default=None, help="Camera prim path (default: the encoding's).")
 @click.option("--workers", default=0, show_default=True, type=click.IntRange(0, 256), help="Parallel workers (0 = one per core).")
-@click.option("--filter", "pixel_filter", default="gaussian", show_default=True, type=click.Choice(["box", "gaussian"]), help="Beauty pixel filter.")
+@click.option("--filter", "pixel_filter", default="gaussian", show_default=True, type=click.Choice(["box", "gaussian", "gaussian-splat"]), help="Beauty pixel filter: box or gaussian (sigma 0.5 px, importance sampled: each sample in one pixel), or gaussian-splat (Mitsuba 3's default: each sample weighted into every pixel within 2 px, sigma 0.5 px; smoother, less noise per sample). The mask, id, depth and normal AOVs are never filtered; Cryptomatte coverage counts each pixel's own samples.")
 @click.option("--beauty-float", is_flag=True, help="Store the beauty as FLOAT instead of HALF.")
 @render_options
 @click.option("--resume", is_flag=True, help="Keep frames whose file reads back whole and whose header says they were made from this layer with these settings (spp, depth, seed, clamp, filter, AOVs, camera, resolution); redo the rest.")

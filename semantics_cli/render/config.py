@@ -36,8 +36,9 @@ class RenderConfig:
         Noise seed.
     frame_index : int
         Frame number mixed into every sample (decorrelates frames).
-    filter : {"box", "gaussian"}
-        Pixel filter (importance sampled; see ``film.py``).
+    filter : {"box", "gaussian", "gaussian-splat"}
+        Pixel filter of the beauty (``film.py``): ``box`` and ``gaussian`` importance sampled (each sample
+        into its own pixel), ``gaussian-splat`` Mitsuba 3's Gaussian splatted into the neighbours.
     batch_size : int
         Maximum number of paths traced together (memory bound).
     workers : int

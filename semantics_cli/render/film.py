@@ -23,6 +23,29 @@ share (<= 1); empty ranks hold id -1 and coverage 0.
 :class:`FrameFilm` copies finished tiles into the frame's images as they
 arrive (tiles cover disjoint pixels, so arrival order cannot change a value)
 and divides by the weight sums at the end.
+
+Splatting filter ``gaussian-splat`` (Mitsuba 3's default ``gaussian``
+reconstruction filter): samples are uniform in the pixel square and each
+sample's value is added with weight ``w(dx) w(dy)`` to every pixel whose centre
+is within the filter radius, ``w(d) = max(0, exp(-d^2 / (2 s^2)) - exp(-r^2 / (2 s^2)))``
+with ``s = 0.5`` px and ``r = 4 s = 2`` px (``d``: from the sample to the pixel
+centre); the image is ``sum(w L) / sum(w)`` per pixel, so image-border pixels,
+which get fewer samples, are not darkened. The weights are tabulated (float32)
+at 4096 sub-pixel positions per axis, the bin centres: within 1/8192 px of the
+sample (Mitsuba's scalar variant looks the filter up in 31 steps of distance,
+its JIT variants evaluate it). Per sample pass, each pixel's samples are summed
+into its 5x5 footprint by one small matrix product, then the 25 shifted
+footprints are added to the tile's sums.
+A sample in pixel ``x`` reaches pixels ``x - 2 .. x + 2`` (the outer two get
+weight 0 unless the sample is on their side of the pixel centre). The beauty
+(RGB and alpha) and the albedo/normal guides are splatted; Cryptomatte coverage
+keeps the pixel's own samples (uniform in the pixel square: a box filter, so
+each pixel's coverages still add up to the share of its own samples that hit an
+object), and the ``object_id``/``mask``/``depth``/``normal`` AOVs stay one
+unfiltered ray per pixel centre. A tile's splat sums cover its pixels plus two
+image rows and two pixels on either side (:func:`splat_range`);
+:class:`FrameFilm` adds these overlapping ranges in tile order whatever order
+the tiles arrive in, so the image is byte-identical for any worker count.
 """
 
 from __future__ import annotations
@@ -33,9 +56,17 @@ import numpy as np
 
 from semantics_cli.errors import RenderError
 
-FILTERS = ("box", "gaussian")
+FILTERS = ("box", "gaussian", "gaussian-splat")
+#: Filters that splat each sample into its neighbours (the others: one pixel per sample).
+SPLAT_FILTERS = ("gaussian-splat",)
 GAUSSIAN_SIGMA = 0.5
 GAUSSIAN_RADIUS = 1.5
+SPLAT_STDDEV = 0.5
+SPLAT_RADIUS = 4 * SPLAT_STDDEV
+#: Pixel offsets (columns, rows) a sample can reach from its own pixel.
+SPLAT_TAPS = np.arange(-2, 3)
+#: The splat sums of a tile: name -> per-pixel components (``FrameFilm`` merges these in tile order).
+SPLAT_ARRAYS = ("weight", "rgb", "alpha", "albedo", "guide_normal")
 
 
 _KNOTS = 1024
@@ -46,13 +77,15 @@ class PixelFilter:
 
     Parameters
     ----------
-    name : {"box", "gaussian"}
+    name : {"box", "gaussian", "gaussian-splat"}
     """
 
     def __init__(self, name: str) -> None:
         if name not in FILTERS:
             raise RenderError(f"unknown pixel filter {name!r}; expected one of {', '.join(FILTERS)}")
         self.name = name
+        #: Samples are uniform in the pixel and splatted by the film (``gaussian-splat``).
+        self.splats = name in SPLAT_FILTERS
         if name == "gaussian":
             x = np.linspace(-GAUSSIAN_RADIUS, GAUSSIAN_RADIUS, 4097)
             pdf = np.exp(-0.5 * (x / GAUSSIAN_SIGMA) ** 2)
@@ -77,7 +110,7 @@ class PixelFilter:
         """
         n = u0.shape[0]
         out = np.zeros((n, 2))
-        if self.name == "box":
+        if self.name != "gaussian":  # box, and the splatting filters: uniform in the pixel square
             out[:, 0] = u0
             out[:, 1] = u1
         else:
@@ -96,6 +129,34 @@ class PixelFilter:
         return np.take(self._x, k) + np.take(self._dx, k) * s
 
 
+def splat_weight(d: np.ndarray) -> np.ndarray:
+    """The splatting Gaussian at signed distances ``d`` (pixels, any shape): float64, 0 from the radius on."""
+    alpha = -0.5 / SPLAT_STDDEV**2
+    d = np.asarray(d, dtype=np.float64)
+    return np.maximum(0.0, np.exp(alpha * d * d) - np.exp(alpha * SPLAT_RADIUS**2))
+
+
+def splat_range(start: int, count: int, width: int, num: int) -> tuple[int, int]:
+    """Row-major pixel range ``lo .. hi - 1`` the samples of pixels ``start .. start + count - 1`` can reach."""
+    pad = int(SPLAT_TAPS[-1]) * (width + 1)
+    return max(0, start - pad), min(num, start + count + pad)
+
+
+#: Sub-pixel positions per axis at which the splat weights are tabulated (bin centres).
+SPLAT_TABLE_SIZE = 4096
+#: (5, SPLAT_TABLE_SIZE) float32: the weights of a sample in bin ``i`` (at ``(i + 0.5) / SPLAT_TABLE_SIZE``
+#: inside its pixel) for the pixels at ``SPLAT_TAPS`` from its own.
+_SPLAT_TABLE = splat_weight(
+    (SPLAT_TAPS + 0.5)[:, None] - (np.arange(SPLAT_TABLE_SIZE)[None, :] + 0.5) / SPLAT_TABLE_SIZE
+).astype(np.float32)
+
+
+def splat_taps(u: np.ndarray) -> np.ndarray:
+    """Weights (5, n) float32 of samples at ``u`` (n,) in [0, 1) inside their pixel, for the pixels at ``SPLAT_TAPS``."""
+    index = np.minimum((np.asarray(u) * SPLAT_TABLE_SIZE).astype(np.int64), SPLAT_TABLE_SIZE - 1)
+    return np.take(_SPLAT_TABLE, index, axis=1)
+
+
 @dataclass
 class TileFilm:
     """Accumulators of one tile: pixels ``start .. start + count - 1`` (row-major indices).
@@ -110,12 +171,16 @@ class TileFilm:
         Weighted count of samples whose primary ray hit an object.
     albedo, normal : (count, 3) float64 or None
         Weighted sums of the first-hit albedo and shading normal (``guides``: the albedo AOV).
+    splat_size : (width, height) or None
+        The image size when the filter splats (:meth:`splat`): then these sums cover the pixels
+        ``splat_start .. splat_start + len(weight) - 1`` (:func:`splat_range`), not only the tile's.
     """
 
     start: int
     count: int
     num_objects: int
     guides: bool = False
+    splat_size: tuple[int, int] | None = None
     weight: np.ndarray = field(init=False)
     rgb: np.ndarray = field(init=False)
     alpha: np.ndarray = field(init=False)
@@ -124,11 +189,31 @@ class TileFilm:
     _crypto: list = field(init=False)
 
     def __post_init__(self) -> None:
-        self.weight = np.zeros(self.count)
-        self.rgb = np.zeros((self.count, 3))
-        self.alpha = np.zeros(self.count)
-        self.albedo = np.zeros((self.count, 3)) if self.guides else None
-        self.normal = np.zeros((self.count, 3)) if self.guides else None
+        size = self.count
+        self.splat_start = self.start
+        if self.splat_size is not None:
+            width, height = self.splat_size
+            lo, hi = splat_range(self.start, self.count, width, width * height)
+            self.splat_start, size = lo, hi - lo
+            # (pixel, row tap, column tap): 1 where the column stays on the image (rows: clipped in ``splat``)
+            col = (np.arange(self.start, self.start + self.count) % width)[:, None] + SPLAT_TAPS[None, :]
+            on = ((col >= 0) & (col < width)).astype(np.float32)
+            self._splat_on = np.broadcast_to(on[:, None, :], (self.count, SPLAT_TAPS.size, SPLAT_TAPS.size))
+            self._splat_on = self._splat_on.reshape(self.count, -1, 1)
+            self._splat_width = width
+            # one array, a column per component (weight, rgb, alpha, albedo, normal): each tap adds one block
+            self._splat_sums = np.zeros((size, 11 if self.guides else 5))
+            self.weight = self._splat_sums[:, 0]
+            self.rgb = self._splat_sums[:, 1:4]
+            self.alpha = self._splat_sums[:, 4]
+            self.albedo = self._splat_sums[:, 5:8] if self.guides else None
+            self.normal = self._splat_sums[:, 8:11] if self.guides else None
+        else:
+            self.weight = np.zeros(size)
+            self.rgb = np.zeros((size, 3))
+            self.alpha = np.zeros(size)
+            self.albedo = np.zeros((size, 3)) if self.guides else None
+            self.normal = np.zeros((size, 3)) if self.guides else None
         self._crypto = []
 
     def add(self, pixel: np.ndarray, weight: np.ndarray, rgb: np.ndarray | None, hit: np.ndarray | None) -> None:
@@ -162,6 +247,60 @@ class TileFilm:
             self.albedo[:, ch] += np.bincount(pixel, w * albedo[ch], minlength=c)
             self.normal[:, ch] += np.bincount(pixel, w * normal[ch], minlength=c)
 
+    def splat(
+        self,
+        pixel: np.ndarray,
+        offset: np.ndarray,
+        weight: np.ndarray,
+        rgb: np.ndarray,
+        hit: np.ndarray,
+        albedo: np.ndarray | None = None,
+        normal: np.ndarray | None = None,
+    ) -> None:
+        """Add samples with the splatting filter: each to every pixel within its radius (``splat_size`` set).
+
+        Parameters
+        ----------
+        pixel : (n,) int64
+            Tile-local pixel of each sample; pixel-major with the same count per pixel is the fast case.
+        offset : (n, 2) float64
+            Position inside the pixel, from its top-left corner, in [0, 1).
+        weight : (n,) float32
+            Sample weight (1 from the sampler).
+        rgb : (3, n) float32
+        hit : (n,) bool
+        albedo, normal : (3, n) float32, with ``guides``
+        """
+        c, n = self.count, pixel.shape[0]
+        w = weight.astype(np.float32, copy=False)
+        rows = [w, *(w * rgb[ch] for ch in range(3)), w * hit]
+        if self.guides:
+            rows += [w * albedo[ch] for ch in range(3)] + [w * normal[ch] for ch in range(3)]
+        values = np.stack(rows).astype(np.float32, copy=False)  # (k, n), the columns of ``_splat_sums``
+        wx, wy = splat_taps(offset[:, 0]), splat_taps(offset[:, 1])
+        k5 = SPLAT_TAPS.size
+        taps = (wy[:, None, :] * wx[None, :, :]).reshape(k5 * k5, n)  # weight of each sample at (row tap, column tap)
+        per_sample = n // c if c else 0
+        if per_sample * c == n and np.array_equal(pixel, np.repeat(np.arange(c), per_sample)):
+            # pixel-major, ``per_sample`` each (every sample pass): one small product per pixel, over its samples
+            sums = np.matmul(taps.reshape(-1, c, per_sample).transpose(1, 0, 2),
+                             values.reshape(-1, c, per_sample).transpose(1, 2, 0))  # fmt: skip
+        else:
+            key = (pixel[None, :] * taps.shape[0] + np.arange(taps.shape[0])[:, None]).ravel()
+            sums = np.stack([np.bincount(key, (taps * v).ravel(), minlength=taps.shape[0] * c).reshape(c, -1)
+                             for v in values], axis=2)  # fmt: skip
+        # (pixel, tap, component), off-image columns zeroed
+        sums *= self._splat_on
+        # each tap's sums land on a shifted copy of the tile's pixel range (a fixed order of additions)
+        acc = self._splat_sums
+        size = acc.shape[0]
+        for j, dy in enumerate(SPLAT_TAPS):  # five row taps
+            for i, dx in enumerate(SPLAT_TAPS):  # five column taps
+                first = self.start - self.splat_start + int(dy) * self._splat_width + int(dx)
+                s0, s1 = max(0, -first), min(c, size - first)
+                if s1 > s0:
+                    acc[first + s0:first + s1] += sums[s0:s1, j * k5 + i]
+
     def add_coverage(self, pixel: np.ndarray, obj: np.ndarray, weight: np.ndarray) -> None:
         """Record each sample's primary object (n,) int32 (-1 background) at tile-local ``pixel``."""
         key = pixel.astype(np.int64) * (self.num_objects + 1) + (obj.astype(np.int64) + 1)
@@ -193,9 +332,13 @@ class TileFilm:
         wsum = np.bincount(inverse, ws, minlength=uniq.shape[0])
         pixel, obj = np.divmod(uniq, self.num_objects + 1)
         obj -= 1
+        if self.splat_size is None:
+            weight = self.weight
+        else:  # the splatted weights reach other pixels: the pixel's own samples, background included
+            weight = np.bincount(pixel, wsum, minlength=self.count)
         keep = obj >= 0
         pixel, obj, wsum = pixel[keep], obj[keep], wsum[keep]
-        total = self.weight[pixel]
+        total = weight[pixel]
         frac = np.where(total > 0, wsum / np.where(total > 0, total, 1.0), 0.0)
         order = np.lexsort((obj, -frac, pixel))
         pixel, obj, frac = pixel[order], obj[order], frac[order]
@@ -218,10 +361,16 @@ class FrameFilm:
         Requested AOVs (``config.AOV_NAMES``).
     ranks : int
         Coverage ranks.
+    splat : bool
+        The filter splats: beauty tiles' ``SPLAT_ARRAYS`` cover overlapping ranges
+        (:func:`splat_range`) and are added in tile order (held until the tiles before them arrived).
     """
 
-    def __init__(self, width: int, height: int, aovs: frozenset[str], ranks: int) -> None:
+    def __init__(self, width: int, height: int, aovs: frozenset[str], ranks: int, splat: bool = False) -> None:
         self.width, self.height, self.aovs, self.ranks = width, height, aovs, ranks
+        self.splat = splat
+        self._next_splat = 0  # start of the next beauty tile to merge
+        self._held: dict[int, tuple[int, dict]] = {}
         num = width * height
         self.arrays: dict[str, np.ndarray] = {}
         if "beauty" in aovs:
@@ -244,14 +393,30 @@ class FrameFilm:
     def add(self, kind: str, start: int, count: int, tile_arrays: dict) -> None:
         """Copy one tile's arrays (pixels ``start .. start + count - 1``) into the frame."""
         sl = slice(start, start + count)
+        splatted = {}
         for name, values in tile_arrays.items():  # a handful of named arrays
-            if name in self.arrays:
+            if self.splat and kind == "beauty" and name in SPLAT_ARRAYS:
+                splatted[name] = values
+            elif name in self.arrays:
                 self.arrays[name][sl] = values
+        if splatted:
+            # a fixed order of additions where tiles' ranges overlap: the tile order, not the arrival order
+            self._held[start] = (count, splatted)
+            while self._next_splat in self._held:
+                first = self._next_splat
+                n, arrays = self._held.pop(first)
+                lo, hi = splat_range(first, n, self.width, self.width * self.height)
+                for name, values in arrays.items():  # a handful of named arrays
+                    if name in self.arrays:
+                        self.arrays[name][lo:hi] += values
+                self._next_splat = first + n
 
     def result(self, object_masks: np.ndarray | None) -> dict:
         """Final images: beauty (h, w, 4) float32 (RGB and alpha), object_id, mask, depth, normal, coverage."""
         h, w = self.height, self.width
         a = self.arrays
+        if self._held:
+            raise RenderError(f"splatted beauty tiles from pixel {min(self._held)} on are missing tiles before them")
         out: dict = {}
         if "beauty" in self.aovs:
             weight = a["weight"]

@@ -25,7 +25,7 @@ from semantics_cli.model.scene import Camera, FrameScene
 from semantics_cli.render.accel import AcceleratorLike, make_accelerator
 from semantics_cli.render.camera import rays_through
 from semantics_cli.render.config import RenderConfig
-from semantics_cli.render.film import FrameFilm
+from semantics_cli.render.film import SPLAT_FILTERS, FrameFilm
 from semantics_cli.render.parallel import RenderPool
 from semantics_cli.render.path import STAGE_NAMES, trace_tile
 from semantics_cli.render.tiles import BEAUTY_AOVS, TileOutput, TileStats, plan_tiles
@@ -163,10 +163,10 @@ def render_frame(
                 f"object_masks must be ({frame.num_objects}, m) uint64, got {om.shape} {om.dtype}"
             )
     tiles = plan_tiles(camera.width, camera.height, config)
-    film = FrameFilm(camera.width, camera.height, config.aovs, config.crypto_ranks)
+    film = FrameFilm(camera.width, camera.height, config.aovs, config.crypto_ranks, splat=config.filter in SPLAT_FILTERS)
     totals = TileStats()
 
-    def sink(output: TileOutput) -> None:  # tiles write disjoint pixels: any arrival order gives the same image
+    def sink(output: TileOutput) -> None:  # any arrival order gives the same image (film.FrameFilm.add)
         film.add(output.tile.kind, output.tile.start, output.tile.count, output.arrays)
         totals.merge(output.stats)
 

@@ -19,7 +19,7 @@ A beauty tile's paths advance together, one bounce at a time (pbrt's
             scatter_diffuse | scatter_glossy | scatter_dielectric
         russian_roulette                 # from depth >= rr_depth
         spawn_next_bounce                # offset rays for the survivors (compacted after the next intersect)
-    splat_to_film                        # clamp, accumulate the tile's film
+    splat_to_film                        # clamp, accumulate the tile's film (gaussian-splat: into neighbours too)
 
 Every stage is a function of the frame's tables (:class:`FrameContext`) and of
 the pass's arrays, so each can be called alone on a small batch
@@ -185,7 +185,8 @@ def _centre_rays(ctx: FrameContext, tile: Tile) -> tuple[np.ndarray, np.ndarray,
 def trace_beauty_tile(ctx: FrameContext, tile: Tile, stats: TileStats, clock: StageClock) -> dict:
     """Beauty sums (``weight``, ``rgb``, ``alpha``) and/or coverage ranks of one tile, pass by pass."""
     cfg = ctx.config
-    film = TileFilm(tile.start, tile.count, ctx.frame.num_objects, guides=ctx.guides)
+    splat_size = (ctx.camera.width, ctx.camera.height) if ctx.filter.splats else None
+    film = TileFilm(tile.start, tile.count, ctx.frame.num_objects, guides=ctx.guides, splat_size=splat_size)
     for sample_pass in plan_passes(tile.count, cfg):  # loop over sample passes
         trace_pass(ctx, tile, sample_pass, film, stats, clock)
     arrays = {}
@@ -285,6 +286,8 @@ def generate_camera_paths(ctx: FrameContext, tile: Tile, sample_pass: SamplePass
     offsets, weights = ctx.filter.sample(fu0, fu1)
     rays = generate_camera_rays(ctx.camera, local_pixel + tile.start, offsets)
     samples = PassSamples(local_pixel, weights, np.zeros((3, n_total), dtype=np.float32))
+    if ctx.filter.splats:
+        samples.offset = offsets
     if ctx.guides:
         samples.albedo = np.zeros((3, n_total), dtype=np.float32)
         samples.normal = np.zeros((3, n_total), dtype=np.float32)
@@ -488,6 +491,11 @@ def splat_to_film(ctx: FrameContext, film: TileFilm, samples: PassSamples) -> No
     if shade and ctx.config.clamp > 0.0:
         peak = radiance.max(axis=0)
         radiance *= np.minimum(_F32(1.0), _F32(ctx.config.clamp) / np.maximum(peak, _F32(1e-30)))
+    if samples.offset is not None:  # a splatting filter: every sample into the pixels around it (beauty only)
+        if shade:
+            film.splat(samples.pixel, samples.offset, samples.weight, radiance, samples.primary_hit,
+                       samples.albedo, samples.normal)
+        return
     film.add(samples.pixel, samples.weight, radiance if shade else None, samples.primary_hit)
     if samples.albedo is not None:
         film.add_guides(samples.pixel, samples.weight, samples.albedo, samples.normal)

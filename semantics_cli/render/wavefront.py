@@ -163,6 +163,8 @@ class PassSamples:
         The camera ray hit an object (set at depth 0).
     albedo, normal : (3, n) float32 or None
         First-hit albedo and shading normal (zeros on a miss), only with the ``albedo`` AOV.
+    offset : (n, 2) float64 or None
+        Position inside the pixel, only with a splatting filter (``film.TileFilm.splat``).
     """
 
     pixel: np.ndarray
@@ -171,6 +173,7 @@ class PassSamples:
     primary_hit: np.ndarray | None = None
     albedo: np.ndarray | None = None
     normal: np.ndarray | None = None
+    offset: np.ndarray | None = None
 
 
 @dataclass
