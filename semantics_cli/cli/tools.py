@@ -58,6 +58,18 @@ def corpus(folder, out_dir, spp, resolution):
     sys.exit(1 if any(r.verdict == "crash" for r in results) else 0)
 
 
+def _parse_budgets(ctx, param, value):
+    if value is None:
+        return None
+    try:
+        budgets = tuple(float(v) for v in value.split(","))
+    except ValueError:
+        raise click.BadParameter("expected seconds separated by commas, e.g. 10,60") from None
+    if not budgets or any(not b > 0 for b in budgets):
+        raise click.BadParameter("budgets must be positive seconds")
+    return budgets
+
+
 @click.command()
 @click.argument("scene", type=click.Path(dir_okay=False), required=False)
 @click.option("--out", "out_dir", default="bench-out", show_default=True, type=click.Path(file_okay=False), help="Report folder.")
@@ -68,8 +80,11 @@ def corpus(folder, out_dir, spp, resolution):
 @click.option("--peers", is_flag=True, help="Also render with Blender (bpy) or Mitsuba 3 when installed.")
 @click.option("--quick", is_flag=True, help="Tiny sizes: checks that every section runs, numbers are meaningless.")
 @click.option("--workers", default=0, show_default=True, type=click.IntRange(0, 256), help="Render workers (0 = every core).")
+@click.option("--beauty-resolution", default=None, callback=parse_resolution, help="WIDTHxHEIGHT of the render throughput and peers renders (default 640x360).")
+@click.option("--reference-spp", default=None, type=click.IntRange(2, 1 << 16), help="Samples per pixel of the converged references (default 2048).")
+@click.option("--peer-budgets", default=None, callback=_parse_budgets, help="Comma-separated render-time budgets in seconds of the peers section's equal-time comparison (default 10,60).")
 @guarded
-def bench(scene, out_dir, sections, peers, quick, workers):
+def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, reference_spp, peer_budgets):
     """Measure every speed/accuracy trade and write report.md, results.json/csv and plots.
 
     Sections: encode speed and layer size; coverage methods (precision/recall
@@ -83,6 +98,7 @@ def bench(scene, out_dir, sections, peers, quick, workers):
       scenesem bench --out bench-out
       scenesem bench data/table.usda --section coverage --section bits
       scenesem bench --quick --out /tmp/b
+      scenesem bench --section peers --peers --beauty-resolution 320x180 --reference-spp 512 --peer-budgets 2,6
     """
     from semantics_cli.tools.bench.config import DEFAULT_SCENE, BenchConfig
     from semantics_cli.tools.bench.run import run_bench
@@ -90,7 +106,8 @@ def bench(scene, out_dir, sections, peers, quick, workers):
 
     chosen = tuple(sections) if sections else tuple(s for s in SECTIONS if s != "peers" or peers)
     cfg = BenchConfig(scene=Path(scene) if scene else DEFAULT_SCENE, out=Path(out_dir), quick=quick, peers=peers,
-                      sections=chosen, workers=workers)
+                      sections=chosen, workers=workers, beauty_resolution=beauty_resolution,
+                      reference_spp=reference_spp, peer_budgets=peer_budgets)
     report = run_with_bar(lambda cb: run_bench(cfg, cb), "bench")
     for sec in report.sections:
         line = f"{sec.name:9s} {sec.status:8s} {sec.seconds:7.1f} s"

@@ -55,6 +55,8 @@ class BenchConfig:
         Frames of the scaling run (24; quick 4).
     export_frames : int or None
         Frames of the run the export section exports (120 at 1920x1080; quick 4 at 96x54).
+    peer_budgets : tuple of float or None
+        Render-time budgets (seconds) of the ``peers`` section's equal-time comparison (10 and 60; quick 0.5).
     workers : int
         Render workers (0 = every core; the quick mode uses 1).
     seed : int
@@ -78,6 +80,7 @@ class BenchConfig:
     depth_spp: int | None = None
     scaling_frames: int | None = None
     export_frames: int | None = None
+    peer_budgets: tuple[float, ...] | None = None
     workers: int = 0
     seed: int = 0
 
@@ -112,6 +115,7 @@ class Plan:
     export_frames: int
     export_resolution: tuple[int, int]
     semantics_frames: int
+    peer_budgets: tuple[float, ...]
     workers: int
     cold_cli: bool
 
@@ -147,6 +151,7 @@ def make_plan(cfg: BenchConfig) -> Plan:
         export_frames=int(cfg.export_frames or (4 if q else 120)),
         export_resolution=(96, 54) if q else (1920, 1080),
         semantics_frames=4 if q else 120,
+        peer_budgets=tuple(float(b) for b in (cfg.peer_budgets or ((0.5,) if q else (10.0, 60.0)))),
         workers=int(workers),
         cold_cli=not q,
     )

@@ -44,7 +44,7 @@ def write_ply(path: Path, vertices: np.ndarray, normals: np.ndarray | None, tria
 
 
 def scene_dict(frame: FrameScene, camera: Camera, spp: int, max_depth: int, seed: int, folder: Path,
-               notes: list[str], lambert: bool = False) -> dict:
+               notes: list[str], lambert: bool = False, rfilter: str = "gaussian") -> dict:
     """The frame as a Mitsuba 3 scene dict, mapped as scenesem's renderer reads it.
 
     Meshes go through PLY files in ``folder`` (one per object); glass ->
@@ -52,7 +52,8 @@ def scene_dict(frame: FrameScene, camera: Camera, spp: int, max_depth: int, seed
     grey ``diffuse``; lights follow ``render/lights.py``'s units (Mitsuba's sphere
     emitters occlude, scenesem's do not). Depth: Mitsuba counts the camera
     segment, so its ``max_depth`` is scenesem's + 1. ``lambert`` maps every
-    opaque material to ``diffuse`` (the units check of the ``peers`` section).
+    opaque material to ``diffuse`` (the units check of the ``peers`` section). ``rfilter``: the film's
+    reconstruction filter (Mitsuba's ``gaussian`` default, or ``box``).
     What cannot be mapped is said in ``notes``.
     """
     def xf(m: np.ndarray):
@@ -70,7 +71,7 @@ def scene_dict(frame: FrameScene, camera: Camera, spp: int, max_depth: int, seed
         "near_clip": float(max(camera.near, 1e-4)), "far_clip": float(camera.far),
         "to_world": mi.ScalarTransform4f().look_at(origin=pos.tolist(), target=(pos + fwd).tolist(), up=up.tolist()),
         "film": {"type": "hdrfilm", "width": int(camera.width), "height": int(camera.height),
-                 "rfilter": {"type": "gaussian"}, "pixel_format": "rgb"},
+                 "rfilter": {"type": rfilter}, "pixel_format": "rgb"},
         "sampler": {"type": "independent", "sample_count": int(spp), "seed": int(seed)},
     }  # fmt: skip
     d["integrator"] = {"type": "path", "max_depth": int(max_depth) + 1, "rr_depth": 4}
@@ -164,7 +165,8 @@ def llvm_available(timeout: float = 300.0) -> tuple[bool, str]:
 
 
 def render_mitsuba(frame: FrameScene, camera: Camera, spps: tuple[int, ...], depth: int, seed: int, folder: Path,
-                   notes: list[str], lambert: bool = False, variant: str = VARIANT) -> list[dict]:
+                   notes: list[str], lambert: bool = False, variant: str = VARIANT,
+                   rfilter: str = "gaussian") -> list[dict]:
     """Render ``frame`` with Mitsuba once per sample count.
 
     Returns
@@ -176,7 +178,7 @@ def render_mitsuba(frame: FrameScene, camera: Camera, spps: tuple[int, ...], dep
     mi.set_variant(variant)
     runs = []
     for spp in spps:  # loop over sample counts
-        scene = mi.load_dict(scene_dict(frame, camera, spp, depth, seed, folder, notes, lambert))
+        scene = mi.load_dict(scene_dict(frame, camera, spp, depth, seed, folder, notes, lambert, rfilter))
         t0 = _time.perf_counter()
         img = mi.render(scene, spp=spp, seed=seed)
         arr = np.array(img, dtype=np.float64)

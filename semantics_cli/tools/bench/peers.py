@@ -78,7 +78,8 @@ def run(ctx: Context, sec: SectionResult) -> None:
     frame, _ = shaded_frame(st, t)
     pool = RenderPool(p.workers) if p.workers > 1 else None
     try:
-        _equal_error(ctx, sec, frame, t, pool, mitsuba_export)
+        known, llvm_ok = _equal_error(ctx, sec, frame, t, pool, mitsuba_export)
+        _equal_time(ctx, sec, frame, t, pool, mitsuba_export, known, llvm_ok)
         _units_check(ctx, sec, frame, t, pool, mitsuba_export)
     finally:
         if pool is not None:
@@ -116,8 +117,11 @@ def error_at_time(points: list[tuple[float, float]], seconds: float) -> tuple[fl
     return float(e * np.sqrt(s / seconds)), True
 
 
-def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba_export) -> None:
-    """Every renderer at 16/64/256 spp against its own reference, interleaved; samples/s, error, equal error/time."""
+def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba_export) -> tuple[dict, bool]:
+    """Every renderer at 16/64/256 spp against its own reference, interleaved; samples/s, error, equal error/time.
+
+    Returns the references by (renderer, pixel filter) for :func:`_equal_time`, and whether llvm_ad_rgb renders.
+    """
     p = ctx.plan
     bw, bh = p.beauty_resolution
     cam = ctx.stage().camera(ctx.camera_path(), t, bw, bh)
@@ -140,13 +144,15 @@ def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
 
     renderers = {f"scenesem ({p.workers} worker(s))": scenesem,
                  f"Mitsuba {mitsuba_export.mi.__version__} {mitsuba_export.VARIANT}": mitsuba(mitsuba_export.VARIANT)}
+    keys = dict(zip(renderers, [("scenesem", "gaussian"), (mitsuba_export.VARIANT, "gaussian")], strict=True))
     llvm_ok, why = mitsuba_export.llvm_available()
     if llvm_ok:
-        renderers[f"Mitsuba {mitsuba_export.mi.__version__} {mitsuba_export.LLVM_VARIANT}"] = mitsuba(
-            mitsuba_export.LLVM_VARIANT)
+        name = f"Mitsuba {mitsuba_export.mi.__version__} {mitsuba_export.LLVM_VARIANT}"
+        renderers[name] = mitsuba(mitsuba_export.LLVM_VARIANT)
+        keys[name] = (mitsuba_export.LLVM_VARIANT, "gaussian")
     else:
-        sec.notes.append(f"Mitsuba llvm_ad_rgb left out: {why} (Debian's libllvm19 worked on this kind of "
-                         "machine; DRJIT_LIBLLVM_PATH selects the library).")
+        sec.notes.append(f"Mitsuba llvm_ad_rgb left out: {why} (LLVM 14/15 abort compiling its kernels on AVX2 and "
+                         "AVX-512 machines alike; Debian's libllvm19 works, DRJIT_LIBLLVM_PATH selects the library).")
     load_start = os.getloadavg()
     for render in renderers.values():  # warm-up: pool workers build accelerators, the LLVM kernels compile
         render(1, 0)
@@ -217,6 +223,123 @@ def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
         "if the load stays level.",
         f"Mitsuba threads: its own pool on every core ({os.cpu_count()}); scenesem: {p.workers} worker process(es).",
     ]
+    return {keys[name]: (ref, ref_seconds[name]) for name, ref in reference.items()}, llvm_ok
+
+
+def _equal_time(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba_export, known: dict,
+                llvm_ok: bool) -> None:
+    """Each renderer and pixel filter at the spp that fits each time budget, against its own reference.
+
+    scenesem with ``box``, ``gaussian`` and ``gaussian-splat``, Mitsuba scalar_rgb with ``box`` and ``gaussian``
+    (and llvm_ad_rgb ``gaussian`` when it renders): samples/s measured at a calibration spp, then ``spp =
+    budget * rate / pixels`` rendered and its actual time reported; the references ``known`` from
+    :func:`_equal_error` are reused, the others rendered here (two halves, other seeds).
+    """
+    p = ctx.plan
+    bw, bh = p.beauty_resolution
+    cam = ctx.stage().camera(ctx.camera_path(), t, bw, bh)
+    half = max(2, p.reference_spp // 2)
+    depth = p.trade_depth
+    calib_spp = 2 if ctx.cfg.quick else 16
+    folder = ctx.dir("peers/mitsuba")
+    version = mitsuba_export.mi.__version__
+
+    def scenesem(pixel_filter: str):
+        def render(spp: int, seed: int):
+            rc = RenderConfig(spp=spp, max_depth=depth, seed=seed, frame_index=int(round(t * 1000)),
+                              workers=p.workers, aovs=frozenset({"beauty"}), filter=pixel_filter)
+            r = render_frame(frame, cam, rc, pool=pool)
+            return r.beauty[..., :3].astype(np.float64), r.stats.seconds
+        return render
+
+    def mitsuba(variant: str, rfilter: str):
+        def render(spp: int, seed: int):
+            run_ = mitsuba_export.render_mitsuba(frame, cam, (spp,), depth, seed, folder, sec.notes, variant=variant,
+                                                 rfilter=rfilter)[0]
+            return run_["image"][..., :3], run_["seconds"]
+        return render
+
+    renderers = {("scenesem", f): scenesem(f) for f in ("box", "gaussian", "gaussian-splat")}
+    for f in ("box", "gaussian"):
+        renderers[(mitsuba_export.VARIANT, f)] = mitsuba(mitsuba_export.VARIANT, f)
+    if llvm_ok:
+        renderers[(mitsuba_export.LLVM_VARIANT, "gaussian")] = mitsuba(mitsuba_export.LLVM_VARIANT, "gaussian")
+
+    def label(key) -> str:
+        return (f"scenesem ({p.workers} worker(s))" if key[0] == "scenesem" else f"Mitsuba {version} {key[0]}")
+
+    load_start = os.getloadavg()
+    for render in renderers.values():  # warm-up
+        render(1, 0)
+    reference = {k: v[0] for k, v in known.items() if k in renderers}
+    ref_seconds = {k: v[1] for k, v in known.items() if k in renderers}
+    halves: dict = {k: [] for k in renderers if k not in reference}
+    for seed in (ctx.cfg.seed + 1001, ctx.cfg.seed + 2002):  # the two halves, as _equal_error renders them
+        for key in halves:  # interleaved
+            img, secs = renderers[key](half, seed)
+            halves[key].append(img)
+            ref_seconds[key] = ref_seconds.get(key, 0.0) + secs
+    reference.update({k: 0.5 * (a + b) for k, (a, b) in halves.items()})
+    bright = np.zeros((bh, bw), dtype=bool)
+    for ref in reference.values():  # the visible bulb, as any renderer and filter sees it
+        bright |= bright_mask(ref)
+    keep = ~bright
+    # samples per second at the calibration spp, interleaved
+    rate = {}
+    for key, render in renderers.items():
+        _, secs = render(calib_spp, ctx.cfg.seed + 3003)
+        rate[key] = bw * bh * calib_spp / secs
+        ctx.record("peers", f"{label(key)} {key[1]} calibration", "samples_per_second", rate[key], "samples/s")
+    budgets = p.peer_budgets
+    runs: dict = {k: [] for k in renderers}
+    for budget in budgets:  # each budget, every renderer in turn
+        for key, render in renderers.items():
+            spp = max(1, int(round(budget * rate[key] / (bw * bh))))
+            img, secs = render(spp, ctx.cfg.seed)
+            rel = rel_rmse(img, reference[key], keep)
+            runs[key].append((spp, secs, rel, rel * np.sqrt(secs / budget), rmse_tonemapped(img, reference[key])))
+            name = f"{label(key)} {key[1]} budget={budget:g}s"
+            ctx.record("peers", name, "spp", spp, "")
+            ctx.record("peers", name, "seconds", secs, "s")
+            ctx.record("peers", name, "rel_rmse", rel, "")
+            ctx.record("peers", name, "rel_rmse_at_budget", runs[key][-1][3], "")
+            ctx.record("peers", name, "rmse_tonemapped", runs[key][-1][4], "")
+    load_end = os.getloadavg()
+    table = Table(
+        f"Equal time: frame {frame_label(t)} at {bw}×{bh}, max depth {depth}, beauty only, each renderer and pixel "
+        f"filter at the spp its calibration rate fits in each budget; against its own {2 * half}-spp reference",
+        ["renderer", "pixel filter", f"M samples/s @{calib_spp}",
+         *(c for b in budgets for c in (f"spp in {b:g} s", "seconds", "rel. RMSE", f"rel. RMSE at {b:g} s",
+                                        "tonemapped RMSE"))],
+    )
+    for key, rs in runs.items():  # one row per renderer and filter
+        table.rows.append([label(key), key[1], f"{rate[key] / 1e6:.2f}",
+                           *(c for spp, secs, rel, at, tm in rs
+                             for c in (str(spp), f"{secs:.1f}", f"{rel:.4f}", f"{at:.4f}", f"{tm:.4f}"))])
+    ours, theirs = ("scenesem", "gaussian-splat"), (mitsuba_export.VARIANT, "gaussian")
+    verdicts = []
+    for i, budget in enumerate(budgets):  # scenesem's splat filter vs Mitsuba's default filter
+        ratio = runs[ours][i][3] / runs[theirs][i][3]
+        box_ratio = runs[("scenesem", "box")][i][3] / runs[(mitsuba_export.VARIANT, "box")][i][3]
+        ctx.record("peers", "equal time", f"rel_rmse_ratio_splat_vs_mitsuba_gaussian_{budget:g}s", ratio, "")
+        ctx.record("peers", "equal time", f"rel_rmse_ratio_box_vs_mitsuba_box_{budget:g}s", box_ratio, "")
+        verdicts.append(f"{budget:g} s: {ratio:.2f} ({'no worse' if ratio <= 1.0 else 'worse'}; box vs box "
+                        f"{box_ratio:.2f})")
+    table.notes += [
+        "scenesem gaussian-splat vs Mitsuba scalar_rgb gaussian (the same filter), rel. RMSE at the budget, ratio: "
+        + "; ".join(verdicts) + ".",
+        "rel. RMSE as in the table above (bulb masked: "
+        f"{100 * bright.mean():.1f}% of the pixels, from every reference here); 'rel. RMSE at B s' scales the "
+        "measured error to the budget with the Monte Carlo rate (× sqrt(seconds / B)), so that a render that "
+        "overran or finished early is compared fairly. Each filter converges to its own image (a Gaussian blurs), "
+        "so each renderer and filter has its own reference.",
+        "Calibration: one render each at the calibration spp after a warm-up; then the budgets, every renderer "
+        "in turn. Reference seconds: " + ", ".join(f"{label(k)} {k[1]} {s:.0f} s" for k, s in ref_seconds.items())
+        + ".",
+        f"Load average (1/5/15 min) at start {tuple(round(x, 2) for x in load_start)}, at end "
+        f"{tuple(round(x, 2) for x in load_end)}.",
+    ]
+    sec.tables.append(table)
 
 
 def _units_check(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba_export) -> None:
