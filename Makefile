@@ -46,7 +46,8 @@ lint: venv
 bench: venv
 	$(SCENESEM) bench --out bench-out
 
-# the same frame rendered by Mitsuba 3 beside scenesem (installs mitsuba into the venv: opt-in)
+# the same frame rendered by Mitsuba 3 beside scenesem (installs mitsuba into the venv: opt-in); its llvm_ad_rgb
+# variant is compared too when an LLVM >= 19 library is found (Debian: apt-get install libllvm19)
 bench-peers: venv
 	$(PY) -m pip install --quiet 'mitsuba>=3.5'
 	$(SCENESEM) bench --out bench-out/peers-run --section peers --peers

@@ -65,7 +65,7 @@ SPLAT_STDDEV = 0.5
 SPLAT_RADIUS = 4 * SPLAT_STDDEV
 #: Pixel offsets (columns, rows) a sample can reach from its own pixel.
 SPLAT_TAPS = np.arange(-2, 3)
-#: The splat sums of a tile: name -> per-pixel components (``FrameFilm`` merges these in tile order).
+#: Names of the tile arrays that hold splat sums (overlapping ranges: ``FrameFilm`` adds them in tile order).
 SPLAT_ARRAYS = ("weight", "rgb", "alpha", "albedo", "guide_normal")
 
 
@@ -276,7 +276,8 @@ class TileFilm:
         rows = [w, *(w * rgb[ch] for ch in range(3)), w * hit]
         if self.guides:
             rows += [w * albedo[ch] for ch in range(3)] + [w * normal[ch] for ch in range(3)]
-        values = np.stack(rows).astype(np.float32, copy=False)  # (k, n), the columns of ``_splat_sums``
+        # (k, n), the columns of ``_splat_sums``: summed per pass in float32, then added to the float64 sums
+        values = np.stack(rows).astype(np.float32, copy=False)
         wx, wy = splat_taps(offset[:, 0]), splat_taps(offset[:, 1])
         k5 = SPLAT_TAPS.size
         taps = (wy[:, None, :] * wx[None, :, :]).reshape(k5 * k5, n)  # weight of each sample at (row tap, column tap)

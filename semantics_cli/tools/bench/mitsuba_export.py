@@ -151,7 +151,8 @@ def llvm_available(timeout: float = 300.0) -> tuple[bool, str]:
 
     Probed in a child process: Dr.Jit needs an LLVM shared library (it picks the
     newest it finds, or ``DRJIT_LIBLLVM_PATH``), and some LLVM versions abort the
-    process while compiling a kernel for this CPU (seen with LLVM 14/15 and AVX-512).
+    process while compiling a kernel (LLVM 14/15: 'Cannot select fminimum', on AVX-512 Xeons and AVX2 EPYCs
+    alike; Debian's libllvm19 works).
     """
     try:
         res = subprocess.run([sys.executable, "-c", _LLVM_PROBE], capture_output=True, text=True, timeout=timeout)

@@ -10,9 +10,13 @@ At the throughput resolution (640x360), every renderer renders its own
 reference (two halves with other seeds) and 16/64/256 spp, interleaved; the
 table gives samples per second, relative RMSE against the renderer's own
 reference (visible bulb masked), the time each needs to reach scenesem's
-64-spp error, and the error each reaches in 10 s and 60 s (equal time). A
-Lambert, direct-light-only render checks that camera, geometry and light units
-agree.
+64-spp error, and the error each reaches in 10 s and 60 s (interpolated). The
+equal-time table then renders every renderer and pixel filter (scenesem box,
+gaussian, gaussian-splat; Mitsuba scalar_rgb box and gaussian, llvm_ad_rgb
+gaussian) at the spp its measured samples/s fits in each budget
+(``plan.peer_budgets``, 10 s and 60 s by default), against its own reference.
+A Lambert, direct-light-only render checks that camera, geometry and light
+units agree.
 """
 
 from __future__ import annotations
