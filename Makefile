@@ -47,7 +47,8 @@ bench: venv
 	$(SCENESEM) bench --out bench-out
 
 # the same frame rendered by Mitsuba 3 and Blender Cycles beside scenesem (downloads: opt-in). mitsuba goes
-# into the venv; bpy (Python 3.11 only, pins numpy < 2) into its own $(BPY_VENV), run as a child process
+# into the venv (its llvm_ad_rgb variant is compared too when an LLVM >= 19 library is found: Debian
+# apt-get install libllvm19); bpy (Python 3.11 only, pins numpy < 2) into its own $(BPY_VENV), run as a child process
 BPY_VENV := .venv-bpy
 bench-peers: venv
 	$(PY) -m pip install --quiet 'mitsuba>=3.5'
