@@ -3,6 +3,7 @@
 import dataclasses
 
 import numpy as np
+import pytest
 
 from semantics_cli.pipeline.decode.pairs import pair_reduce
 from semantics_cli.pipeline.semantics.raster import pixel_bboxes, pixel_runs
@@ -64,8 +65,12 @@ def test_run_weighted_pairs_equal_pixel_pairs():
     assert np.array_equal(keys, rkeys) and np.array_equal(counts, np.rint(sums).astype(np.int64))
 
 
-def test_closest_objects_are_the_intersect_objects():
+@pytest.mark.parametrize("share", [1e9, 0.0], ids=["one-scene", "static-then-dynamic"])
+def test_closest_objects_are_the_intersect_objects(share, monkeypatch):
     """The mask/id pass's object-only query against the full closest-hit query, on the table's frames."""
+    from semantics_cli.render import accel_embree
+
+    monkeypatch.setattr(accel_embree, "WHOLE_SCENE_STATIC_SHARE", share)
     stage = StageScene.open(TABLE)
     cam_path = stage.cameras()[0]
     for t in (1.0, 60.0):
@@ -75,6 +80,7 @@ def test_closest_objects_are_the_intersect_objects():
         hits = rays.tmax * np.linspace(0.0, 1.2, rays.tmax.size)  # far planes from 0 to beyond the scene
         for f in (frame, dataclasses.replace(frame, dynamic=None)):  # static + dynamic, all static
             acc = Accelerator(f)
+            assert acc.whole_pays() == (share > 0 or f.dynamic is None)
             for tmax in (rays.tmax, hits):
                 want = acc.intersect(rays.origins, rays.directions, tmax).object
                 got = acc.closest_objects(rays.origins, rays.directions, tmax)

@@ -17,7 +17,9 @@ clipped to the static hit; a ray is occluded if either scene occludes it.
 The dynamic scene is built when a query first needs it. The pixel-centre
 pass (:meth:`Accelerator.closest_objects`) traces one scene of every triangle
 instead, built once per frame when it is first asked for: one traversal and
-primitive ids only cost less than two traversals and a full hit record.
+primitive ids only cost less than two traversals and a full hit record, as
+long as rebuilding the static triangles every frame stays cheap
+(:data:`WHOLE_SCENE_STATIC_SHARE`; beyond it the two scenes are traced).
 """
 
 from __future__ import annotations
@@ -54,6 +56,12 @@ def _rows(a: np.ndarray) -> np.ndarray:
 def _extent(tmax: np.ndarray | float, n: int) -> np.ndarray:
     t = np.broadcast_to(np.asarray(tmax, dtype=np.float64), (n,))
     return np.minimum(t, _EMBREE_FAR).astype(_EMBREE_DTYPE)
+
+
+#: The pixel-centre pass traces one scene of the whole frame when the static triangles are at most this many
+#: times the moving ones (rebuilding them every frame then costs at most that many times the moving scene's own
+#: build); beyond, the static scene is kept and the two are traced one after the other.
+WHOLE_SCENE_STATIC_SHARE = 2.0
 
 
 class _EmbreePart:
@@ -169,6 +177,12 @@ class Accelerator:
                     self._dynamic = part
         return self._static, self._dynamic
 
+    def whole_pays(self) -> bool:
+        """Whether one scene of every triangle is worth building this frame (see :data:`WHOLE_SCENE_STATIC_SHARE`)."""
+        if self._dynamic_src is None or self._static is None:
+            return True
+        return self._static.soup.shape[0] <= WHOLE_SCENE_STATIC_SHARE * self._dynamic_src[0].shape[0]
+
     def _whole_part(self) -> _EmbreePart | None:
         """One scene of every triangle of the frame, for the pixel-centre pass (built on first use per frame).
 
@@ -180,6 +194,8 @@ class Accelerator:
         """
         if self._dynamic_src is None:
             return self._static
+        if not self.whole_pays():
+            return None
         if self._whole is None:
             with self._build_lock:
                 if self._whole is None:
@@ -271,9 +287,17 @@ class Accelerator:
         if self.surfaces is None:
             raise RenderError("accelerator used before update(frame)")
         whole = self._whole_part()
-        if whole is None:
+        if whole is not None:
+            return np.take(whole.objects, whole.scene.run(o, d, dists=tfar))  # primID -1 -> the sentinel -1
+        static, dynamic = self._parts()
+        if static is None and dynamic is None:
             return np.full(o.shape[0], -1, dtype=np.int32)
-        return np.take(whole.objects, whole.scene.run(o, d, dists=tfar))  # primID -1 -> the sentinel -1
+        # much static geometry, little moving: the static scene (hits clip tfar), then the dynamic one
+        obj = np.take(static.objects, static.intersect(o, d, tfar)["primID"])
+        prim = dynamic.scene.run(o, d, dists=tfar)  # clipped to the static hit: a hit here is closer
+        got = np.flatnonzero(prim != -1)
+        obj[got] = np.take(dynamic.objects, prim[got])
+        return obj
 
     def raw_closest_prims(self, origin_rows: np.ndarray, direction_rows: np.ndarray) -> np.ndarray:
         """Benchmark hook: Embree closest hits on prepared rays through one scene of the whole frame.
@@ -283,9 +307,14 @@ class Accelerator:
         """
         whole = self._whole_part()
         tfar = np.full(origin_rows.shape[0], _EMBREE_FAR, dtype=_EMBREE_DTYPE)
-        if whole is None:
-            return np.full(origin_rows.shape[0], -1, dtype=np.int32)
-        return whole.scene.run(origin_rows, direction_rows, dists=tfar)
+        if whole is not None:
+            return whole.scene.run(origin_rows, direction_rows, dists=tfar)
+        prim = np.full(origin_rows.shape[0], -1, dtype=np.int32)
+        for part in self._parts():  # the static scene clips the dynamic one's rays
+            if part is not None:
+                got = part.scene.run(origin_rows, direction_rows, dists=tfar, output=1)["primID"]
+                prim = np.where(got != -1, got, prim)
+        return prim
 
     def occluded(self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float) -> np.ndarray:
         """Whether anything lies along each ray within ``(0, tmax)``.
