@@ -15,7 +15,7 @@ all: test
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev,plot,dist,coco,denoise]'
+	$(PY) -m pip install --quiet -e '.[dev,plot,dist,coco,denoise,jit]'
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -23,6 +23,7 @@ ENGINES = {
     "click": lambda rel: rel.startswith("cli/"),
     "OpenImageIO": lambda rel: rel.startswith("io/"),
     "pyoidn": lambda rel: rel == "render/denoise.py",
+    "numba": lambda rel: rel == "render/kernels.py",
 }
 
 #: package -> the project's packages it may import (besides itself)

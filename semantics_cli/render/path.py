@@ -56,7 +56,7 @@ from dataclasses import fields
 
 import numpy as np
 
-from semantics_cli.render import vec
+from semantics_cli.render import kernels, vec
 from semantics_cli.render.bsdf import KIND_GLASS, KIND_GLOSSY, KIND_LAMBERT
 from semantics_cli.render.camera import generate_camera_rays
 from semantics_cli.render.film import TileFilm
@@ -381,6 +381,15 @@ def compact_to_hits(
 
 def surface_interactions(ctx: FrameContext, hits: HitBatch, directions: np.ndarray) -> tuple[Interaction, np.ndarray]:
     """Surface data at the hits and each hit's material row (``MaterialTable`` column)."""
+    if kernels.ACTIVE:
+        tab = ctx.table
+        smooth = tab.n0 is not None
+        p, ng, ns, front, offset, obj, mat = kernels.interact(
+            tab.p0, tab.e1, tab.e2, tab.ng, tab.n0 if smooth else tab.p0, tab.dn1 if smooth else tab.p0,
+            tab.dn2 if smooth else tab.p0, smooth, tab.offset, tab.tri_object, ctx.object_material,
+            hits.prim, hits.u, hits.v, directions,
+        )
+        return Interaction(p, ng, ns, front, offset, obj), mat
     si = interact(ctx.table, hits.prim, hits.u, hits.v, hits.ng, hits.object, directions)
     return si, np.take(ctx.object_material, si.object)
 

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from semantics_cli.render import vec
+from semantics_cli.render import kernels, vec
 
 _U32 = np.uint32
 _U64 = np.uint64
@@ -179,6 +179,11 @@ class PathSampler:
         u0, u1 : (n,) float32
         """
         key = self._pair_key(pair)
+        if kernels.ACTIVE:
+            keys = np.ascontiguousarray(path_keys, dtype=np.uint64)
+            if pair in SOBOL_PAIRS:
+                return kernels.sobol2d(keys, _U64(key & 0xFFFFFFFF), _SOBOL1_REVERSED)
+            return kernels.hashed2d(keys, _U64(key))
         if pair in SOBOL_PAIRS:
             pixel = (path_keys >> _U64(32)).astype(np.uint32)
             sample = (path_keys & _U64(0xFFFFFFFF)).astype(np.uint32)

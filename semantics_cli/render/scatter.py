@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from semantics_cli.render import vec
+from semantics_cli.render import kernels, vec
 from semantics_cli.render.bsdf import KIND_GLOSSY, GlossyLobes, dielectric_sample, lambert_eval
 from semantics_cli.render.sampling import (
     PAIR_BSDF,
@@ -61,16 +61,29 @@ class OpaqueVertices:
         The diffuse + GGX mixture (glossy kind), None for Lambert.
     u_select, u_lobe : (n,) float32
         Uniforms choosing the light (NEE) and the glossy lobe (BSDF sampling).
+    glossy : bool
+        The glossy kind (else Lambert).
+    directions : (3, n) float32
+        The incoming rays' directions.
+    mat : (n,) int64
+        Material rows.
+
+    With the compiled kernels (``kernels.ACTIVE``) ``t``, ``b``, ``facing``,
+    ``diffuse`` and ``lobes`` are None: the kernels rebuild them per vertex from
+    ``si.ns``, ``directions`` and ``mat``.
     """
 
     si: Interaction
-    t: np.ndarray
-    b: np.ndarray
-    facing: np.ndarray
-    diffuse: np.ndarray
+    t: np.ndarray | None
+    b: np.ndarray | None
+    facing: np.ndarray | None
+    diffuse: np.ndarray | None
     lobes: GlossyLobes | None
     u_select: np.ndarray
     u_lobe: np.ndarray
+    glossy: bool = False
+    directions: np.ndarray | None = None
+    mat: np.ndarray | None = None
 
 
 @dataclass
@@ -88,6 +101,10 @@ def prepare_opaque(
     ctx: FrameContext, depth: int, kind: int, paths: PathState, si: Interaction, directions: np.ndarray, mat: np.ndarray
 ) -> OpaqueVertices:
     """The local shading frame and BSDF of diffuse (``KIND_LAMBERT``) or glossy (``KIND_GLOSSY``) vertices."""
+    u_select, u_lobe = ctx.sampler.get2d(pair_index(depth, PAIR_SELECT), paths.keys)
+    glossy = kind == KIND_GLOSSY
+    if kernels.ACTIVE:
+        return OpaqueVertices(si, None, None, None, None, None, u_select, u_lobe, glossy, directions, mat)
     ns = si.ns
     t, b = orthonormal_basis(ns)
     wo_l = to_local(-directions, t, b, ns)
@@ -96,8 +113,7 @@ def prepare_opaque(
     lobes = None
     if kind == KIND_GLOSSY:
         lobes = GlossyLobes(wo_l, diffuse, np.take(ctx.materials.f0, mat, axis=1), np.take(ctx.materials.alpha, mat))
-    u_select, u_lobe = ctx.sampler.get2d(pair_index(depth, PAIR_SELECT), paths.keys)
-    return OpaqueVertices(si, t, b, facing, diffuse, lobes, u_select, u_lobe)
+    return OpaqueVertices(si, t, b, facing, diffuse, lobes, u_select, u_lobe, glossy, directions, mat)
 
 
 def mis_weight_light(light_pdf: np.ndarray, bsdf_pdf: np.ndarray) -> np.ndarray:
@@ -134,16 +150,21 @@ def sample_light(ctx: FrameContext, depth: int, paths: PathState, v: OpaqueVerti
                     wi[comp, r] = wi_j[comp]
                     le[comp, r] = le_j[comp]
         inv_sel = np.take(ctx.inv_select, choice)
-    wi_l = to_local(wi, v.t, v.b, ns)
-    if v.lobes is not None:
-        f_cos, pdf_b = v.lobes.eval(wi_l)
+    if kernels.ACTIVE:
+        m = ctx.materials
+        contrib, ok = kernels.nee_opaque(v.glossy, ns, ng, v.directions, v.mat, m.diffuse, m.f0, m.alpha, paths.beta,
+                                         wi, le, pdf_l, np.atleast_1d(np.asarray(inv_sel, dtype=np.float32)))
     else:
-        f_cos, pdf_b = lambert_eval(wi_l, v.diffuse)
-    w = mis_weight_light(pdf_l, pdf_b) * inv_sel
-    contrib = paths.beta * f_cos
-    contrib *= le
-    contrib *= w
-    ok = (vec.dot(wi, ng) > 0) & v.facing & (np.maximum(np.maximum(contrib[0], contrib[1]), contrib[2]) > 0)
+        wi_l = to_local(wi, v.t, v.b, ns)
+        if v.lobes is not None:
+            f_cos, pdf_b = v.lobes.eval(wi_l)
+        else:
+            f_cos, pdf_b = lambert_eval(wi_l, v.diffuse)
+        w = mis_weight_light(pdf_l, pdf_b) * inv_sel
+        contrib = paths.beta * f_cos
+        contrib *= le
+        contrib *= w
+        ok = (vec.dot(wi, ng) > 0) & v.facing & (np.maximum(np.maximum(contrib[0], contrib[1]), contrib[2]) > 0)
     if ok.all():  # common (e.g. every first hit under the sun): no gathers
         send, origins, d = np.arange(n), p + ng * si.offset, np.asarray(dist)
     else:
@@ -184,9 +205,27 @@ def _leave_opaque(
     return Scattered(paths, wi, good, np.ones(good.shape[0], dtype=np.float32))
 
 
+def _scatter_opaque_compiled(
+    ctx: FrameContext, paths: PathState, v: OpaqueVertices, bu0: np.ndarray, bu1: np.ndarray
+) -> Scattered:
+    """``scatter_diffuse`` / ``scatter_glossy`` through ``kernels.scatter_opaque`` (the path state in place)."""
+    m, si = ctx.materials, v.si
+    has_ns = paths.prev_ns is not None
+    wi, good = kernels.scatter_opaque(v.glossy, si.ns, si.ng, v.directions, v.mat, m.diffuse, m.f0, m.alpha,
+                                      v.u_lobe, bu0, bu1, paths.beta, paths.prev_pdf,
+                                      paths.prev_ns if has_ns else _NO_VECTORS, has_ns)
+    return Scattered(paths, wi, good, np.ones(good.shape[0], dtype=np.float32))
+
+
+_NO_VECTORS = np.zeros((3, 0), dtype=np.float32)
+_NO_VALUES = np.zeros(0, dtype=np.float32)
+
+
 def scatter_diffuse(ctx: FrameContext, depth: int, paths: PathState, v: OpaqueVertices) -> Scattered:
     """Lambert vertices: cosine-weighted next directions, ``beta *= diffuseColor``."""
     bu0, bu1 = ctx.sampler.get2d(pair_index(depth, PAIR_BSDF), paths.keys)
+    if kernels.ACTIVE:
+        return _scatter_opaque_compiled(ctx, paths, v, bu0, bu1)
     wi_l = cosine_hemisphere(bu0, bu1)
     pdf = wi_l[2] * _F32(1.0 / np.pi)
     good = pdf > 0
@@ -196,6 +235,8 @@ def scatter_diffuse(ctx: FrameContext, depth: int, paths: PathState, v: OpaqueVe
 def scatter_glossy(ctx: FrameContext, depth: int, paths: PathState, v: OpaqueVertices) -> Scattered:
     """Glossy vertices (diffuse + GGX: metals, specular workflow): sample the lobe mixture, ``beta *= f_cos / pdf``."""
     bu0, bu1 = ctx.sampler.get2d(pair_index(depth, PAIR_BSDF), paths.keys)
+    if kernels.ACTIVE:
+        return _scatter_opaque_compiled(ctx, paths, v, bu0, bu1)
     wi_l, f_cos, pdf = v.lobes.sample(v.u_lobe, bu0, bu1)
     good = pdf > 0
     return _leave_opaque(paths, v, wi_l, pdf, good, f_cos * (_F32(1.0) / np.where(good, pdf, _F32(1.0))))
@@ -206,9 +247,16 @@ def scatter_dielectric(
 ) -> Scattered:
     """Smooth dielectric vertices: Fresnel-weighted choice of reflection or refraction (a delta bounce)."""
     ns, ng = si.ns, si.ng
+    u, _ = ctx.sampler.get2d(pair_index(depth, PAIR_BSDF), paths.keys)
+    if kernels.ACTIVE:
+        has_ns, has_eta = paths.prev_ns is not None, paths.eta_scale is not None
+        wi, alive, side = kernels.scatter_dielectric(
+            ns, ng, si.front, directions, mat, ctx.materials.ior, u, paths.beta, paths.prev_pdf,
+            paths.prev_ns if has_ns else _NO_VECTORS, has_ns, paths.eta_scale if has_eta else _NO_VALUES, has_eta,
+        )
+        return Scattered(paths, wi, alive, side)
     ior = np.take(ctx.materials.ior, mat)
     eta = np.where(si.front, ior, _F32(1.0) / ior)
-    u, _ = ctx.sampler.get2d(pair_index(depth, PAIR_BSDF), paths.keys)
     wo = -directions
     wi, scale, refracted = dielectric_sample(wo, ns, eta, u)
     side = vec.dot(wi, ng)

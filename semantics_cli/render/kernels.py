@@ -1,0 +1,546 @@
+"""Compiled kernels for the path tracer's hot loops (numba), chosen once per process.
+
+The renderer's reference implementation is numpy, in the stage modules
+(``sampling.py``, ``surface.py``, ``scatter.py``, ...). Where numpy spends
+its time on many small whole-array passes and temporaries, this module offers
+the same computation as one fused loop per element, compiled by numba when it
+is installed (``pip install scenesem[jit]``). The stages ask :data:`ACTIVE`
+and call the kernel or keep their numpy code; nothing else imports numba.
+
+``SCENESEM_KERNELS`` selects the implementation when this module is first
+imported (worker processes inherit it):
+
+* ``auto`` (default): numba when it can be imported, else numpy;
+* ``numba``: numba, and an error when it cannot be imported;
+* ``numpy``: the reference, even with numba installed.
+
+What stays the same: integer arithmetic (the sampler's hashes and Sobol
+points, gathers, compaction) is bit-identical to numpy. Float32 arithmetic is
+written in numpy's order (no fused multiply-add, no fast-math), so it matches
+too, except where a kernel calls ``sin``/``cos`` (numpy's own SIMD float32
+versions and the C library's differ by an ulp or so): the warps that use them
+agree to a few float32 ulps (``tests/test_render_kernels.py`` measures it), and
+whole renders agree to the noise level, not bit for bit. Either way, a render
+is a pure function of its seed: byte-identical for any worker count.
+
+Compiled code is cached next to this file (``__pycache__``), or in numba's
+per-user cache directory when the installation is read-only; without any
+writable cache the kernels compile in every process.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+from semantics_cli.errors import RenderError
+
+#: Environment variable choosing the kernels: ``auto``, ``numba`` or ``numpy``.
+ENV = "SCENESEM_KERNELS"
+CHOICES = ("auto", "numba", "numpy")
+
+
+def _select() -> tuple[str, object]:
+    choice = os.environ.get(ENV, "auto").strip().lower() or "auto"
+    if choice not in CHOICES:
+        raise RenderError(f"{ENV}={choice!r}: expected one of {', '.join(CHOICES)}")
+    if choice == "numpy":
+        return "numpy", None
+    try:
+        import numba
+    except ImportError as exc:
+        if choice == "numba":
+            raise RenderError(f"{ENV}=numba but numba cannot be imported ({exc}): pip install 'scenesem[jit]'") from exc
+        return "numpy", None
+    return "numba", numba
+
+
+#: ``"numba"`` or ``"numpy"``: the implementation this process uses.
+BACKEND, _numba = _select()
+#: True when the compiled kernels are in use.
+ACTIVE = BACKEND == "numba"
+
+
+def _jit(fn):
+    """``numba.njit`` with the on-disk cache when some cache directory is writable."""
+    if _numba is None:
+        return fn
+    try:
+        return _numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+    except RuntimeError:  # no writable cache location: compile per process
+        return _numba.njit(cache=False, nogil=True, error_model="numpy")(fn)
+
+
+_U64 = np.uint64
+_M32 = np.uint64(0xFFFFFFFF)
+_INV_2_24 = np.float32(1.0 / (1 << 24))
+
+
+# ====================================================================== sampler
+@_jit
+def _mix32(x):
+    """lowbias32 of a 32-bit value held in a uint64."""
+    x ^= x >> _U64(16)
+    x = (x * _U64(0x7FEB352D)) & _M32
+    x ^= x >> _U64(15)
+    x = (x * _U64(0x846CA68B)) & _M32
+    x ^= x >> _U64(16)
+    return x
+
+
+@_jit
+def _reverse32(x):
+    x = ((x >> _U64(1)) & _U64(0x55555555)) | ((x & _U64(0x55555555)) << _U64(1))
+    x = ((x >> _U64(2)) & _U64(0x33333333)) | ((x & _U64(0x33333333)) << _U64(2))
+    x = ((x >> _U64(4)) & _U64(0x0F0F0F0F)) | ((x & _U64(0x0F0F0F0F)) << _U64(4))
+    x = ((x >> _U64(8)) & _U64(0x00FF00FF)) | ((x & _U64(0x00FF00FF)) << _U64(8))
+    return ((x >> _U64(16)) | (x << _U64(16))) & _M32
+
+
+@_jit
+def _laine_karras(x, seed):
+    x = (x + seed) & _M32
+    x ^= (x * _U64(0x6C50B47C)) & _M32
+    x ^= (x * _U64(0xB82F1E52)) & _M32
+    x ^= (x * _U64(0xC7AFE638)) & _M32
+    x ^= (x * _U64(0x8D22F6E6)) & _M32
+    return x
+
+
+@_jit
+def sobol2d(keys, key32, tables):
+    """Owen-scrambled Sobol pair of each path key (``sampling.PathSampler.get2d``'s Sobol branch).
+
+    ``keys`` (n,) uint64 path keys, ``key32`` the pair key's low 32 bits (uint64),
+    ``tables`` the (4, 256) uint32 reversed direction numbers; returns (n,) float32 twice.
+    """
+    n = keys.shape[0]
+    u0 = np.zeros(n, dtype=np.float32)
+    u1 = np.zeros(n, dtype=np.float32)
+    for i in range(n):
+        k = keys[i]
+        pixel = k >> _U64(32)
+        sample = k & _M32
+        seed = _mix32(pixel ^ key32)
+        index = _reverse32(_laine_karras(_reverse32(sample), seed))
+        seed_x = _mix32(seed ^ _U64(0x68BC21EB))
+        seed_y = _mix32(seed_x ^ _U64(0x02E5BE93))
+        x = _reverse32(_laine_karras(index, seed_x))
+        s1 = (_U64(tables[0, index & _U64(0xFF)]) ^ _U64(tables[1, (index >> _U64(8)) & _U64(0xFF)])
+              ^ _U64(tables[2, (index >> _U64(16)) & _U64(0xFF)]) ^ _U64(tables[3, index >> _U64(24)]))
+        y = _reverse32(_laine_karras(s1, seed_y))
+        u0[i] = np.float32(x >> _U64(8)) * _INV_2_24
+        u1[i] = np.float32(y >> _U64(8)) * _INV_2_24
+    return u0, u1
+
+
+@_jit
+def hashed2d(keys, key64):
+    """Two 24-bit uniforms from splitmix64 of ``keys ^ key64`` (the hashed branch of ``get2d``)."""
+    n = keys.shape[0]
+    u0 = np.zeros(n, dtype=np.float32)
+    u1 = np.zeros(n, dtype=np.float32)
+    for i in range(n):
+        x = keys[i] ^ key64
+        x ^= x >> _U64(30)
+        x *= _U64(0xBF58476D1CE4E5B9)
+        x ^= x >> _U64(27)
+        x *= _U64(0x94D049BB133111EB)
+        x ^= x >> _U64(31)
+        u0[i] = np.float32(x >> _U64(40)) * _INV_2_24
+        u1[i] = np.float32((x >> _U64(8)) & _U64(0xFFFFFF)) * _INV_2_24
+    return u0, u1
+
+
+# ====================================================================== float32 helpers
+_F0 = np.float32(0.0)
+_F1 = np.float32(1.0)
+_F2 = np.float32(2.0)
+_HALF = np.float32(0.5)
+_QUARTER = np.float32(0.25)
+_EPS_COS = np.float32(1e-6)
+_EPS_LEN = np.float32(1e-12)
+_EPS_H = np.float32(1e-7)
+_PI = np.float32(np.pi)
+_INV_PI = np.float32(1.0 / np.pi)
+_TWO_PI = np.float32(2.0 * np.pi)
+_P_LO = np.float32(0.1)
+_P_HI = np.float32(0.9)
+_LUM_R = np.float32(0.2126)
+_LUM_G = np.float32(0.7152)
+_LUM_B = np.float32(0.0722)
+
+
+@_jit
+def _max(a, b):
+    """``np.maximum`` of two scalars (NaN propagates)."""
+    return a if (a >= b or a != a) else b
+
+
+@_jit
+def _min(a, b):
+    """``np.minimum`` of two scalars (NaN propagates)."""
+    return a if (a <= b or a != a) else b
+
+
+@_jit
+def _basis(nx, ny, nz):
+    """``sampling.orthonormal_basis`` of one unit normal: (tx, ty, tz, bx, by, bz)."""
+    sign = _F1 if nz >= _F0 else -_F1
+    a = -_F1 / (sign + nz)
+    b_ = nx * ny * a
+    return _F1 + sign * nx * nx * a, sign * b_, -sign * nx, b_, sign + ny * ny * a, -ny
+
+
+@_jit
+def _schlick(f0, m5):
+    return f0 + (_F1 - f0) * m5
+
+
+@_jit
+def _m5(cos):
+    m = _min(_max(_F1 - cos, _F0), _F1)
+    m2 = m * m
+    return m2 * m2 * m
+
+
+@_jit
+def _ggx_lambda(cos, alpha):
+    c2 = _max(cos * cos, _EPS_LEN)
+    tan2 = (_F1 - c2) / c2
+    return _HALF * (np.sqrt(_F1 + alpha * alpha * tan2) - _F1)
+
+
+@_jit
+def _lobe_terms(wox, woy, woz, d0, d1, d2, f00, f01, f02, alpha):
+    """``bsdf.GlossyLobes.__init__`` at one vertex.
+
+    Returns (p_spec, diffuse_over_pi x3, lam_o, inv_4cos_o, pdf_spec_scale, p_diffuse_over_pi).
+    """
+    cos_o = _max(woz, _EPS_COS)
+    m5 = _m5(cos_o)
+    fo0 = _schlick(f00, m5)
+    fo1 = _schlick(f01, m5)
+    fo2 = _schlick(f02, m5)
+    dw0 = d0 * (_F1 - fo0)
+    dw1 = d1 * (_F1 - fo1)
+    dw2 = d2 * (_F1 - fo2)
+    spec = _LUM_R * fo0 + _LUM_G * fo1 + _LUM_B * fo2
+    diff = _LUM_R * dw0 + _LUM_G * dw1 + _LUM_B * dw2
+    total = spec + diff
+    p = spec / total if total > _F0 else _F0
+    if spec > _F0 and diff > _F0:
+        p = _min(_max(p, _P_LO), _P_HI)
+    lam_o = _ggx_lambda(cos_o, alpha)
+    inv_4cos_o = _QUARTER / cos_o
+    pdf_spec_scale = inv_4cos_o / (_F1 + lam_o)
+    return (p, dw0 * _INV_PI, dw1 * _INV_PI, dw2 * _INV_PI, lam_o, inv_4cos_o, pdf_spec_scale,
+            (_F1 - p) * _INV_PI)
+
+
+@_jit
+def _glossy_eval(wox, woy, woz, wix, wiy, wiz, f00, f01, f02, alpha, p_spec, dp0, dp1, dp2, lam_o,
+                 inv_4cos_o, pdf_spec_scale, p_diffuse_over_pi):
+    """``bsdf.GlossyLobes.eval`` at one vertex: (f_cos x3, pdf)."""
+    up = wiz > _F0
+    cos_i = _max(wiz, _EPS_COS)
+    hx = wox + wix
+    hy = woy + wiy
+    hz = woz + wiz
+    inv = _F1 / _max(np.sqrt(hx * hx + hy * hy + hz * hz), _EPS_LEN)
+    hx *= inv
+    hy *= inv
+    hz *= inv
+    a2 = alpha * alpha
+    ch = _max(hz, _F0)
+    c2 = ch * ch
+    den = c2 * (a2 - _F1) + _F1
+    d = a2 / (_PI * den * den)
+    g2 = _F1 / (_F1 + lam_o + _ggx_lambda(cos_i, alpha))
+    m5 = _m5(wix * hx + wiy * hy + wiz * hz)
+    k = d * g2 * inv_4cos_o
+    mask = _F1 if up else _F0
+    fc0 = (_schlick(f00, m5) * k + dp0 * cos_i) * mask
+    fc1 = (_schlick(f01, m5) * k + dp1 * cos_i) * mask
+    fc2 = (_schlick(f02, m5) * k + dp2 * cos_i) * mask
+    pdf = p_spec * pdf_spec_scale * d + p_diffuse_over_pi * cos_i
+    return fc0, fc1, fc2, (pdf if up else _F0)
+
+
+@_jit
+def _power_heuristic(a, b):
+    a2 = a * a
+    den = a2 + b * b
+    return a2 / den if den > _F0 else _F0
+
+
+@_jit
+def nee_opaque(glossy, ns, ng, directions, mat, diffuse_tab, f0_tab, alpha_tab, beta, wi, le, pdf_l, inv_sel):
+    """Light-sample contributions at diffuse/glossy vertices (``scatter.sample_light`` after the lights' ``sample``).
+
+    ``inv_sel`` is (1,) or (n,) float32. Returns ``contrib`` (3, n) float32 and
+    ``ok`` (n,) bool (the vertex sends a shadow ray).
+    """
+    n = ns.shape[1]
+    contrib = np.zeros((3, n), dtype=np.float32)
+    ok = np.zeros(n, dtype=np.bool_)
+    one_sel = inv_sel.shape[0] == 1
+    for i in range(n):
+        nx, ny, nz = ns[0, i], ns[1, i], ns[2, i]
+        tx, ty, tz, bx, by, bz = _basis(nx, ny, nz)
+        vx, vy, vz = -directions[0, i], -directions[1, i], -directions[2, i]
+        wox = vx * tx + vy * ty + vz * tz
+        woy = vx * bx + vy * by + vz * bz
+        woz = vx * nx + vy * ny + vz * nz
+        m = mat[i]
+        d0, d1, d2 = diffuse_tab[0, m], diffuse_tab[1, m], diffuse_tab[2, m]
+        lx, ly, lz = wi[0, i], wi[1, i], wi[2, i]
+        wix = lx * tx + ly * ty + lz * tz
+        wiy = lx * bx + ly * by + lz * bz
+        wiz = lx * nx + ly * ny + lz * nz
+        if glossy:
+            f00, f01, f02, alpha = f0_tab[0, m], f0_tab[1, m], f0_tab[2, m], alpha_tab[m]
+            p_spec, dp0, dp1, dp2, lam_o, inv4, pss, pdop = _lobe_terms(wox, woy, woz, d0, d1, d2, f00, f01, f02, alpha)
+            fc0, fc1, fc2, pdf_b = _glossy_eval(wox, woy, woz, wix, wiy, wiz, f00, f01, f02, alpha, p_spec,
+                                                dp0, dp1, dp2, lam_o, inv4, pss, pdop)
+        else:
+            pdf_b = _max(wiz, _F0) * _INV_PI
+            fc0, fc1, fc2 = d0 * pdf_b, d1 * pdf_b, d2 * pdf_b
+        pl = pdf_l[i]
+        w = _power_heuristic(pl, pdf_b) if pl > _F0 else _F1
+        w = w * inv_sel[0 if one_sel else i]
+        c0 = beta[0, i] * fc0 * le[0, i] * w
+        c1 = beta[1, i] * fc1 * le[1, i] * w
+        c2 = beta[2, i] * fc2 * le[2, i] * w
+        contrib[0, i] = c0
+        contrib[1, i] = c1
+        contrib[2, i] = c2
+        facing = woz > _F0
+        ok[i] = (lx * ng[0, i] + ly * ng[1, i] + lz * ng[2, i] > _F0) and facing and _max(_max(c0, c1), c2) > _F0
+    return contrib, ok
+
+
+@_jit
+def _vndf(wox, woy, woz, alpha, u0, u1):
+    """``bsdf._vndf_sample`` at one vertex."""
+    vx = alpha * wox
+    vy = alpha * woy
+    vz = woz
+    inv_len = _F1 / np.sqrt(vx * vx + vy * vy + vz * vz)
+    vx, vy, vz = vx * inv_len, vy * inv_len, vz * inv_len
+    lensq = vx * vx + vy * vy
+    if lensq > _F0:
+        inv = _F1 / np.sqrt(lensq)
+        t1x = -vy * inv
+        t1y = vx * inv
+    else:
+        t1x = _F1
+        t1y = _F0
+    t2x = -vz * t1y
+    t2y = vz * t1x
+    t2z = vx * t1y - vy * t1x
+    r = np.sqrt(u0)
+    phi = _TWO_PI * u1
+    p1 = r * np.cos(phi)
+    p2 = r * np.sin(phi)
+    s = _HALF * (_F1 + vz)
+    p2 = (_F1 - s) * np.sqrt(_max(_F0, _F1 - p1 * p1)) + s * p2
+    p3 = np.sqrt(_max(_F0, _F1 - p1 * p1 - p2 * p2))
+    hx = alpha * (p1 * t1x + p2 * t2x + p3 * vx)
+    hy = alpha * (p1 * t1y + p2 * t2y + p3 * vy)
+    hz = _max(p2 * t2z + p3 * vz, _EPS_H)
+    inv_h = _F1 / np.sqrt(hx * hx + hy * hy + hz * hz)
+    return hx * inv_h, hy * inv_h, hz * inv_h
+
+
+@_jit
+def scatter_opaque(glossy, ns, ng, directions, mat, diffuse_tab, f0_tab, alpha_tab, u_lobe, u0, u1,
+                   beta, prev_pdf, prev_ns, has_prev_ns):
+    """BSDF sampling at diffuse/glossy vertices (``scatter.scatter_diffuse`` / ``scatter_glossy``).
+
+    Updates ``beta`` (3, n), ``prev_pdf`` (n,) and (``has_prev_ns``) ``prev_ns``
+    (3, n) in place; returns the world directions (3, n) float32 and ``good`` (n,) bool.
+    """
+    n = ns.shape[1]
+    out = np.zeros((3, n), dtype=np.float32)
+    good = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        nx, ny, nz = ns[0, i], ns[1, i], ns[2, i]
+        tx, ty, tz, bx, by, bz = _basis(nx, ny, nz)
+        m = mat[i]
+        d0, d1, d2 = diffuse_tab[0, m], diffuse_tab[1, m], diffuse_tab[2, m]
+        a = u0[i]
+        b = u1[i]
+        r = np.sqrt(a)
+        phi = _TWO_PI * b
+        wix = r * np.cos(phi)
+        wiy = r * np.sin(phi)
+        wiz = np.sqrt(_max(_F0, _F1 - a))
+        vx, vy, vz = -directions[0, i], -directions[1, i], -directions[2, i]
+        wox = vx * tx + vy * ty + vz * tz
+        woy = vx * bx + vy * by + vz * bz
+        woz = vx * nx + vy * ny + vz * nz
+        if glossy:
+            f00, f01, f02, alpha = f0_tab[0, m], f0_tab[1, m], f0_tab[2, m], alpha_tab[m]
+            p_spec, dp0, dp1, dp2, lam_o, inv4, pss, pdop = _lobe_terms(wox, woy, woz, d0, d1, d2, f00, f01, f02, alpha)
+            if u_lobe[i] < p_spec:
+                hx, hy, hz = _vndf(wox, woy, woz, alpha, a, b)
+                k = _F2 * (wox * hx + woy * hy + woz * hz)
+                wix = hx * k - wox
+                wiy = hy * k - woy
+                wiz = hz * k - woz
+            fc0, fc1, fc2, pdf = _glossy_eval(wox, woy, woz, wix, wiy, wiz, f00, f01, f02, alpha, p_spec,
+                                              dp0, dp1, dp2, lam_o, inv4, pss, pdop)
+            ok = pdf > _F0
+            inv_pdf = _F1 / (pdf if ok else _F1)
+            w0, w1, w2 = fc0 * inv_pdf, fc1 * inv_pdf, fc2 * inv_pdf
+        else:
+            pdf = wiz * _INV_PI
+            ok = pdf > _F0
+            w0, w1, w2 = d0, d1, d2
+        ox = tx * wix + bx * wiy + nx * wiz
+        oy = ty * wix + by * wiy + ny * wiz
+        oz = tz * wix + bz * wiy + nz * wiz
+        ok = ok and (ox * ng[0, i] + oy * ng[1, i] + oz * ng[2, i] > _F0) and woz > _F0
+        mask = _F1 if ok else _F0
+        beta[0, i] = beta[0, i] * w0 * mask
+        beta[1, i] = beta[1, i] * w1 * mask
+        beta[2, i] = beta[2, i] * w2 * mask
+        prev_pdf[i] = pdf
+        if has_prev_ns:
+            prev_ns[0, i] = nx
+            prev_ns[1, i] = ny
+            prev_ns[2, i] = nz
+        out[0, i] = ox
+        out[1, i] = oy
+        out[2, i] = oz
+        good[i] = ok
+    return out, good
+
+
+@_jit
+def _dielectric(wox, woy, woz, nx, ny, nz, eta, u):
+    """``bsdf.dielectric_sample`` at one vertex: (wi x3, scale, refracted)."""
+    cos_i = _min(_max(wox * nx + woy * ny + woz * nz, _EPS_COS), _F1)
+    sin2_t = (_F1 - cos_i * cos_i) / (eta * eta)
+    tir = sin2_t >= _F1
+    cos_t = np.sqrt(_max(_F0, _F1 - sin2_t))
+    r_par = (eta * cos_i - cos_t) / (eta * cos_i + cos_t)
+    r_perp = (cos_i - eta * cos_t) / (cos_i + eta * cos_t)
+    f = _HALF * (r_par * r_par + r_perp * r_perp)
+    refl = _F1 if tir else f
+    refracted = u >= refl
+    inv_eta = _F1 / eta
+    k = cos_i * inv_eta - cos_t if refracted else _F2 * cos_i
+    a = -inv_eta if refracted else -_F1
+    wx = wox * a + nx * k
+    wy = woy * a + ny * k
+    wz = woz * a + nz * k
+    inv = _F1 / np.sqrt(wx * wx + wy * wy + wz * wz)
+    return wx * inv, wy * inv, wz * inv, (inv_eta * inv_eta if refracted else _F1), refracted
+
+
+@_jit
+def scatter_dielectric(ns, ng, front, directions, mat, ior_tab, u, beta, prev_pdf, prev_ns, has_prev_ns,
+                       eta_scale, has_eta_scale):
+    """Smooth dielectric vertices (``scatter.scatter_dielectric``): updates the path state in place.
+
+    Returns the next directions (3, n) float32, ``alive`` (n,) bool and ``side`` (n,) float32.
+    """
+    n = ns.shape[1]
+    out = np.zeros((3, n), dtype=np.float32)
+    alive = np.zeros(n, dtype=np.bool_)
+    side_out = np.zeros(n, dtype=np.float32)
+    for i in range(n):
+        ior = ior_tab[mat[i]]
+        eta = ior if front[i] else _F1 / ior
+        wox, woy, woz = -directions[0, i], -directions[1, i], -directions[2, i]
+        nx, ny, nz = ns[0, i], ns[1, i], ns[2, i]
+        gx, gy, gz = ng[0, i], ng[1, i], ng[2, i]
+        wx, wy, wz, scale, refracted = _dielectric(wox, woy, woz, nx, ny, nz, eta, u[i])
+        side = wx * gx + wy * gy + wz * gz
+        if (side >= _F0) if refracted else (side <= _F0):
+            wx, wy, wz, scale, refracted = _dielectric(wox, woy, woz, gx, gy, gz, eta, u[i])
+            side = wx * gx + wy * gy + wz * gz
+        ok = (side < _F0) if refracted else (side > _F0)
+        mask = _F1 if ok else _F0
+        beta[0, i] = beta[0, i] * scale * mask
+        beta[1, i] = beta[1, i] * scale * mask
+        beta[2, i] = beta[2, i] * scale * mask
+        prev_pdf[i] = _F0
+        if has_prev_ns:
+            prev_ns[0, i] = nx
+            prev_ns[1, i] = ny
+            prev_ns[2, i] = nz
+        if has_eta_scale and refracted:
+            eta_scale[i] = eta_scale[i] * (eta * eta)
+        out[0, i] = wx
+        out[1, i] = wy
+        out[2, i] = wz
+        alive[i] = ok
+        side_out[i] = _F1 if side >= _F0 else -_F1
+    return out, alive, side_out
+
+
+# ====================================================================== surfaces
+@_jit
+def interact(p0, e1, e2, ng_tab, n0, dn1, dn2, smooth, offset_tab, tri_object, object_material, prim, u, v,
+             directions):
+    """Surface interactions at hits ``prim`` (``surface.interact`` plus the hit objects and materials).
+
+    Returns p, ng (face-forward), ns (3, n) float32; front (n,) bool; offset (n,) float32;
+    object (n,) int32; material (n,) int64.
+    """
+    n = prim.shape[0]
+    p = np.zeros((3, n), dtype=np.float32)
+    ngo = np.zeros((3, n), dtype=np.float32)
+    nso = np.zeros((3, n), dtype=np.float32)
+    front = np.zeros(n, dtype=np.bool_)
+    offset = np.zeros(n, dtype=np.float32)
+    obj = np.zeros(n, dtype=np.int32)
+    material = np.zeros(n, dtype=np.int64)
+    for i in range(n):
+        t = prim[i]
+        a = u[i]
+        b = v[i]
+        for c in range(3):
+            p[c, i] = p0[c, t] + e1[c, t] * a + e2[c, t] * b
+        gx, gy, gz = ng_tab[0, t], ng_tab[1, t], ng_tab[2, t]
+        f = directions[0, i] * gx + directions[1, i] * gy + directions[2, i] * gz < _F0
+        flip = _F1 if f else -_F1
+        gx, gy, gz = gx * flip, gy * flip, gz * flip
+        ngo[0, i] = gx
+        ngo[1, i] = gy
+        ngo[2, i] = gz
+        sx, sy, sz = gx, gy, gz
+        if smooth:
+            mx = n0[0, t] + dn1[0, t] * a + dn2[0, t] * b
+            my = n0[1, t] + dn1[1, t] * a + dn2[1, t] * b
+            mz = n0[2, t] + dn1[2, t] * a + dn2[2, t] * b
+            length = np.sqrt(mx * mx + my * my + mz * mz)
+            if length > _EPS_LEN:
+                side = _F1 if mx * gx + my * gy + mz * gz >= _F0 else -_F1
+                k = side / length
+                sx, sy, sz = mx * k, my * k, mz * k
+        nso[0, i] = sx
+        nso[1, i] = sy
+        nso[2, i] = sz
+        front[i] = f
+        offset[i] = offset_tab[t]
+        o = tri_object[t]
+        obj[i] = o
+        material[i] = object_material[o]
+    return p, ngo, nso, front, offset, obj, material
+
+
+# ====================================================================== warm-up
+def compile_all() -> float:
+    """Compile (or load from the cache) every kernel on tiny inputs; returns the seconds it took."""
+    t0 = time.perf_counter()
+    if ACTIVE:
+        keys = np.arange(4, dtype=np.uint64)
+        sobol2d(keys, _U64(1), np.zeros((4, 256), dtype=np.uint32))
+        hashed2d(keys, _U64(1))
+    return time.perf_counter() - t0
