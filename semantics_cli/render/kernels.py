@@ -43,24 +43,25 @@ CHOICES = ("auto", "numba", "numpy")
 
 
 def _select() -> tuple[str, object]:
+    """(backend name, the numba module or None); numba is imported whenever it can be (the tests compare both)."""
     choice = os.environ.get(ENV, "auto").strip().lower() or "auto"
     if choice not in CHOICES:
         raise RenderError(f"{ENV}={choice!r}: expected one of {', '.join(CHOICES)}")
-    if choice == "numpy":
-        return "numpy", None
     try:
         import numba
     except ImportError as exc:
         if choice == "numba":
             raise RenderError(f"{ENV}=numba but numba cannot be imported ({exc}): pip install 'scenesem[jit]'") from exc
         return "numpy", None
-    return "numba", numba
+    return ("numpy" if choice == "numpy" else "numba"), numba
 
 
 #: ``"numba"`` or ``"numpy"``: the implementation this process uses.
 BACKEND, _numba = _select()
-#: True when the compiled kernels are in use.
+#: True when the stages call the compiled kernels (tests may switch it; worker processes read ``SCENESEM_KERNELS``).
 ACTIVE = BACKEND == "numba"
+#: True when the kernels below are compiled (numba is installed), whichever implementation is active.
+COMPILED = _numba is not None
 
 
 def _jit(fn):
@@ -277,6 +278,36 @@ def _power_heuristic(a, b):
 
 
 @_jit
+def _nee_vertex(glossy, nx, ny, nz, gx, gy, gz, dx, dy, dz, m, diffuse_tab, f0_tab, alpha_tab, b0, b1, b2,
+                lx, ly, lz, le0, le1, le2, pl, inv_sel):
+    """One vertex of ``scatter.sample_light`` after the light's ``sample``: (contribution x3, sends a shadow ray)."""
+    tx, ty, tz, bx, by, bz = _basis(nx, ny, nz)
+    vx, vy, vz = -dx, -dy, -dz
+    wox = vx * tx + vy * ty + vz * tz
+    woy = vx * bx + vy * by + vz * bz
+    woz = vx * nx + vy * ny + vz * nz
+    d0, d1, d2 = diffuse_tab[0, m], diffuse_tab[1, m], diffuse_tab[2, m]
+    wix = lx * tx + ly * ty + lz * tz
+    wiy = lx * bx + ly * by + lz * bz
+    wiz = lx * nx + ly * ny + lz * nz
+    if glossy:
+        f00, f01, f02, alpha = f0_tab[0, m], f0_tab[1, m], f0_tab[2, m], alpha_tab[m]
+        p_spec, dp0, dp1, dp2, lam_o, inv4, pss, pdop = _lobe_terms(wox, woy, woz, d0, d1, d2, f00, f01, f02, alpha)
+        fc0, fc1, fc2, pdf_b = _glossy_eval(wox, woy, woz, wix, wiy, wiz, f00, f01, f02, alpha, p_spec,
+                                            dp0, dp1, dp2, lam_o, inv4, pss, pdop)
+    else:
+        pdf_b = _max(wiz, _F0) * _INV_PI
+        fc0, fc1, fc2 = d0 * pdf_b, d1 * pdf_b, d2 * pdf_b
+    w = _power_heuristic(pl, pdf_b) if pl > _F0 else _F1
+    w = w * inv_sel
+    c0 = b0 * fc0 * le0 * w
+    c1 = b1 * fc1 * le1 * w
+    c2 = b2 * fc2 * le2 * w
+    ok = (lx * gx + ly * gy + lz * gz > _F0) and woz > _F0 and _max(_max(c0, c1), c2) > _F0
+    return c0, c1, c2, ok
+
+
+@_jit
 def nee_opaque(glossy, ns, ng, directions, mat, diffuse_tab, f0_tab, alpha_tab, beta, wi, le, pdf_l, inv_sel):
     """Light-sample contributions at diffuse/glossy vertices (``scatter.sample_light`` after the lights' ``sample``).
 
@@ -288,38 +319,181 @@ def nee_opaque(glossy, ns, ng, directions, mat, diffuse_tab, f0_tab, alpha_tab, 
     ok = np.zeros(n, dtype=np.bool_)
     one_sel = inv_sel.shape[0] == 1
     for i in range(n):
-        nx, ny, nz = ns[0, i], ns[1, i], ns[2, i]
-        tx, ty, tz, bx, by, bz = _basis(nx, ny, nz)
-        vx, vy, vz = -directions[0, i], -directions[1, i], -directions[2, i]
-        wox = vx * tx + vy * ty + vz * tz
-        woy = vx * bx + vy * by + vz * bz
-        woz = vx * nx + vy * ny + vz * nz
-        m = mat[i]
-        d0, d1, d2 = diffuse_tab[0, m], diffuse_tab[1, m], diffuse_tab[2, m]
-        lx, ly, lz = wi[0, i], wi[1, i], wi[2, i]
-        wix = lx * tx + ly * ty + lz * tz
-        wiy = lx * bx + ly * by + lz * bz
-        wiz = lx * nx + ly * ny + lz * nz
-        if glossy:
-            f00, f01, f02, alpha = f0_tab[0, m], f0_tab[1, m], f0_tab[2, m], alpha_tab[m]
-            p_spec, dp0, dp1, dp2, lam_o, inv4, pss, pdop = _lobe_terms(wox, woy, woz, d0, d1, d2, f00, f01, f02, alpha)
-            fc0, fc1, fc2, pdf_b = _glossy_eval(wox, woy, woz, wix, wiy, wiz, f00, f01, f02, alpha, p_spec,
-                                                dp0, dp1, dp2, lam_o, inv4, pss, pdop)
-        else:
-            pdf_b = _max(wiz, _F0) * _INV_PI
-            fc0, fc1, fc2 = d0 * pdf_b, d1 * pdf_b, d2 * pdf_b
-        pl = pdf_l[i]
-        w = _power_heuristic(pl, pdf_b) if pl > _F0 else _F1
-        w = w * inv_sel[0 if one_sel else i]
-        c0 = beta[0, i] * fc0 * le[0, i] * w
-        c1 = beta[1, i] * fc1 * le[1, i] * w
-        c2 = beta[2, i] * fc2 * le[2, i] * w
+        c0, c1, c2, ok[i] = _nee_vertex(
+            glossy, ns[0, i], ns[1, i], ns[2, i], ng[0, i], ng[1, i], ng[2, i],
+            directions[0, i], directions[1, i], directions[2, i], mat[i], diffuse_tab, f0_tab, alpha_tab,
+            beta[0, i], beta[1, i], beta[2, i], wi[0, i], wi[1, i], wi[2, i], le[0, i], le[1, i], le[2, i],
+            pdf_l[i], inv_sel[0 if one_sel else i])
         contrib[0, i] = c0
         contrib[1, i] = c1
         contrib[2, i] = c2
-        facing = woz > _F0
-        ok[i] = (lx * ng[0, i] + ly * ng[1, i] + lz * ng[2, i] > _F0) and facing and _max(_max(c0, c1), c2) > _F0
     return contrib, ok
+
+
+# ---------------------------------------------------------------------- lights
+#: Light kinds of :func:`nee_lights` (``lights._Light.kernel_params``).
+LIGHT_DISTANT, LIGHT_POINT, LIGHT_SPHERE, LIGHT_RECT, LIGHT_DISK, LIGHT_DOME = range(6)
+#: Lengths of a light's float64 and float32 parameter rows.
+LIGHT_F64, LIGHT_F32 = 16, 20
+_TWO_PI64 = 2.0 * np.pi
+_TINY64 = 1e-300
+
+
+@_jit
+def _cone_local(u0, u1, omc_max):
+    """``sampling.uniform_cone`` of one sample (float32)."""
+    omc = u0 * omc_max
+    sin_t = np.sqrt(_max(_F0, omc * (_F2 - omc)))
+    phi = _TWO_PI * u1
+    return sin_t * np.cos(phi), sin_t * np.sin(phi), _F1 - omc
+
+
+@_jit
+def _light_sample(kind, f64, f32, px, py, pz, nx, ny, nz, u0, u1):
+    """One light's ``sample`` at one point: (wi x3 float32, dist float64, le x3 float32, pdf float32)."""
+    inf = np.inf
+    if kind == LIGHT_DISTANT:
+        if f32[0] > _F0:
+            l0, l1, l2 = _cone_local(u0, u1, f32[1])
+            wx = f32[2] * l0 + f32[5] * l1 + f32[8] * l2
+            wy = f32[3] * l0 + f32[6] * l1 + f32[9] * l2
+            wz = f32[4] * l0 + f32[7] * l1 + f32[10] * l2
+        else:
+            wx, wy, wz = f32[11], f32[12], f32[13]
+        return wx, wy, wz, inf, f32[14], f32[15], f32[16], _F0
+    if kind == LIGHT_POINT:
+        vx = f64[0] - np.float64(px)
+        vy = f64[1] - np.float64(py)
+        vz = f64[2] - np.float64(pz)
+        d2 = max(vx * vx + vy * vy + vz * vz, _TINY64)
+        dist = np.sqrt(d2)
+        k = np.float32(1.0 / d2)
+        return (np.float32(vx / dist), np.float32(vy / dist), np.float32(vz / dist), dist,
+                f32[14] * k, f32[15] * k, f32[16] * k, _F0)
+    if kind == LIGHT_SPHERE:
+        vx = f32[0] - px
+        vy = f32[1] - py
+        vz = f32[2] - pz
+        d2 = np.float64(vx * vx + vy * vy + vz * vz)
+        r2 = f64[0] * f64[0]
+        outside = d2 > r2
+        safe_d2 = d2 if outside else 1.0
+        d = np.sqrt(safe_d2)
+        k = np.float32(1.0 / d)
+        w0, w1, w2 = vx * k, vy * k, vz * k
+        sin2 = min(1.0, r2 / safe_d2)
+        omc = sin2 / (1.0 + np.sqrt(max(0.0, 1.0 - sin2)))
+        l0, l1, l2 = _cone_local(u0, u1, np.float32(omc))
+        tx, ty, tz, bx, by, bz = _basis(w0, w1, w2)
+        wx = tx * l0 + bx * l1 + w0 * l2
+        wy = ty * l0 + by * l1 + w1 * l2
+        wz = tz * l0 + bz * l1 + w2 * l2
+        omc_t = np.float64(u0) * omc
+        cos_t = 1.0 - omc_t
+        disc = r2 - safe_d2 * (omc_t * (2.0 - omc_t))
+        dist = d * cos_t - np.sqrt(max(disc, 0.0))
+        if not outside:
+            return wx, wy, wz, 0.0, f32[14] * _F0, f32[15] * _F0, f32[16] * _F0, _F0
+        e = np.float32(_TWO_PI64 * omc)
+        pdf = np.float32(1.0 / (_TWO_PI64 * max(omc, _TINY64)))
+        return wx, wy, wz, dist, f32[14] * e, f32[15] * e, f32[16] * e, pdf
+    if kind == LIGHT_RECT or kind == LIGHT_DISK:
+        if kind == LIGHT_RECT:
+            a = np.float64(u0) - 0.5
+            b = np.float64(u1) - 0.5
+        else:
+            ca = 2.0 * np.float64(u0) - 1.0
+            cb = 2.0 * np.float64(u1) - 1.0
+            first = abs(ca) > abs(cb)
+            r = ca if first else cb
+            if ca == 0.0 and cb == 0.0:
+                phi = 0.0
+            elif first:
+                phi = (np.pi / 4.0) * (cb / ca)
+            else:
+                phi = (np.pi / 2.0) - (np.pi / 4.0) * (ca / cb)
+            a = r * np.cos(phi)
+            b = r * np.sin(phi)
+        vx = f64[3] * a + f64[6] * b + f64[0] - np.float64(px)
+        vy = f64[4] * a + f64[7] * b + f64[1] - np.float64(py)
+        vz = f64[5] * a + f64[8] * b + f64[2] - np.float64(pz)
+        d2 = max(vx * vx + vy * vy + vz * vz, _TINY64)
+        dist = np.sqrt(d2)
+        vx, vy, vz = vx / dist, vy / dist, vz / dist
+        cos_l = vx * f64[9] + vy * f64[10] + vz * f64[11]
+        ok = cos_l > 0
+        pdf = d2 / (f64[12] * (cos_l if ok else 1.0))
+        k = np.float32(1.0 / pdf) if ok else _F0
+        return (np.float32(vx), np.float32(vy), np.float32(vz), dist, f32[14] * k, f32[15] * k, f32[16] * k,
+                np.float32(pdf) if ok else _F0)
+    # dome: cosine-weighted about the shading normal
+    r = np.sqrt(u0)
+    phi = _TWO_PI * u1
+    l0 = r * np.cos(phi)
+    l1 = r * np.sin(phi)
+    l2 = np.sqrt(_max(_F0, _F1 - u0))
+    tx, ty, tz, bx, by, bz = _basis(nx, ny, nz)
+    wx = tx * l0 + bx * l1 + nx * l2
+    wy = ty * l0 + by * l1 + ny * l2
+    wz = tz * l0 + bz * l1 + nz * l2
+    if l2 > _F0:
+        pdf = l2 * _INV_PI
+        k = _F1 / pdf
+    else:
+        pdf = _F0
+        k = _F0
+    return wx, wy, wz, inf, f32[14] * k, f32[15] * k, f32[16] * k, pdf
+
+
+@_jit
+def nee_lights(glossy, p, ns, ng, offset, directions, mat, diffuse_tab, f0_tab, alpha_tab, beta, lu0, lu1, u_select,
+               kinds, f64, f32, cdf, select32, inv_select, shorten):
+    """``scatter.sample_light`` whole: choose a light, sample it, weight the contribution, make the shadow rays.
+
+    Returns the shadow rays of the vertices that can add light: ``rows`` (m,)
+    int64 (ascending), ``origins`` (3, m) float32, ``directions`` (3, m)
+    float32, ``tmax`` (m,) float64, ``contribution`` (3, m) float32.
+    """
+    n = p.shape[1]
+    count = kinds.shape[0]
+    rows = np.zeros(n, dtype=np.int64)
+    org = np.zeros((3, n), dtype=np.float32)
+    wis = np.zeros((3, n), dtype=np.float32)
+    tmax = np.zeros(n, dtype=np.float64)
+    con = np.zeros((3, n), dtype=np.float32)
+    m = 0
+    for i in range(n):
+        j = 0
+        if count > 1:
+            u = np.float64(u_select[i])
+            while j < count and cdf[j] <= u:
+                j += 1
+            if j > count - 1:
+                j = count - 1
+        px, py, pz = p[0, i], p[1, i], p[2, i]
+        nx, ny, nz = ns[0, i], ns[1, i], ns[2, i]
+        wx, wy, wz, dist, le0, le1, le2, pdf = _light_sample(kinds[j], f64[j], f32[j], px, py, pz, nx, ny, nz,
+                                                              lu0[i], lu1[i])
+        gx, gy, gz = ng[0, i], ng[1, i], ng[2, i]
+        c0, c1, c2, ok = _nee_vertex(
+            glossy, nx, ny, nz, gx, gy, gz, directions[0, i], directions[1, i], directions[2, i], mat[i],
+            diffuse_tab, f0_tab, alpha_tab, beta[0, i], beta[1, i], beta[2, i], wx, wy, wz, le0, le1, le2,
+            pdf * select32[j], inv_select[j])
+        if ok:
+            rows[m] = i
+            o = offset[i]
+            org[0, m] = px + gx * o
+            org[1, m] = py + gy * o
+            org[2, m] = pz + gz * o
+            wis[0, m] = wx
+            wis[1, m] = wy
+            wis[2, m] = wz
+            tmax[m] = dist * shorten if np.isfinite(dist) else np.inf
+            con[0, m] = c0
+            con[1, m] = c1
+            con[2, m] = c2
+            m += 1
+    return rows[:m], org[:, :m], wis[:, :m], tmax[:m], con[:, :m]
 
 
 @_jit

@@ -50,7 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from semantics_cli.model.scene import Light
-from semantics_cli.render import vec
+from semantics_cli.render import kernels, vec
 from semantics_cli.render.sampling import (
     concentric_disk,
     cosine_hemisphere,
@@ -122,6 +122,19 @@ class _Light(ABC):
     def irradiance(self, centre: np.ndarray, radius: float) -> float:
         """Rough luminance of the irradiance it casts on the scene (for light selection)."""
 
+    def kernel_params(self) -> tuple[int, np.ndarray, np.ndarray]:
+        """This light for ``kernels.nee_lights``: its kind and its float64 and float32 parameter rows."""
+        f64 = np.zeros(kernels.LIGHT_F64)
+        f32 = np.zeros(kernels.LIGHT_F32, dtype=np.float32)
+        f32[14:17] = self._emission32().ravel()
+        return self._kernel_fill(f64, f32), f64, f32
+
+    def _emission32(self) -> np.ndarray:
+        return self.radiance32
+
+    def _kernel_fill(self, f64: np.ndarray, f32: np.ndarray) -> int:
+        raise NotImplementedError
+
 
 class DistantLight(_Light):
     kind = "distant"
@@ -160,6 +173,16 @@ class DistantLight(_Light):
     def irradiance(self, centre, radius):
         return float(_LUMA @ self.perpendicular_irradiance)
 
+    def _emission32(self):
+        return self._le
+
+    def _kernel_fill(self, f64, f32):
+        f32[0] = 1.0 if self.cone else 0.0
+        f32[1] = np.float32(self.one_minus_cos)
+        f32[2:5], f32[5:8], f32[8:11] = (c.ravel() for c in self.frame)
+        f32[11:14] = self.towards.astype(np.float32)
+        return kernels.LIGHT_DISTANT
+
 
 class PointLight(_Light):
     """A ``treatAsPoint`` sphere light: intensity ``L pi r^2`` (``L / 4`` when normalized)."""
@@ -185,6 +208,13 @@ class PointLight(_Light):
     def irradiance(self, centre, radius):
         d2 = float(np.sum((self.position - centre) ** 2)) + radius * radius
         return float(_LUMA @ self.intensity) / d2
+
+    def _emission32(self):
+        return self._intensity
+
+    def _kernel_fill(self, f64, f32):
+        f64[0:3] = self.position
+        return kernels.LIGHT_POINT
 
 
 class SphereLight(_Light):
@@ -260,6 +290,11 @@ class SphereLight(_Light):
         d2 = float(np.sum((self.centre - centre) ** 2)) + radius * radius
         return float(_LUMA @ self.radiance) * np.pi * self.r * self.r / d2
 
+    def _kernel_fill(self, f64, f32):
+        f32[0:3] = self.centre.astype(np.float32)
+        f64[0] = self.r
+        return kernels.LIGHT_SPHERE
+
 
 class _PlanarLight(_Light):
     """Rect and disk: one-sided emitters in the local XY plane, facing local -Z."""
@@ -321,6 +356,14 @@ class _PlanarLight(_Light):
     def irradiance(self, centre, radius):
         d2 = float(np.sum((self.centre - centre) ** 2)) + radius * radius
         return float(_LUMA @ self.radiance) * self.area / d2
+
+    def _kernel_fill(self, f64, f32):
+        f64[0:3] = self.centre
+        f64[3:6] = self.ex.ravel()
+        f64[6:9] = self.ey.ravel()
+        f64[9:12] = self.nz
+        f64[12] = self.area
+        return kernels.LIGHT_RECT if self.kind == "rect" else kernels.LIGHT_DISK
 
 
 class RectLight(_PlanarLight):
@@ -384,6 +427,9 @@ class DomeLight(_Light):
 
     def irradiance(self, centre, radius):
         return float(_LUMA @ self.radiance) * np.pi
+
+    def _kernel_fill(self, f64, f32):
+        return kernels.LIGHT_DOME
 
 
 _KINDS = {"distant": DistantLight, "rect": RectLight, "disk": DiskLight, "dome": DomeLight}
@@ -467,6 +513,14 @@ class LightTable:
     def hittable(self) -> tuple:
         """Lights that rays can hit (sphere, rect, disk)."""
         return tuple(p for p in self.lights if p.hittable)
+
+    def kernel_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The lights for ``kernels.nee_lights``: kinds (L,) int64, float64 (L, k) and float32 (L, k) parameters,
+        selection probabilities (L,) float32 and their inverses (L,) float32."""
+        rows = [p.kernel_params() for p in self.lights]
+        return (np.array([r[0] for r in rows], dtype=np.int64), np.stack([r[1] for r in rows]),
+                np.stack([r[2] for r in rows]), self.select_prob.astype(np.float32),
+                (1.0 / self.select_prob).astype(np.float32))
 
     def choose(self, u: np.ndarray) -> np.ndarray:
         """Light index (n,) int64 for uniforms ``u`` (n,)."""

@@ -130,6 +130,13 @@ def sample_light(ctx: FrameContext, depth: int, paths: PathState, v: OpaqueVerti
     ns, ng, p = si.ns, si.ng, si.p
     n = p.shape[1]
     lu0, lu1 = ctx.sampler.get2d(pair_index(depth, PAIR_LIGHT), paths.keys)
+    if kernels.ACTIVE and ctx.light_kernel_tables is not None:
+        m = ctx.materials
+        kinds, f64, f32, select32, inv_select = ctx.light_kernel_tables
+        return ShadowRays(*kernels.nee_lights(
+            v.glossy, p, ns, ng, si.offset, v.directions, v.mat, m.diffuse, m.f0, m.alpha, paths.beta, lu0, lu1,
+            v.u_select, kinds, f64, f32, ctx.lights.cdf, select32, inv_select, SHADOW_SHORTEN,
+        ))
     lights = ctx.lights.lights
     if len(lights) == 1:
         wi, dist, le, pdf_l = lights[0].sample(p, ns, lu0, lu1)

@@ -20,7 +20,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from semantics_cli.model.scene import Camera, FrameScene
-from semantics_cli.render import vec
+from semantics_cli.render import kernels, vec
 from semantics_cli.render.accel import AcceleratorLike
 from semantics_cli.render.bsdf import KIND_GLASS, MaterialTable
 from semantics_cli.render.config import RenderConfig
@@ -69,6 +69,8 @@ class FrameContext:
         self.multi_kind = np.unique(self.object_kind[:-1]).shape[0] > 1
         self.guides = "albedo" in config.aovs
         self.first_hit_albedo = self.materials.first_hit_albedo() if self.guides else None
+        #: the lights as ``kernels.nee_lights`` reads them (compiled kernels only)
+        self.light_kernel_tables = self.lights.kernel_tables() if kernels.ACTIVE else None
 
 
 

@@ -1,0 +1,233 @@
+"""The compiled kernels (``render/kernels.py``, numba) against the numpy reference, stage by stage and whole.
+
+Every stage is run twice on the same inputs, once with ``kernels.ACTIVE`` off
+(numpy, the reference) and once on (numba). Integer work and float32
+arithmetic without ``sin``/``cos`` must agree bit for bit; the warps that call
+``sin``/``cos`` (numpy's SIMD float32 versions vs the C library's) agree to
+a few ulps: the tolerances below are the measured worst cases with a margin.
+Skipped only when numba cannot be imported.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+import pytest
+
+from semantics_cli.model.scene import Light
+from semantics_cli.render import RenderConfig, RenderPool, kernels, make_accelerator, render_frame, scatter
+from semantics_cli.render import testscenes as ts
+from semantics_cli.render.bsdf import KIND_GLASS, KIND_GLOSSY, KIND_LAMBERT
+from semantics_cli.render.path import compact_to_hits, generate_camera_paths, intersect, surface_interactions
+from semantics_cli.render.sampling import PathSampler, pair_index
+from semantics_cli.render.surface import interact
+from semantics_cli.render.tiles import SamplePass, Tile
+from semantics_cli.render.wavefront import FrameContext
+
+pytestmark = pytest.mark.skipif(not kernels.COMPILED, reason="numba is not installed (pip install 'scenesem[jit]')")
+
+#: Unit directions through the sin/cos warps: measured worst difference 1.5e-6 (GGX visible-normal
+#: sampling: about 12 ulps of 1), 1.2e-7 for the light warps; allowed 4e-6.
+DIRECTION_ATOL = 4e-6
+#: Their light contributions: measured worst relative difference 1.3e-5 (dome, sphere); allowed 5e-5.
+CONTRIB_RTOL = 5e-5
+
+
+@pytest.fixture
+def use_kernels(monkeypatch):
+    """``use_kernels(True/False)`` switches the stages' implementation for the rest of the test."""
+
+    def switch(on: bool) -> None:
+        monkeypatch.setattr(kernels, "ACTIVE", on)
+
+    return switch
+
+
+def _both(use_kernels, fn, first, *args):
+    """``fn(first, *deep copies of args)`` with numpy, then with numba: (reference, compiled, the args after each)."""
+    out = []
+    for on in (False, True):
+        use_kernels(on)
+        a = copy.deepcopy(args)
+        out.append((fn(first, *a), a))
+    return out[0][0], out[1][0], out[0][1], out[1][1]
+
+
+def _context(use_kernels, lights=None, on=True, width=48, height=27):
+    frame = ts.table_frame(0.3)
+    if lights is not None:
+        frame = dataclasses.replace(frame, lights=tuple(lights))
+    use_kernels(on)  # the light tables for the kernels are built with the context
+    return FrameContext(frame, ts.table_camera(width, height), RenderConfig(max_depth=8), make_accelerator(frame))
+
+
+def _first_hits(ctx, samples=8):
+    tile = Tile("beauty", 0, ctx.camera.width * ctx.camera.height)
+    _, wave = generate_camera_paths(ctx, tile, SamplePass(0, samples))
+    hits = intersect(ctx, wave)
+    return compact_to_hits(ctx, wave, hits)
+
+
+def _kind_rows(ctx, mat, bounds, kind):
+    starts = np.concatenate([[0], bounds[:-1]])
+    return slice(int(starts[kind]), int(bounds[kind]))
+
+
+def test_sampler_pairs_are_bit_identical(use_kernels):
+    sampler = PathSampler(11, 42)
+    rng = np.random.default_rng(0)
+    keys = PathSampler.path_keys(rng.integers(0, 2**31, 50_000), rng.integers(0, 2**20, 50_000))
+    for pair in (0, pair_index(0, 0), pair_index(0, 1), pair_index(0, 2), pair_index(5, 3)):  # Sobol and hashed
+        ref, got, _, _ = _both(use_kernels, sampler.get2d, pair, keys)
+        for r, g in zip(ref, got, strict=True):
+            assert g.dtype == r.dtype == np.float32
+            np.testing.assert_array_equal(g, r)
+        assert 0.45 < ref[0].mean() < 0.55  # uniform in [0, 1)
+
+
+def test_surface_interactions_are_bit_identical(use_kernels):
+    ctx = _context(use_kernels)
+    paths, hits, dirs, _ = _first_hits(ctx)
+    (si_ref, mat_ref), (si, mat), _, _ = _both(use_kernels, surface_interactions, ctx, hits, dirs)
+
+    np.testing.assert_array_equal(mat, mat_ref)
+    for f in dataclasses.fields(si):  # every field, dtypes included
+        r, g = getattr(si_ref, f.name), getattr(si, f.name)
+        assert g.dtype == r.dtype, f.name
+        np.testing.assert_array_equal(g, r, err_msg=f.name)
+    # the reference is surface.interact itself
+    direct = interact(ctx.table, hits.prim, hits.u, hits.v, hits.ng, hits.object, dirs)
+    np.testing.assert_array_equal(direct.ns, si.ns)
+
+
+def test_dielectric_scattering_is_bit_identical(use_kernels):
+    ctx = _context(use_kernels)
+    paths, hits, dirs, bounds = _first_hits(ctx, samples=16)
+    si, mat = surface_interactions(ctx, hits, dirs)
+    rows = _kind_rows(ctx, mat, bounds, KIND_GLASS)
+    assert rows.stop - rows.start > 100
+    sub_si = scatter.Interaction(*(getattr(si, f.name)[..., rows] for f in dataclasses.fields(si)))
+    ref, got, _, _ = _both(
+        use_kernels, lambda p, s_, d, m: scatter.scatter_dielectric(ctx, 0, p, s_, d, m),
+        paths.slice(rows), sub_si, dirs[:, rows], mat[rows])
+    for name in ("directions", "alive", "side"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(ref, name), err_msg=name)
+    for name in ("beta", "prev_pdf", "prev_ns", "eta_scale"):
+        np.testing.assert_array_equal(getattr(got.paths, name), getattr(ref.paths, name), err_msg=name)
+    assert (ref.side < 0).any() and (ref.side > 0).any()  # both refraction and reflection happened
+
+
+@pytest.mark.parametrize("kind", [KIND_GLOSSY, KIND_LAMBERT])
+def test_opaque_bsdf_sampling_matches_to_float32_warps(use_kernels, kind):
+    ctx = _context(use_kernels)
+    paths, hits, dirs, bounds = _first_hits(ctx, samples=16)
+    si, mat = surface_interactions(ctx, hits, dirs)
+    rows = _kind_rows(ctx, mat, bounds, KIND_GLOSSY)  # the table's opaque materials are glossy
+    sub_si = scatter.Interaction(*(getattr(si, f.name)[..., rows] for f in dataclasses.fields(si)))
+    sub = paths.slice(rows)
+    stage = scatter.scatter_glossy if kind == KIND_GLOSSY else scatter.scatter_diffuse
+
+    def run(sub, sub_si, d, m):
+        v = scatter.prepare_opaque(ctx, 0, kind, sub, sub_si, d, m)
+        return stage(ctx, 0, sub, v)
+
+    ref, got, _, _ = _both(use_kernels, run, sub, sub_si, dirs[:, rows], mat[rows])
+    np.testing.assert_array_equal(got.alive, ref.alive)
+    np.testing.assert_allclose(got.directions, ref.directions, rtol=0, atol=DIRECTION_ATOL)
+    # measured: throughputs and pdfs came out bit-identical (the ulps of the directions do not reach them)
+    np.testing.assert_allclose(got.paths.beta, ref.paths.beta, rtol=CONTRIB_RTOL)
+    np.testing.assert_allclose(got.paths.prev_pdf, ref.paths.prev_pdf, rtol=CONTRIB_RTOL)
+    np.testing.assert_array_equal(got.paths.prev_ns, ref.paths.prev_ns)
+    assert ref.alive.mean() > 0.5 and (ref.paths.beta > 0).any()
+
+
+SUN = np.eye(4)
+SUN[:3, :3] = (ts.rotate_z(0.6) @ ts.rotate_x(0.7))[:3, :3]
+LIGHT_SETS = {
+    "distant_cone": [Light("/sun", "distant", SUN, (3.0, 2.9, 2.7), angle=0.53)],
+    "distant_delta": [Light("/sun", "distant", SUN, (3.0, 2.9, 2.7), angle=0.0)],
+    "sphere": [Light("/bulb", "sphere", ts.translate(-2.0, 1.5, 3.0), (40.0, 38.0, 35.0), radius=0.25)],
+    "point": [Light("/pt", "sphere", ts.translate(-2.0, 1.5, 3.0), (40.0, 38.0, 35.0), radius=0.25,
+                    treat_as_point=True)],
+    "rect": [Light("/rect", "rect", ts.translate(0.5, -0.5, 3.5), (9.0, 9.0, 9.0), width=1.5, height=0.7)],
+    "disk": [Light("/disk", "disk", ts.translate(-0.5, 0.5, 3.2), (9.0, 8.0, 7.0), radius=0.6)],
+    "dome": [Light("/dome", "dome", np.eye(4), (0.3, 0.4, 0.5))],
+    "mixed": [Light("/sun", "distant", SUN, (3.0, 2.9, 2.7), angle=0.53),
+              Light("/bulb", "sphere", ts.translate(-2.0, 1.5, 3.0), (40.0, 38.0, 35.0), radius=0.25),
+              Light("/rect", "rect", ts.translate(0.5, -0.5, 3.5), (9.0, 9.0, 9.0), width=1.5, height=0.7),
+              Light("/dome", "dome", np.eye(4), (0.3, 0.4, 0.5))],
+}
+
+
+@pytest.mark.parametrize("name", sorted(LIGHT_SETS))
+def test_light_sampling_matches_per_light_kind(use_kernels, name):
+    ref_ctx = _context(use_kernels, LIGHT_SETS[name], on=False)
+    ctx = _context(use_kernels, LIGHT_SETS[name], on=True)
+    assert ctx.light_kernel_tables is not None and ref_ctx.light_kernel_tables is None
+    paths, hits, dirs, bounds = _first_hits(ctx, samples=16)
+    si, mat = surface_interactions(ctx, hits, dirs)
+    rows = _kind_rows(ctx, mat, bounds, KIND_GLOSSY)
+    sub_si = scatter.Interaction(*(getattr(si, f.name)[..., rows] for f in dataclasses.fields(si)))
+    sub = paths.slice(rows)
+    out = {}
+    for on, c in ((False, ref_ctx), (True, ctx)):
+        use_kernels(on)
+        v = scatter.prepare_opaque(c, 0, KIND_GLOSSY, sub, sub_si, dirs[:, rows], mat[rows])
+        out[on] = scatter.sample_light(c, 0, sub, v)
+    ref, got = out[False], out[True]
+    np.testing.assert_array_equal(got.rows, ref.rows)
+    assert ref.rows.size > 0.2 * len(sub)  # most vertices see some light
+    np.testing.assert_array_equal(got.origins, ref.origins)
+    np.testing.assert_allclose(got.directions, ref.directions, rtol=0, atol=DIRECTION_ATOL)
+    np.testing.assert_allclose(got.tmax, ref.tmax, rtol=1e-6)
+    np.testing.assert_allclose(got.contribution, ref.contribution, rtol=CONTRIB_RTOL, atol=1e-6 * ref.contribution.max())
+    if name in ("point", "rect", "disk", "distant_delta"):  # no float32 sin/cos on these paths: bit for bit
+        np.testing.assert_array_equal(got.directions, ref.directions)
+        np.testing.assert_array_equal(got.contribution, ref.contribution)
+
+
+def _table_render(spp=16, **cfg):
+    frame = ts.table_frame(0.3)
+    return render_frame(frame, ts.table_camera(96, 54), RenderConfig(spp=spp, max_depth=8, filter="gaussian", **cfg))
+
+
+def test_whole_render_agrees_with_the_numpy_reference(use_kernels):
+    use_kernels(False)
+    ref = _table_render()
+    use_kernels(True)
+    got = _table_render()
+    a, b = ref.beauty[..., :3].astype(np.float64), got.beauty[..., :3].astype(np.float64)
+    np.testing.assert_array_equal(got.beauty[..., 3], ref.beauty[..., 3])  # alpha: the same primary hits
+    assert abs(ref.stats.closest_rays - got.stats.closest_rays) <= 1e-3 * ref.stats.closest_rays
+    # measured at 96x54, 16 spp: 2.7 % of the pixels differ at all, by at most 1.2e-6 (image max ~2), and the
+    # means by 2.6e-9 relative. An ulp in a sampled direction could also send a path elsewhere (a roulette or
+    # Fresnel decision on its edge), so a few pixels may differ by more: allowed 1 % of them above 1e-4.
+    d = np.abs(a - b).max(axis=-1)
+    assert (d > 0).mean() < 0.2
+    assert (d > 1e-4 * max(a.max(), 1.0)).mean() < 0.01
+    assert abs(a.mean() - b.mean()) < 1e-5 * a.mean()
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_worker_count_does_not_change_a_pixel(use_kernels, monkeypatch, backend):
+    monkeypatch.setenv(kernels.ENV, backend)  # the worker processes choose from the environment
+    use_kernels(backend == "numba")
+    one = _table_render(spp=4)
+    with RenderPool(2, "process") as pool:
+        frame = ts.table_frame(0.3)
+        cfg = RenderConfig(spp=4, max_depth=8, filter="gaussian", workers=2)
+        two = render_frame(frame, ts.table_camera(96, 54), cfg, pool=pool)
+    assert two.beauty.tobytes() == one.beauty.tobytes()
+
+
+def test_kernel_choice_comes_from_the_environment(monkeypatch):
+    from semantics_cli.errors import RenderError
+
+    for choice, backend in (("numpy", "numpy"), ("numba", "numba"), ("auto", "numba"), ("", "numba")):
+        monkeypatch.setenv(kernels.ENV, choice)
+        assert kernels._select()[0] == backend
+    monkeypatch.setenv(kernels.ENV, "fortran")
+    with pytest.raises(RenderError, match="SCENESEM_KERNELS"):
+        kernels._select()
