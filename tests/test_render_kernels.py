@@ -87,6 +87,33 @@ def test_sampler_pairs_are_bit_identical(use_kernels):
         assert 0.45 < ref[0].mean() < 0.55  # uniform in [0, 1)
 
 
+@pytest.mark.parametrize("pixel_filter", ["gaussian", "box"])
+def test_camera_paths_and_closest_hits_are_bit_identical(use_kernels, pixel_filter):
+    frame = ts.table_frame(0.3)
+    frame.dynamic = np.array(["ring" in p for p in frame.paths])  # two Embree scenes: their hits are merged
+    assert frame.dynamic.any()
+    ctx = FrameContext(frame, ts.table_camera(40, 30), RenderConfig(filter=pixel_filter), make_accelerator(frame))
+    tile, sample_pass = Tile("beauty", 130, 700), SamplePass(first_sample=3, samples=5)
+    (s_ref, w_ref), (s_got, w_got), _, _ = _both(use_kernels, generate_camera_paths, ctx, tile, sample_pass)
+    np.testing.assert_array_equal(s_got.pixel, s_ref.pixel)
+    np.testing.assert_array_equal(s_got.weight, s_ref.weight)
+    for name in ("origins", "directions", "tmax"):
+        r, g = getattr(w_ref, name), getattr(w_got, name)
+        assert g.dtype == r.dtype, name
+        np.testing.assert_array_equal(g, r, err_msg=name)
+    np.testing.assert_array_equal(w_got.paths.keys, w_ref.paths.keys)
+    ref, got, _, _ = _both(use_kernels, intersect, ctx, w_ref)
+    assert 0.2 < ref.hit.mean() < 1.0  # hits and misses
+    hit = ref.hit
+    for f in dataclasses.fields(ref):  # u, v are only defined at hits
+        r, g = getattr(ref, f.name), getattr(got, f.name)
+        assert g.dtype == r.dtype, f.name
+        np.testing.assert_array_equal(g[..., hit] if f.name in ("u", "v") else g, r[..., hit] if f.name in ("u", "v") else r)
+    shadow = ctx.accel.occluded(w_ref.origins, w_ref.directions, np.full(w_ref.origins.shape[1], 3.0))
+    use_kernels(False)
+    np.testing.assert_array_equal(shadow, ctx.accel.occluded(w_ref.origins, w_ref.directions, np.full(w_ref.origins.shape[1], 3.0)))
+
+
 def test_surface_interactions_are_bit_identical(use_kernels):
     ctx = _context(use_kernels)
     paths, hits, dirs, _ = _first_hits(ctx)

@@ -24,6 +24,7 @@ from embreex.mesh_construction import TriangleMesh
 
 from semantics_cli.errors import RenderError
 from semantics_cli.model.scene import FrameScene
+from semantics_cli.render import kernels
 from semantics_cli.render.rays import HitBatch
 from semantics_cli.render.surface import SurfaceTable
 
@@ -147,6 +148,14 @@ class Accelerator:
         self.frame = frame
 
     # ------------------------------------------------------------------ queries
+    @staticmethod
+    def _ray_rows(origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float):
+        """The rays as Embree reads them (see :meth:`prepare_rays`), in one compiled pass when kernels are on."""
+        if kernels.ACTIVE:
+            t = np.asarray(tmax, dtype=np.float64)
+            return kernels.ray_rows(origins, directions, t.reshape(-1) if t.ndim else t.reshape(1), _EMBREE_FAR)
+        return _rows(origins), _rows(directions), _extent(tmax, origins.shape[1])
+
     def intersect(self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float) -> HitBatch:
         """Closest hits.
 
@@ -165,9 +174,11 @@ class Accelerator:
         """
         n = origins.shape[1]
         table = self.surfaces
-        o = _rows(origins)
-        d = _rows(directions)
-        tfar = _extent(tmax, n)
+        if table is None:
+            raise RenderError("accelerator used before update(frame)")
+        o, d, tfar = self._ray_rows(origins, directions, tmax)
+        if kernels.ACTIVE:
+            return self._intersect_compiled(o, d, tfar)
         prim = np.full(n, -1, dtype=np.int64)
         u = np.zeros(n, dtype=np.float32)
         v = np.zeros(n, dtype=np.float32)
@@ -190,9 +201,24 @@ class Accelerator:
                 u[got] = res["u"][got]
                 v[got] = res["v"][got]
                 t[got] = res["tfar"][got]
-        if table is None:
-            raise RenderError("accelerator used before update(frame)")
         return HitBatch(t, prim, np.take(table.tri_object, prim), u, v, np.take(table.ng, prim, axis=1))
+
+    def _intersect_compiled(self, o: np.ndarray, d: np.ndarray, tfar: np.ndarray) -> HitBatch:
+        """:meth:`intersect` on prepared rays with the hits folded and looked up by compiled kernels."""
+        n = o.shape[0]
+        prim = np.full(n, -1, dtype=np.int64)
+        t = np.full(n, np.inf, dtype=np.float32)
+        u = np.zeros(n, dtype=np.float32)
+        v = np.zeros(n, dtype=np.float32)
+        first = True
+        for part in (self._static, self._dynamic):
+            if part is not None:
+                res = part.intersect(o, d, tfar)  # tfar shrinks in place on hits: later parts must be closer
+                kernels.merge_hits(first, prim, t, u, v, res["primID"], res["geomID"], res["tfar"], res["u"], res["v"],
+                                   part.global_index)
+                first = False
+        obj, ng = kernels.hit_tables(prim, self.surfaces.tri_object, self.surfaces.ng)
+        return HitBatch(t, prim, obj, u, v, ng)
 
     def closest_objects(self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float) -> np.ndarray:
         """Object index of each ray's closest hit (-1: miss); the same hits as :meth:`intersect`.
@@ -274,9 +300,7 @@ class Accelerator:
         (n,) bool
         """
         n = origins.shape[1]
-        o = _rows(origins)
-        d = _rows(directions)
-        tfar = _extent(tmax, n)
+        o, d, tfar = self._ray_rows(origins, directions, tmax)
         blocked = np.zeros(n, dtype=bool)
         if self._static is not None:
             blocked = self._static.occluded(o, d, tfar)

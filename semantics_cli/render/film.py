@@ -85,6 +85,12 @@ class PixelFilter:
             out[:, 1] = 0.5 + self._inverse_cdf(u1)
         return out, np.ones(n, dtype=np.float32)
 
+    def kernel_table(self) -> tuple[bool, int, np.ndarray, np.ndarray]:
+        """The filter for ``kernels.camera_paths``: gaussian or box, and the inverse CDF's knots and steps."""
+        if self.name == "gaussian":
+            return True, _KNOTS, self._x, self._dx
+        return False, _KNOTS, np.zeros(1), np.zeros(1)
+
     def _inverse_cdf(self, u: np.ndarray) -> np.ndarray:
         """The tabulated inverse CDF at ``u`` (n,) in [0, 1): linear between uniformly spaced knots.
 

@@ -111,6 +111,22 @@ def _laine_karras(x, seed):
 
 
 @_jit
+def _sobol_one(k, key32, tables):
+    """The Owen-scrambled Sobol pair of one path key: two uint32 values (top 24 bits used)."""
+    pixel = k >> _U64(32)
+    sample = k & _M32
+    seed = _mix32(pixel ^ key32)
+    index = _reverse32(_laine_karras(_reverse32(sample), seed))
+    seed_x = _mix32(seed ^ _U64(0x68BC21EB))
+    seed_y = _mix32(seed_x ^ _U64(0x02E5BE93))
+    x = _reverse32(_laine_karras(index, seed_x))
+    s1 = (_U64(tables[0, index & _U64(0xFF)]) ^ _U64(tables[1, (index >> _U64(8)) & _U64(0xFF)])
+          ^ _U64(tables[2, (index >> _U64(16)) & _U64(0xFF)]) ^ _U64(tables[3, index >> _U64(24)]))
+    y = _reverse32(_laine_karras(s1, seed_y))
+    return np.float32(x >> _U64(8)) * _INV_2_24, np.float32(y >> _U64(8)) * _INV_2_24
+
+
+@_jit
 def sobol2d(keys, key32, tables):
     """Owen-scrambled Sobol pair of each path key (``sampling.PathSampler.get2d``'s Sobol branch).
 
@@ -121,20 +137,69 @@ def sobol2d(keys, key32, tables):
     u0 = np.zeros(n, dtype=np.float32)
     u1 = np.zeros(n, dtype=np.float32)
     for i in range(n):
-        k = keys[i]
-        pixel = k >> _U64(32)
-        sample = k & _M32
-        seed = _mix32(pixel ^ key32)
-        index = _reverse32(_laine_karras(_reverse32(sample), seed))
-        seed_x = _mix32(seed ^ _U64(0x68BC21EB))
-        seed_y = _mix32(seed_x ^ _U64(0x02E5BE93))
-        x = _reverse32(_laine_karras(index, seed_x))
-        s1 = (_U64(tables[0, index & _U64(0xFF)]) ^ _U64(tables[1, (index >> _U64(8)) & _U64(0xFF)])
-              ^ _U64(tables[2, (index >> _U64(16)) & _U64(0xFF)]) ^ _U64(tables[3, index >> _U64(24)]))
-        y = _reverse32(_laine_karras(s1, seed_y))
-        u0[i] = np.float32(x >> _U64(8)) * _INV_2_24
-        u1[i] = np.float32(y >> _U64(8)) * _INV_2_24
+        u0[i], u1[i] = _sobol_one(keys[i], key32, tables)
     return u0, u1
+
+
+@_jit
+def _filter_offset(u, gaussian, knots, xs, dxs):
+    """``film.PixelFilter.sample``'s offset along one axis (float64)."""
+    if not gaussian:
+        return np.float64(u)
+    s = np.float64(u) * knots
+    k = min(np.int64(s), knots - 1)
+    s -= k
+    return 0.5 + (xs[k] + dxs[k] * s)
+
+
+@_jit
+def camera_paths(start, count, spp, first_sample, key32, tables, gaussian, knots, xs, dxs, width, height, lens, frame):
+    """``path.generate_camera_paths`` for a perspective camera: per sample (pixel-major) the tile-local pixel
+    (n,) int64, path key (n,) uint64, ray origin and unit direction (3, n) float32 and extent (n,) float64.
+
+    ``lens`` (8,) float64: horizontal and vertical aperture and offset, focal length, near, far;
+    ``frame`` (4, 3) float32: camera x, y, z axes and origin in world space.
+    """
+    n = count * spp
+    pixel = np.zeros(n, dtype=np.int64)
+    keys = np.zeros(n, dtype=np.uint64)
+    org = np.zeros((3, n), dtype=np.float32)
+    dirs = np.zeros((3, n), dtype=np.float32)
+    tmax = np.zeros(n, dtype=np.float64)
+    ha, va, ho, vo, focal, near, far = lens[0], lens[1], lens[2], lens[3], lens[4], lens[5], lens[6]
+    sx = 2.0 / width
+    sy = 2.0 / height
+    near32 = np.float32(near)
+    for i in range(n):
+        lp = i // spp
+        sample = i - lp * spp + first_sample
+        g = lp + start
+        pixel[i] = lp
+        k = (_U64(g) << _U64(32)) | _U64(sample)
+        keys[i] = k
+        fu0, fu1 = _sobol_one(k, key32, tables)
+        y = g // width
+        x = g - y * width
+        px = x + _filter_offset(fu0, gaussian, knots, xs, dxs)
+        py = y + _filter_offset(fu1, gaussian, knots, xs, dxs)
+        fx = (px * sx - 1.0) * (0.5 * ha) + ho
+        fy = (1.0 - py * sy) * (0.5 * va) + vo
+        dx = fx / focal
+        dy = fy / focal
+        dx32 = np.float32(dx)
+        dy32 = np.float32(dy)
+        w0 = frame[0, 0] * dx32 + frame[1, 0] * dy32 - frame[2, 0]
+        w1 = frame[0, 1] * dx32 + frame[1, 1] * dy32 - frame[2, 1]
+        w2 = frame[0, 2] * dx32 + frame[1, 2] * dy32 - frame[2, 2]
+        org[0, i] = w0 * near32 + frame[3, 0]
+        org[1, i] = w1 * near32 + frame[3, 1]
+        org[2, i] = w2 * near32 + frame[3, 2]
+        inv = _F1 / np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        dirs[0, i] = w0 * inv
+        dirs[1, i] = w1 * inv
+        dirs[2, i] = w2 * inv
+        tmax[i] = (far - near) * np.sqrt(dx * dx + dy * dy + 1.0)
+    return pixel, keys, org, dirs, tmax
 
 
 @_jit
@@ -707,6 +772,60 @@ def interact(p0, e1, e2, ng_tab, n0, dn1, dn2, smooth, offset_tab, tri_object, o
         obj[i] = o
         material[i] = object_material[o]
     return p, ngo, nso, front, offset, obj, material
+
+
+# ====================================================================== Embree glue
+@_jit
+def ray_rows(origins, directions, tmax, far):
+    """(3, n) origins and directions and (n,) or (1,) float64 extents -> Embree's (n, 3) float32 rows and
+    float32 extents clipped to ``far`` (``accel_embree._rows`` and ``_extent`` in one pass)."""
+    n = origins.shape[1]
+    o = np.zeros((n, 3), dtype=np.float32)
+    d = np.zeros((n, 3), dtype=np.float32)
+    t = np.zeros(n, dtype=np.float32)
+    one = tmax.shape[0] == 1
+    for i in range(n):
+        for c in range(3):
+            o[i, c] = np.float32(origins[c, i])
+            d[i, c] = np.float32(directions[c, i])
+        x = tmax[0 if one else i]
+        t[i] = np.float32(x if x <= far or x != x else far)
+    return o, d, t
+
+
+@_jit
+def merge_hits(first, prim, t, u, v, prim_id, geom_id, tfar, pu, pv, global_index):
+    """Fold one Embree part's closest hits into ``prim`` (n,) int64, ``t``, ``u``, ``v`` (n,) float32 in place.
+
+    The first part sets every ray (a miss: triangle -1, t inf); a later part, traced with extents clipped
+    to the hits so far, overwrites the rays it hit (``Accelerator.intersect``).
+    """
+    last = global_index.shape[0] - 1
+    for i in range(prim_id.shape[0]):
+        miss = geom_id[i] == -1
+        if first or not miss:
+            q = prim_id[i]
+            prim[i] = global_index[q if q >= 0 else last]
+            t[i] = np.inf if miss else tfar[i]
+            u[i] = pu[i]
+            v[i] = pv[i]
+
+
+@_jit
+def hit_tables(prim, tri_object, ng_tab):
+    """Object (n,) int32 and geometric normal (3, n) float32 of hit triangles ``prim`` (-1: the sentinel column)."""
+    n = prim.shape[0]
+    obj = np.zeros(n, dtype=np.int32)
+    ng = np.zeros((3, n), dtype=np.float32)
+    last = ng_tab.shape[1] - 1
+    for i in range(n):
+        g = prim[i]
+        k = g if g >= 0 else last
+        obj[i] = tri_object[k]
+        ng[0, i] = ng_tab[0, k]
+        ng[1, i] = ng_tab[1, k]
+        ng[2, i] = ng_tab[2, k]
+    return obj, ng
 
 
 # ====================================================================== warm-up

@@ -60,7 +60,7 @@ from semantics_cli.render import kernels, vec
 from semantics_cli.render.bsdf import KIND_GLASS, KIND_GLOSSY, KIND_LAMBERT
 from semantics_cli.render.camera import generate_camera_rays
 from semantics_cli.render.film import TileFilm
-from semantics_cli.render.rays import HitBatch
+from semantics_cli.render.rays import HitBatch, RayBatch
 from semantics_cli.render.sampling import PAIR_FILTER, PAIR_ROULETTE, pair_index, power_heuristic
 from semantics_cli.render.scatter import (
     prepare_opaque,
@@ -278,12 +278,21 @@ def generate_camera_paths(ctx: FrameContext, tile: Tile, sample_pass: SamplePass
     samples_per_pixel = sample_pass.samples
     n_total = tile.count * samples_per_pixel
     slot = np.arange(n_total, dtype=np.int64)
-    local_pixel, sample = np.divmod(slot, samples_per_pixel)
-    sample += sample_pass.first_sample
-    keys = ctx.sampler.path_keys(local_pixel + tile.start, sample)
-    fu0, fu1 = ctx.sampler.get2d(PAIR_FILTER, keys)
-    offsets, weights = ctx.filter.sample(fu0, fu1)
-    rays = generate_camera_rays(ctx.camera, local_pixel + tile.start, offsets)
+    camera = ctx.camera
+    if kernels.ACTIVE and not camera.is_orthographic:
+        local_pixel, keys, origins, directions, tmax = kernels.camera_paths(
+            tile.start, tile.count, samples_per_pixel, sample_pass.first_sample, *ctx.sampler.sobol_key(PAIR_FILTER),
+            *ctx.filter.kernel_table(), camera.width, camera.height, *_lens(camera),
+        )
+        rays = RayBatch(origins, directions, tmax, local_pixel + tile.start)
+        weights = np.ones(n_total, dtype=np.float32)
+    else:
+        local_pixel, sample = np.divmod(slot, samples_per_pixel)
+        sample += sample_pass.first_sample
+        keys = ctx.sampler.path_keys(local_pixel + tile.start, sample)
+        fu0, fu1 = ctx.sampler.get2d(PAIR_FILTER, keys)
+        offsets, weights = ctx.filter.sample(fu0, fu1)
+        rays = generate_camera_rays(camera, local_pixel + tile.start, offsets)
     samples = PassSamples(local_pixel, weights, np.zeros((3, n_total), dtype=np.float32))
     if ctx.guides:
         samples.albedo = np.zeros((3, n_total), dtype=np.float32)
@@ -298,6 +307,14 @@ def generate_camera_paths(ctx: FrameContext, tile: Tile, sample_pass: SamplePass
         eta_scale=np.ones(n_total, dtype=np.float32) if ctx.any_glass else None,
     )
     return samples, Wavefront(paths, rays.origins, rays.directions, rays.tmax, None)
+
+
+def _lens(camera) -> tuple[np.ndarray, np.ndarray]:
+    """A perspective camera for ``kernels.camera_paths``: its lens numbers (float64) and world frame (float32)."""
+    lens = np.array([camera.horizontal_aperture, camera.vertical_aperture, camera.horizontal_offset,
+                     camera.vertical_offset, camera.focal_length, camera.near, camera.far, 0.0], dtype=np.float64)
+    m = np.asarray(camera.world_from_cam, dtype=np.float64)
+    return lens, np.ascontiguousarray(m[:3, :4].T, dtype=np.float32)
 
 
 def intersect(ctx: FrameContext, wave: Wavefront) -> HitBatch:

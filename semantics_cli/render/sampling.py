@@ -159,6 +159,10 @@ class PathSampler:
     def _pair_key(self, pair: int) -> int:
         return mix_python(self.seed, self.frame_index, pair)
 
+    def sobol_key(self, pair: int) -> tuple[np.uint64, np.ndarray]:
+        """What ``kernels`` need to draw Sobol pair ``pair``: its key's low 32 bits and the direction tables."""
+        return _U64(self._pair_key(pair) & 0xFFFFFFFF), _SOBOL1_REVERSED
+
     @staticmethod
     def path_keys(pixel_index: np.ndarray, sample_index: np.ndarray) -> np.ndarray:
         """(n,) uint64 ``pixel << 32 | sample``: the identity of each path (unique per frame)."""
