@@ -774,6 +774,97 @@ def interact(p0, e1, e2, ng_tab, n0, dn1, dn2, smooth, offset_tab, tri_object, o
     return p, ngo, nso, front, offset, obj, material
 
 
+# ====================================================================== compaction
+@_jit
+def compact_hits(prim, obj, object_kind, multi, live, has_live, directions, t, u, v, ng, slot, keys, beta, radiance,
+                 prev_pdf, prev_ns, has_ns, eta_scale, has_eta):
+    """``path.compact_to_hits`` in one pass: the rays that hit, grouped by material kind (stable) when ``multi``.
+
+    Returns ``counts`` (3,) int64 (hits per kind; all in kind 0 unless ``multi``), the gathered path
+    state (slot, keys, beta, radiance, prev_pdf, prev_ns, eta_scale: empty where absent), the
+    directions and the hit fields (t, prim, object, u, v, ng).
+    """
+    n = prim.shape[0]
+    counts = np.zeros(3, dtype=np.int64)
+    for i in range(n):
+        if prim[i] >= 0:
+            counts[object_kind[obj[i]] if multi else 0] += 1
+    m = counts[0] + counts[1] + counts[2]
+    order = np.zeros(m, dtype=np.int64)
+    fill = np.zeros(3, dtype=np.int64)
+    fill[1] = counts[0]
+    fill[2] = counts[0] + counts[1]
+    for i in range(n):
+        if prim[i] >= 0:
+            k = object_kind[obj[i]] if multi else 0
+            order[fill[k]] = i
+            fill[k] += 1
+    o_slot = np.zeros(m, dtype=np.int64)
+    o_keys = np.zeros(m, dtype=np.uint64)
+    o_beta = np.zeros((3, m), dtype=np.float32)
+    o_rad = np.zeros((3, m), dtype=np.float32)
+    o_pdf = np.zeros(m, dtype=np.float32)
+    o_ns = np.zeros((3, m if has_ns else 0), dtype=np.float32)
+    o_eta = np.zeros(m if has_eta else 0, dtype=np.float32)
+    o_dir = np.zeros((3, m), dtype=np.float32)
+    o_t = np.zeros(m, dtype=np.float32)
+    o_prim = np.zeros(m, dtype=np.int64)
+    o_obj = np.zeros(m, dtype=np.int32)
+    o_u = np.zeros(m, dtype=np.float32)
+    o_v = np.zeros(m, dtype=np.float32)
+    o_ng = np.zeros((3, m), dtype=np.float32)
+    for j in range(m):
+        i = order[j]
+        r = live[i] if has_live else i
+        o_slot[j] = slot[r]
+        o_keys[j] = keys[r]
+        o_pdf[j] = prev_pdf[r]
+        if has_eta:
+            o_eta[j] = eta_scale[r]
+        o_t[j] = t[i]
+        o_prim[j] = prim[i]
+        o_obj[j] = obj[i]
+        o_u[j] = u[i]
+        o_v[j] = v[i]
+        for c in range(3):
+            o_beta[c, j] = beta[c, r]
+            o_rad[c, j] = radiance[c, r]
+            if has_ns:
+                o_ns[c, j] = prev_ns[c, r]
+            o_dir[c, j] = directions[c, i]
+            o_ng[c, j] = ng[c, i]
+    return (counts, o_slot, o_keys, o_beta, o_rad, o_pdf, o_ns, o_eta, o_dir,
+            o_t, o_prim, o_obj, o_u, o_v, o_ng)
+
+
+@_jit
+def spawn_rays(alive, p, ng, offset, side, directions, slot, radiance, sample_radiance):
+    """``path.spawn_next_bounce``: ended paths write their radiance to their sample slots; the survivors'
+    indices (m,) int64, ray origins ``p + ng * (offset * side)`` and directions (3, m) float32."""
+    n = alive.shape[0]
+    m = 0
+    for i in range(n):
+        if alive[i]:
+            m += 1
+    live = np.zeros(m, dtype=np.int64)
+    org = np.zeros((3, m), dtype=np.float32)
+    dirs = np.zeros((3, m), dtype=np.float32)
+    j = 0
+    for i in range(n):
+        if alive[i]:
+            live[j] = i
+            k = offset[i] * side[i]
+            for c in range(3):
+                org[c, j] = p[c, i] + ng[c, i] * k
+                dirs[c, j] = directions[c, i]
+            j += 1
+        else:
+            s = slot[i]
+            for c in range(3):
+                sample_radiance[c, s] = radiance[c, i]
+    return live, org, dirs
+
+
 # ====================================================================== Embree glue
 @_jit
 def ray_rows(origins, directions, tmax, far):

@@ -376,6 +376,8 @@ def compact_to_hits(
     """
     hit = hits.hit
     all_hit = bool(hit.all())
+    if kernels.ACTIVE and (ctx.multi_kind or not all_hit):
+        return _compact_compiled(ctx, wave, hits)
     if ctx.multi_kind:
         # a stable counting sort by kind (3 kinds; misses carry the sentinel kind and are dropped)
         kind = np.take(ctx.object_kind, hits.object)
@@ -394,6 +396,27 @@ def compact_to_hits(
         live = order if live is None else live[order]
     paths = wave.paths if live is None else wave.paths.take(live)
     return paths, hits, directions, kind_bounds
+
+
+def _compact_compiled(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
+    """``compact_to_hits`` through ``kernels.compact_hits`` (same columns, same order)."""
+    q = wave.paths
+    has_live, has_ns, has_eta = wave.live is not None, q.prev_ns is not None, q.eta_scale is not None
+    (counts, slot, keys, beta, radiance, prev_pdf, prev_ns, eta_scale, directions,
+     t, prim, obj, u, v, ng) = kernels.compact_hits(
+        hits.prim, hits.object, ctx.object_kind, ctx.multi_kind, wave.live if has_live else _NO_INDEX, has_live,
+        wave.directions, hits.t, hits.u, hits.v, hits.ng, q.slot, q.keys, q.beta, q.radiance, q.prev_pdf,
+        q.prev_ns if has_ns else _NO_VECTORS, has_ns, q.eta_scale if has_eta else _NO_VALUES, has_eta,
+    )  # fmt: skip
+    if slot.shape[0] == 0:
+        return None
+    paths = PathState(slot, keys, beta, radiance, prev_pdf, prev_ns if has_ns else None, eta_scale if has_eta else None)
+    return paths, HitBatch(t, prim, obj, u, v, ng), directions, np.cumsum(counts) if ctx.multi_kind else None
+
+
+_NO_INDEX = np.zeros(0, dtype=np.int64)
+_NO_VECTORS = np.zeros((3, 0), dtype=np.float32)
+_NO_VALUES = np.zeros(0, dtype=np.float32)
 
 
 def surface_interactions(ctx: FrameContext, hits: HitBatch, directions: np.ndarray) -> tuple[Interaction, np.ndarray]:
@@ -497,6 +520,10 @@ def spawn_next_bounce(scattered: Scattered, si: Interaction, sample_radiance: np
     paths, alive = scattered.paths, scattered.alive
     p, ng, offset, side, directions = si.p, si.ng, si.offset, scattered.side, scattered.directions
     live = None
+    if kernels.ACTIVE and not alive.all():
+        live, origins, directions = kernels.spawn_rays(alive, p, ng, offset, side, directions, paths.slot,
+                                                       paths.radiance, sample_radiance)
+        return Wavefront(paths, origins, directions, np.inf, live) if live.size else None
     if not alive.all():
         end_paths(sample_radiance, paths, np.flatnonzero(~alive))
         live = np.flatnonzero(alive)
