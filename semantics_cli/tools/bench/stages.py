@@ -6,6 +6,11 @@ per-stage clock (:attr:`semantics_cli.render.integrator.RenderStats.stage_second
 always on) is reported beside the baseline of the same run: the render call's
 wall time. Stage seconds add up to the work inside the tiles; the rest of the
 wall time is frame set-up (film, tables) and EXR-free bookkeeping.
+
+With numba installed the frame is rendered twice, interleaved: with the numpy
+reference stages and with the compiled kernels (``render/kernels.py``), each
+after its own warm-up render (whose time, compiling or loading the kernels,
+is reported too).
 """
 
 from __future__ import annotations
@@ -13,7 +18,7 @@ from __future__ import annotations
 import time as _time
 
 from semantics_cli.model.frames import frame_label
-from semantics_cli.render import RenderConfig, make_accelerator, render_frame
+from semantics_cli.render import RenderConfig, kernels, make_accelerator, render_frame
 from semantics_cli.render.path import STAGE_NAMES
 from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.report import SectionResult, Table, fmt
@@ -29,27 +34,52 @@ def run(ctx: Context, sec: SectionResult) -> None:
     accel = make_accelerator(frame)
     cfg = RenderConfig(spp=p.beauty_spp, max_depth=8, frame_index=int(round(t * 1000)),
                        aovs=frozenset({"beauty", "object_id", "depth", "normal", "crypto"}))
-    render_frame(frame, camera, RenderConfig(spp=1, aovs=cfg.aovs), accel=accel)  # warm-up: BVH build
-    t0 = _time.perf_counter()
-    result = render_frame(frame, camera, cfg, accel=accel)
-    wall = _time.perf_counter() - t0
-    stages = result.stats.stage_seconds
-    total = sum(stages.values())
+    backends = ("numpy", "numba") if kernels.COMPILED else ("numpy",)
+    saved = kernels.ACTIVE
+    runs: dict[str, tuple[dict, float, float]] = {}
+    try:
+        for backend in backends:  # loop over the kernel implementations (two)
+            kernels.ACTIVE = backend == "numba"
+            t0 = _time.perf_counter()
+            render_frame(frame, camera, RenderConfig(spp=1, aovs=cfg.aovs), accel=accel)  # warm-up: BVH, kernels
+            warm = _time.perf_counter() - t0
+            t0 = _time.perf_counter()
+            result = render_frame(frame, camera, cfg, accel=accel)
+            runs[backend] = (result.stats.stage_seconds, _time.perf_counter() - t0, warm)
+    finally:
+        kernels.ACTIVE = saved
+    samples = w * h * p.beauty_spp
+    head = ["stage"]
+    for backend in backends:  # two
+        head += [f"{backend} s", f"{backend} share", f"{backend} µs/sample"]
+    walls = ", ".join(f"{b} {fmt(runs[b][1], 3)} s" for b in backends)
     table = Table(
         f"Frame {frame_label(t)} at {w}×{h}, {p.beauty_spp} spp, depth 8, 1 worker, all AOVs "
-        f"(baseline: the render call, {fmt(wall, 3)} s wall)",
-        ["stage", "seconds", "share of stages", "share of wall", "µs per camera sample"],
+        f"(baseline: the render call, {walls} wall)",
+        head + (["numpy / numba"] if len(backends) == 2 else []),
     )
-    samples = w * h * p.beauty_spp
-    for name in STAGE_NAMES:  # loop over the loop's named stages
-        s = stages.get(name, 0.0)
-        ctx.record("stages", name, "seconds", s, "s")
-        table.rows.append([name, fmt(s, 4), f"{100 * s / total:.1f} %" if total else "–",
-                           f"{100 * s / wall:.1f} %" if wall else "–", fmt(1e6 * s / samples, 3)])
-    table.rows.append(["all stages", fmt(total, 4), "100 %", f"{100 * total / wall:.1f} %" if wall else "–",
-                       fmt(1e6 * total / samples, 3)])
-    ctx.record("stages", "all", "seconds", total, "s")
-    ctx.record("stages", "render_call", "wall_seconds", wall, "s")
+    for name in (*STAGE_NAMES, "all stages"):  # loop over the loop's named stages
+        row = [name]
+        for backend in backends:  # two
+            stages, wall, _ = runs[backend]
+            total = sum(stages.values())
+            sec_ = total if name == "all stages" else stages.get(name, 0.0)
+            suffix = "" if backend == "numpy" else "_numba"
+            ctx.record("stages", "all" if name == "all stages" else name, "seconds" + suffix, sec_, "s")
+            row += [fmt(sec_, 4), f"{100 * sec_ / total:.1f} %" if total else "–", fmt(1e6 * sec_ / samples, 3)]
+        if len(backends) == 2:
+            a, b = (sum(runs[x][0].values()) if name == "all stages" else runs[x][0].get(name, 0.0) for x in backends)
+            row.append(f"{a / b:.2f}×" if b > 0 else "–")
+        table.rows.append(row)
+    for backend in backends:  # two
+        suffix = "" if backend == "numpy" else "_numba"
+        ctx.record("stages", "render_call", "wall_seconds" + suffix, runs[backend][1], "s")
+        ctx.record("stages", "warm_up", "wall_seconds" + suffix, runs[backend][2], "s")
     table.notes.append("Stage clocks are wall seconds summed over tiles (one worker here, so they are the "
                        "frame's own); the gap to the wall time is per-frame set-up outside the tile loop.")
+    if len(backends) == 2:
+        table.notes.append(f"Warm-up render (1 spp): numpy {fmt(runs['numpy'][2], 3)} s, numba "
+                           f"{fmt(runs['numba'][2], 3)} s (compiles the kernels, or loads them from numba's cache).")
+    else:
+        table.notes.append("numba is not installed (pip install 'scenesem[jit]'): numpy stages only.")
     sec.tables.append(table)
