@@ -20,10 +20,18 @@ from semantics_cli.model.scene import Light
 from semantics_cli.render import RenderConfig, RenderPool, kernels, make_accelerator, render_frame, scatter
 from semantics_cli.render import testscenes as ts
 from semantics_cli.render.bsdf import KIND_GLASS, KIND_GLOSSY, KIND_LAMBERT
-from semantics_cli.render.path import compact_to_hits, generate_camera_paths, intersect, surface_interactions
+from semantics_cli.render.path import (
+    compact_and_interact,
+    compact_to_hits,
+    generate_camera_paths,
+    intersect,
+    scatter_by_kind,
+    spawn_next_bounce,
+    surface_interactions,
+)
 from semantics_cli.render.sampling import PathSampler, pair_index
 from semantics_cli.render.surface import interact
-from semantics_cli.render.tiles import SamplePass, Tile
+from semantics_cli.render.tiles import SamplePass, StageClock, Tile, TileStats
 from semantics_cli.render.wavefront import FrameContext
 
 pytestmark = pytest.mark.skipif(not kernels.COMPILED, reason="numba is not installed (pip install 'scenesem[jit]')")
@@ -127,6 +135,54 @@ def test_surface_interactions_are_bit_identical(use_kernels):
     # the reference is surface.interact itself
     direct = interact(ctx.table, hits.prim, hits.u, hits.v, hits.ng, hits.object, dirs)
     np.testing.assert_array_equal(direct.ns, si.ns)
+
+
+def test_compaction_and_next_rays_are_bit_identical(use_kernels):
+    """Bounce 1 of the table: paths ended and compacted lazily (``live``), three material kinds."""
+    ctx = _context(use_kernels, width=64, height=36)
+    use_kernels(False)
+    tile = Tile("beauty", 0, 64 * 36)
+    samples, wave = generate_camera_paths(ctx, tile, SamplePass(0, 8))
+    paths, hits, dirs, bounds = compact_to_hits(ctx, wave, intersect(ctx, wave))
+    si, mat = surface_interactions(ctx, hits, dirs)
+    stats = TileStats()
+    scattered = scatter_by_kind(ctx, 0, paths, si, dirs, mat, bounds, stats, StageClock(stats.stage_seconds))
+    out = {}
+    for on in (False, True):
+        use_kernels(on)
+        radiance = samples.radiance.copy()
+        out[on] = (spawn_next_bounce(copy.deepcopy(scattered), si, radiance), radiance)
+    (w_ref, r_ref), (w_got, r_got) = out[False], out[True]
+    assert w_ref.live is not None and 0 < w_ref.live.size < len(paths)  # some paths ended
+    np.testing.assert_array_equal(r_got, r_ref)  # the ended paths' radiance, in their slots
+    for name in ("origins", "directions", "live"):
+        np.testing.assert_array_equal(getattr(w_got, name), getattr(w_ref, name), err_msg=name)
+    use_kernels(False)
+    hits1 = intersect(ctx, w_ref)
+    assert 0 < hits1.hit.mean() < 1
+    ref = compact_to_hits(ctx, w_ref, hits1)
+    si_ref, mat_ref = surface_interactions(ctx, ref[1], ref[2])
+    use_kernels(True)
+    got = compact_to_hits(ctx, w_ref, hits1)
+    fused = compact_and_interact(ctx, w_ref, hits1)
+    np.testing.assert_array_equal(got[3], ref[3])
+    np.testing.assert_array_equal(fused[4], ref[3])
+    assert (np.diff(np.concatenate([[0], ref[3]])) > 0).sum() >= 2  # at least two kinds among the hits
+    np.testing.assert_array_equal(got[2], ref[2])
+    np.testing.assert_array_equal(fused[3], ref[2])
+    for f in dataclasses.fields(ref[0]):  # the path state
+        r = getattr(ref[0], f.name)
+        for other in (got[0], fused[0]):
+            g = getattr(other, f.name)
+            assert (g is None) == (r is None), f.name
+            if r is not None:
+                assert g.dtype == r.dtype
+                np.testing.assert_array_equal(g, r, err_msg=f.name)
+    for f in dataclasses.fields(ref[1]):  # the hits
+        np.testing.assert_array_equal(getattr(got[1], f.name), getattr(ref[1], f.name), err_msg=f.name)
+    np.testing.assert_array_equal(fused[2], mat_ref)
+    for f in dataclasses.fields(si_ref):  # the interactions
+        np.testing.assert_array_equal(getattr(fused[1], f.name), getattr(si_ref, f.name), err_msg=f.name)
 
 
 def test_dielectric_scattering_is_bit_identical(use_kernels):

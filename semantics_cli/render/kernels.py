@@ -732,7 +732,17 @@ def interact(p0, e1, e2, ng_tab, n0, dn1, dn2, smooth, offset_tab, tri_object, o
     Returns p, ng (face-forward), ns (3, n) float32; front (n,) bool; offset (n,) float32;
     object (n,) int32; material (n,) int64.
     """
-    n = prim.shape[0]
+    return interact_at(np.zeros(0, dtype=np.int64), False, p0, e1, e2, ng_tab, n0, dn1, dn2, smooth, offset_tab,
+                       tri_object, object_material, prim, u, v, directions)[:7]
+
+
+@_jit
+def interact_at(order, has_order, p0, e1, e2, ng_tab, n0, dn1, dn2, smooth, offset_tab, tri_object, object_material,
+                prim, u, v, directions):
+    """:func:`interact` at the rays ``order`` (m,) of a batch (all when not ``has_order``): the compaction to the
+    hits and the interactions in one pass. Also returns the gathered ray directions (3, m) float32."""
+    n = order.shape[0] if has_order else prim.shape[0]
+    dirs = np.zeros((3, n if has_order else 0), dtype=np.float32)
     p = np.zeros((3, n), dtype=np.float32)
     ngo = np.zeros((3, n), dtype=np.float32)
     nso = np.zeros((3, n), dtype=np.float32)
@@ -741,13 +751,19 @@ def interact(p0, e1, e2, ng_tab, n0, dn1, dn2, smooth, offset_tab, tri_object, o
     obj = np.zeros(n, dtype=np.int32)
     material = np.zeros(n, dtype=np.int64)
     for i in range(n):
-        t = prim[i]
-        a = u[i]
-        b = v[i]
+        r = order[i] if has_order else i
+        t = prim[r]
+        a = u[r]
+        b = v[r]
         for c in range(3):
             p[c, i] = p0[c, t] + e1[c, t] * a + e2[c, t] * b
         gx, gy, gz = ng_tab[0, t], ng_tab[1, t], ng_tab[2, t]
-        f = directions[0, i] * gx + directions[1, i] * gy + directions[2, i] * gz < _F0
+        dx, dy, dz = directions[0, r], directions[1, r], directions[2, r]
+        if has_order:
+            dirs[0, i] = dx
+            dirs[1, i] = dy
+            dirs[2, i] = dz
+        f = dx * gx + dy * gy + dz * gz < _F0
         flip = _F1 if f else -_F1
         gx, gy, gz = gx * flip, gy * flip, gz * flip
         ngo[0, i] = gx
@@ -771,26 +787,37 @@ def interact(p0, e1, e2, ng_tab, n0, dn1, dn2, smooth, offset_tab, tri_object, o
         o = tri_object[t]
         obj[i] = o
         material[i] = object_material[o]
-    return p, ngo, nso, front, offset, obj, material
+    return p, ngo, nso, front, offset, obj, material, dirs
 
 
 # ====================================================================== compaction
 @_jit
-def compact_hits(prim, obj, object_kind, multi, live, has_live, directions, t, u, v, ng, slot, keys, beta, radiance,
-                 prev_pdf, prev_ns, has_ns, eta_scale, has_eta):
-    """``path.compact_to_hits`` in one pass: the rays that hit, grouped by material kind (stable) when ``multi``.
+def _take1(a, index):
+    out = np.zeros(index.shape[0], dtype=a.dtype)
+    for j in range(index.shape[0]):
+        out[j] = a[index[j]]
+    return out
 
-    Returns ``counts`` (3,) int64 (hits per kind; all in kind 0 unless ``multi``), the gathered path
-    state (slot, keys, beta, radiance, prev_pdf, prev_ns, eta_scale: empty where absent), the
-    directions and the hit fields (t, prim, object, u, v, ng).
-    """
+
+@_jit
+def _take3(a, index):
+    out = np.zeros((3, index.shape[0]), dtype=a.dtype)
+    for c in range(3):
+        for j in range(index.shape[0]):
+            out[c, j] = a[c, index[j]]
+    return out
+
+
+@_jit
+def hit_order(prim, obj, object_kind, multi):
+    """The rays that hit, grouped by material kind (a stable counting sort) when ``multi``: ``counts`` (3,)
+    int64 hits per kind (all in kind 0 unless ``multi``) and ``order`` (m,) int64."""
     n = prim.shape[0]
     counts = np.zeros(3, dtype=np.int64)
     for i in range(n):
         if prim[i] >= 0:
             counts[object_kind[obj[i]] if multi else 0] += 1
-    m = counts[0] + counts[1] + counts[2]
-    order = np.zeros(m, dtype=np.int64)
+    order = np.zeros(counts[0] + counts[1] + counts[2], dtype=np.int64)
     fill = np.zeros(3, dtype=np.int64)
     fill[1] = counts[0]
     fill[2] = counts[0] + counts[1]
@@ -799,42 +826,28 @@ def compact_hits(prim, obj, object_kind, multi, live, has_live, directions, t, u
             k = object_kind[obj[i]] if multi else 0
             order[fill[k]] = i
             fill[k] += 1
-    o_slot = np.zeros(m, dtype=np.int64)
-    o_keys = np.zeros(m, dtype=np.uint64)
-    o_beta = np.zeros((3, m), dtype=np.float32)
-    o_rad = np.zeros((3, m), dtype=np.float32)
-    o_pdf = np.zeros(m, dtype=np.float32)
-    o_ns = np.zeros((3, m if has_ns else 0), dtype=np.float32)
-    o_eta = np.zeros(m if has_eta else 0, dtype=np.float32)
-    o_dir = np.zeros((3, m), dtype=np.float32)
-    o_t = np.zeros(m, dtype=np.float32)
-    o_prim = np.zeros(m, dtype=np.int64)
-    o_obj = np.zeros(m, dtype=np.int32)
-    o_u = np.zeros(m, dtype=np.float32)
-    o_v = np.zeros(m, dtype=np.float32)
-    o_ng = np.zeros((3, m), dtype=np.float32)
-    for j in range(m):
-        i = order[j]
-        r = live[i] if has_live else i
-        o_slot[j] = slot[r]
-        o_keys[j] = keys[r]
-        o_pdf[j] = prev_pdf[r]
-        if has_eta:
-            o_eta[j] = eta_scale[r]
-        o_t[j] = t[i]
-        o_prim[j] = prim[i]
-        o_obj[j] = obj[i]
-        o_u[j] = u[i]
-        o_v[j] = v[i]
-        for c in range(3):
-            o_beta[c, j] = beta[c, r]
-            o_rad[c, j] = radiance[c, r]
-            if has_ns:
-                o_ns[c, j] = prev_ns[c, r]
-            o_dir[c, j] = directions[c, i]
-            o_ng[c, j] = ng[c, i]
-    return (counts, o_slot, o_keys, o_beta, o_rad, o_pdf, o_ns, o_eta, o_dir,
-            o_t, o_prim, o_obj, o_u, o_v, o_ng)
+    return counts, order
+
+
+@_jit
+def gather_paths(order, live, has_live, slot, keys, beta, radiance, prev_pdf, prev_ns, has_ns, eta_scale, has_eta):
+    """The path state of rays ``order`` (ray ``i`` is path ``live[i]`` when ``has_live``), one tight loop per
+    array (two memory streams each: faster than one loop over all of them); absent fields come back empty."""
+    rows = order
+    if has_live:
+        rows = np.zeros(order.shape[0], dtype=np.int64)
+        for j in range(order.shape[0]):
+            rows[j] = live[order[j]]
+    return (_take1(slot, rows), _take1(keys, rows), _take3(beta, rows), _take3(radiance, rows),
+            _take1(prev_pdf, rows), _take3(prev_ns, rows) if has_ns else np.zeros((3, 0), dtype=np.float32),
+            _take1(eta_scale, rows) if has_eta else np.zeros(0, dtype=np.float32))
+
+
+@_jit
+def gather_hits(order, directions, t, prim, obj, u, v, ng):
+    """Directions and hit fields of rays ``order``."""
+    return (_take3(directions, order), _take1(t, order), _take1(prim, order), _take1(obj, order),
+            _take1(u, order), _take1(v, order), _take3(ng, order))
 
 
 @_jit

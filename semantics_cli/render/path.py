@@ -232,14 +232,20 @@ def trace_pass(
         handle_escaped(ctx, wave, hits, samples.radiance)
         clock.lap("escaped")
         # Compaction to the hits, grouped by material kind (one gather of the path state)
-        compacted = compact_to_hits(ctx, wave, hits)
+        if kernels.ACTIVE:  # with the surface interactions in the same pass (the "interaction" clock reads ~0)
+            compacted = compact_and_interact(ctx, wave, hits)
+        else:
+            compacted = compact_to_hits(ctx, wave, hits)
         clock.lap("compact")
         if compacted is None:  # every path escaped
             wave = None
             break
-        paths, hits, directions, kind_bounds = compacted
-        # Surface interactions: points, normals, materials
-        si, mat = surface_interactions(ctx, hits, directions)
+        if kernels.ACTIVE:
+            paths, si, mat, directions, kind_bounds = compacted
+        else:
+            paths, hits, directions, kind_bounds = compacted
+            # Surface interactions: points, normals, materials
+            si, mat = surface_interactions(ctx, hits, directions)
         if depth == 0 and ctx.guides:
             record_guides(ctx, samples, paths, si, mat)
         clock.lap("interaction")
@@ -398,20 +404,54 @@ def compact_to_hits(
     return paths, hits, directions, kind_bounds
 
 
-def _compact_compiled(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
-    """``compact_to_hits`` through ``kernels.compact_hits`` (same columns, same order)."""
+def _compiled_order(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
+    """The hit order and kind bounds (``kernels.hit_order``) and the gathered path state, or None (no hit)."""
+    counts, order = kernels.hit_order(hits.prim, hits.object, ctx.object_kind, ctx.multi_kind)
+    if order.shape[0] == 0:
+        return None
     q = wave.paths
     has_live, has_ns, has_eta = wave.live is not None, q.prev_ns is not None, q.eta_scale is not None
-    (counts, slot, keys, beta, radiance, prev_pdf, prev_ns, eta_scale, directions,
-     t, prim, obj, u, v, ng) = kernels.compact_hits(
-        hits.prim, hits.object, ctx.object_kind, ctx.multi_kind, wave.live if has_live else _NO_INDEX, has_live,
-        wave.directions, hits.t, hits.u, hits.v, hits.ng, q.slot, q.keys, q.beta, q.radiance, q.prev_pdf,
+    slot, keys, beta, radiance, prev_pdf, prev_ns, eta_scale = kernels.gather_paths(
+        order, wave.live if has_live else _NO_INDEX, has_live, q.slot, q.keys, q.beta, q.radiance, q.prev_pdf,
         q.prev_ns if has_ns else _NO_VECTORS, has_ns, q.eta_scale if has_eta else _NO_VALUES, has_eta,
-    )  # fmt: skip
-    if slot.shape[0] == 0:
-        return None
+    )
     paths = PathState(slot, keys, beta, radiance, prev_pdf, prev_ns if has_ns else None, eta_scale if has_eta else None)
-    return paths, HitBatch(t, prim, obj, u, v, ng), directions, np.cumsum(counts) if ctx.multi_kind else None
+    return order, paths, np.cumsum(counts) if ctx.multi_kind else None
+
+
+def _compact_compiled(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
+    """``compact_to_hits`` through the kernels (same columns, same order)."""
+    got = _compiled_order(ctx, wave, hits)
+    if got is None:
+        return None
+    order, paths, kind_bounds = got
+    directions, t, prim, obj, u, v, ng = kernels.gather_hits(order, wave.directions, hits.t, hits.prim, hits.object,
+                                                             hits.u, hits.v, hits.ng)
+    return paths, HitBatch(t, prim, obj, u, v, ng), directions, kind_bounds
+
+
+def compact_and_interact(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
+    """``compact_to_hits`` then ``surface_interactions`` in one compiled pass (kernels only): the interactions are
+    computed at the hits straight from the uncompacted batch, which is never gathered.
+
+    Returns (paths, si, mat, directions, kind_bounds) or None when no ray hit.
+    """
+    if not ctx.multi_kind and bool(hits.hit.all()):  # aligned already: nothing to reorder
+        paths = wave.paths if wave.live is None else wave.paths.take(wave.live)
+        si, mat = surface_interactions(ctx, hits, wave.directions)
+        return paths, si, mat, wave.directions, None
+    got = _compiled_order(ctx, wave, hits)
+    if got is None:
+        return None
+    order, paths, kind_bounds = got
+    tab = ctx.table
+    smooth = tab.n0 is not None
+    p, ng, ns, front, offset, obj, mat, directions = kernels.interact_at(
+        order, True, tab.p0, tab.e1, tab.e2, tab.ng, tab.n0 if smooth else tab.p0, tab.dn1 if smooth else tab.p0,
+        tab.dn2 if smooth else tab.p0, smooth, tab.offset, tab.tri_object, ctx.object_material,
+        hits.prim, hits.u, hits.v, wave.directions,
+    )
+    return paths, Interaction(p, ng, ns, front, offset, obj), mat, directions, kind_bounds
 
 
 _NO_INDEX = np.zeros(0, dtype=np.int64)
