@@ -414,33 +414,33 @@ def _cone_local(u0, u1, omc_max):
 
 
 @_jit
-def _light_sample(kind, f64, f32, px, py, pz, nx, ny, nz, u0, u1):
-    """One light's ``sample`` at one point: (wi x3 float32, dist float64, le x3 float32, pdf float32)."""
+def _light_sample(kind, tab64, tab32, j, px, py, pz, nx, ny, nz, u0, u1):
+    """Light ``j``'s ``sample`` at one point (rows ``j`` of its parameter tables): (wi x3 float32, dist float64, le x3 float32, pdf float32)."""
     inf = np.inf
     if kind == LIGHT_DISTANT:
-        if f32[0] > _F0:
-            l0, l1, l2 = _cone_local(u0, u1, f32[1])
-            wx = f32[2] * l0 + f32[5] * l1 + f32[8] * l2
-            wy = f32[3] * l0 + f32[6] * l1 + f32[9] * l2
-            wz = f32[4] * l0 + f32[7] * l1 + f32[10] * l2
+        if tab32[j, 0] > _F0:
+            l0, l1, l2 = _cone_local(u0, u1, tab32[j, 1])
+            wx = tab32[j, 2] * l0 + tab32[j, 5] * l1 + tab32[j, 8] * l2
+            wy = tab32[j, 3] * l0 + tab32[j, 6] * l1 + tab32[j, 9] * l2
+            wz = tab32[j, 4] * l0 + tab32[j, 7] * l1 + tab32[j, 10] * l2
         else:
-            wx, wy, wz = f32[11], f32[12], f32[13]
-        return wx, wy, wz, inf, f32[14], f32[15], f32[16], _F0
+            wx, wy, wz = tab32[j, 11], tab32[j, 12], tab32[j, 13]
+        return wx, wy, wz, inf, tab32[j, 14], tab32[j, 15], tab32[j, 16], _F0
     if kind == LIGHT_POINT:
-        vx = f64[0] - np.float64(px)
-        vy = f64[1] - np.float64(py)
-        vz = f64[2] - np.float64(pz)
+        vx = tab64[j, 0] - np.float64(px)
+        vy = tab64[j, 1] - np.float64(py)
+        vz = tab64[j, 2] - np.float64(pz)
         d2 = max(vx * vx + vy * vy + vz * vz, _TINY64)
         dist = np.sqrt(d2)
         k = np.float32(1.0 / d2)
         return (np.float32(vx / dist), np.float32(vy / dist), np.float32(vz / dist), dist,
-                f32[14] * k, f32[15] * k, f32[16] * k, _F0)
+                tab32[j, 14] * k, tab32[j, 15] * k, tab32[j, 16] * k, _F0)
     if kind == LIGHT_SPHERE:
-        vx = f32[0] - px
-        vy = f32[1] - py
-        vz = f32[2] - pz
+        vx = tab32[j, 0] - px
+        vy = tab32[j, 1] - py
+        vz = tab32[j, 2] - pz
         d2 = np.float64(vx * vx + vy * vy + vz * vz)
-        r2 = f64[0] * f64[0]
+        r2 = tab64[j, 0] * tab64[j, 0]
         outside = d2 > r2
         safe_d2 = d2 if outside else 1.0
         d = np.sqrt(safe_d2)
@@ -458,10 +458,10 @@ def _light_sample(kind, f64, f32, px, py, pz, nx, ny, nz, u0, u1):
         disc = r2 - safe_d2 * (omc_t * (2.0 - omc_t))
         dist = d * cos_t - np.sqrt(max(disc, 0.0))
         if not outside:
-            return wx, wy, wz, 0.0, f32[14] * _F0, f32[15] * _F0, f32[16] * _F0, _F0
+            return wx, wy, wz, 0.0, tab32[j, 14] * _F0, tab32[j, 15] * _F0, tab32[j, 16] * _F0, _F0
         e = np.float32(_TWO_PI64 * omc)
         pdf = np.float32(1.0 / (_TWO_PI64 * max(omc, _TINY64)))
-        return wx, wy, wz, dist, f32[14] * e, f32[15] * e, f32[16] * e, pdf
+        return wx, wy, wz, dist, tab32[j, 14] * e, tab32[j, 15] * e, tab32[j, 16] * e, pdf
     if kind == LIGHT_RECT or kind == LIGHT_DISK:
         if kind == LIGHT_RECT:
             a = np.float64(u0) - 0.5
@@ -479,17 +479,17 @@ def _light_sample(kind, f64, f32, px, py, pz, nx, ny, nz, u0, u1):
                 phi = (np.pi / 2.0) - (np.pi / 4.0) * (ca / cb)
             a = r * np.cos(phi)
             b = r * np.sin(phi)
-        vx = f64[3] * a + f64[6] * b + f64[0] - np.float64(px)
-        vy = f64[4] * a + f64[7] * b + f64[1] - np.float64(py)
-        vz = f64[5] * a + f64[8] * b + f64[2] - np.float64(pz)
+        vx = tab64[j, 3] * a + tab64[j, 6] * b + tab64[j, 0] - np.float64(px)
+        vy = tab64[j, 4] * a + tab64[j, 7] * b + tab64[j, 1] - np.float64(py)
+        vz = tab64[j, 5] * a + tab64[j, 8] * b + tab64[j, 2] - np.float64(pz)
         d2 = max(vx * vx + vy * vy + vz * vz, _TINY64)
         dist = np.sqrt(d2)
         vx, vy, vz = vx / dist, vy / dist, vz / dist
-        cos_l = vx * f64[9] + vy * f64[10] + vz * f64[11]
+        cos_l = vx * tab64[j, 9] + vy * tab64[j, 10] + vz * tab64[j, 11]
         ok = cos_l > 0
-        pdf = d2 / (f64[12] * (cos_l if ok else 1.0))
+        pdf = d2 / (tab64[j, 12] * (cos_l if ok else 1.0))
         k = np.float32(1.0 / pdf) if ok else _F0
-        return (np.float32(vx), np.float32(vy), np.float32(vz), dist, f32[14] * k, f32[15] * k, f32[16] * k,
+        return (np.float32(vx), np.float32(vy), np.float32(vz), dist, tab32[j, 14] * k, tab32[j, 15] * k, tab32[j, 16] * k,
                 np.float32(pdf) if ok else _F0)
     # dome: cosine-weighted about the shading normal
     r = np.sqrt(u0)
@@ -507,7 +507,7 @@ def _light_sample(kind, f64, f32, px, py, pz, nx, ny, nz, u0, u1):
     else:
         pdf = _F0
         k = _F0
-    return wx, wy, wz, inf, f32[14] * k, f32[15] * k, f32[16] * k, pdf
+    return wx, wy, wz, inf, tab32[j, 14] * k, tab32[j, 15] * k, tab32[j, 16] * k, pdf
 
 
 @_jit
@@ -537,7 +537,7 @@ def nee_lights(glossy, p, ns, ng, offset, directions, mat, diffuse_tab, f0_tab, 
                 j = count - 1
         px, py, pz = p[0, i], p[1, i], p[2, i]
         nx, ny, nz = ns[0, i], ns[1, i], ns[2, i]
-        wx, wy, wz, dist, le0, le1, le2, pdf = _light_sample(kinds[j], f64[j], f32[j], px, py, pz, nx, ny, nz,
+        wx, wy, wz, dist, le0, le1, le2, pdf = _light_sample(kinds[j], f64, f32, j, px, py, pz, nx, ny, nz,
                                                               lu0[i], lu1[i])
         gx, gy, gz = ng[0, i], ng[1, i], ng[2, i]
         c0, c1, c2, ok = _nee_vertex(
