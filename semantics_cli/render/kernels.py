@@ -724,21 +724,40 @@ def scatter_dielectric(ns, ng, front, directions, mat, ior_tab, u, beta, prev_pd
 
 
 # ====================================================================== surfaces
+#: Columns of :func:`pack_surfaces`' rows: p0, e1, e2, ng, n0, dn1, dn2 (3 each), offset, padding.
+SURFACE_COLUMNS = 24
+
+
+def pack_surfaces(p0, e1, e2, ng, n0, dn1, dn2, offset) -> np.ndarray:
+    """A frame's triangle table (``surface.SurfaceTable``) as one (t + 1, 24) float32 row per triangle.
+
+    One hit then reads two cache lines instead of one per attribute row (21 of them). ``n0`` None: flat
+    shading (the shading normal columns hold the geometric normal and zeros). Row ``t`` is the sentinel.
+    """
+    t = p0.shape[1]
+    rows = np.zeros((t + 1, SURFACE_COLUMNS), dtype=np.float32)
+    smooth = n0 is not None
+    for k, a in enumerate((p0, e1, e2, ng[:, :t], n0 if smooth else ng[:, :t], dn1 if smooth else None,
+                           dn2 if smooth else None)):  # seven attributes
+        if a is not None:
+            rows[:t, 3 * k:3 * k + 3] = a.T
+    rows[:t, 21] = offset
+    return rows
+
+
 @_jit
-def interact(p0, e1, e2, ng_tab, n0, dn1, dn2, smooth, offset_tab, tri_object, object_material, prim, u, v,
-             directions):
+def interact(surf, smooth, tri_object, object_material, prim, u, v, directions):
     """Surface interactions at hits ``prim`` (``surface.interact`` plus the hit objects and materials).
 
-    Returns p, ng (face-forward), ns (3, n) float32; front (n,) bool; offset (n,) float32;
-    object (n,) int32; material (n,) int64.
+    ``surf`` is :func:`pack_surfaces`' table, ``tri_object`` (t + 1,) int32 the triangles' objects. Returns p, ng (face-forward), ns (3, n) float32;
+    front (n,) bool; offset (n,) float32; object (n,) int32; material (n,) int64.
     """
-    return interact_at(np.zeros(0, dtype=np.int64), False, p0, e1, e2, ng_tab, n0, dn1, dn2, smooth, offset_tab,
-                       tri_object, object_material, prim, u, v, directions)[:7]
+    return interact_at(np.zeros(0, dtype=np.int64), False, surf, smooth, tri_object, object_material, prim, u, v,
+                       directions)[:7]
 
 
 @_jit
-def interact_at(order, has_order, p0, e1, e2, ng_tab, n0, dn1, dn2, smooth, offset_tab, tri_object, object_material,
-                prim, u, v, directions):
+def interact_at(order, has_order, surf, smooth, tri_object, object_material, prim, u, v, directions):
     """:func:`interact` at the rays ``order`` (m,) of a batch (all when not ``has_order``): the compaction to the
     hits and the interactions in one pass. Also returns the gathered ray directions (3, m) float32."""
     n = order.shape[0] if has_order else prim.shape[0]
@@ -755,9 +774,10 @@ def interact_at(order, has_order, p0, e1, e2, ng_tab, n0, dn1, dn2, smooth, offs
         t = prim[r]
         a = u[r]
         b = v[r]
+        row = surf[t]
         for c in range(3):
-            p[c, i] = p0[c, t] + e1[c, t] * a + e2[c, t] * b
-        gx, gy, gz = ng_tab[0, t], ng_tab[1, t], ng_tab[2, t]
+            p[c, i] = row[c] + row[3 + c] * a + row[6 + c] * b
+        gx, gy, gz = row[9], row[10], row[11]
         dx, dy, dz = directions[0, r], directions[1, r], directions[2, r]
         if has_order:
             dirs[0, i] = dx
@@ -771,9 +791,9 @@ def interact_at(order, has_order, p0, e1, e2, ng_tab, n0, dn1, dn2, smooth, offs
         ngo[2, i] = gz
         sx, sy, sz = gx, gy, gz
         if smooth:
-            mx = n0[0, t] + dn1[0, t] * a + dn2[0, t] * b
-            my = n0[1, t] + dn1[1, t] * a + dn2[1, t] * b
-            mz = n0[2, t] + dn1[2, t] * a + dn2[2, t] * b
+            mx = row[12] + row[15] * a + row[18] * b
+            my = row[13] + row[16] * a + row[19] * b
+            mz = row[14] + row[17] * a + row[20] * b
             length = np.sqrt(mx * mx + my * my + mz * mz)
             if length > _EPS_LEN:
                 side = _F1 if mx * gx + my * gy + mz * gz >= _F0 else -_F1
@@ -783,7 +803,7 @@ def interact_at(order, has_order, p0, e1, e2, ng_tab, n0, dn1, dn2, smooth, offs
         nso[1, i] = sy
         nso[2, i] = sz
         front[i] = f
-        offset[i] = offset_tab[t]
+        offset[i] = row[21]
         o = tri_object[t]
         obj[i] = o
         material[i] = object_material[o]

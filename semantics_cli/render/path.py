@@ -232,7 +232,8 @@ def trace_pass(
         handle_escaped(ctx, wave, hits, samples.radiance)
         clock.lap("escaped")
         # Compaction to the hits, grouped by material kind (one gather of the path state)
-        if kernels.ACTIVE:  # with the surface interactions in the same pass (the "interaction" clock reads ~0)
+        fused = kernels.ACTIVE and ctx.surface_rows is not None
+        if fused:  # with the surface interactions in the same pass (the "interaction" clock reads ~0)
             compacted = compact_and_interact(ctx, wave, hits)
         else:
             compacted = compact_to_hits(ctx, wave, hits)
@@ -240,7 +241,7 @@ def trace_pass(
         if compacted is None:  # every path escaped
             wave = None
             break
-        if kernels.ACTIVE:
+        if fused:
             paths, si, mat, directions, kind_bounds = compacted
         else:
             paths, hits, directions, kind_bounds = compacted
@@ -444,11 +445,8 @@ def compact_and_interact(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
     if got is None:
         return None
     order, paths, kind_bounds = got
-    tab = ctx.table
-    smooth = tab.n0 is not None
     p, ng, ns, front, offset, obj, mat, directions = kernels.interact_at(
-        order, True, tab.p0, tab.e1, tab.e2, tab.ng, tab.n0 if smooth else tab.p0, tab.dn1 if smooth else tab.p0,
-        tab.dn2 if smooth else tab.p0, smooth, tab.offset, tab.tri_object, ctx.object_material,
+        order, True, ctx.surface_rows, ctx.table.n0 is not None, ctx.table.tri_object, ctx.object_material,
         hits.prim, hits.u, hits.v, wave.directions,
     )
     return paths, Interaction(p, ng, ns, front, offset, obj), mat, directions, kind_bounds
@@ -461,13 +459,10 @@ _NO_VALUES = np.zeros(0, dtype=np.float32)
 
 def surface_interactions(ctx: FrameContext, hits: HitBatch, directions: np.ndarray) -> tuple[Interaction, np.ndarray]:
     """Surface data at the hits and each hit's material row (``MaterialTable`` column)."""
-    if kernels.ACTIVE:
-        tab = ctx.table
-        smooth = tab.n0 is not None
+    if kernels.ACTIVE and ctx.surface_rows is not None:
         p, ng, ns, front, offset, obj, mat = kernels.interact(
-            tab.p0, tab.e1, tab.e2, tab.ng, tab.n0 if smooth else tab.p0, tab.dn1 if smooth else tab.p0,
-            tab.dn2 if smooth else tab.p0, smooth, tab.offset, tab.tri_object, ctx.object_material,
-            hits.prim, hits.u, hits.v, directions,
+            ctx.surface_rows, ctx.table.n0 is not None, ctx.table.tri_object, ctx.object_material, hits.prim,
+            hits.u, hits.v, directions,
         )
         return Interaction(p, ng, ns, front, offset, obj), mat
     si = interact(ctx.table, hits.prim, hits.u, hits.v, hits.ng, hits.object, directions)

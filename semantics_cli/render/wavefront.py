@@ -71,6 +71,11 @@ class FrameContext:
         self.first_hit_albedo = self.materials.first_hit_albedo() if self.guides else None
         #: the lights as ``kernels.nee_lights`` reads them (compiled kernels only)
         self.light_kernel_tables = self.lights.kernel_tables() if kernels.ACTIVE else None
+        #: the triangle table as ``kernels.interact`` reads it (one row per triangle; compiled kernels only)
+        self.surface_rows = None
+        if kernels.ACTIVE:
+            t = self.table
+            self.surface_rows = kernels.pack_surfaces(t.p0, t.e1, t.e2, t.ng, t.n0, t.dn1, t.dn2, t.offset)
 
 
 
