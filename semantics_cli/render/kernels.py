@@ -64,14 +64,21 @@ ACTIVE = BACKEND == "numba"
 COMPILED = _numba is not None
 
 
-def _jit(fn):
-    """``numba.njit`` with the on-disk cache when some cache directory is writable."""
+def _jit(fn=None, *, inline: bool = False):
+    """``numba.njit`` with the on-disk cache when some cache directory is writable.
+
+    ``inline``: numba inlines the function into its callers' code before LLVM sees it (what lets a loop
+    around the sampler's integer hashing vectorise).
+    """
+    if fn is None:
+        return lambda f: _jit(f, inline=inline)
     if _numba is None:
         return fn
+    options = {"nogil": True, "error_model": "numpy", "inline": "always" if inline else "never"}
     try:
-        return _numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+        return _numba.njit(cache=True, **options)(fn)
     except RuntimeError:  # no writable cache location: compile per process
-        return _numba.njit(cache=False, nogil=True, error_model="numpy")(fn)
+        return _numba.njit(cache=False, **options)(fn)
 
 
 _U64 = np.uint64
@@ -80,7 +87,7 @@ _INV_2_24 = np.float32(1.0 / (1 << 24))
 
 
 # ====================================================================== sampler
-@_jit
+@_jit(inline=True)
 def _mix32(x):
     """lowbias32 of a 32-bit value held in a uint64."""
     x ^= x >> _U64(16)
@@ -91,7 +98,7 @@ def _mix32(x):
     return x
 
 
-@_jit
+@_jit(inline=True)
 def _reverse32(x):
     x = ((x >> _U64(1)) & _U64(0x55555555)) | ((x & _U64(0x55555555)) << _U64(1))
     x = ((x >> _U64(2)) & _U64(0x33333333)) | ((x & _U64(0x33333333)) << _U64(2))
@@ -100,7 +107,7 @@ def _reverse32(x):
     return ((x >> _U64(16)) | (x << _U64(16))) & _M32
 
 
-@_jit
+@_jit(inline=True)
 def _laine_karras(x, seed):
     x = (x + seed) & _M32
     x ^= (x * _U64(0x6C50B47C)) & _M32
@@ -110,9 +117,13 @@ def _laine_karras(x, seed):
     return x
 
 
-@_jit
-def _sobol_one(k, key32, tables):
-    """The Owen-scrambled Sobol pair of one path key: two uint32 values (top 24 bits used)."""
+@_jit(inline=True)
+def _sobol_one(k, key32, bits):
+    """The Owen-scrambled Sobol pair of one path key: two float32 uniforms (``PathSampler.get2d``).
+
+    ``bits`` (32,) uint64: the bit-reversed direction numbers of Sobol dimension 1, one per index bit (no
+    table lookups: a loop of this vectorises).
+    """
     pixel = k >> _U64(32)
     sample = k & _M32
     seed = _mix32(pixel ^ key32)
@@ -120,28 +131,29 @@ def _sobol_one(k, key32, tables):
     seed_x = _mix32(seed ^ _U64(0x68BC21EB))
     seed_y = _mix32(seed_x ^ _U64(0x02E5BE93))
     x = _reverse32(_laine_karras(index, seed_x))
-    s1 = (_U64(tables[0, index & _U64(0xFF)]) ^ _U64(tables[1, (index >> _U64(8)) & _U64(0xFF)])
-          ^ _U64(tables[2, (index >> _U64(16)) & _U64(0xFF)]) ^ _U64(tables[3, index >> _U64(24)]))
+    s1 = _U64(0)
+    for b in range(32):
+        s1 ^= bits[b] & (_U64(0) - ((index >> _U64(b)) & _U64(1)))
     y = _reverse32(_laine_karras(s1, seed_y))
     return np.float32(x >> _U64(8)) * _INV_2_24, np.float32(y >> _U64(8)) * _INV_2_24
 
 
 @_jit
-def sobol2d(keys, key32, tables):
+def sobol2d(keys, key32, bits):
     """Owen-scrambled Sobol pair of each path key (``sampling.PathSampler.get2d``'s Sobol branch).
 
-    ``keys`` (n,) uint64 path keys, ``key32`` the pair key's low 32 bits (uint64),
-    ``tables`` the (4, 256) uint32 reversed direction numbers; returns (n,) float32 twice.
+    ``keys`` (n,) uint64 path keys, ``key32`` the pair key's low 32 bits (uint64), ``bits`` as in
+    :func:`_sobol_one`; returns (n,) float32 twice.
     """
     n = keys.shape[0]
     u0 = np.zeros(n, dtype=np.float32)
     u1 = np.zeros(n, dtype=np.float32)
     for i in range(n):
-        u0[i], u1[i] = _sobol_one(keys[i], key32, tables)
+        u0[i], u1[i] = _sobol_one(keys[i], key32, bits)
     return u0, u1
 
 
-@_jit
+@_jit(inline=True)
 def _filter_offset(u, gaussian, knots, xs, dxs):
     """``film.PixelFilter.sample``'s offset along one axis (float64)."""
     if not gaussian:
@@ -153,7 +165,7 @@ def _filter_offset(u, gaussian, knots, xs, dxs):
 
 
 @_jit
-def camera_paths(start, count, spp, first_sample, key32, tables, gaussian, knots, xs, dxs, width, height, lens, frame):
+def camera_paths(start, count, spp, first_sample, key32, bits, gaussian, knots, xs, dxs, width, height, lens, frame):
     """``path.generate_camera_paths`` for a perspective camera: per sample (pixel-major) the tile-local pixel
     (n,) int64, path key (n,) uint64, ray origin and unit direction (3, n) float32 and extent (n,) float64.
 
@@ -170,14 +182,16 @@ def camera_paths(start, count, spp, first_sample, key32, tables, gaussian, knots
     sx = 2.0 / width
     sy = 2.0 / height
     near32 = np.float32(near)
+    for lp in range(count):
+        g = _U64(lp + start) << _U64(32)
+        for j in range(spp):
+            pixel[lp * spp + j] = lp
+            keys[lp * spp + j] = g | _U64(j + first_sample)
+    u0, u1 = sobol2d(keys, key32, bits)  # its own loop: that one vectorises
     for i in range(n):
-        lp = i // spp
-        sample = i - lp * spp + first_sample
+        lp = pixel[i]
         g = lp + start
-        pixel[i] = lp
-        k = (_U64(g) << _U64(32)) | _U64(sample)
-        keys[i] = k
-        fu0, fu1 = _sobol_one(k, key32, tables)
+        fu0, fu1 = u0[i], u1[i]
         y = g // width
         x = g - y * width
         px = x + _filter_offset(fu0, gaussian, knots, xs, dxs)
@@ -239,19 +253,19 @@ _LUM_G = np.float32(0.7152)
 _LUM_B = np.float32(0.0722)
 
 
-@_jit
+@_jit(inline=True)
 def _max(a, b):
     """``np.maximum`` of two scalars (NaN propagates)."""
     return a if (a >= b or a != a) else b
 
 
-@_jit
+@_jit(inline=True)
 def _min(a, b):
     """``np.minimum`` of two scalars (NaN propagates)."""
     return a if (a <= b or a != a) else b
 
 
-@_jit
+@_jit(inline=True)
 def _basis(nx, ny, nz):
     """``sampling.orthonormal_basis`` of one unit normal: (tx, ty, tz, bx, by, bz)."""
     sign = _F1 if nz >= _F0 else -_F1
@@ -260,26 +274,26 @@ def _basis(nx, ny, nz):
     return _F1 + sign * nx * nx * a, sign * b_, -sign * nx, b_, sign + ny * ny * a, -ny
 
 
-@_jit
+@_jit(inline=True)
 def _schlick(f0, m5):
     return f0 + (_F1 - f0) * m5
 
 
-@_jit
+@_jit(inline=True)
 def _m5(cos):
     m = _min(_max(_F1 - cos, _F0), _F1)
     m2 = m * m
     return m2 * m2 * m
 
 
-@_jit
+@_jit(inline=True)
 def _ggx_lambda(cos, alpha):
     c2 = _max(cos * cos, _EPS_LEN)
     tan2 = (_F1 - c2) / c2
     return _HALF * (np.sqrt(_F1 + alpha * alpha * tan2) - _F1)
 
 
-@_jit
+@_jit(inline=True)
 def _lobe_terms(wox, woy, woz, d0, d1, d2, f00, f01, f02, alpha):
     """``bsdf.GlossyLobes.__init__`` at one vertex.
 
@@ -306,7 +320,7 @@ def _lobe_terms(wox, woy, woz, d0, d1, d2, f00, f01, f02, alpha):
             (_F1 - p) * _INV_PI)
 
 
-@_jit
+@_jit(inline=True)
 def _glossy_eval(wox, woy, woz, wix, wiy, wiz, f00, f01, f02, alpha, p_spec, dp0, dp1, dp2, lam_o,
                  inv_4cos_o, pdf_spec_scale, p_diffuse_over_pi):
     """``bsdf.GlossyLobes.eval`` at one vertex: (f_cos x3, pdf)."""
@@ -335,14 +349,14 @@ def _glossy_eval(wox, woy, woz, wix, wiy, wiz, f00, f01, f02, alpha, p_spec, dp0
     return fc0, fc1, fc2, (pdf if up else _F0)
 
 
-@_jit
+@_jit(inline=True)
 def _power_heuristic(a, b):
     a2 = a * a
     den = a2 + b * b
     return a2 / den if den > _F0 else _F0
 
 
-@_jit
+@_jit(inline=True)
 def _nee_vertex(glossy, nx, ny, nz, gx, gy, gz, dx, dy, dz, m, diffuse_tab, f0_tab, alpha_tab, b0, b1, b2,
                 lx, ly, lz, le0, le1, le2, pl, inv_sel):
     """One vertex of ``scatter.sample_light`` after the light's ``sample``: (contribution x3, sends a shadow ray)."""
@@ -404,7 +418,7 @@ _TWO_PI64 = 2.0 * np.pi
 _TINY64 = 1e-300
 
 
-@_jit
+@_jit(inline=True)
 def _cone_local(u0, u1, omc_max):
     """``sampling.uniform_cone`` of one sample (float32)."""
     omc = u0 * omc_max
@@ -413,7 +427,7 @@ def _cone_local(u0, u1, omc_max):
     return sin_t * np.cos(phi), sin_t * np.sin(phi), _F1 - omc
 
 
-@_jit
+@_jit(inline=True)
 def _light_sample(kind, tab64, tab32, j, px, py, pz, nx, ny, nz, u0, u1):
     """Light ``j``'s ``sample`` at one point (rows ``j`` of its parameter tables): (wi x3 float32, dist float64, le x3 float32, pdf float32)."""
     inf = np.inf
@@ -561,7 +575,7 @@ def nee_lights(glossy, p, ns, ng, offset, directions, mat, diffuse_tab, f0_tab, 
     return rows[:m], org[:, :m], wis[:, :m], tmax[:m], con[:, :m]
 
 
-@_jit
+@_jit(inline=True)
 def _vndf(wox, woy, woz, alpha, u0, u1):
     """``bsdf._vndf_sample`` at one vertex."""
     vx = alpha * wox
@@ -659,7 +673,7 @@ def scatter_opaque(glossy, ns, ng, directions, mat, diffuse_tab, f0_tab, alpha_t
     return out, good
 
 
-@_jit
+@_jit(inline=True)
 def _dielectric(wox, woy, woz, nx, ny, nz, eta, u):
     """``bsdf.dielectric_sample`` at one vertex: (wi x3, scale, refracted)."""
     cos_i = _min(_max(wox * nx + woy * ny + woz * nz, _EPS_COS), _F1)
@@ -958,6 +972,6 @@ def compile_all() -> float:
     t0 = time.perf_counter()
     if ACTIVE:
         keys = np.arange(4, dtype=np.uint64)
-        sobol2d(keys, _U64(1), np.zeros((4, 256), dtype=np.uint32))
+        sobol2d(keys, _U64(1), np.zeros(32, dtype=np.uint64))
         hashed2d(keys, _U64(1))
     return time.perf_counter() - t0

@@ -122,6 +122,9 @@ def _sobol1_tables() -> np.ndarray:
 
 
 _SOBOL1_REVERSED = _sobol1_tables()
+#: The same direction numbers one per index bit (the compiled kernels' form): bit ``b`` is table ``b // 8``'s
+#: entry ``1 << (b % 8)``.
+_SOBOL1_BITS = np.array([_SOBOL1_REVERSED[b // 8, 1 << (b % 8)] for b in range(32)], dtype=np.uint64)
 
 
 def _sobol1_reversed(index: np.ndarray) -> np.ndarray:
@@ -160,8 +163,8 @@ class PathSampler:
         return mix_python(self.seed, self.frame_index, pair)
 
     def sobol_key(self, pair: int) -> tuple[np.uint64, np.ndarray]:
-        """What ``kernels`` need to draw Sobol pair ``pair``: its key's low 32 bits and the direction tables."""
-        return _U64(self._pair_key(pair) & 0xFFFFFFFF), _SOBOL1_REVERSED
+        """What ``kernels`` need to draw Sobol pair ``pair``: its key's low 32 bits and the direction numbers."""
+        return _U64(self._pair_key(pair) & 0xFFFFFFFF), _SOBOL1_BITS
 
     @staticmethod
     def path_keys(pixel_index: np.ndarray, sample_index: np.ndarray) -> np.ndarray:
@@ -186,7 +189,7 @@ class PathSampler:
         if kernels.ACTIVE:
             keys = np.ascontiguousarray(path_keys, dtype=np.uint64)
             if pair in SOBOL_PAIRS:
-                return kernels.sobol2d(keys, _U64(key & 0xFFFFFFFF), _SOBOL1_REVERSED)
+                return kernels.sobol2d(keys, _U64(key & 0xFFFFFFFF), _SOBOL1_BITS)
             return kernels.hashed2d(keys, _U64(key))
         if pair in SOBOL_PAIRS:
             pixel = (path_keys >> _U64(32)).astype(np.uint32)
