@@ -12,26 +12,34 @@ imported (worker processes inherit it):
 
 * ``auto`` (default): numba when it can be imported, else numpy;
 * ``numba``: numba, and an error when it cannot be imported;
-* ``numpy``: the reference, even with numba installed.
+* ``numpy``: the reference, even with numba installed (numba is still imported
+  then, so the tests can compare both in one process).
+
+The kernels: the sampler's Sobol and hashed pairs; the camera paths (keys,
+filter offsets, perspective rays); the Embree hand-over (ray rows, merged
+hits); the compaction to the hits fused with the surface interactions; light
+choice, light sampling and NEE of every light kind; BSDF sampling of the
+diffuse, glossy and dielectric kinds; the next bounce's rays.
 
 What stays the same: integer arithmetic (the sampler's hashes and Sobol
 points, gathers, compaction) is bit-identical to numpy. Float32 arithmetic is
 written in numpy's order (no fused multiply-add, no fast-math), so it matches
 too, except where a kernel calls ``sin``/``cos`` (numpy's own SIMD float32
 versions and the C library's differ by an ulp or so): the warps that use them
-agree to a few float32 ulps (``tests/test_render_kernels.py`` measures it), and
-whole renders agree to the noise level, not bit for bit. Either way, a render
-is a pure function of its seed: byte-identical for any worker count.
+agree to a few float32 ulps and whole renders to float32 rounding, not bit for
+bit (``tests/test_render_kernels.py`` states the measured differences). Either
+way a render is a pure function of its seed: byte-identical for any worker count.
 
 Compiled code is cached next to this file (``__pycache__``), or in numba's
 per-user cache directory when the installation is read-only; without any
-writable cache the kernels compile in every process.
+writable cache the kernels compile in every process. Compiling all of them
+takes some 15-25 s on the first render of a machine (2-core AMD EPYC), loading
+them from the cache about 0.4 s per process.
 """
 
 from __future__ import annotations
 
 import os
-import time
 
 import numpy as np
 
@@ -964,14 +972,3 @@ def hit_tables(prim, tri_object, ng_tab):
         ng[1, i] = ng_tab[1, k]
         ng[2, i] = ng_tab[2, k]
     return obj, ng
-
-
-# ====================================================================== warm-up
-def compile_all() -> float:
-    """Compile (or load from the cache) every kernel on tiny inputs; returns the seconds it took."""
-    t0 = time.perf_counter()
-    if ACTIVE:
-        keys = np.arange(4, dtype=np.uint64)
-        sobol2d(keys, _U64(1), np.zeros(32, dtype=np.uint64))
-        hashed2d(keys, _U64(1))
-    return time.perf_counter() - t0
