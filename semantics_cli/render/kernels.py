@@ -89,6 +89,37 @@ def _jit(fn=None, *, inline: bool = False):
         return _numba.njit(cache=False, **options)(fn)
 
 
+def _entry(dispatcher):
+    """A kernel called from Python with views as well as whole arrays, compiled once for any memory layout.
+
+    numba compiles one version per argument type, and a C-contiguous array and a strided view of one are
+    different types: a kernel meeting both (the material kinds' column slices) would compile twice, the second
+    time in the middle of some render. The first call compiles it with every array argument typed as any
+    layout, then compiling stops and later calls convert to that signature (one that cannot, a read-only
+    array say, compiles its own version).
+    """
+    if _numba is None:
+        return dispatcher
+    from numba.core import types
+
+    def call(*args):
+        if not dispatcher.signatures:
+            sig = tuple(t.copy(layout="A") if isinstance(t, types.Array) else t
+                        for t in (_numba.typeof(a) for a in args))
+            dispatcher.compile(sig)
+            dispatcher.disable_compile()
+        try:
+            return dispatcher(*args)
+        except TypeError:  # no conversion to the compiled signature: compile this one too
+            dispatcher.disable_compile(False)
+            return dispatcher(*args)
+
+    call.__name__ = call.__qualname__ = dispatcher.py_func.__name__
+    call.__doc__ = dispatcher.py_func.__doc__
+    call.dispatcher = dispatcher
+    return call
+
+
 _U64 = np.uint64
 _M32 = np.uint64(0xFFFFFFFF)
 _INV_2_24 = np.float32(1.0 / (1 << 24))
@@ -394,6 +425,7 @@ def _nee_vertex(glossy, nx, ny, nz, gx, gy, gz, dx, dy, dz, m, diffuse_tab, f0_t
     return c0, c1, c2, ok
 
 
+@_entry
 @_jit
 def nee_opaque(glossy, ns, ng, directions, mat, diffuse_tab, f0_tab, alpha_tab, beta, wi, le, pdf_l, inv_sel):
     """Light-sample contributions at diffuse/glossy vertices (``scatter.sample_light`` after the lights' ``sample``).
@@ -532,6 +564,7 @@ def _light_sample(kind, tab64, tab32, j, px, py, pz, nx, ny, nz, u0, u1):
     return wx, wy, wz, inf, tab32[j, 14] * k, tab32[j, 15] * k, tab32[j, 16] * k, pdf
 
 
+@_entry
 @_jit
 def nee_lights(glossy, p, ns, ng, offset, directions, mat, diffuse_tab, f0_tab, alpha_tab, beta, lu0, lu1, u_select,
                kinds, f64, f32, cdf, select32, inv_select, shorten):
@@ -616,6 +649,7 @@ def _vndf(wox, woy, woz, alpha, u0, u1):
     return hx * inv_h, hy * inv_h, hz * inv_h
 
 
+@_entry
 @_jit
 def scatter_opaque(glossy, ns, ng, directions, mat, diffuse_tab, f0_tab, alpha_tab, u_lobe, u0, u1,
                    beta, prev_pdf, prev_ns, has_prev_ns):
@@ -703,6 +737,7 @@ def _dielectric(wox, woy, woz, nx, ny, nz, eta, u):
     return wx * inv, wy * inv, wz * inv, (inv_eta * inv_eta if refracted else _F1), refracted
 
 
+@_entry
 @_jit
 def scatter_dielectric(ns, ng, front, directions, mat, ior_tab, u, beta, prev_pdf, prev_ns, has_prev_ns,
                        eta_scale, has_eta_scale):
@@ -921,6 +956,7 @@ def spawn_rays(alive, p, ng, offset, side, directions, slot, radiance, sample_ra
 
 
 # ====================================================================== Embree glue
+@_entry
 @_jit
 def ray_rows(origins, directions, tmax, far):
     """(3, n) origins and directions and (n,) or (1,) float64 extents -> Embree's (n, 3) float32 rows and
