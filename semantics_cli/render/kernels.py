@@ -425,30 +425,6 @@ def _nee_vertex(glossy, nx, ny, nz, gx, gy, gz, dx, dy, dz, m, diffuse_tab, f0_t
     return c0, c1, c2, ok
 
 
-@_entry
-@_jit
-def nee_opaque(glossy, ns, ng, directions, mat, diffuse_tab, f0_tab, alpha_tab, beta, wi, le, pdf_l, inv_sel):
-    """Light-sample contributions at diffuse/glossy vertices (``scatter.sample_light`` after the lights' ``sample``).
-
-    ``inv_sel`` is (1,) or (n,) float32. Returns ``contrib`` (3, n) float32 and
-    ``ok`` (n,) bool (the vertex sends a shadow ray).
-    """
-    n = ns.shape[1]
-    contrib = np.zeros((3, n), dtype=np.float32)
-    ok = np.zeros(n, dtype=np.bool_)
-    one_sel = inv_sel.shape[0] == 1
-    for i in range(n):
-        c0, c1, c2, ok[i] = _nee_vertex(
-            glossy, ns[0, i], ns[1, i], ns[2, i], ng[0, i], ng[1, i], ng[2, i],
-            directions[0, i], directions[1, i], directions[2, i], mat[i], diffuse_tab, f0_tab, alpha_tab,
-            beta[0, i], beta[1, i], beta[2, i], wi[0, i], wi[1, i], wi[2, i], le[0, i], le[1, i], le[2, i],
-            pdf_l[i], inv_sel[0 if one_sel else i])
-        contrib[0, i] = c0
-        contrib[1, i] = c1
-        contrib[2, i] = c2
-    return contrib, ok
-
-
 # ---------------------------------------------------------------------- lights
 #: Light kinds of :func:`nee_lights` (``lights._Light.kernel_params``).
 LIGHT_DISTANT, LIGHT_POINT, LIGHT_SPHERE, LIGHT_RECT, LIGHT_DISK, LIGHT_DOME = range(6)

@@ -103,7 +103,7 @@ def prepare_opaque(
     """The local shading frame and BSDF of diffuse (``KIND_LAMBERT``) or glossy (``KIND_GLOSSY``) vertices."""
     u_select, u_lobe = ctx.sampler.get2d(pair_index(depth, PAIR_SELECT), paths.keys)
     glossy = kind == KIND_GLOSSY
-    if kernels.ACTIVE:
+    if kernels.ACTIVE and ctx.light_kernel_tables is not None:
         return OpaqueVertices(si, None, None, None, None, None, u_select, u_lobe, glossy, directions, mat)
     ns = si.ns
     t, b = orthonormal_basis(ns)
@@ -130,7 +130,7 @@ def sample_light(ctx: FrameContext, depth: int, paths: PathState, v: OpaqueVerti
     ns, ng, p = si.ns, si.ng, si.p
     n = p.shape[1]
     lu0, lu1 = ctx.sampler.get2d(pair_index(depth, PAIR_LIGHT), paths.keys)
-    if kernels.ACTIVE and ctx.light_kernel_tables is not None:
+    if v.t is None:  # vertices prepared for the compiled kernels
         m = ctx.materials
         kinds, f64, f32, select32, inv_select = ctx.light_kernel_tables
         return ShadowRays(*kernels.nee_lights(
@@ -157,21 +157,16 @@ def sample_light(ctx: FrameContext, depth: int, paths: PathState, v: OpaqueVerti
                     wi[comp, r] = wi_j[comp]
                     le[comp, r] = le_j[comp]
         inv_sel = np.take(ctx.inv_select, choice)
-    if kernels.ACTIVE:
-        m = ctx.materials
-        contrib, ok = kernels.nee_opaque(v.glossy, ns, ng, v.directions, v.mat, m.diffuse, m.f0, m.alpha, paths.beta,
-                                         wi, le, pdf_l, np.atleast_1d(np.asarray(inv_sel, dtype=np.float32)))
+    wi_l = to_local(wi, v.t, v.b, ns)
+    if v.lobes is not None:
+        f_cos, pdf_b = v.lobes.eval(wi_l)
     else:
-        wi_l = to_local(wi, v.t, v.b, ns)
-        if v.lobes is not None:
-            f_cos, pdf_b = v.lobes.eval(wi_l)
-        else:
-            f_cos, pdf_b = lambert_eval(wi_l, v.diffuse)
-        w = mis_weight_light(pdf_l, pdf_b) * inv_sel
-        contrib = paths.beta * f_cos
-        contrib *= le
-        contrib *= w
-        ok = (vec.dot(wi, ng) > 0) & v.facing & (np.maximum(np.maximum(contrib[0], contrib[1]), contrib[2]) > 0)
+        f_cos, pdf_b = lambert_eval(wi_l, v.diffuse)
+    w = mis_weight_light(pdf_l, pdf_b) * inv_sel
+    contrib = paths.beta * f_cos
+    contrib *= le
+    contrib *= w
+    ok = (vec.dot(wi, ng) > 0) & v.facing & (np.maximum(np.maximum(contrib[0], contrib[1]), contrib[2]) > 0)
     if ok.all():  # common (e.g. every first hit under the sun): no gathers
         send, origins, d = np.arange(n), p + ng * si.offset, np.asarray(dist)
     else:
