@@ -78,6 +78,8 @@ def run(ctx: Context, sec: SectionResult) -> None:
     table.notes.append("Stage clocks are wall seconds summed over tiles (one worker here, so they are the "
                        "frame's own); the gap to the wall time is per-frame set-up outside the tile loop.")
     if len(backends) == 2:
+        table.notes.append("With the kernels the surface interactions are computed in the compaction pass: "
+                           "compare numpy's compact + interaction with numba's compact.")
         table.notes.append(f"Warm-up render (1 spp): numpy {fmt(runs['numpy'][2], 3)} s, numba "
                            f"{fmt(runs['numba'][2], 3)} s (compiles the kernels, or loads them from numba's cache).")
     else:
