@@ -26,6 +26,7 @@ ENGINES = {
     "pyoidn": lambda rel: rel == "render/denoise.py",
     "bpy": lambda rel: rel == "tools/bench/cycles_export.py",
     "mathutils": lambda rel: rel == "tools/bench/cycles_export.py",
+    "numba": lambda rel: rel == "render/kernels.py",
 }
 
 #: package -> the project's packages it may import (besides itself)

@@ -56,11 +56,11 @@ from dataclasses import fields
 
 import numpy as np
 
-from semantics_cli.render import vec
+from semantics_cli.render import kernels, vec
 from semantics_cli.render.bsdf import KIND_GLASS, KIND_GLOSSY, KIND_LAMBERT
 from semantics_cli.render.camera import generate_camera_rays
 from semantics_cli.render.film import TileFilm
-from semantics_cli.render.rays import HitBatch
+from semantics_cli.render.rays import HitBatch, RayBatch
 from semantics_cli.render.sampling import PAIR_FILTER, PAIR_ROULETTE, pair_index, power_heuristic
 from semantics_cli.render.scatter import (
     prepare_opaque,
@@ -233,14 +233,21 @@ def trace_pass(
         handle_escaped(ctx, wave, hits, samples.radiance)
         clock.lap("escaped")
         # Compaction to the hits, grouped by material kind (one gather of the path state)
-        compacted = compact_to_hits(ctx, wave, hits)
+        fused = kernels.ACTIVE and ctx.surface_rows is not None
+        if fused:  # with the surface interactions in the same pass (the "interaction" clock reads ~0)
+            compacted = compact_and_interact(ctx, wave, hits)
+        else:
+            compacted = compact_to_hits(ctx, wave, hits)
         clock.lap("compact")
         if compacted is None:  # every path escaped
             wave = None
             break
-        paths, hits, directions, kind_bounds = compacted
-        # Surface interactions: points, normals, materials
-        si, mat = surface_interactions(ctx, hits, directions)
+        if fused:
+            paths, si, mat, directions, kind_bounds = compacted
+        else:
+            paths, hits, directions, kind_bounds = compacted
+            # Surface interactions: points, normals, materials
+            si, mat = surface_interactions(ctx, hits, directions)
         if depth == 0 and ctx.guides:
             record_guides(ctx, samples, paths, si, mat)
         clock.lap("interaction")
@@ -279,12 +286,21 @@ def generate_camera_paths(ctx: FrameContext, tile: Tile, sample_pass: SamplePass
     samples_per_pixel = sample_pass.samples
     n_total = tile.count * samples_per_pixel
     slot = np.arange(n_total, dtype=np.int64)
-    local_pixel, sample = np.divmod(slot, samples_per_pixel)
-    sample += sample_pass.first_sample
-    keys = ctx.sampler.path_keys(local_pixel + tile.start, sample)
-    fu0, fu1 = ctx.sampler.get2d(PAIR_FILTER, keys)
-    offsets, weights = ctx.filter.sample(fu0, fu1)
-    rays = generate_camera_rays(ctx.camera, local_pixel + tile.start, offsets)
+    camera = ctx.camera
+    if kernels.ACTIVE and not camera.is_orthographic:
+        local_pixel, keys, origins, directions, tmax = kernels.camera_paths(
+            tile.start, tile.count, samples_per_pixel, sample_pass.first_sample, *ctx.sampler.sobol_key(PAIR_FILTER),
+            *ctx.filter.kernel_table(), camera.width, camera.height, *_lens(camera),
+        )
+        rays = RayBatch(origins, directions, tmax, local_pixel + tile.start)
+        weights = np.ones(n_total, dtype=np.float32)
+    else:
+        local_pixel, sample = np.divmod(slot, samples_per_pixel)
+        sample += sample_pass.first_sample
+        keys = ctx.sampler.path_keys(local_pixel + tile.start, sample)
+        fu0, fu1 = ctx.sampler.get2d(PAIR_FILTER, keys)
+        offsets, weights = ctx.filter.sample(fu0, fu1)
+        rays = generate_camera_rays(camera, local_pixel + tile.start, offsets)
     samples = PassSamples(local_pixel, weights, np.zeros((3, n_total), dtype=np.float32))
     if ctx.filter.splats:
         samples.offset = offsets
@@ -301,6 +317,14 @@ def generate_camera_paths(ctx: FrameContext, tile: Tile, sample_pass: SamplePass
         eta_scale=np.ones(n_total, dtype=np.float32) if ctx.any_glass else None,
     )
     return samples, Wavefront(paths, rays.origins, rays.directions, rays.tmax, None)
+
+
+def _lens(camera) -> tuple[np.ndarray, np.ndarray]:
+    """A perspective camera for ``kernels.camera_paths``: its lens numbers (float64) and world frame (float32)."""
+    lens = np.array([camera.horizontal_aperture, camera.vertical_aperture, camera.horizontal_offset,
+                     camera.vertical_offset, camera.focal_length, camera.near, camera.far, 0.0], dtype=np.float64)
+    m = np.asarray(camera.world_from_cam, dtype=np.float64)
+    return lens, np.ascontiguousarray(m[:3, :4].T, dtype=np.float32)
 
 
 def intersect(ctx: FrameContext, wave: Wavefront) -> HitBatch:
@@ -362,6 +386,8 @@ def compact_to_hits(
     """
     hit = hits.hit
     all_hit = bool(hit.all())
+    if kernels.ACTIVE and (ctx.multi_kind or not all_hit):
+        return _compact_compiled(ctx, wave, hits)
     if ctx.multi_kind:
         # a stable counting sort by kind (3 kinds; misses carry the sentinel kind and are dropped)
         kind = np.take(ctx.object_kind, hits.object)
@@ -382,8 +408,66 @@ def compact_to_hits(
     return paths, hits, directions, kind_bounds
 
 
+def _compiled_order(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
+    """The hit order and kind bounds (``kernels.hit_order``) and the gathered path state, or None (no hit)."""
+    counts, order = kernels.hit_order(hits.prim, hits.object, ctx.object_kind, ctx.multi_kind)
+    if order.shape[0] == 0:
+        return None
+    q = wave.paths
+    has_live, has_ns, has_eta = wave.live is not None, q.prev_ns is not None, q.eta_scale is not None
+    slot, keys, beta, radiance, prev_pdf, prev_ns, eta_scale = kernels.gather_paths(
+        order, wave.live if has_live else _NO_INDEX, has_live, q.slot, q.keys, q.beta, q.radiance, q.prev_pdf,
+        q.prev_ns if has_ns else _NO_VECTORS, has_ns, q.eta_scale if has_eta else _NO_VALUES, has_eta,
+    )
+    paths = PathState(slot, keys, beta, radiance, prev_pdf, prev_ns if has_ns else None, eta_scale if has_eta else None)
+    return order, paths, np.cumsum(counts) if ctx.multi_kind else None
+
+
+def _compact_compiled(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
+    """``compact_to_hits`` through the kernels (same columns, same order)."""
+    got = _compiled_order(ctx, wave, hits)
+    if got is None:
+        return None
+    order, paths, kind_bounds = got
+    directions, t, prim, obj, u, v, ng = kernels.gather_hits(order, wave.directions, hits.t, hits.prim, hits.object,
+                                                             hits.u, hits.v, hits.ng)
+    return paths, HitBatch(t, prim, obj, u, v, ng), directions, kind_bounds
+
+
+def compact_and_interact(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
+    """``compact_to_hits`` then ``surface_interactions`` in one compiled pass (kernels only): the interactions are
+    computed at the hits straight from the uncompacted batch, which is never gathered.
+
+    Returns (paths, si, mat, directions, kind_bounds) or None when no ray hit.
+    """
+    if not ctx.multi_kind and bool(hits.hit.all()):  # aligned already: nothing to reorder
+        paths = wave.paths if wave.live is None else wave.paths.take(wave.live)
+        si, mat = surface_interactions(ctx, hits, wave.directions)
+        return paths, si, mat, wave.directions, None
+    got = _compiled_order(ctx, wave, hits)
+    if got is None:
+        return None
+    order, paths, kind_bounds = got
+    p, ng, ns, front, offset, obj, mat, directions = kernels.interact_at(
+        order, True, ctx.surface_rows, ctx.table.n0 is not None, ctx.table.tri_object, ctx.object_material,
+        hits.prim, hits.u, hits.v, wave.directions,
+    )
+    return paths, Interaction(p, ng, ns, front, offset, obj), mat, directions, kind_bounds
+
+
+_NO_INDEX = np.zeros(0, dtype=np.int64)
+_NO_VECTORS = np.zeros((3, 0), dtype=np.float32)
+_NO_VALUES = np.zeros(0, dtype=np.float32)
+
+
 def surface_interactions(ctx: FrameContext, hits: HitBatch, directions: np.ndarray) -> tuple[Interaction, np.ndarray]:
     """Surface data at the hits and each hit's material row (``MaterialTable`` column)."""
+    if kernels.ACTIVE and ctx.surface_rows is not None:
+        p, ng, ns, front, offset, obj, mat = kernels.interact(
+            ctx.surface_rows, ctx.table.n0 is not None, ctx.table.tri_object, ctx.object_material, hits.prim,
+            hits.u, hits.v, directions,
+        )
+        return Interaction(p, ng, ns, front, offset, obj), mat
     si = interact(ctx.table, hits.prim, hits.u, hits.v, hits.ng, hits.object, directions)
     return si, np.take(ctx.object_material, si.object)
 
@@ -474,6 +558,10 @@ def spawn_next_bounce(scattered: Scattered, si: Interaction, sample_radiance: np
     paths, alive = scattered.paths, scattered.alive
     p, ng, offset, side, directions = si.p, si.ng, si.offset, scattered.side, scattered.directions
     live = None
+    if kernels.ACTIVE and not alive.all():
+        live, origins, directions = kernels.spawn_rays(alive, p, ng, offset, side, directions, paths.slot,
+                                                       paths.radiance, sample_radiance)
+        return Wavefront(paths, origins, directions, np.inf, live) if live.size else None
     if not alive.all():
         end_paths(sample_radiance, paths, np.flatnonzero(~alive))
         live = np.flatnonzero(alive)

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from semantics_cli.render import vec
+from semantics_cli.render import kernels, vec
 
 _U32 = np.uint32
 _U64 = np.uint64
@@ -122,6 +122,9 @@ def _sobol1_tables() -> np.ndarray:
 
 
 _SOBOL1_REVERSED = _sobol1_tables()
+#: The same direction numbers one per index bit (the compiled kernels' form): bit ``b`` is table ``b // 8``'s
+#: entry ``1 << (b % 8)``.
+_SOBOL1_BITS = np.array([_SOBOL1_REVERSED[b // 8, 1 << (b % 8)] for b in range(32)], dtype=np.uint64)
 
 
 def _sobol1_reversed(index: np.ndarray) -> np.ndarray:
@@ -159,6 +162,10 @@ class PathSampler:
     def _pair_key(self, pair: int) -> int:
         return mix_python(self.seed, self.frame_index, pair)
 
+    def sobol_key(self, pair: int) -> tuple[np.uint64, np.ndarray]:
+        """What ``kernels`` need to draw Sobol pair ``pair``: its key's low 32 bits and the direction numbers."""
+        return _U64(self._pair_key(pair) & 0xFFFFFFFF), _SOBOL1_BITS
+
     @staticmethod
     def path_keys(pixel_index: np.ndarray, sample_index: np.ndarray) -> np.ndarray:
         """(n,) uint64 ``pixel << 32 | sample``: the identity of each path (unique per frame)."""
@@ -179,6 +186,11 @@ class PathSampler:
         u0, u1 : (n,) float32
         """
         key = self._pair_key(pair)
+        if kernels.ACTIVE:
+            keys = np.ascontiguousarray(path_keys, dtype=np.uint64)
+            if pair in SOBOL_PAIRS:
+                return kernels.sobol2d(keys, _U64(key & 0xFFFFFFFF), _SOBOL1_BITS)
+            return kernels.hashed2d(keys, _U64(key))
         if pair in SOBOL_PAIRS:
             pixel = (path_keys >> _U64(32)).astype(np.uint32)
             sample = (path_keys & _U64(0xFFFFFFFF)).astype(np.uint32)
