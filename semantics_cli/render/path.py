@@ -287,7 +287,7 @@ def generate_camera_paths(ctx: FrameContext, tile: Tile, sample_pass: SamplePass
     n_total = tile.count * samples_per_pixel
     slot = np.arange(n_total, dtype=np.int64)
     camera = ctx.camera
-    if kernels.ACTIVE and not camera.is_orthographic:
+    if kernels.ACTIVE and not camera.is_orthographic and not ctx.filter.splats:  # splatting keeps its offsets
         local_pixel, keys, origins, directions, tmax = kernels.camera_paths(
             tile.start, tile.count, samples_per_pixel, sample_pass.first_sample, *ctx.sampler.sobol_key(PAIR_FILTER),
             *ctx.filter.kernel_table(), camera.width, camera.height, *_lens(camera),
