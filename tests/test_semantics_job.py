@@ -1,4 +1,4 @@
-"""What the semantics-only job (``--aovs mask,id``) writes and costs: no float preview, PIZ masks, run-based
+"""What the semantics-only job (``--aovs mask,id``) writes and costs: no float preview, run-based
 attribution equal to the per-pixel rules, the allocator and image-thread settings of worker processes."""
 
 import json
@@ -41,7 +41,7 @@ def test_mask_id_job_writes_no_float_preview(renders):
     _, _, out = renders
     heads = {h.name: h for h in read_exr_header(out["ids"])}
     assert list(heads) == [aovs.PART_MASK]  # no aux part at all: nothing float was asked for
-    assert heads[aovs.PART_MASK].compression == "piz"
+    assert heads[aovs.PART_MASK].compression == "zip"
     assert heads[aovs.PART_MASK].attributes[aovs.H_AOVS] == "mask,id"
 
 

@@ -30,10 +30,11 @@ from semantics_cli.model.info import choose_camera, pick_resolution
 from semantics_cli.model.progress import Progress
 from semantics_cli.render.recentre import recentre, trace_origin
 
-#: EXR codec per part (lossless): PIZ for the UINT mask part - on a 1080p mask it reads back in about half
-#: zip's time for the same write time, in a file about 3x zip's (still ~0.5 MB); zip for the rest.
-#: ``scenesem bench --section storage`` measures every lossless codec on a real mask part.
-EXR_COMPRESSION = {aovs.PART_MASK: "piz", "*": "zip"}
+#: EXR codec per part (lossless): zip everywhere. On a 1080p mask part PIZ reads back in half zip's time but
+#: writes slower (0.28 vs 0.21 s at one thread, 520 vs 188 KiB), and ``run`` decodes the parts it has just
+#: written without reading them back, so zip is the faster choice for the job; ``scenesem bench --section
+#: decode`` measures every lossless codec on a real mask part.
+EXR_COMPRESSION = {"*": "zip"}
 
 
 @dataclass(frozen=True)

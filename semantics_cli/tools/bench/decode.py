@@ -163,7 +163,7 @@ def _mask_codecs(ctx: Context, exr_path: Path, work: Path) -> str:
     """The lossless EXR codecs on the frame's UINT mask part: bytes, write and read-back seconds (1 thread).
 
     One image thread, as in a ``run`` worker (two single-threaded workers share the cores); codecs
-    interleaved per repeat, minima; baseline: zip (the mask part's codec before it became PIZ).
+    interleaved per repeat, minima; baseline: zip (what ``render`` writes).
     """
     from semantics_cli.io.imagefile import set_threads
     from semantics_cli.pipeline.render import EXR_COMPRESSION
