@@ -191,6 +191,7 @@ def _mask_codecs(ctx: Context, exr_path: Path, work: Path) -> str:
     finally:
         set_threads(before)
     base = min(writes["zip"]) + min(reads["zip"])
+    codec_used = EXR_COMPRESSION.get(aovs.PART_MASK, EXR_COMPRESSION["*"])
     cells = []
     for codec in MASK_CODECS:
         w_s, r_s = min(writes[codec]), min(reads[codec])
@@ -200,5 +201,5 @@ def _mask_codecs(ctx: Context, exr_path: Path, work: Path) -> str:
         cells.append(f"{codec} {size_text(sizes[codec])}, write {w_s:.3f} s + read {r_s:.3f} s "
                      f"({base / (w_s + r_s):.2f}× zip)")
     return ("Mask part codecs (1 image thread as in a run worker, minima of interleaved repeats; write + read-back "
-            f"vs zip): {'; '.join(cells)}. render writes it with {EXR_COMPRESSION[aovs.PART_MASK]}.")
+            f"vs zip): {'; '.join(cells)}. render writes it with {codec_used}.")
 
