@@ -263,15 +263,10 @@ def _session(job: FrameJob):
     return _SESSIONS[key]
 
 
-_WORKER_TUNED: list = []  # per worker process: tuned once
-
-
 def frame_task(job: FrameJob, t: float) -> RunFrameResult:
     """Render and decode one frame; raises on failure (run_pipeline retries it)."""
-    if not _WORKER_TUNED:
-        tune_allocator()  # also undoes Dask's MALLOC_TRIM_THRESHOLD_ (tasks ran 2-3x slower than frames alone)
-        set_threads(1)  # one single-threaded worker per core: EXR codecs must not take the other's core
-        _WORKER_TUNED.append(True)
+    tune_allocator()  # once per process; undoes Dask's MALLOC_TRIM_THRESHOLD_ (tasks ran 2-3x slower)
+    set_threads(1)  # one single-threaded worker per core: EXR codecs must not take the other's core
     t0 = _time.perf_counter()
     session = _session(job)
     res = session.render(t, keep_parts=True)

@@ -132,8 +132,9 @@ class _Light(ABC):
     def _emission32(self) -> np.ndarray:
         return self.radiance32
 
+    @abstractmethod
     def _kernel_fill(self, f64: np.ndarray, f32: np.ndarray) -> int:
-        raise NotImplementedError
+        """Write this light's parameters into its kernel rows; returns its ``kernels.LIGHT_*`` kind."""
 
 
 class DistantLight(_Light):

@@ -19,6 +19,7 @@ from semantics_cli.pipeline.decode.codes import lookup_codes
 from semantics_cli.pipeline.decode.pairs import pair_reduce
 from semantics_cli.pipeline.decode.read import MaskImage
 from semantics_cli.pipeline.semantics.model import LIST_CAP, Verification, capped
+from semantics_cli.pipeline.semantics.raster import value_runs
 
 
 @dataclass
@@ -61,27 +62,6 @@ def shared_groups(codes: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[list[
     for u in np.flatnonzero((sizes > 1) & nonzero):  # loop over shared codes (few)
         groups.append(np.flatnonzero(inv == u).tolist())
     return uniq, first, groups
-
-
-def value_runs(columns: list[np.ndarray], width: int) -> tuple[np.ndarray, np.ndarray]:
-    """Runs along the rows over which every one of ``columns`` (flat, row-major) stays the same.
-
-    A mask image is flat over whole spans of a row (about 7 thousand runs in the
-    two million pixels of a 1080p frame of the bundled scene), so the per-pixel
-    checks run once per run, weighted by its length.
-
-    Returns
-    -------
-    start, length : (r,) int64
-        First flat pixel index and pixel count of each run (runs never cross a row end).
-    """
-    n = columns[0].size
-    change = np.zeros(n, dtype=bool)
-    for col in columns:  # the channels (a few)
-        change[1:] |= col[1:] != col[:-1]
-    change[::width] = True
-    start = np.flatnonzero(change)
-    return start, np.diff(np.append(start, n))
 
 
 def attribute_codes(img: MaskImage, codes: np.ndarray, paths: tuple, bits: int) -> Attribution:

@@ -21,6 +21,29 @@ RASTER_BUDGET = 1 << 24
 PAIR_BUDGET = 1 << 22
 
 
+def value_runs(columns: list[np.ndarray], width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Runs along the rows over which every one of ``columns`` (flat, row-major) stays the same.
+
+    A mask image is flat over whole spans of a row (about 7 thousand runs in the
+    two million pixels of a 1080p frame of the bundled scene), so the per-pixel
+    checks run once per run, weighted by its length.
+
+    Returns
+    -------
+    start, length : (r,) int64
+        First flat pixel index and pixel count of each run (runs never cross a row end).
+    """
+    n = columns[0].size
+    if n == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    change = np.zeros(n, dtype=bool)
+    for col in columns:  # the channels (a few)
+        change[1:] |= col[1:] != col[:-1]
+    change[::width] = True
+    start = np.flatnonzero(change)
+    return start, np.diff(np.append(start, n))
+
+
 def pixel_runs(object_of_pixel: np.ndarray, width: int, cuts: np.ndarray | None = None):
     """Runs of one object along the rows of a row-major object image: (start, length, object), objects >= 0.
 
@@ -37,19 +60,7 @@ def pixel_runs(object_of_pixel: np.ndarray, width: int, cuts: np.ndarray | None 
         The run's object.
     """
     obj = np.asarray(object_of_pixel).reshape(-1)
-    n = obj.size
-    if n == 0:
-        z = np.zeros(0, np.int64)
-        return z, z.copy(), z.copy()
-    change = np.zeros(n, dtype=bool)
-    change[0] = True
-    np.not_equal(obj[1:], obj[:-1], out=change[1:])
-    if cuts is not None:
-        c = np.asarray(cuts).reshape(-1)
-        change[1:] |= c[1:] != c[:-1]
-    change[::width] = True
-    start = np.flatnonzero(change)
-    length = np.diff(np.append(start, n))
+    start, length = value_runs([obj] if cuts is None else [obj, np.asarray(cuts).reshape(-1)], width)
     run_obj = obj[start].astype(np.int64, copy=False)
     keep = run_obj >= 0
     return start[keep], length[keep], run_obj[keep]

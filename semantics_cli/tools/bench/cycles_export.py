@@ -150,14 +150,9 @@ def _light(light, notes: list[str]) -> dict | None:
     uniform = float(np.cbrt(abs(np.linalg.det(np.asarray(light.world_from_light)[:3, :3]))))
     if light.kind == "distant":
         # a delta sun of the irradiance scenesem's cone gives (it is NEE-only there: no sun caustics either)
-        half = np.radians(light.angle) / 2.0
-        if light.normalize or light.angle == 0:
-            irr = lin
-        elif half <= np.pi / 2:
-            irr = lin * np.pi * np.sin(half) ** 2
-        else:
-            irr = lin * (2.0 - np.sin(half) ** 2) * np.pi
-        color, strength = _rgb_power(irr)
+        from semantics_cli.render.lights import DistantLight  # the renderer's own units (parent process only)
+
+        color, strength = _rgb_power(DistantLight(light).perpendicular_irradiance)
         if light.angle:
             notes.append(f"{light.path}: the {light.angle:g} deg sun is a delta sun in Cycles (angle 0): scenesem "
                          "never hits distant lights with scattered rays either, so neither renders sun caustics")

@@ -19,6 +19,7 @@ import numpy as np
 
 from semantics_cli.io.atomic import write_bytes
 from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.render.lights import DistantLight
 
 #: The Mitsuba variants the peers section renders with: CPU without a JIT, and the LLVM JIT (when it loads).
 VARIANT = "scalar_rgb"
@@ -106,13 +107,7 @@ def scene_dict(frame: FrameScene, camera: Camera, spp: int, max_depth: int, seed
         lin = np.asarray(light.radiance, dtype=np.float64)
         scale = abs(np.linalg.det(m[:3, :3])) ** (1.0 / 3.0)
         if light.kind == "distant":
-            half = np.radians(light.angle) / 2.0
-            if light.normalize or light.angle == 0:
-                irr = lin
-            elif half <= np.pi / 2:
-                irr = lin * np.pi * np.sin(half) ** 2
-            else:
-                irr = lin * (2.0 - np.sin(half) ** 2) * np.pi
+            irr = DistantLight(light).perpendicular_irradiance  # the renderer's own units
             d[f"light_{i}"] = {"type": "directional", "direction": (-m[:3, 2]).tolist(),
                                "irradiance": {"type": "rgb", "value": irr.tolist()}}
         elif light.kind == "sphere":
