@@ -84,8 +84,12 @@ def _parse_budgets(ctx, param, value):
 @click.option("--beauty-resolution", default=None, callback=parse_resolution, help="WIDTHxHEIGHT of the render throughput and peers renders (default 640x360).")
 @click.option("--reference-spp", default=None, type=click.IntRange(2, 1 << 16), help="Samples per pixel of the converged references (default 2048).")
 @click.option("--peer-budgets", default=None, callback=_parse_budgets, help="Comma-separated render-time budgets in seconds of the peers section's equal-time comparison (default 10,60).")
+@click.option("--reference-cache", default=None, type=click.Path(file_okay=False),
+              help="Keep the peers section's converged references in this folder and reuse them on the next run with "
+                   "the same renderer code, frame and settings (the longest part of a peers run; never timed).")
 @guarded
-def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, reference_spp, peer_budgets):
+def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, reference_spp, peer_budgets,
+          reference_cache):
     """Measure every speed/accuracy trade and write report.md, results.json/csv and plots.
 
     Sections: encode speed and layer size; coverage methods (precision/recall
@@ -100,6 +104,7 @@ def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, re
       scenesem bench data/table.usda --section coverage --section bits
       scenesem bench --quick --out /tmp/b
       scenesem bench --section peers --peers --beauty-resolution 320x180 --reference-spp 512 --peer-budgets 2,6
+      scenesem bench --section peers --peers --reference-cache bench-out/peer-references
     """
     from semantics_cli.tools.bench.config import DEFAULT_SCENE, BenchConfig
     from semantics_cli.tools.bench.run import run_bench
@@ -108,7 +113,8 @@ def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, re
     chosen = tuple(sections) if sections else tuple(s for s in SECTIONS if s != "peers" or peers)
     cfg = BenchConfig(scene=Path(scene) if scene else DEFAULT_SCENE, out=Path(out_dir), quick=quick, peers=peers,
                       sections=chosen, workers=workers, beauty_resolution=beauty_resolution,
-                      reference_spp=reference_spp, peer_budgets=peer_budgets)
+                      reference_spp=reference_spp, peer_budgets=peer_budgets,
+                      reference_cache=Path(reference_cache) if reference_cache else None)
     report = run_with_bar(lambda cb: run_bench(cfg, cb), "bench")
     for sec in report.sections:
         line = f"{sec.name:9s} {sec.status:8s} {sec.seconds:7.1f} s"

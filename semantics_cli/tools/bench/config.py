@@ -57,6 +57,9 @@ class BenchConfig:
         Frames of the run the export section exports (120 at 1920x1080; quick 4 at 96x54).
     peer_budgets : tuple of float or None
         Render-time budgets (seconds) of the ``peers`` section's equal-time comparison (10 and 60; quick 0.5).
+    reference_cache : Path or None
+        Folder keeping the ``peers`` section's converged references across runs (None: rendered every run);
+        see :mod:`~semantics_cli.tools.bench.references`.
     workers : int
         Render workers (0 = every core; the quick mode uses 1).
     seed : int
@@ -81,6 +84,7 @@ class BenchConfig:
     scaling_frames: int | None = None
     export_frames: int | None = None
     peer_budgets: tuple[float, ...] | None = None
+    reference_cache: Path | None = None
     workers: int = 0
     seed: int = 0
 

@@ -27,6 +27,7 @@ import copy
 import importlib.util
 import os
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -37,6 +38,7 @@ from semantics_cli.render import RenderConfig, RenderPool, render_frame
 from semantics_cli.tools.bench import cycles_export
 from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.denoise import bright_mask, rel_rmse
+from semantics_cli.tools.bench.references import ReferenceStore, frame_digest, own_references, source_digest
 from semantics_cli.tools.bench.render import rmse_tonemapped
 from semantics_cli.tools.bench.report import SectionResult, Table
 
@@ -53,6 +55,37 @@ def lambert_frame(frame: FrameScene) -> FrameScene:
     out.materials = tuple(m if m.is_dielectric else replace(m, use_specular_workflow=True, specular_color=(0.0, 0.0, 0.0))
                           for m in frame.materials)
     return out
+
+
+def _reference_keys(frame: FrameScene, cam, depth: int, half: int, seeds: tuple[int, int], mitsuba_export,
+                    cycles):
+    """``key(variant, pixel_filter)`` of a reference for :class:`ReferenceStore`: what its pixels depend on."""
+    import semantics_cli
+
+    package = Path(semantics_cli.__file__).parent
+    code = {"scenesem": f"{semantics_cli.__version__} {source_digest([package / 'render', package / 'model'])}"}
+    if mitsuba_export is not None:
+        mi_code = f"{mitsuba_export.mi.__version__} {source_digest([Path(mitsuba_export.__file__)])}"
+        code[mitsuba_export.VARIANT] = code[mitsuba_export.LLVM_VARIANT] = mi_code
+    if cycles is not None:
+        code["cycles"] = f"{cycles[1]} {source_digest([Path(cycles_export.__file__)])}"
+    scene = frame_digest(frame, cam)
+
+    def key(variant: str, pixel_filter: str) -> dict:
+        return {"renderer": variant, "code": code[variant], "filter": pixel_filter, "frame": scene,
+                "resolution": [cam.width, cam.height], "max_depth": depth, "half_spp": half, "seeds": list(seeds)}
+    return key
+
+
+def _cache_note(cached: set, total: int, label, store: ReferenceStore) -> str:
+    """Which references came from the store."""
+    if store.folder is None:
+        return "References rendered in this run (no --reference-cache)."
+    if not cached:
+        return f"References rendered in this run and kept in {store.folder}."
+    return (f"References of {', '.join(sorted(label(k) for k in cached))} read from {store.folder} (rendered by an "
+            "earlier run with the same renderer code, frame and settings; their seconds are that run's)"
+            + ("." if len(cached) == total else "; the others rendered in this run and kept there."))
 
 
 def run(ctx: Context, sec: SectionResult) -> None:
@@ -89,9 +122,10 @@ def run(ctx: Context, sec: SectionResult) -> None:
     frame, _ = shaded_frame(st, t)
     pool = RenderPool(p.workers) if p.workers > 1 else None
     try:
-        known, llvm_ok = _equal_error(ctx, sec, frame, t, pool, mitsuba_export, cycles)
+        store = ReferenceStore(ctx.cfg.reference_cache)
+        known, llvm_ok = _equal_error(ctx, sec, frame, t, pool, mitsuba_export, cycles, store)
         if mitsuba_export is not None:  # the filters at equal time: scenesem's and Mitsuba's
-            _equal_time(ctx, sec, frame, t, pool, mitsuba_export, known, llvm_ok)
+            _equal_time(ctx, sec, frame, t, pool, mitsuba_export, known, llvm_ok, store)
         _units_check(ctx, sec, frame, t, pool, mitsuba_export, cycles)
     finally:
         if pool is not None:
@@ -130,7 +164,7 @@ def error_at_time(points: list[tuple[float, float]], seconds: float) -> tuple[fl
 
 
 def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba_export,
-                 cycles=None) -> tuple[dict, bool]:
+                 cycles=None, store: ReferenceStore | None = None) -> tuple[dict, bool]:
     """Every renderer at 16/64/256 spp against its own reference, interleaved; samples/s, error, equal error/time.
 
     Returns the references by (renderer, pixel filter) for :func:`_equal_time`, and whether llvm_ad_rgb renders.
@@ -185,15 +219,11 @@ def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
     load_start = os.getloadavg()
     for render in renderers.values():  # warm-up: pool workers build accelerators, the LLVM kernels compile
         render(1, 0)
-    # each renderer's own reference: two independent halves with other seeds; then the sweep, interleaved
-    refs: dict[str, list] = {name: [] for name in renderers}
-    ref_seconds: dict[str, float] = dict.fromkeys(renderers, 0.0)
-    for seed in (ctx.cfg.seed + 1001, ctx.cfg.seed + 2002):  # the two halves
-        for name, render in renderers.items():  # interleaved
-            img, secs = render(half, seed)
-            refs[name].append(img)
-            ref_seconds[name] += secs
-    reference = {name: 0.5 * (a + b) for name, (a, b) in refs.items()}
+    # each renderer's own reference: two independent halves with other seeds (or kept from an earlier run)
+    store = store or ReferenceStore(None)
+    seeds = (ctx.cfg.seed + 1001, ctx.cfg.seed + 2002)
+    key = _reference_keys(frame, cam, depth, half, seeds, mitsuba_export, cycles)
+    reference, ref_seconds, cached = own_references(store, renderers, lambda name: key(*keys[name]), half, seeds)
     bright = np.zeros((bh, bw), dtype=bool)
     for ref in reference.values():  # the visible bulb, as any renderer sees it
         bright |= bright_mask(ref)
@@ -248,7 +278,8 @@ def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
         "render each; renders interleaved (references, then each spp for every renderer in turn).",
         "Time to error and error at a budget: log-log interpolation between measured points; '~' = extrapolated "
         "with error ∝ 1/sqrt(time).",
-        "Reference seconds: " + ", ".join(f"{n} {s:.0f} s" for n, s in ref_seconds.items()) + ".",
+        "Reference seconds: " + ", ".join(f"{n} {s:.0f} s" for n, s in ref_seconds.items()) + ". "
+        + _cache_note(cached, len(reference), str, store),
         f"Load average (1/5/15 min) at start {tuple(round(x, 2) for x in load_start)}, at end "
         f"{tuple(round(x, 2) for x in load_end)}: other jobs on the machine slow every renderer alike only "
         "if the load stays level.",
@@ -268,11 +299,11 @@ def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
             "Principled BSDF (glass: transmission 1, roughness 0, the material's IOR), the sun as a delta sun, the "
             "sphere light as a point light of that radius (soft falloff off); a 1-spp Cycles render took "
             f"{min(cycles_warmup):.2f}-{max(cycles_warmup):.2f} s (the most its sync and BVH build can add).")
-    return {keys[name]: (ref, ref_seconds[name]) for name, ref in reference.items()}, llvm_ok
+    return {keys[name]: (ref, ref_seconds[name], name in cached) for name, ref in reference.items()}, llvm_ok
 
 
 def _equal_time(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba_export, known: dict,
-                llvm_ok: bool) -> None:
+                llvm_ok: bool, store: ReferenceStore | None = None) -> None:
     """Each renderer and pixel filter at the spp that fits each time budget, against its own reference.
 
     scenesem with ``box``, ``gaussian`` and ``gaussian-splat``, Mitsuba scalar_rgb with ``box`` and ``gaussian``
@@ -316,15 +347,16 @@ def _equal_time(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba
     load_start = os.getloadavg()
     for render in renderers.values():  # warm-up
         render(1, 0)
-    reference = {k: v[0] for k, v in known.items() if k in renderers}
-    ref_seconds = {k: v[1] for k, v in known.items() if k in renderers}
-    halves: dict = {k: [] for k in renderers if k not in reference}
-    for seed in (ctx.cfg.seed + 1001, ctx.cfg.seed + 2002):  # the two halves, as _equal_error renders them
-        for key in halves:  # interleaved
-            img, secs = renderers[key](half, seed)
-            halves[key].append(img)
-            ref_seconds[key] = ref_seconds.get(key, 0.0) + secs
-    reference.update({k: 0.5 * (a + b) for k, (a, b) in halves.items()})
+    store = store or ReferenceStore(None)
+    seeds = (ctx.cfg.seed + 1001, ctx.cfg.seed + 2002)  # the two halves, as _equal_error renders them
+    ref_key = _reference_keys(frame, cam, depth, half, seeds, mitsuba_export, None)
+    todo = {k: r for k, r in renderers.items() if k not in known}
+    reference, ref_seconds, cached = own_references(store, todo, lambda k: ref_key(*k), half, seeds)
+    for k, (ref, secs, was_cached) in known.items():  # the ones _equal_error has
+        if k in renderers:
+            reference[k], ref_seconds[k] = ref, secs
+            if was_cached:
+                cached.add(k)
     bright = np.zeros((bh, bw), dtype=bool)
     for ref in reference.values():  # the visible bulb, as any renderer and filter sees it
         bright |= bright_mask(ref)
@@ -380,7 +412,7 @@ def _equal_time(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba
         "so each renderer and filter has its own reference.",
         "Calibration: one render each at the calibration spp after a warm-up; then the budgets, every renderer "
         "in turn. Reference seconds: " + ", ".join(f"{label(k)} {k[1]} {s:.0f} s" for k, s in ref_seconds.items())
-        + ".",
+        + ". " + _cache_note(cached, len(reference), lambda k: f"{label(k)} {k[1]}", store),
         f"Load average (1/5/15 min) at start {tuple(round(x, 2) for x in load_start)}, at end "
         f"{tuple(round(x, 2) for x in load_end)}.",
     ]
