@@ -62,16 +62,44 @@ def test_unoccluded_pixels_count_own_triangles():
     visible[1] = 0  # pixel (1, 0): not inside "front"
     got2 = sem.unoccluded_pixels(frame, cam, np.arange(k), k, visible)
     assert got2.tolist() == [expect[0] + 1, expect[1], expect[2], 1]
-    # tiny budgets split the work into many chunks and batches, same answer
-    old = sem.RASTER_BUDGET, sem.PAIR_BUDGET
+    # a tiny budget splits the work into many batches, same answer
+    old = sem.PAIR_BUDGET
     try:
-        sem.RASTER_BUDGET, sem.PAIR_BUDGET = 100, 37
+        sem.PAIR_BUDGET = 37
         assert sem.unoccluded_pixels(frame, cam, np.arange(k), k, visible).tolist() == got2.tolist()
     finally:
-        sem.RASTER_BUDGET, sem.PAIR_BUDGET = old
+        sem.PAIR_BUDGET = old
     # objects left out of the table are ignored
     table = np.array([0, -1, 1, -1])
     assert sem.unoccluded_pixels(frame, cam, table, 2, np.full(w * h, -1)).tolist() == [expect[0], expect[2]]
+
+
+def test_span_cache_reuses_unchanged_objects_only():
+    """Frames through one SpanCache count what each frame counts alone, and what brute force counts."""
+    w, h = 64, 48
+    cam = look_camera(width=w, height=h)
+    still = _quad(-0.8, 0.0, -6.0, 0.7)
+    overlap = np.concatenate([_quad(0.9, 0.3, -6.0, 0.5), _quad(1.1, 0.1, -6.5, 0.5)])  # one object, two quads
+    cache = sem.SpanCache()
+    rng = np.random.default_rng(3)
+    for step, dx in enumerate((0.0, 0.0, 0.35, 0.35, -0.2)):  # "moving" moves on some frames only
+        moving = _quad(dx, -0.6, -5.0, 0.4)
+        frame = make_frame([still, overlap, moving])
+        visible = np.full(w * h, -1)
+        visible[rng.choice(w * h, size=40, replace=False)] = rng.integers(0, 3, size=40)  # some off the triangles
+        expect = []
+        for i, soup in enumerate((still, overlap, moving)):
+            pix, _, _ = cam.project(soup.reshape(-1, 3))
+            expect.append(int((_inside_count(pix.reshape(-1, 3, 2), w, h) | (visible == i)).sum()))
+        alone = sem.unoccluded_pixels(frame, cam, np.arange(3), 3, visible)
+        cached = sem.unoccluded_pixels(frame, cam, np.arange(3), 3, visible, cache=cache)
+        assert alone.tolist() == expect, step
+        assert cached.tolist() == expect, step
+    # a changed image size or object table starts over instead of reusing spans
+    small = look_camera(width=32, height=24)
+    frame = make_frame([still, overlap, moving])
+    assert sem.unoccluded_pixels(frame, small, np.arange(3), 3, np.full(32 * 24, -1), cache=cache).tolist() == \
+        sem.unoccluded_pixels(frame, small, np.arange(3), 3, np.full(32 * 24, -1)).tolist()
 
 
 def test_loose_boxes_clamped_and_off_screen():

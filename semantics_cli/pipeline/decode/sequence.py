@@ -52,7 +52,7 @@ from semantics_cli.pipeline.semantics.model import (
     PixelStats,
     dumps,
 )
-from semantics_cli.pipeline.semantics.raster import loose_bboxes, pixel_bboxes, unoccluded_pixels
+from semantics_cli.pipeline.semantics.raster import SpanCache, loose_bboxes, pixel_bboxes, unoccluded_pixels
 
 
 @dataclass(frozen=True)
@@ -185,6 +185,7 @@ class _Sequence:
         self.stage = StageScene.open(cfg.encoded)
         self.layer_digest = file_sha256(cfg.encoded)
         self.recaster = checks.Recaster()
+        self.spans = SpanCache()  # static objects' raster spans, computed once per sequence
         self.enc = usd_schema.read_encoding(self.stage.stage, cfg.name)
         meta = self.enc.meta
         self.grid = BlockGrid(meta.bits, meta.layout, meta.width, meta.height)
@@ -347,8 +348,7 @@ class _Sequence:
         t3 = _time.perf_counter()
         if frame is not None:
             stats.loose, stats.has_loose = loose_bboxes(frame, camera, table_of_frame, k)
-            stats.unoccluded = unoccluded_pixels(frame, camera, table_of_frame, k, obj_px, (tight, has_tight),
-                                                 att.runs)
+            stats.unoccluded = unoccluded_pixels(frame, camera, table_of_frame, k, obj_px, att.runs, self.spans)
         seconds["semantics"] = _time.perf_counter() - t3
         return FrameSemantics(
             time=t, render=render, grid=grid, encoding=self.enc.name if self.enc else None, source=img.source,

@@ -2,10 +2,12 @@
 
 Owns the tight boxes of each object's visible pixels, the projected (loose)
 bounds boxes, and :func:`unoccluded_pixels`, which rasterises every object's own
-near/far-clipped triangles at pixel centres (run-length differences per row,
-cumulative sums per object buffer) to count what it would cover alone. Work is
-chunked by :data:`RASTER_BUDGET` buffer cells and :data:`PAIR_BUDGET`
-(triangle, row) pairs so memory stays bounded.
+near/far-clipped triangles at pixel centres (one span of pixel centres per
+triangle and row, merged per object and row, united with the object's visible
+runs) to count what it would cover alone. Spans are computed in batches of
+:data:`PAIR_BUDGET` (triangle, row) pairs so memory stays bounded, and a
+:class:`SpanCache` keeps the merged spans of objects whose projected triangles
+do not change from frame to frame.
 """
 
 from __future__ import annotations
@@ -15,8 +17,6 @@ import numpy as np
 from semantics_cli.frameblock.coverage import clip_to_frustum_depth, object_screen_rects
 from semantics_cli.model.scene import Camera, FrameScene
 
-#: Cells of the per-object raster buffers processed at once by :func:`unoccluded_pixels`.
-RASTER_BUDGET = 1 << 24
 #: (triangle, pixel) pairs tested at once by :func:`unoccluded_pixels`.
 PAIR_BUDGET = 1 << 22
 
@@ -135,23 +135,39 @@ def loose_bboxes(frame: FrameScene, camera: Camera, table_of_frame: np.ndarray, 
     return rects, valid
 
 
+class SpanCache:
+    """What :func:`unoccluded_pixels` keeps between frames: each object's merged pixel-centre spans.
+
+    An object's spans are a function of its projected, clipped triangles alone,
+    so they are reused while those stay bit-identical (static geometry under a
+    still camera) and recomputed for every object whose triangles changed in
+    any bit. One cache serves one sequence (one image size, one object table).
+    """
+
+    def __init__(self) -> None:
+        self.shape: tuple[int, int, int] | None = None  # (width, height, k)
+        self.bits = np.zeros((0, 6), dtype=np.int64)  # projected triangles (bit patterns), sorted by object
+        self.tobj = np.zeros(0, dtype=np.int64)
+        self.counts = np.zeros(0, dtype=np.int64)  # triangles per object
+        self.start = np.zeros(0, dtype=np.int64)  # merged span keys (see _span_keys), sorted
+        self.end = np.zeros(0, dtype=np.int64)
+
+
 def unoccluded_pixels(
     frame: FrameScene,
     camera: Camera,
     table_of_frame: np.ndarray,
     k: int,
     object_of_pixel: np.ndarray,
-    visible_boxes: tuple[np.ndarray, np.ndarray] | None = None,
     runs: tuple | None = None,
+    cache: SpanCache | None = None,
 ) -> np.ndarray:
     """Pixel centres each object would cover if it were alone, united with its visible pixels.
 
     Every triangle is clipped to the near/far range and projected; for each pixel
     row it spans, the run of pixel centres inside it (edges included) is found
-    analytically and added to a per-object difference buffer over the object's
-    screen box; a cumulative sum turns the runs into coverage. The object's own
-    visible pixels (``object_of_pixel``) are marked too, so the result is never
-    smaller than its visible pixel count.
+    analytically. An object's runs of one row are merged into disjoint spans,
+    its visible pixels' runs join them, and the union's length is the count.
 
     Parameters
     ----------
@@ -163,10 +179,11 @@ def unoccluded_pixels(
         Size of the output table.
     object_of_pixel : (height * width,) int
         Output-table index of the object seen in each pixel (negative: none).
-    visible_boxes : ((k, 4) int64, (k,) bool), optional
-        :func:`pixel_bboxes` of ``object_of_pixel`` when already computed.
     runs : (start, length, obj), optional
         :func:`pixel_runs` of ``object_of_pixel`` when already known.
+    cache : SpanCache, optional
+        Spans of the previous frames: objects whose projected triangles are
+        bit-identical reuse theirs (the same counts as without it).
 
     Returns
     -------
@@ -174,7 +191,6 @@ def unoccluded_pixels(
     """
     w, h = camera.width, camera.height
     obj_px = np.asarray(object_of_pixel).reshape(-1)
-    counts = np.zeros(k, dtype=np.int64)
     tri_obj = table_of_frame[frame.tri_object] if frame.tri_object.size else np.zeros(0, np.int64)
     keep = tri_obj >= 0
     pix = np.zeros((0, 3, 2))
@@ -187,84 +203,75 @@ def unoccluded_pixels(
             pix = camera.pixels_from_ndc(ndc).reshape(-1, 3, 2)
             tobj = tri_obj[keep][src]
     finite = np.all(np.isfinite(pix), axis=(1, 2))
-    pix, tobj = pix[finite], tobj[finite]
-    # pixel-centre ranges (inclusive) of every triangle, clamped to the image
-    lo, hi = pix.min(axis=1), pix.max(axis=1)
-    x0 = np.clip(np.ceil(lo[:, 0] - 0.5), 0, w).astype(np.int64)
-    x1 = np.clip(np.floor(hi[:, 0] - 0.5), -1, w - 1).astype(np.int64)
-    y0 = np.clip(np.ceil(lo[:, 1] - 0.5), 0, h).astype(np.int64)
-    y1 = np.clip(np.floor(hi[:, 1] - 0.5), -1, h - 1).astype(np.int64)
-    area2 = _cross2(pix[:, 1] - pix[:, 0], pix[:, 2] - pix[:, 0])
-    ok = (x1 >= x0) & (y1 >= y0) & (np.abs(area2) > 0)
-    pix, tobj, x0, x1, y0, y1 = pix[ok], tobj[ok], x0[ok], x1[ok], y0[ok], y1[ok]
+    pix, tobj = pix[finite], tobj[finite].astype(np.int64, copy=False)
+    order = np.argsort(tobj, kind="stable")  # triangles grouped by object, in frame order within one
+    pix, tobj = np.ascontiguousarray(pix[order], dtype=np.float64), tobj[order]
+    counts_t = np.bincount(tobj, minlength=k)[:k] if tobj.size else np.zeros(k, dtype=np.int64)
+    bits = pix.reshape(-1, 6).view(np.int64)
 
-    # per-object screen boxes: the union of its triangles' and its visible pixels' boxes
-    big = np.iinfo(np.int64).max
-    bx0 = np.full(k, big)
-    by0 = np.full(k, big)
-    bx1 = np.full(k, -1)
-    by1 = np.full(k, -1)
-    np.minimum.at(bx0, tobj, x0)
-    np.minimum.at(by0, tobj, y0)
-    np.maximum.at(bx1, tobj, x1)
-    np.maximum.at(by1, tobj, y1)
-    vboxes, vhas = visible_boxes if visible_boxes is not None else pixel_bboxes(obj_px, k, w, h)
-    bx0 = np.where(vhas, np.minimum(bx0, vboxes[:, 0]), bx0)
-    by0 = np.where(vhas, np.minimum(by0, vboxes[:, 1]), by0)
-    bx1 = np.where(vhas, np.maximum(bx1, vboxes[:, 2] - 1), bx1)
-    by1 = np.where(vhas, np.maximum(by1, vboxes[:, 3] - 1), by1)
-    has = bx1 >= bx0
-    stride = np.where(has, bx1 - bx0 + 2, 0)  # one spare column per row ends the runs
-    rows = np.where(has, by1 - by0 + 1, 0)
-    area = stride * rows
-    objs = np.flatnonzero(has)
-    if objs.size == 0:
-        return counts
+    # objects whose projected triangles are bit-identical to the cached ones keep their spans
+    same = np.zeros(k, dtype=bool)
+    if cache is not None and cache.shape == (w, h, k):
+        same = (counts_t == cache.counts) & (counts_t > 0)
+        at = np.flatnonzero(same[tobj])
+        if at.size:
+            mine = np.cumsum(counts_t) - counts_t
+            theirs = np.cumsum(cache.counts) - cache.counts
+            o = tobj[at]
+            differs = np.any(bits[at] != cache.bits[at - mine[o] + theirs[o]], axis=1)
+            same &= np.bincount(o[differs], minlength=k)[:k] == 0
+    fresh = np.flatnonzero(~same[tobj])
+    s_new, e_new = _merge(*_span_keys(pix[fresh], w, h, tobj[fresh]))
+    if cache is not None and cache.shape == (w, h, k) and cache.start.size:
+        kept = same[cache.start // ((w + 2) * h)]
+        s_all = np.concatenate([cache.start[kept], s_new])
+        e_all = np.concatenate([cache.end[kept], e_new])
+        order = np.argsort(s_all, kind="stable")
+        s_all, e_all = s_all[order], e_all[order]
+    else:
+        s_all, e_all = s_new, e_new
+    if cache is not None:
+        cache.shape, cache.bits, cache.tobj, cache.counts = (w, h, k), bits, tobj, counts_t
+        cache.start, cache.end = s_all, e_all
 
-    # chunks of objects whose buffers fit the budget (one object may exceed it alone)
-    chunk_of = np.full(k, -1, dtype=np.int64)
-    chunk_of[objs] = np.cumsum(area[objs]) // RASTER_BUDGET
+    # the object's visible pixels, one more span per run of them
     r_start, r_len, r_obj = runs if runs is not None else pixel_runs(obj_px, w)
     r_y, r_x = np.divmod(r_start, w)
-    order_t = np.argsort(chunk_of[tobj], kind="stable")
-    tri_chunk = chunk_of[tobj][order_t]
-    box = (bx0, by0, stride)
-    for chunk in np.unique(chunk_of[objs]):  # loop over chunks of objects
-        members = objs[chunk_of[objs] == chunk]
-        offset = np.zeros(k, dtype=np.int64)
-        offset[members] = np.cumsum(area[members]) - area[members]
-        size = int(area[members].sum())
-        lo_t, hi_t = np.searchsorted(tri_chunk, [chunk, chunk + 1])
-        diff = _span_differences(order_t[lo_t:hi_t], pix, tobj, y0, y1, w, offset, box, size)
-        # the object's visible pixels, one more span per run of them (the union, after the cumsum)
-        mine = chunk_of[r_obj] == chunk
-        o = r_obj[mine]
-        first = offset[o] + (r_y[mine] - by0[o]) * stride[o] + (r_x[mine] - bx0[o])
-        ones = np.ones(o.size, dtype=np.int32)
-        np.add.at(diff, first, ones)
-        np.subtract.at(diff, first + r_len[mine], ones)
-        covered = np.cumsum(diff, dtype=np.int32) > 0
-        counts[members] = np.add.reduceat(covered, offset[members], dtype=np.int64)
-    return counts
+    base = (r_obj.astype(np.int64) * h + r_y) * (w + 2) + 1
+    starts = np.concatenate([s_all, base + r_x])
+    ends = np.concatenate([e_all, base + r_x + r_len - 1])
+    return _union_lengths(starts, ends, w, h, k)
 
 
 def _cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
-def _span_differences(tris, pix, tobj, y0, y1, width, offset, box, size) -> np.ndarray:
-    """+1 / -1 at the start / one past the end of every (triangle, row) run of pixel centres."""
-    bx0, by0, stride = box
-    diff = np.zeros(size, dtype=np.int32)
-    if tris.size == 0:
-        return diff
-    n = y1[tris] - y0[tris] + 1
+def _span_keys(pix: np.ndarray, width: int, height: int, tobj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every (triangle, row) run of pixel centres inside the triangle, as span keys.
+
+    A span key is ``(object * height + row) * (width + 2) + x + 1``: sorting keys
+    sorts by object, then row, then column, and keys of one (object, row) never
+    reach the next one's. Returns the keys of each run's first and last pixel
+    (inclusive), unsorted.
+    """
+    w, h = width, height
+    lo, hi = pix.min(axis=1), pix.max(axis=1)
+    x0 = np.clip(np.ceil(lo[:, 0] - 0.5), 0, w).astype(np.int64)
+    x1 = np.clip(np.floor(hi[:, 0] - 0.5), -1, w - 1).astype(np.int64)
+    y0 = np.clip(np.ceil(lo[:, 1] - 0.5), 0, h).astype(np.int64)
+    y1 = np.clip(np.floor(hi[:, 1] - 0.5), -1, h - 1).astype(np.int64)
+    area2 = _cross2(pix[:, 1] - pix[:, 0], pix[:, 2] - pix[:, 0])
+    ok = np.flatnonzero((x1 >= x0) & (y1 >= y0) & (np.abs(area2) > 0))
+    n = y1[ok] - y0[ok] + 1
     cum = np.cumsum(n)
+    starts: list[np.ndarray] = []
+    ends: list[np.ndarray] = []
     start = 0
-    while start < tris.size:  # batches of (triangle, row) pairs
-        base = cum[start - 1] if start else 0
-        stop = max(int(np.searchsorted(cum, base + PAIR_BUDGET, side="right")), start + 1)
-        sel = tris[start:stop]
+    while start < ok.size:  # batches of (triangle, row) pairs
+        prev = cum[start - 1] if start else 0
+        stop = max(int(np.searchsorted(cum, prev + PAIR_BUDGET, side="right")), start + 1)
+        sel = ok[start:stop]
         c = n[start:stop]
         pair_tri = np.repeat(sel, c)
         row = y0[pair_tri] + np.arange(pair_tri.size, dtype=np.int64) - np.repeat(np.cumsum(c) - c, c)
@@ -282,12 +289,40 @@ def _span_differences(tris, pix, tobj, y0, y1, width, offset, box, size) -> np.n
         xs = np.clip(np.ceil(xl - 0.5), 0, width).astype(np.int64)
         xe = np.clip(np.floor(xr - 0.5), -1, width - 1).astype(np.int64)
         run = np.isfinite(xl) & (xe >= xs)
-        o = tobj[pair_tri[run]]
-        first = offset[o] + (row[run] - by0[o]) * stride[o] - bx0[o]
-        ones = np.ones(o.size, dtype=np.int32)  # same dtype as diff: ufunc.at's fast path
-        np.add.at(diff, first + xs[run], ones)
-        np.subtract.at(diff, first + xe[run] + 1, ones)
+        base = (tobj[pair_tri[run]] * h + row[run]) * (w + 2) + 1
+        starts.append(base + xs[run])
+        ends.append(base + xe[run])
         start = stop
-    return diff
+    if not starts:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return np.concatenate(starts), np.concatenate(ends)
 
 
+def _merge(starts: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Span keys -> the disjoint spans of their union (sorted; touching spans joined)."""
+    if starts.size == 0:
+        return starts, ends
+    order = np.argsort(starts, kind="stable")
+    s, e = starts[order], ends[order]
+    reach = np.maximum.accumulate(e)
+    new = np.ones(s.size, dtype=bool)
+    new[1:] = s[1:] > reach[:-1] + 1
+    first = np.flatnonzero(new)
+    return s[first], np.maximum.reduceat(e, first)
+
+
+def _union_lengths(starts: np.ndarray, ends: np.ndarray, width: int, height: int, k: int) -> np.ndarray:
+    """Per object, the pixel count of the union of its spans (keys of :func:`_span_keys`)."""
+    counts = np.zeros(k, dtype=np.int64)
+    if starts.size == 0:
+        return counts
+    order = np.argsort(starts, kind="stable")
+    s, e = starts[order], ends[order]
+    reach = np.maximum.accumulate(e)
+    before = np.empty_like(reach)
+    before[0] = -1
+    before[1:] = reach[:-1]
+    # the pixels of a span past everything before it (earlier (object, row) groups lie below its key)
+    gain = np.maximum(e - np.maximum(s - 1, before), 0)
+    np.add.at(counts, s // ((width + 2) * height), gain)
+    return counts
