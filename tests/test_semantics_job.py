@@ -226,3 +226,33 @@ def test_decoding_the_parts_written_equals_decoding_the_file(tmp_path, kinds, cl
         assert ok_mem and ok_file
         text_mem = mem.read_text().replace("mem.", "X.")
         assert text_mem == from_file.read_text().replace("file.", "X.")
+
+
+def test_decoding_with_the_rendered_scene_equals_reading_the_stage(tmp_path):
+    """A run task hands decode the FrameScene and accelerator it rendered with: the same JSON, no second read."""
+    from semantics_cli.pipeline.decode import decode_frame_files, sequence
+    from semantics_cli.pipeline.render import RenderSession
+
+    enc = tmp_path / "t.usda"
+    encode_scene(EncodeConfig(scene=TABLE, output=enc, bits=16, resolution=(96, 54), frames="1,40.5,80"))
+    session = RenderSession(RenderJobConfig(scene=enc, output=str(tmp_path / "r.####.exr"), aovs=("mask", "id"),
+                                            spp=1, workers=1))
+    first = None
+    for t in (1.0, 40.5, 80.0):
+        res = session.render(t, keep_parts=True)
+        assert res.scene is not None and res.scene.accel.frame is res.scene.traced
+        first = first or res.scene
+        sequence._FRAME_DECODERS.clear()
+        ok_shared, shared = decode_frame_files(enc, res.path, str(tmp_path / "a.####.json"), t, parts=res.parts,
+                                               scene=res.scene)
+        seq = next(iter(sequence._FRAME_DECODERS.values()))
+        assert seq.recaster.accel is None  # the render's accelerator was traced, none was built
+        if t != 1.0:  # another frame's scene is not used for this one: the stage is read
+            decode_frame_files(enc, res.path, str(tmp_path / "b.####.json"), t, parts=res.parts, scene=first)
+            assert seq.recaster.accel is not None
+        sequence._FRAME_DECODERS.clear()
+        ok_file, from_file = decode_frame_files(enc, res.path, str(tmp_path / "c.####.json"), t)
+        assert ok_shared and ok_file
+        assert shared.read_bytes() == from_file.read_bytes()  # the JSON names the render, not itself
+        if t != 1.0:
+            assert (tmp_path / shared.name.replace("a.", "b.")).read_bytes() == shared.read_bytes()

@@ -28,6 +28,7 @@ from semantics_cli.model.frames import (
 )
 from semantics_cli.model.info import choose_camera, pick_resolution
 from semantics_cli.model.progress import Progress
+from semantics_cli.model.scene import Camera, FrameScene
 from semantics_cli.render.recentre import recentre, trace_origin
 
 #: EXR codec per part (lossless): zip everywhere. On a 1080p mask part PIZ reads back in half zip's time but
@@ -70,6 +71,26 @@ class RenderFrameResult:
     samples_per_second: float = 0.0
     #: the EXR parts written (``render(t, keep_parts=True)``; None for a kept frame)
     parts: list | None = None
+    #: the scene the frame was rendered from (``keep_parts=True``; None for a kept frame)
+    scene: RenderedScene | None = None
+
+
+@dataclass(frozen=True)
+class RenderedScene:
+    """The scene of a frame just rendered, as a decode of that frame in the same process can reuse it.
+
+    ``frame`` is the stage's FrameScene at the frame's time (world space);
+    ``traced`` and ``traced_camera`` are what was ray traced (recentred, see
+    :func:`semantics_cli.render.recentre.recentre`) and ``accel`` the accelerator,
+    still updated to ``traced`` until the session renders its next frame.
+    """
+
+    stage_path: Path
+    frame: FrameScene
+    camera: Camera
+    traced: FrameScene
+    traced_camera: Camera
+    accel: object  # the render's Embree accelerator
 
 
 @dataclass
@@ -439,6 +460,7 @@ class RenderSession:
             workers=cfg.workers, filter=cfg.filter, clamp=cfg.clamp,
         )  # fmt: skip
         # traced relative to the static geometry when it lies far from the origin (float32 Embree)
+        world = (frame, camera)
         frame, camera = recentre(frame, camera, trace_origin(frame))
         self.accel.update(frame)
         try:
@@ -456,7 +478,10 @@ class RenderSession:
         write_exr(path, parts, compression=EXR_COMPRESSION)
         dt = _time.perf_counter() - t0
         sps = plan.width * plan.height * cfg.spp / dt if dt > 0 else 0.0
-        return RenderFrameResult(t, path, False, dt, sps, parts if keep_parts else None)
+        if not keep_parts:
+            return RenderFrameResult(t, path, False, dt, sps)
+        scene = RenderedScene(Path(cfg.scene), world[0], world[1], frame, camera, self.accel)
+        return RenderFrameResult(t, path, False, dt, sps, parts, scene)
 
 
 def shaded_frame(stage, t: float):

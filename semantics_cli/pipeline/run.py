@@ -271,10 +271,11 @@ def frame_task(job: FrameJob, t: float) -> RunFrameResult:
     session = _session(job)
     res = session.render(t, keep_parts=True)
     t1 = _time.perf_counter()
-    # a frame just rendered is decoded from the parts written (the same JSON as reading the file back)
+    # a frame just rendered is decoded from the parts written and the scene rendered (the same JSON as reading
+    # the file and the stage back)
     verified, json_path = decode_frame_files(
         encoded=Path(job.render.scene), exr=res.path, output=job.semantics, time=t, name=job.name,
-        cutoff=job.cutoff, strict=job.strict, resume=job.resume, parts=res.parts,
+        cutoff=job.cutoff, strict=job.strict, resume=job.resume, parts=res.parts, scene=res.scene,
     )  # fmt: skip
     t2 = _time.perf_counter()
     return RunFrameResult(

@@ -156,8 +156,12 @@ class Recaster:
 
     def check(self, ver: Verification, frame: FrameScene, camera: Camera, grid: BlockGrid,
               pixel_codes: np.ndarray, codes: np.ndarray, table_of_frame: np.ndarray, paths: tuple,
-              own: bool = True) -> float:
+              own: bool = True, traced: tuple | None = None) -> float:
         """Compare the re-cast hits with the render's codes; returns the seconds taken.
+
+        ``traced``: ``(frame, camera, accelerator)`` as the renderer traced this frame in this
+        process (``recentre(frame, camera, trace_origin(frame))`` and an accelerator updated to it),
+        reused instead of building another accelerator for the frame (the same hits).
 
         ``own``: the pixels are scenesem's exact mask AOV (its pixel-centre primary rays), so
         mismatches beyond :func:`recast_tolerance` fail. Another renderer's mask image samples
@@ -170,10 +174,14 @@ class Recaster:
         t0 = _time.perf_counter()
         pix = self.sample(grid.width, grid.height)
         y, x = np.divmod(pix, grid.width)
-        traced, cam = recentre(frame, camera, trace_origin(frame))
-        if self.accel is None:
-            self.accel = make_accelerator()
-        hit = primary_hits(traced, cam, self.accel, x + 0.5, y + 0.5).astype(np.int64)
+        if traced is not None:  # the render's own (recentred frame, camera, accelerator) of this frame
+            frame_t, cam, accel = traced
+        else:
+            frame_t, cam = recentre(frame, camera, trace_origin(frame))
+            if self.accel is None:
+                self.accel = make_accelerator()
+            accel = self.accel
+        hit = primary_hits(frame_t, cam, accel, x + 0.5, y + 0.5).astype(np.int64)
         table = np.where(hit >= 0, table_of_frame[np.maximum(hit, 0)], -1)
         want = np.zeros((pix.size, 3), dtype=np.uint64)
         ok = table >= 0

@@ -15,7 +15,7 @@ import math
 import os
 import re
 import time as _time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -97,6 +97,18 @@ class DecodeConfig:
     layout: str | None = None
     resolution: tuple[int, int] | None = None
     index: Path | None = None
+
+
+def same_camera(a, b) -> bool:
+    """Two cameras with equal fields (arrays compared element for element)."""
+    for f in fields(a):  # the camera's fields (a dozen)
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            if not np.array_equal(x, y):
+                return False
+        elif x != y:
+            return False
+    return True
 
 
 def default_index_path(output: str) -> Path:
@@ -218,8 +230,13 @@ class _Sequence:
         return self._grids[key]
 
     # --------------------------------------------------------------- frames
-    def decode_frame(self, t: float, parts: list | None = None) -> DecodeFrameResult:
-        """Decode frame ``t``; ``parts``: the EXR parts just written to its render (not read back)."""
+    def decode_frame(self, t: float, parts: list | None = None, scene=None) -> DecodeFrameResult:
+        """Decode frame ``t``; ``parts``: the EXR parts just written to its render (not read back).
+
+        ``scene``: the :class:`~semantics_cli.pipeline.render.RenderedScene` the render was made
+        from in this process, reused for the stage's frame and the re-cast when it is this stage's
+        frame ``t`` seen by this encoding's camera (else the stage is read as without it).
+        """
         cfg = self.cfg
         render = expand_pattern(cfg.renders, t)
         out_path = expand_pattern(cfg.output, t)
@@ -252,7 +269,7 @@ class _Sequence:
         # the JSON names its image relative to itself, so moved or re-run outputs stay identical
         render_ref = Path(os.path.relpath(Path(render).resolve(), Path(out_path).resolve().parent)).as_posix()
         try:
-            doc_sem = self._semantics(t, f_index, render_ref, img, grid, header, seconds)
+            doc_sem = self._semantics(t, f_index, render_ref, img, grid, header, seconds, scene)
         except (ImageError, DecodeError) as exc:
             outcome.error = str(exc)
             return outcome
@@ -273,7 +290,8 @@ class _Sequence:
         outcome.summary = ver.summary()
         return outcome
 
-    def _semantics(self, t, f_index, render, img: MaskImage, grid: BlockGrid, header: dict, seconds) -> FrameSemantics:
+    def _semantics(self, t, f_index, render, img: MaskImage, grid: BlockGrid, header: dict, seconds,
+                   scene=None) -> FrameSemantics:
         cfg = self.cfg
         frame = camera = None
         t1 = _time.perf_counter()
@@ -283,8 +301,11 @@ class _Sequence:
             k = len(paths)
             codes = enc.codes[f_index]
             exact = enc.blocks[f_index] if enc.blocks else None
-            frame = self.stage.frame(t)
             camera = self.stage.camera(self.camera_path, t, grid.width, grid.height, self.conform)
+            if scene is not None and not (Path(scene.stage_path).resolve() == Path(self.cfg.encoded).resolve()
+                                          and scene.frame.time == t and same_camera(scene.camera, camera)):
+                scene = None
+            frame = scene.frame if scene is not None else self.stage.frame(t)
             where = {p: i for i, p in enumerate(frame.paths)}
             frame_of_table = np.array([where.get(p, -1) for p in paths], dtype=np.int64)  # loop over objects
             table_of_frame = np.full(frame.num_objects, -1, dtype=np.int64)
@@ -335,8 +356,9 @@ class _Sequence:
             match = None
         pairs, block_pixels = build_pairs(grid, att, k, img.depth, codes, exact, paths, cfg.strict)
         if codes is not None:
+            traced = (scene.traced, scene.traced_camera, scene.accel) if scene is not None else None
             self._checks(ver, img, frame, camera, grid, pairs, codes, exact, table_of_frame, paths, match, seconds,
-                         att.shares)
+                         att.shares, traced)
         if codes is None:
             ver.status = "unverified"
             ver.failures.clear()
@@ -357,7 +379,7 @@ class _Sequence:
         )
 
     def _checks(self, ver, img, frame, camera, grid, pairs, codes, exact, table_of_frame, paths, match, seconds,
-                shares):
+                shares, traced=None):
         """The checks of :mod:`~semantics_cli.pipeline.decode.checks` (provenance, erased, re-cast), then the verdict."""
         t0 = _time.perf_counter()
         checks.check_provenance(ver, img.attributes, self.layer_digest, self.enc.meta.source_sha256, match)
@@ -372,7 +394,7 @@ class _Sequence:
         if img.codes is not None:
             own = img.source.kind == "mask" and aovs.H_LAYER_DIGEST in img.attributes
             seconds["check_recast"] = self.recaster.check(ver, frame, camera, grid, img.codes, codes,
-                                                          table_of_frame, paths, own)
+                                                          table_of_frame, paths, own, traced)
         if ver.failures:
             ver.status = "failed"
 
@@ -408,6 +430,7 @@ def decode_frame_files(
     resume: bool = False,
     cryptomatte: str | bool | None = None,
     parts: list | None = None,
+    scene=None,
 ) -> tuple[bool, Path]:
     """Decode one rendered frame into its JSON (the per-frame task of ``scenesem run``).
 
@@ -430,6 +453,11 @@ def decode_frame_files(
         The parts just written to ``exr`` (by the same task): decoded without
         reading the file back, with the same result (the header values as a
         reader gets them; tested byte for byte against decoding the file).
+    scene : RenderedScene, optional
+        The scene the same task rendered ``exr`` from
+        (:class:`~semantics_cli.pipeline.render.RenderedScene`): its FrameScene and
+        accelerator are reused instead of reading the stage's frame and building
+        another accelerator (the same JSON).
     resume : bool
         Keep an existing JSON made from this render (same render path and time
         code, newer than the render, rendered from this encoded layer — by the
@@ -474,7 +502,7 @@ def decode_frame_files(
         _FRAME_DECODERS.clear()
         seq = _FRAME_DECODERS[key] = _Sequence(cfg)
     seq.cfg = cfg  # this frame's files; stage, encoding and grid are shared
-    outcome = seq.decode_frame(float(time), parts)
+    outcome = seq.decode_frame(float(time), parts, scene)
     if outcome.error:
         raise DecodeError(outcome.line)
     return outcome.status == "verified", out
