@@ -262,3 +262,25 @@ def test_objects_sharing_a_code_are_not_called_erased(tmp_path, with_id):
     assert v["shared_codes"]["count"] == 1 and v["erased"]["blocks"] == 0
     assert frame.status == "verified", v["failures"]
     assert [o["blocks"]["claimed"] for o in doc["objects"]] == [1, 1]
+
+
+def test_recast_object_query_equals_primary_hits():
+    """The re-cast's object-only query hits what primary_hits (intersect) hits, static and moving objects alike."""
+    from semantics_cli.pipeline.decode.checks import Recaster, cast_pixel_centres
+    from semantics_cli.render import make_accelerator
+    from semantics_cli.render.integrator import primary_hits
+    from semantics_cli.usd.stage import StageScene
+
+    stage = StageScene.open(TABLE)
+    cam_path = stage.cameras()[0]
+    rec = Recaster()
+    w, h = 320, 180
+    pix = rec.sample(w, h)
+    y, x = np.divmod(pix, w)
+    accel = make_accelerator()
+    for t in (1.0, 37.0, 90.5):
+        frame, cam = stage.frame(t), stage.camera(cam_path, t, w, h, "expand")
+        got = cast_pixel_centres(frame, cam, accel, x + 0.5, y + 0.5)
+        want = primary_hits(frame, cam, make_accelerator(), x + 0.5, y + 0.5)
+        assert got.dtype == np.int32 and np.array_equal(got, want)
+        assert np.unique(want).size > 10  # many objects seen

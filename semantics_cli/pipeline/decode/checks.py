@@ -139,6 +139,26 @@ def check_erased(ver: Verification, pairs: BlockPairs, exact: list[np.ndarray] |
         )
 
 
+def cast_pixel_centres(frame: FrameScene, camera: Camera, accel, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+    """Object hit by the primary ray through each continuous pixel coordinate (-1: none), (n,) int32.
+
+    :func:`semantics_cli.render.integrator.primary_hits`, with the accelerator's
+    object-only query when it has one (the same hits as its ``intersect``, which
+    the mask pass relies on too, without the barycentrics and normals).
+    """
+    from semantics_cli.render.camera import rays_through
+    from semantics_cli.render.integrator import primary_hits
+
+    if not hasattr(accel, "closest_objects"):
+        return primary_hits(frame, camera, accel, px, py)
+    if accel.frame is not frame:
+        accel.update(frame)
+    px = np.asarray(px, dtype=np.float64).ravel()
+    py = np.asarray(py, dtype=np.float64).ravel()
+    rays = rays_through(camera, px, py, np.zeros(px.shape[0], dtype=np.int64))
+    return np.asarray(accel.closest_objects(rays.origins, rays.directions, rays.tmax), dtype=np.int32)
+
+
 @dataclass
 class Recaster:
     """Re-casts a fixed sample of pixel centres through the stage, one accelerator for the sequence."""
@@ -168,7 +188,6 @@ class Recaster:
         and filters pixels its own way: its mismatches are a note.
         """
         from semantics_cli.render import make_accelerator
-        from semantics_cli.render.integrator import primary_hits
         from semantics_cli.render.recentre import recentre, trace_origin
 
         t0 = _time.perf_counter()
@@ -181,7 +200,7 @@ class Recaster:
             if self.accel is None:
                 self.accel = make_accelerator()
             accel = self.accel
-        hit = primary_hits(frame_t, cam, accel, x + 0.5, y + 0.5).astype(np.int64)
+        hit = cast_pixel_centres(frame_t, cam, accel, x + 0.5, y + 0.5).astype(np.int64)
         table = np.where(hit >= 0, table_of_frame[np.maximum(hit, 0)], -1)
         want = np.zeros((pix.size, 3), dtype=np.uint64)
         ok = table >= 0
