@@ -256,3 +256,36 @@ def test_decoding_with_the_rendered_scene_equals_reading_the_stage(tmp_path):
         assert shared.read_bytes() == from_file.read_bytes()  # the JSON names the render, not itself
         if t != 1.0:
             assert (tmp_path / shared.name.replace("a.", "b.")).read_bytes() == shared.read_bytes()
+
+
+def test_json_with_the_block_text_kept_equals_the_plain_dump(renders, monkeypatch):
+    """to_json with one BlockText over frames (and a camera change) writes what dumps(to_dict()) writes."""
+    import dataclasses
+
+    from semantics_cli.pipeline.decode import decode_frame_files, sequence
+    from semantics_cli.pipeline.semantics.model import BlockText, dumps
+
+    d, enc, out = renders
+    seen = []
+    real = sequence._Sequence._semantics
+
+    def keep(self, *args, **kwargs):
+        seen.append(real(self, *args, **kwargs))
+        return seen[-1]
+
+    monkeypatch.setattr(sequence._Sequence, "_semantics", keep)
+    for t in (1.0, 61.0):
+        decode_frame_files(enc, d / f"ids.{int(t):04d}.exr", str(d / "bt.####.json"), t)
+    first, second = seen
+    shifted = first.camera.world_from_cam.copy()
+    shifted[0, 3] += 0.25  # the camera 0.25 along x
+    moved = dataclasses.replace(first.camera, world_from_cam=shifted)
+    other = dataclasses.replace(second, camera=moved)
+    cache = BlockText()
+    texts = []
+    for sem in (first, second, other, first):
+        texts.append(sem.to_json(cache))
+        assert texts[-1] == dumps(sem.to_dict())
+    assert texts[0] != texts[1] != texts[2]  # the frames differ, and the moved camera's rays
+    assert json.loads(texts[2])["blocks"]["centre_near_plane"] != json.loads(texts[1])["blocks"]["centre_near_plane"]
+    assert (d / "bt.0061.json").read_text() == texts[1]

@@ -47,6 +47,7 @@ from semantics_cli.pipeline.decode.report import DecodeFrameResult, DecodeReport
 from semantics_cli.pipeline.decode.verify import build_pairs
 from semantics_cli.pipeline.semantics.model import (
     SCHEMA_VERSION,
+    BlockText,
     FrameSemantics,
     ObjectTable,
     PixelStats,
@@ -188,6 +189,7 @@ class _Sequence:
                     raise DecodeError(f"the {what} pattern {pattern!r} needs a frame placeholder (####) "
                                       f"for {len(self.times)} frames")
         self._grids: dict[tuple[int, int], BlockGrid] = {}
+        self.block_text = BlockText()  # the block table's fixed fields as JSON, for the next frame
 
     def _open_stage(self) -> None:
         from semantics_cli.usd import schema as usd_schema
@@ -276,13 +278,13 @@ class _Sequence:
         ver = doc_sem.verification
         t3 = _time.perf_counter()
         try:
-            doc = doc_sem.to_dict()
+            text = doc_sem.to_json(self.block_text)
         except DecodeError as exc:  # e.g. too many neighbours for the cutoff
             outcome.error = str(exc)
             return outcome
         seconds["semantics"] = seconds.get("semantics", 0.0) + _time.perf_counter() - t3
         t4 = _time.perf_counter()
-        write_semantics(out_path, dumps(doc))
+        write_semantics(out_path, text)
         seconds["write"] = _time.perf_counter() - t4
         outcome.output = out_path
         outcome.status = ver.status

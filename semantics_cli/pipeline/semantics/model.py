@@ -313,8 +313,47 @@ class FrameSemantics:
 
     def to_dict(self) -> dict:
         """The JSON document (plain Python types; null where a value does not exist)."""
+        rays = block_centre_rays(self.grid, self.camera) if self.camera is not None else None
+        doc = self._document(rays)
+        doc["blocks"] = self._blocks(rays)
+        return doc
+
+    def to_json(self, cache: BlockText | None = None) -> str:
+        """``dumps(self.to_dict())``, with the block table's fields that stay the same from frame to frame
+        (everything but ``pairs_start``) taken as text from ``cache`` when its grid and camera rays are
+        this frame's (and put there otherwise)."""
+        rays = block_centre_rays(self.grid, self.camera) if self.camera is not None else None
+        doc = self._document(rays)
+        doc["blocks"] = _BLOCKS_TOKEN
+        text = dumps(doc)
+        here = f'"blocks":{_fragment(_BLOCKS_TOKEN)}'
+        if text.count(here) != 1:  # cannot happen (no string holds NUL): the plain way
+            doc["blocks"] = self._blocks(rays)
+            return dumps(doc)
+        return text.replace(here, '"blocks":' + self._blocks_text(rays, cache if cache is not None else BlockText()))
+
+    def _blocks_text(self, rays, cache: BlockText) -> str:
+        """The JSON text of :meth:`_blocks` (its keys in sorted order, as :func:`dumps` writes them)."""
         grid = self.grid
-        rays = block_centre_rays(grid, self.camera) if self.camera is not None else None
+        key = (grid.bits, grid.layout, grid.width, grid.height, np.asarray(self.block_pixels, np.int64).tobytes(),
+               None if rays is None else (np.asarray(rays[0], np.float64).tobytes(),
+                                          np.asarray(rays[1], np.float64).tobytes()))
+        if cache.key != key:
+            full = self._blocks(rays)
+            del full["pairs_start"]
+            fixed = {name: _fragment(value) for name, value in full.items()}
+            names = sorted([*fixed, "pairs_start"])
+            cut = names.index("pairs_start")
+            cache.head = ",".join(f"{_fragment(n)}:{fixed[n]}" for n in names[:cut])  # the block table's fields
+            cache.tail = ",".join(f"{_fragment(n)}:{fixed[n]}" for n in names[cut + 1:])
+            cache.key = key
+        first = np.searchsorted(self.pairs.block, np.arange(grid.num_blocks + 1))
+        parts = [cache.head, f'"pairs_start":{_fragment(first.tolist())}', cache.tail]
+        return "{" + ",".join(p for p in parts if p) + "}"
+
+    def _document(self, rays) -> dict:
+        """Every field of :meth:`to_dict` but ``blocks``."""
+        grid = self.grid
         tf = None
         if self.objects.world_from_object is not None:
             finite = np.all(np.isfinite(self.objects.world_from_object.reshape(self.objects.size, -1)), axis=1)
@@ -337,7 +376,6 @@ class FrameSemantics:
             "provenance": self.provenance,
             "camera": _camera_dict(self.camera) if self.camera is not None else None,
             "objects": self._objects(tf),
-            "blocks": self._blocks(rays),
             "block_objects": self._pairs(rays, tf),
             "verification": self.verification.to_dict(),
         }
@@ -524,6 +562,24 @@ def _camera_dict(cam: Camera) -> dict:
 
 
 # ---------------------------------------------------------------------- output
+@dataclass
+class BlockText:
+    """The JSON text of a block table's fixed fields, kept by a sequence for its next frame."""
+
+    key: tuple | None = None
+    head: str = ""  # the fields sorted before "pairs_start"
+    tail: str = ""  # and after it
+
+
+#: Stands for the block table in the document until its text is put in (a string no stage can hold).
+_BLOCKS_TOKEN = "\x00blocks\x00"
+
+
+def _fragment(value) -> str:
+    """One value as :func:`dumps` writes it inside a document."""
+    return json.dumps(value, sort_keys=True, allow_nan=False, separators=(",", ":"), ensure_ascii=False)
+
+
 def dumps(doc: dict) -> str:
     """Deterministic JSON text of a document (sorted keys, no NaN, trailing newline).
 
