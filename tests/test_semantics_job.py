@@ -142,6 +142,30 @@ def test_value_runs_split_at_rows_and_changes():
     assert start.tolist() == [0, 2, 3, 4, 6] and length.tolist() == [2, 1, 1, 2, 2]
 
 
+@pytest.mark.parametrize("bits,layout,size", [(16, "seed", (193, 61)), (8, "square", (67, 35)), (4, "seed", (8, 8)),
+                                              (4, "square", (9, 5))])
+def test_block_runs_are_the_runs_cut_at_block_edges(bits, layout, size):
+    """Object runs cut at the block edges: the pieces pixel_runs finds with the block image as cuts."""
+    from semantics_cli.pipeline.decode.verify import block_runs
+
+    grid = BlockGrid(bits, layout, *size)
+    w, h = size
+    rng = np.random.default_rng(bits)
+    # long runs of few objects (some across several blocks), background -1 and foreign -2 among them
+    obj = np.repeat(rng.integers(-2, 4, size=w * h // 7 + 1), rng.integers(1, 3 * w // 2 + 2, size=w * h // 7 + 1))
+    obj = obj[: w * h]
+    pb = grid.pixel_block_image.reshape(-1)
+    block, length, who = block_runs(grid, *pixel_runs(obj, w))
+    start, want_len, want_obj = pixel_runs(obj, w, cuts=pb)
+    assert block.tolist() == pb[start].tolist() and length.tolist() == want_len.tolist()
+    assert who.tolist() == want_obj.tolist()
+    # and, per pixel: every pixel of an object is counted once in its own block
+    mine = obj >= 0
+    per_pixel = np.bincount(pb[mine] * 4 + obj[mine], minlength=grid.num_blocks * 4)
+    assert np.array_equal(np.bincount(block * 4 + who, weights=length, minlength=grid.num_blocks * 4), per_pixel)
+    assert (length > 0).all() and length.sum() == mine.sum() and block.size > pixel_runs(obj, w)[0].size
+
+
 @pytest.mark.parametrize("bits,layout,size", [(16, "seed", (1920, 1080)), (8, "square", (641, 359)),
                                               (4, "seed", (8, 8)), (64, "seed", (4096, 2160))])
 def test_block_pixel_counts_are_the_pixels_of_each_block(bits, layout, size):

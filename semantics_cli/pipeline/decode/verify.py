@@ -85,6 +85,31 @@ def filter_spill(grid: BlockGrid, object_of_pixel: np.ndarray, ckeys: np.ndarray
     return spill
 
 
+def block_runs(grid: BlockGrid, start: np.ndarray, length: np.ndarray, obj: np.ndarray):
+    """Runs of one object along the rows cut where the block changes: (block, length, object) per piece.
+
+    A run crosses a block edge only at the grid's column edges (blocks are the
+    rectangles of the row and column edges), so each run splits into pieces at
+    the edges it spans: the pieces :func:`pixel_runs` finds with the block image
+    as ``cuts``, from the runs alone.
+    """
+    ys, xs = np.divmod(np.asarray(start, dtype=np.int64), grid.width)
+    length = np.asarray(length, dtype=np.int64)
+    inner = grid.col_edges[1:-1]  # first column of every block but the first of a row
+    a = np.searchsorted(inner, xs, side="right")  # edges at or before the run's first pixel
+    b = np.searchsorted(inner, xs + length - 1, side="right")  # ... before its last
+    pieces = b - a + 1
+    run = np.repeat(np.arange(xs.size), pieces)
+    step = np.arange(run.size) - np.repeat(np.cumsum(pieces) - pieces, pieces)  # piece index within its run
+    edge = a[run] + step  # the edge a piece starts at (its run's start for the first piece)
+    x0 = np.where(step == 0, xs[run], inner[np.minimum(edge - 1, max(inner.size - 1, 0))] if inner.size else 0)
+    last = step == pieces[run] - 1
+    x1 = np.where(last, xs[run] + length[run], inner[np.minimum(edge, max(inner.size - 1, 0))] if inner.size else 0)
+    row_block = (ys[run] * grid.rows) // grid.height
+    col_block = (x0 * grid.cols) // grid.width
+    return row_block * grid.cols + col_block, x1 - x0, np.asarray(obj)[run]
+
+
 def build_pairs(
     grid: BlockGrid,
     att: Attribution,
@@ -118,19 +143,23 @@ def build_pairs(
     pb = grid.pixel_block_image.reshape(-1)
     block_pixels = grid.block_pixel_counts
     obj = att.object_of_pixel
-    sel = np.flatnonzero(obj >= 0)
-    zsel = None
-    if depth is not None:
+    if depth is None:  # counts only: over runs of one (block, object) along the rows, weighted by length
+        if att.runs is not None:
+            r_block, r_len, r_obj = block_runs(grid, *att.runs)
+        else:
+            r_start, r_len, r_obj = pixel_runs(obj, grid.width, cuts=pb)
+            r_block = pb[r_start]
+        vkeys, _, vsum, vzmin = pair_reduce(r_block, r_obj, k, nb, weights=r_len)
+        vcount = np.rint(vsum).astype(np.int64) if vsum is not None else vsum
+        object_pixels = int(r_len.sum())
+    else:
+        sel = np.flatnonzero(obj >= 0)
         zsel = depth.reshape(-1)[sel].astype(np.float64)
         zsel = np.where(np.isfinite(zsel), zsel, np.inf)
-    if zsel is None:  # counts only: over runs of one (block, object) along the rows, weighted by length
-        r_start, r_len, r_obj = pixel_runs(obj, grid.width, cuts=pb)
-        vkeys, _, vsum, vzmin = pair_reduce(pb[r_start], r_obj, k, nb, weights=r_len)
-        vcount = np.rint(vsum).astype(np.int64) if vsum is not None else vsum
-    else:
         vkeys, vcount, _, vzmin = pair_reduce(pb[sel], obj[sel], k, nb, mins=zsel)
+        object_pixels = int(sel.size)
     ver = att.verification
-    ver.object_pixels = int(sel.size)
+    ver.object_pixels = object_pixels
     ver.background_pixels = int(np.count_nonzero(obj == -1))
     parts = [vkeys]
     ckeys = claimed = None
