@@ -54,3 +54,33 @@ def test_stamp_numbers_draws_digits():
     seven = (img[1:6, 1:4, 0] > 0)
     assert np.array_equal(seven, _GLYPHS[7])
     assert np.array_equal(img[1:6, 20:23, 0] > 0, _GLYPHS[1]) and np.array_equal(img[1:6, 24:27, 0] > 0, _GLYPHS[0])
+
+
+def test_colour_maps_over_runs_equal_every_pixel():
+    """on_runs gives what the per-pixel maps give, pixel for pixel (bits compared, -0.0 and NaN apart)."""
+    from semantics_cli.frameblock.codec import preview_value
+    from semantics_cli.pipeline.sheet import id_colours, on_runs, to_srgb8
+
+    rng = np.random.default_rng(11)
+    h, w = 23, 37
+    runs = rng.integers(1, 9, size=h * w)
+    ids = np.repeat(rng.integers(-1, 6, size=runs.size), runs)[: h * w].reshape(h, w)
+    vals = np.array([0.0, -0.0, 0.002, 0.5, 1.0, 2.0, np.nan, np.inf], dtype=np.float32)
+    prev = np.repeat(vals[rng.integers(0, vals.size, size=(runs.size, 3))], runs, axis=0)[: h * w].reshape(h, w, 3)
+    codes = np.repeat(rng.integers(0, 2**16, size=(runs.size, 3)).astype(np.uint64), runs, axis=0)[: h * w]
+    codes = codes.reshape(h, w, 3)
+    assert np.array_equal(on_runs(id_colours, ids), id_colours(ids))
+    assert np.array_equal(on_runs(to_srgb8, prev), to_srgb8(prev))
+    p = on_runs(lambda c: preview_value(c, 16).astype(np.float32), codes)
+    assert p.dtype == np.float32 and np.array_equal(p, preview_value(codes, 16).astype(np.float32))
+
+
+@pytest.mark.parametrize("step", [1, 2, 3])
+def test_averaged_downscale_is_the_mean(step):
+    from semantics_cli.pipeline.sheet import _downscale
+
+    img = np.random.default_rng(step).integers(0, 256, size=(17, 22, 3)).astype(np.uint8)
+    h, w = (17 // step) * step, (22 // step) * step
+    want = img[:h, :w].reshape(h // step, step, w // step, step, 3).mean(axis=(1, 3))
+    got = _downscale(img, step, True)
+    assert np.array_equal(got, want) and np.array_equal(got.astype(np.uint8), want.astype(np.uint8))

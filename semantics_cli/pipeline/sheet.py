@@ -50,6 +50,34 @@ def to_srgb8(rgb: np.ndarray) -> np.ndarray:
     return np.round(s * 255).astype(np.uint8)
 
 
+def on_runs(fn, values: np.ndarray) -> np.ndarray:
+    """``fn(values)`` for a ``fn`` acting on each pixel alone, evaluated once per run of identical pixels.
+
+    Mask, preview and id images are flat over long spans of a row (thousands of
+    runs in the two million pixels of a 1080p frame), so the per-pixel colour
+    maps run over the runs' first pixels and are repeated back: the same values
+    as on every pixel (pixels are compared by their bits).
+
+    Parameters
+    ----------
+    fn : callable
+        (n, ...) pixels -> (n, ...) results, pixel by pixel.
+    values : (h, w) or (h, w, c) ndarray
+    """
+    from semantics_cli.pipeline.semantics.raster import value_runs
+
+    values = np.ascontiguousarray(values)
+    h, w = values.shape[:2]
+    n = h * w
+    if n == 0:
+        return fn(values)
+    flat = values.reshape((n,) + values.shape[2:])
+    bits = flat.view(f"u{values.dtype.itemsize}").reshape(n, -1)
+    start, length = value_runs([bits[:, c] for c in range(bits.shape[1])], w)
+    out = np.asarray(fn(flat[start]))
+    return np.repeat(out, length, axis=0).reshape((h, w) + out.shape[1:])
+
+
 def id_colours(object_id: np.ndarray) -> np.ndarray:
     """(h, w) int ids -> (h, w, 3) uint8 hashed colours, black background."""
     x = (object_id.astype(np.int64) + 1).astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
@@ -106,7 +134,7 @@ def load_frame(exr_path: Path) -> SheetInputs:
         if bits and all(c in p.channels for c in names):
             codes = aovs.join_words(p.select(names), bits)
     if preview is None and codes is not None:  # rendered without the preview AOV: the same colours from the codes
-        preview = preview_value(codes, bits).astype(np.float32)
+        preview = on_runs(lambda c: preview_value(c, bits).astype(np.float32), codes)
     if beauty is None and preview is None and object_id is None:
         raise DecodeError(f"{exr_path}: no beauty, mask or id AOV to show")
     shape = next(a for a in (beauty, preview, object_id) if a is not None).shape[:2]
@@ -122,6 +150,12 @@ def _downscale(img: np.ndarray, step: int, average: bool) -> np.ndarray:
     img = img[:h, :w]
     if not average:
         return img[::step, ::step]
+    if img.dtype == np.uint8:  # the mean of step x step pixels: their exact integer sum over the count
+        total = np.zeros((h // step, w // step) + img.shape[2:], dtype=np.uint32)
+        for dy in range(step):  # the offsets within a step x step cell (a few)
+            for dx in range(step):
+                total += img[dy::step, dx::step]
+        return total / float(step * step)
     shp = (h // step, step, w // step, step) + img.shape[2:]
     return img.reshape(shp).mean(axis=(1, 3))
 
@@ -132,8 +166,8 @@ def contact_sheet(inp: SheetInputs, prim: str | None = None, max_panel_width: in
     h, w = shape
     step = max(1, int(np.ceil(w / max_panel_width)))
     beauty8 = to_srgb8(inp.beauty) if inp.beauty is not None else None
-    preview8 = to_srgb8(inp.preview) if inp.preview is not None else None
-    ids8 = id_colours(inp.object_id) if inp.object_id is not None else None
+    preview8 = on_runs(to_srgb8, inp.preview) if inp.preview is not None else None
+    ids8 = on_runs(id_colours, inp.object_id) if inp.object_id is not None else None
     # the grid is drawn over the dimmed beauty, else over what exists (a semantics-only render)
     under = next(p for p in (beauty8, ids8, preview8) if p is not None)
     grid_img = (under.astype(np.float32) * 0.45).astype(np.uint8)
@@ -142,8 +176,13 @@ def contact_sheet(inp: SheetInputs, prim: str | None = None, max_panel_width: in
         pix_block = g.pixel_block_image
         if inp.object_id is not None:
             # distinct visible objects per block
-            key = pix_block.ravel() * (len(inp.manifest) + 2) + (inp.object_id.ravel() + 1)
-            uniq = np.unique(key[inp.object_id.ravel() >= 0])
+            from semantics_cli.pipeline.semantics.raster import value_runs
+
+            obj = inp.object_id.ravel()
+            first, _ = value_runs([pix_block.ravel(), obj], w)  # every pixel's key is its run's
+            obj = obj[first]
+            key = pix_block.ravel()[first] * (len(inp.manifest) + 2) + (obj + 1)
+            uniq = np.unique(key[obj >= 0])
             counts = np.bincount(uniq // (len(inp.manifest) + 2), minlength=g.num_blocks)
         else:
             counts = np.zeros(g.num_blocks, dtype=np.int64)
