@@ -188,6 +188,7 @@ def test_render_and_decode_values(quick):
     assert v("render", "reference", "noise_floor_rmse") > 0
     assert v("decode", "frame", "status") == "verified"
     assert v("decode", "frame", "frame_seconds") > 0
+    assert v("decode", "semantics_frame", "task_seconds") > 0 and v("decode", "semantics_frame", "seconds") > 0
     # every lossless codec was tried on the real mask part: none stores fewer bytes uncompressed
     sizes = {c: v("decode", f"mask codec {c}", "bytes") for c in ("zip", "piz", "zips", "rle", "none")}
     assert all(sizes[c] < sizes["none"] for c in ("zip", "piz"))
