@@ -307,3 +307,20 @@ def test_run_without_the_mask_aov_is_refused_before_any_work(tmp_path):
     with pytest.raises(ScenesemError, match="decodes the mask AOV"):
         run_pipeline(RunConfig.of(TABLE, tmp_path / "x", workers=1, **dict(OPTS, render=dict(aovs=("id",)))))
     assert not (tmp_path / "x").exists()
+
+
+def test_warm_up_imports_the_task_code_on_local_workers_only():
+    from semantics_cli.pipeline import run
+
+    class Remote:  # an existing cluster: its workers import on their first frame
+        cluster = None
+        client = None
+
+    assert run._warm_up_workers(Remote()) == []
+    code = ("import sys; from semantics_cli.pipeline.run import warm_up; "
+            "before = 'semantics_cli.usd.stage' in sys.modules; warm_up(); "
+            "print(before, all(m in sys.modules for m in ('semantics_cli.usd.stage', 'semantics_cli.render.accel_embree',"
+            " 'semantics_cli.io.exr', 'semantics_cli.usd.shading')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}).stdout.split()
+    assert out == ["False", "True"]

@@ -302,6 +302,31 @@ def frames_task(job: FrameJob, times: list[float]) -> list[RunFrameResult | str]
     return out
 
 
+def warm_up() -> None:
+    """Import what a frame task runs (a worker's first task would otherwise import it: about a second)."""
+    import semantics_cli.io.exr  # noqa: F401 - imported for the side effect of loading
+    import semantics_cli.pipeline.semantics.geometry  # noqa: F401
+    import semantics_cli.render  # noqa: F401
+    import semantics_cli.render.accel_embree  # noqa: F401
+    import semantics_cli.render.kernels  # noqa: F401
+    import semantics_cli.usd.shading  # noqa: F401
+    import semantics_cli.usd.stage  # noqa: F401
+
+
+def _warm_up_workers(cluster: RunCluster) -> list:
+    """One :func:`warm_up` per worker of the local cluster, not waited for (the frames queue behind them).
+
+    Only the local cluster's workers, which run this installation: an existing
+    cluster's workers may come and go, and import on their first frame.
+    """
+    if cluster.cluster is None:
+        return []
+    workers = list(cluster.client.scheduler_info().get("workers", {}))
+    tag = f"{os.getpid()}-{_time.time_ns()}"
+    return [cluster.client.submit(warm_up, pure=False, workers=[w], allow_other_workers=False,
+                                  key=f"warm-up-{i}-{tag}") for i, w in enumerate(workers)]  # loop over workers
+
+
 def _one_line(exc: BaseException) -> str:
     msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
     return f"{type(exc).__name__}: {msg}"
@@ -426,6 +451,7 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None, announce: Ann
             if cluster.dashboard and announce:
                 announce(f"dashboard: {cluster.dashboard}")
             report.cluster_seconds = _time.perf_counter() - t_cluster
+            warming = _warm_up_workers(cluster)  # the local workers import the task code while we encode
             report.encode_seconds = _encode_if_needed(cfg, report.notes)
             times, enc_name = _encoded_frames(paths.encoded, cfg.encode.name, cfg.encode.frames)
             job = FrameJob(
@@ -443,6 +469,7 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None, announce: Ann
             t_frames = _time.perf_counter()
             results = _run_frames(client, job, times, cfg, report.workers, progress)
             report.frames_seconds = _time.perf_counter() - t_frames
+            del warming
         report.frames = [results[t] for t in times]
         _remove_stale_temps(out)  # a worker killed mid-write leaves its temp file behind
         _write_index(report, paths.index)
