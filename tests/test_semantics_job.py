@@ -142,6 +142,30 @@ def test_value_runs_split_at_rows_and_changes():
     assert start.tolist() == [0, 2, 3, 4, 6] and length.tolist() == [2, 1, 1, 2, 2]
 
 
+@pytest.mark.parametrize("bits,layout,size", [(16, "seed", (193, 61)), (8, "square", (67, 35)), (4, "seed", (8, 8)),
+                                              (4, "square", (9, 5))])
+def test_block_runs_are_the_runs_cut_at_block_edges(bits, layout, size):
+    """Object runs cut at the block edges: the pieces pixel_runs finds with the block image as cuts."""
+    from semantics_cli.pipeline.decode.verify import block_runs
+
+    grid = BlockGrid(bits, layout, *size)
+    w, h = size
+    rng = np.random.default_rng(bits)
+    # long runs of few objects (some across several blocks), background -1 and foreign -2 among them
+    obj = np.repeat(rng.integers(-2, 4, size=w * h // 7 + 1), rng.integers(1, 3 * w // 2 + 2, size=w * h // 7 + 1))
+    obj = obj[: w * h]
+    pb = grid.pixel_block_image.reshape(-1)
+    block, length, who = block_runs(grid, *pixel_runs(obj, w))
+    start, want_len, want_obj = pixel_runs(obj, w, cuts=pb)
+    assert block.tolist() == pb[start].tolist() and length.tolist() == want_len.tolist()
+    assert who.tolist() == want_obj.tolist()
+    # and, per pixel: every pixel of an object is counted once in its own block
+    mine = obj >= 0
+    per_pixel = np.bincount(pb[mine] * 4 + obj[mine], minlength=grid.num_blocks * 4)
+    assert np.array_equal(np.bincount(block * 4 + who, weights=length, minlength=grid.num_blocks * 4), per_pixel)
+    assert (length > 0).all() and length.sum() == mine.sum() and block.size > pixel_runs(obj, w)[0].size
+
+
 @pytest.mark.parametrize("bits,layout,size", [(16, "seed", (1920, 1080)), (8, "square", (641, 359)),
                                               (4, "seed", (8, 8)), (64, "seed", (4096, 2160))])
 def test_block_pixel_counts_are_the_pixels_of_each_block(bits, layout, size):
@@ -226,3 +250,66 @@ def test_decoding_the_parts_written_equals_decoding_the_file(tmp_path, kinds, cl
         assert ok_mem and ok_file
         text_mem = mem.read_text().replace("mem.", "X.")
         assert text_mem == from_file.read_text().replace("file.", "X.")
+
+
+def test_decoding_with_the_rendered_scene_equals_reading_the_stage(tmp_path):
+    """A run task hands decode the FrameScene and accelerator it rendered with: the same JSON, no second read."""
+    from semantics_cli.pipeline.decode import decode_frame_files, sequence
+    from semantics_cli.pipeline.render import RenderSession
+
+    enc = tmp_path / "t.usda"
+    encode_scene(EncodeConfig(scene=TABLE, output=enc, bits=16, resolution=(96, 54), frames="1,40.5,80"))
+    session = RenderSession(RenderJobConfig(scene=enc, output=str(tmp_path / "r.####.exr"), aovs=("mask", "id"),
+                                            spp=1, workers=1))
+    first = None
+    for t in (1.0, 40.5, 80.0):
+        res = session.render(t, keep_parts=True)
+        assert res.scene is not None and res.scene.accel.frame is res.scene.traced
+        first = first or res.scene
+        sequence._FRAME_DECODERS.clear()
+        ok_shared, shared = decode_frame_files(enc, res.path, str(tmp_path / "a.####.json"), t, parts=res.parts,
+                                               scene=res.scene)
+        seq = next(iter(sequence._FRAME_DECODERS.values()))
+        assert seq.recaster.accel is None  # the render's accelerator was traced, none was built
+        if t != 1.0:  # another frame's scene is not used for this one: the stage is read
+            decode_frame_files(enc, res.path, str(tmp_path / "b.####.json"), t, parts=res.parts, scene=first)
+            assert seq.recaster.accel is not None
+        sequence._FRAME_DECODERS.clear()
+        ok_file, from_file = decode_frame_files(enc, res.path, str(tmp_path / "c.####.json"), t)
+        assert ok_shared and ok_file
+        assert shared.read_bytes() == from_file.read_bytes()  # the JSON names the render, not itself
+        if t != 1.0:
+            assert (tmp_path / shared.name.replace("a.", "b.")).read_bytes() == shared.read_bytes()
+
+
+def test_json_with_the_block_text_kept_equals_the_plain_dump(renders, monkeypatch):
+    """to_json with one BlockText over frames (and a camera change) writes what dumps(to_dict()) writes."""
+    import dataclasses
+
+    from semantics_cli.pipeline.decode import decode_frame_files, sequence
+    from semantics_cli.pipeline.semantics.model import BlockText, dumps
+
+    d, enc, out = renders
+    seen = []
+    real = sequence._Sequence._semantics
+
+    def keep(self, *args, **kwargs):
+        seen.append(real(self, *args, **kwargs))
+        return seen[-1]
+
+    monkeypatch.setattr(sequence._Sequence, "_semantics", keep)
+    for t in (1.0, 61.0):
+        decode_frame_files(enc, d / f"ids.{int(t):04d}.exr", str(d / "bt.####.json"), t)
+    first, second = seen
+    shifted = first.camera.world_from_cam.copy()
+    shifted[0, 3] += 0.25  # the camera 0.25 along x
+    moved = dataclasses.replace(first.camera, world_from_cam=shifted)
+    other = dataclasses.replace(second, camera=moved)
+    cache = BlockText()
+    texts = []
+    for sem in (first, second, other, first):
+        texts.append(sem.to_json(cache))
+        assert texts[-1] == dumps(sem.to_dict())
+    assert texts[0] != texts[1] != texts[2]  # the frames differ, and the moved camera's rays
+    assert json.loads(texts[2])["blocks"]["centre_near_plane"] != json.loads(texts[1])["blocks"]["centre_near_plane"]
+    assert (d / "bt.0061.json").read_text() == texts[1]
