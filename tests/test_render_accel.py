@@ -104,3 +104,61 @@ def test_static_scene_rebuilt_when_static_triangles_change():
 def test_unknown_backend_is_a_render_error():
     with pytest.raises(RenderError, match="unknown accelerator backend"):
         make_accelerator(None, "optix")
+
+
+def _rays_through_interior(rng: np.random.Generator, centre: np.ndarray, r_in: float, n: int, dist: float = 10.0):
+    """Rays from a sphere of radius ``dist`` about ``centre`` through uniform points of the ball of radius ``r_in``."""
+    o = rng.normal(size=(n, 3))
+    o = centre + dist * o / np.linalg.norm(o, axis=1, keepdims=True)
+    p = rng.normal(size=(n, 3))
+    p = centre + r_in * p / np.linalg.norm(p, axis=1, keepdims=True) * rng.random((n, 1)) ** (1.0 / 3.0)
+    d = p - o
+    return o.T, (d / np.linalg.norm(d, axis=1, keepdims=True)).T.astype(np.float32)
+
+
+def _edge_rays(rng: np.random.Generator, frame, n: int, dist: float = 10.0):
+    """Rays aimed at points on the triangles' edges (a tenth at vertices), arriving within ~45 degrees of head-on."""
+    tris = np.asarray(frame.triangles).reshape(-1, 3)
+    verts = np.asarray(frame.vertices, dtype=np.float64)
+    e, k, s = rng.integers(0, tris.shape[0], n), rng.integers(0, 3, n), rng.random(n)
+    s[: n // 10] = 0.0
+    a, b = verts[tris[e, k]], verts[tris[e, (k + 1) % 3]]
+    target = a + (b - a) * s[:, None]
+    outward = target - verts.mean(axis=0)
+    outward /= np.linalg.norm(outward, axis=1, keepdims=True)
+    w = rng.normal(size=(n, 3))
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    w = np.where((w * outward).sum(axis=1, keepdims=True) < 0, -w, w)
+    keep = (w * outward).sum(axis=1) > 0.7
+    origin, target = target[keep] + dist * w[keep], target[keep]
+    d = target - origin
+    return origin.T, (d / np.linalg.norm(d, axis=1, keepdims=True)).T.astype(np.float32), np.linalg.norm(d, axis=1)
+
+
+def test_fast_traversal_leaks_only_at_shared_edges():
+    """A closed, convex, outward-facing sphere mesh: every ray through its interior enters through the near side,
+    so its first hit faces the ray (``ng . d < 0``); a hit facing away means the ray slipped through the near side.
+
+    Rays through random interior points: both traversals find the near side (the fast one may slip a rare ray,
+    measured 2 in 2 M). Rays aimed exactly at the triangles' shared edges: the robust traversal stops at the
+    aimed point for nearly all of them, the fast one lets many more through (measured ~0.1 % vs ~10 %): the
+    trade ``RenderConfig.traversal`` names.
+    """
+    rng = np.random.default_rng(5)
+    frame = frame_from_meshes([uv_sphere(1.0, 24, 48)])
+    acc = make_accelerator(frame, "embree")
+    o, d = _rays_through_interior(rng, np.zeros(3), 0.5, 200_000)
+    slipped = {}
+    for robust in (True, False):
+        h = acc.intersect(o, d, np.inf, robust=robust)
+        assert (h.prim >= 0).all()
+        slipped[robust] = int(((h.ng * d).sum(axis=0) > 0).sum())
+        assert acc.occluded(o, d, np.full(o.shape[1], 20.0), robust=robust).all()
+    assert slipped[True] == 0
+    assert slipped[False] <= 20  # <= 1e-4 of the rays
+    o, d, dist = _edge_rays(rng, frame, 100_000)
+    past = {robust: int((acc.intersect(o, d, np.inf, robust=robust).t > dist + 1e-3).sum()) for robust in (True, False)}
+    n = o.shape[1]
+    assert past[True] < 0.005 * n
+    assert past[False] > 0.02 * n
+    assert past[False] > 10 * past[True]

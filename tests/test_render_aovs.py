@@ -208,3 +208,27 @@ def test_caller_owned_pool_keeps_its_workers_between_frames():
     assert not pool.started
     with pytest.raises(RenderError, match="closed"):
         render_frame(frame, cam, cfg, pool=pool)
+
+
+def test_fast_traversal_keeps_pixel_centre_aovs_and_determinism():
+    """``traversal="fast"``: the beauty changes (other hits at shared edges are allowed, at most a few), the
+    pixel-centre AOVs and the Cryptomatte coverage do not by one bit, and the beauty stays a pure function of
+    the seed for any worker count."""
+    frame, cam = _scene()
+    cfg = RenderConfig(spp=4, batch_size=4096, aovs={"beauty", "object_id", "depth", "normal", "crypto"})
+    robust = render_frame(frame, cam, cfg, object_masks=MASKS)
+    fast_cfg = dataclasses.replace(cfg, traversal="fast")
+    fast = render_frame(frame, cam, fast_cfg, object_masks=MASKS)
+    for name in ("object_id", "mask", "depth", "normal", "crypto_ids", "crypto_coverage"):
+        assert getattr(fast, name).tobytes() == getattr(robust, name).tobytes(), name
+    # same estimator: the two beauties agree to Monte Carlo noise (the image means within 2 %)
+    assert abs(fast.beauty[..., :3].mean() / robust.beauty[..., :3].mean() - 1.0) < 0.02
+    with RenderPool(2) as pool:
+        two = render_frame(frame, cam, dataclasses.replace(fast_cfg, workers=2), pool=pool, object_masks=MASKS)
+    assert two.beauty.tobytes() == fast.beauty.tobytes()
+    np.testing.assert_array_equal(two.mask, robust.mask)
+
+
+def test_unknown_traversal_is_a_render_error():
+    with pytest.raises(RenderError, match="traversal"):
+        RenderConfig(traversal="exact")

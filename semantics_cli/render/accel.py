@@ -3,7 +3,8 @@
 Both backends expose one class, ``Accelerator``, with the same methods
 (``update(frame)``, ``intersect(origins, directions, tmax) -> HitBatch``,
 ``occluded(origins, directions, tmax) -> bool``, vectors as ``(3, n)``
-structure-of-arrays) and attributes (``frame``,
+structure-of-arrays; ``robust=False`` lets Embree use its fast traversal, the
+exact numpy reference ignores it) and attributes (``frame``,
 ``surfaces``, ``static_builds``, ``dynamic_builds``, ``backend``).
 Embree is imported softly: without ``embreex`` the package still imports
 (``decode`` needs no renderer) and ``make_accelerator`` raises a RenderError
@@ -47,9 +48,13 @@ class AcceleratorLike(Protocol):
 
     def update(self, frame: FrameScene) -> None: ...
 
-    def intersect(self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float) -> HitBatch: ...
+    def intersect(
+        self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float, robust: bool = True
+    ) -> HitBatch: ...
 
-    def occluded(self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float) -> np.ndarray: ...
+    def occluded(
+        self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float, robust: bool = True
+    ) -> np.ndarray: ...
 
 
 def make_accelerator(frame: FrameScene | None = None, backend: str = "embree") -> AcceleratorLike:

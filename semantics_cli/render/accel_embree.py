@@ -65,25 +65,53 @@ def _extent(tmax: np.ndarray | float, n: int) -> np.ndarray:
 WHOLE_SCENE_STATIC_SHARE = 2.0
 
 
+def _committed_scene(soup: np.ndarray, robust: bool):
+    """An Embree scene of the triangle soup, committed (its BVH built) before any query can race the build."""
+    scene = rtcore_scene.EmbreeScene(robust=robust)
+    TriangleMesh(scene, soup)
+    probe = np.zeros((1, 3), dtype=_EMBREE_DTYPE)
+    scene.run(probe, probe + np.float32(1.0), dists=np.zeros(1, _EMBREE_DTYPE))
+    return scene
+
+
 class _EmbreePart:
-    """One committed Embree scene holding a subset of the frame's triangles."""
+    """A subset of the frame's triangles as Embree scenes: robust traversal, and fast on demand.
+
+    The robust scene (Embree's ``RTC_SCENE_FLAG_ROBUST``) answers every query by
+    default and is the only one the pixel-centre pass traces; the fast one
+    (Embree's default traversal) serves the beauty's rays when the render asks
+    for it (``RenderConfig.traversal``). Each is built, from the same triangles,
+    on its first query.
+    """
 
     def __init__(self, soup: np.ndarray, global_index: np.ndarray) -> None:
         self.soup = soup  # (m, 3, 3) float32, kept for the exact reuse check
-        self.scene = rtcore_scene.EmbreeScene()
-        TriangleMesh(self.scene, soup)
+        self._scenes: dict = {}  # robust flag -> committed scene
+        self._lock = threading.Lock()
         # sentinel: primID -1 (miss) maps to -1
         self.global_index = np.append(global_index.astype(np.int64), -1)
         self.objects: np.ndarray | None = None  # (m + 1,) int32 object of each triangle, -1 sentinel (update)
-        # commit now (the BVH is built on the first run), so concurrent queries never race the build
-        probe = np.zeros((1, 3), dtype=_EMBREE_DTYPE)
-        self.scene.run(probe, probe + np.float32(1.0), dists=np.zeros(1, _EMBREE_DTYPE))
 
-    def intersect(self, o: np.ndarray, d: np.ndarray, tfar: np.ndarray) -> dict:
-        return self.scene.run(o, d, dists=tfar, output=1)
+    def scene_for(self, robust: bool):
+        """The Embree scene with robust (True) or fast (False) traversal, built on first use."""
+        scene = self._scenes.get(robust)
+        if scene is None:
+            with self._lock:
+                scene = self._scenes.get(robust)
+                if scene is None:
+                    scene = self._scenes[robust] = _committed_scene(self.soup, robust)
+        return scene
 
-    def occluded(self, o: np.ndarray, d: np.ndarray, tfar: np.ndarray) -> np.ndarray:
-        return self.scene.run(o, d, dists=tfar, query="OCCLUDED") != -1
+    @property
+    def scene(self):
+        """The robust scene (the pixel-centre pass's)."""
+        return self.scene_for(True)
+
+    def intersect(self, o: np.ndarray, d: np.ndarray, tfar: np.ndarray, robust: bool = True) -> dict:
+        return self.scene_for(robust).run(o, d, dists=tfar, output=1)
+
+    def occluded(self, o: np.ndarray, d: np.ndarray, tfar: np.ndarray, robust: bool = True) -> np.ndarray:
+        return self.scene_for(robust).run(o, d, dists=tfar, query="OCCLUDED") != -1
 
 
 class Accelerator:
@@ -225,7 +253,9 @@ class Accelerator:
             return kernels.ray_rows(origins, directions, t.reshape(-1) if t.ndim else t.reshape(1), _EMBREE_FAR)
         return _rows(origins), _rows(directions), _extent(tmax, origins.shape[1])
 
-    def intersect(self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float) -> HitBatch:
+    def intersect(
+        self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float, robust: bool = True
+    ) -> HitBatch:
         """Closest hits.
 
         Parameters
@@ -236,6 +266,9 @@ class Accelerator:
             Unit directions.
         tmax : (n,) float64 or float
             Largest accepted hit distance (``inf`` for none).
+        robust : bool
+            Embree's robust traversal (default); False: its fast one, which may
+            let a ray through a shared edge (``RenderConfig.traversal``).
 
         Returns
         -------
@@ -247,7 +280,7 @@ class Accelerator:
             raise RenderError("accelerator used before update(frame)")
         o, d, tfar = self._ray_rows(origins, directions, tmax)
         if kernels.ACTIVE:
-            return self._intersect_compiled(o, d, tfar)
+            return self._intersect_compiled(o, d, tfar, robust)
         prim = np.full(n, -1, dtype=np.int64)
         u = np.zeros(n, dtype=np.float32)
         v = np.zeros(n, dtype=np.float32)
@@ -257,13 +290,13 @@ class Accelerator:
             if part is None:
                 continue
             if first:
-                res = part.intersect(o, d, tfar)  # tfar shrinks in place on hits: later parts must be closer
+                res = part.intersect(o, d, tfar, robust)  # tfar shrinks in place on hits: later parts must be closer
                 prim = np.take(part.global_index, res["primID"])  # primID -1 -> the sentinel -1
                 u, v = res["u"], res["v"]
                 t = np.where(res["geomID"] == -1, np.float32(np.inf), res["tfar"])  # a copy: tfar is reused
                 first = False
                 continue
-            res = part.intersect(o, d, tfar)  # tfar is clipped to the closest hit so far
+            res = part.intersect(o, d, tfar, robust)  # tfar is clipped to the closest hit so far
             got = np.flatnonzero(res["geomID"] != -1)
             if got.size:
                 prim[got] = np.take(part.global_index, res["primID"][got])
@@ -272,7 +305,7 @@ class Accelerator:
                 t[got] = res["tfar"][got]
         return HitBatch(t, prim, np.take(table.tri_object, prim), u, v, np.take(table.ng, prim, axis=1))
 
-    def _intersect_compiled(self, o: np.ndarray, d: np.ndarray, tfar: np.ndarray) -> HitBatch:
+    def _intersect_compiled(self, o: np.ndarray, d: np.ndarray, tfar: np.ndarray, robust: bool) -> HitBatch:
         """:meth:`intersect` on prepared rays with the hits folded and looked up by compiled kernels."""
         n = o.shape[0]
         prim = np.full(n, -1, dtype=np.int64)
@@ -282,7 +315,7 @@ class Accelerator:
         first = True
         for part in self._query_parts():
             if part is not None:
-                res = part.intersect(o, d, tfar)  # tfar shrinks in place on hits: later parts must be closer
+                res = part.intersect(o, d, tfar, robust)  # tfar shrinks in place on hits: later parts must be closer
                 kernels.merge_hits(first, prim, t, u, v, res["primID"], res["geomID"], res["tfar"], res["u"], res["v"],
                                    part.global_index)
                 first = False
@@ -348,7 +381,9 @@ class Accelerator:
                 prim = np.where(got != -1, got, prim)
         return prim
 
-    def occluded(self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float) -> np.ndarray:
+    def occluded(
+        self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float, robust: bool = True
+    ) -> np.ndarray:
         """Whether anything lies along each ray within ``(0, tmax)``.
 
         Parameters
@@ -356,6 +391,8 @@ class Accelerator:
         origins : (3, n) float64 or float32
         directions : (3, n) float32
         tmax : (n,) float64 or float
+        robust : bool
+            As in :meth:`intersect`.
 
         Returns
         -------
@@ -366,11 +403,11 @@ class Accelerator:
         blocked = np.zeros(n, dtype=bool)
         static, dynamic = self._query_parts()
         if static is not None:
-            blocked = static.occluded(o, d, tfar)
+            blocked = static.occluded(o, d, tfar, robust)
         if dynamic is not None:
             rest = np.flatnonzero(~blocked)
             if rest.size:
                 blocked[rest] = dynamic.occluded(
-                    np.take(o, rest, axis=0), np.take(d, rest, axis=0), np.take(tfar, rest)
+                    np.take(o, rest, axis=0), np.take(d, rest, axis=0), np.take(tfar, rest), robust
                 )
         return blocked

@@ -92,7 +92,9 @@ class Accelerator:
             best_v[sl] = np.where(hit, v[rows, j], 0.0)
         return best_t, best_prim, best_u, best_v
 
-    def intersect(self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float) -> HitBatch:
+    def intersect(
+        self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float, robust: bool = True
+    ) -> HitBatch:
         """Closest hits; same contract as ``accel_embree.Accelerator.intersect``.
 
         Parameters
@@ -100,6 +102,8 @@ class Accelerator:
         origins : (3, n) float64
         directions : (3, n) float32
         tmax : (n,) float64 or float
+        robust : bool
+            Ignored (this reference has a single traversal).
 
         Returns
         -------
@@ -118,7 +122,9 @@ class Accelerator:
             np.take(table.ng, prim, axis=1),
         )
 
-    def occluded(self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float) -> np.ndarray:
+    def occluded(
+        self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float, robust: bool = True
+    ) -> np.ndarray:
         """(n,) bool: anything within ``[0, tmax]`` along rays ``origins`` (3, n), ``directions`` (3, n)."""
         n = origins.shape[1]
         tm = np.broadcast_to(np.asarray(tmax, dtype=np.float64), (n,))

@@ -20,6 +20,8 @@ from semantics_cli.render.film import FILTERS
 AOV_NAMES = ("beauty", "object_id", "depth", "normal", "albedo", "crypto")
 #: How ``workers > 1`` run (``parallel.RenderPool``).
 PARALLEL_KINDS = ("process", "thread")
+#: Embree traversal of the beauty's closest-hit and shadow rays (``RenderConfig.traversal``).
+TRAVERSALS = ("robust", "fast")
 
 
 @dataclass(frozen=True)
@@ -58,6 +60,13 @@ class RenderConfig:
         0 (default): unbiased. Otherwise every camera sample's radiance is scaled
         down so its largest RGB component is at most ``clamp``: trades a bias
         (darker highlights and caustics) for far fewer fireflies.
+    traversal : {"robust", "fast"}
+        Embree traversal of the beauty's rays (closest hits past the camera
+        rays' and shadow rays; the camera rays too unless ``crypto`` is asked
+        for): ``robust`` (``RTC_SCENE_FLAG_ROBUST``) or ``fast`` (Embree's
+        default, some 15-20 % more rays per second, which can let a rare ray
+        through an edge shared by two triangles; README "Render"). The
+        pixel-centre pass (object id, mask, depth, normal) is always robust.
     """
 
     spp: int = 64
@@ -73,6 +82,7 @@ class RenderConfig:
     crypto_ranks: int = CRYPTO_RANKS
     backend: str = "embree"
     clamp: float = 0.0
+    traversal: str = "robust"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "aovs", frozenset(self.aovs))
@@ -85,6 +95,8 @@ class RenderConfig:
             raise RenderError(f"unknown pixel filter {self.filter!r}; expected one of {', '.join(FILTERS)}")
         if self.parallel not in PARALLEL_KINDS:
             raise RenderError(f"unknown parallel mode {self.parallel!r}; expected one of {', '.join(PARALLEL_KINDS)}")
+        if self.traversal not in TRAVERSALS:
+            raise RenderError(f"unknown traversal {self.traversal!r}; expected one of {', '.join(TRAVERSALS)}")
         if self.backend not in BACKENDS:
             raise RenderError(f"unknown backend {self.backend!r}; expected one of {', '.join(BACKENDS)}")
         unknown = self.aovs - set(AOV_NAMES)

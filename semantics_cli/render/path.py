@@ -217,7 +217,7 @@ def trace_pass(
     clock.lap("camera_rays")
     for depth in range(max_depth + 1):  # loop over bounces
         # Closest hits of the wavefront's rays
-        hits = intersect(ctx, wave)
+        hits = intersect(ctx, wave, ctx.robust_primary if depth == 0 else ctx.robust)
         stats.closest_rays += len(hits)
         clock.lap("intersect")
         if depth == 0:
@@ -327,9 +327,9 @@ def _lens(camera) -> tuple[np.ndarray, np.ndarray]:
     return lens, np.ascontiguousarray(m[:3, :4].T, dtype=np.float32)
 
 
-def intersect(ctx: FrameContext, wave: Wavefront) -> HitBatch:
-    """Closest hits of the wavefront's rays."""
-    return ctx.accel.intersect(wave.origins, wave.directions, wave.tmax)
+def intersect(ctx: FrameContext, wave: Wavefront, robust: bool = True) -> HitBatch:
+    """Closest hits of the wavefront's rays (``robust``: Embree's robust traversal, see ``RenderConfig.traversal``)."""
+    return ctx.accel.intersect(wave.origins, wave.directions, wave.tmax, robust)
 
 
 def record_primary(ctx: FrameContext, film: TileFilm, samples: PassSamples, hits: HitBatch) -> None:

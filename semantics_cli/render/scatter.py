@@ -182,7 +182,7 @@ def trace_shadow_rays(ctx: FrameContext, paths: PathState, shadow: ShadowRays) -
     """Add the contributions of unoccluded shadow rays to the paths; returns the number of rays traced."""
     if shadow.rows.size == 0:
         return 0
-    blocked = ctx.accel.occluded(shadow.origins, shadow.directions, shadow.tmax)
+    blocked = ctx.accel.occluded(shadow.origins, shadow.directions, shadow.tmax, ctx.robust)
     if shadow.rows.size == len(paths):  # every path sent one (rows = 0 .. n-1): add in place, no gathers
         paths.radiance += np.where(blocked, _F32(0.0), shadow.contribution)
         return int(shadow.rows.size)

@@ -68,6 +68,10 @@ class FrameContext:
         self.object_kind = np.append(self.materials.kind[self.object_material], np.int8(0)).astype(np.int64)
         self.multi_kind = np.unique(self.object_kind[:-1]).shape[0] > 1
         self.guides = "albedo" in config.aovs
+        #: Embree traversal of the beauty's rays past the camera's, and of the camera rays (their hits are the
+        #: Cryptomatte coverage, kept robust like every pixel-centre AOV)
+        self.robust = config.traversal == "robust"
+        self.robust_primary = self.robust or "crypto" in config.aovs
         self.first_hit_albedo = self.materials.first_hit_albedo() if self.guides else None
         #: the lights as ``kernels.nee_lights`` reads them (compiled kernels only)
         self.light_kernel_tables = self.lights.kernel_tables() if kernels.ACTIVE else None
