@@ -127,6 +127,7 @@ def _resume(enc, out, **kw):
     (dict(max_depth=3), (aovs.H_MAX_DEPTH, 3)),
     (dict(clamp=4.0), (aovs.H_CLAMP, "4.0")),
     (dict(filter="box"), (aovs.H_FILTER, "box")),
+    (dict(traversal="fast"), (aovs.H_TRAVERSAL, "fast")),
 ])
 def test_resume_redoes_a_frame_made_with_other_settings(visible_render, tmp_path, change, header):
     d, enc, _ = visible_render

@@ -142,6 +142,10 @@ render_options = _stack(
     click.option("--seed", default=0, show_default=True, type=int, help="Sampling seed; the same seed gives identical pixels."),
     click.option("--clamp", default=0.0, show_default=True, type=click.FloatRange(0.0),
                  help="Clamp each sample's radiance to this (0 = unbiased); fewer fireflies, darker caustics."),
+    click.option("--traversal", default="robust", show_default=True, type=click.Choice(["robust", "fast"]),
+                 help="Embree traversal of the beauty's rays: robust, or fast (Embree's default: more rays per "
+                      "second, but a rare ray can slip through an edge shared by two triangles). The mask, id, "
+                      "depth, normal and Cryptomatte AOVs always trace robustly."),
     click.option("--aovs", "aov_kinds", default=",".join(DEFAULT_AOV_KINDS), show_default=True, callback=parse_aovs,
                  help="Comma-separated AOVs: " + ",".join(AOV_KINDS) + "."),
     click.option("--denoise", is_flag=True,

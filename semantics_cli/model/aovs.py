@@ -75,6 +75,7 @@ H_CONFORM = "scenesem/conform"
 H_MAX_DEPTH = "scenesem/maxDepth"
 H_CLAMP = "scenesem/clamp"
 H_FILTER = "scenesem/filter"
+H_TRAVERSAL = "scenesem/traversal"  # the beauty's Embree traversal (robust | fast); render --resume only
 H_AOVS = "scenesem/aovs"
 H_SCENESEM_VERSION = "scenesem/scenesemVersion"
 #: header key -> the semantics JSON ``provenance`` field it fills

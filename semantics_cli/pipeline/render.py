@@ -57,6 +57,7 @@ class RenderJobConfig:
     filter: str = "gaussian"
     clamp: float = 0.0
     denoise: bool = False
+    traversal: str = "robust"
 
 
 @dataclass
@@ -185,6 +186,7 @@ def provenance(plan: RenderPlan, cfg: RenderJobConfig) -> dict:
         aovs.H_MAX_DEPTH: int(cfg.max_depth),
         aovs.H_CLAMP: repr(float(cfg.clamp)),
         aovs.H_FILTER: str(cfg.filter),
+        aovs.H_TRAVERSAL: str(cfg.traversal),
         aovs.H_AOVS: ",".join(cfg.aovs),
         aovs.H_SCENESEM_VERSION: __version__,
     }
@@ -333,7 +335,7 @@ def stale_reason(head: dict, plan: RenderPlan, cfg: RenderJobConfig, t: float, c
     """Why an existing render's header does not match what this render would write (None: it matches).
 
     Compares the frame, every provenance attribute (:func:`provenance`: layer digest,
-    encoding, camera, resolution, spp, max depth, seed, clamp, filter, AOVs, version)
+    encoding, camera, resolution, spp, max depth, seed, clamp, filter, traversal, AOVs, version)
     and the frame's codes digest.
     """
     try:
@@ -436,7 +438,7 @@ class RenderSession:
         rcfg = RenderConfig(
             aovs=frozenset(passes),
             spp=cfg.spp, max_depth=cfg.max_depth, seed=cfg.seed, frame_index=sample_frame_index(t),
-            workers=cfg.workers, filter=cfg.filter, clamp=cfg.clamp,
+            workers=cfg.workers, filter=cfg.filter, clamp=cfg.clamp, traversal=cfg.traversal,
         )  # fmt: skip
         # traced relative to the static geometry when it lies far from the origin (float32 Embree)
         frame, camera = recentre(frame, camera, trace_origin(frame))
