@@ -271,6 +271,31 @@ def test_light_sampling_matches_per_light_kind(use_kernels, name):
         np.testing.assert_array_equal(got.contribution, ref.contribution)
 
 
+@pytest.mark.parametrize("origin_dtype", [np.float32, np.float64])
+def test_sphere_light_crossings_are_bit_identical(use_kernels, origin_dtype):
+    """``SphereLight.intersect`` (the light-emission stage's test): same crossings, same pdfs, on rays that hit,
+    graze and miss a small sphere light, from float32 (bounce) and float64 (camera) origins."""
+    from semantics_cli.render.lights import SphereLight
+
+    light = SphereLight(Light("/bulb", "sphere", ts.translate(1.5, -1.5, 2.5), (20.0,) * 3, radius=0.3))
+    rng = np.random.default_rng(3)
+    n = 50_000
+    o = rng.uniform(-3.0, 3.0, (3, n))
+    # half the rays aimed at points within 1.5 radii of the centre (hits and grazes), half anywhere
+    aim = np.array([[1.5], [-1.5], [2.5]]) + rng.uniform(-0.45, 0.45, (3, n))
+    aim[:, n // 2:] = rng.uniform(-3.0, 3.0, (3, n - n // 2))
+    d = aim - o
+    d = (d / np.linalg.norm(d, axis=0)).astype(np.float32)
+    tmax = np.where(rng.random(n) < 0.3, rng.uniform(0.5, 4.0, n), np.inf)
+    out = {}
+    for on in (False, True):
+        use_kernels(on)
+        out[on] = light.intersect(o.astype(origin_dtype), d, tmax)
+    np.testing.assert_array_equal(out[True][0], out[False][0])
+    np.testing.assert_array_equal(out[True][1], out[False][1])
+    assert 0.05 * n < out[False][0].sum() < 0.6 * n  # some rays cross it, most do not
+
+
 def _table_render(spp=16, **cfg):
     frame = ts.table_frame(0.3)
     return render_frame(frame, ts.table_camera(96, 54), RenderConfig(spp=spp, max_depth=8, filter="gaussian", **cfg))

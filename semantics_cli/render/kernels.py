@@ -18,7 +18,7 @@ imported (worker processes inherit it):
 The kernels: the sampler's Sobol and hashed pairs; the camera paths (keys,
 filter offsets, perspective rays); the Embree hand-over (ray rows, merged
 hits); the compaction to the hits fused with the surface interactions; light
-choice, light sampling and NEE of every light kind; BSDF sampling of the
+choice, light sampling and NEE of every light kind, the sphere lights' crossing test; BSDF sampling of the
 diffuse, glossy and dielectric kinds; the next bounce's rays.
 
 What stays the same: integer arithmetic (the sampler's hashes and Sobol
@@ -590,6 +590,29 @@ def nee_lights(glossy, p, ns, ng, offset, directions, mat, diffuse_tab, f0_tab, 
             con[2, m] = c2
             m += 1
     return rows[:m], org[:, :m], wis[:, :m], tmax[:m], con[:, :m]
+
+
+@_jit
+def sphere_candidates(o, d, c0, c1, c2, r2):
+    """``lights.SphereLight.intersect``'s float32 pre-test in one pass: the rays ``o`` (3, n), ``d`` (3, n) that
+    may cross the sphere (centre ``c0..c2`` float32, ``r2`` float32 squared radius), as (m,) int64 ascending."""
+    n = o.shape[1]
+    out = np.zeros(n, dtype=np.int64)
+    m = 0
+    for i in range(n):
+        ox = o[0, i] - c0
+        oy = o[1, i] - c1
+        oz = o[2, i] - c2
+        b = ox * d[0, i] + oy * d[1, i] + oz * d[2, i]
+        cc = ox * ox + oy * oy + oz * oz
+        if b < _SPHERE_TOWARD * np.sqrt(cc) and b * b - cc + r2 > _SPHERE_MARGIN * cc:
+            out[m] = i
+            m += 1
+    return out[:m]
+
+
+_SPHERE_TOWARD = np.float32(1e-6)
+_SPHERE_MARGIN = np.float32(-1e-5)
 
 
 @_jit(inline=True)

@@ -267,12 +267,17 @@ class SphereLight(_Light):
         """
         r2 = self.r * self.r
         # float32 pre-test with a generous margin (it may only err towards candidates) ...
-        oc = o - vec.column(self.centre, np.float32)
-        b = vec.dot(oc, d)
-        cc = vec.dot(oc, oc)
-        hit = (b < _F32(1e-6) * np.sqrt(cc)) & (b * b - cc + _F32(r2) > _F32(-1e-5) * cc)
+        if kernels.ACTIVE:
+            c = self.centre.astype(np.float32)
+            cand = kernels.sphere_candidates(o, d, c[0], c[1], c[2], _F32(r2))
+            hit = np.zeros(o.shape[1], dtype=bool)
+        else:
+            oc = o - vec.column(self.centre, np.float32)
+            b = vec.dot(oc, d)
+            cc = vec.dot(oc, oc)
+            hit = (b < _F32(1e-6) * np.sqrt(cc)) & (b * b - cc + _F32(r2) > _F32(-1e-5) * cc)
+            cand = np.flatnonzero(hit)
         pdf = np.zeros(hit.shape[0])
-        cand = np.flatnonzero(hit)
         if cand.size:
             # ... then the exact float64 test: perpendicular distance, origin outside, t in (0, tmax)
             occ = np.take(o, cand, axis=1).astype(np.float64) - vec.column(self.centre)
