@@ -19,7 +19,7 @@ def test_bench_reports_every_measurement():
     assert raw["rays"] == 96 * 54 and raw["rays_per_second_1_thread"] > 0 and 0 < raw["hit_fraction"] <= 1
     assert out["mask_pass"]["rays_per_second_1_worker"] > 0 and out["mask_pass"]["fraction_of_raw_1_thread"] > 0
     beauty = out["beauty"]
-    for key in ("1_worker", "2_processes", "2_threads"):
+    for key in ("1_worker", "2_processes", "2_processes_traversal_fast", "2_threads"):
         b = beauty[key]
         assert b["samples_per_second"] > 0
         assert b["closest_rays_per_sample"] >= 1.0  # at least the camera ray

@@ -186,6 +186,9 @@ def run_render_bench(
         proc_cfg = dataclasses.replace(beauty_cfg, workers=workers, parallel="process")
         render_frame(frame, small, dataclasses.replace(proc_cfg, spp=1), pool=pool)  # workers warm
         beauty[f"{workers}_processes"] = _stats(render_frame(frame, small, proc_cfg, pool=pool))
+        fast_cfg = dataclasses.replace(proc_cfg, traversal="fast")  # the beauty's rays through Embree's fast traversal
+        render_frame(frame, small, dataclasses.replace(fast_cfg, spp=1), pool=pool)  # the fast BVH built
+        beauty[f"{workers}_processes_traversal_fast"] = _stats(render_frame(frame, small, fast_cfg, pool=pool))
         thr_cfg = dataclasses.replace(beauty_cfg, workers=workers, parallel="thread")
         beauty[f"{workers}_threads"] = _stats(render_frame(frame, small, thr_cfg, pool=tpool))
         out["beauty"] = beauty
