@@ -232,3 +232,24 @@ def test_fast_traversal_keeps_pixel_centre_aovs_and_determinism():
 def test_unknown_traversal_is_a_render_error():
     with pytest.raises(RenderError, match="traversal"):
         RenderConfig(traversal="exact")
+
+
+def test_tail_tiles_are_smaller_and_change_no_pixel(monkeypatch):
+    """The last two full tiles' pixels (and the partial one) are traced in quarter tiles; pixels do not depend on it."""
+    from semantics_cli.render import tiles as tiles_module
+
+    cfg = RenderConfig(spp=16, aovs={"beauty"})
+    beauty = [t for t in plan_tiles(640, 360, cfg) if t.kind == "beauty"]
+    step = cfg.batch_size // cfg.spp  # 16384 pixels
+    # 230400 pixels = 14 full tiles + 1024: 12 full, then 2 * 16384 + 1024 pixels in 4096-pixel tiles
+    assert [t.count for t in beauty] == [step] * 12 + [step // 4] * 8 + [1024]
+    assert [t.start for t in beauty] == list(np.cumsum([0] + [t.count for t in beauty[:-1]]))
+    frame, cam = _scene()
+    small = RenderConfig(spp=8, batch_size=8 * 96, aovs={"beauty", "crypto"})  # 96-pixel tiles: 16 of them
+    assert [t.count for t in plan_tiles(cam.width, cam.height, small)][-8:] == [24] * 8
+    tapered = render_frame(frame, cam, small)
+    monkeypatch.setattr(tiles_module, "_TAPER_SPLIT", 1)  # the tail in full tiles, as before the taper
+    assert [t.count for t in plan_tiles(cam.width, cam.height, small)][-2:] == [96, 96]
+    plain = render_frame(frame, cam, small)
+    assert tapered.beauty.tobytes() == plain.beauty.tobytes()
+    assert tapered.crypto_coverage.tobytes() == plain.crypto_coverage.tobytes()

@@ -218,7 +218,9 @@ class RenderPool:
         in_flight = [0] * self.workers
 
         def feed(w: int) -> None:
-            while pending and in_flight[w] < _IN_FLIGHT:
+            # a second tile queued per worker hides the hand-over, except at the end of the frame, where a
+            # tile queued behind a running one would keep another worker idle
+            while pending and in_flight[w] < (_IN_FLIGHT if len(pending) > self.workers * _IN_FLIGHT else 1):
                 number, tile = pending.popleft()
                 self._inboxes[w].put(("task", job, number, tile))
                 in_flight[w] += 1

@@ -7,7 +7,9 @@ Cryptomatte coverage). A beauty tile with more samples than ``batch_size``
 paths traces them in sample passes (:func:`plan_passes`), so memory is bounded
 whatever the resolution and spp. Tiles and passes depend only on the image size
 and the config, never on the worker count: with stateless sampling this is what
-keeps the image bit-identical for any number of workers.
+keeps the image bit-identical for any number of workers. The last two tiles'
+worth of pixels of a frame with many tiles go in quarter-size tiles, so that no
+worker is left waiting for one long tile at the end.
 
 A traced tile returns a :class:`TileOutput`: its arrays for the film and its
 :class:`TileStats` (wall seconds per stage, rays traced), which the frame sums
@@ -26,6 +28,10 @@ CENTRE_AOVS = frozenset({"object_id", "depth", "normal"})
 BEAUTY_AOVS = frozenset({"beauty", "crypto"})
 #: Largest centre tile (one ray per pixel).
 _CENTRE_TILE = 1 << 16
+#: The last ``_TAPER_TILES`` full beauty tiles' pixels are traced as tiles ``_TAPER_SPLIT`` times smaller, so
+#: the workers finish a frame together (the wait for the last long tile is what idles the others).
+_TAPER_TILES = 2
+_TAPER_SPLIT = 4
 
 
 @dataclass(frozen=True)
@@ -54,7 +60,12 @@ def plan_tiles(width: int, height: int, config: RenderConfig) -> list[Tile]:
         tiles += [Tile("centre", s, min(step, num - s)) for s in range(0, num, step)]
     if config.aovs & BEAUTY_AOVS:
         step = max(1, config.batch_size // config.spp)
-        tiles += [Tile("beauty", s, min(step, num - s)) for s in range(0, num, step)]
+        # full tiles, then the tail (the last _TAPER_TILES full tiles and the partial one) in smaller ones
+        full = num // step
+        head = (full - _TAPER_TILES) * step if full > 2 * _TAPER_TILES else num
+        tiles += [Tile("beauty", s, min(step, head - s)) for s in range(0, head, step)]
+        small = max(1, step // _TAPER_SPLIT)
+        tiles += [Tile("beauty", s, min(small, num - s)) for s in range(head, num, small)]
     # beauty tiles first: they are the long ones (better load balance)
     tiles.sort(key=lambda t: t.kind != "beauty")
     return tiles
