@@ -102,7 +102,7 @@ def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, re
     Examples:
       scenesem bench --out bench-out
       scenesem bench data/table.usda --section coverage --section bits
-      scenesem bench --quick --out /tmp/b
+      scenesem bench --quick --out bench-quick
       scenesem bench --section peers --peers --beauty-resolution 320x180 --reference-spp 512 --peer-budgets 2,6
       scenesem bench --section peers --peers --reference-cache bench-out/peer-references
     """
