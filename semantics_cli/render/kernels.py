@@ -648,6 +648,20 @@ def _vndf(wox, woy, woz, alpha, u0, u1):
     return hx * inv_h, hy * inv_h, hz * inv_h
 
 
+@_jit(inline=True)
+def _advance_path(beta, prev_pdf, prev_ns, has_prev_ns, i, w0, w1, w2, ok, pdf, nx, ny, nz):
+    """Path state after a scattering at vertex ``i``: throughput × weight (zeroed when not ``ok``), pdf, normal."""
+    mask = _F1 if ok else _F0
+    beta[0, i] = beta[0, i] * w0 * mask
+    beta[1, i] = beta[1, i] * w1 * mask
+    beta[2, i] = beta[2, i] * w2 * mask
+    prev_pdf[i] = pdf
+    if has_prev_ns:
+        prev_ns[0, i] = nx
+        prev_ns[1, i] = ny
+        prev_ns[2, i] = nz
+
+
 @_entry
 @_jit
 def scatter_opaque(glossy, ns, ng, directions, mat, diffuse_tab, f0_tab, alpha_tab, u_lobe, u0, u1,
@@ -698,15 +712,7 @@ def scatter_opaque(glossy, ns, ng, directions, mat, diffuse_tab, f0_tab, alpha_t
         oy = ty * wix + by * wiy + ny * wiz
         oz = tz * wix + bz * wiy + nz * wiz
         ok = ok and (ox * ng[0, i] + oy * ng[1, i] + oz * ng[2, i] > _F0) and woz > _F0
-        mask = _F1 if ok else _F0
-        beta[0, i] = beta[0, i] * w0 * mask
-        beta[1, i] = beta[1, i] * w1 * mask
-        beta[2, i] = beta[2, i] * w2 * mask
-        prev_pdf[i] = pdf
-        if has_prev_ns:
-            prev_ns[0, i] = nx
-            prev_ns[1, i] = ny
-            prev_ns[2, i] = nz
+        _advance_path(beta, prev_pdf, prev_ns, has_prev_ns, i, w0, w1, w2, ok, pdf, nx, ny, nz)
         out[0, i] = ox
         out[1, i] = oy
         out[2, i] = oz
@@ -760,15 +766,7 @@ def scatter_dielectric(ns, ng, front, directions, mat, ior_tab, u, beta, prev_pd
             wx, wy, wz, scale, refracted = _dielectric(wox, woy, woz, gx, gy, gz, eta, u[i])
             side = wx * gx + wy * gy + wz * gz
         ok = (side < _F0) if refracted else (side > _F0)
-        mask = _F1 if ok else _F0
-        beta[0, i] = beta[0, i] * scale * mask
-        beta[1, i] = beta[1, i] * scale * mask
-        beta[2, i] = beta[2, i] * scale * mask
-        prev_pdf[i] = _F0
-        if has_prev_ns:
-            prev_ns[0, i] = nx
-            prev_ns[1, i] = ny
-            prev_ns[2, i] = nz
+        _advance_path(beta, prev_pdf, prev_ns, has_prev_ns, i, scale, scale, scale, ok, _F0, nx, ny, nz)
         if has_eta_scale and refracted:
             eta_scale[i] = eta_scale[i] * (eta * eta)
         out[0, i] = wx

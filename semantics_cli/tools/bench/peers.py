@@ -120,12 +120,22 @@ def run(ctx: Context, sec: SectionResult) -> None:
     st = ctx.stage()
     t = ctx.render_time()
     frame, _ = shaded_frame(st, t)
+    bw, bh = p.beauty_resolution
+    half = max(2, p.reference_spp // 2)
+    seeds = (ctx.cfg.seed + 1001, ctx.cfg.seed + 2002)  # the two halves of every reference
+    key = _reference_keys(frame, st.camera(ctx.camera_path(), t, bw, bh), p.trade_depth, half, seeds,
+                          mitsuba_export, cycles)
+    store = ReferenceStore(ctx.cfg.reference_cache)
+
+    def references(renders: dict, key_of) -> tuple[dict, dict, set]:
+        """Each renderer's own reference (``key_of(name)`` = (variant, filter)), or the stored one."""
+        return own_references(store, renders, lambda name: key(*key_of(name)), half, seeds)
+
     pool = RenderPool(p.workers) if p.workers > 1 else None
     try:
-        store = ReferenceStore(ctx.cfg.reference_cache)
-        known, llvm_ok = _equal_error(ctx, sec, frame, t, pool, mitsuba_export, cycles, store)
+        known, llvm_ok = _equal_error(ctx, sec, frame, t, pool, mitsuba_export, cycles, store, references)
         if mitsuba_export is not None:  # the filters at equal time: scenesem's and Mitsuba's
-            _equal_time(ctx, sec, frame, t, pool, mitsuba_export, known, llvm_ok, store)
+            _equal_time(ctx, sec, frame, t, pool, mitsuba_export, known, llvm_ok, store, references)
         _units_check(ctx, sec, frame, t, pool, mitsuba_export, cycles)
     finally:
         if pool is not None:
@@ -164,7 +174,7 @@ def error_at_time(points: list[tuple[float, float]], seconds: float) -> tuple[fl
 
 
 def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba_export,
-                 cycles=None, store: ReferenceStore | None = None) -> tuple[dict, bool]:
+                 cycles, store: ReferenceStore, references) -> tuple[dict, bool]:
     """Every renderer at 16/64/256 spp against its own reference, interleaved; samples/s, error, equal error/time.
 
     Returns the references by (renderer, pixel filter) for :func:`_equal_time`, and whether llvm_ad_rgb renders.
@@ -220,10 +230,7 @@ def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
     for render in renderers.values():  # warm-up: pool workers build accelerators, the LLVM kernels compile
         render(1, 0)
     # each renderer's own reference: two independent halves with other seeds (or kept from an earlier run)
-    store = store or ReferenceStore(None)
-    seeds = (ctx.cfg.seed + 1001, ctx.cfg.seed + 2002)
-    key = _reference_keys(frame, cam, depth, half, seeds, mitsuba_export, cycles)
-    reference, ref_seconds, cached = own_references(store, renderers, lambda name: key(*keys[name]), half, seeds)
+    reference, ref_seconds, cached = references(renderers, keys.__getitem__)
     bright = np.zeros((bh, bw), dtype=bool)
     for ref in reference.values():  # the visible bulb, as any renderer sees it
         bright |= bright_mask(ref)
@@ -303,7 +310,7 @@ def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
 
 
 def _equal_time(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba_export, known: dict,
-                llvm_ok: bool, store: ReferenceStore | None = None) -> None:
+                llvm_ok: bool, store: ReferenceStore, references) -> None:
     """Each renderer and pixel filter at the spp that fits each time budget, against its own reference.
 
     scenesem with ``box``, ``gaussian`` and ``gaussian-splat``, Mitsuba scalar_rgb with ``box`` and ``gaussian``
@@ -347,11 +354,8 @@ def _equal_time(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba
     load_start = os.getloadavg()
     for render in renderers.values():  # warm-up
         render(1, 0)
-    store = store or ReferenceStore(None)
-    seeds = (ctx.cfg.seed + 1001, ctx.cfg.seed + 2002)  # the two halves, as _equal_error renders them
-    ref_key = _reference_keys(frame, cam, depth, half, seeds, mitsuba_export, None)
     todo = {k: r for k, r in renderers.items() if k not in known}
-    reference, ref_seconds, cached = own_references(store, todo, lambda k: ref_key(*k), half, seeds)
+    reference, ref_seconds, cached = references(todo, lambda k: k)
     for k, (ref, secs, was_cached) in known.items():  # the ones _equal_error has
         if k in renderers:
             reference[k], ref_seconds[k] = ref, secs
