@@ -260,3 +260,33 @@ def test_truncated_file_detected(tmp_path, frame_parts):
     path.write_bytes(data[: len(data) // 2])
     with pytest.raises(ImageError):
         exr.read_exr(path)
+
+
+# --- zstd (OpenEXR 3.5) ---------------------------------------------------------------------------
+
+
+def test_zstd_round_trips_every_part_exactly(tmp_path, frame_parts):
+    parts, _ = frame_parts
+    path = tmp_path / "z.exr"
+    exr.write_exr(path, parts, compression="zstd")
+    assert {h.compression for h in exr.read_exr_header(path)} == {"zstd"}  # really zstd, no silent fallback
+    back = exr.read_exr(path)
+    for part in parts:
+        np.testing.assert_array_equal(bits(back[part.name].select(part.channels)), bits(part.pixels))
+
+
+def test_openexr_version_is_the_library_openimageio_writes_with():
+    import OpenImageIO as oiio
+
+    version = exr.openexr_version()
+    assert len(version) >= 2 and version >= (3, 0)
+    assert "OpenEXR " + ".".join(map(str, version)) in oiio.get_string_attribute("library_list")
+
+
+def test_zstd_refused_with_an_older_openexr(tmp_path, frame_parts, monkeypatch):
+    parts, _ = frame_parts
+    monkeypatch.setattr(exr, "openexr_version", lambda: (3, 2, 4))
+    with pytest.raises(ImageError, match=r"needs OpenEXR 3\.5 or newer; this OpenImageIO is built with OpenEXR 3\.2\.4"):
+        exr.write_exr(tmp_path / "old.exr", parts, compression={"mask": "zstd", "*": "zip"})
+    assert list(tmp_path.iterdir()) == []
+    exr.check_codec_available("zip")  # the old codecs stay available

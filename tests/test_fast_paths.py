@@ -109,3 +109,46 @@ def test_centre_pass_reuses_a_still_cameras_rays_and_stays_exact():
     wide = stage.camera(cam_path, 1.0, 64, 36, "expand")
     render_frame(stage.frame(1.0), wide, RenderConfig(aovs=frozenset({"object_id"})))
     assert all(k[2] <= 64 * 36 for k in path._CENTRE_RAYS)  # a new camera replaced them
+
+
+def test_still_camera_keeps_static_hits_and_stays_exact():
+    """One accelerator across frames of a still camera: from the second frame on only the moving triangles are
+    traced, clipped to the kept static hits; every frame's ids equal a fresh accelerator's full closest-hit query
+    (one scene of every triangle) of fresh rays, also after a 'static' object moves and when the camera moves."""
+    from semantics_cli.render import path
+    from semantics_cli.render.config import RenderConfig
+    from semantics_cli.render.integrator import render_frame
+
+    stage = StageScene.open(TABLE)
+    cam_path = stage.cameras()[0]
+    w, h = 160, 90
+    path._CENTRE_RAYS.clear()
+    acc = Accelerator()
+    reuses = []
+    frames = [(t, stage.frame(t), stage.camera(cam_path, t, w, h, "expand")) for t in (1.0, 20.0, 45.0, 60.0, 75.0,
+                                                                                     90.0)]
+    t, f, cam = frames[2]
+    static_object = int(np.flatnonzero(~np.asarray(f.dynamic))[0])
+    moved = dataclasses.replace(f, vertices=f.vertices.copy())
+    moved.vertices[np.unique(f.triangles[f.tri_object == static_object])] += 3.0  # flagged static, yet moved
+    frames.insert(3, (t, moved, cam))
+    turned = dataclasses.replace(cam, world_from_cam=cam.world_from_cam.copy())
+    turned.world_from_cam[:3, 3] += np.array([5.0, 0.0, 0.0])
+    frames.append((90.0, frames[-1][1], turned))
+    for t, frame, camera in frames:  # loop over frames
+        acc.update(frame)
+        got = render_frame(frame, camera, RenderConfig(aovs=frozenset({"object_id"})), accel=acc).object_id
+        rays = generate_camera_rays(camera, np.arange(w * h), np.array([0.5, 0.5]))
+        fresh = Accelerator(frame)
+        assert fresh.whole_pays()  # the reference traces one scene of every triangle
+        want = fresh.intersect(rays.origins, rays.directions, rays.tmax).object.reshape(h, w)
+        assert np.array_equal(got, want), t
+        seen = np.unique(want)
+        assert len(seen) >= 3 and np.asarray(frame.dynamic)[seen[seen >= 0]].any()  # moving objects in view
+        reuses.append(acc.static_hit_reuses)
+    # frame 1 notes the rays, 20 keeps their static hits, 45 reuses them; the moved 'static' object rebuilds the
+    # static scene, and so does frame 60 (the object back in place): 60 notes, 75 keeps, 90 reuses; the moved
+    # camera's new rays are traced in full
+    assert acc.static_builds == 3
+    a, b = reuses[2], reuses[6]
+    assert reuses == [0, 0, a, a, a, a, b, b] and b > a > 0

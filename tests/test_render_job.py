@@ -156,3 +156,43 @@ def test_resume_redoes_a_frame_of_a_re_encoded_layer(visible_render, tmp_path):
     from semantics_cli.io.digest import file_sha256
 
     assert head[aovs.H_LAYER_DIGEST] == file_sha256(layer)
+
+
+def test_compression_changes_the_file_not_a_pixel_nor_the_semantics(visible_render, tmp_path):
+    from semantics_cli.io.exr import read_exr_header
+    from semantics_cli.pipeline.decode import decode_frame_files
+
+    _, enc, _ = visible_render
+    files, jsons = {}, {}
+    for codec in ("zip", "zstd", "none"):
+        out = tmp_path / codec
+        (res,) = render_sequence(RenderJobConfig(scene=enc, output=str(out / "r.####.exr"), spp=2, max_depth=2,
+                                                 workers=1, frames="37", compression=codec)).frames
+        assert {h.compression for h in read_exr_header(res.path)} == {codec}
+        files[codec] = read_exr(res.path)
+        ok, path = decode_frame_files(encoded=enc, exr=res.path, output=str(out / "s.####.json"), time=37.0)
+        assert ok
+        jsons[codec] = path.read_bytes()
+    assert jsons["zstd"] == jsons["none"] == jsons["zip"]
+    zipped = files["zip"]
+    for codec in ("zstd", "none"):
+        ours = files[codec]
+        assert list(ours) == list(zipped)
+        for name, part in zipped.items():  # every part's pixels bit for bit, and its header attributes
+            a, b = np.ascontiguousarray(ours[name].select(part.channels)), np.ascontiguousarray(part.pixels)
+            assert a.dtype == b.dtype and np.array_equal(a.view(np.uint8), b.view(np.uint8)), name
+            layout = {"openexr:chunkCount"}  # chunks of 1 (none), 16 (zip) or 32 (zstd) scanlines
+            assert {k: v for k, v in ours[name].attributes.items() if k not in layout} == {
+                k: v for k, v in part.attributes.items() if k not in layout}
+    with pytest.raises(Exception, match="unknown EXR compression 'lzw'"):
+        render_sequence(RenderJobConfig(scene=enc, output=str(tmp_path / "x.####.exr"), compression="lzw"))
+    assert not (tmp_path / "x.0001.exr").exists()
+
+
+def test_resume_keeps_a_frame_written_with_another_codec(visible_render, tmp_path):
+    d, enc, _ = visible_render
+    out = tmp_path / "p"
+    out.mkdir()
+    (out / "r.0001.exr").write_bytes((d / "r.0001.exr").read_bytes())
+    assert _resume(enc, out, compression="zstd")[0] is True  # the same pixels: nothing to redo
+    assert (out / "r.0001.exr").read_bytes() == (d / "r.0001.exr").read_bytes()

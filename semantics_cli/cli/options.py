@@ -16,7 +16,7 @@ from pathlib import Path
 import click
 
 from semantics_cli.errors import ScenesemError
-from semantics_cli.model.aovs import AOV_KINDS, DEFAULT_AOV_KINDS
+from semantics_cli.model.aovs import AOV_KINDS, COMPRESSIONS, DEFAULT_AOV_KINDS
 
 
 def guarded(fn):
@@ -146,6 +146,11 @@ render_options = _stack(
                  help="Embree traversal of the beauty's rays: robust, or fast (Embree's default: more rays per "
                       "second, but a rare ray can slip through an edge shared by two triangles). The mask, id, "
                       "depth, normal and Cryptomatte AOVs always trace robustly."),
+    click.option("--compression", default="zip", show_default=True, type=click.Choice(COMPRESSIONS),
+                 help="EXR codec of every part, all lossless. zip is read by every OpenEXR reader; zstd writes "
+                      "faster (the 1080p mask part in about half the time, a larger file) but needs OpenEXR 3.5 or "
+                      "newer to read; piz, zips, rle and none trade size for speed (scenesem bench --section "
+                      "decode measures them)."),
     click.option("--aovs", "aov_kinds", default=",".join(DEFAULT_AOV_KINDS), show_default=True, callback=parse_aovs,
                  help="Comma-separated AOVs: " + ",".join(AOV_KINDS) + "."),
     click.option("--denoise", is_flag=True,

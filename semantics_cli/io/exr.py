@@ -43,7 +43,9 @@ from semantics_cli.io.imagefile import foreign_input_errors, oiio_error, open_in
 __all__ = [
     "ExrPart",
     "ExrPartHeader",
+    "check_codec_available",
     "cryptomatte_keys",
+    "openexr_version",
     "read_exr",
     "read_exr_channels",
     "read_exr_header",
@@ -59,7 +61,9 @@ _STORAGE = {
     "float": (np.dtype(np.float32), oiio.TypeFloat),
     "uint": (np.dtype(np.uint32), oiio.TypeUInt),
 }
-_LOSSLESS_COMPRESSIONS = frozenset({"none", "rle", "zip", "zips", "piz"})
+_LOSSLESS_COMPRESSIONS = frozenset({"none", "rle", "zip", "zips", "piz", "zstd"})
+#: Codecs newer than the OpenEXR format's first release: (OpenEXR version that reads and writes them)
+_CODEC_SINCE = {"zstd": (3, 5)}
 _LOSSY_COMPRESSIONS = frozenset({"pxr24", "b44", "b44a", "dwaa", "dwab"})
 # Attributes OpenEXR/OpenImageIO own: callers may not set them, readers do not report them.
 _RESERVED_ATTRIBUTES = frozenset(
@@ -278,6 +282,7 @@ def _resolve_compression(compression: str | Mapping[str, str], part: ExrPart) ->
         )
     if level and not level.isdigit():
         raise ImageError(f"EXR compression level must be an integer, got {chosen!r}")
+    check_codec_available(codec)
     if codec in _LOSSY_COMPRESSIONS:
         if part.dtype == "uint":
             raise ImageError(
@@ -290,6 +295,22 @@ def _resolve_compression(compression: str | Mapping[str, str], part: ExrPart) ->
                 f"(use {', '.join(sorted(_LOSSLESS_COMPRESSIONS))})"
             )
     return f"{codec}:{level}" if level else codec
+
+
+def check_codec_available(codec: str) -> None:
+    """Raise ImageError when this OpenImageIO's OpenEXR is too old to write ``codec`` (e.g. zstd before 3.5)."""
+    since = _CODEC_SINCE.get(codec.partition(":")[0].lower())
+    if since is not None and openexr_version() < since:
+        have = ".".join(map(str, openexr_version())) or "unknown"
+        raise ImageError(f"EXR compression {codec!r} needs OpenEXR {'.'.join(map(str, since))} or newer; this "
+                         f"OpenImageIO is built with OpenEXR {have} (use zip)")
+
+
+def openexr_version() -> tuple[int, ...]:
+    """Version of the OpenEXR library this OpenImageIO writes with, e.g. (3, 5, 2); () when it does not say."""
+    listed = oiio.get_string_attribute("library_list")
+    m = re.search(r"openexr:OpenEXR (\d+)\.(\d+)(?:\.(\d+))?", listed)
+    return tuple(int(g) for g in m.groups() if g is not None) if m else ()
 
 
 def cryptomatte_keys(attributes: Mapping[str, object]) -> dict[str, str]:
@@ -429,7 +450,8 @@ def write_exr(
     parts : sequence of ExrPart
         At least one part, unique names, all the same width and height.
     compression : str or mapping of part name to str
-        ``none``, ``rle``, ``zip``, ``zips``, ``piz`` (lossless) or ``pxr24``,
+        ``none``, ``rle``, ``zip``, ``zips``, ``piz``, ``zstd`` (lossless; ``zstd``
+        needs OpenEXR 3.5 to write and to read) or ``pxr24``,
         ``b44``, ``b44a``, ``dwaa``, ``dwab`` (lossy; refused for uint parts and
         Cryptomatte parts), optionally ``codec:level``. A mapping picks per part
         name, with ``"*"`` as the default (else ``zip``).

@@ -105,6 +105,9 @@ AOV_KINDS = ("beauty", "mask", "id", "depth", "normal", "albedo", "crypto", "pre
 #: default set but not implied by ``mask``: a semantics-only job (``--aovs mask,id``) does not pay for
 #: writing a second, float copy of the codes (as costly as tracing the mask rays at 1080p).
 DEFAULT_AOV_KINDS = tuple(k for k in AOV_KINDS if k != "albedo")
+#: The EXR codecs ``render`` and ``run`` write with (``--compression``), all lossless: the mask, id and
+#: Cryptomatte parts must stay exact. zip, the default, is read by every OpenEXR reader; zstd needs 3.5.
+COMPRESSIONS = ("zip", "zips", "piz", "rle", "none", "zstd")
 FORMAT_VERSION = 1
 
 

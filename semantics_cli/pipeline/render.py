@@ -35,7 +35,8 @@ from semantics_cli.render.recentre import recentre, trace_origin
 #: writes slower (0.28 vs 0.21 s at one thread, 520 vs 188 KiB), and ``run`` decodes the parts it has just
 #: written without reading them back, so zip is the faster choice for the job; ``scenesem bench --section
 #: decode`` measures every lossless codec on a real mask part.
-EXR_COMPRESSION = {"*": "zip"}
+EXR_COMPRESSION = {"*": "zip"}  # the default codec of every part
+
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,8 @@ class RenderJobConfig:
     clamp: float = 0.0
     denoise: bool = False
     traversal: str = "robust"
+    #: EXR codec of every part (lossless; see :data:`semantics_cli.model.aovs.COMPRESSIONS`)
+    compression: str = "zip"
 
 
 @dataclass
@@ -408,6 +411,11 @@ class RenderSession:
         bad = set(cfg.aovs) - set(aovs.AOV_KINDS)
         if bad:
             raise RenderError(f"unknown AOV(s) {', '.join(sorted(bad))}; choose from {', '.join(aovs.AOV_KINDS)}")
+        if cfg.compression not in aovs.COMPRESSIONS:
+            raise RenderError(f"unknown EXR compression {cfg.compression!r}; choose from {', '.join(aovs.COMPRESSIONS)}")
+        from semantics_cli.io.exr import check_codec_available
+
+        check_codec_available(cfg.compression)  # before any frame is traced
         if not has_frame_placeholder(cfg.output):
             raise RenderError(f"output pattern {cfg.output!r} needs #### (or %04d) for the frame number")
         if cfg.denoise:
@@ -477,7 +485,7 @@ class RenderSession:
             denoised = denoise_beauty(result.beauty[..., :3], result.albedo, result.guide_normal)
         parts = build_parts(result, plan, cfg, t, stage.objects, codes, self.crypto_collisions, denoised)
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_exr(path, parts, compression=EXR_COMPRESSION)
+        write_exr(path, parts, compression={"*": cfg.compression})
         dt = _time.perf_counter() - t0
         sps = plan.width * plan.height * cfg.spp / dt if dt > 0 else 0.0
         if not keep_parts:

@@ -422,6 +422,10 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None, announce: Ann
     if "mask" not in cfg.render.aovs:
         raise ScenesemError(f"scenesem run decodes the mask AOV, but --aovs is {','.join(cfg.render.aovs)}: "
                             "add mask (e.g. --aovs mask,id for the semantics alone)")
+    if cfg.render.compression != "zip":  # fail before encoding, not in every frame's task
+        from semantics_cli.io.exr import check_codec_available
+
+        check_codec_available(cfg.render.compression)
     if cfg.render.denoise:  # fail before encoding, not in every frame's task
         from semantics_cli.render.denoise import require_denoiser
 

@@ -59,6 +59,10 @@ def _extent(tmax: np.ndarray | float, n: int) -> np.ndarray:
     return np.minimum(t, _EMBREE_FAR).astype(_EMBREE_DTYPE)
 
 
+#: Fewer rays than this in one pixel-centre query (decode's re-cast of sampled pixels) never build the whole
+#: frame's scene for themselves, nor have their static hits kept: the static and moving scenes answer them.
+FEW_RAYS = 1 << 13
+
 #: The pixel-centre pass traces one scene of the whole frame when the static triangles are at most this many
 #: times the moving ones (rebuilding them every frame then costs at most that many times the moving scene's own
 #: build); beyond, the static scene is kept and the two are traced one after the other.
@@ -114,6 +118,54 @@ class _EmbreePart:
         return self.scene_for(robust).run(o, d, dists=tfar, query="OCCLUDED") != -1
 
 
+class _StaticHits:
+    """The static scene's closest hits of rays traced frame after frame (a still camera's pixel centres).
+
+    Keyed by the ray arrays themselves (the caller prepares them once and passes
+    the same objects every frame; they are kept alive here, so identity is a
+    safe key), their extents, and the static scene they were traced through:
+    a rebuilt static scene (its triangles changed) or other rays trace anew. A
+    ray's closest static hit does not depend on the moving triangles, so
+    tracing those alone with their extents clipped to it gives the frame's
+    closest hit, as tracing one scene of every triangle does. Rays are noted
+    the first time and their hits kept from the second: a moving camera's rays
+    (new arrays every frame) cost nothing here.
+    """
+
+    def __init__(self) -> None:
+        self._hits: dict[int, tuple] = {}  # id(origin rows) -> (o, d, tfar, static part, objects, distances)
+        self._seen: dict[int, tuple] = {}  # id(origin rows) -> (o, d, tfar, static part), traced once
+        self._lock = threading.Lock()
+
+    @staticmethod
+    def _same(entry: tuple, o, d, tfar, static) -> bool:
+        return entry[0] is o and entry[1] is d and entry[3] is static and np.array_equal(entry[2], tfar)
+
+    def get(self, o, d, tfar, static):
+        entry = self._hits.get(id(o))
+        return entry[4:] if entry is not None and self._same(entry, o, d, tfar, static) else None
+
+    def seen_before(self, o, d, tfar, static) -> bool:
+        with self._lock:
+            entry = self._seen.get(id(o))
+            if entry is not None and self._same(entry, o, d, tfar, static):
+                return True
+            if entry is not None or len(self._seen) > 4096:
+                self._seen.clear()  # other rays or another static scene: start over
+            self._seen[id(o)] = (o, d, tfar.copy(), static)
+            return False
+
+    def fill(self, o, d, tfar, static):
+        res = static.intersect(o, d, tfar.copy())
+        obj = np.take(static.objects, res["primID"])
+        t = np.array(res["tfar"], dtype=_EMBREE_DTYPE)  # a miss leaves the ray's extent as it was
+        with self._lock:
+            if any(e[3] is not static for e in self._hits.values()):
+                self._hits.clear()  # a rebuilt static scene: the old hits are void
+            self._hits[id(o)] = (o, d, tfar.copy(), static, obj, t)
+        return obj, t
+
+
 class Accelerator:
     """Closest-hit and occlusion queries over a frame's triangles with Embree.
 
@@ -127,6 +179,8 @@ class Accelerator:
     static_builds, dynamic_builds : int
         How many times each Embree scene was (re)built: the static one only
         when the static triangles change.
+    static_hit_reuses : int
+        Pixel-centre queries whose static hits came from an earlier frame.
     surfaces : SurfaceTable
         The current frame's per-triangle table.
     frame : FrameScene
@@ -144,6 +198,8 @@ class Accelerator:
         self._dynamic_src: tuple[np.ndarray, np.ndarray] | None = None
         self._tri_object = np.zeros(0, dtype=np.int64)
         self._build_lock = threading.Lock()  # lazy builds: threads of one pool share the accelerator
+        self._static_hits = _StaticHits()  # the pixel-centre pass of a still camera
+        self.static_hit_reuses = 0  # pixel-centre queries answered from kept static hits
         self.frame: FrameScene | None = None
         self.surfaces: SurfaceTable | None = None
         if frame is not None:
@@ -348,10 +404,36 @@ class Accelerator:
         return _rows(origins), _rows(directions), _extent(tmax, origins.shape[1])
 
     def closest_objects_prepared(self, o: np.ndarray, d: np.ndarray, tfar: np.ndarray) -> np.ndarray:
-        """:meth:`closest_objects` of rays from :meth:`prepare_rays`; ``tfar`` may be overwritten."""
+        """:meth:`closest_objects` of rays from :meth:`prepare_rays`; ``tfar`` may be overwritten.
+
+        Rays prepared once and traced again (a still camera's pixel centres, the
+        same arrays every frame) over unchanged static triangles reuse the
+        static scene's hits: from the second such frame on only the moving
+        triangles are traced, clipped to the static hit (see :class:`_StaticHits`).
+        """
         if self.surfaces is None:
             raise RenderError("accelerator used before update(frame)")
-        whole = self._whole_part()
+        static = self._static
+        few = o.shape[0] < FEW_RAYS
+        if static is not None and not few:
+            hits = self._static_hits.get(o, d, tfar, static)
+            if hits is not None:
+                self.static_hit_reuses += 1
+            elif self._static_hits.seen_before(o, d, tfar, static):
+                hits = self._static_hits.fill(o, d, tfar, static)
+            if hits is not None:
+                obj_static, t_static = hits
+                obj = obj_static.copy()
+                if self._dynamic_src is not None:
+                    _, dynamic = self._parts()
+                    prim = dynamic.scene.run(o, d, dists=t_static.copy())  # only hits closer than the static one
+                    got = np.flatnonzero(prim != -1)
+                    obj[got] = np.take(dynamic.objects, prim[got])
+                return obj
+        if few and self._whole is None and static is not None and self._dynamic_src is not None:
+            whole = None  # a few rays (decode's re-cast of sampled pixels): not worth a scene of their own
+        else:
+            whole = self._whole_part()
         if whole is not None:
             return np.take(whole.objects, whole.scene.run(o, d, dists=tfar))  # primID -1 -> the sentinel -1
         static, dynamic = self._parts()

@@ -166,7 +166,7 @@ def _semantics_frame(ctx: Context, encoded: Path, work: Path, stem: str, t: floa
     return table
 
 
-MASK_CODECS = ("zip", "piz", "zips", "rle", "none")
+MASK_CODECS = tuple(c for c in aovs.COMPRESSIONS if c != "zstd" or exr.openexr_version() >= (3, 5))
 
 
 def _mask_codecs(ctx: Context, exr_path: Path, work: Path) -> str:
@@ -211,5 +211,5 @@ def _mask_codecs(ctx: Context, exr_path: Path, work: Path) -> str:
         cells.append(f"{codec} {size_text(sizes[codec])}, write {w_s:.3f} s + read {r_s:.3f} s "
                      f"({base / (w_s + r_s):.2f}× zip)")
     return ("Mask part codecs (1 image thread as in a run worker, minima of interleaved repeats; write + read-back "
-            f"vs zip): {'; '.join(cells)}. render writes it with {codec_used}.")
+            f"vs zip): {'; '.join(cells)}. render writes it with {codec_used} unless told otherwise (--compression).")
 

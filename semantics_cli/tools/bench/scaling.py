@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from semantics_cli.errors import ScenesemError
+from semantics_cli.io import exr
 from semantics_cli.model.frames import frame_label
 from semantics_cli.pipeline.decode import decode_frame_files
 from semantics_cli.pipeline.encode import encode_scene
@@ -144,11 +145,15 @@ def semantics_job(ctx: Context) -> Table:
     rows = []
     saved_env = dict(os.environ)
     try:
-        for label, workers, batch in (("1 worker", 1, 0), ("2 workers, 1 frame per task", 2, 1),
-                                      ("2 workers, batched", 2, 0)):  # the three runs
-            out = ctx.work / f"semantics_{workers}w_{batch}"
+        runs = [("1 worker", 1, 0, "zip"), ("2 workers, 1 frame per task", 2, 1, "zip"),
+                ("2 workers, batched", 2, 0, "zip")]
+        if exr.openexr_version() >= (3, 5):  # the faster codec, when this OpenImageIO can write it
+            runs.append(("2 workers, batched, --compression zstd", 2, 0, "zstd"))
+        for label, workers, batch, codec in runs:  # loop over the runs
+            out = ctx.work / f"semantics_{workers}w_{batch}_{codec}"
             t0 = _time.perf_counter()
-            rep = run_pipeline(RunConfig.of(Path(ctx.cfg.scene), out, workers=workers, batch=batch, **opts))
+            job = dict(opts, render=dict(opts["render"], compression=codec))
+            rep = run_pipeline(RunConfig.of(Path(ctx.cfg.scene), out, workers=workers, batch=batch, **job))
             wall = _time.perf_counter() - t0
             bad = [f for f in rep.frames if f.status == "failed" or not f.verified]
             if bad:
@@ -187,6 +192,14 @@ def semantics_job(ctx: Context) -> Table:
         f"batching: 2 workers with one frame per task took {rows[1][2]:.1f} s, batched {rows[2][2]:.1f} s "
         f"({rows[1][2] / rows[2][2]:.2f}×).",
     ]
+    if len(rows) > 3:
+        zstd = rows[3][2]
+        ctx.record("semantics_job", rows[3][0], "speedup_vs_zip", rows[2][2] / zstd, "×")
+        table.notes.append(
+            f"EXR codec: the batched job writing zstd instead of zip took {zstd:.1f} s ({rows[2][2] / zstd:.2f}× "
+            f"zip's; {base / zstd:.2f}× 1 worker with zip) — target < 40 s: "
+            f"{met(zstd < 40.0) if (n, w, h) == (120, 1920, 1080) else 'n/a (not that job)'}; zstd files need "
+            "OpenEXR 3.5 or newer to read.")
     return table
 
 

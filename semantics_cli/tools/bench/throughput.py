@@ -9,7 +9,10 @@
     the batch.
 (b) ``mask_pass``: the object-id / mask AOV pass alone (one pixel-centre ray per
     pixel through ``render_frame``, camera rays and result handling included) in
-    rays/s, and its ratio to (a) on the same number of workers.
+    rays/s, and its ratio to (a) on the same number of workers: every ray traced
+    through the whole frame's scene (rays prepared once, every object taken as
+    moving), with the rays generated every frame (a moving camera), and a still
+    camera's next frame (the static triangles' hits kept: only the moving ones traced).
 (c) ``beauty``: path tracing at 640x360, ``max_depth`` 8, in camera samples/s
     with the time breakdown (intersection / shading / overhead, rays per
     sample), for 1 worker and for ``workers`` processes and threads.
@@ -36,7 +39,6 @@ from semantics_cli.render.camera import generate_camera_rays
 from semantics_cli.render.config import RenderConfig
 from semantics_cli.render.integrator import render_frame
 from semantics_cli.render.parallel import RenderPool
-from semantics_cli.render.path import clear_centre_rays
 from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.report import SectionResult, Table, fmt, mega, met, one_line
 
@@ -156,23 +158,39 @@ def run_render_bench(
     if accel.has_embree:
         out["raw_embree"] = _raw_embree(frame, big, repeats)
     with RenderPool(workers, "process") as pool, RenderPool(workers, "thread") as tpool:
-        # (b) the mask + id pass alone
+        # (b) the mask + id pass alone: every ray traced through the whole frame's scene (the rays prepared once
+        # per process as for a still camera, every object taken as moving so that nothing is kept between
+        # frames); a camera that moves every frame (its rays generated each time); and a still camera's next
+        # frame (the static triangles' hits kept: only the moving ones traced)
         acc = accel.make_accelerator(frame)
         id_cfg = RenderConfig(spp=1, aovs={"object_id"})
-        render_frame(frame, big, id_cfg, accel=acc)  # warm-up (BVH build)
         n = big.width * big.height
-        one = _best(lambda: render_frame(frame, big, id_cfg, accel=acc), repeats)
+        all_moving = dataclasses.replace(frame, dynamic=np.ones(frame.num_objects, dtype=bool))
+        moves = iter(range(1, 1 << 20))
 
-        def fresh_rays() -> None:  # a new camera every frame: the rays are generated, not reused
-            clear_centre_rays()
+        def moved(camera: Camera) -> Camera:  # the camera a hair further along x: new rays, the same scene
+            m = camera.world_from_cam.copy()
+            m[0, 3] += 1e-7 * next(moves) * max(1.0, abs(m[0, 3]))
+            return dataclasses.replace(camera, world_from_cam=m)
+
+        render_frame(all_moving, big, id_cfg, accel=acc)  # warm-up (BVH build)
+        one = _best(lambda: render_frame(all_moving, big, id_cfg, accel=acc), repeats)
+        moving = _best(lambda: render_frame(frame, moved(big), id_cfg, accel=acc), repeats)
+        for _ in range(3):  # the still camera's first frames: rays noted, then their static hits kept
             render_frame(frame, big, id_cfg, accel=acc)
-
-        fresh = _best(fresh_rays, repeats)
+        still = _best(lambda: render_frame(frame, big, id_cfg, accel=acc), repeats)
         par_cfg = dataclasses.replace(id_cfg, workers=workers)
-        render_frame(frame, big, par_cfg, pool=pool)
-        par = _best(lambda: render_frame(frame, big, par_cfg, pool=pool), repeats)
+        render_frame(all_moving, big, par_cfg, pool=pool)
+        par = _best(lambda: render_frame(all_moving, big, par_cfg, pool=pool), repeats)
+        for _ in range(3):
+            render_frame(frame, big, par_cfg, pool=pool)
+        par_still = _best(lambda: render_frame(frame, big, par_cfg, pool=pool), repeats)
         mask = {"rays_per_second_1_worker": n / one, f"rays_per_second_{workers}_workers": n / par,
-                "rays_per_second_1_worker_fresh_rays": n / fresh}
+                "rays_per_second_1_worker_moving_camera": n / moving,
+                "rays_per_second_1_worker_still_camera": n / still,
+                f"rays_per_second_{workers}_workers_still_camera": n / par_still,
+                "static_triangles": int(np.count_nonzero(~np.asarray(frame.dynamic)[frame.tri_object]))
+                if frame.dynamic is not None else int(np.asarray(frame.triangles).shape[0])}
         if "raw_embree" in out:
             mask["fraction_of_raw_1_thread"] = mask["rays_per_second_1_worker"] / out["raw_embree"]["rays_per_second_1_thread"]
             mask[f"fraction_of_raw_{workers}_threads"] = (
@@ -267,11 +285,18 @@ def _tables(ctx: Context, sec: SectionResult, raw: dict) -> float | None:
     ab.rows.append(["(b) mask + id pass (render_frame, 1 spp)", mega(b1) + " rays/s", mega(b2) + " rays/s", ""])
     ok = None if f2 is None else bool(f2 >= 0.7)
     ab.rows.append(["(b) / (a)", fmt(f1), fmt(f2), f"≥ 0.70 on {w}: {met(ok)}"])
-    fr = mask.get("rays_per_second_1_worker_fresh_rays")
-    ab.rows.append(["(b) with the rays generated every frame (a moving camera)", mega(fr) + " rays/s",
-                    "—", f"{fmt(fr / a1 if fr and a1 else None)} of (a)"])
-    ab.notes.append("(b) traces a still camera's pixel-centre rays, prepared once per process as in a sequence "
-                    "(the last row generates them every frame); both (a) and (b) take the same rays.")
+    mv = mask.get("rays_per_second_1_worker_moving_camera")
+    ab.rows.append(["(b) with the rays generated every frame (a moving camera)", mega(mv) + " rays/s", "—",
+                    f"{fmt(mv / a1 if mv and a1 else None)} of (a)"])
+    s1, s2 = mask.get("rays_per_second_1_worker_still_camera"), mask.get(f"rays_per_second_{w}_workers_still_camera")
+    ab.rows.append(["(b) a still camera's next frame (static hits kept, only the moving triangles traced)",
+                    mega(s1) + " rays/s", mega(s2) + " rays/s",
+                    f"{fmt(s1 / a1 if s1 and a1 else None)} / {fmt(s2 / a2 if s2 and a2 else None)} of (a)"])
+    ab.notes.append("(b) traces every ray through the one scene of the whole frame that (a) traces, the same rays, "
+                    "prepared once per process as for a still camera, every object taken as moving (nothing kept "
+                    "between frames); the next row generates the rays every frame; the last is a still camera's "
+                    f"frame in a sequence, the hits on the {fmt(mask.get('static_triangles'))} static triangles "
+                    "kept from an earlier frame: what `run` and `render` do on the bundled scene.")
     ctx.record("render", "render_bench", "target_mask_ratio_ge_0.7", ok, "")
     sec.tables.append(ab)
     runs = [(k, v) for k, v in beauty.items() if isinstance(v, dict)]
