@@ -152,3 +152,27 @@ def test_still_camera_keeps_static_hits_and_stays_exact():
     assert acc.static_builds == 3
     a, b = reuses[2], reuses[6]
     assert reuses == [0, 0, a, a, a, a, b, b] and b > a > 0
+
+
+def test_a_moving_cameras_rays_leave_nothing_behind():
+    """New ray arrays every frame (a moving camera) are never kept: what was noted for them goes with them."""
+    import gc
+
+    from semantics_cli.render import accel_embree
+    from semantics_cli.render.testscenes import box, frame_from_meshes, translate, uv_sphere
+
+    frame = frame_from_meshes([uv_sphere(1.0, 10, 20), box((1.0, 2.0, 0.5)).transformed(translate(2.5, 0.0, 0.0))],
+                              dynamic=[False, True])
+    acc = Accelerator(frame)
+    rng = np.random.default_rng(4)
+    n = accel_embree.FEW_RAYS
+    for _ in range(20):  # loop over frames, each with its own rays
+        origins = np.vstack([rng.uniform(-3, 4, n), rng.uniform(-2, 2, n), np.full(n, 6.0)])
+        d = np.tile(np.array([[0.0], [0.0], [-1.0]], dtype=np.float32), (1, n))
+        o, dr, tfar = acc.prepare_rays(origins, d, np.inf)
+        want = acc.intersect(origins, d, np.inf).object
+        assert np.array_equal(acc.closest_objects_prepared(o, dr, tfar.copy()), want)
+        del o, dr, tfar
+        gc.collect()
+    kept = acc._static_hits
+    assert len(kept._seen) <= 1 and not kept._hits and acc.static_hit_reuses == 0

@@ -25,6 +25,7 @@ long as rebuilding the static triangles every frame stays cheap
 from __future__ import annotations
 
 import threading
+import weakref
 
 import numpy as np
 from embreex import rtcore_scene
@@ -122,48 +123,58 @@ class _StaticHits:
     """The static scene's closest hits of rays traced frame after frame (a still camera's pixel centres).
 
     Keyed by the ray arrays themselves (the caller prepares them once and passes
-    the same objects every frame; they are kept alive here, so identity is a
-    safe key), their extents, and the static scene they were traced through:
-    a rebuilt static scene (its triangles changed) or other rays trace anew. A
-    ray's closest static hit does not depend on the moving triangles, so
-    tracing those alone with their extents clipped to it gives the frame's
-    closest hit, as tracing one scene of every triangle does. Rays are noted
-    the first time and their hits kept from the second: a moving camera's rays
-    (new arrays every frame) cost nothing here.
+    the same objects every frame), their extents, and the static scene they
+    were traced through: a rebuilt static scene (its triangles changed) or other
+    rays trace anew. A ray's closest static hit does not depend on the moving
+    triangles, so tracing those alone with their extents clipped to it gives
+    the frame's closest hit, as tracing one scene of every triangle does. Rays
+    are noted the first time and their hits kept from the second, so a moving
+    camera's rays (new arrays every frame) cost nothing here; the arrays are
+    held by weak reference, and what was kept for them goes when they do.
     """
 
     def __init__(self) -> None:
-        self._hits: dict[int, tuple] = {}  # id(origin rows) -> (o, d, tfar, static part, objects, distances)
-        self._seen: dict[int, tuple] = {}  # id(origin rows) -> (o, d, tfar, static part), traced once
+        # id(origin rows) -> (weakref origins, weakref directions, extents, static part[, objects, distances])
+        self._seen: dict[int, tuple] = {}
+        self._hits: dict[int, tuple] = {}
         self._lock = threading.Lock()
 
     @staticmethod
     def _same(entry: tuple, o, d, tfar, static) -> bool:
-        return entry[0] is o and entry[1] is d and entry[3] is static and np.array_equal(entry[2], tfar)
+        return entry[0]() is o and entry[1]() is d and entry[3] is static and np.array_equal(entry[2], tfar)
 
     def get(self, o, d, tfar, static):
+        """The kept (objects, distances) of these rays through ``static``, or None."""
         entry = self._hits.get(id(o))
         return entry[4:] if entry is not None and self._same(entry, o, d, tfar, static) else None
 
     def seen_before(self, o, d, tfar, static) -> bool:
+        """Whether these rays were traced through ``static`` before (noting them if not)."""
         with self._lock:
+            self._prune()
             entry = self._seen.get(id(o))
             if entry is not None and self._same(entry, o, d, tfar, static):
                 return True
-            if entry is not None or len(self._seen) > 4096:
-                self._seen.clear()  # other rays or another static scene: start over
-            self._seen[id(o)] = (o, d, tfar.copy(), static)
+            self._seen[id(o)] = (weakref.ref(o), weakref.ref(d), tfar.copy(), static)
             return False
 
     def fill(self, o, d, tfar, static):
+        """Trace the rays through ``static`` and keep its hits: (objects, distances)."""
         res = static.intersect(o, d, tfar.copy())
         obj = np.take(static.objects, res["primID"])
         t = np.array(res["tfar"], dtype=_EMBREE_DTYPE)  # a miss leaves the ray's extent as it was
         with self._lock:
-            if any(e[3] is not static for e in self._hits.values()):
-                self._hits.clear()  # a rebuilt static scene: the old hits are void
-            self._hits[id(o)] = (o, d, tfar.copy(), static, obj, t)
+            self._hits[id(o)] = (weakref.ref(o), weakref.ref(d), tfar.copy(), static, obj, t)
         return obj, t
+
+    def _prune(self) -> None:
+        """Forget rays that are gone, and hits through a static scene that is no longer the latest."""
+        for table in (self._seen, self._hits):
+            for key in [k for k, e in table.items() if e[0]() is None or e[1]() is None]:
+                del table[key]
+        statics = {id(e[3]) for e in self._seen.values()}
+        for key in [k for k, e in self._hits.items() if id(e[3]) not in statics]:
+            del self._hits[key]
 
 
 class Accelerator:
