@@ -111,7 +111,8 @@ def test_centre_pass_reuses_a_still_cameras_rays_and_stays_exact():
     assert all(k[2] <= 64 * 36 for k in path._CENTRE_RAYS)  # a new camera replaced them
 
 
-def test_still_camera_keeps_static_hits_and_stays_exact():
+@pytest.mark.parametrize("hint", [False, True], ids=["noted-first", "still-camera-hint"])
+def test_still_camera_keeps_static_hits_and_stays_exact(hint):
     """One accelerator across frames of a still camera: from the second frame on only the moving triangles are
     traced, clipped to the kept static hits; every frame's ids equal a fresh accelerator's full closest-hit query
     (one scene of every triangle) of fresh rays, also after a 'static' object moves and when the camera moves."""
@@ -124,6 +125,7 @@ def test_still_camera_keeps_static_hits_and_stays_exact():
     w, h = 160, 90
     path._CENTRE_RAYS.clear()
     acc = Accelerator()
+    acc.expect_still_rays = hint  # what a render session says of a camera that does not move
     reuses = []
     frames = [(t, stage.frame(t), stage.camera(cam_path, t, w, h, "expand")) for t in (1.0, 20.0, 45.0, 60.0, 75.0,
                                                                                      90.0)]
@@ -150,8 +152,12 @@ def test_still_camera_keeps_static_hits_and_stays_exact():
     # static scene, and so does frame 60 (the object back in place): 60 notes, 75 keeps, 90 reuses; the moved
     # camera's new rays are traced in full
     assert acc.static_builds == 3
-    a, b = reuses[2], reuses[6]
-    assert reuses == [0, 0, a, a, a, a, b, b] and b > a > 0
+    if not hint:
+        a, b = reuses[2], reuses[6]
+        assert reuses == [0, 0, a, a, a, a, b, b] and b > a > 0
+    else:  # kept from the first sight of the rays: frame 20 already reuses, and 75 after the rebuilds
+        a, b, c = reuses[1], reuses[2], reuses[5]
+        assert reuses == [0, a, b, b, b, c, reuses[6], reuses[6]] and 0 < a < b < c < reuses[6]
 
 
 def test_a_moving_cameras_rays_leave_nothing_behind():

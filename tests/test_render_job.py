@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -196,3 +197,34 @@ def test_resume_keeps_a_frame_written_with_another_codec(visible_render, tmp_pat
     (out / "r.0001.exr").write_bytes((d / "r.0001.exr").read_bytes())
     assert _resume(enc, out, compression="zstd")[0] is True  # the same pixels: nothing to redo
     assert (out / "r.0001.exr").read_bytes() == (d / "r.0001.exr").read_bytes()
+
+
+def test_still_camera_hint_from_the_stage(tmp_path):
+    """A camera whose transform is time-sampled is not still, one that is not is (the render session tells its
+    accelerator; test_fast_paths checks that the hint changes when static hits are kept, never an id)."""
+    from pxr import Gf, UsdGeom
+
+    from semantics_cli.pipeline.render import RenderSession, plan_render, still_camera
+    from tests.usd_helpers import add_cube_mesh, add_perspective_camera, new_stage
+
+    stage, path = new_stage(tmp_path)
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(3)
+    UsdGeom.Xform.Define(stage, "/World")
+    add_cube_mesh(stage, "/World/still")
+    moving = add_cube_mesh(stage, "/World/moving", translate=(1.5, 0, 0))
+    moving.GetOrderedXformOps()[0].Set(Gf.Vec3d(1.5, 0.5, 0), 2)
+    cam = add_perspective_camera(stage, "/cam", 6.0, 24.0)
+    stage.GetRootLayer().Save()
+    st = StageScene.open(path)
+    cfg = RenderJobConfig(scene=path, output=str(tmp_path / "r.####.exr"), resolution=(96, 64), spp=1,
+                          aovs=("id",), workers=1, frames="1-3")
+    assert still_camera(st, plan_render(st, cfg)[0]) is True
+    assert RenderSession(cfg).accel.expect_still_rays is True
+    cam.GetOrderedXformOps()[0].Set(Gf.Vec3d(0, 0, 6.0), 1)
+    cam.GetOrderedXformOps()[0].Set(Gf.Vec3d(0.3, 0, 6.0), 3)
+    stage.GetRootLayer().Save()
+    st = StageScene.open(path)
+    assert still_camera(st, plan_render(st, cfg)[0]) is False
+    assert still_camera(st, plan_render(st, replace(cfg, frames="2"))[0]) is False  # one frame: nothing to keep
+    assert RenderSession(cfg).accel.expect_still_rays is False

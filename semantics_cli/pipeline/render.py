@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import time as _time
 from dataclasses import dataclass, field
+from dataclasses import fields as dataclass_fields
 from pathlib import Path
 
 import numpy as np
@@ -428,6 +429,8 @@ class RenderSession:
         self.stage = StageScene.open(cfg.scene)
         self.plan, self.notes = plan_render(self.stage, cfg)
         self.accel = make_accelerator()
+        # a camera that does not move keeps its pixel-centre rays' static hits from the first frame on
+        self.accel.expect_still_rays = still_camera(self.stage, self.plan)
         self.pool = RenderPool(cfg.workers) if cfg.workers > 1 else None  # workers start on the first frame
         self.warnings: list[str] = list(self.plan.warnings)
         self.crypto_collisions: list[tuple[str, str]] = []
@@ -492,6 +495,23 @@ class RenderSession:
             return RenderFrameResult(t, path, False, dt, sps)
         scene = RenderedScene(Path(cfg.scene), world[0], world[1], frame, camera, self.accel)
         return RenderFrameResult(t, path, False, dt, sps, parts, scene)
+
+
+def still_camera(stage, plan: RenderPlan) -> bool:
+    """Whether the plan's camera is the same at its first, middle and last frame (a hint: frames in between may
+    differ, which costs time, never a wrong pixel)."""
+    times = list(plan.times)
+    if len(times) < 2:
+        return False
+    picks = sorted({times[0], times[len(times) // 2], times[-1]})
+    cams = [stage.camera(plan.camera, t, plan.width, plan.height, plan.conform) for t in picks]  # loop: 3 frames
+    return all(same_camera(cams[0], c) for c in cams[1:])
+
+
+def same_camera(a: Camera, b: Camera) -> bool:
+    """Field-by-field equality of two cameras (arrays bit for bit)."""
+    return all(np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y
+               for x, y in ((getattr(a, f.name), getattr(b, f.name)) for f in dataclass_fields(a)))
 
 
 def shaded_frame(stage, t: float):

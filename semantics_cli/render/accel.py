@@ -45,6 +45,8 @@ class AcceleratorLike(Protocol):
     surfaces: SurfaceTable | None
     static_builds: int
     dynamic_builds: int
+    #: a hint from the caller: the pixel-centre rays stay the same from frame to frame (a still camera)
+    expect_still_rays: bool
 
     def update(self, frame: FrameScene) -> None: ...
 

@@ -211,6 +211,9 @@ class Accelerator:
         self._build_lock = threading.Lock()  # lazy builds: threads of one pool share the accelerator
         self._static_hits = _StaticHits()  # the pixel-centre pass of a still camera
         self.static_hit_reuses = 0  # pixel-centre queries answered from kept static hits
+        #: True when the caller knows its camera is still: static hits are kept from the first frame on, not
+        #: the second (a moving camera's first sight of its rays costs a static-then-moving trace instead of one)
+        self.expect_still_rays = False
         self.frame: FrameScene | None = None
         self.surfaces: SurfaceTable | None = None
         if frame is not None:
@@ -430,7 +433,7 @@ class Accelerator:
             hits = self._static_hits.get(o, d, tfar, static)
             if hits is not None:
                 self.static_hit_reuses += 1
-            elif self._static_hits.seen_before(o, d, tfar, static):
+            elif self._static_hits.seen_before(o, d, tfar, static) or self.expect_still_rays:
                 hits = self._static_hits.fill(o, d, tfar, static)
             if hits is not None:
                 obj_static, t_static = hits

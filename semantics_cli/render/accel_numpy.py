@@ -33,6 +33,7 @@ class Accelerator:
     def __init__(self, frame: FrameScene | None = None) -> None:
         self.static_builds = 0
         self.dynamic_builds = 0
+        self.expect_still_rays = False  # a hint the brute force has no use for
         self.frame: FrameScene | None = None
         self.surfaces: SurfaceTable | None = None
         if frame is not None:
