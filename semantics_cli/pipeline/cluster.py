@@ -30,6 +30,7 @@ from __future__ import annotations
 import ipaddress
 import re
 import socket
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -288,6 +289,22 @@ class RunCluster:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+    def close_in_background(self) -> threading.Thread:
+        """Close the client and the local cluster in a thread, returned for joining (the workers take a few tenths
+        of a second to stop: the caller writes its last files meanwhile); the context's exit then does nothing."""
+        client, cluster = self.client, self.cluster
+        self.client = self.cluster = None
+
+        def close() -> None:
+            if client is not None:
+                client.close()
+            if cluster is not None:
+                cluster.close()
+
+        thread = threading.Thread(target=close, name="scenesem-cluster-close")
+        thread.start()
+        return thread
 
     def close(self) -> None:
         if self.client is not None:

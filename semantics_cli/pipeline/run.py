@@ -474,17 +474,21 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None, announce: Ann
             results = _run_frames(client, job, times, cfg, report.workers, progress)
             report.frames_seconds = _time.perf_counter() - t_frames
             del warming
-        report.frames = [results[t] for t in times]
-        _remove_stale_temps(out)  # a worker killed mid-write leaves its temp file behind
-        _write_index(report, paths.index)
-        done = [f for f in report.frames if f.exr and f.status != "failed"]
-        if done:
-            try:
-                from semantics_cli.pipeline.sheet import write_sheet
+            closing = cluster.close_in_background()  # while the index, sheet and manifest are written
+        try:
+            report.frames = [results[t] for t in times]
+            _remove_stale_temps(out)  # a worker killed mid-write leaves its temp file behind
+            _write_index(report, paths.index)
+            done = [f for f in report.frames if f.exr and f.status != "failed"]
+            if done:
+                try:
+                    from semantics_cli.pipeline.sheet import write_sheet
 
-                write_sheet(done[0].exr, paths.sheet)
-            except ScenesemError as exc:
-                report.notes.append(f"no contact sheet: {exc}")
+                    write_sheet(done[0].exr, paths.sheet)
+                except ScenesemError as exc:
+                    report.notes.append(f"no contact sheet: {exc}")
+        finally:
+            closing.join()
         report.wall_seconds = _time.perf_counter() - t_wall
         _write_manifest(cfg, report, paths)
     return report
