@@ -109,3 +109,76 @@ def test_centre_pass_reuses_a_still_cameras_rays_and_stays_exact():
     wide = stage.camera(cam_path, 1.0, 64, 36, "expand")
     render_frame(stage.frame(1.0), wide, RenderConfig(aovs=frozenset({"object_id"})))
     assert all(k[2] <= 64 * 36 for k in path._CENTRE_RAYS)  # a new camera replaced them
+
+
+@pytest.mark.parametrize("hint", [False, True], ids=["noted-first", "still-camera-hint"])
+def test_still_camera_keeps_static_hits_and_stays_exact(hint):
+    """One accelerator across frames of a still camera: from the second frame on only the moving triangles are
+    traced, clipped to the kept static hits; every frame's ids equal a fresh accelerator's full closest-hit query
+    (one scene of every triangle) of fresh rays, also after a 'static' object moves and when the camera moves."""
+    from semantics_cli.render import path
+    from semantics_cli.render.config import RenderConfig
+    from semantics_cli.render.integrator import render_frame
+
+    stage = StageScene.open(TABLE)
+    cam_path = stage.cameras()[0]
+    w, h = 160, 90
+    path._CENTRE_RAYS.clear()
+    acc = Accelerator()
+    acc.expect_still_rays = hint  # what a render session says of a camera that does not move
+    reuses = []
+    frames = [(t, stage.frame(t), stage.camera(cam_path, t, w, h, "expand")) for t in (1.0, 20.0, 45.0, 60.0, 75.0,
+                                                                                     90.0)]
+    t, f, cam = frames[2]
+    static_object = int(np.flatnonzero(~np.asarray(f.dynamic))[0])
+    moved = dataclasses.replace(f, vertices=f.vertices.copy())
+    moved.vertices[np.unique(f.triangles[f.tri_object == static_object])] += 3.0  # flagged static, yet moved
+    frames.insert(3, (t, moved, cam))
+    turned = dataclasses.replace(cam, world_from_cam=cam.world_from_cam.copy())
+    turned.world_from_cam[:3, 3] += np.array([5.0, 0.0, 0.0])
+    frames.append((90.0, frames[-1][1], turned))
+    for t, frame, camera in frames:  # loop over frames
+        acc.update(frame)
+        got = render_frame(frame, camera, RenderConfig(aovs=frozenset({"object_id"})), accel=acc).object_id
+        rays = generate_camera_rays(camera, np.arange(w * h), np.array([0.5, 0.5]))
+        fresh = Accelerator(frame)
+        assert fresh.whole_pays()  # the reference traces one scene of every triangle
+        want = fresh.intersect(rays.origins, rays.directions, rays.tmax).object.reshape(h, w)
+        assert np.array_equal(got, want), t
+        seen = np.unique(want)
+        assert len(seen) >= 3 and np.asarray(frame.dynamic)[seen[seen >= 0]].any()  # moving objects in view
+        reuses.append(acc.static_hit_reuses)
+    # frame 1 notes the rays, 20 keeps their static hits, 45 reuses them; the moved 'static' object rebuilds the
+    # static scene, and so does frame 60 (the object back in place): 60 notes, 75 keeps, 90 reuses; the moved
+    # camera's new rays are traced in full
+    assert acc.static_builds == 3
+    if not hint:
+        a, b = reuses[2], reuses[6]
+        assert reuses == [0, 0, a, a, a, a, b, b] and b > a > 0
+    else:  # kept from the first sight of the rays: frame 20 already reuses, and 75 after the rebuilds
+        a, b, c = reuses[1], reuses[2], reuses[5]
+        assert reuses == [0, a, b, b, b, c, reuses[6], reuses[6]] and 0 < a < b < c < reuses[6]
+
+
+def test_a_moving_cameras_rays_leave_nothing_behind():
+    """New ray arrays every frame (a moving camera) are never kept: what was noted for them goes with them."""
+    import gc
+
+    from semantics_cli.render import accel_embree
+    from semantics_cli.render.testscenes import box, frame_from_meshes, translate, uv_sphere
+
+    frame = frame_from_meshes([uv_sphere(1.0, 10, 20), box((1.0, 2.0, 0.5)).transformed(translate(2.5, 0.0, 0.0))],
+                              dynamic=[False, True])
+    acc = Accelerator(frame)
+    rng = np.random.default_rng(4)
+    n = accel_embree.FEW_RAYS
+    for _ in range(20):  # loop over frames, each with its own rays
+        origins = np.vstack([rng.uniform(-3, 4, n), rng.uniform(-2, 2, n), np.full(n, 6.0)])
+        d = np.tile(np.array([[0.0], [0.0], [-1.0]], dtype=np.float32), (1, n))
+        o, dr, tfar = acc.prepare_rays(origins, d, np.inf)
+        want = acc.intersect(origins, d, np.inf).object
+        assert np.array_equal(acc.closest_objects_prepared(o, dr, tfar.copy()), want)
+        del o, dr, tfar
+        gc.collect()
+    kept = acc._static_hits
+    assert len(kept._seen) <= 1 and not kept._hits and acc.static_hit_reuses == 0

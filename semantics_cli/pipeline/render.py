@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import time as _time
 from dataclasses import dataclass, field
+from dataclasses import fields as dataclass_fields
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +36,8 @@ from semantics_cli.render.recentre import recentre, trace_origin
 #: writes slower (0.28 vs 0.21 s at one thread, 520 vs 188 KiB), and ``run`` decodes the parts it has just
 #: written without reading them back, so zip is the faster choice for the job; ``scenesem bench --section
 #: decode`` measures every lossless codec on a real mask part.
-EXR_COMPRESSION = {"*": "zip"}
+EXR_COMPRESSION = {"*": "zip"}  # the default codec of every part
+
 
 
 @dataclass(frozen=True)
@@ -59,6 +61,8 @@ class RenderJobConfig:
     clamp: float = 0.0
     denoise: bool = False
     traversal: str = "robust"
+    #: EXR codec of every part (lossless; see :data:`semantics_cli.model.aovs.COMPRESSIONS`)
+    compression: str = "zip"
 
 
 @dataclass
@@ -408,6 +412,11 @@ class RenderSession:
         bad = set(cfg.aovs) - set(aovs.AOV_KINDS)
         if bad:
             raise RenderError(f"unknown AOV(s) {', '.join(sorted(bad))}; choose from {', '.join(aovs.AOV_KINDS)}")
+        if cfg.compression not in aovs.COMPRESSIONS:
+            raise RenderError(f"unknown EXR compression {cfg.compression!r}; choose from {', '.join(aovs.COMPRESSIONS)}")
+        from semantics_cli.io.exr import check_codec_available
+
+        check_codec_available(cfg.compression)  # before any frame is traced
         if not has_frame_placeholder(cfg.output):
             raise RenderError(f"output pattern {cfg.output!r} needs #### (or %04d) for the frame number")
         if cfg.denoise:
@@ -420,6 +429,8 @@ class RenderSession:
         self.stage = StageScene.open(cfg.scene)
         self.plan, self.notes = plan_render(self.stage, cfg)
         self.accel = make_accelerator()
+        # a camera that does not move keeps its pixel-centre rays' static hits from the first frame on
+        self.accel.expect_still_rays = still_camera(self.stage, self.plan)
         self.pool = RenderPool(cfg.workers) if cfg.workers > 1 else None  # workers start on the first frame
         self.warnings: list[str] = list(self.plan.warnings)
         self.crypto_collisions: list[tuple[str, str]] = []
@@ -477,13 +488,30 @@ class RenderSession:
             denoised = denoise_beauty(result.beauty[..., :3], result.albedo, result.guide_normal)
         parts = build_parts(result, plan, cfg, t, stage.objects, codes, self.crypto_collisions, denoised)
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_exr(path, parts, compression=EXR_COMPRESSION)
+        write_exr(path, parts, compression={"*": cfg.compression})
         dt = _time.perf_counter() - t0
         sps = plan.width * plan.height * cfg.spp / dt if dt > 0 else 0.0
         if not keep_parts:
             return RenderFrameResult(t, path, False, dt, sps)
         scene = RenderedScene(Path(cfg.scene), world[0], world[1], frame, camera, self.accel)
         return RenderFrameResult(t, path, False, dt, sps, parts, scene)
+
+
+def still_camera(stage, plan: RenderPlan) -> bool:
+    """Whether the plan's camera is the same at its first, middle and last frame (a hint: frames in between may
+    differ, which costs time, never a wrong pixel)."""
+    times = list(plan.times)
+    if len(times) < 2:
+        return False
+    picks = sorted({times[0], times[len(times) // 2], times[-1]})
+    cams = [stage.camera(plan.camera, t, plan.width, plan.height, plan.conform) for t in picks]  # loop: 3 frames
+    return all(same_camera(cams[0], c) for c in cams[1:])
+
+
+def same_camera(a: Camera, b: Camera) -> bool:
+    """Field-by-field equality of two cameras (arrays bit for bit)."""
+    return all(np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y
+               for x, y in ((getattr(a, f.name), getattr(b, f.name)) for f in dataclass_fields(a)))
 
 
 def shaded_frame(stage, t: float):

@@ -25,6 +25,7 @@ long as rebuilding the static triangles every frame stays cheap
 from __future__ import annotations
 
 import threading
+import weakref
 
 import numpy as np
 from embreex import rtcore_scene
@@ -58,6 +59,10 @@ def _extent(tmax: np.ndarray | float, n: int) -> np.ndarray:
     t = np.broadcast_to(np.asarray(tmax, dtype=np.float64), (n,))
     return np.minimum(t, _EMBREE_FAR).astype(_EMBREE_DTYPE)
 
+
+#: Fewer rays than this in one pixel-centre query (decode's re-cast of sampled pixels) never build the whole
+#: frame's scene for themselves, nor have their static hits kept: the static and moving scenes answer them.
+FEW_RAYS = 1 << 13
 
 #: The pixel-centre pass traces one scene of the whole frame when the static triangles are at most this many
 #: times the moving ones (rebuilding them every frame then costs at most that many times the moving scene's own
@@ -114,6 +119,64 @@ class _EmbreePart:
         return self.scene_for(robust).run(o, d, dists=tfar, query="OCCLUDED") != -1
 
 
+class _StaticHits:
+    """The static scene's closest hits of rays traced frame after frame (a still camera's pixel centres).
+
+    Keyed by the ray arrays themselves (the caller prepares them once and passes
+    the same objects every frame), their extents, and the static scene they
+    were traced through: a rebuilt static scene (its triangles changed) or other
+    rays trace anew. A ray's closest static hit does not depend on the moving
+    triangles, so tracing those alone with their extents clipped to it gives
+    the frame's closest hit, as tracing one scene of every triangle does. Rays
+    are noted the first time and their hits kept from the second, so a moving
+    camera's rays (new arrays every frame) cost nothing here; the arrays are
+    held by weak reference, and what was kept for them goes when they do.
+    """
+
+    def __init__(self) -> None:
+        # id(origin rows) -> (weakref origins, weakref directions, extents, static part[, objects, distances])
+        self._seen: dict[int, tuple] = {}
+        self._hits: dict[int, tuple] = {}
+        self._lock = threading.Lock()
+
+    @staticmethod
+    def _same(entry: tuple, o, d, tfar, static) -> bool:
+        return entry[0]() is o and entry[1]() is d and entry[3] is static and np.array_equal(entry[2], tfar)
+
+    def get(self, o, d, tfar, static):
+        """The kept (objects, distances) of these rays through ``static``, or None."""
+        entry = self._hits.get(id(o))
+        return entry[4:] if entry is not None and self._same(entry, o, d, tfar, static) else None
+
+    def seen_before(self, o, d, tfar, static) -> bool:
+        """Whether these rays were traced through ``static`` before (noting them if not)."""
+        with self._lock:
+            self._prune()
+            entry = self._seen.get(id(o))
+            if entry is not None and self._same(entry, o, d, tfar, static):
+                return True
+            self._seen[id(o)] = (weakref.ref(o), weakref.ref(d), tfar.copy(), static)
+            return False
+
+    def fill(self, o, d, tfar, static):
+        """Trace the rays through ``static`` and keep its hits: (objects, distances)."""
+        res = static.intersect(o, d, tfar.copy())
+        obj = np.take(static.objects, res["primID"])
+        t = np.array(res["tfar"], dtype=_EMBREE_DTYPE)  # a miss leaves the ray's extent as it was
+        with self._lock:
+            self._hits[id(o)] = (weakref.ref(o), weakref.ref(d), tfar.copy(), static, obj, t)
+        return obj, t
+
+    def _prune(self) -> None:
+        """Forget rays that are gone, and hits through a static scene that is no longer the latest."""
+        for table in (self._seen, self._hits):
+            for key in [k for k, e in table.items() if e[0]() is None or e[1]() is None]:
+                del table[key]
+        statics = {id(e[3]) for e in self._seen.values()}
+        for key in [k for k, e in self._hits.items() if id(e[3]) not in statics]:
+            del self._hits[key]
+
+
 class Accelerator:
     """Closest-hit and occlusion queries over a frame's triangles with Embree.
 
@@ -127,6 +190,8 @@ class Accelerator:
     static_builds, dynamic_builds : int
         How many times each Embree scene was (re)built: the static one only
         when the static triangles change.
+    static_hit_reuses : int
+        Pixel-centre queries whose static hits came from an earlier frame.
     surfaces : SurfaceTable
         The current frame's per-triangle table.
     frame : FrameScene
@@ -144,6 +209,11 @@ class Accelerator:
         self._dynamic_src: tuple[np.ndarray, np.ndarray] | None = None
         self._tri_object = np.zeros(0, dtype=np.int64)
         self._build_lock = threading.Lock()  # lazy builds: threads of one pool share the accelerator
+        self._static_hits = _StaticHits()  # the pixel-centre pass of a still camera
+        self.static_hit_reuses = 0  # pixel-centre queries answered from kept static hits
+        #: True when the caller knows its camera is still: static hits are kept from the first frame on, not
+        #: the second (a moving camera's first sight of its rays costs a static-then-moving trace instead of one)
+        self.expect_still_rays = False
         self.frame: FrameScene | None = None
         self.surfaces: SurfaceTable | None = None
         if frame is not None:
@@ -348,10 +418,36 @@ class Accelerator:
         return _rows(origins), _rows(directions), _extent(tmax, origins.shape[1])
 
     def closest_objects_prepared(self, o: np.ndarray, d: np.ndarray, tfar: np.ndarray) -> np.ndarray:
-        """:meth:`closest_objects` of rays from :meth:`prepare_rays`; ``tfar`` may be overwritten."""
+        """:meth:`closest_objects` of rays from :meth:`prepare_rays`; ``tfar`` may be overwritten.
+
+        Rays prepared once and traced again (a still camera's pixel centres, the
+        same arrays every frame) over unchanged static triangles reuse the
+        static scene's hits: from the second such frame on only the moving
+        triangles are traced, clipped to the static hit (see :class:`_StaticHits`).
+        """
         if self.surfaces is None:
             raise RenderError("accelerator used before update(frame)")
-        whole = self._whole_part()
+        static = self._static
+        few = o.shape[0] < FEW_RAYS
+        if static is not None and not few:
+            hits = self._static_hits.get(o, d, tfar, static)
+            if hits is not None:
+                self.static_hit_reuses += 1
+            elif self._static_hits.seen_before(o, d, tfar, static) or self.expect_still_rays:
+                hits = self._static_hits.fill(o, d, tfar, static)
+            if hits is not None:
+                obj_static, t_static = hits
+                obj = obj_static.copy()
+                if self._dynamic_src is not None:
+                    _, dynamic = self._parts()
+                    prim = dynamic.scene.run(o, d, dists=t_static.copy())  # only hits closer than the static one
+                    got = np.flatnonzero(prim != -1)
+                    obj[got] = np.take(dynamic.objects, prim[got])
+                return obj
+        if few and self._whole is None and static is not None and self._dynamic_src is not None:
+            whole = None  # a few rays (decode's re-cast of sampled pixels): not worth a scene of their own
+        else:
+            whole = self._whole_part()
         if whole is not None:
             return np.take(whole.objects, whole.scene.run(o, d, dists=tfar))  # primID -1 -> the sentinel -1
         static, dynamic = self._parts()
