@@ -290,6 +290,34 @@ class RunCluster:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    def start_in_background(self, then: Callable[[RunCluster], object] | None = None) -> Callable[[bool], None]:
+        """Start (as entering the context does) in a thread, then call ``then(self)`` there; returns ``wait``.
+
+        A local cluster's workers take about a second to start, in processes of
+        their own: the caller works meanwhile. ``wait()`` joins the thread and
+        raises what the start raised (``wait(False)`` only joins, for a caller
+        that is failing already and closes the cluster next).
+        """
+        error: list[BaseException] = []
+
+        def start() -> None:
+            try:
+                self.__enter__()
+                if then is not None:
+                    then(self)
+            except BaseException as exc:  # noqa: BLE001 - handed to the caller by wait()
+                error.append(exc)
+
+        thread = threading.Thread(target=start, name="scenesem-cluster-start")
+        thread.start()
+
+        def wait(raise_error: bool = True) -> None:
+            thread.join()
+            if error and raise_error:
+                raise error[0]
+
+        return wait
+
     def close_in_background(self) -> threading.Thread:
         """Close the client and the local cluster in a thread, returned for joining (the workers take a few tenths
         of a second to stop: the caller writes its last files meanwhile); the context's exit then does nothing."""

@@ -23,6 +23,7 @@ runs out of one OUT_DIR.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import platform
@@ -448,15 +449,30 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None, announce: Ann
         _remove_stale_temps(out)  # left by a killed run or a lost worker; nobody else writes here now
         _check_frames(cfg, warn)
         t_cluster = _time.perf_counter()
-        # the cluster first: a scheduler that refuses us fails the run before any work
-        with RunCluster(cfg.cluster, warn) as cluster:
+        cluster = RunCluster(cfg.cluster, warn)
+        warming: list = []
+
+        def started(c: RunCluster) -> None:  # in the starting thread: the local workers import the task code
+            report.cluster_seconds = _time.perf_counter() - t_cluster
+            warming.extend(_warm_up_workers(c))
+
+        with contextlib.closing(cluster):  # closed whatever happens below (entered by one of the two branches)
+            if cfg.cluster.scheduler:  # an existing cluster first: a scheduler that refuses us fails the run early
+                cluster.__enter__()
+                started(cluster)
+                report.encode_seconds = _encode_if_needed(cfg, report.notes)
+            else:  # the local cluster's workers start in processes of their own while the stage is encoded
+                wait = cluster.start_in_background(started)
+                try:
+                    report.encode_seconds = _encode_if_needed(cfg, report.notes)
+                except BaseException:
+                    wait(False)
+                    raise
+                wait()
             client = cluster.client
             report.scheduler, report.dashboard, report.tls = cluster.address, cluster.dashboard, cluster.tls
             if cluster.dashboard and announce:
                 announce(f"dashboard: {cluster.dashboard}")
-            report.cluster_seconds = _time.perf_counter() - t_cluster
-            warming = _warm_up_workers(cluster)  # the local workers import the task code while we encode
-            report.encode_seconds = _encode_if_needed(cfg, report.notes)
             times, enc_name = _encoded_frames(paths.encoded, cfg.encode.name, cfg.encode.frames)
             job = FrameJob(
                 render=replace(cfg.render, scene=paths.encoded.resolve(), output=str(Path(paths.renders).resolve()),
@@ -473,7 +489,7 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None, announce: Ann
             t_frames = _time.perf_counter()
             results = _run_frames(client, job, times, cfg, report.workers, progress)
             report.frames_seconds = _time.perf_counter() - t_frames
-            del warming
+            warming.clear()
             closing = cluster.close_in_background()  # while the index, sheet and manifest are written
         try:
             report.frames = [results[t] for t in times]
