@@ -227,13 +227,33 @@ def cover_edges(frame: FrameScene, camera: Camera, grid: BlockGrid) -> np.ndarra
         return np.zeros_like(candidates)
     ndc, _ = camera.ndc_from_cam_points(seg.reshape(-1, 3))
     pix = camera.pixels_from_ndc(ndc).reshape(-1, 2, 2)
-    lo, hi = pix.min(axis=1), pix.max(axis=1)
+    lo, hi = np.minimum(pix[:, 0], pix[:, 1]), np.maximum(pix[:, 0], pix[:, 1])
     on = _on_screen(lo, hi, camera)
     ranges = _rect_block_ranges(grid, np.concatenate([lo[on], hi[on]], axis=1))
     return _mark_ranges(grid, k, seg_obj[on], ranges) & candidates
 
 
 # ----------------------------------------------------------------------- exact
+# Reductions over a few columns as element-wise ufuncs: numpy's reduce over a short axis of many rows costs
+# several times more (the same values: min and max are exact).
+def _vertex_min(pix: np.ndarray) -> np.ndarray:
+    """(n, 3, 2) triangle vertices -> (n, 2) per-triangle minimum."""
+    return np.minimum(np.minimum(pix[:, 0], pix[:, 1]), pix[:, 2])
+
+
+def _vertex_max(pix: np.ndarray) -> np.ndarray:
+    """(n, 3, 2) triangle vertices -> (n, 2) per-triangle maximum."""
+    return np.maximum(np.maximum(pix[:, 0], pix[:, 1]), pix[:, 2])
+
+
+def _column_max(a: np.ndarray) -> np.ndarray:
+    """(n, c) -> (n,) row maximum, for a handful of columns c."""
+    out = a[:, 0].copy()
+    for j in range(1, a.shape[1]):  # loop over the few columns
+        np.maximum(out, a[:, j], out=out)
+    return out
+
+
 def _sat_overlap(tri: np.ndarray, rect: np.ndarray) -> np.ndarray:
     """Separating-axis test of 2D triangles against axis-aligned rectangles.
 
@@ -249,7 +269,7 @@ def _sat_overlap(tri: np.ndarray, rect: np.ndarray) -> np.ndarray:
     (n,) bool, True where they overlap (touching counts).
     """
     overlap = np.ones(tri.shape[0], dtype=bool)
-    scale = np.abs(tri).max(axis=(1, 2)) + np.abs(rect).max(axis=1) + 1.0
+    scale = _column_max(np.abs(tri).reshape(-1, 6)) + _column_max(np.abs(rect)) + 1.0
     eps = 1e-9 * scale
     for e in range(3):
         a, b, c = tri[:, e], tri[:, (e + 1) % 3], tri[:, (e + 2) % 3]
@@ -276,7 +296,7 @@ def cover_exact(frame: FrameScene, camera: Camera, grid: BlockGrid) -> np.ndarra
         return covered
     pix = _project_soup(clipped, camera)
     obj = tri_obj[src]
-    lo, hi = pix.min(axis=1), pix.max(axis=1)
+    lo, hi = _vertex_min(pix), _vertex_max(pix)
     on = _on_screen(lo, hi, camera) & np.all(np.isfinite(pix), axis=(1, 2))
     pix, obj, lo, hi = pix[on], obj[on], lo[on], hi[on]
     ranges = _rect_block_ranges(grid, np.concatenate([lo, hi], axis=1))
