@@ -19,7 +19,10 @@ pass (:meth:`Accelerator.closest_objects`) traces one scene of every triangle
 instead, built once per frame when it is first asked for: one traversal and
 primitive ids only cost less than two traversals and a full hit record, as
 long as rebuilding the static triangles every frame stays cheap
-(:data:`WHOLE_SCENE_STATIC_SHARE`; beyond it the two scenes are traced).
+(:data:`WHOLE_SCENE_STATIC_SHARE`; beyond it the two scenes are traced). A
+still camera's pixel centres (the same prepared rays every frame) keep their
+closest static hits between frames (:class:`_StaticHits`): from then on only
+the moving triangles are traced, each ray clipped to its static hit.
 """
 
 from __future__ import annotations
