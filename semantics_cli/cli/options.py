@@ -148,7 +148,7 @@ render_options = _stack(
                       "depth, normal and Cryptomatte AOVs always trace robustly."),
     click.option("--compression", default="zip", show_default=True, type=click.Choice(COMPRESSIONS),
                  help="EXR codec of every part, all lossless. zip is read by every OpenEXR reader; zstd writes "
-                      "faster (the 1080p mask part in about half the time, a larger file) but needs OpenEXR 3.5 or "
+                      "faster (a 1080p mask part in 60 % of the time, a larger file) but needs OpenEXR 3.5 or "
                       "newer to read; piz, zips, rle and none trade size for speed (scenesem bench --section "
                       "decode measures them)."),
     click.option("--aovs", "aov_kinds", default=",".join(DEFAULT_AOV_KINDS), show_default=True, callback=parse_aovs,
