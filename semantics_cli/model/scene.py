@@ -18,7 +18,7 @@ Conventions
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -233,6 +233,18 @@ class Camera:
         """One ray per pixel centre, row-major (index = y * width + x)."""
         ys, xs = np.divmod(np.arange(self.width * self.height, dtype=np.int64), self.width)
         return self.rays(xs + 0.5, ys + 0.5)
+
+
+def same_camera(a: Camera, b: Camera) -> bool:
+    """Two cameras with equal fields (arrays compared element for element)."""
+    for f in fields(a):  # the camera's fields (a dozen)
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            if not np.array_equal(x, y):
+                return False
+        elif x != y:
+            return False
+    return True
 
 
 def conform_aperture(

@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import time as _time
 from dataclasses import dataclass, field
-from dataclasses import fields as dataclass_fields
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +28,7 @@ from semantics_cli.model.frames import (
 )
 from semantics_cli.model.info import choose_camera, pick_resolution
 from semantics_cli.model.progress import Progress
-from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.model.scene import Camera, FrameScene, same_camera
 from semantics_cli.render.recentre import recentre, trace_origin
 
 #: EXR codec per part (lossless): zip everywhere. On a 1080p mask part PIZ reads back in half zip's time but
@@ -37,7 +36,6 @@ from semantics_cli.render.recentre import recentre, trace_origin
 #: written without reading them back, so zip is the faster choice for the job; ``scenesem bench --section
 #: decode`` measures every lossless codec on a real mask part.
 EXR_COMPRESSION = {"*": "zip"}  # the default codec of every part
-
 
 
 @dataclass(frozen=True)
@@ -506,12 +504,6 @@ def still_camera(stage, plan: RenderPlan) -> bool:
     picks = sorted({times[0], times[len(times) // 2], times[-1]})
     cams = [stage.camera(plan.camera, t, plan.width, plan.height, plan.conform) for t in picks]  # loop: 3 frames
     return all(same_camera(cams[0], c) for c in cams[1:])
-
-
-def same_camera(a: Camera, b: Camera) -> bool:
-    """Field-by-field equality of two cameras (arrays bit for bit)."""
-    return all(np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y
-               for x, y in ((getattr(a, f.name), getattr(b, f.name)) for f in dataclass_fields(a)))
 
 
 def shaded_frame(stage, t: float):

@@ -15,7 +15,7 @@ import math
 import os
 import re
 import time as _time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +34,7 @@ from semantics_cli.model.frames import (
     strip_placeholders,
 )
 from semantics_cli.model.progress import Progress
+from semantics_cli.model.scene import same_camera
 from semantics_cli.pipeline.decode import checks
 from semantics_cli.pipeline.decode.attribute import (
     attribute_codes,
@@ -98,18 +99,6 @@ class DecodeConfig:
     layout: str | None = None
     resolution: tuple[int, int] | None = None
     index: Path | None = None
-
-
-def same_camera(a, b) -> bool:
-    """Two cameras with equal fields (arrays compared element for element)."""
-    for f in fields(a):  # the camera's fields (a dozen)
-        x, y = getattr(a, f.name), getattr(b, f.name)
-        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
-            if not np.array_equal(x, y):
-                return False
-        elif x != y:
-            return False
-    return True
 
 
 def default_index_path(output: str) -> Path:
