@@ -316,6 +316,47 @@ class Light:
     treat_as_point: bool = False
 
 
+# ------------------------------------------------------------------- curves
+@dataclass(frozen=True)
+class CurveSet:
+    """UsdGeom.BasisCurves of one frame in world space, as USD describes them (one set per type/basis/wrap).
+
+    Readers also put a triangle tessellation of every curve into the frame's
+    triangle soup (so every consumer of triangles sees them), marked by
+    ``FrameScene.curve_tris``; an accelerator with native curve primitives may
+    drop those triangles and trace the sets instead.
+
+    Attributes
+    ----------
+    type : str
+        ``"linear"`` or ``"cubic"``.
+    basis : str
+        ``"bezier"``, ``"bspline"`` or ``"catmullRom"`` for cubic curves; ``""`` for linear ones.
+    wrap : str
+        ``"nonperiodic"``, ``"periodic"`` or ``"pinned"``.
+    points : (n, 3) float64
+        World-space control points of every curve, concatenated.
+    widths : (n,) float64
+        World-space width (diameter) at each control point (constant and uniform widths expanded).
+    vertex_counts : (c,) int64
+        Control points per curve.
+    curve_object : (c,) int32
+        Object index of each curve.
+    normals : (n, 3) float64 or None
+        Ribbon orientation per control point (USD: curves with normals are oriented ribbons); None for
+        round tubes.
+    """
+
+    type: str
+    basis: str
+    wrap: str
+    points: np.ndarray
+    widths: np.ndarray
+    vertex_counts: np.ndarray
+    curve_object: np.ndarray
+    normals: np.ndarray | None = None
+
+
 # -------------------------------------------------------------------- the frame
 @dataclass
 class FrameScene:
@@ -366,6 +407,10 @@ class FrameScene:
         Maya's edge iterator sees them; None means "use the triangle edges".
     edge_object : (e,) int32 or None
         Object index of each edge.
+    curves : tuple of CurveSet
+        The frame's BasisCurves as authored (their tessellation is in the triangle soup too).
+    curve_tris : (t,) bool or None
+        Triangles that tessellate a curve of ``curves`` (None: none do).
     """
 
     time: float
@@ -387,6 +432,8 @@ class FrameScene:
     warnings: list[str] = field(default_factory=list)
     edges: np.ndarray | None = None
     edge_object: np.ndarray | None = None
+    curves: tuple[CurveSet, ...] = ()
+    curve_tris: np.ndarray | None = None
 
     @property
     def num_objects(self) -> int:
@@ -403,5 +450,17 @@ def restrict_frame(frame: FrameScene, keep: np.ndarray) -> FrameScene:
     tri_keep = keep[frame.tri_object]
     edges = None if frame.edges is None else frame.edges[keep[frame.edge_object]]
     edge_object = None if frame.edge_object is None else frame.edge_object[keep[frame.edge_object]]
+    curve_tris = None if frame.curve_tris is None else frame.curve_tris[tri_keep]
+    curves = tuple(_restrict_curves(c, keep) for c in frame.curves)
     return replace(frame, triangles=frame.triangles[tri_keep], tri_object=frame.tri_object[tri_keep],
-                   present=frame.present & keep, edges=edges, edge_object=edge_object, warnings=[])
+                   present=frame.present & keep, edges=edges, edge_object=edge_object, warnings=[],
+                   curves=tuple(c for c in curves if c.vertex_counts.size), curve_tris=curve_tris)
+
+
+def _restrict_curves(curves: CurveSet, keep: np.ndarray) -> CurveSet:
+    """The curves of ``curves`` whose object ``keep`` holds."""
+    mine = keep[curves.curve_object]
+    point_keep = np.repeat(mine, curves.vertex_counts)
+    return replace(curves, points=curves.points[point_keep], widths=curves.widths[point_keep],
+                   vertex_counts=curves.vertex_counts[mine], curve_object=curves.curve_object[mine],
+                   normals=None if curves.normals is None else curves.normals[point_keep])
