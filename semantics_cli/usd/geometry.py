@@ -33,7 +33,8 @@ Geometry
   subdivision cages: never split), so ``FrameScene.vertices`` may hold copies
   of one point. Normals go to world space with the inverse transpose.
 * Copies whose transform is not finite or scaled to zero are absent.
-* Skinning (UsdSkel) is not applied: skinned meshes show their rest points.
+* Skinned prims (UsdSkel, :mod:`semantics_cli.usd.skinning`) are read from
+  their deformed points and normals instead of the authored ones.
 """
 
 from __future__ import annotations
@@ -197,20 +198,22 @@ class GprimReader:
         self.tessellation = tessellation
         self._implicit_cache: dict[tuple, Local] = {}
 
-    def read(self, prim, kind: str, name: str, tc) -> tuple[Local | None, str | None]:
+    def read(self, prim, kind: str, name: str, tc, deformed=None) -> tuple[Local | None, str | None]:
         """Local geometry of ``prim`` (a gprim of :func:`gprim_kind` ``kind``) at time code ``tc``.
 
         Returns ``(local, warning)``: ``local`` is None when the prim is skipped
         (``warning`` says why, naming it ``name``); a warning may also come
-        with geometry (e.g. authored normals that do not fit).
+        with geometry (e.g. authored normals that do not fit). ``deformed``
+        (a :class:`semantics_cli.usd.skinning.Deformed`) replaces a point-based
+        prim's authored points and normals (skinning).
         """
         if kind == "Mesh":
-            return self._read_mesh(prim, name, tc)
+            return self._read_mesh(prim, name, tc, deformed)
         return self._read_implicit(prim, kind, name, tc)
 
-    def _read_mesh(self, prim, name: str, tc) -> tuple[Local | None, str | None]:
+    def _read_mesh(self, prim, name: str, tc, deformed=None) -> tuple[Local | None, str | None]:
         mesh = UsdGeom.Mesh(prim)
-        points = mesh.GetPointsAttr().Get(tc)
+        points = mesh.GetPointsAttr().Get(tc) if deformed is None else deformed.points
         counts = mesh.GetFaceVertexCountsAttr().Get(tc)
         indices = mesh.GetFaceVertexIndicesAttr().Get(tc)
         if points is None or counts is None or indices is None:
@@ -236,7 +239,10 @@ class GprimReader:
             return None, f"{name}: no triangles (every face is a hole or has fewer than 3 vertices): skipped"
         polygon_edges = polygon_edge_mask(indices[corner_tris], face_of_tri)
         warning = None
-        normals, interp = self._authored_normals(mesh, tc)
+        if deformed is None:
+            normals, interp = self._authored_normals(mesh, tc)
+        else:
+            normals, interp = deformed.normals, deformed.normals_interpolation
         if normals is not None:
             n = normals.shape[0]
             if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and n == points.shape[0]:

@@ -134,15 +134,17 @@ class SkinBinding:
         Time spent evaluating it so far.
     """
 
-    def __init__(self, prim, skel_query, skinning_query, name: str):
+    def __init__(self, prim, skeleton, skel_query, skinning_query, name: str):
         self.prim = prim
         self.name = name
         self._skel = skel_query
         self._query = skinning_query
-        self._skeleton = skel_query.GetSkeleton().GetPrim()
+        # the binding's skeleton prim (an instance proxy where the query holds its prototype's)
+        self._skeleton = skeleton
         self._anim = skel_query.GetAnimQuery()
         self.seconds = 0.0
         self._cached: SkinResult | None = None
+        self._memo: tuple | None = None  # (xform cache, result) of the frame last evaluated
         self.static_warnings: list[str] = []
         self.has_joints = bool(skinning_query.HasJointInfluences())
         self.rigid = self.has_joints and bool(skinning_query.IsRigidlyDeformed())
@@ -155,17 +157,8 @@ class SkinBinding:
     # ------------------------------------------------------------ static data
     def _read_joint_map(self) -> np.ndarray | None:
         """Per joint of the prim's order, its skeleton joint (-1: none, identity); None: the skeleton's order."""
-        mapper = self._query.GetJointMapper()
-        if mapper is None or mapper.IsIdentity():
-            return None
-        num_skel = len(self._skel.GetJointOrder())
-        order = self._query.GetJointOrder() or []
-        source = Vt.IntArray(list(range(num_skel)))
-        mapped = mapper.Remap(source, None, 1, -1)
-        out = np.asarray(mapped, dtype=np.int64).reshape(-1)
-        if out.size < len(order):
-            out = np.concatenate([out, np.full(len(order) - out.size, -1, np.int64)])
-        return out
+        return _remap_indices(self._query.GetJointMapper(), len(self._skel.GetJointOrder()),
+                              len(self._query.GetJointOrder() or []))
 
     def _read_blend_shapes(self) -> tuple[skinlib.BlendShapes | None, object]:
         if not (self.point_based and self._query.HasBlendShapes() and self._anim):
@@ -208,7 +201,8 @@ class SkinBinding:
         except ValueError as exc:
             self.static_warnings.append(f"{self.name}: {exc}: blend shapes not applied")
             return None, None
-        return table, self._query.GetBlendShapeMapper()
+        return table, _remap_indices(self._query.GetBlendShapeMapper(), len(self._anim.GetBlendShapeOrder() or []),
+                                     len(order))
 
     def _might_vary(self) -> bool:
         q = self._query
@@ -230,11 +224,14 @@ class SkinBinding:
         """The prim's deformation at time code ``tc`` (``xf_cache``: that frame's ``UsdGeom.XformCache``)."""
         if not self.varying and self._cached is not None:
             return self._cached
+        if self._memo is not None and self._memo[0] is xf_cache:
+            return self._memo[1]  # asked again in the same frame (its points, then its rigid motion)
         start = _time.perf_counter()
         result = self._evaluate(tc, xf_cache)
         self.seconds += _time.perf_counter() - start
         if not self.varying:
             self._cached = result
+        self._memo = (xf_cache, result)
         return result
 
     def _evaluate(self, tc, xf_cache) -> SkinResult:
@@ -311,9 +308,10 @@ class SkinBinding:
         weights = self._anim.ComputeBlendShapeWeights(tc)
         if weights is None:
             return points, normals, None
+        weights = np.asarray(weights, dtype=np.float64).reshape(-1)
         if self._shape_map is not None:
-            weights = self._shape_map.Remap(Vt.FloatArray(list(weights)), None, 1, 0.0)
-        weights = np.asarray(weights, dtype=np.float64)
+            m = self._shape_map
+            weights = np.where(m >= 0, weights[np.clip(m, 0, max(weights.size - 1, 0))] if weights.size else 0.0, 0.0)
         if weights.size != self._shapes.num_shapes:
             return points, normals, (f"{self.name}: {weights.size} blend shape weights for "
                                      f"{self._shapes.num_shapes} blend shapes: not applied")
@@ -337,6 +335,16 @@ class SkinBinding:
         else:
             return None, ""  # uniform / constant / ill-sized normals: computed from the skinned points
         return skinlib.skin_normals(normals, geom_bind, xforms, indices, weights, self.method, point_of), interp
+
+
+def _remap_indices(mapper, num_source: int, num_target: int) -> np.ndarray | None:
+    """Per target element (the prim's order) its source element (-1: none); None for an identity mapper."""
+    if mapper is None or mapper.IsIdentity():
+        return None
+    mapped = np.asarray(mapper.Remap(Vt.IntArray(list(range(num_source))), None, 1, -1), dtype=np.int64)
+    out = np.full(num_target, -1, np.int64)
+    out[: min(num_target, mapped.size)] = mapped.reshape(-1)[:num_target]
+    return out
 
 
 def _vec3(values) -> np.ndarray | None:
@@ -382,7 +390,7 @@ class SkinIndex:
             for query in binding.GetSkinningTargets():  # the prims bound to this skeleton
                 target = query.GetPrim()
                 key = str(target.GetPath())
-                b = SkinBinding(target, skel_query, query, key)
+                b = SkinBinding(target, binding.GetSkeleton().GetPrim(), skel_query, query, key)
                 self.warnings.extend(b.static_warnings)
                 self._bindings[key] = b
 

@@ -11,6 +11,9 @@ The rest of the reading is in its own modules, each with its part of the spec:
   traversal, purpose, visibility, native instances, PointInstancers, labels);
 * :mod:`semantics_cli.usd.instancing`: where each object's copies are per frame;
 * :mod:`semantics_cli.usd.geometry`: meshes and implicit gprims as triangles;
+* :mod:`semantics_cli.usd.skinning`: UsdSkel deformation of skinned prims
+  (points, normals, rigid transforms), applied before the prims are placed, so
+  every consumer of a frame sees the skinned geometry;
 * :mod:`semantics_cli.usd.camera`: cameras and render settings;
 * :mod:`semantics_cli.usd.diagnostics`: pxr diagnostics are trapped
   (``Tf.DiagnosticTrap``), never printed; they are reported as warnings
@@ -25,6 +28,9 @@ world triangles reused on every frame. Dynamic objects are re-evaluated, but
 their source prim is read only if its own geometry varies (otherwise the
 local-space triangles are reused and just placed again). A prototype shared by
 many instances is read once per frame. :attr:`StageScene.stats` counts it.
+A skinned prim is dynamic only when its deformation may vary (animated joints
+or blend-shape weights, varying influences or transforms between skeleton and
+prim); :attr:`StageScene.skinning_seconds` is the time its skinning took.
 One ``UsdGeom.XformCache`` is made per frame.
 """
 
@@ -270,6 +276,11 @@ class StageScene:
         layer = self._stage.GetRootLayer()
         return layer.realPath or layer.identifier
 
+    @property
+    def skinning_seconds(self) -> float:
+        """Time spent skinning (UsdSkel queries and the deformation maths) in every frame built so far."""
+        return self._table.skinning.seconds
+
     # ------------------------------------------------------ object table
     @property
     def objects(self) -> tuple[str, ...]:
@@ -299,7 +310,12 @@ class StageScene:
         if src.key in fr.local:
             return fr.local[src.key]
         self.stats["prim_reads"] += 1
-        result = self._reader.read(src.prim, src.kind, src.name, fr.tc)
+        if src.skin is None:
+            result = self._reader.read(src.prim, src.kind, src.name, fr.tc)
+        else:
+            skin = src.skin.evaluate(fr.tc, fr.xf)
+            local, warning = self._reader.read(src.prim, src.kind, src.name, fr.tc, deformed=skin.deformed)
+            result = (local, warning or skin.warning)
         if not src.varying:
             src.cached = result
         fr.local[src.key] = result
@@ -308,6 +324,10 @@ class StageScene:
     def _place_group(self, g: Group, fr: Frame) -> Placed:
         local, warning = self._local(g.source, fr)
         mats, present = fr.place(g.placement)
+        if g.source.skin is not None and g.source.skin.rigid:
+            rigid = g.source.skin.evaluate(fr.tc, fr.xf).rigid  # a rigid binding moves the prim as a whole
+            if rigid is not None:
+                mats = mats @ rigid
         return place_copies(local, warning, mats, present, g.first, g.placement.paths, fr.time)
 
     # ------------------------------------------------------------- frames

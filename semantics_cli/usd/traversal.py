@@ -23,6 +23,12 @@ The table is built once, when the stage is opened, and is the same for every fra
   whose visibility is ``invisible`` and not animated are pruned; animated
   visibility is evaluated per frame (inherited down the tree) and an invisible
   object is simply absent at that frame.
+* Skinning: every ``SkelRoot`` met is handed to
+  :class:`~semantics_cli.usd.skinning.SkinIndex`; a skinned prim is read
+  through its deformation (:mod:`semantics_cli.usd.skinning`), and its source
+  varies when the deformation may. A skinned prim inside a native instance is
+  its own source (read through its instance proxy): instances may bind
+  different animations.
 * Native instances: every prototype prim is read once per frame (once per
   session when static) and placed per instance; object paths are the instance
   proxy paths (what ``Usd.TraverseInstanceProxies`` shows); the anchor is the
@@ -79,6 +85,7 @@ from semantics_cli.usd.instancing import (
     instance_indices,
     instances_might_vary,
 )
+from semantics_cli.usd.skinning import SkinBinding, SkinIndex
 
 __all__ = ["WORLD_PREDICATE", "Group", "ObjectTable", "Source"]
 
@@ -99,6 +106,7 @@ class Source:
     varying: bool
     name: str  # path shown in warnings (first object using it)
     cached: tuple[Local | None, str | None] | None = None
+    skin: SkinBinding | None = None  # UsdSkel skinning of the prim (usd.skinning)
 
 
 @dataclass
@@ -150,6 +158,8 @@ class ObjectTable:
         The prims whose geometry is read, by path.
     dynamic : (k,) bool
         Per object, whether its geometry or placement may vary over time.
+    skinning : semantics_cli.usd.skinning.SkinIndex
+        The skinned prims (every ``SkelRoot`` the walk met).
     warnings : list of str
         What the walk found unsupported or refused, in order found.
     """
@@ -169,6 +179,7 @@ class ObjectTable:
         self._static_labels: tuple[tuple[str, ...], ...] | None = None
         self._static_taxonomies: tuple[tuple[tuple[str, tuple[str, ...]], ...], ...] | None = None
         self._ignored: dict[str, list[str]] = {}
+        self.skinning = SkinIndex()
         self._build(where)
 
     def _build(self, where: str) -> None:
@@ -177,13 +188,11 @@ class ObjectTable:
             self._visit_children(self._stage.GetPseudoRoot(), _Walk(purpose=UsdGeom.Imageable.PurposeInfo()))
         except RecursionError:
             raise SceneError(f"{where}: prim hierarchy too deep to traverse") from None
+        self.warnings.extend(self.skinning.warnings)
         for type_name, paths in sorted(self._ignored.items()):
-            if type_name == "SkelRoot":
-                self.warnings.append(f"UsdSkel skinning is not applied (rest points used) under {paths[0]}")
-            else:
-                self.warnings.append(
-                    f"{len(paths)} {type_name} prim(s) not rendered (unsupported gprim type), e.g. {paths[0]}"
-                )
+            self.warnings.append(
+                f"{len(paths)} {type_name} prim(s) not rendered (unsupported gprim type), e.g. {paths[0]}"
+            )
         self.dynamic = np.zeros(len(self.paths), bool)
         for g in self.groups:
             self.dynamic[g.first : g.first + g.count] = not g.static
@@ -245,7 +254,7 @@ class ObjectTable:
         elif prim.IsA(UsdGeom.Gprim):
             self._ignored.setdefault(prim.GetTypeName(), []).append(path)
         elif prim.GetTypeName() == "SkelRoot":
-            self._ignored.setdefault("SkelRoot", []).append(path)
+            self.skinning.add_root(prim, WORLD_PREDICATE if walk.root is None else _PROTO_PREDICATE)
         if anchor is None and prim.IsInstance():
             here.anchor = path
         self._visit_children(prim, here)
@@ -266,10 +275,13 @@ class ObjectTable:
         self.anchors.extend(placement.anchors)
 
     def _source(self, prim, kind: str, name: str) -> Source:
-        read = prim.GetPrimInPrototype() if prim.IsInstanceProxy() else prim
+        skin = self.skinning.binding(prim)
+        # a skinned instance proxy is read per instance: an instance may bind its own animation
+        read = prim.GetPrimInPrototype() if prim.IsInstanceProxy() and skin is None else prim
         key = str(read.GetPath())
         if key not in self.sources:
-            self.sources[key] = Source(key, read, kind, might_vary(read, source_attrs(kind)), name)
+            varying = might_vary(read, source_attrs(kind)) or (skin is not None and skin.varying)
+            self.sources[key] = Source(key, read, kind, varying, name, skin=skin)
         return self.sources[key]
 
     def _add_instancer(self, prim, walk: _Walk) -> None:
