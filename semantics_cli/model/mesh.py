@@ -64,11 +64,16 @@ class Tessellation:
         whose normals differ by more than this (flat cube faces, cylinder caps),
         smooth elsewhere. Subdivision cages are always smooth (the limit surface
         is). 180 makes every mesh smooth; 0 makes every face flat.
+    curve_tolerance : float
+        BasisCurves tessellation: each side of a tube's silhouette within this fraction of the curve's
+        local width of the true one (``semantics_cli.model.curves``; 0.05: 8-sided tubes, sub-pixel for
+        curves narrower than 20 pixels).
     """
 
     slices: int = 32
     stacks: int = 16
     crease_angle: float = 30.0
+    curve_tolerance: float = 0.05
 
     def __post_init__(self) -> None:
         if int(self.slices) != self.slices or self.slices < 3:
@@ -77,6 +82,8 @@ class Tessellation:
             raise ValueError(f"tessellation stacks must be an integer >= 2, got {self.stacks}")
         if not 0.0 <= self.crease_angle <= 180.0:
             raise ValueError(f"crease angle must be in [0, 180] degrees, got {self.crease_angle}")
+        if not 0.0 < self.curve_tolerance <= 1.0:
+            raise ValueError(f"curve tolerance must be in (0, 1], got {self.curve_tolerance}")
 
 
 # ------------------------------------------------------------------ topology

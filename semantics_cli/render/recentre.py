@@ -77,8 +77,9 @@ def recentre(frame: FrameScene, camera: Camera, origin: np.ndarray) -> tuple[Fra
         return frame, camera
     lights = tuple(dataclasses.replace(li, world_from_light=_translated(li.world_from_light, origin))
                    for li in frame.lights)  # loop over lights (few)
+    curves = tuple(dataclasses.replace(c, points=c.points - origin) for c in frame.curves)  # a few sets
     moved = dataclasses.replace(
         frame, vertices=np.asarray(frame.vertices, dtype=np.float64) - origin, bounds=frame.bounds - origin,
-        world_from_object=_translated(frame.world_from_object, origin), lights=lights,
+        world_from_object=_translated(frame.world_from_object, origin), lights=lights, curves=curves,
     )  # fmt: skip
     return moved, dataclasses.replace(camera, world_from_cam=_translated(camera.world_from_cam, origin))

@@ -34,7 +34,10 @@ Geometry
   of one point. Normals go to world space with the inverse transpose.
 * Copies whose transform is not finite or scaled to zero are absent.
 * Skinned prims (UsdSkel, :mod:`semantics_cli.usd.skinning`) are read from
-  their deformed points and normals instead of the authored ones.
+  their deformed points and normals instead of the authored ones; other
+  point-based prims from ``ComputePointsAtTime`` (velocities honoured).
+* BasisCurves (:mod:`semantics_cli.usd.curves`) become tubes or ribbons and
+  keep their curves for ``FrameScene.curves``.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ import numpy as np
 from pxr import UsdGeom  # the package __init__ registered our plugin first
 
 from semantics_cli.model import mesh as meshlib
+from semantics_cli.usd.curves import CURVES_ATTRS, LocalCurves, place_curves, points_at, read_basis_curves
 
 __all__ = [
     "IDENTITY",
@@ -56,6 +60,7 @@ __all__ = [
     "gprim_kind",
     "might_vary",
     "place_copies",
+    "points_extrapolate",
     "source_attrs",
 ]
 
@@ -126,9 +131,13 @@ def might_vary(prim, names) -> bool:
 
 
 def gprim_kind(prim) -> str | None:
-    """``"Mesh"``, an implicit gprim's type name, or None for a prim this reader does not render."""
+    """``"Mesh"``, an implicit gprim's type name, ``"BasisCurves"``, or None for a prim this reader does not
+    render."""
     if prim.IsA(UsdGeom.Mesh):
         return "Mesh"
+    if prim.IsA(UsdGeom.BasisCurves):
+        return "BasisCurves"
+
     for kind, (cls, _) in IMPLICIT.items():
         if prim.IsA(cls):
             return kind
@@ -137,7 +146,22 @@ def gprim_kind(prim) -> str | None:
 
 def source_attrs(kind: str) -> tuple[str, ...]:
     """Names of the attributes a gprim of ``kind`` is read from (whether its geometry may vary)."""
+    if kind == "BasisCurves":
+        return CURVES_ATTRS
     return MESH_ATTRS if kind == "Mesh" else IMPLICIT[kind][1]
+
+
+def points_extrapolate(prim) -> bool:
+    """Whether a point-based prim's points move by ``velocities``/``accelerations`` from a time sample.
+
+    ``ComputePointsAtTime`` moves them even between two frames that read the same sample, so such a
+    prim varies although its ``points`` may hold a single sample.
+    """
+    if not prim.IsA(UsdGeom.PointBased):
+        return False
+    pb = UsdGeom.PointBased(prim)
+    motion = [pb.GetVelocitiesAttr(), pb.GetAccelerationsAttr()]
+    return any(a and a.HasAuthoredValue() for a in motion) and pb.GetPointsAttr().GetNumTimeSamples() > 0
 
 
 def polygon_edge_mask(corner_points: np.ndarray, face_of_tri: np.ndarray) -> np.ndarray:
@@ -170,6 +194,7 @@ class Local:
     normals: np.ndarray  # (v, 3) float64 unit
     # (t, 3) bool: edge e (corner e -> corner e+1) is an authored polygon edge, not a fan diagonal
     polygon_edges: np.ndarray | None = None
+    curves: LocalCurves | None = None  # BasisCurves: the curves the triangles tessellate
 
 
 @dataclass
@@ -185,6 +210,7 @@ class Placed:
     bounds: np.ndarray  # (count, 2, 3)
     warnings: list[str] = field(default_factory=list)
     edge_mask: np.ndarray | None = None  # (t, 3) bool, aligned with triangles
+    curves: list = field(default_factory=list)  # CurveSets in world space: then every triangle tessellates them
 
 
 class GprimReader:
@@ -209,11 +235,17 @@ class GprimReader:
         """
         if kind == "Mesh":
             return self._read_mesh(prim, name, tc, deformed)
+        if kind == "BasisCurves":
+            geometry, warning = read_basis_curves(prim, name, tc, self.tessellation.curve_tolerance, deformed)
+            if geometry is None:
+                return None, warning
+            return Local(geometry.vertices, geometry.triangles, geometry.normals, geometry.edge_mask,
+                         geometry.curves), warning
         return self._read_implicit(prim, kind, name, tc)
 
     def _read_mesh(self, prim, name: str, tc, deformed=None) -> tuple[Local | None, str | None]:
         mesh = UsdGeom.Mesh(prim)
-        points = mesh.GetPointsAttr().Get(tc) if deformed is None else deformed.points
+        points = points_at(prim, tc) if deformed is None else deformed.points
         counts = mesh.GetFaceVertexCountsAttr().Get(tc)
         indices = mesh.GetFaceVertexIndicesAttr().Get(tc)
         if points is None or counts is None or indices is None:
@@ -415,6 +447,7 @@ def place_copies(
     bounds[idx, 0] = world.min(axis=1)
     bounds[idx, 1] = world.max(axis=1)
     tri_object = np.repeat((first + idx).astype(np.int32), nt)
+    curves = [] if local.curves is None else place_curves(local.curves, mats[idx], first + idx)
     return Placed(
         world.reshape(-1, 3),
         tris.reshape(-1, 3),
@@ -425,4 +458,5 @@ def place_copies(
         bounds,
         warnings,
         edge_mask.reshape(-1, 3),
+        curves,
     )

@@ -37,7 +37,7 @@ One ``UsdGeom.XformCache`` is made per frame.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +48,7 @@ from semantics_cli.model import mesh as meshlib
 from semantics_cli.model import scene
 from semantics_cli.model.info import LightInfo, ObjectInfo, RenderSettings, StageInfo
 from semantics_cli.usd import camera as usdcam
+from semantics_cli.usd.curves import merge_curve_sets
 from semantics_cli.usd.diagnostics import diagnostic_lines, tf_error_message, trap, usd_errors
 from semantics_cli.usd.geometry import IDENTITY, GprimReader, Local, Placed, place_copies, subdivision_warning
 from semantics_cli.usd.instancing import Frame
@@ -69,6 +70,8 @@ class _Block:
     normals: np.ndarray  # (v, 3)
     edge_mask: np.ndarray  # (t, 3) bool
     warnings: list[str]
+    curve_tris: np.ndarray | None = None  # (t,) bool: the triangle tessellates a BasisCurves curve
+    curves: list = field(default_factory=list)  # CurveSets (world space) of the placed curves prims
 
     @classmethod
     def empty(cls, k: int) -> _Block:
@@ -83,10 +86,11 @@ class _Block:
             np.zeros((0, 3)),
             np.zeros((0, 3), dtype=bool),
             [],
+            np.zeros(0, dtype=bool),
         )
 
 
-_SOUP = ("vertices", "triangles", "tri_object", "normals", "edge_mask")
+_SOUP = ("vertices", "triangles", "tri_object", "normals", "edge_mask", "curve_tris")
 
 
 class _Soup:
@@ -98,6 +102,7 @@ class _Soup:
         self.present = start.present.copy()
         self.parts: dict[str, list[np.ndarray]] = {name: [getattr(start, name)] for name in _SOUP}
         self.warnings = list(start.warnings)
+        self.curves = list(start.curves)
         self.offset = start.vertices.shape[0]
 
     def add(self, g: Group, placed: Placed) -> None:
@@ -105,18 +110,21 @@ class _Soup:
         self.mats[s], self.bounds[s], self.present[s] = placed.mats, placed.bounds, placed.present
         nt = placed.triangles.shape[0]
         edge_mask = placed.edge_mask if placed.edge_mask is not None else np.ones((nt, 3), dtype=bool)
+        curve_tris = np.full(nt, bool(placed.curves))
         for name, part in zip(
             _SOUP,
-            (placed.vertices, placed.triangles + self.offset, placed.tri_object, placed.normals, edge_mask),
+            (placed.vertices, placed.triangles + self.offset, placed.tri_object, placed.normals, edge_mask,
+             curve_tris),
             strict=True,
         ):
             self.parts[name].append(part)
         self.warnings.extend(placed.warnings)
+        self.curves.extend(placed.curves)
         self.offset += placed.vertices.shape[0]
 
     def block(self) -> _Block:
         parts = {name: np.concatenate(arrays) for name, arrays in self.parts.items()}
-        return _Block(self.mats, self.bounds, self.present, warnings=self.warnings, **parts)
+        return _Block(self.mats, self.bounds, self.present, warnings=self.warnings, curves=self.curves, **parts)
 
 
 def authored_time_range(path: str | Path) -> tuple[float, float] | None:
@@ -398,6 +406,8 @@ class StageScene:
             warnings=warnings,
             edges=edges,
             edge_object=tri_object[tri_idx],
+            curves=merge_curve_sets(block.curves),
+            curve_tris=block.curve_tris if block.curve_tris.any() else None,
         )
 
     # ------------------------------------------------------------ cameras

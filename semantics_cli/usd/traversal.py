@@ -9,11 +9,13 @@ source and one placement are evaluated together; and the per-frame
 
 What is an object
 -----------------
-Every renderable gprim: ``UsdGeom.Mesh`` and the implicit Sphere, Cube,
+Every renderable gprim: ``UsdGeom.Mesh``, the implicit Sphere, Cube,
 Cylinder, Cone, Capsule, Plane, Cylinder_1 and Capsule_1 (tessellated with
 :mod:`semantics_cli.model.mesh` at the :class:`~semantics_cli.model.mesh.Tessellation`
-given to :meth:`StageScene.open <semantics_cli.usd.stage.StageScene.open>`).
-Points, curves, volumes and NURBS are not rendered (a warning counts them).
+given to :meth:`StageScene.open <semantics_cli.usd.stage.StageScene.open>`),
+``BasisCurves`` (:mod:`semantics_cli.usd.curves`) and ``Points``
+(:mod:`semantics_cli.usd.points`). NURBS and Hermite curves, NURBS patches,
+tet meshes and volumes are not rendered (a warning counts them).
 The table is built once, when the stage is opened, and is the same for every frame:
 
 * Traversal uses the default predicate (active, defined, loaded, non-abstract)
@@ -75,7 +77,7 @@ except ImportError:  # pragma: no cover - depends on the installed usd-core
     UsdSemantics = None
 
 from semantics_cli.errors import SceneError
-from semantics_cli.usd.geometry import Local, gprim_kind, might_vary, source_attrs
+from semantics_cli.usd.geometry import Local, gprim_kind, might_vary, points_extrapolate, source_attrs
 from semantics_cli.usd.instancing import (
     MAX_INSTANCING_DEPTH,
     InstancePlacement,
@@ -280,7 +282,8 @@ class ObjectTable:
         read = prim.GetPrimInPrototype() if prim.IsInstanceProxy() and skin is None else prim
         key = str(read.GetPath())
         if key not in self.sources:
-            varying = might_vary(read, source_attrs(kind)) or (skin is not None and skin.varying)
+            varying = (might_vary(read, source_attrs(kind)) or points_extrapolate(read)
+                       or (skin is not None and skin.varying))
             self.sources[key] = Source(key, read, kind, varying, name, skin=skin)
         return self.sources[key]
 
