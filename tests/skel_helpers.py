@@ -31,7 +31,8 @@ def _rotation(axis, degrees):
 
 def build_skinned_stage(path, method="classicLinear", animated=True, with_blend_shapes=True):
     """A three-joint leg skinning a tube (vertex influences, geomBindTransform, blend shape with in-between),
-    a rigid Cube on a joint subset, a rigid Sphere on two joints, and an unskinned static floor.
+    a rigid Cube on a joint subset, a rigid Sphere on two joints, skinned BasisCurves and Points, and an
+    unskinned static floor.
 
     Returns the stage (saved at ``path``).
     """
@@ -124,6 +125,27 @@ def build_skinned_stage(path, method="classicLinear", animated=True, with_blend_
     sb.CreateJointIndicesPrimvar(True, 2).Set([0, 1])
     sb.CreateJointWeightsPrimvar(True, 2).Set([0.4, 0.6])
     sb.CreateSkinningMethodAttr(method)
+    # skinned curves and points (point-based prims other than meshes)
+    hair = UsdGeom.BasisCurves.Define(stage, "/World/Leg/Hair")
+    hair_points = np.array([[0.35, y, 0.0] for y in np.linspace(0.2, 2.6, 7)])
+    hair.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(hair_points.astype(np.float32)))
+    hair.CreateCurveVertexCountsAttr([7])
+    hair.CreateTypeAttr("cubic")
+    hair.CreateBasisAttr("bspline")
+    hair.CreateWrapAttr("pinned")
+    hair.CreateWidthsAttr([0.05])
+    hair.SetWidthsInterpolation("constant")
+    dots = UsdGeom.Points.Define(stage, "/World/Leg/Dots")
+    dots.CreatePointsAttr(Vt.Vec3fArray.FromNumpy((hair_points * [-1, 1, 1]).astype(np.float32)))
+    dots.CreateWidthsAttr([0.1])
+    dots.SetWidthsInterpolation("constant")
+    for prim, pts in ((hair, hair_points), (dots, hair_points)):
+        b = UsdSkel.BindingAPI.Apply(prim.GetPrim())
+        b.CreateSkinningMethodAttr(method)
+        knee = np.clip(pts[:, 1] - 0.5, 0.0, 1.0)
+        b.CreateJointIndicesPrimvar(False, 2).Set(Vt.IntArray(np.tile([0, 1], len(pts)).tolist()))
+        b.CreateJointWeightsPrimvar(False, 2).Set(
+            Vt.FloatArray(np.stack([1.0 - knee, knee], axis=1).reshape(-1).astype(np.float32).tolist()))
     UsdSkel.BindingAPI.Apply(root.GetPrim()).CreateSkeletonRel().SetTargets([skel.GetPath()])
     stage.GetRootLayer().Save()
     return stage

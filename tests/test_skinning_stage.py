@@ -54,8 +54,8 @@ def test_skinned_points_move_and_static_parts_stay_cached(tmp_path):
     assert not first.dynamic[floor] and first.dynamic[tube]
     reads = scene.stats["prim_reads"]
     last = scene.frame(10.0)
-    # only the three skinned prims are read again; the floor's triangles are the very same
-    assert scene.stats["prim_reads"] == reads + 3
+    # only the five skinned prims are read again; the floor's triangles are the very same
+    assert scene.stats["prim_reads"] == reads + 5
     assert np.array_equal(S.object_points(first, floor), S.object_points(last, floor))
     assert np.abs(last.bounds[tube] - first.bounds[tube]).max() > 0.5
     assert scene.skinning_seconds > 0.0

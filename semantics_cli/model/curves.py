@@ -265,10 +265,18 @@ def _unit(v: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
     return out
 
 
+# reference directions for a curve's first frame, away from the axes (curves often run along one): the
+# frame then depends smoothly on the tangent except near these directions, not at every axis-aligned curve
+_REFERENCE = np.array([0.267261, 0.534522, 0.801784])  # (1, 2, 3) / sqrt(14)
+_REFERENCE_ALT = np.array([0.801784, -0.267261, 0.534522])  # (3, -1, 2) / sqrt(14), perpendicular to it
+
+
 def _perpendicular(t: np.ndarray) -> np.ndarray:
-    """Some unit vector perpendicular to each unit row of ``t``."""
-    axis = np.eye(3)[np.argmin(np.abs(t), axis=1)]
-    return _unit(np.cross(t, axis))
+    """A unit vector perpendicular to each unit row of ``t``, a smooth function of it almost everywhere."""
+    a = np.cross(t, _REFERENCE)
+    b = np.cross(t, _REFERENCE_ALT)
+    use_a = np.linalg.norm(a, axis=1) >= 0.3
+    return _unit(np.where(use_a[:, None], a, b))
 
 
 def _samples(topology: CurveTopology, control: np.ndarray, widths_ref: np.ndarray, tolerance: float):

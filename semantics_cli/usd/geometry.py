@@ -37,7 +37,8 @@ Geometry
   their deformed points and normals instead of the authored ones; other
   point-based prims from ``ComputePointsAtTime`` (velocities honoured).
 * BasisCurves (:mod:`semantics_cli.usd.curves`) become tubes or ribbons and
-  keep their curves for ``FrameScene.curves``.
+  keep their curves for ``FrameScene.curves``; Points
+  (:mod:`semantics_cli.usd.points`) become spheres of their widths.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ from pxr import UsdGeom  # the package __init__ registered our plugin first
 
 from semantics_cli.model import mesh as meshlib
 from semantics_cli.usd.curves import CURVES_ATTRS, LocalCurves, place_curves, points_at, read_basis_curves
+from semantics_cli.usd.points import POINTS_ATTRS, read_points
 
 __all__ = [
     "IDENTITY",
@@ -131,13 +133,14 @@ def might_vary(prim, names) -> bool:
 
 
 def gprim_kind(prim) -> str | None:
-    """``"Mesh"``, an implicit gprim's type name, ``"BasisCurves"``, or None for a prim this reader does not
-    render."""
+    """``"Mesh"``, an implicit gprim's type name, ``"BasisCurves"``, ``"Points"``, or None for a prim this
+    reader does not render."""
     if prim.IsA(UsdGeom.Mesh):
         return "Mesh"
     if prim.IsA(UsdGeom.BasisCurves):
         return "BasisCurves"
-
+    if prim.IsA(UsdGeom.Points):
+        return "Points"
     for kind, (cls, _) in IMPLICIT.items():
         if prim.IsA(cls):
             return kind
@@ -148,6 +151,8 @@ def source_attrs(kind: str) -> tuple[str, ...]:
     """Names of the attributes a gprim of ``kind`` is read from (whether its geometry may vary)."""
     if kind == "BasisCurves":
         return CURVES_ATTRS
+    if kind == "Points":
+        return POINTS_ATTRS
     return MESH_ATTRS if kind == "Mesh" else IMPLICIT[kind][1]
 
 
@@ -241,6 +246,9 @@ class GprimReader:
                 return None, warning
             return Local(geometry.vertices, geometry.triangles, geometry.normals, geometry.edge_mask,
                          geometry.curves), warning
+        if kind == "Points":
+            geometry, warning = read_points(prim, name, tc, self.tessellation, deformed)
+            return (None if geometry is None else Local(*geometry)), warning
         return self._read_implicit(prim, kind, name, tc)
 
     def _read_mesh(self, prim, name: str, tc, deformed=None) -> tuple[Local | None, str | None]:
