@@ -66,6 +66,9 @@ def test_reference_layout(reference):
     assert manifest["schema"] == "scenesem.run/1" and manifest["exit_code"] == 0
     assert len(manifest["inputs"]["scene"]["sha256"]) == 64
     assert [f["status"] for f in manifest["frames"]] == ["done"] * 6
+    # the table has no skinned prims: no skinning time, per frame or in the timings
+    assert manifest["timings"]["skinning_seconds_per_frame"] == 0.0
+    assert all(f["skinning_seconds"] == 0.0 for f in manifest["frames"])
     assert len(_outputs(reference)) == 12
     lines = (reference / "semantics" / "index.jsonl").read_text().splitlines()
     assert len(lines) == 6 and all(json.loads(ln)["verified"] for ln in lines)

@@ -186,3 +186,43 @@ def test_cesium_man_id_aov_equals_ray_cast_of_baked_copy(tmp_path):
     ys, xs = np.divmod(np.arange(120 * 160), 120)
     first, middle = (primary_hits(baked.frame(t), camera, None, xs + 0.5, ys + 0.5) for t in (1.0, 25.0))
     assert np.mean(first == middle) < 0.99
+
+
+@pytest.mark.skipif(not has_embree, reason="embreex not installed")
+def test_encode_and_render_report_their_skinning_time(tmp_path):
+    from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
+    from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
+
+    src = tmp_path / "leg.usda"
+    S.build_skinned_stage(src)
+    enc = tmp_path / "leg.encoded.usda"
+    rep = encode_scene(EncodeConfig(scene=src, output=enc, camera="auto", bits=8, resolution=(64, 48), frames="1-3"))
+    assert all(f.skinning_seconds > 0 for f in rep.frames)
+    assert 0 < rep.skinning_ms_per_frame < rep.mean_frame_ms
+    out = render_sequence(RenderJobConfig(scene=enc, output=str(tmp_path / "r.####.exr"), frames="2-3", spp=1,
+                                          max_depth=1, aovs=("mask",)))
+    assert all(0 < f.skinning_seconds < f.seconds for f in out.frames)
+
+
+def test_skinned_mesh_topology_change_is_seen(tmp_path):
+    """A skinned mesh keeps its triangulation between frames, unless its topology is time sampled and changes."""
+    path = tmp_path / "flip.usda"
+    stage = S.build_skinned_stage(path, with_blend_shapes=False)
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Leg/Tube"))
+    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get())
+    faces = np.split(np.asarray(mesh.GetFaceVertexIndicesAttr().Get()), np.cumsum(counts)[:-1])
+    flipped = np.concatenate([f[::-1] for f in faces]).tolist()
+    attr = mesh.GetFaceVertexIndicesAttr()
+    attr.Set(np.concatenate(faces).tolist(), 1.0)
+    attr.Set(flipped, 6.0)
+    stage.GetRootLayer().Save()
+    scene = StageScene.open(path)
+    k = scene.objects.index("/World/Leg/Tube")
+
+    def volume(t):
+        f = scene.frame(t)
+        p = f.vertices[f.triangles[f.tri_object == k]]
+        return np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() / 6.0
+
+    assert volume(1.0) > 0 and volume(3.0) > 0  # read twice with one topology
+    assert volume(7.0) < 0  # the faces turned over at 6

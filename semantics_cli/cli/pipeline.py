@@ -126,6 +126,7 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
         f"  blocks set per frame: mean {sum(blocks) / len(blocks):.1f}, max {max(blocks)}; "
         f"ghost blocks per frame: mean {sum(ghosts) / len(ghosts):.1f}, max {max(ghosts)}; "
         f"{report.mean_frame_ms:.1f} ms/frame, {report.total_seconds:.2f} s total"
+        + (f" (UsdSkel skinning {report.skinning_ms_per_frame:.1f} ms/frame)" if report.skinning_ms_per_frame else "")
     )
 
 

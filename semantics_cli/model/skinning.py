@@ -195,12 +195,31 @@ def _pivot_signs(real: np.ndarray, indices: np.ndarray, weights: np.ndarray) -> 
     return np.where(dots < 0.0, -1.0, 1.0)
 
 
+def _blend(matrices: np.ndarray, indices: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Per row, the weighted sum of its joints' (j, r, c) matrices: (n, r, c)."""
+    j, r, c = matrices.shape
+    flat = matrices.reshape(j, r * c)
+    out = np.zeros((indices.shape[0], r * c))
+    for slot in range(indices.shape[1]):  # influences per point (elementSize, a handful)
+        out += weights[:, slot, None] * flat[indices[:, slot]]
+    return out.reshape(-1, r, c)
+
+
+def _apply(blended: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """(n, 3, 3 or 4) matrices times (n, 3) vectors (plus the fourth column when there is one)."""
+    out = blended[:, :, 0] * vectors[:, 0, None] + blended[:, :, 1] * vectors[:, 1, None]
+    out += blended[:, :, 2] * vectors[:, 2, None]
+    if blended.shape[2] == 4:
+        out += blended[:, :, 3]
+    return out
+
+
 def _dqs_apply(joints: _Joints, indices, weights, vectors, translate: bool) -> np.ndarray:
     """Blend the joints' dual quaternions per row and apply them to (n, 3) ``vectors`` (already geom-bound)."""
     signed = weights * _pivot_signs(joints.real, indices, weights)
     real = np.einsum("nk,nkc->nc", signed, joints.real[indices])
     if joints.has_scale:
-        scaled = np.einsum("nk,nkab,nb->na", weights, joints.scale[indices], vectors)
+        scaled = _apply(_blend(joints.scale, indices, weights), vectors)
     else:
         scaled = vectors
     length = np.linalg.norm(real, axis=1)
@@ -261,13 +280,8 @@ def skin_points(
     bound = points @ g[:3, :3].T + g[:3, 3]
     if method == DUAL_QUATERNION:
         return _dqs_apply(_split_joints(joint_xforms), indices, weights, bound, translate=True)
-    out = np.zeros_like(bound)
-    lin, trans = joint_xforms[:, :3, :3], joint_xforms[:, :3, 3]
-    for slot in range(indices.shape[1]):  # influences per point (elementSize, a handful)
-        j = indices[:, slot]
-        w = weights[:, slot, None]
-        out += w * (np.einsum("nab,nb->na", lin[j], bound) + trans[j])
-    return out
+    # the influences' transforms blended per point, then applied once
+    return _apply(_blend(joint_xforms[:, :3, :], indices, weights), bound)
 
 
 def skin_normals(
@@ -312,7 +326,7 @@ def skin_normals(
         joints = _Joints(_quaternions(rot), np.zeros((lin.shape[0], 4)), scale, has_scale)
         out = _dqs_apply(joints, indices, weights, bound, translate=False)
     else:
-        out = np.einsum("nk,nkab,nb->na", weights, lin[indices], bound)
+        out = _apply(_blend(lin, indices, weights), bound)
     length = np.linalg.norm(out, axis=1, keepdims=True)
     return np.where(length > 0.0, out / np.where(length > 0.0, length, 1.0), out)
 

@@ -53,6 +53,7 @@ class EncodeFrameResult:
     blocks_set: int
     ghosts: int
     seconds: float
+    skinning_seconds: float = 0.0  # of ``seconds``: UsdSkel skinning while the frame was read
 
 
 @dataclass
@@ -75,6 +76,11 @@ class EncodeReport:
     @property
     def mean_frame_ms(self) -> float:
         return 1e3 * float(np.mean([f.seconds for f in self.frames])) if self.frames else 0.0
+
+    @property
+    def skinning_ms_per_frame(self) -> float:
+        """Mean UsdSkel skinning time per frame (0 for a stage without skinned prims)."""
+        return 1e3 * float(np.mean([f.skinning_seconds for f in self.frames])) if self.frames else 0.0
 
 
 def camera_key(cam: Camera) -> tuple:
@@ -197,7 +203,9 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
         progress(0, total=len(times))
     for f, t in enumerate(times):
         t0 = _time.perf_counter()
+        skinned0 = stage.skinning_seconds
         frame = stage.frame(t)
+        skinning = stage.skinning_seconds - skinned0
         cam = _auto_camera(auto_cam, width, height) if auto else stage.camera(camera_path, t, width, height, conform)
         covered = engine(frame, cam)
         codes[f] = grid.encode(covered)
@@ -206,7 +214,8 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
         blocks.append(split)
         ghosts = int(grid.ghosts(covered).sum())
         report.frames.append(
-            EncodeFrameResult(t, int(covered.any(axis=1).sum()), int(covered.sum()), ghosts, _time.perf_counter() - t0)
+            EncodeFrameResult(t, int(covered.any(axis=1).sum()), int(covered.sum()), ghosts, _time.perf_counter() - t0,
+                              skinning)
         )
         if progress:
             progress(1)

@@ -76,6 +76,8 @@ class RenderFrameResult:
     parts: list | None = None
     #: the scene the frame was rendered from (``keep_parts=True``; None for a kept frame)
     scene: RenderedScene | None = None
+    #: of ``seconds``: UsdSkel skinning while the frame was read (0 without skinned prims)
+    skinning_seconds: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -456,7 +458,9 @@ class RenderSession:
         if cfg.resume and path.exists() and _valid_existing(path, plan, cfg, t):
             return RenderFrameResult(t, path, True, 0.0)
         t0 = _time.perf_counter()
+        skinned0 = stage.skinning_seconds
         frame, light_warn = shaded_frame(stage, t)
+        skinning = stage.skinning_seconds - skinned0
         self.warnings.extend(w for w in list(light_warn) + list(stage.warnings) if w not in self.warnings)
         camera = stage.camera(plan.camera, t, plan.width, plan.height, plan.conform)
         codes = _frame_codes(plan, t)
@@ -490,9 +494,9 @@ class RenderSession:
         dt = _time.perf_counter() - t0
         sps = plan.width * plan.height * cfg.spp / dt if dt > 0 else 0.0
         if not keep_parts:
-            return RenderFrameResult(t, path, False, dt, sps)
+            return RenderFrameResult(t, path, False, dt, sps, skinning_seconds=skinning)
         scene = RenderedScene(Path(cfg.scene), world[0], world[1], frame, camera, self.accel)
-        return RenderFrameResult(t, path, False, dt, sps, parts, scene)
+        return RenderFrameResult(t, path, False, dt, sps, parts, scene, skinning)
 
 
 def still_camera(stage, plan: RenderPlan) -> bool:

@@ -168,6 +168,7 @@ class RunFrameResult:
     worker: str | None = None
     error: str | None = None
     attempts: int = 1  # tasks run for this frame (1 + retries used)
+    skinning_seconds: float = 0.0  # of render_seconds: UsdSkel skinning while the frame was read
 
 
 @dataclass
@@ -282,7 +283,7 @@ def frame_task(job: FrameJob, t: float) -> RunFrameResult:
     return RunFrameResult(
         frame=t, status="kept" if res.skipped else "done", exr=str(res.path), json=str(json_path),
         verified=bool(verified), render_seconds=t1 - t0, decode_seconds=t2 - t1, task_seconds=t2 - t0,
-        worker=f"{socket.gethostname()}:{os.getpid()}",
+        worker=f"{socket.gethostname()}:{os.getpid()}", skinning_seconds=res.skinning_seconds,
     )  # fmt: skip
 
 
@@ -597,6 +598,12 @@ def _plain(value):
     return str(value) if isinstance(value, Path) else value
 
 
+def _mean_skinning(frames: list[RunFrameResult]) -> float:
+    """Mean UsdSkel skinning seconds of the frames rendered in this run (0 without skinned prims)."""
+    done = [f.skinning_seconds for f in frames if f.status == "done"]
+    return float(sum(done) / len(done)) if done else 0.0
+
+
 def _write_manifest(cfg: RunConfig, report: RunReport, paths: RunPaths) -> None:
     scene = Path(cfg.scene)
     options = _plain(asdict(cfg))
@@ -609,7 +616,8 @@ def _write_manifest(cfg: RunConfig, report: RunReport, paths: RunPaths) -> None:
         "workers": report.workers,
         "cluster": {"scheduler": report.scheduler, "dashboard": report.dashboard, "tls": report.tls},
         "timings": {"encode_seconds": report.encode_seconds, "cluster_seconds": report.cluster_seconds,
-                    "frames_seconds": report.frames_seconds, "wall_seconds": report.wall_seconds},
+                    "frames_seconds": report.frames_seconds, "wall_seconds": report.wall_seconds,
+                    "skinning_seconds_per_frame": _mean_skinning(report.frames)},
         "frames": [asdict(f) for f in report.frames],
         "notes": report.notes,
         "warnings": report.warnings,

@@ -228,6 +228,8 @@ class GprimReader:
     def __init__(self, tessellation: meshlib.Tessellation):
         self.tessellation = tessellation
         self._implicit_cache: dict[tuple, Local] = {}
+        # skinned meshes are read every frame with their topology unchanged: its triangulation is kept
+        self._topology_cache: dict[str, tuple] = {}
 
     def read(self, prim, kind: str, name: str, tc, deformed=None) -> tuple[Local | None, str | None]:
         """Local geometry of ``prim`` (a gprim of :func:`gprim_kind` ``kind``) at time code ``tc``.
@@ -274,10 +276,17 @@ class GprimReader:
         if problem is not None:
             return None, f"{name}: invalid topology ({problem}): skipped"
         left_handed = mesh.GetOrientationAttr().Get(tc) == UsdGeom.Tokens.leftHanded
-        corner_tris, face_of_tri = meshlib.triangulate(counts, np.arange(indices.size), holes, left_handed)
+        topology_key = (counts.tobytes(), indices.tobytes(), None if holes is None else holes.tobytes(), left_handed)
+        kept = self._topology_cache.get(str(prim.GetPath())) if deformed is not None else None
+        if kept is not None and kept[0] == topology_key:
+            corner_tris, polygon_edges = kept[1], kept[2]
+        else:
+            corner_tris, face_of_tri = meshlib.triangulate(counts, np.arange(indices.size), holes, left_handed)
+            polygon_edges = polygon_edge_mask(indices[corner_tris], face_of_tri) if corner_tris.shape[0] else None
+            if deformed is not None:
+                self._topology_cache[str(prim.GetPath())] = (topology_key, corner_tris, polygon_edges)
         if corner_tris.shape[0] == 0:
             return None, f"{name}: no triangles (every face is a hole or has fewer than 3 vertices): skipped"
-        polygon_edges = polygon_edge_mask(indices[corner_tris], face_of_tri)
         warning = None
         if deformed is None:
             normals, interp = self._authored_normals(mesh, tc)

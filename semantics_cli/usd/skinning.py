@@ -45,7 +45,7 @@ import time as _time
 from dataclasses import dataclass
 
 import numpy as np
-from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt  # the package __init__ registered our plugin first
+from pxr import Sdf, Usd, UsdGeom, Vt  # the package __init__ registered our plugin first
 
 from semantics_cli.model import skinning as skinlib
 
@@ -161,6 +161,8 @@ class SkinBinding:
                               len(self._query.GetJointOrder() or []))
 
     def _read_blend_shapes(self) -> tuple[skinlib.BlendShapes | None, object]:
+        from pxr import UsdSkel  # imported when a stage has skinning (loading it costs 10-20 ms)
+
         if not (self.point_based and self._query.HasBlendShapes() and self._anim):
             return None, None
         stage = self.prim.GetStage()
@@ -363,7 +365,7 @@ class SkinIndex:
     """
 
     def __init__(self):
-        self._cache = UsdSkel.Cache()
+        self._cache = None  # a UsdSkel.Cache, made at the first SkelRoot
         self._bindings: dict[str, SkinBinding] = {}
         self._roots: list[Sdf.Path] = []
         self.warnings: list[str] = []
@@ -377,6 +379,10 @@ class SkinIndex:
         if any(path.HasPrefix(root) for root in self._roots):
             return
         self._roots.append(path)
+        from pxr import UsdSkel  # imported when a stage has skinning (loading it costs 10-20 ms)
+
+        if self._cache is None:
+            self._cache = UsdSkel.Cache()
         root = UsdSkel.Root(prim)
         if not self._cache.Populate(root, predicate):
             self.warnings.append(f"{path}: UsdSkel cannot read this SkelRoot: skinning not applied")

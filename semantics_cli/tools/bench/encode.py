@@ -1,7 +1,7 @@
 """Section ``encode``: encode speed and layer size per coverage method.
 
-Per method (``bbox``, ``edges``, ``exact``) and N = 8, 16: encode ms/frame,
-the whole run including stage open, the layer's size (.usda and .usdc);
+Per method (``bbox``, ``edges``, ``exact``) and N = 8, 16: encode ms/frame (and
+of it the UsdSkel skinning), the whole run including stage open, the layer's size (.usda and .usdc);
 baseline ``bbox`` and the targets of issue 2. The full run adds a cold
 ``scenesem encode`` in a new process.
 """
@@ -28,8 +28,8 @@ def run(ctx: Context, sec: SectionResult) -> None:
     work = ctx.dir("encode")
     table = Table(
         f"Encode of {Path(ctx.cfg.scene).name} at {w}×{h}, every frame of the run (baseline: bbox)",
-        ["method", "N", "ms/frame", "× bbox", "whole run .usda (s)", "whole run .usdc (s)", "frames",
-         "static rows reused", ".usda size", ".usdc size", "targets"],
+        ["method", "N", "ms/frame", "× bbox", "skinning ms/frame", "whole run .usda (s)", "whole run .usdc (s)",
+         "frames", "static rows reused", ".usda size", ".usdc size", "targets"],
     )
     base_ms: dict[int, float] = {}
     all_met = True
@@ -42,6 +42,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
                                                 frames=frames_spec, resolution=(w, h)))
                 runs[ext] = (rep, out.stat().st_size)
             ms = min(runs[e][0].mean_frame_ms for e in runs)  # best of the two runs
+            skin_ms = min(runs[e][0].skinning_ms_per_frame for e in runs)
             if method == "bbox":
                 base_ms[n] = ms
             rep = runs["usdc"][0]
@@ -49,6 +50,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
             sizes = {e: runs[e][1] for e in runs}
             variant = f"{method} N={n}"
             ctx.record("encode", variant, "ms_per_frame", ms, "ms")
+            ctx.record("encode", variant, "skinning_ms_per_frame", skin_ms, "ms")
             for e in runs:
                 ctx.record("encode", variant, f"whole_run_seconds_{e}", whole[e], "s")
                 ctx.record("encode", variant, f"layer_bytes_{e}", sizes[e], "B")
@@ -71,7 +73,8 @@ def run(ctx: Context, sec: SectionResult) -> None:
             ctx.record("encode", variant, "target_layer_lt_5MB", size_ok, "")
             all_met &= size_ok
             table.rows.append([
-                method, str(n), fmt(ms), fmt(ms / base_ms[n] if base_ms.get(n) else None, 2), fmt(whole["usda"]),
+                method, str(n), fmt(ms), fmt(ms / base_ms[n] if base_ms.get(n) else None, 2), fmt(skin_ms),
+                fmt(whole["usda"]),
                 fmt(whole["usdc"]), str(len(rep.frames)), fmt(rep.reused_static), size_text(sizes["usda"]),
                 size_text(sizes["usdc"]), "; ".join(targets),
             ])  # fmt: skip
@@ -80,6 +83,8 @@ def run(ctx: Context, sec: SectionResult) -> None:
         "codes); static objects under an unchanged camera reuse last frame's rows, as `scenesem encode` does.",
         "whole run: encode_scene from call to written layer, stage open included; not the interpreter start "
         "nor the pxr import (see the cold CLI row below).",
+        "skinning ms/frame: of ms/frame, the UsdSkel skinning of the stage's skinned prims (0 without any; only "
+        "frames where a skinned prim's animation can change are skinned).",
     ]
     sec.tables.append(table)
     if p.cold_cli:
