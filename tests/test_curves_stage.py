@@ -47,7 +47,9 @@ def test_curves_are_objects_with_world_curve_sets(tmp_path):
     stage.GetRootLayer().Save()
     scene = StageScene.open(tmp_path / "c.usda")
     assert scene.objects == ("/World/Hair", "/World/Loop", "/World/Box")
-    assert not scene.warnings
+    # the tessellation is said once, as an approximation
+    assert len(scene.warnings) == 1 and "/World/Hair and 1 more: BasisCurves are drawn as tessellated tubes" in \
+        scene.warnings[0] and "within 5 %" in scene.warnings[0]
     f = scene.frame(0.0)
     assert f.curve_tris is not None and f.curve_tris.shape == f.tri_object.shape
     assert np.array_equal(f.curve_tris, f.tri_object < 2)
@@ -60,6 +62,22 @@ def test_curves_are_objects_with_world_curve_sets(tmp_path):
     # bounds: the curve's extent padded by its radius, at most
     lo, hi = f.bounds[1]
     assert np.allclose(lo, [0 - 0.05, 0 - 0.05, 7 - 0.05], atol=0.01) and np.allclose(hi, [2.05, 2.05, 7.05], atol=0.01)
+
+
+def test_curves_get_blocks_like_any_gprim(tmp_path):
+    from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
+    from semantics_cli.usd import schema
+
+    stage = Usd.Stage.CreateNew(str(tmp_path / "e.usda"))
+    _curves(stage, "/Wire", [(0, 0, 0), (1, 1, 0), (2, -1, 0), (3, 0, 0)], [4], widths=[0.2], interp="constant")
+    UsdGeom.Sphere.Define(stage, "/Ball").AddTranslateOp().Set(Gf.Vec3d(1.5, 0, -3))
+    stage.GetRootLayer().Save()
+    out = tmp_path / "e.encoded.usda"
+    rep = encode_scene(EncodeConfig(scene=tmp_path / "e.usda", output=out, camera="auto", bits=8,
+                                    resolution=(64, 48), frames="0"))
+    assert rep.objects == 2 and rep.frames[0].objects_covering == 2
+    enc = schema.read_encoding(Usd.Stage.Open(str(out)))
+    assert enc.objects[0] == "/Wire" and enc.codes[0, 0].any()
 
 
 def test_widths_interpolations_and_invalid_curves(tmp_path):

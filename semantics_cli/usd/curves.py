@@ -43,6 +43,7 @@ __all__ = [
     "CURVES_ATTRS",
     "CurveGeometry",
     "LocalCurves",
+    "curves_note",
     "merge_curve_sets",
     "place_curves",
     "points_array",
@@ -93,6 +94,26 @@ class CurveGeometry:
     normals: np.ndarray
     edge_mask: np.ndarray
     curves: LocalCurves
+
+
+def curves_note(kinds, names, tolerance: float) -> list[str]:
+    """The one line saying how the stage's BasisCurves are drawn (none without curves).
+
+    Parameters
+    ----------
+    kinds, names : sequences of str
+        Per source prim its gprim kind and the path shown for it.
+    tolerance : float
+        ``Tessellation.curve_tolerance``.
+    """
+    curves = [n for k, n in zip(kinds, names, strict=True) if k == "BasisCurves"]  # loop over source prims
+    if not curves:
+        return []
+    more = f" and {len(curves) - 1} more" if len(curves) > 1 else ""
+    return [f"{curves[0]}{more}: BasisCurves are drawn as tessellated tubes ({curvelib.tube_sides(tolerance)} "
+            f"sides; two-sided ribbons where normals are authored), each side of the silhouette within "
+            f"{100 * tolerance:g} % of the curve's width of the true one (sub-pixel for curves narrower than "
+            f"{1 / tolerance:g} pixels)"]
 
 
 def primvar_values(prim, name: str, tc) -> tuple[np.ndarray | None, str]:

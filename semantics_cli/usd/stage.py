@@ -48,7 +48,7 @@ from semantics_cli.model import mesh as meshlib
 from semantics_cli.model import scene
 from semantics_cli.model.info import LightInfo, ObjectInfo, RenderSettings, StageInfo
 from semantics_cli.usd import camera as usdcam
-from semantics_cli.usd.curves import merge_curve_sets
+from semantics_cli.usd.curves import curves_note, merge_curve_sets
 from semantics_cli.usd.diagnostics import diagnostic_lines, tf_error_message, trap, usd_errors
 from semantics_cli.usd.geometry import IDENTITY, GprimReader, Local, Placed, place_copies, subdivision_warning
 from semantics_cli.usd.instancing import Frame
@@ -184,6 +184,9 @@ class StageScene:
             self._add_warnings(self._table.warnings)
             self._add_warnings(subdivision_warning([src.prim for src in self._table.sources.values()],
                                                    [src.name for src in self._table.sources.values()]))
+            self._add_warnings(curves_note([src.kind for src in self._table.sources.values()],
+                                           [src.name for src in self._table.sources.values()],
+                                           tessellation.curve_tolerance))
             self._add_warnings(diagnostic_lines(caught))
         table = self._table
         static = int(np.count_nonzero(~table.dynamic))
