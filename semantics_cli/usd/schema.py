@@ -333,13 +333,72 @@ def choose_encoding(stage: Usd.Stage, name: str | None) -> tuple[str, EncodingMe
     return name, encs[name]
 
 
-def _samples(attr: Usd.Attribute, frames: list[float]):
-    return [attr.Get(Usd.TimeCode(t)) for t in frames]
+def _encoding_layer(stage: Usd.Stage, name: str) -> Sdf.Layer:
+    """The layer of the stage's layer stack that holds encoding ``name`` (the strongest that describes it)."""
+    key = META_PREFIX + name
+    for layer in stage.GetLayerStack(includeSessionLayers=False):
+        if key in layer.customLayerData:
+            return layer
+    raise SchemaError(f"the stage has no encoding named {name!r}")
+
+
+def _anchor_paths(layer: Sdf.Layer, token: str) -> set[str]:
+    """Paths of the prim specs of ``layer`` that apply ``token`` themselves (the encoding's anchors).
+
+    The encoding is what ``encode`` wrote into its layer, at the anchors' own paths. On the
+    composed stage the same opinions also reach every prim that references, inherits or
+    specializes an anchor's namespace (an internal reference of a group holding anchors, e.g.
+    a PointInstancer prototype that references the scene's own assets): those prims would
+    carry the schema and the members' lists too, without being encoded objects.
+    """
+    found: set[str] = set()
+    stack = list(layer.pseudoRoot.nameChildren)
+    while stack:  # loop over the layer's prim specs: the anchors and the overs above them
+        spec = stack.pop()
+        api = spec.GetInfo("apiSchemas") if spec.HasInfo("apiSchemas") else None
+        if api is not None and token in api.GetAddedOrExplicitItems():
+            found.add(spec.path.pathString)
+        stack.extend(spec.nameChildren)
+    return found
+
+
+class _LayerAttrs:
+    """One anchor's encoding attributes as its layer holds them (time samples held like USD's, ints unblended)."""
+
+    def __init__(self, layer: Sdf.Layer, path: str, name: str):
+        self.layer, self.path, self.name = layer, Sdf.Path(path), name
+
+    def spec_path(self, field_name: str) -> Sdf.Path:
+        return self.path.AppendProperty(attr_name(self.name, field_name))
+
+    def has(self, field_name: str) -> bool:
+        spec = self.layer.GetAttributeAtPath(self.spec_path(field_name))
+        return spec is not None and (spec.HasDefaultValue() or self.layer.GetNumTimeSamplesForPath(spec.path) > 0)
+
+    def default(self, field_name: str):
+        spec = self.layer.GetAttributeAtPath(self.spec_path(field_name))
+        return spec.default if spec is not None and spec.HasDefaultValue() else None
+
+    def samples(self, field_name: str, frames: list[float]) -> list:
+        path = self.spec_path(field_name)
+        out = []
+        for t in frames:  # loop over the encoded frames
+            v = self.layer.QueryTimeSample(path, float(t))
+            if v is None:  # not written at this frame: the value held from the sample before (or after)
+                found, lower, _ = self.layer.GetBracketingTimeSamplesForPath(path, float(t))
+                v = self.layer.QueryTimeSample(path, lower) if found else self.default(field_name)
+            out.append(v)
+        return out
 
 
 @usd_errors
 def read_encoding(stage: Usd.Stage, name: str | None = None, with_blocks: bool = True) -> Encoding:
-    """Read an encoding back from a composed stage.
+    """Read an encoding back from a stage.
+
+    The objects are those of the anchors the encoding's own layer authors (see
+    :func:`_anchor_paths`), in the stage's namespace order, with the values that layer
+    holds: prims that compose an anchor's opinions through a reference, inherit or
+    specialize are not objects of the encoding.
 
     Raises
     ------
@@ -348,33 +407,34 @@ def read_encoding(stage: Usd.Stage, name: str | None = None, with_blocks: bool =
     """
     name, meta = choose_encoding(stage, name)
     frames = list(meta.frames)
+    layer = _encoding_layer(stage, name)
     objects: list[str] = []
     anchors: list[str] = []
     per_obj_codes: list[np.ndarray] = []  # (f, 3) each
     per_obj_blocks: list[list[np.ndarray]] = []  # per object: per frame
-    token = f"{API_NAME}:{name}"
+    own = _anchor_paths(layer, f"{API_NAME}:{name}")
     for prim in stage.Traverse(Usd.TraverseInstanceProxies(Usd.PrimAllPrimsPredicate)):
-        if prim.IsInstanceProxy() or token not in prim.GetAppliedSchemas():
-            continue
         path = prim.GetPath().pathString
-        r_attr = prim.GetAttribute(attr_name(name, ATTR_R))
-        if r_attr and r_attr.HasAuthoredValue():
+        if path not in own or prim.IsInstanceProxy():
+            continue
+        attrs = _LayerAttrs(layer, path, name)
+        if attrs.has(ATTR_R):
             codes = np.zeros((len(frames), 3), dtype=np.uint64)
             for c, fname in enumerate((ATTR_R, ATTR_G, ATTR_B)):
-                codes[:, c] = [int(v) for v in _samples(prim.GetAttribute(attr_name(name, fname)), frames)]
+                codes[:, c] = [int(v or 0) for v in attrs.samples(fname, frames)]
             objects.append(path)
             anchors.append(path)
             per_obj_codes.append(codes)
             if with_blocks:
-                vals = _samples(prim.GetAttribute(attr_name(name, ATTR_BLOCKS)), frames)
+                vals = attrs.samples(ATTR_BLOCKS, frames)
                 per_obj_blocks.append([np.asarray(v if v is not None else [], dtype=np.uint32) for v in vals])
-        mp = prim.GetAttribute(attr_name(name, ATTR_MEMBER_PATHS))
-        if mp and mp.HasAuthoredValue():
-            rel = list(mp.Get())
+        rel = attrs.default(ATTR_MEMBER_PATHS)
+        if rel is not None:
+            rel = list(rel)
             m = len(rel)
             codes = np.zeros((len(frames), m, 3), dtype=np.uint64)
             for c, fname in enumerate((ATTR_MEMBER_R, ATTR_MEMBER_G, ATTR_MEMBER_B)):
-                for f, v in enumerate(_samples(prim.GetAttribute(attr_name(name, fname)), frames)):
+                for f, v in enumerate(attrs.samples(fname, frames)):
                     codes[f, :, c] = np.asarray(v, dtype=np.uint64)
             base = prim.GetPath()
             for idx, rp in enumerate(rel):
@@ -382,8 +442,8 @@ def read_encoding(stage: Usd.Stage, name: str | None = None, with_blocks: bool =
                 anchors.append(path)
                 per_obj_codes.append(codes[:, idx])
             if with_blocks:
-                cats = _samples(prim.GetAttribute(attr_name(name, ATTR_MEMBER_BLOCKS)), frames)
-                cnts = _samples(prim.GetAttribute(attr_name(name, ATTR_MEMBER_COUNTS)), frames)
+                cats = attrs.samples(ATTR_MEMBER_BLOCKS, frames)
+                cnts = attrs.samples(ATTR_MEMBER_COUNTS, frames)
                 split = [np.split(np.asarray(cat, dtype=np.uint32), np.cumsum(np.asarray(cnt))[:-1])
                          for cat, cnt in zip(cats, cnts, strict=True)]
                 for idx in range(m):
