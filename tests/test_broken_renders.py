@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pxr import Gf, Sdf, Usd, UsdGeom  # noqa: E402, I001
+from pxr import Gf, Sdf, Usd, UsdGeom, Vt  # noqa: E402, I001
 
 import semantics_cli.usd  # noqa: F401  (registers the schema plugin before pxr loads)
 from semantics_cli.io import exr
@@ -284,3 +284,119 @@ def test_recast_object_query_equals_primary_hits():
         want = primary_hits(frame, cam, make_accelerator(), x + 0.5, y + 0.5)
         assert got.dtype == np.int32 and np.array_equal(got, want)
         assert np.unique(want).size > 10  # many objects seen
+
+
+# ------------------------------------------------------------------ nested scatter through an internal reference
+def _scatter_landscape(path: Path, rocks: int = 160, fields: int = 3) -> Path:
+    """A scattered landscape of the shape of arnold-usd's test_0237, built with the USD API.
+
+    ``/World/Assets/geo`` holds a ground ("mountain") and a PointInstancer of ``rocks`` tiny
+    rocks (sub-pixel at the test's resolution, many sharing one block); ``/World/Field`` is a
+    PointInstancer whose prototype *internally references* ``/World/Assets/geo``, so every field
+    copy holds a nested instancer; ``/World/Stash`` references the group too but is invisible.
+    The time range starts at 1009. Anchors of the encoding (the ground, the inner instancer)
+    are inside the referenced group, so their opinions reach the prototype and the stash.
+    """
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetStartTimeCode(1009)
+    stage.SetEndTimeCode(1012)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/World").GetPrim())
+    cam = UsdGeom.Camera.Define(stage, "/World/Cam")
+    cam.AddTranslateOp().Set(Gf.Vec3d(0, 6, 22))
+    cam.AddRotateXOp().Set(-18.0)
+    geo = "/World/Assets/geo"
+    ground = UsdGeom.Mesh.Define(stage, f"{geo}/Mountain")
+    ground.CreatePointsAttr([(-4, 0, -4), (4, 0, -4), (4, 0.6, 4), (-4, 0.6, 4)])
+    ground.CreateFaceVertexCountsAttr([4])
+    ground.CreateFaceVertexIndicesAttr([0, 3, 2, 1])
+    ground.CreateSubdivisionSchemeAttr("none")
+    scatter = UsdGeom.PointInstancer.Define(stage, f"{geo}/RockScatter")
+    rock = UsdGeom.Mesh.Define(stage, f"{geo}/RockScatter/Prototypes/Rock")
+    s = 0.03  # a 6 cm rock: a fifth of a pixel at 192 x 108
+    rock.CreatePointsAttr([(x * s, y * s + s, z * s) for z in (-1, 1) for y in (-1, 1) for x in (-1, 1)])
+    rock.CreateFaceVertexCountsAttr([4] * 6)
+    rock.CreateFaceVertexIndicesAttr([0, 2, 3, 1, 4, 5, 7, 6, 0, 1, 5, 4, 2, 6, 7, 3, 0, 4, 6, 2, 1, 3, 7, 5])
+    rock.CreateSubdivisionSchemeAttr("none")
+    scatter.CreatePrototypesRel().SetTargets([rock.GetPath()])
+    rng = np.random.default_rng(1009)
+    xz = rng.uniform(-3.5, 3.5, (rocks, 2))
+    pos = np.stack([xz[:, 0], 0.3 + 0.075 * xz[:, 1], xz[:, 1]], axis=1).astype(np.float32)  # on the slope
+    scatter.CreatePositionsAttr(Vt.Vec3fArray.FromNumpy(pos))
+    scatter.CreateProtoIndicesAttr(Vt.IntArray.FromNumpy(np.zeros(rocks, np.int32)))
+    field = UsdGeom.PointInstancer.Define(stage, "/World/Field")
+    patch = stage.DefinePrim("/World/Field/Prototypes/Patch", "Xform")
+    patch.GetReferences().AddInternalReference(Sdf.Path(geo))
+    field.CreatePrototypesRel().SetTargets([patch.GetPath()])
+    field.CreatePositionsAttr(Vt.Vec3fArray([Gf.Vec3f(8.5 * (i - fields // 2), 0, -9) for i in range(fields)]))
+    field.CreateProtoIndicesAttr(Vt.IntArray([0] * fields))
+    stash = stage.DefinePrim("/World/Stash", "Xform")
+    stash.GetReferences().AddInternalReference(Sdf.Path(geo))
+    UsdGeom.Imageable(stash).CreateVisibilityAttr(UsdGeom.Tokens.invisible)
+    stage.GetRootLayer().Save()
+    return path
+
+
+@pytest.fixture(scope="module")
+def landscape(tmp_path_factory):
+    """The landscape encoded (visible, frame 1009) and rendered honestly (mask and id at pixel centres)."""
+    d = tmp_path_factory.mktemp("landscape")
+    src = _scatter_landscape(d / "landscape.usda")
+    encode_scene(EncodeConfig(scene=src, output=d / "enc.usda", frames="1009", resolution=(W, H), bits=8,
+                              method="visible"))
+    render_sequence(RenderJobConfig(scene=d / "enc.usda", output=str(d / "r.####.exr"), spp=1, max_depth=1,
+                                    aovs=("mask", "id")))
+    return d
+
+
+def test_encoding_objects_are_the_stage_objects_not_their_referenced_copies(landscape):
+    from semantics_cli.usd import schema as usd_schema
+    from semantics_cli.usd.stage import StageScene
+
+    enc = usd_schema.read_encoding(StageScene.open(landscape / "enc.usda").stage)
+    # the objects as USD itself lists them: the ground and each rock, in place and per field copy
+    stage = Usd.Stage.Open(str(landscape / "landscape.usda"))
+    scatter = UsdGeom.PointInstancer(stage.GetPrimAtPath("/World/Assets/geo/RockScatter"))
+    rocks = len(scatter.GetPositionsAttr().Get())
+    fields = len(UsdGeom.PointInstancer(stage.GetPrimAtPath("/World/Field")).GetPositionsAttr().Get())
+    want = {"/World/Assets/geo/Mountain"} | {f"/World/Assets/geo/RockScatter/instance_{j}/Rock" for j in range(rocks)}
+    for i in range(fields):
+        base = f"/World/Field/instance_{i}/Patch"
+        want |= {f"{base}/Mountain"} | {f"{base}/RockScatter/instance_{j}/Rock" for j in range(rocks)}
+    assert len(enc.objects) == len(set(enc.objects)) == len(want) and set(enc.objects) == want
+    # the referencing prims compose the anchors' opinions (the leak the encoding must not read as objects)
+    encoded = Usd.Stage.Open(str(landscape / "enc.usda"))
+    for leaked in ("/World/Field/Prototypes/Patch/Mountain", "/World/Stash/RockScatter"):
+        assert f"{usd_schema.API_NAME}:{enc.name}" in encoded.GetPrimAtPath(leaked).GetAppliedSchemas()
+
+
+def test_nested_scatter_through_a_reference_verifies(landscape):
+    rep = decode(landscape / "enc.usda", landscape / "r.####.exr", landscape / "s.####.json", cutoff=0.2)
+    (frame,) = rep.frames
+    doc = json.loads(Path(frame.output).read_text())
+    v = doc["verification"]
+    assert frame.status == "verified", v["failures"]
+    assert v["erased"]["blocks"] == 0 and v["recast"]["mismatches"] == 0
+    assert not any("no longer on the stage" in n for n in v["notes"])
+    # the shape the check has to cope with: many sub-pixel rocks, several of them sharing one code
+    seen = [o for o in doc["objects"] if "/RockScatter/" in o["path"] and o["visible_pixels"] > 0]
+    assert len(seen) > 100 and v["shared_codes"]["count"] > 10
+    assert doc["frame"] == 1009
+
+
+def test_erased_nested_rock_fails(landscape, tmp_path):
+    parts = exr.read_exr(landscape / "r.1009.exr")
+    manifest = json.loads(parts[aovs.PART_MASK].attributes[aovs.H_ID_MANIFEST])
+    ids = parts[aovs.PART_MASK].pixels[..., parts[aovs.PART_MASK].channels.index(aovs.ID_CHANNEL)]
+    values, counts = np.unique(ids[ids > 0], return_counts=True)
+    nested = [(c, manifest[str(v - 1)]) for v, c in zip(values.tolist(), counts.tolist(), strict=True)
+              if manifest[str(v - 1)].startswith("/World/Field/instance_1/Patch/RockScatter/")]
+    rock = max(nested)[1]
+    n = erase(landscape / "r.1009.exr", tmp_path / "r.1009.exr", rock)
+    assert n > 0
+    rep = decode(landscape / "enc.usda", tmp_path / "r.####.exr", tmp_path / "s.####.json", cutoff=0.2)
+    (frame,) = rep.frames
+    v = json.loads(Path(frame.output).read_text())["verification"]
+    assert frame.status == "failed"
+    line = next(f for f in v["failures"] if "erased" in f)
+    assert rock in line and [it["path"] for it in v["erased"]["items"]] == [rock]
