@@ -184,8 +184,9 @@ def test_corpus_cli_on_stages_made_here(tmp_path):
                         "broken.usda": "refused"}
     steps = {Path(r["path"]).name: [s["step"] for s in r["steps"]]
              for r in json.loads((out / "results.json").read_text())}
-    assert steps["good.usda"] == ["info", "encode:bbox", "encode:edges", "encode:exact", "encode:visible", "render",
-                                  "decode"]
+    methods = ("bbox", "edges", "exact", "visible")
+    assert steps["good.usda"] == ["info", *(f"encode:{m}" for m in methods),
+                                  *(f"{s}:{m}" for m in methods for s in ("render", "decode"))]
     md = (out / "report.md").read_text()
     assert "| `good.usda` | ok |" in md and "Verdicts: no-geometry 1, ok 2, refused 1" in md
 

@@ -1,5 +1,11 @@
 """``make corpus``: every stage of a folder through info, encode, render and decode.
 
+Each stage is encoded with every coverage method (``bbox``, ``edges``, ``exact``,
+``visible``) and each encoding is rendered and decoded: an honest render must
+verify whichever method made its codes (a frame that fails verification is a
+``crash``; one that ends in a one-line decode error, e.g. too many neighbours
+within the cutoff, is ``refused``).
+
 For each root stage (``.usda``, ``.usdc``, ``.usd``, ``.usdz``; files that are only
 sublayered or referenced by others are still tried) the run records, per step,
 ``ok``, ``refused`` (a clear one-line ScenesemError: the stage is not usable for
@@ -87,26 +93,34 @@ def run_stage(path: Path, out: Path, spp: int, resolution: tuple[int, int]) -> S
     tag = "_".join(path.with_suffix("").parts[-3:])
     work = out / tag
     frames = f"{info.start_time:g}"
-    encoded = None
+    encoded = {}
     for method in METHODS:
         enc_path = work / f"{method}.usda"
         rep = _step(res, f"encode:{method}", lambda m=method, p=enc_path: encode_scene(EncodeConfig(
             scene=path, output=p, camera=camera, method=m, frames=frames, resolution=resolution, bits=8)))
-        if rep is not None and method == "visible":
-            encoded = enc_path
-    if encoded is None:
-        return res
-    pattern = str(work / "r.####.exr")
-    rendered = _step(res, "render", lambda: render_sequence(RenderJobConfig(
-        scene=encoded, output=pattern, spp=spp, max_depth=4, workers=1)))
-    if rendered is None:
-        return res
-    dec = _step(res, "decode", lambda: decode_sequence(DecodeConfig(
-        encoded=encoded, renders=pattern, output=str(work / "s.####.json"))))
-    if dec is not None and dec.exit_code != 0:
-        res.steps[-1] = StepResult("decode", "crash", "verification failed: " + "; ".join(dec.summary_lines())[:300],
-                                   res.steps[-1].seconds)
+        if rep is not None:
+            encoded[method] = enc_path
+    # every encoding is rendered and decoded: an honest render verifies whatever method made its codes
+    for method, enc_path in encoded.items():
+        pattern = str(work / f"{method}.####.exr")
+        rendered = _step(res, f"render:{method}", lambda p=enc_path, o=pattern: render_sequence(RenderJobConfig(
+            scene=p, output=o, spp=spp, max_depth=4, workers=1)))
+        if rendered is None:
+            continue
+        dec = _step(res, f"decode:{method}", lambda p=enc_path, o=pattern, m=method: decode_sequence(DecodeConfig(
+            encoded=p, renders=o, output=str(work / f"{m}.####.json"))))
+        if dec is not None and dec.exit_code != 0:
+            res.steps[-1] = decode_verdict(res.steps[-1], dec)
     return res
+
+
+def decode_verdict(step: StepResult, dec) -> StepResult:
+    """A decode that did not verify every frame: ``crash`` when a frame failed verification (an honest render
+    must verify), ``refused`` when frames ended in a one-line error only (e.g. too many neighbours)."""
+    summary = "; ".join(dec.summary_lines())[:300]
+    if any(f.status == "failed" and not f.error for f in dec.frames):
+        return StepResult(step.step, "crash", "verification failed: " + summary, step.seconds)
+    return StepResult(step.step, "refused", summary, step.seconds)
 
 
 def write_report(results: list[StageResult], out: Path, root: Path) -> None:
