@@ -226,3 +226,26 @@ def test_skinned_mesh_topology_change_is_seen(tmp_path):
 
     assert volume(1.0) > 0 and volume(3.0) > 0  # read twice with one topology
     assert volume(7.0) < 0  # the faces turned over at 6
+
+
+def test_skinned_prototype_of_a_point_instancer_equals_the_baked_stage(tmp_path):
+    """The leg as a PointInstancer's prototype: every instance skinned, placed by the instancer."""
+    asset = tmp_path / "leg.usda"
+    S.build_skinned_stage(asset)
+    path = tmp_path / "crowd.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(10)
+    pi = UsdGeom.PointInstancer.Define(stage, "/Crowd")
+    proto = stage.DefinePrim("/Crowd/Protos/Leg")
+    proto.GetReferences().AddReference(str(asset), "/World")
+    pi.CreatePrototypesRel().SetTargets([proto.GetPath()])
+    pi.CreateProtoIndicesAttr([0, 0, 0])
+    pi.CreatePositionsAttr([(0, 0, 0), (5, 0, 0), (0, 0, 5)])
+    stage.GetRootLayer().Save()
+    scene = StageScene.open(path)
+    baked = StageScene.open(S.baked_copy(path, tmp_path / "crowd.baked.usdc"))
+    assert len(scene.objects) == 3 * 6 and scene.objects == baked.objects
+    for t in (1.0, 7.0):
+        a, b = scene.frame(t), baked.frame(t)
+        assert np.abs(a.vertices - b.vertices).max() < 2e-6 and np.abs(a.bounds - b.bounds).max() < 2e-6
