@@ -152,7 +152,11 @@ render_options = _stack(
                       "newer to read; piz, zips, rle and none trade size for speed (scenesem bench --section "
                       "decode measures them)."),
     click.option("--aovs", "aov_kinds", default=",".join(DEFAULT_AOV_KINDS), show_default=True, callback=parse_aovs,
-                 help="Comma-separated AOVs: " + ",".join(AOV_KINDS) + "."),
+                 help="Comma-separated AOVs: " + ",".join(AOV_KINDS) + " (motion: forward/backward flow and "
+                      "occlusion in pixels, x right, y down, in the aux part)."),
+    click.option("--motion-step", default=1.0, show_default=True, type=click.FloatRange(0.0, min_open=True),
+                 help="Time codes from a frame to the neighbours its motion AOV goes to (t - S and t + S); a "
+                      "neighbour outside the stage's authored range is held: that side's flow is 0."),
     click.option("--denoise", is_flag=True,
                  help="Also write the beauty denoised by Intel Open Image Denoise (EXR part beauty_denoised; "
                       "needs pip install 'scenesem[denoise]')."),

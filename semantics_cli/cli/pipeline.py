@@ -144,7 +144,7 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
 @click.option("--resume", is_flag=True, help="Keep frames whose file reads back whole and whose header says they were made from this layer with these settings (spp, depth, seed, clamp, filter, traversal, AOVs, camera, resolution); redo the rest.")
 @guarded
 def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_filter, beauty_float, max_depth,
-           seed, clamp, traversal, compression, aov_kinds, denoise, resume):
+           seed, clamp, traversal, compression, aov_kinds, motion_step, denoise, resume):
     """Path-trace frames into multi-part EXRs with beauty, mask, id, depth, normal and Cryptomatte.
 
     \b
@@ -153,6 +153,7 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
       scenesem render out/table.encoded.usda -o 'r/t.####.exr' --frames 1-24 --spp 16 --resume
       scenesem render data/table.usda -o 'r/plain.####.exr' --aovs beauty,id,crypto --resolution 640x360
       scenesem render out/table.encoded.usda -o 'r/t.####.exr' --spp 8 --denoise
+      scenesem render out/table.encoded.usda -o 'r/t.####.exr' --aovs beauty,mask,id,depth,motion --spp 16
     """
     from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
 
@@ -160,7 +161,7 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
         scene=Path(scene), output=output, name=name, frames=frames, spp=spp, max_depth=max_depth,
         resolution=resolution, camera=camera, aovs=aov_kinds, workers=workers or (os.cpu_count() or 1), seed=seed,
         resume=resume, beauty_float=beauty_float, filter=pixel_filter, clamp=clamp, denoise=denoise,
-        traversal=traversal, compression=compression,
+        traversal=traversal, compression=compression, motion_step=motion_step,
     )  # fmt: skip
     report = run_with_bar(lambda cb: render_sequence(cfg, cb), "rendering")
     for n in report.notes:
@@ -239,7 +240,7 @@ def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, c
 @click.option("--resume", is_flag=True, help="Keep finished frames that read back whole and were made from this encoding with these settings; redo the rest.")
 @guarded
 def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples, resolution, spp, max_depth, seed,
-            clamp, traversal, compression, aov_kinds, denoise, cutoff, strict, scheduler, tls_ca_file, tls_cert, tls_key, workers, dashboard,
+            clamp, traversal, compression, aov_kinds, motion_step, denoise, cutoff, strict, scheduler, tls_ca_file, tls_cert, tls_key, workers, dashboard,
             retries, batch, resume):
     """Encode once, then render and decode every frame as Dask tasks.
 
@@ -257,6 +258,7 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
       scenesem run data/table.usda -o out/ --resume --dashboard
       scenesem run data/table.usda -o sem/ --aovs mask,id --bits 16 --resolution 1920x1080
       scenesem run data/table.usda -o out/ --spp 8 --denoise
+      scenesem run data/table.usda -o out/ --aovs beauty,mask,id,depth,motion --frames 1-24
       scenesem run scene.usda -o /shared/out --scheduler tls://head:8786 \\
           --tls-ca-file ca.pem --tls-cert node.pem --tls-key node.key
     """
@@ -268,7 +270,7 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
             Path(scene), Path(out_dir), frames=frames, name=name, resume=resume, retries=retries, batch=batch,
             encode=dict(camera=camera, bits=bits, layout=layout, method=method, samples=samples, resolution=resolution),
             render=dict(spp=spp, max_depth=max_depth, seed=seed, clamp=clamp, aovs=aov_kinds, denoise=denoise,
-                        traversal=traversal, compression=compression),
+                        traversal=traversal, compression=compression, motion_step=motion_step),
             decode=dict(cutoff=cutoff, strict=strict),
             scheduler=scheduler, workers=workers, dashboard=dashboard, tls=tls_files(tls_ca_file, tls_cert, tls_key),
         )  # fmt: skip

@@ -11,7 +11,12 @@ cannot write mixed uint/float parts exactly from Python):
     normal; ``albedo.R, .G, .B`` - the first-hit albedo averaged over the beauty's samples
     (filtered like the beauty: the denoiser's guide, also useful alone); ``mask_preview.R, .G, .B`` - the paper's shader colour
     ``code / (2**n - 1)`` (Appendix A) for viewing only, exact for n <= 24 (AOV kind
-    ``preview``: written with the mask when asked for, as by default).
+    ``preview``: written with the mask when asked for, as by default); with AOV kind ``motion``:
+    ``flow_fwd.X, .Y`` and ``flow_bwd.X, .Y`` - where the pixel-centre hit's surface point is at
+    t + step (forward) and t - step (backward), projected with that frame's camera, minus where it
+    is at t, in pixels, x right, y down (:data:`FLOW_CONVENTION`, also in the part's header);
+    ``flow_fwd.occluded``, ``flow_bwd.occluded`` - 1 where that point is hidden, off screen or
+    behind the camera at t +/- step (see :mod:`semantics_cli.model.motion`).
 ``beauty_denoised`` (same pixel type as ``beauty``, only with ``--denoise``)
     ``R, G, B, A`` - the beauty denoised by Intel Open Image Denoise (guided by
     the first-hit albedo and normal of the beauty's samples); A is the beauty's.
@@ -52,6 +57,18 @@ NORMAL_CHANNELS = ("N.X", "N.Y", "N.Z")
 ALBEDO_CHANNELS = ("albedo.R", "albedo.G", "albedo.B")
 PREVIEW_CHANNELS = ("mask_preview.R", "mask_preview.G", "mask_preview.B")
 ID_CHANNEL = "id.object"
+#: the motion AOV's channels in the ``aux`` part: forward then backward, each X, Y, occluded
+FLOW_FWD_CHANNELS = ("flow_fwd.X", "flow_fwd.Y", "flow_fwd.occluded")
+FLOW_BWD_CHANNELS = ("flow_bwd.X", "flow_bwd.Y", "flow_bwd.occluded")
+MOTION_CHANNELS = FLOW_FWD_CHANNELS + FLOW_BWD_CHANNELS
+#: The sign and axis convention of the flow channels (the ``scenesem/flowConvention`` header of the aux part).
+FLOW_CONVENTION = (
+    "pixels, x right, y down; flow_fwd = position at t+step minus position at t (forward: where the surface "
+    "point seen through the pixel centre at t goes), flow_bwd = position at t-step minus position at t; "
+    "occluded = 1 where the point is hidden, off screen or behind the camera at that time (flow 0 where it "
+    "cannot be carried); Cycles Vector = (flow_bwd.X, -flow_bwd.Y, -flow_fwd.X, flow_fwd.Y) with y up; "
+    "FSR/DLSS current-to-previous motion = flow_bwd (step 1)"
+)
 
 #: header keys (string/int attributes on every part)
 H_VERSION = "scenesem/version"
@@ -77,6 +94,13 @@ H_CLAMP = "scenesem/clamp"
 H_FILTER = "scenesem/filter"
 H_TRAVERSAL = "scenesem/traversal"  # the beauty's Embree traversal (robust | fast); render --resume only
 H_AOVS = "scenesem/aovs"
+#: the motion AOV: its step (time codes), the neighbour times the flow goes to ("held" outside the authored
+#: range: that side's flow and occlusion are 0), the convention (:data:`FLOW_CONVENTION`)
+H_MOTION_STEP = "scenesem/motionStep"
+H_FLOW_FWD_TIME = "scenesem/flowFwdTime"
+H_FLOW_BWD_TIME = "scenesem/flowBwdTime"
+H_FLOW_CONVENTION = "scenesem/flowConvention"
+FLOW_HELD = "held"
 H_SCENESEM_VERSION = "scenesem/scenesemVersion"
 #: header key -> the semantics JSON ``provenance`` field it fills
 PROVENANCE_KEYS = {
@@ -99,12 +123,13 @@ PROVENANCE_KEYS = {
 #: JSON list of [path, path] pairs whose Cryptomatte IDs collide (CryptoObject part, only when any do)
 H_CRYPTO_COLLISIONS = "scenesem/cryptomatteCollisions"
 
-AOV_KINDS = ("beauty", "mask", "id", "depth", "normal", "albedo", "crypto", "preview")
-#: What a render writes when not told (``albedo`` is opt-in; ``--denoise`` computes it and writes it too).
+AOV_KINDS = ("beauty", "mask", "id", "depth", "normal", "albedo", "crypto", "preview", "motion")
+#: What a render writes when not told (``albedo`` and ``motion`` are opt-in; ``--denoise`` computes the
+#: albedo and writes it too).
 #: ``preview`` (the float ``mask_preview`` channels, for looking at the mask in any EXR viewer) is in the
 #: default set but not implied by ``mask``: a semantics-only job (``--aovs mask,id``) does not pay for
 #: writing a second, float copy of the codes (as costly as tracing the mask rays at 1080p).
-DEFAULT_AOV_KINDS = tuple(k for k in AOV_KINDS if k != "albedo")
+DEFAULT_AOV_KINDS = tuple(k for k in AOV_KINDS if k not in ("albedo", "motion"))
 #: The EXR codecs ``render`` and ``run`` write with (``--compression``), all lossless: the mask, id and
 #: Cryptomatte parts must stay exact. zip, the default, is read by every OpenEXR reader; zstd needs 3.5.
 COMPRESSIONS = ("zip", "zips", "piz", "rle", "none", "zstd")

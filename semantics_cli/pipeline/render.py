@@ -9,6 +9,7 @@ exists and reads back valid for the same encoding and settings.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time as _time
 from dataclasses import dataclass, field
@@ -61,6 +62,8 @@ class RenderJobConfig:
     traversal: str = "robust"
     #: EXR codec of every part (lossless; see :data:`semantics_cli.model.aovs.COMPRESSIONS`)
     compression: str = "zip"
+    #: time codes between a frame and the neighbours its motion AOV goes to (``--motion-step``)
+    motion_step: float = 1.0
 
 
 @dataclass
@@ -212,6 +215,7 @@ def provenance(plan: RenderPlan, cfg: RenderJobConfig) -> dict:
         aovs.H_TRAVERSAL: str(cfg.traversal),
         aovs.H_AOVS: ",".join(cfg.aovs),
         aovs.H_SCENESEM_VERSION: __version__,
+        **({aovs.H_MOTION_STEP: repr(float(cfg.motion_step))} if "motion" in cfg.aovs else {}),
     }
 
 
@@ -263,10 +267,12 @@ def collision_warning(a: str, b: str) -> str:
 
 
 def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, objects, codes, collisions=None,
-                denoised=None):
+                denoised=None, motion=None):
     """Turn a RenderResult into the EXR parts of :mod:`semantics_cli.model.aovs`.
 
     ``denoised`` (h, w, 3) float32, when given, becomes the ``beauty_denoised`` part (alpha: the beauty's).
+    ``motion`` (a :class:`semantics_cli.pipeline.motion.MotionArrays`), when given, adds the flow channels
+    to the ``aux`` part, and its neighbour times and convention to the headers.
 
     ``collisions`` are the Cryptomatte ID collisions among ``objects``
     (:func:`crypto_collisions`, computed when None); they are named in the
@@ -278,6 +284,9 @@ def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, object
 
     want = set(cfg.aovs)
     head = _headers(plan, cfg, t, objects, codes)
+    if motion is not None:
+        head[aovs.H_FLOW_FWD_TIME] = aovs.FLOW_HELD if motion.fwd_time is None else repr(float(motion.fwd_time))
+        head[aovs.H_FLOW_BWD_TIME] = aovs.FLOW_HELD if motion.bwd_time is None else repr(float(motion.bwd_time))
     parts = []
     if "beauty" in want:
         beauty = np.ascontiguousarray(result.beauty, dtype=np.float32)
@@ -312,10 +321,15 @@ def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, object
             aux_channels.extend(aovs.PREVIEW_CHANNELS)
             preview = (table.astype(np.float64) / float(2**bits - 1)).astype(np.float32)
             aux_planes.append(np.take(preview, rows, axis=0))
+    aux_head = dict(head)
+    if motion is not None:
+        aux_channels.extend(aovs.MOTION_CHANNELS)
+        aux_planes.append(motion.planes())
+        aux_head[aovs.H_FLOW_CONVENTION] = aovs.FLOW_CONVENTION
     if aux_channels:
         aux = aux_planes[0] if len(aux_planes) == 1 else np.concatenate(aux_planes, axis=-1)
         aux = np.ascontiguousarray(aux, dtype=np.float32)
-        parts.append(ExrPart(aovs.PART_AUX, tuple(aux_channels), aux, "float", dict(head)))
+        parts.append(ExrPart(aovs.PART_AUX, tuple(aux_channels), aux, "float", aux_head))
     uint_channels: list[str] = []
     uint_columns: list[np.ndarray] = []
     if with_mask:
@@ -423,6 +437,8 @@ class RenderSession:
             require_denoiser()
             if "beauty" not in cfg.aovs:
                 raise RenderError("--denoise needs the beauty AOV")
+        if not (np.isfinite(cfg.motion_step) and cfg.motion_step > 0):
+            raise RenderError(f"the motion step must be a positive number of time codes, got {cfg.motion_step}")
         self.cfg = cfg
         self.stage = StageScene.open(cfg.scene)
         self.plan, self.notes = plan_render(self.stage, cfg)
@@ -431,6 +447,11 @@ class RenderSession:
         self.accel.expect_still_rays = still_camera(self.stage, self.plan)
         self.pool = RenderPool(cfg.workers) if cfg.workers > 1 else None  # workers start on the first frame
         self.warnings: list[str] = list(self.plan.warnings)
+        self.motion = None
+        if "motion" in cfg.aovs:
+            from semantics_cli.pipeline.motion import MotionTracker
+
+            self.motion = MotionTracker(cfg.motion_step, self.stage.authored_range)
         self.crypto_collisions: list[tuple[str, str]] = []
         if "crypto" in cfg.aovs:
             self.crypto_collisions = crypto_collisions(self.stage.objects)
@@ -456,43 +477,104 @@ class RenderSession:
         if cfg.resume and path.exists() and _valid_existing(path, plan, cfg, t):
             return RenderFrameResult(t, path, True, 0.0)
         t0 = _time.perf_counter()
-        frame, light_warn = shaded_frame(stage, t)
-        self.warnings.extend(w for w in list(light_warn) + list(stage.warnings) if w not in self.warnings)
-        camera = stage.camera(plan.camera, t, plan.width, plan.height, plan.conform)
-        codes = _frame_codes(plan, t)
         want = set(cfg.aovs)
         # only the passes asked for run; mask and id both come from the primary-hit object pass
         passes = {"object_id"} | ({"beauty"} & want) | ({"depth", "normal", "crypto"} & want)
         if "beauty" in want and ("albedo" in want or cfg.denoise):
             passes.add("albedo")  # the albedo AOV and the denoiser's guides come from the beauty's samples
+        if self.motion is not None:
+            passes.add("hits")  # the pixel-centre hits' triangles and barycentrics, what the flow carries
+        prep = self._prepare(t)
+        neighbours = []
+        if self.motion is not None:  # the neighbours' pixel-centre passes first: the accelerator ends on this frame
+            for n in self.motion.neighbours(t):  # forward, backward
+                other = None if n is None else self._prepare(n)
+                if other is not None and other.centre is None:
+                    other.centre = self._trace_centre(other, passes & CENTRE_PASSES_OF_RENDER, n)
+                    self.motion.extra_centre_traces += 1
+                neighbours.append(other)
+        kept = prep.centre  # this frame's centre pass, traced as an earlier frame's neighbour
+        traced_passes = frozenset(passes - CENTRE_PASSES_OF_RENDER if kept is not None else passes)
         rcfg = RenderConfig(
-            aovs=frozenset(passes),
-            spp=cfg.spp, max_depth=cfg.max_depth, seed=cfg.seed, frame_index=sample_frame_index(t),
-            workers=cfg.workers, filter=cfg.filter, clamp=cfg.clamp, traversal=cfg.traversal,
+            aovs=traced_passes, spp=cfg.spp, max_depth=cfg.max_depth, seed=cfg.seed,
+            frame_index=sample_frame_index(t), workers=cfg.workers if traced_passes else 1, filter=cfg.filter,
+            clamp=cfg.clamp, traversal=cfg.traversal,
         )  # fmt: skip
         # traced relative to the static geometry when it lies far from the origin (float32 Embree)
-        world = (frame, camera)
-        frame, camera = recentre(frame, camera, trace_origin(frame))
+        frame, camera = prep.traced, prep.traced_camera
         self.accel.update(frame)
         try:
             # the mask words are gathered per object by build_parts, not by the film
-            result = render_frame(frame, camera, rcfg, accel=self.accel, pool=self.pool)
+            result = render_frame(frame, camera, rcfg, accel=self.accel, pool=self.pool if rcfg.aovs else None)
         except MemoryError as exc:
             raise RenderError(f"out of memory rendering frame {t:g}: lower --spp or the resolution") from exc
+        motion_arrays = None
+        if self.motion is not None:
+            if kept is not None:
+                self.motion.extra_centre_traces -= 1  # traced for a neighbour, used for itself
+                result = dataclasses.replace(result, **{k: v for k, v in kept.items() if k in _RESULT_CENTRE})
+            else:
+                prep.centre = {k: getattr(result, k) for k in _RESULT_CENTRE if getattr(result, k) is not None}
+            motion_arrays = self.motion.compute(stage, prep, *neighbours)
+            self._motion_warnings()
+            self.motion.forget_before(t)
+            self.motion.put(prep)
         denoised = None
         if cfg.denoise:
             from semantics_cli.render.denoise import denoise_beauty
 
             denoised = denoise_beauty(result.beauty[..., :3], result.albedo, result.guide_normal)
-        parts = build_parts(result, plan, cfg, t, stage.objects, codes, self.crypto_collisions, denoised)
+        codes = _frame_codes(plan, t)
+        parts = build_parts(result, plan, cfg, t, stage.objects, codes, self.crypto_collisions, denoised,
+                            motion_arrays)
         path.parent.mkdir(parents=True, exist_ok=True)
         write_exr(path, parts, compression={"*": cfg.compression})
         dt = _time.perf_counter() - t0
         sps = plan.width * plan.height * cfg.spp / dt if dt > 0 else 0.0
         if not keep_parts:
             return RenderFrameResult(t, path, False, dt, sps)
-        scene = RenderedScene(Path(cfg.scene), world[0], world[1], frame, camera, self.accel)
+        scene = RenderedScene(Path(cfg.scene), prep.frame, prep.camera, frame, camera, self.accel)
         return RenderFrameResult(t, path, False, dt, sps, parts, scene)
+
+    def _prepare(self, t: float):
+        """Frame ``t``'s shaded world frame, camera and what is traced (kept from a neighbour's use when it was)."""
+        from semantics_cli.pipeline.motion import FramePrep
+
+        if self.motion is not None:
+            kept = self.motion.get(t)
+            if kept is not None:
+                return kept
+        frame, light_warn = shaded_frame(self.stage, t)
+        self.warnings.extend(w for w in list(light_warn) + list(self.stage.warnings) if w not in self.warnings)
+        plan = self.plan
+        camera = self.stage.camera(plan.camera, t, plan.width, plan.height, plan.conform)
+        traced, traced_camera = recentre(frame, camera, trace_origin(frame))
+        prep = FramePrep(t, frame, camera, traced, traced_camera, list(light_warn))
+        if self.motion is not None:
+            self.motion.put(prep)
+        return prep
+
+    def _trace_centre(self, prep, passes, t: float) -> dict:
+        """The pixel-centre pass alone of a neighbour frame (kept for its own render later)."""
+        from semantics_cli.render import RenderConfig, render_frame
+
+        rcfg = RenderConfig(aovs=frozenset(passes), spp=1, seed=self.cfg.seed, frame_index=sample_frame_index(t),
+                            workers=self.cfg.workers)
+        self.accel.update(prep.traced)
+        result = render_frame(prep.traced, prep.traced_camera, rcfg, accel=self.accel, pool=self.pool)
+        return {k: getattr(result, k) for k in _RESULT_CENTRE if getattr(result, k) is not None}
+
+    def _motion_warnings(self) -> None:
+        for path, when in self.motion.varying_topology.items():  # objects that cannot be carried (few)
+            line = (f"motion: {path} changes its triangle count or disappears between frames (first at time "
+                    f"{when:g}): the flow of its pixels towards such a frame is 0 and marked occluded")
+            if line not in self.warnings:
+                self.warnings.append(line)
+
+
+#: The render's pixel-centre passes (``render.config.AOV_NAMES``) and the RenderResult fields they fill.
+CENTRE_PASSES_OF_RENDER = frozenset({"object_id", "depth", "normal", "hits"})
+_RESULT_CENTRE = ("object_id", "depth", "normal", "prim", "bary")
 
 
 def still_camera(stage, plan: RenderPlan) -> bool:

@@ -16,8 +16,9 @@ from semantics_cli.model.aovs import CRYPTO_RANKS
 from semantics_cli.render.accel import BACKENDS
 from semantics_cli.render.film import FILTERS
 
-#: AOVs ``render_frame`` can produce (``mask`` comes with ``object_id``).
-AOV_NAMES = ("beauty", "object_id", "depth", "normal", "albedo", "crypto")
+#: AOVs ``render_frame`` can produce (``mask`` comes with ``object_id``; ``hits``: the pixel-centre hit's
+#: triangle and barycentrics, what the motion AOV carries, see :mod:`semantics_cli.model.motion`).
+AOV_NAMES = ("beauty", "object_id", "depth", "normal", "albedo", "crypto", "hits")
 #: How ``workers > 1`` run (``parallel.RenderPool``).
 PARALLEL_KINDS = ("process", "thread")
 #: Embree traversal of the beauty's closest-hit and shadow rays (``RenderConfig.traversal``).

@@ -390,8 +390,11 @@ class FrameFilm:
         if "crypto" in aovs:
             self.arrays["crypto_ids"] = np.full((num, ranks), -1, dtype=np.int32)
             self.arrays["crypto_coverage"] = np.zeros((num, ranks), dtype=np.float32)
-        if aovs & {"object_id", "depth", "normal"}:
+        if aovs & {"object_id", "depth", "normal", "hits"}:
             self.arrays["object_id"] = np.full(num, -1, dtype=np.int32)
+        if "hits" in aovs:
+            self.arrays["prim"] = np.full(num, -1, dtype=np.int64)
+            self.arrays["bary"] = np.zeros((num, 2), dtype=np.float32)
         if "depth" in aovs:
             self.arrays["depth"] = np.full(num, np.inf, dtype=np.float32)
         if "normal" in aovs:
@@ -457,4 +460,7 @@ class FrameFilm:
             out["depth"] = a["depth"].reshape(h, w)
         if "normal" in self.aovs:
             out["normal"] = a["normal"].reshape(h, w, 3)
+        if "hits" in self.aovs:
+            out["prim"] = a["prim"].reshape(h, w)
+            out["bary"] = a["bary"].reshape(h, w, 2)
         return out

@@ -105,6 +105,10 @@ class RenderResult:
         First-hit albedo averaged over the beauty's samples (zeros where they all missed).
     guide_normal : (h, w, 3) float32
         Unit average of the beauty samples' first-hit shading normals (zeros on background).
+    prim : (h, w) int64
+        AOV ``hits``: the triangle (index into ``frame.triangles``) hit by the pixel-centre ray, -1 for background.
+    bary : (h, w, 2) float32
+        AOV ``hits``: Embree's barycentrics (u, v) of that hit: the point is ``(1 - u - v) a + u b + v c``.
     """
 
     beauty: np.ndarray | None
@@ -118,6 +122,8 @@ class RenderResult:
     warnings: tuple[str, ...] = ()
     albedo: np.ndarray | None = None
     guide_normal: np.ndarray | None = None
+    prim: np.ndarray | None = None
+    bary: np.ndarray | None = None
 
 
 def render_frame(
@@ -217,6 +223,8 @@ def render_frame(
         warnings=tuple(frame.warnings) + tuple(warnings),
         albedo=arrays.get("albedo"),
         guide_normal=arrays.get("guide_normal"),
+        prim=arrays.get("prim"),
+        bary=arrays.get("bary"),
     )
 
 

@@ -43,7 +43,10 @@ Russian roulette survives with probability ``min(1, max(beta * eta_scale))``.
 ``max_depth = 1`` is direct lighting only.
 
 Centre tiles (:func:`trace_centre_tile`) trace one ray per pixel centre for
-the ``object_id``, ``depth`` and ``normal`` AOVs: never filtered or averaged.
+the ``object_id``, ``depth``, ``normal`` and ``hits`` AOVs: never filtered or averaged.
+``hits`` is the hit triangle (``prim``, an index into ``FrameScene.triangles``)
+and Embree's barycentrics ``bary`` = (u, v) of it, the point being
+``(1 - u - v) a + u b + v c`` of its corners: what the motion AOV carries.
 ``depth`` is the camera-space Z distance (along the view axis, -z_cam) of the
 hit, ``inf`` on background; ``normal`` is the world shading normal flipped
 towards the camera, zeros on background. The per-material scattering and light
@@ -122,9 +125,10 @@ def trace_tile(ctx: FrameContext, tile: Tile) -> TileOutput:
 
 
 def trace_centre_tile(ctx: FrameContext, tile: Tile, clock: StageClock) -> dict:
-    """``object_id`` (and ``depth``/``normal`` when asked) of one ray per pixel centre."""
+    """``object_id`` (and ``depth``/``normal``/``hits`` when asked) of one ray per pixel centre."""
     aovs = ctx.config.aovs
-    if "depth" not in aovs and "normal" not in aovs and hasattr(ctx.accel, "closest_objects_prepared"):
+    lean = not aovs & {"depth", "normal", "hits"}
+    if lean and hasattr(ctx.accel, "closest_objects_prepared"):
         # the mask/id pass: the hit objects alone (same hits as intersect, nothing else gathered), through
         # the same pixel-centre rays as every other frame of a still camera (prepared once per process)
         o, d, tfar = _centre_rays(ctx, tile)
@@ -138,6 +142,9 @@ def trace_centre_tile(ctx: FrameContext, tile: Tile, clock: StageClock) -> dict:
     hits = ctx.accel.intersect(rays.origins, rays.directions, rays.tmax)
     clock.lap("centre_intersect")
     arrays = {"object_id": hits.object.astype(np.int32)}
+    if "hits" in aovs:  # the hit triangle (index into the frame's triangles, -1: none) and Embree's barycentrics
+        arrays["prim"] = hits.prim.astype(np.int64)
+        arrays["bary"] = np.stack([hits.u, hits.v], axis=1).astype(np.float32)
     if "depth" in aovs or "normal" in aovs:
         hit = np.flatnonzero(hits.hit)
         h = hits.take(hit)

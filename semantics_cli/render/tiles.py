@@ -1,7 +1,7 @@
 """Work units of a frame: tiles, the sample passes inside a tile, and what a traced tile reports.
 
 A frame is split into tiles of consecutive pixels (row-major): ``centre`` tiles
-(one ray per pixel centre, for ``object_id``/``mask``/``depth``/``normal``) and
+(one ray per pixel centre, for ``object_id``/``mask``/``depth``/``normal``/``hits``) and
 ``beauty`` tiles of at most ``batch_size // spp`` pixels (path tracing and
 Cryptomatte coverage). A beauty tile with more samples than ``batch_size``
 paths traces them in sample passes (:func:`plan_passes`), so memory is bounded
@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from semantics_cli.render.config import RenderConfig
 
 #: AOVs traced by centre tiles and by beauty tiles.
-CENTRE_AOVS = frozenset({"object_id", "depth", "normal"})
+CENTRE_AOVS = frozenset({"object_id", "depth", "normal", "hits"})
 BEAUTY_AOVS = frozenset({"beauty", "crypto"})
 #: Largest centre tile (one ray per pixel).
 _CENTRE_TILE = 1 << 16

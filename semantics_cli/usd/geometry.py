@@ -34,6 +34,13 @@ Geometry
   of one point. Normals go to world space with the inverse transpose.
 * Copies whose transform is not finite or scaled to zero are absent.
 * Skinning (UsdSkel) is not applied: skinned meshes show their rest points.
+* Point motion: a mesh with authored ``velocities`` or ``accelerations`` has its
+  points computed by USD's ``UsdGeomPointBased.ComputePointsAtTime(t, t)`` (the
+  positions sample at or before t moved by ``v dt + a dt^2 / 2``, dt in seconds:
+  time codes / ``timeCodesPerSecond``; extrapolated past the last sample, as
+  USD does; velocities of another size than the points are ignored with USD's
+  warning), so such a mesh moves even with a single positions sample
+  (:func:`source_might_vary`).
 """
 
 from __future__ import annotations
@@ -55,7 +62,9 @@ __all__ = [
     "gprim_kind",
     "might_vary",
     "place_copies",
+    "points_at",
     "source_attrs",
+    "source_might_vary",
 ]
 
 # implicit gprims: kind -> (schema class, attribute names in tessellator order)
@@ -82,6 +91,8 @@ MESH_ATTRS = (
     "normals",
     "primvars:normals",
     "primvars:normals:indices",
+    "velocities",
+    "accelerations",
 )
 _SMOOTH_SCHEMES = ("catmullClark", "loop")
 _IMPLICIT_CACHE_SIZE = 256
@@ -137,6 +148,37 @@ def gprim_kind(prim) -> str | None:
 def source_attrs(kind: str) -> tuple[str, ...]:
     """Names of the attributes a gprim of ``kind`` is read from (whether its geometry may vary)."""
     return MESH_ATTRS if kind == "Mesh" else IMPLICIT[kind][1]
+
+
+def source_might_vary(prim, kind: str) -> bool:
+    """Whether the geometry of a gprim of ``kind`` may differ between time codes.
+
+    Any of its attributes (:func:`source_attrs`) may vary, or a mesh has point
+    motion (``velocities``/``accelerations``) beside time-sampled points, which
+    USD extrapolates from a single sample (see :func:`points_at`).
+    """
+    if might_vary(prim, source_attrs(kind)):
+        return True
+    if kind != "Mesh":
+        return False
+    return _has_point_motion(prim) and prim.GetAttribute("points").GetNumTimeSamples() > 0
+
+
+def _has_point_motion(prim) -> bool:
+    for name in ("velocities", "accelerations"):
+        attr = prim.GetAttribute(name)
+        if attr and attr.HasAuthoredValue():
+            return True
+    return False
+
+
+def points_at(mesh, tc):
+    """A mesh's points at ``tc``, its velocities and accelerations applied (``ComputePointsAtTime(tc, tc)``)."""
+    if _has_point_motion(mesh.GetPrim()):
+        points = mesh.ComputePointsAtTime(tc, tc)
+        if points is not None and len(points):
+            return points
+    return mesh.GetPointsAttr().Get(tc)
 
 
 def polygon_edge_mask(corner_points: np.ndarray, face_of_tri: np.ndarray) -> np.ndarray:
@@ -210,7 +252,7 @@ class GprimReader:
 
     def _read_mesh(self, prim, name: str, tc) -> tuple[Local | None, str | None]:
         mesh = UsdGeom.Mesh(prim)
-        points = mesh.GetPointsAttr().Get(tc)
+        points = points_at(mesh, tc)
         counts = mesh.GetFaceVertexCountsAttr().Get(tc)
         indices = mesh.GetFaceVertexIndicesAttr().Get(tc)
         if points is None or counts is None or indices is None:

@@ -69,7 +69,7 @@ except ImportError:  # pragma: no cover - depends on the installed usd-core
     UsdSemantics = None
 
 from semantics_cli.errors import SceneError
-from semantics_cli.usd.geometry import Local, gprim_kind, might_vary, source_attrs
+from semantics_cli.usd.geometry import Local, gprim_kind, source_might_vary
 from semantics_cli.usd.instancing import (
     MAX_INSTANCING_DEPTH,
     InstancePlacement,
@@ -269,7 +269,7 @@ class ObjectTable:
         read = prim.GetPrimInPrototype() if prim.IsInstanceProxy() else prim
         key = str(read.GetPath())
         if key not in self.sources:
-            self.sources[key] = Source(key, read, kind, might_vary(read, source_attrs(kind)), name)
+            self.sources[key] = Source(key, read, kind, source_might_vary(read, kind), name)
         return self.sources[key]
 
     def _add_instancer(self, prim, walk: _Walk) -> None:

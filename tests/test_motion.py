@@ -1,0 +1,169 @@
+"""The motion AOV against an independent oracle (tests/motion_oracle.py), and its conventions."""
+
+import json
+
+import numpy as np
+import pytest
+from pxr import Usd  # noqa: E402  (after semantics_cli: the schema plugin first)
+
+from semantics_cli.io.exr import read_exr
+from semantics_cli.model import aovs
+from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
+from tests.motion_oracle import HEIGHT, WIDTH, build_motion_stage, interior, oracle_flow
+
+
+def _render(stage_path, out, frames="1-3", aov_kinds=("id", "depth", "motion"), step=1.0, workers=1):
+    cfg = RenderJobConfig(scene=stage_path, output=str(out / "r.####.exr"), frames=frames, spp=1,
+                          resolution=(WIDTH, HEIGHT), camera="/Cam", aovs=tuple(aov_kinds), workers=workers,
+                          motion_step=step)
+    return render_sequence(cfg)
+
+
+def _channels(path):
+    parts = read_exr(path)
+    aux, mask = parts[aovs.PART_AUX], parts[aovs.PART_MASK]
+    get = {c: aux.channel(c).reshape(-1).astype(np.float64) for c in aovs.MOTION_CHANNELS}
+    ids = mask.channel(aovs.ID_CHANNEL).reshape(-1).astype(np.int64)
+    manifest = aovs.id_manifest_of(mask.attributes)
+    names = np.array([""] + [manifest[i] for i in range(len(manifest))])[ids]
+    return get, names, aux.attributes
+
+
+@pytest.fixture(scope="module")
+def motion_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("motion")
+    stage_path = build_motion_stage(tmp / "motion.usda")
+    report = _render(stage_path, tmp)
+    return tmp, stage_path, report
+
+
+def _check_against_oracle(flow_x, flow_y, names, stage, t, other, min_share=0.99):
+    want, oracle_names = oracle_flow(stage, t, other)
+    inner = interior(oracle_names) & (names == oracle_names)
+    assert np.count_nonzero(inner) > 0.6 * np.count_nonzero(interior(oracle_names))
+    got = np.stack([flow_x, flow_y], axis=1)
+    err = np.linalg.norm(got - want, axis=1)
+    good = err <= 0.05 + 0.01 * np.linalg.norm(want, axis=1)
+    assert np.mean(good[inner]) >= min_share, (t, other, float(np.mean(good[inner])))
+    # every moving thing on its own: no object may hide in the total
+    for name in np.unique(oracle_names[inner]):
+        mine = inner & (oracle_names == name)
+        if np.count_nonzero(mine) >= 20:
+            assert np.mean(good[mine]) >= min_share, (name, t, other, float(np.mean(good[mine])))
+    return want, inner
+
+
+def test_flow_matches_the_oracle_both_ways(motion_run):
+    tmp, stage_path, _ = motion_run
+    stage = Usd.Stage.Open(str(stage_path))
+    ch, names, head = _channels(tmp / "r.0002.exr")
+    fwd, inner = _check_against_oracle(ch["flow_fwd.X"], ch["flow_fwd.Y"], names, stage, 2, 3)
+    bwd, _ = _check_against_oracle(ch["flow_bwd.X"], ch["flow_bwd.Y"], names, stage, 2, 1)
+    # the stage really moves everywhere: flows of several pixels, not a trivially small error budget
+    assert np.median(np.linalg.norm(fwd[inner], axis=1)) > 1.0
+    assert np.median(np.linalg.norm(bwd[inner], axis=1)) > 1.0
+    for name in ("/Rig/Box", "/Sheet", "/Vel", "/PI/instance_0/Cube", "/PI/instance_1/Cube", "/Inst/Geo"):
+        assert np.count_nonzero(inner & (names == name)) >= 20, name
+    assert head[aovs.H_FLOW_FWD_TIME] == "3.0" and head[aovs.H_FLOW_BWD_TIME] == "1.0"
+    assert head[aovs.H_MOTION_STEP] == "1.0"
+    assert head[aovs.H_FLOW_CONVENTION] == aovs.FLOW_CONVENTION
+
+
+def test_background_is_exactly_zero_and_held_ends(motion_run):
+    tmp, stage_path, _ = motion_run
+    stage = Usd.Stage.Open(str(stage_path))
+    for frame in (1, 2, 3):
+        ch, names, head = _channels(tmp / f"r.000{frame}.exr")
+        bg = names == ""
+        assert bg.any()
+        for c in aovs.MOTION_CHANNELS:
+            assert (ch[c][bg] == 0.0).all(), (frame, c)
+    # frame 1's backward and frame 3's forward neighbour lie outside the authored range 1..3: held, all 0
+    ch, names, head = _channels(tmp / "r.0001.exr")
+    assert head[aovs.H_FLOW_BWD_TIME] == aovs.FLOW_HELD
+    assert all((ch[c] == 0.0).all() for c in aovs.FLOW_BWD_CHANNELS)
+    _check_against_oracle(ch["flow_fwd.X"], ch["flow_fwd.Y"], names, stage, 1, 2)
+    ch, names, head = _channels(tmp / "r.0003.exr")
+    assert head[aovs.H_FLOW_FWD_TIME] == aovs.FLOW_HELD
+    assert all((ch[c] == 0.0).all() for c in aovs.FLOW_FWD_CHANNELS)
+    _check_against_oracle(ch["flow_bwd.X"], ch["flow_bwd.Y"], names, stage, 3, 2)
+
+
+def test_static_scene_under_a_still_camera_has_zero_flow(tmp_path):
+    """Nothing moves for the still camera's static wall: exactly 0, not a float residue."""
+    stage_path = build_motion_stage(tmp_path / "still.usda", camera_motion=False)
+    _render(stage_path, tmp_path, frames="2")
+    ch, names, _ = _channels(tmp_path / "r.0002.exr")
+    wall = names == "/Wall"
+    assert wall.any()
+    for c in aovs.MOTION_CHANNELS:
+        assert (ch[c][wall & (ch["flow_fwd.occluded"] == 0) & (ch["flow_bwd.occluded"] == 0)] == 0.0).all(), c
+
+
+def test_motion_step_and_sparse_frames(tmp_path):
+    """--motion-step 2 from frame 1 goes to 3 (backward held); a lone frame traces its neighbours itself."""
+    stage_path = build_motion_stage(tmp_path / "step.usda")
+    stage = Usd.Stage.Open(str(stage_path))
+    _render(stage_path, tmp_path, frames="1", step=2.0)
+    ch, names, head = _channels(tmp_path / "r.0001.exr")
+    assert head[aovs.H_FLOW_FWD_TIME] == "3.0" and head[aovs.H_FLOW_BWD_TIME] == aovs.FLOW_HELD
+    _check_against_oracle(ch["flow_fwd.X"], ch["flow_fwd.Y"], names, stage, 1, 3)
+
+
+def test_motion_channels_and_refusals(motion_run, tmp_path):
+    tmp, stage_path, report = motion_run
+    parts = read_exr(tmp / "r.0002.exr")
+    assert set(aovs.MOTION_CHANNELS) <= set(parts[aovs.PART_AUX].channels)
+    assert parts[aovs.PART_AUX].pixels.dtype == np.float32
+    for c in ("flow_fwd.occluded", "flow_bwd.occluded"):
+        assert set(np.unique(parts[aovs.PART_AUX].channel(c))) <= {0.0, 1.0}
+    assert json.loads(json.dumps(report.warnings)) == report.warnings
+    from semantics_cli.errors import RenderError
+
+    with pytest.raises(RenderError, match="motion step"):
+        _render(stage_path, tmp_path, frames="2", step=0.0)
+
+
+# ------------------------------------------------------------------ the carrying key, on hand-made frames
+def _frame(tri_object, corners, mats=None):
+    from semantics_cli.model.scene import FrameScene
+
+    corners = np.asarray(corners, dtype=np.float64)
+    n = corners.shape[0]
+    k = int(np.max(tri_object)) + 1
+    return FrameScene(time=0.0, paths=tuple(f"/o{i}" for i in range(k)), anchors=tuple(f"/o{i}" for i in range(k)),
+                      vertices=corners.reshape(-1, 3), triangles=np.arange(3 * n).reshape(n, 3),
+                      tri_object=np.asarray(tri_object, dtype=np.int32),
+                      world_from_object=np.tile(np.eye(4), (k, 1, 1)) if mats is None else np.asarray(mats),
+                      bounds=np.zeros((k, 2, 3)), present=np.ones(k, bool), material_index=np.full(k, -1))
+
+
+def test_carrying_survives_reordered_triangles_and_mirroring():
+    from semantics_cli.model import motion
+
+    rng = np.random.default_rng(3)
+    tri_object = np.array([0, 0, 1, 1, 1, 2])
+    src_corners = rng.normal(size=(6, 3, 3))
+    moved = src_corners + np.array([1.0, 2.0, 3.0])
+    # the other frame lists the triangles in another order (objects interleaved, static first, ...)
+    perm = np.array([5, 2, 0, 3, 1, 4])
+    dst_corners = moved[perm].copy()
+    mats = np.tile(np.eye(4), (3, 1, 1))
+    mirrored = mats.copy()
+    mirrored[1, 0, 0] = -1.0  # object 1 mirrors in the other frame: the reader wound its triangles a, c, b
+    flip = tri_object[perm] == 1
+    dst_corners[flip] = dst_corners[flip][:, [0, 2, 1]]
+    src, dst = _frame(tri_object, src_corners, mats), _frame(tri_object[perm], dst_corners, mirrored)
+    prim = np.arange(6)
+    u, v = rng.uniform(0, 0.5, 6), rng.uniform(0, 0.5, 6)
+    carried = motion.carry(src, motion.ObjectTriangles.from_frame(src), dst, motion.ObjectTriangles.from_frame(dst),
+                           prim, u, v)
+    a, b, c = moved[:, 0], moved[:, 1], moved[:, 2]
+    want = a + u[:, None] * (b - a) + v[:, None] * (c - a)
+    assert carried.valid.all()
+    np.testing.assert_allclose(carried.points, want, atol=1e-12)
+    # an object with another triangle count in the other frame cannot be carried
+    fewer = _frame(np.array([0, 0, 1, 1, 2]), moved[:5])
+    carried = motion.carry(src, motion.ObjectTriangles.from_frame(src), fewer,
+                           motion.ObjectTriangles.from_frame(fewer), prim, u, v)
+    assert carried.valid.tolist() == [True, True, False, False, False, True]
