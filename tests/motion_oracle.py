@@ -245,3 +245,49 @@ def interior(names, width=WIDTH, height=HEIGHT):
         for dx in (-1, 0, 1):
             same[1:-1, 1:-1] &= grid[1 + dy:height - 1 + dy, 1 + dx:width - 1 + dx] == grid[1:-1, 1:-1]
     return same.reshape(-1)
+
+
+def oracle_occlusion(stage, t, other, tolerance=1e-3, width=WIDTH, height=HEIGHT, camera="/Cam"):
+    """The oracle's occlusion from ``t`` to ``other``: (h*w,) bool, True where the carried point is off the
+    image or behind the camera at ``other``, or a triangle other than its own crosses the segment from that
+    camera's centre to it (nearer than ``1 - tolerance`` of the way). Background pixels are False."""
+    corners, _ = oracle_triangles(stage, t)
+    other_corners, _ = oracle_triangles(stage, other)
+    vp, vp_other = oracle_view_projection(stage, t), oracle_view_projection(stage, other)
+    tri, u, v = oracle_cast(corners, vp, width, height)
+    hit = np.flatnonzero(tri >= 0)
+    co = other_corners[tri[hit]]
+    uu, vv = u[hit, None], v[hit, None]
+    p = co[:, 0] + uu * (co[:, 1] - co[:, 0]) + vv * (co[:, 2] - co[:, 0])
+    pix, front = oracle_project(p, vp_other, width, height)
+    inside = front & (pix[:, 0] >= 0) & (pix[:, 0] < width) & (pix[:, 1] >= 0) & (pix[:, 1] < height)
+    eye = np.array(UsdGeom.Camera(stage.GetPrimAtPath(camera)).GetCamera(Usd.TimeCode(other)).frustum
+                   .GetPosition())
+    d = p - eye
+    a, b, c = other_corners[:, 0], other_corners[:, 1], other_corners[:, 2]
+    e1, e2 = b - a, c - a
+    pvec = np.cross(d[:, None, :], e2[None])
+    det = np.einsum("ptk,tk->pt", pvec, e1)
+    ok = np.abs(det) > 1e-12
+    inv_det = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    tvec = eye[None, None, :] - a[None]
+    uu2 = np.einsum("ptk,ptk->pt", tvec, pvec) * inv_det
+    qvec = np.cross(tvec, e1[None])
+    vv2 = np.einsum("pk,ptk->pt", d, qvec) * inv_det
+    dist = np.einsum("tk,ptk->pt", e2, qvec) * inv_det
+    blocks = ok & (uu2 >= 0) & (vv2 >= 0) & (uu2 + vv2 <= 1) & (dist > 0) & (dist < 1.0 - tolerance)
+    blocks[np.arange(hit.size), tri[hit]] = False  # its own triangle
+    out = np.zeros(tri.size, dtype=bool)
+    out[hit] = ~inside | blocks.any(axis=1)
+    return out
+
+
+def boundary(mask, width=WIDTH, height=HEIGHT):
+    """(h*w,) bool: pixels with a 3x3 neighbour of another value of ``mask`` (edges of the occluded regions)."""
+    grid = mask.reshape(height, width)
+    pad = np.pad(grid, 1, mode="edge")
+    out = np.zeros_like(grid, dtype=bool)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            out |= pad[1 + dy:height + 1 + dy, 1 + dx:width + 1 + dx] != grid
+    return out.reshape(-1)

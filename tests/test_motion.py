@@ -167,3 +167,104 @@ def test_carrying_survives_reordered_triangles_and_mirroring():
     carried = motion.carry(src, motion.ObjectTriangles.from_frame(src), fewer,
                            motion.ObjectTriangles.from_frame(fewer), prim, u, v)
     assert carried.valid.tolist() == [True, True, False, False, False, True]
+
+
+# ---------------------------------------------------------------------------------------------- occlusion
+def test_occlusion_matches_the_oracle(motion_run):
+    """Points hidden by another surface, leaving the image or going behind the camera at t +/- 1."""
+    from tests.motion_oracle import boundary, oracle_occlusion
+
+    tmp, stage_path, _ = motion_run
+    stage = Usd.Stage.Open(str(stage_path))
+    ch, names, _ = _channels(tmp / "r.0002.exr")
+    for other, channel in ((3, "flow_fwd.occluded"), (1, "flow_bwd.occluded")):
+        want = oracle_occlusion(stage, 2, other)
+        _, oracle_names = oracle_flow(stage, 2, other)
+        judged = (names != "") & (names == oracle_names) & ~boundary(want) & interior(oracle_names)
+        got = ch[channel] == 1.0
+        assert np.count_nonzero(want & judged) >= 30  # the stage hides something in both directions
+        assert np.mean(got[judged] == want[judged]) >= 0.99, (other, float(np.mean(got[judged] == want[judged])))
+
+
+def _card_stage(path, gap):
+    """A wall at z = -4 and a card ``gap`` in front of it sliding left over it; a still camera at z = 10."""
+    from pxr import Gf, UsdGeom
+
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(2)
+    for name, size, z in (("/Wall", 12.0, -4.0), ("/Card", 2.0, -4.0 + gap)):
+        m = UsdGeom.Mesh.Define(stage, name)
+        h = size / 2
+        m.CreatePointsAttr([(-h, -h, z), (h, -h, z), (h, h, z), (-h, h, z)])
+        m.CreateFaceVertexCountsAttr([4])
+        m.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+        m.CreateSubdivisionSchemeAttr("none")
+        if name == "/Card":
+            tr = m.AddTranslateOp()
+            tr.Set(Gf.Vec3d(0, 0, 0), 1)
+            tr.Set(Gf.Vec3d(-0.6, 0, 0), 2)
+    cam = UsdGeom.Camera.Define(stage, "/Cam")
+    cam.AddTranslateOp().Set(Gf.Vec3d(0, 0, 10))
+    cam.CreateFocalLengthAttr(30.0)
+    cam.CreateHorizontalApertureAttr(36.0)
+    cam.CreateVerticalApertureAttr(24.0)
+    stage.GetRootLayer().Save()
+    return path
+
+
+@pytest.mark.parametrize("share, hidden", [(0.4, False), (4.0, True)])
+def test_occlusion_tolerance(tmp_path, share, hidden):
+    """A card ``share`` x OCCLUSION_TOLERANCE of the wall's depth in front of it hides the wall points it
+    slides over beyond the tolerance, not within it."""
+    from semantics_cli.model.motion import OCCLUSION_TOLERANCE
+
+    depth = 14.0  # camera at z = 10, wall at z = -4
+    path = _card_stage(tmp_path / "card.usda", share * OCCLUSION_TOLERANCE * depth)
+    _render(path, tmp_path, frames="1")
+    ch, names, _ = _channels(tmp_path / "r.0001.exr")
+    wall = names == "/Wall"
+    x = np.arange(WIDTH * HEIGHT) % WIDTH
+    # the wall pixels the card covers at frame 2: just left of its left edge at frame 1
+    card = names == "/Card"
+    assert (ch["flow_fwd.X"][wall] == 0.0).all()  # the wall and the camera stand still
+    left = np.flatnonzero(card.reshape(HEIGHT, WIDTH).any(axis=0)).min()
+    shift = -ch["flow_fwd.X"][card].mean()
+    assert shift > 3.0
+    under = wall & (x < left - 0.5) & (x > left - shift + 1.0)
+    under &= card.reshape(HEIGHT, WIDTH).any(axis=1)[np.arange(WIDTH * HEIGHT) // WIDTH]
+    assert np.count_nonzero(under) >= 8
+    occluded = ch["flow_fwd.occluded"] == 1.0
+    assert occluded[under].all() if hidden else not occluded[under].any()
+    # the card itself is never hidden by the wall behind it, nor the wall beside it
+    assert not occluded[card].any()
+    assert not occluded[wall & (x > left + 20)].any()
+
+
+def test_pixel_centres_traced_once_and_kept_passes_unchanged(tmp_path):
+    """Consecutive frames reuse each neighbour's pixel-centre pass; those frames' id, depth and normal are
+    the ones a render without motion writes."""
+    stage_path = build_motion_stage(tmp_path / "m.usda")
+    with_motion = tmp_path / "a"
+    without = tmp_path / "b"
+    report = _render(stage_path, with_motion, aov_kinds=("id", "depth", "normal", "motion"))
+    _render(stage_path, without, aov_kinds=("id", "depth", "normal"))
+    assert not any("traced for their pixel-centre" in n for n in report.notes)  # 1-3: every neighbour rendered
+    for frame in (1, 2, 3):
+        a, b = read_exr(with_motion / f"r.000{frame}.exr"), read_exr(without / f"r.000{frame}.exr")
+        np.testing.assert_array_equal(a[aovs.PART_MASK].pixels, b[aovs.PART_MASK].pixels)
+        for c in (aovs.DEPTH_CHANNEL, *aovs.NORMAL_CHANNELS):
+            np.testing.assert_array_equal(a[aovs.PART_AUX].channel(c), b[aovs.PART_AUX].channel(c))
+    report = _render(stage_path, tmp_path / "c", frames="1-3x2")  # 1 and 3: neighbour 2 traced for both, once
+    assert any("1 neighbour frame(s) traced for their pixel-centre" in n for n in report.notes), report.notes
+    report = _render(stage_path, tmp_path / "d", frames="2")
+    assert any("2 neighbour frame(s) traced for their pixel-centre" in n for n in report.notes), report.notes
+    from semantics_cli.pipeline.render import RenderSession
+
+    for frames in ("1-3", "1-3x2", "2"):  # whatever the frames, times 1, 2 and 3 are each traced once
+        session = RenderSession(RenderJobConfig(
+            scene=stage_path, output=str(tmp_path / "e" / f"{frames}.####.exr"), frames=frames, spp=1,
+            resolution=(WIDTH, HEIGHT), camera="/Cam", aovs=("id", "motion"), workers=1))
+        for t in session.plan.times:
+            session.render(t)
+        assert session.motion.centre_passes == 3, frames

@@ -136,6 +136,7 @@ class MotionTracker:
         self.range = authored_range
         self.preps: dict[int, FramePrep] = {}
         self.extra_centre_traces = 0  # neighbours traced for the motion alone (so far)
+        self.centre_passes = 0  # pixel-centre passes traced (frames' own and neighbours')
         self.varying_topology: dict[str, float] = {}  # object path -> first time seen
 
     @staticmethod

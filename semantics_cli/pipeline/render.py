@@ -515,6 +515,7 @@ class RenderSession:
                 result = dataclasses.replace(result, **{k: v for k, v in kept.items() if k in _RESULT_CENTRE})
             else:
                 prep.centre = {k: getattr(result, k) for k in _RESULT_CENTRE if getattr(result, k) is not None}
+                self.motion.centre_passes += 1
             motion_arrays = self.motion.compute(stage, prep, *neighbours)
             self._motion_warnings()
             self.motion.forget_before(t)
@@ -562,6 +563,7 @@ class RenderSession:
                             workers=self.cfg.workers)
         self.accel.update(prep.traced)
         result = render_frame(prep.traced, prep.traced_camera, rcfg, accel=self.accel, pool=self.pool)
+        self.motion.centre_passes += 1
         return {k: getattr(result, k) for k in _RESULT_CENTRE if getattr(result, k) is not None}
 
     def _motion_warnings(self) -> None:
@@ -622,4 +624,12 @@ def render_sequence(cfg: RenderJobConfig, progress: Progress | None = None) -> R
         if progress:
             progress(1, info=None if res.skipped else f"frame {t:g}: {res.samples_per_second / 1e6:.2f} M samples/s")
     report.warnings = session.warnings
+    if session.motion is not None and session.motion.extra_centre_traces:
+        report.notes.append(motion_note(session.motion.extra_centre_traces))
     return report
+
+
+def motion_note(count: int) -> str:
+    """The note saying how many neighbour frames were traced for the motion AOV alone."""
+    return (f"motion: {count} neighbour frame(s) traced for their pixel-centre pass alone (not rendered: the "
+            "first/last frame's outer neighbour, or frames further apart than --motion-step)")
