@@ -71,15 +71,17 @@ def info(scene, as_json):
 
 
 @click.command()
-@click.argument("name", type=click.Choice(["table"]))
+@click.argument("name", type=click.Choice(["table", "table-orbit"]))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Where to write the .usda.")
 @guarded
 def example(name, output):
-    """Write a bundled example scene.
+    """Write a bundled example scene: table (the paper's animated glass table), or table-orbit (the same, seen
+    by a camera circling it once per loop, 3 degrees per frame).
 
     \b
     Examples:
       scenesem example table -o data/table.usda
+      scenesem example table-orbit -o orbit.usda
     """
     from semantics_cli.usd.example import EXAMPLES
 

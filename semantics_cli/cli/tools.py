@@ -1,5 +1,5 @@
 """The tool commands: ``show`` (contact sheet), ``corpus`` (every stage of a folder), ``bench`` (trade-offs),
-``export coco`` (a COCO dataset)."""
+``export coco`` (a COCO dataset), ``export flow`` (optical flow and occlusion)."""
 
 from __future__ import annotations
 
@@ -132,6 +132,7 @@ def export():
     Examples:
       scenesem export coco out/ -o out/coco
       scenesem export coco 'out/semantics/table.####.json' -o coco --tonemap aces --blocks
+      scenesem export flow out/ -o out/flow
     """
 
 
@@ -187,4 +188,42 @@ def export_coco_cmd(semantics, output, tonemap, exposure, taxonomy, skip_unlabel
                      skip_unlabeled=skip_unlabeled, include_unverified=include_unverified, blocks=blocks,
                      workers=workers)
     report = run_with_bar(lambda cb: export_coco(cfg, cb), "frames")
+    click.echo(report.summary())
+
+
+@export.command("flow")
+@click.argument("semantics")
+@click.option("-o", "--output", required=True, type=click.Path(file_okay=False),
+              help="Dataset folder: flow.json, forward/, backward/ and images/ (new, empty or an earlier flow export).")
+@click.option("--tonemap", default="clamp", show_default=True, type=click.Choice(["clamp", "reinhard", "aces"]),
+              help="Linear beauty -> 8-bit sRGB for images/ (as export coco).")
+@click.option("--exposure", default=0.0, show_default=True, type=click.FloatRange(-64, 64),
+              help="Stops: the beauty is multiplied by 2**EXPOSURE before the tonemap.")
+@click.option("--include-unverified", is_flag=True,
+              help="Also export frames whose verification status is not 'verified'.")
+@click.option("--no-images", is_flag=True, help="Write the flow and occlusion files only.")
+@guarded
+def export_flow_cmd(semantics, output, tonemap, exposure, include_unverified, no_images):
+    """Write the motion AOV of SEMANTICS as Middlebury .flo files and occlusion PNGs, one per frame pair.
+
+    SEMANTICS is a `scenesem run` output folder, a decode index, a JSON pattern
+    or one semantics JSON, rendered with --aovs ...,motion. Per frame t and
+    direction (unless held at the ends of the stage's range):
+    OUTPUT/forward/<name>.flo (flow t -> t + step: u right, v down, pixels; the
+    format RAFT, PWC-Net and OpenCV's readOpticalFlow read) and
+    OUTPUT/forward/<name>.occ.png (255 where the point is occluded at t + step),
+    the same under backward/ for t -> t - step, OUTPUT/images/<name>.png (the
+    beauty, tonemapped) and OUTPUT/flow.json listing every pair with its files.
+
+    \b
+    Examples:
+      scenesem run data/table.usda -o out/ --aovs beauty,mask,id,depth,motion --frames 1-24
+      scenesem export flow out/ -o out/flow
+      scenesem export flow 'out/semantics/table.####.json' -o flow --no-images
+    """
+    from semantics_cli.tools.export.flow import FlowConfig, export_flow
+
+    cfg = FlowConfig(source=semantics, output=Path(output), tonemap=tonemap, exposure=exposure,
+                     include_unverified=include_unverified, images=not no_images)
+    report = run_with_bar(lambda cb: export_flow(cfg, cb), "frames")
     click.echo(report.summary())

@@ -100,6 +100,9 @@ H_MOTION_STEP = "scenesem/motionStep"
 H_FLOW_FWD_TIME = "scenesem/flowFwdTime"
 H_FLOW_BWD_TIME = "scenesem/flowBwdTime"
 H_FLOW_CONVENTION = "scenesem/flowConvention"
+#: JSON ``{"fwd": [[dx, dy] | null, ...], "bwd": [...]}`` per object of the id manifest: its world bounds'
+#: centre projected at t +/- step minus at t, pixels (aux part, motion AOV)
+H_BOUNDS_MOTION = "scenesem/boundsMotion"
 FLOW_HELD = "held"
 H_SCENESEM_VERSION = "scenesem/scenesemVersion"
 #: header key -> the semantics JSON ``provenance`` field it fills

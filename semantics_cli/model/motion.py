@@ -223,6 +223,14 @@ def plane_depths(camera: Camera, pixel: np.ndarray, corners: np.ndarray, fallbac
     return np.where(ok & (length > 0) & np.isfinite(depth), depth, fallback)
 
 
+def bounds_centres(frame: FrameScene) -> np.ndarray:
+    """(k, 3) float64 centres of the objects' world bounds; NaN for an object absent from the frame."""
+    b = np.asarray(frame.bounds, dtype=np.float64)
+    c = 0.5 * (b[:, 0] + b[:, 1])
+    c[~np.asarray(frame.present, dtype=bool)] = np.nan
+    return c
+
+
 @dataclass(frozen=True)
 class Flow:
     """One direction of motion for n surface points (see :func:`flow_and_occlusion`).

@@ -28,6 +28,7 @@ from (``FrameScene.subdivision_levels``, ``StageScene.frame(t, levels=...)``).
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -121,11 +122,38 @@ class MotionArrays:
     occluded_bwd: np.ndarray
     fwd_time: float | None  # None: held
     bwd_time: float | None
+    #: (k, 2) float64 per object (stage order): its world bounds' centre projected at t +/- step minus at t,
+    #: pixels; NaN where the object is absent in either frame, its centre is behind a camera, or the side is held
+    bounds_fwd: np.ndarray | None = None
+    bounds_bwd: np.ndarray | None = None
+
+    def bounds_json(self) -> str:
+        """The ``scenesem/boundsMotion`` header: ``{"fwd": [[dx, dy] | null, ...], "bwd": [...]}``."""
+        def rows(a):
+            return [None if not np.isfinite(r).all() else [round(float(r[0]), 4), round(float(r[1]), 4)]
+                    for r in a]  # loop over objects
+        return json.dumps({"fwd": rows(self.bounds_fwd), "bwd": rows(self.bounds_bwd)}, separators=(",", ":"))
 
     def planes(self) -> np.ndarray:
         """(h, w, 6) float32 in :data:`semantics_cli.model.aovs.MOTION_CHANNELS` order."""
         return np.concatenate([self.flow_fwd, self.occluded_fwd[..., None],
                                self.flow_bwd, self.occluded_bwd[..., None]], axis=-1).astype(np.float32)
+
+
+def bounds_motion(frame: FrameScene, camera: Camera, other: FramePrep | None) -> np.ndarray:
+    """(k, 2) float64: each object's world-bounds centre projected in ``other`` minus in this frame (NaN: none)."""
+    k = frame.num_objects
+    out = np.full((k, 2), np.nan)
+    if other is None:
+        return out
+    here, there = motion.bounds_centres(frame), motion.bounds_centres(other.frame)
+    ok = np.isfinite(here).all(axis=1) & np.isfinite(there).all(axis=1)
+    idx = np.flatnonzero(ok)
+    a, _, front_a = camera.project(here[idx])
+    b, _, front_b = other.camera.project(there[idx])
+    good = front_a & front_b
+    out[idx[good]] = b[good] - a[good]
+    return out
 
 
 class MotionTracker:
@@ -174,7 +202,9 @@ class MotionTracker:
         prim = prep.centre["prim"].reshape(-1)[hit]
         bary = prep.centre["bary"].reshape(-1, 2)[hit]
         out = []
+        bounds = []
         for other in (fwd, bwd):  # the two directions
+            bounds.append(bounds_motion(prep.frame, prep.camera, other))
             flow = np.zeros((h * w, 2), dtype=np.float32)
             occluded = np.zeros(h * w, dtype=np.float32)
             if other is not None and hit.size:
@@ -190,7 +220,8 @@ class MotionTracker:
                 occluded[hit] = result.occluded
             out.append((flow.reshape(h, w, 2), occluded.reshape(h, w)))
         (ff, of), (fb, ob) = out
-        return MotionArrays(ff, of, fb, ob, None if fwd is None else fwd.time, None if bwd is None else bwd.time)
+        return MotionArrays(ff, of, fb, ob, None if fwd is None else fwd.time, None if bwd is None else bwd.time,
+                            bounds[0], bounds[1])
 
     def _note_topology(self, prep: FramePrep, carried: motion.Carried, prim: np.ndarray, other_time: float) -> None:
         """Remember the objects whose points could not be carried because their triangle count changes."""

@@ -326,6 +326,7 @@ def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, object
         aux_channels.extend(aovs.MOTION_CHANNELS)
         aux_planes.append(motion.planes())
         aux_head[aovs.H_FLOW_CONVENTION] = aovs.FLOW_CONVENTION
+        aux_head[aovs.H_BOUNDS_MOTION] = motion.bounds_json()
     if aux_channels:
         aux = aux_planes[0] if len(aux_planes) == 1 else np.concatenate(aux_planes, axis=-1)
         aux = np.ascontiguousarray(aux, dtype=np.float32)

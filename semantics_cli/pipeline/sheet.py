@@ -3,7 +3,10 @@
 Four panels, left to right and top to bottom: the beauty (clamped, sRGB), the
 mask preview (the paper's shader colour code / (2**n - 1)), the object ids in
 hashed colours, and the block grid over a dimmed beauty with the number of
-distinct objects visible in every block. A render without some of these AOVs
+distinct objects visible in every block; a render with the motion AOV adds a
+fifth, its forward flow in the Middlebury colour wheel (:func:`flow_colours`:
+hue = direction, saturation = length over the panel's largest visible flow,
+the wheel itself in the corner; pixels occluded at t + step at half brightness). A render without some of these AOVs
 (``--aovs mask,id``: no beauty) shows only the panels it has, in one row, and
 the grid over the dimmed ids (else the preview). With ``prim`` the prim's decoded blocks
 are tinted: green where it shows pixels, red where its code claims a block it
@@ -41,6 +44,72 @@ class SheetInputs:
     codes: np.ndarray | None  # (h, w, 3) uint64
     grid: BlockGrid | None
     manifest: dict[int, str]
+    flow: np.ndarray | None = None  # (h, w, 2) float32 forward flow (motion AOV)
+    occluded: np.ndarray | None = None  # (h, w) bool, occluded at t + step
+
+
+def _colour_wheel() -> np.ndarray:
+    """(55, 3) float64 in [0, 1]: the Middlebury flow colour wheel (Baker et al., 2011), red through yellow,
+    green, cyan, blue and magenta, with the published segment lengths RY 15, YG 6, GC 4, CB 11, BM 13, MR 6."""
+    segments = (15, 6, 4, 11, 13, 6)
+    held = (0, 1, 1, 2, 2, 0)  # the channel at 255 in each segment (R, G, B)
+    moving = (1, 0, 2, 1, 0, 2)  # the channel ramping up (RY, GC, BM) or down (YG, CB, MR)
+    rows = []
+    for k, n in enumerate(segments):  # the six segments
+        ramp = np.floor(255 * np.arange(n) / n)
+        c = np.zeros((n, 3))
+        c[:, held[k]] = 255
+        c[:, moving[k]] = ramp if k % 2 == 0 else 255 - ramp
+        rows.append(c)
+    return np.concatenate(rows) / 255.0
+
+
+_WHEEL = _colour_wheel()
+
+
+def flow_colours(flow: np.ndarray, max_length: float | None = None) -> np.ndarray:
+    """(h, w, 2) flow (x right, y down) -> (h, w, 3) uint8 in the Middlebury colour wheel.
+
+    Hue is the direction, as in Baker et al.'s ``flowToColor`` (the angle of (-u, -v)): right red, down
+    yellow, left cyan, up blue-violet; saturation is the length over ``max_length`` (default: the largest
+    length, at least 1e-9), white at 0; lengths beyond it keep the hue at 75 % brightness.
+    """
+    flow = np.nan_to_num(np.asarray(flow, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    u, v = flow[..., 0], flow[..., 1]
+    length = np.hypot(u, v)
+    top = float(length.max(initial=0.0)) if max_length is None else float(max_length)
+    top = max(top, 1e-9)
+    u, v, rad = u / top, v / top, length / top
+    n = _WHEEL.shape[0]
+    angle = np.arctan2(-v, -u) / np.pi
+    fk = (angle + 1.0) / 2.0 * (n - 1)
+    k0 = np.floor(fk).astype(np.int64) % n
+    k1 = (k0 + 1) % n
+    f = (fk - np.floor(fk))[..., None]
+    col = (1.0 - f) * _WHEEL[k0] + f * _WHEEL[k1]
+    inside = (rad <= 1.0)[..., None]
+    col = np.where(inside, 1.0 - rad[..., None] * (1.0 - col), col * 0.75)
+    return np.floor(255.0 * np.clip(col, 0.0, 1.0)).astype(np.uint8)
+
+
+def flow_panel(flow: np.ndarray, occluded: np.ndarray | None) -> np.ndarray:
+    """The sheet's flow panel: :func:`flow_colours` scaled to the largest non-occluded flow, occluded pixels at
+    half brightness, and the colour wheel (radius = that largest flow) in the top-left corner."""
+    visible = np.ones(flow.shape[:2], bool) if occluded is None else ~occluded
+    length = np.hypot(flow[..., 0], flow[..., 1])
+    top = float(length[visible].max(initial=0.0)) if visible.any() else 0.0
+    img = flow_colours(flow, top if top > 0 else 1.0)
+    if occluded is not None:
+        img[occluded] //= 2
+    h, w = img.shape[:2]
+    r = max(4, min(h, w) // 8)
+    ys, xs = np.mgrid[-r:r + 1, -r:r + 1].astype(np.float64)
+    key = flow_colours(np.stack([xs / r, ys / r], axis=-1), 1.0)
+    disc = np.hypot(xs, ys) <= r
+    patch = img[2:2 + 2 * r + 1, 2:2 + 2 * r + 1]
+    patch[disc[: patch.shape[0], : patch.shape[1]]] = key[: patch.shape[0], : patch.shape[1]][
+        disc[: patch.shape[0], : patch.shape[1]]]
+    return img
 
 
 def to_srgb8(rgb: np.ndarray) -> np.ndarray:
@@ -110,7 +179,7 @@ def load_frame(exr_path: Path) -> SheetInputs:
     from semantics_cli.io.exr import read_exr
 
     parts = read_exr(exr_path)
-    beauty = preview = object_id = codes = None
+    beauty = preview = object_id = codes = flow = occluded = None
     grid = None
     manifest: dict[int, str] = {}
     head: dict = {}
@@ -123,6 +192,9 @@ def load_frame(exr_path: Path) -> SheetInputs:
         head = head or p.attributes
         if all(c in p.channels for c in aovs.PREVIEW_CHANNELS):
             preview = p.select(aovs.PREVIEW_CHANNELS).astype(np.float32)
+        if all(c in p.channels for c in aovs.FLOW_FWD_CHANNELS):
+            flow = p.select(aovs.FLOW_FWD_CHANNELS[:2]).astype(np.float32)
+            occluded = p.channel(aovs.FLOW_FWD_CHANNELS[2]) != 0
     if aovs.PART_MASK in parts:
         p = parts[aovs.PART_MASK]
         head = head or p.attributes
@@ -140,7 +212,7 @@ def load_frame(exr_path: Path) -> SheetInputs:
     shape = next(a for a in (beauty, preview, object_id) if a is not None).shape[:2]
     if head.get(aovs.H_BITS):
         grid = BlockGrid(int(head[aovs.H_BITS]), str(head.get(aovs.H_LAYOUT, "seed")), shape[1], shape[0])
-    return SheetInputs(beauty, preview, object_id, codes, grid, manifest)
+    return SheetInputs(beauty, preview, object_id, codes, grid, manifest, flow, occluded)
 
 
 def _downscale(img: np.ndarray, step: int, average: bool) -> np.ndarray:
@@ -195,11 +267,13 @@ def contact_sheet(inp: SheetInputs, prim: str | None = None, max_panel_width: in
         scale = max(1, min(int((bounds[0, 3] - bounds[0, 1]) // 8), step * 2))
         show = counts > 0
         stamp_numbers(grid_img, bounds[show, 0] + 2, bounds[show, 1] + 2, counts[show], scale, (255, 230, 0))
+    flow8 = flow_panel(inp.flow, inp.occluded) if inp.flow is not None else None
     panels = [_downscale(p, step, average=(p is beauty8 or p is preview8)).astype(np.uint8)
-              for p in (beauty8, preview8, ids8, grid_img) if p is not None]
+              for p in (beauty8, preview8, ids8, grid_img, flow8) if p is not None]
     ph, pw = panels[0].shape[:2]
     gap = 4
-    cols = 2 if len(panels) == 4 else len(panels)  # 2x2 with every AOV, else one row of what exists
+    # 2x2 with every AOV, 3 + 2 with the flow as well, else one row of what exists
+    cols = {4: 2, 5: 3}.get(len(panels), len(panels))
     nrows = -(-len(panels) // cols)
     sheet = np.full((nrows * ph + (nrows - 1) * gap, cols * pw + (cols - 1) * gap, 3), 32, dtype=np.uint8)
     for k, p in enumerate(panels):

@@ -261,6 +261,7 @@ class _Sequence:
         render_ref = Path(os.path.relpath(Path(render).resolve(), Path(out_path).resolve().parent)).as_posix()
         try:
             doc_sem = self._semantics(t, f_index, render_ref, img, grid, header, seconds, scene)
+            _add_motion(doc_sem, render, parts if not cfg.cryptomatte else None, img, seconds)
         except (ImageError, DecodeError) as exc:
             outcome.error = str(exc)
             return outcome
@@ -357,6 +358,7 @@ class _Sequence:
         tight, has_tight = pixel_bboxes(obj_px, k, grid.width, grid.height, att.runs)
         visible = np.bincount(pairs.obj, weights=pairs.pixels, minlength=k).astype(np.int64)
         stats = PixelStats(visible, tight, has_tight)
+        stats.object_of_pixel = obj_px
         seconds["verify"] = _time.perf_counter() - t2
         t3 = _time.perf_counter()
         if frame is not None:
@@ -408,6 +410,19 @@ class _Sequence:
 
 #: One decoder kept per worker process for :func:`decode_frame_files` (stage, encoding, grid).
 _FRAME_DECODERS: dict[tuple, _Sequence] = {}
+
+
+def _add_motion(doc_sem, render, parts, img, seconds) -> None:
+    """Per-object screen-space motion from the render's motion AOV, when it has one."""
+    from semantics_cli.pipeline.semantics.motion import frame_motion, object_motion
+
+    t0 = _time.perf_counter()
+    flow = frame_motion(render, parts)
+    if flow is not None and flow.planes.shape[0] == img.width * img.height:
+        obj = doc_sem.stats.object_of_pixel
+        if obj is not None:
+            doc_sem.motion = object_motion(flow, obj, doc_sem.objects.paths, img.id_paths)
+    seconds["motion"] = _time.perf_counter() - t0
 
 
 def decode_frame_files(

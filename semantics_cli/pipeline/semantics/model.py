@@ -165,6 +165,8 @@ class PixelStats:
     tight : (k, 4) int64 ; has_tight : (k,) bool
     loose : (k, 4) float64 or None ; has_loose : (k,) bool or None
     unoccluded : (k,) int64 or None
+    object_of_pixel : (h * w,) int64 or None
+        Object index per pixel (-1 background, -2 unknown), kept for the per-object motion.
     """
 
     visible: np.ndarray
@@ -173,6 +175,7 @@ class PixelStats:
     loose: np.ndarray | None = None
     has_loose: np.ndarray | None = None
     unoccluded: np.ndarray | None = None
+    object_of_pixel: np.ndarray | None = None
 
 
 @dataclass
@@ -310,6 +313,8 @@ class FrameSemantics:
     block_pixels: np.ndarray
     shares: list = field(default_factory=list)
     provenance: dict | None = None
+    #: per-object screen-space motion (:mod:`semantics_cli.pipeline.semantics.motion`; None: no motion AOV)
+    motion: object | None = None
 
     def to_dict(self) -> dict:
         """The JSON document (plain Python types; null where a value does not exist)."""
@@ -379,6 +384,8 @@ class FrameSemantics:
             "block_objects": self._pairs(rays, tf),
             "verification": self.verification.to_dict(),
         }
+        if self.motion is not None:
+            doc["motion"] = self.motion.frame_dict()
         return doc
 
     # -------------------------------------------------------------- pieces
@@ -465,6 +472,8 @@ class FrameSemantics:
                 rec["translate"] = rec["rotate_xyz"] = rec["orientation"] = rec["scale"] = None
                 rec["world_from_object"] = None
                 rec["neighbours"] = None
+            if self.motion is not None:
+                rec["motion"] = self.motion.object_dict(i)
             out.append(rec)
         return out
 

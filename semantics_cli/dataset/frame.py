@@ -1,203 +1,17 @@
-"""Rendered frames with their semantics, for training code that stays in Python.
-
-``semantics_cli.dataset.open(source)`` returns a :class:`Dataset`: a sequence
-(``len``, indexing, slicing, iteration) of :class:`Frame` objects, one per
-semantics JSON, in frame order. A frame reads nothing until asked: its
-``semantics`` dict on first use, its render's pixels on first use of
-``beauty`` / ``ids`` / ``mask``, and keeps them until the frame object is
-dropped; the dataset itself holds only file paths, so memory does not grow
-with the number of frames. Only JSON and EXR are read (numpy and OpenImageIO,
-never USD).
-
-``source`` is one of
-  * a ``scenesem run`` output folder (it reads ``semantics/index.jsonl``), or a
-    folder holding one ``*.index.jsonl`` / ``index.jsonl`` (``scenesem decode``'s index);
-  * a ``.jsonl`` index file;
-  * a JSON file pattern with a frame placeholder, e.g. ``'out/semantics/table.####.json'``;
-  * one semantics JSON file.
-
-Frames an index lists as failed (no JSON was written) are not in the dataset;
-:attr:`Dataset.failed` counts them.
-
-Arrays of a frame (h, w = the render's size):
-  * ``beauty`` : (h, w, 4) float32 linear RGBA (3 channels if the render has no A);
-  * ``ids`` : (h, w) int32, each pixel's index into ``semantics["objects"]``
-    (from the exact ``id.object`` AOV), -1 for background, -2 for an object the
-    JSON does not list;
-  * ``mask`` : (h, w, 3) uint64, the exact r, g, b frameblock code of each pixel;
-  * ``object_mask(path)`` : (h, w) bool; ``object_masks()`` : {path: (h, w) bool}
-    for every object with pixels (k masks: k * h * w bytes).
-
-Reading the ids checks the render against the JSON: the render must be the
-JSON's size, every id must be in the render's id manifest, and (for a JSON
-decoded from this id AOV) every object's id pixels must number its
-``visible_pixels``; a disagreement raises :class:`~semantics_cli.errors.DatasetError`.
-"""
+"""One rendered frame with its semantics, read on first use (see :mod:`semantics_cli.dataset`)."""
 
 from __future__ import annotations
 
-import json
 import os
-import re
-from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
+from semantics_cli.dataset.sources import SemanticsRef, read_semantics
 from semantics_cli.errors import DatasetError, ScenesemError
 from semantics_cli.io.exr import read_exr_parts
 from semantics_cli.model import aovs
-
-__all__ = ["SCHEMA", "Dataset", "Frame", "SemanticsRef", "open", "semantics_files"]
-
-#: The ``schema`` value of scenesem's semantics JSON.
-SCHEMA = "scenesem.semantics/1"
-_PLACEHOLDER = re.compile(r"#+(?:\.#+)?|%0?\d*d")
-_NUMBER = r"(-?\d+(?:\.\d+)?)"
-
-
-@dataclass(frozen=True)
-class SemanticsRef:
-    """One semantics JSON of a source, before it is read.
-
-    Attributes
-    ----------
-    json : Path
-        The semantics JSON.
-    frame : float or None
-        The frame number the index or the file name gives (None: unknown until read).
-    """
-
-    json: Path
-    frame: float | None
-
-
-def _index_path(folder: Path) -> Path | None:
-    for candidate in (folder / "semantics" / "index.jsonl", folder / "index.jsonl"):
-        if candidate.is_file():
-            return candidate
-    found = sorted(folder.glob("*.index.jsonl"))
-    if len(found) == 1:
-        return found[0]
-    if len(found) > 1:
-        raise DatasetError(f"{folder}: several indexes ({', '.join(p.name for p in found)}); pass one of them")
-    return None
-
-
-def _read_index(index: Path) -> tuple[list[SemanticsRef], int]:
-    """The JSONs an index lists (moved folders are followed: a missing path is looked for beside the index).
-
-    Reads both index forms: ``scenesem run``'s (``json``, ``exr``) and ``scenesem decode``'s
-    (``output``, ``render``); a null path is a frame that failed.
-    """
-    refs: list[SemanticsRef] = []
-    failed = 0
-    try:
-        lines = index.read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DatasetError(f"{index}: cannot read the index ({exc})") from None
-    for number, line in enumerate(lines, 1):  # loop over frames
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-            frame = rec.get("frame")
-            name = rec["json"] if "json" in rec else rec["output"]  # run's index / decode's index
-        except (ValueError, AttributeError, KeyError, TypeError):
-            raise DatasetError(
-                f"{index}:{number}: not a scenesem index line (JSON with 'frame' and 'json' or 'output')"
-            ) from None
-        if not name:
-            failed += 1  # the frame failed in the run: no semantics were written
-            continue
-        path = Path(name)
-        if not path.is_absolute() or not path.exists():
-            beside = index.parent / path.name
-            path = beside if beside.exists() or not path.is_absolute() else path
-        refs.append(SemanticsRef(path, float(frame) if isinstance(frame, int | float) else None))
-    return refs, failed
-
-
-def _glob_pattern(pattern: str) -> list[SemanticsRef]:
-    p = Path(pattern)
-    if _PLACEHOLDER.search(p.parent.as_posix()):
-        raise DatasetError(f"{pattern}: only the file name may hold the frame placeholder")
-    folder = p.parent
-    regex = re.compile("^" + _NUMBER.join(re.escape(part) for part in _PLACEHOLDER.split(p.name)) + "$")
-    glob = _PLACEHOLDER.sub("*", p.name)
-    refs = []
-    for candidate in folder.glob(glob) if folder.is_dir() else ():  # loop over files
-        m = regex.match(candidate.name)
-        if m:
-            refs.append(SemanticsRef(candidate, float(m.group(1))))
-    if not refs:
-        raise DatasetError(f"{pattern}: no file matches")
-    return sorted(refs, key=lambda r: (r.frame, r.json.name))
-
-
-def semantics_files(source: str | os.PathLike[str]) -> tuple[list[SemanticsRef], int]:
-    """The semantics JSONs of a source, in frame order, and the number of frames an index lists as failed.
-
-    Parameters
-    ----------
-    source : str or path-like
-        A run folder, an index, a JSON pattern or one JSON (see the module docstring).
-
-    Returns
-    -------
-    refs : list of SemanticsRef
-    failed : int
-
-    Raises
-    ------
-    DatasetError
-        Nothing found, or a source of another kind.
-    """
-    text = os.fspath(source)
-    path = Path(text)
-    if _PLACEHOLDER.search(path.name):
-        return _glob_pattern(text), 0
-    if path.is_dir():
-        index = _index_path(path)
-        if index is None:
-            raise DatasetError(
-                f"{path}: no semantics index (semantics/index.jsonl of a run, or a decode's *.index.jsonl); "
-                "pass a JSON pattern such as 'semantics/name.####.json'"
-            )
-        refs, failed = _read_index(index)
-    elif path.suffix == ".jsonl" and path.is_file():
-        refs, failed = _read_index(path)
-    elif path.is_file():
-        refs, failed = [SemanticsRef(path, None)], 0
-    elif not path.exists():
-        raise DatasetError(f"{path}: no such file or folder")
-    else:
-        raise DatasetError(f"{path}: not a run folder, an index, a JSON pattern or a semantics JSON")
-    if not refs and not failed:
-        raise DatasetError(f"{path}: the index lists no frames")
-    return refs, failed
-
-
-def read_semantics(path: Path) -> dict:
-    """A semantics JSON as a dict, refusing anything that is not scenesem's."""
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: no such semantics JSON") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DatasetError(f"{path}: cannot read ({exc})") from None
-    try:
-        doc = json.loads(text)
-    except ValueError:
-        raise DatasetError(f"{path}: not JSON") from None
-    if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
-        found = doc.get("schema") if isinstance(doc, dict) else type(doc).__name__
-        raise DatasetError(f"{path}: not a scenesem semantics JSON (schema {found!r}, expected {SCHEMA!r})")
-    for key in ("objects", "render", "resolution", "verification", "bits"):
-        if key not in doc:
-            raise DatasetError(f"{path}: not a complete scenesem semantics JSON (no {key!r})")
-    return doc
 
 
 class Frame:
@@ -221,6 +35,7 @@ class Frame:
         self._table: np.ndarray | None = None
         self._object_pixels: np.ndarray | None = None
         self._manifest: dict[int, str] | None = None
+        self._flow = None  # motion.FlowChannels, read on first use
 
     def __repr__(self) -> str:
         return f"Frame({self.json_path})"
@@ -455,10 +270,59 @@ class Frame:
         ids, counts = self.ids, self.object_pixels
         return {o["path"]: ids == o["index"] for o in self.semantics["objects"] if counts[o["index"]] > 0}
 
+    # ------------------------------------------------------------ motion
+    def _motion(self):
+        if self._flow is None:
+            from semantics_cli.dataset.motion import read_flow
+
+            flow = read_flow(self.render_path, self.json_path)
+            if flow.flow_fwd.shape[:2] != (self.size[1], self.size[0]):
+                h, w = flow.flow_fwd.shape[:2]
+                raise DatasetError(f"{self.render_path}: the render is {w}x{h}, {self.json_path.name} says "
+                                   f"{self.size[0]}x{self.size[1]}")
+            self._flow = flow
+        return self._flow
+
+    @property
+    def has_flow(self) -> bool:
+        """Whether the render holds the motion AOV (``--aovs ...,motion``); reads its header only."""
+        if self._flow is not None:
+            return True
+        from semantics_cli.dataset.motion import motion_header
+
+        return motion_header(self.render_path) is not None
+
+    @property
+    def flow_fwd(self) -> np.ndarray:
+        """(h, w, 2) float32 forward flow: pixels (x right, y down) to where each pixel's point is at t + step."""
+        return self._motion().flow_fwd
+
+    @property
+    def flow_bwd(self) -> np.ndarray:
+        """(h, w, 2) float32 backward flow: to where each pixel's point is at t - step."""
+        return self._motion().flow_bwd
+
+    @property
+    def occluded_fwd(self) -> np.ndarray:
+        """(h, w) bool: the point is hidden, off screen or behind the camera at t + step."""
+        return self._motion().occluded_fwd
+
+    @property
+    def occluded_bwd(self) -> np.ndarray:
+        """(h, w) bool: the same at t - step."""
+        return self._motion().occluded_bwd
+
+    @property
+    def flow_times(self) -> tuple[float | None, float | None]:
+        """(t + step, t - step) the flows go to; None for a held side (outside the stage's range: all 0)."""
+        flow = self._motion()
+        return flow.fwd_time, flow.bwd_time
+
     def release(self) -> None:
         """Forget the pixels read so far (the JSON stays)."""
         self._beauty_native = self._beauty = self._ids = self._mask = self._id_aov = self._object_pixels = None
         self._table = None
+        self._flow = None
 
 
 def _manifest(render: Path, attributes: dict) -> dict[int, str]:
@@ -466,42 +330,3 @@ def _manifest(render: Path, attributes: dict) -> dict[int, str]:
         return aovs.id_manifest_of(attributes)
     except ValueError as exc:
         raise DatasetError(f"{render}: {exc}") from None
-
-
-class Dataset(Sequence):
-    """The frames of one source, in frame order; frames are made (and read) on access.
-
-    Attributes
-    ----------
-    refs : list of SemanticsRef
-    failed : int
-        Frames the index lists as failed (no semantics JSON), not in the dataset.
-    """
-
-    def __init__(self, refs: list[SemanticsRef], failed: int = 0):
-        self.refs = list(refs)
-        self.failed = failed
-
-    def __len__(self) -> int:
-        return len(self.refs)
-
-    def __getitem__(self, i):
-        if isinstance(i, slice):
-            return Dataset(self.refs[i])
-        if not isinstance(i, int | np.integer):
-            raise TypeError(f"dataset indices are integers or slices, not {type(i).__name__}")
-        return Frame(self.refs[i])
-
-    def __iter__(self) -> Iterator[Frame]:
-        for ref in self.refs:  # loop over frames
-            yield Frame(ref)
-
-    def __repr__(self) -> str:
-        return f"Dataset({len(self)} frames)"
-
-
-def open(source: str | os.PathLike[str]) -> Dataset:  # noqa: A001 - the API's name, as in builtins.open
-    """The frames of a run folder, index, JSON pattern or JSON file (see the module docstring)."""
-    refs, failed = semantics_files(source)
-    return Dataset(refs, failed)
-
