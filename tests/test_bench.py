@@ -18,7 +18,8 @@ from semantics_cli.tools.bench.run import run_bench
 from semantics_cli.tools.bench.sections import REGISTRY, SECTIONS
 from tests.conftest import TABLE
 
-QUICK_SECTIONS = ("encode", "coverage", "bits", "render", "denoise", "storage", "decode", "export", "peers")
+QUICK_SECTIONS = ("encode", "coverage", "bits", "render", "denoise", "storage", "decode", "export", "motion",
+                  "peers")
 HAVE_MPL = importlib.util.find_spec("matplotlib") is not None
 
 
@@ -245,3 +246,32 @@ def test_time_to_error_and_error_at_time_follow_the_monte_carlo_rate():
     assert error_at_time(pts, 100.0) == (pytest.approx(0.2), True)
     # a noisier renderer needs more time for the same error
     assert time_to_error([(s, 2 * e) for s, e in pts], 0.8)[0] == pytest.approx(25.0)
+
+
+def test_motion_section_orders_the_warps(quick):
+    """The flow's warp beats the zero-flow baseline and the negated flow on the first-hit albedo; the round trip
+    of the rigid table is small."""
+    report, _, _ = quick
+    got = {(r.variant, r.metric): r.value for r in report.results if r.section == "motion"}
+    assert got[("warp_albedo", "psnr_flow")] > got[("warp_albedo", "psnr_zero")]
+    assert got[("warp_albedo", "psnr_flow")] > got[("warp_albedo", "psnr_negated")]
+    assert got[("round_trip", "median")] < 0.01
+    assert got[("cost", "mask_pass_ms")] > 0 and got[("cost", "motion_ms")] > 0
+
+
+def test_warp_and_round_trip_helpers():
+    """Backward warping with a known shift restores the image exactly; exact inverse flows round-trip to 0."""
+    from semantics_cli.tools.bench.motion import round_trip, warp_scores
+
+    h, w = 24, 32
+    ys, xs = np.mgrid[0:h, 0:w]
+    base = lambda x, y: np.stack([0.5 + 0.4 * np.sin(x / 3.0), 0.5 + 0.4 * np.cos(y / 4.0),  # noqa: E731
+                                  0.5 + 0.2 * np.sin((x + y) / 5.0)], axis=-1)
+    shift = np.array([2.0, -1.0])  # the content moves 2 px right and 1 px up from t to t + 1
+    frame_t = base(xs + 0.5, ys + 0.5)
+    frame_next = base(xs + 0.5 - shift[0], ys + 0.5 - shift[1])
+    flow = np.broadcast_to(shift, (h, w, 2)).copy()
+    s = warp_scores(frame_t, frame_next, flow, np.ones((h, w), bool))
+    assert s["flow"] > 60 and s["zero"] < s["flow"] - 20 and s["negated"] < s["zero"]
+    errors = round_trip(flow, np.zeros((h, w), bool), -flow, np.zeros((h, w), bool), np.ones((h, w), bool))
+    assert errors.size > 0.7 * h * w and errors.max() < 1e-12

@@ -268,3 +268,22 @@ def test_pixel_centres_traced_once_and_kept_passes_unchanged(tmp_path):
         for t in session.plan.times:
             session.render(t)
         assert session.motion.centre_passes == 3, frames
+
+
+def test_compiled_motion_equals_the_numpy_reference(tmp_path, monkeypatch):
+    """The fused kernels (render/motion.py) against model.motion's whole-array reference, same render."""
+    from semantics_cli.render import kernels
+
+    if not kernels.COMPILED:
+        pytest.skip("numba is not installed: only the numpy reference runs")
+    stage_path = build_motion_stage(tmp_path / "k.usda")
+    out = {}
+    for active in (True, False):
+        monkeypatch.setattr(kernels, "ACTIVE", active)
+        _render(stage_path, tmp_path / str(active), frames="2")
+        out[active], _, _ = _channels(tmp_path / str(active) / "r.0002.exr")
+    for c in aovs.MOTION_CHANNELS:
+        if c.endswith("occluded"):
+            np.testing.assert_array_equal(out[True][c], out[False][c], err_msg=c)
+        else:
+            np.testing.assert_allclose(out[True][c], out[False][c], rtol=0, atol=1e-4, err_msg=c)

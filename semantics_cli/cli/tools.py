@@ -75,7 +75,7 @@ def _parse_budgets(ctx, param, value):
 @click.option("--out", "out_dir", default="bench-out", show_default=True, type=click.Path(file_okay=False), help="Report folder.")
 @click.option("--section", "sections", multiple=True,
               type=click.Choice(["encode", "coverage", "bits", "render", "denoise", "stages", "storage", "decode",
-                                 "scaling", "export", "peers"]),
+                                 "scaling", "export", "motion", "peers"]),
               help="Run only these sections (repeatable; default: all but peers).")
 @click.option("--peers", is_flag=True,
               help="Also render with Mitsuba 3 and Blender Cycles when installed (SCENESEM_BPY_PYTHON: a Python with bpy).")
@@ -95,7 +95,8 @@ def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, re
     Sections: encode speed and layer size; coverage methods (precision/recall
     against visible@16); bits and layout (block size, ghosts, bytes); render
     throughput and samples/depth vs RMSE; mask storage limits found by trying;
-    decode time; Dask scaling; COCO export speed and memory; optional peers.
+    decode time; Dask scaling; COCO export speed and memory; motion vectors
+    (warp PSNR, round trip, cost beside the mask pass); optional peers.
     Baselines are measured in the same run.
 
     \b
@@ -103,6 +104,7 @@ def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, re
       scenesem bench --out bench-out
       scenesem bench data/table.usda --section coverage --section bits
       scenesem bench --quick --out bench-quick
+      scenesem bench --section motion --out bench-motion
       scenesem bench --section peers --peers --beauty-resolution 320x180 --reference-spp 512 --peer-budgets 2,6
       scenesem bench --section peers --peers --reference-cache bench-out/peer-references
     """

@@ -66,7 +66,7 @@ class FramePrep:
     warnings: list[str] = field(default_factory=list)
     centre: dict | None = None
     _tris: motion.ObjectTriangles | None = None
-    _surface: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    _surface: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def tris(self) -> motion.ObjectTriangles:
@@ -75,20 +75,26 @@ class FramePrep:
             self._tris = motion.ObjectTriangles.from_frame(self.frame)
         return self._tris
 
-    def surface(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Its pixel-centre surface points: ``(hit pixels (n,) int64, world points (n, 3), depth (h*w,) float64)``.
+    def surface(self) -> tuple[np.ndarray, np.ndarray]:
+        """Its pixel-centre surface points projected with its camera: ``(pixels (h*w, 2), depth (h*w,))``.
 
-        ``depth`` is along the camera's view axis, ``inf`` on background.
+        The points are the hits' barycentric points of their triangles in the world frame (so within float
+        rounding of the pixel centres); ``depth`` is along the view axis, ``inf`` on background.
         """
         if self._surface is None:
-            prim = self.centre["prim"].reshape(-1)
-            bary = self.centre["bary"].reshape(-1, 2)
-            hit = np.flatnonzero(prim >= 0)
-            points, _ = motion.surface_points(self.frame, prim[hit], bary[hit, 0], bary[hit, 1])
-            depth = np.full(prim.size, np.inf)
-            depth[hit] = -self.camera.to_camera(points)[:, 2]
-            self._surface = (hit, points, depth)
+            from semantics_cli.render.motion import surface_pixels
+
+            self._surface = surface_pixels(self.frame, self.camera, self.centre["prim"], self.centre["bary"])
         return self._surface
+
+
+def rules_note(step: float, authored_range: tuple[float, float] | None) -> str:
+    """The motion AOV's rules, said once per render or run (how its approximations show in the pixels)."""
+    held = (f"a neighbour outside the stage's time range {authored_range[0]:g}..{authored_range[1]:g} is held (that "
+            "side's flow and occlusion are 0)") if authored_range else "the stage authors no time range: no side is held"
+    return (f"motion: flow to t - {step:g} and t + {step:g}, the pixel-centre hit carried on its own triangle; {held}; "
+            f"occluded where hidden by a surface nearer by more than {motion.OCCLUSION_TOLERANCE:.1%} of the depth, "
+            "off screen or behind the camera; objects whose triangle count changes get flow 0, marked occluded")
 
 
 def neighbour_geometry(stage, time: float, like: FrameScene) -> FrameScene:
@@ -196,41 +202,41 @@ class MotionTracker:
 
     def compute(self, stage, prep: FramePrep, fwd: FramePrep | None, bwd: FramePrep | None) -> MotionArrays:
         """Both directions of frame ``prep``'s motion (its centre pass traced; neighbours None when held)."""
+        from semantics_cli.render.motion import flow_towards
+
         h, w = prep.camera.height, prep.camera.width
-        hit, points, _ = prep.surface()
-        pixels, _, _ = prep.camera.project(points)
-        prim = prep.centre["prim"].reshape(-1)[hit]
-        bary = prep.centre["bary"].reshape(-1, 2)[hit]
+        pixels, _ = prep.surface()
+        prim = prep.centre["prim"].reshape(-1)
+        bary = prep.centre["bary"].reshape(-1, 2)
         out = []
         bounds = []
         for other in (fwd, bwd):  # the two directions
             bounds.append(bounds_motion(prep.frame, prep.camera, other))
-            flow = np.zeros((h * w, 2), dtype=np.float32)
-            occluded = np.zeros(h * w, dtype=np.float32)
-            if other is not None and hit.size:
+            if other is None:  # held: 0 everywhere
+                flow, occluded = np.zeros((h * w, 2), dtype=np.float32), np.zeros(h * w, dtype=np.float32)
+            else:
                 geometry = other.frame if same_choices(prep.frame, other.frame) else \
                     neighbour_geometry(stage, other.time, prep.frame)
                 tris = other.tris if geometry is other.frame else motion.ObjectTriangles.from_frame(geometry)
-                carried = motion.carry(prep.frame, prep.tris, geometry, tris, prim, bary[:, 0], bary[:, 1])
-                self._note_topology(prep, carried, prim, other.time)
-                _, _, other_depth = other.surface()
-                result = motion.flow_and_occlusion(pixels, other.camera, carried, other_depth,
-                                                   other.centre["prim"].reshape(-1))
-                flow[hit] = result.flow
-                occluded[hit] = result.occluded
+                self._note_topology(prep, tris, geometry, prim, other.time)
+                _, other_depth = other.surface()
+                flow, occluded = flow_towards(prep.frame, prep.tris, geometry, tris, prim, bary, pixels,
+                                              other.camera, other_depth, other.centre["prim"].reshape(-1))
             out.append((flow.reshape(h, w, 2), occluded.reshape(h, w)))
         (ff, of), (fb, ob) = out
         return MotionArrays(ff, of, fb, ob, None if fwd is None else fwd.time, None if bwd is None else bwd.time,
                             bounds[0], bounds[1])
 
-    def _note_topology(self, prep: FramePrep, carried: motion.Carried, prim: np.ndarray, other_time: float) -> None:
-        """Remember the objects whose points could not be carried because their triangle count changes."""
-        bad = ~carried.valid
-        if not bad.any():
-            return
-        objects = np.unique(np.asarray(prep.frame.tri_object)[prim[bad]])
-        present = np.asarray(prep.frame.present, dtype=bool)
-        for k in objects.tolist():  # the objects concerned (few)
+    def _note_topology(self, prep: FramePrep, tris: motion.ObjectTriangles, geometry: FrameScene, prim: np.ndarray,
+                       other_time: float) -> None:
+        """Remember the objects seen at t whose points cannot be carried to ``geometry`` (triangle count changes,
+        or absent there)."""
+        hit_tri = np.zeros(np.asarray(prep.frame.tri_object).size + 1, dtype=bool)
+        hit_tri[prim] = True  # -1 (background) marks the extra last entry
+        seen = np.zeros(prep.frame.num_objects, dtype=bool)
+        seen[np.asarray(prep.frame.tri_object)[hit_tri[:-1]]] = True
+        bad = seen & ((prep.tris.counts != tris.counts) | ~np.asarray(geometry.present, dtype=bool))
+        for k in np.flatnonzero(bad).tolist():  # the objects concerned (few)
             path = prep.frame.paths[k]
-            if present[k] and path not in self.varying_topology:
+            if path not in self.varying_topology:
                 self.varying_topology[path] = other_time

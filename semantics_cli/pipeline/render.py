@@ -450,9 +450,10 @@ class RenderSession:
         self.warnings: list[str] = list(self.plan.warnings)
         self.motion = None
         if "motion" in cfg.aovs:
-            from semantics_cli.pipeline.motion import MotionTracker
+            from semantics_cli.pipeline.motion import MotionTracker, rules_note
 
             self.motion = MotionTracker(cfg.motion_step, self.stage.authored_range)
+            self.notes.append(rules_note(cfg.motion_step, self.stage.authored_range))
         self.crypto_collisions: list[tuple[str, str]] = []
         if "crypto" in cfg.aovs:
             self.crypto_collisions = crypto_collisions(self.stage.objects)

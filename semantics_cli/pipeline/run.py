@@ -445,6 +445,11 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None, announce: Ann
             announce(f"warning: {message}")
 
     t_wall = _time.perf_counter()
+    if "motion" in cfg.render.aovs:
+        from semantics_cli.pipeline.motion import rules_note
+        from semantics_cli.usd.stage import authored_time_range
+
+        report.notes.append(rules_note(cfg.render.motion_step, authored_time_range(cfg.scene)))
     with OutDirLock(out):
         _remove_stale_temps(out)  # left by a killed run or a lost worker; nobody else writes here now
         _check_frames(cfg, warn)

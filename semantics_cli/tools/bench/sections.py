@@ -20,6 +20,7 @@ from semantics_cli.tools.bench import (
     denoise,
     encode,
     export,
+    motion,
     peers,
     render,
     scaling,
@@ -48,6 +49,7 @@ REGISTRY: dict[str, Section] = {
     "decode": Section(decode.TITLE, decode.run),
     "scaling": Section(scaling.TITLE, scaling.run),
     "export": Section(export.TITLE, export.run),
+    "motion": Section(motion.TITLE, motion.run),
     "peers": Section(peers.TITLE, peers.run),
 }
 
