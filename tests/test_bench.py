@@ -273,5 +273,6 @@ def test_warp_and_round_trip_helpers():
     flow = np.broadcast_to(shift, (h, w, 2)).copy()
     s = warp_scores(frame_t, frame_next, flow, np.ones((h, w), bool))
     assert s["flow"] > 60 and s["zero"] < s["flow"] - 20 and s["negated"] < s["zero"]
-    errors = round_trip(flow, np.zeros((h, w), bool), -flow, np.zeros((h, w), bool), np.ones((h, w), bool))
+    ones = np.ones((h, w), np.uint32)
+    errors = round_trip(flow, np.zeros((h, w), bool), -flow, np.zeros((h, w), bool), ones, ones)
     assert errors.size > 0.7 * h * w and errors.max() < 1e-12

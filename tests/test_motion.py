@@ -287,3 +287,47 @@ def test_compiled_motion_equals_the_numpy_reference(tmp_path, monkeypatch):
             np.testing.assert_array_equal(out[True][c], out[False][c], err_msg=c)
         else:
             np.testing.assert_allclose(out[True][c], out[False][c], rtol=0, atol=1e-4, err_msg=c)
+
+
+def test_varying_topology_is_marked_not_guessed(tmp_path):
+    """A mesh whose triangle count changes between frames: its pixels get flow 0 and occluded 1 on that side,
+    with one warning; a rigid neighbour keeps its flow."""
+    from pxr import Gf, UsdGeom
+
+    stage = Usd.Stage.CreateNew(str(tmp_path / "topo.usda"))
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(2)
+    blob = UsdGeom.Mesh.Define(stage, "/Blob")
+    pts = blob.CreatePointsAttr()
+    counts = blob.CreateFaceVertexCountsAttr()
+    idx = blob.CreateFaceVertexIndicesAttr()
+    blob.CreateSubdivisionSchemeAttr("none")
+    square = [(-2, -1, 0), (0, -1, 0), (0, 1, 0), (-2, 1, 0)]
+    pts.Set(square, 1)
+    counts.Set([4], 1)  # two triangles at 1
+    idx.Set([0, 1, 2, 3], 1)
+    pts.Set(square + [(-1, 1.5, 0)], 2)
+    counts.Set([4, 3], 2)  # three at 2
+    idx.Set([0, 1, 2, 3, 3, 2, 4], 2)
+    box = UsdGeom.Mesh.Define(stage, "/Box")
+    box.CreatePointsAttr([(1, -1, 0), (3, -1, 0), (3, 1, 0), (1, 1, 0)])
+    box.CreateFaceVertexCountsAttr([4])
+    box.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    box.CreateSubdivisionSchemeAttr("none")
+    op = box.AddTranslateOp()
+    op.Set(Gf.Vec3d(0, 0, 0), 1)
+    op.Set(Gf.Vec3d(0.3, 0, 0), 2)
+    cam = UsdGeom.Camera.Define(stage, "/Cam")
+    cam.AddTranslateOp().Set(Gf.Vec3d(0, 0, 10))
+    cam.CreateFocalLengthAttr(30.0)
+    cam.CreateHorizontalApertureAttr(36.0)
+    cam.CreateVerticalApertureAttr(24.0)
+    stage.GetRootLayer().Save()
+    report = _render(tmp_path / "topo.usda", tmp_path, frames="1")
+    ch, names, _ = _channels(tmp_path / "r.0001.exr")
+    blob_px, box_px = names == "/Blob", names == "/Box"
+    assert blob_px.sum() > 50 and box_px.sum() > 50
+    assert (ch["flow_fwd.X"][blob_px] == 0).all() and (ch["flow_fwd.Y"][blob_px] == 0).all()
+    assert (ch["flow_fwd.occluded"][blob_px] == 1).all()
+    assert np.median(ch["flow_fwd.X"][box_px]) > 0.5 and np.mean(ch["flow_fwd.occluded"][box_px] == 0) > 0.9
+    assert sum("/Blob changes its triangle count" in w for w in report.warnings) == 1, report.warnings

@@ -88,15 +88,23 @@ def warp_scores(frame_t: np.ndarray, frame_next: np.ndarray, flow: np.ndarray, v
 
 
 def round_trip(fwd: np.ndarray, fwd_occluded: np.ndarray, bwd_next: np.ndarray, bwd_next_occluded: np.ndarray,
-               moving: np.ndarray) -> np.ndarray:
-    """|fwd(x) + bwd_next(x + fwd(x))| (n,) on the pixels of ``moving`` (h, w) visible both ways."""
+               ids: np.ndarray, ids_next: np.ndarray) -> np.ndarray:
+    """|fwd(x) + bwd_next(x + fwd(x))| (n,) on the pixels of an object (``ids`` (h, w) > 0) visible both ways
+    whose four bilinear taps in the next frame all show that same object (no blend across a silhouette)."""
     h, w = fwd.shape[:2]
     ys, xs = np.divmod(np.arange(h * w), w)
     f = fwd.reshape(-1, 2).astype(np.float64)
     px, py = xs + 0.5 + f[:, 0], ys + 0.5 + f[:, 1]
     back, inside = bilinear(bwd_next, px, py)
     occ_back, _ = bilinear(bwd_next_occluded[..., None].astype(np.float64), px, py)
-    keep = moving.reshape(-1) & ~fwd_occluded.reshape(-1) & inside & (occ_back[:, 0] == 0.0)
+    same = np.ones(h * w, dtype=bool)
+    x0 = np.clip(np.floor(px - 0.5).astype(np.int64), 0, w - 2)
+    y0 = np.clip(np.floor(py - 0.5).astype(np.int64), 0, h - 2)
+    flat_next, flat = ids_next.reshape(-1), ids.reshape(-1)
+    for dy in (0, 1):  # the four taps
+        for dx in (0, 1):
+            same &= flat_next[(y0 + dy) * w + x0 + dx] == flat
+    keep = (flat > 0) & ~fwd_occluded.reshape(-1) & inside & (occ_back[:, 0] == 0.0) & same
     return np.linalg.norm(f[keep] + back[keep], axis=1)
 
 
@@ -143,14 +151,15 @@ def run(ctx: Context, sec: SectionResult) -> None:
     table.notes.append(f"flow length on those pixels: median {fmt(float(np.median(flow_len[valid])))} px, "
                        f"99th percentile {fmt(float(np.percentile(flow_len[valid], 99)))} px.")
     sec.tables.append(table)
-    errors = round_trip(a["fwd"], a["fwd_occ"], b["bwd"], b["bwd_occ"], a["id"] > 0)
+    errors = round_trip(a["fwd"], a["fwd_occ"], b["bwd"], b["bwd_occ"], a["id"], b["id"])
     trip = Table(f"Round trip |flow_fwd({frame_label(t)}) + flow_bwd({frame_label(t + 1)}) at the carried point| "
-                 "(px), pixels visible both ways", ["pixels", "mean", "median", "99th percentile", "max"])
+                 "(px), object pixels visible both ways, their four bilinear taps on the same object",
+                 ["pixels", "mean", "median", "99th percentile", "max"])
     stats = [float(np.mean(errors)), float(np.median(errors)), float(np.percentile(errors, 99)), float(errors.max())] \
         if errors.size else [float("nan")] * 4
     trip.rows.append([fmt(int(errors.size)), *(fmt(v) for v in stats)])
     trip.notes.append("flow_bwd is sampled bilinearly between pixel centres, so flow that bends within a pixel "
-                      "(edges, perspective) leaves a small residue; the table is rigid.")
+                      "(perspective, the hinge rotations) leaves a small residue; the table's parts are rigid.")
     for name, v in zip(("mean", "median", "p99", "max"), stats, strict=True):
         ctx.record("motion", "round_trip", name, v, "px")
     sec.tables.append(trip)
@@ -193,6 +202,8 @@ def _cost(ctx: Context, scene, t: float, size: tuple[int, int], rounds: int) -> 
                 times["hits"].append(t2 - t1)
             prep.centre = {"object_id": res.object_id, "prim": res.prim, "bary": res.bary}
             prep._surface = None
+        for tt in (t - 1, t + 1):  # in a sequence the neighbours' surface points are their own frames' (kept)
+            preps[tt].surface()
         t0 = _time.perf_counter()
         tracker.compute(stage, preps[t], preps[t + 1], preps[t - 1])
         times["motion"].append(_time.perf_counter() - t0)
@@ -202,7 +213,8 @@ def _cost(ctx: Context, scene, t: float, size: tuple[int, int], rounds: int) -> 
                   f"medians of {rounds} rounds, timed in turn)", ["step", "ms/frame", "× mask pass"])
     for name, ms in (("mask pass (object ids of the pixel-centre rays): baseline", mask),
                      ("pixel-centre pass with hits (triangle + barycentrics)", hits),
-                     ("motion from kept neighbour passes: carry, project, occlusion (both directions)", motion),
+                     ("motion from kept neighbour passes: the frame's surface points, carry, project, occlusion "
+                      "(both directions)", motion),
                      ("motion AOV's extra cost: hits − mask + motion", extra)):
         table.rows.append([name, fmt(ms), fmt(ms / mask if mask > 0 else float("nan"))])
     for key, ms in (("mask_pass", mask), ("hits_pass", hits), ("motion", motion), ("extra", extra)):
