@@ -35,6 +35,9 @@ the carried point's own surface along that same pixel-centre ray by more than
 intersected with that ray, so a surface seen at a grazing angle is compared at
 the same ray, not at the carried point half a pixel away). A pixel-centre hit on
 the carried triangle itself is never an occluder.
+
+This module is the tested reference; :mod:`semantics_cli.render.motion` runs the
+same per-pixel arithmetic as compiled kernels when they are active.
 """
 
 from __future__ import annotations

@@ -14,6 +14,13 @@ except for a depth tied with the tolerance to the last bit
   projected with its camera: pixel coordinates and depth;
 * :func:`flow_towards` - those points carried to another frame's geometry,
   projected with its camera, flow and occlusion against its pixel-centre pass.
+
+Both read a frame's triangles as ``FrameScene.vertices[FrameScene.triangles[prim]]``
+and the hits' ``prim`` as an index into ``FrameScene.triangles`` (the ``hits``
+centre pass). A frame that keeps instanced prototypes instead of a flattened
+soup must give both the same meaning (a global triangle index per hit, and its
+world corners), as :class:`~semantics_cli.model.motion.ObjectTriangles` and
+:func:`~semantics_cli.model.motion.triangle_corners` do for the reference.
 """
 
 from __future__ import annotations
