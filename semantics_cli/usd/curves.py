@@ -47,7 +47,6 @@ __all__ = [
     "merge_curve_sets",
     "place_curves",
     "points_array",
-    "points_at",
     "primvar_values",
     "read_basis_curves",
 ]
@@ -135,17 +134,6 @@ def primvar_values(prim, name: str, tc) -> tuple[np.ndarray | None, str]:
         return None, ""
 
 
-def points_at(prim, tc):
-    """A point-based prim's points at ``tc`` (a Vt array, or None), its velocities and accelerations applied."""
-    pb = UsdGeom.PointBased(prim)
-    values = None
-    if pb.GetVelocitiesAttr().HasAuthoredValue() or pb.GetAccelerationsAttr().HasAuthoredValue():
-        values = pb.ComputePointsAtTime(tc, tc)
-    if values is None:
-        values = pb.GetPointsAttr().Get(tc)
-    return values
-
-
 def points_array(values) -> np.ndarray | None:
     """Vt points -> (n, 3) float64, or None when they are not 3-vectors."""
     if values is None:
@@ -172,7 +160,8 @@ def _per_curve(values, interp, counts, nvar, valid, name, what):
     return None
 
 
-def read_basis_curves(prim, name: str, tc, tolerance: float, deformed=None) -> tuple[CurveGeometry | None, str | None]:
+def read_basis_curves(prim, name: str, tc, tolerance: float, points, deformed=None
+                      ) -> tuple[CurveGeometry | None, str | None]:
     """A BasisCurves prim at ``tc``: ``(geometry, warning)``; geometry None when the prim is skipped.
 
     Parameters
@@ -183,11 +172,13 @@ def read_basis_curves(prim, name: str, tc, tolerance: float, deformed=None) -> t
     tc : Usd.TimeCode
     tolerance : float
         Tessellation error as a fraction of the width.
+    points : Vt array or (n, 3) array or None
+        Its points at ``tc`` (``ComputePointsAtTime``, or skinned).
     deformed : semantics_cli.usd.skinning.Deformed, optional
-        Skinned points (and normals) replacing the authored ones.
+        Skinning: its normals replace the authored ones when it has any.
     """
     curves = UsdGeom.BasisCurves(prim)
-    points = points_array(points_at(prim, tc)) if deformed is None else np.asarray(deformed.points, np.float64)
+    points = points_array(points)
     counts = curves.GetCurveVertexCountsAttr().Get(tc)
     if points is None or counts is None or len(points) == 0 or len(counts) == 0:
         return None, f"{name}: BasisCurves without points or curveVertexCounts: skipped"

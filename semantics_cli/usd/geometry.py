@@ -34,8 +34,15 @@ Geometry
   of one point. Normals go to world space with the inverse transpose.
 * Copies whose transform is not finite or scaled to zero are absent.
 * Skinned prims (UsdSkel, :mod:`semantics_cli.usd.skinning`) are read from
-  their deformed points and normals instead of the authored ones; other
-  point-based prims from ``ComputePointsAtTime`` (velocities honoured).
+  their deformed points and normals instead of the authored ones.
+* Point motion: a point-based prim (mesh, BasisCurves, Points) with authored
+  ``velocities`` or ``accelerations`` has its points computed by USD's
+  ``UsdGeomPointBased.ComputePointsAtTime(t, t)`` (the positions sample at or
+  before t moved by ``v dt + a dt^2 / 2``, dt in seconds: time codes /
+  ``timeCodesPerSecond``; extrapolated past the last sample, as USD does;
+  velocities of another size than the points are ignored with USD's warning),
+  so such a prim moves even with a single positions sample
+  (:func:`source_might_vary`).
 * BasisCurves (:mod:`semantics_cli.usd.curves`) become tubes or ribbons and
   keep their curves for ``FrameScene.curves``; Points
   (:mod:`semantics_cli.usd.points`) become spheres of their widths.
@@ -50,7 +57,7 @@ import numpy as np
 from pxr import UsdGeom  # the package __init__ registered our plugin first
 
 from semantics_cli.model import mesh as meshlib
-from semantics_cli.usd.curves import CURVES_ATTRS, LocalCurves, place_curves, points_at, read_basis_curves
+from semantics_cli.usd.curves import CURVES_ATTRS, LocalCurves, place_curves, read_basis_curves
 from semantics_cli.usd.points import POINTS_ATTRS, read_points
 
 __all__ = [
@@ -62,8 +69,9 @@ __all__ = [
     "gprim_kind",
     "might_vary",
     "place_copies",
-    "points_extrapolate",
+    "points_at",
     "source_attrs",
+    "source_might_vary",
 ]
 
 # implicit gprims: kind -> (schema class, attribute names in tessellator order)
@@ -81,6 +89,8 @@ _IMPLICIT_ATTRS = {
 IMPLICIT = {
     kind: (getattr(UsdGeom, kind), names) for kind, names in _IMPLICIT_ATTRS.items() if hasattr(UsdGeom, kind)
 }
+#: gprim kinds whose points are a points attribute (velocities and skinning apply)
+POINT_BASED_KINDS = ("Mesh", "BasisCurves", "Points")
 MESH_ATTRS = (
     "points",
     "faceVertexCounts",
@@ -90,6 +100,8 @@ MESH_ATTRS = (
     "normals",
     "primvars:normals",
     "primvars:normals:indices",
+    "velocities",
+    "accelerations",
 )
 _SMOOTH_SCHEMES = ("catmullClark", "loop")
 _IMPLICIT_CACHE_SIZE = 256
@@ -156,17 +168,36 @@ def source_attrs(kind: str) -> tuple[str, ...]:
     return MESH_ATTRS if kind == "Mesh" else IMPLICIT[kind][1]
 
 
-def points_extrapolate(prim) -> bool:
-    """Whether a point-based prim's points move by ``velocities``/``accelerations`` from a time sample.
+def source_might_vary(prim, kind: str) -> bool:
+    """Whether the geometry of a gprim of ``kind`` may differ between time codes.
 
-    ``ComputePointsAtTime`` moves them even between two frames that read the same sample, so such a
-    prim varies although its ``points`` may hold a single sample.
+    Any of its attributes (:func:`source_attrs`) may vary, or a point-based prim
+    has point motion (``velocities``/``accelerations``) beside time-sampled
+    points, which USD extrapolates from a single sample (see :func:`points_at`).
     """
-    if not prim.IsA(UsdGeom.PointBased):
+    if might_vary(prim, source_attrs(kind)):
+        return True
+    if kind not in POINT_BASED_KINDS:
         return False
-    pb = UsdGeom.PointBased(prim)
-    motion = [pb.GetVelocitiesAttr(), pb.GetAccelerationsAttr()]
-    return any(a and a.HasAuthoredValue() for a in motion) and pb.GetPointsAttr().GetNumTimeSamples() > 0
+    return _has_point_motion(prim) and prim.GetAttribute("points").GetNumTimeSamples() > 0
+
+
+def _has_point_motion(prim) -> bool:
+    for name in ("velocities", "accelerations"):
+        attr = prim.GetAttribute(name)
+        if attr and attr.HasAuthoredValue():
+            return True
+    return False
+
+
+def points_at(mesh, tc):
+    """A point-based prim's points at ``tc`` (``mesh``: its UsdGeom schema object, a Mesh, BasisCurves or
+    Points), its velocities and accelerations applied (``ComputePointsAtTime(tc, tc)``)."""
+    if _has_point_motion(mesh.GetPrim()):
+        points = mesh.ComputePointsAtTime(tc, tc)
+        if points is not None and len(points):
+            return points
+    return mesh.GetPointsAttr().Get(tc)
 
 
 def polygon_edge_mask(corner_points: np.ndarray, face_of_tri: np.ndarray) -> np.ndarray:
@@ -242,20 +273,23 @@ class GprimReader:
         """
         if kind == "Mesh":
             return self._read_mesh(prim, name, tc, deformed)
+        if kind in ("BasisCurves", "Points"):
+            points = points_at(UsdGeom.PointBased(prim), tc) if deformed is None else deformed.points
         if kind == "BasisCurves":
-            geometry, warning = read_basis_curves(prim, name, tc, self.tessellation.curve_tolerance, deformed)
+            geometry, warning = read_basis_curves(prim, name, tc, self.tessellation.curve_tolerance, points,
+                                                  deformed)
             if geometry is None:
                 return None, warning
             return Local(geometry.vertices, geometry.triangles, geometry.normals, geometry.edge_mask,
                          geometry.curves), warning
         if kind == "Points":
-            geometry, warning = read_points(prim, name, tc, self.tessellation, deformed)
+            geometry, warning = read_points(prim, name, tc, self.tessellation, points)
             return (None if geometry is None else Local(*geometry)), warning
         return self._read_implicit(prim, kind, name, tc)
 
     def _read_mesh(self, prim, name: str, tc, deformed=None) -> tuple[Local | None, str | None]:
         mesh = UsdGeom.Mesh(prim)
-        points = points_at(prim, tc) if deformed is None else deformed.points
+        points = points_at(mesh, tc) if deformed is None else deformed.points
         counts = mesh.GetFaceVertexCountsAttr().Get(tc)
         indices = mesh.GetFaceVertexIndicesAttr().Get(tc)
         if points is None or counts is None or indices is None:

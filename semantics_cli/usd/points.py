@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from semantics_cli.model import mesh as meshlib
-from semantics_cli.usd.curves import FALLBACK_WIDTH, points_array, points_at, primvar_values
+from semantics_cli.usd.curves import FALLBACK_WIDTH, points_array, primvar_values
 
 __all__ = ["POINTS_ATTRS", "read_points"]
 
@@ -24,15 +24,17 @@ __all__ = ["POINTS_ATTRS", "read_points"]
 POINTS_ATTRS = ("points", "widths", "primvars:widths", "velocities", "accelerations")
 
 
-def read_points(prim, name: str, tc, tessellation: meshlib.Tessellation, deformed=None):
+def read_points(prim, name: str, tc, tessellation: meshlib.Tessellation, points):
     """A Points prim at ``tc``: ``(vertices, triangles, normals)`` (local space) and a warning, or None.
+
+    ``points``: its points at ``tc`` (``ComputePointsAtTime``, or skinned).
 
     Returns
     -------
     geometry : tuple of ((v, 3) float64, (t, 3) int64, (v, 3) float64) or None
     warning : str or None
     """
-    centres = points_array(points_at(prim, tc)) if deformed is None else np.asarray(deformed.points, np.float64)
+    centres = points_array(points)
     if centres is None or centres.shape[0] == 0:
         return None, f"{name}: Points without points: skipped"
     warning = None

@@ -77,7 +77,7 @@ except ImportError:  # pragma: no cover - depends on the installed usd-core
     UsdSemantics = None
 
 from semantics_cli.errors import SceneError
-from semantics_cli.usd.geometry import Local, gprim_kind, might_vary, points_extrapolate, source_attrs
+from semantics_cli.usd.geometry import Local, gprim_kind, source_might_vary
 from semantics_cli.usd.instancing import (
     MAX_INSTANCING_DEPTH,
     InstancePlacement,
@@ -282,8 +282,7 @@ class ObjectTable:
         read = prim.GetPrimInPrototype() if prim.IsInstanceProxy() and skin is None else prim
         key = str(read.GetPath())
         if key not in self.sources:
-            varying = (might_vary(read, source_attrs(kind)) or points_extrapolate(read)
-                       or (skin is not None and skin.varying))
+            varying = source_might_vary(read, kind) or (skin is not None and skin.varying)
             self.sources[key] = Source(key, read, kind, varying, name, skin=skin)
         return self.sources[key]
 
