@@ -163,6 +163,15 @@ CUBE = """    def Cube "Box"
 """
 
 
+SPOTS = "".join(f"""    def SphereLight "Spot{i}" (prepend apiSchemas = ["ShapingAPI"])
+    {{
+        float inputs:shaping:cone:angle = 30
+        double3 xformOp:translate = ({i}, 2, 2)
+        uniform token[] xformOpOrder = ["xformOp:translate"]
+    }}
+""" for i in range(3))
+
+
 def _stage(path: Path, body: str) -> None:
     path.write_text(f'#usda 1.0\n(\n    defaultPrim = "World"\n)\ndef Xform "World"\n{{\n{body}}}\n')
 
@@ -170,7 +179,8 @@ def _stage(path: Path, body: str) -> None:
 def test_corpus_cli_on_stages_made_here(tmp_path):
     folder = tmp_path / "corpus"
     (folder / "sub").mkdir(parents=True)
-    _stage(folder / "good.usda", CAMERA + CUBE)
+    _stage(folder / "good.usda", CAMERA + CUBE)  # no light: the renderer lights it with a white dome (a warning)
+    _stage(folder / "lit.usda", CAMERA + CUBE + SPOTS)  # three lights whose shaping is not rendered
     _stage(folder / "sub" / "nocamera.usda", CUBE)  # framed by --camera auto
     _stage(folder / "empty.usda", CAMERA)  # nothing to render
     (folder / "broken.usda").write_text("#usda 1.0\ndef Xform {")  # does not parse
@@ -180,14 +190,22 @@ def test_corpus_cli_on_stages_made_here(tmp_path):
                                    "--resolution", "32x18"])
     assert res.exit_code == 0, res.output  # refusals are fine, no crash
     verdicts = {Path(r["path"]).name: r["verdict"] for r in json.loads((out / "results.json").read_text())}
-    assert verdicts == {"good.usda": "ok", "nocamera.usda": "ok", "empty.usda": "no-geometry",
+    assert verdicts == {"good.usda": "ok", "lit.usda": "ok", "nocamera.usda": "ok", "empty.usda": "no-geometry",
                         "broken.usda": "refused"}
     steps = {Path(r["path"]).name: [s["step"] for s in r["steps"]]
              for r in json.loads((out / "results.json").read_text())}
     assert steps["good.usda"] == ["info", "encode:bbox", "encode:edges", "encode:exact", "encode:visible", "render",
                                   "decode"]
     md = (out / "report.md").read_text()
-    assert "| `good.usda` | ok |" in md and "Verdicts: no-geometry 1, ok 2, refused 1" in md
+    assert "| `good.usda` | ok |" in md and "Verdicts: no-geometry 1, ok 3, refused 1" in md
+    # what was approximated, per stage, each once: in results.json, report.md and on the console
+    approx = {Path(r["path"]).name: r["approximated"] for r in json.loads((out / "results.json").read_text())}
+    shaped = "3 prims: light shaping (cone, focus, IES) is not supported; ignored (/World/Spot0, /World/Spot1, /World/Spot2)"
+    assert approx["lit.usda"] == [shaped]
+    assert len(approx["good.usda"]) == 1 and approx["good.usda"][0].startswith("scene has no usable light")
+    assert approx["empty.usda"] == [] and approx["broken.usda"] == []
+    assert "## What was approximated" in md and f"  - {shaped}" in md and "| 1 warning(s) |" in md
+    assert res.output.count(f"approximated: {shaped}") == 1
 
 
 def test_corpus_cli_missing_folder_is_one_line(tmp_path):

@@ -324,3 +324,107 @@ def test_warm_up_imports_the_task_code_on_local_workers_only():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}).stdout.split()
     assert out == ["False", "True"]
+
+
+# ------------------------------------------------------------------ warnings reach the user
+def _approximating_stage(path: Path) -> Path:
+    """A stage (built with the USD API) whose reading and rendering approximate several things.
+
+    Stage reading (the encode, in the main process): three meshes whose normals do not fit them.
+    Rendering (the workers): the camera's depth of field, four lights with shaping, a light-linked light,
+    a textured rect light and an unsupported cylinder light. Time range 1..2.
+    """
+    from pxr import Gf, Usd, UsdGeom, UsdLux  # the schema plugin is registered (pipeline.run imported usd)
+
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(2)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    cam = UsdGeom.Camera.Define(stage, "/World/Cam")
+    cam.AddTranslateOp().Set(Gf.Vec3d(0, 0, 8))
+    cam.CreateFStopAttr(2.8)
+    for i in range(3):  # three quads with a wrong number of vertex normals
+        m = UsdGeom.Mesh.Define(stage, f"/World/Quad{i}")
+        m.CreatePointsAttr([(-0.5, -0.5, 0), (0.5, -0.5, 0), (0.5, 0.5, 0), (-0.5, 0.5, 0)])
+        m.CreateFaceVertexCountsAttr([4])
+        m.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+        m.CreateSubdivisionSchemeAttr("none")
+        m.CreateNormalsAttr([(0, 0, 1)] * 2)
+        m.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+        m.AddTranslateOp().Set(Gf.Vec3d(1.2 * i - 1.2, 0, 0))
+    sun = UsdLux.DistantLight.Define(stage, "/World/Sun")
+    sun.CreateIntensityAttr(2.0)
+    for i in range(4):
+        spot = UsdLux.SphereLight.Define(stage, f"/World/Spot{i}")
+        spot.AddTranslateOp().Set(Gf.Vec3d(i - 1.5, 2, 2))
+        UsdLux.ShapingAPI.Apply(spot.GetPrim()).CreateShapingConeAngleAttr(30.0)
+    linked = UsdLux.SphereLight.Define(stage, "/World/Linked")
+    linked.AddTranslateOp().Set(Gf.Vec3d(0, 3, 3))
+    UsdLux.LightAPI(linked).GetLightLinkCollectionAPI().CreateExcludesRel().AddTarget("/World/Quad0")
+    rect = UsdLux.RectLight.Define(stage, "/World/Panel")
+    rect.CreateTextureFileAttr("panel.png")
+    UsdLux.CylinderLight.Define(stage, "/World/Tube")
+    stage.GetRootLayer().Save()
+    return path
+
+
+#: (what each expected warning line contains, whether it is a folded line): in the order they are shown
+_EXPECTED = [
+    ("lie outside the stage's time range 1..2", False),  # --frames 1-3 on a 1..2 stage, before any work
+    ("3 prims: 2 vertex normals do not fit the mesh: normals computed instead "
+     "(/World/Quad0, /World/Quad1, /World/Quad2)", True),  # the stage read by the encode
+    ("/World/Cam: fStop 2.8 (depth of field) is not rendered", False),  # the workers' renders from here on
+    ("4 prims: light shaping (cone, focus, IES) is not supported; ignored (/World/Spot0, /World/Spot1, "
+     "/World/Spot2 and 1 more)", True),
+    ("/World/Linked: light linking is not supported", False),
+    ("/World/Panel: rect light texture is not supported", False),
+    ("/World/Tube: CylinderLight lights are not supported; ignored", False),
+]
+
+
+def _check_lines(lines: list[str], ordered: bool) -> None:
+    """Each expected warning exactly once among ``lines`` (in the expected order when ``ordered``)."""
+    at = []
+    for text, _ in _EXPECTED:
+        hits = [i for i, line in enumerate(lines) if text in line]
+        assert len(hits) == 1, (text, lines)
+        at.append(hits[0])
+    if ordered:
+        assert at[:2] == [0, 1] and at[1] < min(at[2:]), lines
+
+
+def test_run_says_every_approximation_once_on_the_console_and_in_run_json(cluster, tmp_path):
+    from click.testing import CliRunner
+
+    from semantics_cli.cli.app import cli
+
+    scene = _approximating_stage(tmp_path / "approx.usda")
+    out = tmp_path / "out"
+    res = CliRunner().invoke(cli, ["run", str(scene), "-o", str(out), "--frames", "1-3", "--bits", "8",
+                                   "--resolution", "32x24", "--spp", "1", "--max-depth", "2", "--batch", "1",
+                                   "--scheduler", cluster.address])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    console = [ln[len("warning: "):] for ln in res.stderr.splitlines() if ln.startswith("warning: ")]
+    _check_lines(console, ordered=True)
+    assert len(console) == len(_EXPECTED)  # nothing else, nothing twice (three frames, one worker or two)
+    manifest = json.loads((out / "run.json").read_text())
+    assert manifest["warnings"] == console  # run.json holds the lines the console showed
+    details = manifest["warning_details"]  # ... and every distinct line unfolded, once
+    assert len(details) == len(set(details))
+    for name in ("/World/Quad0", "/World/Quad2", "/World/Spot3", "/World/Linked"):
+        assert sum(d.startswith(f"{name}: ") for d in details) == 1, (name, details)
+    assert all("warnings" not in f for f in manifest["frames"])
+
+
+def test_render_says_the_same_approximations_once(tmp_path):
+    from click.testing import CliRunner
+
+    from semantics_cli.cli.app import cli
+
+    scene = _approximating_stage(tmp_path / "approx.usda")
+    res = CliRunner().invoke(cli, ["render", str(scene), "-o", str(tmp_path / "r.####.exr"), "--frames", "1-3",
+                                   "--resolution", "32x24", "--spp", "1", "--max-depth", "2", "--workers", "1"])
+    assert res.exit_code == 0, res.output
+    console = [ln[len("warning: "):] for ln in res.stderr.splitlines() if ln.startswith("warning: ")]
+    _check_lines(console, ordered=False)
+    assert len(console) == len(_EXPECTED)

@@ -25,6 +25,7 @@ from semantics_cli.cli.options import (
     tls_files,
     tls_options,
 )
+from semantics_cli.model.warning_lines import summarize
 
 
 @click.command()
@@ -66,7 +67,7 @@ def info(scene, as_json):
     click.echo(f"lights     {len(data.lights)}")
     for li in data.lights:
         click.echo(f"  {li.path}  {li.type}")
-    for w in data.warnings:
+    for w in summarize(data.warnings):
         click.echo(f"warning: {w}", err=True)
 
 
@@ -113,7 +114,7 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
         method=method, frames=frames, resolution=resolution, samples=samples,
     )  # fmt: skip
     report = run_with_bar(lambda cb: encode_scene(cfg, cb), "encoding")
-    for w in report.warnings:
+    for w in summarize(report.warnings):  # each distinct warning once, those many prims share folded
         click.echo(f"warning: {w}", err=True)
     ghosts = [f.ghosts for f in report.frames]
     blocks = [f.blocks_set for f in report.frames]
@@ -165,7 +166,7 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
     report = run_with_bar(lambda cb: render_sequence(cfg, cb), "rendering")
     for n in report.notes:
         click.echo(f"note: {n}", err=True)
-    for w in report.warnings:
+    for w in summarize(report.warnings):  # each distinct warning once, those many prims share folded
         click.echo(f"warning: {w}", err=True)
     done = [f for f in report.frames if not f.skipped]
     skipped = len(report.frames) - len(done)

@@ -39,8 +39,9 @@ def show(frame, output, prim):
 def corpus(folder, out_dir, spp, resolution):
     """Run info, encode (every method), render and decode over every stage in FOLDER.
 
-    Stages without a camera use --camera auto. Writes report.md and results.json;
-    exits 1 if any step crashed (a clear refusal is an accepted outcome).
+    Stages without a camera use --camera auto. Writes report.md and results.json,
+    both listing per stage what was approximated (its warnings, each once); exits
+    1 if any step crashed (a clear refusal is an accepted outcome).
 
     \b
     Examples:
@@ -54,6 +55,8 @@ def corpus(folder, out_dir, spp, resolution):
         for s in r.steps:
             if s.status in ("refused", "crash"):
                 click.echo(f"         {s.step}: {s.status}: {s.detail}")
+        for w in r.approximated:
+            click.echo(f"         approximated: {w}")
     click.echo(f"report: {Path(out_dir) / 'report.md'}")
     sys.exit(1 if any(r.verdict == "crash" for r in results) else 0)
 

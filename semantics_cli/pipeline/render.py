@@ -164,7 +164,9 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
             missing = [t for t in times if not any(abs(t - e) < 1e-9 for e in enc.frames)]
             if missing:
                 notes.append(f"{len(missing)} frame(s) were not encoded; their mask AOV is left out")
-    warnings = (range_warning,) if range_warning else ()
+    from semantics_cli.usd.camera import lens_warnings
+
+    warnings = ((range_warning,) if range_warning else ()) + tuple(lens_warnings(stage.stage, camera, times))
     digest = file_sha256(Path(cfg.scene))
     return RenderPlan(camera, int(width), int(height), conform, times, enc, code_rows, digest, warnings), notes
 
@@ -431,10 +433,25 @@ class RenderSession:
         self.accel.expect_still_rays = still_camera(self.stage, self.plan)
         self.pool = RenderPool(cfg.workers) if cfg.workers > 1 else None  # workers start on the first frame
         self.warnings: list[str] = list(self.plan.warnings)
+        self._delivered = 0  # warnings already handed out by new_warnings
         self.crypto_collisions: list[tuple[str, str]] = []
         if "crypto" in cfg.aovs:
             self.crypto_collisions = crypto_collisions(self.stage.objects)
             self.warnings.extend(collision_warning(a, b) for a, b in self.crypto_collisions)
+
+    def add_warnings(self, lines) -> None:
+        """Keep each distinct warning once, in the order first raised."""
+        seen = set(self.warnings)
+        for line in lines:  # loop over a frame's warnings (a handful)
+            if line not in seen:
+                seen.add(line)
+                self.warnings.append(line)
+
+    def new_warnings(self) -> list[str]:
+        """The warnings raised since the last call (what a ``run`` task sends back with its frame)."""
+        lines = self.warnings[self._delivered:]
+        self._delivered = len(self.warnings)
+        return lines
 
     def remove_stale_temps(self) -> int:
         """Delete temp files of renders killed mid-write (see :func:`semantics_cli.io.atomic.remove_stale_temps`)."""
@@ -457,7 +474,7 @@ class RenderSession:
             return RenderFrameResult(t, path, True, 0.0)
         t0 = _time.perf_counter()
         frame, light_warn = shaded_frame(stage, t)
-        self.warnings.extend(w for w in list(light_warn) + list(stage.warnings) if w not in self.warnings)
+        self.add_warnings(list(light_warn) + list(stage.warnings))
         camera = stage.camera(plan.camera, t, plan.width, plan.height, plan.conform)
         codes = _frame_codes(plan, t)
         want = set(cfg.aovs)
@@ -479,6 +496,7 @@ class RenderSession:
             result = render_frame(frame, camera, rcfg, accel=self.accel, pool=self.pool)
         except MemoryError as exc:
             raise RenderError(f"out of memory rendering frame {t:g}: lower --spp or the resolution") from exc
+        self.add_warnings(result.warnings)  # the renderer's own (lights it ignored, the fallback dome)
         denoised = None
         if cfg.denoise:
             from semantics_cli.render.denoise import denoise_beauty

@@ -19,6 +19,14 @@ Every file is written to a temporary name and renamed. A task that raises is
 retried ``retries`` times, then reported by frame. ``resume`` keeps finished
 frames whose files read back valid and redoes the rest; a lock file keeps two
 runs out of one OUT_DIR.
+
+Warnings (what the pipeline approximated) are said once per run: the encode's
+(the stage's reading) as soon as it is done, the renders' when the frames are
+done; each task sends back the new warnings of its worker's render session
+(``RunFrameResult.warnings``). Each distinct line is shown once, lines many
+prims share folded into one (:func:`semantics_cli.model.warning_lines.summarize`);
+run.json keeps the lines shown (``warnings``) and every distinct line
+(``warning_details``).
 """
 
 from __future__ import annotations
@@ -40,6 +48,7 @@ from semantics_cli.io.digest import file_sha256
 from semantics_cli.io.imagefile import set_threads
 from semantics_cli.model.frames import expand_pattern, outside_range_warning, parse_frames
 from semantics_cli.model.progress import Progress
+from semantics_cli.model.warning_lines import summarize
 from semantics_cli.pipeline.cluster import ClusterConfig, RunCluster
 from semantics_cli.pipeline.decode import DecodeConfig, decode_frame_files
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
@@ -168,6 +177,8 @@ class RunFrameResult:
     worker: str | None = None
     error: str | None = None
     attempts: int = 1  # tasks run for this frame (1 + retries used)
+    #: warnings the worker's render session raised since its last frame (gathered into the run's, not per frame)
+    warnings: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -183,7 +194,10 @@ class RunReport:
     dashboard: str | None = None  # the local cluster's dashboard link, when asked for
     tls: bool = False
     notes: list[str] = field(default_factory=list)
+    #: the warning lines shown on the console, in order (lines many prims share folded: ``model.warning_lines``)
     warnings: list[str] = field(default_factory=list)
+    #: every distinct warning raised, unfolded (encode, the workers' renders, the cluster)
+    warning_details: list[str] = field(default_factory=list)
 
     @property
     def exit_code(self) -> int:
@@ -282,7 +296,7 @@ def frame_task(job: FrameJob, t: float) -> RunFrameResult:
     return RunFrameResult(
         frame=t, status="kept" if res.skipped else "done", exr=str(res.path), json=str(json_path),
         verified=bool(verified), render_seconds=t1 - t0, decode_seconds=t2 - t1, task_seconds=t2 - t0,
-        worker=f"{socket.gethostname()}:{os.getpid()}",
+        worker=f"{socket.gethostname()}:{os.getpid()}", warnings=session.new_warnings(),
     )  # fmt: skip
 
 
@@ -358,8 +372,9 @@ def _versions() -> dict:
     return out
 
 
-def _encode_if_needed(cfg: RunConfig, notes: list[str]) -> float:
-    """Encode unless ``resume`` finds a matching encoding that holds every requested frame.
+def _encode_if_needed(cfg: RunConfig, notes: list[str], warnings: list[str]) -> float:
+    """Encode unless ``resume`` finds a matching encoding that holds every requested frame; the encode's
+    warnings (the stage's: what its reading approximated) go to ``warnings``.
 
     When a matching encoding lacks some requested frames (the next chunk of a
     batch), the stage is re-encoded over the union of both frame sets: codes are
@@ -380,7 +395,7 @@ def _encode_if_needed(cfg: RunConfig, notes: list[str]) -> float:
         frames = ",".join(repr(t) for t in sorted(set(have) | set(want)))
         notes.append(f"re-encoded {enc_path} over {len(set(have) | set(want))} frames to add the requested ones")
     t0 = _time.perf_counter()
-    encode_scene(replace(enc_cfg, frames=frames))
+    warnings.extend(encode_scene(replace(enc_cfg, frames=frames)).warnings)
     return _time.perf_counter() - t0
 
 
@@ -441,8 +456,19 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None, announce: Ann
 
     def warn(message: str) -> None:
         report.warnings.append(message)
+        report.warning_details.append(message)
         if announce:
             announce(f"warning: {message}")
+
+    def warn_all(lines: list[str]) -> None:
+        """Show the lines not shown yet, those many prims share folded into one (``summarize``)."""
+        shown = set(report.warning_details)
+        new = [w for w in dict.fromkeys(lines) if w not in shown]
+        report.warning_details.extend(new)
+        for line in summarize(new):  # loop over the folded lines (a handful)
+            report.warnings.append(line)
+            if announce:
+                announce(f"warning: {line}")
 
     t_wall = _time.perf_counter()
     with OutDirLock(out):
@@ -456,19 +482,21 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None, announce: Ann
             report.cluster_seconds = _time.perf_counter() - t_cluster
             warming.extend(_warm_up_workers(c))
 
+        stage_warnings: list[str] = []
         with contextlib.closing(cluster):  # closed whatever happens below (entered by one of the two branches)
             if cfg.cluster.scheduler:  # an existing cluster first: a scheduler that refuses us fails the run early
                 cluster.__enter__()
                 started(cluster)
-                report.encode_seconds = _encode_if_needed(cfg, report.notes)
+                report.encode_seconds = _encode_if_needed(cfg, report.notes, stage_warnings)
             else:  # the local cluster's workers start in processes of their own while the stage is encoded
                 wait = cluster.start_in_background(started)
                 try:
-                    report.encode_seconds = _encode_if_needed(cfg, report.notes)
+                    report.encode_seconds = _encode_if_needed(cfg, report.notes, stage_warnings)
                 except BaseException:
                     wait(False)
                     raise
                 wait()
+            warn_all(stage_warnings)  # what reading the stage approximated, before any frame is rendered
             client = cluster.client
             report.scheduler, report.dashboard, report.tls = cluster.address, cluster.dashboard, cluster.tls
             if cluster.dashboard and announce:
@@ -493,6 +521,8 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None, announce: Ann
             closing = cluster.close_in_background()  # while the index, sheet and manifest are written
         try:
             report.frames = [results[t] for t in times]
+            # what the workers' renders approximated (materials, lights, ...), each distinct line once
+            warn_all([w for f in report.frames for w in f.warnings])
             _remove_stale_temps(out)  # a worker killed mid-write leaves its temp file behind
             _write_index(report, paths.index)
             done = [f for f in report.frames if f.exr and f.status != "failed"]
@@ -610,9 +640,10 @@ def _write_manifest(cfg: RunConfig, report: RunReport, paths: RunPaths) -> None:
         "cluster": {"scheduler": report.scheduler, "dashboard": report.dashboard, "tls": report.tls},
         "timings": {"encode_seconds": report.encode_seconds, "cluster_seconds": report.cluster_seconds,
                     "frames_seconds": report.frames_seconds, "wall_seconds": report.wall_seconds},
-        "frames": [asdict(f) for f in report.frames],
+        "frames": [{k: v for k, v in asdict(f).items() if k != "warnings"} for f in report.frames],
         "notes": report.notes,
         "warnings": report.warnings,
+        "warning_details": report.warning_details,
         "exit_code": report.exit_code,
     }
     write_text(paths.manifest, json.dumps(manifest, indent=2, sort_keys=True) + "\n")

@@ -3,9 +3,13 @@
 For each root stage (``.usda``, ``.usdc``, ``.usd``, ``.usdz``; files that are only
 sublayered or referenced by others are still tried) the run records, per step,
 ``ok``, ``refused`` (a clear one-line ScenesemError: the stage is not usable for
-that step, which is an acceptable outcome) or ``crash`` (anything else: a bug).
-Stages without a camera use ``--camera auto``. Writes ``report.md`` and
-``results.json`` into the output folder; exits 1 if any step crashed.
+that step, which is an acceptable outcome) or ``crash`` (anything else: a bug),
+and what the pipeline approximated on the stage: the warnings of its encode and
+render, each distinct one once, those many prims share folded into one line
+(:func:`semantics_cli.model.warning_lines.summarize`). Stages without a camera
+use ``--camera auto``. Writes ``report.md`` (a table with one row per stage and
+a section listing each stage's approximations) and ``results.json`` into the
+output folder; exits 1 if any step crashed.
 
 Run as ``scenesem corpus CORPUS_DIR --out OUT_DIR [--spp 2] [--resolution 160x90]``.
 """
@@ -19,6 +23,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from semantics_cli.errors import ScenesemError
+from semantics_cli.model.warning_lines import summarize
 
 METHODS = ("bbox", "edges", "exact", "visible")
 STAGE_SUFFIXES = (".usda", ".usdc", ".usd", ".usdz")
@@ -36,6 +41,8 @@ class StepResult:
 class StageResult:
     path: str
     steps: list[StepResult] = field(default_factory=list)
+    #: what the pipeline approximated on this stage (folded warning lines of its encode and render)
+    approximated: list[str] = field(default_factory=list)
 
     @property
     def verdict(self) -> str:
@@ -69,18 +76,31 @@ def _step(result: StageResult, name: str, fn):
 
 
 def run_stage(path: Path, out: Path, spp: int, resolution: tuple[int, int]) -> StageResult:
-    from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence
-    from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
-    from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
+    """Every step on one stage; ``approximated`` gathers the warnings of the steps that ran."""
     from semantics_cli.usd.stage import StageScene
 
     res = StageResult(str(path))
     info = _step(res, "info", lambda: StageScene.open(path).info())
     if info is None:
         return res
+    raised = list(info.warnings)
+    try:
+        _run_steps(res, path, out, spp, resolution, info, raised)
+    finally:
+        res.approximated = summarize(raised)
+    return res
+
+
+def _run_steps(res: StageResult, path: Path, out: Path, spp: int, resolution: tuple[int, int], info,
+               raised: list[str]) -> None:
+    """Encode (every method), render and decode one stage into ``res``; their warnings go to ``raised``."""
+    from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence
+    from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
+    from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
+
     if info.triangles == 0:
         res.steps.append(StepResult("encode", "skipped", "no renderable triangles"))
-        return res
+        return
     camera = None if info.cameras else "auto"
     if len(info.cameras) > 1:
         camera = info.cameras[0].path
@@ -92,34 +112,44 @@ def run_stage(path: Path, out: Path, spp: int, resolution: tuple[int, int]) -> S
         enc_path = work / f"{method}.usda"
         rep = _step(res, f"encode:{method}", lambda m=method, p=enc_path: encode_scene(EncodeConfig(
             scene=path, output=p, camera=camera, method=m, frames=frames, resolution=resolution, bits=8)))
+        if rep is not None:
+            raised.extend(rep.warnings)
         if rep is not None and method == "visible":
             encoded = enc_path
     if encoded is None:
-        return res
+        return
     pattern = str(work / "r.####.exr")
     rendered = _step(res, "render", lambda: render_sequence(RenderJobConfig(
         scene=encoded, output=pattern, spp=spp, max_depth=4, workers=1)))
     if rendered is None:
-        return res
+        return
+    raised.extend(rendered.warnings)
     dec = _step(res, "decode", lambda: decode_sequence(DecodeConfig(
         encoded=encoded, renders=pattern, output=str(work / "s.####.json"))))
     if dec is not None and dec.exit_code != 0:
         res.steps[-1] = StepResult("decode", "crash", "verification failed: " + "; ".join(dec.summary_lines())[:300],
                                    res.steps[-1].seconds)
-    return res
 
 
 def write_report(results: list[StageResult], out: Path, root: Path) -> None:
     lines = ["# scenesem corpus run", "", f"Corpus: `{root}`", "",
-             "| stage | verdict | steps | details |", "|---|---|---|---|"]
+             "| stage | verdict | steps | approximated | details |", "|---|---|---|---|---|"]
     for r in results:
         steps = ", ".join(f"{s.step}={s.status}" for s in r.steps)
         details = "; ".join(f"{s.step}: {s.detail}" for s in r.steps if s.detail)[:400].replace("|", "/")
-        lines.append(f"| `{Path(r.path).relative_to(root)}` | {r.verdict} | {steps} | {details} |")
+        approx = f"{len(r.approximated)} warning(s)" if r.approximated else "nothing"
+        lines.append(f"| `{Path(r.path).relative_to(root)}` | {r.verdict} | {steps} | {approx} | {details} |")
     counts: dict[str, int] = {}
     for r in results:
         counts[r.verdict] = counts.get(r.verdict, 0) + 1
     lines += ["", "Verdicts: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())), ""]
+    approximated = [r for r in results if r.approximated]
+    lines += ["## What was approximated", "",
+              f"{len(approximated)} of {len(results)} stage(s) rendered with approximations, each said once:", ""]
+    for r in approximated:  # loop over stages
+        lines.append(f"- `{Path(r.path).relative_to(root)}`")
+        lines.extend(f"  - {w}" for w in r.approximated)
+    lines.append("")
     out.mkdir(parents=True, exist_ok=True)
     (out / "report.md").write_text("\n".join(lines))
     (out / "results.json").write_text(json.dumps([asdict(r) | {"verdict": r.verdict} for r in results], indent=2))

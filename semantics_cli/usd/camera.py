@@ -28,6 +28,7 @@ __all__ = [
     "camera_paths",
     "camera_prim",
     "camera_summary",
+    "lens_warnings",
     "read_render_settings",
     "rigid_camera_transform",
 ]
@@ -120,6 +121,28 @@ def camera_at(prim, path: str, time: float, width: int, height: int, conform: st
         width=int(width),
         height=int(height),
     )
+
+
+def lens_warnings(stage, path: str, times) -> list[str]:
+    """What the renderer's pinhole camera with an instantaneous shutter leaves out of the camera at ``path``.
+
+    One line for depth of field (``fStop`` > 0 at any of ``times``) and one for motion blur
+    (``shutter:close`` after ``shutter:open``); none when the camera authors neither.
+    """
+    prim = camera_prim(stage, path)
+    if prim is None:
+        return []
+    cam = UsdGeom.Camera(prim)
+    lines = []
+    stops = [float(cam.GetFStopAttr().Get(Usd.TimeCode(float(t))) or 0.0) for t in times]  # loop over frames
+    if max(stops, default=0.0) > 0.0:
+        lines.append(f"{path}: fStop {max(stops):g} (depth of field) is not rendered: the camera is a pinhole")
+    opened = float(cam.GetShutterOpenAttr().Get() or 0.0)
+    closed = float(cam.GetShutterCloseAttr().Get() or 0.0)
+    if closed > opened:
+        lines.append(f"{path}: shutter {opened:g}..{closed:g} (motion blur) is not rendered: every frame is an "
+                     "instant at its time code")
+    return lines
 
 
 def camera_summary(stage, path: str, time: float) -> CameraInfo:

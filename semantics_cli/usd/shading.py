@@ -214,6 +214,21 @@ def _value(attr, time: Usd.TimeCode, default):
     return default if v is None else v
 
 
+def _linked(prim: Usd.Prim, name: str) -> bool:
+    """Whether the light's ``collection:<name>`` restricts it (includes, excludes, an expression or
+    ``includeRoot = false``): the default collection links the light to everything."""
+    base = f"collection:{name}"
+    for rel in ("includes", "excludes"):
+        r = prim.GetRelationship(f"{base}:{rel}")
+        if r and r.GetTargets():
+            return True
+    root = prim.GetAttribute(f"{base}:includeRoot")
+    if root and root.HasAuthoredValue() and not bool(root.Get()):
+        return True
+    expr = prim.GetAttribute(f"{base}:membershipExpression")
+    return bool(expr and expr.HasAuthoredValue() and str(expr.Get().GetText() if expr.Get() else "").strip())
+
+
 def read_lights(stage: Usd.Stage, time: float) -> tuple[tuple[Light, ...], list[str]]:
     """Read the stage's lights at ``time``.
 
@@ -258,6 +273,9 @@ def read_lights(stage: Usd.Stage, time: float) -> tuple[tuple[Light, ...], list[
                 warnings.append(f"{path}: inputs:{name} multiplier is not supported; ignored")
         if prim.HasAPI(UsdLux.ShapingAPI):
             warnings.append(f"{path}: light shaping (cone, focus, IES) is not supported; ignored")
+        linked = [what for name, what in (("lightLink", "light"), ("shadowLink", "shadow")) if _linked(prim, name)]
+        if linked:
+            warnings.append(f"{path}: {' and '.join(linked)} linking is not supported; the light acts on every object")
         world_from_light = np.array(xforms.GetLocalToWorldTransform(prim), dtype=np.float64).T
         params: dict = {}
         if kind == "distant":
