@@ -18,7 +18,7 @@ from semantics_cli.tools.bench.run import run_bench
 from semantics_cli.tools.bench.sections import REGISTRY, SECTIONS
 from tests.conftest import TABLE
 
-QUICK_SECTIONS = ("encode", "coverage", "bits", "render", "denoise", "storage", "decode", "export", "peers")
+QUICK_SECTIONS = ("encode", "coverage", "bits", "render", "denoise", "dome", "storage", "decode", "export", "peers")
 HAVE_MPL = importlib.util.find_spec("matplotlib") is not None
 
 
@@ -192,6 +192,16 @@ def test_render_and_decode_values(quick):
     # every lossless codec was tried on the real mask part: none stores fewer bytes uncompressed
     sizes = {c: v("decode", f"mask codec {c}", "bytes") for c in ("zip", "piz", "zips", "rle", "none")}
     assert all(sizes[c] < sizes["none"] for c in ("zip", "piz"))
+
+
+def test_dome_values(quick):
+    report, _, _ = quick
+    v = report.value
+    for variant in ("constant dome", "hdri dome", "hdri dome, uniform"):
+        assert v("dome", variant, "samples_per_second") > 0
+    assert v("dome", "constant dome", "ratio_to_constant") == 1.0
+    # at equal samples the sun in the sky is far noisier sampled uniformly (deterministic seeds)
+    assert v("dome", "uniform spp=4", "rmse_tonemapped") > 2 * v("dome", "luminance spp=4", "rmse_tonemapped")
 
 
 def test_export_values(quick):

@@ -16,6 +16,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from semantics_cli.model.environment import EnvironmentImage
 from semantics_cli.model.scene import Light
 from semantics_cli.render import RenderConfig, RenderPool, kernels, make_accelerator, render_frame, scatter
 from semantics_cli.render import testscenes as ts
@@ -228,6 +229,15 @@ def test_opaque_bsdf_sampling_matches_to_float32_warps(use_kernels, kind):
 
 SUN = np.eye(4)
 SUN[:3, :3] = (ts.rotate_z(0.6) @ ts.rotate_x(0.7))[:3, :3]
+
+
+def _sun_sky() -> np.ndarray:
+    from semantics_cli.usd.example_dome import sun_sky
+
+    return sun_sky(128, 64)
+
+
+SKY = _sun_sky()  # the bundled dome example's sky, small: a sun of 1 degree radius
 LIGHT_SETS = {
     "distant_cone": [Light("/sun", "distant", SUN, (3.0, 2.9, 2.7), angle=0.53)],
     "distant_delta": [Light("/sun", "distant", SUN, (3.0, 2.9, 2.7), angle=0.0)],
@@ -237,6 +247,7 @@ LIGHT_SETS = {
     "rect": [Light("/rect", "rect", ts.translate(0.5, -0.5, 3.5), (9.0, 9.0, 9.0), width=1.5, height=0.7)],
     "disk": [Light("/disk", "disk", ts.translate(-0.5, 0.5, 3.2), (9.0, 8.0, 7.0), radius=0.6)],
     "dome": [Light("/dome", "dome", np.eye(4), (0.3, 0.4, 0.5))],
+    "dome_texture": [Light("/sky", "dome", SUN, (0.8, 0.9, 1.0), texture=EnvironmentImage("sky", "sky", SKY))],
     "mixed": [Light("/sun", "distant", SUN, (3.0, 2.9, 2.7), angle=0.53),
               Light("/bulb", "sphere", ts.translate(-2.0, 1.5, 3.0), (40.0, 38.0, 35.0), radius=0.25),
               Light("/rect", "rect", ts.translate(0.5, -0.5, 3.5), (9.0, 9.0, 9.0), width=1.5, height=0.7),
@@ -339,3 +350,49 @@ def test_kernel_choice_comes_from_the_environment(monkeypatch):
     monkeypatch.setenv(kernels.ENV, "fortran")
     with pytest.raises(RenderError, match="SCENESEM_KERNELS"):
         kernels._select()
+
+
+@pytest.mark.parametrize("sampling", ["luminance", "uniform"])
+def test_textured_dome_sampling_and_escapes_match_the_reference(use_kernels, sampling):
+    """``kernels._env_sample`` (through ``nee_lights``) and ``env_escaped`` against ``environment.EnvironmentMap``."""
+    frame = dataclasses.replace(ts.table_frame(0.3), lights=tuple(LIGHT_SETS["dome_texture"]))
+    cfg = RenderConfig(max_depth=8, dome_sampling=sampling)
+    ctxs = {}
+    for on in (False, True):
+        use_kernels(on)
+        ctxs[on] = FrameContext(frame, ts.table_camera(48, 27), cfg, make_accelerator(frame))
+    paths, hits, dirs, bounds = _first_hits(ctxs[True], samples=16)
+    si, mat = surface_interactions(ctxs[True], hits, dirs)
+    rows = _kind_rows(ctxs[True], mat, bounds, KIND_GLOSSY)
+    sub_si = scatter.Interaction(*(getattr(si, f.name)[..., rows] for f in dataclasses.fields(si)))
+    sub = paths.slice(rows)
+    out = {}
+    for on in (False, True):
+        use_kernels(on)
+        v = scatter.prepare_opaque(ctxs[on], 0, KIND_GLOSSY, sub, sub_si, dirs[:, rows], mat[rows])
+        out[on] = scatter.sample_light(ctxs[on], 0, sub, v)
+    ref, got = out[False], out[True]
+    np.testing.assert_array_equal(got.rows, ref.rows)
+    assert ref.rows.size > 0.2 * len(sub)
+    np.testing.assert_allclose(got.directions, ref.directions, rtol=0, atol=DIRECTION_ATOL)
+    np.testing.assert_allclose(got.contribution, ref.contribution, rtol=CONTRIB_RTOL, atol=1e-6 * ref.contribution.max())
+    # escaped rays: the texture seen along random directions and the sampling pdf there
+    dome = ctxs[False].dome
+    rng = np.random.default_rng(5)
+    d = rng.normal(size=(3, 20_000))
+    d = (d / np.linalg.norm(d, axis=0)).astype(np.float32)
+    le, pdf = kernels.env_escaped(d, dome.env.q.ravel(), dome.env.uniform, ctxs[True].env_kernel_tables)
+    np.testing.assert_allclose(le, dome.emitted(d), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(pdf, dome.pdf(None, d), rtol=1e-6)
+
+
+def test_whole_render_under_a_textured_dome_agrees_with_the_numpy_reference(use_kernels):
+    frame = dataclasses.replace(ts.table_frame(0.3), lights=tuple(LIGHT_SETS["dome_texture"]))
+    imgs = {}
+    for on in (False, True):
+        use_kernels(on)
+        imgs[on] = render_frame(frame, ts.table_camera(64, 36), RenderConfig(spp=8, max_depth=4, filter="gaussian"))
+    a, b = imgs[False].beauty[..., :3].astype(np.float64), imgs[True].beauty[..., :3].astype(np.float64)
+    d = np.abs(a - b).max(axis=-1)
+    assert (d > 1e-4 * max(a.max(), 1.0)).mean() < 0.01  # as the table's render above
+    assert abs(a.mean() - b.mean()) < 1e-4 * a.mean()

@@ -332,7 +332,8 @@ def _approximating_stage(path: Path) -> Path:
 
     Stage reading (the encode, in the main process): three meshes whose normals do not fit them.
     Rendering (the workers): the camera's depth of field, four lights with shaping, a light-linked light,
-    a textured rect light and an unsupported cylinder light. Time range 1..2.
+    a textured rect light, an unsupported cylinder light and a dome whose texture is an angular map.
+    Time range 1..2.
     """
     from pxr import Gf, Usd, UsdGeom, UsdLux  # the schema plugin is registered (pipeline.run imported usd)
 
@@ -364,6 +365,9 @@ def _approximating_stage(path: Path) -> Path:
     rect = UsdLux.RectLight.Define(stage, "/World/Panel")
     rect.CreateTextureFileAttr("panel.png")
     UsdLux.CylinderLight.Define(stage, "/World/Tube")
+    sky = UsdLux.DomeLight.Define(stage, "/World/Sky")
+    sky.CreateTextureFileAttr("probe.exr")
+    sky.CreateTextureFormatAttr(UsdLux.Tokens.angular)
     stage.GetRootLayer().Save()
     return path
 
@@ -379,6 +383,7 @@ _EXPECTED = [
     ("/World/Linked: light linking is not supported", False),
     ("/World/Panel: rect light texture is not supported", False),
     ("/World/Tube: CylinderLight lights are not supported; ignored", False),
+    ("/World/Sky: dome texture 'probe.exr' has inputs:texture:format 'angular', which is not supported", False),
 ]
 
 

@@ -134,5 +134,5 @@ def test_lights_units_transforms_and_visibility():
     lum = 0.2126 * w.radiance[0] + 0.7152 * w.radiance[1] + 0.0722 * w.radiance[2]
     assert lum == pytest.approx(1.0, rel=1e-3)  # luminance-normalised blackbody tint
     assert by_path["/dome"].kind == "dome"
-    assert any("dome light texture" in x for x in warnings)
+    assert any(x.startswith("/dome: ") and "'sky.exr' cannot be found" in x for x in warnings)  # no such file
     assert any("/tube" in x and "not supported" in x for x in warnings)

@@ -72,15 +72,19 @@ def info(scene, as_json):
 
 
 @click.command()
-@click.argument("name", type=click.Choice(["table"]))
+@click.argument("name", type=click.Choice(["table", "dome"]))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Where to write the .usda.")
 @guarded
 def example(name, output):
     """Write a bundled example scene.
 
+    table: the paper's animated glass table (120 frames). dome: objects lit by
+    an HDRI dome with a sun; its dome_sky.exr is written beside the stage.
+
     \b
     Examples:
       scenesem example table -o data/table.usda
+      scenesem example dome -o data/dome.usda
     """
     from semantics_cli.usd.example import EXAMPLES
 

@@ -77,8 +77,8 @@ def _parse_budgets(ctx, param, value):
 @click.argument("scene", type=click.Path(dir_okay=False), required=False)
 @click.option("--out", "out_dir", default="bench-out", show_default=True, type=click.Path(file_okay=False), help="Report folder.")
 @click.option("--section", "sections", multiple=True,
-              type=click.Choice(["encode", "coverage", "bits", "render", "denoise", "stages", "storage", "decode",
-                                 "scaling", "export", "peers"]),
+              type=click.Choice(["encode", "coverage", "bits", "render", "denoise", "dome", "stages", "storage",
+                                 "decode", "scaling", "export", "peers"]),
               help="Run only these sections (repeatable; default: all but peers).")
 @click.option("--peers", is_flag=True,
               help="Also render with Mitsuba 3 and Blender Cycles when installed (SCENESEM_BPY_PYTHON: a Python with bpy).")
@@ -97,7 +97,8 @@ def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, re
 
     Sections: encode speed and layer size; coverage methods (precision/recall
     against visible@16); bits and layout (block size, ghosts, bytes); render
-    throughput and samples/depth vs RMSE; mask storage limits found by trying;
+    throughput and samples/depth vs RMSE; a constant vs an HDRI dome (samples/s,
+    luminance vs uniform sampling); mask storage limits found by trying;
     decode time; Dask scaling; COCO export speed and memory; optional peers.
     Baselines are measured in the same run.
 

@@ -22,6 +22,8 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
+from semantics_cli.model.environment import EnvironmentImage
+
 #: Scene units per USD aperture unit (Gf.Camera.APERTURE_UNIT / FOCAL_LENGTH_UNIT).
 APERTURE_UNIT = 0.1
 
@@ -314,6 +316,9 @@ class Light:
     width: float = 1.0  # rect
     height: float = 1.0  # rect
     treat_as_point: bool = False
+    #: dome: the latitude-longitude texture (``inputs:texture:file``), multiplied by ``radiance``; its
+    #: orientation is ``world_from_light`` (the pole offset of a ``DomeLight_1`` included)
+    texture: EnvironmentImage | None = None
 
 
 # ------------------------------------------------------------------- curves

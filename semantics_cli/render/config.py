@@ -22,6 +22,8 @@ AOV_NAMES = ("beauty", "object_id", "depth", "normal", "albedo", "crypto")
 PARALLEL_KINDS = ("process", "thread")
 #: Embree traversal of the beauty's closest-hit and shadow rays (``RenderConfig.traversal``).
 TRAVERSALS = ("robust", "fast")
+#: How a textured dome is sampled (``RenderConfig.dome_sampling``; ``environment.SAMPLINGS``).
+DOME_SAMPLINGS = ("luminance", "uniform")
 
 
 @dataclass(frozen=True)
@@ -67,6 +69,10 @@ class RenderConfig:
         default, some 15-20 % more rays per second, which can let a rare ray
         through an edge shared by two triangles; README "Render"). The
         pixel-centre pass (object id, mask, depth, normal) is always robust.
+    dome_sampling : {"luminance", "uniform"}
+        How a textured dome light is sampled: by the texture's luminance (the
+        default; ``environment.py``) or uniformly over the sphere (the baseline
+        ``scenesem bench`` and the tests measure it against).
     """
 
     spp: int = 64
@@ -83,6 +89,7 @@ class RenderConfig:
     backend: str = "embree"
     clamp: float = 0.0
     traversal: str = "robust"
+    dome_sampling: str = "luminance"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "aovs", frozenset(self.aovs))
@@ -97,6 +104,8 @@ class RenderConfig:
             raise RenderError(f"unknown parallel mode {self.parallel!r}; expected one of {', '.join(PARALLEL_KINDS)}")
         if self.traversal not in TRAVERSALS:
             raise RenderError(f"unknown traversal {self.traversal!r}; expected one of {', '.join(TRAVERSALS)}")
+        if self.dome_sampling not in DOME_SAMPLINGS:
+            raise RenderError(f"unknown dome sampling {self.dome_sampling!r}; expected one of {', '.join(DOME_SAMPLINGS)}")
         if self.backend not in BACKENDS:
             raise RenderError(f"unknown backend {self.backend!r}; expected one of {', '.join(BACKENDS)}")
         unknown = self.aovs - set(AOV_NAMES)

@@ -18,8 +18,10 @@ imported (worker processes inherit it):
 The kernels: the sampler's Sobol and hashed pairs; the camera paths (keys,
 filter offsets, perspective rays); the Embree hand-over (ray rows, merged
 hits); the compaction to the hits fused with the surface interactions; light
-choice, light sampling and NEE of every light kind, the sphere lights' crossing test; BSDF sampling of the
-diffuse, glossy and dielectric kinds; the next bounce's rays.
+choice, light sampling and NEE of every light kind (a textured dome's luminance
+sampling included), the sphere lights' crossing test, a textured dome seen by
+escaped rays; BSDF sampling of the diffuse, glossy and dielectric kinds; the
+next bounce's rays.
 
 What stays the same: integer arithmetic (the sampler's hashes and Sobol
 points, gathers, compaction) is bit-identical to numpy. Float32 arithmetic is
@@ -427,7 +429,7 @@ def _nee_vertex(glossy, nx, ny, nz, gx, gy, gz, dx, dy, dz, m, diffuse_tab, f0_t
 
 # ---------------------------------------------------------------------- lights
 #: Light kinds of :func:`nee_lights` (``lights._Light.kernel_params``).
-LIGHT_DISTANT, LIGHT_POINT, LIGHT_SPHERE, LIGHT_RECT, LIGHT_DISK, LIGHT_DOME = range(6)
+LIGHT_DISTANT, LIGHT_POINT, LIGHT_SPHERE, LIGHT_RECT, LIGHT_DISK, LIGHT_DOME, LIGHT_ENV = range(7)
 #: Lengths of a light's float64 and float32 parameter rows.
 LIGHT_F64, LIGHT_F32 = 16, 20
 _TWO_PI64 = 2.0 * np.pi
@@ -444,9 +446,15 @@ def _cone_local(u0, u1, omc_max):
 
 
 @_jit(inline=True)
-def _light_sample(kind, tab64, tab32, j, px, py, pz, nx, ny, nz, u0, u1):
-    """Light ``j``'s ``sample`` at one point (rows ``j`` of its parameter tables): (wi x3 float32, dist float64, le x3 float32, pdf float32)."""
+def _light_sample(kind, tab64, tab32, j, px, py, pz, nx, ny, nz, u0, u1, env):
+    """Light ``j``'s ``sample`` at one point (rows ``j`` of its parameter tables): (wi x3 float32, dist float64, le x3 float32, pdf float32).
+
+    ``env``: the textured dome's arrays (:func:`_env_sample`; empty without one).
+    """
     inf = np.inf
+    if kind == LIGHT_ENV:
+        wx, wy, wz, le0, le1, le2, pdf = _env_sample(tab64[j], tab32[j, 0] > _F0, env, u0, u1)
+        return wx, wy, wz, inf, le0, le1, le2, pdf
     if kind == LIGHT_DISTANT:
         if tab32[j, 0] > _F0:
             l0, l1, l2 = _cone_local(u0, u1, tab32[j, 1])
@@ -543,8 +551,10 @@ def _light_sample(kind, tab64, tab32, j, px, py, pz, nx, ny, nz, u0, u1):
 @_entry
 @_jit
 def nee_lights(glossy, p, ns, ng, offset, directions, mat, diffuse_tab, f0_tab, alpha_tab, beta, lu0, lu1, u_select,
-               kinds, f64, f32, cdf, select32, inv_select, shorten):
+               kinds, f64, f32, cdf, select32, inv_select, shorten, env):
     """``scatter.sample_light`` whole: choose a light, sample it, weight the contribution, make the shadow rays.
+
+    ``env`` is ``lights.LightTable.env_kernel_tables()`` (the textured dome's arrays, empty without one).
 
     Returns the shadow rays of the vertices that can add light: ``rows`` (m,)
     int64 (ascending), ``origins`` (3, m) float32, ``directions`` (3, m)
@@ -569,7 +579,7 @@ def nee_lights(glossy, p, ns, ng, offset, directions, mat, diffuse_tab, f0_tab, 
         px, py, pz = p[0, i], p[1, i], p[2, i]
         nx, ny, nz = ns[0, i], ns[1, i], ns[2, i]
         wx, wy, wz, dist, le0, le1, le2, pdf = _light_sample(kinds[j], f64, f32, j, px, py, pz, nx, ny, nz,
-                                                              lu0[i], lu1[i])
+                                                              lu0[i], lu1[i], env)
         gx, gy, gz = ng[0, i], ng[1, i], ng[2, i]
         c0, c1, c2, ok = _nee_vertex(
             glossy, nx, ny, nz, gx, gy, gz, directions[0, i], directions[1, i], directions[2, i], mat[i],
@@ -590,6 +600,145 @@ def nee_lights(glossy, p, ns, ng, offset, directions, mat, diffuse_tab, f0_tab, 
             con[2, m] = c2
             m += 1
     return rows[:m], org[:, :m], wis[:, :m], tmax[:m], con[:, :m]
+
+
+# ---------------------------------------------------------------------- textured dome
+# ``environment.EnvironmentMap`` one direction at a time. ``env`` = (pixels (h*w, 3) float32, marginal (h+1,)
+# float64, conditional (h*(w+1),) float64, pdf_uv (h*w,) float32, radiance (3,) float32, dims (2,) int64 h, w);
+# a light row holds the dome frame ``Q`` (float64 [0:9], row-major) and the uniform flag (float32 [0]).
+_PI64 = np.pi
+_TWO_PI2_64 = 2.0 * np.pi * np.pi
+_INV_4PI32 = np.float32(1.0 / (4.0 * np.pi))
+_FOUR_PI32 = np.float32(4.0 * np.pi)
+
+
+@_jit(inline=True)
+def _env_uv(q, x, y, z):
+    """``environment.direction_to_uv`` of one world direction: (u, v, sin theta) float64."""
+    lx = q[0] * x + q[3] * y + q[6] * z
+    ly = q[1] * x + q[4] * y + q[7] * z
+    lz = q[2] * x + q[5] * y + q[8] * z
+    length = np.sqrt(lx * lx + ly * ly + lz * lz)
+    if not length > 0.0:
+        length = 1.0
+    lx, ly, lz = lx / length, ly / length, lz / length
+    v = np.arccos(min(max(ly, -1.0), 1.0)) / _PI64
+    u = 0.5 - np.arctan2(lx, lz) / (2.0 * _PI64)
+    if u >= 1.0:
+        u -= 1.0
+    return u, v, np.sqrt(lx * lx + lz * lz)
+
+
+@_jit(inline=True)
+def _env_lookup(env, u, v):
+    """``environment.lookup`` (bilinear, u wraps, v clamped) times the radiance: (r, g, b) float32."""
+    pixels, radiance, dims = env[0], env[4], env[5]
+    h, w = dims[0], dims[1]
+    s = u * w - 0.5
+    t = v * h - 0.5
+    c0f = np.floor(s)
+    r0f = np.floor(t)
+    fs = np.float32(s - c0f)
+    ft = np.float32(t - r0f)
+    c0 = np.int64(c0f) % w
+    c1 = (c0 + 1) % w
+    r0 = np.int64(r0f)
+    r1 = min(max(r0 + 1, 0), h - 1)
+    r0 = min(max(r0, 0), h - 1)
+    a, b, c, d = r0 * w + c0, r0 * w + c1, r1 * w + c0, r1 * w + c1
+    out0 = _bilerp(pixels[a, 0], pixels[b, 0], pixels[c, 0], pixels[d, 0], fs, ft) * radiance[0]
+    out1 = _bilerp(pixels[a, 1], pixels[b, 1], pixels[c, 1], pixels[d, 1], fs, ft) * radiance[1]
+    out2 = _bilerp(pixels[a, 2], pixels[b, 2], pixels[c, 2], pixels[d, 2], fs, ft) * radiance[2]
+    return out0, out1, out2
+
+
+@_jit(inline=True)
+def _bilerp(a, b, c, d, fs, ft):
+    top = a + (b - a) * fs
+    bottom = c + (d - c) * fs
+    return top + (bottom - top) * ft
+
+
+@_jit(inline=True)
+def _search_right(arr, lo, hi, x):
+    """``np.searchsorted(arr[lo:hi], x, side="right") + lo``: the first index in [lo, hi) whose value exceeds x."""
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if arr[mid] <= x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@_jit(inline=True)
+def _env_pdf(env, u, v, sin_t):
+    """Solid-angle density (float32) of the luminance sampling at image coordinates ``u``, ``v``."""
+    pdf_uv, dims = env[3], env[5]
+    h, w = dims[0], dims[1]
+    r = min(np.int64(v * h), h - 1)
+    c = min(np.int64(u * w), w - 1)
+    if not sin_t > 0.0:
+        return _F0
+    return np.float32(np.float64(pdf_uv[r * w + c]) / (_TWO_PI2_64 * sin_t))
+
+
+@_jit(inline=True)
+def _env_sample(q, uniform, env, u0, u1):
+    """``EnvironmentMap.sample`` of one pair: (wi x3, le/pdf x3, pdf) float32."""
+    if uniform:
+        z = 1.0 - 2.0 * np.float64(u0)
+        r = np.sqrt(max(0.0, 1.0 - z * z))
+        phi = 2.0 * _PI64 * np.float64(u1)
+        x, y = r * np.cos(phi), r * np.sin(phi)
+        u, v, _ = _env_uv(q, x, y, z)
+        le0, le1, le2 = _env_lookup(env, u, v)
+        return (np.float32(x), np.float32(y), np.float32(z), le0 * _FOUR_PI32, le1 * _FOUR_PI32, le2 * _FOUR_PI32,
+                _INV_4PI32)
+    marginal, conditional, pdf_uv, dims = env[1], env[2], env[3], env[5]
+    h, w = dims[0], dims[1]
+    a = np.float64(u0)
+    b = np.float64(u1)
+    row = min(max(_search_right(marginal, 0, h + 1, a) - 1, 0), h - 1)
+    lo, hi = marginal[row], marginal[row + 1]
+    frac = (a - lo) / (hi - lo if hi > lo else 1.0)
+    v = (row + min(max(frac, 0.0), 1.0)) / h
+    start = row * (w + 1)
+    k = _search_right(conditional, start, start + w + 1, b + row) - 1
+    col = min(max(k - start, 0), w - 1)
+    lo, hi = conditional[start + col] - row, conditional[start + col + 1] - row
+    frac = (b - lo) / (hi - lo if hi > lo else 1.0)
+    u = (col + min(max(frac, 0.0), 1.0)) / w
+    theta = _PI64 * v
+    lon = _PI64 - 2.0 * _PI64 * u
+    sin_t = np.sin(theta)
+    lx, ly, lz = sin_t * np.sin(lon), np.cos(theta), sin_t * np.cos(lon)
+    wx = np.float32(q[0] * lx + q[1] * ly + q[2] * lz)
+    wy = np.float32(q[3] * lx + q[4] * ly + q[5] * lz)
+    wz = np.float32(q[6] * lx + q[7] * ly + q[8] * lz)
+    p_uv = np.float64(pdf_uv[row * w + col])
+    if not (sin_t > 0.0 and p_uv > 0.0):
+        return wx, wy, wz, _F0, _F0, _F0, _F0
+    pdf = p_uv / (_TWO_PI2_64 * sin_t)
+    le0, le1, le2 = _env_lookup(env, u, v)
+    inv = np.float32(1.0 / pdf)
+    return wx, wy, wz, le0 * inv, le1 * inv, le2 * inv, np.float32(pdf)
+
+
+@_entry
+@_jit
+def env_escaped(directions, q, uniform, env):
+    """The textured dome seen along ``directions`` (3, n): radiance (3, n) float32 and the solid-angle pdf (n,)
+    float32 of its light sampling (``EnvironmentMap.emitted`` and ``pdf``, for ``path.handle_escaped``)."""
+    n = directions.shape[1]
+    out = np.zeros((3, n), dtype=np.float32)
+    pdf = np.zeros(n, dtype=np.float32)
+    for i in range(n):
+        u, v, sin_t = _env_uv(q, np.float64(directions[0, i]), np.float64(directions[1, i]),
+                              np.float64(directions[2, i]))
+        out[0, i], out[1, i], out[2, i] = _env_lookup(env, u, v)
+        pdf[i] = _INV_4PI32 if uniform else _env_pdf(env, u, v, sin_t)
+    return out, pdf
 
 
 @_jit

@@ -17,8 +17,8 @@ Geometry: lights emit along their local -Z (rect and disk are one-sided, in
 the local XY plane, centred); a sphere emits outward from every point. A
 ``treatAsPoint`` sphere becomes an isotropic point of intensity
 ``L pi r^2`` (the far field of the sphere; ``L / 4`` when normalized), which
-is a delta light. A dome light is constant radiance from every direction
-(textures are not supported; ``usd/shading.py`` warns).
+is a delta light. A dome light is constant radiance from every direction, or
+its radiance times a latitude-longitude texture (``environment.py``).
 
 Sampling (each returns ``wi``, ``dist``, ``Le / pdf`` and the solid-angle
 ``pdf``; a pdf of 0 means "no MIS, weight 1"):
@@ -28,7 +28,9 @@ Sampling (each returns ``wi``, ``dist``, ``Le / pdf`` and the solid-angle
 * sphere: uniform in the cone the sphere subtends (pbrt's solid-angle
   sampling; invisible from inside);
 * rect, disk: uniform by area, converted to solid angle;
-* dome: cosine-weighted about the shading normal.
+* dome: cosine-weighted about the shading normal; a textured dome by the
+  texture's luminance (a piecewise-constant distribution over its texels with
+  the sin(theta) Jacobian, ``environment.py``), whatever the normal.
 
 Area lights are also intersected by BSDF-sampled and camera rays (analytic
 ray-sphere / ray-plane tests) and combined with light sampling by the power
@@ -51,6 +53,7 @@ import numpy as np
 
 from semantics_cli.model.scene import Light
 from semantics_cli.render import kernels, vec
+from semantics_cli.render.environment import EnvironmentMap
 from semantics_cli.render.sampling import (
     concentric_disk,
     cosine_hemisphere,
@@ -412,13 +415,30 @@ class DiskLight(_PlanarLight):
 
 
 class DomeLight(_Light):
-    """Constant radiance from every direction; sampled cosine-weighted about the shading normal."""
+    """Radiance from every direction: constant (sampled cosine-weighted about the shading normal), or with a
+    texture ``radiance`` times the latitude-longitude image (``environment.EnvironmentMap``, sampled by luminance
+    or, with ``sampling="uniform"``, uniformly over the sphere)."""
 
     kind = "dome"
     is_infinite = True
 
+    def __init__(self, light: Light, sampling: str = "luminance") -> None:
+        super().__init__(light)
+        self.env = None
+        if light.texture is not None:  # a stub without pixels raises (a worker pool lost track of its image)
+            self.env = EnvironmentMap(light.texture, self.radiance, self.matrix, sampling)
+
+    def emitted(self, wi: np.ndarray) -> np.ndarray:
+        """Radiance (3, n) float32 arriving from world directions ``wi`` (3, n)."""
+        if self.env is not None:
+            return self.env.emitted(wi)
+        return np.broadcast_to(self.radiance32, (3, wi.shape[1]))
+
     def sample(self, p, ns, u0, u1):
         n = p.shape[1]
+        if self.env is not None:
+            wi, le, pdf = self.env.sample(u0, u1)
+            return wi, np.full(n, np.inf), le, pdf
         local = cosine_hemisphere(u0, u1)
         t, b = orthonormal_basis(ns)
         wi = to_world(local, t, b, ns)
@@ -427,23 +447,46 @@ class DomeLight(_Light):
         le = self.radiance32 * np.where(ok, _F32(1.0) / np.where(ok, pdf, _F32(1.0)), _F32(0.0))
         return wi, np.full(n, np.inf), le, pdf
 
-    def pdf(self, ns: np.ndarray, wi: np.ndarray) -> np.ndarray:
-        """Solid-angle pdf (n,) float32 of :meth:`sample` about normals ``ns`` (3, n) for directions ``wi``."""
+    def pdf(self, ns: np.ndarray | None, wi: np.ndarray) -> np.ndarray:
+        """Solid-angle pdf (n,) float32 of :meth:`sample` about normals ``ns`` (3, n) for directions ``wi``
+        (a textured dome's does not depend on ``ns``)."""
+        if self.env is not None:
+            return self.env.pdf(wi)
         return np.maximum(vec.dot(ns, wi), _F32(0.0)) * _F32(1.0 / np.pi)
 
     def irradiance(self, centre, radius):
+        if self.env is not None:
+            return self.env.mean_luminance * np.pi
         return float(_LUMA @ self.radiance) * np.pi
 
     def _kernel_fill(self, f64, f32):
-        return kernels.LIGHT_DOME
+        if self.env is None:
+            return kernels.LIGHT_DOME
+        f64[0:9] = self.env.q.ravel()
+        f32[0] = 1.0 if self.env.uniform else 0.0
+        return kernels.LIGHT_ENV
+
+    def env_kernel_tables(self) -> tuple:
+        """The texture's arrays as ``kernels`` reads them (``kernels._env_sample``)."""
+        env = self.env
+        t = env.tables
+        return (env.pixels.reshape(-1, 3), t.marginal, t.conditional, t.pdf_uv.reshape(-1),
+                env.radiance.ravel().astype(np.float32), np.array([t.height, t.width], dtype=np.int64))
+
+
+#: ``env`` of ``kernels.nee_lights`` without a textured dome.
+NO_ENV = (np.zeros((1, 3), dtype=np.float32), np.zeros(2), np.zeros(2), np.zeros(1, dtype=np.float32),
+          np.zeros(3, dtype=np.float32), np.array([1, 1], dtype=np.int64))
 
 
 _KINDS = {"distant": DistantLight, "rect": RectLight, "disk": DiskLight, "dome": DomeLight}
 
 
-def _prepare(light: Light) -> _Light | None:
+def _prepare(light: Light, dome_sampling: str = "luminance") -> _Light | None:
     if light.kind == "sphere":
         return PointLight(light) if light.treat_as_point else SphereLight(light)
+    if light.kind == "dome":
+        return DomeLight(light, dome_sampling)
     cls = _KINDS.get(light.kind)
     return cls(light) if cls is not None else None
 
@@ -472,7 +515,8 @@ class LightTable:
     warnings: tuple[str, ...]
 
     @classmethod
-    def build(cls, lights: Sequence[Light], centre: np.ndarray, radius: float) -> LightTable:
+    def build(cls, lights: Sequence[Light], centre: np.ndarray, radius: float,
+              dome_sampling: str = "luminance") -> LightTable:
         """Prepare ``lights``; with none usable, a constant dome of radiance 1 (and a warning).
 
         Parameters
@@ -482,11 +526,13 @@ class LightTable:
             Scene bounding-box centre (for the selection heuristic).
         radius : float
             Scene bounding radius.
+        dome_sampling : {"luminance", "uniform"}
+            How a textured dome is sampled (``environment.SAMPLINGS``).
         """
         warnings: list[str] = []
         prepared: list[_Light] = []
         for light in lights:  # loop over lights (a handful)
-            p = _prepare(light)
+            p = _prepare(light, dome_sampling)
             if p is None:
                 warnings.append(f"light {light.path or '?'}: unsupported kind {light.kind!r}, ignored")
                 continue
@@ -527,6 +573,11 @@ class LightTable:
         return (np.array([r[0] for r in rows], dtype=np.int64), np.stack([r[1] for r in rows]),
                 np.stack([r[2] for r in rows]), self.select_prob.astype(np.float32),
                 (1.0 / self.select_prob).astype(np.float32))
+
+    def env_kernel_tables(self) -> tuple:
+        """The textured dome's arrays for ``kernels.nee_lights`` / ``env_escaped`` (:data:`NO_ENV` without one)."""
+        dome = self.dome
+        return dome.env_kernel_tables() if dome is not None and dome.env is not None else NO_ENV
 
     def choose(self, u: np.ndarray) -> np.ndarray:
         """Light index (n,) int64 for uniforms ``u`` (n,)."""

@@ -10,7 +10,10 @@ processes on first use; each keeps its own accelerator across frames, so its
 static Embree scene is built once per worker and only dynamic objects are
 rebuilt per frame. A frame is sent to every worker once; tiles are then
 handed out dynamically (two in flight per worker) and come back as small
-per-tile arrays (``tiles.TileOutput``). ``RenderPool(workers, "thread")``
+per-tile arrays (``tiles.TileOutput``). A dome's environment image travels
+to a worker once: later frames carry a stub naming it by its key, and the
+worker keeps the images (and the sampling tables cached on them) that the
+latest frame uses. ``RenderPool(workers, "thread")``
 shares one accelerator between threads (embreex and large numpy operations
 release the GIL, the rest of the Python-level shading does not), which is why
 processes are the default (``tools/bench/throughput.py`` measures both).
@@ -25,6 +28,7 @@ module: scripts that render with ``workers > 1`` need the usual
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import multiprocessing as mp
 import os
@@ -56,13 +60,17 @@ def _worker_main(worker_id: int, inbox, outbox, backend: str) -> None:
     accel = None
     ctx = None
     job = -1
+    images: dict = {}  # environment images by key, as the latest frame uses them
     while True:
         msg = inbox.get()
         if msg[0] == "stop":
             return
         try:
             if msg[0] == "job":
-                _, job, frame, camera, config = msg
+                _, job, frame, camera, config, new_images = msg
+                used = {li.texture.key for li in frame.lights if li.texture is not None}  # loop over lights (few)
+                images = {**{k: v for k, v in images.items() if k in used}, **new_images}
+                frame = _with_images(frame, images)
                 if accel is None:
                     accel = make_accelerator(None, backend)
                 accel.update(frame)
@@ -73,6 +81,30 @@ def _worker_main(worker_id: int, inbox, outbox, backend: str) -> None:
                 outbox.put(("ok", worker_id, job, number, trace_tile(ctx, tile)))
         except Exception as exc:  # reported to the parent, which raises RenderError
             outbox.put(("error", worker_id, job, f"{type(exc).__name__}: {exc}"))
+
+
+def _frame_images(frame: FrameScene) -> dict:
+    """The frame's environment images with pixels, by key."""
+    return {li.texture.key: li.texture for li in frame.lights  # loop over lights (few)
+            if li.texture is not None and li.texture.pixels is not None}
+
+
+def _without_images(frame: FrameScene) -> FrameScene:
+    """``frame`` with each environment image replaced by its stub (what is pickled to a worker per frame)."""
+    if not _frame_images(frame):
+        return frame
+    lights = tuple(dataclasses.replace(li, texture=li.texture.stub()) if li.texture is not None else li
+                   for li in frame.lights)  # loop over lights (few)
+    return dataclasses.replace(frame, lights=lights)
+
+
+def _with_images(frame: FrameScene, images: dict) -> FrameScene:
+    """``frame`` with the stubs of its environment images replaced by the worker's copies (``images`` by key)."""
+    if not any(li.texture is not None and li.texture.pixels is None for li in frame.lights):
+        return frame
+    lights = tuple(dataclasses.replace(li, texture=images.get(li.texture.key, li.texture))
+                   if li.texture is not None else li for li in frame.lights)  # loop over lights (few)
+    return dataclasses.replace(frame, lights=lights)
 
 
 def _shutdown(executor, procs: list, inboxes: list, outbox) -> None:
@@ -123,6 +155,7 @@ class RenderPool:
         self._outbox = None
         self._finalizer: weakref.finalize | None = None
         self._closed = False
+        self._images_sent: list[set] = [set() for _ in range(workers)]  # environment image keys each worker has
 
     @property
     def started(self) -> bool:
@@ -199,8 +232,12 @@ class RenderPool:
     def _run_processes(self, frame, camera, config, tiles, sink):
         self._job += 1
         job = self._job
-        for inbox in self._inboxes:
-            inbox.put(("job", job, frame, camera, config))
+        images = _frame_images(frame)
+        stripped = _without_images(frame)
+        for w, inbox in enumerate(self._inboxes):  # the images a worker has not got yet go with the frame
+            inbox.put(("job", job, stripped, camera, config,
+                       {k: v for k, v in images.items() if k not in self._images_sent[w]}))
+            self._images_sent[w] = set(images)
         warnings: tuple = ()
         ready = 0
         self.static_builds = [0] * self.workers

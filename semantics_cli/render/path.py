@@ -313,7 +313,7 @@ def generate_camera_paths(ctx: FrameContext, tile: Tile, sample_pass: SamplePass
         beta=np.ones((3, n_total), dtype=np.float32),
         radiance=np.zeros((3, n_total), dtype=np.float32),
         prev_pdf=np.zeros(n_total, dtype=np.float32),
-        prev_ns=np.zeros((3, n_total), dtype=np.float32) if ctx.dome is not None else None,
+        prev_ns=np.zeros((3, n_total), dtype=np.float32) if ctx.dome is not None and ctx.dome.env is None else None,
         eta_scale=np.ones(n_total, dtype=np.float32) if ctx.any_glass else None,
     )
     return samples, Wavefront(paths, rays.origins, rays.directions, rays.tmax, None)
@@ -367,9 +367,16 @@ def handle_escaped(ctx: FrameContext, wave: Wavefront, hits: HitBatch, sample_ra
     rows = esc if live is None else live[esc]
     if ctx.dome is not None:
         dome = ctx.dome
-        pdf_d = dome.select_prob * dome.pdf(vec.take(paths.prev_ns, rows), vec.take(wave.directions, esc))
-        w = mis_weight_bsdf(np.take(paths.prev_pdf, rows), pdf_d.astype(np.float32))
-        add_columns(paths.radiance, rows, vec.take(paths.beta, rows) * (dome.radiance32 * w))
+        directions = vec.take(wave.directions, esc)
+        if dome.env is None:
+            le = dome.radiance32
+            pdf = dome.pdf(vec.take(paths.prev_ns, rows), directions)
+        elif kernels.ACTIVE:  # a textured dome: the texture seen along each ray (environment.py)
+            le, pdf = kernels.env_escaped(directions, dome.env.q.ravel(), dome.env.uniform, ctx.env_kernel_tables)
+        else:
+            le, pdf = dome.emitted(directions), dome.pdf(None, directions)
+        w = mis_weight_bsdf(np.take(paths.prev_pdf, rows), (dome.select_prob * pdf).astype(np.float32))
+        add_columns(paths.radiance, rows, vec.take(paths.beta, rows) * (le * w))
     end_paths(sample_radiance, paths, rows)
 
 

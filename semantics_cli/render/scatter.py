@@ -135,7 +135,7 @@ def sample_light(ctx: FrameContext, depth: int, paths: PathState, v: OpaqueVerti
         kinds, f64, f32, select32, inv_select = ctx.light_kernel_tables
         return ShadowRays(*kernels.nee_lights(
             v.glossy, p, ns, ng, si.offset, v.directions, v.mat, m.diffuse, m.f0, m.alpha, paths.beta, lu0, lu1,
-            v.u_select, kinds, f64, f32, ctx.lights.cdf, select32, inv_select, SHADOW_SHORTEN,
+            v.u_select, kinds, f64, f32, ctx.lights.cdf, select32, inv_select, SHADOW_SHORTEN, ctx.env_kernel_tables,
         ))
     lights = ctx.lights.lights
     if len(lights) == 1:

@@ -54,7 +54,7 @@ class FrameContext:
         k = frame.num_objects
         mi = np.asarray(frame.material_index, dtype=np.int64) if k else np.zeros(0, dtype=np.int64)
         self.object_material = self.materials.resolve(mi)
-        self.lights = LightTable.build(frame.lights, self.table.centre, self.table.radius)
+        self.lights = LightTable.build(frame.lights, self.table.centre, self.table.radius, config.dome_sampling)
         self.hittable = self.lights.hittable
         self.dome = self.lights.dome
         self.filter = PixelFilter(config.filter)
@@ -75,6 +75,8 @@ class FrameContext:
         self.first_hit_albedo = self.materials.first_hit_albedo() if self.guides else None
         #: the lights as ``kernels.nee_lights`` reads them (compiled kernels only)
         self.light_kernel_tables = self.lights.kernel_tables() if kernels.ACTIVE else None
+        #: a textured dome's arrays for the kernels (``LightTable.env_kernel_tables``)
+        self.env_kernel_tables = self.lights.env_kernel_tables() if kernels.ACTIVE else None
         #: the triangle table as ``kernels.interact`` reads it (one row per triangle; compiled kernels only)
         self.surface_rows = None
         if kernels.ACTIVE:
@@ -100,7 +102,7 @@ class PathState:
     prev_pdf : (n,) float32
         Solid-angle pdf of the BSDF sample that made the current ray; 0 = camera ray or delta bounce.
     prev_ns : (3, n) float32 or None
-        Shading normal of the previous vertex (dome MIS), kept only with a dome light.
+        Shading normal of the previous vertex (dome MIS), kept only with an untextured dome light.
     eta_scale : (n,) float32 or None
         Product of eta^2 over refractions (Russian roulette), kept only with glass.
     """

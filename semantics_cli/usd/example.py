@@ -607,5 +607,11 @@ def build_table(path: str | Path) -> None:
             raise SceneError(f"{path}: USD could not write the scene")
 
 
-#: Example scenes by name, for ``scenesem example NAME -o PATH``.
-EXAMPLES: dict[str, Callable[[str | Path], None]] = {"table": build_table}
+def _build_dome(path: str | Path) -> None:
+    from semantics_cli.usd.example_dome import build_dome
+
+    build_dome(path)
+
+
+#: Example scenes by name, for ``scenesem example NAME -o PATH`` (``dome``: :mod:`.example_dome`).
+EXAMPLES: dict[str, Callable[[str | Path], None]] = {"table": build_table, "dome": _build_dome}

@@ -18,9 +18,11 @@ DistantLight, SphereLight, RectLight, DiskLight and DomeLight (also
 -Z) and ``radiance = intensity * 2^exposure * color * blackbody(colorTemperature)``
 (``UsdLux.BlackbodyTemperatureAsRgb``, luminance-normalised) when
 ``enableColorTemperature`` is on. ``normalize`` is passed through; the
-renderer divides by the size factor (see ``render/lights.py``). Dome
-textures, cylinder / geometry / portal lights, shaping, light linking and the
-diffuse / specular multipliers are not supported and are reported as warnings.
+renderer divides by the size factor (see ``render/lights.py``). A dome's
+latitude-longitude texture and its pole axis are read by ``usd/dome.py``.
+Cylinder / geometry / portal lights, shaping, light and shadow linking, rect
+light textures and the diffuse / specular multipliers are not supported and
+are reported as warnings.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import numpy as np
 from pxr import Gf, Sdr, Usd, UsdGeom, UsdLux, UsdShade  # the package __init__ registered our plugin first
 
 from semantics_cli.model.scene import Light, Material
+from semantics_cli.usd.dome import dome_texture, pole_offset
 
 #: UsdPreviewSurface inputs the renderer reads -> Material field.
 _INPUTS = {
@@ -292,10 +295,9 @@ def read_lights(stage: Usd.Stage, time: float) -> tuple[tuple[Light, ...], list[
                 warnings.append(f"{path}: rect light texture is not supported; using its constant color")
         elif kind == "disk":
             params["radius"] = float(_value(UsdLux.DiskLight(prim).GetRadiusAttr(), tc, 0.5))
-        else:
-            tex = prim.GetAttribute("inputs:texture:file")
-            if tex and tex.Get(tc):
-                warnings.append(f"{path}: dome light texture {tex.Get(tc).path!r} is not supported; using its constant color")
+        else:  # dome: its latitude-longitude texture, turned by its pole axis (usd/dome.py)
+            params["texture"] = dome_texture(prim, tc, warnings)
+            world_from_light = world_from_light @ pole_offset(prim)
         lights.append(
             Light(
                 path=path,
