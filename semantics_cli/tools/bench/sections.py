@@ -21,6 +21,7 @@ from semantics_cli.tools.bench import (
     dome,
     encode,
     export,
+    motion,
     peers,
     render,
     scaling,
@@ -50,6 +51,7 @@ REGISTRY: dict[str, Section] = {
     "decode": Section(decode.TITLE, decode.run),
     "scaling": Section(scaling.TITLE, scaling.run),
     "export": Section(export.TITLE, export.run),
+    "motion": Section(motion.TITLE, motion.run),
     "peers": Section(peers.TITLE, peers.run),
 }
 
