@@ -46,33 +46,46 @@ def test_preview_surface_inputs_defaults_and_indices():
     assert plain.emissive_color == (0.0, 0.0, 0.0) and not plain.use_specular_workflow
 
 
-def test_connections_and_textures_fall_back_with_warnings():
+def test_connections_become_per_hit_nodes_and_the_rest_falls_back_with_warnings():
     stage = Usd.Stage.CreateInMemory()
     mat, shader = _material(stage, "/M/tex")
-    # diffuseColor from a texture with an authored fallback
+    # diffuseColor and opacity from a texture whose file does not resolve (its fallback stays the constant)
     tex = UsdShade.Shader.Define(stage, "/M/tex/Tex")
     tex.CreateIdAttr("UsdUVTexture")
     tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set("wood.png")
     tex.CreateInput("fallback", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(0.3, 0.4, 0.5, 0.25))
     shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(tex.ConnectableAPI(), "rgb")
     shader.CreateInput("opacity", Sdf.ValueTypeNames.Float).ConnectToSource(tex.ConnectableAPI(), "a")
-    # roughness from a texture without fallback: the surface's own constant wins
+    # roughness from a texture without fallback: the surface's own constant stands for it
     tex2 = UsdShade.Shader.Define(stage, "/M/tex/Rough")
     tex2.CreateIdAttr("UsdUVTexture")
     rough = shader.CreateInput("roughness", Sdf.ValueTypeNames.Float)
     rough.Set(0.7)
     rough.ConnectToSource(tex2.ConnectableAPI(), "r")
-    # metallic through a material interface input
+    # metallic through a material interface input: a constant
     mat.CreateInput("metal", Sdf.ValueTypeNames.Float).Set(0.6)
     shader.CreateInput("metallic", Sdf.ValueTypeNames.Float).ConnectToSource(mat.GetInput("metal"))
+    # specularColor from a node type nobody evaluates
+    odd = UsdShade.Shader.Define(stage, "/M/tex/Noise")
+    odd.CreateIdAttr("MyNoise")
+    shader.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(odd.ConnectableAPI(), "out")
     warnings: list[str] = []
     (m,), index = read_materials(stage, ["/M/tex"], 0.0, warnings)
     np.testing.assert_allclose(m.diffuse_color, (0.3, 0.4, 0.5), rtol=1e-6)
     assert m.opacity == pytest.approx(0.25)
     assert m.roughness == pytest.approx(0.7)
     assert m.metallic == pytest.approx(0.6)
-    assert len(warnings) == 3 and all("does not evaluate" in w for w in warnings)
-    assert any("inputs:roughness" in w and "surface's constant" in w for w in warnings)
+    by_input = {c.input: c for c in m.connections}
+    assert set(by_input) == {"diffuse_color", "opacity", "roughness"}
+    assert by_input["diffuse_color"].channels == (0, 1, 2) and by_input["opacity"].channels == (3,)
+    assert by_input["roughness"].channels == (0,)
+    node = by_input["diffuse_color"].node
+    assert node.image.key == "" and node.image.authored == "wood.png"  # unresolved: the renderer uses the fallback
+    assert node.fallback == pytest.approx((0.3, 0.4, 0.5, 0.25))
+    assert m.presence == "blend" and not m.is_dielectric  # connected opacity without a threshold: coverage
+    assert len(warnings) == 2, warnings
+    assert any("'wood.png' not found" in w for w in warnings)  # once, though two inputs read it
+    assert any("inputs:specularColor" in w and "does not evaluate" in w for w in warnings)
 
 
 def test_material_without_surface_and_animated_input():

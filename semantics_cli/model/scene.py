@@ -22,6 +22,8 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
+from semantics_cli.model.textures import Connection, ImageSource, Primvar
+
 #: Scene units per USD aperture unit (Gf.Camera.APERTURE_UNIT / FOCAL_LENGTH_UNIT).
 APERTURE_UNIT = 0.1
 
@@ -277,7 +279,17 @@ def conform_aperture(
 # ---------------------------------------------------------------------- shading
 @dataclass(frozen=True)
 class Material:
-    """The constant-input subset of UsdPreviewSurface the renderer uses."""
+    """The UsdPreviewSurface inputs the renderer uses: constants, and the inputs driven per hit.
+
+    The constant fields hold each input's value where it is not connected
+    (and, for a connected input, the value a constant-only consumer sees: the
+    node's fallback). ``connections`` lists the inputs evaluated per hit
+    (textures, primvar readers; :mod:`semantics_cli.model.textures`).
+    ``opacity_threshold > 0`` makes opacity a cut-out: the surface exists
+    where opacity >= the threshold and is opaque there. A connected opacity
+    without a threshold is coverage (alpha blending): the surface is there
+    with that probability.
+    """
 
     path: str = ""
     diffuse_color: tuple[float, float, float] = (0.18, 0.18, 0.18)
@@ -289,11 +301,25 @@ class Material:
     opacity: float = 1.0
     ior: float = 1.5
     clearcoat: float = 0.0
+    opacity_threshold: float = 0.0
+    clearcoat_roughness: float = 0.01
+    connections: tuple[Connection, ...] = ()
+
+    def connected(self, name: str) -> bool:
+        """Whether the Material field ``name`` is evaluated per hit."""
+        return any(c.input == name for c in self.connections)
 
     @property
     def is_dielectric(self) -> bool:
-        """Transparent (opacity < 1) materials are treated as smooth glass."""
-        return self.opacity < 1.0
+        """Transparent materials (a constant opacity < 1, no cut-out threshold) are treated as smooth glass."""
+        return self.opacity < 1.0 and self.opacity_threshold <= 0.0 and not self.connected("opacity")
+
+    @property
+    def presence(self) -> str:
+        """How opacity decides where the surface is: ``""`` (everywhere), ``"cutout"`` or ``"blend"``."""
+        if self.opacity_threshold > 0.0:
+            return "cutout" if (self.connected("opacity") or self.opacity < self.opacity_threshold) else ""
+        return "blend" if self.connected("opacity") else ""
 
 
 @dataclass(frozen=True)
@@ -411,6 +437,14 @@ class FrameScene:
         The frame's BasisCurves as authored (their tessellation is in the triangle soup too).
     curve_tris : (t,) bool or None
         Triangles that tessellate a curve of ``curves`` (None: none do).
+    primvars : dict of str to Primvar
+        The primvars the materials read (texture coordinates, displayColor, ...), per triangle
+        corner, stored per source prim (see :class:`~semantics_cli.model.textures.Primvar`).
+    tri_material : (t,) int32 or None
+        Per-triangle index into ``materials`` (-1: default) where a mesh binds materials to
+        GeomSubsets; None: every triangle takes its object's ``material_index``.
+    images : ImageSource or None
+        Reads the images the materials' textures name (None: the frame has no textures).
     """
 
     time: float
@@ -434,6 +468,9 @@ class FrameScene:
     edge_object: np.ndarray | None = None
     curves: tuple[CurveSet, ...] = ()
     curve_tris: np.ndarray | None = None
+    primvars: dict[str, Primvar] = field(default_factory=dict)
+    tri_material: np.ndarray | None = None
+    images: ImageSource | None = None
 
     @property
     def num_objects(self) -> int:
@@ -452,9 +489,12 @@ def restrict_frame(frame: FrameScene, keep: np.ndarray) -> FrameScene:
     edge_object = None if frame.edge_object is None else frame.edge_object[keep[frame.edge_object]]
     curve_tris = None if frame.curve_tris is None else frame.curve_tris[tri_keep]
     curves = tuple(_restrict_curves(c, keep) for c in frame.curves)
+    primvars = {name: replace(pv, corners=pv.corners[tri_keep]) for name, pv in frame.primvars.items()}
+    tri_material = None if frame.tri_material is None else frame.tri_material[tri_keep]
     return replace(frame, triangles=frame.triangles[tri_keep], tri_object=frame.tri_object[tri_keep],
                    present=frame.present & keep, edges=edges, edge_object=edge_object, warnings=[],
-                   curves=tuple(c for c in curves if c.vertex_counts.size), curve_tris=curve_tris)
+                   curves=tuple(c for c in curves if c.vertex_counts.size), curve_tris=curve_tris,
+                   primvars=primvars, tri_material=tri_material)
 
 
 def _restrict_curves(curves: CurveSet, keep: np.ndarray) -> CurveSet:

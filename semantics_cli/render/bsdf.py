@@ -24,7 +24,10 @@ Material model (``MaterialTable.from_materials``):
   blocked by it), light reaches through it only along sampled paths.
   ``diffuseColor`` does not tint it.
 * ``emissiveColor`` adds emitted radiance on both sides of a surface.
-* ``clearcoat`` is ignored.
+* ``clearcoat``: a white GGX layer (F0 = 0.04, alpha = ``clearcoatRoughness^2``)
+  weighted by ``clearcoat`` over the diffuse + specular base, which it
+  attenuates by ``1 - clearcoat * F_coat(cos_o)``; sampled as a third lobe.
+  Coated vertices run the numpy stages (the compiled kernels have no coat).
 """
 
 from __future__ import annotations
@@ -72,6 +75,9 @@ class MaterialTable:
     ior: np.ndarray
     emission: np.ndarray
     paths: tuple[str, ...]
+    inputs: SurfaceInputs | None = None
+    coat: np.ndarray | None = None
+    coat_alpha: np.ndarray | None = None
 
     def first_hit_albedo(self) -> np.ndarray:
         """(3, m + 1) float32 albedo for the denoiser: diffuse + specular reflectance clipped to 1; glass 1."""
@@ -79,43 +85,22 @@ class MaterialTable:
         albedo[:, self.kind == KIND_GLASS] = 1.0
         return albedo.astype(np.float32)
 
+    @property
+    def any_coat(self) -> bool:
+        """Some column has a clearcoat layer."""
+        return self.coat is not None and bool(np.any(self.coat > 0))
+
     @classmethod
     def from_materials(cls, materials: Sequence[Material]) -> MaterialTable:
         mats = [*materials, Material()]
-        m = len(mats)
-        kind = np.zeros(m, dtype=np.int8)
-        diffuse = np.zeros((m, 3), dtype=np.float32)
-        f0 = np.zeros((m, 3), dtype=np.float32)
-        alpha = np.zeros(m, dtype=np.float32)
-        ior = np.zeros(m, dtype=np.float32)
-        emission = np.zeros((m, 3), dtype=np.float32)
-        for i, mat in enumerate(mats):  # loop over materials (a handful), not over hits
-            base = np.clip(np.asarray(mat.diffuse_color, dtype=np.float64), 0.0, 1.0)
-            eta = float(mat.ior) if mat.ior > 0 else 1.5
-            ior[i] = eta
-            alpha[i] = max(float(mat.roughness) ** 2, ALPHA_MIN)
-            emission[i] = np.maximum(np.asarray(mat.emissive_color, dtype=np.float64), 0.0)
-            if mat.is_dielectric:
-                kind[i] = KIND_GLASS
-                continue
-            if mat.use_specular_workflow:
-                f0[i] = np.clip(np.asarray(mat.specular_color, dtype=np.float64), 0.0, 1.0)
-                diffuse[i] = base
-            else:
-                metal = float(np.clip(mat.metallic, 0.0, 1.0))
-                f0_dielectric = ((eta - 1.0) / (eta + 1.0)) ** 2
-                f0[i] = (1.0 - metal) * f0_dielectric + metal * base
-                diffuse[i] = (1.0 - metal) * base
-            kind[i] = KIND_GLOSSY if np.any(f0[i] > 0) else KIND_LAMBERT
-        return cls(
-            kind,
-            np.ascontiguousarray(diffuse.T),
-            np.ascontiguousarray(f0.T),
-            alpha,
-            ior,
-            np.ascontiguousarray(emission.T),
-            tuple(m_.path for m_ in mats),
-        )
+        inputs = SurfaceInputs.from_materials(mats)
+        kind = np.array([KIND_GLASS if m_.is_dielectric else KIND_LAMBERT for m_ in mats], dtype=np.int8)
+        table = derive(inputs, kind, np.float64, tuple(m_.path for m_ in mats))
+        # connected inputs can make F0 positive where the constants do not: such a material is glossy
+        glossy = np.array([any(m_.connected(n) for n in ("metallic", "specular_color", "ior", "clearcoat"))
+                           and not m_.is_dielectric for m_ in mats], dtype=bool)
+        table.kind[glossy] = KIND_GLOSSY
+        return table
 
     @property
     def default_index(self) -> int:
@@ -125,6 +110,97 @@ class MaterialTable:
         """Per-object material rows (k,) int64: -1 (or out of range) -> the default row."""
         idx = np.asarray(material_index, dtype=np.int64)
         return np.where((idx >= 0) & (idx < self.default_index), idx, self.default_index)
+
+
+@dataclass(frozen=True)
+class SurfaceInputs:
+    """UsdPreviewSurface inputs as columns (materials, or hits where inputs vary per hit).
+
+    Attributes
+    ----------
+    base : (3, m) float
+        diffuseColor.
+    specular : (3, m) float
+        specularColor.
+    emissive : (3, m) float
+    specular_workflow : (m,) bool
+    metallic, roughness, ior, clearcoat, clearcoat_roughness : (m,) float
+    """
+
+    base: np.ndarray
+    specular: np.ndarray
+    emissive: np.ndarray
+    specular_workflow: np.ndarray
+    metallic: np.ndarray
+    roughness: np.ndarray
+    ior: np.ndarray
+    clearcoat: np.ndarray
+    clearcoat_roughness: np.ndarray
+
+    @classmethod
+    def from_materials(cls, mats: Sequence[Material]) -> SurfaceInputs:
+        def col(name):
+            return np.array([getattr(m, name) for m in mats], dtype=np.float64)
+
+        return cls(
+            base=np.array([m.diffuse_color for m in mats], dtype=np.float64).reshape(-1, 3).T.copy(),
+            specular=np.array([m.specular_color for m in mats], dtype=np.float64).reshape(-1, 3).T.copy(),
+            emissive=np.array([m.emissive_color for m in mats], dtype=np.float64).reshape(-1, 3).T.copy(),
+            specular_workflow=np.array([bool(m.use_specular_workflow) for m in mats], dtype=bool),
+            metallic=col("metallic"),
+            roughness=col("roughness"),
+            ior=col("ior"),
+            clearcoat=col("clearcoat"),
+            clearcoat_roughness=col("clearcoat_roughness"),
+        )
+
+    def take(self, index: np.ndarray, dtype=np.float32) -> SurfaceInputs:
+        """Columns ``index`` (a new, writable copy in ``dtype``; the workflow flags stay bool)."""
+        out = {}
+        for name in self.__dataclass_fields__:  # nine fields
+            a = np.take(getattr(self, name), index, axis=-1)
+            out[name] = a if a.dtype == bool else a.astype(dtype)
+        return SurfaceInputs(**out)
+
+
+def derive(inputs: SurfaceInputs, kind: np.ndarray, dtype=np.float32, paths: tuple = ()) -> MaterialTable:
+    """The BSDF parameters of each column (see the module docstring), vectorised; ``kind`` marks glass columns.
+
+    Lambert vs glossy is decided here from F0 (a column with F0 = 0 everywhere is Lambert); callers may
+    promote columns to glossy.
+    """
+    one = dtype(1.0)
+    base = np.clip(inputs.base.astype(dtype, copy=False), 0.0, 1.0)
+    eta = np.where(inputs.ior > 0, inputs.ior, dtype(1.5)).astype(dtype, copy=False)
+    alpha = np.maximum(inputs.roughness.astype(dtype, copy=False) ** 2, dtype(ALPHA_MIN))
+    emission = np.maximum(inputs.emissive.astype(dtype, copy=False), 0.0)
+    metal = np.clip(inputs.metallic.astype(dtype, copy=False), 0.0, 1.0)
+    f0_dielectric = ((eta - one) / (eta + one)) ** 2
+    spec = inputs.specular_workflow
+    f0 = np.where(spec, np.clip(inputs.specular.astype(dtype, copy=False), 0.0, 1.0),
+                  (one - metal) * f0_dielectric + metal * base)
+    diffuse = np.where(spec, base, (one - metal) * base)
+    glass = kind == KIND_GLASS
+    f0 = np.where(glass, dtype(0.0), f0)
+    diffuse = np.where(glass, dtype(0.0), diffuse)
+    out_kind = np.where(glass, KIND_GLASS, np.where(np.any(f0 > 0, axis=0), KIND_GLOSSY, KIND_LAMBERT)).astype(np.int8)
+    coat = np.clip(inputs.clearcoat.astype(dtype, copy=False), 0.0, 1.0)
+    coat = np.where(glass, dtype(0.0), coat)
+    coat_alpha = np.maximum(inputs.clearcoat_roughness.astype(dtype, copy=False) ** 2, dtype(ALPHA_MIN))
+    out_kind = np.where((coat > 0) & ~glass, KIND_GLOSSY, out_kind).astype(np.int8)
+    f32 = np.float32
+    return MaterialTable(
+        out_kind,
+        np.ascontiguousarray(diffuse, dtype=f32),
+        np.ascontiguousarray(f0, dtype=f32),
+        alpha.astype(f32),
+        eta.astype(f32),
+        np.ascontiguousarray(emission, dtype=f32),
+        paths,
+        inputs,
+        coat.astype(f32),
+        coat_alpha.astype(f32),
+    )
 
 
 # ------------------------------------------------------------------ building blocks
@@ -229,15 +305,23 @@ class GlossyLobes:
         Diffuse-lobe reflectance and specular F0.
     alpha : (n,) float32
         GGX alpha.
+    coat, coat_alpha : (n,) float32 or None
+        Clearcoat weight and GGX alpha (None: no coat). The coat is a white GGX
+        layer with F0 = 0.04 (index 1.5) over the base, which it attenuates by
+        ``1 - coat * F_coat(cos_o)``.
 
     Attributes
     ----------
     p_spec : (n,) float32
         Probability of sampling the specular lobe: its share of the estimated
         albedo, clipped to [0.1, 0.9] when both lobes exist.
+    p_coat : (n,) float32 or None
+        Probability of sampling the coat (its share, clipped to [0.1, 0.9] where coat > 0); the base
+        lobes share the rest.
     """
 
-    def __init__(self, wo: np.ndarray, diffuse: np.ndarray, f0: np.ndarray, alpha: np.ndarray) -> None:
+    def __init__(self, wo: np.ndarray, diffuse: np.ndarray, f0: np.ndarray, alpha: np.ndarray,
+                 coat: np.ndarray | None = None, coat_alpha: np.ndarray | None = None) -> None:
         self.wo = wo
         self.f0 = f0
         self.alpha = alpha
@@ -255,6 +339,15 @@ class GlossyLobes:
         self.inv_4cos_o = _F32(0.25) / cos_o
         self.pdf_spec_scale = self.inv_4cos_o / (_F32(1.0) + self.lam_o)  # times D(h)
         self.p_diffuse_over_pi = (_F32(1.0) - self.p_spec) * _INV_PI
+        self.coat = coat
+        self.p_coat = None
+        if coat is not None:
+            self.coat_alpha = coat_alpha
+            fc = coat * _schlick_scalar(_F32(COAT_F0), cos_o)
+            self.base_scale = _F32(1.0) - fc
+            share = fc / np.maximum(fc + total * self.base_scale, _F32(1e-12))
+            self.p_coat = np.where(coat > 0, np.clip(share, _F32(0.1), _F32(0.9)), _F32(0.0)).astype(np.float32)
+            self.lam_o_coat = ggx_lambda(cos_o, coat_alpha)
 
     def eval(self, wi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``f_cos`` (3, n) and mixture ``pdf`` (n,) for local ``wi`` (3, n); zero below the hemisphere."""
@@ -265,15 +358,25 @@ class GlossyLobes:
         h *= _F32(1.0) / np.maximum(np.sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]), _F32(1e-12))
         d = ggx_d(np.maximum(h[2], _F32(0.0)), alpha)
         g2 = _F32(1.0) / (_F32(1.0) + self.lam_o + ggx_lambda(cos_i, alpha))
-        f_cos = fresnel_schlick(self.f0, wi[0] * h[0] + wi[1] * h[1] + wi[2] * h[2])
+        cos_h = wi[0] * h[0] + wi[1] * h[1] + wi[2] * h[2]
+        f_cos = fresnel_schlick(self.f0, cos_h)
         f_cos *= d * g2 * self.inv_4cos_o
         f_cos += self.diffuse_over_pi * cos_i
-        f_cos *= up
         pdf = self.p_spec * self.pdf_spec_scale * d + self.p_diffuse_over_pi * cos_i
+        if self.coat is not None:
+            ca = self.coat_alpha
+            dc = ggx_d(np.maximum(h[2], _F32(0.0)), ca)
+            g2c = _F32(1.0) / (_F32(1.0) + self.lam_o_coat + ggx_lambda(cos_i, ca))
+            coat_f = self.coat * _schlick_scalar(_F32(COAT_F0), cos_h) * dc * g2c * self.inv_4cos_o
+            f_cos *= self.base_scale
+            f_cos += coat_f
+            pdf_coat = dc * self.inv_4cos_o / (_F32(1.0) + self.lam_o_coat)
+            pdf = (_F32(1.0) - self.p_coat) * pdf + self.p_coat * pdf_coat
+        f_cos *= up
         return f_cos, np.where(up, pdf, _F32(0.0))
 
     def sample(self, u_lobe: np.ndarray, u0: np.ndarray, u1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Sample the mixture (lobe chosen by ``u_lobe < p_spec``).
+        """Sample the mixture (coat when ``u_lobe < p_coat``, then specular by the rest of ``u_lobe``).
 
         Returns
         -------
@@ -283,18 +386,37 @@ class GlossyLobes:
         pdf : (n,) float32
             Mixture pdf (0 where the sample fell below the hemisphere).
         """
+        use_coat = None
+        if self.p_coat is not None:
+            use_coat = u_lobe < self.p_coat
+            rest = np.maximum(_F32(1.0) - self.p_coat, _F32(1e-12))
+            u_lobe = np.where(use_coat, _F32(0.0), (u_lobe - self.p_coat) / rest).astype(np.float32)
         use_spec = u_lobe < self.p_spec
+        if use_coat is not None:
+            use_spec &= ~use_coat
         wi = cosine_hemisphere(u0, u1)
-        if np.any(use_spec):
-            s = np.flatnonzero(use_spec)
+        for chosen, alpha in ((use_spec, self.alpha), (use_coat, getattr(self, "coat_alpha", None))):
+            if chosen is None or not np.any(chosen):
+                continue
+            s = np.flatnonzero(chosen)
             wo_s = np.take(self.wo, s, axis=1)
-            h = _vndf_sample(wo_s, np.take(self.alpha, s), np.take(u0, s), np.take(u1, s))
+            h = _vndf_sample(wo_s, np.take(alpha, s), np.take(u0, s), np.take(u1, s))
             h *= _F32(2.0) * (wo_s[0] * h[0] + wo_s[1] * h[1] + wo_s[2] * h[2])
             h -= wo_s
             for c in range(3):  # three components
                 wi[c, s] = h[c]
         f_cos, pdf = self.eval(wi)
         return wi, f_cos, pdf
+
+
+#: F0 of the clearcoat layer (UsdPreviewSurface: index 1.5).
+COAT_F0 = 0.04
+
+
+def _schlick_scalar(f0: np.float32, cos: np.ndarray) -> np.ndarray:
+    m = np.clip(_F32(1.0) - cos, _F32(0.0), _F32(1.0))
+    m2 = m * m
+    return f0 + (_F32(1.0) - f0) * (m2 * m2 * m)
 
 
 def dielectric_sample(

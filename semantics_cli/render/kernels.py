@@ -800,18 +800,19 @@ def pack_surfaces(p0, e1, e2, ng, n0, dn1, dn2, offset) -> np.ndarray:
 
 
 @_jit
-def interact(surf, smooth, tri_object, object_material, prim, u, v, directions):
+def interact(surf, smooth, tri_object, tri_material, prim, u, v, directions):
     """Surface interactions at hits ``prim`` (``surface.interact`` plus the hit objects and materials).
 
-    ``surf`` is :func:`pack_surfaces`' table, ``tri_object`` (t + 1,) int32 the triangles' objects. Returns p, ng (face-forward), ns (3, n) float32;
+    ``surf`` is :func:`pack_surfaces`' table, ``tri_object`` (t + 1,) int32 the triangles' objects,
+    ``tri_material`` (t + 1,) int64 their material rows. Returns p, ng (face-forward), ns (3, n) float32;
     front (n,) bool; offset (n,) float32; object (n,) int32; material (n,) int64.
     """
-    return interact_at(np.zeros(0, dtype=np.int64), False, surf, smooth, tri_object, object_material, prim, u, v,
+    return interact_at(np.zeros(0, dtype=np.int64), False, surf, smooth, tri_object, tri_material, prim, u, v,
                        directions)[:7]
 
 
 @_jit
-def interact_at(order, has_order, surf, smooth, tri_object, object_material, prim, u, v, directions):
+def interact_at(order, has_order, surf, smooth, tri_object, tri_material, prim, u, v, directions):
     """:func:`interact` at the rays ``order`` (m,) of a batch (all when not ``has_order``): the compaction to the
     hits and the interactions in one pass. Also returns the gathered ray directions (3, m) float32."""
     n = order.shape[0] if has_order else prim.shape[0]
@@ -858,9 +859,8 @@ def interact_at(order, has_order, surf, smooth, tri_object, object_material, pri
         nso[2, i] = sz
         front[i] = f
         offset[i] = row[21]
-        o = tri_object[t]
-        obj[i] = o
-        material[i] = object_material[o]
+        obj[i] = tri_object[t]
+        material[i] = tri_material[t]
     return p, ngo, nso, front, offset, obj, material, dirs
 
 

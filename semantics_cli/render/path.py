@@ -92,6 +92,7 @@ STAGE_NAMES = (
     "escaped",
     "compact",
     "interaction",
+    "texturing",
     "surface_emission",
     "light_sampling",
     "shadow_rays",
@@ -142,6 +143,8 @@ def trace_centre_tile(ctx: FrameContext, tile: Tile, clock: StageClock) -> dict:
         hit = np.flatnonzero(hits.hit)
         h = hits.take(hit)
         si = interact(ctx.table, h.prim, h.u, h.v, h.ng, h.object, vec.take(rays.directions, hit))
+        if ctx.shading is not None and "normal" in aovs:  # normal maps bend the shading normal
+            _, _, si = ctx.shading.evaluate(np.take(ctx.tri_material, h.prim), h.prim, h.u, h.v, si)
         if "depth" in aovs:
             depth = np.full(tile.count, np.inf, dtype=np.float32)
             m = ctx.cam_from_world
@@ -243,23 +246,30 @@ def trace_pass(
             wave = None
             break
         if fused:
-            paths, si, mat, directions, kind_bounds = compacted
+            paths, si, mat, directions, kind_bounds, hit_uv = compacted
         else:
             paths, hits, directions, kind_bounds = compacted
             # Surface interactions: points, normals, materials
             si, mat = surface_interactions(ctx, hits, directions)
-        if depth == 0 and ctx.guides:
-            record_guides(ctx, samples, paths, si, mat)
+            hit_uv = (hits.prim, hits.u, hits.v)
         clock.lap("interaction")
+        # Connected material inputs at the hits: textures, primvars, normal maps (a per-hit BSDF table)
+        table = ctx.materials
+        if ctx.shading is not None:
+            table, mat, si = ctx.shading.evaluate(mat, *hit_uv, si)
+            clock.lap("texturing")
+        if depth == 0 and ctx.guides:
+            record_guides(ctx, samples, paths, si, mat, table)
+            clock.lap("interaction")
         # Emission of emissive surfaces (not light-sampled: weight 1)
-        add_surface_emission(ctx, paths, mat)
+        add_surface_emission(ctx, paths, mat, table)
         clock.lap("surface_emission")
         if depth == max_depth:
             end_paths(samples.radiance, paths, None)
             wave = None
             break
         # Scattering per material kind present: NEE + BSDF sampling, or the dielectric's Fresnel choice
-        scattered = scatter_by_kind(ctx, depth, paths, si, directions, mat, kind_bounds, stats, clock)
+        scattered = scatter_by_kind(ctx, depth, paths, si, directions, mat, kind_bounds, stats, clock, table)
         # Russian roulette: survivors' throughput divided by their survival probability
         if depth >= cfg.rr_depth:
             russian_roulette(ctx, depth, scattered)
@@ -390,7 +400,7 @@ def compact_to_hits(
         return _compact_compiled(ctx, wave, hits)
     if ctx.multi_kind:
         # a stable counting sort by kind (3 kinds; misses carry the sentinel kind and are dropped)
-        kind = np.take(ctx.object_kind, hits.object)
+        kind = np.take(ctx.tri_kind, hits.prim)
         groups = [np.flatnonzero((kind == k) & hit) for k in range(3)]
         order = np.concatenate(groups)
         kind_bounds = np.cumsum([g.shape[0] for g in groups])
@@ -410,7 +420,7 @@ def compact_to_hits(
 
 def _compiled_order(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
     """The hit order and kind bounds (``kernels.hit_order``) and the gathered path state, or None (no hit)."""
-    counts, order = kernels.hit_order(hits.prim, hits.object, ctx.object_kind, ctx.multi_kind)
+    counts, order = kernels.hit_order(hits.prim, hits.prim, ctx.tri_kind, ctx.multi_kind)
     if order.shape[0] == 0:
         return None
     q = wave.paths
@@ -438,21 +448,25 @@ def compact_and_interact(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
     """``compact_to_hits`` then ``surface_interactions`` in one compiled pass (kernels only): the interactions are
     computed at the hits straight from the uncompacted batch, which is never gathered.
 
-    Returns (paths, si, mat, directions, kind_bounds) or None when no ray hit.
+    Returns (paths, si, mat, directions, kind_bounds, (prim, u, v)) or None when no ray hit; the hits'
+    triangles and barycentrics are gathered only when the frame has connected material inputs (else None).
     """
     if not ctx.multi_kind and bool(hits.hit.all()):  # aligned already: nothing to reorder
         paths = wave.paths if wave.live is None else wave.paths.take(wave.live)
         si, mat = surface_interactions(ctx, hits, wave.directions)
-        return paths, si, mat, wave.directions, None
+        return paths, si, mat, wave.directions, None, (hits.prim, hits.u, hits.v)
     got = _compiled_order(ctx, wave, hits)
     if got is None:
         return None
     order, paths, kind_bounds = got
     p, ng, ns, front, offset, obj, mat, directions = kernels.interact_at(
-        order, True, ctx.surface_rows, ctx.table.n0 is not None, ctx.table.tri_object, ctx.object_material,
+        order, True, ctx.surface_rows, ctx.table.n0 is not None, ctx.table.tri_object, ctx.tri_material,
         hits.prim, hits.u, hits.v, wave.directions,
     )
-    return paths, Interaction(p, ng, ns, front, offset, obj), mat, directions, kind_bounds
+    hit_uv = None
+    if ctx.shading is not None:
+        hit_uv = (np.take(hits.prim, order), np.take(hits.u, order), np.take(hits.v, order))
+    return paths, Interaction(p, ng, ns, front, offset, obj), mat, directions, kind_bounds, hit_uv
 
 
 _NO_INDEX = np.zeros(0, dtype=np.int64)
@@ -464,32 +478,41 @@ def surface_interactions(ctx: FrameContext, hits: HitBatch, directions: np.ndarr
     """Surface data at the hits and each hit's material row (``MaterialTable`` column)."""
     if kernels.ACTIVE and ctx.surface_rows is not None:
         p, ng, ns, front, offset, obj, mat = kernels.interact(
-            ctx.surface_rows, ctx.table.n0 is not None, ctx.table.tri_object, ctx.object_material, hits.prim,
+            ctx.surface_rows, ctx.table.n0 is not None, ctx.table.tri_object, ctx.tri_material, hits.prim,
             hits.u, hits.v, directions,
         )
         return Interaction(p, ng, ns, front, offset, obj), mat
     si = interact(ctx.table, hits.prim, hits.u, hits.v, hits.ng, hits.object, directions)
-    return si, np.take(ctx.object_material, si.object)
+    return si, np.take(ctx.tri_material, hits.prim)
 
 
-def record_guides(ctx: FrameContext, samples: PassSamples, paths: PathState, si: Interaction, mat: np.ndarray) -> None:
-    """Keep the first-hit albedo (``MaterialTable.first_hit_albedo``) and shading normal of each camera sample."""
-    albedo = np.take(ctx.first_hit_albedo, mat, axis=1)
+def record_guides(ctx: FrameContext, samples: PassSamples, paths: PathState, si: Interaction, mat: np.ndarray,
+                  table=None) -> None:
+    """Keep the first-hit albedo (``MaterialTable.first_hit_albedo``) and shading normal of each camera sample.
+
+    ``table``: the hits' per-hit BSDF table (textured frames; ``mat`` indexes it), else the frame's.
+    """
+    if table is None or table is ctx.materials:
+        albedo = np.take(ctx.first_hit_albedo, mat, axis=1)
+    else:
+        albedo = np.take(table.first_hit_albedo(), mat, axis=1)
     for comp in range(3):  # three components
         samples.albedo[comp, paths.slot] = albedo[comp]
         samples.normal[comp, paths.slot] = si.ns[comp]
 
 
-def add_surface_emission(ctx: FrameContext, paths: PathState, mat: np.ndarray) -> None:
+def add_surface_emission(ctx: FrameContext, paths: PathState, mat: np.ndarray, table=None) -> None:
     """Add ``beta * emissiveColor`` (emissive surfaces are not light-sampled, so their weight is 1)."""
     if ctx.any_emission:
-        paths.radiance += paths.beta * np.take(ctx.materials.emission, mat, axis=1)
+        table = ctx.materials if table is None else table
+        paths.radiance += paths.beta * np.take(table.emission, mat, axis=1)
 
 
-def material_groups(ctx: FrameContext, mat: np.ndarray, kind_bounds: np.ndarray | None) -> list[tuple[int, slice]]:
+def material_groups(ctx: FrameContext, mat: np.ndarray, kind_bounds: np.ndarray | None,
+                    table=None) -> list[tuple[int, slice]]:
     """(kind, columns) of each material kind present, in kind order."""
     if kind_bounds is None:
-        return [(int(ctx.materials.kind[mat[0]]), slice(None))]
+        return [(int((ctx.materials if table is None else table).kind[mat[0]]), slice(None))]
     starts = np.concatenate([[0], kind_bounds[:-1]])
     return [(k, slice(int(a), int(b))) for k, (a, b) in enumerate(zip(starts, kind_bounds, strict=True)) if b > a]
 
@@ -504,22 +527,24 @@ def scatter_by_kind(
     kind_bounds: np.ndarray | None,
     stats: TileStats,
     clock: StageClock,
+    table=None,
 ) -> Scattered:
     """Run each material kind's stages on its columns, each stage timed; the results in column order.
 
     Diffuse and glossy: ``prepare_opaque``, ``sample_light``, ``trace_shadow_rays``,
-    ``scatter_diffuse`` / ``scatter_glossy``; dielectric: ``scatter_dielectric``.
+    ``scatter_diffuse`` / ``scatter_glossy``; dielectric: ``scatter_dielectric``. ``table``: the BSDF
+    table ``mat`` indexes (per hit in textured frames; default the frame's).
     """
     parts = []
-    for kind, rows in material_groups(ctx, mat, kind_bounds):  # loop over material kinds present (at most 3)
+    for kind, rows in material_groups(ctx, mat, kind_bounds, table):  # loop over material kinds present (at most 3)
         sub_paths, sub_si = paths.slice(rows), _slice_interaction(si, rows)
         sub_dirs, sub_mat = directions[:, rows], mat[rows]
         stage = _SCATTER_STAGE[kind]
         if kind == KIND_GLASS:
-            parts.append(scatter_dielectric(ctx, depth, sub_paths, sub_si, sub_dirs, sub_mat))
+            parts.append(scatter_dielectric(ctx, depth, sub_paths, sub_si, sub_dirs, sub_mat, table))
             clock.lap(stage)
             continue
-        vertices = prepare_opaque(ctx, depth, kind, sub_paths, sub_si, sub_dirs, sub_mat)
+        vertices = prepare_opaque(ctx, depth, kind, sub_paths, sub_si, sub_dirs, sub_mat, table)
         clock.lap(stage)
         shadow = sample_light(ctx, depth, sub_paths, vertices)
         clock.lap("light_sampling")

@@ -84,6 +84,7 @@ class OpaqueVertices:
     glossy: bool = False
     directions: np.ndarray | None = None
     mat: np.ndarray | None = None
+    table: object = None  # the MaterialTable ``mat`` indexes (per hit in textured frames)
 
 
 @dataclass
@@ -98,22 +99,32 @@ class ShadowRays:
 
 
 def prepare_opaque(
-    ctx: FrameContext, depth: int, kind: int, paths: PathState, si: Interaction, directions: np.ndarray, mat: np.ndarray
+    ctx: FrameContext, depth: int, kind: int, paths: PathState, si: Interaction, directions: np.ndarray,
+    mat: np.ndarray, table=None,
 ) -> OpaqueVertices:
-    """The local shading frame and BSDF of diffuse (``KIND_LAMBERT``) or glossy (``KIND_GLOSSY``) vertices."""
+    """The local shading frame and BSDF of diffuse (``KIND_LAMBERT``) or glossy (``KIND_GLOSSY``) vertices.
+
+    ``table``: the MaterialTable ``mat`` indexes (default the frame's). Vertices with a clearcoat always take
+    the numpy stages (the compiled kernels have no coat lobe).
+    """
+    table = ctx.materials if table is None else table
     u_select, u_lobe = ctx.sampler.get2d(pair_index(depth, PAIR_SELECT), paths.keys)
     glossy = kind == KIND_GLOSSY
-    if kernels.ACTIVE and ctx.light_kernel_tables is not None:
-        return OpaqueVertices(si, None, None, None, None, None, u_select, u_lobe, glossy, directions, mat)
+    coat = np.take(table.coat, mat) if glossy and table.any_coat else None
+    if coat is not None and not coat.any():
+        coat = None
+    if kernels.ACTIVE and ctx.light_kernel_tables is not None and coat is None:
+        return OpaqueVertices(si, None, None, None, None, None, u_select, u_lobe, glossy, directions, mat, table)
     ns = si.ns
     t, b = orthonormal_basis(ns)
     wo_l = to_local(-directions, t, b, ns)
     facing = wo_l[2] > 0
-    diffuse = np.take(ctx.materials.diffuse, mat, axis=1)
+    diffuse = np.take(table.diffuse, mat, axis=1)
     lobes = None
     if kind == KIND_GLOSSY:
-        lobes = GlossyLobes(wo_l, diffuse, np.take(ctx.materials.f0, mat, axis=1), np.take(ctx.materials.alpha, mat))
-    return OpaqueVertices(si, t, b, facing, diffuse, lobes, u_select, u_lobe, glossy, directions, mat)
+        lobes = GlossyLobes(wo_l, diffuse, np.take(table.f0, mat, axis=1), np.take(table.alpha, mat),
+                            coat, None if coat is None else np.take(table.coat_alpha, mat))
+    return OpaqueVertices(si, t, b, facing, diffuse, lobes, u_select, u_lobe, glossy, directions, mat, table)
 
 
 def mis_weight_light(light_pdf: np.ndarray, bsdf_pdf: np.ndarray) -> np.ndarray:
@@ -131,7 +142,7 @@ def sample_light(ctx: FrameContext, depth: int, paths: PathState, v: OpaqueVerti
     n = p.shape[1]
     lu0, lu1 = ctx.sampler.get2d(pair_index(depth, PAIR_LIGHT), paths.keys)
     if v.t is None:  # vertices prepared for the compiled kernels
-        m = ctx.materials
+        m = v.table if v.table is not None else ctx.materials
         kinds, f64, f32, select32, inv_select = ctx.light_kernel_tables
         return ShadowRays(*kernels.nee_lights(
             v.glossy, p, ns, ng, si.offset, v.directions, v.mat, m.diffuse, m.f0, m.alpha, paths.beta, lu0, lu1,
@@ -211,7 +222,7 @@ def _scatter_opaque_compiled(
     ctx: FrameContext, paths: PathState, v: OpaqueVertices, bu0: np.ndarray, bu1: np.ndarray
 ) -> Scattered:
     """``scatter_diffuse`` / ``scatter_glossy`` through ``kernels.scatter_opaque`` (the path state in place)."""
-    m, si = ctx.materials, v.si
+    m, si = (v.table if v.table is not None else ctx.materials), v.si
     has_ns = paths.prev_ns is not None
     wi, good = kernels.scatter_opaque(v.glossy, si.ns, si.ng, v.directions, v.mat, m.diffuse, m.f0, m.alpha,
                                       v.u_lobe, bu0, bu1, paths.beta, paths.prev_pdf,
@@ -226,7 +237,7 @@ _NO_VALUES = np.zeros(0, dtype=np.float32)
 def scatter_diffuse(ctx: FrameContext, depth: int, paths: PathState, v: OpaqueVertices) -> Scattered:
     """Lambert vertices: cosine-weighted next directions, ``beta *= diffuseColor``."""
     bu0, bu1 = ctx.sampler.get2d(pair_index(depth, PAIR_BSDF), paths.keys)
-    if kernels.ACTIVE:
+    if kernels.ACTIVE and v.t is None:
         return _scatter_opaque_compiled(ctx, paths, v, bu0, bu1)
     wi_l = cosine_hemisphere(bu0, bu1)
     pdf = wi_l[2] * _F32(1.0 / np.pi)
@@ -237,7 +248,7 @@ def scatter_diffuse(ctx: FrameContext, depth: int, paths: PathState, v: OpaqueVe
 def scatter_glossy(ctx: FrameContext, depth: int, paths: PathState, v: OpaqueVertices) -> Scattered:
     """Glossy vertices (diffuse + GGX: metals, specular workflow): sample the lobe mixture, ``beta *= f_cos / pdf``."""
     bu0, bu1 = ctx.sampler.get2d(pair_index(depth, PAIR_BSDF), paths.keys)
-    if kernels.ACTIVE:
+    if kernels.ACTIVE and v.t is None:
         return _scatter_opaque_compiled(ctx, paths, v, bu0, bu1)
     wi_l, f_cos, pdf = v.lobes.sample(v.u_lobe, bu0, bu1)
     good = pdf > 0
@@ -245,19 +256,21 @@ def scatter_glossy(ctx: FrameContext, depth: int, paths: PathState, v: OpaqueVer
 
 
 def scatter_dielectric(
-    ctx: FrameContext, depth: int, paths: PathState, si: Interaction, directions: np.ndarray, mat: np.ndarray
+    ctx: FrameContext, depth: int, paths: PathState, si: Interaction, directions: np.ndarray, mat: np.ndarray,
+    table=None,
 ) -> Scattered:
     """Smooth dielectric vertices: Fresnel-weighted choice of reflection or refraction (a delta bounce)."""
     ns, ng = si.ns, si.ng
+    table = ctx.materials if table is None else table
     u, _ = ctx.sampler.get2d(pair_index(depth, PAIR_BSDF), paths.keys)
     if kernels.ACTIVE:
         has_ns, has_eta = paths.prev_ns is not None, paths.eta_scale is not None
         wi, alive, side = kernels.scatter_dielectric(
-            ns, ng, si.front, directions, mat, ctx.materials.ior, u, paths.beta, paths.prev_pdf,
+            ns, ng, si.front, directions, mat, table.ior, u, paths.beta, paths.prev_pdf,
             paths.prev_ns if has_ns else _NO_VECTORS, has_ns, paths.eta_scale if has_eta else _NO_VALUES, has_eta,
         )
         return Scattered(paths, wi, alive, side)
-    ior = np.take(ctx.materials.ior, mat)
+    ior = np.take(table.ior, mat)
     eta = np.where(si.front, ior, _F32(1.0) / ior)
     wo = -directions
     wi, scale, refracted = dielectric_sample(wo, ns, eta, u)

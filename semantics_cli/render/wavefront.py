@@ -27,6 +27,7 @@ from semantics_cli.render.config import RenderConfig
 from semantics_cli.render.film import PixelFilter
 from semantics_cli.render.lights import LightTable
 from semantics_cli.render.sampling import PathSampler
+from semantics_cli.render.shading import SurfaceShading
 from semantics_cli.render.surface import SurfaceTable
 
 
@@ -54,19 +55,31 @@ class FrameContext:
         k = frame.num_objects
         mi = np.asarray(frame.material_index, dtype=np.int64) if k else np.zeros(0, dtype=np.int64)
         self.object_material = self.materials.resolve(mi)
+        #: material row of each triangle (GeomSubsets may differ from their object's), + sentinel for misses
+        tri_object = np.asarray(frame.tri_object, dtype=np.int64)
+        if frame.tri_material is not None:
+            tri_rows = self.materials.resolve(np.asarray(frame.tri_material, dtype=np.int64))
+        else:
+            tri_rows = self.object_material[tri_object] if k else np.zeros(0, dtype=np.int64)
+        self.tri_material = np.append(tri_rows, self.materials.default_index).astype(np.int64)
         self.lights = LightTable.build(frame.lights, self.table.centre, self.table.radius)
         self.hittable = self.lights.hittable
         self.dome = self.lights.dome
         self.filter = PixelFilter(config.filter)
         self.sampler = PathSampler(config.seed, config.frame_index)
-        self.any_emission = bool(np.any(self.materials.emission > 0))
-        present = np.unique(self.object_material) if k else np.zeros(0, dtype=np.int64)
+        self.any_emission = bool(np.any(self.materials.emission > 0)) or any(
+            m.connected("emissive_color") for m in frame.materials)
+        present = np.unique(self.tri_material[:-1])
         self.any_glass = bool(np.any(self.materials.kind[present] == KIND_GLASS))
         self.cam_from_world = camera.cam_from_world
         self.inv_select = (1.0 / self.lights.select_prob).astype(np.float32)
-        # material kind per object (+1 sentinel for misses); several kinds -> group hits by kind
+        # material kind per triangle (+1 sentinel for misses); several kinds -> group hits by kind
+        self.tri_kind = np.append(self.materials.kind[tri_rows], np.int8(0)).astype(np.int64)
         self.object_kind = np.append(self.materials.kind[self.object_material], np.int8(0)).astype(np.int64)
-        self.multi_kind = np.unique(self.object_kind[:-1]).shape[0] > 1
+        self.multi_kind = np.unique(self.tri_kind[:-1]).shape[0] > 1
+        #: the connected material inputs (textures, primvars, normal maps); None when every input is a constant
+        shading = SurfaceShading(frame, self.materials, self.table)
+        self.shading = shading if shading.active else None
         self.guides = "albedo" in config.aovs
         #: Embree traversal of the beauty's rays past the camera's, and of the camera rays (their hits are the
         #: Cryptomatte coverage, kept robust like every pixel-centre AOV)

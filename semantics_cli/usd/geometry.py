@@ -32,6 +32,18 @@ Geometry
   ``Tessellation.crease_angle`` (:func:`semantics_cli.model.mesh.crease_normals`;
   subdivision cages: never split), so ``FrameScene.vertices`` may hold copies
   of one point. Normals go to world space with the inverse transpose.
+* Primvars: the names the reader is given (those the stage's materials read,
+  and ``displayColor`` / ``displayOpacity``) are read per triangle corner
+  (:class:`~semantics_cli.model.textures.Primvar` layout: a value table per
+  source, shared by its copies, and a row per corner). Constant, uniform,
+  vertex, varying and faceVarying interpolation, indexed or not; a primvar
+  inherited from an ancestor (``FindPrimvarWithInheritance``) counts for a
+  constant one. One whose size does not fit its interpolation, or with
+  ``elementSize`` > 1, is skipped with a warning. Implicit gprims carry their
+  constant primvars only.
+* GeomSubsets of the ``materialBind`` family (face subsets) are read per
+  triangle (:attr:`Local.tri_subset`, naming :attr:`Local.subsets`); the stage
+  binds their materials.
 * Copies whose transform is not finite or scaled to zero are absent.
 * Skinning (UsdSkel) is not applied: skinned meshes show their rest points.
 """
@@ -39,12 +51,15 @@ Geometry
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from pxr import UsdGeom  # the package __init__ registered our plugin first
 
 from semantics_cli.model import mesh as meshlib
+from semantics_cli.usd.primvars import Topology as _Topology
+from semantics_cli.usd.primvars import material_subsets as _material_subsets
+from semantics_cli.usd.primvars import place_primvars, read_primvars
 
 __all__ = [
     "IDENTITY",
@@ -169,6 +184,11 @@ class Local:
     normals: np.ndarray  # (v, 3) float64 unit
     # (t, 3) bool: edge e (corner e -> corner e+1) is an authored polygon edge, not a fan diagonal
     polygon_edges: np.ndarray | None = None
+    # name -> ((m, d) float32 values, (t, 3) int32 rows per triangle corner)
+    primvars: dict = field(default_factory=dict)
+    # (t,) int32: index into ``subsets`` of the materialBind GeomSubset holding each triangle, -1 for none
+    tri_subset: np.ndarray | None = None
+    subsets: tuple[str, ...] = ()  # names of those GeomSubset prims (children of the gprim)
 
 
 @dataclass
@@ -184,6 +204,9 @@ class Placed:
     bounds: np.ndarray  # (count, 2, 3)
     warnings: list[str] = field(default_factory=list)
     edge_mask: np.ndarray | None = None  # (t, 3) bool, aligned with triangles
+    primvars: dict = field(default_factory=dict)  # name -> (values (m, d) float32, corner rows (t, 3) int32)
+    tri_subset: np.ndarray | None = None  # (t,) int32, aligned with triangles (see Local)
+    subsets: tuple[str, ...] = ()  # the names ``tri_subset`` indexes (see Local)
 
 
 class GprimReader:
@@ -193,8 +216,10 @@ class GprimReader:
     (a small cache, emptied when full).
     """
 
-    def __init__(self, tessellation: meshlib.Tessellation):
+    def __init__(self, tessellation: meshlib.Tessellation, primvar_names=()):
         self.tessellation = tessellation
+        #: the primvars read per corner (see the module docstring)
+        self.primvar_names: tuple[str, ...] = tuple(dict.fromkeys(primvar_names))
         self._implicit_cache: dict[tuple, Local] = {}
 
     def read(self, prim, kind: str, name: str, tc) -> tuple[Local | None, str | None]:
@@ -206,7 +231,13 @@ class GprimReader:
         """
         if kind == "Mesh":
             return self._read_mesh(prim, name, tc)
-        return self._read_implicit(prim, kind, name, tc)
+        local, warning = self._read_implicit(prim, kind, name, tc)
+        if local is not None and self.primvar_names:
+            primvars, notes = read_primvars(prim, self.primvar_names, tc, None, name, local.triangles.shape[0])
+            if primvars:
+                local = replace(local, primvars=primvars)
+            warning = warning or (notes[0] if notes else None)
+        return local, warning
 
     def _read_mesh(self, prim, name: str, tc) -> tuple[Local | None, str | None]:
         mesh = UsdGeom.Mesh(prim)
@@ -236,6 +267,12 @@ class GprimReader:
             return None, f"{name}: no triangles (every face is a hole or has fewer than 3 vertices): skipped"
         polygon_edges = polygon_edge_mask(indices[corner_tris], face_of_tri)
         warning = None
+        primvars: dict = {}
+        if self.primvar_names:
+            topology = _Topology(counts, indices, corner_tris, face_of_tri, points.shape[0])
+            primvars, notes = read_primvars(prim, self.primvar_names, tc, topology, name)
+            warning = notes[0] if notes else None
+        tri_subset, subsets = _material_subsets(prim, counts.size, face_of_tri, tc)
         normals, interp = self._authored_normals(mesh, tc)
         if normals is not None:
             n = normals.shape[0]
@@ -250,7 +287,7 @@ class GprimReader:
                 verts, tris = points, indices[corner_tris]
                 normals = np.broadcast_to(normals[:1], points.shape)
             else:
-                warning = f"{name}: {n} {interp} normals do not fit the mesh: normals computed instead"
+                warning = warning or f"{name}: {n} {interp} normals do not fit the mesh: normals computed instead"
                 normals = None
         if normals is None:
             verts, tris = points, indices[corner_tris]
@@ -276,7 +313,7 @@ class GprimReader:
                 vn = np.where(bad[:, None], meshlib.vertex_normals(verts, tris), vn)
                 length = np.linalg.norm(vn, axis=1)
             vn = vn / length[:, None]
-        return Local(verts, tris, vn, polygon_edges), warning
+        return Local(verts, tris, vn, polygon_edges, primvars, tri_subset, subsets), warning
 
     @staticmethod
     def _authored_normals(mesh, tc) -> tuple[np.ndarray | None, str]:
@@ -392,6 +429,9 @@ def place_copies(
             present,
             bounds,
             warnings,
+            primvars=place_primvars(local.primvars if local is not None else {}, 0, None),
+            tri_subset=None if local is None or local.tri_subset is None else np.zeros(0, np.int32),
+            subsets=local.subsets if local is not None else (),
         )
     m = lin[idx]
     world = local.points @ m.transpose(0, 2, 1) + mats[idx, None, :3, 3]  # (r, v, 3)
@@ -409,6 +449,7 @@ def place_copies(
     bounds[idx, 0] = world.min(axis=1)
     bounds[idx, 1] = world.max(axis=1)
     tri_object = np.repeat((first + idx).astype(np.int32), nt)
+    tri_subset = None if local.tri_subset is None else np.tile(local.tri_subset, idx.size)
     return Placed(
         world.reshape(-1, 3),
         tris.reshape(-1, 3),
@@ -419,4 +460,7 @@ def place_copies(
         bounds,
         warnings,
         edge_mask.reshape(-1, 3),
+        primvars=place_primvars(local.primvars, idx.size, flip),
+        tri_subset=tri_subset,
+        subsets=local.subsets,
     )

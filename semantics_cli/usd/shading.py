@@ -1,16 +1,24 @@
 """Materials and lights of a stage, read into ``scene.Material`` / ``scene.Light``.
 
 Materials: for each bound material, its surface shader
-(``UsdShade.Material.ComputeSurfaceSource``); every UsdPreviewSurface input the
-renderer models is resolved through ``GetValueProducingAttributes`` (so
-connections to material interface inputs and node graphs are followed).
-Unauthored inputs take the UsdPreviewSurface defaults from the Sdr registry
-(diffuseColor 0.18, opacity 1, ior 1.5, roughness 0.5, metallic 0, emissive 0).
-An input driven by another shader (``UsdUVTexture``, primvar readers, ...)
-cannot be evaluated per hit by the renderer: it falls back to that shader's
-authored ``inputs:fallback`` (the channel its connected output names), else to
-the value authored on the surface input itself, else to the default, and a
-warning says so. Nothing here raises on odd shading networks.
+(``UsdShade.Material.ComputeSurfaceSource``, the universal render context,
+else MaterialX's ``mtlx``); every UsdPreviewSurface input the renderer models
+is resolved through ``GetValueProducingAttributes`` (so connections to
+material interface inputs and node graphs are followed). Unauthored inputs
+take the UsdPreviewSurface defaults from the Sdr registry (diffuseColor 0.18,
+opacity 1, opacityThreshold 0, ior 1.5, roughness 0.5, metallic 0, emissive 0,
+clearcoat 0, clearcoatRoughness 0.01). An input driven by a node that
+:mod:`semantics_cli.usd.network` reads (``UsdUVTexture``, the primvar
+readers, ``UsdTransform2d``, MaterialX image nodes) becomes a per-hit
+:class:`~semantics_cli.model.textures.Connection` of the Material (``normal``
+included: a tangent-space normal map); its constant field then holds the
+node's authored ``inputs:fallback`` (the channel its connected output names),
+else the value authored on the surface input itself, else the default. An
+input driven by anything else falls back to that constant, and a warning says
+so. ``occlusion`` and ``displacement`` are not rendered: one warning names the
+materials that author them. Surface shaders with a MaterialX id (``ND_*``) are
+mapped by :mod:`semantics_cli.usd.materialx`. Nothing here raises on odd
+shading networks.
 
 Lights: every active, visible (inherited visibility at the time) UsdLux
 DistantLight, SphereLight, RectLight, DiskLight and DomeLight (also
@@ -31,6 +39,7 @@ import numpy as np
 from pxr import Gf, Sdr, Usd, UsdGeom, UsdLux, UsdShade  # the package __init__ registered our plugin first
 
 from semantics_cli.model.scene import Light, Material
+from semantics_cli.usd.network import NetworkReader, shader_id
 
 #: UsdPreviewSurface inputs the renderer reads -> Material field.
 _INPUTS = {
@@ -43,7 +52,24 @@ _INPUTS = {
     "opacity": "opacity",
     "ior": "ior",
     "clearcoat": "clearcoat",
+    "opacityThreshold": "opacity_threshold",
+    "clearcoatRoughness": "clearcoat_roughness",
 }
+#: Inputs whose connection the renderer evaluates per hit -> Material field (``normal`` has no constant field).
+_CONNECTABLE = {
+    "diffuseColor": "diffuse_color",
+    "emissiveColor": "emissive_color",
+    "specularColor": "specular_color",
+    "roughness": "roughness",
+    "metallic": "metallic",
+    "opacity": "opacity",
+    "ior": "ior",
+    "clearcoat": "clearcoat",
+    "clearcoatRoughness": "clearcoat_roughness",
+    "normal": "normal",
+}
+#: Inputs that are not rendered (named in one warning when authored).
+_NOT_RENDERED = ("occlusion", "displacement")
 #: Used when the Sdr registry has no UsdPreviewSurface definition.
 _SPEC_DEFAULTS = {
     "diffuseColor": (0.18, 0.18, 0.18),
@@ -55,6 +81,8 @@ _SPEC_DEFAULTS = {
     "opacity": 1.0,
     "ior": 1.5,
     "clearcoat": 0.0,
+    "opacityThreshold": 0.0,
+    "clearcoatRoughness": 0.01,
 }
 _CHANNELS = {"r": 0, "g": 1, "b": 2, "a": 3}
 
@@ -87,9 +115,7 @@ def _convert(name: str, value):
     return float(value)
 
 
-def _shader_id(shader: UsdShade.Shader) -> str:
-    sid = shader.GetIdAttr().Get() if shader.GetIdAttr() else None
-    return str(sid) if sid else ""
+_shader_id = shader_id
 
 
 def _fallback_from_source(name: str, attr, time: Usd.TimeCode):
@@ -111,34 +137,79 @@ def _fallback_from_source(name: str, attr, time: Usd.TimeCode):
     return float(comps[index] if index < len(comps) else comps[0])
 
 
-def _resolve_input(shader: UsdShade.Shader, name: str, default, time: Usd.TimeCode, where: str, warnings: list[str]):
+def _resolve_input(shader: UsdShade.Shader, name: str, default, time: Usd.TimeCode, where: str, warnings: list[str],
+                   reader: NetworkReader | None = None):
+    """``(constant value, Connection or None)`` of one surface input."""
     inp = shader.GetInput(name)
     if not inp:
-        return _convert(name, default)
+        return _convert(name, default), None
     producers = inp.GetValueProducingAttributes()
     if not producers:
+        if reader is not None:
+            reader.attributes.append(inp.GetAttr())
         value = inp.Get(time)
-        return _convert(name, value if value is not None else default)
+        return _convert(name, value if value is not None else default), None
     attr = producers[0]
     if UsdShade.Utils.GetType(attr.GetName()) == UsdShade.AttributeType.Output:
-        source = UsdShade.Shader(attr.GetPrim())
-        sid = _shader_id(source) if source else ""
+        connection = reader.connection(inp, _CONNECTABLE[name]) if reader is not None and name in _CONNECTABLE else None
         value = _fallback_from_source(name, attr, time)
         used = "its inputs:fallback"
         if value is None:
             own = inp.GetAttr().Get(time) if inp.GetAttr().HasAuthoredValue() else None
             value, used = (own, "the surface's constant") if own is not None else (default, "the default")
-        warnings.append(
-            f"{where}: inputs:{name} is driven by {attr.GetPrim().GetPath()} ({sid or 'unknown shader'}), "
-            f"which the renderer does not evaluate; using {used}"
-        )
-        return _convert(name, value)
+        if connection is None or isinstance(connection, str):
+            source = UsdShade.Shader(attr.GetPrim())
+            sid = _shader_id(source) if source else ""
+            why = f" ({connection})" if isinstance(connection, str) else ""
+            warnings.append(
+                f"{where}: inputs:{name} is driven by {attr.GetPrim().GetPath()} ({sid or 'unknown shader'}), "
+                f"which the renderer does not evaluate{why}; using {used}"
+            )
+            connection = None
+        return _convert(name, value), connection
+    if reader is not None:
+        reader.attributes.append(attr)
     value = attr.Get(time)
-    return _convert(name, value if value is not None else default)
+    return _convert(name, value if value is not None else default), None
+
+
+def _authors(shader: UsdShade.Shader, name: str) -> bool:
+    """Whether a surface input is authored (a value or a connection)."""
+    inp = shader.GetInput(name)
+    return bool(inp) and (inp.HasConnectedSource() or inp.GetAttr().HasAuthoredValue())
+
+
+def surface_shader(material: UsdShade.Material):
+    """The surface shader of a material: the universal render context's, else MaterialX's (None when none)."""
+    shader, _, _ = material.ComputeSurfaceSource()
+    if not shader:
+        shader, _, _ = material.ComputeSurfaceSource("mtlx")
+    return shader if shader else None
+
+
+def read_material(shader: UsdShade.Shader, path: str, tc: Usd.TimeCode, defaults: dict, notes: list[str],
+                  reader: NetworkReader) -> Material:
+    """One UsdPreviewSurface (or UsdPreviewSurface-like) surface shader into a Material."""
+    values, connections = {}, []
+    for name, field in _INPUTS.items():  # the inputs the renderer models (a dozen)
+        value, connection = _resolve_input(shader, name, defaults[name], tc, str(shader.GetPath()), notes, reader)
+        values[field] = value
+        if connection is not None:
+            connections.append(connection)
+    normal = shader.GetInput("normal")
+    if normal:
+        got = reader.connection(normal, "normal")
+        if isinstance(got, str):
+            notes.append(f"{shader.GetPath()}: inputs:normal is driven by a node the renderer does not evaluate "
+                         f"({got}); the geometry's normals are used")
+        elif got is not None:
+            connections.append(got)
+    return Material(path=path, connections=tuple(connections), **values)
 
 
 def read_materials(
-    stage: Usd.Stage, material_paths: Sequence[str], time: float, warnings: list[str] | None = None
+    stage: Usd.Stage, material_paths: Sequence[str], time: float, warnings: list[str] | None = None,
+    reader: NetworkReader | None = None,
 ) -> tuple[tuple[Material, ...], np.ndarray]:
     """Read the materials bound to each object.
 
@@ -146,12 +217,14 @@ def read_materials(
     ----------
     stage : Usd.Stage
     material_paths : sequence of str
-        Per object, the bound material's prim path ('' for none), e.g.
+        Per object (or per binding), the bound material's prim path ('' for none), e.g.
         ``StageScene.material_binding_paths()``.
     time : float
         Time code (shader inputs can be animated).
     warnings : list of str, optional
-        Receives one line per fallback taken (textures, missing shaders, ...).
+        Receives one line per fallback taken (missing textures, missing shaders, ...).
+    reader : NetworkReader, optional
+        Collects the attributes read and the primvars the networks use (a new one when None).
 
     Returns
     -------
@@ -160,38 +233,43 @@ def read_materials(
     index : (k,) int32
         Per object, the index into ``materials``; -1 for '' or an unusable material.
     """
+    from semantics_cli.usd import materialx
+
     notes: list[str] = warnings if warnings is not None else []
     tc = Usd.TimeCode(time)
+    reader = reader if reader is not None else NetworkReader(tc, notes)
     defaults = preview_surface_defaults()
     materials: list[Material] = []
     row_of: dict[str, int] = {}
+    unrendered: list[str] = []
     for path in dict.fromkeys(p for p in material_paths if p):  # loop over distinct materials
         prim = stage.GetPrimAtPath(path)
         if not prim or not prim.IsA(UsdShade.Material):
             notes.append(f"{path}: bound material is missing or not a Material; using the default material")
             row_of[path] = -1
             continue
-        shader, _, _ = UsdShade.Material(prim).ComputeSurfaceSource()
+        shader = surface_shader(UsdShade.Material(prim))
         if not shader:
             notes.append(f"{path}: material has no surface shader; using the default material")
             row_of[path] = -1
             continue
         sid = _shader_id(shader)
-        if sid != "UsdPreviewSurface":
-            notes.append(
-                f"{path}: surface shader {shader.GetPath()} is {sid or 'untyped'}, not UsdPreviewSurface; "
-                "reading its UsdPreviewSurface-named inputs"
-            )
-        values = {
-            _INPUTS[name]: _resolve_input(shader, name, defaults[name], tc, str(shader.GetPath()), notes)
-            for name in _INPUTS
-        }
+        if sid in materialx.SURFACES:
+            material = materialx.read_surface(shader, path, tc, notes, reader)
+        else:
+            if sid != "UsdPreviewSurface":
+                notes.append(
+                    f"{path}: surface shader {shader.GetPath()} is {sid or 'untyped'}, not UsdPreviewSurface; "
+                    "reading its UsdPreviewSurface-named inputs"
+                )
+            material = read_material(shader, path, tc, defaults, notes, reader)
+            if any(_authors(shader, name) for name in _NOT_RENDERED):
+                unrendered.append(path)
         row_of[path] = len(materials)
-        materials.append(Material(path=path, **values))
-    coated = [m.path for m in materials if m.clearcoat > 0]
-    if coated:
-        more = f" and {len(coated) - 1} more" if len(coated) > 1 else ""
-        notes.append(f"{coated[0]}{more}: inputs:clearcoat is not rendered (the coat layer is ignored)")
+        materials.append(material)
+    if unrendered:
+        more = f" and {len(unrendered) - 1} more" if len(unrendered) > 1 else ""
+        notes.append(f"{unrendered[0]}{more}: inputs:occlusion and inputs:displacement are not rendered")
     index = np.array([row_of.get(p, -1) if p else -1 for p in material_paths], dtype=np.int32)
     return tuple(materials), index
 

@@ -31,7 +31,7 @@ One ``UsdGeom.XformCache`` is made per frame.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -41,10 +41,12 @@ from semantics_cli.errors import SceneError
 from semantics_cli.model import mesh as meshlib
 from semantics_cli.model import scene
 from semantics_cli.model.info import LightInfo, ObjectInfo, RenderSettings, StageInfo
+from semantics_cli.model.textures import Primvar
 from semantics_cli.usd import camera as usdcam
 from semantics_cli.usd.diagnostics import diagnostic_lines, tf_error_message, trap, usd_errors
 from semantics_cli.usd.geometry import IDENTITY, GprimReader, Local, Placed, place_copies, subdivision_warning
 from semantics_cli.usd.instancing import Frame
+from semantics_cli.usd.materials import MaterialLibrary, attach_materials
 from semantics_cli.usd.traversal import WORLD_PREDICATE, Group, ObjectTable, Source
 
 __all__ = ["StageScene"]
@@ -63,6 +65,8 @@ class _Block:
     normals: np.ndarray  # (v, 3)
     edge_mask: np.ndarray  # (t, 3) bool
     warnings: list[str]
+    tri_binding: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))  # (t,) MaterialLibrary ids
+    primvars: dict = field(default_factory=dict)  # name -> Primvar, corners aligned with triangles
 
     @classmethod
     def empty(cls, k: int) -> _Block:
@@ -80,37 +84,68 @@ class _Block:
         )
 
 
-_SOUP = ("vertices", "triangles", "tri_object", "normals", "edge_mask")
+_SOUP = ("vertices", "triangles", "tri_object", "normals", "edge_mask", "tri_binding")
 
 
 class _Soup:
     """A :class:`_Block` being extended group by group (the block itself is not changed)."""
 
-    def __init__(self, start: _Block):
+    def __init__(self, start: _Block, library: MaterialLibrary):
         self.mats = start.mats.copy()
         self.bounds = start.bounds.copy()
         self.present = start.present.copy()
         self.parts: dict[str, list[np.ndarray]] = {name: [getattr(start, name)] for name in _SOUP}
         self.warnings = list(start.warnings)
         self.offset = start.vertices.shape[0]
+        self.tri_offset = start.triangles.shape[0]
+        self.library = library
+        # name -> [(first triangle, values, corner rows)], the start block's primvars first
+        self.primvars: dict[str, list] = {name: [(0, pv.values, pv.corners)] for name, pv in start.primvars.items()}
 
     def add(self, g: Group, placed: Placed) -> None:
         s = slice(g.first, g.first + g.count)
         self.mats[s], self.bounds[s], self.present[s] = placed.mats, placed.bounds, placed.present
         nt = placed.triangles.shape[0]
         edge_mask = placed.edge_mask if placed.edge_mask is not None else np.ones((nt, 3), dtype=bool)
+        binding = self.library.object_binding[placed.tri_object]
+        subset_ids = self.library.subset_bindings(g.first, placed.subsets) if placed.tri_subset is not None else None
+        if subset_ids is not None and nt:
+            mine = np.where(placed.tri_subset >= 0, subset_ids[np.maximum(placed.tri_subset, 0)], -1)
+            binding = np.where(mine >= 0, mine, binding).astype(np.int32)
         for name, part in zip(
             _SOUP,
-            (placed.vertices, placed.triangles + self.offset, placed.tri_object, placed.normals, edge_mask),
+            (placed.vertices, placed.triangles + self.offset, placed.tri_object, placed.normals, edge_mask, binding),
             strict=True,
         ):
             self.parts[name].append(part)
+        for name, (values, corners) in placed.primvars.items():  # loop over the source's primvars
+            self.primvars.setdefault(name, []).append((self.tri_offset, values, corners))
         self.warnings.extend(placed.warnings)
         self.offset += placed.vertices.shape[0]
+        self.tri_offset += nt
 
     def block(self) -> _Block:
         parts = {name: np.concatenate(arrays) for name, arrays in self.parts.items()}
-        return _Block(self.mats, self.bounds, self.present, warnings=self.warnings, **parts)
+        return _Block(self.mats, self.bounds, self.present, warnings=self.warnings,
+                      primvars=_join_primvars(self.primvars, self.tri_offset), **parts)
+
+
+def _join_primvars(pieces: dict[str, list], triangles: int) -> dict[str, Primvar]:
+    """One Primvar per name from the pieces of each source: value tables stacked, corner rows offset (-1 elsewhere)."""
+    out = {}
+    for name, parts in pieces.items():  # loop over primvar names
+        width = max(values.shape[1] for _, values, _ in parts)
+        corners = np.full((triangles, 3), -1, dtype=np.int32)
+        tables, rows = [], 0
+        for start, values, part in parts:  # loop over the sources that author it
+            if values.shape[1] < width:  # the same name with fewer components elsewhere: pad with zeros
+                values = np.pad(values, ((0, 0), (0, width - values.shape[1])))
+            tables.append(values)
+            n = part.shape[0]
+            corners[start:start + n] = np.where(part >= 0, part + rows, -1)
+            rows += values.shape[0]
+        out[name] = Primvar(np.concatenate(tables).astype(np.float32, copy=False), corners)
+    return out
 
 
 def authored_time_range(path: str | Path) -> tuple[float, float] | None:
@@ -154,7 +189,6 @@ class StageScene:
         self.warnings: list[str] = []
         self._seen: set[str] = set()
         self._add_warnings(warnings)
-        self._reader = GprimReader(tessellation)
         self._static_block: _Block | None = None
         self._cameras: list[str] | None = None
         self.stats = {
@@ -170,6 +204,10 @@ class StageScene:
             self._add_warnings(self._table.warnings)
             self._add_warnings(subdivision_warning([src.prim for src in self._table.sources.values()],
                                                    [src.name for src in self._table.sources.values()]))
+            # the materials first: they name the primvars the geometry reader reads per corner
+            self._library = MaterialLibrary(stage, self._table.groups, len(self._table.paths))
+            self._add_warnings(self._library.read(self.start_time)[2])
+            self._reader = GprimReader(tessellation, self._library.primvar_names)
             self._add_warnings(diagnostic_lines(caught))
         table = self._table
         static = int(np.count_nonzero(~table.dynamic))
@@ -284,12 +322,7 @@ class StageScene:
     @usd_errors
     def material_binding_paths(self) -> list[str]:
         """Per object, the path of its bound material (all-purpose binding), '' if none."""
-        out: list[str] = []
-        for g in self._table.groups:
-            material, _ = UsdShade.MaterialBindingAPI(g.rep_prim).ComputeBoundMaterial()
-            path = str(material.GetPath()) if material else ""
-            out.extend([path] * g.count)
-        return out
+        return [self._library.paths[i] for i in self._library.object_binding.tolist()]
 
     # --------------------------------------------------------- geometry
     def _local(self, src: Source, fr: Frame) -> tuple[Local | None, str | None]:
@@ -323,8 +356,10 @@ class StageScene:
         Returns
         -------
         semantics_cli.model.scene.FrameScene
-            ``materials`` is empty and ``material_index`` all -1 (filled by the
-            materials module from :meth:`material_binding_paths`); ``lights`` empty.
+            With its ``materials``, ``material_index`` (and ``tri_material`` where
+            GeomSubsets bind materials), the primvars they read and the image source
+            of their textures (:mod:`semantics_cli.usd.materials`); ``lights`` empty
+            (see :func:`semantics_cli.usd.shading.read_lights`).
         """
         time = float(time)
         if not math.isfinite(time):
@@ -334,18 +369,20 @@ class StageScene:
         k = len(table.paths)
         with trap() as caught:
             if self._static_block is None:
-                static = _Soup(_Block.empty(k))
+                static = _Soup(_Block.empty(k), self._library)
                 for g in table.groups:
                     if g.static:
                         static.add(g, self._place_group(g, fr))
                 self._static_block = static.block()
-            soup = _Soup(self._static_block)
+            soup = _Soup(self._static_block, self._library)
             for g in table.groups:
                 if not g.static:
                     soup.add(g, self._place_group(g, fr))
             labels = table.labels(fr.tc)
             taxonomies = table.taxonomies(fr.tc)
+            materials, rows, material_warnings = self._library.read(time)
             soup.warnings.extend(fr.warnings)
+            soup.warnings.extend(material_warnings)
             soup.warnings.extend(diagnostic_lines(caught))
         block = soup.block()
         warnings = list(dict.fromkeys(block.warnings))
@@ -358,7 +395,7 @@ class StageScene:
         all_tris = block.triangles.astype(np.int64, copy=False)
         tri_idx, edge_idx = np.nonzero(block.edge_mask)
         edges = np.stack([all_tris[tri_idx, edge_idx], all_tris[tri_idx, (edge_idx + 1) % 3]], axis=1)
-        return scene.FrameScene(
+        fs = scene.FrameScene(
             time=time,
             paths=tuple(table.paths),
             anchors=tuple(table.anchors),
@@ -378,7 +415,11 @@ class StageScene:
             warnings=warnings,
             edges=edges,
             edge_object=tri_object[tri_idx],
+            primvars=block.primvars,
         )
+        attach_materials(fs, materials, rows, self._library.object_binding, block.tri_binding,
+                         self._library.has_subsets)
+        return fs
 
     # ------------------------------------------------------------ cameras
     @usd_errors

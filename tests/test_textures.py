@@ -1,0 +1,201 @@
+"""Textured materials end to end: UsdUVTexture networks built with UsdShade, textures the tests write, the albedo AOV.
+
+Expected texel colours come from the specification (``tests/texture_helpers.expected_lookup``), averaged over
+each pixel like the box-filtered albedo AOV averages its samples.
+"""
+
+from __future__ import annotations
+
+import zipfile
+
+import numpy as np
+import pytest
+from pxr import Gf, Sdf, UsdGeom, UsdShade
+
+from tests.texture_helpers import (
+    HEIGHT,
+    WIDTH,
+    add_quad,
+    bind,
+    expected_lookup,
+    ortho_stage,
+    render_albedo,
+    srgb_decode,
+    textured_material,
+    transform_st,
+    write_texture,
+)
+
+UNIT_ST = [(0, 0), (1, 0), (1, 1), (0, 1)]
+TEXELS = np.random.default_rng(7).integers(0, 256, size=(4, 5, 3), dtype=np.uint8)
+
+
+def _pixel_average(fn, sub=4):
+    """The mean of ``fn(x, y)`` over a sub x sub grid inside each pixel (world coordinates of the unit view)."""
+    ys, xs = np.mgrid[0:HEIGHT, 0:WIDTH]
+    acc = 0.0
+    for i in range(sub):  # sub-pixel rows
+        for j in range(sub):  # sub-pixel columns
+            x = (xs + (j + 0.5) / sub) / WIDTH
+            y = 1.0 - (ys + (i + 0.5) / sub) / HEIGHT
+            acc = acc + fn(x, y)
+    return acc / (sub * sub)
+
+
+CASES = {
+    "plain sRGB, st named uvset": dict(varname="uvset", transform=None, wrap=("repeat", "repeat"), space="sRGB"),
+    "transform2d, repeat x mirror, raw, scale and bias": dict(
+        varname="uvset", transform=((2.0, 1.5), 30.0, (0.1, -0.2)), wrap=("repeat", "mirror"), space="raw",
+        scale=(0.5, 0.8, 1.2, 1.0), bias=(0.1, 0.0, -0.05, 0.0)),
+    "clamp x black, auto (8-bit RGB decodes as sRGB)": dict(
+        varname="map1", transform=((2.0, 2.0), 0.0, (-0.5, -0.5)), wrap=("clamp", "black"), space="auto"),
+    "mirror x clamp, rotation only, indexed faceVarying st": dict(
+        varname="st", transform=((1.0, 1.0), -75.0, (0.5, 0.5)), wrap=("mirror", "clamp"), space="sRGB",
+        interpolation="faceVarying", indexed=True),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_albedo_is_the_texels_in_closed_form(tmp_path, case):
+    o = dict(CASES[case])
+    write_texture(tmp_path / "tex.png", TEXELS)
+    stage, path = ortho_stage(tmp_path)
+    quad = add_quad(stage, "/Quad", 0, 0, 1, 1, UNIT_ST, name=o["varname"],
+                    interpolation=o.get("interpolation", "vertex"), indexed=o.get("indexed", False))
+    mat = textured_material(stage, "/M", "tex.png", varname=o["varname"], transform=o["transform"], wrap=o["wrap"],
+                            space=o["space"], scale=o.get("scale"), bias=o.get("bias"), roughness=1.0)
+    bind(quad, mat)
+    stage.Save()
+    albedo, result, _ = render_albedo(path, spp=64)
+
+    def lookup(x, y):
+        s, t = (x, y) if o["transform"] is None else transform_st(x, y, *o["transform"])
+        rgba = expected_lookup(TEXELS, s, t, o["wrap"], decode=o["space"] != "raw",
+                               scale=o.get("scale", (1, 1, 1, 1)), bias=o.get("bias", (0, 0, 0, 0)))
+        return np.clip(rgba[..., :3], 0.0, 1.0)  # the renderer clips the base colour to [0, 1]
+
+    expected = _pixel_average(lookup)
+    err = np.abs(albedo - expected)
+    assert err.max() < 5e-3, (case, err.max())
+    assert np.median(err) < 3e-4, (case, float(np.median(err)))
+    # and it is not a coincidence: the texture varies across the view
+    assert expected.std() > 0.05
+
+
+def test_missing_texture_is_its_fallback_and_named_once(tmp_path):
+    stage, path = ortho_stage(tmp_path)
+    quad = add_quad(stage, "/Quad", 0, 0, 1, 1, UNIT_ST)
+    bind(quad, textured_material(stage, "/M", "nowhere/gone.png", fallback=(0.25, 0.5, 0.75, 1.0), roughness=1.0))
+    stage.Save()
+    albedo, result, st = render_albedo(path, spp=4)
+    np.testing.assert_allclose(albedo.reshape(-1, 3), np.tile([0.25, 0.5, 0.75], (WIDTH * HEIGHT, 1)), atol=1e-6)
+    named = [w for w in st.warnings if "gone.png" in w]
+    assert len(named) == 1 and "not found" in named[0] and "/M/Tex" in named[0]
+
+
+def test_textures_inside_a_usdz_package_and_udim_tiles(tmp_path):
+    # a USDZ package holding its layer and its texture: USD resolves package[member], io reads the member
+    red = np.zeros((2, 2, 3), np.uint8)
+    red[..., 0] = 200
+    write_texture(tmp_path / "red.png", red)
+    inner, layer = ortho_stage(tmp_path, "inner.usda")
+    quad = add_quad(inner, "/Quad", 0, 0, 1, 1, UNIT_ST)
+    bind(quad, textured_material(inner, "/M", "textures/red.png", space="raw", roughness=1.0))
+    inner.GetRootLayer().defaultPrim = "Quad"
+    inner.Save()
+    package = tmp_path / "scene.usdz"
+    with zipfile.ZipFile(package, "w", zipfile.ZIP_STORED) as zf:
+        zf.write(layer, "inner.usda")
+        zf.write(tmp_path / "red.png", "textures/red.png")
+    albedo, _, st = render_albedo(package, spp=4)
+    np.testing.assert_allclose(albedo[..., 0], 200 / 255, atol=2e-3)
+    np.testing.assert_allclose(albedo[..., 1:], 0.0, atol=1e-6)
+    assert not [w for w in st.warnings if "red.png" in w]
+
+    # <UDIM>: tile 1001 covers st [0, 1)^2, 1002 [1, 2) x [0, 1); st spans [0, 2) x [0, 1) across the view
+    for tile, colour in ((1001, (40, 80, 120)), (1002, (220, 30, 10))):
+        write_texture(tmp_path / f"udim.{tile}.png", np.full((2, 2, 3), colour, np.uint8))
+    stage, path = ortho_stage(tmp_path, "udim.usda")
+    quad = add_quad(stage, "/Quad", 0, 0, 1, 1, [(0, 0), (2, 0), (2, 1), (0, 1)])
+    bind(quad, textured_material(stage, "/M", "udim.<UDIM>.png", space="raw", roughness=1.0))
+    stage.Save()
+    albedo, _, _ = render_albedo(path, spp=4)
+    left, right = albedo[:, : WIDTH // 2 - 1], albedo[:, WIDTH // 2 + 1:]
+    np.testing.assert_allclose(left, np.broadcast_to(np.array([40, 80, 120]) / 255, left.shape), atol=2e-3)
+    np.testing.assert_allclose(right, np.broadcast_to(np.array([220, 30, 10]) / 255, right.shape), atol=2e-3)
+
+
+def test_primvar_readers_display_color_and_interpolations(tmp_path):
+    stage, path = ortho_stage(tmp_path)
+    # left: a UsdPrimvarReader_float3 of a uniform primvar feeds diffuseColor directly
+    left = add_quad(stage, "/Left", 0, 0, 0.5, 1)
+    UsdGeom.PrimvarsAPI(left).CreatePrimvar("tint", Sdf.ValueTypeNames.Color3fArray, "uniform").Set([(0.9, 0.2, 0.1)])
+    mat = UsdShade.Material.Define(stage, "/M")
+    surf = UsdShade.Shader.Define(stage, "/M/Surface")
+    surf.CreateIdAttr("UsdPreviewSurface")
+    surf.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(1.0)
+    reader = UsdShade.Shader.Define(stage, "/M/Tint")
+    reader.CreateIdAttr("UsdPrimvarReader_float3")
+    reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("tint")
+    surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(reader.ConnectableAPI(), "result")
+    mat.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
+    bind(left, mat)
+    # right: no material, a vertex displayColor (interpolated across the quad)
+    right = add_quad(stage, "/Right", 0.5, 0, 1, 1)
+    corners = [(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1)]
+    right.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex).Set([Gf.Vec3f(*c) for c in corners])
+    stage.Save()
+    albedo, _, _ = render_albedo(path, spp=16)
+    np.testing.assert_allclose(albedo[:, : WIDTH // 2 - 1], np.tile([0.9, 0.2, 0.1], (HEIGHT, WIDTH // 2 - 1, 1)),
+                               atol=1e-5)
+    # the default material's F0 (0.04 at ior 1.5) adds to the displayColor's diffuse (clipped at 1)
+    ys, xs = np.mgrid[0:HEIGHT, WIDTH // 2 + 1: WIDTH]
+    u = ((xs + 0.5) / WIDTH - 0.5) / 0.5
+    v = 1.0 - (ys + 0.5) / HEIGHT
+    # the quad's two triangles (0, 1, 2) and (0, 2, 3) interpolate linearly inside each
+    c = np.array(corners, dtype=np.float64)
+    lower = v <= u
+    w = np.where(lower[..., None], np.stack([1 - u, u - v, v], -1), np.stack([1 - v, u, v - u], -1))
+    pick = np.where(lower[..., None, None], c[[0, 1, 2]], c[[0, 2, 3]])
+    expected = np.minimum(np.einsum("...k,...kc->...c", w, pick) + 0.04, 1.0)
+    far = np.abs(u - v) > 2.5 / (WIDTH / 2)  # away from the diagonal, where a pixel averages both triangles
+    err = np.abs(albedo[:, WIDTH // 2 + 1:] - expected)[far]
+    assert err.max() < 0.02 and np.median(err) < 3e-3
+
+
+def test_geomsubsets_bind_their_own_materials(tmp_path):
+    stage, path = ortho_stage(tmp_path)
+    mesh = UsdGeom.Mesh.Define(stage, "/Two")
+    mesh.CreatePointsAttr([(0, 0, 0), (0.5, 0, 0), (1, 0, 0), (0, 1, 0), (0.5, 1, 0), (1, 1, 0)])
+    mesh.CreateFaceVertexCountsAttr([4, 4])
+    mesh.CreateFaceVertexIndicesAttr([0, 1, 4, 3, 1, 2, 5, 4])
+    mesh.CreateSubdivisionSchemeAttr("none")
+    colours = {"Blue": (0.1, 0.2, 0.9), "Green": (0.1, 0.8, 0.2)}
+    mats = {}
+    for name, colour in colours.items():
+        m = UsdShade.Material.Define(stage, f"/Looks/{name}")
+        s = UsdShade.Shader.Define(stage, f"/Looks/{name}/Surface")
+        s.CreateIdAttr("UsdPreviewSurface")
+        s.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*colour))
+        s.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(1.0)
+        m.CreateSurfaceOutput().ConnectToSource(s.ConnectableAPI(), "surface")
+        mats[name] = m
+    bind(mesh, mats["Blue"])
+    api = UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim())
+    subset = api.CreateMaterialBindSubset("right", [1])
+    UsdShade.MaterialBindingAPI.Apply(subset.GetPrim()).Bind(mats["Green"])
+    stage.Save()
+    albedo, _, st = render_albedo(path, spp=4)
+    np.testing.assert_allclose(albedo[:, : WIDTH // 2 - 1], np.tile(colours["Blue"], (HEIGHT, WIDTH // 2 - 1, 1)),
+                               atol=1e-5)
+    np.testing.assert_allclose(albedo[:, WIDTH // 2 + 1:], np.tile(colours["Green"], (HEIGHT, WIDTH // 2 - 1, 1)),
+                               atol=1e-5)
+    frame = st.frame(st.start_time)
+    assert frame.tri_material is not None and len(set(frame.tri_material.tolist())) == 2
+
+
+def test_srgb_decoding_is_the_standard_curve():
+    from semantics_cli.io.textures import srgb_to_linear
+
+    v = np.linspace(0, 1, 256)
+    np.testing.assert_allclose(srgb_to_linear(v), srgb_decode(v), rtol=2e-6, atol=1e-7)
