@@ -19,6 +19,7 @@ from tests.texture_helpers import (
     bind,
     expected_lookup,
     ortho_stage,
+    pixel_average,
     render_albedo,
     srgb_decode,
     textured_material,
@@ -28,18 +29,6 @@ from tests.texture_helpers import (
 
 UNIT_ST = [(0, 0), (1, 0), (1, 1), (0, 1)]
 TEXELS = np.random.default_rng(7).integers(0, 256, size=(4, 5, 3), dtype=np.uint8)
-
-
-def _pixel_average(fn, sub=4):
-    """The mean of ``fn(x, y)`` over a sub x sub grid inside each pixel (world coordinates of the unit view)."""
-    ys, xs = np.mgrid[0:HEIGHT, 0:WIDTH]
-    acc = 0.0
-    for i in range(sub):  # sub-pixel rows
-        for j in range(sub):  # sub-pixel columns
-            x = (xs + (j + 0.5) / sub) / WIDTH
-            y = 1.0 - (ys + (i + 0.5) / sub) / HEIGHT
-            acc = acc + fn(x, y)
-    return acc / (sub * sub)
 
 
 CASES = {
@@ -74,7 +63,7 @@ def test_albedo_is_the_texels_in_closed_form(tmp_path, case):
                                scale=o.get("scale", (1, 1, 1, 1)), bias=o.get("bias", (0, 0, 0, 0)))
         return np.clip(rgba[..., :3], 0.0, 1.0)  # the renderer clips the base colour to [0, 1]
 
-    expected = _pixel_average(lookup)
+    expected = pixel_average(lookup)
     err = np.abs(albedo - expected)
     assert err.max() < 5e-3, (case, err.max())
     assert np.median(err) < 3e-4, (case, float(np.median(err)))

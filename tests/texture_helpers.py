@@ -177,3 +177,15 @@ def expected_lookup(texels, s, t, wrap=("repeat", "repeat"), decode=True, scale=
     if c in (2, 4):
         rgba[..., 3] = out[..., c - 1]
     return rgba * np.asarray(scale) + np.asarray(bias)
+
+
+def pixel_average(fn, sub=4, width=WIDTH, height=HEIGHT):
+    """The mean of ``fn(x, y)`` (world coordinates of the unit view) over a sub x sub grid inside each pixel."""
+    ys, xs = np.mgrid[0:height, 0:width]
+    acc = 0.0
+    for i in range(sub):  # sub-pixel rows
+        for j in range(sub):  # sub-pixel columns
+            x = (xs + (j + 0.5) / sub) / width
+            y = 1.0 - (ys + (i + 0.5) / sub) / height
+            acc = acc + fn(x, y)
+    return acc / (sub * sub)
