@@ -6,7 +6,8 @@ Both backends expose one class, ``Accelerator``, with the same methods
 structure-of-arrays; ``robust=False`` lets Embree use its fast traversal, the
 exact numpy reference ignores it) and attributes (``frame``,
 ``surfaces``, ``static_builds``, ``dynamic_builds``, ``backend``).
-Embree is imported softly: without ``embreex`` the package still imports
+``make_accelerator`` wraps either in :class:`~semantics_cli.render.cutout.CutoutAccelerator`,
+so cut-out and coverage opacity applies to every query. Embree is imported softly: without ``embreex`` the package still imports
 (``decode`` needs no renderer) and ``make_accelerator`` raises a RenderError
 only when Embree is actually requested.
 """
@@ -20,6 +21,7 @@ import numpy as np
 from semantics_cli.errors import RenderError
 from semantics_cli.model.scene import FrameScene
 from semantics_cli.render import accel_numpy
+from semantics_cli.render.cutout import CutoutAccelerator
 from semantics_cli.render.rays import HitBatch
 from semantics_cli.render.surface import SurfaceTable
 
@@ -76,7 +78,13 @@ def make_accelerator(frame: FrameScene | None = None, backend: str = "embree") -
     if backend == "embree":
         if accel_embree is None:
             raise RenderError(f"the embree backend needs embreex, which failed to import: {_EMBREE_ERROR}")
-        return accel_embree.Accelerator(frame)
-    if backend == "numpy":
-        return accel_numpy.Accelerator(frame)
-    raise RenderError(f"unknown accelerator backend {backend!r}; expected one of {', '.join(BACKENDS)}")
+        cls = accel_embree.Accelerator
+    elif backend == "numpy":
+        cls = accel_numpy.Accelerator
+    else:
+        raise RenderError(f"unknown accelerator backend {backend!r}; expected one of {', '.join(BACKENDS)}")
+    # cut-outs and coverage (opacity) apply to every query, whichever backend traces (render/cutout.py)
+    accel = CutoutAccelerator(cls(), cls)
+    if frame is not None:
+        accel.update(frame)
+    return accel

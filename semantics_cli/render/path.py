@@ -220,7 +220,7 @@ def trace_pass(
     clock.lap("camera_rays")
     for depth in range(max_depth + 1):  # loop over bounces
         # Closest hits of the wavefront's rays
-        hits = intersect(ctx, wave, ctx.robust_primary if depth == 0 else ctx.robust)
+        hits = intersect(ctx, wave, ctx.robust_primary if depth == 0 else ctx.robust, depth)
         stats.closest_rays += len(hits)
         clock.lap("intersect")
         if depth == 0:
@@ -337,8 +337,16 @@ def _lens(camera) -> tuple[np.ndarray, np.ndarray]:
     return lens, np.ascontiguousarray(m[:3, :4].T, dtype=np.float32)
 
 
-def intersect(ctx: FrameContext, wave: Wavefront, robust: bool = True) -> HitBatch:
-    """Closest hits of the wavefront's rays (``robust``: Embree's robust traversal, see ``RenderConfig.traversal``)."""
+def intersect(ctx: FrameContext, wave: Wavefront, robust: bool = True, depth: int = 0) -> HitBatch:
+    """Closest hits of the wavefront's rays (``robust``: Embree's robust traversal, see ``RenderConfig.traversal``).
+
+    With coverage materials (alpha-blended opacity) each ray's chance of passing them is the spare number of
+    its ``PAIR_ROULETTE`` pair at ``depth`` (``render/cutout.py``).
+    """
+    if ctx.coverage:
+        keys = wave.paths.keys if wave.live is None else np.take(wave.paths.keys, wave.live)
+        chance = ctx.sampler.get2d(pair_index(depth, PAIR_ROULETTE), keys)[1]
+        return ctx.accel.intersect(wave.origins, wave.directions, wave.tmax, robust, chance)
     return ctx.accel.intersect(wave.origins, wave.directions, wave.tmax, robust)
 
 
@@ -548,7 +556,7 @@ def scatter_by_kind(
         clock.lap(stage)
         shadow = sample_light(ctx, depth, sub_paths, vertices)
         clock.lap("light_sampling")
-        stats.shadow_rays += trace_shadow_rays(ctx, sub_paths, shadow)
+        stats.shadow_rays += trace_shadow_rays(ctx, sub_paths, shadow, depth)
         clock.lap("shadow_rays")
         parts.append((scatter_glossy if kind == KIND_GLOSSY else scatter_diffuse)(ctx, depth, sub_paths, vertices))
         clock.lap(stage)

@@ -28,6 +28,7 @@ from semantics_cli.render.bsdf import KIND_GLOSSY, GlossyLobes, dielectric_sampl
 from semantics_cli.render.sampling import (
     PAIR_BSDF,
     PAIR_LIGHT,
+    PAIR_ROULETTE,
     PAIR_SELECT,
     cosine_hemisphere,
     orthonormal_basis,
@@ -189,11 +190,20 @@ def sample_light(ctx: FrameContext, depth: int, paths: PathState, v: OpaqueVerti
     return ShadowRays(send, origins, wi, tmax, contrib)
 
 
-def trace_shadow_rays(ctx: FrameContext, paths: PathState, shadow: ShadowRays) -> int:
-    """Add the contributions of unoccluded shadow rays to the paths; returns the number of rays traced."""
+def trace_shadow_rays(ctx: FrameContext, paths: PathState, shadow: ShadowRays, depth: int | None = None) -> int:
+    """Add the contributions of unoccluded shadow rays to the paths; returns the number of rays traced.
+
+    With coverage materials a shadow ray's chance of passing them is its path's ``PAIR_ROULETTE`` spare at
+    ``depth``, rotated by one half (None: the deterministic opacity >= 0.5 rule).
+    """
     if shadow.rows.size == 0:
         return 0
-    blocked = ctx.accel.occluded(shadow.origins, shadow.directions, shadow.tmax, ctx.robust)
+    if ctx.coverage and depth is not None:
+        keys = np.take(paths.keys, shadow.rows)
+        chance = (ctx.sampler.get2d(pair_index(depth, PAIR_ROULETTE), keys)[1] + _F32(0.5)) % _F32(1.0)
+        blocked = ctx.accel.occluded(shadow.origins, shadow.directions, shadow.tmax, ctx.robust, chance)
+    else:
+        blocked = ctx.accel.occluded(shadow.origins, shadow.directions, shadow.tmax, ctx.robust)
     if shadow.rows.size == len(paths):  # every path sent one (rows = 0 .. n-1): add in place, no gathers
         paths.radiance += np.where(blocked, _F32(0.0), shadow.contribution)
         return int(shadow.rows.size)

@@ -80,6 +80,9 @@ class FrameContext:
         #: the connected material inputs (textures, primvars, normal maps); None when every input is a constant
         shading = SurfaceShading(frame, self.materials, self.table)
         self.shading = shading if shading.active else None
+        #: alpha-blended coverage surfaces: the path tracer's rays draw their chance of passing them
+        presence = getattr(accel, "presence", None)
+        self.coverage = presence is not None and bool(np.any(presence.tri_mode == 2))
         self.guides = "albedo" in config.aovs
         #: Embree traversal of the beauty's rays past the camera's, and of the camera rays (their hits are the
         #: Cryptomatte coverage, kept robust like every pixel-centre AOV)
