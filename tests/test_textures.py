@@ -188,3 +188,99 @@ def test_srgb_decoding_is_the_standard_curve():
 
     v = np.linspace(0, 1, 256)
     np.testing.assert_allclose(srgb_to_linear(v), srgb_decode(v), rtol=2e-6, atol=1e-7)
+
+
+def test_mip_levels_follow_the_pixel_footprint(tmp_path):
+    """A 1-texel checker seen at 256 texels across 48 px averages to its mean (no aliasing); magnified, it resolves."""
+    checker = ((np.add.outer(np.arange(256), np.arange(256)) % 2) * 255).astype(np.uint8)
+    write_texture(tmp_path / "fine.png", np.repeat(checker[..., None], 3, axis=2))
+    stage, path = ortho_stage(tmp_path)
+    quad = add_quad(stage, "/Far", 0, 0, 1, 1, UNIT_ST)
+    bind(quad, textured_material(stage, "/M", "fine.png", space="raw", roughness=1.0))
+    stage.Save()
+    albedo, _, _ = render_albedo(path, spp=4, filter="gaussian")
+    inner = albedo[2:-2, 2:-2]  # (the gaussian filter of border pixels reaches past the quad)
+    np.testing.assert_allclose(inner, 0.5, atol=0.02)  # level 0 point samples would read 0 or 1
+    # the same texture magnified (st covers 1/64 of it: 4 x 4 texels over the view) shows its texels
+    stage, path = ortho_stage(tmp_path, "near.usda")
+    quad = add_quad(stage, "/Near", 0, 0, 1, 1, [(0, 0), (4 / 256, 0), (4 / 256, 4 / 256), (0, 4 / 256)])
+    bind(quad, textured_material(stage, "/M", "fine.png", space="raw", roughness=1.0))
+    stage.Save()
+    albedo, _, _ = render_albedo(path, spp=4, filter="box")
+    cell = WIDTH // 4
+    centres = albedo[cell // 2::cell, cell // 2::cell, 0]
+    # st t in [0, 4/256]: the bottom rows of the image (row 252 at the top of the view, an even row: texel 0)
+    np.testing.assert_allclose(centres, np.array([[0, 1, 0, 1], [1, 0, 1, 0]] * 2), atol=0.12)
+
+
+def test_the_texture_cache_stays_inside_its_bound(tmp_path):
+    from semantics_cli.io.textures import TextureCache, pyramid_bytes, read_info
+    from semantics_cli.model.textures import ImageRequest
+
+    rng = np.random.default_rng(1)
+    paths = []
+    for i, size in enumerate((256, 128, 128)):
+        p = tmp_path / f"t{i}.png"
+        write_texture(p, rng.integers(0, 256, size=(size, size, 4), dtype=np.uint8))
+        paths.append(str(p))
+    full = [pyramid_bytes(read_info(p)) for p in paths]
+    assert full[0] == pytest.approx(256 * 256 * 4 * 2 * 4 / 3, rel=0.01)  # float16 RGBA and its mip levels
+    budget = full[0] + full[1] // 2  # the three together do not fit
+    cache = TextureCache(budget)
+    requests = tuple(ImageRequest(p, "raw") for p in paths)
+    pyramids, warnings = cache.acquire(requests)
+    assert all(p is not None for p in pyramids)
+    assert cache.nbytes <= budget
+    assert pyramids[0].first_level >= 1 and pyramids[0].full_size == (256, 256)  # the largest lost its finest level
+    assert any("do not fit the texture cache" in w and "t0.png" in w for w in warnings)
+    # one at a time each fits whole: read once, kept, the least recently used one evicted when needed
+    cache = TextureCache(budget)
+    (a,), _ = cache.acquire(requests[:1])
+    assert a.first_level == 0 and cache.reads == 1
+    cache.acquire(requests[:1])
+    assert cache.reads == 1  # held: not read again
+    cache.acquire(requests[1:2])
+    cache.acquire(requests[2:3])
+    assert cache.nbytes <= budget and cache.reads == 3
+    assert len(cache) == 2  # t0 (least recently used) went to make room
+    cache.acquire(requests[2:3])
+    assert cache.reads == 3
+
+
+@pytest.mark.skipif(not __import__("semantics_cli.render.kernels", fromlist=["COMPILED"]).COMPILED,
+                    reason="numba is not installed")
+def test_compiled_lookups_match_the_numpy_reference(tmp_path):
+    from semantics_cli.io.textures import read_pyramid
+    from semantics_cli.render import texture_kernels as tk
+    from semantics_cli.render.textures import sample_numpy
+
+    rng = np.random.default_rng(11)
+    n = 20_000
+    s = rng.uniform(-2.5, 3.5, n).astype(np.float32)
+    t = rng.uniform(-2.5, 3.5, n).astype(np.float32)
+    footprint = (10.0 ** rng.uniform(-4, 0.5, n)).astype(np.float32)
+    scale = np.array([0.5, 1.5, 2.0, 1.0], np.float32)
+    bias = np.array([0.1, -0.2, 0.0, 0.05], np.float32)
+    for channels in (1, 2, 3, 4):
+        path = tmp_path / f"c{channels}.png"
+        texels = rng.integers(0, 256, size=(37, 53, channels), dtype=np.uint8)
+        if channels == 2:  # grey + alpha: written with OpenImageIO itself (the project's PNG writer takes 1, 3, 4)
+            import OpenImageIO as oiio
+
+            out = oiio.ImageOutput.create(str(path))
+            out.open(str(path), oiio.ImageSpec(53, 37, 2, "uint8"))
+            out.write_image(texels)
+            out.close()
+        else:
+            write_texture(path, texels)
+        pyr = read_pyramid(str(path), "sRGB")
+        for wrap_s, wrap_t in (("repeat", "mirror"), ("clamp", "black"), ("mirror", "repeat")):
+            for fp in (None, footprint):
+                want = sample_numpy(pyr, s, t, fp, wrap_s, wrap_t, scale, bias)
+                got = tk.lookup(pyr.texels, np.float32(pyr.unit), pyr.widths, pyr.heights, pyr.offsets,
+                                pyr.first_level, np.float32(max(pyr.full_size)), s, t,
+                                fp if fp is not None else np.zeros(0, np.float32), fp is not None,
+                                tk.WRAP_CODES[wrap_s], tk.WRAP_CODES[wrap_t], scale, bias)
+                close = np.all(np.abs(got - want) < 1e-5, axis=0)
+                # a footprint on a level boundary may take the other level (log2's last bit): rare
+                assert close.mean() >= (0.999 if fp is not None else 1.0), (channels, wrap_s, wrap_t, close.mean())

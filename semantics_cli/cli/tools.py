@@ -75,7 +75,7 @@ def _parse_budgets(ctx, param, value):
 @click.option("--out", "out_dir", default="bench-out", show_default=True, type=click.Path(file_okay=False), help="Report folder.")
 @click.option("--section", "sections", multiple=True,
               type=click.Choice(["encode", "coverage", "bits", "render", "denoise", "stages", "storage", "decode",
-                                 "scaling", "export", "peers"]),
+                                 "scaling", "export", "textures", "peers"]),
               help="Run only these sections (repeatable; default: all but peers).")
 @click.option("--peers", is_flag=True,
               help="Also render with Mitsuba 3 and Blender Cycles when installed (SCENESEM_BPY_PYTHON: a Python with bpy).")

@@ -16,9 +16,9 @@ Reading
   values; ``auto`` decodes 8-bit images with 3 or 4 channels as sRGB and
   keeps everything else (Hydra's rule). Decoding happens once, at load.
 * Mip levels are 2x2 box averages of the linear values (an odd row or column
-  is repeated first), down to 1x1. Integer images are stored as float16
-  (11 significant bits: 8- and 16-bit sources lose nothing a lookup can show),
-  float images as float32.
+  is repeated first), down to 1x1. Integer images are stored as uint16 of the
+  linear value in [0, 1] (steps of 1/65535: an 8-bit sRGB texel's darkest
+  step is 20 of them), float images as float32.
 * ``wrapmodes`` metadata (``black``, ``clamp``, ``periodic``, ``mirror``) is kept
   for ``useMetadata``.
 
@@ -228,13 +228,14 @@ def read_pyramid(key: str, color_space: str = "auto", first_level: int = 0) -> M
     if decodes_srgb(info, color_space):
         colour = 3 if info.channels >= 3 else 1
         level[..., :colour] = srgb_to_linear(level[..., :colour])
-    store = np.float32 if info.integer_bits == 0 else np.float16
+    integer = info.integer_bits != 0
     levels = []
     n_levels = level_count(info.width, info.height)
     first_level = min(max(int(first_level), 0), n_levels - 1)
     for index in range(n_levels):  # loop over mip levels (a dozen)
         if index >= first_level:
-            levels.append(level.astype(store) if store is np.float32 else np.clip(level, -65504, 65504).astype(store))
+            levels.append(np.round(np.clip(level, 0.0, 1.0) * 65535.0).astype(np.uint16) if integer
+                          else level.astype(np.float32))
         if index + 1 < n_levels:
             level = _downsample(level)
     widths = np.array([lv.shape[1] for lv in levels], dtype=np.int64)
@@ -242,7 +243,7 @@ def read_pyramid(key: str, color_space: str = "auto", first_level: int = 0) -> M
     sizes = widths * heights
     offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
     texels = np.concatenate([lv.reshape(-1, info.channels) for lv in levels])
-    return MipPyramid(texels, widths, heights, offsets, first_level, info.wrap)
+    return MipPyramid(texels, widths, heights, offsets, first_level, info.wrap, 1.0 / 65535.0 if integer else 1.0)
 
 
 # ---------------------------------------------------------------------- the cache

@@ -204,8 +204,9 @@ class MipPyramid:
 
     Attributes
     ----------
-    texels : (n, c) float16 or float32
-        Every level's texels, level after level, each row-major, top row first.
+    texels : (n, c) uint16 or float32
+        Every level's texels, level after level, each row-major, top row first; a texel's value is
+        ``texels * unit`` (uint16 for integer images: linear values in [0, 1] to 1/65535).
     widths, heights : (L,) int64
         Size of each level (level 0 is the finest kept).
     offsets : (L,) int64
@@ -223,6 +224,7 @@ class MipPyramid:
     offsets: np.ndarray
     first_level: int = 0
     wrap: tuple[str, str] | None = None
+    unit: float = 1.0
 
     @property
     def channels(self) -> int:

@@ -251,12 +251,14 @@ def trace_pass(
             paths, hits, directions, kind_bounds = compacted
             # Surface interactions: points, normals, materials
             si, mat = surface_interactions(ctx, hits, directions)
-            hit_uv = (hits.prim, hits.u, hits.v)
+            hit_uv = (hits.prim, hits.u, hits.v, hits.t)
         clock.lap("interaction")
         # Connected material inputs at the hits: textures, primvars, normal maps (a per-hit BSDF table)
         table = ctx.materials
         if ctx.shading is not None:
-            table, mat, si = ctx.shading.evaluate(mat, *hit_uv, si)
+            prim, u, v, t = hit_uv
+            width = cone_footprint(paths, si, directions, t) if ctx.cones else None
+            table, mat, si = ctx.shading.evaluate(mat, prim, u, v, si, width)
             clock.lap("texturing")
         if depth == 0 and ctx.guides:
             record_guides(ctx, samples, paths, si, mat, table)
@@ -270,6 +272,8 @@ def trace_pass(
             break
         # Scattering per material kind present: NEE + BSDF sampling, or the dielectric's Fresnel choice
         scattered = scatter_by_kind(ctx, depth, paths, si, directions, mat, kind_bounds, stats, clock, table)
+        if ctx.cones:  # the next rays' cones start at this hit, wider after a rough bounce
+            widen_cones(paths, directions, si, hit_uv[3], table, mat)
         # Russian roulette: survivors' throughput divided by their survival probability
         if depth >= cfg.rr_depth:
             russian_roulette(ctx, depth, scattered)
@@ -326,6 +330,9 @@ def generate_camera_paths(ctx: FrameContext, tile: Tile, sample_pass: SamplePass
         prev_ns=np.zeros((3, n_total), dtype=np.float32) if ctx.dome is not None else None,
         eta_scale=np.ones(n_total, dtype=np.float32) if ctx.any_glass else None,
     )
+    if ctx.cones:
+        paths.cone_width = np.full(n_total, ctx.cone_start[0], dtype=np.float32)
+        paths.cone_spread = np.full(n_total, ctx.cone_start[1], dtype=np.float32)
     return samples, Wavefront(paths, rays.origins, rays.directions, rays.tmax, None)
 
 
@@ -438,6 +445,9 @@ def _compiled_order(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
         q.prev_ns if has_ns else _NO_VECTORS, has_ns, q.eta_scale if has_eta else _NO_VALUES, has_eta,
     )
     paths = PathState(slot, keys, beta, radiance, prev_pdf, prev_ns if has_ns else None, eta_scale if has_eta else None)
+    if q.cone_width is not None:
+        rows = order if wave.live is None else wave.live[order]
+        paths.cone_width, paths.cone_spread = np.take(q.cone_width, rows), np.take(q.cone_spread, rows)
     return order, paths, np.cumsum(counts) if ctx.multi_kind else None
 
 
@@ -462,7 +472,7 @@ def compact_and_interact(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
     if not ctx.multi_kind and bool(hits.hit.all()):  # aligned already: nothing to reorder
         paths = wave.paths if wave.live is None else wave.paths.take(wave.live)
         si, mat = surface_interactions(ctx, hits, wave.directions)
-        return paths, si, mat, wave.directions, None, (hits.prim, hits.u, hits.v)
+        return paths, si, mat, wave.directions, None, (hits.prim, hits.u, hits.v, hits.t)
     got = _compiled_order(ctx, wave, hits)
     if got is None:
         return None
@@ -473,7 +483,7 @@ def compact_and_interact(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
     )
     hit_uv = None
     if ctx.shading is not None:
-        hit_uv = (np.take(hits.prim, order), np.take(hits.u, order), np.take(hits.v, order))
+        hit_uv = (np.take(hits.prim, order), np.take(hits.u, order), np.take(hits.v, order), np.take(hits.t, order))
     return paths, Interaction(p, ng, ns, front, offset, obj), mat, directions, kind_bounds, hit_uv
 
 
@@ -514,6 +524,31 @@ def add_surface_emission(ctx: FrameContext, paths: PathState, mat: np.ndarray, t
     if ctx.any_emission:
         table = ctx.materials if table is None else table
         paths.radiance += paths.beta * np.take(table.emission, mat, axis=1)
+
+
+#: Spread a ray cone gains at a diffuse bounce (radians); glossy bounces add twice the GGX alpha, glass none.
+DIFFUSE_CONE_SPREAD = 1.0
+
+
+def cone_footprint(paths: PathState, si: Interaction, directions: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """World-space texture footprint (n,) float32 of each hit: the ray cone's width there over sqrt(|cos|).
+
+    The cone's width at the hit is ``width + spread * t``; dividing by the square root of the cosine between
+    ray and normal keeps the footprint's area (an isotropic compromise between the ellipse's two axes).
+    """
+    width = paths.cone_width + paths.cone_spread * t.astype(np.float32)
+    cos = np.abs(vec.dot(directions, si.ng))
+    return (width / np.sqrt(np.maximum(cos, _F32(1e-3)))).astype(np.float32)
+
+
+def widen_cones(paths: PathState, directions: np.ndarray, si: Interaction, t: np.ndarray, table, mat) -> None:
+    """The cone of each path's next ray: its width at this hit, its spread grown by the BSDF lobe (in place)."""
+    paths.cone_width[...] = paths.cone_width + paths.cone_spread * t.astype(np.float32)
+    kind = np.take(table.kind, mat)
+    alpha = np.take(table.alpha, mat)
+    grow = np.where(kind == KIND_LAMBERT, _F32(DIFFUSE_CONE_SPREAD),
+                    np.where(kind == KIND_GLOSSY, _F32(2.0) * alpha, _F32(0.0)))
+    paths.cone_spread += grow.astype(np.float32)
 
 
 def material_groups(ctx: FrameContext, mat: np.ndarray, kind_bounds: np.ndarray | None,

@@ -37,7 +37,7 @@ import numpy as np
 
 from semantics_cli.model.scene import FrameScene
 from semantics_cli.model.textures import Connection, PrimvarNode, TextureNode
-from semantics_cli.render import vec
+from semantics_cli.render import kernels, vec
 from semantics_cli.render.bsdf import MaterialTable, derive
 from semantics_cli.render.surface import Interaction, SurfaceTable
 from semantics_cli.render.textures import FrameTextures, texture_nodes
@@ -110,28 +110,51 @@ class SurfaceShading:
         if textures is None and self.active and texture_nodes(frame):
             textures = FrameTextures(frame)
         self.textures = textures
-        self.row_mask = np.zeros(materials.kind.shape[0], dtype=bool)
-        for row in self.rows:  # loop over connected materials
+        self._st_tables: dict[str, StTables] = {}
+        m = materials.kind.shape[0]
+        self.row_mask = np.zeros(m, dtype=bool)
+        # each distinct node once, with the rows that read it (materials sharing a texture share its lookups),
+        # its uses grouped by what they take of it (input, channels, factor): one write per group
+        self.nodes: dict = {}
+        for row, connections in self.rows.items():  # loop over connected materials
             self.row_mask[row] = True
+            for c in connections:  # their connected inputs
+                mask, uses = self.nodes.setdefault(c.node, (np.zeros(m, dtype=bool), {}))
+                mask[row] = True
+                key = (c.input, c.channels, c.factor)
+                rows_of, _ = uses.setdefault(key, (np.zeros(m, dtype=bool), c))
+                rows_of[row] = True
 
     @property
     def warnings(self) -> list[str]:
         return self.textures.warnings if self.textures is not None else []
 
+    def st_tables(self, name: str) -> StTables:
+        """The per-triangle tables of texture coordinate primvar ``name`` (made on first use)."""
+        got = self._st_tables.get(name)
+        if got is None:
+            got = self._st_tables[name] = StTables(self.frame, self.table, name)
+        return got
+
     # ---------------------------------------------------------------- nodes
     def node_values(self, node, prim: np.ndarray, u: np.ndarray, v: np.ndarray,
-                    width: np.ndarray | None) -> np.ndarray:
-        """(4, n) float32 output of a node at hits; ``width`` (n,): the world-space footprint (ray cone)."""
+                    width: np.ndarray | None, coords: dict | None = None, sel: np.ndarray | None = None) -> np.ndarray:
+        """(4, n) float32 output of a node at hits; ``width`` (n,): the world-space footprint (ray cone).
+
+        ``coords`` caches each texture coordinate primvar (and its footprint) over a whole batch, of which
+        ``sel`` are the hits asked for here.
+        """
         if isinstance(node, PrimvarNode):
             return interpolate_primvar(self.frame, node, prim, u, v)
         if isinstance(node, TextureNode):
             if node.st is None:
                 st = np.broadcast_to(np.asarray(node.st_value, dtype=_F32)[:, None], (2, prim.shape[0]))
                 footprint = None
+            elif coords is not None and sel is not None:
+                st, footprint = coords[node.st]
+                st, footprint = st[:, sel], None if footprint is None else footprint[sel]
             else:
-                st = interpolate_primvar(self.frame, node.st, prim, u, v)[:2]
-                footprint = None if width is None else texture_footprint(self.table, self.frame, node.st.name,
-                                                                         prim, width)
+                st, footprint = self.st_tables(node.st.name).at(prim, u, v, width, node.st.fallback)
             if self.textures is None:
                 return np.broadcast_to(np.asarray(node.fallback, dtype=_F32)[:, None], (4, prim.shape[0])).copy()
             return self.textures.lookup(node, st, footprint)
@@ -139,77 +162,211 @@ class SurfaceShading:
 
     def connection_value(self, c: Connection, prim, u, v, width) -> np.ndarray:
         """(k, n) float32 value of a connection at hits (k = 3 for colours and normals, 1 for scalars)."""
-        rgba = self.node_values(c.node, prim, u, v, width)
-        comps = rgba[list(c.channels)]
-        size = 1 if c.input in _SCALARS else 3
-        if comps.shape[0] < size:
-            comps = np.broadcast_to(comps[:1], (size, comps.shape[1]))
-        comps = np.array(comps[:size], dtype=_F32)
-        factor = np.asarray(c.factor, dtype=_F32)
-        comps *= factor[:size, None] if factor.shape[0] >= size else factor[0]
-        return comps
+        return _components(c, self.node_values(c.node, prim, u, v, width))
 
     # ---------------------------------------------------------------- hits
     def evaluate(self, mat: np.ndarray, prim: np.ndarray, u: np.ndarray, v: np.ndarray, si: Interaction,
                  width: np.ndarray | None = None) -> tuple[MaterialTable, np.ndarray, Interaction]:
         """The per-hit BSDF table, its column of each hit (``arange(n)``) and the (normal-mapped) interaction.
 
-        When none of the hits has a connected material, the frame's own table, ``mat`` and ``si``.
+        When none of the hits has a connected material, the frame's own table, ``mat`` and ``si``. Hits of
+        materials without connections take their row's columns as they are; only the others are derived.
         """
         mat = np.asarray(mat, dtype=np.int64)
-        if not self.active or not self.row_mask[mat].any():
+        connected = self.row_mask[mat]
+        if not self.active or not connected.any():
             return self.materials, mat, si
         n = mat.shape[0]
         base = self.materials
-        inputs = base.inputs.take(mat)
+        every = bool(connected.all())
+        tex = None if every else np.flatnonzero(connected)  # the hits of connected materials
+        m_t = mat if every else mat[tex]
+        p_t = prim if every else prim[tex]
+        u_t = u if every else u[tex]
+        v_t = v if every else v[tex]
+        w_t = width if (every or width is None) else width[tex]
+        inputs = base.inputs.take(m_t)
+        coords = _Coordinates(self, p_t, u_t, v_t, w_t)
         normal_values = None
-        for row, connections in self.rows.items():  # loop over connected materials present
-            sel = np.flatnonzero(mat == row)
+        k = m_t.shape[0]
+        for node, (mask, uses) in self.nodes.items():  # loop over distinct nodes (textures, primvars)
+            sel = np.flatnonzero(mask[m_t])
             if sel.size == 0:
                 continue
-            p, uu, vv = prim[sel], u[sel], v[sel]
-            w = None if width is None else width[sel]
-            for c in connections:  # the material's connected inputs
-                value = self.connection_value(c, p, uu, vv, w)
+            rgba = None
+            if isinstance(node, TextureNode) and node.st is not None and self.textures is not None:
+                rgba = self.textures.lookup_hits(node, self.st_tables(node.st.name), p_t, u_t, v_t, w_t, sel)
+            if rgba is None:
+                rgba = self.node_values(node, p_t[sel], u_t[sel], v_t[sel], None, coords, sel)
+            single = len(uses) == 1
+            for rows_of, c in uses.values():  # the inputs this node drives (grouped)
+                if single:
+                    pick, part = sel, rgba
+                else:
+                    mine = np.flatnonzero(rows_of[m_t[sel]])
+                    if mine.size == 0:
+                        continue
+                    pick, part = sel[mine], rgba[:, mine]
+                value = _components(c, part)
                 if c.input == "normal":
                     if normal_values is None:
-                        normal_values = (np.zeros((3, n), dtype=_F32), np.zeros(n, dtype=bool), {})
-                    normal_values[0][:, sel] = value
-                    normal_values[1][sel] = True
-                    normal_values[2][row] = c
+                        normal_values = (np.zeros((3, k), dtype=_F32), np.zeros(k, dtype=bool), {})
+                    normal_values[0][:, pick] = value
+                    normal_values[1][pick] = True
+                    for row in np.flatnonzero(rows_of).tolist():  # the materials this normal map serves
+                        normal_values[2][row] = c
                 elif c.input in _COLOURS:
-                    getattr(inputs, _COLOURS[c.input])[:, sel] = value
+                    getattr(inputs, _COLOURS[c.input])[:, pick] = value
                 else:
-                    getattr(inputs, _SCALARS[c.input])[sel] = value[0]
-        table = derive(inputs, base.kind[mat], np.float32, ())
-        table = replace(table, kind=np.ascontiguousarray(base.kind[mat]))
+                    getattr(inputs, _SCALARS[c.input])[pick] = value[0]
+        derived = derive(inputs, base.kind[m_t], np.float32, ())
+        if every:
+            table = replace(derived, kind=np.ascontiguousarray(base.kind[mat]))
+        else:
+            table = _rows_at(base, mat)
+            for name in ("diffuse", "f0", "emission"):  # three-component columns
+                getattr(table, name)[:, tex] = getattr(derived, name)
+            for name in ("alpha", "ior", "coat", "coat_alpha"):  # scalar columns
+                getattr(table, name)[tex] = getattr(derived, name)
         if normal_values is not None:
-            si = self._normal_mapped(si, prim, u, v, mat, normal_values)
+            values, mapped, rows = normal_values
+            if not every:
+                full_values = np.zeros((3, n), dtype=_F32)
+                full_values[:, tex] = values
+                full_mapped = np.zeros(n, dtype=bool)
+                full_mapped[tex] = mapped
+                values, mapped = full_values, full_mapped
+            si = self._normal_mapped(si, prim, u, v, mat, (values, mapped, rows))
         return table, np.arange(n, dtype=np.int64), si
 
     def _normal_mapped(self, si: Interaction, prim, u, v, mat, normal_values) -> Interaction:
         values, mapped, connection_of = normal_values
         ns = si.ns.copy()
+        by_name: dict[str, list[int]] = {}
         for row, c in connection_of.items():  # loop over normal-mapped materials
             node = c.node
-            st_node = node.st if isinstance(node, TextureNode) else None
-            if st_node is None:
-                continue
-            sel = np.flatnonzero(mapped & (mat == row))
+            if isinstance(node, TextureNode) and node.st is not None:
+                by_name.setdefault(node.st.name, []).append(row)
+        for name, rows in by_name.items():  # loop over the st primvars the normal maps read
+            sel = np.flatnonzero(mapped & np.isin(mat, rows))
             if sel.size == 0:
                 continue
-            tangent, bitangent, ok = st_tangents(self.table, self.frame, st_node.name, prim[sel], u[sel], v[sel])
-            sel, tangent, bitangent = sel[ok], tangent[:, ok], bitangent[:, ok]
+            tabs = self.st_tables(name)
+            if kernels.ACTIVE:
+                from semantics_cli.render import texture_kernels as tk
+
+                tk.bend_normals(values, ns, si.ng, si.front, tabs.tangent, tabs.bitangent, tabs.tangent_ok, prim,
+                                sel, _F32(NORMAL_FLOOR))
+                continue
+            ps = prim[sel]
+            ok = tabs.tangent_ok[ps]
+            sel, ps = sel[ok], ps[ok]
+            tangent, bitangent = np.take(tabs.tangent, ps, axis=1), np.take(tabs.bitangent, ps, axis=1)
             if sel.size == 0:
                 continue
             side = np.where(si.front[sel], _F32(1.0), _F32(-1.0))
             n_front = vec.take(si.ns, sel) * side  # the shading normal on the triangle's front
             bent = apply_normal_map(vec.take(values, sel), n_front, tangent, bitangent) * side
-            ng = vec.take(si.ng, sel)
-            bent = keep_above(bent, ng)
+            bent = keep_above(bent, vec.take(si.ng, sel), NORMAL_FLOOR)
             for comp in range(3):  # three components
                 ns[comp, sel] = bent[comp]
         return replace(si, ns=ns)
+
+
+class StTables:
+    """What texture lookups and normal maps need of one texture coordinate primvar, per triangle (once a frame).
+
+    Attributes
+    ----------
+    tri_st : (t, 6) float32
+        The three corners' (s, t) of each triangle.
+    has : (t,) bool
+        The triangle's object authors the primvar.
+    ratio : (t,) float32
+        ``sqrt(st area / world area)``: st length per world length (0 without the primvar or area).
+    tangent, bitangent : (3, t) float32
+        dp/ds and dp/dt; ``tangent_ok`` (t,) bool where the st triangle is not degenerate.
+    """
+
+    def __init__(self, frame: FrameScene, table: SurfaceTable, name: str):
+        pv = frame.primvars.get(name)
+        t = table.num_triangles
+        if pv is None:
+            self.tri_st = np.zeros((t, 6), dtype=_F32)
+            self.has = np.zeros(t, dtype=bool)
+        else:
+            rows = pv.corners
+            self.has = rows[:, 0] >= 0
+            corners = pv.values[np.maximum(rows, 0), :2]  # (t, 3, 2)
+            self.tri_st = np.ascontiguousarray(corners.reshape(t, 6), dtype=_F32)
+        st = self.tri_st.reshape(t, 3, 2)
+        d1 = (st[:, 1] - st[:, 0]).T
+        d2 = (st[:, 2] - st[:, 0]).T
+        det = d1[0] * d2[1] - d2[0] * d1[1]
+        world = vec.norm(vec.cross(table.e1, table.e2))
+        st_area = np.abs(det)
+        self.ratio = np.where(self.has & (world > 0), np.sqrt(st_area / np.where(world > 0, world, _F32(1.0))),
+                              _F32(0.0)).astype(_F32)
+        self.tangent_ok = self.has & (np.abs(det) > _F32(1e-12))
+        inv = np.where(self.tangent_ok, _F32(1.0) / np.where(self.tangent_ok, det, _F32(1.0)), _F32(0.0))
+        self.tangent = np.ascontiguousarray((table.e1 * d2[1] - table.e2 * d1[1]) * inv, dtype=_F32)
+        self.bitangent = np.ascontiguousarray((table.e2 * d1[0] - table.e1 * d2[0]) * inv, dtype=_F32)
+
+    def at(self, prim: np.ndarray, u: np.ndarray, v: np.ndarray, width: np.ndarray | None, fallback=(0.0, 0.0)):
+        """Texture coordinates (2, n) and footprints (n,) or None at hits (``texture_kernels.st_at``)."""
+        fallback = np.asarray(fallback[:2], dtype=_F32)
+        if kernels.ACTIVE:
+            from semantics_cli.render import texture_kernels as tk
+
+            has_width = width is not None
+            st, fp = tk.st_at(self.tri_st, self.has, self.ratio, fallback, prim, np.ascontiguousarray(u, dtype=_F32),
+                              np.ascontiguousarray(v, dtype=_F32),
+                              np.ascontiguousarray(width, dtype=_F32) if has_width else _NO_VALUES, has_width)
+            return st, (fp if has_width else None)
+        c = self.tri_st[prim]
+        w0 = _F32(1.0) - u - v
+        s = c[:, 0] * w0 + c[:, 2] * u + c[:, 4] * v
+        t = c[:, 1] * w0 + c[:, 3] * u + c[:, 5] * v
+        has = self.has[prim]
+        st = np.stack([np.where(has, s, fallback[0]), np.where(has, t, fallback[1])]).astype(_F32)
+        return st, (None if width is None else (width * self.ratio[prim]).astype(_F32))
+
+
+_NO_VALUES = np.zeros(0, dtype=_F32)
+
+
+def _rows_at(base: MaterialTable, mat: np.ndarray) -> MaterialTable:
+    """The BSDF columns of material rows ``mat`` as a per-hit table (writable copies)."""
+    return MaterialTable(
+        np.ascontiguousarray(base.kind[mat]), np.take(base.diffuse, mat, axis=1), np.take(base.f0, mat, axis=1),
+        np.take(base.alpha, mat), np.take(base.ior, mat), np.take(base.emission, mat, axis=1), (), None,
+        np.take(base.coat, mat), np.take(base.coat_alpha, mat))
+
+
+class _Coordinates(dict):
+    """Texture coordinates (2, n) and footprints (n,) of a batch, interpolated once per st primvar node."""
+
+    def __init__(self, shading: SurfaceShading, prim, u, v, width):
+        super().__init__()
+        self.shading, self.prim, self.u, self.v, self.width = shading, prim, u, v, width
+
+    def __missing__(self, node: PrimvarNode):
+        got = self.shading.st_tables(node.name).at(self.prim, self.u, self.v, self.width, node.fallback)
+        self[node] = got
+        return got
+
+
+def _components(c: Connection, rgba: np.ndarray) -> np.ndarray:
+    """(k, n) float32 input value from a node's RGBA: the connection's channels, broadcast, times its factor."""
+    comps = rgba[list(c.channels)]
+    size = 1 if c.input in _SCALARS else 3
+    if comps.shape[0] < size:
+        comps = np.broadcast_to(comps[:1], (size, comps.shape[1]))
+    comps = np.array(comps[:size], dtype=_F32)
+    factor = np.asarray(c.factor, dtype=_F32)
+    if np.any(factor != 1):
+        comps *= factor[:size, None] if factor.shape[0] >= size else factor[0]
+    return comps
 
 
 def st_tangents(table: SurfaceTable, frame: FrameScene, name: str, prim: np.ndarray, u, v):
@@ -247,7 +404,11 @@ def apply_normal_map(values: np.ndarray, normal: np.ndarray, tangent: np.ndarray
     return np.where(good, out / np.where(good, length, _F32(1.0)), normal).astype(_F32)
 
 
-def keep_above(n: np.ndarray, ng: np.ndarray, floor: float = 0.01) -> np.ndarray:
+#: Smallest cosine a mapped normal keeps with the face-forward geometric normal.
+NORMAL_FLOOR = 0.01
+
+
+def keep_above(n: np.ndarray, ng: np.ndarray, floor: float = NORMAL_FLOOR) -> np.ndarray:
     """Normals (3, n) bent back to at least ``floor`` above the face-forward geometric normal ``ng``."""
     c = vec.dot(n, ng)
     low = c < _F32(floor)

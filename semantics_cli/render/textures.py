@@ -16,8 +16,11 @@ A lookup (per texture coordinate ``st``, (0, 0) = lower-left):
    ``frac(st)`` in it (a missing tile gives the fallback);
 3. the mip level is ``log2(footprint * size)`` for the footprint (the st-space
    width the lookup covers, from the ray cone: see ``render/shading.py``) and
-   the image's larger side, clamped to the levels the cache kept; lookups
-   between two levels blend them (trilinear), a footprint of 0 reads level 0;
+   the image's larger side, clamped to the levels the cache kept; a lookup
+   between two levels reads one of them, the coarser with probability the
+   fraction (stochastic trilinear: the same mean as blending the two, half the
+   reads; the choice is a hash of the coordinates, so it is deterministic),
+   a footprint of 0 reads level 0;
 4. each level is read bilinearly (texel centres at ``(i + 0.5) / width``; row
    ``(1 - t) * height`` from the top), the four texels' integer coordinates
    wrapped per axis: ``repeat`` (modulo), ``clamp`` (to the edge), ``mirror``
@@ -39,6 +42,8 @@ from semantics_cli.model.textures import (
     MipPyramid,
     TextureNode,
 )
+from semantics_cli.render import kernels
+from semantics_cli.render.sampling import mix32
 
 _F32 = np.float32
 
@@ -111,12 +116,56 @@ class FrameTextures:
         return _sample(pyr, node, s, t, footprint)
 
 
-def _wrap(i: np.ndarray, size: np.ndarray, mode: str) -> tuple[np.ndarray, np.ndarray | None]:
-    """Texel indices wrapped into [0, size); and for ``black`` the mask of those inside (None otherwise)."""
+    def lookup_hits(self, node: TextureNode, tables, prim: np.ndarray, u: np.ndarray, v: np.ndarray,
+                    width: np.ndarray | None, sel: np.ndarray) -> np.ndarray | None:
+        """RGBA (4, k) of ``node`` at the hits ``sel`` of a batch in one compiled pass (``texture_kernels.lookup_at``),
+        its st read through ``tables`` (``shading.StTables``); None where that path does not apply (numpy
+        kernels, UDIM sets, unreadable images: the caller uses :meth:`lookup`)."""
+        if not kernels.ACTIVE or node.image.is_udim or not node.image.key:
+            return None
+        pyr = self.pyramid(node.image.key, node.color_space)
+        if pyr is None:
+            return None
+        from semantics_cli.render import texture_kernels as tk
+
+        wrap_own = pyr.wrap or (None, None)
+        has = width is not None
+        m = np.asarray(node.transform, dtype=_F32).reshape(6)
+        return tk.lookup_at(pyr.texels, _F32(pyr.unit), pyr.widths, pyr.heights, pyr.offsets, int(pyr.first_level),
+                            _F32(max(pyr.full_size)), tables.tri_st, tables.has, tables.ratio,
+                            np.asarray(node.st.fallback[:2], dtype=_F32), m, prim, np.ascontiguousarray(u, dtype=_F32),
+                            np.ascontiguousarray(v, dtype=_F32),
+                            np.ascontiguousarray(width, dtype=_F32) if has else _NO_FOOTPRINT, has, sel,
+                            tk.WRAP_CODES[_resolve(node.wrap_s, wrap_own[0])],
+                            tk.WRAP_CODES[_resolve(node.wrap_t, wrap_own[1])], np.asarray(node.scale, dtype=_F32),
+                            np.asarray(node.bias, dtype=_F32))
+
+
+def level_choice(s: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(n,) float32 uniforms in [0, 1) hashed from the coordinates (to 2^-20): which of the two mip levels
+    around a footprint a lookup reads (probability = the fraction: trilinear filtering in expectation)."""
+    scale = _F32(1 << 20)
+    a = (np.floor(np.asarray(s, dtype=_F32) * scale).astype(np.int64) & 0xFFFFFFFF).astype(np.uint32)
+    b = (np.floor(np.asarray(t, dtype=_F32) * scale).astype(np.int64) & 0xFFFFFFFF).astype(np.uint32)
+    h = mix32(a ^ mix32(b ^ np.uint32(0x9E3779B9)))
+    return (h >> np.uint32(8)).astype(_F32) * _F32(1.0 / (1 << 24))
+
+
+def _reduce(s: np.ndarray, mode: str) -> np.ndarray:
+    """Coordinates brought into one period first (repeat: [0, 1), mirror: [0, 2))."""
     if mode == "repeat":
-        return np.mod(i, size), None
+        return s - np.floor(s)
     if mode == "mirror":
-        p = np.mod(i, 2 * size)
+        return s - _F32(2.0) * np.floor(s * _F32(0.5))
+    return s
+
+
+def _wrap(i: np.ndarray, size: np.ndarray, mode: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """Texel indices (of reduced coordinates) wrapped into [0, size); for ``black`` the mask of those inside."""
+    if mode == "repeat":  # i in [-1, size]
+        return np.where(i < 0, size - 1, np.where(i >= size, 0, i)), None
+    if mode == "mirror":  # i in [-1, 2 size]
+        p = np.where(i < 0, i + 2 * size, np.where(i >= 2 * size, i - 2 * size, i))
         return np.where(p >= size, 2 * size - 1 - p, p), None
     if mode == "black":
         inside = (i >= 0) & (i < size)
@@ -135,8 +184,8 @@ def _bilinear(pyr: MipPyramid, level: np.ndarray, s: np.ndarray, t: np.ndarray, 
     w = np.take(pyr.widths, level)
     h = np.take(pyr.heights, level)
     base = np.take(pyr.offsets, level)
-    x = s * w.astype(_F32) - _F32(0.5)
-    y = (_F32(1.0) - t) * h.astype(_F32) - _F32(0.5)
+    x = _reduce(s, wrap_s) * w.astype(_F32) - _F32(0.5)
+    y = (_F32(1.0) - _reduce(t, wrap_t)) * h.astype(_F32) - _F32(0.5)
     x0f = np.floor(x)
     y0f = np.floor(y)
     fx = (x - x0f)[:, None]
@@ -148,12 +197,13 @@ def _bilinear(pyr: MipPyramid, level: np.ndarray, s: np.ndarray, t: np.ndarray, 
     ya, na = _wrap(y0, h, wrap_t)
     yb, nb = _wrap(y0 + 1, h, wrap_t)
     texels = pyr.texels
+    unit = _F32(pyr.unit)
     row_a = base + ya * w
     row_b = base + yb * w
-    c00 = texels[row_a + xa].astype(_F32)
-    c10 = texels[row_a + xb].astype(_F32)
-    c01 = texels[row_b + xa].astype(_F32)
-    c11 = texels[row_b + xb].astype(_F32)
+    c00 = texels[row_a + xa].astype(_F32) * unit
+    c10 = texels[row_a + xb].astype(_F32) * unit
+    c01 = texels[row_b + xa].astype(_F32) * unit
+    c11 = texels[row_b + xb].astype(_F32) * unit
     if ma is not None or na is not None:  # black outside: the outer texels read 0
         ones = np.ones(x0.shape[0], dtype=bool)
         ma = ones if ma is None else ma
@@ -183,11 +233,33 @@ def _rgba(values: np.ndarray) -> np.ndarray:
 
 
 def _sample(pyr: MipPyramid, node: TextureNode, s: np.ndarray, t: np.ndarray, footprint: np.ndarray | None):
-    """RGBA (4, n) of one pyramid: trilinear at the footprint's level, wrapped, scaled and biased."""
-    n = s.shape[0]
+    """RGBA (4, n) of one pyramid: trilinear at the footprint's level, wrapped, scaled and biased.
+
+    With the compiled kernels, ``texture_kernels.lookup`` (the same computation in one loop).
+    """
     wrap_own = pyr.wrap or (None, None)
     wrap_s = _resolve(node.wrap_s, wrap_own[0])
     wrap_t = _resolve(node.wrap_t, wrap_own[1])
+    if kernels.ACTIVE:
+        from semantics_cli.render import texture_kernels as tk
+
+        has = footprint is not None
+        return tk.lookup(pyr.texels, _F32(pyr.unit), pyr.widths, pyr.heights, pyr.offsets, int(pyr.first_level),
+                         _F32(max(pyr.full_size)), np.ascontiguousarray(s, dtype=_F32),
+                         np.ascontiguousarray(t, dtype=_F32),
+                         np.ascontiguousarray(footprint, dtype=_F32) if has else _NO_FOOTPRINT, has,
+                         tk.WRAP_CODES[wrap_s], tk.WRAP_CODES[wrap_t], np.asarray(node.scale, dtype=_F32),
+                         np.asarray(node.bias, dtype=_F32))
+    return sample_numpy(pyr, s, t, footprint, wrap_s, wrap_t, node.scale, node.bias)
+
+
+_NO_FOOTPRINT = np.zeros(0, dtype=_F32)
+
+
+def sample_numpy(pyr: MipPyramid, s: np.ndarray, t: np.ndarray, footprint: np.ndarray | None, wrap_s: str,
+                 wrap_t: str, scale, bias) -> np.ndarray:
+    """The numpy reference of a pyramid lookup (resolved wrap modes): RGBA (4, n) float32."""
+    n = s.shape[0]
     top = pyr.levels - 1
     if footprint is None or top == 0:
         values = _bilinear(pyr, np.zeros(n, dtype=np.int64), s, t, wrap_s, wrap_t)
@@ -195,14 +267,11 @@ def _sample(pyr: MipPyramid, node: TextureNode, s: np.ndarray, t: np.ndarray, fo
         full = float(max(pyr.full_size))
         lod = np.log2(np.maximum(footprint * _F32(full), _F32(1e-30))) - _F32(pyr.first_level)
         lod = np.clip(lod, _F32(0.0), _F32(top))
-        lo = np.floor(lod).astype(np.int64)
-        frac = (lod - lo)[:, None].astype(_F32)
-        values = _bilinear(pyr, lo, s, t, wrap_s, wrap_t)
-        blend = np.flatnonzero(frac[:, 0] > 0)
-        if blend.size:
-            hi = _bilinear(pyr, np.minimum(lo[blend] + 1, top), s[blend], t[blend], wrap_s, wrap_t)
-            values[blend] += (hi - values[blend]) * frac[blend]
+        level = np.floor(lod).astype(np.int64)
+        frac = (lod - level).astype(_F32)
+        level += (frac > 0) & (level_choice(s, t) < frac)  # stochastic trilinear: one level per lookup
+        values = _bilinear(pyr, level, s, t, wrap_s, wrap_t)
     rgba = _rgba(values)
-    rgba *= np.asarray(node.scale, dtype=_F32)[:, None]
-    rgba += np.asarray(node.bias, dtype=_F32)[:, None]
+    rgba *= np.asarray(scale, dtype=_F32)[:, None]
+    rgba += np.asarray(bias, dtype=_F32)[:, None]
     return rgba

@@ -19,7 +19,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.model.scene import APERTURE_UNIT, Camera, FrameScene
 from semantics_cli.render import kernels, vec
 from semantics_cli.render.accel import AcceleratorLike
 from semantics_cli.render.bsdf import KIND_GLASS, MaterialTable
@@ -83,6 +83,9 @@ class FrameContext:
         #: alpha-blended coverage surfaces: the path tracer's rays draw their chance of passing them
         presence = getattr(accel, "presence", None)
         self.coverage = presence is not None and bool(np.any(presence.tri_mode == 2))
+        #: ray cones (texture footprints) are followed when some material samples a texture
+        self.cones = self.shading is not None and self.shading.textures is not None
+        self.cone_start = camera_cone(camera)
         self.guides = "albedo" in config.aovs
         #: Embree traversal of the beauty's rays past the camera's, and of the camera rays (their hits are the
         #: Cryptomatte coverage, kept robust like every pixel-centre AOV)
@@ -97,6 +100,17 @@ class FrameContext:
             t = self.table
             self.surface_rows = kernels.pack_surfaces(t.p0, t.e1, t.e2, t.ng, t.n0, t.dn1, t.dn2, t.offset)
 
+
+
+def camera_cone(camera: Camera) -> tuple[float, float]:
+    """(width at the camera, spread angle) of a camera ray's cone: one pixel wide where it meets the scene.
+
+    Perspective: width 0, spread = the vertical field of view per pixel row (small-angle); orthographic: the
+    pixel's width in world units, spread 0.
+    """
+    if camera.is_orthographic:
+        return float(camera.vertical_aperture * APERTURE_UNIT / camera.height), 0.0
+    return 0.0, float(camera.vertical_aperture / camera.focal_length / camera.height)
 
 
 @dataclass
@@ -119,6 +133,9 @@ class PathState:
         Shading normal of the previous vertex (dome MIS), kept only with a dome light.
     eta_scale : (n,) float32 or None
         Product of eta^2 over refractions (Russian roulette), kept only with glass.
+    cone_width, cone_spread : (n,) float32 or None
+        The ray cone of the path's current ray (width at its origin in world units, spread in radians), which
+        chooses texture mip levels (``render/shading.py``); kept only when the frame has textures.
     """
 
     slot: np.ndarray
@@ -128,6 +145,8 @@ class PathState:
     prev_pdf: np.ndarray
     prev_ns: np.ndarray | None
     eta_scale: np.ndarray | None
+    cone_width: np.ndarray | None = None
+    cone_spread: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.slot.shape[0])

@@ -25,6 +25,7 @@ from semantics_cli.tools.bench import (
     scaling,
     stages,
     storage,
+    textures,
 )
 from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.report import SectionResult
@@ -48,6 +49,7 @@ REGISTRY: dict[str, Section] = {
     "decode": Section(decode.TITLE, decode.run),
     "scaling": Section(scaling.TITLE, scaling.run),
     "export": Section(export.TITLE, export.run),
+    "textures": Section(textures.TITLE, textures.run),
     "peers": Section(peers.TITLE, peers.run),
 }
 

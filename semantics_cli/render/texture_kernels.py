@@ -1,0 +1,263 @@
+"""Compiled texture lookups (numba, through ``kernels._jit``): one fused loop per lookup batch.
+
+The reference is the numpy code of :mod:`semantics_cli.render.textures`
+(``sample_numpy``); :func:`lookup` does the same per element: the mip level
+from the footprint (the finer or the coarser of the two around it, chosen by
+a hash of the coordinates with the fraction as probability), a bilinear read
+(wrapped texel coordinates, ``texels * unit``; the 1x1 level reads its one
+texel), RGBA expansion, ``* scale + bias``. Float32 arithmetic in numpy's
+order; the level's ``log2`` may differ from numpy's SIMD one by an ulp, so a
+lookup on a level boundary may pick the other level (``tests/test_textures.py``
+states the agreement).
+Nothing here imports numba itself: :func:`semantics_cli.render.kernels._jit`
+compiles (and caches) it when numba is installed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from semantics_cli.render.kernels import _jit
+
+#: Wrap modes as the kernel reads them.
+WRAP_CODES = {"black": 0, "clamp": 1, "repeat": 2, "mirror": 3}
+_F0 = np.float32(0.0)
+_F1 = np.float32(1.0)
+_U64 = np.uint64
+_M32 = np.uint64(0xFFFFFFFF)
+_HALF = np.float32(0.5)
+
+
+@_jit(inline=True)
+def _reduce(s, mode):
+    """The coordinate brought into one period first (repeat: [0, 1), mirror: [0, 2)): no integer division later."""
+    if mode == 2:
+        return s - np.floor(s)
+    if mode == 3:
+        return s - np.float32(2.0) * np.floor(s * _HALF)
+    return s
+
+
+@_jit(inline=True)
+def _wrap(i, size, mode):
+    """(wrapped index, inside) of texel index ``i`` (from a reduced coordinate) on an axis of ``size`` texels."""
+    if mode == 2:  # i in [-1, size]
+        return (size - 1 if i < 0 else (0 if i >= size else i)), True
+    if mode == 3:  # i in [-1, 2 size]
+        p = i + 2 * size if i < 0 else (i - 2 * size if i >= 2 * size else i)
+        return (2 * size - 1 - p) if p >= size else p, True
+    inside = 0 <= i < size
+    return min(max(i, 0), size - 1), (inside if mode == 0 else True)
+
+
+@_jit(inline=True)
+def _texel(texels, row, c, unit, ok):
+    return np.float32(texels[row, c]) * unit if ok else _F0
+
+
+@_jit(inline=True)
+def _blend(texels, c, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy):
+    """Channel ``c`` of a bilinear read (0 past the image's channels)."""
+    if c >= texels.shape[1]:
+        return _F0
+    c00 = np.float32(texels[r00, c]) * unit if k00 else _F0
+    c10 = np.float32(texels[r10, c]) * unit if k10 else _F0
+    c01 = np.float32(texels[r01, c]) * unit if k01 else _F0
+    c11 = np.float32(texels[r11, c]) * unit if k11 else _F0
+    top = c00 + (c10 - c00) * fx
+    bottom = c01 + (c11 - c01) * fx
+    return top + (bottom - top) * fy
+
+
+@_jit(inline=True)
+def _bilinear(texels, unit, w, h, base, s, t, wrap_s, wrap_t):
+    """One bilinear read: four channels (those past the image's are 0)."""
+    x = _reduce(s, wrap_s) * np.float32(w) - _HALF
+    y = (_F1 - _reduce(t, wrap_t)) * np.float32(h) - _HALF
+    x0f = np.floor(x)
+    y0f = np.floor(y)
+    fx = x - x0f
+    fy = y - y0f
+    x0 = np.int64(x0f)
+    y0 = np.int64(y0f)
+    xa, ma = _wrap(x0, w, wrap_s)
+    xb, mb = _wrap(x0 + 1, w, wrap_s)
+    ya, na = _wrap(y0, h, wrap_t)
+    yb, nb = _wrap(y0 + 1, h, wrap_t)
+    r00 = base + ya * w + xa
+    r10 = base + ya * w + xb
+    r01 = base + yb * w + xa
+    r11 = base + yb * w + xb
+    k00, k10, k01, k11 = ma and na, mb and na, ma and nb, mb and nb
+    return (_blend(texels, 0, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy),
+            _blend(texels, 1, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy),
+            _blend(texels, 2, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy),
+            _blend(texels, 3, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy))
+
+
+@_jit(inline=True)
+def _mix32(x):
+    """lowbias32 (``sampling.mix32``) of a 32-bit value held in a uint64 (numba widens uint32 arithmetic)."""
+    x ^= x >> _U64(16)
+    x = (x * _U64(0x7FEB352D)) & _M32
+    x ^= x >> _U64(15)
+    x = (x * _U64(0x846CA68B)) & _M32
+    x ^= x >> _U64(16)
+    return x
+
+
+@_jit(inline=True)
+def _level_choice(s, t):
+    """A uniform in [0, 1) hashed from the lookup's coordinates (``textures.level_choice``)."""
+    a = _U64(np.int64(np.floor(s * np.float32(1 << 20))) & 0xFFFFFFFF)
+    b = _U64(np.int64(np.floor(t * np.float32(1 << 20))) & 0xFFFFFFFF)
+    h = _mix32(a ^ _mix32(b ^ _U64(0x9E3779B9)))
+    return np.float32(h >> _U64(8)) * np.float32(1.0 / (1 << 24))
+
+
+@_jit(inline=True)
+def _one(texels, unit, widths, heights, offsets, first_level, full, s, t, fp, has_footprint, wrap_s, wrap_t,
+         scale, bias, out, i):
+    """One lookup of :func:`lookup` into ``out[:, i]``."""
+    c = texels.shape[1]
+    top = widths.shape[0] - 1
+    level = 0
+    if has_footprint and top > 0:
+        lod = np.log2(max(fp * full, np.float32(1e-30))) - np.float32(first_level)
+        lod = min(max(lod, _F0), np.float32(top))
+        level = np.int64(np.floor(lod))
+        frac = lod - np.float32(level)
+        if frac > _F0 and _level_choice(s, t) < frac:  # the finer or the coarser level, by the fraction
+            level += 1
+    if level == top and widths[top] == 1 and heights[top] == 1 and wrap_s != 0 and wrap_t != 0:  # one texel
+        base = offsets[top]
+        v0 = np.float32(texels[base, 0]) * unit
+        v1 = np.float32(texels[base, min(1, c - 1)]) * unit
+        v2 = np.float32(texels[base, min(2, c - 1)]) * unit
+        v3 = np.float32(texels[base, min(3, c - 1)]) * unit
+    else:
+        v0, v1, v2, v3 = _bilinear(texels, unit, widths[level], heights[level], offsets[level], s, t, wrap_s,
+                                   wrap_t)
+    if c >= 3:
+        r, g, b = v0, v1, v2
+    else:
+        r = g = b = v0
+    a = (v1 if c == 2 else v3) if (c == 2 or c == 4) else _F1
+    out[0, i] = r * scale[0] + bias[0]
+    out[1, i] = g * scale[1] + bias[1]
+    out[2, i] = b * scale[2] + bias[2]
+    out[3, i] = a * scale[3] + bias[3]
+
+
+@_jit
+def lookup(texels, unit, widths, heights, offsets, first_level, full, s, t, footprint, has_footprint, wrap_s, wrap_t,
+           scale, bias):
+    """RGBA (4, n) float32 of one pyramid at texture coordinates ``s``, ``t`` (n,) float32 (``_sample``'s contract).
+
+    ``footprint`` (n,) float32 st-space widths (read when ``has_footprint``); ``full`` float32 the full-size
+    image's larger side; ``scale``, ``bias`` (4,) float32.
+    """
+    n = s.shape[0]
+    out = np.zeros((4, n), dtype=np.float32)
+    for i in range(n):
+        _one(texels, unit, widths, heights, offsets, first_level, full, s[i], t[i],
+             footprint[i] if has_footprint else _F0, has_footprint, wrap_s, wrap_t, scale, bias, out, i)
+    return out
+
+
+@_jit
+def lookup_at(texels, unit, widths, heights, offsets, first_level, full, tri_st, has, ratio, fallback, m, prim, u,
+              v, width, has_width, sel, wrap_s, wrap_t, scale, bias):
+    """:func:`st_at`, the node's 2x3 transform ``m`` (6,) float32 and :func:`lookup` in one pass, at the hits
+    ``sel`` (k,) of a batch: RGBA (4, k) float32. The footprint is scaled by ``sqrt(|det m|)`` as in
+    ``FrameTextures.lookup``."""
+    k = sel.shape[0]
+    out = np.zeros((4, k), dtype=np.float32)
+    det = np.float32(np.sqrt(abs(np.float64(m[0]) * np.float64(m[4]) - np.float64(m[1]) * np.float64(m[3]))))
+    for j in range(k):
+        i = sel[j]
+        p = prim[i]
+        if has[p]:
+            a = u[i]
+            b = v[i]
+            w0 = _F1 - a - b
+            s0 = tri_st[p, 0] * w0 + tri_st[p, 2] * a + tri_st[p, 4] * b
+            t0 = tri_st[p, 1] * w0 + tri_st[p, 3] * a + tri_st[p, 5] * b
+        else:
+            s0 = fallback[0]
+            t0 = fallback[1]
+        s = m[0] * s0 + m[1] * t0 + m[2]
+        t = m[3] * s0 + m[4] * t0 + m[5]
+        fp = width[i] * ratio[p] * det if has_width else _F0
+        _one(texels, unit, widths, heights, offsets, first_level, full, s, t, fp, has_width, wrap_s, wrap_t, scale,
+             bias, out, j)
+    return out
+
+
+@_jit
+def st_at(tri_st, has, ratio, fallback, prim, u, v, width, has_width):
+    """Texture coordinates (2, n) and st-space footprints (n,) float32 at hits (``shading.StTables.at``).
+
+    ``tri_st`` (t, 6) float32 corner coordinates per triangle, ``has`` (t,) bool, ``ratio`` (t,) float32
+    st length per world length; ``fallback`` (2,) float32 where a triangle lacks the primvar.
+    """
+    n = prim.shape[0]
+    st = np.zeros((2, n), dtype=np.float32)
+    fp = np.zeros(n if has_width else 0, dtype=np.float32)
+    for i in range(n):
+        p = prim[i]
+        if has[p]:
+            a = u[i]
+            b = v[i]
+            w0 = _F1 - a - b
+            st[0, i] = tri_st[p, 0] * w0 + tri_st[p, 2] * a + tri_st[p, 4] * b
+            st[1, i] = tri_st[p, 1] * w0 + tri_st[p, 3] * a + tri_st[p, 5] * b
+        else:
+            st[0, i] = fallback[0]
+            st[1, i] = fallback[1]
+        if has_width:
+            fp[i] = width[i] * ratio[p]
+    return st, fp
+
+
+@_jit
+def bend_normals(values, ns, ng, front, tangent, bitangent, ok, prim, sel, floor):
+    """``shading.apply_normal_map`` and ``keep_above`` at the hits ``sel`` of a batch, into ``ns`` (3, n) in place.
+
+    ``values`` (3, n) tangent-space normals of the batch; ``tangent``, ``bitangent`` (3, t) float32 and ``ok``
+    (t,) bool per triangle; ``ns``, ``ng`` the batch's face-forward shading and geometric normals.
+    """
+    for j in range(sel.shape[0]):
+        i = sel[j]
+        p = prim[i]
+        if not ok[p]:
+            continue
+        side = _F1 if front[i] else -_F1
+        nx, ny, nz = ns[0, i] * side, ns[1, i] * side, ns[2, i] * side
+        tx, ty, tz = tangent[0, p], tangent[1, p], tangent[2, p]
+        d = tx * nx + ty * ny + tz * nz
+        tx, ty, tz = tx - nx * d, ty - ny * d, tz - nz * d
+        inv = _F1 / max(np.sqrt(tx * tx + ty * ty + tz * tz), np.float32(1e-20))
+        tx, ty, tz = tx * inv, ty * inv, tz * inv
+        cx, cy, cz = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
+        handed = -_F1 if cx * bitangent[0, p] + cy * bitangent[1, p] + cz * bitangent[2, p] < _F0 else _F1
+        bx, by, bz = cx * handed, cy * handed, cz * handed
+        x, y, z = values[0, i], values[1, i], values[2, i]
+        ox = tx * x + bx * y + nx * z
+        oy = ty * x + by * y + ny * z
+        oz = tz * x + bz * y + nz * z
+        length = np.sqrt(ox * ox + oy * oy + oz * oz)
+        if length > np.float32(1e-12):
+            ox, oy, oz = ox / length, oy / length, oz / length
+        else:
+            ox, oy, oz = nx, ny, nz
+        ox, oy, oz = ox * side, oy * side, oz * side
+        gx, gy, gz = ng[0, i], ng[1, i], ng[2, i]
+        c = ox * gx + oy * gy + oz * gz
+        if c < floor:
+            ox, oy, oz = ox + gx * (floor - c), oy + gy * (floor - c), oz + gz * (floor - c)
+            inv = _F1 / max(np.sqrt(ox * ox + oy * oy + oz * oz), np.float32(1e-20))
+            ox, oy, oz = ox * inv, oy * inv, oz * inv
+        ns[0, i] = ox
+        ns[1, i] = oy
+        ns[2, i] = oz
