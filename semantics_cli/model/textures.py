@@ -114,6 +114,13 @@ class PrimvarNode:
 
 
 @dataclass(frozen=True)
+class ConstantNode:
+    """A value that is the same at every hit, where a per-hit input needs one (MaterialX's constant opacity)."""
+
+    value: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
 class TextureNode:
     """An image lookup (``UsdUVTexture``, MaterialX ``image`` / ``tiledimage``).
 
@@ -164,7 +171,7 @@ class Connection:
     """
 
     input: str
-    node: TextureNode | PrimvarNode
+    node: TextureNode | PrimvarNode | ConstantNode
     channels: tuple[int, ...] = (0, 1, 2)
     factor: tuple[float, ...] = (1.0, 1.0, 1.0)
 

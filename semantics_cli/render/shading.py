@@ -36,7 +36,7 @@ from dataclasses import replace
 import numpy as np
 
 from semantics_cli.model.scene import FrameScene
-from semantics_cli.model.textures import Connection, PrimvarNode, TextureNode
+from semantics_cli.model.textures import Connection, ConstantNode, PrimvarNode, TextureNode
 from semantics_cli.render import kernels, vec
 from semantics_cli.render.bsdf import MaterialTable, derive
 from semantics_cli.render.surface import Interaction, SurfaceTable
@@ -146,6 +146,8 @@ class SurfaceShading:
         """
         if isinstance(node, PrimvarNode):
             return interpolate_primvar(self.frame, node, prim, u, v)
+        if isinstance(node, ConstantNode):
+            return np.broadcast_to(np.asarray(node.value, dtype=_F32)[:, None], (4, prim.shape[0])).copy()
         if isinstance(node, TextureNode):
             if node.st is None:
                 st = np.broadcast_to(np.asarray(node.st_value, dtype=_F32)[:, None], (2, prim.shape[0]))
