@@ -20,6 +20,7 @@ from semantics_cli.tools.bench import (
     denoise,
     encode,
     export,
+    motion,
     peers,
     render,
     scaling,
@@ -49,6 +50,7 @@ REGISTRY: dict[str, Section] = {
     "decode": Section(decode.TITLE, decode.run),
     "scaling": Section(scaling.TITLE, scaling.run),
     "export": Section(export.TITLE, export.run),
+    "motion": Section(motion.TITLE, motion.run),
     "textures": Section(textures.TITLE, textures.run),
     "peers": Section(peers.TITLE, peers.run),
 }
