@@ -284,3 +284,39 @@ def test_compiled_lookups_match_the_numpy_reference(tmp_path):
                 close = np.all(np.abs(got - want) < 1e-5, axis=0)
                 # a footprint on a level boundary may take the other level (log2's last bit): rare
                 assert close.mean() >= (0.999 if fp is not None else 1.0), (channels, wrap_s, wrap_t, close.mean())
+
+
+def test_scenesem_render_writes_the_textured_subset_albedo(tmp_path):
+    """The ``render`` job (pipeline.render) renders what StageScene.frame reads: GeomSubset and texture materials."""
+    from semantics_cli.io.exr import read_exr_channels
+    from semantics_cli.model.aovs import ALBEDO_CHANNELS
+    from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
+
+    write_texture(tmp_path / "tex.png", TEXELS)
+    stage, path = ortho_stage(tmp_path)
+    mesh = UsdGeom.Mesh.Define(stage, "/Two")
+    mesh.CreatePointsAttr([(0, 0, 0), (0.5, 0, 0), (1, 0, 0), (0, 1, 0), (0.5, 1, 0), (1, 1, 0)])
+    mesh.CreateFaceVertexCountsAttr([4, 4])
+    mesh.CreateFaceVertexIndicesAttr([0, 1, 4, 3, 1, 2, 5, 4])
+    mesh.CreateSubdivisionSchemeAttr("none")
+    UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, "vertex").Set(
+        [(0, 0), (0.5, 0), (1, 0), (0, 1), (0.5, 1), (1, 1)])
+    plain = UsdShade.Material.Define(stage, "/Plain")
+    s = UsdShade.Shader.Define(stage, "/Plain/Surface")
+    s.CreateIdAttr("UsdPreviewSurface")
+    s.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.1, 0.2, 0.9))
+    s.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(1.0)
+    plain.CreateSurfaceOutput().ConnectToSource(s.ConnectableAPI(), "surface")
+    bind(mesh, plain)
+    subset = UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).CreateMaterialBindSubset("right", [1])
+    bind(subset, textured_material(stage, "/Tex", "tex.png", space="raw", roughness=1.0))
+    stage.Save()
+    render_sequence(RenderJobConfig(scene=path, output=str(tmp_path / "r.####.exr"), aovs=("beauty", "albedo"),
+                                    spp=16, resolution=(WIDTH, HEIGHT), camera="/Cam", filter="box"))
+    (exr,) = tmp_path.glob("r.*.exr")
+    albedo = read_exr_channels(exr, ALBEDO_CHANNELS).astype(np.float64)
+    left = albedo[:, : WIDTH // 2 - 1]
+    np.testing.assert_allclose(left, np.broadcast_to([0.1, 0.2, 0.9], left.shape), atol=1e-3)
+    want = pixel_average(lambda x, y: expected_lookup(TEXELS, x, y, decode=False)[..., :3])
+    right = albedo[:, WIDTH // 2 + 2:]
+    assert np.abs(right - want[:, WIDTH // 2 + 2:]).max() < 0.02

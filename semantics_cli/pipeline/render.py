@@ -597,16 +597,12 @@ def shaded_frame(stage, t: float):
 
     What every render of a frame starts from (``scenesem render``, ``run``'s tasks, the bench).
     """
-    from semantics_cli.usd.shading import read_lights, read_materials
+    from semantics_cli.usd.shading import read_lights
 
-    frame = stage.frame(t)
-    mat_warn: list[str] = []
-    materials, mat_index = read_materials(stage.stage, stage.material_binding_paths(), t, mat_warn)
+    frame = stage.frame(t)  # with its materials (GeomSubset and displayColor ones too): usd/materials.py
     lights, light_warn = read_lights(stage.stage, t)
-    frame.materials = materials
-    frame.material_index = mat_index
     frame.lights = lights
-    return frame, list(mat_warn) + list(light_warn)
+    return frame, list(light_warn)
 
 
 def render_sequence(cfg: RenderJobConfig, progress: Progress | None = None) -> RenderReport:

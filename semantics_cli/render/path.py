@@ -11,12 +11,14 @@ A beauty tile's paths advance together, one bounce at a time (pbrt's
         handle_escaped                   # dome radiance (MIS); escaped paths end
         compact_to_hits                  # one gather of the path state per bounce, grouped by kind
         surface_interactions             # hit points, normals, materials
+        texturing                        # connected inputs per hit (render/shading.py), footprint = ray cone
         record_guides                    # depth 0, albedo AOV: first-hit albedo and normal
         add_surface_emission             # emissiveColor (weight 1)
         stop at max_depth
         scatter_by_kind, per kind present:   # diffuse / glossy / dielectric: nothing else runs
             sample_light + trace_shadow_rays     (NEE + MIS, not at glass)
             scatter_diffuse | scatter_glossy | scatter_dielectric
+        widen_cones                      # textured frames: the next rays' cones
         russian_roulette                 # from depth >= rr_depth
         spawn_next_bounce                # offset rays for the survivors (compacted after the next intersect)
     splat_to_film                        # clamp, accumulate the tile's film (gaussian-splat: into neighbours too)

@@ -10,7 +10,10 @@ The rest of the reading is in its own modules, each with its part of the spec:
 * :mod:`semantics_cli.usd.traversal`: what is an object (the object table:
   traversal, purpose, visibility, native instances, PointInstancers, labels);
 * :mod:`semantics_cli.usd.instancing`: where each object's copies are per frame;
-* :mod:`semantics_cli.usd.geometry`: meshes and implicit gprims as triangles;
+* :mod:`semantics_cli.usd.geometry`: meshes and implicit gprims as triangles
+  (:mod:`semantics_cli.usd.primvars`: their primvars per corner, their materialBind subsets);
+* :mod:`semantics_cli.usd.materials`: which material each object and face shows (read once while static;
+  :mod:`semantics_cli.usd.shading`, :mod:`semantics_cli.usd.network`, :mod:`semantics_cli.usd.materialx`);
 * :mod:`semantics_cli.usd.camera`: cameras and render settings;
 * :mod:`semantics_cli.usd.diagnostics`: pxr diagnostics are trapped
   (``Tf.DiagnosticTrap``), never printed; they are reported as warnings
