@@ -165,6 +165,10 @@ def test_continuation_is_bounded_and_counted(tmp_path):
     assert accel.counters.exhausted == 16  # every ray passed MAX_LAYERS absent layers: its last hit is kept
     assert accel.counters.rays == 16 * (MAX_LAYERS - 1)
     assert hits.hit.all()
+    # a render counts them and says so once
+    result = render_frame(frame, cam, RenderConfig(aovs=frozenset({"object_id"}), spp=1, workers=1, backend="numpy"))
+    assert result.stats.cutout_exhausted == 16 and result.stats.cutout_rays == 16 * (MAX_LAYERS - 1)
+    assert any(f"more than {MAX_LAYERS} cut-out" in w for w in result.warnings)
 
 
 def test_frames_without_cutouts_trace_straight_through(tmp_path):

@@ -25,6 +25,7 @@ from semantics_cli.model.scene import Camera, FrameScene
 from semantics_cli.render.accel import AcceleratorLike, make_accelerator
 from semantics_cli.render.camera import rays_through
 from semantics_cli.render.config import RenderConfig
+from semantics_cli.render.cutout import MAX_LAYERS
 from semantics_cli.render.film import SPLAT_FILTERS, FrameFilm
 from semantics_cli.render.parallel import RenderPool
 from semantics_cli.render.path import STAGE_NAMES, trace_tile
@@ -61,6 +62,9 @@ class RenderStats:
     stage_seconds : dict of str to float
         Wall seconds per stage, every name of ``path.STAGE_NAMES`` in loop order (0.0 when
         it did not run), summed over tiles and workers; they add up to the three sums above.
+    cutout_rays, cutout_exhausted : int
+        Rays continued past absent cut-out / coverage surfaces (per layer), and rays that crossed the most
+        layers allowed and kept their last hit (``render/cutout.py``).
     """
 
     seconds: float
@@ -73,6 +77,8 @@ class RenderStats:
     shadow_rays: int
     workers: int
     stage_seconds: dict[str, float] = field(default_factory=dict)
+    cutout_rays: int = 0
+    cutout_exhausted: int = 0
 
     @property
     def rays_per_second(self) -> float:
@@ -210,7 +216,13 @@ def render_frame(
         shadow_rays=totals.shadow_rays,
         workers=workers,
         stage_seconds=stage_seconds,
+        cutout_rays=totals.cutout_rays,
+        cutout_exhausted=totals.cutout_exhausted,
     )
+    if totals.cutout_exhausted:
+        warnings = tuple(warnings) + (
+            f"some rays crossed more than {MAX_LAYERS} cut-out or coverage layers: their {MAX_LAYERS}th was "
+            "kept as their hit",)
     return RenderResult(
         beauty=arrays.get("beauty"),
         object_id=arrays.get("object_id"),

@@ -119,11 +119,16 @@ def trace_tile(ctx: FrameContext, tile: Tile) -> TileOutput:
     """Trace one tile (what a worker does with each task)."""
     stats = TileStats()
     clock = StageClock(stats.stage_seconds)
+    counters = getattr(ctx.accel, "counters", None)  # this thread's cut-out continuations (render/cutout.py)
+    before = (counters.rays, counters.exhausted) if counters is not None else None
     if tile.kind == "centre":
         arrays = trace_centre_tile(ctx, tile, clock)
         stats.closest_rays += tile.count
     else:
         arrays = trace_beauty_tile(ctx, tile, stats, clock)
+    if before is not None:
+        stats.cutout_rays += counters.rays - before[0]
+        stats.cutout_exhausted += counters.exhausted - before[1]
     return TileOutput(tile, arrays, stats)
 
 

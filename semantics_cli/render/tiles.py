@@ -87,17 +87,24 @@ class TileStats:
         Wall seconds per stage name (``path.STAGE_NAMES``).
     closest_rays, shadow_rays : int
         Rays traced.
+    cutout_rays, cutout_exhausted : int
+        Rays continued past absent (cut-out or coverage) surfaces, once per layer crossed; rays that crossed
+        ``cutout.MAX_LAYERS`` of them and kept their last hit (``render/cutout.py``).
     """
 
     stage_seconds: dict[str, float] = field(default_factory=dict)
     closest_rays: int = 0
     shadow_rays: int = 0
+    cutout_rays: int = 0
+    cutout_exhausted: int = 0
 
     def merge(self, other: TileStats) -> None:
         for name, seconds in other.stage_seconds.items():  # loop over stage names
             self.stage_seconds[name] = self.stage_seconds.get(name, 0.0) + seconds
         self.closest_rays += other.closest_rays
         self.shadow_rays += other.shadow_rays
+        self.cutout_rays += other.cutout_rays
+        self.cutout_exhausted += other.cutout_exhausted
 
 
 class StageClock:
