@@ -4,12 +4,12 @@ A frame whose materials are all constants never comes here past
 :attr:`SurfaceShading.active` (False): the stages index the frame's
 ``MaterialTable`` by material row, as before. Otherwise
 :meth:`SurfaceShading.evaluate` turns a batch of hits into a ``MaterialTable``
-with **one column per hit** (the stages then index it with ``arange(n)``):
-the hit's material row, with every connected input replaced by its value at
-the hit, then the same derivation as the constant rows
-(:func:`semantics_cli.render.bsdf.derive`: metallic / specular workflow, F0,
-alpha, coat), so a hit of an unconnected material gets exactly its row's
-numbers (in float32).
+with **one column per hit of a connected material** (after the frame's rows,
+which the other hits keep indexing; the stages index the table with the
+columns ``evaluate`` returns): the hit's material row, with every connected
+input replaced by its value at the hit, then the same derivation as the
+constant rows (:func:`semantics_cli.render.bsdf.derive`: metallic / specular
+workflow, F0, alpha, coat).
 
 * Primvars (``UsdPrimvarReader_*``, displayColor, texture coordinates) are
   interpolated with the hit's barycentrics from the three corner values
@@ -169,10 +169,11 @@ class SurfaceShading:
     # ---------------------------------------------------------------- hits
     def evaluate(self, mat: np.ndarray, prim: np.ndarray, u: np.ndarray, v: np.ndarray, si: Interaction,
                  width: np.ndarray | None = None) -> tuple[MaterialTable, np.ndarray, Interaction]:
-        """The per-hit BSDF table, its column of each hit (``arange(n)``) and the (normal-mapped) interaction.
+        """A BSDF table, the column of it each hit reads, and the (normal-mapped) interaction.
 
-        When none of the hits has a connected material, the frame's own table, ``mat`` and ``si``. Hits of
-        materials without connections take their row's columns as they are; only the others are derived.
+        When none of the hits has a connected material, the frame's own table, ``mat`` and ``si``. Otherwise
+        the table holds one column per hit of a connected material (derived at the hit), after the frame's
+        rows when some hits have none (they keep indexing their row).
         """
         mat = np.asarray(mat, dtype=np.int64)
         connected = self.row_mask[mat]
@@ -224,12 +225,12 @@ class SurfaceShading:
         derived = derive(inputs, base.kind[m_t], np.float32, ())
         if every:
             table = replace(derived, kind=np.ascontiguousarray(base.kind[mat]))
+            columns = np.arange(n, dtype=np.int64)
         else:
-            table = _rows_at(base, mat)
-            for name in ("diffuse", "f0", "emission"):  # three-component columns
-                getattr(table, name)[:, tex] = getattr(derived, name)
-            for name in ("alpha", "ior", "coat", "coat_alpha"):  # scalar columns
-                getattr(table, name)[tex] = getattr(derived, name)
+            # the frame's rows, then one column per connected hit: the other hits keep indexing their row
+            table = _appended(base, derived, base.kind[m_t])
+            columns = mat.copy()
+            columns[tex] = base.kind.shape[0] + np.arange(tex.shape[0], dtype=np.int64)
         if normal_values is not None:
             values, mapped, rows = normal_values
             if not every:
@@ -239,7 +240,7 @@ class SurfaceShading:
                 full_mapped[tex] = mapped
                 values, mapped = full_values, full_mapped
             si = self._normal_mapped(si, prim, u, v, mat, (values, mapped, rows))
-        return table, np.arange(n, dtype=np.int64), si
+        return table, columns, si
 
     def _normal_mapped(self, si: Interaction, prim, u, v, mat, normal_values) -> Interaction:
         values, mapped, connection_of = normal_values
@@ -337,12 +338,14 @@ class StTables:
 _NO_VALUES = np.zeros(0, dtype=_F32)
 
 
-def _rows_at(base: MaterialTable, mat: np.ndarray) -> MaterialTable:
-    """The BSDF columns of material rows ``mat`` as a per-hit table (writable copies)."""
+def _appended(base: MaterialTable, derived: MaterialTable, kind: np.ndarray) -> MaterialTable:
+    """The frame's material rows followed by the columns of ``derived`` (connected hits), as one table."""
+    def cat(name, axis):
+        return np.ascontiguousarray(np.concatenate([getattr(base, name), getattr(derived, name)], axis=axis))
+
     return MaterialTable(
-        np.ascontiguousarray(base.kind[mat]), np.take(base.diffuse, mat, axis=1), np.take(base.f0, mat, axis=1),
-        np.take(base.alpha, mat), np.take(base.ior, mat), np.take(base.emission, mat, axis=1), (), None,
-        np.take(base.coat, mat), np.take(base.coat_alpha, mat))
+        np.concatenate([base.kind, kind]).astype(np.int8), cat("diffuse", 1), cat("f0", 1), cat("alpha", 0),
+        cat("ior", 0), cat("emission", 1), (), None, cat("coat", 0), cat("coat_alpha", 0))
 
 
 class _Coordinates(dict):

@@ -1,6 +1,6 @@
 """Section ``textures``: what textures cost the path tracer, same scene and same run, with and without them.
 
-The bench frame is rendered as authored and as a textured copy
+The bench frame is rendered as authored, with a colour map only, and as a fully textured copy
 (:func:`textured_frame`): the same geometry, lights and camera, every opaque
 material's diffuse colour, roughness and normal driven by three 1024x1024
 textures written into the work folder (an sRGB colour map, a raw roughness
@@ -8,7 +8,7 @@ map, a raw tangent-space normal map with scale 2 / bias -1), read through
 texture coordinates projected onto each object's two largest axes (a
 faceVarying-like per-corner primvar). Both renders use the same spp, depth,
 filter and worker pool, alternated over several rounds (A, B, A, B, ...):
-the ratio of their medians is the cost of textures, independent of how loaded
+the ratio of their medians is the cost of textures, less dependent on how loaded
 the machine is at the time. The target is a textured frame keeping 85 % or
 more of the untextured rate. The texturing stage's own wall time
 (``texturing`` in the render's stage clock) is reported beside it.
@@ -76,8 +76,9 @@ def projected_st(frame: FrameScene) -> Primvar:
     return Primvar(st.astype(np.float32), tris.astype(np.int32))
 
 
-def textured_frame(frame: FrameScene, files: dict[str, Path]) -> FrameScene:
-    """``frame`` with its opaque materials' diffuse colour, roughness and normal read from ``files``."""
+def textured_frame(frame: FrameScene, files: dict[str, Path], maps=("colour", "roughness", "normal")) -> FrameScene:
+    """``frame`` with its opaque materials' diffuse colour, roughness and normal (those of ``maps``) read from
+    ``files``."""
     st = PrimvarNode(ST_NAME)
     colour = TextureNode(ImageRef(str(files["colour"]), files["colour"].name), st, wrap_s="repeat", wrap_t="repeat",
                          color_space="sRGB")
@@ -85,8 +86,9 @@ def textured_frame(frame: FrameScene, files: dict[str, Path]) -> FrameScene:
                         wrap_t="repeat", color_space="raw")
     normal = TextureNode(ImageRef(str(files["normal"]), files["normal"].name), st, wrap_s="repeat", wrap_t="repeat",
                          color_space="raw", scale=(2.0, 2.0, 2.0, 1.0), bias=(-1.0, -1.0, -1.0, 0.0))
-    connections = (Connection("diffuse_color", colour), Connection("roughness", rough, (0,)),
-                   Connection("normal", normal))
+    every = {"colour": Connection("diffuse_color", colour), "roughness": Connection("roughness", rough, (0,)),
+             "normal": Connection("normal", normal)}
+    connections = tuple(every[m] for m in maps)
     materials = tuple(m if m.is_dielectric else replace(m, connections=connections) for m in frame.materials)
     return replace(frame, materials=materials, primvars={**frame.primvars, ST_NAME: projected_st(frame)},
                    images=ProcessTextures())
@@ -100,19 +102,21 @@ def run(ctx: Context, sec: SectionResult) -> None:
     plain, _ = shaded_frame(st, t)
     files = write_textures(ctx.work / "textures", 64 if ctx.cfg.quick else SIZE)
     textured = textured_frame(plain, files)
+    colour_only = textured_frame(plain, files, ("colour",))
     w, h = p.beauty_resolution
     cam = st.camera(ctx.camera_path(), t, w, h)
     spp = p.beauty_spp
     cfg = RenderConfig(spp=spp, max_depth=8, workers=p.workers, frame_index=int(round(t * 1000)), filter="gaussian")
     rounds = 1 if ctx.cfg.quick else 4
-    rates: dict[str, list[float]] = {"untextured": [], "textured": []}
+    variants = (("untextured", plain), ("colour map", colour_only), ("textured", textured))
+    rates: dict[str, list[float]] = {name: [] for name, _ in variants}
     texturing: list[float] = []
     pool = RenderPool(p.workers) if p.workers > 1 else None
     try:
-        for frame in (plain, textured):  # warm-up: kernels compiled, textures read into the workers' caches
+        for _, frame in variants:  # warm-up: kernels compiled, textures read into the workers' caches
             render_frame(frame, cam, replace(cfg, spp=1), pool=pool)
-        for _ in range(rounds):  # alternated rounds: A, B, A, B, ...
-            for name, frame in (("untextured", plain), ("textured", textured)):
+        for _ in range(rounds):  # alternated rounds: A, B, C, A, B, C, ...
+            for name, frame in variants:
                 stats = render_frame(frame, cam, cfg, pool=pool).stats
                 rates[name].append(stats.samples_per_second)
                 if name == "textured":
@@ -123,16 +127,18 @@ def run(ctx: Context, sec: SectionResult) -> None:
             pool.close()
     med = {k: statistics.median(v) for k, v in rates.items()}
     ratio = med["textured"] / med["untextured"] if med["untextured"] > 0 else float("nan")
+    colour_ratio = med["colour map"] / med["untextured"] if med["untextured"] > 0 else float("nan")
     for name, value in med.items():
         ctx.record("textures", name, "samples_per_second", value, "samples/s")
     ctx.record("textures", "textured", "rate_ratio", ratio, "")
+    ctx.record("textures", "colour map", "rate_ratio", colour_ratio, "")
     ctx.record("textures", "textured", "texturing_share", statistics.median(texturing), "")
     table = Table(
         f"Frame {frame_label(t)} at {w}×{h}, {spp} spp, max depth 8, Gaussian filter, {p.workers} worker(s); "
         f"{rounds} alternated rounds, medians",
         ["variant", "M samples/s", "rounds (M samples/s)", "vs untextured"],
     )
-    for name in ("untextured", "textured"):
+    for name, _ in variants:
         table.rows.append([name, f"{med[name] / 1e6:.3f}", ", ".join(f"{r / 1e6:.3f}" for r in rates[name]),
                            f"{med[name] / med['untextured']:.3f}"])
     n_tex = sum(1 for m in textured.materials if m.connections)
@@ -140,7 +146,8 @@ def run(ctx: Context, sec: SectionResult) -> None:
         f"Textured: {n_tex} of {len(textured.materials)} materials (the opaque ones) read a {files['colour'].name} "
         f"colour map (sRGB), a roughness map and a normal map, {SIZE if not ctx.cfg.quick else 64}² texels each, "
         "through planar texture coordinates; trilinear mip-mapped lookups at every bounce.",
-        f"Textures cost {100 * (1 - ratio):.1f} % of the samples/s (target: under 15 %); the texturing stage takes "
-        f"{100 * statistics.median(texturing):.1f} % of the textured render's worker time.",
+        f"Textures cost {100 * (1 - ratio):.1f} % of the samples/s with all three maps, "
+        f"{100 * (1 - colour_ratio):.1f} % with the colour map alone (target: under 15 %); the texturing stage "
+        f"takes {100 * statistics.median(texturing):.1f} % of the three-map render's worker time.",
     ]
     sec.tables.append(table)
