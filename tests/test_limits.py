@@ -80,14 +80,16 @@ def test_polygonal_meshes_and_the_bundled_scene_have_no_cage_warning(tmp_path):
     assert cage_lines(StageScene.open(TABLE).warnings) == []
 
 
-def test_clearcoat_gets_one_warning_per_render(tmp_path):
+def test_clearcoat_is_rendered_without_a_warning(tmp_path):
+    # the coat layer is part of the BSDF now (render/bsdf.py GlossyLobes): nothing to warn about
     none = 'uniform token subdivisionScheme = "none"'
     src = scene(tmp_path, none, none, 0.8)
     rep = render_sequence(RenderJobConfig(scene=src, output=str(tmp_path / "r.####.exr"), frames="1-2", spp=1,
                                           max_depth=1, resolution=(16, 12), aovs=("beauty",)))
     assert len(rep.frames) == 2
-    coat = [w for w in rep.warnings if "clearcoat" in w]
-    assert coat == ["/World/Coat: inputs:clearcoat is not rendered (the coat layer is ignored)"]
+    assert not [w for w in rep.warnings if "clearcoat" in w]
+    frame = StageScene.open(src).frame(1)
+    assert any(abs(m.clearcoat - 0.8) < 1e-6 for m in frame.materials)
     plain = scene(tmp_path, none, none, 0.0)
     rep = render_sequence(RenderJobConfig(scene=plain, output=str(tmp_path / "p.####.exr"), frames="1", spp=1,
                                           max_depth=1, resolution=(16, 12), aovs=("beauty",)))

@@ -149,6 +149,10 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
            seed, clamp, traversal, compression, aov_kinds, motion_step, denoise, resume):
     """Path-trace frames into multi-part EXRs with beauty, mask, id, depth, normal and Cryptomatte.
 
+    Materials are UsdPreviewSurface (textured through UsdUVTexture, primvar readers, UsdTransform2d;
+    opacityThreshold cut-outs) and MaterialX standard_surface authored as USD prims; textures are read
+    once per process into a cache of at most SCENESEM_TEXTURE_CACHE_MB MiB (default 1024).
+
     \b
     Examples:
       scenesem render out/table.encoded.usda -o 'out/renders/table.####.exr'

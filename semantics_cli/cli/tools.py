@@ -96,7 +96,8 @@ def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, re
     against visible@16); bits and layout (block size, ghosts, bytes); render
     throughput and samples/depth vs RMSE; mask storage limits found by trying;
     decode time; Dask scaling; COCO export speed and memory; motion vectors
-    (warp PSNR, round trip, cost beside the mask pass); optional peers.
+    (warp PSNR, round trip, cost beside the mask pass); textures (samples/s
+    with and without texture maps on the same frame); optional peers.
     Baselines are measured in the same run.
 
     \b
@@ -105,6 +106,7 @@ def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, re
       scenesem bench data/table.usda --section coverage --section bits
       scenesem bench --quick --out bench-quick
       scenesem bench --section motion --out bench-motion
+      scenesem bench --section textures --out bench-textures
       scenesem bench --section peers --peers --beauty-resolution 320x180 --reference-spp 512 --peer-budgets 2,6
       scenesem bench --section peers --peers --reference-cache bench-out/peer-references
     """

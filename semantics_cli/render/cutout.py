@@ -215,10 +215,10 @@ class CutoutAccelerator:
         return self._fix_objects(self.inner.closest_objects(origins, directions, tmax), origins, directions, tmax)
 
     def _closest_objects_prepared(self, o, d, tfar) -> np.ndarray:
+        if self.presence is None:
+            return self.inner.closest_objects_prepared(o, d, tfar)
         keep = tfar.copy()
         obj = self.inner.closest_objects_prepared(o, d, tfar)
-        if self.presence is None:
-            return obj
         return self._fix_objects(obj, o.T, d.T, keep.astype(np.float64))
 
     def _fix_objects(self, obj, origins, directions, tmax) -> np.ndarray:
@@ -256,14 +256,16 @@ class CutoutAccelerator:
             if got is None or got[0] is not self.inner.frame:
                 frame = self.inner.frame
                 cut_objects = self._cut_objects()
+                # kept across frames: each keeps its static BVH while its triangles do not change
+                kept = self.__dict__.setdefault("_occlusion_accels", [None, None])
                 opaque = cut = None
                 if (~cut_objects & frame.present).any():
-                    opaque = self._factory()
+                    opaque = kept[0] = kept[0] or self._factory()
                     opaque.update(restrict_frame(frame, ~cut_objects))
                 cut_tris = cut_objects[np.asarray(frame.tri_object, dtype=np.int64)]
                 cut_index = np.flatnonzero(cut_tris)
                 if cut_index.size:
-                    cut = self._factory()
+                    cut = kept[1] = kept[1] or self._factory()
                     cut.update(restrict_frame(frame, cut_objects))
                 got = (frame, opaque, cut, cut_index)
                 self.__dict__["_occlusion"] = got
