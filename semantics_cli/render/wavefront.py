@@ -62,7 +62,7 @@ class FrameContext:
         else:
             tri_rows = self.object_material[tri_object] if k else np.zeros(0, dtype=np.int64)
         self.tri_material = np.append(tri_rows, self.materials.default_index).astype(np.int64)
-        self.lights = LightTable.build(frame.lights, self.table.centre, self.table.radius)
+        self.lights = LightTable.build(frame.lights, self.table.centre, self.table.radius, config.dome_sampling)
         self.hittable = self.lights.hittable
         self.dome = self.lights.dome
         self.filter = PixelFilter(config.filter)
@@ -94,6 +94,8 @@ class FrameContext:
         self.first_hit_albedo = self.materials.first_hit_albedo() if self.guides else None
         #: the lights as ``kernels.nee_lights`` reads them (compiled kernels only)
         self.light_kernel_tables = self.lights.kernel_tables() if kernels.ACTIVE else None
+        #: a textured dome's arrays for the kernels (``LightTable.env_kernel_tables``)
+        self.env_kernel_tables = self.lights.env_kernel_tables() if kernels.ACTIVE else None
         #: the triangle table as ``kernels.interact`` reads it (one row per triangle; compiled kernels only)
         self.surface_rows = None
         if kernels.ACTIVE:
@@ -130,7 +132,7 @@ class PathState:
     prev_pdf : (n,) float32
         Solid-angle pdf of the BSDF sample that made the current ray; 0 = camera ray or delta bounce.
     prev_ns : (3, n) float32 or None
-        Shading normal of the previous vertex (dome MIS), kept only with a dome light.
+        Shading normal of the previous vertex (dome MIS), kept only with an untextured dome light.
     eta_scale : (n,) float32 or None
         Product of eta^2 over refractions (Russian roulette), kept only with glass.
     cone_width, cone_spread : (n,) float32 or None
