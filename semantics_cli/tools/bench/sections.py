@@ -27,6 +27,7 @@ from semantics_cli.tools.bench import (
     scaling,
     stages,
     storage,
+    textures,
 )
 from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.report import SectionResult
@@ -52,6 +53,7 @@ REGISTRY: dict[str, Section] = {
     "scaling": Section(scaling.TITLE, scaling.run),
     "export": Section(export.TITLE, export.run),
     "motion": Section(motion.TITLE, motion.run),
+    "textures": Section(textures.TITLE, textures.run),
     "peers": Section(peers.TITLE, peers.run),
 }
 
