@@ -39,3 +39,7 @@ class OutputError(ScenesemError):
 
 class DatasetError(ScenesemError):
     """Semantics JSONs or their renders are missing, foreign or disagree (dataset reading and export)."""
+
+
+class MemoryLimitError(ScenesemError):
+    """The estimated peak memory of a command exceeds ``--max-memory`` (or its default)."""

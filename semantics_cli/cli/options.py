@@ -33,6 +33,11 @@ def guarded(fn):
         except KeyboardInterrupt:
             click.echo("interrupted", err=True)
             sys.exit(130)
+        except MemoryError:  # what the estimates did not foresee: still one line, not a traceback or a kill
+            raise click.ClickException(
+                "out of memory: the machine could not give this command the memory it needed; lower the resolution, "
+                "the instances or the workers (--verbose shows the estimate, --max-memory refuses before starting)"
+            ) from None
         except BrokenPipeError:  # e.g. `scenesem info ... | head`
             devnull = os.open(os.devnull, os.O_WRONLY)
             os.dup2(devnull, sys.stdout.fileno())
@@ -105,6 +110,18 @@ def check_bits(ctx, param, value):
     return value
 
 
+def parse_memory(ctx, param, value):
+    """``--max-memory``: ``512M``, ``3G``, ``1.5GiB`` (binary units) -> bytes."""
+    if value is None:
+        return None
+    from semantics_cli.model.memory import parse_size
+
+    try:
+        return parse_size(value)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc)) from None
+
+
 def parse_aovs(ctx, param, value):
     """``--aovs``: a comma-separated list of AOV kinds, as a tuple."""
     return tuple(a.strip() for a in value.split(",") if a.strip())
@@ -118,6 +135,15 @@ def _stack(*decorators):
 
     return apply
 
+
+#: ``--max-memory`` and ``--verbose``, shared by encode, render, decode and run.
+memory_options = _stack(
+    click.option("--max-memory", "max_memory", default=None, callback=parse_memory, metavar="SIZE",
+                 help="Refuse to start (one line, exit 1) when the estimated peak memory exceeds SIZE, e.g. 512M or "
+                      "3G (default: 80 % of the machine's physical memory; for run: per worker, the default "
+                      "shared among the local workers)."),
+    click.option("--verbose", "-v", is_flag=True, help="Also print the memory estimate and its limit."),
+)  # fmt: skip
 
 #: --frames, shared by encode, render, decode and run.
 frames_option = functools.partial(click.option, "--frames", default=None, callback=check_frames)

@@ -19,12 +19,14 @@ from semantics_cli.cli.options import (
     encode_options,
     frames_option,
     guarded,
+    memory_options,
     parse_resolution,
     render_options,
     run_with_bar,
     tls_files,
     tls_options,
 )
+from semantics_cli.pipeline import limits
 
 
 @click.command()
@@ -93,8 +95,9 @@ def example(name, output):
 @encode_options
 @frames_option(help="Frames: 1-120, 1-120x2, 12, 1,5,9 (default: the stage's range).")
 @click.option("--resolution", default=None, callback=parse_resolution, help="WIDTHxHEIGHT (default: render settings, else 1920x1080).")
+@memory_options
 @guarded
-def encode(scene, output, camera, name, bits, layout, method, samples, frames, resolution):
+def encode(scene, output, camera, name, bits, layout, method, samples, frames, resolution, max_memory, verbose):
     """Compute frameblock masks per time sample and write them to a new layer.
 
     The source file is never modified: OUTPUT sublayers SCENE and applies
@@ -105,14 +108,17 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
       scenesem encode data/table.usda -o out/table.encoded.usda
       scenesem encode data/table.usda -o out/t16.usdc --bits 16 --layout square --frames 1-120x2
       scenesem encode data/table.usda -o out/vis.usda --method visible --samples 4
+      scenesem encode big.usda -o out/big.usda --max-memory 3G --verbose
     """
     from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 
     cfg = EncodeConfig(
         scene=Path(scene), output=Path(output), camera=camera, name=name, bits=bits, layout=layout,
-        method=method, frames=frames, resolution=resolution, samples=samples,
+        method=method, frames=frames, resolution=resolution, samples=samples, max_memory=max_memory,
     )  # fmt: skip
     report = run_with_bar(lambda cb: encode_scene(cfg, cb), "encoding")
+    if verbose:
+        click.echo(limits.describe(report.memory), err=True)
     for w in report.warnings:
         click.echo(f"warning: {w}", err=True)
     ghosts = [f.ghosts for f in report.frames]
@@ -142,9 +148,10 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
 @click.option("--beauty-float", is_flag=True, help="Store the beauty as FLOAT instead of HALF.")
 @render_options
 @click.option("--resume", is_flag=True, help="Keep frames whose file reads back whole and whose header says they were made from this layer with these settings (spp, depth, seed, clamp, filter, traversal, AOVs, camera, resolution); redo the rest.")
+@memory_options
 @guarded
 def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_filter, beauty_float, max_depth,
-           seed, clamp, traversal, compression, aov_kinds, denoise, resume):
+           seed, clamp, traversal, compression, aov_kinds, denoise, resume, max_memory, verbose):
     """Path-trace frames into multi-part EXRs with beauty, mask, id, depth, normal and Cryptomatte.
 
     \b
@@ -153,6 +160,7 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
       scenesem render out/table.encoded.usda -o 'r/t.####.exr' --frames 1-24 --spp 16 --resume
       scenesem render data/table.usda -o 'r/plain.####.exr' --aovs beauty,id,crypto --resolution 640x360
       scenesem render out/table.encoded.usda -o 'r/t.####.exr' --spp 8 --denoise
+      scenesem render out/big.usda -o 'r/big.####.exr' --aovs mask,id --max-memory 3G --verbose
     """
     from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
 
@@ -160,9 +168,11 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
         scene=Path(scene), output=output, name=name, frames=frames, spp=spp, max_depth=max_depth,
         resolution=resolution, camera=camera, aovs=aov_kinds, workers=workers or (os.cpu_count() or 1), seed=seed,
         resume=resume, beauty_float=beauty_float, filter=pixel_filter, clamp=clamp, denoise=denoise,
-        traversal=traversal, compression=compression,
+        traversal=traversal, compression=compression, max_memory=max_memory,
     )  # fmt: skip
     report = run_with_bar(lambda cb: render_sequence(cfg, cb), "rendering")
+    if verbose:
+        click.echo(limits.describe(report.memory), err=True)
     for n in report.notes:
         click.echo(f"note: {n}", err=True)
     for w in report.warnings:
@@ -187,8 +197,10 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
 @click.option("--cryptomatte", "crypto", default=None, is_flag=False, flag_value="", help="Decode a Cryptomatte layer (names = prim paths) instead of the mask AOV; optional layer name.")
 @click.option("--bits", default=None, type=int, callback=check_bits, help="Without a stage (--cryptomatte): bits of the block grid.")
 @click.option("--layout", default=None, type=click.Choice(["seed", "square"]), help="Without a stage: grid layout.")
+@memory_options
 @guarded
-def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, crypto, bits, layout):
+def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, crypto, bits, layout, max_memory,
+           verbose):
     """Verify rendered masks against the encoding and write per-frame semantics JSON.
 
     Exit 0 when every frame verifies; 1 (with a per-frame summary) when not.
@@ -211,9 +223,11 @@ def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, c
     cfg = DecodeConfig(
         encoded=Path(encoded) if encoded else None, renders=renders, output=output, name=name, frames=frames,
         cutoff=cutoff, strict=strict, cryptomatte=(True if crypto == "" else crypto), bits=bits, layout=layout,
-        index=Path(index_path) if index_path else None,
+        index=Path(index_path) if index_path else None, max_memory=max_memory,
     )  # fmt: skip
     report = run_with_bar(lambda cb: decode_sequence(cfg, cb), "decoding")
+    if verbose and report.memory:
+        click.echo(limits.describe(report.memory), err=True)
     for line in report.summary_lines():
         click.echo(line)
     sys.exit(report.exit_code)
@@ -237,10 +251,11 @@ def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, c
 @click.option("--batch", default=0, show_default=True, type=click.IntRange(0, 10000),
               help="Frames per Dask task (0 = about four tasks per worker).")
 @click.option("--resume", is_flag=True, help="Keep finished frames that read back whole and were made from this encoding with these settings; redo the rest.")
+@memory_options
 @guarded
 def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples, resolution, spp, max_depth, seed,
             clamp, traversal, compression, aov_kinds, denoise, cutoff, strict, scheduler, tls_ca_file, tls_cert, tls_key, workers, dashboard,
-            retries, batch, resume):
+            retries, batch, resume, max_memory, verbose):
     """Encode once, then render and decode every frame as Dask tasks.
 
     Writes the encoded layer, renders/, semantics/, the sequence index, a contact
@@ -257,6 +272,7 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
       scenesem run data/table.usda -o out/ --resume --dashboard
       scenesem run data/table.usda -o sem/ --aovs mask,id --bits 16 --resolution 1920x1080
       scenesem run data/table.usda -o out/ --spp 8 --denoise
+      scenesem run big.usda -o out/ --aovs mask,id --max-memory 3G --verbose
       scenesem run scene.usda -o /shared/out --scheduler tls://head:8786 \\
           --tls-ca-file ca.pem --tls-cert node.pem --tls-key node.key
     """
@@ -271,10 +287,14 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
                         traversal=traversal, compression=compression),
             decode=dict(cutoff=cutoff, strict=strict),
             scheduler=scheduler, workers=workers, dashboard=dashboard, tls=tls_files(tls_ca_file, tls_cert, tls_key),
+            max_memory=max_memory,
         )  # fmt: skip
     except ClusterError as exc:
         raise click.UsageError(str(exc)) from None
     report = run_with_bar(lambda cb: run_pipeline(cfg, cb, announce=lambda line: click.echo(line, err=True)), "frames")
+    if verbose and report.memory:
+        click.echo(limits.describe(report.memory["encode"]).replace("memory:", "memory (encode):"), err=True)
+        click.echo(limits.describe(report.memory["task"]).replace("memory:", "memory (each frame task):"), err=True)
     for n in report.notes:
         click.echo(f"note: {n}", err=True)
     for f in report.frames:

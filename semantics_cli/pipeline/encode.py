@@ -23,8 +23,10 @@ from semantics_cli.io.digest import file_sha256
 from semantics_cli.model.encoding import EncodingMeta
 from semantics_cli.model.frames import outside_range_warning, parse_frames
 from semantics_cli.model.info import choose_camera, pick_resolution
+from semantics_cli.model.memory import estimate_encode
 from semantics_cli.model.progress import Progress
 from semantics_cli.model.scene import Camera, FrameScene, restrict_frame
+from semantics_cli.pipeline.limits import check_memory
 
 
 @dataclass(frozen=True)
@@ -42,6 +44,8 @@ class EncodeConfig:
     resolution: tuple[int, int] | None = None
     samples: int = 1
     conform: str | None = None
+    #: bytes; None: the default limit (see :mod:`semantics_cli.pipeline.limits`)
+    max_memory: int | None = None
 
 
 @dataclass
@@ -71,6 +75,8 @@ class EncodeReport:
     write_seconds: float = 0.0
     total_seconds: float = 0.0
     reused_static: int = 0
+    #: the memory estimate and its limit (:func:`semantics_cli.pipeline.limits.check_memory`)
+    memory: dict | None = None
 
     @property
     def mean_frame_ms(self) -> float:
@@ -175,6 +181,9 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
     except ValueError as exc:
         raise SceneError(str(exc)) from exc
     grid = BlockGrid(cfg.bits, cfg.layout, width, height)
+    memory = check_memory(
+        "encoding", estimate_encode(stage.geometry_counts(times[0] if times else None), width, height, cfg.method,
+                                    len(times), cfg.samples), cfg.max_memory)
     auto_cam = None
     if auto:
         auto_cam = frame_bounds(_union_bounds(stage, times), stage.up_axis, width, height)
@@ -192,7 +201,8 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
     k = len(objects)
     codes = np.zeros((len(times), k, 3), dtype=np.uint64)
     blocks: list[list[np.ndarray]] = []
-    report = EncodeReport(out, name, camera_path, grid.describe(), cfg.method, k, open_seconds=open_seconds)
+    report = EncodeReport(out, name, camera_path, grid.describe(), cfg.method, k, open_seconds=open_seconds,
+                          memory=memory)
     if progress:
         progress(0, total=len(times))
     for f, t in enumerate(times):

@@ -61,6 +61,10 @@ class RenderJobConfig:
     traversal: str = "robust"
     #: EXR codec of every part (lossless; see :data:`semantics_cli.model.aovs.COMPRESSIONS`)
     compression: str = "zip"
+    #: bytes; None: the default limit (see :mod:`semantics_cli.pipeline.limits`)
+    max_memory: int | None = None
+    #: estimate the peak and refuse over the limit before the first frame (``run`` checks its tasks itself)
+    memory_check: bool = True
 
 
 @dataclass
@@ -102,6 +106,8 @@ class RenderReport:
     notes: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     encoding: str | None = None
+    #: the memory estimate and its limit (:func:`semantics_cli.pipeline.limits.check_memory`)
+    memory: dict | None = None
 
 
 @dataclass(frozen=True)
@@ -426,6 +432,14 @@ class RenderSession:
         self.cfg = cfg
         self.stage = StageScene.open(cfg.scene)
         self.plan, self.notes = plan_render(self.stage, cfg)
+        self.memory = None
+        if cfg.memory_check:  # before any frame is read into triangles
+            from semantics_cli.model.memory import estimate_render
+            from semantics_cli.pipeline.limits import check_memory
+
+            counts = self.stage.geometry_counts(self.plan.times[0] if self.plan.times else None)
+            self.memory = check_memory("rendering", estimate_render(counts, self.plan.width, self.plan.height,
+                                                                    cfg.aovs, cfg.workers), cfg.max_memory)
         self.accel = make_accelerator()
         # a camera that does not move keeps its pixel-centre rays' static hits from the first frame on
         self.accel.expect_still_rays = still_camera(self.stage, self.plan)
@@ -527,7 +541,8 @@ def render_sequence(cfg: RenderJobConfig, progress: Progress | None = None) -> R
     """Render every planned frame; see :class:`RenderJobConfig`."""
     session = RenderSession(cfg)
     plan = session.plan
-    report = RenderReport(notes=session.notes, encoding=plan.encoding.name if plan.encoding is not None else None)
+    report = RenderReport(notes=session.notes, encoding=plan.encoding.name if plan.encoding is not None else None,
+                          memory=session.memory)
     if cfg.resume:
         stale = session.remove_stale_temps()
         if stale:

@@ -96,6 +96,8 @@ class RunConfig:
     retries: int = 2
     resume: bool = False
     batch: int = 0  # frames per Dask task; 0 = about four tasks per worker (see batch_size)
+    #: per worker (and for the encode in this process), bytes; None: the default (see pipeline.limits)
+    max_memory: int | None = None
 
     @property
     def paths(self) -> RunPaths:
@@ -115,6 +117,7 @@ class RunConfig:
         encode: dict | None = None,
         render: dict | None = None,
         decode: dict | None = None,
+        max_memory: int | None = None,
         **cluster,
     ) -> RunConfig:
         """A run of ``scene`` into ``out_dir``; ``encode``/``render``/``decode`` hold each stage's own options.
@@ -129,15 +132,19 @@ class RunConfig:
         return cls(
             scene=scene,
             out_dir=out_dir,
-            encode=EncodeConfig(scene=scene, output=paths.encoded, frames=frames, name=name, **(encode or {})),
+            encode=EncodeConfig(scene=scene, output=paths.encoded, frames=frames, name=name, max_memory=max_memory,
+                                **(encode or {})),
+            # the tasks' memory is checked once, here, per worker (render + decode in one process)
             render=RenderJobConfig(scene=paths.encoded, output=paths.renders, frames=frames, name=name,
-                                   workers=1, resume=resume, **(render or {})),
+                                   workers=1, resume=resume, max_memory=max_memory, memory_check=False,
+                                   **(render or {})),
             decode=DecodeConfig(encoded=paths.encoded, renders=paths.renders, output=paths.semantics,
                                 frames=frames, name=name, index=paths.index, **(decode or {})),
             cluster=ClusterConfig(**cluster),
             retries=retries,
             resume=resume,
             batch=batch,
+            max_memory=max_memory,
         )
 
 
@@ -184,6 +191,8 @@ class RunReport:
     tls: bool = False
     notes: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    #: the memory estimates and limits: ``encode`` (this process) and ``task`` (per worker)
+    memory: dict | None = None
 
     @property
     def exit_code(self) -> int:
@@ -448,6 +457,7 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None, announce: Ann
     with OutDirLock(out):
         _remove_stale_temps(out)  # left by a killed run or a lost worker; nobody else writes here now
         _check_frames(cfg, warn)
+        report.memory = check_run_memory(cfg)  # before the cluster starts or anything is encoded
         t_cluster = _time.perf_counter()
         cluster = RunCluster(cfg.cluster, warn)
         warming: list = []
@@ -508,6 +518,36 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None, announce: Ann
         report.wall_seconds = _time.perf_counter() - t_wall
         _write_manifest(cfg, report, paths)
     return report
+
+
+def check_run_memory(cfg: RunConfig) -> dict:
+    """Estimate the encode (this process) and a frame task (render + decode, per worker); refuse over the limit.
+
+    The per-worker limit is ``--max-memory``, else the default share of this machine's
+    memory divided among the local workers (an existing cluster's workers: the share of
+    this machine's memory, theirs being unknown before connecting).
+    """
+    from semantics_cli.model.info import pick_resolution
+    from semantics_cli.model.memory import estimate_encode, estimate_render
+    from semantics_cli.pipeline.limits import check_memory
+    from semantics_cli.usd.stage import StageScene
+
+    stage = StageScene.open(cfg.scene)
+    settings = stage.render_settings()
+    width, height = pick_resolution(cfg.encode.resolution, settings.resolution if settings else None)
+    try:
+        times = parse_frames(cfg.encode.frames, stage.start_time, stage.end_time)
+    except ValueError as exc:
+        raise ScenesemError(str(exc)) from exc
+    counts = stage.geometry_counts(times[0] if times else None)
+    local = 0 if cfg.cluster.scheduler else (cfg.cluster.workers or (os.cpu_count() or 1))
+    per = "per worker" if cfg.max_memory else ""
+    task = check_memory("each frame task (render and decode in one worker)",
+                        estimate_render(counts, width, height, cfg.render.aovs, 1, decode=True), cfg.max_memory,
+                        share_of=max(1, local), per=per)
+    encode = check_memory("encoding", estimate_encode(counts, width, height, cfg.encode.method, len(times),
+                                                      cfg.encode.samples), cfg.max_memory)
+    return {"encode": encode, "task": task}
 
 
 def _check_frames(cfg: RunConfig, warn: Callable[[str], None]) -> None:
@@ -613,6 +653,7 @@ def _write_manifest(cfg: RunConfig, report: RunReport, paths: RunPaths) -> None:
         "frames": [asdict(f) for f in report.frames],
         "notes": report.notes,
         "warnings": report.warnings,
+        "memory": report.memory,
         "exit_code": report.exit_code,
     }
     write_text(paths.manifest, json.dumps(manifest, indent=2, sort_keys=True) + "\n")

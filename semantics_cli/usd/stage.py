@@ -38,6 +38,7 @@ import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdLux, UsdShade  # the package __init__ registered our plugin first
 
 from semantics_cli.errors import SceneError
+from semantics_cli.model import memory as memmodel
 from semantics_cli.model import mesh as meshlib
 from semantics_cli.model import scene
 from semantics_cli.model.info import LightInfo, ObjectInfo, RenderSettings, StageInfo
@@ -310,6 +311,62 @@ class StageScene:
         mats, present = fr.place(g.placement)
         return place_copies(local, warning, mats, present, g.first, g.placement.paths, fr.time)
 
+    @usd_errors
+    def geometry_counts(self, time: float | None = None) -> memmodel.GeometryCounts:
+        """What :meth:`frame` would build at ``time``, counted without building it (for the memory estimates).
+
+        Per group (objects sharing a source and a placement): the source's triangles,
+        vertices and authored polygon edges as read once (the read is cached for static
+        sources, so the frame reuses it), and the number of objects placing it (the
+        table's entries: instances absent at that frame included, an upper bound).
+        No instance transform is evaluated and nothing is copied.
+        """
+        fr = Frame(float(self.start_time if time is None else time))
+        groups = self._table.groups
+        tris = np.zeros(len(groups), np.int64)
+        verts = np.zeros(len(groups), np.int64)
+        edges = np.zeros(len(groups), np.int64)
+        copies = np.zeros(len(groups), np.int64)
+        with trap() as caught:
+            for i, g in enumerate(groups):  # loop over groups (sources x placements), not over copies
+                local, _ = self._local(g.source, fr)
+                copies[i] = g.placement.count
+                if local is not None:
+                    tris[i] = local.triangles.shape[0]
+                    verts[i] = local.points.shape[0]
+                    edges[i] = (int(np.count_nonzero(local.polygon_edges)) if local.polygon_edges is not None
+                                else 3 * tris[i])
+            self._add_warnings(diagnostic_lines(caught))
+        return memmodel.GeometryCounts.of(tris, verts, edges, copies, len(self._table.paths))
+
+    def _check_fits(self, groups, fr: Frame) -> None:
+        """Refuse, in one line, to flatten copies whose triangles cannot fit in the memory left.
+
+        The last guard for what the estimates did not foresee (a stage opened without
+        one, or memory taken by others since): the flattened soup is allocated all at
+        once, and a kernel kill would leave no message and no output.
+        """
+        tris = verts = edges = 0
+        for g in groups:  # loop over groups, not copies
+            local = g.source.cached if g.source.cached is not None else fr.local.get(g.source.key)
+            local = local[0] if local is not None else None
+            if local is None:
+                continue
+            n = g.placement.count
+            tris += n * local.triangles.shape[0]
+            verts += n * local.points.shape[0]
+            edges += n * (int(np.count_nonzero(local.polygon_edges)) if local.polygon_edges is not None
+                          else 3 * local.triangles.shape[0])
+        counts = memmodel.GeometryCounts.of([tris], [verts], [edges], [1], len(self._table.paths))
+        need = memmodel.geometry_bytes(counts)
+        free = memmodel.available_memory()
+        if free and need > free:
+            raise SceneError(
+                f"{self.root_layer_path}: time {fr.time:g}: the flattened frame ({tris:,} triangles after instancing, "
+                f"about {memmodel.format_size(need)}) does not fit in the {memmodel.format_size(free)} of memory "
+                f"available: render fewer instances, or on a machine with more memory"
+            )
+
     # ------------------------------------------------------------- frames
     @usd_errors
     def frame(self, time: float) -> scene.FrameScene:
@@ -333,6 +390,10 @@ class StageScene:
         table = self._table
         k = len(table.paths)
         with trap() as caught:
+            for g in table.groups:  # read every source first (cached when static), then check the copies fit
+                if self._static_block is None or not g.static:
+                    self._local(g.source, fr)
+            self._check_fits([g for g in table.groups if self._static_block is None or not g.static], fr)
             if self._static_block is None:
                 static = _Soup(_Block.empty(k))
                 for g in table.groups:

@@ -95,6 +95,8 @@ class DecodeReport:
     strict: bool = False
     warnings: list[str] = field(default_factory=list)
     total_seconds: float = 0.0
+    #: the memory estimate and its limit (:func:`semantics_cli.pipeline.limits.check_memory`)
+    memory: dict | None = None
 
     @property
     def failed(self) -> list[DecodeFrameResult]:

@@ -99,6 +99,8 @@ class DecodeConfig:
     layout: str | None = None
     resolution: tuple[int, int] | None = None
     index: Path | None = None
+    #: bytes; None: the default limit (see :mod:`semantics_cli.pipeline.limits`)
+    max_memory: int | None = None
 
 
 def default_index_path(output: str) -> Path:
@@ -521,9 +523,16 @@ def decode_sequence(cfg: DecodeConfig, progress: Progress | None = None) -> Deco
     """
     t_start = _time.perf_counter()
     seq = _Sequence(cfg)
+    memory = None
+    if seq.stage is not None:  # before any frame is read into triangles
+        from semantics_cli.model.memory import estimate_decode
+        from semantics_cli.pipeline.limits import check_memory
+
+        counts = seq.stage.geometry_counts(seq.times[0] if seq.times else None)
+        memory = check_memory("decoding", estimate_decode(counts, seq.grid.width, seq.grid.height), cfg.max_memory)
     index_path = Path(cfg.index) if cfg.index is not None else default_index_path(cfg.output)
     report = DecodeReport(seq.enc.name if seq.enc else None, seq.grid.describe() if seq.grid else None,
-                          index=index_path, strict=cfg.strict)
+                          index=index_path, strict=cfg.strict, memory=memory)
     if progress:
         progress(0, total=len(seq.times))
     for t in seq.times:  # loop over frames
