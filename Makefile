@@ -8,7 +8,7 @@ OUT    ?= out
 FRAMES ?= 1-24
 SPP    ?= 16
 
-.PHONY: all venv demo test test-wheel lint bench bench-peers corpus batch schema example clean
+.PHONY: all venv demo test test-wheel lint bench bench-peers corpus soak batch schema example clean
 
 all: test
 
@@ -58,6 +58,13 @@ bench-peers: venv
 
 corpus: venv
 	$(SCENESEM) corpus ../shared/corpus/usd --out $(OUT)/corpus
+
+# the 1,000-frame soak (tests/test_soak.py; make test runs it on 40 frames): a semantics-only run with a worker
+# and then the client SIGKILLed and the output disk (a tmpfs: needs root) full for one frame, resumed to outputs
+# byte-identical to an undisturbed run's
+SOAK_FRAMES ?= 1000
+soak: venv
+	SCENESEM_SOAK_FRAMES=$(SOAK_FRAMES) $(PY) -m pytest tests/test_soak.py -q -s -p no:cacheprovider
 
 # one chunk of a CI batch run: make batch FRAMES=1-24 (re-running resumes)
 batch: venv
