@@ -99,8 +99,20 @@ def test_geometry_counts_agree_with_the_flattened_frame_and_usd(tmp_path):
 
 
 # ------------------------------------------------------------------ estimates against measured peaks
+@pytest.fixture(scope="module")
+def warm_kernels(tmp_path_factory):
+    """The three commands once on a tiny scene: the first process on a machine compiles the kernels it uses
+    (up to ~350 MiB more at its peak, once) and caches them; the estimates are for the processes after it."""
+    d = tmp_path_factory.mktemp("warm")
+    src = balls(d / "b.usda", 4)
+    peak_of("encode", str(src), "-o", str(d / "e.usda"), "--resolution", "32x18")
+    peak_of("render", str(d / "e.usda"), "-o", str(d / "r.####.exr"), "--aovs", "mask,id", "--spp", "1",
+            "--workers", "1")
+    peak_of("decode", str(d / "e.usda"), str(d / "r.####.exr"), "-o", str(d / "s.####.json"))
+
+
 @pytest.mark.parametrize("n", [60, 1200])
-def test_estimates_are_within_30_percent_of_the_measured_peak(tmp_path, n):
+def test_estimates_are_within_30_percent_of_the_measured_peak(tmp_path, n, warm_kernels):
     src = balls(tmp_path / "b.usda", n)
     res = (320, 180)
     counts = StageScene.open(src).geometry_counts(1.0)

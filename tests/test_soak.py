@@ -30,6 +30,7 @@ from pathlib import Path
 
 import pytest
 
+from semantics_cli.io.atomic import TEMP_TAG
 from tests.conftest import TABLE
 
 FRAMES = int(os.environ.get("SCENESEM_SOAK_FRAMES", "40"))
@@ -139,7 +140,8 @@ def test_soak_run_survives_worker_kill_client_kill_and_a_full_disk(tmp_path, dis
     need = sum(pages(want[k].stat().st_size) for k in missing)
     smallest = min(pages(want[k].stat().st_size) for k in missing)
     st = os.statvfs(disk)
-    free = st.f_bavail * st.f_frsize
+    # the killed run's temporary files are removed when the next run starts: their space is free then
+    free = st.f_bavail * st.f_frsize + sum(pages(t.stat().st_size) for t in out.rglob(f"*{TEMP_TAG}*"))
     filler = disk / "filler"
     with filler.open("wb") as f:  # leaves room for every missing file but half of the smallest
         f.write(b"\0" * (free - (need - smallest // 2)))
@@ -149,8 +151,9 @@ def test_soak_run_survives_worker_kill_client_kill_and_a_full_disk(tmp_path, dis
     assert "Traceback" not in log and "No space left on device" in log, log[-2000:]
     figures["enospc"] = [line for line in log.splitlines() if "No space left" in line][0]
     after = outputs(out)
-    assert len([k for k in want if k not in after]) in (1, 2)  # the frame's file (and the sheet, last of all)
-    assert not [p_ for p_ in out.rglob("*") if ".tmp" in p_.name or ".scenesem-tmp" in p_.name]
+    # one frame's file got ENOSPC (the index or the sheet written after it may have too)
+    assert len([k for k in want if k not in after and not k.endswith(".png")]) == 1
+    assert not list(out.rglob(f"*{TEMP_TAG}*"))
     # ---------------------------------------------------------------- space back: resume to the end
     filler.unlink()
     p = start(out, tmp_path / "phase4.log", "--resume")
