@@ -27,6 +27,8 @@ command's options. Each estimate is the sum of named terms (:class:`MemoryEstima
 ``frame buffers``
     Per pixel: the mask/id pass, the film and the EXR parts (render), the block image
     and rays (encode ``visible``), the parts read back and the attribution (decode).
+``motion``
+    With the motion AOV: the neighbouring frames held beside the frame and the flow.
 ``textures``
     The decoded texels of the textures the materials sample (0 while every material
     is a constant).
@@ -80,6 +82,10 @@ PER_OBJECT = {"encode": 1200, "render": 600, "decode": 22000, "worker": 300}
 #: Per pixel: encode ``visible`` (block image, rays), the mask/id pass and its EXR part, the beauty film
 #: and its parts (on top of the mask pass), decode (parts read back, runs, attribution).
 PER_PIXEL = {"encode": 0, "encode-visible": 42, "render": 66, "beauty": 161, "decode": 75, "worker": 24}
+#: The motion AOV: the neighbours' frames it holds beside the frame (forward and backward, without the build
+#: peak) and its per-pixel flow and the neighbours' pixel-centre hits. Derived from the arrays, not measured.
+MOTION_NEIGHBOURS = 2
+MOTION_PER_PIXEL = 64
 
 
 @dataclass(frozen=True)
@@ -209,6 +215,8 @@ def estimate_render(counts: GeometryCounts, width: int, height: int, aovs, worke
     main = _common("render", counts)
     if beauty:
         main["base"] += BEAUTY_BASE
+    if "motion" in set(aovs):  # the frames before and after, held beside this one, and their flow
+        main["motion"] = int(MOTION_NEIGHBOURS * geometry_bytes(counts) / GEOMETRY_BUILD_PEAK) + MOTION_PER_PIXEL * px
     if workers <= 1:
         main["bvh"] = BVH_PER_TRIANGLE * t
         main["frame buffers"] = buffers
