@@ -38,12 +38,15 @@ STEP = (118000 // (FRAMES - 1)) / 1000  # subframes of 1..120: 0.118 for 1,000 f
 SPEC = f"1-{1 + STEP * (FRAMES - 1):.3f}x{STEP:g}"
 ARGS = ["--frames", SPEC, "--aovs", "mask,id", "--resolution", "480x270", "--workers", "2"]
 PAGE = 4096
+_STARTED: list[subprocess.Popen] = []
 
 
 def start(out: Path, log: Path, *extra: str) -> subprocess.Popen:
     """``scenesem run`` in a child process (its own session, so signals reach it alone)."""
     cmd = [sys.executable, "-m", "semantics_cli", "run", str(TABLE), "-o", str(out), *ARGS, *extra]
-    return subprocess.Popen(cmd, stdout=log.open("w"), stderr=subprocess.STDOUT, start_new_session=True)
+    proc = subprocess.Popen(cmd, stdout=log.open("w"), stderr=subprocess.STDOUT, start_new_session=True)
+    _STARTED.append(proc)
+    return proc
 
 
 def done(out: Path) -> int:
@@ -101,6 +104,11 @@ def disk(tmp_path):
     if res.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {res.stderr.decode().strip()}")
     yield mnt
+    for proc in _STARTED:  # a failed assertion must not leave a run (and its workers) behind
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    _STARTED.clear()
     subprocess.run(["umount", "-l", str(mnt)], check=False)
 
 
