@@ -39,8 +39,9 @@ def show(frame, output, prim):
 def corpus(folder, out_dir, spp, resolution):
     """Run info, encode (every method), render and decode over every stage in FOLDER.
 
-    Stages without a camera use --camera auto. Writes report.md and results.json;
-    exits 1 if any step crashed (a clear refusal is an accepted outcome).
+    Stages without a camera use --camera auto. Writes report.md and results.json,
+    both listing per stage what was approximated (its warnings, each once); exits
+    1 if any step crashed (a clear refusal is an accepted outcome).
 
     \b
     Examples:
@@ -54,6 +55,8 @@ def corpus(folder, out_dir, spp, resolution):
         for s in r.steps:
             if s.status in ("refused", "crash"):
                 click.echo(f"         {s.step}: {s.status}: {s.detail}")
+        for w in r.approximated:
+            click.echo(f"         approximated: {w}")
     click.echo(f"report: {Path(out_dir) / 'report.md'}")
     sys.exit(1 if any(r.verdict == "crash" for r in results) else 0)
 
@@ -74,8 +77,8 @@ def _parse_budgets(ctx, param, value):
 @click.argument("scene", type=click.Path(dir_okay=False), required=False)
 @click.option("--out", "out_dir", default="bench-out", show_default=True, type=click.Path(file_okay=False), help="Report folder.")
 @click.option("--section", "sections", multiple=True,
-              type=click.Choice(["encode", "coverage", "bits", "render", "denoise", "stages", "storage", "decode",
-                                 "scaling", "export", "motion", "peers"]),
+              type=click.Choice(["encode", "coverage", "bits", "render", "denoise", "dome", "stages", "storage",
+                                 "decode", "scaling", "export", "motion", "peers"]),
               help="Run only these sections (repeatable; default: all but peers).")
 @click.option("--peers", is_flag=True,
               help="Also render with Mitsuba 3 and Blender Cycles when installed (SCENESEM_BPY_PYTHON: a Python with bpy).")
@@ -94,7 +97,8 @@ def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, re
 
     Sections: encode speed and layer size; coverage methods (precision/recall
     against visible@16); bits and layout (block size, ghosts, bytes); render
-    throughput and samples/depth vs RMSE; mask storage limits found by trying;
+    throughput and samples/depth vs RMSE; a constant vs an HDRI dome (samples/s,
+    luminance vs uniform sampling); mask storage limits found by trying;
     decode time; Dask scaling; COCO export speed and memory; motion vectors
     (warp PSNR, round trip, cost beside the mask pass); optional peers.
     Baselines are measured in the same run.

@@ -9,9 +9,13 @@ within the cutoff, is ``refused``).
 For each root stage (``.usda``, ``.usdc``, ``.usd``, ``.usdz``; files that are only
 sublayered or referenced by others are still tried) the run records, per step,
 ``ok``, ``refused`` (a clear one-line ScenesemError: the stage is not usable for
-that step, which is an acceptable outcome) or ``crash`` (anything else: a bug).
-Stages without a camera use ``--camera auto``. Writes ``report.md`` and
-``results.json`` into the output folder; exits 1 if any step crashed.
+that step, which is an acceptable outcome) or ``crash`` (anything else: a bug),
+and what the pipeline approximated on the stage: the warnings of its encode and
+render, each distinct one once, those many prims share folded into one line
+(:func:`semantics_cli.model.warning_lines.summarize`). Stages without a camera
+use ``--camera auto``. Writes ``report.md`` (a table with one row per stage and
+a section listing each stage's approximations) and ``results.json`` into the
+output folder; exits 1 if any step crashed.
 
 Run as ``scenesem corpus CORPUS_DIR --out OUT_DIR [--spp 2] [--resolution 160x90]``.
 """
@@ -25,6 +29,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from semantics_cli.errors import ScenesemError
+from semantics_cli.model.warning_lines import summarize
 
 METHODS = ("bbox", "edges", "exact", "visible")
 STAGE_SUFFIXES = (".usda", ".usdc", ".usd", ".usdz")
@@ -42,6 +47,8 @@ class StepResult:
 class StageResult:
     path: str
     steps: list[StepResult] = field(default_factory=list)
+    #: what the pipeline approximated on this stage (folded warning lines of its encode and render)
+    approximated: list[str] = field(default_factory=list)
 
     @property
     def verdict(self) -> str:
@@ -75,18 +82,31 @@ def _step(result: StageResult, name: str, fn):
 
 
 def run_stage(path: Path, out: Path, spp: int, resolution: tuple[int, int]) -> StageResult:
-    from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence
-    from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
-    from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
+    """Every step on one stage; ``approximated`` gathers the warnings of the steps that ran."""
     from semantics_cli.usd.stage import StageScene
 
     res = StageResult(str(path))
     info = _step(res, "info", lambda: StageScene.open(path).info())
     if info is None:
         return res
+    raised = list(info.warnings)
+    try:
+        _run_steps(res, path, out, spp, resolution, info, raised)
+    finally:
+        res.approximated = summarize(raised)
+    return res
+
+
+def _run_steps(res: StageResult, path: Path, out: Path, spp: int, resolution: tuple[int, int], info,
+               raised: list[str]) -> None:
+    """Encode (every method), render and decode one stage into ``res``; their warnings go to ``raised``."""
+    from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence
+    from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
+    from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
+
     if info.triangles == 0:
         res.steps.append(StepResult("encode", "skipped", "no renderable triangles"))
-        return res
+        return
     camera = None if info.cameras else "auto"
     if len(info.cameras) > 1:
         camera = info.cameras[0].path
@@ -99,6 +119,7 @@ def run_stage(path: Path, out: Path, spp: int, resolution: tuple[int, int]) -> S
         rep = _step(res, f"encode:{method}", lambda m=method, p=enc_path: encode_scene(EncodeConfig(
             scene=path, output=p, camera=camera, method=m, frames=frames, resolution=resolution, bits=8)))
         if rep is not None:
+            raised.extend(rep.warnings)
             encoded[method] = enc_path
     # every encoding is rendered and decoded: an honest render verifies whatever method made its codes
     for method, enc_path in encoded.items():
@@ -107,11 +128,11 @@ def run_stage(path: Path, out: Path, spp: int, resolution: tuple[int, int]) -> S
             scene=p, output=o, spp=spp, max_depth=4, workers=1)))
         if rendered is None:
             continue
+        raised.extend(rendered.warnings)
         dec = _step(res, f"decode:{method}", lambda p=enc_path, o=pattern, m=method: decode_sequence(DecodeConfig(
             encoded=p, renders=o, output=str(work / f"{m}.####.json"))))
         if dec is not None and dec.exit_code != 0:
             res.steps[-1] = decode_verdict(res.steps[-1], dec)
-    return res
 
 
 def decode_verdict(step: StepResult, dec) -> StepResult:
@@ -125,15 +146,23 @@ def decode_verdict(step: StepResult, dec) -> StepResult:
 
 def write_report(results: list[StageResult], out: Path, root: Path) -> None:
     lines = ["# scenesem corpus run", "", f"Corpus: `{root}`", "",
-             "| stage | verdict | steps | details |", "|---|---|---|---|"]
+             "| stage | verdict | steps | approximated | details |", "|---|---|---|---|---|"]
     for r in results:
         steps = ", ".join(f"{s.step}={s.status}" for s in r.steps)
         details = "; ".join(f"{s.step}: {s.detail}" for s in r.steps if s.detail)[:400].replace("|", "/")
-        lines.append(f"| `{Path(r.path).relative_to(root)}` | {r.verdict} | {steps} | {details} |")
+        approx = f"{len(r.approximated)} warning(s)" if r.approximated else "nothing"
+        lines.append(f"| `{Path(r.path).relative_to(root)}` | {r.verdict} | {steps} | {approx} | {details} |")
     counts: dict[str, int] = {}
     for r in results:
         counts[r.verdict] = counts.get(r.verdict, 0) + 1
     lines += ["", "Verdicts: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())), ""]
+    approximated = [r for r in results if r.approximated]
+    lines += ["## What was approximated", "",
+              f"{len(approximated)} of {len(results)} stage(s) rendered with approximations, each said once:", ""]
+    for r in approximated:  # loop over stages
+        lines.append(f"- `{Path(r.path).relative_to(root)}`")
+        lines.extend(f"  - {w}" for w in r.approximated)
+    lines.append("")
     out.mkdir(parents=True, exist_ok=True)
     (out / "report.md").write_text("\n".join(lines))
     (out / "results.json").write_text(json.dumps([asdict(r) | {"verdict": r.verdict} for r in results], indent=2))
