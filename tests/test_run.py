@@ -175,7 +175,10 @@ def test_full_disk_fails_frames_cleanly(tmp_path):
     cmd = [str(Path(sys.executable).with_name("scenesem")), "run", str(TABLE), "-o", str(out), "--frames", "1-2",
            "--bits", "8", "--resolution", "96x54", "--spp", "2", "--max-depth", "3", "--workers", "1",
            "--retries", "0"]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, preexec_fn=_limit_file_size(60_000))
+    # the numpy stages: a cold numba cache would be written into the same 60 kB limit (a test of the EXR writes)
+    env = {**os.environ, "SCENESEM_KERNELS": "numpy"}
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, preexec_fn=_limit_file_size(60_000),
+                         env=env)
     assert res.returncode == 1, res.stderr
     assert "Traceback" not in res.stderr + res.stdout
     manifest = json.loads((out / "run.json").read_text())
