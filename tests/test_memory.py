@@ -192,3 +192,26 @@ def test_a_frame_that_cannot_fit_in_memory_is_refused_before_it_is_flattened(tmp
     scene = StageScene.open(tmp_path / "huge.usda")
     with pytest.raises(SceneError, match="does not fit in the .* of memory available"):
         scene.frame(0.0)
+
+
+def test_the_texture_term_is_the_cache_it_will_fill_at_most_its_budget(tmp_path, monkeypatch):
+    # a 256 x 128 RGB 8-bit map: stored as uint16 linear texels, every mip level down to 1 x 1
+    from texture_helpers import add_quad, bind, ortho_stage, textured_material, write_texture
+
+    image = tmp_path / "map.png"
+    write_texture(image, np.full((128, 256, 3), 200, np.uint8))
+    stage, path = ortho_stage(tmp_path)
+    quad = add_quad(stage, "/Quad", 0, 0, 1, 1, st=[(0, 0), (1, 0), (1, 1), (0, 1)])
+    bind(quad, textured_material(stage, "/Mat", image.name))
+    stage.Save()
+    expected, w, h = 0, 256, 128
+    while True:
+        expected += w * h * 3 * 2
+        if w == h == 1:
+            break
+        w, h = max(1, (w + 1) // 2), max(1, (h + 1) // 2)
+    assert StageScene.open(path).geometry_counts().texture_bytes == expected
+    monkeypatch.setenv("SCENESEM_TEXTURE_CACHE_MB", "0.0625")  # the cache's floor, 64 KiB: below the pyramid
+    assert StageScene.open(path).geometry_counts().texture_bytes == 1 << 16
+    untextured = balls(tmp_path / "balls.usda", 4)
+    assert StageScene.open(untextured).geometry_counts().texture_bytes == 0

@@ -211,6 +211,21 @@ def pyramid_bytes(info: ImageInfo, first_level: int = 0) -> int:
     return total
 
 
+def cache_footprint(keys, budget: int | None = None) -> int:
+    """Bytes the texture cache will hold for the images ``keys``: their pyramids, at most the budget.
+
+    For the memory estimates: only the headers are read; an unreadable image counts nothing
+    (it falls back to its constant when rendered).
+    """
+    total = 0
+    for key in dict.fromkeys(keys):  # loop over distinct images
+        try:
+            total += pyramid_bytes(read_info(key))
+        except OSError:
+            continue
+    return min(total, default_budget() if budget is None else budget)
+
+
 def read_pyramid(key: str, color_space: str = "auto", first_level: int = 0) -> MipPyramid:
     """Read an image key into a linear :class:`MipPyramid` (levels below ``first_level`` dropped).
 

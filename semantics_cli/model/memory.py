@@ -30,7 +30,8 @@ command's options. Each estimate is the sum of named terms (:class:`MemoryEstima
 ``motion``
     With the motion AOV: the neighbouring frames held beside the frame and the flow.
 ``textures``
-    The decoded texels of the textures the materials sample (0 while every material
+    The decoded texels of the textures the materials sample: their mip pyramids as the
+    per-process texture cache stores them, at most its budget (0 when every material
     is a constant).
 
 Beside the estimates, the two reads of what the machine has (:func:`physical_memory`,

@@ -47,11 +47,12 @@ import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdLux, UsdShade  # the package __init__ registered our plugin first
 
 from semantics_cli.errors import SceneError
+from semantics_cli.io.textures import cache_footprint
 from semantics_cli.model import memory as memmodel
 from semantics_cli.model import mesh as meshlib
 from semantics_cli.model import scene
 from semantics_cli.model.info import LightInfo, ObjectInfo, RenderSettings, StageInfo
-from semantics_cli.model.textures import Primvar
+from semantics_cli.model.textures import Primvar, TextureNode
 from semantics_cli.usd import camera as usdcam
 from semantics_cli.usd.curves import curves_note, merge_curve_sets
 from semantics_cli.usd.diagnostics import diagnostic_lines, tf_error_message, trap, usd_errors
@@ -404,7 +405,11 @@ class StageScene:
                     edges[i] = (int(np.count_nonzero(local.polygon_edges)) if local.polygon_edges is not None
                                 else 3 * tris[i])
             self._add_warnings(diagnostic_lines(caught))
-        return memmodel.GeometryCounts.of(tris, verts, edges, copies, len(self._table.paths))
+        materials = self._library.read(fr.time)[0]
+        keys = [key for m in materials for c in m.connections if isinstance(c.node, TextureNode)
+                for key in c.node.image.keys]  # loop over the materials' connected inputs
+        texture_bytes = cache_footprint(keys) if keys else 0
+        return memmodel.GeometryCounts.of(tris, verts, edges, copies, len(self._table.paths), texture_bytes)
 
     def _check_fits(self, groups, fr: Frame) -> None:
         """Refuse, in one line, to flatten copies whose triangles cannot fit in the memory left.
