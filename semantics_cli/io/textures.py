@@ -53,7 +53,9 @@ import numpy as np
 import OpenImageIO as oiio
 
 from semantics_cli.io.imagefile import UNASSOCIATED_ALPHA, oiio_error
+from semantics_cli.model.memory import format_size
 from semantics_cli.model.textures import ImageRequest, MipPyramid
+from semantics_cli.model.warning_lines import several
 
 #: Per-process texel budget in MiB when ``SCENESEM_TEXTURE_CACHE_MB`` is not set.
 DEFAULT_BUDGET_MB = 1024
@@ -311,7 +313,7 @@ class TextureCache:
             except OSError as exc:
                 infos[cache_key] = None
                 warnings.append(f"texture {cache_key[0]} cannot be read ({exc}); using its fallback")
-        first = self._allocate(wanted, infos, warnings)
+        first = self._allocate(wanted, infos)
         # keep the wanted entries, evict the others (least recently used first) until the new ones fit
         need = sum(pyramid_bytes(infos[k], first[k]) for k in wanted
                    if k not in self._entries and infos.get(k) is not None)
@@ -337,9 +339,16 @@ class TextureCache:
             got[cache_key] = pyramid
         for r in requests:  # loop over the requests
             out.append(got[(r.key, r.color_space)])
+        # said at every acquire that uses a reduced image (not only the one that reduced it): each frame's
+        # renderer hands its warnings on, and the session keeps each line once
+        reduced = sorted({k[0] for k, p in got.items() if p is not None and p.first_level > 0})
+        if reduced:
+            warnings.append(
+                f"textures do not fit the texture cache ({format_size(self.budget)} per process, {ENV_BUDGET}): "
+                f"the finest mip levels of {several(reduced)} are not used")
         return out, warnings
 
-    def _allocate(self, wanted, infos, warnings) -> dict[tuple[str, str], int]:
+    def _allocate(self, wanted, infos) -> dict[tuple[str, str], int]:
         """First mip level to keep of each wanted image so that all of them fit in the budget together."""
         first = {k: 0 for k in wanted}
         sizes = {}
@@ -350,7 +359,6 @@ class TextureCache:
                 sizes[k] = held.nbytes
             elif infos.get(k) is not None:
                 sizes[k] = pyramid_bytes(infos[k])
-        reduced = []
         while sizes and sum(sizes.values()) > self.budget:  # drop the largest finest level, one level at a time
             k = max(sizes, key=lambda key: sizes[key])
             info = infos.get(k)
@@ -364,14 +372,6 @@ class TextureCache:
             first[k] += 1
             sizes[k] = pyramid_bytes(info, first[k])
             self._entries.pop(k, None)  # re-read at the reduced size
-            reduced.append(k[0])
-        if reduced:
-            names = sorted(set(reduced))
-            more = f" and {len(names) - 3} more" if len(names) > 3 else ""
-            warnings.append(
-                f"textures do not fit the texture cache ({self.budget / (1 << 20):.0f} MiB per process, "
-                f"{ENV_BUDGET}): the finest mip levels of {', '.join(names[:3])}{more} are not used"
-            )
         return first
 
 

@@ -276,10 +276,14 @@ def parse_size(text: str) -> int:
 
 
 def format_size(n: int | float) -> str:
-    """Bytes as ``812 MiB`` / ``3.2 GiB``."""
+    """Bytes as ``3.2 GiB`` / ``812 MiB`` / ``64 KiB`` / ``512 bytes``."""
     if n >= GIB:
         return f"{n / GIB:.1f} GiB"
-    return f"{n / MIB:.0f} MiB"
+    if n >= MIB:
+        return f"{n / MIB:.0f} MiB"
+    if n >= 1024:
+        return f"{n / 1024:.0f} KiB"
+    return f"{int(n)} bytes"
 
 
 def default_limit(physical: int, share_of: int = 1) -> int:

@@ -40,6 +40,20 @@ def shape(line: str) -> str:
     return _NUMBER.sub("#", text)
 
 
+def several(names, named: int = NAMED) -> str:
+    """``"A"``, ``"A, B and C"``, ``"A, B, C and 4 more"``: the names a per-stage line gives (the first ``named``).
+
+    For the lines that name every prim one approximation concerns (the stage's BasisCurves, the materials
+    rendered as glass, the textures a cache reduced), as :func:`summarize` names the prims of a folded line.
+    """
+    names = list(dict.fromkeys(str(n) for n in names))
+    if not names:
+        return ""
+    if len(names) <= named:
+        return names[0] if len(names) == 1 else ", ".join(names[:-1]) + f" and {names[-1]}"
+    return ", ".join(names[:named]) + f" and {len(names) - named} more"
+
+
 def split_subject(line: str) -> tuple[str | None, str]:
     """``("/World/A", "rest")`` for ``"/World/A: rest"``; ``(None, line)`` when the line does not start with a path."""
     m = _SUBJECT.match(line)

@@ -91,6 +91,11 @@ class Presence:
                 if texture_nodes(frame):
                     self._shading.textures = FrameTextures(frame)
 
+    @property
+    def warnings(self) -> list[str]:
+        """The opacity textures' warnings (images the texture cache reduced or could not read)."""
+        return self._shading.warnings if self._shading is not None else []
+
     def objects(self, frame: FrameScene) -> np.ndarray:
         """(k,) bool: objects with at least one cut-out or coverage triangle."""
         k = frame.num_objects

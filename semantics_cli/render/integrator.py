@@ -198,7 +198,7 @@ def render_frame(
         ctx = FrameContext(frame, camera, config, accel)
         for tile in tiles:  # loop over tiles
             sink(trace_tile(ctx, tile))
-        warnings = ctx.lights.warnings
+        warnings = ctx.warnings
     arrays = film.result(object_masks)
     seconds = time.perf_counter() - t_start
     samples = camera.width * camera.height * config.spp if config.aovs & BEAUTY_AOVS else 0

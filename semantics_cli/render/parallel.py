@@ -75,7 +75,7 @@ def _worker_main(worker_id: int, inbox, outbox, backend: str) -> None:
                     accel = make_accelerator(None, backend)
                 accel.update(frame)
                 ctx = FrameContext(frame, camera, config, accel)
-                outbox.put(("ready", worker_id, job, ctx.lights.warnings, accel.static_builds))
+                outbox.put(("ready", worker_id, job, ctx.warnings, accel.static_builds))
             elif msg[0] == "task":
                 _, job, number, tile = msg
                 outbox.put(("ok", worker_id, job, number, trace_tile(ctx, tile)))
@@ -201,7 +201,7 @@ class RenderPool:
         """Trace ``tiles`` of one frame, handing each ``TileOutput`` to ``sink`` as it completes.
 
         ``accel`` is shared by thread workers (the pool keeps its own when None);
-        worker processes always use their own. Returns the frame's light warnings.
+        worker processes always use their own. Returns the frame's warnings (``FrameContext.warnings``).
         """
         if not self.started:
             self._start()
@@ -218,7 +218,7 @@ class RenderPool:
         ctx = FrameContext(frame, camera, config, accel)
         for output in self._executor.map(functools.partial(trace_tile, ctx), tiles):
             sink(output)
-        return ctx.lights.warnings
+        return ctx.warnings
 
     def _get(self):
         while True:

@@ -102,6 +102,19 @@ class FrameContext:
             t = self.table
             self.surface_rows = kernels.pack_surfaces(t.p0, t.e1, t.e2, t.ng, t.n0, t.dn1, t.dn2, t.offset)
 
+    @property
+    def warnings(self) -> tuple[str, ...]:
+        """What rendering this frame approximates beyond the stage's own warnings: the lights' (ignored
+        features, the fallback dome) and the textures' (images the cache reduced or could not read, for the
+        BSDF inputs and for the cut-outs' opacity alike), each line once."""
+        lines = list(self.lights.warnings)
+        if self.shading is not None:
+            lines.extend(self.shading.warnings)
+        presence = getattr(self.accel, "presence", None)
+        if presence is not None:
+            lines.extend(presence.warnings)
+        return tuple(dict.fromkeys(lines))
+
 
 
 def camera_cone(camera: Camera) -> tuple[float, float]:

@@ -38,6 +38,7 @@ from pxr import UsdGeom  # the package __init__ registered our plugin first
 
 from semantics_cli.model import curves as curvelib
 from semantics_cli.model.scene import CurveSet
+from semantics_cli.model.warning_lines import several
 
 __all__ = [
     "CURVES_ATTRS",
@@ -108,8 +109,7 @@ def curves_note(kinds, names, tolerance: float) -> list[str]:
     curves = [n for k, n in zip(kinds, names, strict=True) if k == "BasisCurves"]  # loop over source prims
     if not curves:
         return []
-    more = f" and {len(curves) - 1} more" if len(curves) > 1 else ""
-    return [f"{curves[0]}{more}: BasisCurves are drawn as tessellated tubes ({curvelib.tube_sides(tolerance)} "
+    return [f"{several(curves)}: BasisCurves are drawn as tessellated tubes ({curvelib.tube_sides(tolerance)} "
             f"sides; two-sided ribbons where normals are authored), each side of the silhouette within "
             f"{100 * tolerance:g} % of the curve's width of the true one (sub-pixel for curves narrower than "
             f"{1 / tolerance:g} pixels)"]
