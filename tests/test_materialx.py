@@ -120,8 +120,11 @@ def test_unmapped_inputs_and_nodes_are_named_in_one_warning(tmp_path):
     glass, gsurf = _mtlx_material(stage, "/Glass")
     gsurf.CreateInput("transmission", Sdf.ValueTypeNames.Float).Set(1.0)
     gsurf.CreateInput("specular_IOR", Sdf.ValueTypeNames.Float).Set(1.33)
+    gsurf.CreateInput("specular_roughness", Sdf.ValueTypeNames.Float).Set(0.0)  # smooth: as rendered
+    haze, hsurf = _mtlx_material(stage, "/Haze")  # half transmissive, MaterialX's default roughness 0.2
+    hsurf.CreateInput("transmission", Sdf.ValueTypeNames.Float).Set(0.5)
     warnings: list[str] = []
-    (m, g), _ = read_materials(stage, ["/M", "/Glass"], 0.0, warnings)
+    (m, g, h), _ = read_materials(stage, ["/M", "/Glass", "/Haze"], 0.0, warnings)
     named = [w for w in warnings if w.startswith("/M:")]
     assert len(named) == 1
     for word in ("sheen", "subsurface", "metalness", "ND_noise2d_float"):
@@ -130,6 +133,9 @@ def test_unmapped_inputs_and_nodes_are_named_in_one_warning(tmp_path):
     np.testing.assert_allclose(m.diffuse_color, (0.8, 0.8, 0.8))  # the MaterialX defaults: base 0.8, colour 1
     assert g.is_dielectric and abs(g.ior - 1.33) < 1e-6
     assert not [w for w in warnings if w.startswith("/Glass")]
+    # rendered as clear smooth glass all the same: said, with the values that were not rendered
+    (hazy,) = [w for w in warnings if w.startswith("/Haze:")]
+    assert h.is_dielectric and "transmission 0.5 (rendered as 1" in hazy and "specular_roughness 0.2" in hazy
 
 
 def test_mtlx_usdpreviewsurface_and_usduvtexture_nodes(tmp_path):

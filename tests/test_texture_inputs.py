@@ -208,7 +208,7 @@ def test_occlusion_and_displacement_are_named_in_one_warning(tmp_path):
     warnings: list[str] = []
     read_materials(stage, ["/A", "/B"], 0.0, warnings)
     named = [w for w in warnings if "occlusion" in w]
-    assert len(named) == 1 and "displacement" in named[0] and "/A and 1 more" in named[0]
+    assert len(named) == 1 and "displacement" in named[0] and "/A and /B: " in named[0]
 
 
 @needs_corpus

@@ -16,7 +16,8 @@ Surfaces (:data:`SURFACES`):
   (the metallic workflow's F0), ``coat`` / ``coat_roughness`` (the clearcoat
   layer), emission ``emission * emission_color``, ``opacity`` (its mean, as
   coverage: MaterialX opacity is alpha), ``transmission`` > 0 as a smooth
-  clear dielectric of index ``specular_IOR``, ``normal`` from an
+  clear dielectric of index ``specular_IOR`` (a transmission below 1, or a
+  rough one, is named in the warning), ``normal`` from an
   ``ND_normalmap`` of an image. The MaterialX defaults apply where unauthored
   (base 0.8, base_color 1, specular_roughness 0.2, specular_IOR 1.5, coat_roughness 0.1,
   emission_color 1, opacity 1). Inputs the BSDF has no counterpart for (specular weight or colour other than 1,
@@ -302,6 +303,10 @@ def read_surface(shader: UsdShade.Shader, path: str, tc: Usd.TimeCode, notes: li
     if transmission_c is not None:
         unsupported.append("a connected transmission (taken as its constant)")
     glass = transmission[0] > 0.0
+    if 0.0 < transmission[0] < 1.0:
+        unsupported.append(f"transmission {transmission[0]:g} (rendered as 1: clear glass)")
+    if glass and scalars["roughness"] > 0.0:
+        unsupported.append(f"specular_roughness {scalars['roughness']:g} of the transmission (the glass is smooth)")
     normal = shader.GetInput("normal")
     if normal:
         got = reader.connection(normal, "normal")

@@ -16,8 +16,11 @@ node's authored ``inputs:fallback`` (the channel its connected output names),
 else the value authored on the surface input itself, else the default. An
 input driven by anything else falls back to that constant, and a warning says
 so. ``occlusion`` and ``displacement`` are not rendered: one warning names the
-materials that author them. Surface shaders with a MaterialX id (``ND_*``) are
-mapped by :mod:`semantics_cli.usd.materialx`. Nothing here raises on odd
+materials that author them; a constant ``opacity`` below 1 without
+``opacityThreshold`` is rendered as smooth clear glass of the material's
+``ior`` (``Material.is_dielectric``): one warning names those materials.
+Surface shaders with a MaterialX id (``ND_*``) are mapped by
+:mod:`semantics_cli.usd.materialx`. Nothing here raises on odd
 shading networks.
 
 Lights: every active, visible (inherited visibility at the time) UsdLux
@@ -41,6 +44,7 @@ import numpy as np
 from pxr import Gf, Sdr, Usd, UsdGeom, UsdLux, UsdShade  # the package __init__ registered our plugin first
 
 from semantics_cli.model.scene import Light, Material
+from semantics_cli.model.warning_lines import several
 from semantics_cli.usd.dome import dome_texture, pole_offset
 from semantics_cli.usd.network import NetworkReader, shader_id
 
@@ -176,6 +180,17 @@ def _resolve_input(shader: UsdShade.Shader, name: str, default, time: Usd.TimeCo
     return _convert(name, value if value is not None else default), None
 
 
+def glass_warning(materials: Sequence[str]) -> str:
+    """The one line naming the UsdPreviewSurface materials a constant opacity below 1 turns into glass.
+
+    UsdPreviewSurface's opacity is translucency (Storm blends such surfaces with what lies behind them);
+    scenesem renders it as a smooth clear dielectric of the material's ior (``Material.is_dielectric``).
+    """
+    return (f"{several(materials)}: a constant opacity below 1 (without opacityThreshold) is rendered as smooth "
+            "clear glass of the material's ior: not as partial coverage, not tinted by diffuseColor, not blurred "
+            "by roughness")
+
+
 def _authors(shader: UsdShade.Shader, name: str) -> bool:
     """Whether a surface input is authored (a value or a connection)."""
     inp = shader.GetInput(name)
@@ -245,6 +260,7 @@ def read_materials(
     materials: list[Material] = []
     row_of: dict[str, int] = {}
     unrendered: list[str] = []
+    glass: list[str] = []  # UsdPreviewSurfaces whose constant opacity below 1 makes them glass
     for path in dict.fromkeys(p for p in material_paths if p):  # loop over distinct materials
         prim = stage.GetPrimAtPath(path)
         if not prim or not prim.IsA(UsdShade.Material):
@@ -268,11 +284,14 @@ def read_materials(
             material = read_material(shader, path, tc, defaults, notes, reader)
             if any(_authors(shader, name) for name in _NOT_RENDERED):
                 unrendered.append(path)
+            if material.is_dielectric:
+                glass.append(path)
         row_of[path] = len(materials)
         materials.append(material)
     if unrendered:
-        more = f" and {len(unrendered) - 1} more" if len(unrendered) > 1 else ""
-        notes.append(f"{unrendered[0]}{more}: inputs:occlusion and inputs:displacement are not rendered")
+        notes.append(f"{several(unrendered)}: inputs:occlusion and inputs:displacement are not rendered")
+    if glass:
+        notes.append(glass_warning(glass))
     index = np.array([row_of.get(p, -1) if p else -1 for p in material_paths], dtype=np.int32)
     return tuple(materials), index
 
