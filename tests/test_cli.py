@@ -6,7 +6,7 @@ from click.testing import CliRunner
 from semantics_cli.cli.app import cli
 from tests.conftest import TABLE
 
-COMMANDS = ["info", "example", "encode", "render", "decode", "show", "run", "bench", "corpus"]
+COMMANDS = ["info", "example", "encode", "render", "decode", "show", "run", "bench", "corpus", "export"]
 
 
 @pytest.fixture
@@ -24,6 +24,13 @@ def test_top_level_help(runner):
 @pytest.mark.parametrize("command", COMMANDS)
 def test_every_command_has_help_with_examples(runner, command):
     res = runner.invoke(cli, [command, "--help"])
+    assert res.exit_code == 0, res.output
+    assert "Examples:" in res.output and f"scenesem {command}" in res.output
+
+
+@pytest.mark.parametrize("command", ["export coco", "export flow"])
+def test_every_subcommand_has_help_with_examples(runner, command):
+    res = runner.invoke(cli, [*command.split(), "--help"])
     assert res.exit_code == 0, res.output
     assert "Examples:" in res.output and f"scenesem {command}" in res.output
 
@@ -90,3 +97,50 @@ def test_frames_outside_the_stage_range_warn_once(runner, tmp_path):
     assert len(warns) == 1 and authored in warns[0] and "1 of 2 frame(s) (121)" in warns[0]
     res = runner.invoke(cli, ["encode", str(TABLE), "-o", str(enc), "--frames", "1,120", *small])
     assert res.exit_code == 0 and "outside the stage's" not in res.stderr
+
+
+# ------------------------------------------------------------------ the options and commands added with motion, memory
+@pytest.mark.parametrize("command", ["render", "run"])
+@pytest.mark.parametrize("step", ["0", "-1", "nan", "inf", "one"])
+def test_a_motion_step_that_is_not_a_positive_number_is_a_usage_error(runner, tmp_path, command, step):
+    out = ["-o", str(tmp_path / ("r.####.exr" if command == "render" else "run"))]
+    res = runner.invoke(cli, [command, str(TABLE), *out, "--aovs", "mask,id,motion", "--motion-step", step])
+    assert res.exit_code == 2 and "--motion-step" in res.output and "Traceback" not in res.output
+    assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("size", ["0", "-3G", "3X", "G"])
+def test_a_memory_limit_that_is_not_a_size_is_a_usage_error(runner, tmp_path, size):
+    for command, out in (("encode", "e.usda"), ("render", "r.####.exr"), ("run", "run")):
+        res = runner.invoke(cli, [command, str(TABLE), "-o", str(tmp_path / out), "--max-memory", size])
+        assert res.exit_code == 2 and "--max-memory" in res.output and "Traceback" not in res.output, res.output
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_tiny_memory_limit_refuses_in_one_line_naming_it(runner, tmp_path):
+    res = runner.invoke(cli, ["render", str(TABLE), "-o", str(tmp_path / "r.####.exr"), "--frames", "1",
+                              "--max-memory", "1K", "--workers", "1"])
+    _one_line_error(res)
+    assert "more than the memory limit of 1 KiB (--max-memory 1 KiB)" in res.output  # not "0 MiB"
+    assert not any(tmp_path.iterdir())
+
+
+def test_example_refuses_bad_destinations_in_one_line(runner, tmp_path):
+    for name in ("table", "table-orbit", "dome"):
+        _one_line_error(runner.invoke(cli, ["example", name, "-o", str(tmp_path / "missing" / "x.usda")]))
+        _one_line_error(runner.invoke(cli, ["example", name, "-o", str(tmp_path / "x.txt")]))
+    assert not any(tmp_path.iterdir())
+    assert runner.invoke(cli, ["example", "nope", "-o", str(tmp_path / "x.usda")]).exit_code == 2
+
+
+def test_export_flow_refuses_sources_without_motion_in_one_line_writing_nothing(runner, tmp_path):
+    _one_line_error(runner.invoke(cli, ["export", "flow", str(tmp_path / "nope"), "-o", str(tmp_path / "f")]))
+    enc, renders, sem = tmp_path / "t.usda", str(tmp_path / "r" / "t.####.exr"), str(tmp_path / "s" / "t.####.json")
+    for args in (["encode", str(TABLE), "-o", str(enc), "--frames", "1", "--resolution", "32x18"],
+                 ["render", str(enc), "-o", renders, "--aovs", "mask,id", "--workers", "1"],
+                 ["decode", str(enc), renders, "-o", sem]):
+        assert runner.invoke(cli, args).exit_code == 0
+    res = runner.invoke(cli, ["export", "flow", sem, "-o", str(tmp_path / "f")])
+    _one_line_error(res)
+    assert "motion AOV" in res.output and "--aovs ...,motion" in res.output
+    assert not (tmp_path / "f").exists()

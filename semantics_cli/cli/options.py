@@ -9,6 +9,7 @@ input (one line on stderr, never a traceback; ``SCENESEM_DEBUG=1`` shows it);
 from __future__ import annotations
 
 import functools
+import math
 import os
 import sys
 from pathlib import Path
@@ -122,6 +123,13 @@ def parse_memory(ctx, param, value):
         raise click.BadParameter(str(exc)) from None
 
 
+def check_motion_step(ctx, param, value):
+    """``--motion-step``: a finite number of time codes above 0."""
+    if not (math.isfinite(value) and value > 0):
+        raise click.BadParameter(f"{value} is not a positive, finite number of time codes (e.g. 1 or 0.5)")
+    return value
+
+
 def parse_aovs(ctx, param, value):
     """``--aovs``: a comma-separated list of AOV kinds, as a tuple."""
     return tuple(a.strip() for a in value.split(",") if a.strip())
@@ -180,7 +188,7 @@ render_options = _stack(
     click.option("--aovs", "aov_kinds", default=",".join(DEFAULT_AOV_KINDS), show_default=True, callback=parse_aovs,
                  help="Comma-separated AOVs: " + ",".join(AOV_KINDS) + " (motion: forward/backward flow and "
                       "occlusion in pixels, x right, y down, in the aux part)."),
-    click.option("--motion-step", default=1.0, show_default=True, type=click.FloatRange(0.0, min_open=True),
+    click.option("--motion-step", default=1.0, show_default=True, type=float, callback=check_motion_step,
                  help="Time codes from a frame to the neighbours its motion AOV goes to (t - S and t + S); a "
                       "neighbour outside the stage's authored range is held: that side's flow is 0."),
     click.option("--denoise", is_flag=True,

@@ -18,9 +18,10 @@ that is not held (the neighbour t +/- step exists):
 
 ``<name>`` is the semantics JSON's name without ``.json``. Frames that did not
 verify are skipped unless ``include_unverified``, and so are frames rendered
-without the motion AOV; the summary counts both. Every file is written
-atomically and ``flow.json`` last; ``DIR`` must be new, empty or an earlier
-flow export.
+without the motion AOV; the summary counts both. A source none of whose
+frames has the motion AOV is refused in one line, and nothing is written.
+Every file is written atomically and ``flow.json`` last; ``DIR`` must be
+new, empty or an earlier flow export.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ from semantics_cli.tools.export.tonemap import tonemap_srgb8
 __all__ = ["FlowConfig", "FlowReport", "export_flow"]
 
 MANIFEST = "flow.json"
+_NO_MOTION = "frame(s) rendered without the motion AOV"
 _DIRS = {"forward": "forward", "backward": "backward"}
 
 
@@ -111,11 +113,21 @@ def export_flow(cfg: FlowConfig, progress=None) -> FlowReport:
     _check_output(out)
     refs, failed = semantics_files(cfg.source)
     report = FlowReport(out, failed_in_run=failed)
-    for sub in ("images", *_DIRS.values()):  # the dataset's folders
-        try:
-            (out / sub).mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise OutputError(f"{out / sub}: cannot create ({exc.strerror})") from None
+    made: list[Path] = []  # the dataset's folders, made when the first frame with flow is written
+
+    def folder(sub: str) -> Path:
+        if not made:
+            for name in ("images", *_DIRS.values()):  # the dataset's folders
+                try:
+                    (out / name).mkdir(parents=True, exist_ok=True)
+                except OSError as exc:
+                    raise OutputError(f"{out / name}: cannot create ({exc.strerror})") from None
+            made.append(out)
+        return out / sub
+
+    def skip(why: str) -> None:
+        report.skipped[why] = report.skipped.get(why, 0) + 1
+
     if progress:
         progress(0, total=len(refs))
     records: list[dict] = []
@@ -125,12 +137,10 @@ def export_flow(cfg: FlowConfig, progress=None) -> FlowReport:
         if progress:
             progress(1)
         if frame.status != "verified" and not cfg.include_unverified:
-            report.skipped[f"{frame.status} frame(s) (pass --include-unverified)"] = \
-                report.skipped.get(f"{frame.status} frame(s) (pass --include-unverified)", 0) + 1
+            skip(f"{frame.status} frame(s) (pass --include-unverified)")
             continue
         if not frame.has_flow:
-            report.skipped["frame(s) rendered without the motion AOV"] = \
-                report.skipped.get("frame(s) rendered without the motion AOV", 0) + 1
+            skip(_NO_MOTION)
             continue
         name = _name(frame)
         fwd_time, bwd_time = frame.flow_times
@@ -140,7 +150,7 @@ def export_flow(cfg: FlowConfig, progress=None) -> FlowReport:
             except DatasetError:
                 rgb = None
             if rgb is not None:
-                image = out / "images" / f"{name}.png"
+                image = folder("images") / f"{name}.png"
                 write_png(image, tonemap_srgb8(rgb, cfg.tonemap, cfg.exposure))
                 images[_key(frame.frame)] = _rel(image, out)
         for direction, flow, occluded, to in (("forward", frame.flow_fwd, frame.occluded_fwd, fwd_time),
@@ -148,8 +158,8 @@ def export_flow(cfg: FlowConfig, progress=None) -> FlowReport:
             if to is None:
                 report.held += 1
                 continue
-            flo = out / _DIRS[direction] / f"{name}.flo"
-            occ = out / _DIRS[direction] / f"{name}.occ.png"
+            flo = folder(_DIRS[direction]) / f"{name}.flo"
+            occ = folder(_DIRS[direction]) / f"{name}.occ.png"
             write_flo(flo, flow)
             write_png(occ, np.where(occluded, 255, 0).astype(np.uint8))
             records.append({
@@ -160,6 +170,10 @@ def export_flow(cfg: FlowConfig, progress=None) -> FlowReport:
             report.pairs += 1
         report.frames += 1
         frame.release()
+    if not made and report.skipped.get(_NO_MOTION):
+        raise DatasetError(f"{cfg.source}: none of its {len(refs)} frame(s) was rendered with the motion AOV "
+                           "(render or run with --aovs ...,motion); nothing written")
+    folder("images")  # a source whose frames are all held or skipped still gets its (empty) dataset
     for rec in records:  # loop over pairs
         rec["image"] = images.get(_key(rec["frame"]))
         rec["image_to"] = images.get(_key(rec["to"]))
