@@ -28,9 +28,15 @@ OPTS = dict(frames=FRAMES, encode=dict(bits=8, resolution=(96, 54)), render=dict
 pytestmark = pytest.mark.skipif(not DASK.exists(), reason="dask CLI not installed")
 
 
+#: A texture cache of 64 KiB per process (the least it takes): the approximating stage's one texture does not fit
+#: (the bundled table has none, so the other runs are not touched)
+SMALL_TEXTURE_CACHE = {"SCENESEM_TEXTURE_CACHE_MB": "0.0625"}
+
+
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     c = Cluster(tmp_path_factory.mktemp("dask"))
+    c.env.update(SMALL_TEXTURE_CACHE)  # the workers' environment
     c.add_worker("a")
     c.add_worker("b")
     c.wait_workers(2)
@@ -336,12 +342,18 @@ def test_warm_up_imports_the_task_code_on_local_workers_only():
 def _approximating_stage(path: Path) -> Path:
     """A stage (built with the USD API) whose reading and rendering approximate several things.
 
-    Stage reading (the encode, in the main process): three meshes whose normals do not fit them.
+    Stage reading (the encode, in the main process): three meshes whose normals do not fit them, BasisCurves
+    (tessellated), a UsdPreviewSurface of constant opacity 0.5 (glass), a MaterialX standard_surface with sheen
+    (not rendered), a mesh whose skinning UsdSkel would refuse (rest pose).
     Rendering (the workers): the camera's depth of field, four lights with shaping, a light-linked light,
-    a textured rect light, an unsupported cylinder light and a dome whose texture is an angular map.
-    Time range 1..2.
+    a textured rect light, an unsupported cylinder light, a dome whose texture is an angular map, a texture
+    that does not fit a 64 KiB texture cache (:data:`SMALL_TEXTURE_CACHE`) and 34 stacked cut-out layers
+    (more than the 32 a ray crosses). Time range 1..2.
     """
-    from pxr import Gf, Usd, UsdGeom, UsdLux  # the schema plugin is registered (pipeline.run imported usd)
+    import numpy as np
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, UsdSkel  # the schema plugin is registered already
+
+    from semantics_cli.io.images import write_png
 
     stage = Usd.Stage.CreateNew(str(path))
     stage.SetStartTimeCode(1)
@@ -374,34 +386,105 @@ def _approximating_stage(path: Path) -> Path:
     sky = UsdLux.DomeLight.Define(stage, "/World/Sky")
     sky.CreateTextureFileAttr("probe.exr")
     sky.CreateTextureFormatAttr(UsdLux.Tokens.angular)
+
+    def quad(name, x0, y0, x1, y1, z=0.0):
+        m = UsdGeom.Mesh.Define(stage, f"/World/{name}")
+        m.CreatePointsAttr([(x0, y0, z), (x1, y0, z), (x1, y1, z), (x0, y1, z)])
+        m.CreateFaceVertexCountsAttr([4])
+        m.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+        m.CreateSubdivisionSchemeAttr("none")
+        return m
+
+    def preview(name, **inputs):
+        mat = UsdShade.Material.Define(stage, f"/World/Looks/{name}")
+        surf = UsdShade.Shader.Define(stage, f"/World/Looks/{name}/Surface")
+        surf.CreateIdAttr("UsdPreviewSurface")
+        for key, value in inputs.items():
+            surf.CreateInput(key, Sdf.ValueTypeNames.Float).Set(value)
+        mat.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
+        return mat, surf
+
+    def bind(prim, mat):
+        UsdShade.MaterialBindingAPI.Apply(prim.GetPrim()).Bind(mat)
+
+    curves = UsdGeom.BasisCurves.Define(stage, "/World/Hair")  # tessellated
+    curves.CreatePointsAttr([(-1.5, -1.2, 0), (-0.5, -1.0, 0), (0.5, -1.2, 0), (1.5, -1.0, 0)])
+    curves.CreateCurveVertexCountsAttr([4])
+    curves.CreateTypeAttr(UsdGeom.Tokens.cubic)
+    curves.CreateBasisAttr(UsdGeom.Tokens.bspline)
+    curves.CreateWidthsAttr([0.05])
+    curves.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+    glass, _ = preview("Frosted", opacity=0.5)  # a constant opacity below 1: rendered as glass
+    bind(quad("Pane", -1.6, 0.6, -1.0, 1.2), glass)
+    mtlx = UsdShade.Material.Define(stage, "/World/Looks/Velvet")  # MaterialX with a sheen it cannot render
+    surf = UsdShade.Shader.Define(stage, "/World/Looks/Velvet/Surface")
+    surf.CreateIdAttr("ND_standard_surface_surfaceshader")
+    surf.CreateInput("sheen", Sdf.ValueTypeNames.Float).Set(0.7)
+    surf.CreateOutput("out", Sdf.ValueTypeNames.Token)
+    mtlx.CreateSurfaceOutput("mtlx").ConnectToSource(surf.ConnectableAPI(), "out")
+    bind(quad("Cushion", -0.3, 0.6, 0.3, 1.2), mtlx)
+    UsdSkel.Root.Define(stage, "/World/Rig")  # a binding UsdSkel refuses: three influences for four points
+    skel = UsdSkel.Skeleton.Define(stage, "/World/Rig/Skel")
+    skel.CreateJointsAttr(["root"])
+    skel.CreateBindTransformsAttr([Gf.Matrix4d(1)])
+    skel.CreateRestTransformsAttr([Gf.Matrix4d(1)])
+    flag = quad("Rig/Flag", 1.0, -0.9, 1.4, -0.5)
+    binding = UsdSkel.BindingAPI.Apply(flag.GetPrim())
+    binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+    binding.CreateJointIndicesPrimvar(False, 1).Set([0, 0, 0])
+    binding.CreateJointWeightsPrimvar(False, 1).Set([1.0, 1.0, 1.0])
+    texels = np.random.default_rng(7).integers(0, 256, (256, 256, 3), dtype=np.uint8)  # 0.5 MiB as a pyramid
+    write_png(path.parent / "wood.png", texels)
+    wood, wsurf = preview("Wood")
+    tex = UsdShade.Shader.Define(stage, "/World/Looks/Wood/Tex")
+    tex.CreateIdAttr("UsdUVTexture")
+    tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set("wood.png")
+    tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+    wsurf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(tex.ConnectableAPI(), "rgb")
+    board = quad("Board", 0.6, 0.6, 1.2, 1.2)
+    UsdGeom.PrimvarsAPI(board).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex).Set(
+        [(0, 0), (1, 0), (1, 1), (0, 1)])
+    bind(board, wood)
+    leaf, _ = preview("Leaf", opacity=0.0, opacityThreshold=0.5)  # absent everywhere: every ray goes on
+    for i in range(34):  # more layers than a ray crosses
+        bind(quad(f"Layers/Leaf{i:02d}", -1.7, -1.3, -1.2, -0.8, z=0.05 * i), leaf)
     stage.GetRootLayer().Save()
     return path
 
 
-#: (what each expected warning line contains, whether it is a folded line): in the order they are shown
+#: (what each expected warning line contains, when it is said: 0 before any work, 1 the stage read by the encode,
+#: 2 the workers' renders), in the order they are shown
 _EXPECTED = [
-    ("lie outside the stage's time range 1..2", False),  # --frames 1-3 on a 1..2 stage, before any work
+    ("lie outside the stage's time range 1..2", 0),  # --frames 1-3 on a 1..2 stage
     ("3 prims: 2 vertex normals do not fit the mesh: normals computed instead "
-     "(/World/Quad0, /World/Quad1, /World/Quad2)", True),  # the stage read by the encode
-    ("/World/Cam: fStop 2.8 (depth of field) is not rendered", False),  # the workers' renders from here on
+     "(/World/Quad0, /World/Quad1, /World/Quad2)", 1),  # folded
+    ("/World/Hair: BasisCurves are drawn as tessellated tubes", 1),
+    ("/World/Looks/Frosted: a constant opacity below 1 (without opacityThreshold) is rendered as smooth clear "
+     "glass", 1),
+    ("/World/Looks/Velvet: MaterialX ND_standard_surface_surfaceshader inputs not rendered: sheen", 1),
+    ("/World/Rig/Flag: 3 joint influences for 4 points: skinning not applied (rest pose)", 1),
+    ("/World/Cam: fStop 2.8 (depth of field) is not rendered", 2),
     ("4 prims: light shaping (cone, focus, IES) is not supported; ignored (/World/Spot0, /World/Spot1, "
-     "/World/Spot2 and 1 more)", True),
-    ("/World/Linked: light linking is not supported", False),
-    ("/World/Panel: rect light texture is not supported", False),
-    ("/World/Tube: CylinderLight lights are not supported; ignored", False),
-    ("/World/Sky: dome texture 'probe.exr' has inputs:texture:format 'angular', which is not supported", False),
+     "/World/Spot2 and 1 more)", 2),  # folded
+    ("/World/Linked: light linking is not supported", 2),
+    ("/World/Panel: rect light texture is not supported", 2),
+    ("/World/Tube: CylinderLight lights are not supported; ignored", 2),
+    ("/World/Sky: dome texture 'probe.exr' has inputs:texture:format 'angular', which is not supported", 2),
+    ("textures do not fit the texture cache (64 KiB per process, SCENESEM_TEXTURE_CACHE_MB): the finest mip "
+     "levels of ", 2),
+    ("some rays crossed more than 32 cut-out or coverage layers: each kept its hit on the last of them", 2),
 ]
 
 
 def _check_lines(lines: list[str], ordered: bool) -> None:
-    """Each expected warning exactly once among ``lines`` (in the expected order when ``ordered``)."""
-    at = []
-    for text, _ in _EXPECTED:
+    """Each expected warning exactly once among ``lines`` (phase by phase when ``ordered``)."""
+    at = {}
+    for text, phase in _EXPECTED:
         hits = [i for i, line in enumerate(lines) if text in line]
         assert len(hits) == 1, (text, lines)
-        at.append(hits[0])
-    if ordered:
-        assert at[:2] == [0, 1] and at[1] < min(at[2:]), lines
+        at.setdefault(phase, []).append(hits[0])
+    if ordered:  # what the plan says, then what reading the stage approximated, then what rendering did
+        assert max(at[0]) < min(at[1]) and max(at[1]) < min(at[2]), lines
 
 
 def test_run_says_every_approximation_once_on_the_console_and_in_run_json(cluster, tmp_path):
@@ -427,11 +510,13 @@ def test_run_says_every_approximation_once_on_the_console_and_in_run_json(cluste
     assert all("warnings" not in f for f in manifest["frames"])
 
 
-def test_render_says_the_same_approximations_once(tmp_path):
+def test_render_says_the_same_approximations_once(tmp_path, monkeypatch):
     from click.testing import CliRunner
 
     from semantics_cli.cli.app import cli
 
+    for key, value in SMALL_TEXTURE_CACHE.items():
+        monkeypatch.setenv(key, value)
     scene = _approximating_stage(tmp_path / "approx.usda")
     res = CliRunner().invoke(cli, ["render", str(scene), "-o", str(tmp_path / "r.####.exr"), "--frames", "1-3",
                                    "--resolution", "32x24", "--spp", "1", "--max-depth", "2", "--workers", "1"])

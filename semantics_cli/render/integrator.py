@@ -221,8 +221,8 @@ def render_frame(
     )
     if totals.cutout_exhausted:
         warnings = tuple(warnings) + (
-            f"some rays crossed more than {MAX_LAYERS} cut-out or coverage layers: their {MAX_LAYERS}th was "
-            "kept as their hit",)
+            f"some rays crossed more than {MAX_LAYERS} cut-out or coverage layers: each kept its hit on the last "
+            "of them (layers past it are not seen)",)
     return RenderResult(
         beauty=arrays.get("beauty"),
         object_id=arrays.get("object_id"),
