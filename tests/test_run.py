@@ -351,7 +351,7 @@ def _approximating_stage(path: Path) -> Path:
     (more than the 32 a ray crosses). Time range 1..2.
     """
     import numpy as np
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, UsdSkel  # the schema plugin is registered already
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, UsdSkel  # our plugin is registered: see imports
 
     from semantics_cli.io.images import write_png
 
