@@ -62,7 +62,7 @@ def test_car_kit_subset_materials_show_their_colour_textures():
     """MiniCarKit: every GeomSubset binds a material whose diffuseColor is a 32x32 single-colour JPEG."""
     import OpenImageIO as oiio
 
-    from semantics_cli.io.textures import srgb_to_linear
+    from semantics_cli.io.source_images import srgb_to_linear
 
     st = StageScene.open(CORPUS / "usdwg_MiniCarKit" / "USD_Mini_Car_Kit" / "assets" / "vehicles"
                          / "vehicleVariants.usda")

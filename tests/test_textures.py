@@ -184,10 +184,32 @@ def test_geomsubsets_bind_their_own_materials(tmp_path):
 
 
 def test_srgb_decoding_is_the_standard_curve():
-    from semantics_cli.io.textures import srgb_to_linear
+    from semantics_cli.io.source_images import srgb_to_linear
 
     v = np.linspace(0, 1, 256)
     np.testing.assert_allclose(srgb_to_linear(v), srgb_decode(v), rtol=2e-6, atol=1e-7)
+
+
+def test_textures_and_domes_read_one_image_alike_also_inside_nested_packages(tmp_path):
+    """One reader: an 8-bit sRGB PNG read as a texture (sRGB) and as a dome, from disk and from a .usdz member of
+    a .usdz member, gives the IEC 61966-2-1 decode of its bytes."""
+    from semantics_cli.io.environment import read_environment
+    from semantics_cli.io.source_images import probe
+    from semantics_cli.io.textures import read_pyramid
+
+    texels = np.random.default_rng(11).integers(0, 256, size=(6, 10, 3), dtype=np.uint8)
+    write_texture(tmp_path / "t.png", texels)
+    with zipfile.ZipFile(tmp_path / "inner.usdz", "w", zipfile.ZIP_STORED) as zf:
+        zf.write(tmp_path / "t.png", "maps/t.png")
+    with zipfile.ZipFile(tmp_path / "outer.usdz", "w", zipfile.ZIP_STORED) as zf:
+        zf.write(tmp_path / "inner.usdz", "inner.usdz")
+    want = srgb_decode(texels / 255.0)
+    for key in (str(tmp_path / "t.png"), f"{tmp_path / 'outer.usdz'}[inner.usdz[maps/t.png]]"):
+        pyr = read_pyramid(key, "sRGB")
+        level0 = pyr.texels[: 6 * 10].reshape(6, 10, 3) * pyr.unit
+        np.testing.assert_allclose(level0, want, atol=1 / 65535)
+        np.testing.assert_allclose(read_environment(key).pixels, want, rtol=1e-5, atol=1e-7)
+    assert probe(f"{tmp_path / 'outer.usdz'}[inner.usdz[maps/none.png]]") is not None
 
 
 def test_mip_levels_follow_the_pixel_footprint(tmp_path):

@@ -1,8 +1,9 @@
 """Dome-light environment images, read once per process as linear float32 RGB.
 
-Owns :func:`read_environment`: any image OpenImageIO reads (EXR and Radiance
-HDR as stored, in linear float; 8- and 16-bit images such as PNG, JPEG or TIFF
-decoded from sRGB unless the file says it is linear), its R, G and B channels
+Owns :func:`read_environment`: any image :mod:`semantics_cli.io.source_images`
+reads (the textures' reader: files, members of ``.usdz`` packages; EXR and
+Radiance HDR as stored, in linear float; 8- and 16-bit images such as PNG,
+JPEG or TIFF decoded from sRGB unless the file says it is linear), its R, G and B channels
 (a grey image is repeated into all three, alpha is dropped), as an
 :class:`~semantics_cli.model.environment.EnvironmentImage` whose row 0 is the
 file's top row (OpenImageIO's order, the latitude-longitude map's +pi/2).
@@ -18,16 +19,15 @@ least recently used dropped first.
 from __future__ import annotations
 
 import os
-import tempfile
 from collections import OrderedDict
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio
 
 from semantics_cli.errors import ImageError
-from semantics_cli.io.imagefile import foreign_input_errors, oiio_error, open_input, write_subimages
+from semantics_cli.io.imagefile import write_subimages
+from semantics_cli.io.source_images import package_file, read_source, srgb_to_linear
 from semantics_cli.model.environment import EnvironmentImage
 
 __all__ = ["CACHE_IMAGES", "read_environment", "srgb_to_linear", "write_environment"]
@@ -37,23 +37,14 @@ CACHE_IMAGES = 4
 _CACHE: OrderedDict[str, EnvironmentImage] = OrderedDict()  # one copy per process (see the module docstring)
 
 
-def srgb_to_linear(values: np.ndarray) -> np.ndarray:
-    """The sRGB transfer function undone (IEC 61966-2-1), element-wise on values in [0, 1]."""
-    v = np.asarray(values, dtype=np.float32)
-    return np.where(v <= np.float32(0.04045), v / np.float32(12.92),
-                    ((v + np.float32(0.055)) / np.float32(1.055)) ** np.float32(2.4)).astype(np.float32)
-
-
-def read_environment(path: str | os.PathLike[str], read_bytes: Callable[[], bytes] | None = None) -> EnvironmentImage:
+def read_environment(path: str | os.PathLike[str]) -> EnvironmentImage:
     """The environment image at ``path`` (the process's cached copy when the file has not changed).
 
     Parameters
     ----------
     path : path-like
-        The image file; with ``read_bytes``, a package-relative path ``package.usdz[member.exr]``.
-    read_bytes : callable, optional
-        Returns the member's bytes (USD's asset resolver opens packages); called only when the
-        package changed since it was last read.
+        The image file, or a package member ``package.usdz[member.exr]`` (USD's resolved form; read by
+        :mod:`semantics_cli.io.source_images`, as textures are).
 
     Raises
     ------
@@ -61,7 +52,7 @@ def read_environment(path: str | os.PathLike[str], read_bytes: Callable[[], byte
         The file is missing, not an image, or unreadable (one line naming it).
     """
     name = str(path)
-    outer = Path(name.split("[", 1)[0]) if read_bytes is not None else Path(name)
+    outer = package_file(name)
     try:
         st = outer.stat()
     except OSError:
@@ -70,14 +61,10 @@ def read_environment(path: str | os.PathLike[str], read_bytes: Callable[[], byte
     if key in _CACHE:
         _CACHE.move_to_end(key)
         return _CACHE[key]
-    if read_bytes is None:
-        pixels, layout = _read_rgb(outer)
-    else:
-        suffix = Path(name.rstrip("]").rsplit("[", 1)[-1]).suffix
-        with tempfile.TemporaryDirectory() as tmp:  # OpenImageIO reads files: the member is unpacked once
-            member = Path(tmp) / f"environment{suffix}"
-            member.write_bytes(read_bytes())
-            pixels, layout = _read_rgb(member)
+    try:
+        pixels, layout = _read_rgb(name)
+    except OSError as exc:
+        raise ImageError(f"{name}: cannot read image ({exc})") from None
     bad = ~np.isfinite(pixels) | (pixels < 0)
     repaired = int(np.count_nonzero(bad.any(axis=2)))
     if repaired:
@@ -89,37 +76,24 @@ def read_environment(path: str | os.PathLike[str], read_bytes: Callable[[], byte
     return image
 
 
-@foreign_input_errors
-def _read_rgb(path: Path) -> tuple[np.ndarray, str]:
-    """(h, w, 3) float32 linear RGB of the file's first subimage, and its layout ('' if the file says none).
+def _read_rgb(key: str) -> tuple[np.ndarray, str]:
+    """(h, w, 3) float32 linear RGB of the image's first subimage, and its layout ('' if the file says none).
 
     The layout is OpenImageIO's ``textureformat`` (an EXR's ``envmap`` attribute, or what ``maketx`` wrote):
-    ``"latlong"`` or ``"cube"``.
+    ``"latlong"`` or ``"cube"``. Raises OSError with a one-line reason.
     """
-    path, image_input = open_input(path)
-    try:
-        spec = image_input.spec()
-        names = [str(n).split(".")[-1].upper() for n in spec.channelnames]
-        pixels = image_input.read_image(0, 0, 0, spec.nchannels, "float")
-        if pixels is None:
-            raise ImageError(f"{path}: cannot read image ({oiio_error(image_input)})")
-        texture_format = str(spec.getattribute("textureformat") or "").lower()  # an EXR's envmap, maketx's
-        layout = "latlong" if "latlong" in texture_format else "cube" if "cube" in texture_format else ""
-        space = str(spec.getattribute("oiio:ColorSpace") or "").lower()
-        integer = spec.format.basetype not in (oiio.HALF, oiio.FLOAT, oiio.DOUBLE)
-    finally:
-        image_input.close()
-    pixels = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    pixels, info = read_source(key)
+    names = info.names
     if all(c in names for c in "RGB"):
         rgb = pixels[..., [names.index("R"), names.index("G"), names.index("B")]]
-    elif spec.nchannels >= 3:
+    elif info.channels >= 3:
         rgb = pixels[..., :3]
     else:  # grey (and alpha)
         rgb = np.repeat(pixels[..., :1], 3, axis=2)
     rgb = np.ascontiguousarray(rgb, dtype=np.float32)
-    if integer and "lin" not in space:
+    if info.integer_bits and not info.linear:
         rgb = srgb_to_linear(rgb)
-    return rgb, layout
+    return rgb, info.layout
 
 
 def write_environment(path: str | os.PathLike[str], pixels: np.ndarray, half: bool = True) -> None:

@@ -5,11 +5,9 @@ and keeping them. What a lookup does with it is in ``semantics_cli.render.textur
 
 Reading
 -------
-* A key is a file path, or ``package.usdz[member]`` for a file inside a USDZ
-  package (USD's resolved form): the member is read with :mod:`zipfile` and
-  decoded by OpenImageIO from a temporary copy.
-* Every format OpenImageIO reads (PNG 8/16-bit, JPEG incl. CMYK, which it turns
-  into RGB, TGA, TIFF, EXR, HDR, ...); stored values are kept (alpha is never
+* Keys (a file path, or ``package.usdz[member]``) and formats are
+  :mod:`semantics_cli.io.source_images`' (the reader dome environments use too):
+  every format OpenImageIO reads, stored values kept (alpha is never
   (un)premultiplied).
 * Colour decoding (``sourceColorSpace``): ``sRGB`` decodes the colour
   channels (never alpha) with the sRGB transfer function; ``raw`` keeps the
@@ -41,18 +39,13 @@ so every render worker keeps its own.
 from __future__ import annotations
 
 import os
-import re
-import tempfile
 import threading
-import zipfile
 from collections import OrderedDict
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-import OpenImageIO as oiio
 
-from semantics_cli.io.imagefile import UNASSOCIATED_ALPHA, oiio_error
+from semantics_cli.io.source_images import SourceInfo, probe, read_info, read_source, srgb_to_linear
 from semantics_cli.model.memory import format_size
 from semantics_cli.model.textures import ImageRequest, MipPyramid
 from semantics_cli.model.warning_lines import several
@@ -60,8 +53,9 @@ from semantics_cli.model.warning_lines import several
 #: Per-process texel budget in MiB when ``SCENESEM_TEXTURE_CACHE_MB`` is not set.
 DEFAULT_BUDGET_MB = 1024
 ENV_BUDGET = "SCENESEM_TEXTURE_CACHE_MB"
-_PACKAGED = re.compile(r"^(?P<package>.+?\.usdz)\[(?P<member>.+)\]$", re.IGNORECASE)
-_WRAP_NAMES = {"black": "black", "clamp": "clamp", "periodic": "repeat", "mirror": "mirror"}
+__all__ = ["DEFAULT_BUDGET_MB", "ENV_BUDGET", "ImageInfo", "ProcessTextures", "TextureCache", "cache_footprint",
+           "decodes_srgb", "default_budget", "level_count", "probe", "process_cache", "pyramid_bytes", "read_info",
+           "read_pyramid", "srgb_to_linear"]
 
 
 def default_budget() -> int:
@@ -75,95 +69,8 @@ def default_budget() -> int:
 
 
 # ---------------------------------------------------------------------- reading
-class _Opened:
-    """An image key opened for reading (a USDZ member through a temporary copy, removed on close)."""
-
-    def __init__(self, key: str):
-        self.key = key
-        self._tmp: str | None = None
-        path = key
-        m = _PACKAGED.match(key)
-        if m is not None:
-            path = self._extract(m.group("package"), m.group("member"))
-        if not Path(path).is_file():
-            self.close()
-            raise OSError("no such file")
-        config = oiio.ImageSpec()
-        config.attribute(UNASSOCIATED_ALPHA, 1)
-        self.input = oiio.ImageInput.open(path, config)
-        if self.input is None:
-            self.close()
-            raise OSError(oiio_error())
-
-    def _extract(self, package: str, member: str) -> str:
-        with zipfile.ZipFile(package) as zf:
-            data = zf.read(member)
-        fd, self._tmp = tempfile.mkstemp(suffix=Path(member).suffix, prefix="scenesem-tex-")
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        return self._tmp
-
-    def close(self) -> None:
-        inp = getattr(self, "input", None)
-        if inp is not None:
-            inp.close()
-            self.input = None
-        if self._tmp is not None:
-            try:
-                os.unlink(self._tmp)
-            except OSError:
-                pass
-            self._tmp = None
-
-
-def _open(key: str) -> _Opened:
-    try:
-        return _Opened(key)
-    except (OSError, KeyError, zipfile.BadZipFile, RuntimeError, ValueError) as exc:
-        raise OSError(str(exc) or type(exc).__name__) from None
-
-
-def probe(key: str) -> str | None:
-    """None when ``key`` opens as an image, else a one-line reason (missing file, not an image, ...)."""
-    try:
-        opened = _open(key)
-    except OSError as exc:
-        return str(exc)
-    opened.close()
-    return None
-
-
-@dataclass(frozen=True)
-class ImageInfo:
-    """What deciding a texture's storage needs from the header."""
-
-    width: int
-    height: int
-    channels: int
-    integer_bits: int  # 8 or 16 for integer formats, 0 for float ones
-    wrap: tuple[str, str] | None
-
-
-def read_info(key: str) -> ImageInfo:
-    """The header of an image key (raises OSError with a one-line reason)."""
-    opened = _open(key)
-    try:
-        return _info(opened.input.spec())
-    finally:
-        opened.close()
-
-
-def _info(spec) -> ImageInfo:
-    fmt = str(spec.format)
-    bits = 8 if fmt in ("uint8", "int8") else 16 if fmt in ("uint16", "int16") else 32 if fmt in ("uint32", "int32") else 0
-    wrap = None
-    modes = spec.get_string_attribute("wrapmodes")
-    if modes:
-        parts = [_WRAP_NAMES.get(p.strip(), "") for p in modes.split(",")]
-        parts = (parts + parts)[:2]
-        if all(parts):
-            wrap = (parts[0], parts[1])
-    return ImageInfo(int(spec.width), int(spec.height), int(spec.nchannels), bits, wrap)
+#: An image's header as the storage decisions read it (:class:`semantics_cli.io.source_images.SourceInfo`).
+ImageInfo = SourceInfo
 
 
 def decodes_srgb(info: ImageInfo, color_space: str) -> bool:
@@ -173,13 +80,6 @@ def decodes_srgb(info: ImageInfo, color_space: str) -> bool:
     if color_space == "raw":
         return False
     return info.integer_bits == 8 and info.channels in (3, 4)
-
-
-def srgb_to_linear(values: np.ndarray) -> np.ndarray:
-    """The sRGB transfer function's inverse (IEC 61966-2-1), element-wise."""
-    v = np.asarray(values, dtype=np.float32)
-    return np.where(v <= np.float32(0.04045), v / np.float32(12.92),
-                    ((v + np.float32(0.055)) / np.float32(1.055)) ** np.float32(2.4)).astype(np.float32)
 
 
 def _downsample(level: np.ndarray) -> np.ndarray:
@@ -233,15 +133,7 @@ def read_pyramid(key: str, color_space: str = "auto", first_level: int = 0) -> M
 
     Raises OSError with a one-line reason when the image cannot be read.
     """
-    opened = _open(key)
-    try:
-        info = _info(opened.input.spec())
-        pixels = opened.input.read_image("float")
-        if pixels is None:
-            raise OSError(oiio_error(opened.input))
-    finally:
-        opened.close()
-    level = np.asarray(pixels, dtype=np.float32).reshape(info.height, info.width, info.channels)
+    level, info = read_source(key)
     if decodes_srgb(info, color_space):
         colour = 3 if info.channels >= 3 else 1
         level[..., :colour] = srgb_to_linear(level[..., :colour])

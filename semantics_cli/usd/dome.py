@@ -24,7 +24,7 @@ Owns what UsdLux says about a dome's texture (the ``DomeLight`` and
 from __future__ import annotations
 
 import numpy as np
-from pxr import Ar, Sdf, Usd, UsdGeom  # the package __init__ registered our plugin first
+from pxr import Sdf, Usd, UsdGeom  # the package __init__ registered our plugin first
 
 from semantics_cli.errors import ScenesemError
 from semantics_cli.model.environment import EnvironmentImage
@@ -74,14 +74,8 @@ def dome_texture(prim: Usd.Prim, time: Usd.TimeCode, warnings: list[str]) -> Env
     if not resolved:
         warnings.append(f"{path}: dome texture {asset.path!r} cannot be found; using the light's constant color")
         return None
-    read_bytes = None
-    if Ar.IsPackageRelativePath(resolved):  # inside a .usdz: USD's resolver opens the member
-
-        def read_bytes() -> bytes:
-            return bytes(Ar.GetResolver().OpenAsset(Ar.ResolvedPath(resolved)).GetBuffer())
-
     try:
-        image = read_environment(resolved, read_bytes)
+        image = read_environment(resolved)  # a file, or a member of a .usdz package (``pkg.usdz[sky.exr]``)
     except ScenesemError as exc:
         warnings.append(f"{path}: dome texture {asset.path!r} cannot be read ({exc}); using the light's constant color")
         return None
