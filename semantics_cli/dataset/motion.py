@@ -49,15 +49,6 @@ class FlowChannels:
     bwd_time: float | None
 
 
-def _time(value) -> float | None:
-    if value is None or value == aovs.FLOW_HELD:
-        return None
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return None
-
-
 def motion_header(render: Path) -> dict | None:
     """The aux part's header of a render with the motion AOV; None when it has none (or cannot be read)."""
     try:
@@ -93,8 +84,9 @@ def read_flow(render: Path, named_by: Path) -> FlowChannels:
     return FlowChannels(
         flow_fwd=np.ascontiguousarray(planes[..., 0:2]), flow_bwd=np.ascontiguousarray(planes[..., 3:5]),
         occluded_fwd=planes[..., 2] != 0.0, occluded_bwd=planes[..., 5] != 0.0,
-        step=_time(head.get(aovs.H_MOTION_STEP)), fwd_time=_time(head.get(aovs.H_FLOW_FWD_TIME)),
-        bwd_time=_time(head.get(aovs.H_FLOW_BWD_TIME)),
+        step=aovs.flow_time(head.get(aovs.H_MOTION_STEP)),
+        fwd_time=aovs.flow_time(head.get(aovs.H_FLOW_FWD_TIME)),
+        bwd_time=aovs.flow_time(head.get(aovs.H_FLOW_BWD_TIME)),
     )  # fmt: skip
 
 
@@ -152,7 +144,7 @@ def triplets(source, step: float | None = None, include_unverified: bool = False
 def _default_step(frames, times: np.ndarray) -> float | None:
     for frame in frames:  # the first frame rendered with the motion AOV decides
         head = motion_header(frame.render_path)
-        if head is not None and _time(head.get(aovs.H_MOTION_STEP)):
-            return _time(head.get(aovs.H_MOTION_STEP))
+        if head is not None and aovs.flow_time(head.get(aovs.H_MOTION_STEP)):
+            return aovs.flow_time(head.get(aovs.H_MOTION_STEP))
     gaps = np.diff(np.unique(times))
     return float(gaps.min()) if gaps.size else None

@@ -199,3 +199,14 @@ def id_manifest_of(attributes: dict) -> dict[int, str]:
 def codes_digest(codes: np.ndarray) -> str:
     """A short fingerprint of one frame's (k, 3) uint64 codes, to detect stale renders."""
     return hashlib.sha1(np.ascontiguousarray(codes, dtype=np.uint64).tobytes()).hexdigest()[:16]
+
+
+def flow_time(value) -> float | None:
+    """A motion header's time (``scenesem/motionStep``, ``flowFwdTime``, ``flowBwdTime``) as a float; None when
+    absent, :data:`FLOW_HELD` (the neighbour lies outside the stage's range) or not a number."""
+    if value is None or value == FLOW_HELD:
+        return None
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return None

@@ -45,15 +45,6 @@ class FlowImage:
     bounds: dict
 
 
-def _time(value) -> float | None:
-    if value is None or value == aovs.FLOW_HELD:
-        return None
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return None
-
-
 def _bounds(text, where: str) -> dict:
     if not text:
         return {}
@@ -86,9 +77,10 @@ def frame_motion(render: str | Path, parts: list | None = None) -> FlowImage | N
             return None
         planes = exr.read_exr_channels(render, names, part=aovs.PART_AUX).reshape(-1, len(names))
         head = aux.attributes
-    step = _time(head.get(aovs.H_MOTION_STEP))
-    return FlowImage(np.asarray(planes, dtype=np.float32), step, _time(head.get(aovs.H_FLOW_FWD_TIME)),
-                     _time(head.get(aovs.H_FLOW_BWD_TIME)), _bounds(head.get(aovs.H_BOUNDS_MOTION), str(render)))
+    step, fwd, bwd = (aovs.flow_time(head.get(k)) for k in (aovs.H_MOTION_STEP, aovs.H_FLOW_FWD_TIME,
+                                                           aovs.H_FLOW_BWD_TIME))
+    return FlowImage(np.asarray(planes, dtype=np.float32), step, fwd, bwd,
+                     _bounds(head.get(aovs.H_BOUNDS_MOTION), str(render)))
 
 
 @dataclass(frozen=True)
