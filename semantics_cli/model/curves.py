@@ -429,6 +429,20 @@ def _interpolate(topology: CurveTopology, data, seg_of, t, curve_of) -> np.ndarr
     return np.broadcast_to(values[:1], (t.size, values.shape[1])).copy()
 
 
+def _links(curve_of, starts, counts, periodic) -> tuple[np.ndarray, np.ndarray]:
+    """The samples joined to a next one, and every sample's next: consecutive samples of one curve (and, closed,
+    the last back to the first). Returns ``(i, nxt)``: (m,) the joined samples, (q,) the next sample of each."""
+    q = curve_of.shape[0]
+    nxt = np.arange(q) + 1
+    link = np.zeros(q, bool)
+    link[:-1] = curve_of[1:] == curve_of[:-1]
+    if periodic:
+        last = starts + counts - 1
+        nxt[last] = starts
+        link[last] = counts > 1
+    return np.flatnonzero(link), nxt
+
+
 def _tubes(centres, tangents, u, radius, curve_of, starts, counts, periodic, sides) -> Tessellated:
     v = np.cross(tangents, u)
     theta = 2.0 * np.pi * np.arange(sides) / sides
@@ -437,15 +451,7 @@ def _tubes(centres, tangents, u, radius, curve_of, starts, counts, periodic, sid
     verts = (centres[:, None] + (radius * scale)[:, None, None] * ring).reshape(-1, 3)
     norms = ring.reshape(-1, 3)
     q = centres.shape[0]
-    # quads between consecutive samples of one curve (and, closed, the last back to the first)
-    nxt = np.arange(q) + 1
-    link = np.zeros(q, bool)
-    link[:-1] = curve_of[1:] == curve_of[:-1]
-    if periodic:
-        last = starts + counts - 1
-        nxt[last] = starts
-        link[last] = counts > 1
-    i = np.flatnonzero(link)
+    i, nxt = _links(curve_of, starts, counts, periodic)
     j = np.arange(sides)
     a = i[:, None] * sides + j[None]
     b = i[:, None] * sides + (j[None] + 1) % sides
@@ -491,14 +497,7 @@ def _ribbons(centres, tangents, facing, radius, curve_of, starts, counts, period
     front = np.stack([left, right], axis=1).reshape(-1, 3)
     verts = np.concatenate([front, front])
     norms = np.concatenate([np.repeat(facing, 2, axis=0), -np.repeat(facing, 2, axis=0)])
-    nxt = np.arange(q) + 1
-    link = np.zeros(q, bool)
-    link[:-1] = curve_of[1:] == curve_of[:-1]
-    if periodic:
-        last = starts + counts - 1
-        nxt[last] = starts
-        link[last] = counts > 1
-    i = np.flatnonzero(link)
+    i, nxt = _links(curve_of, starts, counts, periodic)
     la, ra, lb, rb = 2 * i, 2 * i + 1, 2 * nxt[i], 2 * nxt[i] + 1
     # front: (left_i, right_i, right_next), (left_i, right_next, left_next): normal side x tangent = facing
     fr = np.stack([np.stack([la, ra, rb], -1), np.stack([la, rb, lb], -1)], axis=1).reshape(-1, 3)

@@ -17,14 +17,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from semantics_cli.render.kernels import _jit
+from semantics_cli.render.kernels import _jit, _mix32  # _mix32: the sampler's lowbias32
 
 #: Wrap modes as the kernel reads them.
 WRAP_CODES = {"black": 0, "clamp": 1, "repeat": 2, "mirror": 3}
 _F0 = np.float32(0.0)
 _F1 = np.float32(1.0)
 _U64 = np.uint64
-_M32 = np.uint64(0xFFFFFFFF)
 _HALF = np.float32(0.5)
 
 
@@ -93,17 +92,6 @@ def _bilinear(texels, unit, w, h, base, s, t, wrap_s, wrap_t):
             _blend(texels, 1, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy),
             _blend(texels, 2, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy),
             _blend(texels, 3, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy))
-
-
-@_jit(inline=True)
-def _mix32(x):
-    """lowbias32 (``sampling.mix32``) of a 32-bit value held in a uint64 (numba widens uint32 arithmetic)."""
-    x ^= x >> _U64(16)
-    x = (x * _U64(0x7FEB352D)) & _M32
-    x ^= x >> _U64(15)
-    x = (x * _U64(0x846CA68B)) & _M32
-    x ^= x >> _U64(16)
-    return x
 
 
 @_jit(inline=True)

@@ -46,7 +46,9 @@ the same bytes; :func:`build_table` writes it through the one atomic writer.
 This module is about 600 lines because it is the whole description of one
 scene: the shape generators, the layout constants, the materials and the
 animation refer to each other's dimensions, and split they would scatter one
-table's measurements over several files.
+table's measurements over several files. How an example reaches disk (the
+destination's checks, the atomic export) is :mod:`semantics_cli.usd.example_writer`,
+shared with :mod:`semantics_cli.usd.example_dome`.
 """
 
 from __future__ import annotations
@@ -56,10 +58,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdRender, UsdSemantics, UsdShade, Vt
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdSemantics, UsdShade, Vt
 
-from semantics_cli.errors import SceneError
-from semantics_cli.io.atomic import atomic_output
+from semantics_cli.usd.example_writer import write_example
 
 #: Semantic taxonomy used for the part labels (``semantics:labels:class``).
 LABEL_TAXONOMY = "class"
@@ -72,7 +73,6 @@ FPS = 24.0
 #: Height of the outer table's mid-plane (the hinge axes) above the floor.
 TABLE_HEIGHT = 72.0
 
-_WRITABLE_SUFFIXES = (".usda", ".usdc", ".usd")
 _POINT_DECIMALS = 4  # 1 micrometre: far below visible, kills last-ulp libm noise
 _NORMAL_DECIMALS = 6
 _ANIM_DECIMALS = 5
@@ -583,9 +583,9 @@ def _compose(stage: Usd.Stage, orbit: bool = False) -> None:
 def build_table(path: str | Path, orbit: bool = False) -> None:
     """Write the example "Table" stage to ``path``, atomically and reproducibly.
 
-    The stage is composed in memory and exported through
-    :func:`semantics_cli.io.atomic.atomic_output`, so a reader never sees a
-    half-written file. Rebuilding gives identical bytes (no timestamps, no
+    The stage is composed in memory and exported atomically
+    (:func:`semantics_cli.usd.example_writer.write_example`), so a reader never
+    sees a half-written file. Rebuilding gives identical bytes (no timestamps, no
     absolute paths).
 
     Parameters
@@ -601,25 +601,7 @@ def build_table(path: str | Path, orbit: bool = False) -> None:
     SceneError
         If the suffix is not a writable USD format or the file cannot be written.
     """
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix not in _WRITABLE_SUFFIXES:
-        raise SceneError(
-            f"{path}: cannot write an example scene as {suffix or 'no suffix'!r}; "
-            f"use one of {', '.join(_WRITABLE_SUFFIXES)}"
-        )
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise SceneError(f"{path}: folder {folder} does not exist")
-    stage = Usd.Stage.CreateInMemory(f"table{suffix}")
-    _compose(stage, orbit)
-    with atomic_output(path, error=SceneError, create_parents=False) as tmp:
-        try:
-            exported = stage.GetRootLayer().Export(str(tmp))
-        except Tf.ErrorException as err:
-            raise SceneError(f"{path}: USD could not write the scene: {str(err).splitlines()[-1]}") from err
-        if not exported:
-            raise SceneError(f"{path}: USD could not write the scene")
+    write_example(path, "table", lambda stage: _compose(stage, orbit))
 
 
 def _build_dome(path: str | Path) -> None:

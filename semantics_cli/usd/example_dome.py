@@ -22,11 +22,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdSemantics, UsdShade
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdSemantics, UsdShade
 
-from semantics_cli.errors import SceneError
-from semantics_cli.io.atomic import atomic_output
 from semantics_cli.io.environment import write_environment
+from semantics_cli.usd.example_writer import check_destination, write_example
 
 #: The environment file written beside the stage.
 SKY_NAME = "dome_sky.exr"
@@ -151,21 +150,6 @@ def build_dome(path: str | Path) -> None:
     SceneError
         If the suffix is not a writable USD format or the folder does not exist.
     """
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix not in (".usda", ".usdc", ".usd"):
-        raise SceneError(f"{path}: cannot write an example scene as {suffix or 'no suffix'!r}; "
-                         "use one of .usda, .usdc, .usd")
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise SceneError(f"{path}: folder {folder} does not exist")
-    write_environment(folder / SKY_NAME, sun_sky())
-    stage = Usd.Stage.CreateInMemory(f"dome{suffix}")
-    _compose(stage)
-    with atomic_output(path, error=SceneError, create_parents=False) as tmp:
-        try:
-            exported = stage.GetRootLayer().Export(str(tmp))
-        except Tf.ErrorException as err:
-            raise SceneError(f"{path}: USD could not write the scene: {str(err).splitlines()[-1]}") from err
-        if not exported:
-            raise SceneError(f"{path}: USD could not write the scene")
+    path = check_destination(path)
+    write_environment(path.parent / SKY_NAME, sun_sky())
+    write_example(path, "dome", _compose)
