@@ -1,4 +1,4 @@
-"""The per-frame semantics document of ``scenesem decode``: its model and its JSON form.
+"""The per-frame semantics document of ``scenesem decode``: its model (its JSON text: :mod:`.jsontext`).
 
 One JSON document per decoded frame (``schemas/semantics.schema.json``,
 :data:`SCHEMA_VERSION`) says, for every frameblock, which objects lie in it and
@@ -52,13 +52,10 @@ Conventions (the JSON schema repeats them)
 
 from __future__ import annotations
 
-import json
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from semantics_cli.errors import DecodeError
 from semantics_cli.frameblock.codec import BlockGrid
 from semantics_cli.model.scene import Camera
 from semantics_cli.pipeline.semantics.geometry import (
@@ -69,6 +66,19 @@ from semantics_cli.pipeline.semantics.geometry import (
     decompose_transforms,
     neighbour_lists,
     point_ray_distances,
+)
+from semantics_cli.pipeline.semantics.jsontext import (  # BlockText, dumps, frame_number: re-exported
+    BLOCKS_TOKEN,
+    BlockText,
+    camera_record,
+    dumps,
+    finite_or_none,
+    float_list,
+    float_rows,
+    fragment,
+    frame_number,
+    matrix_rows,
+    nullable,
 )
 
 SCHEMA_VERSION = "scenesem.semantics/1"
@@ -329,9 +339,9 @@ class FrameSemantics:
         this frame's (and put there otherwise)."""
         rays = block_centre_rays(self.grid, self.camera) if self.camera is not None else None
         doc = self._document(rays)
-        doc["blocks"] = _BLOCKS_TOKEN
+        doc["blocks"] = BLOCKS_TOKEN
         text = dumps(doc)
-        here = f'"blocks":{_fragment(_BLOCKS_TOKEN)}'
+        here = f'"blocks":{fragment(BLOCKS_TOKEN)}'
         if text.count(here) != 1:  # cannot happen (no string holds NUL): the plain way
             doc["blocks"] = self._blocks(rays)
             return dumps(doc)
@@ -346,14 +356,14 @@ class FrameSemantics:
         if cache.key != key:
             full = self._blocks(rays)
             del full["pairs_start"]
-            fixed = {name: _fragment(value) for name, value in full.items()}
+            fixed = {name: fragment(value) for name, value in full.items()}
             names = sorted([*fixed, "pairs_start"])
             cut = names.index("pairs_start")
-            cache.head = ",".join(f"{_fragment(n)}:{fixed[n]}" for n in names[:cut])  # the block table's fields
-            cache.tail = ",".join(f"{_fragment(n)}:{fixed[n]}" for n in names[cut + 1:])
+            cache.head = ",".join(f"{fragment(n)}:{fixed[n]}" for n in names[:cut])  # the block table's fields
+            cache.tail = ",".join(f"{fragment(n)}:{fixed[n]}" for n in names[cut + 1:])
             cache.key = key
         first = np.searchsorted(self.pairs.block, np.arange(grid.num_blocks + 1))
-        parts = [cache.head, f'"pairs_start":{_fragment(first.tolist())}', cache.tail]
+        parts = [cache.head, f'"pairs_start":{fragment(first.tolist())}', cache.tail]
         return "{" + ",".join(p for p in parts if p) + "}"
 
     def _document(self, rays) -> dict:
@@ -379,7 +389,7 @@ class FrameSemantics:
             "neighbour_cutoff": float(self.cutoff),
             "source": self.source.to_dict(),
             "provenance": self.provenance,
-            "camera": _camera_dict(self.camera) if self.camera is not None else None,
+            "camera": camera_record(self.camera) if self.camera is not None else None,
             "objects": self._objects(tf),
             "block_objects": self._pairs(rays, tf),
             "verification": self.verification.to_dict(),
@@ -429,9 +439,9 @@ class FrameSemantics:
                 "present": bool(objs.present[i]),
                 "visible_pixels": int(st.visible[i]),
                 "bbox_tight": [int(v) for v in st.tight[i]] if st.has_tight[i] else None,
-                "bbox_loose": _float_list(st.loose[i]) if st.loose is not None and st.has_loose[i] else None,
+                "bbox_loose": float_list(st.loose[i]) if st.loose is not None and st.has_loose[i] else None,
                 "unoccluded_pixels": int(st.unoccluded[i]) if st.unoccluded is not None else None,
-                "occlusion": _finite_or_none(occlusion[i]) if occlusion is not None else None,
+                "occlusion": finite_or_none(occlusion[i]) if occlusion is not None else None,
                 "blocks": {
                     "claimed": int(claimed_n[i]) if claimed_n is not None else None,
                     "visible": int(visible_n[i]),
@@ -453,15 +463,15 @@ class FrameSemantics:
             rec["cryptomatte_id"] = f"{int(objs.crypto_ids[i]):08x}" if objs.crypto_ids is not None else None
             bounds = objs.bounds[i] if objs.bounds is not None else None
             has_bounds = bounds is not None and bool(np.all(np.isfinite(bounds)))
-            rec["world_bounds"] = [_float_list(bounds[0]), _float_list(bounds[1])] if has_bounds else None
-            rec["centre"] = _float_list(centres[i]) if has_bounds and centres is not None else None
+            rec["world_bounds"] = [float_list(bounds[0]), float_list(bounds[1])] if has_bounds else None
+            rec["centre"] = float_list(centres[i]) if has_bounds and centres is not None else None
             if tf is not None and tf[1][i]:
                 t: Transforms = tf[0]
-                rec["translate"] = _float_list(t.translate[i])
-                rec["rotate_xyz"] = _float_list(t.rotate_xyz[i])
-                rec["orientation"] = _float_list(t.orientation[i])
-                rec["scale"] = _float_list(t.scale[i])
-                rec["world_from_object"] = _matrix(objs.world_from_object[i])
+                rec["translate"] = float_list(t.translate[i])
+                rec["rotate_xyz"] = float_list(t.rotate_xyz[i])
+                rec["orientation"] = float_list(t.orientation[i])
+                rec["scale"] = float_list(t.scale[i])
+                rec["world_from_object"] = matrix_rows(objs.world_from_object[i])
                 idx, dist = neighbours[i] if neighbours is not None else (np.zeros(0, np.int64), np.zeros(0))
                 gap = box_gaps(objs.bounds, np.full(idx.size, i), idx) if idx.size else np.zeros(0)
                 rec["neighbours"] = [
@@ -490,8 +500,8 @@ class FrameSemantics:
             "bounds": grid.block_pixel_bounds(ids).tolist(),
             "bits": np.stack([r, g, b], axis=1).tolist(),
             "pixel_count": self.block_pixels.tolist(),
-            "centre_near_plane": _float_rows(rays[0]) if rays is not None else None,
-            "centre_direction": _float_rows(rays[1]) if rays is not None else None,
+            "centre_near_plane": float_rows(rays[0]) if rays is not None else None,
+            "centre_direction": float_rows(rays[1]) if rays is not None else None,
             "pairs_start": first.tolist(),
         }
 
@@ -511,94 +521,12 @@ class FrameSemantics:
             "count": int(m),
             "block": p.block.tolist(),
             "object": p.obj.tolist(),
-            "d": _nullable(d) if d is not None else None,
-            "ray_distance": _nullable(ray_d) if ray_d is not None else None,
-            "nearest_depth": _nullable(p.nearest_depth),
+            "d": nullable(d) if d is not None else None,
+            "ray_distance": nullable(ray_d) if ray_d is not None else None,
+            "nearest_depth": nullable(p.nearest_depth),
             "pixels": p.pixels.tolist(),
             "coverage": p.coverage.astype(np.float64).tolist(),
             "visible": p.visible.tolist(),
             "claimed": p.claimed.tolist() if p.claimed is not None else None,
             "ghost": ghost.tolist(),
         }
-
-
-def frame_number(t: float) -> float | int:
-    return int(t) if float(t).is_integer() else float(t)
-
-
-def _finite_or_none(v) -> float | None:
-    v = float(v)
-    return v if math.isfinite(v) else None
-
-
-def _float_list(a) -> list:
-    return [_finite_or_none(v) for v in np.asarray(a, dtype=np.float64).tolist()]
-
-
-def _float_rows(a: np.ndarray) -> list:
-    a = np.asarray(a, dtype=np.float64)
-    if np.all(np.isfinite(a)):
-        return (a + 0.0).tolist()
-    return _nullable(a)
-
-
-def _nullable(a: np.ndarray) -> list:
-    """A float array as (nested) lists with None where not finite (vectorised)."""
-    a = np.asarray(a, dtype=np.float64) + 0.0
-    obj = a.astype(object)
-    obj[~np.isfinite(a)] = None
-    return obj.tolist()
-
-
-def _matrix(m: np.ndarray) -> list:
-    return [_float_list(row) for row in np.asarray(m, dtype=np.float64)]
-
-
-def _camera_dict(cam: Camera) -> dict:
-    return {
-        "path": cam.path,
-        "projection": cam.projection,
-        "world_from_camera": _matrix(cam.world_from_cam),
-        "projection_matrix": _matrix(cam.clip_from_cam),
-        "focal_length": float(cam.focal_length),
-        "horizontal_aperture": float(cam.horizontal_aperture),
-        "vertical_aperture": float(cam.vertical_aperture),
-        "horizontal_aperture_offset": float(cam.horizontal_offset),
-        "vertical_aperture_offset": float(cam.vertical_offset),
-        "clipping_range": [float(cam.near), float(cam.far)],
-        "position": _float_list(cam.position),
-    }
-
-
-# ---------------------------------------------------------------------- output
-@dataclass
-class BlockText:
-    """The JSON text of a block table's fixed fields, kept by a sequence for its next frame."""
-
-    key: tuple | None = None
-    head: str = ""  # the fields sorted before "pairs_start"
-    tail: str = ""  # and after it
-
-
-#: Stands for the block table in the document until its text is put in (a string no stage can hold).
-_BLOCKS_TOKEN = "\x00blocks\x00"
-
-
-def _fragment(value) -> str:
-    """One value as :func:`dumps` writes it inside a document."""
-    return json.dumps(value, sort_keys=True, allow_nan=False, separators=(",", ":"), ensure_ascii=False)
-
-
-def dumps(doc: dict) -> str:
-    """Deterministic JSON text of a document (sorted keys, no NaN, trailing newline).
-
-    Raises
-    ------
-    DecodeError
-        The document holds a NaN or infinity (a bug: every such value must be null).
-    """
-    try:
-        return json.dumps(doc, sort_keys=True, allow_nan=False, separators=(",", ":"), ensure_ascii=False) + "\n"
-    except ValueError as exc:
-        raise DecodeError(f"semantics JSON holds a non-finite number ({exc})") from exc
-
