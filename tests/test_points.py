@@ -25,6 +25,9 @@ def test_points_are_spheres_of_their_widths(tmp_path):
     r = np.linalg.norm(f.vertices - np.where((f.vertices[:, :1] > 1.5), [[3, 0, 0]], [[0, 0, 0]]), axis=1)
     assert np.allclose(np.sort(np.unique(np.round(r, 9))), [0.5, 1.0])
     assert np.allclose(f.bounds[0], [[-0.5, -1.0, -1.0], [4.0, 1.0, 1.0]])
+    # the tessellation is said once per stage, with what a point costs
+    (note,) = [w for w in scene.warnings if "Points are drawn" in w]
+    assert note.startswith("/Dots: ") and f"{2 * t.slices * (t.stacks - 1)} triangles a point" in note
 
 
 def test_velocities_move_points_between_samples(tmp_path):

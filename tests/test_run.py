@@ -343,7 +343,7 @@ def _approximating_stage(path: Path) -> Path:
     """A stage (built with the USD API) whose reading and rendering approximate several things.
 
     Stage reading (the encode, in the main process): three meshes whose normals do not fit them, BasisCurves
-    (tessellated), a UsdPreviewSurface of constant opacity 0.5 (glass), a MaterialX standard_surface with sheen
+    and Points (tessellated), a UsdPreviewSurface of constant opacity 0.5 (glass), a MaterialX standard_surface with sheen
     (not rendered), a mesh whose skinning UsdSkel would refuse (rest pose).
     Rendering (the workers): the camera's depth of field, four lights with shaping, a light-linked light,
     a textured rect light, an unsupported cylinder light, a dome whose texture is an angular map, a texture
@@ -414,6 +414,10 @@ def _approximating_stage(path: Path) -> Path:
     curves.CreateBasisAttr(UsdGeom.Tokens.bspline)
     curves.CreateWidthsAttr([0.05])
     curves.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+    dust = UsdGeom.Points.Define(stage, "/World/Dust")  # tessellated spheres
+    dust.CreatePointsAttr([(1.5, 0.2, 0.5), (1.6, 0.3, 0.5)])
+    dust.CreateWidthsAttr([0.05])
+    dust.SetWidthsInterpolation(UsdGeom.Tokens.constant)
     glass, _ = preview("Frosted", opacity=0.5)  # a constant opacity below 1: rendered as glass
     bind(quad("Pane", -1.6, 0.6, -1.0, 1.2), glass)
     mtlx = UsdShade.Material.Define(stage, "/World/Looks/Velvet")  # MaterialX with a sheen it cannot render
@@ -459,6 +463,7 @@ _EXPECTED = [
     ("3 prims: 2 vertex normals do not fit the mesh: normals computed instead "
      "(/World/Quad0, /World/Quad1, /World/Quad2)", 1),  # folded
     ("/World/Hair: BasisCurves are drawn as tessellated tubes", 1),
+    ("/World/Dust: Points are drawn as tessellated spheres of their widths (960 triangles a point", 1),
     ("/World/Looks/Frosted: a constant opacity below 1 (without opacityThreshold) is rendered as smooth clear "
      "glass", 1),
     ("/World/Looks/Velvet: MaterialX ND_standard_surface_surfaceshader inputs not rendered: sheen", 1),

@@ -16,12 +16,30 @@ from __future__ import annotations
 import numpy as np
 
 from semantics_cli.model import mesh as meshlib
+from semantics_cli.model.warning_lines import several
 from semantics_cli.usd.curves import FALLBACK_WIDTH, points_array, primvar_values
 
-__all__ = ["POINTS_ATTRS", "read_points"]
+__all__ = ["POINTS_ATTRS", "points_note", "read_points"]
 
 #: attributes a Points prim's geometry is read from (whether it may vary)
 POINTS_ATTRS = ("points", "widths", "primvars:widths", "velocities", "accelerations")
+
+
+def points_note(kinds, names, tessellation: meshlib.Tessellation) -> list[str]:
+    """The one line saying how the stage's Points are drawn (none without Points).
+
+    Parameters
+    ----------
+    kinds, names : sequences of str
+        Per source prim its gprim kind and the path shown for it.
+    tessellation : semantics_cli.model.mesh.Tessellation
+    """
+    points = [n for k, n in zip(kinds, names, strict=True) if k == "Points"]  # loop over source prims
+    if not points:
+        return []
+    per_point = 2 * tessellation.slices * (tessellation.stacks - 1)
+    return [f"{several(points)}: Points are drawn as tessellated spheres of their widths ({per_point} triangles a "
+            f"point: {tessellation.slices} slices x {tessellation.stacks} stacks, vertices on the sphere)"]
 
 
 def read_points(prim, name: str, tc, tessellation: meshlib.Tessellation, points):

@@ -55,6 +55,7 @@ from semantics_cli.model.info import LightInfo, ObjectInfo, RenderSettings, Stag
 from semantics_cli.model.textures import Primvar, TextureNode
 from semantics_cli.usd import camera as usdcam
 from semantics_cli.usd.curves import curves_note, merge_curve_sets
+from semantics_cli.usd.points import points_note
 from semantics_cli.usd.diagnostics import diagnostic_lines, tf_error_message, trap, usd_errors
 from semantics_cli.usd.geometry import IDENTITY, GprimReader, Local, Placed, place_copies, subdivision_warning
 from semantics_cli.usd.instancing import Frame
@@ -226,6 +227,8 @@ class StageScene:
             self._add_warnings(curves_note([src.kind for src in self._table.sources.values()],
                                            [src.name for src in self._table.sources.values()],
                                            tessellation.curve_tolerance))
+            self._add_warnings(points_note([src.kind for src in self._table.sources.values()],
+                                           [src.name for src in self._table.sources.values()], tessellation))
             # the materials first: they name the primvars the geometry reader reads per corner
             self._library = MaterialLibrary(stage, self._table.groups, len(self._table.paths))
             self._add_warnings(self._library.read(self.start_time)[2])
