@@ -55,11 +55,11 @@ from semantics_cli.model.info import LightInfo, ObjectInfo, RenderSettings, Stag
 from semantics_cli.model.textures import Primvar, TextureNode
 from semantics_cli.usd import camera as usdcam
 from semantics_cli.usd.curves import curves_note, merge_curve_sets
-from semantics_cli.usd.points import points_note
 from semantics_cli.usd.diagnostics import diagnostic_lines, tf_error_message, trap, usd_errors
 from semantics_cli.usd.geometry import IDENTITY, GprimReader, Local, Placed, place_copies, subdivision_warning
 from semantics_cli.usd.instancing import Frame
 from semantics_cli.usd.materials import MaterialLibrary, attach_materials
+from semantics_cli.usd.points import points_note
 from semantics_cli.usd.traversal import WORLD_PREDICATE, Group, ObjectTable, Source
 
 __all__ = ["StageScene"]
