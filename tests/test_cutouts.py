@@ -165,6 +165,9 @@ def test_continuation_is_bounded_and_counted(tmp_path):
     assert accel.counters.exhausted == 16  # every ray passed MAX_LAYERS absent layers: its last hit is kept
     assert accel.counters.rays == 16 * (MAX_LAYERS - 1)
     assert hits.hit.all()
+    # the kept hit is the MAX_LAYERS-th layer from the camera (at z = 5, looking down): /L<n - MAX_LAYERS>
+    kept = st.objects.index(f"/L{MAX_LAYERS + 3 - MAX_LAYERS}")
+    assert (np.asarray(hits.object) == kept).all()
     # a render counts them and says so once
     result = render_frame(frame, cam, RenderConfig(aovs=frozenset({"object_id"}), spp=1, workers=1, backend="numpy"))
     assert result.stats.cutout_exhausted == 16 and result.stats.cutout_rays == 16 * (MAX_LAYERS - 1)

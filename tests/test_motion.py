@@ -110,6 +110,33 @@ def test_motion_step_and_sparse_frames(tmp_path):
     _check_against_oracle(ch["flow_fwd.X"], ch["flow_fwd.Y"], names, stage, 1, 3)
 
 
+def test_skinned_motion_matches_the_oracle_of_the_baked_stage(tmp_path):
+    """A skinned, blend-shaped leg (UsdSkel): the flow of the unbaked stage against the oracle run on its
+    UsdSkel.BakeSkinning copy (the oracle reads only the baked points through the USD API)."""
+    from pxr import Gf, UsdGeom
+
+    from tests import skel_helpers as S
+
+    src = tmp_path / "leg.usda"
+    stage = S.build_skinned_stage(src)
+    for path in ("/World/Leg/Foot", "/World/Leg/Knee", "/World/Leg/Hair", "/World/Leg/Dots"):
+        stage.GetPrimAtPath(path).SetActive(False)  # the oracle casts meshes: the tube and the floor
+    cam = UsdGeom.Camera.Define(stage, "/Cam")
+    cam.AddTranslateOp().Set(Gf.Vec3d(0.6, 1.6, 7.0))
+    cam.CreateFocalLengthAttr(30.0)
+    cam.CreateHorizontalApertureAttr(36.0)
+    cam.CreateVerticalApertureAttr(24.0)  # 36 / 24 = 96 / 64: no conform (the oracle's frustum is the camera's)
+    cam.CreateClippingRangeAttr(Gf.Vec2f(0.1, 100.0))
+    stage.GetRootLayer().Save()
+    baked = Usd.Stage.Open(str(S.baked_copy(src, tmp_path / "leg.baked.usda")))
+    _render(src, tmp_path, frames="4")
+    ch, names, _ = _channels(tmp_path / "r.0004.exr")
+    fwd, inner = _check_against_oracle(ch["flow_fwd.X"], ch["flow_fwd.Y"], names, baked, 4, 5)
+    _check_against_oracle(ch["flow_bwd.X"], ch["flow_bwd.Y"], names, baked, 4, 3)
+    tube = inner & (names == "/World/Leg/Tube")
+    assert np.count_nonzero(tube) >= 100 and np.median(np.linalg.norm(fwd[tube], axis=1)) > 0.5  # it moves
+
+
 def test_motion_channels_and_refusals(motion_run, tmp_path):
     tmp, stage_path, report = motion_run
     parts = read_exr(tmp / "r.0002.exr")
