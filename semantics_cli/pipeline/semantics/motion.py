@@ -140,6 +140,10 @@ def object_motion(flow: FlowImage, object_of_pixel: np.ndarray, paths, id_paths:
     mine = obj >= 0
     means, counts, bounds = {}, {}, {}
     where = {p: i for i, p in enumerate(paths)}
+    # the render's id-manifest rows -> JSON objects, once for both sides (a dict lookup per object)
+    pairs = [(rid, where[path]) for rid, path in (id_paths or {}).items() if path in where and rid >= 0]
+    rid_of = np.array([r for r, _ in pairs], dtype=np.int64)
+    json_of = np.array([j for _, j in pairs], dtype=np.int64)
     for side, first, to in (("fwd", 0, flow.fwd_time), ("bwd", 3, flow.bwd_time)):  # the two directions
         seen = mine & (flow.planes[:, first + 2] == 0.0) & (to is not None)  # a held side has no flow
         o = obj[seen]
@@ -151,10 +155,8 @@ def object_motion(flow: FlowImage, object_of_pixel: np.ndarray, paths, id_paths:
         counts[side] = n.astype(np.int64)
         b = np.full((k, 2), np.nan)
         rows = flow.bounds.get(side)
-        if rows is not None and id_paths:
-            for rid, path in id_paths.items():  # loop over the render's objects (a dict lookup each)
-                j = where.get(path)
-                if j is not None and 0 <= rid < rows.shape[0]:
-                    b[j] = rows[rid]
+        if rows is not None and rid_of.size:
+            ok = rid_of < rows.shape[0]
+            b[json_of[ok]] = rows[rid_of[ok]]
         bounds[side] = b
     return ObjectMotion(means, counts, bounds, flow.step, flow.fwd_time, flow.bwd_time)
