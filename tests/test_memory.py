@@ -170,6 +170,32 @@ def test_verbose_prints_the_estimate_and_the_limit(tmp_path):
     assert "estimated peak" in line and "limit 2.0 GiB (--max-memory 2.0 GiB)" in line and "geometry" in line
 
 
+def test_verbose_shows_the_estimate_before_any_work(tmp_path):
+    """encode, render and decode announce the estimate before their first frame (a long job says it first)."""
+    from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence
+    from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
+    from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
+
+    src = balls(tmp_path / "b.usda", 4)
+    events: list[str] = []
+
+    def progress(n=1, total=None, info=None):
+        events.append("frame" if total is None else "start")
+
+    def announce(line):
+        events.append(line)
+
+    enc = tmp_path / "e.usda"
+    renders, sem = str(tmp_path / "r.####.exr"), str(tmp_path / "s.####.json")
+    encode_scene(EncodeConfig(scene=src, output=enc, resolution=(64, 36)), progress, announce)
+    render_sequence(RenderJobConfig(scene=enc, output=renders, spp=1, aovs=("mask", "id")), progress, announce)
+    decode_sequence(DecodeConfig(encoded=enc, renders=renders, output=sem), progress, announce)
+    lines = [i for i, e in enumerate(events) if e.startswith("memory: estimated peak")]
+    assert len(lines) == 3
+    for at in lines:  # each command: its estimate, then its start and frames
+        assert events[at + 1] == "start", events
+
+
 def test_a_frame_that_cannot_fit_in_memory_is_refused_before_it_is_flattened(tmp_path):
     # 2e4 copies of a 200,000-triangle grid: 4e9 triangles, hundreds of gigabytes once flattened
     stage = Usd.Stage.CreateNew(str(tmp_path / "huge.usda"))

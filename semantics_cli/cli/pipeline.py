@@ -73,6 +73,11 @@ def info(scene, as_json):
         click.echo(f"warning: {w}", err=True)
 
 
+def _announcer(verbose: bool):
+    """``--verbose``: a line shown on stderr as soon as it is known (the memory estimate, before any work)."""
+    return (lambda line: click.echo(line, err=True)) if verbose else None
+
+
 @click.command()
 @click.argument("name", type=click.Choice(["table", "table-orbit", "dome"]))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Where to write the .usda.")
@@ -121,9 +126,7 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
         scene=Path(scene), output=Path(output), camera=camera, name=name, bits=bits, layout=layout,
         method=method, frames=frames, resolution=resolution, samples=samples, max_memory=max_memory,
     )  # fmt: skip
-    report = run_with_bar(lambda cb: encode_scene(cfg, cb), "encoding")
-    if verbose:
-        click.echo(limits.describe(report.memory), err=True)
+    report = run_with_bar(lambda cb: encode_scene(cfg, cb, _announcer(verbose)), "encoding")
     for w in summarize(report.warnings):  # each distinct warning once, those many prims share folded
         click.echo(f"warning: {w}", err=True)
     ghosts = [f.ghosts for f in report.frames]
@@ -181,9 +184,7 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
         resume=resume, beauty_float=beauty_float, filter=pixel_filter, clamp=clamp, denoise=denoise,
         traversal=traversal, compression=compression, motion_step=motion_step, max_memory=max_memory,
     )  # fmt: skip
-    report = run_with_bar(lambda cb: render_sequence(cfg, cb), "rendering")
-    if verbose:
-        click.echo(limits.describe(report.memory), err=True)
+    report = run_with_bar(lambda cb: render_sequence(cfg, cb, _announcer(verbose)), "rendering")
     for n in report.notes:
         click.echo(f"note: {n}", err=True)
     for w in summarize(report.warnings):  # each distinct warning once, those many prims share folded
@@ -236,9 +237,7 @@ def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, c
         cutoff=cutoff, strict=strict, cryptomatte=(True if crypto == "" else crypto), bits=bits, layout=layout,
         index=Path(index_path) if index_path else None, max_memory=max_memory,
     )  # fmt: skip
-    report = run_with_bar(lambda cb: decode_sequence(cfg, cb), "decoding")
-    if verbose and report.memory:
-        click.echo(limits.describe(report.memory), err=True)
+    report = run_with_bar(lambda cb: decode_sequence(cfg, cb, _announcer(verbose)), "decoding")
     for line in report.summary_lines():
         click.echo(line)
     sys.exit(report.exit_code)

@@ -153,8 +153,11 @@ def _auto_camera(auto_cam, width: int, height: int) -> Camera:
     )  # fmt: skip
 
 
-def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeReport:
+def encode_scene(cfg: EncodeConfig, progress: Progress | None = None, announce=None) -> EncodeReport:
     """Run an encode and write its layer; see :class:`EncodeConfig`.
+
+    ``announce`` (a callable taking one line, e.g. for ``--verbose``) is shown the memory estimate and its
+    limit as soon as they are known, before anything is encoded.
 
     Raises
     ------
@@ -189,7 +192,7 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
     grid = BlockGrid(cfg.bits, cfg.layout, width, height)
     memory = check_memory(
         "encoding", estimate_encode(stage.geometry_counts(times[0] if times else None), width, height, cfg.method,
-                                    len(times), cfg.samples), cfg.max_memory)
+                                    len(times), cfg.samples), cfg.max_memory, announce=announce)
     auto_cam = None
     if auto:
         auto_cam = frame_bounds(_union_bounds(stage, times), stage.up_axis, width, height)

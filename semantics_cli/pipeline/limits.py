@@ -11,6 +11,8 @@ estimate and the limit; the estimate is printed with ``--verbose`` and kept in
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from semantics_cli.errors import MemoryLimitError
 from semantics_cli.model import memory as memmodel
 
@@ -28,8 +30,11 @@ def resolve_limit(max_memory: int | None, share_of: int = 1, per: str = "") -> t
 
 
 def check_memory(what: str, estimate: memmodel.CommandEstimate, max_memory: int | None, share_of: int = 1,
-                 per: str = "") -> dict:
+                 per: str = "", announce: Callable[[str], None] | None = None) -> dict:
     """The estimate and its limit as a dict (for reports and run.json); raises when the estimate exceeds it.
+
+    ``announce`` (``--verbose``) receives the :func:`describe` line as soon as the estimate is known, before
+    any work.
 
     Raises
     ------
@@ -40,6 +45,8 @@ def check_memory(what: str, estimate: memmodel.CommandEstimate, max_memory: int 
     record = {**estimate.to_dict(), "limit": int(limit), "limit_source": source}
     if estimate.total > limit:
         raise MemoryLimitError(memmodel.over_limit_message(what, estimate, limit, source))
+    if announce is not None:
+        announce(describe(record))
     return record
 
 

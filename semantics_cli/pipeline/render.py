@@ -234,7 +234,7 @@ class RenderSession:
     sequence through one session builds it once.
     """
 
-    def __init__(self, cfg: RenderJobConfig):
+    def __init__(self, cfg: RenderJobConfig, announce=None):
         from semantics_cli.render import RenderPool, make_accelerator
         from semantics_cli.usd.stage import StageScene
 
@@ -266,7 +266,8 @@ class RenderSession:
 
             counts = self.stage.geometry_counts(self.plan.times[0] if self.plan.times else None)
             self.memory = check_memory("rendering", estimate_render(counts, self.plan.width, self.plan.height,
-                                                                    cfg.aovs, cfg.workers), cfg.max_memory)
+                                                                    cfg.aovs, cfg.workers), cfg.max_memory,
+                                       announce=announce)
         self.accel = make_accelerator()
         # a camera that does not move keeps its pixel-centre rays' static hits from the first frame on
         self.accel.expect_still_rays = still_camera(self.stage, self.plan)
@@ -447,9 +448,13 @@ def shaded_frame(stage, t: float):
     return frame, list(light_warn)
 
 
-def render_sequence(cfg: RenderJobConfig, progress: Progress | None = None) -> RenderReport:
-    """Render every planned frame; see :class:`RenderJobConfig`."""
-    session = RenderSession(cfg)
+def render_sequence(cfg: RenderJobConfig, progress: Progress | None = None, announce=None) -> RenderReport:
+    """Render every planned frame; see :class:`RenderJobConfig`.
+
+    ``announce`` (one line at a time, e.g. for ``--verbose``) is shown the memory estimate and its limit
+    before the first frame is read.
+    """
+    session = RenderSession(cfg, announce)
     plan = session.plan
     report = RenderReport(notes=session.notes, encoding=plan.encoding.name if plan.encoding is not None else None,
                           memory=session.memory)

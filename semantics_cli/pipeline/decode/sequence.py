@@ -516,7 +516,7 @@ def decode_frame_files(
     return outcome.status == "verified", out
 
 
-def decode_sequence(cfg: DecodeConfig, progress: Progress | None = None) -> DecodeReport:
+def decode_sequence(cfg: DecodeConfig, progress: Progress | None = None, announce=None) -> DecodeReport:
     """Decode every selected frame, write its semantics JSON and the sequence index.
 
     Parameters
@@ -524,6 +524,8 @@ def decode_sequence(cfg: DecodeConfig, progress: Progress | None = None) -> Deco
     cfg : DecodeConfig
     progress : callable, optional
         Called ``progress(0, total=N)`` once, then ``progress(1)`` per frame.
+    announce : callable, optional
+        Shown the memory estimate and its limit (one line) before any frame is read (``--verbose``).
 
     Returns
     -------
@@ -544,7 +546,8 @@ def decode_sequence(cfg: DecodeConfig, progress: Progress | None = None) -> Deco
         from semantics_cli.pipeline.limits import check_memory
 
         counts = seq.stage.geometry_counts(seq.times[0] if seq.times else None)
-        memory = check_memory("decoding", estimate_decode(counts, seq.grid.width, seq.grid.height), cfg.max_memory)
+        memory = check_memory("decoding", estimate_decode(counts, seq.grid.width, seq.grid.height), cfg.max_memory,
+                              announce=announce)
     index_path = Path(cfg.index) if cfg.index is not None else default_index_path(cfg.output)
     report = DecodeReport(seq.enc.name if seq.enc else None, seq.grid.describe() if seq.grid else None,
                           index=index_path, strict=cfg.strict, memory=memory)
