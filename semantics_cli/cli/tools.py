@@ -73,11 +73,24 @@ def _parse_budgets(ctx, param, value):
     return budgets
 
 
+_PEER_FRAMES = ("bundled", "glass")  # tools.bench.peers.PEER_FRAMES (not imported: the bench loads lazily)
+
+
+def _parse_peer_frames(ctx, param, value):
+    if value is None:
+        return None
+    names = tuple(v.strip() for v in value.split(",") if v.strip())
+    bad = [n for n in names if n not in _PEER_FRAMES]
+    if not names or bad:
+        raise click.BadParameter(f"expected some of {', '.join(_PEER_FRAMES)} separated by commas")
+    return names
+
+
 @click.command()
 @click.argument("scene", type=click.Path(dir_okay=False), required=False)
 @click.option("--out", "out_dir", default="bench-out", show_default=True, type=click.Path(file_okay=False), help="Report folder.")
 @click.option("--section", "sections", multiple=True,
-              type=click.Choice(["encode", "coverage", "bits", "render", "denoise", "dome", "stages", "storage",
+              type=click.Choice(["encode", "coverage", "bits", "render", "denoise", "dome", "stages", "variance", "storage",
                                  "decode", "scaling", "export", "motion", "peers"]),
               help="Run only these sections (repeatable; default: all but peers).")
 @click.option("--peers", is_flag=True,
@@ -90,9 +103,12 @@ def _parse_budgets(ctx, param, value):
 @click.option("--reference-cache", default=None, type=click.Path(file_okay=False),
               help="Keep the peers section's converged references in this folder and reuse them on the next run with "
                    "the same renderer code, frame and settings (the longest part of a peers run; never timed).")
+@click.option("--peer-frames", default=None, callback=_parse_peer_frames,
+              help="Comma-separated frames the peers section compares: bundled (the stage's frame 30), glass (a "
+                   "heavier 31k-triangle glass table); default both.")
 @guarded
 def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, reference_spp, peer_budgets,
-          reference_cache):
+          reference_cache, peer_frames):
     """Measure every speed/accuracy trade and write report.md, results.json/csv and plots.
 
     Sections: encode speed and layer size; coverage methods (precision/recall
@@ -111,6 +127,7 @@ def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, re
       scenesem bench --section motion --out bench-motion
       scenesem bench --section peers --peers --beauty-resolution 320x180 --reference-spp 512 --peer-budgets 2,6
       scenesem bench --section peers --peers --reference-cache bench-out/peer-references
+      scenesem bench --section peers --peers --peer-frames glass --beauty-resolution 320x180
     """
     from semantics_cli.tools.bench.config import DEFAULT_SCENE, BenchConfig
     from semantics_cli.tools.bench.run import run_bench
@@ -120,7 +137,7 @@ def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, re
     cfg = BenchConfig(scene=Path(scene) if scene else DEFAULT_SCENE, out=Path(out_dir), quick=quick, peers=peers,
                       sections=chosen, workers=workers, beauty_resolution=beauty_resolution,
                       reference_spp=reference_spp, peer_budgets=peer_budgets,
-                      reference_cache=Path(reference_cache) if reference_cache else None)
+                      reference_cache=Path(reference_cache) if reference_cache else None, peer_frames=peer_frames)
     report = run_with_bar(lambda cb: run_bench(cfg, cb), "bench")
     for sec in report.sections:
         line = f"{sec.name:9s} {sec.status:8s} {sec.seconds:7.1f} s"

@@ -480,6 +480,30 @@ class Accelerator:
                 prim = np.where(got != -1, got, prim)
         return prim
 
+    def raw_closest_hits(self, origin_rows: np.ndarray, direction_rows: np.ndarray, tfar: np.ndarray) -> np.ndarray:
+        """Benchmark hook: like :meth:`raw_closest_prims` with each ray's extent ``tfar`` (overwritten) kept.
+
+        Rows as :meth:`prepare_rays` makes them (the Embree-only bound of ``scenesem bench --section peers``
+        retraces a render's own rays with it).
+        """
+        whole = self._whole_part()
+        if whole is not None:
+            return whole.scene.run(origin_rows, direction_rows, dists=tfar)
+        prim = np.full(origin_rows.shape[0], -1, dtype=np.int32)
+        for part in self._parts():  # the static scene clips the dynamic one's rays
+            if part is not None:
+                got = part.scene.run(origin_rows, direction_rows, dists=tfar, output=1)["primID"]
+                prim = np.where(got != -1, got, prim)
+        return prim
+
+    def raw_occluded(self, origin_rows: np.ndarray, direction_rows: np.ndarray, tfar: np.ndarray) -> np.ndarray:
+        """Benchmark hook: Embree occlusion of prepared rays (:meth:`prepare_rays`) through the frame's scenes."""
+        blocked = np.zeros(origin_rows.shape[0], dtype=bool)
+        for part in self._query_parts():
+            if part is not None:
+                blocked |= part.occluded(origin_rows, direction_rows, tfar)
+        return blocked
+
     def occluded(
         self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float, robust: bool = True
     ) -> np.ndarray:

@@ -57,6 +57,9 @@ class BenchConfig:
         Frames of the run the export section exports (120 at 1920x1080; quick 4 at 96x54).
     peer_budgets : tuple of float or None
         Render-time budgets (seconds) of the ``peers`` section's equal-time comparison (10 and 60; quick 0.5).
+    peer_frames : tuple of str or None
+        Frames the ``peers`` section compares, a subset of ``peers.PEER_FRAMES``: ``bundled`` (the stage's
+        render frame) and ``glass`` (a heavier numpy-built glass table); default both, quick ``bundled``.
     reference_cache : Path or None
         Folder keeping the ``peers`` section's converged references across runs (None: rendered every run);
         see :mod:`~semantics_cli.tools.bench.references`.
@@ -87,6 +90,7 @@ class BenchConfig:
     reference_cache: Path | None = None
     workers: int = 0
     seed: int = 0
+    peer_frames: tuple[str, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -122,6 +126,7 @@ class Plan:
     peer_budgets: tuple[float, ...]
     workers: int
     cold_cli: bool
+    peer_frames: tuple[str, ...] = ("bundled", "glass")
 
 
 def make_plan(cfg: BenchConfig) -> Plan:
@@ -158,4 +163,5 @@ def make_plan(cfg: BenchConfig) -> Plan:
         peer_budgets=tuple(float(b) for b in (cfg.peer_budgets or ((0.5,) if q else (10.0, 60.0)))),
         workers=int(workers),
         cold_cli=not q,
+        peer_frames=tuple(cfg.peer_frames or (("bundled",) if q else ("bundled", "glass"))),
     )

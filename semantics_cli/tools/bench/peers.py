@@ -26,16 +26,17 @@ from __future__ import annotations
 import copy
 import importlib.util
 import os
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from semantics_cli.model.frames import frame_label
-from semantics_cli.model.scene import FrameScene
+from semantics_cli.model.scene import Camera, FrameScene
 from semantics_cli.pipeline.render import shaded_frame
-from semantics_cli.render import RenderConfig, RenderPool, render_frame
+from semantics_cli.render import RenderConfig, RenderPool, render_frame, testscenes
 from semantics_cli.tools.bench import cycles_export
+from semantics_cli.tools.bench.bound import embree_bound
 from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.denoise import bright_mask, rel_rmse
 from semantics_cli.tools.bench.references import ReferenceStore, frame_digest, own_references, source_digest
@@ -117,29 +118,81 @@ def run(ctx: Context, sec: SectionResult) -> None:
         from semantics_cli.tools.bench import mitsuba_export
 
     p = ctx.plan
-    st = ctx.stage()
-    t = ctx.render_time()
-    frame, _ = shaded_frame(st, t)
-    bw, bh = p.beauty_resolution
     half = max(2, p.reference_spp // 2)
     seeds = (ctx.cfg.seed + 1001, ctx.cfg.seed + 2002)  # the two halves of every reference
-    key = _reference_keys(frame, st.camera(ctx.camera_path(), t, bw, bh), p.trade_depth, half, seeds,
-                          mitsuba_export, cycles)
     store = ReferenceStore(ctx.cfg.reference_cache)
-
-    def references(renders: dict, key_of) -> tuple[dict, dict, set]:
-        """Each renderer's own reference (``key_of(name)`` = (variant, filter)), or the stored one."""
-        return own_references(store, renders, lambda name: key(*key_of(name)), half, seeds)
-
     pool = RenderPool(p.workers) if p.workers > 1 else None
     try:
-        known, llvm_ok = _equal_error(ctx, sec, frame, t, pool, mitsuba_export, cycles, store, references)
-        if mitsuba_export is not None:  # the filters at equal time: scenesem's and Mitsuba's
-            _equal_time(ctx, sec, frame, t, pool, mitsuba_export, known, llvm_ok, store, references)
-        _units_check(ctx, sec, frame, t, pool, mitsuba_export, cycles)
+        for pf in peer_frames(ctx):  # loop over the compared frames (the bundled one, the heavier glass table)
+            key = _reference_keys(pf.frame, pf.camera, p.trade_depth, half, seeds, mitsuba_export, cycles)
+
+            def references(renders: dict, key_of, key=key) -> tuple[dict, dict, set]:
+                """Each renderer's own reference (``key_of(name)`` = (variant, filter)), or the stored one."""
+                return own_references(store, renders, lambda name: key(*key_of(name)), half, seeds)
+
+            bound = _embree_bound(ctx, sec, pf)
+            known, llvm_ok = _equal_error(ctx, sec, pf, pool, mitsuba_export, cycles, store, references, bound)
+            if mitsuba_export is not None:  # the filters at equal time: scenesem's and Mitsuba's
+                _equal_time(ctx, sec, pf, pool, mitsuba_export, known, llvm_ok, store, references)
+            if pf.name == "bundled":
+                _units_check(ctx, sec, pf.frame, pf.time, pool, mitsuba_export, cycles)
     finally:
         if pool is not None:
             pool.close()
+
+
+@dataclass(frozen=True)
+class PeerFrame:
+    """One frame the peers render: its name (``PEER_FRAMES``), title, scene, camera at the beauty resolution."""
+
+    name: str
+    title: str
+    frame: FrameScene
+    camera: Camera
+    time: float
+
+    def variant(self, label: str) -> str:
+        """A results row's variant: the bundled frame's as before, the others' prefixed with their name."""
+        return label if self.name == "bundled" else f"{self.name}: {label}"
+
+
+#: The frames ``peers`` can compare (``BenchConfig.peer_frames``): frame 30 of the bench's stage, and a heavier
+#: glass table built in numpy (``testscenes.table_frame(detail=2)``: 31,036 triangles, a glass dome and sphere,
+#: metal rings, a small bright sphere light).
+PEER_FRAMES = ("bundled", "glass")
+
+
+def peer_frames(ctx: Context) -> list[PeerFrame]:
+    """The frames this run compares, in :data:`PEER_FRAMES` order."""
+    bw, bh = ctx.plan.beauty_resolution
+    out = []
+    for name in PEER_FRAMES:  # two frames at most
+        if name not in ctx.plan.peer_frames:
+            continue
+        if name == "bundled":
+            st = ctx.stage()
+            t = ctx.render_time()
+            frame, _ = shaded_frame(st, t)
+            title = f"frame {frame_label(t)} of {Path(ctx.cfg.scene).name}"
+            out.append(PeerFrame(name, title, frame, st.camera(ctx.camera_path(), t, bw, bh), t))
+        else:
+            frame = testscenes.table_frame(0.0, detail=2)
+            title = (f"the glass table (testscenes.table_frame, detail 2: {frame.triangles.shape[0]:,} triangles, "
+                     "glass dome and sphere, metal rings, a 0.25-unit sphere light)")
+            out.append(PeerFrame(name, title, frame, testscenes.table_camera(bw, bh), 0.0))
+    return out
+
+
+def _embree_bound(ctx: Context, sec: SectionResult, pf: PeerFrame) -> dict:
+    """The Embree-only bound of scenesem's paths on ``pf`` (:mod:`.bound`), recorded; {} without Embree."""
+    p = ctx.plan
+    spp = 1 if ctx.cfg.quick else 4
+    rc = RenderConfig(spp=spp, max_depth=p.trade_depth, seed=ctx.cfg.seed + 4004, frame_index=int(round(pf.time * 1000)),
+                      aovs=frozenset({"beauty"}), filter="gaussian")
+    out = embree_bound(pf.frame, pf.camera, rc)
+    for k, v in out.items():
+        ctx.record("peers", pf.variant("Embree-only bound"), k, v, "")
+    return out
 
 
 def time_to_error(points: list[tuple[float, float]], target: float) -> tuple[float, bool]:
@@ -173,19 +226,19 @@ def error_at_time(points: list[tuple[float, float]], seconds: float) -> tuple[fl
     return float(e * np.sqrt(s / seconds)), True
 
 
-def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba_export,
-                 cycles, store: ReferenceStore, references) -> tuple[dict, bool]:
+def _equal_error(ctx: Context, sec: SectionResult, pf: PeerFrame, pool, mitsuba_export,
+                 cycles, store: ReferenceStore, references, bound: dict) -> tuple[dict, bool]:
     """Every renderer at 16/64/256 spp against its own reference, interleaved; samples/s, error, equal error/time.
 
     Returns the references by (renderer, pixel filter) for :func:`_equal_time`, and whether llvm_ad_rgb renders.
     """
     p = ctx.plan
     bw, bh = p.beauty_resolution
-    cam = ctx.stage().camera(ctx.camera_path(), t, bw, bh)
+    frame, cam, t = pf.frame, pf.camera, pf.time
     spps = (4,) if ctx.cfg.quick else (16, 64, 256)
     half = max(2, p.reference_spp // 2)
     depth = p.trade_depth
-    folder = ctx.dir("peers/mitsuba")
+    folder = ctx.dir(f"peers/{pf.name}/mitsuba")
 
     def scenesem(spp: int, seed: int):
         rc = RenderConfig(spp=spp, max_depth=depth, seed=seed, frame_index=int(round(t * 1000)),
@@ -200,7 +253,7 @@ def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
         return render
 
     def blender(spp: int, seed: int):
-        run_ = cycles_export.render_cycles(frame, cam, (spp,), depth, seed, ctx.dir("peers/cycles"), sec.notes,
+        run_ = cycles_export.render_cycles(frame, cam, (spp,), depth, seed, ctx.dir(f"peers/{pf.name}/cycles"), sec.notes,
                                            cycles[0], threads=p.workers)[0]
         cycles_warmup.append(run_["warmup_seconds"])
         return run_["image"], run_["seconds"]
@@ -243,10 +296,11 @@ def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
             img, secs = render(spp, ctx.cfg.seed)
             errs = {m: f(img, reference[name]) for m, f in metrics.items()}
             runs[name].append((spp, secs, errs))
-            ctx.record("peers", f"{name} spp={spp}", "seconds", secs, "s")
-            ctx.record("peers", f"{name} spp={spp}", "samples_per_second", bw * bh * spp / secs, "samples/s")
-            ctx.record("peers", f"{name} spp={spp}", "rel_rmse", errs["rel. RMSE"], "")
-            ctx.record("peers", f"{name} spp={spp}", "rmse_tonemapped", errs["tonemapped RMSE"], "")
+            row = pf.variant(f"{name} spp={spp}")
+            ctx.record("peers", row, "seconds", secs, "s")
+            ctx.record("peers", row, "samples_per_second", bw * bh * spp / secs, "samples/s")
+            ctx.record("peers", row, "rel_rmse", errs["rel. RMSE"], "")
+            ctx.record("peers", row, "rmse_tonemapped", errs["tonemapped RMSE"], "")
     load_end = os.getloadavg()
     ours = next(iter(renderers))
     target_spp = 64 if 64 in spps else spps[-1]
@@ -254,11 +308,12 @@ def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
     for metric in metrics:  # one table per error measure
         target = next(errs[metric] for spp, _, errs in runs[ours] if spp == target_spp)
         table = Table(
-            f"{metric}: frame {frame_label(t)} at {bw}×{bh}, max depth {depth} (Mitsuba max_depth {depth + 1}, "
+            f"{metric}: {pf.title} at {bw}×{bh}, max depth {depth} (Mitsuba max_depth {depth + 1}, "
             f"Cycles max_bounces {cycles_export.max_bounces(depth)}), "
             f"Gaussian pixel filter, beauty only; each renderer against its own {2 * half}-spp reference "
             f"(two {half}-spp halves)",
-            ["renderer", *(f"M samples/s @{s}" for s in spps), *(f"{metric} @{s}" for s in spps),
+            ["renderer", *(f"M samples/s @{s}" for s in spps), "of the Embree-only bound",
+             *(f"{metric} @{s}" for s in spps),
              f"time to scenesem's {target_spp}-spp error", *(f"{metric} in {b:g} s" for b in budgets)],
         )
         key = "rel_rmse" if metric == "rel. RMSE" else "rmse_tonemapped"
@@ -266,10 +321,17 @@ def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
             pts = [(secs, errs[metric]) for _, secs, errs in rs]
             t_eq, extra = time_to_error(pts, target)
             at = [error_at_time(pts, b) for b in budgets]
-            ctx.record("peers", name, f"seconds_to_target_{key}", t_eq, "s")
+            ctx.record("peers", pf.variant(name), f"seconds_to_target_{key}", t_eq, "s")
             for b, (e, _) in zip(budgets, at, strict=True):
-                ctx.record("peers", name, f"{key}_at_{b:g}s", e, "")
-            table.rows.append([name, *(f"{bw * bh * spp / secs / 1e6:.2f}" for spp, secs, _ in rs),
+                ctx.record("peers", pf.variant(name), f"{key}_at_{b:g}s", e, "")
+            rates = [bw * bh * spp / secs for spp, secs, _ in rs]
+            share = "–"
+            if bound.get("bound_samples_per_second"):
+                shares = [r / bound["bound_samples_per_second"] for r in rates]
+                share = " / ".join(f"{100 * x:.0f} %" for x in shares)
+                for spp, x in zip(spps, shares, strict=True):
+                    ctx.record("peers", pf.variant(f"{name} spp={spp}"), "share_of_embree_bound", x, "")
+            table.rows.append([name, *(f"{r / 1e6:.2f}" for r in rates), share,
                                *(f"{errs[metric]:.4f}" for _, _, errs in rs), f"{'~' if extra else ''}{t_eq:.3g} s",
                                *(f"{'~' if x else ''}{e:.4f}" for e, x in at)])
         sec.tables.append(table)
@@ -296,6 +358,18 @@ def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
             f"{n} {float(np.mean(r[keep])) / float(np.mean(reference[ours][keep])):.3f}" for n, r in reference.items())
         + " (the BSDF models differ; the units check below compares Lambert surfaces).",
     ]
+    if bound:
+        table.notes.append(
+            "Embree-only bound (same run): scenesem's own rays of this frame (a "
+            f"{bound['samples'] / (bw * bh):.0f}-spp render recorded in this process: "
+            f"{bound['closest_rays_per_sample']:.2f} closest-hit + {bound['shadow_rays_per_sample']:.2f} shadow rays "
+            "per sample) traced again by Embree alone on 2 threads: "
+            f"{bound['closest_rays_per_second_2_threads'] / 1e6:.2f} M closest-hit and "
+            f"{bound['occlusion_rays_per_second_2_threads'] / 1e6:.2f} M occlusion rays/s, so "
+            f"{bound['bound_samples_per_second'] / 1e6:.2f} M samples/s if shading and sampling were free "
+            f"(1 thread: {bound['bound_samples_per_second_1_thread'] / 1e6:.2f} M). 'of the Embree-only bound' = "
+            f"samples/s at {' / '.join(str(s) for s in spps)} spp over it; the other renderers' paths differ (their rays per sample are "
+            "not measured), so their share is of scenesem's bound.")
     if cycles is not None:
         b = cycles_export.max_bounces(depth)
         table.notes.append(
@@ -309,7 +383,7 @@ def _equal_error(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsub
     return {keys[name]: (ref, ref_seconds[name], name in cached) for name, ref in reference.items()}, llvm_ok
 
 
-def _equal_time(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba_export, known: dict,
+def _equal_time(ctx: Context, sec: SectionResult, pf: PeerFrame, pool, mitsuba_export, known: dict,
                 llvm_ok: bool, store: ReferenceStore, references) -> None:
     """Each renderer and pixel filter at the spp that fits each time budget, against its own reference.
 
@@ -320,11 +394,11 @@ def _equal_time(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba
     """
     p = ctx.plan
     bw, bh = p.beauty_resolution
-    cam = ctx.stage().camera(ctx.camera_path(), t, bw, bh)
+    frame, cam, t = pf.frame, pf.camera, pf.time
     half = max(2, p.reference_spp // 2)
     depth = p.trade_depth
     calib_spp = 2 if ctx.cfg.quick else 16
-    folder = ctx.dir("peers/mitsuba")
+    folder = ctx.dir(f"peers/{pf.name}/mitsuba")
     version = mitsuba_export.mi.__version__
 
     def scenesem(pixel_filter: str):
@@ -370,7 +444,8 @@ def _equal_time(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba
     for key, render in renderers.items():
         _, secs = render(calib_spp, ctx.cfg.seed + 3003)
         rate[key] = bw * bh * calib_spp / secs
-        ctx.record("peers", f"{label(key)} {key[1]} calibration", "samples_per_second", rate[key], "samples/s")
+        ctx.record("peers", pf.variant(f"{label(key)} {key[1]} calibration"), "samples_per_second", rate[key],
+                   "samples/s")
     budgets = p.peer_budgets
     runs: dict = {k: [] for k in renderers}
     for budget in budgets:  # each budget, every renderer in turn
@@ -379,7 +454,7 @@ def _equal_time(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba
             img, secs = render(spp, ctx.cfg.seed)
             rel = rel_rmse(img, reference[key], keep)
             runs[key].append((spp, secs, rel, rel * np.sqrt(secs / budget), rmse_tonemapped(img, reference[key])))
-            name = f"{label(key)} {key[1]} budget={budget:g}s"
+            name = pf.variant(f"{label(key)} {key[1]} budget={budget:g}s")
             ctx.record("peers", name, "spp", spp, "")
             ctx.record("peers", name, "seconds", secs, "s")
             ctx.record("peers", name, "rel_rmse", rel, "")
@@ -387,7 +462,7 @@ def _equal_time(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba
             ctx.record("peers", name, "rmse_tonemapped", runs[key][-1][4], "")
     load_end = os.getloadavg()
     table = Table(
-        f"Equal time: frame {frame_label(t)} at {bw}×{bh}, max depth {depth}, beauty only, each renderer and pixel "
+        f"Equal time: {pf.title} at {bw}×{bh}, max depth {depth}, beauty only, each renderer and pixel "
         f"filter at the spp its calibration rate fits in each budget; against its own {2 * half}-spp reference",
         ["renderer", "pixel filter", f"M samples/s @{calib_spp}",
          *(c for b in budgets for c in (f"spp in {b:g} s", "seconds", "rel. RMSE", f"rel. RMSE at {b:g} s",
@@ -398,15 +473,25 @@ def _equal_time(ctx: Context, sec: SectionResult, frame, t: float, pool, mitsuba
                            *(c for spp, secs, rel, at, tm in rs
                              for c in (str(spp), f"{secs:.1f}", f"{rel:.4f}", f"{at:.4f}", f"{tm:.4f}"))])
     ours, theirs = ("scenesem", "gaussian-splat"), (mitsuba_export.VARIANT, "gaussian")
-    verdicts = []
+    verdicts, lowest = [], []
     for i, budget in enumerate(budgets):  # scenesem's splat filter vs Mitsuba's default filter
         ratio = runs[ours][i][3] / runs[theirs][i][3]
         box_ratio = runs[("scenesem", "box")][i][3] / runs[(mitsuba_export.VARIANT, "box")][i][3]
-        ctx.record("peers", "equal time", f"rel_rmse_ratio_splat_vs_mitsuba_gaussian_{budget:g}s", ratio, "")
-        ctx.record("peers", "equal time", f"rel_rmse_ratio_box_vs_mitsuba_box_{budget:g}s", box_ratio, "")
+        ctx.record("peers", pf.variant("equal time"), f"rel_rmse_ratio_splat_vs_mitsuba_gaussian_{budget:g}s", ratio,
+                   "")
+        ctx.record("peers", pf.variant("equal time"), f"rel_rmse_ratio_box_vs_mitsuba_box_{budget:g}s", box_ratio, "")
         verdicts.append(f"{budget:g} s: {ratio:.2f} ({'no worse' if ratio <= 1.0 else 'worse'}; box vs box "
                         f"{box_ratio:.2f})")
+        # the issue's measure: scenesem's best filter against the best of every other renderer and filter
+        best_ours = min((k for k in runs if k[0] == "scenesem"), key=lambda k: runs[k][i][3])
+        best_theirs = min((k for k in runs if k[0] != "scenesem"), key=lambda k: runs[k][i][3])
+        best = runs[best_ours][i][3] / runs[best_theirs][i][3]
+        ctx.record("peers", pf.variant("equal time"), f"rel_rmse_ratio_best_vs_best_peer_{budget:g}s", best, "")
+        lowest.append(f"{budget:g} s: scenesem {best_ours[1]} {runs[best_ours][i][3]:.3f} vs {label(best_theirs)} "
+                      f"{best_theirs[1]} {runs[best_theirs][i][3]:.3f} = {best:.2f}")
     table.notes += [
+        "Lowest rel. RMSE at the budget, scenesem's best filter against the best other renderer and filter: "
+        + "; ".join(lowest) + ".",
         "scenesem gaussian-splat vs Mitsuba scalar_rgb gaussian (the same filter), rel. RMSE at the budget, ratio: "
         + "; ".join(verdicts) + ".",
         "rel. RMSE as in the table above (bulb masked: "

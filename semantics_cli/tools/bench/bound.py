@@ -1,0 +1,130 @@
+"""The Embree-only bound of a beauty render: scenesem's own rays, traced by Embree alone.
+
+:func:`embree_bound` renders a frame once in this process through a
+:class:`RecordingAccelerator` (the real Embree accelerator, every query it
+answers kept as Embree reads its rays), then traces those same rays again with
+nothing but Embree: the closest-hit rays through ``raw_closest_hits`` and the
+shadow rays through ``raw_occluded`` of the frame's one scene, on one thread
+and on two (two halves of each batch in two threads: Embree releases the GIL).
+The bound is what a renderer with free shading and sampling would reach on
+this frame with scenesem's paths::
+
+    bound samples/s = samples / (closest rays / closest rays/s + shadow rays / occlusion rays/s)
+
+with the rays/s of the two-thread runs. Rays per sample are the render's own
+(its camera paths, bounces, roulette and light samples), so the bound moves
+with the estimator: a path tracer that traces fewer rays per sample has a
+higher bound. The render that records runs at a few spp (its rays fill
+memory: ~30 bytes each); rays per sample do not depend on spp.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.render import RenderConfig, accel, render_frame
+
+
+class RecordingAccelerator:
+    """An Embree accelerator that keeps every closest-hit and occlusion query's rays (prepared rows).
+
+    Everything else (``surfaces``, ``frame``, ``update``, ...) is the wrapped
+    accelerator's. Benchmarks only: the rays of a frame take ~30 bytes each.
+    """
+
+    def __init__(self, inner) -> None:
+        self._inner = inner
+        self.closest: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.shadow: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def __getattr__(self, name):
+        return getattr(self._inner, name)
+
+    def _keep(self, into: list, origins, directions, tmax) -> None:
+        into.append(self._inner.prepare_rays(origins, directions, tmax))
+
+    def intersect(self, origins, directions, tmax, robust: bool = True):
+        self._keep(self.closest, origins, directions, tmax)
+        return self._inner.intersect(origins, directions, tmax, robust)
+
+    def occluded(self, origins, directions, tmax, robust: bool = True):
+        self._keep(self.shadow, origins, directions, tmax)
+        return self._inner.occluded(origins, directions, tmax, robust)
+
+    @staticmethod
+    def joined(batches: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The kept batches as one (origins, directions, extents) triple of Embree rows."""
+        if not batches:
+            z = np.zeros((0, 3), dtype=np.float32)
+            return z, z.copy(), np.zeros(0, dtype=np.float32)
+        return tuple(np.concatenate([b[i] for b in batches]) for i in range(3))
+
+
+def _best(fn, repeats: int) -> float:
+    best = np.inf
+    for _ in range(repeats):  # loop over repeats
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _timed(query, rays: tuple[np.ndarray, np.ndarray, np.ndarray], repeats: int) -> tuple[float, float]:
+    """Seconds of ``query(o, d, tfar)`` over all ``rays`` on one thread and on two (halves)."""
+    o, d, tfar = rays
+    n = o.shape[0]
+    if n == 0:
+        return 0.0, 0.0
+    one = _best(lambda: query(o, d, tfar.copy()), repeats)
+    half = n // 2
+
+    def two_threads() -> None:
+        parts = [(o[:half], d[:half], tfar[:half].copy()), (o[half:], d[half:], tfar[half:].copy())]
+        threads = [threading.Thread(target=query, args=p) for p in parts]
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+
+    return one, _best(two_threads, repeats)
+
+
+def embree_bound(frame: FrameScene, camera: Camera, config: RenderConfig, repeats: int = 2) -> dict:
+    """Rays per sample of scenesem's paths on ``frame`` and the samples/s Embree alone would trace them at.
+
+    ``config`` is rendered once with one worker in this process (its ``workers`` is ignored) through a
+    :class:`RecordingAccelerator`; see the module docstring for the bound.
+    """
+    if not accel.has_embree:
+        return {}
+    inner = accel.make_accelerator(frame, "embree")
+    rec = RecordingAccelerator(inner)
+    rc = replace(config, workers=1)
+    render_frame(frame, camera, replace(rc, spp=1), accel=inner)  # warm-up: BVH, kernels
+    result = render_frame(frame, camera, rc, accel=rec)
+    samples = result.stats.samples
+    closest, shadow = rec.joined(rec.closest), rec.joined(rec.shadow)
+    rec.closest.clear()
+    rec.shadow.clear()
+    inner.raw_closest_hits(closest[0][:1], closest[1][:1], closest[2][:1].copy())  # the frame's scene built
+    c1, c2 = _timed(inner.raw_closest_hits, closest, repeats)
+    s1, s2 = _timed(inner.raw_occluded, shadow, repeats)
+    nc, ns = closest[0].shape[0], shadow[0].shape[0]
+    out = {
+        "samples": samples,
+        "closest_rays_per_sample": nc / samples,
+        "shadow_rays_per_sample": ns / samples,
+        "closest_rays_per_second_1_thread": nc / c1 if c1 > 0 else 0.0,
+        "closest_rays_per_second_2_threads": nc / c2 if c2 > 0 else 0.0,
+        "occlusion_rays_per_second_1_thread": ns / s1 if s1 > 0 else 0.0,
+        "occlusion_rays_per_second_2_threads": ns / s2 if s2 > 0 else 0.0,
+        "bound_samples_per_second_1_thread": samples / (c1 + s1) if c1 + s1 > 0 else 0.0,
+        "bound_samples_per_second": samples / (c2 + s2) if c2 + s2 > 0 else 0.0,
+        "render_seconds_1_worker": result.stats.seconds,
+    }
+    return out
