@@ -18,8 +18,8 @@ from semantics_cli.tools.bench.run import run_bench
 from semantics_cli.tools.bench.sections import REGISTRY, SECTIONS
 from tests.conftest import TABLE
 
-QUICK_SECTIONS = ("encode", "coverage", "bits", "render", "denoise", "dome", "storage", "decode", "export", "motion",
-                  "peers")
+QUICK_SECTIONS = ("encode", "coverage", "bits", "render", "denoise", "dome", "variance", "storage", "decode", "export",
+                  "motion", "peers")
 HAVE_MPL = importlib.util.find_spec("matplotlib") is not None
 
 

@@ -27,6 +27,7 @@ from semantics_cli.tools.bench import (
     scaling,
     stages,
     storage,
+    variance,
 )
 from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.report import SectionResult
@@ -47,6 +48,7 @@ REGISTRY: dict[str, Section] = {
     "denoise": Section(denoise.TITLE, denoise.run),
     "dome": Section(dome.TITLE, dome.run),
     "stages": Section(stages.TITLE, stages.run),
+    "variance": Section(variance.TITLE, variance.run),
     "storage": Section(storage.TITLE, storage.run),
     "decode": Section(decode.TITLE, decode.run),
     "scaling": Section(scaling.TITLE, scaling.run),
