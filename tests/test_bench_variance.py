@@ -24,7 +24,7 @@ def _caustic_scene():
 
 def test_the_categories_add_up_to_the_image_and_find_the_caustic():
     frame, camera = _caustic_scene()
-    rc = RenderConfig(spp=16, max_depth=6, aovs=frozenset({"beauty"}), filter="gaussian")
+    rc = RenderConfig(spp=16, max_depth=6, aovs=frozenset({"beauty"}), filter="gaussian", light_paths=0.0)
     summary, result = tally_render(frame, camera, rc, make_accelerator(frame))
     image = result.beauty[..., :3].astype(np.float64).mean(axis=-1)
     assert np.allclose(summary["image"], image, rtol=1e-5, atol=1e-6)

@@ -70,6 +70,11 @@ class RenderConfig:
         default, some 15-20 % more rays per second, which can let a rare ray
         through an edge shared by two triangles; README "Render"). The
         pixel-centre pass (object id, mask, depth, normal) is always robust.
+    light_paths : float
+        Caustic light paths traced per camera sample (``caustics.py``): from the sphere/rect/disk lights through
+        glass to a diffuse or glossy point, connected to the camera and combined with the camera paths by
+        MIS (unbiased). 0 turns them off; frames without glass or such a light trace none, nor do clamped
+        renders (``clamp > 0``).
     dome_sampling : {"luminance", "uniform"}
         How a textured dome light is sampled: by the texture's luminance (the
         default; ``environment.py``) or uniformly over the sphere (the baseline
@@ -91,6 +96,7 @@ class RenderConfig:
     clamp: float = 0.0
     traversal: str = "robust"
     dome_sampling: str = "luminance"
+    light_paths: float = 0.25
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "aovs", frozenset(self.aovs))
@@ -114,6 +120,8 @@ class RenderConfig:
             raise RenderError(f"unknown AOV(s) {', '.join(sorted(unknown))}; expected some of {', '.join(AOV_NAMES)}")
         if "albedo" in self.aovs and "beauty" not in self.aovs:
             raise RenderError("the albedo AOV comes from the beauty's samples: request beauty too")
+        if not (self.light_paths >= 0.0 and np.isfinite(self.light_paths)):
+            raise RenderError(f"light_paths must be a finite number >= 0, got {self.light_paths}")
         if not (self.clamp >= 0.0 and np.isfinite(self.clamp)):
             raise RenderError(f"clamp must be a finite number >= 0, got {self.clamp}")
         if not 0 <= self.seed < 2**64 or not 0 <= self.frame_index < 2**64:

@@ -378,6 +378,7 @@ class FrameFilm:
         self.splat = splat
         self._next_splat = 0  # start of the next beauty tile to merge
         self._held: dict[int, tuple[int, dict]] = {}
+        self._light: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # tile start -> light-path deposits
         num = width * height
         self.arrays: dict[str, np.ndarray] = {}
         if "beauty" in aovs:
@@ -404,6 +405,8 @@ class FrameFilm:
         """Copy one tile's arrays (pixels ``start .. start + count - 1``) into the frame."""
         sl = slice(start, start + count)
         splatted = {}
+        if "light_pixel" in tile_arrays and "rgb" in self.arrays:  # caustic light paths' deposits, anywhere
+            self._light[start] = (tile_arrays["light_pixel"], tile_arrays["light_rgb"])
         for name, values in tile_arrays.items():  # a handful of named arrays
             if self.splat and kind == "beauty" and name in SPLAT_ARRAYS:
                 splatted[name] = values
@@ -428,6 +431,11 @@ class FrameFilm:
         if self._held:
             raise RenderError(f"splatted beauty tiles from pixel {min(self._held)} on are missing tiles before them")
         out: dict = {}
+        for start in sorted(self._light):  # the light paths' deposits, in tile order (any arrival order)
+            pixel, rgb = self._light[start]
+            for comp in range(3):  # three components
+                a["rgb"][:, comp] += np.bincount(pixel, weights=rgb[:, comp], minlength=h * w)
+        self._light.clear()
         if "beauty" in self.aovs:
             weight = a["weight"]
             inv = np.where(weight > 0, 1.0 / np.where(weight > 0, weight, 1.0), 0.0)

@@ -106,6 +106,7 @@ STAGE_NAMES = (
     "film",
     "centre_intersect",
     "centre_aovs",
+    "light_paths",
 )
 #: The scattering stage of each material kind.
 _SCATTER_STAGE = {KIND_LAMBERT: "scatter_diffuse", KIND_GLOSSY: "scatter_glossy", KIND_GLASS: "scatter_dielectric"}
@@ -201,6 +202,9 @@ def trace_beauty_tile(ctx: FrameContext, tile: Tile, stats: TileStats, clock: St
         arrays["weight"] = film.weight
         arrays["rgb"] = film.rgb
         arrays["alpha"] = film.alpha
+    if ctx.caustics is not None:  # the tile's share of the caustic light paths (anywhere in the frame)
+        arrays["light_pixel"], arrays["light_rgb"] = trace_light_paths(ctx, tile, stats)
+        clock.lap("light_paths")
     if "albedo" in cfg.aovs:
         arrays["albedo"] = film.albedo
         arrays["guide_normal"] = film.normal
@@ -267,6 +271,8 @@ def trace_pass(
             break
         # Scattering per material kind present: NEE + BSDF sampling, or the dielectric's Fresnel choice
         scattered = scatter_by_kind(ctx, depth, paths, si, directions, mat, kind_bounds, stats, clock)
+        if ctx.caustics is not None:  # the caustic light paths' MIS ratio (caustics.py)
+            caustic_ratios(ctx, depth, tile, samples, si, directions, mat, scattered)
         # Russian roulette: survivors' throughput divided by their survival probability
         if depth >= cfg.rr_depth:
             russian_roulette(ctx, depth, scattered)
@@ -322,6 +328,7 @@ def generate_camera_paths(ctx: FrameContext, tile: Tile, sample_pass: SamplePass
         prev_pdf=np.zeros(n_total, dtype=np.float32),
         prev_ns=np.zeros((3, n_total), dtype=np.float32) if ctx.dome is not None and ctx.dome.env is None else None,
         eta_scale=np.ones(n_total, dtype=np.float32) if ctx.any_glass else None,
+        lt_ratio=np.zeros(n_total) if ctx.caustics is not None else None,
     )
     return samples, Wavefront(paths, rays.origins, rays.directions, rays.tmax, None)
 
@@ -360,7 +367,14 @@ def add_light_emission(ctx: FrameContext, wave: Wavefront, hits: HitBatch) -> No
         if sel.size:
             rows = sel if live is None else live[sel]
             light_pdf = (light.select_prob * np.take(pdf_l, sel)).astype(np.float32)
-            w = mis_weight_bsdf(np.take(paths.prev_pdf, rows), light_pdf)
+            prev_pdf = np.take(paths.prev_pdf, rows)
+            w = mis_weight_bsdf(prev_pdf, light_pdf)
+            if paths.lt_ratio is not None:  # after glass: MIS against the caustic light paths
+                ratio = np.take(paths.lt_ratio, rows)
+                lt = np.flatnonzero((prev_pdf == 0) & (ratio > 0))
+                if lt.size:
+                    w[lt] = ctx.caustics.light_weight(light, vec.take(wave.origins, sel[lt]),
+                                                      vec.take(wave.directions, sel[lt]), ratio[lt])
             add_columns(paths.radiance, rows, vec.take(paths.beta, rows) * (light.radiance32 * w))
 
 
@@ -434,6 +448,8 @@ def _compiled_order(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
         q.prev_ns if has_ns else _NO_VECTORS, has_ns, q.eta_scale if has_eta else _NO_VALUES, has_eta,
     )
     paths = PathState(slot, keys, beta, radiance, prev_pdf, prev_ns if has_ns else None, eta_scale if has_eta else None)
+    if q.lt_ratio is not None:
+        paths.lt_ratio = np.take(q.lt_ratio, order if wave.live is None else np.take(wave.live, order))
     return order, paths, np.cumsum(counts) if ctx.multi_kind else None
 
 
@@ -550,6 +566,39 @@ def scatter_by_kind(
         np.concatenate([q.alive for q in parts]),
         np.concatenate([q.side for q in parts]),
     )
+
+
+def caustic_ratios(ctx: FrameContext, depth: int, tile: Tile, samples: PassSamples, si: Interaction,
+                   directions: np.ndarray, mat: np.ndarray, scattered: Scattered) -> None:
+    """Carry the caustic light paths' MIS ratio (``caustics.CausticPaths``): started at a first diffuse/glossy
+    vertex, carried through glass, 0 once anything else comes."""
+    paths = scattered.paths
+    glass = np.take(ctx.materials.kind, mat) == KIND_GLASS
+    if depth == 0:
+        opaque = np.flatnonzero(~glass & scattered.alive)
+        ratio = np.zeros(len(paths))
+        if opaque.size:
+            pixel = np.take(samples.pixel, np.take(paths.slot, opaque)) + tile.start
+            ratio[opaque] = ctx.caustics.start_ratio(vec.take(si.p, opaque), vec.take(si.ng, opaque),
+                                                     vec.take(scattered.directions, opaque),
+                                                     np.take(paths.prev_pdf, opaque).astype(np.float64), pixel)
+        paths.lt_ratio[...] = ratio
+        return
+    paths.lt_ratio[...] = ctx.caustics.advance_ratio(paths.lt_ratio, glass, si.ng, -directions, scattered.directions)
+
+
+def trace_light_paths(ctx: FrameContext, tile: Tile, stats: TileStats) -> tuple[np.ndarray, np.ndarray]:
+    """The tile's caustic light paths (``caustics.CausticPaths.trace``), in batches of at most ``batch_size``."""
+    per = max(1, ctx.config.batch_size // ctx.caustics.per_pixel)
+    pixels, rgbs = [], []
+    for start in range(tile.start, tile.start + tile.count, per):  # batches of pixels
+        part = Tile(tile.kind, start, min(per, tile.start + tile.count - start))
+        pix, rgb, closest, shadow = ctx.caustics.trace(ctx, part)
+        stats.closest_rays += closest
+        stats.shadow_rays += shadow
+        pixels.append(pix)
+        rgbs.append(rgb)
+    return np.concatenate(pixels), np.concatenate(rgbs)
 
 
 def russian_roulette(ctx: FrameContext, depth: int, scattered: Scattered) -> None:

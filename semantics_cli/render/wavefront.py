@@ -23,6 +23,7 @@ from semantics_cli.model.scene import Camera, FrameScene
 from semantics_cli.render import kernels, vec
 from semantics_cli.render.accel import AcceleratorLike
 from semantics_cli.render.bsdf import KIND_GLASS, MaterialTable
+from semantics_cli.render.caustics import CausticPaths
 from semantics_cli.render.config import RenderConfig
 from semantics_cli.render.film import PixelFilter
 from semantics_cli.render.lights import LightTable
@@ -82,6 +83,8 @@ class FrameContext:
         if kernels.ACTIVE:
             t = self.table
             self.surface_rows = kernels.pack_surfaces(t.p0, t.e1, t.e2, t.ng, t.n0, t.dn1, t.dn2, t.offset)
+        #: light paths for caustics (``caustics.CausticPaths``), None when the frame does not trace them
+        self.caustics = CausticPaths.build(self)
 
 
 
@@ -105,6 +108,8 @@ class PathState:
         Shading normal of the previous vertex (dome MIS), kept only with an untextured dome light.
     eta_scale : (n,) float32 or None
         Product of eta^2 over refractions (Russian roulette), kept only with glass.
+    lt_ratio : (n,) float64 or None
+        The caustic light paths' MIS ratio so far (``caustics.py``), kept only when the frame traces them.
     """
 
     slot: np.ndarray
@@ -114,6 +119,7 @@ class PathState:
     prev_pdf: np.ndarray
     prev_ns: np.ndarray | None
     eta_scale: np.ndarray | None
+    lt_ratio: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.slot.shape[0])

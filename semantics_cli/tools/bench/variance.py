@@ -31,14 +31,16 @@ against a reference of ``plan.reference_spp`` samples.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from semantics_cli.model.frames import frame_label
-from semantics_cli.render import RenderConfig, make_accelerator, path, render_frame, testscenes
+from semantics_cli.render import RenderConfig, RenderPool, make_accelerator, path, render_frame, testscenes
 from semantics_cli.render.bsdf import KIND_GLASS
 from semantics_cli.tools.bench.context import Context
+from semantics_cli.tools.bench.denoise import bright_mask, rel_rmse
 from semantics_cli.tools.bench.report import SectionResult, Table
 
 TITLE = "Beauty variance: which paths carry the bright samples (issue 24 §4)"
@@ -56,6 +58,8 @@ CATEGORIES = (
     "dome",
 )
 _C = {name: i for i, name in enumerate(CATEGORIES)}
+#: Caustic light paths per camera sample of the "with light paths" renders (``RenderConfig.light_paths``'s default).
+LIGHT_PATHS = RenderConfig().light_paths
 #: Depth bins (scattering events before the contribution): 0 .. MAX_DEPTH_BIN, the last one open.
 MAX_DEPTH_BIN = 8
 
@@ -229,9 +233,12 @@ class PathTally:
 
 
 def tally_render(frame, camera, config: RenderConfig, accel=None) -> tuple[dict, object]:
-    """Render ``frame`` once in this process under a :class:`PathTally`; (its summary, the render result)."""
+    """Render ``frame`` once in this process under a :class:`PathTally`; (its summary, the render result).
+
+    The camera paths alone: ``config``'s caustic light paths are turned off (their deposits are not samples).
+    """
     tally = PathTally(camera.width, camera.height)
-    rc = RenderConfig(**{**config.__dict__, "workers": 1})
+    rc = replace(config, workers=1, light_paths=0.0)
     with tally:
         result = render_frame(frame, camera, rc, accel=accel)
     return tally.summary(), result
@@ -250,61 +257,96 @@ def _frames(ctx: Context):
 
 def run(ctx: Context, sec: SectionResult) -> None:
     """Split the beauty's samples by path type on each frame (see the module docstring)."""
-    p = ctx.plan
     spp = 4 if ctx.cfg.quick else 64
     for name, title, frame, camera, t in _frames(ctx):  # the bundled frame, the glass table
-        accel = make_accelerator(frame)
-        cfg = RenderConfig(spp=spp, max_depth=p.trade_depth, seed=ctx.cfg.seed, frame_index=int(round(t * 1000)),
-                           aovs=frozenset({"beauty"}), filter="gaussian")
-        s, result = tally_render(frame, camera, cfg, accel)
-        # the reference: the same render's converged image (two halves, other seeds, workers of the plan)
-        half = max(2, p.reference_spp // 2)
-        refs = [render_frame(frame, camera, RenderConfig(**{**cfg.__dict__, "spp": half, "seed": seed,
-                                                            "workers": p.workers}), accel=None if p.workers > 1
-                             else accel).beauty[..., :3].astype(np.float64).mean(axis=-1)
-                for seed in (ctx.cfg.seed + 1001, ctx.cfg.seed + 2002)]
-        reference = 0.5 * (refs[0] + refs[1])
-        img = result.beauty[..., :3].astype(np.float64).mean(axis=-1)
-        sq_err = float(np.sum((img - reference) ** 2))
-        ref_noise = float(np.sum((refs[0] - refs[1]) ** 2)) / 4.0  # the reference's own squared error
-        decomposition = float(np.max(np.abs(s["image"] - img)) / max(float(np.max(np.abs(img))), 1e-30))
-        w, h = camera.width, camera.height
-        table = Table(
-            f"{title} at {w}×{h}, {spp} spp, max depth {p.trade_depth}, Gaussian filter, 1 worker: each camera "
-            "sample's radiance (mean RGB) split by the event that added it",
-            ["category", "share of the mean", "share of the variance", f"share of the brightest {s['top_samples']} "
-             "samples", "largest sample"],
-        )
-        for c, cname in enumerate(CATEGORIES):  # one row per category
-            if s["mean_share"][c] == 0 and s["peak"][c] == 0:
-                continue
-            table.rows.append([cname, f"{100 * s['mean_share'][c]:.1f} %", f"{100 * s['variance_share'][c]:.1f} %",
-                               f"{100 * s['top_share'][c]:.1f} %", f"{s['peak'][c]:.4g}"])
-            for key in ("mean_share", "variance_share", "top_share", "peak"):
-                ctx.record("variance", f"{name}: {cname}", key, float(s[key][c]), "")
-        sec.tables.append(table)
-        depth = Table(f"{title}: the same samples by depth (scattering events before the contribution)",
-                      ["depth", "share of the mean", "share of the variance",
-                       f"share of the brightest {s['top_samples']} samples"])
-        for d in range(MAX_DEPTH_BIN + 1):  # depth bins
-            if s["depth_mean_share"][d] == 0:
-                continue
-            depth.rows.append([str(d) if d < MAX_DEPTH_BIN else f"{d}+", f"{100 * s['depth_mean_share'][d]:.1f} %",
-                               f"{100 * s['depth_variance_share'][d]:.1f} %", f"{100 * s['depth_top_share'][d]:.1f} %"])
-            for key in ("depth_mean_share", "depth_variance_share", "depth_top_share"):
-                ctx.record("variance", f"{name}: depth {d}", key, float(s[key][d]), "")
-        sec.tables.append(depth)
-        for key, value in (("total_variance", s["total_variance"]), ("squared_error", sq_err),
-                           ("reference_squared_error", ref_noise), ("decomposition_error", decomposition)):
-            ctx.record("variance", name, key, value, "")
-        table.notes += [
-            f"Variance = Σ over pixels of the sample variance / spp of each pixel's mean (mean RGB): "
-            f"{s['total_variance']:.4g} for the whole radiance; the categories' variances add up to "
-            f"{100 * s['category_variance_sum'] / max(s['total_variance'], 1e-300):.0f} % of it (the rest is "
-            "their covariance). The same render's squared error against a "
-            f"{2 * half}-spp reference (two halves, other seeds): {sq_err:.4g}, of which the reference's own noise "
-            f"≈ {ref_noise:.4g}; so the variance is the error.",
-            f"The brightest samples: the {s['top_samples']} samples (0.1 %) above {s['top_threshold']:.4g}. The "
-            f"categories add up to the render's image to {decomposition:.1e} (relative, largest pixel).",
-        ]
+        _one_frame(ctx, sec, name, title, frame, camera, t, spp)
+
+
+def _one_frame(ctx: Context, sec: SectionResult, name: str, title: str, frame, camera, t: float, spp: int) -> None:
+    """The tables of one frame: the split by category and by depth, then the camera paths vs the light paths."""
+    p = ctx.plan
+    accel = make_accelerator(frame)
+    # the camera paths alone (no caustic light paths): where their variance comes from
+    cfg = RenderConfig(spp=spp, max_depth=p.trade_depth, seed=ctx.cfg.seed, frame_index=int(round(t * 1000)),
+                       aovs=frozenset({"beauty"}), filter="gaussian", light_paths=0.0)
+    s, result = tally_render(frame, camera, cfg, accel)
+    # the reference: the converged image (two halves, other seeds, the plan's workers, light paths on: the
+    # same image, reached sooner)
+    half = max(2, p.reference_spp // 2)
+    pool = RenderPool(p.workers) if p.workers > 1 else None
+    try:
+        def render(spp_: int, seed: int, light_paths: float):
+            rc = replace(cfg, spp=spp_, seed=seed, workers=p.workers, light_paths=light_paths)
+            r = render_frame(frame, camera, rc, pool=pool, accel=None if pool is not None else accel)
+            return r.beauty[..., :3].astype(np.float64), r.stats.seconds
+
+        halves = [render(half, seed, LIGHT_PATHS)[0] for seed in (ctx.cfg.seed + 1001, ctx.cfg.seed + 2002)]
+        reference_rgb = 0.5 * (halves[0] + halves[1])
+        keep = ~bright_mask(reference_rgb)
+        render(1, 0, LIGHT_PATHS)  # warm-up
+        fix = Table(f"{title}: the camera paths alone vs with the caustic light paths ({LIGHT_PATHS:g} per camera "
+                    f"sample; render/caustics.py), {spp} spp, {p.workers} worker(s), against the same reference",
+                    ["render", "seconds", "M samples/s", "rel. RMSE", "rel. RMSE × √seconds (equal time)",
+                     "mean / reference's"])
+        for label, lp in (("camera paths alone", 0.0), ("with light paths", LIGHT_PATHS)):  # two variants
+            img_, secs = render(spp, ctx.cfg.seed, lp)
+            rel = rel_rmse(img_, reference_rgb, keep)
+            level = float(np.mean(img_[keep])) / float(np.mean(reference_rgb[keep]))
+            fix.rows.append([label, f"{secs:.2f}", f"{camera.width * camera.height * spp / secs / 1e6:.3f}",
+                             f"{rel:.4f}", f"{rel * np.sqrt(secs):.4f}", f"{level:.4f}"])
+            for key, value in (("seconds", secs), ("rel_rmse", rel), ("rel_rmse_equal_time", rel * np.sqrt(secs)),
+                               ("mean_ratio", level)):
+                ctx.record("variance", f"{name}: {label}", key, value, "")
+        fix.notes.append(f"rel. RMSE as in the peers section (visible bulb masked: {100 * (~keep).mean():.1f} % "
+                         "of the pixels); equal time = the error scaled to one second by the Monte Carlo rate; "
+                         "the mean ratio shows the two estimators converge to the same image.")
+    finally:
+        if pool is not None:
+            pool.close()
+    reference = reference_rgb.mean(axis=-1)
+    refs = [h_.mean(axis=-1) for h_ in halves]
+    img = result.beauty[..., :3].astype(np.float64).mean(axis=-1)
+    sq_err = float(np.sum((img - reference) ** 2))
+    ref_noise = float(np.sum((refs[0] - refs[1]) ** 2)) / 4.0  # the reference's own squared error
+    decomposition = float(np.max(np.abs(s["image"] - img)) / max(float(np.max(np.abs(img))), 1e-30))
+    w, h = camera.width, camera.height
+    table = Table(
+        f"{title} at {w}×{h}, {spp} spp, max depth {p.trade_depth}, Gaussian filter, 1 worker: each camera "
+        "sample's radiance (mean RGB) split by the event that added it",
+        ["category", "share of the mean", "share of the variance", f"share of the brightest {s['top_samples']} "
+         "samples", "largest sample"],
+    )
+    for c, cname in enumerate(CATEGORIES):  # one row per category
+        if s["mean_share"][c] == 0 and s["peak"][c] == 0:
+            continue
+        table.rows.append([cname, f"{100 * s['mean_share'][c]:.1f} %", f"{100 * s['variance_share'][c]:.1f} %",
+                           f"{100 * s['top_share'][c]:.1f} %", f"{s['peak'][c]:.4g}"])
+        for key in ("mean_share", "variance_share", "top_share", "peak"):
+            ctx.record("variance", f"{name}: {cname}", key, float(s[key][c]), "")
+    sec.tables.append(table)
+    depth = Table(f"{title}: the same samples by depth (scattering events before the contribution)",
+                  ["depth", "share of the mean", "share of the variance",
+                   f"share of the brightest {s['top_samples']} samples"])
+    for d in range(MAX_DEPTH_BIN + 1):  # depth bins
+        if s["depth_mean_share"][d] == 0:
+            continue
+        depth.rows.append([str(d) if d < MAX_DEPTH_BIN else f"{d}+", f"{100 * s['depth_mean_share'][d]:.1f} %",
+                           f"{100 * s['depth_variance_share'][d]:.1f} %", f"{100 * s['depth_top_share'][d]:.1f} %"])
+        for key in ("depth_mean_share", "depth_variance_share", "depth_top_share"):
+            ctx.record("variance", f"{name}: depth {d}", key, float(s[key][d]), "")
+    sec.tables.append(depth)
+    for key, value in (("total_variance", s["total_variance"]), ("squared_error", sq_err),
+                       ("reference_squared_error", ref_noise), ("decomposition_error", decomposition)):
+        ctx.record("variance", name, key, value, "")
+    table.notes += [
+        f"Variance = Σ over pixels of the sample variance / spp of each pixel's mean (mean RGB): "
+        f"{s['total_variance']:.4g} for the whole radiance; the categories' variances add up to "
+        f"{100 * s['category_variance_sum'] / max(s['total_variance'], 1e-300):.0f} % of it (the rest is "
+        "their covariance). The same render's squared error against a "
+        f"{2 * half}-spp reference (two halves, other seeds): {sq_err:.4g}, of which the reference's own noise "
+        f"≈ {ref_noise:.4g}; so the variance is the error.",
+        f"The brightest samples: the {s['top_samples']} samples (0.1 %) above {s['top_threshold']:.4g}. The "
+        f"categories add up to the render's image to {decomposition:.1e} (relative, largest pixel).",
+    ]
+    sec.tables.append(fix)
 

@@ -1,0 +1,78 @@
+"""Caustic light paths (render/caustics.py): light traced through glass to the camera, MIS with the camera paths."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from semantics_cli.model.scene import Light, Material
+from semantics_cli.render import RenderConfig, accel, make_accelerator, render_frame, testscenes
+from semantics_cli.render.testscenes import Mesh
+
+pytestmark = pytest.mark.skipif(not accel.has_embree, reason="needs Embree")
+
+LAMBERT = Material(path="/floor", diffuse_color=(0.5, 0.5, 0.5), use_specular_workflow=True,
+                   specular_color=(0.0, 0.0, 0.0))
+
+
+def _plate_scene(with_plate: bool, radius: float):
+    """A Lambert floor, a sphere light 3 above it, and (``with_plate``) a thin glass plate between them at height 1.
+
+    Seen from the side and below the plate, so the camera sees the floor under the plate directly (L S S D E:
+    the caustic) and never through the glass.
+    """
+    floor = testscenes.quad(12.0, 12.0)
+    box = testscenes.box((3.0, 3.0, 0.02))
+    pts = box.vertices[box.triangles].reshape(-1, 3)  # flat faces: unshared vertices with face normals
+    nrm = np.cross(pts[1::3] - pts[0::3], pts[2::3] - pts[0::3])
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    plate = Mesh(pts, np.arange(pts.shape[0]).reshape(-1, 3), np.repeat(nrm, 3, axis=0))
+    plate = plate.transformed(testscenes.translate(0.0, 0.0, 1.0))
+    meshes, mats, index = [floor], [LAMBERT], [0]
+    if with_plate:
+        meshes.append(plate)
+        mats.append(testscenes.GLASS_CLEAR)
+        index.append(1)
+    lights = (Light(path="/bulb", kind="sphere", world_from_light=testscenes.translate(0.0, 0.0, 4.0),
+                    radiance=(20.0, 20.0, 20.0), radius=radius),)
+    frame = testscenes.frame_from_meshes(meshes, [f"/o{i}" for i in range(len(meshes))], mats, index, lights)
+    camera = testscenes.look_at_camera((4.0, 0.0, 0.6), (0.0, 0.0, 0.0), width=32, height=24, vertical_fov_deg=30.0)
+    return frame, camera
+
+
+@pytest.mark.parametrize("pixel_filter", ["box", "gaussian", "gaussian-splat"])
+@pytest.mark.parametrize("radius", [0.05, 0.6])
+def test_caustic_under_a_glass_plate_is_the_direct_light_times_the_two_fresnel_transmissions(pixel_filter, radius):
+    """Closed form: through a thin plate (n = 1.5, near-normal incidence) the floor receives (1 - F)^2 of the
+    direct light, F = ((n - 1) / (n + 1))^2 = 0.04, up to the plate's focusing (< 0.5 % here). Depth 3 keeps
+    just the two refractions (L S S D). A small light is found by the light paths alone, a large one by both
+    strategies: weights that did not add up to one would show as a wrong ratio."""
+    rc = RenderConfig(spp=32, max_depth=3, aovs=frozenset({"beauty"}), filter=pixel_filter, light_paths=8.0)
+    plate, camera = _plate_scene(True, radius)
+    open_, _ = _plate_scene(False, radius)
+    lit = render_frame(plate, camera, rc, accel=make_accelerator(plate)).beauty[..., :3].astype(np.float64)
+    direct = render_frame(open_, camera, replace(rc, max_depth=1), accel=make_accelerator(open_)).beauty[..., :3]
+    # the floor under the plate's centre: the image's middle rows and columns
+    region = (slice(10, 17), slice(2, 30))
+    ratio = float(lit[region].mean() / np.asarray(direct, dtype=np.float64)[region].mean())
+    f = ((1.5 - 1.0) / (1.5 + 1.0)) ** 2
+    assert ratio == pytest.approx((1.0 - f) ** 2, rel=0.03)
+
+
+def test_light_paths_off_misses_the_small_lights_caustic_and_the_option_is_checked():
+    plate, camera = _plate_scene(True, 0.05)
+    rc = RenderConfig(spp=8, max_depth=3, aovs=frozenset({"beauty"}), filter="box", light_paths=0.0)
+    img = render_frame(plate, camera, rc, accel=make_accelerator(plate)).beauty[..., :3]
+    on = render_frame(plate, camera, replace(rc, light_paths=0.5), accel=make_accelerator(plate)).beauty[..., :3]
+    region = (slice(10, 17), slice(2, 30))
+    assert float(np.mean(img[region])) < 0.5 * float(np.mean(on[region]))
+    with pytest.raises(Exception, match="light_paths"):
+        RenderConfig(light_paths=-1.0)
+
+
+def test_light_paths_are_the_same_for_any_worker_count():
+    plate, camera = _plate_scene(True, 0.3)
+    rc = RenderConfig(spp=4, max_depth=3, aovs=frozenset({"beauty"}), filter="gaussian", light_paths=0.5)
+    one = render_frame(plate, camera, rc).beauty
+    two = render_frame(plate, camera, replace(rc, workers=2, parallel="thread")).beauty
+    assert np.array_equal(one, two)
