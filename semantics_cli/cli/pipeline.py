@@ -131,6 +131,7 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
         f"  blocks set per frame: mean {sum(blocks) / len(blocks):.1f}, max {max(blocks)}; "
         f"ghost blocks per frame: mean {sum(ghosts) / len(ghosts):.1f}, max {max(ghosts)}; "
         f"{report.mean_frame_ms:.1f} ms/frame, {report.total_seconds:.2f} s total"
+        + (f" (UsdSkel skinning {report.skinning_ms_per_frame:.1f} ms/frame)" if report.skinning_ms_per_frame else "")
     )
 
 
@@ -151,6 +152,10 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
 def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_filter, beauty_float, max_depth,
            seed, clamp, traversal, compression, aov_kinds, motion_step, denoise, resume):
     """Path-trace frames into multi-part EXRs with beauty, mask, id, depth, normal and Cryptomatte.
+
+    Materials are UsdPreviewSurface (textured through UsdUVTexture, primvar readers, UsdTransform2d;
+    opacityThreshold cut-outs) and MaterialX standard_surface authored as USD prims; textures are read
+    once per process into a cache of at most SCENESEM_TEXTURE_CACHE_MB MiB (default 1024).
 
     \b
     Examples:

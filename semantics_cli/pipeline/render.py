@@ -79,6 +79,8 @@ class RenderFrameResult:
     parts: list | None = None
     #: the scene the frame was rendered from (``keep_parts=True``; None for a kept frame)
     scene: RenderedScene | None = None
+    #: of ``seconds``: UsdSkel skinning while the frame was read (0 without skinned prims)
+    skinning_seconds: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -496,6 +498,7 @@ class RenderSession:
         if cfg.resume and path.exists() and _valid_existing(path, plan, cfg, t):
             return RenderFrameResult(t, path, True, 0.0)
         t0 = _time.perf_counter()
+        skinned0 = stage.skinning_seconds  # the frames read while rendering this one (its motion neighbours too)
         want = set(cfg.aovs)
         # only the passes asked for run; mask and id both come from the primary-hit object pass
         passes = {"object_id"} | ({"beauty"} & want) | ({"depth", "normal", "crypto"} & want)
@@ -552,10 +555,11 @@ class RenderSession:
         write_exr(path, parts, compression={"*": cfg.compression})
         dt = _time.perf_counter() - t0
         sps = plan.width * plan.height * cfg.spp / dt if dt > 0 else 0.0
+        skinning = stage.skinning_seconds - skinned0
         if not keep_parts:
-            return RenderFrameResult(t, path, False, dt, sps)
+            return RenderFrameResult(t, path, False, dt, sps, skinning_seconds=skinning)
         scene = RenderedScene(Path(cfg.scene), prep.frame, prep.camera, frame, camera, self.accel)
-        return RenderFrameResult(t, path, False, dt, sps, parts, scene)
+        return RenderFrameResult(t, path, False, dt, sps, parts, scene, skinning)
 
     def _prepare(self, t: float):
         """Frame ``t``'s shaded world frame, camera and what is traced (kept from a neighbour's use when it was)."""
@@ -615,16 +619,12 @@ def shaded_frame(stage, t: float):
 
     What every render of a frame starts from (``scenesem render``, ``run``'s tasks, the bench).
     """
-    from semantics_cli.usd.shading import read_lights, read_materials
+    from semantics_cli.usd.shading import read_lights
 
-    frame = stage.frame(t)
-    mat_warn: list[str] = []
-    materials, mat_index = read_materials(stage.stage, stage.material_binding_paths(), t, mat_warn)
+    frame = stage.frame(t)  # with its materials (GeomSubset and displayColor ones too): usd/materials.py
     lights, light_warn = read_lights(stage.stage, t)
-    frame.materials = materials
-    frame.material_index = mat_index
     frame.lights = lights
-    return frame, list(mat_warn) + list(light_warn)
+    return frame, list(light_warn)
 
 
 def render_sequence(cfg: RenderJobConfig, progress: Progress | None = None) -> RenderReport:

@@ -179,6 +179,7 @@ class RunFrameResult:
     attempts: int = 1  # tasks run for this frame (1 + retries used)
     #: warnings the worker's render session raised since its last frame (gathered into the run's, not per frame)
     warnings: list[str] = field(default_factory=list)
+    skinning_seconds: float = 0.0  # of render_seconds: UsdSkel skinning while the frame was read
 
 
 @dataclass
@@ -297,6 +298,7 @@ def frame_task(job: FrameJob, t: float) -> RunFrameResult:
         frame=t, status="kept" if res.skipped else "done", exr=str(res.path), json=str(json_path),
         verified=bool(verified), render_seconds=t1 - t0, decode_seconds=t2 - t1, task_seconds=t2 - t0,
         worker=f"{socket.gethostname()}:{os.getpid()}", warnings=session.new_warnings(),
+        skinning_seconds=res.skinning_seconds,
     )  # fmt: skip
 
 
@@ -632,6 +634,12 @@ def _plain(value):
     return str(value) if isinstance(value, Path) else value
 
 
+def _mean_skinning(frames: list[RunFrameResult]) -> float:
+    """Mean UsdSkel skinning seconds of the frames rendered in this run (0 without skinned prims)."""
+    done = [f.skinning_seconds for f in frames if f.status == "done"]
+    return float(sum(done) / len(done)) if done else 0.0
+
+
 def _write_manifest(cfg: RunConfig, report: RunReport, paths: RunPaths) -> None:
     scene = Path(cfg.scene)
     options = _plain(asdict(cfg))
@@ -644,7 +652,8 @@ def _write_manifest(cfg: RunConfig, report: RunReport, paths: RunPaths) -> None:
         "workers": report.workers,
         "cluster": {"scheduler": report.scheduler, "dashboard": report.dashboard, "tls": report.tls},
         "timings": {"encode_seconds": report.encode_seconds, "cluster_seconds": report.cluster_seconds,
-                    "frames_seconds": report.frames_seconds, "wall_seconds": report.wall_seconds},
+                    "frames_seconds": report.frames_seconds, "wall_seconds": report.wall_seconds,
+                    "skinning_seconds_per_frame": _mean_skinning(report.frames)},
         "frames": [{k: v for k, v in asdict(f).items() if k != "warnings"} for f in report.frames],
         "notes": report.notes,
         "warnings": report.warnings,

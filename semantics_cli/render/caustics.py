@@ -121,13 +121,15 @@ class CausticPaths:
         no ``clamp`` (clamping, the biased alternative, bounds each camera sample; light paths are not samples)."""
         cfg, frame, camera = ctx.config, ctx.frame, ctx.camera
         if (cfg.light_paths <= 0 or cfg.clamp > 0 or "beauty" not in cfg.aovs or camera.is_orthographic
-                or not ctx.any_glass):  # a clamped render keeps its camera samples' bound: no light paths
+                or not ctx.any_glass or ctx.coverage):
+            # a clamped render keeps its camera samples' bound; alpha-blended coverage is drawn from each camera
+            # path's own numbers (render/cutout.py), which a light path does not have: no light paths for either
             return None
-        glass = (ctx.object_kind[:-1] == KIND_GLASS) & np.asarray(frame.present, dtype=bool)
-        if not glass.any() or cfg.max_depth < 2:
+        glass = np.flatnonzero(ctx.materials.kind[ctx.tri_material[:-1]] == KIND_GLASS)  # per triangle (subsets)
+        if glass.size == 0 or cfg.max_depth < 2:
             return None
-        b = np.asarray(frame.bounds)[glass]
-        lo, hi = np.nanmin(b[:, 0], axis=0), np.nanmax(b[:, 1], axis=0)
+        corners = np.asarray(frame.vertices, dtype=np.float64)[np.asarray(frame.triangles)[glass].ravel()]
+        lo, hi = corners.min(axis=0), corners.max(axis=0)
         centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
         lights = []
         for light in ctx.lights.lights:  # a handful of lights
@@ -316,8 +318,11 @@ class CausticPaths:
             if rows.size == 0:
                 break
             si = interact(ctx.table, h.prim, h.u, h.v, h.ng, h.object, d)
-            mat = np.take(ctx.object_material, si.object)
-            kind = np.take(ctx.materials.kind, mat)
+            mat = np.take(ctx.tri_material, h.prim)
+            table = ctx.materials
+            if ctx.shading is not None:  # textured inputs at the hits, the finest texture level (no ray cone)
+                table, mat, si = ctx.shading.evaluate(mat, h.prim, h.u, h.v, si, None)
+            kind = np.take(table.kind, mat)
             is_glass = kind == KIND_GLASS
             cos_in = np.abs(vec.dot(si.ng, d)).astype(np.float64)
             ratio_light[rows] *= cos_in
@@ -325,7 +330,7 @@ class CausticPaths:
             conn = np.flatnonzero(~is_glass & glass_seen)
             if conn.size:
                 pix, rgb, sent = self._connect(ctx, rows[conn], si, conn, mat[conn], kind[conn], d[:, conn], beta,
-                                               lt_pdf, ratio_light, ratio_camera)
+                                               lt_pdf, ratio_light, ratio_camera, table)
                 shadow += sent
                 out_pixel.append(pix)
                 out_rgb.append(rgb)
@@ -335,7 +340,7 @@ class CausticPaths:
             # through the glass: the same Fresnel choice as the camera paths (path.scatter_dielectric)
             gr = rows[g]
             gd = d[:, g]
-            ior = np.take(ctx.materials.ior, mat[g])
+            ior = np.take(table.ior, mat[g])
             front = si.front[g]
             eta = np.where(front, ior, np.float32(1.0) / ior)
             ns, ng = vec.take(si.ns, g), vec.take(si.ng, g)
@@ -364,7 +369,7 @@ class CausticPaths:
             return np.zeros(0, dtype=np.int64), np.zeros((0, 3)), closest, shadow
         return np.concatenate(out_pixel), np.concatenate(out_rgb), closest, shadow
 
-    def _connect(self, ctx, rows, si, cols, mat, kind, d, beta, lt_pdf, ratio_light, ratio_camera):
+    def _connect(self, ctx, rows, si, cols, mat, kind, d, beta, lt_pdf, ratio_light, ratio_camera, table):
         """Connect light-path vertices D (columns ``cols`` of ``si``) to the camera; their deposits and rays sent."""
         p = vec.take(si.p, cols)
         ng, ns = vec.take(si.ng, cols), vec.take(si.ns, cols)
@@ -378,7 +383,7 @@ class CausticPaths:
         wo_l = to_local(w32, t, b, ns)  # towards the camera: the camera path's wo
         wi_l = to_local(-d, t, b, ns)  # towards the previous light vertex: the camera path's wi
         ok &= (wo_l[2] > 0) & (wi_l[2] > 0)
-        diffuse = np.take(ctx.materials.diffuse, mat, axis=1)
+        diffuse = np.take(table.diffuse, mat, axis=1)
         glossy = kind == KIND_GLOSSY
         f_cos = np.zeros((3, cols.size), dtype=np.float32)
         pdf = np.zeros(cols.size, dtype=np.float32)
@@ -389,8 +394,9 @@ class CausticPaths:
         gl = np.flatnonzero(glossy)
         if gl.size:
             m = mat[gl]
-            lobes = GlossyLobes(vec.take(wo_l, gl), vec.take(diffuse, gl), np.take(ctx.materials.f0, m, axis=1),
-                                np.take(ctx.materials.alpha, m))
+            coat = np.take(table.coat, m) if table.any_coat else None
+            lobes = GlossyLobes(vec.take(wo_l, gl), vec.take(diffuse, gl), np.take(table.f0, m, axis=1),
+                                np.take(table.alpha, m), coat, None if coat is None else np.take(table.coat_alpha, m))
             fc, pd = lobes.eval(vec.take(wi_l, gl))
             f_cos[:, gl], pdf[gl] = fc, pd
         ok &= pdf > 0

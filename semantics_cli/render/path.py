@@ -11,12 +11,14 @@ A beauty tile's paths advance together, one bounce at a time (pbrt's
         handle_escaped                   # dome radiance (MIS); escaped paths end
         compact_to_hits                  # one gather of the path state per bounce, grouped by kind
         surface_interactions             # hit points, normals, materials
+        texturing                        # connected inputs per hit (render/shading.py), footprint = ray cone
         record_guides                    # depth 0, albedo AOV: first-hit albedo and normal
         add_surface_emission             # emissiveColor (weight 1)
         stop at max_depth
         scatter_by_kind, per kind present:   # diffuse / glossy / dielectric: nothing else runs
             sample_light + trace_shadow_rays     (NEE + MIS, not at glass)
             scatter_diffuse | scatter_glossy | scatter_dielectric
+        widen_cones                      # textured frames: the next rays' cones
         russian_roulette                 # from depth >= rr_depth
         spawn_next_bounce                # offset rays for the survivors (compacted after the next intersect)
     splat_to_film                        # clamp, accumulate the tile's film (gaussian-splat: into neighbours too)
@@ -95,6 +97,7 @@ STAGE_NAMES = (
     "escaped",
     "compact",
     "interaction",
+    "texturing",
     "surface_emission",
     "light_sampling",
     "shadow_rays",
@@ -117,11 +120,16 @@ def trace_tile(ctx: FrameContext, tile: Tile) -> TileOutput:
     """Trace one tile (what a worker does with each task)."""
     stats = TileStats()
     clock = StageClock(stats.stage_seconds)
+    counters = getattr(ctx.accel, "counters", None)  # this thread's cut-out continuations (render/cutout.py)
+    before = (counters.rays, counters.exhausted) if counters is not None else None
     if tile.kind == "centre":
         arrays = trace_centre_tile(ctx, tile, clock)
         stats.closest_rays += tile.count
     else:
         arrays = trace_beauty_tile(ctx, tile, stats, clock)
+    if before is not None:
+        stats.cutout_rays += counters.rays - before[0]
+        stats.cutout_exhausted += counters.exhausted - before[1]
     return TileOutput(tile, arrays, stats)
 
 
@@ -150,6 +158,8 @@ def trace_centre_tile(ctx: FrameContext, tile: Tile, clock: StageClock) -> dict:
         hit = np.flatnonzero(hits.hit)
         h = hits.take(hit)
         si = interact(ctx.table, h.prim, h.u, h.v, h.ng, h.object, vec.take(rays.directions, hit))
+        if ctx.shading is not None and "normal" in aovs:  # normal maps bend the shading normal
+            _, _, si = ctx.shading.evaluate(np.take(ctx.tri_material, h.prim), h.prim, h.u, h.v, si)
         if "depth" in aovs:
             depth = np.full(tile.count, np.inf, dtype=np.float32)
             m = ctx.cam_from_world
@@ -228,7 +238,7 @@ def trace_pass(
     clock.lap("camera_rays")
     for depth in range(max_depth + 1):  # loop over bounces
         # Closest hits of the wavefront's rays
-        hits = intersect(ctx, wave, ctx.robust_primary if depth == 0 else ctx.robust)
+        hits = intersect(ctx, wave, ctx.robust_primary if depth == 0 else ctx.robust, depth)
         stats.closest_rays += len(hits)
         clock.lap("intersect")
         if depth == 0:
@@ -254,23 +264,34 @@ def trace_pass(
             wave = None
             break
         if fused:
-            paths, si, mat, directions, kind_bounds = compacted
+            paths, si, mat, directions, kind_bounds, hit_uv = compacted
         else:
             paths, hits, directions, kind_bounds = compacted
             # Surface interactions: points, normals, materials
             si, mat = surface_interactions(ctx, hits, directions)
-        if depth == 0 and ctx.guides:
-            record_guides(ctx, samples, paths, si, mat)
+            hit_uv = (hits.prim, hits.u, hits.v, hits.t)
         clock.lap("interaction")
+        # Connected material inputs at the hits: textures, primvars, normal maps (a per-hit BSDF table)
+        table = ctx.materials
+        if ctx.shading is not None:
+            prim, u, v, t = hit_uv
+            width = cone_footprint(paths, si, directions, t) if ctx.cones else None
+            table, mat, si = ctx.shading.evaluate(mat, prim, u, v, si, width)
+            clock.lap("texturing")
+        if depth == 0 and ctx.guides:
+            record_guides(ctx, samples, paths, si, mat, table)
+            clock.lap("interaction")
         # Emission of emissive surfaces (not light-sampled: weight 1)
-        add_surface_emission(ctx, paths, mat)
+        add_surface_emission(ctx, paths, mat, table)
         clock.lap("surface_emission")
         if depth == max_depth:
             end_paths(samples.radiance, paths, None)
             wave = None
             break
         # Scattering per material kind present: NEE + BSDF sampling, or the dielectric's Fresnel choice
-        scattered = scatter_by_kind(ctx, depth, paths, si, directions, mat, kind_bounds, stats, clock)
+        scattered = scatter_by_kind(ctx, depth, paths, si, directions, mat, kind_bounds, stats, clock, table)
+        if ctx.cones:  # the next rays' cones start at this hit, wider after a rough bounce
+            widen_cones(paths, directions, si, hit_uv[3], table, mat)
         if ctx.caustics is not None:  # the caustic light paths' MIS ratio (caustics.py)
             caustic_ratios(ctx, depth, tile, samples, si, directions, mat, scattered)
         # Russian roulette: survivors' throughput divided by their survival probability
@@ -330,6 +351,9 @@ def generate_camera_paths(ctx: FrameContext, tile: Tile, sample_pass: SamplePass
         eta_scale=np.ones(n_total, dtype=np.float32) if ctx.any_glass else None,
         lt_ratio=np.zeros(n_total) if ctx.caustics is not None else None,
     )
+    if ctx.cones:
+        paths.cone_width = np.full(n_total, ctx.cone_start[0], dtype=np.float32)
+        paths.cone_spread = np.full(n_total, ctx.cone_start[1], dtype=np.float32)
     return samples, Wavefront(paths, rays.origins, rays.directions, rays.tmax, None)
 
 
@@ -341,8 +365,16 @@ def _lens(camera) -> tuple[np.ndarray, np.ndarray]:
     return lens, np.ascontiguousarray(m[:3, :4].T, dtype=np.float32)
 
 
-def intersect(ctx: FrameContext, wave: Wavefront, robust: bool = True) -> HitBatch:
-    """Closest hits of the wavefront's rays (``robust``: Embree's robust traversal, see ``RenderConfig.traversal``)."""
+def intersect(ctx: FrameContext, wave: Wavefront, robust: bool = True, depth: int = 0) -> HitBatch:
+    """Closest hits of the wavefront's rays (``robust``: Embree's robust traversal, see ``RenderConfig.traversal``).
+
+    With coverage materials (alpha-blended opacity) each ray's chance of passing them is the spare number of
+    its ``PAIR_ROULETTE`` pair at ``depth`` (``render/cutout.py``).
+    """
+    if ctx.coverage:
+        keys = wave.paths.keys if wave.live is None else np.take(wave.paths.keys, wave.live)
+        chance = ctx.sampler.get2d(pair_index(depth, PAIR_ROULETTE), keys)[1]
+        return ctx.accel.intersect(wave.origins, wave.directions, wave.tmax, robust, chance)
     return ctx.accel.intersect(wave.origins, wave.directions, wave.tmax, robust)
 
 
@@ -418,7 +450,7 @@ def compact_to_hits(
         return _compact_compiled(ctx, wave, hits)
     if ctx.multi_kind:
         # a stable counting sort by kind (3 kinds; misses carry the sentinel kind and are dropped)
-        kind = np.take(ctx.object_kind, hits.object)
+        kind = np.take(ctx.tri_kind, hits.prim)
         groups = [np.flatnonzero((kind == k) & hit) for k in range(3)]
         order = np.concatenate(groups)
         kind_bounds = np.cumsum([g.shape[0] for g in groups])
@@ -438,7 +470,7 @@ def compact_to_hits(
 
 def _compiled_order(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
     """The hit order and kind bounds (``kernels.hit_order``) and the gathered path state, or None (no hit)."""
-    counts, order = kernels.hit_order(hits.prim, hits.object, ctx.object_kind, ctx.multi_kind)
+    counts, order = kernels.hit_order(hits.prim, hits.prim, ctx.tri_kind, ctx.multi_kind)
     if order.shape[0] == 0:
         return None
     q = wave.paths
@@ -448,8 +480,11 @@ def _compiled_order(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
         q.prev_ns if has_ns else _NO_VECTORS, has_ns, q.eta_scale if has_eta else _NO_VALUES, has_eta,
     )
     paths = PathState(slot, keys, beta, radiance, prev_pdf, prev_ns if has_ns else None, eta_scale if has_eta else None)
+    rows = order if wave.live is None else wave.live[order]
+    if q.cone_width is not None:
+        paths.cone_width, paths.cone_spread = np.take(q.cone_width, rows), np.take(q.cone_spread, rows)
     if q.lt_ratio is not None:
-        paths.lt_ratio = np.take(q.lt_ratio, order if wave.live is None else np.take(wave.live, order))
+        paths.lt_ratio = np.take(q.lt_ratio, rows)
     return order, paths, np.cumsum(counts) if ctx.multi_kind else None
 
 
@@ -468,21 +503,25 @@ def compact_and_interact(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
     """``compact_to_hits`` then ``surface_interactions`` in one compiled pass (kernels only): the interactions are
     computed at the hits straight from the uncompacted batch, which is never gathered.
 
-    Returns (paths, si, mat, directions, kind_bounds) or None when no ray hit.
+    Returns (paths, si, mat, directions, kind_bounds, (prim, u, v)) or None when no ray hit; the hits'
+    triangles and barycentrics are gathered only when the frame has connected material inputs (else None).
     """
     if not ctx.multi_kind and bool(hits.hit.all()):  # aligned already: nothing to reorder
         paths = wave.paths if wave.live is None else wave.paths.take(wave.live)
         si, mat = surface_interactions(ctx, hits, wave.directions)
-        return paths, si, mat, wave.directions, None
+        return paths, si, mat, wave.directions, None, (hits.prim, hits.u, hits.v, hits.t)
     got = _compiled_order(ctx, wave, hits)
     if got is None:
         return None
     order, paths, kind_bounds = got
     p, ng, ns, front, offset, obj, mat, directions = kernels.interact_at(
-        order, True, ctx.surface_rows, ctx.table.n0 is not None, ctx.table.tri_object, ctx.object_material,
+        order, True, ctx.surface_rows, ctx.table.n0 is not None, ctx.table.tri_object, ctx.tri_material,
         hits.prim, hits.u, hits.v, wave.directions,
     )
-    return paths, Interaction(p, ng, ns, front, offset, obj), mat, directions, kind_bounds
+    hit_uv = None
+    if ctx.shading is not None:
+        hit_uv = (np.take(hits.prim, order), np.take(hits.u, order), np.take(hits.v, order), np.take(hits.t, order))
+    return paths, Interaction(p, ng, ns, front, offset, obj), mat, directions, kind_bounds, hit_uv
 
 
 _NO_INDEX = np.zeros(0, dtype=np.int64)
@@ -494,32 +533,66 @@ def surface_interactions(ctx: FrameContext, hits: HitBatch, directions: np.ndarr
     """Surface data at the hits and each hit's material row (``MaterialTable`` column)."""
     if kernels.ACTIVE and ctx.surface_rows is not None:
         p, ng, ns, front, offset, obj, mat = kernels.interact(
-            ctx.surface_rows, ctx.table.n0 is not None, ctx.table.tri_object, ctx.object_material, hits.prim,
+            ctx.surface_rows, ctx.table.n0 is not None, ctx.table.tri_object, ctx.tri_material, hits.prim,
             hits.u, hits.v, directions,
         )
         return Interaction(p, ng, ns, front, offset, obj), mat
     si = interact(ctx.table, hits.prim, hits.u, hits.v, hits.ng, hits.object, directions)
-    return si, np.take(ctx.object_material, si.object)
+    return si, np.take(ctx.tri_material, hits.prim)
 
 
-def record_guides(ctx: FrameContext, samples: PassSamples, paths: PathState, si: Interaction, mat: np.ndarray) -> None:
-    """Keep the first-hit albedo (``MaterialTable.first_hit_albedo``) and shading normal of each camera sample."""
-    albedo = np.take(ctx.first_hit_albedo, mat, axis=1)
+def record_guides(ctx: FrameContext, samples: PassSamples, paths: PathState, si: Interaction, mat: np.ndarray,
+                  table=None) -> None:
+    """Keep the first-hit albedo (``MaterialTable.first_hit_albedo``) and shading normal of each camera sample.
+
+    ``table``: the hits' per-hit BSDF table (textured frames; ``mat`` indexes it), else the frame's.
+    """
+    if table is None or table is ctx.materials:
+        albedo = np.take(ctx.first_hit_albedo, mat, axis=1)
+    else:
+        albedo = np.take(table.first_hit_albedo(), mat, axis=1)
     for comp in range(3):  # three components
         samples.albedo[comp, paths.slot] = albedo[comp]
         samples.normal[comp, paths.slot] = si.ns[comp]
 
 
-def add_surface_emission(ctx: FrameContext, paths: PathState, mat: np.ndarray) -> None:
+def add_surface_emission(ctx: FrameContext, paths: PathState, mat: np.ndarray, table=None) -> None:
     """Add ``beta * emissiveColor`` (emissive surfaces are not light-sampled, so their weight is 1)."""
     if ctx.any_emission:
-        paths.radiance += paths.beta * np.take(ctx.materials.emission, mat, axis=1)
+        table = ctx.materials if table is None else table
+        paths.radiance += paths.beta * np.take(table.emission, mat, axis=1)
 
 
-def material_groups(ctx: FrameContext, mat: np.ndarray, kind_bounds: np.ndarray | None) -> list[tuple[int, slice]]:
+#: Spread a ray cone gains at a diffuse bounce (radians); glossy bounces add twice the GGX alpha, glass none.
+DIFFUSE_CONE_SPREAD = 1.0
+
+
+def cone_footprint(paths: PathState, si: Interaction, directions: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """World-space texture footprint (n,) float32 of each hit: the ray cone's width there over sqrt(|cos|).
+
+    The cone's width at the hit is ``width + spread * t``; dividing by the square root of the cosine between
+    ray and normal keeps the footprint's area (an isotropic compromise between the ellipse's two axes).
+    """
+    width = paths.cone_width + paths.cone_spread * t.astype(np.float32)
+    cos = np.abs(vec.dot(directions, si.ng))
+    return (width / np.sqrt(np.maximum(cos, _F32(1e-3)))).astype(np.float32)
+
+
+def widen_cones(paths: PathState, directions: np.ndarray, si: Interaction, t: np.ndarray, table, mat) -> None:
+    """The cone of each path's next ray: its width at this hit, its spread grown by the BSDF lobe (in place)."""
+    paths.cone_width[...] = paths.cone_width + paths.cone_spread * t.astype(np.float32)
+    kind = np.take(table.kind, mat)
+    alpha = np.take(table.alpha, mat)
+    grow = np.where(kind == KIND_LAMBERT, _F32(DIFFUSE_CONE_SPREAD),
+                    np.where(kind == KIND_GLOSSY, _F32(2.0) * alpha, _F32(0.0)))
+    paths.cone_spread += grow.astype(np.float32)
+
+
+def material_groups(ctx: FrameContext, mat: np.ndarray, kind_bounds: np.ndarray | None,
+                    table=None) -> list[tuple[int, slice]]:
     """(kind, columns) of each material kind present, in kind order."""
     if kind_bounds is None:
-        return [(int(ctx.materials.kind[mat[0]]), slice(None))]
+        return [(int((ctx.materials if table is None else table).kind[mat[0]]), slice(None))]
     starts = np.concatenate([[0], kind_bounds[:-1]])
     return [(k, slice(int(a), int(b))) for k, (a, b) in enumerate(zip(starts, kind_bounds, strict=True)) if b > a]
 
@@ -534,26 +607,28 @@ def scatter_by_kind(
     kind_bounds: np.ndarray | None,
     stats: TileStats,
     clock: StageClock,
+    table=None,
 ) -> Scattered:
     """Run each material kind's stages on its columns, each stage timed; the results in column order.
 
     Diffuse and glossy: ``prepare_opaque``, ``sample_light``, ``trace_shadow_rays``,
-    ``scatter_diffuse`` / ``scatter_glossy``; dielectric: ``scatter_dielectric``.
+    ``scatter_diffuse`` / ``scatter_glossy``; dielectric: ``scatter_dielectric``. ``table``: the BSDF
+    table ``mat`` indexes (per hit in textured frames; default the frame's).
     """
     parts = []
-    for kind, rows in material_groups(ctx, mat, kind_bounds):  # loop over material kinds present (at most 3)
+    for kind, rows in material_groups(ctx, mat, kind_bounds, table):  # loop over material kinds present (at most 3)
         sub_paths, sub_si = paths.slice(rows), _slice_interaction(si, rows)
         sub_dirs, sub_mat = directions[:, rows], mat[rows]
         stage = _SCATTER_STAGE[kind]
         if kind == KIND_GLASS:
-            parts.append(scatter_dielectric(ctx, depth, sub_paths, sub_si, sub_dirs, sub_mat))
+            parts.append(scatter_dielectric(ctx, depth, sub_paths, sub_si, sub_dirs, sub_mat, table))
             clock.lap(stage)
             continue
-        vertices = prepare_opaque(ctx, depth, kind, sub_paths, sub_si, sub_dirs, sub_mat)
+        vertices = prepare_opaque(ctx, depth, kind, sub_paths, sub_si, sub_dirs, sub_mat, table)
         clock.lap(stage)
         shadow = sample_light(ctx, depth, sub_paths, vertices)
         clock.lap("light_sampling")
-        stats.shadow_rays += trace_shadow_rays(ctx, sub_paths, shadow)
+        stats.shadow_rays += trace_shadow_rays(ctx, sub_paths, shadow, depth)
         clock.lap("shadow_rays")
         parts.append((scatter_glossy if kind == KIND_GLOSSY else scatter_diffuse)(ctx, depth, sub_paths, vertices))
         clock.lap(stage)

@@ -19,7 +19,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.model.scene import APERTURE_UNIT, Camera, FrameScene
 from semantics_cli.render import kernels, vec
 from semantics_cli.render.accel import AcceleratorLike
 from semantics_cli.render.bsdf import KIND_GLASS, MaterialTable
@@ -28,6 +28,7 @@ from semantics_cli.render.config import RenderConfig
 from semantics_cli.render.film import PixelFilter
 from semantics_cli.render.lights import LightTable
 from semantics_cli.render.sampling import PathSampler
+from semantics_cli.render.shading import SurfaceShading
 from semantics_cli.render.surface import SurfaceTable
 
 
@@ -55,19 +56,37 @@ class FrameContext:
         k = frame.num_objects
         mi = np.asarray(frame.material_index, dtype=np.int64) if k else np.zeros(0, dtype=np.int64)
         self.object_material = self.materials.resolve(mi)
+        #: material row of each triangle (GeomSubsets may differ from their object's), + sentinel for misses
+        tri_object = np.asarray(frame.tri_object, dtype=np.int64)
+        if frame.tri_material is not None:
+            tri_rows = self.materials.resolve(np.asarray(frame.tri_material, dtype=np.int64))
+        else:
+            tri_rows = self.object_material[tri_object] if k else np.zeros(0, dtype=np.int64)
+        self.tri_material = np.append(tri_rows, self.materials.default_index).astype(np.int64)
         self.lights = LightTable.build(frame.lights, self.table.centre, self.table.radius, config.dome_sampling)
         self.hittable = self.lights.hittable
         self.dome = self.lights.dome
         self.filter = PixelFilter(config.filter)
         self.sampler = PathSampler(config.seed, config.frame_index)
-        self.any_emission = bool(np.any(self.materials.emission > 0))
-        present = np.unique(self.object_material) if k else np.zeros(0, dtype=np.int64)
+        self.any_emission = bool(np.any(self.materials.emission > 0)) or any(
+            m.connected("emissive_color") for m in frame.materials)
+        present = np.unique(self.tri_material[:-1])
         self.any_glass = bool(np.any(self.materials.kind[present] == KIND_GLASS))
         self.cam_from_world = camera.cam_from_world
         self.inv_select = (1.0 / self.lights.select_prob).astype(np.float32)
-        # material kind per object (+1 sentinel for misses); several kinds -> group hits by kind
+        # material kind per triangle (+1 sentinel for misses); several kinds -> group hits by kind
+        self.tri_kind = np.append(self.materials.kind[tri_rows], np.int8(0)).astype(np.int64)
         self.object_kind = np.append(self.materials.kind[self.object_material], np.int8(0)).astype(np.int64)
-        self.multi_kind = np.unique(self.object_kind[:-1]).shape[0] > 1
+        self.multi_kind = np.unique(self.tri_kind[:-1]).shape[0] > 1
+        #: the connected material inputs (textures, primvars, normal maps); None when every input is a constant
+        shading = SurfaceShading(frame, self.materials, self.table)
+        self.shading = shading if shading.active else None
+        #: alpha-blended coverage surfaces: the path tracer's rays draw their chance of passing them
+        presence = getattr(accel, "presence", None)
+        self.coverage = presence is not None and bool(np.any(presence.tri_mode == 2))
+        #: ray cones (texture footprints) are followed when some material samples a texture
+        self.cones = self.shading is not None and self.shading.textures is not None
+        self.cone_start = camera_cone(camera)
         self.guides = "albedo" in config.aovs
         #: Embree traversal of the beauty's rays past the camera's, and of the camera rays (their hits are the
         #: Cryptomatte coverage, kept robust like every pixel-centre AOV)
@@ -86,6 +105,17 @@ class FrameContext:
         #: light paths for caustics (``caustics.CausticPaths``), None when the frame does not trace them
         self.caustics = CausticPaths.build(self)
 
+
+
+def camera_cone(camera: Camera) -> tuple[float, float]:
+    """(width at the camera, spread angle) of a camera ray's cone: one pixel wide where it meets the scene.
+
+    Perspective: width 0, spread = the vertical field of view per pixel row (small-angle); orthographic: the
+    pixel's width in world units, spread 0.
+    """
+    if camera.is_orthographic:
+        return float(camera.vertical_aperture * APERTURE_UNIT / camera.height), 0.0
+    return 0.0, float(camera.vertical_aperture / camera.focal_length / camera.height)
 
 
 @dataclass
@@ -108,6 +138,9 @@ class PathState:
         Shading normal of the previous vertex (dome MIS), kept only with an untextured dome light.
     eta_scale : (n,) float32 or None
         Product of eta^2 over refractions (Russian roulette), kept only with glass.
+    cone_width, cone_spread : (n,) float32 or None
+        The ray cone of the path's current ray (width at its origin in world units, spread in radians), which
+        chooses texture mip levels (``render/shading.py``); kept only when the frame has textures.
     lt_ratio : (n,) float64 or None
         The caustic light paths' MIS ratio so far (``caustics.py``), kept only when the frame traces them.
     """
@@ -119,6 +152,8 @@ class PathState:
     prev_pdf: np.ndarray
     prev_ns: np.ndarray | None
     eta_scale: np.ndarray | None
+    cone_width: np.ndarray | None = None
+    cone_spread: np.ndarray | None = None
     lt_ratio: np.ndarray | None = None
 
     def __len__(self) -> int:

@@ -27,6 +27,7 @@ from semantics_cli.tools.bench import (
     scaling,
     stages,
     storage,
+    textures,
     variance,
 )
 from semantics_cli.tools.bench.context import Context
@@ -54,6 +55,7 @@ REGISTRY: dict[str, Section] = {
     "scaling": Section(scaling.TITLE, scaling.run),
     "export": Section(export.TITLE, export.run),
     "motion": Section(motion.TITLE, motion.run),
+    "textures": Section(textures.TITLE, textures.run),
     "peers": Section(peers.TITLE, peers.run),
 }
 

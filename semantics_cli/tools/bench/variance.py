@@ -130,9 +130,9 @@ class PathTally:
         self._tops.append((total[top], cat[:, top], by_depth[:, top]))
         self._pass = None
 
-    def _intersect(self, ctx, wave, robust=True):
+    def _intersect(self, ctx, wave, *args, **kwargs):
         self._pass["depth"] += 1
-        return self._saved["intersect"](ctx, wave, robust)
+        return self._saved["intersect"](ctx, wave, *args, **kwargs)
 
     def _add(self, category: int, slots: np.ndarray, rgb: np.ndarray) -> None:
         value = rgb.mean(axis=0)
@@ -174,18 +174,18 @@ class PathTally:
         if rows.size:
             self._add(_C["dome"], wave.paths.slot[rows], delta[:, rows])
 
-    def _scatter_by_kind(self, ctx, depth, paths, si, directions, mat, kind_bounds, stats, clock):
+    def _scatter_by_kind(self, ctx, depth, paths, si, directions, mat, kind_bounds, stats, clock, table=None):
         q = self._pass
-        glass = ctx.materials.kind[mat] == KIND_GLASS
+        glass = (ctx.materials if table is None else table).kind[mat] == KIND_GLASS
         # NEE at this vertex (inside the stage) sees the path's history before it: mark after the stage
-        out = self._saved["scatter_by_kind"](ctx, depth, paths, si, directions, mat, kind_bounds, stats, clock)
+        out = self._saved["scatter_by_kind"](ctx, depth, paths, si, directions, mat, kind_bounds, stats, clock, table)
         q["glass"][paths.slot[glass]] = True
         q["opaque"][paths.slot[~glass]] = True
         return out
 
-    def _trace_shadow_rays(self, ctx, paths, shadow) -> int:
+    def _trace_shadow_rays(self, ctx, paths, shadow, *args) -> int:
         before = paths.radiance.copy()
-        n = self._saved["trace_shadow_rays"](ctx, paths, shadow)
+        n = self._saved["trace_shadow_rays"](ctx, paths, shadow, *args)
         if shadow.rows.size == 0:
             return n
         delta = (paths.radiance - before)[:, shadow.rows]
