@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from semantics_cli.model.scene import Light, Material
-from semantics_cli.render import RenderConfig, accel, make_accelerator, render_frame, testscenes
+from semantics_cli.render import RenderConfig, accel, kernels, make_accelerator, render_frame, testscenes
 from semantics_cli.render.testscenes import Mesh
+from semantics_cli.render.wavefront import FrameContext
 
 pytestmark = pytest.mark.skipif(not accel.has_embree, reason="needs Embree")
 
@@ -76,3 +77,29 @@ def test_light_paths_are_the_same_for_any_worker_count():
     one = render_frame(plate, camera, rc).beauty
     two = render_frame(plate, camera, replace(rc, workers=2, parallel="thread")).beauty
     assert np.array_equal(one, two)
+
+
+@pytest.mark.skipif(not kernels.COMPILED, reason="needs numba")
+@pytest.mark.parametrize("pixel_filter", ["box", "gaussian"])
+def test_compiled_start_ratios_match_the_numpy_reference(pixel_filter, monkeypatch):
+    frame, camera = _plate_scene(True, 0.3)
+    ctx = FrameContext(frame, camera, RenderConfig(spp=4, filter=pixel_filter, aovs=frozenset({"beauty"})),
+                       make_accelerator(frame))
+    cp = ctx.caustics
+    rng = np.random.default_rng(1)
+    n = 500
+    p = rng.uniform(-1.5, 1.5, (3, n)).astype(np.float32)
+    p[2] = 0.0
+    ng = np.tile(np.float32([[0.0], [0.0], [1.0]]), (1, n))
+    wi = rng.normal(size=(3, n)).astype(np.float32)
+    wi /= np.linalg.norm(wi, axis=0)
+    pdf = rng.uniform(0.1, 1.0, n).astype(np.float32)
+    px, py, *_ = cp.film(p)
+    pixel = (np.clip(np.floor(py), 0, camera.height - 1) * camera.width
+             + np.clip(np.floor(px), 0, camera.width - 1)).astype(np.int64)
+    monkeypatch.setattr(kernels, "ACTIVE", False)
+    reference = cp.start_ratio(p, ng, wi, pdf.astype(np.float64), pixel)
+    monkeypatch.setattr(kernels, "ACTIVE", True)
+    compiled = cp.start_ratio(p, ng, wi, pdf, pixel)
+    assert (reference > 0).sum() > n // 2
+    assert np.allclose(compiled, reference, rtol=1e-12, atol=0.0)

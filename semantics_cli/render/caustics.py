@@ -55,7 +55,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from semantics_cli.render import vec
+from semantics_cli.render import caustic_kernels, kernels, vec
 from semantics_cli.render.bsdf import KIND_GLASS, KIND_GLOSSY, GlossyLobes, dielectric_sample, lambert_eval
 from semantics_cli.render.film import GAUSSIAN_RADIUS, SPLAT_RADIUS, splat_weight
 from semantics_cli.render.lights import SphereLight, _PlanarLight
@@ -73,6 +73,8 @@ from semantics_cli.render.surface import interact
 
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
 _SHORTEN = 1.0 - 2.0**-12
+#: Cells of :attr:`CausticPaths.pdf_grid` (the gaussian filter's pdf over its diameter).
+_PDF_CELLS = 1 << 16
 #: Light paths' keys live above every pixel index of a frame (``pixel + KEY_OFFSET``).
 KEY_OFFSET = 1 << 30
 
@@ -114,6 +116,18 @@ class CausticPaths:
         self.near, self.far = camera.near, camera.far
         sx, sy = self.hap / width, self.vap / height
         self.jacobian0 = self.focal * self.focal / (sx * sy)  # J = jacobian0 / cos^3
+        #: the gaussian filter's 1-D pdf on a uniform grid of offsets over (-radius, radius): the tabulated
+        #: piecewise-constant pdf (``film.PixelFilter``) at each cell's centre, so a lookup is one index (the
+        #: MIS weights of both strategies read the same table: any such weight keeps the estimate unbiased)
+        self.pdf_grid = np.zeros(1)
+        if pixel_filter.name == "gaussian":
+            centres = (np.arange(_PDF_CELLS) + 0.5) / _PDF_CELLS * (2.0 * GAUSSIAN_RADIUS) - GAUSSIAN_RADIUS
+            xs, dxs = pixel_filter._x, pixel_filter._dx
+            k = np.clip(np.searchsorted(xs, centres, side="right") - 1, 0, dxs.shape[0] - 1)
+            self.pdf_grid = 1.0 / (dxs.shape[0] * dxs[k])
+        #: the camera as ``caustic_kernels.start_ratios`` reads it
+        self.camera_row = np.concatenate([self.eye, self.ex, self.ey, self.ez, [
+            self.focal, self.hap, self.vap, self.hoff, self.voff, self.near, self.far, self.jacobian0]])
 
     @classmethod
     def build(cls, ctx) -> CausticPaths | None:
@@ -203,18 +217,25 @@ class CausticPaths:
         return int(np.ceil(r - 0.5 + 1e-9))
 
     def _gauss_pdf(self, o: np.ndarray) -> np.ndarray:
-        """The gaussian filter's tabulated 1-D pdf at offsets ``o`` from the pixel centre (0 outside its radius)."""
-        xs, dxs = self.filter._x, self.filter._dx
-        k = np.clip(np.searchsorted(xs, o, side="right") - 1, 0, dxs.shape[0] - 1)
-        inside = (o >= xs[0]) & (o < xs[-1])
-        return np.where(inside, 1.0 / (dxs.shape[0] * np.take(dxs, k)), 0.0)
+        """The gaussian filter's 1-D pdf at offsets ``o`` from the pixel centre (:attr:`pdf_grid`; 0 outside)."""
+        cell = np.floor((np.asarray(o, dtype=np.float64) + GAUSSIAN_RADIUS) * (_PDF_CELLS / (2.0 * GAUSSIAN_RADIUS)))
+        inside = (cell >= 0) & (cell < _PDF_CELLS)
+        return np.where(inside, np.take(self.pdf_grid, np.clip(cell, 0, _PDF_CELLS - 1).astype(np.int64)), 0.0)
 
     # ------------------------------------------------------------------ the camera paths' side
     def start_ratio(self, p, ng, wi, prev_pdf, pixel) -> np.ndarray:
         """``lt_ratio`` after the first (diffuse/glossy) vertex D of camera paths: prod(cos from the light side) /
         (q J cos_D / d^2 pdf_bsdf), the part of R that D and the camera make (0 where nothing can follow)."""
+        gaussian = self.filter.name == "gaussian"
+        if kernels.ACTIVE:
+            c32 = np.ascontiguousarray  # one compiled signature, whatever views the stages pass
+            return caustic_kernels.start_ratios(c32(p, dtype=np.float32), c32(ng, dtype=np.float32),
+                                                c32(wi, dtype=np.float32), c32(prev_pdf, dtype=np.float32),
+                                                c32(pixel, dtype=np.int64), self.camera_row,
+                                                np.array([self.width, self.height], dtype=np.int64), gaussian,
+                                                self.pdf_grid, GAUSSIAN_RADIUS)
         px, py, dist, w, cos_view, ok, _ = self.film(p)
-        if self.filter.name == "gaussian":
+        if gaussian:
             y, x = np.divmod(np.asarray(pixel, dtype=np.int64), self.width)
             q = self.density(px, py, x, y)
         else:  # uniform in its own pixel square: density 1 there
@@ -249,10 +270,17 @@ class CausticPaths:
 
     @staticmethod
     def advance_ratio(ratio, glass, ng, wo, wi) -> np.ndarray:
-        """``lt_ratio`` after a vertex: times cos(wi) / cos(wo) at glass (pbrt's delta convention), 0 elsewhere."""
-        cos_o = np.abs(vec.dot(ng, wo)).astype(np.float64)
-        cos_i = np.abs(vec.dot(ng, wi)).astype(np.float64)
-        return np.where(glass & (cos_o > 0), ratio * cos_i / np.where(cos_o > 0, cos_o, 1.0), 0.0)
+        """``lt_ratio`` after a vertex: times cos(wi) / cos(wo) at glass (pbrt's delta convention), 0 elsewhere.
+
+        Only the paths still carrying a ratio are computed (after the first bounces, few)."""
+        out = np.zeros(ratio.shape[0])
+        live = np.flatnonzero((ratio > 0) & glass)
+        if live.size:
+            g, o, i = vec.take(ng, live), vec.take(wo, live), vec.take(wi, live)
+            cos_o = np.abs(vec.dot(g, o)).astype(np.float64)
+            cos_i = np.abs(vec.dot(g, i)).astype(np.float64)
+            out[live] = np.where(cos_o > 0, np.take(ratio, live) * cos_i / np.where(cos_o > 0, cos_o, 1.0), 0.0)
+        return out
 
     # ------------------------------------------------------------------ the light paths
     def trace(self, ctx, tile) -> tuple[np.ndarray, np.ndarray, int, int]:
