@@ -6,6 +6,7 @@ Modules (imports flow downwards):
 * ``parallel`` - ``RenderPool``, the worker pool (processes or threads).
 * ``path`` - the per-tile kernel: the wavefront stages and the loop calling them;
   ``scatter`` - scattering per material kind and light sampling (NEE + MIS);
+  ``caustics`` - light paths through glass to the camera, MIS with the camera paths (``caustic_kernels``);
   ``wavefront`` - the frame's tables and the structure-of-arrays path state.
 * ``tiles`` - tiles, sample passes, per-stage timing; ``config`` - ``RenderConfig``.
 * ``camera`` - primary rays; ``film`` - filters, accumulation, coverage ranks.
