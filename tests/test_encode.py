@@ -9,6 +9,7 @@ from pxr import Gf, Usd, UsdGeom  # noqa: I001
 from semantics_cli.errors import CodecError, SceneError
 from semantics_cli.frameblock import coverage
 from semantics_cli.frameblock.codec import BlockGrid
+from semantics_cli.model.subdiv.levels import SubdivisionOptions
 from semantics_cli.pipeline.encode import CoverageEngine, EncodeConfig, encode_scene
 from semantics_cli.usd import schema as S
 from semantics_cli.usd.stage import StageScene
@@ -109,7 +110,7 @@ def test_encode_64_bits_round_trip(tmp_path):
 
 def test_polygon_edges_feed_the_paper_method(tmp_path):
     src = _simple_stage(tmp_path / "scene.usda", quad=True)
-    st = StageScene.open(src)
+    st = StageScene.open(src, subdivision=SubdivisionOptions(level=0))  # the quad is a subdivision mesh: its cage
     frame = st.frame(1)
     quad = st.objects.index("/World/quad")
     assert (frame.edge_object == quad).sum() == 4  # the authored quad's 4 edges, not its diagonal

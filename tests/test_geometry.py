@@ -8,6 +8,7 @@ import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 from semantics_cli.model import mesh as meshlib
+from semantics_cli.model.subdiv.levels import SubdivisionOptions
 from semantics_cli.usd.stage import StageScene
 from tests import usd_helpers as H
 
@@ -214,7 +215,8 @@ def test_corpus_ngon_and_left_handed():
         fs.vertices[H.object_triangles(fs, 0)], (pts @ m[:3, :3].T + m[:3, 3])[ref], atol=1e-9
     )
 
-    s = StageScene.open(H.CORPUS / "openusd_LeftHandedSubdiv/lefthandedMesh.usda")
+    path = H.CORPUS / "openusd_LeftHandedSubdiv/lefthandedMesh.usda"
+    s = StageScene.open(path, subdivision=SubdivisionOptions(level=0))  # the cage, as before subdivision
     fs = s.frame(0)
     assert fs.triangles.shape[0] == 868
     mesh = UsdGeom.Mesh(s.stage.GetPrimAtPath(s.objects[0]))
@@ -228,3 +230,8 @@ def test_corpus_ngon_and_left_handed():
     np.testing.assert_allclose(got_n, want_n, atol=1e-9)
     # smooth (subdivision cage) shading normals agree with the flipped winding
     assert (np.einsum("ij,ij->i", got_n, fs.normals[fs.triangles[:, 0]]) > 0).mean() > 0.95
+    # refined to the limit: the left-handed faces still wind counter-clockwise from outside, normals agree
+    fs = StageScene.open(path).frame(0)
+    assert fs.subdivision_levels and fs.triangles.shape[0] > 868
+    n = meshlib.triangle_normals(fs.vertices, fs.triangles)
+    assert (np.einsum("ij,ij->i", n, fs.normals[fs.triangles[:, 0]]) > 0).mean() > 0.99

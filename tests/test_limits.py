@@ -1,8 +1,10 @@
-"""Limits that speak: one warning per stage for subdivision cages and for ignored clearcoat."""
+"""Limits that speak: one warning per stage for subdivision surfaces (refined, or used as their cage) and for
+ignored clearcoat."""
 
 from pathlib import Path
 
 import semantics_cli.usd  # noqa: F401  (registers the schema plugin before pxr loads)
+from semantics_cli.model.subdiv.levels import SubdivisionOptions
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
 from semantics_cli.usd.stage import StageScene
@@ -65,19 +67,28 @@ def cage_lines(warnings):
     return [w for w in warnings if "control cage" in w]
 
 
+def refined_lines(warnings):
+    return [w for w in warnings if "refined to their limit surface" in w]
+
+
 def test_subdivision_meshes_get_one_warning_per_stage(tmp_path):
     # one mesh leaves the scheme unauthored (USD's fallback: catmullClark), one authors loop
     src = scene(tmp_path, "", 'uniform token subdivisionScheme = "loop"', 0.0)
-    (line,) = cage_lines(StageScene.open(src).warnings)
-    assert line.startswith("/World/A and 1 more: ") and "catmullClark" in line
+    (line,) = refined_lines(StageScene.open(src).warnings)
+    assert line.startswith("/World/A and 1 more: ") and "catmullClark" in line and "1 px" in line
     report = encode_scene(EncodeConfig(scene=src, output=tmp_path / "e.usda", resolution=(32, 24)))
-    assert len(cage_lines(report.warnings)) == 1
+    assert len(refined_lines(report.warnings)) == 1 and not cage_lines(report.warnings)
+    # --subdivision-level 0: the cages, said once
+    (line,) = cage_lines(StageScene.open(src, subdivision=SubdivisionOptions(level=0)).warnings)
+    assert line.startswith("/World/A and 1 more: ")
+    report = encode_scene(EncodeConfig(scene=src, output=tmp_path / "c.usda", resolution=(32, 24), subdivision_level=0))
+    assert len(cage_lines(report.warnings)) == 1 and not refined_lines(report.warnings)
 
 
 def test_polygonal_meshes_and_the_bundled_scene_have_no_cage_warning(tmp_path):
     none = 'uniform token subdivisionScheme = "none"'
-    assert cage_lines(StageScene.open(scene(tmp_path, none, none, 0.0)).warnings) == []
-    assert cage_lines(StageScene.open(TABLE).warnings) == []
+    for stage in (StageScene.open(scene(tmp_path, none, none, 0.0)), StageScene.open(TABLE)):
+        assert cage_lines(stage.warnings) == [] and refined_lines(stage.warnings) == []
 
 
 def test_clearcoat_gets_one_warning_per_render(tmp_path):

@@ -11,6 +11,7 @@ from pxr import UsdGeom, UsdSemantics, UsdShade, Vt
 
 from semantics_cli.errors import SceneError
 from semantics_cli.model.frames import parse_frames
+from semantics_cli.model.subdiv.levels import SubdivisionOptions
 from semantics_cli.usd.stage import StageScene
 from tests import usd_helpers as H
 
@@ -102,12 +103,19 @@ def test_static_prims_are_read_once(tmp_path):
 
 @H.needs_corpus
 def test_corpus_varying_topology():
-    s = StageScene.open(H.CORPUS / "openusd_VaryingTopology/meshVaryingTopologyWithSharing.usda")
+    path = H.CORPUS / "openusd_VaryingTopology/meshVaryingTopologyWithSharing.usda"
+    s = StageScene.open(path, subdivision=SubdivisionOptions(level=0))  # the cages
     counts = {1: [4, 8, 12], 2: [8, 12, 4], 3: [12, 4, 8]}
     for t, expect in counts.items():
         fs = s.frame(t)
         assert np.bincount(fs.tri_object, minlength=3).tolist() == expect
     assert s.stats["prim_reads"] == 9
+    # refined once (level 1): every cage corner becomes a quad, two triangles; the topology follows each frame
+    s = StageScene.open(path, subdivision=SubdivisionOptions(level=1))
+    for t in counts:
+        fs = s.frame(t)
+        corners = [2 * sum(UsdGeom.Mesh(s.stage.GetPrimAtPath(p)).GetFaceVertexCountsAttr().Get(t)) for p in fs.paths]
+        assert np.bincount(fs.tri_object, minlength=3).tolist() == corners
 
 
 # --------------------------------------------------------- labels, materials

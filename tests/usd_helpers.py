@@ -11,7 +11,7 @@ from tests.conftest import CORPUS as SHARED_CORPUS
 # statement keeps the import sorter from moving pxr above it
 PLUGIN_DIR = semantics_cli.usd.SCHEMA_DIR
 
-from pxr import Gf, Sdf, Usd, UsdGeom  # noqa: E402
+from pxr import Gf, Sdf, Usd, UsdGeom, Vt  # noqa: E402, F401  (Vt: for the tests that import it from here)
 
 # the shared corpus (as tests/conftest.py finds it); tests using it skip when it is absent
 CORPUS = SHARED_CORPUS / "usd"

@@ -105,6 +105,33 @@ def check_bits(ctx, param, value):
     return value
 
 
+def parse_subdivision_level(ctx, param, value):
+    """``--subdivision-level``: ``auto`` (-1) or a level 0..10, as an int; None when not given."""
+    from semantics_cli.model.subdiv.levels import LEVEL_LIMIT
+
+    if value is None:
+        return None
+    if str(value).strip().lower() == "auto":
+        return -1
+    try:
+        level = int(value)
+    except ValueError:
+        raise click.BadParameter(f"expected 'auto' or a level 0..{LEVEL_LIMIT}, got {value!r}") from None
+    if not 0 <= level <= LEVEL_LIMIT:
+        raise click.BadParameter(f"expected 'auto' or a level 0..{LEVEL_LIMIT}, got {level}")
+    return level
+
+
+#: --subdivision-level, shared by encode, render, decode and run.
+SUBDIVISION_HELP = (
+    "Subdivision surfaces (catmullClark/loop meshes; USD's default scheme): 'auto' refines each prim per frame "
+    "until its refined edges span at most 1 px on screen (levels 1..6, at most 1048576 refined faces per prim), "
+    "0 renders the control cage, N refines every one N times; the surface is always taken to the limit."
+)
+subdivision_option = functools.partial(click.option, "--subdivision-level", "subdivision_level", default=None,
+                                       metavar="auto|N", callback=parse_subdivision_level)
+
+
 def parse_aovs(ctx, param, value):
     """``--aovs``: a comma-separated list of AOV kinds, as a tuple."""
     return tuple(a.strip() for a in value.split(",") if a.strip())

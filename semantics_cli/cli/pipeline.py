@@ -14,6 +14,7 @@ from pathlib import Path
 import click
 
 from semantics_cli.cli.options import (
+    SUBDIVISION_HELP,
     check_bits,
     decode_options,
     encode_options,
@@ -22,6 +23,7 @@ from semantics_cli.cli.options import (
     parse_resolution,
     render_options,
     run_with_bar,
+    subdivision_option,
     tls_files,
     tls_options,
 )
@@ -93,8 +95,10 @@ def example(name, output):
 @encode_options
 @frames_option(help="Frames: 1-120, 1-120x2, 12, 1,5,9 (default: the stage's range).")
 @click.option("--resolution", default=None, callback=parse_resolution, help="WIDTHxHEIGHT (default: render settings, else 1920x1080).")
+@subdivision_option(help=SUBDIVISION_HELP + " Default: auto; recorded in the layer, so render and decode use the "
+                    "same refined surface.")
 @guarded
-def encode(scene, output, camera, name, bits, layout, method, samples, frames, resolution):
+def encode(scene, output, camera, name, bits, layout, method, samples, frames, resolution, subdivision_level):
     """Compute frameblock masks per time sample and write them to a new layer.
 
     The source file is never modified: OUTPUT sublayers SCENE and applies
@@ -105,12 +109,13 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
       scenesem encode data/table.usda -o out/table.encoded.usda
       scenesem encode data/table.usda -o out/t16.usdc --bits 16 --layout square --frames 1-120x2
       scenesem encode data/table.usda -o out/vis.usda --method visible --samples 4
+      scenesem encode creature.usda -o out/creature.encoded.usda --subdivision-level 3
     """
     from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 
     cfg = EncodeConfig(
         scene=Path(scene), output=Path(output), camera=camera, name=name, bits=bits, layout=layout,
-        method=method, frames=frames, resolution=resolution, samples=samples,
+        method=method, frames=frames, resolution=resolution, samples=samples, subdivision_level=subdivision_level,
     )  # fmt: skip
     report = run_with_bar(lambda cb: encode_scene(cfg, cb), "encoding")
     for w in report.warnings:
@@ -141,10 +146,12 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
 @click.option("--filter", "pixel_filter", default="gaussian", show_default=True, type=click.Choice(["box", "gaussian", "gaussian-splat"]), help="Beauty pixel filter: box or gaussian (sigma 0.5 px, importance sampled: each sample in one pixel), or gaussian-splat (Mitsuba 3's default: each sample weighted into every pixel within 2 px, sigma 0.5 px; smoother, less noise per sample). The mask, id, depth and normal AOVs are never filtered; Cryptomatte coverage counts each pixel's own samples.")
 @click.option("--beauty-float", is_flag=True, help="Store the beauty as FLOAT instead of HALF.")
 @render_options
-@click.option("--resume", is_flag=True, help="Keep frames whose file reads back whole and whose header says they were made from this layer with these settings (spp, depth, seed, clamp, filter, traversal, AOVs, camera, resolution); redo the rest.")
+@subdivision_option(help=SUBDIVISION_HELP + " Default: the encoding's choice (another one leaves the mask AOV "
+                    "out), else auto.")
+@click.option("--resume", is_flag=True, help="Keep frames whose file reads back whole and whose header says they were made from this layer with these settings (spp, depth, seed, clamp, filter, traversal, AOVs, camera, resolution, subdivision); redo the rest.")
 @guarded
 def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_filter, beauty_float, max_depth,
-           seed, clamp, traversal, compression, aov_kinds, denoise, resume):
+           seed, clamp, traversal, compression, aov_kinds, denoise, subdivision_level, resume):
     """Path-trace frames into multi-part EXRs with beauty, mask, id, depth, normal and Cryptomatte.
 
     \b
@@ -153,6 +160,7 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
       scenesem render out/table.encoded.usda -o 'r/t.####.exr' --frames 1-24 --spp 16 --resume
       scenesem render data/table.usda -o 'r/plain.####.exr' --aovs beauty,id,crypto --resolution 640x360
       scenesem render out/table.encoded.usda -o 'r/t.####.exr' --spp 8 --denoise
+      scenesem render creature.usda -o 'r/cage.####.exr' --aovs beauty --subdivision-level 0
     """
     from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
 
@@ -160,7 +168,7 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
         scene=Path(scene), output=output, name=name, frames=frames, spp=spp, max_depth=max_depth,
         resolution=resolution, camera=camera, aovs=aov_kinds, workers=workers or (os.cpu_count() or 1), seed=seed,
         resume=resume, beauty_float=beauty_float, filter=pixel_filter, clamp=clamp, denoise=denoise,
-        traversal=traversal, compression=compression,
+        traversal=traversal, compression=compression, subdivision_level=subdivision_level,
     )  # fmt: skip
     report = run_with_bar(lambda cb: render_sequence(cfg, cb), "rendering")
     for n in report.notes:
@@ -187,8 +195,11 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
 @click.option("--cryptomatte", "crypto", default=None, is_flag=False, flag_value="", help="Decode a Cryptomatte layer (names = prim paths) instead of the mask AOV; optional layer name.")
 @click.option("--bits", default=None, type=int, callback=check_bits, help="Without a stage (--cryptomatte): bits of the block grid.")
 @click.option("--layout", default=None, type=click.Choice(["seed", "square"]), help="Without a stage: grid layout.")
+@subdivision_option(help=SUBDIVISION_HELP + " Default and only choice: the encoding's (the stage is re-cast at the "
+                    "levels it recorded); a different value is an error.")
 @guarded
-def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, crypto, bits, layout):
+def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, crypto, bits, layout,
+           subdivision_level):
     """Verify rendered masks against the encoding and write per-frame semantics JSON.
 
     Exit 0 when every frame verifies; 1 (with a per-frame summary) when not.
@@ -211,7 +222,7 @@ def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, c
     cfg = DecodeConfig(
         encoded=Path(encoded) if encoded else None, renders=renders, output=output, name=name, frames=frames,
         cutoff=cutoff, strict=strict, cryptomatte=(True if crypto == "" else crypto), bits=bits, layout=layout,
-        index=Path(index_path) if index_path else None,
+        index=Path(index_path) if index_path else None, subdivision_level=subdivision_level,
     )  # fmt: skip
     report = run_with_bar(lambda cb: decode_sequence(cfg, cb), "decoding")
     for line in report.summary_lines():
@@ -236,11 +247,13 @@ def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, c
 @click.option("--retries", default=2, show_default=True, type=click.IntRange(0, 100), help="Retries of a failing frame.")
 @click.option("--batch", default=0, show_default=True, type=click.IntRange(0, 10000),
               help="Frames per Dask task (0 = about four tasks per worker).")
+@subdivision_option(help=SUBDIVISION_HELP + " Default: auto; encode records it and every frame is rendered and "
+                    "decoded with the levels it chose.")
 @click.option("--resume", is_flag=True, help="Keep finished frames that read back whole and were made from this encoding with these settings; redo the rest.")
 @guarded
 def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples, resolution, spp, max_depth, seed,
             clamp, traversal, compression, aov_kinds, denoise, cutoff, strict, scheduler, tls_ca_file, tls_cert, tls_key, workers, dashboard,
-            retries, batch, resume):
+            retries, batch, subdivision_level, resume):
     """Encode once, then render and decode every frame as Dask tasks.
 
     Writes the encoded layer, renders/, semantics/, the sequence index, a contact
@@ -257,6 +270,7 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
       scenesem run data/table.usda -o out/ --resume --dashboard
       scenesem run data/table.usda -o sem/ --aovs mask,id --bits 16 --resolution 1920x1080
       scenesem run data/table.usda -o out/ --spp 8 --denoise
+      scenesem run creature.usda -o out/ --subdivision-level 0      # the control cages, as authored
       scenesem run scene.usda -o /shared/out --scheduler tls://head:8786 \\
           --tls-ca-file ca.pem --tls-cert node.pem --tls-key node.key
     """
@@ -266,7 +280,8 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
     try:
         cfg = RunConfig.of(
             Path(scene), Path(out_dir), frames=frames, name=name, resume=resume, retries=retries, batch=batch,
-            encode=dict(camera=camera, bits=bits, layout=layout, method=method, samples=samples, resolution=resolution),
+            encode=dict(camera=camera, bits=bits, layout=layout, method=method, samples=samples, resolution=resolution,
+                        subdivision_level=subdivision_level),
             render=dict(spp=spp, max_depth=max_depth, seed=seed, clamp=clamp, aovs=aov_kinds, denoise=denoise,
                         traversal=traversal, compression=compression),
             decode=dict(cutoff=cutoff, strict=strict),

@@ -77,6 +77,8 @@ H_CLAMP = "scenesem/clamp"
 H_FILTER = "scenesem/filter"
 H_TRAVERSAL = "scenesem/traversal"  # the beauty's Embree traversal (robust | fast); render --resume only
 H_AOVS = "scenesem/aovs"
+H_SUBDIVISION = "scenesem/subdivision"  # how subdivision surfaces were refined (SubdivisionOptions.describe)
+H_SUBDIVISION_LEVELS = "scenesem/subdivisionLevels"  # digest of the frame's levels per prim ('' when none)
 H_SCENESEM_VERSION = "scenesem/scenesemVersion"
 #: header key -> the semantics JSON ``provenance`` field it fills
 PROVENANCE_KEYS = {

@@ -36,9 +36,69 @@ LAYER_KEYS = {
     "source_sha256": "sourceSha256",
     "frames": "frames",
     "version": "version",
+    "subdivision": "subdivision",
 }
 #: Keys of older layers, read as the field they name.
 _LEGACY_KEYS = {"source_sha256": "source_sha256"}
+
+
+@dataclass(frozen=True)
+class SubdivisionRecord:
+    """How an encoding refined the stage's subdivision surfaces, and the level of each per frame.
+
+    Stored under ``subdivision`` in the description; ``render`` and ``decode``
+    refine every subdivision mesh of an encoded frame to the level recorded
+    here, so all three see the same refined surface.
+
+    Attributes
+    ----------
+    level : int
+        -1: chosen per prim and frame (dicing); 0: the control cage; N: fixed.
+    dicing_rate : float
+        Pixels a refined edge may span (automatic levels).
+    max_level : int
+        Highest automatic level.
+    max_faces : int
+        Refined faces a prim may have.
+    prims : tuple of str
+        The subdivision meshes (``FrameScene.subdivision_levels`` keys).
+    levels : tuple of tuple of int
+        Per encoded frame, the level of each of ``prims``.
+    """
+
+    level: int = -1
+    dicing_rate: float = 1.0
+    max_level: int = 6
+    max_faces: int = 1 << 20
+    prims: tuple[str, ...] = ()
+    levels: tuple[tuple[int, ...], ...] = ()
+
+    def levels_at(self, frame_index: int) -> dict[str, int]:
+        """Level per prim of encoded frame ``frame_index`` (empty when not recorded)."""
+        if not 0 <= frame_index < len(self.levels):
+            return {}
+        return dict(zip(self.prims, self.levels[frame_index], strict=True))
+
+    def to_dict(self) -> dict:
+        out = {"level": int(self.level), "dicingRate": float(self.dicing_rate), "maxLevel": int(self.max_level),
+               "maxFaces": int(self.max_faces)}
+        if self.prims:
+            out["prims"] = list(self.prims)
+            out["levels"] = [int(v) for row in self.levels for v in row]
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping) -> SubdivisionRecord:
+        prims = tuple(str(p) for p in data.get("prims", ()))
+        flat = [int(v) for v in data.get("levels", ())]
+        n = len(prims)
+        levels = tuple(tuple(flat[i:i + n]) for i in range(0, len(flat), n)) if n else ()
+        return cls(int(data.get("level", -1)), float(data.get("dicingRate", 1.0)), int(data.get("maxLevel", 6)),
+                   int(data.get("maxFaces", 1 << 20)), prims, levels)
+
+
+#: What a layer written before subdivision was supported did: every subdivision mesh as its control cage.
+CAGE_RECORD = SubdivisionRecord(level=0)
 
 
 @dataclass(frozen=True)
@@ -76,6 +136,9 @@ class EncodingMeta:
         Encoded time codes, in order.
     version : int
         :data:`FORMAT_VERSION` of the description.
+    subdivision : SubdivisionRecord
+        How subdivision surfaces were refined (layers written before this was
+        recorded read as :data:`CAGE_RECORD`: they encoded the cage).
     """
 
     name: str
@@ -94,6 +157,7 @@ class EncodingMeta:
     source_sha256: str | None = None
     frames: tuple[float, ...] = ()
     version: int = FORMAT_VERSION
+    subdivision: SubdivisionRecord = CAGE_RECORD
 
     @property
     def width(self) -> int:
@@ -124,6 +188,7 @@ class EncodingMeta:
             "source_sha256": self.source_sha256,
             "frames": [float(t) for t in self.frames],
             "version": int(self.version),
+            "subdivision": self.subdivision.to_dict(),
         }
         return {LAYER_KEYS[k]: v for k, v in values.items() if v is not None}
 
@@ -166,4 +231,5 @@ class EncodingMeta:
             source_sha256=None if sha is None else str(sha),
             frames=tuple(float(t) for t in get("frames", ())),
             version=int(get("version", FORMAT_VERSION)),
+            subdivision=SubdivisionRecord.from_dict(get("subdivision")) if get("subdivision") else CAGE_RECORD,
         )

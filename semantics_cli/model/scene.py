@@ -411,6 +411,11 @@ class FrameScene:
         The frame's BasisCurves as authored (their tessellation is in the triangle soup too).
     curve_tris : (t,) bool or None
         Triangles that tessellate a curve of ``curves`` (None: none do).
+    subdivision_levels : dict of str to int
+        The level every subdivision mesh was refined to in this frame (0: its
+        control cage), keyed by the mesh's name (its first object's path). Pass
+        it as ``StageScene.frame(t, levels=...)`` to read another time with the
+        same refined topology (same triangles, in the same order).
     """
 
     time: float
@@ -434,6 +439,7 @@ class FrameScene:
     edge_object: np.ndarray | None = None
     curves: tuple[CurveSet, ...] = ()
     curve_tris: np.ndarray | None = None
+    subdivision_levels: dict[str, int] = field(default_factory=dict)
 
     @property
     def num_objects(self) -> int:

@@ -25,6 +25,7 @@ from semantics_cli.model.frames import outside_range_warning, parse_frames
 from semantics_cli.model.info import choose_camera, pick_resolution
 from semantics_cli.model.progress import Progress
 from semantics_cli.model.scene import Camera, FrameScene, restrict_frame
+from semantics_cli.model.subdiv.levels import SubdivisionOptions, options_for_level
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,8 @@ class EncodeConfig:
     resolution: tuple[int, int] | None = None
     samples: int = 1
     conform: str | None = None
+    #: subdivision level of every subdivision mesh (None or -1: chosen per prim and frame; 0: the control cage; N)
+    subdivision_level: int | None = None
 
 
 @dataclass
@@ -53,6 +56,7 @@ class EncodeFrameResult:
     blocks_set: int
     ghosts: int
     seconds: float
+    subdivision_seconds: float = 0.0  # refining subdivision surfaces (part of ``seconds``)
 
 
 @dataclass
@@ -71,6 +75,7 @@ class EncodeReport:
     write_seconds: float = 0.0
     total_seconds: float = 0.0
     reused_static: int = 0
+    subdivision: str = ""  # SubdivisionOptions.describe()
 
     @property
     def mean_frame_ms(self) -> float:
@@ -161,7 +166,11 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
     out = Path(cfg.output)
     if out.resolve() == src.resolve():
         raise SceneError("the output would overwrite the source scene: choose another -o path")
-    stage = StageScene.open(src)
+    try:
+        subdivision = options_for_level(cfg.subdivision_level) or SubdivisionOptions()
+    except ValueError as exc:
+        raise SceneError(str(exc)) from None
+    stage = StageScene.open(src, subdivision=subdivision)
     settings = stage.render_settings()
     auto = cfg.camera == "auto"
     camera_path = AUTO_CAMERA_PATH if auto else choose_camera(stage.cameras(), cfg.camera, settings)
@@ -192,13 +201,17 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
     k = len(objects)
     codes = np.zeros((len(times), k, 3), dtype=np.uint64)
     blocks: list[list[np.ndarray]] = []
-    report = EncodeReport(out, name, camera_path, grid.describe(), cfg.method, k, open_seconds=open_seconds)
+    subdiv_prims = stage.subdivision_prims
+    subdiv_levels: list[list[int]] = []
+    report = EncodeReport(out, name, camera_path, grid.describe(), cfg.method, k, open_seconds=open_seconds,
+                          subdivision=subdivision.describe())
     if progress:
         progress(0, total=len(times))
     for f, t in enumerate(times):
         t0 = _time.perf_counter()
-        frame = stage.frame(t)
         cam = _auto_camera(auto_cam, width, height) if auto else stage.camera(camera_path, t, width, height, conform)
+        frame = stage.frame(t, camera=cam)  # subdivision levels chosen for this camera (recorded below)
+        subdiv_levels.append([frame.subdivision_levels.get(p, 0) for p in subdiv_prims])
         covered = engine(frame, cam)
         codes[f] = grid.encode(covered)
         obj_idx, blk_idx = np.nonzero(covered)
@@ -206,7 +219,8 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
         blocks.append(split)
         ghosts = int(grid.ghosts(covered).sum())
         report.frames.append(
-            EncodeFrameResult(t, int(covered.any(axis=1).sum()), int(covered.sum()), ghosts, _time.perf_counter() - t0)
+            EncodeFrameResult(t, int(covered.any(axis=1).sum()), int(covered.sum()), ghosts, _time.perf_counter() - t0,
+                              stage.subdivision_seconds)
         )
         if progress:
             progress(1)
@@ -230,6 +244,7 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
         source=src.name,
         source_sha256=file_sha256(src),
         frames=tuple(times),
+        subdivision=subdivision.record(subdiv_prims, subdiv_levels),
     )
     enc = usd_schema.Encoding(name, meta, times, tuple(objects), tuple(anchors), codes, blocks)
     t_write = _time.perf_counter()

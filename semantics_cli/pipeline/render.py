@@ -29,6 +29,7 @@ from semantics_cli.model.frames import (
 from semantics_cli.model.info import choose_camera, pick_resolution
 from semantics_cli.model.progress import Progress
 from semantics_cli.model.scene import Camera, FrameScene, same_camera
+from semantics_cli.model.subdiv.levels import SubdivisionOptions, levels_digest, options_for_level
 from semantics_cli.render.recentre import recentre, trace_origin
 
 #: EXR codec per part (lossless): zip everywhere. On a 1080p mask part PIZ reads back in half zip's time but
@@ -61,6 +62,8 @@ class RenderJobConfig:
     traversal: str = "robust"
     #: EXR codec of every part (lossless; see :data:`semantics_cli.model.aovs.COMPRESSIONS`)
     compression: str = "zip"
+    #: subdivision level (None: the encoding's choice, else automatic; -1: automatic; 0: the control cage; N)
+    subdivision_level: int | None = None
 
 
 @dataclass
@@ -76,6 +79,8 @@ class RenderFrameResult:
     parts: list | None = None
     #: the scene the frame was rendered from (``keep_parts=True``; None for a kept frame)
     scene: RenderedScene | None = None
+    #: refining subdivision surfaces (part of ``seconds``)
+    subdivision_seconds: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -117,6 +122,7 @@ class RenderPlan:
     code_rows: np.ndarray | None  # (f, k_stage, 3) uint64 in stage object order
     layer_digest: str = ""  # SHA-256 of the rendered layer's bytes
     warnings: tuple[str, ...] = ()  # e.g. --frames outside the stage's time range
+    subdivision: SubdivisionOptions = SubdivisionOptions()  # how subdivision surfaces are refined
 
 
 def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
@@ -148,9 +154,21 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
         except ValueError as exc:
             raise SceneError(str(exc)) from exc
     range_warning = outside_range_warning(cfg.frames, times, stage.authored_range)
+    try:
+        asked = options_for_level(cfg.subdivision_level)
+    except ValueError as exc:
+        raise SceneError(str(exc)) from None
+    encoded_subdiv = SubdivisionOptions.of_record(meta.subdivision) if meta is not None else None
+    subdivision = asked or encoded_subdiv or SubdivisionOptions()
     code_rows = None
     if enc is not None:
-        if meta.resolution != (width, height) or meta.camera != camera:
+        if asked is not None and asked != encoded_subdiv and stage.subdivision_prims:
+            notes.append(
+                f"rendering subdivision surfaces as {asked.describe()}, but encoding {enc.name!r} refined them as "
+                f"{encoded_subdiv.describe()}: the mask AOV is left out (drop --subdivision-level to render the "
+                "encoded surface)"
+            )
+        elif meta.resolution != (width, height) or meta.camera != camera:
             notes.append(
                 f"rendering {camera} at {width}x{height}, but encoding {enc.name!r} is for "
                 f"{meta.camera} at {meta.width}x{meta.height}: the mask AOV is left out"
@@ -166,7 +184,8 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
                 notes.append(f"{len(missing)} frame(s) were not encoded; their mask AOV is left out")
     warnings = (range_warning,) if range_warning else ()
     digest = file_sha256(Path(cfg.scene))
-    return RenderPlan(camera, int(width), int(height), conform, times, enc, code_rows, digest, warnings), notes
+    return RenderPlan(camera, int(width), int(height), conform, times, enc, code_rows, digest, warnings,
+                      subdivision), notes
 
 
 def sample_frame_index(t: float) -> int:
@@ -212,13 +231,15 @@ def provenance(plan: RenderPlan, cfg: RenderJobConfig) -> dict:
         aovs.H_TRAVERSAL: str(cfg.traversal),
         aovs.H_AOVS: ",".join(cfg.aovs),
         aovs.H_SCENESEM_VERSION: __version__,
+        aovs.H_SUBDIVISION: plan.subdivision.describe(),
     }
 
 
-def _headers(plan: RenderPlan, cfg: RenderJobConfig, t: float, objects, codes) -> dict:
+def _headers(plan: RenderPlan, cfg: RenderJobConfig, t: float, objects, codes, levels=None) -> dict:
     h: dict = {
         **provenance(plan, cfg),
         aovs.H_FRAME: repr(float(t)),  # a string: EXR attributes from Python are float32 at best
+        aovs.H_SUBDIVISION_LEVELS: levels_digest(levels or {}),
     }
     if plan.encoding is not None:
         m = plan.encoding.meta
@@ -263,10 +284,11 @@ def collision_warning(a: str, b: str) -> str:
 
 
 def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, objects, codes, collisions=None,
-                denoised=None):
+                denoised=None, levels=None):
     """Turn a RenderResult into the EXR parts of :mod:`semantics_cli.model.aovs`.
 
     ``denoised`` (h, w, 3) float32, when given, becomes the ``beauty_denoised`` part (alpha: the beauty's).
+    ``levels``: the frame's ``FrameScene.subdivision_levels`` (their digest goes into the header).
 
     ``collisions`` are the Cryptomatte ID collisions among ``objects``
     (:func:`crypto_collisions`, computed when None); they are named in the
@@ -277,7 +299,7 @@ def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, object
     from semantics_cli.io.exr import ExrPart
 
     want = set(cfg.aovs)
-    head = _headers(plan, cfg, t, objects, codes)
+    head = _headers(plan, cfg, t, objects, codes, levels)
     parts = []
     if "beauty" in want:
         beauty = np.ascontiguousarray(result.beauty, dtype=np.float32)
@@ -426,6 +448,7 @@ class RenderSession:
         self.cfg = cfg
         self.stage = StageScene.open(cfg.scene)
         self.plan, self.notes = plan_render(self.stage, cfg)
+        self.stage.set_subdivision(self.plan.subdivision)
         self.accel = make_accelerator()
         # a camera that does not move keeps its pixel-centre rays' static hits from the first frame on
         self.accel.expect_still_rays = still_camera(self.stage, self.plan)
@@ -456,9 +479,10 @@ class RenderSession:
         if cfg.resume and path.exists() and _valid_existing(path, plan, cfg, t):
             return RenderFrameResult(t, path, True, 0.0)
         t0 = _time.perf_counter()
-        frame, light_warn = shaded_frame(stage, t)
-        self.warnings.extend(w for w in list(light_warn) + list(stage.warnings) if w not in self.warnings)
         camera = stage.camera(plan.camera, t, plan.width, plan.height, plan.conform)
+        frame, light_warn = shaded_frame(stage, t, camera, encoded_levels(plan, t))
+        subdivision_seconds = stage.subdivision_seconds
+        self.warnings.extend(w for w in list(light_warn) + list(stage.warnings) if w not in self.warnings)
         codes = _frame_codes(plan, t)
         want = set(cfg.aovs)
         # only the passes asked for run; mask and id both come from the primary-hit object pass
@@ -484,15 +508,16 @@ class RenderSession:
             from semantics_cli.render.denoise import denoise_beauty
 
             denoised = denoise_beauty(result.beauty[..., :3], result.albedo, result.guide_normal)
-        parts = build_parts(result, plan, cfg, t, stage.objects, codes, self.crypto_collisions, denoised)
+        parts = build_parts(result, plan, cfg, t, stage.objects, codes, self.crypto_collisions, denoised,
+                            world[0].subdivision_levels)
         path.parent.mkdir(parents=True, exist_ok=True)
         write_exr(path, parts, compression={"*": cfg.compression})
         dt = _time.perf_counter() - t0
         sps = plan.width * plan.height * cfg.spp / dt if dt > 0 else 0.0
         if not keep_parts:
-            return RenderFrameResult(t, path, False, dt, sps)
+            return RenderFrameResult(t, path, False, dt, sps, subdivision_seconds=subdivision_seconds)
         scene = RenderedScene(Path(cfg.scene), world[0], world[1], frame, camera, self.accel)
-        return RenderFrameResult(t, path, False, dt, sps, parts, scene)
+        return RenderFrameResult(t, path, False, dt, sps, parts, scene, subdivision_seconds)
 
 
 def still_camera(stage, plan: RenderPlan) -> bool:
@@ -506,14 +531,27 @@ def still_camera(stage, plan: RenderPlan) -> bool:
     return all(same_camera(cams[0], c) for c in cams[1:])
 
 
-def shaded_frame(stage, t: float):
+def encoded_levels(plan: RenderPlan, t: float) -> dict[str, int] | None:
+    """The subdivision levels the plan's encoding recorded for frame ``t`` (None: not encoded, or another choice)."""
+    enc = plan.encoding
+    if enc is None or plan.subdivision != SubdivisionOptions.of_record(enc.meta.subdivision):
+        return None
+    try:
+        return enc.meta.subdivision.levels_at(enc.frame_index(t)) or None
+    except KeyError:
+        return None
+
+
+def shaded_frame(stage, t: float, camera: Camera | None = None, levels: dict[str, int] | None = None):
     """The stage's FrameScene at ``t`` with its materials and lights, and the warnings reading them gave.
 
-    What every render of a frame starts from (``scenesem render``, ``run``'s tasks, the bench).
+    What every render of a frame starts from (``scenesem render``, ``run``'s tasks, the bench). ``camera``
+    and ``levels`` go to :meth:`StageScene.frame <semantics_cli.usd.stage.StageScene.frame>` (the
+    subdivision levels: chosen for ``camera``, or the encoding's).
     """
     from semantics_cli.usd.shading import read_lights, read_materials
 
-    frame = stage.frame(t)
+    frame = stage.frame(t, camera=camera, levels=levels)
     mat_warn: list[str] = []
     materials, mat_index = read_materials(stage.stage, stage.material_binding_paths(), t, mat_warn)
     lights, light_warn = read_lights(stage.stage, t)

@@ -40,6 +40,7 @@ from semantics_cli.io.digest import file_sha256
 from semantics_cli.io.imagefile import set_threads
 from semantics_cli.model.frames import expand_pattern, outside_range_warning, parse_frames
 from semantics_cli.model.progress import Progress
+from semantics_cli.model.subdiv.levels import SubdivisionOptions, options_for_level
 from semantics_cli.pipeline.cluster import ClusterConfig, RunCluster
 from semantics_cli.pipeline.decode import DecodeConfig, decode_frame_files
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
@@ -168,6 +169,7 @@ class RunFrameResult:
     worker: str | None = None
     error: str | None = None
     attempts: int = 1  # tasks run for this frame (1 + retries used)
+    subdivision_seconds: float = 0.0  # refining subdivision surfaces (part of render_seconds)
 
 
 @dataclass
@@ -282,7 +284,7 @@ def frame_task(job: FrameJob, t: float) -> RunFrameResult:
     return RunFrameResult(
         frame=t, status="kept" if res.skipped else "done", exr=str(res.path), json=str(json_path),
         verified=bool(verified), render_seconds=t1 - t0, decode_seconds=t2 - t1, task_seconds=t2 - t0,
-        worker=f"{socket.gethostname()}:{os.getpid()}",
+        worker=f"{socket.gethostname()}:{os.getpid()}", subdivision_seconds=res.subdivision_seconds,
     )  # fmt: skip
 
 
@@ -395,6 +397,9 @@ def _encoding_matches(cfg: EncodeConfig) -> bool:
     if cfg.resolution and meta.resolution != tuple(cfg.resolution):
         return False
     if cfg.camera and meta.camera != cfg.camera:
+        return False
+    if SubdivisionOptions.of_record(meta.subdivision) != (options_for_level(cfg.subdivision_level)
+                                                          or SubdivisionOptions()):
         return False
     return meta.source_sha256 in (None, file_sha256(Path(cfg.scene)))
 
@@ -609,7 +614,8 @@ def _write_manifest(cfg: RunConfig, report: RunReport, paths: RunPaths) -> None:
         "workers": report.workers,
         "cluster": {"scheduler": report.scheduler, "dashboard": report.dashboard, "tls": report.tls},
         "timings": {"encode_seconds": report.encode_seconds, "cluster_seconds": report.cluster_seconds,
-                    "frames_seconds": report.frames_seconds, "wall_seconds": report.wall_seconds},
+                    "frames_seconds": report.frames_seconds, "wall_seconds": report.wall_seconds,
+                    "subdivision_seconds": sum(f.subdivision_seconds for f in report.frames)},
         "frames": [asdict(f) for f in report.frames],
         "notes": report.notes,
         "warnings": report.warnings,

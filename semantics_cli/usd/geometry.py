@@ -16,8 +16,10 @@ Geometry
   negative determinant each flip the winding (both: no flip), so output
   triangles are always counter-clockwise from the outside.
 * Subdivision surfaces (``subdivisionScheme`` catmullClark / loop, which is
-  also the fallback when unauthored) are used as their **control cage**,
-  not refined; their computed normals are smooth everywhere.
+  also the fallback when unauthored) are refined to their limit surface by
+  :mod:`semantics_cli.usd.subdivision` at the level the stage facade chooses;
+  this reader reads them only at level 0, as their **control cage** (fan
+  triangulated, normals smooth everywhere), which ``--subdivision-level 0`` asks for.
 * Invalid topology, non-finite points (on any point a face uses) and empty
   meshes are skipped with a warning naming the prim, listed in
   ``FrameScene.warnings`` of every frame it affects and in
@@ -45,6 +47,7 @@ import numpy as np
 from pxr import UsdGeom  # the package __init__ registered our plugin first
 
 from semantics_cli.model import mesh as meshlib
+from semantics_cli.model.subdiv.levels import SubdivisionOptions
 
 __all__ = [
     "IDENTITY",
@@ -87,8 +90,8 @@ _SMOOTH_SCHEMES = ("catmullClark", "loop")
 _IMPLICIT_CACHE_SIZE = 256
 
 
-def subdivision_warning(prims, names) -> list[str]:
-    """One line for the stage's subdivision meshes (used as their control cage, not refined), or none.
+def subdivision_warning(prims, names, options: SubdivisionOptions | None = None) -> list[str]:
+    """One line for the stage's subdivision meshes, or none.
 
     Parameters
     ----------
@@ -96,15 +99,25 @@ def subdivision_warning(prims, names) -> list[str]:
         The prims whose geometry is read (each prototype once).
     names : sequence of str
         The path shown for each (its first object).
+    options : SubdivisionOptions or None
+        How they are refined (None or level 0: used as their control cage, not refined).
     """
     smooth = [n for p, n in zip(prims, names, strict=True)  # loop over source prims
               if p.IsA(UsdGeom.Mesh) and UsdGeom.Mesh(p).GetSubdivisionSchemeAttr().Get() in _SMOOTH_SCHEMES]
     if not smooth:
         return []
     more = f" and {len(smooth) - 1} more" if len(smooth) > 1 else ""
-    return [f"{smooth[0]}{more}: subdivision meshes (subdivisionScheme catmullClark or loop, USD's default when "
-            "unauthored) are used as their control cage, not refined; author subdivisionScheme = \"none\" on "
-            "polygonal meshes"]
+    what = f"{smooth[0]}{more}: subdivision meshes (subdivisionScheme catmullClark or loop, USD's default when unauthored)"
+    if options is None or options.cage:
+        return [f"{what} are used as their control cage, not refined (--subdivision-level 0); author "
+                "subdivisionScheme = \"none\" on polygonal meshes"]
+    cap = f"at most {options.max_faces} refined faces per prim"
+    if options.automatic:
+        how = (f"at a level chosen per prim and frame so refined edges span about {options.dicing_rate:g} px "
+               f"on screen (levels 1..{options.max_level}, {cap})")
+    else:
+        how = f"at level {options.level} ({cap})"
+    return [f"{what} are refined to their limit surface {how}: flat triangles between limit points, limit normals"]
 
 
 def gf_to_np(m) -> np.ndarray:
@@ -169,6 +182,9 @@ class Local:
     normals: np.ndarray  # (v, 3) float64 unit
     # (t, 3) bool: edge e (corner e -> corner e+1) is an authored polygon edge, not a fan diagonal
     polygon_edges: np.ndarray | None = None
+    # subdivision surfaces refined to the limit: the Refinement (``.primvar(values, interpolation, indices)``
+    # refines any primvar onto ``points``' layout); None for polygons, implicit gprims and cages
+    subdivision: object | None = None
 
 
 @dataclass

@@ -41,10 +41,12 @@ from semantics_cli.errors import SceneError
 from semantics_cli.model import mesh as meshlib
 from semantics_cli.model import scene
 from semantics_cli.model.info import LightInfo, ObjectInfo, RenderSettings, StageInfo
+from semantics_cli.model.subdiv.levels import SubdivisionOptions, choose_level, screen_edge_pixels
 from semantics_cli.usd import camera as usdcam
 from semantics_cli.usd.diagnostics import diagnostic_lines, tf_error_message, trap, usd_errors
 from semantics_cli.usd.geometry import IDENTITY, GprimReader, Local, Placed, place_copies, subdivision_warning
 from semantics_cli.usd.instancing import Frame
+from semantics_cli.usd.subdivision import Cage, SubdivisionReader, is_subdivision
 from semantics_cli.usd.traversal import WORLD_PREDICATE, Group, ObjectTable, Source
 
 __all__ = ["StageScene"]
@@ -148,7 +150,8 @@ class StageScene:
     tessellation : semantics_cli.model.mesh.Tessellation
     """
 
-    def __init__(self, stage, tessellation: meshlib.Tessellation, warnings: list[str]):
+    def __init__(self, stage, tessellation: meshlib.Tessellation, warnings: list[str],
+                 subdivision: SubdivisionOptions | None = None):
         self._stage = stage
         self.tessellation = tessellation
         self.warnings: list[str] = []
@@ -168,9 +171,8 @@ class StageScene:
         with trap() as caught:
             self._table = ObjectTable(stage, self.root_layer_path)
             self._add_warnings(self._table.warnings)
-            self._add_warnings(subdivision_warning([src.prim for src in self._table.sources.values()],
-                                                   [src.name for src in self._table.sources.values()]))
             self._add_warnings(diagnostic_lines(caught))
+        self._init_subdivision(subdivision or SubdivisionOptions())
         table = self._table
         static = int(np.count_nonzero(~table.dynamic))
         self.stats.update(
@@ -182,7 +184,8 @@ class StageScene:
 
     # ------------------------------------------------------------ opening
     @classmethod
-    def open(cls, path: str | Path, tessellation: meshlib.Tessellation | None = None) -> StageScene:
+    def open(cls, path: str | Path, tessellation: meshlib.Tessellation | None = None,
+             subdivision: SubdivisionOptions | None = None) -> StageScene:
         """Open a USD file (usd, usda, usdc, usdz).
 
         Parameters
@@ -191,6 +194,9 @@ class StageScene:
         tessellation : semantics_cli.model.mesh.Tessellation, optional
             Resolution of implicit gprims and crease angle (defaults: 32 slices,
             16 stacks, 30 degrees).
+        subdivision : semantics_cli.model.subdiv.levels.SubdivisionOptions, optional
+            How subdivision surfaces are refined (default: automatic levels; see
+            :meth:`set_subdivision`).
 
         Returns
         -------
@@ -217,7 +223,7 @@ class StageScene:
         if stage is None:
             detail = lines[0][5:] if lines else "not a USD file"
             raise SceneError(f"cannot open USD stage {p}: {detail}")
-        return cls(stage, tessellation, lines)
+        return cls(stage, tessellation, lines, subdivision)
 
     def _add_warnings(self, lines) -> None:
         for line in lines:
@@ -294,6 +300,9 @@ class StageScene:
     # --------------------------------------------------------- geometry
     def _local(self, src: Source, fr: Frame) -> tuple[Local | None, str | None]:
         """``src``'s local geometry at ``fr``: read once per frame, or once when static."""
+        level = self._frame_levels.get(src.key, 0)
+        if level > 0:
+            return self._refined_local(src, fr, level)
         if not src.varying and src.cached is not None:
             return src.cached
         if src.key in fr.local:
@@ -312,19 +321,33 @@ class StageScene:
 
     # ------------------------------------------------------------- frames
     @usd_errors
-    def frame(self, time: float) -> scene.FrameScene:
+    def frame(self, time: float, camera: scene.Camera | None = None,
+              levels: dict[str, int] | None = None) -> scene.FrameScene:
         """World-space triangles of every object at one time code.
 
         Parameters
         ----------
         time : float
             USD time code.
+        camera : semantics_cli.model.scene.Camera, optional
+            The camera the frame is seen by: automatic subdivision levels are
+            chosen so refined edges project to about ``dicing_rate`` pixels in
+            it (without one, automatic levels are
+            :data:`~semantics_cli.model.subdiv.levels.LEVEL_WITHOUT_CAMERA`).
+        levels : dict of str to int, optional
+            Subdivision level per subdivision prim (keyed like
+            ``FrameScene.subdivision_levels``), used instead of choosing:
+            pass another frame's ``subdivision_levels`` to get the same refined
+            topology (same triangles in the same order, only the points moved),
+            e.g. for motion vectors at ``t ± step``, or the levels an encoding
+            recorded. Prims not listed are chosen as usual.
 
         Returns
         -------
         semantics_cli.model.scene.FrameScene
             ``materials`` is empty and ``material_index`` all -1 (filled by the
             materials module from :meth:`material_binding_paths`); ``lights`` empty.
+            ``subdivision_levels`` holds the level each subdivision prim got.
         """
         time = float(time)
         if not math.isfinite(time):
@@ -333,6 +356,14 @@ class StageScene:
         table = self._table
         k = len(table.paths)
         with trap() as caught:
+            t_sub = self._subdiv_reader.seconds
+            self._frame_cages = {}
+            subdiv_notes = self._choose_levels(fr, camera, levels)
+            static_levels = tuple(sorted((key, lv) for key, lv in self._frame_levels.items()
+                                         if self._subdiv_static[key]))
+            if static_levels != self._static_levels:
+                self._static_block = None  # a static prim's level changed (the camera moved)
+                self._static_levels = static_levels
             if self._static_block is None:
                 static = _Soup(_Block.empty(k))
                 for g in table.groups:
@@ -345,9 +376,12 @@ class StageScene:
                     soup.add(g, self._place_group(g, fr))
             labels = table.labels(fr.tc)
             taxonomies = table.taxonomies(fr.tc)
+            soup.warnings.extend(subdiv_notes)
             soup.warnings.extend(fr.warnings)
             soup.warnings.extend(diagnostic_lines(caught))
         block = soup.block()
+        self._frame_cages = {}
+        self.subdivision_seconds = self._subdiv_reader.seconds - t_sub
         warnings = list(dict.fromkeys(block.warnings))
         self._add_warnings(warnings)
         self.stats["frames"] += 1
@@ -378,7 +412,109 @@ class StageScene:
             warnings=warnings,
             edges=edges,
             edge_object=tri_object[tri_idx],
+            subdivision_levels={self._subdiv_sources[key].name: lv for key, lv in self._frame_levels.items()},
         )
+
+    # ------------------------------------------------------- subdivision
+    def _init_subdivision(self, options: SubdivisionOptions) -> None:
+        self._subdiv_reader = SubdivisionReader()
+        self._subdiv_sources = {key: src for key, src in self._table.sources.items()
+                                if src.kind == "Mesh" and is_subdivision(src.prim)}
+        self._subdiv_groups: dict[str, list[Group]] = {key: [] for key in self._subdiv_sources}
+        for g in self._table.groups:
+            if g.source.key in self._subdiv_groups:
+                self._subdiv_groups[g.source.key].append(g)
+        self._subdiv_static = {key: all(g.static for g in groups) for key, groups in self._subdiv_groups.items()}
+        self._static_cages: dict[str, tuple[Cage | None, list[str]]] = {}
+        self._refined_cache: dict[tuple[str, int], tuple[Local | None, str | None]] = {}
+        self._frame_cages: dict[str, tuple[Cage | None, list[str]]] = {}
+        self._frame_levels: dict[str, int] = {}
+        self._static_levels: tuple = ()
+        self.subdivision_seconds = 0.0
+        self.set_subdivision(options)
+
+    @property
+    def subdivision(self) -> SubdivisionOptions:
+        """How subdivision surfaces are refined (:meth:`set_subdivision`)."""
+        return self._subdivision
+
+    def set_subdivision(self, options: SubdivisionOptions) -> None:
+        """Choose how subdivision surfaces are refined from the next frame on.
+
+        Automatic levels by default; ``SubdivisionOptions(level=0)`` reads them
+        as their control cage, ``level=N`` refines every one N times. The
+        stage's warnings gain one line saying which (the approximation made).
+        """
+        self._subdivision = options
+        self._static_block = None
+        self._static_levels = ()
+        self._add_warnings(subdivision_warning([src.prim for src in self._subdiv_sources.values()],
+                                               [src.name for src in self._subdiv_sources.values()], options))
+
+    @property
+    def subdivision_prims(self) -> tuple[str, ...]:
+        """The names (``FrameScene.subdivision_levels`` keys) of the stage's subdivision meshes."""
+        return tuple(src.name for src in self._subdiv_sources.values())
+
+    def _cage(self, src: Source, fr: Frame) -> tuple[Cage | None, list[str]]:
+        """``src``'s cage at ``fr``: read once per frame, or once when static."""
+        static = self._subdiv_static[src.key] and not src.varying
+        if static and src.key in self._static_cages:
+            return self._static_cages[src.key]
+        if src.key not in self._frame_cages:
+            self.stats["prim_reads"] += 1
+            self._frame_cages[src.key] = self._subdiv_reader.cage(src.prim, src.name, fr.tc)
+        if static:
+            self._static_cages[src.key] = self._frame_cages[src.key]
+        return self._frame_cages[src.key]
+
+    def _choose_levels(self, fr: Frame, camera: scene.Camera | None, levels: dict[str, int] | None) -> list[str]:
+        """Set ``_frame_levels`` (source key -> level) for this frame; returns the notes choosing made."""
+        options = self._subdivision
+        chosen: dict[str, int] = {}
+        notes: list[str] = []
+        for key, src in self._subdiv_sources.items():  # subdivision prims
+            if levels is not None and src.name in levels:
+                chosen[key] = max(int(levels[src.name]), 0)
+                continue
+            if options.cage:
+                chosen[key] = 0
+                continue
+            cage, _ = self._cage(src, fr)
+            if cage is None:
+                chosen[key] = 0
+                continue
+            pixels = None
+            if camera is not None and options.automatic:
+                mats = [fr.place(g.placement) for g in self._subdiv_groups[key]]
+                shown = np.concatenate([m[p] for m, p in mats]) if mats else np.zeros((0, 4, 4))
+                pixels = screen_edge_pixels(cage.edge, shown, cage.bounds, camera)
+            level, note = choose_level(options, cage.surface, pixels)
+            chosen[key] = level
+            if note:
+                notes.append(f"{src.name}: {note}")
+        self._frame_levels = chosen
+        return notes
+
+    def _refined_local(self, src: Source, fr: Frame, level: int) -> tuple[Local | None, str | None]:
+        """``src`` refined to ``level`` and taken to the limit (cached for static prims)."""
+        static = self._subdiv_static[src.key] and not src.varying
+        if static and (src.key, level) in self._refined_cache:
+            return self._refined_cache[(src.key, level)]
+        cage, notes = self._cage(src, fr)
+        if cage is None:
+            result = (None, "; ".join(notes) or f"{src.name}: skipped")
+        else:
+            points, tris, normals, edges, refinement = self._subdiv_reader.refine(cage, level)
+            if not np.isfinite(points).all():
+                result = (None, f"{src.name}: non-finite limit positions: skipped")
+            else:
+                result = (Local(points, tris, normals, edges, refinement), "; ".join(notes) or None)
+        if static:  # one level kept per static prim (a moving camera changes it)
+            for other in [k for k in self._refined_cache if k[0] == src.key]:
+                del self._refined_cache[other]
+            self._refined_cache[(src.key, level)] = result
+        return result
 
     # ------------------------------------------------------------ cameras
     @usd_errors

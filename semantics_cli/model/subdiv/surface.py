@@ -341,14 +341,14 @@ class SubdivisionSurface:
         s = s[np.isfinite(s)]
         return float(s.max()) if s.size else 0.0
 
-    def max_edge_length(self, points: np.ndarray) -> float:
-        """Longest cage edge for the authored ``points`` (v, 3) (0 for an empty cage)."""
+    def edge_length(self, points: np.ndarray) -> float:
+        """Root-mean-square length of the cage's edges for the authored ``points`` (v, 3) (0 for an empty cage)."""
         if not self.base.num_edges:
             return 0.0
         p = np.asarray(points, dtype=np.float64)[self.point_index]
         ev = self.base.edge_verts
         d = p[ev[:, 0]] - p[ev[:, 1]]
-        return float(np.sqrt(np.max(np.einsum("ij,ij->i", d, d))))
+        return float(np.sqrt(np.mean(np.einsum("ij,ij->i", d, d))))
 
     def refined(self, level: int) -> Refinement:
         """The :class:`Refinement` at ``level`` >= 1 (built on first use, then kept)."""

@@ -17,7 +17,8 @@ from semantics_cli.model.frames import frame_label
 from semantics_cli.pipeline.decode.read import MaskImage
 
 
-def check_header(path: Path, img: MaskImage, encoding: str | None, grid: BlockGrid, time: float | None) -> dict:
+def check_header(path: Path, img: MaskImage, encoding: str | None, grid: BlockGrid, time: float | None,
+                 subdivision_levels: str | None = None) -> dict:
     """Compare the render's ``scenesem/*`` header and size with the encoding.
 
     Header keys the render lacks (a foreign renderer) are not compared; the
@@ -34,6 +35,10 @@ def check_header(path: Path, img: MaskImage, encoding: str | None, grid: BlockGr
         The encoding's grid.
     time : float or None
         The frame expected (None: not compared).
+    subdivision_levels : str or None
+        :func:`~semantics_cli.model.subdiv.levels.levels_digest` of the frame's
+        subdivision levels as the encoding recorded them (None: not compared):
+        a render of another refined surface is refused.
 
     Returns
     -------
@@ -73,6 +78,10 @@ def check_header(path: Path, img: MaskImage, encoding: str | None, grid: BlockGr
         )
     if time is not None and found["frame"] is not None and not math.isclose(found["frame"], time, abs_tol=1e-6):
         raise DecodeError(f"{path}: render is of frame {frame_label(found['frame'])}, expected frame {frame_label(time)}")
+    rendered_levels = attrs.get(aovs.H_SUBDIVISION_LEVELS)
+    if subdivision_levels is not None and rendered_levels is not None and str(rendered_levels) != subdivision_levels:
+        raise DecodeError(f"{path}: render was made from subdivision surfaces refined to other levels "
+                          f"({attrs.get(aovs.H_SUBDIVISION, '?')}) than the encoding's")
     return found
 
 

@@ -35,6 +35,7 @@ from semantics_cli.model.frames import (
 )
 from semantics_cli.model.progress import Progress
 from semantics_cli.model.scene import same_camera
+from semantics_cli.model.subdiv.levels import SubdivisionOptions, levels_digest, options_for_level
 from semantics_cli.pipeline.decode import checks
 from semantics_cli.pipeline.decode.attribute import (
     attribute_codes,
@@ -85,6 +86,9 @@ class DecodeConfig:
         stage they must agree with the encoding when given.
     index : Path or None
         The sequence index (default: ``<output stem>.index.jsonl`` beside the outputs).
+    subdivision_level : int or None
+        Must agree with the encoding's subdivision choice when given (the stage
+        is always re-cast with the levels the encoding recorded).
     """
 
     encoded: Path | None
@@ -99,6 +103,7 @@ class DecodeConfig:
     layout: str | None = None
     resolution: tuple[int, int] | None = None
     index: Path | None = None
+    subdivision_level: int | None = None
 
 
 def default_index_path(output: str) -> Path:
@@ -191,6 +196,15 @@ class _Sequence:
         self.spans = SpanCache()  # static objects' raster spans, computed once per sequence
         self.enc = usd_schema.read_encoding(self.stage.stage, cfg.name)
         meta = self.enc.meta
+        encoded = SubdivisionOptions.of_record(meta.subdivision)
+        try:
+            asked = options_for_level(cfg.subdivision_level)
+        except ValueError as exc:
+            raise DecodeError(str(exc)) from None
+        if asked is not None and asked != encoded:
+            raise DecodeError(f"--subdivision-level {'auto' if asked.automatic else asked.level} disagrees with "
+                              f"encoding {self.enc.name!r} ({encoded.describe()})")
+        self.stage.set_subdivision(encoded)  # the surface encode refined, at the levels it recorded
         self.grid = BlockGrid(meta.bits, meta.layout, meta.width, meta.height)
         self.camera_path = meta.camera
         self.conform = meta.conform
@@ -251,8 +265,10 @@ class _Sequence:
             img = mask_of_parts(render, parts, bits) if parts is not None and not cfg.cryptomatte else None
             img = img or read_mask(render, bits, cfg.cryptomatte)
             grid = self.grid_for(img.width, img.height)
+            levels = self.enc.meta.subdivision.levels_at(f_index) if self.enc is not None else {}
             header = check_header(Path(render), img, self.enc.name if self.enc else None, grid,
-                                  t if self.enc is not None else None)
+                                  t if self.enc is not None else None,
+                                  subdivision_levels=levels_digest(levels) if self.enc is not None else None)
         except (ImageError, DecodeError) as exc:
             outcome.error = str(exc)
             return outcome
@@ -296,7 +312,8 @@ class _Sequence:
             if scene is not None and not (Path(scene.stage_path).resolve() == Path(self.cfg.encoded).resolve()
                                           and scene.frame.time == t and same_camera(scene.camera, camera)):
                 scene = None
-            frame = scene.frame if scene is not None else self.stage.frame(t)
+            levels = enc.meta.subdivision.levels_at(f_index)
+            frame = scene.frame if scene is not None else self.stage.frame(t, camera=camera, levels=levels)
             where = {p: i for i, p in enumerate(frame.paths)}
             frame_of_table = np.array([where.get(p, -1) for p in paths], dtype=np.int64)  # loop over objects
             table_of_frame = np.full(frame.num_objects, -1, dtype=np.int64)
