@@ -302,3 +302,41 @@ def test_scenes_without_subdivision_meshes_are_untouched(tmp_path):
     fs = stage.frame(1, camera=camera_of(stage))
     assert fs.subdivision_levels == {} and fs.triangles.shape[0] == 12
     assert not any("subdivision" in w for w in stage.warnings)
+
+
+# ------------------------------------------------------------ face-varying
+def test_texture_coordinates_are_refined_with_the_surface_and_split_at_seams(tmp_path):
+    from semantics_cli.usd.subdivision import SubdivisionReader, refined_primvar
+    from tests.test_subdiv_refine import grid
+
+    n = 4
+    points, counts, quads = grid(n, np.zeros((n + 1, n + 1)))
+    # st = (x, y) / n, indexed; the faces right of x = 2 are a second UV island shifted by 10 in s
+    right = np.repeat(np.arange(n * n) // n >= 2, 4)
+    idx = quads + np.where(right, (n + 1) ** 2, 0)
+    st = np.concatenate([points[:, :2] / n, points[:, :2] / n + [10.0, 0.0]])
+
+    def author(m):
+        pv = UsdGeom.PrimvarsAPI(m).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
+        pv.Set(Vt.Vec2fArray.FromNumpy(st.astype(np.float32)))
+        pv.SetIndices(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
+        colors = UsdGeom.PrimvarsAPI(m).CreatePrimvar("displayColor", Sdf.ValueTypeNames.Color3fArray,
+                                                      UsdGeom.Tokens.vertex)
+        colors.Set(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
+
+    path = write_stage(tmp_path, "st.usda", [("/World/Grid", points, counts, quads, None, author)])
+    usd_stage = Usd.Stage.Open(str(path))
+    prim = usd_stage.GetPrimAtPath("/World/Grid")
+    reader = SubdivisionReader()
+    cage, notes = reader.cage(prim, "/World/Grid", Usd.TimeCode(1))
+    local = reader.local(cage, 3)
+    got = refined_primvar(local, UsdGeom.PrimvarsAPI(prim).GetPrimvar("st"), Usd.TimeCode(1))
+    # linear data is reproduced by the limit (the grid is flat and regular): s = x / n (+ 10 right of the seam)
+    island = got[:, 0] > 5
+    np.testing.assert_allclose(got[:, 0] - 10 * island, local.points[:, 0] / n, atol=1e-6)
+    np.testing.assert_allclose(got[:, 1], local.points[:, 1] / n, atol=1e-6)
+    on_seam = np.abs(local.points[:, 0] - 2) < 1e-9
+    assert on_seam.sum() == 2 * (8 * n + 1)  # every seam vertex twice, once per island
+    assert island[local.points[:, 0] > 2 + 1e-9].all() and not island[local.points[:, 0] < 2 - 1e-9].any()
+    color = refined_primvar(local, UsdGeom.PrimvarsAPI(prim).GetPrimvar("displayColor"), Usd.TimeCode(1))
+    np.testing.assert_allclose(color, local.points, atol=1e-6)  # vertex primvars go like the points

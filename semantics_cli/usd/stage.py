@@ -505,11 +505,11 @@ class StageScene:
         if cage is None:
             result = (None, "; ".join(notes) or f"{src.name}: skipped")
         else:
-            points, tris, normals, edges, refinement = self._subdiv_reader.refine(cage, level)
-            if not np.isfinite(points).all():
+            local = self._subdiv_reader.local(cage, level)
+            if not np.isfinite(local.points).all():
                 result = (None, f"{src.name}: non-finite limit positions: skipped")
             else:
-                result = (Local(points, tris, normals, edges, refinement), "; ".join(notes) or None)
+                result = (local, "; ".join(notes) or None)
         if static:  # one level kept per static prim (a moving camera changes it)
             for other in [k for k in self._refined_cache if k[0] == src.key]:
                 del self._refined_cache[other]

@@ -12,10 +12,20 @@ normals) into a :class:`Cage`, and turns a cage and a level into the
 limit positions, limit normals, the refined quads (Loop: triangles) split into
 triangles, the refined faces' edges as polygon edges, and the
 :class:`~semantics_cli.model.subdiv.Refinement` itself in ``Local.subdivision``
-so any primvar the mesh carries can be refined the same way::
+so any primvar the mesh carries can be refined the same way —
+:func:`refined_primvar` takes a ``UsdGeom.Primvar`` as it is authored::
 
-    local.subdivision.primvar(values, "faceVarying", indices)   # st on local.points' layout
+    st = refined_primvar(local, UsdGeom.PrimvarsAPI(prim).GetPrimvar("st"), tc)  # (len(local.points), 2)
+    local.subdivision.primvar(values, "faceVarying", indices)   # the same from arrays
     local.subdivision.primvar(colors, "vertex")
+
+The refined vertices are split wherever a face-varying primvar of the mesh
+has a seam (every authored faceVarying primvar but the normals is read for
+that when the cage is), so a seam's two sides keep their own values.
+Face-varying values are refined with the mesh's
+``faceVaryingLinearInterpolation`` and taken to the limit like the points;
+``varying`` primvars are interpolated bilinearly, ``vertex`` ones like the
+points, ``uniform`` ones come out per triangle, ``constant`` ones unchanged.
 
 Which level a prim gets in a frame is decided by the stage facade with
 :func:`semantics_cli.model.subdiv.levels.choose_level`. Level 0 is the cage,
@@ -42,8 +52,17 @@ from semantics_cli.model import mesh as meshlib
 from semantics_cli.model.subdiv import SubdivisionSurface, SubdivTags
 from semantics_cli.model.subdiv.facevarying import welded_indices
 from semantics_cli.model.subdiv.surface import BOUNDARY_RULES, FVAR_RULES, TRIANGLE_RULES, topology_key
+from semantics_cli.usd.geometry import Local
 
-__all__ = ["CACHE_BYTES", "SMOOTH_SCHEMES", "SUBDIV_ATTRS", "Cage", "SubdivisionReader", "is_subdivision"]
+__all__ = [
+    "CACHE_BYTES",
+    "SMOOTH_SCHEMES",
+    "SUBDIV_ATTRS",
+    "Cage",
+    "SubdivisionReader",
+    "is_subdivision",
+    "refined_primvar",
+]
 
 SMOOTH_SCHEMES = ("catmullClark", "loop")
 #: Attributes besides the mesh's own that a cage is read from (whether it may vary).
@@ -206,6 +225,11 @@ class SubdivisionReader:
         self._trim()
         return points, refinement.triangles, normals, refinement.polygon_edges, refinement
 
+    def local(self, cage: Cage, level: int) -> Local:
+        """``cage`` at ``level`` >= 1 as the :class:`~semantics_cli.usd.geometry.Local` the stage places."""
+        points, tris, normals, edges, refinement = self.refine(cage, level)
+        return Local(points, tris, normals, edges, refinement)
+
     def _trim(self) -> None:
         """Drop least recently used refinements past the byte budget (the newest is always kept)."""
         sizes = {k: s.nbytes for k, s in self._surfaces.items()}
@@ -215,3 +239,47 @@ class SubdivisionReader:
                 break
             total -= sizes[key]
             del self._surfaces[key]
+
+
+def refined_primvar(local: Local, primvar, tc) -> np.ndarray | None:
+    """A primvar of a refined subdivision mesh on ``local``'s layout, or None when it does not fit the mesh.
+
+    Parameters
+    ----------
+    local : Local
+        A mesh refined by :meth:`SubdivisionReader.local` (``local.subdivision`` set).
+    primvar : UsdGeom.Primvar
+        Any primvar of the same mesh (indexed or not).
+    tc : Usd.TimeCode
+
+    Returns
+    -------
+    (len(local.points), ...) float64 for vertex, varying and faceVarying primvars, (triangles, ...) for
+    uniform, the values for constant; None when the primvar is unauthored, not numeric, or its size does
+    not match its interpolation.
+    """
+    refinement = local.subdivision
+    if refinement is None or not primvar or not primvar.HasAuthoredValue():
+        return None
+    surface = refinement.surface
+    interp = str(primvar.GetInterpolation())
+    try:
+        if interp == UsdGeom.Tokens.faceVarying:
+            values = np.asarray(primvar.Get(tc), dtype=np.float64)
+            corners = surface.authored_indices.size
+            if primvar.IsIndexed():
+                idx = np.asarray(primvar.GetIndices(tc), dtype=np.int64).reshape(-1)
+                if idx.size != corners or (idx.size and (idx.min() < 0 or idx.max() >= values.shape[0])):
+                    return None
+                return refinement.primvar(values, "faceVarying", idx)
+            return refinement.primvar(values, "faceVarying") if values.shape[0] == corners else None
+        values = np.asarray(primvar.ComputeFlattened(tc), dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    want = {UsdGeom.Tokens.vertex: surface.num_points, UsdGeom.Tokens.varying: surface.num_points,
+            UsdGeom.Tokens.uniform: surface.num_authored_faces}.get(interp)
+    if interp == UsdGeom.Tokens.constant:
+        return refinement.primvar(values, "constant")
+    if want is None or values.ndim == 0 or values.shape[0] != want:
+        return None
+    return refinement.primvar(values, interp)
