@@ -356,3 +356,32 @@ def test_stencils_sum_duplicates_skip_empty_rows_and_compose():
     np.testing.assert_allclose(s.compose(t).dense(), s.dense() @ t.dense())
     first, inverse = unique_rows([np.array([3, 1, 3, 1]), np.array([0, 5, 0, 2])])
     assert first.tolist() == [3, 1, 0] and inverse.tolist() == [2, 1, 2, 0]
+
+
+@pytest.mark.parametrize("scheme", ["catmullClark", "loop"])
+def test_child_topology_derived_from_the_parent_matches_the_topology_of_its_faces(scheme):
+    # a grid with a boundary, a crease and a hole, refined twice; each child level's edges, winding neighbours
+    # (rot) and edge sharpness are derived from its parent: compare with a Level built from the child's faces
+    n = 4
+    points, counts, quads = grid(n, np.zeros((n + 1, n + 1)))
+    if scheme == "loop":
+        quads = quads.reshape(-1, 4)[:, [0, 1, 2, 0, 2, 3]].ravel()
+        counts = np.full(quads.size // 3, 3)
+    tags = SubdivTags(scheme=scheme, crease_indices=[5, 6, 7], crease_lengths=[3], crease_sharpnesses=[2.5], holes=[3])
+    lv = SubdivisionSurface(counts, quads, points.shape[0], tags).base
+    for level in (1, 2):
+        lv, _, _ = refine(lv, scheme)
+        ref = Level(lv.counts, lv.verts, lv.num_verts)
+        np.testing.assert_array_equal(lv.rot, ref.rot)
+        pairs = np.sort(lv.edge_verts, axis=1)
+        key = pairs[:, 0] * lv.num_verts + pairs[:, 1]
+        order = np.argsort(key)
+        np.testing.assert_array_equal(key[order], ref.edge_keys)  # the same edges
+        np.testing.assert_array_equal(lv.edge_faces[order], ref.edge_faces)
+        # every corner's outgoing edge joins the corner's vertex and the next one
+        ends = np.sort(lv.edge_verts[lv.corner_edge], axis=1)
+        np.testing.assert_array_equal(ends, np.sort(np.stack([lv.verts, lv.verts[lv.corner_next]], 1), axis=1))
+        # sharpness 2.5 decays to 1.5, then 0.5: the crease's 2 edges become 2 * 2**level halves, still sharp
+        semi = (lv.edge_sharpness > 0) & np.isfinite(lv.edge_sharpness)  # (boundary edges are infinitely sharp)
+        assert semi.sum() == 2 * 2**level
+        np.testing.assert_allclose(lv.edge_sharpness[semi], 2.5 - level)

@@ -340,3 +340,13 @@ def test_texture_coordinates_are_refined_with_the_surface_and_split_at_seams(tmp
     assert island[local.points[:, 0] > 2 + 1e-9].all() and not island[local.points[:, 0] < 2 - 1e-9].any()
     color = refined_primvar(local, UsdGeom.PrimvarsAPI(prim).GetPrimvar("displayColor"), Usd.TimeCode(1))
     np.testing.assert_allclose(color, local.points, atol=1e-6)  # vertex primvars go like the points
+
+
+def test_the_frame_budget_lowers_the_highest_levels_first():
+    from semantics_cli.model.subdiv.levels import fit_frame_budget
+
+    faces = np.array([[6 * 4**lv for lv in range(11)], [100 * 4**lv for lv in range(11)]])
+    # 6 * 4^5 + 100 * 4^3 = 6144 + 6400 fits 13000; 6 * 4^6 + 100 * 4^3 = 24576 + 6400 does not
+    np.testing.assert_array_equal(fit_frame_budget([6, 3], faces, 13000), [5, 3])
+    np.testing.assert_array_equal(fit_frame_budget([2, 2], faces, 1), [1, 1])  # never below 1
+    np.testing.assert_array_equal(fit_frame_budget([0, 4], faces, 10), [0, 1])  # cages are not counted

@@ -73,15 +73,19 @@ def info(scene, as_json):
 
 
 @click.command()
-@click.argument("name", type=click.Choice(["table"]))
+@click.argument("name", type=click.Choice(["table", "subdiv"]))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Where to write the .usda.")
 @guarded
 def example(name, output):
     """Write a bundled example scene.
 
+    table: the paper's animated glass Table (polygons). subdiv: Catmull-Clark cages with creases, corners, a
+    boundary and animated points (subdivision surfaces refined to the limit).
+
     \b
     Examples:
       scenesem example table -o data/table.usda
+      scenesem example subdiv -o subdiv.usda
     """
     from semantics_cli.usd.example import EXAMPLES
 

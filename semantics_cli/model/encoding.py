@@ -64,6 +64,8 @@ class SubdivisionRecord:
         The subdivision meshes (``FrameScene.subdivision_levels`` keys).
     levels : tuple of tuple of int
         Per encoded frame, the level of each of ``prims``.
+    max_frame_faces : int
+        Refined faces the prims of one frame may have together.
     """
 
     level: int = -1
@@ -72,6 +74,7 @@ class SubdivisionRecord:
     max_faces: int = 1 << 20
     prims: tuple[str, ...] = ()
     levels: tuple[tuple[int, ...], ...] = ()
+    max_frame_faces: int = 1 << 22
 
     def levels_at(self, frame_index: int) -> dict[str, int]:
         """Level per prim of encoded frame ``frame_index`` (empty when not recorded)."""
@@ -81,7 +84,7 @@ class SubdivisionRecord:
 
     def to_dict(self) -> dict:
         out = {"level": int(self.level), "dicingRate": float(self.dicing_rate), "maxLevel": int(self.max_level),
-               "maxFaces": int(self.max_faces)}
+               "maxFaces": int(self.max_faces), "maxFrameFaces": int(self.max_frame_faces)}
         if self.prims:
             out["prims"] = list(self.prims)
             out["levels"] = [int(v) for row in self.levels for v in row]
@@ -94,7 +97,7 @@ class SubdivisionRecord:
         n = len(prims)
         levels = tuple(tuple(flat[i:i + n]) for i in range(0, len(flat), n)) if n else ()
         return cls(int(data.get("level", -1)), float(data.get("dicingRate", 1.0)), int(data.get("maxLevel", 6)),
-                   int(data.get("maxFaces", 1 << 20)), prims, levels)
+                   int(data.get("maxFaces", 1 << 20)), prims, levels, int(data.get("maxFrameFaces", 1 << 22)))
 
 
 #: What a layer written before subdivision was supported did: every subdivision mesh as its control cage.

@@ -59,6 +59,7 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdRender, UsdSemantics, UsdS
 
 from semantics_cli.errors import SceneError
 from semantics_cli.io.atomic import atomic_output
+from semantics_cli.usd.example_subdiv import build_subdiv
 
 #: Semantic taxonomy used for the part labels (``semantics:labels:class``).
 LABEL_TAXONOMY = "class"
@@ -608,4 +609,4 @@ def build_table(path: str | Path) -> None:
 
 
 #: Example scenes by name, for ``scenesem example NAME -o PATH``.
-EXAMPLES: dict[str, Callable[[str | Path], None]] = {"table": build_table}
+EXAMPLES: dict[str, Callable[[str | Path], None]] = {"table": build_table, "subdiv": build_subdiv}

@@ -41,7 +41,13 @@ from semantics_cli.errors import SceneError
 from semantics_cli.model import mesh as meshlib
 from semantics_cli.model import scene
 from semantics_cli.model.info import LightInfo, ObjectInfo, RenderSettings, StageInfo
-from semantics_cli.model.subdiv.levels import SubdivisionOptions, choose_level, screen_edge_pixels
+from semantics_cli.model.subdiv.levels import (
+    SubdivisionOptions,
+    choose_level,
+    faces_table,
+    fit_frame_budget,
+    screen_edge_pixels,
+)
 from semantics_cli.usd import camera as usdcam
 from semantics_cli.usd.diagnostics import diagnostic_lines, tf_error_message, trap, usd_errors
 from semantics_cli.usd.geometry import IDENTITY, GprimReader, Local, Placed, place_copies, subdivision_warning
@@ -493,6 +499,16 @@ class StageScene:
             chosen[key] = level
             if note:
                 notes.append(f"{src.name}: {note}")
+        choosing = [key for key in chosen if levels is None or self._subdiv_sources[key].name not in levels]
+        if choosing:  # every prim's refined faces together within the frame's budget
+            surfaces = [self._cage(self._subdiv_sources[key], fr)[0] for key in choosing]
+            table = faces_table([c.surface if c is not None else None for c in surfaces])
+            wanted = np.array([chosen[key] for key in choosing])
+            fitted = fit_frame_budget(wanted, table, options.max_frame_faces)
+            if (fitted < wanted).any():
+                notes.append(f"subdivision levels of {int(np.count_nonzero(fitted < wanted))} prim(s) lowered so the "
+                             f"frame's refined faces fit {options.max_frame_faces}")
+            chosen.update(zip(choosing, (int(v) for v in fitted), strict=True))
         self._frame_levels = chosen
         return notes
 

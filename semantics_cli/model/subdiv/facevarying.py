@@ -161,7 +161,7 @@ class ChannelRefinement:
             lv, stencils, _ = refine(lv, scheme, smooth_triangles)
             chain.append(stencils)
         self.chain = chain
-        self.limit = Limit(lv, scheme, tangents=False).position
+        self.limit = Limit(lv, scheme, tangents=False).vertex_positions()
         self.corner_values = lv.verts
         self._value_of = channel.value_of
 

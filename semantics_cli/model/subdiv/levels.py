@@ -20,8 +20,11 @@
 
 Either way the level is lowered until the prim's refined faces fit
 ``max_faces`` (:data:`MAX_FACES`), which bounds the memory a prim's refinement
-holds (measured: about 0.5 KB of stencils per refined face, so ~0.5 GB at the
-cap, plus the triangles every renderer holds).
+holds (measured: 250 bytes of stencils per refined face, 261 MB for a
+1,048,576-triangle torus, plus the triangles every renderer holds), and then,
+highest levels first, until all the frame's refined faces fit
+``max_frame_faces`` (:data:`MAX_FRAME_FACES`: about 1 GB of stencils and 8
+million triangles) (:func:`fit_frame_budget`).
 """
 
 from __future__ import annotations
@@ -37,9 +40,12 @@ __all__ = [
     "DICING_RATE",
     "LEVEL_WITHOUT_CAMERA",
     "MAX_FACES",
+    "MAX_FRAME_FACES",
     "MAX_LEVEL",
     "SubdivisionOptions",
     "choose_level",
+    "faces_table",
+    "fit_frame_budget",
     "levels_digest",
     "options_for_level",
     "screen_edge_pixels",
@@ -49,8 +55,10 @@ __all__ = [
 DICING_RATE = 1.0
 #: Default highest automatic level (4**6 = 4096 refined faces per cage quad).
 MAX_LEVEL = 6
-#: Default cap on one prim's refined faces (~0.5 GB of stencils).
+#: Default cap on one prim's refined faces (~0.25 GB of stencils).
 MAX_FACES = 1 << 20
+#: Default cap on the refined faces of every subdivision prim of one frame together.
+MAX_FRAME_FACES = 1 << 22
 #: Level of an automatic choice when the frame is read without a camera.
 LEVEL_WITHOUT_CAMERA = 2
 #: Highest level ``--subdivision-level`` accepts.
@@ -71,12 +79,15 @@ class SubdivisionOptions:
         Highest automatic level.
     max_faces : int
         Refined faces one prim may have (any mode but the cage).
+    max_frame_faces : int
+        Refined faces all the prims of one frame may have together.
     """
 
     level: int | None = None
     dicing_rate: float = DICING_RATE
     max_level: int = MAX_LEVEL
     max_faces: int = MAX_FACES
+    max_frame_faces: int = MAX_FRAME_FACES
 
     def __post_init__(self) -> None:
         if self.level is not None and not (0 <= int(self.level) <= LEVEL_LIMIT):
@@ -85,8 +96,8 @@ class SubdivisionOptions:
             raise ValueError(f"dicing rate must be a positive number of pixels, got {self.dicing_rate}")
         if not 1 <= self.max_level <= LEVEL_LIMIT:
             raise ValueError(f"max subdivision level must be in 1..{LEVEL_LIMIT}, got {self.max_level}")
-        if self.max_faces < 1:
-            raise ValueError(f"max refined faces must be >= 1, got {self.max_faces}")
+        if self.max_faces < 1 or self.max_frame_faces < 1:
+            raise ValueError(f"max refined faces must be >= 1, got {self.max_faces} / {self.max_frame_faces}")
 
     @property
     def cage(self) -> bool:
@@ -109,13 +120,13 @@ class SubdivisionOptions:
         """The encoded layer's record of these options (and of the levels chosen per frame)."""
         return SubdivisionRecord(-1 if self.level is None else int(self.level), float(self.dicing_rate),
                                  int(self.max_level), int(self.max_faces), tuple(prims),
-                                 tuple(tuple(int(v) for v in row) for row in levels))
+                                 tuple(tuple(int(v) for v in row) for row in levels), int(self.max_frame_faces))
 
     @classmethod
     def of_record(cls, record: SubdivisionRecord) -> SubdivisionOptions:
         """The options an encoding's record says it used."""
         return cls(None if record.level < 0 else int(record.level), record.dicing_rate, record.max_level,
-                   record.max_faces)
+                   record.max_faces, record.max_frame_faces)
 
 
 def options_for_level(level: int | None) -> SubdivisionOptions | None:
@@ -205,3 +216,47 @@ def choose_level(options: SubdivisionOptions, surface, edge_pixels: float | None
         note = (f"subdivision level lowered from {wanted} to {level} (at most {options.max_faces} refined faces "
                 "per prim)")
     return level, note
+
+
+def faces_table(surfaces) -> np.ndarray:
+    """(p, LEVEL_LIMIT + 1) int64: refined faces of every surface at every level (a None surface: 0).
+
+    Parameters
+    ----------
+    surfaces : sequence of SubdivisionSurface or None
+    """
+    level = np.arange(LEVEL_LIMIT + 1, dtype=np.int64)
+    out = np.zeros((len(surfaces), level.size), dtype=np.int64)
+    for i, s in enumerate(surfaces):  # prims (two integers each)
+        if s is not None:
+            out[i] = [s.faces_at(int(v)) for v in level]
+    return out
+
+
+def fit_frame_budget(levels: np.ndarray, faces_at, budget: int) -> np.ndarray:
+    """Lower the highest levels first until the prims' refined faces fit ``budget`` (never below 1).
+
+    Parameters
+    ----------
+    levels : (p,) int
+        The level chosen for each prim (0: a cage, not refined, not counted).
+    faces_at : (p, LEVEL_LIMIT + 1) int
+        Refined faces of each prim at each level.
+    budget : int
+
+    Returns
+    -------
+    (p,) int64
+    """
+    levels = np.asarray(levels, dtype=np.int64).copy()
+    faces_at = np.asarray(faces_at, dtype=np.int64)
+    rows = np.arange(levels.size)
+    for _ in range(LEVEL_LIMIT):  # one pass per level lowered
+        refined = levels >= 1
+        if not refined.any() or faces_at[rows, levels][refined].sum() <= budget:
+            break
+        top = levels[refined].max()
+        if top <= 1:
+            break
+        levels[refined & (levels == top)] -= 1
+    return levels

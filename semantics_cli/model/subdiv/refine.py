@@ -132,27 +132,74 @@ def refine(level: Level, scheme: str, smooth_triangles: bool = False) -> tuple[L
     _edge_points(t, level, scheme, edge_base, smooth_triangles)
     _vertex_points(t, level, scheme, vert_base, es_child, vs_child)
     stencils = t.stencils(num_child, nv)
-    child_counts, child_verts, child_parent = _child_faces(level, scheme, face_base, edge_base, vert_base)
+    child = _child_level(level, scheme, face_base, edge_base, vert_base, num_child, es_child, vs_child)
+    parent = level.corner_face.copy() if scheme == CATMARK else np.repeat(np.arange(nf, dtype=np.int64), 4)
+    return child, stencils, parent
+
+
+def _child_level(level: Level, scheme: str, face_base: int, edge_base: int, vert_base: int, num_child: int,
+                 es_child: np.ndarray, vs_child: np.ndarray) -> Level:
+    """The child level's faces, edges and rotation, derived from the parent's (no sorting).
+
+    Child edges: the two halves of every parent edge e (``2e`` at its first
+    vertex, ``2e + 1`` at its second), keeping its decremented sharpness; then one
+    smooth edge inside a face per parent corner c (``2E + c``): face point to the
+    corner's outgoing edge point (Catmull–Clark), or the corner's outgoing to
+    incoming edge point (Loop).
+    """
+    cv, ce = level.verts, level.corner_edge
     ev = level.edge_verts
-    e = np.arange(ne, dtype=np.int64)
-    # the two halves of every parent edge keep its (decremented) sharpness; edges inside faces are smooth
-    half_a = np.concatenate([vert_base + ev[:, 0], vert_base + ev[:, 1]])
-    half_b = np.concatenate([edge_base + e, edge_base + e])
-    half_s = np.concatenate([es_child, es_child])
-
-    def child_edge_sharpness(child: Level) -> np.ndarray:
-        out = np.zeros(child.num_edges)
-        keys = child.edge_key(half_a, half_b)
-        at = np.searchsorted(child.edge_keys, keys)
-        ok = at < child.num_edges
-        ok[ok] = child.edge_keys[at[ok]] == keys[ok]
-        out[at[ok]] = half_s[ok]
-        return out
-
+    ne, nc = level.num_edges, level.num_corners
+    nxt, prv, rot, pred = level.corner_next, level.corner_prev, level.rot, level.pred
+    eo, ei = ce, ce[prv]
+    half_o = 2 * eo + (ev[eo, 0] != cv)  # the half of the outgoing edge at the corner's vertex
+    half_i = 2 * ei + (ev[ei, 0] != cv)
+    inner = 2 * ne + np.arange(nc, dtype=np.int64)
+    e_idx = np.arange(ne, dtype=np.int64)
+    halves = np.stack([np.stack([vert_base + ev[:, 0], edge_base + e_idx], 1),
+                       np.stack([vert_base + ev[:, 1], edge_base + e_idx], 1)], axis=1).reshape(-1, 2)
+    half_faces = np.repeat(level.edge_faces, 2)
+    half_nm = np.repeat(level.edge_nonmanifold, 2)
+    if scheme == CATMARK:
+        verts = np.stack([vert_base + cv, edge_base + eo, face_base + level.corner_face, edge_base + ei], 1)
+        corner_edge = np.stack([half_o, inner, inner[prv], half_i], 1)
+        inside = np.stack([edge_base + eo, face_base + level.corner_face], 1)
+        q = 4 * np.arange(nc, dtype=np.int64)
+        child_rot = np.stack([np.where(rot >= 0, 4 * rot, -1), np.where(pred >= 0, 4 * pred + 3, -1),
+                              4 * nxt + 2, 4 * prv + 1], 1)
+        counts = np.full(nc, 4, dtype=np.int64)
+        del q
+    else:
+        nf = level.num_faces
+        pos = np.arange(nc, dtype=np.int64) - level.offsets[level.corner_face]
+        corner_face = 4 * level.corner_face + pos  # child face of each corner (the centre is 4 f + 3)
+        centre = 4 * level.corner_face + 3
+        corner_tris = np.stack([vert_base + cv, edge_base + eo, edge_base + ei], 1)
+        tri_edges = np.stack([half_o, inner, half_i], 1)
+        # centre corner j sits at E(eo(c_j)); its outgoing edge is the inner edge of c_j+1
+        centre_verts = (edge_base + eo).reshape(nf, 3)
+        centre_edges = inner[nxt].reshape(nf, 3)
+        verts = np.concatenate([corner_tris.reshape(nf, 3, 3), centre_verts[:, None]], axis=1).reshape(-1, 3)
+        corner_edge = np.concatenate([tri_edges.reshape(nf, 3, 3), centre_edges[:, None]], axis=1).reshape(-1, 3)
+        inside = np.stack([edge_base + eo, edge_base + ei], 1)
+        # rotation: corner triangle positions (V, Eo, Ei), centre positions j
+        rot_v = np.where(rot >= 0, 3 * (4 * level.corner_face[np.maximum(rot, 0)] + pos[np.maximum(rot, 0)]), -1)
+        rot_eo = np.where(pred >= 0, 3 * (4 * level.corner_face[np.maximum(pred, 0)] + pos[np.maximum(pred, 0)]) + 2,
+                          -1)
+        rot_ei = 3 * centre + pos[prv]
+        corner_rot = np.stack([rot_v, rot_eo, rot_ei], 1)
+        centre_rot = (3 * corner_face + 1).reshape(nf, 3)
+        child_rot = np.concatenate([corner_rot.reshape(nf, 3, 3), centre_rot[:, None]], axis=1).reshape(-1, 3)
+        counts = np.full(4 * nf, 3, dtype=np.int64)
+    edge_verts = np.concatenate([halves, inside])
+    edge_faces = np.concatenate([half_faces, np.full(nc, 2, dtype=np.int64)])
+    edge_nm = np.concatenate([half_nm, np.zeros(nc, dtype=bool)])
+    edge_s = np.concatenate([np.repeat(es_child, 2), np.zeros(nc)])
     child_vs = np.zeros(num_child)
     child_vs[vert_base:] = vs_child
-    child = Level(child_counts, child_verts, num_child, child_edge_sharpness, child_vs, level.holes[child_parent])
-    return child, stencils, child_parent
+    parent = level.corner_face if scheme == CATMARK else np.repeat(np.arange(level.num_faces, dtype=np.int64), 4)
+    return Level.derived(counts, verts.reshape(-1), num_child, corner_edge.reshape(-1), edge_verts, edge_faces,
+                         edge_nm, child_rot.reshape(-1), edge_s, child_vs, level.holes[parent])
 
 
 def _edge_points(t: _Triplets, level: Level, scheme: str, edge_base: int, smooth_triangles: bool) -> None:
@@ -229,17 +276,3 @@ def _vertex_points(t: _Triplets, level: Level, scheme: str, vert_base: int, es_c
     if scheme == CATMARK:
         cv = level.verts
         t.add_face_points(level, vert_base + cv, level.corner_face, (a_smooth * ring_w)[cv])
-
-
-def _child_faces(level: Level, scheme: str, face_base: int, edge_base: int, vert_base: int):
-    cv = level.verts
-    out_e = edge_base + level.corner_edge
-    in_e = edge_base + level.corner_edge[level.corner_prev]
-    if scheme == CATMARK:
-        quads = np.stack([vert_base + cv, out_e, face_base + level.corner_face, in_e], axis=1)
-        return np.full(level.num_corners, 4, dtype=np.int64), quads.reshape(-1), level.corner_face.copy()
-    nf = level.num_faces
-    corner_tris = np.stack([vert_base + cv, out_e, in_e], axis=1).reshape(nf, 3, 3)
-    centre = out_e.reshape(nf, 1, 3)
-    tris = np.concatenate([corner_tris, centre], axis=1)  # (f, 4, 3): three corner triangles, then the centre
-    return np.full(4 * nf, 3, dtype=np.int64), tris.reshape(-1), np.repeat(np.arange(nf, dtype=np.int64), 4)

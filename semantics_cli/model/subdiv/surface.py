@@ -450,9 +450,7 @@ class Refinement:
         positions, normals : (num_vertices, 3) float64
         """
         last = self.refine_points(points)
-        pos = self.limit.positions(last)
-        normals = self.limit.normals(last)
-        return pos[self.out_vertex], normals[self.out_fan]
+        return self.limit.positions(last)[self.out_fan], self.limit.normals(last)[self.out_fan]
 
     def primvar(self, values: np.ndarray, interpolation: str, indices=None) -> np.ndarray:
         """A primvar refined with the surface, on the output vertices (or triangles, for ``uniform``).
@@ -486,7 +484,7 @@ class Refinement:
             return values[self.tri_face]
         if interpolation == "vertex":
             last = self.refine_points(values)
-            return self.limit.positions(last)[self.out_vertex]
+            return self.limit.positions(last)[self.out_fan]
         if interpolation == "varying":
             x = values[s.point_index]
             for stencils in self._varying_chain():  # levels

@@ -55,6 +55,42 @@ class Level:
     """
 
     def __init__(self, counts, verts, num_verts: int, edge_sharpness=None, vert_sharpness=None, holes=None):
+        self._faces(counts, verts, num_verts)
+        self._edges()
+        self._rotation()
+        self.edge_sharpness = (
+            np.zeros(self.num_edges) if edge_sharpness is None else np.asarray(edge_sharpness(self), dtype=np.float64)
+        )
+        self.vert_sharpness = (
+            np.zeros(self.num_verts) if vert_sharpness is None else np.asarray(vert_sharpness, dtype=np.float64)
+        )
+        self.holes = np.zeros(self.num_faces, dtype=bool) if holes is None else np.asarray(holes, dtype=bool)
+
+    @classmethod
+    def derived(cls, counts, verts, num_verts: int, corner_edge, edge_verts, edge_faces, edge_nonmanifold, rot,
+                edge_sharpness, vert_sharpness, holes) -> Level:
+        """A level whose edges and rotation are already known (a child level built by refinement).
+
+        ``edge_keys`` is None for such a level (edges are numbered by how they
+        were made, not by key): :meth:`edge_key` lookups are for level 0.
+        """
+        lv = cls.__new__(cls)
+        lv._faces(counts, verts, num_verts)
+        lv.edge_keys = None
+        lv.corner_edge = np.asarray(corner_edge, dtype=np.int64)
+        lv.edge_verts = np.asarray(edge_verts, dtype=np.int64)
+        lv.edge_faces = np.asarray(edge_faces, dtype=np.int64)
+        lv.edge_nonmanifold = np.asarray(edge_nonmanifold, dtype=bool)
+        lv.edge_boundary = lv.edge_faces == 1
+        lv.vert_edges = np.bincount(lv.edge_verts.reshape(-1), minlength=lv.num_verts)
+        lv.vert_faces = np.bincount(lv.verts, minlength=lv.num_verts)
+        lv.rot = np.asarray(rot, dtype=np.int64)
+        lv.edge_sharpness = np.asarray(edge_sharpness, dtype=np.float64)
+        lv.vert_sharpness = np.asarray(vert_sharpness, dtype=np.float64)
+        lv.holes = np.asarray(holes, dtype=bool)
+        return lv
+
+    def _faces(self, counts, verts, num_verts: int) -> None:
         self.counts = np.asarray(counts, dtype=np.int64).reshape(-1)
         self.verts = np.asarray(verts, dtype=np.int64).reshape(-1)
         self.num_verts = int(num_verts)
@@ -67,15 +103,14 @@ class Level:
         last = pos == self.counts[self.corner_face] - 1
         self.corner_next = np.where(last, self.offsets[self.corner_face], np.arange(c) + 1)
         self.corner_prev = np.where(pos == 0, self.offsets[self.corner_face + 1] - 1, np.arange(c) - 1)
-        self._edges()
-        self._rotation()
-        self.edge_sharpness = (
-            np.zeros(self.num_edges) if edge_sharpness is None else np.asarray(edge_sharpness(self), dtype=np.float64)
-        )
-        self.vert_sharpness = (
-            np.zeros(self.num_verts) if vert_sharpness is None else np.asarray(vert_sharpness, dtype=np.float64)
-        )
-        self.holes = np.zeros(f, dtype=bool) if holes is None else np.asarray(holes, dtype=bool)
+
+    @property
+    def pred(self) -> np.ndarray:
+        """(c,) int64: the corner whose ``rot`` is each corner (-1: none), i.e. across its outgoing edge."""
+        out = np.full(self.num_corners, -1, dtype=np.int64)
+        ok = self.rot >= 0
+        out[self.rot[ok]] = np.flatnonzero(ok)
+        return out
 
     # ---------------------------------------------------------------- sizes
     @property
@@ -218,7 +253,7 @@ def fans(level: Level, cut: np.ndarray) -> Fans:
             ok = x >= 0
             low = np.where(ok, np.minimum(low, np.where(ok, x, low)), low)
             x = np.where(ok, rot[np.maximum(x, 0)], -1)
-        starts = np.unique(low[corner_fan[low] < 0])
+        starts = left[(low == left) & (corner_fan[left] < 0)]  # the lowest corner of every cycle
         pieces_start.append(starts)
         pieces_closed.append(np.ones(starts.size, dtype=bool))
         sizes.append(_walk(rot, starts, corner_fan, corner_pos, base, closed=True))
