@@ -54,7 +54,7 @@ bench-peers: venv
 	$(PY) -m pip install --quiet 'mitsuba>=3.5'
 	test -x $(BPY_VENV)/bin/python || $(PYTHON) -m venv $(BPY_VENV)
 	$(BPY_VENV)/bin/python -m pip install --quiet 'bpy==5.0.1' || echo "bpy not installable here: Cycles left out"
-	SCENESEM_BPY_PYTHON=$(abspath $(BPY_VENV))/bin/python $(SCENESEM) bench --out bench-out/peers-run --section peers --peers --reference-cache bench-out/peer-references
+	SCENESEM_BPY_PYTHON=$(abspath $(BPY_VENV))/bin/python $(SCENESEM) bench --out bench-out/peers-run --section peers --section subdivision-peer --peers --reference-cache bench-out/peer-references
 
 corpus: venv
 	$(SCENESEM) corpus ../shared/corpus/usd --out $(OUT)/corpus

@@ -1,7 +1,8 @@
 """Layer boundaries, read from the code's own imports (ast), so the tree keeps reading as the pipeline.
 
 Third-party engines stay in one place each: pxr only in usd/, embreex only in the Embree adapter,
-click only in cli/, OpenImageIO only in io/, Blender's bpy (and its mathutils) only in the Cycles exporter.
+click only in cli/, OpenImageIO only in io/, Blender's bpy (and its mathutils) only in the two Blender children
+(the Cycles exporter and the OpenSubdiv peer, each run in a child process with bpy).
 Between the project's packages imports flow one way:
 
     cli -> tools -> {pipeline, dataset} -> {usd, frameblock, io} -> render -> model -> errors
@@ -24,7 +25,7 @@ ENGINES = {
     "click": lambda rel: rel.startswith("cli/"),
     "OpenImageIO": lambda rel: rel.startswith("io/"),
     "pyoidn": lambda rel: rel == "render/denoise.py",
-    "bpy": lambda rel: rel == "tools/bench/cycles_export.py",
+    "bpy": lambda rel: rel in ("tools/bench/cycles_export.py", "tools/bench/blender_subdiv.py"),
     "mathutils": lambda rel: rel == "tools/bench/cycles_export.py",
     "numba": lambda rel: rel == "render/kernels.py",
 }

@@ -75,8 +75,8 @@ def _parse_budgets(ctx, param, value):
 @click.option("--out", "out_dir", default="bench-out", show_default=True, type=click.Path(file_okay=False), help="Report folder.")
 @click.option("--section", "sections", multiple=True,
               type=click.Choice(["encode", "coverage", "bits", "render", "denoise", "stages", "storage", "decode",
-                                 "scaling", "export", "peers"]),
-              help="Run only these sections (repeatable; default: all but peers).")
+                                 "scaling", "export", "subdivision", "peers", "subdivision-peer"]),
+              help="Run only these sections (repeatable; default: all but peers and subdivision-peer).")
 @click.option("--peers", is_flag=True,
               help="Also render with Mitsuba 3 and Blender Cycles when installed (SCENESEM_BPY_PYTHON: a Python with bpy).")
 @click.option("--quick", is_flag=True, help="Tiny sizes: checks that every section runs, numbers are meaningless.")
@@ -110,7 +110,8 @@ def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, re
     from semantics_cli.tools.bench.run import run_bench
     from semantics_cli.tools.bench.sections import SECTIONS
 
-    chosen = tuple(sections) if sections else tuple(s for s in SECTIONS if s != "peers" or peers)
+    peer_sections = ("peers", "subdivision-peer")
+    chosen = tuple(sections) if sections else tuple(s for s in SECTIONS if s not in peer_sections or peers)
     cfg = BenchConfig(scene=Path(scene) if scene else DEFAULT_SCENE, out=Path(out_dir), quick=quick, peers=peers,
                       sections=chosen, workers=workers, beauty_resolution=beauty_resolution,
                       reference_spp=reference_spp, peer_budgets=peer_budgets,

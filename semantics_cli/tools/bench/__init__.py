@@ -21,6 +21,10 @@ prints its baseline, measured in the same run, side by side:
              JSON write (baseline: reading the EXR alone).
 ``scaling``  ``scenesem run`` on 1 vs 2 workers and the per-task overhead
              (baseline: the same frame rendered and decoded alone).
+``subdivision`` the bench scene's frame read with automatic subdivision vs the cage
+             (a scene without subdivision meshes reads at the same speed), and the
+             subdivision example's refinement time per frame, levels and triangles
+             (automatic, fixed levels 1..5, cage).
 ``peers``    optional (``peers=True``): Mitsuba 3 on the same frame at the same
              spp when ``mitsuba`` is importable (the frame exported to PLY,
              materials and lights mapped, a Lambert units check), and Blender
@@ -41,7 +45,8 @@ Modules (imports flow downwards; this file only documents the package):
 * one module per section: ``encode``, ``coverage``, ``bits``, ``render`` (with
   ``throughput``: ``run_render_bench``), ``storage``, ``decode``, ``scaling``,
   ``peers`` (with ``mitsuba_export``, the Mitsuba 3 exporter, and ``cycles_export``,
-  the Blender Cycles one).
+  the Blender Cycles one); ``subdivision``; ``blender_subdiv`` (the ``subdivision-peer``
+  section: Blender's OpenSubdiv limit meshes in a child process with ``bpy``).
 * ``context`` - :class:`~.context.Context`, the state every section shares.
 * ``report`` - the report model (results, tables, section results), cell
   formatting and the Pareto mask.

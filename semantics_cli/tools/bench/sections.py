@@ -15,6 +15,7 @@ from typing import NamedTuple
 
 from semantics_cli.tools.bench import (
     bits,
+    blender_subdiv,
     coverage,
     decode,
     denoise,
@@ -25,6 +26,7 @@ from semantics_cli.tools.bench import (
     scaling,
     stages,
     storage,
+    subdivision,
 )
 from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.report import SectionResult
@@ -48,7 +50,9 @@ REGISTRY: dict[str, Section] = {
     "decode": Section(decode.TITLE, decode.run),
     "scaling": Section(scaling.TITLE, scaling.run),
     "export": Section(export.TITLE, export.run),
+    "subdivision": Section(subdivision.TITLE, subdivision.run),
     "peers": Section(peers.TITLE, peers.run),
+    "subdivision-peer": Section(blender_subdiv.TITLE, blender_subdiv.run),
 }
 
 #: Section names in run order (``BenchConfig.sections`` is a subset).
