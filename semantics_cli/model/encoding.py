@@ -74,7 +74,7 @@ class SubdivisionRecord:
     max_faces: int = 1 << 20
     prims: tuple[str, ...] = ()
     levels: tuple[tuple[int, ...], ...] = ()
-    max_frame_faces: int = 1 << 22
+    max_frame_faces: int = 1 << 21
 
     def levels_at(self, frame_index: int) -> dict[str, int]:
         """Level per prim of encoded frame ``frame_index`` (empty when not recorded)."""
@@ -97,7 +97,7 @@ class SubdivisionRecord:
         n = len(prims)
         levels = tuple(tuple(flat[i:i + n]) for i in range(0, len(flat), n)) if n else ()
         return cls(int(data.get("level", -1)), float(data.get("dicingRate", 1.0)), int(data.get("maxLevel", 6)),
-                   int(data.get("maxFaces", 1 << 20)), prims, levels, int(data.get("maxFrameFaces", 1 << 22)))
+                   int(data.get("maxFaces", 1 << 20)), prims, levels, int(data.get("maxFrameFaces", 1 << 21)))
 
 
 #: What a layer written before subdivision was supported did: every subdivision mesh as its control cage.

@@ -11,6 +11,10 @@ The rest of the reading is in its own modules, each with its part of the spec:
   traversal, purpose, visibility, native instances, PointInstancers, labels);
 * :mod:`semantics_cli.usd.instancing`: where each object's copies are per frame;
 * :mod:`semantics_cli.usd.geometry`: meshes and implicit gprims as triangles;
+* :mod:`semantics_cli.usd.subdivision`: subdivision meshes refined to the limit,
+  at the level this facade chooses per prim and frame
+  (:func:`~semantics_cli.model.subdiv.levels.choose_level`, the camera given to
+  :meth:`StageScene.frame`, the stage's :class:`~semantics_cli.model.subdiv.levels.SubdivisionOptions`);
 * :mod:`semantics_cli.usd.camera`: cameras and render settings;
 * :mod:`semantics_cli.usd.diagnostics`: pxr diagnostics are trapped
   (``Tf.DiagnosticTrap``), never printed; they are reported as warnings
@@ -25,6 +29,8 @@ world triangles reused on every frame. Dynamic objects are re-evaluated, but
 their source prim is read only if its own geometry varies (otherwise the
 local-space triangles are reused and just placed again). A prototype shared by
 many instances is read once per frame. :attr:`StageScene.stats` counts it.
+A static subdivision mesh keeps its refined triangles for the level it got; when
+the camera moves and its level changes, the static objects are placed again.
 One ``UsdGeom.XformCache`` is made per frame.
 """
 

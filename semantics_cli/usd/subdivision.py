@@ -61,6 +61,7 @@ __all__ = [
     "Cage",
     "SubdivisionReader",
     "is_subdivision",
+    "local_limit_points",
     "refined_primvar",
 ]
 
@@ -283,3 +284,24 @@ def refined_primvar(local: Local, primvar, tc) -> np.ndarray | None:
     if want is None or values.ndim == 0 or values.shape[0] != want:
         return None
     return refinement.primvar(values, interp)
+
+
+def local_limit_points(path, prim_path: str, time: float, level: int) -> np.ndarray:
+    """The limit points of one subdivision mesh of the USD file ``path`` refined ``level`` times, in its local space.
+
+    Raises
+    ------
+    ValueError
+        The prim is not a usable subdivision mesh.
+    """
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(path))
+    prim = stage.GetPrimAtPath(prim_path)
+    if not prim or not is_subdivision(prim):
+        raise ValueError(f"{prim_path} is not a subdivision mesh of {path}")
+    reader = SubdivisionReader()
+    cage, notes = reader.cage(prim, prim_path, Usd.TimeCode(float(time)))
+    if cage is None:
+        raise ValueError("; ".join(notes))
+    return reader.refine(cage, int(level))[0]

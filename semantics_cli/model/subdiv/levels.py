@@ -20,10 +20,10 @@
 
 Either way the level is lowered until the prim's refined faces fit
 ``max_faces`` (:data:`MAX_FACES`), which bounds the memory a prim's refinement
-holds (measured: 250 bytes of stencils per refined face, 261 MB for a
-1,048,576-triangle torus, plus the triangles every renderer holds), and then,
-highest levels first, until all the frame's refined faces fit
-``max_frame_faces`` (:data:`MAX_FRAME_FACES`: about 1 GB of stencils and 8
+holds (measured: about 500 bytes of stencils per refined face, 261 MB for a
+524,288-quad torus, so ~0.5 GB at the cap, plus the triangles every renderer
+holds), and then, highest levels first, until all the frame's refined faces fit
+``max_frame_faces`` (:data:`MAX_FRAME_FACES`: about 1 GB of stencils and 4
 million triangles) (:func:`fit_frame_budget`).
 """
 
@@ -55,10 +55,10 @@ __all__ = [
 DICING_RATE = 1.0
 #: Default highest automatic level (4**6 = 4096 refined faces per cage quad).
 MAX_LEVEL = 6
-#: Default cap on one prim's refined faces (~0.25 GB of stencils).
+#: Default cap on one prim's refined faces (~0.5 GB of stencils).
 MAX_FACES = 1 << 20
-#: Default cap on the refined faces of every subdivision prim of one frame together.
-MAX_FRAME_FACES = 1 << 22
+#: Default cap on the refined faces of every subdivision prim of one frame together (~1 GB of stencils).
+MAX_FRAME_FACES = 1 << 21
 #: Level of an automatic choice when the frame is read without a camera.
 LEVEL_WITHOUT_CAMERA = 2
 #: Highest level ``--subdivision-level`` accepts.

@@ -146,16 +146,12 @@ def run(ctx, sec) -> None:
 
 def _vertex_table(ctx, usd: Path, meshes: dict, t: float):
     """Blender's level-5 limit vertices against scenesem's (same level, object space): nearest distances."""
-    from pxr import Usd
-
     from semantics_cli.tools.bench.report import Table, fmt
-    from semantics_cli.usd.subdivision import SubdivisionReader
+    from semantics_cli.usd.subdivision import local_limit_points
 
     table = Table(f"Level-{BLENDER_LEVEL} limit vertices at frame {t:g}, object space: Blender (float32) against "
                   "scenesem, distance of 2,000 sampled Blender vertices to the nearest scenesem vertex",
                   ["object", "tags", "vertices (Blender / scenesem)", "max distance", "median", "object size"])
-    stage = Usd.Stage.Open(str(usd))
-    reader = SubdivisionReader()
     tags = {"Ring": "animated points", "Box": "4 infinitely sharp edges, 1 semi-sharp (2), 1 corner",
             "Sheet": "open boundary (edgeAndCorner)"}
     rng = np.random.default_rng(0)
@@ -163,8 +159,7 @@ def _vertex_table(ctx, usd: Path, meshes: dict, t: float):
         if (name, t) not in meshes:
             continue
         theirs = meshes[(name, t)][0]
-        cage, _ = reader.cage(stage.GetPrimAtPath(f"/World/{name}"), name, Usd.TimeCode(t))
-        mine = np.unique(reader.refine(cage, BLENDER_LEVEL)[0], axis=0)
+        mine = np.unique(local_limit_points(usd, f"/World/{name}", t, BLENDER_LEVEL), axis=0)
         sample = theirs[rng.choice(theirs.shape[0], size=min(2000, theirs.shape[0]), replace=False)]
         nearest = np.concatenate([np.sqrt(((c[:, None, :] - mine[None]) ** 2).sum(-1)).min(axis=1)
                                   for c in np.array_split(sample, 40)])  # chunks of the sample
