@@ -125,7 +125,7 @@ def parse_subdivision_level(ctx, param, value):
 #: --subdivision-level, shared by encode, render, decode and run.
 SUBDIVISION_HELP = (
     "Subdivision surfaces (catmullClark/loop meshes; USD's default scheme): 'auto' refines each prim per frame "
-    "until its refined edges span at most 1 px on screen (levels 1..6, at most 1048576 refined faces per prim), "
+    "so its refined edges span about 1 px on screen (levels 1..6, at most 1048576 refined faces per prim), "
     "0 renders the control cage, N refines every one N times; the surface is always taken to the limit."
 )
 subdivision_option = functools.partial(click.option, "--subdivision-level", "subdivision_level", default=None,

@@ -77,11 +77,9 @@ def info(scene, as_json):
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Where to write the .usda.")
 @guarded
 def example(name, output):
-    """Write a bundled example scene: table (the paper's animated glass table), or table-orbit (the same, seen
-    by a camera circling it once per loop, 3 degrees per frame).
-
-    table: the paper's animated glass Table (polygons). subdiv: Catmull-Clark cages with creases, corners, a
-    boundary and animated points (subdivision surfaces refined to the limit).
+    """Write a bundled example scene: table (the paper's animated glass table), table-orbit (the same, seen
+    by a camera circling it once per loop, 3 degrees per frame), or subdiv (Catmull-Clark cages with creases,
+    corners, a boundary and animated points: subdivision surfaces refined to the limit).
 
     \b
     Examples:
