@@ -505,7 +505,8 @@ class StageScene:
             chosen[key] = level
             if note:
                 notes.append(f"{src.name}: {note}")
-        choosing = [key for key in chosen if levels is None or self._subdiv_sources[key].name not in levels]
+        choosing = [key for key, lv in chosen.items()
+                    if lv >= 1 and (levels is None or self._subdiv_sources[key].name not in levels)]
         if choosing:  # every prim's refined faces together within the frame's budget
             surfaces = [self._cage(self._subdiv_sources[key], fr)[0] for key in choosing]
             table = faces_table([c.surface if c is not None else None for c in surfaces])

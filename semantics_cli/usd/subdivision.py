@@ -44,15 +44,16 @@ from __future__ import annotations
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pxr import UsdGeom  # the package __init__ registered our plugin first
 
 from semantics_cli.model import mesh as meshlib
-from semantics_cli.model.subdiv import SubdivisionSurface, SubdivTags
-from semantics_cli.model.subdiv.facevarying import welded_indices
-from semantics_cli.model.subdiv.surface import BOUNDARY_RULES, FVAR_RULES, TRIANGLE_RULES, topology_key
 from semantics_cli.usd.geometry import Local
+
+if TYPE_CHECKING:  # the refinement modules load with the first subdivision mesh read (a plain stage never needs them)
+    from semantics_cli.model.subdiv import SubdivisionSurface, SubdivTags
 
 __all__ = [
     "CACHE_BYTES",
@@ -149,6 +150,9 @@ class SubdivisionReader:
             return None, [f"{name}: invalid topology ({problem}): skipped"]
         if not np.isfinite(points[np.unique(indices)]).all():
             return None, [f"{name}: non-finite point positions: skipped"]
+        from semantics_cli.model.subdiv import SubdivisionSurface
+        from semantics_cli.model.subdiv.surface import topology_key
+
         notes: list[str] = []
         tags = self._tags(mesh, tc, name, holes, notes)
         left_handed = mesh.GetOrientationAttr().Get(tc) == UsdGeom.Tokens.leftHanded
@@ -170,6 +174,9 @@ class SubdivisionReader:
 
     @staticmethod
     def _tags(mesh, tc, name: str, holes: np.ndarray, notes: list[str]) -> SubdivTags:
+        from semantics_cli.model.subdiv import SubdivTags
+        from semantics_cli.model.subdiv.surface import BOUNDARY_RULES, FVAR_RULES, TRIANGLE_RULES
+
         def arr(attr, dtype):
             value = attr.Get(tc) if attr else None
             return np.zeros(0, dtype) if value is None else np.asarray(value, dtype=dtype).reshape(-1)
@@ -193,6 +200,8 @@ class SubdivisionReader:
     @staticmethod
     def _face_varying(prim, tc, face_points: np.ndarray) -> list[np.ndarray]:
         """Per face-varying primvar (normals excepted), the value index of every corner, in name order."""
+        from semantics_cli.model.subdiv.facevarying import welded_indices
+
         corners = face_points.size
         out = []
         for pv in sorted(UsdGeom.PrimvarsAPI(prim).GetPrimvars(), key=lambda p: p.GetPrimvarName()):  # primvars

@@ -13,6 +13,18 @@ tags and calls this package. The pieces, bottom up:
 * :mod:`~semantics_cli.model.subdiv.levels` — which level a prim needs in a frame.
 """
 
-from semantics_cli.model.subdiv.surface import Refinement, SubdivisionSurface, SubdivTags
+from typing import TYPE_CHECKING
 
 __all__ = ["Refinement", "SubdivTags", "SubdivisionSurface"]
+
+if TYPE_CHECKING:
+    from semantics_cli.model.subdiv.surface import Refinement, SubdivisionSurface, SubdivTags
+
+
+def __getattr__(name: str):
+    """The refinement classes, imported on first use (``levels`` alone, as every stage needs, stays light)."""
+    if name in __all__:
+        from semantics_cli.model.subdiv import surface
+
+        return getattr(surface, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
