@@ -57,6 +57,7 @@ class EncodeFrameResult:
     ghosts: int
     seconds: float
     subdivision_seconds: float = 0.0  # refining subdivision surfaces (part of ``seconds``)
+    skinning_seconds: float = 0.0  # of ``seconds``: UsdSkel skinning while the frame was read
 
 
 @dataclass
@@ -80,6 +81,11 @@ class EncodeReport:
     @property
     def mean_frame_ms(self) -> float:
         return 1e3 * float(np.mean([f.seconds for f in self.frames])) if self.frames else 0.0
+
+    @property
+    def skinning_ms_per_frame(self) -> float:
+        """Mean UsdSkel skinning time per frame (0 for a stage without skinned prims)."""
+        return 1e3 * float(np.mean([f.skinning_seconds for f in self.frames])) if self.frames else 0.0
 
 
 def camera_key(cam: Camera) -> tuple:
@@ -209,8 +215,10 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
         progress(0, total=len(times))
     for f, t in enumerate(times):
         t0 = _time.perf_counter()
+        skinned0 = stage.skinning_seconds
         cam = _auto_camera(auto_cam, width, height) if auto else stage.camera(camera_path, t, width, height, conform)
         frame = stage.frame(t, camera=cam)  # subdivision levels chosen for this camera (recorded below)
+        skinning = stage.skinning_seconds - skinned0
         subdiv_levels.append([frame.subdivision_levels.get(p, 0) for p in subdiv_prims])
         covered = engine(frame, cam)
         codes[f] = grid.encode(covered)
@@ -220,7 +228,7 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
         ghosts = int(grid.ghosts(covered).sum())
         report.frames.append(
             EncodeFrameResult(t, int(covered.any(axis=1).sum()), int(covered.sum()), ghosts, _time.perf_counter() - t0,
-                              stage.subdivision_seconds)
+                              stage.subdivision_seconds, skinning)
         )
         if progress:
             progress(1)

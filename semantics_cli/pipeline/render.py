@@ -84,6 +84,8 @@ class RenderFrameResult:
     scene: RenderedScene | None = None
     #: refining subdivision surfaces (part of ``seconds``)
     subdivision_seconds: float = 0.0
+    #: of ``seconds``: UsdSkel skinning while the frame was read (0 without skinned prims)
+    skinning_seconds: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -520,6 +522,7 @@ class RenderSession:
         if cfg.resume and path.exists() and _valid_existing(path, plan, cfg, t):
             return RenderFrameResult(t, path, True, 0.0)
         t0 = _time.perf_counter()
+        skinned0 = stage.skinning_seconds  # the frames read while rendering this one (its motion neighbours too)
         want = set(cfg.aovs)
         # only the passes asked for run; mask and id both come from the primary-hit object pass
         passes = {"object_id"} | ({"beauty"} & want) | ({"depth", "normal", "crypto"} & want)
@@ -577,10 +580,12 @@ class RenderSession:
         write_exr(path, parts, compression={"*": cfg.compression})
         dt = _time.perf_counter() - t0
         sps = plan.width * plan.height * cfg.spp / dt if dt > 0 else 0.0
+        skinning = stage.skinning_seconds - skinned0
         if not keep_parts:
-            return RenderFrameResult(t, path, False, dt, sps, subdivision_seconds=self._take_subdivision_seconds())
+            return RenderFrameResult(t, path, False, dt, sps, subdivision_seconds=self._take_subdivision_seconds(),
+                                     skinning_seconds=skinning)
         scene = RenderedScene(Path(cfg.scene), prep.frame, prep.camera, frame, camera, self.accel)
-        return RenderFrameResult(t, path, False, dt, sps, parts, scene, self._take_subdivision_seconds())
+        return RenderFrameResult(t, path, False, dt, sps, parts, scene, self._take_subdivision_seconds(), skinning)
 
     def _prepare(self, t: float, levels: dict[str, int] | None = None):
         """Frame ``t``'s shaded world frame, camera and what is traced (kept from a neighbour's use when it was).

@@ -181,6 +181,7 @@ class RunFrameResult:
     subdivision_seconds: float = 0.0  # refining subdivision surfaces (part of render_seconds)
     #: warnings the worker's render session raised since its last frame (gathered into the run's, not per frame)
     warnings: list[str] = field(default_factory=list)
+    skinning_seconds: float = 0.0  # of render_seconds: UsdSkel skinning while the frame was read
 
 
 @dataclass
@@ -300,6 +301,7 @@ def frame_task(job: FrameJob, t: float) -> RunFrameResult:
         verified=bool(verified), render_seconds=t1 - t0, decode_seconds=t2 - t1, task_seconds=t2 - t0,
         worker=f"{socket.gethostname()}:{os.getpid()}", warnings=session.new_warnings(),
         subdivision_seconds=res.subdivision_seconds,
+        skinning_seconds=res.skinning_seconds,
     )  # fmt: skip
 
 
@@ -638,6 +640,12 @@ def _plain(value):
     return str(value) if isinstance(value, Path) else value
 
 
+def _mean_skinning(frames: list[RunFrameResult]) -> float:
+    """Mean UsdSkel skinning seconds of the frames rendered in this run (0 without skinned prims)."""
+    done = [f.skinning_seconds for f in frames if f.status == "done"]
+    return float(sum(done) / len(done)) if done else 0.0
+
+
 def _write_manifest(cfg: RunConfig, report: RunReport, paths: RunPaths) -> None:
     scene = Path(cfg.scene)
     options = _plain(asdict(cfg))
@@ -651,7 +659,8 @@ def _write_manifest(cfg: RunConfig, report: RunReport, paths: RunPaths) -> None:
         "cluster": {"scheduler": report.scheduler, "dashboard": report.dashboard, "tls": report.tls},
         "timings": {"encode_seconds": report.encode_seconds, "cluster_seconds": report.cluster_seconds,
                     "frames_seconds": report.frames_seconds, "wall_seconds": report.wall_seconds,
-                    "subdivision_seconds": sum(f.subdivision_seconds for f in report.frames)},
+                    "subdivision_seconds": sum(f.subdivision_seconds for f in report.frames),
+                    "skinning_seconds_per_frame": _mean_skinning(report.frames)},
         "frames": [{k: v for k, v in asdict(f).items() if k != "warnings"} for f in report.frames],
         "notes": report.notes,
         "warnings": report.warnings,

@@ -15,6 +15,9 @@ The rest of the reading is in its own modules, each with its part of the spec:
   at the level this facade chooses per prim and frame
   (:func:`~semantics_cli.model.subdiv.levels.choose_level`, the camera given to
   :meth:`StageScene.frame`, the stage's :class:`~semantics_cli.model.subdiv.levels.SubdivisionOptions`);
+* :mod:`semantics_cli.usd.skinning`: UsdSkel deformation of skinned prims
+  (points, normals, rigid transforms), applied before the prims are placed, so
+  every consumer of a frame sees the skinned geometry;
 * :mod:`semantics_cli.usd.camera`: cameras and render settings;
 * :mod:`semantics_cli.usd.diagnostics`: pxr diagnostics are trapped
   (``Tf.DiagnosticTrap``), never printed; they are reported as warnings
@@ -31,13 +34,16 @@ local-space triangles are reused and just placed again). A prototype shared by
 many instances is read once per frame. :attr:`StageScene.stats` counts it.
 A static subdivision mesh keeps its refined triangles for the level it got; when
 the camera moves and its level changes, the static objects are placed again.
+A skinned prim is dynamic only when its deformation may vary (animated joints
+or blend-shape weights, varying influences or transforms between skeleton and
+prim); :attr:`StageScene.skinning_seconds` is the time its skinning took.
 One ``UsdGeom.XformCache`` is made per frame.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -55,6 +61,7 @@ from semantics_cli.model.subdiv.levels import (
     screen_edge_pixels,
 )
 from semantics_cli.usd import camera as usdcam
+from semantics_cli.usd.curves import curves_note, merge_curve_sets
 from semantics_cli.usd.diagnostics import diagnostic_lines, tf_error_message, trap, usd_errors
 from semantics_cli.usd.geometry import IDENTITY, GprimReader, Local, Placed, place_copies, subdivision_warning
 from semantics_cli.usd.instancing import Frame
@@ -77,6 +84,8 @@ class _Block:
     normals: np.ndarray  # (v, 3)
     edge_mask: np.ndarray  # (t, 3) bool
     warnings: list[str]
+    curve_tris: np.ndarray | None = None  # (t,) bool: the triangle tessellates a BasisCurves curve
+    curves: list = field(default_factory=list)  # CurveSets (world space) of the placed curves prims
 
     @classmethod
     def empty(cls, k: int) -> _Block:
@@ -91,10 +100,11 @@ class _Block:
             np.zeros((0, 3)),
             np.zeros((0, 3), dtype=bool),
             [],
+            np.zeros(0, dtype=bool),
         )
 
 
-_SOUP = ("vertices", "triangles", "tri_object", "normals", "edge_mask")
+_SOUP = ("vertices", "triangles", "tri_object", "normals", "edge_mask", "curve_tris")
 
 
 class _Soup:
@@ -106,6 +116,7 @@ class _Soup:
         self.present = start.present.copy()
         self.parts: dict[str, list[np.ndarray]] = {name: [getattr(start, name)] for name in _SOUP}
         self.warnings = list(start.warnings)
+        self.curves = list(start.curves)
         self.offset = start.vertices.shape[0]
 
     def add(self, g: Group, placed: Placed) -> None:
@@ -113,18 +124,21 @@ class _Soup:
         self.mats[s], self.bounds[s], self.present[s] = placed.mats, placed.bounds, placed.present
         nt = placed.triangles.shape[0]
         edge_mask = placed.edge_mask if placed.edge_mask is not None else np.ones((nt, 3), dtype=bool)
+        curve_tris = np.full(nt, bool(placed.curves))
         for name, part in zip(
             _SOUP,
-            (placed.vertices, placed.triangles + self.offset, placed.tri_object, placed.normals, edge_mask),
+            (placed.vertices, placed.triangles + self.offset, placed.tri_object, placed.normals, edge_mask,
+             curve_tris),
             strict=True,
         ):
             self.parts[name].append(part)
         self.warnings.extend(placed.warnings)
+        self.curves.extend(placed.curves)
         self.offset += placed.vertices.shape[0]
 
     def block(self) -> _Block:
         parts = {name: np.concatenate(arrays) for name, arrays in self.parts.items()}
-        return _Block(self.mats, self.bounds, self.present, warnings=self.warnings, **parts)
+        return _Block(self.mats, self.bounds, self.present, warnings=self.warnings, curves=self.curves, **parts)
 
 
 def authored_time_range(path: str | Path) -> tuple[float, float] | None:
@@ -183,6 +197,9 @@ class StageScene:
         with trap() as caught:
             self._table = ObjectTable(stage, self.root_layer_path)
             self._add_warnings(self._table.warnings)
+            self._add_warnings(curves_note([src.kind for src in self._table.sources.values()],
+                                           [src.name for src in self._table.sources.values()],
+                                           tessellation.curve_tolerance))
             self._add_warnings(diagnostic_lines(caught))
         self._init_subdivision(subdivision or SubdivisionOptions())
         table = self._table
@@ -288,6 +305,11 @@ class StageScene:
         layer = self._stage.GetRootLayer()
         return layer.realPath or layer.identifier
 
+    @property
+    def skinning_seconds(self) -> float:
+        """Time spent skinning (UsdSkel queries and the deformation maths) in every frame built so far."""
+        return self._table.skinning.seconds
+
     # ------------------------------------------------------ object table
     @property
     def objects(self) -> tuple[str, ...]:
@@ -320,7 +342,12 @@ class StageScene:
         if src.key in fr.local:
             return fr.local[src.key]
         self.stats["prim_reads"] += 1
-        result = self._reader.read(src.prim, src.kind, src.name, fr.tc)
+        if src.skin is None:
+            result = self._reader.read(src.prim, src.kind, src.name, fr.tc)
+        else:
+            skin = src.skin.evaluate(fr.tc, fr.xf)
+            local, warning = self._reader.read(src.prim, src.kind, src.name, fr.tc, deformed=skin.deformed)
+            result = (local, warning or skin.warning)
         if not src.varying:
             src.cached = result
         fr.local[src.key] = result
@@ -329,6 +356,10 @@ class StageScene:
     def _place_group(self, g: Group, fr: Frame) -> Placed:
         local, warning = self._local(g.source, fr)
         mats, present = fr.place(g.placement)
+        if g.source.skin is not None and g.source.skin.rigid:
+            rigid = g.source.skin.evaluate(fr.tc, fr.xf).rigid  # a rigid binding moves the prim as a whole
+            if rigid is not None:
+                mats = mats @ rigid
         return place_copies(local, warning, mats, present, g.first, g.placement.paths, fr.time)
 
     # ------------------------------------------------------------- frames
@@ -425,6 +456,8 @@ class StageScene:
             edges=edges,
             edge_object=tri_object[tri_idx],
             subdivision_levels={self._subdiv_sources[key].name: lv for key, lv in self._frame_levels.items()},
+            curves=merge_curve_sets(block.curves),
+            curve_tris=block.curve_tris if block.curve_tris.any() else None,
         )
 
     # ------------------------------------------------------- subdivision
@@ -475,7 +508,13 @@ class StageScene:
             return self._static_cages[src.key]
         if src.key not in self._frame_cages:
             self.stats["prim_reads"] += 1
-            self._frame_cages[src.key] = self._subdiv_reader.cage(src.prim, src.name, fr.tc)
+            points, notes = None, []
+            if src.skin is not None:  # a skinned subdivision mesh: its skinned points are the cage's
+                skin = src.skin.evaluate(fr.tc, fr.xf)
+                points = None if skin.deformed is None else skin.deformed.points
+                notes = [skin.warning] if skin.warning else []
+            cage, more = self._subdiv_reader.cage(src.prim, src.name, fr.tc, points)
+            self._frame_cages[src.key] = (cage, notes + more)
         if static:
             self._static_cages[src.key] = self._frame_cages[src.key]
         return self._frame_cages[src.key]

@@ -50,7 +50,7 @@ import numpy as np
 from pxr import UsdGeom  # the package __init__ registered our plugin first
 
 from semantics_cli.model import mesh as meshlib
-from semantics_cli.usd.geometry import Local
+from semantics_cli.usd.geometry import Local, points_at
 
 if TYPE_CHECKING:  # the refinement modules load with the first subdivision mesh read (a plain stage never needs them)
     from semantics_cli.model.subdiv import SubdivisionSurface, SubdivTags
@@ -127,10 +127,14 @@ class SubdivisionReader:
         return s
 
     # -------------------------------------------------------------- cage
-    def cage(self, prim, name: str, tc) -> tuple[Cage | None, list[str]]:
-        """The cage of a subdivision mesh at ``tc``; None (with the reason) when it cannot be used."""
+    def cage(self, prim, name: str, tc, points=None) -> tuple[Cage | None, list[str]]:
+        """The cage of a subdivision mesh at ``tc``; None (with the reason) when it cannot be used.
+
+        ``points``: the cage's points when not the authored ones (a skinned mesh's deformed points); else
+        ``ComputePointsAtTime`` (velocities and accelerations applied), as for polygon meshes.
+        """
         mesh = UsdGeom.Mesh(prim)
-        points = mesh.GetPointsAttr().Get(tc)
+        points = points_at(mesh, tc) if points is None else points
         counts = mesh.GetFaceVertexCountsAttr().Get(tc)
         indices = mesh.GetFaceVertexIndicesAttr().Get(tc)
         if points is None or counts is None or indices is None:
