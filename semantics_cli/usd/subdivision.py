@@ -242,7 +242,7 @@ class SubdivisionReader:
     def local(self, cage: Cage, level: int) -> Local:
         """``cage`` at ``level`` >= 1 as the :class:`~semantics_cli.usd.geometry.Local` the stage places."""
         points, tris, normals, edges, refinement = self.refine(cage, level)
-        return Local(points, tris, normals, edges, refinement)
+        return Local(points, tris, normals, edges, subdivision=refinement)
 
     def _trim(self) -> None:
         """Drop least recently used refinements past the byte budget (the newest is always kept)."""
