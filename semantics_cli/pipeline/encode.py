@@ -26,6 +26,7 @@ from semantics_cli.model.info import choose_camera, pick_resolution
 from semantics_cli.model.memory import estimate_encode
 from semantics_cli.model.progress import Progress
 from semantics_cli.model.scene import Camera, FrameScene, restrict_frame
+from semantics_cli.model.subdiv.levels import SubdivisionOptions, options_for_level
 from semantics_cli.pipeline.limits import check_memory
 
 
@@ -46,6 +47,8 @@ class EncodeConfig:
     conform: str | None = None
     #: bytes; None: the default limit (see :mod:`semantics_cli.pipeline.limits`)
     max_memory: int | None = None
+    #: subdivision level of every subdivision mesh (None or -1: chosen per prim and frame; 0: the control cage; N)
+    subdivision_level: int | None = None
 
 
 @dataclass
@@ -57,6 +60,7 @@ class EncodeFrameResult:
     blocks_set: int
     ghosts: int
     seconds: float
+    subdivision_seconds: float = 0.0  # refining subdivision surfaces (part of ``seconds``)
     skinning_seconds: float = 0.0  # of ``seconds``: UsdSkel skinning while the frame was read
 
 
@@ -78,6 +82,7 @@ class EncodeReport:
     reused_static: int = 0
     #: the memory estimate and its limit (:func:`semantics_cli.pipeline.limits.check_memory`)
     memory: dict | None = None
+    subdivision: str = ""  # SubdivisionOptions.describe()
 
     @property
     def mean_frame_ms(self) -> float:
@@ -173,7 +178,11 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
     out = Path(cfg.output)
     if out.resolve() == src.resolve():
         raise SceneError("the output would overwrite the source scene: choose another -o path")
-    stage = StageScene.open(src)
+    try:
+        subdivision = options_for_level(cfg.subdivision_level) or SubdivisionOptions()
+    except ValueError as exc:
+        raise SceneError(str(exc)) from None
+    stage = StageScene.open(src, subdivision=subdivision)
     settings = stage.render_settings()
     auto = cfg.camera == "auto"
     camera_path = AUTO_CAMERA_PATH if auto else choose_camera(stage.cameras(), cfg.camera, settings)
@@ -207,16 +216,19 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
     k = len(objects)
     codes = np.zeros((len(times), k, 3), dtype=np.uint64)
     blocks: list[list[np.ndarray]] = []
+    subdiv_prims = stage.subdivision_prims
+    subdiv_levels: list[list[int]] = []
     report = EncodeReport(out, name, camera_path, grid.describe(), cfg.method, k, open_seconds=open_seconds,
-                          memory=memory)
+                          memory=memory, subdivision=subdivision.describe())
     if progress:
         progress(0, total=len(times))
     for f, t in enumerate(times):
         t0 = _time.perf_counter()
         skinned0 = stage.skinning_seconds
-        frame = stage.frame(t)
-        skinning = stage.skinning_seconds - skinned0
         cam = _auto_camera(auto_cam, width, height) if auto else stage.camera(camera_path, t, width, height, conform)
+        frame = stage.frame(t, camera=cam)  # subdivision levels chosen for this camera (recorded below)
+        skinning = stage.skinning_seconds - skinned0
+        subdiv_levels.append([frame.subdivision_levels.get(p, 0) for p in subdiv_prims])
         covered = engine(frame, cam)
         codes[f] = grid.encode(covered)
         obj_idx, blk_idx = np.nonzero(covered)
@@ -225,7 +237,7 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
         ghosts = int(grid.ghosts(covered).sum())
         report.frames.append(
             EncodeFrameResult(t, int(covered.any(axis=1).sum()), int(covered.sum()), ghosts, _time.perf_counter() - t0,
-                              skinning)
+                              stage.subdivision_seconds, skinning)
         )
         if progress:
             progress(1)
@@ -249,6 +261,7 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
         source=src.name,
         source_sha256=file_sha256(src),
         frames=tuple(times),
+        subdivision=subdivision.record(subdiv_prims, subdiv_levels),
     )
     enc = usd_schema.Encoding(name, meta, times, tuple(objects), tuple(anchors), codes, blocks)
     t_write = _time.perf_counter()

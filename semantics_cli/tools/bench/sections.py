@@ -15,6 +15,7 @@ from typing import NamedTuple
 
 from semantics_cli.tools.bench import (
     bits,
+    blender_subdiv,
     coverage,
     decode,
     denoise,
@@ -27,6 +28,7 @@ from semantics_cli.tools.bench import (
     scaling,
     stages,
     storage,
+    subdivision,
     textures,
 )
 from semantics_cli.tools.bench.context import Context
@@ -54,7 +56,9 @@ REGISTRY: dict[str, Section] = {
     "export": Section(export.TITLE, export.run),
     "motion": Section(motion.TITLE, motion.run),
     "textures": Section(textures.TITLE, textures.run),
+    "subdivision": Section(subdivision.TITLE, subdivision.run),
     "peers": Section(peers.TITLE, peers.run),
+    "subdivision-peer": Section(blender_subdiv.TITLE, blender_subdiv.run),
 }
 
 #: Section names in run order (``BenchConfig.sections`` is a subset).
