@@ -320,3 +320,73 @@ def test_scenesem_render_writes_the_textured_subset_albedo(tmp_path):
     want = pixel_average(lambda x, y: expected_lookup(TEXELS, x, y, decode=False)[..., :3])
     right = albedo[:, WIDTH // 2 + 2:]
     assert np.abs(right - want[:, WIDTH // 2 + 2:]).max() < 0.02
+
+
+def _grid(stage, path, n, name="st", interpolation="vertex"):
+    """An n x n quad grid over [0, 1]^2 on z = 0, USD's default (catmullClark) scheme, st = (x, y)."""
+    xs = np.linspace(0.0, 1.0, n + 1)
+    pts = [(float(x), float(y), 0.0) for y in xs for x in xs]
+    quads = [(j * (n + 1) + i, j * (n + 1) + i + 1, (j + 1) * (n + 1) + i + 1, (j + 1) * (n + 1) + i)
+             for j in range(n) for i in range(n)]
+    mesh = UsdGeom.Mesh.Define(stage, path)
+    mesh.CreatePointsAttr(pts)
+    mesh.CreateFaceVertexCountsAttr([4] * len(quads))
+    mesh.CreateFaceVertexIndicesAttr([v for q in quads for v in q])
+    pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar(name, Sdf.ValueTypeNames.TexCoord2fArray, interpolation)
+    if interpolation == "vertex":
+        pv.Set([(p[0], p[1]) for p in pts])
+    else:  # indexed faceVarying: one value per point, every corner indexing its point's
+        pv.Set([(p[0], p[1]) for p in pts])
+        pv.SetIndices([v for q in quads for v in q])
+    return mesh
+
+
+@pytest.mark.parametrize("interpolation", ["vertex", "faceVarying"])
+def test_a_subdivision_surface_keeps_its_texture_coordinates(tmp_path, interpolation):
+    # a planar grid's limit surface is the plane it spans, and Catmull-Clark reproduces linear functions: the
+    # refined st at every limit point is its (x, y), so the albedo is the closed-form lookup of a flat quad
+    write_texture(tmp_path / "tex.png", TEXELS)
+    stage, path = ortho_stage(tmp_path)
+    grid = _grid(stage, "/Grid", 3, "uvset", interpolation)
+    bind(grid, textured_material(stage, "/M", "tex.png", varname="uvset", roughness=1.0))
+    stage.Save()
+    albedo, _, st = render_albedo(path, spp=64)
+    frame = st.frame(st.start_time)
+    assert frame.subdivision_levels.get("/Grid", 0) >= 1 and frame.triangles.shape[0] > 18  # refined, not the cage
+
+    def lookup(x, y):
+        return np.clip(expected_lookup(TEXELS, x, y, ("repeat", "repeat"))[..., :3], 0.0, 1.0)
+
+    expected = pixel_average(lookup)
+    err = np.abs(albedo - expected)
+    assert err.max() < 5e-3, err.max()
+    assert np.median(err) < 3e-4, float(np.median(err))
+    assert expected.std() > 0.05
+
+
+def test_geomsubsets_of_a_subdivision_surface_bind_their_own_materials(tmp_path):
+    stage, path = ortho_stage(tmp_path)
+    mesh = UsdGeom.Mesh.Define(stage, "/Two")  # two quads, USD's default scheme: refined to the limit
+    mesh.CreatePointsAttr([(0, 0, 0), (0.5, 0, 0), (1, 0, 0), (0, 1, 0), (0.5, 1, 0), (1, 1, 0)])
+    mesh.CreateFaceVertexCountsAttr([4, 4])
+    mesh.CreateFaceVertexIndicesAttr([0, 1, 4, 3, 1, 2, 5, 4])
+    colours = {"Blue": (0.1, 0.2, 0.9), "Green": (0.1, 0.8, 0.2)}
+    mats = {}
+    for name, colour in colours.items():
+        m = UsdShade.Material.Define(stage, f"/Looks/{name}")
+        s = UsdShade.Shader.Define(stage, f"/Looks/{name}/Surface")
+        s.CreateIdAttr("UsdPreviewSurface")
+        s.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*colour))
+        s.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(1.0)
+        m.CreateSurfaceOutput().ConnectToSource(s.ConnectableAPI(), "surface")
+        mats[name] = m
+    bind(mesh, mats["Blue"])
+    subset = UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).CreateMaterialBindSubset("right", [1])
+    UsdShade.MaterialBindingAPI.Apply(subset.GetPrim()).Bind(mats["Green"])
+    stage.Save()
+    albedo, _, st = render_albedo(path, spp=4)
+    assert st.frame(st.start_time).subdivision_levels.get("/Two", 0) >= 1
+    np.testing.assert_allclose(albedo[:, : WIDTH // 2 - 1], np.tile(colours["Blue"], (HEIGHT, WIDTH // 2 - 1, 1)),
+                               atol=1e-5)
+    np.testing.assert_allclose(albedo[:, WIDTH // 2 + 1:], np.tile(colours["Green"], (HEIGHT, WIDTH // 2 - 1, 1)),
+                               atol=1e-5)

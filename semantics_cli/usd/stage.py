@@ -72,7 +72,7 @@ from semantics_cli.usd.diagnostics import diagnostic_lines, tf_error_message, tr
 from semantics_cli.usd.geometry import IDENTITY, GprimReader, Local, Placed, place_copies, subdivision_warning
 from semantics_cli.usd.instancing import Frame
 from semantics_cli.usd.materials import MaterialLibrary, attach_materials
-from semantics_cli.usd.subdivision import Cage, SubdivisionReader, is_subdivision
+from semantics_cli.usd.subdivision import Cage, SubdivisionReader, is_subdivision, refined_primvars
 from semantics_cli.usd.traversal import WORLD_PREDICATE, Group, ObjectTable, Source
 
 __all__ = ["StageScene"]
@@ -680,8 +680,9 @@ class StageScene:
             local = self._subdiv_reader.local(cage, level)
             if not np.isfinite(local.points).all():
                 result = (None, f"{src.name}: non-finite limit positions: skipped")
-            else:
-                result = (local, "; ".join(notes) or None)
+            else:  # the primvars the materials read, refined with the surface, and the materialBind subsets
+                local, more = refined_primvars(local, src.prim, self._reader.primvar_names, fr.tc, src.name)
+                result = (local, "; ".join(notes + more) or None)
         if static:  # one level kept per static prim (a moving camera changes it)
             for other in [k for k in self._refined_cache if k[0] == src.key]:
                 del self._refined_cache[other]

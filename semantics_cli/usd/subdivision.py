@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import time
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -51,6 +51,7 @@ from pxr import UsdGeom  # the package __init__ registered our plugin first
 
 from semantics_cli.model import mesh as meshlib
 from semantics_cli.usd.geometry import Local, points_at
+from semantics_cli.usd.primvars import material_subsets
 
 if TYPE_CHECKING:  # the refinement modules load with the first subdivision mesh read (a plain stage never needs them)
     from semantics_cli.model.subdiv import SubdivisionSurface, SubdivTags
@@ -297,6 +298,51 @@ def refined_primvar(local: Local, primvar, tc) -> np.ndarray | None:
     if want is None or values.ndim == 0 or values.shape[0] != want:
         return None
     return refinement.primvar(values, interp)
+
+
+def refined_primvars(local: Local, prim, names, tc, shown: str) -> tuple[Local, list[str]]:
+    """``local`` (a refined mesh) with the primvars ``names`` the materials read, and its materialBind subsets.
+
+    The same per-corner layout as a polygonal mesh's (:func:`semantics_cli.usd.primvars.read_primvars`):
+    vertex, varying and face-varying primvars refined with the surface (face-varying ones with the mesh's
+    ``faceVaryingLinearInterpolation``, the refined vertices split at their seams) index the refined
+    points; uniform ones follow the authored face each refined triangle lies in; constant ones (also when
+    inherited from an ancestor) are one row for every corner. Returns the warnings of primvars that do not
+    fit the mesh.
+    """
+    refinement = local.subdivision
+    t = local.triangles.shape[0]
+    api = UsdGeom.PrimvarsAPI(prim)
+    out: dict = {}
+    notes: list[str] = []
+    for name in names:  # loop over the primvars the materials read (a handful)
+        pv = api.GetPrimvar(name)
+        if not (pv and pv.HasValue()):
+            pv = api.FindPrimvarWithInheritance(name)
+            if not (pv and pv.HasValue()) or pv.GetInterpolation() != UsdGeom.Tokens.constant:
+                continue
+        if pv.GetElementSize() > 1:
+            notes.append(f"{shown}: primvars:{name} has elementSize {pv.GetElementSize()}: not read")
+            continue
+        interp = str(pv.GetInterpolation())
+        if interp == UsdGeom.Tokens.constant:
+            try:
+                values = np.asarray(pv.Get(tc), dtype=np.float64).reshape(1, -1)
+            except (TypeError, ValueError):
+                values = None
+            rows = np.zeros((t, 3), np.int64)
+        else:
+            values = refined_primvar(local, pv, tc)
+            if values is not None:
+                values = values.reshape(values.shape[0], -1)
+            rows = (np.repeat(np.arange(t), 3).reshape(t, 3) if interp == UsdGeom.Tokens.uniform
+                    else local.triangles)
+        if values is None or not 1 <= values.shape[1] <= 4 or values.shape[0] == 0:
+            notes.append(f"{shown}: primvars:{name} ({interp}) does not fit the subdivision mesh: not read")
+            continue
+        out[name] = (values.astype(np.float32), rows.astype(np.int32))
+    tri_subset, subsets = material_subsets(prim, refinement.surface.num_authored_faces, refinement.tri_face, tc)
+    return replace(local, primvars=out, tri_subset=tri_subset, subsets=subsets), notes
 
 
 def local_limit_points(path, prim_path: str, time: float, level: int) -> np.ndarray:
