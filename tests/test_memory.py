@@ -5,7 +5,6 @@ Peaks are measured for real: each command runs in a child process of its own and
 from the stage's counts, as the command computes it before it starts.
 """
 
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -42,21 +41,30 @@ def balls(path: Path, n: int, radius: float = 0.45) -> Path:
     return path
 
 
+#: A small Python that starts the command and reports its ru_maxrss. The test process cannot measure the command
+#: itself: the child of a vfork (CPython's subprocess) inherits the forking process's high-water mark at exec
+#: (Linux's exec_mmap keeps the old mm's in signal->maxrss), so a pytest worker that once held 650 MiB made a
+#: 260 MiB encode read 650 MiB. Started from this small launcher, the command inherits the launcher's mark only.
+_LAUNCHER = (
+    "import os, subprocess, sys\n"
+    "p = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL)\n"
+    "_, status, usage = os.wait4(p.pid, 0)\n"
+    "print(os.waitstatus_to_exitcode(status), usage.ru_maxrss)\n"
+)
+
+
 def peak_of(*args: str, runs: int = 1) -> int:
     """Run ``scenesem ARGS`` in a child process; its peak resident set in bytes (ru_maxrss of that child).
 
-    ``runs`` > 1: the smallest of that many runs (on a loaded machine a process's resident set
-    was once seen to double beside the rest of the suite; the same command alone did not).
+    ``runs`` > 1: the smallest of that many runs.
     """
     peaks = []
     for _ in range(runs):  # a few runs of one command
-        proc = subprocess.Popen([sys.executable, "-m", "semantics_cli", *args], stdout=subprocess.DEVNULL,
-                                stderr=subprocess.PIPE)
-        _, status, usage = os.wait4(proc.pid, 0)
-        err = proc.stderr.read().decode()
-        proc.stderr.close()
-        assert os.waitstatus_to_exitcode(status) == 0, err
-        peaks.append(usage.ru_maxrss * 1024)
+        res = subprocess.run([sys.executable, "-c", _LAUNCHER, sys.executable, "-m", "semantics_cli", *args],
+                             capture_output=True, text=True, check=True)
+        code, maxrss = res.stdout.split()
+        assert int(code) == 0, res.stderr
+        peaks.append(int(maxrss) * 1024)
     return min(peaks)
 
 
