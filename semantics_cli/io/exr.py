@@ -38,11 +38,14 @@ import numpy as np
 import OpenImageIO as oiio
 
 from semantics_cli.errors import ImageError
+from semantics_cli.io.exr_chunks import CHUNK_CODECS, ChunkReuse, plain_attribute, write_scanline_exr
 from semantics_cli.io.imagefile import foreign_input_errors, oiio_error, open_input, write_subimages
 
 __all__ = [
+    "ChunkReuse",
     "ExrPart",
     "ExrPartHeader",
+    "WRITERS",
     "check_codec_available",
     "cryptomatte_keys",
     "openexr_version",
@@ -82,6 +85,8 @@ _RESERVED_ATTRIBUTES = frozenset(
     }
 )
 _RESERVED_PREFIXES = ("oiio:",)
+#: ``write_exr(writer=...)``: ``auto`` picks scenesem's own chunk writer where it applies, else OpenImageIO
+WRITERS = ("auto", "scenesem", "openimageio")
 _INT32_RANGE = (-(2**31), 2**31 - 1)
 
 _CRYPTO_NAME_ATTRIBUTE = re.compile(r"^(?:exr/)?cryptomatte/([^/]+)/name$")
@@ -439,9 +444,20 @@ def _common_storage(path: Path, header: ExrPartHeader, channel_types: Sequence[s
 
 
 def write_exr(
-    path: str | os.PathLike[str], parts: Sequence[ExrPart], compression: str | Mapping[str, str] = "zip"
+    path: str | os.PathLike[str],
+    parts: Sequence[ExrPart],
+    compression: str | Mapping[str, str] = "zip",
+    reuse: ChunkReuse | None = None,
+    writer: str = "auto",
 ) -> None:
     """Write a (multi-part) EXR atomically.
+
+    ``zip``, ``zips`` and ``none`` parts whose attribute names are namespaced
+    (``scenesem/...``, ``cryptomatte/...``) are written by scenesem's own chunk
+    writer (:mod:`semantics_cli.io.exr_chunks`: the header OpenImageIO would
+    write, chunks deflated by libdeflate, unchanged chunks of the previous write
+    reused through ``reuse``); everything else by OpenImageIO. Either way every
+    pixel and header attribute reads back the same.
 
     Parameters
     ----------
@@ -453,8 +469,17 @@ def write_exr(
         ``none``, ``rle``, ``zip``, ``zips``, ``piz``, ``zstd`` (lossless; ``zstd``
         needs OpenEXR 3.5 to write and to read) or ``pxr24``,
         ``b44``, ``b44a``, ``dwaa``, ``dwab`` (lossy; refused for uint parts and
-        Cryptomatte parts), optionally ``codec:level``. A mapping picks per part
-        name, with ``"*"`` as the default (else ``zip``).
+        Cryptomatte parts), optionally ``codec:level`` (``zip:1`` .. ``zip:12``
+        for the deflate level; ``zip`` alone is level 1 with scenesem's writer).
+        A mapping picks per part name, with ``"*"`` as the default (else ``zip``).
+    reuse : ChunkReuse or None
+        Kept between the writes of a sequence: chunks whose pixels equal the
+        previous write's (same part name, size, channels, type, codec) are not
+        compressed again. Only scenesem's writer uses it.
+    writer : {"auto", "scenesem", "openimageio"}
+        ``auto``: scenesem's writer where it applies (above), else OpenImageIO;
+        ``scenesem`` refuses parts it cannot write; ``openimageio`` always
+        writes through OpenImageIO.
 
     Raises
     ------
@@ -482,9 +507,25 @@ def write_exr(
             raise ImageError(
                 f"cannot write {path}: part {part.name!r} is HALF, and HALF ID channels cannot hold Cryptomatte IDs"
             )
-    specs = [_spec_for(p, _resolve_compression(compression, p)) for p in parts]
-
+    codecs = [_resolve_compression(compression, p) for p in parts]
+    if writer not in WRITERS:
+        raise ImageError(f"unknown EXR writer {writer!r} (use one of {', '.join(WRITERS)})")
+    own = writer != "openimageio" and own_writer_applies(parts, codecs)
+    if writer == "scenesem" and not own:
+        raise ImageError(f"cannot write {path} with scenesem's EXR writer: it writes {', '.join(CHUNK_CODECS)} "
+                         "parts with namespaced attribute names only")
+    if own:
+        write_scanline_exr(path, parts, codecs, reuse)
+        return
+    specs = [_spec_for(p, c) for p, c in zip(parts, codecs, strict=True)]
     write_subimages(path, specs, [p.pixels for p in parts], [p.name for p in parts])
+
+
+def own_writer_applies(parts: Sequence[ExrPart], codecs: Sequence[str]) -> bool:
+    """Whether scenesem's chunk writer writes these parts (codecs as resolved, e.g. ``zip`` or ``zip:4``)."""
+    return all(c.partition(":")[0] in CHUNK_CODECS for c in codecs) and all(
+        plain_attribute(name) for p in parts for name in p.attributes
+    )
 
 
 @foreign_input_errors

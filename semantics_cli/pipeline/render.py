@@ -430,6 +430,10 @@ class RenderSession:
         # a camera that does not move keeps its pixel-centre rays' static hits from the first frame on
         self.accel.expect_still_rays = still_camera(self.stage, self.plan)
         self.pool = RenderPool(cfg.workers) if cfg.workers > 1 else None  # workers start on the first frame
+        from semantics_cli.io.exr import ChunkReuse
+
+        # the last frame's compressed EXR chunks: a chunk whose pixels did not change is not compressed again
+        self.exr_chunks = ChunkReuse()
         self.warnings: list[str] = list(self.plan.warnings)
         self.crypto_collisions: list[tuple[str, str]] = []
         if "crypto" in cfg.aovs:
@@ -486,7 +490,7 @@ class RenderSession:
             denoised = denoise_beauty(result.beauty[..., :3], result.albedo, result.guide_normal)
         parts = build_parts(result, plan, cfg, t, stage.objects, codes, self.crypto_collisions, denoised)
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_exr(path, parts, compression={"*": cfg.compression})
+        write_exr(path, parts, compression={"*": cfg.compression}, reuse=self.exr_chunks)
         dt = _time.perf_counter() - t0
         sps = plan.width * plan.height * cfg.spp / dt if dt > 0 else 0.0
         if not keep_parts:
