@@ -192,6 +192,12 @@ def test_render_and_decode_values(quick):
     # every lossless codec was tried on the real mask part: none stores fewer bytes uncompressed
     sizes = {c: v("decode", f"mask codec {c}", "bytes") for c in ("zip", "piz", "zips", "rle", "none")}
     assert all(sizes[c] < sizes["none"] for c in ("zip", "piz"))
+    # the writers' table: every writer's file read back the same mask (checked in the bench); a still camera's
+    # next frame leaves some 16-line strips unchanged, and those are what the reused write did not compress
+    assert 0 < v("exr_write", "changed chunks", "strips_fraction") < 1
+    assert v("exr_write", "OpenImageIO, zip", "bytes") > 0
+    assert v("exr_write", "scenesem's writer, zip, the next frame (unchanged chunks reused)", "bytes") == v(
+        "exr_write", "scenesem's writer, zip, every chunk compressed", "bytes")
 
 
 def test_export_values(quick):

@@ -20,6 +20,7 @@ from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence, read_ma
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 from semantics_cli.pipeline.render import RenderJobConfig, RenderSession
 from semantics_cli.tools.bench.context import Context
+from semantics_cli.tools.bench.exr_write import writer_table
 from semantics_cli.tools.bench.report import SectionResult, Table, fmt, met, size_text
 
 TITLE = "Decode time per frame (issue 4 §6)"
@@ -117,6 +118,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
                        f"decode status: {statuses[-1]}.")
     sec.tables.append(table)
     sec.tables.append(_semantics_frame(ctx, encoded, work, stem, t))
+    sec.tables.append(writer_table(ctx, work, stem, t))
 
 
 def _semantics_frame(ctx: Context, encoded: Path, work: Path, stem: str, t: float) -> Table:

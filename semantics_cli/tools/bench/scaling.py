@@ -20,6 +20,8 @@ from semantics_cli.pipeline.decode import decode_frame_files
 from semantics_cli.pipeline.encode import encode_scene
 from semantics_cli.pipeline.render import RenderSession
 from semantics_cli.pipeline.run import RunConfig, run_pipeline
+from semantics_cli.render import accel
+from semantics_cli.render.camera import generate_camera_rays
 from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.report import SectionResult, Table, fmt, met
 
@@ -163,11 +165,13 @@ def semantics_job(ctx: Context) -> Table:
         os.environ.clear()
         os.environ.update(saved_env)
     three = _three_commands(ctx, opts, n, w, h)
+    bound, rays = embree_bound(ctx, [a + i for i in range(n)], w, h)
     table = Table(
         f"The semantics job: `scenesem run --aovs mask,id --bits 16`, {n} frames at {w}×{h}, verified "
-        "(one run_pipeline call each, in this process); baseline: 1 worker",
+        "(one run_pipeline call each, in this process); baselines: 1 worker, and one Embree thread tracing the "
+        "job's pixel-centre rays",
         ["run", "wall (s)", "encode (s)", "cluster start (s)", "frames (s)", "render / frame (s)",
-         "decode / frame (s)", "speed-up vs 1 worker"],
+         "decode / frame (s)", "speed-up vs 1 worker", "vs Embree, 1 thread"],
     )
     base = rows[0][2]
     for label, _workers, wall, rep in rows:
@@ -175,8 +179,20 @@ def semantics_job(ctx: Context) -> Table:
         decode = float(np.median([f.decode_seconds for f in rep.frames]))
         ctx.record("semantics_job", label, "wall_seconds", wall, "s")
         ctx.record("semantics_job", label, "speedup_vs_1", base / wall, "×")
+        ctx.record("semantics_job", label, "vs_embree_1_thread", wall / bound, "×")
         table.rows.append([label, fmt(wall), fmt(rep.encode_seconds), fmt(rep.cluster_seconds),
-                           fmt(rep.frames_seconds), fmt(render), fmt(decode), fmt(base / wall, 3) + "×"])
+                           fmt(rep.frames_seconds), fmt(render), fmt(decode), fmt(base / wall, 3) + "×",
+                           fmt(wall / bound, 3) + "×"])
+    ctx.record("semantics_job", "Embree alone, 1 thread", "seconds", bound, "s")
+    ctx.record("semantics_job", "Embree alone, 1 thread", "rays", rays, "")
+    table.rows.append([f"baseline: Embree alone, 1 thread, the job's {rays / 1e6:.1f} M pixel-centre rays "
+                       "(scene builds and ray generation not timed)", fmt(bound), "", "", "", "", "", "", "1×"])
+    job = rows[2][2]
+    table.notes.append(
+        f"the job on 2 workers (batched) took {job:.1f} s = {job / bound:.2f}× one Embree thread tracing its "
+        f"{rays / 1e6:.1f} M rays ({bound:.1f} s, {rays / bound / 1e6:.2f} M rays/s) — target ≤ 0.75×: "
+        f"{met(job <= 0.75 * bound) if (n, w, h) == (120, 1920, 1080) else 'n/a (not that job)'}; "
+        f"= {2 * job / bound:.2f}× the 2-core bound (half the 1-thread time).")
     sp = base / rows[2][2]
     ctx.record("semantics_job", "three commands", "wall_seconds", three, "s")
     ctx.record("semantics_job", "2 workers, batched", "speedup_vs_three_commands", three / rows[2][2], "×")
@@ -202,6 +218,30 @@ def semantics_job(ctx: Context) -> Table:
             "OpenEXR 3.5 or newer to read.")
     return table
 
+
+
+def embree_bound(ctx: Context, times: list[float], w: int, h: int) -> tuple[float, int]:
+    """Seconds one Embree thread takes to trace every pixel-centre ray of the semantics job, and the ray count.
+
+    Each frame's ``w`` × ``h`` camera rays through one Embree scene of that frame's
+    triangles, primitive ids only — the render section's raw measurement (a), on
+    every frame of the job; the scene builds and the ray generation are not timed.
+    """
+    embree = accel.accel_embree  # the Embree adapter module
+    st = ctx.stage()
+    path = ctx.camera_path()
+    seconds, rays = 0.0, 0
+    for t in times:  # loop over the job's frames
+        camera = st.camera(path, t, w, h)
+        acc = embree.Accelerator(st.frame(t))
+        generated = generate_camera_rays(camera, np.arange(w * h), np.array([0.5, 0.5]))
+        o, d = embree._rows(generated.origins), embree._rows(generated.directions)
+        acc.raw_closest_prims(o[:1], d[:1])  # the scene built outside the timing
+        t0 = _time.perf_counter()
+        acc.raw_closest_prims(o, d)
+        seconds += _time.perf_counter() - t0
+        rays += w * h
+    return seconds, rays
 
 
 def _three_commands(ctx: Context, opts: dict, n: int, w: int, h: int) -> float:
