@@ -147,10 +147,11 @@ render_options = _stack(
                       "second, but a rare ray can slip through an edge shared by two triangles). The mask, id, "
                       "depth, normal and Cryptomatte AOVs always trace robustly."),
     click.option("--compression", default="zip", show_default=True, type=click.Choice(COMPRESSIONS),
-                 help="EXR codec of every part, all lossless. zip is read by every OpenEXR reader; zstd writes "
-                      "faster (a 1080p mask part in 60 % of the time, a larger file) but needs OpenEXR 3.5 or "
-                      "newer to read; piz, zips, rle and none trade size for speed (scenesem bench --section "
-                      "decode measures them)."),
+                 help="EXR codec of every part, all lossless. zip is read by every OpenEXR reader, and scenesem "
+                      "writes it itself (zip, zips, none: libdeflate, the chunks a still camera leaves unchanged "
+                      "reused from the previous frame), faster than zstd through OpenImageIO; zstd needs OpenEXR "
+                      "3.5 or newer to read; piz, zips, rle and none trade size for speed (scenesem bench "
+                      "--section decode measures them)."),
     click.option("--aovs", "aov_kinds", default=",".join(DEFAULT_AOV_KINDS), show_default=True, callback=parse_aovs,
                  help="Comma-separated AOVs: " + ",".join(AOV_KINDS) + "."),
     click.option("--denoise", is_flag=True,

@@ -31,10 +31,11 @@ from semantics_cli.model.progress import Progress
 from semantics_cli.model.scene import Camera, FrameScene, same_camera
 from semantics_cli.render.recentre import recentre, trace_origin
 
-#: EXR codec per part (lossless): zip everywhere. On a 1080p mask part PIZ reads back in half zip's time but
-#: writes slower (0.28 vs 0.21 s at one thread, 520 vs 188 KiB), and ``run`` decodes the parts it has just
-#: written without reading them back, so zip is the faster choice for the job; ``scenesem bench --section
-#: decode`` measures every lossless codec on a real mask part.
+#: EXR codec per part (lossless): zip everywhere, written by scenesem's own chunk writer
+#: (:mod:`semantics_cli.io.exr_chunks`: libdeflate, a session's unchanged chunks reused from its previous frame).
+#: On a 1080p mask part PIZ reads back in half zip's time but writes slower (520 vs 188 KiB), and ``run`` decodes
+#: the parts it has just written without reading them back, so zip is the faster choice for the job;
+#: ``scenesem bench --section decode`` measures every lossless codec and every writer on a real mask part.
 EXR_COMPRESSION = {"*": "zip"}  # the default codec of every part
 
 
