@@ -14,6 +14,7 @@ import numpy as np
 
 from semantics_cli.errors import ScenesemError
 from semantics_cli.io import exr
+from semantics_cli.io.exr_chunks import plain_attribute
 from semantics_cli.model import aovs
 from semantics_cli.model.frames import frame_label
 from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence, read_mask
@@ -181,7 +182,11 @@ def _mask_codecs(ctx: Context, exr_path: Path, work: Path) -> str:
     from semantics_cli.pipeline.render import EXR_COMPRESSION
 
     p = ctx.plan
-    part = exr.read_exr_parts(exr_path, {aovs.PART_MASK: None})[aovs.PART_MASK]
+    read = exr.read_exr_parts(exr_path, {aovs.PART_MASK: None})[aovs.PART_MASK]
+    # the attributes a render writes (scenesem/*), not those OpenImageIO reports back (PixelAspectRatio, ...), so
+    # that zip, zips and none go through scenesem's writer as in a render
+    part = exr.ExrPart(read.name, read.channels, read.pixels, read.dtype,
+                       {k: v for k, v in read.attributes.items() if plain_attribute(k)})
     writes = {c: [] for c in MASK_CODECS}
     reads = {c: [] for c in MASK_CODECS}
     sizes = {}
@@ -213,5 +218,6 @@ def _mask_codecs(ctx: Context, exr_path: Path, work: Path) -> str:
         cells.append(f"{codec} {size_text(sizes[codec])}, write {w_s:.3f} s + read {r_s:.3f} s "
                      f"({base / (w_s + r_s):.2f}× zip)")
     return ("Mask part codecs (1 image thread as in a run worker, minima of interleaved repeats; write + read-back "
-            f"vs zip): {'; '.join(cells)}. render writes it with {codec_used} unless told otherwise (--compression).")
+            f"vs zip; zip, zips and none by scenesem's writer, every chunk compressed, the others by OpenImageIO): "
+            f"{'; '.join(cells)}. render writes it with {codec_used} unless told otherwise (--compression).")
 
