@@ -80,6 +80,8 @@ class RenderFrameResult:
     parts: list | None = None
     #: the scene the frame was rendered from (``keep_parts=True``; None for a kept frame)
     scene: RenderedScene | None = None
+    #: of ``seconds``: UsdSkel skinning while the frame was read (0 without skinned prims)
+    skinning_seconds: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -168,7 +170,9 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
             missing = [t for t in times if not any(abs(t - e) < 1e-9 for e in enc.frames)]
             if missing:
                 notes.append(f"{len(missing)} frame(s) were not encoded; their mask AOV is left out")
-    warnings = (range_warning,) if range_warning else ()
+    from semantics_cli.usd.camera import lens_warnings
+
+    warnings = ((range_warning,) if range_warning else ()) + tuple(lens_warnings(stage.stage, camera, times))
     digest = file_sha256(Path(cfg.scene))
     return RenderPlan(camera, int(width), int(height), conform, times, enc, code_rows, digest, warnings), notes
 
@@ -453,6 +457,7 @@ class RenderSession:
         # the last frame's compressed EXR chunks: a chunk whose pixels did not change is not compressed again
         self.exr_chunks = ChunkReuse()
         self.warnings: list[str] = list(self.plan.warnings)
+        self._delivered = 0  # warnings already handed out by new_warnings
         self.motion = None
         if "motion" in cfg.aovs:
             from semantics_cli.pipeline.motion import MotionTracker, rules_note
@@ -463,6 +468,20 @@ class RenderSession:
         if "crypto" in cfg.aovs:
             self.crypto_collisions = crypto_collisions(self.stage.objects)
             self.warnings.extend(collision_warning(a, b) for a, b in self.crypto_collisions)
+
+    def add_warnings(self, lines) -> None:
+        """Keep each distinct warning once, in the order first raised."""
+        seen = set(self.warnings)
+        for line in lines:  # loop over a frame's warnings (a handful)
+            if line not in seen:
+                seen.add(line)
+                self.warnings.append(line)
+
+    def new_warnings(self) -> list[str]:
+        """The warnings raised since the last call (what a ``run`` task sends back with its frame)."""
+        lines = self.warnings[self._delivered:]
+        self._delivered = len(self.warnings)
+        return lines
 
     def remove_stale_temps(self) -> int:
         """Delete temp files of renders killed mid-write (see :func:`semantics_cli.io.atomic.remove_stale_temps`)."""
@@ -484,6 +503,7 @@ class RenderSession:
         if cfg.resume and path.exists() and _valid_existing(path, plan, cfg, t):
             return RenderFrameResult(t, path, True, 0.0)
         t0 = _time.perf_counter()
+        skinned0 = stage.skinning_seconds  # the frames read while rendering this one (its motion neighbours too)
         want = set(cfg.aovs)
         # only the passes asked for run; mask and id both come from the primary-hit object pass
         passes = {"object_id"} | ({"beauty"} & want) | ({"depth", "normal", "crypto"} & want)
@@ -515,6 +535,7 @@ class RenderSession:
             result = render_frame(frame, camera, rcfg, accel=self.accel, pool=self.pool if rcfg.aovs else None)
         except MemoryError as exc:
             raise RenderError(f"out of memory rendering frame {t:g}: lower --spp or the resolution") from exc
+        self.add_warnings(result.warnings)  # the renderer's own (lights it ignored, the fallback dome)
         motion_arrays = None
         if self.motion is not None:
             if kept is not None:
@@ -539,10 +560,11 @@ class RenderSession:
         write_exr(path, parts, compression={"*": cfg.compression}, reuse=self.exr_chunks)
         dt = _time.perf_counter() - t0
         sps = plan.width * plan.height * cfg.spp / dt if dt > 0 else 0.0
+        skinning = stage.skinning_seconds - skinned0
         if not keep_parts:
-            return RenderFrameResult(t, path, False, dt, sps)
+            return RenderFrameResult(t, path, False, dt, sps, skinning_seconds=skinning)
         scene = RenderedScene(Path(cfg.scene), prep.frame, prep.camera, frame, camera, self.accel)
-        return RenderFrameResult(t, path, False, dt, sps, parts, scene)
+        return RenderFrameResult(t, path, False, dt, sps, parts, scene, skinning)
 
     def _prepare(self, t: float):
         """Frame ``t``'s shaded world frame, camera and what is traced (kept from a neighbour's use when it was)."""
@@ -553,7 +575,7 @@ class RenderSession:
             if kept is not None:
                 return kept
         frame, light_warn = shaded_frame(self.stage, t)
-        self.warnings.extend(w for w in list(light_warn) + list(self.stage.warnings) if w not in self.warnings)
+        self.add_warnings(list(light_warn) + list(self.stage.warnings))
         plan = self.plan
         camera = self.stage.camera(plan.camera, t, plan.width, plan.height, plan.conform)
         traced, traced_camera = recentre(frame, camera, trace_origin(frame))
@@ -602,16 +624,12 @@ def shaded_frame(stage, t: float):
 
     What every render of a frame starts from (``scenesem render``, ``run``'s tasks, the bench).
     """
-    from semantics_cli.usd.shading import read_lights, read_materials
+    from semantics_cli.usd.shading import read_lights
 
-    frame = stage.frame(t)
-    mat_warn: list[str] = []
-    materials, mat_index = read_materials(stage.stage, stage.material_binding_paths(), t, mat_warn)
+    frame = stage.frame(t)  # with its materials (GeomSubset and displayColor ones too): usd/materials.py
     lights, light_warn = read_lights(stage.stage, t)
-    frame.materials = materials
-    frame.material_index = mat_index
     frame.lights = lights
-    return frame, list(mat_warn) + list(light_warn)
+    return frame, list(light_warn)
 
 
 def render_sequence(cfg: RenderJobConfig, progress: Progress | None = None) -> RenderReport:

@@ -18,6 +18,7 @@ from semantics_cli.tools.bench import (
     coverage,
     decode,
     denoise,
+    dome,
     encode,
     export,
     motion,
@@ -26,6 +27,7 @@ from semantics_cli.tools.bench import (
     scaling,
     stages,
     storage,
+    textures,
 )
 from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.report import SectionResult
@@ -44,12 +46,14 @@ REGISTRY: dict[str, Section] = {
     "bits": Section(bits.TITLE, bits.run),
     "render": Section(render.TITLE, render.run),
     "denoise": Section(denoise.TITLE, denoise.run),
+    "dome": Section(dome.TITLE, dome.run),
     "stages": Section(stages.TITLE, stages.run),
     "storage": Section(storage.TITLE, storage.run),
     "decode": Section(decode.TITLE, decode.run),
     "scaling": Section(scaling.TITLE, scaling.run),
     "export": Section(export.TITLE, export.run),
     "motion": Section(motion.TITLE, motion.run),
+    "textures": Section(textures.TITLE, textures.run),
     "peers": Section(peers.TITLE, peers.run),
 }
 
