@@ -33,10 +33,11 @@ from semantics_cli.model.scene import Camera, FrameScene, same_camera
 from semantics_cli.model.subdiv.levels import SubdivisionOptions, levels_digest, options_for_level
 from semantics_cli.render.recentre import recentre, trace_origin
 
-#: EXR codec per part (lossless): zip everywhere. On a 1080p mask part PIZ reads back in half zip's time but
-#: writes slower (0.28 vs 0.21 s at one thread, 520 vs 188 KiB), and ``run`` decodes the parts it has just
-#: written without reading them back, so zip is the faster choice for the job; ``scenesem bench --section
-#: decode`` measures every lossless codec on a real mask part.
+#: EXR codec per part (lossless): zip everywhere, written by scenesem's own chunk writer
+#: (:mod:`semantics_cli.io.exr_chunks`: libdeflate, a session's unchanged chunks reused from its previous frame).
+#: On a 1080p mask part PIZ reads back in half zip's time but writes slower (520 vs 188 KiB), and ``run`` decodes
+#: the parts it has just written without reading them back, so zip is the faster choice for the job;
+#: ``scenesem bench --section decode`` measures every lossless codec and every writer on a real mask part.
 EXR_COMPRESSION = {"*": "zip"}  # the default codec of every part
 
 
@@ -489,6 +490,10 @@ class RenderSession:
         # a camera that does not move keeps its pixel-centre rays' static hits from the first frame on
         self.accel.expect_still_rays = still_camera(self.stage, self.plan)
         self.pool = RenderPool(cfg.workers) if cfg.workers > 1 else None  # workers start on the first frame
+        from semantics_cli.io.exr import ChunkReuse
+
+        # the last frame's compressed EXR chunks: a chunk whose pixels did not change is not compressed again
+        self.exr_chunks = ChunkReuse()
         self.warnings: list[str] = list(self.plan.warnings)
         self._delivered = 0  # warnings already handed out by new_warnings
         self.motion = None
@@ -591,7 +596,7 @@ class RenderSession:
         parts = build_parts(result, plan, cfg, t, stage.objects, codes, self.crypto_collisions, denoised,
                             motion_arrays, prep.frame.subdivision_levels)
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_exr(path, parts, compression={"*": cfg.compression})
+        write_exr(path, parts, compression={"*": cfg.compression}, reuse=self.exr_chunks)
         dt = _time.perf_counter() - t0
         sps = plan.width * plan.height * cfg.spp / dt if dt > 0 else 0.0
         skinning = stage.skinning_seconds - skinned0
