@@ -449,6 +449,11 @@ class FrameScene:
         GeomSubsets; None: every triangle takes its object's ``material_index``.
     images : ImageSource or None
         Reads the images the materials' textures name (None: the frame has no textures).
+    subdivision_levels : dict of str to int
+        The level every subdivision mesh was refined to in this frame (0: its
+        control cage), keyed by the mesh's name (its first object's path). Pass
+        it as ``StageScene.frame(t, levels=...)`` to read another time with the
+        same refined topology (same triangles, in the same order).
     """
 
     time: float
@@ -475,6 +480,7 @@ class FrameScene:
     primvars: dict[str, Primvar] = field(default_factory=dict)
     tri_material: np.ndarray | None = None
     images: ImageSource | None = None
+    subdivision_levels: dict[str, int] = field(default_factory=dict)
 
     @property
     def num_objects(self) -> int:

@@ -30,12 +30,14 @@ from semantics_cli.model.frames import (
 from semantics_cli.model.info import choose_camera, pick_resolution
 from semantics_cli.model.progress import Progress
 from semantics_cli.model.scene import Camera, FrameScene, same_camera
+from semantics_cli.model.subdiv.levels import SubdivisionOptions, levels_digest, options_for_level
 from semantics_cli.render.recentre import recentre, trace_origin
 
-#: EXR codec per part (lossless): zip everywhere. On a 1080p mask part PIZ reads back in half zip's time but
-#: writes slower (0.28 vs 0.21 s at one thread, 520 vs 188 KiB), and ``run`` decodes the parts it has just
-#: written without reading them back, so zip is the faster choice for the job; ``scenesem bench --section
-#: decode`` measures every lossless codec on a real mask part.
+#: EXR codec per part (lossless): zip everywhere, written by scenesem's own chunk writer
+#: (:mod:`semantics_cli.io.exr_chunks`: libdeflate, a session's unchanged chunks reused from its previous frame).
+#: On a 1080p mask part PIZ reads back in half zip's time but writes slower (520 vs 188 KiB), and ``run`` decodes
+#: the parts it has just written without reading them back, so zip is the faster choice for the job;
+#: ``scenesem bench --section decode`` measures every lossless codec and every writer on a real mask part.
 EXR_COMPRESSION = {"*": "zip"}  # the default codec of every part
 
 
@@ -64,6 +66,12 @@ class RenderJobConfig:
     compression: str = "zip"
     #: time codes between a frame and the neighbours its motion AOV goes to (``--motion-step``)
     motion_step: float = 1.0
+    #: bytes; None: the default limit (see :mod:`semantics_cli.pipeline.limits`)
+    max_memory: int | None = None
+    #: estimate the peak and refuse over the limit before the first frame (``run`` checks its tasks itself)
+    memory_check: bool = True
+    #: subdivision level (None: the encoding's choice, else automatic; -1: automatic; 0: the control cage; N)
+    subdivision_level: int | None = None
 
 
 @dataclass
@@ -79,6 +87,8 @@ class RenderFrameResult:
     parts: list | None = None
     #: the scene the frame was rendered from (``keep_parts=True``; None for a kept frame)
     scene: RenderedScene | None = None
+    #: refining subdivision surfaces (part of ``seconds``)
+    subdivision_seconds: float = 0.0
     #: of ``seconds``: UsdSkel skinning while the frame was read (0 without skinned prims)
     skinning_seconds: float = 0.0
 
@@ -107,6 +117,8 @@ class RenderReport:
     notes: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     encoding: str | None = None
+    #: the memory estimate and its limit (:func:`semantics_cli.pipeline.limits.check_memory`)
+    memory: dict | None = None
 
 
 @dataclass(frozen=True)
@@ -122,6 +134,7 @@ class RenderPlan:
     code_rows: np.ndarray | None  # (f, k_stage, 3) uint64 in stage object order
     layer_digest: str = ""  # SHA-256 of the rendered layer's bytes
     warnings: tuple[str, ...] = ()  # e.g. --frames outside the stage's time range
+    subdivision: SubdivisionOptions = SubdivisionOptions()  # how subdivision surfaces are refined
 
 
 def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
@@ -153,9 +166,21 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
         except ValueError as exc:
             raise SceneError(str(exc)) from exc
     range_warning = outside_range_warning(cfg.frames, times, stage.authored_range)
+    try:
+        asked = options_for_level(cfg.subdivision_level)
+    except ValueError as exc:
+        raise SceneError(str(exc)) from None
+    encoded_subdiv = SubdivisionOptions.of_record(meta.subdivision) if meta is not None else None
+    subdivision = asked or encoded_subdiv or SubdivisionOptions()
     code_rows = None
     if enc is not None:
-        if meta.resolution != (width, height) or meta.camera != camera:
+        if asked is not None and asked != encoded_subdiv and stage.subdivision_prims:
+            notes.append(
+                f"rendering subdivision surfaces as {asked.describe()}, but encoding {enc.name!r} refined them as "
+                f"{encoded_subdiv.describe()}: the mask AOV is left out (drop --subdivision-level to render the "
+                "encoded surface)"
+            )
+        elif meta.resolution != (width, height) or meta.camera != camera:
             notes.append(
                 f"rendering {camera} at {width}x{height}, but encoding {enc.name!r} is for "
                 f"{meta.camera} at {meta.width}x{meta.height}: the mask AOV is left out"
@@ -173,7 +198,8 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
 
     warnings = ((range_warning,) if range_warning else ()) + tuple(lens_warnings(stage.stage, camera, times))
     digest = file_sha256(Path(cfg.scene))
-    return RenderPlan(camera, int(width), int(height), conform, times, enc, code_rows, digest, warnings), notes
+    return RenderPlan(camera, int(width), int(height), conform, times, enc, code_rows, digest, warnings,
+                      subdivision), notes
 
 
 def sample_frame_index(t: float) -> int:
@@ -219,14 +245,16 @@ def provenance(plan: RenderPlan, cfg: RenderJobConfig) -> dict:
         aovs.H_TRAVERSAL: str(cfg.traversal),
         aovs.H_AOVS: ",".join(cfg.aovs),
         aovs.H_SCENESEM_VERSION: __version__,
+        aovs.H_SUBDIVISION: plan.subdivision.describe(),
         **({aovs.H_MOTION_STEP: repr(float(cfg.motion_step))} if "motion" in cfg.aovs else {}),
     }
 
 
-def _headers(plan: RenderPlan, cfg: RenderJobConfig, t: float, objects, codes) -> dict:
+def _headers(plan: RenderPlan, cfg: RenderJobConfig, t: float, objects, codes, levels=None) -> dict:
     h: dict = {
         **provenance(plan, cfg),
         aovs.H_FRAME: repr(float(t)),  # a string: EXR attributes from Python are float32 at best
+        aovs.H_SUBDIVISION_LEVELS: levels_digest(levels or {}),
     }
     if plan.encoding is not None:
         m = plan.encoding.meta
@@ -271,12 +299,13 @@ def collision_warning(a: str, b: str) -> str:
 
 
 def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, objects, codes, collisions=None,
-                denoised=None, motion=None):
+                denoised=None, motion=None, levels=None):
     """Turn a RenderResult into the EXR parts of :mod:`semantics_cli.model.aovs`.
 
     ``denoised`` (h, w, 3) float32, when given, becomes the ``beauty_denoised`` part (alpha: the beauty's).
     ``motion`` (a :class:`semantics_cli.pipeline.motion.MotionArrays`), when given, adds the flow channels
     to the ``aux`` part, and its neighbour times and convention to the headers.
+    ``levels``: the frame's ``FrameScene.subdivision_levels`` (their digest goes into the header).
 
     ``collisions`` are the Cryptomatte ID collisions among ``objects``
     (:func:`crypto_collisions`, computed when None); they are named in the
@@ -287,7 +316,7 @@ def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, object
     from semantics_cli.io.exr import ExrPart
 
     want = set(cfg.aovs)
-    head = _headers(plan, cfg, t, objects, codes)
+    head = _headers(plan, cfg, t, objects, codes, levels)
     if motion is not None:
         head[aovs.H_FLOW_FWD_TIME] = aovs.FLOW_HELD if motion.fwd_time is None else repr(float(motion.fwd_time))
         head[aovs.H_FLOW_BWD_TIME] = aovs.FLOW_HELD if motion.bwd_time is None else repr(float(motion.bwd_time))
@@ -447,10 +476,24 @@ class RenderSession:
         self.cfg = cfg
         self.stage = StageScene.open(cfg.scene)
         self.plan, self.notes = plan_render(self.stage, cfg)
+        self.stage.set_subdivision(self.plan.subdivision)
+        self._subdivision_seconds = 0.0  # refinement time of the frames read for the frame being rendered
+        self.memory = None
+        if cfg.memory_check:  # before any frame is read into triangles
+            from semantics_cli.model.memory import estimate_render
+            from semantics_cli.pipeline.limits import check_memory
+
+            counts = self.stage.geometry_counts(self.plan.times[0] if self.plan.times else None)
+            self.memory = check_memory("rendering", estimate_render(counts, self.plan.width, self.plan.height,
+                                                                    cfg.aovs, cfg.workers), cfg.max_memory)
         self.accel = make_accelerator()
         # a camera that does not move keeps its pixel-centre rays' static hits from the first frame on
         self.accel.expect_still_rays = still_camera(self.stage, self.plan)
         self.pool = RenderPool(cfg.workers) if cfg.workers > 1 else None  # workers start on the first frame
+        from semantics_cli.io.exr import ChunkReuse
+
+        # the last frame's compressed EXR chunks: a chunk whose pixels did not change is not compressed again
+        self.exr_chunks = ChunkReuse()
         self.warnings: list[str] = list(self.plan.warnings)
         self._delivered = 0  # warnings already handed out by new_warnings
         self.motion = None
@@ -510,7 +553,8 @@ class RenderSession:
         neighbours = []
         if self.motion is not None:  # the neighbours' pixel-centre passes first: the accelerator ends on this frame
             for n in self.motion.neighbours(t):  # forward, backward
-                other = None if n is None else self._prepare(n)
+                # a neighbour is read with this frame's subdivision levels: the same refined topology
+                other = None if n is None else self._prepare(n, prep.frame.subdivision_levels)
                 if other is not None and other.centre is None:
                     other.centre = self._trace_centre(other, passes & CENTRE_PASSES_OF_RENDER, n)
                     self.motion.extra_centre_traces += 1
@@ -550,34 +594,47 @@ class RenderSession:
             denoised = denoise_beauty(result.beauty[..., :3], result.albedo, result.guide_normal)
         codes = _frame_codes(plan, t)
         parts = build_parts(result, plan, cfg, t, stage.objects, codes, self.crypto_collisions, denoised,
-                            motion_arrays)
+                            motion_arrays, prep.frame.subdivision_levels)
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_exr(path, parts, compression={"*": cfg.compression})
+        write_exr(path, parts, compression={"*": cfg.compression}, reuse=self.exr_chunks)
         dt = _time.perf_counter() - t0
         sps = plan.width * plan.height * cfg.spp / dt if dt > 0 else 0.0
         skinning = stage.skinning_seconds - skinned0
         if not keep_parts:
-            return RenderFrameResult(t, path, False, dt, sps, skinning_seconds=skinning)
+            return RenderFrameResult(t, path, False, dt, sps, subdivision_seconds=self._take_subdivision_seconds(),
+                                     skinning_seconds=skinning)
         scene = RenderedScene(Path(cfg.scene), prep.frame, prep.camera, frame, camera, self.accel)
-        return RenderFrameResult(t, path, False, dt, sps, parts, scene, skinning)
+        return RenderFrameResult(t, path, False, dt, sps, parts, scene, self._take_subdivision_seconds(), skinning)
 
-    def _prepare(self, t: float):
-        """Frame ``t``'s shaded world frame, camera and what is traced (kept from a neighbour's use when it was)."""
+    def _prepare(self, t: float, levels: dict[str, int] | None = None):
+        """Frame ``t``'s shaded world frame, camera and what is traced (kept from a neighbour's use when it was).
+
+        ``levels``: the subdivision levels to read it with (default: the encoding's for ``t``, else chosen for
+        the camera); a kept frame read with other levels is read again.
+        """
         from semantics_cli.pipeline.motion import FramePrep
 
-        if self.motion is not None:
-            kept = self.motion.get(t)
-            if kept is not None:
-                return kept
-        frame, light_warn = shaded_frame(self.stage, t)
-        self.add_warnings(list(light_warn) + list(self.stage.warnings))
         plan = self.plan
         camera = self.stage.camera(plan.camera, t, plan.width, plan.height, plan.conform)
+        if self.motion is not None:
+            kept = self.motion.get(t)
+            if kept is not None and (levels is None or kept.frame.subdivision_levels == levels):
+                if levels is not None or encoded_levels(plan, t) in (None, kept.frame.subdivision_levels):
+                    return kept
+        frame, light_warn = shaded_frame(self.stage, t, camera, levels if levels is not None else
+                                         encoded_levels(plan, t))
+        self._subdivision_seconds += self.stage.subdivision_seconds
+        self.add_warnings(list(light_warn) + list(self.stage.warnings))
         traced, traced_camera = recentre(frame, camera, trace_origin(frame))
         prep = FramePrep(t, frame, camera, traced, traced_camera, list(light_warn))
         if self.motion is not None:
             self.motion.put(prep)
         return prep
+
+    def _take_subdivision_seconds(self) -> float:
+        """Refinement time of the frames read since the last call (this frame and its motion neighbours)."""
+        s, self._subdivision_seconds = self._subdivision_seconds, 0.0
+        return s
 
     def _trace_centre(self, prep, passes, t: float) -> dict:
         """The pixel-centre pass alone of a neighbour frame (kept for its own render later)."""
@@ -614,14 +671,28 @@ def still_camera(stage, plan: RenderPlan) -> bool:
     return all(same_camera(cams[0], c) for c in cams[1:])
 
 
-def shaded_frame(stage, t: float):
+def encoded_levels(plan: RenderPlan, t: float) -> dict[str, int] | None:
+    """The subdivision levels the plan's encoding recorded for frame ``t`` (None: not encoded, or another choice)."""
+    enc = plan.encoding
+    if enc is None or plan.subdivision != SubdivisionOptions.of_record(enc.meta.subdivision):
+        return None
+    try:
+        return enc.meta.subdivision.levels_at(enc.frame_index(t)) or None
+    except KeyError:
+        return None
+
+
+def shaded_frame(stage, t: float, camera: Camera | None = None, levels: dict[str, int] | None = None):
     """The stage's FrameScene at ``t`` with its materials and lights, and the warnings reading them gave.
 
-    What every render of a frame starts from (``scenesem render``, ``run``'s tasks, the bench).
+    What every render of a frame starts from (``scenesem render``, ``run``'s tasks, the bench). ``camera``
+    and ``levels`` go to :meth:`StageScene.frame <semantics_cli.usd.stage.StageScene.frame>` (the
+    subdivision levels: chosen for ``camera``, or the encoding's).
     """
     from semantics_cli.usd.shading import read_lights
 
-    frame = stage.frame(t)  # with its materials (GeomSubset and displayColor ones too): usd/materials.py
+    # with its materials (GeomSubset and displayColor ones too): usd/materials.py
+    frame = stage.frame(t, camera=camera, levels=levels)
     lights, light_warn = read_lights(stage.stage, t)
     frame.lights = lights
     return frame, list(light_warn)
@@ -631,7 +702,8 @@ def render_sequence(cfg: RenderJobConfig, progress: Progress | None = None) -> R
     """Render every planned frame; see :class:`RenderJobConfig`."""
     session = RenderSession(cfg)
     plan = session.plan
-    report = RenderReport(notes=session.notes, encoding=plan.encoding.name if plan.encoding is not None else None)
+    report = RenderReport(notes=session.notes, encoding=plan.encoding.name if plan.encoding is not None else None,
+                          memory=session.memory)
     if cfg.resume:
         stale = session.remove_stale_temps()
         if stale:

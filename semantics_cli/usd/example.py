@@ -60,6 +60,7 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdRender, UsdSemantics, UsdS
 
 from semantics_cli.errors import SceneError
 from semantics_cli.io.atomic import atomic_output
+from semantics_cli.usd.example_subdiv import build_subdiv
 
 #: Semantic taxonomy used for the part labels (``semantics:labels:class``).
 LABEL_TAXONOMY = "class"
@@ -633,4 +634,5 @@ EXAMPLES: dict[str, Callable[[str | Path], None]] = {
     "table": build_table,
     "table-orbit": lambda path: build_table(path, orbit=True),
     "dome": _build_dome,
+    "subdiv": build_subdiv,
 }
