@@ -354,7 +354,7 @@ def test_kernel_choice_comes_from_the_environment(monkeypatch):
 
 @pytest.mark.parametrize("sampling", ["luminance", "uniform"])
 def test_textured_dome_sampling_and_escapes_match_the_reference(use_kernels, sampling):
-    """``kernels._env_sample`` (through ``nee_lights``) and ``env_escaped`` against ``environment.EnvironmentMap``."""
+    """``light_kernels._env_sample`` (through ``nee_lights``) and ``env_escaped`` against ``environment.EnvironmentMap``."""
     frame = dataclasses.replace(ts.table_frame(0.3), lights=tuple(LIGHT_SETS["dome_texture"]))
     cfg = RenderConfig(max_depth=8, dome_sampling=sampling)
     ctxs = {}

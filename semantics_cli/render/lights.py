@@ -467,7 +467,7 @@ class DomeLight(_Light):
         return kernels.LIGHT_ENV
 
     def env_kernel_tables(self) -> tuple:
-        """The texture's arrays as ``kernels`` reads them (``kernels._env_sample``)."""
+        """The texture's arrays as the kernels read them (``light_kernels._env_sample``)."""
         env = self.env
         t = env.tables
         return (env.pixels.reshape(-1, 3), t.marginal, t.conditional, t.pdf_uv.reshape(-1),
