@@ -121,6 +121,31 @@ def parse_memory(ctx, param, value):
         return parse_size(value)
     except ValueError as exc:
         raise click.BadParameter(str(exc)) from None
+def parse_subdivision_level(ctx, param, value):
+    """``--subdivision-level``: ``auto`` (-1) or a level 0..10, as an int; None when not given."""
+    from semantics_cli.model.subdiv.levels import LEVEL_LIMIT
+
+    if value is None:
+        return None
+    if str(value).strip().lower() == "auto":
+        return -1
+    try:
+        level = int(value)
+    except ValueError:
+        raise click.BadParameter(f"expected 'auto' or a level 0..{LEVEL_LIMIT}, got {value!r}") from None
+    if not 0 <= level <= LEVEL_LIMIT:
+        raise click.BadParameter(f"expected 'auto' or a level 0..{LEVEL_LIMIT}, got {level}")
+    return level
+
+
+#: --subdivision-level, shared by encode, render, decode and run.
+SUBDIVISION_HELP = (
+    "Subdivision surfaces (catmullClark/loop meshes; USD's default scheme): 'auto' refines each prim per frame "
+    "so its refined edges span about 1 px on screen (levels 1..6, at most 1048576 refined faces per prim), "
+    "0 renders the control cage, N refines every one N times; the surface is always taken to the limit."
+)
+subdivision_option = functools.partial(click.option, "--subdivision-level", "subdivision_level", default=None,
+                                       metavar="auto|N", callback=parse_subdivision_level)
 
 
 def check_motion_step(ctx, param, value):
@@ -181,10 +206,11 @@ render_options = _stack(
                       "second, but a rare ray can slip through an edge shared by two triangles). The mask, id, "
                       "depth, normal and Cryptomatte AOVs always trace robustly."),
     click.option("--compression", default="zip", show_default=True, type=click.Choice(COMPRESSIONS),
-                 help="EXR codec of every part, all lossless. zip is read by every OpenEXR reader; zstd writes "
-                      "faster (a 1080p mask part in 60 % of the time, a larger file) but needs OpenEXR 3.5 or "
-                      "newer to read; piz, zips, rle and none trade size for speed (scenesem bench --section "
-                      "decode measures them)."),
+                 help="EXR codec of every part, all lossless. zip is read by every OpenEXR reader, and scenesem "
+                      "writes it itself (zip, zips, none: libdeflate, the chunks a still camera leaves unchanged "
+                      "reused from the previous frame), faster than zstd through OpenImageIO; zstd needs OpenEXR "
+                      "3.5 or newer to read; piz, zips, rle and none trade size for speed (scenesem bench "
+                      "--section decode measures them)."),
     click.option("--aovs", "aov_kinds", default=",".join(DEFAULT_AOV_KINDS), show_default=True, callback=parse_aovs,
                  help="Comma-separated AOVs: " + ",".join(AOV_KINDS) + " (motion: forward/backward flow and "
                       "occlusion in pixels, x right, y down, in the aux part)."),

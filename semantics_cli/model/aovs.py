@@ -94,6 +94,8 @@ H_CLAMP = "scenesem/clamp"
 H_FILTER = "scenesem/filter"
 H_TRAVERSAL = "scenesem/traversal"  # the beauty's Embree traversal (robust | fast); render --resume only
 H_AOVS = "scenesem/aovs"
+H_SUBDIVISION = "scenesem/subdivision"  # how subdivision surfaces were refined (SubdivisionOptions.describe)
+H_SUBDIVISION_LEVELS = "scenesem/subdivisionLevels"  # digest of the frame's levels per prim ('' when none)
 #: the motion AOV: its step (time codes), the neighbour times the flow goes to ("held" outside the authored
 #: range: that side's flow and occlusion are 0), the convention (:data:`FLOW_CONVENTION`)
 H_MOTION_STEP = "scenesem/motionStep"

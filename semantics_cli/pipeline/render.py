@@ -30,6 +30,7 @@ from semantics_cli.model.frames import (
 from semantics_cli.model.info import choose_camera, pick_resolution
 from semantics_cli.model.progress import Progress
 from semantics_cli.model.scene import Camera, FrameScene, same_camera
+from semantics_cli.model.subdiv.levels import SubdivisionOptions, options_for_level
 from semantics_cli.pipeline.render_parts import (  # re-exported: what callers of pipeline.render use
     build_parts,
     collision_warning,
@@ -39,10 +40,11 @@ from semantics_cli.pipeline.render_parts import (  # re-exported: what callers o
 )
 from semantics_cli.render.recentre import recentre, trace_origin
 
-#: EXR codec per part (lossless): zip everywhere. On a 1080p mask part PIZ reads back in half zip's time but
-#: writes slower (0.28 vs 0.21 s at one thread, 520 vs 188 KiB), and ``run`` decodes the parts it has just
-#: written without reading them back, so zip is the faster choice for the job; ``scenesem bench --section
-#: decode`` measures every lossless codec on a real mask part.
+#: EXR codec per part (lossless): zip everywhere, written by scenesem's own chunk writer
+#: (:mod:`semantics_cli.io.exr_chunks`: libdeflate, a session's unchanged chunks reused from its previous frame).
+#: On a 1080p mask part PIZ reads back in half zip's time but writes slower (520 vs 188 KiB), and ``run`` decodes
+#: the parts it has just written without reading them back, so zip is the faster choice for the job;
+#: ``scenesem bench --section decode`` measures every lossless codec and every writer on a real mask part.
 EXR_COMPRESSION = {"*": "zip"}  # the default codec of every part
 
 
@@ -75,6 +77,8 @@ class RenderJobConfig:
     max_memory: int | None = None
     #: estimate the peak and refuse over the limit before the first frame (``run`` checks its tasks itself)
     memory_check: bool = True
+    #: subdivision level (None: the encoding's choice, else automatic; -1: automatic; 0: the control cage; N)
+    subdivision_level: int | None = None
 
 
 @dataclass
@@ -90,6 +94,8 @@ class RenderFrameResult:
     parts: list | None = None
     #: the scene the frame was rendered from (``keep_parts=True``; None for a kept frame)
     scene: RenderedScene | None = None
+    #: refining subdivision surfaces (part of ``seconds``)
+    subdivision_seconds: float = 0.0
     #: of ``seconds``: UsdSkel skinning while the frame was read (0 without skinned prims)
     skinning_seconds: float = 0.0
 
@@ -135,6 +141,7 @@ class RenderPlan:
     code_rows: np.ndarray | None  # (f, k_stage, 3) uint64 in stage object order
     layer_digest: str = ""  # SHA-256 of the rendered layer's bytes
     warnings: tuple[str, ...] = ()  # e.g. --frames outside the stage's time range
+    subdivision: SubdivisionOptions = SubdivisionOptions()  # how subdivision surfaces are refined
 
 
 def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
@@ -166,9 +173,21 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
         except ValueError as exc:
             raise SceneError(str(exc)) from exc
     range_warning = outside_range_warning(cfg.frames, times, stage.authored_range)
+    try:
+        asked = options_for_level(cfg.subdivision_level)
+    except ValueError as exc:
+        raise SceneError(str(exc)) from None
+    encoded_subdiv = SubdivisionOptions.of_record(meta.subdivision) if meta is not None else None
+    subdivision = asked or encoded_subdiv or SubdivisionOptions()
     code_rows = None
     if enc is not None:
-        if meta.resolution != (width, height) or meta.camera != camera:
+        if asked is not None and asked != encoded_subdiv and stage.subdivision_prims:
+            notes.append(
+                f"rendering subdivision surfaces as {asked.describe()}, but encoding {enc.name!r} refined them as "
+                f"{encoded_subdiv.describe()}: the mask AOV is left out (drop --subdivision-level to render the "
+                "encoded surface)"
+            )
+        elif meta.resolution != (width, height) or meta.camera != camera:
             notes.append(
                 f"rendering {camera} at {width}x{height}, but encoding {enc.name!r} is for "
                 f"{meta.camera} at {meta.width}x{meta.height}: the mask AOV is left out"
@@ -186,7 +205,8 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
 
     warnings = ((range_warning,) if range_warning else ()) + tuple(lens_warnings(stage.stage, camera, times))
     digest = file_sha256(Path(cfg.scene))
-    return RenderPlan(camera, int(width), int(height), conform, times, enc, code_rows, digest, warnings), notes
+    return RenderPlan(camera, int(width), int(height), conform, times, enc, code_rows, digest, warnings,
+                      subdivision), notes
 
 
 def sample_frame_index(t: float) -> int:
@@ -259,6 +279,8 @@ class RenderSession:
         self.cfg = cfg
         self.stage = StageScene.open(cfg.scene)
         self.plan, self.notes = plan_render(self.stage, cfg)
+        self.stage.set_subdivision(self.plan.subdivision)
+        self._subdivision_seconds = 0.0  # refinement time of the frames read for the frame being rendered
         self.memory = None
         if cfg.memory_check:  # before any frame is read into triangles
             from semantics_cli.model.memory import estimate_render
@@ -272,6 +294,10 @@ class RenderSession:
         # a camera that does not move keeps its pixel-centre rays' static hits from the first frame on
         self.accel.expect_still_rays = still_camera(self.stage, self.plan)
         self.pool = RenderPool(cfg.workers) if cfg.workers > 1 else None  # workers start on the first frame
+        from semantics_cli.io.exr import ChunkReuse
+
+        # the last frame's compressed EXR chunks: a chunk whose pixels did not change is not compressed again
+        self.exr_chunks = ChunkReuse()
         self.warnings: list[str] = list(self.plan.warnings)
         self._delivered = 0  # warnings already handed out by new_warnings
         self.motion = None
@@ -331,7 +357,8 @@ class RenderSession:
         neighbours = []
         if self.motion is not None:  # the neighbours' pixel-centre passes first: the accelerator ends on this frame
             for n in self.motion.neighbours(t):  # forward, backward
-                other = None if n is None else self._prepare(n)
+                # a neighbour is read with this frame's subdivision levels: the same refined topology
+                other = None if n is None else self._prepare(n, prep.frame.subdivision_levels)
                 if other is not None and other.centre is None:
                     other.centre = self._trace_centre(other, passes & CENTRE_PASSES_OF_RENDER, n)
                     self.motion.extra_centre_traces += 1
@@ -371,34 +398,47 @@ class RenderSession:
             denoised = denoise_beauty(result.beauty[..., :3], result.albedo, result.guide_normal)
         codes = _frame_codes(plan, t)
         parts = build_parts(result, plan, cfg, t, stage.objects, codes, self.crypto_collisions, denoised,
-                            motion_arrays)
+                            motion_arrays, prep.frame.subdivision_levels)
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_exr(path, parts, compression={"*": cfg.compression})
+        write_exr(path, parts, compression={"*": cfg.compression}, reuse=self.exr_chunks)
         dt = _time.perf_counter() - t0
         sps = plan.width * plan.height * cfg.spp / dt if dt > 0 else 0.0
         skinning = stage.skinning_seconds - skinned0
         if not keep_parts:
-            return RenderFrameResult(t, path, False, dt, sps, skinning_seconds=skinning)
+            return RenderFrameResult(t, path, False, dt, sps, subdivision_seconds=self._take_subdivision_seconds(),
+                                     skinning_seconds=skinning)
         scene = RenderedScene(Path(cfg.scene), prep.frame, prep.camera, frame, camera, self.accel)
-        return RenderFrameResult(t, path, False, dt, sps, parts, scene, skinning)
+        return RenderFrameResult(t, path, False, dt, sps, parts, scene, self._take_subdivision_seconds(), skinning)
 
-    def _prepare(self, t: float):
-        """Frame ``t``'s shaded world frame, camera and what is traced (kept from a neighbour's use when it was)."""
+    def _prepare(self, t: float, levels: dict[str, int] | None = None):
+        """Frame ``t``'s shaded world frame, camera and what is traced (kept from a neighbour's use when it was).
+
+        ``levels``: the subdivision levels to read it with (default: the encoding's for ``t``, else chosen for
+        the camera); a kept frame read with other levels is read again.
+        """
         from semantics_cli.pipeline.motion import FramePrep
 
-        if self.motion is not None:
-            kept = self.motion.get(t)
-            if kept is not None:
-                return kept
-        frame, light_warn = shaded_frame(self.stage, t)
-        self.add_warnings(list(light_warn) + list(self.stage.warnings))
         plan = self.plan
         camera = self.stage.camera(plan.camera, t, plan.width, plan.height, plan.conform)
+        if self.motion is not None:
+            kept = self.motion.get(t)
+            if kept is not None and (levels is None or kept.frame.subdivision_levels == levels):
+                if levels is not None or encoded_levels(plan, t) in (None, kept.frame.subdivision_levels):
+                    return kept
+        frame, light_warn = shaded_frame(self.stage, t, camera, levels if levels is not None else
+                                         encoded_levels(plan, t))
+        self._subdivision_seconds += self.stage.subdivision_seconds
+        self.add_warnings(list(light_warn) + list(self.stage.warnings))
         traced, traced_camera = recentre(frame, camera, trace_origin(frame))
         prep = FramePrep(t, frame, camera, traced, traced_camera, list(light_warn))
         if self.motion is not None:
             self.motion.put(prep)
         return prep
+
+    def _take_subdivision_seconds(self) -> float:
+        """Refinement time of the frames read since the last call (this frame and its motion neighbours)."""
+        s, self._subdivision_seconds = self._subdivision_seconds, 0.0
+        return s
 
     def _trace_centre(self, prep, passes, t: float) -> dict:
         """The pixel-centre pass alone of a neighbour frame (kept for its own render later)."""
@@ -435,14 +475,28 @@ def still_camera(stage, plan: RenderPlan) -> bool:
     return all(same_camera(cams[0], c) for c in cams[1:])
 
 
-def shaded_frame(stage, t: float):
+def encoded_levels(plan: RenderPlan, t: float) -> dict[str, int] | None:
+    """The subdivision levels the plan's encoding recorded for frame ``t`` (None: not encoded, or another choice)."""
+    enc = plan.encoding
+    if enc is None or plan.subdivision != SubdivisionOptions.of_record(enc.meta.subdivision):
+        return None
+    try:
+        return enc.meta.subdivision.levels_at(enc.frame_index(t)) or None
+    except KeyError:
+        return None
+
+
+def shaded_frame(stage, t: float, camera: Camera | None = None, levels: dict[str, int] | None = None):
     """The stage's FrameScene at ``t`` with its materials and lights, and the warnings reading them gave.
 
-    What every render of a frame starts from (``scenesem render``, ``run``'s tasks, the bench).
+    What every render of a frame starts from (``scenesem render``, ``run``'s tasks, the bench). ``camera``
+    and ``levels`` go to :meth:`StageScene.frame <semantics_cli.usd.stage.StageScene.frame>` (the
+    subdivision levels: chosen for ``camera``, or the encoding's).
     """
     from semantics_cli.usd.shading import read_lights
 
-    frame = stage.frame(t)  # with its materials (GeomSubset and displayColor ones too): usd/materials.py
+    # with its materials (GeomSubset and displayColor ones too): usd/materials.py
+    frame = stage.frame(t, camera=camera, levels=levels)
     lights, light_warn = read_lights(stage.stage, t)
     frame.lights = lights
     return frame, list(light_warn)

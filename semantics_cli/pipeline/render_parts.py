@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from semantics_cli.model import aovs
+from semantics_cli.model.subdiv.levels import levels_digest
 
 if TYPE_CHECKING:
     from semantics_cli.pipeline.render import RenderJobConfig, RenderPlan
@@ -54,14 +55,16 @@ def provenance(plan: RenderPlan, cfg: RenderJobConfig) -> dict:
         aovs.H_TRAVERSAL: str(cfg.traversal),
         aovs.H_AOVS: ",".join(cfg.aovs),
         aovs.H_SCENESEM_VERSION: __version__,
+        aovs.H_SUBDIVISION: plan.subdivision.describe(),
         **({aovs.H_MOTION_STEP: repr(float(cfg.motion_step))} if "motion" in cfg.aovs else {}),
     }
 
 
-def _headers(plan: RenderPlan, cfg: RenderJobConfig, t: float, objects, codes) -> dict:
+def _headers(plan: RenderPlan, cfg: RenderJobConfig, t: float, objects, codes, levels=None) -> dict:
     h: dict = {
         **provenance(plan, cfg),
         aovs.H_FRAME: repr(float(t)),  # a string: EXR attributes from Python are float32 at best
+        aovs.H_SUBDIVISION_LEVELS: levels_digest(levels or {}),
     }
     if plan.encoding is not None:
         m = plan.encoding.meta
@@ -106,12 +109,13 @@ def collision_warning(a: str, b: str) -> str:
 
 
 def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, objects, codes, collisions=None,
-                denoised=None, motion=None):
+                denoised=None, motion=None, levels=None):
     """Turn a RenderResult into the EXR parts of :mod:`semantics_cli.model.aovs`.
 
     ``denoised`` (h, w, 3) float32, when given, becomes the ``beauty_denoised`` part (alpha: the beauty's).
     ``motion`` (a :class:`semantics_cli.pipeline.motion.MotionArrays`), when given, adds the flow channels
     to the ``aux`` part, and its neighbour times and convention to the headers.
+    ``levels``: the frame's ``FrameScene.subdivision_levels`` (their digest goes into the header).
 
     ``collisions`` are the Cryptomatte ID collisions among ``objects``
     (:func:`crypto_collisions`, computed when None); they are named in the
@@ -122,7 +126,7 @@ def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, object
     from semantics_cli.io.exr import ExrPart
 
     want = set(cfg.aovs)
-    head = _headers(plan, cfg, t, objects, codes)
+    head = _headers(plan, cfg, t, objects, codes, levels)
     if motion is not None:
         head[aovs.H_FLOW_FWD_TIME] = aovs.FLOW_HELD if motion.fwd_time is None else repr(float(motion.fwd_time))
         head[aovs.H_FLOW_BWD_TIME] = aovs.FLOW_HELD if motion.bwd_time is None else repr(float(motion.bwd_time))

@@ -48,6 +48,7 @@ from semantics_cli.io.digest import file_sha256
 from semantics_cli.io.imagefile import set_threads
 from semantics_cli.model.frames import expand_pattern, outside_range_warning, parse_frames
 from semantics_cli.model.progress import Progress
+from semantics_cli.model.subdiv.levels import SubdivisionOptions, options_for_level
 from semantics_cli.model.warning_lines import summarize
 from semantics_cli.pipeline.cluster import ClusterConfig, RunCluster
 from semantics_cli.pipeline.decode import DecodeConfig, decode_frame_files
@@ -184,6 +185,7 @@ class RunFrameResult:
     worker: str | None = None
     error: str | None = None
     attempts: int = 1  # tasks run for this frame (1 + retries used)
+    subdivision_seconds: float = 0.0  # refining subdivision surfaces (part of render_seconds)
     #: warnings the worker's render session raised since its last frame (gathered into the run's, not per frame)
     warnings: list[str] = field(default_factory=list)
     skinning_seconds: float = 0.0  # of render_seconds: UsdSkel skinning while the frame was read
@@ -307,6 +309,7 @@ def frame_task(job: FrameJob, t: float) -> RunFrameResult:
         frame=t, status="kept" if res.skipped else "done", exr=str(res.path), json=str(json_path),
         verified=bool(verified), render_seconds=t1 - t0, decode_seconds=t2 - t1, task_seconds=t2 - t0,
         worker=f"{socket.gethostname()}:{os.getpid()}", warnings=session.new_warnings(),
+        subdivision_seconds=res.subdivision_seconds,
         skinning_seconds=res.skinning_seconds,
     )  # fmt: skip
 
@@ -421,6 +424,9 @@ def _encoding_matches(cfg: EncodeConfig) -> bool:
     if cfg.resolution and meta.resolution != tuple(cfg.resolution):
         return False
     if cfg.camera and meta.camera != cfg.camera:
+        return False
+    if SubdivisionOptions.of_record(meta.subdivision) != (options_for_level(cfg.subdivision_level)
+                                                          or SubdivisionOptions()):
         return False
     return meta.source_sha256 in (None, file_sha256(Path(cfg.scene)))
 
@@ -693,6 +699,7 @@ def _write_manifest(cfg: RunConfig, report: RunReport, paths: RunPaths) -> None:
         "cluster": {"scheduler": report.scheduler, "dashboard": report.dashboard, "tls": report.tls},
         "timings": {"encode_seconds": report.encode_seconds, "cluster_seconds": report.cluster_seconds,
                     "frames_seconds": report.frames_seconds, "wall_seconds": report.wall_seconds,
+                    "subdivision_seconds": sum(f.subdivision_seconds for f in report.frames),
                     "skinning_seconds_per_frame": _mean_skinning(report.frames)},
         "frames": [{k: v for k, v in asdict(f).items() if k != "warnings"} for f in report.frames],
         "notes": report.notes,

@@ -23,6 +23,7 @@ from semantics_cli.model.scene import APERTURE_UNIT, Camera, FrameScene
 from semantics_cli.render import kernels, vec
 from semantics_cli.render.accel import AcceleratorLike
 from semantics_cli.render.bsdf import KIND_GLASS, MaterialTable
+from semantics_cli.render.caustics import CausticPaths
 from semantics_cli.render.config import RenderConfig
 from semantics_cli.render.film import PixelFilter
 from semantics_cli.render.lights import LightTable
@@ -101,6 +102,8 @@ class FrameContext:
         if kernels.ACTIVE:
             t = self.table
             self.surface_rows = kernels.pack_surfaces(t.p0, t.e1, t.e2, t.ng, t.n0, t.dn1, t.dn2, t.offset)
+        #: light paths for caustics (``caustics.CausticPaths``), None when the frame does not trace them
+        self.caustics = CausticPaths.build(self)
 
     @property
     def warnings(self) -> tuple[str, ...]:
@@ -151,6 +154,8 @@ class PathState:
     cone_width, cone_spread : (n,) float32 or None
         The ray cone of the path's current ray (width at its origin in world units, spread in radians), which
         chooses texture mip levels (``render/shading.py``); kept only when the frame has textures.
+    lt_ratio : (n,) float64 or None
+        The caustic light paths' MIS ratio so far (``caustics.py``), kept only when the frame traces them.
     """
 
     slot: np.ndarray
@@ -162,6 +167,7 @@ class PathState:
     eta_scale: np.ndarray | None
     cone_width: np.ndarray | None = None
     cone_spread: np.ndarray | None = None
+    lt_ratio: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.slot.shape[0])

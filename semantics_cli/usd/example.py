@@ -60,6 +60,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdSemantics, UsdShade, Vt
 
+from semantics_cli.usd.example_subdiv import build_subdiv
 from semantics_cli.usd.example_writer import write_example
 
 #: Semantic taxonomy used for the part labels (``semantics:labels:class``).
@@ -615,4 +616,5 @@ EXAMPLES: dict[str, Callable[[str | Path], None]] = {
     "table": build_table,
     "table-orbit": lambda path: build_table(path, orbit=True),
     "dome": _build_dome,
+    "subdiv": build_subdiv,
 }
