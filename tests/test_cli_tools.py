@@ -209,6 +209,31 @@ def test_corpus_cli_on_stages_made_here(tmp_path):
     assert res.output.count(f"approximated: {shaped}") == 1
 
 
+def test_corpus_stages_differing_in_suffix_keep_their_own_outputs(tmp_path):
+    """``Box.usda`` beside ``Box.usdc`` (a ``.usda`` and the package or crate made of it: the texture tests ship
+    both) used to share one output folder, the second stage's encodings and renders replacing the first's."""
+    from pxr import Sdf
+
+    folder = tmp_path / "corpus"
+    folder.mkdir()
+    _stage(folder / "Box.usda", CAMERA + CUBE)
+    _stage(tmp_path / "sphere.usda", CAMERA + CUBE.replace("Cube", "Sphere").replace("double size = 1",
+                                                                                  "double radius = 0.5"))
+    Sdf.Layer.FindOrOpen(str(tmp_path / "sphere.usda")).Export(str(folder / "Box.usdc"))
+    out = tmp_path / "out"
+    res = CliRunner().invoke(cli, ["corpus", str(folder), "--out", str(out), "--spp", "1", "--resolution", "32x18"])
+    assert res.exit_code == 0, res.output
+    for suffix in ("usda", "usdc"):
+        work = out / f"Box_{suffix}"
+        for method in ("bbox", "edges", "exact", "visible"):
+            # each encoding sublayers its own stage, and its render and semantics sit beside it
+            layer = Sdf.Layer.FindOrOpen(str(work / f"{method}.usda"))
+            assert list(layer.subLayerPaths)[0].endswith(f"Box.{suffix}")
+            assert (work / f"{method}.0000.exr").is_file()
+            sem = json.loads((work / f"{method}.0000.json").read_text())
+            assert sem["verification"]["status"] == "verified"
+
+
 def test_corpus_cli_missing_folder_is_one_line(tmp_path):
     res = CliRunner().invoke(cli, ["corpus", str(tmp_path / "none"), "--out", str(tmp_path / "out")])
     text = one_line_error(res)

@@ -81,8 +81,23 @@ def _step(result: StageResult, name: str, fn):
     return value
 
 
-def run_stage(path: Path, out: Path, spp: int, resolution: tuple[int, int]) -> StageResult:
-    """Every step on one stage; ``approximated`` gathers the warnings of the steps that ran."""
+def work_folder(path: Path, out: Path, root: Path | None = None) -> Path:
+    """Where one stage's encodings, renders and semantics go: its path under ``root``, mirrored under ``out``.
+
+    The folder is named after the file with its suffix (``Box_usda``, ``Box_usdz``), so two stages that differ
+    only in their suffix (a ``.usda`` and the ``.usdz`` package made of it) or that share their last folders
+    never write into one folder. Without ``root``, the stage's last three path parts.
+    """
+    path = Path(path)
+    rel = path.relative_to(root) if root is not None else Path(*path.parts[-3:])
+    return Path(out) / rel.parent / rel.name.replace(".", "_")
+
+
+def run_stage(path: Path, out: Path, spp: int, resolution: tuple[int, int], root: Path | None = None) -> StageResult:
+    """Every step on one stage; ``approximated`` gathers the warnings of the steps that ran.
+
+    Its files go to :func:`work_folder` (``root``: the corpus folder the stage was found in).
+    """
     from semantics_cli.usd.stage import StageScene
 
     res = StageResult(str(path))
@@ -91,13 +106,13 @@ def run_stage(path: Path, out: Path, spp: int, resolution: tuple[int, int]) -> S
         return res
     raised = list(info.warnings)
     try:
-        _run_steps(res, path, out, spp, resolution, info, raised)
+        _run_steps(res, path, work_folder(path, out, root), spp, resolution, info, raised)
     finally:
         res.approximated = summarize(raised)
     return res
 
 
-def _run_steps(res: StageResult, path: Path, out: Path, spp: int, resolution: tuple[int, int], info,
+def _run_steps(res: StageResult, path: Path, work: Path, spp: int, resolution: tuple[int, int], info,
                raised: list[str]) -> None:
     """Encode (every method), render and decode one stage into ``res``; their warnings go to ``raised``."""
     from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence
@@ -110,8 +125,6 @@ def _run_steps(res: StageResult, path: Path, out: Path, spp: int, resolution: tu
     camera = None if info.cameras else "auto"
     if len(info.cameras) > 1:
         camera = info.cameras[0].path
-    tag = "_".join(path.with_suffix("").parts[-3:])
-    work = out / tag
     frames = f"{info.start_time:g}"
     encoded = {}
     for method in METHODS:
@@ -178,7 +191,7 @@ def run_corpus(root: Path, out: Path, spp: int = 2, resolution: tuple[int, int] 
         progress(0, total=len(stages))
     results = []
     for path in stages:
-        results.append(run_stage(path, out, spp, resolution))
+        results.append(run_stage(path, out, spp, resolution, root))
         if progress:
             progress(1, info=str(path.relative_to(root)))
     write_report(results, out, root)
