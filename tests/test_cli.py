@@ -99,6 +99,27 @@ def test_frames_outside_the_stage_range_warn_once(runner, tmp_path):
     assert res.exit_code == 0 and "outside the stage's" not in res.stderr
 
 
+def test_a_reversed_stage_range_is_named_reversed_not_outside(runner, tmp_path):
+    """A stage whose endTimeCode precedes its startTimeCode (the USD-WG foundation's start_end_timeCodes_swapped):
+    its start frame used to be reported as lying outside the range 100..0."""
+    from pxr import Usd, UsdGeom
+
+    path = tmp_path / "swapped.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetStartTimeCode(100)
+    stage.SetEndTimeCode(0)
+    UsdGeom.Cube.Define(stage, "/World/Box")
+    UsdGeom.Camera.Define(stage, "/World/Cam").AddTranslateOp().Set((0.0, 0.0, 6.0))
+    stage.GetRootLayer().Save()
+    reopened = Usd.Stage.Open(str(path))
+    assert (reopened.GetStartTimeCode(), reopened.GetEndTimeCode()) == (100.0, 0.0)  # USD keeps them as authored
+    res = runner.invoke(cli, ["encode", str(path), "-o", str(tmp_path / "e.usda"), "--frames", "100",
+                              "--resolution", "32x18"])
+    assert res.exit_code == 0, res.output
+    warns = [ln for ln in res.stderr.splitlines() if "--frames 100" in ln]
+    assert len(warns) == 1 and "time range 100..0 is reversed" in warns[0] and "outside" not in warns[0]
+
+
 # ------------------------------------------------------------------ the options and commands added with motion, memory
 @pytest.mark.parametrize("command", ["render", "run"])
 @pytest.mark.parametrize("step", ["0", "-1", "nan", "inf", "one"])

@@ -133,8 +133,9 @@ def outside_range_warning(spec: str | None, times: list[float], authored: tuple[
 
     USD holds the first and last authored values outside the range, so such
     frames are legal (they repeat the ends of the animation) but nearly always a
-    typo (``500-600`` on a ``1..120`` stage). ``encode``, ``render`` and ``run``
-    all call this.
+    typo (``500-600`` on a ``1..120`` stage). A reversed range (``endTimeCode``
+    before ``startTimeCode``) holds no frame: any ``--frames`` gets a warning that
+    names the range reversed. ``encode``, ``render`` and ``run`` all call this.
 
     Parameters
     ----------
@@ -149,6 +150,11 @@ def outside_range_warning(spec: str | None, times: list[float], authored: tuple[
     if spec is None or authored is None:
         return None
     start, end = authored
+    if end < start:  # e.g. startTimeCode = 100, endTimeCode = 0: no frame is "outside" a range that holds none
+        return (
+            f"--frames {spec}: the stage's time range {start:g}..{end:g} is reversed (endTimeCode before "
+            f"startTimeCode), so it holds no frame; the {len(times)} frame(s) asked for are read as given"
+        )
     eps = 1e-9 * max(1.0, abs(start), abs(end))
     outside = [t for t in times if t < start - eps or t > end + eps]
     if not outside:
