@@ -163,3 +163,34 @@ def test_mtlx_usdpreviewsurface_and_usduvtexture_nodes(tmp_path):
     expected = pixel_average(lambda x, y: expected_lookup(TEXELS, x, y, ("clamp", "clamp"), decode=False)[..., :3])
     err = np.abs(albedo - expected)
     assert err.max() < 5e-3 and np.median(err) < 3e-4, (err.max(), np.median(err))
+
+
+def test_a_referenced_mtlx_document_is_named_once_per_prim_not_as_usd_noise(tmp_path, monkeypatch):
+    """The usd-core wheel has no usdMtlx plugin: a reference to a ``.mtlx`` document does not compose (the USD-WG
+    TextureCoordinateTestMaterialX stage). USD's error carried the address of each stage opened, so the corpus
+    listed it six times; it is now one line naming the prim, the document and what is missing."""
+    from pxr import Usd, UsdGeom
+
+    from semantics_cli.usd.stage import StageScene
+
+    (tmp_path / "looks.mtlx").write_text('<?xml version="1.0"?>\n<materialx version="1.38">\n</materialx>\n')
+    path = tmp_path / "scene.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.DefinePrim("/Looks", "Scope").GetReferences().AddReference("./looks.mtlx", "/MaterialX/Materials")
+    stage.DefinePrim("/Set").GetPayloads().AddPayload("./missing_set.usda")
+    cube = UsdGeom.Cube.Define(stage, "/World/Box")
+    UsdShade.MaterialBindingAPI.Apply(cube.GetPrim()).GetDirectBindingRel().SetTargets(["/Looks/Materials/M"])
+    UsdGeom.Camera.Define(stage, "/World/Cam").AddTranslateOp().Set((0.0, 0.0, 6.0))
+    stage.GetRootLayer().Save()
+    monkeypatch.chdir(tmp_path)
+    seen = []
+    for opened in (path, "scene.usda"):  # USD's error names the layer as opened: absolute, then relative
+        warnings = StageScene.open(opened).warnings
+        mtlx = [w for w in warnings if "looks.mtlx" in w]
+        assert len(mtlx) == 1 and mtlx[0].startswith(f"/Looks: its reference {tmp_path / 'looks.mtlx'} is a "
+                                                    "MaterialX document, which usd-core cannot read")
+        assert "displayColor" in mtlx[0] and "0x" not in mtlx[0]
+        missing = [w for w in warnings if "missing_set.usda" in w]
+        assert len(missing) == 1 and missing[0].startswith("/Set: its payload ") and "cannot be opened" in missing[0]
+        seen.append(mtlx + missing)
+    assert seen[0] == seen[1]  # the same words from every open of the stage

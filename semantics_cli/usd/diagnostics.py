@@ -16,7 +16,7 @@ from pxr import Tf  # the package __init__ registered our plugin first
 
 from semantics_cli.errors import SceneError
 
-__all__ = ["diagnostic_lines", "tf_error_message", "trap", "usd_errors"]
+__all__ = ["diagnostic_lines", "tf_error_message", "trap", "unreadable_arc_line", "usd_errors"]
 
 
 class _NoTrap:
@@ -43,11 +43,52 @@ def trap():
     return Tf.DiagnosticTrap() if hasattr(Tf, "DiagnosticTrap") else _NoTrap()
 
 
+# composition errors end in the stage being opened and its address: the same error differs in every open
+_STAGE_CONTEXT = re.compile(r"\s*\(instantiating stage on stage @[^@]*@ <0x[0-9a-fA-F]+>\)")
+_UNREADABLE_ARC = re.compile(
+    r"^In <(?P<prim>[^>]+)>: Could not open asset @(?P<asset>[^@]+)@ for (?P<arc>reference|payload) introduced by "
+    r"@[^@]*@<[^>]*>(?P<format> -- Cannot determine file format for @[^@]*@)?\.?$"
+)
+
+
 def diagnostic_lines(caught) -> list[str]:
-    """Messages of the warnings and errors a Tf.DiagnosticTrap caught, then clear it."""
+    """Messages of the warnings and errors a Tf.DiagnosticTrap caught, then clear it.
+
+    Each is one line prefixed ``usd:``, without the address of the stage being
+    opened (so one error seen by every open of a stage is one warning). A
+    reference or payload that cannot be opened becomes scenesem's own line naming
+    the prim, the asset and what is missing (:func:`unreadable_arc_line`).
+    """
     lines = [" ".join(d.commentary.split()) for d in list(caught.GetErrors()) + list(caught.GetWarnings())]
     caught.Clear()
-    return [f"usd: {line}" for line in lines if line]
+    out = []
+    for line in lines:  # a few diagnostics per stage
+        line = _STAGE_CONTEXT.sub("", line).strip()
+        if line:
+            out.append(unreadable_arc_line(line) or f"usd: {line}")
+    return out
+
+
+def unreadable_arc_line(commentary: str) -> str | None:
+    """``/Prim: its reference X ...`` for USD's "Could not open asset" composition error, else None.
+
+    The usd-core wheel has no usdMtlx plugin, so a reference to a ``.mtlx``
+    document (how MaterialX libraries are often brought in) does not compose:
+    the materials it defines are missing and the gprims bound to them show their
+    displayColor. The line names that, and likewise an asset in another format
+    no plugin reads, or one that cannot be opened at all.
+    """
+    m = _UNREADABLE_ARC.match(commentary)
+    if m is None:
+        return None
+    prim, asset, arc = m["prim"], m["asset"], m["arc"]
+    suffix = asset.rsplit(".", 1)[-1].lower() if "." in asset.rsplit("/", 1)[-1] else ""
+    if m["format"] and suffix == "mtlx":
+        return (f"{prim}: its {arc} {asset} is a MaterialX document, which usd-core cannot read (its wheel has no "
+                "usdMtlx plugin): the materials defined there are missing, gprims bound to them show their displayColor")
+    if m["format"]:
+        return f"{prim}: its {arc} {asset} is in a file format no USD plugin here reads (.{suffix}): what it defines is missing"
+    return f"{prim}: its {arc} {asset} cannot be opened (missing or unreadable): what it defines is missing"
 
 
 def tf_error_message(exc: Exception) -> str:
