@@ -25,16 +25,8 @@ import numpy as np
 
 from semantics_cli.errors import DecodeError, ImageError
 from semantics_cli.io import cryptomatte
-from semantics_cli.io.exr import (
-    AttributeValue,
-    ExrPart,
-    ExrPartHeader,
-    cryptomatte_keys,
-    open_exr,
-    part_headers,
-    part_pixels,
-    read_exr_header,
-)
+from semantics_cli.io.exr_part import AttributeValue, ExrPart, ExrPartHeader, cryptomatte_keys
+from semantics_cli.io.exr_read import open_exr, part_headers, part_pixels, read_exr_header
 from semantics_cli.io.imagefile import foreign_input_errors
 from semantics_cli.model.aovs import CRYPTO_RANKS
 
