@@ -35,6 +35,35 @@ def test_every_subcommand_has_help_with_examples(runner, command):
     assert "Examples:" in res.output and f"scenesem {command}" in res.output
 
 
+def _help_examples(command: str) -> list[list[str]]:
+    """The example command lines of one command's --help, split like a shell (continuations joined)."""
+    import shlex
+
+    text = CliRunner().invoke(cli, [*command.split(), "--help"]).output
+    block = text.split("Examples:")[1].split("Options:")[0].replace("\\\n", " ")
+    return [shlex.split(line.split("  #")[0]) for line in block.splitlines() if line.strip().startswith("scenesem ")]
+
+
+@pytest.mark.parametrize("command", [c for c in COMMANDS if c != "export"] + ["export coco", "export flow"])
+def test_help_examples_name_options_and_bundled_prims_that_exist(command):
+    """Each example's options are options of the command it runs, and a prim of the bundled table it names is
+    in data/table.usda (``show --prim /Table/Rings/Outer`` named a prim the table does not have)."""
+    import click
+    from pxr import Usd
+
+    table = Usd.Stage.Open(str(TABLE))
+    for args in _help_examples(command):
+        cmd, rest = cli, args[1:]
+        while isinstance(cmd, click.Group):
+            cmd, rest = cmd.commands[rest[0]], rest[1:]
+        known = {o for p in cmd.params for o in (*p.opts, *p.secondary_opts)} | {"--help", "-h"}
+        for token in rest:
+            if token.startswith("-") and not token.lstrip("-").replace(".", "").isdigit():
+                assert token.split("=")[0] in known, (args, token)
+            if token.startswith("/Table/"):
+                assert table.GetPrimAtPath(token).IsValid(), (args, token)
+
+
 def _one_line_error(res):
     lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
     assert res.exit_code == 1, res.output

@@ -22,7 +22,7 @@ def show(frame, output, prim):
     \b
     Examples:
       scenesem show out/renders/table.0001.exr -o out/table.0001.png
-      scenesem show out/renders/table.0001.exr -o sheet.png --prim /Table/Rings/Outer
+      scenesem show out/renders/table.0001.exr -o sheet.png --prim /Table/OuterTable/OuterRing
     """
     from semantics_cli.pipeline.sheet import write_sheet
 
