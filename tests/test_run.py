@@ -322,13 +322,13 @@ def test_run_without_the_mask_aov_is_refused_before_any_work(tmp_path):
 
 
 def test_warm_up_imports_the_task_code_on_local_workers_only():
-    from semantics_cli.pipeline import run
+    from semantics_cli.pipeline import run_tasks
 
     class Remote:  # an existing cluster: its workers import on their first frame
         cluster = None
         client = None
 
-    assert run._warm_up_workers(Remote()) == []
+    assert run_tasks.warm_up_workers(Remote()) == []
     code = ("import sys; from semantics_cli.pipeline.run import warm_up; "
             "before = 'semantics_cli.usd.stage' in sys.modules; warm_up(); "
             "print(before, all(m in sys.modules for m in ('semantics_cli.usd.stage', 'semantics_cli.render.accel_embree',"
