@@ -177,7 +177,9 @@ def test_run_through_a_tls_cluster_verifies(tls_cluster, tmp_path):
     assert rep.exit_code == 0, [fr.error for fr in rep.frames]
     assert rep.tls and rep.scheduler == tls_cluster.address
     assert [fr.status for fr in rep.frames] == ["done"] * 3 and all(fr.verified for fr in rep.frames)
-    assert len(rep.warnings) == 1 and "time range 1..120" in rep.warnings[0] and "(121)" in rep.warnings[0]
+    ranges = [w for w in rep.warnings if "time range 1..120" in w]
+    assert len(ranges) == 1 and "(121)" in ranges[0]  # said once; the table's glass opacity line beside it
+    assert len(rep.warnings) == 2 and any("smooth clear glass" in w for w in rep.warnings)
 
 
 def test_cli_takes_tls_from_dask_environment(tls_cluster, tmp_path):
