@@ -46,12 +46,11 @@ lint: venv
 bench: venv
 	$(SCENESEM) bench --out bench-out
 
-# the same frame rendered by Mitsuba 3 and Blender Cycles beside scenesem (downloads: opt-in). mitsuba goes
-# into the venv (its llvm_ad_rgb variant is compared too when an LLVM >= 19 library is found: Debian
-# apt-get install libllvm19); bpy (Python 3.11 only, pins numpy < 2) into its own $(BPY_VENV), run as a child process
+# the same frame rendered by Mitsuba 3 and Blender Cycles beside scenesem (bpy's download: opt-in). mitsuba is in
+# the venv already (the dev extra; its llvm_ad_rgb variant is compared too when an LLVM >= 19 library is found:
+# Debian apt-get install libllvm19); bpy (Python 3.11 only, pins numpy < 2) into its own $(BPY_VENV), run as a child process
 BPY_VENV := .venv-bpy
 bench-peers: venv
-	$(PY) -m pip install --quiet 'mitsuba>=3.5'
 	test -x $(BPY_VENV)/bin/python || $(PYTHON) -m venv $(BPY_VENV)
 	$(BPY_VENV)/bin/python -m pip install --quiet 'bpy==5.0.1' || echo "bpy not installable here: Cycles left out"
 	SCENESEM_BPY_PYTHON=$(abspath $(BPY_VENV))/bin/python $(SCENESEM) bench --out bench-out/peers-run --section peers --section subdivision-peer --peers --reference-cache bench-out/peer-references

@@ -1,8 +1,9 @@
 """Other programs read the EXRs scenesem writes itself as they read OpenImageIO's: Mitsuba 3 and Blender.
 
-Both are opt-in (``make bench-peers`` installs Mitsuba into the venv and Blender's ``bpy`` into ``.venv-bpy``;
-``SCENESEM_BPY_PYTHON`` names another Python with bpy); without them these tests are skipped. The OpenEXR
-package's reading is tested in ``test_exr_chunks.py``.
+Mitsuba is a dev dependency (``make`` installs it: its scalar variant reads EXRs with no LLVM library), so its
+test always runs. Blender's ``bpy`` stays opt-in: a wheel for CPython 3.11 only, pinning numpy < 2, so it lives in
+a venv of its own (``make bench-peers`` makes ``.venv-bpy``; ``SCENESEM_BPY_PYTHON`` names another Python with
+bpy), and its test is skipped without one. The OpenEXR package's reading is tested in ``test_exr_chunks.py``.
 """
 
 from __future__ import annotations
@@ -39,8 +40,9 @@ def frame_files(tmp_path: Path) -> dict[str, Path]:
 
 
 def test_mitsuba_reads_the_same_arrays(tmp_path):
-    mi = pytest.importorskip("mitsuba")
-    mi.set_variant("scalar_rgb")
+    import mitsuba as mi  # a dev dependency: not skipped
+
+    mi.set_variant("scalar_rgb")  # the CPU variant every wheel has, without LLVM
     files = frame_files(tmp_path)
     for kind in ("both", "mask"):
         ref = np.array(mi.Bitmap(str(files[f"{kind}-openimageio"])))
