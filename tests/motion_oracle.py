@@ -184,10 +184,20 @@ def oracle_project(points, vp, width=WIDTH, height=HEIGHT):
     return np.stack([px, py], axis=1), w > 0
 
 
-def oracle_cast(corners, vp, width=WIDTH, height=HEIGHT):
-    """Brute-force pixel-centre hits: (h*w,) triangle index (-1: none) and barycentrics u, v."""
+def oracle_cast(corners, vp, width=WIDTH, height=HEIGHT, chunk=1 << 22):
+    """Brute-force pixel-centre hits: (h*w,) triangle index (-1: none) and barycentrics u, v.
+
+    Pixels are cast in blocks of about ``chunk`` (pixel, triangle) pairs, so a few thousand triangles stay
+    within a few hundred MB."""
     ys, xs = np.divmod(np.arange(width * height), width)
     ndc = np.stack([(xs + 0.5) * 2.0 / width - 1.0, 1.0 - (ys + 0.5) * 2.0 / height], axis=1)
+    step = max(1, chunk // max(1, len(corners)))
+    parts = [_cast_block(corners, ndc[i:i + step], vp) for i in range(0, len(ndc), step)]  # loop over blocks
+    return tuple(np.concatenate(p) for p in zip(*parts, strict=True))
+
+
+def _cast_block(corners, ndc, vp):
+    """:func:`oracle_cast` for the pixel centres ``ndc`` (n, 2)."""
     inv = np.linalg.inv(vp)
 
     def unproject(z):

@@ -358,3 +358,87 @@ def test_varying_topology_is_marked_not_guessed(tmp_path):
     assert (ch["flow_fwd.occluded"][blob_px] == 1).all()
     assert np.median(ch["flow_fwd.X"][box_px]) > 0.5 and np.mean(ch["flow_fwd.occluded"][box_px] == 0) > 0.9
     assert sum("/Blob changes its triangle count" in w for w in report.warnings) == 1, report.warnings
+
+
+def _torus_cage(nu, nv, major, minor, twist):
+    """(nu*nv, 3) points of a torus cage (nu around the ring, nv around the tube, the tube's section turned
+    by ``twist`` radians along the ring) and its quads: every vertex has four faces, so the cage is regular."""
+    u = 2 * np.pi * np.arange(nu)[:, None] / nu
+    v = 2 * np.pi * np.arange(nv)[None, :] / nv + twist * np.arange(nu)[:, None] / nu
+    r = major + minor * np.cos(v)
+    pts = np.stack([r * np.cos(u), minor * np.sin(v) * np.ones_like(u), r * np.sin(u)], axis=-1).reshape(-1, 3)
+    quads = [(i * nv + j, i * nv + (j + 1) % nv, ((i + 1) % nu) * nv + (j + 1) % nv, ((i + 1) % nu) * nv + j)
+             for i in range(nu) for j in range(nv)]
+    return pts, quads
+
+
+def _bspline_limit(cage, nu, nv, level):
+    """The Catmull-Clark limit surface at the level-``level`` vertices of a regular closed quad cage, in closed form.
+
+    Where every vertex has four faces the limit surface is the uniform bicubic B-spline of the control points
+    (periodic here), so the limit point of parameter (s, t) (control point (i, j) at (i, j)) is
+    sum_ij N(s - i) N(t - j) P_ij with the centred cubic B-spline N. Level L has a vertex at every 2^-L of a
+    parameter: (2^L nu) x (2^L nv) points, and each cage quad becomes 4^L.
+    """
+    def basis(x):
+        a = np.abs(x)
+        return np.where(a < 1, (4 - 6 * a**2 + 3 * a**3) / 6, np.where(a < 2, (2 - a) ** 3 / 6, 0.0))
+
+    k = 2**level
+    grid = cage.reshape(nu, nv, 3)
+    wi = basis(np.arange(k * nu)[:, None] / k - np.arange(-2, nu + 2)[None, :])  # (k nu, nu + 4): wrapped
+    wj = basis(np.arange(k * nv)[:, None] / k - np.arange(-2, nv + 2)[None, :])
+    ctrl = grid[np.arange(-2, nu + 2) % nu][:, np.arange(-2, nv + 2) % nv]  # (nu + 4, nv + 4, 3)
+    limit = np.einsum("ai,bj,ijk->abk", wi, wj, ctrl).reshape(-1, 3)
+    _, quads = _torus_cage(k * nu, k * nv, 1.0, 0.5, 0.0)  # the same grid's quads
+    return limit, quads
+
+
+def test_subdivided_motion_matches_the_oracle_of_the_closed_form_limit(tmp_path):
+    """A Catmull-Clark torus whose cage points are time-sampled (it swells and twists) on a turning xform: the
+    flow rendered at subdivision level 2 against the oracle run on a copy whose mesh is the closed-form limit
+    surface at the level-2 vertices (the uniform bicubic B-spline of the cage: every cage vertex is regular),
+    so the oracle reads the refined points through the USD API and knows nothing of scenesem's refinement
+    (each refined quad it splits on its own diagonal: at level 2 the choice is well inside the tolerance)."""
+    from pxr import Gf, UsdGeom
+
+    nu, nv = 8, 6
+    src, limit_path = tmp_path / "torus.usda", tmp_path / "torus.limit.usda"
+    stages = {}
+    for path, limit in ((src, False), (limit_path, True)):
+        stage = Usd.Stage.CreateNew(str(path))
+        stage.SetStartTimeCode(1)
+        stage.SetEndTimeCode(3)
+        mesh = UsdGeom.Mesh.Define(stage, "/Torus")
+        rot = mesh.AddRotateXYZOp()
+        for t in (1, 2, 3):
+            rot.Set(Gf.Vec3f(55 + 4 * t, 12 * t, 0), t)
+            cage, quads = _torus_cage(nu, nv, 1.5 + 0.08 * t, 0.55 + 0.05 * t, 0.5 * t)
+            points, faces = _bspline_limit(cage, nu, nv, 2) if limit else (cage, quads)
+            mesh.GetPointsAttr().Set([tuple(map(float, p)) for p in points], t) if mesh.GetPointsAttr() \
+                else mesh.CreatePointsAttr().Set([tuple(map(float, p)) for p in points], t)
+        mesh.CreateFaceVertexCountsAttr([4] * len(faces))
+        mesh.CreateFaceVertexIndicesAttr([i for q in faces for i in q])
+        mesh.CreateSubdivisionSchemeAttr("none" if limit else "catmullClark")
+        cam = UsdGeom.Camera.Define(stage, "/Cam")
+        cam.AddTranslateOp().Set(Gf.Vec3d(0.0, 0.0, 7.0))
+        cam.CreateFocalLengthAttr(30.0)
+        cam.CreateHorizontalApertureAttr(36.0)
+        cam.CreateVerticalApertureAttr(24.0)  # 36 / 24 = 96 / 64: no conform
+        cam.CreateClippingRangeAttr(Gf.Vec2f(0.1, 100.0))
+        stage.GetRootLayer().Save()
+        stages[limit] = stage
+    cfg = RenderJobConfig(scene=src, output=str(tmp_path / "r.####.exr"), frames="2", spp=1, resolution=(WIDTH, HEIGHT),
+                          camera="/Cam", aovs=("id", "depth", "motion"), workers=1, subdivision_level=2)
+    render_sequence(cfg)
+    ch, names, _ = _channels(tmp_path / "r.0002.exr")
+    oracle = Usd.Stage.Open(str(limit_path))
+    fwd, inner = _check_against_oracle(ch["flow_fwd.X"], ch["flow_fwd.Y"], names, oracle, 2, 3)
+    _check_against_oracle(ch["flow_bwd.X"], ch["flow_bwd.Y"], names, oracle, 2, 1)
+    torus = inner & (names == "/Torus")
+    assert np.count_nonzero(torus) >= 500 and np.median(np.linalg.norm(fwd[torus], axis=1)) > 0.5  # it moves
+    # the cage itself is not what was rendered: its flow misses the closed form on many pixels
+    cage_flow, cage_names = oracle_flow(stages[False], 2, 3)
+    both = torus & (cage_names == "/Torus")
+    off = np.linalg.norm(cage_flow[both] - fwd[both], axis=1) > 0.05 + 0.01 * np.linalg.norm(fwd[both], axis=1)
+    assert np.mean(off) > 0.5  # 94 %
