@@ -42,7 +42,7 @@ import contextlib
 import os
 import time as _time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from semantics_cli.errors import ScenesemError
@@ -55,7 +55,7 @@ from semantics_cli.pipeline.cluster import ClusterConfig, RunCluster
 from semantics_cli.pipeline.decode import DecodeConfig
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
 from semantics_cli.pipeline.render import RenderJobConfig
-from semantics_cli.pipeline.run_manifest import write_index, write_manifest
+from semantics_cli.pipeline.run_manifest import RunReport, write_index, write_manifest
 from semantics_cli.pipeline.run_outdir import (
     LOCK_NAME,
     OutDirLock,
@@ -162,32 +162,6 @@ class RunConfig:
             batch=batch,
             max_memory=max_memory,
         )
-
-
-@dataclass
-class RunReport:
-    out_dir: Path
-    frames: list[RunFrameResult] = field(default_factory=list)
-    encode_seconds: float = 0.0
-    cluster_seconds: float = 0.0  # starting (or connecting to) the cluster
-    frames_seconds: float = 0.0  # first submit to last result
-    wall_seconds: float = 0.0
-    workers: int = 0
-    scheduler: str | None = None  # the scheduler's address
-    dashboard: str | None = None  # the local cluster's dashboard link, when asked for
-    tls: bool = False
-    notes: list[str] = field(default_factory=list)
-    #: the warning lines shown on the console, in order (lines many prims share folded: ``model.warning_lines``)
-    warnings: list[str] = field(default_factory=list)
-    #: the memory estimates and limits: ``encode`` (this process) and ``task`` (per worker)
-    memory: dict | None = None
-    #: every distinct warning raised, unfolded (encode, the workers' renders, the cluster)
-    warning_details: list[str] = field(default_factory=list)
-
-    @property
-    def exit_code(self) -> int:
-        ok = all(f.status in ("done", "kept") and f.verified for f in self.frames)
-        return 0 if ok and self.frames else 1
 
 
 def _encode_if_needed(cfg: RunConfig, notes: list[str], warnings: list[str]) -> float:
@@ -362,7 +336,7 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None, announce: Ann
         finally:
             closing.join()
         report.wall_seconds = _time.perf_counter() - t_wall
-        write_manifest(cfg, report, paths)
+        write_manifest(Path(cfg.scene), asdict(cfg), report, paths)
     return report
 
 

@@ -1,5 +1,8 @@
-"""What a run leaves beside its frames: the sequence index and the manifest ``run.json``.
+"""What a run returns and leaves beside its frames: :class:`RunReport`, the sequence index and ``run.json``.
 
+:class:`RunReport` is what :func:`~semantics_cli.pipeline.run.run_pipeline`
+returns: every frame's :class:`~semantics_cli.pipeline.run_tasks.RunFrameResult`,
+the timings, the cluster, the notes and warnings, the memory estimates.
 :func:`write_index` writes ``semantics/index.jsonl`` (one line per frame: status,
 files, verified, error); :func:`write_manifest` writes ``run.json``: the inputs
 with their hashes, every option, the installed versions, the cluster, the
@@ -12,20 +15,45 @@ from __future__ import annotations
 
 import json
 import platform
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from semantics_cli import __version__
 from semantics_cli.io.atomic import write_text
 from semantics_cli.io.digest import file_sha256
+from semantics_cli.pipeline.run_outdir import RunPaths
+from semantics_cli.pipeline.run_tasks import RunFrameResult
 
-if TYPE_CHECKING:
-    from semantics_cli.pipeline.run import RunConfig, RunReport
-    from semantics_cli.pipeline.run_outdir import RunPaths
-    from semantics_cli.pipeline.run_tasks import RunFrameResult
+__all__ = ["RunReport", "versions", "write_index", "write_manifest"]
 
-__all__ = ["versions", "write_index", "write_manifest"]
+
+@dataclass
+class RunReport:
+    """What :func:`~semantics_cli.pipeline.run.run_pipeline` returns; ``exit_code`` 0 when every frame verified."""
+
+    out_dir: Path
+    frames: list[RunFrameResult] = field(default_factory=list)
+    encode_seconds: float = 0.0
+    cluster_seconds: float = 0.0  # starting (or connecting to) the cluster
+    frames_seconds: float = 0.0  # first submit to last result
+    wall_seconds: float = 0.0
+    workers: int = 0
+    scheduler: str | None = None  # the scheduler's address
+    dashboard: str | None = None  # the local cluster's dashboard link, when asked for
+    tls: bool = False
+    notes: list[str] = field(default_factory=list)
+    #: the warning lines shown on the console, in order (lines many prims share folded: ``model.warning_lines``)
+    warnings: list[str] = field(default_factory=list)
+    #: the memory estimates and limits: ``encode`` (this process) and ``task`` (per worker)
+    memory: dict | None = None
+    #: every distinct warning raised, unfolded (encode, the workers' renders, the cluster)
+    warning_details: list[str] = field(default_factory=list)
+
+    @property
+    def exit_code(self) -> int:
+        ok = all(f.status in ("done", "kept") and f.verified for f in self.frames)
+        return 0 if ok and self.frames else 1
+
 
 def versions() -> dict:
     """Installed versions of scenesem's dependencies (package metadata, nothing imported)."""
@@ -61,9 +89,10 @@ def _mean_skinning(frames: list[RunFrameResult]) -> float:
     return float(sum(done) / len(done)) if done else 0.0
 
 
-def write_manifest(cfg: RunConfig, report: RunReport, paths: RunPaths) -> None:
-    scene = Path(cfg.scene)
-    options = _plain(asdict(cfg))
+def write_manifest(scene: Path, options: dict, report: RunReport, paths: RunPaths) -> None:
+    """``run.json`` of a run of ``scene`` with ``options`` (the RunConfig as a dict: ``dataclasses.asdict``)."""
+    scene = Path(scene)
+    options = _plain(options)
     manifest = {
         "schema": "scenesem.run/1",
         "inputs": {"scene": {"path": str(scene.resolve()), "sha256": file_sha256(scene)}},
