@@ -32,7 +32,7 @@ This module is the run itself (:class:`RunConfig`, :func:`run_pipeline`, the
 encode it reuses or redoes, the memory check before anything starts); its parts
 live beside it and are handed on from here: OUT_DIR's paths, lock and stale
 temporaries in :mod:`~semantics_cli.pipeline.run_outdir`, the Dask tasks and
-their retries in :mod:`~semantics_cli.pipeline.run_tasks`, the index and
+their retries in :mod:`~semantics_cli.pipeline.run_tasks`, the report, the index and
 ``run.json`` in :mod:`~semantics_cli.pipeline.run_manifest`.
 """
 
