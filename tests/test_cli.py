@@ -194,3 +194,13 @@ def test_export_flow_refuses_sources_without_motion_in_one_line_writing_nothing(
     _one_line_error(res)
     assert "motion AOV" in res.output and "--aovs ...,motion" in res.output
     assert not (tmp_path / "f").exists()
+
+
+@pytest.mark.parametrize("kinds", ["mask,id,bogus", ",", "beauty,Motion"])
+def test_an_unknown_or_empty_aov_list_is_a_usage_error_before_any_work(runner, tmp_path, kinds):
+    """`run --aovs mask,id,bogus` used to encode, start a cluster and fail every frame with exit 1."""
+    for command, out in (("render", "r.####.exr"), ("run", "run")):
+        res = runner.invoke(cli, [command, str(TABLE), "-o", str(tmp_path / out), "--aovs", kinds, "--frames", "1"])
+        assert res.exit_code == 2 and "--aovs" in res.output and "Traceback" not in res.output, res.output
+    assert not any(tmp_path.iterdir())
+

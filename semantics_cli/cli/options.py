@@ -156,8 +156,14 @@ def check_motion_step(ctx, param, value):
 
 
 def parse_aovs(ctx, param, value):
-    """``--aovs``: a comma-separated list of AOV kinds, as a tuple."""
-    return tuple(a.strip() for a in value.split(",") if a.strip())
+    """``--aovs``: a comma-separated list of AOV kinds, as a tuple; an unknown or empty list is a usage error."""
+    kinds = tuple(a.strip() for a in value.split(",") if a.strip())
+    unknown = [k for k in kinds if k not in AOV_KINDS]
+    if unknown:  # a usage error before anything is opened, encoded or started (not one failure per frame)
+        raise click.BadParameter(f"unknown AOV(s) {', '.join(dict.fromkeys(unknown))}; choose from {', '.join(AOV_KINDS)}")
+    if not kinds:
+        raise click.BadParameter(f"no AOV given; choose from {', '.join(AOV_KINDS)}")
+    return tuple(dict.fromkeys(kinds))
 
 
 def _stack(*decorators):
