@@ -204,3 +204,14 @@ def test_an_unknown_or_empty_aov_list_is_a_usage_error_before_any_work(runner, t
         assert res.exit_code == 2 and "--aovs" in res.output and "Traceback" not in res.output, res.output
     assert not any(tmp_path.iterdir())
 
+
+def test_a_binary_file_given_as_a_semantics_source_is_named_as_such(runner, tmp_path):
+    """An EXR where its JSON is meant: one line saying what to give, not a UTF-8 codec message."""
+    render = tmp_path / "r.0001.exr"
+    render.write_bytes(b"\x76\x2f\x31\x01\x02\x00\x00\x00\xef\xbf\xff" * 16)
+    for args in (["export", "flow", str(render)], ["export", "flow", str(tmp_path / "r.####.exr")],
+                 ["export", "coco", str(render)]):
+        res = runner.invoke(cli, [*args, "-o", str(tmp_path / "out")])
+        _one_line_error(res)
+        assert "not a semantics JSON" in res.output and "codec" not in res.output, res.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.0001.exr"]

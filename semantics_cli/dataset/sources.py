@@ -149,8 +149,11 @@ def read_semantics(path: Path) -> dict:
         text = Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
         raise DatasetError(f"{path}: no such semantics JSON") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DatasetError(f"{path}: cannot read ({exc})") from None
+    except UnicodeDecodeError:  # e.g. a render given where its JSON is meant
+        raise DatasetError(f"{path}: not a semantics JSON (not UTF-8 text); give a run folder, an index, "
+                           "a JSON pattern such as 'semantics/name.####.json' or one semantics JSON") from None
+    except OSError as exc:
+        raise DatasetError(f"{path}: cannot read ({exc.strerror or exc})") from None
     try:
         doc = json.loads(text)
     except ValueError:
