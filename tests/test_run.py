@@ -321,6 +321,22 @@ def test_run_without_the_mask_aov_is_refused_before_any_work(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+def test_a_run_that_stops_before_writing_anything_leaves_no_folder(tmp_path):
+    """A stage that does not open, or a memory refusal, used to leave an empty OUT_DIR behind."""
+    bad = tmp_path / "bad.usda"
+    bad.write_text("garbage")
+    with pytest.raises(ScenesemError, match="cannot open USD stage"):
+        run_pipeline(RunConfig.of(bad, tmp_path / "new" / "out", workers=1, **OPTS))
+    with pytest.raises(ScenesemError, match="more than the memory limit"):
+        run_pipeline(RunConfig.of(TABLE, tmp_path / "small", workers=1, max_memory=1 << 20, **OPTS))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.usda"]
+    kept = tmp_path / "kept"
+    kept.mkdir()  # a folder the user made stays, empty or not
+    with pytest.raises(ScenesemError, match="cannot open USD stage"):
+        run_pipeline(RunConfig.of(bad, kept, workers=1, **OPTS))
+    assert kept.is_dir() and not any(kept.iterdir())
+
+
 def test_warm_up_imports_the_task_code_on_local_workers_only():
     from semantics_cli.pipeline import run_tasks
 

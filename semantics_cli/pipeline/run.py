@@ -219,8 +219,38 @@ def run_pipeline(cfg: RunConfig, progress: Progress | None = None, announce: Ann
     """Encode once, then render + decode all frames on Dask; write the manifest.
 
     ``announce`` shows a line as soon as it is known (the dashboard's address,
-    ``warning: ...``); warnings are also in the report and the manifest.
+    ``warning: ...``); warnings are also in the report and the manifest. A run that
+    stops before writing anything (a stage that does not open, a memory refusal)
+    removes the OUT_DIR it created: no empty folder is left behind.
     """
+    created = Path(cfg.out_dir).absolute()
+    if created.exists():
+        created = None
+    else:  # the outermost folder this run creates (mkdir makes the missing parents too)
+        while not created.parent.exists() and created.parent != created:
+            created = created.parent
+    try:
+        return _run_pipeline(cfg, progress, announce)
+    except BaseException:
+        if created is not None:
+            _remove_if_empty(created)
+        raise
+
+
+def _remove_if_empty(folder: Path) -> None:
+    """Remove ``folder`` and the empty folders under it when no file was written there."""
+    try:
+        subdirs = sorted(folder.rglob("*"), key=lambda p: len(p.parts), reverse=True)
+        if any(not p.is_dir() for p in subdirs):
+            return
+        for p in subdirs:  # the run's own few subfolders (renders/, semantics/), deepest first
+            p.rmdir()
+        folder.rmdir()
+    except OSError:  # someone else wrote there meanwhile: leave it
+        return
+
+
+def _run_pipeline(cfg: RunConfig, progress: Progress | None, announce: Announce | None) -> RunReport:
     try:
         from dask.distributed import as_completed  # noqa: F401 - fail early with the install hint
     except ImportError as exc:  # pragma: no cover - dask is a declared dependency of `run`
