@@ -175,6 +175,35 @@ def test_show_adds_a_colour_wheel_flow_panel(run):
     np.testing.assert_array_equal(panel[away], want[away])
 
 
+def test_show_draws_a_render_of_the_motion_aov_alone(run, tmp_path):
+    """`render --aovs motion` (a flow dataset without the semantics) used to be refused by show: no beauty, mask
+    or id to show. Its sheet is the flow panel (and the dimmed flow the grid goes over)."""
+    from click.testing import CliRunner
+
+    from semantics_cli.cli.app import cli
+
+    renders = str(tmp_path / "f.####.exr")
+    render_sequence(RenderJobConfig(scene=run["stage"], output=renders, frames="2", aovs=("motion",), workers=1,
+                                    resolution=(WIDTH, HEIGHT), camera="/Cam"))
+    path = renders.replace("####", "0002")
+    inp = load_frame(path)
+    assert inp.beauty is None and inp.object_id is None and inp.flow is not None
+    sheet = contact_sheet(inp)
+    assert sheet.shape == (HEIGHT, 2 * WIDTH + 4, 3)
+    ch = _exr(run, 2)  # the same frame's flow, rendered with the mask beside it
+    flow = np.stack([ch["flow_fwd.X"], ch["flow_fwd.Y"]], -1)
+    np.testing.assert_array_equal(inp.flow, flow)
+    visible = ch["flow_fwd.occluded"] == 0
+    want = flow_colours(flow, float(np.hypot(flow[..., 0], flow[..., 1])[visible].max()))
+    want[~visible] //= 2
+    r = max(4, min(HEIGHT, WIDTH) // 8)
+    away = np.ones((HEIGHT, WIDTH), bool)
+    away[: 2 * r + 4, : 2 * r + 4] = False
+    np.testing.assert_array_equal(sheet[:, WIDTH + 4:][away], want[away])
+    res = CliRunner().invoke(cli, ["show", path, "-o", str(tmp_path / "s.png")])
+    assert res.exit_code == 0 and (tmp_path / "s.png").is_file(), res.output
+
+
 def test_colour_wheel_is_middleburys():
     """Baker et al.'s wheel: zero is white, right red, down yellow, left cyan, up blue-violet; beyond the
     normalising length the hue is kept at 75 %."""

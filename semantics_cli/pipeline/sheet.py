@@ -207,9 +207,9 @@ def load_frame(exr_path: Path) -> SheetInputs:
             codes = aovs.join_words(p.select(names), bits)
     if preview is None and codes is not None:  # rendered without the preview AOV: the same colours from the codes
         preview = on_runs(lambda c: preview_value(c, bits).astype(np.float32), codes)
-    if beauty is None and preview is None and object_id is None:
-        raise DecodeError(f"{exr_path}: no beauty, mask or id AOV to show")
-    shape = next(a for a in (beauty, preview, object_id) if a is not None).shape[:2]
+    if beauty is None and preview is None and object_id is None and flow is None:
+        raise DecodeError(f"{exr_path}: no beauty, mask, id or motion AOV to show")
+    shape = next(a for a in (beauty, preview, object_id, flow) if a is not None).shape[:2]
     if head.get(aovs.H_BITS):
         grid = BlockGrid(int(head[aovs.H_BITS]), str(head.get(aovs.H_LAYOUT, "seed")), shape[1], shape[0])
     return SheetInputs(beauty, preview, object_id, codes, grid, manifest, flow, occluded)
@@ -234,14 +234,15 @@ def _downscale(img: np.ndarray, step: int, average: bool) -> np.ndarray:
 
 def contact_sheet(inp: SheetInputs, prim: str | None = None, max_panel_width: int = 960) -> np.ndarray:
     """Compose the 2x2 sheet as (H, W, 3) uint8."""
-    shape = next(a for a in (inp.beauty, inp.preview, inp.object_id) if a is not None).shape[:2]
+    shape = next(a for a in (inp.beauty, inp.preview, inp.object_id, inp.flow) if a is not None).shape[:2]
     h, w = shape
     step = max(1, int(np.ceil(w / max_panel_width)))
     beauty8 = to_srgb8(inp.beauty) if inp.beauty is not None else None
     preview8 = on_runs(to_srgb8, inp.preview) if inp.preview is not None else None
     ids8 = on_runs(id_colours, inp.object_id) if inp.object_id is not None else None
-    # the grid is drawn over the dimmed beauty, else over what exists (a semantics-only render)
-    under = next(p for p in (beauty8, ids8, preview8) if p is not None)
+    flow8 = flow_panel(inp.flow, inp.occluded) if inp.flow is not None else None
+    # the grid is drawn over the dimmed beauty, else over what exists (a semantics-only or a motion-only render)
+    under = next(p for p in (beauty8, ids8, preview8, flow8) if p is not None)
     grid_img = (under.astype(np.float32) * 0.45).astype(np.uint8)
     if inp.grid is not None:
         g = inp.grid
@@ -267,7 +268,6 @@ def contact_sheet(inp: SheetInputs, prim: str | None = None, max_panel_width: in
         scale = max(1, min(int((bounds[0, 3] - bounds[0, 1]) // 8), step * 2))
         show = counts > 0
         stamp_numbers(grid_img, bounds[show, 0] + 2, bounds[show, 1] + 2, counts[show], scale, (255, 230, 0))
-    flow8 = flow_panel(inp.flow, inp.occluded) if inp.flow is not None else None
     panels = [_downscale(p, step, average=(p is beauty8 or p is preview8)).astype(np.uint8)
               for p in (beauty8, preview8, ids8, grid_img, flow8) if p is not None]
     ph, pw = panels[0].shape[:2]
