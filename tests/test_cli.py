@@ -196,9 +196,10 @@ def test_export_flow_refuses_sources_without_motion_in_one_line_writing_nothing(
     assert not (tmp_path / "f").exists()
 
 
-@pytest.mark.parametrize("kinds", ["mask,id,bogus", ",", "beauty,Motion"])
+@pytest.mark.parametrize("kinds", ["mask,id,bogus", ",", "beauty,Motion", "albedo,mask,id"])
 def test_an_unknown_or_empty_aov_list_is_a_usage_error_before_any_work(runner, tmp_path, kinds):
-    """`run --aovs mask,id,bogus` used to encode, start a cluster and fail every frame with exit 1."""
+    """`run --aovs mask,id,bogus` used to encode, start a cluster and fail every frame with exit 1; `albedo`
+    without `beauty` used to be left out of every frame without a word."""
     for command, out in (("render", "r.####.exr"), ("run", "run")):
         res = runner.invoke(cli, [command, str(TABLE), "-o", str(tmp_path / out), "--aovs", kinds, "--frames", "1"])
         assert res.exit_code == 2 and "--aovs" in res.output and "Traceback" not in res.output, res.output

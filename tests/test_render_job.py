@@ -228,3 +228,15 @@ def test_still_camera_hint_from_the_stage(tmp_path):
     assert still_camera(st, plan_render(st, cfg)[0]) is False
     assert still_camera(st, plan_render(st, replace(cfg, frames="2"))[0]) is False  # one frame: nothing to keep
     assert RenderSession(cfg).accel.expect_still_rays is False
+
+
+def test_albedo_without_beauty_is_refused_before_any_frame(tmp_path):
+    """The albedo AOV is averaged over the beauty's samples: asked for alone it used to be left out of every
+    frame without a word."""
+    from semantics_cli.errors import RenderError
+
+    out = str(tmp_path / "r.####.exr")
+    with pytest.raises(RenderError, match="add beauty"):
+        render_sequence(RenderJobConfig(scene=TABLE, output=out, frames="1", aovs=("albedo", "mask", "id"),
+                                        resolution=(32, 18), workers=1))
+    assert not any(tmp_path.iterdir())

@@ -163,6 +163,8 @@ def parse_aovs(ctx, param, value):
         raise click.BadParameter(f"unknown AOV(s) {', '.join(dict.fromkeys(unknown))}; choose from {', '.join(AOV_KINDS)}")
     if not kinds:
         raise click.BadParameter(f"no AOV given; choose from {', '.join(AOV_KINDS)}")
+    if "albedo" in kinds and "beauty" not in kinds:  # else every frame would be written without it, unsaid
+        raise click.BadParameter("albedo is averaged over the beauty's samples: add beauty (e.g. beauty,albedo,mask,id)")
     return tuple(dict.fromkeys(kinds))
 
 

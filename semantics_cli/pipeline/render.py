@@ -274,6 +274,8 @@ class RenderSession:
             require_denoiser()
             if "beauty" not in cfg.aovs:
                 raise RenderError("--denoise needs the beauty AOV")
+        if "albedo" in cfg.aovs and "beauty" not in cfg.aovs:  # it would be left out of every frame, unsaid
+            raise RenderError("the albedo AOV is averaged over the beauty's samples: add beauty to the AOVs")
         if not (np.isfinite(cfg.motion_step) and cfg.motion_step > 0):
             raise RenderError(f"the motion step must be a positive number of time codes, got {cfg.motion_step}")
         self.cfg = cfg
