@@ -208,3 +208,37 @@ def Mesh "badnormals"
     assert any("/intpts" in w and "3-vectors" in w for w in rep.warnings)
     enc = S.read_encoding(Usd.Stage.Open(str(tmp_path / "o.usda")))
     assert enc.blocks[0][enc.objects.index("/badnormals")].size > 0  # normals computed instead
+
+
+@pytest.mark.parametrize("fields", [("startFrame", "endFrame"), ("startTimeCode", "endFrame"), ("startFrame",)])
+def test_a_range_authored_with_the_legacy_start_and_end_frame_is_the_stages(tmp_path, fields):
+    """USD still honours startFrame/endFrame (OpenUSD's pi_varying.usda authors only them); the encoded layer, the
+    run's checks and the motion AOV's held ends used to see no range at all."""
+    from pxr import Sdf
+
+    from semantics_cli.io.exr import read_exr
+    from semantics_cli.model import aovs
+    from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
+    from semantics_cli.usd.stage import authored_time_range
+
+    src = _simple_stage(tmp_path / "scene.usda")
+    layer = Sdf.Layer.FindOrOpen(str(src))
+    layer.ClearStartTimeCode()
+    layer.ClearEndTimeCode()
+    for name, value in zip(fields, (1.0, 4.0), strict=False):  # one field alone: no end
+        layer.pseudoRoot.SetInfo(name, value)
+    layer.Save()
+    usd = Usd.Stage.Open(str(src))
+    want = (usd.GetStartTimeCode(), usd.GetEndTimeCode()) if usd.HasAuthoredTimeCodeRange() else None
+    assert want == ((1.0, 4.0) if fields == ("startFrame", "endFrame") else None)  # USD's own answer, mixed: none
+    assert authored_time_range(src) == want
+    out = tmp_path / "scene.enc.usda"
+    encode_scene(EncodeConfig(scene=src, output=out, bits=8, resolution=(32, 18), frames="1"))
+    enc = Usd.Stage.Open(str(out))
+    assert ((enc.GetStartTimeCode(), enc.GetEndTimeCode()) if enc.HasAuthoredTimeCodeRange() else None) == want
+    if want is None:
+        return
+    renders = str(tmp_path / "r.####.exr")
+    render_sequence(RenderJobConfig(scene=out, output=renders, frames="1", aovs=("mask", "id", "motion"), workers=1))
+    head = read_exr(renders.replace("####", "0001"))[aovs.PART_AUX].attributes
+    assert head[aovs.H_FLOW_BWD_TIME] == "held" and float(head[aovs.H_FLOW_FWD_TIME]) == 2.0

@@ -23,6 +23,7 @@ from semantics_cli.errors import SceneError, SchemaError
 from semantics_cli.model.encoding import EncodingMeta
 from semantics_cli.usd import SCHEMA_DIR
 from semantics_cli.usd.diagnostics import usd_errors
+from semantics_cli.usd.time_range import layer_time_range
 
 API_NAME = "FrameBlockAPI"
 NAMESPACE = "frameblock"
@@ -166,9 +167,9 @@ def _copy_time_metadata(source: Path, layer: Sdf.Layer) -> None:
         layer.timeCodesPerSecond = src.timeCodesPerSecond
     if src.HasFramesPerSecond():
         layer.framesPerSecond = src.framesPerSecond
-    if src.HasStartTimeCode() and src.HasEndTimeCode():
-        layer.startTimeCode = src.startTimeCode
-        layer.endTimeCode = src.endTimeCode
+    authored = layer_time_range(src)  # startTimeCode/endTimeCode, else the legacy startFrame/endFrame
+    if authored is not None:
+        layer.startTimeCode, layer.endTimeCode = authored
 
 
 def _copy_stage_metadata(source: Path, layer: Sdf.Layer) -> None:

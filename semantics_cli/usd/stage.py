@@ -195,9 +195,9 @@ def authored_time_range(path: str | Path) -> tuple[float, float] | None:
         except Tf.ErrorException:
             layer = None
         caught.Clear()
-    if layer is None or not (layer.HasStartTimeCode() and layer.HasEndTimeCode()):
-        return None
-    return float(layer.startTimeCode), float(layer.endTimeCode)
+    from semantics_cli.usd.time_range import layer_time_range  # startTimeCode, else the legacy startFrame
+
+    return None if layer is None else layer_time_range(layer)
 
 
 class StageScene:
