@@ -216,3 +216,11 @@ def test_a_binary_file_given_as_a_semantics_source_is_named_as_such(runner, tmp_
         _one_line_error(res)
         assert "not a semantics JSON" in res.output and "codec" not in res.output, res.output
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.0001.exr"]
+
+
+@pytest.mark.parametrize("command", ["coco", "flow"])
+def test_an_exposure_that_is_not_a_number_is_a_usage_error(runner, tmp_path, command):
+    """click's FloatRange lets nan through: every exported image came out white."""
+    res = runner.invoke(cli, ["export", command, str(tmp_path), "-o", str(tmp_path / "out"), "--exposure", "nan"])
+    assert res.exit_code == 2 and "--exposure" in res.output and "Traceback" not in res.output, res.output
+    assert not any(tmp_path.iterdir())

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -151,6 +152,13 @@ def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, re
     click.echo(f"report: {Path(out_dir) / 'report.md'}")
 
 
+def _check_exposure(ctx, param, value):
+    """``--exposure``: FloatRange lets NaN through (every comparison with it is false): all images came out white."""
+    if math.isnan(value):
+        raise click.BadParameter("nan is not a number of stops (e.g. -1, 0 or 2.5)")
+    return value
+
+
 @click.group()
 def export():
     """Export rendered frames and their semantics to the formats trainers read.
@@ -170,7 +178,7 @@ def export():
 @click.option("--tonemap", default="clamp", show_default=True, type=click.Choice(["clamp", "reinhard", "aces"]),
               help="Linear beauty -> 8-bit sRGB, per channel: clamp = min(x, 1); reinhard = x / (1 + x); "
                    "aces = Narkowicz's ACES filmic fit.")
-@click.option("--exposure", default=0.0, show_default=True, type=click.FloatRange(-64, 64),
+@click.option("--exposure", default=0.0, show_default=True, type=click.FloatRange(-64, 64), callback=_check_exposure,
               help="Stops: the beauty is multiplied by 2**EXPOSURE before the tonemap.")
 @click.option("--taxonomy", default="class", show_default=True,
               help="UsdSemantics taxonomy the categories come from.")
@@ -224,7 +232,7 @@ def export_coco_cmd(semantics, output, tonemap, exposure, taxonomy, skip_unlabel
               help="Dataset folder: flow.json, forward/, backward/ and images/ (new, empty or an earlier flow export).")
 @click.option("--tonemap", default="clamp", show_default=True, type=click.Choice(["clamp", "reinhard", "aces"]),
               help="Linear beauty -> 8-bit sRGB for images/ (as export coco).")
-@click.option("--exposure", default=0.0, show_default=True, type=click.FloatRange(-64, 64),
+@click.option("--exposure", default=0.0, show_default=True, type=click.FloatRange(-64, 64), callback=_check_exposure,
               help="Stops: the beauty is multiplied by 2**EXPOSURE before the tonemap.")
 @click.option("--include-unverified", is_flag=True,
               help="Also export frames whose verification status is not 'verified'.")
