@@ -116,3 +116,14 @@ def test_readme_example_runs_without_pxr(run):
     res = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert res.returncode == 0, res.stderr
     assert res.stdout.startswith("ok ")
+
+
+def test_a_copied_folder_reads_its_own_files_not_the_originals(run, tmp_path):
+    """Indexes record absolute paths: a copy of a run folder used to read the original's JSONs and renders."""
+    copy = tmp_path / "copy"
+    shutil.copytree(run["tmp"], copy)
+    frames = dataset.open(copy / "semantics")
+    assert len(frames) == 1 and frames[0].json_path.parent == copy / "semantics"
+    assert frames[0].render_path.parent == copy / "renders"
+    in_place = dataset.open(run["tmp"] / "semantics")  # the original still reads its own
+    assert in_place[0].json_path.parent.resolve() == (run["tmp"] / "semantics").resolve()

@@ -50,7 +50,8 @@ def _index_path(folder: Path) -> Path | None:
 
 
 def _read_index(index: Path) -> tuple[list[SemanticsRef], int]:
-    """The JSONs an index lists (moved folders are followed: a missing path is looked for beside the index).
+    """The JSONs an index lists (moved and copied folders are followed: a JSON of the same name beside the index is
+    the one meant, else the path recorded).
 
     Reads both index forms: ``scenesem run``'s (``json``, ``exr``) and ``scenesem decode``'s
     (``output``, ``render``); a null path is a frame that failed.
@@ -76,8 +77,10 @@ def _read_index(index: Path) -> tuple[list[SemanticsRef], int]:
             failed += 1  # the frame failed in the run: no semantics were written
             continue
         path = Path(name)
-        if not path.is_absolute() or not path.exists():
-            beside = index.parent / path.name
+        beside = index.parent / path.name
+        if path.is_absolute() and beside.is_file() and path.parent.resolve() != index.parent.resolve():
+            path = beside  # a copied folder: its own JSONs (and so renders), not the original's the index names
+        elif not path.is_absolute() or not path.exists():
             path = beside if beside.exists() or not path.is_absolute() else path
         refs.append(SemanticsRef(path, float(frame) if isinstance(frame, int | float) else None))
     return refs, failed
