@@ -100,6 +100,35 @@ def test_export_flow_cli(run, tmp_path):
     assert result.exit_code == 0 and "Examples" in result.output
 
 
+def test_an_export_that_fails_on_a_damaged_render_leaves_the_folder_as_it_was(run, tmp_path):
+    """A truncated render used to leave images/, forward/ and backward/ half-filled (and no flow.json, so the next
+    export refused the folder), with a message saying the render had no motion AOV."""
+    import shutil
+
+    from semantics_cli.errors import DatasetError
+
+    copy = tmp_path / "copy"
+    for sub in ("renders", "semantics"):
+        shutil.copytree(run["tmp"] / sub, copy / sub)
+    pattern = str(copy / "semantics" / "m.####.json")
+    damaged = copy / "renders" / "m.0003.exr"
+    whole = damaged.read_bytes()
+    damaged.write_bytes(whole[: len(whole) // 2])
+    with pytest.raises(DatasetError, match="truncated or corrupt") as info:
+        export_flow(FlowConfig(source=pattern, output=tmp_path / "new", include_unverified=True))
+    assert "no motion AOV" not in str(info.value)
+    assert not (tmp_path / "new").exists()
+    damaged.write_bytes(whole)
+    out = tmp_path / "flow"
+    export_flow(FlowConfig(source=pattern, output=out, include_unverified=True))
+    before = {p.relative_to(out): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+    damaged.write_bytes(whole[: len(whole) // 2])
+    with pytest.raises(DatasetError, match="truncated or corrupt"):
+        export_flow(FlowConfig(source=pattern, output=out, include_unverified=True))
+    after = {p.relative_to(out): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+    assert after == before and sorted(p.name for p in out.iterdir()) == ["backward", "flow.json", "forward", "images"]
+
+
 def test_dataset_frames_have_flow_and_triplets(run):
     frames = dataset.open(run["pattern"])
     f2 = frames[1]

@@ -74,8 +74,10 @@ def read_flow(render: Path, named_by: Path) -> FlowChannels:
     try:
         parts = read_exr_parts(render, {aovs.PART_AUX: list(aovs.MOTION_CHANNELS)})
     except ScenesemError as exc:
-        raise DatasetError(f"{render}: no motion AOV ({str(exc).removeprefix(f'{render}: ')}): render with "
-                           "--aovs ...,motion") from None
+        why = str(exc).removeprefix(f"{render}: ")
+        if motion_header(render) is not None:  # the header lists the channels: the file itself is damaged
+            raise DatasetError(f"{render}: {why}") from None
+        raise DatasetError(f"{render}: no motion AOV ({why}): render with --aovs ...,motion") from None
     aux = parts.get(aovs.PART_AUX)
     if aux is None:
         raise DatasetError(f"{render}: no motion AOV (no {aovs.PART_AUX!r} part): render with --aovs ...,motion")

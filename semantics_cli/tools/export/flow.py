@@ -20,14 +20,20 @@ that is not held (the neighbour t +/- step exists):
 verify are skipped unless ``include_unverified``, and so are frames rendered
 without the motion AOV; the summary counts both. A source none of whose
 frames has the motion AOV is refused in one line, and nothing is written.
-Every file is written atomically and ``flow.json`` last; ``DIR`` must be
-new, empty or an earlier flow export.
+Every file is written into a hidden staging folder inside ``DIR``, whose folders
+replace an earlier export's at the end, ``flow.json`` last: an export that fails
+(a damaged render, a full disk) leaves ``DIR`` as it was, and a killed one's
+staging folder is removed by the next. ``DIR`` must be new, empty or an earlier
+flow export.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import secrets
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -35,7 +41,7 @@ import numpy as np
 
 from semantics_cli.dataset import Frame, semantics_files
 from semantics_cli.errors import DatasetError, OutputError
-from semantics_cli.io.atomic import atomic_output
+from semantics_cli.io.atomic import TEMP_TAG, atomic_output, parse_temp_name, pid_alive
 from semantics_cli.io.images import write_png
 from semantics_cli.model import aovs
 from semantics_cli.tools.export.flo import write_flo
@@ -84,11 +90,46 @@ class FlowReport:
         return "; ".join(parts)
 
 
+def _remove_stale_staging(out: Path) -> None:
+    """Staging folders of exports that were killed (their pid is gone)."""
+    for p in out.glob(f".*.{TEMP_TAG}*"):  # loop over a few leftovers
+        parsed = parse_temp_name(p.name)
+        if parsed is not None and not pid_alive(parsed[1]):
+            if p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
+
+
 def _check_output(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out}: exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not (out / MANIFEST).is_file():
-        raise OutputError(f"{out}: not empty and not an earlier flow export (no {MANIFEST}); pick a new folder")
+    if out.is_dir():
+        _remove_stale_staging(out)
+        mine = [p for p in out.iterdir() if parse_temp_name(p.name) is None]
+        if mine and not (out / MANIFEST).is_file():
+            raise OutputError(f"{out}: not empty and not an earlier flow export (no {MANIFEST}); pick a new folder")
+
+
+def _publish(staging: Path, out: Path, subdirs: tuple[str, ...]) -> None:
+    """Move the staged folders into ``out``, each replacing an earlier export's (renames: no half state)."""
+    token = f"{os.getpid()}.{secrets.token_hex(4)}.{TEMP_TAG}"
+    old = [(out / sub, out / f".{sub}.old.{token}") for sub in subdirs]
+    moved = []
+    try:
+        for live, aside in old:  # loop over the three folders
+            if live.exists():
+                os.replace(live, aside)
+                moved.append((live, aside))
+        for sub in subdirs:
+            os.replace(staging / sub, out / sub)
+    except OSError:
+        for live, aside in moved:  # put the earlier export back
+            if not live.exists():
+                os.replace(aside, live)
+        raise
+    for _, aside in moved:
+        shutil.rmtree(aside, ignore_errors=True)
 
 
 def _name(frame: Frame) -> str:
@@ -112,6 +153,22 @@ def export_flow(cfg: FlowConfig, progress=None) -> FlowReport:
     out = Path(cfg.output)
     _check_output(out)
     refs, failed = semantics_files(cfg.source)
+    created = not out.exists()
+    staging = out / f".flow.{os.getpid()}.{secrets.token_hex(4)}.{TEMP_TAG}"
+    try:
+        return _export(cfg, out, staging, refs, failed, progress)
+    except BaseException:  # nothing half-written: OUT is left as it was
+        shutil.rmtree(staging, ignore_errors=True)
+        if created:
+            with contextlib.suppress(OSError):
+                shutil.rmtree(out)
+        raise
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _export(cfg: FlowConfig, out: Path, staging: Path, refs, failed: int, progress) -> FlowReport:
+    """Write every file into ``staging`` (inside OUT), then move its folders into place and write the manifest."""
     report = FlowReport(out, failed_in_run=failed)
     made: list[Path] = []  # the dataset's folders, made when the first frame with flow is written
 
@@ -119,11 +176,11 @@ def export_flow(cfg: FlowConfig, progress=None) -> FlowReport:
         if not made:
             for name in ("images", *_DIRS.values()):  # the dataset's folders
                 try:
-                    (out / name).mkdir(parents=True, exist_ok=True)
+                    (staging / name).mkdir(parents=True, exist_ok=True)
                 except OSError as exc:
-                    raise OutputError(f"{out / name}: cannot create ({exc.strerror})") from None
+                    raise OutputError(f"{out}: cannot create a folder there ({exc.strerror})") from None
             made.append(out)
-        return out / sub
+        return staging / sub
 
     def skip(why: str) -> None:
         report.skipped[why] = report.skipped.get(why, 0) + 1
@@ -152,7 +209,7 @@ def export_flow(cfg: FlowConfig, progress=None) -> FlowReport:
             if rgb is not None:
                 image = folder("images") / f"{name}.png"
                 write_png(image, tonemap_srgb8(rgb, cfg.tonemap, cfg.exposure))
-                images[_key(frame.frame)] = _rel(image, out)
+                images[_key(frame.frame)] = _rel(image, staging)  # where it will be in OUT
         for direction, flow, occluded, to in (("forward", frame.flow_fwd, frame.occluded_fwd, fwd_time),
                                               ("backward", frame.flow_bwd, frame.occluded_bwd, bwd_time)):
             if to is None:
@@ -163,8 +220,8 @@ def export_flow(cfg: FlowConfig, progress=None) -> FlowReport:
             write_flo(flo, flow)
             write_png(occ, np.where(occluded, 255, 0).astype(np.uint8))
             records.append({
-                "frame": frame.frame, "to": float(to), "direction": direction, "flow": _rel(flo, out),
-                "occlusion": _rel(occ, out), "exr": _rel(frame.render_path, out),
+                "frame": frame.frame, "to": float(to), "direction": direction, "flow": _rel(flo, staging),
+                "occlusion": _rel(occ, staging), "exr": _rel(frame.render_path, out),
                 "semantics": _rel(frame.json_path, out), "width": frame.size[0], "height": frame.size[1],
             })  # fmt: skip
             report.pairs += 1
@@ -180,6 +237,10 @@ def export_flow(cfg: FlowConfig, progress=None) -> FlowReport:
     manifest = {"convention": aovs.FLOW_CONVENTION, "format": "Middlebury .flo (float32 magic 202021.25, int32 "
                 "width, int32 height, (u, v) float32 rows; u right, v down); occlusion PNGs 255 = occluded",
                 "pairs": records}
-    with atomic_output(out / MANIFEST) as tmp:
+    with atomic_output(out / MANIFEST, error=OutputError) as tmp:
         tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+        try:
+            _publish(staging, out, ("images", *_DIRS.values()))
+        except OSError as exc:
+            raise OutputError(f"{out}: cannot move the export into place ({exc.strerror or exc})") from None
     return report
