@@ -396,3 +396,33 @@ def test_whole_render_under_a_textured_dome_agrees_with_the_numpy_reference(use_
     d = np.abs(a - b).max(axis=-1)
     assert (d > 1e-4 * max(a.max(), 1.0)).mean() < 0.01  # as the table's render above
     assert abs(a.mean() - b.mean()) < 1e-4 * a.mean()
+
+
+def test_textured_hits_bsdf_derivation_is_bit_identical(use_kernels):
+    """The per-hit BSDF table of textured hits (``bsdf.derive_hits``): compiled vs ``bsdf.derive`` in float32, on
+    inputs covering the metallic and specular workflows, clearcoat, glass, out-of-range values and ior 0."""
+    from semantics_cli.render.bsdf import SurfaceInputs, derive, derive_hits
+
+    rng = np.random.default_rng(7)
+    n = 4000
+    f32 = np.float32
+    inputs = SurfaceInputs(
+        base=rng.uniform(-0.2, 1.2, (3, n)).astype(f32), specular=rng.uniform(-0.1, 1.1, (3, n)).astype(f32),
+        emissive=rng.uniform(-0.5, 2.0, (3, n)).astype(f32), specular_workflow=rng.random(n) < 0.3,
+        metallic=np.where(rng.random(n) < 0.4, 0.0, rng.uniform(-0.1, 1.1, n)).astype(f32),
+        roughness=rng.uniform(0.0, 1.0, n).astype(f32), ior=np.where(rng.random(n) < 0.1, 0.0, rng.uniform(1.0, 2.5, n)).astype(f32),
+        clearcoat=np.where(rng.random(n) < 0.7, 0.0, rng.uniform(0.0, 1.2, n)).astype(f32),
+        clearcoat_roughness=rng.uniform(0.0, 1.0, n).astype(f32),
+    )
+    inputs.specular[:, :50] = 0.0  # specular workflow with no specular: Lambert
+    inputs.specular_workflow[:50] = True
+    inputs.clearcoat[:50] = 0.0
+    kind = np.where(rng.random(n) < 0.2, KIND_GLASS, KIND_LAMBERT).astype(np.int8)
+    ref = derive(inputs, kind, np.float32, ())
+    use_kernels(True)
+    got = derive_hits(inputs, kind)
+    for name in ("kind", "diffuse", "f0", "alpha", "ior", "emission", "coat", "coat_alpha"):
+        a, b = getattr(ref, name), getattr(got, name)
+        assert a.dtype == b.dtype and a.shape == b.shape, name
+        assert np.array_equal(a, b), name
+    assert set(np.unique(got.kind)) == {KIND_LAMBERT, KIND_GLOSSY, KIND_GLASS}

@@ -159,7 +159,7 @@ class SurfaceInputs:
         out = {}
         for name in self.__dataclass_fields__:  # nine fields
             a = np.take(getattr(self, name), index, axis=-1)
-            out[name] = a if a.dtype == bool else a.astype(dtype)
+            out[name] = a if a.dtype == bool else a.astype(dtype, copy=False)  # np.take made a copy
         return SurfaceInputs(**out)
 
 
@@ -201,6 +201,25 @@ def derive(inputs: SurfaceInputs, kind: np.ndarray, dtype=np.float32, paths: tup
         coat.astype(f32),
         coat_alpha.astype(f32),
     )
+
+
+def derive_hits(inputs: SurfaceInputs, kind: np.ndarray) -> MaterialTable:
+    """:func:`derive` in float32 of per-hit inputs (the textured hits' BSDF table): one compiled pass
+    (``kernels.derive_columns``, the same numbers) when the kernels are active, else :func:`derive` itself."""
+    from semantics_cli.render import kernels
+
+    if not kernels.ACTIVE:
+        return derive(inputs, kind, np.float32, ())
+    f32 = np.float32
+
+    def col(a):
+        return np.ascontiguousarray(a, dtype=f32)
+
+    out_kind, diffuse, f0, emission, alpha, eta, coat, coat_alpha = kernels.derive_columns(
+        col(inputs.base), col(inputs.specular), col(inputs.emissive), np.ascontiguousarray(inputs.specular_workflow),
+        col(inputs.metallic), col(inputs.roughness), col(inputs.ior), col(inputs.clearcoat),
+        col(inputs.clearcoat_roughness), np.ascontiguousarray(kind, dtype=np.int8), f32(ALPHA_MIN))
+    return MaterialTable(out_kind, diffuse, f0, alpha, eta, emission, (), inputs, coat, coat_alpha)
 
 
 # ------------------------------------------------------------------ building blocks

@@ -296,3 +296,67 @@ def scatter_dielectric(ns, ng, front, directions, mat, ior_tab, u, beta, prev_pd
         alive[i] = ok
         side_out[i] = _F1 if side >= _F0 else -_F1
     return out, alive, side_out
+
+
+# ====================================================================== per-hit BSDF parameters
+_KIND_LAMBERT, _KIND_GLOSSY, _KIND_GLASS = 0, 1, 2
+
+
+@_jit(inline=True)
+def _clip01(x):
+    return _min(_max(x, _F0), _F1)
+
+
+@_jit
+def derive_columns(base, specular, emissive, specular_workflow, metallic, roughness, ior, clearcoat,
+                   clearcoat_roughness, kind, alpha_min):
+    """``bsdf.derive`` in float32, one column at a time (the textured hits' BSDF table): (kind int8, diffuse,
+    f0, emission (3, n), alpha, eta, coat, coat_alpha (n,)) float32, the same numbers as numpy's.
+
+    ``kind`` (n,) marks glass columns (``KIND_GLASS``); ``alpha_min`` float32 is ``bsdf.ALPHA_MIN``.
+    """
+    n = kind.shape[0]
+    out_kind = np.zeros(n, dtype=np.int8)
+    diffuse = np.zeros((3, n), dtype=np.float32)
+    f0 = np.zeros((3, n), dtype=np.float32)
+    emission = np.zeros((3, n), dtype=np.float32)
+    alpha = np.zeros(n, dtype=np.float32)
+    eta = np.zeros(n, dtype=np.float32)
+    coat = np.zeros(n, dtype=np.float32)
+    coat_alpha = np.zeros(n, dtype=np.float32)
+    for i in range(n):
+        e = ior[i] if ior[i] > _F0 else np.float32(1.5)
+        eta[i] = e
+        r = roughness[i]
+        alpha[i] = _max(r * r, alpha_min)
+        q = clearcoat_roughness[i]
+        coat_alpha[i] = _max(q * q, alpha_min)
+        glass = kind[i] == _KIND_GLASS
+        metal = _clip01(metallic[i])
+        g = (e - _F1) / (e + _F1)
+        f0d = g * g
+        spec = specular_workflow[i]
+        positive = False
+        for c in range(3):
+            b = _clip01(base[c, i])
+            emission[c, i] = _max(emissive[c, i], _F0)
+            if glass:
+                continue
+            if spec:
+                f = _clip01(specular[c, i])
+                d = b
+            else:
+                f = (_F1 - metal) * f0d + metal * b
+                d = (_F1 - metal) * b
+            f0[c, i] = f
+            diffuse[c, i] = d
+            positive = positive or f > _F0
+        k = _clip01(clearcoat[i]) if not glass else _F0
+        coat[i] = k
+        if glass:
+            out_kind[i] = _KIND_GLASS
+        elif positive or k > _F0:
+            out_kind[i] = _KIND_GLOSSY
+        else:
+            out_kind[i] = _KIND_LAMBERT
+    return out_kind, diffuse, f0, emission, alpha, eta, coat, coat_alpha

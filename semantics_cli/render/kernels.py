@@ -517,7 +517,7 @@ def hit_tables(prim, tri_object, ng_tab):
 # ====================================================================== the kernels of the sibling modules
 # (``bsdf_kernels``, ``light_kernels``): re-exported so the stages keep calling ``kernels.<name>``; imported
 # last, as they import ``_jit`` and ``_entry`` from here
-from semantics_cli.render.bsdf_kernels import scatter_dielectric, scatter_opaque  # noqa: E402
+from semantics_cli.render.bsdf_kernels import derive_columns, scatter_dielectric, scatter_opaque  # noqa: E402
 from semantics_cli.render.light_kernels import (  # noqa: E402
     LIGHT_DISK,
     LIGHT_DISTANT,
@@ -535,5 +535,5 @@ from semantics_cli.render.light_kernels import (  # noqa: E402
 
 __all__ = [
     "LIGHT_DISK", "LIGHT_DISTANT", "LIGHT_DOME", "LIGHT_ENV", "LIGHT_F32", "LIGHT_F64", "LIGHT_POINT", "LIGHT_RECT",
-    "LIGHT_SPHERE", "env_escaped", "nee_lights", "scatter_dielectric", "scatter_opaque", "sphere_candidates",
+    "LIGHT_SPHERE", "derive_columns", "env_escaped", "nee_lights", "scatter_dielectric", "scatter_opaque", "sphere_candidates",
 ]

@@ -38,7 +38,7 @@ import numpy as np
 from semantics_cli.model.scene import FrameScene
 from semantics_cli.model.textures import Connection, ConstantNode, PrimvarNode, TextureNode
 from semantics_cli.render import kernels, vec
-from semantics_cli.render.bsdf import MaterialTable, derive
+from semantics_cli.render.bsdf import MaterialTable, derive_hits
 from semantics_cli.render.surface import Interaction, SurfaceTable
 from semantics_cli.render.textures import FrameTextures, texture_nodes
 
@@ -113,6 +113,8 @@ class SurfaceShading:
         self._st_tables: dict[str, StTables] = {}
         m = materials.kind.shape[0]
         self.row_mask = np.zeros(m, dtype=bool)
+        #: the materials' inputs in float32, what the hits' columns start from (``evaluate``)
+        self.inputs32 = materials.inputs.take(np.arange(m, dtype=np.int64)) if self.active else None
         # each distinct node once, with the rows that read it (materials sharing a texture share its lookups),
         # its uses grouped by what they take of it (input, channels, factor): one write per group
         self.nodes: dict = {}
@@ -188,7 +190,7 @@ class SurfaceShading:
         u_t = u if every else u[tex]
         v_t = v if every else v[tex]
         w_t = width if (every or width is None) else width[tex]
-        inputs = base.inputs.take(m_t)
+        inputs = self.inputs32.take(m_t)
         coords = _Coordinates(self, p_t, u_t, v_t, w_t)
         normal_values = None
         k = m_t.shape[0]
@@ -204,7 +206,8 @@ class SurfaceShading:
             single = len(uses) == 1
             for rows_of, c in uses.values():  # the inputs this node drives (grouped)
                 if single:
-                    pick, part = sel, rgba
+                    # every hit reads this node (one material, or all of them): whole columns, no fancy writes
+                    pick, part = (slice(None) if sel.size == k else sel), rgba
                 else:
                     mine = np.flatnonzero(rows_of[m_t[sel]])
                     if mine.size == 0:
@@ -222,7 +225,7 @@ class SurfaceShading:
                     getattr(inputs, _COLOURS[c.input])[:, pick] = value
                 else:
                     getattr(inputs, _SCALARS[c.input])[pick] = value[0]
-        derived = derive(inputs, base.kind[m_t], np.float32, ())
+        derived = derive_hits(inputs, base.kind[m_t])
         if every:
             table = replace(derived, kind=np.ascontiguousarray(base.kind[mat]))
             columns = np.arange(n, dtype=np.int64)
@@ -251,7 +254,9 @@ class SurfaceShading:
             if isinstance(node, TextureNode) and node.st is not None:
                 by_name.setdefault(node.st.name, []).append(row)
         for name, rows in by_name.items():  # loop over the st primvars the normal maps read
-            sel = np.flatnonzero(mapped & np.isin(mat, rows))
+            served = np.zeros(self.row_mask.shape[0], dtype=bool)
+            served[rows] = True
+            sel = np.flatnonzero(mapped & served[mat])
             if sel.size == 0:
                 continue
             tabs = self.st_tables(name)
