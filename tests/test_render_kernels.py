@@ -426,3 +426,10 @@ def test_textured_hits_bsdf_derivation_is_bit_identical(use_kernels):
         assert a.dtype == b.dtype and a.shape == b.shape, name
         assert np.array_equal(a, b), name
     assert set(np.unique(got.kind)) == {KIND_LAMBERT, KIND_GLOSSY, KIND_GLASS}
+    # after a head of the frame's rows (shading's appended layout): those rows first, unchanged
+    head = derive(dataclasses.replace(inputs, **{f: getattr(inputs, f)[..., :7] for f in inputs.__dataclass_fields__}),
+                  kind[:7], np.float32, ())
+    both = derive_hits(inputs, kind, head)
+    for name in ("kind", "diffuse", "f0", "alpha", "ior", "emission", "coat", "coat_alpha"):
+        want = np.concatenate([getattr(head, name), getattr(ref, name)], axis=-1)
+        assert np.array_equal(getattr(both, name), want), name

@@ -308,6 +308,62 @@ def test_compiled_lookups_match_the_numpy_reference(tmp_path):
                 assert close.mean() >= (0.999 if fp is not None else 1.0), (channels, wrap_s, wrap_t, close.mean())
 
 
+@pytest.mark.skipif(not __import__("semantics_cli.render.kernels", fromlist=["COMPILED"]).COMPILED,
+                    reason="numba is not installed")
+def test_grouped_lookups_equal_each_texture_alone(tmp_path):
+    """Textures read together (``FrameTextures.lookup_group_hits``: one interleaved texel table, the coordinates,
+    mip level and texel rows found once) give each texture's own ``lookup_at`` values bit for bit: 1-4 channels,
+    every wrap mode, with and without footprints (down to the 1x1 level), per-texture scale and bias."""
+    from semantics_cli.io.textures import read_pyramid
+    from semantics_cli.render import texture_kernels as tk
+    from semantics_cli.render.textures import interleaved
+
+    rng = np.random.default_rng(5)
+    pyramids = []
+    for channels in (1, 3, 4, 2):
+        path = tmp_path / f"g{channels}.png"
+        texels = rng.integers(0, 256, size=(32, 64, channels), dtype=np.uint8)
+        if channels == 2:
+            import OpenImageIO as oiio
+
+            out = oiio.ImageOutput.create(str(path))
+            out.open(str(path), oiio.ImageSpec(64, 32, 2, "uint8"))
+            out.write_image(texels)
+            out.close()
+        else:
+            write_texture(path, texels)
+        pyramids.append(read_pyramid(str(path), "raw" if channels == 1 else "sRGB"))
+    table, chan_off, chan_cnt = interleaved(tuple(pyramids))
+    assert table.shape == (pyramids[0].texels.shape[0], 10) and chan_cnt.tolist() == [1, 3, 4, 2]
+    assert interleaved(tuple(pyramids))[0] is table  # made once per group
+    t_count, n = 50, 6000
+    tri_st = rng.uniform(-2.0, 3.0, (t_count, 6)).astype(np.float32)
+    has = rng.random(t_count) < 0.9
+    ratio = rng.uniform(0.5, 2.0, t_count).astype(np.float32)
+    prim = rng.integers(0, t_count, n)
+    u = rng.uniform(0, 0.5, n).astype(np.float32)
+    v = rng.uniform(0, 0.5, n).astype(np.float32)
+    width = (10.0 ** rng.uniform(-4, 1.0, n)).astype(np.float32)
+    sel = np.sort(rng.choice(n, n // 2, replace=False))
+    m = np.array([1.5, 0.3, 0.1, -0.2, 0.8, 0.4], np.float32)
+    fallback = np.array([0.25, 0.75], np.float32)
+    scale = rng.uniform(0.5, 2.0, (4, 4)).astype(np.float32)
+    bias = rng.uniform(-0.5, 0.5, (4, 4)).astype(np.float32)
+    p0 = pyramids[0]
+    for wrap in ("repeat", "mirror", "clamp", "black"):
+        for w in (None, width):
+            has_w = w is not None
+            ww = w if has_w else np.zeros(0, np.float32)
+            common = (np.float32(p0.unit), p0.widths, p0.heights, p0.offsets, p0.first_level,
+                      np.float32(max(p0.full_size)), tri_st, has, ratio, fallback, m, prim, u, v, ww, has_w, sel)
+            got = tk.lookup_group(table, *common, tk.WRAP_CODES[wrap], tk.WRAP_CODES["mirror"], chan_off, chan_cnt,
+                                  scale, bias)
+            for j, pyr in enumerate(pyramids):
+                want = tk.lookup_at(pyr.texels, *common, tk.WRAP_CODES[wrap], tk.WRAP_CODES["mirror"], scale[j],
+                                    bias[j])
+                assert np.array_equal(got[j], want), (wrap, has_w, j)
+
+
 def test_scenesem_render_writes_the_textured_subset_albedo(tmp_path):
     """The ``render`` job (pipeline.render) renders what StageScene.frame reads: GeomSubset and texture materials."""
     from semantics_cli.io.exr import read_exr_channels

@@ -203,23 +203,34 @@ def derive(inputs: SurfaceInputs, kind: np.ndarray, dtype=np.float32, paths: tup
     )
 
 
-def derive_hits(inputs: SurfaceInputs, kind: np.ndarray) -> MaterialTable:
-    """:func:`derive` in float32 of per-hit inputs (the textured hits' BSDF table): one compiled pass
-    (``kernels.derive_columns``, the same numbers) when the kernels are active, else :func:`derive` itself."""
+def derive_hits(inputs: SurfaceInputs, kind: np.ndarray, head: MaterialTable | None = None) -> MaterialTable | None:
+    """:func:`derive` in float32 of per-hit inputs (the textured hits' BSDF table) in one compiled pass
+    (``kernels.derive_columns``: the same numbers). ``head``: a table whose columns come first (the frame's
+    rows: ``shading``'s appended layout), its kinds kept. None when the kernels are off (the caller derives in
+    numpy)."""
     from semantics_cli.render import kernels
 
     if not kernels.ACTIVE:
-        return derive(inputs, kind, np.float32, ())
+        return None
     f32 = np.float32
 
     def col(a):
         return np.ascontiguousarray(a, dtype=f32)
 
+    if head is None:
+        front = (np.zeros(0, np.int8), _NO_COLUMNS, _NO_COLUMNS, _NO_COLUMNS, *(np.zeros(0, f32),) * 4)
+    else:
+        front = (np.ascontiguousarray(head.kind, dtype=np.int8), col(head.diffuse), col(head.f0), col(head.emission),
+                 col(head.alpha), col(head.ior), col(head.coat), col(head.coat_alpha))
     out_kind, diffuse, f0, emission, alpha, eta, coat, coat_alpha = kernels.derive_columns(
         col(inputs.base), col(inputs.specular), col(inputs.emissive), np.ascontiguousarray(inputs.specular_workflow),
         col(inputs.metallic), col(inputs.roughness), col(inputs.ior), col(inputs.clearcoat),
-        col(inputs.clearcoat_roughness), np.ascontiguousarray(kind, dtype=np.int8), f32(ALPHA_MIN))
-    return MaterialTable(out_kind, diffuse, f0, alpha, eta, emission, (), inputs, coat, coat_alpha)
+        col(inputs.clearcoat_roughness), np.ascontiguousarray(kind, dtype=np.int8), f32(ALPHA_MIN), front)
+    return MaterialTable(out_kind, diffuse, f0, alpha, eta, emission, (), inputs if head is None else None, coat,
+                         coat_alpha)
+
+
+_NO_COLUMNS = np.zeros((3, 0), dtype=np.float32)
 
 
 # ------------------------------------------------------------------ building blocks

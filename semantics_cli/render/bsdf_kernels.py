@@ -309,54 +309,68 @@ def _clip01(x):
 
 @_jit
 def derive_columns(base, specular, emissive, specular_workflow, metallic, roughness, ior, clearcoat,
-                   clearcoat_roughness, kind, alpha_min):
+                   clearcoat_roughness, kind, alpha_min, head):
     """``bsdf.derive`` in float32, one column at a time (the textured hits' BSDF table): (kind int8, diffuse,
-    f0, emission (3, n), alpha, eta, coat, coat_alpha (n,)) float32, the same numbers as numpy's.
+    f0, emission (3, h + n), alpha, eta, coat, coat_alpha (h + n,)) float32, the same numbers as numpy's.
 
     ``kind`` (n,) marks glass columns (``KIND_GLASS``); ``alpha_min`` float32 is ``bsdf.ALPHA_MIN``.
+    ``head`` = (kind, diffuse, f0, emission, alpha, ior, coat, coat_alpha) of ``h`` columns copied first
+    (the frame's own rows, ``shading._appended``'s layout; h = 0: none).
     """
     n = kind.shape[0]
-    out_kind = np.zeros(n, dtype=np.int8)
-    diffuse = np.zeros((3, n), dtype=np.float32)
-    f0 = np.zeros((3, n), dtype=np.float32)
-    emission = np.zeros((3, n), dtype=np.float32)
-    alpha = np.zeros(n, dtype=np.float32)
-    eta = np.zeros(n, dtype=np.float32)
-    coat = np.zeros(n, dtype=np.float32)
-    coat_alpha = np.zeros(n, dtype=np.float32)
-    for i in range(n):
-        e = ior[i] if ior[i] > _F0 else np.float32(1.5)
-        eta[i] = e
-        r = roughness[i]
-        alpha[i] = _max(r * r, alpha_min)
-        q = clearcoat_roughness[i]
-        coat_alpha[i] = _max(q * q, alpha_min)
-        glass = kind[i] == _KIND_GLASS
-        metal = _clip01(metallic[i])
+    h0 = head[4].shape[0]
+    out_kind = np.zeros(h0 + n, dtype=np.int8)
+    diffuse = np.zeros((3, h0 + n), dtype=np.float32)
+    f0 = np.zeros((3, h0 + n), dtype=np.float32)
+    emission = np.zeros((3, h0 + n), dtype=np.float32)
+    alpha = np.zeros(h0 + n, dtype=np.float32)
+    eta = np.zeros(h0 + n, dtype=np.float32)
+    coat = np.zeros(h0 + n, dtype=np.float32)
+    coat_alpha = np.zeros(h0 + n, dtype=np.float32)
+    for i in range(h0):
+        out_kind[i] = head[0][i]
+        for c in range(3):
+            diffuse[c, i] = head[1][c, i]
+            f0[c, i] = head[2][c, i]
+            emission[c, i] = head[3][c, i]
+        alpha[i] = head[4][i]
+        eta[i] = head[5][i]
+        coat[i] = head[6][i]
+        coat_alpha[i] = head[7][i]
+    for j in range(n):
+        o = h0 + j
+        e = ior[j] if ior[j] > _F0 else np.float32(1.5)
+        eta[o] = e
+        r = roughness[j]
+        alpha[o] = _max(r * r, alpha_min)
+        q = clearcoat_roughness[j]
+        coat_alpha[o] = _max(q * q, alpha_min)
+        glass = kind[j] == _KIND_GLASS
+        metal = _clip01(metallic[j])
         g = (e - _F1) / (e + _F1)
         f0d = g * g
-        spec = specular_workflow[i]
+        spec = specular_workflow[j]
         positive = False
         for c in range(3):
-            b = _clip01(base[c, i])
-            emission[c, i] = _max(emissive[c, i], _F0)
+            b = _clip01(base[c, j])
+            emission[c, o] = _max(emissive[c, j], _F0)
             if glass:
                 continue
             if spec:
-                f = _clip01(specular[c, i])
+                f = _clip01(specular[c, j])
                 d = b
             else:
                 f = (_F1 - metal) * f0d + metal * b
                 d = (_F1 - metal) * b
-            f0[c, i] = f
-            diffuse[c, i] = d
+            f0[c, o] = f
+            diffuse[c, o] = d
             positive = positive or f > _F0
-        k = _clip01(clearcoat[i]) if not glass else _F0
-        coat[i] = k
+        k = _clip01(clearcoat[j]) if not glass else _F0
+        coat[o] = k
         if glass:
-            out_kind[i] = _KIND_GLASS
+            out_kind[o] = _KIND_GLASS
         elif positive or k > _F0:
-            out_kind[i] = _KIND_GLOSSY
+            out_kind[o] = _KIND_GLOSSY
         else:
-            out_kind[i] = _KIND_LAMBERT
+            out_kind[o] = _KIND_LAMBERT
     return out_kind, diffuse, f0, emission, alpha, eta, coat, coat_alpha

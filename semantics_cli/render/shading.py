@@ -38,7 +38,7 @@ import numpy as np
 from semantics_cli.model.scene import FrameScene
 from semantics_cli.model.textures import Connection, ConstantNode, PrimvarNode, TextureNode
 from semantics_cli.render import kernels, vec
-from semantics_cli.render.bsdf import MaterialTable, derive_hits
+from semantics_cli.render.bsdf import MaterialTable, SurfaceInputs, derive, derive_hits
 from semantics_cli.render.surface import Interaction, SurfaceTable
 from semantics_cli.render.textures import FrameTextures, texture_nodes
 
@@ -126,6 +126,13 @@ class SurfaceShading:
                 key = (c.input, c.channels, c.factor)
                 rows_of, _ = uses.setdefault(key, (np.zeros(m, dtype=bool), c))
                 rows_of[row] = True
+        #: textures read by the same materials through the same coordinates, transform and wrap modes: looked up
+        #: in one pass (``_grouped_lookups``) when their images share a layout
+        by_key: dict = {}
+        for node, (mask, _) in self.nodes.items():  # loop over distinct nodes
+            if isinstance(node, TextureNode) and node.st is not None:
+                by_key.setdefault((node.st, node.transform, node.wrap_s, node.wrap_t, mask.tobytes()), []).append(node)
+        self.lookup_groups = [tuple(g) for g in by_key.values() if len(g) > 1]
 
     @property
     def warnings(self) -> list[str]:
@@ -190,16 +197,18 @@ class SurfaceShading:
         u_t = u if every else u[tex]
         v_t = v if every else v[tex]
         w_t = width if (every or width is None) else width[tex]
-        inputs = self.inputs32.take(m_t)
+        writes: dict[str, list] = {}  # SurfaceInputs field -> [(columns, values)], applied after the lookups
         coords = _Coordinates(self, p_t, u_t, v_t, w_t)
         normal_values = None
         k = m_t.shape[0]
+        grouped = self._grouped_lookups(m_t, p_t, u_t, v_t, w_t)
         for node, (mask, uses) in self.nodes.items():  # loop over distinct nodes (textures, primvars)
-            sel = np.flatnonzero(mask[m_t])
+            got = grouped.get(node)
+            sel = np.flatnonzero(mask[m_t]) if got is None else got[0]
             if sel.size == 0:
                 continue
-            rgba = None
-            if isinstance(node, TextureNode) and node.st is not None and self.textures is not None:
+            rgba = None if got is None else got[1]
+            if rgba is None and isinstance(node, TextureNode) and node.st is not None and self.textures is not None:
                 rgba = self.textures.lookup_hits(node, self.st_tables(node.st.name), p_t, u_t, v_t, w_t, sel)
             if rgba is None:
                 rgba = self.node_values(node, p_t[sel], u_t[sel], v_t[sel], None, coords, sel)
@@ -222,16 +231,24 @@ class SurfaceShading:
                     for row in np.flatnonzero(rows_of).tolist():  # the materials this normal map serves
                         normal_values[2][row] = c
                 elif c.input in _COLOURS:
-                    getattr(inputs, _COLOURS[c.input])[:, pick] = value
+                    writes.setdefault(_COLOURS[c.input], []).append((pick, value))
                 else:
-                    getattr(inputs, _SCALARS[c.input])[pick] = value[0]
-        derived = derive_hits(inputs, base.kind[m_t])
+                    writes.setdefault(_SCALARS[c.input], []).append((pick, value[0]))
+        inputs = self._hit_inputs(m_t, writes)
+        kind_t = base.kind[m_t]
         if every:
+            derived = derive_hits(inputs, kind_t)
+            if derived is None:
+                derived = derive(inputs, kind_t, np.float32, ())
             table = replace(derived, kind=np.ascontiguousarray(base.kind[mat]))
             columns = np.arange(n, dtype=np.int64)
         else:
             # the frame's rows, then one column per connected hit: the other hits keep indexing their row
-            table = _appended(base, derived, base.kind[m_t])
+            table = derive_hits(inputs, kind_t, base)
+            if table is None:
+                table = _appended(base, derive(inputs, kind_t, np.float32, ()), kind_t)
+            else:
+                table = replace(table, kind=np.concatenate([base.kind, kind_t]).astype(np.int8))
             columns = mat.copy()
             columns[tex] = base.kind.shape[0] + np.arange(tex.shape[0], dtype=np.int64)
         if normal_values is not None:
@@ -244,6 +261,39 @@ class SurfaceShading:
                 values, mapped = full_values, full_mapped
             si = self._normal_mapped(si, prim, u, v, mat, (values, mapped, rows))
         return table, columns, si
+
+    def _hit_inputs(self, m_t: np.ndarray, writes: dict[str, list]) -> SurfaceInputs:
+        """The hits' inputs: their materials' constants (float32) with the connected values written over them; a
+        field that one value covers whole is that value (its materials' column is never gathered)."""
+        out = {}
+        for name in SurfaceInputs.__dataclass_fields__:  # nine fields
+            got = writes.get(name, ())
+            if len(got) == 1 and isinstance(got[0][0], slice):
+                out[name] = np.asarray(got[0][1], dtype=_F32)
+                continue
+            a = np.take(getattr(self.inputs32, name), m_t, axis=-1)
+            for pick, value in got:  # the connections writing this field
+                a[..., pick] = value
+            out[name] = a
+        return SurfaceInputs(**out)
+
+    def _grouped_lookups(self, m_t, p_t, u_t, v_t, w_t) -> dict:
+        """node -> (hits, RGBA (4, k)) of the textures looked up together (``FrameTextures.lookup_group_hits``):
+        those read by the same materials through the same coordinates, transform and wrap modes (a material's
+        colour, roughness and normal maps, say). Empty without the compiled kernels or such a group."""
+        out: dict = {}
+        if not kernels.ACTIVE or self.textures is None:
+            return out
+        for nodes in self.lookup_groups:  # loop over groups of textures read together
+            mask = self.nodes[nodes[0]][0]
+            sel = np.flatnonzero(mask[m_t])
+            if sel.size == 0:
+                continue
+            got = self.textures.lookup_group_hits(list(nodes), self.st_tables(nodes[0].st.name), p_t, u_t, v_t,
+                                                  w_t, sel)
+            if got is not None:
+                out.update((node, (sel, rgba)) for node, rgba in zip(nodes, got, strict=True))
+        return out
 
     def _normal_mapped(self, si: Interaction, prim, u, v, mat, normal_values) -> Interaction:
         values, mapped, connection_of = normal_values

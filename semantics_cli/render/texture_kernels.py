@@ -249,3 +249,103 @@ def bend_normals(values, ns, ng, front, tangent, bitangent, ok, prim, sel, floor
         ns[0, i] = ox
         ns[1, i] = oy
         ns[2, i] = oz
+
+
+@_jit
+def lookup_group(texels, unit, widths, heights, offsets, first_level, full, tri_st, has, ratio, fallback, m, prim,
+                 u, v, width, has_width, sel, wrap_s, wrap_t, chan_off, chan_cnt, scale, bias):
+    """:func:`lookup_at` of several textures at once: images of the same size and mip levels read through the
+    same texture coordinates, transform and wrap modes, whose texels are interleaved in one table (``texels``
+    (n, C): texture ``j`` owns the columns ``chan_off[j] .. chan_off[j] + chan_cnt[j]``). The coordinates, the
+    mip level and the four texels' rows are found once per hit; each texture's values are what
+    :func:`lookup_at` returns for it alone, bit for bit. RGBA (T, 4, k) float32; ``scale``, ``bias`` (T, 4).
+    """
+    k = sel.shape[0]
+    maps = chan_off.shape[0]
+    out = np.zeros((maps, 4, k), dtype=np.float32)
+    det = np.float32(np.sqrt(abs(np.float64(m[0]) * np.float64(m[4]) - np.float64(m[1]) * np.float64(m[3]))))
+    top = widths.shape[0] - 1
+    for j in range(k):
+        i = sel[j]
+        p = prim[i]
+        if has[p]:
+            a = u[i]
+            b = v[i]
+            w0 = _F1 - a - b
+            s0 = tri_st[p, 0] * w0 + tri_st[p, 2] * a + tri_st[p, 4] * b
+            t0 = tri_st[p, 1] * w0 + tri_st[p, 3] * a + tri_st[p, 5] * b
+        else:
+            s0 = fallback[0]
+            t0 = fallback[1]
+        s = m[0] * s0 + m[1] * t0 + m[2]
+        t = m[3] * s0 + m[4] * t0 + m[5]
+        level = 0
+        if has_width and top > 0:
+            fp = width[i] * ratio[p] * det
+            lod = np.log2(max(fp * full, np.float32(1e-30))) - np.float32(first_level)
+            lod = min(max(lod, _F0), np.float32(top))
+            level = np.int64(np.floor(lod))
+            frac = lod - np.float32(level)
+            if frac > _F0 and _level_choice(s, t) < frac:
+                level += 1
+        single = level == top and widths[top] == 1 and heights[top] == 1 and wrap_s != 0 and wrap_t != 0
+        w = widths[level]
+        h = heights[level]
+        base = offsets[level]
+        if single:
+            r00 = r10 = r01 = r11 = base
+            k00 = k10 = k01 = k11 = True
+            fx = fy = _F0
+        else:
+            x = _reduce(s, wrap_s) * np.float32(w) - _HALF
+            y = (_F1 - _reduce(t, wrap_t)) * np.float32(h) - _HALF
+            x0f = np.floor(x)
+            y0f = np.floor(y)
+            fx = x - x0f
+            fy = y - y0f
+            x0 = np.int64(x0f)
+            y0 = np.int64(y0f)
+            xa, ma = _wrap(x0, w, wrap_s)
+            xb, mb = _wrap(x0 + 1, w, wrap_s)
+            ya, na = _wrap(y0, h, wrap_t)
+            yb, nb = _wrap(y0 + 1, h, wrap_t)
+            r00 = base + ya * w + xa
+            r10 = base + ya * w + xb
+            r01 = base + yb * w + xa
+            r11 = base + yb * w + xb
+            k00, k10, k01, k11 = ma and na, mb and na, ma and nb, mb and nb
+        for q in range(maps):
+            c0 = chan_off[q]
+            c = chan_cnt[q]
+            if single:
+                v0 = np.float32(texels[base, c0]) * unit
+                v1 = np.float32(texels[base, c0 + min(1, c - 1)]) * unit
+                v2 = np.float32(texels[base, c0 + min(2, c - 1)]) * unit
+                v3 = np.float32(texels[base, c0 + min(3, c - 1)]) * unit
+            else:
+                v0 = _blend_at(texels, c0, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy)
+                v1 = _blend_at(texels, c0 + 1, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy) if c > 1 else _F0
+                v2 = _blend_at(texels, c0 + 2, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy) if c > 2 else _F0
+                v3 = _blend_at(texels, c0 + 3, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy) if c > 3 else _F0
+            if c >= 3:
+                r, g, bb = v0, v1, v2
+            else:
+                r = g = bb = v0
+            al = (v1 if c == 2 else v3) if (c == 2 or c == 4) else _F1
+            out[q, 0, j] = r * scale[q, 0] + bias[q, 0]
+            out[q, 1, j] = g * scale[q, 1] + bias[q, 1]
+            out[q, 2, j] = bb * scale[q, 2] + bias[q, 2]
+            out[q, 3, j] = al * scale[q, 3] + bias[q, 3]
+    return out
+
+
+@_jit(inline=True)
+def _blend_at(texels, c, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy):
+    """Column ``c`` of a bilinear read (``_blend`` without the channel-count test)."""
+    c00 = np.float32(texels[r00, c]) * unit if k00 else _F0
+    c10 = np.float32(texels[r10, c]) * unit if k10 else _F0
+    c01 = np.float32(texels[r01, c]) * unit if k01 else _F0
+    c11 = np.float32(texels[r11, c]) * unit if k11 else _F0
+    top = c00 + (c10 - c00) * fx
+    bottom = c01 + (c11 - c01) * fx
+    return top + (bottom - top) * fy

@@ -141,6 +141,80 @@ class FrameTextures:
                             np.asarray(node.bias, dtype=_F32))
 
 
+    def lookup_group_hits(self, nodes: list[TextureNode], tables, prim: np.ndarray, u: np.ndarray, v: np.ndarray,
+                          width: np.ndarray | None, sel: np.ndarray) -> list[np.ndarray] | None:
+        """RGBA (4, k) of each of ``nodes`` at the hits ``sel`` in one compiled pass (``texture_kernels.lookup_group``):
+        the same values as :meth:`lookup_hits` of each, for textures read through the same coordinates, transform
+        and wrap modes whose images have the same size, mip levels and texel type (:func:`interleaved`). None
+        where that does not hold (the caller looks each up alone)."""
+        if not kernels.ACTIVE or len(nodes) < 2:
+            return None
+        first = nodes[0]
+        pyramids, wraps = [], set()
+        for node in nodes:  # the group's textures (a handful)
+            if node.image.is_udim or not node.image.key or node.st != first.st or node.transform != first.transform:
+                return None
+            pyr = self.pyramid(node.image.key, node.color_space)
+            if pyr is None:
+                return None
+            own = pyr.wrap or (None, None)
+            wraps.add((_resolve(node.wrap_s, own[0]), _resolve(node.wrap_t, own[1])))
+            pyramids.append(pyr)
+        if len(wraps) != 1 or not _same_layout(pyramids):
+            return None
+        texels, chan_off, chan_cnt = interleaved(tuple(pyramids))
+        from semantics_cli.render import texture_kernels as tk
+
+        pyr = pyramids[0]
+        (wrap_s, wrap_t), = wraps
+        has = width is not None
+        m = np.asarray(first.transform, dtype=_F32).reshape(6)
+        scale = np.array([n.scale for n in nodes], dtype=_F32).reshape(len(nodes), 4)
+        bias = np.array([n.bias for n in nodes], dtype=_F32).reshape(len(nodes), 4)
+        out = tk.lookup_group(texels, _F32(pyr.unit), pyr.widths, pyr.heights, pyr.offsets, int(pyr.first_level),
+                              _F32(max(pyr.full_size)), tables.tri_st, tables.has, tables.ratio,
+                              np.asarray(first.st.fallback[:2], dtype=_F32), m, prim,
+                              np.ascontiguousarray(u, dtype=_F32), np.ascontiguousarray(v, dtype=_F32),
+                              np.ascontiguousarray(width, dtype=_F32) if has else _NO_FOOTPRINT, has, sel,
+                              tk.WRAP_CODES[wrap_s], tk.WRAP_CODES[wrap_t], chan_off, chan_cnt, scale, bias)
+        return list(out)
+
+
+def _same_layout(pyramids: list[MipPyramid]) -> bool:
+    """The pyramids have the same levels (sizes, rows), texel type, unit and full size: one table can hold them."""
+    a = pyramids[0]
+    return all(p.texels.dtype == a.texels.dtype and p.unit == a.unit and p.first_level == a.first_level
+               and p.texels.shape[0] == a.texels.shape[0] and np.array_equal(p.widths, a.widths)
+               and np.array_equal(p.heights, a.heights) and np.array_equal(p.offsets, a.offsets)
+               for p in pyramids[1:])
+
+
+#: Interleaved texel tables of texture groups (:func:`interleaved`), per process: at most this many kept.
+INTERLEAVED_KEPT = 4
+_INTERLEAVED: dict[tuple[int, ...], tuple[tuple[MipPyramid, ...], np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def interleaved(pyramids: tuple[MipPyramid, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One texel table (n, C) holding the channels of same-layout pyramids side by side, with each one's first
+    column and channel count ((T,) int64 each): a lookup that reads them all fetches one row per texel.
+
+    Made once per process and group (the pyramids are the texture cache's, kept across frames; at most
+    :data:`INTERLEAVED_KEPT` groups are kept, the oldest dropped): a copy of the group's texels beside the
+    cache's (the same bytes again, e.g. 25 MB for three 1024^2 RGB maps with their mip levels).
+    """
+    key = tuple(id(p) for p in pyramids)
+    got = _INTERLEAVED.get(key)
+    if got is not None and all(a is b for a, b in zip(got[0], pyramids, strict=True)):
+        return got[1], got[2], got[3]
+    counts = np.array([p.channels for p in pyramids], dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    texels = np.ascontiguousarray(np.concatenate([p.texels for p in pyramids], axis=1))
+    while len(_INTERLEAVED) >= INTERLEAVED_KEPT:
+        _INTERLEAVED.pop(next(iter(_INTERLEAVED)))
+    _INTERLEAVED[key] = (pyramids, texels, offsets, counts)
+    return texels, offsets, counts
+
+
 def level_choice(s: np.ndarray, t: np.ndarray) -> np.ndarray:
     """(n,) float32 uniforms in [0, 1) hashed from the coordinates (to 2^-20): which of the two mip levels
     around a footprint a lookup reads (probability = the fraction: trilinear filtering in expectation)."""
