@@ -433,3 +433,53 @@ def test_textured_hits_bsdf_derivation_is_bit_identical(use_kernels):
     for name in ("kind", "diffuse", "f0", "alpha", "ior", "emission", "coat", "coat_alpha"):
         want = np.concatenate([getattr(head, name), getattr(ref, name)], axis=-1)
         assert np.array_equal(getattr(both, name), want), name
+
+
+def test_ray_cone_kernels_are_bit_identical(use_kernels):
+    """Textured frames' ray cones: the footprint at the hits and the next rays' cones (``path.cone_footprint``,
+    ``path.widen_cones``) and the gathered hit coordinates, compiled vs numpy."""
+    from semantics_cli.render import texture_kernels as tk
+    from semantics_cli.render.bsdf import MaterialTable
+    from semantics_cli.render.path import cone_footprint, widen_cones
+    from semantics_cli.render.surface import Interaction
+    from semantics_cli.render.wavefront import PathState
+
+    rng = np.random.default_rng(3)
+    n = 5000
+    d = rng.normal(size=(3, n)).astype(np.float32)
+    d /= np.linalg.norm(d, axis=0)
+    ng = rng.normal(size=(3, n)).astype(np.float32)
+    ng /= np.linalg.norm(ng, axis=0)
+    ng[:, :20] = np.cross(d[:, :20].T, [0.0, 0.0, 1.0]).T  # grazing: the cosine floor
+    t = rng.uniform(0.0, 20.0, n).astype(np.float32)
+    mat = rng.integers(0, 3, n)
+    table = MaterialTable(np.array([KIND_LAMBERT, KIND_GLOSSY, KIND_GLASS], np.int8), np.zeros((3, 3), np.float32),
+                          np.zeros((3, 3), np.float32), np.array([0.2, 0.05, 0.01], np.float32),
+                          np.ones(3, np.float32), np.zeros((3, 3), np.float32), ())
+
+    def state():
+        z = np.zeros(n, np.float32)
+        q = PathState(np.arange(n), z.astype(np.uint64), np.ones((3, n), np.float32), np.zeros((3, n), np.float32), z,
+                      None, None)
+        q.cone_width = rng.uniform(0.0, 0.1, n).astype(np.float32)
+        q.cone_spread = rng.uniform(0.0, 2.0, n).astype(np.float32)
+        return q
+
+    si = Interaction(np.zeros((3, n), np.float32), ng, ng, np.ones(n, bool), np.zeros(n, np.float32),
+                     np.zeros(n, np.int32))
+    p0 = state()
+    p1 = PathState(*(None if x is None else x.copy() for x in dataclasses.astuple(p0)[:7]))
+    p1.cone_width, p1.cone_spread = p0.cone_width.copy(), p0.cone_spread.copy()
+    use_kernels(False)
+    want = cone_footprint(p0, si, d, t)
+    widen_cones(p0, d, si, t, table, mat)
+    use_kernels(True)
+    got = cone_footprint(p1, si, d, t)
+    widen_cones(p1, d, si, t, table, mat)
+    assert np.array_equal(want, got)
+    assert np.array_equal(p0.cone_width, p1.cone_width) and np.array_equal(p0.cone_spread, p1.cone_spread)
+    order = rng.permutation(n)[: n // 3]
+    prim, u = rng.integers(0, 100, n), rng.random(n).astype(np.float32)
+    got = tk.hits_at(order, prim, u, u * 2, t)
+    for a, b in zip(got, (prim[order], u[order], (u * 2)[order], t[order]), strict=True):
+        assert a.dtype == b.dtype and np.array_equal(a, b)

@@ -520,7 +520,9 @@ def compact_and_interact(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
     )
     hit_uv = None
     if ctx.shading is not None:
-        hit_uv = (np.take(hits.prim, order), np.take(hits.u, order), np.take(hits.v, order), np.take(hits.t, order))
+        from semantics_cli.render import texture_kernels as tk
+
+        hit_uv = tk.hits_at(order, hits.prim, hits.u, hits.v, hits.t)
     return paths, Interaction(p, ng, ns, front, offset, obj), mat, directions, kind_bounds, hit_uv
 
 
@@ -573,6 +575,10 @@ def cone_footprint(paths: PathState, si: Interaction, directions: np.ndarray, t:
     The cone's width at the hit is ``width + spread * t``; dividing by the square root of the cosine between
     ray and normal keeps the footprint's area (an isotropic compromise between the ellipse's two axes).
     """
+    if kernels.ACTIVE:
+        from semantics_cli.render import texture_kernels as tk
+
+        return tk.cone_footprint(paths.cone_width, paths.cone_spread, t, directions, si.ng)
     width = paths.cone_width + paths.cone_spread * t.astype(np.float32)
     cos = np.abs(vec.dot(directions, si.ng))
     return (width / np.sqrt(np.maximum(cos, _F32(1e-3)))).astype(np.float32)
@@ -580,6 +586,11 @@ def cone_footprint(paths: PathState, si: Interaction, directions: np.ndarray, t:
 
 def widen_cones(paths: PathState, directions: np.ndarray, si: Interaction, t: np.ndarray, table, mat) -> None:
     """The cone of each path's next ray: its width at this hit, its spread grown by the BSDF lobe (in place)."""
+    if kernels.ACTIVE:
+        from semantics_cli.render import texture_kernels as tk
+
+        tk.widen_cones(paths.cone_width, paths.cone_spread, t, table.kind, table.alpha, mat, _F32(DIFFUSE_CONE_SPREAD))
+        return
     paths.cone_width[...] = paths.cone_width + paths.cone_spread * t.astype(np.float32)
     kind = np.take(table.kind, mat)
     alpha = np.take(table.alpha, mat)

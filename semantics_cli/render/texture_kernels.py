@@ -349,3 +349,48 @@ def _blend_at(texels, c, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy):
     top = c00 + (c10 - c00) * fx
     bottom = c01 + (c11 - c01) * fx
     return top + (bottom - top) * fy
+
+
+# ---------------------------------------------------------------------- ray cones (textured frames)
+@_jit
+def hits_at(order, prim, u, v, t):
+    """The hits' triangles, barycentrics and distances at the rays ``order`` (m,) of a batch, one pass (four
+    ``np.take``)."""
+    m = order.shape[0]
+    p = np.zeros(m, dtype=prim.dtype)
+    uu = np.zeros(m, dtype=u.dtype)
+    vv = np.zeros(m, dtype=v.dtype)
+    tt = np.zeros(m, dtype=t.dtype)
+    for i in range(m):
+        r = order[i]
+        p[i] = prim[r]
+        uu[i] = u[r]
+        vv[i] = v[r]
+        tt[i] = t[r]
+    return p, uu, vv, tt
+
+
+@_jit
+def cone_footprint(width, spread, t, directions, ng):
+    """``path.cone_footprint``: the cone's width at each hit over sqrt(|cos|) (n,) float32, numpy's arithmetic."""
+    n = width.shape[0]
+    out = np.zeros(n, dtype=np.float32)
+    floor = np.float32(1e-3)
+    for i in range(n):
+        w = width[i] + spread[i] * np.float32(t[i])
+        c = abs(directions[0, i] * ng[0, i] + directions[1, i] * ng[1, i] + directions[2, i] * ng[2, i])
+        out[i] = w / np.sqrt(max(c, floor))
+    return out
+
+
+@_jit
+def widen_cones(width, spread, t, kind_tab, alpha_tab, mat, diffuse_spread):
+    """``path.widen_cones`` in place: the next rays' cones start at the hit, their spread grown by the lobe
+    (Lambert ``diffuse_spread``, glossy twice the GGX alpha, glass none)."""
+    for i in range(width.shape[0]):
+        width[i] = width[i] + spread[i] * np.float32(t[i])
+        k = kind_tab[mat[i]]
+        if k == 0:
+            spread[i] += diffuse_spread
+        elif k == 1:
+            spread[i] += np.float32(2.0) * alpha_tab[mat[i]]
