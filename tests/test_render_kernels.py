@@ -433,6 +433,16 @@ def test_textured_hits_bsdf_derivation_is_bit_identical(use_kernels):
     for name in ("kind", "diffuse", "f0", "alpha", "ior", "emission", "coat", "coat_alpha"):
         want = np.concatenate([getattr(head, name), getattr(ref, name)], axis=-1)
         assert np.array_equal(getattr(both, name), want), name
+    # fields no connection drives read per material row (never gathered per hit): the same table
+    rows = rng.integers(0, 7, n)
+    per_hit = {f: f in ("base", "roughness") for f in inputs.__dataclass_fields__}
+    mixed = dataclasses.replace(inputs, **{f: getattr(inputs, f)[..., :7] for f, hit in per_hit.items() if not hit})
+    gathered = dataclasses.replace(inputs, **{f: np.take(getattr(inputs, f)[..., :7], rows, axis=-1)
+                                              for f, hit in per_hit.items() if not hit})
+    want = derive(gathered, kind, np.float32, ())
+    got = derive_hits(mixed, kind, None, rows, per_hit)
+    for name in ("kind", "diffuse", "f0", "alpha", "ior", "emission", "coat", "coat_alpha"):
+        assert np.array_equal(getattr(want, name), getattr(got, name)), name
 
 
 def test_ray_cone_kernels_are_bit_identical(use_kernels):

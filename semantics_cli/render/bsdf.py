@@ -203,11 +203,13 @@ def derive(inputs: SurfaceInputs, kind: np.ndarray, dtype=np.float32, paths: tup
     )
 
 
-def derive_hits(inputs: SurfaceInputs, kind: np.ndarray, head: MaterialTable | None = None) -> MaterialTable | None:
+def derive_hits(inputs: SurfaceInputs, kind: np.ndarray, head: MaterialTable | None = None,
+                rows: np.ndarray | None = None, per_hit: dict[str, bool] | None = None) -> MaterialTable | None:
     """:func:`derive` in float32 of per-hit inputs (the textured hits' BSDF table) in one compiled pass
     (``kernels.derive_columns``: the same numbers). ``head``: a table whose columns come first (the frame's
-    rows: ``shading``'s appended layout), its kinds kept. None when the kernels are off (the caller derives in
-    numpy)."""
+    rows: ``shading``'s appended layout), its kinds kept. ``rows`` (n,) int64 with ``per_hit`` (field -> bool):
+    the fields that are False hold one column per material, read at each hit's row. None when the kernels
+    are off (the caller derives in numpy)."""
     from semantics_cli.render import kernels
 
     if not kernels.ACTIVE:
@@ -222,12 +224,18 @@ def derive_hits(inputs: SurfaceInputs, kind: np.ndarray, head: MaterialTable | N
     else:
         front = (np.ascontiguousarray(head.kind, dtype=np.int8), col(head.diffuse), col(head.f0), col(head.emission),
                  col(head.alpha), col(head.ior), col(head.coat), col(head.coat_alpha))
+    names = tuple(SurfaceInputs.__dataclass_fields__)
+    if rows is None:
+        rows, flags = np.zeros(kind.shape[0], dtype=np.int64), np.ones(len(names), dtype=bool)
+    else:
+        flags = np.array([bool(per_hit.get(name, False)) for name in names], dtype=bool)
     out_kind, diffuse, f0, emission, alpha, eta, coat, coat_alpha = kernels.derive_columns(
         col(inputs.base), col(inputs.specular), col(inputs.emissive), np.ascontiguousarray(inputs.specular_workflow),
         col(inputs.metallic), col(inputs.roughness), col(inputs.ior), col(inputs.clearcoat),
-        col(inputs.clearcoat_roughness), np.ascontiguousarray(kind, dtype=np.int8), f32(ALPHA_MIN), front)
-    return MaterialTable(out_kind, diffuse, f0, alpha, eta, emission, (), inputs if head is None else None, coat,
-                         coat_alpha)
+        col(inputs.clearcoat_roughness), np.ascontiguousarray(kind, dtype=np.int8), f32(ALPHA_MIN), front,
+        np.ascontiguousarray(rows, dtype=np.int64), flags)
+    whole = head is None and bool(flags.all())
+    return MaterialTable(out_kind, diffuse, f0, alpha, eta, emission, (), inputs if whole else None, coat, coat_alpha)
 
 
 _NO_COLUMNS = np.zeros((3, 0), dtype=np.float32)

@@ -309,13 +309,15 @@ def _clip01(x):
 
 @_jit
 def derive_columns(base, specular, emissive, specular_workflow, metallic, roughness, ior, clearcoat,
-                   clearcoat_roughness, kind, alpha_min, head):
+                   clearcoat_roughness, kind, alpha_min, head, rows, per_hit):
     """``bsdf.derive`` in float32, one column at a time (the textured hits' BSDF table): (kind int8, diffuse,
     f0, emission (3, h + n), alpha, eta, coat, coat_alpha (h + n,)) float32, the same numbers as numpy's.
 
     ``kind`` (n,) marks glass columns (``KIND_GLASS``); ``alpha_min`` float32 is ``bsdf.ALPHA_MIN``.
     ``head`` = (kind, diffuse, f0, emission, alpha, ior, coat, coat_alpha) of ``h`` columns copied first
-    (the frame's own rows, ``shading._appended``'s layout; h = 0: none).
+    (the frame's own rows, ``shading._appended``'s layout; h = 0: none). Input ``f`` (in the order of the
+    arguments, ``base`` .. ``clearcoat_roughness``) is read per hit (column ``j``) where ``per_hit[f]``, else
+    per material (column ``rows[j]``: an input no connection drives is never gathered per hit).
     """
     n = kind.shape[0]
     h0 = head[4].shape[0]
@@ -339,25 +341,35 @@ def derive_columns(base, specular, emissive, specular_workflow, metallic, roughn
         coat_alpha[i] = head[7][i]
     for j in range(n):
         o = h0 + j
-        e = ior[j] if ior[j] > _F0 else np.float32(1.5)
+        row = rows[j]
+        i0 = j if per_hit[0] else row
+        i1 = j if per_hit[1] else row
+        i2 = j if per_hit[2] else row
+        i3 = j if per_hit[3] else row
+        i4 = j if per_hit[4] else row
+        i5 = j if per_hit[5] else row
+        i6 = j if per_hit[6] else row
+        i7 = j if per_hit[7] else row
+        i8 = j if per_hit[8] else row
+        e = ior[i6] if ior[i6] > _F0 else np.float32(1.5)
         eta[o] = e
-        r = roughness[j]
+        r = roughness[i5]
         alpha[o] = _max(r * r, alpha_min)
-        q = clearcoat_roughness[j]
+        q = clearcoat_roughness[i8]
         coat_alpha[o] = _max(q * q, alpha_min)
         glass = kind[j] == _KIND_GLASS
-        metal = _clip01(metallic[j])
+        metal = _clip01(metallic[i4])
         g = (e - _F1) / (e + _F1)
         f0d = g * g
-        spec = specular_workflow[j]
+        spec = specular_workflow[i3]
         positive = False
         for c in range(3):
-            b = _clip01(base[c, j])
-            emission[c, o] = _max(emissive[c, j], _F0)
+            b = _clip01(base[c, i0])
+            emission[c, o] = _max(emissive[c, i2], _F0)
             if glass:
                 continue
             if spec:
-                f = _clip01(specular[c, j])
+                f = _clip01(specular[c, i1])
                 d = b
             else:
                 f = (_F1 - metal) * f0d + metal * b
@@ -365,7 +377,7 @@ def derive_columns(base, specular, emissive, specular_workflow, metallic, roughn
             f0[c, o] = f
             diffuse[c, o] = d
             positive = positive or f > _F0
-        k = _clip01(clearcoat[j]) if not glass else _F0
+        k = _clip01(clearcoat[i7]) if not glass else _F0
         coat[o] = k
         if glass:
             out_kind[o] = _KIND_GLASS

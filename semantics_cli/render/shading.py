@@ -234,17 +234,20 @@ class SurfaceShading:
                     writes.setdefault(_COLOURS[c.input], []).append((pick, value))
                 else:
                     writes.setdefault(_SCALARS[c.input], []).append((pick, value[0]))
-        inputs = self._hit_inputs(m_t, writes)
         kind_t = base.kind[m_t]
+        if kernels.ACTIVE:  # the inputs no connection drives are read per material by the derivation itself
+            inputs, per_hit = self._hit_inputs(m_t, writes, gather=False)
+        else:
+            inputs, per_hit = self._hit_inputs(m_t, writes), None
         if every:
-            derived = derive_hits(inputs, kind_t)
+            derived = derive_hits(inputs, kind_t, None, m_t, per_hit) if per_hit is not None else None
             if derived is None:
                 derived = derive(inputs, kind_t, np.float32, ())
             table = replace(derived, kind=np.ascontiguousarray(base.kind[mat]))
             columns = np.arange(n, dtype=np.int64)
         else:
             # the frame's rows, then one column per connected hit: the other hits keep indexing their row
-            table = derive_hits(inputs, kind_t, base)
+            table = derive_hits(inputs, kind_t, base, m_t, per_hit) if per_hit is not None else None
             if table is None:
                 table = _appended(base, derive(inputs, kind_t, np.float32, ()), kind_t)
             else:
@@ -262,20 +265,28 @@ class SurfaceShading:
             si = self._normal_mapped(si, prim, u, v, mat, (values, mapped, rows))
         return table, columns, si
 
-    def _hit_inputs(self, m_t: np.ndarray, writes: dict[str, list]) -> SurfaceInputs:
+    def _hit_inputs(self, m_t: np.ndarray, writes: dict[str, list], gather: bool = True):
         """The hits' inputs: their materials' constants (float32) with the connected values written over them; a
-        field that one value covers whole is that value (its materials' column is never gathered)."""
-        out = {}
+        field that one value covers whole is that value (its materials' column is never gathered).
+
+        ``gather`` False: a field no connection writes stays the materials' column (one per material row),
+        and the fields that are per hit are returned too: (inputs, {field: per hit}) for ``bsdf.derive_hits``.
+        """
+        out, per_hit = {}, {}
         for name in SurfaceInputs.__dataclass_fields__:  # nine fields
             got = writes.get(name, ())
+            per_hit[name] = gather or bool(got)
             if len(got) == 1 and isinstance(got[0][0], slice):
                 out[name] = np.asarray(got[0][1], dtype=_F32)
+                continue
+            if not per_hit[name]:
+                out[name] = getattr(self.inputs32, name)
                 continue
             a = np.take(getattr(self.inputs32, name), m_t, axis=-1)
             for pick, value in got:  # the connections writing this field
                 a[..., pick] = value
             out[name] = a
-        return SurfaceInputs(**out)
+        return SurfaceInputs(**out) if gather else (SurfaceInputs(**out), per_hit)
 
     def _grouped_lookups(self, m_t, p_t, u_t, v_t, w_t) -> dict:
         """node -> (hits, RGBA (4, k)) of the textures looked up together (``FrameTextures.lookup_group_hits``):
