@@ -103,3 +103,26 @@ def test_compiled_start_ratios_match_the_numpy_reference(pixel_filter, monkeypat
     compiled = cp.start_ratio(p, ng, wi, pdf, pixel)
     assert (reference > 0).sum() > n // 2
     assert np.allclose(compiled, reference, rtol=1e-12, atol=0.0)
+
+
+def test_a_textured_floor_under_glass_renders_its_caustic_as_the_constant_colour_does(tmp_path):
+    """Light paths land on textured surfaces too (their BSDF table is per hit): a floor whose diffuse colour is
+    read from a white texture scaled by 0.5 renders what the constant 0.5 does, caustic included."""
+    from semantics_cli.io.textures import ProcessTextures
+    from semantics_cli.model.textures import Connection, ImageRef, PrimvarNode, TextureNode
+    from semantics_cli.tools.bench.textures import projected_st
+    from tests.texture_helpers import write_texture
+
+    path = tmp_path / "white.png"
+    write_texture(path, np.full((16, 16, 3), 255, dtype=np.uint8))
+    node = TextureNode(ImageRef(str(path), path.name), PrimvarNode("st"), wrap_s="repeat", wrap_t="repeat",
+                       color_space="raw", scale=(0.5, 0.5, 0.5, 1.0))
+    plate, camera = _plate_scene(True, 0.3)
+    floor = replace(plate.materials[0], connections=(Connection("diffuse_color", node),))
+    textured = replace(plate, materials=(floor, *plate.materials[1:]), primvars={"st": projected_st(plate)},
+                       images=ProcessTextures())
+    rc = RenderConfig(spp=8, max_depth=3, aovs=frozenset({"beauty"}), filter="gaussian", light_paths=2.0)
+    assert FrameContext(textured, camera, rc, make_accelerator(textured)).caustics is not None
+    want = render_frame(plate, camera, rc, accel=make_accelerator(plate)).beauty[..., :3].astype(np.float64)
+    got = render_frame(textured, camera, rc, accel=make_accelerator(textured)).beauty[..., :3].astype(np.float64)
+    assert np.abs(got - want).max() <= 1e-3 * max(1.0, float(want.max()))
