@@ -69,7 +69,7 @@ from semantics_cli.render.sampling import (
     to_world,
     uniform_cone,
 )
-from semantics_cli.render.surface import interact
+from semantics_cli.render.surface import Interaction, interact
 
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
 _SHORTEN = 1.0 - 2.0**-12
@@ -341,15 +341,13 @@ class CausticPaths:
             hits = ctx.accel.intersect(o, d, np.inf, ctx.robust)
             closest += rows.size
             keep = np.flatnonzero(hits.hit)
-            rows, o, d, glass_seen = rows[keep], o[:, keep], d[:, keep], glass_seen[keep]
-            h = hits.take(keep)
+            rows, glass_seen = rows[keep], glass_seen[keep]
             if rows.size == 0:
                 break
-            si = interact(ctx.table, h.prim, h.u, h.v, h.ng, h.object, d)
-            mat = np.take(ctx.tri_material, h.prim)
+            si, mat, d, hit_uv = _interactions(ctx, hits, keep, d)
             table = ctx.materials
             if ctx.shading is not None:  # textured inputs at the hits, the finest texture level (no ray cone)
-                table, mat, si = ctx.shading.evaluate(mat, h.prim, h.u, h.v, si, None)
+                table, mat, si = ctx.shading.evaluate(mat, *hit_uv, si, None)
             kind = np.take(table.kind, mat)
             is_glass = kind == KIND_GLASS
             cos_in = np.abs(vec.dot(si.ng, d)).astype(np.float64)
@@ -470,3 +468,19 @@ class CausticPaths:
         pix = (y * self.width + x)[path_i, tap_i]
         rgb = (value[:, path_i] * amount[path_i, tap_i]).T
         return pix, rgb, sent
+
+
+def _interactions(ctx, hits, keep: np.ndarray, d: np.ndarray):
+    """The surface interactions, material rows and directions of the light paths' rays ``keep`` that hit, and the
+    hits' (prim, u, v) (``path.compact_and_interact``'s compiled pass when the kernels are on, bit-identical)."""
+    if kernels.ACTIVE and ctx.surface_rows is not None:
+        p, ng, ns, front, offset, obj, mat, dirs = kernels.interact_at(
+            keep, True, ctx.surface_rows, ctx.table.n0 is not None, ctx.table.tri_object, ctx.tri_material,
+            hits.prim, hits.u, hits.v, d)
+        uv = (np.take(hits.prim, keep), np.take(hits.u, keep), np.take(hits.v, keep)) if ctx.shading is not None \
+            else None
+        return Interaction(p, ng, ns, front, offset, obj), mat, dirs, uv
+    h = hits.take(keep)
+    d = d[:, keep]
+    si = interact(ctx.table, h.prim, h.u, h.v, h.ng, h.object, d)
+    return si, np.take(ctx.tri_material, h.prim), d, (h.prim, h.u, h.v)
