@@ -35,6 +35,35 @@ def test_every_subcommand_has_help_with_examples(runner, command):
     assert "Examples:" in res.output and f"scenesem {command}" in res.output
 
 
+def _help_examples(command: str) -> list[list[str]]:
+    """The example command lines of one command's --help, split like a shell (continuations joined)."""
+    import shlex
+
+    text = CliRunner().invoke(cli, [*command.split(), "--help"]).output
+    block = text.split("Examples:")[1].split("Options:")[0].replace("\\\n", " ")
+    return [shlex.split(line.split("  #")[0]) for line in block.splitlines() if line.strip().startswith("scenesem ")]
+
+
+@pytest.mark.parametrize("command", [c for c in COMMANDS if c != "export"] + ["export coco", "export flow"])
+def test_help_examples_name_options_and_bundled_prims_that_exist(command):
+    """Each example's options are options of the command it runs, and a prim of the bundled table it names is
+    in data/table.usda (``show --prim /Table/Rings/Outer`` named a prim the table does not have)."""
+    import click
+    from pxr import Usd
+
+    table = Usd.Stage.Open(str(TABLE))
+    for args in _help_examples(command):
+        cmd, rest = cli, args[1:]
+        while isinstance(cmd, click.Group):
+            cmd, rest = cmd.commands[rest[0]], rest[1:]
+        known = {o for p in cmd.params for o in (*p.opts, *p.secondary_opts)} | {"--help", "-h"}
+        for token in rest:
+            if token.startswith("-") and not token.lstrip("-").replace(".", "").isdigit():
+                assert token.split("=")[0] in known, (args, token)
+            if token.startswith("/Table/"):
+                assert table.GetPrimAtPath(token).IsValid(), (args, token)
+
+
 def _one_line_error(res):
     lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
     assert res.exit_code == 1, res.output
@@ -97,6 +126,27 @@ def test_frames_outside_the_stage_range_warn_once(runner, tmp_path):
     assert len(warns) == 1 and authored in warns[0] and "1 of 2 frame(s) (121)" in warns[0]
     res = runner.invoke(cli, ["encode", str(TABLE), "-o", str(enc), "--frames", "1,120", *small])
     assert res.exit_code == 0 and "outside the stage's" not in res.stderr
+
+
+def test_a_reversed_stage_range_is_named_reversed_not_outside(runner, tmp_path):
+    """A stage whose endTimeCode precedes its startTimeCode (the USD-WG foundation's start_end_timeCodes_swapped):
+    its start frame used to be reported as lying outside the range 100..0."""
+    from pxr import Usd, UsdGeom
+
+    path = tmp_path / "swapped.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetStartTimeCode(100)
+    stage.SetEndTimeCode(0)
+    UsdGeom.Cube.Define(stage, "/World/Box")
+    UsdGeom.Camera.Define(stage, "/World/Cam").AddTranslateOp().Set((0.0, 0.0, 6.0))
+    stage.GetRootLayer().Save()
+    reopened = Usd.Stage.Open(str(path))
+    assert (reopened.GetStartTimeCode(), reopened.GetEndTimeCode()) == (100.0, 0.0)  # USD keeps them as authored
+    res = runner.invoke(cli, ["encode", str(path), "-o", str(tmp_path / "e.usda"), "--frames", "100",
+                              "--resolution", "32x18"])
+    assert res.exit_code == 0, res.output
+    warns = [ln for ln in res.stderr.splitlines() if "--frames 100" in ln]
+    assert len(warns) == 1 and "time range 100..0 is reversed" in warns[0] and "outside" not in warns[0]
 
 
 # ------------------------------------------------------------------ the options and commands added with motion, memory

@@ -659,7 +659,7 @@ def caustic_ratios(ctx: FrameContext, depth: int, tile: Tile, samples: PassSampl
     """Carry the caustic light paths' MIS ratio (``caustics.CausticPaths``): started at a first diffuse/glossy
     vertex, carried through glass, 0 once anything else comes.
 
-    ``table``: the BSDF table ``mat`` indexes (per hit in textured frames; default the frame's).
+    ``mat`` indexes ``table`` (the per-hit table of textured materials) when given, else ``ctx.materials``.
     """
     paths = scattered.paths
     glass = np.take((ctx.materials if table is None else table).kind, mat) == KIND_GLASS
