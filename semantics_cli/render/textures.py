@@ -33,6 +33,8 @@ A lookup (per texture coordinate ``st``, (0, 0) = lower-left):
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 from semantics_cli.model.scene import FrameScene
@@ -191,7 +193,9 @@ def _same_layout(pyramids: list[MipPyramid]) -> bool:
 
 #: Interleaved texel tables of texture groups (:func:`interleaved`), per process: at most this many kept.
 INTERLEAVED_KEPT = 4
-_INTERLEAVED: dict[tuple[int, ...], tuple[tuple[MipPyramid, ...], np.ndarray, np.ndarray, np.ndarray]] = {}
+#: id()s of a group's pyramids -> (weak references to them, texels, channel offsets, channel counts); weak, so an
+#: image the texture cache evicts is not kept alive here (its group's table is made again if it comes back)
+_INTERLEAVED: dict[tuple[int, ...], tuple[tuple, np.ndarray, np.ndarray, np.ndarray]] = {}
 
 
 def interleaved(pyramids: tuple[MipPyramid, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -200,18 +204,19 @@ def interleaved(pyramids: tuple[MipPyramid, ...]) -> tuple[np.ndarray, np.ndarra
 
     Made once per process and group (the pyramids are the texture cache's, kept across frames; at most
     :data:`INTERLEAVED_KEPT` groups are kept, the oldest dropped): a copy of the group's texels beside the
-    cache's (the same bytes again, e.g. 25 MB for three 1024^2 RGB maps with their mip levels).
+    cache's, outside its budget (the same bytes again, e.g. 25 MB for three 1024^2 RGB maps with their mips).
     """
     key = tuple(id(p) for p in pyramids)
     got = _INTERLEAVED.get(key)
-    if got is not None and all(a is b for a, b in zip(got[0], pyramids, strict=True)):
+    if got is not None and all(r() is p for r, p in zip(got[0], pyramids, strict=True)):
         return got[1], got[2], got[3]
     counts = np.array([p.channels for p in pyramids], dtype=np.int64)
     offsets = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
     texels = np.ascontiguousarray(np.concatenate([p.texels for p in pyramids], axis=1))
     while len(_INTERLEAVED) >= INTERLEAVED_KEPT:
         _INTERLEAVED.pop(next(iter(_INTERLEAVED)))
-    _INTERLEAVED[key] = (pyramids, texels, offsets, counts)
+    _INTERLEAVED.pop(key, None)
+    _INTERLEAVED[key] = (tuple(weakref.ref(p) for p in pyramids), texels, offsets, counts)
     return texels, offsets, counts
 
 
