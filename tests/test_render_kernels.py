@@ -396,3 +396,100 @@ def test_whole_render_under_a_textured_dome_agrees_with_the_numpy_reference(use_
     d = np.abs(a - b).max(axis=-1)
     assert (d > 1e-4 * max(a.max(), 1.0)).mean() < 0.01  # as the table's render above
     assert abs(a.mean() - b.mean()) < 1e-4 * a.mean()
+
+
+def test_textured_hits_bsdf_derivation_is_bit_identical(use_kernels):
+    """The per-hit BSDF table of textured hits (``bsdf.derive_hits``): compiled vs ``bsdf.derive`` in float32, on
+    inputs covering the metallic and specular workflows, clearcoat, glass, out-of-range values and ior 0."""
+    from semantics_cli.render.bsdf import SurfaceInputs, derive, derive_hits
+
+    rng = np.random.default_rng(7)
+    n = 4000
+    f32 = np.float32
+    inputs = SurfaceInputs(
+        base=rng.uniform(-0.2, 1.2, (3, n)).astype(f32), specular=rng.uniform(-0.1, 1.1, (3, n)).astype(f32),
+        emissive=rng.uniform(-0.5, 2.0, (3, n)).astype(f32), specular_workflow=rng.random(n) < 0.3,
+        metallic=np.where(rng.random(n) < 0.4, 0.0, rng.uniform(-0.1, 1.1, n)).astype(f32),
+        roughness=rng.uniform(0.0, 1.0, n).astype(f32), ior=np.where(rng.random(n) < 0.1, 0.0, rng.uniform(1.0, 2.5, n)).astype(f32),
+        clearcoat=np.where(rng.random(n) < 0.7, 0.0, rng.uniform(0.0, 1.2, n)).astype(f32),
+        clearcoat_roughness=rng.uniform(0.0, 1.0, n).astype(f32),
+    )
+    inputs.specular[:, :50] = 0.0  # specular workflow with no specular: Lambert
+    inputs.specular_workflow[:50] = True
+    inputs.clearcoat[:50] = 0.0
+    kind = np.where(rng.random(n) < 0.2, KIND_GLASS, KIND_LAMBERT).astype(np.int8)
+    ref = derive(inputs, kind, np.float32, ())
+    use_kernels(True)
+    got = derive_hits(inputs, kind)
+    for name in ("kind", "diffuse", "f0", "alpha", "ior", "emission", "coat", "coat_alpha"):
+        a, b = getattr(ref, name), getattr(got, name)
+        assert a.dtype == b.dtype and a.shape == b.shape, name
+        assert np.array_equal(a, b), name
+    assert set(np.unique(got.kind)) == {KIND_LAMBERT, KIND_GLOSSY, KIND_GLASS}
+    # after a head of the frame's rows (shading's appended layout): those rows first, unchanged
+    head = derive(dataclasses.replace(inputs, **{f: getattr(inputs, f)[..., :7] for f in inputs.__dataclass_fields__}),
+                  kind[:7], np.float32, ())
+    both = derive_hits(inputs, kind, head)
+    for name in ("kind", "diffuse", "f0", "alpha", "ior", "emission", "coat", "coat_alpha"):
+        want = np.concatenate([getattr(head, name), getattr(ref, name)], axis=-1)
+        assert np.array_equal(getattr(both, name), want), name
+    # fields no connection drives read per material row (never gathered per hit): the same table
+    rows = rng.integers(0, 7, n)
+    per_hit = {f: f in ("base", "roughness") for f in inputs.__dataclass_fields__}
+    mixed = dataclasses.replace(inputs, **{f: getattr(inputs, f)[..., :7] for f, hit in per_hit.items() if not hit})
+    gathered = dataclasses.replace(inputs, **{f: np.take(getattr(inputs, f)[..., :7], rows, axis=-1)
+                                              for f, hit in per_hit.items() if not hit})
+    want = derive(gathered, kind, np.float32, ())
+    got = derive_hits(mixed, kind, None, rows, per_hit)
+    for name in ("kind", "diffuse", "f0", "alpha", "ior", "emission", "coat", "coat_alpha"):
+        assert np.array_equal(getattr(want, name), getattr(got, name)), name
+
+
+def test_ray_cone_kernels_are_bit_identical(use_kernels):
+    """Textured frames' ray cones: the footprint at the hits and the next rays' cones (``path.cone_footprint``,
+    ``path.widen_cones``) and the gathered hit coordinates, compiled vs numpy."""
+    from semantics_cli.render import texture_kernels as tk
+    from semantics_cli.render.bsdf import MaterialTable
+    from semantics_cli.render.path import cone_footprint, widen_cones
+    from semantics_cli.render.surface import Interaction
+    from semantics_cli.render.wavefront import PathState
+
+    rng = np.random.default_rng(3)
+    n = 5000
+    d = rng.normal(size=(3, n)).astype(np.float32)
+    d /= np.linalg.norm(d, axis=0)
+    ng = rng.normal(size=(3, n)).astype(np.float32)
+    ng /= np.linalg.norm(ng, axis=0)
+    ng[:, :20] = np.cross(d[:, :20].T, [0.0, 0.0, 1.0]).T  # grazing: the cosine floor
+    t = rng.uniform(0.0, 20.0, n).astype(np.float32)
+    mat = rng.integers(0, 3, n)
+    table = MaterialTable(np.array([KIND_LAMBERT, KIND_GLOSSY, KIND_GLASS], np.int8), np.zeros((3, 3), np.float32),
+                          np.zeros((3, 3), np.float32), np.array([0.2, 0.05, 0.01], np.float32),
+                          np.ones(3, np.float32), np.zeros((3, 3), np.float32), ())
+
+    def state():
+        z = np.zeros(n, np.float32)
+        q = PathState(np.arange(n), z.astype(np.uint64), np.ones((3, n), np.float32), np.zeros((3, n), np.float32), z,
+                      None, None)
+        q.cone_width = rng.uniform(0.0, 0.1, n).astype(np.float32)
+        q.cone_spread = rng.uniform(0.0, 2.0, n).astype(np.float32)
+        return q
+
+    si = Interaction(np.zeros((3, n), np.float32), ng, ng, np.ones(n, bool), np.zeros(n, np.float32),
+                     np.zeros(n, np.int32))
+    p0 = state()
+    p1 = PathState(*(None if x is None else x.copy() for x in dataclasses.astuple(p0)[:7]))
+    p1.cone_width, p1.cone_spread = p0.cone_width.copy(), p0.cone_spread.copy()
+    use_kernels(False)
+    want = cone_footprint(p0, si, d, t)
+    widen_cones(p0, d, si, t, table, mat)
+    use_kernels(True)
+    got = cone_footprint(p1, si, d, t)
+    widen_cones(p1, d, si, t, table, mat)
+    assert np.array_equal(want, got)
+    assert np.array_equal(p0.cone_width, p1.cone_width) and np.array_equal(p0.cone_spread, p1.cone_spread)
+    order = rng.permutation(n)[: n // 3]
+    prim, u = rng.integers(0, 100, n), rng.random(n).astype(np.float32)
+    got = tk.hits_at(order, prim, u, u * 2, t)
+    for a, b in zip(got, (prim[order], u[order], (u * 2)[order], t[order]), strict=True):
+        assert a.dtype == b.dtype and np.array_equal(a, b)

@@ -159,7 +159,7 @@ class SurfaceInputs:
         out = {}
         for name in self.__dataclass_fields__:  # nine fields
             a = np.take(getattr(self, name), index, axis=-1)
-            out[name] = a if a.dtype == bool else a.astype(dtype)
+            out[name] = a if a.dtype == bool else a.astype(dtype, copy=False)  # np.take made a copy
         return SurfaceInputs(**out)
 
 
@@ -201,6 +201,44 @@ def derive(inputs: SurfaceInputs, kind: np.ndarray, dtype=np.float32, paths: tup
         coat.astype(f32),
         coat_alpha.astype(f32),
     )
+
+
+def derive_hits(inputs: SurfaceInputs, kind: np.ndarray, head: MaterialTable | None = None,
+                rows: np.ndarray | None = None, per_hit: dict[str, bool] | None = None) -> MaterialTable | None:
+    """:func:`derive` in float32 of per-hit inputs (the textured hits' BSDF table) in one compiled pass
+    (``kernels.derive_columns``: the same numbers). ``head``: a table whose columns come first (the frame's
+    rows: ``shading``'s appended layout), its kinds kept. ``rows`` (n,) int64 with ``per_hit`` (field -> bool):
+    the fields that are False hold one column per material, read at each hit's row. None when the kernels
+    are off (the caller derives in numpy)."""
+    from semantics_cli.render import kernels
+
+    if not kernels.ACTIVE:
+        return None
+    f32 = np.float32
+
+    def col(a):
+        return np.ascontiguousarray(a, dtype=f32)
+
+    if head is None:
+        front = (np.zeros(0, np.int8), _NO_COLUMNS, _NO_COLUMNS, _NO_COLUMNS, *(np.zeros(0, f32),) * 4)
+    else:
+        front = (np.ascontiguousarray(head.kind, dtype=np.int8), col(head.diffuse), col(head.f0), col(head.emission),
+                 col(head.alpha), col(head.ior), col(head.coat), col(head.coat_alpha))
+    names = tuple(SurfaceInputs.__dataclass_fields__)
+    if rows is None:
+        rows, flags = np.zeros(kind.shape[0], dtype=np.int64), np.ones(len(names), dtype=bool)
+    else:
+        flags = np.array([bool(per_hit.get(name, False)) for name in names], dtype=bool)
+    out_kind, diffuse, f0, emission, alpha, eta, coat, coat_alpha = kernels.derive_columns(
+        col(inputs.base), col(inputs.specular), col(inputs.emissive), np.ascontiguousarray(inputs.specular_workflow),
+        col(inputs.metallic), col(inputs.roughness), col(inputs.ior), col(inputs.clearcoat),
+        col(inputs.clearcoat_roughness), np.ascontiguousarray(kind, dtype=np.int8), f32(ALPHA_MIN), front,
+        np.ascontiguousarray(rows, dtype=np.int64), flags)
+    whole = head is None and bool(flags.all())
+    return MaterialTable(out_kind, diffuse, f0, alpha, eta, emission, (), inputs if whole else None, coat, coat_alpha)
+
+
+_NO_COLUMNS = np.zeros((3, 0), dtype=np.float32)
 
 
 # ------------------------------------------------------------------ building blocks

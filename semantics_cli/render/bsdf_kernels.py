@@ -296,3 +296,93 @@ def scatter_dielectric(ns, ng, front, directions, mat, ior_tab, u, beta, prev_pd
         alive[i] = ok
         side_out[i] = _F1 if side >= _F0 else -_F1
     return out, alive, side_out
+
+
+# ====================================================================== per-hit BSDF parameters
+_KIND_LAMBERT, _KIND_GLOSSY, _KIND_GLASS = 0, 1, 2
+
+
+@_jit(inline=True)
+def _clip01(x):
+    return _min(_max(x, _F0), _F1)
+
+
+@_jit
+def derive_columns(base, specular, emissive, specular_workflow, metallic, roughness, ior, clearcoat,
+                   clearcoat_roughness, kind, alpha_min, head, rows, per_hit):
+    """``bsdf.derive`` in float32, one column at a time (the textured hits' BSDF table): (kind int8, diffuse,
+    f0, emission (3, h + n), alpha, eta, coat, coat_alpha (h + n,)) float32, the same numbers as numpy's.
+
+    ``kind`` (n,) marks glass columns (``KIND_GLASS``); ``alpha_min`` float32 is ``bsdf.ALPHA_MIN``.
+    ``head`` = (kind, diffuse, f0, emission, alpha, ior, coat, coat_alpha) of ``h`` columns copied first
+    (the frame's own rows, ``shading._appended``'s layout; h = 0: none). Input ``f`` (in the order of the
+    arguments, ``base`` .. ``clearcoat_roughness``) is read per hit (column ``j``) where ``per_hit[f]``, else
+    per material (column ``rows[j]``: an input no connection drives is never gathered per hit).
+    """
+    n = kind.shape[0]
+    h0 = head[4].shape[0]
+    out_kind = np.zeros(h0 + n, dtype=np.int8)
+    diffuse = np.zeros((3, h0 + n), dtype=np.float32)
+    f0 = np.zeros((3, h0 + n), dtype=np.float32)
+    emission = np.zeros((3, h0 + n), dtype=np.float32)
+    alpha = np.zeros(h0 + n, dtype=np.float32)
+    eta = np.zeros(h0 + n, dtype=np.float32)
+    coat = np.zeros(h0 + n, dtype=np.float32)
+    coat_alpha = np.zeros(h0 + n, dtype=np.float32)
+    for i in range(h0):
+        out_kind[i] = head[0][i]
+        for c in range(3):
+            diffuse[c, i] = head[1][c, i]
+            f0[c, i] = head[2][c, i]
+            emission[c, i] = head[3][c, i]
+        alpha[i] = head[4][i]
+        eta[i] = head[5][i]
+        coat[i] = head[6][i]
+        coat_alpha[i] = head[7][i]
+    for j in range(n):
+        o = h0 + j
+        row = rows[j]
+        i0 = j if per_hit[0] else row
+        i1 = j if per_hit[1] else row
+        i2 = j if per_hit[2] else row
+        i3 = j if per_hit[3] else row
+        i4 = j if per_hit[4] else row
+        i5 = j if per_hit[5] else row
+        i6 = j if per_hit[6] else row
+        i7 = j if per_hit[7] else row
+        i8 = j if per_hit[8] else row
+        e = ior[i6] if ior[i6] > _F0 else np.float32(1.5)
+        eta[o] = e
+        r = roughness[i5]
+        alpha[o] = _max(r * r, alpha_min)
+        q = clearcoat_roughness[i8]
+        coat_alpha[o] = _max(q * q, alpha_min)
+        glass = kind[j] == _KIND_GLASS
+        metal = _clip01(metallic[i4])
+        g = (e - _F1) / (e + _F1)
+        f0d = g * g
+        spec = specular_workflow[i3]
+        positive = False
+        for c in range(3):
+            b = _clip01(base[c, i0])
+            emission[c, o] = _max(emissive[c, i2], _F0)
+            if glass:
+                continue
+            if spec:
+                f = _clip01(specular[c, i1])
+                d = b
+            else:
+                f = (_F1 - metal) * f0d + metal * b
+                d = (_F1 - metal) * b
+            f0[c, o] = f
+            diffuse[c, o] = d
+            positive = positive or f > _F0
+        k = _clip01(clearcoat[i7]) if not glass else _F0
+        coat[o] = k
+        if glass:
+            out_kind[o] = _KIND_GLASS
+        elif positive or k > _F0:
+            out_kind[o] = _KIND_GLOSSY
+        else:
+            out_kind[o] = _KIND_LAMBERT
+    return out_kind, diffuse, f0, emission, alpha, eta, coat, coat_alpha
