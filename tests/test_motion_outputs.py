@@ -129,6 +129,48 @@ def test_an_export_that_fails_on_a_damaged_render_leaves_the_folder_as_it_was(ru
     assert after == before and sorted(p.name for p in out.iterdir()) == ["backward", "flow.json", "forward", "images"]
 
 
+def _chunk_offsets(raw: bytes) -> list[list[int]]:
+    """Each part's chunk offsets of a multi-part EXR, read by the file format's layout (headers, then tables)."""
+    pos, parts = 8, []
+    while raw[pos] != 0:  # loop over part headers
+        attrs = {}
+        while raw[pos] != 0:  # loop over attributes: name\0 type\0 int32 size, value
+            name_end = raw.index(b"\0", pos)
+            type_end = raw.index(b"\0", name_end + 1)
+            size = int(np.frombuffer(raw[type_end + 1: type_end + 5], "<i4")[0])
+            attrs[raw[pos:name_end].decode()] = raw[type_end + 5: type_end + 5 + size]
+            pos = type_end + 5 + size
+        pos += 1
+        parts.append((attrs["name"].rstrip(b"\0").decode(), int(np.frombuffer(attrs["chunkCount"], "<i4")[0])))
+    pos += 1
+    tables = []
+    for _, count in parts:  # loop over parts
+        tables.append(np.frombuffer(raw[pos: pos + 8 * count], "<u8").tolist())
+        pos += 8 * count
+    return [t for (name, _), t in zip(parts, tables, strict=True) if name == aovs.PART_BEAUTY]
+
+
+def test_a_damaged_beauty_part_is_an_error_not_a_missing_image(run, tmp_path):
+    """export flow used to write no image for a frame whose beauty part is damaged, without a word."""
+    import shutil
+
+    from semantics_cli.errors import DatasetError
+
+    copy = tmp_path / "copy"
+    for sub in ("renders", "semantics"):
+        shutil.copytree(run["tmp"] / sub, copy / sub)
+    damaged = copy / "renders" / "m.0002.exr"
+    raw = bytearray(damaged.read_bytes())
+    (beauty,) = _chunk_offsets(bytes(raw))
+    first = beauty[0]
+    raw[first + 8: first + 24] = b"\xff" * 16  # the first beauty chunk's data size and bytes: garbage
+    damaged.write_bytes(bytes(raw))
+    with pytest.raises(DatasetError, match="m.0002.exr"):
+        export_flow(FlowConfig(source=str(copy / "semantics" / "m.####.json"), output=tmp_path / "f",
+                               include_unverified=True))
+    assert not (tmp_path / "f").exists()
+
+
 def test_dataset_frames_have_flow_and_triplets(run):
     frames = dataset.open(run["pattern"])
     f2 = frames[1]

@@ -40,8 +40,9 @@ from pathlib import Path
 import numpy as np
 
 from semantics_cli.dataset import Frame, semantics_files
-from semantics_cli.errors import DatasetError, OutputError
+from semantics_cli.errors import DatasetError, OutputError, ScenesemError
 from semantics_cli.io.atomic import TEMP_TAG, atomic_output, parse_temp_name, pid_alive
+from semantics_cli.io.exr import read_exr_header
 from semantics_cli.io.images import write_png
 from semantics_cli.model import aovs
 from semantics_cli.tools.export.flo import write_flo
@@ -132,6 +133,14 @@ def _publish(staging: Path, out: Path, subdirs: tuple[str, ...]) -> None:
         shutil.rmtree(aside, ignore_errors=True)
 
 
+def _has_beauty(render: Path) -> bool:
+    """Whether the render has a beauty part (its header only; a missing or unreadable file: the flow read says so)."""
+    try:
+        return any(h.name == aovs.PART_BEAUTY for h in read_exr_header(render))
+    except ScenesemError:
+        return False
+
+
 def _name(frame: Frame) -> str:
     name = frame.json_path.name
     for suffix in (".json.gz", ".json"):
@@ -202,10 +211,8 @@ def _export(cfg: FlowConfig, out: Path, staging: Path, refs, failed: int, progre
         name = _name(frame)
         fwd_time, bwd_time = frame.flow_times
         if cfg.images:
-            try:
-                rgb = frame.beauty[..., :3]
-            except DatasetError:
-                rgb = None
+            # a render without a beauty part has no image; a damaged beauty part is an error, not a missing image
+            rgb = frame.beauty[..., :3] if _has_beauty(frame.render_path) else None
             if rgb is not None:
                 image = folder("images") / f"{name}.png"
                 write_png(image, tonemap_srgb8(rgb, cfg.tonemap, cfg.exposure))
