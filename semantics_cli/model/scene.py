@@ -357,6 +357,54 @@ class CurveSet:
     normals: np.ndarray | None = None
 
 
+# ------------------------------------------------------------------ instances
+@dataclass(frozen=True)
+class InstancedMesh:
+    """One prototype mesh in its own (local) space, drawn by many objects: the instanced representation.
+
+    Every copy is an object of the frame (``copy_object``) whose world transform
+    is ``FrameScene.world_from_object[copy_object]``; the copies' triangles are
+    not in the frame's triangle soup. :func:`flatten_instances` puts them there
+    (the reference every consumer that needs world triangles may use), in the
+    order a reader that never instanced would have produced, at the recorded
+    positions of the soup.
+
+    Attributes
+    ----------
+    vertices : (v, 3) float64
+        Local-space vertices (only those the triangles use).
+    triangles : (t, 3) int64
+        Counter-clockwise in local space.
+    normals : (v, 3) float64
+        Local unit shading normals.
+    copy_object : (c,) int32
+        Object index of each copy (present copies only).
+    edge_mask : (t, 3) bool or None
+        Authored polygon edges of each triangle (None: every triangle edge).
+    vertex_position, triangle_position, edge_position : int
+        Where the flattened copies go in the soup's vertices, triangles and edges (before the element at
+        that index of the soup without instances).
+    """
+
+    vertices: np.ndarray
+    triangles: np.ndarray
+    normals: np.ndarray
+    copy_object: np.ndarray
+    edge_mask: np.ndarray | None = None
+    vertex_position: int = 0
+    triangle_position: int = 0
+    edge_position: int = 0
+
+    @property
+    def num_copies(self) -> int:
+        return int(self.copy_object.shape[0])
+
+    @property
+    def num_triangles(self) -> int:
+        """Triangles of all copies (what flattening would add)."""
+        return int(self.triangles.shape[0]) * self.num_copies
+
+
 # -------------------------------------------------------------------- the frame
 @dataclass
 class FrameScene:
@@ -411,6 +459,9 @@ class FrameScene:
         The frame's BasisCurves as authored (their tessellation is in the triangle soup too).
     curve_tris : (t,) bool or None
         Triangles that tessellate a curve of ``curves`` (None: none do).
+    instances : tuple of InstancedMesh
+        Objects drawn as copies of a local-space prototype (their triangles are not in the soup;
+        :func:`flatten_instances` puts them there). Empty for a frame read without instancing.
     """
 
     time: float
@@ -434,10 +485,16 @@ class FrameScene:
     edge_object: np.ndarray | None = None
     curves: tuple[CurveSet, ...] = ()
     curve_tris: np.ndarray | None = None
+    instances: tuple[InstancedMesh, ...] = ()
 
     @property
     def num_objects(self) -> int:
         return len(self.paths)
+
+    @property
+    def num_instanced_triangles(self) -> int:
+        """Triangles the instanced copies hold (not in the soup)."""
+        return sum(m.num_triangles for m in self.instances)  # loop over prototypes
 
 
 def restrict_frame(frame: FrameScene, keep: np.ndarray) -> FrameScene:
@@ -448,13 +505,102 @@ def restrict_frame(frame: FrameScene, keep: np.ndarray) -> FrameScene:
     """
     keep = np.asarray(keep, dtype=bool)
     tri_keep = keep[frame.tri_object]
-    edges = None if frame.edges is None else frame.edges[keep[frame.edge_object]]
-    edge_object = None if frame.edge_object is None else frame.edge_object[keep[frame.edge_object]]
+    edge_keep = None if frame.edge_object is None else keep[frame.edge_object]
+    edges = None if frame.edges is None else frame.edges[edge_keep]
+    edge_object = None if frame.edge_object is None else frame.edge_object[edge_keep]
     curve_tris = None if frame.curve_tris is None else frame.curve_tris[tri_keep]
     curves = tuple(_restrict_curves(c, keep) for c in frame.curves)
+    instances = _restrict_instances(frame.instances, keep, tri_keep, edge_keep)
     return replace(frame, triangles=frame.triangles[tri_keep], tri_object=frame.tri_object[tri_keep],
                    present=frame.present & keep, edges=edges, edge_object=edge_object, warnings=[],
-                   curves=tuple(c for c in curves if c.vertex_counts.size), curve_tris=curve_tris)
+                   curves=tuple(c for c in curves if c.vertex_counts.size), curve_tris=curve_tris,
+                   instances=instances)
+
+
+def _restrict_instances(instances, keep, tri_keep, edge_keep) -> tuple[InstancedMesh, ...]:
+    """The copies whose objects ``keep`` holds, their soup positions moved past the dropped triangles and edges."""
+    if not instances:
+        return ()
+    kept_tris = np.concatenate([[0], np.cumsum(tri_keep)])
+    kept_edges = np.concatenate([[0], np.cumsum(edge_keep)]) if edge_keep is not None else None
+    out = []
+    for mesh in instances:  # loop over prototypes
+        copies = mesh.copy_object[keep[mesh.copy_object]]
+        if copies.size:
+            out.append(replace(mesh, copy_object=copies, triangle_position=int(kept_tris[mesh.triangle_position]),
+                               edge_position=int(kept_edges[mesh.edge_position]) if kept_edges is not None else 0))
+    return tuple(out)
+
+
+def flatten_instances(frame: FrameScene) -> FrameScene:
+    """``frame`` with every instanced copy's world-space triangles in the soup: the reference representation.
+
+    The copies are placed by the same arithmetic a reader flattening them
+    would use (:func:`semantics_cli.model.instances.place`), at the positions
+    the mesh recorded, so the arrays are those of a frame read without
+    instancing, element for element. The same frame object when it has no instances.
+    """
+    if not frame.instances:
+        return frame
+    from semantics_cli.model.instances import linear_parts, place
+
+    verts, normals = np.asarray(frame.vertices, dtype=np.float64), frame.normals
+    tris = np.asarray(frame.triangles, dtype=np.int64).reshape(-1, 3)
+    has_edges = frame.edges is not None and frame.edge_object is not None
+    inserted_at = np.array([m.vertex_position for m in frame.instances], dtype=np.int64)
+    sizes = []
+    blocks = []
+    for mesh in frame.instances:  # loop over prototypes
+        mats = np.asarray(frame.world_from_object, dtype=np.float64)[mesh.copy_object]
+        _, lin, det = linear_parts(mats)
+        placed = place(mesh.vertices, mesh.normals, mesh.triangles, mesh.edge_mask, lin, mats[:, :3, 3], det)
+        blocks.append(placed)
+        sizes.append(placed.vertices.shape[0])
+    sizes = np.asarray(sizes, dtype=np.int64)
+    before = np.concatenate([[0], np.cumsum(sizes)])
+
+    def shifted(index: np.ndarray) -> np.ndarray:  # soup vertex index -> index in the flattened vertices
+        return index + before[np.searchsorted(inserted_at, index, side="right")]
+
+    parts: dict[str, list] = {"v": [], "n": [], "t": [], "o": [], "c": [], "e": [], "eo": []}
+    at = {"v": 0, "t": 0, "e": 0}
+    for mesh, placed, start in zip(frame.instances, blocks, before[:-1], strict=True):  # loop over prototypes
+        vpos, tpos, epos = mesh.vertex_position, mesh.triangle_position, mesh.edge_position
+        parts["v"] += [verts[at["v"]:vpos], placed.vertices]
+        if normals is not None:
+            parts["n"] += [normals[at["v"]:vpos], placed.normals]
+        new_start = vpos + start
+        block_tris = placed.triangles + new_start
+        parts["t"] += [shifted(tris[at["t"]:tpos]), block_tris]
+        copies = np.repeat(mesh.copy_object.astype(np.int32), mesh.triangles.shape[0])
+        parts["o"] += [frame.tri_object[at["t"]:tpos], copies]
+        if frame.curve_tris is not None:
+            parts["c"] += [frame.curve_tris[at["t"]:tpos], np.zeros(block_tris.shape[0], dtype=bool)]
+        if has_edges:
+            tri_idx, edge_idx = np.nonzero(placed.edge_mask)
+            block_edges = np.stack([block_tris[tri_idx, edge_idx], block_tris[tri_idx, (edge_idx + 1) % 3]], axis=1)
+            parts["e"] += [shifted(frame.edges[at["e"]:epos]), block_edges]
+            parts["eo"] += [frame.edge_object[at["e"]:epos], copies[tri_idx]]
+        at = {"v": vpos, "t": tpos, "e": epos}
+    parts["v"].append(verts[at["v"]:])
+    if normals is not None:
+        parts["n"].append(normals[at["v"]:])
+    parts["t"].append(shifted(tris[at["t"]:]))
+    parts["o"].append(frame.tri_object[at["t"]:])
+    if frame.curve_tris is not None:
+        parts["c"].append(frame.curve_tris[at["t"]:])
+    if has_edges:
+        parts["e"].append(shifted(frame.edges[at["e"]:]))
+        parts["eo"].append(frame.edge_object[at["e"]:])
+    return replace(
+        frame, vertices=np.concatenate(parts["v"]), triangles=np.concatenate(parts["t"]),
+        tri_object=np.concatenate(parts["o"]).astype(np.int32, copy=False),
+        normals=np.concatenate(parts["n"]) if normals is not None else None,
+        curve_tris=np.concatenate(parts["c"]) if frame.curve_tris is not None else None,
+        edges=np.concatenate(parts["e"]) if has_edges else frame.edges,
+        edge_object=np.concatenate(parts["eo"]).astype(np.int32, copy=False) if has_edges else frame.edge_object,
+        instances=(), warnings=list(frame.warnings),
+    )  # fmt: skip
 
 
 def _restrict_curves(curves: CurveSet, keep: np.ndarray) -> CurveSet:

@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pxr import UsdGeom  # the package __init__ registered our plugin first
 
+from semantics_cli.model import instances
 from semantics_cli.model import mesh as meshlib
 
 __all__ = [
@@ -184,6 +185,10 @@ class Placed:
     bounds: np.ndarray  # (count, 2, 3)
     warnings: list[str] = field(default_factory=list)
     edge_mask: np.ndarray | None = None  # (t, 3) bool, aligned with triangles
+    #: instanced copies (``place_copies(..., instanced=True)``): the local geometry they share and the
+    #: object of each present copy; the soup above is then empty
+    prototype: Local | None = None
+    copy_object: np.ndarray | None = None
 
 
 class GprimReader:
@@ -346,9 +351,10 @@ class GprimReader:
 
 
 def place_copies(
-    local: Local | None, warning: str | None, mats, present, first: int, paths: list[str], time: float
+    local: Local | None, warning: str | None, mats, present, first: int, paths: list[str], time: float,
+    instanced: bool = False,
 ) -> Placed:
-    """World-space triangles of the copies of one ``local`` geometry.
+    """World-space triangles of the copies of one ``local`` geometry (or, ``instanced``, their placements only).
 
     Parameters
     ----------
@@ -366,21 +372,28 @@ def place_copies(
         Object path of every copy (named in warnings).
     time : float
         The time code (named in warnings).
+    instanced : bool
+        Leave the soup empty and return the shared ``local`` as ``Placed.prototype`` with the object of
+        every present copy (``Placed.copy_object``); the bounds are the soup's all the same
+        (:func:`semantics_cli.model.instances.copy_bounds`).
     """
     mats = np.asarray(mats, dtype=np.float64)
     present = np.array(present, dtype=bool)
     warnings = [warning] if warning else []
     if local is None:
         present[:] = False
-    finite = np.isfinite(mats).all(axis=(1, 2))
+    finite, lin, det = instances.linear_parts(mats)
     if (present & ~finite).any():
         bad = int(np.flatnonzero(present & ~finite)[0])
         warnings.append(f"{paths[bad]}: non-finite transform at time {time:g}: skipped")
-    lin = np.where(finite[:, None, None], mats[:, :3, :3], 0.0)
-    det = np.linalg.det(lin)
     present &= finite & (np.abs(det) > 1e-300)  # zero scale (a common way to hide instances): absent
     idx = np.flatnonzero(present)
     bounds = np.full((len(paths), 2, 3), np.nan)
+    if instanced and idx.size and local is not None:
+        bounds[idx] = instances.copy_bounds(local.points, lin[idx], mats[idx, :3, 3])
+        zero3 = np.zeros((0, 3))
+        return Placed(zero3, np.zeros((0, 3), np.int64), np.zeros(0, np.int32), zero3, mats, present, bounds,
+                      warnings, np.zeros((0, 3), dtype=bool), local, (first + idx).astype(np.int32))
     if idx.size == 0 or local is None:
         zero3 = np.zeros((0, 3))
         return Placed(
@@ -393,30 +406,9 @@ def place_copies(
             bounds,
             warnings,
         )
-    m = lin[idx]
-    world = local.points @ m.transpose(0, 2, 1) + mats[idx, None, :3, 3]  # (r, v, 3)
-    normals = local.normals @ np.linalg.inv(m)  # rows times M^-1 = (M^-T n) per row
-    normals /= np.maximum(np.linalg.norm(normals, axis=2, keepdims=True), 1e-300)
-    nv, nt = local.points.shape[0], local.triangles.shape[0]
-    tris = local.triangles[None] + (np.arange(idx.size, dtype=np.int64) * nv)[:, None, None]
-    flip = det[idx] < 0.0
-    base_mask = local.polygon_edges if local.polygon_edges is not None else np.ones((nt, 3), dtype=bool)
-    edge_mask = np.broadcast_to(base_mask, (idx.size, nt, 3)).copy()
-    if flip.any():
-        tris[flip] = tris[flip][:, :, [0, 2, 1]]
-        # corners (0, 2, 1): new edge 0 is old edge 2, edge 1 stays, edge 2 is old edge 0
-        edge_mask[flip] = edge_mask[flip][:, :, [2, 1, 0]]
-    bounds[idx, 0] = world.min(axis=1)
-    bounds[idx, 1] = world.max(axis=1)
-    tri_object = np.repeat((first + idx).astype(np.int32), nt)
-    return Placed(
-        world.reshape(-1, 3),
-        tris.reshape(-1, 3),
-        tri_object,
-        normals.reshape(-1, 3),
-        mats,
-        present,
-        bounds,
-        warnings,
-        edge_mask.reshape(-1, 3),
-    )
+    placed = instances.place(local.points, local.normals, local.triangles, local.polygon_edges, lin[idx],
+                             mats[idx, :3, 3], det[idx])
+    bounds[idx] = placed.bounds
+    tri_object = np.repeat((first + idx).astype(np.int32), local.triangles.shape[0])
+    return Placed(placed.vertices, placed.triangles, tri_object, placed.normals, mats, present, bounds, warnings,
+                  placed.edge_mask)

@@ -47,7 +47,28 @@ from semantics_cli.usd.geometry import IDENTITY, GprimReader, Local, Placed, pla
 from semantics_cli.usd.instancing import Frame
 from semantics_cli.usd.traversal import WORLD_PREDICATE, Group, ObjectTable, Source
 
-__all__ = ["StageScene"]
+__all__ = ["INSTANCE_MIN_TRIANGLES", "INSTANCING_MODES", "StageScene"]
+
+#: A prototype whose copies hold at least this many triangles in all is kept instanced (``FrameScene.instances``:
+#: its local triangles once, a transform per copy) instead of flattened into the soup; flattened, a triangle
+#: costs 550-730 bytes across reader, coverage and Embree, so this is about 0.6 GB.
+INSTANCE_MIN_TRIANGLES = 1 << 20
+#: ``auto``: instance prototypes past :data:`INSTANCE_MIN_TRIANGLES`; ``always``: every prototype with two or more
+#: copies; ``never``: flatten everything (the soup of every copy, as before instancing existed).
+INSTANCING_MODES = ("auto", "always", "never")
+#: Environment variable choosing the mode when :meth:`StageScene.open` is not told (commands inherit it).
+INSTANCING_ENV = "SCENESEM_INSTANCING"
+
+
+def instancing_mode(mode: str | None = None) -> str:
+    """The instancing mode: ``mode``, else ``$SCENESEM_INSTANCING``, else ``auto``."""
+    import os
+
+    chosen = (mode or os.environ.get(INSTANCING_ENV, "") or "auto").strip().lower()
+    if chosen not in INSTANCING_MODES:
+        raise SceneError(f"instancing mode {chosen!r} (from {INSTANCING_ENV} or the caller): expected one of "
+                         f"{', '.join(INSTANCING_MODES)}")
+    return chosen
 
 
 @dataclass
@@ -63,6 +84,7 @@ class _Block:
     normals: np.ndarray  # (v, 3)
     edge_mask: np.ndarray  # (t, 3) bool
     warnings: list[str]
+    instances: tuple[scene.InstancedMesh, ...] = ()  # copies kept out of the soup (see INSTANCE_MIN_TRIANGLES)
 
     @classmethod
     def empty(cls, k: int) -> _Block:
@@ -93,10 +115,20 @@ class _Soup:
         self.parts: dict[str, list[np.ndarray]] = {name: [getattr(start, name)] for name in _SOUP}
         self.warnings = list(start.warnings)
         self.offset = start.vertices.shape[0]
+        self.tri_offset = start.triangles.shape[0]
+        self.edge_offset = int(np.count_nonzero(start.edge_mask))
+        self.instances = list(start.instances)
 
     def add(self, g: Group, placed: Placed) -> None:
         s = slice(g.first, g.first + g.count)
         self.mats[s], self.bounds[s], self.present[s] = placed.mats, placed.bounds, placed.present
+        self.warnings.extend(placed.warnings)
+        if placed.prototype is not None:  # instanced: the copies stay out of the soup, which keeps its order
+            local = placed.prototype
+            self.instances.append(scene.InstancedMesh(
+                local.points, local.triangles, local.normals, placed.copy_object, local.polygon_edges,
+                self.offset, self.tri_offset, self.edge_offset))
+            return
         nt = placed.triangles.shape[0]
         edge_mask = placed.edge_mask if placed.edge_mask is not None else np.ones((nt, 3), dtype=bool)
         for name, part in zip(
@@ -105,12 +137,14 @@ class _Soup:
             strict=True,
         ):
             self.parts[name].append(part)
-        self.warnings.extend(placed.warnings)
         self.offset += placed.vertices.shape[0]
+        self.tri_offset += nt
+        self.edge_offset += int(np.count_nonzero(edge_mask))
 
     def block(self) -> _Block:
         parts = {name: np.concatenate(arrays) for name, arrays in self.parts.items()}
-        return _Block(self.mats, self.bounds, self.present, warnings=self.warnings, **parts)
+        return _Block(self.mats, self.bounds, self.present, warnings=self.warnings, instances=tuple(self.instances),
+                      **parts)
 
 
 def authored_time_range(path: str | Path) -> tuple[float, float] | None:
@@ -144,13 +178,17 @@ class StageScene:
         ``static_objects`` / ``dynamic_objects`` (objects whose world triangles
         are cached / re-evaluated), ``prim_reads`` (times geometry was read
         from a USD prim), ``frames`` (frames built), ``sources`` (distinct prims
-        read), ``groups``.
+        read), ``groups``, ``instanced_objects`` (objects of the last frame drawn
+        as instanced copies, see :data:`INSTANCE_MIN_TRIANGLES`).
     tessellation : semantics_cli.model.mesh.Tessellation
     """
 
-    def __init__(self, stage, tessellation: meshlib.Tessellation, warnings: list[str]):
+    def __init__(self, stage, tessellation: meshlib.Tessellation, warnings: list[str], instancing: str = "auto"):
         self._stage = stage
         self.tessellation = tessellation
+        #: see :data:`INSTANCING_MODES`
+        self.instancing = instancing_mode(instancing)
+        self._instanced: dict[str, bool] = {}  # source key -> whether its copies are instanced (decided once)
         self.warnings: list[str] = []
         self._seen: set[str] = set()
         self._add_warnings(warnings)
@@ -178,11 +216,16 @@ class StageScene:
             dynamic_objects=len(table.paths) - static,
             sources=len(table.sources),
             groups=len(table.groups),
+            instanced_objects=0,
         )
+        self._copies: dict[str, int] = {}  # source key -> objects drawing it (over every group)
+        for g in table.groups:  # loop over groups
+            self._copies[g.source.key] = self._copies.get(g.source.key, 0) + g.count
 
     # ------------------------------------------------------------ opening
     @classmethod
-    def open(cls, path: str | Path, tessellation: meshlib.Tessellation | None = None) -> StageScene:
+    def open(cls, path: str | Path, tessellation: meshlib.Tessellation | None = None,
+             instancing: str | None = None) -> StageScene:
         """Open a USD file (usd, usda, usdc, usdz).
 
         Parameters
@@ -191,6 +234,9 @@ class StageScene:
         tessellation : semantics_cli.model.mesh.Tessellation, optional
             Resolution of implicit gprims and crease angle (defaults: 32 slices,
             16 stacks, 30 degrees).
+        instancing : {"auto", "always", "never"}, optional
+            Which copies of a prototype frames keep instanced (:data:`INSTANCING_MODES`; default
+            ``$SCENESEM_INSTANCING`` or ``auto``).
 
         Returns
         -------
@@ -217,7 +263,7 @@ class StageScene:
         if stage is None:
             detail = lines[0][5:] if lines else "not a USD file"
             raise SceneError(f"cannot open USD stage {p}: {detail}")
-        return cls(stage, tessellation, lines)
+        return cls(stage, tessellation, lines, instancing_mode(instancing))
 
     def _add_warnings(self, lines) -> None:
         for line in lines:
@@ -308,7 +354,20 @@ class StageScene:
     def _place_group(self, g: Group, fr: Frame) -> Placed:
         local, warning = self._local(g.source, fr)
         mats, present = fr.place(g.placement)
-        return place_copies(local, warning, mats, present, g.first, g.placement.paths, fr.time)
+        instanced = self._instances(g.source, local)
+        return place_copies(local, warning, mats, present, g.first, g.placement.paths, fr.time, instanced)
+
+    def _instances(self, src: Source, local: Local | None) -> bool:
+        """Whether ``src``'s copies stay instanced (decided at its first geometry, then kept for the session)."""
+        if src.key in self._instanced:
+            return self._instanced[src.key]
+        if local is None or self.instancing == "never":
+            return False
+        copies = self._copies.get(src.key, 1)
+        decided = copies >= 2 and (self.instancing == "always"
+                                   or copies * local.triangles.shape[0] >= INSTANCE_MIN_TRIANGLES)
+        self._instanced[src.key] = decided
+        return decided
 
     # ------------------------------------------------------------- frames
     @usd_errors
@@ -353,7 +412,11 @@ class StageScene:
         self.stats["frames"] += 1
         tri_object = block.tri_object.astype(np.int32, copy=False)
         present = block.present
-        present &= np.bincount(tri_object, minlength=k)[:k] > 0
+        drawn = np.bincount(tri_object, minlength=k)[:k] > 0
+        for mesh in block.instances:  # loop over instanced prototypes
+            drawn[mesh.copy_object] = True
+        present &= drawn
+        self.stats["instanced_objects"] = sum(m.num_copies for m in block.instances)  # loop over prototypes
         dynamic = table.dynamic.copy()
         all_tris = block.triangles.astype(np.int64, copy=False)
         tri_idx, edge_idx = np.nonzero(block.edge_mask)
@@ -378,6 +441,7 @@ class StageScene:
             warnings=warnings,
             edges=edges,
             edge_object=tri_object[tri_idx],
+            instances=block.instances,
         )
 
     # ------------------------------------------------------------ cameras
@@ -463,6 +527,8 @@ class StageScene:
         t0 = self.start_time
         fs = self.frame(t0)
         tri_counts = np.bincount(fs.tri_object, minlength=fs.num_objects)
+        for mesh in fs.instances:  # loop over instanced prototypes
+            tri_counts[mesh.copy_object] += mesh.triangles.shape[0]
         objects = [
             ObjectInfo(
                 path=fs.paths[k],
