@@ -1,7 +1,9 @@
 """Layer boundaries, read from the code's own imports (ast), so the tree keeps reading as the pipeline.
 
 Third-party engines stay in one place each: pxr only in usd/, embreex only in the Embree adapter,
-click only in cli/, OpenImageIO only in io/, Blender's bpy (and its mathutils) only in the Cycles exporter.
+click only in cli/, OpenImageIO only in io/, Blender's bpy (and its mathutils) only in the Cycles exporter,
+numba only in the renderer's kernels and in the ray streams of the own Embree binding (``render/embree/kernels.py``:
+the compiled loops that call Embree's C functions belong with the binding, not with the shading kernels).
 Between the project's packages imports flow one way:
 
     cli -> tools -> {pipeline, dataset} -> {usd, frameblock, io} -> render -> model -> errors
@@ -26,7 +28,8 @@ ENGINES = {
     "pyoidn": lambda rel: rel == "render/denoise.py",
     "bpy": lambda rel: rel == "tools/bench/cycles_export.py",
     "mathutils": lambda rel: rel == "tools/bench/cycles_export.py",
-    "numba": lambda rel: rel == "render/kernels.py",
+    "numba": lambda rel: rel in ("render/kernels.py", "render/embree/kernels.py"),
+    "llvmlite": lambda rel: rel == "render/embree/kernels.py",
 }
 
 #: package -> the project's packages it may import (besides itself)
@@ -98,6 +101,7 @@ def test_rules_are_live():
     # each allowed file really imports its engine, and a forbidden edge would be seen: the checks above can fail
     assert "pxr" in {m.split(".")[0] for m in _imports(PKG / "usd" / "stage.py")}
     assert "embreex" in _imports(PKG / "render" / "accel_embree.py")
+    assert {"numba", "llvmlite"} <= _imports(PKG / "render" / "embree" / "kernels.py")
     assert "click" in _imports(PKG / "cli" / "app.py")
     assert "OpenImageIO" in _imports(PKG / "io" / "exr.py")
     assert "pyoidn" in _imports(PKG / "render" / "denoise.py")

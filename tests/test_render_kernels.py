@@ -115,6 +115,8 @@ def test_camera_paths_and_closest_hits_are_bit_identical(use_kernels, pixel_filt
     hit = ref.hit
     for f in dataclasses.fields(ref):  # u, v are only defined at hits
         r, g = getattr(ref, f.name), getattr(got, f.name)
+        if r is None and g is None:  # inst: no instanced copies in this frame
+            continue
         assert g.dtype == r.dtype, f.name
         np.testing.assert_array_equal(g[..., hit] if f.name in ("u", "v") else g, r[..., hit] if f.name in ("u", "v") else r)
     shadow = ctx.accel.occluded(w_ref.origins, w_ref.directions, np.full(w_ref.origins.shape[1], 3.0))

@@ -34,7 +34,9 @@ else:
 #: True when embreex imported.
 has_embree: bool = accel_embree is not None
 
-BACKENDS = ("embree", "numpy")
+#: ``embree``: the own Embree 4 binding (``render/embree/``, instances and curves) when numba imports, else the
+#: embreex reference; ``embreex``: the reference (triangles only, instanced copies flattened); ``numpy``: brute force.
+BACKENDS = ("embree", "embreex", "numpy")
 
 
 class AcceleratorLike(Protocol):
@@ -65,17 +67,37 @@ def make_accelerator(frame: FrameScene | None = None, backend: str = "embree") -
     Parameters
     ----------
     frame : FrameScene, optional
-    backend : {"embree", "numpy"}
-        ``numpy`` is the slow float64 reference.
+    backend : {"embree", "embreex", "numpy"}
+        ``embree``: the own binding (or, without numba or with ``SCENESEM_EMBREE=embreex``, the embreex
+        reference, which then says why in its ``notes``); ``numpy`` is the slow float64 reference.
 
     Raises
     ------
     RenderError
         Unknown backend, or Embree requested but ``embreex`` is missing.
     """
-    if backend == "embree":
+    if backend in ("embree", "embreex"):
         if accel_embree is None:
             raise RenderError(f"the embree backend needs embreex, which failed to import: {_EMBREE_ERROR}")
+        if backend == "embree":
+            from semantics_cli.render import embree
+
+            wanted = embree.choice()
+            problem = None if wanted == "embreex" else embree.binding_problem()
+            if wanted == "binding" and problem is not None:
+                raise RenderError(f"{embree.ENV}=binding but the Embree binding cannot be used: {problem}")
+            if wanted != "embreex" and problem is None:
+                from semantics_cli.render.embree.accelerator import Accelerator
+
+                return Accelerator(frame)
+            acc = accel_embree.Accelerator()
+            if problem is not None:
+                acc.notes.append(embree.FALLBACK_NOTE if problem == "numba is not installed" else
+                                 f"the Embree binding cannot be used ({problem}): traced through embreex, "
+                                 "instanced copies flattened")
+            if frame is not None:
+                acc.update(frame)
+            return acc
         return accel_embree.Accelerator(frame)
     if backend == "numpy":
         return accel_numpy.Accelerator(frame)

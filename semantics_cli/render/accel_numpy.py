@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from semantics_cli.errors import RenderError
-from semantics_cli.model.scene import FrameScene
+from semantics_cli.model.scene import FrameScene, flatten_instances
 from semantics_cli.render.rays import HitBatch
 from semantics_cli.render.surface import SurfaceTable
 
@@ -34,18 +34,20 @@ class Accelerator:
         self.static_builds = 0
         self.dynamic_builds = 0
         self.expect_still_rays = False  # a hint the brute force has no use for
+        self.notes: list[str] = []
         self.frame: FrameScene | None = None
         self.surfaces: SurfaceTable | None = None
         if frame is not None:
             self.update(frame)
 
     def update(self, frame: FrameScene) -> None:
-        """Use ``frame``'s triangles (no acceleration structure to build)."""
+        """Use ``frame``'s triangles (no acceleration structure to build; instanced copies flattened)."""
         if frame is self.frame:
             return
-        self.surfaces = SurfaceTable.from_frame(frame)
-        tris = np.asarray(frame.triangles, dtype=np.int64).reshape(-1, 3)
-        pts = np.asarray(frame.vertices, dtype=np.float64)[tris]  # (t, 3, 3) float64
+        flat = flatten_instances(frame)
+        self.surfaces = SurfaceTable.from_frame(flat)
+        tris = np.asarray(flat.triangles, dtype=np.int64).reshape(-1, 3)
+        pts = np.asarray(flat.vertices, dtype=np.float64)[tris]  # (t, 3, 3) float64
         self._p0 = pts[:, 0]
         self._e1 = pts[:, 1] - pts[:, 0]
         self._e2 = pts[:, 2] - pts[:, 0]

@@ -1005,3 +1005,63 @@ def hit_tables(prim, tri_object, ng_tab):
         ng[1, i] = ng_tab[1, k]
         ng[2, i] = ng_tab[2, k]
     return obj, ng
+
+
+# ====================================================================== instanced copies
+@_jit
+def instance_interact(order, has_order, surf, smooth, inst, prim, u, v, directions, xf, nxf, inst_offset,
+                      inst_object, object_material, p, ngo, nso, front, offset, obj, material):
+    """Turn :func:`interact_at`'s outputs at hits on instanced copies (``inst[r] >= 0``) into world-space ones,
+    in place (``surface.to_world``): ``p = M p_local + t``, normals through the copy's normal matrix ``nxf``
+    (renormalised, the geometric one face-forwarded to the world direction, the shading one to its side), the
+    copy's offset, object and material. ``xf`` (c, 12), ``nxf`` (c, 9) float32 as in ``surface.InstanceTable``."""
+    n = order.shape[0] if has_order else prim.shape[0]
+    for i in range(n):
+        r = order[i] if has_order else i
+        c = inst[r]
+        if c < 0:
+            continue
+        t = prim[r]
+        a = u[r]
+        b = v[r]
+        row = surf[t]
+        lx = row[0] + row[3] * a + row[6] * b
+        ly = row[1] + row[4] * a + row[7] * b
+        lz = row[2] + row[5] * a + row[8] * b
+        m = xf[c]
+        for k in range(3):
+            p[k, i] = m[4 * k] * lx + m[4 * k + 1] * ly + m[4 * k + 2] * lz + m[4 * k + 3]
+        q = nxf[c]
+        gx = q[0] * row[9] + q[1] * row[10] + q[2] * row[11]
+        gy = q[3] * row[9] + q[4] * row[10] + q[5] * row[11]
+        gz = q[6] * row[9] + q[7] * row[10] + q[8] * row[11]
+        length = np.sqrt(gx * gx + gy * gy + gz * gz)
+        k = _F1 / length if length > _F0 else _F0
+        gx, gy, gz = gx * k, gy * k, gz * k
+        f = directions[0, r] * gx + directions[1, r] * gy + directions[2, r] * gz < _F0
+        flip = _F1 if f else -_F1
+        gx, gy, gz = gx * flip, gy * flip, gz * flip
+        ngo[0, i] = gx
+        ngo[1, i] = gy
+        ngo[2, i] = gz
+        sx, sy, sz = gx, gy, gz
+        if smooth:
+            mx = row[12] + row[15] * a + row[18] * b
+            my = row[13] + row[16] * a + row[19] * b
+            mz = row[14] + row[17] * a + row[20] * b
+            wx = q[0] * mx + q[1] * my + q[2] * mz
+            wy = q[3] * mx + q[4] * my + q[5] * mz
+            wz = q[6] * mx + q[7] * my + q[8] * mz
+            length = np.sqrt(wx * wx + wy * wy + wz * wz)
+            if length > _EPS_LEN:
+                side = _F1 if wx * gx + wy * gy + wz * gz >= _F0 else -_F1
+                k = side / length
+                sx, sy, sz = wx * k, wy * k, wz * k
+        nso[0, i] = sx
+        nso[1, i] = sy
+        nso[2, i] = sz
+        front[i] = f
+        offset[i] = inst_offset[c]
+        o = inst_object[c]
+        obj[i] = o
+        material[i] = object_material[o]

@@ -70,7 +70,7 @@ from semantics_cli.render.scatter import (
     scatter_glossy,
     trace_shadow_rays,
 )
-from semantics_cli.render.surface import Interaction, interact
+from semantics_cli.render.surface import Interaction, interact, to_world
 from semantics_cli.render.tiles import SamplePass, StageClock, Tile, TileOutput, TileStats, plan_passes
 from semantics_cli.render.wavefront import (
     FrameContext,
@@ -141,7 +141,9 @@ def trace_centre_tile(ctx: FrameContext, tile: Tile, clock: StageClock) -> dict:
     if "depth" in aovs or "normal" in aovs:
         hit = np.flatnonzero(hits.hit)
         h = hits.take(hit)
-        si = interact(ctx.table, h.prim, h.u, h.v, h.ng, h.object, vec.take(rays.directions, hit))
+        dirs = vec.take(rays.directions, hit)
+        si = to_world(ctx.table, interact(ctx.table, h.prim, h.u, h.v, h.ng, h.object, dirs), h.inst, h.prim, h.u, h.v,
+                      dirs)
         if "depth" in aovs:
             depth = np.full(tile.count, np.inf, dtype=np.float32)
             m = ctx.cam_from_world
@@ -431,7 +433,8 @@ def _compact_compiled(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
     order, paths, kind_bounds = got
     directions, t, prim, obj, u, v, ng = kernels.gather_hits(order, wave.directions, hits.t, hits.prim, hits.object,
                                                              hits.u, hits.v, hits.ng)
-    return paths, HitBatch(t, prim, obj, u, v, ng), directions, kind_bounds
+    inst = None if hits.inst is None else np.take(hits.inst, order)
+    return paths, HitBatch(t, prim, obj, u, v, ng, inst), directions, kind_bounds
 
 
 def compact_and_interact(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
@@ -452,7 +455,21 @@ def compact_and_interact(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
         order, True, ctx.surface_rows, ctx.table.n0 is not None, ctx.table.tri_object, ctx.object_material,
         hits.prim, hits.u, hits.v, wave.directions,
     )
-    return paths, Interaction(p, ng, ns, front, offset, obj), mat, directions, kind_bounds
+    si = Interaction(p, ng, ns, front, offset, obj)
+    _instances_to_world(ctx, hits, order, wave.directions, si, mat)
+    return paths, si, mat, directions, kind_bounds
+
+
+def _instances_to_world(ctx: FrameContext, hits: HitBatch, order, directions: np.ndarray, si: Interaction,
+                        mat: np.ndarray) -> None:
+    """The compiled interactions at hits on instanced copies, made world-space in place (``surface.to_world``)."""
+    it = ctx.table.instances
+    if hits.inst is None or it is None:
+        return
+    kernels.instance_interact(order if order is not None else _NO_INDEX, order is not None, ctx.surface_rows,
+                              ctx.table.n0 is not None, hits.inst, hits.prim, hits.u, hits.v, directions, it.xf,
+                              it.nxf, it.offset, it.object, ctx.object_material, si.p, si.ng, si.ns, si.front,
+                              si.offset, si.object, mat)
 
 
 _NO_INDEX = np.zeros(0, dtype=np.int64)
@@ -467,8 +484,11 @@ def surface_interactions(ctx: FrameContext, hits: HitBatch, directions: np.ndarr
             ctx.surface_rows, ctx.table.n0 is not None, ctx.table.tri_object, ctx.object_material, hits.prim,
             hits.u, hits.v, directions,
         )
-        return Interaction(p, ng, ns, front, offset, obj), mat
+        si = Interaction(p, ng, ns, front, offset, obj)
+        _instances_to_world(ctx, hits, None, directions, si, mat)
+        return si, mat
     si = interact(ctx.table, hits.prim, hits.u, hits.v, hits.ng, hits.object, directions)
+    si = to_world(ctx.table, si, hits.inst, hits.prim, hits.u, hits.v, directions)
     return si, np.take(ctx.object_material, si.object)
 
 

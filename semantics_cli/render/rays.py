@@ -68,6 +68,10 @@ class HitBatch:
     ng : (3, n) float32
         Unit geometric normal ``cross(p1 - p0, p2 - p0)`` (front side of a
         counter-clockwise triangle); zeros on a miss.
+    inst : (n,) int64 or None
+        Global copy of an instanced prototype the ray hit (``surface.InstanceTable``), -1 elsewhere; then
+        ``prim`` is the prototype's (local-space) triangle row and ``ng`` the world normal. None: the
+        accelerator traced no instances.
     """
 
     t: np.ndarray
@@ -76,6 +80,7 @@ class HitBatch:
     u: np.ndarray
     v: np.ndarray
     ng: np.ndarray
+    inst: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.prim.shape[0])
@@ -87,4 +92,6 @@ class HitBatch:
 
     def take(self, index: np.ndarray) -> HitBatch:
         """Hits ``index`` (int indices or a boolean mask) of every field."""
-        return HitBatch(**{f.name: _take(getattr(self, f.name), np.asarray(index)) for f in fields(self)})
+        index = np.asarray(index)
+        return HitBatch(**{f.name: None if getattr(self, f.name) is None else _take(getattr(self, f.name), index)
+                           for f in fields(self)})

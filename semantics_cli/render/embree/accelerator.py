@@ -1,0 +1,168 @@
+"""The binding's accelerator: a frame's triangles and instanced copies as Embree 4 scenes, traced by compiled loops.
+
+A part (see :mod:`semantics_cli.render.embree.engine`) is one top-level Embree
+scene: its soup triangles as one triangle geometry (built exactly as embreex
+builds its ``TriangleMesh``: the same float32 soup, the same primitive order,
+the same scene flags, so the closest hits are embreex's, bit for bit), and one
+instance array per prototype present in it (``RTC_GEOMETRY_TYPE_INSTANCE_ARRAY``:
+one geometry, a buffer of the copies' transforms). Each prototype's own scene
+(its local triangles: the bottom level) is built once per traversal kind and
+kept for as long as the frame's prototype is the same object (a static source
+prim's geometry is read once per session), so a moving instancer rebuilds only
+its top level. A hit on a copy comes back with the copy in ``HitBatch.inst``
+and the prototype's row in ``prim``; ``surface.to_world`` shades it.
+
+Nested instancing: ``RTC_MAX_INSTANCE_LEVEL_COUNT`` is 1 in embreex's wheel
+(:func:`~semantics_cli.render.embree.library.probe` checks by tracing an
+instance of an instance), so instancers inside prototypes are composed into one
+level by the reader (each inner copy's transform is outer @ inner: a copy of
+the leaf prototype), which is also what the object table holds.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from semantics_cli.render.embree import kernels as ek
+from semantics_cli.render.embree import library
+from semantics_cli.render.embree.engine import FrameAccelerator, PartSource
+
+_NO_INST = np.zeros(0, dtype=np.int64)
+
+
+class BindingPart:
+    """One part of a frame as Embree scenes of the own binding: robust traversal, and fast on demand."""
+
+    def __init__(self, source: PartSource, owner: Accelerator) -> None:
+        self.source = source
+        self.owner = owner
+        self._scenes: dict[bool, library.Scene] = {}
+        self._lock = threading.Lock()
+        self._layout(source)
+        self.row_object = np.full(1, -1, dtype=np.int32)
+        self.copy_object = np.full(1, -1, dtype=np.int32)
+
+    def _layout(self, source: PartSource) -> None:
+        """Per top-level geometry (soup first, then one instance array per set): kind, first row, copies."""
+        soup = source.soup.shape[0] > 0
+        g = int(soup) + len(source.instances)
+        self.kind = np.full(g, ek.KIND_INSTANCES, dtype=np.int64)
+        if soup:
+            self.kind[0] = ek.KIND_SOUP
+        self.copy_base = np.zeros(g, dtype=np.int64)
+        counts = [s.copies.shape[0] for s in source.instances]  # loop over instance sets
+        self.copy_base[int(soup):] = np.concatenate([[0], np.cumsum(counts)[:-1]]) if counts else []
+        self.copy_index = np.concatenate([s.copies for s in source.instances]) if counts else _NO_INST
+        self.soup_rows = np.ascontiguousarray(source.rows, dtype=np.int64)
+        self.base = np.zeros(g, dtype=np.int64)
+
+    def rebind(self, source: PartSource) -> None:
+        """The same geometry at other positions of this frame's triangle and copy lists."""
+        self.source = PartSource(self.source.soup, source.rows, source.instances)
+        self._layout(self.source)
+
+    def set_tables(self, surfaces) -> None:
+        self.row_object = surfaces.tri_object
+        inst = surfaces.instances
+        if inst is not None:
+            self.copy_object = inst.object
+            first = int(self.source.soup.shape[0] > 0)
+            for k, s in enumerate(self.source.instances):  # loop over instance sets
+                self.base[first + k] = inst.proto_row[s.proto]
+
+    def scene_for(self, robust: bool) -> library.Scene:
+        """The Embree scene with robust (True) or fast (False) traversal, built on first use."""
+        scene = self._scenes.get(robust)
+        if scene is None:
+            with self._lock:
+                scene = self._scenes.get(robust)
+                if scene is None:
+                    scene = self._scenes[robust] = self._build(robust)
+        return scene
+
+    def _build(self, robust: bool) -> library.Scene:
+        scene = library.Scene(robust)
+        soup = self.source.soup
+        if soup.shape[0]:
+            m = soup.shape[0]
+            scene.add_triangles(soup.reshape(-1, 3), np.arange(3 * m, dtype=np.uint32).reshape(m, 3))
+        for s in self.source.instances:  # loop over instance sets (one per prototype)
+            scene.add_instances(self.owner.prototype_scene(s.mesh, robust), s.transforms)
+        return scene.commit()
+
+    def _tables(self):
+        return self.soup_rows, self.kind, self.base, self.copy_base, self.copy_index
+
+    def closest(self, o, d, tfar, robust, first, prim, t, u, v, inst) -> None:
+        """Fold this part's closest hits into the frame's arrays (``tfar`` shrinks to them)."""
+        scene = self.scene_for(robust)
+        copies = inst if inst is not None else np.zeros(o.shape[0], dtype=np.int64)
+        ek.intersect(self.owner.fn_intersect, scene.handle, o, d, tfar, first, prim, copies, t, u, v, *self._tables())
+
+    def objects_into(self, o, d, tfar, first, out) -> None:
+        """Objects of the rays' closest hits here into ``out`` (``first``: misses get -1); ``tfar`` shrinks."""
+        scene = self.scene_for(True)
+        ek.closest_objects(self.owner.fn_intersect, scene.handle, o, d, tfar, first, out, *self._tables(),
+                           self.row_object, self.copy_object)
+
+    def objects_first(self, o, d, tfar, shrink: bool = False) -> np.ndarray:
+        out = np.full(o.shape[0], -1, dtype=np.int32)
+        self.objects_into(o, d, tfar, True, out)
+        return out
+
+    def raw_prims(self, o, d, tfar) -> np.ndarray:
+        return ek.closest_prims(self.owner.fn_intersect, self.scene_for(True).handle, o, d, tfar)
+
+    def occluded(self, o, d, tfar, robust, blocked) -> None:
+        ek.occluded(self.owner.fn_occluded, self.scene_for(robust).handle, o, d, tfar, blocked)
+
+
+class Accelerator(FrameAccelerator):
+    """Closest-hit and occlusion queries over a frame with the own Embree 4 binding, instanced copies as instances.
+
+    The same interface and attributes as the embreex reference
+    (:class:`semantics_cli.render.accel_embree.Accelerator`), and the same hits on
+    the same triangles; see :class:`~semantics_cli.render.embree.engine.FrameAccelerator`.
+    """
+
+    binding = "embree4"
+    part_type = BindingPart
+
+    def __init__(self, frame=None) -> None:
+        lib = library.library()
+        library.device()  # made (and probed) before any scene
+        self.fn_intersect = lib.addresses["rtcIntersect1"]
+        self.fn_occluded = lib.addresses["rtcOccluded1"]
+        self._prototypes: dict[tuple[int, int, bool], tuple[object, library.Scene]] = {}
+        self._proto_lock = threading.Lock()
+        self.prototype_builds = 0
+        super().__init__(frame)
+
+    def prototype_scene(self, mesh, robust: bool) -> library.Scene:
+        """The bottom-level scene of an instanced prototype (its local triangles), built once per traversal kind."""
+        key = (id(mesh.vertices), id(mesh.triangles), robust)
+        entry = self._prototypes.get(key)
+        if entry is not None and entry[0].vertices is mesh.vertices and entry[0].triangles is mesh.triangles:
+            return entry[1]
+        with self._proto_lock:
+            entry = self._prototypes.get(key)
+            if entry is not None and entry[0].vertices is mesh.vertices and entry[0].triangles is mesh.triangles:
+                return entry[1]
+            scene = library.Scene(robust)
+            scene.add_triangles(np.asarray(mesh.vertices, dtype=np.float32), mesh.triangles)
+            scene.commit()
+            self._prototypes[key] = (mesh, scene)
+            self.prototype_builds += 1
+            return scene
+
+    def update(self, frame) -> None:
+        if frame is self.frame:
+            return
+        super().update(frame)
+        # prototypes this frame no longer draws go (the parts that instance them keep their own references)
+        alive = {(id(m.vertices), id(m.triangles)) for m in frame.instances}  # loop over instanced meshes
+        with self._proto_lock:
+            for key in [k for k in self._prototypes if k[:2] not in alive]:
+                del self._prototypes[key]
