@@ -43,6 +43,8 @@ import numpy as np
 from semantics_cli.errors import CodecError
 
 LAYOUTS = ("seed", "square")
+#: Objects encoded or decoded at once (a million objects' words at once would take gigabytes).
+_ROWS = 1 << 15
 MIN_BITS = 4
 MAX_BITS = 64
 
@@ -227,10 +229,12 @@ class BlockGrid:
             covered = covered[None, :]
         one = np.uint64(1)
         out = np.zeros((covered.shape[0], 3), dtype=np.uint64)
-        for c, bit in enumerate(self.block_bits):
-            # each block's single-bit word, zero where not covered, OR-reduced per object
-            words = np.where(covered, one << bit[None, :], np.uint64(0))
-            out[:, c] = np.bitwise_or.reduce(words, axis=1)
+        for start in range(0, covered.shape[0], _ROWS):  # chunks of objects: the words stay small
+            rows = covered[start:start + _ROWS]
+            for c, bit in enumerate(self.block_bits):
+                # each block's single-bit word, zero where not covered, OR-reduced per object
+                words = np.where(rows, one << bit[None, :], np.uint64(0))
+                out[start:start + _ROWS, c] = np.bitwise_or.reduce(words, axis=1)
         return out
 
     def encode_blocks(self, blocks: np.ndarray) -> np.ndarray:
@@ -253,8 +257,10 @@ class BlockGrid:
         codes = np.asarray(codes, dtype=np.uint64).reshape(-1, 3)
         one = np.uint64(1)
         claimed = np.ones((codes.shape[0], self.num_blocks), dtype=bool)
-        for c, bit in enumerate(self.block_bits):
-            claimed &= ((codes[:, c : c + 1] >> bit[None, :]) & one).astype(bool)
+        for start in range(0, codes.shape[0], _ROWS):  # chunks of objects: the shifted words stay small
+            rows = slice(start, start + _ROWS)
+            for c, bit in enumerate(self.block_bits):
+                claimed[rows] &= ((codes[rows, c : c + 1] >> bit[None, :]) & one).astype(bool)
         return claimed
 
     def decode_blocks(self, code: np.ndarray) -> np.ndarray:
@@ -264,7 +270,11 @@ class BlockGrid:
     def ghosts(self, covered: np.ndarray) -> np.ndarray:
         """(k,) int64: ghost blocks per object (claimed by its code, not covered)."""
         covered = np.asarray(covered, dtype=bool).reshape(-1, self.num_blocks)
-        return (self.decode(self.encode(covered)) & ~covered).sum(axis=1)
+        out = np.zeros(covered.shape[0], dtype=np.int64)
+        for start in range(0, covered.shape[0], _ROWS):  # chunks of objects
+            rows = covered[start:start + _ROWS]
+            out[start:start + _ROWS] = (self.decode(self.encode(rows)) & ~rows).sum(axis=1)
+        return out
 
     def describe(self) -> dict:
         """Plain-data description (for layer metadata and JSON)."""

@@ -13,8 +13,10 @@ unified spelled the source hash ``source_sha256``; they still read.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+
+import numpy as np
 
 #: Version of the layer description (``customLayerData[...]["version"]``).
 FORMAT_VERSION = 1
@@ -167,3 +169,62 @@ class EncodingMeta:
             frames=tuple(float(t) for t in get("frames", ())),
             version=int(get("version", FORMAT_VERSION)),
         )
+
+
+class BlockLists(Sequence):
+    """Per object, its exact covered block indices: one flat array and offsets, read as a list of arrays.
+
+    ``lists[k]`` is object ``k``'s (m_k,) uint32 sorted blocks (a view). A
+    million objects as a list of a million small arrays would cost a Python
+    object each; consumers that know this class (the layer writer, decode's
+    pair tables) use :attr:`data` and :attr:`offsets` directly.
+    """
+
+    def __init__(self, data, offsets) -> None:
+        self.data = np.ascontiguousarray(data, dtype=np.uint32)
+        self.offsets = np.ascontiguousarray(offsets, dtype=np.int64)
+
+    @classmethod
+    def from_pairs(cls, obj, blk, k: int) -> BlockLists:
+        """From (object, block) pairs sorted by object (then block), for ``k`` objects."""
+        offsets = np.searchsorted(np.asarray(obj), np.arange(k + 1))
+        return cls(blk, offsets)
+
+    @classmethod
+    def from_lists(cls, lists) -> BlockLists:
+        """From a sequence of per-object arrays."""
+        if isinstance(lists, BlockLists):
+            return lists
+        sizes = np.array([len(b) for b in lists], dtype=np.int64)  # loop over the objects' arrays
+        data = np.concatenate([np.asarray(b, dtype=np.uint32) for b in lists]) if len(lists) else np.zeros(0)
+        return cls(data, np.concatenate([[0], np.cumsum(sizes)]))
+
+    def __len__(self) -> int:
+        return int(self.offsets.shape[0]) - 1
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return [self[i] for i in range(*k.indices(len(self)))]  # loop over the slice's objects
+        if k < 0:
+            k += len(self)
+        if not 0 <= k < len(self):
+            raise IndexError(k)
+        return self.data[self.offsets[k]:self.offsets[k + 1]]
+
+    @property
+    def sizes(self):
+        """(k,) int64 blocks per object."""
+        return np.diff(self.offsets)
+
+    def owners(self):
+        """(m,) int64 object of each entry of :attr:`data`."""
+        return np.repeat(np.arange(len(self), dtype=np.int64), self.sizes)
+
+    def gather(self, objects):
+        """(data of ``objects`` concatenated in that order, their sizes)."""
+        objects = np.asarray(objects, dtype=np.int64)
+        sizes = self.sizes[objects]
+        starts = self.offsets[objects]
+        first = np.cumsum(sizes) - sizes
+        at = np.repeat(starts - first, sizes) + np.arange(int(sizes.sum()), dtype=np.int64)
+        return self.data[at], sizes

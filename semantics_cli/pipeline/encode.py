@@ -20,7 +20,7 @@ from semantics_cli.frameblock import coverage
 from semantics_cli.frameblock.autocam import AUTO_CAMERA_PATH, frame_bounds
 from semantics_cli.frameblock.codec import BlockGrid
 from semantics_cli.io.digest import file_sha256
-from semantics_cli.model.encoding import EncodingMeta
+from semantics_cli.model.encoding import BlockLists, EncodingMeta
 from semantics_cli.model.frames import outside_range_warning, parse_frames
 from semantics_cli.model.info import choose_camera, pick_resolution
 from semantics_cli.model.progress import Progress
@@ -191,7 +191,7 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
     anchors = stage.anchors
     k = len(objects)
     codes = np.zeros((len(times), k, 3), dtype=np.uint64)
-    blocks: list[list[np.ndarray]] = []
+    blocks: list[BlockLists] = []
     report = EncodeReport(out, name, camera_path, grid.describe(), cfg.method, k, open_seconds=open_seconds)
     if progress:
         progress(0, total=len(times))
@@ -202,8 +202,7 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None) -> EncodeR
         covered = engine(frame, cam)
         codes[f] = grid.encode(covered)
         obj_idx, blk_idx = np.nonzero(covered)
-        split = np.split(blk_idx.astype(np.uint32), np.searchsorted(obj_idx, np.arange(1, k)))
-        blocks.append(split)
+        blocks.append(BlockLists.from_pairs(obj_idx, blk_idx, k))
         ghosts = int(grid.ghosts(covered).sum())
         report.frames.append(
             EncodeFrameResult(t, int(covered.any(axis=1).sum()), int(covered.sum()), ghosts, _time.perf_counter() - t0)

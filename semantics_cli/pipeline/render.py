@@ -156,8 +156,12 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
                 f"{meta.camera} at {meta.width}x{meta.height}: the mask AOV is left out"
             )
         else:
-            index = {p: i for i, p in enumerate(enc.objects)}
-            order = np.array([index.get(p, -1) for p in stage.objects], dtype=np.int64)
+            objects = stage.objects
+            if tuple(enc.objects) == objects:  # the encoding's object table is the stage's (one C comparison)
+                order = np.arange(len(objects), dtype=np.int64)
+            else:
+                index = {p: i for i, p in enumerate(enc.objects)}
+                order = np.array([index.get(p, -1) for p in objects], dtype=np.int64)
             code_rows = np.zeros((len(enc.frames), len(stage.objects), 3), dtype=np.uint64)
             known = order >= 0
             code_rows[:, known] = enc.codes[:, order[known]]

@@ -27,6 +27,8 @@ each placement and each instancer is evaluated once per frame.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 from pxr import Tf, Usd, UsdGeom  # the package __init__ registered our plugin first
 
@@ -127,7 +129,8 @@ class PrototypePlacement(Placement):
         self.is_root = prim.GetPath() == root.GetPath()
         rel = prim.GetPath().MakeRelativePath(root.GetPath().GetParentPath())
         self.count = parent.count
-        self.paths = [f"{p}/{rel}" for p in parent.paths]
+        tail = f"/{rel}"
+        self.paths = [p + tail for p in parent.paths]  # the object paths themselves: one string each
         self.anchors = parent.anchors
         self.vis_attrs = vis_attrs
         self.varying = parent.varying or xform_varying or bool(vis_attrs)
@@ -153,8 +156,9 @@ class InstancePlacement(Placement):
         self.proto = proto
         self.ks = ks
         self.count = parent.count * ks.size
-        self.paths = [f"{p}/instance_{k}" for p in parent.paths for k in ks.tolist()]
-        self.anchors = [a for a in parent.anchors for _ in range(ks.size)]
+        names = [f"/instance_{k}" for k in ks.tolist()]  # the object paths themselves: one string each
+        self.paths = [p + name for p in parent.paths for name in names]
+        self.anchors = list(itertools.chain.from_iterable([a] * ks.size for a in parent.anchors))  # per parent copy
         self.varying = varying
 
     def evaluate(self, fr):

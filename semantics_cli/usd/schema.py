@@ -20,7 +20,7 @@ import numpy as np
 from pxr import Sdf, Tf, Usd, Vt  # the package __init__ registered our plugin first
 
 from semantics_cli.errors import SceneError, SchemaError
-from semantics_cli.model.encoding import EncodingMeta
+from semantics_cli.model.encoding import BlockLists, EncodingMeta
 from semantics_cli.usd import SCHEMA_DIR
 from semantics_cli.usd.diagnostics import usd_errors
 
@@ -191,6 +191,33 @@ def _copy_stage_metadata(source: Path, layer: Sdf.Layer) -> None:
         layer.defaultPrim = src.rootPrims[0].name
 
 
+def _members_by_anchor(anchors) -> dict[str, np.ndarray]:
+    """Anchor -> the indices (sorted) of the objects authored on it, in order of first appearance.
+
+    Objects of one anchor come in runs (a prim's instances are consecutive), so the runs are found with one
+    comparison per neighbour pair and only the runs' anchors are grouped in Python.
+    """
+    k = len(anchors)
+    if k == 0:
+        return {}
+    arr = np.array(anchors, dtype=object)
+    starts = np.flatnonzero(np.concatenate([[True], arr[1:] != arr[:-1]]))
+    ends = np.concatenate([starts[1:], [k]])
+    runs: dict[str, list[np.ndarray]] = {}
+    for a, b in zip(starts.tolist(), ends.tolist(), strict=True):  # loop over runs of one anchor
+        runs.setdefault(anchors[a], []).append(np.arange(a, b, dtype=np.int64))
+    return {anchor: np.concatenate(parts) for anchor, parts in runs.items()}
+
+
+def _relative_paths(paths: np.ndarray, anchor: str) -> list[str]:
+    """The paths relative to ``anchor`` (``Sdf.Path.MakeRelativePath``): descendants by slicing off its prefix."""
+    prefix = anchor.rstrip("/") + "/"
+    cut = len(prefix)
+    # one slice per path: the strings themselves are the output; the anchor itself or paths outside it (rare) by Sdf
+    return [p[cut:] if p.startswith(prefix) else Sdf.Path(p).MakeRelativePath(Sdf.Path(anchor)).pathString
+            for p in paths.tolist()]
+
+
 @usd_errors
 def write_encoding(source: str | Path, out: str | Path, enc: Encoding, camera_prim: tuple[str, object] | None = None) -> None:
     """Write ``enc`` to a new layer at ``out`` that sublayers ``source``.
@@ -216,9 +243,9 @@ def write_encoding(source: str | Path, out: str | Path, enc: Encoding, camera_pr
 
     n = enc.bits
     frames = enc.frames
-    by_anchor: dict[str, list[int]] = {}
-    for k, anchor in enumerate(enc.anchors):
-        by_anchor.setdefault(anchor, []).append(k)
+    by_anchor = _members_by_anchor(enc.anchors)
+    blocks = [BlockLists.from_lists(b) for b in enc.blocks]
+    objects = np.array(enc.objects, dtype=object)
     if camera_prim is not None:
         _define_camera(layer, camera_prim[0], camera_prim[1])
     schema_token = f"{API_NAME}:{enc.name}"
@@ -230,31 +257,29 @@ def write_encoding(source: str | Path, out: str | Path, enc: Encoding, camera_pr
             prim.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=[schema_token]))
             nspec = Sdf.AttributeSpec(prim, attr_name(enc.name, ATTR_N), Sdf.ValueTypeNames.Int, variability=Sdf.VariabilityUniform)
             nspec.default = n
-            own = [k for k in members if enc.objects[k] == anchor]
-            others = [k for k in members if enc.objects[k] != anchor]
-            if own:
-                k = own[0]
+            is_own = objects[members] == anchor
+            own, others = members[is_own], members[~is_own]
+            if own.size:
+                k = int(own[0])
                 for c, fname in enumerate((ATTR_R, ATTR_G, ATTR_B)):
                     _set_samples(layer, prim, attr_name(enc.name, fname), u64, frames,
                                  [int(enc.codes[f, k, c]) for f in range(len(frames))])
                 _set_samples(layer, prim, attr_name(enc.name, ATTR_BLOCKS), u32arr, frames,
-                             [Vt.UIntArray.FromNumpy(np.ascontiguousarray(enc.blocks[f][k], dtype=np.uint32))
+                             [Vt.UIntArray.FromNumpy(np.ascontiguousarray(blocks[f][k], dtype=np.uint32))
                               for f in range(len(frames))])
-            if others:
-                rel = [Sdf.Path(enc.objects[k]).MakeRelativePath(Sdf.Path(anchor)).pathString for k in others]
+            if others.size:
                 paths_spec = Sdf.AttributeSpec(prim, attr_name(enc.name, ATTR_MEMBER_PATHS), Sdf.ValueTypeNames.StringArray,
                                                variability=Sdf.VariabilityUniform)
-                paths_spec.default = Vt.StringArray(rel)
-                idx = np.asarray(others)
+                paths_spec.default = Vt.StringArray(_relative_paths(objects[others], anchor))
                 for c, fname in enumerate((ATTR_MEMBER_R, ATTR_MEMBER_G, ATTR_MEMBER_B)):
                     _set_samples(layer, prim, attr_name(enc.name, fname), Sdf.ValueTypeNames.UInt64Array, frames,
-                                 [Vt.UInt64Array.FromNumpy(np.ascontiguousarray(enc.codes[f, idx, c]))
+                                 [Vt.UInt64Array.FromNumpy(np.ascontiguousarray(enc.codes[f, others, c]))
                                   for f in range(len(frames))])
                 cat, cnt = [], []
-                for f in range(len(frames)):
-                    lists = [np.asarray(enc.blocks[f][k], dtype=np.uint32) for k in others]
-                    cat.append(Vt.UIntArray.FromNumpy(np.concatenate(lists) if lists else np.zeros(0, np.uint32)))
-                    cnt.append(Vt.IntArray.FromNumpy(np.array([a.size for a in lists], dtype=np.int32)))
+                for f in range(len(frames)):  # loop over frames
+                    data, sizes = blocks[f].gather(others)
+                    cat.append(Vt.UIntArray.FromNumpy(np.ascontiguousarray(data, dtype=np.uint32)))
+                    cnt.append(Vt.IntArray.FromNumpy(sizes.astype(np.int32)))
                 _set_samples(layer, prim, attr_name(enc.name, ATTR_MEMBER_BLOCKS), u32arr, frames, cat)
                 _set_samples(layer, prim, attr_name(enc.name, ATTR_MEMBER_COUNTS), Sdf.ValueTypeNames.IntArray, frames, cnt)
 
@@ -348,10 +373,11 @@ def read_encoding(stage: Usd.Stage, name: str | None = None, with_blocks: bool =
     """
     name, meta = choose_encoding(stage, name)
     frames = list(meta.frames)
+    nf = len(frames)
     objects: list[str] = []
     anchors: list[str] = []
-    per_obj_codes: list[np.ndarray] = []  # (f, 3) each
-    per_obj_blocks: list[list[np.ndarray]] = []  # per object: per frame
+    code_parts: list[np.ndarray] = []  # (f, m, 3) per prim
+    block_parts: list[list[tuple[np.ndarray, np.ndarray]]] = [[] for _ in frames]  # per frame: (data, sizes)
     token = f"{API_NAME}:{name}"
     for prim in stage.Traverse(Usd.TraverseInstanceProxies(Usd.PrimAllPrimsPredicate)):
         if prim.IsInstanceProxy() or token not in prim.GetAppliedSchemas():
@@ -359,41 +385,49 @@ def read_encoding(stage: Usd.Stage, name: str | None = None, with_blocks: bool =
         path = prim.GetPath().pathString
         r_attr = prim.GetAttribute(attr_name(name, ATTR_R))
         if r_attr and r_attr.HasAuthoredValue():
-            codes = np.zeros((len(frames), 3), dtype=np.uint64)
+            codes = np.zeros((nf, 1, 3), dtype=np.uint64)
             for c, fname in enumerate((ATTR_R, ATTR_G, ATTR_B)):
-                codes[:, c] = [int(v) for v in _samples(prim.GetAttribute(attr_name(name, fname)), frames)]
+                codes[:, 0, c] = [int(v) for v in _samples(prim.GetAttribute(attr_name(name, fname)), frames)]
             objects.append(path)
             anchors.append(path)
-            per_obj_codes.append(codes)
+            code_parts.append(codes)
             if with_blocks:
                 vals = _samples(prim.GetAttribute(attr_name(name, ATTR_BLOCKS)), frames)
-                per_obj_blocks.append([np.asarray(v if v is not None else [], dtype=np.uint32) for v in vals])
+                for f, v in enumerate(vals):  # loop over frames
+                    data = np.asarray(v if v is not None else [], dtype=np.uint32)
+                    block_parts[f].append((data, np.array([data.size], dtype=np.int64)))
         mp = prim.GetAttribute(attr_name(name, ATTR_MEMBER_PATHS))
         if mp and mp.HasAuthoredValue():
             rel = list(mp.Get())
             m = len(rel)
-            codes = np.zeros((len(frames), m, 3), dtype=np.uint64)
+            codes = np.zeros((nf, m, 3), dtype=np.uint64)
             for c, fname in enumerate((ATTR_MEMBER_R, ATTR_MEMBER_G, ATTR_MEMBER_B)):
                 for f, v in enumerate(_samples(prim.GetAttribute(attr_name(name, fname)), frames)):
                     codes[f, :, c] = np.asarray(v, dtype=np.uint64)
-            base = prim.GetPath()
-            for idx, rp in enumerate(rel):
-                objects.append(base.AppendPath(Sdf.Path(rp)).pathString if rp != "." else path)
-                anchors.append(path)
-                per_obj_codes.append(codes[:, idx])
+            objects.extend(_absolute_paths(rel, prim.GetPath()))
+            anchors.extend([path] * m)
+            code_parts.append(codes)
             if with_blocks:
                 cats = _samples(prim.GetAttribute(attr_name(name, ATTR_MEMBER_BLOCKS)), frames)
                 cnts = _samples(prim.GetAttribute(attr_name(name, ATTR_MEMBER_COUNTS)), frames)
-                split = [np.split(np.asarray(cat, dtype=np.uint32), np.cumsum(np.asarray(cnt))[:-1])
-                         for cat, cnt in zip(cats, cnts, strict=True)]
-                for idx in range(m):
-                    per_obj_blocks.append([split[f][idx] for f in range(len(frames))])
-    k = len(objects)
-    codes = np.zeros((len(frames), k, 3), dtype=np.uint64)
-    for j, c in enumerate(per_obj_codes):
-        codes[:, j] = c
-    blocks = [[per_obj_blocks[j][f] for j in range(k)] for f in range(len(frames))] if with_blocks else []
+                for f, (cat, cnt) in enumerate(zip(cats, cnts, strict=True)):  # loop over frames
+                    block_parts[f].append((np.asarray(cat, dtype=np.uint32), np.asarray(cnt, dtype=np.int64)))
+    codes = np.concatenate(code_parts, axis=1) if code_parts else np.zeros((nf, 0, 3), dtype=np.uint64)
+    blocks = []
+    if with_blocks:
+        for parts in block_parts:  # loop over frames
+            data = np.concatenate([d for d, _ in parts]) if parts else np.zeros(0, np.uint32)
+            sizes = np.concatenate([c for _, c in parts]) if parts else np.zeros(0, np.int64)
+            blocks.append(BlockLists(data, np.concatenate([[0], np.cumsum(sizes)])))
     return Encoding(name, meta, frames, tuple(objects), tuple(anchors), codes, blocks)
+
+
+def _absolute_paths(rel: list[str], base) -> list[str]:
+    """Member paths relative to the prim ``base`` (an Sdf.Path) as absolute paths: descendants by joining
+    strings, ``.`` and paths with ``..`` (rare) by Sdf."""
+    prefix = base.pathString.rstrip("/") + "/"
+    return [prefix + rp if rp and not rp.startswith(".") else base.AppendPath(Sdf.Path(rp)).pathString
+            if rp != "." else base.pathString for rp in rel]
 
 
 def encoding_meta(layer_path: str | Path, name: str | None = None) -> EncodingMeta:

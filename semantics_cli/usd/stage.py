@@ -218,6 +218,8 @@ class StageScene:
             groups=len(table.groups),
             instanced_objects=0,
         )
+        self._paths = tuple(table.paths)  # the object table as every frame and caller shares it
+        self._anchors = tuple(table.anchors)
         self._copies: dict[str, int] = {}  # source key -> objects drawing it (over every group)
         for g in table.groups:  # loop over groups
             self._copies[g.source.key] = self._copies.get(g.source.key, 0) + g.count
@@ -320,12 +322,12 @@ class StageScene:
     @property
     def objects(self) -> tuple[str, ...]:
         """Object paths, the same for every frame (index = object id)."""
-        return tuple(self._table.paths)
+        return self._paths
 
     @property
     def anchors(self) -> tuple[str, ...]:
         """Per object, the editable prim its encoding is authored on."""
-        return tuple(self._table.anchors)
+        return self._anchors
 
     @usd_errors
     def material_binding_paths(self) -> list[str]:
@@ -423,8 +425,8 @@ class StageScene:
         edges = np.stack([all_tris[tri_idx, edge_idx], all_tris[tri_idx, (edge_idx + 1) % 3]], axis=1)
         return scene.FrameScene(
             time=time,
-            paths=tuple(table.paths),
-            anchors=tuple(table.anchors),
+            paths=self._paths,
+            anchors=self._anchors,
             vertices=block.vertices,
             triangles=all_tris,
             tri_object=tri_object,

@@ -30,6 +30,7 @@ import numpy as np
 
 from semantics_cli.frameblock.codec import BlockGrid
 from semantics_cli.model import aovs
+from semantics_cli.model.encoding import BlockLists
 from semantics_cli.model.scene import Camera, FrameScene
 from semantics_cli.pipeline.semantics.model import LIST_CAP, BlockPairs, Verification, capped
 
@@ -115,14 +116,15 @@ def check_erased(ver: Verification, pairs: BlockPairs, exact: list[np.ndarray] |
     """
     if exact is None:
         return
-    sizes = np.array([b.size for b in exact], dtype=np.int64)
+    lists = BlockLists.from_lists(exact)  # the encoding's own flat lists, or per-object arrays
+    owner, blocks = lists.owners(), lists.data.astype(np.int64)
     if len(unsure):
-        sizes[np.asarray(list(unsure), dtype=np.int64)] = 0
-        exact = [b if sizes[i] else b[:0] for i, b in enumerate(exact)]
-    if k == 0 or sizes.sum() == 0:
+        keep = ~np.isin(owner, np.asarray(list(unsure), dtype=np.int64))
+        owner, blocks = owner[keep], blocks[keep]
+    if k == 0 or owner.size == 0:
         ver.erased = {"blocks": 0, **capped([], 0)}
         return
-    ekeys = np.repeat(np.arange(k, dtype=np.int64), sizes) + np.concatenate(exact).astype(np.int64) * k
+    ekeys = owner + blocks * k
     vis = pairs.block[pairs.pixels > 0] * k + pairs.obj[pairs.pixels > 0]
     empty = ekeys[~np.isin(ekeys, vis)]
     obj = empty % k

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from semantics_cli.frameblock.codec import BlockGrid
+from semantics_cli.model.encoding import BlockLists
 
 #: Largest (objects x blocks) table built densely by the pair reductions.
 DENSE_PAIRS = 1 << 25
@@ -108,10 +109,8 @@ def exact_keys(blocks: list[np.ndarray], k: int) -> np.ndarray:
     -------
     keys : (m,) int64
     """
-    sizes = np.array([b.size for b in blocks], dtype=np.int64)
-    if sizes.sum() == 0:
+    lists = BlockLists.from_lists(blocks)  # the encoding's own flat lists, or per-object arrays
+    if lists.data.size == 0:
         return np.zeros(0, np.int64)
-    obj = np.repeat(np.arange(k, dtype=np.int64), sizes)
-    blk = np.concatenate([np.asarray(b, dtype=np.int64) for b in blocks])
-    return np.unique(blk * k + obj)
+    return np.unique(lists.data.astype(np.int64) * k + lists.owners())
 
