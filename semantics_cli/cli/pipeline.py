@@ -25,6 +25,7 @@ from semantics_cli.cli.options import (
     tls_files,
     tls_options,
 )
+from semantics_cli.model.warning_lines import summarize
 
 
 @click.command()
@@ -66,20 +67,24 @@ def info(scene, as_json):
     click.echo(f"lights     {len(data.lights)}")
     for li in data.lights:
         click.echo(f"  {li.path}  {li.type}")
-    for w in data.warnings:
+    for w in summarize(data.warnings):
         click.echo(f"warning: {w}", err=True)
 
 
 @click.command()
-@click.argument("name", type=click.Choice(["table"]))
+@click.argument("name", type=click.Choice(["table", "table-orbit", "dome"]))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Where to write the .usda.")
 @guarded
 def example(name, output):
-    """Write a bundled example scene.
+    """Write a bundled example scene: table (the paper's animated glass table), table-orbit (the same, seen
+    by a camera circling it once per loop, 3 degrees per frame), or dome (objects lit by an HDRI dome with a
+    sun; its dome_sky.exr is written beside the stage).
 
     \b
     Examples:
       scenesem example table -o data/table.usda
+      scenesem example table-orbit -o orbit.usda
+      scenesem example dome -o data/dome.usda
     """
     from semantics_cli.usd.example import EXAMPLES
 
@@ -113,7 +118,7 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
         method=method, frames=frames, resolution=resolution, samples=samples,
     )  # fmt: skip
     report = run_with_bar(lambda cb: encode_scene(cfg, cb), "encoding")
-    for w in report.warnings:
+    for w in summarize(report.warnings):  # each distinct warning once, those many prims share folded
         click.echo(f"warning: {w}", err=True)
     ghosts = [f.ghosts for f in report.frames]
     blocks = [f.blocks_set for f in report.frames]
@@ -126,6 +131,7 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
         f"  blocks set per frame: mean {sum(blocks) / len(blocks):.1f}, max {max(blocks)}; "
         f"ghost blocks per frame: mean {sum(ghosts) / len(ghosts):.1f}, max {max(ghosts)}; "
         f"{report.mean_frame_ms:.1f} ms/frame, {report.total_seconds:.2f} s total"
+        + (f" (UsdSkel skinning {report.skinning_ms_per_frame:.1f} ms/frame)" if report.skinning_ms_per_frame else "")
     )
 
 
@@ -144,7 +150,7 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
 @click.option("--resume", is_flag=True, help="Keep frames whose file reads back whole and whose header says they were made from this layer with these settings (spp, depth, seed, clamp, filter, traversal, AOVs, camera, resolution); redo the rest.")
 @guarded
 def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_filter, beauty_float, max_depth,
-           seed, clamp, traversal, compression, aov_kinds, denoise, resume):
+           seed, clamp, traversal, compression, aov_kinds, motion_step, denoise, resume):
     """Path-trace frames into multi-part EXRs with beauty, mask, id, depth, normal and Cryptomatte.
 
     \b
@@ -153,6 +159,7 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
       scenesem render out/table.encoded.usda -o 'r/t.####.exr' --frames 1-24 --spp 16 --resume
       scenesem render data/table.usda -o 'r/plain.####.exr' --aovs beauty,id,crypto --resolution 640x360
       scenesem render out/table.encoded.usda -o 'r/t.####.exr' --spp 8 --denoise
+      scenesem render out/table.encoded.usda -o 'r/t.####.exr' --aovs beauty,mask,id,depth,motion --spp 16
     """
     from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
 
@@ -160,12 +167,12 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
         scene=Path(scene), output=output, name=name, frames=frames, spp=spp, max_depth=max_depth,
         resolution=resolution, camera=camera, aovs=aov_kinds, workers=workers or (os.cpu_count() or 1), seed=seed,
         resume=resume, beauty_float=beauty_float, filter=pixel_filter, clamp=clamp, denoise=denoise,
-        traversal=traversal, compression=compression,
+        traversal=traversal, compression=compression, motion_step=motion_step,
     )  # fmt: skip
     report = run_with_bar(lambda cb: render_sequence(cfg, cb), "rendering")
     for n in report.notes:
         click.echo(f"note: {n}", err=True)
-    for w in report.warnings:
+    for w in summarize(report.warnings):  # each distinct warning once, those many prims share folded
         click.echo(f"warning: {w}", err=True)
     done = [f for f in report.frames if not f.skipped]
     skipped = len(report.frames) - len(done)
@@ -239,7 +246,7 @@ def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, c
 @click.option("--resume", is_flag=True, help="Keep finished frames that read back whole and were made from this encoding with these settings; redo the rest.")
 @guarded
 def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples, resolution, spp, max_depth, seed,
-            clamp, traversal, compression, aov_kinds, denoise, cutoff, strict, scheduler, tls_ca_file, tls_cert, tls_key, workers, dashboard,
+            clamp, traversal, compression, aov_kinds, motion_step, denoise, cutoff, strict, scheduler, tls_ca_file, tls_cert, tls_key, workers, dashboard,
             retries, batch, resume):
     """Encode once, then render and decode every frame as Dask tasks.
 
@@ -257,6 +264,7 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
       scenesem run data/table.usda -o out/ --resume --dashboard
       scenesem run data/table.usda -o sem/ --aovs mask,id --bits 16 --resolution 1920x1080
       scenesem run data/table.usda -o out/ --spp 8 --denoise
+      scenesem run data/table.usda -o out/ --aovs beauty,mask,id,depth,motion --frames 1-24
       scenesem run scene.usda -o /shared/out --scheduler tls://head:8786 \\
           --tls-ca-file ca.pem --tls-cert node.pem --tls-key node.key
     """
@@ -268,7 +276,7 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
             Path(scene), Path(out_dir), frames=frames, name=name, resume=resume, retries=retries, batch=batch,
             encode=dict(camera=camera, bits=bits, layout=layout, method=method, samples=samples, resolution=resolution),
             render=dict(spp=spp, max_depth=max_depth, seed=seed, clamp=clamp, aovs=aov_kinds, denoise=denoise,
-                        traversal=traversal, compression=compression),
+                        traversal=traversal, compression=compression, motion_step=motion_step),
             decode=dict(cutoff=cutoff, strict=strict),
             scheduler=scheduler, workers=workers, dashboard=dashboard, tls=tls_files(tls_ca_file, tls_cert, tls_key),
         )  # fmt: skip

@@ -33,7 +33,19 @@ Geometry
   subdivision cages: never split), so ``FrameScene.vertices`` may hold copies
   of one point. Normals go to world space with the inverse transpose.
 * Copies whose transform is not finite or scaled to zero are absent.
-* Skinning (UsdSkel) is not applied: skinned meshes show their rest points.
+* Skinned prims (UsdSkel, :mod:`semantics_cli.usd.skinning`) are read from
+  their deformed points and normals instead of the authored ones.
+* Point motion: a point-based prim (mesh, BasisCurves, Points) with authored
+  ``velocities`` or ``accelerations`` has its points computed by USD's
+  ``UsdGeomPointBased.ComputePointsAtTime(t, t)`` (the positions sample at or
+  before t moved by ``v dt + a dt^2 / 2``, dt in seconds: time codes /
+  ``timeCodesPerSecond``; extrapolated past the last sample, as USD does;
+  velocities of another size than the points are ignored with USD's warning),
+  so such a prim moves even with a single positions sample
+  (:func:`source_might_vary`).
+* BasisCurves (:mod:`semantics_cli.usd.curves`) become tubes or ribbons and
+  keep their curves for ``FrameScene.curves``; Points
+  (:mod:`semantics_cli.usd.points`) become spheres of their widths.
 """
 
 from __future__ import annotations
@@ -46,6 +58,8 @@ from pxr import UsdGeom  # the package __init__ registered our plugin first
 
 from semantics_cli.model import instances
 from semantics_cli.model import mesh as meshlib
+from semantics_cli.usd.curves import CURVES_ATTRS, LocalCurves, place_curves, read_basis_curves
+from semantics_cli.usd.points import POINTS_ATTRS, read_points
 
 __all__ = [
     "IDENTITY",
@@ -56,7 +70,9 @@ __all__ = [
     "gprim_kind",
     "might_vary",
     "place_copies",
+    "points_at",
     "source_attrs",
+    "source_might_vary",
 ]
 
 # implicit gprims: kind -> (schema class, attribute names in tessellator order)
@@ -74,6 +90,8 @@ _IMPLICIT_ATTRS = {
 IMPLICIT = {
     kind: (getattr(UsdGeom, kind), names) for kind, names in _IMPLICIT_ATTRS.items() if hasattr(UsdGeom, kind)
 }
+#: gprim kinds whose points are a points attribute (velocities and skinning apply)
+POINT_BASED_KINDS = ("Mesh", "BasisCurves", "Points")
 MESH_ATTRS = (
     "points",
     "faceVertexCounts",
@@ -83,6 +101,8 @@ MESH_ATTRS = (
     "normals",
     "primvars:normals",
     "primvars:normals:indices",
+    "velocities",
+    "accelerations",
 )
 _SMOOTH_SCHEMES = ("catmullClark", "loop")
 _IMPLICIT_CACHE_SIZE = 256
@@ -126,9 +146,14 @@ def might_vary(prim, names) -> bool:
 
 
 def gprim_kind(prim) -> str | None:
-    """``"Mesh"``, an implicit gprim's type name, or None for a prim this reader does not render."""
+    """``"Mesh"``, an implicit gprim's type name, ``"BasisCurves"``, ``"Points"``, or None for a prim this
+    reader does not render."""
     if prim.IsA(UsdGeom.Mesh):
         return "Mesh"
+    if prim.IsA(UsdGeom.BasisCurves):
+        return "BasisCurves"
+    if prim.IsA(UsdGeom.Points):
+        return "Points"
     for kind, (cls, _) in IMPLICIT.items():
         if prim.IsA(cls):
             return kind
@@ -137,7 +162,43 @@ def gprim_kind(prim) -> str | None:
 
 def source_attrs(kind: str) -> tuple[str, ...]:
     """Names of the attributes a gprim of ``kind`` is read from (whether its geometry may vary)."""
+    if kind == "BasisCurves":
+        return CURVES_ATTRS
+    if kind == "Points":
+        return POINTS_ATTRS
     return MESH_ATTRS if kind == "Mesh" else IMPLICIT[kind][1]
+
+
+def source_might_vary(prim, kind: str) -> bool:
+    """Whether the geometry of a gprim of ``kind`` may differ between time codes.
+
+    Any of its attributes (:func:`source_attrs`) may vary, or a point-based prim
+    has point motion (``velocities``/``accelerations``) beside time-sampled
+    points, which USD extrapolates from a single sample (see :func:`points_at`).
+    """
+    if might_vary(prim, source_attrs(kind)):
+        return True
+    if kind not in POINT_BASED_KINDS:
+        return False
+    return _has_point_motion(prim) and prim.GetAttribute("points").GetNumTimeSamples() > 0
+
+
+def _has_point_motion(prim) -> bool:
+    for name in ("velocities", "accelerations"):
+        attr = prim.GetAttribute(name)
+        if attr and attr.HasAuthoredValue():
+            return True
+    return False
+
+
+def points_at(mesh, tc):
+    """A point-based prim's points at ``tc`` (``mesh``: its UsdGeom schema object, a Mesh, BasisCurves or
+    Points), its velocities and accelerations applied (``ComputePointsAtTime(tc, tc)``)."""
+    if _has_point_motion(mesh.GetPrim()):
+        points = mesh.ComputePointsAtTime(tc, tc)
+        if points is not None and len(points):
+            return points
+    return mesh.GetPointsAttr().Get(tc)
 
 
 def polygon_edge_mask(corner_points: np.ndarray, face_of_tri: np.ndarray) -> np.ndarray:
@@ -170,6 +231,7 @@ class Local:
     normals: np.ndarray  # (v, 3) float64 unit
     # (t, 3) bool: edge e (corner e -> corner e+1) is an authored polygon edge, not a fan diagonal
     polygon_edges: np.ndarray | None = None
+    curves: LocalCurves | None = None  # BasisCurves: the curves the triangles tessellate
 
 
 @dataclass
@@ -185,6 +247,7 @@ class Placed:
     bounds: np.ndarray  # (count, 2, 3)
     warnings: list[str] = field(default_factory=list)
     edge_mask: np.ndarray | None = None  # (t, 3) bool, aligned with triangles
+    curves: list = field(default_factory=list)  # CurveSets in world space: then every triangle tessellates them
     #: instanced copies (``place_copies(..., instanced=True)``): the local geometry they share and the
     #: object of each present copy; the soup above is then empty
     prototype: Local | None = None
@@ -201,21 +264,37 @@ class GprimReader:
     def __init__(self, tessellation: meshlib.Tessellation):
         self.tessellation = tessellation
         self._implicit_cache: dict[tuple, Local] = {}
+        # skinned meshes are read every frame with their topology unchanged: its triangulation is kept
+        self._topology_cache: dict[str, tuple] = {}
 
-    def read(self, prim, kind: str, name: str, tc) -> tuple[Local | None, str | None]:
+    def read(self, prim, kind: str, name: str, tc, deformed=None) -> tuple[Local | None, str | None]:
         """Local geometry of ``prim`` (a gprim of :func:`gprim_kind` ``kind``) at time code ``tc``.
 
         Returns ``(local, warning)``: ``local`` is None when the prim is skipped
         (``warning`` says why, naming it ``name``); a warning may also come
-        with geometry (e.g. authored normals that do not fit).
+        with geometry (e.g. authored normals that do not fit). ``deformed``
+        (a :class:`semantics_cli.usd.skinning.Deformed`) replaces a point-based
+        prim's authored points and normals (skinning).
         """
         if kind == "Mesh":
-            return self._read_mesh(prim, name, tc)
+            return self._read_mesh(prim, name, tc, deformed)
+        if kind in ("BasisCurves", "Points"):
+            points = points_at(UsdGeom.PointBased(prim), tc) if deformed is None else deformed.points
+        if kind == "BasisCurves":
+            geometry, warning = read_basis_curves(prim, name, tc, self.tessellation.curve_tolerance, points,
+                                                  deformed)
+            if geometry is None:
+                return None, warning
+            return Local(geometry.vertices, geometry.triangles, geometry.normals, geometry.edge_mask,
+                         geometry.curves), warning
+        if kind == "Points":
+            geometry, warning = read_points(prim, name, tc, self.tessellation, points)
+            return (None if geometry is None else Local(*geometry)), warning
         return self._read_implicit(prim, kind, name, tc)
 
-    def _read_mesh(self, prim, name: str, tc) -> tuple[Local | None, str | None]:
+    def _read_mesh(self, prim, name: str, tc, deformed=None) -> tuple[Local | None, str | None]:
         mesh = UsdGeom.Mesh(prim)
-        points = mesh.GetPointsAttr().Get(tc)
+        points = points_at(mesh, tc) if deformed is None else deformed.points
         counts = mesh.GetFaceVertexCountsAttr().Get(tc)
         indices = mesh.GetFaceVertexIndicesAttr().Get(tc)
         if points is None or counts is None or indices is None:
@@ -236,12 +315,22 @@ class GprimReader:
         if problem is not None:
             return None, f"{name}: invalid topology ({problem}): skipped"
         left_handed = mesh.GetOrientationAttr().Get(tc) == UsdGeom.Tokens.leftHanded
-        corner_tris, face_of_tri = meshlib.triangulate(counts, np.arange(indices.size), holes, left_handed)
+        topology_key = (counts.tobytes(), indices.tobytes(), None if holes is None else holes.tobytes(), left_handed)
+        kept = self._topology_cache.get(str(prim.GetPath())) if deformed is not None else None
+        if kept is not None and kept[0] == topology_key:
+            corner_tris, polygon_edges = kept[1], kept[2]
+        else:
+            corner_tris, face_of_tri = meshlib.triangulate(counts, np.arange(indices.size), holes, left_handed)
+            polygon_edges = polygon_edge_mask(indices[corner_tris], face_of_tri) if corner_tris.shape[0] else None
+            if deformed is not None:
+                self._topology_cache[str(prim.GetPath())] = (topology_key, corner_tris, polygon_edges)
         if corner_tris.shape[0] == 0:
             return None, f"{name}: no triangles (every face is a hole or has fewer than 3 vertices): skipped"
-        polygon_edges = polygon_edge_mask(indices[corner_tris], face_of_tri)
         warning = None
-        normals, interp = self._authored_normals(mesh, tc)
+        if deformed is None:
+            normals, interp = self._authored_normals(mesh, tc)
+        else:
+            normals, interp = deformed.normals, deformed.normals_interpolation
         if normals is not None:
             n = normals.shape[0]
             if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and n == points.shape[0]:
@@ -393,7 +482,7 @@ def place_copies(
         bounds[idx] = instances.copy_bounds(local.points, lin[idx], mats[idx, :3, 3])
         zero3 = np.zeros((0, 3))
         return Placed(zero3, np.zeros((0, 3), np.int64), np.zeros(0, np.int32), zero3, mats, present, bounds,
-                      warnings, np.zeros((0, 3), dtype=bool), local, (first + idx).astype(np.int32))
+                      warnings, np.zeros((0, 3), dtype=bool), prototype=local, copy_object=(first + idx).astype(np.int32))
     if idx.size == 0 or local is None:
         zero3 = np.zeros((0, 3))
         return Placed(
@@ -410,5 +499,6 @@ def place_copies(
                              mats[idx, :3, 3], det[idx])
     bounds[idx] = placed.bounds
     tri_object = np.repeat((first + idx).astype(np.int32), local.triangles.shape[0])
+    curves = [] if local.curves is None else place_curves(local.curves, mats[idx], first + idx)
     return Placed(placed.vertices, placed.triangles, tri_object, placed.normals, mats, present, bounds, warnings,
-                  placed.edge_mask)
+                  placed.edge_mask, curves)

@@ -11,6 +11,9 @@ The rest of the reading is in its own modules, each with its part of the spec:
   traversal, purpose, visibility, native instances, PointInstancers, labels);
 * :mod:`semantics_cli.usd.instancing`: where each object's copies are per frame;
 * :mod:`semantics_cli.usd.geometry`: meshes and implicit gprims as triangles;
+* :mod:`semantics_cli.usd.skinning`: UsdSkel deformation of skinned prims
+  (points, normals, rigid transforms), applied before the prims are placed, so
+  every consumer of a frame sees the skinned geometry;
 * :mod:`semantics_cli.usd.camera`: cameras and render settings;
 * :mod:`semantics_cli.usd.diagnostics`: pxr diagnostics are trapped
   (``Tf.DiagnosticTrap``), never printed; they are reported as warnings
@@ -25,13 +28,16 @@ world triangles reused on every frame. Dynamic objects are re-evaluated, but
 their source prim is read only if its own geometry varies (otherwise the
 local-space triangles are reused and just placed again). A prototype shared by
 many instances is read once per frame. :attr:`StageScene.stats` counts it.
+A skinned prim is dynamic only when its deformation may vary (animated joints
+or blend-shape weights, varying influences or transforms between skeleton and
+prim); :attr:`StageScene.skinning_seconds` is the time its skinning took.
 One ``UsdGeom.XformCache`` is made per frame.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +48,7 @@ from semantics_cli.model import mesh as meshlib
 from semantics_cli.model import scene
 from semantics_cli.model.info import LightInfo, ObjectInfo, RenderSettings, StageInfo
 from semantics_cli.usd import camera as usdcam
+from semantics_cli.usd.curves import curves_note, merge_curve_sets
 from semantics_cli.usd.diagnostics import diagnostic_lines, tf_error_message, trap, usd_errors
 from semantics_cli.usd.geometry import IDENTITY, GprimReader, Local, Placed, place_copies, subdivision_warning
 from semantics_cli.usd.instancing import Frame
@@ -84,6 +91,8 @@ class _Block:
     normals: np.ndarray  # (v, 3)
     edge_mask: np.ndarray  # (t, 3) bool
     warnings: list[str]
+    curve_tris: np.ndarray | None = None  # (t,) bool: the triangle tessellates a BasisCurves curve
+    curves: list = field(default_factory=list)  # CurveSets (world space) of the placed curves prims
     instances: tuple[scene.InstancedMesh, ...] = ()  # copies kept out of the soup (see INSTANCE_MIN_TRIANGLES)
 
     @classmethod
@@ -99,10 +108,11 @@ class _Block:
             np.zeros((0, 3)),
             np.zeros((0, 3), dtype=bool),
             [],
+            np.zeros(0, dtype=bool),
         )
 
 
-_SOUP = ("vertices", "triangles", "tri_object", "normals", "edge_mask")
+_SOUP = ("vertices", "triangles", "tri_object", "normals", "edge_mask", "curve_tris")
 
 
 class _Soup:
@@ -114,6 +124,7 @@ class _Soup:
         self.present = start.present.copy()
         self.parts: dict[str, list[np.ndarray]] = {name: [getattr(start, name)] for name in _SOUP}
         self.warnings = list(start.warnings)
+        self.curves = list(start.curves)
         self.offset = start.vertices.shape[0]
         self.tri_offset = start.triangles.shape[0]
         self.edge_offset = int(np.count_nonzero(start.edge_mask))
@@ -131,20 +142,23 @@ class _Soup:
             return
         nt = placed.triangles.shape[0]
         edge_mask = placed.edge_mask if placed.edge_mask is not None else np.ones((nt, 3), dtype=bool)
+        curve_tris = np.full(nt, bool(placed.curves))
         for name, part in zip(
             _SOUP,
-            (placed.vertices, placed.triangles + self.offset, placed.tri_object, placed.normals, edge_mask),
+            (placed.vertices, placed.triangles + self.offset, placed.tri_object, placed.normals, edge_mask,
+             curve_tris),
             strict=True,
         ):
             self.parts[name].append(part)
+        self.curves.extend(placed.curves)
         self.offset += placed.vertices.shape[0]
         self.tri_offset += nt
         self.edge_offset += int(np.count_nonzero(edge_mask))
 
     def block(self) -> _Block:
         parts = {name: np.concatenate(arrays) for name, arrays in self.parts.items()}
-        return _Block(self.mats, self.bounds, self.present, warnings=self.warnings, instances=tuple(self.instances),
-                      **parts)
+        return _Block(self.mats, self.bounds, self.present, warnings=self.warnings, curves=self.curves,
+                      instances=tuple(self.instances), **parts)
 
 
 def authored_time_range(path: str | Path) -> tuple[float, float] | None:
@@ -208,6 +222,9 @@ class StageScene:
             self._add_warnings(self._table.warnings)
             self._add_warnings(subdivision_warning([src.prim for src in self._table.sources.values()],
                                                    [src.name for src in self._table.sources.values()]))
+            self._add_warnings(curves_note([src.kind for src in self._table.sources.values()],
+                                           [src.name for src in self._table.sources.values()],
+                                           tessellation.curve_tolerance))
             self._add_warnings(diagnostic_lines(caught))
         table = self._table
         static = int(np.count_nonzero(~table.dynamic))
@@ -318,6 +335,11 @@ class StageScene:
         layer = self._stage.GetRootLayer()
         return layer.realPath or layer.identifier
 
+    @property
+    def skinning_seconds(self) -> float:
+        """Time spent skinning (UsdSkel queries and the deformation maths) in every frame built so far."""
+        return self._table.skinning.seconds
+
     # ------------------------------------------------------ object table
     @property
     def objects(self) -> tuple[str, ...]:
@@ -347,7 +369,12 @@ class StageScene:
         if src.key in fr.local:
             return fr.local[src.key]
         self.stats["prim_reads"] += 1
-        result = self._reader.read(src.prim, src.kind, src.name, fr.tc)
+        if src.skin is None:
+            result = self._reader.read(src.prim, src.kind, src.name, fr.tc)
+        else:
+            skin = src.skin.evaluate(fr.tc, fr.xf)
+            local, warning = self._reader.read(src.prim, src.kind, src.name, fr.tc, deformed=skin.deformed)
+            result = (local, warning or skin.warning)
         if not src.varying:
             src.cached = result
         fr.local[src.key] = result
@@ -356,14 +383,22 @@ class StageScene:
     def _place_group(self, g: Group, fr: Frame) -> Placed:
         local, warning = self._local(g.source, fr)
         mats, present = fr.place(g.placement)
+        if g.source.skin is not None and g.source.skin.rigid:
+            rigid = g.source.skin.evaluate(fr.tc, fr.xf).rigid  # a rigid binding moves the prim as a whole
+            if rigid is not None:
+                mats = mats @ rigid
         instanced = self._instances(g.source, local)
         return place_copies(local, warning, mats, present, g.first, g.placement.paths, fr.time, instanced)
 
     def _instances(self, src: Source, local: Local | None) -> bool:
-        """Whether ``src``'s copies stay instanced (decided at its first geometry, then kept for the session)."""
+        """Whether ``src``'s copies stay instanced (decided at its first geometry, then kept for the session).
+
+        Curves (their world-space CurveSets go with the soup) and skinned prims (deformed per binding) are
+        always flattened.
+        """
         if src.key in self._instanced:
             return self._instanced[src.key]
-        if local is None or self.instancing == "never":
+        if local is None or self.instancing == "never" or local.curves is not None or src.skin is not None:
             return False
         copies = self._copies.get(src.key, 1)
         decided = copies >= 2 and (self.instancing == "always"
@@ -443,6 +478,8 @@ class StageScene:
             warnings=warnings,
             edges=edges,
             edge_object=tri_object[tri_idx],
+            curves=merge_curve_sets(block.curves),
+            curve_tris=block.curve_tris if block.curve_tris.any() else None,
             instances=block.instances,
         )
 
