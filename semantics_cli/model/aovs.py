@@ -174,8 +174,14 @@ def join_words(words: np.ndarray, bits: int) -> np.ndarray:
 
 
 def id_manifest_json(paths) -> str:
-    """The ``scenesem/idManifest`` header value: ``{"<index>": "<path>"}``."""
-    return json.dumps({str(i): p for i, p in enumerate(paths)}, sort_keys=False, separators=(",", ":"))
+    """The ``scenesem/idManifest`` header value: ``{"<index>": "<path>"}``.
+
+    The bytes of ``json.dumps({str(i): p ...}, separators=(",", ":"))``, built with json's own C string
+    encoder mapped over the paths (no Python dictionary or loop per object: a million instances are a
+    million entries).
+    """
+    encode = json.encoder.encode_basestring_ascii
+    return "{" + ",".join(map('"{}":{}'.format, range(len(paths)), map(encode, paths))) + "}"
 
 
 def id_manifest_of(attributes: dict) -> dict[int, str]:

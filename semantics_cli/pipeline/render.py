@@ -455,7 +455,7 @@ class RenderSession:
         self.accel = make_accelerator()
         # a camera that does not move keeps its pixel-centre rays' static hits from the first frame on
         self.accel.expect_still_rays = still_camera(self.stage, self.plan)
-        self.pool = RenderPool(cfg.workers) if cfg.workers > 1 else None  # workers start on the first frame
+        self.pool = RenderPool(cfg.workers, pool_kind(cfg, self.accel)) if cfg.workers > 1 else None  # started lazily
         self.warnings: list[str] = list(self.plan.warnings)
         self._delivered = 0  # warnings already handed out by new_warnings
         self.motion = None
@@ -607,6 +607,18 @@ class RenderSession:
 #: The render's pixel-centre passes (``render.config.AOV_NAMES``) and the RenderResult fields they fill.
 CENTRE_PASSES_OF_RENDER = frozenset({"object_id", "depth", "normal", "hits"})
 _RESULT_CENTRE = ("object_id", "depth", "normal", "prim", "bary")
+
+
+def pool_kind(cfg: RenderJobConfig, accel) -> str:
+    """How a render's workers run: threads sharing the session's accelerator when only pixel-centre passes are
+    traced through the own Embree binding (its ray loops release the GIL: no process starts, no frame sent to
+    each worker, no Embree scene built per worker), else processes (the beauty's numpy shading holds the GIL).
+
+    Measured on the bundled scene at 1920x1080, ``--aovs mask,id``, 6 frames, 2 workers on a shared 2-core EPYC
+    (load 5.7): processes 0.43-0.68 frames/s (their start included), threads 1.47-1.57, one worker 1.55.
+    """
+    centre_only = "beauty" not in cfg.aovs and not cfg.denoise
+    return "thread" if centre_only and getattr(accel, "binding", "") == "embree4" else "process"
 
 
 def still_camera(stage, plan: RenderPlan) -> bool:

@@ -232,6 +232,9 @@ def instance_indices(instancer) -> dict[int, np.ndarray]:
     ]
     if not pairs:
         return {}
+    if len(pairs) == 1:  # one sample: its rows (k, proto) are unique and sorted by k already
+        protos = pairs[0][:, 1]
+        return {proto: np.flatnonzero(protos == proto) for proto in np.unique(protos).tolist() if proto >= 0}
     uniq = np.unique(np.concatenate(pairs), axis=0)  # rows (k, proto), sorted by k
     out: dict[int, np.ndarray] = {}
     for proto in np.unique(uniq[:, 1]).tolist():  # prototypes, a handful

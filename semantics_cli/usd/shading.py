@@ -168,7 +168,7 @@ def read_materials(
     defaults = preview_surface_defaults()
     materials: list[Material] = []
     row_of: dict[str, int] = {}
-    for path in dict.fromkeys(p for p in material_paths if p):  # loop over distinct materials
+    for path in [p for p in dict.fromkeys(material_paths) if p]:  # loop over distinct materials
         prim = stage.GetPrimAtPath(path)
         if not prim or not prim.IsA(UsdShade.Material):
             notes.append(f"{path}: bound material is missing or not a Material; using the default material")
@@ -195,7 +195,9 @@ def read_materials(
     if coated:
         more = f" and {len(coated) - 1} more" if len(coated) > 1 else ""
         notes.append(f"{coated[0]}{more}: inputs:clearcoat is not rendered (the coat layer is ignored)")
-    index = np.array([row_of.get(p, -1) if p else -1 for p in material_paths], dtype=np.int32)
+    row_of[""] = -1
+    # one C-level lookup per object (a million instances are a million objects)
+    index = np.fromiter(map(row_of.__getitem__, material_paths), dtype=np.int32, count=len(material_paths))
     return tuple(materials), index
 
 
