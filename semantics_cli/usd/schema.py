@@ -212,10 +212,13 @@ def _members_by_anchor(anchors) -> dict[str, np.ndarray]:
 def _relative_paths(paths: np.ndarray, anchor: str) -> list[str]:
     """The paths relative to ``anchor`` (``Sdf.Path.MakeRelativePath``): descendants by slicing off its prefix."""
     prefix = anchor.rstrip("/") + "/"
-    cut = len(prefix)
-    # one slice per path: the strings themselves are the output; the anchor itself or paths outside it (rare) by Sdf
+    paths = paths.tolist()
+    joined = "\n".join(paths)  # prim paths hold no newline: string operations over all of them at once
+    if paths and joined.startswith(prefix) and joined.count("\n" + prefix) == len(paths) - 1:
+        return joined.replace("\n" + prefix, "\n")[len(prefix):].split("\n")
+    cut = len(prefix)  # some path is the anchor itself or outside it (rare): those by Sdf
     return [p[cut:] if p.startswith(prefix) else Sdf.Path(p).MakeRelativePath(Sdf.Path(anchor)).pathString
-            for p in paths.tolist()]
+            for p in paths]
 
 
 @usd_errors
@@ -485,6 +488,9 @@ def _absolute_paths(rel: list[str], base) -> list[str]:
     """Member paths relative to the prim ``base`` (an Sdf.Path) as absolute paths: descendants by joining
     strings, ``.`` and paths with ``..`` (rare) by Sdf."""
     prefix = base.pathString.rstrip("/") + "/"
+    joined = "\n".join(rel)  # member paths hold no newline: string operations over all of them at once
+    if rel and not joined.startswith(".") and "\n." not in joined and "\n\n" not in joined and joined:
+        return (prefix + joined.replace("\n", "\n" + prefix)).split("\n")
     return [prefix + rp if rp and not rp.startswith(".") else base.AppendPath(Sdf.Path(rp)).pathString
             if rp != "." else base.pathString for rp in rel]
 
