@@ -286,3 +286,30 @@ def test_warp_and_round_trip_helpers():
     ones = np.ones((h, w), np.uint32)
     errors = round_trip(flow, np.zeros((h, w), bool), -flow, np.zeros((h, w), bool), ones, ones)
     assert errors.size > 0.7 * h * w and errors.max() < 1e-12
+
+
+def test_scale_section_measures_fresh_processes(tmp_path):
+    """The scale section on one tiny instancer: both commands in fresh processes, their peaks, the id agreement
+    with the flattened ray cast, the raw ray rates, and the log-log plot's series."""
+    import dataclasses
+
+    from semantics_cli.tools.bench import scale
+    from semantics_cli.tools.bench.config import make_plan
+    from semantics_cli.tools.bench.context import Context
+    from semantics_cli.tools.bench.report import SectionResult
+
+    cfg = BenchConfig(scene=TABLE, out=tmp_path, quick=True, sections=("scale",))
+    plan = dataclasses.replace(make_plan(cfg), scale_copies=(40,), scale_nested=(), scale_beauty=(),
+                               scale_flatten=(), scale_agreement=(40,), scale_raw_copies=40)
+    ctx = Context(cfg, plan)
+    sec = SectionResult("scale", scale.TITLE)
+    scale.run(ctx, sec)
+    got = {(r.variant, r.metric): r.value for r in ctx.results}
+    for step in ("encode", "render"):
+        assert got[("instancer-40", f"{step}_seconds")] > 0
+        assert 30 < got[("instancer-40", f"{step}_peak_mib")] < 4096  # a real process, not this one's memory
+    assert got[("instancer-40", "id_agreement_with_flattened")] > 0.99
+    rates = [v for (variant, metric), v in got.items() if metric == "rays_per_second"]
+    assert len(rates) == 14 and all(r > 0 for r in rates)
+    assert sec.plot["xlog"] and sec.plot["series"][0]["x"] == [40]
+    assert (tmp_path / "work" / "scale" / "instancer-40" / "mask.0001.exr").exists()

@@ -78,7 +78,7 @@ def _parse_budgets(ctx, param, value):
 @click.option("--out", "out_dir", default="bench-out", show_default=True, type=click.Path(file_okay=False), help="Report folder.")
 @click.option("--section", "sections", multiple=True,
               type=click.Choice(["encode", "coverage", "bits", "render", "denoise", "dome", "stages", "storage",
-                                 "decode", "scaling", "export", "motion", "peers"]),
+                                 "decode", "scaling", "scale", "export", "motion", "peers"]),
               help="Run only these sections (repeatable; default: all but peers).")
 @click.option("--peers", is_flag=True,
               help="Also render with Mitsuba 3 and Blender Cycles when installed (SCENESEM_BPY_PYTHON: a Python with bpy).")
@@ -109,6 +109,7 @@ def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, re
       scenesem bench data/table.usda --section coverage --section bits
       scenesem bench --quick --out bench-quick
       scenesem bench --section motion --out bench-motion
+      scenesem bench --section scale --out bench-scale
       scenesem bench --section peers --peers --beauty-resolution 320x180 --reference-spp 512 --peer-budgets 2,6
       scenesem bench --section peers --peers --reference-cache bench-out/peer-references
     """

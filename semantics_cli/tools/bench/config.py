@@ -122,6 +122,17 @@ class Plan:
     peer_budgets: tuple[float, ...]
     workers: int
     cold_cli: bool
+    #: the scale section: instance counts, nested-variant counts, counts with a beauty render and its spp,
+    #: counts also run flattened (the baseline), counts whose ids are checked against a flattened ray cast,
+    #: the instanced frame of the raw ray rates and their resolution
+    scale_copies: tuple[int, ...] = ()
+    scale_nested: tuple[int, ...] = ()
+    scale_beauty: tuple[int, ...] = ()
+    scale_beauty_spp: int = 16
+    scale_flatten: tuple[int, ...] = ()
+    scale_agreement: tuple[int, ...] = ()
+    scale_raw_copies: int = 10_000
+    scale_raw_resolution: tuple[int, int] = (1920, 1080)
 
 
 def make_plan(cfg: BenchConfig) -> Plan:
@@ -158,4 +169,12 @@ def make_plan(cfg: BenchConfig) -> Plan:
         peer_budgets=tuple(float(b) for b in (cfg.peer_budgets or ((0.5,) if q else (10.0, 60.0)))),
         workers=int(workers),
         cold_cli=not q,
+        scale_copies=(50, 200) if q else (1_000, 10_000, 100_000, 1_000_000),
+        scale_nested=(200,) if q else (10_000, 1_000_000),
+        scale_beauty=(200,) if q else (10_000, 1_000_000),
+        scale_beauty_spp=2 if q else 16,
+        scale_flatten=(50,) if q else (1_000,),
+        scale_agreement=(50, 200) if q else (1_000, 10_000),
+        scale_raw_copies=200 if q else 10_000,
+        scale_raw_resolution=(160, 90) if q else (1920, 1080),
     )
