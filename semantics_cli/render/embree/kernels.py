@@ -266,3 +266,24 @@ def closest_prims_packets(fn, scene, o, d, tfar, width):
                 out[s + j] = np.int32(w[ray_words + 5 * width + j])
                 tfar[s + j] = f[8 * width + j]
     return out
+
+
+@_jit
+def intersect_normals(fn, scene, o, d, tfar, prim, geom, t, ng):
+    """Closest hits with Embree's own hit record: primitive and geometry ids (n,) int64 (-1: miss), distance
+    (n,) float32 (inf on a miss), geometric normal (n, 3) float32 (unnormalised; curves' in world space)."""
+    raw, off = _record(16)
+    f = raw[off:off + RAYHIT_FLOATS * 4].view(np.float32)
+    w = raw[off:off + RAYHIT_FLOATS * 4].view(np.uint32)
+    ptr = raw.ctypes.data + off
+    for i in range(o.shape[0]):
+        _load_ray(f, w, o, d, tfar, i)
+        _call3(fn, scene, ptr, 0)
+        if w[HIT_GEOM] != _INVALID:
+            prim[i] = np.int64(w[HIT_PRIM])
+            geom[i] = np.int64(w[HIT_GEOM])
+            t[i] = f[8]
+            ng[i, 0] = f[12]
+            ng[i, 1] = f[13]
+            ng[i, 2] = f[14]
+            tfar[i] = f[8]
