@@ -134,3 +134,35 @@ def test_prototype_scenes_are_kept_across_frames(tmp_path):
         assert (hits.inst >= 0).all()
         np.testing.assert_allclose(hits.t, 9.0, rtol=1e-5)  # a unit sphere's front, 10 in front of its centre
     assert acc.prototype_builds == 1 and acc.static_builds == 1 and acc.dynamic_builds == 3
+
+
+def test_instanced_pipeline_verifies_and_matches_the_flattened_one(tmp_path, monkeypatch):
+    """example instances -> encode -> render mask,id -> decode through the CLI, instanced and flattened: the same
+    encoded layer bytes, the same mask part, and a verified decode."""
+    import json
+
+    from click.testing import CliRunner
+
+    from semantics_cli.cli.app import cli
+    from semantics_cli.io.exr import read_exr
+
+    runner = CliRunner()
+    scene = tmp_path / "balls.usdc"
+    assert runner.invoke(cli, ["example", "instances", "--copies", "60", "-o", str(scene)]).exit_code == 0
+    outs = {}
+    for mode in ("always", "never"):
+        monkeypatch.setenv("SCENESEM_INSTANCING", mode)
+        enc, exr = tmp_path / f"{mode}.usda", tmp_path / mode / "b.####.exr"
+        for args in (["encode", str(scene), "-o", str(enc), "--method", "exact", "--resolution", "160x90"],
+                     ["render", str(enc), "-o", str(exr), "--aovs", "mask,id", "--workers", "1"],
+                     ["decode", str(enc), str(exr), "-o", str(tmp_path / mode / "b.####.json")]):
+            res = runner.invoke(cli, args)
+            assert res.exit_code == 0, res.output
+        outs[mode] = (enc.read_text(), read_exr(tmp_path / mode / "b.0001.exr"),
+                      json.loads((tmp_path / mode / "b.0001.json").read_text()))
+    (enc_a, parts_a, doc_a), (enc_b, parts_b, doc_b) = outs["always"], outs["never"]
+    assert enc_a.replace("always", "never") == enc_b.replace("always", "never")  # codes and block lists
+    ids_a, ids_b = parts_a["mask"].pixels, parts_b["mask"].pixels
+    assert (ids_a == ids_b).all(axis=-1).mean() > 0.999
+    assert doc_a["verification"]["status"] == "verified" and doc_b["verification"]["status"] == "verified"
+    assert len(doc_a["objects"]) == 61

@@ -72,23 +72,34 @@ def info(scene, as_json):
 
 
 @click.command()
-@click.argument("name", type=click.Choice(["table", "table-orbit", "dome"]))
+@click.argument("name", type=click.Choice(["table", "table-orbit", "dome", "instances"]))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Where to write the .usda.")
+@click.option("--copies", default=10_000, show_default=True, type=click.IntRange(1, 100_000_000),
+              help="instances: the PointInstancer's number of balls.")
+@click.option("--nested", is_flag=True, help="instances: the balls as instancers of instancers (100 clusters).")
 @guarded
-def example(name, output):
+def example(name, output, copies, nested):
     """Write a bundled example scene: table (the paper's animated glass table), table-orbit (the same, seen
-    by a camera circling it once per loop, 3 degrees per frame), or dome (objects lit by an HDRI dome with a
-    sun; its dome_sky.exr is written beside the stage).
+    by a camera circling it once per loop, 3 degrees per frame), dome (objects lit by an HDRI dome with a
+    sun; its dome_sky.exr is written beside the stage), or instances (a PointInstancer of --copies
+    1,560-triangle balls at 640x360, what `scenesem bench --section scale` measures; .usdc is smaller).
 
     \b
     Examples:
       scenesem example table -o data/table.usda
       scenesem example table-orbit -o orbit.usda
       scenesem example dome -o data/dome.usda
+      scenesem example instances --copies 1000000 -o balls.usdc
+      scenesem example instances --copies 10000 --nested -o nested.usdc
     """
-    from semantics_cli.usd.example import EXAMPLES
+    if name == "instances":
+        from semantics_cli.usd.example_instances import build_instances
 
-    EXAMPLES[name](output)
+        build_instances(output, copies, nested=nested)
+    else:
+        from semantics_cli.usd.example import EXAMPLES
+
+        EXAMPLES[name](output)
     click.echo(f"wrote {output}")
 
 
