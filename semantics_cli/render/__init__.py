@@ -11,8 +11,9 @@ Modules (imports flow downwards):
 * ``camera`` - primary rays; ``film`` - filters, accumulation, coverage ranks.
 * ``bsdf``, ``lights`` - batched materials and UsdLux lights.
 * ``sampling`` - counter-based samples (Owen-scrambled Sobol + hashing), warps.
-* ``accel_embree`` (the only ``embreex`` importer), ``accel_numpy`` (reference),
-  ``accel`` (backend choice).
+* ``embree/`` - the own Embree 4 binding (ctypes + numba ray streams): instances, curves, and the
+  static/moving parts both Embree accelerators share; ``accel_embree`` (the only ``embreex`` importer: the
+  tested reference), ``accel_numpy`` (brute force), ``accel`` (backend choice).
 * ``surface`` - per-frame triangle tables, hit interactions, ray offsets.
 * ``rays`` - ``RayBatch`` / ``HitBatch`` structure-of-arrays queues; ``vec`` - (3, n) helpers.
 * ``recentre`` - float32 re-centring of far-from-origin frames.

@@ -1,6 +1,6 @@
-"""Choosing an accelerator backend.
+"""Choosing an accelerator backend: the own Embree binding, embreex's reference, or numpy's brute force.
 
-Both backends expose one class, ``Accelerator``, with the same methods
+Every backend exposes one class, ``Accelerator``, with the same methods
 (``update(frame)``, ``intersect(origins, directions, tmax) -> HitBatch``,
 ``occluded(origins, directions, tmax) -> bool``, vectors as ``(3, n)``
 structure-of-arrays; ``robust=False`` lets Embree use its fast traversal, the
