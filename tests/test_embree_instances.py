@@ -138,7 +138,7 @@ def test_prototype_scenes_are_kept_across_frames(tmp_path):
 
 def test_instanced_pipeline_verifies_and_matches_the_flattened_one(tmp_path, monkeypatch):
     """example instances -> encode -> render mask,id -> decode through the CLI, instanced and flattened: the same
-    encoded layer bytes, the same mask part, and a verified decode."""
+    encoded layer bytes, the same mask part, the same semantics JSON bytes, verified."""
     import json
 
     from click.testing import CliRunner
@@ -152,17 +152,17 @@ def test_instanced_pipeline_verifies_and_matches_the_flattened_one(tmp_path, mon
     outs = {}
     for mode in ("always", "never"):
         monkeypatch.setenv("SCENESEM_INSTANCING", mode)
-        enc, exr = tmp_path / f"{mode}.usda", tmp_path / mode / "b.####.exr"
+        folder = tmp_path / mode
+        enc, exr = folder / "enc.usda", folder / "b.####.exr"
         for args in (["encode", str(scene), "-o", str(enc), "--method", "exact", "--resolution", "160x90"],
                      ["render", str(enc), "-o", str(exr), "--aovs", "mask,id", "--workers", "1"],
-                     ["decode", str(enc), str(exr), "-o", str(tmp_path / mode / "b.####.json")]):
+                     ["decode", str(enc), str(exr), "-o", str(folder / "b.####.json")]):
             res = runner.invoke(cli, args)
             assert res.exit_code == 0, res.output
-        outs[mode] = (enc.read_text(), read_exr(tmp_path / mode / "b.0001.exr"),
-                      json.loads((tmp_path / mode / "b.0001.json").read_text()))
+        outs[mode] = (enc.read_bytes(), read_exr(folder / "b.0001.exr"), (folder / "b.0001.json").read_text())
     (enc_a, parts_a, doc_a), (enc_b, parts_b, doc_b) = outs["always"], outs["never"]
-    assert enc_a.replace("always", "never") == enc_b.replace("always", "never")  # codes and block lists
-    ids_a, ids_b = parts_a["mask"].pixels, parts_b["mask"].pixels
-    assert (ids_a == ids_b).all(axis=-1).mean() > 0.999
-    assert doc_a["verification"]["status"] == "verified" and doc_b["verification"]["status"] == "verified"
-    assert len(doc_a["objects"]) == 61
+    assert enc_a == enc_b  # codes and block lists
+    assert np.array_equal(parts_a["mask"].pixels, parts_b["mask"].pixels)  # every id and code pixel
+    assert doc_a == doc_b  # the semantics, byte for byte
+    doc = json.loads(doc_a)
+    assert doc["verification"]["status"] == "verified" and len(doc["objects"]) == 61

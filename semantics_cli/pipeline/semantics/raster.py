@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from semantics_cli.frameblock.coverage import clip_to_frustum_depth, object_screen_rects
-from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.model.scene import Camera, FrameScene, flatten_instances
 
 #: (triangle, pixel) pairs tested at once by :func:`unoccluded_pixels`.
 PAIR_BUDGET = 1 << 22
@@ -190,6 +190,7 @@ def unoccluded_pixels(
     counts : (k,) int64
     """
     w, h = camera.width, camera.height
+    frame = flatten_instances(frame)  # every copy's own triangles (the counts of an object rendered alone)
     obj_px = np.asarray(object_of_pixel).reshape(-1)
     tri_obj = table_of_frame[frame.tri_object] if frame.tri_object.size else np.zeros(0, np.int64)
     keep = tri_obj >= 0

@@ -203,6 +203,9 @@ def blender_scene(frame: FrameScene, camera: Camera, notes: list[str], lambert: 
         ``clip_start``/``clip_end``, ``matrix_world``; ``resolution`` (w, h).
         What cannot be mapped is said in ``notes``.
     """
+    from semantics_cli.model.scene import flatten_instances
+
+    frame = flatten_instances(frame)  # the peers get every copy's triangles
     from semantics_cli.model.scene import APERTURE_UNIT, Material
 
     mats = [material_inputs(m, lambert) for m in frame.materials]

@@ -18,7 +18,7 @@ import mitsuba as mi
 import numpy as np
 
 from semantics_cli.io.atomic import write_bytes
-from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.model.scene import Camera, FrameScene, flatten_instances
 from semantics_cli.render.lights import DistantLight
 
 #: The Mitsuba variants the peers section renders with: CPU without a JIT, and the LLVM JIT (when it loads).
@@ -57,6 +57,7 @@ def scene_dict(frame: FrameScene, camera: Camera, spp: int, max_depth: int, seed
     reconstruction filter (Mitsuba's ``gaussian`` default, or ``box``).
     What cannot be mapped is said in ``notes``.
     """
+    frame = flatten_instances(frame)  # the peers get every copy's triangles
     def xf(m: np.ndarray):
         return mi.ScalarTransform4f(np.asarray(m, dtype=np.float64).tolist())
 
