@@ -61,22 +61,33 @@ class Run:
     peak_mib: float
 
 
-def child(args: list[str], env: dict | None = None) -> Run:
-    """Run ``python -m semantics_cli ARGS`` in a fresh process; raise with its last error line if it fails."""
-    import tempfile
+#: Run in a small launcher process: it forks the measured command and reports that child's own usage. (A
+#: process forked straight from the bench inherits the bench's peak resident set as its ``ru_maxrss``, which
+#: survives ``exec``; a grandchild of a small launcher starts from the launcher's.)
+_LAUNCHER = """
+import json, os, subprocess, sys, time
+t0 = time.perf_counter()
+p = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+err = p.stderr.read()
+_, status, usage = os.wait4(p.pid, 0)
+print(json.dumps({"seconds": time.perf_counter() - t0, "cpu": usage.ru_utime + usage.ru_stime,
+                  "peak_kib": usage.ru_maxrss, "code": os.waitstatus_to_exitcode(status),
+                  "error": err.decode(errors="replace").strip().splitlines()[-1:]}))
+"""
 
-    with tempfile.TemporaryFile() as err:
-        t0 = _time.perf_counter()
-        proc = subprocess.Popen([sys.executable, "-m", "semantics_cli", *args], stdout=subprocess.DEVNULL,
-                                stderr=err, env={**os.environ, **(env or {})})
-        _, status, usage = os.wait4(proc.pid, 0)
-        seconds = _time.perf_counter() - t0
-        proc.returncode = os.waitstatus_to_exitcode(status)
-        if proc.returncode:
-            err.seek(0)
-            tail = err.read().decode(errors="replace").strip().splitlines()[-1:] or ["(no output)"]
-            raise RuntimeError(f"scenesem {args[0]} failed ({proc.returncode}): {tail[0]}")
-    return Run(seconds, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0)
+
+def child(args: list[str], env: dict | None = None, module: str = "semantics_cli") -> Run:
+    """Run ``python -m MODULE ARGS`` in a fresh process (through the launcher); raise with its last error line."""
+    import json
+
+    out = subprocess.run([sys.executable, "-c", _LAUNCHER, sys.executable, "-m", module, *args],
+                         capture_output=True, text=True, env={**os.environ, **(env or {})}, check=False)
+    if out.returncode:
+        raise RuntimeError(f"the bench's launcher failed: {out.stderr.strip().splitlines()[-1:]}")
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    if got["code"]:
+        raise RuntimeError(f"{module} {args[0]} failed ({got['code']}): {(got['error'] or ['(no output)'])[0]}")
+    return Run(got["seconds"], got["cpu"], got["peak_kib"] / 1024.0)
 
 
 def _pipeline(folder: Path, scene: Path, env: dict | None, beauty_spp: int | None) -> dict[str, Run]:
@@ -166,7 +177,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
         "PointInstancer of N × 1,560-triangle balls, 640×360, one fresh `scenesem` process per command: wall s / "
         "peak MiB (encode --method exact, render --aovs mask,id --spp 1; beauty: render --aovs beauty --spp "
         f"{p.scale_beauty_spp})",
-        ["scene", "copies", "triangles", "encode", "render mask,id", "encode + render", "beauty", "target",
+        ["scene", "copies", "triangles", "encode", "render mask,id", "encode + render", "CPU s", "beauty", "target",
          "met"],
     )
     series = {"seconds (encode + mask,id render)": [], "peak MiB": []}
@@ -191,14 +202,17 @@ def run(ctx: Context, sec: SectionResult) -> None:
             "nested instancers" if nested else "instancer", f"{copies:,}", f"{copies * BALL_TRIANGLES:,}",
             f"{fmt(runs['encode'].seconds)} s / {runs['encode'].peak_mib:.0f}",
             f"{fmt(runs['render'].seconds)} s / {runs['render'].peak_mib:.0f}", f"{fmt(total)} s / {peak:.0f}",
+            fmt(runs["encode"].cpu + runs["render"].cpu),
             f"{fmt(runs['beauty'].seconds)} s / {runs['beauty'].peak_mib:.0f}" if "beauty" in runs else "",
             f"< {target[0]:g} s, < {target[1]:.0f} MiB" if target else "", met(ok) if ok is not None else "",
         ])
         if not nested:
             series["seconds (encode + mask,id render)"].append((copies, total))
             series["peak MiB"].append((copies, peak))
-        if copies in p.scale_agreement:
-            agree = _id_agreement(scene, folder / "mask.0001.exr")
+        if copies in p.scale_agreement:  # in a process of its own: the flattened scene is large
+            result = folder / "agreement.txt"
+            child([str(scene), str(folder / "mask.0001.exr"), str(result)], module="semantics_cli.tools.bench.scale")
+            agree = float(result.read_text())
             ctx.record("scale", name, "id_agreement_with_flattened", agree, "")
             table.notes.append(f"{name}: the id AOV agrees with a ray cast of the flattened scene (embreex) on "
                                f"{100 * agree:.3f} % of the pixels")
@@ -215,7 +229,8 @@ def run(ctx: Context, sec: SectionResult) -> None:
                 "the same, flattened (baseline)", f"{copies:,}", f"{copies * BALL_TRIANGLES:,}",
                 f"{fmt(base['encode'].seconds)} s / {base['encode'].peak_mib:.0f}",
                 f"{fmt(base['render'].seconds)} s / {base['render'].peak_mib:.0f}", f"{fmt(b_total)} s / {b_peak:.0f}",
-                "", f"encoded layer {'identical' if same else 'differs'}", "",
+                fmt(base["encode"].cpu + base["render"].cpu), "", f"encoded layer {'identical' if same else 'differs'}",
+                "",
             ])
     sec.tables.append(table)
     # (e) raw ray rates on the same rays
@@ -244,3 +259,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
                     "names": [f"{x:,}" for x, _ in pts], "pareto": [False] * len(pts)}
                    for label, pts in series.items()],
     }
+
+
+if __name__ == "__main__":  # the id agreement, run by the section in a process of its own
+    Path(sys.argv[3]).write_text(repr(_id_agreement(Path(sys.argv[1]), Path(sys.argv[2]))))
