@@ -112,3 +112,20 @@ def test_restricted_and_recentred_instanced_frames_flatten_like_the_soup(tmp_pat
     # the copies move with their transforms: (M p + t) - o against M p + (t - o), equal to rounding
     np.testing.assert_allclose(ca.vertices, cb.vertices, rtol=0, atol=1e-12 * 2048)
     np.testing.assert_array_equal(ca.triangles, cb.triangles)
+
+
+def test_subdivided_prototypes_are_instanced_as_their_limit_mesh(tmp_path):
+    stage, path = H.new_stage(tmp_path, "subdiv_pi.usda")
+    H.add_cube_mesh(stage, "/World/PI/Protos/C")
+    UsdGeom.Mesh(stage.GetPrimAtPath("/World/PI/Protos/C")).CreateSubdivisionSchemeAttr("catmullClark")
+    pi = UsdGeom.PointInstancer.Define(stage, "/World/PI")
+    pi.CreatePrototypesRel().SetTargets([Sdf.Path("/World/PI/Protos/C")])
+    pi.CreateProtoIndicesAttr([0] * 6)
+    pi.CreatePositionsAttr(Vt.Vec3fArray.FromNumpy(np.c_[np.arange(6) * 3.0, np.zeros((6, 2))].astype(np.float32)))
+    stage.Save()
+    inst, soup = StageScene.open(path, instancing="always"), StageScene.open(path, instancing="never")
+    a, b = inst.frame(0, levels={"/World/PI/Protos/C": 2}), soup.frame(0, levels={"/World/PI/Protos/C": 2})
+    (mesh,) = a.instances
+    assert mesh.num_copies == 6 and mesh.triangles.shape[0] == 6 * 16 * 2  # level 2: 16 quads per face
+    assert a.subdivision_levels == b.subdivision_levels
+    _assert_frames_equal(flatten_instances(a), b)

@@ -1,9 +1,10 @@
 """Layer boundaries, read from the code's own imports (ast), so the tree keeps reading as the pipeline.
 
 Third-party engines stay in one place each: pxr only in usd/, embreex only in the Embree adapter,
-click only in cli/, OpenImageIO only in io/, Blender's bpy (and its mathutils) only in the Cycles exporter,
-numba only in the renderer's kernels and in the ray streams of the own Embree binding (``render/embree/kernels.py``:
-the compiled loops that call Embree's C functions belong with the binding, not with the shading kernels).
+click only in cli/, OpenImageIO only in io/, Blender's bpy (and its mathutils) only in the two Blender children
+(the Cycles exporter and the OpenSubdiv peer, each run in a child process with bpy), numba only in the renderer's
+kernels and in the ray streams of the own Embree binding (``render/embree/kernels.py``: the compiled loops that
+call Embree's C functions belong with the binding, not with the shading kernels).
 Between the project's packages imports flow one way:
 
     cli -> tools -> {pipeline, dataset} -> {usd, frameblock, io} -> render -> model -> errors
@@ -26,7 +27,7 @@ ENGINES = {
     "click": lambda rel: rel.startswith("cli/"),
     "OpenImageIO": lambda rel: rel.startswith("io/"),
     "pyoidn": lambda rel: rel == "render/denoise.py",
-    "bpy": lambda rel: rel == "tools/bench/cycles_export.py",
+    "bpy": lambda rel: rel in ("tools/bench/cycles_export.py", "tools/bench/blender_subdiv.py"),
     "mathutils": lambda rel: rel == "tools/bench/cycles_export.py",
     "numba": lambda rel: rel in ("render/kernels.py", "render/embree/kernels.py"),
     "llvmlite": lambda rel: rel == "render/embree/kernels.py",

@@ -9,6 +9,7 @@ input (one line on stderr, never a traceback; ``SCENESEM_DEBUG=1`` shows it);
 from __future__ import annotations
 
 import functools
+import math
 import os
 import sys
 from pathlib import Path
@@ -33,6 +34,11 @@ def guarded(fn):
         except KeyboardInterrupt:
             click.echo("interrupted", err=True)
             sys.exit(130)
+        except MemoryError:  # what the estimates did not foresee: still one line, not a traceback or a kill
+            raise click.ClickException(
+                "out of memory: the machine could not give this command the memory it needed; lower the resolution, "
+                "the instances or the workers (--verbose shows the estimate, --max-memory refuses before starting)"
+            ) from None
         except BrokenPipeError:  # e.g. `scenesem info ... | head`
             devnull = os.open(os.devnull, os.O_WRONLY)
             os.dup2(devnull, sys.stdout.fileno())
@@ -105,6 +111,50 @@ def check_bits(ctx, param, value):
     return value
 
 
+def parse_memory(ctx, param, value):
+    """``--max-memory``: ``512M``, ``3G``, ``1.5GiB`` (binary units) -> bytes."""
+    if value is None:
+        return None
+    from semantics_cli.model.memory import parse_size
+
+    try:
+        return parse_size(value)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc)) from None
+def parse_subdivision_level(ctx, param, value):
+    """``--subdivision-level``: ``auto`` (-1) or a level 0..10, as an int; None when not given."""
+    from semantics_cli.model.subdiv.levels import LEVEL_LIMIT
+
+    if value is None:
+        return None
+    if str(value).strip().lower() == "auto":
+        return -1
+    try:
+        level = int(value)
+    except ValueError:
+        raise click.BadParameter(f"expected 'auto' or a level 0..{LEVEL_LIMIT}, got {value!r}") from None
+    if not 0 <= level <= LEVEL_LIMIT:
+        raise click.BadParameter(f"expected 'auto' or a level 0..{LEVEL_LIMIT}, got {level}")
+    return level
+
+
+#: --subdivision-level, shared by encode, render, decode and run.
+SUBDIVISION_HELP = (
+    "Subdivision surfaces (catmullClark/loop meshes; USD's default scheme): 'auto' refines each prim per frame "
+    "so its refined edges span about 1 px on screen (levels 1..6, at most 1048576 refined faces per prim), "
+    "0 renders the control cage, N refines every one N times; the surface is always taken to the limit."
+)
+subdivision_option = functools.partial(click.option, "--subdivision-level", "subdivision_level", default=None,
+                                       metavar="auto|N", callback=parse_subdivision_level)
+
+
+def check_motion_step(ctx, param, value):
+    """``--motion-step``: a finite number of time codes above 0."""
+    if not (math.isfinite(value) and value > 0):
+        raise click.BadParameter(f"{value} is not a positive, finite number of time codes (e.g. 1 or 0.5)")
+    return value
+
+
 def parse_aovs(ctx, param, value):
     """``--aovs``: a comma-separated list of AOV kinds, as a tuple."""
     return tuple(a.strip() for a in value.split(",") if a.strip())
@@ -118,6 +168,15 @@ def _stack(*decorators):
 
     return apply
 
+
+#: ``--max-memory`` and ``--verbose``, shared by encode, render, decode and run.
+memory_options = _stack(
+    click.option("--max-memory", "max_memory", default=None, callback=parse_memory, metavar="SIZE",
+                 help="Refuse to start (one line, exit 1) when the estimated peak memory exceeds SIZE, e.g. 512M or "
+                      "3G (default: 80 % of the machine's physical memory; for run: per worker, the default "
+                      "shared among the local workers)."),
+    click.option("--verbose", "-v", is_flag=True, help="Also print the memory estimate and its limit."),
+)  # fmt: skip
 
 #: --frames, shared by encode, render, decode and run.
 frames_option = functools.partial(click.option, "--frames", default=None, callback=check_frames)
@@ -147,14 +206,15 @@ render_options = _stack(
                       "second, but a rare ray can slip through an edge shared by two triangles). The mask, id, "
                       "depth, normal and Cryptomatte AOVs always trace robustly."),
     click.option("--compression", default="zip", show_default=True, type=click.Choice(COMPRESSIONS),
-                 help="EXR codec of every part, all lossless. zip is read by every OpenEXR reader; zstd writes "
-                      "faster (a 1080p mask part in 60 % of the time, a larger file) but needs OpenEXR 3.5 or "
-                      "newer to read; piz, zips, rle and none trade size for speed (scenesem bench --section "
-                      "decode measures them)."),
+                 help="EXR codec of every part, all lossless. zip is read by every OpenEXR reader, and scenesem "
+                      "writes it itself (zip, zips, none: libdeflate, the chunks a still camera leaves unchanged "
+                      "reused from the previous frame), faster than zstd through OpenImageIO; zstd needs OpenEXR "
+                      "3.5 or newer to read; piz, zips, rle and none trade size for speed (scenesem bench "
+                      "--section decode measures them)."),
     click.option("--aovs", "aov_kinds", default=",".join(DEFAULT_AOV_KINDS), show_default=True, callback=parse_aovs,
                  help="Comma-separated AOVs: " + ",".join(AOV_KINDS) + " (motion: forward/backward flow and "
                       "occlusion in pixels, x right, y down, in the aux part)."),
-    click.option("--motion-step", default=1.0, show_default=True, type=click.FloatRange(0.0, min_open=True),
+    click.option("--motion-step", default=1.0, show_default=True, type=float, callback=check_motion_step,
                  help="Time codes from a frame to the neighbours its motion AOV goes to (t - S and t + S); a "
                       "neighbour outside the stage's authored range is held: that side's flow is 0."),
     click.option("--denoise", is_flag=True,

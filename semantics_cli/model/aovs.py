@@ -94,6 +94,8 @@ H_CLAMP = "scenesem/clamp"
 H_FILTER = "scenesem/filter"
 H_TRAVERSAL = "scenesem/traversal"  # the beauty's Embree traversal (robust | fast); render --resume only
 H_AOVS = "scenesem/aovs"
+H_SUBDIVISION = "scenesem/subdivision"  # how subdivision surfaces were refined (SubdivisionOptions.describe)
+H_SUBDIVISION_LEVELS = "scenesem/subdivisionLevels"  # digest of the frame's levels per prim ('' when none)
 #: the motion AOV: its step (time codes), the neighbour times the flow goes to ("held" outside the authored
 #: range: that side's flow and occlusion are 0), the convention (:data:`FLOW_CONVENTION`)
 H_MOTION_STEP = "scenesem/motionStep"
@@ -205,3 +207,14 @@ def id_manifest_of(attributes: dict) -> dict[int, str]:
 def codes_digest(codes: np.ndarray) -> str:
     """A short fingerprint of one frame's (k, 3) uint64 codes, to detect stale renders."""
     return hashlib.sha1(np.ascontiguousarray(codes, dtype=np.uint64).tobytes()).hexdigest()[:16]
+
+
+def flow_time(value) -> float | None:
+    """A motion header's time (``scenesem/motionStep``, ``flowFwdTime``, ``flowBwdTime``) as a float; None when
+    absent, :data:`FLOW_HELD` (the neighbour lies outside the stage's range) or not a number."""
+    if value is None or value == FLOW_HELD:
+        return None
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return None

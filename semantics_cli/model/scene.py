@@ -23,6 +23,7 @@ from dataclasses import dataclass, field, fields, replace
 import numpy as np
 
 from semantics_cli.model.environment import EnvironmentImage
+from semantics_cli.model.textures import Connection, ImageSource, Primvar
 
 #: Scene units per USD aperture unit (Gf.Camera.APERTURE_UNIT / FOCAL_LENGTH_UNIT).
 APERTURE_UNIT = 0.1
@@ -279,7 +280,17 @@ def conform_aperture(
 # ---------------------------------------------------------------------- shading
 @dataclass(frozen=True)
 class Material:
-    """The constant-input subset of UsdPreviewSurface the renderer uses."""
+    """The UsdPreviewSurface inputs the renderer uses: constants, and the inputs driven per hit.
+
+    The constant fields hold each input's value where it is not connected
+    (and, for a connected input, the value a constant-only consumer sees: the
+    node's fallback). ``connections`` lists the inputs evaluated per hit
+    (textures, primvar readers; :mod:`semantics_cli.model.textures`).
+    ``opacity_threshold > 0`` makes opacity a cut-out: the surface exists
+    where opacity >= the threshold and is opaque there. A connected opacity
+    without a threshold is coverage (alpha blending): the surface is there
+    with that probability.
+    """
 
     path: str = ""
     diffuse_color: tuple[float, float, float] = (0.18, 0.18, 0.18)
@@ -291,11 +302,25 @@ class Material:
     opacity: float = 1.0
     ior: float = 1.5
     clearcoat: float = 0.0
+    opacity_threshold: float = 0.0
+    clearcoat_roughness: float = 0.01
+    connections: tuple[Connection, ...] = ()
+
+    def connected(self, name: str) -> bool:
+        """Whether the Material field ``name`` is evaluated per hit."""
+        return any(c.input == name for c in self.connections)
 
     @property
     def is_dielectric(self) -> bool:
-        """Transparent (opacity < 1) materials are treated as smooth glass."""
-        return self.opacity < 1.0
+        """Transparent materials (a constant opacity < 1, no cut-out threshold) are treated as smooth glass."""
+        return self.opacity < 1.0 and self.opacity_threshold <= 0.0 and not self.connected("opacity")
+
+    @property
+    def presence(self) -> str:
+        """How opacity decides where the surface is: ``""`` (everywhere), ``"cutout"`` or ``"blend"``."""
+        if self.opacity_threshold > 0.0:
+            return "cutout" if (self.connected("opacity") or self.opacity < self.opacity_threshold) else ""
+        return "blend" if self.connected("opacity") else ""
 
 
 @dataclass(frozen=True)
@@ -464,9 +489,24 @@ class FrameScene:
         The frame's BasisCurves as authored (their tessellation is in the triangle soup too).
     curve_tris : (t,) bool or None
         Triangles that tessellate a curve of ``curves`` (None: none do).
+    primvars : dict of str to Primvar
+        The primvars the materials read (texture coordinates, displayColor, ...), per triangle
+        corner, stored per source prim (see :class:`~semantics_cli.model.textures.Primvar`).
+    tri_material : (t,) int32 or None
+        Per-triangle index into ``materials`` (-1: default) where a mesh binds materials to
+        GeomSubsets; None: every triangle takes its object's ``material_index``.
+    images : ImageSource or None
+        Reads the images the materials' textures name (None: the frame has no textures).
+    subdivision_levels : dict of str to int
+        The level every subdivision mesh was refined to in this frame (0: its
+        control cage), keyed by the mesh's name (its first object's path). Pass
+        it as ``StageScene.frame(t, levels=...)`` to read another time with the
+        same refined topology (same triangles, in the same order).
     instances : tuple of InstancedMesh
         Objects drawn as copies of a local-space prototype (their triangles are not in the soup;
         :func:`flatten_instances` puts them there). Empty for a frame read without instancing.
+        A prototype has no primvars and no GeomSubset materials (readers flatten such sources): its
+        triangles take their copy's ``material_index``.
     """
 
     time: float
@@ -490,6 +530,10 @@ class FrameScene:
     edge_object: np.ndarray | None = None
     curves: tuple[CurveSet, ...] = ()
     curve_tris: np.ndarray | None = None
+    primvars: dict[str, Primvar] = field(default_factory=dict)
+    tri_material: np.ndarray | None = None
+    images: ImageSource | None = None
+    subdivision_levels: dict[str, int] = field(default_factory=dict)
     instances: tuple[InstancedMesh, ...] = ()
 
     @property
@@ -516,10 +560,12 @@ def restrict_frame(frame: FrameScene, keep: np.ndarray) -> FrameScene:
     curve_tris = None if frame.curve_tris is None else frame.curve_tris[tri_keep]
     curves = tuple(_restrict_curves(c, keep) for c in frame.curves)
     instances = _restrict_instances(frame.instances, keep, tri_keep, edge_keep)
+    primvars = {name: replace(pv, corners=pv.corners[tri_keep]) for name, pv in frame.primvars.items()}
+    tri_material = None if frame.tri_material is None else frame.tri_material[tri_keep]
     return replace(frame, triangles=frame.triangles[tri_keep], tri_object=frame.tri_object[tri_keep],
                    present=frame.present & keep, edges=edges, edge_object=edge_object, warnings=[],
                    curves=tuple(c for c in curves if c.vertex_counts.size), curve_tris=curve_tris,
-                   instances=instances)
+                   primvars=primvars, tri_material=tri_material, instances=instances)
 
 
 def _restrict_instances(instances, keep, tri_keep, edge_keep) -> tuple[InstancedMesh, ...]:
@@ -567,7 +613,8 @@ def flatten_instances(frame: FrameScene) -> FrameScene:
     def shifted(index: np.ndarray) -> np.ndarray:  # soup vertex index -> index in the flattened vertices
         return index + before[np.searchsorted(inserted_at, index, side="right")]
 
-    parts: dict[str, list] = {"v": [], "n": [], "t": [], "o": [], "c": [], "e": [], "eo": []}
+    parts: dict[str, list] = {"v": [], "n": [], "t": [], "o": [], "c": [], "e": [], "eo": [], "m": []}
+    pv_parts: dict[str, list] = {name: [] for name in frame.primvars}
     at = {"v": 0, "t": 0, "e": 0}
     for mesh, placed, start in zip(frame.instances, blocks, before[:-1], strict=True):  # loop over prototypes
         vpos, tpos, epos = mesh.vertex_position, mesh.triangle_position, mesh.edge_position
@@ -581,6 +628,11 @@ def flatten_instances(frame: FrameScene) -> FrameScene:
         parts["o"] += [frame.tri_object[at["t"]:tpos], copies]
         if frame.curve_tris is not None:
             parts["c"] += [frame.curve_tris[at["t"]:tpos], np.zeros(block_tris.shape[0], dtype=bool)]
+        if frame.tri_material is not None:  # a prototype's triangles take their copy's material
+            parts["m"] += [frame.tri_material[at["t"]:tpos],
+                           np.asarray(frame.material_index, dtype=np.int32)[copies] if copies.size else copies]
+        for name, pv in frame.primvars.items():  # a prototype authors none: its corners read nothing
+            pv_parts[name] += [pv.corners[at["t"]:tpos], np.full((block_tris.shape[0], 3), -1, dtype=np.int32)]
         if has_edges:
             tri_idx, edge_idx = np.nonzero(placed.edge_mask)
             block_edges = np.stack([block_tris[tri_idx, edge_idx], block_tris[tri_idx, (edge_idx + 1) % 3]], axis=1)
@@ -594,6 +646,10 @@ def flatten_instances(frame: FrameScene) -> FrameScene:
     parts["o"].append(frame.tri_object[at["t"]:])
     if frame.curve_tris is not None:
         parts["c"].append(frame.curve_tris[at["t"]:])
+    if frame.tri_material is not None:
+        parts["m"].append(frame.tri_material[at["t"]:])
+    for name, pv in frame.primvars.items():  # the primvars' names
+        pv_parts[name].append(pv.corners[at["t"]:])
     if has_edges:
         parts["e"].append(shifted(frame.edges[at["e"]:]))
         parts["eo"].append(frame.edge_object[at["e"]:])
@@ -604,6 +660,8 @@ def flatten_instances(frame: FrameScene) -> FrameScene:
         curve_tris=np.concatenate(parts["c"]) if frame.curve_tris is not None else None,
         edges=np.concatenate(parts["e"]) if has_edges else frame.edges,
         edge_object=np.concatenate(parts["eo"]).astype(np.int32, copy=False) if has_edges else frame.edge_object,
+        tri_material=np.concatenate(parts["m"]).astype(np.int32, copy=False) if frame.tri_material is not None else None,
+        primvars={name: replace(pv, corners=np.concatenate(pv_parts[name])) for name, pv in frame.primvars.items()},
         instances=(), warnings=list(frame.warnings),
     )  # fmt: skip
 

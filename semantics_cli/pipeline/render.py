@@ -2,15 +2,15 @@
 
 Per frame: read the FrameScene and camera, update the accelerator (static
 geometry is built once for the whole sequence), render beauty and the
-primary-hit AOVs, then write one multi-part EXR (see :mod:`semantics_cli.model.aovs`)
-to a temporary name and rename it into place. ``resume`` skips frames whose file
-exists and reads back valid for the same encoding and settings.
+primary-hit AOVs, then write one multi-part EXR (its parts and headers:
+:mod:`semantics_cli.pipeline.render_parts`) to a temporary name and rename it
+into place. ``resume`` skips frames whose file exists and reads back valid for
+the same encoding and settings.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import time as _time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,12 +30,21 @@ from semantics_cli.model.frames import (
 from semantics_cli.model.info import choose_camera, pick_resolution
 from semantics_cli.model.progress import Progress
 from semantics_cli.model.scene import Camera, FrameScene, same_camera
+from semantics_cli.model.subdiv.levels import SubdivisionOptions, options_for_level
+from semantics_cli.pipeline.render_parts import (  # re-exported: what callers of pipeline.render use
+    build_parts,
+    collision_warning,
+    crypto_collisions,
+    provenance,  # noqa: F401
+    stale_reason,
+)
 from semantics_cli.render.recentre import recentre, trace_origin
 
-#: EXR codec per part (lossless): zip everywhere. On a 1080p mask part PIZ reads back in half zip's time but
-#: writes slower (0.28 vs 0.21 s at one thread, 520 vs 188 KiB), and ``run`` decodes the parts it has just
-#: written without reading them back, so zip is the faster choice for the job; ``scenesem bench --section
-#: decode`` measures every lossless codec on a real mask part.
+#: EXR codec per part (lossless): zip everywhere, written by scenesem's own chunk writer
+#: (:mod:`semantics_cli.io.exr_chunks`: libdeflate, a session's unchanged chunks reused from its previous frame).
+#: On a 1080p mask part PIZ reads back in half zip's time but writes slower (520 vs 188 KiB), and ``run`` decodes
+#: the parts it has just written without reading them back, so zip is the faster choice for the job;
+#: ``scenesem bench --section decode`` measures every lossless codec and every writer on a real mask part.
 EXR_COMPRESSION = {"*": "zip"}  # the default codec of every part
 
 
@@ -64,6 +73,12 @@ class RenderJobConfig:
     compression: str = "zip"
     #: time codes between a frame and the neighbours its motion AOV goes to (``--motion-step``)
     motion_step: float = 1.0
+    #: bytes; None: the default limit (see :mod:`semantics_cli.pipeline.limits`)
+    max_memory: int | None = None
+    #: estimate the peak and refuse over the limit before the first frame (``run`` checks its tasks itself)
+    memory_check: bool = True
+    #: subdivision level (None: the encoding's choice, else automatic; -1: automatic; 0: the control cage; N)
+    subdivision_level: int | None = None
 
 
 @dataclass
@@ -79,6 +94,8 @@ class RenderFrameResult:
     parts: list | None = None
     #: the scene the frame was rendered from (``keep_parts=True``; None for a kept frame)
     scene: RenderedScene | None = None
+    #: refining subdivision surfaces (part of ``seconds``)
+    subdivision_seconds: float = 0.0
     #: of ``seconds``: UsdSkel skinning while the frame was read (0 without skinned prims)
     skinning_seconds: float = 0.0
 
@@ -107,6 +124,8 @@ class RenderReport:
     notes: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     encoding: str | None = None
+    #: the memory estimate and its limit (:func:`semantics_cli.pipeline.limits.check_memory`)
+    memory: dict | None = None
 
 
 @dataclass(frozen=True)
@@ -122,6 +141,7 @@ class RenderPlan:
     code_rows: np.ndarray | None  # (f, k_stage, 3) uint64 in stage object order
     layer_digest: str = ""  # SHA-256 of the rendered layer's bytes
     warnings: tuple[str, ...] = ()  # e.g. --frames outside the stage's time range
+    subdivision: SubdivisionOptions = SubdivisionOptions()  # how subdivision surfaces are refined
 
 
 def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
@@ -153,9 +173,21 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
         except ValueError as exc:
             raise SceneError(str(exc)) from exc
     range_warning = outside_range_warning(cfg.frames, times, stage.authored_range)
+    try:
+        asked = options_for_level(cfg.subdivision_level)
+    except ValueError as exc:
+        raise SceneError(str(exc)) from None
+    encoded_subdiv = SubdivisionOptions.of_record(meta.subdivision) if meta is not None else None
+    subdivision = asked or encoded_subdiv or SubdivisionOptions()
     code_rows = None
     if enc is not None:
-        if meta.resolution != (width, height) or meta.camera != camera:
+        if asked is not None and asked != encoded_subdiv and stage.subdivision_prims:
+            notes.append(
+                f"rendering subdivision surfaces as {asked.describe()}, but encoding {enc.name!r} refined them as "
+                f"{encoded_subdiv.describe()}: the mask AOV is left out (drop --subdivision-level to render the "
+                "encoded surface)"
+            )
+        elif meta.resolution != (width, height) or meta.camera != camera:
             notes.append(
                 f"rendering {camera} at {width}x{height}, but encoding {enc.name!r} is for "
                 f"{meta.camera} at {meta.width}x{meta.height}: the mask AOV is left out"
@@ -177,7 +209,8 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
 
     warnings = ((range_warning,) if range_warning else ()) + tuple(lens_warnings(stage.stage, camera, times))
     digest = file_sha256(Path(cfg.scene))
-    return RenderPlan(camera, int(width), int(height), conform, times, enc, code_rows, digest, warnings), notes
+    return RenderPlan(camera, int(width), int(height), conform, times, enc, code_rows, digest, warnings,
+                      subdivision), notes
 
 
 def sample_frame_index(t: float) -> int:
@@ -199,207 +232,6 @@ def _frame_codes(plan: RenderPlan, t: float) -> np.ndarray | None:
         return plan.code_rows[plan.encoding.frame_index(t)]
     except KeyError:
         return None
-
-
-def provenance(plan: RenderPlan, cfg: RenderJobConfig) -> dict:
-    """The header attributes that say what made a render (all but the frame and its codes).
-
-    A kept frame (``--resume``) must carry every one of them unchanged.
-    """
-    from semantics_cli import __version__
-
-    return {
-        aovs.H_VERSION: aovs.FORMAT_VERSION,
-        aovs.H_CAMERA: plan.camera,
-        aovs.H_SPP: int(cfg.spp),
-        aovs.H_SEED: str(int(cfg.seed)),
-        aovs.H_LAYER: Path(cfg.scene).name,
-        aovs.H_LAYER_DIGEST: plan.layer_digest,
-        aovs.H_RESOLUTION: f"{plan.width}x{plan.height}",
-        aovs.H_CONFORM: plan.conform,
-        aovs.H_MAX_DEPTH: int(cfg.max_depth),
-        aovs.H_CLAMP: repr(float(cfg.clamp)),
-        aovs.H_FILTER: str(cfg.filter),
-        aovs.H_TRAVERSAL: str(cfg.traversal),
-        aovs.H_AOVS: ",".join(cfg.aovs),
-        aovs.H_SCENESEM_VERSION: __version__,
-        **({aovs.H_MOTION_STEP: repr(float(cfg.motion_step))} if "motion" in cfg.aovs else {}),
-    }
-
-
-def _headers(plan: RenderPlan, cfg: RenderJobConfig, t: float, objects, codes) -> dict:
-    h: dict = {
-        **provenance(plan, cfg),
-        aovs.H_FRAME: repr(float(t)),  # a string: EXR attributes from Python are float32 at best
-    }
-    if plan.encoding is not None:
-        m = plan.encoding.meta
-        h.update({
-            aovs.H_ENCODING: plan.encoding.name,
-            aovs.H_SOURCE_DIGEST: str(m.source_sha256 or ""),
-            aovs.H_BITS: m.bits,
-            aovs.H_LAYOUT: m.layout,
-            aovs.H_COLS: m.cols,
-            aovs.H_ROWS: m.rows,
-        })  # fmt: skip
-    if codes is not None:
-        h[aovs.H_CODES_DIGEST] = aovs.codes_digest(codes)
-    return h
-
-
-def crypto_collisions(objects) -> list[tuple[str, str]]:
-    """Pairs of object paths whose Cryptomatte IDs are equal (MurmurHash3 collisions).
-
-    Parameters
-    ----------
-    objects : sequence of str
-        The render's object paths.
-
-    Returns
-    -------
-    list of (str, str)
-        Every colliding pair once; usually empty (about 1.2 % of 10,000-name tables hold one).
-    """
-    from semantics_cli.io import cryptomatte
-
-    return cryptomatte.collisions(list(objects))
-
-
-def collision_warning(a: str, b: str) -> str:
-    """The one-line warning naming two colliding objects."""
-    from semantics_cli.io import cryptomatte
-
-    hex_id = cryptomatte.float_to_hex(cryptomatte.id_float([a]))[0]
-    return (f"Cryptomatte IDs collide: {a} and {b} both hash to {hex_id}, so the {aovs.CRYPTO_LAYER} layer "
-            f"cannot tell them apart (the mask and id.object AOVs can)")
-
-
-def build_parts(result, plan: RenderPlan, cfg: RenderJobConfig, t: float, objects, codes, collisions=None,
-                denoised=None, motion=None):
-    """Turn a RenderResult into the EXR parts of :mod:`semantics_cli.model.aovs`.
-
-    ``denoised`` (h, w, 3) float32, when given, becomes the ``beauty_denoised`` part (alpha: the beauty's).
-    ``motion`` (a :class:`semantics_cli.pipeline.motion.MotionArrays`), when given, adds the flow channels
-    to the ``aux`` part, and its neighbour times and convention to the headers.
-
-    ``collisions`` are the Cryptomatte ID collisions among ``objects``
-    (:func:`crypto_collisions`, computed when None); they are named in the
-    Cryptomatte part's ``scenesem/cryptomatteCollisions`` header (JSON list of pairs).
-    """
-    from semantics_cli.io import cryptomatte
-    from semantics_cli.io.cryptomatte_layers import cryptomatte_attributes, cryptomatte_part_channels
-    from semantics_cli.io.exr import ExrPart
-
-    want = set(cfg.aovs)
-    head = _headers(plan, cfg, t, objects, codes)
-    if motion is not None:
-        head[aovs.H_FLOW_FWD_TIME] = aovs.FLOW_HELD if motion.fwd_time is None else repr(float(motion.fwd_time))
-        head[aovs.H_FLOW_BWD_TIME] = aovs.FLOW_HELD if motion.bwd_time is None else repr(float(motion.bwd_time))
-    parts = []
-    if "beauty" in want:
-        beauty = np.ascontiguousarray(result.beauty, dtype=np.float32)
-        parts.append(ExrPart(aovs.PART_BEAUTY, aovs.BEAUTY_CHANNELS, beauty if cfg.beauty_float else beauty.astype(np.float16),
-                             "float" if cfg.beauty_float else "half", dict(head)))
-    if denoised is not None:
-        rgba = np.concatenate([denoised, result.beauty[..., 3:]], axis=-1).astype(np.float32)
-        parts.append(ExrPart(aovs.PART_BEAUTY_DENOISED, aovs.BEAUTY_CHANNELS,
-                             rgba if cfg.beauty_float else rgba.astype(np.float16),
-                             "float" if cfg.beauty_float else "half", dict(head)))
-    aux_channels: list[str] = []
-    aux_planes: list[np.ndarray] = []
-    if "depth" in want:
-        aux_channels.append(aovs.DEPTH_CHANNEL)
-        aux_planes.append(result.depth[..., None])
-    if "normal" in want:
-        aux_channels.extend(aovs.NORMAL_CHANNELS)
-        aux_planes.append(result.normal)
-    if ("albedo" in want or cfg.denoise) and result.albedo is not None:  # with --denoise: the guide it used
-        aux_channels.extend(aovs.ALBEDO_CHANNELS)
-        aux_planes.append(result.albedo)
-    bits = plan.encoding.bits if plan.encoding is not None else 0
-    with_mask = "mask" in want and codes is not None
-    # Every mask/id pixel is a function of its centre object alone, so each part's per-object row is
-    # computed once ((k + 1) rows, the last for the background) and the image is one gather of them.
-    oid = np.asarray(result.object_id)
-    rows = np.where(oid < 0, len(objects), oid).astype(np.intp) if oid.size else oid.astype(np.intp)
-    if with_mask:
-        table = np.zeros((len(objects) + 1, 3), dtype=np.uint64)
-        table[:-1] = np.asarray(codes, dtype=np.uint64)
-        if "preview" in want:
-            aux_channels.extend(aovs.PREVIEW_CHANNELS)
-            preview = (table.astype(np.float64) / float(2**bits - 1)).astype(np.float32)
-            aux_planes.append(np.take(preview, rows, axis=0))
-    aux_head = dict(head)
-    if motion is not None:
-        aux_channels.extend(aovs.MOTION_CHANNELS)
-        aux_planes.append(motion.planes())
-        aux_head[aovs.H_FLOW_CONVENTION] = aovs.FLOW_CONVENTION
-        aux_head[aovs.H_BOUNDS_MOTION] = motion.bounds_json()
-    if aux_channels:
-        aux = aux_planes[0] if len(aux_planes) == 1 else np.concatenate(aux_planes, axis=-1)
-        aux = np.ascontiguousarray(aux, dtype=np.float32)
-        parts.append(ExrPart(aovs.PART_AUX, tuple(aux_channels), aux, "float", aux_head))
-    uint_channels: list[str] = []
-    uint_columns: list[np.ndarray] = []
-    if with_mask:
-        uint_channels.extend(aovs.mask_channels(bits))
-        uint_columns.append(aovs.split_words(table, bits))
-    if "id" in want or with_mask:
-        uint_channels.append(aovs.ID_CHANNEL)
-        ids = np.arange(1, len(objects) + 2, dtype=np.int64)
-        ids[-1] = 0  # background
-        uint_columns.append(ids.astype(np.uint32)[:, None])
-    if uint_channels:
-        mh = dict(head)
-        mh[aovs.H_ID_MANIFEST] = aovs.id_manifest_json(objects)
-        per_object = np.ascontiguousarray(np.concatenate(uint_columns, axis=-1), dtype=np.uint32)
-        data = np.take(per_object, rows, axis=0)
-        parts.append(ExrPart(aovs.PART_MASK, tuple(uint_channels), data, "uint", mh))
-    if "crypto" in want and result.crypto_ids is not None:
-        names = list(objects)
-        id_floats = cryptomatte.id_float(names) if names else np.zeros(0, np.float32)
-        obj = result.crypto_ids
-        ids = np.where(obj >= 0, id_floats[np.clip(obj, 0, max(len(names) - 1, 0))] if names else 0.0, 0.0)
-        ranks = obj.shape[-1]
-        planes = np.zeros(obj.shape[:2] + (2 * ranks,), dtype=np.float32)
-        planes[..., 0::2] = ids
-        planes[..., 1::2] = result.crypto_coverage
-        ch = cryptomatte_part_channels(aovs.CRYPTO_LAYER, ranks)
-        # pad to whole RGBA layers
-        if len(ch) > planes.shape[-1]:
-            planes = np.concatenate([planes, np.zeros(planes.shape[:2] + (len(ch) - planes.shape[-1],), np.float32)], -1)
-        attrs = dict(head)
-        attrs.update(cryptomatte_attributes(aovs.CRYPTO_LAYER, names))
-        pairs = crypto_collisions(names) if collisions is None else collisions
-        if pairs:
-            attrs[aovs.H_CRYPTO_COLLISIONS] = json.dumps([list(p) for p in pairs], separators=(",", ":"))
-        parts.append(ExrPart(aovs.PART_CRYPTO, tuple(ch), np.ascontiguousarray(planes), "float", attrs))
-    return parts
-
-
-def stale_reason(head: dict, plan: RenderPlan, cfg: RenderJobConfig, t: float, codes) -> str | None:
-    """Why an existing render's header does not match what this render would write (None: it matches).
-
-    Compares the frame, every provenance attribute (:func:`provenance`: layer digest,
-    encoding, camera, resolution, spp, max depth, seed, clamp, filter, traversal, AOVs, version)
-    and the frame's codes digest.
-    """
-    try:
-        frame = float(head.get(aovs.H_FRAME, "nan"))
-    except (TypeError, ValueError):
-        frame = float("nan")
-    if not abs(frame - t) <= 1e-9:
-        return "another frame"
-    want = dict(provenance(plan, cfg))
-    if plan.encoding is not None:
-        want[aovs.H_ENCODING] = plan.encoding.name
-        want[aovs.H_SOURCE_DIGEST] = str(plan.encoding.meta.source_sha256 or "")
-    if codes is not None:
-        want[aovs.H_CODES_DIGEST] = aovs.codes_digest(codes)
-    for key, value in want.items():  # a dozen keys
-        if str(head.get(key)) != str(value):
-            return f"{key.split('/', 1)[-1]} {head.get(key)!r} != {value!r}"
-    return None
 
 
 def _valid_existing(path: Path, plan: RenderPlan, cfg: RenderJobConfig, t: float) -> bool:
@@ -426,7 +258,7 @@ class RenderSession:
     sequence through one session builds it once.
     """
 
-    def __init__(self, cfg: RenderJobConfig):
+    def __init__(self, cfg: RenderJobConfig, announce=None):
         from semantics_cli.render import RenderPool, make_accelerator
         from semantics_cli.usd.stage import StageScene
 
@@ -452,10 +284,25 @@ class RenderSession:
         # the motion AOV carries each hit on its triangle of the frame's soup: its frames are read flattened
         self.stage = StageScene.open(cfg.scene, instancing="never" if "motion" in cfg.aovs else None)
         self.plan, self.notes = plan_render(self.stage, cfg)
+        self.stage.set_subdivision(self.plan.subdivision)
+        self._subdivision_seconds = 0.0  # refinement time of the frames read for the frame being rendered
+        self.memory = None
+        if cfg.memory_check:  # before any frame is read into triangles
+            from semantics_cli.model.memory import estimate_render
+            from semantics_cli.pipeline.limits import check_memory
+
+            counts = self.stage.geometry_counts(self.plan.times[0] if self.plan.times else None)
+            self.memory = check_memory("rendering", estimate_render(counts, self.plan.width, self.plan.height,
+                                                                    cfg.aovs, cfg.workers), cfg.max_memory,
+                                       announce=announce)
         self.accel = make_accelerator()
         # a camera that does not move keeps its pixel-centre rays' static hits from the first frame on
         self.accel.expect_still_rays = still_camera(self.stage, self.plan)
         self.pool = RenderPool(cfg.workers, pool_kind(cfg, self.accel)) if cfg.workers > 1 else None  # started lazily
+        from semantics_cli.io.exr import ChunkReuse
+
+        # the last frame's compressed EXR chunks: a chunk whose pixels did not change is not compressed again
+        self.exr_chunks = ChunkReuse()
         self.warnings: list[str] = list(self.plan.warnings)
         self._delivered = 0  # warnings already handed out by new_warnings
         self.motion = None
@@ -515,7 +362,8 @@ class RenderSession:
         neighbours = []
         if self.motion is not None:  # the neighbours' pixel-centre passes first: the accelerator ends on this frame
             for n in self.motion.neighbours(t):  # forward, backward
-                other = None if n is None else self._prepare(n)
+                # a neighbour is read with this frame's subdivision levels: the same refined topology
+                other = None if n is None else self._prepare(n, prep.frame.subdivision_levels)
                 if other is not None and other.centre is None:
                     other.centre = self._trace_centre(other, passes & CENTRE_PASSES_OF_RENDER, n)
                     self.motion.extra_centre_traces += 1
@@ -556,34 +404,47 @@ class RenderSession:
             denoised = denoise_beauty(result.beauty[..., :3], result.albedo, result.guide_normal)
         codes = _frame_codes(plan, t)
         parts = build_parts(result, plan, cfg, t, stage.objects, codes, self.crypto_collisions, denoised,
-                            motion_arrays)
+                            motion_arrays, prep.frame.subdivision_levels)
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_exr(path, parts, compression={"*": cfg.compression})
+        write_exr(path, parts, compression={"*": cfg.compression}, reuse=self.exr_chunks)
         dt = _time.perf_counter() - t0
         sps = plan.width * plan.height * cfg.spp / dt if dt > 0 else 0.0
         skinning = stage.skinning_seconds - skinned0
         if not keep_parts:
-            return RenderFrameResult(t, path, False, dt, sps, skinning_seconds=skinning)
+            return RenderFrameResult(t, path, False, dt, sps, subdivision_seconds=self._take_subdivision_seconds(),
+                                     skinning_seconds=skinning)
         scene = RenderedScene(Path(cfg.scene), prep.frame, prep.camera, frame, camera, self.accel)
-        return RenderFrameResult(t, path, False, dt, sps, parts, scene, skinning)
+        return RenderFrameResult(t, path, False, dt, sps, parts, scene, self._take_subdivision_seconds(), skinning)
 
-    def _prepare(self, t: float):
-        """Frame ``t``'s shaded world frame, camera and what is traced (kept from a neighbour's use when it was)."""
+    def _prepare(self, t: float, levels: dict[str, int] | None = None):
+        """Frame ``t``'s shaded world frame, camera and what is traced (kept from a neighbour's use when it was).
+
+        ``levels``: the subdivision levels to read it with (default: the encoding's for ``t``, else chosen for
+        the camera); a kept frame read with other levels is read again.
+        """
         from semantics_cli.pipeline.motion import FramePrep
 
-        if self.motion is not None:
-            kept = self.motion.get(t)
-            if kept is not None:
-                return kept
-        frame, light_warn = shaded_frame(self.stage, t)
-        self.add_warnings(list(light_warn) + list(self.stage.warnings))
         plan = self.plan
         camera = self.stage.camera(plan.camera, t, plan.width, plan.height, plan.conform)
+        if self.motion is not None:
+            kept = self.motion.get(t)
+            if kept is not None and (levels is None or kept.frame.subdivision_levels == levels):
+                if levels is not None or encoded_levels(plan, t) in (None, kept.frame.subdivision_levels):
+                    return kept
+        frame, light_warn = shaded_frame(self.stage, t, camera, levels if levels is not None else
+                                         encoded_levels(plan, t))
+        self._subdivision_seconds += self.stage.subdivision_seconds
+        self.add_warnings(list(light_warn) + list(self.stage.warnings))
         traced, traced_camera = recentre(frame, camera, trace_origin(frame))
         prep = FramePrep(t, frame, camera, traced, traced_camera, list(light_warn))
         if self.motion is not None:
             self.motion.put(prep)
         return prep
+
+    def _take_subdivision_seconds(self) -> float:
+        """Refinement time of the frames read since the last call (this frame and its motion neighbours)."""
+        s, self._subdivision_seconds = self._subdivision_seconds, 0.0
+        return s
 
     def _trace_centre(self, prep, passes, t: float) -> dict:
         """The pixel-centre pass alone of a neighbour frame (kept for its own render later)."""
@@ -632,28 +493,43 @@ def still_camera(stage, plan: RenderPlan) -> bool:
     return all(same_camera(cams[0], c) for c in cams[1:])
 
 
-def shaded_frame(stage, t: float):
+def encoded_levels(plan: RenderPlan, t: float) -> dict[str, int] | None:
+    """The subdivision levels the plan's encoding recorded for frame ``t`` (None: not encoded, or another choice)."""
+    enc = plan.encoding
+    if enc is None or plan.subdivision != SubdivisionOptions.of_record(enc.meta.subdivision):
+        return None
+    try:
+        return enc.meta.subdivision.levels_at(enc.frame_index(t)) or None
+    except KeyError:
+        return None
+
+
+def shaded_frame(stage, t: float, camera: Camera | None = None, levels: dict[str, int] | None = None):
     """The stage's FrameScene at ``t`` with its materials and lights, and the warnings reading them gave.
 
-    What every render of a frame starts from (``scenesem render``, ``run``'s tasks, the bench).
+    What every render of a frame starts from (``scenesem render``, ``run``'s tasks, the bench). ``camera``
+    and ``levels`` go to :meth:`StageScene.frame <semantics_cli.usd.stage.StageScene.frame>` (the
+    subdivision levels: chosen for ``camera``, or the encoding's).
     """
-    from semantics_cli.usd.shading import read_lights, read_materials
+    from semantics_cli.usd.shading import read_lights
 
-    frame = stage.frame(t)
-    mat_warn: list[str] = []
-    materials, mat_index = read_materials(stage.stage, stage.material_binding_paths(), t, mat_warn)
+    # with its materials (GeomSubset and displayColor ones too): usd/materials.py
+    frame = stage.frame(t, camera=camera, levels=levels)
     lights, light_warn = read_lights(stage.stage, t)
-    frame.materials = materials
-    frame.material_index = mat_index
     frame.lights = lights
-    return frame, list(mat_warn) + list(light_warn)
+    return frame, list(light_warn)
 
 
-def render_sequence(cfg: RenderJobConfig, progress: Progress | None = None) -> RenderReport:
-    """Render every planned frame; see :class:`RenderJobConfig`."""
-    session = RenderSession(cfg)
+def render_sequence(cfg: RenderJobConfig, progress: Progress | None = None, announce=None) -> RenderReport:
+    """Render every planned frame; see :class:`RenderJobConfig`.
+
+    ``announce`` (one line at a time, e.g. for ``--verbose``) is shown the memory estimate and its limit
+    before the first frame is read.
+    """
+    session = RenderSession(cfg, announce)
     plan = session.plan
-    report = RenderReport(notes=session.notes, encoding=plan.encoding.name if plan.encoding is not None else None)
+    report = RenderReport(notes=session.notes, encoding=plan.encoding.name if plan.encoding is not None else None,
+                          memory=session.memory)
     if cfg.resume:
         stale = session.remove_stale_temps()
         if stale:

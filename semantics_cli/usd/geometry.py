@@ -16,8 +16,10 @@ Geometry
   negative determinant each flip the winding (both: no flip), so output
   triangles are always counter-clockwise from the outside.
 * Subdivision surfaces (``subdivisionScheme`` catmullClark / loop, which is
-  also the fallback when unauthored) are used as their **control cage**,
-  not refined; their computed normals are smooth everywhere.
+  also the fallback when unauthored) are refined to their limit surface by
+  :mod:`semantics_cli.usd.subdivision` at the level the stage facade chooses;
+  this reader reads them only at level 0, as their **control cage** (fan
+  triangulated, normals smooth everywhere), which ``--subdivision-level 0`` asks for.
 * Invalid topology, non-finite points (on any point a face uses) and empty
   meshes are skipped with a warning naming the prim, listed in
   ``FrameScene.warnings`` of every frame it affects and in
@@ -32,6 +34,18 @@ Geometry
   ``Tessellation.crease_angle`` (:func:`semantics_cli.model.mesh.crease_normals`;
   subdivision cages: never split), so ``FrameScene.vertices`` may hold copies
   of one point. Normals go to world space with the inverse transpose.
+* Primvars: the names the reader is given (those the stage's materials read,
+  and ``displayColor`` / ``displayOpacity``) are read per triangle corner
+  (:class:`~semantics_cli.model.textures.Primvar` layout: a value table per
+  source, shared by its copies, and a row per corner). Constant, uniform,
+  vertex, varying and faceVarying interpolation, indexed or not; a primvar
+  inherited from an ancestor (``FindPrimvarWithInheritance``) counts for a
+  constant one. One whose size does not fit its interpolation, or with
+  ``elementSize`` > 1, is skipped with a warning. Implicit gprims carry their
+  constant primvars only.
+* GeomSubsets of the ``materialBind`` family (face subsets) are read per
+  triangle (:attr:`Local.tri_subset`, naming :attr:`Local.subsets`); the stage
+  binds their materials.
 * Copies whose transform is not finite or scaled to zero are absent.
 * Skinned prims (UsdSkel, :mod:`semantics_cli.usd.skinning`) are read from
   their deformed points and normals instead of the authored ones.
@@ -51,15 +65,19 @@ Geometry
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from pxr import UsdGeom  # the package __init__ registered our plugin first
 
 from semantics_cli.model import instances
 from semantics_cli.model import mesh as meshlib
+from semantics_cli.model.subdiv.levels import SubdivisionOptions
 from semantics_cli.usd.curves import CURVES_ATTRS, LocalCurves, place_curves, read_basis_curves
 from semantics_cli.usd.points import POINTS_ATTRS, read_points
+from semantics_cli.usd.primvars import Topology as _Topology
+from semantics_cli.usd.primvars import material_subsets as _material_subsets
+from semantics_cli.usd.primvars import place_primvars, read_primvars
 
 __all__ = [
     "IDENTITY",
@@ -108,8 +126,8 @@ _SMOOTH_SCHEMES = ("catmullClark", "loop")
 _IMPLICIT_CACHE_SIZE = 256
 
 
-def subdivision_warning(prims, names) -> list[str]:
-    """One line for the stage's subdivision meshes (used as their control cage, not refined), or none.
+def subdivision_warning(prims, names, options: SubdivisionOptions | None = None) -> list[str]:
+    """One line for the stage's subdivision meshes, or none.
 
     Parameters
     ----------
@@ -117,15 +135,25 @@ def subdivision_warning(prims, names) -> list[str]:
         The prims whose geometry is read (each prototype once).
     names : sequence of str
         The path shown for each (its first object).
+    options : SubdivisionOptions or None
+        How they are refined (None or level 0: used as their control cage, not refined).
     """
     smooth = [n for p, n in zip(prims, names, strict=True)  # loop over source prims
               if p.IsA(UsdGeom.Mesh) and UsdGeom.Mesh(p).GetSubdivisionSchemeAttr().Get() in _SMOOTH_SCHEMES]
     if not smooth:
         return []
     more = f" and {len(smooth) - 1} more" if len(smooth) > 1 else ""
-    return [f"{smooth[0]}{more}: subdivision meshes (subdivisionScheme catmullClark or loop, USD's default when "
-            "unauthored) are used as their control cage, not refined; author subdivisionScheme = \"none\" on "
-            "polygonal meshes"]
+    what = f"{smooth[0]}{more}: subdivision meshes (subdivisionScheme catmullClark or loop, USD's default when unauthored)"
+    if options is None or options.cage:
+        return [f"{what} are used as their control cage, not refined (--subdivision-level 0); author "
+                "subdivisionScheme = \"none\" on polygonal meshes"]
+    cap = f"at most {options.max_faces} refined faces per prim"
+    if options.automatic:
+        how = (f"at a level chosen per prim and frame so refined edges span about {options.dicing_rate:g} px "
+               f"on screen (levels 1..{options.max_level}, {cap})")
+    else:
+        how = f"at level {options.level} ({cap})"
+    return [f"{what} are refined to their limit surface {how}: flat triangles between limit points, limit normals"]
 
 
 def gf_to_np(m) -> np.ndarray:
@@ -232,6 +260,14 @@ class Local:
     # (t, 3) bool: edge e (corner e -> corner e+1) is an authored polygon edge, not a fan diagonal
     polygon_edges: np.ndarray | None = None
     curves: LocalCurves | None = None  # BasisCurves: the curves the triangles tessellate
+    # name -> ((m, d) float32 values, (t, 3) int32 rows per triangle corner)
+    primvars: dict = field(default_factory=dict)
+    # (t,) int32: index into ``subsets`` of the materialBind GeomSubset holding each triangle, -1 for none
+    tri_subset: np.ndarray | None = None
+    subsets: tuple[str, ...] = ()  # names of those GeomSubset prims (children of the gprim)
+    # subdivision surfaces refined to the limit: the Refinement (``.primvar(values, interpolation, indices)``
+    # refines any primvar onto ``points``' layout); None for polygons, implicit gprims and cages
+    subdivision: object | None = None
 
 
 @dataclass
@@ -248,6 +284,9 @@ class Placed:
     warnings: list[str] = field(default_factory=list)
     edge_mask: np.ndarray | None = None  # (t, 3) bool, aligned with triangles
     curves: list = field(default_factory=list)  # CurveSets in world space: then every triangle tessellates them
+    primvars: dict = field(default_factory=dict)  # name -> (values (m, d) float32, corner rows (t, 3) int32)
+    tri_subset: np.ndarray | None = None  # (t,) int32, aligned with triangles (see Local)
+    subsets: tuple[str, ...] = ()  # the names ``tri_subset`` indexes (see Local)
     #: instanced copies (``place_copies(..., instanced=True)``): the local geometry they share and the
     #: object of each present copy; the soup above is then empty
     prototype: Local | None = None
@@ -261,8 +300,10 @@ class GprimReader:
     (a small cache, emptied when full).
     """
 
-    def __init__(self, tessellation: meshlib.Tessellation):
+    def __init__(self, tessellation: meshlib.Tessellation, primvar_names=()):
         self.tessellation = tessellation
+        #: the primvars read per corner (see the module docstring)
+        self.primvar_names: tuple[str, ...] = tuple(dict.fromkeys(primvar_names))
         self._implicit_cache: dict[tuple, Local] = {}
         # skinned meshes are read every frame with their topology unchanged: its triangulation is kept
         self._topology_cache: dict[str, tuple] = {}
@@ -285,12 +326,21 @@ class GprimReader:
                                                   deformed)
             if geometry is None:
                 return None, warning
-            return Local(geometry.vertices, geometry.triangles, geometry.normals, geometry.edge_mask,
-                         geometry.curves), warning
-        if kind == "Points":
+            local = Local(geometry.vertices, geometry.triangles, geometry.normals, geometry.edge_mask,
+                          geometry.curves)
+        elif kind == "Points":
             geometry, warning = read_points(prim, name, tc, self.tessellation, points)
-            return (None if geometry is None else Local(*geometry)), warning
-        return self._read_implicit(prim, kind, name, tc)
+            if geometry is None:
+                return None, warning
+            local = Local(*geometry)
+        else:
+            local, warning = self._read_implicit(prim, kind, name, tc)
+        if local is not None and self.primvar_names:
+            primvars, notes = read_primvars(prim, self.primvar_names, tc, None, name, local.triangles.shape[0])
+            if primvars:
+                local = replace(local, primvars=primvars)
+            warning = warning or (notes[0] if notes else None)
+        return local, warning
 
     def _read_mesh(self, prim, name: str, tc, deformed=None) -> tuple[Local | None, str | None]:
         mesh = UsdGeom.Mesh(prim)
@@ -318,15 +368,21 @@ class GprimReader:
         topology_key = (counts.tobytes(), indices.tobytes(), None if holes is None else holes.tobytes(), left_handed)
         kept = self._topology_cache.get(str(prim.GetPath())) if deformed is not None else None
         if kept is not None and kept[0] == topology_key:
-            corner_tris, polygon_edges = kept[1], kept[2]
+            corner_tris, polygon_edges, face_of_tri = kept[1], kept[2], kept[3]
         else:
             corner_tris, face_of_tri = meshlib.triangulate(counts, np.arange(indices.size), holes, left_handed)
             polygon_edges = polygon_edge_mask(indices[corner_tris], face_of_tri) if corner_tris.shape[0] else None
             if deformed is not None:
-                self._topology_cache[str(prim.GetPath())] = (topology_key, corner_tris, polygon_edges)
+                self._topology_cache[str(prim.GetPath())] = (topology_key, corner_tris, polygon_edges, face_of_tri)
         if corner_tris.shape[0] == 0:
             return None, f"{name}: no triangles (every face is a hole or has fewer than 3 vertices): skipped"
         warning = None
+        primvars: dict = {}
+        if self.primvar_names:
+            topology = _Topology(counts, indices, corner_tris, face_of_tri, points.shape[0])
+            primvars, notes = read_primvars(prim, self.primvar_names, tc, topology, name)
+            warning = notes[0] if notes else None
+        tri_subset, subsets = _material_subsets(prim, counts.size, face_of_tri, tc)
         if deformed is None:
             normals, interp = self._authored_normals(mesh, tc)
         else:
@@ -344,7 +400,7 @@ class GprimReader:
                 verts, tris = points, indices[corner_tris]
                 normals = np.broadcast_to(normals[:1], points.shape)
             else:
-                warning = f"{name}: {n} {interp} normals do not fit the mesh: normals computed instead"
+                warning = warning or f"{name}: {n} {interp} normals do not fit the mesh: normals computed instead"
                 normals = None
         if normals is None:
             verts, tris = points, indices[corner_tris]
@@ -370,7 +426,7 @@ class GprimReader:
                 vn = np.where(bad[:, None], meshlib.vertex_normals(verts, tris), vn)
                 length = np.linalg.norm(vn, axis=1)
             vn = vn / length[:, None]
-        return Local(verts, tris, vn, polygon_edges), warning
+        return Local(verts, tris, vn, polygon_edges, primvars=primvars, tri_subset=tri_subset, subsets=subsets), warning
 
     @staticmethod
     def _authored_normals(mesh, tc) -> tuple[np.ndarray | None, str]:
@@ -494,11 +550,16 @@ def place_copies(
             present,
             bounds,
             warnings,
+            primvars=place_primvars(local.primvars if local is not None else {}, 0, None),
+            tri_subset=None if local is None or local.tri_subset is None else np.zeros(0, np.int32),
+            subsets=local.subsets if local is not None else (),
         )
     placed = instances.place(local.points, local.normals, local.triangles, local.polygon_edges, lin[idx],
                              mats[idx, :3, 3], det[idx])
     bounds[idx] = placed.bounds
     tri_object = np.repeat((first + idx).astype(np.int32), local.triangles.shape[0])
     curves = [] if local.curves is None else place_curves(local.curves, mats[idx], first + idx)
+    tri_subset = None if local.tri_subset is None else np.tile(local.tri_subset, idx.size)
     return Placed(placed.vertices, placed.triangles, tri_object, placed.normals, mats, present, bounds, warnings,
-                  placed.edge_mask, curves)
+                  placed.edge_mask, curves, primvars=place_primvars(local.primvars, idx.size, det[idx] < 0.0),
+                  tri_subset=tri_subset, subsets=local.subsets)

@@ -10,10 +10,17 @@ The rest of the reading is in its own modules, each with its part of the spec:
 * :mod:`semantics_cli.usd.traversal`: what is an object (the object table:
   traversal, purpose, visibility, native instances, PointInstancers, labels);
 * :mod:`semantics_cli.usd.instancing`: where each object's copies are per frame;
-* :mod:`semantics_cli.usd.geometry`: meshes and implicit gprims as triangles;
+* :mod:`semantics_cli.usd.geometry`: meshes, implicit gprims, curves and points as triangles
+  (:mod:`semantics_cli.usd.primvars`: their primvars per corner, their materialBind subsets);
+* :mod:`semantics_cli.usd.subdivision`: subdivision meshes refined to the limit,
+  at the level this facade chooses per prim and frame
+  (:func:`~semantics_cli.model.subdiv.levels.choose_level`, the camera given to
+  :meth:`StageScene.frame`, the stage's :class:`~semantics_cli.model.subdiv.levels.SubdivisionOptions`);
 * :mod:`semantics_cli.usd.skinning`: UsdSkel deformation of skinned prims
   (points, normals, rigid transforms), applied before the prims are placed, so
   every consumer of a frame sees the skinned geometry;
+* :mod:`semantics_cli.usd.materials`: which material each object and face shows (read once while static;
+  :mod:`semantics_cli.usd.shading`, :mod:`semantics_cli.usd.network`, :mod:`semantics_cli.usd.materialx`);
 * :mod:`semantics_cli.usd.camera`: cameras and render settings;
 * :mod:`semantics_cli.usd.diagnostics`: pxr diagnostics are trapped
   (``Tf.DiagnosticTrap``), never printed; they are reported as warnings
@@ -28,6 +35,8 @@ world triangles reused on every frame. Dynamic objects are re-evaluated, but
 their source prim is read only if its own geometry varies (otherwise the
 local-space triangles are reused and just placed again). A prototype shared by
 many instances is read once per frame. :attr:`StageScene.stats` counts it.
+A static subdivision mesh keeps its refined triangles for the level it got; when
+the camera moves and its level changes, the static objects are placed again.
 A skinned prim is dynamic only when its deformation may vary (animated joints
 or blend-shape weights, varying influences or transforms between skeleton and
 prim); :attr:`StageScene.skinning_seconds` is the time its skinning took.
@@ -44,14 +53,27 @@ import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdLux, UsdShade  # the package __init__ registered our plugin first
 
 from semantics_cli.errors import SceneError
+from semantics_cli.io.textures import cache_footprint
+from semantics_cli.model import memory as memmodel
 from semantics_cli.model import mesh as meshlib
 from semantics_cli.model import scene
 from semantics_cli.model.info import LightInfo, ObjectInfo, RenderSettings, StageInfo
+from semantics_cli.model.subdiv.levels import (
+    SubdivisionOptions,
+    choose_level,
+    faces_table,
+    fit_frame_budget,
+    screen_edge_pixels,
+)
+from semantics_cli.model.textures import Primvar, TextureNode
 from semantics_cli.usd import camera as usdcam
 from semantics_cli.usd.curves import curves_note, merge_curve_sets
 from semantics_cli.usd.diagnostics import diagnostic_lines, tf_error_message, trap, usd_errors
 from semantics_cli.usd.geometry import IDENTITY, GprimReader, Local, Placed, place_copies, subdivision_warning
 from semantics_cli.usd.instancing import Frame
+from semantics_cli.usd.materials import MaterialLibrary, attach_materials
+from semantics_cli.usd.points import points_note
+from semantics_cli.usd.subdivision import Cage, SubdivisionReader, is_subdivision, refined_primvars
 from semantics_cli.usd.traversal import WORLD_PREDICATE, Group, ObjectTable, Source
 
 __all__ = ["INSTANCE_MIN_TRIANGLES", "INSTANCING_MODES", "StageScene"]
@@ -93,6 +115,8 @@ class _Block:
     warnings: list[str]
     curve_tris: np.ndarray | None = None  # (t,) bool: the triangle tessellates a BasisCurves curve
     curves: list = field(default_factory=list)  # CurveSets (world space) of the placed curves prims
+    tri_binding: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))  # (t,) MaterialLibrary ids
+    primvars: dict = field(default_factory=dict)  # name -> Primvar, corners aligned with triangles
     instances: tuple[scene.InstancedMesh, ...] = ()  # copies kept out of the soup (see INSTANCE_MIN_TRIANGLES)
 
     @classmethod
@@ -112,13 +136,13 @@ class _Block:
         )
 
 
-_SOUP = ("vertices", "triangles", "tri_object", "normals", "edge_mask", "curve_tris")
+_SOUP = ("vertices", "triangles", "tri_object", "normals", "edge_mask", "curve_tris", "tri_binding")
 
 
 class _Soup:
     """A :class:`_Block` being extended group by group (the block itself is not changed)."""
 
-    def __init__(self, start: _Block):
+    def __init__(self, start: _Block, library: MaterialLibrary):
         self.mats = start.mats.copy()
         self.bounds = start.bounds.copy()
         self.present = start.present.copy()
@@ -129,6 +153,9 @@ class _Soup:
         self.tri_offset = start.triangles.shape[0]
         self.edge_offset = int(np.count_nonzero(start.edge_mask))
         self.instances = list(start.instances)
+        self.library = library
+        # name -> [(first triangle, values, corner rows)], the start block's primvars first
+        self.primvars: dict[str, list] = {name: [(0, pv.values, pv.corners)] for name, pv in start.primvars.items()}
 
     def add(self, g: Group, placed: Placed) -> None:
         s = slice(g.first, g.first + g.count)
@@ -143,13 +170,20 @@ class _Soup:
         nt = placed.triangles.shape[0]
         edge_mask = placed.edge_mask if placed.edge_mask is not None else np.ones((nt, 3), dtype=bool)
         curve_tris = np.full(nt, bool(placed.curves))
+        binding = self.library.object_binding[placed.tri_object]
+        subset_ids = self.library.subset_bindings(g.first, placed.subsets) if placed.tri_subset is not None else None
+        if subset_ids is not None and nt:
+            mine = np.where(placed.tri_subset >= 0, subset_ids[np.maximum(placed.tri_subset, 0)], -1)
+            binding = np.where(mine >= 0, mine, binding).astype(np.int32)
         for name, part in zip(
             _SOUP,
             (placed.vertices, placed.triangles + self.offset, placed.tri_object, placed.normals, edge_mask,
-             curve_tris),
+             curve_tris, binding),
             strict=True,
         ):
             self.parts[name].append(part)
+        for name, (values, corners) in placed.primvars.items():  # loop over the source's primvars
+            self.primvars.setdefault(name, []).append((self.tri_offset, values, corners))
         self.curves.extend(placed.curves)
         self.offset += placed.vertices.shape[0]
         self.tri_offset += nt
@@ -158,7 +192,26 @@ class _Soup:
     def block(self) -> _Block:
         parts = {name: np.concatenate(arrays) for name, arrays in self.parts.items()}
         return _Block(self.mats, self.bounds, self.present, warnings=self.warnings, curves=self.curves,
-                      instances=tuple(self.instances), **parts)
+                      primvars=_join_primvars(self.primvars, self.tri_offset), instances=tuple(self.instances),
+                      **parts)
+
+
+def _join_primvars(pieces: dict[str, list], triangles: int) -> dict[str, Primvar]:
+    """One Primvar per name from the pieces of each source: value tables stacked, corner rows offset (-1 elsewhere)."""
+    out = {}
+    for name, parts in pieces.items():  # loop over primvar names
+        width = max(values.shape[1] for _, values, _ in parts)
+        corners = np.full((triangles, 3), -1, dtype=np.int32)
+        tables, rows = [], 0
+        for start, values, part in parts:  # loop over the sources that author it
+            if values.shape[1] < width:  # the same name with fewer components elsewhere: pad with zeros
+                values = np.pad(values, ((0, 0), (0, width - values.shape[1])))
+            tables.append(values)
+            n = part.shape[0]
+            corners[start:start + n] = np.where(part >= 0, part + rows, -1)
+            rows += values.shape[0]
+        out[name] = Primvar(np.concatenate(tables).astype(np.float32, copy=False), corners)
+    return out
 
 
 def authored_time_range(path: str | Path) -> tuple[float, float] | None:
@@ -197,7 +250,8 @@ class StageScene:
     tessellation : semantics_cli.model.mesh.Tessellation
     """
 
-    def __init__(self, stage, tessellation: meshlib.Tessellation, warnings: list[str], instancing: str = "auto"):
+    def __init__(self, stage, tessellation: meshlib.Tessellation, warnings: list[str],
+                 subdivision: SubdivisionOptions | None = None, instancing: str = "auto"):
         self._stage = stage
         self.tessellation = tessellation
         #: see :data:`INSTANCING_MODES`
@@ -206,7 +260,6 @@ class StageScene:
         self.warnings: list[str] = []
         self._seen: set[str] = set()
         self._add_warnings(warnings)
-        self._reader = GprimReader(tessellation)
         self._static_block: _Block | None = None
         self._cameras: list[str] | None = None
         self.stats = {
@@ -220,12 +273,17 @@ class StageScene:
         with trap() as caught:
             self._table = ObjectTable(stage, self.root_layer_path)
             self._add_warnings(self._table.warnings)
-            self._add_warnings(subdivision_warning([src.prim for src in self._table.sources.values()],
-                                                   [src.name for src in self._table.sources.values()]))
             self._add_warnings(curves_note([src.kind for src in self._table.sources.values()],
                                            [src.name for src in self._table.sources.values()],
                                            tessellation.curve_tolerance))
+            self._add_warnings(points_note([src.kind for src in self._table.sources.values()],
+                                           [src.name for src in self._table.sources.values()], tessellation))
+            # the materials first: they name the primvars the geometry reader reads per corner
+            self._library = MaterialLibrary(stage, self._table.groups, len(self._table.paths))
+            self._add_warnings(self._library.read(self.start_time)[2])
+            self._reader = GprimReader(tessellation, self._library.primvar_names)
             self._add_warnings(diagnostic_lines(caught))
+        self._init_subdivision(subdivision or SubdivisionOptions())
         table = self._table
         static = int(np.count_nonzero(~table.dynamic))
         self.stats.update(
@@ -238,13 +296,16 @@ class StageScene:
         self._paths = tuple(table.paths)  # the object table as every frame and caller shares it
         self._anchors = tuple(table.anchors)
         self._copies: dict[str, int] = {}  # source key -> objects drawing it (over every group)
+        self._source_objects: dict[str, list[slice]] = {}  # source key -> the object ranges of its groups
+        for g in table.groups:  # loop over groups
+            self._source_objects.setdefault(g.source.key, []).append(slice(g.first, g.first + g.count))
         for g in table.groups:  # loop over groups
             self._copies[g.source.key] = self._copies.get(g.source.key, 0) + g.count
 
     # ------------------------------------------------------------ opening
     @classmethod
     def open(cls, path: str | Path, tessellation: meshlib.Tessellation | None = None,
-             instancing: str | None = None) -> StageScene:
+             subdivision: SubdivisionOptions | None = None, instancing: str | None = None) -> StageScene:
         """Open a USD file (usd, usda, usdc, usdz).
 
         Parameters
@@ -253,6 +314,9 @@ class StageScene:
         tessellation : semantics_cli.model.mesh.Tessellation, optional
             Resolution of implicit gprims and crease angle (defaults: 32 slices,
             16 stacks, 30 degrees).
+        subdivision : semantics_cli.model.subdiv.levels.SubdivisionOptions, optional
+            How subdivision surfaces are refined (default: automatic levels; see
+            :meth:`set_subdivision`).
         instancing : {"auto", "always", "never"}, optional
             Which copies of a prototype frames keep instanced (:data:`INSTANCING_MODES`; default
             ``$SCENESEM_INSTANCING`` or ``auto``).
@@ -282,7 +346,7 @@ class StageScene:
         if stage is None:
             detail = lines[0][5:] if lines else "not a USD file"
             raise SceneError(f"cannot open USD stage {p}: {detail}")
-        return cls(stage, tessellation, lines, instancing_mode(instancing))
+        return cls(stage, tessellation, lines, subdivision, instancing_mode(instancing))
 
     def _add_warnings(self, lines) -> None:
         for line in lines:
@@ -354,16 +418,14 @@ class StageScene:
     @usd_errors
     def material_binding_paths(self) -> list[str]:
         """Per object, the path of its bound material (all-purpose binding), '' if none."""
-        out: list[str] = []
-        for g in self._table.groups:
-            material, _ = UsdShade.MaterialBindingAPI(g.rep_prim).ComputeBoundMaterial()
-            path = str(material.GetPath()) if material else ""
-            out.extend([path] * g.count)
-        return out
+        return [self._library.paths[i] for i in self._library.object_binding.tolist()]
 
     # --------------------------------------------------------- geometry
     def _local(self, src: Source, fr: Frame) -> tuple[Local | None, str | None]:
         """``src``'s local geometry at ``fr``: read once per frame, or once when static."""
+        level = self._frame_levels.get(src.key, 0)
+        if level > 0:
+            return self._refined_local(src, fr, level)
         if not src.varying and src.cached is not None:
             return src.cached
         if src.key in fr.local:
@@ -387,40 +449,132 @@ class StageScene:
             rigid = g.source.skin.evaluate(fr.tc, fr.xf).rigid  # a rigid binding moves the prim as a whole
             if rigid is not None:
                 mats = mats @ rigid
-        instanced = self._instances(g.source, local)
+        instanced = self._instances(g.source, local, fr)
         return place_copies(local, warning, mats, present, g.first, g.placement.paths, fr.time, instanced)
 
-    def _instances(self, src: Source, local: Local | None) -> bool:
+    def _instances(self, src: Source, local: Local | None, fr: Frame) -> bool:
         """Whether ``src``'s copies stay instanced (decided at its first geometry, then kept for the session).
 
-        Curves (their world-space CurveSets go with the soup) and skinned prims (deformed per binding) are
-        always flattened.
+        A subdivision surface is instanced as its refined limit mesh (one level per prim and frame, chosen
+        from all its copies, so every copy shares it). Curves (their world-space CurveSets go with the soup),
+        skinned prims (deformed per binding), prims with primvars (displayColor, texture coordinates:
+        per-triangle corners the soup carries) or GeomSubset materials, and prims whose copies are bound to
+        different materials or to one with connected inputs (textures read per triangle) or a cut-out or
+        coverage opacity (``render/cutout.py`` continues rays per soup triangle) are always flattened: a
+        prototype's triangles are shaded with one constant, opaque material.
         """
         if src.key in self._instanced:
             return self._instanced[src.key]
-        if local is None or self.instancing == "never" or local.curves is not None or src.skin is not None:
+        if (local is None or self.instancing == "never" or local.curves is not None or src.skin is not None
+                or local.primvars or local.tri_subset is not None):
             return False
         copies = self._copies.get(src.key, 1)
         decided = copies >= 2 and (self.instancing == "always"
                                    or copies * local.triangles.shape[0] >= INSTANCE_MIN_TRIANGLES)
+        if decided:
+            bindings = np.unique(np.concatenate([self._library.object_binding[r]
+                                                 for r in self._source_objects[src.key]]))  # its groups
+            materials, rows, _ = self._library.read(fr.time)
+            row = int(rows[bindings[0]]) if bindings.size == 1 else -2
+            decided = bindings.size == 1 and (row < 0 or not (materials[row].connections or materials[row].presence))
         self._instanced[src.key] = decided
         return decided
 
+    @usd_errors
+    def geometry_counts(self, time: float | None = None) -> memmodel.GeometryCounts:
+        """What :meth:`frame` would build at ``time``, counted without building it (for the memory estimates).
+
+        Per group (objects sharing a source and a placement): the source's triangles,
+        vertices and authored polygon edges as read once (the read is cached for static
+        sources, so the frame reuses it), and the number of objects placing it (the
+        table's entries: instances absent at that frame included, an upper bound).
+        No instance transform is evaluated and nothing is copied. ``instanced`` says which groups
+        :meth:`frame` keeps instanced (the same decision, taken here if it was not yet).
+        """
+        fr = Frame(float(self.start_time if time is None else time))
+        groups = self._table.groups
+        tris = np.zeros(len(groups), np.int64)
+        verts = np.zeros(len(groups), np.int64)
+        edges = np.zeros(len(groups), np.int64)
+        copies = np.zeros(len(groups), np.int64)
+        instanced = np.zeros(len(groups), bool)
+        with trap() as caught:
+            for i, g in enumerate(groups):  # loop over groups (sources x placements), not over copies
+                local, _ = self._local(g.source, fr)
+                copies[i] = g.placement.count
+                if local is not None:
+                    instanced[i] = self._instances(g.source, local, fr)  # the decision frame() takes
+                    tris[i] = local.triangles.shape[0]
+                    verts[i] = local.points.shape[0]
+                    edges[i] = (int(np.count_nonzero(local.polygon_edges)) if local.polygon_edges is not None
+                                else 3 * tris[i])
+            self._add_warnings(diagnostic_lines(caught))
+        materials = self._library.read(fr.time)[0]
+        keys = [key for m in materials for c in m.connections if isinstance(c.node, TextureNode)
+                for key in c.node.image.keys]  # loop over the materials' connected inputs
+        texture_bytes = cache_footprint(keys) if keys else 0
+        return memmodel.GeometryCounts.of(tris, verts, edges, copies, len(self._table.paths), texture_bytes,
+                                          instanced)
+
+    def _check_fits(self, groups, fr: Frame) -> None:
+        """Refuse, in one line, to flatten copies whose triangles cannot fit in the memory left.
+
+        The last guard for what the estimates did not foresee (a stage opened without
+        one, or memory taken by others since): the flattened soup is allocated all at
+        once, and a kernel kill would leave no message and no output.
+        """
+        tris = verts = edges = 0
+        for g in groups:  # loop over groups, not copies
+            local = g.source.cached if g.source.cached is not None else fr.local.get(g.source.key)
+            local = local[0] if local is not None else None
+            if local is None or self._instances(g.source, local, fr):  # instanced copies are not flattened
+                continue
+            n = g.placement.count
+            tris += n * local.triangles.shape[0]
+            verts += n * local.points.shape[0]
+            edges += n * (int(np.count_nonzero(local.polygon_edges)) if local.polygon_edges is not None
+                          else 3 * local.triangles.shape[0])
+        counts = memmodel.GeometryCounts.of([tris], [verts], [edges], [1], len(self._table.paths))
+        need = memmodel.geometry_bytes(counts)
+        free = memmodel.available_memory()
+        if free and need > free:
+            raise SceneError(
+                f"{self.root_layer_path}: time {fr.time:g}: the flattened frame ({tris:,} triangles after instancing, "
+                f"about {memmodel.format_size(need)}) does not fit in the {memmodel.format_size(free)} of memory "
+                f"available: render fewer instances, or on a machine with more memory"
+            )
+
     # ------------------------------------------------------------- frames
     @usd_errors
-    def frame(self, time: float) -> scene.FrameScene:
+    def frame(self, time: float, camera: scene.Camera | None = None,
+              levels: dict[str, int] | None = None) -> scene.FrameScene:
         """World-space triangles of every object at one time code.
 
         Parameters
         ----------
         time : float
             USD time code.
+        camera : semantics_cli.model.scene.Camera, optional
+            The camera the frame is seen by: automatic subdivision levels are
+            chosen so refined edges project to about ``dicing_rate`` pixels in
+            it (without one, automatic levels are
+            :data:`~semantics_cli.model.subdiv.levels.LEVEL_WITHOUT_CAMERA`).
+        levels : dict of str to int, optional
+            Subdivision level per subdivision prim (keyed like
+            ``FrameScene.subdivision_levels``), used instead of choosing:
+            pass another frame's ``subdivision_levels`` to get the same refined
+            topology (same triangles in the same order, only the points moved),
+            e.g. for motion vectors at ``t ± step``, or the levels an encoding
+            recorded. Prims not listed are chosen as usual.
 
         Returns
         -------
         semantics_cli.model.scene.FrameScene
-            ``materials`` is empty and ``material_index`` all -1 (filled by the
-            materials module from :meth:`material_binding_paths`); ``lights`` empty.
+            With its ``materials``, ``material_index`` (and ``tri_material`` where
+            GeomSubsets bind materials), the primvars they read and the image source
+            of their textures (:mod:`semantics_cli.usd.materials`); ``lights`` empty
+            (see :func:`semantics_cli.usd.shading.read_lights`).
+            ``subdivision_levels`` holds the level each subdivision prim got.
         """
         time = float(time)
         if not math.isfinite(time):
@@ -429,21 +583,38 @@ class StageScene:
         table = self._table
         k = len(table.paths)
         with trap() as caught:
+            t_sub = self._subdiv_reader.seconds
+            self._frame_cages = {}
+            subdiv_notes = self._choose_levels(fr, camera, levels)
+            static_levels = tuple(sorted((key, lv) for key, lv in self._frame_levels.items()
+                                         if self._subdiv_static[key]))
+            if static_levels != self._static_levels:
+                self._static_block = None  # a static prim's level changed (the camera moved)
+                self._static_levels = static_levels
+            for g in table.groups:  # read every source first (cached when static), then check the copies fit
+                if self._static_block is None or not g.static:
+                    self._local(g.source, fr)
+            self._check_fits([g for g in table.groups if self._static_block is None or not g.static], fr)
             if self._static_block is None:
-                static = _Soup(_Block.empty(k))
+                static = _Soup(_Block.empty(k), self._library)
                 for g in table.groups:
                     if g.static:
                         static.add(g, self._place_group(g, fr))
                 self._static_block = static.block()
-            soup = _Soup(self._static_block)
+            soup = _Soup(self._static_block, self._library)
             for g in table.groups:
                 if not g.static:
                     soup.add(g, self._place_group(g, fr))
             labels = table.labels(fr.tc)
             taxonomies = table.taxonomies(fr.tc)
+            materials, rows, material_warnings = self._library.read(time)
+            soup.warnings.extend(subdiv_notes)
             soup.warnings.extend(fr.warnings)
+            soup.warnings.extend(material_warnings)
             soup.warnings.extend(diagnostic_lines(caught))
         block = soup.block()
+        self._frame_cages = {}
+        self.subdivision_seconds = self._subdiv_reader.seconds - t_sub
         warnings = list(dict.fromkeys(block.warnings))
         self._add_warnings(warnings)
         self.stats["frames"] += 1
@@ -458,7 +629,7 @@ class StageScene:
         all_tris = block.triangles.astype(np.int64, copy=False)
         tri_idx, edge_idx = np.nonzero(block.edge_mask)
         edges = np.stack([all_tris[tri_idx, edge_idx], all_tris[tri_idx, (edge_idx + 1) % 3]], axis=1)
-        return scene.FrameScene(
+        fs = scene.FrameScene(
             time=time,
             paths=self._paths,
             anchors=self._anchors,
@@ -478,10 +649,134 @@ class StageScene:
             warnings=warnings,
             edges=edges,
             edge_object=tri_object[tri_idx],
+            subdivision_levels={self._subdiv_sources[key].name: lv for key, lv in self._frame_levels.items()},
             curves=merge_curve_sets(block.curves),
             curve_tris=block.curve_tris if block.curve_tris.any() else None,
+            primvars=block.primvars,
             instances=block.instances,
         )
+        attach_materials(fs, materials, rows, self._library.object_binding, block.tri_binding,
+                         self._library.has_subsets)
+        return fs
+
+    # ------------------------------------------------------- subdivision
+    def _init_subdivision(self, options: SubdivisionOptions) -> None:
+        self._subdiv_reader = SubdivisionReader()
+        self._subdiv_sources = {key: src for key, src in self._table.sources.items()
+                                if src.kind == "Mesh" and is_subdivision(src.prim)}
+        self._subdiv_groups: dict[str, list[Group]] = {key: [] for key in self._subdiv_sources}
+        for g in self._table.groups:
+            if g.source.key in self._subdiv_groups:
+                self._subdiv_groups[g.source.key].append(g)
+        self._subdiv_static = {key: all(g.static for g in groups) for key, groups in self._subdiv_groups.items()}
+        self._static_cages: dict[str, tuple[Cage | None, list[str]]] = {}
+        self._refined_cache: dict[tuple[str, int], tuple[Local | None, str | None]] = {}
+        self._frame_cages: dict[str, tuple[Cage | None, list[str]]] = {}
+        self._frame_levels: dict[str, int] = {}
+        self._static_levels: tuple = ()
+        self.subdivision_seconds = 0.0
+        self.set_subdivision(options)
+
+    @property
+    def subdivision(self) -> SubdivisionOptions:
+        """How subdivision surfaces are refined (:meth:`set_subdivision`)."""
+        return self._subdivision
+
+    def set_subdivision(self, options: SubdivisionOptions) -> None:
+        """Choose how subdivision surfaces are refined from the next frame on.
+
+        Automatic levels by default; ``SubdivisionOptions(level=0)`` reads them
+        as their control cage, ``level=N`` refines every one N times. The
+        stage's warnings gain one line saying which (the approximation made).
+        """
+        self._subdivision = options
+        self._static_block = None
+        self._static_levels = ()
+        self._add_warnings(subdivision_warning([src.prim for src in self._subdiv_sources.values()],
+                                               [src.name for src in self._subdiv_sources.values()], options))
+
+    @property
+    def subdivision_prims(self) -> tuple[str, ...]:
+        """The names (``FrameScene.subdivision_levels`` keys) of the stage's subdivision meshes."""
+        return tuple(src.name for src in self._subdiv_sources.values())
+
+    def _cage(self, src: Source, fr: Frame) -> tuple[Cage | None, list[str]]:
+        """``src``'s cage at ``fr``: read once per frame, or once when static."""
+        static = self._subdiv_static[src.key] and not src.varying
+        if static and src.key in self._static_cages:
+            return self._static_cages[src.key]
+        if src.key not in self._frame_cages:
+            self.stats["prim_reads"] += 1
+            points, notes = None, []
+            if src.skin is not None:  # a skinned subdivision mesh: its skinned points are the cage's
+                skin = src.skin.evaluate(fr.tc, fr.xf)
+                points = None if skin.deformed is None else skin.deformed.points
+                notes = [skin.warning] if skin.warning else []
+            cage, more = self._subdiv_reader.cage(src.prim, src.name, fr.tc, points)
+            self._frame_cages[src.key] = (cage, notes + more)
+        if static:
+            self._static_cages[src.key] = self._frame_cages[src.key]
+        return self._frame_cages[src.key]
+
+    def _choose_levels(self, fr: Frame, camera: scene.Camera | None, levels: dict[str, int] | None) -> list[str]:
+        """Set ``_frame_levels`` (source key -> level) for this frame; returns the notes choosing made."""
+        options = self._subdivision
+        chosen: dict[str, int] = {}
+        notes: list[str] = []
+        for key, src in self._subdiv_sources.items():  # subdivision prims
+            if levels is not None and src.name in levels:
+                chosen[key] = max(int(levels[src.name]), 0)
+                continue
+            if options.cage:
+                chosen[key] = 0
+                continue
+            cage, _ = self._cage(src, fr)
+            if cage is None:
+                chosen[key] = 0
+                continue
+            pixels = None
+            if camera is not None and options.automatic:
+                mats = [fr.place(g.placement) for g in self._subdiv_groups[key]]
+                shown = np.concatenate([m[p] for m, p in mats]) if mats else np.zeros((0, 4, 4))
+                pixels = screen_edge_pixels(cage.edge, shown, cage.bounds, camera)
+            level, note = choose_level(options, cage.surface, pixels)
+            chosen[key] = level
+            if note:
+                notes.append(f"{src.name}: {note}")
+        choosing = [key for key, lv in chosen.items()
+                    if lv >= 1 and (levels is None or self._subdiv_sources[key].name not in levels)]
+        if choosing:  # every prim's refined faces together within the frame's budget
+            surfaces = [self._cage(self._subdiv_sources[key], fr)[0] for key in choosing]
+            table = faces_table([c.surface if c is not None else None for c in surfaces])
+            wanted = np.array([chosen[key] for key in choosing])
+            fitted = fit_frame_budget(wanted, table, options.max_frame_faces)
+            if (fitted < wanted).any():
+                notes.append(f"subdivision levels of {int(np.count_nonzero(fitted < wanted))} prim(s) lowered so the "
+                             f"frame's refined faces fit {options.max_frame_faces}")
+            chosen.update(zip(choosing, (int(v) for v in fitted), strict=True))
+        self._frame_levels = chosen
+        return notes
+
+    def _refined_local(self, src: Source, fr: Frame, level: int) -> tuple[Local | None, str | None]:
+        """``src`` refined to ``level`` and taken to the limit (cached for static prims)."""
+        static = self._subdiv_static[src.key] and not src.varying
+        if static and (src.key, level) in self._refined_cache:
+            return self._refined_cache[(src.key, level)]
+        cage, notes = self._cage(src, fr)
+        if cage is None:
+            result = (None, "; ".join(notes) or f"{src.name}: skipped")
+        else:
+            local = self._subdiv_reader.local(cage, level)
+            if not np.isfinite(local.points).all():
+                result = (None, f"{src.name}: non-finite limit positions: skipped")
+            else:  # the primvars the materials read, refined with the surface, and the materialBind subsets
+                local, more = refined_primvars(local, src.prim, self._reader.primvar_names, fr.tc, src.name)
+                result = (local, "; ".join(notes + more) or None)
+        if static:  # one level kept per static prim (a moving camera changes it)
+            for other in [k for k in self._refined_cache if k[0] == src.key]:
+                del self._refined_cache[other]
+            self._refined_cache[(src.key, level)] = result
+        return result
 
     # ------------------------------------------------------------ cameras
     @usd_errors

@@ -35,6 +35,7 @@ from semantics_cli.model.frames import (
 )
 from semantics_cli.model.progress import Progress
 from semantics_cli.model.scene import same_camera
+from semantics_cli.model.subdiv.levels import SubdivisionOptions, levels_digest, options_for_level
 from semantics_cli.pipeline.decode import checks
 from semantics_cli.pipeline.decode.attribute import (
     attribute_codes,
@@ -85,6 +86,9 @@ class DecodeConfig:
         stage they must agree with the encoding when given.
     index : Path or None
         The sequence index (default: ``<output stem>.index.jsonl`` beside the outputs).
+    subdivision_level : int or None
+        Must agree with the encoding's subdivision choice when given (the stage
+        is always re-cast with the levels the encoding recorded).
     """
 
     encoded: Path | None
@@ -99,6 +103,9 @@ class DecodeConfig:
     layout: str | None = None
     resolution: tuple[int, int] | None = None
     index: Path | None = None
+    #: bytes; None: the default limit (see :mod:`semantics_cli.pipeline.limits`)
+    max_memory: int | None = None
+    subdivision_level: int | None = None
 
 
 def default_index_path(output: str) -> Path:
@@ -191,6 +198,15 @@ class _Sequence:
         self.spans = SpanCache()  # static objects' raster spans, computed once per sequence
         self.enc = usd_schema.read_encoding(self.stage.stage, cfg.name)
         meta = self.enc.meta
+        encoded = SubdivisionOptions.of_record(meta.subdivision)
+        try:
+            asked = options_for_level(cfg.subdivision_level)
+        except ValueError as exc:
+            raise DecodeError(str(exc)) from None
+        if asked is not None and asked != encoded:
+            raise DecodeError(f"--subdivision-level {'auto' if asked.automatic else asked.level} disagrees with "
+                              f"encoding {self.enc.name!r} ({encoded.describe()})")
+        self.stage.set_subdivision(encoded)  # the surface encode refined, at the levels it recorded
         self.grid = BlockGrid(meta.bits, meta.layout, meta.width, meta.height)
         self.camera_path = meta.camera
         self.conform = meta.conform
@@ -251,8 +267,10 @@ class _Sequence:
             img = mask_of_parts(render, parts, bits) if parts is not None and not cfg.cryptomatte else None
             img = img or read_mask(render, bits, cfg.cryptomatte)
             grid = self.grid_for(img.width, img.height)
+            levels = self.enc.meta.subdivision.levels_at(f_index) if self.enc is not None else {}
             header = check_header(Path(render), img, self.enc.name if self.enc else None, grid,
-                                  t if self.enc is not None else None)
+                                  t if self.enc is not None else None,
+                                  subdivision_levels=levels_digest(levels) if self.enc is not None else None)
         except (ImageError, DecodeError) as exc:
             outcome.error = str(exc)
             return outcome
@@ -297,7 +315,8 @@ class _Sequence:
             if scene is not None and not (Path(scene.stage_path).resolve() == Path(self.cfg.encoded).resolve()
                                           and scene.frame.time == t and same_camera(scene.camera, camera)):
                 scene = None
-            frame = scene.frame if scene is not None else self.stage.frame(t)
+            levels = enc.meta.subdivision.levels_at(f_index)
+            frame = scene.frame if scene is not None else self.stage.frame(t, camera=camera, levels=levels)
             where = {p: i for i, p in enumerate(frame.paths)}
             frame_of_table = np.array([where.get(p, -1) for p in paths], dtype=np.int64)  # loop over objects
             table_of_frame = np.full(frame.num_objects, -1, dtype=np.int64)
@@ -514,7 +533,7 @@ def decode_frame_files(
     return outcome.status == "verified", out
 
 
-def decode_sequence(cfg: DecodeConfig, progress: Progress | None = None) -> DecodeReport:
+def decode_sequence(cfg: DecodeConfig, progress: Progress | None = None, announce=None) -> DecodeReport:
     """Decode every selected frame, write its semantics JSON and the sequence index.
 
     Parameters
@@ -522,6 +541,8 @@ def decode_sequence(cfg: DecodeConfig, progress: Progress | None = None) -> Deco
     cfg : DecodeConfig
     progress : callable, optional
         Called ``progress(0, total=N)`` once, then ``progress(1)`` per frame.
+    announce : callable, optional
+        Shown the memory estimate and its limit (one line) before any frame is read (``--verbose``).
 
     Returns
     -------
@@ -536,9 +557,17 @@ def decode_sequence(cfg: DecodeConfig, progress: Progress | None = None) -> Deco
     """
     t_start = _time.perf_counter()
     seq = _Sequence(cfg)
+    memory = None
+    if seq.stage is not None:  # before any frame is read into triangles
+        from semantics_cli.model.memory import estimate_decode
+        from semantics_cli.pipeline.limits import check_memory
+
+        counts = seq.stage.geometry_counts(seq.times[0] if seq.times else None)
+        memory = check_memory("decoding", estimate_decode(counts, seq.grid.width, seq.grid.height), cfg.max_memory,
+                              announce=announce)
     index_path = Path(cfg.index) if cfg.index is not None else default_index_path(cfg.output)
     report = DecodeReport(seq.enc.name if seq.enc else None, seq.grid.describe() if seq.grid else None,
-                          index=index_path, strict=cfg.strict)
+                          index=index_path, strict=cfg.strict, memory=memory)
     if progress:
         progress(0, total=len(seq.times))
     for t in seq.times:  # loop over frames

@@ -45,15 +45,6 @@ class FlowImage:
     bounds: dict
 
 
-def _time(value) -> float | None:
-    if value is None or value == aovs.FLOW_HELD:
-        return None
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return None
-
-
 def _bounds(text, where: str) -> dict:
     if not text:
         return {}
@@ -86,9 +77,10 @@ def frame_motion(render: str | Path, parts: list | None = None) -> FlowImage | N
             return None
         planes = exr.read_exr_channels(render, names, part=aovs.PART_AUX).reshape(-1, len(names))
         head = aux.attributes
-    step = _time(head.get(aovs.H_MOTION_STEP))
-    return FlowImage(np.asarray(planes, dtype=np.float32), step, _time(head.get(aovs.H_FLOW_FWD_TIME)),
-                     _time(head.get(aovs.H_FLOW_BWD_TIME)), _bounds(head.get(aovs.H_BOUNDS_MOTION), str(render)))
+    step, fwd, bwd = (aovs.flow_time(head.get(k)) for k in (aovs.H_MOTION_STEP, aovs.H_FLOW_FWD_TIME,
+                                                           aovs.H_FLOW_BWD_TIME))
+    return FlowImage(np.asarray(planes, dtype=np.float32), step, fwd, bwd,
+                     _bounds(head.get(aovs.H_BOUNDS_MOTION), str(render)))
 
 
 @dataclass(frozen=True)
@@ -148,6 +140,10 @@ def object_motion(flow: FlowImage, object_of_pixel: np.ndarray, paths, id_paths:
     mine = obj >= 0
     means, counts, bounds = {}, {}, {}
     where = {p: i for i, p in enumerate(paths)}
+    # the render's id-manifest rows -> JSON objects, once for both sides (a dict lookup per object)
+    pairs = [(rid, where[path]) for rid, path in (id_paths or {}).items() if path in where and rid >= 0]
+    rid_of = np.array([r for r, _ in pairs], dtype=np.int64)
+    json_of = np.array([j for _, j in pairs], dtype=np.int64)
     for side, first, to in (("fwd", 0, flow.fwd_time), ("bwd", 3, flow.bwd_time)):  # the two directions
         seen = mine & (flow.planes[:, first + 2] == 0.0) & (to is not None)  # a held side has no flow
         o = obj[seen]
@@ -159,10 +155,8 @@ def object_motion(flow: FlowImage, object_of_pixel: np.ndarray, paths, id_paths:
         counts[side] = n.astype(np.int64)
         b = np.full((k, 2), np.nan)
         rows = flow.bounds.get(side)
-        if rows is not None and id_paths:
-            for rid, path in id_paths.items():  # loop over the render's objects (a dict lookup each)
-                j = where.get(path)
-                if j is not None and 0 <= rid < rows.shape[0]:
-                    b[j] = rows[rid]
+        if rows is not None and rid_of.size:
+            ok = rid_of < rows.shape[0]
+            b[json_of[ok]] = rows[rid_of[ok]]
         bounds[side] = b
     return ObjectMotion(means, counts, bounds, flow.step, flow.fwd_time, flow.bwd_time)

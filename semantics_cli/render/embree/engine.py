@@ -475,6 +475,14 @@ class FrameAccelerator:
         pixel-centre pass traces; its build is not included.
         """
         tfar = np.full(origin_rows.shape[0], EMBREE_FAR, dtype=_EMBREE_DTYPE)
+        return self.raw_closest_hits(origin_rows, direction_rows, tfar)
+
+    def raw_closest_hits(self, origin_rows: np.ndarray, direction_rows: np.ndarray, tfar: np.ndarray) -> np.ndarray:
+        """Benchmark hook: like :meth:`raw_closest_prims` with each ray's extent ``tfar`` (overwritten) kept.
+
+        Rows as :meth:`prepare_rays` makes them (the Embree-only bound of ``scenesem bench --section peers``
+        retraces a render's own rays with it).
+        """
         whole = self._whole_part()
         if whole is not None:
             return whole.raw_prims(origin_rows, direction_rows, tfar)
@@ -484,6 +492,14 @@ class FrameAccelerator:
                 got = part.raw_prims(origin_rows, direction_rows, tfar)
                 prim = np.where(got != -1, got, prim)
         return prim
+
+    def raw_occluded(self, origin_rows: np.ndarray, direction_rows: np.ndarray, tfar: np.ndarray) -> np.ndarray:
+        """Benchmark hook: Embree occlusion of prepared rays (:meth:`prepare_rays`) through the frame's parts."""
+        blocked = np.zeros(origin_rows.shape[0], dtype=bool)
+        for part in self._query_parts():
+            if part is not None:
+                part.occluded(origin_rows, direction_rows, tfar, True, blocked)
+        return blocked
 
     def occluded(
         self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float, robust: bool = True

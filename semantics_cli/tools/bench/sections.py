@@ -15,6 +15,7 @@ from typing import NamedTuple
 
 from semantics_cli.tools.bench import (
     bits,
+    blender_subdiv,
     coverage,
     decode,
     denoise,
@@ -28,6 +29,9 @@ from semantics_cli.tools.bench import (
     scaling,
     stages,
     storage,
+    subdivision,
+    textures,
+    variance,
 )
 from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.report import SectionResult
@@ -48,13 +52,17 @@ REGISTRY: dict[str, Section] = {
     "denoise": Section(denoise.TITLE, denoise.run),
     "dome": Section(dome.TITLE, dome.run),
     "stages": Section(stages.TITLE, stages.run),
+    "variance": Section(variance.TITLE, variance.run),
     "storage": Section(storage.TITLE, storage.run),
     "decode": Section(decode.TITLE, decode.run),
     "scaling": Section(scaling.TITLE, scaling.run),
     "scale": Section(scale.TITLE, scale.run),
     "export": Section(export.TITLE, export.run),
     "motion": Section(motion.TITLE, motion.run),
+    "textures": Section(textures.TITLE, textures.run),
+    "subdivision": Section(subdivision.TITLE, subdivision.run),
     "peers": Section(peers.TITLE, peers.run),
+    "subdivision-peer": Section(blender_subdiv.TITLE, blender_subdiv.run),
 }
 
 #: Section names in run order (``BenchConfig.sections`` is a subset).
