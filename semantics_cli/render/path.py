@@ -295,7 +295,7 @@ def trace_pass(
         if ctx.cones:  # the next rays' cones start at this hit, wider after a rough bounce
             widen_cones(paths, directions, si, hit_uv[3], table, mat)
         if ctx.caustics is not None:  # the caustic light paths' MIS ratio (caustics.py)
-            caustic_ratios(ctx, depth, tile, samples, si, directions, mat, scattered)
+            caustic_ratios(ctx, depth, tile, samples, si, directions, mat, scattered, table)
         # Russian roulette: survivors' throughput divided by their survival probability
         if depth >= cfg.rr_depth:
             russian_roulette(ctx, depth, scattered)
@@ -664,11 +664,12 @@ def scatter_by_kind(
 
 
 def caustic_ratios(ctx: FrameContext, depth: int, tile: Tile, samples: PassSamples, si: Interaction,
-                   directions: np.ndarray, mat: np.ndarray, scattered: Scattered) -> None:
+                   directions: np.ndarray, mat: np.ndarray, scattered: Scattered, table=None) -> None:
     """Carry the caustic light paths' MIS ratio (``caustics.CausticPaths``): started at a first diffuse/glossy
-    vertex, carried through glass, 0 once anything else comes."""
+    vertex, carried through glass, 0 once anything else comes. ``table``: the BSDF table ``mat`` indexes (the
+    per-hit one of textured frames; default the frame's materials)."""
     paths = scattered.paths
-    glass = np.take(ctx.materials.kind, mat) == KIND_GLASS
+    glass = np.take((table if table is not None else ctx.materials).kind, mat) == KIND_GLASS
     if depth == 0:
         opaque = np.flatnonzero(~glass & scattered.alive)
         ratio = np.zeros(len(paths))
