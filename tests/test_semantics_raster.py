@@ -110,3 +110,51 @@ def test_loose_boxes_clamped_and_off_screen():
     assert rects[1].tolist() == [0.0, 0.0, 64.0, 48.0]
     assert 0 < rects[0, 0] < rects[0, 2] < 64 and 0 < rects[0, 1] < rects[0, 3] < 48
 
+
+
+def test_instanced_copies_count_what_their_flattened_triangles_cover(tmp_path):
+    """Copies small on screen are counted by casting at each copy alone (pipeline.semantics.instanced); the
+    reference is the rasteriser over the same stage read flattened. Rotated, mirrored and scaled spheres, some
+    straddling the image border, some through the near plane (those rasterised), and a visible-pixel image."""
+    from pxr import Sdf, UsdGeom, Vt
+
+    from semantics_cli.model.scene import flatten_instances
+    from semantics_cli.pipeline.semantics.instanced import instanced_unoccluded
+    from semantics_cli.render import accel
+    from semantics_cli.usd.stage import StageScene
+    from tests import usd_helpers as H
+
+    stage, path = H.new_stage(tmp_path, "scatter.usda")
+    rng = np.random.default_rng(3)
+    pi = UsdGeom.PointInstancer.Define(stage, "/World/Scatter")
+    UsdGeom.Sphere.Define(stage, "/World/Scatter/Protos/S").CreateRadiusAttr(0.3)
+    pi.CreatePrototypesRel().SetTargets([Sdf.Path("/World/Scatter/Protos/S")])
+    n = 300
+    pos = np.c_[rng.uniform(-9, 9, (n, 2)), rng.uniform(-12, 9.5, n)]
+    pi.CreateProtoIndicesAttr([0] * n)
+    pi.CreatePositionsAttr(Vt.Vec3fArray.FromNumpy(pos.astype(np.float32)))
+    scales = rng.uniform(0.3, 2, (n, 3))
+    scales[::3, 0] *= -1
+    pi.CreateScalesAttr(Vt.Vec3fArray.FromNumpy(scales.astype(np.float32)))
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    pi.CreateOrientationsAttr(Vt.QuathArray.FromNumpy(q.astype(np.float16)))
+    stage.Save()
+    a = StageScene.open(path, instancing="always").frame(0)
+    b = StageScene.open(path, instancing="never").frame(0)
+    assert a.instances and not b.instances
+    xf = np.eye(4)
+    xf[2, 3] = 10.0
+    cam = look_camera(width=160, height=90, world_from_cam=xf)
+    table = np.arange(n, dtype=np.int64)
+    visible = np.full(160 * 90, -1, dtype=np.int64)
+    if accel.has_embree:  # the objects the id pass sees, from a ray cast of the flattened frame
+        o, d, tmax = cam.pixel_centre_rays()
+        visible = accel.make_accelerator(b).closest_objects(o.T, d.T.astype(np.float32), tmax).astype(np.int64)
+    got = sem.unoccluded_pixels(a, cam, table, n, visible)
+    want = sem.unoccluded_pixels(b, cam, table, n, visible)
+    inst = instanced_unoccluded(a, cam, table, n, visible)
+    assert 50 < inst.handled.sum() < n  # most copies cast, the near and large ones rasterised
+    assert inst.rays > 0 and (got > 0).sum() > 50
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(sem.unoccluded_pixels(flatten_instances(a), cam, table, n, visible), want)

@@ -4,7 +4,9 @@ Owns the tight boxes of each object's visible pixels, the projected (loose)
 bounds boxes, and :func:`unoccluded_pixels`, which rasterises every object's own
 near/far-clipped triangles at pixel centres (one span of pixel centres per
 triangle and row, merged per object and row, united with the object's visible
-runs) to count what it would cover alone. Spans are computed in batches of
+runs) to count what it would cover alone (instanced copies small on screen are
+counted by :mod:`.instanced` instead, by casting their pixel centres at each copy
+alone, and never flattened). Spans are computed in batches of
 :data:`PAIR_BUDGET` (triangle, row) pairs so memory stays bounded, and a
 :class:`SpanCache` keeps the merged spans of objects whose projected triangles
 do not change from frame to frame.
@@ -15,7 +17,8 @@ from __future__ import annotations
 import numpy as np
 
 from semantics_cli.frameblock.coverage import clip_to_frustum_depth, object_screen_rects
-from semantics_cli.model.scene import Camera, FrameScene, flatten_instances
+from semantics_cli.model.scene import Camera, FrameScene, flatten_instances, restrict_frame
+from semantics_cli.pipeline.semantics.instanced import instanced_unoccluded
 
 #: (triangle, pixel) pairs tested at once by :func:`unoccluded_pixels`.
 PAIR_BUDGET = 1 << 22
@@ -190,8 +193,13 @@ def unoccluded_pixels(
     counts : (k,) int64
     """
     w, h = camera.width, camera.height
-    frame = flatten_instances(frame)  # every copy's own triangles (the counts of an object rendered alone)
     obj_px = np.asarray(object_of_pixel).reshape(-1)
+    inst = None
+    if frame.instances:  # instanced copies small on screen: their pixel centres cast at each copy alone
+        inst = instanced_unoccluded(frame, camera, table_of_frame, k, obj_px)
+        if inst.handled.any():
+            frame = restrict_frame(frame, ~inst.handled)
+    frame = flatten_instances(frame)  # the other copies' own triangles (the counts of an object rendered alone)
     tri_obj = table_of_frame[frame.tri_object] if frame.tri_object.size else np.zeros(0, np.int64)
     keep = tri_obj >= 0
     pix = np.zeros((0, 3, 2))
@@ -241,7 +249,10 @@ def unoccluded_pixels(
     base = (r_obj.astype(np.int64) * h + r_y) * (w + 2) + 1
     starts = np.concatenate([s_all, base + r_x])
     ends = np.concatenate([e_all, base + r_x + r_len - 1])
-    return _union_lengths(starts, ends, w, h, k)
+    counts = _union_lengths(starts, ends, w, h, k)
+    if inst is not None:
+        counts[inst.table_handled] = inst.counts[inst.table_handled]
+    return counts
 
 
 def _cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
