@@ -728,34 +728,44 @@ def test_gaussian_cryptomatte_spill_is_not_a_miss(tmp_path):
     assert any("pixel-filter spill" in n for n in doc["verification"]["notes"])
 
 
-def test_neighbour_table_too_large_is_refused_in_one_line():
-    from semantics_cli.errors import DecodeError
+def test_dense_neighbours_keep_the_nearest_and_count_the_rest():
+    """2,000 objects all within the cutoff of each other (4 M pairs) list their 32 nearest, as brute force
+    finds them, and count every one; 10,000 and a small cutoff list them all."""
     from semantics_cli.pipeline.semantics import geometry as sem
 
     pos = np.random.default_rng(1).uniform(0.0, 10.0, (10_000, 3))
-    with pytest.raises(DecodeError) as info:
-        sem.neighbour_lists(pos, np.ones(10_000, bool), 100.0)
-    assert_one_line(info.value)
-    assert "--cutoff 100" in str(info.value)
-    lists = sem.neighbour_lists(pos, np.ones(10_000, bool), 0.5)
+    lists, within = sem.neighbour_search(pos[:2000], np.ones(2000, bool), 100.0)
+    assert (within == 1999).all()
+    for k in (0, 1234, 1999):  # a few objects against brute force
+        d = np.linalg.norm(pos[:2000] - pos[k], axis=1)
+        want = [j for j in np.lexsort((np.arange(d.size), d)) if j != k][: sem.MAX_NEIGHBOURS]
+        assert lists[k][0].tolist() == want and np.allclose(lists[k][1], d[want], rtol=0, atol=1e-12)
+    lists, within = sem.neighbour_search(pos, np.ones(10_000, bool), 0.5, limit=None)
     k = 4321
     brute = np.flatnonzero(np.linalg.norm(pos - pos[k], axis=1) <= 0.5)
-    assert set(lists[k][0].tolist()) == set(brute.tolist()) - {k}
+    assert set(lists[k][0].tolist()) == set(brute.tolist()) - {k} and within[k] == brute.size - 1
+    # far-apart clusters (a grid of 2^20 cells along x would not fit one key): the same lists
+    far = pos.copy()
+    far[5000:, 0] += 1e9
+    flists, _ = sem.neighbour_search(far, np.ones(10_000, bool), 0.5, limit=None)
+    assert set(flists[k][0].tolist()) == set(brute.tolist()) - {k}
 
 
-def test_too_many_neighbours_fail_the_frame_in_one_line(tmp_path, monkeypatch):
-    from semantics_cli.pipeline.semantics import geometry as sem
+def test_cut_neighbour_lists_are_said_in_the_frame_json(tmp_path, monkeypatch):
+    from semantics_cli.pipeline.semantics import model as sem_model
 
     src = table_stage(tmp_path / "src.usda")
-    run = pipeline(src, tmp_path / "out", spp=1, depth=1, decode=False)
-    monkeypatch.setattr(sem, "MAX_NEIGHBOUR_PAIRS", 5)  # the 3 objects have 6 entries within 100 units
+    pipeline(src, tmp_path / "out", spp=1, depth=1, decode=False)
+    monkeypatch.setattr(sem_model, "MAX_NEIGHBOURS", 1)  # the 3 objects are within 100 units of each other
     rep = decode_sequence(DecodeConfig(encoded=tmp_path / "out" / "enc.usda", renders=str(tmp_path / "out" / "r.####.exr"),
                                        output=str(tmp_path / "out" / "s.####.json")))
     (out,) = rep.frames
-    assert rep.exit_code == 1 and out.output is None and not (tmp_path / "out" / "s.0001.json").exists()
-    assert out.line == "frame 1: 3 objects have more than 5 neighbour entries within --cutoff 100: lower the cutoff (scene units)"
-    assert json.loads(rep.index.read_text())["error"] == out.error
-    assert run.enc.frames == [1.0]
+    assert rep.exit_code == 0, out.line
+    doc = json.loads(Path(out.output).read_text())
+    assert doc["neighbour_limit"] == 1
+    placed = [o for o in doc["objects"] if o["neighbours"] is not None]
+    assert placed and all(len(o["neighbours"]) <= 1 for o in placed)
+    assert any(o["neighbours_within_cutoff"] > len(o["neighbours"]) for o in placed)
 
 
 COLLIDING = ("/World/obj_10751", "/World/obj_96345")

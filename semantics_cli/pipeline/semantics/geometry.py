@@ -13,7 +13,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from semantics_cli.errors import DecodeError
 from semantics_cli.frameblock.codec import BlockGrid
 from semantics_cli.model.scene import Camera
 
@@ -198,8 +197,15 @@ def point_ray_distances(
     return to_origin, to_ray
 
 
-#: Most (object, neighbour) entries one frame's JSON may list (about 60 bytes each).
-MAX_NEIGHBOUR_PAIRS = 2_000_000
+#: Most neighbours one object lists: its nearest within the cutoff (``neighbours_within_cutoff`` says how many
+#: there were). Bounds the JSON to about 32 x 90 bytes per object however dense the scene or large the cutoff
+#: (the bundled table's 23 objects, all within the default cutoff of each other, are listed whole).
+MAX_NEIGHBOURS = 32
+#: (object, candidate) pairs whose distance is measured at once by :func:`neighbour_search`.
+CANDIDATE_BUDGET = 1 << 22
+#: Points per block of the grid lookups (27 neighbouring cells each).
+_POINT_CHUNK = 1 << 16
+_OFFSETS = np.array([(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)], dtype=np.int64)
 
 
 def bounds_centres(bounds: np.ndarray) -> np.ndarray:
@@ -239,8 +245,28 @@ def box_gaps(bounds: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.norm(sep, axis=1) + 0.0
 
 
-def neighbour_lists(positions: np.ndarray, present: np.ndarray, cutoff: float) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Objects within ``cutoff`` of each object (centre to centre).
+def _cell_hash(ijk: np.ndarray) -> np.ndarray:
+    """int64 key of integer cell coordinates (..., 3): a wrapping multiply-add hash (collisions only add
+    candidates, which the distance test drops)."""
+    with np.errstate(over="ignore"):
+        return (ijk[..., 0] * np.int64(-7046029254386353131) + ijk[..., 1] * np.int64(0x9E3779B97F4A7C1)
+                + ijk[..., 2] * np.int64(0x632BE59BD9B4E019))
+
+
+def neighbour_lists(positions: np.ndarray, present: np.ndarray, cutoff: float,
+                    limit: int | None = MAX_NEIGHBOURS) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The lists of :func:`neighbour_search` alone."""
+    return neighbour_search(positions, present, cutoff, limit)[0]
+
+
+def neighbour_search(positions: np.ndarray, present: np.ndarray, cutoff: float,
+                     limit: int | None = MAX_NEIGHBOURS) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
+    """Each object's nearest objects within ``cutoff`` (centre to centre), at most ``limit`` of them.
+
+    A uniform grid of cells ``cutoff`` wide (coarser when the scene spans more than 2^40 of them along an
+    axis), hashed to int64 keys: an object's candidates are the objects of its own and the 26 surrounding cells, whose distances
+    are measured in batches of :data:`CANDIDATE_BUDGET` pairs, so the time is about linear in the objects
+    for sparse scenes and bounded by the pairs within reach for dense ones; nothing is refused.
 
     Parameters
     ----------
@@ -250,52 +276,72 @@ def neighbour_lists(positions: np.ndarray, present: np.ndarray, cutoff: float) -
         Absent objects have no neighbours and are nobody's neighbour.
     cutoff : float
         Largest distance kept (inclusive), scene units.
+    limit : int or None
+        Most neighbours listed per object (its nearest); None: all.
 
     Returns
     -------
     lists : list of k (indices (m,) int64, distances (m,) float64)
         Sorted by distance then index; the object itself is excluded.
-
-    Raises
-    ------
-    DecodeError
-        More than :data:`MAX_NEIGHBOUR_PAIRS` entries in all (e.g. 10,000 objects
-        within the cutoff of each other make 10^8): the cutoff must be lowered.
+    within : (k,) int64
+        How many objects lie within the cutoff of each (the list holds the first ``limit`` of them).
     """
     k = positions.shape[0]
     empty = (np.zeros(0, np.int64), np.zeros(0))
     out: list[tuple[np.ndarray, np.ndarray]] = [empty] * k
+    within = np.zeros(k, dtype=np.int64)
     idx = np.flatnonzero(present & np.all(np.isfinite(positions), axis=1))
     if idx.size < 2 or not cutoff >= 0:
-        return out
-    # sorted by x, a chunk of objects is only compared with those whose x lies within the
-    # cutoff of the chunk's x range (a sweep: scenes of many small objects stay fast)
-    order = np.argsort(positions[idx, 0], kind="stable")
-    idx = idx[order]
+        return out, within
     pts = positions[idx]
-    xs = pts[:, 0]
-    rows = max(1, (1 << 22) // idx.size)
-    total = 0
-    for start in range(0, idx.size, rows):  # chunks of objects
-        stop = min(idx.size, start + rows)
-        lo = int(np.searchsorted(xs, xs[start] - cutoff, side="left"))
-        hi = int(np.searchsorted(xs, xs[stop - 1] + cutoff, side="right"))
-        d = np.linalg.norm(pts[start:stop, None, :] - pts[None, lo:hi, :], axis=2)
-        near = d <= cutoff
-        near[np.arange(stop - start), np.arange(start, stop) - lo] = False
-        total += int(np.count_nonzero(near))
-        if total > MAX_NEIGHBOUR_PAIRS:
-            raise DecodeError(
-                f"{idx.size} objects have more than {MAX_NEIGHBOUR_PAIRS} neighbour entries within "
-                f"--cutoff {cutoff:g}: lower the cutoff (scene units)"
-            )
-        r, c = np.nonzero(near)
-        dist = d[r, c]
-        c = c + lo
-        order = np.lexsort((idx[c], dist, r))
-        r, c, dist = r[order], c[order], dist[order]
-        splits = np.searchsorted(r, np.arange(1, stop - start))
-        for local, (cc, dd) in enumerate(zip(np.split(c, splits), np.split(dist, splits), strict=True)):
-            out[idx[start + local]] = (idx[cc], dd)  # loop over objects
-    return out
-
+    lo = pts.min(axis=0)
+    span = float((pts.max(axis=0) - lo).max())
+    cell = max(float(cutoff), span / float(1 << 40), np.finfo(np.float64).tiny)
+    ijk = np.floor((pts - lo) / cell).astype(np.int64)
+    key = _cell_hash(ijk)
+    order = np.argsort(key, kind="stable")
+    key, pts, idx, ijk = key[order], pts[order], idx[order], ijk[order]
+    cells, cstart, ccount = np.unique(key, return_index=True, return_counts=True)
+    n = idx.size
+    for c0 in range(0, n, _POINT_CHUNK):  # blocks of points (sorted by cell)
+        c1 = min(n, c0 + _POINT_CHUNK)
+        want = _cell_hash(ijk[c0:c1, None, :] + _OFFSETS[None, :, :])  # (p, 27) neighbouring cells
+        at = np.minimum(np.searchsorted(cells, want), cells.size - 1)
+        found = cells[at] == want
+        # two of the 27 cells hashed alike would list a bucket twice: once is enough (its points are filtered
+        # by distance anyway, so a bucket shared by far cells costs time, never a wrong neighbour)
+        srt = np.sort(np.where(found, at, -1), axis=1)
+        dup = np.zeros_like(found)
+        dup[:, 1:] = srt[:, 1:] == srt[:, :-1]
+        found = (srt >= 0) & ~dup
+        at = np.maximum(srt, 0)
+        starts = np.where(found, cstart[at], 0)
+        counts = np.where(found, ccount[at], 0)
+        per_point = counts.sum(axis=1)
+        cum = np.cumsum(per_point)
+        s = 0
+        while s < c1 - c0:  # batches of (point, candidate) pairs
+            prev = int(cum[s - 1]) if s else 0
+            e = max(int(np.searchsorted(cum, prev + CANDIDATE_BUDGET, side="right")), s + 1)
+            cc, ss = counts[s:e].reshape(-1), starts[s:e].reshape(-1)
+            row = np.repeat(np.arange(c0 + s, c0 + e), per_point[s:e])  # the point of each pair (sorted order)
+            cand = np.repeat(ss, cc) + (np.arange(int(cc.sum()), dtype=np.int64) - np.repeat(np.cumsum(cc) - cc, cc))
+            d = np.linalg.norm(pts[row] - pts[cand], axis=1)
+            ok = (d <= cutoff) & (cand != row)
+            row, cand, d = row[ok], cand[ok], d[ok]
+            sort = np.lexsort((idx[cand], d, row))
+            row, cand, d = row[sort], cand[sort], d[sort]
+            first = np.searchsorted(row, np.arange(c0 + s, c0 + e))
+            nbr = np.diff(np.append(first, row.size))
+            within[idx[c0 + s:c0 + e]] = nbr
+            if limit is not None:  # the nearest ``limit`` of each point
+                rank = np.arange(row.size) - np.repeat(first, nbr)
+                keep = rank < limit
+                row, cand, d = row[keep], cand[keep], d[keep]
+                first = np.searchsorted(row, np.arange(c0 + s, c0 + e))
+            bounds = np.append(first, row.size)
+            got = idx[cand]
+            for p in np.flatnonzero(np.diff(bounds)).tolist():  # loop over points with neighbours
+                out[idx[c0 + s + p]] = (got[bounds[p]:bounds[p + 1]], d[bounds[p]:bounds[p + 1]])
+            s = e
+    return out, within

@@ -59,12 +59,13 @@ import numpy as np
 from semantics_cli.frameblock.codec import BlockGrid
 from semantics_cli.model.scene import Camera
 from semantics_cli.pipeline.semantics.geometry import (
+    MAX_NEIGHBOURS,
     Transforms,
     block_centre_rays,
     bounds_centres,
     box_gaps,
     decompose_transforms,
-    neighbour_lists,
+    neighbour_search,
     point_ray_distances,
 )
 from semantics_cli.pipeline.semantics.jsontext import (  # BlockText, dumps, frame_number: re-exported
@@ -89,6 +90,25 @@ LIST_CAP = 20
 #: Ghost kinds of a (block, object) pair, as stored in ``BlockPairs.ghost``.
 GHOST_NONE, GHOST_OCCLUDED, GHOST_AMBIGUITY = 0, 1, 2
 GHOST_NAMES = (None, "occluded", "ambiguity")
+
+
+#: Most paths one object's ``shares_code_with`` lists (``shares_code_count`` says how many share its code): an
+#: encoding with far more objects than codes (a million instances in 16-bit masks) makes groups of thousands,
+#: whose lists would grow with the square of the group.
+MAX_SHARED_PATHS = 32
+
+
+def _shared_with(group: list[int] | None, i: int, paths) -> list:
+    """The paths of the first :data:`MAX_SHARED_PATHS` other members of ``i``'s group (by index)."""
+    if not group:
+        return []
+    out = []
+    for j in group:  # the group's first members (at most MAX_SHARED_PATHS + 1)
+        if j != i:
+            out.append(paths[j])
+            if len(out) == MAX_SHARED_PATHS:
+                break
+    return out
 
 
 @dataclass
@@ -387,6 +407,7 @@ class FrameSemantics:
             "rows": int(grid.rows),
             "block_size": [grid.width / grid.cols, grid.height / grid.rows],
             "neighbour_cutoff": float(self.cutoff),
+            "neighbour_limit": MAX_NEIGHBOURS,
             "source": self.source.to_dict(),
             "provenance": self.provenance,
             "camera": camera_record(self.camera) if self.camera is not None else None,
@@ -417,14 +438,14 @@ class FrameSemantics:
         amb_n = np.bincount(pairs.obj[pairs.ghost == GHOST_AMBIGUITY], minlength=k)
         missed = (pairs.pixels > 0) & ~pairs.claimed if pairs.claimed is not None else None
         missed_n = np.bincount(pairs.obj[missed], minlength=k) if missed is not None else None
-        neighbours = None
+        neighbours = within = None
         centres = self._centres()
         if tf is not None and centres is not None:
-            neighbours = neighbour_lists(centres, objs.present & tf[1], self.cutoff)
-        share_of: dict[int, list[int]] = {}
-        for group in self.shares:  # groups of objects with one code (few)
-            for member in group:
-                share_of[member] = [g for g in group if g != member]
+            neighbours, within = neighbour_search(centres, objs.present & tf[1], self.cutoff, MAX_NEIGHBOURS)
+        share_of: dict[int, list[int]] = {}  # member -> its group (one list shared by the members)
+        for group in self.shares:  # groups of objects with one code
+            members = sorted(int(g) for g in group)
+            share_of.update(dict.fromkeys(members, members))
         occlusion = None
         if st.unoccluded is not None:
             occlusion = np.where(st.unoccluded > 0, 1.0 - st.visible / np.maximum(st.unoccluded, 1), np.nan)
@@ -449,7 +470,8 @@ class FrameSemantics:
                     "ghost_occluded": int(occl_n[i]),
                     "ghost_ambiguity": int(amb_n[i]),
                 },
-                "shares_code_with": [objs.paths[j] for j in share_of.get(i, [])],
+                "shares_code_with": _shared_with(share_of.get(i), i, objs.paths),
+                "shares_code_count": len(share_of[i]) - 1 if i in share_of else 0,
             }
             if objs.codes is not None:
                 code = [int(c) for c in objs.codes[i]]
@@ -478,10 +500,12 @@ class FrameSemantics:
                     {"index": int(j), "path": objs.paths[j], "distance": float(d), "gap": float(g)}
                     for j, d, g in zip(idx.tolist(), dist.tolist(), gap.tolist(), strict=True)
                 ]
+                rec["neighbours_within_cutoff"] = int(within[i]) if within is not None else 0
             else:
                 rec["translate"] = rec["rotate_xyz"] = rec["orientation"] = rec["scale"] = None
                 rec["world_from_object"] = None
                 rec["neighbours"] = None
+                rec["neighbours_within_cutoff"] = None
             if self.motion is not None:
                 rec["motion"] = self.motion.object_dict(i)
             out.append(rec)
