@@ -134,14 +134,14 @@ def warm_kernels(tmp_path_factory):
     peak_of("decode", str(d / "e.usda"), str(d / "r.####.exr"), "-o", str(d / "s.####.json"))
 
 
-@pytest.mark.parametrize("n, instancing", [(60, None), (1200, "never"), (100_000, None)])
+@pytest.mark.parametrize("n, instancing", [(60, None), (1200, "never"), (20_000, None)])
 def test_estimates_are_within_30_percent_of_the_measured_peak(tmp_path, n, instancing, warm_kernels):
-    """A small scene, a large flattened one (1.15 M triangles) and 100,000 instanced copies (the prototype once,
-    a transform per copy: 96 M triangles flattened, which the estimate must not count)."""
+    """A small scene, a large flattened one (1.15 M triangles) and 20,000 instanced copies (the prototype once,
+    a transform per copy: 19 M triangles flattened, which the estimate must not count)."""
     src = balls(tmp_path / "b.usda", n)
     res = (320, 180)
     counts = StageScene.open(src, instancing=instancing).geometry_counts(1.0)
-    assert counts.instanced_copies == (n if n == 100_000 else 0)
+    assert counts.instanced_copies == (n if n == 20_000 else 0)
     enc = tmp_path / "enc.usda"
     runs = 2 if n < 1000 else 1  # the small scene's commands take a second or two
     measured = {"encode": peak_of("encode", str(src), "-o", str(enc), "--resolution", "320x180", runs=runs,
@@ -150,7 +150,7 @@ def test_estimates_are_within_30_percent_of_the_measured_peak(tmp_path, n, insta
     measured["render"] = peak_of("render", str(enc), "-o", str(tmp_path / "r.####.exr"), "--aovs", "mask,id",
                                  "--spp", "1", "--workers", "1", runs=runs, instancing=instancing)
     estimated["render"] = mm.estimate_render(counts, *res, ("mask", "id")).total
-    if n < 1000:  # the large scenes' decode is the slow one; the small scene checks it
+    if n != 1200:  # the large flattened scene's decode is the slow one; the others check it
         measured["decode"] = peak_of("decode", str(enc), str(tmp_path / "r.####.exr"), "-o",
                                      str(tmp_path / "s.####.json"), "--cutoff", "0.1", runs=runs,
                                      instancing=instancing)

@@ -82,12 +82,13 @@ WORK_PER_TRIANGLE = {"encode": 316, "encode-visible": 74, "render": 155, "decode
 #: Per instanced copy, per process kind: the reader's placement (float64 transform, bounds), the surface
 #: table's instance rows, Embree's instance array (render, decode), the coverage's projected bounds and split
 #: tree (encode), the unoccluded counts (decode), on top of :data:`PER_OBJECT`. Measured (``ru_maxrss``) on
-#: PointInstancers of 2,000 .. 300,000 balls at 320x180 (the slope between them).
-PER_INSTANCE = {"encode": 450, "render": 850, "decode": 1500, "worker": 850}
+#: PointInstancers of 2,000 .. 300,000 balls at 320x180 (the slope between them); decode's per-object record
+#: (11 kB, re-measured once ``shares_code_with`` stopped growing with the square of a code's group) covers a copy.
+PER_INSTANCE = {"encode": 450, "render": 850, "decode": 0, "worker": 850}
 #: A render that hands frames to pool workers pickles the frame for them, per triangle.
 POOL_SEND_PER_TRIANGLE = 270
 #: Per object (decode: the semantics document, its Python objects and JSON text, dominate).
-PER_OBJECT = {"encode": 1200, "render": 600, "decode": 22000, "worker": 300}
+PER_OBJECT = {"encode": 1200, "render": 600, "decode": 11000, "worker": 300}
 #: Per pixel: encode ``visible`` (block image, rays), the mask/id pass and its EXR part, the beauty film
 #: and its parts (on top of the mask pass), decode (parts read back, runs, attribution).
 PER_PIXEL = {"encode": 0, "encode-visible": 42, "render": 66, "beauty": 161, "decode": 75, "worker": 24}
