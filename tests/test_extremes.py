@@ -730,20 +730,26 @@ def test_gaussian_cryptomatte_spill_is_not_a_miss(tmp_path):
 
 def test_dense_neighbours_keep_the_nearest_and_count_the_rest():
     """2,000 objects all within the cutoff of each other (4 M pairs) list their 32 nearest, as brute force
-    finds them, and count every one; 10,000 and a small cutoff list them all."""
+    finds them, and say the lists are cut; 10,000 and a small cutoff list them all."""
     from semantics_cli.pipeline.semantics import geometry as sem
 
     pos = np.random.default_rng(1).uniform(0.0, 10.0, (10_000, 3))
-    lists, within = sem.neighbour_search(pos[:2000], np.ones(2000, bool), 100.0)
-    assert (within == 1999).all()
+    lists, cut = sem.neighbour_search(pos[:2000], np.ones(2000, bool), 100.0)
+    assert cut.all()
     for k in (0, 1234, 1999):  # a few objects against brute force
         d = np.linalg.norm(pos[:2000] - pos[k], axis=1)
         want = [j for j in np.lexsort((np.arange(d.size), d)) if j != k][: sem.MAX_NEIGHBOURS]
         assert lists[k][0].tolist() == want and np.allclose(lists[k][1], d[want], rtol=0, atol=1e-12)
-    lists, within = sem.neighbour_search(pos, np.ones(10_000, bool), 0.5, limit=None)
+    lists, _ = sem.neighbour_search(pos, np.ones(10_000, bool), 0.5, limit=None)
     k = 4321
     brute = np.flatnonzero(np.linalg.norm(pos - pos[k], axis=1) <= 0.5)
-    assert set(lists[k][0].tolist()) == set(brute.tolist()) - {k} and within[k] == brute.size - 1
+    assert set(lists[k][0].tolist()) == set(brute.tolist()) - {k}
+    # limited, every object's list is brute force's nearest (finer grids first, wider ones for the rest)
+    capped, cut = sem.neighbour_search(pos, np.ones(10_000, bool), 0.5)
+    for q in (0, 17, 4321, 9_999):
+        d = np.linalg.norm(pos - pos[q], axis=1)
+        near = [j for j in np.lexsort((np.arange(d.size), d)) if j != q and d[j] <= 0.5]
+        assert capped[q][0].tolist() == near[: sem.MAX_NEIGHBOURS] and cut[q] == (len(near) > sem.MAX_NEIGHBOURS)
     # far-apart clusters (a grid of 2^20 cells along x would not fit one key): the same lists
     far = pos.copy()
     far[5000:, 0] += 1e9
@@ -765,7 +771,7 @@ def test_cut_neighbour_lists_are_said_in_the_frame_json(tmp_path, monkeypatch):
     assert doc["neighbour_limit"] == 1
     placed = [o for o in doc["objects"] if o["neighbours"] is not None]
     assert placed and all(len(o["neighbours"]) <= 1 for o in placed)
-    assert any(o["neighbours_within_cutoff"] > len(o["neighbours"]) for o in placed)
+    assert any(o["neighbours_cut"] for o in placed)
 
 
 COLLIDING = ("/World/obj_10751", "/World/obj_96345")

@@ -98,7 +98,7 @@ def test_neighbours_distance_and_gap_against_brute_force(table_docs, t):
     for i, o in enumerate(doc["objects"]):  # 23 objects
         want = sorted((dist[i, j], j) for j in range(len(paths)) if j != i and dist[i, j] <= cutoff)
         got = [(n["distance"], n["index"]) for n in o["neighbours"]]
-        assert o["neighbours_within_cutoff"] == len(want)
+        assert o["neighbours_cut"] == (len(want) > doc["neighbour_limit"])
         want = want[: doc["neighbour_limit"]]  # the nearest
         assert [j for _, j in got] == [j for _, j in want]
         assert np.allclose([d for d, _ in got], [d for d, _ in want], atol=1e-6)

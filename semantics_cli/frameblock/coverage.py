@@ -148,6 +148,10 @@ def _on_screen(lo: np.ndarray, hi: np.ndarray, camera: Camera) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------ bbox
+#: Objects whose bounds boxes are clipped and projected at once by :func:`object_screen_rects` (about 5 kB each: 80 MB a chunk).
+RECT_CHUNK = 1 << 14
+
+
 def object_screen_rects(frame: FrameScene, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
     """Screen rectangle of each object's depth-clipped world bounds.
 
@@ -165,24 +169,28 @@ def object_screen_rects(frame: FrameScene, camera: Camera) -> tuple[np.ndarray, 
     objs = np.flatnonzero(has)
     if objs.size == 0:
         return rects, valid
-    lo, hi = frame.bounds[objs, 0], frame.bounds[objs, 1]
-    bits = np.arange(8)
-    corners = np.where(((bits[:, None] >> np.arange(3)[None, :]) & 1)[None].astype(bool), hi[:, None], lo[:, None])
-    corners_cam = camera.to_camera(corners.reshape(-1, 3)).reshape(-1, 8, 3)
-    tris = corners_cam[:, _BOX_TRIANGLES].reshape(-1, 3, 3)
-    tri_obj = np.repeat(objs, len(_BOX_TRIANGLES))
-    clipped, src = clip_to_frustum_depth(tris, camera)
-    if clipped.shape[0] == 0:
-        return rects, valid
-    pix = _project_soup(clipped, camera).reshape(-1, 2)
-    owner = np.repeat(tri_obj[src], 3)
     big = np.finfo(np.float64).max
     mins = np.full((k, 2), big)
     maxs = np.full((k, 2), -big)
-    np.minimum.at(mins, owner, pix)
-    np.maximum.at(maxs, owner, pix)
     seen = np.zeros(k, dtype=bool)
-    seen[owner] = True
+    bits = np.arange(8)
+    for start in range(0, objs.size, RECT_CHUNK):  # chunks of objects (12 clipped triangles each)
+        part = objs[start:start + RECT_CHUNK]
+        lo, hi = frame.bounds[part, 0], frame.bounds[part, 1]
+        corners = np.where(((bits[:, None] >> np.arange(3)[None, :]) & 1)[None].astype(bool), hi[:, None], lo[:, None])
+        corners_cam = camera.to_camera(corners.reshape(-1, 3)).reshape(-1, 8, 3)
+        tris = corners_cam[:, _BOX_TRIANGLES].reshape(-1, 3, 3)
+        tri_obj = np.repeat(part, len(_BOX_TRIANGLES))
+        clipped, src = clip_to_frustum_depth(tris, camera)
+        if clipped.shape[0] == 0:
+            continue
+        pix = _project_soup(clipped, camera).reshape(-1, 2)
+        owner = np.repeat(tri_obj[src], 3)
+        np.minimum.at(mins, owner, pix)
+        np.maximum.at(maxs, owner, pix)
+        seen[owner] = True
+    if not seen.any():
+        return rects, valid
     rects[seen] = np.concatenate([mins[seen], maxs[seen]], axis=1)
     valid[seen] = _on_screen(mins[seen], maxs[seen], camera)
     return rects, valid

@@ -23,7 +23,7 @@ import numpy as np
 from semantics_cli.errors import DecodeError, ImageError
 from semantics_cli.frameblock.codec import LAYOUTS, BlockGrid, check_bits
 from semantics_cli.io import cryptomatte
-from semantics_cli.io.atomic import write_bytes, write_text
+from semantics_cli.io.atomic import atomic_output, write_bytes, write_text
 from semantics_cli.io.digest import file_sha256
 from semantics_cli.model import aovs
 from semantics_cli.model.frames import (
@@ -120,16 +120,22 @@ def default_index_path(output: str) -> Path:
     return p.parent / f"{stem}.index.jsonl"
 
 
-def write_semantics(path: Path, text: str) -> None:
+def write_semantics(path: Path, text: str | list[str]) -> None:
     """Write a frame's semantics JSON atomically; gzip-compressed when ``path`` ends in ``.json.gz``.
 
+    ``text``: the JSON, or the pieces whose concatenation it is (written one after the other).
     The gzip stream is deterministic (no file name, mtime 0), so identical
     semantics give identical files in either form.
     """
     if Path(path).name.lower().endswith(".gz"):
+        text = text if isinstance(text, str) else "".join(text)
         write_bytes(path, gzip.compress(text.encode("utf-8"), compresslevel=6, mtime=0), error=DecodeError)
-    else:
+    elif isinstance(text, str):
         write_text(path, text, error=DecodeError)
+    else:
+        with atomic_output(path, error=DecodeError) as tmp, open(tmp, "xb") as fh:
+            for part in text:  # the pieces in order
+                fh.write(part.encode("utf-8"))
 
 
 def read_semantics(path: str | os.PathLike[str]) -> dict:
@@ -286,7 +292,7 @@ class _Sequence:
         ver = doc_sem.verification
         t3 = _time.perf_counter()
         try:
-            text = doc_sem.to_json(self.block_text)
+            text = doc_sem.to_json_parts(self.block_text)
         except DecodeError as exc:  # e.g. too many neighbours for the cutoff
             outcome.error = str(exc)
             return outcome

@@ -197,8 +197,7 @@ def point_ray_distances(
     return to_origin, to_ray
 
 
-#: Most neighbours one object lists: its nearest within the cutoff (``neighbours_within_cutoff`` says how many
-#: there were). Bounds the JSON to about 32 x 90 bytes per object however dense the scene or large the cutoff
+#: Most neighbours one object lists: its nearest within the cutoff (``neighbours_cut`` says there were more). Bounds the JSON to about 32 x 90 bytes per object however dense the scene or large the cutoff
 #: (the bundled table's 23 objects, all within the default cutoff of each other, are listed whole).
 MAX_NEIGHBOURS = 32
 #: (object, candidate) pairs whose distance is measured at once by :func:`neighbour_search`.
@@ -263,10 +262,14 @@ def neighbour_search(positions: np.ndarray, present: np.ndarray, cutoff: float,
                      limit: int | None = MAX_NEIGHBOURS) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
     """Each object's nearest objects within ``cutoff`` (centre to centre), at most ``limit`` of them.
 
-    A uniform grid of cells ``cutoff`` wide (coarser when the scene spans more than 2^40 of them along an
-    axis), hashed to int64 keys: an object's candidates are the objects of its own and the 26 surrounding cells, whose distances
-    are measured in batches of :data:`CANDIDATE_BUDGET` pairs, so the time is about linear in the objects
-    for sparse scenes and bounded by the pairs within reach for dense ones; nothing is refused.
+    Uniform grids hashed to int64 keys: a query's candidates are the objects of its cell and the 26 around it,
+    whose distances are measured in batches of :data:`CANDIDATE_BUDGET` pairs. With a ``limit`` the first grid's
+    cells are sized from the objects' density (about ``limit`` objects within one cell width of each), and an
+    object is answered as soon as ``limit + 1`` candidates lie within one cell width (nothing nearer can be
+    outside its 27 cells), else asked again in a grid of cells twice as wide, up to ``cutoff`` wide, where all
+    within the cutoff are candidates. So the time grows with the objects times ``limit``, not with the pairs
+    within the cutoff (a million objects all within the default cutoff of each other are 10^12 pairs).
+    Without a limit: one grid of cells ``cutoff`` wide, every pair within it listed.
 
     Parameters
     ----------
@@ -283,29 +286,62 @@ def neighbour_search(positions: np.ndarray, present: np.ndarray, cutoff: float,
     -------
     lists : list of k (indices (m,) int64, distances (m,) float64)
         Sorted by distance then index; the object itself is excluded.
-    within : (k,) int64
-        How many objects lie within the cutoff of each (the list holds the first ``limit`` of them).
+    cut : (k,) bool
+        More than ``limit`` objects lie within the cutoff (the list holds the nearest ``limit``).
     """
     k = positions.shape[0]
     empty = (np.zeros(0, np.int64), np.zeros(0))
     out: list[tuple[np.ndarray, np.ndarray]] = [empty] * k
-    within = np.zeros(k, dtype=np.int64)
+    cut = np.zeros(k, dtype=bool)
     idx = np.flatnonzero(present & np.all(np.isfinite(positions), axis=1))
     if idx.size < 2 or not cutoff >= 0:
-        return out, within
+        return out, cut
     pts = positions[idx]
     lo = pts.min(axis=0)
-    span = float((pts.max(axis=0) - lo).max())
-    cell = max(float(cutoff), span / float(1 << 40), np.finfo(np.float64).tiny)
-    ijk = np.floor((pts - lo) / cell).astype(np.int64)
+    ext = pts.max(axis=0) - lo
+    span = float(ext.max())
+    finest = max(span / float(1 << 40), np.finfo(np.float64).tiny)
+    cell = max(float(cutoff), finest)
+    if limit is not None and cell > finest:  # the density's cell: about limit + 1 objects within one cell width
+        wide = ext > 1e-9 * span
+        dims = int(np.count_nonzero(wide))
+        volume = float(np.prod(ext[wide])) if dims else 0.0
+        if dims and volume > 0:
+            guess = (volume * (limit + 1) / idx.size) ** (1.0 / dims)
+            cell = min(cell, max(guess, finest))
+    query = np.arange(idx.size)
+    while query.size:  # grids of wider cells for the queries not yet answered
+        last = limit is None or cell >= cutoff
+        done, lists = _grid_query(pts, query, cell, float(cutoff), limit, last, finest)
+        for q, (c, d) in zip(query[done].tolist(), lists, strict=True):  # loop over answered objects
+            more = limit is not None and c.size > limit
+            if more:
+                c, d = c[:limit], d[:limit]
+            cut[idx[q]] = more
+            if c.size:
+                out[idx[q]] = (idx[c], d)
+        query = query[~done]
+        cell = min(2.0 * cell, max(float(cutoff), finest))
+    return out, cut
+
+
+def _grid_query(pts: np.ndarray, query: np.ndarray, cell: float, cutoff: float, limit: int | None, last: bool,
+                finest: float):
+    """One grid of cells ``cell`` wide over ``pts``: which ``query`` points it answers, and their candidates
+    within the cutoff (sorted by distance, then index; the first ``limit + 1`` with a limit)."""
+    lo = pts.min(axis=0)
+    ijk = np.floor((pts - lo) / max(cell, finest)).astype(np.int64)
     key = _cell_hash(ijk)
     order = np.argsort(key, kind="stable")
-    key, pts, idx, ijk = key[order], pts[order], idx[order], ijk[order]
-    cells, cstart, ccount = np.unique(key, return_index=True, return_counts=True)
-    n = idx.size
-    for c0 in range(0, n, _POINT_CHUNK):  # blocks of points (sorted by cell)
-        c1 = min(n, c0 + _POINT_CHUNK)
-        want = _cell_hash(ijk[c0:c1, None, :] + _OFFSETS[None, :, :])  # (p, 27) neighbouring cells
+    skey = key[order]
+    cells, cstart, ccount = np.unique(skey, return_index=True, return_counts=True)
+    keep = None if limit is None else limit + 1
+    done = np.zeros(query.size, dtype=bool)
+    answers: list[tuple[np.ndarray, np.ndarray]] = []
+    for c0 in range(0, query.size, _POINT_CHUNK):  # blocks of query points
+        c1 = min(query.size, c0 + _POINT_CHUNK)
+        qp = query[c0:c1]
+        want = _cell_hash(ijk[qp, None, :] + _OFFSETS[None, :, :])  # (p, 27) neighbouring cells
         at = np.minimum(np.searchsorted(cells, want), cells.size - 1)
         found = cells[at] == want
         # two of the 27 cells hashed alike would list a bucket twice: once is enough (its points are filtered
@@ -324,24 +360,35 @@ def neighbour_search(positions: np.ndarray, present: np.ndarray, cutoff: float,
             prev = int(cum[s - 1]) if s else 0
             e = max(int(np.searchsorted(cum, prev + CANDIDATE_BUDGET, side="right")), s + 1)
             cc, ss = counts[s:e].reshape(-1), starts[s:e].reshape(-1)
-            row = np.repeat(np.arange(c0 + s, c0 + e), per_point[s:e])  # the point of each pair (sorted order)
-            cand = np.repeat(ss, cc) + (np.arange(int(cc.sum()), dtype=np.int64) - np.repeat(np.cumsum(cc) - cc, cc))
-            d = np.linalg.norm(pts[row] - pts[cand], axis=1)
-            ok = (d <= cutoff) & (cand != row)
-            row, cand, d = row[ok], cand[ok], d[ok]
-            sort = np.lexsort((idx[cand], d, row))
+            row = np.repeat(np.arange(s, e), per_point[s:e])  # the query of each pair (within the block)
+            cand = order[np.repeat(ss, cc) + (np.arange(int(cc.sum()), dtype=np.int64) - np.repeat(np.cumsum(cc) - cc, cc))]
+            me = qp[row]
+            d = np.linalg.norm(pts[me] - pts[cand], axis=1)
+            other = cand != me
+            row, cand, d = row[other], cand[other], d[other]
+            sort = np.lexsort((cand, d, row))
             row, cand, d = row[sort], cand[sort], d[sort]
-            first = np.searchsorted(row, np.arange(c0 + s, c0 + e))
-            nbr = np.diff(np.append(first, row.size))
-            within[idx[c0 + s:c0 + e]] = nbr
-            if limit is not None:  # the nearest ``limit`` of each point
-                rank = np.arange(row.size) - np.repeat(first, nbr)
-                keep = rank < limit
-                row, cand, d = row[keep], cand[keep], d[keep]
-                first = np.searchsorted(row, np.arange(c0 + s, c0 + e))
+            first = np.searchsorted(row, np.arange(s, e))
+            n_all = np.diff(np.append(first, row.size))
+            if keep is not None:  # the nearest keep of each query
+                rank = np.arange(row.size) - np.repeat(first, n_all)
+                sel = rank < keep
+                row, cand, d = row[sel], cand[sel], d[sel]
+                first = np.searchsorted(row, np.arange(s, e))
             bounds = np.append(first, row.size)
-            got = idx[cand]
-            for p in np.flatnonzero(np.diff(bounds)).tolist():  # loop over points with neighbours
-                out[idx[c0 + s + p]] = (got[bounds[p]:bounds[p + 1]], d[bounds[p]:bounds[p + 1]])
+            nearest = np.diff(bounds)
+            if last:
+                ok = np.ones(e - s, dtype=bool)
+            else:  # answered: keep candidates within one cell width (the rest are nearer than anything outside)
+                has = nearest >= keep
+                kth = np.full(e - s, np.inf)
+                kth[has] = d[bounds[1:][has] - 1]
+                ok = has & (kth <= cell)
+            done[c0 + s:c0 + e] = ok
+            within = d <= cutoff
+            for p in np.flatnonzero(ok).tolist():  # loop over the answered queries
+                a, z = bounds[p], bounds[p + 1]
+                w = within[a:z]
+                answers.append((cand[a:z][w], d[a:z][w]))
             s = e
-    return out, within
+    return done, answers

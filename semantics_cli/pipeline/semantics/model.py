@@ -56,6 +56,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from semantics_cli.errors import DecodeError
 from semantics_cli.frameblock.codec import BlockGrid
 from semantics_cli.model.scene import Camera
 from semantics_cli.pipeline.semantics.geometry import (
@@ -73,12 +74,9 @@ from semantics_cli.pipeline.semantics.jsontext import (  # BlockText, dumps, fra
     BlockText,
     camera_record,
     dumps,
-    finite_or_none,
-    float_list,
     float_rows,
     fragment,
     frame_number,
-    matrix_rows,
     nullable,
 )
 
@@ -92,10 +90,34 @@ GHOST_NONE, GHOST_OCCLUDED, GHOST_AMBIGUITY = 0, 1, 2
 GHOST_NAMES = (None, "occluded", "ambiguity")
 
 
+#: Stands for the objects in the document until their text is put in (see :data:`BLOCKS_TOKEN`).
+OBJECTS_TOKEN = "\x00objects\x00"
+#: Object records serialised at once by :meth:`FrameSemantics.to_json`.
+OBJECT_CHUNK = 4096
+
 #: Most paths one object's ``shares_code_with`` lists (``shares_code_count`` says how many share its code): an
 #: encoding with far more objects than codes (a million instances in 16-bit masks) makes groups of thousands,
 #: whose lists would grow with the square of the group.
 MAX_SHARED_PATHS = 32
+
+
+def _records_text(records: list[dict]) -> str:
+    """The JSON text of ``records`` without the enclosing brackets, as :func:`dumps` writes them in a list."""
+    try:
+        return fragment(records)[1:-1]
+    except ValueError as exc:
+        raise DecodeError(f"semantics JSON holds a non-finite number ({exc})") from exc
+
+
+def _lists(a) -> list:
+    """A float array as nested lists (``float_list`` per row: values as they are, None where not finite)."""
+    a = np.asarray(a, dtype=np.float64)
+    fin = np.isfinite(a)
+    if fin.all():
+        return a.tolist()
+    obj = a.astype(object)
+    obj[~fin] = None
+    return obj.tolist()
 
 
 def _shared_with(group: list[int] | None, i: int, paths) -> list:
@@ -354,18 +376,42 @@ class FrameSemantics:
         return doc
 
     def to_json(self, cache: BlockText | None = None) -> str:
-        """``dumps(self.to_dict())``, with the block table's fields that stay the same from frame to frame
+        """The document's JSON text (see :meth:`to_json_parts`)."""
+        return "".join(self.to_json_parts(cache))
+
+    def to_json_parts(self, cache: BlockText | None = None) -> list[str]:
+        """``dumps(self.to_dict())`` as the pieces whose concatenation it is (written one after the other: a
+        million objects' text is not copied into one string), with the block table's fields that stay the same from frame to frame
         (everything but ``pairs_start``) taken as text from ``cache`` when its grid and camera rays are
         this frame's (and put there otherwise)."""
         rays = block_centre_rays(self.grid, self.camera) if self.camera is not None else None
-        doc = self._document(rays)
+        tf = self._transforms()
+        doc = self._document(rays, tf, objects=False)
         doc["blocks"] = BLOCKS_TOKEN
         text = dumps(doc)
         here = f'"blocks":{fragment(BLOCKS_TOKEN)}'
-        if text.count(here) != 1:  # cannot happen (no string holds NUL): the plain way
+        there = f'"objects":{fragment(OBJECTS_TOKEN)}'
+        if text.count(here) != 1 or text.count(there) != 1:  # cannot happen (no string holds NUL): the plain way
             doc["blocks"] = self._blocks(rays)
-            return dumps(doc)
-        return text.replace(here, '"blocks":' + self._blocks_text(rays, cache if cache is not None else BlockText()))
+            doc["objects"] = self._objects(tf)
+            return [dumps(doc)]
+        # the objects' text in chunks of records (a million objects' records never held at once), the keys in
+        # dumps' sorted order ("blocks" before "objects")
+        head, _, rest = text.partition(here)
+        middle, _, tail = rest.partition(there)
+        parts = [head, '"blocks":', self._blocks_text(rays, cache if cache is not None else BlockText()), middle,
+                 '"objects":[']
+        chunk: list[dict] = []
+        sep = ""
+        for rec in self._object_records(tf):  # records, serialised OBJECT_CHUNK at a time
+            chunk.append(rec)
+            if len(chunk) == OBJECT_CHUNK:
+                parts.append(sep + _records_text(chunk))
+                chunk, sep = [], ","
+        if chunk:
+            parts.append(sep + _records_text(chunk))
+        parts += ["]", tail]
+        return parts
 
     def _blocks_text(self, rays, cache: BlockText) -> str:
         """The JSON text of :meth:`_blocks` (its keys in sorted order, as :func:`dumps` writes them)."""
@@ -386,14 +432,19 @@ class FrameSemantics:
         parts = [cache.head, f'"pairs_start":{fragment(first.tolist())}', cache.tail]
         return "{" + ",".join(p for p in parts if p) + "}"
 
-    def _document(self, rays) -> dict:
-        """Every field of :meth:`to_dict` but ``blocks``."""
+    def _transforms(self):
+        """(decomposed transforms, finite (k,) bool) of the objects, or None without transforms."""
+        if self.objects.world_from_object is None:
+            return None
+        finite = np.all(np.isfinite(self.objects.world_from_object.reshape(self.objects.size, -1)), axis=1)
+        safe = np.where(finite[:, None, None], self.objects.world_from_object, np.eye(4))
+        return decompose_transforms(safe), finite
+
+    def _document(self, rays, tf=None, objects: bool = True) -> dict:
+        """Every field of :meth:`to_dict` but ``blocks`` (``objects`` False: :data:`OBJECTS_TOKEN` for them)."""
         grid = self.grid
-        tf = None
-        if self.objects.world_from_object is not None:
-            finite = np.all(np.isfinite(self.objects.world_from_object.reshape(self.objects.size, -1)), axis=1)
-            safe = np.where(finite[:, None, None], self.objects.world_from_object, np.eye(4))
-            tf = (decompose_transforms(safe), finite)
+        if tf is None:
+            tf = self._transforms()
         doc = {
             "schema": SCHEMA_VERSION,
             "frame": frame_number(self.time),
@@ -411,7 +462,7 @@ class FrameSemantics:
             "source": self.source.to_dict(),
             "provenance": self.provenance,
             "camera": camera_record(self.camera) if self.camera is not None else None,
-            "objects": self._objects(tf),
+            "objects": self._objects(tf) if objects else OBJECTS_TOKEN,
             "block_objects": self._pairs(rays, tf),
             "verification": self.verification.to_dict(),
         }
@@ -427,6 +478,10 @@ class FrameSemantics:
         return bounds_centres(self.objects.bounds)
 
     def _objects(self, tf) -> list[dict]:
+        return list(self._object_records(tf))
+
+    def _object_records(self, tf):
+        """The ``objects`` records in order (a generator: the per-object arrays converted a chunk at a time)."""
         objs, st = self.objects, self.stats
         k = objs.size
         bits = objs.bits
@@ -438,10 +493,10 @@ class FrameSemantics:
         amb_n = np.bincount(pairs.obj[pairs.ghost == GHOST_AMBIGUITY], minlength=k)
         missed = (pairs.pixels > 0) & ~pairs.claimed if pairs.claimed is not None else None
         missed_n = np.bincount(pairs.obj[missed], minlength=k) if missed is not None else None
-        neighbours = within = None
+        neighbours = cut = None
         centres = self._centres()
         if tf is not None and centres is not None:
-            neighbours, within = neighbour_search(centres, objs.present & tf[1], self.cutoff, MAX_NEIGHBOURS)
+            neighbours, cut = neighbour_search(centres, objs.present & tf[1], self.cutoff, MAX_NEIGHBOURS)
         share_of: dict[int, list[int]] = {}  # member -> its group (one list shared by the members)
         for group in self.shares:  # groups of objects with one code
             members = sorted(int(g) for g in group)
@@ -449,67 +504,100 @@ class FrameSemantics:
         occlusion = None
         if st.unoccluded is not None:
             occlusion = np.where(st.unoccluded > 0, 1.0 - st.visible / np.maximum(st.unoccluded, 1), np.nan)
-        out = []
-        for i in range(k):  # loop over objects
-            rec: dict = {
-                "index": i,
-                "path": objs.paths[i],
-                "anchor": objs.anchors[i],
-                "labels": list(objs.labels[i]) if i < len(objs.labels) else [],
-                "taxonomies": {t: list(v) for t, v in objs.taxonomies[i]} if i < len(objs.taxonomies) else {},
-                "present": bool(objs.present[i]),
-                "visible_pixels": int(st.visible[i]),
-                "bbox_tight": [int(v) for v in st.tight[i]] if st.has_tight[i] else None,
-                "bbox_loose": float_list(st.loose[i]) if st.loose is not None and st.has_loose[i] else None,
-                "unoccluded_pixels": int(st.unoccluded[i]) if st.unoccluded is not None else None,
-                "occlusion": finite_or_none(occlusion[i]) if occlusion is not None else None,
-                "blocks": {
-                    "claimed": int(claimed_n[i]) if claimed_n is not None else None,
-                    "visible": int(visible_n[i]),
-                    "missed": int(missed_n[i]) if missed_n is not None else None,
-                    "ghost_occluded": int(occl_n[i]),
-                    "ghost_ambiguity": int(amb_n[i]),
-                },
-                "shares_code_with": _shared_with(share_of.get(i), i, objs.paths),
-                "shares_code_count": len(share_of[i]) - 1 if i in share_of else 0,
-            }
-            if objs.codes is not None:
-                code = [int(c) for c in objs.codes[i]]
-                digits = max(1, bits // 4)
-                rec["mask"] = {
-                    "r": code[0], "g": code[1], "b": code[2],
-                    "r_hex": f"{code[0]:0{digits}x}", "g_hex": f"{code[1]:0{digits}x}", "b_hex": f"{code[2]:0{digits}x}",
-                }  # fmt: skip
-            else:
-                rec["mask"] = None
-            rec["cryptomatte_id"] = f"{int(objs.crypto_ids[i]):08x}" if objs.crypto_ids is not None else None
-            bounds = objs.bounds[i] if objs.bounds is not None else None
-            has_bounds = bounds is not None and bool(np.all(np.isfinite(bounds)))
-            rec["world_bounds"] = [float_list(bounds[0]), float_list(bounds[1])] if has_bounds else None
-            rec["centre"] = float_list(centres[i]) if has_bounds and centres is not None else None
-            if tf is not None and tf[1][i]:
-                t: Transforms = tf[0]
-                rec["translate"] = float_list(t.translate[i])
-                rec["rotate_xyz"] = float_list(t.rotate_xyz[i])
-                rec["orientation"] = float_list(t.orientation[i])
-                rec["scale"] = float_list(t.scale[i])
-                rec["world_from_object"] = matrix_rows(objs.world_from_object[i])
-                idx, dist = neighbours[i] if neighbours is not None else (np.zeros(0, np.int64), np.zeros(0))
-                gap = box_gaps(objs.bounds, np.full(idx.size, i), idx) if idx.size else np.zeros(0)
-                rec["neighbours"] = [
-                    {"index": int(j), "path": objs.paths[j], "distance": float(d), "gap": float(g)}
-                    for j, d, g in zip(idx.tolist(), dist.tolist(), gap.tolist(), strict=True)
-                ]
-                rec["neighbours_within_cutoff"] = int(within[i]) if within is not None else 0
-            else:
-                rec["translate"] = rec["rotate_xyz"] = rec["orientation"] = rec["scale"] = None
-                rec["world_from_object"] = None
-                rec["neighbours"] = None
-                rec["neighbours_within_cutoff"] = None
-            if self.motion is not None:
-                rec["motion"] = self.motion.object_dict(i)
-            out.append(rec)
-        return out
+        # per-object numbers converted a chunk of objects at a time, as whole arrays (a million instances are a
+        # million objects: neither their records nor their Python numbers are held all at once)
+        tight_a = np.asarray(st.tight, dtype=np.int64)
+        b_all = np.asarray(objs.bounds, dtype=np.float64) if objs.bounds is not None else None
+        has_bounds_a = np.all(np.isfinite(b_all.reshape(k, -1)), axis=1) if b_all is not None else None
+        counts_a = (("claimed", claimed_n), ("visible", visible_n), ("missed", missed_n),
+                    ("ghost_occluded", occl_n), ("ghost_ambiguity", amb_n))
+        tfm: Transforms | None = tf[0] if tf is not None else None
+        nb_at = nb_index = nb_dist = nb_gap = None
+        if neighbours is not None:
+            sizes = np.fromiter((n[0].size for n in neighbours), dtype=np.int64, count=k)  # loop over objects
+            nb_at = np.concatenate([[0], np.cumsum(sizes)])
+            if nb_at[-1]:
+                with_any = [n for n in neighbours if n[0].size]  # loop over objects with neighbours
+                nb_index = np.concatenate([n[0] for n in with_any])
+                nb_dist = np.concatenate([n[1] for n in with_any])
+                nb_gap = box_gaps(objs.bounds, np.repeat(np.arange(k), sizes), nb_index)
+        digits = max(1, bits // 4)
+        for c0 in range(0, k, OBJECT_CHUNK):  # chunks of objects
+            c1 = min(k, c0 + OBJECT_CHUNK)
+            sl = slice(c0, c1)
+            visible = np.asarray(st.visible[sl]).tolist()
+            tight = tight_a[sl].tolist()
+            has_tight = np.asarray(st.has_tight[sl], dtype=bool).tolist()
+            loose = _lists(st.loose[sl]) if st.loose is not None else None
+            has_loose = np.asarray(st.has_loose[sl], dtype=bool).tolist() if st.loose is not None else None
+            unoccluded = np.asarray(st.unoccluded[sl]).tolist() if st.unoccluded is not None else None
+            occl = _lists(occlusion[sl]) if occlusion is not None else None
+            present = np.asarray(objs.present[sl], dtype=bool).tolist()
+            counts = {name: (np.asarray(c[sl]).tolist() if c is not None else None) for name, c in counts_a}
+            codes = np.asarray(objs.codes[sl]).tolist() if objs.codes is not None else None
+            crypto = np.asarray(objs.crypto_ids[sl]).tolist() if objs.crypto_ids is not None else None
+            has_bounds = has_bounds_a[sl].tolist() if has_bounds_a is not None else None
+            wb = _lists(b_all[sl]) if b_all is not None else None
+            cen = _lists(centres[sl]) if b_all is not None and centres is not None else None
+            placed = np.asarray(tf[1][sl], dtype=bool).tolist() if tf is not None else None
+            if tfm is not None:
+                tr, rot, ori, sca = (_lists(a[sl]) for a in (tfm.translate, tfm.rotate_xyz, tfm.orientation, tfm.scale))
+                wfo = _lists(objs.world_from_object[sl])
+            cut_l = np.asarray(cut[sl], dtype=bool).tolist() if cut is not None else None
+            if nb_index is not None:
+                e0, e1 = int(nb_at[c0]), int(nb_at[c1])
+                at = (nb_at[c0:c1 + 1] - e0).tolist()
+                n_index, n_dist, n_gap = (x[e0:e1].tolist() for x in (nb_index, nb_dist, nb_gap))
+            for i in range(c0, c1):  # loop over objects
+                j = i - c0
+                rec: dict = {
+                    "index": i,
+                    "path": objs.paths[i],
+                    "anchor": objs.anchors[i],
+                    "labels": list(objs.labels[i]) if i < len(objs.labels) else [],
+                    "taxonomies": {t: list(v) for t, v in objs.taxonomies[i]} if i < len(objs.taxonomies) else {},
+                    "present": present[j],
+                    "visible_pixels": visible[j],
+                    "bbox_tight": tight[j] if has_tight[j] else None,
+                    "bbox_loose": loose[j] if loose is not None and has_loose[j] else None,
+                    "unoccluded_pixels": unoccluded[j] if unoccluded is not None else None,
+                    "occlusion": occl[j] if occl is not None else None,
+                    "blocks": {name: (c[j] if c is not None else None) for name, c in counts.items()},
+                    "shares_code_with": _shared_with(share_of.get(i), i, objs.paths),
+                    "shares_code_count": len(share_of[i]) - 1 if i in share_of else 0,
+                }
+                if codes is not None:
+                    code = codes[j]
+                    rec["mask"] = {
+                        "r": code[0], "g": code[1], "b": code[2],
+                        "r_hex": f"{code[0]:0{digits}x}", "g_hex": f"{code[1]:0{digits}x}",
+                        "b_hex": f"{code[2]:0{digits}x}",
+                    }  # fmt: skip
+                else:
+                    rec["mask"] = None
+                rec["cryptomatte_id"] = f"{crypto[j]:08x}" if crypto is not None else None
+                ok = has_bounds is not None and has_bounds[j]
+                rec["world_bounds"] = wb[j] if ok else None
+                rec["centre"] = cen[j] if ok and cen is not None else None
+                if placed is not None and placed[j]:
+                    rec["translate"] = tr[j]
+                    rec["rotate_xyz"] = rot[j]
+                    rec["orientation"] = ori[j]
+                    rec["scale"] = sca[j]
+                    rec["world_from_object"] = wfo[j]
+                    rec["neighbours"] = [] if nb_index is None else [
+                        {"index": n_index[n], "path": objs.paths[n_index[n]], "distance": n_dist[n], "gap": n_gap[n]}
+                        for n in range(at[j], at[j + 1])
+                    ]  # fmt: skip
+                    rec["neighbours_cut"] = cut_l[j] if cut_l is not None else False
+                else:
+                    rec["translate"] = rec["rotate_xyz"] = rec["orientation"] = rec["scale"] = None
+                    rec["world_from_object"] = None
+                    rec["neighbours"] = None
+                    rec["neighbours_cut"] = None
+                if self.motion is not None:
+                    rec["motion"] = self.motion.object_dict(i)
+                yield rec
 
     def _blocks(self, rays) -> dict:
         grid = self.grid
