@@ -666,10 +666,12 @@ def scatter_by_kind(
 def caustic_ratios(ctx: FrameContext, depth: int, tile: Tile, samples: PassSamples, si: Interaction,
                    directions: np.ndarray, mat: np.ndarray, scattered: Scattered, table=None) -> None:
     """Carry the caustic light paths' MIS ratio (``caustics.CausticPaths``): started at a first diffuse/glossy
-    vertex, carried through glass, 0 once anything else comes. ``table``: the BSDF table ``mat`` indexes (the
-    per-hit one of textured frames; default the frame's materials)."""
+    vertex, carried through glass, 0 once anything else comes.
+
+    ``mat`` indexes ``table`` (the per-hit table of textured materials) when given, else ``ctx.materials``.
+    """
     paths = scattered.paths
-    glass = np.take((table if table is not None else ctx.materials).kind, mat) == KIND_GLASS
+    glass = np.take((ctx.materials if table is None else table).kind, mat) == KIND_GLASS
     if depth == 0:
         opaque = np.flatnonzero(~glass & scattered.alive)
         ratio = np.zeros(len(paths))
