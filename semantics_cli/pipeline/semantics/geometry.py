@@ -264,7 +264,7 @@ def neighbour_search(positions: np.ndarray, present: np.ndarray, cutoff: float,
 
     Uniform grids hashed to int64 keys: a query's candidates are the objects of its cell and the 26 around it,
     whose distances are measured in batches of :data:`CANDIDATE_BUDGET` pairs. With a ``limit`` the first grid's
-    cells are sized from the objects' density (about ``limit`` objects within one cell width of each), and an
+    cells are sized from the objects' density (about ``limit + 1`` objects within one cell width of each), and an
     object is answered as soon as ``limit + 1`` candidates lie within one cell width (nothing nearer can be
     outside its 27 cells), else asked again in a grid of cells twice as wide, up to ``cutoff`` wide, where all
     within the cutoff are candidates. So the time grows with the objects times ``limit``, not with the pairs
@@ -302,12 +302,13 @@ def neighbour_search(positions: np.ndarray, present: np.ndarray, cutoff: float,
     span = float(ext.max())
     finest = max(span / float(1 << 40), np.finfo(np.float64).tiny)
     cell = max(float(cutoff), finest)
-    if limit is not None and cell > finest:  # the density's cell: about limit + 1 objects within one cell width
+    if limit is not None and cell > finest:  # the density's cell: about 1.25 (limit + 1) objects within one width
         wide = ext > 1e-9 * span
         dims = int(np.count_nonzero(wide))
         volume = float(np.prod(ext[wide])) if dims else 0.0
         if dims and volume > 0:
-            guess = (volume * (limit + 1) / idx.size) ** (1.0 / dims)
+            ball = (2.0, np.pi, 4.0 * np.pi / 3.0)[dims - 1]  # the unit ball's volume in the spread dimensions
+            guess = (volume * 1.25 * (limit + 1) / (idx.size * ball)) ** (1.0 / dims)
             cell = min(cell, max(guess, finest))
     query = np.arange(idx.size)
     while query.size:  # grids of wider cells for the queries not yet answered
