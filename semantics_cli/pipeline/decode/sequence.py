@@ -120,10 +120,11 @@ def default_index_path(output: str) -> Path:
     return p.parent / f"{stem}.index.jsonl"
 
 
-def write_semantics(path: Path, text: str | list[str]) -> None:
+def write_semantics(path: Path, text) -> None:
     """Write a frame's semantics JSON atomically; gzip-compressed when ``path`` ends in ``.json.gz``.
 
-    ``text``: the JSON, or the pieces whose concatenation it is (written one after the other).
+    ``text``: the JSON, or an iterable of the pieces whose concatenation it is (written as they come; gzip
+    joins them first). An exception while the pieces are made leaves no file.
     The gzip stream is deterministic (no file name, mtime 0), so identical
     semantics give identical files in either form.
     """
@@ -291,15 +292,32 @@ class _Sequence:
             return outcome
         ver = doc_sem.verification
         t3 = _time.perf_counter()
+        made = [0.0, None]  # seconds spent making the pieces, the error that stopped them
+
+        def pieces():  # the JSON made piece by piece while it is written (a million objects' text never at once)
+            it = doc_sem.iter_json(self.block_text)
+            while True:
+                t = _time.perf_counter()
+                try:
+                    piece = next(it)
+                except StopIteration:
+                    return
+                except DecodeError as exc:  # e.g. a non-finite number: the frame fails, nothing is written
+                    made[1] = exc
+                    raise
+                finally:
+                    made[0] += _time.perf_counter() - t
+                yield piece
+
         try:
-            text = doc_sem.to_json_parts(self.block_text)
-        except DecodeError as exc:  # e.g. too many neighbours for the cutoff
-            outcome.error = str(exc)
+            write_semantics(out_path, pieces())
+        except DecodeError:
+            if made[1] is None:
+                raise
+            outcome.error = str(made[1])
             return outcome
-        seconds["semantics"] = seconds.get("semantics", 0.0) + _time.perf_counter() - t3
-        t4 = _time.perf_counter()
-        write_semantics(out_path, text)
-        seconds["write"] = _time.perf_counter() - t4
+        seconds["semantics"] = seconds.get("semantics", 0.0) + made[0]
+        seconds["write"] = _time.perf_counter() - t3 - made[0]
         outcome.output = out_path
         outcome.status = ver.status
         outcome.failures = list(ver.failures)

@@ -376,12 +376,16 @@ class FrameSemantics:
         return doc
 
     def to_json(self, cache: BlockText | None = None) -> str:
-        """The document's JSON text (see :meth:`to_json_parts`)."""
-        return "".join(self.to_json_parts(cache))
+        """The document's JSON text (see :meth:`iter_json`)."""
+        return "".join(self.iter_json(cache))
 
     def to_json_parts(self, cache: BlockText | None = None) -> list[str]:
-        """``dumps(self.to_dict())`` as the pieces whose concatenation it is (written one after the other: a
-        million objects' text is not copied into one string), with the block table's fields that stay the same from frame to frame
+        """The pieces of :meth:`iter_json` as a list."""
+        return list(self.iter_json(cache))
+
+    def iter_json(self, cache: BlockText | None = None):
+        """``dumps(self.to_dict())`` as the pieces whose concatenation it is, made as they are asked for (a writer
+        that writes each as it comes never holds a million objects' text at once), with the block table's fields that stay the same from frame to frame
         (everything but ``pairs_start``) taken as text from ``cache`` when its grid and camera rays are
         this frame's (and put there otherwise)."""
         rays = block_centre_rays(self.grid, self.camera) if self.camera is not None else None
@@ -394,24 +398,25 @@ class FrameSemantics:
         if text.count(here) != 1 or text.count(there) != 1:  # cannot happen (no string holds NUL): the plain way
             doc["blocks"] = self._blocks(rays)
             doc["objects"] = self._objects(tf)
-            return [dumps(doc)]
+            yield dumps(doc)
+            return
         # the objects' text in chunks of records (a million objects' records never held at once), the keys in
         # dumps' sorted order ("blocks" before "objects")
         head, _, rest = text.partition(here)
         middle, _, tail = rest.partition(there)
-        parts = [head, '"blocks":', self._blocks_text(rays, cache if cache is not None else BlockText()), middle,
-                 '"objects":[']
+        yield from (head, '"blocks":', self._blocks_text(rays, cache if cache is not None else BlockText()), middle,
+                    '"objects":[')
         chunk: list[dict] = []
         sep = ""
         for rec in self._object_records(tf):  # records, serialised OBJECT_CHUNK at a time
             chunk.append(rec)
             if len(chunk) == OBJECT_CHUNK:
-                parts.append(sep + _records_text(chunk))
+                yield sep + _records_text(chunk)
                 chunk, sep = [], ","
         if chunk:
-            parts.append(sep + _records_text(chunk))
-        parts += ["]", tail]
-        return parts
+            yield sep + _records_text(chunk)
+        yield "]"
+        yield tail
 
     def _blocks_text(self, rays, cache: BlockText) -> str:
         """The JSON text of :meth:`_blocks` (its keys in sorted order, as :func:`dumps` writes them)."""
