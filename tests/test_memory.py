@@ -5,6 +5,7 @@ Peaks are measured for real: each command runs in a child process of its own and
 from the stage's counts, as the command computes it before it starts.
 """
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -53,15 +54,18 @@ _LAUNCHER = (
 )
 
 
-def peak_of(*args: str, runs: int = 1) -> int:
+def peak_of(*args: str, runs: int = 1, instancing: str | None = None) -> int:
     """Run ``scenesem ARGS`` in a child process; its peak resident set in bytes (ru_maxrss of that child).
 
-    ``runs`` > 1: the smallest of that many runs.
+    ``runs`` > 1: the smallest of that many runs; ``instancing``: the child's ``SCENESEM_INSTANCING``.
     """
+    env = dict(os.environ)
+    if instancing is not None:
+        env["SCENESEM_INSTANCING"] = instancing
     peaks = []
     for _ in range(runs):  # a few runs of one command
         res = subprocess.run([sys.executable, "-c", _LAUNCHER, sys.executable, "-m", "semantics_cli", *args],
-                             capture_output=True, text=True, check=True)
+                             capture_output=True, text=True, check=True, env=env)
         code, maxrss = res.stdout.split()
         assert int(code) == 0, res.stderr
         peaks.append(int(maxrss) * 1024)
@@ -82,6 +86,10 @@ def test_sizes_parse_in_binary_units():
 def test_geometry_term_counts_every_copy_and_grows_with_it():
     one = mm.GeometryCounts.of([960, 12], [561, 24], [1920, 24], [10, 1], objects=11)
     assert mm.frame_geometry(one) == (960 * 10 + 12, 561 * 10 + 24, 1920 * 10 + 24)
+    # instanced: the prototype once, its copies in the instances term
+    inst = mm.GeometryCounts.of([960, 12], [561, 24], [1920, 24], [10, 1], objects=11, instanced=[True, False])
+    assert mm.frame_geometry(inst) == (960 + 12, 561 + 24, 1920 + 24) and inst.instanced_copies == 10
+    assert mm.estimate_encode(inst, 640, 360, "exact").processes[0].terms["instances"] == 10 * mm.PER_INSTANCE["encode"]
     ten = mm.GeometryCounts.of([960, 12], [561, 24], [1920, 24], [100, 1], objects=101)
     for est in (mm.estimate_encode, mm.estimate_decode):
         a, b = est(one, 640, 360) if est is mm.estimate_decode else est(one, 640, 360, "exact"), None
@@ -126,31 +134,37 @@ def warm_kernels(tmp_path_factory):
     peak_of("decode", str(d / "e.usda"), str(d / "r.####.exr"), "-o", str(d / "s.####.json"))
 
 
-@pytest.mark.parametrize("n", [60, 1200])
-def test_estimates_are_within_30_percent_of_the_measured_peak(tmp_path, n, warm_kernels):
+@pytest.mark.parametrize("n, instancing", [(60, None), (1200, "never"), (20_000, None)])
+def test_estimates_are_within_30_percent_of_the_measured_peak(tmp_path, n, instancing, warm_kernels):
+    """A small scene, a large flattened one (1.15 M triangles) and 20,000 instanced copies (the prototype once,
+    a transform per copy: 19 M triangles flattened, which the estimate must not count)."""
     src = balls(tmp_path / "b.usda", n)
     res = (320, 180)
-    counts = StageScene.open(src).geometry_counts(1.0)
+    counts = StageScene.open(src, instancing=instancing).geometry_counts(1.0)
+    assert counts.instanced_copies == (n if n == 20_000 else 0)
     enc = tmp_path / "enc.usda"
     runs = 2 if n < 1000 else 1  # the small scene's commands take a second or two
-    measured = {"encode": peak_of("encode", str(src), "-o", str(enc), "--resolution", "320x180", runs=runs)}
+    measured = {"encode": peak_of("encode", str(src), "-o", str(enc), "--resolution", "320x180", runs=runs,
+                                  instancing=instancing)}
     estimated = {"encode": mm.estimate_encode(counts, *res, "exact").total}
     measured["render"] = peak_of("render", str(enc), "-o", str(tmp_path / "r.####.exr"), "--aovs", "mask,id",
-                                 "--spp", "1", "--workers", "1", runs=runs)
+                                 "--spp", "1", "--workers", "1", runs=runs, instancing=instancing)
     estimated["render"] = mm.estimate_render(counts, *res, ("mask", "id")).total
-    if n < 1000:  # the large scene's decode is the slow one; the small scene checks it
+    if n != 1200:  # the large flattened scene's decode is the slow one; the others check it
         measured["decode"] = peak_of("decode", str(enc), str(tmp_path / "r.####.exr"), "-o",
-                                     str(tmp_path / "s.####.json"), "--cutoff", "0.1", runs=runs)
+                                     str(tmp_path / "s.####.json"), "--cutoff", "0.1", runs=runs,
+                                     instancing=instancing)
         estimated["decode"] = mm.estimate_decode(counts, *res).total
     for kind, got in measured.items():
         assert abs(estimated[kind] - got) <= 0.3 * got, (kind, estimated[kind] / 2**20, got / 2**20)
-    if n >= 1000:  # the large scene is large: geometry and BVH, not the interpreter, make most of it
+    if n == 1200:  # the large flattened scene: geometry and BVH, not the interpreter, make most of it
         assert measured["render"] > 2.5 * (300 << 20)
 
 
 # ------------------------------------------------------------------ refusals
-def test_over_the_limit_every_command_refuses_in_one_line_before_working(tmp_path):
+def test_over_the_limit_every_command_refuses_in_one_line_before_working(tmp_path, monkeypatch):
     src = balls(tmp_path / "b.usda", 20000)  # 19.2 M triangles once flattened
+    monkeypatch.setenv("SCENESEM_INSTANCING", "never")  # flattened (instanced, its copies fit in 512 MiB)
     runner = CliRunner()
     res = runner.invoke(cli, ["encode", str(src), "-o", str(tmp_path / "e.usda"), "--max-memory", "512M"])
     assert res.exit_code == 1 and "Traceback" not in res.output
@@ -223,9 +237,13 @@ def test_a_frame_that_cannot_fit_in_memory_is_refused_before_it_is_flattened(tmp
     pi.CreatePositionsAttr(Vt.Vec3fArray.FromNumpy(np.c_[np.arange(n), np.zeros((n, 2))].astype(np.float32)))
     pi.CreateProtoIndicesAttr(Vt.IntArray.FromNumpy(np.zeros(n, np.int32)))
     stage.GetRootLayer().Save()
-    scene = StageScene.open(tmp_path / "huge.usda")
+    scene = StageScene.open(tmp_path / "huge.usda", instancing="never")
     with pytest.raises(SceneError, match="does not fit in the .* of memory available"):
         scene.frame(0.0)
+    # instanced (the default for so many triangles), the grid is held once and the frame is read
+    frame = StageScene.open(tmp_path / "huge.usda").frame(0.0)
+    assert frame.triangles.shape[0] == 0 and frame.instances[0].num_copies == n
+    assert frame.num_instanced_triangles == n * 2 * (m - 1) ** 2
 
 
 def test_the_texture_term_is_the_cache_it_will_fill_at_most_its_budget(tmp_path, monkeypatch):

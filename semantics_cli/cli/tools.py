@@ -92,7 +92,7 @@ def _parse_peer_frames(ctx, param, value):
 @click.option("--out", "out_dir", default="bench-out", show_default=True, type=click.Path(file_okay=False), help="Report folder.")
 @click.option("--section", "sections", multiple=True,
               type=click.Choice(["encode", "coverage", "bits", "render", "denoise", "dome", "stages", "variance", "storage",
-                                 "decode", "scaling", "export", "motion", "textures", "subdivision", "peers",
+                                 "decode", "scaling", "scale", "export", "motion", "textures", "subdivision", "peers",
                                  "subdivision-peer"]),
               help="Run only these sections (repeatable; default: all but peers and subdivision-peer).")
 @click.option("--peers", is_flag=True,
@@ -128,6 +128,7 @@ def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, re
       scenesem bench data/table.usda --section coverage --section bits
       scenesem bench --quick --out bench-quick
       scenesem bench --section motion --out bench-motion
+      scenesem bench --section scale --out bench-scale
       scenesem bench --section textures --out bench-textures
       scenesem bench --section peers --peers --beauty-resolution 320x180 --reference-spp 512 --peer-budgets 2,6
       scenesem bench --section peers --peers --reference-cache bench-out/peer-references

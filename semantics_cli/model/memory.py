@@ -14,9 +14,12 @@ command's options. Each estimate is the sum of named terms (:class:`MemoryEstima
     (transforms, bounds, codes, exact block lists) and what is written per object.
 ``geometry``
     The frame's world-space triangles after instancing and refinement
-    (:func:`frame_geometry`: today every copy of an instanced source is flattened),
-    as the FrameScene and the reader's cache of static objects hold them, at the peak
-    of building them.
+    (:func:`frame_geometry`: a flattened source's every copy, an instanced source's
+    prototype once), as the FrameScene and the reader's cache of static objects hold
+    them, at the peak of building them.
+``instances``
+    Per instanced copy (``FrameScene.instances``): its transforms as the reader, the
+    instance table, Embree's instance array and the coverage's bounds hold them.
 ``bvh``
     The accelerator: Embree's triangle soup, the per-triangle shading table and
     Embree's robust BVH, for the processes that trace rays.
@@ -76,10 +79,16 @@ BVH_PER_TRIANGLE = 300
 SOUP_PER_TRIANGLE = 160
 #: Per-triangle working memory of each process kind (measured remainder).
 WORK_PER_TRIANGLE = {"encode": 316, "encode-visible": 74, "render": 155, "decode": 336, "worker": 130}
+#: Per instanced copy, per process kind: the reader's placement (float64 transform, bounds), the surface
+#: table's instance rows, Embree's instance array (render, decode), the coverage's projected bounds and split
+#: tree (encode), the unoccluded counts (decode), on top of :data:`PER_OBJECT`. Measured (``ru_maxrss``) on
+#: PointInstancers of 2,000 .. 300,000 balls at 320x180 (the slope between them); decode's per-object record
+#: (11 kB, re-measured once ``shares_code_with`` stopped growing with the square of a code's group) covers a copy.
+PER_INSTANCE = {"encode": 450, "render": 850, "decode": 0, "worker": 850}
 #: A render that hands frames to pool workers pickles the frame for them, per triangle.
 POOL_SEND_PER_TRIANGLE = 270
 #: Per object (decode: the semantics document, its Python objects and JSON text, dominate).
-PER_OBJECT = {"encode": 1200, "render": 600, "decode": 22000, "worker": 300}
+PER_OBJECT = {"encode": 1200, "render": 600, "decode": 11000, "worker": 300}
 #: Per pixel: encode ``visible`` (block image, rays), the mask/id pass and its EXR part, the beauty film
 #: and its parts (on top of the mask pass), decode (parts read back, runs, attribution).
 PER_PIXEL = {"encode": 0, "encode-visible": 42, "render": 66, "beauty": 161, "decode": 75, "worker": 24}
@@ -103,6 +112,9 @@ class GeometryCounts:
         Entries of the object table.
     texture_bytes : int
         Decoded texels of the textures the materials sample.
+    instanced : (g,) bool
+        The group's copies stay instanced (``FrameScene.instances``: the source's triangles once, a
+        transform per copy); False: flattened into the soup.
     """
 
     triangles: np.ndarray
@@ -111,24 +123,42 @@ class GeometryCounts:
     copies: np.ndarray
     objects: int
     texture_bytes: int = 0
+    instanced: np.ndarray | None = None
 
     @classmethod
-    def of(cls, triangles, vertices, edges, copies, objects: int, texture_bytes: int = 0) -> GeometryCounts:
+    def of(cls, triangles, vertices, edges, copies, objects: int, texture_bytes: int = 0,
+           instanced=None) -> GeometryCounts:
         def arr(a):
             return np.asarray(a, dtype=np.int64).reshape(-1)
 
-        return cls(arr(triangles), arr(vertices), arr(edges), arr(copies), int(objects), int(texture_bytes))
+        tris = arr(triangles)
+        inst = (np.zeros(tris.shape[0], dtype=bool) if instanced is None
+                else np.asarray(instanced, dtype=bool).reshape(-1))
+        return cls(tris, arr(vertices), arr(edges), arr(copies), int(objects), int(texture_bytes), inst)
+
+    @property
+    def instanced_copies(self) -> int:
+        """Copies drawn as instances (not flattened)."""
+        if self.instanced is None:
+            return 0
+        return int(self.copies[self.instanced].sum())
 
 
 def frame_geometry(counts: GeometryCounts) -> tuple[int, int, int]:
-    """(triangles, vertices, edges) a frame holds: every copy flattened into one soup.
+    """(triangles, vertices, edges) a frame holds: a flattened group's every copy in the soup, an instanced
+    group's source once (its copies are counted by :func:`instance_bytes`).
 
-    The one place that says how instancing is stored. When the accelerator keeps
-    prototypes and instance transforms instead, count each source once here and add
-    the instance transforms (64 bytes per copy).
+    The one place that says how instancing is stored.
     """
     c = counts.copies
+    if counts.instanced is not None:
+        c = np.where(counts.instanced, np.minimum(c, 1), c)
     return int((counts.triangles * c).sum()), int((counts.vertices * c).sum()), int((counts.edges * c).sum())
+
+
+def instance_bytes(kind: str, counts: GeometryCounts) -> int:
+    """Bytes a process of ``kind`` holds for the instanced copies (:data:`PER_INSTANCE`)."""
+    return PER_INSTANCE[kind] * counts.instanced_copies
 
 
 def geometry_bytes(counts: GeometryCounts) -> int:
@@ -189,6 +219,7 @@ def _common(kind: str, counts: GeometryCounts) -> dict[str, int]:
         "objects": PER_OBJECT[kind] * counts.objects,
         "geometry": geometry_bytes(counts),
         "work": WORK_PER_TRIANGLE[kind] * t,
+        "instances": instance_bytes(kind, counts),
     }
 
 
@@ -225,6 +256,7 @@ def estimate_render(counts: GeometryCounts, width: int, height: int, aovs, worke
         if decode:  # a run task decodes the parts it has just rendered, with the same scene and accelerator
             main["work"] += WORK_PER_TRIANGLE["decode"] * t
             main["objects"] += PER_OBJECT["decode"] * counts.objects
+            main["instances"] += instance_bytes("decode", counts) - instance_bytes("render", counts)
             main["frame buffers"] += PER_PIXEL["decode"] * px
         return CommandEstimate([MemoryEstimate("run task" if decode else "render", main)])
     main["bvh"] = SOUP_PER_TRIANGLE * t
@@ -238,6 +270,7 @@ def estimate_render(counts: GeometryCounts, width: int, height: int, aovs, worke
         "geometry": GEOMETRY_PER_VERTEX // 2 * vv + GEOMETRY_PER_TRIANGLE * tv + GEOMETRY_PER_EDGE * ev,
         "bvh": BVH_PER_TRIANGLE * t,
         "work": WORK_PER_TRIANGLE["worker"] * t,
+        "instances": instance_bytes("worker", counts),
         "frame buffers": PER_PIXEL["worker"] * px,
         "textures": counts.texture_bytes,
     }

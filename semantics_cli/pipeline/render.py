@@ -193,8 +193,12 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
                 f"{meta.camera} at {meta.width}x{meta.height}: the mask AOV is left out"
             )
         else:
-            index = {p: i for i, p in enumerate(enc.objects)}
-            order = np.array([index.get(p, -1) for p in stage.objects], dtype=np.int64)
+            objects = stage.objects
+            if tuple(enc.objects) == objects:  # the encoding's object table is the stage's (one C comparison)
+                order = np.arange(len(objects), dtype=np.int64)
+            else:
+                index = {p: i for i, p in enumerate(enc.objects)}
+                order = np.array([index.get(p, -1) for p in objects], dtype=np.int64)
             code_rows = np.zeros((len(enc.frames), len(stage.objects), 3), dtype=np.uint64)
             known = order >= 0
             code_rows[:, known] = enc.codes[:, order[known]]
@@ -279,7 +283,8 @@ class RenderSession:
         if not (np.isfinite(cfg.motion_step) and cfg.motion_step > 0):
             raise RenderError(f"the motion step must be a positive number of time codes, got {cfg.motion_step}")
         self.cfg = cfg
-        self.stage = StageScene.open(cfg.scene)
+        # the motion AOV carries each hit on its triangle of the frame's soup: its frames are read flattened
+        self.stage = StageScene.open(cfg.scene, instancing="never" if "motion" in cfg.aovs else None)
         self.plan, self.notes = plan_render(self.stage, cfg)
         self.stage.set_subdivision(self.plan.subdivision)
         self._subdivision_seconds = 0.0  # refinement time of the frames read for the frame being rendered
@@ -295,7 +300,7 @@ class RenderSession:
         self.accel = make_accelerator()
         # a camera that does not move keeps its pixel-centre rays' static hits from the first frame on
         self.accel.expect_still_rays = still_camera(self.stage, self.plan)
-        self.pool = RenderPool(cfg.workers) if cfg.workers > 1 else None  # workers start on the first frame
+        self.pool = RenderPool(cfg.workers, pool_kind(cfg, self.accel)) if cfg.workers > 1 else None  # started lazily
         from semantics_cli.io.exr import ChunkReuse
 
         # the last frame's compressed EXR chunks: a chunk whose pixels did not change is not compressed again
@@ -375,6 +380,7 @@ class RenderSession:
         # traced relative to the static geometry when it lies far from the origin (float32 Embree)
         frame, camera = prep.traced, prep.traced_camera
         self.accel.update(frame)
+        self.add_warnings(self.accel.notes)  # how it traces, when it must say (the embreex fallback without numba)
         try:
             # the mask words are gathered per object by build_parts, not by the film
             result = render_frame(frame, camera, rcfg, accel=self.accel, pool=self.pool if rcfg.aovs else None)
@@ -464,6 +470,18 @@ class RenderSession:
 #: The render's pixel-centre passes (``render.config.AOV_NAMES``) and the RenderResult fields they fill.
 CENTRE_PASSES_OF_RENDER = frozenset({"object_id", "depth", "normal", "hits"})
 _RESULT_CENTRE = ("object_id", "depth", "normal", "prim", "bary")
+
+
+def pool_kind(cfg: RenderJobConfig, accel) -> str:
+    """How a render's workers run: threads sharing the session's accelerator when only pixel-centre passes are
+    traced through the own Embree binding (its ray loops release the GIL: no process starts, no frame sent to
+    each worker, no Embree scene built per worker), else processes (the beauty's numpy shading holds the GIL).
+
+    Measured on the bundled scene at 1920x1080, ``--aovs mask,id``, 6 frames, 2 workers on a shared 2-core EPYC
+    (load 5.7): processes 0.43-0.68 frames/s (their start included), threads 1.47-1.57, one worker 1.55.
+    """
+    centre_only = "beauty" not in cfg.aovs and not cfg.denoise
+    return "thread" if centre_only and getattr(accel, "binding", "") == "embree4" else "process"
 
 
 def still_camera(stage, plan: RenderPlan) -> bool:

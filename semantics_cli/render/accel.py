@@ -1,6 +1,6 @@
-"""Choosing an accelerator backend.
+"""Choosing an accelerator backend: the own Embree binding, embreex's reference, or numpy's brute force.
 
-Both backends expose one class, ``Accelerator``, with the same methods
+Every backend exposes one class, ``Accelerator``, with the same methods
 (``update(frame)``, ``intersect(origins, directions, tmax) -> HitBatch``,
 ``occluded(origins, directions, tmax) -> bool``, vectors as ``(3, n)``
 structure-of-arrays; ``robust=False`` lets Embree use its fast traversal, the
@@ -36,7 +36,9 @@ else:
 #: True when embreex imported.
 has_embree: bool = accel_embree is not None
 
-BACKENDS = ("embree", "numpy")
+#: ``embree``: the own Embree 4 binding (``render/embree/``, instances and curves) when numba imports, else the
+#: embreex reference; ``embreex``: the reference (triangles only, instanced copies flattened); ``numpy``: brute force.
+BACKENDS = ("embree", "embreex", "numpy")
 
 
 class AcceleratorLike(Protocol):
@@ -67,24 +69,42 @@ def make_accelerator(frame: FrameScene | None = None, backend: str = "embree") -
     Parameters
     ----------
     frame : FrameScene, optional
-    backend : {"embree", "numpy"}
-        ``numpy`` is the slow float64 reference.
+    backend : {"embree", "embreex", "numpy"}
+        ``embree``: the own binding (or, without numba or with ``SCENESEM_EMBREE=embreex``, the embreex
+        reference, which then says why in its ``notes``); ``numpy`` is the slow float64 reference.
 
     Raises
     ------
     RenderError
         Unknown backend, or Embree requested but ``embreex`` is missing.
     """
-    if backend == "embree":
+    notes: list[str] = []
+    if backend in ("embree", "embreex"):
         if accel_embree is None:
             raise RenderError(f"the embree backend needs embreex, which failed to import: {_EMBREE_ERROR}")
         cls = accel_embree.Accelerator
+        if backend == "embree":
+            from semantics_cli.render import embree
+
+            wanted = embree.choice()
+            problem = None if wanted == "embreex" else embree.binding_problem()
+            if wanted == "binding" and problem is not None:
+                raise RenderError(f"{embree.ENV}=binding but the Embree binding cannot be used: {problem}")
+            if wanted != "embreex" and problem is None:
+                from semantics_cli.render.embree.accelerator import Accelerator
+
+                cls = Accelerator
+            elif problem is not None:
+                notes.append(embree.FALLBACK_NOTE if problem == "numba is not installed" else
+                             f"the Embree binding cannot be used ({problem}): traced through embreex, "
+                             "instanced copies flattened")
     elif backend == "numpy":
         cls = accel_numpy.Accelerator
     else:
         raise RenderError(f"unknown accelerator backend {backend!r}; expected one of {', '.join(BACKENDS)}")
     # cut-outs and coverage (opacity) apply to every query, whichever backend traces (render/cutout.py)
     accel = CutoutAccelerator(cls(), cls)
+    accel.notes.extend(notes)
     if frame is not None:
         accel.update(frame)
     return accel

@@ -70,6 +70,7 @@ from semantics_cli.render.sampling import (
     uniform_cone,
 )
 from semantics_cli.render.surface import Interaction, interact
+from semantics_cli.render.surface import to_world as copies_to_world
 
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
 _SHORTEN = 1.0 - 2.0**-12
@@ -472,8 +473,10 @@ class CausticPaths:
 
 def _interactions(ctx, hits, keep: np.ndarray, d: np.ndarray):
     """The surface interactions, material rows and directions of the light paths' rays ``keep`` that hit, and the
-    hits' (prim, u, v) (``path.compact_and_interact``'s compiled pass when the kernels are on, bit-identical)."""
-    if kernels.ACTIVE and ctx.surface_rows is not None:
+    hits' (prim, u, v) (``path.compact_and_interact``'s compiled pass when the kernels are on, bit-identical;
+    frames with instanced copies take the numpy pass, whose hits on copies are made world-space)."""
+    instanced = hits.inst is not None and ctx.table.instances is not None
+    if kernels.ACTIVE and ctx.surface_rows is not None and not instanced:
         p, ng, ns, front, offset, obj, mat, dirs = kernels.interact_at(
             keep, True, ctx.surface_rows, ctx.table.n0 is not None, ctx.table.tri_object, ctx.tri_material,
             hits.prim, hits.u, hits.v, d)
@@ -482,5 +485,6 @@ def _interactions(ctx, hits, keep: np.ndarray, d: np.ndarray):
         return Interaction(p, ng, ns, front, offset, obj), mat, dirs, uv
     h = hits.take(keep)
     d = d[:, keep]
-    si = interact(ctx.table, h.prim, h.u, h.v, h.ng, h.object, d)
+    si = copies_to_world(ctx.table, interact(ctx.table, h.prim, h.u, h.v, h.ng, h.object, d), h.inst, h.prim, h.u,
+                         h.v, d)  # hits on instanced copies made world-space
     return si, np.take(ctx.tri_material, h.prim), d, (h.prim, h.u, h.v)

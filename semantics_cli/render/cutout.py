@@ -77,6 +77,10 @@ class Presence:
         else:
             rows = np.zeros(0, dtype=np.int64)
         rows = np.where((rows >= 0) & (rows < len(materials)), rows, len(materials))
+        # the rows of instanced prototypes (after the soup's, see surface.py): always there (readers instance
+        # only copies of one constant material without cut-outs)
+        extra = max(int(table.num_triangles) - t, 0) if table is not None else 0
+        rows = np.concatenate([rows, np.full(extra, len(materials), dtype=np.int64)])
         self.tri_rows = np.append(rows, len(materials)).astype(np.int64)
         self.tri_mode = mode[self.tri_rows]
         self.active = bool(self.tri_mode[:t].any())
@@ -285,6 +289,7 @@ class CutoutAccelerator:
         t = np.array(hits.t, dtype=np.float32)
         u = np.array(hits.u, dtype=np.float32)
         v = np.array(hits.v, dtype=np.float32)
+        inst = None if hits.inst is None else np.array(hits.inst, dtype=np.int64)  # instanced copies (never cut-outs)
         active = np.flatnonzero((prim >= 0) & (presence.tri_mode[np.maximum(prim, 0)] > 0))
         if active.size == 0:
             return hits
@@ -315,12 +320,19 @@ class CutoutAccelerator:
             if index is not None:
                 more = _remap(more, index, table)
             got = more.prim >= 0
+            if inst is not None:
+                inst[go] = np.where(got, more.inst if more.inst is not None else -1, -1)
             prim[go] = np.where(got, more.prim, -1)
             t[go] = np.where(got, t[go] + more.t, np.float32(np.inf))
             u[go] = np.where(got, more.u, 0.0)
             v[go] = np.where(got, more.v, 0.0)
             active = go[got & (presence.tri_mode[np.maximum(more.prim, 0)] > 0)]
-        return HitBatch(t, prim, np.take(table.tri_object, prim), u, v, np.take(table.ng, prim, axis=1))
+        obj, ng = np.take(table.tri_object, prim), np.take(table.ng, prim, axis=1)
+        if inst is not None:
+            from semantics_cli.render.embree.engine import instance_hits
+
+            obj, ng = instance_hits(table, prim, inst, obj, ng)
+        return HitBatch(t, prim, obj, u, v, ng, inst)
 
 
 def _remap(hits: HitBatch, index: np.ndarray, table) -> HitBatch:

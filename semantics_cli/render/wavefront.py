@@ -62,6 +62,7 @@ class FrameContext:
             tri_rows = self.materials.resolve(np.asarray(frame.tri_material, dtype=np.int64))
         else:
             tri_rows = self.object_material[tri_object] if k else np.zeros(0, dtype=np.int64)
+        tri_rows = _with_prototype_rows(tri_rows, self.table, self.object_material)
         self.tri_material = np.append(tri_rows, self.materials.default_index).astype(np.int64)
         self.lights = LightTable.build(frame.lights, self.table.centre, self.table.radius, config.dome_sampling)
         self.hittable = self.lights.hittable
@@ -129,6 +130,18 @@ def camera_cone(camera: Camera) -> tuple[float, float]:
     if camera.is_orthographic:
         return float(camera.vertical_aperture * APERTURE_UNIT / camera.height), 0.0
     return 0.0, float(camera.vertical_aperture / camera.focal_length / camera.height)
+
+
+def _with_prototype_rows(tri_rows: np.ndarray, table: SurfaceTable, object_material: np.ndarray) -> np.ndarray:
+    """Material rows of the surface table's rows: the soup's, then each instanced prototype's triangles with its
+    copies' material (one per prototype: readers instance only copies bound to one constant material)."""
+    it = table.instances
+    if it is None or not it.prototypes.meshes:
+        return tri_rows
+    protos = it.prototypes
+    extra = [np.full(m.triangles.shape[0], object_material[protos.copies(p)[0]], dtype=np.int64)
+             for p, m in enumerate(protos.meshes)]  # loop over prototypes
+    return np.concatenate([np.asarray(tri_rows, dtype=np.int64), *extra])
 
 
 @dataclass

@@ -292,7 +292,9 @@ def read_materials(
         notes.append(f"{several(unrendered)}: inputs:occlusion and inputs:displacement are not rendered")
     if glass:
         notes.append(glass_warning(glass))
-    index = np.array([row_of.get(p, -1) if p else -1 for p in material_paths], dtype=np.int32)
+    row_of[""] = -1
+    # one C-level lookup per object (a million instances are a million objects)
+    index = np.fromiter(map(row_of.__getitem__, material_paths), dtype=np.int32, count=len(material_paths))
     return tuple(materials), index
 
 

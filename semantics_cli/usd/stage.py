@@ -76,7 +76,28 @@ from semantics_cli.usd.points import points_note
 from semantics_cli.usd.subdivision import Cage, SubdivisionReader, is_subdivision, refined_primvars
 from semantics_cli.usd.traversal import WORLD_PREDICATE, Group, ObjectTable, Source
 
-__all__ = ["StageScene"]
+__all__ = ["INSTANCE_MIN_TRIANGLES", "INSTANCING_MODES", "StageScene"]
+
+#: A prototype whose copies hold at least this many triangles in all is kept instanced (``FrameScene.instances``:
+#: its local triangles once, a transform per copy) instead of flattened into the soup; flattened, a triangle
+#: costs 550-730 bytes across reader, coverage and Embree, so this is about 0.6 GB.
+INSTANCE_MIN_TRIANGLES = 1 << 20
+#: ``auto``: instance prototypes past :data:`INSTANCE_MIN_TRIANGLES`; ``always``: every prototype with two or more
+#: copies; ``never``: flatten everything (the soup of every copy, as before instancing existed).
+INSTANCING_MODES = ("auto", "always", "never")
+#: Environment variable choosing the mode when :meth:`StageScene.open` is not told (commands inherit it).
+INSTANCING_ENV = "SCENESEM_INSTANCING"
+
+
+def instancing_mode(mode: str | None = None) -> str:
+    """The instancing mode: ``mode``, else ``$SCENESEM_INSTANCING``, else ``auto``."""
+    import os
+
+    chosen = (mode or os.environ.get(INSTANCING_ENV, "") or "auto").strip().lower()
+    if chosen not in INSTANCING_MODES:
+        raise SceneError(f"instancing mode {chosen!r} (from {INSTANCING_ENV} or the caller): expected one of "
+                         f"{', '.join(INSTANCING_MODES)}")
+    return chosen
 
 
 @dataclass
@@ -96,6 +117,7 @@ class _Block:
     curves: list = field(default_factory=list)  # CurveSets (world space) of the placed curves prims
     tri_binding: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))  # (t,) MaterialLibrary ids
     primvars: dict = field(default_factory=dict)  # name -> Primvar, corners aligned with triangles
+    instances: tuple[scene.InstancedMesh, ...] = ()  # copies kept out of the soup (see INSTANCE_MIN_TRIANGLES)
 
     @classmethod
     def empty(cls, k: int) -> _Block:
@@ -129,6 +151,8 @@ class _Soup:
         self.curves = list(start.curves)
         self.offset = start.vertices.shape[0]
         self.tri_offset = start.triangles.shape[0]
+        self.edge_offset = int(np.count_nonzero(start.edge_mask))
+        self.instances = list(start.instances)
         self.library = library
         # name -> [(first triangle, values, corner rows)], the start block's primvars first
         self.primvars: dict[str, list] = {name: [(0, pv.values, pv.corners)] for name, pv in start.primvars.items()}
@@ -136,6 +160,13 @@ class _Soup:
     def add(self, g: Group, placed: Placed) -> None:
         s = slice(g.first, g.first + g.count)
         self.mats[s], self.bounds[s], self.present[s] = placed.mats, placed.bounds, placed.present
+        self.warnings.extend(placed.warnings)
+        if placed.prototype is not None:  # instanced: the copies stay out of the soup, which keeps its order
+            local = placed.prototype
+            self.instances.append(scene.InstancedMesh(
+                local.points, local.triangles, local.normals, placed.copy_object, local.polygon_edges,
+                self.offset, self.tri_offset, self.edge_offset))
+            return
         nt = placed.triangles.shape[0]
         edge_mask = placed.edge_mask if placed.edge_mask is not None else np.ones((nt, 3), dtype=bool)
         curve_tris = np.full(nt, bool(placed.curves))
@@ -153,15 +184,16 @@ class _Soup:
             self.parts[name].append(part)
         for name, (values, corners) in placed.primvars.items():  # loop over the source's primvars
             self.primvars.setdefault(name, []).append((self.tri_offset, values, corners))
-        self.warnings.extend(placed.warnings)
         self.curves.extend(placed.curves)
         self.offset += placed.vertices.shape[0]
         self.tri_offset += nt
+        self.edge_offset += int(np.count_nonzero(edge_mask))
 
     def block(self) -> _Block:
         parts = {name: np.concatenate(arrays) for name, arrays in self.parts.items()}
         return _Block(self.mats, self.bounds, self.present, warnings=self.warnings, curves=self.curves,
-                      primvars=_join_primvars(self.primvars, self.tri_offset), **parts)
+                      primvars=_join_primvars(self.primvars, self.tri_offset), instances=tuple(self.instances),
+                      **parts)
 
 
 def _join_primvars(pieces: dict[str, list], triangles: int) -> dict[str, Primvar]:
@@ -213,14 +245,18 @@ class StageScene:
         ``static_objects`` / ``dynamic_objects`` (objects whose world triangles
         are cached / re-evaluated), ``prim_reads`` (times geometry was read
         from a USD prim), ``frames`` (frames built), ``sources`` (distinct prims
-        read), ``groups``.
+        read), ``groups``, ``instanced_objects`` (objects of the last frame drawn
+        as instanced copies, see :data:`INSTANCE_MIN_TRIANGLES`).
     tessellation : semantics_cli.model.mesh.Tessellation
     """
 
     def __init__(self, stage, tessellation: meshlib.Tessellation, warnings: list[str],
-                 subdivision: SubdivisionOptions | None = None):
+                 subdivision: SubdivisionOptions | None = None, instancing: str = "auto"):
         self._stage = stage
         self.tessellation = tessellation
+        #: see :data:`INSTANCING_MODES`
+        self.instancing = instancing_mode(instancing)
+        self._instanced: dict[str, bool] = {}  # source key -> whether its copies are instanced (decided once)
         self.warnings: list[str] = []
         self._seen: set[str] = set()
         self._add_warnings(warnings)
@@ -255,12 +291,21 @@ class StageScene:
             dynamic_objects=len(table.paths) - static,
             sources=len(table.sources),
             groups=len(table.groups),
+            instanced_objects=0,
         )
+        self._paths = tuple(table.paths)  # the object table as every frame and caller shares it
+        self._anchors = tuple(table.anchors)
+        self._copies: dict[str, int] = {}  # source key -> objects drawing it (over every group)
+        self._source_objects: dict[str, list[slice]] = {}  # source key -> the object ranges of its groups
+        for g in table.groups:  # loop over groups
+            self._source_objects.setdefault(g.source.key, []).append(slice(g.first, g.first + g.count))
+        for g in table.groups:  # loop over groups
+            self._copies[g.source.key] = self._copies.get(g.source.key, 0) + g.count
 
     # ------------------------------------------------------------ opening
     @classmethod
     def open(cls, path: str | Path, tessellation: meshlib.Tessellation | None = None,
-             subdivision: SubdivisionOptions | None = None) -> StageScene:
+             subdivision: SubdivisionOptions | None = None, instancing: str | None = None) -> StageScene:
         """Open a USD file (usd, usda, usdc, usdz).
 
         Parameters
@@ -272,6 +317,9 @@ class StageScene:
         subdivision : semantics_cli.model.subdiv.levels.SubdivisionOptions, optional
             How subdivision surfaces are refined (default: automatic levels; see
             :meth:`set_subdivision`).
+        instancing : {"auto", "always", "never"}, optional
+            Which copies of a prototype frames keep instanced (:data:`INSTANCING_MODES`; default
+            ``$SCENESEM_INSTANCING`` or ``auto``).
 
         Returns
         -------
@@ -298,7 +346,7 @@ class StageScene:
         if stage is None:
             detail = lines[0][5:] if lines else "not a USD file"
             raise SceneError(f"cannot open USD stage {p}: {detail}")
-        return cls(stage, tessellation, lines, subdivision)
+        return cls(stage, tessellation, lines, subdivision, instancing_mode(instancing))
 
     def _add_warnings(self, lines) -> None:
         for line in lines:
@@ -360,12 +408,12 @@ class StageScene:
     @property
     def objects(self) -> tuple[str, ...]:
         """Object paths, the same for every frame (index = object id)."""
-        return tuple(self._table.paths)
+        return self._paths
 
     @property
     def anchors(self) -> tuple[str, ...]:
         """Per object, the editable prim its encoding is authored on."""
-        return tuple(self._table.anchors)
+        return self._anchors
 
     @usd_errors
     def material_binding_paths(self) -> list[str]:
@@ -401,7 +449,36 @@ class StageScene:
             rigid = g.source.skin.evaluate(fr.tc, fr.xf).rigid  # a rigid binding moves the prim as a whole
             if rigid is not None:
                 mats = mats @ rigid
-        return place_copies(local, warning, mats, present, g.first, g.placement.paths, fr.time)
+        instanced = self._instances(g.source, local, fr)
+        return place_copies(local, warning, mats, present, g.first, g.placement.paths, fr.time, instanced)
+
+    def _instances(self, src: Source, local: Local | None, fr: Frame) -> bool:
+        """Whether ``src``'s copies stay instanced (decided at its first geometry, then kept for the session).
+
+        A subdivision surface is instanced as its refined limit mesh (one level per prim and frame, chosen
+        from all its copies, so every copy shares it). Curves (their world-space CurveSets go with the soup),
+        skinned prims (deformed per binding), prims with primvars (displayColor, texture coordinates:
+        per-triangle corners the soup carries) or GeomSubset materials, and prims whose copies are bound to
+        different materials or to one with connected inputs (textures read per triangle) or a cut-out or
+        coverage opacity (``render/cutout.py`` continues rays per soup triangle) are always flattened: a
+        prototype's triangles are shaded with one constant, opaque material.
+        """
+        if src.key in self._instanced:
+            return self._instanced[src.key]
+        if (local is None or self.instancing == "never" or local.curves is not None or src.skin is not None
+                or local.primvars or local.tri_subset is not None):
+            return False
+        copies = self._copies.get(src.key, 1)
+        decided = copies >= 2 and (self.instancing == "always"
+                                   or copies * local.triangles.shape[0] >= INSTANCE_MIN_TRIANGLES)
+        if decided:
+            bindings = np.unique(np.concatenate([self._library.object_binding[r]
+                                                 for r in self._source_objects[src.key]]))  # its groups
+            materials, rows, _ = self._library.read(fr.time)
+            row = int(rows[bindings[0]]) if bindings.size == 1 else -2
+            decided = bindings.size == 1 and (row < 0 or not (materials[row].connections or materials[row].presence))
+        self._instanced[src.key] = decided
+        return decided
 
     @usd_errors
     def geometry_counts(self, time: float | None = None) -> memmodel.GeometryCounts:
@@ -411,7 +488,8 @@ class StageScene:
         vertices and authored polygon edges as read once (the read is cached for static
         sources, so the frame reuses it), and the number of objects placing it (the
         table's entries: instances absent at that frame included, an upper bound).
-        No instance transform is evaluated and nothing is copied.
+        No instance transform is evaluated and nothing is copied. ``instanced`` says which groups
+        :meth:`frame` keeps instanced (the same decision, taken here if it was not yet).
         """
         fr = Frame(float(self.start_time if time is None else time))
         groups = self._table.groups
@@ -419,11 +497,13 @@ class StageScene:
         verts = np.zeros(len(groups), np.int64)
         edges = np.zeros(len(groups), np.int64)
         copies = np.zeros(len(groups), np.int64)
+        instanced = np.zeros(len(groups), bool)
         with trap() as caught:
             for i, g in enumerate(groups):  # loop over groups (sources x placements), not over copies
                 local, _ = self._local(g.source, fr)
                 copies[i] = g.placement.count
                 if local is not None:
+                    instanced[i] = self._instances(g.source, local, fr)  # the decision frame() takes
                     tris[i] = local.triangles.shape[0]
                     verts[i] = local.points.shape[0]
                     edges[i] = (int(np.count_nonzero(local.polygon_edges)) if local.polygon_edges is not None
@@ -433,7 +513,8 @@ class StageScene:
         keys = [key for m in materials for c in m.connections if isinstance(c.node, TextureNode)
                 for key in c.node.image.keys]  # loop over the materials' connected inputs
         texture_bytes = cache_footprint(keys) if keys else 0
-        return memmodel.GeometryCounts.of(tris, verts, edges, copies, len(self._table.paths), texture_bytes)
+        return memmodel.GeometryCounts.of(tris, verts, edges, copies, len(self._table.paths), texture_bytes,
+                                          instanced)
 
     def _check_fits(self, groups, fr: Frame) -> None:
         """Refuse, in one line, to flatten copies whose triangles cannot fit in the memory left.
@@ -446,7 +527,7 @@ class StageScene:
         for g in groups:  # loop over groups, not copies
             local = g.source.cached if g.source.cached is not None else fr.local.get(g.source.key)
             local = local[0] if local is not None else None
-            if local is None:
+            if local is None or self._instances(g.source, local, fr):  # instanced copies are not flattened
                 continue
             n = g.placement.count
             tris += n * local.triangles.shape[0]
@@ -539,15 +620,19 @@ class StageScene:
         self.stats["frames"] += 1
         tri_object = block.tri_object.astype(np.int32, copy=False)
         present = block.present
-        present &= np.bincount(tri_object, minlength=k)[:k] > 0
+        drawn = np.bincount(tri_object, minlength=k)[:k] > 0
+        for mesh in block.instances:  # loop over instanced prototypes
+            drawn[mesh.copy_object] = True
+        present &= drawn
+        self.stats["instanced_objects"] = sum(m.num_copies for m in block.instances)  # loop over prototypes
         dynamic = table.dynamic.copy()
         all_tris = block.triangles.astype(np.int64, copy=False)
         tri_idx, edge_idx = np.nonzero(block.edge_mask)
         edges = np.stack([all_tris[tri_idx, edge_idx], all_tris[tri_idx, (edge_idx + 1) % 3]], axis=1)
         fs = scene.FrameScene(
             time=time,
-            paths=tuple(table.paths),
-            anchors=tuple(table.anchors),
+            paths=self._paths,
+            anchors=self._anchors,
             vertices=block.vertices,
             triangles=all_tris,
             tri_object=tri_object,
@@ -568,6 +653,7 @@ class StageScene:
             curves=merge_curve_sets(block.curves),
             curve_tris=block.curve_tris if block.curve_tris.any() else None,
             primvars=block.primvars,
+            instances=block.instances,
         )
         attach_materials(fs, materials, rows, self._library.object_binding, block.tri_binding,
                          self._library.has_subsets)
@@ -775,6 +861,8 @@ class StageScene:
         t0 = self.start_time
         fs = self.frame(t0)
         tri_counts = np.bincount(fs.tri_object, minlength=fs.num_objects)
+        for mesh in fs.instances:  # loop over instanced prototypes
+            tri_counts[mesh.copy_object] += mesh.triangles.shape[0]
         objects = [
             ObjectInfo(
                 path=fs.paths[k],

@@ -23,7 +23,7 @@ import numpy as np
 from semantics_cli.errors import DecodeError, ImageError
 from semantics_cli.frameblock.codec import LAYOUTS, BlockGrid, check_bits
 from semantics_cli.io import cryptomatte
-from semantics_cli.io.atomic import write_bytes, write_text
+from semantics_cli.io.atomic import atomic_output, write_bytes, write_text
 from semantics_cli.io.digest import file_sha256
 from semantics_cli.model import aovs
 from semantics_cli.model.frames import (
@@ -120,16 +120,23 @@ def default_index_path(output: str) -> Path:
     return p.parent / f"{stem}.index.jsonl"
 
 
-def write_semantics(path: Path, text: str) -> None:
+def write_semantics(path: Path, text) -> None:
     """Write a frame's semantics JSON atomically; gzip-compressed when ``path`` ends in ``.json.gz``.
 
+    ``text``: the JSON, or an iterable of the pieces whose concatenation it is (written as they come; gzip
+    joins them first). An exception while the pieces are made leaves no file.
     The gzip stream is deterministic (no file name, mtime 0), so identical
     semantics give identical files in either form.
     """
     if Path(path).name.lower().endswith(".gz"):
+        text = text if isinstance(text, str) else "".join(text)
         write_bytes(path, gzip.compress(text.encode("utf-8"), compresslevel=6, mtime=0), error=DecodeError)
-    else:
+    elif isinstance(text, str):
         write_text(path, text, error=DecodeError)
+    else:
+        with atomic_output(path, error=DecodeError) as tmp, open(tmp, "xb") as fh:
+            for part in text:  # the pieces in order
+                fh.write(part.encode("utf-8"))
 
 
 def read_semantics(path: str | os.PathLike[str]) -> dict:
@@ -285,15 +292,32 @@ class _Sequence:
             return outcome
         ver = doc_sem.verification
         t3 = _time.perf_counter()
+        made = [0.0, None]  # seconds spent making the pieces, the error that stopped them
+
+        def pieces():  # the JSON made piece by piece while it is written (a million objects' text never at once)
+            it = doc_sem.iter_json(self.block_text)
+            while True:
+                t = _time.perf_counter()
+                try:
+                    piece = next(it)
+                except StopIteration:
+                    return
+                except DecodeError as exc:  # e.g. a non-finite number: the frame fails, nothing is written
+                    made[1] = exc
+                    raise
+                finally:
+                    made[0] += _time.perf_counter() - t
+                yield piece
+
         try:
-            text = doc_sem.to_json(self.block_text)
-        except DecodeError as exc:  # e.g. too many neighbours for the cutoff
-            outcome.error = str(exc)
+            write_semantics(out_path, pieces())
+        except DecodeError:
+            if made[1] is None:
+                raise
+            outcome.error = str(made[1])
             return outcome
-        seconds["semantics"] = seconds.get("semantics", 0.0) + _time.perf_counter() - t3
-        t4 = _time.perf_counter()
-        write_semantics(out_path, text)
-        seconds["write"] = _time.perf_counter() - t4
+        seconds["semantics"] = seconds.get("semantics", 0.0) + made[0]
+        seconds["write"] = _time.perf_counter() - t3 - made[0]
         outcome.output = out_path
         outcome.status = ver.status
         outcome.failures = list(ver.failures)

@@ -13,7 +13,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from semantics_cli.errors import DecodeError
 from semantics_cli.frameblock.codec import BlockGrid
 from semantics_cli.model.scene import Camera
 
@@ -198,8 +197,14 @@ def point_ray_distances(
     return to_origin, to_ray
 
 
-#: Most (object, neighbour) entries one frame's JSON may list (about 60 bytes each).
-MAX_NEIGHBOUR_PAIRS = 2_000_000
+#: Most neighbours one object lists: its nearest within the cutoff (``neighbours_cut`` says there were more). Bounds the JSON to about 32 x 90 bytes per object however dense the scene or large the cutoff
+#: (the bundled table's 23 objects, all within the default cutoff of each other, are listed whole).
+MAX_NEIGHBOURS = 32
+#: (object, candidate) pairs whose distance is measured at once by :func:`neighbour_search`.
+CANDIDATE_BUDGET = 1 << 22
+#: Points per block of the grid lookups (27 neighbouring cells each).
+_POINT_CHUNK = 1 << 16
+_OFFSETS = np.array([(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)], dtype=np.int64)
 
 
 def bounds_centres(bounds: np.ndarray) -> np.ndarray:
@@ -239,8 +244,32 @@ def box_gaps(bounds: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.norm(sep, axis=1) + 0.0
 
 
-def neighbour_lists(positions: np.ndarray, present: np.ndarray, cutoff: float) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Objects within ``cutoff`` of each object (centre to centre).
+def _cell_hash(ijk: np.ndarray) -> np.ndarray:
+    """int64 key of integer cell coordinates (..., 3): a wrapping multiply-add hash (collisions only add
+    candidates, which the distance test drops)."""
+    with np.errstate(over="ignore"):
+        return (ijk[..., 0] * np.int64(-7046029254386353131) + ijk[..., 1] * np.int64(0x9E3779B97F4A7C1)
+                + ijk[..., 2] * np.int64(0x632BE59BD9B4E019))
+
+
+def neighbour_lists(positions: np.ndarray, present: np.ndarray, cutoff: float,
+                    limit: int | None = MAX_NEIGHBOURS) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The lists of :func:`neighbour_search` alone."""
+    return neighbour_search(positions, present, cutoff, limit)[0]
+
+
+def neighbour_search(positions: np.ndarray, present: np.ndarray, cutoff: float,
+                     limit: int | None = MAX_NEIGHBOURS) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
+    """Each object's nearest objects within ``cutoff`` (centre to centre), at most ``limit`` of them.
+
+    Uniform grids hashed to int64 keys: a query's candidates are the objects of its cell and the 26 around it,
+    whose distances are measured in batches of :data:`CANDIDATE_BUDGET` pairs. With a ``limit`` the first grid's
+    cells are sized from the objects' density (about ``limit + 1`` objects within one cell width of each), and an
+    object is answered as soon as ``limit + 1`` candidates lie within one cell width (nothing nearer can be
+    outside its 27 cells), else asked again in a grid of cells twice as wide, up to ``cutoff`` wide, where all
+    within the cutoff are candidates. So the time grows with the objects times ``limit``, not with the pairs
+    within the cutoff (a million objects all within the default cutoff of each other are 10^12 pairs).
+    Without a limit: one grid of cells ``cutoff`` wide, every pair within it listed.
 
     Parameters
     ----------
@@ -250,52 +279,117 @@ def neighbour_lists(positions: np.ndarray, present: np.ndarray, cutoff: float) -
         Absent objects have no neighbours and are nobody's neighbour.
     cutoff : float
         Largest distance kept (inclusive), scene units.
+    limit : int or None
+        Most neighbours listed per object (its nearest); None: all.
 
     Returns
     -------
     lists : list of k (indices (m,) int64, distances (m,) float64)
         Sorted by distance then index; the object itself is excluded.
-
-    Raises
-    ------
-    DecodeError
-        More than :data:`MAX_NEIGHBOUR_PAIRS` entries in all (e.g. 10,000 objects
-        within the cutoff of each other make 10^8): the cutoff must be lowered.
+    cut : (k,) bool
+        More than ``limit`` objects lie within the cutoff (the list holds the nearest ``limit``).
     """
     k = positions.shape[0]
     empty = (np.zeros(0, np.int64), np.zeros(0))
     out: list[tuple[np.ndarray, np.ndarray]] = [empty] * k
+    cut = np.zeros(k, dtype=bool)
     idx = np.flatnonzero(present & np.all(np.isfinite(positions), axis=1))
     if idx.size < 2 or not cutoff >= 0:
-        return out
-    # sorted by x, a chunk of objects is only compared with those whose x lies within the
-    # cutoff of the chunk's x range (a sweep: scenes of many small objects stay fast)
-    order = np.argsort(positions[idx, 0], kind="stable")
-    idx = idx[order]
+        return out, cut
     pts = positions[idx]
-    xs = pts[:, 0]
-    rows = max(1, (1 << 22) // idx.size)
-    total = 0
-    for start in range(0, idx.size, rows):  # chunks of objects
-        stop = min(idx.size, start + rows)
-        lo = int(np.searchsorted(xs, xs[start] - cutoff, side="left"))
-        hi = int(np.searchsorted(xs, xs[stop - 1] + cutoff, side="right"))
-        d = np.linalg.norm(pts[start:stop, None, :] - pts[None, lo:hi, :], axis=2)
-        near = d <= cutoff
-        near[np.arange(stop - start), np.arange(start, stop) - lo] = False
-        total += int(np.count_nonzero(near))
-        if total > MAX_NEIGHBOUR_PAIRS:
-            raise DecodeError(
-                f"{idx.size} objects have more than {MAX_NEIGHBOUR_PAIRS} neighbour entries within "
-                f"--cutoff {cutoff:g}: lower the cutoff (scene units)"
-            )
-        r, c = np.nonzero(near)
-        dist = d[r, c]
-        c = c + lo
-        order = np.lexsort((idx[c], dist, r))
-        r, c, dist = r[order], c[order], dist[order]
-        splits = np.searchsorted(r, np.arange(1, stop - start))
-        for local, (cc, dd) in enumerate(zip(np.split(c, splits), np.split(dist, splits), strict=True)):
-            out[idx[start + local]] = (idx[cc], dd)  # loop over objects
-    return out
+    lo = pts.min(axis=0)
+    ext = pts.max(axis=0) - lo
+    span = float(ext.max())
+    finest = max(span / float(1 << 40), np.finfo(np.float64).tiny)
+    cell = max(float(cutoff), finest)
+    if limit is not None and cell > finest:  # the density's cell: about 1.25 (limit + 1) objects within one width
+        wide = ext > 1e-9 * span
+        dims = int(np.count_nonzero(wide))
+        volume = float(np.prod(ext[wide])) if dims else 0.0
+        if dims and volume > 0:
+            ball = (2.0, np.pi, 4.0 * np.pi / 3.0)[dims - 1]  # the unit ball's volume in the spread dimensions
+            guess = (volume * 1.25 * (limit + 1) / (idx.size * ball)) ** (1.0 / dims)
+            cell = min(cell, max(guess, finest))
+    query = np.arange(idx.size)
+    while query.size:  # grids of wider cells for the queries not yet answered
+        last = limit is None or cell >= cutoff
+        done, lists = _grid_query(pts, query, cell, float(cutoff), limit, last, finest)
+        for q, (c, d) in zip(query[done].tolist(), lists, strict=True):  # loop over answered objects
+            more = limit is not None and c.size > limit
+            if more:
+                c, d = c[:limit], d[:limit]
+            cut[idx[q]] = more
+            if c.size:
+                out[idx[q]] = (idx[c], d)
+        query = query[~done]
+        cell = min(2.0 * cell, max(float(cutoff), finest))
+    return out, cut
 
+
+def _grid_query(pts: np.ndarray, query: np.ndarray, cell: float, cutoff: float, limit: int | None, last: bool,
+                finest: float):
+    """One grid of cells ``cell`` wide over ``pts``: which ``query`` points it answers, and their candidates
+    within the cutoff (sorted by distance, then index; the first ``limit + 1`` with a limit)."""
+    lo = pts.min(axis=0)
+    ijk = np.floor((pts - lo) / max(cell, finest)).astype(np.int64)
+    key = _cell_hash(ijk)
+    order = np.argsort(key, kind="stable")
+    skey = key[order]
+    cells, cstart, ccount = np.unique(skey, return_index=True, return_counts=True)
+    keep = None if limit is None else limit + 1
+    done = np.zeros(query.size, dtype=bool)
+    answers: list[tuple[np.ndarray, np.ndarray]] = []
+    for c0 in range(0, query.size, _POINT_CHUNK):  # blocks of query points
+        c1 = min(query.size, c0 + _POINT_CHUNK)
+        qp = query[c0:c1]
+        want = _cell_hash(ijk[qp, None, :] + _OFFSETS[None, :, :])  # (p, 27) neighbouring cells
+        at = np.minimum(np.searchsorted(cells, want), cells.size - 1)
+        found = cells[at] == want
+        # two of the 27 cells hashed alike would list a bucket twice: once is enough (its points are filtered
+        # by distance anyway, so a bucket shared by far cells costs time, never a wrong neighbour)
+        srt = np.sort(np.where(found, at, -1), axis=1)
+        dup = np.zeros_like(found)
+        dup[:, 1:] = srt[:, 1:] == srt[:, :-1]
+        found = (srt >= 0) & ~dup
+        at = np.maximum(srt, 0)
+        starts = np.where(found, cstart[at], 0)
+        counts = np.where(found, ccount[at], 0)
+        per_point = counts.sum(axis=1)
+        cum = np.cumsum(per_point)
+        s = 0
+        while s < c1 - c0:  # batches of (point, candidate) pairs
+            prev = int(cum[s - 1]) if s else 0
+            e = max(int(np.searchsorted(cum, prev + CANDIDATE_BUDGET, side="right")), s + 1)
+            cc, ss = counts[s:e].reshape(-1), starts[s:e].reshape(-1)
+            row = np.repeat(np.arange(s, e), per_point[s:e])  # the query of each pair (within the block)
+            cand = order[np.repeat(ss, cc) + (np.arange(int(cc.sum()), dtype=np.int64) - np.repeat(np.cumsum(cc) - cc, cc))]
+            me = qp[row]
+            d = np.linalg.norm(pts[me] - pts[cand], axis=1)
+            other = cand != me
+            row, cand, d = row[other], cand[other], d[other]
+            sort = np.lexsort((cand, d, row))
+            row, cand, d = row[sort], cand[sort], d[sort]
+            first = np.searchsorted(row, np.arange(s, e))
+            n_all = np.diff(np.append(first, row.size))
+            if keep is not None:  # the nearest keep of each query
+                rank = np.arange(row.size) - np.repeat(first, n_all)
+                sel = rank < keep
+                row, cand, d = row[sel], cand[sel], d[sel]
+                first = np.searchsorted(row, np.arange(s, e))
+            bounds = np.append(first, row.size)
+            nearest = np.diff(bounds)
+            if last:
+                ok = np.ones(e - s, dtype=bool)
+            else:  # answered: keep candidates within one cell width (the rest are nearer than anything outside)
+                has = nearest >= keep
+                kth = np.full(e - s, np.inf)
+                kth[has] = d[bounds[1:][has] - 1]
+                ok = has & (kth <= cell)
+            done[c0 + s:c0 + e] = ok
+            within = d <= cutoff
+            for p in np.flatnonzero(ok).tolist():  # loop over the answered queries
+                a, z = bounds[p], bounds[p + 1]
+                w = within[a:z]
+                answers.append((cand[a:z][w], d[a:z][w]))
+            s = e
+    return done, answers
