@@ -166,3 +166,28 @@ def test_instanced_pipeline_verifies_and_matches_the_flattened_one(tmp_path, mon
     assert doc_a == doc_b  # the semantics, byte for byte
     doc = json.loads(doc_a)
     assert doc["verification"]["status"] == "verified" and len(doc["objects"]) == 61
+
+
+def test_caustic_light_paths_through_instanced_glass_match_the_flattened_frame(tmp_path):
+    """Glass balls as instanced copies over a diffuse floor, a small sphere light above: the light paths'
+    hits on copies are world-space interactions (caustics._interactions), so the caustics they leave on the floor
+    equal the flattened frame's."""
+    from dataclasses import replace
+
+    from semantics_cli.render import testscenes
+
+    stage, frame = _balls(tmp_path, 60)
+    ball = int(frame.material_index[frame.instances[0].copy_object[0]])
+    materials = list(frame.materials)
+    materials[ball] = replace(testscenes.GLASS_CLEAR, path=materials[ball].path)
+    frame.materials = tuple(materials)
+    frame.lights = (Light("/Bulb", "sphere", testscenes.translate(0.0, 12.0, -30.0), (400.0,) * 3, radius=0.3),)
+    cam = stage.camera("/Camera", 1, 48, 27)
+    cfg = RenderConfig(aovs=frozenset({"beauty"}), spp=16, max_depth=4, seed=5, light_paths=2.0)
+    got = render_frame(frame, cam, cfg, accel=make_accelerator(frame, "embree")).beauty[..., :3].astype(np.float64)
+    flat = flatten_instances(frame)
+    want = render_frame(flat, cam, cfg, accel=make_accelerator(flat, "embree")).beauty[..., :3].astype(np.float64)
+    dark = render_frame(frame, cam, replace(cfg, light_paths=0.0), accel=make_accelerator(frame, "embree")).beauty
+    # the light paths add about 3 % here; instanced and flattened agree to float32 differences (2e-4)
+    assert want.mean() > 1.015 * float(dark[..., :3].mean())
+    assert abs(got.mean() / want.mean() - 1.0) < 0.003

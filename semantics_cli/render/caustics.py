@@ -134,7 +134,7 @@ class CausticPaths:
     def build(cls, ctx) -> CausticPaths | None:
         """For a frame with glass, a sphere/rect/disk light and a perspective camera, with ``light_paths > 0`` and
         no ``clamp`` (clamping, the biased alternative, bounds each camera sample; light paths are not samples)."""
-        cfg, frame, camera = ctx.config, ctx.frame, ctx.camera
+        cfg, camera = ctx.config, ctx.camera
         if (cfg.light_paths <= 0 or cfg.clamp > 0 or "beauty" not in cfg.aovs or camera.is_orthographic
                 or not ctx.any_glass or ctx.coverage):
             # a clamped render keeps its camera samples' bound; alpha-blended coverage is drawn from each camera
@@ -143,8 +143,8 @@ class CausticPaths:
         glass = np.flatnonzero(ctx.materials.kind[ctx.tri_material[:-1]] == KIND_GLASS)  # per triangle (subsets)
         if glass.size == 0 or cfg.max_depth < 2:
             return None
-        corners = np.asarray(frame.vertices, dtype=np.float64)[np.asarray(frame.triangles)[glass].ravel()]
-        lo, hi = corners.min(axis=0), corners.max(axis=0)
+        corners = _glass_corners(ctx, glass)
+        lo, hi = np.nanmin(corners, axis=0), np.nanmax(corners, axis=0)
         centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
         lights = []
         for light in ctx.lights.lights:  # a handful of lights
@@ -469,6 +469,24 @@ class CausticPaths:
         pix = (y * self.width + x)[path_i, tap_i]
         rgb = (value[:, path_i] * amount[path_i, tap_i]).T
         return pix, rgb, sent
+
+
+def _glass_corners(ctx, glass: np.ndarray) -> np.ndarray:
+    """World-space points whose bounds hold every glass triangle (surface rows ``glass``): the soup's glass
+    corners, and the world bounds' corners of every instanced copy whose prototype has glass rows."""
+    frame = ctx.frame
+    tri = np.asarray(frame.triangles)
+    soup = glass[glass < tri.shape[0]]
+    corners = [np.asarray(frame.vertices, dtype=np.float64)[tri[soup].ravel()]]
+    it = getattr(ctx.table, "instances", None)
+    if it is not None and soup.size < glass.size and it.proto_row.size:
+        rows = glass[glass >= it.proto_row[0]]
+        protos = np.unique(np.searchsorted(it.proto_row, rows, side="right") - 1)
+        base = it.prototypes.copy_base
+        copies = np.concatenate([np.arange(base[q], base[q + 1]) for q in protos])  # loop over prototypes
+        bounds = np.asarray(frame.bounds, dtype=np.float64)[it.prototypes.copy_object[copies]]
+        corners.append(bounds.reshape(-1, 3))
+    return np.concatenate(corners)
 
 
 def _interactions(ctx, hits, keep: np.ndarray, d: np.ndarray):
