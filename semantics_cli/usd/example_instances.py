@@ -25,10 +25,10 @@ import math
 from pathlib import Path
 
 import numpy as np
-from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade, Vt
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade, Vt
 
 from semantics_cli.errors import SceneError
-from semantics_cli.io.atomic import atomic_output
+from semantics_cli.usd.example_writer import check_destination, write_example
 
 #: Slices and stacks of the ball: 2 * 30 * 26 = 1,560 triangles.
 BALL_SLICES, BALL_STACKS = 30, 27
@@ -38,7 +38,6 @@ BALL_TRIANGLES = 2 * BALL_SLICES * (BALL_STACKS - 1)
 _HALF = np.array([16.0, 9.0, 10.0])
 _CENTRE = np.array([0.0, 9.0, -30.0])
 _FILL = 0.03
-_WRITABLE_SUFFIXES = (".usda", ".usdc", ".usd")
 
 
 def ball_mesh(radius: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -173,22 +172,7 @@ def build_instances(path: str | Path, copies: int = 10_000, nested: bool = False
     SceneError
         A bad suffix or copy count, or the file cannot be written.
     """
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix not in _WRITABLE_SUFFIXES:
-        raise SceneError(f"{path}: cannot write an example scene as {suffix or 'no suffix'!r}; "
-                         f"use one of {', '.join(_WRITABLE_SUFFIXES)}")
+    check_destination(path)
     if copies < 1:
         raise SceneError(f"--copies must be at least 1, got {copies}")
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise SceneError(f"{path}: folder {folder} does not exist")
-    stage = Usd.Stage.CreateInMemory(f"instances{suffix}")
-    compose(stage, copies, nested, seed=seed)
-    with atomic_output(path, error=SceneError, create_parents=False) as tmp:
-        try:
-            exported = stage.GetRootLayer().Export(str(tmp))
-        except Tf.ErrorException as err:
-            raise SceneError(f"{path}: USD could not write the scene: {str(err).splitlines()[-1]}") from err
-        if not exported:
-            raise SceneError(f"{path}: USD could not write the scene")
+    write_example(path, "instances", lambda stage: compose(stage, copies, nested, seed=seed))
