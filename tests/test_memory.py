@@ -124,14 +124,20 @@ def test_geometry_counts_agree_with_the_flattened_frame_and_usd(tmp_path):
 # ------------------------------------------------------------------ estimates against measured peaks
 @pytest.fixture(scope="module")
 def warm_kernels(tmp_path_factory):
-    """The three commands once on a tiny scene: the first process on a machine compiles the kernels it uses
-    (up to ~350 MiB more at its peak, once) and caches them; the estimates are for the processes after it."""
+    """The three commands once on a tiny scene, flattened and instanced: the first process on a machine compiles
+    the kernels it uses (up to ~350 MiB more at its peak, once; the instanced paths have kernels of their own) and
+    caches them; the estimates are for the processes after it. Returns the peak of a process that only imports
+    the libraries (``scenesem --version``): the estimates' ``base`` assumes :data:`memory.IMPORT_RSS` of it."""
     d = tmp_path_factory.mktemp("warm")
     src = balls(d / "b.usda", 4)
-    peak_of("encode", str(src), "-o", str(d / "e.usda"), "--resolution", "320x180")
-    peak_of("render", str(d / "e.usda"), "-o", str(d / "r.####.exr"), "--aovs", "mask,id", "--spp", "1",
-            "--workers", "1")
-    peak_of("decode", str(d / "e.usda"), str(d / "r.####.exr"), "-o", str(d / "s.####.json"))
+    for instancing in ("never", "always"):  # the flattened and the instanced kernels
+        enc = d / f"e_{instancing}.usda"
+        peak_of("encode", str(src), "-o", str(enc), "--resolution", "320x180", instancing=instancing)
+        peak_of("render", str(enc), "-o", str(d / f"r_{instancing}.####.exr"), "--aovs", "mask,id", "--spp", "1",
+                "--workers", "1", instancing=instancing)
+        peak_of("decode", str(enc), str(d / f"r_{instancing}.####.exr"), "-o", str(d / f"s_{instancing}.####.json"),
+                instancing=instancing)
+    return peak_of("--version")  # what the imports alone hold resident here
 
 
 @pytest.mark.parametrize("n, instancing", [(60, None), (1200, "never"), (20_000, None)])
@@ -155,7 +161,9 @@ def test_estimates_are_within_30_percent_of_the_measured_peak(tmp_path, n, insta
                                      str(tmp_path / "s.####.json"), "--cutoff", "0.1", runs=runs,
                                      instancing=instancing)
         estimated["decode"] = mm.estimate_decode(counts, *res).total
+    imports = warm_kernels - mm.IMPORT_RSS  # this venv's libraries against the machine BASE was measured on
     for kind, got in measured.items():
+        got -= imports
         assert abs(estimated[kind] - got) <= 0.3 * got, (kind, estimated[kind] / 2**20, got / 2**20)
     if n == 1200:  # the large flattened scene: geometry and BVH, not the interpreter, make most of it
         assert measured["render"] > 2.5 * (300 << 20)

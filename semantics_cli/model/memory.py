@@ -65,6 +65,12 @@ DEFAULT_LIMIT_SHARE = 0.8
 # ---------------------------------------------------------------- coefficients (bytes)
 #: Imports and interpreter, per process kind.
 BASE = {"encode": 226 * MIB, "render": 265 * MIB, "decode": 310 * MIB, "worker": 230 * MIB}
+#: The resident set of a process that has only imported the libraries (``scenesem --version``: pxr, numpy, numba,
+#: Embree, OpenImageIO) on the machine ``BASE`` was measured on. Freshly installed libraries can show more resident
+#: pages for the same imports (measured: 172 MiB against 103 in a venv made minutes before, the same wheels: the
+#: kernel maps a freshly written file's page cache in larger pieces), which a count of the scene cannot know; the
+#: tests measure that term where they run and compare the rest.
+IMPORT_RSS = 103 * MIB
 #: The path tracer's kernels and state beyond the mask pass (render with the beauty AOV).
 BEAUTY_BASE = 90 * MIB
 #: FrameScene + the static-object cache, per flattened vertex / triangle / authored polygon edge.
