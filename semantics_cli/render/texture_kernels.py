@@ -69,8 +69,8 @@ def _blend(texels, c, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy):
 
 
 @_jit(inline=True)
-def _bilinear(texels, unit, w, h, base, s, t, wrap_s, wrap_t):
-    """One bilinear read: four channels (those past the image's are 0)."""
+def _taps(w, h, base, s, t, wrap_s, wrap_t):
+    """A bilinear read's four texel rows, whether each lies inside the image, and the weights (fx, fy)."""
     x = _reduce(s, wrap_s) * np.float32(w) - _HALF
     y = (_F1 - _reduce(t, wrap_t)) * np.float32(h) - _HALF
     x0f = np.floor(x)
@@ -88,6 +88,13 @@ def _bilinear(texels, unit, w, h, base, s, t, wrap_s, wrap_t):
     r01 = base + yb * w + xa
     r11 = base + yb * w + xb
     k00, k10, k01, k11 = ma and na, mb and na, ma and nb, mb and nb
+    return r00, r10, r01, r11, k00, k10, k01, k11, fx, fy
+
+
+@_jit(inline=True)
+def _bilinear(texels, unit, w, h, base, s, t, wrap_s, wrap_t):
+    """One bilinear read: four channels (those past the image's are 0)."""
+    r00, r10, r01, r11, k00, k10, k01, k11, fx, fy = _taps(w, h, base, s, t, wrap_s, wrap_t)
     return (_blend(texels, 0, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy),
             _blend(texels, 1, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy),
             _blend(texels, 2, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy),
@@ -297,23 +304,7 @@ def lookup_group(texels, unit, widths, heights, offsets, first_level, full, tri_
             k00 = k10 = k01 = k11 = True
             fx = fy = _F0
         else:
-            x = _reduce(s, wrap_s) * np.float32(w) - _HALF
-            y = (_F1 - _reduce(t, wrap_t)) * np.float32(h) - _HALF
-            x0f = np.floor(x)
-            y0f = np.floor(y)
-            fx = x - x0f
-            fy = y - y0f
-            x0 = np.int64(x0f)
-            y0 = np.int64(y0f)
-            xa, ma = _wrap(x0, w, wrap_s)
-            xb, mb = _wrap(x0 + 1, w, wrap_s)
-            ya, na = _wrap(y0, h, wrap_t)
-            yb, nb = _wrap(y0 + 1, h, wrap_t)
-            r00 = base + ya * w + xa
-            r10 = base + ya * w + xb
-            r01 = base + yb * w + xa
-            r11 = base + yb * w + xb
-            k00, k10, k01, k11 = ma and na, mb and na, ma and nb, mb and nb
+            r00, r10, r01, r11, k00, k10, k01, k11, fx, fy = _taps(w, h, base, s, t, wrap_s, wrap_t)
         for q in range(maps):
             c0 = chan_off[q]
             c = chan_cnt[q]
