@@ -21,13 +21,13 @@ memory: ~30 bytes each); rays per sample do not depend on spp.
 from __future__ import annotations
 
 import threading
-import time
 from dataclasses import replace
 
 import numpy as np
 
 from semantics_cli.model.scene import Camera, FrameScene
 from semantics_cli.render import RenderConfig, accel, render_frame
+from semantics_cli.tools.bench.throughput import best_seconds
 
 
 class RecordingAccelerator:
@@ -65,22 +65,13 @@ class RecordingAccelerator:
         return tuple(np.concatenate([b[i] for b in batches]) for i in range(3))
 
 
-def _best(fn, repeats: int) -> float:
-    best = np.inf
-    for _ in range(repeats):  # loop over repeats
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
 def _timed(query, rays: tuple[np.ndarray, np.ndarray, np.ndarray], repeats: int) -> tuple[float, float]:
     """Seconds of ``query(o, d, tfar)`` over all ``rays`` on one thread and on two (halves)."""
     o, d, tfar = rays
     n = o.shape[0]
     if n == 0:
         return 0.0, 0.0
-    one = _best(lambda: query(o, d, tfar.copy()), repeats)
+    one = best_seconds(lambda: query(o, d, tfar.copy()), repeats)
     half = n // 2
 
     def two_threads() -> None:
@@ -91,7 +82,7 @@ def _timed(query, rays: tuple[np.ndarray, np.ndarray, np.ndarray], repeats: int)
         for th in threads:
             th.join()
 
-    return one, _best(two_threads, repeats)
+    return one, best_seconds(two_threads, repeats)
 
 
 def embree_bound(frame: FrameScene, camera: Camera, config: RenderConfig, repeats: int = 2) -> dict:

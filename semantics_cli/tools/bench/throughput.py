@@ -61,7 +61,8 @@ def _resized(camera: Camera, width: int, height: int) -> Camera:
     return dataclasses.replace(camera, width=width, height=height, horizontal_aperture=ha, vertical_aperture=va)
 
 
-def _best(fn, repeats: int) -> float:
+def best_seconds(fn, repeats: int) -> float:
+    """The fastest of ``repeats`` calls of ``fn()``, in wall seconds."""
     best = np.inf
     for _ in range(repeats):  # loop over repeats
         t0 = time.perf_counter()
@@ -78,7 +79,7 @@ def _raw_embree(frame: FrameScene, camera: Camera, repeats: int) -> dict:
     o = embree._rows(rays.origins)
     d = embree._rows(rays.directions)
     acc.raw_closest_prims(o[:1], d[:1])  # build the frame's one scene outside the timing
-    one = _best(lambda: acc.raw_closest_prims(o, d), repeats)
+    one = best_seconds(lambda: acc.raw_closest_prims(o, d), repeats)
     half = n // 2
 
     def two_threads() -> None:
@@ -89,7 +90,7 @@ def _raw_embree(frame: FrameScene, camera: Camera, repeats: int) -> dict:
         for th in threads:
             th.join()
 
-    two = _best(two_threads, repeats)
+    two = best_seconds(two_threads, repeats)
     hits = acc.raw_closest_prims(o, d) >= 0
     return {
         "rays": n,
@@ -174,17 +175,17 @@ def run_render_bench(
             return dataclasses.replace(camera, world_from_cam=m)
 
         render_frame(all_moving, big, id_cfg, accel=acc)  # warm-up (BVH build)
-        one = _best(lambda: render_frame(all_moving, big, id_cfg, accel=acc), repeats)
-        moving = _best(lambda: render_frame(frame, moved(big), id_cfg, accel=acc), repeats)
+        one = best_seconds(lambda: render_frame(all_moving, big, id_cfg, accel=acc), repeats)
+        moving = best_seconds(lambda: render_frame(frame, moved(big), id_cfg, accel=acc), repeats)
         for _ in range(3):  # the still camera's first frames: rays noted, then their static hits kept
             render_frame(frame, big, id_cfg, accel=acc)
-        still = _best(lambda: render_frame(frame, big, id_cfg, accel=acc), repeats)
+        still = best_seconds(lambda: render_frame(frame, big, id_cfg, accel=acc), repeats)
         par_cfg = dataclasses.replace(id_cfg, workers=workers)
         render_frame(all_moving, big, par_cfg, pool=pool)
-        par = _best(lambda: render_frame(all_moving, big, par_cfg, pool=pool), repeats)
+        par = best_seconds(lambda: render_frame(all_moving, big, par_cfg, pool=pool), repeats)
         for _ in range(3):
             render_frame(frame, big, par_cfg, pool=pool)
-        par_still = _best(lambda: render_frame(frame, big, par_cfg, pool=pool), repeats)
+        par_still = best_seconds(lambda: render_frame(frame, big, par_cfg, pool=pool), repeats)
         mask = {"rays_per_second_1_worker": n / one, f"rays_per_second_{workers}_workers": n / par,
                 "rays_per_second_1_worker_moving_camera": n / moving,
                 "rays_per_second_1_worker_still_camera": n / still,
