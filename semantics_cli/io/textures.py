@@ -13,6 +13,10 @@ Reading
   channels (never alpha) with the sRGB transfer function; ``raw`` keeps the
   values; ``auto`` decodes 8-bit images with 3 or 4 channels as sRGB and
   keeps everything else (Hydra's rule). Decoding happens once, at load.
+* Channels a lookup reads the same without are not kept (:func:`fewest_channels`):
+  an alpha of 1 everywhere, and two of three equal colour channels (a grey map
+  saved as RGB is held as grey, a third of the bytes). The cache's budget is
+  planned from the headers' channel counts (an upper bound of what it holds).
 * Mip levels are 2x2 box averages of the linear values (an odd row or column
   is repeated first), down to 1x1. Integer images are stored as uint16 of the
   linear value in [0, 1] (steps of 1/65535: an 8-bit sRGB texel's darkest
@@ -54,8 +58,8 @@ from semantics_cli.model.warning_lines import several
 DEFAULT_BUDGET_MB = 1024
 ENV_BUDGET = "SCENESEM_TEXTURE_CACHE_MB"
 __all__ = ["DEFAULT_BUDGET_MB", "ENV_BUDGET", "ImageInfo", "ProcessTextures", "TextureCache", "cache_footprint",
-           "decodes_srgb", "default_budget", "level_count", "probe", "process_cache", "pyramid_bytes", "read_info",
-           "read_pyramid", "srgb_to_linear"]
+           "decodes_srgb", "default_budget", "fewest_channels", "level_count", "probe", "process_cache",
+           "pyramid_bytes", "read_info", "read_pyramid", "srgb_to_linear"]
 
 
 def default_budget() -> int:
@@ -128,6 +132,18 @@ def cache_footprint(keys, budget: int | None = None) -> int:
     return min(total, default_budget() if budget is None else budget)
 
 
+def fewest_channels(level: np.ndarray) -> np.ndarray:
+    """(h, w, c) linear texels with the channels a lookup reads the same from dropped: an alpha of 1 everywhere
+    (no alpha reads 1), and of three equal colour channels all but one (grey reads r = g = b). A grey roughness
+    map saved as RGB keeps a third of its bytes and is read once per texel instead of three times."""
+    c = level.shape[2]
+    if c in (2, 4) and bool(np.all(level[..., c - 1] == 1.0)):
+        level, c = level[..., : c - 1], c - 1
+    if c >= 3 and bool(np.all(level[..., 0] == level[..., 1])) and bool(np.all(level[..., 0] == level[..., 2])):
+        level = level[..., [0, 3]] if c == 4 else level[..., :1]
+    return np.ascontiguousarray(level)
+
+
 def read_pyramid(key: str, color_space: str = "auto", first_level: int = 0) -> MipPyramid:
     """Read an image key into a linear :class:`MipPyramid` (levels below ``first_level`` dropped).
 
@@ -137,6 +153,7 @@ def read_pyramid(key: str, color_space: str = "auto", first_level: int = 0) -> M
     if decodes_srgb(info, color_space):
         colour = 3 if info.channels >= 3 else 1
         level[..., :colour] = srgb_to_linear(level[..., :colour])
+    level = fewest_channels(level)
     integer = info.integer_bits != 0
     levels = []
     n_levels = level_count(info.width, info.height)
@@ -151,7 +168,7 @@ def read_pyramid(key: str, color_space: str = "auto", first_level: int = 0) -> M
     heights = np.array([lv.shape[0] for lv in levels], dtype=np.int64)
     sizes = widths * heights
     offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
-    texels = np.concatenate([lv.reshape(-1, info.channels) for lv in levels])
+    texels = np.concatenate([lv.reshape(-1, level.shape[2]) for lv in levels])
     return MipPyramid(texels, widths, heights, offsets, first_level, info.wrap, 1.0 / 65535.0 if integer else 1.0)
 
 

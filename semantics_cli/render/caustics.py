@@ -348,7 +348,10 @@ class CausticPaths:
             si, mat, d, hit_uv = _interactions(ctx, hits, keep, d)
             table = ctx.materials
             if ctx.shading is not None:  # textured inputs at the hits, the finest texture level (no ray cone)
-                table, mat, si = ctx.shading.evaluate(mat, *hit_uv, si, None)
+                # only where they are read: glass (its normal, ior) and opaque hits after glass (connected to the
+                # camera); an opaque first hit ends the light path, and the shading keeps every hit's kind
+                read = (np.take(table.kind, mat) == KIND_GLASS) | glass_seen
+                table, mat, si = ctx.shading.evaluate(mat, *hit_uv, si, None, read)
             kind = np.take(table.kind, mat)
             is_glass = kind == KIND_GLASS
             cos_in = np.abs(vec.dot(si.ng, d)).astype(np.float64)

@@ -177,15 +177,22 @@ class SurfaceShading:
 
     # ---------------------------------------------------------------- hits
     def evaluate(self, mat: np.ndarray, prim: np.ndarray, u: np.ndarray, v: np.ndarray, si: Interaction,
-                 width: np.ndarray | None = None) -> tuple[MaterialTable, np.ndarray, Interaction]:
+                 width: np.ndarray | None = None,
+                 read: np.ndarray | None = None) -> tuple[MaterialTable, np.ndarray, Interaction]:
         """A BSDF table, the column of it each hit reads, and the (normal-mapped) interaction.
 
         When none of the hits has a connected material, the frame's own table, ``mat`` and ``si``. Otherwise
         the table holds one column per hit of a connected material (derived at the hit), after the frame's
         rows when some hits have none (they keep indexing their row).
+
+        ``read`` (n,) bool: the hits whose BSDF and normal the caller reads (None: all). The others are not
+        evaluated: they index their material's row and keep their normal (their kind is right, their values
+        are the untextured material's); the hits read get exactly what they get without ``read``.
         """
         mat = np.asarray(mat, dtype=np.int64)
         connected = self.row_mask[mat]
+        if read is not None:
+            connected = connected & np.asarray(read, dtype=bool)
         if not self.active or not connected.any():
             return self.materials, mat, si
         n = mat.shape[0]
