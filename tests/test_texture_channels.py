@@ -169,3 +169,46 @@ def test_evaluate_skips_the_hits_not_read_and_gives_the_others_their_full_values
         np.testing.assert_array_equal(cols_part[rest], mat[rest])  # their material rows
         np.testing.assert_array_equal(si_part.ns[:, rest], si.ns[:, rest])
         np.testing.assert_array_equal(np.take(part.kind, cols_part), np.take(full.kind, cols))
+
+
+@pytest.mark.skipif(not __import__("semantics_cli.render.kernels", fromlist=["COMPILED"]).COMPILED,
+                    reason="numba is not installed")
+def test_compiled_evaluation_equals_the_numpy_reference(tmp_path, monkeypatch):
+    """``SurfaceShading.evaluate`` with the compiled lookups, grouped reads, derivation and normal bending against
+    the numpy path on the same hits (some of connected materials, some not; with and without ray-cone footprints):
+    the same BSDF columns and shading normals to float rounding."""
+    from semantics_cli.render import kernels, make_accelerator
+    from semantics_cli.render.wavefront import FrameContext
+
+    st = StageScene.open(_shading_stage(tmp_path))
+    frame = st.frame(st.start_time)
+    cam = st.camera("/Cam", st.start_time, 16, 16)
+    rng = np.random.default_rng(8)
+    n = 900
+    prim = rng.integers(0, frame.triangles.shape[0], n)
+    u = rng.uniform(0, 0.5, n).astype(F32)
+    v = rng.uniform(0, 0.5, n).astype(F32)
+    width = (10.0 ** rng.uniform(-4, -0.5, n)).astype(F32)
+    got = {}
+    for on in (False, True):
+        monkeypatch.setattr(kernels, "ACTIVE", on)
+        ctx = FrameContext(frame, cam, RenderConfig(spp=1, workers=1), make_accelerator(frame))
+        mat = np.take(ctx.tri_material, prim)
+        d = np.tile([[0.0], [0.0], [-1.0]], n).astype(F32)
+        si = interact(ctx.table, prim, u, v, np.take(ctx.table.ng, prim, axis=1),
+                      np.take(ctx.table.tri_object, prim), d)
+        for w in (None, width):
+            table, cols, si_out = ctx.shading.evaluate(mat, prim, u, v, si, w)
+            got[on, w is None] = (table, cols, si_out.ns)
+    for plain in (True, False):
+        (t0, c0, ns0), (t1, c1, ns1) = got[False, plain], got[True, plain]
+        np.testing.assert_array_equal(np.take(t0.kind, c0), np.take(t1.kind, c1))
+        for name in ("diffuse", "f0", "emission"):
+            np.testing.assert_allclose(np.take(getattr(t1, name), c1, axis=1), np.take(getattr(t0, name), c0, axis=1),
+                                       atol=1e-6, err_msg=name)
+        for name in ("alpha", "ior", "coat", "coat_alpha"):
+            np.testing.assert_allclose(np.take(getattr(t1, name), c1), np.take(getattr(t0, name), c0), atol=1e-6,
+                                       err_msg=name)
+        # a footprint on a mip-level boundary may take the other level (log2's last bit): rare
+        close = np.all(np.abs(ns1 - ns0) < 1e-5, axis=0)
+        assert close.mean() >= (1.0 if plain else 0.99), close.mean()

@@ -32,6 +32,7 @@ workflow, F0, alpha, coat).
 from __future__ import annotations
 
 from dataclasses import replace
+from functools import cached_property
 
 import numpy as np
 
@@ -200,15 +201,13 @@ class SurfaceShading:
         every = bool(connected.all())
         tex = None if every else np.flatnonzero(connected)  # the hits of connected materials
         m_t = mat if every else mat[tex]
-        p_t = prim if every else prim[tex]
-        u_t = u if every else u[tex]
-        v_t = v if every else v[tex]
-        w_t = width if (every or width is None) else width[tex]
+        hits = _Connected(tex, prim, u, v, width)
         writes: dict[str, list] = {}  # SurfaceInputs field -> [(columns, values)], applied after the lookups
-        coords = _Coordinates(self, p_t, u_t, v_t, w_t)
+        coords = _Coordinates(self, hits)
         normal_values = None
         k = m_t.shape[0]
-        grouped = self._grouped_lookups(m_t, p_t, u_t, v_t, w_t)
+        # the compiled lookups read the batch's arrays at the hits' own positions (no gathered copies)
+        grouped = self._grouped_lookups(m_t, prim, u, v, width, tex)
         for node, (mask, uses) in self.nodes.items():  # loop over distinct nodes (textures, primvars)
             got = grouped.get(node)
             sel = np.flatnonzero(mask[m_t]) if got is None else got[0]
@@ -216,9 +215,10 @@ class SurfaceShading:
                 continue
             rgba = None if got is None else got[1]
             if rgba is None and isinstance(node, TextureNode) and node.st is not None and self.textures is not None:
-                rgba = self.textures.lookup_hits(node, self.st_tables(node.st.name), p_t, u_t, v_t, w_t, sel)
+                rgba = self.textures.lookup_hits(node, self.st_tables(node.st.name), prim, u, v, width,
+                                                 sel if tex is None else tex[sel])
             if rgba is None:
-                rgba = self.node_values(node, p_t[sel], u_t[sel], v_t[sel], None, coords, sel)
+                rgba = self.node_values(node, hits.prim[sel], hits.u[sel], hits.v[sel], None, coords, sel)
             single = len(uses) == 1
             for rows_of, c in uses.values():  # the inputs this node drives (grouped)
                 if single:
@@ -262,14 +262,7 @@ class SurfaceShading:
             columns = mat.copy()
             columns[tex] = base.kind.shape[0] + np.arange(tex.shape[0], dtype=np.int64)
         if normal_values is not None:
-            values, mapped, rows = normal_values
-            if not every:
-                full_values = np.zeros((3, n), dtype=_F32)
-                full_values[:, tex] = values
-                full_mapped = np.zeros(n, dtype=bool)
-                full_mapped[tex] = mapped
-                values, mapped = full_values, full_mapped
-            si = self._normal_mapped(si, prim, u, v, mat, (values, mapped, rows))
+            si = self._normal_mapped(si, prim, m_t, tex, normal_values)
         return table, columns, si
 
     def _hit_inputs(self, m_t: np.ndarray, writes: dict[str, list], gather: bool = True):
@@ -295,10 +288,13 @@ class SurfaceShading:
             out[name] = a
         return SurfaceInputs(**out) if gather else (SurfaceInputs(**out), per_hit)
 
-    def _grouped_lookups(self, m_t, p_t, u_t, v_t, w_t) -> dict:
+    def _grouped_lookups(self, m_t, prim, u, v, width, tex) -> dict:
         """node -> (hits, RGBA (4, k)) of the textures looked up together (``FrameTextures.lookup_group_hits``):
         those read by the same materials through the same coordinates, transform and wrap modes (a material's
-        colour, roughness and normal maps, say). Empty without the compiled kernels or such a group."""
+        colour, roughness and normal maps, say). Empty without the compiled kernels or such a group.
+
+        ``m_t`` the connected hits' materials, at the positions ``tex`` of the batch (None: all of it), whose
+        ``prim``, ``u``, ``v``, ``width`` are given whole; the hits returned are positions in ``m_t``."""
         out: dict = {}
         if not kernels.ACTIVE or self.textures is None:
             return out
@@ -307,13 +303,15 @@ class SurfaceShading:
             sel = np.flatnonzero(mask[m_t])
             if sel.size == 0:
                 continue
-            got = self.textures.lookup_group_hits(list(nodes), self.st_tables(nodes[0].st.name), p_t, u_t, v_t,
-                                                  w_t, sel)
+            got = self.textures.lookup_group_hits(list(nodes), self.st_tables(nodes[0].st.name), prim, u, v, width,
+                                                  sel if tex is None else tex[sel])
             if got is not None:
                 out.update((node, (sel, rgba)) for node, rgba in zip(nodes, got, strict=True))
         return out
 
-    def _normal_mapped(self, si: Interaction, prim, u, v, mat, normal_values) -> Interaction:
+    def _normal_mapped(self, si: Interaction, prim, m_t, tex, normal_values) -> Interaction:
+        """``si`` with the normal maps applied: ``values`` (3, k) and ``mapped`` (k,) of the connected hits ``tex``
+        (None: every hit of the batch), whose material rows are ``m_t`` (k,)."""
         values, mapped, connection_of = normal_values
         ns = si.ns.copy()
         by_name: dict[str, list[int]] = {}
@@ -324,25 +322,26 @@ class SurfaceShading:
         for name, rows in by_name.items():  # loop over the st primvars the normal maps read
             served = np.zeros(self.row_mask.shape[0], dtype=bool)
             served[rows] = True
-            sel = np.flatnonzero(mapped & served[mat])
-            if sel.size == 0:
+            part = np.flatnonzero(mapped & served[m_t])  # columns of ``values``
+            if part.size == 0:
                 continue
+            sel = part if tex is None else tex[part]  # hits of the batch
             tabs = self.st_tables(name)
             if kernels.ACTIVE:
                 from semantics_cli.render import texture_kernels as tk
 
-                tk.bend_normals(values, ns, si.ng, si.front, tabs.tangent, tabs.bitangent, tabs.tangent_ok, prim,
-                                sel, _F32(NORMAL_FLOOR))
+                tk.bend_normals(values, part, ns, si.ng, si.front, tabs.tangent, tabs.bitangent, tabs.tangent_ok,
+                                prim, sel, _F32(NORMAL_FLOOR))
                 continue
             ps = prim[sel]
             ok = tabs.tangent_ok[ps]
-            sel, ps = sel[ok], ps[ok]
+            sel, ps, part = sel[ok], ps[ok], part[ok]
             tangent, bitangent = np.take(tabs.tangent, ps, axis=1), np.take(tabs.bitangent, ps, axis=1)
             if sel.size == 0:
                 continue
             side = np.where(si.front[sel], _F32(1.0), _F32(-1.0))
             n_front = vec.take(si.ns, sel) * side  # the shading normal on the triangle's front
-            bent = apply_normal_map(vec.take(values, sel), n_front, tangent, bitangent) * side
+            bent = apply_normal_map(vec.take(values, part), n_front, tangent, bitangent) * side
             bent = keep_above(bent, vec.take(si.ng, sel), NORMAL_FLOOR)
             for comp in range(3):  # three components
                 ns[comp, sel] = bent[comp]
@@ -421,23 +420,59 @@ def _appended(base: MaterialTable, derived: MaterialTable, kind: np.ndarray) -> 
         cat("ior", 0), cat("emission", 1), (), None, cat("coat", 0), cat("coat_alpha", 0))
 
 
-class _Coordinates(dict):
-    """Texture coordinates (2, n) and footprints (n,) of a batch, interpolated once per st primvar node."""
+class _Connected:
+    """The triangles, barycentrics and footprints of a batch's hits at positions ``tex`` (None: all), gathered on
+    first use (the compiled lookups read the batch's arrays in place)."""
 
-    def __init__(self, shading: SurfaceShading, prim, u, v, width):
+    def __init__(self, tex, prim, u, v, width):
+        self._tex, self._all = tex, (prim, u, v, width)
+
+    def _take(self, i: int):
+        a = self._all[i]
+        return a if (self._tex is None or a is None) else a[self._tex]
+
+    @cached_property
+    def prim(self):
+        return self._take(0)
+
+    @cached_property
+    def u(self):
+        return self._take(1)
+
+    @cached_property
+    def v(self):
+        return self._take(2)
+
+    @cached_property
+    def width(self):
+        return self._take(3)
+
+
+class _Coordinates(dict):
+    """Texture coordinates (2, n) and footprints (n,) of a batch's hits (:class:`_Connected`), interpolated once
+    per st primvar node."""
+
+    def __init__(self, shading: SurfaceShading, hits: _Connected):
         super().__init__()
-        self.shading, self.prim, self.u, self.v, self.width = shading, prim, u, v, width
+        self.shading, self.hits = shading, hits
 
     def __missing__(self, node: PrimvarNode):
-        got = self.shading.st_tables(node.name).at(self.prim, self.u, self.v, self.width, node.fallback)
+        h = self.hits
+        got = self.shading.st_tables(node.name).at(h.prim, h.u, h.v, h.width, node.fallback)
         self[node] = got
         return got
 
 
+_PREFIX = {1: (0,), 3: (0, 1, 2)}
+
+
 def _components(c: Connection, rgba: np.ndarray) -> np.ndarray:
-    """(k, n) float32 input value from a node's RGBA: the connection's channels, broadcast, times its factor."""
-    comps = rgba[list(c.channels)]
+    """(k, n) float32 input value from a node's RGBA: the connection's channels, broadcast, times its factor (the
+    first rows of ``rgba`` themselves, not a copy, when those are the channels and the factor is 1)."""
     size = 1 if c.input in _SCALARS else 3
+    if c.channels[:size] == _PREFIX[size] and all(f == 1 for f in c.factor):  # the first rows as they are
+        return rgba[:size]
+    comps = rgba[list(c.channels)]
     if comps.shape[0] < size:
         comps = np.broadcast_to(comps[:1], (size, comps.shape[1]))
     comps = np.array(comps[:size], dtype=_F32)

@@ -216,14 +216,16 @@ def st_at(tri_st, has, ratio, fallback, prim, u, v, width, has_width):
 
 
 @_jit
-def bend_normals(values, ns, ng, front, tangent, bitangent, ok, prim, sel, floor):
+def bend_normals(values, part, ns, ng, front, tangent, bitangent, ok, prim, sel, floor):
     """``shading.apply_normal_map`` and ``keep_above`` at the hits ``sel`` of a batch, into ``ns`` (3, n) in place.
 
-    ``values`` (3, n) tangent-space normals of the batch; ``tangent``, ``bitangent`` (3, t) float32 and ``ok``
-    (t,) bool per triangle; ``ns``, ``ng`` the batch's face-forward shading and geometric normals.
+    ``values`` (3, k) tangent-space normals, hit ``sel[j]`` reading column ``part[j]``; ``tangent``,
+    ``bitangent`` (3, t) float32 and ``ok`` (t,) bool per triangle; ``ns``, ``ng`` the batch's face-forward
+    shading and geometric normals.
     """
     for j in range(sel.shape[0]):
         i = sel[j]
+        q = part[j]
         p = prim[i]
         if not ok[p]:
             continue
@@ -237,7 +239,7 @@ def bend_normals(values, ns, ng, front, tangent, bitangent, ok, prim, sel, floor
         cx, cy, cz = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
         handed = -_F1 if cx * bitangent[0, p] + cy * bitangent[1, p] + cz * bitangent[2, p] < _F0 else _F1
         bx, by, bz = cx * handed, cy * handed, cz * handed
-        x, y, z = values[0, i], values[1, i], values[2, i]
+        x, y, z = values[0, q], values[1, q], values[2, q]
         ox = tx * x + bx * y + nx * z
         oy = ty * x + by * y + ny * z
         oz = tz * x + bz * y + nz * z

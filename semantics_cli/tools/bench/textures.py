@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from semantics_cli.io.images import write_png
-from semantics_cli.io.textures import ProcessTextures
+from semantics_cli.io.textures import ProcessTextures, read_pyramid
 from semantics_cli.model.frames import frame_label
 from semantics_cli.model.scene import FrameScene
 from semantics_cli.model.textures import Connection, ImageRef, Primvar, PrimvarNode, TextureNode
@@ -92,6 +92,26 @@ def textured_frame(frame: FrameScene, files: dict[str, Path], maps=("colour", "r
     materials = tuple(m if m.is_dielectric else replace(m, connections=connections) for m in frame.materials)
     return replace(frame, materials=materials, primvars={**frame.primvars, ST_NAME: projected_st(frame)},
                    images=ProcessTextures())
+
+
+def mean_frame(frame: FrameScene, files: dict[str, Path], maps=("colour", "roughness", "normal")) -> FrameScene:
+    """``frame`` with the inputs :func:`textured_frame` connects set to the means of their maps instead: the same
+    light transport on average (a brighter or rougher floor changes what a path costs), no texture read.
+
+    The means are those of the linear texels (each pyramid's 1x1 level: the box average of the whole image); the
+    normal map's mean is the unbent normal to within its 8-bit steps, so that input stays unconnected."""
+    def mean(name: str, space: str) -> np.ndarray:
+        pyr = read_pyramid(str(files[name]), space)
+        return pyr.texels[int(pyr.offsets[-1])].astype(np.float64) * pyr.unit
+
+    changes = {}
+    if "colour" in maps:
+        rgb = mean("colour", "sRGB")
+        changes["diffuse_color"] = tuple(float(c) for c in (rgb[:3] if rgb.shape[0] >= 3 else np.repeat(rgb[:1], 3)))
+    if "roughness" in maps:
+        changes["roughness"] = float(mean("roughness", "raw")[0])
+    materials = tuple(m if m.is_dielectric else replace(m, **changes) for m in frame.materials)
+    return replace(frame, materials=materials)
 
 
 def run(ctx: Context, sec: SectionResult) -> None:
