@@ -1,7 +1,10 @@
 """Section ``textures``: what textures cost the path tracer, same scene and same run, with and without them.
 
 The bench frame is rendered as authored, with a colour map only, and as a fully textured copy
-(:func:`textured_frame`): the same geometry, lights and camera, every opaque
+(:func:`textured_frame`), each textured variant beside its **means** (:func:`mean_frame`: the
+connected inputs as constants at their maps' means, the textured frame's light transport on
+average without a texture read: the cost of the textures themselves, while "as authored"
+also counts a darker, glossier floor): the same geometry, lights and camera, every opaque
 material's diffuse colour, roughness and normal driven by three 1024x1024
 textures written into the work folder (an sRGB colour map, a raw roughness
 map, a raw tangent-space normal map with scale 2 / bias -1), read through
@@ -10,7 +13,7 @@ faceVarying-like per-corner primvar). Both renders use the same spp, depth,
 filter and worker pool, alternated over several rounds (A, B, A, B, ...):
 the ratio of their medians is the cost of textures, less dependent on how loaded
 the machine is at the time. The target is a textured frame keeping 85 % or
-more of the untextured rate. The texturing stage's own wall time
+more of its means' rate. The texturing stage's own wall time
 (``texturing`` in the render's stage clock) is reported beside it.
 """
 
@@ -123,19 +126,22 @@ def run(ctx: Context, sec: SectionResult) -> None:
     files = write_textures(ctx.work / "textures", 64 if ctx.cfg.quick else SIZE)
     textured = textured_frame(plain, files)
     colour_only = textured_frame(plain, files, ("colour",))
+    means = mean_frame(plain, files)
+    colour_mean = mean_frame(plain, files, ("colour",))
     w, h = p.beauty_resolution
     cam = st.camera(ctx.camera_path(), t, w, h)
     spp = p.beauty_spp
     cfg = RenderConfig(spp=spp, max_depth=8, workers=p.workers, frame_index=int(round(t * 1000)), filter="gaussian")
     rounds = 1 if ctx.cfg.quick else 4
-    variants = (("untextured", plain), ("colour map", colour_only), ("textured", textured))
+    variants = (("untextured", plain), ("colour mean", colour_mean), ("colour map", colour_only),
+                ("three means", means), ("textured", textured))
     rates: dict[str, list[float]] = {name: [] for name, _ in variants}
     texturing: list[float] = []
     pool = RenderPool(p.workers) if p.workers > 1 else None
     try:
         for _, frame in variants:  # warm-up: kernels compiled, textures read into the workers' caches
             render_frame(frame, cam, replace(cfg, spp=1), pool=pool)
-        for _ in range(rounds):  # alternated rounds: A, B, C, A, B, C, ...
+        for _ in range(rounds):  # alternated rounds: A, B, C, D, E, A, B, ...
             for name, frame in variants:
                 stats = render_frame(frame, cam, cfg, pool=pool).stats
                 rates[name].append(stats.samples_per_second)
@@ -146,28 +152,39 @@ def run(ctx: Context, sec: SectionResult) -> None:
         if pool is not None:
             pool.close()
     med = {k: statistics.median(v) for k, v in rates.items()}
-    ratio = med["textured"] / med["untextured"] if med["untextured"] > 0 else float("nan")
-    colour_ratio = med["colour map"] / med["untextured"] if med["untextured"] > 0 else float("nan")
+    def over(a: str, b: str) -> float:
+        return med[a] / med[b] if med[b] > 0 else float("nan")
+
+    ratio, colour_ratio = over("textured", "untextured"), over("colour map", "untextured")
+    # the cost of the textures themselves: against the same inputs as constants at the maps' means
+    own, colour_own = over("textured", "three means"), over("colour map", "colour mean")
     for name, value in med.items():
         ctx.record("textures", name, "samples_per_second", value, "samples/s")
     ctx.record("textures", "textured", "rate_ratio", ratio, "")
     ctx.record("textures", "colour map", "rate_ratio", colour_ratio, "")
+    ctx.record("textures", "textured", "rate_ratio_vs_means", own, "")
+    ctx.record("textures", "colour map", "rate_ratio_vs_means", colour_own, "")
     ctx.record("textures", "textured", "texturing_share", statistics.median(texturing), "")
     table = Table(
         f"Frame {frame_label(t)} at {w}×{h}, {spp} spp, max depth 8, Gaussian filter, {p.workers} worker(s); "
         f"{rounds} alternated rounds, medians",
-        ["variant", "M samples/s", "rounds (M samples/s)", "vs untextured"],
+        ["variant", "M samples/s", "rounds (M samples/s)", "vs untextured", "vs its means"],
     )
+    against = {"colour map": "colour mean", "textured": "three means"}
     for name, _ in variants:
         table.rows.append([name, f"{med[name] / 1e6:.3f}", ", ".join(f"{r / 1e6:.3f}" for r in rates[name]),
-                           f"{med[name] / med['untextured']:.3f}"])
+                           f"{med[name] / med['untextured']:.3f}",
+                           f"{over(name, against[name]):.3f}" if name in against else ""])
     n_tex = sum(1 for m in textured.materials if m.connections)
     table.notes += [
         f"Textured: {n_tex} of {len(textured.materials)} materials (the opaque ones) read a {files['colour'].name} "
         f"colour map (sRGB), a roughness map and a normal map, {SIZE if not ctx.cfg.quick else 64}² texels each, "
         "through planar texture coordinates; trilinear mip-mapped lookups at every bounce.",
-        f"Textures cost {100 * (1 - ratio):.1f} % of the samples/s with all three maps, "
-        f"{100 * (1 - colour_ratio):.1f} % with the colour map alone (target: under 15 %); the texturing stage "
-        f"takes {100 * statistics.median(texturing):.1f} % of the three-map render's worker time.",
+        "Means: the same inputs as constants at their maps' means (mean_frame: the light transport of the "
+        "textured frame on average, no texture read; the normal map's mean is the unbent normal).",
+        f"Textures cost {100 * (1 - own):.1f} % of the samples/s with all three maps, "
+        f"{100 * (1 - colour_own):.1f} % with the colour map alone, against their means (target: under 15 %); "
+        f"against the frame as authored {100 * (1 - ratio):.1f} % and {100 * (1 - colour_ratio):.1f} %; the "
+        f"texturing stage takes {100 * statistics.median(texturing):.1f} % of the three-map render's worker time.",
     ]
     sec.tables.append(table)
