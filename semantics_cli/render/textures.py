@@ -120,9 +120,10 @@ class FrameTextures:
 
     def lookup_hits(self, node: TextureNode, tables, prim: np.ndarray, u: np.ndarray, v: np.ndarray,
                     width: np.ndarray | None, sel: np.ndarray) -> np.ndarray | None:
-        """RGBA (4, k) of ``node`` at the hits ``sel`` of a batch in one compiled pass (``texture_kernels.lookup_at``),
-        its st read through ``tables`` (``shading.StTables``); None where that path does not apply (numpy
-        kernels, UDIM sets, unreadable images: the caller uses :meth:`lookup`)."""
+        """RGBA (4, k) of ``node`` at the hits ``sel`` of a batch in one compiled pass (``texture_kernels.lookup_at``'s
+        values, computed by ``lookup_group`` with one map: the same numbers, faster), its st read through
+        ``tables`` (``shading.StTables``); None where that path does not apply (numpy kernels, UDIM sets,
+        unreadable images: the caller uses :meth:`lookup`)."""
         if not kernels.ACTIVE or node.image.is_udim or not node.image.key:
             return None
         pyr = self.pyramid(node.image.key, node.color_space)
@@ -133,14 +134,16 @@ class FrameTextures:
         wrap_own = pyr.wrap or (None, None)
         has = width is not None
         m = np.asarray(node.transform, dtype=_F32).reshape(6)
-        return tk.lookup_at(pyr.texels, _F32(pyr.unit), pyr.widths, pyr.heights, pyr.offsets, int(pyr.first_level),
-                            _F32(max(pyr.full_size)), tables.tri_st, tables.has, tables.ratio,
-                            np.asarray(node.st.fallback[:2], dtype=_F32), m, prim, np.ascontiguousarray(u, dtype=_F32),
-                            np.ascontiguousarray(v, dtype=_F32),
-                            np.ascontiguousarray(width, dtype=_F32) if has else _NO_FOOTPRINT, has, sel,
-                            tk.WRAP_CODES[_resolve(node.wrap_s, wrap_own[0])],
-                            tk.WRAP_CODES[_resolve(node.wrap_t, wrap_own[1])], np.asarray(node.scale, dtype=_F32),
-                            np.asarray(node.bias, dtype=_F32))
+        return tk.lookup_group(pyr.texels, _F32(pyr.unit), pyr.widths, pyr.heights, pyr.offsets,
+                               int(pyr.first_level), _F32(max(pyr.full_size)), tables.tri_st, tables.has, tables.ratio,
+                               np.asarray(node.st.fallback[:2], dtype=_F32), m, prim,
+                               np.ascontiguousarray(u, dtype=_F32), np.ascontiguousarray(v, dtype=_F32),
+                               np.ascontiguousarray(width, dtype=_F32) if has else _NO_FOOTPRINT, has, sel,
+                               tk.WRAP_CODES[_resolve(node.wrap_s, wrap_own[0])],
+                               tk.WRAP_CODES[_resolve(node.wrap_t, wrap_own[1])], _ONE_MAP,
+                               np.array([pyr.channels], dtype=np.int64),
+                               np.asarray(node.scale, dtype=_F32).reshape(1, 4),
+                               np.asarray(node.bias, dtype=_F32).reshape(1, 4))[0]
 
 
     def lookup_group_hits(self, nodes: list[TextureNode], tables, prim: np.ndarray, u: np.ndarray, v: np.ndarray,
@@ -333,6 +336,8 @@ def _sample(pyr: MipPyramid, node: TextureNode, s: np.ndarray, t: np.ndarray, fo
 
 
 _NO_FOOTPRINT = np.zeros(0, dtype=_F32)
+#: The first column of a lone map's texels (``lookup_group`` of one map).
+_ONE_MAP = np.zeros(1, dtype=np.int64)
 
 
 def sample_numpy(pyr: MipPyramid, s: np.ndarray, t: np.ndarray, footprint: np.ndarray | None, wrap_s: str,
