@@ -43,6 +43,11 @@ FLATTENED_NOTE = ("instanced copies traced flattened into one triangle soup by e
                   "{triangles} triangles): install numba (pip install 'scenesem[jit]') for Embree instancing")
 
 
+#: Said once by an accelerator that traced BasisCurves as their tessellation (the binding traces them natively).
+CURVES_NOTE = ("embreex traced BasisCurves as their tessellation (triangles within 5 % of the curve's width), not as "
+               "Embree's native curves: install numba (pip install 'scenesem[jit]') for the native curves")
+
+
 def _committed_scene(soup: np.ndarray, robust: bool):
     """An Embree scene of the triangle soup, committed (its BVH built) before any query can race the build."""
     scene = rtcore_scene.EmbreeScene(robust=robust)
@@ -142,6 +147,8 @@ class Accelerator(engine.FrameAccelerator):
         return WHOLE_SCENE_STATIC_SHARE
 
     def traced_frame(self, frame: FrameScene) -> FrameScene:
+        if frame.curves and not any("curves as their tessellation" in n for n in self.notes):
+            self.notes.append(CURVES_NOTE)
         if not frame.instances:
             return frame
         note = FLATTENED_NOTE.format(copies=sum(m.num_copies for m in frame.instances),  # loop over prototypes

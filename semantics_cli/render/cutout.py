@@ -295,6 +295,9 @@ class CutoutAccelerator:
             return hits
         extent = np.broadcast_to(np.asarray(tmax, dtype=np.float64), (n,))
         counters = self.counters
+        # native curve hits (HitBatch.p): their points and normals follow the continued rays
+        cp = None if hits.p is None else np.array(hits.p)
+        cn = None if hits.p is None else np.array(hits.ng)
         for layer in range(MAX_LAYERS):  # loop over layers of absent surfaces (bounded)
             if active.size == 0:
                 break
@@ -326,13 +329,22 @@ class CutoutAccelerator:
             t[go] = np.where(got, t[go] + more.t, np.float32(np.inf))
             u[go] = np.where(got, more.u, 0.0)
             v[go] = np.where(got, more.v, 0.0)
+            if more.p is not None or cp is not None:
+                if cp is None:
+                    cp, cn = np.full((3, n), np.nan, dtype=np.float32), np.array(hits.ng)
+                cp[:, go] = np.where(got, more.p, np.nan) if more.p is not None else np.nan
+                cn[:, go] = more.ng
             active = go[got & (presence.tri_mode[np.maximum(more.prim, 0)] > 0)]
         obj, ng = np.take(table.tri_object, prim), np.take(table.ng, prim, axis=1)
         if inst is not None:
             from semantics_cli.render.embree.engine import instance_hits
 
             obj, ng = instance_hits(table, prim, inst, obj, ng)
-        return HitBatch(t, prim, obj, u, v, ng, inst)
+        if cp is not None:
+            curve = ~np.isnan(cp[0])
+            ng = np.where(curve, cn, ng).astype(np.float32)
+            cp = cp if curve.any() else None
+        return HitBatch(t, prim, obj, u, v, ng, inst, cp)
 
 
 def _remap(hits: HitBatch, index: np.ndarray, table) -> HitBatch:

@@ -64,6 +64,7 @@ import numpy as np
 from semantics_cli.render import kernels, vec
 from semantics_cli.render.bsdf import KIND_GLASS, KIND_GLOSSY, KIND_LAMBERT
 from semantics_cli.render.camera import generate_camera_rays
+from semantics_cli.render.curve_hits import curves_to_world
 from semantics_cli.render.film import TileFilm
 from semantics_cli.render.rays import HitBatch, RayBatch
 from semantics_cli.render.sampling import PAIR_FILTER, PAIR_ROULETTE, pair_index, power_heuristic
@@ -160,6 +161,7 @@ def trace_centre_tile(ctx: FrameContext, tile: Tile, clock: StageClock) -> dict:
         dirs = vec.take(rays.directions, hit)
         si = to_world(ctx.table, interact(ctx.table, h.prim, h.u, h.v, h.ng, h.object, dirs), h.inst, h.prim, h.u, h.v,
                       dirs)
+        curves_to_world(si, h, None, dirs)
         if ctx.shading is not None and "normal" in aovs:  # normal maps bend the shading normal
             _, _, si = ctx.shading.evaluate(np.take(ctx.tri_material, h.prim), h.prim, h.u, h.v, si)
         if "depth" in aovs:
@@ -499,7 +501,8 @@ def _compact_compiled(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
     directions, t, prim, obj, u, v, ng = kernels.gather_hits(order, wave.directions, hits.t, hits.prim, hits.object,
                                                              hits.u, hits.v, hits.ng)
     inst = None if hits.inst is None else np.take(hits.inst, order)
-    return paths, HitBatch(t, prim, obj, u, v, ng, inst), directions, kind_bounds
+    p = None if hits.p is None else np.take(hits.p, order, axis=1)
+    return paths, HitBatch(t, prim, obj, u, v, ng, inst, p), directions, kind_bounds
 
 
 def compact_and_interact(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
@@ -523,6 +526,7 @@ def compact_and_interact(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
     )
     si = Interaction(p, ng, ns, front, offset, obj)
     _instances_to_world(ctx, hits, order, wave.directions, si, mat)
+    curves_to_world(si, hits, order, wave.directions)
     hit_uv = None
     if ctx.shading is not None:
         from semantics_cli.render import texture_kernels as tk
@@ -557,9 +561,11 @@ def surface_interactions(ctx: FrameContext, hits: HitBatch, directions: np.ndarr
         )
         si = Interaction(p, ng, ns, front, offset, obj)
         _instances_to_world(ctx, hits, None, directions, si, mat)
+        curves_to_world(si, hits, None, directions)
         return si, mat
     si = interact(ctx.table, hits.prim, hits.u, hits.v, hits.ng, hits.object, directions)
     si = to_world(ctx.table, si, hits.inst, hits.prim, hits.u, hits.v, directions)
+    curves_to_world(si, hits, None, directions)
     return si, np.take(ctx.tri_material, hits.prim)
 
 

@@ -72,6 +72,11 @@ class HitBatch:
         Global copy of an instanced prototype the ray hit (``surface.InstanceTable``), -1 elsewhere; then
         ``prim`` is the prototype's (local-space) triangle row and ``ng`` the world normal. None: the
         accelerator traced no instances.
+    p : (3, n) float32 or None
+        World hit points of hits on native curves (the ray's ``o + t d``), NaN in every other column; then
+        ``ng`` is Embree's unit geometric normal of the curve there and ``prim``, ``u``, ``v`` a triangle of
+        the curve's tessellation under the hit and its barycentrics (so every per-row table holds). None: no
+        native curve was hit (``render/curve_hits.py`` makes the interactions of these columns).
     """
 
     t: np.ndarray
@@ -81,6 +86,7 @@ class HitBatch:
     v: np.ndarray
     ng: np.ndarray
     inst: np.ndarray | None = None
+    p: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.prim.shape[0])

@@ -25,11 +25,22 @@ import threading
 
 import numpy as np
 
+from semantics_cli.render.embree import curves as ecurves
 from semantics_cli.render.embree import kernels as ek
 from semantics_cli.render.embree import library
 from semantics_cli.render.embree.engine import FrameAccelerator, PartSource
+from semantics_cli.render.rays import HitBatch
 
 _NO_INST = np.zeros(0, dtype=np.int64)
+_SOUP_KIND = np.zeros(1, dtype=np.int64)  # ek.KIND_SOUP: a tessellation scene's one geometry
+_ZERO_BASE = np.zeros(1, dtype=np.int64)
+
+#: Said once by an accelerator that traced native curves.
+NATIVE_CURVES_NOTE = (
+    "BasisCurves traced as Embree's native curves (round linear/bezier/bspline/catmullRom tubes, normal-oriented "
+    "ribbons): the point from the ray, the normal Embree's; where a curve hit needs a point of the triangle soup "
+    "(the motion AOV's carried points, primvar and texture inputs) the point of the curve's tessellation under "
+    "it stands in (within 5 % of the curve's width)")
 
 
 class BindingPart:
@@ -39,7 +50,10 @@ class BindingPart:
         self.source = source
         self.owner = owner
         self._scenes: dict[bool, library.Scene] = {}
+        self._tess_scene: library.Scene | None = None
         self._lock = threading.Lock()
+        # the part's curve sets as Embree buffers, made once (the part is kept while its curves are the same)
+        self.curve_buffers = tuple(ecurves.buffers(cs) for cs in source.curves)  # loop over curve sets
         self._layout(source)
         self.row_object = np.full(1, -1, dtype=np.int32)
         self.copy_object = np.full(1, -1, dtype=np.int32)
@@ -57,10 +71,19 @@ class BindingPart:
         self.copy_index = np.concatenate([s.copies for s in source.instances]) if counts else _NO_INST
         self.soup_rows = np.ascontiguousarray(source.rows, dtype=np.int64)
         self.base = np.zeros(g, dtype=np.int64)
+        if self.curve_buffers:  # one geometry per curve set after the instance arrays: segment -> a tessellation row
+            segs = [np.asarray(b.segment_object, dtype=np.int64) for b in self.curve_buffers]
+            sizes = np.array([x.size for x in segs], dtype=np.int64)
+            curve_base = self.soup_rows.size + np.concatenate([[0], np.cumsum(sizes)[:-1]])
+            self.kind = np.concatenate([self.kind, np.full(sizes.size, ek.KIND_CURVES, dtype=np.int64)])
+            self.base = np.concatenate([self.base, curve_base.astype(np.int64)])
+            self.copy_base = np.concatenate([self.copy_base, np.zeros(sizes.size, dtype=np.int64)])
+            self.soup_rows = np.concatenate([self.soup_rows, source.object_row[np.concatenate(segs)]])
 
     def rebind(self, source: PartSource) -> None:
         """The same geometry at other positions of this frame's triangle and copy lists."""
-        self.source = PartSource(self.source.soup, source.rows, source.instances)
+        self.source = PartSource(self.source.soup, source.rows, source.instances, self.source.curves,
+                                 self.source.tess, source.tess_rows, source.object_row)
         self._layout(self.source)
 
     def set_tables(self, surfaces) -> None:
@@ -90,15 +113,36 @@ class BindingPart:
             scene.add_triangles(soup.reshape(-1, 3), np.arange(3 * m, dtype=np.uint32).reshape(m, 3))
         for s in self.source.instances:  # loop over instance sets (one per prototype)
             scene.add_instances(self.owner.prototype_scene(s.mesh, robust), s.transforms)
+        for b in self.curve_buffers:  # loop over curve sets (after the instance arrays, as in _layout)
+            scene.add_curves(b.kind, b.points, b.index, b.normals, b.flags)
         return scene.commit()
+
+    def tess_scene(self) -> library.Scene | None:
+        """The part's curve tessellation as one triangle scene (None: no curves), built on first use."""
+        if self.source.tess is None or not self.source.tess.shape[0]:
+            return None
+        if self._tess_scene is None:
+            with self._lock:
+                if self._tess_scene is None:
+                    tess = self.source.tess
+                    m = tess.shape[0]
+                    scene = library.Scene(True)
+                    scene.add_triangles(tess.reshape(-1, 3), np.arange(3 * m, dtype=np.uint32).reshape(m, 3))
+                    self._tess_scene = scene.commit()
+        return self._tess_scene
 
     def _tables(self):
         return self.soup_rows, self.kind, self.base, self.copy_base, self.copy_index
 
-    def closest(self, o, d, tfar, robust, first, prim, t, u, v, inst) -> None:
-        """Fold this part's closest hits into the frame's arrays (``tfar`` shrinks to them)."""
+    def closest(self, o, d, tfar, robust, first, prim, t, u, v, inst, cng=None) -> None:
+        """Fold this part's closest hits into the frame's arrays (``tfar`` shrinks to them); ``cng`` (n, 3):
+        Embree's normal of each curve hit, NaN for the other hits written (``kernels.intersect_curves``)."""
         scene = self.scene_for(robust)
         copies = inst if inst is not None else np.zeros(o.shape[0], dtype=np.int64)
+        if cng is not None:
+            ek.intersect_curves(self.owner.fn_intersect, scene.handle, o, d, tfar, first, prim, copies, t, u, v, cng,
+                                *self._tables())
+            return
         ek.intersect(self.owner.fn_intersect, scene.handle, o, d, tfar, first, prim, copies, t, u, v, *self._tables())
 
     def objects_into(self, o, d, tfar, first, out) -> None:
@@ -129,6 +173,59 @@ class Accelerator(FrameAccelerator):
 
     binding = "embree4"
     part_type = BindingPart
+    native_curves = True
+    _curves = False
+
+    def traces_curves(self) -> bool:
+        return self._curves
+
+    def curve_hits(self, hits, o, d, cng):
+        """Complete the native curve hits (rows where ``cng`` is a normal): the point from the ray, Embree's unit
+        normal, and the triangle of the curve's own tessellation under the hit (a ray from just outside the
+        hit along the normal, inwards, through the parts' tessellation scenes; its barycentrics), so the hit's
+        row, object, material and every per-row table are a triangle of that curve prim. Where that ray finds
+        none of the prim's triangles (the round ends of linear tubes), the prim's first tessellation row at
+        u = v = 0 stands in."""
+        at = np.flatnonzero(~np.isnan(cng[:, 0]))
+        if at.size == 0:
+            return hits
+        n = hits.prim.shape[0]
+        ng = cng[at].astype(np.float32)
+        length = np.sqrt((ng * ng).sum(axis=1))
+        ok = length > 0
+        unit = np.where(ok[:, None], ng / np.where(ok, length, 1)[:, None], -d[at]).astype(np.float32)
+        p = (o[at] + hits.t[at, None] * d[at]).astype(np.float32)
+        obj = hits.object[at]
+        r = self._curve_radius[obj]
+        eps = np.float32(0.25) * r
+        origin = np.ascontiguousarray(p + unit * eps[:, None], dtype=np.float32)
+        direction = np.ascontiguousarray(-unit, dtype=np.float32)
+        tfar = (eps + 2.0 * r).astype(np.float32)
+        tprim = np.full(at.size, -1, dtype=np.int64)
+        tt = np.full(at.size, np.inf, dtype=np.float32)
+        tu = np.zeros(at.size, dtype=np.float32)
+        tv = np.zeros(at.size, dtype=np.float32)
+        copies = np.zeros(at.size, dtype=np.int64)
+        first = True
+        for part in self._query_parts():  # static and moving, or the whole frame's
+            scene = None if part is None else part.tess_scene()
+            if scene is None:
+                continue
+            ek.intersect(self.fn_intersect, scene.handle, origin, direction, tfar, first, tprim, copies, tt, tu, tv,
+                         part.source.tess_rows, _SOUP_KIND, _ZERO_BASE, _ZERO_BASE, _NO_INST)
+            first = False
+        table = self.surfaces
+        good = (tprim >= 0) & (np.take(table.tri_object, tprim) == obj)
+        prim = hits.prim.copy()
+        u, v = hits.u.copy(), hits.v.copy()
+        prim[at] = np.where(good, tprim, prim[at])
+        u[at] = np.where(good, tu, 0.0)
+        v[at] = np.where(good, tv, 0.0)
+        normals = np.array(hits.ng)
+        normals[:, at] = unit.T
+        points = np.full((3, n), np.nan, dtype=np.float32)
+        points[:, at] = p.T
+        return HitBatch(hits.t, prim, hits.object, u, v, normals, hits.inst, points)
 
     def __init__(self, frame=None) -> None:
         lib = library.library()
@@ -161,6 +258,15 @@ class Accelerator(FrameAccelerator):
         if frame is self.frame:
             return
         super().update(frame)
+        self._curves = bool(frame.curves) and frame.curve_tris is not None
+        if self._curves:
+            radius = np.zeros(frame.num_objects + 1)
+            for cs in frame.curves:  # loop over curve sets
+                np.maximum.at(radius, np.repeat(np.asarray(cs.curve_object, dtype=np.int64), cs.vertex_counts),
+                              0.5 * np.asarray(cs.widths, dtype=np.float64))
+            self._curve_radius = radius.astype(np.float32)
+            if NATIVE_CURVES_NOTE not in self.notes:
+                self.notes.append(NATIVE_CURVES_NOTE)
         # prototypes this frame no longer draws go (the parts that instance them keep their own references)
         alive = {(id(m.vertices), id(m.triangles)) for m in frame.instances}  # loop over instanced meshes
         with self._proto_lock:

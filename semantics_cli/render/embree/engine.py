@@ -101,36 +101,83 @@ class InstanceSet:
 @dataclass
 class PartSource:
     """What one part holds: ``soup`` (m, 3, 3) float32 triangles, which are the surface rows ``rows`` (m,)
-    int64, and instance sets."""
+    int64, and instance sets; for an accelerator with native curves (``FrameAccelerator.native_curves``) also
+    the curve sets of its objects (``curves``), their tessellation's triangles ``tess`` (e, 3, 3) float32 and
+    rows ``tess_rows`` (e,) int64 (not in ``soup``), and ``object_row`` (k,) int64: a tessellation row of each
+    curve object (-1: none), the row a curve hit falls back to."""
 
     soup: np.ndarray
     rows: np.ndarray
     instances: tuple[InstanceSet, ...] = ()
+    curves: tuple = ()
+    tess: np.ndarray | None = None
+    tess_rows: np.ndarray | None = None
+    object_row: np.ndarray | None = None
 
     @property
     def size(self) -> int:
-        """Primitives a rebuild touches: soup triangles and copies (the prototypes' own BVHs are kept)."""
-        return int(self.soup.shape[0]) + sum(s.copies.shape[0] for s in self.instances)  # loop over sets
+        """Primitives a rebuild touches: soup triangles, copies (the prototypes' own BVHs are kept) and curve
+        control points."""
+        return (int(self.soup.shape[0]) + sum(s.copies.shape[0] for s in self.instances)  # loop over sets
+                + sum(int(c.points.shape[0]) for c in self.curves))  # loop over curve sets
 
     @property
     def empty(self) -> bool:
         return self.size == 0
 
     def same_geometry(self, other: PartSource) -> bool:
-        """The same triangles and copies at the same places (what a built part can be reused for)."""
+        """The same triangles, copies and curves at the same places (what a built part can be reused for)."""
         return (np.array_equal(self.soup, other.soup) and len(self.instances) == len(other.instances)
-                and all(a.same_geometry(b) for a, b in zip(self.instances, other.instances, strict=True)))
+                and all(a.same_geometry(b) for a, b in zip(self.instances, other.instances, strict=True))
+                and len(self.curves) == len(other.curves)
+                and all(_same_curves(a, b) for a, b in zip(self.curves, other.curves, strict=True))
+                and (self.tess is None) == (other.tess is None)
+                and (self.tess is None or np.array_equal(self.tess, other.tess)))
 
     @staticmethod
     def concat(a: PartSource | None, b: PartSource | None) -> PartSource | None:
         if a is None or b is None:
             return a if b is None else b
+        tess = tess_rows = object_row = None
+        if a.tess is not None or b.tess is not None:
+            pick = [s for s in (a, b) if s.tess is not None]
+            tess = np.concatenate([s.tess for s in pick])
+            tess_rows = np.concatenate([s.tess_rows for s in pick])
+            object_row = np.max(np.stack([s.object_row for s in pick]), axis=0)
         return PartSource(np.concatenate([a.soup, b.soup]), np.concatenate([a.rows, b.rows]),
-                          a.instances + b.instances)
+                          a.instances + b.instances, a.curves + b.curves, tess, tess_rows, object_row)
 
 
-def split_sources(frame: FrameScene, table: SurfaceTable) -> tuple[PartSource | None, PartSource | None]:
-    """The static and the moving part of ``frame`` (None: nothing there), triangles and instanced copies."""
+def _same_curves(a, b) -> bool:
+    """Two CurveSets with the same curves (every array equal)."""
+    return ((a.type, a.basis, a.wrap) == (b.type, b.basis, b.wrap) and np.array_equal(a.points, b.points)
+            and np.array_equal(a.widths, b.widths) and np.array_equal(a.vertex_counts, b.vertex_counts)
+            and np.array_equal(a.curve_object, b.curve_object) and (a.normals is None) == (b.normals is None)
+            and (a.normals is None or np.array_equal(a.normals, b.normals)))
+
+
+def _curves_of(sets, keep: np.ndarray) -> tuple:
+    """The curves of ``sets`` whose object ``keep`` holds (sets left empty dropped)."""
+    from dataclasses import replace
+
+    out = []
+    for cs in sets:  # loop over curve sets (a few per frame)
+        mine = keep[np.asarray(cs.curve_object, dtype=np.int64)]
+        if not mine.any():
+            continue
+        if mine.all():
+            out.append(cs)
+            continue
+        pk = np.repeat(mine, cs.vertex_counts)
+        out.append(replace(cs, points=cs.points[pk], widths=cs.widths[pk], vertex_counts=cs.vertex_counts[mine],
+                           curve_object=cs.curve_object[mine], normals=None if cs.normals is None else cs.normals[pk]))
+    return tuple(out)
+
+
+def split_sources(frame: FrameScene, table: SurfaceTable,
+                  native_curves: bool = False) -> tuple[PartSource | None, PartSource | None]:
+    """The static and the moving part of ``frame`` (None: nothing there), triangles and instanced copies;
+    ``native_curves``: the frame's curve sets instead of their tessellation (see :class:`PartSource`)."""
     tris = np.asarray(frame.triangles, dtype=np.int64).reshape(-1, 3)
     tri_object = np.asarray(frame.tri_object, dtype=np.int64)
     if tri_object.shape[0] != tris.shape[0]:
@@ -152,9 +199,25 @@ def split_sources(frame: FrameScene, table: SurfaceTable) -> tuple[PartSource | 
                 if sel.any():
                     c = copies[sel]
                     sets[side].append(InstanceSet(p, mesh, column_major_3x4(mats[protos.copy_object[c]]), c))
+    native = native_curves and bool(frame.curves) and frame.curve_tris is not None
+    curve_tri = np.asarray(frame.curve_tris, dtype=bool) if native else None
+    object_row = None
+    if native:  # each curve object's first tessellation row (curve hits fall back to it)
+        crow = np.flatnonzero(curve_tri)[::-1]
+        object_row = np.full(frame.num_objects, -1, dtype=np.int64)
+        object_row[tri_object[crow]] = crow
     for side, sel in ((0, ~tri_dynamic), (1, tri_dynamic)):
-        index = np.flatnonzero(sel)
-        src = PartSource(as_embree(verts[tris[index]]), index.astype(np.int64), tuple(sets[side]))
+        if native:
+            index = np.flatnonzero(sel & ~curve_tri)
+            tess_index = np.flatnonzero(sel & curve_tri)
+            keep = ~dynamic if side == 0 else dynamic
+            curves = _curves_of(frame.curves, keep)
+            extra = {"curves": curves, "tess": as_embree(verts[tris[tess_index]]).reshape(-1, 3, 3),
+                     "tess_rows": tess_index.astype(np.int64), "object_row": object_row} if curves else {}
+        else:
+            index, extra = np.flatnonzero(sel), {}
+        src = PartSource(as_embree(verts[tris[index]]).reshape(-1, 3, 3), index.astype(np.int64), tuple(sets[side]),
+                         **extra)
         parts.append(None if src.empty else src)
     return parts[0], parts[1]
 
@@ -242,6 +305,8 @@ class FrameAccelerator:
     backend = "embree"
     #: the part class: ``part_type(source, owner)`` builds the Embree scenes of a PartSource
     part_type: type = type(None)
+    #: the backend traces ``FrameScene.curves`` as native curves instead of their tessellation's triangles
+    native_curves = False
 
     def __init__(self, frame: FrameScene | None = None) -> None:
         self.static_builds = 0
@@ -281,7 +346,7 @@ class FrameAccelerator:
             return
         traced = self.traced_frame(frame)
         surfaces = SurfaceTable.from_frame(traced)
-        static_src, dynamic_src = split_sources(traced, surfaces)
+        static_src, dynamic_src = split_sources(traced, surfaces, self.native_curves)
         if static_src is None:
             self._static = None
         elif self._static is None or not self._static.source.same_geometry(static_src):
@@ -391,10 +456,15 @@ class FrameAccelerator:
         u = np.zeros(n, dtype=np.float32)
         v = np.zeros(n, dtype=np.float32)
         inst = np.full(n, -1, dtype=np.int64) if table.instances is not None else None
+        # native curves: Embree's normal of each curve hit (NaN elsewhere), see curve_hits
+        cng = np.full((n, 3), np.nan, dtype=np.float32) if self.traces_curves() else None
         first = True
         for part in self._query_parts():
-            if part is not None:
-                part.closest(o, d, tfar, robust, first, prim, t, u, v, inst)  # tfar shrinks: later parts are closer
+            if part is not None:  # tfar shrinks: later parts are closer
+                if cng is None:
+                    part.closest(o, d, tfar, robust, first, prim, t, u, v, inst)
+                else:
+                    part.closest(o, d, tfar, robust, first, prim, t, u, v, inst, cng=cng)
                 first = False
         if kernels.ACTIVE:
             obj, ng = kernels.hit_tables(prim, table.tri_object, table.ng)
@@ -402,7 +472,16 @@ class FrameAccelerator:
             obj, ng = np.take(table.tri_object, prim), np.take(table.ng, prim, axis=1)
         if inst is not None:
             obj, ng = instance_hits(table, prim, inst, obj, ng)
-        return HitBatch(t, prim, obj, u, v, ng, inst)
+        hits = HitBatch(t, prim, obj, u, v, ng, inst)
+        return hits if cng is None else self.curve_hits(hits, o, d, cng)
+
+    def traces_curves(self) -> bool:
+        """Whether this frame's parts hold native curves (their hits need :meth:`curve_hits`)."""
+        return False
+
+    def curve_hits(self, hits: HitBatch, o: np.ndarray, d: np.ndarray, cng: np.ndarray) -> HitBatch:
+        """``hits`` with its native curve hits completed (the binding's; see its accelerator)."""
+        return hits
 
     def closest_objects(self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | float) -> np.ndarray:
         """Object index of each ray's closest hit (-1: miss); the same hits as :meth:`intersect`.

@@ -45,8 +45,10 @@ from semantics_cli.render.embree.library import (
 #: True when numba imported: the binding can trace (else the embreex reference path is used).
 AVAILABLE = numba is not None
 
-#: Geometry kinds of a traced scene's top level (``kind`` tables of the loops below).
-KIND_SOUP, KIND_INSTANCES, KIND_ROWS = 0, 1, 2
+#: Geometry kinds of a traced scene's top level (``kind`` tables of the loops below). ``KIND_CURVES``: a native
+#: curve geometry (``embree/curves.py``), whose segment ``prim`` maps to the surface row ``soup_rows[base + prim]``
+#: (a triangle of the curve's own tessellation, so object, material and every per-row table hold for it).
+KIND_SOUP, KIND_INSTANCES, KIND_ROWS, KIND_CURVES = 0, 1, 2, 3
 
 
 def _jit(fn):
@@ -138,6 +140,8 @@ def _row(w, soup_rows, kind, base, copy_base, copy_index):
     g = np.int64(w[HIT_GEOM])
     if kind[g] == KIND_SOUP:
         return soup_rows[prim], np.int64(-1)
+    if kind[g] == KIND_CURVES:
+        return soup_rows[base[g] + prim], np.int64(-1)
     return base[g] + prim, np.int64(-1)
 
 
@@ -173,6 +177,43 @@ def intersect(fn, scene, o, d, tfar, first, prim, inst, t, u, v, soup_rows, kind
             t[i] = np.inf
             u[i] = _F0
             v[i] = _F0
+
+
+@_jit
+def intersect_curves(fn, scene, o, d, tfar, first, prim, inst, t, u, v, cng, soup_rows, kind, base, copy_base,
+                     copy_index):
+    """:func:`intersect` over a scene holding native curves: also ``cng`` (n, 3) float32, Embree's geometric
+    normal (unnormalised, world space) of each curve hit, NaN for every other hit or miss written (a closer
+    triangle found by a later part overwrites a curve hit's normal with NaN)."""
+    raw, off = _record(16)
+    f = raw[off:off + RAYHIT_FLOATS * 4].view(np.float32)
+    w = raw[off:off + RAYHIT_FLOATS * 4].view(np.uint32)
+    ptr = raw.ctypes.data + off
+    nan = np.float32(np.nan)
+    for i in range(o.shape[0]):
+        _load_ray(f, w, o, d, tfar, i)
+        _call3(fn, scene, ptr, 0)
+        if w[HIT_GEOM] != _INVALID:
+            row, copy = _row(w, soup_rows, kind, base, copy_base, copy_index)
+            prim[i] = row
+            inst[i] = copy
+            t[i] = f[8]
+            u[i] = f[15]
+            v[i] = f[16]
+            tfar[i] = f[8]
+            curve = w[HIT_INST] == _INVALID and kind[np.int64(w[HIT_GEOM])] == KIND_CURVES
+            cng[i, 0] = f[12] if curve else nan
+            cng[i, 1] = f[13] if curve else nan
+            cng[i, 2] = f[14] if curve else nan
+        elif first:
+            prim[i] = -1
+            inst[i] = -1
+            t[i] = np.inf
+            u[i] = _F0
+            v[i] = _F0
+            cng[i, 0] = nan
+            cng[i, 1] = nan
+            cng[i, 2] = nan
 
 
 @_jit
