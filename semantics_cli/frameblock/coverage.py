@@ -24,7 +24,8 @@ matrix. Everything is vectorised over triangles, edges and blocks.
     near and far planes, with every block rectangle. Never misses a block any
     ray through the block could see the triangle in; may include blocks where
     the triangle is hidden behind another object (that is ``visible``'s job,
-    which ray-casts, in ``semantics_cli.frameblock.visible``).
+    which ray-casts, in ``semantics_cli.frameblock.visible``). BasisCurves add the
+    blocks their native curves show at pixel centres (``curve_coverage``).
 
 Instanced copies (``FrameScene.instances``) are covered without their
 triangle soup (:func:`instance_coverage`): a copy's exact world bounds (the
@@ -337,6 +338,10 @@ def cover_exact(frame: FrameScene, camera: Camera, grid: BlockGrid) -> np.ndarra
     _cover_triangles(*_camera_triangles(frame, camera), camera, grid, covered)
     for mesh in frame.instances:  # loop over instanced prototypes
         instance_coverage(frame, mesh, camera, grid, covered, "exact")
+    if frame.curves:  # what the native curves the renderer traces add to their tessellation's triangles
+        from semantics_cli.frameblock.curve_coverage import cover_native_curves
+
+        cover_native_curves(frame, camera, grid, covered)
     return covered
 
 

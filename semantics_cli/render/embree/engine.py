@@ -156,7 +156,7 @@ def _same_curves(a, b) -> bool:
             and (a.normals is None or np.array_equal(a.normals, b.normals)))
 
 
-def _curves_of(sets, keep: np.ndarray) -> tuple:
+def curves_of(sets, keep: np.ndarray) -> tuple:
     """The curves of ``sets`` whose object ``keep`` holds (sets left empty dropped)."""
     from dataclasses import replace
 
@@ -211,7 +211,7 @@ def split_sources(frame: FrameScene, table: SurfaceTable,
             index = np.flatnonzero(sel & ~curve_tri)
             tess_index = np.flatnonzero(sel & curve_tri)
             keep = ~dynamic if side == 0 else dynamic
-            curves = _curves_of(frame.curves, keep)
+            curves = curves_of(frame.curves, keep)
             extra = {"curves": curves, "tess": as_embree(verts[tris[tess_index]]).reshape(-1, 3, 3),
                      "tess_rows": tess_index.astype(np.int64), "object_row": object_row} if curves else {}
         else:
