@@ -12,13 +12,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from pxr import Gf, Usd, UsdGeom, UsdLux, Vt
+from test_curves_stage import _curves, _distance_to_polyline, _pixel_centres, _top_camera
 
 from semantics_cli.model import curves as cv
 from semantics_cli.render import RenderConfig, has_embree, make_accelerator, render_frame
 from semantics_cli.render.embree import binding_problem
 from semantics_cli.usd.stage import StageScene
-
-from test_curves_stage import _curves, _distance_to_polyline, _pixel_centres, _top_camera
 
 pytestmark = pytest.mark.skipif(not has_embree or binding_problem() is not None,
                                 reason="needs the own Embree binding (numba)")
@@ -170,6 +169,7 @@ def test_encoded_masks_agree_with_the_native_mask_aov_and_decode_verifies(tmp_pa
     enc = schema.read_encoding(Usd.Stage.Open(str(out)))
     rep = render_sequence(RenderJobConfig(scene=out, output=str(tmp_path / "r.####.exr"), frames="0", spp=1,
                                           max_depth=1, aovs=("mask", "id")))
+    assert sum("BasisCurves traced as Embree's native curves" in w for w in rep.warnings) == 1  # said once
     dec = decode_sequence(DecodeConfig(encoded=out, renders=str(tmp_path / "r.####.exr"),
                                        output=str(tmp_path / "s.####.json")))
     assert dec.exit_code == 0, dec.summary_lines()

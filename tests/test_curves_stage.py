@@ -48,7 +48,7 @@ def test_curves_are_objects_with_world_curve_sets(tmp_path):
     scene = StageScene.open(tmp_path / "c.usda")
     assert scene.objects == ("/World/Hair", "/World/Loop", "/World/Box")
     # the tessellation is said once, as an approximation
-    assert len(scene.warnings) == 1 and "/World/Hair and /World/Loop: BasisCurves are drawn as tessellated tubes" in \
+    assert len(scene.warnings) == 1 and "/World/Hair and /World/Loop: BasisCurves are tessellated into tubes" in \
         scene.warnings[0] and "within 5 %" in scene.warnings[0]
     f = scene.frame(0.0)
     assert f.curve_tris is not None and f.curve_tris.shape == f.tri_object.shape

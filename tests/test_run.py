@@ -19,6 +19,7 @@ import pytest
 from semantics_cli.errors import ScenesemError
 from semantics_cli.io.exr import read_exr
 from semantics_cli.pipeline.run import LOCK_NAME, RunConfig, run_pipeline
+from semantics_cli.render.embree import binding_problem
 from tests.conftest import TABLE
 from tests.dask_helpers import DASK, Cluster
 
@@ -478,7 +479,7 @@ _EXPECTED = [
     ("lie outside the stage's time range 1..2", 0),  # --frames 1-3 on a 1..2 stage
     ("3 prims: 2 vertex normals do not fit the mesh: normals computed instead "
      "(/World/Quad0, /World/Quad1, /World/Quad2)", 1),  # folded
-    ("/World/Hair: BasisCurves are drawn as tessellated tubes", 1),
+    ("/World/Hair: BasisCurves are tessellated into tubes", 1),
     ("/World/Dust: Points are drawn as tessellated spheres of their widths (960 triangles a point", 1),
     ("/World/Looks/Frosted: a constant opacity below 1 (without opacityThreshold) is rendered as smooth clear "
      "glass", 1),
@@ -495,6 +496,8 @@ _EXPECTED = [
      "levels of ", 2),
     ("some rays crossed more than 32 cut-out or coverage layers: each kept its hit on the last of them", 2),
 ]
+if binding_problem() is None:  # the own Embree binding traces the curves natively, and says so once
+    _EXPECTED.append(("BasisCurves traced as Embree's native curves", 2))
 
 
 def _check_lines(lines: list[str], ordered: bool) -> None:

@@ -109,10 +109,12 @@ def curves_note(kinds, names, tolerance: float) -> list[str]:
     curves = [n for k, n in zip(kinds, names, strict=True) if k == "BasisCurves"]  # loop over source prims
     if not curves:
         return []
-    return [f"{several(curves)}: BasisCurves are drawn as tessellated tubes ({curvelib.tube_sides(tolerance)} "
+    return [f"{several(curves)}: BasisCurves are tessellated into tubes ({curvelib.tube_sides(tolerance)} "
             f"sides; two-sided ribbons where normals are authored), each side of the silhouette within "
             f"{100 * tolerance:g} % of the curve's width of the true one (sub-pixel for curves narrower than "
-            f"{1 / tolerance:g} pixels)"]
+            f"{1 / tolerance:g} pixels), wherever triangles stand for them (tracing through embreex or numpy, "
+            f"decode's unoccluded pixels, the motion AOV's carried points); the own Embree binding traces them "
+            f"as native curves"]
 
 
 def primvar_values(prim, name: str, tc) -> tuple[np.ndarray | None, str]:
