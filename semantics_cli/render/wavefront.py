@@ -85,6 +85,8 @@ class FrameContext:
         #: alpha-blended coverage surfaces: the path tracer's rays draw their chance of passing them
         presence = getattr(accel, "presence", None)
         self.coverage = presence is not None and bool(np.any(presence.tri_mode == 2))
+        if hasattr(accel, "curve_triangles"):  # native curve hits need their tessellation's triangle only here
+            accel.curve_triangles = bool(self.shading is not None or presence is not None or "hits" in config.aovs)
         #: ray cones (texture footprints) are followed when some material samples a texture
         self.cones = self.shading is not None and self.shading.textures is not None
         self.cone_start = camera_cone(camera)

@@ -175,6 +175,10 @@ class Accelerator(FrameAccelerator):
     part_type = BindingPart
     native_curves = True
     _curves = False
+    #: curve hits get the tessellation triangle under them (:meth:`curve_hits`); False: the prim's first
+    #: tessellation row at u = v = 0, for frames whose shading reads no per-triangle data there (no primvar,
+    #: texture or cut-out inputs, no motion AOV: the render's ``FrameContext`` decides per frame)
+    curve_triangles = True
 
     def traces_curves(self) -> bool:
         return self._curves
@@ -184,8 +188,8 @@ class Accelerator(FrameAccelerator):
         normal, and the triangle of the curve's own tessellation under the hit (a ray from just outside the
         hit along the normal, inwards, through the parts' tessellation scenes; its barycentrics), so the hit's
         row, object, material and every per-row table are a triangle of that curve prim. Where that ray finds
-        none of the prim's triangles (the round ends of linear tubes), the prim's first tessellation row at
-        u = v = 0 stands in."""
+        none of the prim's triangles (the round ends of linear tubes), or :attr:`curve_triangles` is off, the
+        prim's first tessellation row at u = v = 0 stands in."""
         at = np.flatnonzero(~np.isnan(cng[:, 0]))
         if at.size == 0:
             return hits
@@ -207,13 +211,15 @@ class Accelerator(FrameAccelerator):
         tv = np.zeros(at.size, dtype=np.float32)
         copies = np.zeros(at.size, dtype=np.int64)
         first = True
-        for part in self._query_parts():  # static and moving, or the whole frame's
+        for part in self._query_parts() if self.curve_triangles else ():  # static and moving, or the whole frame's
             scene = None if part is None else part.tess_scene()
             if scene is None:
                 continue
             ek.intersect(self.fn_intersect, scene.handle, origin, direction, tfar, first, tprim, copies, tt, tu, tv,
                          part.source.tess_rows, _SOUP_KIND, _ZERO_BASE, _ZERO_BASE, _NO_INST)
             first = False
+        if not self.curve_triangles:
+            tprim[:] = -1
         table = self.surfaces
         good = (tprim >= 0) & (np.take(table.tri_object, tprim) == obj)
         prim = hits.prim.copy()
