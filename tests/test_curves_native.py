@@ -190,3 +190,49 @@ def test_encoded_masks_agree_with_the_native_mask_aov_and_decode_verifies(tmp_pa
         shown = np.unique(blocks[ids == obj])
         assert shown.size and exact[obj, shown].all()
     assert not all(tess_only[o, np.unique(blocks[ids == o])].all() for o in curves)
+
+
+def test_motion_aov_carries_curve_hits_on_their_tessellation(tmp_path):
+    """A curve turning 10 degrees about z between frames 1 and 2, seen from above: the forward flow of each of
+    its pixels is the rotation of the hit point (the tessellation's point under the native hit stands in for
+    it: within a small fraction of a pixel here)."""
+    from semantics_cli.io import exr
+    from semantics_cli.model import aovs
+    from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
+
+    src = tmp_path / "turn.usda"
+    stage = Usd.Stage.CreateNew(str(src))
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(2)
+    xf = UsdGeom.Xform.Define(stage, "/Turn")
+    op = xf.AddRotateZOp()
+    op.Set(0.0, Usd.TimeCode(1))
+    op.Set(10.0, Usd.TimeCode(2))
+    _curves(stage, "/Turn/Curve", [(-3, -1, 0), (-1, 3, 0), (1, -3, 0), (3, 1, 0)], [4], widths=[0.6],
+            interp="constant")
+    cam = UsdGeom.Camera.Define(stage, "/Cam")
+    cam.AddTranslateOp().Set(Gf.Vec3d(0, 0, 10))
+    cam.CreateProjectionAttr("orthographic")
+    cam.CreateHorizontalApertureAttr(100.0)
+    cam.CreateVerticalApertureAttr(100.0)
+    cam.CreateClippingRangeAttr(Gf.Vec2f(0.1, 100))
+    stage.GetRootLayer().Save()
+    renders = str(tmp_path / "m.####.exr")
+    render_sequence(RenderJobConfig(scene=src, output=renders, frames="1", camera="/Cam", resolution=(PIXELS, PIXELS),
+                                    spp=1, max_depth=1, aovs=("id", "motion")))
+    parts = exr.read_exr(renders.replace("####", "0001"))
+    aux = parts[aovs.PART_AUX]
+    flow = np.stack([aux.channel("flow_fwd.X"), aux.channel("flow_fwd.Y")], axis=-1).reshape(-1, 2)
+    occluded = aux.channel("flow_fwd.occluded").reshape(-1) == 1.0
+    scale = PIXELS / 10.0
+    ys, xs = np.divmod(np.arange(PIXELS * PIXELS), PIXELS)
+    q = np.stack([(xs + 0.5) / scale - 5.0, 5.0 - (ys + 0.5) / scale], axis=1)
+    topo = cv.CurveTopology.build([4], "cubic", "bezier", "nonperiodic")
+    ctrl = np.array([(-3, -1, 0), (-1, 3, 0), (1, -3, 0), (3, 1, 0)], float)
+    d, line = _true_distance(topo, ctrl, q)
+    inner = (d < 0.2) & (np.linalg.norm(q[:, None] - line[[0, -1]][None], axis=2).min(axis=1) > 0.5)
+    assert inner.sum() > 100 and not occluded[inner].any()
+    a = np.radians(10.0)
+    moved = q @ np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])
+    want = np.stack([(moved[:, 0] - q[:, 0]) * scale, -(moved[:, 1] - q[:, 1]) * scale], axis=1)
+    np.testing.assert_allclose(flow[inner], want[inner], atol=0.05)
