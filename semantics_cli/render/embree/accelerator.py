@@ -12,6 +12,14 @@ prim's geometry is read once per session), so a moving instancer rebuilds only
 its top level. A hit on a copy comes back with the copy in ``HitBatch.inst``
 and the prototype's row in ``prim``; ``surface.to_world`` shades it.
 
+Curves (``FrameScene.curves``, :mod:`semantics_cli.render.embree.curves`): each
+part holds its objects' curve sets as native curve geometries after the
+instance arrays (``KIND_CURVES``) and leaves their tessellation's triangles out
+of its soup. A curve hit comes back as a hit on a row of that tessellation
+(every per-row table holds for it) with the ray's point in ``HitBatch.p`` and
+Embree's unit normal in ``HitBatch.ng`` (:meth:`Accelerator.curve_hits`);
+:mod:`semantics_cli.render.curve_hits` makes its interaction.
+
 Nested instancing: ``RTC_MAX_INSTANCE_LEVEL_COUNT`` is 1 in embreex's wheel
 (:func:`~semantics_cli.render.embree.library.probe` checks by tracing an
 instance of an instance), so instancers inside prototypes are composed into one

@@ -37,11 +37,15 @@ width elsewhere; ribbons are Embree's normal-oriented curves, whose half width
 only "approximately follows" the radius (Embree's documentation: its guide
 surface ignores second derivatives), up to a fifth narrower where they bend.
 
+The binding's accelerator (:mod:`semantics_cli.render.embree.accelerator`)
+puts these geometries into the frame's traced scenes instead of the
+tessellation's triangles (``FrameScene.curve_tris``), so every pass traces
+them; a curve hit is folded onto a row of the curve's tessellation and its
+interaction made by :mod:`semantics_cli.render.curve_hits`.
 :class:`CurveScene` traces a frame's curve sets alone (closest hits: object,
-distance, Embree's geometric normal), what the tests compare with the
-tessellation and with closed forms. The renderer still traces the
-tessellation (``FrameScene.curve_tris``): shading a curve hit (its point from
-the ray, its normal from Embree) is not wired into the integrator yet.
+distance, Embree's geometric normal): what the tests compare with the
+tessellation and with closed forms, and what encode's exact coverage casts
+(:mod:`semantics_cli.frameblock.curve_coverage`).
 """
 
 from __future__ import annotations
