@@ -11,7 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from pxr import Gf, Usd, UsdGeom, UsdLux, Vt
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
 from test_curves_stage import _curves, _distance_to_polyline, _pixel_centres, _top_camera
 
 from semantics_cli.model import curves as cv
@@ -102,16 +102,36 @@ def test_id_aov_is_the_native_curve(tmp_path, kind, basis, wrap, ctrl, ribbon):
 
 
 def _lit_tube(stage):
-    _curves(stage, "/Tube", [(0, 5, 0), (10, 5, 0)], [2], "linear", widths=[2.0], interp="constant")
-    light = UsdLux.DistantLight.Define(stage, "/Sun")
+    """A straight tube of radius 1 along x at y = 5, a matte white material (no specular lobe), a sun above."""
+    tube = _curves(stage, "/Tube", [(0, 5, 0), (10, 5, 0)], [2], "linear", widths=[2.0], interp="constant")
+    mat = UsdShade.Material.Define(stage, "/Matte")
+    surf = UsdShade.Shader.Define(stage, "/Matte/Surface")
+    surf.CreateIdAttr("UsdPreviewSurface")
+    surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.8, 0.8, 0.8))
+    surf.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
+    surf.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0, 0, 0))
+    surf.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
+    mat.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
+    UsdShade.MaterialBindingAPI.Apply(tube.GetPrim()).Bind(mat)
+    light = UsdLux.DistantLight.Define(stage, "/Sun")  # straight down (lights shine along their -Z)
     light.CreateIntensityAttr(3.0)
+    light.CreateAngleAttr(0.0)
 
 
-def test_a_straight_tube_shades_with_its_closed_form_normal(tmp_path):
+@pytest.mark.parametrize("compiled", [True, False], ids=["kernels", "numpy"])
+def test_a_straight_tube_shades_with_its_closed_form_normal(tmp_path, monkeypatch, compiled):
     """Normal and depth AOVs of a straight round tube seen from above are the cylinder's; the lit beauty is
-    finite and lit where the tube is."""
-    frame = _stage(tmp_path, "tube.usda", _lit_tube).frame(0.0)
-    result, _ = _ids(frame, ("object_id", "normal", "depth", "beauty"), spp=2, max_depth=2)
+    finite and lit where the tube is (the compiled stages and the numpy ones)."""
+    from semantics_cli.render import kernels
+
+    from semantics_cli.usd.shading import read_lights
+
+    monkeypatch.setattr(kernels, "ACTIVE", compiled)
+    scene = _stage(tmp_path, "tube.usda", _lit_tube)
+    frame = scene.frame(0.0)
+    frame.lights = read_lights(scene.stage, 0.0)[0]
+    result, _ = _ids(frame, ("object_id", "normal", "depth", "beauty"), spp=4, max_depth=1, workers=1,
+                     filter="box")
     q = _pixel_centres(SIZE, PIXELS)
     y = q[:, 1] - 5.0
     on = np.abs(y) < 0.9  # r = 1
@@ -124,7 +144,13 @@ def test_a_straight_tube_shades_with_its_closed_form_normal(tmp_path):
     np.testing.assert_allclose(depth, 10.0 - np.sqrt(1 - y[on] ** 2), atol=1e-3)
     beauty = np.asarray(result.beauty).reshape(PIXELS * PIXELS, -1)
     assert np.isfinite(beauty).all()
-    assert beauty[on, :3].mean() > 0.05
+    # direct light of the sun straight above a diffuse tube: radiance follows n . l = sqrt(1 - y^2) (the
+    # tessellation's smoothed 8-sided tube is off by up to 0.016 inside |y| < 0.8)
+    lit = beauty[:, 0]
+    top = np.abs(y) < 0.06
+    ratio = lit[on] / lit[top].mean()
+    core = np.abs(y[on]) < 0.8
+    np.testing.assert_allclose(ratio[core], np.sqrt(1 - y[on][core] ** 2), atol=0.01)
 
 
 def _wire_stage(stage):

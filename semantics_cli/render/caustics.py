@@ -57,6 +57,7 @@ import numpy as np
 
 from semantics_cli.render import caustic_kernels, kernels, vec
 from semantics_cli.render.bsdf import KIND_GLASS, KIND_GLOSSY, GlossyLobes, dielectric_sample, lambert_eval
+from semantics_cli.render.curve_hits import curves_to_world
 from semantics_cli.render.film import GAUSSIAN_RADIUS, SPLAT_RADIUS, splat_weight
 from semantics_cli.render.lights import SphereLight, _PlanarLight
 from semantics_cli.render.sampling import (
@@ -500,9 +501,12 @@ def _interactions(ctx, hits, keep: np.ndarray, d: np.ndarray):
             hits.prim, hits.u, hits.v, d)
         uv = (np.take(hits.prim, keep), np.take(hits.u, keep), np.take(hits.v, keep)) if ctx.shading is not None \
             else None
-        return Interaction(p, ng, ns, front, offset, obj), mat, dirs, uv
+        si = Interaction(p, ng, ns, front, offset, obj)
+        curves_to_world(si, hits, keep, d)  # native curve hits: their own point and normal
+        return si, mat, dirs, uv
     h = hits.take(keep)
     d = d[:, keep]
     si = copies_to_world(ctx.table, interact(ctx.table, h.prim, h.u, h.v, h.ng, h.object, d), h.inst, h.prim, h.u,
                          h.v, d)  # hits on instanced copies made world-space
+    curves_to_world(si, h, None, d)
     return si, np.take(ctx.tri_material, h.prim), d, (h.prim, h.u, h.v)
