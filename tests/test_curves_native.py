@@ -123,7 +123,6 @@ def test_a_straight_tube_shades_with_its_closed_form_normal(tmp_path, monkeypatc
     """Normal and depth AOVs of a straight round tube seen from above are the cylinder's; the lit beauty is
     finite and lit where the tube is (the compiled stages and the numpy ones)."""
     from semantics_cli.render import kernels
-
     from semantics_cli.usd.shading import read_lights
 
     monkeypatch.setattr(kernels, "ACTIVE", compiled)
