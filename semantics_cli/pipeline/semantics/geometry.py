@@ -258,9 +258,53 @@ def neighbour_lists(positions: np.ndarray, present: np.ndarray, cutoff: float,
     return neighbour_search(positions, present, cutoff, limit)[0]
 
 
+@dataclass(frozen=True)
+class NeighbourTable:
+    """Every object's neighbours as one flat table (what :func:`neighbour_table` returns).
+
+    Attributes
+    ----------
+    start : (k + 1,) int64
+        Object ``i``'s entries are ``start[i]:start[i + 1]``.
+    index, distance : (m,) int64, (m,) float64
+        Per entry the neighbour and its centre-to-centre distance, sorted by distance then index per object.
+    cut : (k,) bool
+        More than ``limit`` objects lie within the cutoff (the entries are the nearest ``limit``).
+    """
+
+    start: np.ndarray
+    index: np.ndarray
+    distance: np.ndarray
+    cut: np.ndarray
+
+    def lists(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per object (indices, distances): the lists of :func:`neighbour_search`."""
+        empty = (np.zeros(0, np.int64), np.zeros(0))
+        bounds = self.start.tolist()
+        return [(self.index[a:z], self.distance[a:z]) if z > a else empty  # loop over objects (the list API)
+                for a, z in zip(bounds[:-1], bounds[1:], strict=True)]
+
+
 def neighbour_search(positions: np.ndarray, present: np.ndarray, cutoff: float,
                      limit: int | None = MAX_NEIGHBOURS) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
     """Each object's nearest objects within ``cutoff`` (centre to centre), at most ``limit`` of them.
+
+    The lists of :func:`neighbour_table` (see there), one pair of arrays per object.
+
+    Returns
+    -------
+    lists : list of k (indices (m,) int64, distances (m,) float64)
+        Sorted by distance then index; the object itself is excluded.
+    cut : (k,) bool
+        More than ``limit`` objects lie within the cutoff (the list holds the nearest ``limit``).
+    """
+    table = neighbour_table(positions, present, cutoff, limit)
+    return table.lists(), table.cut
+
+
+def neighbour_table(positions: np.ndarray, present: np.ndarray, cutoff: float,
+                    limit: int | None = MAX_NEIGHBOURS) -> NeighbourTable:
+    """Each object's nearest objects within ``cutoff`` (centre to centre), at most ``limit`` of them, as one table.
 
     Uniform grids hashed to int64 keys: a query's candidates are the objects of its cell and the 26 around it,
     whose distances are measured in batches of :data:`CANDIDATE_BUDGET` pairs. With a ``limit`` the first grid's
@@ -269,7 +313,9 @@ def neighbour_search(positions: np.ndarray, present: np.ndarray, cutoff: float,
     outside its 27 cells), else asked again in a grid of cells twice as wide, up to ``cutoff`` wide, where all
     within the cutoff are candidates. So the time grows with the objects times ``limit``, not with the pairs
     within the cutoff (a million objects all within the default cutoff of each other are 10^12 pairs).
-    Without a limit: one grid of cells ``cutoff`` wide, every pair within it listed.
+    Without a limit: one grid of cells ``cutoff`` wide, every pair within it listed. Candidates farther than
+    the cell width (or the cutoff) are dropped before the pairs are sorted: they can neither answer a query nor
+    be listed by it.
 
     Parameters
     ----------
@@ -281,21 +327,12 @@ def neighbour_search(positions: np.ndarray, present: np.ndarray, cutoff: float,
         Largest distance kept (inclusive), scene units.
     limit : int or None
         Most neighbours listed per object (its nearest); None: all.
-
-    Returns
-    -------
-    lists : list of k (indices (m,) int64, distances (m,) float64)
-        Sorted by distance then index; the object itself is excluded.
-    cut : (k,) bool
-        More than ``limit`` objects lie within the cutoff (the list holds the nearest ``limit``).
     """
     k = positions.shape[0]
-    empty = (np.zeros(0, np.int64), np.zeros(0))
-    out: list[tuple[np.ndarray, np.ndarray]] = [empty] * k
     cut = np.zeros(k, dtype=bool)
     idx = np.flatnonzero(present & np.all(np.isfinite(positions), axis=1))
     if idx.size < 2 or not cutoff >= 0:
-        return out, cut
+        return NeighbourTable(np.zeros(k + 1, np.int64), np.zeros(0, np.int64), np.zeros(0), cut)
     pts = positions[idx]
     lo = pts.min(axis=0)
     ext = pts.max(axis=0) - lo
@@ -311,25 +348,47 @@ def neighbour_search(positions: np.ndarray, present: np.ndarray, cutoff: float,
             guess = (volume * 1.25 * (limit + 1) / (idx.size * ball)) ** (1.0 / dims)
             cell = min(cell, max(guess, finest))
     query = np.arange(idx.size)
+    owners, cands, dists = [], [], []
     while query.size:  # grids of wider cells for the queries not yet answered
         last = limit is None or cell >= cutoff
-        done, lists = _grid_query(pts, query, cell, float(cutoff), limit, last, finest)
-        for q, (c, d) in zip(query[done].tolist(), lists, strict=True):  # loop over answered objects
-            more = limit is not None and c.size > limit
-            if more:
-                c, d = c[:limit], d[:limit]
-            cut[idx[q]] = more
-            if c.size:
-                out[idx[q]] = (idx[c], d)
+        done, row, cand, d = _grid_query(pts, query, cell, float(cutoff), limit, last, finest)
+        if limit is not None:  # the nearest limit of each answered query; cut: there were more
+            n = np.bincount(row, minlength=query.size)
+            rank = np.arange(row.size) - (np.cumsum(n) - n)[row]
+            cut[idx[query[np.flatnonzero(n > limit)]]] = True
+            sel = rank < limit
+            row, cand, d = row[sel], cand[sel], d[sel]
+        owners.append(idx[query[row]])
+        cands.append(idx[cand])
+        dists.append(d)
         query = query[~done]
         cell = min(2.0 * cell, max(float(cutoff), finest))
-    return out, cut
+    # the answers of every grid in object order (each grid's entries are grouped by object already)
+    owner = np.concatenate(owners)
+    order = np.argsort(owner, kind="stable")
+    start = np.zeros(k + 1, dtype=np.int64)
+    np.cumsum(np.bincount(owner, minlength=k), out=start[1:])
+    return NeighbourTable(start, np.concatenate(cands)[order], np.concatenate(dists)[order], cut)
+
+
+def _squared_distances(cols: list[np.ndarray], a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Squared distances between points ``a`` and ``b`` (indices) of the coordinate columns ``cols``, summed x, y,
+    z in that order: ``np.linalg.norm(p[a] - p[b], axis=1) ** 2`` to the bit before its square root."""
+    out = None
+    for c in cols:  # the three axes
+        diff = c[a] - c[b]
+        diff *= diff
+        out = diff if out is None else np.add(out, diff, out=out)
+    return out
 
 
 def _grid_query(pts: np.ndarray, query: np.ndarray, cell: float, cutoff: float, limit: int | None, last: bool,
                 finest: float):
     """One grid of cells ``cell`` wide over ``pts``: which ``query`` points it answers, and their candidates
-    within the cutoff (sorted by distance, then index; the first ``limit + 1`` with a limit)."""
+    within the cutoff (sorted by distance, then index; the first ``limit`` with a limit).
+
+    Returns ``(done, row, cand, d)``: ``done`` (q,) bool per query, and per kept candidate of an answered query
+    its query's position in ``query`` (ascending), the candidate (an index into ``pts``) and the distance."""
     lo = pts.min(axis=0)
     ijk = np.floor((pts - lo) / max(cell, finest)).astype(np.int64)
     key = _cell_hash(ijk)
@@ -337,8 +396,11 @@ def _grid_query(pts: np.ndarray, query: np.ndarray, cell: float, cutoff: float, 
     skey = key[order]
     cells, cstart, ccount = np.unique(skey, return_index=True, return_counts=True)
     keep = None if limit is None else limit + 1
+    reach = cutoff if last else min(cell, cutoff)  # farther candidates neither answer nor are listed
+    reach2 = reach * reach * (1.0 + 1e-9) if np.isfinite(reach) else np.inf
+    cols = [np.ascontiguousarray(pts[:, a]) for a in range(3)]
     done = np.zeros(query.size, dtype=bool)
-    answers: list[tuple[np.ndarray, np.ndarray]] = []
+    out_row, out_cand, out_d = [], [], []
     for c0 in range(0, query.size, _POINT_CHUNK):  # blocks of query points
         c1 = min(query.size, c0 + _POINT_CHUNK)
         qp = query[c0:c1]
@@ -364,9 +426,12 @@ def _grid_query(pts: np.ndarray, query: np.ndarray, cell: float, cutoff: float, 
             row = np.repeat(np.arange(s, e), per_point[s:e])  # the query of each pair (within the block)
             cand = order[np.repeat(ss, cc) + (np.arange(int(cc.sum()), dtype=np.int64) - np.repeat(np.cumsum(cc) - cc, cc))]
             me = qp[row]
-            d = np.linalg.norm(pts[me] - pts[cand], axis=1)
-            other = cand != me
-            row, cand, d = row[other], cand[other], d[other]
+            sq = _squared_distances(cols, me, cand)
+            near = np.flatnonzero((cand != me) & (sq <= reach2))  # a hair wide: the distance itself decides
+            row, cand, me = row[near], cand[near], me[near]
+            d = np.sqrt(sq[near])
+            near = d <= reach
+            row, cand, d = row[near], cand[near], d[near]
             sort = np.lexsort((cand, d, row))
             row, cand, d = row[sort], cand[sort], d[sort]
             first = np.searchsorted(row, np.arange(s, e))
@@ -376,20 +441,14 @@ def _grid_query(pts: np.ndarray, query: np.ndarray, cell: float, cutoff: float, 
                 sel = rank < keep
                 row, cand, d = row[sel], cand[sel], d[sel]
                 first = np.searchsorted(row, np.arange(s, e))
-            bounds = np.append(first, row.size)
-            nearest = np.diff(bounds)
-            if last:
-                ok = np.ones(e - s, dtype=bool)
-            else:  # answered: keep candidates within one cell width (the rest are nearer than anything outside)
-                has = nearest >= keep
-                kth = np.full(e - s, np.inf)
-                kth[has] = d[bounds[1:][has] - 1]
-                ok = has & (kth <= cell)
+            nearest = np.diff(np.append(first, row.size))
+            # answered: keep candidates within one cell width (the rest are nearer than anything outside); all
+            # that are left lie within it
+            ok = np.ones(e - s, dtype=bool) if last else nearest >= keep
             done[c0 + s:c0 + e] = ok
-            within = d <= cutoff
-            for p in np.flatnonzero(ok).tolist():  # loop over the answered queries
-                a, z = bounds[p], bounds[p + 1]
-                w = within[a:z]
-                answers.append((cand[a:z][w], d[a:z][w]))
+            sel = ok[row - s] & (d <= cutoff)
+            out_row.append(c0 + row[sel])
+            out_cand.append(cand[sel])
+            out_d.append(d[sel])
             s = e
-    return done, answers
+    return done, np.concatenate(out_row), np.concatenate(out_cand), np.concatenate(out_d)

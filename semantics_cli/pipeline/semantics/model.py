@@ -56,17 +56,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from semantics_cli.errors import DecodeError
 from semantics_cli.frameblock.codec import BlockGrid
 from semantics_cli.model.scene import Camera
+from semantics_cli.pipeline.semantics import records
 from semantics_cli.pipeline.semantics.geometry import (
     MAX_NEIGHBOURS,
-    Transforms,
     block_centre_rays,
     bounds_centres,
-    box_gaps,
     decompose_transforms,
-    neighbour_search,
     point_ray_distances,
 )
 from semantics_cli.pipeline.semantics.jsontext import (  # BlockText, dumps, frame_number: re-exported
@@ -79,58 +76,28 @@ from semantics_cli.pipeline.semantics.jsontext import (  # BlockText, dumps, fra
     frame_number,
     nullable,
 )
+from semantics_cli.pipeline.semantics.records import (
+    OBJECT_CHUNK,
+    object_columns,
+    object_dicts,
+    paths_text,
+    records_text,
+)
 
 SCHEMA_VERSION = "scenesem.semantics/1"
 
 #: Longest list written for any verification category (the full count is always given).
 LIST_CAP = 20
 
-#: Ghost kinds of a (block, object) pair, as stored in ``BlockPairs.ghost``.
-GHOST_NONE, GHOST_OCCLUDED, GHOST_AMBIGUITY = 0, 1, 2
+#: Ghost kinds of a (block, object) pair, as stored in ``BlockPairs.ghost`` (defined with the records).
+GHOST_NONE, GHOST_OCCLUDED, GHOST_AMBIGUITY = records.GHOST_NONE, records.GHOST_OCCLUDED, records.GHOST_AMBIGUITY
 GHOST_NAMES = (None, "occluded", "ambiguity")
+#: Most paths one object's ``shares_code_with`` lists (see :data:`.records.MAX_SHARED_PATHS`).
+MAX_SHARED_PATHS = records.MAX_SHARED_PATHS
 
 
 #: Stands for the objects in the document until their text is put in (see :data:`BLOCKS_TOKEN`).
 OBJECTS_TOKEN = "\x00objects\x00"
-#: Object records serialised at once by :meth:`FrameSemantics.to_json`.
-OBJECT_CHUNK = 4096
-
-#: Most paths one object's ``shares_code_with`` lists (``shares_code_count`` says how many share its code): an
-#: encoding with far more objects than codes (a million instances in 16-bit masks) makes groups of thousands,
-#: whose lists would grow with the square of the group.
-MAX_SHARED_PATHS = 32
-
-
-def _records_text(records: list[dict]) -> str:
-    """The JSON text of ``records`` without the enclosing brackets, as :func:`dumps` writes them in a list."""
-    try:
-        return fragment(records)[1:-1]
-    except ValueError as exc:
-        raise DecodeError(f"semantics JSON holds a non-finite number ({exc})") from exc
-
-
-def _lists(a) -> list:
-    """A float array as nested lists (``float_list`` per row: values as they are, None where not finite)."""
-    a = np.asarray(a, dtype=np.float64)
-    fin = np.isfinite(a)
-    if fin.all():
-        return a.tolist()
-    obj = a.astype(object)
-    obj[~fin] = None
-    return obj.tolist()
-
-
-def _shared_with(group: list[int] | None, i: int, paths) -> list:
-    """The paths of the first :data:`MAX_SHARED_PATHS` other members of ``i``'s group (by index)."""
-    if not group:
-        return []
-    out = []
-    for j in group:  # the group's first members (at most MAX_SHARED_PATHS + 1)
-        if j != i:
-            out.append(paths[j])
-            if len(out) == MAX_SHARED_PATHS:
-                break
-    return out
 
 
 @dataclass
@@ -406,15 +373,10 @@ class FrameSemantics:
         middle, _, tail = rest.partition(there)
         yield from (head, '"blocks":', self._blocks_text(rays, cache if cache is not None else BlockText()), middle,
                     '"objects":[')
-        chunk: list[dict] = []
-        sep = ""
-        for rec in self._object_records(tf):  # records, serialised OBJECT_CHUNK at a time
-            chunk.append(rec)
-            if len(chunk) == OBJECT_CHUNK:
-                yield sep + _records_text(chunk)
-                chunk, sep = [], ","
-        if chunk:
-            yield sep + _records_text(chunk)
+        cols = self._columns(tf)
+        paths = paths_text(self.objects.paths)
+        for c0 in range(0, self.objects.size, OBJECT_CHUNK):  # chunks of records, written as text column-wise
+            yield ("," if c0 else "") + records_text(cols, c0, min(self.objects.size, c0 + OBJECT_CHUNK), paths)
         yield "]"
         yield tail
 
@@ -483,126 +445,12 @@ class FrameSemantics:
         return bounds_centres(self.objects.bounds)
 
     def _objects(self, tf) -> list[dict]:
-        return list(self._object_records(tf))
+        return list(object_dicts(self._columns(tf)))
 
-    def _object_records(self, tf):
-        """The ``objects`` records in order (a generator: the per-object arrays converted a chunk at a time)."""
-        objs, st = self.objects, self.stats
-        k = objs.size
-        bits = objs.bits
-        pairs = self.pairs
-        # per-object block counts from the pair table
-        claimed_n = np.bincount(pairs.obj[pairs.claimed], minlength=k) if pairs.claimed is not None else None
-        visible_n = np.bincount(pairs.obj[pairs.visible], minlength=k)
-        occl_n = np.bincount(pairs.obj[pairs.ghost == GHOST_OCCLUDED], minlength=k)
-        amb_n = np.bincount(pairs.obj[pairs.ghost == GHOST_AMBIGUITY], minlength=k)
-        missed = (pairs.pixels > 0) & ~pairs.claimed if pairs.claimed is not None else None
-        missed_n = np.bincount(pairs.obj[missed], minlength=k) if missed is not None else None
-        neighbours = cut = None
-        centres = self._centres()
-        if tf is not None and centres is not None:
-            neighbours, cut = neighbour_search(centres, objs.present & tf[1], self.cutoff, MAX_NEIGHBOURS)
-        share_of: dict[int, list[int]] = {}  # member -> its group (one list shared by the members)
-        for group in self.shares:  # groups of objects with one code
-            members = sorted(int(g) for g in group)
-            share_of.update(dict.fromkeys(members, members))
-        occlusion = None
-        if st.unoccluded is not None:
-            occlusion = np.where(st.unoccluded > 0, 1.0 - st.visible / np.maximum(st.unoccluded, 1), np.nan)
-        # per-object numbers converted a chunk of objects at a time, as whole arrays (a million instances are a
-        # million objects: neither their records nor their Python numbers are held all at once)
-        tight_a = np.asarray(st.tight, dtype=np.int64)
-        b_all = np.asarray(objs.bounds, dtype=np.float64) if objs.bounds is not None else None
-        has_bounds_a = np.all(np.isfinite(b_all.reshape(k, -1)), axis=1) if b_all is not None else None
-        counts_a = (("claimed", claimed_n), ("visible", visible_n), ("missed", missed_n),
-                    ("ghost_occluded", occl_n), ("ghost_ambiguity", amb_n))
-        tfm: Transforms | None = tf[0] if tf is not None else None
-        nb_at = nb_index = nb_dist = nb_gap = None
-        if neighbours is not None:
-            sizes = np.fromiter((n[0].size for n in neighbours), dtype=np.int64, count=k)  # loop over objects
-            nb_at = np.concatenate([[0], np.cumsum(sizes)])
-            if nb_at[-1]:
-                with_any = [n for n in neighbours if n[0].size]  # loop over objects with neighbours
-                nb_index = np.concatenate([n[0] for n in with_any])
-                nb_dist = np.concatenate([n[1] for n in with_any])
-                nb_gap = box_gaps(objs.bounds, np.repeat(np.arange(k), sizes), nb_index)
-        digits = max(1, bits // 4)
-        for c0 in range(0, k, OBJECT_CHUNK):  # chunks of objects
-            c1 = min(k, c0 + OBJECT_CHUNK)
-            sl = slice(c0, c1)
-            visible = np.asarray(st.visible[sl]).tolist()
-            tight = tight_a[sl].tolist()
-            has_tight = np.asarray(st.has_tight[sl], dtype=bool).tolist()
-            loose = _lists(st.loose[sl]) if st.loose is not None else None
-            has_loose = np.asarray(st.has_loose[sl], dtype=bool).tolist() if st.loose is not None else None
-            unoccluded = np.asarray(st.unoccluded[sl]).tolist() if st.unoccluded is not None else None
-            occl = _lists(occlusion[sl]) if occlusion is not None else None
-            present = np.asarray(objs.present[sl], dtype=bool).tolist()
-            counts = {name: (np.asarray(c[sl]).tolist() if c is not None else None) for name, c in counts_a}
-            codes = np.asarray(objs.codes[sl]).tolist() if objs.codes is not None else None
-            crypto = np.asarray(objs.crypto_ids[sl]).tolist() if objs.crypto_ids is not None else None
-            has_bounds = has_bounds_a[sl].tolist() if has_bounds_a is not None else None
-            wb = _lists(b_all[sl]) if b_all is not None else None
-            cen = _lists(centres[sl]) if b_all is not None and centres is not None else None
-            placed = np.asarray(tf[1][sl], dtype=bool).tolist() if tf is not None else None
-            if tfm is not None:
-                tr, rot, ori, sca = (_lists(a[sl]) for a in (tfm.translate, tfm.rotate_xyz, tfm.orientation, tfm.scale))
-                wfo = _lists(objs.world_from_object[sl])
-            cut_l = np.asarray(cut[sl], dtype=bool).tolist() if cut is not None else None
-            if nb_index is not None:
-                e0, e1 = int(nb_at[c0]), int(nb_at[c1])
-                at = (nb_at[c0:c1 + 1] - e0).tolist()
-                n_index, n_dist, n_gap = (x[e0:e1].tolist() for x in (nb_index, nb_dist, nb_gap))
-            for i in range(c0, c1):  # loop over objects
-                j = i - c0
-                rec: dict = {
-                    "index": i,
-                    "path": objs.paths[i],
-                    "anchor": objs.anchors[i],
-                    "labels": list(objs.labels[i]) if i < len(objs.labels) else [],
-                    "taxonomies": {t: list(v) for t, v in objs.taxonomies[i]} if i < len(objs.taxonomies) else {},
-                    "present": present[j],
-                    "visible_pixels": visible[j],
-                    "bbox_tight": tight[j] if has_tight[j] else None,
-                    "bbox_loose": loose[j] if loose is not None and has_loose[j] else None,
-                    "unoccluded_pixels": unoccluded[j] if unoccluded is not None else None,
-                    "occlusion": occl[j] if occl is not None else None,
-                    "blocks": {name: (c[j] if c is not None else None) for name, c in counts.items()},
-                    "shares_code_with": _shared_with(share_of.get(i), i, objs.paths),
-                    "shares_code_count": len(share_of[i]) - 1 if i in share_of else 0,
-                }
-                if codes is not None:
-                    code = codes[j]
-                    rec["mask"] = {
-                        "r": code[0], "g": code[1], "b": code[2],
-                        "r_hex": f"{code[0]:0{digits}x}", "g_hex": f"{code[1]:0{digits}x}",
-                        "b_hex": f"{code[2]:0{digits}x}",
-                    }  # fmt: skip
-                else:
-                    rec["mask"] = None
-                rec["cryptomatte_id"] = f"{crypto[j]:08x}" if crypto is not None else None
-                ok = has_bounds is not None and has_bounds[j]
-                rec["world_bounds"] = wb[j] if ok else None
-                rec["centre"] = cen[j] if ok and cen is not None else None
-                if placed is not None and placed[j]:
-                    rec["translate"] = tr[j]
-                    rec["rotate_xyz"] = rot[j]
-                    rec["orientation"] = ori[j]
-                    rec["scale"] = sca[j]
-                    rec["world_from_object"] = wfo[j]
-                    rec["neighbours"] = [] if nb_index is None else [
-                        {"index": n_index[n], "path": objs.paths[n_index[n]], "distance": n_dist[n], "gap": n_gap[n]}
-                        for n in range(at[j], at[j + 1])
-                    ]  # fmt: skip
-                    rec["neighbours_cut"] = cut_l[j] if cut_l is not None else False
-                else:
-                    rec["translate"] = rec["rotate_xyz"] = rec["orientation"] = rec["scale"] = None
-                    rec["world_from_object"] = None
-                    rec["neighbours"] = None
-                    rec["neighbours_cut"] = None
-                if self.motion is not None:
-                    rec["motion"] = self.motion.object_dict(i)
-                yield rec
+    def _columns(self, tf):
+        """The per-object columns of the ``objects`` records (:mod:`.records`)."""
+        return object_columns(self.objects, self.stats, self.pairs, self.shares, self.motion, self.cutoff, tf,
+                              self._centres())
 
     def _blocks(self, rays) -> dict:
         grid = self.grid
