@@ -7,10 +7,11 @@ it is seen and what is near it: the paper's section IV.C semantics (``d``, ``t``
 ``r``, ``s`` and neighbours within a cutoff), plus the verification of the mask.
 
 Everything here is numpy over arrays of objects, blocks, pixels or (object,
-block) pairs; Python loops run over objects only (building their JSON records)
-and over chunks of objects (bounded memory). The block table and the
-(block, object) pair table are written **column-wise** (one JSON array per field)
-so no Python code ever loops over blocks.
+block) pairs; Python loops run over chunks of objects only (bounded memory): the
+objects' records are written as text column by column (:mod:`.records`; the dict
+records of :meth:`FrameSemantics.to_dict`, one per object, are the reference). The
+block table and the (block, object) pair table are written **column-wise** (one
+JSON array per field) so no Python code ever loops over blocks.
 
 Conventions (the JSON schema repeats them)
 ------------------------------------------
