@@ -481,11 +481,17 @@ def test_shared_codes_told_apart_by_the_id_aov(tmp_path):
     assert [o["visible_pixels"] for o in doc["objects"]] == r.counts().tolist()
     assert doc["objects"][kl]["shares_code_with"] == ["/World/right"] and doc["objects"][kl]["shares_code_count"] == 1
     # a large group (a million instances in few codes) lists its first 32 others and counts them all
-    from semantics_cli.pipeline.semantics.model import MAX_SHARED_PATHS, _shared_with
+    from types import SimpleNamespace
+
+    from semantics_cli.pipeline.semantics.records import MAX_SHARED_PATHS, _share_groups, _shared_indices
 
     paths = [f"/p{j}" for j in range(100)]
-    assert _shared_with(list(range(100)), 5, paths) == [p for p in paths if p != "/p5"][:MAX_SHARED_PATHS] == \
+    group, rank, head, size = _share_groups([list(range(99, -1, -1))], 100)
+    cols = SimpleNamespace(share_group=group, share_rank=rank, share_head=head)
+    listed = _shared_indices(cols, slice(5, 6))[0]
+    assert [paths[j] for j in listed] == [p for p in paths if p != "/p5"][:MAX_SHARED_PATHS] == \
         paths[:5] + paths[6:MAX_SHARED_PATHS + 1]
+    assert size.tolist() == [100] and _shared_indices(cols, slice(50, 51))[0].tolist() == list(range(32))
     # without an id AOV (PNG) the group goes to its first object, and the JSON says so
     images.write_png(tmp_path / "p.0001.png", r.codes.astype(np.uint8))
     report = run(enc, tmp_path / "p.####.png", tmp_path / "t.####.json")
