@@ -545,3 +545,45 @@ def test_render_says_the_same_approximations_once(tmp_path, monkeypatch):
     console = [ln[len("warning: "):] for ln in res.stderr.splitlines() if ln.startswith("warning: ")]
     _check_lines(console, ordered=False)
     assert len(console) == len(_EXPECTED)
+
+
+def test_a_copied_or_moved_run_folder_reads_its_own_files(reference, tmp_path):
+    """The index and run.json name the run's files relative to their folders (the scene, outside, absolute): a
+    copy of the folder (at the reference's depth, so the encoded layer's relative sublayer still finds the scene),
+    its original gone, is read whole by the dataset API, `export coco` and `decode`; an older index of absolute
+    paths still reads."""
+    from click.testing import CliRunner
+
+    import semantics_cli.dataset as scenesem_dataset
+    from semantics_cli.cli.app import cli
+
+    staged = tmp_path / "staged"
+    shutil.copytree(reference, staged)
+    moved = tmp_path / "out"
+    staged.rename(moved)  # moved: the folder it was written in (staged) no longer exists
+    manifest = json.loads((moved / "run.json").read_text())
+    index = [json.loads(line) for line in (moved / "semantics" / "index.jsonl").read_text().splitlines()]
+    assert [(r["json"], r["exr"]) for r in index] == [
+        (f"table.{t:04d}.json", f"../renders/table.{t:04d}.exr") for t in range(1, 7)]
+    assert manifest["encoded"]["path"] == "table.encoded.usda"
+    assert [f["json"] for f in manifest["frames"]] == [f"semantics/table.{t:04d}.json" for t in range(1, 7)]
+    assert manifest["options"]["decode"]["renders"] == "renders/table.####.exr"
+    assert Path(manifest["inputs"]["scene"]["path"]) == TABLE.resolve()  # outside the folder: absolute
+    text = (moved / "run.json").read_text() + (moved / "semantics" / "index.jsonl").read_text()
+    assert str(reference) not in text and str(moved) not in text
+    frames = scenesem_dataset.open(moved)
+    assert len(frames) == 6 and all(moved in f.json_path.parents and moved in f.render_path.parents for f in frames)
+    assert frames[2].ids.shape == (54, 96)  # the render, found through the JSON
+    coco = CliRunner().invoke(cli, ["export", "coco", str(moved), "-o", str(tmp_path / "coco")])
+    assert coco.exit_code == 0, coco.output
+    assert len(json.loads((tmp_path / "coco" / "annotations.json").read_text())["images"]) == 6
+    dec = CliRunner().invoke(cli, ["decode", str(moved / "table.encoded.usda"), str(moved / "renders/table.####.exr"),
+                                   "-o", str(tmp_path / "again" / "s.####.json"), "--frames", "2-3"])
+    assert dec.exit_code == 0, dec.output
+    lines = [json.loads(x) for x in (tmp_path / "again" / "s.index.jsonl").read_text().splitlines()]
+    assert [(r["output"], r["render"]) for r in lines] == [
+        (f"s.{t:04d}.json", f"../out/renders/table.{t:04d}.exr") for t in (2, 3)]
+    # an older index: absolute paths (here of the folder as it is now) are read as before
+    old = moved / "semantics" / "index.jsonl"
+    old.write_text("".join(json.dumps({**r, "json": str(moved / "semantics" / r["json"])}) + "\n" for r in index))
+    assert [f.json_path for f in scenesem_dataset.open(moved)] == [f.json_path for f in frames]

@@ -50,7 +50,8 @@ def _index_path(folder: Path) -> Path | None:
 
 
 def _read_index(index: Path) -> tuple[list[SemanticsRef], int]:
-    """The JSONs an index lists (moved and copied folders are followed: a JSON of the same name beside the index is
+    """The JSONs an index lists: a relative path is relative to the index's folder (what scenesem writes); of an
+    older index's absolute paths, moved and copied folders are followed (a JSON of the same name beside the index is
     the one meant, else the path recorded).
 
     Reads both index forms: ``scenesem run``'s (``json``, ``exr``) and ``scenesem decode``'s
@@ -78,7 +79,9 @@ def _read_index(index: Path) -> tuple[list[SemanticsRef], int]:
             continue
         path = Path(name)
         beside = index.parent / path.name
-        if path.is_absolute() and beside.is_file() and path.parent.resolve() != index.parent.resolve():
+        if not path.is_absolute() and (index.parent / path).exists():
+            path = index.parent / path  # relative to the index's folder, as scenesem writes indexes now
+        elif path.is_absolute() and beside.is_file() and path.parent.resolve() != index.parent.resolve():
             path = beside  # a copied folder: its own JSONs (and so renders), not the original's the index names
         elif not path.is_absolute() or not path.exists():
             path = beside if beside.exists() or not path.is_absolute() else path

@@ -8,7 +8,10 @@ files, verified, error); :func:`write_manifest` writes ``run.json``: the inputs
 with their hashes, every option, the installed versions, the cluster, the
 timings (with subdivision and skinning time), each frame's record, the notes,
 the warnings shown and every distinct warning, the memory estimates and the exit
-code.
+code. Both name the run's files relative to their own folder (``run.json``: to OUT_DIR;
+the index: to ``semantics/``, so ``table.0001.json`` and ``../renders/table.0001.exr``),
+files outside OUT_DIR (the scene) absolute: a moved or copied run folder reads its own
+files (:func:`~semantics_cli.pipeline.run_outdir.recorded_path`).
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from pathlib import Path
 from semantics_cli import __version__
 from semantics_cli.io.atomic import write_text
 from semantics_cli.io.digest import file_sha256
-from semantics_cli.pipeline.run_outdir import RunPaths
+from semantics_cli.pipeline.run_outdir import RunPaths, recorded_path
 from semantics_cli.pipeline.run_tasks import RunFrameResult
 
 __all__ = ["RunReport", "versions", "write_index", "write_manifest"]
@@ -69,8 +72,11 @@ def versions() -> dict:
 
 
 def write_index(report: RunReport, path: Path) -> None:
-    lines = [json.dumps({"frame": f.frame, "status": f.status, "exr": f.exr, "json": f.json,
-                         "verified": f.verified, "error": f.error}, sort_keys=True) for f in report.frames]
+    """``semantics/index.jsonl``: a line per frame, its files relative to the index's folder."""
+    base, root = Path(path).parent, report.out_dir
+    lines = [json.dumps({"frame": f.frame, "status": f.status, "exr": recorded_path(f.exr, base, root),
+                         "json": recorded_path(f.json, base, root), "verified": f.verified, "error": f.error},
+                        sort_keys=True) for f in report.frames]
     write_text(path, "\n".join(lines) + "\n")
 
 
@@ -83,6 +89,18 @@ def _plain(value):
     return str(value) if isinstance(value, Path) else value
 
 
+#: The options that name files (the run's scene, layer, render and semantics patterns, index).
+_PATH_OPTIONS = frozenset({"scene", "output", "encoded", "renders", "index", "out_dir"})
+
+
+def _recorded_options(options, root: Path):
+    """The options with the files they name as :func:`recorded_path` names them from OUT_DIR."""
+    if isinstance(options, dict):
+        return {k: (recorded_path(v, root, root) if k in _PATH_OPTIONS and isinstance(v, str)
+                    else _recorded_options(v, root)) for k, v in options.items()}
+    return options
+
+
 def _mean_skinning(frames: list[RunFrameResult]) -> float:
     """Mean UsdSkel skinning seconds of the frames rendered in this run (0 without skinned prims)."""
     done = [f.skinning_seconds for f in frames if f.status == "done"]
@@ -92,11 +110,18 @@ def _mean_skinning(frames: list[RunFrameResult]) -> float:
 def write_manifest(scene: Path, options: dict, report: RunReport, paths: RunPaths) -> None:
     """``run.json`` of a run of ``scene`` with ``options`` (the RunConfig as a dict: ``dataclasses.asdict``)."""
     scene = Path(scene)
-    options = _plain(options)
+    root = base = report.out_dir
+    options = _recorded_options(_plain(options), root)
+
+    def frame_record(f: RunFrameResult) -> dict:
+        rec = {k: v for k, v in asdict(f).items() if k != "warnings"}
+        rec["exr"], rec["json"] = recorded_path(f.exr, base, root), recorded_path(f.json, base, root)
+        return rec
+
     manifest = {
         "schema": "scenesem.run/1",
-        "inputs": {"scene": {"path": str(scene.resolve()), "sha256": file_sha256(scene)}},
-        "encoded": {"path": str(paths.encoded), "sha256": file_sha256(paths.encoded)},
+        "inputs": {"scene": {"path": recorded_path(scene, base, root), "sha256": file_sha256(scene)}},
+        "encoded": {"path": recorded_path(paths.encoded, base, root), "sha256": file_sha256(paths.encoded)},
         "options": options,
         "versions": versions(),
         "workers": report.workers,
@@ -105,7 +130,7 @@ def write_manifest(scene: Path, options: dict, report: RunReport, paths: RunPath
                     "frames_seconds": report.frames_seconds, "wall_seconds": report.wall_seconds,
                     "subdivision_seconds": sum(f.subdivision_seconds for f in report.frames),
                     "skinning_seconds_per_frame": _mean_skinning(report.frames)},
-        "frames": [{k: v for k, v in asdict(f).items() if k != "warnings"} for f in report.frames],
+        "frames": [frame_record(f) for f in report.frames],
         "notes": report.notes,
         "warnings": report.warnings,
         "memory": report.memory,

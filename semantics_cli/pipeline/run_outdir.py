@@ -5,6 +5,9 @@ for the layout), :func:`check_inside` refuses one that would resolve outside
 OUT_DIR, :class:`OutDirLock` is the exclusive lock file (a stale lock of a dead
 process on this host is taken over), and :func:`remove_stale_temps` deletes the
 temporary files interrupted atomic writes left behind (called under the lock).
+:func:`recorded_path` is how the run's index and ``run.json`` name a file: relative
+to the folder of the file that names it when it lies inside OUT_DIR (so a moved or
+copied run folder stays valid), else absolute.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from semantics_cli.errors import ScenesemError
 from semantics_cli.io.atomic import TEMP_TAG, parse_temp_name, pid_alive
 from semantics_cli.model.frames import expand_pattern
 
-__all__ = ["LOCK_NAME", "OutDirLock", "RunPaths", "check_inside", "remove_stale_temps"]
+__all__ = ["LOCK_NAME", "OutDirLock", "RunPaths", "check_inside", "recorded_path", "remove_stale_temps"]
 
 LOCK_NAME = ".scenesem.lock"
 
@@ -60,6 +63,21 @@ def check_inside(out_dir: Path, paths) -> None:
         q = Path(expand_pattern(str(p), 0.0)).resolve()
         if root != q and root not in q.parents:
             raise ScenesemError(f"output {p} would be written outside {out_dir}")
+
+
+def recorded_path(path, base: Path, root: Path) -> str | None:
+    """``path`` as a record in a file of folder ``base`` names it: relative to ``base`` (POSIX separators) when it
+    lies inside ``root`` (OUT_DIR), else absolute; None stays None."""
+    if path is None:
+        return None
+    full = Path(path).resolve()
+    top = Path(root).resolve()
+    if full != top and top not in full.parents:
+        return str(full)
+    try:
+        return Path(os.path.relpath(full, Path(base).resolve())).as_posix()
+    except ValueError:  # another drive (Windows): no relative path exists
+        return str(full)
 
 
 class OutDirLock:

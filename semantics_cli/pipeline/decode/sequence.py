@@ -47,6 +47,7 @@ from semantics_cli.pipeline.decode.header import check_header
 from semantics_cli.pipeline.decode.read import MaskImage, mask_of_parts, read_mask
 from semantics_cli.pipeline.decode.report import DecodeFrameResult, DecodeReport
 from semantics_cli.pipeline.decode.verify import build_pairs
+from semantics_cli.pipeline.run_outdir import recorded_path
 from semantics_cli.pipeline.semantics.model import (
     SCHEMA_VERSION,
     BlockText,
@@ -557,6 +558,17 @@ def decode_frame_files(
     return outcome.status == "verified", out
 
 
+def _index_line(frame: DecodeFrameResult, index: Path) -> dict:
+    """A frame's index record, its render and JSON relative to the index's folder (as the JSON names its render),
+    so a moved or copied folder of outputs keeps its index."""
+    rec = frame.index_record()
+    base = Path(index).parent
+    anywhere = Path(base.resolve().anchor)
+    rec["render"] = recorded_path(rec["render"], base, anywhere)
+    rec["output"] = recorded_path(rec["output"], base, anywhere)
+    return rec
+
+
 def decode_sequence(cfg: DecodeConfig, progress: Progress | None = None, announce=None) -> DecodeReport:
     """Decode every selected frame, write its semantics JSON and the sequence index.
 
@@ -600,7 +612,7 @@ def decode_sequence(cfg: DecodeConfig, progress: Progress | None = None, announc
             progress(1)
     if seq.stage is not None:
         report.warnings = list(dict.fromkeys(seq.stage.warnings))
-    lines = "".join(dumps(f.index_record()) for f in report.frames)
+    lines = "".join(dumps(_index_line(f, index_path)) for f in report.frames)
     write_text(index_path, lines, error=DecodeError)
     report.total_seconds = _time.perf_counter() - t_start
     return report
