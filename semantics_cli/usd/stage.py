@@ -4,7 +4,13 @@
 a time, into a :class:`~semantics_cli.model.scene.FrameScene` of world-space triangles,
 plus cameras and stage metadata. Nothing outside ``semantics_cli/usd/`` sees pxr.
 
-This module is the facade: opening, metadata, frames and the caching below.
+This module is the facade: opening, metadata, frames and the caching below;
+two parts of the facade live beside it (:class:`StageScene` inherits them):
+:mod:`semantics_cli.usd.stage_subdivision` (each subdivision mesh's level per
+frame, its cage and refined mesh) and :mod:`semantics_cli.usd.stage_info`
+(cameras, render settings, world bounds, ``info``); :mod:`semantics_cli.usd.soup`
+joins a frame's placed groups into one soup or keeps them instanced (the
+instancing mode), :mod:`semantics_cli.usd.time_range` reads a file's time range.
 The rest of the reading is in its own modules, each with its part of the spec:
 
 * :mod:`semantics_cli.usd.traversal`: what is an object (the object table:
@@ -46,193 +52,42 @@ One ``UsdGeom.XformCache`` is made per frame.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pxr import Sdf, Tf, Usd, UsdGeom, UsdLux, UsdShade  # the package __init__ registered our plugin first
+from pxr import Tf, Usd, UsdGeom  # the package __init__ registered our plugin first
 
 from semantics_cli.errors import SceneError
 from semantics_cli.io.textures import cache_footprint
 from semantics_cli.model import memory as memmodel
 from semantics_cli.model import mesh as meshlib
 from semantics_cli.model import scene
-from semantics_cli.model.info import LightInfo, ObjectInfo, RenderSettings, StageInfo
-from semantics_cli.model.subdiv.levels import (
-    SubdivisionOptions,
-    choose_level,
-    faces_table,
-    fit_frame_budget,
-    screen_edge_pixels,
-)
-from semantics_cli.model.textures import Primvar, TextureNode
-from semantics_cli.usd import camera as usdcam
+from semantics_cli.model.subdiv.levels import SubdivisionOptions
+from semantics_cli.model.textures import TextureNode
 from semantics_cli.usd.curves import curves_note, merge_curve_sets
 from semantics_cli.usd.diagnostics import diagnostic_lines, tf_error_message, trap, usd_errors
-from semantics_cli.usd.geometry import IDENTITY, GprimReader, Local, Placed, place_copies, subdivision_warning
+from semantics_cli.usd.geometry import GprimReader, Local, Placed, place_copies
 from semantics_cli.usd.instancing import Frame
 from semantics_cli.usd.materials import MaterialLibrary, attach_materials
 from semantics_cli.usd.points import points_note
-from semantics_cli.usd.subdivision import Cage, SubdivisionReader, is_subdivision, refined_primvars
-from semantics_cli.usd.traversal import WORLD_PREDICATE, Group, ObjectTable, Source
+from semantics_cli.usd.soup import (  # the instancing mode: re-exported
+    INSTANCE_MIN_TRIANGLES,
+    INSTANCING_ENV,
+    INSTANCING_MODES,
+    Block,
+    Soup,
+    instancing_mode,
+)
+from semantics_cli.usd.stage_info import StageQueries
+from semantics_cli.usd.stage_subdivision import SubdivisionLevels
+from semantics_cli.usd.time_range import authored_time_range
+from semantics_cli.usd.traversal import Group, ObjectTable, Source
 
-__all__ = ["INSTANCE_MIN_TRIANGLES", "INSTANCING_MODES", "StageScene"]
-
-#: A prototype whose copies hold at least this many triangles in all is kept instanced (``FrameScene.instances``:
-#: its local triangles once, a transform per copy) instead of flattened into the soup; flattened, a triangle
-#: costs 550-730 bytes across reader, coverage and Embree, so this is about 0.6 GB.
-INSTANCE_MIN_TRIANGLES = 1 << 20
-#: ``auto``: instance prototypes past :data:`INSTANCE_MIN_TRIANGLES`; ``always``: every prototype with two or more
-#: copies; ``never``: flatten everything (the soup of every copy, as before instancing existed).
-INSTANCING_MODES = ("auto", "always", "never")
-#: Environment variable choosing the mode when :meth:`StageScene.open` is not told (commands inherit it).
-INSTANCING_ENV = "SCENESEM_INSTANCING"
-
-
-def instancing_mode(mode: str | None = None) -> str:
-    """The instancing mode: ``mode``, else ``$SCENESEM_INSTANCING``, else ``auto``."""
-    import os
-
-    chosen = (mode or os.environ.get(INSTANCING_ENV, "") or "auto").strip().lower()
-    if chosen not in INSTANCING_MODES:
-        raise SceneError(f"instancing mode {chosen!r} (from {INSTANCING_ENV} or the caller): expected one of "
-                         f"{', '.join(INSTANCING_MODES)}")
-    return chosen
+__all__ = ["INSTANCE_MIN_TRIANGLES", "INSTANCING_ENV", "INSTANCING_MODES", "StageScene", "authored_time_range",
+           "instancing_mode"]
 
 
-@dataclass
-class _Block:
-    """Placed groups concatenated: per-object transforms, bounds and presence, one triangle soup."""
-
-    mats: np.ndarray  # (k, 4, 4)
-    bounds: np.ndarray  # (k, 2, 3)
-    present: np.ndarray  # (k,) bool
-    vertices: np.ndarray  # (v, 3)
-    triangles: np.ndarray  # (t, 3) int64 into vertices
-    tri_object: np.ndarray  # (t,) int32
-    normals: np.ndarray  # (v, 3)
-    edge_mask: np.ndarray  # (t, 3) bool
-    warnings: list[str]
-    curve_tris: np.ndarray | None = None  # (t,) bool: the triangle tessellates a BasisCurves curve
-    curves: list = field(default_factory=list)  # CurveSets (world space) of the placed curves prims
-    tri_binding: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))  # (t,) MaterialLibrary ids
-    primvars: dict = field(default_factory=dict)  # name -> Primvar, corners aligned with triangles
-    instances: tuple[scene.InstancedMesh, ...] = ()  # copies kept out of the soup (see INSTANCE_MIN_TRIANGLES)
-
-    @classmethod
-    def empty(cls, k: int) -> _Block:
-        """``k`` objects, none placed (identity transforms, NaN bounds, absent)."""
-        return cls(
-            np.tile(IDENTITY, (k, 1, 1)),
-            np.full((k, 2, 3), np.nan),
-            np.zeros(k, bool),
-            np.zeros((0, 3)),
-            np.zeros((0, 3), np.int64),
-            np.zeros(0, np.int32),
-            np.zeros((0, 3)),
-            np.zeros((0, 3), dtype=bool),
-            [],
-            np.zeros(0, dtype=bool),
-        )
-
-
-_SOUP = ("vertices", "triangles", "tri_object", "normals", "edge_mask", "curve_tris", "tri_binding")
-
-
-class _Soup:
-    """A :class:`_Block` being extended group by group (the block itself is not changed)."""
-
-    def __init__(self, start: _Block, library: MaterialLibrary):
-        self.mats = start.mats.copy()
-        self.bounds = start.bounds.copy()
-        self.present = start.present.copy()
-        self.parts: dict[str, list[np.ndarray]] = {name: [getattr(start, name)] for name in _SOUP}
-        self.warnings = list(start.warnings)
-        self.curves = list(start.curves)
-        self.offset = start.vertices.shape[0]
-        self.tri_offset = start.triangles.shape[0]
-        self.edge_offset = int(np.count_nonzero(start.edge_mask))
-        self.instances = list(start.instances)
-        self.library = library
-        # name -> [(first triangle, values, corner rows)], the start block's primvars first
-        self.primvars: dict[str, list] = {name: [(0, pv.values, pv.corners)] for name, pv in start.primvars.items()}
-
-    def add(self, g: Group, placed: Placed) -> None:
-        s = slice(g.first, g.first + g.count)
-        self.mats[s], self.bounds[s], self.present[s] = placed.mats, placed.bounds, placed.present
-        self.warnings.extend(placed.warnings)
-        if placed.prototype is not None:  # instanced: the copies stay out of the soup, which keeps its order
-            local = placed.prototype
-            self.instances.append(scene.InstancedMesh(
-                local.points, local.triangles, local.normals, placed.copy_object, local.polygon_edges,
-                self.offset, self.tri_offset, self.edge_offset))
-            return
-        nt = placed.triangles.shape[0]
-        edge_mask = placed.edge_mask if placed.edge_mask is not None else np.ones((nt, 3), dtype=bool)
-        curve_tris = np.full(nt, bool(placed.curves))
-        binding = self.library.object_binding[placed.tri_object]
-        subset_ids = self.library.subset_bindings(g.first, placed.subsets) if placed.tri_subset is not None else None
-        if subset_ids is not None and nt:
-            mine = np.where(placed.tri_subset >= 0, subset_ids[np.maximum(placed.tri_subset, 0)], -1)
-            binding = np.where(mine >= 0, mine, binding).astype(np.int32)
-        for name, part in zip(
-            _SOUP,
-            (placed.vertices, placed.triangles + self.offset, placed.tri_object, placed.normals, edge_mask,
-             curve_tris, binding),
-            strict=True,
-        ):
-            self.parts[name].append(part)
-        for name, (values, corners) in placed.primvars.items():  # loop over the source's primvars
-            self.primvars.setdefault(name, []).append((self.tri_offset, values, corners))
-        self.curves.extend(placed.curves)
-        self.offset += placed.vertices.shape[0]
-        self.tri_offset += nt
-        self.edge_offset += int(np.count_nonzero(edge_mask))
-
-    def block(self) -> _Block:
-        parts = {name: np.concatenate(arrays) for name, arrays in self.parts.items()}
-        return _Block(self.mats, self.bounds, self.present, warnings=self.warnings, curves=self.curves,
-                      primvars=_join_primvars(self.primvars, self.tri_offset), instances=tuple(self.instances),
-                      **parts)
-
-
-def _join_primvars(pieces: dict[str, list], triangles: int) -> dict[str, Primvar]:
-    """One Primvar per name from the pieces of each source: value tables stacked, corner rows offset (-1 elsewhere)."""
-    out = {}
-    for name, parts in pieces.items():  # loop over primvar names
-        width = max(values.shape[1] for _, values, _ in parts)
-        corners = np.full((triangles, 3), -1, dtype=np.int32)
-        tables, rows = [], 0
-        for start, values, part in parts:  # loop over the sources that author it
-            if values.shape[1] < width:  # the same name with fewer components elsewhere: pad with zeros
-                values = np.pad(values, ((0, 0), (0, width - values.shape[1])))
-            tables.append(values)
-            n = part.shape[0]
-            corners[start:start + n] = np.where(part >= 0, part + rows, -1)
-            rows += values.shape[0]
-        out[name] = Primvar(np.concatenate(tables).astype(np.float32, copy=False), corners)
-    return out
-
-
-def authored_time_range(path: str | Path) -> tuple[float, float] | None:
-    """The time range a USD file authors, as :attr:`StageScene.authored_range`, without composing the stage.
-
-    A stage's range is its root layer's ``startTimeCode``/``endTimeCode`` (both
-    must be authored), so reading that one layer is enough. None when either is
-    missing or the file cannot be read (opening it later reports why).
-    """
-    with trap() as caught:
-        try:
-            layer = Sdf.Layer.FindOrOpen(str(path))
-        except Tf.ErrorException:
-            layer = None
-        caught.Clear()
-    from semantics_cli.usd.time_range import layer_time_range  # startTimeCode, else the legacy startFrame
-
-    return None if layer is None else layer_time_range(layer)
-
-
-class StageScene:
+class StageScene(SubdivisionLevels, StageQueries):
     """One opened USD stage, read frame by frame into :class:`~semantics_cli.model.scene.FrameScene`.
 
     Use :meth:`open`; the constructor is internal.
@@ -260,7 +115,7 @@ class StageScene:
         self.warnings: list[str] = []
         self._seen: set[str] = set()
         self._add_warnings(warnings)
-        self._static_block: _Block | None = None
+        self._static_block: Block | None = None
         self._cameras: list[str] | None = None
         self.stats = {
             "static_objects": 0,
@@ -596,12 +451,12 @@ class StageScene:
                     self._local(g.source, fr)
             self._check_fits([g for g in table.groups if self._static_block is None or not g.static], fr)
             if self._static_block is None:
-                static = _Soup(_Block.empty(k), self._library)
+                static = Soup(Block.empty(k), self._library)
                 for g in table.groups:
                     if g.static:
                         static.add(g, self._place_group(g, fr))
                 self._static_block = static.block()
-            soup = _Soup(self._static_block, self._library)
+            soup = Soup(self._static_block, self._library)
             for g in table.groups:
                 if not g.static:
                     soup.add(g, self._place_group(g, fr))
@@ -658,245 +513,3 @@ class StageScene:
         attach_materials(fs, materials, rows, self._library.object_binding, block.tri_binding,
                          self._library.has_subsets)
         return fs
-
-    # ------------------------------------------------------- subdivision
-    def _init_subdivision(self, options: SubdivisionOptions) -> None:
-        self._subdiv_reader = SubdivisionReader()
-        self._subdiv_sources = {key: src for key, src in self._table.sources.items()
-                                if src.kind == "Mesh" and is_subdivision(src.prim)}
-        self._subdiv_groups: dict[str, list[Group]] = {key: [] for key in self._subdiv_sources}
-        for g in self._table.groups:
-            if g.source.key in self._subdiv_groups:
-                self._subdiv_groups[g.source.key].append(g)
-        self._subdiv_static = {key: all(g.static for g in groups) for key, groups in self._subdiv_groups.items()}
-        self._static_cages: dict[str, tuple[Cage | None, list[str]]] = {}
-        self._refined_cache: dict[tuple[str, int], tuple[Local | None, str | None]] = {}
-        self._frame_cages: dict[str, tuple[Cage | None, list[str]]] = {}
-        self._frame_levels: dict[str, int] = {}
-        self._static_levels: tuple = ()
-        self.subdivision_seconds = 0.0
-        self.set_subdivision(options)
-
-    @property
-    def subdivision(self) -> SubdivisionOptions:
-        """How subdivision surfaces are refined (:meth:`set_subdivision`)."""
-        return self._subdivision
-
-    def set_subdivision(self, options: SubdivisionOptions) -> None:
-        """Choose how subdivision surfaces are refined from the next frame on.
-
-        Automatic levels by default; ``SubdivisionOptions(level=0)`` reads them
-        as their control cage, ``level=N`` refines every one N times. The
-        stage's warnings gain one line saying which (the approximation made).
-        """
-        self._subdivision = options
-        self._static_block = None
-        self._static_levels = ()
-        self._add_warnings(subdivision_warning([src.prim for src in self._subdiv_sources.values()],
-                                               [src.name for src in self._subdiv_sources.values()], options))
-
-    @property
-    def subdivision_prims(self) -> tuple[str, ...]:
-        """The names (``FrameScene.subdivision_levels`` keys) of the stage's subdivision meshes."""
-        return tuple(src.name for src in self._subdiv_sources.values())
-
-    def _cage(self, src: Source, fr: Frame) -> tuple[Cage | None, list[str]]:
-        """``src``'s cage at ``fr``: read once per frame, or once when static."""
-        static = self._subdiv_static[src.key] and not src.varying
-        if static and src.key in self._static_cages:
-            return self._static_cages[src.key]
-        if src.key not in self._frame_cages:
-            self.stats["prim_reads"] += 1
-            points, notes = None, []
-            if src.skin is not None:  # a skinned subdivision mesh: its skinned points are the cage's
-                skin = src.skin.evaluate(fr.tc, fr.xf)
-                points = None if skin.deformed is None else skin.deformed.points
-                notes = [skin.warning] if skin.warning else []
-            cage, more = self._subdiv_reader.cage(src.prim, src.name, fr.tc, points)
-            self._frame_cages[src.key] = (cage, notes + more)
-        if static:
-            self._static_cages[src.key] = self._frame_cages[src.key]
-        return self._frame_cages[src.key]
-
-    def _choose_levels(self, fr: Frame, camera: scene.Camera | None, levels: dict[str, int] | None) -> list[str]:
-        """Set ``_frame_levels`` (source key -> level) for this frame; returns the notes choosing made."""
-        options = self._subdivision
-        chosen: dict[str, int] = {}
-        notes: list[str] = []
-        for key, src in self._subdiv_sources.items():  # subdivision prims
-            if levels is not None and src.name in levels:
-                chosen[key] = max(int(levels[src.name]), 0)
-                continue
-            if options.cage:
-                chosen[key] = 0
-                continue
-            cage, _ = self._cage(src, fr)
-            if cage is None:
-                chosen[key] = 0
-                continue
-            pixels = None
-            if camera is not None and options.automatic:
-                mats = [fr.place(g.placement) for g in self._subdiv_groups[key]]
-                shown = np.concatenate([m[p] for m, p in mats]) if mats else np.zeros((0, 4, 4))
-                pixels = screen_edge_pixels(cage.edge, shown, cage.bounds, camera)
-            level, note = choose_level(options, cage.surface, pixels)
-            chosen[key] = level
-            if note:
-                notes.append(f"{src.name}: {note}")
-        choosing = [key for key, lv in chosen.items()
-                    if lv >= 1 and (levels is None or self._subdiv_sources[key].name not in levels)]
-        if choosing:  # every prim's refined faces together within the frame's budget
-            surfaces = [self._cage(self._subdiv_sources[key], fr)[0] for key in choosing]
-            table = faces_table([c.surface if c is not None else None for c in surfaces])
-            wanted = np.array([chosen[key] for key in choosing])
-            fitted = fit_frame_budget(wanted, table, options.max_frame_faces)
-            if (fitted < wanted).any():
-                notes.append(f"subdivision levels of {int(np.count_nonzero(fitted < wanted))} prim(s) lowered so the "
-                             f"frame's refined faces fit {options.max_frame_faces}")
-            chosen.update(zip(choosing, (int(v) for v in fitted), strict=True))
-        self._frame_levels = chosen
-        return notes
-
-    def _refined_local(self, src: Source, fr: Frame, level: int) -> tuple[Local | None, str | None]:
-        """``src`` refined to ``level`` and taken to the limit (cached for static prims)."""
-        static = self._subdiv_static[src.key] and not src.varying
-        if static and (src.key, level) in self._refined_cache:
-            return self._refined_cache[(src.key, level)]
-        cage, notes = self._cage(src, fr)
-        if cage is None:
-            result = (None, "; ".join(notes) or f"{src.name}: skipped")
-        else:
-            local = self._subdiv_reader.local(cage, level)
-            if not np.isfinite(local.points).all():
-                result = (None, f"{src.name}: non-finite limit positions: skipped")
-            else:  # the primvars the materials read, refined with the surface, and the materialBind subsets
-                local, more = refined_primvars(local, src.prim, self._reader.primvar_names, fr.tc, src.name)
-                result = (local, "; ".join(notes + more) or None)
-        if static:  # one level kept per static prim (a moving camera changes it)
-            for other in [k for k in self._refined_cache if k[0] == src.key]:
-                del self._refined_cache[other]
-            self._refined_cache[(src.key, level)] = result
-        return result
-
-    # ------------------------------------------------------------ cameras
-    @usd_errors
-    def cameras(self) -> list[str]:
-        """Paths of every UsdGeom.Camera (instance proxies included), in traversal order."""
-        if self._cameras is None:
-            self._cameras = usdcam.camera_paths(self._stage)
-        return list(self._cameras)
-
-    @usd_errors
-    def camera(
-        self, path: str, time: float, width: int, height: int, conform: str = "expand"
-    ) -> scene.Camera:
-        """A camera at a time code, its aperture conformed to ``width / height``.
-
-        Parameters
-        ----------
-        path : str
-            Camera prim path.
-        time : float
-        width, height : int
-            Image resolution in pixels.
-        conform : str
-            One of :data:`semantics_cli.model.scene.CONFORM_POLICIES`.
-
-        Returns
-        -------
-        semantics_cli.model.scene.Camera
-            ``world_from_cam`` is rigid: like ``Gf.Frustum`` (USD's own frustum,
-            ``SetPositionAndRotationFromMatrix``), the scale and shear of the
-            camera's transform are dropped, so clipping range and orthographic
-            window stay in world units under a scaled ancestor.
-
-        Raises
-        ------
-        SceneError
-            Unknown path (the message lists the stage's cameras), bad resolution,
-            bad policy or a degenerate camera.
-        """
-        prim = usdcam.camera_prim(self._stage, path)
-        if prim is None:
-            available = ", ".join(self.cameras()) or "none"
-            raise SceneError(f"no camera {path!r} in {self.root_layer_path} (cameras: {available})")
-        return usdcam.camera_at(prim, path, time, width, height, conform)
-
-    @usd_errors
-    def render_settings(self) -> RenderSettings | None:
-        """The stage's UsdRender.Settings (the nominated one, else the first found); None when it has none."""
-        return usdcam.read_render_settings(self._stage)
-
-    # ------------------------------------------------------- info, bounds
-    @usd_errors
-    def bounds_world(self, time: float) -> np.ndarray:
-        """Stage world bounds at a time code (default and render purposes).
-
-        From ``UsdGeom.BBoxCache``; when that is empty or not finite (e.g. a
-        mesh with infinite points) the union of this reader's object bounds at
-        that frame is used instead.
-
-        Returns
-        -------
-        (2, 3) float64
-            Min and max corners; all NaN when nothing has bounds.
-        """
-        cache = UsdGeom.BBoxCache(Usd.TimeCode(float(time)), [UsdGeom.Tokens.default_, UsdGeom.Tokens.render])
-        with trap() as caught:
-            rng = cache.ComputeWorldBound(self._stage.GetPseudoRoot()).ComputeAlignedRange()
-            caught.Clear()
-        if not rng.IsEmpty():
-            box = np.array([rng.GetMin(), rng.GetMax()], dtype=np.float64)
-            if np.isfinite(box).all():
-                return box
-        fs = self.frame(time)
-        b = fs.bounds[fs.present]
-        if b.shape[0] == 0:
-            return np.full((2, 3), np.nan)
-        return np.stack([b[:, 0].min(axis=0), b[:, 1].max(axis=0)])
-
-    @usd_errors
-    def info(self) -> StageInfo:
-        """What ``scenesem info`` reports: metadata, cameras and objects at the start time, materials, lights."""
-        t0 = self.start_time
-        fs = self.frame(t0)
-        tri_counts = np.bincount(fs.tri_object, minlength=fs.num_objects)
-        for mesh in fs.instances:  # loop over instanced prototypes
-            tri_counts[mesh.copy_object] += mesh.triangles.shape[0]
-        objects = [
-            ObjectInfo(
-                path=fs.paths[k],
-                anchor=fs.anchors[k],
-                type=str(self._table.groups[self._table.object_group[k]].source.kind),
-                triangles=int(tri_counts[k]),
-                present=bool(fs.present[k]),
-                dynamic=bool(fs.dynamic[k]),
-            )
-            for k in range(fs.num_objects)
-        ]
-        cameras = [usdcam.camera_summary(self._stage, path, t0) for path in self.cameras()]
-        materials, lights = [], []
-        for prim in self._stage.Traverse(WORLD_PREDICATE):
-            if prim.IsA(UsdShade.Material):
-                materials.append(str(prim.GetPath()))
-            if prim.HasAPI(UsdLux.LightAPI):
-                lights.append(LightInfo(path=str(prim.GetPath()), type=str(prim.GetTypeName())))
-        box = self.bounds_world(t0)
-        return StageInfo(
-            path=self.root_layer_path,
-            start_time=self.start_time,
-            end_time=self.end_time,
-            has_authored_range=self.has_authored_range,
-            time_codes_per_second=self.time_codes_per_second,
-            frames_per_second=self.frames_per_second,
-            up_axis=self.up_axis,
-            meters_per_unit=self.meters_per_unit,
-            cameras=cameras,
-            render_settings=self.render_settings(),
-            objects=objects,
-            materials=materials,
-            lights=lights,
-            bounds=box.tolist() if np.isfinite(box).all() else None,
-            stats=dict(self.stats),
-            warnings=list(self.warnings),
-        )

@@ -9,7 +9,11 @@ them). Stages written before USD 0.8 (OpenUSD's own test assets among them) auth
 
 from __future__ import annotations
 
-from pxr import Sdf
+from pathlib import Path
+
+from pxr import Sdf, Tf
+
+from semantics_cli.usd.diagnostics import trap
 
 
 def layer_time_range(layer: Sdf.Layer) -> tuple[float, float] | None:
@@ -20,3 +24,19 @@ def layer_time_range(layer: Sdf.Layer) -> tuple[float, float] | None:
     if root is not None and root.HasInfo("startFrame") and root.HasInfo("endFrame"):
         return float(root.GetInfo("startFrame")), float(root.GetInfo("endFrame"))
     return None
+
+
+def authored_time_range(path: str | Path) -> tuple[float, float] | None:
+    """The time range a USD file authors, as :attr:`~semantics_cli.usd.stage.StageScene.authored_range`, without composing the stage.
+
+    A stage's range is its root layer's ``startTimeCode``/``endTimeCode`` (both
+    must be authored), so reading that one layer is enough. None when either is
+    missing or the file cannot be read (opening it later reports why).
+    """
+    with trap() as caught:
+        try:
+            layer = Sdf.Layer.FindOrOpen(str(path))
+        except Tf.ErrorException:
+            layer = None
+        caught.Clear()
+    return None if layer is None else layer_time_range(layer)
