@@ -47,6 +47,7 @@ from semantics_cli.model import textures as tx
 from semantics_cli.model.scene import Material
 from semantics_cli.usd import network
 from semantics_cli.usd.network import NetworkReader, _vec, shader_id
+from semantics_cli.usd.preview_surface import preview_surface_defaults, read_material
 
 __all__ = ["SURFACES", "read_surface"]
 
@@ -265,8 +266,6 @@ def read_surface(shader: UsdShade.Shader, path: str, tc: Usd.TimeCode, notes: li
                  reader: NetworkReader) -> Material:
     """A MaterialX surface shader (one of :data:`SURFACES`) into a Material; one warning names what is not mapped."""
     if shader_id(shader) == PREVIEW_SURFACE:
-        from semantics_cli.usd.shading import preview_surface_defaults, read_material
-
         return read_material(shader, path, tc, preview_surface_defaults(), notes, reader)
     unsupported: list[str] = []
     connections: list[tx.Connection] = []

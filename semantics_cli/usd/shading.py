@@ -20,8 +20,9 @@ materials that author them; a constant ``opacity`` below 1 without
 ``opacityThreshold`` is rendered as smooth clear glass of the material's
 ``ior`` (``Material.is_dielectric``): one warning names those materials.
 Surface shaders with a MaterialX id (``ND_*``) are mapped by
-:mod:`semantics_cli.usd.materialx`. Nothing here raises on odd
-shading networks.
+:mod:`semantics_cli.usd.materialx`, UsdPreviewSurfaces read by
+:mod:`semantics_cli.usd.preview_surface` (both modules use it; this one
+imports both). Nothing here raises on odd shading networks.
 
 Lights: every active, visible (inherited visibility at the time) UsdLux
 DistantLight, SphereLight, RectLight, DiskLight and DomeLight (also
@@ -41,143 +42,17 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from pxr import Gf, Sdr, Usd, UsdGeom, UsdLux, UsdShade  # the package __init__ registered our plugin first
+from pxr import Gf, Usd, UsdGeom, UsdLux, UsdShade  # the package __init__ registered our plugin first
 
 from semantics_cli.model.scene import Light, Material
 from semantics_cli.model.warning_lines import several
+from semantics_cli.usd import materialx
 from semantics_cli.usd.dome import dome_texture, pole_offset
 from semantics_cli.usd.network import NetworkReader, shader_id
+from semantics_cli.usd.preview_surface import preview_surface_defaults, read_material  # re-exported
 
-#: UsdPreviewSurface inputs the renderer reads -> Material field.
-_INPUTS = {
-    "diffuseColor": "diffuse_color",
-    "emissiveColor": "emissive_color",
-    "specularColor": "specular_color",
-    "useSpecularWorkflow": "use_specular_workflow",
-    "roughness": "roughness",
-    "metallic": "metallic",
-    "opacity": "opacity",
-    "ior": "ior",
-    "clearcoat": "clearcoat",
-    "opacityThreshold": "opacity_threshold",
-    "clearcoatRoughness": "clearcoat_roughness",
-}
-#: Inputs whose connection the renderer evaluates per hit -> Material field (``normal`` has no constant field).
-_CONNECTABLE = {
-    "diffuseColor": "diffuse_color",
-    "emissiveColor": "emissive_color",
-    "specularColor": "specular_color",
-    "roughness": "roughness",
-    "metallic": "metallic",
-    "opacity": "opacity",
-    "ior": "ior",
-    "clearcoat": "clearcoat",
-    "clearcoatRoughness": "clearcoat_roughness",
-    "normal": "normal",
-}
-#: Inputs that are not rendered (named in one warning when authored).
+#: UsdPreviewSurface inputs read but not rendered (one warning names the materials that author them).
 _NOT_RENDERED = ("occlusion", "displacement")
-#: Used when the Sdr registry has no UsdPreviewSurface definition.
-_SPEC_DEFAULTS = {
-    "diffuseColor": (0.18, 0.18, 0.18),
-    "emissiveColor": (0.0, 0.0, 0.0),
-    "specularColor": (0.0, 0.0, 0.0),
-    "useSpecularWorkflow": 0,
-    "roughness": 0.5,
-    "metallic": 0.0,
-    "opacity": 1.0,
-    "ior": 1.5,
-    "clearcoat": 0.0,
-    "opacityThreshold": 0.0,
-    "clearcoatRoughness": 0.01,
-}
-_CHANNELS = {"r": 0, "g": 1, "b": 2, "a": 3}
-
-
-def preview_surface_defaults() -> dict:
-    """UsdPreviewSurface input defaults from the Sdr registry (spec values if it is unavailable)."""
-    out = dict(_SPEC_DEFAULTS)
-    node = Sdr.Registry().GetShaderNodeByIdentifier("UsdPreviewSurface")
-    if node is None:
-        return out
-    for name in _INPUTS:
-        prop = node.GetShaderInput(name)
-        value = prop.GetDefaultValue() if prop is not None else None
-        if value is not None:
-            out[name] = value
-    return out
-
-
-def _convert(name: str, value):
-    """A USD value -> the Material field's Python type."""
-    if name in ("diffuseColor", "emissiveColor", "specularColor"):
-        if isinstance(value, (int, float)):
-            return (float(value),) * 3
-        v = list(value)
-        return (float(v[0]), float(v[1]), float(v[2]))
-    if name == "useSpecularWorkflow":
-        return bool(int(value))
-    if isinstance(value, (Gf.Vec2f, Gf.Vec3f, Gf.Vec4f, Gf.Vec3d, Gf.Vec4d, tuple, list)):
-        return float(list(value)[0])
-    return float(value)
-
-
-_shader_id = shader_id
-
-
-def _fallback_from_source(name: str, attr, time: Usd.TimeCode):
-    """The value a connected (non-evaluable) shader output stands for, or None."""
-    source = UsdShade.Shader(attr.GetPrim())
-    fallback = source.GetInput("fallback") if source else None
-    if not fallback or not fallback.GetAttr().HasAuthoredValue():
-        return None
-    value = fallback.Get(time)
-    if value is None:
-        return None
-    comps = list(value) if not isinstance(value, (int, float)) else [float(value)]
-    output = attr.GetBaseName()  # "rgb", "r", "a", "result", ...
-    if name in ("diffuseColor", "emissiveColor", "specularColor"):
-        if len(comps) >= 3:
-            return tuple(float(c) for c in comps[:3])
-        return (float(comps[0]),) * 3
-    index = _CHANNELS.get(output, 0)
-    return float(comps[index] if index < len(comps) else comps[0])
-
-
-def _resolve_input(shader: UsdShade.Shader, name: str, default, time: Usd.TimeCode, where: str, warnings: list[str],
-                   reader: NetworkReader | None = None):
-    """``(constant value, Connection or None)`` of one surface input."""
-    inp = shader.GetInput(name)
-    if not inp:
-        return _convert(name, default), None
-    producers = inp.GetValueProducingAttributes()
-    if not producers:
-        if reader is not None:
-            reader.attributes.append(inp.GetAttr())
-        value = inp.Get(time)
-        return _convert(name, value if value is not None else default), None
-    attr = producers[0]
-    if UsdShade.Utils.GetType(attr.GetName()) == UsdShade.AttributeType.Output:
-        connection = reader.connection(inp, _CONNECTABLE[name]) if reader is not None and name in _CONNECTABLE else None
-        value = _fallback_from_source(name, attr, time)
-        used = "its inputs:fallback"
-        if value is None:
-            own = inp.GetAttr().Get(time) if inp.GetAttr().HasAuthoredValue() else None
-            value, used = (own, "the surface's constant") if own is not None else (default, "the default")
-        if connection is None or isinstance(connection, str):
-            source = UsdShade.Shader(attr.GetPrim())
-            sid = _shader_id(source) if source else ""
-            why = f" ({connection})" if isinstance(connection, str) else ""
-            warnings.append(
-                f"{where}: inputs:{name} is driven by {attr.GetPrim().GetPath()} ({sid or 'unknown shader'}), "
-                f"which the renderer does not evaluate{why}; using {used}"
-            )
-            connection = None
-        return _convert(name, value), connection
-    if reader is not None:
-        reader.attributes.append(attr)
-    value = attr.Get(time)
-    return _convert(name, value if value is not None else default), None
 
 
 def glass_warning(materials: Sequence[str]) -> str:
@@ -203,26 +78,6 @@ def surface_shader(material: UsdShade.Material):
     if not shader:
         shader, _, _ = material.ComputeSurfaceSource("mtlx")
     return shader if shader else None
-
-
-def read_material(shader: UsdShade.Shader, path: str, tc: Usd.TimeCode, defaults: dict, notes: list[str],
-                  reader: NetworkReader) -> Material:
-    """One UsdPreviewSurface (or UsdPreviewSurface-like) surface shader into a Material."""
-    values, connections = {}, []
-    for name, field in _INPUTS.items():  # the inputs the renderer models (a dozen)
-        value, connection = _resolve_input(shader, name, defaults[name], tc, str(shader.GetPath()), notes, reader)
-        values[field] = value
-        if connection is not None:
-            connections.append(connection)
-    normal = shader.GetInput("normal")
-    if normal:
-        got = reader.connection(normal, "normal")
-        if isinstance(got, str):
-            notes.append(f"{shader.GetPath()}: inputs:normal is driven by a node the renderer does not evaluate "
-                         f"({got}); the geometry's normals are used")
-        elif got is not None:
-            connections.append(got)
-    return Material(path=path, connections=tuple(connections), **values)
 
 
 def read_materials(
@@ -251,8 +106,6 @@ def read_materials(
     index : (k,) int32
         Per object, the index into ``materials``; -1 for '' or an unusable material.
     """
-    from semantics_cli.usd import materialx
-
     notes: list[str] = warnings if warnings is not None else []
     tc = Usd.TimeCode(time)
     reader = reader if reader is not None else NetworkReader(tc, notes)
@@ -272,7 +125,7 @@ def read_materials(
             notes.append(f"{path}: material has no surface shader; using the default material")
             row_of[path] = -1
             continue
-        sid = _shader_id(shader)
+        sid = shader_id(shader)
         if sid in materialx.SURFACES:
             material = materialx.read_surface(shader, path, tc, notes, reader)
         else:
