@@ -11,7 +11,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from semantics_cli.tools.bench.sections import SECTIONS
+from semantics_cli.tools.bench.names import SECTIONS
 
 DEFAULT_SCENE = Path("data/table.usda")
 
@@ -31,7 +31,7 @@ class BenchConfig:
     peers : bool
         Run the ``peers`` section (Mitsuba 3 / Blender when importable).
     sections : tuple of str
-        Sections to run, a subset of :data:`~semantics_cli.tools.bench.sections.SECTIONS`,
+        Sections to run, a subset of :data:`~semantics_cli.tools.bench.names.SECTIONS`,
         run in that order.
     resolution : (int, int) or None
         Encode, coverage, bits and decode resolution (1920x1080; quick 320x180).

@@ -5,7 +5,8 @@ A section is a module with ``TITLE`` (its report heading) and
 (:class:`~semantics_cli.tools.bench.report.SectionResult`: tables, notes,
 plot) and records numbers with ``ctx.record``; an exception marks the section
 failed and the run goes on. Adding a section is that module plus one line in
-:data:`REGISTRY` (and its name in the ``--section`` choices of ``scenesem bench``).
+:data:`REGISTRY` and its name in :data:`~semantics_cli.tools.bench.names.SECTIONS` (the ``--section``
+choices of ``scenesem bench``).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from semantics_cli.tools.bench import (
     variance,
 )
 from semantics_cli.tools.bench.context import Context
+from semantics_cli.tools.bench.names import SECTIONS  # re-exported
 from semantics_cli.tools.bench.report import SectionResult
 
 
@@ -65,5 +67,5 @@ REGISTRY: dict[str, Section] = {
     "subdivision-peer": Section(blender_subdiv.TITLE, blender_subdiv.run),
 }
 
-#: Section names in run order (``BenchConfig.sections`` is a subset).
-SECTIONS: tuple[str, ...] = tuple(REGISTRY)
+if tuple(REGISTRY) != SECTIONS:  # the names the config and the CLI offer (bench.names) are the registry's
+    raise RuntimeError(f"bench sections registered {tuple(REGISTRY)} differ from tools.bench.names {SECTIONS}")
