@@ -2,8 +2,9 @@
 
 Third-party engines stay in one place each: pxr only in usd/, embreex only in the Embree adapter,
 click only in cli/, OpenImageIO only in io/, Blender's bpy (and its mathutils) only in the two Blender children
-(the Cycles exporter and the OpenSubdiv peer, each run in a child process with bpy), numba only in the renderer's
-kernels and in the ray streams of the own Embree binding (``render/embree/kernels.py``: the compiled loops that
+(the Cycles exporter and the OpenSubdiv peer, each run in a child process with bpy), numba only where the renderer's
+kernels are compiled (``render/jit.py``, which every kernel module imports: it is kept out of ``render/kernels.py``
+so the sibling kernel modules and the kernels import it without an import loop) and in the ray streams of the own Embree binding (``render/embree/kernels.py``: the compiled loops that
 call Embree's C functions belong with the binding, not with the shading kernels).
 Between the project's packages imports flow one way:
 
@@ -29,7 +30,7 @@ ENGINES = {
     "pyoidn": lambda rel: rel == "render/denoise.py",
     "bpy": lambda rel: rel in ("tools/bench/cycles_export.py", "tools/bench/blender_subdiv.py"),
     "mathutils": lambda rel: rel == "tools/bench/cycles_export.py",
-    "numba": lambda rel: rel in ("render/kernels.py", "render/embree/kernels.py"),
+    "numba": lambda rel: rel in ("render/jit.py", "render/embree/kernels.py"),
     "llvmlite": lambda rel: rel == "render/embree/kernels.py",
 }
 
@@ -103,6 +104,7 @@ def test_rules_are_live():
     assert "pxr" in {m.split(".")[0] for m in _imports(PKG / "usd" / "stage.py")}
     assert "embreex" in _imports(PKG / "render" / "accel_embree.py")
     assert {"numba", "llvmlite"} <= _imports(PKG / "render" / "embree" / "kernels.py")
+    assert "numba" in _imports(PKG / "render" / "jit.py")
     assert "click" in _imports(PKG / "cli" / "app.py")
     assert "OpenImageIO" in _imports(PKG / "io" / "exr.py")
     assert "pyoidn" in _imports(PKG / "render" / "denoise.py")

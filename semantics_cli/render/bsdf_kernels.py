@@ -1,4 +1,4 @@
-"""Compiled BSDF kernels (numba, through ``kernels._jit``): the float32 helpers and BSDF sampling.
+"""Compiled BSDF kernels (numba, through ``jit._jit``): the float32 helpers and BSDF sampling.
 
 Split out of :mod:`semantics_cli.render.kernels` (which re-exports every public kernel, so the stages keep
 calling ``kernels.scatter_opaque`` and ``kernels.scatter_dielectric``): the diffuse + GGX lobes' evaluation and
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from semantics_cli.render.kernels import _entry, _jit
+from semantics_cli.render.jit import _entry, _jit
 
 # ====================================================================== float32 helpers
 _F0 = np.float32(0.0)

@@ -1,4 +1,4 @@
-"""Compiled parts of the caustic light paths' MIS (numba, through ``kernels._jit``).
+"""Compiled parts of the caustic light paths' MIS (numba, through ``jit._jit``).
 
 The reference is the numpy code of :mod:`semantics_cli.render.caustics`
 (``CausticPaths.start_ratio``); :func:`start_ratios` computes the same
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from semantics_cli.render.kernels import _jit
+from semantics_cli.render.jit import _jit
 
 
 @_jit

@@ -5,7 +5,7 @@ The renderer's reference implementation is numpy, in the stage modules
 its time on many small whole-array passes and temporaries, this module offers
 the same computation as one fused loop per element, compiled by numba when it
 is installed (``pip install scenesem[jit]``). The stages ask :data:`ACTIVE`
-and call the kernel or keep their numpy code; nothing else imports numba.
+and call the kernel or keep their numpy code; only :mod:`semantics_cli.render.jit` imports numba.
 
 ``SCENESEM_KERNELS`` selects the implementation when this module is first
 imported (worker processes inherit it):
@@ -23,7 +23,8 @@ sampling included), the sphere lights' crossing test, a textured dome seen by
 escaped rays (in :mod:`.light_kernels`); BSDF sampling of the diffuse, glossy
 and dielectric kinds (in :mod:`.bsdf_kernels`); the next bounce's rays. The
 sibling modules (those two, ``texture_kernels``, ``caustic_kernels``) compile
-through this module's :func:`_jit` and never import numba themselves; the
+through :func:`semantics_cli.render.jit._jit` (re-exported here as ``_jit``) and never import numba
+themselves; the
 kernels of the first two are re-exported here, so the stages call
 ``kernels.<name>`` whichever module holds it.
 
@@ -45,86 +46,39 @@ them from the cache about 0.4 s per process.
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
-from semantics_cli.errors import RenderError
-
-#: Environment variable choosing the kernels: ``auto``, ``numba`` or ``numpy``.
-ENV = "SCENESEM_KERNELS"
-CHOICES = ("auto", "numba", "numpy")
-
-
-def _select() -> tuple[str, object]:
-    """(backend name, the numba module or None); numba is imported whenever it can be (the tests compare both)."""
-    choice = os.environ.get(ENV, "auto").strip().lower() or "auto"
-    if choice not in CHOICES:
-        raise RenderError(f"{ENV}={choice!r}: expected one of {', '.join(CHOICES)}")
-    try:
-        import numba
-    except ImportError as exc:
-        if choice == "numba":
-            raise RenderError(f"{ENV}=numba but numba cannot be imported ({exc}): pip install 'scenesem[jit]'") from exc
-        return "numpy", None
-    return ("numpy" if choice == "numpy" else "numba"), numba
-
+from semantics_cli.render import jit as _jitmod
+from semantics_cli.render.bsdf_kernels import derive_columns, scatter_dielectric, scatter_opaque
+from semantics_cli.render.jit import (  # re-exported: ENV, CHOICES, _jit, _entry
+    CHOICES,
+    ENV,
+    _entry,
+    _jit,
+    _numba,
+)
+from semantics_cli.render.jit import _select as _select  # re-exported (the tests choose a backend through it)
+from semantics_cli.render.light_kernels import (
+    LIGHT_DISK,
+    LIGHT_DISTANT,
+    LIGHT_DOME,
+    LIGHT_ENV,
+    LIGHT_F32,
+    LIGHT_F64,
+    LIGHT_POINT,
+    LIGHT_RECT,
+    LIGHT_SPHERE,
+    env_escaped,
+    nee_lights,
+    sphere_candidates,
+)
 
 #: ``"numba"`` or ``"numpy"``: the implementation this process uses.
-BACKEND, _numba = _select()
+BACKEND = _jitmod.BACKEND
 #: True when the stages call the compiled kernels (tests may switch it; worker processes read ``SCENESEM_KERNELS``).
 ACTIVE = BACKEND == "numba"
 #: True when the kernels below are compiled (numba is installed), whichever implementation is active.
 COMPILED = _numba is not None
-
-
-def _jit(fn=None, *, inline: bool = False):
-    """``numba.njit`` with the on-disk cache when some cache directory is writable.
-
-    ``inline``: numba inlines the function into its callers' code before LLVM sees it (what lets a loop
-    around the sampler's integer hashing vectorise).
-    """
-    if fn is None:
-        return lambda f: _jit(f, inline=inline)
-    if _numba is None:
-        return fn
-    options = {"nogil": True, "error_model": "numpy", "inline": "always" if inline else "never"}
-    try:
-        return _numba.njit(cache=True, **options)(fn)
-    except RuntimeError:  # no writable cache location: compile per process
-        return _numba.njit(cache=False, **options)(fn)
-
-
-def _entry(dispatcher):
-    """A kernel called from Python with views as well as whole arrays, compiled once for any memory layout.
-
-    numba compiles one version per argument type, and a C-contiguous array and a strided view of one are
-    different types: a kernel meeting both (the material kinds' column slices) would compile twice, the second
-    time in the middle of some render. The first call compiles it with every array argument typed as any
-    layout, then compiling stops and later calls convert to that signature (one that cannot, a read-only
-    array say, compiles its own version).
-    """
-    if _numba is None:
-        return dispatcher
-    from numba.core import types
-
-    def call(*args):
-        if not dispatcher.signatures:
-            sig = tuple(t.copy(layout="A") if isinstance(t, types.Array) else t
-                        for t in (_numba.typeof(a) for a in args))
-            dispatcher.compile(sig)
-            dispatcher.disable_compile()
-        try:
-            return dispatcher(*args)
-        except TypeError:  # no conversion to the compiled signature: compile this one too
-            dispatcher.disable_compile(False)
-            return dispatcher(*args)
-
-    call.__name__ = call.__qualname__ = dispatcher.py_func.__name__
-    call.__doc__ = dispatcher.py_func.__doc__
-    call.dispatcher = dispatcher
-    return call
-
 
 _U64 = np.uint64
 _M32 = np.uint64(0xFFFFFFFF)
@@ -574,26 +528,9 @@ def instance_interact(order, has_order, surf, smooth, inst, prim, u, v, directio
         material[i] = object_material[o]
 
 
-# ====================================================================== the kernels of the sibling modules
-# (``bsdf_kernels``, ``light_kernels``): re-exported so the stages keep calling ``kernels.<name>``; imported
-# last, as they import ``_jit`` and ``_entry`` from here
-from semantics_cli.render.bsdf_kernels import derive_columns, scatter_dielectric, scatter_opaque  # noqa: E402
-from semantics_cli.render.light_kernels import (  # noqa: E402
-    LIGHT_DISK,
-    LIGHT_DISTANT,
-    LIGHT_DOME,
-    LIGHT_ENV,
-    LIGHT_F32,
-    LIGHT_F64,
-    LIGHT_POINT,
-    LIGHT_RECT,
-    LIGHT_SPHERE,
-    env_escaped,
-    nee_lights,
-    sphere_candidates,
-)
-
+# the kernels of the sibling modules (bsdf_kernels, light_kernels) are re-exported above, so the stages keep calling
+# ``kernels.<name>``
 __all__ = [
-    "LIGHT_DISK", "LIGHT_DISTANT", "LIGHT_DOME", "LIGHT_ENV", "LIGHT_F32", "LIGHT_F64", "LIGHT_POINT", "LIGHT_RECT",
+    "CHOICES", "ENV", "LIGHT_DISK", "LIGHT_DISTANT", "LIGHT_DOME", "LIGHT_ENV", "LIGHT_F32", "LIGHT_F64", "LIGHT_POINT", "LIGHT_RECT",
     "LIGHT_SPHERE", "derive_columns", "env_escaped", "nee_lights", "scatter_dielectric", "scatter_opaque", "sphere_candidates",
 ]

@@ -1,4 +1,4 @@
-"""Compiled light kernels (numba, through ``kernels._jit``): light choice, sampling and NEE, domes, spheres.
+"""Compiled light kernels (numba, through ``jit._jit``): light choice, sampling and NEE, domes, spheres.
 
 Split out of :mod:`semantics_cli.render.kernels` (which re-exports every public kernel and the ``LIGHT_*``
 constants, so ``lights.py`` and ``scatter.py`` keep reading them there): next-event estimation of every light
@@ -23,7 +23,7 @@ from semantics_cli.render.bsdf_kernels import (
     _max,
     _power_heuristic,
 )
-from semantics_cli.render.kernels import _entry, _jit
+from semantics_cli.render.jit import _entry, _jit
 
 
 @_jit(inline=True)
