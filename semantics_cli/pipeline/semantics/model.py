@@ -451,7 +451,7 @@ class FrameSemantics:
     def _columns(self, tf):
         """The per-object columns of the ``objects`` records (:mod:`.records`)."""
         return object_columns(self.objects, self.stats, self.pairs, self.shares, self.motion, self.cutoff, tf,
-                              self._centres())
+                              self._centres(), MAX_NEIGHBOURS)
 
     def _blocks(self, rays) -> dict:
         grid = self.grid

@@ -82,8 +82,10 @@ class ObjectColumns:
         return self.objects.size
 
 
-def object_columns(objects, stats, pairs, shares, motion, cutoff: float, tf, centres) -> ObjectColumns:
-    """Gather the columns of a frame's records (``tf``: (Transforms, finite) or None; ``centres``: (k, 3) or None)."""
+def object_columns(objects, stats, pairs, shares, motion, cutoff: float, tf, centres,
+                   limit: int = MAX_NEIGHBOURS) -> ObjectColumns:
+    """Gather the columns of a frame's records (``tf``: (Transforms, finite) or None; ``centres``: (k, 3) or None;
+    ``limit``: most neighbours an object lists)."""
     k = objects.size
     claimed = pairs.claimed
     counts = {
@@ -101,7 +103,7 @@ def object_columns(objects, stats, pairs, shares, motion, cutoff: float, tf, cen
     has_bounds = np.all(np.isfinite(bounds.reshape(k, -1)), axis=1) if bounds is not None else None
     neighbours = None
     if tf is not None and centres is not None:
-        neighbours = neighbour_table(centres, objects.present & tf[1], cutoff, MAX_NEIGHBOURS)
+        neighbours = neighbour_table(centres, objects.present & tf[1], cutoff, limit)
     group, rank, head, size = _share_groups(shares, k)
     return ObjectColumns(objects, stats, motion, counts, occlusion, bounds, has_bounds,
                          centres if bounds is not None else None, tf[1] if tf is not None else None,
