@@ -128,9 +128,12 @@ def run(ctx: Context, sec: SectionResult) -> None:
     run_dir = _make_run(ctx, n)
     run_seconds = _time.perf_counter() - t0
     # a quarter of the frames, through an index of their own
-    lines = next(run_dir.glob("*.index.jsonl")).read_text().splitlines()
+    index = next(run_dir.glob("*.index.jsonl"))
+    lines = [json.loads(line) for line in index.read_text().splitlines()[: max(1, n // 4)]]
+    for rec in lines:  # the index names its files relative to itself: this one lies elsewhere
+        rec.update({key: str((index.parent / rec[key]).resolve()) for key in ("output", "render") if rec[key]})
     quarter = ctx.dir("export_quarter") / "quarter.index.jsonl"
-    quarter.write_text("\n".join(lines[: max(1, n // 4)]) + "\n")
+    quarter.write_text("".join(json.dumps(rec) + "\n" for rec in lines))
     work = ctx.dir("export_out")
     rows = [
         ("baseline: read the EXRs (beauty + id.object), 1 process", _fresh("read", run_dir, work / "none", 1)),
