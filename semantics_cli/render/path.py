@@ -23,6 +23,9 @@ A beauty tile's paths advance together, one bounce at a time (pbrt's
         spawn_next_bounce                # offset rays for the survivors (compacted after the next intersect)
     splat_to_film                        # clamp, accumulate the tile's film (gaussian-splat: into neighbours too)
 
+Frames that ``fused.frame_tables`` accepts run the loop over bounces as one compiled call instead
+(``fused_kernels.trace_paths``: the same stages per path, Embree called per ray; stage ``fused_paths``).
+
 Every stage is a function of the frame's tables (:class:`FrameContext`) and of
 the pass's arrays, so each can be called alone on a small batch
 (``tests/test_render_stages.py``); :func:`trace_pass` times each call
@@ -61,6 +64,7 @@ from dataclasses import fields
 
 import numpy as np
 
+from semantics_cli.render import fused as fused_bounce
 from semantics_cli.render import kernels, vec
 from semantics_cli.render.bsdf import KIND_GLASS, KIND_GLOSSY, KIND_LAMBERT
 from semantics_cli.render.camera import generate_camera_rays
@@ -110,6 +114,7 @@ STAGE_NAMES = (
     "centre_intersect",
     "centre_aovs",
     "light_paths",
+    "fused_paths",
 )
 #: The scattering stage of each material kind.
 _SCATTER_STAGE = {KIND_LAMBERT: "scatter_diffuse", KIND_GLOSSY: "scatter_glossy", KIND_GLASS: "scatter_dielectric"}
@@ -238,6 +243,17 @@ def trace_pass(
     # Camera rays through filter-importance-sampled sub-pixel offsets: one path per sample
     samples, wave = generate_camera_paths(ctx, tile, sample_pass)
     clock.lap("camera_rays")
+    whole = fused_bounce.frame_tables(ctx)
+    if whole is not None:  # every bounce of every path in one compiled call (render/fused.py)
+        obj, closest, shadow = fused_bounce.trace_pass(ctx, whole, samples, wave, tile.start)
+        stats.closest_rays += closest
+        stats.shadow_rays += shadow
+        clock.lap("fused_paths")
+        if "crypto" in cfg.aovs:
+            film.add_coverage(samples.pixel, obj, samples.weight)
+        splat_to_film(ctx, film, samples)
+        clock.lap("film")
+        return
     for depth in range(max_depth + 1):  # loop over bounces
         # Closest hits of the wavefront's rays
         hits = intersect(ctx, wave, ctx.robust_primary if depth == 0 else ctx.robust, depth)

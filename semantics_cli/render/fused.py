@@ -1,0 +1,249 @@
+"""The fused bounce: which frames trace their camera paths whole in compiled code, and the tables it reads.
+
+``path.trace_pass`` asks :func:`frame_tables` once per frame (the answer is
+kept on the frame's context): a :class:`FusedFrame` when the frame can run
+:func:`fused_kernels.trace_paths` (every bounce of every path of a pass in one
+compiled call, Embree called per ray), else None and the wavefront stages run
+(``path.py``, the tested reference, compiled per stage). :func:`fallback_reason`
+says why a frame falls back; the fused bounce handles the diffuse, glossy and
+glass kinds, every light kind (sphere/rect/disk crossings, constant and
+textured domes), emissive surfaces, the caustic light paths' MIS ratios, the
+albedo guides and Cryptomatte's first hits. Falling back (never different
+results, only slower):
+
+* the numpy kernels (``SCENESEM_KERNELS=numpy``) or ``SCENESEM_FUSED=off``;
+* an accelerator other than the own Embree binding's (embreex, numpy), cut-out
+  surfaces (``render/cutout.py``), instanced copies;
+* connected material inputs (textures, primvars, normal maps:
+  ``render/shading.py``), clearcoat lobes, alpha-blended coverage;
+* a splatting pixel filter or an orthographic camera (their camera rays are
+  not ``kernels.camera_paths``');
+* a render without the beauty AOV.
+
+``SCENESEM_FUSED`` (``on``, the default, or ``off``) is read once per process
+(worker processes inherit it); tests switch :data:`ENABLED`.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from semantics_cli.errors import RenderError
+from semantics_cli.render import kernels
+from semantics_cli.render.film import GAUSSIAN_RADIUS
+from semantics_cli.render.sampling import PAIRS_PER_BOUNCE, SOBOL_PAIRS
+
+#: Environment variable: ``on`` (default) or ``off`` (the compiled wavefront stages).
+ENV = "SCENESEM_FUSED"
+
+
+def _enabled() -> bool:
+    value = os.environ.get(ENV, "on").strip().lower() or "on"
+    if value not in ("on", "off"):
+        raise RenderError(f"{ENV}={value!r}: expected on or off")
+    return value == "on"
+
+
+#: True when frames that can run the fused bounce do (tests may switch it).
+ENABLED = _enabled()
+
+
+def fallback_reason(ctx) -> str | None:
+    """Why ``ctx``'s frame runs the wavefront stages rather than the fused bounce (None: it can run fused)."""
+    if not kernels.ACTIVE:
+        return "the numpy kernels are selected"
+    if not ENABLED:
+        return f"{ENV}=off"
+    cfg = ctx.config
+    if "beauty" not in cfg.aovs:
+        return "no beauty AOV"
+    from semantics_cli.render.embree.accelerator import Accelerator
+
+    accel = _inner(ctx.accel)
+    if accel is None:
+        return "cut-out surfaces (render/cutout.py)"
+    if type(accel) is not Accelerator:
+        return "not the own Embree binding's accelerator"
+    if not any(p is not None for p in accel._query_parts()):
+        return "no geometry"
+    if any(p is not None and p.source.instances for p in accel._query_parts()):
+        return "instanced copies"
+    if ctx.table.instances is not None:
+        return "instanced copies"
+    if ctx.shading is not None:
+        return "connected material inputs"
+    if ctx.coverage:
+        return "alpha-blended coverage"
+    used = np.unique(ctx.tri_material)
+    if ctx.materials.any_coat and bool(np.any(np.take(ctx.materials.coat, used) > 0)):
+        return "clearcoat lobes"
+    if ctx.filter.splats or ctx.camera.is_orthographic:
+        return "a splatting filter or an orthographic camera"
+    if ctx.light_kernel_tables is None or ctx.surface_rows is None:
+        return "no kernel tables"
+    return None
+
+
+def _inner(accel):
+    """The accelerator that traces: the cut-out wrapper's inner one when the frame has no cut-outs (its queries
+    then go straight there), None when it has some."""
+    d = getattr(accel, "__dict__", {})
+    if "inner" in d and "presence" in d:
+        return d["inner"] if d["presence"] is None else None
+    return accel
+
+
+@dataclass
+class FusedFrame:
+    """What :func:`fused_kernels.trace_paths` reads of one frame, built once per frame context."""
+
+    embree: tuple
+    pairs: tuple
+    surfaces: tuple
+    materials: tuple
+    lights: tuple
+    hittable: tuple
+    dome: tuple
+    caustics: tuple
+    flags: int
+    parts: tuple = ()  # the Embree parts whose scene handles ``embree`` holds (kept alive with it)
+
+
+def frame_tables(ctx) -> FusedFrame | None:
+    """The frame's :class:`FusedFrame` (kept on ``ctx``), or None when it falls back (:func:`fallback_reason`)."""
+    got = getattr(ctx, "_fused_frame", False)
+    if got is False:
+        got = None if fallback_reason(ctx) is not None else _build(ctx)
+        ctx._fused_frame = got
+    return got
+
+
+def _c(a, dtype=None):
+    return np.ascontiguousarray(a, dtype=dtype)
+
+
+def _build(ctx) -> FusedFrame:
+    from semantics_cli.render import fused_kernels as fk
+    from semantics_cli.render.embree.engine import EMBREE_FAR
+
+    cfg, accel, m = ctx.config, _inner(ctx.accel), ctx.materials
+    parts = [p for p in accel._query_parts() if p is not None]  # the whole frame's, or static then moving
+    scenes = np.zeros((3, 2), dtype=np.int64)
+    for q, part in enumerate(parts):  # one or two parts
+        scenes[:, q] = (part.scene_for(ctx.robust_primary).handle, part.scene_for(ctx.robust).handle,
+                        part.scene_for(ctx.robust).handle)
+    rows = [_c(p.soup_rows, np.int64) for p in parts] + [np.zeros(1, dtype=np.int64)]
+    embree = (accel.fn_intersect, accel.fn_occluded, scenes, np.int64(len(parts)), rows[0], rows[1],
+              np.float32(EMBREE_FAR))
+    count = 1 + (cfg.max_depth + 1) * PAIRS_PER_BOUNCE
+    pair_keys = np.array([ctx.sampler._pair_key(p) for p in range(count)], dtype=np.uint64)
+    pair_sobol = np.array([p in SOBOL_PAIRS for p in range(count)], dtype=np.bool_)
+    _, bits = ctx.sampler.sobol_key(0)
+    surfaces = (ctx.surface_rows, ctx.table.n0 is not None, _c(ctx.table.tri_object, np.int32),
+                _c(ctx.tri_material, np.int64))
+    albedo = ctx.first_hit_albedo if ctx.guides else np.zeros((3, 1), dtype=np.float32)
+    materials = (_c(m.kind, np.int8), _c(m.diffuse, np.float32), _c(m.f0, np.float32), _c(m.alpha, np.float32),
+                 _c(m.ior, np.float32), _c(m.emission, np.float32), _c(albedo, np.float32))
+    kinds, f64, f32, select32, inv_select = ctx.light_kernel_tables
+    from semantics_cli.render.scatter import SHADOW_SHORTEN
+
+    lights = (_c(kinds, np.int64), _c(f64), _c(f32, np.float32), _c(ctx.lights.cdf, np.float64),
+              _c(select32, np.float32), _c(inv_select, np.float32), float(SHADOW_SHORTEN), ctx.env_kernel_tables)
+    hittable = hittable_tables(ctx)
+    dome = ctx.dome
+    flags = 0
+    if dome is not None:
+        flags |= fk.FLAG_DOME
+        q = np.zeros(9) if dome.env is None else _c(dome.env.q.ravel(), np.float64)
+        uniform = bool(dome.env is not None and dome.env.uniform)
+        if dome.env is not None:
+            flags |= fk.FLAG_ENV_DOME
+        dome_tables = (_c(dome.radiance32.ravel(), np.float32), np.float32(dome.select_prob), q, uniform)
+    else:
+        dome_tables = (np.zeros(3, dtype=np.float32), np.float32(0.0), np.zeros(9), False)
+    cz = ctx.caustics
+    if cz is not None:
+        flags |= fk.FLAG_CAUSTICS
+        if cz.filter.name == "gaussian":
+            flags |= fk.FLAG_GAUSSIAN
+        caustics = (_c(cz.camera_row, np.float64), np.array([cz.width, cz.height], dtype=np.int64),
+                    _c(cz.pdf_grid, np.float64), float(GAUSSIAN_RADIUS))
+    else:
+        caustics = (np.zeros(20), np.array([1, 1], dtype=np.int64), np.zeros(1), float(GAUSSIAN_RADIUS))
+    if ctx.guides:
+        flags |= fk.FLAG_GUIDES
+    if ctx.any_glass:
+        flags |= fk.FLAG_ETA
+    if ctx.any_emission:
+        flags |= fk.FLAG_EMISSION
+    return FusedFrame(embree, (pair_sobol, pair_keys, _c(bits, np.uint64)), surfaces, materials, lights, hittable,
+                      dome_tables, caustics, flags, tuple(parts))
+
+
+def hittable_tables(ctx) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The lights rays can cross (``LightTable.hittable``, in order) as ``fused_kernels._crossing`` and
+    ``_caustic_weight`` read them: kinds (H,) int64, float64 rows (H, HIT_F64), float32 rows (H, 8).
+
+    float64: centre 0-2, r^2 3, nz 4-6, plane 7, ex and ey over their squared lengths 8-10 and 11-13, area 14,
+    r 15, caustic light flag 16, its MIS constant (``count_ratio * select / area * cone_pdf``) 17, its cone's axis
+    18-20 and 1 - cos 21, the selection probability 22; float32: centre 0-2, r^2 3, radiance 4-6.
+    """
+    from semantics_cli.render import fused_kernels as fk
+    from semantics_cli.render.lights import SphereLight
+
+    lights = ctx.hittable
+    kinds = np.zeros(len(lights), dtype=np.int64)
+    r64 = np.zeros((len(lights), fk.HIT_F64))
+    r32 = np.zeros((len(lights), 8), dtype=np.float32)
+    for h, light in enumerate(lights):  # a handful of lights
+        r64[h, 0:3] = light.centre
+        r32[h, 0:3] = light.centre.astype(np.float32)
+        if isinstance(light, SphereLight):
+            kinds[h] = fk.HIT_SPHERE
+            r64[h, 3] = light.r * light.r
+            r32[h, 3] = np.float32(light.r * light.r)
+            r64[h, 15] = light.r
+        else:
+            kinds[h] = fk.HIT_RECT if light.kind == "rect" else fk.HIT_DISK
+            r64[h, 4:7] = light.nz
+            r64[h, 7] = light.plane
+            r64[h, 8:11] = light.ex_scaled.ravel()
+            r64[h, 11:14] = light.ey_scaled.ravel()
+            r64[h, 14] = light.area
+        r64[h, 22] = light.select_prob
+        r32[h, 4:7] = light.radiance32.ravel()
+        cz = ctx.caustics
+        c = None if cz is None else next((c for c in cz.lights if c.light is light), None)
+        if c is not None:
+            r64[h, 16] = 1.0
+            r64[h, 17] = cz.count_ratio * c.select / c.area * c.cone_pdf
+            r64[h, 18:21] = c.axis
+            r64[h, 21] = c.one_minus_cos
+    return kinds, r64, r32
+
+
+def trace_pass(ctx, ff: FusedFrame, samples, wave, tile_start: int) -> tuple[np.ndarray, int, int]:
+    """Trace the camera paths ``wave`` of one pass whole into ``samples`` (``radiance``, ``primary_hit``, the
+    guides): returns the primary hits' objects (n,) int32 and the closest and shadow rays traced."""
+    from semantics_cli.render import fused_kernels as fk
+
+    n = samples.pixel.shape[0]
+    primary_hit = np.zeros(n, dtype=np.bool_)
+    primary_obj = np.zeros(n, dtype=np.int32)
+    guide_albedo = samples.albedo if samples.albedo is not None else np.zeros((3, 0), dtype=np.float32)
+    guide_normal = samples.normal if samples.normal is not None else np.zeros((3, 0), dtype=np.float32)
+    counter = np.zeros(1, dtype=np.int64)
+    cfg = ctx.config
+    fn_c, fn_o, scenes, parts, rows0, rows1, far = ff.embree
+    closest, shadows = fk.trace_paths(
+        fn_c, fn_o, scenes, parts, rows0, rows1,
+        wave.origins, wave.directions, np.asarray(wave.tmax, dtype=np.float64), wave.paths.keys,
+        samples.pixel + np.int64(tile_start), far, np.int64(cfg.max_depth), np.int64(cfg.rr_depth), np.int64(ff.flags),
+        *ff.pairs, *ff.surfaces, *ff.materials, *ff.lights, *ff.hittable, *ff.dome, *ff.caustics,
+        samples.radiance, primary_hit, primary_obj, guide_albedo, guide_normal, counter,
+    )
+    samples.primary_hit = primary_hit
+    return primary_obj, int(closest), int(shadows)

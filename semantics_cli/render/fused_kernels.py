@@ -1,0 +1,446 @@
+"""The fused bounce (numba, through ``kernels._jit``): whole camera paths in one compiled loop calling Embree.
+
+:func:`trace_paths` is the wavefront of ``path.trace_pass`` turned inside out:
+for each path of a sample pass it loops over the bounces itself, calling
+``rtcIntersect1`` / ``rtcOccluded1`` through the binding's function addresses
+(``embree.kernels._call3``: an LLVM call through a pointer, no Python, no
+GIL), and at every vertex does what the stages do, in their order and with
+their scalar helpers:
+
+* closest hit; at depth 0 the primary hit and its object (alpha, Cryptomatte);
+* the area lights the ray crossed before its hit (``lights.*.intersect``), MIS
+  against light sampling, or against the caustic light paths after glass
+  (``caustics.CausticPaths.light_weight``);
+* an escaped ray: the dome (constant or textured) with MIS; the path ends;
+* the surface interaction (``kernels.interact_at``), the first-hit guides,
+  surface emission;
+* diffuse / glossy vertices: light choice and sampling, NEE
+  (``light_kernels._light_sample``, ``_nee_vertex``), the shadow ray, BSDF
+  sampling (``bsdf_kernels.scatter_opaque``'s body); glass: the Fresnel choice
+  (``_dielectric``); the caustic MIS ratio (``caustic_kernels._start_ratio``);
+* Russian roulette, the next ray.
+
+Every random number is the one the wavefront draws for that path, pair and
+bounce (``sampling.PathSampler.get2d``: the pair keys and kinds are a table
+built once per frame), so a fused render matches the wavefront path for path;
+float32 arithmetic is in the stages' order, so it matches the compiled
+wavefront to float rounding and the numpy reference to a few ulps (the sines
+and cosines), a path that lands on the other side of some test (an edge, a
+roulette threshold) diverging from there (``tests/test_render_fused.py``
+states the measured agreement). ``render/fused.py`` says which frames run it.
+Nothing here imports numba itself.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from semantics_cli.render.bsdf_kernels import (
+    _F0,
+    _F1,
+    _F2,
+    _INV_PI,
+    _TWO_PI,
+    _basis,
+    _dielectric,
+    _glossy_eval,
+    _lobe_terms,
+    _max,
+    _min,
+    _power_heuristic,
+    _vndf,
+)
+from semantics_cli.render.caustic_kernels import _start_ratio
+from semantics_cli.render.embree.kernels import _call3
+from semantics_cli.render.embree.library import HIT_GEOM, HIT_PRIM, INVALID_ID, RAYHIT_FLOATS
+from semantics_cli.render.kernels import _EPS_LEN, _INV_2_24, _M32, _U64, _jit, _sobol_one
+from semantics_cli.render.light_kernels import _env_lookup, _env_pdf, _env_uv, _light_sample, _nee_vertex
+
+_INVALID = np.uint32(INVALID_ID)
+_ZERO = np.uint32(0)
+_TWO_PI64 = 2.0 * np.pi
+_INV_4PI32 = np.float32(1.0 / (4.0 * np.pi))
+_SPHERE_TOWARD = np.float32(1e-6)
+_SPHERE_MARGIN = np.float32(-1e-5)
+
+#: Hittable light kinds of :func:`trace_paths`' ``hit_kind`` table.
+HIT_SPHERE, HIT_RECT, HIT_DISK = 0, 1, 2
+#: Columns of the hittable lights' float64 rows (``fused.hittable_tables``).
+HIT_F64 = 24
+#: Flags of :func:`trace_paths`' ``flags`` (int64) argument.
+FLAG_GUIDES, FLAG_ETA, FLAG_CAUSTICS, FLAG_EMISSION, FLAG_DOME, FLAG_ENV_DOME, FLAG_GAUSSIAN = (
+    1, 2, 4, 8, 16, 32, 64)
+
+
+@_jit(inline=True)
+def _uniforms(k, pair, pair_sobol, pair_keys, bits):
+    """``PathSampler.get2d`` of pair ``pair`` for path key ``k``: two float32 uniforms (``kernels.sobol2d`` or
+    ``kernels.hashed2d``, whichever the pair uses)."""
+    key = pair_keys[pair]
+    if pair_sobol[pair]:
+        return _sobol_one(k, key & _M32, bits)
+    x = k ^ key
+    x ^= x >> _U64(30)
+    x *= _U64(0xBF58476D1CE4E5B9)
+    x ^= x >> _U64(27)
+    x *= _U64(0x94D049BB133111EB)
+    x ^= x >> _U64(31)
+    return np.float32(x >> _U64(40)) * _INV_2_24, np.float32((x >> _U64(8)) & _U64(0xFFFFFF)) * _INV_2_24
+
+
+@_jit(inline=True)
+def _load(f, w, ox, oy, oz, dx, dy, dz, tfar):
+    """One ray into the ``RTCRayHit`` record viewed as ``f`` (float32) and ``w`` (uint32)."""
+    f[0] = ox
+    f[1] = oy
+    f[2] = oz
+    f[3] = _F0  # tnear: the origins are offset off surfaces
+    f[4] = dx
+    f[5] = dy
+    f[6] = dz
+    f[7] = _F0  # time
+    f[8] = tfar
+    w[9] = _INVALID  # mask: every geometry
+    w[10] = _ZERO
+    w[11] = _ZERO
+    w[HIT_PRIM] = _INVALID
+    w[HIT_GEOM] = _INVALID
+
+
+@_jit(inline=True)
+def _crossing(kind, r64, r32, ox, oy, oz, dx, dy, dz, tmax):
+    """``SphereLight.intersect`` / ``_PlanarLight.intersect`` of one ray: (crossed, sampling pdf float64)."""
+    if kind == HIT_SPHERE:
+        # the float32 pre-test (``light_kernels.sphere_candidates``), then the float64 one
+        px = ox - r32[0]
+        py = oy - r32[1]
+        pz = oz - r32[2]
+        b = px * dx + py * dy + pz * dz
+        cc = px * px + py * py + pz * pz
+        if not (b < _SPHERE_TOWARD * np.sqrt(cc) and b * b - cc + r32[3] > _SPHERE_MARGIN * cc):
+            return False, 0.0
+        r2 = r64[3]
+        qx = np.float64(ox) - r64[0]
+        qy = np.float64(oy) - r64[1]
+        qz = np.float64(oz) - r64[2]
+        ex, ey, ez = np.float64(dx), np.float64(dy), np.float64(dz)
+        bc = qx * ex + qy * ey + qz * ez
+        ccc = qx * qx + qy * qy + qz * qz
+        wx = qx - ex * bc
+        wy = qy - ey * bc
+        wz = qz - ez * bc
+        disc = r2 - (wx * wx + wy * wy + wz * wz)
+        t = -bc - np.sqrt(max(disc, 0.0))
+        ok = disc >= 0 and ccc > r2 and t > 0 and t < tmax
+        d2 = ccc if ok else 1.0
+        sin2 = min(1.0, r2 / d2)
+        omc = sin2 / (1.0 + np.sqrt(max(0.0, 1.0 - sin2)))
+        return ok, 1.0 / (_TWO_PI64 * max(omc, 1e-300))
+    nx, ny, nz = r64[4], r64[5], r64[6]
+    denom = dx * nx + dy * ny + dz * nz
+    front = denom > 0
+    safe = denom if front else 1.0
+    t = (r64[7] - (ox * nx + oy * ny + oz * nz)) / safe
+    hit = front and t > 0 and t < tmax
+    if hit:
+        qx = ox + dx * t - r64[0]
+        qy = oy + dy * t - r64[1]
+        qz = oz + dz * t - r64[2]
+        a = qx * r64[8] + qy * r64[9] + qz * r64[10]
+        b = qx * r64[11] + qy * r64[12] + qz * r64[13]
+        hit = (abs(a) <= 0.5 and abs(b) <= 0.5) if kind == HIT_RECT else a * a + b * b <= 1.0
+    return hit, t * t / (r64[14] * safe)
+
+
+@_jit(inline=True)
+def _caustic_weight(kind, r64, ox, oy, oz, dx, dy, dz, ratio):
+    """``CausticPaths.light_weight`` of one ray hitting a hittable light (its row ``r64``) with ``ratio``."""
+    if r64[16] <= 0.0:  # not a caustic light
+        return _F1
+    o0, o1, o2 = np.float64(ox), np.float64(oy), np.float64(oz)
+    e0, e1, e2 = np.float64(dx), np.float64(dy), np.float64(dz)
+    if kind == HIT_SPHERE:
+        r = r64[15]
+        q0, q1, q2 = o0 - r64[0], o1 - r64[1], o2 - r64[2]
+        b = q0 * e0 + q1 * e1 + q2 * e2
+        w0, w1, w2 = q0 - e0 * b, q1 - e1 * b, q2 - e2 * b
+        disc = max(r * r - (w0 * w0 + w1 * w1 + w2 * w2), 0.0)
+        t = -b - np.sqrt(disc)
+        n0, n1, n2 = (q0 + e0 * t) / r, (q1 + e1 * t) / r, (q2 + e2 * t) / r
+        cos_l = abs(n0 * e0 + n1 * e1 + n2 * e2)
+    else:
+        cos_l = abs(r64[4] * e0 + r64[5] * e1 + r64[6] * e2)
+    inside = -e0 * r64[18] + -e1 * r64[19] + -e2 * r64[20] >= 1.0 - r64[21]
+    x = r64[17] * ratio / max(cos_l, 1e-12) if inside else 0.0
+    return np.float32(1.0 / (1.0 + x * x))
+
+
+@_jit
+def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
+                origins, directions, tmax, keys, pixel, far, max_depth, rr_depth, flags,
+                pair_sobol, pair_keys, bits,
+                surf, smooth, tri_object, tri_material,
+                mat_kind, diffuse_tab, f0_tab, alpha_tab, ior_tab, emission_tab, albedo_tab,
+                kinds, f64, f32, cdf, select32, inv_select, shorten, env,
+                hit_kind, hit64, hit32,
+                dome_le, dome_sel32, dome_q, dome_uniform,
+                cam, image, pdf_grid, radius,
+                radiance, primary_hit, primary_obj, guide_albedo, guide_normal, lt_on_glass):
+    """Trace the camera paths of one sample pass whole (module docstring): returns (closest rays, shadow rays).
+
+    Rays: ``origins``, ``directions`` (3, n) float32, ``tmax`` (n,) float64 (``kernels.camera_paths``); ``keys``
+    (n,) uint64 the path keys, ``pixel`` (n,) int64 their frame pixels; ``far`` float32 Embree's largest extent.
+    Embree: the function addresses, ``scenes`` (3, 2) int64 the handles of the camera rays', the later rays' and
+    the shadow rays' scenes of each of ``parts`` (1 or 2) parts traced in turn, and the parts' soup primitive ->
+    surface row tables. Random numbers: per pair its kind (Sobol or hashed) and key, the Sobol
+    direction bits. The frame: :func:`kernels.pack_surfaces`' rows, triangle objects and material rows; the
+    material table's columns; the lights as ``kernels.nee_lights`` reads them, the hittable lights' rows
+    (``fused.hittable_tables``); the dome's radiance, selection probability (float32), frame and sampling
+    flag (a textured one: ``env``); the caustic paths' camera row, image size, filter pdf table and radius.
+    ``flags``: ``FLAG_*``. Writes ``radiance`` (3, n) float32 per path, ``primary_hit`` (n,) bool,
+    ``primary_obj`` (n,) int32 and, with ``FLAG_GUIDES``, ``guide_albedo`` and ``guide_normal`` (3, n).
+    ``lt_on_glass`` (1,) int64 counts caustic MIS weights taken (for the tests).
+    """
+    n = origins.shape[1]
+    guides = (flags & FLAG_GUIDES) != 0
+    has_eta = (flags & FLAG_ETA) != 0
+    caustics = (flags & FLAG_CAUSTICS) != 0
+    emission = (flags & FLAG_EMISSION) != 0
+    has_dome = (flags & FLAG_DOME) != 0
+    env_dome = (flags & FLAG_ENV_DOME) != 0
+    gaussian = (flags & FLAG_GAUSSIAN) != 0
+    count = kinds.shape[0]
+    hittable = hit_kind.shape[0]
+    last = tri_object.shape[0] - 1
+    raw = np.zeros(RAYHIT_FLOATS * 4 + 32, dtype=np.uint8)
+    off = (16 - raw.ctypes.data % 16) % 16
+    f = raw[off:off + RAYHIT_FLOATS * 4].view(np.float32)
+    w = raw[off:off + RAYHIT_FLOATS * 4].view(np.uint32)
+    ptr = raw.ctypes.data + off
+    closest = 0
+    shadows = 0
+    for i in range(n):
+        k = keys[i]
+        ox, oy, oz = origins[0, i], origins[1, i], origins[2, i]
+        dx, dy, dz = directions[0, i], directions[1, i], directions[2, i]
+        x = tmax[i]
+        tfar = np.float32(x if x <= far or x != x else far)
+        b0 = b1 = b2 = _F1
+        r0 = r1 = r2 = _F0
+        prev_pdf = _F0
+        pnx = pny = pnz = _F0
+        eta_scale = _F1
+        lt = 0.0
+        for depth in range(max_depth + 1):
+            # ---- closest hit: each part in turn, the later ones clipped to the hits so far (``engine``)
+            hit = False
+            prim = np.int64(last)
+            t_hit = np.float32(np.inf)
+            a = _F0
+            bb = _F0
+            for q in range(parts):
+                _load(f, w, ox, oy, oz, dx, dy, dz, tfar)
+                _call3(fn_closest, scenes[0 if depth == 0 else 1, q], ptr, 0)
+                if w[HIT_GEOM] != _INVALID:
+                    hit = True
+                    prim = (rows0 if q == 0 else rows1)[np.int64(w[HIT_PRIM])]
+                    t_hit = f[8]
+                    tfar = f[8]
+                    a = f[15]
+                    bb = f[16]
+            closest += 1
+            if depth == 0:
+                primary_hit[i] = hit
+                primary_obj[i] = tri_object[prim]
+            # ---- the area lights crossed before the hit (transparent emitters)
+            for h in range(hittable):
+                crossed, pdf_l = _crossing(hit_kind[h], hit64[h], hit32[h], ox, oy, oz, dx, dy, dz, t_hit)
+                if crossed:
+                    light_pdf = np.float32(hit64[h, 22] * pdf_l)
+                    wt = _power_heuristic(prev_pdf, light_pdf) if prev_pdf > _F0 else _F1
+                    if caustics and prev_pdf == _F0 and lt > 0.0:
+                        wt = _caustic_weight(hit_kind[h], hit64[h], ox, oy, oz, dx, dy, dz, lt)
+                        lt_on_glass[0] += 1
+                    r0 += b0 * (hit32[h, 4] * wt)
+                    r1 += b1 * (hit32[h, 5] * wt)
+                    r2 += b2 * (hit32[h, 6] * wt)
+            if not hit:
+                # ---- escaped: the dome's radiance (MIS), the path ends
+                if has_dome:
+                    if env_dome:
+                        u, v, sin_t = _env_uv(dome_q, np.float64(dx), np.float64(dy), np.float64(dz))
+                        le0, le1, le2 = _env_lookup(env, u, v)
+                        pdf = _INV_4PI32 if dome_uniform else _env_pdf(env, u, v, sin_t)
+                    else:
+                        le0, le1, le2 = dome_le[0], dome_le[1], dome_le[2]
+                        pdf = _max(pnx * dx + pny * dy + pnz * dz, _F0) * _INV_PI
+                    lp = dome_sel32 * pdf
+                    wt = _power_heuristic(prev_pdf, lp) if prev_pdf > _F0 else _F1
+                    r0 += b0 * (le0 * wt)
+                    r1 += b1 * (le1 * wt)
+                    r2 += b2 * (le2 * wt)
+                break
+            # ---- surface interaction
+            row = surf[prim]
+            px = row[0] + row[3] * a + row[6] * bb
+            py = row[1] + row[4] * a + row[7] * bb
+            pz = row[2] + row[5] * a + row[8] * bb
+            gx, gy, gz = row[9], row[10], row[11]
+            front = dx * gx + dy * gy + dz * gz < _F0
+            flip = _F1 if front else -_F1
+            gx, gy, gz = gx * flip, gy * flip, gz * flip
+            nx, ny, nz = gx, gy, gz
+            if smooth:
+                mx = row[12] + row[15] * a + row[18] * bb
+                my = row[13] + row[16] * a + row[19] * bb
+                mz = row[14] + row[17] * a + row[20] * bb
+                length = np.sqrt(mx * mx + my * my + mz * mz)
+                if length > _EPS_LEN:
+                    side = _F1 if mx * gx + my * gy + mz * gz >= _F0 else -_F1
+                    kk = side / length
+                    nx, ny, nz = mx * kk, my * kk, mz * kk
+            offset = row[21]
+            m = tri_material[prim]
+            if guides and depth == 0:
+                for c in range(3):
+                    guide_albedo[c, i] = albedo_tab[c, m]
+                guide_normal[0, i] = nx
+                guide_normal[1, i] = ny
+                guide_normal[2, i] = nz
+            if emission:
+                r0 += b0 * emission_tab[0, m]
+                r1 += b1 * emission_tab[1, m]
+                r2 += b2 * emission_tab[2, m]
+            if depth == max_depth:
+                break
+            glass = mat_kind[m] == 2
+            side = _F1
+            if glass:
+                # ---- smooth dielectric: the Fresnel choice (``bsdf_kernels.scatter_dielectric``)
+                u_b, _ = _uniforms(k, 1 + depth * 4 + 1, pair_sobol, pair_keys, bits)
+                ior = ior_tab[m]
+                eta = ior if front else _F1 / ior
+                wox, woy, woz = -dx, -dy, -dz
+                wx, wy, wz, scale, refracted = _dielectric(wox, woy, woz, nx, ny, nz, eta, u_b)
+                sd = wx * gx + wy * gy + wz * gz
+                if (sd >= _F0) if refracted else (sd <= _F0):
+                    wx, wy, wz, scale, refracted = _dielectric(wox, woy, woz, gx, gy, gz, eta, u_b)
+                    sd = wx * gx + wy * gy + wz * gz
+                alive = (sd < _F0) if refracted else (sd > _F0)
+                mask = _F1 if alive else _F0
+                b0 = b0 * scale * mask
+                b1 = b1 * scale * mask
+                b2 = b2 * scale * mask
+                prev_pdf = _F0
+                if has_eta and refracted:
+                    eta_scale = eta_scale * (eta * eta)
+                side = _F1 if sd >= _F0 else -_F1
+            else:
+                glossy = mat_kind[m] == 1
+                # ---- next-event estimation (``light_kernels.nee_lights``) and the shadow ray
+                u_sel, u_lobe = _uniforms(k, 1 + depth * 4 + 2, pair_sobol, pair_keys, bits)
+                lu0, lu1 = _uniforms(k, 1 + depth * 4 + 0, pair_sobol, pair_keys, bits)
+                j = 0
+                if count > 1:
+                    us = np.float64(u_sel)
+                    while j < count and cdf[j] <= us:
+                        j += 1
+                    if j > count - 1:
+                        j = count - 1
+                lx, ly, lz, dist, le0, le1, le2, pdf = _light_sample(kinds[j], f64, f32, j, px, py, pz, nx, ny, nz,
+                                                                     lu0, lu1, env)
+                c0, c1, c2, ok = _nee_vertex(glossy, nx, ny, nz, gx, gy, gz, dx, dy, dz, m, diffuse_tab, f0_tab,
+                                             alpha_tab, b0, b1, b2, lx, ly, lz, le0, le1, le2, pdf * select32[j],
+                                             inv_select[j])
+                if ok:
+                    st = dist * shorten if np.isfinite(dist) else np.inf
+                    st32 = np.float32(st if st <= far or st != st else far)
+                    blocked = False
+                    for q in range(parts):
+                        if not blocked:
+                            _load(f, w, px + gx * offset, py + gy * offset, pz + gz * offset, lx, ly, lz, st32)
+                            _call3(fn_occluded, scenes[2, q], ptr, 0)
+                            blocked = f[8] < _F0  # Embree 4 sets tfar to -inf on occlusion
+                    shadows += 1
+                    if not blocked:
+                        r0 += c0
+                        r1 += c1
+                        r2 += c2
+                # ---- BSDF sampling (``bsdf_kernels.scatter_opaque``)
+                bu0, bu1 = _uniforms(k, 1 + depth * 4 + 1, pair_sobol, pair_keys, bits)
+                tx, ty, tz, bx, by, bz = _basis(nx, ny, nz)
+                d0, d1, d2 = diffuse_tab[0, m], diffuse_tab[1, m], diffuse_tab[2, m]
+                rr = np.sqrt(bu0)
+                phi = _TWO_PI * bu1
+                wix = rr * np.cos(phi)
+                wiy = rr * np.sin(phi)
+                wiz = np.sqrt(_max(_F0, _F1 - bu0))
+                vx, vy, vz = -dx, -dy, -dz
+                wox = vx * tx + vy * ty + vz * tz
+                woy = vx * bx + vy * by + vz * bz
+                woz = vx * nx + vy * ny + vz * nz
+                if glossy:
+                    f00, f01, f02, alpha = f0_tab[0, m], f0_tab[1, m], f0_tab[2, m], alpha_tab[m]
+                    p_spec, dp0, dp1, dp2, lam_o, inv4, pss, pdop = _lobe_terms(wox, woy, woz, d0, d1, d2, f00, f01,
+                                                                                f02, alpha)
+                    if u_lobe < p_spec:
+                        hx, hy, hz = _vndf(wox, woy, woz, alpha, bu0, bu1)
+                        kk = _F2 * (wox * hx + woy * hy + woz * hz)
+                        wix = hx * kk - wox
+                        wiy = hy * kk - woy
+                        wiz = hz * kk - woz
+                    fc0, fc1, fc2, pdf_b = _glossy_eval(wox, woy, woz, wix, wiy, wiz, f00, f01, f02, alpha, p_spec,
+                                                        dp0, dp1, dp2, lam_o, inv4, pss, pdop)
+                    good = pdf_b > _F0
+                    inv_pdf = _F1 / (pdf_b if good else _F1)
+                    w0, w1, w2 = fc0 * inv_pdf, fc1 * inv_pdf, fc2 * inv_pdf
+                else:
+                    pdf_b = wiz * _INV_PI
+                    good = pdf_b > _F0
+                    w0, w1, w2 = d0, d1, d2
+                wx = tx * wix + bx * wiy + nx * wiz
+                wy = ty * wix + by * wiy + ny * wiz
+                wz = tz * wix + bz * wiy + nz * wiz
+                alive = good and (wx * gx + wy * gy + wz * gz > _F0) and woz > _F0
+                mask = _F1 if alive else _F0
+                b0 = b0 * w0 * mask
+                b1 = b1 * w1 * mask
+                b2 = b2 * w2 * mask
+                prev_pdf = pdf_b
+            pnx, pny, pnz = nx, ny, nz
+            # ---- the caustic light paths' MIS ratio (``path.caustic_ratios``)
+            if caustics:
+                if depth == 0:
+                    lt = 0.0
+                    if not glass and alive:
+                        lt = _start_ratio(px, py, pz, gx, gy, gz, wx, wy, wz, prev_pdf, pixel[i], cam, image[0],
+                                          image[1], gaussian, pdf_grid, radius)
+                elif lt > 0.0 and glass:
+                    cos_o = np.float64(abs(gx * -dx + gy * -dy + gz * -dz))
+                    cos_i = np.float64(abs(gx * wx + gy * wy + gz * wz))
+                    lt = lt * cos_i / cos_o if cos_o > 0 else 0.0
+                else:
+                    lt = 0.0
+            # ---- Russian roulette
+            if depth >= rr_depth:
+                q0, q1, q2 = (b0 * eta_scale, b1 * eta_scale, b2 * eta_scale) if has_eta else (b0, b1, b2)
+                survive = _min(_max(_max(q0, q1), q2), _F1)
+                ru, _ = _uniforms(k, 1 + depth * 4 + 3, pair_sobol, pair_keys, bits)
+                alive = alive and ru < survive
+                div = survive if alive else _F1
+                b0 = b0 / div
+                b1 = b1 / div
+                b2 = b2 / div
+            if not alive:
+                break
+            # ---- the next ray, offset to the side it leaves on
+            kk = offset * side
+            ox = px + gx * kk
+            oy = py + gy * kk
+            oz = pz + gz * kk
+            dx, dy, dz = wx, wy, wz
+            tfar = far
+        radiance[0, i] = r0
+        radiance[1, i] = r1
+        radiance[2, i] = r2
+    return closest, shadows
