@@ -130,7 +130,7 @@ def _build(ctx) -> FusedFrame:
     from semantics_cli.render.embree.engine import EMBREE_FAR
 
     cfg, accel, m = ctx.config, _inner(ctx.accel), ctx.materials
-    parts = [p for p in accel._query_parts() if p is not None]  # the whole frame's, or static then moving
+    parts = beauty_parts(accel, ctx.camera.width * ctx.camera.height * cfg.spp)
     scenes = np.zeros((3, 2), dtype=np.int64)
     for q, part in enumerate(parts):  # one or two parts
         scenes[:, q] = (part.scene_for(ctx.robust_primary).handle, part.scene_for(ctx.robust).handle,
@@ -181,6 +181,26 @@ def _build(ctx) -> FusedFrame:
         flags |= fk.FLAG_EMISSION
     return FusedFrame(embree, (pair_sobol, pair_keys, _c(bits, np.uint64)), surfaces, materials, lights, hittable,
                       dome_tables, caustics, flags, tuple(parts))
+
+
+def beauty_parts(accel, samples: int) -> list:
+    """The Embree parts the beauty's rays trace: one part of the whole frame when the frame has a moving part and
+    building that part is cheap beside the rays (its primitives at most the frame's camera samples: Embree builds
+    some ten million primitives a second and traces a few million rays, and a second traversal per ray costs about
+    a third of one), else the engine's (``FrameAccelerator._query_parts``: static then moving, or the whole).
+
+    The closest hits are the same either way (the engine's docstring); the part is the engine's whole-frame one,
+    kept for the frame like the pixel-centre pass's.
+    """
+    from semantics_cli.render.embree.engine import PartSource
+
+    parts = [p for p in accel._query_parts() if p is not None]
+    if len(parts) == 2 and accel._static.source.size + accel._dynamic_src.size <= samples:
+        with accel._build_lock:
+            if accel._whole is None:
+                accel._whole = accel._new_part(PartSource.concat(accel._static.source, accel._dynamic_src))
+        parts = [accel._whole]
+    return parts
 
 
 def hittable_tables(ctx) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

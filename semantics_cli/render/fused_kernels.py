@@ -89,6 +89,13 @@ def _uniforms(k, pair, pair_sobol, pair_keys, bits):
 
 
 @_jit(inline=True)
+def _store3(a, i, x, y, z):
+    a[0, i] = x
+    a[1, i] = y
+    a[2, i] = z
+
+
+@_jit(inline=True)
 def _load(f, w, ox, oy, oz, dx, dy, dz, tfar):
     """One ray into the ``RTCRayHit`` record viewed as ``f`` (float32) and ``w`` (uint32)."""
     f[0] = ox
@@ -219,19 +226,35 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     ptr = raw.ctypes.data + off
     closest = 0
     shadows = 0
+    # the paths' state between bounces: depth-major, so the rays of one bounce are traced one after the
+    # other (as coherent as the wavefront's: the camera rays of a pixel, the shadow rays towards one light)
+    state_o = origins.copy()
+    state_d = directions.copy()
+    stf = np.zeros(n, dtype=np.float32)
+    sb = np.ones((3, n), dtype=np.float32)
+    spdf = np.zeros(n, dtype=np.float32)
+    spn = np.zeros((3, n), dtype=np.float32)
+    ses = np.ones(n, dtype=np.float32)
+    slt = np.zeros(n)
+    live = np.arange(n)
     for i in range(n):
-        k = keys[i]
-        ox, oy, oz = origins[0, i], origins[1, i], origins[2, i]
-        dx, dy, dz = directions[0, i], directions[1, i], directions[2, i]
         x = tmax[i]
-        tfar = np.float32(x if x <= far or x != x else far)
-        b0 = b1 = b2 = _F1
-        r0 = r1 = r2 = _F0
-        prev_pdf = _F0
-        pnx = pny = pnz = _F0
-        eta_scale = _F1
-        lt = 0.0
-        for depth in range(max_depth + 1):
+        stf[i] = np.float32(x if x <= far or x != x else far)
+    m_live = n
+    for depth in range(max_depth + 1):
+        kept = 0
+        for idx in range(m_live):
+            i = live[idx]
+            k = keys[i]
+            ox, oy, oz = state_o[0, i], state_o[1, i], state_o[2, i]
+            dx, dy, dz = state_d[0, i], state_d[1, i], state_d[2, i]
+            tfar = stf[i]
+            b0, b1, b2 = sb[0, i], sb[1, i], sb[2, i]
+            r0, r1, r2 = radiance[0, i], radiance[1, i], radiance[2, i]
+            prev_pdf = spdf[i]
+            pnx, pny, pnz = spn[0, i], spn[1, i], spn[2, i]
+            eta_scale = ses[i]
+            lt = slt[i]
             # ---- closest hit: each part in turn, the later ones clipped to the hits so far (``engine``)
             hit = False
             prim = np.int64(last)
@@ -279,7 +302,8 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     r0 += b0 * (le0 * wt)
                     r1 += b1 * (le1 * wt)
                     r2 += b2 * (le2 * wt)
-                break
+                _store3(radiance, i, r0, r1, r2)
+                continue
             # ---- surface interaction
             row = surf[prim]
             px = row[0] + row[3] * a + row[6] * bb
@@ -312,7 +336,8 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 r1 += b1 * emission_tab[1, m]
                 r2 += b2 * emission_tab[2, m]
             if depth == max_depth:
-                break
+                _store3(radiance, i, r0, r1, r2)
+                continue
             glass = mat_kind[m] == 2
             side = _F1
             if glass:
@@ -432,7 +457,8 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 b1 = b1 / div
                 b2 = b2 / div
             if not alive:
-                break
+                _store3(radiance, i, r0, r1, r2)
+                continue
             # ---- the next ray, offset to the side it leaves on
             kk = offset * side
             ox = px + gx * kk
@@ -440,7 +466,19 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
             oz = pz + gz * kk
             dx, dy, dz = wx, wy, wz
             tfar = far
-        radiance[0, i] = r0
-        radiance[1, i] = r1
-        radiance[2, i] = r2
+            # ---- the survivor's state for the next bounce
+            _store3(radiance, i, r0, r1, r2)
+            _store3(state_o, i, ox, oy, oz)
+            _store3(state_d, i, dx, dy, dz)
+            _store3(sb, i, b0, b1, b2)
+            _store3(spn, i, pnx, pny, pnz)
+            stf[i] = tfar
+            spdf[i] = prev_pdf
+            ses[i] = eta_scale
+            slt[i] = lt
+            live[kept] = i
+            kept += 1
+        m_live = kept
+        if m_live == 0:
+            break
     return closest, shadows
