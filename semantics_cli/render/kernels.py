@@ -46,6 +46,7 @@ them from the cache about 0.4 s per process.
 from __future__ import annotations
 
 import os
+import threading
 
 import numpy as np
 
@@ -108,17 +109,22 @@ def _entry(dispatcher):
         return dispatcher
     from numba.core import types
 
+    lock = threading.Lock()  # threads of a pool may make the first call at the same time
+
     def call(*args):
         if not dispatcher.signatures:
-            sig = tuple(t.copy(layout="A") if isinstance(t, types.Array) else t
-                        for t in (_numba.typeof(a) for a in args))
-            dispatcher.compile(sig)
-            dispatcher.disable_compile()
+            with lock:
+                if not dispatcher.signatures:
+                    sig = tuple(t.copy(layout="A") if isinstance(t, types.Array) else t
+                                for t in (_numba.typeof(a) for a in args))
+                    dispatcher.compile(sig)
+                    dispatcher.disable_compile()
         try:
             return dispatcher(*args)
         except TypeError:  # no conversion to the compiled signature: compile this one too
-            dispatcher.disable_compile(False)
-            return dispatcher(*args)
+            with lock:
+                dispatcher.disable_compile(False)
+                return dispatcher(*args)
 
     call.__name__ = call.__qualname__ = dispatcher.py_func.__name__
     call.__doc__ = dispatcher.py_func.__doc__
