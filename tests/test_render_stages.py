@@ -305,7 +305,8 @@ def test_stage_seconds_cover_every_stage_and_add_up(workers, parallel):
     assert all(s >= 0.0 for s in stats.stage_seconds.values())
     ran = {name for name, s in stats.stage_seconds.items() if s > 0}
     # no area light (so no caustic light paths either), no emitter, no texture
-    assert set(STAGE_NAMES) - {"light_emission", "surface_emission", "light_paths", "texturing"} <= ran
+    # (and the numpy backend: no fused bounce)
+    assert set(STAGE_NAMES) - {"light_emission", "surface_emission", "light_paths", "texturing", "fused_paths"} <= ran
     total = sum(stats.stage_seconds.values())
     assert total == pytest.approx(stats.intersect_seconds + stats.shading_seconds + stats.overhead_seconds)
     assert stats.intersect_seconds == pytest.approx(sum(stats.stage_seconds[s] for s in INTERSECT_STAGES))

@@ -8,16 +8,15 @@ compiled call, Embree called per ray), else None and the wavefront stages run
 says why a frame falls back; the fused bounce handles the diffuse, glossy and
 glass kinds, every light kind (sphere/rect/disk crossings, constant and
 textured domes), emissive surfaces, the caustic light paths' MIS ratios, the
-albedo guides and Cryptomatte's first hits. Falling back (never different
-results, only slower):
+albedo guides and Cryptomatte's first hits, from the camera rays
+``path.generate_camera_paths`` made (any camera, any pixel filter). Falling
+back (never different results, only slower):
 
 * the numpy kernels (``SCENESEM_KERNELS=numpy``) or ``SCENESEM_FUSED=off``;
 * an accelerator other than the own Embree binding's (embreex, numpy), cut-out
   surfaces (``render/cutout.py``), instanced copies;
 * connected material inputs (textures, primvars, normal maps:
   ``render/shading.py``), clearcoat lobes, alpha-blended coverage;
-* a splatting pixel filter or an orthographic camera (their camera rays are
-  not ``kernels.camera_paths``');
 * a render without the beauty AOV.
 
 ``SCENESEM_FUSED`` (``on``, the default, or ``off``) is read once per process
@@ -80,8 +79,6 @@ def fallback_reason(ctx) -> str | None:
     used = np.unique(ctx.tri_material)
     if ctx.materials.any_coat and bool(np.any(np.take(ctx.materials.coat, used) > 0)):
         return "clearcoat lobes"
-    if ctx.filter.splats or ctx.camera.is_orthographic:
-        return "a splatting filter or an orthographic camera"
     if ctx.light_kernel_tables is None or ctx.surface_rows is None:
         return "no kernel tables"
     return None

@@ -1,11 +1,13 @@
-"""The fused bounce (numba, through ``kernels._jit``): whole camera paths in one compiled loop calling Embree.
+"""The fused bounce (numba, through ``kernels._jit``): every bounce of a sample pass in one compiled call.
 
-:func:`trace_paths` is the wavefront of ``path.trace_pass`` turned inside out:
-for each path of a sample pass it loops over the bounces itself, calling
-``rtcIntersect1`` / ``rtcOccluded1`` through the binding's function addresses
-(``embree.kernels._call3``: an LLVM call through a pointer, no Python, no
-GIL), and at every vertex does what the stages do, in their order and with
-their scalar helpers:
+:func:`trace_paths` is the wavefront of ``path.trace_pass`` without the round
+trips: one call per pass loops over the bounces and, in each, over the paths
+still alive (depth-major, so the rays of one bounce are traced one after the
+other, as coherently as the wavefront's; each path's state waits in a few
+arrays between bounces), calling ``rtcIntersect1`` / ``rtcOccluded1`` per ray
+through the binding's function addresses (``embree.kernels._call3``: an LLVM
+call through a pointer, no Python, no GIL), and at every vertex does what the
+stages do, in their order and with their scalar helpers:
 
 * closest hit; at depth 0 the primary hit and its object (alpha, Cryptomatte);
 * the area lights the ray crossed before its hit (``lights.*.intersect``), MIS
