@@ -6,7 +6,8 @@ off) and the fused bounce. The fused bounce draws the same random numbers for
 the same path, pair and bounce and runs the compiled stages' float32
 arithmetic in their order, so it agrees with the compiled wavefront bit for bit
 (measured on every scene below: not one pixel differs) and traces the same
-rays; against numpy it agrees as the compiled wavefront does
+rays, except where the frame traces caustic light paths (their compiled loop,
+``light_path_kernels``, agrees with the numpy one to float32 rounding); against numpy it agrees as the compiled wavefront does
 (``tests/test_render_kernels.py``: the sin/cos warps differ by a few ulps, so
 a few per cent of the pixels differ by ~1e-6 and a path on the edge of a
 roulette or Fresnel decision may go elsewhere; allowed: 1 % of the pixels
@@ -24,6 +25,7 @@ from semantics_cli.errors import RenderError
 from semantics_cli.model.scene import Light, Material
 from semantics_cli.render import RenderConfig, fused, kernels, make_accelerator, render_frame
 from semantics_cli.render import testscenes as ts
+from semantics_cli.render.tiles import Tile
 from semantics_cli.render.wavefront import FrameContext
 
 pytestmark = pytest.mark.skipif(not kernels.COMPILED, reason="numba is not installed (pip install 'scenesem[jit]')")
@@ -86,13 +88,41 @@ def test_fused_bounce_matches_the_wavefront_pixel_for_pixel(monkeypatch, kind, l
     frame = _frame(kind, lights)
     cfg = RenderConfig(spp=8, max_depth=6, rr_depth=2, filter="gaussian", aovs=frozenset({"beauty", "albedo"}))
     ref, wave, got = _three(monkeypatch, frame, _camera(), cfg)
-    np.testing.assert_array_equal(got.beauty, wave.beauty)
+    caustics = FrameContext(frame, _camera(), cfg, make_accelerator(frame)).caustics is not None
+    assert caustics == (kind == "glass" and lights == "area")
     np.testing.assert_array_equal(got.albedo, wave.albedo)
-    assert (got.stats.closest_rays, got.stats.shadow_rays) == (wave.stats.closest_rays, wave.stats.shadow_rays)
+    if caustics:  # the light paths' deposits agree to float32 rounding (below), a light path may go elsewhere
+        _agree_with_reference(wave, got)
+        for name in ("closest_rays", "shadow_rays"):
+            assert abs(getattr(got.stats, name) - getattr(wave.stats, name)) <= 1e-3 * getattr(wave.stats, name)
+    else:
+        np.testing.assert_array_equal(got.beauty, wave.beauty)
+        assert (got.stats.closest_rays, got.stats.shadow_rays) == (wave.stats.closest_rays, wave.stats.shadow_rays)
     _agree_with_reference(ref, got)
-    if kind == "glass" and lights == "area":
-        ctx = FrameContext(frame, _camera(), cfg, make_accelerator(frame))
-        assert ctx.caustics is not None  # the caustic light paths' MIS ratios were carried
+
+
+@pytest.mark.parametrize("pixel_filter", ["gaussian", "box", "gaussian-splat"])
+def test_compiled_light_paths_make_the_reference_deposits(pixel_filter):
+    """``fused.trace_light_paths`` against ``CausticPaths.trace``: the same rays and the same deposits, pixel by
+    pixel, to float32 rounding. The light's cone direction goes through a float32 sine and cosine (numpy's SIMD
+    ones against the C library's) and on through the glass, which magnifies an ulp: measured on the bundled-like
+    table at 96x54, 16 spp, the same rays and deposits, values median 3e-7 and worst 1.6e-4 relative apart; at
+    64x36, 8 spp one light path of 20,602 went elsewhere (a Fresnel or edge decision) and a few deposits moved
+    by up to 0.9 %. Allowed: 0.1 % of the rays, 2 % of the pixels beyond 1e-3 of the peak, 1e-3 of the total."""
+    frame = ts.table_frame(0.3)
+    ctx = FrameContext(frame, ts.table_camera(64, 36), RenderConfig(spp=8, max_depth=8, filter=pixel_filter),
+                       make_accelerator(frame))
+    tile = Tile("beauty", 0, 64 * 36)
+    ref_pix, ref_rgb, ref_closest, ref_shadow = ctx.caustics.trace(ctx, tile)
+    pix, rgb, closest, shadow = fused.trace_light_paths(ctx, fused.frame_tables(ctx), tile)
+    assert abs(closest - ref_closest) <= 1e-3 * ref_closest and abs(shadow - ref_shadow) <= 1e-3 * ref_shadow
+    assert ref_pix.size > 20  # the table's bulb makes caustics
+    n = 64 * 36
+    a = np.stack([np.bincount(ref_pix, ref_rgb[:, c], n) for c in range(3)])
+    b = np.stack([np.bincount(pix, rgb[:, c], n) for c in range(3)])
+    assert np.array_equal(a.max(axis=0) > 0, b.max(axis=0) > 0)  # the same pixels lit
+    assert (np.abs(a - b).max(axis=0) > 1e-3 * a.max()).mean() <= 0.02
+    assert abs(b.sum() - a.sum()) <= 1e-3 * a.sum()
 
 
 def test_fused_bounce_with_a_splatting_filter_an_orthographic_camera_and_cryptomatte(monkeypatch):
@@ -113,7 +143,7 @@ def test_a_moving_part_is_traced_as_one_part_of_the_whole_frame(monkeypatch):
     assert ctx.accel._dynamic_src is not None and ctx.caustics is not None
     assert len(fused.frame_tables(ctx).parts) == 1  # built once for the beauty's many rays
     ref, wave, got = _three(monkeypatch, frame, ts.table_camera(48, 27), cfg)
-    np.testing.assert_array_equal(got.beauty, wave.beauty)
+    _agree_with_reference(wave, got)  # the light paths: float32 rounding
     _agree_with_reference(ref, got)
 
 

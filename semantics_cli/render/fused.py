@@ -33,7 +33,14 @@ import numpy as np
 from semantics_cli.errors import RenderError
 from semantics_cli.render import kernels
 from semantics_cli.render.film import GAUSSIAN_RADIUS
-from semantics_cli.render.sampling import PAIRS_PER_BOUNCE, SOBOL_PAIRS
+from semantics_cli.render.sampling import (
+    PAIR_BSDF,
+    PAIR_LIGHT,
+    PAIR_SELECT,
+    PAIRS_PER_BOUNCE,
+    SOBOL_PAIRS,
+    pair_index,
+)
 
 #: Environment variable: ``on`` (default) or ``off`` (the compiled wavefront stages).
 ENV = "SCENESEM_FUSED"
@@ -107,6 +114,7 @@ class FusedFrame:
     caustics: tuple
     flags: int
     parts: tuple = ()  # the Embree parts whose scene handles ``embree`` holds (kept alive with it)
+    light_paths: tuple | None = None  # the caustic light paths' tables (``light_path_tables``), None: no caustics
 
 
 def frame_tables(ctx) -> FusedFrame | None:
@@ -177,7 +185,8 @@ def _build(ctx) -> FusedFrame:
     if ctx.any_emission:
         flags |= fk.FLAG_EMISSION
     return FusedFrame(embree, (pair_sobol, pair_keys, _c(bits, np.uint64)), surfaces, materials, lights, hittable,
-                      dome_tables, caustics, flags, tuple(parts))
+                      dome_tables, caustics, flags, tuple(parts),
+                      light_path_tables(ctx) if cz is not None else None)
 
 
 def beauty_parts(accel, samples: int) -> list:
@@ -242,6 +251,66 @@ def hittable_tables(ctx) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return kinds, r64, r32
 
 
+def light_path_tables(ctx) -> tuple:
+    """``ctx.caustics`` as ``light_path_kernels.trace_light_paths`` reads it (after the frame's tables)."""
+    from semantics_cli.render import light_path_kernels as lk
+    from semantics_cli.render.film import SPLAT_RADIUS, SPLAT_STDDEV
+    from semantics_cli.render.lights import SphereLight
+
+    cz = ctx.caustics
+    lights = cz.lights
+    kinds = np.zeros(len(lights), dtype=np.int64)
+    r64 = np.zeros((len(lights), lk.LP_F64))
+    r32 = np.zeros((len(lights), 4), dtype=np.float32)
+    for j, c in enumerate(lights):  # a handful of lights
+        light = c.light
+        r64[j, 0:3] = light.centre
+        if isinstance(light, SphereLight):
+            kinds[j] = lk.LP_SPHERE
+            r64[j, 3] = light.r
+        else:
+            kinds[j] = lk.LP_RECT if light.kind == "rect" else lk.LP_DISK
+            r64[j, 4:7] = light.nz
+            r64[j, 7:10] = light.ex.ravel()
+            r64[j, 10:13] = light.ey.ravel()
+        r64[j, 13:16] = light.radiance
+        r64[j, 16:19] = c.axis
+        r64[j, 19] = c.select / c.area * c.cone_pdf
+        r32[j, 0:3] = c.axis.astype(np.float32)
+        r32[j, 3] = np.float32(c.one_minus_cos)
+    filt = {"gaussian": lk.FILTER_GAUSSIAN, "gaussian-splat": lk.FILTER_SPLAT}.get(cz.filter.name, lk.FILTER_BOX)
+    alpha = -0.5 / SPLAT_STDDEV**2
+    from semantics_cli.render.caustics import _SHORTEN
+
+    return (kinds, r64, r32, _c(cz.cdf, np.float64), _c(cz.camera_row, np.float64),
+            np.array([cz.width, cz.height], dtype=np.int64), np.int64(filt), _c(cz.pdf_grid, np.float64),
+            float(GAUSSIAN_RADIUS), np.int64(cz.reach), float(alpha), float(np.exp(alpha * SPLAT_RADIUS**2)),
+            float(cz.count_ratio), float(2.0 * ctx.table.radius), float(_SHORTEN))
+
+
+def trace_light_paths(ctx, ff: FusedFrame, tile) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """``ctx.caustics.trace`` of ``tile``'s pixels through :func:`light_path_kernels.trace_light_paths`: deposits
+    (pixel (m,) int64, rgb (m, 3) float64) and the closest and shadow rays traced."""
+    from semantics_cli.render import light_path_kernels as lk
+    from semantics_cli.render.caustics import KEY_OFFSET
+
+    cz = ctx.caustics
+    pixel = tile.start + np.repeat(np.arange(tile.count, dtype=np.int64), cz.per_pixel)
+    sample = np.tile(np.arange(cz.per_pixel, dtype=np.int64), tile.count)
+    keys = ctx.sampler.path_keys(pixel + KEY_OFFSET, sample)
+    get = ctx.sampler.get2d
+    us, _ = get(pair_index(0, PAIR_SELECT), keys)
+    start_u = np.stack([us, *get(pair_index(0, PAIR_LIGHT), keys), *get(pair_index(0, PAIR_BSDF), keys)])
+    fn_c, fn_o, scenes, parts, rows0, rows1, far = ff.embree
+    surf, smooth, _, tri_material = ff.surfaces
+    kind, diffuse, f0, alpha, ior = ff.materials[:5]
+    pix, rgb, closest, shadow = lk.trace_light_paths(
+        fn_c, fn_o, scenes, parts, rows0, rows1, far, keys, start_u, np.int64(cz.max_depth), *ff.pairs,
+        surf, smooth, tri_material, kind, diffuse, f0, alpha, ior, *ff.light_paths,
+    )
+    return pix, rgb, int(closest), int(shadow)
+
+
 def trace_pass(ctx, ff: FusedFrame, samples, wave, tile_start: int) -> tuple[np.ndarray, int, int]:
     """Trace the camera paths ``wave`` of one pass whole into ``samples`` (``radiance``, ``primary_hit``, the
     guides): returns the primary hits' objects (n,) int32 and the closest and shadow rays traced."""
@@ -255,11 +324,14 @@ def trace_pass(ctx, ff: FusedFrame, samples, wave, tile_start: int) -> tuple[np.
     counter = np.zeros(1, dtype=np.int64)
     cfg = ctx.config
     fn_c, fn_o, scenes, parts, rows0, rows1, far = ff.embree
+    keys = wave.paths.keys
+    first_u = np.stack([*ctx.sampler.get2d(pair_index(0, PAIR_LIGHT), keys),
+                        *ctx.sampler.get2d(pair_index(0, PAIR_BSDF), keys)])
     closest, shadows = fk.trace_paths(
         fn_c, fn_o, scenes, parts, rows0, rows1,
         wave.origins, wave.directions, np.asarray(wave.tmax, dtype=np.float64), wave.paths.keys,
         samples.pixel + np.int64(tile_start), far, np.int64(cfg.max_depth), np.int64(cfg.rr_depth), np.int64(ff.flags),
-        *ff.pairs, *ff.surfaces, *ff.materials, *ff.lights, *ff.hittable, *ff.dome, *ff.caustics,
+        *ff.pairs, first_u, *ff.surfaces, *ff.materials, *ff.lights, *ff.hittable, *ff.dome, *ff.caustics,
         samples.radiance, primary_hit, primary_obj, guide_albedo, guide_normal, counter,
     )
     samples.primary_hit = primary_hit

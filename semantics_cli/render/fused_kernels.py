@@ -187,7 +187,7 @@ def _caustic_weight(kind, r64, ox, oy, oz, dx, dy, dz, ratio):
 @_jit
 def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 origins, directions, tmax, keys, pixel, far, max_depth, rr_depth, flags,
-                pair_sobol, pair_keys, bits,
+                pair_sobol, pair_keys, bits, first_u,
                 surf, smooth, tri_object, tri_material,
                 mat_kind, diffuse_tab, f0_tab, alpha_tab, ior_tab, emission_tab, albedo_tab,
                 kinds, f64, f32, cdf, select32, inv_select, shorten, env,
@@ -344,7 +344,10 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
             side = _F1
             if glass:
                 # ---- smooth dielectric: the Fresnel choice (``bsdf_kernels.scatter_dielectric``)
-                u_b, _ = _uniforms(k, 1 + depth * 4 + 1, pair_sobol, pair_keys, bits)
+                if depth == 0:
+                    u_b = first_u[2, i]
+                else:
+                    u_b, _ = _uniforms(k, 1 + depth * 4 + 1, pair_sobol, pair_keys, bits)
                 ior = ior_tab[m]
                 eta = ior if front else _F1 / ior
                 wox, woy, woz = -dx, -dy, -dz
@@ -366,7 +369,10 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 glossy = mat_kind[m] == 1
                 # ---- next-event estimation (``light_kernels.nee_lights``) and the shadow ray
                 u_sel, u_lobe = _uniforms(k, 1 + depth * 4 + 2, pair_sobol, pair_keys, bits)
-                lu0, lu1 = _uniforms(k, 1 + depth * 4 + 0, pair_sobol, pair_keys, bits)
+                if depth == 0:
+                    lu0, lu1 = first_u[0, i], first_u[1, i]
+                else:
+                    lu0, lu1 = _uniforms(k, 1 + depth * 4 + 0, pair_sobol, pair_keys, bits)
                 j = 0
                 if count > 1:
                     us = np.float64(u_sel)
@@ -394,7 +400,10 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                         r1 += c1
                         r2 += c2
                 # ---- BSDF sampling (``bsdf_kernels.scatter_opaque``)
-                bu0, bu1 = _uniforms(k, 1 + depth * 4 + 1, pair_sobol, pair_keys, bits)
+                if depth == 0:
+                    bu0, bu1 = first_u[2, i], first_u[3, i]
+                else:
+                    bu0, bu1 = _uniforms(k, 1 + depth * 4 + 1, pair_sobol, pair_keys, bits)
                 tx, ty, tz, bx, by, bz = _basis(nx, ny, nz)
                 d0, d1, d2 = diffuse_tab[0, m], diffuse_tab[1, m], diffuse_tab[2, m]
                 rr = np.sqrt(bu0)

@@ -1,0 +1,344 @@
+"""The caustic light paths in one compiled call per batch (numba, through ``kernels._jit``), Embree per ray.
+
+:func:`trace_light_paths` is ``caustics.CausticPaths.trace`` (the numpy
+reference, whose docstring says what is traced and why) as one loop over the
+light-path vertices and, in each, over the paths still alive, calling
+``rtcIntersect1`` / ``rtcOccluded1`` through the binding's addresses like the
+fused bounce (``fused_kernels``): the light's point and direction, the hits,
+the Fresnel choices through glass, the connection of the first diffuse/glossy
+vertex after glass to the camera (its film point, BSDF, camera Jacobian, the
+shadow ray towards the near plane) and the deposits over the filter's
+footprint with their MIS weights. The same random numbers as the reference,
+the same deposits in the same order; float64 arithmetic that numpy does with
+BLAS (the camera's axes times the point) may differ in the last bit, so the
+deposits agree to float64 rounding (``tests/test_render_fused.py``).
+Nothing here imports numba itself.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from semantics_cli.render.bsdf_kernels import (
+    _F0,
+    _F1,
+    _INV_PI,
+    _basis,
+    _dielectric,
+    _glossy_eval,
+    _lobe_terms,
+    _max,
+)
+from semantics_cli.render.embree.kernels import _call3
+from semantics_cli.render.embree.library import HIT_GEOM, HIT_PRIM, INVALID_ID, RAYHIT_FLOATS
+from semantics_cli.render.fused_kernels import _load, _store3, _uniforms
+from semantics_cli.render.kernels import _EPS_LEN, _jit
+from semantics_cli.render.light_kernels import _cone_local
+
+_INVALID = np.uint32(INVALID_ID)
+#: Light kinds of ``cl_kind``; pixel filters of ``filt``.
+LP_SPHERE, LP_RECT, LP_DISK = 0, 1, 2
+FILTER_BOX, FILTER_GAUSSIAN, FILTER_SPLAT = 0, 1, 2
+#: Columns of the caustic lights' float64 rows (``fused.light_path_tables``).
+LP_F64 = 24
+
+
+@_jit(inline=True)
+def _gauss_pdf(o, pdf_grid, radius):
+    """``CausticPaths._gauss_pdf`` of one offset."""
+    cells = pdf_grid.shape[0]
+    cell = np.floor((o + radius) * (cells / (2.0 * radius)))
+    if cell >= 0.0 and cell < cells:
+        return pdf_grid[int(cell)]
+    return 0.0
+
+
+@_jit(inline=True)
+def _density(filt, px, py, x, y, pdf_grid, radius):
+    ox = px - x - 0.5
+    oy = py - y - 0.5
+    if filt == FILTER_GAUSSIAN:
+        return _gauss_pdf(ox, pdf_grid, radius) * _gauss_pdf(oy, pdf_grid, radius)
+    return 1.0 if (abs(ox) <= 0.5 and abs(oy) <= 0.5) else 0.0
+
+
+@_jit(inline=True)
+def _splat(d, alpha, cutoff):
+    """``film.splat_weight`` of one distance."""
+    return max(0.0, np.exp(alpha * d * d) - cutoff)
+
+
+@_jit
+def _grown(pix, rgb, m):
+    """``pix`` (c,) and ``rgb`` (c, 3) with twice the room, their first ``m`` rows kept."""
+    p = np.zeros(2 * pix.shape[0], dtype=pix.dtype)
+    r = np.zeros((2 * pix.shape[0], 3))
+    p[:m] = pix[:m]
+    r[:m] = rgb[:m]
+    return p, r
+
+
+@_jit
+def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
+                      keys, start_u, max_depth, pair_sobol, pair_keys, bits,
+                      surf, smooth, tri_material, mat_kind, diffuse_tab, f0_tab, alpha_tab, ior_tab,
+                      cl_kind, cl64, cl32, cdf, cam, image, filt, pdf_grid, radius, reach, splat_alpha,
+                      splat_cut, count_ratio, scale, shorten):
+    """The light paths of path keys ``keys`` (n,) uint64 whose first pairs ``start_u`` (5, n) float32 (the light's
+    choice, its point, the direction: ``PathSampler.get2d`` of pairs ``pair_index(0, PAIR_SELECT)``'s first,
+    ``PAIR_LIGHT``, ``PAIR_BSDF``, drawn beforehand by the vectorised kernels) are given: deposits (pixel (m,) int64, rgb (m, 3) float64) and the
+    closest and shadow rays traced.
+
+    Embree, random numbers and the frame's tables as in :func:`fused_kernels.trace_paths` (the bounce scenes:
+    ``scenes[1]``, shadow rays ``scenes[2]``). The caustic lights (``CausticPaths.lights``): kinds
+    (``LP_*``), float64 rows (centre 0-2, radius 3, nz 4-6, ex 7-9, ey 10-12, radiance 13-15, the cone's axis
+    16-18, the light path's pdf ``select / area * cone_pdf`` 19) and float32 rows (axis 0-2, its 1 - cos 3), the
+    selection cdf. The camera: ``CausticPaths.camera_row``, image (2,) width and height; the filter ``FILTER_*``,
+    its pdf table and radius, the footprint's ``reach`` in pixels, ``film.splat_weight``'s exponent factor and
+    cut-off; ``count_ratio`` (N_L / N), the scene's diameter ``scale`` (the light points' offset), the shadow
+    rays' ``shorten``.
+    """
+    n = keys.shape[0]
+    width, height = image[0], image[1]
+    taps = 2 * reach + 1
+    # the deposits: grown as needed (most light paths deposit nothing; n * taps^2 zeroed rows cost more
+    # page faults than the paths themselves)
+    out_pix = np.zeros(max(64, n // 8 * taps), dtype=np.int64)
+    out_rgb = np.zeros((out_pix.shape[0], 3))
+    m_out = 0
+    raw = np.zeros(RAYHIT_FLOATS * 4 + 32, dtype=np.uint8)
+    off = (16 - raw.ctypes.data % 16) % 16
+    f = raw[off:off + RAYHIT_FLOATS * 4].view(np.float32)
+    w = raw[off:off + RAYHIT_FLOATS * 4].view(np.uint32)
+    ptr = raw.ctypes.data + off
+    closest = 0
+    shadows = 0
+    # ---- the light paths' first rays (``CausticPaths.trace`` before its loop)
+    so = np.zeros((3, n), dtype=np.float32)
+    sd = np.zeros((3, n), dtype=np.float32)
+    beta = np.zeros((3, n))
+    lt_pdf = np.zeros(n)
+    ratio_light = np.ones(n)
+    ratio_camera = np.zeros(n)
+    glass_seen = np.zeros(n, dtype=np.bool_)
+    live = np.zeros(n, dtype=np.int64)
+    count = cl_kind.shape[0]
+    m_live = 0
+    for i in range(n):
+        us, u0, u1, v0, v1 = start_u[0, i], start_u[1, i], start_u[2, i], start_u[3, i], start_u[4, i]
+        j = 0
+        u = np.float64(us)
+        while j < count and cdf[j] <= u:
+            j += 1
+        if j > count - 1:
+            j = count - 1
+        row = cl64[j]
+        if cl_kind[j] == LP_SPHERE:
+            z = 1.0 - 2.0 * np.float64(u0)
+            s = np.sqrt(max(0.0, 1.0 - z * z))
+            phi = 2.0 * np.pi * np.float64(u1)
+            n0, n1, n2 = s * np.cos(phi), s * np.sin(phi), z
+            r = row[3]
+            p0, p1, p2 = row[0] + r * n0, row[1] + r * n1, row[2] + r * n2
+        else:
+            if cl_kind[j] == LP_RECT:
+                a = np.float64(u0) - 0.5
+                b = np.float64(u1) - 0.5
+            else:  # ``sampling.concentric_disk``
+                ca = 2.0 * np.float64(u0) - 1.0
+                cb = 2.0 * np.float64(u1) - 1.0
+                first = abs(ca) > abs(cb)
+                rr = ca if first else cb
+                if ca == 0.0 and cb == 0.0:
+                    phi = 0.0
+                elif first:
+                    phi = (np.pi / 4.0) * (cb / ca)
+                else:
+                    phi = (np.pi / 2.0) - (np.pi / 4.0) * (ca / cb)
+                a = rr * np.cos(phi)
+                b = rr * np.sin(phi)
+            p0 = row[7] * a + row[10] * b + row[0]
+            p1 = row[8] * a + row[11] * b + row[1]
+            p2 = row[9] * a + row[12] * b + row[2]
+            n0, n1, n2 = -row[4], -row[5], -row[6]
+        ax, ay, az = cl32[j, 0], cl32[j, 1], cl32[j, 2]
+        tx, ty, tz, bx, by, bz = _basis(ax, ay, az)
+        l0, l1, l2 = _cone_local(v0, v1, cl32[j, 3])
+        wx = tx * l0 + bx * l1 + ax * l2
+        wy = ty * l0 + by * l1 + ay * l2
+        wz = tz * l0 + bz * l1 + az * l2
+        cos_l = n0 * np.float64(wx) + n1 * np.float64(wy) + n2 * np.float64(wz)
+        pdf = row[19]
+        for c in range(3):
+            beta[c, i] = row[13 + c] * (max(cos_l, 0.0) / pdf)
+        lt_pdf[i] = pdf if cos_l > 0 else 0.0
+        ratio_camera[i] = abs(cos_l)
+        e = 1e-6 * scale
+        so[0, i] = np.float32(p0 + n0 * e)
+        so[1, i] = np.float32(p1 + n1 * e)
+        so[2, i] = np.float32(p2 + n2 * e)
+        _store3(sd, i, wx, wy, wz)
+        if lt_pdf[i] > 0:
+            live[m_live] = i
+            m_live += 1
+    # ---- vertices from the light: at most max_depth
+    for vertex in range(1, max_depth + 1):
+        if m_live == 0:
+            break
+        kept = 0
+        closest += m_live
+        for idx in range(m_live):
+            i = live[idx]
+            ox, oy, oz = so[0, i], so[1, i], so[2, i]
+            dx, dy, dz = sd[0, i], sd[1, i], sd[2, i]
+            hit = False
+            prim = np.int64(0)
+            a = _F0
+            bb = _F0
+            tfar = far
+            for q in range(parts):
+                _load(f, w, ox, oy, oz, dx, dy, dz, tfar)
+                _call3(fn_closest, scenes[1, q], ptr, 0)
+                if w[HIT_GEOM] != _INVALID:
+                    hit = True
+                    prim = (rows0 if q == 0 else rows1)[np.int64(w[HIT_PRIM])]
+                    tfar = f[8]
+                    a = f[15]
+                    bb = f[16]
+            if not hit:
+                continue
+            row = surf[prim]
+            px = row[0] + row[3] * a + row[6] * bb
+            py = row[1] + row[4] * a + row[7] * bb
+            pz = row[2] + row[5] * a + row[8] * bb
+            gx, gy, gz = row[9], row[10], row[11]
+            front = dx * gx + dy * gy + dz * gz < _F0
+            flip = _F1 if front else -_F1
+            gx, gy, gz = gx * flip, gy * flip, gz * flip
+            nx, ny, nz = gx, gy, gz
+            if smooth:
+                mx = row[12] + row[15] * a + row[18] * bb
+                my = row[13] + row[16] * a + row[19] * bb
+                mz = row[14] + row[17] * a + row[20] * bb
+                length = np.sqrt(mx * mx + my * my + mz * mz)
+                if length > _EPS_LEN:
+                    side = _F1 if mx * gx + my * gy + mz * gz >= _F0 else -_F1
+                    kk = side / length
+                    nx, ny, nz = mx * kk, my * kk, mz * kk
+            offset = row[21]
+            m = tri_material[prim]
+            glass = mat_kind[m] == 2
+            ratio_light[i] *= np.float64(abs(gx * dx + gy * dy + gz * dz))
+            if not glass:
+                if glass_seen[i]:
+                    # ---- D after glass: connected to the camera (``CausticPaths._connect``)
+                    vx = cam[0] - np.float64(px)
+                    vy = cam[1] - np.float64(py)
+                    vz = cam[2] - np.float64(pz)
+                    dist = np.sqrt(vx * vx + vy * vy + vz * vz)
+                    sdist = max(dist, 1e-300)
+                    ex, ey, ez = vx / sdist, vy / sdist, vz / sdist
+                    cx = -(cam[3] * vx + cam[4] * vy + cam[5] * vz)
+                    cy = -(cam[6] * vx + cam[7] * vy + cam[8] * vz)
+                    zc = cam[9] * vx + cam[10] * vy + cam[11] * vz
+                    ok = zc > 0
+                    safe = zc if ok else 1.0
+                    fx = cx / safe * cam[12]
+                    fy = cy / safe * cam[12]
+                    fpx = ((fx - cam[15]) / (0.5 * cam[13]) + 1.0) * (0.5 * width)
+                    fpy = (1.0 - (fy - cam[16]) / (0.5 * cam[14])) * (0.5 * height)
+                    ok = ok and zc > cam[17] and zc < cam[18]
+                    cos_view = safe / sdist if ok else 1.0
+                    w0, w1, w2 = np.float32(ex), np.float32(ey), np.float32(ez)
+                    ok = (ok and w0 * gx + w1 * gy + w2 * gz > _F0 and fpx > -reach and fpx < width + reach
+                          and fpy > -reach and fpy < height + reach)
+                    tx, ty, tz, bx, by, bz = _basis(nx, ny, nz)
+                    wox = w0 * tx + w1 * ty + w2 * tz
+                    woy = w0 * bx + w1 * by + w2 * bz
+                    woz = w0 * nx + w1 * ny + w2 * nz
+                    wix = -dx * tx + -dy * ty + -dz * tz
+                    wiy = -dx * bx + -dy * by + -dz * bz
+                    wiz = -dx * nx + -dy * ny + -dz * nz
+                    ok = ok and woz > _F0 and wiz > _F0
+                    d0, d1, d2 = diffuse_tab[0, m], diffuse_tab[1, m], diffuse_tab[2, m]
+                    if mat_kind[m] == 1:
+                        f00, f01, f02, alpha = f0_tab[0, m], f0_tab[1, m], f0_tab[2, m], alpha_tab[m]
+                        ps, dp0, dp1, dp2, lam_o, inv4, pss, pdop = _lobe_terms(wox, woy, woz, d0, d1, d2, f00, f01,
+                                                                                f02, alpha)
+                        fc0, fc1, fc2, pdf_b = _glossy_eval(wox, woy, woz, wix, wiy, wiz, f00, f01, f02, alpha, ps,
+                                                            dp0, dp1, dp2, lam_o, inv4, pss, pdop)
+                    else:
+                        pdf_b = _max(wiz, _F0) * _INV_PI
+                        fc0, fc1, fc2 = d0 * pdf_b, d1 * pdf_b, d2 * pdf_b
+                    ok = ok and pdf_b > _F0
+                    if ok:
+                        cos_wi = max(np.float64(wiz), 1e-12)
+                        cos_cam = np.float64(abs(gx * w0 + gy * w1 + gz * w2))
+                        jac = cam[19] / max(cos_view, 1e-12) ** 3
+                        geom = cos_cam / (dist * dist) * jac
+                        val0 = beta[0, i] * (np.float64(fc0) / cos_wi) * geom
+                        val1 = beta[1, i] * (np.float64(fc1) / cos_wi) * geom
+                        val2 = beta[2, i] * (np.float64(fc2) / cos_wi) * geom
+                        camp = geom * np.float64(pdf_b) * ratio_camera[i]
+                        lightp = count_ratio * lt_pdf[i] * ratio_light[i]
+                        st = dist * max(0.0, 1.0 - cam[17] / max(zc, 1e-300)) * shorten
+                        st32 = np.float32(st if st <= far or st != st else far)
+                        blocked = False
+                        for q in range(parts):
+                            if not blocked:
+                                _load(f, w, px + gx * offset, py + gy * offset, pz + gz * offset, w0, w1, w2, st32)
+                                _call3(fn_occluded, scenes[2, q], ptr, 0)
+                                blocked = f[8] < _F0
+                        shadows += 1
+                        if not blocked:
+                            ix = np.int64(np.floor(fpx))
+                            iy = np.int64(np.floor(fpy))
+                            qown = _density(filt, fpx, fpy, ix, iy, pdf_grid, radius)
+                            for ty_ in range(-reach, reach + 1):
+                                for tx_ in range(-reach, reach + 1):
+                                    x = ix + tx_
+                                    y = iy + ty_
+                                    inside = x >= 0 and x < width and y >= 0 and y < height
+                                    if filt == FILTER_SPLAT:
+                                        kf = (_splat(fpx - x - 0.5, splat_alpha, splat_cut)
+                                              * _splat(fpy - y - 0.5, splat_alpha, splat_cut))
+                                    else:
+                                        kf = _density(filt, fpx, fpy, x, y, pdf_grid, radius)
+                                    qf = kf if filt == FILTER_GAUSSIAN else qown
+                                    inv = camp * qf / max(lightp, 1e-300)
+                                    weight = 1.0 / (1.0 + inv * inv) if qf > 0 else 1.0
+                                    amount = kf * weight * (1.0 if inside else 0.0) / count_ratio
+                                    if amount > 0:
+                                        if m_out == out_pix.shape[0]:
+                                            out_pix, out_rgb = _grown(out_pix, out_rgb, m_out)
+                                        out_pix[m_out] = y * width + x
+                                        out_rgb[m_out, 0] = val0 * amount
+                                        out_rgb[m_out, 1] = val1 * amount
+                                        out_rgb[m_out, 2] = val2 * amount
+                                        m_out += 1
+                continue
+            if vertex == max_depth:
+                continue
+            # ---- through the glass: the camera paths' Fresnel choice
+            ub, _ = _uniforms(keys[i], 1 + vertex * 4 + 1, pair_sobol, pair_keys, bits)
+            ior = ior_tab[m]
+            eta = ior if front else _F1 / ior
+            wx, wy, wz, sc, refracted = _dielectric(-dx, -dy, -dz, nx, ny, nz, eta, ub)
+            sd_ = wx * gx + wy * gy + wz * gz
+            if (sd_ >= _F0) if refracted else (sd_ <= _F0):
+                wx, wy, wz, sc, refracted = _dielectric(-dx, -dy, -dz, gx, gy, gz, eta, ub)
+                sd_ = wx * gx + wy * gy + wz * gz
+            ok = (sd_ < _F0) if refracted else (sd_ > _F0)
+            inv_sc = 1.0 / np.float64(sc)
+            for c in range(3):
+                beta[c, i] *= inv_sc
+            ratio_camera[i] *= np.float64(abs(gx * wx + gy * wy + gz * wz))
+            kk = offset * (_F1 if sd_ >= _F0 else -_F1)
+            _store3(so, i, px + gx * kk, py + gy * kk, pz + gz * kk)
+            _store3(sd, i, wx, wy, wz)
+            glass_seen[i] = True
+            if ok:
+                live[kept] = i
+                kept += 1
+        m_live = kept
+    return out_pix[:m_out].copy(), out_rgb[:m_out].copy(), closest, shadows
