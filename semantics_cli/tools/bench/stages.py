@@ -18,7 +18,7 @@ from __future__ import annotations
 import time as _time
 
 from semantics_cli.model.frames import frame_label
-from semantics_cli.render import RenderConfig, kernels, make_accelerator, render_frame
+from semantics_cli.render import RenderConfig, fused, kernels, make_accelerator, render_frame
 from semantics_cli.render.path import STAGE_NAMES
 from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.report import SectionResult, Table, fmt
@@ -35,7 +35,8 @@ def run(ctx: Context, sec: SectionResult) -> None:
     cfg = RenderConfig(spp=p.beauty_spp, max_depth=8, frame_index=int(round(t * 1000)),
                        aovs=frozenset({"beauty", "object_id", "depth", "normal", "crypto"}))
     backends = ("numpy", "numba") if kernels.COMPILED else ("numpy",)
-    saved = kernels.ACTIVE
+    saved = kernels.ACTIVE, fused.ENABLED
+    fused.ENABLED = False  # stage by stage: the compiled wavefront (the fused bounce is one stage, fused_paths)
     runs: dict[str, tuple[dict, float, float]] = {}
     try:
         for backend in backends:  # loop over the kernel implementations (two)
@@ -47,7 +48,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
             result = render_frame(frame, camera, cfg, accel=accel)
             runs[backend] = (result.stats.stage_seconds, _time.perf_counter() - t0, warm)
     finally:
-        kernels.ACTIVE = saved
+        kernels.ACTIVE, fused.ENABLED = saved
     samples = w * h * p.beauty_spp
     head = ["stage"]
     for backend in backends:  # two
@@ -55,7 +56,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
     walls = ", ".join(f"{b} {fmt(runs[b][1], 3)} s" for b in backends)
     table = Table(
         f"Frame {frame_label(t)} at {w}×{h}, {p.beauty_spp} spp, depth 8, 1 worker, all AOVs "
-        f"(baseline: the render call, {walls} wall)",
+        f"(baseline: the render call, {walls} wall; the compiled wavefront, SCENESEM_FUSED=off)",
         head + (["numpy / numba"] if len(backends) == 2 else []),
     )
     for name in (*STAGE_NAMES, "all stages"):  # loop over the loop's named stages

@@ -37,7 +37,15 @@ from pathlib import Path
 import numpy as np
 
 from semantics_cli.model.frames import frame_label
-from semantics_cli.render import RenderConfig, RenderPool, make_accelerator, path, render_frame, testscenes
+from semantics_cli.render import (
+    RenderConfig,
+    RenderPool,
+    fused,
+    make_accelerator,
+    path,
+    render_frame,
+    testscenes,
+)
 from semantics_cli.render.bsdf import KIND_GLASS
 from semantics_cli.tools.bench.context import Context
 from semantics_cli.tools.bench.denoise import bright_mask, rel_rmse
@@ -92,6 +100,8 @@ class PathTally:
         for name in ("trace_pass", "intersect", "add_light_emission", "handle_escaped", "scatter_by_kind",
                      "trace_shadow_rays"):  # the stages that add radiance or change a path's history
             self._saved[name] = getattr(path, name)
+        self._fused = fused.ENABLED
+        fused.ENABLED = False  # the fused bounce has no stages to wrap: the wavefront's are tallied
         path.trace_pass = self._trace_pass
         path.intersect = self._intersect
         path.add_light_emission = self._add_light_emission
@@ -103,6 +113,7 @@ class PathTally:
     def __exit__(self, *exc) -> None:
         for name, fn in self._saved.items():
             setattr(path, name, fn)
+        fused.ENABLED = self._fused
 
     def _trace_pass(self, ctx, tile, sample_pass, film, stats, clock) -> None:
         n = tile.count * sample_pass.samples
