@@ -17,7 +17,8 @@ stages do, in their order and with their scalar helpers:
 * the surface interaction (``kernels.interact_at``), the first-hit guides,
   surface emission;
 * diffuse / glossy vertices: light choice and sampling, NEE
-  (``light_kernels._light_sample``, ``_nee_vertex``), the shadow ray, BSDF
+  (``light_kernels._light_sample``, ``_shading_frame`` and ``_nee_contribution``:
+  ``_nee_vertex`` in two, the frame shared with the BSDF sampling), the shadow ray, BSDF
   sampling (``bsdf_kernels.scatter_opaque``'s body); glass: the Fresnel choice
   (``_dielectric``); the caustic MIS ratio (``caustic_kernels._start_ratio``);
 * Russian roulette, the next ray.
@@ -43,10 +44,8 @@ from semantics_cli.render.bsdf_kernels import (
     _F2,
     _INV_PI,
     _TWO_PI,
-    _basis,
     _dielectric,
     _glossy_eval,
-    _lobe_terms,
     _max,
     _min,
     _power_heuristic,
@@ -56,7 +55,14 @@ from semantics_cli.render.caustic_kernels import _start_ratio
 from semantics_cli.render.embree.kernels import _call3
 from semantics_cli.render.embree.library import HIT_GEOM, HIT_PRIM, INVALID_ID, RAYHIT_FLOATS
 from semantics_cli.render.kernels import _EPS_LEN, _INV_2_24, _M32, _U64, _jit, _sobol_one
-from semantics_cli.render.light_kernels import _env_lookup, _env_pdf, _env_uv, _light_sample, _nee_vertex
+from semantics_cli.render.light_kernels import (
+    _env_lookup,
+    _env_pdf,
+    _env_uv,
+    _light_sample,
+    _nee_contribution,
+    _shading_frame,
+)
 
 _INVALID = np.uint32(INVALID_ID)
 _ZERO = np.uint32(0)
@@ -382,9 +388,9 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                         j = count - 1
                 lx, ly, lz, dist, le0, le1, le2, pdf = _light_sample(kinds[j], f64, f32, j, px, py, pz, nx, ny, nz,
                                                                      lu0, lu1, env)
-                c0, c1, c2, ok = _nee_vertex(glossy, nx, ny, nz, gx, gy, gz, dx, dy, dz, m, diffuse_tab, f0_tab,
-                                             alpha_tab, b0, b1, b2, lx, ly, lz, le0, le1, le2, pdf * select32[j],
-                                             inv_select[j])
+                frame, lobes = _shading_frame(glossy, nx, ny, nz, dx, dy, dz, m, diffuse_tab, f0_tab, alpha_tab)
+                c0, c1, c2, ok = _nee_contribution(glossy, frame, lobes, nx, ny, nz, gx, gy, gz, b0, b1, b2, lx, ly,
+                                                   lz, le0, le1, le2, pdf * select32[j], inv_select[j])
                 if ok:
                     st = dist * shorten if np.isfinite(dist) else np.inf
                     st32 = np.float32(st if st <= far or st != st else far)
@@ -404,21 +410,14 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     bu0, bu1 = first_u[2, i], first_u[3, i]
                 else:
                     bu0, bu1 = _uniforms(k, 1 + depth * 4 + 1, pair_sobol, pair_keys, bits)
-                tx, ty, tz, bx, by, bz = _basis(nx, ny, nz)
-                d0, d1, d2 = diffuse_tab[0, m], diffuse_tab[1, m], diffuse_tab[2, m]
+                tx, ty, tz, bx, by, bz, wox, woy, woz, d0, d1, d2, f00, f01, f02, alpha = frame
                 rr = np.sqrt(bu0)
                 phi = _TWO_PI * bu1
                 wix = rr * np.cos(phi)
                 wiy = rr * np.sin(phi)
                 wiz = np.sqrt(_max(_F0, _F1 - bu0))
-                vx, vy, vz = -dx, -dy, -dz
-                wox = vx * tx + vy * ty + vz * tz
-                woy = vx * bx + vy * by + vz * bz
-                woz = vx * nx + vy * ny + vz * nz
                 if glossy:
-                    f00, f01, f02, alpha = f0_tab[0, m], f0_tab[1, m], f0_tab[2, m], alpha_tab[m]
-                    p_spec, dp0, dp1, dp2, lam_o, inv4, pss, pdop = _lobe_terms(wox, woy, woz, d0, d1, d2, f00, f01,
-                                                                                f02, alpha)
+                    p_spec, dp0, dp1, dp2, lam_o, inv4, pss, pdop = lobes
                     if u_lobe < p_spec:
                         hx, hy, hz = _vndf(wox, woy, woz, alpha, bu0, bu1)
                         kk = _F2 * (wox * hx + woy * hy + woz * hz)

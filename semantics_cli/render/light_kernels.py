@@ -27,21 +27,34 @@ from semantics_cli.render.kernels import _entry, _jit
 
 
 @_jit(inline=True)
-def _nee_vertex(glossy, nx, ny, nz, gx, gy, gz, dx, dy, dz, m, diffuse_tab, f0_tab, alpha_tab, b0, b1, b2,
-                lx, ly, lz, le0, le1, le2, pl, inv_sel):
-    """One vertex of ``scatter.sample_light`` after the light's ``sample``: (contribution x3, sends a shadow ray)."""
+def _shading_frame(glossy, nx, ny, nz, dx, dy, dz, m, diffuse_tab, f0_tab, alpha_tab):
+    """What NEE and BSDF sampling share at one vertex: the tangent frame about ``ns``, ``wo`` in it, the diffuse
+    colour and (glossy) the lobes' terms (``bsdf_kernels._lobe_terms``; zeros for Lambert)."""
     tx, ty, tz, bx, by, bz = _basis(nx, ny, nz)
     vx, vy, vz = -dx, -dy, -dz
     wox = vx * tx + vy * ty + vz * tz
     woy = vx * bx + vy * by + vz * bz
     woz = vx * nx + vy * ny + vz * nz
     d0, d1, d2 = diffuse_tab[0, m], diffuse_tab[1, m], diffuse_tab[2, m]
+    if glossy:
+        f00, f01, f02, alpha = f0_tab[0, m], f0_tab[1, m], f0_tab[2, m], alpha_tab[m]
+        lobes = _lobe_terms(wox, woy, woz, d0, d1, d2, f00, f01, f02, alpha)
+    else:
+        f00 = f01 = f02 = alpha = _F0
+        lobes = (_F0, _F0, _F0, _F0, _F0, _F0, _F0, _F0)
+    return (tx, ty, tz, bx, by, bz, wox, woy, woz, d0, d1, d2, f00, f01, f02, alpha), lobes
+
+
+@_jit(inline=True)
+def _nee_contribution(glossy, frame, lobes, nx, ny, nz, gx, gy, gz, b0, b1, b2, lx, ly, lz, le0, le1, le2, pl,
+                      inv_sel):
+    """:func:`_nee_vertex` from the vertex's :func:`_shading_frame`: (contribution x3, sends a shadow ray)."""
+    tx, ty, tz, bx, by, bz, wox, woy, woz, d0, d1, d2, f00, f01, f02, alpha = frame
     wix = lx * tx + ly * ty + lz * tz
     wiy = lx * bx + ly * by + lz * bz
     wiz = lx * nx + ly * ny + lz * nz
     if glossy:
-        f00, f01, f02, alpha = f0_tab[0, m], f0_tab[1, m], f0_tab[2, m], alpha_tab[m]
-        p_spec, dp0, dp1, dp2, lam_o, inv4, pss, pdop = _lobe_terms(wox, woy, woz, d0, d1, d2, f00, f01, f02, alpha)
+        p_spec, dp0, dp1, dp2, lam_o, inv4, pss, pdop = lobes
         fc0, fc1, fc2, pdf_b = _glossy_eval(wox, woy, woz, wix, wiy, wiz, f00, f01, f02, alpha, p_spec,
                                             dp0, dp1, dp2, lam_o, inv4, pss, pdop)
     else:
@@ -54,6 +67,15 @@ def _nee_vertex(glossy, nx, ny, nz, gx, gy, gz, dx, dy, dz, m, diffuse_tab, f0_t
     c2 = b2 * fc2 * le2 * w
     ok = (lx * gx + ly * gy + lz * gz > _F0) and woz > _F0 and _max(_max(c0, c1), c2) > _F0
     return c0, c1, c2, ok
+
+
+@_jit(inline=True)
+def _nee_vertex(glossy, nx, ny, nz, gx, gy, gz, dx, dy, dz, m, diffuse_tab, f0_tab, alpha_tab, b0, b1, b2,
+                lx, ly, lz, le0, le1, le2, pl, inv_sel):
+    """One vertex of ``scatter.sample_light`` after the light's ``sample``: (contribution x3, sends a shadow ray)."""
+    frame, lobes = _shading_frame(glossy, nx, ny, nz, dx, dy, dz, m, diffuse_tab, f0_tab, alpha_tab)
+    return _nee_contribution(glossy, frame, lobes, nx, ny, nz, gx, gy, gz, b0, b1, b2, lx, ly, lz, le0, le1, le2,
+                             pl, inv_sel)
 
 
 # ---------------------------------------------------------------------- lights
