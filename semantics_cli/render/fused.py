@@ -14,7 +14,8 @@ back (never different results, only slower):
 
 * the numpy kernels (``SCENESEM_KERNELS=numpy``) or ``SCENESEM_FUSED=off``;
 * an accelerator other than the own Embree binding's (embreex, numpy), cut-out
-  surfaces (``render/cutout.py``), instanced copies;
+  surfaces (``render/cutout.py``), instanced copies, native curves (their hits'
+  interactions are ``render/curve_hits.py``'s);
 * connected material inputs (textures, primvars, normal maps:
   ``render/shading.py``), clearcoat lobes, alpha-blended coverage;
 * a render without the beauty AOV.
@@ -73,6 +74,8 @@ def fallback_reason(ctx) -> str | None:
         return "cut-out surfaces (render/cutout.py)"
     if type(accel) is not Accelerator:
         return "not the own Embree binding's accelerator"
+    if accel.traces_curves():
+        return "native curves"
     if not any(p is not None for p in accel._query_parts()):
         return "no geometry"
     if any(p is not None and p.source.instances for p in accel._query_parts()):
