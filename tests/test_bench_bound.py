@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 
-from semantics_cli.render import RenderConfig, accel, make_accelerator, render_frame, testscenes
+from semantics_cli.render import RenderConfig, accel, fused, make_accelerator, render_frame, testscenes
 from semantics_cli.tools.bench.bound import RecordingAccelerator, embree_bound
 
 pytestmark = pytest.mark.skipif(not accel.has_embree, reason="needs Embree")
 
 
-def test_recorded_rays_are_the_renders_and_embree_alone_answers_them_alike():
+def test_recorded_rays_are_the_renders_and_embree_alone_answers_them_alike(monkeypatch):
     frame = testscenes.table_frame(0.0)
     camera = testscenes.table_camera(48, 27)
     rc = RenderConfig(spp=2, max_depth=4, aovs=frozenset({"beauty"}), filter="gaussian")
@@ -26,7 +26,9 @@ def test_recorded_rays_are_the_renders_and_embree_alone_answers_them_alike():
     assert np.array_equal(np.where(raw >= 0, 1, 0), hits.hit.astype(int))
     assert np.array_equal(inner.raw_occluded(so, sd, stfar.copy()),
                           inner.occluded(so.T.astype(np.float64), sd.T.copy(), stfar.astype(np.float64)))
-    # the same render through the recorder is the same image
+    # the same render through the recorder is the same image (the recorder's render runs the wavefront stages:
+    # the fused bounce calls Embree itself, so its rays cannot be recorded; it traces the same paths)
+    monkeypatch.setattr(fused, "ENABLED", False)
     plain = render_frame(frame, camera, rc, accel=make_accelerator(frame))
     assert np.array_equal(plain.beauty, result.beauty)
 

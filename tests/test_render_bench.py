@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from semantics_cli.render import has_embree
+from semantics_cli.render import fused, has_embree, kernels
 from semantics_cli.render.testscenes import table_camera, table_frame
 from semantics_cli.tools.bench.throughput import run_render_bench
 
@@ -23,6 +23,7 @@ def test_bench_reports_every_measurement():
         b = beauty[key]
         assert b["samples_per_second"] > 0
         assert b["closest_rays_per_sample"] >= 1.0  # at least the camera ray
-        assert b["intersect_seconds"] > 0 and b["shading_seconds"] > 0
+        # the fused bounce's passes call Embree inside their compiled loop: their time is all shading's
+        assert b["shading_seconds"] > 0 and (b["intersect_seconds"] > 0 or (kernels.ACTIVE and fused.ENABLED))
     assert "convergence" not in out  # quick mode skips (d)
     assert out["peak_rss_mib"]["main"] > 0

@@ -32,7 +32,8 @@ from semantics_cli.render.path import STAGE_NAMES, trace_tile
 from semantics_cli.render.tiles import BEAUTY_AOVS, TileOutput, TileStats, plan_tiles
 from semantics_cli.render.wavefront import FrameContext
 
-#: Stages inside accelerator queries (``RenderStats.intersect_seconds``).
+#: Stages inside accelerator queries (``RenderStats.intersect_seconds``); the fused bounce (``fused_paths``) calls
+#: Embree inside its compiled loop, so its whole time, like the light paths', counts as shading.
 INTERSECT_STAGES = ("intersect", "shadow_rays", "centre_intersect")
 #: Stages outside the bounce loop's shading (``RenderStats.overhead_seconds``).
 OVERHEAD_STAGES = ("camera_rays", "film", "centre_aovs")

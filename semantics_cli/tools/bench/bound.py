@@ -15,7 +15,10 @@ with the rays/s of the two-thread runs. Rays per sample are the render's own
 (its camera paths, bounces, roulette and light samples), so the bound moves
 with the estimator: a path tracer that traces fewer rays per sample has a
 higher bound. The render that records runs at a few spp (its rays fill
-memory: ~30 bytes each); rays per sample do not depend on spp.
+memory: ~30 bytes each); rays per sample do not depend on spp. It runs the
+wavefront stages (the recorder is not the binding's accelerator, so
+``render/fused.py`` falls back): the fused bounce calls Embree itself and
+traces the same paths, so the same rays per sample.
 """
 
 from __future__ import annotations
