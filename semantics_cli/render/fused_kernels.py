@@ -54,7 +54,8 @@ from semantics_cli.render.bsdf_kernels import (
 from semantics_cli.render.caustic_kernels import _start_ratio
 from semantics_cli.render.embree.kernels import _call3
 from semantics_cli.render.embree.library import HIT_GEOM, HIT_PRIM, INVALID_ID, RAYHIT_FLOATS
-from semantics_cli.render.kernels import _EPS_LEN, _INV_2_24, _M32, _U64, _jit, _sobol_one
+from semantics_cli.render.jit import _jit
+from semantics_cli.render.kernels import _EPS_LEN, _INV_2_24, _M32, _U64, _sobol_one
 from semantics_cli.render.light_kernels import (
     _env_lookup,
     _env_pdf,

@@ -32,7 +32,8 @@ from semantics_cli.render.bsdf_kernels import (
 from semantics_cli.render.embree.kernels import _call3
 from semantics_cli.render.embree.library import HIT_GEOM, HIT_PRIM, INVALID_ID, RAYHIT_FLOATS
 from semantics_cli.render.fused_kernels import _load, _store3, _uniforms
-from semantics_cli.render.kernels import _EPS_LEN, _jit
+from semantics_cli.render.jit import _jit
+from semantics_cli.render.kernels import _EPS_LEN
 from semantics_cli.render.light_kernels import _cone_local
 
 _INVALID = np.uint32(INVALID_ID)
