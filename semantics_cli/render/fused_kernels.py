@@ -124,6 +124,32 @@ def _load(f, w, ox, oy, oz, dx, dy, dz, tfar):
 
 
 @_jit(inline=True)
+def _surface_point(row, a, bb, dx, dy, dz, smooth):
+    """A hit's interaction from its triangle's row of the surface table at barycentrics (``a``, ``bb``), as
+    ``surface_interactions`` does: the point, the geometric normal facing the ray, the shading normal (the
+    interpolated vertex normals turned to the geometric side when ``smooth``, else the geometric one) and
+    whether the ray hit the front side. ``(px, py, pz, gx, gy, gz, nx, ny, nz, front)``."""
+    px = row[0] + row[3] * a + row[6] * bb
+    py = row[1] + row[4] * a + row[7] * bb
+    pz = row[2] + row[5] * a + row[8] * bb
+    gx, gy, gz = row[9], row[10], row[11]
+    front = dx * gx + dy * gy + dz * gz < _F0
+    flip = _F1 if front else -_F1
+    gx, gy, gz = gx * flip, gy * flip, gz * flip
+    nx, ny, nz = gx, gy, gz
+    if smooth:
+        mx = row[12] + row[15] * a + row[18] * bb
+        my = row[13] + row[16] * a + row[19] * bb
+        mz = row[14] + row[17] * a + row[20] * bb
+        length = np.sqrt(mx * mx + my * my + mz * mz)
+        if length > _EPS_LEN:
+            side = _F1 if mx * gx + my * gy + mz * gz >= _F0 else -_F1
+            kk = side / length
+            nx, ny, nz = mx * kk, my * kk, mz * kk
+    return px, py, pz, gx, gy, gz, nx, ny, nz, front
+
+
+@_jit(inline=True)
 def _crossing(kind, r64, r32, ox, oy, oz, dx, dy, dz, tmax):
     """``SphereLight.intersect`` / ``_PlanarLight.intersect`` of one ray: (crossed, sampling pdf float64)."""
     if kind == HIT_SPHERE:
@@ -315,23 +341,7 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 continue
             # ---- surface interaction
             row = surf[prim]
-            px = row[0] + row[3] * a + row[6] * bb
-            py = row[1] + row[4] * a + row[7] * bb
-            pz = row[2] + row[5] * a + row[8] * bb
-            gx, gy, gz = row[9], row[10], row[11]
-            front = dx * gx + dy * gy + dz * gz < _F0
-            flip = _F1 if front else -_F1
-            gx, gy, gz = gx * flip, gy * flip, gz * flip
-            nx, ny, nz = gx, gy, gz
-            if smooth:
-                mx = row[12] + row[15] * a + row[18] * bb
-                my = row[13] + row[16] * a + row[19] * bb
-                mz = row[14] + row[17] * a + row[20] * bb
-                length = np.sqrt(mx * mx + my * my + mz * mz)
-                if length > _EPS_LEN:
-                    side = _F1 if mx * gx + my * gy + mz * gz >= _F0 else -_F1
-                    kk = side / length
-                    nx, ny, nz = mx * kk, my * kk, mz * kk
+            px, py, pz, gx, gy, gz, nx, ny, nz, front = _surface_point(row, a, bb, dx, dy, dz, smooth)
             offset = row[21]
             m = tri_material[prim]
             if guides and depth == 0:

@@ -88,6 +88,25 @@ _TINY64 = 1e-300
 
 
 @_jit(inline=True)
+def _rect_or_disk(rect, u0, u1):
+    """A rect or disk light's sample in its own plane, float64: ``u - 0.5`` for a rect, else
+    ``sampling.concentric_disk`` of the unit disk (Shirley-Chiu)."""
+    if rect:
+        return np.float64(u0) - 0.5, np.float64(u1) - 0.5
+    ca = 2.0 * np.float64(u0) - 1.0
+    cb = 2.0 * np.float64(u1) - 1.0
+    first = abs(ca) > abs(cb)
+    r = ca if first else cb
+    if ca == 0.0 and cb == 0.0:
+        phi = 0.0
+    elif first:
+        phi = (np.pi / 4.0) * (cb / ca)
+    else:
+        phi = (np.pi / 2.0) - (np.pi / 4.0) * (ca / cb)
+    return r * np.cos(phi), r * np.sin(phi)
+
+
+@_jit(inline=True)
 def _cone_local(u0, u1, omc_max):
     """``sampling.uniform_cone`` of one sample (float32)."""
     omc = u0 * omc_max
@@ -152,22 +171,7 @@ def _light_sample(kind, tab64, tab32, j, px, py, pz, nx, ny, nz, u0, u1, env):
         pdf = np.float32(1.0 / (_TWO_PI64 * max(omc, _TINY64)))
         return wx, wy, wz, dist, tab32[j, 14] * e, tab32[j, 15] * e, tab32[j, 16] * e, pdf
     if kind == LIGHT_RECT or kind == LIGHT_DISK:
-        if kind == LIGHT_RECT:
-            a = np.float64(u0) - 0.5
-            b = np.float64(u1) - 0.5
-        else:
-            ca = 2.0 * np.float64(u0) - 1.0
-            cb = 2.0 * np.float64(u1) - 1.0
-            first = abs(ca) > abs(cb)
-            r = ca if first else cb
-            if ca == 0.0 and cb == 0.0:
-                phi = 0.0
-            elif first:
-                phi = (np.pi / 4.0) * (cb / ca)
-            else:
-                phi = (np.pi / 2.0) - (np.pi / 4.0) * (ca / cb)
-            a = r * np.cos(phi)
-            b = r * np.sin(phi)
+        a, b = _rect_or_disk(kind == LIGHT_RECT, u0, u1)
         vx = tab64[j, 3] * a + tab64[j, 6] * b + tab64[j, 0] - np.float64(px)
         vy = tab64[j, 4] * a + tab64[j, 7] * b + tab64[j, 1] - np.float64(py)
         vz = tab64[j, 5] * a + tab64[j, 8] * b + tab64[j, 2] - np.float64(pz)

@@ -31,10 +31,9 @@ from semantics_cli.render.bsdf_kernels import (
 )
 from semantics_cli.render.embree.kernels import _call3
 from semantics_cli.render.embree.library import HIT_GEOM, HIT_PRIM, INVALID_ID, RAYHIT_FLOATS
-from semantics_cli.render.fused_kernels import _load, _store3, _uniforms
+from semantics_cli.render.fused_kernels import _load, _store3, _surface_point, _uniforms
 from semantics_cli.render.jit import _jit
-from semantics_cli.render.kernels import _EPS_LEN
-from semantics_cli.render.light_kernels import _cone_local
+from semantics_cli.render.light_kernels import _cone_local, _rect_or_disk
 
 _INVALID = np.uint32(INVALID_ID)
 #: Light kinds of ``cl_kind``; pixel filters of ``filt``.
@@ -142,22 +141,7 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
             r = row[3]
             p0, p1, p2 = row[0] + r * n0, row[1] + r * n1, row[2] + r * n2
         else:
-            if cl_kind[j] == LP_RECT:
-                a = np.float64(u0) - 0.5
-                b = np.float64(u1) - 0.5
-            else:  # ``sampling.concentric_disk``
-                ca = 2.0 * np.float64(u0) - 1.0
-                cb = 2.0 * np.float64(u1) - 1.0
-                first = abs(ca) > abs(cb)
-                rr = ca if first else cb
-                if ca == 0.0 and cb == 0.0:
-                    phi = 0.0
-                elif first:
-                    phi = (np.pi / 4.0) * (cb / ca)
-                else:
-                    phi = (np.pi / 2.0) - (np.pi / 4.0) * (ca / cb)
-                a = rr * np.cos(phi)
-                b = rr * np.sin(phi)
+            a, b = _rect_or_disk(cl_kind[j] == LP_RECT, u0, u1)
             p0 = row[7] * a + row[10] * b + row[0]
             p1 = row[8] * a + row[11] * b + row[1]
             p2 = row[9] * a + row[12] * b + row[2]
@@ -209,23 +193,7 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
             if not hit:
                 continue
             row = surf[prim]
-            px = row[0] + row[3] * a + row[6] * bb
-            py = row[1] + row[4] * a + row[7] * bb
-            pz = row[2] + row[5] * a + row[8] * bb
-            gx, gy, gz = row[9], row[10], row[11]
-            front = dx * gx + dy * gy + dz * gz < _F0
-            flip = _F1 if front else -_F1
-            gx, gy, gz = gx * flip, gy * flip, gz * flip
-            nx, ny, nz = gx, gy, gz
-            if smooth:
-                mx = row[12] + row[15] * a + row[18] * bb
-                my = row[13] + row[16] * a + row[19] * bb
-                mz = row[14] + row[17] * a + row[20] * bb
-                length = np.sqrt(mx * mx + my * my + mz * mz)
-                if length > _EPS_LEN:
-                    side = _F1 if mx * gx + my * gy + mz * gz >= _F0 else -_F1
-                    kk = side / length
-                    nx, ny, nz = mx * kk, my * kk, mz * kk
+            px, py, pz, gx, gy, gz, nx, ny, nz, front = _surface_point(row, a, bb, dx, dy, dz, smooth)
             offset = row[21]
             m = tri_material[prim]
             glass = mat_kind[m] == 2
