@@ -96,7 +96,7 @@ def main() -> int:
             continue
         image, warnings = render(corpus, asset, view, up, size, *distance)
         write_png(out / f"{name}.png", beside(image, corpus / shot if shot else None), compression=9)
-        print(name, "warnings:", "; ".join(w[:120] for w in warnings) or "none")
+        print(name, "warnings:", "; ".join(w[:120] for w in warnings) or "none")  # noqa: T201 - a script reporting to whoever runs it
     return 0
 
 

@@ -52,7 +52,7 @@ from semantics_cli.render.bsdf_kernels import (
     _vndf,
 )
 from semantics_cli.render.caustic_kernels import _start_ratio
-from semantics_cli.render.embree.kernels import _call3
+from semantics_cli.render.embree.kernels import _call3, _record
 from semantics_cli.render.embree.library import HIT_GEOM, HIT_PRIM, INVALID_ID, RAYHIT_FLOATS
 from semantics_cli.render.jit import _jit
 from semantics_cli.render.kernels import _EPS_LEN, _INV_2_24, _M32, _U64, _sobol_one
@@ -254,8 +254,7 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     count = kinds.shape[0]
     hittable = hit_kind.shape[0]
     last = tri_object.shape[0] - 1
-    raw = np.zeros(RAYHIT_FLOATS * 4 + 32, dtype=np.uint8)
-    off = (16 - raw.ctypes.data % 16) % 16
+    raw, off = _record(16)
     f = raw[off:off + RAYHIT_FLOATS * 4].view(np.float32)
     w = raw[off:off + RAYHIT_FLOATS * 4].view(np.uint32)
     ptr = raw.ctypes.data + off

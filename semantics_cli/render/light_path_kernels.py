@@ -29,7 +29,7 @@ from semantics_cli.render.bsdf_kernels import (
     _lobe_terms,
     _max,
 )
-from semantics_cli.render.embree.kernels import _call3
+from semantics_cli.render.embree.kernels import _call3, _record
 from semantics_cli.render.embree.library import HIT_GEOM, HIT_PRIM, INVALID_ID, RAYHIT_FLOATS
 from semantics_cli.render.fused_kernels import _load, _store3, _surface_point, _uniforms
 from semantics_cli.render.jit import _jit
@@ -106,8 +106,7 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
     out_pix = np.zeros(max(64, n // 8 * taps), dtype=np.int64)
     out_rgb = np.zeros((out_pix.shape[0], 3))
     m_out = 0
-    raw = np.zeros(RAYHIT_FLOATS * 4 + 32, dtype=np.uint8)
-    off = (16 - raw.ctypes.data % 16) % 16
+    raw, off = _record(16)
     f = raw[off:off + RAYHIT_FLOATS * 4].view(np.float32)
     w = raw[off:off + RAYHIT_FLOATS * 4].view(np.uint32)
     ptr = raw.ctypes.data + off
