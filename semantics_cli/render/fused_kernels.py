@@ -124,23 +124,26 @@ def _load(f, w, ox, oy, oz, dx, dy, dz, tfar):
 
 
 @_jit(inline=True)
-def _surface_point(row, a, bb, dx, dy, dz, smooth):
-    """A hit's interaction from its triangle's row of the surface table at barycentrics (``a``, ``bb``), as
+def _surface_point(surf, prim, a, bb, dx, dy, dz, smooth):
+    """A hit's interaction from its triangle's row ``prim`` of the surface table at barycentrics (``a``, ``bb``), as
     ``surface_interactions`` does: the point, the geometric normal facing the ray, the shading normal (the
     interpolated vertex normals turned to the geometric side when ``smooth``, else the geometric one) and
-    whether the ray hit the front side. ``(px, py, pz, gx, gy, gz, nx, ny, nz, front)``."""
-    px = row[0] + row[3] * a + row[6] * bb
-    py = row[1] + row[4] * a + row[7] * bb
-    pz = row[2] + row[5] * a + row[8] * bb
-    gx, gy, gz = row[9], row[10], row[11]
+    whether the ray hit the front side. ``(px, py, pz, gx, gy, gz, nx, ny, nz, front)``.
+
+    The table and the row index, not a row view: a view made per ray costs an atomic reference count up and
+    down (numba's runtime), measured at a quarter of the fused bounce's time."""
+    px = surf[prim, 0] + surf[prim, 3] * a + surf[prim, 6] * bb
+    py = surf[prim, 1] + surf[prim, 4] * a + surf[prim, 7] * bb
+    pz = surf[prim, 2] + surf[prim, 5] * a + surf[prim, 8] * bb
+    gx, gy, gz = surf[prim, 9], surf[prim, 10], surf[prim, 11]
     front = dx * gx + dy * gy + dz * gz < _F0
     flip = _F1 if front else -_F1
     gx, gy, gz = gx * flip, gy * flip, gz * flip
     nx, ny, nz = gx, gy, gz
     if smooth:
-        mx = row[12] + row[15] * a + row[18] * bb
-        my = row[13] + row[16] * a + row[19] * bb
-        mz = row[14] + row[17] * a + row[20] * bb
+        mx = surf[prim, 12] + surf[prim, 15] * a + surf[prim, 18] * bb
+        my = surf[prim, 13] + surf[prim, 16] * a + surf[prim, 19] * bb
+        mz = surf[prim, 14] + surf[prim, 17] * a + surf[prim, 20] * bb
         length = np.sqrt(mx * mx + my * my + mz * mz)
         if length > _EPS_LEN:
             side = _F1 if mx * gx + my * gy + mz * gz >= _F0 else -_F1
@@ -150,21 +153,22 @@ def _surface_point(row, a, bb, dx, dy, dz, smooth):
 
 
 @_jit(inline=True)
-def _crossing(kind, r64, r32, ox, oy, oz, dx, dy, dz, tmax):
-    """``SphereLight.intersect`` / ``_PlanarLight.intersect`` of one ray: (crossed, sampling pdf float64)."""
+def _crossing(kind, hit64, hit32, h, ox, oy, oz, dx, dy, dz, tmax):
+    """``SphereLight.intersect`` / ``_PlanarLight.intersect`` of one ray with hittable light ``h`` (its rows of
+    ``hit64`` / ``hit32``): (crossed, sampling pdf float64)."""
     if kind == HIT_SPHERE:
         # the float32 pre-test (``light_kernels.sphere_candidates``), then the float64 one
-        px = ox - r32[0]
-        py = oy - r32[1]
-        pz = oz - r32[2]
+        px = ox - hit32[h, 0]
+        py = oy - hit32[h, 1]
+        pz = oz - hit32[h, 2]
         b = px * dx + py * dy + pz * dz
         cc = px * px + py * py + pz * pz
-        if not (b < _SPHERE_TOWARD * np.sqrt(cc) and b * b - cc + r32[3] > _SPHERE_MARGIN * cc):
+        if not (b < _SPHERE_TOWARD * np.sqrt(cc) and b * b - cc + hit32[h, 3] > _SPHERE_MARGIN * cc):
             return False, 0.0
-        r2 = r64[3]
-        qx = np.float64(ox) - r64[0]
-        qy = np.float64(oy) - r64[1]
-        qz = np.float64(oz) - r64[2]
+        r2 = hit64[h, 3]
+        qx = np.float64(ox) - hit64[h, 0]
+        qy = np.float64(oy) - hit64[h, 1]
+        qz = np.float64(oz) - hit64[h, 2]
         ex, ey, ez = np.float64(dx), np.float64(dy), np.float64(dz)
         bc = qx * ex + qy * ey + qz * ez
         ccc = qx * qx + qy * qy + qz * qz
@@ -178,32 +182,32 @@ def _crossing(kind, r64, r32, ox, oy, oz, dx, dy, dz, tmax):
         sin2 = min(1.0, r2 / d2)
         omc = sin2 / (1.0 + np.sqrt(max(0.0, 1.0 - sin2)))
         return ok, 1.0 / (_TWO_PI64 * max(omc, 1e-300))
-    nx, ny, nz = r64[4], r64[5], r64[6]
+    nx, ny, nz = hit64[h, 4], hit64[h, 5], hit64[h, 6]
     denom = dx * nx + dy * ny + dz * nz
     front = denom > 0
     safe = denom if front else 1.0
-    t = (r64[7] - (ox * nx + oy * ny + oz * nz)) / safe
+    t = (hit64[h, 7] - (ox * nx + oy * ny + oz * nz)) / safe
     hit = front and t > 0 and t < tmax
     if hit:
-        qx = ox + dx * t - r64[0]
-        qy = oy + dy * t - r64[1]
-        qz = oz + dz * t - r64[2]
-        a = qx * r64[8] + qy * r64[9] + qz * r64[10]
-        b = qx * r64[11] + qy * r64[12] + qz * r64[13]
+        qx = ox + dx * t - hit64[h, 0]
+        qy = oy + dy * t - hit64[h, 1]
+        qz = oz + dz * t - hit64[h, 2]
+        a = qx * hit64[h, 8] + qy * hit64[h, 9] + qz * hit64[h, 10]
+        b = qx * hit64[h, 11] + qy * hit64[h, 12] + qz * hit64[h, 13]
         hit = (abs(a) <= 0.5 and abs(b) <= 0.5) if kind == HIT_RECT else a * a + b * b <= 1.0
-    return hit, t * t / (r64[14] * safe)
+    return hit, t * t / (hit64[h, 14] * safe)
 
 
 @_jit(inline=True)
-def _caustic_weight(kind, r64, ox, oy, oz, dx, dy, dz, ratio):
-    """``CausticPaths.light_weight`` of one ray hitting a hittable light (its row ``r64``) with ``ratio``."""
-    if r64[16] <= 0.0:  # not a caustic light
+def _caustic_weight(kind, hit64, h, ox, oy, oz, dx, dy, dz, ratio):
+    """``CausticPaths.light_weight`` of one ray hitting hittable light ``h`` (its row of ``hit64``) with ``ratio``."""
+    if hit64[h, 16] <= 0.0:  # not a caustic light
         return _F1
     o0, o1, o2 = np.float64(ox), np.float64(oy), np.float64(oz)
     e0, e1, e2 = np.float64(dx), np.float64(dy), np.float64(dz)
     if kind == HIT_SPHERE:
-        r = r64[15]
-        q0, q1, q2 = o0 - r64[0], o1 - r64[1], o2 - r64[2]
+        r = hit64[h, 15]
+        q0, q1, q2 = o0 - hit64[h, 0], o1 - hit64[h, 1], o2 - hit64[h, 2]
         b = q0 * e0 + q1 * e1 + q2 * e2
         w0, w1, w2 = q0 - e0 * b, q1 - e1 * b, q2 - e2 * b
         disc = max(r * r - (w0 * w0 + w1 * w1 + w2 * w2), 0.0)
@@ -211,9 +215,9 @@ def _caustic_weight(kind, r64, ox, oy, oz, dx, dy, dz, ratio):
         n0, n1, n2 = (q0 + e0 * t) / r, (q1 + e1 * t) / r, (q2 + e2 * t) / r
         cos_l = abs(n0 * e0 + n1 * e1 + n2 * e2)
     else:
-        cos_l = abs(r64[4] * e0 + r64[5] * e1 + r64[6] * e2)
-    inside = -e0 * r64[18] + -e1 * r64[19] + -e2 * r64[20] >= 1.0 - r64[21]
-    x = r64[17] * ratio / max(cos_l, 1e-12) if inside else 0.0
+        cos_l = abs(hit64[h, 4] * e0 + hit64[h, 5] * e1 + hit64[h, 6] * e2)
+    inside = -e0 * hit64[h, 18] + -e1 * hit64[h, 19] + -e2 * hit64[h, 20] >= 1.0 - hit64[h, 21]
+    x = hit64[h, 17] * ratio / max(cos_l, 1e-12) if inside else 0.0
     return np.float32(1.0 / (1.0 + x * x))
 
 
@@ -244,22 +248,7 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     ``lt_on_glass`` (1,) int64 counts caustic MIS weights taken (for the tests).
     """
     n = origins.shape[1]
-    guides = (flags & FLAG_GUIDES) != 0
-    has_eta = (flags & FLAG_ETA) != 0
-    caustics = (flags & FLAG_CAUSTICS) != 0
-    emission = (flags & FLAG_EMISSION) != 0
-    has_dome = (flags & FLAG_DOME) != 0
-    env_dome = (flags & FLAG_ENV_DOME) != 0
-    gaussian = (flags & FLAG_GAUSSIAN) != 0
-    count = kinds.shape[0]
-    hittable = hit_kind.shape[0]
-    last = tri_object.shape[0] - 1
     raw, off = _record(16)
-    f = raw[off:off + RAYHIT_FLOATS * 4].view(np.float32)
-    w = raw[off:off + RAYHIT_FLOATS * 4].view(np.uint32)
-    ptr = raw.ctypes.data + off
-    closest = 0
-    shadows = 0
     # the paths' state between bounces: depth-major, so the rays of one bounce are traced one after the
     # other (as coherent as the wavefront's: the camera rays of a pixel, the shadow rays towards one light)
     state_o = origins.copy()
@@ -271,6 +260,49 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     ses = np.ones(n, dtype=np.float32)
     slt = np.zeros(n)
     live = np.arange(n)
+    return _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
+                    origins, directions, tmax, keys, pixel, far, max_depth, rr_depth, flags,
+                    pair_sobol, pair_keys, bits, first_u,
+                    surf, smooth, tri_object, tri_material,
+                    mat_kind, diffuse_tab, f0_tab, alpha_tab, ior_tab, emission_tab, albedo_tab,
+                    kinds, f64, f32, cdf, select32, inv_select, shorten, env,
+                    hit_kind, hit64, hit32,
+                    dome_le, dome_sel32, dome_q, dome_uniform,
+                    cam, image, pdf_grid, radius,
+                    radiance, primary_hit, primary_obj, guide_albedo, guide_normal, lt_on_glass,
+                    raw, off, state_o, state_d, stf, sb, spdf, spn, ses, slt, live)
+
+
+@_jit(nrt=False)
+def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
+             origins, directions, tmax, keys, pixel, far, max_depth, rr_depth, flags,
+             pair_sobol, pair_keys, bits, first_u,
+             surf, smooth, tri_object, tri_material,
+             mat_kind, diffuse_tab, f0_tab, alpha_tab, ior_tab, emission_tab, albedo_tab,
+             kinds, f64, f32, cdf, select32, inv_select, shorten, env,
+             hit_kind, hit64, hit32,
+             dome_le, dome_sel32, dome_q, dome_uniform,
+             cam, image, pdf_grid, radius,
+             radiance, primary_hit, primary_obj, guide_albedo, guide_normal, lt_on_glass,
+             raw, off, state_o, state_d, stf, sb, spdf, spn, ses, slt, live):
+    """:func:`trace_paths`' loop over the bounces, compiled without numba's runtime (``render/jit._jit``): the
+    arrays it reads and writes are all the caller's, the record and the paths' state included."""
+    n = origins.shape[1]
+    guides = (flags & FLAG_GUIDES) != 0
+    has_eta = (flags & FLAG_ETA) != 0
+    caustics = (flags & FLAG_CAUSTICS) != 0
+    emission = (flags & FLAG_EMISSION) != 0
+    has_dome = (flags & FLAG_DOME) != 0
+    env_dome = (flags & FLAG_ENV_DOME) != 0
+    gaussian = (flags & FLAG_GAUSSIAN) != 0
+    count = kinds.shape[0]
+    hittable = hit_kind.shape[0]
+    last = tri_object.shape[0] - 1
+    f = raw[off:off + RAYHIT_FLOATS * 4].view(np.float32)
+    w = raw[off:off + RAYHIT_FLOATS * 4].view(np.uint32)
+    ptr = raw.ctypes.data + off
+    closest = 0
+    shadows = 0
     for i in range(n):
         x = tmax[i]
         stf[i] = np.float32(x if x <= far or x != x else far)
@@ -300,7 +332,10 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 _call3(fn_closest, scenes[0 if depth == 0 else 1, q], ptr, 0)
                 if w[HIT_GEOM] != _INVALID:
                     hit = True
-                    prim = (rows0 if q == 0 else rows1)[np.int64(w[HIT_PRIM])]
+                    if q == 0:  # (a table picked by a conditional expression would be counted per ray)
+                        prim = rows0[np.int64(w[HIT_PRIM])]
+                    else:
+                        prim = rows1[np.int64(w[HIT_PRIM])]
                     t_hit = f[8]
                     tfar = f[8]
                     a = f[15]
@@ -311,12 +346,12 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 primary_obj[i] = tri_object[prim]
             # ---- the area lights crossed before the hit (transparent emitters)
             for h in range(hittable):
-                crossed, pdf_l = _crossing(hit_kind[h], hit64[h], hit32[h], ox, oy, oz, dx, dy, dz, t_hit)
+                crossed, pdf_l = _crossing(hit_kind[h], hit64, hit32, h, ox, oy, oz, dx, dy, dz, t_hit)
                 if crossed:
                     light_pdf = np.float32(hit64[h, 22] * pdf_l)
                     wt = _power_heuristic(prev_pdf, light_pdf) if prev_pdf > _F0 else _F1
                     if caustics and prev_pdf == _F0 and lt > 0.0:
-                        wt = _caustic_weight(hit_kind[h], hit64[h], ox, oy, oz, dx, dy, dz, lt)
+                        wt = _caustic_weight(hit_kind[h], hit64, h, ox, oy, oz, dx, dy, dz, lt)
                         lt_on_glass[0] += 1
                     r0 += b0 * (hit32[h, 4] * wt)
                     r1 += b1 * (hit32[h, 5] * wt)
@@ -339,9 +374,8 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 _store3(radiance, i, r0, r1, r2)
                 continue
             # ---- surface interaction
-            row = surf[prim]
-            px, py, pz, gx, gy, gz, nx, ny, nz, front = _surface_point(row, a, bb, dx, dy, dz, smooth)
-            offset = row[21]
+            px, py, pz, gx, gy, gz, nx, ny, nz, front = _surface_point(surf, prim, a, bb, dx, dy, dz, smooth)
+            offset = surf[prim, 21]
             m = tri_material[prim]
             if guides and depth == 0:
                 for c in range(3):

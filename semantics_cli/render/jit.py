@@ -42,17 +42,22 @@ def _select() -> tuple[str, object]:
 BACKEND, _numba = _select()
 
 
-def _jit(fn=None, *, inline: bool = False):
+def _jit(fn=None, *, inline: bool = False, nrt: bool = True):
     """``numba.njit`` with the on-disk cache when some cache directory is writable.
 
     ``inline``: numba inlines the function into its callers' code before LLVM sees it (what lets a loop
-    around the sampler's integer hashing vectorise).
+    around the sampler's integer hashing vectorise). ``nrt=False``: compiled without numba's runtime, so no
+    array is reference-counted (every array is its caller's, none is made); for the per-ray loops, where the
+    counts numba cannot prove away are atomic operations per ray and per view (measured: a fifth of the fused
+    bounce's time).
     """
     if fn is None:
-        return lambda f: _jit(f, inline=inline)
+        return lambda f: _jit(f, inline=inline, nrt=nrt)
     if _numba is None:
         return fn
     options = {"nogil": True, "error_model": "numpy", "inline": "always" if inline else "never"}
+    if not nrt:
+        options["_nrt"] = False
     try:
         return _numba.njit(cache=True, **options)(fn)
     except RuntimeError:  # no writable cache location: compile per process

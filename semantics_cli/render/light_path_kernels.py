@@ -185,15 +185,17 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
                 _call3(fn_closest, scenes[1, q], ptr, 0)
                 if w[HIT_GEOM] != _INVALID:
                     hit = True
-                    prim = (rows0 if q == 0 else rows1)[np.int64(w[HIT_PRIM])]
+                    if q == 0:
+                        prim = rows0[np.int64(w[HIT_PRIM])]
+                    else:
+                        prim = rows1[np.int64(w[HIT_PRIM])]
                     tfar = f[8]
                     a = f[15]
                     bb = f[16]
             if not hit:
                 continue
-            row = surf[prim]
-            px, py, pz, gx, gy, gz, nx, ny, nz, front = _surface_point(row, a, bb, dx, dy, dz, smooth)
-            offset = row[21]
+            px, py, pz, gx, gy, gz, nx, ny, nz, front = _surface_point(surf, prim, a, bb, dx, dy, dz, smooth)
+            offset = surf[prim, 21]
             m = tri_material[prim]
             glass = mat_kind[m] == 2
             ratio_light[i] *= np.float64(abs(gx * dx + gy * dy + gz * dz))
