@@ -10,6 +10,13 @@ the caller's tables: a hit on the soup geometry maps its primitive to the
 frame's triangle row; a hit on an instance array (``instID`` = the array,
 ``instPrimID`` = the copy) to the prototype's rows and the copy's global index.
 
+Each public loop is a thin wrapper (it makes the record) around a loop compiled
+without numba's runtime (``_jit(nrt=False)``: no array is reference-counted):
+the counts numba could not prove away were two atomic operations per ray and
+call, measured at a third of the pixel-centre pass's closest-object loop
+(1280x720 camera rays of the glass table, 7.5 -> 11 M
+rays/s on one thread of this machine kind).
+
 Packets of 4, 8 or 16 rays (``rtcIntersect4/8/16``) are here too,
 :func:`closest_prims_packets`; measured on this machine kind (2-core AMD EPYC,
 AVX2: Embree reports native 4- and 8-wide packets, 16 emulated) they trace
@@ -51,13 +58,19 @@ AVAILABLE = numba is not None
 KIND_SOUP, KIND_INSTANCES, KIND_ROWS, KIND_CURVES = 0, 1, 2, 3
 
 
-def _jit(fn):
+def _jit(fn=None, *, nrt: bool = True):
+    """``numba.njit`` with the cache; ``nrt=False`` compiles without numba's runtime (``render/jit._jit``)."""
+    if fn is None:
+        return lambda f: _jit(f, nrt=nrt)
     if numba is None:
         return fn
+    options = {"nogil": True, "error_model": "numpy"}
+    if not nrt:
+        options["_nrt"] = False
     try:
-        return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+        return numba.njit(cache=True, **options)(fn)
     except RuntimeError:  # no writable cache location: compile per process
-        return numba.njit(cache=False, nogil=True, error_model="numpy")(fn)
+        return numba.njit(cache=False, **options)(fn)
 
 
 if numba is not None:
@@ -109,7 +122,7 @@ def _record(align):
     return raw, (align - base % align) % align
 
 
-@_jit
+@_jit(nrt=False)
 def _load_ray(f, w, o, d, tfar, i):
     f[0] = o[i, 0]
     f[1] = o[i, 1]
@@ -129,7 +142,7 @@ def _load_ray(f, w, o, d, tfar, i):
     w[HIT_INST_PRIM] = _INVALID
 
 
-@_jit
+@_jit(nrt=False)
 def _row(w, soup_rows, kind, base, copy_base, copy_index):
     """(surface row, global copy or -1) of the hit in record ``w`` (which hit something)."""
     prim = np.int64(w[HIT_PRIM])
@@ -157,6 +170,13 @@ def intersect(fn, scene, o, d, tfar, first, prim, inst, t, u, v, soup_rows, kind
     copies start in ``copy_index``, which maps them to global copies).
     """
     raw, off = _record(16)
+    _intersect(fn, scene, o, d, tfar, first, prim, inst, t, u, v, soup_rows, kind, base, copy_base, copy_index, raw,
+               off)
+
+
+@_jit(nrt=False)
+def _intersect(fn, scene, o, d, tfar, first, prim, inst, t, u, v, soup_rows, kind, base, copy_base, copy_index, raw,
+               off):
     f = raw[off:off + RAYHIT_FLOATS * 4].view(np.float32)
     w = raw[off:off + RAYHIT_FLOATS * 4].view(np.uint32)
     ptr = raw.ctypes.data + off
@@ -186,6 +206,13 @@ def intersect_curves(fn, scene, o, d, tfar, first, prim, inst, t, u, v, cng, sou
     normal (unnormalised, world space) of each curve hit, NaN for every other hit or miss written (a closer
     triangle found by a later part overwrites a curve hit's normal with NaN)."""
     raw, off = _record(16)
+    _intersect_curves(fn, scene, o, d, tfar, first, prim, inst, t, u, v, cng, soup_rows, kind, base, copy_base,
+                      copy_index, raw, off)
+
+
+@_jit(nrt=False)
+def _intersect_curves(fn, scene, o, d, tfar, first, prim, inst, t, u, v, cng, soup_rows, kind, base, copy_base,
+                      copy_index, raw, off):
     f = raw[off:off + RAYHIT_FLOATS * 4].view(np.float32)
     w = raw[off:off + RAYHIT_FLOATS * 4].view(np.uint32)
     ptr = raw.ctypes.data + off
@@ -222,6 +249,13 @@ def closest_objects(fn, scene, o, d, tfar, first, out, soup_rows, kind, base, co
     """Object (n,) int32 of each ray's closest hit into ``out`` (``first``: misses get -1; else only hits are
     written); ``tfar`` shrinks to the hits. ``row_object`` gives a row's object, ``copy_object`` a copy's."""
     raw, off = _record(16)
+    _closest_objects(fn, scene, o, d, tfar, first, out, soup_rows, kind, base, copy_base, copy_index, row_object,
+                     copy_object, raw, off)
+
+
+@_jit(nrt=False)
+def _closest_objects(fn, scene, o, d, tfar, first, out, soup_rows, kind, base, copy_base, copy_index, row_object,
+                     copy_object, raw, off):
     f = raw[off:off + RAYHIT_FLOATS * 4].view(np.float32)
     w = raw[off:off + RAYHIT_FLOATS * 4].view(np.uint32)
     ptr = raw.ctypes.data + off
@@ -240,6 +274,11 @@ def closest_objects(fn, scene, o, d, tfar, first, out, soup_rows, kind, base, co
 def occluded(fn, scene, o, d, tfar, blocked):
     """Set ``blocked[i]`` for every ray not yet blocked that something occludes within ``(0, tfar)``."""
     raw, off = _record(16)
+    _occluded(fn, scene, o, d, tfar, blocked, raw, off)
+
+
+@_jit(nrt=False)
+def _occluded(fn, scene, o, d, tfar, blocked, raw, off):
     f = raw[off:off + RAYHIT_FLOATS * 4].view(np.float32)
     w = raw[off:off + RAYHIT_FLOATS * 4].view(np.uint32)
     ptr = raw.ctypes.data + off
@@ -314,6 +353,11 @@ def intersect_normals(fn, scene, o, d, tfar, prim, geom, t, ng):
     """Closest hits with Embree's own hit record: primitive and geometry ids (n,) int64 (-1: miss), distance
     (n,) float32 (inf on a miss), geometric normal (n, 3) float32 (unnormalised; curves' in world space)."""
     raw, off = _record(16)
+    _intersect_normals(fn, scene, o, d, tfar, prim, geom, t, ng, raw, off)
+
+
+@_jit(nrt=False)
+def _intersect_normals(fn, scene, o, d, tfar, prim, geom, t, ng, raw, off):
     f = raw[off:off + RAYHIT_FLOATS * 4].view(np.float32)
     w = raw[off:off + RAYHIT_FLOATS * 4].view(np.uint32)
     ptr = raw.ctypes.data + off
