@@ -69,10 +69,12 @@ def _splat(d, alpha, cutoff):
 
 
 @_jit
-def _grown(pix, rgb, m):
-    """``pix`` (c,) and ``rgb`` (c, 3) with twice the room, their first ``m`` rows kept."""
-    p = np.zeros(2 * pix.shape[0], dtype=pix.dtype)
-    r = np.zeros((2 * pix.shape[0], 3))
+def _grown(pix, rgb, m, need):
+    """``pix`` (c,) and ``rgb`` (c, 3) with room for ``need`` rows at least (twice the room), their first ``m``
+    rows kept."""
+    size = max(2 * pix.shape[0], need)
+    p = np.zeros(size, dtype=pix.dtype)
+    r = np.zeros((size, 3))
     p[:m] = pix[:m]
     r[:m] = rgb[:m]
     return p, r
@@ -165,150 +167,174 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
         if lt_pdf[i] > 0:
             live[m_live] = i
             m_live += 1
-    # ---- vertices from the light: at most max_depth
+    # ---- vertices from the light: at most max_depth, each one compiled call with room for every deposit it
+    # can make (a live path that went through glass deposits at most taps^2 pixels per vertex)
     for vertex in range(1, max_depth + 1):
         if m_live == 0:
             break
-        kept = 0
         closest += m_live
+        seen = 0
         for idx in range(m_live):
-            i = live[idx]
-            ox, oy, oz = so[0, i], so[1, i], so[2, i]
-            dx, dy, dz = sd[0, i], sd[1, i], sd[2, i]
-            hit = False
-            prim = np.int64(0)
-            a = _F0
-            bb = _F0
-            tfar = far
-            for q in range(parts):
-                _load(f, w, ox, oy, oz, dx, dy, dz, tfar)
-                _call3(fn_closest, scenes[1, q], ptr, 0)
-                if w[HIT_GEOM] != _INVALID:
-                    hit = True
-                    if q == 0:
-                        prim = rows0[np.int64(w[HIT_PRIM])]
-                    else:
-                        prim = rows1[np.int64(w[HIT_PRIM])]
-                    tfar = f[8]
-                    a = f[15]
-                    bb = f[16]
-            if not hit:
-                continue
-            px, py, pz, gx, gy, gz, nx, ny, nz, front = _surface_point(surf, prim, a, bb, dx, dy, dz, smooth)
-            offset = surf[prim, 21]
-            m = tri_material[prim]
-            glass = mat_kind[m] == 2
-            ratio_light[i] *= np.float64(abs(gx * dx + gy * dy + gz * dz))
-            if not glass:
-                if glass_seen[i]:
-                    # ---- D after glass: connected to the camera (``CausticPaths._connect``)
-                    vx = cam[0] - np.float64(px)
-                    vy = cam[1] - np.float64(py)
-                    vz = cam[2] - np.float64(pz)
-                    dist = np.sqrt(vx * vx + vy * vy + vz * vz)
-                    sdist = max(dist, 1e-300)
-                    ex, ey, ez = vx / sdist, vy / sdist, vz / sdist
-                    cx = -(cam[3] * vx + cam[4] * vy + cam[5] * vz)
-                    cy = -(cam[6] * vx + cam[7] * vy + cam[8] * vz)
-                    zc = cam[9] * vx + cam[10] * vy + cam[11] * vz
-                    ok = zc > 0
-                    safe = zc if ok else 1.0
-                    fx = cx / safe * cam[12]
-                    fy = cy / safe * cam[12]
-                    fpx = ((fx - cam[15]) / (0.5 * cam[13]) + 1.0) * (0.5 * width)
-                    fpy = (1.0 - (fy - cam[16]) / (0.5 * cam[14])) * (0.5 * height)
-                    ok = ok and zc > cam[17] and zc < cam[18]
-                    cos_view = safe / sdist if ok else 1.0
-                    w0, w1, w2 = np.float32(ex), np.float32(ey), np.float32(ez)
-                    ok = (ok and w0 * gx + w1 * gy + w2 * gz > _F0 and fpx > -reach and fpx < width + reach
-                          and fpy > -reach and fpy < height + reach)
-                    tx, ty, tz, bx, by, bz = _basis(nx, ny, nz)
-                    wox = w0 * tx + w1 * ty + w2 * tz
-                    woy = w0 * bx + w1 * by + w2 * bz
-                    woz = w0 * nx + w1 * ny + w2 * nz
-                    wix = -dx * tx + -dy * ty + -dz * tz
-                    wiy = -dx * bx + -dy * by + -dz * bz
-                    wiz = -dx * nx + -dy * ny + -dz * nz
-                    ok = ok and woz > _F0 and wiz > _F0
-                    d0, d1, d2 = diffuse_tab[0, m], diffuse_tab[1, m], diffuse_tab[2, m]
-                    if mat_kind[m] == 1:
-                        f00, f01, f02, alpha = f0_tab[0, m], f0_tab[1, m], f0_tab[2, m], alpha_tab[m]
-                        ps, dp0, dp1, dp2, lam_o, inv4, pss, pdop = _lobe_terms(wox, woy, woz, d0, d1, d2, f00, f01,
-                                                                                f02, alpha)
-                        fc0, fc1, fc2, pdf_b = _glossy_eval(wox, woy, woz, wix, wiy, wiz, f00, f01, f02, alpha, ps,
-                                                            dp0, dp1, dp2, lam_o, inv4, pss, pdop)
-                    else:
-                        pdf_b = _max(wiz, _F0) * _INV_PI
-                        fc0, fc1, fc2 = d0 * pdf_b, d1 * pdf_b, d2 * pdf_b
-                    ok = ok and pdf_b > _F0
-                    if ok:
-                        cos_wi = max(np.float64(wiz), 1e-12)
-                        cos_cam = np.float64(abs(gx * w0 + gy * w1 + gz * w2))
-                        jac = cam[19] / max(cos_view, 1e-12) ** 3
-                        geom = cos_cam / (dist * dist) * jac
-                        val0 = beta[0, i] * (np.float64(fc0) / cos_wi) * geom
-                        val1 = beta[1, i] * (np.float64(fc1) / cos_wi) * geom
-                        val2 = beta[2, i] * (np.float64(fc2) / cos_wi) * geom
-                        camp = geom * np.float64(pdf_b) * ratio_camera[i]
-                        lightp = count_ratio * lt_pdf[i] * ratio_light[i]
-                        st = dist * max(0.0, 1.0 - cam[17] / max(zc, 1e-300)) * shorten
-                        st32 = np.float32(st if st <= far or st != st else far)
-                        blocked = False
-                        for q in range(parts):
-                            if not blocked:
-                                _load(f, w, px + gx * offset, py + gy * offset, pz + gz * offset, w0, w1, w2, st32)
-                                _call3(fn_occluded, scenes[2, q], ptr, 0)
-                                blocked = f[8] < _F0
-                        shadows += 1
-                        if not blocked:
-                            ix = np.int64(np.floor(fpx))
-                            iy = np.int64(np.floor(fpy))
-                            qown = _density(filt, fpx, fpy, ix, iy, pdf_grid, radius)
-                            for ty_ in range(-reach, reach + 1):
-                                for tx_ in range(-reach, reach + 1):
-                                    x = ix + tx_
-                                    y = iy + ty_
-                                    inside = x >= 0 and x < width and y >= 0 and y < height
-                                    if filt == FILTER_SPLAT:
-                                        kf = (_splat(fpx - x - 0.5, splat_alpha, splat_cut)
-                                              * _splat(fpy - y - 0.5, splat_alpha, splat_cut))
-                                    else:
-                                        kf = _density(filt, fpx, fpy, x, y, pdf_grid, radius)
-                                    qf = kf if filt == FILTER_GAUSSIAN else qown
-                                    inv = camp * qf / max(lightp, 1e-300)
-                                    weight = 1.0 / (1.0 + inv * inv) if qf > 0 else 1.0
-                                    amount = kf * weight * (1.0 if inside else 0.0) / count_ratio
-                                    if amount > 0:
-                                        if m_out == out_pix.shape[0]:
-                                            out_pix, out_rgb = _grown(out_pix, out_rgb, m_out)
-                                        out_pix[m_out] = y * width + x
-                                        out_rgb[m_out, 0] = val0 * amount
-                                        out_rgb[m_out, 1] = val1 * amount
-                                        out_rgb[m_out, 2] = val2 * amount
-                                        m_out += 1
-                continue
-            if vertex == max_depth:
-                continue
-            # ---- through the glass: the camera paths' Fresnel choice
-            ub, _ = _uniforms(keys[i], 1 + vertex * 4 + 1, pair_sobol, pair_keys, bits)
-            ior = ior_tab[m]
-            eta = ior if front else _F1 / ior
-            wx, wy, wz, sc, refracted = _dielectric(-dx, -dy, -dz, nx, ny, nz, eta, ub)
-            sd_ = wx * gx + wy * gy + wz * gz
-            if (sd_ >= _F0) if refracted else (sd_ <= _F0):
-                wx, wy, wz, sc, refracted = _dielectric(-dx, -dy, -dz, gx, gy, gz, eta, ub)
-                sd_ = wx * gx + wy * gy + wz * gz
-            ok = (sd_ < _F0) if refracted else (sd_ > _F0)
-            inv_sc = 1.0 / np.float64(sc)
-            for c in range(3):
-                beta[c, i] *= inv_sc
-            ratio_camera[i] *= np.float64(abs(gx * wx + gy * wy + gz * wz))
-            kk = offset * (_F1 if sd_ >= _F0 else -_F1)
-            _store3(so, i, px + gx * kk, py + gy * kk, pz + gz * kk)
-            _store3(sd, i, wx, wy, wz)
-            glass_seen[i] = True
-            if ok:
-                live[kept] = i
-                kept += 1
-        m_live = kept
+            if glass_seen[live[idx]]:
+                seen += 1
+        need = m_out + seen * taps * taps
+        if need > out_pix.shape[0]:
+            out_pix, out_rgb = _grown(out_pix, out_rgb, m_out, need)
+        m_live, m_out, s_add = _vertex(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far, keys, vertex,
+                                       max_depth, pair_sobol, pair_keys, bits, surf, smooth, tri_material, mat_kind,
+                                       diffuse_tab, f0_tab, alpha_tab, ior_tab, cam, width, height, filt, pdf_grid,
+                                       radius, reach, splat_alpha, splat_cut, count_ratio, shorten, f, w, ptr, so, sd,
+                                       beta, lt_pdf, ratio_light, ratio_camera, glass_seen, live, m_live, out_pix,
+                                       out_rgb, m_out)
+        shadows += s_add
     return out_pix[:m_out].copy(), out_rgb[:m_out].copy(), closest, shadows
+
+
+@_jit(nrt=False)
+def _vertex(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far, keys, vertex, max_depth, pair_sobol,
+            pair_keys, bits, surf, smooth, tri_material, mat_kind, diffuse_tab, f0_tab, alpha_tab, ior_tab, cam,
+            width, height, filt, pdf_grid, radius, reach, splat_alpha, splat_cut, count_ratio, shorten, f, w, ptr,
+            so, sd, beta, lt_pdf, ratio_light, ratio_camera, glass_seen, live, m_live, out_pix, out_rgb, m_out):
+    """Vertex ``vertex`` of the ``m_live`` light paths ``live`` of :func:`trace_light_paths`, compiled without
+    numba's runtime (``render/jit._jit``): every array is the caller's, ``out_pix`` / ``out_rgb`` with room for
+    taps^2 deposits per live path that went through glass after ``m_out``. Returns (paths alive after it, deposits, shadow rays)."""
+    kept = 0
+    shadows = 0
+    for idx in range(m_live):
+        i = live[idx]
+        ox, oy, oz = so[0, i], so[1, i], so[2, i]
+        dx, dy, dz = sd[0, i], sd[1, i], sd[2, i]
+        hit = False
+        prim = np.int64(0)
+        a = _F0
+        bb = _F0
+        tfar = far
+        for q in range(parts):
+            _load(f, w, ox, oy, oz, dx, dy, dz, tfar)
+            _call3(fn_closest, scenes[1, q], ptr, 0)
+            if w[HIT_GEOM] != _INVALID:
+                hit = True
+                if q == 0:
+                    prim = rows0[np.int64(w[HIT_PRIM])]
+                else:
+                    prim = rows1[np.int64(w[HIT_PRIM])]
+                tfar = f[8]
+                a = f[15]
+                bb = f[16]
+        if not hit:
+            continue
+        px, py, pz, gx, gy, gz, nx, ny, nz, front = _surface_point(surf, prim, a, bb, dx, dy, dz, smooth)
+        offset = surf[prim, 21]
+        m = tri_material[prim]
+        glass = mat_kind[m] == 2
+        ratio_light[i] *= np.float64(abs(gx * dx + gy * dy + gz * dz))
+        if not glass:
+            if glass_seen[i]:
+                # ---- D after glass: connected to the camera (``CausticPaths._connect``)
+                vx = cam[0] - np.float64(px)
+                vy = cam[1] - np.float64(py)
+                vz = cam[2] - np.float64(pz)
+                dist = np.sqrt(vx * vx + vy * vy + vz * vz)
+                sdist = max(dist, 1e-300)
+                ex, ey, ez = vx / sdist, vy / sdist, vz / sdist
+                cx = -(cam[3] * vx + cam[4] * vy + cam[5] * vz)
+                cy = -(cam[6] * vx + cam[7] * vy + cam[8] * vz)
+                zc = cam[9] * vx + cam[10] * vy + cam[11] * vz
+                ok = zc > 0
+                safe = zc if ok else 1.0
+                fx = cx / safe * cam[12]
+                fy = cy / safe * cam[12]
+                fpx = ((fx - cam[15]) / (0.5 * cam[13]) + 1.0) * (0.5 * width)
+                fpy = (1.0 - (fy - cam[16]) / (0.5 * cam[14])) * (0.5 * height)
+                ok = ok and zc > cam[17] and zc < cam[18]
+                cos_view = safe / sdist if ok else 1.0
+                w0, w1, w2 = np.float32(ex), np.float32(ey), np.float32(ez)
+                ok = (ok and w0 * gx + w1 * gy + w2 * gz > _F0 and fpx > -reach and fpx < width + reach
+                      and fpy > -reach and fpy < height + reach)
+                tx, ty, tz, bx, by, bz = _basis(nx, ny, nz)
+                wox = w0 * tx + w1 * ty + w2 * tz
+                woy = w0 * bx + w1 * by + w2 * bz
+                woz = w0 * nx + w1 * ny + w2 * nz
+                wix = -dx * tx + -dy * ty + -dz * tz
+                wiy = -dx * bx + -dy * by + -dz * bz
+                wiz = -dx * nx + -dy * ny + -dz * nz
+                ok = ok and woz > _F0 and wiz > _F0
+                d0, d1, d2 = diffuse_tab[0, m], diffuse_tab[1, m], diffuse_tab[2, m]
+                if mat_kind[m] == 1:
+                    f00, f01, f02, alpha = f0_tab[0, m], f0_tab[1, m], f0_tab[2, m], alpha_tab[m]
+                    ps, dp0, dp1, dp2, lam_o, inv4, pss, pdop = _lobe_terms(wox, woy, woz, d0, d1, d2, f00, f01,
+                                                                            f02, alpha)
+                    fc0, fc1, fc2, pdf_b = _glossy_eval(wox, woy, woz, wix, wiy, wiz, f00, f01, f02, alpha, ps,
+                                                        dp0, dp1, dp2, lam_o, inv4, pss, pdop)
+                else:
+                    pdf_b = _max(wiz, _F0) * _INV_PI
+                    fc0, fc1, fc2 = d0 * pdf_b, d1 * pdf_b, d2 * pdf_b
+                ok = ok and pdf_b > _F0
+                if ok:
+                    cos_wi = max(np.float64(wiz), 1e-12)
+                    cos_cam = np.float64(abs(gx * w0 + gy * w1 + gz * w2))
+                    jac = cam[19] / max(cos_view, 1e-12) ** 3
+                    geom = cos_cam / (dist * dist) * jac
+                    val0 = beta[0, i] * (np.float64(fc0) / cos_wi) * geom
+                    val1 = beta[1, i] * (np.float64(fc1) / cos_wi) * geom
+                    val2 = beta[2, i] * (np.float64(fc2) / cos_wi) * geom
+                    camp = geom * np.float64(pdf_b) * ratio_camera[i]
+                    lightp = count_ratio * lt_pdf[i] * ratio_light[i]
+                    st = dist * max(0.0, 1.0 - cam[17] / max(zc, 1e-300)) * shorten
+                    st32 = np.float32(st if st <= far or st != st else far)
+                    blocked = False
+                    for q in range(parts):
+                        if not blocked:
+                            _load(f, w, px + gx * offset, py + gy * offset, pz + gz * offset, w0, w1, w2, st32)
+                            _call3(fn_occluded, scenes[2, q], ptr, 0)
+                            blocked = f[8] < _F0
+                    shadows += 1
+                    if not blocked:
+                        ix = np.int64(np.floor(fpx))
+                        iy = np.int64(np.floor(fpy))
+                        qown = _density(filt, fpx, fpy, ix, iy, pdf_grid, radius)
+                        for ty_ in range(-reach, reach + 1):
+                            for tx_ in range(-reach, reach + 1):
+                                x = ix + tx_
+                                y = iy + ty_
+                                inside = x >= 0 and x < width and y >= 0 and y < height
+                                if filt == FILTER_SPLAT:
+                                    kf = (_splat(fpx - x - 0.5, splat_alpha, splat_cut)
+                                          * _splat(fpy - y - 0.5, splat_alpha, splat_cut))
+                                else:
+                                    kf = _density(filt, fpx, fpy, x, y, pdf_grid, radius)
+                                qf = kf if filt == FILTER_GAUSSIAN else qown
+                                inv = camp * qf / max(lightp, 1e-300)
+                                weight = 1.0 / (1.0 + inv * inv) if qf > 0 else 1.0
+                                amount = kf * weight * (1.0 if inside else 0.0) / count_ratio
+                                if amount > 0:
+                                    out_pix[m_out] = y * width + x
+                                    out_rgb[m_out, 0] = val0 * amount
+                                    out_rgb[m_out, 1] = val1 * amount
+                                    out_rgb[m_out, 2] = val2 * amount
+                                    m_out += 1
+            continue
+        if vertex == max_depth:
+            continue
+        # ---- through the glass: the camera paths' Fresnel choice
+        ub, _ = _uniforms(keys[i], 1 + vertex * 4 + 1, pair_sobol, pair_keys, bits)
+        ior = ior_tab[m]
+        eta = ior if front else _F1 / ior
+        wx, wy, wz, sc, refracted = _dielectric(-dx, -dy, -dz, nx, ny, nz, eta, ub)
+        sd_ = wx * gx + wy * gy + wz * gz
+        if (sd_ >= _F0) if refracted else (sd_ <= _F0):
+            wx, wy, wz, sc, refracted = _dielectric(-dx, -dy, -dz, gx, gy, gz, eta, ub)
+            sd_ = wx * gx + wy * gy + wz * gz
+        ok = (sd_ < _F0) if refracted else (sd_ > _F0)
+        inv_sc = 1.0 / np.float64(sc)
+        for c in range(3):
+            beta[c, i] *= inv_sc
+        ratio_camera[i] *= np.float64(abs(gx * wx + gy * wy + gz * wz))
+        kk = offset * (_F1 if sd_ >= _F0 else -_F1)
+        _store3(so, i, px + gx * kk, py + gy * kk, pz + gz * kk)
+        _store3(sd, i, wx, wy, wz)
+        glass_seen[i] = True
+        if ok:
+            live[kept] = i
+            kept += 1
+    return kept, m_out, shadows
