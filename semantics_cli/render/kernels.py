@@ -177,16 +177,25 @@ def camera_paths(start, count, spp, first_sample, key32, bits, gaussian, knots, 
     org = np.zeros((3, n), dtype=np.float32)
     dirs = np.zeros((3, n), dtype=np.float32)
     tmax = np.zeros(n, dtype=np.float64)
-    ha, va, ho, vo, focal, near, far = lens[0], lens[1], lens[2], lens[3], lens[4], lens[5], lens[6]
-    sx = 2.0 / width
-    sy = 2.0 / height
-    near32 = np.float32(near)
     for lp in range(count):
         g = _U64(lp + start) << _U64(32)
         for j in range(spp):
             pixel[lp * spp + j] = lp
             keys[lp * spp + j] = g | _U64(j + first_sample)
     u0, u1 = sobol2d(keys, key32, bits)  # its own loop: that one vectorises
+    _camera_rays(pixel, u0, u1, start, gaussian, knots, xs, dxs, width, height, lens, frame, org, dirs, tmax)
+    return pixel, keys, org, dirs, tmax
+
+
+@_jit(nrt=False)
+def _camera_rays(pixel, u0, u1, start, gaussian, knots, xs, dxs, width, height, lens, frame, org, dirs, tmax):
+    """:func:`camera_paths`' rays, compiled without numba's runtime (``render/jit._jit``: the filter tables
+    passed to the inline filter per sample were counted twice per sample)."""
+    n = pixel.shape[0]
+    ha, va, ho, vo, focal, near, far = lens[0], lens[1], lens[2], lens[3], lens[4], lens[5], lens[6]
+    sx = 2.0 / width
+    sy = 2.0 / height
+    near32 = np.float32(near)
     for i in range(n):
         lp = pixel[i]
         g = lp + start
@@ -212,7 +221,6 @@ def camera_paths(start, count, spp, first_sample, key32, bits, gaussian, knots, 
         dirs[1, i] = w1 * inv
         dirs[2, i] = w2 * inv
         tmax[i] = (far - near) * np.sqrt(dx * dx + dy * dy + 1.0)
-    return pixel, keys, org, dirs, tmax
 
 
 @_jit
