@@ -195,6 +195,17 @@ def scatter_opaque(glossy, ns, ng, directions, mat, diffuse_tab, f0_tab, alpha_t
     n = ns.shape[1]
     out = np.zeros((3, n), dtype=np.float32)
     good = np.zeros(n, dtype=np.bool_)
+    _scatter_opaque(glossy, ns, ng, directions, mat, diffuse_tab, f0_tab, alpha_tab, u_lobe, u0, u1, beta, prev_pdf,
+                    prev_ns, has_prev_ns, out, good)
+    return out, good
+
+
+@_jit(nrt=False)
+def _scatter_opaque(glossy, ns, ng, directions, mat, diffuse_tab, f0_tab, alpha_tab, u_lobe, u0, u1, beta, prev_pdf,
+                    prev_ns, has_prev_ns, out, good):
+    """:func:`scatter_opaque`'s loop, compiled without numba's runtime (``render/jit._jit``: no array is
+    reference-counted; the tables handed to the inline helpers were, per element)."""
+    n = ns.shape[1]
     for i in range(n):
         nx, ny, nz = ns[0, i], ns[1, i], ns[2, i]
         tx, ty, tz, bx, by, bz = _basis(nx, ny, nz)
@@ -213,7 +224,8 @@ def scatter_opaque(glossy, ns, ng, directions, mat, diffuse_tab, f0_tab, alpha_t
         woz = vx * nx + vy * ny + vz * nz
         if glossy:
             f00, f01, f02, alpha = f0_tab[0, m], f0_tab[1, m], f0_tab[2, m], alpha_tab[m]
-            p_spec, dp0, dp1, dp2, lam_o, inv4, pss, pdop = _lobe_terms(wox, woy, woz, d0, d1, d2, f00, f01, f02, alpha)
+            p_spec, dp0, dp1, dp2, lam_o, inv4, pss, pdop = _lobe_terms(wox, woy, woz, d0, d1, d2, f00, f01, f02,
+                                                                        alpha)
             if u_lobe[i] < p_spec:
                 hx, hy, hz = _vndf(wox, woy, woz, alpha, a, b)
                 k = _F2 * (wox * hx + woy * hy + woz * hz)
@@ -238,7 +250,6 @@ def scatter_opaque(glossy, ns, ng, directions, mat, diffuse_tab, f0_tab, alpha_t
         out[1, i] = oy
         out[2, i] = oz
         good[i] = ok
-    return out, good
 
 
 @_jit(inline=True)
@@ -275,6 +286,17 @@ def scatter_dielectric(ns, ng, front, directions, mat, ior_tab, u, beta, prev_pd
     out = np.zeros((3, n), dtype=np.float32)
     alive = np.zeros(n, dtype=np.bool_)
     side_out = np.zeros(n, dtype=np.float32)
+    _scatter_dielectric(ns, ng, front, directions, mat, ior_tab, u, beta, prev_pdf, prev_ns, has_prev_ns, eta_scale,
+                        has_eta_scale, out, alive, side_out)
+    return out, alive, side_out
+
+
+@_jit(nrt=False)
+def _scatter_dielectric(ns, ng, front, directions, mat, ior_tab, u, beta, prev_pdf, prev_ns, has_prev_ns, eta_scale,
+                        has_eta_scale, out, alive, side_out):
+    """:func:`scatter_dielectric`'s loop, compiled without numba's runtime (``render/jit._jit``: no array is
+    reference-counted; the tables handed to the inline helpers were, per element)."""
+    n = ns.shape[1]
     for i in range(n):
         ior = ior_tab[mat[i]]
         eta = ior if front[i] else _F1 / ior
@@ -295,7 +317,6 @@ def scatter_dielectric(ns, ng, front, directions, mat, ior_tab, u, beta, prev_pd
         out[2, i] = wz
         alive[i] = ok
         side_out[i] = _F1 if side >= _F0 else -_F1
-    return out, alive, side_out
 
 
 # ====================================================================== per-hit BSDF parameters

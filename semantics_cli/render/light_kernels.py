@@ -117,7 +117,8 @@ def _cone_local(u0, u1, omc_max):
 
 @_jit(inline=True)
 def _light_sample(kind, tab64, tab32, j, px, py, pz, nx, ny, nz, u0, u1, env):
-    """Light ``j``'s ``sample`` at one point (rows ``j`` of its parameter tables): (wi x3 float32, dist float64, le x3 float32, pdf float32).
+    """Light ``j``'s ``sample`` at one point (rows ``j`` of its parameter tables): (wi x3 float32, dist float64,
+                                              le x3 float32, pdf float32).
 
     ``env``: the textured dome's arrays (:func:`_env_sample`; empty without one).
     """
@@ -182,7 +183,8 @@ def _light_sample(kind, tab64, tab32, j, px, py, pz, nx, ny, nz, u0, u1, env):
         ok = cos_l > 0
         pdf = d2 / (tab64[j, 12] * (cos_l if ok else 1.0))
         k = np.float32(1.0 / pdf) if ok else _F0
-        return (np.float32(vx), np.float32(vy), np.float32(vz), dist, tab32[j, 14] * k, tab32[j, 15] * k, tab32[j, 16] * k,
+        return (np.float32(vx), np.float32(vy), np.float32(vz), dist, tab32[j, 14] * k, tab32[j, 15] * k, tab32[j,
+                16] * k,
                 np.float32(pdf) if ok else _F0)
     # dome: cosine-weighted about the shading normal
     r = np.sqrt(u0)
@@ -216,12 +218,23 @@ def nee_lights(glossy, p, ns, ng, offset, directions, mat, diffuse_tab, f0_tab, 
     float32, ``tmax`` (m,) float64, ``contribution`` (3, m) float32.
     """
     n = p.shape[1]
-    count = kinds.shape[0]
     rows = np.zeros(n, dtype=np.int64)
     org = np.zeros((3, n), dtype=np.float32)
     wis = np.zeros((3, n), dtype=np.float32)
     tmax = np.zeros(n, dtype=np.float64)
     con = np.zeros((3, n), dtype=np.float32)
+    m = _nee_lights(glossy, p, ns, ng, offset, directions, mat, diffuse_tab, f0_tab, alpha_tab, beta, lu0, lu1,
+                    u_select, kinds, f64, f32, cdf, select32, inv_select, shorten, env, rows, org, wis, tmax, con)
+    return rows[:m], org[:, :m], wis[:, :m], tmax[:m], con[:, :m]
+
+
+@_jit(nrt=False)
+def _nee_lights(glossy, p, ns, ng, offset, directions, mat, diffuse_tab, f0_tab, alpha_tab, beta, lu0, lu1, u_select,
+                kinds, f64, f32, cdf, select32, inv_select, shorten, env, rows, org, wis, tmax, con):
+    """:func:`nee_lights`'s loop, compiled without numba's runtime (``render/jit._jit``: no array is
+    reference-counted; the tables handed to the inline helpers were, per element)."""
+    n = p.shape[1]
+    count = kinds.shape[0]
     m = 0
     for i in range(n):
         j = 0
@@ -254,7 +267,7 @@ def nee_lights(glossy, p, ns, ng, offset, directions, mat, diffuse_tab, f0_tab, 
             con[1, m] = c1
             con[2, m] = c2
             m += 1
-    return rows[:m], org[:, :m], wis[:, :m], tmax[:m], con[:, :m]
+    return m
 
 
 # ---------------------------------------------------------------------- textured dome
