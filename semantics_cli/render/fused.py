@@ -9,13 +9,19 @@ says why a frame falls back; the fused bounce handles the diffuse, glossy and
 glass kinds, every light kind (sphere/rect/disk crossings, constant and
 textured domes), emissive surfaces, the caustic light paths' MIS ratios, the
 albedo guides and Cryptomatte's first hits, from the camera rays
-``path.generate_camera_paths`` made (any camera, any pixel filter). Falling
-back (never different results, only slower):
+``path.generate_camera_paths`` made (any camera, any pixel filter); instanced
+copies (PointInstancers, native instances: the binding's instance arrays, a
+hit's copy decoded from ``instID`` / ``instPrimID`` and its interaction placed
+by the copy's transform, ``fused_hits``) and native curves (the ray's point,
+Embree's normal) included, in the camera paths and the caustic light paths
+alike (a curve hit's row the triangle of the curve's tessellation under it
+where the frame asks for it, ``Accelerator.curve_triangles``). Falling back (never different results, only slower):
 
 * the numpy kernels (``SCENESEM_KERNELS=numpy``) or ``SCENESEM_FUSED=off``;
 * an accelerator other than the own Embree binding's (embreex, numpy), cut-out
-  surfaces (``render/cutout.py``), instanced copies, native curves (their hits'
-  interactions are ``render/curve_hits.py``'s);
+  surfaces (``render/cutout.py``);
+* instanced copies of one prototype bound to different materials (the readers
+  make none: the prototype's rows hold its copies' one material);
 * connected material inputs (textures, primvars, normal maps:
   ``render/shading.py``), clearcoat lobes, alpha-blended coverage;
 * a render without the beauty AOV.
@@ -74,14 +80,10 @@ def fallback_reason(ctx) -> str | None:
         return "cut-out surfaces (render/cutout.py)"
     if type(accel) is not Accelerator:
         return "not the own Embree binding's accelerator"
-    if accel.traces_curves():
-        return "native curves"
     if not any(p is not None for p in accel._query_parts()):
         return "no geometry"
-    if any(p is not None and p.source.instances for p in accel._query_parts()):
-        return "instanced copies"
-    if ctx.table.instances is not None:
-        return "instanced copies"
+    if not _copies_share_materials(ctx):
+        return "instanced copies of one prototype with different materials"
     if ctx.shading is not None:
         return "connected material inputs"
     if ctx.coverage:
@@ -92,6 +94,18 @@ def fallback_reason(ctx) -> str | None:
     if ctx.light_kernel_tables is None or ctx.surface_rows is None:
         return "no kernel tables"
     return None
+
+
+def _copies_share_materials(ctx) -> bool:
+    """Whether every instanced copy's material (its object's, ``kernels.instance_interact``) is its prototype
+    rows' (``tri_material``), which the fused bounce reads for it."""
+    it = ctx.table.instances
+    if it is None or it.object.shape[0] <= 1:
+        return True
+    protos = it.prototypes
+    proto = np.repeat(np.arange(len(protos.meshes)), np.diff(protos.copy_base))
+    copy_mat = np.take(ctx.object_material, it.object[:-1])
+    return bool(np.array_equal(copy_mat, np.take(ctx.tri_material, np.take(it.proto_row, proto))))
 
 
 def _inner(accel):
@@ -118,6 +132,7 @@ class FusedFrame:
     flags: int
     parts: tuple = ()  # the Embree parts whose scene handles ``embree`` holds (kept alive with it)
     light_paths: tuple | None = None  # the caustic light paths' tables (``light_path_tables``), None: no caustics
+    placed: tuple = ()  # the instanced copies' and native curves' tables (``placed_tables``)
 
 
 def frame_tables(ctx) -> FusedFrame | None:
@@ -189,7 +204,44 @@ def _build(ctx) -> FusedFrame:
         flags |= fk.FLAG_EMISSION
     return FusedFrame(embree, (pair_sobol, pair_keys, _c(bits, np.uint64)), surfaces, materials, lights, hittable,
                       dome_tables, caustics, flags, tuple(parts),
-                      light_path_tables(ctx) if cz is not None else None)
+                      light_path_tables(ctx) if cz is not None else None, placed_tables(ctx, parts))
+
+
+def placed_tables(ctx, parts) -> tuple:
+    """What ``fused_hits._decode`` and ``_instance_point`` read: the parts' top-level geometry tables
+    (``BindingPart._layout``) concatenated - where each part's geometries start (parts + 1,) int64, their kinds,
+    first rows and first copies (into the concatenated copy indices) - then per copy its transform (c, 12),
+    normal matrix (c, 9), offset (c,) and object (c + 1,) (``surface.InstanceTable``; one zero row without
+    copies); the curve tessellation scenes a curve hit's triangle is found in (``Accelerator.curve_hits``: the
+    accelerator's query parts' when it asks for them, else none), where each one's primitive -> row table starts
+    in the concatenated tables, and the curves' radii per object. The parts holding the tessellation scenes are
+    the accelerator's (kept while the frame is)."""
+    geo_off = np.zeros(len(parts) + 1, dtype=np.int64)
+    kinds, bases, copy_bases, copies = [], [], [], []
+    n_copies = 0
+    for q, part in enumerate(parts):  # one or two parts
+        geo_off[q + 1] = geo_off[q] + part.kind.shape[0]
+        kinds.append(part.kind)
+        bases.append(part.base)
+        copy_bases.append(part.copy_base + n_copies)
+        copies.append(part.copy_index)
+        n_copies += part.copy_index.shape[0]
+    geo = [_c(np.concatenate(x), np.int64) for x in (kinds, bases, copy_bases, copies + [np.zeros(1)])]
+    it = ctx.table.instances
+    if it is None or it.xf.shape[0] == 0:
+        inst = (np.zeros((1, 12), dtype=np.float32), np.zeros((1, 9), dtype=np.float32),
+                np.zeros(1, dtype=np.float32), np.full(1, -1, dtype=np.int32))
+    else:
+        inst = (_c(it.xf, np.float32), _c(it.nxf, np.float32), _c(it.offset, np.float32), _c(it.object, np.int32))
+    accel = _inner(ctx.accel)
+    tess = [p for p in accel._query_parts() if p is not None and p.tess_scene() is not None] if (
+        accel.traces_curves() and accel.curve_triangles) else []
+    tess_scenes = np.array([p.tess_scene().handle for p in tess], dtype=np.int64)
+    tess_off = np.zeros(len(tess) + 1, dtype=np.int64)
+    tess_off[1:] = np.cumsum([p.source.tess_rows.shape[0] for p in tess])
+    tess_rows = _c(np.concatenate([p.source.tess_rows for p in tess] + [np.zeros(1)]), np.int64)
+    radius = _c(accel._curve_radius, np.float32) if accel.traces_curves() else np.zeros(1, dtype=np.float32)
+    return (geo_off, *geo, *inst, tess_scenes, tess_off, tess_rows, radius)
 
 
 def beauty_parts(accel, samples: int) -> list:
@@ -309,7 +361,7 @@ def trace_light_paths(ctx, ff: FusedFrame, tile) -> tuple[np.ndarray, np.ndarray
     kind, diffuse, f0, alpha, ior = ff.materials[:5]
     pix, rgb, closest, shadow = lk.trace_light_paths(
         fn_c, fn_o, scenes, parts, rows0, rows1, far, keys, start_u, np.int64(cz.max_depth), *ff.pairs,
-        surf, smooth, tri_material, kind, diffuse, f0, alpha, ior, *ff.light_paths,
+        surf, smooth, tri_material, kind, diffuse, f0, alpha, ior, *ff.light_paths, *ff.placed, ff.surfaces[2],
     )
     return pix, rgb, int(closest), int(shadow)
 
@@ -335,7 +387,7 @@ def trace_pass(ctx, ff: FusedFrame, samples, wave, tile_start: int) -> tuple[np.
         wave.origins, wave.directions, np.asarray(wave.tmax, dtype=np.float64), wave.paths.keys,
         samples.pixel + np.int64(tile_start), far, np.int64(cfg.max_depth), np.int64(cfg.rr_depth), np.int64(ff.flags),
         *ff.pairs, first_u, *ff.surfaces, *ff.materials, *ff.lights, *ff.hittable, *ff.dome, *ff.caustics,
-        samples.radiance, primary_hit, primary_obj, guide_albedo, guide_normal, counter,
+        samples.radiance, primary_hit, primary_obj, guide_albedo, guide_normal, counter, *ff.placed,
     )
     samples.primary_hit = primary_hit
     return primary_obj, int(closest), int(shadows)

@@ -9,13 +9,17 @@ through the binding's function addresses (``embree.kernels._call3``: an LLVM
 call through a pointer, no Python, no GIL), and at every vertex does what the
 stages do, in their order and with their scalar helpers:
 
-* closest hit; at depth 0 the primary hit and its object (alpha, Cryptomatte);
+* closest hit, decoded like ``embree.kernels._row`` (soup, instanced copy,
+  native curve: ``fused_hits._decode``); at depth 0 the primary hit and its
+  object, a copy's own (alpha, Cryptomatte);
 * the area lights the ray crossed before its hit (``lights.*.intersect``), MIS
   against light sampling, or against the caustic light paths after glass
   (``caustics.CausticPaths.light_weight``);
 * an escaped ray: the dome (constant or textured) with MIS; the path ends;
-* the surface interaction (``kernels.interact_at``), the first-hit guides,
-  surface emission;
+* the surface interaction (``kernels.interact_at``; a copy's placed by its
+  transform as ``kernels.instance_interact`` does, a curve's the ray's point
+  and Embree's normal as ``curve_hits`` does: ``fused_hits``), the first-hit
+  guides, surface emission;
 * diffuse / glossy vertices: light choice and sampling, NEE
   (``light_kernels._light_sample``, ``_shading_frame`` and ``_nee_contribution``:
   ``_nee_vertex`` in two, the frame shared with the BSDF sampling), the shadow ray, BSDF
@@ -53,7 +57,8 @@ from semantics_cli.render.bsdf_kernels import (
 )
 from semantics_cli.render.caustic_kernels import _start_ratio
 from semantics_cli.render.embree.kernels import _call3, _record
-from semantics_cli.render.embree.library import HIT_GEOM, HIT_PRIM, INVALID_ID, RAYHIT_FLOATS
+from semantics_cli.render.embree.library import HIT_GEOM, INVALID_ID, RAYHIT_FLOATS
+from semantics_cli.render.fused_hits import _curve_point, _curve_row, _decode, _instance_point, _load
 from semantics_cli.render.jit import _jit
 from semantics_cli.render.kernels import _EPS_LEN, _INV_2_24, _M32, _U64, _sobol_one
 from semantics_cli.render.light_kernels import (
@@ -102,25 +107,6 @@ def _store3(a, i, x, y, z):
     a[0, i] = x
     a[1, i] = y
     a[2, i] = z
-
-
-@_jit(inline=True)
-def _load(f, w, ox, oy, oz, dx, dy, dz, tfar):
-    """One ray into the ``RTCRayHit`` record viewed as ``f`` (float32) and ``w`` (uint32)."""
-    f[0] = ox
-    f[1] = oy
-    f[2] = oz
-    f[3] = _F0  # tnear: the origins are offset off surfaces
-    f[4] = dx
-    f[5] = dy
-    f[6] = dz
-    f[7] = _F0  # time
-    f[8] = tfar
-    w[9] = _INVALID  # mask: every geometry
-    w[10] = _ZERO
-    w[11] = _ZERO
-    w[HIT_PRIM] = _INVALID
-    w[HIT_GEOM] = _INVALID
 
 
 @_jit(inline=True)
@@ -231,7 +217,9 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 hit_kind, hit64, hit32,
                 dome_le, dome_sel32, dome_q, dome_uniform,
                 cam, image, pdf_grid, radius,
-                radiance, primary_hit, primary_obj, guide_albedo, guide_normal, lt_on_glass):
+                radiance, primary_hit, primary_obj, guide_albedo, guide_normal, lt_on_glass,
+                geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, inst_object,
+                tess_scenes, tess_off, tess_rows, curve_radius):
     """Trace the camera paths of one sample pass whole (module docstring): returns (closest rays, shadow rays).
 
     Rays: ``origins``, ``directions`` (3, n) float32, ``tmax`` (n,) float64 (``kernels.camera_paths``); ``keys``
@@ -245,7 +233,12 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     flag (a textured one: ``env``); the caustic paths' camera row, image size, filter pdf table and radius.
     ``flags``: ``FLAG_*``. Writes ``radiance`` (3, n) float32 per path, ``primary_hit`` (n,) bool,
     ``primary_obj`` (n,) int32 and, with ``FLAG_GUIDES``, ``guide_albedo`` and ``guide_normal`` (3, n).
-    ``lt_on_glass`` (1,) int64 counts caustic MIS weights taken (for the tests).
+    ``lt_on_glass`` (1,) int64 counts caustic MIS weights taken (for the tests). Instanced copies and native
+    curves (``fused.placed_tables``): where each part's top-level geometries start (``geo_off``), their kinds,
+    first rows and first copies, the copies' global indices (``fused_hits._decode``); per copy its transform,
+    normal matrix, offset and object (``surface.InstanceTable``; ``inst_object`` with its sentinel); the curve
+    tessellation scenes a curve hit's triangle is found in (none: the curve's row) with their primitive -> row
+    tables and the curves' radii per object (``fused_hits._curve_row``).
     """
     n = origins.shape[1]
     raw, off = _record(16)
@@ -270,7 +263,9 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     dome_le, dome_sel32, dome_q, dome_uniform,
                     cam, image, pdf_grid, radius,
                     radiance, primary_hit, primary_obj, guide_albedo, guide_normal, lt_on_glass,
-                    raw, off, state_o, state_d, stf, sb, spdf, spn, ses, slt, live)
+                    raw, off, state_o, state_d, stf, sb, spdf, spn, ses, slt, live,
+                    geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, inst_object,
+                    tess_scenes, tess_off, tess_rows, curve_radius)
 
 
 @_jit(nrt=False)
@@ -284,7 +279,9 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
              dome_le, dome_sel32, dome_q, dome_uniform,
              cam, image, pdf_grid, radius,
              radiance, primary_hit, primary_obj, guide_albedo, guide_normal, lt_on_glass,
-             raw, off, state_o, state_d, stf, sb, spdf, spn, ses, slt, live):
+             raw, off, state_o, state_d, stf, sb, spdf, spn, ses, slt, live,
+             geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, inst_object,
+             tess_scenes, tess_off, tess_rows, curve_radius):
     """:func:`trace_paths`' loop over the bounces, compiled without numba's runtime (``render/jit._jit``): the
     arrays it reads and writes are all the caller's, the record and the paths' state included."""
     n = origins.shape[1]
@@ -324,26 +321,30 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
             # ---- closest hit: each part in turn, the later ones clipped to the hits so far (``engine``)
             hit = False
             prim = np.int64(last)
+            copy = np.int64(-1)  # the hit's instanced copy (-1: none)
+            curve = False  # a native curve hit (its normal Embree's)
             t_hit = np.float32(np.inf)
             a = _F0
             bb = _F0
+            cx, cy, cz = _F0, _F0, _F0
             for q in range(parts):
                 _load(f, w, ox, oy, oz, dx, dy, dz, tfar)
                 _call3(fn_closest, scenes[0 if depth == 0 else 1, q], ptr, 0)
                 if w[HIT_GEOM] != _INVALID:
                     hit = True
                     if q == 0:  # (a table picked by a conditional expression would be counted per ray)
-                        prim = rows0[np.int64(w[HIT_PRIM])]
+                        prim, copy, curve = _decode(w, rows0, geo_off[0], geo_kind, geo_base, copy_base, copy_index)
                     else:
-                        prim = rows1[np.int64(w[HIT_PRIM])]
+                        prim, copy, curve = _decode(w, rows1, geo_off[1], geo_kind, geo_base, copy_base, copy_index)
                     t_hit = f[8]
                     tfar = f[8]
                     a = f[15]
                     bb = f[16]
+                    cx, cy, cz = f[12], f[13], f[14]
             closest += 1
             if depth == 0:
                 primary_hit[i] = hit
-                primary_obj[i] = tri_object[prim]
+                primary_obj[i] = inst_object[copy] if copy >= 0 else tri_object[prim]
             # ---- the area lights crossed before the hit (transparent emitters)
             for h in range(hittable):
                 crossed, pdf_l = _crossing(hit_kind[h], hit64, hit32, h, ox, oy, oz, dx, dy, dz, t_hit)
@@ -374,8 +375,19 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 _store3(radiance, i, r0, r1, r2)
                 continue
             # ---- surface interaction
-            px, py, pz, gx, gy, gz, nx, ny, nz, front = _surface_point(surf, prim, a, bb, dx, dy, dz, smooth)
-            offset = surf[prim, 21]
+            # (a copy's prototype rows hold its copies' one material: ``fused.fallback_reason``)
+            if copy >= 0:  # world space through the copy's transform; its offset (``kernels.instance_interact``)
+                px, py, pz, gx, gy, gz, nx, ny, nz, front = _instance_point(surf, prim, a, bb, dx, dy, dz, smooth,
+                                                                            xf, nxf, copy)
+                offset = inst_offset[copy]
+            elif curve:  # the ray's point, Embree's normal (``curve_hits``); the tessellation row's offset
+                px, py, pz, gx, gy, gz, nx, ny, nz, front = _curve_point(ox, oy, oz, dx, dy, dz, t_hit, cx, cy, cz)
+                prim, a, bb = _curve_row(fn_closest, f, w, ptr, px, py, pz, gx, gy, gz, front, prim, tess_scenes,
+                                         tess_off, tess_rows, curve_radius, tri_object)
+                offset = surf[prim, 21]
+            else:
+                px, py, pz, gx, gy, gz, nx, ny, nz, front = _surface_point(surf, prim, a, bb, dx, dy, dz, smooth)
+                offset = surf[prim, 21]
             m = tri_material[prim]
             if guides and depth == 0:
                 for c in range(3):

@@ -30,7 +30,8 @@ from semantics_cli.render.bsdf_kernels import (
     _max,
 )
 from semantics_cli.render.embree.kernels import _call3, _record
-from semantics_cli.render.embree.library import HIT_GEOM, HIT_PRIM, INVALID_ID, RAYHIT_FLOATS
+from semantics_cli.render.embree.library import HIT_GEOM, INVALID_ID, RAYHIT_FLOATS
+from semantics_cli.render.fused_hits import _curve_point, _curve_row, _decode, _instance_point
 from semantics_cli.render.fused_kernels import _load, _store3, _surface_point, _uniforms
 from semantics_cli.render.jit import _jit
 from semantics_cli.render.light_kernels import _cone_local, _rect_or_disk
@@ -85,7 +86,9 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
                       keys, start_u, max_depth, pair_sobol, pair_keys, bits,
                       surf, smooth, tri_material, mat_kind, diffuse_tab, f0_tab, alpha_tab, ior_tab,
                       cl_kind, cl64, cl32, cdf, cam, image, filt, pdf_grid, radius, reach, splat_alpha,
-                      splat_cut, count_ratio, scale, shorten):
+                      splat_cut, count_ratio, scale, shorten,
+                      geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, inst_object,
+                      tess_scenes, tess_off, tess_rows, curve_radius, tri_object):
     """The light paths of path keys ``keys`` (n,) uint64 whose first pairs ``start_u`` (5, n) float32 (the light's
     choice, its point, the direction: ``PathSampler.get2d`` of pairs ``pair_index(0, PAIR_SELECT)``'s first,
     ``PAIR_LIGHT``, ``PAIR_BSDF``, drawn beforehand by the vectorised kernels) are given: deposits (pixel (m,) int64, rgb (m, 3) float64) and the
@@ -98,7 +101,8 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
     selection cdf. The camera: ``CausticPaths.camera_row``, image (2,) width and height; the filter ``FILTER_*``,
     its pdf table and radius, the footprint's ``reach`` in pixels, ``film.splat_weight``'s exponent factor and
     cut-off; ``count_ratio`` (N_L / N), the scene's diameter ``scale`` (the light points' offset), the shadow
-    rays' ``shorten``.
+    rays' ``shorten``. Instanced copies and native curves: the tables of :func:`fused_kernels.trace_paths`, then
+    the triangles' objects (``tri_object``).
     """
     n = keys.shape[0]
     width, height = image[0], image[1]
@@ -185,7 +189,8 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
                                        diffuse_tab, f0_tab, alpha_tab, ior_tab, cam, width, height, filt, pdf_grid,
                                        radius, reach, splat_alpha, splat_cut, count_ratio, shorten, f, w, ptr, so, sd,
                                        beta, lt_pdf, ratio_light, ratio_camera, glass_seen, live, m_live, out_pix,
-                                       out_rgb, m_out)
+                                       out_rgb, m_out, geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf,
+                                       inst_offset, tess_scenes, tess_off, tess_rows, curve_radius, tri_object)
         shadows += s_add
     return out_pix[:m_out].copy(), out_rgb[:m_out].copy(), closest, shadows
 
@@ -194,7 +199,9 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
 def _vertex(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far, keys, vertex, max_depth, pair_sobol,
             pair_keys, bits, surf, smooth, tri_material, mat_kind, diffuse_tab, f0_tab, alpha_tab, ior_tab, cam,
             width, height, filt, pdf_grid, radius, reach, splat_alpha, splat_cut, count_ratio, shorten, f, w, ptr,
-            so, sd, beta, lt_pdf, ratio_light, ratio_camera, glass_seen, live, m_live, out_pix, out_rgb, m_out):
+            so, sd, beta, lt_pdf, ratio_light, ratio_camera, glass_seen, live, m_live, out_pix, out_rgb, m_out,
+            geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, tess_scenes, tess_off, tess_rows,
+            curve_radius, tri_object):
     """Vertex ``vertex`` of the ``m_live`` light paths ``live`` of :func:`trace_light_paths`, compiled without
     numba's runtime (``render/jit._jit``): every array is the caller's, ``out_pix`` / ``out_rgb`` with room for
     taps^2 deposits per live path that went through glass after ``m_out``. Returns (paths alive after it, deposits, shadow rays)."""
@@ -206,8 +213,11 @@ def _vertex(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far, keys, ver
         dx, dy, dz = sd[0, i], sd[1, i], sd[2, i]
         hit = False
         prim = np.int64(0)
+        copy = np.int64(-1)
+        curve = False
         a = _F0
         bb = _F0
+        cx, cy, cz = _F0, _F0, _F0
         tfar = far
         for q in range(parts):
             _load(f, w, ox, oy, oz, dx, dy, dz, tfar)
@@ -215,16 +225,27 @@ def _vertex(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far, keys, ver
             if w[HIT_GEOM] != _INVALID:
                 hit = True
                 if q == 0:
-                    prim = rows0[np.int64(w[HIT_PRIM])]
+                    prim, copy, curve = _decode(w, rows0, geo_off[0], geo_kind, geo_base, copy_base, copy_index)
                 else:
-                    prim = rows1[np.int64(w[HIT_PRIM])]
+                    prim, copy, curve = _decode(w, rows1, geo_off[1], geo_kind, geo_base, copy_base, copy_index)
                 tfar = f[8]
                 a = f[15]
                 bb = f[16]
+                cx, cy, cz = f[12], f[13], f[14]
         if not hit:
             continue
-        px, py, pz, gx, gy, gz, nx, ny, nz, front = _surface_point(surf, prim, a, bb, dx, dy, dz, smooth)
-        offset = surf[prim, 21]
+        if copy >= 0:  # the copy's world-space interaction, the curve's own (``fused_hits``)
+            px, py, pz, gx, gy, gz, nx, ny, nz, front = _instance_point(surf, prim, a, bb, dx, dy, dz, smooth, xf,
+                                                                        nxf, copy)
+            offset = inst_offset[copy]
+        elif curve:
+            px, py, pz, gx, gy, gz, nx, ny, nz, front = _curve_point(ox, oy, oz, dx, dy, dz, tfar, cx, cy, cz)
+            prim, a, bb = _curve_row(fn_closest, f, w, ptr, px, py, pz, gx, gy, gz, front, prim, tess_scenes,
+                                     tess_off, tess_rows, curve_radius, tri_object)
+            offset = surf[prim, 21]
+        else:
+            px, py, pz, gx, gy, gz, nx, ny, nz, front = _surface_point(surf, prim, a, bb, dx, dy, dz, smooth)
+            offset = surf[prim, 21]
         m = tri_material[prim]
         glass = mat_kind[m] == 2
         ratio_light[i] *= np.float64(abs(gx * dx + gy * dy + gz * dz))
