@@ -28,6 +28,7 @@ from semantics_cli.model.scene import Light
 from semantics_cli.render import RenderConfig, fused, kernels, make_accelerator, render_frame
 from semantics_cli.render import testscenes as ts
 from semantics_cli.render.embree import binding_problem
+from semantics_cli.render.embree.accelerator import Accelerator
 from semantics_cli.render.wavefront import FrameContext
 from semantics_cli.usd.stage import StageScene
 from tests import usd_helpers as H
@@ -69,9 +70,10 @@ def _ground(stage, size=8.0):
     _bind(stage, "/Ground", _material(stage, "/M/Ground", (0.6, 0.55, 0.5)))
 
 
-def _instanced_stage(tmp_path, glass: bool):
-    """A ground, a 30-copy PointInstancer of a cube mesh and a sphere (some copies mirrored), three native
-    instances of a class prim and an instancer of clusters each holding an instancer (nested)."""
+def _instanced_stage(tmp_path, glass: bool, moving: bool = False):
+    """A ground, a 30-copy PointInstancer of a cube mesh and a sphere (some copies mirrored; ``moving``: its
+    positions animated, so its copies are the accelerator's moving part), three native instances of a class
+    prim and an instancer of clusters each holding an instancer (nested)."""
     stage, path = H.new_stage(tmp_path, "inst.usda")
     _ground(stage)
     rng = np.random.default_rng(3)
@@ -85,7 +87,13 @@ def _instanced_stage(tmp_path, glass: bool):
     n = 30
     pi.CreateProtoIndicesAttr([i % 2 for i in range(n)])
     xy = rng.uniform(-2.5, 2.5, (n, 2))
-    pi.CreatePositionsAttr(Vt.Vec3fArray.FromNumpy(np.c_[xy, rng.uniform(0.3, 0.8, n)].astype(np.float32)))
+    positions = np.c_[xy, rng.uniform(0.3, 0.8, n)].astype(np.float32)
+    attr = pi.CreatePositionsAttr()
+    if moving:
+        for t in range(2):
+            attr.Set(Vt.Vec3fArray.FromNumpy(positions + np.float32(0.2 * t)), t)
+    else:
+        attr.Set(Vt.Vec3fArray.FromNumpy(positions))
     scales = rng.uniform(0.15, 0.35, (n, 3))
     scales[::4, 0] *= -1  # mirrored copies
     pi.CreateScalesAttr(Vt.Vec3fArray.FromNumpy(scales.astype(np.float32)))
@@ -238,6 +246,26 @@ def test_curve_hits_on_their_tessellation_triangles_with_the_hits_aov(tmp_path, 
     wave, got = _two(monkeypatch, frame, cfg)
     np.testing.assert_array_equal(got.beauty, wave.beauty)
     assert (got.stats.closest_rays, got.stats.shadow_rays) == (wave.stats.closest_rays, wave.stats.shadow_rays)
+
+
+@pytest.mark.parametrize("split", [False, True], ids=["whole-part", "static-then-moving"])
+def test_a_moving_instancer_in_one_part_or_two(tmp_path, monkeypatch, split):
+    """The moving instancer's copies are the accelerator's moving part: traced as one part of the whole frame
+    (``beauty_parts``, the default here) or, forced, as the static part then the moving one by both renders
+    (the second part's geometry and copy tables)."""
+    frame = _instanced_stage(tmp_path, glass=False, moving=True)
+    cfg = RenderConfig(spp=4, max_depth=4, rr_depth=2, aovs=frozenset({"beauty", "crypto"}))
+    accel = make_accelerator(None, "embree")
+    accel.update(frame)
+    assert accel._dynamic_src is not None and accel._dynamic_src.instances
+    if split:  # both renders trace the static part then the moving one
+        monkeypatch.setattr(Accelerator, "whole_pays", lambda self: False)
+        monkeypatch.setattr(fused, "beauty_parts", lambda a, samples: [p for p in a._query_parts() if p is not None])
+    assert len(fused.frame_tables(FrameContext(frame, _camera(), cfg, accel)).parts) == (2 if split else 1)
+    wave, got = _two(monkeypatch, frame, cfg)
+    np.testing.assert_array_equal(got.beauty, wave.beauty)
+    np.testing.assert_array_equal(got.crypto_ids, wave.crypto_ids)
+    assert np.unique(got.crypto_ids[..., 0]).size > 10
 
 
 def test_copies_of_one_prototype_with_different_materials_fall_back(tmp_path):

@@ -15,7 +15,8 @@ hit's copy decoded from ``instID`` / ``instPrimID`` and its interaction placed
 by the copy's transform, ``fused_hits``) and native curves (the ray's point,
 Embree's normal) included, in the camera paths and the caustic light paths
 alike (a curve hit's row the triangle of the curve's tessellation under it
-where the frame asks for it, ``Accelerator.curve_triangles``). Falling back (never different results, only slower):
+where the frame asks for it, ``Accelerator.curve_triangles``). Falling back
+(never different results, only slower):
 
 * the numpy kernels (``SCENESEM_KERNELS=numpy``) or ``SCENESEM_FUSED=off``;
 * an accelerator other than the own Embree binding's (embreex, numpy), cut-out
@@ -133,6 +134,7 @@ class FusedFrame:
     parts: tuple = ()  # the Embree parts whose scene handles ``embree`` holds (kept alive with it)
     light_paths: tuple | None = None  # the caustic light paths' tables (``light_path_tables``), None: no caustics
     placed: tuple = ()  # the instanced copies' and native curves' tables (``placed_tables``)
+    keep: tuple = ()  # the accelerator's parts whose curve tessellation scenes ``placed`` holds (kept alive)
 
 
 def frame_tables(ctx) -> FusedFrame | None:
@@ -204,7 +206,8 @@ def _build(ctx) -> FusedFrame:
         flags |= fk.FLAG_EMISSION
     return FusedFrame(embree, (pair_sobol, pair_keys, _c(bits, np.uint64)), surfaces, materials, lights, hittable,
                       dome_tables, caustics, flags, tuple(parts),
-                      light_path_tables(ctx) if cz is not None else None, placed_tables(ctx, parts))
+                      light_path_tables(ctx) if cz is not None else None, placed_tables(ctx, parts),
+                      tuple(p for p in accel._query_parts() if p is not None))
 
 
 def placed_tables(ctx, parts) -> tuple:
