@@ -213,6 +213,32 @@ def test_instanced_glass_with_caustic_light_paths(tmp_path, monkeypatch):
         assert abs(getattr(got.stats, name) - getattr(wave.stats, name)) <= 1e-3 * getattr(wave.stats, name)
 
 
+@pytest.mark.parametrize("scene", ["instanced", "curves"])
+def test_compiled_light_paths_through_copies_and_curves_make_the_reference_deposits(tmp_path, scene):
+    """``fused.trace_light_paths`` against ``CausticPaths.trace`` (numpy, ``surface.to_world`` and
+    ``curves_to_world``) on glass copies and curves under area lights: the agreement of
+    ``tests/test_render_fused.py``'s light-path test (0.1 % of the rays, 2 % of the pixels beyond 1e-3 of the
+    peak, 1e-3 of the total)."""
+    from semantics_cli.render.tiles import Tile
+
+    frame = _instanced_stage(tmp_path, glass=True) if scene == "instanced" else _curves_stage(tmp_path, glass=True)
+    frame.lights = list(AREA)
+    accel = make_accelerator(None, "embree")
+    accel.update(frame)
+    w, h = 64, 48
+    ctx = FrameContext(frame, _camera(w, h), RenderConfig(spp=8, max_depth=8), accel)
+    assert fused.fallback_reason(ctx) is None and ctx.caustics is not None
+    tile = Tile("beauty", 0, w * h)
+    ref_pix, ref_rgb, ref_closest, ref_shadow = ctx.caustics.trace(ctx, tile)
+    pix, rgb, closest, shadow = fused.trace_light_paths(ctx, fused.frame_tables(ctx), tile)
+    assert abs(closest - ref_closest) <= 1e-3 * ref_closest and abs(shadow - ref_shadow) <= 1e-3 * ref_shadow
+    assert ref_pix.size > 20
+    a = np.stack([np.bincount(ref_pix, ref_rgb[:, c], w * h) for c in range(3)])
+    b = np.stack([np.bincount(pix, rgb[:, c], w * h) for c in range(3)])
+    assert (np.abs(a - b).max(axis=0) > 1e-3 * a.max()).mean() <= 0.02
+    assert abs(b.sum() - a.sum()) <= 1e-3 * a.sum()
+
+
 @pytest.mark.parametrize("lights", ["dome", "area"])
 def test_native_curves_run_fused_and_match_the_wavefront(tmp_path, monkeypatch, lights):
     frame = _curves_stage(tmp_path, glass=lights == "area")
