@@ -307,6 +307,40 @@ def _clip01(x):
     return _min(_max(x, _F0), _F1)
 
 
+@_jit(inline=True)
+def _derive_one(b0, b1, b2, s0, s1, s2, e0, e1, e2, spec, metallic, roughness, ior, clearcoat, clearcoat_roughness,
+                glass, alpha_min):
+    """One column of :func:`derive_columns` from its inputs (float32; ``glass``: a glass column): (kind int8,
+    diffuse 0-2, f0 0-2, emission 0-2, alpha, eta, coat, coat_alpha)."""
+    e = ior if ior > _F0 else np.float32(1.5)
+    alpha = _max(roughness * roughness, alpha_min)
+    coat_alpha = _max(clearcoat_roughness * clearcoat_roughness, alpha_min)
+    metal = _clip01(metallic)
+    g = (e - _F1) / (e + _F1)
+    f0d = g * g
+    b0, b1, b2 = _clip01(b0), _clip01(b1), _clip01(b2)
+    em0, em1, em2 = _max(e0, _F0), _max(e1, _F0), _max(e2, _F0)
+    d0 = d1 = d2 = f00 = f01 = f02 = _F0
+    if not glass:
+        if spec:
+            f00, f01, f02 = _clip01(s0), _clip01(s1), _clip01(s2)
+            d0, d1, d2 = b0, b1, b2
+        else:
+            f00 = (_F1 - metal) * f0d + metal * b0
+            f01 = (_F1 - metal) * f0d + metal * b1
+            f02 = (_F1 - metal) * f0d + metal * b2
+            d0, d1, d2 = (_F1 - metal) * b0, (_F1 - metal) * b1, (_F1 - metal) * b2
+    positive = f00 > _F0 or f01 > _F0 or f02 > _F0
+    k = _clip01(clearcoat) if not glass else _F0
+    if glass:
+        kind = np.int8(_KIND_GLASS)
+    elif positive or k > _F0:
+        kind = np.int8(_KIND_GLOSSY)
+    else:
+        kind = np.int8(_KIND_LAMBERT)
+    return kind, d0, d1, d2, f00, f01, f02, em0, em1, em2, alpha, e, k, coat_alpha
+
+
 @_jit
 def derive_columns(base, specular, emissive, specular_workflow, metallic, roughness, ior, clearcoat,
                    clearcoat_roughness, kind, alpha_min, head, rows, per_hit):
@@ -351,38 +385,9 @@ def derive_columns(base, specular, emissive, specular_workflow, metallic, roughn
         i6 = j if per_hit[6] else row
         i7 = j if per_hit[7] else row
         i8 = j if per_hit[8] else row
-        e = ior[i6] if ior[i6] > _F0 else np.float32(1.5)
-        eta[o] = e
-        r = roughness[i5]
-        alpha[o] = _max(r * r, alpha_min)
-        q = clearcoat_roughness[i8]
-        coat_alpha[o] = _max(q * q, alpha_min)
-        glass = kind[j] == _KIND_GLASS
-        metal = _clip01(metallic[i4])
-        g = (e - _F1) / (e + _F1)
-        f0d = g * g
-        spec = specular_workflow[i3]
-        positive = False
-        for c in range(3):
-            b = _clip01(base[c, i0])
-            emission[c, o] = _max(emissive[c, i2], _F0)
-            if glass:
-                continue
-            if spec:
-                f = _clip01(specular[c, i1])
-                d = b
-            else:
-                f = (_F1 - metal) * f0d + metal * b
-                d = (_F1 - metal) * b
-            f0[c, o] = f
-            diffuse[c, o] = d
-            positive = positive or f > _F0
-        k = _clip01(clearcoat[i7]) if not glass else _F0
-        coat[o] = k
-        if glass:
-            out_kind[o] = _KIND_GLASS
-        elif positive or k > _F0:
-            out_kind[o] = _KIND_GLOSSY
-        else:
-            out_kind[o] = _KIND_LAMBERT
+        (out_kind[o], diffuse[0, o], diffuse[1, o], diffuse[2, o], f0[0, o], f0[1, o], f0[2, o], emission[0, o],
+         emission[1, o], emission[2, o], alpha[o], eta[o], coat[o], coat_alpha[o]) = _derive_one(
+            base[0, i0], base[1, i0], base[2, i0], specular[0, i1], specular[1, i1], specular[2, i1],
+            emissive[0, i2], emissive[1, i2], emissive[2, i2], specular_workflow[i3], metallic[i4], roughness[i5],
+            ior[i6], clearcoat[i7], clearcoat_roughness[i8], kind[j] == _KIND_GLASS, alpha_min)
     return out_kind, diffuse, f0, emission, alpha, eta, coat, coat_alpha

@@ -83,7 +83,11 @@ def fallback_reason(ctx) -> str | None:
     if ctx.table.instances is not None:
         return "instanced copies"
     if ctx.shading is not None:
-        return "connected material inputs"
+        from semantics_cli.render.fused_shading import unsupported
+
+        why = unsupported(ctx.shading)
+        if why is not None:
+            return why
     if ctx.coverage:
         return "alpha-blended coverage"
     used = np.unique(ctx.tri_material)
@@ -116,6 +120,8 @@ class FusedFrame:
     dome: tuple
     caustics: tuple
     flags: int
+    shading: tuple = ()  # the connected inputs' tables (``fused_shading.shading_tables``)
+    cone_start: tuple = (np.float32(0.0), np.float32(0.0))  # a camera ray's cone (width, spread)
     parts: tuple = ()  # the Embree parts whose scene handles ``embree`` holds (kept alive with it)
     light_paths: tuple | None = None  # the caustic light paths' tables (``light_path_tables``), None: no caustics
 
@@ -187,9 +193,16 @@ def _build(ctx) -> FusedFrame:
         flags |= fk.FLAG_ETA
     if ctx.any_emission:
         flags |= fk.FLAG_EMISSION
+    from semantics_cli.render.fused_shading import shading_tables
+
+    if ctx.shading is not None:
+        flags |= fk.FLAG_SHADING
+    cone = ctx.cone_start if ctx.cones else (0.0, 0.0)
     return FusedFrame(embree, (pair_sobol, pair_keys, _c(bits, np.uint64)), surfaces, materials, lights, hittable,
-                      dome_tables, caustics, flags, tuple(parts),
-                      light_path_tables(ctx) if cz is not None else None)
+                      dome_tables, caustics, flags, shading_tables(ctx), (np.float32(cone[0]), np.float32(cone[1])),
+                      tuple(parts),
+                      # textured frames' light paths read their inputs in the wavefront's stages (``caustics.py``)
+                      light_path_tables(ctx) if cz is not None and ctx.shading is None else None)
 
 
 def beauty_parts(accel, samples: int) -> list:
@@ -330,12 +343,17 @@ def trace_pass(ctx, ff: FusedFrame, samples, wave, tile_start: int) -> tuple[np.
     keys = wave.paths.keys
     first_u = np.stack([*ctx.sampler.get2d(pair_index(0, PAIR_LIGHT), keys),
                         *ctx.sampler.get2d(pair_index(0, PAIR_BSDF), keys)])
+    materials = ff.materials
+    if ff.flags & fk.FLAG_SHADING:  # this call's own tables with the scratch column (threads share ``ff``)
+        from semantics_cli.render.fused_shading import scratch_materials
+
+        materials = scratch_materials(materials)
     closest, shadows = fk.trace_paths(
         fn_c, fn_o, scenes, parts, rows0, rows1,
         wave.origins, wave.directions, np.asarray(wave.tmax, dtype=np.float64), wave.paths.keys,
         samples.pixel + np.int64(tile_start), far, np.int64(cfg.max_depth), np.int64(cfg.rr_depth), np.int64(ff.flags),
-        *ff.pairs, first_u, *ff.surfaces, *ff.materials, *ff.lights, *ff.hittable, *ff.dome, *ff.caustics,
-        samples.radiance, primary_hit, primary_obj, guide_albedo, guide_normal, counter,
+        *ff.pairs, first_u, *ff.surfaces, *materials, *ff.lights, *ff.hittable, *ff.dome, *ff.caustics,
+        samples.radiance, primary_hit, primary_obj, guide_albedo, guide_normal, counter, ff.shading, *ff.cone_start,
     )
     samples.primary_hit = primary_hit
     return primary_obj, int(closest), int(shadows)

@@ -54,6 +54,7 @@ from semantics_cli.render.bsdf_kernels import (
 from semantics_cli.render.caustic_kernels import _start_ratio
 from semantics_cli.render.embree.kernels import _call3, _record
 from semantics_cli.render.embree.library import HIT_GEOM, HIT_PRIM, INVALID_ID, RAYHIT_FLOATS
+from semantics_cli.render.fused_shading_kernels import shade_hit, widen
 from semantics_cli.render.jit import _jit
 from semantics_cli.render.kernels import _EPS_LEN, _INV_2_24, _M32, _U64, _sobol_one
 from semantics_cli.render.light_kernels import (
@@ -77,8 +78,8 @@ HIT_SPHERE, HIT_RECT, HIT_DISK = 0, 1, 2
 #: Columns of the hittable lights' float64 rows (``fused.hittable_tables``).
 HIT_F64 = 24
 #: Flags of :func:`trace_paths`' ``flags`` (int64) argument.
-FLAG_GUIDES, FLAG_ETA, FLAG_CAUSTICS, FLAG_EMISSION, FLAG_DOME, FLAG_ENV_DOME, FLAG_GAUSSIAN = (
-    1, 2, 4, 8, 16, 32, 64)
+FLAG_GUIDES, FLAG_ETA, FLAG_CAUSTICS, FLAG_EMISSION, FLAG_DOME, FLAG_ENV_DOME, FLAG_GAUSSIAN, FLAG_SHADING = (
+    1, 2, 4, 8, 16, 32, 64, 128)
 
 
 @_jit(inline=True)
@@ -227,7 +228,8 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 hit_kind, hit64, hit32,
                 dome_le, dome_sel32, dome_q, dome_uniform,
                 cam, image, pdf_grid, radius,
-                radiance, primary_hit, primary_obj, guide_albedo, guide_normal, lt_on_glass):
+                radiance, primary_hit, primary_obj, guide_albedo, guide_normal, lt_on_glass,
+                shading, cone_w0, cone_s0):
     """Trace the camera paths of one sample pass whole (module docstring): returns (closest rays, shadow rays).
 
     Rays: ``origins``, ``directions`` (3, n) float32, ``tmax`` (n,) float64 (``kernels.camera_paths``); ``keys``
@@ -241,7 +243,10 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     flag (a textured one: ``env``); the caustic paths' camera row, image size, filter pdf table and radius.
     ``flags``: ``FLAG_*``. Writes ``radiance`` (3, n) float32 per path, ``primary_hit`` (n,) bool,
     ``primary_obj`` (n,) int32 and, with ``FLAG_GUIDES``, ``guide_albedo`` and ``guide_normal`` (3, n).
-    ``lt_on_glass`` (1,) int64 counts caustic MIS weights taken (for the tests).
+    ``lt_on_glass`` (1,) int64 counts caustic MIS weights taken (for the tests). With ``FLAG_SHADING`` the
+    hits of connected materials read their inputs through ``fused_shading_kernels.shade_hit`` (``shading``:
+    ``fused_shading.shading_tables``; the material tables' last column is its scratch column) and each path
+    carries its ray cone from (``cone_w0``, ``cone_s0``) float32.
     """
     n = origins.shape[1]
     guides = (flags & FLAG_GUIDES) != 0
@@ -251,6 +256,8 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     has_dome = (flags & FLAG_DOME) != 0
     env_dome = (flags & FLAG_ENV_DOME) != 0
     gaussian = (flags & FLAG_GAUSSIAN) != 0
+    shaded = (flags & FLAG_SHADING) != 0
+    scratch = mat_kind.shape[0] - 1
     count = kinds.shape[0]
     hittable = hit_kind.shape[0]
     last = tri_object.shape[0] - 1
@@ -270,6 +277,8 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     spn = np.zeros((3, n), dtype=np.float32)
     ses = np.ones(n, dtype=np.float32)
     slt = np.zeros(n)
+    scw = np.full(n, cone_w0, dtype=np.float32)  # the ray cones (width, spread) of textured frames
+    scs = np.full(n, cone_s0, dtype=np.float32)
     live = np.arange(n)
     for i in range(n):
         x = tmax[i]
@@ -289,6 +298,7 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
             pnx, pny, pnz = spn[0, i], spn[1, i], spn[2, i]
             eta_scale = ses[i]
             lt = slt[i]
+            cw, cs = scw[i], scs[i]
             # ---- closest hit: each part in turn, the later ones clipped to the hits so far (``engine``)
             hit = False
             prim = np.int64(last)
@@ -343,6 +353,10 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
             px, py, pz, gx, gy, gz, nx, ny, nz, front = _surface_point(row, a, bb, dx, dy, dz, smooth)
             offset = row[21]
             m = tri_material[prim]
+            if shaded:  # connected inputs: the hit's BSDF into the scratch column, the normal map's normal
+                m, nx, ny, nz = shade_hit(m, scratch, prim, a, bb, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, front,
+                                          cw, cs, mat_kind, diffuse_tab, f0_tab, alpha_tab, ior_tab, emission_tab,
+                                          albedo_tab, shading)
             if guides and depth == 0:
                 for c in range(3):
                     guide_albedo[c, i] = albedo_tab[c, m]
@@ -486,6 +500,8 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
             oz = pz + gz * kk
             dx, dy, dz = wx, wy, wz
             tfar = far
+            if shaded:
+                cw, cs = widen(cw, cs, t_hit, mat_kind[m], alpha_tab[m], shading)
             # ---- the survivor's state for the next bounce
             _store3(radiance, i, r0, r1, r2)
             _store3(state_o, i, ox, oy, oz)
@@ -496,6 +512,8 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
             spdf[i] = prev_pdf
             ses[i] = eta_scale
             slt[i] = lt
+            scw[i] = cw
+            scs[i] = cs
             live[kept] = i
             kept += 1
         m_live = kept

@@ -229,35 +229,42 @@ def bend_normals(values, part, ns, ng, front, tangent, bitangent, ok, prim, sel,
         p = prim[i]
         if not ok[p]:
             continue
-        side = _F1 if front[i] else -_F1
-        nx, ny, nz = ns[0, i] * side, ns[1, i] * side, ns[2, i] * side
-        tx, ty, tz = tangent[0, p], tangent[1, p], tangent[2, p]
-        d = tx * nx + ty * ny + tz * nz
-        tx, ty, tz = tx - nx * d, ty - ny * d, tz - nz * d
-        inv = _F1 / max(np.sqrt(tx * tx + ty * ty + tz * tz), np.float32(1e-20))
-        tx, ty, tz = tx * inv, ty * inv, tz * inv
-        cx, cy, cz = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
-        handed = -_F1 if cx * bitangent[0, p] + cy * bitangent[1, p] + cz * bitangent[2, p] < _F0 else _F1
-        bx, by, bz = cx * handed, cy * handed, cz * handed
-        x, y, z = values[0, q], values[1, q], values[2, q]
-        ox = tx * x + bx * y + nx * z
-        oy = ty * x + by * y + ny * z
-        oz = tz * x + bz * y + nz * z
-        length = np.sqrt(ox * ox + oy * oy + oz * oz)
-        if length > np.float32(1e-12):
-            ox, oy, oz = ox / length, oy / length, oz / length
-        else:
-            ox, oy, oz = nx, ny, nz
-        ox, oy, oz = ox * side, oy * side, oz * side
-        gx, gy, gz = ng[0, i], ng[1, i], ng[2, i]
-        c = ox * gx + oy * gy + oz * gz
-        if c < floor:
-            ox, oy, oz = ox + gx * (floor - c), oy + gy * (floor - c), oz + gz * (floor - c)
-            inv = _F1 / max(np.sqrt(ox * ox + oy * oy + oz * oz), np.float32(1e-20))
-            ox, oy, oz = ox * inv, oy * inv, oz * inv
+        ox, oy, oz = _bend(values[0, q], values[1, q], values[2, q], ns[0, i], ns[1, i], ns[2, i], ng[0, i],
+                           ng[1, i], ng[2, i], front[i], tangent, bitangent, p, floor)
         ns[0, i] = ox
         ns[1, i] = oy
         ns[2, i] = oz
+
+
+@_jit(inline=True)
+def _bend(x, y, z, snx, sny, snz, gx, gy, gz, front, tangent, bitangent, p, floor):
+    """One hit of :func:`bend_normals` (triangle ``p``'s st derivatives defined): the bent shading normal of
+    tangent-space ``(x, y, z)`` about the face-forward shading normal ``sn`` and geometric normal ``g``."""
+    side = _F1 if front else -_F1
+    nx, ny, nz = snx * side, sny * side, snz * side
+    tx, ty, tz = tangent[0, p], tangent[1, p], tangent[2, p]
+    d = tx * nx + ty * ny + tz * nz
+    tx, ty, tz = tx - nx * d, ty - ny * d, tz - nz * d
+    inv = _F1 / max(np.sqrt(tx * tx + ty * ty + tz * tz), np.float32(1e-20))
+    tx, ty, tz = tx * inv, ty * inv, tz * inv
+    cx, cy, cz = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
+    handed = -_F1 if cx * bitangent[0, p] + cy * bitangent[1, p] + cz * bitangent[2, p] < _F0 else _F1
+    bx, by, bz = cx * handed, cy * handed, cz * handed
+    ox = tx * x + bx * y + nx * z
+    oy = ty * x + by * y + ny * z
+    oz = tz * x + bz * y + nz * z
+    length = np.sqrt(ox * ox + oy * oy + oz * oz)
+    if length > np.float32(1e-12):
+        ox, oy, oz = ox / length, oy / length, oz / length
+    else:
+        ox, oy, oz = nx, ny, nz
+    ox, oy, oz = ox * side, oy * side, oz * side
+    c = ox * gx + oy * gy + oz * gz
+    if c < floor:
+        ox, oy, oz = ox + gx * (floor - c), oy + gy * (floor - c), oz + gz * (floor - c)
+        inv = _F1 / max(np.sqrt(ox * ox + oy * oy + oz * oz), np.float32(1e-20))
+        ox, oy, oz = ox * inv, oy * inv, oz * inv
+    return ox, oy, oz
 
 
 @_jit
@@ -272,64 +279,90 @@ def lookup_group(texels, unit, widths, heights, offsets, first_level, full, tri_
     k = sel.shape[0]
     maps = chan_off.shape[0]
     out = np.zeros((maps, 4, k), dtype=np.float32)
-    det = np.float32(np.sqrt(abs(np.float64(m[0]) * np.float64(m[4]) - np.float64(m[1]) * np.float64(m[3]))))
-    top = widths.shape[0] - 1
+    det = _transform_det(m)
     for j in range(k):
         i = sel[j]
         p = prim[i]
-        if has[p]:
-            a = u[i]
-            b = v[i]
-            w0 = _F1 - a - b
-            s0 = tri_st[p, 0] * w0 + tri_st[p, 2] * a + tri_st[p, 4] * b
-            t0 = tri_st[p, 1] * w0 + tri_st[p, 3] * a + tri_st[p, 5] * b
-        else:
-            s0 = fallback[0]
-            t0 = fallback[1]
-        s = m[0] * s0 + m[1] * t0 + m[2]
-        t = m[3] * s0 + m[4] * t0 + m[5]
-        level = 0
-        if has_width and top > 0:
-            fp = width[i] * ratio[p] * det
-            lod = np.log2(max(fp * full, np.float32(1e-30))) - np.float32(first_level)
-            lod = min(max(lod, _F0), np.float32(top))
-            level = np.int64(np.floor(lod))
-            frac = lod - np.float32(level)
-            if frac > _F0 and _level_choice(s, t) < frac:
-                level += 1
-        single = level == top and widths[top] == 1 and heights[top] == 1 and wrap_s != 0 and wrap_t != 0
-        w = widths[level]
-        h = heights[level]
-        base = offsets[level]
-        if single:
-            r00 = r10 = r01 = r11 = base
-            k00 = k10 = k01 = k11 = True
-            fx = fy = _F0
-        else:
-            r00, r10, r01, r11, k00, k10, k01, k11, fx, fy = _taps(w, h, base, s, t, wrap_s, wrap_t)
+        s, t = _st_at_hit(tri_st, has, fallback, m, p, u[i], v[i])
+        fp = width[i] * ratio[p] * det if has_width else _F0
+        taps = _map_taps(widths, heights, offsets, first_level, full, s, t, fp, has_width, wrap_s, wrap_t)
         for q in range(maps):
-            c0 = chan_off[q]
-            c = chan_cnt[q]
-            if single:
-                v0 = np.float32(texels[base, c0]) * unit
-                v1 = np.float32(texels[base, c0 + min(1, c - 1)]) * unit
-                v2 = np.float32(texels[base, c0 + min(2, c - 1)]) * unit
-                v3 = np.float32(texels[base, c0 + min(3, c - 1)]) * unit
-            else:
-                v0 = _blend_at(texels, c0, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy)
-                v1 = _blend_at(texels, c0 + 1, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy) if c > 1 else _F0
-                v2 = _blend_at(texels, c0 + 2, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy) if c > 2 else _F0
-                v3 = _blend_at(texels, c0 + 3, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy) if c > 3 else _F0
-            if c >= 3:
-                r, g, bb = v0, v1, v2
-            else:
-                r = g = bb = v0
-            al = (v1 if c == 2 else v3) if (c == 2 or c == 4) else _F1
+            r, g, bb, al = _map_rgba(texels, chan_off[q], chan_cnt[q], unit, taps)
             out[q, 0, j] = r * scale[q, 0] + bias[q, 0]
             out[q, 1, j] = g * scale[q, 1] + bias[q, 1]
             out[q, 2, j] = bb * scale[q, 2] + bias[q, 2]
             out[q, 3, j] = al * scale[q, 3] + bias[q, 3]
     return out
+
+
+@_jit(inline=True)
+def _transform_det(m):
+    """``sqrt(|det|)`` of a 2x3 texture transform ``m`` (6,) float32, as float32 (the footprint's scale)."""
+    return np.float32(np.sqrt(abs(np.float64(m[0]) * np.float64(m[4]) - np.float64(m[1]) * np.float64(m[3]))))
+
+
+@_jit(inline=True)
+def _st_at_hit(tri_st, has, fallback, m, p, a, b):
+    """The transformed texture coordinates (s, t) of triangle ``p`` at barycentrics (``a``, ``b``)
+    (``fallback`` where the triangle lacks the primvar)."""
+    if has[p]:
+        w0 = _F1 - a - b
+        s0 = tri_st[p, 0] * w0 + tri_st[p, 2] * a + tri_st[p, 4] * b
+        t0 = tri_st[p, 1] * w0 + tri_st[p, 3] * a + tri_st[p, 5] * b
+    else:
+        s0 = fallback[0]
+        t0 = fallback[1]
+    return m[0] * s0 + m[1] * t0 + m[2], m[3] * s0 + m[4] * t0 + m[5]
+
+
+@_jit(inline=True)
+def _map_taps(widths, heights, offsets, first_level, full, s, t, fp, has_width, wrap_s, wrap_t):
+    """The mip level of footprint ``fp`` (read when ``has_width``) and its bilinear read's texel rows and weights:
+    ``(single, base, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy)`` (``single``: the 1x1 level's one texel
+    at row ``base``)."""
+    top = widths.shape[0] - 1
+    level = 0
+    if has_width and top > 0:
+        lod = np.log2(max(fp * full, np.float32(1e-30))) - np.float32(first_level)
+        lod = min(max(lod, _F0), np.float32(top))
+        level = np.int64(np.floor(lod))
+        frac = lod - np.float32(level)
+        if frac > _F0 and _level_choice(s, t) < frac:
+            level += 1
+    single = level == top and widths[top] == 1 and heights[top] == 1 and wrap_s != 0 and wrap_t != 0
+    w = widths[level]
+    h = heights[level]
+    base = offsets[level]
+    if single:
+        r00 = r10 = r01 = r11 = base
+        k00 = k10 = k01 = k11 = True
+        fx = fy = _F0
+    else:
+        r00, r10, r01, r11, k00, k10, k01, k11, fx, fy = _taps(w, h, base, s, t, wrap_s, wrap_t)
+    return single, base, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy
+
+
+@_jit(inline=True)
+def _map_rgba(texels, c0, c, unit, taps):
+    """RGBA (before scale and bias) of the ``c`` channels from column ``c0`` of ``texels`` at :func:`_map_taps`'
+    rows."""
+    single, base, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy = taps
+    if single:
+        v0 = np.float32(texels[base, c0]) * unit
+        v1 = np.float32(texels[base, c0 + min(1, c - 1)]) * unit
+        v2 = np.float32(texels[base, c0 + min(2, c - 1)]) * unit
+        v3 = np.float32(texels[base, c0 + min(3, c - 1)]) * unit
+    else:
+        v0 = _blend_at(texels, c0, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy)
+        v1 = _blend_at(texels, c0 + 1, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy) if c > 1 else _F0
+        v2 = _blend_at(texels, c0 + 2, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy) if c > 2 else _F0
+        v3 = _blend_at(texels, c0 + 3, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy) if c > 3 else _F0
+    if c >= 3:
+        r, g, bb = v0, v1, v2
+    else:
+        r = g = bb = v0
+    al = (v1 if c == 2 else v3) if (c == 2 or c == 4) else _F1
+    return r, g, bb, al
 
 
 @_jit(inline=True)
@@ -368,12 +401,19 @@ def cone_footprint(width, spread, t, directions, ng):
     """``path.cone_footprint``: the cone's width at each hit over sqrt(|cos|) (n,) float32, numpy's arithmetic."""
     n = width.shape[0]
     out = np.zeros(n, dtype=np.float32)
-    floor = np.float32(1e-3)
     for i in range(n):
-        w = width[i] + spread[i] * np.float32(t[i])
-        c = abs(directions[0, i] * ng[0, i] + directions[1, i] * ng[1, i] + directions[2, i] * ng[2, i])
-        out[i] = w / np.sqrt(max(c, floor))
+        out[i] = _footprint(width[i], spread[i], t[i], directions[0, i], directions[1, i], directions[2, i],
+                            ng[0, i], ng[1, i], ng[2, i])
     return out
+
+
+@_jit(inline=True)
+def _footprint(width, spread, t, dx, dy, dz, gx, gy, gz):
+    """One hit of :func:`cone_footprint`: the cone (``width``, ``spread``) at distance ``t`` along ``d``, over
+    sqrt(|cos|) with the geometric normal ``g``."""
+    w = width + spread * np.float32(t)
+    c = abs(dx * gx + dy * gy + dz * gz)
+    return w / np.sqrt(max(c, np.float32(1e-3)))
 
 
 @_jit
@@ -381,9 +421,16 @@ def widen_cones(width, spread, t, kind_tab, alpha_tab, mat, diffuse_spread):
     """``path.widen_cones`` in place: the next rays' cones start at the hit, their spread grown by the lobe
     (Lambert ``diffuse_spread``, glossy twice the GGX alpha, glass none)."""
     for i in range(width.shape[0]):
-        width[i] = width[i] + spread[i] * np.float32(t[i])
-        k = kind_tab[mat[i]]
-        if k == 0:
-            spread[i] += diffuse_spread
-        elif k == 1:
-            spread[i] += np.float32(2.0) * alpha_tab[mat[i]]
+        width[i], spread[i] = _widen(width[i], spread[i], t[i], kind_tab[mat[i]], alpha_tab[mat[i]], diffuse_spread)
+
+
+@_jit(inline=True)
+def _widen(width, spread, t, kind, alpha, diffuse_spread):
+    """One path of :func:`widen_cones`: its next ray's cone (width, spread) after a hit at distance ``t`` on a
+    material of ``kind`` and GGX ``alpha``."""
+    width = width + spread * np.float32(t)
+    if kind == 0:
+        spread += diffuse_spread
+    elif kind == 1:
+        spread += np.float32(2.0) * alpha
+    return width, spread

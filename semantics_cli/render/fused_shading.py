@@ -1,0 +1,268 @@
+"""The fused bounce's connected material inputs: the tables ``fused_shading_kernels.shade_hit`` reads.
+
+A frame with connected inputs (``render/shading.py``: textures, primvar readers,
+normal maps) runs the fused bounce like any other: at every hit of a connected
+material ``fused_kernels.trace_paths`` calls ``shade_hit``, which evaluates the
+material's inputs at the hit (the same compiled lookups as
+``SurfaceShading.evaluate``: ``texture_kernels._st_at_hit`` / ``_map_taps`` /
+``_map_rgba``, the ray-cone footprint ``_footprint``), derives the BSDF
+(``bsdf_kernels._derive_one``), writes it into the **scratch column** ``M``
+of the material tables (after the frame's ``M`` rows: one call's own copy of
+the tables, :func:`scratch_materials`, so threads never share it) and bends the
+shading normal (``texture_kernels._bend``); the hit then reads column ``M``
+as its material. Each path carries its ray cone (width, spread) from bounce to
+bounce as ``path.widen_cones`` does (``texture_kernels._widen``).
+
+:func:`shading_tables` builds, once per frame, what that needs: per material
+row its connections (node, input, channels, factor), its constant inputs
+(float32, as ``SurfaceShading.inputs32``), per node what it reads (a
+constant, a primvar's corner table, a texture's pyramid through an st
+primvar's tables) and every texture's pyramid in one texel table
+(:func:`combined`). :func:`unsupported` says what it cannot take (the frame
+then falls back to the wavefront).
+"""
+
+from __future__ import annotations
+
+import weakref
+
+import numpy as np
+
+from semantics_cli.model.textures import ConstantNode, PrimvarNode, TextureNode
+from semantics_cli.render.bsdf import SurfaceInputs
+from semantics_cli.render.shading import _BSDF_INPUTS, _SCALARS, NORMAL_FLOOR
+
+_F32 = np.float32
+#: Input codes of the connection table (``fused_shading_kernels``): the fields of the constant input rows.
+INPUT_CODES = {"diffuse_color": 0, "specular_color": 1, "emissive_color": 2, "metallic": 3, "roughness": 4,
+               "ior": 5, "clearcoat": 6, "clearcoat_roughness": 7, "normal": 8}
+#: Node kinds of the node table.
+NODE_CONSTANT, NODE_PRIMVAR, NODE_TEXTURE = 0, 1, 2
+#: Rows of the constant input table (``inputs``): base 0-2, specular 3-5, emissive 6-8, then the scalars.
+_ROW = {"base": 0, "specular": 3, "emissive": 6, "metallic": 9, "roughness": 10, "ior": 11, "clearcoat": 12,
+        "clearcoat_roughness": 13}
+
+
+def unsupported(shading) -> str | None:
+    """What of ``shading``'s connected inputs the fused bounce does not evaluate (None: all of them)."""
+    for connections in shading.rows.values():  # loop over connected materials
+        for c in connections:  # their connections
+            if c.input in ("clearcoat", "clearcoat_roughness"):
+                return "clearcoat lobes"
+            node = c.node
+            if isinstance(node, TextureNode) and node.image.is_udim and shading.textures is not None:
+                return "UDIM texture sets"
+            if not isinstance(node, (TextureNode, PrimvarNode, ConstantNode)):
+                return f"a {type(node).__name__} input"
+    return None
+
+
+def _components(c) -> tuple[list[int], list[float]]:
+    """Which RGBA channel and factor each component of connection ``c``'s value takes (``shading._components``)."""
+    size = 1 if c.input in _SCALARS else 3
+    channels = list(c.channels)
+    chan = [channels[k] if len(channels) >= size else channels[0] for k in range(size)]
+    factor = np.asarray(c.factor, dtype=_F32)
+    fac = [float(factor[k] if factor.shape[0] >= size else factor[0]) for k in range(size)]
+    return chan + [0] * (3 - size), fac + [1.0] * (3 - size)
+
+
+def shading_tables(ctx) -> tuple:
+    """The frame's connected inputs as ``fused_shading_kernels.shade_hit`` reads them (a flat tuple: the normal
+    floor, whether cones are followed, the diffuse cone spread, then arrays); for a frame without connected
+    inputs, tables of the same types that no hit reads."""
+    from semantics_cli.render.texture_kernels import WRAP_CODES
+    from semantics_cli.render.textures import _resolve
+
+    shading = ctx.shading
+    m_rows = ctx.materials.kind.shape[0]
+    t = ctx.table.num_triangles if shading is not None else 1
+    nodes: dict = {}  # node -> index
+    st_names: dict[str, int] = {}
+    pv_names: dict[str, int] = {}
+    pyramids: list = []
+    pyr_index: dict[int, int] = {}
+
+    def st_of(name: str) -> int:
+        return st_names.setdefault(name, len(st_names))
+
+    node_rows = []  # (kind, ref, st, value(4), transform(6), det, wrap(2), scale(4), bias(4), st fallback(2))
+    connected = shading.rows if shading is not None else {}
+    for connections in connected.values():  # loop over connected materials
+        for c in connections:  # their connections
+            node = c.node
+            if node in nodes:
+                continue
+            nodes[node] = len(nodes)
+            row = [NODE_CONSTANT, 0, 0, (0.0,) * 4, (1.0, 0.0, 0.0, 0.0, 1.0, 0.0), 1.0, (0, 0), (1.0,) * 4,
+                   (0.0,) * 4, (0.0, 0.0)]
+            if isinstance(node, PrimvarNode):
+                row[0], row[1], row[3] = NODE_PRIMVAR, pv_names.setdefault(node.name, len(pv_names)), node.fallback
+            elif isinstance(node, ConstantNode):
+                row[3] = node.value
+            else:
+                pyr = None
+                if shading.textures is not None and node.image.key and not node.image.is_udim and node.st is not None:
+                    pyr = shading.textures.pyramid(node.image.key, node.color_space)
+                if pyr is None:  # a constant: the fallback, or the texture at its constant st (no footprint)
+                    zero = np.zeros(1, dtype=np.int64)
+                    value = shading.node_values(node, zero, np.zeros(1, _F32), np.zeros(1, _F32), None)[:, 0]
+                    row[3] = tuple(float(x) for x in value)
+                else:
+                    if id(pyr) not in pyr_index:
+                        pyr_index[id(pyr)] = len(pyramids)
+                        pyramids.append(pyr)
+                    own = pyr.wrap or (None, None)
+                    m = np.asarray(node.transform, dtype=_F32).reshape(6)
+                    det = _F32(np.sqrt(abs(np.float64(m[0]) * np.float64(m[4]) - np.float64(m[1]) * np.float64(m[3]))))
+                    row[0], row[1], row[2] = NODE_TEXTURE, pyr_index[id(pyr)], st_of(node.st.name)
+                    row[4], row[5] = tuple(float(x) for x in m), float(det)
+                    row[6] = (WRAP_CODES[_resolve(node.wrap_s, own[0])], WRAP_CODES[_resolve(node.wrap_t, own[1])])
+                    row[7], row[8], row[9] = node.scale, node.bias, tuple(node.st.fallback[:2])
+            node_rows.append(row)
+    # per material row: its connections, normal maps last (they bend the normal after the BSDF's inputs)
+    starts = np.zeros(m_rows + 1, dtype=np.int64)
+    conn_node, conn_input, conn_chan, conn_factor, conn_st = [], [], [], [], []
+    for row in range(m_rows):  # loop over material rows (a handful)
+        mine = [c for c in connected.get(row, ()) if c.input in _BSDF_INPUTS or c.input == "normal"]
+        mine.sort(key=lambda c: (c.input == "normal", nodes[c.node]))
+        for c in mine:  # its connections
+            chan, fac = _components(c)
+            conn_node.append(nodes[c.node])
+            conn_input.append(INPUT_CODES[c.input])
+            conn_chan.append(chan)
+            conn_factor.append(fac)
+            node = c.node
+            bends = c.input == "normal" and isinstance(node, TextureNode) and node.st is not None
+            conn_st.append(st_of(node.st.name) if bends else -1)
+        starts[row + 1] = len(conn_node)
+    inputs = _input_rows(shading, m_rows) if shading is not None else (np.zeros((14, m_rows), dtype=_F32),
+                                                                       np.zeros(m_rows, dtype=np.bool_))
+    st_tabs = [shading.st_tables(name) for name in st_names]
+    s = max(len(st_tabs), 1)
+    tri_st = np.zeros((s, t, 6), dtype=_F32)
+    st_has = np.zeros((s, t), dtype=np.bool_)
+    ratio = np.zeros((s, t), dtype=_F32)
+    tangent = np.zeros((s, 3, t), dtype=_F32)
+    bitangent = np.zeros((s, 3, t), dtype=_F32)
+    tangent_ok = np.zeros((s, t), dtype=np.bool_)
+    for j, tab in enumerate(st_tabs):  # loop over st primvars (one or two)
+        tri_st[j], st_has[j], ratio[j] = tab.tri_st, tab.has, tab.ratio
+        tangent[j], bitangent[j], tangent_ok[j] = tab.tangent, tab.bitangent, tab.tangent_ok
+    pv_corner, pv_has, pv_dim = _primvar_tables(ctx.frame, list(pv_names), t)
+    cones = bool(ctx.cones) if shading is not None else False
+    texels, tex = combined(tuple(pyramids))
+    rows = list(zip(*node_rows, strict=True)) if node_rows else [[]] * 10
+
+    def arr(i, dtype, width=None):
+        a = np.array(rows[i], dtype=dtype)
+        return a.reshape(len(node_rows), width) if width else a
+
+    node = (arr(0, np.int64), arr(1, np.int64), arr(2, np.int64), arr(3, _F32, 4), arr(4, _F32, 6), arr(5, _F32),
+            arr(6, np.int64, 2), arr(7, _F32, 4), arr(8, _F32, 4), arr(9, _F32, 2))
+    conn = (starts, np.array(conn_node, dtype=np.int64), np.array(conn_input, dtype=np.int64),
+            np.array(conn_chan, dtype=np.int64).reshape(-1, 3), np.array(conn_factor, dtype=_F32).reshape(-1, 3),
+            np.array(conn_st, dtype=np.int64))
+    from semantics_cli.render.bsdf import ALPHA_MIN
+    from semantics_cli.render.path import DIFFUSE_CONE_SPREAD
+
+    return (_F32(NORMAL_FLOOR), cones, _F32(DIFFUSE_CONE_SPREAD), *conn, *inputs, _F32(ALPHA_MIN), *node,
+            tri_st, st_has, ratio, tangent, bitangent, tangent_ok, pv_corner, pv_has, pv_dim, texels, *tex)
+
+
+def _input_rows(shading, m_rows: int) -> tuple[np.ndarray, np.ndarray]:
+    """The materials' constant inputs in float32 (``SurfaceShading.inputs32``): (14, M) rows of :data:`_ROW` and
+    the specular workflow flags (M,)."""
+    got = shading.inputs32
+    out = np.zeros((14, m_rows), dtype=_F32)
+    for name in SurfaceInputs.__dataclass_fields__:  # nine fields
+        if name == "specular_workflow":
+            continue
+        a = np.asarray(getattr(got, name), dtype=_F32)
+        r = _ROW[name]
+        out[r:r + (3 if a.ndim == 2 else 1)] = a.reshape(-1, m_rows)
+    return out, np.ascontiguousarray(got.specular_workflow, dtype=np.bool_)
+
+
+def _primvar_tables(frame, names: list[str], t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Corner values (P, t, 12) float32 (three corners of four components), authored flags (P, t) and
+    components (P,) of the primvars read as inputs (``shading.interpolate_primvar``)."""
+    p = max(len(names), 1)
+    corner = np.zeros((p, t, 12), dtype=_F32)
+    has = np.zeros((p, t), dtype=np.bool_)
+    dim = np.zeros(p, dtype=np.int64)
+    for j, name in enumerate(names):  # loop over primvars read as inputs (a handful)
+        pv = frame.primvars.get(name)
+        if pv is None:
+            continue
+        rows = np.asarray(pv.corners)
+        values = np.asarray(pv.values, dtype=_F32)
+        d = values.shape[1]
+        dim[j] = d
+        has[j] = rows[:, 0] >= 0
+        r = np.maximum(rows, 0)
+        for k in range(3):  # three corners
+            corner[j, :, 4 * k:4 * k + d] = values[r[:, k]]
+    return corner, has, dim
+
+
+#: Texel tables of :func:`combined`, per process: at most this many kept (weak references to their pyramids).
+COMBINED_KEPT = 2
+_COMBINED: dict[tuple[int, ...], tuple] = {}
+
+
+def combined(pyramids: tuple) -> tuple[np.ndarray, tuple]:
+    """Every pyramid's texels in one table (rows one pyramid after the other, channels padded to the widest;
+    their own type when they share one, else float32, which holds every texel type exactly) and per pyramid
+    its unit, channels, levels (``lvl``: the first level's index into the level tables, (X + 1,)), first
+    level and full size; the level tables (widths, heights, first rows in the combined table).
+
+    Made once per process and set of pyramids (the texture cache's, kept across frames): a copy of their
+    texels beside the cache's, outside its budget (like ``textures.interleaved``)."""
+    key = tuple(id(p) for p in pyramids)
+    got = _COMBINED.get(key)
+    if got is not None and all(r() is p for r, p in zip(got[0], pyramids, strict=True)):
+        return got[1], got[2]
+    if not pyramids:
+        table = np.zeros((1, 1), dtype=np.uint16)
+    else:
+        dtypes = {p.texels.dtype for p in pyramids}
+        dtype = dtypes.pop() if len(dtypes) == 1 else np.dtype(np.float32)
+        width = max(p.channels for p in pyramids)
+        table = np.zeros((sum(p.texels.shape[0] for p in pyramids), width), dtype=dtype)
+    lvl = np.zeros(len(pyramids) + 1, dtype=np.int64)
+    widths, heights, offsets = [], [], []
+    row = 0
+    for j, p in enumerate(pyramids):  # loop over the frame's textures (a handful)
+        table[row:row + p.texels.shape[0], :p.channels] = p.texels
+        widths.append(p.widths)
+        heights.append(p.heights)
+        offsets.append(np.asarray(p.offsets, dtype=np.int64) + row)
+        lvl[j + 1] = lvl[j] + p.levels
+        row += p.texels.shape[0]
+
+    def cat(parts):
+        return np.ascontiguousarray(np.concatenate(parts), dtype=np.int64) if parts else np.zeros(1, dtype=np.int64)
+
+    tex = (np.array([p.unit for p in pyramids], dtype=_F32), np.array([p.channels for p in pyramids], dtype=np.int64),
+           lvl, np.array([p.first_level for p in pyramids], dtype=np.int64),
+           np.array([max(p.full_size) for p in pyramids], dtype=_F32), cat(widths), cat(heights), cat(offsets))
+    while len(_COMBINED) >= COMBINED_KEPT:
+        _COMBINED.pop(next(iter(_COMBINED)))
+    _COMBINED[key] = (tuple(weakref.ref(p) for p in pyramids), table, tex)
+    return table, tex
+
+
+def scratch_materials(materials: tuple, lanes: int = 1) -> tuple:
+    """The fused bounce's material tables (``FusedFrame.materials``) with ``lanes`` scratch columns after the
+    frame's rows: one call's own copy (``shade_hit`` writes a hit's derived BSDF into column ``M + lane``)."""
+    kind, diffuse, f0, alpha, ior, emission, albedo = materials
+    m = kind.shape[0]
+
+    def wider(a):
+        extra = np.zeros(a.shape[:-1] + (lanes,), dtype=a.dtype)
+        return np.ascontiguousarray(np.concatenate([a, extra], axis=-1))
+
+    if albedo.shape[1] != m:  # no guides: a table of the right width, never read
+        albedo = np.zeros((3, m), dtype=np.float32)
+    return tuple(wider(a) for a in (kind, diffuse, f0, alpha, ior, emission, albedo))
