@@ -353,7 +353,7 @@ def trace_pass(ctx, ff: FusedFrame, samples, wave, tile_start: int) -> tuple[np.
         wave.origins, wave.directions, np.asarray(wave.tmax, dtype=np.float64), wave.paths.keys,
         samples.pixel + np.int64(tile_start), far, np.int64(cfg.max_depth), np.int64(cfg.rr_depth), np.int64(ff.flags),
         *ff.pairs, first_u, *ff.surfaces, *materials, *ff.lights, *ff.hittable, *ff.dome, *ff.caustics,
-        samples.radiance, primary_hit, primary_obj, guide_albedo, guide_normal, counter, ff.shading, *ff.cone_start,
+        samples.radiance, primary_hit, primary_obj, guide_albedo, guide_normal, counter, *ff.shading, *ff.cone_start,
     )
     samples.primary_hit = primary_hit
     return primary_obj, int(closest), int(shadows)

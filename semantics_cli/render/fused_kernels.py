@@ -55,7 +55,7 @@ from semantics_cli.render.caustic_kernels import _start_ratio
 from semantics_cli.render.embree.kernels import _call3, _record
 from semantics_cli.render.embree.library import HIT_GEOM, HIT_PRIM, INVALID_ID, RAYHIT_FLOATS
 from semantics_cli.render.fused_shading_kernels import shade_hit, widen
-from semantics_cli.render.jit import _jit
+from semantics_cli.render.jit import _jit, _unowned
 from semantics_cli.render.kernels import _EPS_LEN, _INV_2_24, _M32, _U64, _sobol_one
 from semantics_cli.render.light_kernels import (
     _env_lookup,
@@ -229,7 +229,7 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 dome_le, dome_sel32, dome_q, dome_uniform,
                 cam, image, pdf_grid, radius,
                 radiance, primary_hit, primary_obj, guide_albedo, guide_normal, lt_on_glass,
-                shading, cone_w0, cone_s0):
+                sh_int, sh_flt, sh_tri, sh_tex, cone_w0, cone_s0):
     """Trace the camera paths of one sample pass whole (module docstring): returns (closest rays, shadow rays).
 
     Rays: ``origins``, ``directions`` (3, n) float32, ``tmax`` (n,) float64 (``kernels.camera_paths``); ``keys``
@@ -244,7 +244,7 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     ``flags``: ``FLAG_*``. Writes ``radiance`` (3, n) float32 per path, ``primary_hit`` (n,) bool,
     ``primary_obj`` (n,) int32 and, with ``FLAG_GUIDES``, ``guide_albedo`` and ``guide_normal`` (3, n).
     ``lt_on_glass`` (1,) int64 counts caustic MIS weights taken (for the tests). With ``FLAG_SHADING`` the
-    hits of connected materials read their inputs through ``fused_shading_kernels.shade_hit`` (``shading``:
+    hits of connected materials read their inputs through ``fused_shading_kernels.shade_hit`` (``sh_*``:
     ``fused_shading.shading_tables``; the material tables' last column is its scratch column) and each path
     carries its ray cone from (``cone_w0``, ``cone_s0``) float32.
     """
@@ -258,6 +258,10 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     gaussian = (flags & FLAG_GAUSSIAN) != 0
     shaded = (flags & FLAG_SHADING) != 0
     scratch = mat_kind.shape[0] - 1
+    # what shade_hit reads and writes per hit, without reference counts (``jit._unowned``)
+    sh_int, sh_flt, sh_tri, sh_tex = _unowned(sh_int), _unowned(sh_flt), _unowned(sh_tri), _unowned(sh_tex)
+    sh_mat = (_unowned(mat_kind), _unowned(diffuse_tab), _unowned(f0_tab), _unowned(alpha_tab), _unowned(ior_tab),
+              _unowned(emission_tab), _unowned(albedo_tab))
     count = kinds.shape[0]
     hittable = hit_kind.shape[0]
     last = tri_object.shape[0] - 1
@@ -355,8 +359,7 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
             m = tri_material[prim]
             if shaded:  # connected inputs: the hit's BSDF into the scratch column, the normal map's normal
                 m, nx, ny, nz = shade_hit(m, scratch, prim, a, bb, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, front,
-                                          cw, cs, mat_kind, diffuse_tab, f0_tab, alpha_tab, ior_tab, emission_tab,
-                                          albedo_tab, shading)
+                                          cw, cs, sh_mat, sh_int, sh_flt, sh_tri, sh_tex)
             if guides and depth == 0:
                 for c in range(3):
                     guide_albedo[c, i] = albedo_tab[c, m]
@@ -501,7 +504,7 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
             dx, dy, dz = wx, wy, wz
             tfar = far
             if shaded:
-                cw, cs = widen(cw, cs, t_hit, mat_kind[m], alpha_tab[m], shading)
+                cw, cs = widen(cw, cs, t_hit, mat_kind[m], alpha_tab[m], sh_int, sh_flt)
             # ---- the survivor's state for the next bounce
             _store3(radiance, i, r0, r1, r2)
             _store3(state_o, i, ox, oy, oz)

@@ -67,10 +67,15 @@ def _components(c) -> tuple[list[int], list[float]]:
     return chan + [0] * (3 - size), fac + [1.0] * (3 - size)
 
 
-def shading_tables(ctx) -> tuple:
-    """The frame's connected inputs as ``fused_shading_kernels.shade_hit`` reads them (a flat tuple: the normal
-    floor, whether cones are followed, the diffuse cone spread, then arrays); for a frame without connected
-    inputs, tables of the same types that no hit reads."""
+def shading_tables(ctx) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The frame's connected inputs as ``fused_shading_kernels.shade_hit`` reads them: four arrays (a few, as
+    every array a compiled helper takes per hit costs its reference counting), ``ints`` (int64) and ``flts``
+    (float32) whose sections start where ``ints``' header says (``fused_shading_kernels.H_*``), per-triangle
+    rows ``tri`` (T rows per st primvar, then T per primvar read as an input: :data:`TRI_COLUMNS`) and the
+    texels (:func:`combined`). For a frame without connected inputs, tables of the same types no hit reads."""
+    from semantics_cli.render import fused_shading_kernels as sk
+    from semantics_cli.render.bsdf import ALPHA_MIN
+    from semantics_cli.render.path import DIFFUSE_CONE_SPREAD
     from semantics_cli.render.texture_kernels import WRAP_CODES
     from semantics_cli.render.textures import _resolve
 
@@ -136,38 +141,54 @@ def shading_tables(ctx) -> tuple:
             bends = c.input == "normal" and isinstance(node, TextureNode) and node.st is not None
             conn_st.append(st_of(node.st.name) if bends else -1)
         starts[row + 1] = len(conn_node)
-    inputs = _input_rows(shading, m_rows) if shading is not None else (np.zeros((14, m_rows), dtype=_F32),
-                                                                       np.zeros(m_rows, dtype=np.bool_))
+    inputs, spec = _input_rows(shading, m_rows) if shading is not None else (np.zeros((14, m_rows), dtype=_F32),
+                                                                             np.zeros(m_rows, dtype=np.bool_))
     st_tabs = [shading.st_tables(name) for name in st_names]
-    s = max(len(st_tabs), 1)
-    tri_st = np.zeros((s, t, 6), dtype=_F32)
-    st_has = np.zeros((s, t), dtype=np.bool_)
-    ratio = np.zeros((s, t), dtype=_F32)
-    tangent = np.zeros((s, 3, t), dtype=_F32)
-    bitangent = np.zeros((s, 3, t), dtype=_F32)
-    tangent_ok = np.zeros((s, t), dtype=np.bool_)
+    tri = np.zeros(((len(st_tabs) + len(pv_names)) * t or 1, TRI_COLUMNS), dtype=_F32)
     for j, tab in enumerate(st_tabs):  # loop over st primvars (one or two)
-        tri_st[j], st_has[j], ratio[j] = tab.tri_st, tab.has, tab.ratio
-        tangent[j], bitangent[j], tangent_ok[j] = tab.tangent, tab.bitangent, tab.tangent_ok
-    pv_corner, pv_has, pv_dim = _primvar_tables(ctx.frame, list(pv_names), t)
-    cones = bool(ctx.cones) if shading is not None else False
+        rows = tri[j * t:(j + 1) * t]
+        rows[:, 0:6], rows[:, 6], rows[:, 7] = tab.tri_st, tab.has, tab.ratio
+        rows[:, 8:11], rows[:, 11:14], rows[:, 14] = tab.tangent.T, tab.bitangent.T, tab.tangent_ok
+    pv_dim = _primvar_rows(ctx.frame, list(pv_names), t, tri[len(st_tabs) * t:])
     texels, tex = combined(tuple(pyramids))
+    unit, chan, lvl, first, full, lw, lh, lo = tex
     rows = list(zip(*node_rows, strict=True)) if node_rows else [[]] * 10
 
-    def arr(i, dtype, width=None):
-        a = np.array(rows[i], dtype=dtype)
-        return a.reshape(len(node_rows), width) if width else a
+    def col(i, dtype):
+        return np.asarray(rows[i], dtype=dtype).ravel()
 
-    node = (arr(0, np.int64), arr(1, np.int64), arr(2, np.int64), arr(3, _F32, 4), arr(4, _F32, 6), arr(5, _F32),
-            arr(6, np.int64, 2), arr(7, _F32, 4), arr(8, _F32, 4), arr(9, _F32, 2))
-    conn = (starts, np.array(conn_node, dtype=np.int64), np.array(conn_input, dtype=np.int64),
-            np.array(conn_chan, dtype=np.int64).reshape(-1, 3), np.array(conn_factor, dtype=_F32).reshape(-1, 3),
-            np.array(conn_st, dtype=np.int64))
-    from semantics_cli.render.bsdf import ALPHA_MIN
-    from semantics_cli.render.path import DIFFUSE_CONE_SPREAD
+    int_sections = {
+        sk.H_STARTS: starts, sk.H_CNODE: conn_node, sk.H_CINPUT: conn_input, sk.H_CCHAN: conn_chan,
+        sk.H_CST: conn_st, sk.H_SPEC: spec, sk.H_NKIND: col(0, np.int64), sk.H_NREF: col(1, np.int64),
+        sk.H_NST: col(2, np.int64), sk.H_NWRAP: col(6, np.int64), sk.H_TCHAN: chan, sk.H_TLVL: lvl,
+        sk.H_TFIRST: first, sk.H_LW: lw, sk.H_LH: lh, sk.H_LO: lo, sk.H_PVDIM: pv_dim,
+    }
+    flt_sections = {
+        sk.H_FACTOR: conn_factor, sk.H_INPUTS: inputs, sk.H_NVAL: col(3, _F32), sk.H_NXF: col(4, _F32),
+        sk.H_NDET: col(5, _F32), sk.H_NSCALE: col(7, _F32), sk.H_NBIAS: col(8, _F32), sk.H_NSTFB: col(9, _F32),
+        sk.H_TUNIT: unit, sk.H_TFULL: full,
+        sk.H_SCALARS: [NORMAL_FLOOR, DIFFUSE_CONE_SPREAD, ALPHA_MIN],
+    }
+    header = np.zeros(sk.HEADER, dtype=np.int64)
+    header[sk.H_T], header[sk.H_STROWS], header[sk.H_M] = t, len(st_tabs) * t, m_rows
+    header[sk.H_CONES] = int(shading is not None and bool(ctx.cones))
+    ints, flts = [header], []
+    at_i, at_f = sk.HEADER, 0
+    for key, values in int_sections.items():  # the int64 sections
+        a = np.asarray(values, dtype=np.int64).ravel()
+        header[key], at_i = at_i, at_i + a.shape[0]
+        ints.append(a)
+    for key, values in flt_sections.items():  # the float32 sections
+        a = np.asarray(values, dtype=_F32).ravel()
+        header[key], at_f = at_f, at_f + a.shape[0]
+        flts.append(a)
+    return (np.ascontiguousarray(np.concatenate(ints)), np.ascontiguousarray(np.concatenate(flts)), tri, texels)
 
-    return (_F32(NORMAL_FLOOR), cones, _F32(DIFFUSE_CONE_SPREAD), *conn, *inputs, _F32(ALPHA_MIN), *node,
-            tri_st, st_has, ratio, tangent, bitangent, tangent_ok, pv_corner, pv_has, pv_dim, texels, *tex)
+
+#: Columns of the per-triangle rows: an st primvar's corners 0-5, authored 6, st per world length 7, dp/ds
+#: 8-10, dp/dt 11-13, st derivatives defined 14; a primvar read as an input: its corners' four components
+#: 0-11, authored 12.
+TRI_COLUMNS = 16
 
 
 def _input_rows(shading, m_rows: int) -> tuple[np.ndarray, np.ndarray]:
@@ -181,29 +202,27 @@ def _input_rows(shading, m_rows: int) -> tuple[np.ndarray, np.ndarray]:
         a = np.asarray(getattr(got, name), dtype=_F32)
         r = _ROW[name]
         out[r:r + (3 if a.ndim == 2 else 1)] = a.reshape(-1, m_rows)
-    return out, np.ascontiguousarray(got.specular_workflow, dtype=np.bool_)
+    return out, np.asarray(got.specular_workflow, dtype=np.int64)
 
 
-def _primvar_tables(frame, names: list[str], t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Corner values (P, t, 12) float32 (three corners of four components), authored flags (P, t) and
-    components (P,) of the primvars read as inputs (``shading.interpolate_primvar``)."""
-    p = max(len(names), 1)
-    corner = np.zeros((p, t, 12), dtype=_F32)
-    has = np.zeros((p, t), dtype=np.bool_)
-    dim = np.zeros(p, dtype=np.int64)
+def _primvar_rows(frame, names: list[str], t: int, rows: np.ndarray) -> np.ndarray:
+    """The primvars read as inputs into ``rows`` (their T rows each, :data:`TRI_COLUMNS`: corner values and the
+    authored flag, ``shading.interpolate_primvar``); their components (P,)."""
+    dim = np.zeros(max(len(names), 1), dtype=np.int64)
     for j, name in enumerate(names):  # loop over primvars read as inputs (a handful)
         pv = frame.primvars.get(name)
         if pv is None:
             continue
-        rows = np.asarray(pv.corners)
+        corners = np.asarray(pv.corners)
         values = np.asarray(pv.values, dtype=_F32)
         d = values.shape[1]
         dim[j] = d
-        has[j] = rows[:, 0] >= 0
-        r = np.maximum(rows, 0)
+        mine = rows[j * t:(j + 1) * t]
+        mine[:, 12] = corners[:, 0] >= 0
+        r = np.maximum(corners, 0)
         for k in range(3):  # three corners
-            corner[j, :, 4 * k:4 * k + d] = values[r[:, k]]
-    return corner, has, dim
+            mine[:, 4 * k:4 * k + d] = values[r[:, k]]
+    return dim
 
 
 #: Texel tables of :func:`combined`, per process: at most this many kept (weak references to their pyramids).

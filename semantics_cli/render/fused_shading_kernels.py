@@ -4,13 +4,21 @@
 ``fused_kernels.trace_paths`` right after the hit's material row is known:
 the connected material's nodes evaluated at the hit (primvars interpolated
 with the hit's barycentrics as ``shading.interpolate_primvar`` does; textures
-through ``texture_kernels``' own lookup helpers, the footprint the path's ray
-cone, ``texture_kernels._footprint``), each connection's channels and factor
-written over the material's constant inputs, the BSDF derived
-(``bsdf_kernels._derive_one``) into the scratch column, the shading normal
-bent by a normal map (``texture_kernels._bend``). Float32 arithmetic in the
-wavefront's order: the same numbers as the compiled ``texturing`` stage.
-Nothing here imports numba itself.
+through ``texture_kernels``' own lookup helpers, ``_st_at_hit``, ``_map_taps``
+and ``_map_rgba``, the footprint the path's ray cone, ``_footprint``), each
+connection's channels and factor written over the material's constant
+inputs, the BSDF derived (``bsdf_kernels._derive_one``) into the scratch
+column, the shading normal bent by a normal map (``texture_kernels._bend``).
+Float32 arithmetic in the wavefront's order: the same numbers as the compiled
+``texturing`` stage.
+
+The tables are four arrays (``fused_shading.shading_tables``): ``ints``
+(int64) and ``flts`` (float32) hold every small table as a section starting
+where ``ints``' header (:data:`HEADER` entries, ``H_*``) says, ``tri`` the
+per-triangle rows, ``texels`` every texture. Few arrays on purpose: numba
+counts references to every array a function holds, and in code called per
+hit those atomic counts cost more than the lookups (with a table each, some
+80 per hit, 1.8 us). Nothing here imports numba itself.
 """
 
 from __future__ import annotations
@@ -24,45 +32,53 @@ from semantics_cli.render.texture_kernels import _bend, _footprint, _map_rgba, _
 _F0 = np.float32(0.0)
 _F1 = np.float32(1.0)
 
+#: ``ints``' header: scalars, then where each section of ``ints`` (int64) or ``flts`` (float32) starts.
+(H_T, H_STROWS, H_M, H_CONES,
+ H_STARTS, H_CNODE, H_CINPUT, H_CCHAN, H_CST, H_SPEC, H_NKIND, H_NREF, H_NST, H_NWRAP, H_TCHAN, H_TLVL, H_TFIRST,
+ H_LW, H_LH, H_LO, H_PVDIM,
+ H_FACTOR, H_INPUTS, H_NVAL, H_NXF, H_NDET, H_NSCALE, H_NBIAS, H_NSTFB, H_TUNIT, H_TFULL, H_SCALARS) = range(32)
+HEADER = 32
+
 
 @_jit(inline=True)
-def _node_rgba(q, prim, a, b, fp, tables):
-    """RGBA of node ``q`` at a hit on triangle ``prim`` (barycentrics ``a``, ``b``; world footprint ``fp``, read when
-    the frame follows cones). (Few arguments: Python passes a call of more than 30 as ``*args``, which numba's
-    inliner refuses.)"""
-    (_, has_fp, _, _, _, _, _, _, _, _, _, _,
-     node_kind, node_ref, node_st, node_val, node_xf, node_det, node_wrap, node_scale, node_bias, node_stfb,
-     tri_st, st_has, st_ratio, _, _, _, pv_corner, pv_has, pv_dim,
-     texels, tex_unit, tex_chan, tex_lvl, tex_first, tex_full, lvl_w, lvl_h, lvl_off) = tables
-    kind = node_kind[q]
-    if kind == 1:  # a primvar: the three corners interpolated, the fallback past its components or unauthored
-        j = node_ref[q]
-        v0, v1, v2, v3 = node_val[q, 0], node_val[q, 1], node_val[q, 2], node_val[q, 3]
-        if pv_has[j, prim]:
-            d = pv_dim[j]
-            w0 = _F1 - a - b
-            row = pv_corner[j, prim]
-            v0 = row[0] * w0 + row[4] * a + row[8] * b
-            if d > 1:
-                v1 = row[1] * w0 + row[5] * a + row[9] * b
-            if d > 2:
-                v2 = row[2] * w0 + row[6] * a + row[10] * b
-            if d > 3:
-                v3 = row[3] * w0 + row[7] * a + row[11] * b
-        return v0, v1, v2, v3
-    if kind == 2:  # a texture through an st primvar
-        x = node_ref[q]
-        s_ = node_st[q]
-        s, t = _st_at_hit(tri_st[s_], st_has[s_], node_stfb[q], node_xf[q], prim, a, b)
-        f = fp * st_ratio[s_, prim] * node_det[q] if has_fp else _F0
-        l0 = tex_lvl[x]
-        l1 = tex_lvl[x + 1]
-        taps = _map_taps(lvl_w[l0:l1], lvl_h[l0:l1], lvl_off[l0:l1], tex_first[x], tex_full[x], s, t, f, has_fp,
-                         node_wrap[q, 0], node_wrap[q, 1])
-        r, g, bb, al = _map_rgba(texels, 0, tex_chan[x], tex_unit[x], taps)
-        return (r * node_scale[q, 0] + node_bias[q, 0], g * node_scale[q, 1] + node_bias[q, 1],
-                bb * node_scale[q, 2] + node_bias[q, 2], al * node_scale[q, 3] + node_bias[q, 3])
-    return node_val[q, 0], node_val[q, 1], node_val[q, 2], node_val[q, 3]
+def _primvar_rgba(q, j, r, a, b, ints, flts, tri):
+    """RGBA of primvar node ``q`` (primvar ``j``) at a hit on row ``r`` of ``tri`` (barycentrics ``a``, ``b``):
+    the corners interpolated, the node's fallback past the primvar's components or where it is unauthored."""
+    v = ints[H_NVAL] + 4 * q
+    v0, v1, v2, v3 = flts[v], flts[v + 1], flts[v + 2], flts[v + 3]
+    if tri[r, 12] > _F0:
+        d = ints[ints[H_PVDIM] + j]
+        w0 = _F1 - a - b
+        v0 = tri[r, 0] * w0 + tri[r, 4] * a + tri[r, 8] * b
+        if d > 1:
+            v1 = tri[r, 1] * w0 + tri[r, 5] * a + tri[r, 9] * b
+        if d > 2:
+            v2 = tri[r, 2] * w0 + tri[r, 6] * a + tri[r, 10] * b
+        if d > 3:
+            v3 = tri[r, 3] * w0 + tri[r, 7] * a + tri[r, 11] * b
+    return v0, v1, v2, v3
+
+
+@_jit(inline=True)
+def _texture_rgba(q, x, r, a, b, fp, ints, flts, tri, texels):
+    """RGBA of texture node ``q`` (pyramid ``x``) at a hit on st row ``r`` of ``tri`` (barycentrics ``a``, ``b``;
+    world footprint ``fp``, read when the frame follows cones): ``texture_kernels``' lookup of one map."""
+    xf = ints[H_NXF] + 6 * q
+    fb = ints[H_NSTFB] + 2 * q
+    s, t = _st_at_hit(tri, r, tri[r, 6] > _F0, flts[fb], flts[fb + 1], flts[xf], flts[xf + 1], flts[xf + 2],
+                      flts[xf + 3], flts[xf + 4], flts[xf + 5], a, b)
+    has_fp = ints[H_CONES] != 0
+    f = fp * tri[r, 7] * flts[ints[H_NDET] + q] if has_fp else _F0
+    l0 = ints[ints[H_TLVL] + x]
+    top = ints[ints[H_TLVL] + x + 1] - l0 - 1
+    wrap = ints[H_NWRAP] + 2 * q
+    taps = _map_taps(ints, ints[H_LW] + l0, ints, ints[H_LH] + l0, ints, ints[H_LO] + l0, top,
+                     ints[ints[H_TFIRST] + x], flts[ints[H_TFULL] + x], s, t, f, has_fp, ints[wrap], ints[wrap + 1])
+    v0, v1, v2, v3 = _map_rgba(texels, 0, ints[ints[H_TCHAN] + x], flts[ints[H_TUNIT] + x], taps)
+    sc = ints[H_NSCALE] + 4 * q
+    bi = ints[H_NBIAS] + 4 * q
+    return (v0 * flts[sc] + flts[bi], v1 * flts[sc + 1] + flts[bi + 1], v2 * flts[sc + 2] + flts[bi + 2],
+            v3 * flts[sc + 3] + flts[bi + 3])
 
 
 @_jit(inline=True)
@@ -78,38 +94,50 @@ def _pick(c, v0, v1, v2, v3):
 
 @_jit(inline=True)
 def shade_hit(m, col, prim, a, b, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, front, cone_w, cone_s,
-              mat_kind, diffuse_tab, f0_tab, alpha_tab, ior_tab, emission_tab, albedo_tab, tables):
+              mats, ints, flts, tri, texels):
     """The material column a hit on material row ``m`` reads and its shading normal: ``m`` and ``n`` as they
     are when the row has no connected input, else ``col`` (the scratch column, written here) and the normal
     bent by the row's normal map. ``cone_w``, ``cone_s``: the path's ray cone (read when the frame follows
-    cones); ``tables``: ``fused_shading.shading_tables``."""
-    floor, cones, starts, conn_node, conn_input = tables[0], tables[1], tables[3], tables[4], tables[5]
-    conn_chan, conn_factor, conn_st, inputs, spec_wf, alpha_min = tables[6], tables[7], tables[8], tables[9], \
-        tables[10], tables[11]
-    tangent, bitangent, tangent_ok = tables[25], tables[26], tables[27]
-    c0 = starts[m]
-    c1 = starts[m + 1]
+    cones); ``mats``: the material columns (kind, diffuse, f0, alpha, ior, emission, albedo); ``ints``, ``flts``,
+    ``tri``, ``texels``: ``fused_shading.shading_tables`` (all of them best ``jit._unowned``: no reference
+    counts per hit)."""
+    c0 = ints[ints[H_STARTS] + m]
+    c1 = ints[ints[H_STARTS] + m + 1]
     if c0 == c1:
         return m, nx, ny, nz
-    fp = _footprint(cone_w, cone_s, t_hit, dx, dy, dz, gx, gy, gz) if cones else _F0
-    b0, b1, b2 = inputs[0, m], inputs[1, m], inputs[2, m]
-    s0, s1, s2 = inputs[3, m], inputs[4, m], inputs[5, m]
-    e0, e1, e2 = inputs[6, m], inputs[7, m], inputs[8, m]
-    metallic, roughness, ior = inputs[9, m], inputs[10, m], inputs[11, m]
-    coat, coat_r = inputs[12, m], inputs[13, m]
+    t = ints[H_T]
+    fp = _footprint(cone_w, cone_s, t_hit, dx, dy, dz, gx, gy, gz) if ints[H_CONES] != 0 else _F0
+    mm = ints[H_M]
+    k = ints[H_INPUTS] + m
+    b0, b1, b2 = flts[k], flts[k + mm], flts[k + 2 * mm]
+    s0, s1, s2 = flts[k + 3 * mm], flts[k + 4 * mm], flts[k + 5 * mm]
+    e0, e1, e2 = flts[k + 6 * mm], flts[k + 7 * mm], flts[k + 8 * mm]
+    metallic, roughness, ior = flts[k + 9 * mm], flts[k + 10 * mm], flts[k + 11 * mm]
+    coat, coat_r = flts[k + 12 * mm], flts[k + 13 * mm]
     last = -1
     v0 = v1 = v2 = v3 = _F0
     bend = -1
     x = y = z = _F0
     for j in range(c0, c1):
-        q = conn_node[j]
+        q = ints[ints[H_CNODE] + j]
         if q != last:  # connections sharing a node (sorted together) read it once
-            v0, v1, v2, v3 = _node_rgba(q, prim, a, b, fp, tables)
+            kind = ints[ints[H_NKIND] + q]
+            ref = ints[ints[H_NREF] + q]
+            if kind == 1:  # a primvar (``shading.interpolate_primvar``)
+                v0, v1, v2, v3 = _primvar_rgba(q, ref, ints[H_STROWS] + ref * t + prim, a, b, ints, flts, tri)
+            elif kind == 2:  # a texture through an st primvar
+                v0, v1, v2, v3 = _texture_rgba(q, ref, ints[ints[H_NST] + q] * t + prim, a, b, fp, ints, flts, tri,
+                                               texels)
+            else:  # a constant
+                v = ints[H_NVAL] + 4 * q
+                v0, v1, v2, v3 = flts[v], flts[v + 1], flts[v + 2], flts[v + 3]
             last = q
-        p0 = _pick(conn_chan[j, 0], v0, v1, v2, v3) * conn_factor[j, 0]
-        p1 = _pick(conn_chan[j, 1], v0, v1, v2, v3) * conn_factor[j, 1]
-        p2 = _pick(conn_chan[j, 2], v0, v1, v2, v3) * conn_factor[j, 2]
-        code = conn_input[j]
+        ch = ints[H_CCHAN] + 3 * j
+        fa = ints[H_FACTOR] + 3 * j
+        p0 = _pick(ints[ch], v0, v1, v2, v3) * flts[fa]
+        p1 = _pick(ints[ch + 1], v0, v1, v2, v3) * flts[fa + 1]
+        p2 = _pick(ints[ch + 2], v0, v1, v2, v3) * flts[fa + 2]
+        code = ints[ints[H_CINPUT] + j]
         if code == 0:
             b0, b1, b2 = p0, p1, p2
         elif code == 1:
@@ -127,11 +155,14 @@ def shade_hit(m, col, prim, a, b, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, fro
         elif code == 7:
             coat_r = p0
         else:  # a normal map (bends only through a texture's st derivatives)
-            bend = conn_st[j]
+            bend = ints[ints[H_CST] + j]
             x, y, z = p0, p1, p2
+    mat_kind, diffuse_tab, f0_tab, alpha_tab, ior_tab, emission_tab, albedo_tab = mats
     glass = mat_kind[m] == 2
+    sc = ints[H_SCALARS]
     (_, d0, d1, d2, f00, f01, f02, em0, em1, em2, alpha, eta, _, _) = _derive_one(
-        b0, b1, b2, s0, s1, s2, e0, e1, e2, spec_wf[m], metallic, roughness, ior, coat, coat_r, glass, alpha_min)
+        b0, b1, b2, s0, s1, s2, e0, e1, e2, ints[ints[H_SPEC] + m] != 0, metallic, roughness, ior, coat, coat_r,
+        glass, flts[sc + 2])
     mat_kind[col] = mat_kind[m]
     diffuse_tab[0, col], diffuse_tab[1, col], diffuse_tab[2, col] = d0, d1, d2
     f0_tab[0, col], f0_tab[1, col], f0_tab[2, col] = f00, f01, f02
@@ -144,13 +175,15 @@ def shade_hit(m, col, prim, a, b, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, fro
         albedo_tab[0, col] = min(d0 + f00, _F1)
         albedo_tab[1, col] = min(d1 + f01, _F1)
         albedo_tab[2, col] = min(d2 + f02, _F1)
-    if bend >= 0 and tangent_ok[bend, prim]:
-        nx, ny, nz = _bend(x, y, z, nx, ny, nz, gx, gy, gz, front, tangent[bend], bitangent[bend], prim, floor)
+    r = bend * t + prim
+    if bend >= 0 and tri[r, 14] > _F0:
+        nx, ny, nz = _bend(x, y, z, nx, ny, nz, gx, gy, gz, front, tri[r, 8], tri[r, 9], tri[r, 10], tri[r, 11],
+                           tri[r, 12], tri[r, 13], flts[sc])
     return col, nx, ny, nz
 
 
 @_jit(inline=True)
-def widen(cone_w, cone_s, t_hit, kind, alpha, tables):
+def widen(cone_w, cone_s, t_hit, kind, alpha, ints, flts):
     """The path's next cone after its hit at ``t_hit`` on a material of ``kind`` and GGX ``alpha``
-    (``path.widen_cones``: ``texture_kernels._widen``, the diffuse spread ``tables[2]``)."""
-    return _widen(cone_w, cone_s, t_hit, kind, alpha, tables[2])
+    (``path.widen_cones``: ``texture_kernels._widen``)."""
+    return _widen(cone_w, cone_s, t_hit, kind, alpha, flts[ints[H_SCALARS] + 1])

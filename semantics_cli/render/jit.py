@@ -93,3 +93,33 @@ def _entry(dispatcher):
     call.__doc__ = dispatcher.py_func.__doc__
     call.dispatcher = dispatcher
     return call
+
+
+def _make_unowned():
+    """:func:`_unowned` for the selected backend."""
+    if _numba is None:
+        return lambda a: a
+    from numba.core import cgutils
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def unowned(typingctx, arr):
+        def codegen(context, builder, signature, args):
+            src = context.make_array(signature.args[0])(context, builder, value=args[0])
+            out = context.make_array(signature.return_type)(context, builder)
+            for name in ("nitems", "itemsize", "data", "shape", "strides"):
+                setattr(out, name, getattr(src, name))
+            out.meminfo = cgutils.get_null_value(out.meminfo.type)
+            out.parent = cgutils.get_null_value(out.parent.type)
+            return out._getvalue()
+
+        return arr(arr), codegen
+
+    return unowned
+
+
+#: In compiled code: the same array without its owner (no reference counts), for a view that code called per
+#: hit passes around (every owned array a compiled helper binds costs two atomic counts per call, which numba
+#: does not always prune). Only while the array it views is alive (a kernel's own arguments); without numba,
+#: the array itself.
+_unowned = _make_unowned()

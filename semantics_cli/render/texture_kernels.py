@@ -230,25 +230,26 @@ def bend_normals(values, part, ns, ng, front, tangent, bitangent, ok, prim, sel,
         if not ok[p]:
             continue
         ox, oy, oz = _bend(values[0, q], values[1, q], values[2, q], ns[0, i], ns[1, i], ns[2, i], ng[0, i],
-                           ng[1, i], ng[2, i], front[i], tangent, bitangent, p, floor)
+                           ng[1, i], ng[2, i], front[i], tangent[0, p], tangent[1, p], tangent[2, p],
+                           bitangent[0, p], bitangent[1, p], bitangent[2, p], floor)
         ns[0, i] = ox
         ns[1, i] = oy
         ns[2, i] = oz
 
 
 @_jit(inline=True)
-def _bend(x, y, z, snx, sny, snz, gx, gy, gz, front, tangent, bitangent, p, floor):
-    """One hit of :func:`bend_normals` (triangle ``p``'s st derivatives defined): the bent shading normal of
-    tangent-space ``(x, y, z)`` about the face-forward shading normal ``sn`` and geometric normal ``g``."""
+def _bend(x, y, z, snx, sny, snz, gx, gy, gz, front, tx, ty, tz, qx, qy, qz, floor):
+    """One hit of :func:`bend_normals` (its triangle's st derivatives ``t`` = dp/ds and ``q`` = dp/dt defined): the
+    bent shading normal of tangent-space ``(x, y, z)`` about the face-forward shading normal ``sn`` and
+    geometric normal ``g``."""
     side = _F1 if front else -_F1
     nx, ny, nz = snx * side, sny * side, snz * side
-    tx, ty, tz = tangent[0, p], tangent[1, p], tangent[2, p]
     d = tx * nx + ty * ny + tz * nz
     tx, ty, tz = tx - nx * d, ty - ny * d, tz - nz * d
     inv = _F1 / max(np.sqrt(tx * tx + ty * ty + tz * tz), np.float32(1e-20))
     tx, ty, tz = tx * inv, ty * inv, tz * inv
     cx, cy, cz = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
-    handed = -_F1 if cx * bitangent[0, p] + cy * bitangent[1, p] + cz * bitangent[2, p] < _F0 else _F1
+    handed = -_F1 if cx * qx + cy * qy + cz * qz < _F0 else _F1
     bx, by, bz = cx * handed, cy * handed, cz * handed
     ox = tx * x + bx * y + nx * z
     oy = ty * x + by * y + ny * z
@@ -280,12 +281,14 @@ def lookup_group(texels, unit, widths, heights, offsets, first_level, full, tri_
     maps = chan_off.shape[0]
     out = np.zeros((maps, 4, k), dtype=np.float32)
     det = _transform_det(m)
+    top = widths.shape[0] - 1
     for j in range(k):
         i = sel[j]
         p = prim[i]
-        s, t = _st_at_hit(tri_st, has, fallback, m, p, u[i], v[i])
+        s, t = _st_at_hit(tri_st, p, has[p], fallback[0], fallback[1], m[0], m[1], m[2], m[3], m[4], m[5], u[i], v[i])
         fp = width[i] * ratio[p] * det if has_width else _F0
-        taps = _map_taps(widths, heights, offsets, first_level, full, s, t, fp, has_width, wrap_s, wrap_t)
+        taps = _map_taps(widths, 0, heights, 0, offsets, 0, top, first_level, full, s, t, fp, has_width, wrap_s,
+                         wrap_t)
         for q in range(maps):
             r, g, bb, al = _map_rgba(texels, chan_off[q], chan_cnt[q], unit, taps)
             out[q, 0, j] = r * scale[q, 0] + bias[q, 0]
@@ -302,25 +305,26 @@ def _transform_det(m):
 
 
 @_jit(inline=True)
-def _st_at_hit(tri_st, has, fallback, m, p, a, b):
-    """The transformed texture coordinates (s, t) of triangle ``p`` at barycentrics (``a``, ``b``)
-    (``fallback`` where the triangle lacks the primvar)."""
-    if has[p]:
+def _st_at_hit(tri_st, p, has, fs, ft, m0, m1, m2, m3, m4, m5, a, b):
+    """The texture coordinates (s, t) of row ``p`` of ``tri_st`` (its first six columns) at barycentrics (``a``,
+    ``b``) (``fs``, ``ft`` where the row is not ``has``) under the 2x3 transform ``m``. (Scalars and one array:
+    the fused bounce calls this per hit, where every array or view costs its reference counting.)"""
+    if has:
         w0 = _F1 - a - b
         s0 = tri_st[p, 0] * w0 + tri_st[p, 2] * a + tri_st[p, 4] * b
         t0 = tri_st[p, 1] * w0 + tri_st[p, 3] * a + tri_st[p, 5] * b
     else:
-        s0 = fallback[0]
-        t0 = fallback[1]
-    return m[0] * s0 + m[1] * t0 + m[2], m[3] * s0 + m[4] * t0 + m[5]
+        s0 = fs
+        t0 = ft
+    return m0 * s0 + m1 * t0 + m2, m3 * s0 + m4 * t0 + m5
 
 
 @_jit(inline=True)
-def _map_taps(widths, heights, offsets, first_level, full, s, t, fp, has_width, wrap_s, wrap_t):
+def _map_taps(widths, w0, heights, h0, offsets, o0, top, first_level, full, s, t, fp, has_width, wrap_s, wrap_t):
     """The mip level of footprint ``fp`` (read when ``has_width``) and its bilinear read's texel rows and weights:
     ``(single, base, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy)`` (``single``: the 1x1 level's one texel
-    at row ``base``)."""
-    top = widths.shape[0] - 1
+    at row ``base``). The pyramid's levels 0 .. ``top`` are at ``w0``, ``h0``, ``o0`` onwards of the level
+    tables (one array may hold all three)."""
     level = 0
     if has_width and top > 0:
         lod = np.log2(max(fp * full, np.float32(1e-30))) - np.float32(first_level)
@@ -329,10 +333,10 @@ def _map_taps(widths, heights, offsets, first_level, full, s, t, fp, has_width, 
         frac = lod - np.float32(level)
         if frac > _F0 and _level_choice(s, t) < frac:
             level += 1
-    single = level == top and widths[top] == 1 and heights[top] == 1 and wrap_s != 0 and wrap_t != 0
-    w = widths[level]
-    h = heights[level]
-    base = offsets[level]
+    single = level == top and widths[w0 + top] == 1 and heights[h0 + top] == 1 and wrap_s != 0 and wrap_t != 0
+    w = widths[w0 + level]
+    h = heights[h0 + level]
+    base = offsets[o0 + level]
     if single:
         r00 = r10 = r01 = r11 = base
         k00 = k10 = k01 = k11 = True

@@ -1,0 +1,136 @@
+"""The fused bounce on textured frames (``render/fused_shading*.py``) against the wavefront, pixel for pixel.
+
+The scenes of ``tests/test_render_fused.py`` with their materials' inputs connected: an sRGB colour map
+(repeat wrap, a rotated and scaled UV transform), a raw roughness map (mirror), a raw tangent-space normal map
+(scale 2, bias -1; clamp), a metallic map (black wrap) on the metallic-workflow sphere, a specular colour map
+on a specular-workflow box, a primvar reader (a per-vertex colour authored on some objects only: the others
+read its fallback), an emissive map, an ior map on glass. The images are real 8-bit PNG files written through
+``semantics_cli.io.images`` and read back by the texture cache. Each frame is rendered by the numpy reference,
+the compiled wavefront stages (whose ``texturing`` stage is ``SurfaceShading.evaluate``) and the fused bounce.
+
+Measured: the fused bounce agrees with the compiled wavefront bit for bit on every frame below (beauty,
+albedo, ray counts: not one pixel differs), caustic frames included (their light paths run the wavefront's
+code on textured frames); against numpy as the untextured frames do (``_agree_with_reference``: at most 1 % of
+the pixels beyond 1e-4 of the peak; measured 0.1-0.4 %, the mip level's log2 and the sin/cos warps differing
+by an ulp).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from semantics_cli.io.images import write_png
+from semantics_cli.io.textures import ProcessTextures
+from semantics_cli.model.textures import Connection, ImageRef, Primvar, PrimvarNode, TextureNode, transform2d
+from semantics_cli.render import RenderConfig, fused, kernels, make_accelerator
+from semantics_cli.render.wavefront import FrameContext
+from tests.test_render_fused import _agree_with_reference, _camera, _frame, _three
+
+pytestmark = pytest.mark.skipif(not kernels.COMPILED, reason="numba is not installed (pip install 'scenesem[jit]')")
+
+ST = "uv"
+TINT = "tint"
+
+
+def _textures(folder) -> dict[str, str]:
+    """Five 8-bit PNGs (32x32, so the footprints reach the coarser mip levels too)."""
+    size = 32
+    y, x = np.mgrid[0:size, 0:size] / size
+    images = {
+        "colour": np.stack([0.5 + 0.5 * np.sin(2 * np.pi * 3 * x), 0.5 + 0.5 * np.cos(2 * np.pi * 2 * y),
+                            0.5 + 0.5 * np.sin(2 * np.pi * (x + y))], axis=-1),
+        "rough": np.repeat((0.15 + 0.7 * x * y)[..., None], 3, axis=2),
+        "metal": np.repeat((x > 0.5).astype(float)[..., None], 3, axis=2),
+        "spec": np.stack([0.1 + 0.8 * x, 0.3 + 0.0 * x, 0.9 - 0.8 * y], axis=-1),
+    }
+    h = np.sin(2 * np.pi * 2 * x) * np.sin(2 * np.pi * 2 * y)
+    gy, gx = np.gradient(h * 3.0)
+    n = np.stack([-gx, -gy, np.ones_like(gx)], axis=-1)
+    images["normal"] = n / np.linalg.norm(n, axis=-1, keepdims=True) * 0.5 + 0.5
+    files = {}
+    for name, rgb in images.items():
+        path = folder / f"{name}.png"
+        write_png(path, np.round(np.clip(rgb, 0, 1) * 255).astype(np.uint8))
+        files[name] = str(path)
+    return files
+
+
+def _tex(files, name, wrap="repeat", space="raw", **kw):
+    return TextureNode(ImageRef(files[name], f"{name}.png"), PrimvarNode(ST, (0.25, 0.75, 0.0, 0.0)), wrap_s=wrap,
+                       wrap_t=wrap, color_space=space, **kw)
+
+
+def _textured(frame, files, glass_ior=False):
+    """``frame`` (``test_render_fused._frame``'s five objects) with connected inputs (module docstring)."""
+    verts = np.asarray(frame.vertices, dtype=np.float32)
+    tris = np.asarray(frame.triangles, dtype=np.int64)
+    obj = np.asarray(frame.tri_object, dtype=np.int64)
+    corners = tris.astype(np.int32)
+    st = Primvar(np.ascontiguousarray(verts[:, :2] * np.float32(0.8) + verts[:, 2:] * np.float32(0.3)), corners)
+    tint_rows = np.where((obj == 0)[:, None], corners, -1).astype(np.int32)  # authored on the ground only
+    tint = Primvar(np.ascontiguousarray(0.3 + 0.6 * np.abs(np.sin(verts * 2.0)), dtype=np.float32), tint_rows)
+    normal = Connection("normal", _tex(files, "normal", "clamp", scale=(2.0, 2.0, 2.0, 1.0),
+                                       bias=(-1.0, -1.0, -1.0, 0.0)))
+    colour = Connection("diffuse_color", _tex(files, "colour", "repeat", "sRGB",
+                                              transform=transform2d((1.5, 0.7), 30.0, (0.2, -0.1))))
+    rough = Connection("roughness", _tex(files, "rough", "mirror"), (1,))
+    metal = Connection("metallic", _tex(files, "metal", "black"), (0,))
+    spec = Connection("specular_color", _tex(files, "spec", "repeat"))
+    reader = Connection("diffuse_color", PrimvarNode(TINT, (0.9, 0.2, 0.1, 1.0)), factor=(1.0, 0.8, 0.6))
+    glow = Connection("emissive_color", _tex(files, "colour", "repeat", "sRGB"), factor=(3.0, 2.0, 1.0))
+    ior = Connection("ior", _tex(files, "rough", "repeat", scale=(1.0, 1.0, 1.0, 1.0), bias=(1.2, 1.2, 1.2, 0.0)))
+    materials = list(frame.materials)
+    by_index = {0: (reader, rough), 2: (colour, spec, normal), 4: (glow,)}
+    for row, m in enumerate(materials):  # five materials
+        if m.is_dielectric:
+            materials[row] = dataclasses.replace(m, connections=(ior,) if glass_ior else ())
+        elif row == 2:  # the specular workflow
+            materials[row] = dataclasses.replace(m, use_specular_workflow=True, connections=by_index[2])
+        elif row in by_index:
+            materials[row] = dataclasses.replace(m, connections=by_index[row])
+        else:  # the main material (metallic workflow): colour, roughness, metallic and normal maps
+            materials[row] = dataclasses.replace(m, connections=(colour, rough, metal, normal))
+    return dataclasses.replace(frame, materials=tuple(materials), primvars={**frame.primvars, ST: st, TINT: tint},
+                               images=ProcessTextures())
+
+
+@pytest.mark.parametrize("kind,lights", [("glossy", "area"), ("diffuse", "distant"), ("glass", "dome"),
+                                         ("glass", "area")])
+def test_fused_bounce_matches_the_wavefront_on_textured_frames(monkeypatch, tmp_path, kind, lights):
+    files = _textures(tmp_path)
+    frame = _textured(_frame(kind, lights), files, glass_ior=kind == "glass")
+    cfg = RenderConfig(spp=8, max_depth=6, rr_depth=2, filter="gaussian", aovs=frozenset({"beauty", "albedo"}))
+    ctx = FrameContext(frame, _camera(), cfg, make_accelerator(frame))
+    assert ctx.shading is not None and ctx.cones and fused.fallback_reason(ctx) is None
+    ref, wave, got = _three(monkeypatch, frame, _camera(), cfg)
+    assert wave.stats.stage_seconds.get("texturing", 0.0) > 0  # the wavefront evaluated the inputs
+    np.testing.assert_array_equal(got.albedo, wave.albedo)
+    np.testing.assert_array_equal(got.beauty, wave.beauty)
+    assert (got.stats.closest_rays, got.stats.shadow_rays) == (wave.stats.closest_rays, wave.stats.shadow_rays)
+    _agree_with_reference(ref, got)
+    # the textures are seen: the same frame with its constant inputs renders otherwise
+    plain = _frame(kind, lights)
+    monkeypatch.setattr(fused, "ENABLED", True)
+    from semantics_cli.render import render_frame
+
+    untextured = render_frame(plain, _camera(), cfg)
+    assert np.abs(untextured.albedo - got.albedo).max() > 0.05
+
+
+def test_clearcoat_and_udim_inputs_fall_back(tmp_path):
+    files = _textures(tmp_path)
+    frame = _frame("glossy", "area")
+    cfg = RenderConfig(spp=1, max_depth=2)
+    coated = dataclasses.replace(frame.materials[1], connections=(
+        Connection("clearcoat", _tex(files, "rough"), (0,)),))
+    udim = TextureNode(ImageRef("", "tile.<UDIM>.png", ((1001, files["colour"]),)), PrimvarNode(ST))
+    tiled = dataclasses.replace(frame.materials[1], connections=(Connection("diffuse_color", udim),))
+    for material, why in ((coated, "clearcoat lobes"), (tiled, "UDIM texture sets")):
+        f = dataclasses.replace(frame, materials=(frame.materials[0], material, *frame.materials[2:]),
+                                images=ProcessTextures())
+        ctx = FrameContext(f, _camera(), cfg, make_accelerator(f))
+        assert fused.fallback_reason(ctx) == why
+        assert fused.frame_tables(ctx) is None
