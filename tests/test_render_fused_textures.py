@@ -3,14 +3,17 @@
 The scenes of ``tests/test_render_fused.py`` with their materials' inputs connected: an sRGB colour map
 (repeat wrap, a rotated and scaled UV transform), a raw roughness map (mirror), a raw tangent-space normal map
 (scale 2, bias -1; clamp), a metallic map (black wrap) on the metallic-workflow sphere, a specular colour map
-on a specular-workflow box, a primvar reader (a per-vertex colour authored on some objects only: the others
+and a roughness map read together (same coordinates and wrap: one lookup's texel rows) on a specular-workflow
+sphere, a primvar reader (a per-vertex colour authored on some objects only: the others
 read its fallback), an emissive map, an ior map on glass. The images are real 8-bit PNG files written through
 ``semantics_cli.io.images`` and read back by the texture cache. Each frame is rendered by the numpy reference,
 the compiled wavefront stages (whose ``texturing`` stage is ``SurfaceShading.evaluate``) and the fused bounce.
 
 Measured: the fused bounce agrees with the compiled wavefront bit for bit on every frame below (beauty,
-albedo, ray counts: not one pixel differs), caustic frames included (their light paths run the wavefront's
-code on textured frames); against numpy as the untextured frames do (``_agree_with_reference``: at most 1 % of
+albedo, ray counts: not one pixel differs), except where the frame traces caustic light paths: their compiled
+loop (``light_path_kernels``, the connected inputs read at glass and after it) agrees with the wavefront's
+numpy one to float32 rounding (measured on the glass frame under area lights: 1 % of the pixels 1e-7
+apart; allowed as in ``tests/test_render_fused.py``); against numpy as the untextured frames do (``_agree_with_reference``: at most 1 % of
 the pixels beyond 1e-4 of the peak; measured 0.1-0.4 %, the mip level's log2 and the sin/cos warps differing
 by an ulp).
 """
@@ -79,11 +82,12 @@ def _textured(frame, files, glass_ior=False):
     rough = Connection("roughness", _tex(files, "rough", "mirror"), (1,))
     metal = Connection("metallic", _tex(files, "metal", "black"), (0,))
     spec = Connection("specular_color", _tex(files, "spec", "repeat"))
+    glossier = Connection("roughness", _tex(files, "rough", "repeat"), (2,))  # read with ``spec`` (one lookup)
     reader = Connection("diffuse_color", PrimvarNode(TINT, (0.9, 0.2, 0.1, 1.0)), factor=(1.0, 0.8, 0.6))
     glow = Connection("emissive_color", _tex(files, "colour", "repeat", "sRGB"), factor=(3.0, 2.0, 1.0))
     ior = Connection("ior", _tex(files, "rough", "repeat", scale=(1.0, 1.0, 1.0, 1.0), bias=(1.2, 1.2, 1.2, 0.0)))
     materials = list(frame.materials)
-    by_index = {0: (reader, rough), 2: (colour, spec, normal), 4: (glow,)}
+    by_index = {0: (reader, rough), 2: (colour, spec, glossier, normal), 4: (glow,)}
     for row, m in enumerate(materials):  # five materials
         if m.is_dielectric:
             materials[row] = dataclasses.replace(m, connections=(ior,) if glass_ior else ())
@@ -108,8 +112,13 @@ def test_fused_bounce_matches_the_wavefront_on_textured_frames(monkeypatch, tmp_
     ref, wave, got = _three(monkeypatch, frame, _camera(), cfg)
     assert wave.stats.stage_seconds.get("texturing", 0.0) > 0  # the wavefront evaluated the inputs
     np.testing.assert_array_equal(got.albedo, wave.albedo)
-    np.testing.assert_array_equal(got.beauty, wave.beauty)
-    assert (got.stats.closest_rays, got.stats.shadow_rays) == (wave.stats.closest_rays, wave.stats.shadow_rays)
+    if ctx.caustics is not None:  # the compiled light paths' deposits agree to float32 rounding (test_render_fused)
+        _agree_with_reference(wave, got)
+        for name in ("closest_rays", "shadow_rays"):
+            assert abs(getattr(got.stats, name) - getattr(wave.stats, name)) <= 1e-3 * getattr(wave.stats, name)
+    else:
+        np.testing.assert_array_equal(got.beauty, wave.beauty)
+        assert (got.stats.closest_rays, got.stats.shadow_rays) == (wave.stats.closest_rays, wave.stats.shadow_rays)
     _agree_with_reference(ref, got)
     # the textures are seen: the same frame with its constant inputs renders otherwise
     plain = _frame(kind, lights)

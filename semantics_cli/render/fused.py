@@ -201,8 +201,7 @@ def _build(ctx) -> FusedFrame:
     return FusedFrame(embree, (pair_sobol, pair_keys, _c(bits, np.uint64)), surfaces, materials, lights, hittable,
                       dome_tables, caustics, flags, shading_tables(ctx), (np.float32(cone[0]), np.float32(cone[1])),
                       tuple(parts),
-                      # textured frames' light paths read their inputs in the wavefront's stages (``caustics.py``)
-                      light_path_tables(ctx) if cz is not None and ctx.shading is None else None)
+                      light_path_tables(ctx) if cz is not None else None)
 
 
 def beauty_parts(accel, samples: int) -> list:
@@ -307,8 +306,10 @@ def light_path_tables(ctx) -> tuple:
 def trace_light_paths(ctx, ff: FusedFrame, tile) -> tuple[np.ndarray, np.ndarray, int, int]:
     """``ctx.caustics.trace`` of ``tile``'s pixels through :func:`light_path_kernels.trace_light_paths`: deposits
     (pixel (m,) int64, rgb (m, 3) float64) and the closest and shadow rays traced."""
+    from semantics_cli.render import fused_kernels as fk
     from semantics_cli.render import light_path_kernels as lk
     from semantics_cli.render.caustics import KEY_OFFSET
+    from semantics_cli.render.fused_shading import scratch_materials
 
     cz = ctx.caustics
     pixel = tile.start + np.repeat(np.arange(tile.count, dtype=np.int64), cz.per_pixel)
@@ -319,10 +320,13 @@ def trace_light_paths(ctx, ff: FusedFrame, tile) -> tuple[np.ndarray, np.ndarray
     start_u = np.stack([us, *get(pair_index(0, PAIR_LIGHT), keys), *get(pair_index(0, PAIR_BSDF), keys)])
     fn_c, fn_o, scenes, parts, rows0, rows1, far = ff.embree
     surf, smooth, _, tri_material = ff.surfaces
-    kind, diffuse, f0, alpha, ior = ff.materials[:5]
+    shaded = bool(ff.flags & fk.FLAG_SHADING)
+    materials = scratch_materials(ff.materials) if shaded else ff.materials  # this call's own scratch column
+    kind, diffuse, f0, alpha, ior, emission, albedo = materials
     pix, rgb, closest, shadow = lk.trace_light_paths(
         fn_c, fn_o, scenes, parts, rows0, rows1, far, keys, start_u, np.int64(cz.max_depth), *ff.pairs,
-        surf, smooth, tri_material, kind, diffuse, f0, alpha, ior, *ff.light_paths,
+        surf, smooth, tri_material, kind, diffuse, f0, alpha, ior, *ff.light_paths, emission, albedo, shaded,
+        *ff.shading,
     )
     return pix, rgb, int(closest), int(shadow)
 

@@ -125,12 +125,22 @@ def shading_tables(ctx) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
                     row[6] = (WRAP_CODES[_resolve(node.wrap_s, own[0])], WRAP_CODES[_resolve(node.wrap_t, own[1])])
                     row[7], row[8], row[9] = node.scale, node.bias, tuple(node.st.fallback[:2])
             node_rows.append(row)
+    # textures read through the same coordinates, transform and wrap modes from pyramids of one layout share a
+    # lookup's coordinates, mip level and texel rows (``texture_kernels.lookup_group``'s grouping)
+    group_of: dict = {}
+    node_group = []
+    for r in node_rows:  # loop over nodes
+        if r[0] != NODE_TEXTURE:
+            node_group.append(-1)
+            continue
+        key = (r[2], r[4], r[5], r[6], layout_key(pyramids[r[1]]))
+        node_group.append(group_of.setdefault(key, len(group_of)))
     # per material row: its connections, normal maps last (they bend the normal after the BSDF's inputs)
     starts = np.zeros(m_rows + 1, dtype=np.int64)
     conn_node, conn_input, conn_chan, conn_factor, conn_st = [], [], [], [], []
     for row in range(m_rows):  # loop over material rows (a handful)
         mine = [c for c in connected.get(row, ()) if c.input in _BSDF_INPUTS or c.input == "normal"]
-        mine.sort(key=lambda c: (c.input == "normal", nodes[c.node]))
+        mine.sort(key=lambda c: (c.input == "normal", node_group[nodes[c.node]], nodes[c.node]))
         for c in mine:  # its connections
             chan, fac = _components(c)
             conn_node.append(nodes[c.node])
@@ -151,7 +161,7 @@ def shading_tables(ctx) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
         rows[:, 8:11], rows[:, 11:14], rows[:, 14] = tab.tangent.T, tab.bitangent.T, tab.tangent_ok
     pv_dim = _primvar_rows(ctx.frame, list(pv_names), t, tri[len(st_tabs) * t:])
     texels, tex = combined(tuple(pyramids))
-    unit, chan, lvl, first, full, lw, lh, lo = tex
+    unit, chan, c0, lvl, ends, first, full, lw, lh, lo = tex
     rows = list(zip(*node_rows, strict=True)) if node_rows else [[]] * 10
 
     def col(i, dtype):
@@ -161,7 +171,8 @@ def shading_tables(ctx) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
         sk.H_STARTS: starts, sk.H_CNODE: conn_node, sk.H_CINPUT: conn_input, sk.H_CCHAN: conn_chan,
         sk.H_CST: conn_st, sk.H_SPEC: spec, sk.H_NKIND: col(0, np.int64), sk.H_NREF: col(1, np.int64),
         sk.H_NST: col(2, np.int64), sk.H_NWRAP: col(6, np.int64), sk.H_TCHAN: chan, sk.H_TLVL: lvl,
-        sk.H_TFIRST: first, sk.H_LW: lw, sk.H_LH: lh, sk.H_LO: lo, sk.H_PVDIM: pv_dim,
+        sk.H_TFIRST: first, sk.H_LW: lw, sk.H_LH: lh, sk.H_LO: lo, sk.H_PVDIM: pv_dim, sk.H_NGRP: node_group,
+        sk.H_TC0: c0, sk.H_TEND: ends,
     }
     flt_sections = {
         sk.H_FACTOR: conn_factor, sk.H_INPUTS: inputs, sk.H_NVAL: col(3, _F32), sk.H_NXF: col(4, _F32),
@@ -230,41 +241,64 @@ COMBINED_KEPT = 2
 _COMBINED: dict[tuple[int, ...], tuple] = {}
 
 
+def layout_key(p) -> tuple:
+    """What pyramids read through one table's rows must share (``textures._same_layout``)."""
+    return (p.texels.dtype.str, float(p.unit), int(p.first_level), int(p.texels.shape[0]), p.widths.tobytes(),
+            p.heights.tobytes(), p.offsets.tobytes())
+
+
 def combined(pyramids: tuple) -> tuple[np.ndarray, tuple]:
-    """Every pyramid's texels in one table (rows one pyramid after the other, channels padded to the widest;
-    their own type when they share one, else float32, which holds every texel type exactly) and per pyramid
-    its unit, channels, levels (``lvl``: the first level's index into the level tables, (X + 1,)), first
-    level and full size; the level tables (widths, heights, first rows in the combined table).
+    """Every pyramid's texels in one table: pyramids of one layout (:func:`layout_key`) interleaved in the same
+    rows, channels side by side (a lookup of several fetches one row per texel, like ``textures.interleaved``),
+    the layouts one after the other; the pyramids' own texel type when they share one, else float32 (which
+    holds every texel type exactly). Per pyramid: its unit, channels, first column, levels (``lvl``: its first
+    level's index into the level tables, (X + 1,)), first level and full size; the level tables (widths,
+    heights, first rows in the combined table).
 
     Made once per process and set of pyramids (the texture cache's, kept across frames): a copy of their
-    texels beside the cache's, outside its budget (like ``textures.interleaved``)."""
+    texels beside the cache's, outside its budget."""
     key = tuple(id(p) for p in pyramids)
     got = _COMBINED.get(key)
     if got is not None and all(r() is p for r, p in zip(got[0], pyramids, strict=True)):
         return got[1], got[2]
+    groups: dict = {}
+    for j, p in enumerate(pyramids):  # loop over the frame's textures (a handful)
+        groups.setdefault(layout_key(p), []).append(j)
     if not pyramids:
         table = np.zeros((1, 1), dtype=np.uint16)
     else:
         dtypes = {p.texels.dtype for p in pyramids}
         dtype = dtypes.pop() if len(dtypes) == 1 else np.dtype(np.float32)
-        width = max(p.channels for p in pyramids)
-        table = np.zeros((sum(p.texels.shape[0] for p in pyramids), width), dtype=dtype)
+        width = max(sum(pyramids[j].channels for j in g) for g in groups.values())
+        table = np.zeros((sum(pyramids[g[0]].texels.shape[0] for g in groups.values()), width), dtype=dtype)
     lvl = np.zeros(len(pyramids) + 1, dtype=np.int64)
+    c0 = np.zeros(len(pyramids), dtype=np.int64)
     widths, heights, offsets = [], [], []
     row = 0
-    for j, p in enumerate(pyramids):  # loop over the frame's textures (a handful)
-        table[row:row + p.texels.shape[0], :p.channels] = p.texels
-        widths.append(p.widths)
-        heights.append(p.heights)
-        offsets.append(np.asarray(p.offsets, dtype=np.int64) + row)
-        lvl[j + 1] = lvl[j] + p.levels
-        row += p.texels.shape[0]
+    for g in groups.values():  # loop over layouts
+        column = 0
+        for j in g:  # their pyramids, side by side
+            p = pyramids[j]
+            table[row:row + p.texels.shape[0], column:column + p.channels] = p.texels
+            c0[j] = column
+            column += p.channels
+        for j in g:
+            p = pyramids[j]
+            widths.append(p.widths)
+            heights.append(p.heights)
+            offsets.append(np.asarray(p.offsets, dtype=np.int64) + row)
+        row += pyramids[g[0]].texels.shape[0]
+    order = [j for g in groups.values() for j in g]
+    for rank, j in enumerate(order):  # each pyramid's levels (in the order appended)
+        lvl[j] = sum(pyramids[i].levels for i in order[:rank])
+    lvl[-1] = sum(p.levels for p in pyramids)
 
     def cat(parts):
         return np.ascontiguousarray(np.concatenate(parts), dtype=np.int64) if parts else np.zeros(1, dtype=np.int64)
 
+    ends = lvl[:-1] + np.array([p.levels for p in pyramids], dtype=np.int64)
     tex = (np.array([p.unit for p in pyramids], dtype=_F32), np.array([p.channels for p in pyramids], dtype=np.int64),
-           lvl, np.array([p.first_level for p in pyramids], dtype=np.int64),
+           c0, lvl, ends, np.array([p.first_level for p in pyramids], dtype=np.int64),
            np.array([max(p.full_size) for p in pyramids], dtype=_F32), cat(widths), cat(heights), cat(offsets))
     while len(_COMBINED) >= COMBINED_KEPT:
         _COMBINED.pop(next(iter(_COMBINED)))

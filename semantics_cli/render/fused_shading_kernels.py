@@ -35,9 +35,9 @@ _F1 = np.float32(1.0)
 #: ``ints``' header: scalars, then where each section of ``ints`` (int64) or ``flts`` (float32) starts.
 (H_T, H_STROWS, H_M, H_CONES,
  H_STARTS, H_CNODE, H_CINPUT, H_CCHAN, H_CST, H_SPEC, H_NKIND, H_NREF, H_NST, H_NWRAP, H_TCHAN, H_TLVL, H_TFIRST,
- H_LW, H_LH, H_LO, H_PVDIM,
- H_FACTOR, H_INPUTS, H_NVAL, H_NXF, H_NDET, H_NSCALE, H_NBIAS, H_NSTFB, H_TUNIT, H_TFULL, H_SCALARS) = range(32)
-HEADER = 32
+ H_LW, H_LH, H_LO, H_PVDIM, H_NGRP, H_TC0, H_TEND,
+ H_FACTOR, H_INPUTS, H_NVAL, H_NXF, H_NDET, H_NSCALE, H_NBIAS, H_NSTFB, H_TUNIT, H_TFULL, H_SCALARS) = range(35)
+HEADER = 35
 
 
 @_jit(inline=True)
@@ -60,9 +60,10 @@ def _primvar_rgba(q, j, r, a, b, ints, flts, tri):
 
 
 @_jit(inline=True)
-def _texture_rgba(q, x, r, a, b, fp, ints, flts, tri, texels):
-    """RGBA of texture node ``q`` (pyramid ``x``) at a hit on st row ``r`` of ``tri`` (barycentrics ``a``, ``b``;
-    world footprint ``fp``, read when the frame follows cones): ``texture_kernels``' lookup of one map."""
+def _texture_taps(q, x, r, a, b, fp, ints, flts, tri):
+    """Where texture node ``q`` (pyramid ``x``) reads at a hit on st row ``r`` of ``tri`` (barycentrics ``a``,
+    ``b``; world footprint ``fp``, read when the frame follows cones): ``texture_kernels._map_taps``' rows and
+    weights, the same for every node of ``q``'s group (``H_NGRP``)."""
     xf = ints[H_NXF] + 6 * q
     fb = ints[H_NSTFB] + 2 * q
     s, t = _st_at_hit(tri, r, tri[r, 6] > _F0, flts[fb], flts[fb + 1], flts[xf], flts[xf + 1], flts[xf + 2],
@@ -70,11 +71,18 @@ def _texture_rgba(q, x, r, a, b, fp, ints, flts, tri, texels):
     has_fp = ints[H_CONES] != 0
     f = fp * tri[r, 7] * flts[ints[H_NDET] + q] if has_fp else _F0
     l0 = ints[ints[H_TLVL] + x]
-    top = ints[ints[H_TLVL] + x + 1] - l0 - 1
+    top = ints[ints[H_TEND] + x] - l0 - 1
     wrap = ints[H_NWRAP] + 2 * q
-    taps = _map_taps(ints, ints[H_LW] + l0, ints, ints[H_LH] + l0, ints, ints[H_LO] + l0, top,
+    return _map_taps(ints, ints[H_LW] + l0, ints, ints[H_LH] + l0, ints, ints[H_LO] + l0, top,
                      ints[ints[H_TFIRST] + x], flts[ints[H_TFULL] + x], s, t, f, has_fp, ints[wrap], ints[wrap + 1])
-    v0, v1, v2, v3 = _map_rgba(texels, 0, ints[ints[H_TCHAN] + x], flts[ints[H_TUNIT] + x], taps)
+
+
+@_jit(inline=True)
+def _texture_rgba(q, x, taps, ints, flts, texels):
+    """RGBA of texture node ``q`` (pyramid ``x``) at :func:`_texture_taps`' rows: ``texture_kernels._map_rgba``
+    of its columns, scaled and biased."""
+    v0, v1, v2, v3 = _map_rgba(texels, ints[ints[H_TC0] + x], ints[ints[H_TCHAN] + x], flts[ints[H_TUNIT] + x],
+                               taps)
     sc = ints[H_NSCALE] + 4 * q
     bi = ints[H_NBIAS] + 4 * q
     return (v0 * flts[sc] + flts[bi], v1 * flts[sc + 1] + flts[bi + 1], v2 * flts[sc + 2] + flts[bi + 2],
@@ -115,6 +123,9 @@ def shade_hit(m, col, prim, a, b, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, fro
     metallic, roughness, ior = flts[k + 9 * mm], flts[k + 10 * mm], flts[k + 11 * mm]
     coat, coat_r = flts[k + 12 * mm], flts[k + 13 * mm]
     last = -1
+    last_group = -1
+    taps = (False, np.int64(0), np.int64(0), np.int64(0), np.int64(0), np.int64(0), False, False, False, False,
+            _F0, _F0)
     v0 = v1 = v2 = v3 = _F0
     bend = -1
     x = y = z = _F0
@@ -125,9 +136,12 @@ def shade_hit(m, col, prim, a, b, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, fro
             ref = ints[ints[H_NREF] + q]
             if kind == 1:  # a primvar (``shading.interpolate_primvar``)
                 v0, v1, v2, v3 = _primvar_rgba(q, ref, ints[H_STROWS] + ref * t + prim, a, b, ints, flts, tri)
-            elif kind == 2:  # a texture through an st primvar
-                v0, v1, v2, v3 = _texture_rgba(q, ref, ints[ints[H_NST] + q] * t + prim, a, b, fp, ints, flts, tri,
-                                               texels)
+            elif kind == 2:  # a texture through an st primvar: its group's rows found once
+                group = ints[ints[H_NGRP] + q]
+                if group != last_group:
+                    taps = _texture_taps(q, ref, ints[ints[H_NST] + q] * t + prim, a, b, fp, ints, flts, tri)
+                    last_group = group
+                v0, v1, v2, v3 = _texture_rgba(q, ref, taps, ints, flts, texels)
             else:  # a constant
                 v = ints[H_NVAL] + 4 * q
                 v0, v1, v2, v3 = flts[v], flts[v + 1], flts[v + 2], flts[v + 3]

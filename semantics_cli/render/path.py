@@ -722,10 +722,10 @@ def trace_light_paths(ctx: FrameContext, tile: Tile, stats: TileStats) -> tuple[
     """The tile's caustic light paths (``caustics.CausticPaths.trace``), in batches of at most ``batch_size``."""
     per = max(1, ctx.config.batch_size // ctx.caustics.per_pixel)
     pixels, rgbs = [], []
-    whole = fused_bounce.frame_tables(ctx)  # in one compiled call per batch when the frame runs fused (untextured)
+    whole = fused_bounce.frame_tables(ctx)  # in one compiled call per batch when the frame runs fused
     for start in range(tile.start, tile.start + tile.count, per):  # batches of pixels
         part = Tile(tile.kind, start, min(per, tile.start + tile.count - start))
-        if whole is not None and whole.light_paths is not None:
+        if whole is not None:
             pix, rgb, closest, shadow = fused_bounce.trace_light_paths(ctx, whole, part)
         else:
             pix, rgb, closest, shadow = ctx.caustics.trace(ctx, part)
