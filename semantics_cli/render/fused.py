@@ -9,15 +9,23 @@ says why a frame falls back; the fused bounce handles the diffuse, glossy and
 glass kinds, every light kind (sphere/rect/disk crossings, constant and
 textured domes), emissive surfaces, the caustic light paths' MIS ratios, the
 albedo guides and Cryptomatte's first hits, from the camera rays
-``path.generate_camera_paths`` made (any camera, any pixel filter). Falling
-back (never different results, only slower):
+``path.generate_camera_paths`` made (any camera, any pixel filter), and
+**connected material inputs** (``render/shading.py``: textures with their UV
+transforms, wrap modes and ray-cone mip levels, primvar readers, normal maps,
+every BSDF input but clearcoat's, both workflows): each hit of a connected
+material evaluates them in compiled code (``fused_shading_kernels.shade_hit``,
+the same lookups and derivation as the wavefront's ``texturing`` stage, whose
+clock then reads nothing: it is part of ``fused_paths``) into a scratch column
+of the material tables (``render/fused_shading.py``), and each path carries its
+ray cone. Falling back (never different results, only slower):
 
 * the numpy kernels (``SCENESEM_KERNELS=numpy``) or ``SCENESEM_FUSED=off``;
 * an accelerator other than the own Embree binding's (embreex, numpy), cut-out
   surfaces (``render/cutout.py``), instanced copies, native curves (their hits'
   interactions are ``render/curve_hits.py``'s);
-* connected material inputs (textures, primvars, normal maps:
-  ``render/shading.py``), clearcoat lobes, alpha-blended coverage;
+* clearcoat lobes (constant or connected), UDIM texture sets, a frame's
+  textures over ``fused_shading.COMBINED_BYTES`` (the fused bounce reads its own
+  copy of their texels), alpha-blended coverage;
 * a render without the beauty AOV.
 
 ``SCENESEM_FUSED`` (``on``, the default, or ``off``) is read once per process
@@ -121,7 +129,7 @@ class FusedFrame:
     caustics: tuple
     flags: int
     shading: tuple = ()  # the connected inputs' tables (``fused_shading.shading_tables``)
-    cone_start: tuple = (np.float32(0.0), np.float32(0.0))  # a camera ray's cone (width, spread)
+    cone_start: tuple = (np.float32(0.0),) * 3  # a camera ray's cone (width, spread), the diffuse spread
     parts: tuple = ()  # the Embree parts whose scene handles ``embree`` holds (kept alive with it)
     light_paths: tuple | None = None  # the caustic light paths' tables (``light_path_tables``), None: no caustics
 
@@ -197,9 +205,11 @@ def _build(ctx) -> FusedFrame:
 
     if ctx.shading is not None:
         flags |= fk.FLAG_SHADING
-    cone = ctx.cone_start if ctx.cones else (0.0, 0.0)
+    from semantics_cli.render.path import DIFFUSE_CONE_SPREAD
+
+    cone = (*ctx.cone_start, DIFFUSE_CONE_SPREAD) if ctx.cones else (0.0, 0.0, 0.0)
     return FusedFrame(embree, (pair_sobol, pair_keys, _c(bits, np.uint64)), surfaces, materials, lights, hittable,
-                      dome_tables, caustics, flags, shading_tables(ctx), (np.float32(cone[0]), np.float32(cone[1])),
+                      dome_tables, caustics, flags, shading_tables(ctx), tuple(np.float32(c) for c in cone),
                       tuple(parts),
                       light_path_tables(ctx) if cz is not None else None)
 
@@ -321,14 +331,18 @@ def trace_light_paths(ctx, ff: FusedFrame, tile) -> tuple[np.ndarray, np.ndarray
     fn_c, fn_o, scenes, parts, rows0, rows1, far = ff.embree
     surf, smooth, _, tri_material = ff.surfaces
     shaded = bool(ff.flags & fk.FLAG_SHADING)
-    materials = scratch_materials(ff.materials) if shaded else ff.materials  # this call's own scratch column
-    kind, diffuse, f0, alpha, ior, emission, albedo = materials
+    # this call's own scratch column, and the block of float32 tables shade_hit writes it through
+    materials = scratch_materials(ff.materials) if shaded else (*ff.materials, _NO_BLOCK)
+    kind, diffuse, f0, alpha, ior, emission, albedo, block = materials
     pix, rgb, closest, shadow = lk.trace_light_paths(
         fn_c, fn_o, scenes, parts, rows0, rows1, far, keys, start_u, np.int64(cz.max_depth), *ff.pairs,
-        surf, smooth, tri_material, kind, diffuse, f0, alpha, ior, *ff.light_paths, emission, albedo, shaded,
-        *ff.shading,
+        surf, smooth, tri_material, kind, diffuse, f0, alpha, ior, *ff.light_paths, block, shaded, *ff.shading,
     )
     return pix, rgb, int(closest), int(shadow)
+
+
+#: The scratch block's stand-in in frames without connected inputs (never read).
+_NO_BLOCK = np.zeros((14, 1), dtype=np.float32)
 
 
 def trace_pass(ctx, ff: FusedFrame, samples, wave, tile_start: int) -> tuple[np.ndarray, int, int]:
@@ -347,17 +361,18 @@ def trace_pass(ctx, ff: FusedFrame, samples, wave, tile_start: int) -> tuple[np.
     keys = wave.paths.keys
     first_u = np.stack([*ctx.sampler.get2d(pair_index(0, PAIR_LIGHT), keys),
                         *ctx.sampler.get2d(pair_index(0, PAIR_BSDF), keys)])
-    materials = ff.materials
+    materials = (*ff.materials, _NO_BLOCK)
     if ff.flags & fk.FLAG_SHADING:  # this call's own tables with the scratch column (threads share ``ff``)
         from semantics_cli.render.fused_shading import scratch_materials
 
-        materials = scratch_materials(materials)
+        materials = scratch_materials(ff.materials)
     closest, shadows = fk.trace_paths(
         fn_c, fn_o, scenes, parts, rows0, rows1,
         wave.origins, wave.directions, np.asarray(wave.tmax, dtype=np.float64), wave.paths.keys,
         samples.pixel + np.int64(tile_start), far, np.int64(cfg.max_depth), np.int64(cfg.rr_depth), np.int64(ff.flags),
-        *ff.pairs, first_u, *ff.surfaces, *materials, *ff.lights, *ff.hittable, *ff.dome, *ff.caustics,
-        samples.radiance, primary_hit, primary_obj, guide_albedo, guide_normal, counter, *ff.shading, *ff.cone_start,
+        *ff.pairs, first_u, *ff.surfaces, *materials[:7], *ff.lights, *ff.hittable, *ff.dome, *ff.caustics,
+        samples.radiance, primary_hit, primary_obj, guide_albedo, guide_normal, counter, materials[7], *ff.shading,
+        *ff.cone_start,
     )
     samples.primary_hit = primary_hit
     return primary_obj, int(closest), int(shadows)

@@ -54,7 +54,7 @@ from semantics_cli.render.bsdf_kernels import (
 from semantics_cli.render.caustic_kernels import _start_ratio
 from semantics_cli.render.embree.kernels import _call3, _record
 from semantics_cli.render.embree.library import HIT_GEOM, HIT_PRIM, INVALID_ID, RAYHIT_FLOATS
-from semantics_cli.render.fused_shading_kernels import shade_hit, widen
+from semantics_cli.render.fused_shading_kernels import connected, shade_hit, widen
 from semantics_cli.render.jit import _jit, _unowned
 from semantics_cli.render.kernels import _EPS_LEN, _INV_2_24, _M32, _U64, _sobol_one
 from semantics_cli.render.light_kernels import (
@@ -229,7 +229,7 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 dome_le, dome_sel32, dome_q, dome_uniform,
                 cam, image, pdf_grid, radius,
                 radiance, primary_hit, primary_obj, guide_albedo, guide_normal, lt_on_glass,
-                sh_int, sh_flt, sh_tri, sh_tex, cone_w0, cone_s0):
+                sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_w0, cone_s0, cone_grow):
     """Trace the camera paths of one sample pass whole (module docstring): returns (closest rays, shadow rays).
 
     Rays: ``origins``, ``directions`` (3, n) float32, ``tmax`` (n,) float64 (``kernels.camera_paths``); ``keys``
@@ -245,8 +245,10 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     ``primary_obj`` (n,) int32 and, with ``FLAG_GUIDES``, ``guide_albedo`` and ``guide_normal`` (3, n).
     ``lt_on_glass`` (1,) int64 counts caustic MIS weights taken (for the tests). With ``FLAG_SHADING`` the
     hits of connected materials read their inputs through ``fused_shading_kernels.shade_hit`` (``sh_*``:
-    ``fused_shading.shading_tables``; the material tables' last column is its scratch column) and each path
-    carries its ray cone from (``cone_w0``, ``cone_s0``) float32.
+    ``fused_shading.shading_tables``; the material tables' last column is its scratch column, the float32
+    ones rows of ``sh_block``, ``fused_shading.scratch_materials``) and each path
+    carries its ray cone from (``cone_w0``, ``cone_s0``) float32, its spread grown by ``cone_grow`` at diffuse
+    bounces.
     """
     n = origins.shape[1]
     guides = (flags & FLAG_GUIDES) != 0
@@ -260,8 +262,7 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     scratch = mat_kind.shape[0] - 1
     # what shade_hit reads and writes per hit, without reference counts (``jit._unowned``)
     sh_int, sh_flt, sh_tri, sh_tex = _unowned(sh_int), _unowned(sh_flt), _unowned(sh_tri), _unowned(sh_tex)
-    sh_mat = (_unowned(mat_kind), _unowned(diffuse_tab), _unowned(f0_tab), _unowned(alpha_tab), _unowned(ior_tab),
-              _unowned(emission_tab), _unowned(albedo_tab))
+    sh_kind, sh_block = _unowned(mat_kind), _unowned(sh_block)
     count = kinds.shape[0]
     hittable = hit_kind.shape[0]
     last = tri_object.shape[0] - 1
@@ -357,9 +358,9 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
             px, py, pz, gx, gy, gz, nx, ny, nz, front = _surface_point(row, a, bb, dx, dy, dz, smooth)
             offset = row[21]
             m = tri_material[prim]
-            if shaded:  # connected inputs: the hit's BSDF into the scratch column, the normal map's normal
+            if shaded and connected(m, sh_int):  # the hit's BSDF into the scratch column, the normal map's normal
                 m, nx, ny, nz = shade_hit(m, scratch, prim, a, bb, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, front,
-                                          cw, cs, sh_mat, sh_int, sh_flt, sh_tri, sh_tex)
+                                          cw, cs, sh_kind, sh_block, sh_int, sh_flt, sh_tri, sh_tex)
             if guides and depth == 0:
                 for c in range(3):
                     guide_albedo[c, i] = albedo_tab[c, m]
@@ -504,7 +505,7 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
             dx, dy, dz = wx, wy, wz
             tfar = far
             if shaded:
-                cw, cs = widen(cw, cs, t_hit, mat_kind[m], alpha_tab[m], sh_int, sh_flt)
+                cw, cs = widen(cw, cs, t_hit, mat_kind[m], alpha_tab[m], cone_grow)
             # ---- the survivor's state for the next bounce
             _store3(radiance, i, r0, r1, r2)
             _store3(state_o, i, ox, oy, oz)

@@ -43,8 +43,15 @@ _ROW = {"base": 0, "specular": 3, "emissive": 6, "metallic": 9, "roughness": 10,
         "clearcoat_roughness": 13}
 
 
+#: The most texel bytes a frame's textures may hold for the fused bounce (its own copy of them, :func:`combined`):
+#: a frame with more runs the wavefront stages (which read the texture cache's pyramids in place).
+COMBINED_BYTES = 512 << 20
+
+
 def unsupported(shading) -> str | None:
     """What of ``shading``'s connected inputs the fused bounce does not evaluate (None: all of them)."""
+    if shading.textures is not None and shading.textures.nbytes > COMBINED_BYTES:
+        return f"textures over {COMBINED_BYTES >> 20} MiB (the fused bounce's copy of their texels)"
     for connections in shading.rows.values():  # loop over connected materials
         for c in connections:  # their connections
             if c.input in ("clearcoat", "clearcoat_roughness"):
@@ -306,16 +313,24 @@ def combined(pyramids: tuple) -> tuple[np.ndarray, tuple]:
     return table, tex
 
 
+#: Rows of :func:`scratch_materials`' float32 block: diffuse 0-2, f0 3-5, alpha 6, ior 7, emission 8-10, albedo 11-13.
+BLOCK_ROWS = 14
+
+
 def scratch_materials(materials: tuple, lanes: int = 1) -> tuple:
     """The fused bounce's material tables (``FusedFrame.materials``) with ``lanes`` scratch columns after the
-    frame's rows: one call's own copy (``shade_hit`` writes a hit's derived BSDF into column ``M + lane``)."""
+    frame's rows: one call's own copy (``shade_hit`` writes a hit's derived BSDF into column ``M + lane``).
+
+    (kind, diffuse, f0, alpha, ior, emission, albedo, block): the float32 tables are rows of ``block``
+    (:data:`BLOCK_ROWS`, C-contiguous views), which ``shade_hit`` writes through (one array to bind per hit)."""
     kind, diffuse, f0, alpha, ior, emission, albedo = materials
     m = kind.shape[0]
-
-    def wider(a):
-        extra = np.zeros(a.shape[:-1] + (lanes,), dtype=a.dtype)
-        return np.ascontiguousarray(np.concatenate([a, extra], axis=-1))
-
     if albedo.shape[1] != m:  # no guides: a table of the right width, never read
         albedo = np.zeros((3, m), dtype=np.float32)
-    return tuple(wider(a) for a in (kind, diffuse, f0, alpha, ior, emission, albedo))
+    block = np.zeros((BLOCK_ROWS, m + lanes), dtype=np.float32)
+    for rows, a in ((slice(0, 3), diffuse), (slice(3, 6), f0), (6, alpha), (7, ior), (slice(8, 11), emission),
+                    (slice(11, 14), albedo)):
+        block[rows, :m] = a
+    kinds = np.zeros(m + lanes, dtype=kind.dtype)
+    kinds[:m] = kind
+    return (kinds, block[0:3], block[3:6], block[6], block[7], block[8:11], block[11:14], block)

@@ -41,55 +41,6 @@ HEADER = 35
 
 
 @_jit(inline=True)
-def _primvar_rgba(q, j, r, a, b, ints, flts, tri):
-    """RGBA of primvar node ``q`` (primvar ``j``) at a hit on row ``r`` of ``tri`` (barycentrics ``a``, ``b``):
-    the corners interpolated, the node's fallback past the primvar's components or where it is unauthored."""
-    v = ints[H_NVAL] + 4 * q
-    v0, v1, v2, v3 = flts[v], flts[v + 1], flts[v + 2], flts[v + 3]
-    if tri[r, 12] > _F0:
-        d = ints[ints[H_PVDIM] + j]
-        w0 = _F1 - a - b
-        v0 = tri[r, 0] * w0 + tri[r, 4] * a + tri[r, 8] * b
-        if d > 1:
-            v1 = tri[r, 1] * w0 + tri[r, 5] * a + tri[r, 9] * b
-        if d > 2:
-            v2 = tri[r, 2] * w0 + tri[r, 6] * a + tri[r, 10] * b
-        if d > 3:
-            v3 = tri[r, 3] * w0 + tri[r, 7] * a + tri[r, 11] * b
-    return v0, v1, v2, v3
-
-
-@_jit(inline=True)
-def _texture_taps(q, x, r, a, b, fp, ints, flts, tri):
-    """Where texture node ``q`` (pyramid ``x``) reads at a hit on st row ``r`` of ``tri`` (barycentrics ``a``,
-    ``b``; world footprint ``fp``, read when the frame follows cones): ``texture_kernels._map_taps``' rows and
-    weights, the same for every node of ``q``'s group (``H_NGRP``)."""
-    xf = ints[H_NXF] + 6 * q
-    fb = ints[H_NSTFB] + 2 * q
-    s, t = _st_at_hit(tri, r, tri[r, 6] > _F0, flts[fb], flts[fb + 1], flts[xf], flts[xf + 1], flts[xf + 2],
-                      flts[xf + 3], flts[xf + 4], flts[xf + 5], a, b)
-    has_fp = ints[H_CONES] != 0
-    f = fp * tri[r, 7] * flts[ints[H_NDET] + q] if has_fp else _F0
-    l0 = ints[ints[H_TLVL] + x]
-    top = ints[ints[H_TEND] + x] - l0 - 1
-    wrap = ints[H_NWRAP] + 2 * q
-    return _map_taps(ints, ints[H_LW] + l0, ints, ints[H_LH] + l0, ints, ints[H_LO] + l0, top,
-                     ints[ints[H_TFIRST] + x], flts[ints[H_TFULL] + x], s, t, f, has_fp, ints[wrap], ints[wrap + 1])
-
-
-@_jit(inline=True)
-def _texture_rgba(q, x, taps, ints, flts, texels):
-    """RGBA of texture node ``q`` (pyramid ``x``) at :func:`_texture_taps`' rows: ``texture_kernels._map_rgba``
-    of its columns, scaled and biased."""
-    v0, v1, v2, v3 = _map_rgba(texels, ints[ints[H_TC0] + x], ints[ints[H_TCHAN] + x], flts[ints[H_TUNIT] + x],
-                               taps)
-    sc = ints[H_NSCALE] + 4 * q
-    bi = ints[H_NBIAS] + 4 * q
-    return (v0 * flts[sc] + flts[bi], v1 * flts[sc + 1] + flts[bi + 1], v2 * flts[sc + 2] + flts[bi + 2],
-            v3 * flts[sc + 3] + flts[bi + 3])
-
-
-@_jit(inline=True)
 def _pick(c, v0, v1, v2, v3):
     if c == 0:
         return v0
@@ -102,19 +53,20 @@ def _pick(c, v0, v1, v2, v3):
 
 @_jit(inline=True)
 def shade_hit(m, col, prim, a, b, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, front, cone_w, cone_s,
-              mats, ints, flts, tri, texels):
+              mat_kind, block, ints, flts, tri, texels):
     """The material column a hit on material row ``m`` reads and its shading normal: ``m`` and ``n`` as they
     are when the row has no connected input, else ``col`` (the scratch column, written here) and the normal
     bent by the row's normal map. ``cone_w``, ``cone_s``: the path's ray cone (read when the frame follows
-    cones); ``mats``: the material columns (kind, diffuse, f0, alpha, ior, emission, albedo); ``ints``, ``flts``,
-    ``tri``, ``texels``: ``fused_shading.shading_tables`` (all of them best ``jit._unowned``: no reference
-    counts per hit)."""
+    cones); ``mat_kind`` the material kinds and ``block`` the float32 material tables
+    (``fused_shading.scratch_materials``); ``ints``, ``flts``, ``tri``, ``texels``: ``fused_shading.shading_tables``
+    (all of them best ``jit._unowned``: no reference counts per hit)."""
     c0 = ints[ints[H_STARTS] + m]
     c1 = ints[ints[H_STARTS] + m + 1]
-    if c0 == c1:
+    if c0 == c1:  # (callers test :func:`connected` first)
         return m, nx, ny, nz
     t = ints[H_T]
-    fp = _footprint(cone_w, cone_s, t_hit, dx, dy, dz, gx, gy, gz) if ints[H_CONES] != 0 else _F0
+    has_fp = ints[H_CONES] != 0
+    fp = _footprint(cone_w, cone_s, t_hit, dx, dy, dz, gx, gy, gz) if has_fp else _F0
     mm = ints[H_M]
     k = ints[H_INPUTS] + m
     b0, b1, b2 = flts[k], flts[k + mm], flts[k + 2 * mm]
@@ -134,17 +86,43 @@ def shade_hit(m, col, prim, a, b, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, fro
         if q != last:  # connections sharing a node (sorted together) read it once
             kind = ints[ints[H_NKIND] + q]
             ref = ints[ints[H_NREF] + q]
-            if kind == 1:  # a primvar (``shading.interpolate_primvar``)
-                v0, v1, v2, v3 = _primvar_rgba(q, ref, ints[H_STROWS] + ref * t + prim, a, b, ints, flts, tri)
-            elif kind == 2:  # a texture through an st primvar: its group's rows found once
+            # (the nodes' code is here rather than in helpers: every array a helper binds costs two calls into
+            # numba's reference counting per hit)
+            if kind == 2:  # a texture through an st primvar: its group's rows found once
                 group = ints[ints[H_NGRP] + q]
                 if group != last_group:
-                    taps = _texture_taps(q, ref, ints[ints[H_NST] + q] * t + prim, a, b, fp, ints, flts, tri)
+                    r = ints[ints[H_NST] + q] * t + prim
+                    xf = ints[H_NXF] + 6 * q
+                    fb = ints[H_NSTFB] + 2 * q
+                    s, tt = _st_at_hit(tri, r, tri[r, 6] > _F0, flts[fb], flts[fb + 1], flts[xf], flts[xf + 1],
+                                       flts[xf + 2], flts[xf + 3], flts[xf + 4], flts[xf + 5], a, b)
+                    f = fp * tri[r, 7] * flts[ints[H_NDET] + q] if has_fp else _F0
+                    l0 = ints[ints[H_TLVL] + ref]
+                    wrap = ints[H_NWRAP] + 2 * q
+                    taps = _map_taps(ints, ints[H_LW] + l0, ints[H_LH] + l0, ints[H_LO] + l0,
+                                     ints[ints[H_TEND] + ref] - l0 - 1, ints[ints[H_TFIRST] + ref],
+                                     flts[ints[H_TFULL] + ref], s, tt, f, has_fp, ints[wrap], ints[wrap + 1])
                     last_group = group
-                v0, v1, v2, v3 = _texture_rgba(q, ref, taps, ints, flts, texels)
-            else:  # a constant
+                v0, v1, v2, v3 = _map_rgba(texels, ints[ints[H_TC0] + ref], ints[ints[H_TCHAN] + ref],
+                                           flts[ints[H_TUNIT] + ref], taps)
+                sc = ints[H_NSCALE] + 4 * q
+                bi = ints[H_NBIAS] + 4 * q
+                v0, v1 = v0 * flts[sc] + flts[bi], v1 * flts[sc + 1] + flts[bi + 1]
+                v2, v3 = v2 * flts[sc + 2] + flts[bi + 2], v3 * flts[sc + 3] + flts[bi + 3]
+            else:  # a constant, or a primvar's fallback
                 v = ints[H_NVAL] + 4 * q
                 v0, v1, v2, v3 = flts[v], flts[v + 1], flts[v + 2], flts[v + 3]
+                r = ints[H_STROWS] + ref * t + prim
+                if kind == 1 and tri[r, 12] > _F0:  # a primvar (``shading.interpolate_primvar``)
+                    d = ints[ints[H_PVDIM] + ref]
+                    w0 = _F1 - a - b
+                    v0 = tri[r, 0] * w0 + tri[r, 4] * a + tri[r, 8] * b
+                    if d > 1:
+                        v1 = tri[r, 1] * w0 + tri[r, 5] * a + tri[r, 9] * b
+                    if d > 2:
+                        v2 = tri[r, 2] * w0 + tri[r, 6] * a + tri[r, 10] * b
+                    if d > 3:
+                        v3 = tri[r, 3] * w0 + tri[r, 7] * a + tri[r, 11] * b
             last = q
         ch = ints[H_CCHAN] + 3 * j
         fa = ints[H_FACTOR] + 3 * j
@@ -171,24 +149,23 @@ def shade_hit(m, col, prim, a, b, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, fro
         else:  # a normal map (bends only through a texture's st derivatives)
             bend = ints[ints[H_CST] + j]
             x, y, z = p0, p1, p2
-    mat_kind, diffuse_tab, f0_tab, alpha_tab, ior_tab, emission_tab, albedo_tab = mats
     glass = mat_kind[m] == 2
     sc = ints[H_SCALARS]
     (_, d0, d1, d2, f00, f01, f02, em0, em1, em2, alpha, eta, _, _) = _derive_one(
         b0, b1, b2, s0, s1, s2, e0, e1, e2, ints[ints[H_SPEC] + m] != 0, metallic, roughness, ior, coat, coat_r,
         glass, flts[sc + 2])
     mat_kind[col] = mat_kind[m]
-    diffuse_tab[0, col], diffuse_tab[1, col], diffuse_tab[2, col] = d0, d1, d2
-    f0_tab[0, col], f0_tab[1, col], f0_tab[2, col] = f00, f01, f02
-    emission_tab[0, col], emission_tab[1, col], emission_tab[2, col] = em0, em1, em2
-    alpha_tab[col] = alpha
-    ior_tab[col] = eta
-    if glass:
-        albedo_tab[0, col] = albedo_tab[1, col] = albedo_tab[2, col] = _F1
+    block[0, col], block[1, col], block[2, col] = d0, d1, d2  # diffuse
+    block[3, col], block[4, col], block[5, col] = f00, f01, f02  # f0
+    block[6, col] = alpha
+    block[7, col] = eta
+    block[8, col], block[9, col], block[10, col] = em0, em1, em2  # emission
+    if glass:  # the first-hit albedo (``MaterialTable.first_hit_albedo``)
+        block[11, col] = block[12, col] = block[13, col] = _F1
     else:
-        albedo_tab[0, col] = min(d0 + f00, _F1)
-        albedo_tab[1, col] = min(d1 + f01, _F1)
-        albedo_tab[2, col] = min(d2 + f02, _F1)
+        block[11, col] = min(d0 + f00, _F1)
+        block[12, col] = min(d1 + f01, _F1)
+        block[13, col] = min(d2 + f02, _F1)
     r = bend * t + prim
     if bend >= 0 and tri[r, 14] > _F0:
         nx, ny, nz = _bend(x, y, z, nx, ny, nz, gx, gy, gz, front, tri[r, 8], tri[r, 9], tri[r, 10], tri[r, 11],
@@ -197,7 +174,14 @@ def shade_hit(m, col, prim, a, b, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, fro
 
 
 @_jit(inline=True)
-def widen(cone_w, cone_s, t_hit, kind, alpha, ints, flts):
+def connected(m, ints):
+    """Material row ``m`` has connected inputs (:func:`shade_hit` has something to do: test this first, it binds
+    one array where ``shade_hit`` binds six)."""
+    return ints[ints[H_STARTS] + m] != ints[ints[H_STARTS] + m + 1]
+
+
+@_jit(inline=True)
+def widen(cone_w, cone_s, t_hit, kind, alpha, diffuse_spread):
     """The path's next cone after its hit at ``t_hit`` on a material of ``kind`` and GGX ``alpha``
-    (``path.widen_cones``: ``texture_kernels._widen``)."""
-    return _widen(cone_w, cone_s, t_hit, kind, alpha, flts[ints[H_SCALARS] + 1])
+    (``path.widen_cones``: ``texture_kernels._widen``; ``diffuse_spread``: ``path.DIFFUSE_CONE_SPREAD``)."""
+    return _widen(cone_w, cone_s, t_hit, kind, alpha, diffuse_spread)

@@ -32,7 +32,7 @@ from semantics_cli.render.bsdf_kernels import (
 from semantics_cli.render.embree.kernels import _call3, _record
 from semantics_cli.render.embree.library import HIT_GEOM, HIT_PRIM, INVALID_ID, RAYHIT_FLOATS
 from semantics_cli.render.fused_kernels import _load, _store3, _surface_point, _uniforms
-from semantics_cli.render.fused_shading_kernels import shade_hit
+from semantics_cli.render.fused_shading_kernels import connected, shade_hit
 from semantics_cli.render.jit import _jit, _unowned
 from semantics_cli.render.light_kernels import _cone_local, _rect_or_disk
 
@@ -84,8 +84,7 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
                       keys, start_u, max_depth, pair_sobol, pair_keys, bits,
                       surf, smooth, tri_material, mat_kind, diffuse_tab, f0_tab, alpha_tab, ior_tab,
                       cl_kind, cl64, cl32, cdf, cam, image, filt, pdf_grid, radius, reach, splat_alpha,
-                      splat_cut, count_ratio, scale, shorten, emission_tab, albedo_tab, shaded, sh_int, sh_flt, sh_tri,
-                      sh_tex):
+                      splat_cut, count_ratio, scale, shorten, sh_block, shaded, sh_int, sh_flt, sh_tri, sh_tex):
     """The light paths of path keys ``keys`` (n,) uint64 whose first pairs ``start_u`` (5, n) float32 (the light's
     choice, its point, the direction: ``PathSampler.get2d`` of pairs ``pair_index(0, PAIR_SELECT)``'s first,
     ``PAIR_LIGHT``, ``PAIR_BSDF``, drawn beforehand by the vectorised kernels) are given: deposits (pixel (m,) int64, rgb (m, 3) float64) and the
@@ -100,7 +99,8 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
     cut-off; ``count_ratio`` (N_L / N), the scene's diameter ``scale`` (the light points' offset), the shadow
     rays' ``shorten``. ``shaded``: the hits of connected materials that the light paths read (glass, and
     anything after glass) evaluate their inputs (``fused_shading_kernels.shade_hit``, the finest texture level
-    as ``CausticPaths.trace`` reads them: no ray cone) into the material tables' last column.
+    as ``CausticPaths.trace`` reads them: no ray cone) into the material tables' last column (the float32 ones
+    rows of ``sh_block``: ``fused_shading.scratch_materials``).
     """
     n = keys.shape[0]
     width, height = image[0], image[1]
@@ -129,8 +129,7 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
     m_live = 0
     scratch = mat_kind.shape[0] - 1
     sh_int, sh_flt, sh_tri, sh_tex = _unowned(sh_int), _unowned(sh_flt), _unowned(sh_tri), _unowned(sh_tex)
-    sh_mat = (_unowned(mat_kind), _unowned(diffuse_tab), _unowned(f0_tab), _unowned(alpha_tab), _unowned(ior_tab),
-              _unowned(emission_tab), _unowned(albedo_tab))
+    sh_kind, sh_block = _unowned(mat_kind), _unowned(sh_block)
     for i in range(n):
         us, u0, u1, v0, v1 = start_u[0, i], start_u[1, i], start_u[2, i], start_u[3, i], start_u[4, i]
         j = 0
@@ -203,9 +202,9 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
             px, py, pz, gx, gy, gz, nx, ny, nz, front = _surface_point(row, a, bb, dx, dy, dz, smooth)
             offset = row[21]
             m = tri_material[prim]
-            if shaded and (mat_kind[m] == 2 or glass_seen[i]):  # connected inputs where they are read
+            if shaded and (mat_kind[m] == 2 or glass_seen[i]) and connected(m, sh_int):  # inputs where read
                 m, nx, ny, nz = shade_hit(m, scratch, prim, a, bb, tfar, dx, dy, dz, gx, gy, gz, nx, ny, nz, front,
-                                          _F0, _F0, sh_mat, sh_int, sh_flt, sh_tri, sh_tex)
+                                          _F0, _F0, sh_kind, sh_block, sh_int, sh_flt, sh_tri, sh_tex)
             glass = mat_kind[m] == 2
             ratio_light[i] *= np.float64(abs(gx * dx + gy * dy + gz * dz))
             if not glass:

@@ -282,12 +282,13 @@ def lookup_group(texels, unit, widths, heights, offsets, first_level, full, tri_
     out = np.zeros((maps, 4, k), dtype=np.float32)
     det = _transform_det(m)
     top = widths.shape[0] - 1
+    levels = np.concatenate((widths, heights, offsets))  # ``_map_taps``' one level table
     for j in range(k):
         i = sel[j]
         p = prim[i]
         s, t = _st_at_hit(tri_st, p, has[p], fallback[0], fallback[1], m[0], m[1], m[2], m[3], m[4], m[5], u[i], v[i])
         fp = width[i] * ratio[p] * det if has_width else _F0
-        taps = _map_taps(widths, 0, heights, 0, offsets, 0, top, first_level, full, s, t, fp, has_width, wrap_s,
+        taps = _map_taps(levels, 0, top + 1, 2 * (top + 1), top, first_level, full, s, t, fp, has_width, wrap_s,
                          wrap_t)
         for q in range(maps):
             r, g, bb, al = _map_rgba(texels, chan_off[q], chan_cnt[q], unit, taps)
@@ -320,11 +321,12 @@ def _st_at_hit(tri_st, p, has, fs, ft, m0, m1, m2, m3, m4, m5, a, b):
 
 
 @_jit(inline=True)
-def _map_taps(widths, w0, heights, h0, offsets, o0, top, first_level, full, s, t, fp, has_width, wrap_s, wrap_t):
+def _map_taps(levels, w0, h0, o0, top, first_level, full, s, t, fp, has_width, wrap_s, wrap_t):
     """The mip level of footprint ``fp`` (read when ``has_width``) and its bilinear read's texel rows and weights:
     ``(single, base, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy)`` (``single``: the 1x1 level's one texel
-    at row ``base``). The pyramid's levels 0 .. ``top`` are at ``w0``, ``h0``, ``o0`` onwards of the level
-    tables (one array may hold all three)."""
+    at row ``base``). The pyramid's levels 0 .. ``top``: widths from ``levels[w0]``, heights from
+    ``levels[h0]``, first rows from ``levels[o0]`` on (one int64 array: every array an inline helper binds costs
+    a reference count per call, which the fused bounce pays per hit)."""
     level = 0
     if has_width and top > 0:
         lod = np.log2(max(fp * full, np.float32(1e-30))) - np.float32(first_level)
@@ -333,10 +335,10 @@ def _map_taps(widths, w0, heights, h0, offsets, o0, top, first_level, full, s, t
         frac = lod - np.float32(level)
         if frac > _F0 and _level_choice(s, t) < frac:
             level += 1
-    single = level == top and widths[w0 + top] == 1 and heights[h0 + top] == 1 and wrap_s != 0 and wrap_t != 0
-    w = widths[w0 + level]
-    h = heights[h0 + level]
-    base = offsets[o0 + level]
+    single = level == top and levels[w0 + top] == 1 and levels[h0 + top] == 1 and wrap_s != 0 and wrap_t != 0
+    w = levels[w0 + level]
+    h = levels[h0 + level]
+    base = levels[o0 + level]
     if single:
         r00 = r10 = r01 = r11 = base
         k00 = k10 = k01 = k11 = True
@@ -356,11 +358,27 @@ def _map_rgba(texels, c0, c, unit, taps):
         v1 = np.float32(texels[base, c0 + min(1, c - 1)]) * unit
         v2 = np.float32(texels[base, c0 + min(2, c - 1)]) * unit
         v3 = np.float32(texels[base, c0 + min(3, c - 1)]) * unit
-    else:
-        v0 = _blend_at(texels, c0, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy)
-        v1 = _blend_at(texels, c0 + 1, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy) if c > 1 else _F0
-        v2 = _blend_at(texels, c0 + 2, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy) if c > 2 else _F0
-        v3 = _blend_at(texels, c0 + 3, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy) if c > 3 else _F0
+    else:  # a bilinear blend per channel, the texel reads here (no helper binding ``texels`` per channel)
+        v0 = _lerp2(np.float32(texels[r00, c0]) * unit if k00 else _F0,
+                    np.float32(texels[r10, c0]) * unit if k10 else _F0,
+                    np.float32(texels[r01, c0]) * unit if k01 else _F0,
+                    np.float32(texels[r11, c0]) * unit if k11 else _F0, fx, fy)
+        v1 = v2 = v3 = _F0
+        if c > 1:
+            v1 = _lerp2(np.float32(texels[r00, c0 + 1]) * unit if k00 else _F0,
+                        np.float32(texels[r10, c0 + 1]) * unit if k10 else _F0,
+                        np.float32(texels[r01, c0 + 1]) * unit if k01 else _F0,
+                        np.float32(texels[r11, c0 + 1]) * unit if k11 else _F0, fx, fy)
+        if c > 2:
+            v2 = _lerp2(np.float32(texels[r00, c0 + 2]) * unit if k00 else _F0,
+                        np.float32(texels[r10, c0 + 2]) * unit if k10 else _F0,
+                        np.float32(texels[r01, c0 + 2]) * unit if k01 else _F0,
+                        np.float32(texels[r11, c0 + 2]) * unit if k11 else _F0, fx, fy)
+        if c > 3:
+            v3 = _lerp2(np.float32(texels[r00, c0 + 3]) * unit if k00 else _F0,
+                        np.float32(texels[r10, c0 + 3]) * unit if k10 else _F0,
+                        np.float32(texels[r01, c0 + 3]) * unit if k01 else _F0,
+                        np.float32(texels[r11, c0 + 3]) * unit if k11 else _F0, fx, fy)
     if c >= 3:
         r, g, bb = v0, v1, v2
     else:
@@ -370,12 +388,8 @@ def _map_rgba(texels, c0, c, unit, taps):
 
 
 @_jit(inline=True)
-def _blend_at(texels, c, unit, r00, r10, r01, r11, k00, k10, k01, k11, fx, fy):
-    """Column ``c`` of a bilinear read (``_blend`` without the channel-count test)."""
-    c00 = np.float32(texels[r00, c]) * unit if k00 else _F0
-    c10 = np.float32(texels[r10, c]) * unit if k10 else _F0
-    c01 = np.float32(texels[r01, c]) * unit if k01 else _F0
-    c11 = np.float32(texels[r11, c]) * unit if k11 else _F0
+def _lerp2(c00, c10, c01, c11, fx, fy):
+    """A bilinear blend of four texel values (``_blend``'s arithmetic)."""
     top = c00 + (c10 - c00) * fx
     bottom = c01 + (c11 - c01) * fx
     return top + (bottom - top) * fy

@@ -14,7 +14,8 @@ filter and worker pool, alternated over several rounds (A, B, A, B, ...):
 the ratio of their medians is the cost of textures, less dependent on how loaded
 the machine is at the time. The target is a textured frame keeping 85 % or
 more of its means' rate. The texturing stage's own wall time
-(``texturing`` in the render's stage clock) is reported beside it.
+(``texturing`` in the render's stage clock) is reported beside it when the textured frame runs the wavefront
+stages (in the fused bounce the texturing is part of ``fused_paths``).
 """
 
 from __future__ import annotations
@@ -184,7 +185,9 @@ def run(ctx: Context, sec: SectionResult) -> None:
         "textured frame on average, no texture read; the normal map's mean is the unbent normal).",
         f"Textures cost {100 * (1 - own):.1f} % of the samples/s with all three maps, "
         f"{100 * (1 - colour_own):.1f} % with the colour map alone, against their means (target: under 15 %); "
-        f"against the frame as authored {100 * (1 - ratio):.1f} % and {100 * (1 - colour_ratio):.1f} %; the "
-        f"texturing stage takes {100 * statistics.median(texturing):.1f} % of the three-map render's worker time.",
+        f"against the frame as authored {100 * (1 - ratio):.1f} % and {100 * (1 - colour_ratio):.1f} %; "
+        + (f"the texturing stage takes {100 * statistics.median(texturing):.1f} % of the three-map render's worker "
+           "time." if statistics.median(texturing) > 0 else "the texturing runs inside the fused bounce (its "
+           "time is part of the fused_paths stage, not clocked apart)."),
     ]
     sec.tables.append(table)
