@@ -11,15 +11,19 @@ of the material tables (after the frame's ``M`` rows: one call's own copy of
 the tables, :func:`scratch_materials`, so threads never share it) and bends the
 shading normal (``texture_kernels._bend``); the hit then reads column ``M``
 as its material. Each path carries its ray cone (width, spread) from bounce to
-bounce as ``path.widen_cones`` does (``texture_kernels._widen``).
+bounce as ``path.widen_cones`` does (``texture_kernels._widen``). The caustic
+light paths (``light_path_kernels``) call it too, where ``CausticPaths.trace``
+evaluates (glass, and hits after glass; no cone: the finest level).
 
 :func:`shading_tables` builds, once per frame, what that needs: per material
 row its connections (node, input, channels, factor), its constant inputs
 (float32, as ``SurfaceShading.inputs32``), per node what it reads (a
-constant, a primvar's corner table, a texture's pyramid through an st
-primvar's tables) and every texture's pyramid in one texel table
-(:func:`combined`). :func:`unsupported` says what it cannot take (the frame
-then falls back to the wavefront).
+constant, a primvar's corner rows, a texture's pyramid through an st
+primvar's rows, the group of textures that share a lookup's texel rows) and
+every texture's pyramid in one texel table (:func:`combined`), packed into
+four arrays: the per-hit code binds as few as it can, every array bound costing
+numba's reference counting per hit. :func:`unsupported` says what it cannot
+take (the frame then falls back to the wavefront).
 """
 
 from __future__ import annotations
