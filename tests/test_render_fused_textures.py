@@ -13,9 +13,9 @@ Measured: the fused bounce agrees with the compiled wavefront bit for bit on eve
 albedo, ray counts: not one pixel differs), except where the frame traces caustic light paths: their compiled
 loop (``light_path_kernels``, the connected inputs read at glass and after it) agrees with the wavefront's
 numpy one to float32 rounding (measured on the glass frame under area lights: the same ray counts, 2 % of
-the pixels at most 1.2e-7 apart; allowed as in ``tests/test_render_fused.py``); against numpy as the untextured frames do (``_agree_with_reference``: at most 1 % of
-the pixels beyond 1e-4 of the peak; measured 0-0.25 %, the means within 1.6e-5, the mip level's log2 and the
-sin/cos warps differing by an ulp).
+the pixels at most 1.2e-7 apart; allowed as in ``tests/test_render_fused.py``); against numpy as the
+untextured frames do (``_agree_with_reference``: at most 1 % of the pixels beyond 1e-4 of the peak; measured
+0-0.25 %, the means within 1.6e-5, the mip level's log2 and the sin/cos warps differing by an ulp).
 """
 
 from __future__ import annotations
