@@ -15,16 +15,24 @@ hit's copy decoded from ``instID`` / ``instPrimID`` and its interaction placed
 by the copy's transform, ``fused_hits``) and native curves (the ray's point,
 Embree's normal) included, in the camera paths and the caustic light paths
 alike (a curve hit's row the triangle of the curve's tessellation under it
-where the frame asks for it, ``Accelerator.curve_triangles``). Falling back
-(never different results, only slower):
+where the frame asks for it, ``Accelerator.curve_triangles``); and
+**connected material inputs** (``render/shading.py``: textures with their UV
+transforms, wrap modes and ray-cone mip levels, primvar readers, normal maps,
+every BSDF input but clearcoat's, both workflows): each hit of a connected
+material evaluates them in compiled code (``fused_shading_kernels.shade_hit``,
+the same lookups and derivation as the wavefront's ``texturing`` stage, whose
+clock then reads nothing: it is part of ``fused_paths``) into a scratch column
+of the material tables (``render/fused_shading.py``), and each path carries its
+ray cone. Falling back (never different results, only slower):
 
 * the numpy kernels (``SCENESEM_KERNELS=numpy``) or ``SCENESEM_FUSED=off``;
 * an accelerator other than the own Embree binding's (embreex, numpy), cut-out
   surfaces (``render/cutout.py``);
 * instanced copies of one prototype bound to different materials (the readers
   make none: the prototype's rows hold its copies' one material);
-* connected material inputs (textures, primvars, normal maps:
-  ``render/shading.py``), clearcoat lobes, alpha-blended coverage;
+* clearcoat lobes (constant or connected), UDIM texture sets, a frame's
+  textures over ``fused_shading.COMBINED_BYTES`` (the fused bounce reads its own
+  copy of their texels), alpha-blended coverage;
 * a render without the beauty AOV.
 
 ``SCENESEM_FUSED`` (``on``, the default, or ``off``) is read once per process
@@ -86,7 +94,11 @@ def fallback_reason(ctx) -> str | None:
     if not _copies_share_materials(ctx):
         return "instanced copies of one prototype with different materials"
     if ctx.shading is not None:
-        return "connected material inputs"
+        from semantics_cli.render.fused_shading import unsupported
+
+        why = unsupported(ctx.shading)
+        if why is not None:
+            return why
     if ctx.coverage:
         return "alpha-blended coverage"
     used = np.unique(ctx.tri_material)
@@ -131,6 +143,8 @@ class FusedFrame:
     dome: tuple
     caustics: tuple
     flags: int
+    shading: tuple = ()  # the connected inputs' tables (``fused_shading.shading_tables``)
+    cone_start: tuple = (np.float32(0.0),) * 3  # a camera ray's cone (width, spread), the diffuse spread
     parts: tuple = ()  # the Embree parts whose scene handles ``embree`` holds (kept alive with it)
     light_paths: tuple | None = None  # the caustic light paths' tables (``light_path_tables``), None: no caustics
     placed: tuple = ()  # the instanced copies' and native curves' tables (``placed_tables``)
@@ -204,10 +218,18 @@ def _build(ctx) -> FusedFrame:
         flags |= fk.FLAG_ETA
     if ctx.any_emission:
         flags |= fk.FLAG_EMISSION
+    from semantics_cli.render.fused_shading import shading_tables
+
+    if ctx.shading is not None:
+        flags |= fk.FLAG_SHADING
+    from semantics_cli.render.path import DIFFUSE_CONE_SPREAD
+
+    cone = (*ctx.cone_start, DIFFUSE_CONE_SPREAD) if ctx.cones else (0.0, 0.0, 0.0)
     return FusedFrame(embree, (pair_sobol, pair_keys, _c(bits, np.uint64)), surfaces, materials, lights, hittable,
-                      dome_tables, caustics, flags, tuple(parts),
-                      light_path_tables(ctx) if cz is not None else None, placed_tables(ctx, parts),
-                      tuple(p for p in accel._query_parts() if p is not None))
+                      dome_tables, caustics, flags, shading=shading_tables(ctx),
+                      cone_start=tuple(np.float32(c) for c in cone), parts=tuple(parts),
+                      light_paths=light_path_tables(ctx) if cz is not None else None,
+                      placed=placed_tables(ctx, parts), keep=tuple(p for p in accel._query_parts() if p is not None))
 
 
 def placed_tables(ctx, parts) -> tuple:
@@ -349,8 +371,10 @@ def light_path_tables(ctx) -> tuple:
 def trace_light_paths(ctx, ff: FusedFrame, tile) -> tuple[np.ndarray, np.ndarray, int, int]:
     """``ctx.caustics.trace`` of ``tile``'s pixels through :func:`light_path_kernels.trace_light_paths`: deposits
     (pixel (m,) int64, rgb (m, 3) float64) and the closest and shadow rays traced."""
+    from semantics_cli.render import fused_kernels as fk
     from semantics_cli.render import light_path_kernels as lk
     from semantics_cli.render.caustics import KEY_OFFSET
+    from semantics_cli.render.fused_shading import scratch_materials
 
     cz = ctx.caustics
     pixel = tile.start + np.repeat(np.arange(tile.count, dtype=np.int64), cz.per_pixel)
@@ -361,12 +385,20 @@ def trace_light_paths(ctx, ff: FusedFrame, tile) -> tuple[np.ndarray, np.ndarray
     start_u = np.stack([us, *get(pair_index(0, PAIR_LIGHT), keys), *get(pair_index(0, PAIR_BSDF), keys)])
     fn_c, fn_o, scenes, parts, rows0, rows1, far = ff.embree
     surf, smooth, _, tri_material = ff.surfaces
-    kind, diffuse, f0, alpha, ior = ff.materials[:5]
+    shaded = bool(ff.flags & fk.FLAG_SHADING)
+    # this call's own scratch column, and the block of float32 tables shade_hit writes it through
+    materials = scratch_materials(ff.materials) if shaded else (*ff.materials, _NO_BLOCK)
+    kind, diffuse, f0, alpha, ior, emission, albedo, block = materials
     pix, rgb, closest, shadow = lk.trace_light_paths(
         fn_c, fn_o, scenes, parts, rows0, rows1, far, keys, start_u, np.int64(cz.max_depth), *ff.pairs,
         surf, smooth, tri_material, kind, diffuse, f0, alpha, ior, *ff.light_paths, *ff.placed, ff.surfaces[2],
+        block, shaded, *ff.shading,
     )
     return pix, rgb, int(closest), int(shadow)
+
+
+#: The scratch block's stand-in in frames without connected inputs (never read).
+_NO_BLOCK = np.zeros((14, 1), dtype=np.float32)
 
 
 def trace_pass(ctx, ff: FusedFrame, samples, wave, tile_start: int) -> tuple[np.ndarray, int, int]:
@@ -385,12 +417,18 @@ def trace_pass(ctx, ff: FusedFrame, samples, wave, tile_start: int) -> tuple[np.
     keys = wave.paths.keys
     first_u = np.stack([*ctx.sampler.get2d(pair_index(0, PAIR_LIGHT), keys),
                         *ctx.sampler.get2d(pair_index(0, PAIR_BSDF), keys)])
+    materials = (*ff.materials, _NO_BLOCK)
+    if ff.flags & fk.FLAG_SHADING:  # this call's own tables with the scratch column (threads share ``ff``)
+        from semantics_cli.render.fused_shading import scratch_materials
+
+        materials = scratch_materials(ff.materials)
     closest, shadows = fk.trace_paths(
         fn_c, fn_o, scenes, parts, rows0, rows1,
         wave.origins, wave.directions, np.asarray(wave.tmax, dtype=np.float64), wave.paths.keys,
         samples.pixel + np.int64(tile_start), far, np.int64(cfg.max_depth), np.int64(cfg.rr_depth), np.int64(ff.flags),
-        *ff.pairs, first_u, *ff.surfaces, *ff.materials, *ff.lights, *ff.hittable, *ff.dome, *ff.caustics,
-        samples.radiance, primary_hit, primary_obj, guide_albedo, guide_normal, counter, *ff.placed,
+        *ff.pairs, first_u, *ff.surfaces, *materials[:7], *ff.lights, *ff.hittable, *ff.dome, *ff.caustics,
+        samples.radiance, primary_hit, primary_obj, guide_albedo, guide_normal, counter, *ff.placed, materials[7],
+        *ff.shading, *ff.cone_start,
     )
     samples.primary_hit = primary_hit
     return primary_obj, int(closest), int(shadows)

@@ -59,6 +59,7 @@ from semantics_cli.render.caustic_kernels import _start_ratio
 from semantics_cli.render.embree.kernels import _call3, _record
 from semantics_cli.render.embree.library import HIT_GEOM, INVALID_ID, RAYHIT_FLOATS
 from semantics_cli.render.fused_hits import _curve_point, _curve_row, _decode, _instance_point, _load
+from semantics_cli.render.fused_shading_kernels import connected, shade_hit, widen
 from semantics_cli.render.jit import _jit
 from semantics_cli.render.kernels import _EPS_LEN, _INV_2_24, _M32, _U64, _sobol_one
 from semantics_cli.render.light_kernels import (
@@ -82,8 +83,8 @@ HIT_SPHERE, HIT_RECT, HIT_DISK = 0, 1, 2
 #: Columns of the hittable lights' float64 rows (``fused.hittable_tables``).
 HIT_F64 = 24
 #: Flags of :func:`trace_paths`' ``flags`` (int64) argument.
-FLAG_GUIDES, FLAG_ETA, FLAG_CAUSTICS, FLAG_EMISSION, FLAG_DOME, FLAG_ENV_DOME, FLAG_GAUSSIAN = (
-    1, 2, 4, 8, 16, 32, 64)
+FLAG_GUIDES, FLAG_ETA, FLAG_CAUSTICS, FLAG_EMISSION, FLAG_DOME, FLAG_ENV_DOME, FLAG_GAUSSIAN, FLAG_SHADING = (
+    1, 2, 4, 8, 16, 32, 64, 128)
 
 
 @_jit(inline=True)
@@ -219,7 +220,8 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 cam, image, pdf_grid, radius,
                 radiance, primary_hit, primary_obj, guide_albedo, guide_normal, lt_on_glass,
                 geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, inst_object,
-                tess_scenes, tess_off, tess_rows, curve_radius):
+                tess_scenes, tess_off, tess_rows, curve_radius,
+                sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_w0, cone_s0, cone_grow):
     """Trace the camera paths of one sample pass whole (module docstring): returns (closest rays, shadow rays).
 
     Rays: ``origins``, ``directions`` (3, n) float32, ``tmax`` (n,) float64 (``kernels.camera_paths``); ``keys``
@@ -238,7 +240,11 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     first rows and first copies, the copies' global indices (``fused_hits._decode``); per copy its transform,
     normal matrix, offset and object (``surface.InstanceTable``; ``inst_object`` with its sentinel); the curve
     tessellation scenes a curve hit's triangle is found in (none: the curve's row) with their primitive -> row
-    tables and the curves' radii per object (``fused_hits._curve_row``).
+    tables and the curves' radii per object (``fused_hits._curve_row``). With ``FLAG_SHADING`` the hits of
+    connected materials read their inputs through ``fused_shading_kernels.shade_hit`` (``sh_*``:
+    ``fused_shading.shading_tables``; the material tables' last column is its scratch column, the float32 ones
+    rows of ``sh_block``, ``fused_shading.scratch_materials``) and each path carries its ray cone from
+    (``cone_w0``, ``cone_s0``) float32, its spread grown by ``cone_grow`` at diffuse bounces.
     """
     n = origins.shape[1]
     raw, off = _record(16)
@@ -252,6 +258,8 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     spn = np.zeros((3, n), dtype=np.float32)
     ses = np.ones(n, dtype=np.float32)
     slt = np.zeros(n)
+    scw = np.full(n, cone_w0, dtype=np.float32)  # the ray cones (width, spread) of textured frames
+    scs = np.full(n, cone_s0, dtype=np.float32)
     live = np.arange(n)
     return _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     origins, directions, tmax, keys, pixel, far, max_depth, rr_depth, flags,
@@ -265,7 +273,8 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     radiance, primary_hit, primary_obj, guide_albedo, guide_normal, lt_on_glass,
                     raw, off, state_o, state_d, stf, sb, spdf, spn, ses, slt, live,
                     geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, inst_object,
-                    tess_scenes, tess_off, tess_rows, curve_radius)
+                    tess_scenes, tess_off, tess_rows, curve_radius,
+                    sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_grow, scw, scs)
 
 
 @_jit(nrt=False)
@@ -281,7 +290,8 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
              radiance, primary_hit, primary_obj, guide_albedo, guide_normal, lt_on_glass,
              raw, off, state_o, state_d, stf, sb, spdf, spn, ses, slt, live,
              geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, inst_object,
-             tess_scenes, tess_off, tess_rows, curve_radius):
+             tess_scenes, tess_off, tess_rows, curve_radius,
+             sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_grow, scw, scs):
     """:func:`trace_paths`' loop over the bounces, compiled without numba's runtime (``render/jit._jit``): the
     arrays it reads and writes are all the caller's, the record and the paths' state included."""
     n = origins.shape[1]
@@ -292,6 +302,9 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     has_dome = (flags & FLAG_DOME) != 0
     env_dome = (flags & FLAG_ENV_DOME) != 0
     gaussian = (flags & FLAG_GAUSSIAN) != 0
+    shaded = (flags & FLAG_SHADING) != 0
+    scratch = mat_kind.shape[0] - 1
+    sh_kind = mat_kind
     count = kinds.shape[0]
     hittable = hit_kind.shape[0]
     last = tri_object.shape[0] - 1
@@ -318,6 +331,7 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
             pnx, pny, pnz = spn[0, i], spn[1, i], spn[2, i]
             eta_scale = ses[i]
             lt = slt[i]
+            cw, cs = scw[i], scs[i]
             # ---- closest hit: each part in turn, the later ones clipped to the hits so far (``engine``)
             hit = False
             prim = np.int64(last)
@@ -389,6 +403,9 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 px, py, pz, gx, gy, gz, nx, ny, nz, front = _surface_point(surf, prim, a, bb, dx, dy, dz, smooth)
                 offset = surf[prim, 21]
             m = tri_material[prim]
+            if shaded and connected(m, sh_int):  # the hit's BSDF into the scratch column, the normal map's normal
+                m, nx, ny, nz = shade_hit(m, scratch, prim, a, bb, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, front,
+                                          cw, cs, sh_kind, sh_block, sh_int, sh_flt, sh_tri, sh_tex)
             if guides and depth == 0:
                 for c in range(3):
                     guide_albedo[c, i] = albedo_tab[c, m]
@@ -532,6 +549,8 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
             oz = pz + gz * kk
             dx, dy, dz = wx, wy, wz
             tfar = far
+            if shaded:
+                cw, cs = widen(cw, cs, t_hit, mat_kind[m], alpha_tab[m], cone_grow)
             # ---- the survivor's state for the next bounce
             _store3(radiance, i, r0, r1, r2)
             _store3(state_o, i, ox, oy, oz)
@@ -542,6 +561,8 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
             spdf[i] = prev_pdf
             ses[i] = eta_scale
             slt[i] = lt
+            scw[i] = cw
+            scs[i] = cs
             live[kept] = i
             kept += 1
         m_live = kept

@@ -33,6 +33,7 @@ from semantics_cli.render.embree.kernels import _call3, _record
 from semantics_cli.render.embree.library import HIT_GEOM, INVALID_ID, RAYHIT_FLOATS
 from semantics_cli.render.fused_hits import _curve_point, _curve_row, _decode, _instance_point
 from semantics_cli.render.fused_kernels import _load, _store3, _surface_point, _uniforms
+from semantics_cli.render.fused_shading_kernels import connected, shade_hit
 from semantics_cli.render.jit import _jit
 from semantics_cli.render.light_kernels import _cone_local, _rect_or_disk
 
@@ -88,7 +89,8 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
                       cl_kind, cl64, cl32, cdf, cam, image, filt, pdf_grid, radius, reach, splat_alpha,
                       splat_cut, count_ratio, scale, shorten,
                       geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, inst_object,
-                      tess_scenes, tess_off, tess_rows, curve_radius, tri_object):
+                      tess_scenes, tess_off, tess_rows, curve_radius, tri_object,
+                      sh_block, shaded, sh_int, sh_flt, sh_tri, sh_tex):
     """The light paths of path keys ``keys`` (n,) uint64 whose first pairs ``start_u`` (5, n) float32 (the light's
     choice, its point, the direction: ``PathSampler.get2d`` of pairs ``pair_index(0, PAIR_SELECT)``'s first,
     ``PAIR_LIGHT``, ``PAIR_BSDF``, drawn beforehand by the vectorised kernels) are given: deposits (pixel (m,) int64, rgb (m, 3) float64) and the
@@ -102,7 +104,10 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
     its pdf table and radius, the footprint's ``reach`` in pixels, ``film.splat_weight``'s exponent factor and
     cut-off; ``count_ratio`` (N_L / N), the scene's diameter ``scale`` (the light points' offset), the shadow
     rays' ``shorten``. Instanced copies and native curves: the tables of :func:`fused_kernels.trace_paths`, then
-    the triangles' objects (``tri_object``).
+    the triangles' objects (``tri_object``). ``shaded``: the hits of connected materials that the light paths read
+    (glass, and anything after glass) evaluate their inputs (``fused_shading_kernels.shade_hit``, the finest
+    texture level as ``CausticPaths.trace`` reads them: no ray cone) into the material tables' last column (the
+    float32 ones rows of ``sh_block``: ``fused_shading.scratch_materials``).
     """
     n = keys.shape[0]
     width, height = image[0], image[1]
@@ -190,7 +195,8 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
                                        radius, reach, splat_alpha, splat_cut, count_ratio, shorten, f, w, ptr, so, sd,
                                        beta, lt_pdf, ratio_light, ratio_camera, glass_seen, live, m_live, out_pix,
                                        out_rgb, m_out, geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf,
-                                       inst_offset, tess_scenes, tess_off, tess_rows, curve_radius, tri_object)
+                                       inst_offset, tess_scenes, tess_off, tess_rows, curve_radius, tri_object,
+                                       sh_block, shaded, sh_int, sh_flt, sh_tri, sh_tex)
         shadows += s_add
     return out_pix[:m_out].copy(), out_rgb[:m_out].copy(), closest, shadows
 
@@ -201,12 +207,15 @@ def _vertex(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far, keys, ver
             width, height, filt, pdf_grid, radius, reach, splat_alpha, splat_cut, count_ratio, shorten, f, w, ptr,
             so, sd, beta, lt_pdf, ratio_light, ratio_camera, glass_seen, live, m_live, out_pix, out_rgb, m_out,
             geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, tess_scenes, tess_off, tess_rows,
-            curve_radius, tri_object):
+            curve_radius, tri_object, sh_block, shaded, sh_int, sh_flt, sh_tri, sh_tex):
     """Vertex ``vertex`` of the ``m_live`` light paths ``live`` of :func:`trace_light_paths`, compiled without
     numba's runtime (``render/jit._jit``): every array is the caller's, ``out_pix`` / ``out_rgb`` with room for
-    taps^2 deposits per live path that went through glass after ``m_out``. Returns (paths alive after it, deposits, shadow rays)."""
+    taps^2 deposits per live path that went through glass after ``m_out``. Returns (paths alive after it,
+    deposits, shadow rays)."""
     kept = 0
     shadows = 0
+    scratch = mat_kind.shape[0] - 1
+    sh_kind = mat_kind
     for idx in range(m_live):
         i = live[idx]
         ox, oy, oz = so[0, i], so[1, i], so[2, i]
@@ -247,6 +256,9 @@ def _vertex(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far, keys, ver
             px, py, pz, gx, gy, gz, nx, ny, nz, front = _surface_point(surf, prim, a, bb, dx, dy, dz, smooth)
             offset = surf[prim, 21]
         m = tri_material[prim]
+        if shaded and (mat_kind[m] == 2 or glass_seen[i]) and connected(m, sh_int):  # inputs where read
+            m, nx, ny, nz = shade_hit(m, scratch, prim, a, bb, tfar, dx, dy, dz, gx, gy, gz, nx, ny, nz, front,
+                                      _F0, _F0, sh_kind, sh_block, sh_int, sh_flt, sh_tri, sh_tex)
         glass = mat_kind[m] == 2
         ratio_light[i] *= np.float64(abs(gx * dx + gy * dy + gz * dz))
         if not glass:
