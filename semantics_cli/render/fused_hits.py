@@ -1,9 +1,12 @@
-"""The compiled per-ray loops' closest hits on instanced copies and native curves (numba, through ``render/jit``).
+"""The compiled per-ray loops' closest hits: soup triangles, instanced copies and native curves (numba, through ``render/jit``).
 
 The fused bounce (``fused_kernels._bounces``) and the caustic light paths
 (``light_path_kernels._vertex``) read Embree's hit record themselves; these
 inline helpers are what they do there beyond a soup triangle's row:
 
+* :func:`_closest` - the closest hit of a ray through the frame's parts in turn;
+* :func:`_placed_point` - its interaction wherever it landed (a copy, a curve,
+  the soup: :func:`_surface_point`);
 * :func:`_decode` - the hit's surface row, its global copy (-1: not a copy) and
   whether it is a native curve hit, as ``embree.kernels._row`` folds them
   (geometry kinds ``KIND_SOUP`` / ``KIND_INSTANCES`` / ``KIND_ROWS`` /
@@ -170,3 +173,86 @@ def _curve_row(fn_closest, f, w, ptr, px, py, pz, gx, gy, gz, front, prim, tess_
     if row >= 0 and tri_object[row] == obj:
         return row, u, v
     return prim, _F0, _F0
+
+
+@_jit(inline=True)
+def _surface_point(surf, prim, a, bb, dx, dy, dz, smooth):
+    """A hit's interaction from its triangle's row ``prim`` of the surface table at barycentrics (``a``, ``bb``), as
+    ``surface_interactions`` does: the point, the geometric normal facing the ray, the shading normal (the
+    interpolated vertex normals turned to the geometric side when ``smooth``, else the geometric one) and
+    whether the ray hit the front side. ``(px, py, pz, gx, gy, gz, nx, ny, nz, front)``.
+
+    The table and the row index, not a row view: a view made per ray costs an atomic reference count up and
+    down (numba's runtime), measured at a quarter of the fused bounce's time."""
+    px = surf[prim, 0] + surf[prim, 3] * a + surf[prim, 6] * bb
+    py = surf[prim, 1] + surf[prim, 4] * a + surf[prim, 7] * bb
+    pz = surf[prim, 2] + surf[prim, 5] * a + surf[prim, 8] * bb
+    gx, gy, gz = surf[prim, 9], surf[prim, 10], surf[prim, 11]
+    front = dx * gx + dy * gy + dz * gz < _F0
+    flip = _F1 if front else -_F1
+    gx, gy, gz = gx * flip, gy * flip, gz * flip
+    nx, ny, nz = gx, gy, gz
+    if smooth:
+        mx = surf[prim, 12] + surf[prim, 15] * a + surf[prim, 18] * bb
+        my = surf[prim, 13] + surf[prim, 16] * a + surf[prim, 19] * bb
+        mz = surf[prim, 14] + surf[prim, 17] * a + surf[prim, 20] * bb
+        length = np.sqrt(mx * mx + my * my + mz * mz)
+        if length > _EPS_LEN:
+            side = _F1 if mx * gx + my * gy + mz * gz >= _F0 else -_F1
+            kk = side / length
+            nx, ny, nz = mx * kk, my * kk, mz * kk
+    return px, py, pz, gx, gy, gz, nx, ny, nz, front
+
+
+@_jit(inline=True)
+def _closest(fn_closest, scene_row, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, tfar, rows0, rows1, geo_off,
+             geo_kind, geo_base, copy_base, copy_index, last):
+    """The closest hit of one ray through each of ``parts`` parts in turn (``scenes[scene_row, q]``), the later
+    ones clipped to the hits so far (``engine``): ``(hit, prim, copy, curve, t, a, bb, cx, cy, cz)`` - the surface
+    row, the global copy (-1), whether a native curve, the distance (inf: a miss), the barycentrics and Embree's
+    geometric normal (a curve's)."""
+    hit = False
+    prim = np.int64(last)
+    copy = np.int64(-1)
+    curve = False
+    t = np.float32(np.inf)
+    a = _F0
+    bb = _F0
+    cx, cy, cz = _F0, _F0, _F0
+    for q in range(parts):
+        _load(f, w, ox, oy, oz, dx, dy, dz, tfar)
+        _call3(fn_closest, scenes[scene_row, q], ptr, 0)
+        if w[HIT_GEOM] != _INVALID:
+            hit = True
+            if q == 0:  # (a table picked by a conditional expression would be counted per ray)
+                prim, copy, curve = _decode(w, rows0, geo_off[0], geo_kind, geo_base, copy_base, copy_index)
+            else:
+                prim, copy, curve = _decode(w, rows1, geo_off[1], geo_kind, geo_base, copy_base, copy_index)
+            t = f[8]
+            tfar = f[8]
+            a = f[15]
+            bb = f[16]
+            cx, cy, cz = f[12], f[13], f[14]
+    return hit, prim, copy, curve, t, a, bb, cx, cy, cz
+
+
+@_jit(inline=True)
+def _placed_point(copy, curve, surf, prim, a, bb, ox, oy, oz, dx, dy, dz, t, cx, cy, cz, smooth, xf, nxf,
+                  inst_offset, fn_closest, f, w, ptr, tess_scenes, tess_off, tess_rows, curve_radius, tri_object):
+    """A closest hit's interaction wherever it landed: a copy's in world space through its transform
+    (:func:`_instance_point`, its offset), a curve's (:func:`_curve_point`, its tessellation row found by
+    :func:`_curve_row`), else the soup triangle's (:func:`_surface_point`); ``(px, py, pz, gx, gy, gz, nx, ny,
+    nz, front, offset, prim, a, bb)`` with the row and barycentrics the hit's material and inputs are read at."""
+    if copy >= 0:
+        px, py, pz, gx, gy, gz, nx, ny, nz, front = _instance_point(surf, prim, a, bb, dx, dy, dz, smooth, xf, nxf,
+                                                                    copy)
+        offset = inst_offset[copy]
+    elif curve:
+        px, py, pz, gx, gy, gz, nx, ny, nz, front = _curve_point(ox, oy, oz, dx, dy, dz, t, cx, cy, cz)
+        prim, a, bb = _curve_row(fn_closest, f, w, ptr, px, py, pz, gx, gy, gz, front, prim, tess_scenes, tess_off,
+                                 tess_rows, curve_radius, tri_object)
+        offset = surf[prim, 21]
+    else:
+        px, py, pz, gx, gy, gz, nx, ny, nz, front = _surface_point(surf, prim, a, bb, dx, dy, dz, smooth)
+        offset = surf[prim, 21]
+    return px, py, pz, gx, gy, gz, nx, ny, nz, front, offset, prim, a, bb

@@ -57,11 +57,11 @@ from semantics_cli.render.bsdf_kernels import (
 )
 from semantics_cli.render.caustic_kernels import _start_ratio
 from semantics_cli.render.embree.kernels import _call3, _record
-from semantics_cli.render.embree.library import HIT_GEOM, INVALID_ID, RAYHIT_FLOATS
-from semantics_cli.render.fused_hits import _curve_point, _curve_row, _decode, _instance_point, _load
+from semantics_cli.render.embree.library import RAYHIT_FLOATS
+from semantics_cli.render.fused_hits import _closest, _load, _placed_point
 from semantics_cli.render.fused_shading_kernels import connected, shade_hit, widen
 from semantics_cli.render.jit import _jit
-from semantics_cli.render.kernels import _EPS_LEN, _INV_2_24, _M32, _U64, _sobol_one
+from semantics_cli.render.kernels import _INV_2_24, _M32, _U64, _sobol_one
 from semantics_cli.render.light_kernels import (
     _env_lookup,
     _env_pdf,
@@ -71,8 +71,6 @@ from semantics_cli.render.light_kernels import (
     _shading_frame,
 )
 
-_INVALID = np.uint32(INVALID_ID)
-_ZERO = np.uint32(0)
 _TWO_PI64 = 2.0 * np.pi
 _INV_4PI32 = np.float32(1.0 / (4.0 * np.pi))
 _SPHERE_TOWARD = np.float32(1e-6)
@@ -108,35 +106,6 @@ def _store3(a, i, x, y, z):
     a[0, i] = x
     a[1, i] = y
     a[2, i] = z
-
-
-@_jit(inline=True)
-def _surface_point(surf, prim, a, bb, dx, dy, dz, smooth):
-    """A hit's interaction from its triangle's row ``prim`` of the surface table at barycentrics (``a``, ``bb``), as
-    ``surface_interactions`` does: the point, the geometric normal facing the ray, the shading normal (the
-    interpolated vertex normals turned to the geometric side when ``smooth``, else the geometric one) and
-    whether the ray hit the front side. ``(px, py, pz, gx, gy, gz, nx, ny, nz, front)``.
-
-    The table and the row index, not a row view: a view made per ray costs an atomic reference count up and
-    down (numba's runtime), measured at a quarter of the fused bounce's time."""
-    px = surf[prim, 0] + surf[prim, 3] * a + surf[prim, 6] * bb
-    py = surf[prim, 1] + surf[prim, 4] * a + surf[prim, 7] * bb
-    pz = surf[prim, 2] + surf[prim, 5] * a + surf[prim, 8] * bb
-    gx, gy, gz = surf[prim, 9], surf[prim, 10], surf[prim, 11]
-    front = dx * gx + dy * gy + dz * gz < _F0
-    flip = _F1 if front else -_F1
-    gx, gy, gz = gx * flip, gy * flip, gz * flip
-    nx, ny, nz = gx, gy, gz
-    if smooth:
-        mx = surf[prim, 12] + surf[prim, 15] * a + surf[prim, 18] * bb
-        my = surf[prim, 13] + surf[prim, 16] * a + surf[prim, 19] * bb
-        mz = surf[prim, 14] + surf[prim, 17] * a + surf[prim, 20] * bb
-        length = np.sqrt(mx * mx + my * my + mz * mz)
-        if length > _EPS_LEN:
-            side = _F1 if mx * gx + my * gy + mz * gz >= _F0 else -_F1
-            kk = side / length
-            nx, ny, nz = mx * kk, my * kk, mz * kk
-    return px, py, pz, gx, gy, gz, nx, ny, nz, front
 
 
 @_jit(inline=True)
@@ -333,28 +302,9 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
             lt = slt[i]
             cw, cs = scw[i], scs[i]
             # ---- closest hit: each part in turn, the later ones clipped to the hits so far (``engine``)
-            hit = False
-            prim = np.int64(last)
-            copy = np.int64(-1)  # the hit's instanced copy (-1: none)
-            curve = False  # a native curve hit (its normal Embree's)
-            t_hit = np.float32(np.inf)
-            a = _F0
-            bb = _F0
-            cx, cy, cz = _F0, _F0, _F0
-            for q in range(parts):
-                _load(f, w, ox, oy, oz, dx, dy, dz, tfar)
-                _call3(fn_closest, scenes[0 if depth == 0 else 1, q], ptr, 0)
-                if w[HIT_GEOM] != _INVALID:
-                    hit = True
-                    if q == 0:  # (a table picked by a conditional expression would be counted per ray)
-                        prim, copy, curve = _decode(w, rows0, geo_off[0], geo_kind, geo_base, copy_base, copy_index)
-                    else:
-                        prim, copy, curve = _decode(w, rows1, geo_off[1], geo_kind, geo_base, copy_base, copy_index)
-                    t_hit = f[8]
-                    tfar = f[8]
-                    a = f[15]
-                    bb = f[16]
-                    cx, cy, cz = f[12], f[13], f[14]
+            hit, prim, copy, curve, t_hit, a, bb, cx, cy, cz = _closest(
+                fn_closest, 0 if depth == 0 else 1, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, tfar, rows0,
+                rows1, geo_off, geo_kind, geo_base, copy_base, copy_index, last)
             closest += 1
             if depth == 0:
                 primary_hit[i] = hit
@@ -390,18 +340,9 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 continue
             # ---- surface interaction
             # (a copy's prototype rows hold its copies' one material: ``fused.fallback_reason``)
-            if copy >= 0:  # world space through the copy's transform; its offset (``kernels.instance_interact``)
-                px, py, pz, gx, gy, gz, nx, ny, nz, front = _instance_point(surf, prim, a, bb, dx, dy, dz, smooth,
-                                                                            xf, nxf, copy)
-                offset = inst_offset[copy]
-            elif curve:  # the ray's point, Embree's normal (``curve_hits``); the tessellation row's offset
-                px, py, pz, gx, gy, gz, nx, ny, nz, front = _curve_point(ox, oy, oz, dx, dy, dz, t_hit, cx, cy, cz)
-                prim, a, bb = _curve_row(fn_closest, f, w, ptr, px, py, pz, gx, gy, gz, front, prim, tess_scenes,
-                                         tess_off, tess_rows, curve_radius, tri_object)
-                offset = surf[prim, 21]
-            else:
-                px, py, pz, gx, gy, gz, nx, ny, nz, front = _surface_point(surf, prim, a, bb, dx, dy, dz, smooth)
-                offset = surf[prim, 21]
+            px, py, pz, gx, gy, gz, nx, ny, nz, front, offset, prim, a, bb = _placed_point(
+                copy, curve, surf, prim, a, bb, ox, oy, oz, dx, dy, dz, t_hit, cx, cy, cz, smooth, xf, nxf,
+                inst_offset, fn_closest, f, w, ptr, tess_scenes, tess_off, tess_rows, curve_radius, tri_object)
             m = tri_material[prim]
             if shaded and connected(m, sh_int):  # the hit's BSDF into the scratch column, the normal map's normal
                 m, nx, ny, nz = shade_hit(m, scratch, prim, a, bb, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, front,

@@ -30,14 +30,13 @@ from semantics_cli.render.bsdf_kernels import (
     _max,
 )
 from semantics_cli.render.embree.kernels import _call3, _record
-from semantics_cli.render.embree.library import HIT_GEOM, INVALID_ID, RAYHIT_FLOATS
-from semantics_cli.render.fused_hits import _curve_point, _curve_row, _decode, _instance_point
-from semantics_cli.render.fused_kernels import _load, _store3, _surface_point, _uniforms
+from semantics_cli.render.embree.library import RAYHIT_FLOATS
+from semantics_cli.render.fused_hits import _closest, _load, _placed_point
+from semantics_cli.render.fused_kernels import _store3, _uniforms
 from semantics_cli.render.fused_shading_kernels import connected, shade_hit
 from semantics_cli.render.jit import _jit
 from semantics_cli.render.light_kernels import _cone_local, _rect_or_disk
 
-_INVALID = np.uint32(INVALID_ID)
 #: Light kinds of ``cl_kind``; pixel filters of ``filt``.
 LP_SPHERE, LP_RECT, LP_DISK = 0, 1, 2
 FILTER_BOX, FILTER_GAUSSIAN, FILTER_SPLAT = 0, 1, 2
@@ -220,41 +219,14 @@ def _vertex(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far, keys, ver
         i = live[idx]
         ox, oy, oz = so[0, i], so[1, i], so[2, i]
         dx, dy, dz = sd[0, i], sd[1, i], sd[2, i]
-        hit = False
-        prim = np.int64(0)
-        copy = np.int64(-1)
-        curve = False
-        a = _F0
-        bb = _F0
-        cx, cy, cz = _F0, _F0, _F0
-        tfar = far
-        for q in range(parts):
-            _load(f, w, ox, oy, oz, dx, dy, dz, tfar)
-            _call3(fn_closest, scenes[1, q], ptr, 0)
-            if w[HIT_GEOM] != _INVALID:
-                hit = True
-                if q == 0:
-                    prim, copy, curve = _decode(w, rows0, geo_off[0], geo_kind, geo_base, copy_base, copy_index)
-                else:
-                    prim, copy, curve = _decode(w, rows1, geo_off[1], geo_kind, geo_base, copy_base, copy_index)
-                tfar = f[8]
-                a = f[15]
-                bb = f[16]
-                cx, cy, cz = f[12], f[13], f[14]
+        hit, prim, copy, curve, tfar, a, bb, cx, cy, cz = _closest(
+            fn_closest, 1, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, far, rows0, rows1, geo_off, geo_kind,
+            geo_base, copy_base, copy_index, 0)
         if not hit:
             continue
-        if copy >= 0:  # the copy's world-space interaction, the curve's own (``fused_hits``)
-            px, py, pz, gx, gy, gz, nx, ny, nz, front = _instance_point(surf, prim, a, bb, dx, dy, dz, smooth, xf,
-                                                                        nxf, copy)
-            offset = inst_offset[copy]
-        elif curve:
-            px, py, pz, gx, gy, gz, nx, ny, nz, front = _curve_point(ox, oy, oz, dx, dy, dz, tfar, cx, cy, cz)
-            prim, a, bb = _curve_row(fn_closest, f, w, ptr, px, py, pz, gx, gy, gz, front, prim, tess_scenes,
-                                     tess_off, tess_rows, curve_radius, tri_object)
-            offset = surf[prim, 21]
-        else:
-            px, py, pz, gx, gy, gz, nx, ny, nz, front = _surface_point(surf, prim, a, bb, dx, dy, dz, smooth)
-            offset = surf[prim, 21]
+        px, py, pz, gx, gy, gz, nx, ny, nz, front, offset, prim, a, bb = _placed_point(
+            copy, curve, surf, prim, a, bb, ox, oy, oz, dx, dy, dz, tfar, cx, cy, cz, smooth, xf, nxf, inst_offset,
+            fn_closest, f, w, ptr, tess_scenes, tess_off, tess_rows, curve_radius, tri_object)
         m = tri_material[prim]
         if shaded and (mat_kind[m] == 2 or glass_seen[i]) and connected(m, sh_int):  # inputs where read
             m, nx, ny, nz = shade_hit(m, scratch, prim, a, bb, tfar, dx, dy, dz, gx, gy, gz, nx, ny, nz, front,
