@@ -73,6 +73,20 @@ def _three(monkeypatch, frame, camera, cfg):
     return out
 
 
+def _agree_with_wavefront(ref, wave, got, caustics: bool) -> None:
+    """The fused render ``got`` against the compiled wavefront's ``wave`` and the numpy reference's ``ref``: bit
+    for bit and the same rays without caustic light paths; with them, the deposits agree to float32 rounding
+    (a light path may go elsewhere) and the ray counts within 0.1 %."""
+    if caustics:
+        _agree_with_reference(wave, got)
+        for name in ("closest_rays", "shadow_rays"):
+            assert abs(getattr(got.stats, name) - getattr(wave.stats, name)) <= 1e-3 * getattr(wave.stats, name)
+    else:
+        np.testing.assert_array_equal(got.beauty, wave.beauty)
+        assert (got.stats.closest_rays, got.stats.shadow_rays) == (wave.stats.closest_rays, wave.stats.shadow_rays)
+    _agree_with_reference(ref, got)
+
+
 def _agree_with_reference(ref, got):
     a, b = ref.beauty[..., :3].astype(np.float64), got.beauty[..., :3].astype(np.float64)
     np.testing.assert_array_equal(got.beauty[..., 3], ref.beauty[..., 3])  # alpha: the same primary hits
@@ -91,14 +105,7 @@ def test_fused_bounce_matches_the_wavefront_pixel_for_pixel(monkeypatch, kind, l
     caustics = FrameContext(frame, _camera(), cfg, make_accelerator(frame)).caustics is not None
     assert caustics == (kind == "glass" and lights == "area")
     np.testing.assert_array_equal(got.albedo, wave.albedo)
-    if caustics:  # the light paths' deposits agree to float32 rounding (below), a light path may go elsewhere
-        _agree_with_reference(wave, got)
-        for name in ("closest_rays", "shadow_rays"):
-            assert abs(getattr(got.stats, name) - getattr(wave.stats, name)) <= 1e-3 * getattr(wave.stats, name)
-    else:
-        np.testing.assert_array_equal(got.beauty, wave.beauty)
-        assert (got.stats.closest_rays, got.stats.shadow_rays) == (wave.stats.closest_rays, wave.stats.shadow_rays)
-    _agree_with_reference(ref, got)
+    _agree_with_wavefront(ref, wave, got, caustics)
 
 
 @pytest.mark.parametrize("pixel_filter", ["gaussian", "box", "gaussian-splat"])

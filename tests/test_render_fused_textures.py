@@ -30,7 +30,7 @@ from semantics_cli.io.textures import ProcessTextures
 from semantics_cli.model.textures import Connection, ImageRef, Primvar, PrimvarNode, TextureNode, transform2d
 from semantics_cli.render import RenderConfig, fused, kernels, make_accelerator
 from semantics_cli.render.wavefront import FrameContext
-from tests.test_render_fused import _agree_with_reference, _camera, _frame, _three
+from tests.test_render_fused import _agree_with_wavefront, _camera, _frame, _three
 
 pytestmark = pytest.mark.skipif(not kernels.COMPILED, reason="numba is not installed (pip install 'scenesem[jit]')")
 
@@ -112,14 +112,7 @@ def test_fused_bounce_matches_the_wavefront_on_textured_frames(monkeypatch, tmp_
     ref, wave, got = _three(monkeypatch, frame, _camera(), cfg)
     assert wave.stats.stage_seconds.get("texturing", 0.0) > 0  # the wavefront evaluated the inputs
     np.testing.assert_array_equal(got.albedo, wave.albedo)
-    if ctx.caustics is not None:  # the compiled light paths' deposits agree to float32 rounding (test_render_fused)
-        _agree_with_reference(wave, got)
-        for name in ("closest_rays", "shadow_rays"):
-            assert abs(getattr(got.stats, name) - getattr(wave.stats, name)) <= 1e-3 * getattr(wave.stats, name)
-    else:
-        np.testing.assert_array_equal(got.beauty, wave.beauty)
-        assert (got.stats.closest_rays, got.stats.shadow_rays) == (wave.stats.closest_rays, wave.stats.shadow_rays)
-    _agree_with_reference(ref, got)
+    _agree_with_wavefront(ref, wave, got, ctx.caustics is not None)
     # the textures are seen: the same frame with its constant inputs renders otherwise
     plain = _frame(kind, lights)
     monkeypatch.setattr(fused, "ENABLED", True)
