@@ -48,6 +48,27 @@ _TWO = np.float32(2.0)
 
 
 @_jit(inline=True)
+def _vertex_normal(surf, prim, a, bb):
+    """The vertex normals of row ``prim`` of the surface table interpolated at barycentrics (``a``, ``bb``)."""
+    mx = surf[prim, 12] + surf[prim, 15] * a + surf[prim, 18] * bb
+    my = surf[prim, 13] + surf[prim, 16] * a + surf[prim, 19] * bb
+    mz = surf[prim, 14] + surf[prim, 17] * a + surf[prim, 20] * bb
+    return mx, my, mz
+
+
+@_jit(inline=True)
+def _on_side(mx, my, mz, gx, gy, gz):
+    """The shading normal ``m`` made unit and turned to the geometric normal ``g``'s side; ``g`` itself when ``m``
+    is (nearly) zero."""
+    length = np.sqrt(mx * mx + my * my + mz * mz)
+    if length > _EPS_LEN:
+        side = _F1 if mx * gx + my * gy + mz * gz >= _F0 else -_F1
+        k = side / length
+        return mx * k, my * k, mz * k
+    return gx, gy, gz
+
+
+@_jit(inline=True)
 def _load(f, w, ox, oy, oz, dx, dy, dz, tfar):
     """One ray into the ``RTCRayHit`` record viewed as ``f`` (float32) and ``w`` (uint32)."""
     f[0] = ox
@@ -109,17 +130,11 @@ def _instance_point(surf, prim, a, bb, dx, dy, dz, smooth, xf, nxf, c):
     gx, gy, gz = gx * flip, gy * flip, gz * flip
     nx, ny, nz = gx, gy, gz
     if smooth:
-        mx = surf[prim, 12] + surf[prim, 15] * a + surf[prim, 18] * bb
-        my = surf[prim, 13] + surf[prim, 16] * a + surf[prim, 19] * bb
-        mz = surf[prim, 14] + surf[prim, 17] * a + surf[prim, 20] * bb
+        mx, my, mz = _vertex_normal(surf, prim, a, bb)
         wx = nxf[c, 0] * mx + nxf[c, 1] * my + nxf[c, 2] * mz
         wy = nxf[c, 3] * mx + nxf[c, 4] * my + nxf[c, 5] * mz
         wz = nxf[c, 6] * mx + nxf[c, 7] * my + nxf[c, 8] * mz
-        length = np.sqrt(wx * wx + wy * wy + wz * wz)
-        if length > _EPS_LEN:
-            side = _F1 if wx * gx + wy * gy + wz * gz >= _F0 else -_F1
-            k = side / length
-            nx, ny, nz = wx * k, wy * k, wz * k
+        nx, ny, nz = _on_side(wx, wy, wz, gx, gy, gz)
     return px, py, pz, gx, gy, gz, nx, ny, nz, front
 
 
@@ -193,14 +208,8 @@ def _surface_point(surf, prim, a, bb, dx, dy, dz, smooth):
     gx, gy, gz = gx * flip, gy * flip, gz * flip
     nx, ny, nz = gx, gy, gz
     if smooth:
-        mx = surf[prim, 12] + surf[prim, 15] * a + surf[prim, 18] * bb
-        my = surf[prim, 13] + surf[prim, 16] * a + surf[prim, 19] * bb
-        mz = surf[prim, 14] + surf[prim, 17] * a + surf[prim, 20] * bb
-        length = np.sqrt(mx * mx + my * my + mz * mz)
-        if length > _EPS_LEN:
-            side = _F1 if mx * gx + my * gy + mz * gz >= _F0 else -_F1
-            kk = side / length
-            nx, ny, nz = mx * kk, my * kk, mz * kk
+        mx, my, mz = _vertex_normal(surf, prim, a, bb)
+        nx, ny, nz = _on_side(mx, my, mz, gx, gy, gz)
     return px, py, pz, gx, gy, gz, nx, ny, nz, front
 
 

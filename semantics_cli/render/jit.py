@@ -1,9 +1,10 @@
 """How the renderer's kernels are compiled: the backend chosen once per process, numba's ``njit`` with its cache.
 
 :mod:`semantics_cli.render.kernels` and its sibling kernel modules (``bsdf_kernels``,
-``light_kernels``, ``caustic_kernels``, ``texture_kernels``, ``motion``) compile through
-:func:`_jit` (and :func:`_entry` for kernels called with views); this is the one module
-of the renderer's kernels that imports numba. ``SCENESEM_KERNELS`` (:data:`ENV`) selects
+``light_kernels``, ``caustic_kernels``, ``texture_kernels``, ``motion``), the fused bounce's
+modules and ``embree/kernels`` compile through :func:`_jit` (and :func:`_entry` for kernels
+called with views); this is the one module of the renderer's kernels that imports numba
+(besides ``embree/kernels``' pointer-call intrinsics). ``SCENESEM_KERNELS`` (:data:`ENV`) selects
 the implementation when it is first imported (see :mod:`semantics_cli.render.kernels`,
 whose ``BACKEND``, ``ACTIVE`` and ``COMPILED`` the stages read). Kept apart from the
 kernels so the sibling modules import it and :mod:`~semantics_cli.render.kernels`

@@ -48,6 +48,7 @@ from semantics_cli.render.embree.library import (
     INVALID_ID,
     RAYHIT_FLOATS,
 )
+from semantics_cli.render.jit import _jit
 
 #: True when numba imported: the binding can trace (else the embreex reference path is used).
 AVAILABLE = numba is not None
@@ -56,21 +57,6 @@ AVAILABLE = numba is not None
 #: curve geometry (``embree/curves.py``), whose segment ``prim`` maps to the surface row ``soup_rows[base + prim]``
 #: (a triangle of the curve's own tessellation, so object, material and every per-row table hold for it).
 KIND_SOUP, KIND_INSTANCES, KIND_ROWS, KIND_CURVES = 0, 1, 2, 3
-
-
-def _jit(fn=None, *, nrt: bool = True):
-    """``numba.njit`` with the cache; ``nrt=False`` compiles without numba's runtime (``render/jit._jit``)."""
-    if fn is None:
-        return lambda f: _jit(f, nrt=nrt)
-    if numba is None:
-        return fn
-    options = {"nogil": True, "error_model": "numpy"}
-    if not nrt:
-        options["_nrt"] = False
-    try:
-        return numba.njit(cache=True, **options)(fn)
-    except RuntimeError:  # no writable cache location: compile per process
-        return numba.njit(cache=False, **options)(fn)
 
 
 if numba is not None:
