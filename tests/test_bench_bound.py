@@ -43,3 +43,39 @@ def test_embree_bound_reports_the_renders_rays_per_sample():
     assert b["closest_rays_per_sample"] == pytest.approx(ref.closest_rays / ref.samples)
     assert b["shadow_rays_per_sample"] == pytest.approx(ref.shadow_rays / ref.samples)
     assert b["bound_samples_per_second"] > 0
+
+
+def test_the_bound_traces_the_part_the_fused_bounce_traces_and_deals_the_rays_evenly():
+    """A frame with a moving part (the glass table's spinning rings): the fused bounce traces one part of the whole
+    frame (``beauty_parts``), so the bound does too; and the two threads' shares are alternate chunks of the
+    recorded rays, every ray exactly once, in order."""
+    from semantics_cli.tools.bench.bound import CHUNK, dealt
+
+    frame = testscenes.table_frame(0.0, detail=2)  # its static part is over twice the moving one: two parts
+    assert frame.dynamic is not None and frame.dynamic.any()
+    camera = testscenes.table_camera(256, 144)  # more camera samples than triangles: beauty_parts builds the whole
+    rc = RenderConfig(spp=1, max_depth=2, aovs=frozenset({"beauty"}), filter="gaussian")
+    b = embree_bound(frame, camera, rc, repeats=1)
+    assert b["traced_parts"] == 1
+    # once built for the frame, the whole part answers every query, with the static-then-moving answers
+    acc = make_accelerator(frame)
+    rec = RecordingAccelerator(acc)
+    render_frame(frame, camera, rc, accel=rec)
+    o, d, tfar = rec.joined(rec.closest)
+    so, sd, stfar = rec.joined(rec.shadow)
+    assert len([p for p in acc._query_parts() if p is not None]) == 2  # whole_pays() is False for this frame
+    two = acc.intersect(o.T.astype(np.float64), d.T.copy(), tfar.astype(np.float64))
+    blocked_two = acc.raw_occluded(so, sd, stfar.copy())
+    parts = fused.beauty_parts(acc, 10**6)
+    assert len(parts) == 1 and acc._query_parts() == (parts[0], None)
+    one = acc.intersect(o.T.astype(np.float64), d.T.copy(), tfar.astype(np.float64))
+    assert np.array_equal(one.prim, two.prim) and np.array_equal(one.t, two.t)
+    assert np.array_equal(acc.raw_occluded(so, sd, stfar.copy()), blocked_two)
+    # dealing: n rays over 2 threads in chunks of CHUNK
+    n = 5 * CHUNK + 17
+    idx = np.arange(n, dtype=np.float32)
+    a, c = dealt((idx, idx * 2))
+    assert a[0].size + c[0].size == n and abs(a[0].size - c[0].size) <= CHUNK
+    assert np.array_equal(np.sort(np.concatenate([a[0], c[0]])), idx)
+    assert np.all(np.diff(a[0]) > 0) and np.array_equal(a[1], a[0] * 2)
+    assert a[0][CHUNK] == 2 * CHUNK  # the second chunk of the first share is the third of the rays

@@ -379,8 +379,9 @@ class FrameAccelerator:
         return self._static, self._dynamic
 
     def _query_parts(self):
-        """The parts a closest-hit or occlusion query traces, in order: the whole frame's, or static then moving."""
-        if self._dynamic_src is not None and self.whole_pays():
+        """The parts a closest-hit or occlusion query traces, in order: the whole frame's (when it pays, or once a
+        beauty render built it for this frame: ``fused.beauty_parts``), or static then moving."""
+        if self._dynamic_src is not None and (self._whole is not None or self.whole_pays()):
             return self._whole_part(), None
         return self._parts()
 
@@ -405,7 +406,7 @@ class FrameAccelerator:
         """
         if self._dynamic_src is None:
             return self._static
-        if not self.whole_pays():
+        if self._whole is None and not self.whole_pays():  # once built for the frame (beauty_parts) it is used
             return None
         if self._whole is None:
             with self._build_lock:

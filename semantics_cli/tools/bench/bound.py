@@ -11,7 +11,12 @@ this frame with scenesem's paths::
 
     bound samples/s = samples / (closest rays / closest rays/s + shadow rays / occlusion rays/s)
 
-with the rays/s of the two-thread runs. Rays per sample are the render's own
+with the rays/s of the two-thread runs. The rays are traced through the parts
+the render's own fused bounce traces (``fused.beauty_parts``: one part of the
+whole frame when the frame has a moving part, not the static and then the
+moving one), and the two threads get alternate chunks of the rays: the
+recorded order is bounce by bounce (camera rays first, the fast ones), so
+halves would leave one thread idle. Rays per sample are the render's own
 (its camera paths, bounces, roulette and light samples), so the bound moves
 with the estimator: a path tracer that traces fewer rays per sample has a
 higher bound. The render that records runs at a few spp (its rays fill
@@ -30,6 +35,7 @@ import numpy as np
 
 from semantics_cli.model.scene import Camera, FrameScene
 from semantics_cli.render import RenderConfig, accel, render_frame
+from semantics_cli.render.fused import beauty_parts
 from semantics_cli.tools.bench.throughput import best_seconds
 
 
@@ -68,17 +74,28 @@ class RecordingAccelerator:
         return tuple(np.concatenate([b[i] for b in batches]) for i in range(3))
 
 
+#: Rays per chunk when the rays are dealt to two threads (alternate chunks: each thread gets every bounce's share).
+CHUNK = 4096
+
+
+def dealt(rays: tuple[np.ndarray, ...], ways: int = 2) -> list[tuple[np.ndarray, ...]]:
+    """``rays`` dealt into ``ways`` arrays of alternate :data:`CHUNK`-ray chunks (each keeps the recorded order)."""
+    n = rays[0].shape[0]
+    chunk = np.arange(n) // CHUNK
+    return [tuple(np.ascontiguousarray(a[chunk % ways == w]) for a in rays) for w in range(ways)]
+
+
 def _timed(query, rays: tuple[np.ndarray, np.ndarray, np.ndarray], repeats: int) -> tuple[float, float]:
-    """Seconds of ``query(o, d, tfar)`` over all ``rays`` on one thread and on two (halves)."""
+    """Seconds of ``query(o, d, tfar)`` over all ``rays`` on one thread and on two (alternate chunks)."""
     o, d, tfar = rays
     n = o.shape[0]
     if n == 0:
         return 0.0, 0.0
     one = best_seconds(lambda: query(o, d, tfar.copy()), repeats)
-    half = n // 2
+    shares = dealt(rays)
 
     def two_threads() -> None:
-        parts = [(o[:half], d[:half], tfar[:half].copy()), (o[half:], d[half:], tfar[half:].copy())]
+        parts = [(so, sd, st.copy()) for so, sd, st in shares]
         threads = [threading.Thread(target=query, args=p) for p in parts]
         for th in threads:
             th.start()
@@ -88,11 +105,13 @@ def _timed(query, rays: tuple[np.ndarray, np.ndarray, np.ndarray], repeats: int)
     return one, best_seconds(two_threads, repeats)
 
 
-def embree_bound(frame: FrameScene, camera: Camera, config: RenderConfig, repeats: int = 2) -> dict:
+def embree_bound(frame: FrameScene, camera: Camera, config: RenderConfig, repeats: int = 2, also=None) -> dict:
     """Rays per sample of scenesem's paths on ``frame`` and the samples/s Embree alone would trace them at.
 
     ``config`` is rendered once with one worker in this process (its ``workers`` is ignored) through a
-    :class:`RecordingAccelerator`; see the module docstring for the bound.
+    :class:`RecordingAccelerator`; see the module docstring for the bound. ``also(closest, shadow)``, when
+    given, is called with the recorded rays (each an (origins, directions, extents) triple of Embree rows) and
+    its dict merged into the result: another tracer timed on the same rays (the peers bench: Mitsuba's).
     """
     if not accel.has_embree:
         return {}
@@ -105,6 +124,7 @@ def embree_bound(frame: FrameScene, camera: Camera, config: RenderConfig, repeat
     closest, shadow = rec.joined(rec.closest), rec.joined(rec.shadow)
     rec.closest.clear()
     rec.shadow.clear()
+    beauty_parts(inner, samples)  # the part(s) the fused bounce traces, built now
     inner.raw_closest_hits(closest[0][:1], closest[1][:1], closest[2][:1].copy())  # the frame's scene built
     c1, c2 = _timed(inner.raw_closest_hits, closest, repeats)
     s1, s2 = _timed(inner.raw_occluded, shadow, repeats)
@@ -120,5 +140,8 @@ def embree_bound(frame: FrameScene, camera: Camera, config: RenderConfig, repeat
         "bound_samples_per_second_1_thread": samples / (c1 + s1) if c1 + s1 > 0 else 0.0,
         "bound_samples_per_second": samples / (c2 + s2) if c2 + s2 > 0 else 0.0,
         "render_seconds_1_worker": result.stats.seconds,
+        "traced_parts": len(inner._query_parts()) - sum(p is None for p in inner._query_parts()),
     }
+    if also is not None:
+        out.update(also(closest, shadow))
     return out

@@ -9,6 +9,7 @@ imports it only when Mitsuba is installed.
 
 from __future__ import annotations
 
+import functools
 import subprocess
 import sys
 import time as _time
@@ -142,13 +143,14 @@ _LLVM_PROBE = (
 )
 
 
+@functools.cache
 def llvm_available(timeout: float = 300.0) -> tuple[bool, str]:
     """Whether Mitsuba's ``llvm_ad_rgb`` variant renders here, and why not.
 
     Probed in a child process: Dr.Jit needs an LLVM shared library (it picks the
     newest it finds, or ``DRJIT_LIBLLVM_PATH``), and some LLVM versions abort the
     process while compiling a kernel (LLVM 14/15: 'Cannot select fminimum', on AVX-512 Xeons and AVX2 EPYCs
-    alike; Debian's libllvm19 works).
+    alike; Debian's libllvm19 works). Probed once per process.
     """
     try:
         res = subprocess.run([sys.executable, "-c", _LLVM_PROBE], capture_output=True, text=True, timeout=timeout)
@@ -183,3 +185,49 @@ def render_mitsuba(frame: FrameScene, camera: Camera, spps: tuple[int, ...], dep
                      "image": arr.reshape(camera.height, camera.width, -1),
                      "renderer": f"Mitsuba {mi.__version__} {variant}"})
     return runs
+
+
+def trace_rates(frame: FrameScene, camera: Camera, closest, shadow, folder: Path, notes: list[str],
+                repeats: int = 2, variant: str = LLVM_VARIANT) -> dict:
+    """Mitsuba's own ray tracer (its Embree, through ``variant``'s wavefront) on scenesem's recorded rays.
+
+    ``closest`` and ``shadow`` are (origins, directions, extents) triples of float32 rows (the peers bench's
+    Embree-only bound records them). Returns closest-hit and occlusion rays/s on Mitsuba's own threads
+    (``scene.ray_intersect_preliminary`` / ``scene.ray_test`` over the whole batch, evaluated), and on one thread.
+    """
+    import drjit as dr
+
+    mi.set_variant(variant)
+    scene = mi.load_dict(scene_dict(frame, camera, 1, 1, 0, folder, notes))
+
+    def rays(triple):
+        o, d, t = triple
+        ray = mi.Ray3f(mi.Point3f(o[:, 0], o[:, 1], o[:, 2]), mi.Vector3f(d[:, 0], d[:, 1], d[:, 2]))
+        ray.maxt = mi.Float(np.minimum(t, np.float32(3e38)))
+        dr.eval(ray)
+        return ray
+
+    rc, rs = rays(closest), rays(shadow)
+
+    def seconds(query, ray) -> float:
+        best = np.inf
+        for _ in range(repeats + 1):  # the first call compiles the kernel
+            t0 = _time.perf_counter()
+            dr.eval(query(ray))
+            dr.sync_thread()
+            best = min(best, _time.perf_counter() - t0)
+        return best
+
+    threads = dr.thread_count()
+    out = {}
+    for label, count in (("", threads), ("_1_thread", 1)):  # Mitsuba's pool, then one thread
+        dr.set_thread_count(count)
+        try:
+            c = seconds(lambda r: scene.ray_intersect_preliminary(r).t, rc)
+            s = seconds(scene.ray_test, rs)
+        finally:
+            dr.set_thread_count(threads)
+        out[f"mitsuba_closest_rays_per_second{label}"] = closest[0].shape[0] / c if c > 0 else 0.0
+        out[f"mitsuba_occlusion_rays_per_second{label}"] = shadow[0].shape[0] / s if s > 0 else 0.0
+    out["mitsuba_threads"] = threads
+    return out

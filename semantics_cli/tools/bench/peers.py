@@ -26,6 +26,7 @@ from __future__ import annotations
 import copy
 import importlib.util
 import os
+import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -130,7 +131,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
                 """Each renderer's own reference (``key_of(name)`` = (variant, filter)), or the stored one."""
                 return own_references(store, renders, lambda name: key(*key_of(name)), half, seeds)
 
-            bound = _embree_bound(ctx, sec, pf)
+            bound = _embree_bound(ctx, sec, pf, mitsuba_export)
             known, llvm_ok = _equal_error(ctx, sec, pf, pool, mitsuba_export, cycles, store, references, bound)
             if mitsuba_export is not None:  # the filters at equal time: scenesem's and Mitsuba's
                 _equal_time(ctx, sec, pf, pool, mitsuba_export, known, llvm_ok, store, references)
@@ -183,13 +184,22 @@ def peer_frames(ctx: Context) -> list[PeerFrame]:
     return out
 
 
-def _embree_bound(ctx: Context, sec: SectionResult, pf: PeerFrame) -> dict:
-    """The Embree-only bound of scenesem's paths on ``pf`` (:mod:`.bound`), recorded; {} without Embree."""
+def _embree_bound(ctx: Context, sec: SectionResult, pf: PeerFrame, mitsuba_export=None) -> dict:
+    """The Embree-only bound of scenesem's paths on ``pf`` (:mod:`.bound`), recorded; {} without Embree.
+
+    With Mitsuba's llvm_ad_rgb available, its own tracer is timed on the same recorded rays too
+    (``mitsuba_export.trace_rates``): how fast the peer's ray tracing alone is, beside scenesem's Embree.
+    """
     p = ctx.plan
     spp = 1 if ctx.cfg.quick else 4
     rc = RenderConfig(spp=spp, max_depth=p.trade_depth, seed=ctx.cfg.seed + 4004, frame_index=int(round(pf.time * 1000)),
                       aovs=frozenset({"beauty"}), filter="gaussian")
-    out = embree_bound(pf.frame, pf.camera, rc)
+    also = None
+    if mitsuba_export is not None and mitsuba_export.llvm_available()[0]:
+        def also(closest, shadow):
+            with tempfile.TemporaryDirectory() as folder:
+                return mitsuba_export.trace_rates(pf.frame, pf.camera, closest, shadow, Path(folder), [])
+    out = embree_bound(pf.frame, pf.camera, rc, also=also)
     for k, v in out.items():
         ctx.record("peers", pf.variant("Embree-only bound"), k, v, "")
     return out
@@ -370,6 +380,16 @@ def _equal_error(ctx: Context, sec: SectionResult, pf: PeerFrame, pool, mitsuba_
             f"(1 thread: {bound['bound_samples_per_second_1_thread'] / 1e6:.2f} M). 'of the Embree-only bound' = "
             f"samples/s at {' / '.join(str(s) for s in spps)} spp over it; the other renderers' paths differ (their rays per sample are "
             "not measured), so their share is of scenesem's bound.")
+        if bound.get("mitsuba_closest_rays_per_second"):
+            table.notes.append(
+                f"The same rays through Mitsuba's own tracer ({mitsuba_export.LLVM_VARIANT}: its Embree 3, the whole "
+                f"batch as one wavefront, packets of its vector width; {bound['mitsuba_threads']} threads): "
+                f"{bound['mitsuba_closest_rays_per_second'] / 1e6:.2f} M closest-hit and "
+                f"{bound['mitsuba_occlusion_rays_per_second'] / 1e6:.2f} M occlusion rays/s (1 thread: "
+                f"{bound['mitsuba_closest_rays_per_second_1_thread'] / 1e6:.2f} / "
+                f"{bound['mitsuba_occlusion_rays_per_second_1_thread'] / 1e6:.2f} M; scenesem's Embree 1 thread: "
+                f"{bound['closest_rays_per_second_1_thread'] / 1e6:.2f} / "
+                f"{bound['occlusion_rays_per_second_1_thread'] / 1e6:.2f} M).")
     if cycles is not None:
         b = cycles_export.max_bounces(depth)
         table.notes.append(
