@@ -13,8 +13,11 @@ imports them, without an import loop.
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import os
 import threading
+from pathlib import Path
 
 from semantics_cli.errors import RenderError
 
@@ -60,9 +63,123 @@ def _jit(fn=None, *, inline: bool = False, nrt: bool = True):
     if not nrt:
         options["_nrt"] = False
     try:
-        return _numba.njit(cache=True, **options)(fn)
+        dispatcher = _numba.njit(cache=True, **options)(fn)
     except RuntimeError:  # no writable cache location: compile per process
         return _numba.njit(cache=False, **options)(fn)
+    return _closure_cached(dispatcher)
+
+
+# ---------------------------------------------------------------------- the on-disk cache's staleness
+# numba keeps a compiled kernel on disk under a stamp of its own source file only: an edited inline helper or
+# constant in another module (fused_hits, bsdf_kernels, embree/library, ...) compiled into it would leave the
+# cached machine code stale. Each kernel's cache here is stamped with a digest of its module and of every module
+# of the same package it imports, transitively (their sources as they are now): any edit among them recompiles it.
+
+
+def _package_root(path: Path) -> Path:
+    """The directory holding the top-level package of the module at ``path``."""
+    d = path.parent
+    while (d / "__init__.py").exists() and d.parent != d:
+        d = d.parent
+    return d
+
+
+def _module_file(root: Path, dotted: str) -> Path | None:
+    """The source file of module ``dotted`` under ``root`` (a module, or a package's ``__init__.py``)."""
+    base = root.joinpath(*dotted.split("."))
+    for cand in (base.with_suffix(".py"), base / "__init__.py"):
+        if cand.is_file():
+            return cand
+    return None
+
+
+def _imports(path: Path, root: Path) -> set[Path]:
+    """The source files of the package's own modules that ``path`` imports (at any depth of its code)."""
+    import ast
+
+    top = path.relative_to(root).parts[0]
+    package = ".".join(path.relative_to(root).with_suffix("").parts[:-1])
+    if path.name == "__init__.py":
+        package = ".".join(path.relative_to(root).parts[:-1])
+    out = set()
+    for node in ast.walk(ast.parse(path.read_bytes())):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                parent = package.split(".")[: len(package.split(".")) - node.level + 1]
+                mod = ".".join(parent + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            names = []
+            for a in node.names:  # a submodule imported by name, else a name of the module itself
+                names.append(f"{mod}.{a.name}" if _module_file(root, f"{mod}.{a.name}") else mod)
+        else:
+            continue
+        for name in names:
+            if name.split(".")[0] == top:
+                f = _module_file(root, name)
+                if f is not None:
+                    out.add(f)
+    return out
+
+
+@functools.cache
+def _closure_digest(py_file: str) -> bytes:
+    """sha256 over the module at ``py_file`` and every module of its package it imports, transitively."""
+    path = Path(py_file).resolve()
+    root = _package_root(path)
+    seen, todo = set(), [path]
+    while todo:  # the import graph of one package: a few dozen files
+        f = todo.pop()
+        if f not in seen:
+            seen.add(f)
+            todo.extend(_imports(f, root) - seen)
+    h = hashlib.sha256()
+    for f in sorted(seen):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    return h.digest()
+
+
+def _closure_cached(dispatcher):
+    """``dispatcher`` with its on-disk cache stamped by :func:`_closure_digest` (numba's own cache if the
+    installed numba lays out its caching classes differently)."""
+    try:
+        dispatcher._cache = _ClosureCache(dispatcher.py_func)
+    except (AttributeError, NameError, RuntimeError, OSError):  # pragma: no cover - another numba
+        pass
+    return dispatcher
+
+
+def _closure_cache_classes():
+    if _numba is None:
+        return None
+    from numba.core import caching
+
+    class Stamp:
+        def get_source_stamp(self):
+            return _closure_digest(self._py_file)
+
+    class UserProvided(Stamp, caching.UserProvidedCacheLocator):
+        pass
+
+    class InTree(Stamp, caching.InTreeCacheLocator):
+        pass
+
+    class UserWide(Stamp, caching.UserWideCacheLocator):
+        pass
+
+    class Impl(caching.CompileResultCacheImpl):
+        _locator_classes = [UserProvided, InTree, UserWide]
+
+    class Cache(caching.FunctionCache):
+        _impl_class = Impl
+
+    return Cache
+
+
+_ClosureCache = _closure_cache_classes()
 
 
 def _entry(dispatcher):

@@ -1,0 +1,83 @@
+"""The kernels' on-disk cache goes stale with any module a kernel imports, not only with its own file.
+
+numba stamps a cached kernel with its own source file: an inline helper edited in another module (compiled into
+the kernel) would leave the old machine code in use. ``render/jit._jit`` stamps each kernel's cache with a digest
+of its module and of the package's modules it imports, transitively. Real numba, real cache files, fresh
+processes (what a developer editing a helper, or switching branches, runs next).
+"""
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from semantics_cli.render import jit
+
+pytestmark = pytest.mark.skipif(jit.BACKEND != "numba", reason="numba not installed")
+
+HELPER = """
+from semantics_cli.render.jit import _jit
+
+
+@_jit(inline=True)
+def bump(x):
+    return x + {step}
+"""
+
+KERNEL = """
+from semantics_cli.render.jit import _jit
+from pkgx.helper import bump
+
+
+@_jit
+def kernel(x):
+    return bump(x) * 10
+"""
+
+
+def _run(root: Path) -> tuple[int, int]:
+    """(kernel(1), cache hits) in a fresh process."""
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); from pkgx.kernel import kernel; "
+            "r = kernel(1); print(r, sum(kernel.stats.cache_hits.values()))")
+    env = {**os.environ, "SCENESEM_KERNELS": "numba"}
+    env.pop("NUMBA_CACHE_DIR", None)
+    out = subprocess.run([sys.executable, "-c", code, str(root)], capture_output=True, text=True, env=env,
+                         check=True, timeout=300)
+    value, hits = out.stdout.split()
+    return int(value), int(hits)
+
+
+def test_editing_an_inlined_helper_in_another_module_recompiles_the_kernel(tmp_path):
+    pkg = tmp_path / "pkgx"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "kernel.py").write_text(textwrap.dedent(KERNEL))
+    (pkg / "helper.py").write_text(textwrap.dedent(HELPER.format(step=1)))
+    assert _run(tmp_path) == (20, 0)  # compiled, written to pkgx/__pycache__
+    assert any(p.suffix == ".nbi" for p in (pkg / "__pycache__").iterdir())
+    assert _run(tmp_path) == (20, 1)  # loaded from the cache: nothing changed
+    (pkg / "helper.py").write_text(textwrap.dedent(HELPER.format(step=2)))  # kernel.py untouched
+    assert _run(tmp_path) == (30, 0)  # numba's own stamp (kernel.py) would have loaded the stale 20
+    assert _run(tmp_path) == (30, 1)
+
+
+def test_the_digest_covers_the_imported_modules_of_the_package_only():
+    from semantics_cli.render import fused_kernels
+
+    path = Path(fused_kernels.__file__).resolve()
+    root = jit._package_root(path)
+    seen, todo = set(), [path]
+    while todo:
+        f = todo.pop()
+        if f not in seen:
+            seen.add(f)
+            todo.extend(jit._imports(f, root) - seen)
+    names = {str(p.relative_to(root)) for p in seen}
+    # the inline helpers' and the constants' modules are in, the orchestration (fused.py) and numpy are not
+    assert {"semantics_cli/render/fused_hits.py", "semantics_cli/render/bsdf_kernels.py",
+            "semantics_cli/render/embree/library.py"} <= names
+    assert "semantics_cli/render/fused.py" not in names
+    assert all(n.startswith("semantics_cli/") for n in names)
