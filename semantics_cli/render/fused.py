@@ -222,7 +222,7 @@ def _build(ctx) -> FusedFrame:
 
     if ctx.shading is not None:
         flags |= fk.FLAG_SHADING
-    from semantics_cli.render.path import DIFFUSE_CONE_SPREAD
+    from semantics_cli.render.path_stages import DIFFUSE_CONE_SPREAD
 
     cone = (*ctx.cone_start, DIFFUSE_CONE_SPREAD) if ctx.cones else (0.0, 0.0, 0.0)
     return FusedFrame(embree, (pair_sobol, pair_keys, _c(bits, np.uint64)), surfaces, materials, lights, hittable,

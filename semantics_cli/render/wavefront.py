@@ -10,7 +10,7 @@ pbrt keeps its work items in ``workitems.h``; here they are:
 * :class:`Scattered` - what a scattering stage returns (next directions, who is alive).
 
 Columns are paths; 3-vectors are ``(3, n)`` (``vec.py``). Stage functions are
-in ``path.py`` and ``scatter.py``.
+in ``path_stages.py`` and ``scatter.py`` (the loop calling them in ``path.py``).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Section ``variance``: which paths carry a beauty render's bright samples, and how much of the error they make.
 
 The render path is not changed for it: :class:`PathTally` wraps the wavefront
-loop's stage functions of :mod:`semantics_cli.render.path` for the duration
+loop's stage functions (:mod:`semantics_cli.render.path`, ``path_stages``) for the duration
 of one render in this process (one worker), and splits every camera sample's
 radiance by the event that added it:
 
@@ -43,6 +43,7 @@ from semantics_cli.render import (
     fused,
     make_accelerator,
     path,
+    path_stages,
     render_frame,
     testscenes,
 )
@@ -97,22 +98,21 @@ class PathTally:
 
     # ------------------------------------------------------------------ wrapping
     def __enter__(self) -> PathTally:
-        for name in ("trace_pass", "intersect", "add_light_emission", "handle_escaped", "scatter_by_kind",
-                     "trace_shadow_rays"):  # the stages that add radiance or change a path's history
-            self._saved[name] = getattr(path, name)
+        # the loop (render.path) calls the stages by its own names; scatter_by_kind (render.path_stages) calls
+        # trace_shadow_rays by that module's
+        self._wrapped = [(path, "trace_pass"), (path, "intersect"), (path, "add_light_emission"),
+                         (path, "handle_escaped"), (path, "scatter_by_kind"), (path_stages, "trace_shadow_rays")]
+        for module, name in self._wrapped:  # the stages that add radiance or change a path's history
+            self._saved[name] = getattr(module, name)
         self._fused = fused.ENABLED
         fused.ENABLED = False  # the fused bounce has no stages to wrap: the wavefront's are tallied
-        path.trace_pass = self._trace_pass
-        path.intersect = self._intersect
-        path.add_light_emission = self._add_light_emission
-        path.handle_escaped = self._handle_escaped
-        path.scatter_by_kind = self._scatter_by_kind
-        path.trace_shadow_rays = self._trace_shadow_rays
+        for module, name in self._wrapped:
+            setattr(module, name, getattr(self, f"_{name}"))
         return self
 
     def __exit__(self, *exc) -> None:
-        for name, fn in self._saved.items():
-            setattr(path, name, fn)
+        for module, name in self._wrapped:
+            setattr(module, name, self._saved[name])
         fused.ENABLED = self._fused
 
     def _trace_pass(self, ctx, tile, sample_pass, film, stats, clock) -> None:
