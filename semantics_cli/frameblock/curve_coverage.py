@@ -76,7 +76,7 @@ def cover_native_curves(frame: FrameScene, camera: Camera, grid: BlockGrid, cove
     from semantics_cli.frameblock.coverage import object_screen_rects
     from semantics_cli.render.camera import generate_camera_rays
     from semantics_cli.render.embree.curves import CurveScene
-    from semantics_cli.render.embree.engine import curves_of
+    from semantics_cli.render.embree.sources import curves_of
     from semantics_cli.render.recentre import recentre, trace_origin
 
     frame_t, cam = recentre(frame, camera, trace_origin(frame))

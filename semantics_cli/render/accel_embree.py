@@ -28,7 +28,8 @@ from embreex.mesh_construction import TriangleMesh
 from semantics_cli.model.scene import FrameScene, flatten_instances
 from semantics_cli.render import kernels
 from semantics_cli.render.embree import engine
-from semantics_cli.render.embree.engine import FEW_RAYS, PartSource, as_embree, extent, rows
+from semantics_cli.render.embree.engine import FEW_RAYS, extent, rows
+from semantics_cli.render.embree.sources import PartSource, as_embree
 
 __all__ = ["FEW_RAYS", "WHOLE_SCENE_STATIC_SHARE", "Accelerator", "EmbreexPart"]
 

@@ -278,7 +278,7 @@ def beauty_parts(accel, samples: int) -> list:
     The closest hits are the same either way (the engine's docstring); the part is the engine's whole-frame one,
     kept for the frame like the pixel-centre pass's.
     """
-    from semantics_cli.render.embree.engine import PartSource
+    from semantics_cli.render.embree.sources import PartSource
 
     parts = [p for p in accel._query_parts() if p is not None]
     if len(parts) == 2 and accel._static.source.size + accel._dynamic_src.size <= samples:

@@ -3,6 +3,7 @@
 * ``library`` - the C API through ctypes: the library, the device (and what :func:`library.probe`
   found out about it: instance levels, native packet widths), scenes and geometries;
 * ``kernels`` - the ray streams: numba loops calling ``rtcIntersect1`` / ``rtcOccluded1`` (and packets);
+* ``sources`` - what a part is made of (soup triangles, instance sets, curves) and the static / moving split;
 * ``engine`` - what both Embree accelerators share (static, moving and whole-frame parts, kept static hits);
 * ``accelerator`` - the binding's :class:`~semantics_cli.render.embree.accelerator.Accelerator`;
 * ``curves`` - UsdGeom.BasisCurves as Embree curve geometries.

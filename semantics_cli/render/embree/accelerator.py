@@ -36,7 +36,8 @@ import numpy as np
 from semantics_cli.render.embree import curves as ecurves
 from semantics_cli.render.embree import kernels as ek
 from semantics_cli.render.embree import library
-from semantics_cli.render.embree.engine import FrameAccelerator, PartSource
+from semantics_cli.render.embree.engine import FrameAccelerator
+from semantics_cli.render.embree.sources import PartSource
 from semantics_cli.render.rays import HitBatch
 
 _NO_INST = np.zeros(0, dtype=np.int64)
