@@ -1,4 +1,4 @@
-"""Coverage of instanced copies (frameblock.coverage.instance_coverage) against the flattened soup's.
+"""Coverage of instanced copies (frameblock.instance_coverage) against the flattened soup's.
 
 The reference is the same frame flattened (``flatten_instances``: the soup a
 reader that never instanced gives), through the same methods: the blocks must be
@@ -13,7 +13,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from semantics_cli.frameblock import coverage
+from semantics_cli.frameblock import coverage, instance_coverage
 from semantics_cli.frameblock.codec import BlockGrid
 from semantics_cli.model.scene import flatten_instances
 from semantics_cli.usd.example_instances import build_instances
@@ -43,7 +43,7 @@ def test_instanced_coverage_is_the_flattened_soups(balls, bits, size, near, meth
     got = coverage.cover(frame, camera, grid, method)
     want = coverage.cover(flat, camera, grid, method)
     assert np.array_equal(got, want)
-    block, refine = coverage.classify_copies(frame.bounds[frame.instances[0].copy_object], camera, grid)
+    block, refine = instance_coverage.classify_copies(frame.bounds[frame.instances[0].copy_object], camera, grid)
     # the cases the test is about all occur: copies in one block, straddling ones, and ones covering nothing
     assert (block >= 0).sum() > 20 and refine.sum() > 50 and ((block < 0) & ~refine).sum() > 20
 
