@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 import semantics_cli.usd  # noqa: F401  (registers the schema plugin before pxr loads)
-from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.model.camera import Camera
+from semantics_cli.model.scene import FrameScene
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"

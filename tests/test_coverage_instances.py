@@ -55,7 +55,7 @@ def test_mirrored_and_partly_hidden_copies(tmp_path):
     path = _mixed_stage(tmp_path)
     frame = StageScene.open(path, instancing="always").frame(0)
     flat = flatten_instances(frame)
-    from semantics_cli.model.scene import Camera
+    from semantics_cli.model.camera import Camera
 
     m = np.eye(4)
     m[:3, 3] = [1.0, 0.5, 9.0]

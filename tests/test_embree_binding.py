@@ -12,7 +12,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from semantics_cli.model.scene import Camera, Light
+from semantics_cli.model.camera import Camera
+from semantics_cli.model.scene import Light
 from semantics_cli.render import RenderConfig, kernels, make_accelerator, render_frame
 from semantics_cli.render.camera import generate_camera_rays
 from semantics_cli.render.embree import binding_problem

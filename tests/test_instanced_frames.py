@@ -14,7 +14,8 @@ import numpy as np
 from pxr import Gf, Sdf, UsdGeom, Vt
 
 from semantics_cli.model import instances
-from semantics_cli.model.scene import Camera, flatten_instances, restrict_frame
+from semantics_cli.model.camera import Camera
+from semantics_cli.model.scene import flatten_instances, restrict_frame
 from semantics_cli.render.recentre import recentre
 from semantics_cli.usd.stage import StageScene
 from tests import usd_helpers as H

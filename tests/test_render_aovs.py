@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from semantics_cli.errors import RenderError
-from semantics_cli.model.scene import Camera, FrameScene, Light, Material
+from semantics_cli.model.camera import Camera
+from semantics_cli.model.scene import FrameScene, Light, Material
 from semantics_cli.render import (
     RenderConfig,
     RenderPool,

@@ -11,7 +11,7 @@ import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel
 
 from semantics_cli.frameblock.autocam import frame_bounds
-from semantics_cli.model.scene import Camera
+from semantics_cli.model.camera import Camera
 from semantics_cli.render import RenderConfig, has_embree, primary_hits, render_frame
 from semantics_cli.usd.stage import StageScene
 from tests import skel_helpers as S

@@ -9,7 +9,7 @@ polygon mesh (subdivisionScheme none).
 import numpy as np
 import pytest
 
-from semantics_cli.model.scene import Camera
+from semantics_cli.model.camera import Camera
 from semantics_cli.model.subdiv.levels import SubdivisionOptions, choose_level, screen_edge_pixels
 from semantics_cli.pipeline.decode import DecodeConfig, decode_sequence
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene

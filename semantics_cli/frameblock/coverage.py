@@ -1,7 +1,7 @@
 """Which frameblocks each object covers: the ``bbox``, ``edges`` and ``exact`` methods.
 
 All three work on a :class:`~semantics_cli.model.scene.FrameScene` seen through a
-:class:`~semantics_cli.model.scene.Camera` and return a ``(objects, blocks)`` boolean
+:class:`~semantics_cli.model.camera.Camera` and return a ``(objects, blocks)`` boolean
 matrix. Everything is vectorised over triangles, edges and blocks.
 
 ``bbox``
@@ -36,7 +36,8 @@ from __future__ import annotations
 import numpy as np
 
 from semantics_cli.frameblock.codec import BlockGrid
-from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.model.camera import Camera
+from semantics_cli.model.scene import FrameScene
 
 METHODS = ("bbox", "edges", "exact", "visible")
 

@@ -30,7 +30,8 @@ from dataclasses import replace
 import numpy as np
 
 from semantics_cli.frameblock.codec import BlockGrid
-from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.model.camera import Camera
+from semantics_cli.model.scene import FrameScene
 
 #: Pixels of pixel-centre rays cast at once.
 RAY_BATCH = 1 << 20

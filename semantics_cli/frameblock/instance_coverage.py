@@ -23,7 +23,8 @@ import numpy as np
 from semantics_cli.frameblock.codec import BlockGrid
 from semantics_cli.frameblock.coverage import cover_segments, cover_triangles
 from semantics_cli.model import instances as placement
-from semantics_cli.model.scene import Camera, FrameScene, InstancedMesh
+from semantics_cli.model.camera import Camera
+from semantics_cli.model.scene import FrameScene, InstancedMesh
 
 #: Straddling copies placed at once (bounds the placed soup's memory: copies x prototype triangles).
 REFINE_TRIANGLES = 1 << 21

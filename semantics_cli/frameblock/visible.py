@@ -20,7 +20,8 @@ import math
 import numpy as np
 
 from semantics_cli.frameblock.codec import BlockGrid
-from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.model.camera import Camera
+from semantics_cli.model.scene import FrameScene
 from semantics_cli.render import primary_hits
 from semantics_cli.render.recentre import recentre, trace_origin
 

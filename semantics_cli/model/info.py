@@ -21,7 +21,7 @@ class RenderSettings:
     path: str
     resolution: tuple[int, int]
     camera: str  # "" when the settings name no camera
-    conform: str  # a semantics_cli.model.scene.CONFORM_POLICIES name
+    conform: str  # a semantics_cli.model.camera.CONFORM_POLICIES name
     pixel_aspect_ratio: float
 
 

@@ -46,7 +46,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.model.camera import Camera
+from semantics_cli.model.scene import FrameScene
 
 #: Relative depth tolerance of the occlusion test: the other frame's surface must be nearer than the carried
 #: point's surface (along the same pixel-centre ray) by more than this fraction of its depth to hide it. 1e-3 is

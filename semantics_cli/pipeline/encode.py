@@ -20,12 +20,13 @@ from semantics_cli.frameblock import coverage
 from semantics_cli.frameblock.autocam import AUTO_CAMERA_PATH, frame_bounds
 from semantics_cli.frameblock.codec import BlockGrid
 from semantics_cli.io.digest import file_sha256
+from semantics_cli.model.camera import Camera
 from semantics_cli.model.encoding import BlockLists, EncodingMeta
 from semantics_cli.model.frames import outside_range_warning, parse_frames
 from semantics_cli.model.info import choose_camera, pick_resolution
 from semantics_cli.model.memory import estimate_encode
 from semantics_cli.model.progress import Progress
-from semantics_cli.model.scene import Camera, FrameScene, restrict_frame
+from semantics_cli.model.scene import FrameScene, restrict_frame
 from semantics_cli.model.subdiv.levels import SubdivisionOptions, options_for_level
 from semantics_cli.pipeline.limits import check_memory
 

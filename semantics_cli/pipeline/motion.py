@@ -34,7 +34,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from semantics_cli.model import motion
-from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.model.camera import Camera
+from semantics_cli.model.scene import FrameScene
 
 #: Times closer than this (time codes) are one frame (``1.1 + 0.1`` and ``1.2``).
 _TIME_EPS = 1e-6

@@ -21,6 +21,7 @@ from semantics_cli.errors import ImageError, RenderError, SceneError
 from semantics_cli.io.atomic import remove_stale_temps
 from semantics_cli.io.digest import file_sha256
 from semantics_cli.model import aovs
+from semantics_cli.model.camera import Camera, same_camera
 from semantics_cli.model.frames import (
     expand_pattern,
     has_frame_placeholder,
@@ -29,7 +30,7 @@ from semantics_cli.model.frames import (
 )
 from semantics_cli.model.info import choose_camera, pick_resolution
 from semantics_cli.model.progress import Progress
-from semantics_cli.model.scene import Camera, FrameScene, same_camera
+from semantics_cli.model.scene import FrameScene
 from semantics_cli.model.subdiv.levels import SubdivisionOptions, options_for_level
 from semantics_cli.pipeline.render_parts import (  # re-exported: what callers of pipeline.render use
     build_parts,

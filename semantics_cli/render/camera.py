@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from semantics_cli.model.scene import APERTURE_UNIT, Camera
+from semantics_cli.model.camera import APERTURE_UNIT, Camera
 from semantics_cli.render.rays import RayBatch
 
 

@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from semantics_cli.errors import RenderError
-from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.model.camera import Camera
+from semantics_cli.model.scene import FrameScene
 from semantics_cli.render.accel import AcceleratorLike, make_accelerator
 from semantics_cli.render.camera import rays_through
 from semantics_cli.render.config import RenderConfig

@@ -28,7 +28,8 @@ from __future__ import annotations
 import numpy as np
 
 from semantics_cli.model import motion
-from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.model.camera import Camera
+from semantics_cli.model.scene import FrameScene
 from semantics_cli.render import kernels
 from semantics_cli.render.kernels import _entry, _jit
 

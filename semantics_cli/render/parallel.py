@@ -39,7 +39,8 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
 from semantics_cli.errors import RenderError
-from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.model.camera import Camera
+from semantics_cli.model.scene import FrameScene
 from semantics_cli.render.accel import AcceleratorLike, make_accelerator
 from semantics_cli.render.config import PARALLEL_KINDS, RenderConfig
 from semantics_cli.render.memory import tune_allocator

@@ -17,7 +17,8 @@ import math
 
 import numpy as np
 
-from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.model.camera import Camera
+from semantics_cli.model.scene import FrameScene
 
 #: Frames whose bounds centre lies further from the origin than this many times
 #: their half extent are traced relative to that centre (6 bits of float32 lost).

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from semantics_cli.model.scene import Camera, FrameScene, Light, Material
+from semantics_cli.model.camera import Camera
+from semantics_cli.model.scene import FrameScene, Light, Material
 
 
 @dataclass(frozen=True)

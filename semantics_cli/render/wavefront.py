@@ -19,7 +19,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from semantics_cli.model.scene import APERTURE_UNIT, Camera, FrameScene
+from semantics_cli.model.camera import APERTURE_UNIT, Camera
+from semantics_cli.model.scene import FrameScene
 from semantics_cli.render import kernels, vec
 from semantics_cli.render.accel import AcceleratorLike
 from semantics_cli.render.bsdf import KIND_GLASS, MaterialTable

@@ -1,9 +1,9 @@
-"""Cameras and render settings of a stage, read into :class:`~semantics_cli.model.scene.Camera`.
+"""Cameras and render settings of a stage, read into :class:`~semantics_cli.model.camera.Camera`.
 
 Owns how a ``UsdGeom.Camera`` becomes the numpy camera: its ``Gf.Camera`` at a
 time code, validated (positive apertures and focal length, a valid clipping
 range, a non-degenerate transform), its aperture conformed to the image
-(:func:`semantics_cli.model.scene.conform_aperture`), and its transform made
+(:func:`semantics_cli.model.camera.conform_aperture`), and its transform made
 rigid (:func:`rigid_camera_transform`); and how the stage's
 ``UsdRender.Settings`` are read (:func:`read_render_settings`). The facade
 :class:`~semantics_cli.usd.stage.StageScene` exposes them as ``cameras``,
@@ -16,7 +16,7 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdRender  # the package __init__ registered our plugin first
 
 from semantics_cli.errors import SceneError
-from semantics_cli.model import scene
+from semantics_cli.model import camera as camera_model
 from semantics_cli.model.info import CameraInfo, RenderSettings
 from semantics_cli.usd.diagnostics import trap
 from semantics_cli.usd.geometry import gf_to_np
@@ -33,7 +33,7 @@ __all__ = [
     "rigid_camera_transform",
 ]
 
-#: UsdRender ``aspectRatioConformPolicy`` -> :data:`semantics_cli.model.scene.CONFORM_POLICIES`.
+#: UsdRender ``aspectRatioConformPolicy`` -> :data:`semantics_cli.model.camera.CONFORM_POLICIES`.
 RENDER_CONFORM_POLICIES = {
     "expandAperture": "expand",
     "cropAperture": "crop",
@@ -81,15 +81,15 @@ def camera_prim(stage, path: str):
     return prim
 
 
-def camera_at(prim, path: str, time: float, width: int, height: int, conform: str) -> scene.Camera:
+def camera_at(prim, path: str, time: float, width: int, height: int, conform: str) -> camera_model.Camera:
     """The camera ``prim`` (asked for as ``path``) at a time code, conformed to ``width / height``.
 
     See :meth:`semantics_cli.usd.stage.StageScene.camera`.
     """
     if int(width) <= 0 or int(height) <= 0:
         raise SceneError(f"image resolution must be positive, got {width}x{height}")
-    if conform not in scene.CONFORM_POLICIES:
-        raise SceneError(f"unknown conform policy {conform!r} (one of {', '.join(scene.CONFORM_POLICIES)})")
+    if conform not in camera_model.CONFORM_POLICIES:
+        raise SceneError(f"unknown conform policy {conform!r} (one of {', '.join(camera_model.CONFORM_POLICIES)})")
     gf = UsdGeom.Camera(prim).GetCamera(Usd.TimeCode(float(time)))
     ha, va = float(gf.horizontalAperture), float(gf.verticalAperture)
     near, far = float(gf.clippingRange.min), float(gf.clippingRange.max)
@@ -105,9 +105,9 @@ def camera_at(prim, path: str, time: float, width: int, height: int, conform: st
             f"camera {path}: its transform at time {float(time):g} is degenerate "
             "(a zero scale or non-finite values)"
         )
-    cha, cva = scene.conform_aperture(ha, va, int(width), int(height), conform)
+    cha, cva = camera_model.conform_aperture(ha, va, int(width), int(height), conform)
     ortho = gf.projection == Gf.Camera.Orthographic
-    return scene.Camera(
+    return camera_model.Camera(
         path=str(prim.GetPath()),
         world_from_cam=world_from_cam,
         projection="orthographic" if ortho else "perspective",

@@ -59,6 +59,7 @@ from pxr import Tf, Usd, UsdGeom  # the package __init__ registered our plugin f
 
 from semantics_cli.errors import SceneError
 from semantics_cli.io.textures import cache_footprint
+from semantics_cli.model import camera as camera_model
 from semantics_cli.model import memory as memmodel
 from semantics_cli.model import mesh as meshlib
 from semantics_cli.model import scene
@@ -401,7 +402,7 @@ class StageScene(SubdivisionLevels, StageQueries):
 
     # ------------------------------------------------------------- frames
     @usd_errors
-    def frame(self, time: float, camera: scene.Camera | None = None,
+    def frame(self, time: float, camera: camera_model.Camera | None = None,
               levels: dict[str, int] | None = None) -> scene.FrameScene:
         """World-space triangles of every object at one time code.
 
@@ -409,7 +410,7 @@ class StageScene(SubdivisionLevels, StageQueries):
         ----------
         time : float
             USD time code.
-        camera : semantics_cli.model.scene.Camera, optional
+        camera : semantics_cli.model.camera.Camera, optional
             The camera the frame is seen by: automatic subdivision levels are
             chosen so refined edges project to about ``dicing_rate`` pixels in
             it (without one, automatic levels are

@@ -12,7 +12,7 @@ import numpy as np
 from pxr import Usd, UsdGeom, UsdLux, UsdShade
 
 from semantics_cli.errors import SceneError
-from semantics_cli.model import scene
+from semantics_cli.model import camera as camera_model
 from semantics_cli.model.info import LightInfo, ObjectInfo, RenderSettings, StageInfo
 from semantics_cli.usd import camera as usdcam
 from semantics_cli.usd.diagnostics import trap, usd_errors
@@ -35,7 +35,7 @@ class StageQueries:
     @usd_errors
     def camera(
         self, path: str, time: float, width: int, height: int, conform: str = "expand"
-    ) -> scene.Camera:
+    ) -> camera_model.Camera:
         """A camera at a time code, its aperture conformed to ``width / height``.
 
         Parameters
@@ -46,11 +46,11 @@ class StageQueries:
         width, height : int
             Image resolution in pixels.
         conform : str
-            One of :data:`semantics_cli.model.scene.CONFORM_POLICIES`.
+            One of :data:`semantics_cli.model.camera.CONFORM_POLICIES`.
 
         Returns
         -------
-        semantics_cli.model.scene.Camera
+        semantics_cli.model.camera.Camera
             ``world_from_cam`` is rigid: like ``Gf.Frustum`` (USD's own frustum,
             ``SetPositionAndRotationFromMatrix``), the scale and shear of the
             camera's transform are dropped, so clipping range and orthographic

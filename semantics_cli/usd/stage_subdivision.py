@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from semantics_cli.model import scene
+from semantics_cli.model import camera as camera_model
 from semantics_cli.model.subdiv.levels import (
     SubdivisionOptions,
     choose_level,
@@ -89,7 +89,7 @@ class SubdivisionLevels:
             self._static_cages[src.key] = self._frame_cages[src.key]
         return self._frame_cages[src.key]
 
-    def _choose_levels(self, fr: Frame, camera: scene.Camera | None, levels: dict[str, int] | None) -> list[str]:
+    def _choose_levels(self, fr: Frame, camera: camera_model.Camera | None, levels: dict[str, int] | None) -> list[str]:
         """Set ``_frame_levels`` (source key -> level) for this frame; returns the notes choosing made."""
         options = self._subdivision
         chosen: dict[str, int] = {}

@@ -161,7 +161,7 @@ def screen_edge_pixels(edge: float, mats: np.ndarray, local_bounds: np.ndarray, 
         Column-vector local-to-world transforms of the copies shown.
     local_bounds : (2, 3) float64
         The cage's local bounds.
-    camera : semantics_cli.model.scene.Camera
+    camera : semantics_cli.model.camera.Camera
     """
     mats = np.asarray(mats, dtype=np.float64)
     if mats.shape[0] == 0 or edge <= 0:

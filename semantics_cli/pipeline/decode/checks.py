@@ -30,8 +30,9 @@ import numpy as np
 
 from semantics_cli.frameblock.codec import BlockGrid
 from semantics_cli.model import aovs
+from semantics_cli.model.camera import Camera
 from semantics_cli.model.encoding import BlockLists
-from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.model.scene import FrameScene
 from semantics_cli.pipeline.semantics.model import LIST_CAP, BlockPairs, Verification, capped
 
 #: Pixel centres re-cast per frame (deterministic sample, the same for every frame of a size).

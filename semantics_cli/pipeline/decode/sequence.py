@@ -26,6 +26,7 @@ from semantics_cli.io import cryptomatte
 from semantics_cli.io.atomic import atomic_output, write_bytes, write_text
 from semantics_cli.io.digest import file_sha256
 from semantics_cli.model import aovs
+from semantics_cli.model.camera import same_camera
 from semantics_cli.model.frames import (
     expand_pattern,
     frame_label,
@@ -34,7 +35,6 @@ from semantics_cli.model.frames import (
     strip_placeholders,
 )
 from semantics_cli.model.progress import Progress
-from semantics_cli.model.scene import same_camera
 from semantics_cli.model.subdiv.levels import SubdivisionOptions, levels_digest, options_for_level
 from semantics_cli.pipeline.decode import checks
 from semantics_cli.pipeline.decode.attribute import (

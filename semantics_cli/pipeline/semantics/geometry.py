@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from semantics_cli.frameblock.codec import BlockGrid
-from semantics_cli.model.scene import Camera
+from semantics_cli.model.camera import Camera
 
 
 @dataclass(frozen=True)

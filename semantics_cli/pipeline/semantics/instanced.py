@@ -31,7 +31,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.model.camera import Camera
+from semantics_cli.model.scene import FrameScene
 
 __all__ = ["RAY_BUDGET", "InstancedCounts", "instanced_unoccluded"]
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from semantics_cli.errors import DecodeError
-from semantics_cli.model.scene import Camera
+from semantics_cli.model.camera import Camera
 
 
 def frame_number(t: float) -> float | int:

@@ -58,7 +58,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from semantics_cli.frameblock.codec import BlockGrid
-from semantics_cli.model.scene import Camera
+from semantics_cli.model.camera import Camera
 from semantics_cli.pipeline.semantics import records
 from semantics_cli.pipeline.semantics.geometry import (
     MAX_NEIGHBOURS,

@@ -17,7 +17,8 @@ from __future__ import annotations
 import numpy as np
 
 from semantics_cli.frameblock.coverage import clip_to_frustum_depth, object_screen_rects
-from semantics_cli.model.scene import Camera, FrameScene, flatten_instances, restrict_frame
+from semantics_cli.model.camera import Camera
+from semantics_cli.model.scene import FrameScene, flatten_instances, restrict_frame
 from semantics_cli.pipeline.semantics.instanced import instanced_unoccluded
 
 #: (triangle, pixel) pairs tested at once by :func:`unoccluded_pixels`.

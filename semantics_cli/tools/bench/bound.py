@@ -33,7 +33,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.model.camera import Camera
+from semantics_cli.model.scene import FrameScene
 from semantics_cli.render import RenderConfig, accel, render_frame
 from semantics_cli.render.fused import beauty_parts
 from semantics_cli.tools.bench.throughput import best_seconds

@@ -39,7 +39,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from semantics_cli.model.scene import Camera, FrameScene, Material
+    from semantics_cli.model.camera import Camera
+    from semantics_cli.model.scene import FrameScene, Material
 
 #: Names the interpreter that has ``bpy`` (else the bench's own, when ``bpy`` imports there).
 BPY_PYTHON_ENV = "SCENESEM_BPY_PYTHON"
@@ -206,7 +207,8 @@ def blender_scene(frame: FrameScene, camera: Camera, notes: list[str], lambert: 
     from semantics_cli.model.scene import flatten_instances
 
     frame = flatten_instances(frame)  # the peers get every copy's triangles
-    from semantics_cli.model.scene import APERTURE_UNIT, Material
+    from semantics_cli.model.camera import APERTURE_UNIT
+    from semantics_cli.model.scene import Material
 
     mats = [material_inputs(m, lambert) for m in frame.materials]
     mats.append(material_inputs(Material(), lambert))

@@ -19,7 +19,8 @@ import mitsuba as mi
 import numpy as np
 
 from semantics_cli.io.atomic import write_bytes
-from semantics_cli.model.scene import Camera, FrameScene, flatten_instances
+from semantics_cli.model.camera import Camera
+from semantics_cli.model.scene import FrameScene, flatten_instances
 from semantics_cli.render.lights import DistantLight
 
 #: The Mitsuba variants the peers section renders with: CPU without a JIT, and the LLVM JIT (when it loads).

@@ -32,8 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
+from semantics_cli.model.camera import Camera
 from semantics_cli.model.frames import frame_label
-from semantics_cli.model.scene import Camera, FrameScene
+from semantics_cli.model.scene import FrameScene
 from semantics_cli.pipeline.render import shaded_frame
 from semantics_cli.render import RenderConfig, RenderPool, render_frame, testscenes
 from semantics_cli.tools.bench import cycles_export

@@ -33,7 +33,8 @@ import time
 
 import numpy as np
 
-from semantics_cli.model.scene import Camera, FrameScene, conform_aperture
+from semantics_cli.model.camera import Camera, conform_aperture
+from semantics_cli.model.scene import FrameScene
 from semantics_cli.render import accel
 from semantics_cli.render.camera import generate_camera_rays
 from semantics_cli.render.config import RenderConfig
