@@ -202,3 +202,32 @@ def test_encode_render_decode_verify_a_cutout_scene(tmp_path, method):
     ver = doc["verification"]
     assert ver["status"] == "verified", ver["failures"]
     assert ver["recast"]["mismatches"] == 0
+
+
+def test_the_render_says_which_frames_ran_the_wavefront_stages_and_why(tmp_path):
+    """A cut-out frame is traced by the compiled wavefront stages (the fused bounce has no cut-outs): the frame's
+    stats, the render's note and the run manifest's frame record say so; a frame without cut-outs runs fused."""
+    from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
+    from semantics_cli.pipeline.render import RenderJobConfig, beauty_path_note, render_sequence
+    from semantics_cli.render import fused, kernels, render_frame, testscenes
+    from semantics_cli.render.config import RenderConfig
+
+    cfg = RenderConfig(spp=1, max_depth=2, aovs=frozenset({"beauty"}), workers=1)
+    plain = render_frame(testscenes.table_frame(0.0), testscenes.table_camera(16, 9), cfg)
+    expected = "fused" if kernels.ACTIVE and fused.ENABLED else "wavefront: "
+    assert plain.stats.beauty_path.startswith(expected)
+    ids = render_frame(testscenes.table_frame(0.0), testscenes.table_camera(16, 9),
+                       RenderConfig(spp=1, aovs=frozenset({"object_id"}), workers=1))
+    assert ids.stats.beauty_path == ""  # no beauty traced
+    src = _cutout_scene(tmp_path)
+    enc = tmp_path / "enc.usda"
+    encode_scene(EncodeConfig(scene=src, output=enc, bits=8, method="exact", resolution=(WIDTH, HEIGHT), camera="/Cam"))
+    report = render_sequence(RenderJobConfig(scene=enc, output=str(tmp_path / "r.####.exr"), aovs=("beauty", "mask"),
+                                             spp=2, max_depth=2, resolution=(WIDTH, HEIGHT), workers=1))
+    (frame,) = report.frames
+    if kernels.ACTIVE and fused.ENABLED:
+        assert frame.beauty_path == "wavefront: cut-out surfaces (render/cutout.py)"
+        assert any(n.startswith("beauty: 1 of 1 frame(s) traced by the compiled wavefront stages") and
+                   "cut-out surfaces" in n for n in report.notes)
+    assert beauty_path_note(["fused", "fused", ""]) is None
+    assert beauty_path_note(["fused", "wavefront: x", "wavefront: y"]).startswith("beauty: 2 of 3 frame(s)")

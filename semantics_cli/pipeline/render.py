@@ -99,6 +99,8 @@ class RenderFrameResult:
     subdivision_seconds: float = 0.0
     #: of ``seconds``: UsdSkel skinning while the frame was read (0 without skinned prims)
     skinning_seconds: float = 0.0
+    #: how the beauty's paths were traced (``RenderStats.beauty_path``): "fused", "wavefront: <why>", "" (none)
+    beauty_path: str = ""
 
 
 @dataclass(frozen=True)
@@ -413,11 +415,13 @@ class RenderSession:
         dt = _time.perf_counter() - t0
         sps = plan.width * plan.height * cfg.spp / dt if dt > 0 else 0.0
         skinning = stage.skinning_seconds - skinned0
+        how = result.stats.beauty_path
         if not keep_parts:
             return RenderFrameResult(t, path, False, dt, sps, subdivision_seconds=self._take_subdivision_seconds(),
-                                     skinning_seconds=skinning)
+                                     skinning_seconds=skinning, beauty_path=how)
         scene = RenderedScene(Path(cfg.scene), prep.frame, prep.camera, frame, camera, self.accel)
-        return RenderFrameResult(t, path, False, dt, sps, parts, scene, self._take_subdivision_seconds(), skinning)
+        return RenderFrameResult(t, path, False, dt, sps, parts, scene, self._take_subdivision_seconds(), skinning,
+                                 beauty_path=how)
 
     def _prepare(self, t: float, levels: dict[str, int] | None = None):
         """Frame ``t``'s shaded world frame, camera and what is traced (kept from a neighbour's use when it was).
@@ -545,9 +549,23 @@ def render_sequence(cfg: RenderJobConfig, progress: Progress | None = None, anno
         if progress:
             progress(1, info=None if res.skipped else f"frame {t:g}: {res.samples_per_second / 1e6:.2f} M samples/s")
     report.warnings = session.warnings
+    note = beauty_path_note([f.beauty_path for f in report.frames])
+    if note:
+        report.notes.append(note)
     if session.motion is not None and session.motion.extra_centre_traces:
         report.notes.append(motion_note(session.motion.extra_centre_traces))
     return report
+
+
+def beauty_path_note(paths: list[str]) -> str | None:
+    """The note saying which frames' beauty ran the compiled wavefront stages instead of the fused bounce, and why
+    (the same image, traced slower: ``render/fused.py``); None when every beauty frame ran fused."""
+    slow = [p.split(": ", 1)[1] for p in paths if p.startswith("wavefront: ")]
+    if not slow:
+        return None
+    why = sorted(set(slow))
+    return (f"beauty: {len(slow)} of {sum(1 for p in paths if p)} frame(s) traced by the compiled wavefront stages, "
+            f"not the fused bounce ({'; '.join(why)}: the same image, traced 1.1-1.4x slower)")
 
 
 def motion_note(count: int) -> str:

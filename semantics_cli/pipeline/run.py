@@ -54,7 +54,7 @@ from semantics_cli.model.warning_lines import summarize
 from semantics_cli.pipeline.cluster import ClusterConfig, RunCluster
 from semantics_cli.pipeline.decode import DecodeConfig
 from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
-from semantics_cli.pipeline.render import RenderJobConfig
+from semantics_cli.pipeline.render import RenderJobConfig, beauty_path_note
 from semantics_cli.pipeline.run_manifest import RunReport, write_index, write_manifest
 from semantics_cli.pipeline.run_outdir import (
     LOCK_NAME,
@@ -353,6 +353,9 @@ def _run_pipeline(cfg: RunConfig, progress: Progress | None, announce: Announce 
             report.frames = [results[t] for t in times]
             # what the workers' renders approximated (materials, lights, ...), each distinct line once
             warn_all([w for f in report.frames for w in f.warnings])
+            note = beauty_path_note([f.beauty_path for f in report.frames if f.status == "done"])
+            if note:
+                report.notes.append(note)
             remove_stale_temps(out)  # a worker killed mid-write leaves its temp file behind
             write_index(report, paths.index)
             done = [f for f in report.frames if f.exr and f.status != "failed"]

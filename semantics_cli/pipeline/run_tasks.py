@@ -69,6 +69,8 @@ class RunFrameResult:
     #: warnings the worker's render session raised since its last frame (gathered into the run's, not per frame)
     warnings: list[str] = field(default_factory=list)
     skinning_seconds: float = 0.0  # of render_seconds: UsdSkel skinning while the frame was read
+    #: how the beauty's paths were traced: "fused", "wavefront: <why>" (the same image, slower), "" (no beauty)
+    beauty_path: str = ""
 
 
 _SESSIONS: dict = {}  # per worker process: (job's render config, encoded layer's mtime) -> RenderSession
@@ -103,7 +105,7 @@ def frame_task(job: FrameJob, t: float) -> RunFrameResult:
         verified=bool(verified), render_seconds=t1 - t0, decode_seconds=t2 - t1, task_seconds=t2 - t0,
         worker=f"{socket.gethostname()}:{os.getpid()}", warnings=session.new_warnings(),
         subdivision_seconds=res.subdivision_seconds,
-        skinning_seconds=res.skinning_seconds,
+        skinning_seconds=res.skinning_seconds, beauty_path=res.beauty_path,
     )  # fmt: skip
 
 

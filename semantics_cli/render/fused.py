@@ -155,9 +155,16 @@ def frame_tables(ctx) -> FusedFrame | None:
     """The frame's :class:`FusedFrame` (kept on ``ctx``), or None when it falls back (:func:`fallback_reason`)."""
     got = getattr(ctx, "_fused_frame", False)
     if got is False:
-        got = None if fallback_reason(ctx) is not None else _build(ctx)
+        ctx._fused_reason = fallback_reason(ctx)
+        got = None if ctx._fused_reason is not None else _build(ctx)
         ctx._fused_frame = got
     return got
+
+
+def beauty_path(ctx) -> str:
+    """How the frame's beauty paths are traced (``RenderStats.beauty_path``): ``fused`` or ``wavefront: <why>``."""
+    frame_tables(ctx)
+    return "fused" if ctx._fused_frame is not None else f"wavefront: {ctx._fused_reason}"
 
 
 def _c(a, dtype=None):

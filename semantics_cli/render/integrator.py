@@ -67,6 +67,9 @@ class RenderStats:
     cutout_rays, cutout_exhausted : int
         Rays continued past absent cut-out / coverage surfaces (per layer), and rays that crossed the most
         layers allowed and kept their last hit (``render/cutout.py``).
+    beauty_path : str
+        ``fused`` (the fused bounce, ``render/fused.py``) or ``wavefront: <why not>`` (the compiled wavefront
+        stages: the same image, slower); "" when no beauty was traced.
     """
 
     seconds: float
@@ -81,6 +84,7 @@ class RenderStats:
     stage_seconds: dict[str, float] = field(default_factory=dict)
     cutout_rays: int = 0
     cutout_exhausted: int = 0
+    beauty_path: str = ""
 
     @property
     def rays_per_second(self) -> float:
@@ -220,6 +224,7 @@ def render_frame(
         stage_seconds=stage_seconds,
         cutout_rays=totals.cutout_rays,
         cutout_exhausted=totals.cutout_exhausted,
+        beauty_path=totals.beauty_path,
     )
     if totals.cutout_exhausted:
         warnings = tuple(warnings) + (

@@ -249,6 +249,8 @@ def trace_pass(
     samples, wave = generate_camera_paths(ctx, tile, sample_pass)
     clock.lap("camera_rays")
     whole = fused_bounce.frame_tables(ctx)
+    if max_depth > 0:
+        stats.beauty_path = fused_bounce.beauty_path(ctx)
     if whole is not None:  # every bounce of every path in one compiled call (render/fused.py)
         obj, closest, shadow = fused_bounce.trace_pass(ctx, whole, samples, wave, tile.start)
         stats.closest_rays += closest

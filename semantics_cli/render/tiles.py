@@ -90,6 +90,8 @@ class TileStats:
     cutout_rays, cutout_exhausted : int
         Rays continued past absent (cut-out or coverage) surfaces, once per layer crossed; rays that crossed
         ``cutout.MAX_LAYERS`` of them and kept their last hit (``render/cutout.py``).
+    beauty_path : str
+        How beauty paths were traced (``fused.beauty_path``: ``fused`` or ``wavefront: <why>``); "" without any.
     """
 
     stage_seconds: dict[str, float] = field(default_factory=dict)
@@ -97,6 +99,7 @@ class TileStats:
     shadow_rays: int = 0
     cutout_rays: int = 0
     cutout_exhausted: int = 0
+    beauty_path: str = ""
 
     def merge(self, other: TileStats) -> None:
         for name, seconds in other.stage_seconds.items():  # loop over stage names
@@ -105,6 +108,7 @@ class TileStats:
         self.shadow_rays += other.shadow_rays
         self.cutout_rays += other.cutout_rays
         self.cutout_exhausted += other.cutout_exhausted
+        self.beauty_path = self.beauty_path or other.beauty_path  # one frame: the same on every tile
 
 
 class StageClock:
