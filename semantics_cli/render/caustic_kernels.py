@@ -16,10 +16,20 @@ from semantics_cli.render.jit import _jit
 
 
 @_jit(inline=True)
+def _cell_pdf(pdf_grid, o, radius):
+    """``CausticPaths._gauss_pdf`` of one offset ``o`` (float64) from the grid as ``pdf_table`` holds it
+    ((cells' knots uint16, knots' pdfs float64)): 0 outside (-radius, radius)."""
+    cells_tab, knots = pdf_grid
+    cells = cells_tab.shape[0]
+    cell = np.floor((o + radius) * (cells / (2.0 * radius)))
+    if cell >= 0.0 and cell < cells:
+        return knots[np.int64(cells_tab[np.int64(cell)])]
+    return -1.0
+
+
+@_jit(inline=True)
 def _start_ratio(px, py, pz, gx, gy, gz, wx, wy, wz, prev_pdf, pixel, cam, w_px, h_px, gaussian, pdf_grid, radius):
     """:func:`start_ratios` of one camera path (float32 point, normal, next direction, pdf; its frame pixel)."""
-    cells = pdf_grid.shape[0]
-    scale = cells / (2.0 * radius)
     vx = cam[0] - np.float64(px)
     vy = cam[1] - np.float64(py)
     vz = cam[2] - np.float64(pz)
@@ -40,11 +50,11 @@ def _start_ratio(px, py, pz, gx, gy, gz, wx, wy, wz, prev_pdf, pixel, cam, w_px,
         y = pixel // w_px
         x = pixel - y * w_px
         for o in (fpx - x - 0.5, fpy - y - 0.5):  # the separable pdf's two factors
-            cell = np.floor((o + radius) * scale)
-            if not (cell >= 0.0 and cell < cells):
+            pdf = _cell_pdf(pdf_grid, o, radius)
+            if pdf < 0.0:  # outside the grid
                 q = 0.0
                 break
-            q *= pdf_grid[int(cell)]
+            q *= pdf
     cos_view = z / dist
     jac = cam[19] / (cos_view * cos_view * cos_view)
     cos_cam = abs(np.float64(gx) * vx + np.float64(gy) * vy + np.float64(gz) * vz) / dist
@@ -61,7 +71,8 @@ def start_ratios(p, ng, wi, prev_pdf, pixel, cam, width, gaussian, pdf_grid, rad
 
     ``cam`` (20,) float64: eye (3), ex (3), ey (3), ez (3), focal, hap, vap, hoff, voff, near, far, jacobian0
     (``CausticPaths.camera_row``); ``width`` (2,) int64: the image's width and height in pixels; ``gaussian``: the filter's density is its
-    pdf (``CausticPaths.pdf_grid`` over (-radius, radius)) rather than 1.
+    pdf (``CausticPaths.pdf_table``: the grid over (-radius, radius) as each cell's knot and the knots' pdfs)
+    rather than 1.
     """
     n = p.shape[1]
     out = np.zeros(n)

@@ -122,11 +122,18 @@ class CausticPaths:
         #: piecewise-constant pdf (``film.PixelFilter``) at each cell's centre, so a lookup is one index (the
         #: MIS weights of both strategies read the same table: any such weight keeps the estimate unbiased)
         self.pdf_grid = np.zeros(1)
+        #: the same grid as the compiled kernels read it (``caustic_kernels._cell_pdf``): each cell's knot (uint16)
+        #: and the knots' pdfs (float64), ``pdf_grid == knots[cells]`` exactly; an eighth of the grid's bytes
+        #: (a lookup per camera path and per light vertex: the 512 KB grid missed the caches, measured at a tenth
+        #: of the fused bounce's time)
+        self.pdf_table = (np.zeros(1, dtype=np.uint16), np.zeros(1))
         if pixel_filter.name == "gaussian":
             centres = (np.arange(_PDF_CELLS) + 0.5) / _PDF_CELLS * (2.0 * GAUSSIAN_RADIUS) - GAUSSIAN_RADIUS
             xs, dxs = pixel_filter._x, pixel_filter._dx
             k = np.clip(np.searchsorted(xs, centres, side="right") - 1, 0, dxs.shape[0] - 1)
-            self.pdf_grid = 1.0 / (dxs.shape[0] * dxs[k])
+            knots = 1.0 / (dxs.shape[0] * dxs)
+            self.pdf_grid = np.take(knots, k)
+            self.pdf_table = (k.astype(np.uint16), knots)
         #: the camera as ``caustic_kernels.start_ratios`` reads it
         self.camera_row = np.concatenate([self.eye, self.ex, self.ey, self.ez, [
             self.focal, self.hap, self.vap, self.hoff, self.voff, self.near, self.far, self.jacobian0]])
@@ -235,7 +242,7 @@ class CausticPaths:
                                                 c32(wi, dtype=np.float32), c32(prev_pdf, dtype=np.float32),
                                                 c32(pixel, dtype=np.int64), self.camera_row,
                                                 np.array([self.width, self.height], dtype=np.int64), gaussian,
-                                                self.pdf_grid, GAUSSIAN_RADIUS)
+                                                self.pdf_table, GAUSSIAN_RADIUS)
         px, py, dist, w, cos_view, ok, _ = self.film(p)
         if gaussian:
             y, x = np.divmod(np.asarray(pixel, dtype=np.int64), self.width)

@@ -209,9 +209,10 @@ def _build(ctx) -> FusedFrame:
         if cz.filter.name == "gaussian":
             flags |= fk.FLAG_GAUSSIAN
         caustics = (_c(cz.camera_row, np.float64), np.array([cz.width, cz.height], dtype=np.int64),
-                    _c(cz.pdf_grid, np.float64), float(GAUSSIAN_RADIUS))
+                    _pdf_table(cz), float(GAUSSIAN_RADIUS))
     else:
-        caustics = (np.zeros(20), np.array([1, 1], dtype=np.int64), np.zeros(1), float(GAUSSIAN_RADIUS))
+        caustics = (np.zeros(20), np.array([1, 1], dtype=np.int64), (np.zeros(1, dtype=np.uint16), np.zeros(1)),
+                    float(GAUSSIAN_RADIUS))
     if ctx.guides:
         flags |= fk.FLAG_GUIDES
     if ctx.any_glass:
@@ -230,6 +231,12 @@ def _build(ctx) -> FusedFrame:
                       cone_start=tuple(np.float32(c) for c in cone), parts=tuple(parts),
                       light_paths=light_path_tables(ctx) if cz is not None else None,
                       placed=placed_tables(ctx, parts), keep=tuple(p for p in accel._query_parts() if p is not None))
+
+
+def _pdf_table(cz) -> tuple[np.ndarray, np.ndarray]:
+    """``cz.pdf_table`` as the kernels read it: (cells' knots uint16, knots' pdfs float64), contiguous."""
+    cells, knots = cz.pdf_table
+    return _c(cells, np.uint16), _c(knots, np.float64)
 
 
 def placed_tables(ctx, parts) -> tuple:
@@ -363,7 +370,7 @@ def light_path_tables(ctx) -> tuple:
     from semantics_cli.render.caustics import _SHORTEN
 
     return (kinds, r64, r32, _c(cz.cdf, np.float64), _c(cz.camera_row, np.float64),
-            np.array([cz.width, cz.height], dtype=np.int64), np.int64(filt), _c(cz.pdf_grid, np.float64),
+            np.array([cz.width, cz.height], dtype=np.int64), np.int64(filt), _pdf_table(cz),
             float(GAUSSIAN_RADIUS), np.int64(cz.reach), float(alpha), float(np.exp(alpha * SPLAT_RADIUS**2)),
             float(cz.count_ratio), float(2.0 * ctx.table.radius), float(_SHORTEN))
 

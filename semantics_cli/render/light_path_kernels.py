@@ -29,6 +29,7 @@ from semantics_cli.render.bsdf_kernels import (
     _lobe_terms,
     _max,
 )
+from semantics_cli.render.caustic_kernels import _cell_pdf
 from semantics_cli.render.embree.kernels import _call3, _record
 from semantics_cli.render.embree.library import RAYHIT_FLOATS
 from semantics_cli.render.fused_hits import _closest, _load, _placed_point
@@ -46,12 +47,9 @@ LP_F64 = 24
 
 @_jit(inline=True)
 def _gauss_pdf(o, pdf_grid, radius):
-    """``CausticPaths._gauss_pdf`` of one offset."""
-    cells = pdf_grid.shape[0]
-    cell = np.floor((o + radius) * (cells / (2.0 * radius)))
-    if cell >= 0.0 and cell < cells:
-        return pdf_grid[int(cell)]
-    return 0.0
+    """``CausticPaths._gauss_pdf`` of one offset (``pdf_grid``: ``CausticPaths.pdf_table``)."""
+    pdf = _cell_pdf(pdf_grid, o, radius)
+    return pdf if pdf >= 0.0 else 0.0
 
 
 @_jit(inline=True)
