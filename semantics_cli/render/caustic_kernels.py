@@ -17,13 +17,17 @@ from semantics_cli.render.jit import _jit
 
 @_jit(inline=True)
 def _cell_pdf(pdf_grid, o, radius):
-    """``CausticPaths._gauss_pdf`` of one offset ``o`` (float64) from the grid as ``pdf_table`` holds it
-    ((cells' knots uint16, knots' pdfs float64)): 0 outside (-radius, radius)."""
-    cells_tab, knots = pdf_grid
-    cells = cells_tab.shape[0]
+    """``CausticPaths._gauss_pdf`` of one offset ``o`` (float64) from the grid as ``caustics.pdf_table`` holds it:
+    -1 outside (-radius, radius)."""
+    block, start, knots, shift = pdf_grid
+    cells = start[start.shape[0] - 1]
     cell = np.floor((o + radius) * (cells / (2.0 * radius)))
     if cell >= 0.0 and cell < cells:
-        return knots[np.int64(cells_tab[np.int64(cell)])]
+        c = np.int64(cell)
+        k = np.int64(block[c >> shift])
+        if c >= start[k + 1]:  # the block crosses into the next knot before this cell
+            k += 1
+        return knots[k]
     return -1.0
 
 

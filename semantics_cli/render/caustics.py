@@ -96,6 +96,27 @@ class CausticLight:
         return 1.0 / (2.0 * np.pi * self.one_minus_cos)
 
 
+def pdf_table(k: np.ndarray, knots: np.ndarray) -> tuple:
+    """The grid ``knots[k]`` (``k`` (cells,) the knot of each cell, non-decreasing) as the compiled kernels read
+    it (``caustic_kernels._cell_pdf``): ``(block, start, knots, shift)`` with ``block`` (cells >> shift,) uint16
+    the knot of each block's first cell, ``start`` (knots + 1,) int32 the first cell of each knot (the last
+    entry: the cells), so that a cell's knot is ``block[c >> shift] + (c >= start[block[c >> shift] + 1])``:
+    the same knot, checked here for every cell (``shift``: the widest blocks crossing one knot at most, 16
+    cells for the gaussian's 1024 knots over 65536 cells, whose narrowest knot spans 26). 20 KB instead of the
+    grid's 512 KB: a lookup per camera path and per light vertex, and the grid missed the caches (its loads
+    were a tenth of the fused bounce's time)."""
+    cells = k.shape[0]
+    start = np.searchsorted(k, np.arange(knots.shape[0] + 1), side="left").astype(np.int32)
+    start[-1] = cells
+    c = np.arange(cells)
+    for shift in (4, 3, 2, 1, 0):
+        block = k[::1 << shift].astype(np.uint16)
+        b = block[c >> shift].astype(np.int64)
+        if np.array_equal(b + (c >= start[b + 1]), k):
+            return block, start, np.asarray(knots, dtype=np.float64), np.int64(shift)
+    raise AssertionError("unreachable: shift 0 reproduces every cell")
+
+
 class CausticPaths:
     """The frame's tables for light paths (built by :meth:`build`; None when they cannot help)."""
 
@@ -122,18 +143,15 @@ class CausticPaths:
         #: piecewise-constant pdf (``film.PixelFilter``) at each cell's centre, so a lookup is one index (the
         #: MIS weights of both strategies read the same table: any such weight keeps the estimate unbiased)
         self.pdf_grid = np.zeros(1)
-        #: the same grid as the compiled kernels read it (``caustic_kernels._cell_pdf``): each cell's knot (uint16)
-        #: and the knots' pdfs (float64), ``pdf_grid == knots[cells]`` exactly; an eighth of the grid's bytes
-        #: (a lookup per camera path and per light vertex: the 512 KB grid missed the caches, measured at a tenth
-        #: of the fused bounce's time)
-        self.pdf_table = (np.zeros(1, dtype=np.uint16), np.zeros(1))
+        #: the same grid as the compiled kernels read it (:func:`pdf_table`, ``caustic_kernels._cell_pdf``)
+        self.pdf_table = pdf_table(np.zeros(1, dtype=np.int64), np.zeros(1))
         if pixel_filter.name == "gaussian":
             centres = (np.arange(_PDF_CELLS) + 0.5) / _PDF_CELLS * (2.0 * GAUSSIAN_RADIUS) - GAUSSIAN_RADIUS
             xs, dxs = pixel_filter._x, pixel_filter._dx
             k = np.clip(np.searchsorted(xs, centres, side="right") - 1, 0, dxs.shape[0] - 1)
             knots = 1.0 / (dxs.shape[0] * dxs)
             self.pdf_grid = np.take(knots, k)
-            self.pdf_table = (k.astype(np.uint16), knots)
+            self.pdf_table = pdf_table(k, knots)
         #: the camera as ``caustic_kernels.start_ratios`` reads it
         self.camera_row = np.concatenate([self.eye, self.ex, self.ey, self.ez, [
             self.focal, self.hap, self.vap, self.hoff, self.voff, self.near, self.far, self.jacobian0]])

@@ -211,8 +211,7 @@ def _build(ctx) -> FusedFrame:
         caustics = (_c(cz.camera_row, np.float64), np.array([cz.width, cz.height], dtype=np.int64),
                     _pdf_table(cz), float(GAUSSIAN_RADIUS))
     else:
-        caustics = (np.zeros(20), np.array([1, 1], dtype=np.int64), (np.zeros(1, dtype=np.uint16), np.zeros(1)),
-                    float(GAUSSIAN_RADIUS))
+        caustics = (np.zeros(20), np.array([1, 1], dtype=np.int64), _pdf_table(None), float(GAUSSIAN_RADIUS))
     if ctx.guides:
         flags |= fk.FLAG_GUIDES
     if ctx.any_glass:
@@ -233,10 +232,13 @@ def _build(ctx) -> FusedFrame:
                       placed=placed_tables(ctx, parts), keep=tuple(p for p in accel._query_parts() if p is not None))
 
 
-def _pdf_table(cz) -> tuple[np.ndarray, np.ndarray]:
-    """``cz.pdf_table`` as the kernels read it: (cells' knots uint16, knots' pdfs float64), contiguous."""
-    cells, knots = cz.pdf_table
-    return _c(cells, np.uint16), _c(knots, np.float64)
+def _pdf_table(cz) -> tuple:
+    """``cz.pdf_table`` as the kernels read it (``caustics.pdf_table``; None: a one-cell table of zeros)."""
+    from semantics_cli.render.caustics import pdf_table
+
+    block, start, knots, shift = cz.pdf_table if cz is not None else pdf_table(np.zeros(1, dtype=np.int64),
+                                                                                np.zeros(1))
+    return _c(block, np.uint16), _c(start, np.int32), _c(knots, np.float64), np.int64(shift)
 
 
 def placed_tables(ctx, parts) -> tuple:
