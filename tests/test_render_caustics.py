@@ -105,6 +105,52 @@ def test_compiled_start_ratios_match_the_numpy_reference(pixel_filter, monkeypat
     assert np.allclose(compiled, reference, rtol=1e-12, atol=0.0)
 
 
+def test_the_pdf_table_holds_the_grid():
+    """``caustics.pdf_table`` (what the kernels read) gives every cell's pdf of ``pdf_grid``, the narrowest knot
+    spanning a block or not."""
+    from semantics_cli.render.caustics import pdf_table
+
+    rng = np.random.default_rng(3)
+    for cells, knots in ((65536, 1024), (4096, 1024), (7, 3)):
+        k = np.sort(rng.integers(0, knots, cells))
+        values = rng.uniform(0.1, 2.0, knots)
+        block, start, vals, shift = pdf_table(k, values)
+        c = np.arange(cells)
+        b = block[c >> shift].astype(np.int64)
+        assert start[-1] == cells
+        assert np.array_equal(vals[b + (c >= start[b + 1])], values[k])
+
+
+@pytest.mark.skipif(not kernels.COMPILED, reason="needs numba")
+def test_the_compiled_cell_pdf_is_the_numpy_grid():
+    """``caustic_kernels._cell_pdf`` reads ``pdf_table`` as ``CausticPaths._gauss_pdf`` reads ``pdf_grid`` (-1
+    outside the grid where that gives 0), offsets at and around every cell edge included."""
+    import numba
+
+    from semantics_cli.render.caustic_kernels import _cell_pdf
+    from semantics_cli.render.film import GAUSSIAN_RADIUS
+
+    frame, camera = _plate_scene(True, 0.3)
+    ctx = FrameContext(frame, camera, RenderConfig(spp=4, filter="gaussian", aovs=frozenset({"beauty"})),
+                       make_accelerator(frame))
+    cp = ctx.caustics
+
+    @numba.njit
+    def pdfs(table, o, radius):
+        out = np.zeros(o.shape[0])
+        for i in range(o.shape[0]):
+            out[i] = _cell_pdf(table, o[i], radius)
+        return out
+
+    edges = np.arange(-1, cp.pdf_grid.shape[0] + 2) / cp.pdf_grid.shape[0] * (2.0 * GAUSSIAN_RADIUS) - GAUSSIAN_RADIUS
+    o = np.concatenate([edges, np.nextafter(edges, -np.inf), np.nextafter(edges, np.inf),
+                        np.random.default_rng(4).uniform(-2.0, 2.0, 10000)])
+    got = pdfs(cp.pdf_table, o, GAUSSIAN_RADIUS)
+    want = cp._gauss_pdf(o)
+    assert np.array_equal(np.where(got < 0.0, 0.0, got), want)
+    assert (got > 0).sum() > o.shape[0] // 2
+
+
 def test_a_textured_floor_under_glass_renders_its_caustic_as_the_constant_colour_does(tmp_path):
     """Light paths land on textured surfaces too (their BSDF table is per hit): a floor whose diffuse colour is
     read from a white texture scaled by 0.5 renders what the constant 0.5 does, caustic included."""
