@@ -103,8 +103,8 @@ def pdf_table(k: np.ndarray, knots: np.ndarray) -> tuple:
     entry: the cells), so that a cell's knot is ``block[c >> shift] + (c >= start[block[c >> shift] + 1])``:
     the same knot, checked here for every cell (``shift``: the widest blocks crossing one knot at most, 16
     cells for the gaussian's 1024 knots over 65536 cells, whose narrowest knot spans 26). 20 KB instead of the
-    grid's 512 KB: a lookup per camera path and per light vertex, and the grid missed the caches (its loads
-    were a tenth of the fused bounce's time)."""
+    grid's 512 KB: a lookup per camera path and per light vertex, and the grid missed the caches between Embree
+    calls (its loads: 12% of the fused bounce's profile samples on a loaded machine, 1% with this table)."""
     cells = k.shape[0]
     start = np.searchsorted(k, np.arange(knots.shape[0] + 1), side="left").astype(np.int32)
     start[-1] = cells
