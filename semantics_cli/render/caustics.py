@@ -96,6 +96,27 @@ class CausticLight:
         return 1.0 / (2.0 * np.pi * self.one_minus_cos)
 
 
+def pdf_table(k: np.ndarray, knots: np.ndarray) -> tuple:
+    """The grid ``knots[k]`` (``k`` (cells,) the knot of each cell, non-decreasing) as the compiled kernels read
+    it (``caustic_kernels._cell_pdf``): ``(block, start, knots, shift)`` with ``block`` (cells >> shift,) uint16
+    the knot of each block's first cell, ``start`` (knots + 1,) int32 the first cell of each knot (the last
+    entry: the cells), so that a cell's knot is ``block[c >> shift] + (c >= start[block[c >> shift] + 1])``:
+    the same knot, checked here for every cell (``shift``: the widest blocks crossing one knot at most, 16
+    cells for the gaussian's 1024 knots over 65536 cells, whose narrowest knot spans 26). 20 KB instead of the
+    grid's 512 KB: a lookup per camera path and per light vertex, and the grid missed the caches between Embree
+    calls (its loads: 12% of the fused bounce's profile samples on a loaded machine, 1% with this table)."""
+    cells = k.shape[0]
+    start = np.searchsorted(k, np.arange(knots.shape[0] + 1), side="left").astype(np.int32)
+    start[-1] = cells
+    c = np.arange(cells)
+    for shift in (4, 3, 2, 1, 0):
+        block = k[::1 << shift].astype(np.uint16)
+        b = block[c >> shift].astype(np.int64)
+        if np.array_equal(b + (c >= start[b + 1]), k):
+            return block, start, np.asarray(knots, dtype=np.float64), np.int64(shift)
+    raise AssertionError("unreachable: shift 0 reproduces every cell")
+
+
 class CausticPaths:
     """The frame's tables for light paths (built by :meth:`build`; None when they cannot help)."""
 
@@ -122,11 +143,15 @@ class CausticPaths:
         #: piecewise-constant pdf (``film.PixelFilter``) at each cell's centre, so a lookup is one index (the
         #: MIS weights of both strategies read the same table: any such weight keeps the estimate unbiased)
         self.pdf_grid = np.zeros(1)
+        #: the same grid as the compiled kernels read it (:func:`pdf_table`, ``caustic_kernels._cell_pdf``)
+        self.pdf_table = pdf_table(np.zeros(1, dtype=np.int64), np.zeros(1))
         if pixel_filter.name == "gaussian":
             centres = (np.arange(_PDF_CELLS) + 0.5) / _PDF_CELLS * (2.0 * GAUSSIAN_RADIUS) - GAUSSIAN_RADIUS
             xs, dxs = pixel_filter._x, pixel_filter._dx
             k = np.clip(np.searchsorted(xs, centres, side="right") - 1, 0, dxs.shape[0] - 1)
-            self.pdf_grid = 1.0 / (dxs.shape[0] * dxs[k])
+            knots = 1.0 / (dxs.shape[0] * dxs)
+            self.pdf_grid = np.take(knots, k)
+            self.pdf_table = pdf_table(k, knots)
         #: the camera as ``caustic_kernels.start_ratios`` reads it
         self.camera_row = np.concatenate([self.eye, self.ex, self.ey, self.ez, [
             self.focal, self.hap, self.vap, self.hoff, self.voff, self.near, self.far, self.jacobian0]])
@@ -235,7 +260,7 @@ class CausticPaths:
                                                 c32(wi, dtype=np.float32), c32(prev_pdf, dtype=np.float32),
                                                 c32(pixel, dtype=np.int64), self.camera_row,
                                                 np.array([self.width, self.height], dtype=np.int64), gaussian,
-                                                self.pdf_grid, GAUSSIAN_RADIUS)
+                                                self.pdf_table, GAUSSIAN_RADIUS)
         px, py, dist, w, cos_view, ok, _ = self.film(p)
         if gaussian:
             y, x = np.divmod(np.asarray(pixel, dtype=np.int64), self.width)
