@@ -10,7 +10,8 @@ wavefront's arithmetic for a copy's or a curve's interaction
 (``kernels.instance_interact``, ``Accelerator.curve_hits`` and
 ``curve_hits.curves_to_world``), so the fused render equals the compiled
 wavefront bit for bit and traces the same rays (measured: not one pixel
-differs); where the frame traces caustic light paths (a glass prototype, a
+differs; the curves' frames ray by ray, ``packets="off"``: Embree's 16-wide
+curve intersection rounds a hit's distance otherwise, ``tests/test_fused_lanes.py``); where the frame traces caustic light paths (a glass prototype, a
 glass ball among curves) their compiled loop agrees with the numpy one to
 float32 rounding and the agreement of ``tests/test_render_fused.py`` is asked.
 Each frame is checked to have run fused (``fused_paths`` on the stage clock),
@@ -243,7 +244,8 @@ def test_compiled_light_paths_through_copies_and_curves_make_the_reference_depos
 def test_native_curves_run_fused_and_match_the_wavefront(tmp_path, monkeypatch, lights):
     frame = _curves_stage(tmp_path, glass=lights == "area")
     frame.lights = list(DOME if lights == "dome" else AREA)
-    cfg = RenderConfig(spp=4, max_depth=5, rr_depth=2, aovs=frozenset({"beauty", "albedo", "crypto"}))
+    # ray by ray: Embree's 16-wide curve intersection rounds a hit's distance otherwise (tests/test_fused_lanes.py)
+    cfg = RenderConfig(spp=4, max_depth=5, rr_depth=2, aovs=frozenset({"beauty", "albedo", "crypto"}), packets="off")
     reason, accel = _reason(frame, cfg)
     assert reason is None and accel.traces_curves()
     wave, got = _two(monkeypatch, frame, cfg)
@@ -263,7 +265,7 @@ def test_curve_hits_on_their_tessellation_triangles_with_the_hits_aov(tmp_path, 
     offset the next rays leave with: the fused bounce finds the same triangle."""
     frame = _curves_stage(tmp_path, glass=False)
     frame.lights = list(DOME)
-    cfg = RenderConfig(spp=4, max_depth=4, rr_depth=2, aovs=frozenset({"beauty", "hits"}))
+    cfg = RenderConfig(spp=4, max_depth=4, rr_depth=2, aovs=frozenset({"beauty", "hits"}), packets="off")  # (above)
     reason, accel = _reason(frame, cfg)
     assert reason is None and accel.curve_triangles
     tables = fused.placed_tables(FrameContext(frame, _camera(), cfg, accel),

@@ -213,6 +213,11 @@ render_options = _stack(
                  help="Embree traversal of the beauty's rays: robust, or fast (Embree's default: more rays per "
                       "second, but a rare ray can slip through an edge shared by two triangles). The mask, id, "
                       "depth, normal and Cryptomatte AOVs always trace robustly."),
+    click.option("--packets", default="auto", show_default=True, type=click.Choice(["auto", "on", "off"]),
+                 help="How the beauty's rays are traced: on, 16 neighbouring paths' rays per Embree call; off, one "
+                      "per call; auto, on where Embree runs 16-wide packets natively (AVX-512). The same hits and "
+                      "image; a packet's barycentrics can differ in the last bit, so use one setting on every "
+                      "machine where renders must match bit for bit."),
     click.option("--compression", default="zip", show_default=True, type=click.Choice(COMPRESSIONS),
                  help="EXR codec of every part, all lossless. zip is read by every OpenEXR reader, and scenesem "
                       "writes it itself (zip, zips, none: libdeflate, the chunks a still camera leaves unchanged "

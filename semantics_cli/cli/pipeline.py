@@ -182,8 +182,8 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
 @memory_options
 @guarded
 def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_filter, beauty_float, max_depth,
-           seed, clamp, traversal, compression, aov_kinds, motion_step, denoise, subdivision_level, resume, max_memory,
-           verbose):
+           seed, clamp, traversal, packets, compression, aov_kinds, motion_step, denoise, subdivision_level, resume,
+           max_memory, verbose):
     """Path-trace frames into multi-part EXRs with beauty, mask, id, depth, normal and Cryptomatte.
 
     Materials are UsdPreviewSurface (textured through UsdUVTexture, primvar readers, UsdTransform2d;
@@ -206,8 +206,8 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
         scene=Path(scene), output=output, name=name, frames=frames, spp=spp, max_depth=max_depth,
         resolution=resolution, camera=camera, aovs=aov_kinds, workers=workers or (os.cpu_count() or 1), seed=seed,
         resume=resume, beauty_float=beauty_float, filter=pixel_filter, clamp=clamp, denoise=denoise,
-        traversal=traversal, compression=compression, motion_step=motion_step, subdivision_level=subdivision_level,
-        max_memory=max_memory,
+        traversal=traversal, packets=packets, compression=compression, motion_step=motion_step,
+        subdivision_level=subdivision_level, max_memory=max_memory,
     )  # fmt: skip
     report = run_with_bar(lambda cb: render_sequence(cfg, cb, _announcer(verbose)), "rendering")
     for n in report.notes:
@@ -293,7 +293,7 @@ def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, c
 @memory_options
 @guarded
 def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples, resolution, spp, max_depth, seed,
-            clamp, traversal, compression, aov_kinds, motion_step, denoise, cutoff, strict, scheduler, tls_ca_file, tls_cert, tls_key, workers, dashboard,
+            clamp, traversal, packets, compression, aov_kinds, motion_step, denoise, cutoff, strict, scheduler, tls_ca_file, tls_cert, tls_key, workers, dashboard,
             retries, batch, subdivision_level, resume, max_memory, verbose):
     """Encode once, then render and decode every frame as Dask tasks.
 
@@ -326,7 +326,7 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
             encode=dict(camera=camera, bits=bits, layout=layout, method=method, samples=samples, resolution=resolution,
                         subdivision_level=subdivision_level),
             render=dict(spp=spp, max_depth=max_depth, seed=seed, clamp=clamp, aovs=aov_kinds, denoise=denoise,
-                        traversal=traversal, compression=compression, motion_step=motion_step),
+                        traversal=traversal, packets=packets, compression=compression, motion_step=motion_step),
             decode=dict(cutoff=cutoff, strict=strict),
             scheduler=scheduler, workers=workers, dashboard=dashboard, tls=tls_files(tls_ca_file, tls_cert, tls_key),
             max_memory=max_memory,

@@ -70,6 +70,8 @@ class RenderJobConfig:
     clamp: float = 0.0
     denoise: bool = False
     traversal: str = "robust"
+    #: how the beauty's rays are traced (``RenderConfig.packets``: auto, on, off)
+    packets: str = "auto"
     #: EXR codec of every part (lossless; see :data:`semantics_cli.model.aovs.COMPRESSIONS`)
     compression: str = "zip"
     #: time codes between a frame and the neighbours its motion AOV goes to (``--motion-step``)
@@ -378,7 +380,7 @@ class RenderSession:
         rcfg = RenderConfig(
             aovs=traced_passes, spp=cfg.spp, max_depth=cfg.max_depth, seed=cfg.seed,
             frame_index=sample_frame_index(t), workers=cfg.workers if traced_passes else 1, filter=cfg.filter,
-            clamp=cfg.clamp, traversal=cfg.traversal,
+            clamp=cfg.clamp, traversal=cfg.traversal, packets=cfg.packets,
         )  # fmt: skip
         # traced relative to the static geometry when it lies far from the origin (float32 Embree)
         frame, camera = prep.traced, prep.traced_camera

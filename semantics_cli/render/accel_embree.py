@@ -121,8 +121,12 @@ class EmbreexPart:
         got = np.flatnonzero(prim != -1)
         out[got] = np.take(self.objects, prim[got])
 
-    def raw_prims(self, o, d, tfar) -> np.ndarray:
+    def raw_prims(self, o, d, tfar, width: int = 1) -> np.ndarray:
+        """(embreex traces its own way: ``width`` is the own binding's packet width, ignored here)"""
         return self.scene_for(True).run(o, d, dists=tfar)
+
+    def raw_occluded(self, o, d, tfar, blocked, width: int = 1) -> None:
+        self.occluded(o, d, tfar, True, blocked)
 
     def occluded(self, o, d, tfar, robust, blocked) -> None:
         """Set ``blocked`` where this part occludes a ray not yet blocked."""

@@ -23,6 +23,8 @@ AOV_NAMES = ("beauty", "object_id", "depth", "normal", "albedo", "crypto", "hits
 PARALLEL_KINDS = ("process", "thread")
 #: Embree traversal of the beauty's closest-hit and shadow rays (``RenderConfig.traversal``).
 TRAVERSALS = ("robust", "fast")
+#: How the fused bounce traces its rays (``RenderConfig.packets``).
+PACKETS = ("auto", "on", "off")
 #: How a textured dome is sampled (``RenderConfig.dome_sampling``; ``environment.SAMPLINGS``).
 DOME_SAMPLINGS = ("luminance", "uniform")
 
@@ -70,6 +72,11 @@ class RenderConfig:
         default, some 15-20 % more rays per second, which can let a rare ray
         through an edge shared by two triangles; README "Render"). The
         pixel-centre pass (object id, mask, depth, normal) is always robust.
+    packets : {"auto", "on", "off"}
+        How the fused bounce traces its rays: ``on`` 16 neighbouring paths' rays per Embree call
+        (``rtcIntersect16`` / ``rtcOccluded16``), ``off`` one ray per call, ``auto`` (default) ``on`` where
+        Embree runs 16-wide packets natively (AVX-512) else ``off``. The same hits; a packet's barycentrics can
+        differ from a single ray's in the last bit (README "Render").
     light_paths : float
         Caustic light paths traced per camera sample (``caustics.py``): from the sphere/rect/disk lights through
         glass to a diffuse or glossy point, connected to the camera and combined with the camera paths by
@@ -95,6 +102,7 @@ class RenderConfig:
     backend: str = "embree"
     clamp: float = 0.0
     traversal: str = "robust"
+    packets: str = "auto"
     dome_sampling: str = "luminance"
     light_paths: float = 0.25
 
@@ -111,6 +119,8 @@ class RenderConfig:
             raise RenderError(f"unknown parallel mode {self.parallel!r}; expected one of {', '.join(PARALLEL_KINDS)}")
         if self.traversal not in TRAVERSALS:
             raise RenderError(f"unknown traversal {self.traversal!r}; expected one of {', '.join(TRAVERSALS)}")
+        if self.packets not in PACKETS:
+            raise RenderError(f"unknown packets {self.packets!r}; expected one of {', '.join(PACKETS)}")
         if self.dome_sampling not in DOME_SAMPLINGS:
             raise RenderError(f"unknown dome sampling {self.dome_sampling!r}; expected one of {', '.join(DOME_SAMPLINGS)}")
         if self.backend not in BACKENDS:

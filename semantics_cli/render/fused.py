@@ -135,6 +135,7 @@ class FusedFrame:
     """What :func:`fused_kernels.trace_paths` reads of one frame, built once per frame context."""
 
     embree: tuple
+    packets: tuple  # the 16-wide query functions' addresses and the lanes traced together (1 or 16)
     pairs: tuple
     surfaces: tuple
     materials: tuple
@@ -167,6 +168,14 @@ def beauty_path(ctx) -> str:
     return "fused" if ctx._fused_frame is not None else f"wavefront: {ctx._fused_reason}"
 
 
+def packet_width(cfg, accel) -> int:
+    """How many rays the fused bounce traces per Embree call (``RenderConfig.packets``): 16 (``rtcIntersect16`` /
+    ``rtcOccluded16``) with ``on``, or with ``auto`` where Embree runs 16-wide packets natively (AVX-512); else 1."""
+    if cfg.packets == "on" or (cfg.packets == "auto" and 16 in accel.native_packets):
+        return 16
+    return 1
+
+
 def _c(a, dtype=None):
     return np.ascontiguousarray(a, dtype=dtype)
 
@@ -184,6 +193,7 @@ def _build(ctx) -> FusedFrame:
     rows = [_c(p.soup_rows, np.int64) for p in parts] + [np.zeros(1, dtype=np.int64)]
     embree = (accel.fn_intersect, accel.fn_occluded, scenes, np.int64(len(parts)), rows[0], rows[1],
               np.float32(EMBREE_FAR))
+    packets = (accel.fn_intersect16, accel.fn_occluded16, np.int64(packet_width(cfg, accel)))
     count = 1 + (cfg.max_depth + 1) * PAIRS_PER_BOUNCE
     pair_keys = np.array([ctx.sampler._pair_key(p) for p in range(count)], dtype=np.uint64)
     pair_sobol = np.array([p in SOBOL_PAIRS for p in range(count)], dtype=np.bool_)
@@ -232,7 +242,7 @@ def _build(ctx) -> FusedFrame:
     from semantics_cli.render.path_stages import DIFFUSE_CONE_SPREAD
 
     cone = (*ctx.cone_start, DIFFUSE_CONE_SPREAD) if ctx.cones else (0.0, 0.0, 0.0)
-    return FusedFrame(embree, (pair_sobol, pair_keys, _c(bits, np.uint64)), surfaces, materials, lights, hittable,
+    return FusedFrame(embree, packets, (pair_sobol, pair_keys, _c(bits, np.uint64)), surfaces, materials, lights, hittable,
                       dome_tables, caustics, flags, shading=shading_tables(ctx),
                       cone_start=tuple(np.float32(c) for c in cone), parts=tuple(parts),
                       light_paths=light_path_tables(ctx) if cz is not None else None,
@@ -444,7 +454,7 @@ def trace_pass(ctx, ff: FusedFrame, samples, wave, tile_start: int) -> tuple[np.
         samples.pixel + np.int64(tile_start), far, np.int64(cfg.max_depth), np.int64(cfg.rr_depth), np.int64(ff.flags),
         *ff.pairs, first_u, *ff.surfaces, *materials[:7], *ff.lights, *ff.hittable, *ff.dome, *ff.caustics,
         samples.radiance, primary_hit, primary_obj, guide_albedo, guide_normal, counter, *ff.placed, materials[7],
-        *ff.shading, *ff.cone_start,
+        *ff.shading, *ff.cone_start, *ff.packets,
     )
     samples.primary_hit = primary_hit
     return primary_obj, int(closest), int(shadows)

@@ -94,12 +94,19 @@ def _decode(w, rows, g0, geo_kind, geo_base, copy_base, copy_index):
     """(surface row, global copy or -1, native curve hit) of the hit in record ``w`` (uint32 view) of a part
     whose soup primitive -> row table is ``rows`` and whose top-level geometries start at ``g0`` of the
     concatenated ``geo_kind`` / ``geo_base`` / ``copy_base`` (``embree.kernels._row``)."""
-    p = np.int64(w[HIT_PRIM])
-    inst = w[HIT_INST]
+    return _decode_ids(w[HIT_PRIM], w[HIT_GEOM], w[HIT_INST], w[HIT_INST_PRIM], rows, g0, geo_kind, geo_base,
+                       copy_base, copy_index)
+
+
+@_jit(inline=True)
+def _decode_ids(prim, geom, inst, inst_prim, rows, g0, geo_kind, geo_base, copy_base, copy_index):
+    """:func:`_decode` of a hit's ``primID``, ``geomID``, ``instID``, ``instPrimID`` (uint32; one record's or one
+    packet lane's)."""
+    p = np.int64(prim)
     if inst != _INVALID:
         g = g0 + np.int64(inst)
-        return geo_base[g] + p, copy_index[copy_base[g] + np.int64(w[HIT_INST_PRIM])], False
-    g = g0 + np.int64(w[HIT_GEOM])
+        return geo_base[g] + p, copy_index[copy_base[g] + np.int64(inst_prim)], False
+    g = g0 + np.int64(geom)
     kind = geo_kind[g]
     if kind == KIND_SOUP:
         return rows[p], _NO_COPY, False

@@ -56,9 +56,23 @@ from semantics_cli.render.bsdf_kernels import (
     _vndf,
 )
 from semantics_cli.render.caustic_kernels import _start_ratio
-from semantics_cli.render.embree.kernels import _call3, _record
+from semantics_cli.render.embree.kernels import _record
 from semantics_cli.render.embree.library import RAYHIT_FLOATS
-from semantics_cli.render.fused_hits import _closest, _load, _placed_point
+from semantics_cli.render.fused_hits import _placed_point
+from semantics_cli.render.fused_lanes import (
+    GROUP,
+    HF_A,
+    HF_B,
+    HF_CX,
+    HF_T,
+    HI_COPY,
+    HI_CURVE,
+    HI_HIT,
+    HI_PRIM,
+    closest_group,
+    occluded_group,
+    packet_record,
+)
 from semantics_cli.render.fused_shading_kernels import connected, shade_hit, widen
 from semantics_cli.render.jit import _jit
 from semantics_cli.render.kernels import _INV_2_24, _M32, _U64, _sobol_one
@@ -190,7 +204,8 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 radiance, primary_hit, primary_obj, guide_albedo, guide_normal, lt_on_glass,
                 geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, inst_object,
                 tess_scenes, tess_off, tess_rows, curve_radius,
-                sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_w0, cone_s0, cone_grow):
+                sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_w0, cone_s0, cone_grow,
+                fn_closest16, fn_occluded16, width):
     """Trace the camera paths of one sample pass whole (module docstring): returns (closest rays, shadow rays).
 
     Rays: ``origins``, ``directions`` (3, n) float32, ``tmax`` (n,) float64 (``kernels.camera_paths``); ``keys``
@@ -213,7 +228,8 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     connected materials read their inputs through ``fused_shading_kernels.shade_hit`` (``sh_*``:
     ``fused_shading.shading_tables``; the material tables' last column is its scratch column, the float32 ones
     rows of ``sh_block``, ``fused_shading.scratch_materials``) and each path carries its ray cone from
-    (``cone_w0``, ``cone_s0``) float32, its spread grown by ``cone_grow`` at diffuse bounces.
+    (``cone_w0``, ``cone_s0``) float32, its spread grown by ``cone_grow`` at diffuse bounces. ``width``: 1 traces
+    ray by ray, 16 in packets (``fn_closest16`` / ``fn_occluded16``: ``fused_lanes``).
     """
     n = origins.shape[1]
     raw, off = _record(16)
@@ -230,6 +246,15 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     scw = np.full(n, cone_w0, dtype=np.float32)  # the ray cones (width, spread) of textured frames
     scs = np.full(n, cone_s0, dtype=np.float32)
     live = np.arange(n)
+    # a group's buffers (``fused_lanes``): its hits, its queued shadow rays and their contributions
+    pk, pk_off = packet_record()
+    hi = np.zeros((4, GROUP), dtype=np.int64)
+    hf = np.zeros((6, GROUP), dtype=np.float32)
+    so = np.zeros((6, GROUP), dtype=np.float32)
+    st = np.zeros(GROUP, dtype=np.float32)
+    sc = np.zeros((3, GROUP), dtype=np.float32)
+    sidx = np.zeros(GROUP, dtype=np.int64)
+    blocked = np.zeros(GROUP, dtype=np.bool_)
     return _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     origins, directions, tmax, keys, pixel, far, max_depth, rr_depth, flags,
                     pair_sobol, pair_keys, bits, first_u,
@@ -243,7 +268,8 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     raw, off, state_o, state_d, stf, sb, spdf, spn, ses, slt, live,
                     geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, inst_object,
                     tess_scenes, tess_off, tess_rows, curve_radius,
-                    sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_grow, scw, scs)
+                    sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_grow, scw, scs,
+                    fn_closest16, fn_occluded16, width, pk, pk_off, hi, hf, so, st, sc, sidx, blocked)
 
 
 @_jit(nrt=False)
@@ -260,9 +286,13 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
              raw, off, state_o, state_d, stf, sb, spdf, spn, ses, slt, live,
              geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, inst_object,
              tess_scenes, tess_off, tess_rows, curve_radius,
-             sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_grow, scw, scs):
+             sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_grow, scw, scs,
+             fn_closest16, fn_occluded16, width, pk, pk_off, hi, hf, so, st, sc, sidx, blocked):
     """:func:`trace_paths`' loop over the bounces, compiled without numba's runtime (``render/jit._jit``): the
-    arrays it reads and writes are all the caller's, the record and the paths' state included."""
+    arrays it reads and writes are all the caller's, the records, the paths' state and the group's buffers
+    included. Each bounce goes through its live paths in groups (``fused_lanes``): the group's closest hits, then
+    every lane shaded (its shadow ray queued with its contribution), then the queue's shadow rays; a lane's
+    contribution is added after its other terms of the bounce, as the per-ray loop did."""
     n = origins.shape[1]
     guides = (flags & FLAG_GUIDES) != 0
     has_eta = (flags & FLAG_ETA) != 0
@@ -288,224 +318,242 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     m_live = n
     for depth in range(max_depth + 1):
         kept = 0
-        for idx in range(m_live):
-            i = live[idx]
-            k = keys[i]
-            ox, oy, oz = state_o[0, i], state_o[1, i], state_o[2, i]
-            dx, dy, dz = state_d[0, i], state_d[1, i], state_d[2, i]
-            tfar = stf[i]
-            b0, b1, b2 = sb[0, i], sb[1, i], sb[2, i]
-            r0, r1, r2 = radiance[0, i], radiance[1, i], radiance[2, i]
-            prev_pdf = spdf[i]
-            pnx, pny, pnz = spn[0, i], spn[1, i], spn[2, i]
-            eta_scale = ses[i]
-            lt = slt[i]
-            cw, cs = scw[i], scs[i]
-            # ---- closest hit: each part in turn, the later ones clipped to the hits so far (``engine``)
-            hit, prim, copy, curve, t_hit, a, bb, cx, cy, cz = _closest(
-                fn_closest, 0 if depth == 0 else 1, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, tfar, rows0,
-                rows1, geo_off, geo_kind, geo_base, copy_base, copy_index, last)
-            closest += 1
-            if depth == 0:
-                primary_hit[i] = hit
-                primary_obj[i] = inst_object[copy] if copy >= 0 else tri_object[prim]
-            # ---- the area lights crossed before the hit (transparent emitters)
-            for h in range(hittable):
-                crossed, pdf_l = _crossing(hit_kind[h], hit64, hit32, h, ox, oy, oz, dx, dy, dz, t_hit)
-                if crossed:
-                    light_pdf = np.float32(hit64[h, 22] * pdf_l)
-                    wt = _power_heuristic(prev_pdf, light_pdf) if prev_pdf > _F0 else _F1
-                    if caustics and prev_pdf == _F0 and lt > 0.0:
-                        wt = _caustic_weight(hit_kind[h], hit64, h, ox, oy, oz, dx, dy, dz, lt)
-                        lt_on_glass[0] += 1
-                    r0 += b0 * (hit32[h, 4] * wt)
-                    r1 += b1 * (hit32[h, 5] * wt)
-                    r2 += b2 * (hit32[h, 6] * wt)
-            if not hit:
-                # ---- escaped: the dome's radiance (MIS), the path ends
-                if has_dome:
-                    if env_dome:
-                        u, v, sin_t = _env_uv(dome_q, np.float64(dx), np.float64(dy), np.float64(dz))
-                        le0, le1, le2 = _env_lookup(env, u, v)
-                        pdf = _INV_4PI32 if dome_uniform else _env_pdf(env, u, v, sin_t)
+        for g0 in range(0, m_live, GROUP):
+            gn = min(GROUP, m_live - g0)
+            # ---- closest hits: each part in turn, the later ones clipped to the hits so far (``engine``)
+            closest_group(width, fn_closest, fn_closest16, 0 if depth == 0 else 1, scenes, parts, f, w, ptr, pk,
+                          pk_off, live, g0, gn, state_o, state_d, stf, rows0, rows1, geo_off, geo_kind, geo_base,
+                          copy_base, copy_index, last, hi, hf)
+            closest += gn
+            ns = 0
+            for j in range(gn):
+                i = live[g0 + j]
+                k = keys[i]
+                ox, oy, oz = state_o[0, i], state_o[1, i], state_o[2, i]
+                dx, dy, dz = state_d[0, i], state_d[1, i], state_d[2, i]
+                tfar = stf[i]
+                b0, b1, b2 = sb[0, i], sb[1, i], sb[2, i]
+                r0, r1, r2 = radiance[0, i], radiance[1, i], radiance[2, i]
+                prev_pdf = spdf[i]
+                pnx, pny, pnz = spn[0, i], spn[1, i], spn[2, i]
+                eta_scale = ses[i]
+                lt = slt[i]
+                cw, cs = scw[i], scs[i]
+                # ---- the closest hit (``fused_lanes.closest_group``)
+                hit = hi[HI_HIT, j] != 0
+                prim, copy, curve = hi[HI_PRIM, j], hi[HI_COPY, j], hi[HI_CURVE, j] != 0
+                t_hit, a, bb = hf[HF_T, j], hf[HF_A, j], hf[HF_B, j]
+                cx, cy, cz = hf[HF_CX, j], hf[HF_CX + 1, j], hf[HF_CX + 2, j]
+                if depth == 0:
+                    primary_hit[i] = hit
+                    primary_obj[i] = inst_object[copy] if copy >= 0 else tri_object[prim]
+                # ---- the area lights crossed before the hit (transparent emitters)
+                for h in range(hittable):
+                    crossed, pdf_l = _crossing(hit_kind[h], hit64, hit32, h, ox, oy, oz, dx, dy, dz, t_hit)
+                    if crossed:
+                        light_pdf = np.float32(hit64[h, 22] * pdf_l)
+                        wt = _power_heuristic(prev_pdf, light_pdf) if prev_pdf > _F0 else _F1
+                        if caustics and prev_pdf == _F0 and lt > 0.0:
+                            wt = _caustic_weight(hit_kind[h], hit64, h, ox, oy, oz, dx, dy, dz, lt)
+                            lt_on_glass[0] += 1
+                        r0 += b0 * (hit32[h, 4] * wt)
+                        r1 += b1 * (hit32[h, 5] * wt)
+                        r2 += b2 * (hit32[h, 6] * wt)
+                if not hit:
+                    # ---- escaped: the dome's radiance (MIS), the path ends
+                    if has_dome:
+                        if env_dome:
+                            u, v, sin_t = _env_uv(dome_q, np.float64(dx), np.float64(dy), np.float64(dz))
+                            le0, le1, le2 = _env_lookup(env, u, v)
+                            pdf = _INV_4PI32 if dome_uniform else _env_pdf(env, u, v, sin_t)
+                        else:
+                            le0, le1, le2 = dome_le[0], dome_le[1], dome_le[2]
+                            pdf = _max(pnx * dx + pny * dy + pnz * dz, _F0) * _INV_PI
+                        lp = dome_sel32 * pdf
+                        wt = _power_heuristic(prev_pdf, lp) if prev_pdf > _F0 else _F1
+                        r0 += b0 * (le0 * wt)
+                        r1 += b1 * (le1 * wt)
+                        r2 += b2 * (le2 * wt)
+                    _store3(radiance, i, r0, r1, r2)
+                    continue
+                # ---- surface interaction
+                # (a copy's prototype rows hold its copies' one material: ``fused.fallback_reason``)
+                px, py, pz, gx, gy, gz, nx, ny, nz, front, offset, prim, a, bb = _placed_point(
+                    copy, curve, surf, prim, a, bb, ox, oy, oz, dx, dy, dz, t_hit, cx, cy, cz, smooth, xf, nxf,
+                    inst_offset, fn_closest, f, w, ptr, tess_scenes, tess_off, tess_rows, curve_radius, tri_object)
+                m = tri_material[prim]
+                if shaded and connected(m, sh_int):  # the hit's BSDF into the scratch column, the normal map's normal
+                    m, nx, ny, nz = shade_hit(m, scratch, prim, a, bb, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, front,
+                                              cw, cs, sh_kind, sh_block, sh_int, sh_flt, sh_tri, sh_tex)
+                if guides and depth == 0:
+                    for c in range(3):
+                        guide_albedo[c, i] = albedo_tab[c, m]
+                    guide_normal[0, i] = nx
+                    guide_normal[1, i] = ny
+                    guide_normal[2, i] = nz
+                if emission:
+                    r0 += b0 * emission_tab[0, m]
+                    r1 += b1 * emission_tab[1, m]
+                    r2 += b2 * emission_tab[2, m]
+                if depth == max_depth:
+                    _store3(radiance, i, r0, r1, r2)
+                    continue
+                glass = mat_kind[m] == 2
+                side = _F1
+                if glass:
+                    # ---- smooth dielectric: the Fresnel choice (``bsdf_kernels.scatter_dielectric``)
+                    if depth == 0:
+                        u_b = first_u[2, i]
                     else:
-                        le0, le1, le2 = dome_le[0], dome_le[1], dome_le[2]
-                        pdf = _max(pnx * dx + pny * dy + pnz * dz, _F0) * _INV_PI
-                    lp = dome_sel32 * pdf
-                    wt = _power_heuristic(prev_pdf, lp) if prev_pdf > _F0 else _F1
-                    r0 += b0 * (le0 * wt)
-                    r1 += b1 * (le1 * wt)
-                    r2 += b2 * (le2 * wt)
-                _store3(radiance, i, r0, r1, r2)
-                continue
-            # ---- surface interaction
-            # (a copy's prototype rows hold its copies' one material: ``fused.fallback_reason``)
-            px, py, pz, gx, gy, gz, nx, ny, nz, front, offset, prim, a, bb = _placed_point(
-                copy, curve, surf, prim, a, bb, ox, oy, oz, dx, dy, dz, t_hit, cx, cy, cz, smooth, xf, nxf,
-                inst_offset, fn_closest, f, w, ptr, tess_scenes, tess_off, tess_rows, curve_radius, tri_object)
-            m = tri_material[prim]
-            if shaded and connected(m, sh_int):  # the hit's BSDF into the scratch column, the normal map's normal
-                m, nx, ny, nz = shade_hit(m, scratch, prim, a, bb, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, front,
-                                          cw, cs, sh_kind, sh_block, sh_int, sh_flt, sh_tri, sh_tex)
-            if guides and depth == 0:
-                for c in range(3):
-                    guide_albedo[c, i] = albedo_tab[c, m]
-                guide_normal[0, i] = nx
-                guide_normal[1, i] = ny
-                guide_normal[2, i] = nz
-            if emission:
-                r0 += b0 * emission_tab[0, m]
-                r1 += b1 * emission_tab[1, m]
-                r2 += b2 * emission_tab[2, m]
-            if depth == max_depth:
-                _store3(radiance, i, r0, r1, r2)
-                continue
-            glass = mat_kind[m] == 2
-            side = _F1
-            if glass:
-                # ---- smooth dielectric: the Fresnel choice (``bsdf_kernels.scatter_dielectric``)
-                if depth == 0:
-                    u_b = first_u[2, i]
-                else:
-                    u_b, _ = _uniforms(k, 1 + depth * 4 + 1, pair_sobol, pair_keys, bits)
-                ior = ior_tab[m]
-                eta = ior if front else _F1 / ior
-                wox, woy, woz = -dx, -dy, -dz
-                wx, wy, wz, scale, refracted = _dielectric(wox, woy, woz, nx, ny, nz, eta, u_b)
-                sd = wx * gx + wy * gy + wz * gz
-                if (sd >= _F0) if refracted else (sd <= _F0):
-                    wx, wy, wz, scale, refracted = _dielectric(wox, woy, woz, gx, gy, gz, eta, u_b)
+                        u_b, _ = _uniforms(k, 1 + depth * 4 + 1, pair_sobol, pair_keys, bits)
+                    ior = ior_tab[m]
+                    eta = ior if front else _F1 / ior
+                    wox, woy, woz = -dx, -dy, -dz
+                    wx, wy, wz, scale, refracted = _dielectric(wox, woy, woz, nx, ny, nz, eta, u_b)
                     sd = wx * gx + wy * gy + wz * gz
-                alive = (sd < _F0) if refracted else (sd > _F0)
-                mask = _F1 if alive else _F0
-                b0 = b0 * scale * mask
-                b1 = b1 * scale * mask
-                b2 = b2 * scale * mask
-                prev_pdf = _F0
-                if has_eta and refracted:
-                    eta_scale = eta_scale * (eta * eta)
-                side = _F1 if sd >= _F0 else -_F1
-            else:
-                glossy = mat_kind[m] == 1
-                # ---- next-event estimation (``light_kernels.nee_lights``) and the shadow ray
-                u_sel, u_lobe = _uniforms(k, 1 + depth * 4 + 2, pair_sobol, pair_keys, bits)
-                if depth == 0:
-                    lu0, lu1 = first_u[0, i], first_u[1, i]
+                    if (sd >= _F0) if refracted else (sd <= _F0):
+                        wx, wy, wz, scale, refracted = _dielectric(wox, woy, woz, gx, gy, gz, eta, u_b)
+                        sd = wx * gx + wy * gy + wz * gz
+                    alive = (sd < _F0) if refracted else (sd > _F0)
+                    mask = _F1 if alive else _F0
+                    b0 = b0 * scale * mask
+                    b1 = b1 * scale * mask
+                    b2 = b2 * scale * mask
+                    prev_pdf = _F0
+                    if has_eta and refracted:
+                        eta_scale = eta_scale * (eta * eta)
+                    side = _F1 if sd >= _F0 else -_F1
                 else:
-                    lu0, lu1 = _uniforms(k, 1 + depth * 4 + 0, pair_sobol, pair_keys, bits)
-                j = 0
-                if count > 1:
-                    us = np.float64(u_sel)
-                    while j < count and cdf[j] <= us:
-                        j += 1
-                    if j > count - 1:
-                        j = count - 1
-                lx, ly, lz, dist, le0, le1, le2, pdf = _light_sample(kinds[j], f64, f32, j, px, py, pz, nx, ny, nz,
-                                                                     lu0, lu1, env)
-                frame, lobes = _shading_frame(glossy, nx, ny, nz, dx, dy, dz, m, diffuse_tab, f0_tab, alpha_tab)
-                c0, c1, c2, ok = _nee_contribution(glossy, frame, lobes, nx, ny, nz, gx, gy, gz, b0, b1, b2, lx, ly,
-                                                   lz, le0, le1, le2, pdf * select32[j], inv_select[j])
-                if ok:
-                    st = dist * shorten if np.isfinite(dist) else np.inf
-                    st32 = np.float32(st if st <= far or st != st else far)
-                    blocked = False
-                    for q in range(parts):
-                        if not blocked:
-                            _load(f, w, px + gx * offset, py + gy * offset, pz + gz * offset, lx, ly, lz, st32)
-                            _call3(fn_occluded, scenes[2, q], ptr, 0)
-                            blocked = f[8] < _F0  # Embree 4 sets tfar to -inf on occlusion
-                    shadows += 1
-                    if not blocked:
-                        r0 += c0
-                        r1 += c1
-                        r2 += c2
-                # ---- BSDF sampling (``bsdf_kernels.scatter_opaque``)
-                if depth == 0:
-                    bu0, bu1 = first_u[2, i], first_u[3, i]
-                else:
-                    bu0, bu1 = _uniforms(k, 1 + depth * 4 + 1, pair_sobol, pair_keys, bits)
-                tx, ty, tz, bx, by, bz, wox, woy, woz, d0, d1, d2, f00, f01, f02, alpha = frame
-                rr = np.sqrt(bu0)
-                phi = _TWO_PI * bu1
-                wix = rr * np.cos(phi)
-                wiy = rr * np.sin(phi)
-                wiz = np.sqrt(_max(_F0, _F1 - bu0))
-                if glossy:
-                    p_spec, dp0, dp1, dp2, lam_o, inv4, pss, pdop = lobes
-                    if u_lobe < p_spec:
-                        hx, hy, hz = _vndf(wox, woy, woz, alpha, bu0, bu1)
-                        kk = _F2 * (wox * hx + woy * hy + woz * hz)
-                        wix = hx * kk - wox
-                        wiy = hy * kk - woy
-                        wiz = hz * kk - woz
-                    fc0, fc1, fc2, pdf_b = _glossy_eval(wox, woy, woz, wix, wiy, wiz, f00, f01, f02, alpha, p_spec,
-                                                        dp0, dp1, dp2, lam_o, inv4, pss, pdop)
-                    good = pdf_b > _F0
-                    inv_pdf = _F1 / (pdf_b if good else _F1)
-                    w0, w1, w2 = fc0 * inv_pdf, fc1 * inv_pdf, fc2 * inv_pdf
-                else:
-                    pdf_b = wiz * _INV_PI
-                    good = pdf_b > _F0
-                    w0, w1, w2 = d0, d1, d2
-                wx = tx * wix + bx * wiy + nx * wiz
-                wy = ty * wix + by * wiy + ny * wiz
-                wz = tz * wix + bz * wiy + nz * wiz
-                alive = good and (wx * gx + wy * gy + wz * gz > _F0) and woz > _F0
-                mask = _F1 if alive else _F0
-                b0 = b0 * w0 * mask
-                b1 = b1 * w1 * mask
-                b2 = b2 * w2 * mask
-                prev_pdf = pdf_b
-            pnx, pny, pnz = nx, ny, nz
-            # ---- the caustic light paths' MIS ratio (``path.caustic_ratios``)
-            if caustics:
-                if depth == 0:
-                    lt = 0.0
-                    if not glass and alive:
-                        lt = _start_ratio(px, py, pz, gx, gy, gz, wx, wy, wz, prev_pdf, pixel[i], cam, image[0],
-                                          image[1], gaussian, pdf_grid, radius)
-                elif lt > 0.0 and glass:
-                    cos_o = np.float64(abs(gx * -dx + gy * -dy + gz * -dz))
-                    cos_i = np.float64(abs(gx * wx + gy * wy + gz * wz))
-                    lt = lt * cos_i / cos_o if cos_o > 0 else 0.0
-                else:
-                    lt = 0.0
-            # ---- Russian roulette
-            if depth >= rr_depth:
-                q0, q1, q2 = (b0 * eta_scale, b1 * eta_scale, b2 * eta_scale) if has_eta else (b0, b1, b2)
-                survive = _min(_max(_max(q0, q1), q2), _F1)
-                ru, _ = _uniforms(k, 1 + depth * 4 + 3, pair_sobol, pair_keys, bits)
-                alive = alive and ru < survive
-                div = survive if alive else _F1
-                b0 = b0 / div
-                b1 = b1 / div
-                b2 = b2 / div
-            if not alive:
+                    glossy = mat_kind[m] == 1
+                    # ---- next-event estimation (``light_kernels.nee_lights``) and the shadow ray
+                    u_sel, u_lobe = _uniforms(k, 1 + depth * 4 + 2, pair_sobol, pair_keys, bits)
+                    if depth == 0:
+                        lu0, lu1 = first_u[0, i], first_u[1, i]
+                    else:
+                        lu0, lu1 = _uniforms(k, 1 + depth * 4 + 0, pair_sobol, pair_keys, bits)
+                    j = 0
+                    if count > 1:
+                        us = np.float64(u_sel)
+                        while j < count and cdf[j] <= us:
+                            j += 1
+                        if j > count - 1:
+                            j = count - 1
+                    lx, ly, lz, dist, le0, le1, le2, pdf = _light_sample(kinds[j], f64, f32, j, px, py, pz, nx, ny, nz,
+                                                                         lu0, lu1, env)
+                    frame, lobes = _shading_frame(glossy, nx, ny, nz, dx, dy, dz, m, diffuse_tab, f0_tab, alpha_tab)
+                    c0, c1, c2, ok = _nee_contribution(glossy, frame, lobes, nx, ny, nz, gx, gy, gz, b0, b1, b2, lx, ly,
+                                                       lz, le0, le1, le2, pdf * select32[j], inv_select[j])
+                    if ok:  # the shadow ray queued (``fused_lanes.occluded_group``), its contribution added if unblocked
+                        ext = dist * shorten if np.isfinite(dist) else np.inf
+                        st[ns] = np.float32(ext if ext <= far or ext != ext else far)
+                        so[0, ns] = px + gx * offset
+                        so[1, ns] = py + gy * offset
+                        so[2, ns] = pz + gz * offset
+                        so[3, ns] = lx
+                        so[4, ns] = ly
+                        so[5, ns] = lz
+                        sc[0, ns] = c0
+                        sc[1, ns] = c1
+                        sc[2, ns] = c2
+                        sidx[ns] = i
+                        ns += 1
+                        shadows += 1
+                    # ---- BSDF sampling (``bsdf_kernels.scatter_opaque``)
+                    if depth == 0:
+                        bu0, bu1 = first_u[2, i], first_u[3, i]
+                    else:
+                        bu0, bu1 = _uniforms(k, 1 + depth * 4 + 1, pair_sobol, pair_keys, bits)
+                    tx, ty, tz, bx, by, bz, wox, woy, woz, d0, d1, d2, f00, f01, f02, alpha = frame
+                    rr = np.sqrt(bu0)
+                    phi = _TWO_PI * bu1
+                    wix = rr * np.cos(phi)
+                    wiy = rr * np.sin(phi)
+                    wiz = np.sqrt(_max(_F0, _F1 - bu0))
+                    if glossy:
+                        p_spec, dp0, dp1, dp2, lam_o, inv4, pss, pdop = lobes
+                        if u_lobe < p_spec:
+                            hx, hy, hz = _vndf(wox, woy, woz, alpha, bu0, bu1)
+                            kk = _F2 * (wox * hx + woy * hy + woz * hz)
+                            wix = hx * kk - wox
+                            wiy = hy * kk - woy
+                            wiz = hz * kk - woz
+                        fc0, fc1, fc2, pdf_b = _glossy_eval(wox, woy, woz, wix, wiy, wiz, f00, f01, f02, alpha, p_spec,
+                                                            dp0, dp1, dp2, lam_o, inv4, pss, pdop)
+                        good = pdf_b > _F0
+                        inv_pdf = _F1 / (pdf_b if good else _F1)
+                        w0, w1, w2 = fc0 * inv_pdf, fc1 * inv_pdf, fc2 * inv_pdf
+                    else:
+                        pdf_b = wiz * _INV_PI
+                        good = pdf_b > _F0
+                        w0, w1, w2 = d0, d1, d2
+                    wx = tx * wix + bx * wiy + nx * wiz
+                    wy = ty * wix + by * wiy + ny * wiz
+                    wz = tz * wix + bz * wiy + nz * wiz
+                    alive = good and (wx * gx + wy * gy + wz * gz > _F0) and woz > _F0
+                    mask = _F1 if alive else _F0
+                    b0 = b0 * w0 * mask
+                    b1 = b1 * w1 * mask
+                    b2 = b2 * w2 * mask
+                    prev_pdf = pdf_b
+                pnx, pny, pnz = nx, ny, nz
+                # ---- the caustic light paths' MIS ratio (``path.caustic_ratios``)
+                if caustics:
+                    if depth == 0:
+                        lt = 0.0
+                        if not glass and alive:
+                            lt = _start_ratio(px, py, pz, gx, gy, gz, wx, wy, wz, prev_pdf, pixel[i], cam, image[0],
+                                              image[1], gaussian, pdf_grid, radius)
+                    elif lt > 0.0 and glass:
+                        cos_o = np.float64(abs(gx * -dx + gy * -dy + gz * -dz))
+                        cos_i = np.float64(abs(gx * wx + gy * wy + gz * wz))
+                        lt = lt * cos_i / cos_o if cos_o > 0 else 0.0
+                    else:
+                        lt = 0.0
+                # ---- Russian roulette
+                if depth >= rr_depth:
+                    q0, q1, q2 = (b0 * eta_scale, b1 * eta_scale, b2 * eta_scale) if has_eta else (b0, b1, b2)
+                    survive = _min(_max(_max(q0, q1), q2), _F1)
+                    ru, _ = _uniforms(k, 1 + depth * 4 + 3, pair_sobol, pair_keys, bits)
+                    alive = alive and ru < survive
+                    div = survive if alive else _F1
+                    b0 = b0 / div
+                    b1 = b1 / div
+                    b2 = b2 / div
+                if not alive:
+                    _store3(radiance, i, r0, r1, r2)
+                    continue
+                # ---- the next ray, offset to the side it leaves on
+                kk = offset * side
+                ox = px + gx * kk
+                oy = py + gy * kk
+                oz = pz + gz * kk
+                dx, dy, dz = wx, wy, wz
+                tfar = far
+                if shaded:
+                    cw, cs = widen(cw, cs, t_hit, mat_kind[m], alpha_tab[m], cone_grow)
+                # ---- the survivor's state for the next bounce
                 _store3(radiance, i, r0, r1, r2)
-                continue
-            # ---- the next ray, offset to the side it leaves on
-            kk = offset * side
-            ox = px + gx * kk
-            oy = py + gy * kk
-            oz = pz + gz * kk
-            dx, dy, dz = wx, wy, wz
-            tfar = far
-            if shaded:
-                cw, cs = widen(cw, cs, t_hit, mat_kind[m], alpha_tab[m], cone_grow)
-            # ---- the survivor's state for the next bounce
-            _store3(radiance, i, r0, r1, r2)
-            _store3(state_o, i, ox, oy, oz)
-            _store3(state_d, i, dx, dy, dz)
-            _store3(sb, i, b0, b1, b2)
-            _store3(spn, i, pnx, pny, pnz)
-            stf[i] = tfar
-            spdf[i] = prev_pdf
-            ses[i] = eta_scale
-            slt[i] = lt
-            scw[i] = cw
-            scs[i] = cs
-            live[kept] = i
-            kept += 1
+                _store3(state_o, i, ox, oy, oz)
+                _store3(state_d, i, dx, dy, dz)
+                _store3(sb, i, b0, b1, b2)
+                _store3(spn, i, pnx, pny, pnz)
+                stf[i] = tfar
+                spdf[i] = prev_pdf
+                ses[i] = eta_scale
+                slt[i] = lt
+                scw[i] = cw
+                scs[i] = cs
+                live[kept] = i
+                kept += 1
+            # ---- the queued shadow rays, each unblocked one's contribution
+            occluded_group(width, fn_occluded, fn_occluded16, scenes, parts, f, w, ptr, pk, pk_off, so, st, ns,
+                           blocked)
+            for s_ in range(ns):
+                if not blocked[s_]:
+                    i = sidx[s_]
+                    radiance[0, i] += sc[0, s_]
+                    radiance[1, i] += sc[1, s_]
+                    radiance[2, i] += sc[2, s_]
         m_live = kept
         if m_live == 0:
             break

@@ -165,8 +165,16 @@ class BindingPart:
         self.objects_into(o, d, tfar, True, out)
         return out
 
-    def raw_prims(self, o, d, tfar) -> np.ndarray:
-        return ek.closest_prims(self.owner.fn_intersect, self.scene_for(True).handle, o, d, tfar)
+    def raw_prims(self, o, d, tfar, width: int = 1) -> np.ndarray:
+        if width == 1:
+            return ek.closest_prims(self.owner.fn_intersect, self.scene_for(True).handle, o, d, tfar)
+        return ek.closest_prims_packets(self.owner.fn_intersect16, self.scene_for(True).handle, o, d, tfar, width)
+
+    def raw_occluded(self, o, d, tfar, blocked, width: int = 1) -> None:
+        if width == 1:
+            self.occluded(o, d, tfar, True, blocked)
+        else:
+            ek.occluded_packets(self.owner.fn_occluded16, self.scene_for(True).handle, o, d, tfar, blocked, width)
 
     def occluded(self, o, d, tfar, robust, blocked) -> None:
         ek.occluded(self.owner.fn_occluded, self.scene_for(robust).handle, o, d, tfar, blocked)
@@ -247,6 +255,9 @@ class Accelerator(FrameAccelerator):
         library.device()  # made (and probed) before any scene
         self.fn_intersect = lib.addresses["rtcIntersect1"]
         self.fn_occluded = lib.addresses["rtcOccluded1"]
+        self.fn_intersect16 = lib.addresses["rtcIntersect16"]
+        self.fn_occluded16 = lib.addresses["rtcOccluded16"]
+        self.native_packets = library.device().facts.native_packets  # the packet widths Embree runs natively
         self._prototypes: dict[tuple[int, int, bool], tuple[object, library.Scene]] = {}
         self._proto_lock = threading.Lock()
         self.prototype_builds = 0

@@ -399,28 +399,31 @@ class FrameAccelerator:
         tfar = np.full(origin_rows.shape[0], EMBREE_FAR, dtype=_EMBREE_DTYPE)
         return self.raw_closest_hits(origin_rows, direction_rows, tfar)
 
-    def raw_closest_hits(self, origin_rows: np.ndarray, direction_rows: np.ndarray, tfar: np.ndarray) -> np.ndarray:
+    def raw_closest_hits(self, origin_rows: np.ndarray, direction_rows: np.ndarray, tfar: np.ndarray,
+                         width: int = 1) -> np.ndarray:
         """Benchmark hook: like :meth:`raw_closest_prims` with each ray's extent ``tfar`` (overwritten) kept.
 
         Rows as :meth:`prepare_rays` makes them (the Embree-only bound of ``scenesem bench --section peers``
-        retraces a render's own rays with it).
+        retraces a render's own rays with it); ``width`` 16: in 16-wide packets of consecutive rays.
         """
         whole = self._whole_part()
         if whole is not None:
-            return whole.raw_prims(origin_rows, direction_rows, tfar)
+            return whole.raw_prims(origin_rows, direction_rows, tfar, width)
         prim = np.full(origin_rows.shape[0], -1, dtype=np.int32)
         for part in self._parts():  # the static part clips the moving one's rays
             if part is not None:
-                got = part.raw_prims(origin_rows, direction_rows, tfar)
+                got = part.raw_prims(origin_rows, direction_rows, tfar, width)
                 prim = np.where(got != -1, got, prim)
         return prim
 
-    def raw_occluded(self, origin_rows: np.ndarray, direction_rows: np.ndarray, tfar: np.ndarray) -> np.ndarray:
-        """Benchmark hook: Embree occlusion of prepared rays (:meth:`prepare_rays`) through the frame's parts."""
+    def raw_occluded(self, origin_rows: np.ndarray, direction_rows: np.ndarray, tfar: np.ndarray,
+                     width: int = 1) -> np.ndarray:
+        """Benchmark hook: Embree occlusion of prepared rays (:meth:`prepare_rays`) through the frame's parts
+        (``width`` as in :meth:`raw_closest_hits`)."""
         blocked = np.zeros(origin_rows.shape[0], dtype=bool)
         for part in self._query_parts():
             if part is not None:
-                part.occluded(origin_rows, direction_rows, tfar, True, blocked)
+                part.raw_occluded(origin_rows, direction_rows, tfar, blocked, width)
         return blocked
 
     def occluded(

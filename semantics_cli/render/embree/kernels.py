@@ -17,12 +17,14 @@ call, measured at a third of the pixel-centre pass's closest-object loop
 (1280x720 camera rays of the glass table, 7.5 -> 11 M
 rays/s on one thread of this machine kind).
 
-Packets of 4, 8 or 16 rays (``rtcIntersect4/8/16``) are here too,
-:func:`closest_prims_packets`; measured on this machine kind (2-core AMD EPYC,
-AVX2: Embree reports native 4- and 8-wide packets, 16 emulated) they trace
-fewer rays per second than the single-ray loop on the renderer's rays, coherent
-pixel centres included (``scenesem bench --section scale`` prints the rates),
-so the accelerator uses the loop.
+Packets of 4, 8 or 16 rays (``rtcIntersect4/8/16``, ``rtcOccluded4/8/16``)
+are here too, :func:`closest_prims_packets` and :func:`occluded_packets`, for
+measuring (the Embree-only bound). On an AVX2 machine of this kind (Embree:
+native 4- and 8-wide packets, 16 emulated) they traced fewer rays per second
+than the single-ray loop on the renderer's rays (``scenesem bench --section
+scale`` prints the rates), so these query loops trace ray by ray; with AVX-512
+(native 16-wide) the fused bounce traces its rays in 16-wide packets
+(``render/fused_lanes``; measured there).
 
 Everything here compiles once and is cached like :mod:`semantics_cli.render.kernels`
 (the function addresses are arguments, not constants, so the cache holds).
@@ -332,6 +334,43 @@ def closest_prims_packets(fn, scene, o, d, tfar, width):
                 out[s + j] = np.int32(w[ray_words + 5 * width + j])
                 tfar[s + j] = f[8 * width + j]
     return out
+
+
+@_jit
+def occluded_packets(fn, scene, o, d, tfar, blocked, width):
+    """:func:`occluded` through ``rtcOccluded4/8/16`` (``fn`` of the matching ``width``) on ``width`` rays at a
+    time, the lanes already blocked left out (``RTCRayN``: the 12 ray fields, ``width`` lanes each; the ``valid``
+    lanes after it)."""
+    raw, off = _record(64)
+    words = 12 * width
+    f = raw[off:off + words * 4].view(np.float32)
+    w = raw[off:off + words * 4].view(np.uint32)
+    valid = raw[off + words * 4:off + words * 4 + 4 * width].view(np.int32)
+    ptr = raw.ctypes.data + off
+    n = o.shape[0]
+    for s in range(0, n, width):
+        m = min(width, n - s)
+        lanes = 0
+        for j in range(width):
+            on = j < m and not blocked[s + j]
+            valid[j] = -1 if on else 0
+            lanes += 1 if on else 0
+            i = s + j if j < m else s
+            for c in range(3):
+                f[c * width + j] = o[i, c]
+                f[(4 + c) * width + j] = d[i, c]
+            f[3 * width + j] = _F0
+            f[7 * width + j] = _F0
+            f[8 * width + j] = tfar[i]
+            w[9 * width + j] = _INVALID
+            w[10 * width + j] = _ZERO
+            w[11 * width + j] = _ZERO
+        if lanes == 0:
+            continue
+        _call4(fn, raw.ctypes.data + off + words * 4, scene, ptr, 0)
+        for j in range(m):
+            if f[8 * width + j] < _F0:
+                blocked[s + j] = True
 
 
 @_jit

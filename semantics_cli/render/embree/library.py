@@ -78,6 +78,9 @@ INVALID_ID = 0xFFFFFFFF
 RAYHIT_FLOATS = 24
 #: Word offsets of the hit fields in ``RTCRayHit``.
 HIT_PRIM, HIT_GEOM, HIT_INST, HIT_INST_PRIM = 17, 18, 19, 20
+#: ``struct RTCRayHit16`` (64-byte aligned) is ``RTCRayHit``'s 21 words as structure of arrays: word ``k`` of
+#: lane ``j`` at ``k * PACKET_LANES + j`` (``RTCRay16``: its first 12 fields).
+PACKET_LANES = 16
 
 _ERRORS = {
     1: "unknown error",

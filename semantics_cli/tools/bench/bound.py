@@ -11,7 +11,9 @@ this frame with scenesem's paths::
 
     bound samples/s = samples / (closest rays / closest rays/s + shadow rays / occlusion rays/s)
 
-with the rays/s of the two-thread runs. The rays are traced through the parts
+with the rays/s of the two-thread runs, each kind at the faster of Embree's
+two ways here: a call per ray, or 16-wide packets of consecutive rays (the
+fused bounce's with ``RenderConfig.packets``). The rays are traced through the parts
 the render's own fused bounce traces (``fused.beauty_parts``: one part of the
 whole frame when the frame has a moving part, not the static and then the
 moving one), and the two threads get alternate chunks of the rays: the
@@ -75,6 +77,10 @@ class RecordingAccelerator:
         return tuple(np.concatenate([b[i] for b in batches]) for i in range(3))
 
 
+#: How the bound traces the rays: one per Embree call, and 16 per call (``rtcIntersect16`` / ``rtcOccluded16`` on
+#: consecutive rays, as the fused bounce's packets); each kind of ray counts at the faster of the two.
+PACKET_WIDTHS = (1, 16)
+
 #: Rays per chunk when the rays are dealt to two threads (alternate chunks: each thread gets every bounce's share).
 CHUNK = 4096
 
@@ -127,8 +133,12 @@ def embree_bound(frame: FrameScene, camera: Camera, config: RenderConfig, repeat
     rec.shadow.clear()
     beauty_parts(inner, samples)  # the part(s) the fused bounce traces, built now
     inner.raw_closest_hits(closest[0][:1], closest[1][:1], closest[2][:1].copy())  # the frame's scene built
-    c1, c2 = _timed(inner.raw_closest_hits, closest, repeats)
-    s1, s2 = _timed(inner.raw_occluded, shadow, repeats)
+    rates = {}
+    widths = PACKET_WIDTHS if hasattr(inner, "fn_intersect16") else (1,)  # (embreex: its own streams only)
+    for width in widths:  # ray by ray, and in 16-wide packets of consecutive rays (the fused bounce's)
+        rates[width] = (_timed(lambda o, d, t, w=width: inner.raw_closest_hits(o, d, t, w), closest, repeats),
+                        _timed(lambda o, d, t, w=width: inner.raw_occluded(o, d, t, w), shadow, repeats))
+    (c1, c2), (s1, s2) = ((min(rates[w][k][i] for w in widths) for i in (0, 1)) for k in (0, 1))
     nc, ns = closest[0].shape[0], shadow[0].shape[0]
     out = {
         "samples": samples,
@@ -140,6 +150,8 @@ def embree_bound(frame: FrameScene, camera: Camera, config: RenderConfig, repeat
         "occlusion_rays_per_second_2_threads": ns / s2 if s2 > 0 else 0.0,
         "bound_samples_per_second_1_thread": samples / (c1 + s1) if c1 + s1 > 0 else 0.0,
         "bound_samples_per_second": samples / (c2 + s2) if c2 + s2 > 0 else 0.0,
+        **{f"{kind}_rays_per_second_2_threads_width_{w}": n / rates[w][k][1] if rates[w][k][1] > 0 else 0.0
+           for w in widths for k, (kind, n) in enumerate((("closest", nc), ("occlusion", ns)))},
         "render_seconds_1_worker": result.stats.seconds,
         "traced_parts": len(inner._query_parts()) - sum(p is None for p in inner._query_parts()),
     }
