@@ -127,3 +127,27 @@ def test_a_copied_folder_reads_its_own_files_not_the_originals(run, tmp_path):
     assert frames[0].render_path.parent == copy / "renders"
     in_place = dataset.open(run["tmp"] / "semantics")  # the original still reads its own
     assert in_place[0].json_path.parent.resolve() == (run["tmp"] / "semantics").resolve()
+
+
+def test_gzip_compressed_semantics_read_like_plain_ones(run, tmp_path):
+    """``decode -o 'x.####.json.gz'`` writes gzip-compressed semantics (``decode.write_semantics``); a dataset of
+    such files reads the same documents, by pattern and one by one, and a damaged stream is refused in one line."""
+    import gzip
+
+    from semantics_cli.pipeline.decode import write_semantics
+
+    plain = dataset.open(run["pattern"])
+    for frame in plain:
+        text = frame.json_path.read_text(encoding="utf-8")
+        write_semantics(tmp_path / frame.json_path.name.replace(".json", ".json.gz"), text)
+    pattern = str(tmp_path / Path(run["pattern"]).name.replace(".json", ".json.gz"))
+    packed = dataset.open(pattern)
+    assert [f.frame for f in packed] == [f.frame for f in plain]
+    for a, b in zip(plain, packed, strict=True):
+        assert b.json_path.suffix == ".gz"
+        assert dataset.read_semantics(b.json_path) == dataset.read_semantics(a.json_path)
+        assert gzip.decompress(b.json_path.read_bytes()) == a.json_path.read_bytes()
+    bad = tmp_path / "bad.json.gz"
+    bad.write_bytes(gzip.compress(b'{"schema": 1}')[:-6])
+    with pytest.raises(DatasetError, match="damaged gzip"):
+        dataset.read_semantics(bad)

@@ -14,8 +14,8 @@ from semantics_cli.model import aovs
 from semantics_cli.pipeline.decode import pairs
 from semantics_cli.pipeline.decode.attribute import attribute_crypto
 from semantics_cli.pipeline.decode.codes import codes_from_samples, lookup_codes
+from semantics_cli.pipeline.decode.files import default_index_path
 from semantics_cli.pipeline.decode.read import MaskImage, read_mask
-from semantics_cli.pipeline.decode.sequence import default_index_path
 from semantics_cli.pipeline.decode.verify import filter_spill
 from semantics_cli.pipeline.semantics.model import SourceInfo
 

@@ -33,7 +33,13 @@ pytestmark = pytest.mark.skipif(not kernels.COMPILED or binding_problem() is not
 if kernels.COMPILED:
     from semantics_cli.render.embree.kernels import _record
     from semantics_cli.render.embree.library import RAYHIT_FLOATS
-    from semantics_cli.render.fused_lanes import GROUP, closest_group, occluded_group, packet_record
+    from semantics_cli.render.fused_lanes import (
+        GROUP,
+        closest_group,
+        occluded_group,
+        octant_order,
+        packet_record,
+    )
     from semantics_cli.render.jit import _jit
 
     @_jit
@@ -48,13 +54,21 @@ if kernels.COMPILED:
         live = np.arange(n)[::-1].copy()  # lanes are the live paths' indices, in any order
         hi = np.zeros((4, GROUP), dtype=np.int64)
         hf = np.zeros((6, GROUP), dtype=np.float32)
+        order = np.zeros(2 * GROUP + 8, dtype=np.int64)
         for g0 in range(0, n, GROUP):
             gn = min(GROUP, n - g0)
             closest_group(width, fn1, fn16, 1, scenes, parts, f, w, ptr, pk, pk_off, live, g0, gn, o, d, t, rows0,
-                          rows1, geo_off, geo_kind, geo_base, copy_base, copy_index, last, hi, hf)
+                          rows1, geo_off, geo_kind, geo_base, copy_base, copy_index, last, hi, hf, order)
             for j in range(gn):
                 hi_all[:, live[g0 + j]] = hi[:, j]
                 hf_all[:, live[g0 + j]] = hf[:, j]
+
+    @_jit
+    def _octant_order(octants):
+        order = np.zeros(2 * GROUP + 8, dtype=np.int64)
+        order[:octants.shape[0]] = octants
+        octant_order(order, octants.shape[0])
+        return order[:octants.shape[0]].copy()
 
     @_jit
     def _occluded_all(width, fn1, fn16, scenes, parts, so_all, st_all, out):
@@ -66,12 +80,13 @@ if kernels.COMPILED:
         so = np.zeros((6, GROUP), dtype=np.float32)
         st = np.zeros(GROUP, dtype=np.float32)
         blocked = np.zeros(GROUP, dtype=np.bool_)
+        order = np.zeros(2 * GROUP + 8, dtype=np.int64)
         n = st_all.shape[0]
         for g0 in range(0, n, GROUP):
             ns = min(GROUP, n - g0)
             so[:, :ns] = so_all[:, g0:g0 + ns]
             st[:ns] = st_all[g0:g0 + ns]
-            occluded_group(width, fn1, fn16, scenes, parts, f, w, ptr, pk, pk_off, so, st, ns, blocked)
+            occluded_group(width, fn1, fn16, scenes, parts, f, w, ptr, pk, pk_off, so, st, ns, blocked, order)
             out[g0:g0 + ns] = blocked[:ns]
 
 
@@ -201,6 +216,13 @@ def test_a_render_in_packets_is_the_render_ray_by_ray(tmp_path, which, monkeypat
         assert abs(getattr(on.stats, name) - getattr(off.stats, name)) <= 1e-3 * getattr(off.stats, name)
 
 
+def test_packets_take_the_lanes_by_octant_stably():
+    rng = np.random.default_rng(5)
+    for n in (0, 1, 7, 16, 63, GROUP):
+        octants = rng.integers(0, 8, n)
+        np.testing.assert_array_equal(_octant_order(octants.astype(np.int64)), np.argsort(octants, kind="stable"))
+
+
 def test_packets_auto_follows_the_native_width_and_bad_values_are_refused():
     accel = make_accelerator(None, "embree")
     native = 16 in accel.native_packets
@@ -209,3 +231,76 @@ def test_packets_auto_follows_the_native_width_and_bad_values_are_refused():
     assert fused.packet_width(RenderConfig(packets="off"), accel) == 1
     with pytest.raises(RenderError, match="packets"):
         RenderConfig(packets="32")
+
+
+if kernels.COMPILED:
+    from semantics_cli.render.light_kernels import (
+        NEE_ROWS,
+        _nee_contribution,
+        _shading_frame,
+        nee_glossy_lanes,
+        nee_glossy_queue,
+    )
+
+    @_jit
+    def _nee_both(n_, l_, g_, d_, b_, le_, pl_, inv_sel_, mats, diffuse, f0, alpha):
+        """Per vertex: ``_nee_contribution``'s glossy branch (scalar) and the same vertices through
+        ``nee_glossy_queue`` + ``nee_glossy_lanes``: (scalar (4, n), lanes (3, n))."""
+        n = n_.shape[1]
+        ref = np.zeros((4, n), dtype=np.float32)
+        q = np.zeros((NEE_ROWS, n), dtype=np.float32)
+        out = np.zeros((3, n), dtype=np.float32)
+        for k in range(n):
+            frame, lobes = _shading_frame(True, n_[0, k], n_[1, k], n_[2, k], d_[0, k], d_[1, k], d_[2, k], mats[k],
+                                          diffuse, f0, alpha)
+            c0, c1, c2, ok = _nee_contribution(True, frame, lobes, n_[0, k], n_[1, k], n_[2, k], g_[0, k], g_[1, k],
+                                               g_[2, k], b_[0, k], b_[1, k], b_[2, k], l_[0, k], l_[1, k], l_[2, k],
+                                               le_[0, k], le_[1, k], le_[2, k], pl_[k], inv_sel_[k])
+            ref[0, k], ref[1, k], ref[2, k], ref[3, k] = c0, c1, c2, np.float32(1.0 if ok else 0.0)
+            nee_glossy_queue(q, k, frame, lobes, n_[0, k], n_[1, k], n_[2, k], b_[0, k], b_[1, k], b_[2, k], l_[0, k],
+                             l_[1, k], l_[2, k], le_[0, k], le_[1, k], le_[2, k], pl_[k], inv_sel_[k])
+        nee_glossy_lanes(q, out, n)
+        return ref, out
+
+    import numba
+
+    @numba.njit(nogil=True, error_model="numpy", cache=False)  # compiled here, so its machine code can be read
+    def _lanes_only(q, out, n):
+        nee_glossy_lanes(q, out, n)
+
+
+def test_glossy_nee_over_lanes_is_the_scalar_evaluation_bit_for_bit_and_vectorised():
+    """The fused bounce's glossy NEE lanes (``light_kernels.nee_glossy_lanes``) against the per-vertex
+    ``_nee_contribution`` on random vertices (grazing, below the horizon, rough and smooth, MIS on and off): every
+    contribution the same float; and the compiled loop is vectorised (packed square roots in its machine code)."""
+    rng = np.random.default_rng(11)
+    n = 4096
+
+    def unit(shape):
+        v = rng.normal(size=shape)
+        return (v / np.linalg.norm(v, axis=0)).astype(np.float32)
+
+    nrm = unit((3, n))
+    geo = unit((3, n))
+    geo = np.where((geo * nrm).sum(axis=0) < 0, -geo, geo).astype(np.float32)
+    view = unit((3, n))
+    view = np.where((view * nrm).sum(axis=0) > 0, -view, view).astype(np.float32)  # rays arriving from above
+    light = unit((3, n))
+    light = np.where((light * geo).sum(axis=0) < 0, -light, light).astype(np.float32)  # lights above the surface
+    light[:, :8] = nrm[:, :8]  # straight up, and grazing ones among the random
+    m = 7
+    diffuse = rng.uniform(0, 1, (3, m)).astype(np.float32)
+    f0 = rng.uniform(0.02, 1, (3, m)).astype(np.float32)
+    alpha = np.array([0.001, 0.01, 0.05, 0.2, 0.5, 0.9, 1.0], dtype=np.float32)
+    mats = rng.integers(0, m, n).astype(np.int64)
+    b = rng.uniform(0, 2, (3, n)).astype(np.float32)
+    le = rng.uniform(0, 50, (3, n)).astype(np.float32)
+    pl = np.where(rng.uniform(size=n) < 0.2, 0.0, rng.uniform(0.01, 30, n)).astype(np.float32)  # delta lights: 0
+    inv_sel = rng.uniform(1, 4, n).astype(np.float32)
+    ref, got = _nee_both(nrm, light, geo, view, b, le, pl, inv_sel, mats, diffuse, f0, alpha)
+    ok = ref[3] > 0
+    assert ok.sum() > 0.5 * n
+    np.testing.assert_array_equal(got[:, ok], ref[:3, ok])
+    _lanes_only(np.zeros((NEE_ROWS, 16), np.float32), np.zeros((3, 16), np.float32), 16)
+    asm = "\n".join(_lanes_only.inspect_asm().values())
+    assert "sqrtps" in asm  # vsqrtps (AVX) / sqrtps (SSE): lanes evaluated together

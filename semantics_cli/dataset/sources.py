@@ -7,9 +7,11 @@ refusing anything that is not scenesem's.
 
 from __future__ import annotations
 
+import gzip
 import json
 import os
 import re
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -150,11 +152,17 @@ def semantics_files(source: str | os.PathLike[str]) -> tuple[list[SemanticsRef],
 
 
 def read_semantics(path: Path) -> dict:
-    """A semantics JSON as a dict, refusing anything that is not scenesem's."""
+    """A semantics JSON as a dict (plain or gzip-compressed, as ``decode -o '....json.gz'`` writes it), refusing
+    anything that is not scenesem's."""
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        data = Path(path).read_bytes()
+        if data[:2] == b"\x1f\x8b":  # gzip-compressed (decode's ``.json.gz`` output), whatever the name says
+            data = gzip.decompress(data)
+        text = data.decode("utf-8")
     except FileNotFoundError:
         raise DatasetError(f"{path}: no such semantics JSON") from None
+    except (gzip.BadGzipFile, EOFError, zlib.error):
+        raise DatasetError(f"{path}: a damaged gzip stream, not a semantics JSON") from None
     except UnicodeDecodeError:  # e.g. a render given where its JSON is meant
         raise DatasetError(f"{path}: not a semantics JSON (not UTF-8 text); give a run folder, an index, "
                            "a JSON pattern such as 'semantics/name.####.json' or one semantics JSON") from None

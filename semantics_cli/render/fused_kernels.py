@@ -4,10 +4,12 @@
 trips: one call per pass loops over the bounces and, in each, over the paths
 still alive (depth-major, so the rays of one bounce are traced one after the
 other, as coherently as the wavefront's; each path's state waits in a few
-arrays between bounces), calling ``rtcIntersect1`` / ``rtcOccluded1`` per ray
-through the binding's function addresses (``embree.kernels._call3``: an LLVM
-call through a pointer, no Python, no GIL), and at every vertex does what the
-stages do, in their order and with their scalar helpers:
+arrays between bounces), in groups of lanes (``fused_lanes``: a group's rays
+traced by ``rtcIntersect1`` / ``rtcOccluded1`` per ray or by the 16-wide
+packet functions, through the binding's function addresses,
+``embree.kernels._call3`` / ``_call4``: an LLVM call through a pointer, no
+Python, no GIL), and at every vertex does what the stages do, in their order
+and with their scalar helpers:
 
 * closest hit, decoded like ``embree.kernels._row`` (soup, instanced copy,
   native curve: ``fused_hits._decode``); at depth 0 the primary hit and its
@@ -22,7 +24,8 @@ stages do, in their order and with their scalar helpers:
   guides, surface emission;
 * diffuse / glossy vertices: light choice and sampling, NEE
   (``light_kernels._light_sample``, ``_shading_frame`` and ``_nee_contribution``:
-  ``_nee_vertex`` in two, the frame shared with the BSDF sampling), the shadow ray, BSDF
+  ``_nee_vertex`` in two, the frame shared with the BSDF sampling; the glossy
+  lanes' evaluation vectorised over the group), the shadow ray, BSDF
   sampling (``bsdf_kernels.scatter_opaque``'s body); glass: the Fresnel choice
   (``_dielectric``); the caustic MIS ratio (``caustic_kernels._start_ratio``);
 * Russian roulette, the next ray.
@@ -64,7 +67,9 @@ from semantics_cli.render.fused_lanes import (
     HF_A,
     HF_B,
     HF_CX,
+    HF_ROWS,
     HF_T,
+    HF_TOUCH,
     HI_COPY,
     HI_CURVE,
     HI_HIT,
@@ -77,12 +82,15 @@ from semantics_cli.render.fused_shading_kernels import connected, shade_hit, wid
 from semantics_cli.render.jit import _jit
 from semantics_cli.render.kernels import _INV_2_24, _M32, _U64, _sobol_one
 from semantics_cli.render.light_kernels import (
+    NEE_ROWS,
     _env_lookup,
     _env_pdf,
     _env_uv,
     _light_sample,
     _nee_contribution,
     _shading_frame,
+    nee_glossy_lanes,
+    nee_glossy_queue,
 )
 
 _TWO_PI64 = 2.0 * np.pi
@@ -249,12 +257,16 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     # a group's buffers (``fused_lanes``): its hits, its queued shadow rays and their contributions
     pk, pk_off = packet_record()
     hi = np.zeros((4, GROUP), dtype=np.int64)
-    hf = np.zeros((6, GROUP), dtype=np.float32)
+    hf = np.zeros((HF_ROWS, GROUP), dtype=np.float32)
     so = np.zeros((6, GROUP), dtype=np.float32)
     st = np.zeros(GROUP, dtype=np.float32)
     sc = np.zeros((3, GROUP), dtype=np.float32)
     sidx = np.zeros(GROUP, dtype=np.int64)
     blocked = np.zeros(GROUP, dtype=np.bool_)
+    order = np.zeros(2 * GROUP + 8, dtype=np.int64)  # the packets' lane order (``fused_lanes.octant_order``)
+    gq = np.zeros((NEE_ROWS, GROUP), dtype=np.float32)  # the group's glossy NEE lanes (``nee_glossy_lanes``)
+    gout = np.zeros((3, GROUP), dtype=np.float32)
+    pend = np.zeros(GROUP, dtype=np.int64)
     return _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     origins, directions, tmax, keys, pixel, far, max_depth, rr_depth, flags,
                     pair_sobol, pair_keys, bits, first_u,
@@ -269,7 +281,8 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, inst_object,
                     tess_scenes, tess_off, tess_rows, curve_radius,
                     sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_grow, scw, scs,
-                    fn_closest16, fn_occluded16, width, pk, pk_off, hi, hf, so, st, sc, sidx, blocked)
+                    fn_closest16, fn_occluded16, width, pk, pk_off, hi, hf, so, st, sc, sidx, blocked, order,
+                    gq, gout, pend)
 
 
 @_jit(nrt=False)
@@ -287,12 +300,14 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
              geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, inst_object,
              tess_scenes, tess_off, tess_rows, curve_radius,
              sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_grow, scw, scs,
-             fn_closest16, fn_occluded16, width, pk, pk_off, hi, hf, so, st, sc, sidx, blocked):
+             fn_closest16, fn_occluded16, width, pk, pk_off, hi, hf, so, st, sc, sidx, blocked, order,
+             gq, gout, pend):
     """:func:`trace_paths`' loop over the bounces, compiled without numba's runtime (``render/jit._jit``): the
     arrays it reads and writes are all the caller's, the records, the paths' state and the group's buffers
     included. Each bounce goes through its live paths in groups (``fused_lanes``): the group's closest hits, then
-    every lane shaded (its shadow ray queued with its contribution), then the queue's shadow rays; a lane's
-    contribution is added after its other terms of the bounce, as the per-ray loop did."""
+    every lane shaded (its shadow ray queued with its contribution; a glossy lane's contribution evaluated with the
+    group's other glossy lanes, vectorised: ``light_kernels.nee_glossy_lanes``, the same floats), then the queue's
+    shadow rays; a lane's contribution is added after its other terms of the bounce, as the per-ray loop did."""
     n = origins.shape[1]
     guides = (flags & FLAG_GUIDES) != 0
     has_eta = (flags & FLAG_ETA) != 0
@@ -323,9 +338,16 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
             # ---- closest hits: each part in turn, the later ones clipped to the hits so far (``engine``)
             closest_group(width, fn_closest, fn_closest16, 0 if depth == 0 else 1, scenes, parts, f, w, ptr, pk,
                           pk_off, live, g0, gn, state_o, state_d, stf, rows0, rows1, geo_off, geo_kind, geo_base,
-                          copy_base, copy_index, last, hi, hf)
+                          copy_base, copy_index, last, hi, hf, order)
             closest += gn
             ns = 0
+            ng = 0
+            # the group's hit rows read together first: their cache misses overlap (measured +1.5-2 %)
+            acc = _F0
+            for j in range(gn):
+                p_ = hi[HI_PRIM, j]
+                acc += surf[p_, 0] + surf[p_, 21] + np.float32(tri_material[p_])
+            hf[HF_TOUCH, 0] = acc  # (kept, so the reads are)
             for j in range(gn):
                 i = live[g0 + j]
                 k = keys[i]
@@ -441,9 +463,18 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     lx, ly, lz, dist, le0, le1, le2, pdf = _light_sample(kinds[j], f64, f32, j, px, py, pz, nx, ny, nz,
                                                                          lu0, lu1, env)
                     frame, lobes = _shading_frame(glossy, nx, ny, nz, dx, dy, dz, m, diffuse_tab, f0_tab, alpha_tab)
-                    c0, c1, c2, ok = _nee_contribution(glossy, frame, lobes, nx, ny, nz, gx, gy, gz, b0, b1, b2, lx, ly,
-                                                       lz, le0, le1, le2, pdf * select32[j], inv_select[j])
+                    if glossy:  # evaluated with the group's other glossy lanes (``nee_glossy_lanes``), below
+                        c0 = c1 = c2 = _F0
+                        ok = lx * gx + ly * gy + lz * gz > _F0 and frame[8] > _F0
+                        if ok:
+                            nee_glossy_queue(gq, ng, frame, lobes, nx, ny, nz, b0, b1, b2, lx, ly, lz, le0, le1, le2,
+                                             pdf * select32[j], inv_select[j])
+                    else:
+                        c0, c1, c2, ok = _nee_contribution(glossy, frame, lobes, nx, ny, nz, gx, gy, gz, b0, b1, b2,
+                                                           lx, ly, lz, le0, le1, le2, pdf * select32[j], inv_select[j])
                     if ok:  # the shadow ray queued (``fused_lanes.occluded_group``), its contribution added if unblocked
+                        pend[ns] = ng if glossy else -1
+                        ng += 1 if glossy else 0
                         ext = dist * shorten if np.isfinite(dist) else np.inf
                         st[ns] = np.float32(ext if ext <= far or ext != ext else far)
                         so[0, ns] = px + gx * offset
@@ -545,9 +576,31 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 scs[i] = cs
                 live[kept] = i
                 kept += 1
+            if ng > 0:  # the glossy lanes' contributions, then the queue without those that contribute nothing
+                nee_glossy_lanes(gq, gout, ng)
+                kept_s = 0
+                for s_ in range(ns):
+                    g_ = pend[s_]
+                    if g_ >= 0:
+                        sc[0, s_] = gout[0, g_]
+                        sc[1, s_] = gout[1, g_]
+                        sc[2, s_] = gout[2, g_]
+                        if not _max(_max(sc[0, s_], sc[1, s_]), sc[2, s_]) > _F0:
+                            shadows -= 1
+                            continue
+                    if kept_s < s_:
+                        for r_ in range(6):
+                            so[r_, kept_s] = so[r_, s_]
+                        st[kept_s] = st[s_]
+                        sc[0, kept_s] = sc[0, s_]
+                        sc[1, kept_s] = sc[1, s_]
+                        sc[2, kept_s] = sc[2, s_]
+                        sidx[kept_s] = sidx[s_]
+                    kept_s += 1
+                ns = kept_s
             # ---- the queued shadow rays, each unblocked one's contribution
             occluded_group(width, fn_occluded, fn_occluded16, scenes, parts, f, w, ptr, pk, pk_off, so, st, ns,
-                           blocked)
+                           blocked, order)
             for s_ in range(ns):
                 if not blocked[s_]:
                     i = sidx[s_]

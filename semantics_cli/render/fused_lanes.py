@@ -42,9 +42,10 @@ _NG = _RAY
 _U, _V, _PRIM, _GEOM, _INST, _INST_PRIM = (_RAY + k * _L for k in range(3, 9))
 _TFAR = 8 * _L
 
-#: Rows of a group's integer hit buffer ``hi`` (4, GROUP) int64 and float one ``hf`` (6, GROUP) float32.
+#: Rows of a group's integer hit buffer ``hi`` (4, GROUP) int64 and float one ``hf`` (HF_ROWS, GROUP) float32
+#: (the last row a scratch cell of the bounce's).
 HI_HIT, HI_PRIM, HI_COPY, HI_CURVE = 0, 1, 2, 3
-HF_T, HF_A, HF_B, HF_CX = 0, 1, 2, 3
+HF_T, HF_A, HF_B, HF_CX, HF_TOUCH, HF_ROWS = 0, 1, 2, 3, 6, 7
 
 
 @_jit
@@ -82,10 +83,11 @@ def _clear(pw, j):
 @_jit(inline=True)
 def closest_group(width, fn_closest, fn_closest16, scene_row, scenes, parts, f, w, ptr, pk, pk_off, live, g0, gn,
                   state_o, state_d, stf, rows0, rows1, geo_off, geo_kind, geo_base, copy_base, copy_index, last,
-                  hi, hf):
+                  hi, hf, order):
     """The closest hits of lanes ``live[g0:g0 + gn]`` (paths; their rays ``state_o``, ``state_d``, ``stf``) into
     column ``j`` of ``hi`` (hit, surface row, global copy, native curve) and ``hf`` (t, barycentrics, Embree's
-    normal), as ``fused_hits._closest`` returns them; ``scenes[scene_row, q]`` for each of ``parts`` parts."""
+    normal), as ``fused_hits._closest`` returns them; ``scenes[scene_row, q]`` for each of ``parts`` parts.
+    Packets take the lanes by their directions' octants (:func:`octant_order` into ``order``)."""
     if width == 1:
         for j in range(gn):
             i = live[g0 + j]
@@ -101,15 +103,20 @@ def closest_group(width, fn_closest, fn_closest16, scene_row, scenes, parts, f, 
     pptr = pk.ctypes.data + pk_off
     vptr = pptr + _WORDS * 4
     inf = np.float32(np.inf)
+    for j in range(gn):
+        i = live[g0 + j]
+        order[j] = _octant(state_d[0, i], state_d[1, i], state_d[2, i])
+    octant_order(order, gn)
     for s in range(0, gn, _L):
         m = min(_L, gn - s)
         for j in range(_L):
             if j < m:
-                i = live[g0 + s + j]
+                i = live[g0 + order[s + j]]
                 _lane(pf, pw, j, state_o[0, i], state_o[1, i], state_o[2, i], state_d[0, i], state_d[1, i],
                       state_d[2, i], stf[i])
                 valid[j] = -1
-                _keep(hi, hf, s + j, False, np.int64(last), np.int64(-1), False, inf, _F0, _F0, _F0, _F0, _F0)
+                _keep(hi, hf, order[s + j], False, np.int64(last), np.int64(-1), False, inf, _F0, _F0, _F0, _F0,
+                      _F0)
             else:
                 valid[j] = 0
         for q in range(parts):
@@ -127,7 +134,7 @@ def closest_group(width, fn_closest, fn_closest16, scene_row, scenes, parts, f, 
                         prim, copy, curve = _decode_ids(pw[_PRIM + j], pw[_GEOM + j], pw[_INST + j],
                                                         pw[_INST_PRIM + j], rows1, geo_off[1], geo_kind, geo_base,
                                                         copy_base, copy_index)
-                    _keep(hi, hf, s + j, True, prim, copy, curve, pf[_TFAR + j], pf[_U + j], pf[_V + j],
+                    _keep(hi, hf, order[s + j], True, prim, copy, curve, pf[_TFAR + j], pf[_U + j], pf[_V + j],
                           pf[_NG + j], pf[_NG + _L + j], pf[_NG + 2 * _L + j])
 
 
@@ -146,10 +153,11 @@ def _keep(hi, hf, j, hit, prim, copy, curve, t, a, bb, cx, cy, cz):
 
 
 @_jit(inline=True)
-def occluded_group(width, fn_occluded, fn_occluded16, scenes, parts, f, w, ptr, pk, pk_off, so, st, ns, blocked):
+def occluded_group(width, fn_occluded, fn_occluded16, scenes, parts, f, w, ptr, pk, pk_off, so, st, ns, blocked,
+                   order):
     """Whether each of the ``ns`` queued shadow rays (origins and directions ``so`` (6, GROUP) float32, extents
     ``st``) is blocked in any of ``parts`` parts (``scenes[2, q]``) into ``blocked``: a ray blocked in one
-    part is not traced in the next."""
+    part is not traced in the next. Packets take the rays by their directions' octants (``order``)."""
     if width == 1:
         for s in range(ns):
             hit = False
@@ -165,17 +173,20 @@ def occluded_group(width, fn_occluded, fn_occluded16, scenes, parts, f, w, ptr, 
     valid = pk[pk_off + _WORDS * 4:pk_off + (_WORDS + _L) * 4].view(np.int32)
     pptr = pk.ctypes.data + pk_off
     vptr = pptr + _WORDS * 4
+    for j in range(ns):
+        order[j] = _octant(so[3, j], so[4, j], so[5, j])
+    octant_order(order, ns)
     for s in range(0, ns, _L):
         m = min(_L, ns - s)
         for j in range(_L):
             if j < m:
-                _lane(pf, pw, j, so[0, s + j], so[1, s + j], so[2, s + j], so[3, s + j], so[4, s + j],
-                      so[5, s + j], st[s + j])
-                blocked[s + j] = False
+                r = order[s + j]
+                _lane(pf, pw, j, so[0, r], so[1, r], so[2, r], so[3, r], so[4, r], so[5, r], st[r])
+                blocked[r] = False
         for q in range(parts):
             lanes = 0
             for j in range(_L):
-                on = j < m and not blocked[s + j]
+                on = j < m and not blocked[order[s + j]]
                 valid[j] = -1 if on else 0
                 lanes += 1 if on else 0
             if lanes == 0:
@@ -183,4 +194,34 @@ def occluded_group(width, fn_occluded, fn_occluded16, scenes, parts, f, w, ptr, 
             _call4(fn_occluded16, vptr, scenes[2, q], pptr, 0)
             for j in range(m):
                 if pf[_TFAR + j] < _F0:
-                    blocked[s + j] = True
+                    blocked[order[s + j]] = True
+
+
+@_jit(inline=True)
+def _octant(dx, dy, dz):
+    """The octant (0..7) of a direction: its components' signs."""
+    return (1 if dx > _F0 else 0) + (2 if dy > _F0 else 0) + (4 if dz > _F0 else 0)
+
+
+@_jit(inline=True)
+def octant_order(order, n):
+    """``order[:n]`` holds octants (0..7); make it the lanes 0..n-1 sorted by octant, stably (a counting sort
+    through the buffer's tail ``order[GROUP:]``, 2 * GROUP + 8 entries in all): neighbouring lanes of one
+    octant share a packet, whose rays Embree's traversal then visits alike (measured on the glass table's
+    recorded rays in groups of 64: +5 % closest-hit, +16 % occlusion rays/s with 16-wide packets)."""
+    base = order.shape[0] - 8
+    for c in range(8):
+        order[base + c] = 0
+    for j in range(n):
+        order[base + order[j]] += 1
+    at = 0
+    for c in range(8):
+        k = order[base + c]
+        order[base + c] = at
+        at += k
+    for j in range(n):
+        c = order[j]
+        order[GROUP + order[base + c]] = j
+        order[base + c] += 1
+    for j in range(n):
+        order[j] = order[GROUP + j]

@@ -18,20 +18,16 @@ Modules, in the order a frame passes them:
 * :mod:`~semantics_cli.pipeline.decode.pairs`: (block, object) pair reductions;
 * :mod:`~semantics_cli.pipeline.decode.verify`: the pair table and the verdict;
 * :mod:`~semantics_cli.pipeline.decode.report`: per-frame outcomes and the run's report;
-* :mod:`~semantics_cli.pipeline.decode.sequence`: options and the driver.
+* :mod:`~semantics_cli.pipeline.decode.sequence`: options and the driver;
+* :mod:`~semantics_cli.pipeline.decode.files`: the semantics JSON (plain or gzip) and the index's name.
 
 The semantics a frame's JSON holds are :mod:`semantics_cli.pipeline.semantics`.
 """
 
 from semantics_cli.pipeline.decode.codes import codes_from_samples
+from semantics_cli.pipeline.decode.files import read_semantics, write_semantics
 from semantics_cli.pipeline.decode.read import read_mask
-from semantics_cli.pipeline.decode.sequence import (
-    DecodeConfig,
-    decode_frame_files,
-    decode_sequence,
-    read_semantics,
-    write_semantics,
-)
+from semantics_cli.pipeline.decode.sequence import DecodeConfig, decode_frame_files, decode_sequence
 
 __all__ = ["DecodeConfig", "codes_from_samples", "decode_frame_files", "decode_sequence", "read_mask",
            "read_semantics", "write_semantics"]

@@ -9,11 +9,8 @@ A frame that cannot be decoded is recorded with one line and the run goes on.
 
 from __future__ import annotations
 
-import gzip
-import json
 import math
 import os
-import re
 import time as _time
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +20,7 @@ import numpy as np
 from semantics_cli.errors import DecodeError, ImageError
 from semantics_cli.frameblock.codec import LAYOUTS, BlockGrid, check_bits
 from semantics_cli.io import cryptomatte
-from semantics_cli.io.atomic import atomic_output, write_bytes, write_text
+from semantics_cli.io.atomic import write_text
 from semantics_cli.io.digest import file_sha256
 from semantics_cli.model import aovs
 from semantics_cli.model.camera import same_camera
@@ -32,7 +29,6 @@ from semantics_cli.model.frames import (
     frame_label,
     has_frame_placeholder,
     parse_frames,
-    strip_placeholders,
 )
 from semantics_cli.model.progress import Progress
 from semantics_cli.model.subdiv.levels import SubdivisionOptions, levels_digest, options_for_level
@@ -43,6 +39,7 @@ from semantics_cli.pipeline.decode.attribute import (
     shared_code_list,
     shared_groups,
 )
+from semantics_cli.pipeline.decode.files import default_index_path, read_semantics, write_semantics
 from semantics_cli.pipeline.decode.header import check_header
 from semantics_cli.pipeline.decode.read import MaskImage, mask_of_parts, read_mask
 from semantics_cli.pipeline.decode.report import DecodeFrameResult, DecodeReport
@@ -107,51 +104,6 @@ class DecodeConfig:
     #: bytes; None: the default limit (see :mod:`semantics_cli.pipeline.limits`)
     max_memory: int | None = None
     subdivision_level: int | None = None
-
-
-def default_index_path(output: str) -> Path:
-    """``<dir>/<output name without placeholders>.index.jsonl`` for an output pattern."""
-    p = Path(output)
-    stem = strip_placeholders(p.name)
-    for suffix in (".json.gz", ".json"):
-        if stem.lower().endswith(suffix):
-            stem = stem[: -len(suffix)]
-            break
-    stem = re.sub(r"[._-]{2,}", ".", stem).strip("._- ") or "semantics"
-    return p.parent / f"{stem}.index.jsonl"
-
-
-def write_semantics(path: Path, text) -> None:
-    """Write a frame's semantics JSON atomically; gzip-compressed when ``path`` ends in ``.json.gz``.
-
-    ``text``: the JSON, or an iterable of the pieces whose concatenation it is (written as they come; gzip
-    joins them first). An exception while the pieces are made leaves no file.
-    The gzip stream is deterministic (no file name, mtime 0), so identical
-    semantics give identical files in either form.
-    """
-    if Path(path).name.lower().endswith(".gz"):
-        text = text if isinstance(text, str) else "".join(text)
-        write_bytes(path, gzip.compress(text.encode("utf-8"), compresslevel=6, mtime=0), error=DecodeError)
-    elif isinstance(text, str):
-        write_text(path, text, error=DecodeError)
-    else:
-        with atomic_output(path, error=DecodeError) as tmp, open(tmp, "xb") as fh:
-            for part in text:  # the pieces in order
-                fh.write(part.encode("utf-8"))
-
-
-def read_semantics(path: str | os.PathLike[str]) -> dict:
-    """A semantics JSON written by decode, plain (``.json``) or gzip-compressed (``.json.gz``).
-
-    Raises
-    ------
-    OSError, ValueError
-        Unreadable file, not gzip where ``.gz`` says so, or not JSON.
-    """
-    data = Path(path).read_bytes()
-    if data[:2] == b"\x1f\x8b":  # the gzip magic, whatever the name says
-        data = gzip.decompress(data)
-    return json.loads(data.decode("utf-8"))
 
 
 class _Sequence:
