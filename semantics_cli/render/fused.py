@@ -316,30 +316,30 @@ def beauty_parts(accel, samples: int) -> list:
 
 
 def hittable_tables(ctx) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The lights rays can cross (``LightTable.hittable``, in order) as ``fused_kernels._crossing`` and
+    """The lights rays can cross (``LightTable.hittable``, in order) as ``hittable_kernels._crossing`` and
     ``_caustic_weight`` read them: kinds (H,) int64, float64 rows (H, HIT_F64), float32 rows (H, 8).
 
     float64: centre 0-2, r^2 3, nz 4-6, plane 7, ex and ey over their squared lengths 8-10 and 11-13, area 14,
     r 15, caustic light flag 16, its MIS constant (``count_ratio * select / area * cone_pdf``) 17, its cone's axis
     18-20 and 1 - cos 21, the selection probability 22; float32: centre 0-2, r^2 3, radiance 4-6.
     """
-    from semantics_cli.render import fused_kernels as fk
+    from semantics_cli.render import hittable_kernels as hk
     from semantics_cli.render.lights import SphereLight
 
     lights = ctx.hittable
     kinds = np.zeros(len(lights), dtype=np.int64)
-    r64 = np.zeros((len(lights), fk.HIT_F64))
+    r64 = np.zeros((len(lights), hk.HIT_F64))
     r32 = np.zeros((len(lights), 8), dtype=np.float32)
     for h, light in enumerate(lights):  # a handful of lights
         r64[h, 0:3] = light.centre
         r32[h, 0:3] = light.centre.astype(np.float32)
         if isinstance(light, SphereLight):
-            kinds[h] = fk.HIT_SPHERE
+            kinds[h] = hk.HIT_SPHERE
             r64[h, 3] = light.r * light.r
             r32[h, 3] = np.float32(light.r * light.r)
             r64[h, 15] = light.r
         else:
-            kinds[h] = fk.HIT_RECT if light.kind == "rect" else fk.HIT_DISK
+            kinds[h] = hk.HIT_RECT if light.kind == "rect" else hk.HIT_DISK
             r64[h, 4:7] = light.nz
             r64[h, 7] = light.plane
             r64[h, 8:11] = light.ex_scaled.ravel()

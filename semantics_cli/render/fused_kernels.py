@@ -79,6 +79,10 @@ from semantics_cli.render.fused_lanes import (
     packet_record,
 )
 from semantics_cli.render.fused_shading_kernels import connected, shade_hit, widen
+from semantics_cli.render.hittable_kernels import (
+    _caustic_weight,
+    _crossing,
+)
 from semantics_cli.render.jit import _jit
 from semantics_cli.render.kernels import _INV_2_24, _M32, _U64, _sobol_one
 from semantics_cli.render.light_kernels import (
@@ -93,15 +97,8 @@ from semantics_cli.render.light_kernels import (
     nee_glossy_queue,
 )
 
-_TWO_PI64 = 2.0 * np.pi
 _INV_4PI32 = np.float32(1.0 / (4.0 * np.pi))
-_SPHERE_TOWARD = np.float32(1e-6)
-_SPHERE_MARGIN = np.float32(-1e-5)
 
-#: Hittable light kinds of :func:`trace_paths`' ``hit_kind`` table.
-HIT_SPHERE, HIT_RECT, HIT_DISK = 0, 1, 2
-#: Columns of the hittable lights' float64 rows (``fused.hittable_tables``).
-HIT_F64 = 24
 #: Flags of :func:`trace_paths`' ``flags`` (int64) argument.
 FLAG_GUIDES, FLAG_ETA, FLAG_CAUSTICS, FLAG_EMISSION, FLAG_DOME, FLAG_ENV_DOME, FLAG_GAUSSIAN, FLAG_SHADING = (
     1, 2, 4, 8, 16, 32, 64, 128)
@@ -128,75 +125,6 @@ def _store3(a, i, x, y, z):
     a[0, i] = x
     a[1, i] = y
     a[2, i] = z
-
-
-@_jit(inline=True)
-def _crossing(kind, hit64, hit32, h, ox, oy, oz, dx, dy, dz, tmax):
-    """``SphereLight.intersect`` / ``_PlanarLight.intersect`` of one ray with hittable light ``h`` (its rows of
-    ``hit64`` / ``hit32``): (crossed, sampling pdf float64)."""
-    if kind == HIT_SPHERE:
-        # the float32 pre-test (``light_kernels.sphere_candidates``), then the float64 one
-        px = ox - hit32[h, 0]
-        py = oy - hit32[h, 1]
-        pz = oz - hit32[h, 2]
-        b = px * dx + py * dy + pz * dz
-        cc = px * px + py * py + pz * pz
-        if not (b < _SPHERE_TOWARD * np.sqrt(cc) and b * b - cc + hit32[h, 3] > _SPHERE_MARGIN * cc):
-            return False, 0.0
-        r2 = hit64[h, 3]
-        qx = np.float64(ox) - hit64[h, 0]
-        qy = np.float64(oy) - hit64[h, 1]
-        qz = np.float64(oz) - hit64[h, 2]
-        ex, ey, ez = np.float64(dx), np.float64(dy), np.float64(dz)
-        bc = qx * ex + qy * ey + qz * ez
-        ccc = qx * qx + qy * qy + qz * qz
-        wx = qx - ex * bc
-        wy = qy - ey * bc
-        wz = qz - ez * bc
-        disc = r2 - (wx * wx + wy * wy + wz * wz)
-        t = -bc - np.sqrt(max(disc, 0.0))
-        ok = disc >= 0 and ccc > r2 and t > 0 and t < tmax
-        d2 = ccc if ok else 1.0
-        sin2 = min(1.0, r2 / d2)
-        omc = sin2 / (1.0 + np.sqrt(max(0.0, 1.0 - sin2)))
-        return ok, 1.0 / (_TWO_PI64 * max(omc, 1e-300))
-    nx, ny, nz = hit64[h, 4], hit64[h, 5], hit64[h, 6]
-    denom = dx * nx + dy * ny + dz * nz
-    front = denom > 0
-    safe = denom if front else 1.0
-    t = (hit64[h, 7] - (ox * nx + oy * ny + oz * nz)) / safe
-    hit = front and t > 0 and t < tmax
-    if hit:
-        qx = ox + dx * t - hit64[h, 0]
-        qy = oy + dy * t - hit64[h, 1]
-        qz = oz + dz * t - hit64[h, 2]
-        a = qx * hit64[h, 8] + qy * hit64[h, 9] + qz * hit64[h, 10]
-        b = qx * hit64[h, 11] + qy * hit64[h, 12] + qz * hit64[h, 13]
-        hit = (abs(a) <= 0.5 and abs(b) <= 0.5) if kind == HIT_RECT else a * a + b * b <= 1.0
-    return hit, t * t / (hit64[h, 14] * safe)
-
-
-@_jit(inline=True)
-def _caustic_weight(kind, hit64, h, ox, oy, oz, dx, dy, dz, ratio):
-    """``CausticPaths.light_weight`` of one ray hitting hittable light ``h`` (its row of ``hit64``) with ``ratio``."""
-    if hit64[h, 16] <= 0.0:  # not a caustic light
-        return _F1
-    o0, o1, o2 = np.float64(ox), np.float64(oy), np.float64(oz)
-    e0, e1, e2 = np.float64(dx), np.float64(dy), np.float64(dz)
-    if kind == HIT_SPHERE:
-        r = hit64[h, 15]
-        q0, q1, q2 = o0 - hit64[h, 0], o1 - hit64[h, 1], o2 - hit64[h, 2]
-        b = q0 * e0 + q1 * e1 + q2 * e2
-        w0, w1, w2 = q0 - e0 * b, q1 - e1 * b, q2 - e2 * b
-        disc = max(r * r - (w0 * w0 + w1 * w1 + w2 * w2), 0.0)
-        t = -b - np.sqrt(disc)
-        n0, n1, n2 = (q0 + e0 * t) / r, (q1 + e1 * t) / r, (q2 + e2 * t) / r
-        cos_l = abs(n0 * e0 + n1 * e1 + n2 * e2)
-    else:
-        cos_l = abs(hit64[h, 4] * e0 + hit64[h, 5] * e1 + hit64[h, 6] * e2)
-    inside = -e0 * hit64[h, 18] + -e1 * hit64[h, 19] + -e2 * hit64[h, 20] >= 1.0 - hit64[h, 21]
-    x = hit64[h, 17] * ratio / max(cos_l, 1e-12) if inside else 0.0
-    return np.float32(1.0 / (1.0 + x * x))
 
 
 @_jit
