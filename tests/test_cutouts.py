@@ -44,8 +44,9 @@ def _colour_material(stage, path, rgb, **inputs):
     return mat
 
 
-def _cutout_scene(tmp_path, threshold=0.5, light=False):
-    """A checker cut-out quad at z = 0.5 over a red background quad at z = 0 (object ids 0 = front, 1 = back)."""
+def _cutout_scene(tmp_path, threshold=0.5, light=False, coat=False):
+    """A checker cut-out quad at z = 0.5 over a red background quad at z = 0 (object ids 0 = front, 1 = back; the
+    back one with a clearcoat lobe with ``coat``)."""
     write_texture(tmp_path / "checker.png", CHECKER)
     stage, path = ortho_stage(tmp_path)
     front = add_quad(stage, "/Front", 0, 0, 1, 1, UNIT_ST, z=0.5)
@@ -56,7 +57,7 @@ def _cutout_scene(tmp_path, threshold=0.5, light=False):
     surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.2, 0.9, 0.3))
     bind(front, mat)
     back = add_quad(stage, "/Back", -1, -1, 2, 2, z=0.0)
-    bind(back, _colour_material(stage, "/Red", (0.9, 0.1, 0.1)))
+    bind(back, _colour_material(stage, "/Red", (0.9, 0.1, 0.1), **({"clearcoat": 1.0} if coat else {})))
     if light:
         sun = UsdLux.DistantLight.Define(stage, "/Sun")
         sun.CreateIntensityAttr(3.0)
@@ -205,8 +206,9 @@ def test_encode_render_decode_verify_a_cutout_scene(tmp_path, method):
 
 
 def test_the_render_says_which_frames_ran_the_wavefront_stages_and_why(tmp_path):
-    """A cut-out frame is traced by the compiled wavefront stages (the fused bounce has no cut-outs): the frame's
-    stats, the render's note and the run manifest's frame record say so; a frame without cut-outs runs fused."""
+    """A cut-out frame runs the fused bounce (``render/fused_cutouts.py``); one with a clearcoat lobe is traced by
+    the compiled wavefront stages (the fused bounce has none): the frame's stats, the render's note and the run
+    manifest's frame record say so."""
     from semantics_cli.pipeline.encode import EncodeConfig, encode_scene
     from semantics_cli.pipeline.render import RenderJobConfig, beauty_path_note, render_sequence
     from semantics_cli.render import fused, kernels, render_frame, testscenes
@@ -219,15 +221,25 @@ def test_the_render_says_which_frames_ran_the_wavefront_stages_and_why(tmp_path)
     ids = render_frame(testscenes.table_frame(0.0), testscenes.table_camera(16, 9),
                        RenderConfig(spp=1, aovs=frozenset({"object_id"}), workers=1))
     assert ids.stats.beauty_path == ""  # no beauty traced
-    src = _cutout_scene(tmp_path)
-    enc = tmp_path / "enc.usda"
-    encode_scene(EncodeConfig(scene=src, output=enc, bits=8, method="exact", resolution=(WIDTH, HEIGHT), camera="/Cam"))
-    report = render_sequence(RenderJobConfig(scene=enc, output=str(tmp_path / "r.####.exr"), aovs=("beauty", "mask"),
-                                             spp=2, max_depth=2, resolution=(WIDTH, HEIGHT), workers=1))
-    (frame,) = report.frames
-    if kernels.ACTIVE and fused.ENABLED:
-        assert frame.beauty_path == "wavefront: cut-out surfaces (render/cutout.py)"
-        assert any(n.startswith("beauty: 1 of 1 frame(s) traced by the compiled wavefront stages") and
-                   "cut-out surfaces" in n for n in report.notes)
+    for coat in (False, True):  # the cut-out frame, then the same with a clearcoat lobe
+        folder = tmp_path / f"coat{int(coat)}"
+        folder.mkdir()
+        src = _cutout_scene(folder, coat=coat)
+        enc = folder / "enc.usda"
+        encode_scene(EncodeConfig(scene=src, output=enc, bits=8, method="exact", resolution=(WIDTH, HEIGHT),
+                                  camera="/Cam"))
+        report = render_sequence(RenderJobConfig(scene=enc, output=str(folder / "r.####.exr"),
+                                                 aovs=("beauty", "mask"), spp=2, max_depth=2,
+                                                 resolution=(WIDTH, HEIGHT), workers=1))
+        (frame,) = report.frames
+        if not (kernels.ACTIVE and fused.ENABLED):
+            continue
+        if not coat:
+            assert frame.beauty_path == "fused"
+            assert not any(n.startswith("beauty: ") for n in report.notes)
+        else:
+            assert frame.beauty_path == "wavefront: clearcoat lobes"
+            assert any(n.startswith("beauty: 1 of 1 frame(s) traced by the compiled wavefront stages") and
+                       "clearcoat lobes" in n for n in report.notes)
     assert beauty_path_note(["fused", "fused", ""]) is None
     assert beauty_path_note(["fused", "wavefront: x", "wavefront: y"]).startswith("beauty: 2 of 3 frame(s)")

@@ -26,13 +26,17 @@ of the material tables (``render/fused_shading.py``), and each path carries its
 ray cone. Falling back (never different results, only slower):
 
 * the numpy kernels (``SCENESEM_KERNELS=numpy``) or ``SCENESEM_FUSED=off``;
-* an accelerator other than the own Embree binding's (embreex, numpy), cut-out
-  surfaces (``render/cutout.py``);
+* an accelerator other than the own Embree binding's (embreex, numpy);
+* cut-out and coverage surfaces (``render/cutout.py``) with native curves or
+  caustic light paths, UDIM opacity textures, cut-out objects with instances
+  (``fused_presence.unsupported``); the others run fused, ray by ray, the
+  opacity looked up at each closest hit and the rays continued past absent
+  surfaces in compiled code (``fused_cutouts``);
 * instanced copies of one prototype bound to different materials (the readers
   make none: the prototype's rows hold its copies' one material);
 * clearcoat lobes (constant or connected), UDIM texture sets, a frame's
   textures over ``fused_shading.COMBINED_BYTES`` (the fused bounce reads its own
-  copy of their texels), alpha-blended coverage;
+  copy of their texels);
 * a render without the beauty AOV.
 
 ``SCENESEM_FUSED`` (``on``, the default, or ``off``) is read once per process
@@ -85,8 +89,6 @@ def fallback_reason(ctx) -> str | None:
     from semantics_cli.render.embree.accelerator import Accelerator
 
     accel = _inner(ctx.accel)
-    if accel is None:
-        return "cut-out surfaces (render/cutout.py)"
     if type(accel) is not Accelerator:
         return "not the own Embree binding's accelerator"
     if not any(p is not None for p in accel._query_parts()):
@@ -99,8 +101,11 @@ def fallback_reason(ctx) -> str | None:
         why = unsupported(ctx.shading)
         if why is not None:
             return why
-    if ctx.coverage:
-        return "alpha-blended coverage"
+    from semantics_cli.render.fused_presence import unsupported as cutouts_unsupported
+
+    why = cutouts_unsupported(ctx)
+    if why is not None:
+        return why
     used = np.unique(ctx.tri_material)
     if ctx.materials.any_coat and bool(np.any(np.take(ctx.materials.coat, used) > 0)):
         return "clearcoat lobes"
@@ -122,11 +127,11 @@ def _copies_share_materials(ctx) -> bool:
 
 
 def _inner(accel):
-    """The accelerator that traces: the cut-out wrapper's inner one when the frame has no cut-outs (its queries
-    then go straight there), None when it has some."""
+    """The accelerator that traces: the cut-out wrapper's inner one (the fused bounce applies the frame's cut-outs
+    itself, ``fused_cutouts``)."""
     d = getattr(accel, "__dict__", {})
     if "inner" in d and "presence" in d:
-        return d["inner"] if d["presence"] is None else None
+        return d["inner"]
     return accel
 
 
@@ -150,6 +155,8 @@ class FusedFrame:
     light_paths: tuple | None = None  # the caustic light paths' tables (``light_path_tables``), None: no caustics
     placed: tuple = ()  # the instanced copies' and native curves' tables (``placed_tables``)
     keep: tuple = ()  # the accelerator's parts whose curve tessellation scenes ``placed`` holds (kept alive)
+    cutouts: tuple = ()  # the frame's cut-outs (``fused_presence.cutout_tables``; off without any)
+    cut_keep: tuple = ()  # the cut-out wrapper's occlusion accelerators whose scenes ``cutouts`` holds (kept alive)
 
 
 def frame_tables(ctx) -> FusedFrame | None:
@@ -193,7 +200,11 @@ def _build(ctx) -> FusedFrame:
     rows = [_c(p.soup_rows, np.int64) for p in parts] + [np.zeros(1, dtype=np.int64)]
     embree = (accel.fn_intersect, accel.fn_occluded, scenes, np.int64(len(parts)), rows[0], rows[1],
               np.float32(EMBREE_FAR))
-    packets = (accel.fn_intersect16, accel.fn_occluded16, np.int64(packet_width(cfg, accel)))
+    from semantics_cli.render.fused_presence import cutout_tables
+
+    cutouts, cut_keep = cutout_tables(ctx)
+    # frames with cut-outs trace ray by ray (their rounds continue one ray at a time)
+    packets = (accel.fn_intersect16, accel.fn_occluded16, np.int64(1 if cutouts[0] else packet_width(cfg, accel)))
     count = 1 + (cfg.max_depth + 1) * PAIRS_PER_BOUNCE
     pair_keys = np.array([ctx.sampler._pair_key(p) for p in range(count)], dtype=np.uint64)
     pair_sobol = np.array([p in SOBOL_PAIRS for p in range(count)], dtype=np.bool_)
@@ -246,7 +257,8 @@ def _build(ctx) -> FusedFrame:
                       dome_tables, caustics, flags, shading=shading_tables(ctx),
                       cone_start=tuple(np.float32(c) for c in cone), parts=tuple(parts),
                       light_paths=light_path_tables(ctx) if cz is not None else None,
-                      placed=placed_tables(ctx, parts), keep=tuple(p for p in accel._query_parts() if p is not None))
+                      placed=placed_tables(ctx, parts), keep=tuple(p for p in accel._query_parts() if p is not None),
+                      cutouts=cutouts, cut_keep=cut_keep)
 
 
 def _pdf_table(cz) -> tuple:
@@ -438,6 +450,7 @@ def trace_pass(ctx, ff: FusedFrame, samples, wave, tile_start: int) -> tuple[np.
     guide_albedo = samples.albedo if samples.albedo is not None else np.zeros((3, 0), dtype=np.float32)
     guide_normal = samples.normal if samples.normal is not None else np.zeros((3, 0), dtype=np.float32)
     counter = np.zeros(1, dtype=np.int64)
+    cut_counts = np.zeros(2, dtype=np.int64)
     cfg = ctx.config
     fn_c, fn_o, scenes, parts, rows0, rows1, far = ff.embree
     keys = wave.paths.keys
@@ -454,7 +467,11 @@ def trace_pass(ctx, ff: FusedFrame, samples, wave, tile_start: int) -> tuple[np.
         samples.pixel + np.int64(tile_start), far, np.int64(cfg.max_depth), np.int64(cfg.rr_depth), np.int64(ff.flags),
         *ff.pairs, first_u, *ff.surfaces, *materials[:7], *ff.lights, *ff.hittable, *ff.dome, *ff.caustics,
         samples.radiance, primary_hit, primary_obj, guide_albedo, guide_normal, counter, *ff.placed, materials[7],
-        *ff.shading, *ff.cone_start, *ff.packets,
+        *ff.shading, *ff.cone_start, *ff.packets, ff.cutouts, cut_counts,
     )
+    if ff.cutouts[0]:  # the rays continued past absent surfaces, as the cut-out wrapper counts them (this thread's)
+        counters = ctx.accel.counters
+        counters.rays += int(cut_counts[0])
+        counters.exhausted += int(cut_counts[1])
     samples.primary_hit = primary_hit
     return primary_obj, int(closest), int(shadows)

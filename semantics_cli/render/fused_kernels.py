@@ -58,6 +58,7 @@ from semantics_cli.render.bsdf_kernels import (
 from semantics_cli.render.caustic_kernels import _start_ratio
 from semantics_cli.render.embree.kernels import _record
 from semantics_cli.render.embree.library import RAYHIT_FLOATS
+from semantics_cli.render.fused_cutouts import closest_lanes, occluded_lanes
 from semantics_cli.render.fused_hits import _placed_point
 from semantics_cli.render.fused_lanes import (
     GROUP,
@@ -69,8 +70,6 @@ from semantics_cli.render.fused_lanes import (
     HI_CURVE,
     HI_HIT,
     HI_PRIM,
-    closest_group,
-    occluded_group,
     packet_record,
 )
 from semantics_cli.render.fused_shading_kernels import connected, shade_hit, widen
@@ -205,7 +204,7 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, inst_object,
                 tess_scenes, tess_off, tess_rows, curve_radius,
                 sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_w0, cone_s0, cone_grow,
-                fn_closest16, fn_occluded16, width):
+                fn_closest16, fn_occluded16, width, cut, cut_counts):
     """Trace the camera paths of one sample pass whole (module docstring): returns (closest rays, shadow rays).
 
     Rays: ``origins``, ``directions`` (3, n) float32, ``tmax`` (n,) float64 (``kernels.camera_paths``); ``keys``
@@ -229,7 +228,9 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     ``fused_shading.shading_tables``; the material tables' last column is its scratch column, the float32 ones
     rows of ``sh_block``, ``fused_shading.scratch_materials``) and each path carries its ray cone from
     (``cone_w0``, ``cone_s0``) float32, its spread grown by ``cone_grow`` at diffuse bounces. ``width``: 1 traces
-    ray by ray, 16 in packets (``fn_closest16`` / ``fn_occluded16``: ``fused_lanes``).
+    ray by ray, 16 in packets (``fn_closest16`` / ``fn_occluded16``: ``fused_lanes``). ``cut``: the frame's
+    cut-outs (``fused_presence.cutout_tables``; traced by ``fused_cutouts``), ``cut_counts`` (2,) int64 the rays
+    continued past absent surfaces and exhausted.
     """
     n = origins.shape[1]
     raw, off = _record(16)
@@ -255,6 +256,7 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     sc = np.zeros((3, GROUP), dtype=np.float32)
     sidx = np.zeros(GROUP, dtype=np.int64)
     blocked = np.zeros(GROUP, dtype=np.bool_)
+    sx = np.zeros(GROUP)  # the queued shadow rays' extents in float64 (``fused_cutouts.occluded_lanes``)
     return _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     origins, directions, tmax, keys, pixel, far, max_depth, rr_depth, flags,
                     pair_sobol, pair_keys, bits, first_u,
@@ -269,7 +271,8 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, inst_object,
                     tess_scenes, tess_off, tess_rows, curve_radius,
                     sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_grow, scw, scs,
-                    fn_closest16, fn_occluded16, width, pk, pk_off, hi, hf, so, st, sc, sidx, blocked)
+                    fn_closest16, fn_occluded16, width, pk, pk_off, hi, hf, so, st, sc, sidx, blocked, cut,
+                    cut_counts, sx)
 
 
 @_jit(nrt=False)
@@ -287,7 +290,7 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
              geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, inst_object,
              tess_scenes, tess_off, tess_rows, curve_radius,
              sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_grow, scw, scs,
-             fn_closest16, fn_occluded16, width, pk, pk_off, hi, hf, so, st, sc, sidx, blocked):
+             fn_closest16, fn_occluded16, width, pk, pk_off, hi, hf, so, st, sc, sidx, blocked, cut, cut_counts, sx):
     """:func:`trace_paths`' loop over the bounces, compiled without numba's runtime (``render/jit._jit``): the
     arrays it reads and writes are all the caller's, the records, the paths' state and the group's buffers
     included. Each bounce goes through its live paths in groups (``fused_lanes``): the group's closest hits, then
@@ -320,10 +323,11 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
         kept = 0
         for g0 in range(0, m_live, GROUP):
             gn = min(GROUP, m_live - g0)
-            # ---- closest hits: each part in turn, the later ones clipped to the hits so far (``engine``)
-            closest_group(width, fn_closest, fn_closest16, 0 if depth == 0 else 1, scenes, parts, f, w, ptr, pk,
-                          pk_off, live, g0, gn, state_o, state_d, stf, rows0, rows1, geo_off, geo_kind, geo_base,
-                          copy_base, copy_index, last, hi, hf)
+            # ---- closest hits: each part in turn, the later ones clipped to the hits so far (``engine``), past
+            # absent cut-outs (``fused_cutouts``)
+            closest_lanes(width, fn_closest, fn_closest16, depth, scenes, parts, f, w, ptr, pk, pk_off, live, g0, gn,
+                          state_o, state_d, stf, rows0, rows1, geo_off, geo_kind, geo_base, copy_base, copy_index,
+                          last, hi, hf, (keys, tmax, far, surf, pair_sobol, pair_keys, bits, cut_counts), cut)
             closest += gn
             ns = 0
             for j in range(gn):
@@ -446,6 +450,7 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     if ok:  # the shadow ray queued (``fused_lanes.occluded_group``), its contribution added if unblocked
                         ext = dist * shorten if np.isfinite(dist) else np.inf
                         st[ns] = np.float32(ext if ext <= far or ext != ext else far)
+                        sx[ns] = ext
                         so[0, ns] = px + gx * offset
                         so[1, ns] = py + gy * offset
                         so[2, ns] = pz + gz * offset
@@ -546,8 +551,9 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 live[kept] = i
                 kept += 1
             # ---- the queued shadow rays, each unblocked one's contribution
-            occluded_group(width, fn_occluded, fn_occluded16, scenes, parts, f, w, ptr, pk, pk_off, so, st, ns,
-                           blocked)
+            occluded_lanes(width, fn_occluded, fn_occluded16, scenes, parts, f, w, ptr, pk, pk_off, so, st, ns,
+                           blocked, fn_closest, depth, sidx, sx, last,
+                           (keys, tmax, far, surf, pair_sobol, pair_keys, bits, cut_counts), cut)
             for s_ in range(ns):
                 if not blocked[s_]:
                     i = sidx[s_]
