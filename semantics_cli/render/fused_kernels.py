@@ -61,6 +61,7 @@ from semantics_cli.render.bsdf_kernels import (
 from semantics_cli.render.caustic_kernels import _start_ratio
 from semantics_cli.render.embree.kernels import _record
 from semantics_cli.render.embree.library import RAYHIT_FLOATS
+from semantics_cli.render.fused_cutouts import closest_lanes, occluded_lanes
 from semantics_cli.render.fused_hits import _placed_point
 from semantics_cli.render.fused_lanes import (
     GROUP,
@@ -74,8 +75,6 @@ from semantics_cli.render.fused_lanes import (
     HI_CURVE,
     HI_HIT,
     HI_PRIM,
-    closest_group,
-    occluded_group,
     packet_record,
 )
 from semantics_cli.render.fused_shading_kernels import connected, shade_hit, widen
@@ -141,7 +140,7 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, inst_object,
                 tess_scenes, tess_off, tess_rows, curve_radius,
                 sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_w0, cone_s0, cone_grow,
-                fn_closest16, fn_occluded16, width):
+                fn_closest16, fn_occluded16, width, cut, cut_counts):
     """Trace the camera paths of one sample pass whole (module docstring): returns (closest rays, shadow rays).
 
     Rays: ``origins``, ``directions`` (3, n) float32, ``tmax`` (n,) float64 (``kernels.camera_paths``); ``keys``
@@ -165,7 +164,9 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     ``fused_shading.shading_tables``; the material tables' last column is its scratch column, the float32 ones
     rows of ``sh_block``, ``fused_shading.scratch_materials``) and each path carries its ray cone from
     (``cone_w0``, ``cone_s0``) float32, its spread grown by ``cone_grow`` at diffuse bounces. ``width``: 1 traces
-    ray by ray, 16 in packets (``fn_closest16`` / ``fn_occluded16``: ``fused_lanes``).
+    ray by ray, 16 in packets (``fn_closest16`` / ``fn_occluded16``: ``fused_lanes``). ``cut``: the frame's
+    cut-outs (``fused_presence.cutout_tables``; traced by ``fused_cutouts``), ``cut_counts`` (2,) int64 the rays
+    continued past absent surfaces and exhausted.
     """
     n = origins.shape[1]
     raw, off = _record(16)
@@ -195,6 +196,7 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     gq = np.zeros((NEE_ROWS, GROUP), dtype=np.float32)  # the group's glossy NEE lanes (``nee_glossy_lanes``)
     gout = np.zeros((3, GROUP), dtype=np.float32)
     pend = np.zeros(GROUP, dtype=np.int64)
+    sx = np.zeros(GROUP)  # the queued shadow rays' extents in float64 (``fused_cutouts.occluded_lanes``)
     return _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     origins, directions, tmax, keys, pixel, far, max_depth, rr_depth, flags,
                     pair_sobol, pair_keys, bits, first_u,
@@ -210,7 +212,7 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     tess_scenes, tess_off, tess_rows, curve_radius,
                     sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_grow, scw, scs,
                     fn_closest16, fn_occluded16, width, pk, pk_off, hi, hf, so, st, sc, sidx, blocked, order,
-                    gq, gout, pend)
+                    gq, gout, pend, cut, cut_counts, sx)
 
 
 @_jit(nrt=False)
@@ -229,7 +231,7 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
              tess_scenes, tess_off, tess_rows, curve_radius,
              sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_grow, scw, scs,
              fn_closest16, fn_occluded16, width, pk, pk_off, hi, hf, so, st, sc, sidx, blocked, order,
-             gq, gout, pend):
+             gq, gout, pend, cut, cut_counts, sx):
     """:func:`trace_paths`' loop over the bounces, compiled without numba's runtime (``render/jit._jit``): the
     arrays it reads and writes are all the caller's, the records, the paths' state and the group's buffers
     included. Each bounce goes through its live paths in groups (``fused_lanes``): the group's closest hits, then
@@ -263,10 +265,11 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
         kept = 0
         for g0 in range(0, m_live, GROUP):
             gn = min(GROUP, m_live - g0)
-            # ---- closest hits: each part in turn, the later ones clipped to the hits so far (``engine``)
-            closest_group(width, fn_closest, fn_closest16, 0 if depth == 0 else 1, scenes, parts, f, w, ptr, pk,
-                          pk_off, live, g0, gn, state_o, state_d, stf, rows0, rows1, geo_off, geo_kind, geo_base,
-                          copy_base, copy_index, last, hi, hf, order)
+            # ---- closest hits: each part in turn, the later ones clipped to the hits so far (``engine``), past
+            # absent cut-outs (``fused_cutouts``)
+            closest_lanes(width, fn_closest, fn_closest16, depth, scenes, parts, f, w, ptr, pk, pk_off, live, g0, gn,
+                          state_o, state_d, stf, rows0, rows1, geo_off, geo_kind, geo_base, copy_base, copy_index,
+                          last, hi, hf, (keys, tmax, far, surf, pair_sobol, pair_keys, bits, cut_counts, order), cut)
             closest += gn
             ns = 0
             ng = 0
@@ -405,6 +408,7 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                         ng += 1 if glossy else 0
                         ext = dist * shorten if np.isfinite(dist) else np.inf
                         st[ns] = np.float32(ext if ext <= far or ext != ext else far)
+                        sx[ns] = ext
                         so[0, ns] = px + gx * offset
                         so[1, ns] = py + gy * offset
                         so[2, ns] = pz + gz * offset
@@ -520,6 +524,7 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                         for r_ in range(6):
                             so[r_, kept_s] = so[r_, s_]
                         st[kept_s] = st[s_]
+                        sx[kept_s] = sx[s_]
                         sc[0, kept_s] = sc[0, s_]
                         sc[1, kept_s] = sc[1, s_]
                         sc[2, kept_s] = sc[2, s_]
@@ -527,8 +532,9 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     kept_s += 1
                 ns = kept_s
             # ---- the queued shadow rays, each unblocked one's contribution
-            occluded_group(width, fn_occluded, fn_occluded16, scenes, parts, f, w, ptr, pk, pk_off, so, st, ns,
-                           blocked, order)
+            occluded_lanes(width, fn_occluded, fn_occluded16, scenes, parts, f, w, ptr, pk, pk_off, so, st, ns,
+                           blocked, fn_closest, depth, sidx, sx, last,
+                           (keys, tmax, far, surf, pair_sobol, pair_keys, bits, cut_counts, order), cut)
             for s_ in range(ns):
                 if not blocked[s_]:
                     i = sidx[s_]
