@@ -12,8 +12,9 @@ Python, no GIL), and at every vertex does what the stages do, in their order
 and with their scalar helpers:
 
 * closest hit, decoded like ``embree.kernels._row`` (soup, instanced copy,
-  native curve: ``fused_hits._decode``); at depth 0 the primary hit and its
-  object, a copy's own (alpha, Cryptomatte);
+  native curve: ``fused_hits._decode``), continued past absent cut-out and
+  coverage surfaces (``fused_cutouts``, ray by ray); at depth 0 the primary
+  hit and its object, a copy's own (alpha, Cryptomatte);
 * the area lights the ray crossed before its hit (``lights.*.intersect``), MIS
   against light sampling, or against the caustic light paths after glass
   (``caustics.CausticPaths.light_weight``);
