@@ -43,6 +43,11 @@ def test_embree_bound_reports_the_renders_rays_per_sample():
     assert b["closest_rays_per_sample"] == pytest.approx(ref.closest_rays / ref.samples)
     assert b["shadow_rays_per_sample"] == pytest.approx(ref.shadow_rays / ref.samples)
     assert b["bound_samples_per_second"] > 0
+    # each kind of ray at the faster of the two ways (one per call, 16-wide packets)
+    for kind in ("closest", "occlusion"):
+        best = max(b[f"{kind}_rays_per_second_2_threads_width_{w}"] for w in (1, 16))
+        assert b[f"{kind}_rays_per_second_2_threads"] == pytest.approx(best)
+    assert b["closest_rays_per_second_2_threads"] != pytest.approx(b["occlusion_rays_per_second_2_threads"])
 
 
 def test_the_bound_traces_the_part_the_fused_bounce_traces_and_deals_the_rays_evenly():

@@ -138,7 +138,10 @@ def embree_bound(frame: FrameScene, camera: Camera, config: RenderConfig, repeat
     for width in widths:  # ray by ray, and in 16-wide packets of consecutive rays (the fused bounce's)
         rates[width] = (_timed(lambda o, d, t, w=width: inner.raw_closest_hits(o, d, t, w), closest, repeats),
                         _timed(lambda o, d, t, w=width: inner.raw_occluded(o, d, t, w), shadow, repeats))
-    (c1, c2), (s1, s2) = ((min(rates[w][k][i] for w in widths) for i in (0, 1)) for k in (0, 1))
+    c1 = min(rates[w][0][0] for w in widths)  # closest hits, 1 thread and 2, each at the faster way
+    c2 = min(rates[w][0][1] for w in widths)
+    s1 = min(rates[w][1][0] for w in widths)  # shadow rays
+    s2 = min(rates[w][1][1] for w in widths)
     nc, ns = closest[0].shape[0], shadow[0].shape[0]
     out = {
         "samples": samples,
