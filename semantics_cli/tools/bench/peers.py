@@ -158,6 +158,10 @@ class PeerFrame:
         return label if self.name == "bundled" else f"{self.name}: {label}"
 
 
+#: Samples per pixel of each renderer's warm-up render: enough tiles for every scenesem worker (a 1-spp frame is one
+#: tile, so the other worker loaded its kernels during the first timed render: measured +0.3-0.6 s at 320x180).
+WARMUP_SPP = 16
+
 #: The frames ``peers`` can compare (``BenchConfig.peer_frames``): frame 30 of the bench's stage, and a heavier
 #: glass table built in numpy (``testscenes.table_frame(detail=2)``: 31,036 triangles, a glass dome and sphere,
 #: metal rings, a small bright sphere light).
@@ -292,7 +296,7 @@ def _equal_error(ctx: Context, sec: SectionResult, pf: PeerFrame, pool, mitsuba_
         keys[name] = ("cycles", "gaussian")
     load_start = os.getloadavg()
     for render in renderers.values():  # warm-up: pool workers build accelerators, the LLVM kernels compile
-        render(1, 0)
+        render(WARMUP_SPP, 0)
     # each renderer's own reference: two independent halves with other seeds (or kept from an earlier run)
     reference, ref_seconds, cached = references(renderers, keys.__getitem__)
     bright = np.zeros((bh, bw), dtype=bool)
@@ -448,7 +452,7 @@ def _equal_time(ctx: Context, sec: SectionResult, pf: PeerFrame, pool, mitsuba_e
 
     load_start = os.getloadavg()
     for render in renderers.values():  # warm-up
-        render(1, 0)
+        render(WARMUP_SPP, 0)
     todo = {k: r for k, r in renderers.items() if k not in known}
     reference, ref_seconds, cached = references(todo, lambda k: k)
     for k, (ref, secs, was_cached) in known.items():  # the ones _equal_error has
