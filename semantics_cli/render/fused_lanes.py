@@ -55,6 +55,17 @@ def packet_record():
 
 
 @_jit(inline=True)
+def _views(pk, pk_off):
+    """The packet record in ``pk`` at ``pk_off`` as float32 and uint32 words, its ``valid`` lanes, and the
+    addresses of the record and of the lanes (what ``rtcIntersect16`` / ``rtcOccluded16`` take)."""
+    pf = pk[pk_off:pk_off + _WORDS * 4].view(np.float32)
+    pw = pk[pk_off:pk_off + _WORDS * 4].view(np.uint32)
+    valid = pk[pk_off + _WORDS * 4:pk_off + (_WORDS + _L) * 4].view(np.int32)
+    pptr = pk.ctypes.data + pk_off
+    return pf, pw, valid, pptr, pptr + _WORDS * 4
+
+
+@_jit(inline=True)
 def _lane(pf, pw, j, ox, oy, oz, dx, dy, dz, tfar):
     """One ray into lane ``j`` of the packet viewed as ``pf`` (float32) and ``pw`` (uint32), its hit cleared."""
     pf[j] = ox
@@ -97,11 +108,7 @@ def closest_group(width, fn_closest, fn_closest16, scene_row, scenes, parts, f, 
                 copy_base, copy_index, last)
             _keep(hi, hf, j, hit, prim, copy, curve, t, a, bb, cx, cy, cz)
         return
-    pf = pk[pk_off:pk_off + _WORDS * 4].view(np.float32)
-    pw = pk[pk_off:pk_off + _WORDS * 4].view(np.uint32)
-    valid = pk[pk_off + _WORDS * 4:pk_off + (_WORDS + _L) * 4].view(np.int32)
-    pptr = pk.ctypes.data + pk_off
-    vptr = pptr + _WORDS * 4
+    pf, pw, valid, pptr, vptr = _views(pk, pk_off)
     inf = np.float32(np.inf)
     for j in range(gn):
         i = live[g0 + j]
@@ -168,11 +175,7 @@ def occluded_group(width, fn_occluded, fn_occluded16, scenes, parts, f, w, ptr, 
                     hit = f[8] < _F0  # Embree 4 sets tfar to -inf on occlusion
             blocked[s] = hit
         return
-    pf = pk[pk_off:pk_off + _WORDS * 4].view(np.float32)
-    pw = pk[pk_off:pk_off + _WORDS * 4].view(np.uint32)
-    valid = pk[pk_off + _WORDS * 4:pk_off + (_WORDS + _L) * 4].view(np.int32)
-    pptr = pk.ctypes.data + pk_off
-    vptr = pptr + _WORDS * 4
+    pf, pw, valid, pptr, vptr = _views(pk, pk_off)
     for j in range(ns):
         order[j] = _octant(so[3, j], so[4, j], so[5, j])
     octant_order(order, ns)

@@ -296,6 +296,20 @@ def closest_prims(fn, scene, o, d, tfar):
     return out
 
 
+@_jit(inline=True)
+def _packet_ray(f, w, width, j, o, d, tfar, i):
+    """Ray ``i`` of rows ``o``, ``d``, ``tfar`` into lane ``j`` of a ``width``-wide ``RTCRayN`` (``f`` / ``w``)."""
+    for c in range(3):
+        f[c * width + j] = o[i, c]
+        f[(4 + c) * width + j] = d[i, c]
+    f[3 * width + j] = _F0
+    f[7 * width + j] = _F0
+    f[8 * width + j] = tfar[i]
+    w[9 * width + j] = _INVALID
+    w[10 * width + j] = _ZERO
+    w[11 * width + j] = _ZERO
+
+
 @_jit
 def closest_prims_packets(fn, scene, o, d, tfar, width):
     """:func:`closest_prims` through ``rtcIntersect4/8/16`` (``fn`` of the matching ``width``), for measuring.
@@ -316,16 +330,7 @@ def closest_prims_packets(fn, scene, o, d, tfar, width):
         m = min(width, n - s)
         for j in range(width):
             valid[j] = -1 if j < m else 0
-            i = s + j if j < m else s
-            for c in range(3):
-                f[c * width + j] = o[i, c]
-                f[(4 + c) * width + j] = d[i, c]
-            f[3 * width + j] = _F0
-            f[7 * width + j] = _F0
-            f[8 * width + j] = tfar[i]
-            w[9 * width + j] = _INVALID
-            w[10 * width + j] = _ZERO
-            w[11 * width + j] = _ZERO
+            _packet_ray(f, w, width, j, o, d, tfar, s + j if j < m else s)
             for c in range(5, 9):
                 w[ray_words + c * width + j] = _INVALID
         _call4(fn, raw.ctypes.data + off + words * 4, scene, ptr, 0)
@@ -355,16 +360,7 @@ def occluded_packets(fn, scene, o, d, tfar, blocked, width):
             on = j < m and not blocked[s + j]
             valid[j] = -1 if on else 0
             lanes += 1 if on else 0
-            i = s + j if j < m else s
-            for c in range(3):
-                f[c * width + j] = o[i, c]
-                f[(4 + c) * width + j] = d[i, c]
-            f[3 * width + j] = _F0
-            f[7 * width + j] = _F0
-            f[8 * width + j] = tfar[i]
-            w[9 * width + j] = _INVALID
-            w[10 * width + j] = _ZERO
-            w[11 * width + j] = _ZERO
+            _packet_ray(f, w, width, j, o, d, tfar, s + j if j < m else s)
         if lanes == 0:
             continue
         _call4(fn, raw.ctypes.data + off + words * 4, scene, ptr, 0)
