@@ -191,6 +191,35 @@ def test_coverage_among_instanced_copies(monkeypatch, tmp_path):
     assert got.stats.cutout_rays > 0 and np.unique(got.crypto_ids[..., 0]).size > 10
 
 
+@pytest.mark.parametrize("mode", ["cutout", "blend"])
+def test_cutout_frames_trace_their_first_hits_and_opaque_shadows_in_packets(monkeypatch, tmp_path, mode):
+    """With packets on, a frame with cut-outs traces 16 lanes per Embree call (the first closest hits and the opaque
+    scene's shadow tests; the rounds past absent surfaces ray by ray) and renders what it renders ray by ray."""
+    monkeypatch.setattr(fused, "ENABLED", True)
+    widths = []
+    trace = fused.trace_pass
+
+    def spy(ctx, ff, samples, wave, tile_start):
+        widths.append(int(ff.packets[2]))
+        return trace(ctx, ff, samples, wave, tile_start)
+
+    monkeypatch.setattr(fused, "trace_pass", spy)
+    st = StageScene.open(_layers_stage(tmp_path, mode))
+    frame = st.frame(st.start_time)
+    frame.lights = read_lights(st.stage, st.start_time)[0]
+    cam = st.camera("/Cam", st.start_time, SIZE, SIZE)
+    off, on = (render_frame(frame, cam, dataclasses.replace(CFG, packets=p)) for p in ("off", "on"))
+    assert set(widths) == {1, 16}  # the two renders' frames: ray by ray, then packets
+    assert off.stats.beauty_path == on.stats.beauty_path == "fused"
+    a, b = off.beauty.astype(np.float64), on.beauty.astype(np.float64)
+    differ = np.abs(a - b).max(axis=-1) > 1e-5 * max(a.max(), 1.0)
+    assert differ.mean() <= 0.005  # (a packet lane's barycentrics may round otherwise in the last bit)
+    assert abs(a[..., :3].mean() - b[..., :3].mean()) <= 1e-3 * a[..., :3].mean() and a[..., 0].max() > 0.3
+    for name in ("closest_rays", "shadow_rays", "cutout_rays"):
+        assert abs(getattr(on.stats, name) - getattr(off.stats, name)) <= 1e-3 * getattr(off.stats, name), name
+    assert on.stats.cutout_rays > SIZE * SIZE
+
+
 def test_the_kernels_share_the_wrappers_constants():
     assert fused_cutouts.MAX_LAYERS == cutout.MAX_LAYERS
     assert fused_cutouts._GOLDEN == cutout._GOLDEN

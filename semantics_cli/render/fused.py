@@ -29,9 +29,10 @@ ray cone. Falling back (never different results, only slower):
 * an accelerator other than the own Embree binding's (embreex, numpy);
 * cut-out and coverage surfaces (``render/cutout.py``) with native curves or
   caustic light paths, UDIM opacity textures, cut-out objects with instances
-  (``fused_presence.unsupported``); the others run fused, ray by ray, the
-  opacity looked up at each closest hit and the rays continued past absent
-  surfaces in compiled code (``fused_cutouts``);
+  (``fused_presence.unsupported``); the others run fused, the opacity
+  looked up at each closest hit and the rays continued past absent surfaces
+  ray by ray in compiled code (``fused_cutouts``; the first hits and the
+  opaque objects' shadow tests in packets where the frame traces them);
 * instanced copies of one prototype bound to different materials (the readers
   make none: the prototype's rows hold its copies' one material);
 * clearcoat lobes (constant or connected), UDIM texture sets, a frame's
@@ -203,8 +204,7 @@ def _build(ctx) -> FusedFrame:
     from semantics_cli.render.fused_presence import cutout_tables
 
     cutouts, cut_keep = cutout_tables(ctx)
-    # frames with cut-outs trace ray by ray (their rounds continue one ray at a time)
-    packets = (accel.fn_intersect16, accel.fn_occluded16, np.int64(1 if cutouts[0] else packet_width(cfg, accel)))
+    packets = (accel.fn_intersect16, accel.fn_occluded16, np.int64(packet_width(cfg, accel)))
     count = 1 + (cfg.max_depth + 1) * PAIRS_PER_BOUNCE
     pair_keys = np.array([ctx.sampler._pair_key(p) for p in range(count)], dtype=np.uint64)
     pair_sobol = np.array([p in SOBOL_PAIRS for p in range(count)], dtype=np.bool_)

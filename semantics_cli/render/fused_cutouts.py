@@ -5,17 +5,19 @@ per ray, inlined into ``fused_kernels._bounces`` (tables:
 ``fused_presence.cutout_tables``):
 
 * :func:`closest_lanes` - a group's closest hits (``fused_lanes.closest_group``
-  when the frame has no cut-outs); with cut-outs ray by ray: the closest hit
-  (``fused_hits._closest``), and while it is on a cut-out or coverage surface
-  that is not there (:func:`_absent`: the opacity at the hit, :func:`_opacity`,
-  against the threshold, or against the path's chance), the ray traced on from
-  just past it (the hit point pushed to the far side of the triangle by its
-  ray offset, the remaining extent), at most :data:`MAX_LAYERS` rounds, the
+  when the frame has no cut-outs); with cut-outs the first closest hit (ray by
+  ray, ``fused_hits._closest``, or the group's packets, ``closest_group``),
+  and while it is on a cut-out or coverage surface that is not there
+  (:func:`_absent`: the opacity at the hit, :func:`_opacity`, against the
+  threshold, or against the path's chance), the ray traced on from just past
+  it (the hit point pushed to the far side of the triangle by its ray offset,
+  the remaining extent), ray by ray, at most :data:`MAX_LAYERS` rounds, the
   last hit kept after them (``exhausted``); distances add up as the wrapper's do;
 * :func:`occluded_lanes` - the queued shadow rays (``fused_lanes.occluded_group``
-  without cut-outs); with them through the opaque objects' scene first (any hit
-  blocks), then the cut-out objects' scene with the same rounds, blocked when a
-  surface that is there lies within the ray's extent.
+  without cut-outs); with them through the opaque objects' scene first (any
+  hit blocks; ``occluded_group``, in packets where the frame traces them),
+  then ray by ray through the cut-out objects' scene with the same rounds,
+  blocked when a surface that is there lies within the ray's extent.
 
 A coverage surface's chance is the spare number of the path's roulette pair at
 the bounce (``path_stages.intersect``), a shadow ray's that turned by one half
@@ -33,11 +35,22 @@ from __future__ import annotations
 import numpy as np
 
 from semantics_cli.render.bsdf_kernels import _F0, _F1
-from semantics_cli.render.embree.kernels import _call3
-from semantics_cli.render.fused_hits import _closest, _load
-from semantics_cli.render.fused_lanes import _keep, closest_group, occluded_group
+from semantics_cli.render.fused_hits import _closest
+from semantics_cli.render.fused_lanes import (
+    HF_A,
+    HF_B,
+    HF_CX,
+    HF_T,
+    HI_COPY,
+    HI_CURVE,
+    HI_HIT,
+    HI_PRIM,
+    _keep,
+    closest_group,
+    occluded_group,
+)
 from semantics_cli.render.jit import _jit
-from semantics_cli.render.kernels import _INV_2_24, _M32, _U64, _sobol_one
+from semantics_cli.render.kernels import _uniforms
 from semantics_cli.render.texture_kernels import _map_rgba, _map_taps, _st_at_hit
 
 #: Rounds a ray may be continued past absent surfaces (``cutout.MAX_LAYERS``).
@@ -50,17 +63,8 @@ _NO_COPY = np.int64(-1)
 
 @_jit(inline=True)
 def _spare(k, pair, pair_sobol, pair_keys, bits):
-    """The second uniform of pair ``pair`` for path key ``k`` (``fused_kernels._uniforms``' second number)."""
-    key = pair_keys[pair]
-    if pair_sobol[pair]:
-        return _sobol_one(k, key & _M32, bits)[1]
-    x = k ^ key
-    x ^= x >> _U64(30)
-    x *= _U64(0xBF58476D1CE4E5B9)
-    x ^= x >> _U64(27)
-    x *= _U64(0x94D049BB133111EB)
-    x ^= x >> _U64(31)
-    return np.float32((x >> _U64(8)) & _U64(0xFFFFFF)) * _INV_2_24
+    """The second uniform of pair ``pair`` for path key ``k`` (``kernels._uniforms``' second number)."""
+    return _uniforms(k, pair, pair_sobol, pair_keys, bits)[1]
 
 
 @_jit(inline=True)
@@ -126,10 +130,19 @@ def _through(fn_closest, scene_row, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy
     """The closest hit of one ray that is there (``CutoutAccelerator._continue`` of one ray; ``ext`` float64 its
     extent, ``tfar`` that as Embree reads it; ``tabs`` the presence tables, :func:`_tables`): ``fused_hits._closest``'s
     tuple. (Under 30 arguments: a call with more is made through a tuple of them, which numba cannot inline.)"""
+    first = _closest(fn_closest, scene_row, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, tfar, rows0, rows1,
+                     geo_off, geo_kind, geo_base, copy_base, copy_index, last)
+    return _onward(first, fn_closest, scene_row, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, ext, far, rows0,
+                   rows1, geo_off, geo_kind, geo_base, copy_base, copy_index, last, surf, chance, tabs, counts)
+
+
+@_jit(inline=True)
+def _onward(first, fn_closest, scene_row, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, ext, far, rows0, rows1,
+            geo_off, geo_kind, geo_base, copy_base, copy_index, last, surf, chance, tabs, counts):
+    """:func:`_through` from the ray's first closest hit ``first`` (``fused_hits._closest``'s tuple, however it was
+    traced): while the hit is on a surface that is absent there, the ray traced on from just past it."""
+    hit, prim, copy, curve, t, a, bb, cx, cy, cz = first
     row_pm, pm_i, pm_f, n_i, n_f, tx_i, tx_f, levels, tri, texels = tabs
-    hit, prim, copy, curve, t, a, bb, cx, cy, cz = _closest(fn_closest, scene_row, scenes, parts, f, w, ptr, ox, oy,
-                                                            oz, dx, dy, dz, tfar, rows0, rows1, geo_off, geo_kind,
-                                                            geo_base, copy_base, copy_index, last)
     layer = 0
     while hit and pm_i[row_pm[prim], 0] > 0:  # (copies' rows are always there)
         if not _absent(row_pm[prim], prim, a, bb, chance, layer, pm_i, pm_f, n_i, n_f, tx_i, tx_f, levels, tri,
@@ -173,27 +186,40 @@ def closest_lanes(width, fn_closest, fn_closest16, depth, scenes, parts, f, w, p
                   hf, rays, cut):
     """``fused_lanes.closest_group`` of the rays of bounce ``depth`` (the camera rays' scenes at 0, the later
     rays' after) with the frame's cut-outs (``cut``: ``fused_presence.cutout_tables``; off: ``closest_group``
-    itself): each lane's closest hit that is there (:func:`_through`), ray by ray; at ``depth`` 0 the camera ray's
-    extent is ``tmax`` (float64), later ones have none. ``rays``: the paths' keys, ``tmax``, Embree's largest
-    extent, the surface rows, the pair tables (``fused_kernels._uniforms``), ``counts`` and the packets' lane
-    order buffer (``fused_lanes.octant_order``)."""
+    itself): each lane's closest hit that is there. Ray by ray (``width`` 1: :func:`_through`), or the group's
+    first hits in packets (``closest_group``) and each lane whose hit is on a cut-out or coverage surface taken on
+    ray by ray from there (:func:`_onward`); at ``depth`` 0 the camera ray's extent is ``tmax`` (float64), later
+    ones have none. ``rays``: the paths' keys, ``tmax``, Embree's largest extent, the surface rows, the pair
+    tables (``kernels._uniforms``), ``counts`` and the packets' lane order buffer (``fused_lanes.octant_order``)."""
     scene_row = 0 if depth == 0 else 1
-    if not cut[0]:
+    if not cut[0] or width > 1:
         closest_group(width, fn_closest, fn_closest16, scene_row, scenes, parts, f, w, ptr, pk, pk_off, live, g0, gn,
                       state_o, state_d, stf, rows0, rows1, geo_off, geo_kind, geo_base, copy_base, copy_index, last,
                       hi, hf, rays[8])
-        return
+        if not cut[0]:
+            return
     blend = cut[1]
     tabs = _tables(cut)
+    row_pm, pm_i = tabs[0], tabs[1]
     keys, tmax, far, surf, pair_sobol, pair_keys, bits, counts, _ = rays
     pair = 1 + depth * 4 + 3  # the roulette pair (``sampling.pair_index(depth, PAIR_ROULETTE)``)
     for j in range(gn):
         i = live[g0 + j]
+        if width > 1:  # the packet's hit: on ray by ray only from a surface that may be absent
+            prim = hi[HI_PRIM, j]
+            if hi[HI_HIT, j] == 0 or pm_i[row_pm[prim], 0] <= 0:
+                continue
+            first = (True, prim, hi[HI_COPY, j], hi[HI_CURVE, j] != 0, hf[HF_T, j], hf[HF_A, j], hf[HF_B, j],
+                     hf[HF_CX, j], hf[HF_CX + 1, j], hf[HF_CX + 2, j])
+        else:
+            first = _closest(fn_closest, scene_row, scenes, parts, f, w, ptr, state_o[0, i], state_o[1, i],
+                             state_o[2, i], state_d[0, i], state_d[1, i], state_d[2, i], stf[i], rows0, rows1,
+                             geo_off, geo_kind, geo_base, copy_base, copy_index, last)
         chance = _spare(keys[i], pair, pair_sobol, pair_keys, bits) if blend else _F0
         ext = tmax[i] if depth == 0 else np.inf
-        hit, prim, copy, curve, t, a, bb, cx, cy, cz = _through(
-            fn_closest, scene_row, scenes, parts, f, w, ptr, state_o[0, i], state_o[1, i], state_o[2, i],
-            state_d[0, i], state_d[1, i], state_d[2, i], stf[i], ext, far, rows0, rows1, geo_off, geo_kind, geo_base,
+        hit, prim, copy, curve, t, a, bb, cx, cy, cz = _onward(
+            first, fn_closest, scene_row, scenes, parts, f, w, ptr, state_o[0, i], state_o[1, i], state_o[2, i],
+            state_d[0, i], state_d[1, i], state_d[2, i], ext, far, rows0, rows1, geo_off, geo_kind, geo_base,
             copy_base, copy_index, last, surf, chance, tabs, counts)
         _keep(hi, hf, j, hit, prim, copy, curve, t, a, bb, cx, cy, cz)
 
@@ -202,26 +228,23 @@ def closest_lanes(width, fn_closest, fn_closest16, depth, scenes, parts, f, w, p
 def occluded_lanes(width, fn_occluded, fn_occluded16, scenes, parts, f, w, ptr, pk, pk_off, so, st, ns, blocked,
                    fn_closest, depth, sidx, sx, last, rays, cut):
     """``fused_lanes.occluded_group`` with the frame's cut-outs (off: ``occluded_group`` itself): each queued
-    shadow ray of bounce ``depth`` (path ``sidx``, float64 extent ``sx``) through the opaque objects' scenes, then,
-    unblocked, the cut-out objects' with the rounds (``CutoutAccelerator.occluded``; ``rays`` as
-    :func:`closest_lanes` reads it)."""
+    shadow ray of bounce ``depth`` (path ``sidx``, float64 extent ``sx``) through the opaque objects' scenes
+    (``occluded_group``: in packets with ``width`` 16), then, unblocked, the cut-out objects' with the rounds
+    (``CutoutAccelerator.occluded``; ``rays`` as :func:`closest_lanes` reads it), ray by ray."""
     if not cut[0]:
-        occluded_group(width, fn_occluded, fn_occluded16, scenes, parts, f, w, ptr, pk, pk_off, so, st, ns, blocked,
-                       rays[8])
+        occluded_group(width, fn_occluded, fn_occluded16, 2, scenes, parts, f, w, ptr, pk, pk_off, so, st, ns,
+                       blocked, rays[8])
         return
     blend = cut[1]
     tabs = _tables(cut)
     keys, _, far, surf, pair_sobol, pair_keys, bits, counts, _ = rays
     opaque, cut_scenes, cut_parts, cut_rows0, cut_rows1 = cut[12], cut[13], cut[14], cut[15], cut[16]
     cut_off, cut_kind, cut_base, cut_copy_base, cut_copies = cut[17], cut[18], cut[19], cut[20], cut[21]
+    occluded_group(width, fn_occluded, fn_occluded16, 0, opaque, opaque.shape[1], f, w, ptr, pk, pk_off, so, st, ns,
+                   blocked, rays[8])
     pair = 1 + depth * 4 + 3
     for s in range(ns):
-        hit = False
-        for q in range(opaque.shape[0]):
-            if not hit:
-                _load(f, w, so[0, s], so[1, s], so[2, s], so[3, s], so[4, s], so[5, s], st[s])
-                _call3(fn_occluded, opaque[q], ptr, 0)
-                hit = f[8] < _F0  # Embree 4 sets tfar to -inf on occlusion
+        hit = blocked[s]
         if not hit:
             chance = _F0
             if blend:  # the path's spare turned by one half

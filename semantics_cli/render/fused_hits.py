@@ -48,6 +48,14 @@ _TWO = np.float32(2.0)
 
 
 @_jit(inline=True)
+def _store3(a, i, x, y, z):
+    """Column ``i`` of a (3, n) table set to (``x``, ``y``, ``z``)."""
+    a[0, i] = x
+    a[1, i] = y
+    a[2, i] = z
+
+
+@_jit(inline=True)
 def _vertex_normal(surf, prim, a, bb):
     """The vertex normals of row ``prim`` of the surface table interpolated at barycentrics (``a``, ``bb``)."""
     mx = surf[prim, 12] + surf[prim, 15] * a + surf[prim, 18] * bb

@@ -13,7 +13,7 @@ and with their scalar helpers:
 
 * closest hit, decoded like ``embree.kernels._row`` (soup, instanced copy,
   native curve: ``fused_hits._decode``), continued past absent cut-out and
-  coverage surfaces (``fused_cutouts``, ray by ray); at depth 0 the primary
+  coverage surfaces (``fused_cutouts``, the continuations ray by ray); at depth 0 the primary
   hit and its object, a copy's own (alpha, Cryptomatte);
 * the area lights the ray crossed before its hit (``lights.*.intersect``), MIS
   against light sampling, or against the caustic light paths after glass
@@ -63,7 +63,7 @@ from semantics_cli.render.caustic_kernels import _start_ratio
 from semantics_cli.render.embree.kernels import _record
 from semantics_cli.render.embree.library import RAYHIT_FLOATS
 from semantics_cli.render.fused_cutouts import closest_lanes, occluded_lanes
-from semantics_cli.render.fused_hits import _placed_point
+from semantics_cli.render.fused_hits import _placed_point, _store3
 from semantics_cli.render.fused_lanes import (
     GROUP,
     HF_A,
@@ -84,7 +84,7 @@ from semantics_cli.render.hittable_kernels import (
     _crossing,
 )
 from semantics_cli.render.jit import _jit
-from semantics_cli.render.kernels import _INV_2_24, _M32, _U64, _sobol_one
+from semantics_cli.render.kernels import _uniforms
 from semantics_cli.render.light_kernels import (
     NEE_ROWS,
     _env_lookup,
@@ -102,29 +102,6 @@ _INV_4PI32 = np.float32(1.0 / (4.0 * np.pi))
 #: Flags of :func:`trace_paths`' ``flags`` (int64) argument.
 FLAG_GUIDES, FLAG_ETA, FLAG_CAUSTICS, FLAG_EMISSION, FLAG_DOME, FLAG_ENV_DOME, FLAG_GAUSSIAN, FLAG_SHADING = (
     1, 2, 4, 8, 16, 32, 64, 128)
-
-
-@_jit(inline=True)
-def _uniforms(k, pair, pair_sobol, pair_keys, bits):
-    """``PathSampler.get2d`` of pair ``pair`` for path key ``k``: two float32 uniforms (``kernels.sobol2d`` or
-    ``kernels.hashed2d``, whichever the pair uses)."""
-    key = pair_keys[pair]
-    if pair_sobol[pair]:
-        return _sobol_one(k, key & _M32, bits)
-    x = k ^ key
-    x ^= x >> _U64(30)
-    x *= _U64(0xBF58476D1CE4E5B9)
-    x ^= x >> _U64(27)
-    x *= _U64(0x94D049BB133111EB)
-    x ^= x >> _U64(31)
-    return np.float32(x >> _U64(40)) * _INV_2_24, np.float32((x >> _U64(8)) & _U64(0xFFFFFF)) * _INV_2_24
-
-
-@_jit(inline=True)
-def _store3(a, i, x, y, z):
-    a[0, i] = x
-    a[1, i] = y
-    a[2, i] = z
 
 
 @_jit

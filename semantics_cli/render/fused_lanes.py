@@ -160,18 +160,19 @@ def _keep(hi, hf, j, hit, prim, copy, curve, t, a, bb, cx, cy, cz):
 
 
 @_jit(inline=True)
-def occluded_group(width, fn_occluded, fn_occluded16, scenes, parts, f, w, ptr, pk, pk_off, so, st, ns, blocked,
-                   order):
+def occluded_group(width, fn_occluded, fn_occluded16, scene_row, scenes, parts, f, w, ptr, pk, pk_off, so, st, ns,
+                   blocked, order):
     """Whether each of the ``ns`` queued shadow rays (origins and directions ``so`` (6, GROUP) float32, extents
-    ``st``) is blocked in any of ``parts`` parts (``scenes[2, q]``) into ``blocked``: a ray blocked in one
-    part is not traced in the next. Packets take the rays by their directions' octants (``order``)."""
+    ``st``) is blocked in any of ``parts`` parts (``scenes[scene_row, q]``: the frame's shadow scenes are row 2)
+    into ``blocked``: a ray blocked in one part is not traced in the next. Packets take the rays by their
+    directions' octants (``order``)."""
     if width == 1:
         for s in range(ns):
             hit = False
             for q in range(parts):
                 if not hit:
                     _load(f, w, so[0, s], so[1, s], so[2, s], so[3, s], so[4, s], so[5, s], st[s])
-                    _call3(fn_occluded, scenes[2, q], ptr, 0)
+                    _call3(fn_occluded, scenes[scene_row, q], ptr, 0)
                     hit = f[8] < _F0  # Embree 4 sets tfar to -inf on occlusion
             blocked[s] = hit
         return
@@ -194,7 +195,7 @@ def occluded_group(width, fn_occluded, fn_occluded16, scenes, parts, f, w, ptr, 
                 lanes += 1 if on else 0
             if lanes == 0:
                 break
-            _call4(fn_occluded16, vptr, scenes[2, q], pptr, 0)
+            _call4(fn_occluded16, vptr, scenes[scene_row, q], pptr, 0)
             for j in range(m):
                 if pf[_TFAR + j] < _F0:
                     blocked[order[s + j]] = True

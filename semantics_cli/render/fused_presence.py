@@ -6,8 +6,10 @@ runs the fused bounce with the opacity looked up at each closest hit and the
 continuation rounds inside the compiled closest-hit helper
 (``fused_cutouts.closest_lanes``), and its shadow rays traced through the
 cut-out wrapper's two scenes, the opaque objects' and then the cut-out
-objects' with the same rounds (``fused_cutouts.occluded_lanes``). Such a frame
-traces ray by ray (``fused._build``: width 1).
+objects' with the same rounds (``fused_cutouts.occluded_lanes``). With packets
+(``RenderConfig.packets``) the first closest hits and the opaque scene's
+shadow tests go in packets, the rounds past absent surfaces and the cut-out
+scene's shadow tests ray by ray.
 
 :func:`cutout_tables` builds, once per frame, what that reads, from the
 frame's :class:`Presence` (the very lookups ``Presence.opacity`` makes): per
@@ -82,7 +84,7 @@ def cutout_tables(ctx) -> tuple[tuple, tuple]:
     opacity, factor), the node tables (:data:`NODE_INTS`, :data:`NODE_FLOATS`), the pyramid tables
     (:data:`TEX_INTS`, :data:`TEX_FLOATS`), the level table (widths, heights, first rows), the per-triangle rows
     (``fused_shading.TRI_COLUMNS``: T per st primvar, then T per primvar read), the texels; then the occlusion
-    scenes: the opaque accelerator's scene handles (k,), the cut-out accelerator's (1, q) with its parts' soup
+    scenes: the opaque accelerator's scene handles (1, k), the cut-out accelerator's (1, q) with its parts' soup
     rows as the frame's rows and their one-geometry decode tables (``fused_hits._decode``); and the accelerators
     whose scenes those are (kept alive with the tables). A frame without cut-outs: tables of the same types, off."""
     from semantics_cli.render.fused_shading import TRI_COLUMNS, _primvar_rows, combined
@@ -189,7 +191,7 @@ def _occlusion_tables(ctx) -> tuple[tuple, tuple]:
     rows = (rows + [np.zeros(1, dtype=np.int64)])[:2]
     geo = (np.arange(3, dtype=np.int64), np.zeros(2, dtype=np.int64), np.zeros(2, dtype=np.int64),
            np.zeros(2, dtype=np.int64), np.zeros(1, dtype=np.int64))
-    tables = (np.array(op, dtype=np.int64).reshape(-1), scenes, np.int64(len(parts)), rows[0], rows[1], *geo)
+    tables = (np.array(op, dtype=np.int64).reshape(1, -1), scenes, np.int64(len(parts)), rows[0], rows[1], *geo)
     return tables, (opaque, cut)
 
 
@@ -204,7 +206,7 @@ def _off() -> tuple:
     return (False, False, z64, np.zeros((1, 3), dtype=np.int64), np.zeros((1, 3), dtype=_F32),
             np.zeros((1, NODE_INTS), dtype=np.int64), np.zeros((1, NODE_FLOATS), dtype=_F32),
             np.zeros((1, TEX_INTS), dtype=np.int64), np.zeros((1, TEX_FLOATS), dtype=_F32), np.zeros(3, np.int64),
-            np.zeros((1, 16), dtype=_F32), np.zeros((1, 1), dtype=np.uint16), np.zeros(0, dtype=np.int64),
+            np.zeros((1, 16), dtype=_F32), np.zeros((1, 1), dtype=np.uint16), np.zeros((1, 0), dtype=np.int64),
             np.zeros((1, 1), dtype=np.int64), np.int64(0), z64, z64, *geo)
 
 

@@ -230,15 +230,31 @@ def hashed2d(keys, key64):
     u0 = np.zeros(n, dtype=np.float32)
     u1 = np.zeros(n, dtype=np.float32)
     for i in range(n):
-        x = keys[i] ^ key64
-        x ^= x >> _U64(30)
-        x *= _U64(0xBF58476D1CE4E5B9)
-        x ^= x >> _U64(27)
-        x *= _U64(0x94D049BB133111EB)
-        x ^= x >> _U64(31)
-        u0[i] = np.float32(x >> _U64(40)) * _INV_2_24
-        u1[i] = np.float32((x >> _U64(8)) & _U64(0xFFFFFF)) * _INV_2_24
+        u0[i], u1[i] = _hashed_one(keys[i], key64)
     return u0, u1
+
+
+@_jit(inline=True)
+def _hashed_one(k, key64):
+    """:func:`hashed2d` of one path key ``k``: splitmix64 of ``k ^ key64``, two 24-bit float32 uniforms."""
+    x = k ^ key64
+    x ^= x >> _U64(30)
+    x *= _U64(0xBF58476D1CE4E5B9)
+    x ^= x >> _U64(27)
+    x *= _U64(0x94D049BB133111EB)
+    x ^= x >> _U64(31)
+    return np.float32(x >> _U64(40)) * _INV_2_24, np.float32((x >> _U64(8)) & _U64(0xFFFFFF)) * _INV_2_24
+
+
+@_jit(inline=True)
+def _uniforms(k, pair, pair_sobol, pair_keys, bits):
+    """``PathSampler.get2d`` of pair ``pair`` for one path key ``k`` (the per-path loops' draw): two float32
+    uniforms, :func:`_sobol_one` or :func:`_hashed_one`, whichever the pair uses (``pair_sobol``, ``pair_keys``:
+    the sampler's pair tables)."""
+    key = pair_keys[pair]
+    if pair_sobol[pair]:
+        return _sobol_one(k, key & _M32, bits)
+    return _hashed_one(k, key)
 
 
 _F0 = np.float32(0.0)

@@ -32,10 +32,10 @@ from semantics_cli.render.bsdf_kernels import (
 from semantics_cli.render.caustic_kernels import _cell_pdf
 from semantics_cli.render.embree.kernels import _call3, _record
 from semantics_cli.render.embree.library import RAYHIT_FLOATS
-from semantics_cli.render.fused_hits import _closest, _load, _placed_point
-from semantics_cli.render.fused_kernels import _store3, _uniforms
+from semantics_cli.render.fused_hits import _closest, _load, _placed_point, _store3
 from semantics_cli.render.fused_shading_kernels import connected, shade_hit
 from semantics_cli.render.jit import _jit
+from semantics_cli.render.kernels import _uniforms
 from semantics_cli.render.light_kernels import _cone_local, _rect_or_disk
 
 #: Light kinds of ``cl_kind``; pixel filters of ``filt``.
