@@ -220,6 +220,55 @@ def test_cutout_frames_trace_their_first_hits_and_opaque_shadows_in_packets(monk
     assert on.stats.cutout_rays > SIZE * SIZE
 
 
+@pytest.mark.parametrize("opacity", [0.3, 0.7])
+def test_caustic_light_paths_go_past_absent_surfaces_as_the_wrapper_lets_them(monkeypatch, opacity):
+    """A glass frame under small area lights (caustic light paths) with a cut-out sphere (threshold 0.5) absent
+    (opacity 0.3) or there (0.7): the compiled light paths make ``CausticPaths.trace``'s deposits through the
+    cut-out wrapper, with the same rays continued, and the whole render runs fused. (Coverage surfaces turn the
+    light paths off: ``CausticPaths.build``.)"""
+    from semantics_cli.model.textures import Connection, ConstantNode
+    from semantics_cli.render import make_accelerator
+    from semantics_cli.render.tiles import Tile
+    from semantics_cli.render.wavefront import FrameContext
+    from tests.test_render_fused import _agree_with_reference, _camera, _frame
+
+    frame = _frame("glass", "area")
+    materials = list(frame.materials)
+    materials[2] = dataclasses.replace(materials[2], connections=(Connection("opacity", ConstantNode((opacity,) * 4)),),
+                                       opacity_threshold=0.5)
+    frame = dataclasses.replace(frame, materials=tuple(materials))
+    assert frame.materials[2].presence == "cutout"
+    cfg = RenderConfig(spp=8, max_depth=6, rr_depth=2, filter="gaussian", aovs=frozenset({"beauty"}))
+    ctx = FrameContext(frame, _camera(), cfg, make_accelerator(frame))
+    assert ctx.caustics is not None and fused.fallback_reason(ctx) is None
+    tile = Tile("beauty", 0, 40 * 30)
+    counters = ctx.accel.counters
+    runs = []
+    for trace in (lambda: ctx.caustics.trace(ctx, tile), lambda: fused.trace_light_paths(ctx, fused.frame_tables(ctx),
+                                                                                          tile)):
+        before = counters.rays
+        runs.append((*trace(), counters.rays - before))
+    (ref_pix, ref_rgb, ref_closest, ref_shadow, ref_cont), (pix, rgb, closest, shadow, cont) = runs
+    # (a light path whose direction went through a float32 sine otherwise may go elsewhere: a few rays)
+    assert abs(closest - ref_closest) <= 1e-3 * ref_closest + 4 and abs(shadow - ref_shadow) <= 1e-3 * ref_shadow + 4
+    assert abs(cont - ref_cont) <= 1e-3 * ref_cont + 4
+    assert (ref_cont > 0) == (opacity < 0.5)  # light paths passed the absent sphere, or met it there
+    a = np.stack([np.bincount(ref_pix, ref_rgb[:, c], 40 * 30) for c in range(3)])
+    b = np.stack([np.bincount(pix, rgb[:, c], 40 * 30) for c in range(3)])
+    assert ref_pix.size > 20 and np.array_equal(a.max(axis=0) > 0, b.max(axis=0) > 0)
+    assert (np.abs(a - b).max(axis=0) > 1e-3 * a.max()).mean() <= 0.02 and abs(b.sum() - a.sum()) <= 1e-3 * a.sum()
+    out = []
+    for on in (False, True):
+        monkeypatch.setattr(fused, "ENABLED", on)
+        out.append(render_frame(frame, _camera(), cfg))
+    wave, got = out
+    assert wave.stats.beauty_path.startswith("wavefront: ") and got.stats.beauty_path == "fused"
+    _agree_with_reference(wave, got)  # the light paths: float32 rounding (``tests/test_render_fused.py``)
+    for name in ("closest_rays", "shadow_rays", "cutout_rays"):
+        assert abs(getattr(got.stats, name) - getattr(wave.stats, name)) <= 1e-3 * getattr(wave.stats, name) + 4, name
+    assert (got.stats.cutout_rays > 0) == (opacity < 0.5)
+
+
 def test_the_kernels_share_the_wrappers_constants():
     assert fused_cutouts.MAX_LAYERS == cutout.MAX_LAYERS
     assert fused_cutouts._GOLDEN == cutout._GOLDEN

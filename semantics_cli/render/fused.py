@@ -27,9 +27,10 @@ ray cone. Falling back (never different results, only slower):
 
 * the numpy kernels (``SCENESEM_KERNELS=numpy``) or ``SCENESEM_FUSED=off``;
 * an accelerator other than the own Embree binding's (embreex, numpy);
-* cut-out and coverage surfaces (``render/cutout.py``) with native curves or
-  caustic light paths, UDIM opacity textures, cut-out objects with instances
-  (``fused_presence.unsupported``); the others run fused, the opacity
+* cut-out and coverage surfaces (``render/cutout.py``) with native curves,
+  UDIM opacity textures, cut-out objects with instances
+  (``fused_presence.unsupported``); the others run fused (their caustic light
+  paths too, ``light_path_kernels``), the opacity
   looked up at each closest hit and the rays continued past absent surfaces
   ray by ray in compiled code (``fused_cutouts``; the first hits and the
   opaque objects' shadow tests in packets where the frame traces them);
@@ -427,11 +428,16 @@ def trace_light_paths(ctx, ff: FusedFrame, tile) -> tuple[np.ndarray, np.ndarray
     # this call's own scratch column, and the block of float32 tables shade_hit writes it through
     materials = scratch_materials(ff.materials) if shaded else (*ff.materials, _NO_BLOCK)
     kind, diffuse, f0, alpha, ior, emission, albedo, block = materials
+    cut_counts = np.zeros(2, dtype=np.int64)
     pix, rgb, closest, shadow = lk.trace_light_paths(
         fn_c, fn_o, scenes, parts, rows0, rows1, far, keys, start_u, np.int64(cz.max_depth), *ff.pairs,
         surf, smooth, tri_material, kind, diffuse, f0, alpha, ior, *ff.light_paths, *ff.placed, ff.surfaces[2],
-        block, shaded, *ff.shading,
+        block, shaded, *ff.shading, ff.cutouts, cut_counts,
     )
+    if ff.cutouts[0]:  # the rays continued past absent surfaces, as the cut-out wrapper counts them (this thread's)
+        counters = ctx.accel.counters
+        counters.rays += int(cut_counts[0])
+        counters.exhausted += int(cut_counts[1])
     return pix, rgb, int(closest), int(shadow)
 
 

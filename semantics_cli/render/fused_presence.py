@@ -55,8 +55,6 @@ def unsupported(ctx) -> str | None:
 
     if _inner(ctx.accel).traces_curves():
         return "cut-out surfaces with native curves"
-    if ctx.caustics is not None:
-        return "cut-out surfaces with caustic light paths"
     textures = presence._shading.textures
     if textures is not None and textures.nbytes > COMBINED_BYTES:
         return f"cut-out textures over {COMBINED_BYTES >> 20} MiB (the fused bounce's copy of their texels)"

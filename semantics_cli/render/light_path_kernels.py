@@ -32,6 +32,7 @@ from semantics_cli.render.bsdf_kernels import (
 from semantics_cli.render.caustic_kernels import _cell_pdf
 from semantics_cli.render.embree.kernels import _call3, _record
 from semantics_cli.render.embree.library import RAYHIT_FLOATS
+from semantics_cli.render.fused_cutouts import _onward, _tables, _through
 from semantics_cli.render.fused_hits import _closest, _load, _placed_point, _store3
 from semantics_cli.render.fused_shading_kernels import connected, shade_hit
 from semantics_cli.render.jit import _jit
@@ -87,7 +88,7 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
                       splat_cut, count_ratio, scale, shorten,
                       geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, inst_object,
                       tess_scenes, tess_off, tess_rows, curve_radius, tri_object,
-                      sh_block, shaded, sh_int, sh_flt, sh_tri, sh_tex):
+                      sh_block, shaded, sh_int, sh_flt, sh_tri, sh_tex, cut, cut_counts):
     """The light paths of path keys ``keys`` (n,) uint64 whose first pairs ``start_u`` (5, n) float32 (the light's
     choice, its point, the direction: ``PathSampler.get2d`` of pairs ``pair_index(0, PAIR_SELECT)``'s first,
     ``PAIR_LIGHT``, ``PAIR_BSDF``, drawn beforehand by the vectorised kernels) are given: deposits (pixel (m,) int64, rgb (m, 3) float64) and the
@@ -104,7 +105,11 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
     the triangles' objects (``tri_object``). ``shaded``: the hits of connected materials that the light paths read
     (glass, and anything after glass) evaluate their inputs (``fused_shading_kernels.shade_hit``, the finest
     texture level as ``CausticPaths.trace`` reads them: no ray cone) into the material tables' last column (the
-    float32 ones rows of ``sh_block``: ``fused_shading.scratch_materials``).
+    float32 ones rows of ``sh_block``: ``fused_shading.scratch_materials``). ``cut``: the frame's cut-outs
+    (``fused_presence.cutout_tables``; off without any): the closest hits go on past absent surfaces and the
+    camera connections through the opaque then the cut-out objects' scenes, as ``CutoutAccelerator`` does (cut-outs
+    only: a frame with coverage surfaces traces no light paths, ``CausticPaths.build``), the rays continued and
+    exhausted counted into ``cut_counts`` (2,) int64.
     """
     n = keys.shape[0]
     width, height = image[0], image[1]
@@ -193,7 +198,7 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
                                        beta, lt_pdf, ratio_light, ratio_camera, glass_seen, live, m_live, out_pix,
                                        out_rgb, m_out, geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf,
                                        inst_offset, tess_scenes, tess_off, tess_rows, curve_radius, tri_object,
-                                       sh_block, shaded, sh_int, sh_flt, sh_tri, sh_tex)
+                                       sh_block, shaded, sh_int, sh_flt, sh_tri, sh_tex, cut, cut_counts)
         shadows += s_add
     return out_pix[:m_out].copy(), out_rgb[:m_out].copy(), closest, shadows
 
@@ -204,7 +209,7 @@ def _vertex(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far, keys, ver
             width, height, filt, pdf_grid, radius, reach, splat_alpha, splat_cut, count_ratio, shorten, f, w, ptr,
             so, sd, beta, lt_pdf, ratio_light, ratio_camera, glass_seen, live, m_live, out_pix, out_rgb, m_out,
             geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, tess_scenes, tess_off, tess_rows,
-            curve_radius, tri_object, sh_block, shaded, sh_int, sh_flt, sh_tri, sh_tex):
+            curve_radius, tri_object, sh_block, shaded, sh_int, sh_flt, sh_tri, sh_tex, cut, cut_counts):
     """Vertex ``vertex`` of the ``m_live`` light paths ``live`` of :func:`trace_light_paths`, compiled without
     numba's runtime (``render/jit._jit``): every array is the caller's, ``out_pix`` / ``out_rgb`` with room for
     taps^2 deposits per live path that went through glass after ``m_out``. Returns (paths alive after it,
@@ -213,13 +218,19 @@ def _vertex(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far, keys, ver
     shadows = 0
     scratch = mat_kind.shape[0] - 1
     sh_kind = mat_kind
+    cuts = cut[0]
+    tabs = _tables(cut)
     for idx in range(m_live):
         i = live[idx]
         ox, oy, oz = so[0, i], so[1, i], so[2, i]
         dx, dy, dz = sd[0, i], sd[1, i], sd[2, i]
-        hit, prim, copy, curve, tfar, a, bb, cx, cy, cz = _closest(
-            fn_closest, 1, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, far, rows0, rows1, geo_off, geo_kind,
-            geo_base, copy_base, copy_index, 0)
+        first = _closest(fn_closest, 1, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, far, rows0, rows1,
+                         geo_off, geo_kind, geo_base, copy_base, copy_index, 0)
+        if cuts:  # on past absent surfaces (``CutoutAccelerator.intersect`` without a chance)
+            first = _onward(first, fn_closest, 1, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, np.inf, far,
+                            rows0, rows1, geo_off, geo_kind, geo_base, copy_base, copy_index, 0, surf, _F0,
+                            tabs, cut_counts)
+        hit, prim, copy, curve, tfar, a, bb, cx, cy, cz = first
         if not hit:
             continue
         px, py, pz, gx, gy, gz, nx, ny, nz, front, offset, prim, a, bb = _placed_point(
@@ -286,11 +297,26 @@ def _vertex(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far, keys, ver
                     st = dist * max(0.0, 1.0 - cam[17] / max(zc, 1e-300)) * shorten
                     st32 = np.float32(st if st <= far or st != st else far)
                     blocked = False
-                    for q in range(parts):
+                    sx, sy, sz = px + gx * offset, py + gy * offset, pz + gz * offset
+                    if cuts:  # the opaque objects' scenes, then the cut-out ones' past absent surfaces
+                        opaque = cut[12]
+                        for q in range(opaque.shape[1]):
+                            if not blocked:
+                                _load(f, w, sx, sy, sz, w0, w1, w2, st32)
+                                _call3(fn_occluded, opaque[0, q], ptr, 0)
+                                blocked = f[8] < _F0
                         if not blocked:
-                            _load(f, w, px + gx * offset, py + gy * offset, pz + gz * offset, w0, w1, w2, st32)
-                            _call3(fn_occluded, scenes[2, q], ptr, 0)
-                            blocked = f[8] < _F0
+                            h, _, _, _, t_, _, _, _, _, _ = _through(
+                                fn_closest, 0, cut[13], cut[14], f, w, ptr, sx, sy, sz, w0, w1, w2, st32, st, far,
+                                cut[15], cut[16], cut[17], cut[18], cut[19], cut[20], cut[21], 0, surf, _F0,
+                                tabs, cut_counts)
+                            blocked = h and np.float64(t_) < st
+                    else:
+                        for q in range(parts):
+                            if not blocked:
+                                _load(f, w, sx, sy, sz, w0, w1, w2, st32)
+                                _call3(fn_occluded, scenes[2, q], ptr, 0)
+                                blocked = f[8] < _F0
                     shadows += 1
                     if not blocked:
                         ix = np.int64(np.floor(fpx))

@@ -180,7 +180,8 @@ def run(ctx: Context, sec: SectionResult) -> None:
     table.notes += [
         f"Textured: {n_tex} of {len(textured.materials)} materials (the opaque ones) read a {files['colour'].name} "
         f"colour map (sRGB), a roughness map and a normal map, {SIZE if not ctx.cfg.quick else 64}² texels each, "
-        "through planar texture coordinates; trilinear mip-mapped lookups at every bounce.",
+        "through planar texture coordinates; mip-mapped lookups at every bounce (one bilinear read of a level "
+        "picked between the two around the ray cone's footprint: trilinear on average).",
         "Means: the same inputs as constants at their maps' means (mean_frame: the light transport of the "
         "textured frame on average, no texture read; the normal map's mean is the unbent normal).",
         f"Textures cost {100 * (1 - own):.1f} % of the samples/s with all three maps, "
