@@ -86,7 +86,7 @@ if kernels.COMPILED:
             ns = min(GROUP, n - g0)
             so[:, :ns] = so_all[:, g0:g0 + ns]
             st[:ns] = st_all[g0:g0 + ns]
-            occluded_group(width, fn1, fn16, scenes, parts, f, w, ptr, pk, pk_off, so, st, ns, blocked, order)
+            occluded_group(width, fn1, fn16, 2, scenes, parts, f, w, ptr, pk, pk_off, so, st, ns, blocked, order)
             out[g0:g0 + ns] = blocked[:ns]
 
 

@@ -69,15 +69,34 @@ def test_the_digest_covers_the_imported_modules_of_the_package_only():
 
     path = Path(fused_kernels.__file__).resolve()
     root = jit._package_root(path)
-    seen, todo = set(), [path]
-    while todo:
-        f = todo.pop()
-        if f not in seen:
-            seen.add(f)
-            todo.extend(jit._imports(f, root) - seen)
-    names = {str(p.relative_to(root)) for p in seen}
+    names = {str(p.relative_to(root)) for p in jit._closure_files(str(path))}
     # the inline helpers' and the constants' modules are in, the orchestration (fused.py) and numpy are not
     assert {"semantics_cli/render/fused_hits.py", "semantics_cli/render/bsdf_kernels.py",
             "semantics_cli/render/embree/library.py"} <= names
     assert "semantics_cli/render/fused.py" not in names
     assert all(n.startswith("semantics_cli/") for n in names)
+
+
+HARNESS = """
+from semantics_cli.render.fused_lanes import occluded_group
+from semantics_cli.render.jit import _jit
+
+
+@_jit
+def harness(x):
+    return x
+"""
+
+
+def test_a_kernel_outside_the_package_follows_the_renderer_modules_it_imports(tmp_path):
+    """A test's compiled harness (a top-level module of a folder without ``__init__.py``, as ``tests/`` is) that
+    inlines the renderer's helpers: its digest covers them, so an edited helper recompiles the harness too."""
+    (tmp_path / "test_harness.py").write_text(textwrap.dedent(HARNESS))
+    from semantics_cli.render import fused_lanes
+
+    own = jit._package_root(Path(fused_lanes.__file__).resolve())
+    files = jit._closure_files(str(tmp_path / "test_harness.py"))
+    names = {str(p.relative_to(own)) for p in files[1:] if own in p.parents} | {p.name for p in files}
+    assert {"test_harness.py", "semantics_cli/render/fused_lanes.py", "semantics_cli/render/fused_hits.py",
+            "semantics_cli/render/embree/library.py", "semantics_cli/render/jit.py"} <= names
+    assert not any("site-packages" in str(p) and "semantics_cli" not in str(p) for p in files)  # numpy: not followed

@@ -74,6 +74,11 @@ def _jit(fn=None, *, inline: bool = False, nrt: bool = True):
 # constant in another module (fused_hits, bsdf_kernels, embree/library, ...) compiled into it would leave the
 # cached machine code stale. Each kernel's cache here is stamped with a digest of its module and of every module
 # of the same package it imports, transitively (their sources as they are now): any edit among them recompiles it.
+# A kernel module outside the renderer's package (a test's compiled harness around its inline helpers) counts the
+# renderer's modules it imports too, or an edited helper would leave the harness's cached code stale.
+
+#: The renderer's top-level package (``semantics_cli``), whose modules every kernel's digest follows.
+_OWN = __name__.split(".")[0]
 
 
 def _package_root(path: Path) -> Path:
@@ -98,6 +103,12 @@ def _imports(path: Path, root: Path) -> set[Path]:
     import ast
 
     top = path.relative_to(root).parts[0]
+    own_root = _package_root(Path(__file__).resolve())
+
+    def where(name: str) -> Path | None:  # the directory to find module ``name`` under, if it is followed
+        first = name.split(".")[0]
+        return root if first == top else (own_root if first == _OWN else None)
+
     package = ".".join(path.relative_to(root).with_suffix("").parts[:-1])
     if path.name == "__init__.py":
         package = ".".join(path.relative_to(root).parts[:-1])
@@ -112,32 +123,38 @@ def _imports(path: Path, root: Path) -> set[Path]:
             else:
                 mod = node.module or ""
             names = []
+            base = where(mod)
             for a in node.names:  # a submodule imported by name, else a name of the module itself
-                names.append(f"{mod}.{a.name}" if _module_file(root, f"{mod}.{a.name}") else mod)
+                names.append(f"{mod}.{a.name}" if base is not None and _module_file(base, f"{mod}.{a.name}") else mod)
         else:
             continue
         for name in names:
-            if name.split(".")[0] == top:
-                f = _module_file(root, name)
-                if f is not None:
-                    out.add(f)
+            base = where(name)
+            f = _module_file(base, name) if base is not None else None
+            if f is not None:
+                out.add(f)
     return out
 
 
-@functools.cache
-def _closure_digest(py_file: str) -> bytes:
-    """sha256 over the module at ``py_file`` and every module of its package it imports, transitively."""
+def _closure_files(py_file: str) -> list[Path]:
+    """The module at ``py_file`` and every module of its package, or of the renderer's, it imports, transitively."""
     path = Path(py_file).resolve()
-    root = _package_root(path)
     seen, todo = set(), [path]
     while todo:  # the import graph of one package: a few dozen files
         f = todo.pop()
         if f not in seen:
             seen.add(f)
-            todo.extend(_imports(f, root) - seen)
+            todo.extend(_imports(f, _package_root(f)) - seen)
+    return sorted(seen)
+
+
+@functools.cache
+def _closure_digest(py_file: str) -> bytes:
+    """sha256 over :func:`_closure_files` of the module at ``py_file`` (their paths and contents)."""
+    root = _package_root(Path(py_file).resolve())
     h = hashlib.sha256()
-    for f in sorted(seen):
-        h.update(str(f.relative_to(root)).encode())
+    for f in _closure_files(py_file):
+        h.update(os.path.relpath(f, root).encode())
         h.update(f.read_bytes())
     return h.digest()
 
