@@ -49,6 +49,7 @@ from semantics_cli.render.fused_lanes import (
     closest_group,
     occluded_group,
 )
+from semantics_cli.render.fused_shading_kernels import _pick
 from semantics_cli.render.jit import _jit
 from semantics_cli.render.kernels import _uniforms
 from semantics_cli.render.texture_kernels import _map_rgba, _map_taps, _st_at_hit
@@ -65,17 +66,6 @@ _NO_COPY = np.int64(-1)
 def _spare(k, pair, pair_sobol, pair_keys, bits):
     """The second uniform of pair ``pair`` for path key ``k`` (``kernels._uniforms``' second number)."""
     return _uniforms(k, pair, pair_sobol, pair_keys, bits)[1]
-
-
-@_jit(inline=True)
-def _pick(c, v0, v1, v2, v3):
-    if c == 0:
-        return v0
-    if c == 1:
-        return v1
-    if c == 2:
-        return v2
-    return v3
 
 
 @_jit(inline=True)
