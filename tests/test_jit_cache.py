@@ -12,6 +12,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from semantics_cli.render import jit
@@ -100,3 +101,38 @@ def test_a_kernel_outside_the_package_follows_the_renderer_modules_it_imports(tm
     assert {"test_harness.py", "semantics_cli/render/fused_lanes.py", "semantics_cli/render/fused_hits.py",
             "semantics_cli/render/embree/library.py", "semantics_cli/render/jit.py"} <= names
     assert not any("site-packages" in str(p) and "semantics_cli" not in str(p) for p in files)  # numpy: not followed
+
+
+def _counted(x, n, flag, pair):
+    return n + 1 + pair[0] + (1 if flag else 0), x
+
+
+def _counting(x):
+    n = 0  # bound to a literal, then to the called kernel's result
+    for _ in range(3):
+        n, x = _callee(x, n, True, (1, 2.0))
+    return n
+
+
+_callee = None  # the kernel _counting calls (a global: numba reads it when it compiles _counting)
+
+
+def test_a_kernel_called_by_another_compiles_once_for_its_arguments_plain_types():
+    """numba types a call with the arguments as they stand in each round of the caller's type inference: a variable
+    first bound to ``0`` is ``Literal[int](0)`` before it is ``int64``, and each literal argument is a type of its
+    own, so a called kernel compiled once per round and per literal (the light paths' vertex kernel: twice, 160 s
+    each). Through ``jit._unliteral_calls`` it compiles once, for int64 and bool; the results are the same."""
+    global _callee
+    numba = jit._numba
+    outcomes = {}
+    for name, wrap in (("plain", lambda d: d), ("unliteral", jit._unliteral_calls)):
+        _callee = callee = wrap(numba.njit(cache=False)(_counted))
+        caller = numba.njit(cache=False)(_counting)
+        outcomes[name] = (caller(np.zeros(2)), [tuple(str(t) for t in sig) for sig in callee.signatures])
+    value, plain_sigs = outcomes["plain"]
+    assert value == 9
+    assert len(plain_sigs) >= 2  # numba on its own: the literal round too (what the wrapper is for)
+    value, sigs = outcomes["unliteral"]
+    assert value == 9
+    assert len(sigs) == 1
+    assert "Literal" not in " ".join(sigs[0]) and sigs[0][1] == "int64" and sigs[0][2] == "bool"

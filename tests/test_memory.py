@@ -125,7 +125,8 @@ def test_geometry_counts_agree_with_the_flattened_frame_and_usd(tmp_path):
 @pytest.fixture(scope="module")
 def warm_kernels(tmp_path_factory):
     """The three commands once on a tiny scene, flattened and instanced: the first process on a machine compiles
-    the kernels it uses (up to ~350 MiB more at its peak, once; the instanced paths have kernels of their own) and
+    the kernels it uses (more at its peak, once: 1.7 GB for a cold render of the glass table with its light paths;
+    the instanced paths have kernels of their own) and
     caches them; the estimates are for the processes after it. Returns the peak of a process that only imports
     the libraries (``scenesem --version``): the estimates' ``base`` assumes :data:`memory.IMPORT_RSS` of it."""
     d = tmp_path_factory.mktemp("warm")

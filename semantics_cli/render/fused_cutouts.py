@@ -1,8 +1,18 @@
 """Cut-outs and coverage in the fused bounce: closest hits and shadow rays past absent surfaces (numba, ``render/jit``).
 
 ``render/cutout.py``'s :class:`~semantics_cli.render.cutout.CutoutAccelerator`
-per ray, inlined into ``fused_kernels._bounces`` (tables:
-``fused_presence.cutout_tables``):
+per ray, for ``fused_kernels._bounces`` (tables:
+``fused_presence.cutout_tables``). The lanes' entry points are inlined into
+the bounce; the rounds past absent surfaces of a group's lanes
+(:func:`_closest_past`, :func:`_occluded_past`, with :func:`_onward` and
+:func:`_through` inlined into them) are kernels of their own that it calls once
+per group on frames with cut-outs, compiled apart rather than into the bounce
+(inlined, they made the bounce a function whose compile took about twice as
+long: numba's passes grow faster than a function). Not per ray: a call passes every
+array as its struct of fields by value, and the rounds' ~20 tables made a
+called :func:`_onward` cost about 200 ns per continued ray (measured: the test's
+cut-out layers rendered 1.3x slower); the caustic light paths, whose rays are
+few, call :func:`through_apart` instead:
 
 * :func:`closest_lanes` - a group's closest hits (``fused_lanes.closest_group``
   when the frame has no cut-outs); with cut-outs the first closest hit (ray by
@@ -126,6 +136,17 @@ def _through(fn_closest, scene_row, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy
                    rows1, geo_off, geo_kind, geo_base, copy_base, copy_index, last, surf, chance, tabs, counts)
 
 
+@_jit(nrt=False)
+def through_apart(fn_closest, scene_row, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, tfar, ext, far, rows0,
+                  rows1, geo_off, geo_kind, geo_base, copy_base, copy_index, last, surf, chance, tabs, counts):
+    """:func:`_through` as a kernel of its own, for the caustic light paths' vertices (``light_path_kernels``): one
+    compiled copy for their first hits and camera connections on frames with cut-outs, where two inlined copies
+    made most of that kernel's compile time (a call costs about 200 ns for its ~20 tables by value, on light-path
+    rays of frames with both glass and cut-outs only)."""
+    return _through(fn_closest, scene_row, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, tfar, ext, far, rows0,
+                    rows1, geo_off, geo_kind, geo_base, copy_base, copy_index, last, surf, chance, tabs, counts)
+
+
 @_jit(inline=True)
 def _onward(first, fn_closest, scene_row, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, ext, far, rows0, rows1,
             geo_off, geo_kind, geo_base, copy_base, copy_index, last, surf, chance, tabs, counts):
@@ -180,14 +201,23 @@ def closest_lanes(width, fn_closest, fn_closest16, depth, scenes, parts, f, w, p
     first hits in packets (``closest_group``) and each lane whose hit is on a cut-out or coverage surface taken on
     ray by ray from there (:func:`_onward`); at ``depth`` 0 the camera ray's extent is ``tmax`` (float64), later
     ones have none. ``rays``: the paths' keys, ``tmax``, Embree's largest extent, the surface rows, the pair
-    tables (``kernels._uniforms``), ``counts`` and the packets' lane order buffer (``fused_lanes.octant_order``)."""
+    tables (``kernels._uniforms``), ``counts`` and the packets' lane order buffer (``fused_lanes.octant_order``).
+    (The cut-out rounds are a kernel of their own, :func:`_closest_past`, called once per group: inlined, they made
+    the fused bounce's compile much longer.)"""
     scene_row = 0 if depth == 0 else 1
     if not cut[0] or width > 1:
         closest_group(width, fn_closest, fn_closest16, scene_row, scenes, parts, f, w, ptr, pk, pk_off, live, g0, gn,
                       state_o, state_d, stf, rows0, rows1, geo_off, geo_kind, geo_base, copy_base, copy_index, last,
                       hi, hf, rays[8])
-        if not cut[0]:
-            return
+    if cut[0]:
+        _closest_past(width, fn_closest, depth, scene_row, scenes, parts, f, w, ptr, live, g0, gn, state_o, state_d,
+                      stf, rows0, rows1, geo_off, geo_kind, geo_base, copy_base, copy_index, last, hi, hf, rays, cut)
+
+
+@_jit(nrt=False)
+def _closest_past(width, fn_closest, depth, scene_row, scenes, parts, f, w, ptr, live, g0, gn, state_o, state_d,
+                  stf, rows0, rows1, geo_off, geo_kind, geo_base, copy_base, copy_index, last, hi, hf, rays, cut):
+    """:func:`closest_lanes` of a frame with cut-outs after its packets (``width`` 16) or in their place (1)."""
     blend = cut[1]
     tabs = _tables(cut)
     row_pm, pm_i = tabs[0], tabs[1]
@@ -220,11 +250,20 @@ def occluded_lanes(width, fn_occluded, fn_occluded16, scenes, parts, f, w, ptr, 
     """``fused_lanes.occluded_group`` with the frame's cut-outs (off: ``occluded_group`` itself): each queued
     shadow ray of bounce ``depth`` (path ``sidx``, float64 extent ``sx``) through the opaque objects' scenes
     (``occluded_group``: in packets with ``width`` 16), then, unblocked, the cut-out objects' with the rounds
-    (``CutoutAccelerator.occluded``; ``rays`` as :func:`closest_lanes` reads it), ray by ray."""
+    (``CutoutAccelerator.occluded``; ``rays`` as :func:`closest_lanes` reads it), ray by ray (a kernel of its own,
+    :func:`_occluded_past`, as :func:`_closest_past` is)."""
     if not cut[0]:
         occluded_group(width, fn_occluded, fn_occluded16, 2, scenes, parts, f, w, ptr, pk, pk_off, so, st, ns,
                        blocked, rays[8])
-        return
+    else:
+        _occluded_past(width, fn_occluded, fn_occluded16, f, w, ptr, pk, pk_off, so, st, ns, blocked, fn_closest,
+                       depth, sidx, sx, last, rays, cut)
+
+
+@_jit(nrt=False)
+def _occluded_past(width, fn_occluded, fn_occluded16, f, w, ptr, pk, pk_off, so, st, ns, blocked, fn_closest, depth,
+                   sidx, sx, last, rays, cut):
+    """:func:`occluded_lanes` of a frame with cut-outs."""
     blend = cut[1]
     tabs = _tables(cut)
     keys, _, far, surf, pair_sobol, pair_keys, bits, counts, _ = rays

@@ -78,7 +78,7 @@ from semantics_cli.render.fused_lanes import (
     HI_PRIM,
     packet_record,
 )
-from semantics_cli.render.fused_shading_kernels import connected, shade_hit, widen
+from semantics_cli.render.fused_shading_kernels import connected, shade_hit_apart, widen
 from semantics_cli.render.hittable_kernels import (
     _caustic_weight,
     _crossing,
@@ -314,8 +314,8 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     inst_offset, fn_closest, f, w, ptr, tess_scenes, tess_off, tess_rows, curve_radius, tri_object)
                 m = tri_material[prim]
                 if shaded and connected(m, sh_int):  # the hit's BSDF into the scratch column, the normal map's normal
-                    m, nx, ny, nz = shade_hit(m, scratch, prim, a, bb, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, front,
-                                              cw, cs, sh_kind, sh_block, sh_int, sh_flt, sh_tri, sh_tex)
+                    m, nx, ny, nz = shade_hit_apart(m, scratch, prim, a, bb, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz,
+                                                    front, cw, cs, sh_kind, sh_block, sh_int, sh_flt, sh_tri, sh_tex)
                 if guides and depth == 0:
                     for c in range(3):
                         guide_albedo[c, i] = albedo_tab[c, m]

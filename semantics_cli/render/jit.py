@@ -50,7 +50,13 @@ def _jit(fn=None, *, inline: bool = False, nrt: bool = True):
     """``numba.njit`` with the on-disk cache when some cache directory is writable.
 
     ``inline``: numba inlines the function into its callers' code before LLVM sees it (what lets a loop
-    around the sampler's integer hashing vectorise). ``nrt=False``: compiled without numba's runtime, so no
+    around the sampler's integer hashing vectorise). Its cost is compile time: numba's own passes over a function
+    (type inference, the variable liveness its rewrites recompute) grow faster than the function, so a large helper
+    inlined into a large kernel is better called where it runs coarsely: the fused bounce with every helper inlined
+    took 315 s to compile, with the cut-out rounds of a group and the material inputs called (``fused_cutouts``,
+    ``fused_shading_kernels``) 166-178 s, at the same render speed. Not per ray with many tables: a call passes
+    every array's fields by value (about 200 ns for twenty). A kernel called by another compiles once for its
+    arguments' plain types (:func:`_unliteral_calls`). ``nrt=False``: compiled without numba's runtime, so no
     array is reference-counted (every array is its caller's, none is made); for the per-ray loops, where the
     counts numba cannot prove away are atomic operations per ray and per view (measured: a fifth of the fused
     bounce's time).
@@ -65,8 +71,30 @@ def _jit(fn=None, *, inline: bool = False, nrt: bool = True):
     try:
         dispatcher = _numba.njit(cache=True, **options)(fn)
     except RuntimeError:  # no writable cache location: compile per process
-        return _numba.njit(cache=False, **options)(fn)
-    return _closure_cached(dispatcher)
+        dispatcher = _numba.njit(cache=False, **options)(fn)
+    else:
+        dispatcher = _closure_cached(dispatcher)
+    return dispatcher if inline else _unliteral_calls(dispatcher)
+
+
+def _unliteral_calls(dispatcher):
+    """``dispatcher`` compiled, when another kernel calls it, for its arguments' plain types only.
+
+    numba types a call with the arguments' types as they stand at that point of its type inference: a literal
+    (``0``, ``True``, ``np.inf``, a tuple of them) is its own type, and a variable first bound to ``0`` and later
+    to a call's result is ``Literal[int](0)`` in the first round and ``int64`` in the next, so a called kernel
+    would compile once per literal and once more per such variable (measured: the light paths' vertex kernel
+    compiled twice, 160 s each). Typed with the literals' plain types it compiles once; the caller casts.
+    """
+    from numba.core import types
+
+    typed = dispatcher.get_call_template
+
+    def get_call_template(args, kws):
+        return typed(tuple(types.unliteral(a) for a in args), {k: types.unliteral(v) for k, v in kws.items()})
+
+    dispatcher.get_call_template = get_call_template
+    return dispatcher
 
 
 # ---------------------------------------------------------------------- the on-disk cache's staleness

@@ -32,9 +32,9 @@ from semantics_cli.render.bsdf_kernels import (
 from semantics_cli.render.caustic_kernels import _cell_pdf
 from semantics_cli.render.embree.kernels import _call3, _record
 from semantics_cli.render.embree.library import RAYHIT_FLOATS
-from semantics_cli.render.fused_cutouts import _onward, _tables, _through
+from semantics_cli.render.fused_cutouts import _tables, through_apart
 from semantics_cli.render.fused_hits import _closest, _load, _placed_point, _store3
-from semantics_cli.render.fused_shading_kernels import connected, shade_hit
+from semantics_cli.render.fused_shading_kernels import connected, shade_hit_apart
 from semantics_cli.render.jit import _jit
 from semantics_cli.render.kernels import _uniforms
 from semantics_cli.render.light_kernels import _cone_local, _rect_or_disk
@@ -224,12 +224,13 @@ def _vertex(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far, keys, ver
         i = live[idx]
         ox, oy, oz = so[0, i], so[1, i], so[2, i]
         dx, dy, dz = sd[0, i], sd[1, i], sd[2, i]
-        first = _closest(fn_closest, 1, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, far, rows0, rows1,
-                         geo_off, geo_kind, geo_base, copy_base, copy_index, 0)
         if cuts:  # on past absent surfaces (``CutoutAccelerator.intersect`` without a chance)
-            first = _onward(first, fn_closest, 1, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, np.inf, far,
-                            rows0, rows1, geo_off, geo_kind, geo_base, copy_base, copy_index, 0, surf, _F0,
-                            tabs, cut_counts)
+            first = through_apart(fn_closest, 1, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, far, np.inf, far,
+                                  rows0, rows1, geo_off, geo_kind, geo_base, copy_base, copy_index, 0, surf, _F0,
+                                  tabs, cut_counts)
+        else:
+            first = _closest(fn_closest, 1, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, far, rows0, rows1,
+                             geo_off, geo_kind, geo_base, copy_base, copy_index, 0)
         hit, prim, copy, curve, tfar, a, bb, cx, cy, cz = first
         if not hit:
             continue
@@ -238,8 +239,8 @@ def _vertex(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far, keys, ver
             fn_closest, f, w, ptr, tess_scenes, tess_off, tess_rows, curve_radius, tri_object)
         m = tri_material[prim]
         if shaded and (mat_kind[m] == 2 or glass_seen[i]) and connected(m, sh_int):  # inputs where read
-            m, nx, ny, nz = shade_hit(m, scratch, prim, a, bb, tfar, dx, dy, dz, gx, gy, gz, nx, ny, nz, front,
-                                      _F0, _F0, sh_kind, sh_block, sh_int, sh_flt, sh_tri, sh_tex)
+            m, nx, ny, nz = shade_hit_apart(m, scratch, prim, a, bb, tfar, dx, dy, dz, gx, gy, gz, nx, ny, nz,
+                                            front, _F0, _F0, sh_kind, sh_block, sh_int, sh_flt, sh_tri, sh_tex)
         glass = mat_kind[m] == 2
         ratio_light[i] *= np.float64(abs(gx * dx + gy * dy + gz * dz))
         if not glass:
@@ -306,7 +307,7 @@ def _vertex(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far, keys, ver
                                 _call3(fn_occluded, opaque[0, q], ptr, 0)
                                 blocked = f[8] < _F0
                         if not blocked:
-                            h, _, _, _, t_, _, _, _, _, _ = _through(
+                            h, _, _, _, t_, _, _, _, _, _ = through_apart(
                                 fn_closest, 0, cut[13], cut[14], f, w, ptr, sx, sy, sz, w0, w1, w2, st32, st, far,
                                 cut[15], cut[16], cut[17], cut[18], cut[19], cut[20], cut[21], 0, surf, _F0,
                                 tabs, cut_counts)
