@@ -13,8 +13,9 @@ non-importance-sampled filter would return non-unit weights and everything
 downstream (beauty, alpha, coverage) already divides by the weight sum.
 
 Accumulation is per tile of consecutive pixels with ``np.bincount`` (repeated
-pixel indices add up; ``a[idx] += v`` would drop them). Per-pixel sums are
-float64. Coverage: each sample's primary-hit object (``-1`` background)
+pixel indices add up; ``a[idx] += v`` would drop them), or with the compiled
+kernels one pass of ``film_kernels.pass_sums`` making the same sums. Per-pixel
+sums are float64. Coverage: each sample's primary-hit object (``-1`` background)
 is counted with the sample's weight; per pixel the objects are sorted by
 coverage (descending, ties by object index) and the first ``ranks`` kept.
 Background never takes a rank; a pixel's coverages add up to its non-background
@@ -55,8 +56,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from semantics_cli.errors import RenderError
+from semantics_cli.render import kernels
 
 FILTERS = ("box", "gaussian", "gaussian-splat")
+#: Stand-ins for the absent components of a compiled film pass (never read).
+_NONE3 = np.zeros((3, 0), dtype=np.float32)
+_NONE_HIT = np.zeros(0, dtype=np.bool_)
 #: Filters that splat each sample into its neighbours (the others: one pixel per sample).
 SPLAT_FILTERS = ("gaussian-splat",)
 GAUSSIAN_SIGMA = 0.5
@@ -222,7 +227,8 @@ class TileFilm:
             self.normal = np.zeros((size, 3)) if self.guides else None
         self._crypto = []
 
-    def add(self, pixel: np.ndarray, weight: np.ndarray, rgb: np.ndarray | None, hit: np.ndarray | None) -> None:
+    def add(self, pixel: np.ndarray, weight: np.ndarray, rgb: np.ndarray | None, hit: np.ndarray | None,
+            albedo: np.ndarray | None = None, normal: np.ndarray | None = None) -> None:
         """Add samples.
 
         Parameters
@@ -235,7 +241,12 @@ class TileFilm:
             Radiance estimate of each sample.
         hit : (n,) bool or None
             The sample's primary ray hit an object.
+        albedo, normal : (3, n) float32 or None
+            The samples' first-hit guides (:meth:`add_guides`), both or neither.
         """
+        if kernels.ACTIVE:  # one compiled pass, the same sums as the bincounts below (``film_kernels``)
+            self._add_compiled(pixel, weight, rgb, hit, albedo, normal)
+            return
         c = self.count
         w = weight.astype(np.float64)
         self.weight += np.bincount(pixel, w, minlength=c)
@@ -244,14 +255,41 @@ class TileFilm:
                 self.rgb[:, ch] += np.bincount(pixel, w * rgb[ch], minlength=c)
         if hit is not None:
             self.alpha += np.bincount(pixel, w * hit, minlength=c)
+        if albedo is not None:
+            self.add_guides(pixel, weight, albedo, normal)
 
     def add_guides(self, pixel: np.ndarray, weight: np.ndarray, albedo: np.ndarray, normal: np.ndarray) -> None:
         """Add samples' first-hit albedo and normal (3, n) float32 at tile-local ``pixel`` (weighted like rgb)."""
+        if kernels.ACTIVE:
+            self._add_compiled(pixel, weight, None, None, albedo, normal, weights=False)
+            return
         c = self.count
         w = weight.astype(np.float64)
         for ch in range(3):  # three components
             self.albedo[:, ch] += np.bincount(pixel, w * albedo[ch], minlength=c)
             self.normal[:, ch] += np.bincount(pixel, w * normal[ch], minlength=c)
+
+    def _add_compiled(self, pixel, weight, rgb, hit, albedo, normal, weights: bool = True) -> None:
+        """:meth:`add` through ``film_kernels.pass_sums``: the pass's sums in one loop, then added to the tile's."""
+        from semantics_cli.render.film_kernels import pass_sums
+
+        sums = np.zeros((11, self.count))
+        none3 = _NONE3
+        flags = (1 if rgb is not None else 0) | (2 if hit is not None else 0) | (4 if albedo is not None else 0)
+        pass_sums(np.ascontiguousarray(pixel, dtype=np.int64), np.ascontiguousarray(weight, dtype=np.float32),
+                  none3 if rgb is None else np.ascontiguousarray(rgb, dtype=np.float32),
+                  _NONE_HIT if hit is None else np.ascontiguousarray(hit, dtype=np.bool_),
+                  none3 if albedo is None else np.ascontiguousarray(albedo, dtype=np.float32),
+                  none3 if normal is None else np.ascontiguousarray(normal, dtype=np.float32), np.int64(flags), sums)
+        if weights:
+            self.weight += sums[0]
+        if rgb is not None:
+            self.rgb += sums[1:4].T
+        if hit is not None:
+            self.alpha += sums[4]
+        if albedo is not None:
+            self.albedo += sums[5:8].T
+            self.normal += sums[8:11].T
 
     def splat(
         self,

@@ -498,9 +498,8 @@ def splat_to_film(ctx: FrameContext, film: TileFilm, samples: PassSamples) -> No
             film.splat(samples.pixel, samples.offset, samples.weight, radiance, samples.primary_hit,
                        samples.albedo, samples.normal)
         return
-    film.add(samples.pixel, samples.weight, radiance if shade else None, samples.primary_hit)
-    if samples.albedo is not None:
-        film.add_guides(samples.pixel, samples.weight, samples.albedo, samples.normal)
+    film.add(samples.pixel, samples.weight, radiance if shade else None, samples.primary_hit, samples.albedo,
+             samples.normal)
 
 
 def _slice_interaction(si: Interaction, rows: slice) -> Interaction:
