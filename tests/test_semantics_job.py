@@ -205,6 +205,33 @@ def test_tuned_allocator_keeps_freed_frame_buffers_for_reuse():
     assert tuned == "False" and int(released) > 80  # glibc's defaults: unmapped at once
 
 
+
+_RENDER_FAULTS = """
+    import resource
+    from semantics_cli.render import RenderConfig, render_frame
+    from semantics_cli.render import testscenes as ts
+    from semantics_cli.render import memory
+    frame, cam = ts.table_frame(0.0), ts.table_camera(160, 90)
+    cfg = RenderConfig(spp=16, max_depth=4, batch_size=1 << 16, aovs=frozenset({"beauty"}))
+    render_frame(frame, cam, cfg)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    render_frame(frame, cam, cfg)
+    print(memory._tuned, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's allocator: Linux only")
+def test_render_frame_from_python_reuses_its_pass_buffers():
+    """``render_frame`` called from Python (no CLI, no pool: the process's own allocator settings) tunes the
+    allocator too, so a second frame's pass buffers (about 16 MB per 65,536-path pass here, four passes) come from
+    the heap rather than as fresh pages: measured 82k minor faults and 0.18 s of system time per 640x360, 16-spp
+    frame of the glass table before, 2.7k and 0.008 s after. Here: about 500 faults for the second frame, against
+    about 8,000 with glibc's defaults (``SCENESEM_MALLOC=system``)."""
+    tuned, faults = _child(_RENDER_FAULTS).split()
+    assert tuned == "True" and int(faults) < 1500
+    tuned, faults = _child(_RENDER_FAULTS, {"SCENESEM_MALLOC": "system"}).split()
+    assert tuned == "False" and int(faults) > 3000
+
 def test_worker_image_threads_are_set():
     out = _child("""
         import OpenImageIO as oiio

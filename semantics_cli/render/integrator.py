@@ -28,6 +28,7 @@ from semantics_cli.render.camera import rays_through
 from semantics_cli.render.config import RenderConfig
 from semantics_cli.render.cutout import MAX_LAYERS
 from semantics_cli.render.film import SPLAT_FILTERS, FrameFilm
+from semantics_cli.render.memory import tune_allocator
 from semantics_cli.render.parallel import RenderPool
 from semantics_cli.render.path import STAGE_NAMES, trace_tile
 from semantics_cli.render.tiles import BEAUTY_AOVS, TileOutput, TileStats, plan_tiles
@@ -174,6 +175,9 @@ def render_frame(
     t_start = time.perf_counter()
     if camera.width < 1 or camera.height < 1:
         raise RenderError(f"camera resolution must be positive, got {camera.width}x{camera.height}")
+    # the pass buffers reused by the allocator, not faulted in anew each pass (once per process; the CLI and the
+    # pool's workers have done it already; ``render/memory.py``)
+    tune_allocator()
     if object_masks is not None:
         om = np.asarray(object_masks)
         if om.ndim != 2 or om.dtype != np.uint64 or om.shape[0] != frame.num_objects:
