@@ -129,6 +129,7 @@ def _resume(enc, out, **kw):
     (dict(clamp=4.0), (aovs.H_CLAMP, "4.0")),
     (dict(filter="box"), (aovs.H_FILTER, "box")),
     (dict(traversal="fast"), (aovs.H_TRAVERSAL, "fast")),
+    (dict(light_paths=1.0), (aovs.H_LIGHT_PATHS, "1.0")),
 ])
 def test_resume_redoes_a_frame_made_with_other_settings(visible_render, tmp_path, change, header):
     d, enc, _ = visible_render
@@ -240,3 +241,34 @@ def test_albedo_without_beauty_is_refused_before_any_frame(tmp_path):
         render_sequence(RenderJobConfig(scene=TABLE, output=out, frames="1", aovs=("albedo", "mask", "id"),
                                         resolution=(32, 18), workers=1))
     assert not any(tmp_path.iterdir())
+
+
+def test_light_paths_option_reaches_the_renderer(tmp_path):
+    """``--light-paths``: the bundled frame's caustics (its bulb through the glass rings) traced by light paths
+    or not. The rate is in the header; 0 renders the camera paths alone (another beauty, the same id AOV), and
+    the same rate gives the same pixels."""
+    from click.testing import CliRunner
+
+    from semantics_cli.cli.app import cli
+
+    beauty = {}
+    for rate in ("0", "0.25", "0.25"):
+        out = tmp_path / f"r{rate}" / "t.####.exr"
+        if out.parent.exists():
+            out = tmp_path / f"again{rate}" / "t.####.exr"
+        res = CliRunner().invoke(cli, ["render", str(TABLE), "-o", str(out), "--frames", "30", "--spp", "4",
+                                        "--resolution", "96x54", "--aovs", "beauty,id", "--workers", "1",
+                                        "--light-paths", rate])
+        assert res.exit_code == 0, res.output
+        parts = read_exr(Path(str(out).replace("####", "0030")))
+        head = parts[aovs.PART_BEAUTY].attributes
+        assert head[aovs.H_LIGHT_PATHS] == repr(float(rate))
+        others = {k: p.pixels for k, p in parts.items() if k != aovs.PART_BEAUTY}
+        beauty.setdefault(rate, []).append((parts[aovs.PART_BEAUTY].pixels, others))
+    (off,), (on, again) = beauty["0"], beauty["0.25"]
+    assert not np.array_equal(off[0], on[0])  # the light paths' deposits
+    assert off[1].keys() == on[1].keys() and off[1]
+    assert all(np.array_equal(off[1][k], on[1][k]) for k in off[1])  # ids: one ray per pixel centre
+    assert np.array_equal(on[0], again[0])
+    bad = CliRunner().invoke(cli, ["render", str(TABLE), "-o", str(tmp_path / "x.####.exr"), "--light-paths", "-1"])
+    assert bad.exit_code == 2 and "light-paths" in bad.output

@@ -209,6 +209,11 @@ render_options = _stack(
     click.option("--seed", default=0, show_default=True, type=int, help="Sampling seed; the same seed gives identical pixels."),
     click.option("--clamp", default=0.0, show_default=True, type=click.FloatRange(0.0),
                  help="Clamp each sample's radiance to this (0 = unbiased); fewer fireflies, darker caustics."),
+    click.option("--light-paths", default=0.25, show_default=True, type=click.FloatRange(0.0, 16.0),
+                 help="Caustic light paths per camera sample, traced where glass meets a sphere, rect or disk light "
+                      "(from the light through the glass to a diffuse point, joined to the camera paths by MIS: "
+                      "unbiased). More: less caustic noise per sample, more time; 0 = none (README: the measured "
+                      "trade)."),
     click.option("--traversal", default="robust", show_default=True, type=click.Choice(["robust", "fast"]),
                  help="Embree traversal of the beauty's rays: robust, or fast (Embree's default: more rays per "
                       "second, but a rare ray can slip through an edge shared by two triangles). The mask, id, "

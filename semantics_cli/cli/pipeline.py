@@ -178,11 +178,11 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
 @render_options
 @subdivision_option(help=SUBDIVISION_HELP + " Default: the encoding's choice (another one leaves the mask AOV "
                     "out), else auto.")
-@click.option("--resume", is_flag=True, help="Keep frames whose file reads back whole and whose header says they were made from this layer with these settings (spp, depth, seed, clamp, filter, traversal, AOVs, camera, resolution, subdivision); redo the rest.")
+@click.option("--resume", is_flag=True, help="Keep frames whose file reads back whole and whose header says they were made from this layer with these settings (spp, depth, seed, clamp, light paths, filter, traversal, AOVs, camera, resolution, subdivision); redo the rest.")
 @memory_options
 @guarded
 def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_filter, beauty_float, max_depth,
-           seed, clamp, traversal, packets, compression, aov_kinds, motion_step, denoise, subdivision_level, resume,
+           seed, clamp, light_paths, traversal, packets, compression, aov_kinds, motion_step, denoise, subdivision_level, resume,
            max_memory, verbose):
     """Path-trace frames into multi-part EXRs with beauty, mask, id, depth, normal and Cryptomatte.
 
@@ -205,8 +205,8 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
     cfg = RenderJobConfig(
         scene=Path(scene), output=output, name=name, frames=frames, spp=spp, max_depth=max_depth,
         resolution=resolution, camera=camera, aovs=aov_kinds, workers=workers or (os.cpu_count() or 1), seed=seed,
-        resume=resume, beauty_float=beauty_float, filter=pixel_filter, clamp=clamp, denoise=denoise,
-        traversal=traversal, packets=packets, compression=compression, motion_step=motion_step,
+        resume=resume, beauty_float=beauty_float, filter=pixel_filter, clamp=clamp, light_paths=light_paths,
+        denoise=denoise, traversal=traversal, packets=packets, compression=compression, motion_step=motion_step,
         subdivision_level=subdivision_level, max_memory=max_memory,
     )  # fmt: skip
     report = run_with_bar(lambda cb: render_sequence(cfg, cb, _announcer(verbose)), "rendering")
@@ -293,7 +293,7 @@ def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, c
 @memory_options
 @guarded
 def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples, resolution, spp, max_depth, seed,
-            clamp, traversal, packets, compression, aov_kinds, motion_step, denoise, cutoff, strict, scheduler, tls_ca_file, tls_cert, tls_key, workers, dashboard,
+            clamp, light_paths, traversal, packets, compression, aov_kinds, motion_step, denoise, cutoff, strict, scheduler, tls_ca_file, tls_cert, tls_key, workers, dashboard,
             retries, batch, subdivision_level, resume, max_memory, verbose):
     """Encode once, then render and decode every frame as Dask tasks.
 
@@ -325,7 +325,8 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
             Path(scene), Path(out_dir), frames=frames, name=name, resume=resume, retries=retries, batch=batch,
             encode=dict(camera=camera, bits=bits, layout=layout, method=method, samples=samples, resolution=resolution,
                         subdivision_level=subdivision_level),
-            render=dict(spp=spp, max_depth=max_depth, seed=seed, clamp=clamp, aovs=aov_kinds, denoise=denoise,
+            render=dict(spp=spp, max_depth=max_depth, seed=seed, clamp=clamp, light_paths=light_paths, aovs=aov_kinds,
+                        denoise=denoise,
                         traversal=traversal, packets=packets, compression=compression, motion_step=motion_step),
             decode=dict(cutoff=cutoff, strict=strict),
             scheduler=scheduler, workers=workers, dashboard=dashboard, tls=tls_files(tls_ca_file, tls_cert, tls_key),

@@ -68,6 +68,8 @@ class RenderJobConfig:
     beauty_float: bool = False
     filter: str = "gaussian"
     clamp: float = 0.0
+    #: caustic light paths per camera sample (``RenderConfig.light_paths``, ``--light-paths``)
+    light_paths: float = 0.25
     denoise: bool = False
     traversal: str = "robust"
     #: how the beauty's rays are traced (``RenderConfig.packets``: auto, on, off)
@@ -380,7 +382,7 @@ class RenderSession:
         rcfg = RenderConfig(
             aovs=traced_passes, spp=cfg.spp, max_depth=cfg.max_depth, seed=cfg.seed,
             frame_index=sample_frame_index(t), workers=cfg.workers if traced_passes else 1, filter=cfg.filter,
-            clamp=cfg.clamp, traversal=cfg.traversal, packets=cfg.packets,
+            clamp=cfg.clamp, light_paths=cfg.light_paths, traversal=cfg.traversal, packets=cfg.packets,
         )  # fmt: skip
         # traced relative to the static geometry when it lies far from the origin (float32 Embree)
         frame, camera = prep.traced, prep.traced_camera

@@ -5,7 +5,7 @@ Owns what ``scenesem render`` and ``run``'s tasks write per frame (see
 
 * :func:`provenance` - the header attributes that say what made a render (the
   encoded layer's digest, encoding, camera, resolution, spp, max depth, seed,
-  clamp, filter, traversal, AOVs, version, the motion step), which ``--resume``
+  clamp, light paths, filter, traversal, AOVs, version, the motion step), which ``--resume``
   compares (:func:`stale_reason`);
 * :func:`build_parts` - a ``RenderResult`` (and the frame's codes, the denoised
   beauty, the motion arrays) into the ``beauty``, ``beauty_denoised``, ``aux``,
@@ -51,6 +51,7 @@ def provenance(plan: RenderPlan, cfg: RenderJobConfig) -> dict:
         aovs.H_CONFORM: plan.conform,
         aovs.H_MAX_DEPTH: int(cfg.max_depth),
         aovs.H_CLAMP: repr(float(cfg.clamp)),
+        aovs.H_LIGHT_PATHS: repr(float(cfg.light_paths)),
         aovs.H_FILTER: str(cfg.filter),
         aovs.H_TRAVERSAL: str(cfg.traversal),
         aovs.H_AOVS: ",".join(cfg.aovs),
@@ -216,7 +217,7 @@ def stale_reason(head: dict, plan: RenderPlan, cfg: RenderJobConfig, t: float, c
     """Why an existing render's header does not match what this render would write (None: it matches).
 
     Compares the frame, every provenance attribute (:func:`provenance`: layer digest,
-    encoding, camera, resolution, spp, max depth, seed, clamp, filter, traversal, AOVs, version)
+    encoding, camera, resolution, spp, max depth, seed, clamp, light paths, filter, traversal, AOVs, version)
     and the frame's codes digest.
     """
     try:
