@@ -187,6 +187,9 @@ def test_invalid_inputs_raise_render_errors():
         RenderConfig(aovs={"beauty", "glow"})
     with pytest.raises(RenderError, match="pixel filter"):
         RenderConfig(filter="mitchell")
+    for bad in (-0.5, float("nan")):  # a light-path rate below 0 (or none)
+        with pytest.raises(RenderError, match="light_paths"):
+            RenderConfig(light_paths=bad)
     with pytest.raises(RenderError, match="object_masks"):
         render_frame(frame, cam, RenderConfig(spp=1), object_masks=MASKS.astype(np.int64))
     acc = make_accelerator(frame)

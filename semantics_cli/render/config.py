@@ -111,6 +111,8 @@ class RenderConfig:
         for name in ("spp", "batch_size", "workers", "crypto_ranks"):
             if int(getattr(self, name)) < 1:
                 raise RenderError(f"render option {name} must be >= 1, got {getattr(self, name)}")
+        if not self.light_paths >= 0.0:  # (NaN too)
+            raise RenderError(f"light_paths must be >= 0, got {self.light_paths}")
         if self.max_depth < 0 or self.rr_depth < 0:
             raise RenderError(f"max_depth and rr_depth must be >= 0, got {self.max_depth}, {self.rr_depth}")
         if self.filter not in FILTERS:
