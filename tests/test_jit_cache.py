@@ -136,3 +136,38 @@ def test_a_kernel_called_by_another_compiles_once_for_its_arguments_plain_types(
     assert value == 9
     assert len(sigs) == 1
     assert "Literal" not in " ".join(sigs[0]) and sigs[0][1] == "int64" and sigs[0][2] == "bool"
+
+
+SMALL = """
+from semantics_cli.render.jit import _jit
+
+
+@_jit
+def small(x):
+    return x * 3
+"""
+
+
+def test_cached_here_tells_a_compiled_kernel_from_one_still_to_compile(tmp_path):
+    """``jit.cached_here``: False for a kernel that this machine's cache does not hold fresh (the first call will
+    compile it), True once a process compiled it, False again after its source changed; and the fused bounce's
+    ``fused.compile_pending`` (the first-render note of ``render`` and ``run``) says the same of an empty cache."""
+    (tmp_path / "smallk.py").write_text(textwrap.dedent(SMALL))
+    env = {**os.environ, "SCENESEM_KERNELS": "numba", "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    probe = ("import sys; sys.path.insert(0, sys.argv[1]); from semantics_cli.render import jit; import smallk; "
+             "before = jit.cached_here(smallk.small); smallk.small(2); print(before, jit.cached_here(smallk.small))")
+
+    def run(code):
+        return subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, env=env,
+                              check=True, timeout=300).stdout.split()
+
+    assert run(probe) == ["False", "True"]  # compiled by this process, written to the cache
+    assert run(probe) == ["True", "True"]  # the next process loads it
+    (tmp_path / "smallk.py").write_text(textwrap.dedent(SMALL).replace("x * 3", "x * 4"))
+    assert run(probe) == ["False", "True"]  # stale: compiled again
+    pending = ("from semantics_cli.render import fused; from semantics_cli.pipeline.render import first_compile_note; "
+               "print(fused.compile_pending(), first_compile_note(('beauty', 'id')) is not None, "
+               "first_compile_note(('mask', 'id')))")
+    assert run(pending) == ["True", "True", "None"]  # an empty cache: the fused bounce is still to compile
+    env["SCENESEM_KERNELS"] = "numpy"
+    assert run(pending)[0] == "False"  # the numpy reference compiles nothing

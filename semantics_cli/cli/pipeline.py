@@ -200,7 +200,7 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
       scenesem render out/big.usda -o 'r/big.####.exr' --aovs mask,id --max-memory 3G --verbose
       scenesem render creature.usda -o 'r/cage.####.exr' --aovs beauty --subdivision-level 0
     """
-    from semantics_cli.pipeline.render import RenderJobConfig, render_sequence
+    from semantics_cli.pipeline.render import RenderJobConfig, first_compile_note, render_sequence
 
     cfg = RenderJobConfig(
         scene=Path(scene), output=output, name=name, frames=frames, spp=spp, max_depth=max_depth,
@@ -209,6 +209,9 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
         denoise=denoise, traversal=traversal, packets=packets, compression=compression, motion_step=motion_step,
         subdivision_level=subdivision_level, max_memory=max_memory,
     )  # fmt: skip
+    first = first_compile_note(aov_kinds)
+    if first:
+        click.echo(f"note: {first}", err=True)
     report = run_with_bar(lambda cb: render_sequence(cfg, cb, _announcer(verbose)), "rendering")
     for n in report.notes:
         click.echo(f"note: {n}", err=True)
@@ -318,6 +321,7 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
           --tls-ca-file ca.pem --tls-cert node.pem --tls-key node.key
     """
     from semantics_cli.pipeline.cluster import ClusterError
+    from semantics_cli.pipeline.render import first_compile_note
     from semantics_cli.pipeline.run import RunConfig, run_pipeline
 
     try:
@@ -334,6 +338,9 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
         )  # fmt: skip
     except ClusterError as exc:
         raise click.UsageError(str(exc)) from None
+    first = first_compile_note(aov_kinds) if scheduler is None else None  # (a cluster's machines: not known here)
+    if first:
+        click.echo(f"note: {first}", err=True)
     report = run_with_bar(lambda cb: run_pipeline(cfg, cb, announce=lambda line: click.echo(line, err=True)), "frames")
     if verbose and report.memory:
         click.echo(limits.describe(report.memory["encode"]).replace("memory:", "memory (encode):"), err=True)

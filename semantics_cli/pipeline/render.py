@@ -572,6 +572,17 @@ def beauty_path_note(paths: list[str]) -> str | None:
             f"not the fused bounce ({'; '.join(why)}: the same image, traced 1.1-1.4x slower)")
 
 
+
+def first_compile_note(aov_kinds) -> str | None:
+    """The note said before a beauty render whose kernels this machine has not compiled yet (numba compiles them
+    on their first call and caches them: minutes, once, with a still progress bar meanwhile); None otherwise."""
+    from semantics_cli.render.fused import compile_pending
+
+    if "beauty" not in aov_kinds or not compile_pending():
+        return None
+    return ("the first beauty render on this machine compiles the renderer's kernels (numba): a few minutes, once "
+            "(they are cached; a progress bar standing still at the start is that)")
+
 def motion_note(count: int) -> str:
     """The note saying how many neighbour frames were traced for the motion AOV alone."""
     return (f"motion: {count} neighbour frame(s) traced for their pixel-centre pass alone (not rendered: the "

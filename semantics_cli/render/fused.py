@@ -79,6 +79,19 @@ def _enabled() -> bool:
 ENABLED = _enabled()
 
 
+def compile_pending() -> bool:
+    """True when the first beauty render in this process will compile the fused bounce (numba, minutes, once per
+    machine: ``README`` "What the kernels cost to compile") rather than load it from the kernel cache; False
+    with the numpy reference or when it cannot be told."""
+    from semantics_cli.render import kernels
+
+    if not kernels.ACTIVE:
+        return False
+    from semantics_cli.render import fused_kernels, jit
+
+    return jit.cached_here(fused_kernels.trace_paths) is False
+
+
 def fallback_reason(ctx) -> str | None:
     """Why ``ctx``'s frame runs the wavefront stages rather than the fused bounce (None: it can run fused)."""
     if not kernels.ACTIVE:

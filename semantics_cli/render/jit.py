@@ -227,6 +227,19 @@ def _closure_cache_classes():
 _ClosureCache = _closure_cache_classes()
 
 
+def cached_here(dispatcher) -> bool | None:
+    """Whether ``dispatcher``'s on-disk cache holds a fresh compiled copy for this machine (its CPU and the
+    sources as they are now: :func:`_closure_digest`), so its first call loads rather than compiles. None when
+    that cannot be told (no numba, no cache, another numba's cache layout)."""
+    try:
+        cache = dispatcher._cache
+        index = cache._cache_file._load_index()  # {} when absent or stale
+        magic = dispatcher.targetctx.codegen().magic_tuple()
+    except (AttributeError, OSError, EOFError, ValueError, TypeError):
+        return None
+    return any(isinstance(key, tuple) and len(key) >= 2 and key[1] == magic for key in index)
+
+
 def _entry(dispatcher):
     """A kernel called from Python with views as well as whole arrays, compiled once for any memory layout.
 
