@@ -88,9 +88,14 @@ WORK_PER_TRIANGLE = {"encode": 316, "encode-visible": 74, "render": 155, "decode
 #: Per instanced copy, per process kind: the reader's placement (float64 transform, bounds), the surface
 #: table's instance rows, Embree's instance array (render, decode), the coverage's projected bounds and split
 #: tree (encode), the unoccluded counts (decode), on top of :data:`PER_OBJECT`. Measured (``ru_maxrss``) on
-#: PointInstancers of 2,000 .. 300,000 balls at 320x180 (the slope between them); decode's per-object record
-#: (11 kB, re-measured once ``shares_code_with`` stopped growing with the square of a code's group) covers a copy.
+#: PointInstancers of 2,000 .. 300,000 balls at 320x180 (the slope between them); decode's per-copy record is
+#: :data:`DECODE_PER_COPY`, in place of :data:`PER_OBJECT`'s.
 PER_INSTANCE = {"encode": 450, "render": 850, "decode": 0, "worker": 850}
+#: Decode's record of an instanced copy: 5 kB (re-measured 2026-12-24: decode peaks of 348 / 454 / 596 MiB for
+#: 2,000 / 20,000 / 60,000 instanced balls at 320x180, ``--cutoff 0.1``, slopes of 5.9 and 3.6 kB a copy), where a
+#: separate prim's is :data:`PER_OBJECT`'s 11 kB (re-measured once ``shares_code_with`` stopped growing with the
+#: square of a code's group; 11 kB a copy put the 20,000-copy decode 34 % above its peak, the 60,000 one 58 %).
+DECODE_PER_COPY = 5000
 #: A render that hands frames to pool workers pickles the frame for them, per triangle.
 POOL_SEND_PER_TRIANGLE = 270
 #: Per object (decode: the semantics document, its Python objects and JSON text, dominate).
@@ -222,7 +227,8 @@ def _common(kind: str, counts: GeometryCounts) -> dict[str, int]:
     t, _, _ = frame_geometry(counts)
     return {
         "base": BASE[kind],
-        "objects": PER_OBJECT[kind] * counts.objects,
+        "objects": PER_OBJECT[kind] * counts.objects
+        - ((PER_OBJECT[kind] - DECODE_PER_COPY) * counts.instanced_copies if kind == "decode" else 0),
         "geometry": geometry_bytes(counts),
         "work": WORK_PER_TRIANGLE[kind] * t,
         "instances": instance_bytes(kind, counts),
