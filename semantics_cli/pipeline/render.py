@@ -572,7 +572,6 @@ def beauty_path_note(paths: list[str]) -> str | None:
             f"not the fused bounce ({'; '.join(why)}: the same image, traced 1.1-1.4x slower)")
 
 
-
 def first_compile_note(aov_kinds) -> str | None:
     """The note said before a beauty render whose kernels this machine has not compiled yet (numba compiles them
     on their first call and caches them: minutes, once, with a still progress bar meanwhile); None otherwise."""
@@ -582,6 +581,7 @@ def first_compile_note(aov_kinds) -> str | None:
         return None
     return ("the first beauty render on this machine compiles the renderer's kernels (numba): a few minutes, once "
             "(they are cached; a progress bar standing still at the start is that)")
+
 
 def motion_note(count: int) -> str:
     """The note saying how many neighbour frames were traced for the motion AOV alone."""
