@@ -246,9 +246,12 @@ def trace_pass(
     cfg = ctx.config
     max_depth = cfg.max_depth if "beauty" in cfg.aovs else 0
     # Camera rays through filter-importance-sampled sub-pixel offsets: one path per sample
-    samples, wave = generate_camera_paths(ctx, tile, sample_pass)
+    whole = fused_bounce.frame_tables(ctx)  # (built once per frame: its time is the fused paths')
+    if whole is not None:
+        clock.lap("fused_paths")
+    # the fused bounce keeps its paths' state itself: the wavefront's per-path arrays are not made for it
+    samples, wave = generate_camera_paths(ctx, tile, sample_pass, state=whole is None)
     clock.lap("camera_rays")
-    whole = fused_bounce.frame_tables(ctx)
     if max_depth > 0:
         stats.beauty_path = fused_bounce.beauty_path(ctx)
     if whole is not None:  # every bounce of every path in one compiled call (render/fused.py)

@@ -47,11 +47,18 @@ _F32 = np.float32
 _SCATTER_STAGE = {KIND_LAMBERT: "scatter_diffuse", KIND_GLOSSY: "scatter_glossy", KIND_GLASS: "scatter_dielectric"}
 
 
-def generate_camera_paths(ctx: FrameContext, tile: Tile, sample_pass: SamplePass) -> tuple[PassSamples, Wavefront]:
+#: The per-path state of a pass traced by the fused bounce (:func:`generate_camera_paths` with ``state=False``).
+_NO_STATE3 = np.zeros((3, 0), dtype=np.float32)
+_NO_STATE = np.zeros(0, dtype=np.float32)
+
+def generate_camera_paths(ctx: FrameContext, tile: Tile, sample_pass: SamplePass,
+                          state: bool = True) -> tuple[PassSamples, Wavefront]:
     """Camera rays and fresh paths for every (pixel, sample) of the pass, pixel-major.
 
     Returns the pass's per-sample arrays (slot ``i`` is pixel ``i // samples``)
     and the wavefront: beta 1, nothing gathered, ``prev_pdf`` 0 (camera rays).
+    ``state=False``: the paths' slots and keys only, their other state arrays empty (the fused bounce,
+    ``fused_kernels.trace_paths``, keeps its own: some 60 bytes a path not filled per pass).
     """
     samples_per_pixel = sample_pass.samples
     n_total = tile.count * samples_per_pixel
@@ -77,6 +84,10 @@ def generate_camera_paths(ctx: FrameContext, tile: Tile, sample_pass: SamplePass
     if ctx.guides:
         samples.albedo = np.zeros((3, n_total), dtype=np.float32)
         samples.normal = np.zeros((3, n_total), dtype=np.float32)
+    if not state:
+        paths = PathState(slot=slot, keys=keys, beta=_NO_STATE3, radiance=_NO_STATE3, prev_pdf=_NO_STATE,
+                          prev_ns=None, eta_scale=None)
+        return samples, Wavefront(paths, rays.origins, rays.directions, rays.tmax, None)
     paths = PathState(
         slot=slot,
         keys=keys,
