@@ -167,6 +167,12 @@ def frame_geometry(counts: GeometryCounts) -> tuple[int, int, int]:
     return int((counts.triangles * c).sum()), int((counts.vertices * c).sum()), int((counts.edges * c).sum())
 
 
+def decode_object_bytes(counts: GeometryCounts) -> int:
+    """Bytes of decode's per-object records: :data:`PER_OBJECT`'s for separate prims, :data:`DECODE_PER_COPY`
+    for instanced copies (``decode``, and a ``run`` task's decode)."""
+    return PER_OBJECT["decode"] * (counts.objects - counts.instanced_copies) + DECODE_PER_COPY * counts.instanced_copies
+
+
 def instance_bytes(kind: str, counts: GeometryCounts) -> int:
     """Bytes a process of ``kind`` holds for the instanced copies (:data:`PER_INSTANCE`)."""
     return PER_INSTANCE[kind] * counts.instanced_copies
@@ -227,8 +233,7 @@ def _common(kind: str, counts: GeometryCounts) -> dict[str, int]:
     t, _, _ = frame_geometry(counts)
     return {
         "base": BASE[kind],
-        "objects": PER_OBJECT[kind] * counts.objects
-        - ((PER_OBJECT[kind] - DECODE_PER_COPY) * counts.instanced_copies if kind == "decode" else 0),
+        "objects": decode_object_bytes(counts) if kind == "decode" else PER_OBJECT[kind] * counts.objects,
         "geometry": geometry_bytes(counts),
         "work": WORK_PER_TRIANGLE[kind] * t,
         "instances": instance_bytes(kind, counts),
@@ -267,7 +272,7 @@ def estimate_render(counts: GeometryCounts, width: int, height: int, aovs, worke
         main["textures"] = counts.texture_bytes
         if decode:  # a run task decodes the parts it has just rendered, with the same scene and accelerator
             main["work"] += WORK_PER_TRIANGLE["decode"] * t
-            main["objects"] += PER_OBJECT["decode"] * counts.objects
+            main["objects"] += decode_object_bytes(counts)
             main["instances"] += instance_bytes("decode", counts) - instance_bytes("render", counts)
             main["frame buffers"] += PER_PIXEL["decode"] * px
         return CommandEstimate([MemoryEstimate("run task" if decode else "render", main)])

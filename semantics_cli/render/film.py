@@ -274,13 +274,12 @@ class TileFilm:
         from semantics_cli.render.film_kernels import pass_sums
 
         sums = np.zeros((11, self.count))
-        none3 = _NONE3
         flags = (1 if rgb is not None else 0) | (2 if hit is not None else 0) | (4 if albedo is not None else 0)
         pass_sums(np.ascontiguousarray(pixel, dtype=np.int64), np.ascontiguousarray(weight, dtype=np.float32),
-                  none3 if rgb is None else np.ascontiguousarray(rgb, dtype=np.float32),
+                  _NONE3 if rgb is None else np.ascontiguousarray(rgb, dtype=np.float32),
                   _NONE_HIT if hit is None else np.ascontiguousarray(hit, dtype=np.bool_),
-                  none3 if albedo is None else np.ascontiguousarray(albedo, dtype=np.float32),
-                  none3 if normal is None else np.ascontiguousarray(normal, dtype=np.float32), np.int64(flags), sums)
+                  _NONE3 if albedo is None else np.ascontiguousarray(albedo, dtype=np.float32),
+                  _NONE3 if normal is None else np.ascontiguousarray(normal, dtype=np.float32), np.int64(flags), sums)
         if weights:
             self.weight += sums[0]
         if rgb is not None:
