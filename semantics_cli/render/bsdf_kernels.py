@@ -139,6 +139,15 @@ def _power_heuristic(a, b):
 @_jit(inline=True)
 def _vndf(wox, woy, woz, alpha, u0, u1):
     """``bsdf._vndf_sample`` at one vertex."""
+    r = np.sqrt(u0)
+    phi = _TWO_PI * u1
+    return _vndf_disk(wox, woy, woz, alpha, r * np.cos(phi), r * np.sin(phi))
+
+
+@_jit(inline=True)
+def _vndf_disk(wox, woy, woz, alpha, p1, p2):
+    """:func:`_vndf` from its point ``(p1, p2)`` on the unit disk (``sqrt(u0)`` times the cosine and sine of
+    ``2 pi u1``: the cosine-weighted diffuse sample's first two coordinates, which a caller may share)."""
     vx = alpha * wox
     vy = alpha * woy
     vz = woz
@@ -155,10 +164,6 @@ def _vndf(wox, woy, woz, alpha, u0, u1):
     t2x = -vz * t1y
     t2y = vz * t1x
     t2z = vx * t1y - vy * t1x
-    r = np.sqrt(u0)
-    phi = _TWO_PI * u1
-    p1 = r * np.cos(phi)
-    p2 = r * np.sin(phi)
     s = _HALF * (_F1 + vz)
     p2 = (_F1 - s) * np.sqrt(_max(_F0, _F1 - p1 * p1)) + s * p2
     p3 = np.sqrt(_max(_F0, _F1 - p1 * p1 - p2 * p2))

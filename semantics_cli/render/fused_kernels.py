@@ -23,13 +23,12 @@ and with their scalar helpers:
   transform as ``kernels.instance_interact`` does, a curve's the ray's point
   and Embree's normal as ``curve_hits`` does: ``fused_hits``), the first-hit
   guides, surface emission;
-* diffuse / glossy vertices: light choice and sampling, NEE
-  (``light_kernels._light_sample``, ``_shading_frame`` and ``_nee_contribution``:
-  ``_nee_vertex`` in two, the frame shared with the BSDF sampling; the glossy
-  lanes' evaluation vectorised over the group), the shadow ray, BSDF
-  sampling (``bsdf_kernels.scatter_opaque``'s body); glass: the Fresnel choice
-  (``_dielectric``); the caustic MIS ratio (``caustic_kernels._start_ratio``);
-* Russian roulette, the next ray.
+* diffuse / glossy vertices: the light's choice and sample (``light_kernels._light_sample``) lane by lane; then
+  the group's opaque vertices together, vectorised (``vertex_lanes.opaque_lanes``: the shading frame, NEE's
+  contribution, the BSDF sample, its weight and pdf), and their shadow rays queued; glass: the Fresnel choice
+  (``_dielectric``);
+* the tail, lane by lane: the caustic MIS ratio (``caustic_kernels._start_ratio``), Russian roulette, the next
+  ray.
 
 Every random number is the one the wavefront draws for that path, pair and
 bounce (``sampling.PathSampler.get2d``: the pair keys and kinds are a table
@@ -49,15 +48,11 @@ import numpy as np
 from semantics_cli.render.bsdf_kernels import (
     _F0,
     _F1,
-    _F2,
     _INV_PI,
-    _TWO_PI,
     _dielectric,
-    _glossy_eval,
     _max,
     _min,
     _power_heuristic,
-    _vndf,
 )
 from semantics_cli.render.caustic_kernels import _start_ratio
 from semantics_cli.render.embree.kernels import _record
@@ -85,16 +80,34 @@ from semantics_cli.render.hittable_kernels import (
 )
 from semantics_cli.render.jit import _jit
 from semantics_cli.render.kernels import _uniforms
-from semantics_cli.render.light_kernels import (
-    NEE_ROWS,
-    _env_lookup,
-    _env_pdf,
-    _env_uv,
-    _light_sample,
-    _nee_contribution,
-    _shading_frame,
-    nee_glossy_lanes,
-    nee_glossy_queue,
+from semantics_cli.render.light_kernels import _env_lookup, _env_pdf, _env_uv, _light_sample
+from semantics_cli.render.vertex_lanes import (
+    LANES,
+    O_ALIVE,
+    O_C,
+    O_OK,
+    O_PDF,
+    O_ROWS,
+    O_W,
+    O_WT,
+    V_ALPHA,
+    V_B,
+    V_D,
+    V_DIF,
+    V_F0,
+    V_G,
+    V_GLOSSY,
+    V_INV_SEL,
+    V_L,
+    V_LE,
+    V_LOBE,
+    V_N,
+    V_PL,
+    V_ROWS,
+    V_U,
+    disk_angles,
+    opaque_lanes,
+    put3,
 )
 
 _INV_4PI32 = np.float32(1.0 / (4.0 * np.pi))
@@ -102,6 +115,24 @@ _INV_4PI32 = np.float32(1.0 / (4.0 * np.pi))
 #: Flags of :func:`trace_paths`' ``flags`` (int64) argument.
 FLAG_GUIDES, FLAG_ETA, FLAG_CAUSTICS, FLAG_EMISSION, FLAG_DOME, FLAG_ENV_DOME, FLAG_GAUSSIAN, FLAG_SHADING = (
     1, 2, 4, 8, 16, 32, 64, 128)
+
+#: Rows of a group's vertex buffers, what the tail of the bounce (:func:`_bounces`) reads of each lane the
+#: shading loop left scattering: float32 ``tv`` (T_ROWS, GROUP) (throughput, radiance, a diffuse lane's BSDF
+#: weight, the next direction, the point, geometric and shading normals, the incoming direction, the BSDF pdf,
+#: the eta scale, the ray cone, the ray offset and the side it leaves on) and int64 ``ti`` (TI_ROWS, GROUP)
+#: (the path, its state ``S_*``, an opaque lane's column of ``vertex_lanes``' inputs, alive so far).
+T_B, T_R, T_W, T_WI, T_P, T_G, T_N, T_D, T_PDF, T_ETA, T_CW, T_CS, T_OFF, T_SIDE, T_ROWS = (
+    0, 3, 6, 9, 12, 15, 18, 21, 24, 25, 26, 27, 28, 29, 30)
+TI_LANE, TI_STATE, TI_Q, TI_ALIVE, TI_ROWS = 0, 1, 2, 3, 4
+S_DONE, S_GLASS, S_OPAQUE = 0, 1, 2
+
+
+@_jit(inline=True)
+def _rows3(a, r, j, x, y, z):
+    """Rows ``r``..``r + 2`` of column ``j`` of a table set to (``x``, ``y``, ``z``)."""
+    a[r, j] = x
+    a[r + 1, j] = y
+    a[r + 2, j] = z
 
 
 @_jit
@@ -171,10 +202,13 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     sidx = np.zeros(GROUP, dtype=np.int64)
     blocked = np.zeros(GROUP, dtype=np.bool_)
     order = np.zeros(2 * GROUP + 8, dtype=np.int64)  # the packets' lane order (``fused_lanes.octant_order``)
-    gq = np.zeros((NEE_ROWS, GROUP), dtype=np.float32)  # the group's glossy NEE lanes (``nee_glossy_lanes``)
-    gout = np.zeros((3, GROUP), dtype=np.float32)
-    pend = np.zeros(GROUP, dtype=np.int64)
     sx = np.zeros(GROUP)  # the queued shadow rays' extents in float64 (``fused_cutouts.occluded_lanes``)
+    tv = np.zeros((T_ROWS, GROUP), dtype=np.float32)  # what the bounce's tail reads of each lane
+    ti = np.zeros((TI_ROWS, GROUP), dtype=np.int64)
+    tl = np.zeros(GROUP)
+    vq = np.zeros(V_ROWS * LANES, dtype=np.float32)  # the group's opaque vertices (``vertex_lanes``, flat)
+    vo = np.zeros(O_ROWS * LANES, dtype=np.float32)
+    vd = np.zeros(GROUP)  # their light samples' distances
     return _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     origins, directions, tmax, keys, pixel, far, max_depth, rr_depth, flags,
                     pair_sobol, pair_keys, bits, first_u,
@@ -190,7 +224,7 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     tess_scenes, tess_off, tess_rows, curve_radius,
                     sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_grow, scw, scs,
                     fn_closest16, fn_occluded16, width, pk, pk_off, hi, hf, so, st, sc, sidx, blocked, order,
-                    gq, gout, pend, cut, cut_counts, sx)
+                    cut, cut_counts, sx, tv, ti, tl, vq, vo, vd)
 
 
 @_jit(nrt=False)
@@ -209,13 +243,15 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
              tess_scenes, tess_off, tess_rows, curve_radius,
              sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_grow, scw, scs,
              fn_closest16, fn_occluded16, width, pk, pk_off, hi, hf, so, st, sc, sidx, blocked, order,
-             gq, gout, pend, cut, cut_counts, sx):
+             cut, cut_counts, sx, tv, ti, tl, vq, vo, vd):
     """:func:`trace_paths`' loop over the bounces, compiled without numba's runtime (``render/jit._jit``): the
     arrays it reads and writes are all the caller's, the records, the paths' state and the group's buffers
-    included. Each bounce goes through its live paths in groups (``fused_lanes``): the group's closest hits, then
-    every lane shaded (its shadow ray queued with its contribution; a glossy lane's contribution evaluated with the
-    group's other glossy lanes, vectorised: ``light_kernels.nee_glossy_lanes``, the same floats), then the queue's
-    shadow rays; a lane's contribution is added after its other terms of the bounce, as the per-ray loop did."""
+    included. Each bounce goes through its live paths in groups (``fused_lanes``): the group's closest hits; every
+    lane's hit, interaction and material, a glass lane's scattering, an opaque lane's light sample (what the tail
+    needs in ``tv`` / ``ti``, an opaque vertex in the lanes' ``vq``); the opaque lanes together
+    (``vertex_lanes``, vectorised, the same floats) and their shadow rays queued; the tail of every lane that
+    scattered; then the queue's shadow rays, a lane's contribution added after its other terms of the bounce, as
+    the per-ray loop did."""
     n = origins.shape[1]
     guides = (flags & FLAG_GUIDES) != 0
     has_eta = (flags & FLAG_ETA) != 0
@@ -250,19 +286,20 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                           last, hi, hf, (keys, tmax, far, surf, pair_sobol, pair_keys, bits, cut_counts, order), cut)
             closest += gn
             ns = 0
-            ng = 0
             # the group's hit rows read together first: their cache misses overlap (measured +1.5-2 %)
             acc = _F0
             for j in range(gn):
                 p_ = hi[HI_PRIM, j]
                 acc += surf[p_, 0] + surf[p_, 21] + np.float32(tri_material[p_])
             hf[HF_TOUCH, 0] = acc  # (kept, so the reads are)
+            nq = 0
             for j in range(gn):
                 i = live[g0 + j]
+                ti[TI_LANE, j] = i
+                ti[TI_STATE, j] = S_DONE
                 k = keys[i]
                 ox, oy, oz = state_o[0, i], state_o[1, i], state_o[2, i]
                 dx, dy, dz = state_d[0, i], state_d[1, i], state_d[2, i]
-                tfar = stf[i]
                 b0, b1, b2 = sb[0, i], sb[1, i], sb[2, i]
                 r0, r1, r2 = radiance[0, i], radiance[1, i], radiance[2, i]
                 prev_pdf = spdf[i]
@@ -354,89 +391,124 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     if has_eta and refracted:
                         eta_scale = eta_scale * (eta * eta)
                     side = _F1 if sd >= _F0 else -_F1
+                    state = S_GLASS
+                    w0 = w1 = w2 = _F0
                 else:
-                    glossy = mat_kind[m] == 1
-                    # ---- next-event estimation (``light_kernels.nee_lights``) and the shadow ray
+                    # ---- an opaque vertex: the light's choice and sample here, the rest in the group's lanes
+                    # (``vertex_lanes.opaque_lanes``) below
                     u_sel, u_lobe = _uniforms(k, 1 + depth * 4 + 2, pair_sobol, pair_keys, bits)
                     if depth == 0:
                         lu0, lu1 = first_u[0, i], first_u[1, i]
-                    else:
-                        lu0, lu1 = _uniforms(k, 1 + depth * 4 + 0, pair_sobol, pair_keys, bits)
-                    j = 0
-                    if count > 1:
-                        us = np.float64(u_sel)
-                        while j < count and cdf[j] <= us:
-                            j += 1
-                        if j > count - 1:
-                            j = count - 1
-                    lx, ly, lz, dist, le0, le1, le2, pdf = _light_sample(kinds[j], f64, f32, j, px, py, pz, nx, ny, nz,
-                                                                         lu0, lu1, env)
-                    frame, lobes = _shading_frame(glossy, nx, ny, nz, dx, dy, dz, m, diffuse_tab, f0_tab, alpha_tab)
-                    if glossy:  # evaluated with the group's other glossy lanes (``nee_glossy_lanes``), below
-                        c0 = c1 = c2 = _F0
-                        ok = lx * gx + ly * gy + lz * gz > _F0 and frame[8] > _F0
-                        if ok:
-                            nee_glossy_queue(gq, ng, frame, lobes, nx, ny, nz, b0, b1, b2, lx, ly, lz, le0, le1, le2,
-                                             pdf * select32[j], inv_select[j])
-                    else:
-                        c0, c1, c2, ok = _nee_contribution(glossy, frame, lobes, nx, ny, nz, gx, gy, gz, b0, b1, b2,
-                                                           lx, ly, lz, le0, le1, le2, pdf * select32[j], inv_select[j])
-                    if ok:  # the shadow ray queued (``fused_lanes.occluded_group``), its contribution added if unblocked
-                        pend[ns] = ng if glossy else -1
-                        ng += 1 if glossy else 0
-                        ext = dist * shorten if np.isfinite(dist) else np.inf
-                        st[ns] = np.float32(ext if ext <= far or ext != ext else far)
-                        sx[ns] = ext
-                        so[0, ns] = px + gx * offset
-                        so[1, ns] = py + gy * offset
-                        so[2, ns] = pz + gz * offset
-                        so[3, ns] = lx
-                        so[4, ns] = ly
-                        so[5, ns] = lz
-                        sc[0, ns] = c0
-                        sc[1, ns] = c1
-                        sc[2, ns] = c2
-                        sidx[ns] = i
-                        ns += 1
-                        shadows += 1
-                    # ---- BSDF sampling (``bsdf_kernels.scatter_opaque``)
-                    if depth == 0:
                         bu0, bu1 = first_u[2, i], first_u[3, i]
                     else:
+                        lu0, lu1 = _uniforms(k, 1 + depth * 4 + 0, pair_sobol, pair_keys, bits)
                         bu0, bu1 = _uniforms(k, 1 + depth * 4 + 1, pair_sobol, pair_keys, bits)
-                    tx, ty, tz, bx, by, bz, wox, woy, woz, d0, d1, d2, f00, f01, f02, alpha = frame
-                    rr = np.sqrt(bu0)
-                    phi = _TWO_PI * bu1
-                    wix = rr * np.cos(phi)
-                    wiy = rr * np.sin(phi)
-                    wiz = np.sqrt(_max(_F0, _F1 - bu0))
+                    j_ = 0
+                    if count > 1:
+                        us = np.float64(u_sel)
+                        while j_ < count and cdf[j_] <= us:
+                            j_ += 1
+                        if j_ > count - 1:
+                            j_ = count - 1
+                    lx, ly, lz, dist, le0, le1, le2, pdf = _light_sample(kinds[j_], f64, f32, j_, px, py, pz, nx, ny,
+                                                                         nz, lu0, lu1, env)
+                    glossy = mat_kind[m] == 1
+                    put3(vq, V_N, nq, nx, ny, nz)
+                    put3(vq, V_D, nq, dx, dy, dz)
+                    put3(vq, V_G, nq, gx, gy, gz)
+                    put3(vq, V_DIF, nq, diffuse_tab[0, m], diffuse_tab[1, m], diffuse_tab[2, m])
                     if glossy:
-                        p_spec, dp0, dp1, dp2, lam_o, inv4, pss, pdop = lobes
-                        if u_lobe < p_spec:
-                            hx, hy, hz = _vndf(wox, woy, woz, alpha, bu0, bu1)
-                            kk = _F2 * (wox * hx + woy * hy + woz * hz)
-                            wix = hx * kk - wox
-                            wiy = hy * kk - woy
-                            wiz = hz * kk - woz
-                        fc0, fc1, fc2, pdf_b = _glossy_eval(wox, woy, woz, wix, wiy, wiz, f00, f01, f02, alpha, p_spec,
-                                                            dp0, dp1, dp2, lam_o, inv4, pss, pdop)
-                        good = pdf_b > _F0
-                        inv_pdf = _F1 / (pdf_b if good else _F1)
-                        w0, w1, w2 = fc0 * inv_pdf, fc1 * inv_pdf, fc2 * inv_pdf
+                        put3(vq, V_F0, nq, f0_tab[0, m], f0_tab[1, m], f0_tab[2, m])
+                        vq[V_ALPHA * LANES + nq] = alpha_tab[m]
                     else:
-                        pdf_b = wiz * _INV_PI
-                        good = pdf_b > _F0
-                        w0, w1, w2 = d0, d1, d2
-                    wx = tx * wix + bx * wiy + nx * wiz
-                    wy = ty * wix + by * wiy + ny * wiz
-                    wz = tz * wix + bz * wiy + nz * wiz
-                    alive = good and (wx * gx + wy * gy + wz * gz > _F0) and woz > _F0
+                        put3(vq, V_F0, nq, _F0, _F0, _F0)
+                        vq[V_ALPHA * LANES + nq] = _F0
+                    vq[V_GLOSSY * LANES + nq] = _F1 if glossy else _F0
+                    put3(vq, V_L, nq, lx, ly, lz)
+                    put3(vq, V_LE, nq, le0, le1, le2)
+                    vq[V_PL * LANES + nq] = pdf * select32[j_]
+                    vq[V_INV_SEL * LANES + nq] = inv_select[j_]
+                    put3(vq, V_B, nq, b0, b1, b2)
+                    vq[V_U * LANES + nq] = bu0
+                    vq[(V_U + 1) * LANES + nq] = bu1
+                    vq[V_LOBE * LANES + nq] = u_lobe
+                    vd[nq] = dist
+                    ti[TI_Q, j] = nq
+                    nq += 1
+                    state = S_OPAQUE
+                    prev_pdf = _F0
+                    w0 = w1 = w2 = _F0
+                    wx = wy = wz = _F0
+                    alive = False
+                if shaded:  # (the scratch column holds another lane's inputs by the tail)
+                    cw, cs = widen(cw, cs, t_hit, mat_kind[m], alpha_tab[m], cone_grow)
+                # ---- what the tail needs
+                ti[TI_STATE, j] = state
+                ti[TI_ALIVE, j] = 1 if alive else 0
+                _rows3(tv, T_B, j, b0, b1, b2)
+                _rows3(tv, T_R, j, r0, r1, r2)
+                _rows3(tv, T_W, j, w0, w1, w2)
+                _rows3(tv, T_WI, j, wx, wy, wz)
+                _rows3(tv, T_P, j, px, py, pz)
+                _rows3(tv, T_G, j, gx, gy, gz)
+                _rows3(tv, T_N, j, nx, ny, nz)
+                _rows3(tv, T_D, j, dx, dy, dz)
+                tv[T_PDF, j] = prev_pdf
+                tv[T_ETA, j] = eta_scale
+                tv[T_CW, j] = cw
+                tv[T_CS, j] = cs
+                tv[T_OFF, j] = offset
+                tv[T_SIDE, j] = side
+                tl[j] = lt
+            if nq > 0:  # the opaque vertices in lanes, then their shadow rays queued, their samples for the tail
+                disk_angles(vq, nq)
+                opaque_lanes(vq, vo, nq)
+                for j in range(gn):
+                    if ti[TI_STATE, j] != S_OPAQUE:
+                        continue
+                    c_ = ti[TI_Q, j]
+                    ti[TI_ALIVE, j] = 1 if vo[O_ALIVE * LANES + c_] > _F0 else 0
+                    tv[T_PDF, j] = vo[O_PDF * LANES + c_]
+                    _rows3(tv, T_W, j, vo[O_WT * LANES + c_], vo[(O_WT + 1) * LANES + c_], vo[(O_WT + 2) * LANES + c_])
+                    _rows3(tv, T_WI, j, vo[O_W * LANES + c_], vo[(O_W + 1) * LANES + c_], vo[(O_W + 2) * LANES + c_])
+                    if vo[O_OK * LANES + c_] > _F0:  # (``fused_lanes.occluded_group``: added if unblocked)
+                        offset = tv[T_OFF, j]
+                        ext = vd[c_] * shorten if np.isfinite(vd[c_]) else np.inf
+                        st[ns] = np.float32(ext if ext <= far or ext != ext else far)
+                        sx[ns] = ext
+                        so[0, ns] = tv[T_P, j] + tv[T_G, j] * offset
+                        so[1, ns] = tv[T_P + 1, j] + tv[T_G + 1, j] * offset
+                        so[2, ns] = tv[T_P + 2, j] + tv[T_G + 2, j] * offset
+                        so[3, ns] = vq[V_L * LANES + c_]
+                        so[4, ns] = vq[(V_L + 1) * LANES + c_]
+                        so[5, ns] = vq[(V_L + 2) * LANES + c_]
+                        sc[0, ns] = vo[O_C * LANES + c_]
+                        sc[1, ns] = vo[(O_C + 1) * LANES + c_]
+                        sc[2, ns] = vo[(O_C + 2) * LANES + c_]
+                        sidx[ns] = ti[TI_LANE, j]
+                        ns += 1
+                        shadows += 1
+            # ---- the tail of every lane that scattered: its BSDF weight, the caustic ratio, Russian roulette, the
+            # next ray and its state for the next bounce
+            for j in range(gn):
+                state = ti[TI_STATE, j]
+                if state == S_DONE:
+                    continue
+                i = ti[TI_LANE, j]
+                b0, b1, b2 = tv[T_B, j], tv[T_B + 1, j], tv[T_B + 2, j]
+                prev_pdf = tv[T_PDF, j]
+                alive = ti[TI_ALIVE, j] != 0
+                glass = state == S_GLASS
+                if not glass:  # (the lanes' weight and pdf, ``opaque_lanes``)
                     mask = _F1 if alive else _F0
-                    b0 = b0 * w0 * mask
-                    b1 = b1 * w1 * mask
-                    b2 = b2 * w2 * mask
-                    prev_pdf = pdf_b
-                pnx, pny, pnz = nx, ny, nz
+                    b0 = b0 * tv[T_W, j] * mask
+                    b1 = b1 * tv[T_W + 1, j] * mask
+                    b2 = b2 * tv[T_W + 2, j] * mask
+                px, py, pz = tv[T_P, j], tv[T_P + 1, j], tv[T_P + 2, j]
+                gx, gy, gz = tv[T_G, j], tv[T_G + 1, j], tv[T_G + 2, j]
+                wx, wy, wz = tv[T_WI, j], tv[T_WI + 1, j], tv[T_WI + 2, j]
+                eta_scale = tv[T_ETA, j]
+                lt = tl[j]
                 # ---- the caustic light paths' MIS ratio (``path.caustic_ratios``)
                 if caustics:
                     if depth == 0:
@@ -445,6 +517,7 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                             lt = _start_ratio(px, py, pz, gx, gy, gz, wx, wy, wz, prev_pdf, pixel[i], cam, image[0],
                                               image[1], gaussian, pdf_grid, radius)
                     elif lt > 0.0 and glass:
+                        dx, dy, dz = tv[T_D, j], tv[T_D + 1, j], tv[T_D + 2, j]
                         cos_o = np.float64(abs(gx * -dx + gy * -dy + gz * -dz))
                         cos_i = np.float64(abs(gx * wx + gy * wy + gz * wz))
                         lt = lt * cos_i / cos_o if cos_o > 0 else 0.0
@@ -454,61 +527,31 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 if depth >= rr_depth:
                     q0, q1, q2 = (b0 * eta_scale, b1 * eta_scale, b2 * eta_scale) if has_eta else (b0, b1, b2)
                     survive = _min(_max(_max(q0, q1), q2), _F1)
-                    ru, _ = _uniforms(k, 1 + depth * 4 + 3, pair_sobol, pair_keys, bits)
+                    ru, _ = _uniforms(keys[i], 1 + depth * 4 + 3, pair_sobol, pair_keys, bits)
                     alive = alive and ru < survive
                     div = survive if alive else _F1
                     b0 = b0 / div
                     b1 = b1 / div
                     b2 = b2 / div
+                radiance[0, i] = tv[T_R, j]
+                radiance[1, i] = tv[T_R + 1, j]
+                radiance[2, i] = tv[T_R + 2, j]
                 if not alive:
-                    _store3(radiance, i, r0, r1, r2)
                     continue
-                # ---- the next ray, offset to the side it leaves on
-                kk = offset * side
-                ox = px + gx * kk
-                oy = py + gy * kk
-                oz = pz + gz * kk
-                dx, dy, dz = wx, wy, wz
-                tfar = far
-                if shaded:
-                    cw, cs = widen(cw, cs, t_hit, mat_kind[m], alpha_tab[m], cone_grow)
-                # ---- the survivor's state for the next bounce
-                _store3(radiance, i, r0, r1, r2)
-                _store3(state_o, i, ox, oy, oz)
-                _store3(state_d, i, dx, dy, dz)
+                # ---- the next ray, offset to the side it leaves on; the survivor's state for the next bounce
+                kk = tv[T_OFF, j] * tv[T_SIDE, j]
+                _store3(state_o, i, px + gx * kk, py + gy * kk, pz + gz * kk)
+                _store3(state_d, i, wx, wy, wz)
                 _store3(sb, i, b0, b1, b2)
-                _store3(spn, i, pnx, pny, pnz)
-                stf[i] = tfar
+                _store3(spn, i, tv[T_N, j], tv[T_N + 1, j], tv[T_N + 2, j])
+                stf[i] = far
                 spdf[i] = prev_pdf
                 ses[i] = eta_scale
                 slt[i] = lt
-                scw[i] = cw
-                scs[i] = cs
+                scw[i] = tv[T_CW, j]
+                scs[i] = tv[T_CS, j]
                 live[kept] = i
                 kept += 1
-            if ng > 0:  # the glossy lanes' contributions, then the queue without those that contribute nothing
-                nee_glossy_lanes(gq, gout, ng)
-                kept_s = 0
-                for s_ in range(ns):
-                    g_ = pend[s_]
-                    if g_ >= 0:
-                        sc[0, s_] = gout[0, g_]
-                        sc[1, s_] = gout[1, g_]
-                        sc[2, s_] = gout[2, g_]
-                        if not _max(_max(sc[0, s_], sc[1, s_]), sc[2, s_]) > _F0:
-                            shadows -= 1
-                            continue
-                    if kept_s < s_:
-                        for r_ in range(6):
-                            so[r_, kept_s] = so[r_, s_]
-                        st[kept_s] = st[s_]
-                        sx[kept_s] = sx[s_]
-                        sc[0, kept_s] = sc[0, s_]
-                        sc[1, kept_s] = sc[1, s_]
-                        sc[2, kept_s] = sc[2, s_]
-                        sidx[kept_s] = sidx[s_]
-                    kept_s += 1
-                ns = kept_s
             # ---- the queued shadow rays, each unblocked one's contribution
             occluded_lanes(width, fn_occluded, fn_occluded16, scenes, parts, f, w, ptr, pk, pk_off, so, st, ns,
                            blocked, fn_closest, depth, sidx, sx, last,

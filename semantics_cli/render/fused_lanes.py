@@ -28,9 +28,11 @@ from semantics_cli.render.embree.kernels import _call3, _call4, _record
 from semantics_cli.render.embree.library import INVALID_ID, PACKET_LANES
 from semantics_cli.render.fused_hits import _closest, _decode_ids, _load
 from semantics_cli.render.jit import _jit
+from semantics_cli.render.vertex_lanes import LANES
 
-#: Lanes per group: the rays of a bounce traced together (a multiple of :data:`PACKET_LANES`).
-GROUP = 64
+#: Lanes per group: the rays of a bounce traced together (a multiple of :data:`PACKET_LANES`), and shaded
+#: together (``vertex_lanes``).
+GROUP = LANES
 
 _L = PACKET_LANES
 _RAY = 12 * _L  # words of the ray part of ``RTCRayHit16``

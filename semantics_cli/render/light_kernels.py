@@ -69,66 +69,6 @@ def _nee_contribution(glossy, frame, lobes, nx, ny, nz, gx, gy, gz, b0, b1, b2, 
     return c0, c1, c2, ok
 
 
-#: Rows of the glossy NEE lanes' inputs (``nee_glossy_lanes``): wo, wi, f0, alpha, the 8 lobe terms, the light's
-#: pdf, 1 / its selection probability, the path throughput, the light's radiance.
-NEE_WO, NEE_WI, NEE_F0, NEE_ALPHA, NEE_LOBES, NEE_PL, NEE_INV_SEL, NEE_B, NEE_LE, NEE_ROWS = (
-    0, 3, 6, 9, 10, 18, 19, 20, 23, 26)
-
-
-@_jit(inline=True)
-def nee_glossy_lanes(q, out, n):
-    """:func:`_nee_contribution`'s glossy branch for ``n`` lanes at once: the inputs in rows of ``q``
-    (``NEE_*``, lanes in columns), the contributions into ``out`` (3, lanes). Branch-free over structure-of-arrays
-    lanes, so LLVM's loop vectoriser runs it ``zmm``-wide; the same operations in the same order as the scalar
-    branch (no fast-math: ``vsqrtps`` and ``vdivps`` round like ``vsqrtss`` / ``vdivss``), so every lane's
-    contribution is the scalar one's bit for bit."""
-    for k in range(n):
-        fc0, fc1, fc2, pdf_b = _glossy_eval(
-            q[NEE_WO, k], q[NEE_WO + 1, k], q[NEE_WO + 2, k], q[NEE_WI, k], q[NEE_WI + 1, k], q[NEE_WI + 2, k],
-            q[NEE_F0, k], q[NEE_F0 + 1, k], q[NEE_F0 + 2, k], q[NEE_ALPHA, k], q[NEE_LOBES, k], q[NEE_LOBES + 1, k],
-            q[NEE_LOBES + 2, k], q[NEE_LOBES + 3, k], q[NEE_LOBES + 4, k], q[NEE_LOBES + 5, k], q[NEE_LOBES + 6, k],
-            q[NEE_LOBES + 7, k])
-        pl = q[NEE_PL, k]
-        w = _power_heuristic(pl, pdf_b) if pl > _F0 else _F1
-        w = w * q[NEE_INV_SEL, k]
-        out[0, k] = q[NEE_B, k] * fc0 * q[NEE_LE, k] * w
-        out[1, k] = q[NEE_B + 1, k] * fc1 * q[NEE_LE + 1, k] * w
-        out[2, k] = q[NEE_B + 2, k] * fc2 * q[NEE_LE + 2, k] * w
-
-
-@_jit(inline=True)
-def nee_glossy_queue(q, k, frame, lobes, nx, ny, nz, b0, b1, b2, lx, ly, lz, le0, le1, le2, pl, inv_sel):
-    """Column ``k`` of :func:`nee_glossy_lanes`' inputs from one glossy vertex (``_nee_contribution``'s)."""
-    tx, ty, tz, bx, by, bz, wox, woy, woz, d0, d1, d2, f00, f01, f02, alpha = frame
-    q[NEE_WO, k] = wox
-    q[NEE_WO + 1, k] = woy
-    q[NEE_WO + 2, k] = woz
-    q[NEE_WI, k] = lx * tx + ly * ty + lz * tz
-    q[NEE_WI + 1, k] = lx * bx + ly * by + lz * bz
-    q[NEE_WI + 2, k] = lx * nx + ly * ny + lz * nz
-    q[NEE_F0, k] = f00
-    q[NEE_F0 + 1, k] = f01
-    q[NEE_F0 + 2, k] = f02
-    q[NEE_ALPHA, k] = alpha
-    p_spec, dp0, dp1, dp2, lam_o, inv4, pss, pdop = lobes
-    q[NEE_LOBES, k] = p_spec
-    q[NEE_LOBES + 1, k] = dp0
-    q[NEE_LOBES + 2, k] = dp1
-    q[NEE_LOBES + 3, k] = dp2
-    q[NEE_LOBES + 4, k] = lam_o
-    q[NEE_LOBES + 5, k] = inv4
-    q[NEE_LOBES + 6, k] = pss
-    q[NEE_LOBES + 7, k] = pdop
-    q[NEE_PL, k] = pl
-    q[NEE_INV_SEL, k] = inv_sel
-    q[NEE_B, k] = b0
-    q[NEE_B + 1, k] = b1
-    q[NEE_B + 2, k] = b2
-    q[NEE_LE, k] = le0
-    q[NEE_LE + 1, k] = le1
-    q[NEE_LE + 2, k] = le2
-
-
 @_jit(inline=True)
 def _nee_vertex(glossy, nx, ny, nz, gx, gy, gz, dx, dy, dz, m, diffuse_tab, f0_tab, alpha_tab, b0, b1, b2,
                 lx, ly, lz, le0, le1, le2, pl, inv_sel):
