@@ -117,7 +117,7 @@ FLAG_GUIDES, FLAG_ETA, FLAG_CAUSTICS, FLAG_EMISSION, FLAG_DOME, FLAG_ENV_DOME, F
     1, 2, 4, 8, 16, 32, 64, 128)
 
 #: Rows of a group's vertex buffers, what the tail of the bounce (:func:`_bounces`) reads of each lane the
-#: shading loop left scattering: float32 ``tv`` (T_ROWS, GROUP) (throughput, radiance, a diffuse lane's BSDF
+#: shading loop left scattering: float32 ``tv`` (T_ROWS, GROUP) (throughput, radiance, an opaque lane's BSDF
 #: weight, the next direction, the point, geometric and shading normals, the incoming direction, the BSDF pdf,
 #: the eta scale, the ray cone, the ray offset and the side it leaves on) and int64 ``ti`` (TI_ROWS, GROUP)
 #: (the path, its state ``S_*``, an opaque lane's column of ``vertex_lanes``' inputs, alive so far).
@@ -387,13 +387,14 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     b0 = b0 * scale * mask
                     b1 = b1 * scale * mask
                     b2 = b2 * scale * mask
-                    prev_pdf = _F0
                     if has_eta and refracted:
                         eta_scale = eta_scale * (eta * eta)
                     side = _F1 if sd >= _F0 else -_F1
-                    state = S_GLASS
-                    w0 = w1 = w2 = _F0
-                else:
+                    ti[TI_STATE, j] = S_GLASS
+                    ti[TI_ALIVE, j] = 1 if alive else 0
+                    _rows3(tv, T_WI, j, wx, wy, wz)
+                    tv[T_PDF, j] = _F0
+                else:  # (its direction, weight, pdf and alive come from the lanes)
                     # ---- an opaque vertex: the light's choice and sample here, the rest in the group's lanes
                     # (``vertex_lanes.opaque_lanes``) below
                     u_sel, u_lobe = _uniforms(k, 1 + depth * 4 + 2, pair_sobol, pair_keys, bits)
@@ -435,25 +436,16 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     vd[nq] = dist
                     ti[TI_Q, j] = nq
                     nq += 1
-                    state = S_OPAQUE
-                    prev_pdf = _F0
-                    w0 = w1 = w2 = _F0
-                    wx = wy = wz = _F0
-                    alive = False
+                    ti[TI_STATE, j] = S_OPAQUE
                 if shaded:  # (the scratch column holds another lane's inputs by the tail)
                     cw, cs = widen(cw, cs, t_hit, mat_kind[m], alpha_tab[m], cone_grow)
                 # ---- what the tail needs
-                ti[TI_STATE, j] = state
-                ti[TI_ALIVE, j] = 1 if alive else 0
                 _rows3(tv, T_B, j, b0, b1, b2)
                 _rows3(tv, T_R, j, r0, r1, r2)
-                _rows3(tv, T_W, j, w0, w1, w2)
-                _rows3(tv, T_WI, j, wx, wy, wz)
                 _rows3(tv, T_P, j, px, py, pz)
                 _rows3(tv, T_G, j, gx, gy, gz)
                 _rows3(tv, T_N, j, nx, ny, nz)
                 _rows3(tv, T_D, j, dx, dy, dz)
-                tv[T_PDF, j] = prev_pdf
                 tv[T_ETA, j] = eta_scale
                 tv[T_CW, j] = cw
                 tv[T_CS, j] = cs
