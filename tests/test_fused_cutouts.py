@@ -284,15 +284,14 @@ def test_corpus_cutout_scenes_run_fused_and_match(monkeypatch, name):
     path = CORPUS / name
     if not path.exists():
         pytest.skip(f"{name} is not in the corpus")
-    from semantics_cli.frameblock.autocam import frame_bounds
-    from semantics_cli.pipeline.encode import _auto_camera, _union_bounds
+    from semantics_cli.frameblock.autocam import as_camera, frame_bounds, union_bounds
 
     st = StageScene.open(path)
     t = st.start_time
     if st.cameras():
         cam = st.camera(st.cameras()[0], t, 64, 36)
     else:  # ``--camera auto``
-        cam = _auto_camera(frame_bounds(_union_bounds(st, [t]), st.up_axis, 64, 36), 64, 36)
+        cam = as_camera(frame_bounds(union_bounds(st, [t]), st.up_axis, 64, 36), 64, 36)
     frame = st.frame(t, camera=cam)
     frame.lights = read_lights(st.stage, t)[0]
     cfg = RenderConfig(spp=2, max_depth=3, filter="box", workers=1, aovs=frozenset({"beauty"}))

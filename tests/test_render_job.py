@@ -272,3 +272,36 @@ def test_light_paths_option_reaches_the_renderer(tmp_path):
     assert np.array_equal(on[0], again[0])
     bad = CliRunner().invoke(cli, ["render", str(TABLE), "-o", str(tmp_path / "x.####.exr"), "--light-paths", "-1"])
     assert bad.exit_code == 2 and "light-paths" in bad.output
+
+
+def test_camera_auto_renders_a_stage_without_a_camera_as_its_encoding_does(tmp_path):
+    """``render --camera auto`` of a stage that was never encoded frames it as ``encode --camera auto`` does:
+    the same pixels as rendering the encoded layer (whose camera prim render reads back through USD), and the
+    same object ids. Without the option the stage without a camera is refused in one line that names it."""
+    from click.testing import CliRunner
+    from pxr import UsdGeom
+
+    from semantics_cli.cli.app import cli
+    from tests.usd_helpers import add_cube_mesh, new_stage
+
+    stage, src = new_stage(tmp_path)
+    UsdGeom.Xform.Define(stage, "/World")
+    add_cube_mesh(stage, "/World/a")
+    add_cube_mesh(stage, "/World/b", translate=(2.5, 0.5, -1.0))
+    stage.GetRootLayer().Save()
+    common = ["--frames", "0", "--spp", "2", "--resolution", "64x36", "--aovs", "beauty,id", "--workers", "1"]
+    run = CliRunner().invoke
+    refused = run(cli, ["render", str(src), "-o", str(tmp_path / "x" / "r.####.exr"), *common])
+    assert refused.exit_code == 1 and "--camera auto" in refused.output and not (tmp_path / "x").exists()
+    direct = run(cli, ["render", str(src), "-o", str(tmp_path / "d" / "r.####.exr"), "--camera", "auto", *common])
+    assert direct.exit_code == 0, direct.output
+    enc = tmp_path / "enc.usda"
+    assert run(cli, ["encode", str(src), "-o", str(enc), "--camera", "auto", "--frames", "0",
+                     "--resolution", "64x36"]).exit_code == 0
+    via = run(cli, ["render", str(enc), "-o", str(tmp_path / "e" / "r.####.exr"), *common])
+    assert via.exit_code == 0, via.output
+    a, b = read_exr(tmp_path / "d" / "r.0000.exr"), read_exr(tmp_path / "e" / "r.0000.exr")
+    assert np.array_equal(a[aovs.PART_BEAUTY].pixels, b[aovs.PART_BEAUTY].pixels)
+    ids = [k for k in a if k != aovs.PART_BEAUTY]
+    assert ids and all(np.array_equal(a[k].pixels, b[k].pixels) for k in ids)
+    assert len(np.unique(a[ids[0]].pixels)) >= 3  # both cubes and the background are in the frame

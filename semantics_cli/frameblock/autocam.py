@@ -7,7 +7,9 @@ of elevation above the ground plane, i.e. an elevated three-quarter view. The
 lens is 35 mm on a 36 mm wide film; the bounding sphere fills 90 % of the
 narrower field of view. Clipping planes hug the sphere. The camera is written
 into the encoded layer as a ``UsdGeom.Camera`` at :data:`AUTO_CAMERA_PATH`, so
-render and decode use the very same one.
+render and decode use the very same one; ``render --camera auto`` of a stage
+that was never encoded frames it the same way (:func:`union_bounds` over the
+rendered frames).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from semantics_cli.errors import SceneError
+from semantics_cli.model.camera import Camera
 
 AUTO_CAMERA_PATH = "/ScenesemAutoCamera"
 AZIMUTH_DEG = 35.0
@@ -78,3 +81,25 @@ def frame_bounds(bounds: np.ndarray, up_axis: str, width: int, height: int) -> A
     # USD stores these as float: round now so encode sees what render will read back
     f32 = [float(np.float32(v)) for v in (FOCAL_LENGTH, ha, va, near, far)]
     return AutoCamera(look_at(eye, centre, up), *f32)
+
+
+def union_bounds(stage, times: list[float]) -> np.ndarray:
+    """World bounds (2, 3) of every present object of ``stage`` (its ``frame(t).bounds``) over ``times``."""
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for t in times:  # loop over frames
+        b = stage.frame(t).bounds
+        ok = np.isfinite(b).all(axis=(1, 2))
+        if ok.any():
+            lo = np.minimum(lo, b[ok, 0].min(axis=0))
+            hi = np.maximum(hi, b[ok, 1].max(axis=0))
+    return np.stack([lo, hi])
+
+
+def as_camera(auto: AutoCamera, width: int, height: int) -> Camera:
+    """``auto`` as the :class:`~semantics_cli.model.camera.Camera` of a ``width`` x ``height`` image."""
+    return Camera(
+        AUTO_CAMERA_PATH, auto.world_from_cam, "perspective", auto.focal_length,
+        auto.horizontal_aperture, auto.vertical_aperture, 0.0, 0.0, auto.near, auto.far,
+        width, height,
+    )  # fmt: skip

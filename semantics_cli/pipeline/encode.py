@@ -17,7 +17,7 @@ import numpy as np
 
 from semantics_cli.errors import SceneError
 from semantics_cli.frameblock import coverage
-from semantics_cli.frameblock.autocam import AUTO_CAMERA_PATH, frame_bounds
+from semantics_cli.frameblock.autocam import AUTO_CAMERA_PATH, as_camera, frame_bounds, union_bounds
 from semantics_cli.frameblock.codec import BlockGrid
 from semantics_cli.io.digest import file_sha256
 from semantics_cli.model.camera import Camera
@@ -138,27 +138,6 @@ class CoverageEngine:
         return rows
 
 
-def _union_bounds(stage, times: list[float]) -> np.ndarray:
-    """World bounds of every present object over the given frames, (2, 3)."""
-    lo = np.full(3, np.inf)
-    hi = np.full(3, -np.inf)
-    for t in times:
-        b = stage.frame(t).bounds
-        ok = np.isfinite(b).all(axis=(1, 2))
-        if ok.any():
-            lo = np.minimum(lo, b[ok, 0].min(axis=0))
-            hi = np.maximum(hi, b[ok, 1].max(axis=0))
-    return np.stack([lo, hi])
-
-
-def _auto_camera(auto_cam, width: int, height: int) -> Camera:
-    return Camera(
-        AUTO_CAMERA_PATH, auto_cam.world_from_cam, "perspective", auto_cam.focal_length,
-        auto_cam.horizontal_aperture, auto_cam.vertical_aperture, 0.0, 0.0, auto_cam.near, auto_cam.far,
-        width, height,
-    )  # fmt: skip
-
-
 def encode_scene(cfg: EncodeConfig, progress: Progress | None = None, announce=None) -> EncodeReport:
     """Run an encode and write its layer; see :class:`EncodeConfig`.
 
@@ -205,7 +184,7 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None, announce=N
                                     len(times), cfg.samples), cfg.max_memory, announce=announce)
     auto_cam = None
     if auto:
-        auto_cam = frame_bounds(_union_bounds(stage, times), stage.up_axis, width, height)
+        auto_cam = frame_bounds(union_bounds(stage, times), stage.up_axis, width, height)
     open_seconds = _time.perf_counter() - t_start
 
     accel_factory = None
@@ -229,7 +208,7 @@ def encode_scene(cfg: EncodeConfig, progress: Progress | None = None, announce=N
     for f, t in enumerate(times):
         t0 = _time.perf_counter()
         skinned0 = stage.skinning_seconds
-        cam = _auto_camera(auto_cam, width, height) if auto else stage.camera(camera_path, t, width, height, conform)
+        cam = as_camera(auto_cam, width, height) if auto else stage.camera(camera_path, t, width, height, conform)
         frame = stage.frame(t, camera=cam)  # subdivision levels chosen for this camera (recorded below)
         skinning = stage.skinning_seconds - skinned0
         subdiv_levels.append([frame.subdivision_levels.get(p, 0) for p in subdiv_prims])

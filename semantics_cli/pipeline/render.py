@@ -18,6 +18,13 @@ from pathlib import Path
 import numpy as np
 
 from semantics_cli.errors import ImageError, RenderError, SceneError
+from semantics_cli.frameblock.autocam import (
+    AUTO_CAMERA_PATH,
+    AutoCamera,
+    as_camera,
+    frame_bounds,
+    union_bounds,
+)
 from semantics_cli.io.atomic import remove_stale_temps
 from semantics_cli.io.digest import file_sha256
 from semantics_cli.model import aovs
@@ -149,6 +156,8 @@ class RenderPlan:
     layer_digest: str = ""  # SHA-256 of the rendered layer's bytes
     warnings: tuple[str, ...] = ()  # e.g. --frames outside the stage's time range
     subdivision: SubdivisionOptions = SubdivisionOptions()  # how subdivision surfaces are refined
+    #: ``--camera auto`` on a stage that holds no auto camera: the framing (``frameblock.autocam``), else None
+    auto: AutoCamera | None = None
 
 
 def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
@@ -166,8 +175,11 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
     else:
         notes.append("the stage was never encoded: the mask AOV is left out (run `scenesem encode` first)")
     settings = stage.render_settings()
-    camera = cfg.camera or (meta.camera if meta else None) or choose_camera(stage.cameras(), None, settings)
-    if camera not in stage.cameras():
+    # --camera auto: the encoding's auto camera when the layer holds one, else the stage framed as encode does
+    framed = cfg.camera == "auto" and AUTO_CAMERA_PATH not in stage.cameras()
+    requested = AUTO_CAMERA_PATH if cfg.camera == "auto" else cfg.camera
+    camera = requested or (meta.camera if meta else None) or choose_camera(stage.cameras(), None, settings)
+    if camera not in stage.cameras() and not framed:
         choose_camera(stage.cameras(), camera, settings)  # raises with the listing
     width, height = pick_resolution(cfg.resolution, meta.resolution if meta else None,
                                     settings.resolution if settings else None)
@@ -180,6 +192,7 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
         except ValueError as exc:
             raise SceneError(str(exc)) from exc
     range_warning = outside_range_warning(cfg.frames, times, stage.authored_range)
+    auto = frame_bounds(union_bounds(stage, times), stage.up_axis, width, height) if framed else None
     try:
         asked = options_for_level(cfg.subdivision_level)
     except ValueError as exc:
@@ -217,7 +230,14 @@ def plan_render(stage, cfg: RenderJobConfig) -> tuple[RenderPlan, list[str]]:
     warnings = ((range_warning,) if range_warning else ()) + tuple(lens_warnings(stage.stage, camera, times))
     digest = file_sha256(Path(cfg.scene))
     return RenderPlan(camera, int(width), int(height), conform, times, enc, code_rows, digest, warnings,
-                      subdivision), notes
+                      subdivision, auto), notes
+
+
+def plan_camera(stage, plan: RenderPlan, t: float) -> Camera:
+    """The plan's camera at time code ``t`` (the framing camera of ``--camera auto`` on a stage without one)."""
+    if plan.auto is not None:
+        return as_camera(plan.auto, plan.width, plan.height)
+    return stage.camera(plan.camera, t, plan.width, plan.height, plan.conform)
 
 
 def sample_frame_index(t: float) -> int:
@@ -436,7 +456,7 @@ class RenderSession:
         from semantics_cli.pipeline.motion import FramePrep
 
         plan = self.plan
-        camera = self.stage.camera(plan.camera, t, plan.width, plan.height, plan.conform)
+        camera = plan_camera(self.stage, plan, t)
         if self.motion is not None:
             kept = self.motion.get(t)
             if kept is not None and (levels is None or kept.frame.subdivision_levels == levels):
@@ -500,7 +520,7 @@ def still_camera(stage, plan: RenderPlan) -> bool:
     if len(times) < 2:
         return False
     picks = sorted({times[0], times[len(times) // 2], times[-1]})
-    cams = [stage.camera(plan.camera, t, plan.width, plan.height, plan.conform) for t in picks]  # loop: 3 frames
+    cams = [plan_camera(stage, plan, t) for t in picks]  # loop: 3 frames
     return all(same_camera(cams[0], c) for c in cams[1:])
 
 
