@@ -242,11 +242,11 @@ def test_tail_tiles_are_smaller_and_change_no_pixel(monkeypatch):
     """The last two full tiles' pixels (and the partial one) are traced in quarter tiles; pixels do not depend on it."""
     from semantics_cli.render import tiles as tiles_module
 
-    cfg = RenderConfig(spp=16, aovs={"beauty"})
+    cfg = RenderConfig(spp=64, aovs={"beauty"})
     beauty = [t for t in plan_tiles(640, 360, cfg) if t.kind == "beauty"]
-    step = cfg.batch_size // cfg.spp  # 16384 pixels
-    # 230400 pixels = 14 full tiles + 1024: 12 full, then 2 * 16384 + 1024 pixels in 4096-pixel tiles
-    assert [t.count for t in beauty] == [step] * 12 + [step // 4] * 8 + [1024]
+    step = cfg.batch_size // cfg.spp  # 4096 pixels
+    # 230400 pixels = 56 full tiles + 1024: 54 full, then 2 * 4096 + 1024 pixels in 1024-pixel tiles
+    assert [t.count for t in beauty] == [step] * 54 + [step // 4] * 9
     assert [t.start for t in beauty] == list(np.cumsum([0] + [t.count for t in beauty[:-1]]))
     frame, cam = _scene()
     small = RenderConfig(spp=8, batch_size=8 * 96, aovs={"beauty", "crypto"})  # 96-pixel tiles: 16 of them
@@ -257,3 +257,29 @@ def test_tail_tiles_are_smaller_and_change_no_pixel(monkeypatch):
     plain = render_frame(frame, cam, small)
     assert tapered.beauty.tobytes() == plain.beauty.tobytes()
     assert tapered.crypto_coverage.tobytes() == plain.crypto_coverage.tobytes()
+
+
+def test_small_frames_are_shared_out_in_enough_tiles_and_change_no_pixel(monkeypatch):
+    """A frame ``batch_size`` would give fewer than ``MIN_BEAUTY_TILES`` beauty tiles (a 320x180 frame at 4 spp was
+    one tile: one worker's) gets that many, none of fewer than ``_MIN_TILE_PATHS`` paths; the pixels, the
+    Cryptomatte coverage and the ids do not depend on the plan."""
+    from semantics_cli.render import tiles as tiles_module
+
+    least = tiles_module._MIN_TILE_PATHS
+    for spp in (1, 4, 16, 64):
+        beauty = [t for t in plan_tiles(320, 180, RenderConfig(spp=spp, aovs={"beauty"})) if t.kind == "beauty"]
+        assert len(beauty) >= min(tiles_module.MIN_BEAUTY_TILES, 320 * 180 * spp // least)  # 3 at 1 spp, else 16
+        assert min(t.count for t in beauty[:-1]) * spp >= least // tiles_module._TAPER_SPLIT  # (the taper's)
+        assert sum(t.count for t in beauty) == 320 * 180
+    # a frame that already has enough tiles keeps batch_size's
+    assert plan_tiles(1920, 1080, RenderConfig(spp=16, aovs={"beauty"}))[0].count == (1 << 18) // 16
+    frame, cam = _scene()
+    cfg = RenderConfig(spp=64, aovs={"beauty", "crypto", "object_id"}, workers=1)
+    assert [t.count for t in plan_tiles(cam.width, cam.height, cfg) if t.kind == "beauty"][:5] == [256] * 4 + [64]
+    shared = render_frame(frame, cam, cfg)
+    monkeypatch.setattr(tiles_module, "MIN_BEAUTY_TILES", 0)  # the plan before: batch_size's tiles only
+    assert len([t for t in plan_tiles(cam.width, cam.height, cfg) if t.kind == "beauty"]) == 1
+    whole = render_frame(frame, cam, cfg)
+    assert shared.beauty.tobytes() == whole.beauty.tobytes()
+    assert shared.crypto_coverage.tobytes() == whole.crypto_coverage.tobytes()
+    assert np.array_equal(shared.object_id, whole.object_id)

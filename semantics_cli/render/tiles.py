@@ -7,7 +7,10 @@ Cryptomatte coverage). A beauty tile with more samples than ``batch_size``
 paths traces them in sample passes (:func:`plan_passes`), so memory is bounded
 whatever the resolution and spp. Tiles and passes depend only on the image size
 and the config, never on the worker count: with stateless sampling this is what
-keeps the image bit-identical for any number of workers. The last two tiles'
+keeps the image bit-identical for any number of workers. A small frame (or one
+at few spp) still has :data:`MIN_BEAUTY_TILES` beauty tiles, not the one or few
+``batch_size`` would give (one tile is one worker's: a 320x180 frame at 4 spp
+was a single tile, and at 16 spp four, three of them long). The last two tiles'
 worth of pixels of a frame with many tiles go in quarter-size tiles, so that no
 worker is left waiting for one long tile at the end.
 
@@ -32,6 +35,10 @@ _CENTRE_TILE = 1 << 16
 #: the workers finish a frame together (the wait for the last long tile is what idles the others).
 _TAPER_TILES = 2
 _TAPER_SPLIT = 4
+#: Beauty tiles a frame has at least (when it has that many pixels): enough for the workers to share it.
+MIN_BEAUTY_TILES = 16
+#: ... but no tile of fewer paths than this: a tile's fixed costs (its arrays, its trip to a worker) stay small.
+_MIN_TILE_PATHS = 1 << 14
 
 
 @dataclass(frozen=True)
@@ -60,6 +67,8 @@ def plan_tiles(width: int, height: int, config: RenderConfig) -> list[Tile]:
         tiles += [Tile("centre", s, min(step, num - s)) for s in range(0, num, step)]
     if config.aovs & BEAUTY_AOVS:
         step = max(1, config.batch_size // config.spp)
+        if num // step < MIN_BEAUTY_TILES:  # a small frame, or few spp: smaller tiles, for the workers to share
+            step = min(step, max(-(-num // MIN_BEAUTY_TILES), _MIN_TILE_PATHS // config.spp, 1))
         # full tiles, then the tail (the last _TAPER_TILES full tiles and the partial one) in smaller ones
         full = num // step
         head = (full - _TAPER_TILES) * step if full > 2 * _TAPER_TILES else num
