@@ -162,3 +162,32 @@ def test_fast_traversal_leaks_only_at_shared_edges():
     assert past[True] < 0.005 * n
     assert past[False] > 0.02 * n
     assert past[False] > 10 * past[True]
+
+
+def test_surface_table_is_the_triangles_own_gather():
+    """The triangle table (built per frame from coordinate rows, for speed) holds what a plain ``vertices[tris]``
+    gather gives: corners, edges, unit normals, shading-normal differences, bounds, offsets, in contiguous rows."""
+    from semantics_cli.render import vec
+    from semantics_cli.render.surface import RAY_OFFSET_EXTENT, RAY_OFFSET_RELATIVE, SurfaceTable
+    from semantics_cli.render.testscenes import table_frame
+
+    frame = table_frame(0.0)
+    tab = SurfaceTable.from_frame(frame)
+    pts = np.asarray(frame.vertices, dtype=np.float64)[np.asarray(frame.triangles)]  # (t, 3, 3)
+    nrm = np.asarray(frame.normals, dtype=np.float64)[np.asarray(frame.triangles)]
+    e1, e2 = (pts[:, 1] - pts[:, 0]).T, (pts[:, 2] - pts[:, 0]).T
+    lo, hi = pts.reshape(-1, 3).min(axis=0), pts.reshape(-1, 3).max(axis=0)
+    radius = 0.5 * np.linalg.norm(hi - lo)
+    np.testing.assert_array_equal(tab.p0, pts[:, 0].T.astype(np.float32))
+    np.testing.assert_array_equal(tab.e1, e1.astype(np.float32))
+    np.testing.assert_array_equal(tab.e2, e2.astype(np.float32))
+    np.testing.assert_array_equal(tab.ng[:, :-1], vec.normalize(vec.cross(e1, e2)).astype(np.float32))
+    np.testing.assert_array_equal(tab.n0, nrm[:, 0].T.astype(np.float32))
+    np.testing.assert_array_equal(tab.dn1, (nrm[:, 1] - nrm[:, 0]).T.astype(np.float32))
+    np.testing.assert_array_equal(tab.dn2, (nrm[:, 2] - nrm[:, 0]).T.astype(np.float32))
+    np.testing.assert_array_equal(tab.centre, 0.5 * (lo + hi))
+    assert tab.radius == radius
+    floor = 2.0 * radius * RAY_OFFSET_EXTENT
+    np.testing.assert_array_equal(tab.offset, np.maximum(np.abs(pts).max(axis=(1, 2)) * RAY_OFFSET_RELATIVE,
+                                                         floor).astype(np.float32))
+    assert all(a.flags.c_contiguous for a in (tab.p0, tab.e1, tab.e2, tab.ng, tab.n0, tab.dn1, tab.dn2))

@@ -169,8 +169,7 @@ class CausticPaths:
         glass = np.flatnonzero(ctx.materials.kind[ctx.tri_material[:-1]] == KIND_GLASS)  # per triangle (subsets)
         if glass.size == 0 or cfg.max_depth < 2:
             return None
-        corners = _glass_corners(ctx, glass)
-        lo, hi = np.nanmin(corners, axis=0), np.nanmax(corners, axis=0)
+        lo, hi = _glass_bounds(ctx, glass)
         centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
         lights = []
         for light in ctx.lights.lights:  # a handful of lights
@@ -500,22 +499,29 @@ class CausticPaths:
         return pix, rgb, sent
 
 
-def _glass_corners(ctx, glass: np.ndarray) -> np.ndarray:
-    """World-space points whose bounds hold every glass triangle (surface rows ``glass``): the soup's glass
-    corners, and the world bounds' corners of every instanced copy whose prototype has glass rows."""
+def _glass_bounds(ctx, glass: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World bounds (lo, hi), (3,) each, that hold every glass triangle (surface rows ``glass``): of the soup's
+    glass corners and of the world bounds of every instanced copy whose prototype has glass rows (NaN ignored)."""
     frame = ctx.frame
-    tri = np.asarray(frame.triangles)
+    tri = np.asarray(frame.triangles, dtype=np.int64)
     soup = glass[glass < tri.shape[0]]
-    corners = [np.asarray(frame.vertices, dtype=np.float64)[tri[soup].ravel()]]
+    lows, highs = [], []
+    if soup.size:  # per coordinate over contiguous values (a (3t, 3) corner array's reduction is ~10x slower)
+        cols = np.ascontiguousarray(np.asarray(frame.vertices, dtype=np.float64).T)
+        corners = tri[soup]
+        values = [np.take(cols[k], corners) for k in range(3)]  # coordinates
+        lows.append(np.array([np.nanmin(v) for v in values]))
+        highs.append(np.array([np.nanmax(v) for v in values]))
     it = getattr(ctx.table, "instances", None)
     if it is not None and soup.size < glass.size and it.proto_row.size:
         rows = glass[glass >= it.proto_row[0]]
         protos = np.unique(np.searchsorted(it.proto_row, rows, side="right") - 1)
         base = it.prototypes.copy_base
         copies = np.concatenate([np.arange(base[q], base[q + 1]) for q in protos])  # loop over prototypes
-        bounds = np.asarray(frame.bounds, dtype=np.float64)[it.prototypes.copy_object[copies]]
-        corners.append(bounds.reshape(-1, 3))
-    return np.concatenate(corners)
+        bounds = np.asarray(frame.bounds, dtype=np.float64)[it.prototypes.copy_object[copies]].reshape(-1, 3)
+        lows.append(np.nanmin(bounds, axis=0))
+        highs.append(np.nanmax(bounds, axis=0))
+    return np.nanmin(np.stack(lows), axis=0), np.nanmax(np.stack(highs), axis=0)
 
 
 def _interactions(ctx, hits, keep: np.ndarray, d: np.ndarray):

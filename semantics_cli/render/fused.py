@@ -121,7 +121,7 @@ def fallback_reason(ctx) -> str | None:
     why = cutouts_unsupported(ctx)
     if why is not None:
         return why
-    used = np.unique(ctx.tri_material)
+    used = np.flatnonzero(np.bincount(ctx.tri_material))  # the material rows the frame uses
     if ctx.materials.any_coat and bool(np.any(np.take(ctx.materials.coat, used) > 0)):
         return "clearcoat lobes"
     if ctx.light_kernel_tables is None or ctx.surface_rows is None:

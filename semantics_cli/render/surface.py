@@ -178,27 +178,30 @@ class SurfaceTable:
                 normals = np.concatenate([np.asarray(normals, dtype=np.float64)] + [m.normals for m in protos.meshes])
             verts = np.concatenate([verts] + [m.vertices for m in protos.meshes])
         t = tris.shape[0]
-        pts = verts[tris]  # (t, 3, 3)
-        e1 = (pts[:, 1] - pts[:, 0]).T
-        e2 = (pts[:, 2] - pts[:, 0]).T
+        # the corners gathered per coordinate into (3, t) rows: contiguous rows for every step after (the values
+        # of a (t, 3, 3) gather, several times faster at a million triangles)
+        c0, c1, c2 = corner_rows(verts, tris)
+        e1 = c1 - c0
+        e2 = c2 - c0
         ng = np.zeros((3, t + 1), dtype=np.float32)
         ng[:, :-1] = vec.normalize(vec.cross(e1, e2))
-        p0 = np.ascontiguousarray(pts[:, 0].T, dtype=np.float32)
-        e1 = np.ascontiguousarray(e1, dtype=np.float32)
-        e2 = np.ascontiguousarray(e2, dtype=np.float32)
+        p0 = c0.astype(np.float32)
+        e1 = e1.astype(np.float32)
+        e2 = e2.astype(np.float32)
         tri_object = np.full(t + 1, -1, dtype=np.int32)
         tri_object[:soup_t] = np.asarray(frame.tri_object, dtype=np.int32)  # prototype rows: no object of their own
         n0 = dn1 = dn2 = None
         if normals is not None and t:
-            nrm = np.asarray(normals, dtype=np.float64)[tris]  # (t, 3, 3)
-            n0 = np.ascontiguousarray(nrm[:, 0].T, dtype=np.float32)
-            dn1 = np.ascontiguousarray((nrm[:, 1] - nrm[:, 0]).T, dtype=np.float32)
-            dn2 = np.ascontiguousarray((nrm[:, 2] - nrm[:, 0]).T, dtype=np.float32)
+            m0, m1, m2 = corner_rows(np.asarray(normals, dtype=np.float64), tris)
+            n0 = m0.astype(np.float32)
+            dn1 = (m1 - m0).astype(np.float32)
+            dn2 = (m2 - m0).astype(np.float32)
         lows, highs = [], []
         if soup_t:
-            flat = pts[:soup_t].reshape(-1, 3)
-            lows.append(flat.min(axis=0))
-            highs.append(flat.max(axis=0))
+            lows.append(np.minimum(np.minimum(c0[:, :soup_t].min(axis=1), c1[:, :soup_t].min(axis=1)),
+                                   c2[:, :soup_t].min(axis=1)))
+            highs.append(np.maximum(np.maximum(c0[:, :soup_t].max(axis=1), c1[:, :soup_t].max(axis=1)),
+                                    c2[:, :soup_t].max(axis=1)))
         if protos is not None and protos.num_copies:  # the copies' world bounds: their placed vertices' (exact)
             b = np.asarray(frame.bounds, dtype=np.float64)[protos.copy_object]
             lows.append(b[:, 0].min(axis=0))
@@ -212,7 +215,11 @@ class SurfaceTable:
         if not radius > 0.0:
             radius = max(float(np.abs(centre).max()), 1.0)
         floor = 2.0 * radius * RAY_OFFSET_EXTENT
-        magnitude = np.abs(pts).max(axis=(1, 2)) if t else np.zeros(0)
+        # each triangle's largest coordinate magnitude: per vertex first, then the largest of its three corners
+        av = np.abs(verts)
+        vmag = np.maximum(np.maximum(av[:, 0], av[:, 1]), av[:, 2]) if verts.shape[0] else np.zeros(0)
+        magnitude = (np.maximum(np.maximum(vmag[tris[:, 0]], vmag[tris[:, 1]]), vmag[tris[:, 2]]) if t
+                     else np.zeros(0))
         offset = np.maximum(magnitude * RAY_OFFSET_RELATIVE, floor).astype(np.float32)
         instances = InstanceTable.build(frame, protos, soup_t, floor) if protos is not None else None
         return cls(p0, e1, e2, ng, tri_object, n0, dn1, dn2, offset, centre, radius, instances)
@@ -220,6 +227,18 @@ class SurfaceTable:
     @property
     def num_triangles(self) -> int:
         return int(self.p0.shape[1])
+
+
+def corner_rows(values: np.ndarray, tris: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The three corners' ``values`` (v, 3) of triangles ``tris`` (t, 3) as three (3, t) arrays, gathered per
+    coordinate (the same numbers as ``values[tris]``, in contiguous rows)."""
+    cols = np.ascontiguousarray(values.T)  # (3, v)
+    index = np.ascontiguousarray(tris.T)  # (3, t)
+    out = np.zeros((3, 3, index.shape[1]), dtype=cols.dtype)
+    for c in range(3):  # corners
+        for k in range(3):  # coordinates
+            np.take(cols[k], index[c], out=out[c, k])
+    return out[0], out[1], out[2]
 
 
 def _vertex_offsets(meshes) -> list[int]:

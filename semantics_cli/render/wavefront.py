@@ -72,14 +72,14 @@ class FrameContext:
         self.sampler = PathSampler(config.seed, config.frame_index)
         self.any_emission = bool(np.any(self.materials.emission > 0)) or any(
             m.connected("emissive_color") for m in frame.materials)
-        present = np.unique(self.tri_material[:-1])
+        present = np.flatnonzero(np.bincount(self.tri_material[:-1]))  # the rows used (O(t), not a sort)
         self.any_glass = bool(np.any(self.materials.kind[present] == KIND_GLASS))
         self.cam_from_world = camera.cam_from_world
         self.inv_select = (1.0 / self.lights.select_prob).astype(np.float32)
         # material kind per triangle (+1 sentinel for misses); several kinds -> group hits by kind
         self.tri_kind = np.append(self.materials.kind[tri_rows], np.int8(0)).astype(np.int64)
         self.object_kind = np.append(self.materials.kind[self.object_material], np.int8(0)).astype(np.int64)
-        self.multi_kind = np.unique(self.tri_kind[:-1]).shape[0] > 1
+        self.multi_kind = np.count_nonzero(np.bincount(self.tri_kind[:-1])) > 1
         #: the connected material inputs (textures, primvars, normal maps); None when every input is a constant
         shading = SurfaceShading(frame, self.materials, self.table)
         self.shading = shading if shading.active else None
