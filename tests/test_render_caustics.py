@@ -172,3 +172,49 @@ def test_a_textured_floor_under_glass_renders_its_caustic_as_the_constant_colour
     want = render_frame(plate, camera, rc, accel=make_accelerator(plate)).beauty[..., :3].astype(np.float64)
     got = render_frame(textured, camera, rc, accel=make_accelerator(textured)).beauty[..., :3].astype(np.float64)
     assert np.abs(got - want).max() <= 1e-3 * max(1.0, float(want.max()))
+
+
+@pytest.mark.parametrize("light", ["sphere", "rect"])
+def test_the_light_paths_cone_holds_every_line_from_the_light_to_the_glass_and_is_tighter_than_a_ball(light):
+    """The cone the light paths start in (``caustics.glass_cone``) must hold the direction from every point of the
+    light to every point of the glass (else the caustics it misses would be the camera paths' alone, with the
+    MIS weights of both: still unbiased, but noisier), checked by brute force on the glass table's half-dome and
+    sphere: 2,000 light points x 30,000 glass surface points (random barycentrics), every direction inside.
+    And it is tighter than the ball around the glass bounds it replaced (the half-dome's box is far from
+    round): a smaller solid angle, so more of the light paths reach the glass."""
+    from semantics_cli.render.caustics import glass_cone
+
+    frame = testscenes.table_frame(0.0)
+    glass_mat = np.array([m.is_dielectric for m in frame.materials])
+    tri = np.asarray(frame.triangles)[glass_mat[np.asarray(frame.material_index)[np.asarray(frame.tri_object)]]]
+    verts = np.asarray(frame.vertices, dtype=np.float64)
+    pts = verts[np.unique(tri)].T
+    lo, hi = pts.min(axis=1), pts.max(axis=1)
+    centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
+    rng = np.random.default_rng(7)
+    origin = np.array([-2.0, 1.5, 3.0])
+    if light == "sphere":
+        size = 0.25
+        d = rng.normal(size=(3, 2000))
+        lp = origin[:, None] + size * d / np.linalg.norm(d, axis=0)
+    else:  # a 0.6 x 0.4 rect: its corners are within the half diagonal
+        ex, ey = np.array([0.3, 0.0, 0.0]), np.array([0.0, 0.2, 0.0])
+        size = float(np.hypot(0.3, 0.2))
+        a, b = rng.uniform(-1, 1, (2, 2000))
+        lp = origin[:, None] + ex[:, None] * a + ey[:, None] * b
+    axis, omc = glass_cone(pts, centre, radius, origin, size)
+    u, v = rng.random((2, 30000))
+    flip = u + v > 1
+    u, v = np.where(flip, 1 - u, u), np.where(flip, 1 - v, v)
+    pick = rng.integers(0, tri.shape[0], 30000)
+    gp = (verts[tri[pick, 0]].T * (1 - u - v) + verts[tri[pick, 1]].T * u + verts[tri[pick, 2]].T * v)
+    worst = np.inf
+    for k in range(0, lp.shape[1], 250):  # batches of light points
+        w = gp[:, None, :] - lp[:, k:k + 250, None]
+        cos = np.tensordot(axis, w, axes=1) / np.linalg.norm(w, axis=0)
+        worst = min(worst, float(cos.min()))
+    assert worst >= 1.0 - omc  # every line inside
+    sin2 = ((radius + size) / np.linalg.norm(centre - origin)) ** 2
+    ball = sin2 / (1.0 + np.sqrt(1.0 - sin2))
+    assert omc < 0.75 * ball  # measured: 0.0965 against 0.164 for the sphere light
+    assert worst - (1.0 - omc) < (0.005 if light == "sphere" else 0.02)  # not much wider than it must be

@@ -227,7 +227,7 @@ def test_compiled_light_paths_through_copies_and_curves_make_the_reference_depos
     accel = make_accelerator(None, "embree")
     accel.update(frame)
     w, h = 64, 48
-    ctx = FrameContext(frame, _camera(w, h), RenderConfig(spp=8, max_depth=8), accel)
+    ctx = FrameContext(frame, _camera(w, h), RenderConfig(spp=8, max_depth=8, light_paths=0.25), accel)
     assert fused.fallback_reason(ctx) is None and ctx.caustics is not None
     tile = Tile("beauty", 0, w * h)
     ref_pix, ref_rgb, ref_closest, ref_shadow = ctx.caustics.trace(ctx, tile)

@@ -209,7 +209,7 @@ render_options = _stack(
     click.option("--seed", default=0, show_default=True, type=int, help="Sampling seed; the same seed gives identical pixels."),
     click.option("--clamp", default=0.0, show_default=True, type=click.FloatRange(0.0),
                  help="Clamp each sample's radiance to this (0 = unbiased); fewer fireflies, darker caustics."),
-    click.option("--light-paths", default=0.25, show_default=True, type=click.FloatRange(0.0, 16.0),
+    click.option("--light-paths", default=0.1, show_default=True, type=click.FloatRange(0.0, 16.0),
                  help="Caustic light paths per camera sample, traced where glass meets a sphere, rect or disk light "
                       "(from the light through the glass to a diffuse point, joined to the camera paths by MIS: "
                       "unbiased). More: less caustic noise per sample, more time; 0 = none (README: the measured "

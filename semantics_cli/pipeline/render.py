@@ -76,7 +76,7 @@ class RenderJobConfig:
     filter: str = "gaussian"
     clamp: float = 0.0
     #: caustic light paths per camera sample (``RenderConfig.light_paths``, ``--light-paths``)
-    light_paths: float = 0.25
+    light_paths: float = 0.1
     denoise: bool = False
     traversal: str = "robust"
     #: how the beauty's rays are traced (``RenderConfig.packets``: auto, on, off)

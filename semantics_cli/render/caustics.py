@@ -169,8 +169,10 @@ class CausticPaths:
         glass = np.flatnonzero(ctx.materials.kind[ctx.tri_material[:-1]] == KIND_GLASS)  # per triangle (subsets)
         if glass.size == 0 or cfg.max_depth < 2:
             return None
-        lo, hi = _glass_bounds(ctx, glass)
+        points = _glass_points(ctx, glass)
+        lo, hi = np.nanmin(points, axis=1), np.nanmax(points, axis=1)
         centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
+        points = points[:, np.isfinite(points).all(axis=0)]
         lights = []
         for light in ctx.lights.lights:  # a handful of lights
             if isinstance(light, SphereLight):
@@ -182,15 +184,7 @@ class CausticPaths:
                 continue
             if not area > 0:
                 continue
-            v = centre - origin
-            d = float(np.linalg.norm(v))
-            reach = radius + size
-            if d > reach:
-                sin2 = (reach / d) ** 2
-                omc = sin2 / (1.0 + np.sqrt(max(0.0, 1.0 - sin2)))
-                axis = v / d
-            else:  # the light is among the glass: every direction
-                omc, axis = 2.0, np.array([0.0, 0.0, 1.0])
+            axis, omc = glass_cone(points, centre, radius, origin, size)
             lum = float(_LUMA @ light.radiance)
             c = CausticLight(light, axis, float(omc), float(area))
             c.select = lum * area * 2.0 * np.pi * omc  # flux into the cone, up to the cosine
@@ -499,29 +493,68 @@ class CausticPaths:
         return pix, rgb, sent
 
 
-def _glass_bounds(ctx, glass: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World bounds (lo, hi), (3,) each, that hold every glass triangle (surface rows ``glass``): of the soup's
-    glass corners and of the world bounds of every instanced copy whose prototype has glass rows (NaN ignored)."""
+def _glass_points(ctx, glass: np.ndarray) -> np.ndarray:
+    """(3, n) float64 world points whose convex hull holds every glass triangle (surface rows ``glass``): the
+    soup's glass vertices (each once: marked, not sorted), and the world bounds' corners of every instanced copy
+    whose prototype has glass rows (NaN where a copy has no bounds)."""
     frame = ctx.frame
     tri = np.asarray(frame.triangles, dtype=np.int64)
     soup = glass[glass < tri.shape[0]]
-    lows, highs = [], []
-    if soup.size:  # per coordinate over contiguous values (a (3t, 3) corner array's reduction is ~10x slower)
-        cols = np.ascontiguousarray(np.asarray(frame.vertices, dtype=np.float64).T)
-        corners = tri[soup]
-        values = [np.take(cols[k], corners) for k in range(3)]  # coordinates
-        lows.append(np.array([np.nanmin(v) for v in values]))
-        highs.append(np.array([np.nanmax(v) for v in values]))
+    parts = []
+    if soup.size:
+        verts = np.asarray(frame.vertices, dtype=np.float64)
+        used = np.zeros(verts.shape[0], dtype=bool)
+        used[tri[soup].reshape(-1)] = True
+        parts.append(np.ascontiguousarray(verts[used].T))
     it = getattr(ctx.table, "instances", None)
     if it is not None and soup.size < glass.size and it.proto_row.size:
         rows = glass[glass >= it.proto_row[0]]
         protos = np.unique(np.searchsorted(it.proto_row, rows, side="right") - 1)
         base = it.prototypes.copy_base
         copies = np.concatenate([np.arange(base[q], base[q + 1]) for q in protos])  # loop over prototypes
-        bounds = np.asarray(frame.bounds, dtype=np.float64)[it.prototypes.copy_object[copies]].reshape(-1, 3)
-        lows.append(np.nanmin(bounds, axis=0))
-        highs.append(np.nanmax(bounds, axis=0))
-    return np.nanmin(np.stack(lows), axis=0), np.nanmax(np.stack(highs), axis=0)
+        b = np.asarray(frame.bounds, dtype=np.float64)[it.prototypes.copy_object[copies]]  # (c, 2, 3)
+        box = np.stack([np.stack([b[:, (i >> k) & 1, k] for k in range(3)]) for i in range(8)])  # 8 corners
+        parts.append(box.transpose(1, 0, 2).reshape(3, -1))
+    return np.concatenate(parts, axis=1)
+
+
+def glass_cone(points: np.ndarray, centre: np.ndarray, radius: float, origin: np.ndarray,
+               size: float) -> tuple[np.ndarray, float]:
+    """(axis, 1 - cos theta) of a cone from ``origin`` (a light's centre; its points lie within ``size`` of it)
+    that holds every direction from a point of the light to a point of the glass: to the convex hull of
+    ``points`` (3, n) (finite), whose bounds' centre and half diagonal are ``centre`` and ``radius``.
+
+    The axis points at ``centre``. Two bounds hold, the tighter is taken: the ball of radius ``radius + size``
+    around ``centre`` (every line from a light point to the glass ends in it), and the largest angle of any
+    point's direction from the axis plus the angle ``asin(size / |point - origin|)`` by which a light point can
+    turn that direction (a cap of half-angle under pi is convex on the sphere, so holding the points'
+    directions from every light point it holds the hull's). The second is the tight one when the glass is far
+    from round (a half-dome's box, a sphere inside a shell): on the glass table 25.4 degrees against 33.3, so
+    1.7x the light paths reach the glass. Every direction (2.0, the whole sphere) when the light is among the
+    glass."""
+    v = centre - origin
+    d = float(np.linalg.norm(v))
+    reach = radius + size
+    if not d > reach:  # the light is among the glass: every direction
+        return np.array([0.0, 0.0, 1.0]), 2.0
+    axis = v / d
+    sin2 = (reach / d) ** 2
+    ball = sin2 / (1.0 + np.sqrt(max(0.0, 1.0 - sin2)))
+    w = points - origin[:, None]
+    dist = np.sqrt(vec.dot(w, w))
+    if points.shape[1] == 0 or not dist.min() > size:
+        return axis, float(ball)
+    cos_a = np.clip(vec.dot(vec.column(axis), w) / dist, -1.0, 1.0)
+    # the angles only where the largest sum can be: a point whose angle from the axis is short of the widest by
+    # more than the light's turn can vary cannot be it
+    turn_lo, turn_hi = np.arcsin(size / dist.max()), np.arcsin(size / dist.min())
+    widest = float(np.arccos(cos_a.min()))
+    near = cos_a <= np.cos(max(0.0, widest - (turn_hi - turn_lo))) + 1e-9  # (+: the widest is in, rounded)
+    turn = np.arccos(cos_a[near]) + np.arcsin(size / dist[near])
+    theta = float(turn.max()) * (1.0 + 1e-6) + 1e-12  # a hair wider: rounding (float32 included) leaves none out
+    if theta >= np.pi:
+        return axis, float(ball)
+    return axis, float(min(ball, 2.0 * np.sin(0.5 * theta) ** 2))
 
 
 def _interactions(ctx, hits, keep: np.ndarray, d: np.ndarray):

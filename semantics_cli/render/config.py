@@ -104,7 +104,7 @@ class RenderConfig:
     traversal: str = "robust"
     packets: str = "auto"
     dome_sampling: str = "luminance"
-    light_paths: float = 0.25
+    light_paths: float = 0.1
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "aovs", frozenset(self.aovs))
