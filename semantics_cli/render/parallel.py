@@ -8,7 +8,9 @@ the image is bit-identical for any worker count and any scheduling order.
 ``RenderPool(workers, "process")`` (default) starts ``workers`` spawned
 processes on first use; each keeps its own accelerator across frames, so its
 static Embree scene is built once per worker and only dynamic objects are
-rebuilt per frame. A frame is sent to every worker once; tiles are then
+rebuilt per frame. A frame is pickled once and sent to every worker as a
+delta against the previous frame (only the chunks of its large arrays that
+changed travel: :mod:`semantics_cli.render.transfer`); tiles are then
 handed out dynamically (two in flight per worker) and come back as small
 per-tile arrays (``tiles.TileOutput``). A dome's environment image travels
 to a worker once: later frames carry a stub naming it by its key, and the
@@ -46,6 +48,7 @@ from semantics_cli.render.config import PARALLEL_KINDS, RenderConfig
 from semantics_cli.render.memory import tune_allocator
 from semantics_cli.render.path import trace_tile
 from semantics_cli.render.tiles import Tile, TileOutput
+from semantics_cli.render.transfer import FrameReceiver, FrameSender
 from semantics_cli.render.wavefront import FrameContext
 
 #: Seconds to wait for a worker message before checking the workers are alive.
@@ -62,13 +65,15 @@ def _worker_main(worker_id: int, inbox, outbox, backend: str) -> None:
     ctx = None
     job = -1
     images: dict = {}  # environment images by key, as the latest frame uses them
+    receiver = FrameReceiver()
     while True:
         msg = inbox.get()
         if msg[0] == "stop":
             return
         try:
             if msg[0] == "job":
-                _, job, frame, camera, config, new_images = msg
+                _, job, generation, base, blob, new_images = msg
+                frame, camera, config = receiver.loads(generation, base, blob)
                 used = {li.texture.key for li in frame.lights if li.texture is not None}  # loop over lights (few)
                 images = {**{k: v for k, v in images.items() if k in used}, **new_images}
                 frame = _with_images(frame, images)
@@ -157,6 +162,7 @@ class RenderPool:
         self._finalizer: weakref.finalize | None = None
         self._closed = False
         self._images_sent: list[set] = [set() for _ in range(workers)]  # environment image keys each worker has
+        self._sender = FrameSender()  # frames go to the workers as deltas against the previous one
 
     @property
     def started(self) -> bool:
@@ -231,12 +237,21 @@ class RenderPool:
                     raise RenderError(f"render worker(s) {dead} died unexpectedly") from None
 
     def _run_processes(self, frame, camera, config, tiles, sink):
+        try:
+            return self._trace_processes(frame, camera, config, tiles, sink)
+        except BaseException:
+            # a worker may have missed this frame (or an image): the next frame goes to all of them complete
+            self._sender.reset()
+            self._images_sent = [set() for _ in range(self.workers)]
+            raise
+
+    def _trace_processes(self, frame, camera, config, tiles, sink):
         self._job += 1
         job = self._job
         images = _frame_images(frame)
-        stripped = _without_images(frame)
+        generation, base, blob = self._sender.dumps((_without_images(frame), camera, config))
         for w, inbox in enumerate(self._inboxes):  # the images a worker has not got yet go with the frame
-            inbox.put(("job", job, stripped, camera, config,
+            inbox.put(("job", job, generation, base, blob,
                        {k: v for k, v in images.items() if k not in self._images_sent[w]}))
             self._images_sent[w] = set(images)
         warnings: tuple = ()

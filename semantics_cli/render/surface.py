@@ -166,63 +166,23 @@ class SurfaceTable:
     @classmethod
     def from_frame(cls, frame: FrameScene) -> SurfaceTable:
         """Build the table for ``frame`` (vectorised over triangles; its instanced prototypes' rows last)."""
-        tris = np.asarray(frame.triangles, dtype=np.int64).reshape(-1, 3)
-        verts = np.asarray(frame.vertices, dtype=np.float64).reshape(-1, 3)
-        normals = frame.normals
-        protos = Prototypes.of(frame) if frame.instances else None
-        soup_t = tris.shape[0]
-        if protos is not None and protos.meshes:  # the prototypes' local triangles after the soup's
-            tris = np.concatenate([tris] + [m.triangles + verts.shape[0] + off for m, off in
-                                            zip(protos.meshes, _vertex_offsets(protos.meshes), strict=True)])
-            if normals is not None:
-                normals = np.concatenate([np.asarray(normals, dtype=np.float64)] + [m.normals for m in protos.meshes])
-            verts = np.concatenate([verts] + [m.vertices for m in protos.meshes])
-        t = tris.shape[0]
+        geo = TableInputs.of(frame)
+        t = geo.tris.shape[0]
         # the corners gathered per coordinate into (3, t) rows: contiguous rows for every step after (the values
         # of a (t, 3, 3) gather, several times faster at a million triangles)
-        c0, c1, c2 = corner_rows(verts, tris)
-        e1 = c1 - c0
-        e2 = c2 - c0
-        ng = np.zeros((3, t + 1), dtype=np.float32)
-        ng[:, :-1] = vec.normalize(vec.cross(e1, e2))
-        p0 = c0.astype(np.float32)
-        e1 = e1.astype(np.float32)
-        e2 = e2.astype(np.float32)
-        tri_object = np.full(t + 1, -1, dtype=np.int32)
-        tri_object[:soup_t] = np.asarray(frame.tri_object, dtype=np.int32)  # prototype rows: no object of their own
+        c0, c1, c2 = corner_rows(geo.verts, geo.tris)
+        p0, e1, e2, ng = edge_rows(c0, c1, c2, t + 1)
         n0 = dn1 = dn2 = None
-        if normals is not None and t:
-            m0, m1, m2 = corner_rows(np.asarray(normals, dtype=np.float64), tris)
-            n0 = m0.astype(np.float32)
-            dn1 = (m1 - m0).astype(np.float32)
-            dn2 = (m2 - m0).astype(np.float32)
-        lows, highs = [], []
+        if geo.normals is not None and t:
+            n0, dn1, dn2 = normal_rows(*corner_rows(geo.normals, geo.tris))
+        soup_t = geo.soup_t
+        lo = hi = None
         if soup_t:
-            lows.append(np.minimum(np.minimum(c0[:, :soup_t].min(axis=1), c1[:, :soup_t].min(axis=1)),
-                                   c2[:, :soup_t].min(axis=1)))
-            highs.append(np.maximum(np.maximum(c0[:, :soup_t].max(axis=1), c1[:, :soup_t].max(axis=1)),
-                                    c2[:, :soup_t].max(axis=1)))
-        if protos is not None and protos.num_copies:  # the copies' world bounds: their placed vertices' (exact)
-            b = np.asarray(frame.bounds, dtype=np.float64)[protos.copy_object]
-            lows.append(b[:, 0].min(axis=0))
-            highs.append(b[:, 1].max(axis=0))
-        if lows:
-            lo, hi = np.min(lows, axis=0), np.max(highs, axis=0)
-        else:
-            lo = hi = np.zeros(3)
-        centre = 0.5 * (lo + hi)
-        radius = float(0.5 * np.linalg.norm(hi - lo))
-        if not radius > 0.0:
-            radius = max(float(np.abs(centre).max()), 1.0)
-        floor = 2.0 * radius * RAY_OFFSET_EXTENT
-        # each triangle's largest coordinate magnitude: per vertex first, then the largest of its three corners
-        av = np.abs(verts)
-        vmag = np.maximum(np.maximum(av[:, 0], av[:, 1]), av[:, 2]) if verts.shape[0] else np.zeros(0)
-        magnitude = (np.maximum(np.maximum(vmag[tris[:, 0]], vmag[tris[:, 1]]), vmag[tris[:, 2]]) if t
-                     else np.zeros(0))
-        offset = np.maximum(magnitude * RAY_OFFSET_RELATIVE, floor).astype(np.float32)
-        instances = InstanceTable.build(frame, protos, soup_t, floor) if protos is not None else None
-        return cls(p0, e1, e2, ng, tri_object, n0, dn1, dn2, offset, centre, radius, instances)
+            lo = np.minimum(np.minimum(c0[:, :soup_t].min(axis=1), c1[:, :soup_t].min(axis=1)),
+                            c2[:, :soup_t].min(axis=1))
+            hi = np.maximum(np.maximum(c0[:, :soup_t].max(axis=1), c1[:, :soup_t].max(axis=1)),
+                            c2[:, :soup_t].max(axis=1))
+        return geo.table(p0, e1, e2, ng, n0, dn1, dn2, triangle_magnitudes(geo.verts, geo.tris), lo, hi)
 
     @property
     def num_triangles(self) -> int:
@@ -239,6 +199,91 @@ def corner_rows(values: np.ndarray, tris: np.ndarray) -> tuple[np.ndarray, np.nd
         for k in range(3):  # coordinates
             np.take(cols[k], index[c], out=out[c, k])
     return out[0], out[1], out[2]
+
+
+@dataclass(frozen=True)
+class TableInputs:
+    """What a frame's :class:`SurfaceTable` is computed from: the soup's triangles followed by the prototypes'
+    local ones (``tris`` (t, 3) int64 into ``verts`` (v, 3) float64 and ``normals`` (v, 3) or None), the number
+    of soup triangles, and the frame's prototypes (None: no instances)."""
+
+    frame: FrameScene
+    tris: np.ndarray
+    verts: np.ndarray
+    normals: np.ndarray | None
+    soup_t: int
+    protos: Prototypes | None
+
+    @classmethod
+    def of(cls, frame: FrameScene) -> TableInputs:
+        tris = np.asarray(frame.triangles, dtype=np.int64).reshape(-1, 3)
+        verts = np.asarray(frame.vertices, dtype=np.float64).reshape(-1, 3)
+        normals = None if frame.normals is None else np.asarray(frame.normals, dtype=np.float64)
+        protos = Prototypes.of(frame) if frame.instances else None
+        soup_t = tris.shape[0]
+        if protos is not None and protos.meshes:  # the prototypes' local triangles after the soup's
+            tris = np.concatenate([tris] + [m.triangles + verts.shape[0] + off for m, off in
+                                            zip(protos.meshes, _vertex_offsets(protos.meshes), strict=True)])
+            if normals is not None:
+                normals = np.concatenate([normals] + [m.normals for m in protos.meshes])
+            verts = np.concatenate([verts] + [m.vertices for m in protos.meshes])
+        return cls(frame, tris, verts, normals, soup_t, protos)
+
+    def table(self, p0, e1, e2, ng, n0, dn1, dn2, magnitude, lo, hi) -> SurfaceTable:
+        """The table of these inputs from its rows, the triangles' magnitudes and the soup's bounds (None:
+        no soup triangles): the scene's extent, the offsets, the objects and the copies' table."""
+        t = self.tris.shape[0]
+        tri_object = np.full(t + 1, -1, dtype=np.int32)
+        tri_object[:self.soup_t] = np.asarray(self.frame.tri_object, dtype=np.int32)  # prototype rows: no object
+        centre, radius = self.extent(lo, hi)
+        floor = 2.0 * radius * RAY_OFFSET_EXTENT
+        offset = np.maximum(magnitude * RAY_OFFSET_RELATIVE, floor).astype(np.float32)
+        instances = InstanceTable.build(self.frame, self.protos, self.soup_t, floor) if self.protos is not None \
+            else None
+        return SurfaceTable(p0, e1, e2, ng, tri_object, n0, dn1, dn2, offset, centre, radius, instances)
+
+    def extent(self, lo, hi) -> tuple[np.ndarray, float]:
+        """The scene's centre and radius from the soup's bounds ``lo``, ``hi`` (None: none) and the copies'."""
+        lows, highs = ([lo], [hi]) if lo is not None else ([], [])
+        protos = self.protos
+        if protos is not None and protos.num_copies:  # the copies' world bounds: their placed vertices' (exact)
+            b = np.asarray(self.frame.bounds, dtype=np.float64)[protos.copy_object]
+            lows.append(b[:, 0].min(axis=0))
+            highs.append(b[:, 1].max(axis=0))
+        if lows:
+            lo, hi = np.min(lows, axis=0), np.max(highs, axis=0)
+        else:
+            lo = hi = np.zeros(3)
+        centre = 0.5 * (lo + hi)
+        radius = float(0.5 * np.linalg.norm(hi - lo))
+        if not radius > 0.0:
+            radius = max(float(np.abs(centre).max()), 1.0)
+        return centre, radius
+
+
+def edge_rows(c0: np.ndarray, c1: np.ndarray, c2: np.ndarray, columns: int):
+    """``p0, e1, e2`` (3, t) float32 and the unit geometric normals ``ng`` (3, columns) float32 (columns past
+    ``t``: zero) of triangles with corners ``c0, c1, c2`` (3, t) float64."""
+    e1 = c1 - c0
+    e2 = c2 - c0
+    ng = np.zeros((3, columns), dtype=np.float32)
+    ng[:, :c0.shape[1]] = vec.normalize(vec.cross(e1, e2))
+    return c0.astype(np.float32), e1.astype(np.float32), e2.astype(np.float32), ng
+
+
+def normal_rows(m0: np.ndarray, m1: np.ndarray, m2: np.ndarray):
+    """``n0, dn1, dn2`` (3, t) float32: the first corner's shading normal and the other two's differences."""
+    return m0.astype(np.float32), (m1 - m0).astype(np.float32), (m2 - m0).astype(np.float32)
+
+
+def triangle_magnitudes(verts: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """(t,) float64: each triangle's largest coordinate magnitude (per vertex first, then the largest of its
+    three corners)."""
+    if not tris.shape[0]:
+        return np.zeros(0)
+    av = np.abs(verts)
+    vmag = np.maximum(np.maximum(av[:, 0], av[:, 1]), av[:, 2])
+    return np.maximum(np.maximum(vmag[tris[:, 0]], vmag[tris[:, 1]]), vmag[tris[:, 2]])
 
 
 def _vertex_offsets(meshes) -> list[int]:

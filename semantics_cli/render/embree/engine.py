@@ -39,6 +39,7 @@ from semantics_cli.render import kernels
 from semantics_cli.render.embree.sources import PartSource, as_embree, split_sources
 from semantics_cli.render.rays import HitBatch
 from semantics_cli.render.surface import SurfaceTable
+from semantics_cli.render.surface_frames import SurfaceBuilder, pack_rows
 
 _EMBREE_DTYPE = np.float32
 #: Largest ray extent handed to Embree (embreex's own "no limit").
@@ -165,6 +166,9 @@ class FrameAccelerator:
         self.expect_still_rays = False
         self.frame: FrameScene | None = None
         self.surfaces: SurfaceTable | None = None
+        #: the triangle table as the compiled kernels read it (``kernels.pack_surfaces``; None: kernels off)
+        self.surface_rows: np.ndarray | None = None
+        self._surface_builder = SurfaceBuilder()  # a frame's table from the previous frame's where it can
         self.notes: list[str] = []
         if frame is not None:
             self.update(frame)
@@ -187,11 +191,15 @@ class FrameAccelerator:
         if frame is self.frame:
             return
         traced = self.traced_frame(frame)
-        surfaces = SurfaceTable.from_frame(traced)
-        static_src, dynamic_src = split_sources(traced, surfaces, self.native_curves)
+        surfaces = self._surface_builder.build(traced)
+        changes = self._surface_builder.changes
+        kept = self._static.source if self._static is not None and changes is not None else None
+        static_src, dynamic_src = split_sources(traced, surfaces, self.native_curves, kept,
+                                                None if changes is None else changes.rows)
         if static_src is None:
             self._static = None
-        elif self._static is None or not self._static.source.same_geometry(static_src):
+        elif self._static is None or not (static_src is self._static.source
+                                          or self._static.source.same_geometry(static_src)):
             self._static = self.part_type(static_src, self)
             self.static_builds += 1
         else:
@@ -201,6 +209,8 @@ class FrameAccelerator:
         self._dynamic = None
         self._whole = None
         self._dynamic_src = dynamic_src
+        self.surface_rows = (pack_rows(surfaces, changes, self.surface_rows, kernels.pack_surfaces)
+                             if kernels.ACTIVE else None)
         self.surfaces = surfaces
         if self._static is not None:
             self._static.set_tables(surfaces)

@@ -128,10 +128,16 @@ def curves_of(sets, keep: np.ndarray) -> tuple:
     return tuple(out)
 
 
-def split_sources(frame: FrameScene, table: SurfaceTable,
-                  native_curves: bool = False) -> tuple[PartSource | None, PartSource | None]:
+def split_sources(frame: FrameScene, table: SurfaceTable, native_curves: bool = False,
+                  kept: PartSource | None = None,
+                  changed: np.ndarray | None = None) -> tuple[PartSource | None, PartSource | None]:
     """The static and the moving part of ``frame`` (None: nothing there), triangles and instanced copies;
-    ``native_curves``: the frame's curve sets instead of their tessellation (see :class:`PartSource`)."""
+    ``native_curves``: the frame's curve sets instead of their tessellation (see :class:`PartSource`).
+
+    ``kept`` is the previous frame's static part and ``changed`` (c,) int64 the triangle rows whose corners
+    changed since (``surface_frames.SurfaceChanges.rows``): when the static triangles are the same rows and
+    none of them changed, ``kept`` itself is the static part (a frame without copies or native curves; its
+    triangles are not gathered again)."""
     tris = np.asarray(frame.triangles, dtype=np.int64).reshape(-1, 3)
     tri_object = np.asarray(frame.tri_object, dtype=np.int64)
     if tri_object.shape[0] != tris.shape[0]:
@@ -161,6 +167,11 @@ def split_sources(frame: FrameScene, table: SurfaceTable,
         object_row = np.full(frame.num_objects, -1, dtype=np.int64)
         object_row[tri_object[crow]] = crow
     for side, sel in ((0, ~tri_dynamic), (1, tri_dynamic)):
+        if side == 0 and kept is not None and changed is not None and not native and not sets[0] \
+                and not kept.instances and not kept.curves and kept.tess is None \
+                and not (~tri_dynamic[changed]).any() and np.array_equal(kept.rows, np.flatnonzero(sel)):
+            parts.append(kept)  # the same static triangles, none of them moved
+            continue
         if native:
             index = np.flatnonzero(sel & ~curve_tri)
             tess_index = np.flatnonzero(sel & curve_tri)
