@@ -159,12 +159,13 @@ def test_frame_transfer_sends_only_what_changed_and_restores_every_bit():
                      for name in ("vertices", "triangles", "tri_object", "normals"))
         assert 0 < sender.sent_bytes == expect < 0.25 * full
         assert len(message[2]) < expect + (64 << 10)
-    # unchanged arrays are the worker's own objects from the frame before (read-only, so they stay so)
+    # unchanged arrays are the worker's own objects from the frame before; received arrays are writable (as
+    # unpickled ones are: a read-only array would be another type to the compiled kernels)
     again = receiver.loads(*sender.dumps(frames[2]))
     assert again.triangles is got.triangles and again.vertices is got.vertices
-    assert not again.vertices.flags.writeable
-    with pytest.raises(ValueError):
-        again.vertices[0, 0] = 1.0
+    assert again.vertices.flags.writeable and again.triangles.flags.writeable
+    changed = receiver.loads(*sender.dumps(frames[0]))
+    assert changed.vertices is not got.vertices and changed.vertices.flags.writeable
 
 
 def test_frame_transfer_after_changes_in_place_nans_and_new_shapes():

@@ -18,8 +18,11 @@ object of every triangle, the static objects' vertices and normals). The pool
 The sender keeps its own copy of what the workers hold (never the caller's
 arrays, which the caller may change in place before the next frame) and
 compares bytes, so NaNs and signed zeros travel exactly: a received frame
-equals the sent one element for element, bit for bit. Received arrays are read-only
-(a worker reuses them in later frames). Each message names the generation
+equals the sent one element for element, bit for bit. Received arrays are
+writable, as unpickled ones are (a read-only array is another type to the
+compiled kernels); an unchanged one is the very object the worker received
+before, so nothing may change a frame's arrays in place (nothing does: the
+same holds for a frame rendered in the caller's process). Each message names the generation
 it is a delta against; a receiver that does not hold that generation
 refuses it, and :meth:`FrameSender.reset` makes the next message complete
 (the pool resets after any failed frame).
@@ -69,7 +72,8 @@ def _frozen(a: np.ndarray) -> np.ndarray:
 
 
 def _patched(base: np.ndarray, chunks: np.ndarray, payload: bytes) -> np.ndarray:
-    """``base`` (copied) with the bytes of ``chunks`` replaced by ``payload`` (those chunks' bytes in order)."""
+    """``base`` (copied, writable) with the bytes of ``chunks`` replaced by ``payload`` (those chunks' bytes in
+    order)."""
     out = base.copy()
     flat = _bytes_view(out)
     src = np.frombuffer(payload, dtype=np.uint8)
@@ -79,7 +83,7 @@ def _patched(base: np.ndarray, chunks: np.ndarray, payload: bytes) -> np.ndarray
         n = min(CHUNK_BYTES, flat.size - s)
         flat[s:s + n] = src[at:at + n]
         at += n
-    return _frozen(out)
+    return out
 
 
 class _Pickler(pickle.Pickler):
@@ -107,11 +111,11 @@ class _Pickler(pickle.Pickler):
                 return ("same", k)
             flat = _bytes_view(a)
             payload = b"".join(flat[i * CHUNK_BYTES:(i + 1) * CHUNK_BYTES].tobytes() for i in chunks.tolist())
-            self.current.append(_patched(old, chunks, payload))
+            self.current.append(_frozen(_patched(old, chunks, payload)))  # the sender's own copy
             self.sent += len(payload)
             return ("delta", k, chunks, payload)
-        payload = a.tobytes()
-        self.current.append(_frozen(np.frombuffer(payload, dtype=a.dtype).reshape(a.shape)))
+        payload = bytearray(a.tobytes())  # unpickled as a bytearray: the worker's array over it is writable
+        self.current.append(_frozen(np.frombuffer(payload, dtype=a.dtype).reshape(a.shape)))  # the sender's copy
         self.sent += len(payload)
         return ("new", a.dtype.str if a.dtype.isbuiltin else a.dtype, a.shape, payload)  # builtin: numpy's own
 
@@ -163,7 +167,7 @@ class _Unpickler(pickle.Unpickler):
         elif tag == "delta":
             out = _patched(self.previous[pid[1]], pid[2], pid[3])
         elif tag == "new":
-            out = _frozen(np.frombuffer(pid[3], dtype=pid[1]).reshape(pid[2]))
+            out = np.frombuffer(pid[3], dtype=pid[1]).reshape(pid[2])  # over the unpickled bytearray: writable
         else:
             raise pickle.UnpicklingError(f"unknown frame transfer record {tag!r}")
         self.current.append(out)
