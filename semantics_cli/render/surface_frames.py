@@ -138,7 +138,13 @@ class SurfaceBuilder:
             hi = np.array([pts[k].max() for k in range(3)])  # coordinates
         table = geo.table(p0, e1, e2, ng, n0, dn1, dn2, magnitude, lo, hi)
         self.changes = SurfaceChanges(rows, table.radius != old.radius, old)
-        self._kept = _Kept.of(geo, table, magnitude, kept.used)
+        # the kept copies brought up to this frame where they differ (the triangles are the same)
+        if moved.any():
+            mv = np.flatnonzero(moved)
+            kept.verts[mv] = geo.verts[mv]
+            if kept.normals is not None:
+                kept.normals[mv] = geo.normals[mv]
+        kept.table, kept.magnitude = table, magnitude
         return table
 
 
