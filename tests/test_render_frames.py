@@ -66,8 +66,11 @@ def test_surface_builder_equals_the_table_built_from_scratch():
         table = builder.build(frame)
         ref = SurfaceTable.from_frame(frame)
         _same_table(table, ref)
+        before = rows
         rows = pack_rows(table, builder.changes, rows, kernels.pack_surfaces)
         assert rows.tobytes() == _packed(ref).tobytes()
+        if builder.changes is not None and not builder.changes.offsets:
+            assert rows is before  # patched in place
         ch = builder.changes
         seen.append(None if ch is None else (ch.rows.size, ch.offsets))
     t = frames[0].triangles.shape[0]
@@ -215,3 +218,32 @@ def test_pool_sequence_equals_one_worker_frame_by_frame():
             assert got.beauty.tobytes() == ref.beauty.tobytes()
             assert got.object_id.tobytes() == ref.object_id.tobytes()
         assert pool._sender.slot_bytes > 0
+
+
+def test_an_update_that_failed_keeps_nothing_stale(monkeypatch):
+    """An update that fails after the frame's table was built (here: the Embree parts' split, made to fail once)
+    leaves the builder a frame ahead of the static part and the packed rows: the next frame must not apply its
+    changes (against the failed frame) to those of the frame before it."""
+    from semantics_cli.render.embree import engine
+
+    cam = ts.table_camera(64, 36)
+    cfg = RenderConfig(spp=2, max_depth=4, aovs=frozenset({"beauty", "object_id"}))
+    a, b = ts.table_frame(0.0), ts.table_frame(1.0)
+    failed = _moved_static(b, 0.3)  # the top moves in the frame that fails ...
+    after = dataclasses.replace(failed, vertices=failed.vertices.copy())  # ... and stays there after it
+    kept = make_accelerator(None, "embree")
+    render_frame(a, cam, cfg, accel=kept)
+    split = engine.split_sources
+
+    def fail_once(frame, *args, **kwargs):
+        if frame is failed:
+            raise RenderError("injected")
+        return split(frame, *args, **kwargs)
+
+    monkeypatch.setattr(engine, "split_sources", fail_once)
+    with pytest.raises(RenderError, match="injected"):
+        kept.update(failed)
+    got = render_frame(after, cam, cfg, accel=kept)
+    ref = render_frame(after, cam, cfg, accel=make_accelerator(after, "embree"))
+    assert got.beauty.tobytes() == ref.beauty.tobytes()
+    assert got.object_id.tobytes() == ref.object_id.tobytes()

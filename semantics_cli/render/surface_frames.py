@@ -159,7 +159,8 @@ def pack_rows(table: SurfaceTable, changes: SurfaceChanges | None, previous_rows
               pack: Callable[..., np.ndarray]) -> np.ndarray:
     """``pack(p0, e1, e2, ng, n0, dn1, dn2, offset)`` of ``table`` (``kernels.pack_surfaces``' (t + 1, k) rows),
     from ``previous_rows`` (those of ``changes.previous``) where ``changes`` allows: the changed rows packed
-    again, the offset column rewritten when every offset changed."""
+    again, in place (the rows are their accelerator's, which serves one frame at a time: its previous frame's
+    tables, Embree parts included, are gone once it is updated); packed anew when every offset changed."""
     t = table.num_triangles
 
     def packed(index):  # the rows of triangles ``index`` (their last, sentinel row dropped)
@@ -169,7 +170,7 @@ def pack_rows(table: SurfaceTable, changes: SurfaceChanges | None, previous_rows
 
     if changes is None or changes.offsets or previous_rows is None or previous_rows.shape[0] != t + 1:
         return pack(table.p0, table.e1, table.e2, table.ng, table.n0, table.dn1, table.dn2, table.offset)
-    rows = previous_rows.copy()
+    rows = previous_rows
     if changes.rows.size:
         rows[changes.rows] = packed(changes.rows)
     return rows

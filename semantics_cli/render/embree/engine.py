@@ -193,6 +193,10 @@ class FrameAccelerator:
         traced = self.traced_frame(frame)
         surfaces = self._surface_builder.build(traced)
         changes = self._surface_builder.changes
+        # the static part and the packed rows are kept from the last frame only when they are that frame's (an
+        # update that failed half way leaves the builder a frame ahead of them)
+        if changes is not None and changes.previous is not self.surfaces:
+            changes = None
         kept = self._static.source if self._static is not None and changes is not None else None
         static_src, dynamic_src = split_sources(traced, surfaces, self.native_curves, kept,
                                                 None if changes is None else changes.rows)
