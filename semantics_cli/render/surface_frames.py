@@ -20,7 +20,7 @@ to keep the static part's triangles.
 
 Measured (glass table at ``detail=12``: 861,116 triangles, 41,472 of them
 moving; one worker): the table 0.09-0.11 -> 0.03 s per frame, its packed rows
-0.04 -> 0.015 s, the time outside the render's stages 0.27 -> 0.12 s (README).
+0.04 -> 0.005-0.015 s, the time outside the render's stages 0.21-0.27 -> 0.08-0.12 s (README).
 """
 
 from __future__ import annotations
