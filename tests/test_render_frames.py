@@ -247,3 +247,19 @@ def test_an_update_that_failed_keeps_nothing_stale(monkeypatch):
     ref = render_frame(after, cam, cfg, accel=make_accelerator(after, "embree"))
     assert got.beauty.tobytes() == ref.beauty.tobytes()
     assert got.object_id.tobytes() == ref.object_id.tobytes()
+
+
+def test_the_builder_does_not_hold_the_previous_frames_table():
+    """What a sequence keeps is its own copies of the inputs: the table of the frame before is freed once its
+    holder lets go (it is 7 float32 rows per triangle: 72 MB at 861k triangles)."""
+    import gc
+    import weakref
+
+    builder = SurfaceBuilder()
+    first = builder.build(ts.table_frame(0.0))
+    gone = weakref.ref(first)
+    del first
+    builder.build(ts.table_frame(1.0))
+    gc.collect()
+    assert gone() is None
+    assert builder.changes is not None and builder.changes.previous is None

@@ -25,6 +25,7 @@ moving; one worker): the table 0.09-0.11 -> 0.03 s per frame, its packed rows
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -51,13 +52,19 @@ class SurfaceChanges:
         The triangle rows whose corners (positions or normals) changed.
     offsets : bool
         Every row's offset changed (the scene's extent did); else only ``rows``' offsets may have.
-    previous : SurfaceTable
-        The table these changes are against.
+    previous_ref : weakref to SurfaceTable
+        The table these changes are against (:attr:`previous`; weak, so that the previous frame's table is not
+        held for a whole frame: 72 MB at 861k triangles).
     """
 
     rows: np.ndarray
     offsets: bool
-    previous: SurfaceTable
+    previous_ref: weakref.ref
+
+    @property
+    def previous(self) -> SurfaceTable | None:
+        """The table these changes are against (None once nothing else holds it)."""
+        return self.previous_ref()
 
 
 @dataclass
@@ -137,7 +144,7 @@ class SurfaceBuilder:
             lo = np.array([pts[k].min() for k in range(3)])  # coordinates
             hi = np.array([pts[k].max() for k in range(3)])  # coordinates
         table = geo.table(p0, e1, e2, ng, n0, dn1, dn2, magnitude, lo, hi)
-        self.changes = SurfaceChanges(rows, table.radius != old.radius, old)
+        self.changes = SurfaceChanges(rows, table.radius != old.radius, weakref.ref(old))
         # the kept copies brought up to this frame where they differ (the triangles are the same)
         if moved.any():
             mv = np.flatnonzero(moved)
