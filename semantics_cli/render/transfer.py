@@ -30,8 +30,10 @@ refuses it, and :meth:`FrameSender.reset` makes the next message complete
 Measured (glass table at ``detail=12``, 861,116 triangles, 41,472 moving,
 640x360, 1 spp, 2 workers, frames in sequence): 45 MB pickled per frame
 became 1.05 MB (a changed 256 KiB chunk or two of the vertices and of the
-normals), 1.16x per frame against complete frames (README). The price: the
-parent holds a copy of the last frame's large arrays (as many bytes again).
+normals), 1.16x per frame against complete frames (README). The parent holds
+a copy of the last frame's large arrays (as many bytes again), yet its peak
+fell, as it pickles a frame once instead of once per worker (four frames:
+475 -> 448 MiB; the largest worker 952 -> 753 MiB).
 """
 
 from __future__ import annotations
