@@ -92,8 +92,8 @@ def _parse_peer_frames(ctx, param, value):
 @click.option("--out", "out_dir", default="bench-out", show_default=True, type=click.Path(file_okay=False), help="Report folder.")
 @click.option("--section", "sections", multiple=True,
               type=click.Choice(["encode", "coverage", "bits", "render", "denoise", "dome", "stages", "variance", "storage",
-                                 "decode", "scaling", "scale", "export", "motion", "textures", "subdivision", "peers",
-                                 "subdivision-peer"]),
+                                 "decode", "scaling", "scale", "export", "motion", "textures", "sequence", "subdivision",
+                                 "peers", "subdivision-peer"]),
               help="Run only these sections (repeatable; default: all but peers and subdivision-peer).")
 @click.option("--peers", is_flag=True,
               help="Also render with Mitsuba 3 and Blender Cycles when installed (SCENESEM_BPY_PYTHON: a Python with bpy).")
@@ -119,7 +119,9 @@ def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, re
     luminance vs uniform sampling); mask storage limits found by trying;
     decode time; Dask scaling; COCO export speed and memory; motion vectors
     (warp PSNR, round trip, cost beside the mask pass); textures (samples/s
-    with and without texture maps on the same frame); optional peers.
+    with and without texture maps on the same frame); frames in sequence (what
+    is kept from the frame before against a set-up from scratch); optional
+    peers.
     Baselines are measured in the same run.
 
     \b
@@ -130,6 +132,7 @@ def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, re
       scenesem bench --section motion --out bench-motion
       scenesem bench --section scale --out bench-scale
       scenesem bench --section textures --out bench-textures
+      scenesem bench --section sequence --out bench-sequence
       scenesem bench --section peers --peers --beauty-resolution 320x180 --reference-spp 512 --peer-budgets 2,6
       scenesem bench --section peers --peers --reference-cache bench-out/peer-references
       scenesem bench --section peers --peers --peer-frames glass --beauty-resolution 320x180

@@ -294,6 +294,16 @@ class RenderPool:
             feed(w)
         return warnings
 
+    def resend(self) -> None:
+        """Send the next frame to the workers complete, not as a delta against the one before (what each frame
+        cost before deltas: the bench's same-run baseline)."""
+        self._sender.reset()
+
+    @property
+    def sent_bytes(self) -> int:
+        """Array bytes the last frame sent to the workers (its changed chunks; every array's when complete)."""
+        return self._sender.sent_bytes
+
     # ------------------------------------------------------------------ lifetime
     def close(self) -> None:
         """Stop the workers (idempotent); the pool cannot run again."""

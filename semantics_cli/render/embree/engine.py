@@ -220,6 +220,12 @@ class FrameAccelerator:
             self._static.set_tables(surfaces)
         self.frame = frame
 
+    def forget_frames(self) -> None:
+        """Keep nothing from the frames before for the next one's triangle table and packed rows (they are built
+        from scratch; the static part is still compared with the next frame's): what a sequence saves is then
+        measurable against it in the same run (``scenesem bench --section sequence``)."""
+        self._surface_builder = SurfaceBuilder()
+
     def _new_part(self, source: PartSource):
         part = self.part_type(source, self)
         part.set_tables(self.surfaces)
