@@ -118,7 +118,8 @@ class SurfaceBuilder:
         if geo.normals is not None:
             moved |= _moved(geo.normals, kept.normals)
         tris = geo.tris
-        rows = (np.flatnonzero(moved[tris[:, 0]] | moved[tris[:, 1]] | moved[tris[:, 2]]) if moved.any()
+        mv = np.flatnonzero(moved)
+        rows = (np.flatnonzero(moved[tris[:, 0]] | moved[tris[:, 1]] | moved[tris[:, 2]]) if mv.size
                 else np.zeros(0, dtype=np.int64))
         old = kept.table
         p0, e1, e2, ng = old.p0, old.e1, old.e2, old.ng
@@ -146,8 +147,7 @@ class SurfaceBuilder:
         table = geo.table(p0, e1, e2, ng, n0, dn1, dn2, magnitude, lo, hi)
         self.changes = SurfaceChanges(rows, table.radius != old.radius, weakref.ref(old))
         # the kept copies brought up to this frame where they differ (the triangles are the same)
-        if moved.any():
-            mv = np.flatnonzero(moved)
+        if mv.size:
             kept.verts[mv] = geo.verts[mv]
             if kept.normals is not None:
                 kept.normals[mv] = geo.normals[mv]

@@ -103,12 +103,12 @@ class FrameContext:
         self.env_kernel_tables = self.lights.env_kernel_tables() if kernels.ACTIVE else None
         #: the triangle table as ``kernels.interact`` reads it (one row per triangle; compiled kernels only)
         self.surface_rows = None
-        if kernels.ACTIVE:  # the accelerator's when it packed this table (from the previous frame's rows)
+        if kernels.ACTIVE:
             t = self.table
-            rows = getattr(accel, "surface_rows", None)
-            self.surface_rows = rows if rows is not None and getattr(accel, "surfaces", None) is t and \
-                rows.shape[0] == t.num_triangles + 1 else \
-                kernels.pack_surfaces(t.p0, t.e1, t.e2, t.ng, t.n0, t.dn1, t.dn2, t.offset)
+            rows = getattr(accel, "surface_rows", None)  # the accelerator's, when it packed this table
+            if rows is None or getattr(accel, "surfaces", None) is not t or rows.shape[0] != t.num_triangles + 1:
+                rows = kernels.pack_surfaces(t.p0, t.e1, t.e2, t.ng, t.n0, t.dn1, t.dn2, t.offset)
+            self.surface_rows = rows
         #: light paths for caustics (``caustics.CausticPaths``), None when the frame does not trace them
         self.caustics = CausticPaths.build(self)
 
