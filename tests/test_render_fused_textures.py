@@ -136,3 +136,77 @@ def test_clearcoat_and_udim_inputs_fall_back(tmp_path):
         ctx = FrameContext(f, _camera(), cfg, make_accelerator(f))
         assert fused.fallback_reason(ctx) == why
         assert fused.frame_tables(ctx) is None
+
+
+@pytest.mark.parametrize("kind", ["glossy", "glass"])
+def test_lanes_evaluate_every_hit_as_shade_hit_does(tmp_path, kind):
+    """``fused_shading_lanes.shade_lanes`` (a group's hits on connected materials together, the fused bounce's
+    path) against ``fused_shading_kernels.shade_hit`` hit by hit, bit for bit: every camera hit of the textured
+    frame on a connected material (five materials: textures in several groups and wrap modes, a primvar reader
+    and its fallback, a normal map, an emissive map, an ior map on glass), in a shuffled order so each group
+    mixes materials, with random ray cones and sides, the last group short."""
+    from semantics_cli.render import fused_shading_kernels as sk
+    from semantics_cli.render import fused_shading_lanes as sl
+    from semantics_cli.render.camera import generate_camera_rays
+    from semantics_cli.render.fused_shading import scratch_materials
+
+    files = _textures(tmp_path)
+    frame = _textured(_frame(kind, "area"), files, glass_ior=kind == "glass")
+    cam = _camera(80, 60)
+    ctx = FrameContext(frame, cam, RenderConfig(spp=1), make_accelerator(frame))
+    ff = fused.frame_tables(ctx)
+    ints, flts, tri, texels = ff.shading
+    n = cam.width * cam.height
+    rays = generate_camera_rays(cam, np.arange(n), np.array([0.5, 0.5]))
+    hits = ctx.accel.intersect(rays.origins, rays.directions, rays.tmax)
+    tri_material = np.asarray(ff.surfaces[3], dtype=np.int64)
+    starts = ints[sk.H_STARTS]
+    hit = np.flatnonzero(hits.prim >= 0)
+    mats = tri_material[hits.prim[hit]]
+    hit = hit[ints[starts + mats] != ints[starts + mats + 1]]
+    rng = np.random.default_rng(7)
+    hit = rng.permutation(hit)
+    if hit.size % sl.LANES == 0:
+        hit = hit[:-1]
+    prim = hits.prim[hit].astype(np.int64)
+    m = tri_material[prim]
+    a, b, t = (np.asarray(x[hit], dtype=np.float32) for x in (hits.u, hits.v, hits.t))
+    d = np.ascontiguousarray(rays.directions[:, hit], dtype=np.float32)
+    g = np.ascontiguousarray(hits.ng[:, hit], dtype=np.float32)
+    ns = g + rng.normal(0.0, 0.1, g.shape).astype(np.float32)
+    ns = (ns / np.linalg.norm(ns, axis=0)).astype(np.float32)
+    front = rng.random(hit.size) < 0.8
+    cw = (rng.random(hit.size) * 0.01).astype(np.float32)
+    cs = (rng.random(hit.size) * 0.02).astype(np.float32)
+    kinds1, *_, block1 = scratch_materials(ff.materials)
+    kinds, *_, block = scratch_materials(ff.materials, lanes=sl.LANES)
+    col1 = kinds1.shape[0] - 1
+    col0 = kinds.shape[0] - sl.LANES
+    lf = np.zeros(sl.W_ROWS * sl.LANES, dtype=np.float32)
+    li = np.zeros(sl.WI_ROWS * sl.LANES, dtype=np.int64)
+    wf = np.zeros(sl.W_ROWS * sl.LANES, dtype=np.float32)
+    wi = np.zeros(sl.WI_ROWS * sl.LANES, dtype=np.int64)
+    f32 = np.float32
+    want = np.zeros((18, hit.size), dtype=np.float32)
+    got = np.zeros_like(want)
+    mixed = 0
+    for g0 in range(0, hit.size, sl.LANES):
+        lanes = range(g0, min(g0 + sl.LANES, hit.size))
+        mixed += len(set(m[list(lanes)])) > 1
+        for c, i in enumerate(lanes):
+            args = (d[0, i], d[1, i], d[2, i], g[0, i], g[1, i], g[2, i], ns[0, i], ns[1, i], ns[2, i])
+            col, nx, ny, nz = sk.shade_hit_apart(m[i], col1, prim[i], a[i], b[i], t[i], *args, front[i], cw[i], cs[i],
+                                                 kinds1, block1, ints, flts, tri, texels)
+            assert col == col1
+            want[:14, i] = block1[:, col1]
+            want[14:, i] = nx, ny, nz, f32(kinds1[col1])
+            sl.queue(lf, li, c, a[i], b[i], t[i], *args, cw[i], cs[i], m[i], prim[i], front[i], col0 + (c * 5) % 64)
+        sl.shade_lanes(len(lanes), lf, li, wf, wi, kinds, block, ints, flts, tri, texels)
+        for c, i in enumerate(lanes):
+            col = col0 + (c * 5) % 64  # (a column per lane, not in the lanes' order)
+            got[:14, i] = block[:, col]
+            got[14:17, i] = sl.bent_normal(lf, c)
+            got[17, i] = kinds[col]
+    assert mixed > 0 and len(set(m)) >= 3
+    assert np.abs(want[14:17] - ns).max() > 0.05  # some normal map bends
+    np.testing.assert_array_equal(got.view(np.uint32), want.view(np.uint32))

@@ -476,10 +476,10 @@ def trace_pass(ctx, ff: FusedFrame, samples, wave, tile_start: int) -> tuple[np.
     first_u = np.stack([*ctx.sampler.get2d(pair_index(0, PAIR_LIGHT), keys),
                         *ctx.sampler.get2d(pair_index(0, PAIR_BSDF), keys)])
     materials = (*ff.materials, _NO_BLOCK)
-    if ff.flags & fk.FLAG_SHADING:  # this call's own tables with the scratch column (threads share ``ff``)
+    if ff.flags & fk.FLAG_SHADING:  # this call's own tables with a scratch column per lane (threads share ``ff``)
         from semantics_cli.render.fused_shading import scratch_materials
 
-        materials = scratch_materials(ff.materials)
+        materials = scratch_materials(ff.materials, lanes=fk.GROUP)
     closest, shadows = fk.trace_paths(
         fn_c, fn_o, scenes, parts, rows0, rows1,
         wave.origins, wave.directions, np.asarray(wave.tmax, dtype=np.float64), wave.paths.keys,

@@ -21,7 +21,10 @@ and with their scalar helpers:
 * an escaped ray: the dome (constant or textured) with MIS; the path ends;
 * the surface interaction (``kernels.interact_at``; a copy's placed by its
   transform as ``kernels.instance_interact`` does, a curve's the ray's point
-  and Embree's normal as ``curve_hits`` does: ``fused_hits``), the first-hit
+  and Embree's normal as ``curve_hits`` does: ``fused_hits``); the group's hits on
+  connected materials (textures, primvars) then evaluated together
+  (``fused_shading_lanes.shade_lanes``: ``fused_shading_kernels.shade_hit``'s
+  numbers, each lane's BSDF in a material column of its own); the first-hit
   guides, surface emission;
 * diffuse / glossy vertices: the light's choice and sample (``light_kernels._light_sample``) lane by lane; then
   the group's opaque vertices together, vectorised (``vertex_lanes.opaque_lanes``: the shading frame, NEE's
@@ -73,7 +76,14 @@ from semantics_cli.render.fused_lanes import (
     HI_PRIM,
     packet_record,
 )
-from semantics_cli.render.fused_shading_kernels import connected, shade_hit_apart, widen
+from semantics_cli.render.fused_shading_kernels import connected, widen
+from semantics_cli.render.fused_shading_lanes import (
+    W_ROWS,
+    WI_ROWS,
+    bent_normal,
+    queue,
+    shade_lanes,
+)
 from semantics_cli.render.hittable_kernels import (
     _caustic_weight,
     _crossing,
@@ -121,10 +131,11 @@ FLAG_GUIDES, FLAG_ETA, FLAG_CAUSTICS, FLAG_EMISSION, FLAG_DOME, FLAG_ENV_DOME, F
 #: weight, the next direction, the point, geometric and shading normals, the incoming direction, the BSDF pdf,
 #: the eta scale, the ray cone, the ray offset and the side it leaves on) and int64 ``ti`` (TI_ROWS, GROUP)
 #: (the path, its state ``S_*``, an opaque lane's column of ``vertex_lanes``' inputs, alive so far).
-T_B, T_R, T_W, T_WI, T_P, T_G, T_N, T_D, T_PDF, T_ETA, T_CW, T_CS, T_OFF, T_SIDE, T_ROWS = (
-    0, 3, 6, 9, 12, 15, 18, 21, 24, 25, 26, 27, 28, 29, 30)
-TI_LANE, TI_STATE, TI_Q, TI_ALIVE, TI_ROWS = 0, 1, 2, 3, 4
-S_DONE, S_GLASS, S_OPAQUE = 0, 1, 2
+T_B, T_R, T_W, T_WI, T_P, T_G, T_N, T_D, T_PDF, T_ETA, T_CW, T_CS, T_OFF, T_SIDE, T_THIT, T_ROWS = (
+    0, 3, 6, 9, 12, 15, 18, 21, 24, 25, 26, 27, 28, 29, 30, 31)
+TI_LANE, TI_STATE, TI_Q, TI_ALIVE, TI_M, TI_C, TI_FRONT, TI_ROWS = 0, 1, 2, 3, 4, 5, 6, 7
+#: A lane's state: done, glass or opaque vertex (for the tail), or hit (its vertex after the group's shading).
+S_DONE, S_GLASS, S_OPAQUE, S_HIT = 0, 1, 2, 3
 
 
 @_jit(inline=True)
@@ -169,9 +180,9 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     normal matrix, offset and object (``surface.InstanceTable``; ``inst_object`` with its sentinel); the curve
     tessellation scenes a curve hit's triangle is found in (none: the curve's row) with their primitive -> row
     tables and the curves' radii per object (``fused_hits._curve_row``). With ``FLAG_SHADING`` the hits of
-    connected materials read their inputs through ``fused_shading_kernels.shade_hit`` (``sh_*``:
-    ``fused_shading.shading_tables``; the material tables' last column is its scratch column, the float32 ones
-    rows of ``sh_block``, ``fused_shading.scratch_materials``) and each path carries its ray cone from
+    connected materials read their inputs through ``fused_shading_lanes.shade_lanes`` (``sh_*``:
+    ``fused_shading.shading_tables``; the material tables' last ``GROUP`` columns are the lanes' scratch columns,
+    the float32 ones rows of ``sh_block``: ``fused_shading.scratch_materials(lanes=GROUP)``) and each path carries its ray cone from
     (``cone_w0``, ``cone_s0``) float32, its spread grown by ``cone_grow`` at diffuse bounces. ``width``: 1 traces
     ray by ray, 16 in packets (``fn_closest16`` / ``fn_occluded16``: ``fused_lanes``). ``cut``: the frame's
     cut-outs (``fused_presence.cutout_tables``; traced by ``fused_cutouts``), ``cut_counts`` (2,) int64 the rays
@@ -209,6 +220,11 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     vq = np.zeros(V_ROWS * LANES, dtype=np.float32)  # the group's opaque vertices (``vertex_lanes``, flat)
     vo = np.zeros(O_ROWS * LANES, dtype=np.float32)
     vd = np.zeros(GROUP)  # their light samples' distances
+    # the group's hits on connected materials (``fused_shading_lanes``, flat): inputs and work rows
+    lf = np.zeros(W_ROWS * LANES, dtype=np.float32)  # (a group of one material is evaluated in place)
+    li = np.zeros(WI_ROWS * LANES, dtype=np.int64)
+    wf = np.zeros(W_ROWS * LANES, dtype=np.float32)
+    wi = np.zeros(WI_ROWS * LANES, dtype=np.int64)
     return _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     origins, directions, tmax, keys, pixel, far, max_depth, rr_depth, flags,
                     pair_sobol, pair_keys, bits, first_u,
@@ -224,7 +240,7 @@ def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     tess_scenes, tess_off, tess_rows, curve_radius,
                     sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_grow, scw, scs,
                     fn_closest16, fn_occluded16, width, pk, pk_off, hi, hf, so, st, sc, sidx, blocked, order,
-                    cut, cut_counts, sx, tv, ti, tl, vq, vo, vd)
+                    cut, cut_counts, sx, tv, ti, tl, vq, vo, vd, lf, li, wf, wi)
 
 
 @_jit(nrt=False)
@@ -243,7 +259,7 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
              tess_scenes, tess_off, tess_rows, curve_radius,
              sh_block, sh_int, sh_flt, sh_tri, sh_tex, cone_grow, scw, scs,
              fn_closest16, fn_occluded16, width, pk, pk_off, hi, hf, so, st, sc, sidx, blocked, order,
-             cut, cut_counts, sx, tv, ti, tl, vq, vo, vd):
+             cut, cut_counts, sx, tv, ti, tl, vq, vo, vd, lf, li, wf, wi):
     """:func:`trace_paths`' loop over the bounces, compiled without numba's runtime (``render/jit._jit``): the
     arrays it reads and writes are all the caller's, the records, the paths' state and the group's buffers
     included. Each bounce goes through its live paths in groups (``fused_lanes``): the group's closest hits; every
@@ -261,7 +277,7 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
     env_dome = (flags & FLAG_ENV_DOME) != 0
     gaussian = (flags & FLAG_GAUSSIAN) != 0
     shaded = (flags & FLAG_SHADING) != 0
-    scratch = mat_kind.shape[0] - 1
+    scratch = mat_kind.shape[0] - GROUP  # a group lane's material column: scratch + lane
     sh_kind = mat_kind
     count = kinds.shape[0]
     hittable = hit_kind.shape[0]
@@ -293,6 +309,7 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 acc += surf[p_, 0] + surf[p_, 21] + np.float32(tri_material[p_])
             hf[HF_TOUCH, 0] = acc  # (kept, so the reads are)
             nq = 0
+            nc = 0
             for j in range(gn):
                 i = live[g0 + j]
                 ti[TI_LANE, j] = i
@@ -350,9 +367,54 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     copy, curve, surf, prim, a, bb, ox, oy, oz, dx, dy, dz, t_hit, cx, cy, cz, smooth, xf, nxf,
                     inst_offset, fn_closest, f, w, ptr, tess_scenes, tess_off, tess_rows, curve_radius, tri_object)
                 m = tri_material[prim]
-                if shaded and connected(m, sh_int):  # the hit's BSDF into the scratch column, the normal map's normal
-                    m, nx, ny, nz = shade_hit_apart(m, scratch, prim, a, bb, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz,
-                                                    front, cw, cs, sh_kind, sh_block, sh_int, sh_flt, sh_tri, sh_tex)
+                # ---- the vertex waits for the group's shading: what the rest needs in the tail's rows
+                ti[TI_STATE, j] = S_HIT
+                ti[TI_M, j] = m
+                ti[TI_C, j] = -1
+                if shaded and connected(m, sh_int):  # queued: its BSDF into its lane's column, its normal map's normal
+                    queue(lf, li, nc, a, bb, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, cw, cs, m, prim, front,
+                          scratch + j)
+                    ti[TI_C, j] = nc
+                    nc += 1
+                ti[TI_FRONT, j] = 1 if front else 0
+                _rows3(tv, T_B, j, b0, b1, b2)
+                _rows3(tv, T_R, j, r0, r1, r2)
+                _rows3(tv, T_P, j, px, py, pz)
+                _rows3(tv, T_G, j, gx, gy, gz)
+                _rows3(tv, T_N, j, nx, ny, nz)
+                _rows3(tv, T_D, j, dx, dy, dz)
+                tv[T_ETA, j] = eta_scale
+                tv[T_CW, j] = cw
+                tv[T_CS, j] = cs
+                tv[T_OFF, j] = offset
+                tv[T_THIT, j] = t_hit
+                tl[j] = lt
+            if nc > 0:  # the group's hits on connected materials together (``fused_shading_lanes``)
+                shade_lanes(nc, lf, li, wf, wi, sh_kind, sh_block, sh_int, sh_flt, sh_tri, sh_tex)
+            for j in range(gn):
+                if ti[TI_STATE, j] != S_HIT:
+                    continue
+                ti[TI_STATE, j] = S_DONE
+                i = ti[TI_LANE, j]
+                k = keys[i]
+                b0, b1, b2 = tv[T_B, j], tv[T_B + 1, j], tv[T_B + 2, j]
+                r0, r1, r2 = tv[T_R, j], tv[T_R + 1, j], tv[T_R + 2, j]
+                px, py, pz = tv[T_P, j], tv[T_P + 1, j], tv[T_P + 2, j]
+                gx, gy, gz = tv[T_G, j], tv[T_G + 1, j], tv[T_G + 2, j]
+                dx, dy, dz = tv[T_D, j], tv[T_D + 1, j], tv[T_D + 2, j]
+                eta_scale = tv[T_ETA, j]
+                cw, cs = tv[T_CW, j], tv[T_CS, j]
+                offset = tv[T_OFF, j]
+                t_hit = tv[T_THIT, j]
+                front = ti[TI_FRONT, j] != 0
+                lt = tl[j]
+                m = ti[TI_M, j]
+                c_ = ti[TI_C, j]
+                if c_ >= 0:
+                    m = scratch + j
+                    nx, ny, nz = bent_normal(lf, c_)
+                else:
+                    nx, ny, nz = tv[T_N, j], tv[T_N + 1, j], tv[T_N + 2, j]
                 if guides and depth == 0:
                     for c in range(3):
                         guide_albedo[c, i] = albedo_tab[c, m]
@@ -437,7 +499,7 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     ti[TI_Q, j] = nq
                     nq += 1
                     ti[TI_STATE, j] = S_OPAQUE
-                if shaded:  # (the scratch column holds another lane's inputs by the tail)
+                if shaded:  # (the cone grows by the lobe of the lane's own material column)
                     cw, cs = widen(cw, cs, t_hit, mat_kind[m], alpha_tab[m], cone_grow)
                 # ---- what the tail needs
                 _rows3(tv, T_B, j, b0, b1, b2)
