@@ -59,7 +59,7 @@ from semantics_cli.render.fused_lanes import (
     closest_group,
     occluded_group,
 )
-from semantics_cli.render.fused_shading_kernels import _pick
+from semantics_cli.render.fused_shading_kernels import _pick, primvar_at
 from semantics_cli.render.jit import _jit
 from semantics_cli.render.kernels import _uniforms
 from semantics_cli.render.texture_kernels import _map_rgba, _map_taps, _st_at_hit
@@ -101,15 +101,7 @@ def _opacity(pm, prim, a, b, pm_i, pm_f, n_i, n_f, tx_i, tx_f, levels, tri, texe
     elif kind == 1:  # a primvar (``shading.interpolate_primvar``; its fallback where the row does not author it)
         r = n_i[q, 1] + prim
         if tri[r, 12] > _F0:
-            d = n_i[q, 2]
-            w0 = _F1 - a - b
-            v0 = tri[r, 0] * w0 + tri[r, 4] * a + tri[r, 8] * b
-            if d > 1:
-                v1 = tri[r, 1] * w0 + tri[r, 5] * a + tri[r, 9] * b
-            if d > 2:
-                v2 = tri[r, 2] * w0 + tri[r, 6] * a + tri[r, 10] * b
-            if d > 3:
-                v3 = tri[r, 3] * w0 + tri[r, 7] * a + tri[r, 11] * b
+            v0, v1, v2, v3 = primvar_at(tri, r, n_i[q, 2], a, b, v0, v1, v2, v3)
     return _pick(pm_i[pm, 2], v0, v1, v2, v3) * pm_f[pm, 2]
 
 

@@ -146,6 +146,17 @@ def _rows3(a, r, j, x, y, z):
     a[r + 2, j] = z
 
 
+@_jit(inline=True)
+def _park(tv, j, b0, b1, b2, r0, r1, r2, nx, ny, nz, eta_scale, cw, cs):
+    """Lane ``j``'s throughput, radiance, shading normal, eta scale and ray cone into the tail's rows."""
+    _rows3(tv, T_B, j, b0, b1, b2)
+    _rows3(tv, T_R, j, r0, r1, r2)
+    _rows3(tv, T_N, j, nx, ny, nz)
+    tv[T_ETA, j] = eta_scale
+    tv[T_CW, j] = cw
+    tv[T_CS, j] = cs
+
+
 @_jit
 def trace_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                 origins, directions, tmax, keys, pixel, far, max_depth, rr_depth, flags,
@@ -377,15 +388,10 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     ti[TI_C, j] = nc
                     nc += 1
                 ti[TI_FRONT, j] = 1 if front else 0
-                _rows3(tv, T_B, j, b0, b1, b2)
-                _rows3(tv, T_R, j, r0, r1, r2)
+                _park(tv, j, b0, b1, b2, r0, r1, r2, nx, ny, nz, eta_scale, cw, cs)
                 _rows3(tv, T_P, j, px, py, pz)
                 _rows3(tv, T_G, j, gx, gy, gz)
-                _rows3(tv, T_N, j, nx, ny, nz)
                 _rows3(tv, T_D, j, dx, dy, dz)
-                tv[T_ETA, j] = eta_scale
-                tv[T_CW, j] = cw
-                tv[T_CS, j] = cs
                 tv[T_OFF, j] = offset
                 tv[T_THIT, j] = t_hit
                 tl[j] = lt
@@ -501,19 +507,9 @@ def _bounces(fn_closest, fn_occluded, scenes, parts, rows0, rows1,
                     ti[TI_STATE, j] = S_OPAQUE
                 if shaded:  # (the cone grows by the lobe of the lane's own material column)
                     cw, cs = widen(cw, cs, t_hit, mat_kind[m], alpha_tab[m], cone_grow)
-                # ---- what the tail needs
-                _rows3(tv, T_B, j, b0, b1, b2)
-                _rows3(tv, T_R, j, r0, r1, r2)
-                _rows3(tv, T_P, j, px, py, pz)
-                _rows3(tv, T_G, j, gx, gy, gz)
-                _rows3(tv, T_N, j, nx, ny, nz)
-                _rows3(tv, T_D, j, dx, dy, dz)
-                tv[T_ETA, j] = eta_scale
-                tv[T_CW, j] = cw
-                tv[T_CS, j] = cs
-                tv[T_OFF, j] = offset
+                # ---- what the tail needs (the point, normals, direction, offset and ``tl`` are as parked)
+                _park(tv, j, b0, b1, b2, r0, r1, r2, nx, ny, nz, eta_scale, cw, cs)
                 tv[T_SIDE, j] = side
-                tl[j] = lt
             if nq > 0:  # the opaque vertices in lanes, then their shadow rays queued, their samples for the tail
                 disk_angles(vq, nq)
                 opaque_lanes(vq, vo, nq)

@@ -55,6 +55,21 @@ def _pick(c, v0, v1, v2, v3):
 
 
 @_jit(inline=True)
+def primvar_at(tri, r, d, a, b, v0, v1, v2, v3):
+    """A primvar's ``d`` channels at barycentrics (``a``, ``b``) from row ``r``'s corner values (columns 0-3, 4-7,
+    8-11 of ``tri``), the rest of (``v0`` .. ``v3``) kept (``shading.interpolate_primvar``)."""
+    w0 = _F1 - a - b
+    v0 = tri[r, 0] * w0 + tri[r, 4] * a + tri[r, 8] * b
+    if d > 1:
+        v1 = tri[r, 1] * w0 + tri[r, 5] * a + tri[r, 9] * b
+    if d > 2:
+        v2 = tri[r, 2] * w0 + tri[r, 6] * a + tri[r, 10] * b
+    if d > 3:
+        v3 = tri[r, 3] * w0 + tri[r, 7] * a + tri[r, 11] * b
+    return v0, v1, v2, v3
+
+
+@_jit(inline=True)
 def shade_hit(m, col, prim, a, b, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, front, cone_w, cone_s,
               mat_kind, block, ints, flts, tri, texels):
     """The material column a hit on material row ``m`` reads and its shading normal: ``m`` and ``n`` as they
@@ -117,15 +132,7 @@ def shade_hit(m, col, prim, a, b, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, fro
                 v0, v1, v2, v3 = flts[v], flts[v + 1], flts[v + 2], flts[v + 3]
                 r = ints[H_STROWS] + ref * t + prim
                 if kind == 1 and tri[r, 12] > _F0:  # a primvar (``shading.interpolate_primvar``)
-                    d = ints[ints[H_PVDIM] + ref]
-                    w0 = _F1 - a - b
-                    v0 = tri[r, 0] * w0 + tri[r, 4] * a + tri[r, 8] * b
-                    if d > 1:
-                        v1 = tri[r, 1] * w0 + tri[r, 5] * a + tri[r, 9] * b
-                    if d > 2:
-                        v2 = tri[r, 2] * w0 + tri[r, 6] * a + tri[r, 10] * b
-                    if d > 3:
-                        v3 = tri[r, 3] * w0 + tri[r, 7] * a + tri[r, 11] * b
+                    v0, v1, v2, v3 = primvar_at(tri, r, ints[ints[H_PVDIM] + ref], a, b, v0, v1, v2, v3)
             last = q
         ch = ints[H_CCHAN] + 3 * j
         fa = ints[H_FACTOR] + 3 * j

@@ -77,6 +77,8 @@ from semantics_cli.render.fused_shading_kernels import (
     H_TFULL,
     H_TLVL,
     H_TUNIT,
+    _pick,
+    primvar_at,
 )
 from semantics_cli.render.jit import _jit
 from semantics_cli.render.texture_kernels import _bend, _footprint, _lerp2, _level_choice, _st_at_hit, _taps
@@ -105,17 +107,6 @@ W_ROWS = 63
 WI_POS, WI_R, WI_K, WI_SINGLE, WI_BASE, WI_DONE, WI_LEVEL, WI_W, WI_H, WI_ROWS = 4, 5, 9, 13, 14, 15, 16, 17, 18, 19
 #: Where each input code (``fused_shading``'s ``INPUT_CODES`` 0-7) writes in the ``W_IN`` rows.
 _SLOT = (0, 3, 6, 9, 10, 11, 12, 13)
-
-
-@_jit(inline=True)
-def _pick(c, v0, v1, v2, v3):
-    if c == 0:
-        return v0
-    if c == 1:
-        return v1
-    if c == 2:
-        return v2
-    return v3
 
 
 @_jit(nrt=False)
@@ -310,16 +301,7 @@ def _material_run(m, n, wf, wi, mat_kind, block, ints, flts, tri, texels):
                     v0, v1, v2, v3 = f0, f1, f2, f3
                     r = np.uint64(row + wi[LI_PRIM * _L + u])
                     if kind == 1 and tri[r, 12] > _F0:  # a primvar (``shading.interpolate_primvar``)
-                        a = wf[L_A * _L + u]
-                        b = wf[L_B * _L + u]
-                        w0 = _F1 - a - b
-                        v0 = tri[r, 0] * w0 + tri[r, 4] * a + tri[r, 8] * b
-                        if d > 1:
-                            v1 = tri[r, 1] * w0 + tri[r, 5] * a + tri[r, 9] * b
-                        if d > 2:
-                            v2 = tri[r, 2] * w0 + tri[r, 6] * a + tri[r, 10] * b
-                        if d > 3:
-                            v3 = tri[r, 3] * w0 + tri[r, 7] * a + tri[r, 11] * b
+                        v0, v1, v2, v3 = primvar_at(tri, r, d, wf[L_A * _L + u], wf[L_B * _L + u], v0, v1, v2, v3)
                     wf[W_V * _L + u] = v0
                     wf[(W_V + 1) * _L + u] = v1
                     wf[(W_V + 2) * _L + u] = v2
