@@ -438,8 +438,8 @@ def trace_light_paths(ctx, ff: FusedFrame, tile) -> tuple[np.ndarray, np.ndarray
     fn_c, fn_o, scenes, parts, rows0, rows1, far = ff.embree
     surf, smooth, _, tri_material = ff.surfaces
     shaded = bool(ff.flags & fk.FLAG_SHADING)
-    # this call's own scratch column, and the block of float32 tables shade_hit writes it through
-    materials = scratch_materials(ff.materials) if shaded else (*ff.materials, _NO_BLOCK)
+    # this call's own scratch columns (one per lane), and the block of float32 tables the lanes write them through
+    materials = scratch_materials(ff.materials, lanes=lk.LANES) if shaded else (*ff.materials, _NO_BLOCK)
     kind, diffuse, f0, alpha, ior, emission, albedo, block = materials
     cut_counts = np.zeros(2, dtype=np.int64)
     pix, rgb, closest, shadow = lk.trace_light_paths(

@@ -1,10 +1,9 @@
 """The fused bounce's per-hit material inputs (numba, through ``render.jit._jit``; ``render/fused_shading.py``).
 
-:func:`shade_hit` is ``SurfaceShading.evaluate`` of one hit, which the
-caustic light paths' vertices call (as :func:`shade_hit_apart`, compiled once)
-right after the hit's material row is known, and the reference of the camera
-paths' groups of hits evaluated together (``fused_shading_lanes``: the same
-numbers):
+:func:`shade_hit` is ``SurfaceShading.evaluate`` of one hit, the reference
+of the groups of hits that the camera paths and the caustic light paths
+evaluate together (``fused_shading_lanes``: the same numbers; the tests call
+it per hit as :func:`shade_hit_apart`):
 the connected material's nodes evaluated at the hit (primvars interpolated
 with the hit's barycentrics as ``shading.interpolate_primvar`` does; textures
 through ``texture_kernels``' own lookup helpers, ``_st_at_hit``, ``_map_taps``
@@ -186,10 +185,9 @@ def shade_hit(m, col, prim, a, b, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, fro
 @_jit(nrt=False)
 def shade_hit_apart(m, col, prim, a, b, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, front, cone_w, cone_s,
                     mat_kind, block, ints, flts, tri, texels):
-    """:func:`shade_hit` as a kernel of its own, which the light paths' vertices call: its node code compiled once,
-    apart, rather than into each caller (inlined, it made a fifth of the fused bounce's compile time; called, a
-    textured hit costs what it did inlined: 169-186 against 175-188 ns, measured alone on the textures bench's
-    0.93 M camera hits)."""
+    """:func:`shade_hit` as a kernel of its own, callable per hit (from Python too): the lanes' reference in
+    ``tests/test_render_fused_textures.py`` (a textured hit costs what it does inlined: 169-186 against 175-188 ns,
+    measured alone on the textures bench's 0.93 M camera hits)."""
     return shade_hit(m, col, prim, a, b, t_hit, dx, dy, dz, gx, gy, gz, nx, ny, nz, front, cone_w, cone_s,
                      mat_kind, block, ints, flts, tri, texels)
 

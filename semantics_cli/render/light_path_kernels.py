@@ -34,16 +34,22 @@ from semantics_cli.render.embree.kernels import _call3, _record
 from semantics_cli.render.embree.library import RAYHIT_FLOATS
 from semantics_cli.render.fused_cutouts import _tables, through_apart
 from semantics_cli.render.fused_hits import _closest, _load, _placed_point, _store3
-from semantics_cli.render.fused_shading_kernels import connected, shade_hit_apart
+from semantics_cli.render.fused_shading_kernels import connected
+from semantics_cli.render.fused_shading_lanes import W_ROWS, WI_ROWS, bent_normal, queue, shade_lanes
 from semantics_cli.render.jit import _jit
 from semantics_cli.render.kernels import _uniforms
 from semantics_cli.render.light_kernels import _cone_local, _rect_or_disk
+from semantics_cli.render.vertex_lanes import LANES
 
 #: Light kinds of ``cl_kind``; pixel filters of ``filt``.
 LP_SPHERE, LP_RECT, LP_DISK = 0, 1, 2
 FILTER_BOX, FILTER_GAUSSIAN, FILTER_SPLAT = 0, 1, 2
 #: Columns of the caustic lights' float64 rows (``fused.light_path_tables``).
 LP_F64 = 24
+#: What :func:`_vertex` parks of a group's hits: float32 rows ``pf`` (point, geometric and shading normals, the
+#: offset) and int64 rows ``pi`` (the path, its queue column (-1: none, -2: no hit), material row, front side).
+PF_P, PF_G, PF_N, PF_OFF, PF_ROWS = 0, 3, 6, 9, 10
+PI_I, PI_Q, PI_M, PI_FRONT, PI_ROWS = 0, 1, 2, 3, 4
 
 
 @_jit(inline=True)
@@ -103,9 +109,10 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
     cut-off; ``count_ratio`` (N_L / N), the scene's diameter ``scale`` (the light points' offset), the shadow
     rays' ``shorten``. Instanced copies and native curves: the tables of :func:`fused_kernels.trace_paths`, then
     the triangles' objects (``tri_object``). ``shaded``: the hits of connected materials that the light paths read
-    (glass, and anything after glass) evaluate their inputs (``fused_shading_kernels.shade_hit``, the finest
-    texture level as ``CausticPaths.trace`` reads them: no ray cone) into the material tables' last column (the
-    float32 ones rows of ``sh_block``: ``fused_shading.scratch_materials``). ``cut``: the frame's cut-outs
+    (glass, and anything after glass) evaluate their inputs (``fused_shading_lanes.shade_lanes``: the numbers of
+    ``fused_shading_kernels.shade_hit``, the finest texture level as ``CausticPaths.trace`` reads them: no ray
+    cone) into the material tables' last ``LANES`` columns (the float32 ones rows of ``sh_block``:
+    ``fused_shading.scratch_materials(lanes=LANES)``). ``cut``: the frame's cut-outs
     (``fused_presence.cutout_tables``; off without any): the closest hits go on past absent surfaces and the
     camera connections through the opaque then the cut-out objects' scenes, as ``CutoutAccelerator`` does (cut-outs
     only: a frame with coverage surfaces traces no light paths, ``CausticPaths.build``), the rays continued and
@@ -136,6 +143,12 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
     live = np.zeros(n, dtype=np.int64)
     count = cl_kind.shape[0]
     m_live = 0
+    pf = np.zeros((PF_ROWS, LANES), dtype=np.float32)  # a group's hits, parked for the rest of their vertex
+    pi = np.zeros((PI_ROWS, LANES), dtype=np.int64)
+    lf = np.zeros(W_ROWS * LANES, dtype=np.float32)  # their connected inputs' lanes (``fused_shading_lanes``)
+    li = np.zeros(WI_ROWS * LANES, dtype=np.int64)
+    wf = np.zeros(W_ROWS * LANES, dtype=np.float32)
+    wi = np.zeros(WI_ROWS * LANES, dtype=np.int64)
     for i in range(n):
         us, u0, u1, v0, v1 = start_u[0, i], start_u[1, i], start_u[2, i], start_u[3, i], start_u[4, i]
         j = 0
@@ -198,7 +211,8 @@ def trace_light_paths(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far,
                                        beta, lt_pdf, ratio_light, ratio_camera, glass_seen, live, m_live, out_pix,
                                        out_rgb, m_out, geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf,
                                        inst_offset, tess_scenes, tess_off, tess_rows, curve_radius, tri_object,
-                                       sh_block, shaded, sh_int, sh_flt, sh_tri, sh_tex, cut, cut_counts)
+                                       sh_block, shaded, sh_int, sh_flt, sh_tri, sh_tex, cut, cut_counts, pf, pi, lf,
+                                       li, wf, wi)
         shadows += s_add
     return out_pix[:m_out].copy(), out_rgb[:m_out].copy(), closest, shadows
 
@@ -209,162 +223,198 @@ def _vertex(fn_closest, fn_occluded, scenes, parts, rows0, rows1, far, keys, ver
             width, height, filt, pdf_grid, radius, reach, splat_alpha, splat_cut, count_ratio, shorten, f, w, ptr,
             so, sd, beta, lt_pdf, ratio_light, ratio_camera, glass_seen, live, m_live, out_pix, out_rgb, m_out,
             geo_off, geo_kind, geo_base, copy_base, copy_index, xf, nxf, inst_offset, tess_scenes, tess_off, tess_rows,
-            curve_radius, tri_object, sh_block, shaded, sh_int, sh_flt, sh_tri, sh_tex, cut, cut_counts):
+            curve_radius, tri_object, sh_block, shaded, sh_int, sh_flt, sh_tri, sh_tex, cut, cut_counts, pf, pi, lf,
+            li, wf, wi):
     """Vertex ``vertex`` of the ``m_live`` light paths ``live`` of :func:`trace_light_paths`, compiled without
     numba's runtime (``render/jit._jit``): every array is the caller's, ``out_pix`` / ``out_rgb`` with room for
-    taps^2 deposits per live path that went through glass after ``m_out``. Returns (paths alive after it,
-    deposits, shadow rays)."""
+    taps^2 deposits per live path that went through glass after ``m_out``. ``LANES`` paths at a time: their hits
+    (what the rest of the vertex reads parked in ``pf`` / ``pi``, rows ``PF_*`` / ``PI_*``), the hits on connected
+    materials evaluated together (``fused_shading_lanes.shade_lanes`` in ``lf`` / ``li`` / ``wf`` / ``wi``, each
+    into its own scratch column of the material tables), then the rest of each path's vertex in the same order.
+    Returns (paths alive after it, deposits, shadow rays)."""
     kept = 0
     shadows = 0
-    scratch = mat_kind.shape[0] - 1
+    scratch = mat_kind.shape[0] - LANES  # the first of the lanes' columns (``scratch_materials(lanes=LANES)``)
     sh_kind = mat_kind
     cuts = cut[0]
     tabs = _tables(cut)
-    for idx in range(m_live):
-        i = live[idx]
-        ox, oy, oz = so[0, i], so[1, i], so[2, i]
-        dx, dy, dz = sd[0, i], sd[1, i], sd[2, i]
-        if cuts:  # on past absent surfaces (``CutoutAccelerator.intersect`` without a chance)
-            first = through_apart(fn_closest, 1, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, far, np.inf, far,
-                                  rows0, rows1, geo_off, geo_kind, geo_base, copy_base, copy_index, 0, surf, _F0,
-                                  tabs, cut_counts)
-        else:
-            first = _closest(fn_closest, 1, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, far, rows0, rows1,
-                             geo_off, geo_kind, geo_base, copy_base, copy_index, 0)
-        hit, prim, copy, curve, tfar, a, bb, cx, cy, cz = first
-        if not hit:
-            continue
-        px, py, pz, gx, gy, gz, nx, ny, nz, front, offset, prim, a, bb = _placed_point(
-            copy, curve, surf, prim, a, bb, ox, oy, oz, dx, dy, dz, tfar, cx, cy, cz, smooth, xf, nxf, inst_offset,
-            fn_closest, f, w, ptr, tess_scenes, tess_off, tess_rows, curve_radius, tri_object)
-        m = tri_material[prim]
-        if shaded and (mat_kind[m] == 2 or glass_seen[i]) and connected(m, sh_int):  # inputs where read
-            m, nx, ny, nz = shade_hit_apart(m, scratch, prim, a, bb, tfar, dx, dy, dz, gx, gy, gz, nx, ny, nz,
-                                            front, _F0, _F0, sh_kind, sh_block, sh_int, sh_flt, sh_tri, sh_tex)
-        glass = mat_kind[m] == 2
-        ratio_light[i] *= np.float64(abs(gx * dx + gy * dy + gz * dz))
-        if not glass:
-            if glass_seen[i]:
-                # ---- D after glass: connected to the camera (``CausticPaths._connect``)
-                vx = cam[0] - np.float64(px)
-                vy = cam[1] - np.float64(py)
-                vz = cam[2] - np.float64(pz)
-                dist = np.sqrt(vx * vx + vy * vy + vz * vz)
-                sdist = max(dist, 1e-300)
-                ex, ey, ez = vx / sdist, vy / sdist, vz / sdist
-                cx = -(cam[3] * vx + cam[4] * vy + cam[5] * vz)
-                cy = -(cam[6] * vx + cam[7] * vy + cam[8] * vz)
-                zc = cam[9] * vx + cam[10] * vy + cam[11] * vz
-                ok = zc > 0
-                safe = zc if ok else 1.0
-                fx = cx / safe * cam[12]
-                fy = cy / safe * cam[12]
-                fpx = ((fx - cam[15]) / (0.5 * cam[13]) + 1.0) * (0.5 * width)
-                fpy = (1.0 - (fy - cam[16]) / (0.5 * cam[14])) * (0.5 * height)
-                ok = ok and zc > cam[17] and zc < cam[18]
-                cos_view = safe / sdist if ok else 1.0
-                w0, w1, w2 = np.float32(ex), np.float32(ey), np.float32(ez)
-                ok = (ok and w0 * gx + w1 * gy + w2 * gz > _F0 and fpx > -reach and fpx < width + reach
-                      and fpy > -reach and fpy < height + reach)
-                tx, ty, tz, bx, by, bz = _basis(nx, ny, nz)
-                wox = w0 * tx + w1 * ty + w2 * tz
-                woy = w0 * bx + w1 * by + w2 * bz
-                woz = w0 * nx + w1 * ny + w2 * nz
-                wix = -dx * tx + -dy * ty + -dz * tz
-                wiy = -dx * bx + -dy * by + -dz * bz
-                wiz = -dx * nx + -dy * ny + -dz * nz
-                ok = ok and woz > _F0 and wiz > _F0
-                d0, d1, d2 = diffuse_tab[0, m], diffuse_tab[1, m], diffuse_tab[2, m]
-                if mat_kind[m] == 1:
-                    f00, f01, f02, alpha = f0_tab[0, m], f0_tab[1, m], f0_tab[2, m], alpha_tab[m]
-                    ps, dp0, dp1, dp2, lam_o, inv4, pss, pdop = _lobe_terms(wox, woy, woz, d0, d1, d2, f00, f01,
-                                                                            f02, alpha)
-                    fc0, fc1, fc2, pdf_b = _glossy_eval(wox, woy, woz, wix, wiy, wiz, f00, f01, f02, alpha, ps,
-                                                        dp0, dp1, dp2, lam_o, inv4, pss, pdop)
-                else:
-                    pdf_b = _max(wiz, _F0) * _INV_PI
-                    fc0, fc1, fc2 = d0 * pdf_b, d1 * pdf_b, d2 * pdf_b
-                ok = ok and pdf_b > _F0
-                if ok:
-                    cos_wi = max(np.float64(wiz), 1e-12)
-                    cos_cam = np.float64(abs(gx * w0 + gy * w1 + gz * w2))
-                    jac = cam[19] / max(cos_view, 1e-12) ** 3
-                    geom = cos_cam / (dist * dist) * jac
-                    val0 = beta[0, i] * (np.float64(fc0) / cos_wi) * geom
-                    val1 = beta[1, i] * (np.float64(fc1) / cos_wi) * geom
-                    val2 = beta[2, i] * (np.float64(fc2) / cos_wi) * geom
-                    camp = geom * np.float64(pdf_b) * ratio_camera[i]
-                    lightp = count_ratio * lt_pdf[i] * ratio_light[i]
-                    st = dist * max(0.0, 1.0 - cam[17] / max(zc, 1e-300)) * shorten
-                    st32 = np.float32(st if st <= far or st != st else far)
-                    blocked = False
-                    sx, sy, sz = px + gx * offset, py + gy * offset, pz + gz * offset
-                    if cuts:  # the opaque objects' scenes, then the cut-out ones' past absent surfaces
-                        opaque = cut[12]
-                        for q in range(opaque.shape[1]):
-                            if not blocked:
-                                _load(f, w, sx, sy, sz, w0, w1, w2, st32)
-                                _call3(fn_occluded, opaque[0, q], ptr, 0)
-                                blocked = f[8] < _F0
-                        if not blocked:
-                            h, _, _, _, t_, _, _, _, _, _ = through_apart(
-                                fn_closest, 0, cut[13], cut[14], f, w, ptr, sx, sy, sz, w0, w1, w2, st32, st, far,
-                                cut[15], cut[16], cut[17], cut[18], cut[19], cut[20], cut[21], 0, surf, _F0,
-                                tabs, cut_counts)
-                            blocked = h and np.float64(t_) < st
+    for g0 in range(0, m_live, LANES):  # groups of paths: the hits, their connected inputs in lanes, the rest
+        gn = min(LANES, m_live - g0)
+        nq = 0
+        for j in range(gn):
+            i = live[g0 + j]
+            pi[PI_I, j] = i
+            pi[PI_Q, j] = -2
+            ox, oy, oz = so[0, i], so[1, i], so[2, i]
+            dx, dy, dz = sd[0, i], sd[1, i], sd[2, i]
+            if cuts:  # on past absent surfaces (``CutoutAccelerator.intersect`` without a chance)
+                first = through_apart(fn_closest, 1, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, far, np.inf,
+                                      far, rows0, rows1, geo_off, geo_kind, geo_base, copy_base, copy_index, 0, surf,
+                                      _F0, tabs, cut_counts)
+            else:
+                first = _closest(fn_closest, 1, scenes, parts, f, w, ptr, ox, oy, oz, dx, dy, dz, far, rows0, rows1,
+                                 geo_off, geo_kind, geo_base, copy_base, copy_index, 0)
+            hit, prim, copy, curve, tfar, a, bb, cx, cy, cz = first
+            if not hit:
+                continue
+            px, py, pz, gx, gy, gz, nx, ny, nz, front, offset, prim, a, bb = _placed_point(
+                copy, curve, surf, prim, a, bb, ox, oy, oz, dx, dy, dz, tfar, cx, cy, cz, smooth, xf, nxf,
+                inst_offset, fn_closest, f, w, ptr, tess_scenes, tess_off, tess_rows, curve_radius, tri_object)
+            m = tri_material[prim]
+            pi[PI_Q, j] = -1
+            if shaded and (mat_kind[m] == 2 or glass_seen[i]) and connected(m, sh_int):  # inputs where read
+                queue(lf, li, nq, a, bb, tfar, dx, dy, dz, gx, gy, gz, nx, ny, nz, _F0, _F0, m, prim, front,
+                      scratch + nq)
+                pi[PI_Q, j] = nq
+                nq += 1
+            pi[PI_M, j] = m
+            pi[PI_FRONT, j] = 1 if front else 0
+            pf[PF_P, j], pf[PF_P + 1, j], pf[PF_P + 2, j] = px, py, pz
+            pf[PF_G, j], pf[PF_G + 1, j], pf[PF_G + 2, j] = gx, gy, gz
+            pf[PF_N, j], pf[PF_N + 1, j], pf[PF_N + 2, j] = nx, ny, nz
+            pf[PF_OFF, j] = offset
+        if nq > 0:  # the group's hits on connected materials together (``fused_shading_lanes``; the finest level)
+            shade_lanes(nq, lf, li, wf, wi, sh_kind, sh_block, sh_int, sh_flt, sh_tri, sh_tex)
+        for j in range(gn):
+            q = pi[PI_Q, j]
+            if q == -2:  # no hit
+                continue
+            i = pi[PI_I, j]
+            dx, dy, dz = sd[0, i], sd[1, i], sd[2, i]
+            px, py, pz = pf[PF_P, j], pf[PF_P + 1, j], pf[PF_P + 2, j]
+            gx, gy, gz = pf[PF_G, j], pf[PF_G + 1, j], pf[PF_G + 2, j]
+            offset = pf[PF_OFF, j]
+            front = pi[PI_FRONT, j] != 0
+            if q >= 0:
+                m = scratch + q
+                nx, ny, nz = bent_normal(lf, q)
+            else:
+                m = pi[PI_M, j]
+                nx, ny, nz = pf[PF_N, j], pf[PF_N + 1, j], pf[PF_N + 2, j]
+            glass = mat_kind[m] == 2
+            ratio_light[i] *= np.float64(abs(gx * dx + gy * dy + gz * dz))
+            if not glass:
+                if glass_seen[i]:
+                    # ---- D after glass: connected to the camera (``CausticPaths._connect``)
+                    vx = cam[0] - np.float64(px)
+                    vy = cam[1] - np.float64(py)
+                    vz = cam[2] - np.float64(pz)
+                    dist = np.sqrt(vx * vx + vy * vy + vz * vz)
+                    sdist = max(dist, 1e-300)
+                    ex, ey, ez = vx / sdist, vy / sdist, vz / sdist
+                    cx = -(cam[3] * vx + cam[4] * vy + cam[5] * vz)
+                    cy = -(cam[6] * vx + cam[7] * vy + cam[8] * vz)
+                    zc = cam[9] * vx + cam[10] * vy + cam[11] * vz
+                    ok = zc > 0
+                    safe = zc if ok else 1.0
+                    fx = cx / safe * cam[12]
+                    fy = cy / safe * cam[12]
+                    fpx = ((fx - cam[15]) / (0.5 * cam[13]) + 1.0) * (0.5 * width)
+                    fpy = (1.0 - (fy - cam[16]) / (0.5 * cam[14])) * (0.5 * height)
+                    ok = ok and zc > cam[17] and zc < cam[18]
+                    cos_view = safe / sdist if ok else 1.0
+                    w0, w1, w2 = np.float32(ex), np.float32(ey), np.float32(ez)
+                    ok = (ok and w0 * gx + w1 * gy + w2 * gz > _F0 and fpx > -reach and fpx < width + reach
+                          and fpy > -reach and fpy < height + reach)
+                    tx, ty, tz, bx, by, bz = _basis(nx, ny, nz)
+                    wox = w0 * tx + w1 * ty + w2 * tz
+                    woy = w0 * bx + w1 * by + w2 * bz
+                    woz = w0 * nx + w1 * ny + w2 * nz
+                    wix = -dx * tx + -dy * ty + -dz * tz
+                    wiy = -dx * bx + -dy * by + -dz * bz
+                    wiz = -dx * nx + -dy * ny + -dz * nz
+                    ok = ok and woz > _F0 and wiz > _F0
+                    d0, d1, d2 = diffuse_tab[0, m], diffuse_tab[1, m], diffuse_tab[2, m]
+                    if mat_kind[m] == 1:
+                        f00, f01, f02, alpha = f0_tab[0, m], f0_tab[1, m], f0_tab[2, m], alpha_tab[m]
+                        ps, dp0, dp1, dp2, lam_o, inv4, pss, pdop = _lobe_terms(wox, woy, woz, d0, d1, d2, f00, f01,
+                                                                                f02, alpha)
+                        fc0, fc1, fc2, pdf_b = _glossy_eval(wox, woy, woz, wix, wiy, wiz, f00, f01, f02, alpha, ps,
+                                                            dp0, dp1, dp2, lam_o, inv4, pss, pdop)
                     else:
-                        for q in range(parts):
+                        pdf_b = _max(wiz, _F0) * _INV_PI
+                        fc0, fc1, fc2 = d0 * pdf_b, d1 * pdf_b, d2 * pdf_b
+                    ok = ok and pdf_b > _F0
+                    if ok:
+                        cos_wi = max(np.float64(wiz), 1e-12)
+                        cos_cam = np.float64(abs(gx * w0 + gy * w1 + gz * w2))
+                        jac = cam[19] / max(cos_view, 1e-12) ** 3
+                        geom = cos_cam / (dist * dist) * jac
+                        val0 = beta[0, i] * (np.float64(fc0) / cos_wi) * geom
+                        val1 = beta[1, i] * (np.float64(fc1) / cos_wi) * geom
+                        val2 = beta[2, i] * (np.float64(fc2) / cos_wi) * geom
+                        camp = geom * np.float64(pdf_b) * ratio_camera[i]
+                        lightp = count_ratio * lt_pdf[i] * ratio_light[i]
+                        st = dist * max(0.0, 1.0 - cam[17] / max(zc, 1e-300)) * shorten
+                        st32 = np.float32(st if st <= far or st != st else far)
+                        blocked = False
+                        sx, sy, sz = px + gx * offset, py + gy * offset, pz + gz * offset
+                        if cuts:  # the opaque objects' scenes, then the cut-out ones' past absent surfaces
+                            opaque = cut[12]
+                            for q in range(opaque.shape[1]):
+                                if not blocked:
+                                    _load(f, w, sx, sy, sz, w0, w1, w2, st32)
+                                    _call3(fn_occluded, opaque[0, q], ptr, 0)
+                                    blocked = f[8] < _F0
                             if not blocked:
-                                _load(f, w, sx, sy, sz, w0, w1, w2, st32)
-                                _call3(fn_occluded, scenes[2, q], ptr, 0)
-                                blocked = f[8] < _F0
-                    shadows += 1
-                    if not blocked:
-                        ix = np.int64(np.floor(fpx))
-                        iy = np.int64(np.floor(fpy))
-                        qown = _density(filt, fpx, fpy, ix, iy, pdf_grid, radius)
-                        for ty_ in range(-reach, reach + 1):
-                            for tx_ in range(-reach, reach + 1):
-                                x = ix + tx_
-                                y = iy + ty_
-                                inside = x >= 0 and x < width and y >= 0 and y < height
-                                if filt == FILTER_SPLAT:
-                                    kf = (_splat(fpx - x - 0.5, splat_alpha, splat_cut)
-                                          * _splat(fpy - y - 0.5, splat_alpha, splat_cut))
-                                else:
-                                    kf = _density(filt, fpx, fpy, x, y, pdf_grid, radius)
-                                qf = kf if filt == FILTER_GAUSSIAN else qown
-                                inv = camp * qf / max(lightp, 1e-300)
-                                weight = 1.0 / (1.0 + inv * inv) if qf > 0 else 1.0
-                                amount = kf * weight * (1.0 if inside else 0.0) / count_ratio
-                                if amount > 0:
-                                    out_pix[m_out] = y * width + x
-                                    out_rgb[m_out, 0] = val0 * amount
-                                    out_rgb[m_out, 1] = val1 * amount
-                                    out_rgb[m_out, 2] = val2 * amount
-                                    m_out += 1
-            continue
-        if vertex == max_depth:
-            continue
-        # ---- through the glass: the camera paths' Fresnel choice
-        ub, _ = _uniforms(keys[i], 1 + vertex * 4 + 1, pair_sobol, pair_keys, bits)
-        ior = ior_tab[m]
-        eta = ior if front else _F1 / ior
-        wx, wy, wz, sc, refracted = _dielectric(-dx, -dy, -dz, nx, ny, nz, eta, ub)
-        sd_ = wx * gx + wy * gy + wz * gz
-        if (sd_ >= _F0) if refracted else (sd_ <= _F0):
-            wx, wy, wz, sc, refracted = _dielectric(-dx, -dy, -dz, gx, gy, gz, eta, ub)
+                                h, _, _, _, t_, _, _, _, _, _ = through_apart(
+                                    fn_closest, 0, cut[13], cut[14], f, w, ptr, sx, sy, sz, w0, w1, w2, st32, st, far,
+                                    cut[15], cut[16], cut[17], cut[18], cut[19], cut[20], cut[21], 0, surf, _F0,
+                                    tabs, cut_counts)
+                                blocked = h and np.float64(t_) < st
+                        else:
+                            for q in range(parts):
+                                if not blocked:
+                                    _load(f, w, sx, sy, sz, w0, w1, w2, st32)
+                                    _call3(fn_occluded, scenes[2, q], ptr, 0)
+                                    blocked = f[8] < _F0
+                        shadows += 1
+                        if not blocked:
+                            ix = np.int64(np.floor(fpx))
+                            iy = np.int64(np.floor(fpy))
+                            qown = _density(filt, fpx, fpy, ix, iy, pdf_grid, radius)
+                            for ty_ in range(-reach, reach + 1):
+                                for tx_ in range(-reach, reach + 1):
+                                    x = ix + tx_
+                                    y = iy + ty_
+                                    inside = x >= 0 and x < width and y >= 0 and y < height
+                                    if filt == FILTER_SPLAT:
+                                        kf = (_splat(fpx - x - 0.5, splat_alpha, splat_cut)
+                                              * _splat(fpy - y - 0.5, splat_alpha, splat_cut))
+                                    else:
+                                        kf = _density(filt, fpx, fpy, x, y, pdf_grid, radius)
+                                    qf = kf if filt == FILTER_GAUSSIAN else qown
+                                    inv = camp * qf / max(lightp, 1e-300)
+                                    weight = 1.0 / (1.0 + inv * inv) if qf > 0 else 1.0
+                                    amount = kf * weight * (1.0 if inside else 0.0) / count_ratio
+                                    if amount > 0:
+                                        out_pix[m_out] = y * width + x
+                                        out_rgb[m_out, 0] = val0 * amount
+                                        out_rgb[m_out, 1] = val1 * amount
+                                        out_rgb[m_out, 2] = val2 * amount
+                                        m_out += 1
+                continue
+            if vertex == max_depth:
+                continue
+            # ---- through the glass: the camera paths' Fresnel choice
+            ub, _ = _uniforms(keys[i], 1 + vertex * 4 + 1, pair_sobol, pair_keys, bits)
+            ior = ior_tab[m]
+            eta = ior if front else _F1 / ior
+            wx, wy, wz, sc, refracted = _dielectric(-dx, -dy, -dz, nx, ny, nz, eta, ub)
             sd_ = wx * gx + wy * gy + wz * gz
-        ok = (sd_ < _F0) if refracted else (sd_ > _F0)
-        inv_sc = 1.0 / np.float64(sc)
-        for c in range(3):
-            beta[c, i] *= inv_sc
-        ratio_camera[i] *= np.float64(abs(gx * wx + gy * wy + gz * wz))
-        kk = offset * (_F1 if sd_ >= _F0 else -_F1)
-        _store3(so, i, px + gx * kk, py + gy * kk, pz + gz * kk)
-        _store3(sd, i, wx, wy, wz)
-        glass_seen[i] = True
-        if ok:
-            live[kept] = i
-            kept += 1
+            if (sd_ >= _F0) if refracted else (sd_ <= _F0):
+                wx, wy, wz, sc, refracted = _dielectric(-dx, -dy, -dz, gx, gy, gz, eta, ub)
+                sd_ = wx * gx + wy * gy + wz * gz
+            ok = (sd_ < _F0) if refracted else (sd_ > _F0)
+            inv_sc = 1.0 / np.float64(sc)
+            for c in range(3):
+                beta[c, i] *= inv_sc
+            ratio_camera[i] *= np.float64(abs(gx * wx + gy * wy + gz * wz))
+            kk = offset * (_F1 if sd_ >= _F0 else -_F1)
+            _store3(so, i, px + gx * kk, py + gy * kk, pz + gz * kk)
+            _store3(sd, i, wx, wy, wz)
+            glass_seen[i] = True
+            if ok:
+                live[kept] = i
+                kept += 1
     return kept, m_out, shadows
