@@ -210,3 +210,33 @@ def test_lanes_evaluate_every_hit_as_shade_hit_does(tmp_path, kind):
     assert mixed > 0 and len(set(m)) >= 3
     assert np.abs(want[14:17] - ns).max() > 0.05  # some normal map bends
     np.testing.assert_array_equal(got.view(np.uint32), want.view(np.uint32))
+
+
+@pytest.mark.parametrize("cones", [False, True])
+def test_bent_normals_are_the_normals_evaluate_returns(tmp_path, cones):
+    """``SurfaceShading.bent_normals`` (the normal AOV's path: the normal maps alone, each read by itself) against
+    ``evaluate`` (every input, the normal map read in its group with the colour and roughness maps): the same
+    shading normals bit for bit at every pixel-centre hit, with and without ray-cone footprints, and bent ones."""
+    from semantics_cli.render import vec
+    from semantics_cli.render.camera import generate_camera_rays
+    from semantics_cli.render.surface import interact, to_world
+
+    files = _textures(tmp_path)
+    frame = _textured(_frame("glossy", "area"), files)
+    cam = _camera(80, 60)
+    ctx = FrameContext(frame, cam, RenderConfig(spp=1), make_accelerator(frame))
+    shading = ctx.shading
+    assert shading.lookup_groups  # the normal map is read in a group by evaluate
+    rays = generate_camera_rays(cam, np.arange(cam.width * cam.height), np.array([0.5, 0.5]))
+    hits = ctx.accel.intersect(rays.origins, rays.directions, rays.tmax)
+    h = hits.take(np.flatnonzero(hits.hit))
+    dirs = vec.take(rays.directions, np.flatnonzero(hits.hit))
+    si = to_world(ctx.table, interact(ctx.table, h.prim, h.u, h.v, h.ng, h.object, dirs), h.inst, h.prim, h.u, h.v,
+                  dirs)
+    mat = np.take(ctx.tri_material, h.prim)
+    width = (np.random.default_rng(3).random(h.prim.shape[0]) * 0.05).astype(np.float32) if cones else None
+    _, _, want = shading.evaluate(mat, h.prim, h.u, h.v, si, width)
+    got = shading.bent_normals(mat, h.prim, h.u, h.v, si, width)
+    assert 0 < np.count_nonzero(shading.normal_rows[mat]) < mat.shape[0]  # normal-mapped hits and others
+    assert np.abs(got.ns - si.ns).max() > 0.05  # some normals bent
+    np.testing.assert_array_equal(np.asarray(got.ns).view(np.uint32), np.asarray(want.ns).view(np.uint32))

@@ -170,8 +170,8 @@ def trace_centre_tile(ctx: FrameContext, tile: Tile, clock: StageClock) -> dict:
         si = to_world(ctx.table, interact(ctx.table, h.prim, h.u, h.v, h.ng, h.object, dirs), h.inst, h.prim, h.u, h.v,
                       dirs)
         curves_to_world(si, h, None, dirs)
-        if ctx.shading is not None and "normal" in aovs:  # normal maps bend the shading normal
-            _, _, si = ctx.shading.evaluate(np.take(ctx.tri_material, h.prim), h.prim, h.u, h.v, si)
+        if ctx.shading is not None and "normal" in aovs:  # normal maps bend the shading normal (nothing else read)
+            si = ctx.shading.bent_normals(np.take(ctx.tri_material, h.prim), h.prim, h.u, h.v, si)
         if "depth" in aovs:
             depth = np.full(tile.count, np.inf, dtype=np.float32)
             m = ctx.cam_from_world

@@ -134,6 +134,10 @@ class SurfaceShading:
             if isinstance(node, TextureNode) and node.st is not None:
                 by_key.setdefault((node.st, node.transform, node.wrap_s, node.wrap_t, mask.tobytes()), []).append(node)
         self.lookup_groups = [tuple(g) for g in by_key.values() if len(g) > 1]
+        #: the material rows with a normal map (what :meth:`bent_normals` reads)
+        self.normal_rows = np.zeros(m, dtype=bool)
+        for row, connections in self.rows.items():  # loop over connected materials
+            self.normal_rows[row] = any(c.input == "normal" for c in connections)
 
     @property
     def warnings(self) -> list[str]:
@@ -264,6 +268,43 @@ class SurfaceShading:
         if normal_values is not None:
             si = self._normal_mapped(si, prim, m_t, tex, normal_values)
         return table, columns, si
+
+    def bent_normals(self, mat: np.ndarray, prim: np.ndarray, u: np.ndarray, v: np.ndarray, si: Interaction,
+                     width: np.ndarray | None = None) -> Interaction:
+        """The interaction :meth:`evaluate` returns, alone: the normal maps looked up and applied, nothing else read
+        and no BSDF derived (what a normal AOV needs). Each normal map is read by itself (``lookup_hits``: the
+        numbers of its group's lookup), so the normals are :meth:`evaluate`'s, bit for bit."""
+        mat = np.asarray(mat, dtype=np.int64)
+        if not self.active:
+            return si
+        mapped_hits = self.normal_rows[mat]
+        if not mapped_hits.any():
+            return si
+        every = bool(mapped_hits.all())
+        tex = None if every else np.flatnonzero(mapped_hits)  # the hits of normal-mapped materials
+        m_t = mat if every else mat[tex]
+        k = m_t.shape[0]
+        hits = _Connected(tex, prim, u, v, width)
+        coords = _Coordinates(self, hits)
+        values, mapped, connection_of = np.zeros((3, k), dtype=_F32), np.zeros(k, dtype=bool), {}
+        for node, (_, uses) in self.nodes.items():  # loop over distinct nodes (the normal maps among them)
+            for rows_of, c in uses.values():  # their uses (grouped): the normal ones
+                if c.input != "normal":
+                    continue
+                sel = np.flatnonzero(rows_of[m_t])
+                if sel.size == 0:
+                    continue
+                rgba = None
+                if isinstance(node, TextureNode) and node.st is not None and self.textures is not None:
+                    rgba = self.textures.lookup_hits(node, self.st_tables(node.st.name), prim, u, v, width,
+                                                     sel if tex is None else tex[sel])
+                if rgba is None:
+                    rgba = self.node_values(node, hits.prim[sel], hits.u[sel], hits.v[sel], None, coords, sel)
+                values[:, sel] = _components(c, rgba)
+                mapped[sel] = True
+                for row in np.flatnonzero(rows_of).tolist():  # the materials this normal map serves
+                    connection_of[row] = c
+        return self._normal_mapped(si, prim, m_t, tex, (values, mapped, connection_of))
 
     def _hit_inputs(self, m_t: np.ndarray, writes: dict[str, list], gather: bool = True):
         """The hits' inputs: their materials' constants (float32) with the connected values written over them; a
