@@ -26,7 +26,9 @@ material, three 1024^2 maps read through one texture group, 64 a group; the
 three alternated 21 times in one process; best / median ns per hit):
 ``shade_hit`` 151 / 194, this module with one loop per step 99 / 120, with the
 indexed reads apart and a one-material group in place 54 / 80; the hits in a
-random order 144 / 157, 95 / 106, 50 / 57.
+random order 144 / 157, 95 / 106, 50 / 57. Where no black wrap mode can put a tap outside the image, the
+reads wait on no inside flag (the texel reads are some 57 % of the lanes' time, sampled by ``perf``): 47-51 /
+49-81 -> 44-48 / 48-74 ns per hit in pixel order, 49-52 / 61-68 -> 48-50 / 56-60 in a random order (two runs).
 
 The caller writes hit ``c``'s inputs into column ``c`` of ``lf`` / ``li``
 (rows ``L_*`` / ``LI_*``; both ``W_ROWS`` / ``WI_ROWS`` rows long), reads its
@@ -195,11 +197,16 @@ def _read(texels, r, c, unit, ok):
 
 
 @_jit(inline=True)
-def _reads(k, wf, wi, texels, c0, c, unit, sc0, sc1, sc2, sc3, bi0, bi1, bi2, bi3):
-    """``texture_kernels._map_rgba`` of the run's hits at their taps, scaled and biased, into rows ``W_V``."""
+def _reads(k, wf, wi, texels, c0, c, unit, sc0, sc1, sc2, sc3, bi0, bi1, bi2, bi3, inside):
+    """``texture_kernels._map_rgba`` of the run's hits at their taps, scaled and biased, into rows ``W_V``;
+    ``inside`` (a constant where it is inlined): no tap can lie outside the image (no black wrap), so no read
+    waits on its flag."""
     for u in range(k):
-        kb = wi[WI_K * _L + u]
-        k00, k10, k01, k11 = (kb & 1) != 0, (kb & 2) != 0, (kb & 4) != 0, (kb & 8) != 0
+        if inside:
+            k00 = k10 = k01 = k11 = True
+        else:
+            kb = wi[WI_K * _L + u]
+            k00, k10, k01, k11 = (kb & 1) != 0, (kb & 2) != 0, (kb & 4) != 0, (kb & 8) != 0
         r00, r10, r01, r11 = wi[WI_R * _L + u], wi[(WI_R + 1) * _L + u], wi[(WI_R + 2) * _L + u], wi[(WI_R + 3) * _L + u]
         fx, fy = wf[W_FX * _L + u], wf[W_FY * _L + u]
         if wi[WI_SINGLE * _L + u] != 0:
@@ -254,6 +261,7 @@ def _material_run(m, n, wf, wi, mat_kind, block, ints, flts, tri, texels):
     last = -1
     last_group = -1
     bend = -1
+    ws = wt = 0
     for j in range(c0, c1):
         q = ints[ints[H_CNODE] + j]
         if q != last:  # connections sharing a node (sorted together) read it once
@@ -289,9 +297,13 @@ def _material_run(m, n, wf, wi, mat_kind, block, ints, flts, tri, texels):
                     last_group = group
                 sc = ints[H_NSCALE] + 4 * q
                 bi = ints[H_NBIAS] + 4 * q
-                _reads(n, wf, wi, texels, ints[ints[H_TC0] + ref], ints[ints[H_TCHAN] + ref],
-                       flts[ints[H_TUNIT] + ref], flts[sc], flts[sc + 1], flts[sc + 2], flts[sc + 3], flts[bi],
-                       flts[bi + 1], flts[bi + 2], flts[bi + 3])
+                tc0, tch, unit = ints[ints[H_TC0] + ref], ints[ints[H_TCHAN] + ref], flts[ints[H_TUNIT] + ref]
+                if ws != 0 and wt != 0:  # no black wrap: every tap inside
+                    _reads(n, wf, wi, texels, tc0, tch, unit, flts[sc], flts[sc + 1], flts[sc + 2], flts[sc + 3],
+                           flts[bi], flts[bi + 1], flts[bi + 2], flts[bi + 3], True)
+                else:
+                    _reads(n, wf, wi, texels, tc0, tch, unit, flts[sc], flts[sc + 1], flts[sc + 2], flts[sc + 3],
+                           flts[bi], flts[bi + 1], flts[bi + 2], flts[bi + 3], False)
             else:  # a constant, or a primvar's fallback
                 v = ints[H_NVAL] + 4 * q
                 f0, f1, f2, f3 = flts[v], flts[v + 1], flts[v + 2], flts[v + 3]
@@ -351,7 +363,7 @@ def _material_run(m, n, wf, wi, mat_kind, block, ints, flts, tri, texels):
             wf[o + 13 * _L] = min(d2 + f02, _F1)
     km = mat_kind[m]
     for u in range(n):
-        col = wi[LI_COL * _L + u]
+        col = np.uint64(wi[LI_COL * _L + u])  # (a column index >= 0: no wrap-around in the addresses)
         mat_kind[col] = km
         for r in range(14):
             block[r, col] = wf[(W_OUT + r) * _L + u]
@@ -361,7 +373,7 @@ def _material_run(m, n, wf, wi, mat_kind, block, ints, flts, tri, texels):
         for u in range(n):  # the triangles' st derivatives (indexed reads)
             r = np.uint64(row + wi[LI_PRIM * _L + u])
             for c in range(7):
-                wf[(W_TB + c) * _L + u] = tri[r, 8 + c]
+                wf[(W_TB + c) * _L + u] = tri[r, np.uint64(8 + c)]
         for u in range(n):  # the bend (vectorised)
             nx, ny, nz = wf[L_N * _L + u], wf[(L_N + 1) * _L + u], wf[(L_N + 2) * _L + u]
             bx, by, bz = _bend(wf[W_X * _L + u], wf[(W_X + 1) * _L + u], wf[(W_X + 2) * _L + u], nx, ny, nz,
