@@ -12,7 +12,9 @@ texture coordinates projected onto each object's two largest axes (a
 faceVarying-like per-corner primvar). Both renders use the same spp, depth,
 filter and worker pool, alternated over several rounds (A, B, A, B, ...):
 the ratio of their medians is the cost of textures, less dependent on how loaded
-the machine is at the time. The target is a textured frame keeping 85 % or
+the machine is at the time; the median of the rounds' own ratios (each map's render
+against its means' render just before it) is reported beside it with its range,
+what one run's figure is good to. The target is a textured frame keeping 85 % or
 more of its means' rate. The texturing stage's own wall time
 (``texturing`` in the render's stage clock) is reported beside it when the textured frame runs the wavefront
 stages (in the fused bounce the texturing is part of ``fused_paths``).
@@ -133,7 +135,7 @@ def run(ctx: Context, sec: SectionResult) -> None:
     cam = st.camera(ctx.camera_path(), t, w, h)
     spp = p.beauty_spp
     cfg = RenderConfig(spp=spp, max_depth=8, workers=p.workers, frame_index=int(round(t * 1000)), filter="gaussian")
-    rounds = 1 if ctx.cfg.quick else 4
+    rounds = 1 if ctx.cfg.quick else 6
     variants = (("untextured", plain), ("colour mean", colour_mean), ("colour map", colour_only),
                 ("three means", means), ("textured", textured))
     rates: dict[str, list[float]] = {name: [] for name, _ in variants}
@@ -159,12 +161,18 @@ def run(ctx: Context, sec: SectionResult) -> None:
     ratio, colour_ratio = over("textured", "untextured"), over("colour map", "untextured")
     # the cost of the textures themselves: against the same inputs as constants at the maps' means
     own, colour_own = over("textured", "three means"), over("colour map", "colour mean")
+    # ... and paired by round: each map's render against its means' render minutes before it (the machine's
+    # drift between rounds cancels; the spread of these is what one run's share is good to)
+    paired = {name: [a / b for a, b in zip(rates[name], rates[against], strict=True) if b > 0]
+              for name, against in (("textured", "three means"), ("colour map", "colour mean"))}
     for name, value in med.items():
         ctx.record("textures", name, "samples_per_second", value, "samples/s")
     ctx.record("textures", "textured", "rate_ratio", ratio, "")
     ctx.record("textures", "colour map", "rate_ratio", colour_ratio, "")
     ctx.record("textures", "textured", "rate_ratio_vs_means", own, "")
     ctx.record("textures", "colour map", "rate_ratio_vs_means", colour_own, "")
+    for name, values in paired.items():
+        ctx.record("textures", name, "paired_rate_ratio_vs_means", statistics.median(values), "")
     ctx.record("textures", "textured", "texturing_share", statistics.median(texturing), "")
     table = Table(
         f"Frame {frame_label(t)} at {w}×{h}, {spp} spp, max depth 8, Gaussian filter, {p.workers} worker(s); "
@@ -186,9 +194,19 @@ def run(ctx: Context, sec: SectionResult) -> None:
         "textured frame on average, no texture read; the normal map's mean is the unbent normal).",
         f"Textures cost {100 * (1 - own):.1f} % of the samples/s with all three maps, "
         f"{100 * (1 - colour_own):.1f} % with the colour map alone, against their means (target: under 15 %); "
+        f"paired by round (each map's render against its means' render just before it) "
+        f"{_share(paired['textured'])} and {_share(paired['colour map'])}; "
         f"against the frame as authored {100 * (1 - ratio):.1f} % and {100 * (1 - colour_ratio):.1f} %; "
         + (f"the texturing stage takes {100 * statistics.median(texturing):.1f} % of the three-map render's worker "
            "time." if statistics.median(texturing) > 0 else "the texturing runs inside the fused bounce (its "
            "time is part of the fused_paths stage, not clocked apart)."),
     ]
     sec.tables.append(table)
+
+
+def _share(ratios: list[float]) -> str:
+    """The cost of the paired rounds' rate ratios: median and range, in % of the means' rate."""
+    if not ratios:
+        return "n/a"
+    cost = sorted(100 * (1 - r) for r in ratios)
+    return f"{statistics.median(cost):.1f} % (rounds {cost[0]:.1f} to {cost[-1]:.1f} %)"
