@@ -104,8 +104,8 @@ W_S, W_TT, W_FP, W_FX, W_FY, W_V, W_IN, W_X, W_FB, W_LOD, W_OUT = 14, 15, 16, 17
 W_TB = 56
 W_ROWS = 63
 #: Work int rows (``wi`` int64, flat): the caller's rows of one material's hits (0 .. LI_ROWS - 1), each one's
-#: caller column, the bilinear taps' texel rows, inside flags (bits) and single-texel level, and the caller's
-#: columns done.
+#: caller column, the bilinear taps' texel rows, their inside flags (bits), whether the level is the single texel,
+#: the level's first texel row, the caller's columns done, the mip level and its width and height.
 WI_POS, WI_R, WI_K, WI_SINGLE, WI_BASE, WI_DONE, WI_LEVEL, WI_W, WI_H, WI_ROWS = 4, 5, 9, 13, 14, 15, 16, 17, 18, 19
 #: Where each input code (``fused_shading``'s ``INPUT_CODES`` 0-7) writes in the ``W_IN`` rows.
 _SLOT = (0, 3, 6, 9, 10, 11, 12, 13)
