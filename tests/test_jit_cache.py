@@ -10,6 +10,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -171,3 +172,44 @@ def test_cached_here_tells_a_compiled_kernel_from_one_still_to_compile(tmp_path)
     assert run(pending) == ["True", "True", "None"]  # an empty cache: the fused bounce is still to compile
     env["SCENESEM_KERNELS"] = "numpy"
     assert run(pending)[0] == "False"  # the numpy reference compiles nothing
+
+
+#: A kernel numba takes a few seconds to compile (type inference over a long chain of branches).
+SLOW_STEPS = 120
+SLOW = ("from semantics_cli.render.jit import _jit\n\n\n@_jit\ndef slow(x):\n"
+        + "".join(f"    x = x * 0.5 + {i}.0 if x > {i} else x + 1.0\n" for i in range(SLOW_STEPS))
+        + "    return x\n")
+
+
+def test_processes_compiling_the_same_kernel_at_once_compile_it_once(tmp_path):
+    """Two fresh processes call a kernel the cache does not hold at the same moment (a pool's workers on their first
+    render): one compiles it, the other waits for it and loads it from the cache (``jit._compiled_once_per_machine``)
+    instead of compiling it too. Both get the kernel's value."""
+    (tmp_path / "slowk.py").write_text(SLOW)
+    env = {**os.environ, "SCENESEM_KERNELS": "numba", "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    code = ("import os, sys, time; sys.path.insert(0, sys.argv[1]); import slowk; "
+            "open(os.path.join(sys.argv[1], 'ready-' + sys.argv[2]), 'w').close(); "
+            "go = os.path.join(sys.argv[1], 'go'); t0 = time.time(); "
+            "exec('while not os.path.exists(go) and time.time() - t0 < 120: time.sleep(0.002)'); "
+            "r = slowk.slow(1.0); s = slowk.slow.stats; "
+            "print(repr(r), sum(s.cache_misses.values()), sum(s.cache_hits.values()))")
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(tmp_path), str(i)], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, env=env) for i in range(2)]
+    try:
+        deadline = time.time() + 120
+        while not all((tmp_path / f"ready-{i}").exists() for i in range(2)):  # both imported, neither compiled
+            assert time.time() < deadline and all(p.poll() is None for p in procs), "a process did not start"
+            time.sleep(0.01)
+        (tmp_path / "go").touch()
+        outs = [p.communicate(timeout=300) for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    assert all(p.returncode == 0 for p in procs), [err for _, err in outs]
+    x = 1.0
+    for i in range(SLOW_STEPS):  # the kernel's value, in Python
+        x = x * 0.5 + i if x > i else x + 1.0
+    results = sorted(tuple(out.split()) for out, _ in outs)
+    assert [float(r[0]) for r in results] == [x, x]
+    # (compiles, cache loads) per process: one compiled, the other loaded what it wrote
+    assert [(int(r[1]), int(r[2])) for r in results] in ([(0, 1), (1, 0)], [(1, 0), (0, 1)])

@@ -115,39 +115,51 @@ _SLOT = (0, 3, 6, 9, 10, 11, 12, 13)
 def shade_lanes(count, lf, li, wf, wi, mat_kind, block, ints, flts, tri, texels):
     """Evaluate the ``count`` hits in the first columns of ``lf`` / ``li`` (module docstring): material by
     material, each material's hits copied into the first columns of the work rows (loops from 0: what lets LLVM
-    see the indices non-negative and vectorise them)."""
+    see the indices non-negative and vectorise them).
+
+    One call site of the inlined :func:`_material_run` for both cases (a group of one material evaluated where
+    the caller wrote it; else one material's hits at a time in the work rows): every site is a copy of the
+    whole evaluation for numba to type and LLVM to compile, and with two this kernel took 147 s of a first
+    render's compile (2-core AVX-512 EPYC, 2026-12-25)."""
     m = li[LI_M * _L]
     uniform = True
     for u in range(1, count):
         if li[LI_M * _L + u] != m:
             uniform = False
-    if uniform:  # one material (the usual group): evaluated where the caller wrote it
-        _material_run(m, count, lf, li, mat_kind, block, ints, flts, tri, texels)
-        return
-    for u in range(count):
-        wi[WI_DONE * _L + u] = 0
-    for u in range(count):
-        if wi[WI_DONE * _L + u] != 0:
-            continue
-        m = li[LI_M * _L + u]
-        k = 0
-        for v in range(u, count):
-            if wi[WI_DONE * _L + v] == 0 and li[LI_M * _L + v] == m:
-                wi[WI_POS * _L + k] = v
-                wi[WI_DONE * _L + v] = 1
-                k += 1
-        for r in range(L_ROWS):
-            for x in range(k):
-                wf[r * _L + x] = lf[r * _L + wi[WI_POS * _L + x]]
-        for r in range(LI_ROWS):
-            for x in range(k):
-                wi[r * _L + x] = li[r * _L + wi[WI_POS * _L + x]]
-        _material_run(m, k, wf, wi, mat_kind, block, ints, flts, tri, texels)
-        for x in range(k):  # the bent normals back in the caller's columns
-            p = wi[WI_POS * _L + x]
-            lf[L_N * _L + p] = wf[L_N * _L + x]
-            lf[(L_N + 1) * _L + p] = wf[(L_N + 1) * _L + x]
-            lf[(L_N + 2) * _L + p] = wf[(L_N + 2) * _L + x]
+    if not uniform:
+        for u in range(count):
+            wi[WI_DONE * _L + u] = 0
+    u = 0
+    while u < count:
+        if uniform:  # one material (the usual group): evaluated where the caller wrote it
+            k, rf, ri = count, lf, li
+            u = count
+        else:
+            if wi[WI_DONE * _L + u] != 0:
+                u += 1
+                continue
+            m = li[LI_M * _L + u]
+            k = 0
+            for v in range(u, count):
+                if wi[WI_DONE * _L + v] == 0 and li[LI_M * _L + v] == m:
+                    wi[WI_POS * _L + k] = v
+                    wi[WI_DONE * _L + v] = 1
+                    k += 1
+            for r in range(L_ROWS):
+                for x in range(k):
+                    wf[r * _L + x] = lf[r * _L + wi[WI_POS * _L + x]]
+            for r in range(LI_ROWS):
+                for x in range(k):
+                    wi[r * _L + x] = li[r * _L + wi[WI_POS * _L + x]]
+            rf, ri = wf, wi
+            u += 1
+        _material_run(m, k, rf, ri, mat_kind, block, ints, flts, tri, texels)
+        if not uniform:
+            for x in range(k):  # the bent normals back in the caller's columns
+                p = wi[WI_POS * _L + x]
+                lf[L_N * _L + p] = wf[L_N * _L + x]
+                lf[(L_N + 1) * _L + p] = wf[(L_N + 1) * _L + x]
+                lf[(L_N + 2) * _L + p] = wf[(L_N + 2) * _L + x]
 
 
 @_jit(inline=True)

@@ -73,7 +73,7 @@ def _jit(fn=None, *, inline: bool = False, nrt: bool = True):
     except RuntimeError:  # no writable cache location: compile per process
         dispatcher = _numba.njit(cache=False, **options)(fn)
     else:
-        dispatcher = _closure_cached(dispatcher)
+        dispatcher = _compiled_once_per_machine(_closure_cached(dispatcher))
     return dispatcher if inline else _unliteral_calls(dispatcher)
 
 
@@ -194,6 +194,53 @@ def _closure_cached(dispatcher):
         dispatcher._cache = _ClosureCache(dispatcher.py_func)
     except (AttributeError, NameError, RuntimeError, OSError):  # pragma: no cover - another numba
         pass
+    return dispatcher
+
+
+def _compiled_once_per_machine(dispatcher):
+    """``dispatcher`` whose compilation holds a lock file beside its on-disk cache, so that of the processes
+    compiling the same kernel at the same time (a pool's workers, Dask's, a test runner's, all making their first
+    render on a machine with an empty cache) one compiles it and the others wait, then load what it wrote.
+
+    Each would otherwise compile the kernel itself: minutes of CPU and about 1.6 GB of memory per process for the
+    fused bounce (README, "What the kernels cost to compile"), which on a machine of many cores and workers is
+    many times the memory of one compilation. numba looks in the cache before it compiles, so a process that
+    waited finds the kernel there. The lock is ``fcntl.flock`` on ``<index>.lock`` (released by the kernel if the
+    holder dies); taken inside numba's own compiler lock, so threads of one process take the two in one order; a
+    kernel's callees compile under their own locks while the caller's is held (calls form no cycle). Without a
+    writable cache location, or on a system without ``fcntl``, compiling is as numba does it.
+    """
+    try:
+        import fcntl
+
+        from numba.core.compiler_lock import global_compiler_lock
+
+        lock_path = dispatcher._cache._cache_file._index_path + ".lock"
+    except (ImportError, AttributeError, TypeError):
+        return dispatcher
+    compile_ = dispatcher.compile
+    held = threading.local()  # this thread's depth inside the lock (a kernel that recompiles while it compiles)
+
+    def compile(sig):
+        if getattr(held, "depth", 0):
+            return compile_(sig)
+        with global_compiler_lock:
+            try:
+                fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o666)
+            except OSError:  # a cache directory that became read-only: compile unlocked
+                return compile_(sig)
+            held.depth = 1
+            try:
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX)
+                except OSError:  # a file system without locks (some network mounts): compile unlocked
+                    pass
+                return compile_(sig)
+            finally:
+                held.depth = 0
+                os.close(fd)  # (releases the lock)
+
+    dispatcher.compile = compile
     return dispatcher
 
 
