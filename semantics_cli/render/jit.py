@@ -202,7 +202,7 @@ def _compiled_once_per_machine(dispatcher):
     compiling the same kernel at the same time (a pool's workers, Dask's, a test runner's, all making their first
     render on a machine with an empty cache) one compiles it and the others wait, then load what it wrote.
 
-    Each would otherwise compile the kernel itself: minutes of CPU and about 1.6 GB of memory per process for the
+    Each would otherwise compile the kernel itself: minutes of CPU and 1.5-2 GB of memory per process for the
     fused bounce (README, "What the kernels cost to compile"), which on a machine of many cores and workers is
     many times the memory of one compilation. numba looks in the cache before it compiles, so a process that
     waited finds the kernel there. The lock is ``fcntl.flock`` on ``<index>.lock`` (released by the kernel if the
@@ -213,6 +213,7 @@ def _compiled_once_per_machine(dispatcher):
     try:
         import fcntl
 
+        from numba.core import sigutils
         from numba.core.compiler_lock import global_compiler_lock
 
         lock_path = dispatcher._cache._cache_file._index_path + ".lock"
@@ -222,8 +223,8 @@ def _compiled_once_per_machine(dispatcher):
     held = threading.local()  # this thread's depth inside the lock (a kernel that recompiles while it compiles)
 
     def compile(sig):
-        if getattr(held, "depth", 0):
-            return compile_(sig)
+        if getattr(held, "depth", 0) or tuple(sigutils.normalize_signature(sig)[0]) in dispatcher.overloads:
+            return compile_(sig)  # (compiled here already: what the typing of every call to it asks)
         with global_compiler_lock:
             try:
                 fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o666)
