@@ -130,6 +130,7 @@ def _resume(enc, out, **kw):
     (dict(filter="box"), (aovs.H_FILTER, "box")),
     (dict(traversal="fast"), (aovs.H_TRAVERSAL, "fast")),
     (dict(light_paths=1.0), (aovs.H_LIGHT_PATHS, "1.0")),
+    (dict(manifold_nee=True), (aovs.H_MANIFOLD_NEE, "1")),
 ])
 def test_resume_redoes_a_frame_made_with_other_settings(visible_render, tmp_path, change, header):
     d, enc, _ = visible_render

@@ -214,6 +214,11 @@ render_options = _stack(
                       "(from the light through the glass to a diffuse point, joined to the camera paths by MIS: "
                       "unbiased). More: less caustic noise per sample, more time; 0 = none (README: the measured "
                       "trade)."),
+    click.option("--manifold-nee", is_flag=True,
+                 help="Light a diffuse point seen through glass by a sphere light behind glass along refraction "
+                      "chains solved by Newton's method (manifold next-event estimation, joined to BSDF sampling "
+                      "by MIS: unbiased). Far less noise behind glass per sample, several times the time per "
+                      "sample (README: the measured trade)."),
     click.option("--traversal", default="robust", show_default=True, type=click.Choice(["robust", "fast"]),
                  help="Embree traversal of the beauty's rays: robust, or fast (Embree's default: more rays per "
                       "second, but a rare ray can slip through an edge shared by two triangles). The mask, id, "

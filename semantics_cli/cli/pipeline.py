@@ -182,7 +182,7 @@ def encode(scene, output, camera, name, bits, layout, method, samples, frames, r
 @memory_options
 @guarded
 def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_filter, beauty_float, max_depth,
-           seed, clamp, light_paths, traversal, packets, compression, aov_kinds, motion_step, denoise, subdivision_level, resume,
+           seed, clamp, light_paths, manifold_nee, traversal, packets, compression, aov_kinds, motion_step, denoise, subdivision_level, resume,
            max_memory, verbose):
     """Path-trace frames into multi-part EXRs with beauty, mask, id, depth, normal and Cryptomatte.
 
@@ -206,6 +206,7 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
         scene=Path(scene), output=output, name=name, frames=frames, spp=spp, max_depth=max_depth,
         resolution=resolution, camera=camera, aovs=aov_kinds, workers=workers or (os.cpu_count() or 1), seed=seed,
         resume=resume, beauty_float=beauty_float, filter=pixel_filter, clamp=clamp, light_paths=light_paths,
+        manifold_nee=manifold_nee,
         denoise=denoise, traversal=traversal, packets=packets, compression=compression, motion_step=motion_step,
         subdivision_level=subdivision_level, max_memory=max_memory,
     )  # fmt: skip
@@ -296,7 +297,7 @@ def decode(encoded, renders, output, name, frames, cutoff, strict, index_path, c
 @memory_options
 @guarded
 def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples, resolution, spp, max_depth, seed,
-            clamp, light_paths, traversal, packets, compression, aov_kinds, motion_step, denoise, cutoff, strict, scheduler, tls_ca_file, tls_cert, tls_key, workers, dashboard,
+            clamp, light_paths, manifold_nee, traversal, packets, compression, aov_kinds, motion_step, denoise, cutoff, strict, scheduler, tls_ca_file, tls_cert, tls_key, workers, dashboard,
             retries, batch, subdivision_level, resume, max_memory, verbose):
     """Encode once, then render and decode every frame as Dask tasks.
 
@@ -329,7 +330,8 @@ def run_cmd(scene, out_dir, frames, camera, name, bits, layout, method, samples,
             Path(scene), Path(out_dir), frames=frames, name=name, resume=resume, retries=retries, batch=batch,
             encode=dict(camera=camera, bits=bits, layout=layout, method=method, samples=samples, resolution=resolution,
                         subdivision_level=subdivision_level),
-            render=dict(spp=spp, max_depth=max_depth, seed=seed, clamp=clamp, light_paths=light_paths, aovs=aov_kinds,
+            render=dict(spp=spp, max_depth=max_depth, seed=seed, clamp=clamp, light_paths=light_paths,
+                        manifold_nee=manifold_nee, aovs=aov_kinds,
                         denoise=denoise,
                         traversal=traversal, packets=packets, compression=compression, motion_step=motion_step),
             decode=dict(cutoff=cutoff, strict=strict),

@@ -92,6 +92,7 @@ H_CONFORM = "scenesem/conform"
 H_MAX_DEPTH = "scenesem/maxDepth"
 H_CLAMP = "scenesem/clamp"
 H_LIGHT_PATHS = "scenesem/lightPaths"  # caustic light paths per camera sample; render --resume only
+H_MANIFOLD_NEE = "scenesem/manifoldNee"  # "1" when manifold NEE lit the beauty; render --resume only
 H_FILTER = "scenesem/filter"
 H_TRAVERSAL = "scenesem/traversal"  # the beauty's Embree traversal (robust | fast); render --resume only
 H_AOVS = "scenesem/aovs"

@@ -77,6 +77,8 @@ class RenderJobConfig:
     clamp: float = 0.0
     #: caustic light paths per camera sample (``RenderConfig.light_paths``, ``--light-paths``)
     light_paths: float = 0.1
+    #: manifold NEE through glass (``RenderConfig.manifold_nee``, ``--manifold-nee``)
+    manifold_nee: bool = False
     denoise: bool = False
     traversal: str = "robust"
     #: how the beauty's rays are traced (``RenderConfig.packets``: auto, on, off)
@@ -402,7 +404,7 @@ class RenderSession:
         rcfg = RenderConfig(
             aovs=traced_passes, spp=cfg.spp, max_depth=cfg.max_depth, seed=cfg.seed,
             frame_index=sample_frame_index(t), workers=cfg.workers if traced_passes else 1, filter=cfg.filter,
-            clamp=cfg.clamp, light_paths=cfg.light_paths, traversal=cfg.traversal, packets=cfg.packets,
+            clamp=cfg.clamp, light_paths=cfg.light_paths, manifold_nee=cfg.manifold_nee, traversal=cfg.traversal, packets=cfg.packets,
         )  # fmt: skip
         # traced relative to the static geometry when it lies far from the origin (float32 Embree)
         frame, camera = prep.traced, prep.traced_camera
@@ -588,8 +590,12 @@ def beauty_path_note(paths: list[str]) -> str | None:
     if not slow:
         return None
     why = sorted(set(slow))
-    return (f"beauty: {len(slow)} of {sum(1 for p in paths if p)} frame(s) traced by the compiled wavefront stages, "
-            f"not the fused bounce ({'; '.join(why)}: the same image, traced 1.1-1.4x slower)")
+    head = f"beauty: {len(slow)} of {sum(1 for p in paths if p)} frame(s) traced by the compiled wavefront stages, "
+    manifold = [w for w in why if w.startswith("manifold NEE")]
+    if manifold and len(why) == 1:  # asked for: another estimator, not the same image
+        return (head + "not the fused bounce (--manifold-nee: manifold NEE through glass runs there; less noise "
+                "behind glass per sample, several times the time per sample)")
+    return head + f"not the fused bounce ({'; '.join(why)}: the same image, traced 1.1-1.4x slower)"
 
 
 def first_compile_note(aov_kinds) -> str | None:

@@ -52,6 +52,7 @@ def provenance(plan: RenderPlan, cfg: RenderJobConfig) -> dict:
         aovs.H_MAX_DEPTH: int(cfg.max_depth),
         aovs.H_CLAMP: repr(float(cfg.clamp)),
         aovs.H_LIGHT_PATHS: repr(float(cfg.light_paths)),
+        aovs.H_MANIFOLD_NEE: "1" if cfg.manifold_nee else "0",
         aovs.H_FILTER: str(cfg.filter),
         aovs.H_TRAVERSAL: str(cfg.traversal),
         aovs.H_AOVS: ",".join(cfg.aovs),

@@ -82,6 +82,11 @@ class RenderConfig:
         glass to a diffuse or glossy point, connected to the camera and combined with the camera paths by
         MIS (unbiased). 0 turns them off; frames without glass or such a light trace none, nor do clamped
         renders (``clamp > 0``).
+    manifold_nee : bool
+        Manifold next-event estimation through smooth glass (``manifold.py``): at diffuse and glossy vertices
+        past the first hit, a sphere light's sample seen through glass is connected by a refraction chain solved
+        with Newton's method, combined with BSDF sampling by MIS (unbiased). Off by default: those frames run the
+        wavefront stages, not the fused bounce (README "Manifold NEE" has the trade).
     dome_sampling : {"luminance", "uniform"}
         How a textured dome light is sampled: by the texture's luminance (the
         default; ``environment.py``) or uniformly over the sphere (the baseline
@@ -105,6 +110,7 @@ class RenderConfig:
     packets: str = "auto"
     dome_sampling: str = "luminance"
     light_paths: float = 0.1
+    manifold_nee: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "aovs", frozenset(self.aovs))

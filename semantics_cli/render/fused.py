@@ -101,6 +101,8 @@ def fallback_reason(ctx) -> str | None:
     cfg = ctx.config
     if "beauty" not in cfg.aovs:
         return "no beauty AOV"
+    if ctx.manifold is not None:
+        return "manifold NEE (RenderConfig.manifold_nee)"
     from semantics_cli.render.embree.accelerator import Accelerator
 
     accel = _inner(ctx.accel)
@@ -182,6 +184,25 @@ def frame_tables(ctx) -> FusedFrame | None:
         got = None if ctx._fused_reason is not None else _build(ctx)
         ctx._fused_frame = got
     return got
+
+
+def light_path_frame(ctx) -> FusedFrame | None:
+    """The tables the caustic light paths trace with (``light_path_kernels``): :func:`frame_tables`, or, when the
+    frame's camera paths fall back only because they run manifold NEE (which the light paths do not depend on:
+    their MIS is with the first hits' BSDF samples), tables built for them alone (kept on ``ctx``)."""
+    got = frame_tables(ctx)
+    if got is not None or getattr(ctx, "manifold", None) is None:
+        return got
+    kept = getattr(ctx, "_light_path_frame", False)
+    if kept is False:
+        solver, ctx.manifold = ctx.manifold, None
+        try:
+            reason = fallback_reason(ctx)
+        finally:
+            ctx.manifold = solver
+        kept = _build(ctx) if reason is None else None
+        ctx._light_path_frame = kept
+    return kept
 
 
 def beauty_path(ctx) -> str:

@@ -276,7 +276,7 @@ def trace_pass(
             if "beauty" not in cfg.aovs:
                 break
         # Emission of the area lights the rays crossed (transparent emitters, MIS with light sampling)
-        add_light_emission(ctx, wave, hits)
+        add_light_emission(ctx, wave, hits, depth)
         clock.lap("light_emission")
         # Dome radiance of escaped rays (MIS); escaped paths end
         handle_escaped(ctx, wave, hits, samples.radiance)

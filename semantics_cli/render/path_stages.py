@@ -15,11 +15,12 @@ from dataclasses import fields
 import numpy as np
 
 from semantics_cli.render import fused as fused_bounce
-from semantics_cli.render import kernels, vec
+from semantics_cli.render import kernels, manifold, vec
 from semantics_cli.render.bsdf import KIND_GLASS, KIND_GLOSSY, KIND_LAMBERT
 from semantics_cli.render.camera import generate_camera_rays
 from semantics_cli.render.curve_hits import curves_to_world
 from semantics_cli.render.film import TileFilm
+from semantics_cli.render.lights import SphereLight
 from semantics_cli.render.rays import HitBatch, RayBatch
 from semantics_cli.render.sampling import PAIR_FILTER, PAIR_ROULETTE, pair_index, power_heuristic
 from semantics_cli.render.scatter import (
@@ -98,6 +99,10 @@ def generate_camera_paths(ctx: FrameContext, tile: Tile, sample_pass: SamplePass
         eta_scale=np.ones(n_total, dtype=np.float32) if ctx.any_glass else None,
         lt_ratio=np.zeros(n_total) if ctx.caustics is not None else None,
     )
+    if ctx.manifold is not None:
+        paths.mn_origin, paths.mn_lift, paths.mn_first = (np.zeros((3, n_total)) for _ in range(3))
+        paths.mn_pdf = np.zeros(n_total)
+        paths.mn_count = np.full(n_total, -1, dtype=np.int32)
     if ctx.cones:
         paths.cone_width = np.full(n_total, ctx.cone_start[0], dtype=np.float32)
         paths.cone_spread = np.full(n_total, ctx.cone_start[1], dtype=np.float32)
@@ -137,8 +142,9 @@ def mis_weight_bsdf(prev_pdf: np.ndarray, light_pdf: np.ndarray) -> np.ndarray:
     return np.where(prev_pdf > 0, power_heuristic(prev_pdf, light_pdf), _F32(1.0)).astype(np.float32, copy=False)
 
 
-def add_light_emission(ctx: FrameContext, wave: Wavefront, hits: HitBatch) -> None:
-    """Add the radiance of every area light a ray crossed before its hit, MIS-weighted against light sampling."""
+def add_light_emission(ctx: FrameContext, wave: Wavefront, hits: HitBatch, depth: int = 0) -> None:
+    """Add the radiance of every area light a ray crossed before its hit, MIS-weighted against light sampling
+    (and against manifold NEE after glass: ``depth`` is the loop's, that of the rays' hits)."""
     paths, live = wave.paths, wave.live
     for light in ctx.hittable:  # loop over lights
         crossed, pdf_l = light.intersect(wave.origins, wave.directions, hits.t)
@@ -154,6 +160,11 @@ def add_light_emission(ctx: FrameContext, wave: Wavefront, hits: HitBatch) -> No
                 if lt.size:
                     w[lt] = ctx.caustics.light_weight(light, vec.take(wave.origins, sel[lt]),
                                                       vec.take(wave.directions, sel[lt]), ratio[lt])
+            if paths.mn_count is not None and isinstance(light, SphereLight):  # after glass: against MNEE
+                mn = np.flatnonzero((prev_pdf == 0) & (np.take(paths.mn_count, rows) >= 1))
+                if mn.size:
+                    w[mn] = manifold.bsdf_weights(ctx, depth, light, paths, rows[mn], vec.take(wave.origins, sel[mn]),
+                                                  vec.take(wave.directions, sel[mn]))
             add_columns(paths.radiance, rows, vec.take(paths.beta, rows) * (light.radiance32 * w))
 
 
@@ -232,6 +243,10 @@ def _compiled_order(ctx: FrameContext, wave: Wavefront, hits: HitBatch):
         paths.cone_width, paths.cone_spread = np.take(q.cone_width, rows), np.take(q.cone_spread, rows)
     if q.lt_ratio is not None:
         paths.lt_ratio = np.take(q.lt_ratio, rows)
+    if q.mn_count is not None:
+        paths.mn_origin, paths.mn_lift, paths.mn_first = (vec.take(a, rows) for a in (q.mn_origin, q.mn_lift,
+                                                                                       q.mn_first))
+        paths.mn_pdf, paths.mn_count = np.take(q.mn_pdf, rows), np.take(q.mn_count, rows)
     return order, paths, np.cumsum(counts) if ctx.multi_kind else None
 
 
@@ -402,6 +417,7 @@ def scatter_by_kind(
         stage = _SCATTER_STAGE[kind]
         if kind == KIND_GLASS:
             parts.append(scatter_dielectric(ctx, depth, sub_paths, sub_si, sub_dirs, sub_mat, table))
+            manifold.cross_glass(ctx, sub_paths, sub_si, sub_dirs, sub_mat, parts[-1].side, table)
             clock.lap(stage)
             continue
         vertices = prepare_opaque(ctx, depth, kind, sub_paths, sub_si, sub_dirs, sub_mat, table)
@@ -410,7 +426,11 @@ def scatter_by_kind(
         clock.lap("light_sampling")
         stats.shadow_rays += trace_shadow_rays(ctx, sub_paths, shadow, depth)
         clock.lap("shadow_rays")
+        if ctx.manifold is not None:  # light through glass along refraction chains (manifold.py)
+            manifold.add_light(ctx, depth, sub_paths, vertices)
+            clock.lap("manifold_nee")
         parts.append((scatter_glossy if kind == KIND_GLOSSY else scatter_diffuse)(ctx, depth, sub_paths, vertices))
+        manifold.leave_opaque(ctx, depth, sub_paths, sub_si)
         clock.lap(stage)
     if len(parts) == 1:
         return parts[0]
@@ -449,7 +469,7 @@ def trace_light_paths(ctx: FrameContext, tile: Tile, stats: TileStats) -> tuple[
     """The tile's caustic light paths (``caustics.CausticPaths.trace``), in batches of at most ``batch_size``."""
     per = max(1, ctx.config.batch_size // ctx.caustics.per_pixel)
     pixels, rgbs = [], []
-    whole = fused_bounce.frame_tables(ctx)  # in one compiled call per batch when the frame runs fused
+    whole = fused_bounce.light_path_frame(ctx)  # in one compiled call per batch when the frame runs fused
     for start in range(tile.start, tile.start + tile.count, per):  # batches of pixels
         part = Tile(tile.kind, start, min(per, tile.start + tile.count - start))
         if whole is not None:

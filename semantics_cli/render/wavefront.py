@@ -111,6 +111,10 @@ class FrameContext:
             self.surface_rows = rows
         #: light paths for caustics (``caustics.CausticPaths``), None when the frame does not trace them
         self.caustics = CausticPaths.build(self)
+        #: manifold NEE through glass (``manifold.ManifoldSolver``), None when the frame does not ask for it
+        from semantics_cli.render.manifold import build as build_manifold  # (it uses this module's helpers)
+
+        self.manifold = build_manifold(self)
 
     @property
     def warnings(self) -> tuple[str, ...]:
@@ -175,6 +179,13 @@ class PathState:
         chooses texture mip levels (``render/shading.py``); kept only when the frame has textures.
     lt_ratio : (n,) float64 or None
         The caustic light paths' MIS ratio so far (``caustics.py``), kept only when the frame traces them.
+    mn_origin, mn_lift, mn_first : (3, n) float64 or None
+        Manifold NEE (``manifold.py``, kept only when the frame asks for it): the path's last opaque vertex,
+        its ray-origin offset, and the first glass vertex after it.
+    mn_pdf : (n,) float64 or None
+        The BSDF strategy's pdf of the chain so far: the opaque vertex's sample pdf times the Fresnel choices'.
+    mn_count : (n,) int32 or None
+        Refractions since the last opaque vertex; -1 where no chain is followed (first hits, reflections).
     """
 
     slot: np.ndarray
@@ -187,6 +198,11 @@ class PathState:
     cone_width: np.ndarray | None = None
     cone_spread: np.ndarray | None = None
     lt_ratio: np.ndarray | None = None
+    mn_origin: np.ndarray | None = None
+    mn_lift: np.ndarray | None = None
+    mn_first: np.ndarray | None = None
+    mn_pdf: np.ndarray | None = None
+    mn_count: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.slot.shape[0])

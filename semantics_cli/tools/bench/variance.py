@@ -155,9 +155,9 @@ class PathTally:
         paths = wave.paths
         return paths if wave.live is None else paths.take(wave.live), wave.live
 
-    def _add_light_emission(self, ctx, wave, hits) -> None:
+    def _add_light_emission(self, ctx, wave, hits, depth=0) -> None:
         before = wave.paths.radiance.copy()
-        self._saved["add_light_emission"](ctx, wave, hits)
+        self._saved["add_light_emission"](ctx, wave, hits, depth)
         delta = wave.paths.radiance - before
         rows = np.flatnonzero(np.any(delta != 0, axis=0))
         if rows.size == 0:

@@ -1,0 +1,681 @@
+"""Manifold next-event estimation (MNEE) through smooth glass, combined with BSDF sampling by MIS.
+
+Why: a diffuse point behind glass (inside a glass dome, under a glass pane, in a
+car behind its windscreen) is lit by a small light only along paths
+``D S+ L`` whose glass vertices refract. Shadow rays stop at glass, the caustic
+light paths (``caustics.py``) connect to the camera by a straight line and so
+cannot reach a point the camera sees *through* glass, and BSDF sampling finds
+the light with the probability of hitting it through a lens: the glass table's
+dome pixels hold 86 % of its beauty's variance (README "Manifold NEE").
+
+What (Hanika, Droske and Fascione 2015, "Manifold next event estimation"; the
+constraint and the generalised geometry term of Jakob and Marschner 2012): at a
+diffuse or glossy vertex ``D`` that is not the camera's first hit, the vertex's
+own NEE light sample ``y`` on a sphere light; when the straight segment
+``D -> y`` crosses only smooth-dielectric triangles of the soup (at most
+:data:`MAX_VERTICES`, and no more than the path's depth budget allows), those
+crossings seed a chain ``x1 .. xk`` that Newton's method moves over the
+surfaces until every vertex refracts by Snell's law: the tangential part of the
+generalised half vector ``eta_in wi + eta_out wo`` about the interpolated
+shading normal is zero (two equations per vertex in the barycentrics of its
+triangle; the Jacobian by forward differences; steps halved when they do not
+reduce the residual, a lane that halved :data:`HALVINGS` times given up; the steps move on the triangles'
+planes, and a chain converged outside its triangles is re-projected onto the surfaces by a ray from the vertex
+before, which must land on the same object, and solved again). A solved chain is checked
+(every segment unoccluded, every vertex a refraction on the side it was seeded,
+``y`` facing ``x_k``) and adds
+
+    beta * f(D, wo, w0) |cos| * prod(T_i / eta_i^2) * Le * G / (P_sel p_A(y)) * w_m
+
+with ``w0`` the direction to ``x1``, ``T_i = 1 - F_i`` the Fresnel
+transmittances, ``eta_i^2`` the same radiance scaling the camera path's
+refractions apply, ``p_A`` the sphere light's cone pdf in area measure at ``y``
+and ``G = d omega_0 / dA_y`` the generalised geometry term:
+``|cos theta_1| / |x1 - D|^2 * |det d(x1) / d(y)|`` from the implicit function
+theorem on the constraint (its Jacobian in the chain's barycentrics and in
+``y``'s tangent plane).
+
+MIS: the solve is a deterministic function of ``(D, y)``, so the strategy's pdf
+of a path ``x`` with endpoints ``D, y`` is ``P_sel p_A(y)`` where
+``solve(D, y)`` returns ``x`` and 0 elsewhere. The BSDF-sampled camera path that
+reaches the light through the same kind of chain (after a non-first diffuse or
+glossy vertex, refractions only) evaluates that indicator itself
+(:func:`bsdf_weights`: the solve from its ``D`` to its own light point, the same
+chain length and first vertex), and both sides weigh by the power heuristic of
+``P_sel p_A(y)`` and ``pdf_bsdf(w0) prod(T_i) G``: the weights add up to 1 on
+every path, so the estimator stays unbiased where the solve fails (those paths
+keep BSDF weight 1). The bias left is the solve's tolerance (:data:`TOLERANCE`
+on the residual, ``1e-7`` of a direction) and the finite differences' rounding
+(``1e-9`` relative): far below any render's noise.
+
+Where it applies (``RenderConfig.manifold_nee``): sphere lights, chains on the
+triangle soup (not on instanced copies or native curves), non-first vertices
+(first hits: the caustic light paths). Frames that ask for it run the wavefront
+stages (``fused.fallback_reason``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from semantics_cli.render import kernels, manifold_kernels, vec
+from semantics_cli.render.bsdf import KIND_GLASS, GlossyLobes, fresnel_dielectric, lambert_eval
+from semantics_cli.render.lights import SphereLight
+from semantics_cli.render.sampling import PAIR_LIGHT, orthonormal_basis, pair_index, to_local
+from semantics_cli.render.wavefront import add_columns
+
+#: Longest glass chain a solve follows (a thin shell is 2, a shell and a solid ball behind it 4).
+MAX_VERTICES = 4
+#: Newton iterations per solve (a solve that has not converged by then fails: the path keeps BSDF weight 1).
+#: Chains seeded near a solution converge in 4-6 (quadratically); a lane whose step was halved
+#: :data:`HALVINGS` times in a row gives up.
+ITERATIONS = 16
+HALVINGS = 4
+#: Times a lane converged outside its triangles is re-projected onto the surfaces before it gives up.
+MOVES = 4
+#: Largest constraint residual (the half vector's tangential part, unit directions) of a converged chain.
+TOLERANCE = 1e-7
+#: Central-difference step of the Jacobians, in barycentric units (and relative to the last segment at ``y``).
+STEP = 1e-6
+#: The BSDF side's chain matches the solve's when their first vertices lie within this fraction of ``|x1 - D|``
+#: (plus 16 ray-origin offsets: the camera path's rays leave lifted surfaces, which moves its chain by about one).
+MATCH = 2e-3
+_SHORTEN = 1.0 - 2.0**-12
+
+
+def _f32(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float32)
+
+
+@dataclass
+class Chains:
+    """Solved chains of one :meth:`ManifoldSolver.solve` call, one column per lane.
+
+    Attributes
+    ----------
+    ok : (n,) bool
+        A valid refraction chain from ``D`` to ``y``.
+    count : (n,) int64
+        Its glass vertices (0 where not ``ok``).
+    first : (3, n) float64
+        Its first vertex ``x1``.
+    w0 : (3, n) float64
+        The unit direction ``D -> x1``.
+    g : (n,) float64
+        The generalised geometry term ``d omega_0 / dA_y``.
+    choice : (n,) float64
+        ``prod(T_i)``: the probability that the camera path's Fresnel choices refract at every vertex.
+    throughput : (n,) float64
+        ``prod(T_i / eta_i^2)``: the radiance carried from ``y`` to ``D``.
+    """
+
+    ok: np.ndarray
+    count: np.ndarray
+    first: np.ndarray
+    w0: np.ndarray
+    g: np.ndarray
+    choice: np.ndarray
+    throughput: np.ndarray
+
+
+class ManifoldSolver:
+    """Specular chains through the frame's smooth glass (see the module docstring)."""
+
+    def __init__(self, accel, table, tri_material: np.ndarray, kind: np.ndarray, ior: np.ndarray,
+                 robust: bool) -> None:
+        self.accel = accel
+        self.robust = robust
+        f64 = np.float64
+        self.p0, self.e1, self.e2 = (np.ascontiguousarray(a.T, dtype=f64) for a in (table.p0, table.e1, table.e2))
+        t = self.p0.shape[0]
+        self.ng = np.ascontiguousarray(table.ng[:, :t].T, dtype=f64)
+        self.smooth = table.n0 is not None
+        if self.smooth:
+            self.n0, self.dn1, self.dn2 = (np.ascontiguousarray(a.T, dtype=f64)
+                                           for a in (table.n0, table.dn1, table.dn2))
+        self.offset = np.asarray(table.offset[:t], dtype=f64)
+        self.obj = np.asarray(table.tri_object[:t], dtype=np.int64)
+        rows = np.asarray(tri_material[:t], dtype=np.int64)
+        self.glass = np.asarray(kind, dtype=np.int64)[rows] == KIND_GLASS
+        self.ior = np.asarray(ior, dtype=f64)[rows]
+        self.area2 = np.linalg.norm(np.cross(self.e1, self.e2), axis=1)  # |e1 x e2|: area per unit (u, v)
+        self._spheres = None
+
+    def spheres(self, ctx) -> tuple[list, np.ndarray]:
+        """The frame's sphere lights with the probability MNEE chooses each (its own choice, in proportion to
+        their NEE selection probabilities: every MNEE vertex samples a sphere light) and their CDF."""
+        if self._spheres is None:
+            found = [light for light in ctx.lights.lights if isinstance(light, SphereLight)]
+            weight = np.array([max(float(light.select_prob), 1e-300) for light in found])
+            prob = weight / weight.sum()
+            self._spheres = (list(zip(found, prob, strict=True)), np.cumsum(prob))
+        return self._spheres
+
+    # ---- seeding -------------------------------------------------------------------------------------------------
+
+    def seed(self, d: np.ndarray, lift: np.ndarray, y: np.ndarray, max_count: np.ndarray):
+        """The glass crossings of the straight segments ``d + lift -> y`` (lanes, (3, n) float64).
+
+        Returns (tri (n, K) int64, bary (n, K, 2) float64, count (n,) int64, ok (n,) bool): ``ok`` where the
+        segment leaves on ``lift``'s side and crosses 1 .. ``max_count`` (n,) glass triangles of the soup and
+        nothing else.
+        """
+        n = d.shape[1]
+        kmax = MAX_VERTICES
+        tri = np.full((n, kmax), -1, dtype=np.int64)
+        bary = np.zeros((n, kmax, 2))
+        count = np.zeros(n, dtype=np.int64)
+        direction = y - d
+        direction /= np.maximum(np.linalg.norm(direction, axis=0), 1e-300)
+        ok = vec.dot(direction, lift) > 0
+        origin = d + lift
+        alive = ok.copy()
+        limit = np.minimum(np.broadcast_to(max_count, (n,)), kmax)
+        for j in range(kmax + 1):  # loop over crossings (at most MAX_VERTICES + 1 rays)
+            rows = np.flatnonzero(alive)
+            if rows.size == 0:
+                break
+            o, dd = origin[:, rows], direction[:, rows]
+            tmax = np.linalg.norm(y[:, rows] - o, axis=0) * _SHORTEN
+            hits = self.accel.intersect(_f32(o), _f32(dd), _f32(tmax),
+                                        self.robust)
+            hit = (hits.prim >= 0) & np.isfinite(hits.t)
+            alive[rows[~hit]] = False  # reached y
+            glassy = hit.copy()
+            prim = np.where(hit, hits.prim, 0)
+            glassy &= self.glass[prim] & (prim < self.p0.shape[0])
+            if hits.inst is not None:
+                glassy &= hits.inst < 0
+            if hits.p is not None:
+                glassy &= np.isnan(hits.p[0])
+            glassy &= j < limit[rows]  # one crossing too many
+            stop = rows[hit & ~glassy]
+            ok[stop] = False
+            alive[stop] = False
+            g = np.flatnonzero(glassy)
+            if g.size == 0:
+                continue
+            lanes, pg = rows[g], prim[g]
+            tri[lanes, j] = pg
+            bary[lanes, j, 0] = hits.u[g]
+            bary[lanes, j, 1] = hits.v[g]
+            count[lanes] += 1
+            p = self.p0[pg] + self.e1[pg] * bary[lanes, j, :1] + self.e2[pg] * bary[lanes, j, 1:]
+            side = np.where(np.einsum("ij,ij->i", self.ng[pg], dd[:, g].T) > 0, 1.0, -1.0)
+            origin[:, lanes] = (p + self.ng[pg] * (self.offset[pg] * side)[:, None]).T
+        ok &= count >= 1
+        return tri, bary, count, ok
+
+    # ---- the chain's geometry ---------------------------------------------------------------------------------------
+
+    def _tables(self, tri: np.ndarray) -> dict:
+        t = {"p0": self.p0[tri], "e1": self.e1[tri], "e2": self.e2[tri], "ng": self.ng[tri]}
+        if self.smooth:
+            t["n0"], t["dn1"], t["dn2"] = self.n0[tri], self.dn1[tri], self.dn2[tri]
+        return t
+
+    @staticmethod
+    def _points(tb: dict, bary: np.ndarray) -> np.ndarray:
+        return tb["p0"] + tb["e1"] * bary[..., :1] + tb["e2"] * bary[..., 1:]
+
+    def _normals(self, tb: dict, bary: np.ndarray) -> np.ndarray:
+        if not self.smooth:
+            return tb["ng"]
+        ns = tb["n0"] + tb["dn1"] * bary[..., :1] + tb["dn2"] * bary[..., 1:]
+        length = np.linalg.norm(ns, axis=-1, keepdims=True)
+        return np.where(length > 1e-12, ns / np.maximum(length, 1e-300), tb["ng"])
+
+    def _residual(self, tb: dict, basis, bary, d, y, eta_in, eta_out) -> np.ndarray:
+        """Constraint (m, 2k): the tangential half vector of every vertex in its triangle's fixed basis."""
+        x = self._points(tb, bary)
+        chain = np.concatenate([d[:, None], x, y[:, None]], axis=1)
+        wi = chain[:, :-2] - x
+        wi /= np.linalg.norm(wi, axis=-1, keepdims=True)
+        wo = chain[:, 2:] - x
+        wo /= np.linalg.norm(wo, axis=-1, keepdims=True)
+        h = eta_in[..., None] * wi + eta_out[..., None] * wo
+        ns = self._normals(tb, bary)
+        r = h - ns * np.sum(h * ns, axis=-1, keepdims=True)
+        s, t = basis
+        c = np.stack([np.sum(r * s, axis=-1), np.sum(r * t, axis=-1)], axis=-1)
+        return c.reshape(c.shape[0], -1)
+
+    def _jacobian(self, tb, basis, bary, d, y, eta_in, eta_out, at=None) -> np.ndarray:
+        """d(residual) / d(barycentrics) (m, 2k, 2k): central differences, or forward ones from the residual
+        ``at`` ``bary`` when given (Newton's steps: half the evaluations, ``1e-6`` relative)."""
+        m, k = bary.shape[:2]
+        jac = np.zeros((m, 2 * k, 2 * k))
+        for j in range(k):  # loop over the chain's vertices (at most MAX_VERTICES)
+            for a in range(2):  # the two barycentrics
+                plus = bary.copy()
+                plus[:, j, a] += STEP
+                high = self._residual(tb, basis, plus, d, y, eta_in, eta_out)
+                if at is not None:
+                    jac[:, :, 2 * j + a] = (high - at) / STEP
+                    continue
+                minus = bary.copy()
+                minus[:, j, a] -= STEP
+                jac[:, :, 2 * j + a] = (high - self._residual(tb, basis, minus, d, y, eta_in, eta_out)) / (2 * STEP)
+        return jac
+
+    @staticmethod
+    def _basis(n: np.ndarray):
+        helper = np.where(np.abs(n[..., :1]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+        s = np.cross(helper, n)
+        s /= np.linalg.norm(s, axis=-1, keepdims=True)
+        return s, np.cross(n, s)
+
+    # ---- the solve ------------------------------------------------------------------------------------------------
+
+    def solve(self, d: np.ndarray, lift: np.ndarray, y: np.ndarray, ny: np.ndarray, max_count) -> Chains:
+        """Chains from ``d`` (its ray origins lifted by ``lift``) to the light points ``y`` (normals ``ny``),
+        every array (3, n) float64; at most ``max_count`` (an int or (n,) ints) glass vertices."""
+        n = d.shape[1]
+        out = Chains(np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64), np.full((3, n), np.nan),
+                     np.zeros((3, n)), np.zeros(n), np.zeros(n), np.zeros(n))
+        if n == 0:
+            return out
+        tri, bary, count, ok = self.seed(d, lift, y, max_count)
+        with np.errstate(invalid="ignore", divide="ignore"):  # (degenerate trial steps fail by their NaNs)
+            for k in np.unique(count[ok]):  # loop over chain lengths (at most MAX_VERTICES)
+                rows = np.flatnonzero(ok & (count == k))
+                self._solve_group(out, rows, int(k), tri[rows, :k], bary[rows, :k], d[:, rows].T, lift[:, rows].T,
+                                  y[:, rows].T, ny[:, rows].T)
+        return out
+
+    def _solve_group(self, out: Chains, rows, k, tri, bary, d, lift, y, ny) -> None:
+        d, lift, y, ny = (np.ascontiguousarray(a) for a in (d, lift, y, ny))
+        tb = self._tables(tri)
+        x = self._points(tb, bary)
+        prev = np.concatenate([d[:, None], x[:, :-1]], axis=1)
+        arrive = np.sum((prev - x) * tb["ng"], axis=-1) > 0  # arriving on the normal's (outside) side
+        ior = self.ior[tri]
+        eta_in = np.where(arrive, 1.0, ior)
+        eta_out = np.where(arrive, ior, 1.0)
+        obj = self.obj[tri]
+        if kernels.ACTIVE:
+            err = self._newton_compiled(tb, tri, bary, d, lift, y, eta_in, eta_out, obj)
+        else:
+            err = self._newton_numpy(tb, tri, bary, d, lift, y, eta_in, eta_out, obj)
+        conv = err < TOLERANCE
+        if not conv.any():
+            return
+        keep = np.flatnonzero(conv)
+        sub = {key: v[keep] for key, v in tb.items()}
+        tri, bary, d, lift, y, ny = tri[keep], bary[keep], d[keep], lift[keep], y[keep], ny[keep]
+        eta_in, eta_out, obj = eta_in[keep], eta_out[keep], obj[keep]
+        x = self._points(sub, bary)
+        ns = self._normals(sub, bary)
+        chain = np.concatenate([d[:, None], x, y[:, None]], axis=1)
+        wi = chain[:, :-2] - x
+        wi /= np.linalg.norm(wi, axis=-1, keepdims=True)
+        wo = chain[:, 2:] - x
+        wo /= np.linalg.norm(wo, axis=-1, keepdims=True)
+        ng = sub["ng"]
+        side_in = np.sum(wi * ng, axis=-1)
+        side_out = np.sum(wo * ng, axis=-1)
+        valid = np.all(((side_in > 0) == (eta_in == 1.0)) & (side_in * side_out < 0), axis=1)
+        valid &= np.sum((x[:, -1] - y) * ny, axis=-1) > 0  # y faces the last vertex
+        valid &= self._visible(x, sub, obj, d, lift, y, wi)
+        # Fresnel transmittance and radiance scaling per vertex, as the camera path's refractions apply them
+        cos_i = np.clip(np.abs(np.sum(wi * ns, axis=-1)), 1e-6, 1.0)
+        eta = eta_out / eta_in
+        reflect, _ = fresnel_dielectric(cos_i, eta)
+        trans = 1.0 - reflect
+        valid &= np.all(trans > 0, axis=1)
+        # generalised geometry term: d x1 / d y through the constraint's Jacobians
+        jac, jy = self._jacobians(sub, bary, d, y, ny, eta_in, eta_out)
+        det = np.linalg.det(jac)
+        valid &= np.isfinite(det) & (np.abs(det) > 1e-300)
+        jac[~valid] = np.eye(2 * k)
+        dx = -np.linalg.solve(jac, jy)[:, :2, :]  # (m, 2, 2): d(u1, v1) / d(y's tangent coordinates)
+        da = np.abs(np.linalg.det(dx)) * self.area2[tri[:, 0]]
+        seg = x[:, 0] - d
+        dist2 = np.sum(seg * seg, axis=-1)
+        w0 = seg / np.sqrt(dist2)[:, None]
+        g = np.abs(np.sum(ng[:, 0] * w0, axis=-1)) / dist2 * da
+        valid &= np.isfinite(g) & (g > 0)
+        lanes = rows[keep[valid]]
+        out.ok[lanes] = True
+        out.count[lanes] = k
+        out.first[:, lanes] = x[valid, 0].T
+        out.w0[:, lanes] = w0[valid].T
+        out.g[lanes] = g[valid]
+        out.choice[lanes] = np.prod(trans[valid], axis=1)
+        out.throughput[lanes] = np.prod(trans[valid] * (eta_in[valid] / eta_out[valid]) ** 2, axis=1)
+
+    def _newton_numpy(self, tb, tri, bary, d, lift, y, eta_in, eta_out, obj) -> np.ndarray:
+        """Newton's method on every lane at once (the reference of ``manifold_kernels.newton``): steps on the
+        triangles' planes, a lane converged outside its triangles re-projected (:meth:`_place`, at most
+        :data:`MOVES` times) and resumed; ``tri``, ``bary`` and ``tb`` updated in place. Returns each lane's final
+        residual (converged on its triangles where below TOLERANCE, else inf)."""
+        m, k = bary.shape[:2]
+        basis = self._basis(tb["ng"])
+        c = self._residual(tb, basis, bary, d, y, eta_in, eta_out)
+        err = np.abs(c).max(axis=1)
+        err[~np.isfinite(err)] = np.inf
+        beta = np.ones(m)
+        iters = np.zeros(m, dtype=np.int64)
+        moves = np.zeros(m, dtype=np.int64)
+        live = np.ones(m, dtype=bool)
+        done = np.zeros(m, dtype=bool)
+        while True:  # rounds: steps until every live lane converged, then the re-projections
+            while True:  # Newton steps of every live, unconverged lane at once
+                act = np.flatnonzero(live & ~done & (err >= TOLERANCE))
+                out_of_steps = act[iters[act] >= ITERATIONS]
+                live[out_of_steps] = False
+                act = act[iters[act] < ITERATIONS]
+                if act.size == 0:
+                    break
+                iters[act] += 1
+                sub = {key: v[act] for key, v in tb.items()}
+                sb = (basis[0][act], basis[1][act])
+                jac = self._jacobian(sub, sb, bary[act], d[act], y[act], eta_in[act], eta_out[act], c[act])
+                det = np.linalg.det(jac)
+                good = np.isfinite(det) & (np.abs(det) > 1e-300)
+                live[act[~good]] = False  # singular: the lane fails
+                jac[~good] = np.eye(2 * k)
+                step = -np.linalg.solve(jac, c[act][..., None])[..., 0].reshape(act.size, k, 2)
+                trial = bary[act] + beta[act, None, None] * step
+                t_c = self._residual(sub, sb, trial, d[act], y[act], eta_in[act], eta_out[act])
+                t_err = np.abs(t_c).max(axis=1)
+                better = good & np.isfinite(t_err) & (t_err < err[act])
+                take = act[better]
+                bary[take] = trial[better]
+                c[take] = t_c[better]
+                err[take] = t_err[better]
+                beta[take] = np.minimum(1.0, 2.0 * beta[take])
+                worse = act[good & ~better]
+                beta[worse] *= 0.5
+                live[worse[beta[worse] < 2.0**-HALVINGS]] = False
+            conv = np.flatnonzero(live & ~done)
+            inside = np.all((bary[conv, :, 0] >= 0) & (bary[conv, :, 1] >= 0) & (bary[conv].sum(axis=-1) <= 1), axis=1)
+            done[conv[inside]] = True
+            pl = conv[~inside]
+            if pl.size == 0:
+                break
+            moves[pl] += 1
+            live[pl[moves[pl] > MOVES]] = False
+            pl = pl[moves[pl] <= MOVES]
+            self._replace(tb, tri, bary, obj, d, lift, pl, bary[pl], live, beta)
+            basis[0][pl], basis[1][pl] = self._basis(tb["ng"][pl])
+            c[pl] = self._residual({key: v[pl] for key, v in tb.items()}, (basis[0][pl], basis[1][pl]), bary[pl],
+                                   d[pl], y[pl], eta_in[pl], eta_out[pl])
+            err[pl] = np.abs(c[pl]).max(axis=1)
+            err[pl[~np.isfinite(err[pl])]] = np.inf
+        return np.where(live & done, err, np.inf)
+
+    def _replace(self, tb, tri, bary, obj, d, lift, rows, where, live, beta) -> None:
+        """Re-project the lanes ``rows`` at barycentrics ``where`` onto the surfaces (:meth:`_place`); a lane whose
+        ray lands elsewhere fails. Its step size starts again at 1."""
+        sub = {key: v[rows] for key, v in tb.items()}
+        t_tri, t_tb, t_bary, placed = self._place(sub, tri[rows], obj[rows], where, d[rows], lift[rows])
+        tri[rows] = t_tri
+        bary[rows] = t_bary
+        for key in tb:
+            tb[key][rows] = t_tb[key]
+        live[rows[~placed]] = False
+        beta[rows] = 1.0
+
+    def _newton_compiled(self, tb, tri, bary, d, lift, y, eta_in, eta_out, obj) -> np.ndarray:
+        """``manifold_kernels.newton`` lane by lane, the lanes it stops outside their triangles re-projected here
+        by rays (:meth:`_replace`) between its calls: the same steps as :meth:`_newton_numpy`."""
+        m, k = bary.shape[:2]
+        status = np.zeros(m, dtype=np.int8)
+        beta, err = np.ones(m), np.zeros(m)
+        iters = np.zeros(m, dtype=np.int64)
+        moves = np.zeros(m, dtype=np.int64)
+        live = np.ones(m, dtype=bool)
+        while True:  # kernel calls, re-projections between them (a few rounds)
+            normals = (tb["n0"], tb["dn1"], tb["dn2"]) if self.smooth else (tb["ng"],) * 3
+            manifold_kernels.newton(tb["p0"], tb["e1"], tb["e2"], tb["ng"], *normals, self.smooth, bary, d, y,
+                                    eta_in, eta_out, beta, err, iters, status, ITERATIONS, HALVINGS, TOLERANCE, STEP)
+            pl = np.flatnonzero(status == manifold_kernels.PLACE)
+            if pl.size == 0:
+                break
+            moves[pl] += 1
+            status[pl[moves[pl] > MOVES]] = manifold_kernels.FAILED
+            pl = pl[moves[pl] <= MOVES]
+            self._replace(tb, tri, bary, obj, d, lift, pl, bary[pl], live, beta)
+            status[pl] = np.where(live[pl], manifold_kernels.ACTIVE, manifold_kernels.FAILED)
+        return np.where(status == manifold_kernels.CONVERGED, err, np.inf)
+
+    def _jacobians(self, tb, bary, d, y, ny, eta_in, eta_out):
+        """The constraint's central-difference Jacobians in the barycentrics (m, 2k, 2k) and in ``y``'s tangent
+        coordinates (m, 2k, 2)."""
+        sy, ty = self._basis(ny)
+        if kernels.ACTIVE:
+            m, k = bary.shape[:2]
+            jac, jy = np.zeros((m, 2 * k, 2 * k)), np.zeros((m, 2 * k, 2))
+            normals = (tb["n0"], tb["dn1"], tb["dn2"]) if self.smooth else (tb["ng"],) * 3
+            manifold_kernels.chain_jacobians(tb["p0"], tb["e1"], tb["e2"], tb["ng"], *normals, self.smooth,
+                                             np.ascontiguousarray(bary), np.ascontiguousarray(d),
+                                             np.ascontiguousarray(y), np.ascontiguousarray(eta_in),
+                                             np.ascontiguousarray(eta_out), np.ascontiguousarray(sy),
+                                             np.ascontiguousarray(ty), STEP, jac, jy)
+            return jac, jy
+        basis = self._basis(tb["ng"])
+        jac = self._jacobian(tb, basis, bary, d, y, eta_in, eta_out)
+        h = STEP * np.linalg.norm(y - self._points(tb, bary)[:, -1], axis=-1, keepdims=True)
+        jy = np.stack([(self._residual(tb, basis, bary, d, y + h * e, eta_in, eta_out)
+                        - self._residual(tb, basis, bary, d, y - h * e, eta_in, eta_out)) / (2 * h)
+                       for e in (sy, ty)], axis=-1)
+        return jac, jy
+
+    def _lifted(self, tri, x, toward):
+        """Ray origins at chain points ``x`` (m, 3) lifted off their triangles to the side of ``toward``."""
+        ng = self.ng[tri]
+        side = np.where(np.sum(ng * toward, axis=-1) > 0, 1.0, -1.0)
+        return x + ng * (self.offset[tri] * side)[:, None]
+
+    def _place(self, tb, tri, obj, bary, d, lift):
+        """The trial barycentrics on the chain's surfaces: in place where inside their triangles, else each
+        vertex re-projected by a ray from the one before (it must land on the same object)."""
+        tri, bary = tri.copy(), bary.copy()
+        tb = {key: v.copy() for key, v in tb.items()}
+        inside = np.all((bary[..., 0] >= 0) & (bary[..., 1] >= 0) & (bary.sum(axis=-1) <= 1), axis=1)
+        placed = np.ones(tri.shape[0], dtype=bool)
+        out = np.flatnonzero(~inside)
+        if out.size == 0:
+            return tri, tb, bary, placed
+        target = self._points({key: v[out] for key, v in tb.items()}, bary[out])
+        origin = d[out] + lift[out]
+        for j in range(tri.shape[1]):  # loop over the chain's vertices, in order
+            ray = target[:, j] - origin
+            length = np.linalg.norm(ray, axis=-1)
+            ray /= np.maximum(length, 1e-300)[:, None]
+            hits = self.accel.intersect(_f32(origin.T), _f32(ray.T),
+                                        _f32(2.0 * length), self.robust)
+            prim = np.where(hits.prim >= 0, hits.prim, 0)
+            good = (hits.prim >= 0) & (prim < self.p0.shape[0]) & (self.obj[prim] == obj[out, j])
+            if hits.inst is not None:
+                good &= hits.inst < 0
+            placed[out[~good]] = False
+            tri[out, j] = prim
+            bary[out, j, 0] = hits.u
+            bary[out, j, 1] = hits.v
+            row = self._tables(prim)
+            for key in tb:
+                tb[key][out, j] = row[key]
+            x = self._points(row, bary[out, j])
+            origin = self._lifted(prim, x, ray)
+        return tri, tb, bary, placed
+
+    def _visible(self, x, tb, obj, d, lift, y, wi) -> np.ndarray:
+        """Every segment of the solved chains unoccluded: each vertex the first surface after the one before,
+        and nothing between the last one and ``y``."""
+        m, k = x.shape[:2]
+        ok = np.ones(m, dtype=bool)
+        origin = d + lift
+        tri_of = None
+        for j in range(k):  # loop over the chain's segments
+            ray = x[:, j] - origin
+            length = np.linalg.norm(ray, axis=-1)
+            ray /= length[:, None]
+            hits = self.accel.intersect(_f32(origin.T), _f32(ray.T),
+                                        _f32(length * (1.0 + 1e-3)), self.robust)
+            t = np.where(hits.prim >= 0, hits.t, np.inf)
+            ok &= (np.abs(t - length) <= 1e-3 * length + 1e-6) & (self.obj[np.where(hits.prim >= 0, hits.prim, 0)]
+                                                                 == obj[:, j])
+            tri_of = np.where(hits.prim >= 0, hits.prim, 0)
+            origin = x[:, j] + tb["ng"][:, j] * (self.offset[tri_of] * np.where(
+                np.sum(tb["ng"][:, j] * wi[:, j], axis=-1) > 0, -1.0, 1.0))[:, None]
+        ray = y - origin
+        length = np.linalg.norm(ray, axis=-1)
+        ray /= length[:, None]
+        blocked = self.accel.occluded(_f32(origin.T), _f32(ray.T), _f32(length * _SHORTEN), self.robust)
+        return ok & ~np.asarray(blocked, dtype=bool)
+
+
+# ---- the wavefront's stages (path_stages.scatter_by_kind and add_light_emission call them) -------------------------
+
+
+def build(ctx) -> ManifoldSolver | None:
+    """The frame's solver when ``RenderConfig.manifold_nee`` asks for it and the frame has glass and a sphere
+    light (None: nothing for it to do)."""
+    if not ctx.config.manifold_nee or not ctx.any_glass or "beauty" not in ctx.config.aovs:
+        return None
+    if not any(isinstance(light, SphereLight) for light in ctx.lights.lights):
+        return None
+    return ManifoldSolver(ctx.accel, ctx.table, ctx.tri_material, ctx.materials.kind, ctx.materials.ior, ctx.robust)
+
+
+def area_pdf(light: SphereLight, d: np.ndarray, y: np.ndarray, ny: np.ndarray) -> np.ndarray:
+    """The sphere light's cone-sampling pdf from ``d`` of its point ``y`` (normal ``ny``), in area measure
+    (0 where ``y`` is not on the cap ``d`` sees); every array (3, n) float64."""
+    c = np.asarray(light.centre, dtype=np.float64)[:, None]
+    d2c = np.sum((c - d) ** 2, axis=0)
+    v = d - y
+    dist2 = np.maximum(np.sum(v * v, axis=0), 1e-300)
+    cos_y = np.sum(ny * v, axis=0) / np.sqrt(dist2)
+    outside = d2c > light.r * light.r
+    pdf = light._pdf_from(np.where(outside, d2c, 1.0))
+    return np.where(outside & (cos_y > 0), pdf * cos_y / dist2, 0.0)
+
+
+def _bsdf(ctx, v, rows: np.ndarray, w0: np.ndarray):
+    """``f_cos`` (3, m) and the BSDF-sampling pdf (m,) of the opaque vertices ``v``'s columns ``rows`` towards
+    ``w0`` (3, m) float64 (0 below either hemisphere)."""
+    si = v.si
+    table = v.table if v.table is not None else ctx.materials
+    ns = vec.take(si.ns, rows)
+    t, b = orthonormal_basis(ns)
+    wo_l = to_local(-vec.take(v.directions, rows), t, b, ns)
+    mat = np.take(v.mat, rows)
+    diffuse = np.take(table.diffuse, mat, axis=1)
+    wi = w0.astype(np.float32)
+    wi_l = to_local(wi, t, b, ns)
+    if v.glossy:
+        coat = np.take(table.coat, mat) if table.any_coat else None
+        lobes = GlossyLobes(wo_l, diffuse, np.take(table.f0, mat, axis=1), np.take(table.alpha, mat), coat,
+                            None if coat is None else np.take(table.coat_alpha, mat))
+        f_cos, pdf = lobes.eval(wi_l)
+    else:
+        f_cos, pdf = lambert_eval(wi_l, diffuse)
+    good = (wo_l[2] > 0) & (wi_l[2] > 0) & (vec.dot(wi, vec.take(si.ng, rows)) > 0)
+    return np.where(good, f_cos, 0).astype(np.float64), np.where(good, pdf, 0).astype(np.float64)
+
+
+def add_light(ctx, depth: int, paths, v) -> None:
+    """MNEE at one kind's opaque vertices ``v`` (columns of ``paths``, their NEE's light choice and sample):
+    the chains' light added to ``paths.radiance``, MIS-weighted against BSDF sampling."""
+    solver = ctx.manifold
+    budget = min(MAX_VERTICES, ctx.config.max_depth - depth - 1)
+    n = len(paths)
+    if solver is None or depth == 0 or budget < 1 or n == 0:
+        return
+    spheres, cdf = solver.spheres(ctx)
+    choice = np.minimum(np.searchsorted(cdf, v.u_select, side="right"), len(spheres) - 1)
+    lu0, lu1 = ctx.sampler.get2d(pair_index(depth, PAIR_LIGHT), paths.keys)
+    si = v.si
+    for j, (light, sel) in enumerate(spheres):  # loop over the sphere lights
+        r = np.flatnonzero(choice == j)
+        if r.size == 0:
+            continue
+        p32 = vec.take(si.p, r)
+        wi, dist, _, _ = light.sample(p32, vec.take(si.ns, r), lu0[r], lu1[r])
+        d = p32.astype(np.float64)
+        y = d + wi.astype(np.float64) * dist
+        ny = (y - np.asarray(light.centre, dtype=np.float64)[:, None]) / light.r
+        lift = vec.take(si.ng, r).astype(np.float64) * np.take(si.offset, r).astype(np.float64)
+        chains = solver.solve(d, lift, y, ny, budget)
+        pa = area_pdf(light, d, y, ny)
+        good = np.flatnonzero(chains.ok & (dist > 0) & (pa > 0))
+        if good.size == 0:
+            continue
+        rows = r[good]
+        f_cos, pdf_b = _bsdf(ctx, v, rows, chains.w0[:, good])
+        g = chains.g[good]
+        p_m = sel * pa[good]
+        p_b = pdf_b * chains.choice[good] * g
+        w = p_m * p_m / (p_m * p_m + p_b * p_b)
+        scale = chains.throughput[good] * g / p_m * w
+        contrib = vec.take(paths.beta, rows).astype(np.float64) * f_cos * scale
+        contrib *= np.asarray(light.radiance, dtype=np.float64)[:, None]
+        add_columns(paths.radiance, rows, contrib.astype(np.float32))
+
+
+def leave_opaque(ctx, depth: int, paths, si) -> None:
+    """Remember each opaque vertex as the start of a chain the BSDF sample may follow (not at first hits)."""
+    if paths.mn_count is None:
+        return
+    paths.mn_origin[...] = si.p
+    paths.mn_lift[...] = si.ng.astype(np.float64) * si.offset.astype(np.float64)
+    paths.mn_pdf[...] = paths.prev_pdf
+    paths.mn_count[...] = 0 if depth > 0 else -1
+
+
+def cross_glass(ctx, paths, si, directions: np.ndarray, mat: np.ndarray, side: np.ndarray, table=None) -> None:
+    """Carry the chains through one kind's glass vertices: a refraction multiplies the BSDF strategy's pdf by
+    its Fresnel choice's probability, a reflection ends the chain (MNEE makes refractions only)."""
+    if paths.mn_count is None:
+        return
+    count = paths.mn_count
+    live = count >= 0
+    refr = np.flatnonzero(live & (side < 0))
+    count[live & (side >= 0)] = -1
+    if refr.size == 0:
+        return
+    table = ctx.materials if table is None else table
+    ior = np.take(table.ior, np.take(mat, refr)).astype(np.float64)
+    eta = np.where(np.take(si.front, refr), ior, 1.0 / ior)
+    wo = -vec.take(directions, refr).astype(np.float64)
+    cos_i = np.clip(np.sum(wo * vec.take(si.ns, refr), axis=0), 1e-6, 1.0)
+    reflect, _ = fresnel_dielectric(cos_i, eta)
+    paths.mn_pdf[refr] *= 1.0 - reflect
+    count[refr] += 1
+    first = refr[count[refr] == 1]
+    paths.mn_first[:, first] = vec.take(si.p, first)
+
+
+def bsdf_weights(ctx, depth: int, light: SphereLight, paths, rows: np.ndarray, origins: np.ndarray,
+                 directions: np.ndarray) -> np.ndarray:
+    """MIS weights (m,) of the light found by BSDF-sampled rays (``origins``, ``directions``, (3, m)) of the
+    paths ``rows`` at loop depth ``depth``, whose chains from their last opaque vertex are refractions only:
+    1 where the solve from that vertex to the ray's light point would not make the same chain."""
+    c = np.asarray(light.centre, dtype=np.float64)[:, None]
+    o = origins.astype(np.float64)
+    dd = directions.astype(np.float64)
+    dd /= np.linalg.norm(dd, axis=0)
+    oc = o - c
+    b = np.sum(oc * dd, axis=0)
+    disc = b * b - (np.sum(oc * oc, axis=0) - light.r * light.r)
+    y = o + dd * (-b - np.sqrt(np.maximum(disc, 0.0)))
+    ny = (y - c) / light.r
+    d = vec.take(paths.mn_origin, rows)
+    lift = vec.take(paths.mn_lift, rows)
+    count = np.take(paths.mn_count, rows).astype(np.int64)
+    first = vec.take(paths.mn_first, rows)
+    budget = np.minimum(MAX_VERTICES, ctx.config.max_depth - depth + count)
+    chains = ctx.manifold.solve(d, lift, y, ny, budget)
+    reach = np.linalg.norm(first - d, axis=0)
+    near = MATCH * reach + 16.0 * np.linalg.norm(lift, axis=0)
+    same = chains.ok & (chains.count == count) & (np.linalg.norm(chains.first - first, axis=0) <= near)
+    p_b = np.take(paths.mn_pdf, rows) * chains.g
+    sel = dict((id(q), s) for q, s in ctx.manifold.spheres(ctx)[0])[id(light)]
+    p_m = sel * area_pdf(light, d, y, ny)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w = p_b * p_b / (p_b * p_b + p_m * p_m)
+    return np.where(same & (p_m > 0) & np.isfinite(w), w, 1.0).astype(np.float32)
