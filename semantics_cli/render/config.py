@@ -83,7 +83,7 @@ class RenderConfig:
         MIS (unbiased). 0 turns them off; frames without glass or such a light trace none, nor do clamped
         renders (``clamp > 0``).
     manifold_nee : bool
-        Manifold next-event estimation through smooth glass (``manifold.py``): at diffuse and glossy vertices
+        Manifold next-event estimation through smooth glass (``manifold_nee.py``): at diffuse and glossy vertices
         past the first hit, a sphere light's sample seen through glass is connected by a refraction chain solved
         with Newton's method, combined with BSDF sampling by MIS (unbiased). Off by default: those frames run the
         wavefront stages, not the fused bounce (README "Manifold NEE" has the trade).

@@ -15,7 +15,7 @@ from dataclasses import fields
 import numpy as np
 
 from semantics_cli.render import fused as fused_bounce
-from semantics_cli.render import kernels, manifold, vec
+from semantics_cli.render import kernels, manifold_nee, vec
 from semantics_cli.render.bsdf import KIND_GLASS, KIND_GLOSSY, KIND_LAMBERT
 from semantics_cli.render.camera import generate_camera_rays
 from semantics_cli.render.curve_hits import curves_to_world
@@ -163,7 +163,7 @@ def add_light_emission(ctx: FrameContext, wave: Wavefront, hits: HitBatch, depth
             if paths.mn_count is not None and isinstance(light, SphereLight):  # after glass: against MNEE
                 mn = np.flatnonzero((prev_pdf == 0) & (np.take(paths.mn_count, rows) >= 1))
                 if mn.size:
-                    w[mn] = manifold.bsdf_weights(ctx, depth, light, paths, rows[mn], vec.take(wave.origins, sel[mn]),
+                    w[mn] = manifold_nee.bsdf_weights(ctx, depth, light, paths, rows[mn], vec.take(wave.origins, sel[mn]),
                                                   vec.take(wave.directions, sel[mn]))
             add_columns(paths.radiance, rows, vec.take(paths.beta, rows) * (light.radiance32 * w))
 
@@ -417,7 +417,7 @@ def scatter_by_kind(
         stage = _SCATTER_STAGE[kind]
         if kind == KIND_GLASS:
             parts.append(scatter_dielectric(ctx, depth, sub_paths, sub_si, sub_dirs, sub_mat, table))
-            manifold.cross_glass(ctx, sub_paths, sub_si, sub_dirs, sub_mat, parts[-1].side, table)
+            manifold_nee.cross_glass(ctx, sub_paths, sub_si, sub_dirs, sub_mat, parts[-1].side, table)
             clock.lap(stage)
             continue
         vertices = prepare_opaque(ctx, depth, kind, sub_paths, sub_si, sub_dirs, sub_mat, table)
@@ -426,11 +426,11 @@ def scatter_by_kind(
         clock.lap("light_sampling")
         stats.shadow_rays += trace_shadow_rays(ctx, sub_paths, shadow, depth)
         clock.lap("shadow_rays")
-        if ctx.manifold is not None:  # light through glass along refraction chains (manifold.py)
-            manifold.add_light(ctx, depth, sub_paths, vertices)
+        if ctx.manifold is not None:  # light through glass along refraction chains (manifold_nee.py)
+            manifold_nee.add_light(ctx, depth, sub_paths, vertices)
             clock.lap("manifold_nee")
         parts.append((scatter_glossy if kind == KIND_GLOSSY else scatter_diffuse)(ctx, depth, sub_paths, vertices))
-        manifold.leave_opaque(ctx, depth, sub_paths, sub_si)
+        manifold_nee.leave_opaque(ctx, depth, sub_paths, sub_si)
         clock.lap(stage)
     if len(parts) == 1:
         return parts[0]

@@ -21,7 +21,7 @@ import numpy as np
 
 from semantics_cli.model.camera import APERTURE_UNIT, Camera
 from semantics_cli.model.scene import FrameScene
-from semantics_cli.render import kernels, vec
+from semantics_cli.render import kernels, manifold, vec
 from semantics_cli.render.accel import AcceleratorLike
 from semantics_cli.render.bsdf import KIND_GLASS, MaterialTable
 from semantics_cli.render.caustics import CausticPaths
@@ -112,9 +112,7 @@ class FrameContext:
         #: light paths for caustics (``caustics.CausticPaths``), None when the frame does not trace them
         self.caustics = CausticPaths.build(self)
         #: manifold NEE through glass (``manifold.ManifoldSolver``), None when the frame does not ask for it
-        from semantics_cli.render.manifold import build as build_manifold  # (it uses this module's helpers)
-
-        self.manifold = build_manifold(self)
+        self.manifold = manifold.build(self)
 
     @property
     def warnings(self) -> tuple[str, ...]:
@@ -180,7 +178,7 @@ class PathState:
     lt_ratio : (n,) float64 or None
         The caustic light paths' MIS ratio so far (``caustics.py``), kept only when the frame traces them.
     mn_origin, mn_lift, mn_first : (3, n) float64 or None
-        Manifold NEE (``manifold.py``, kept only when the frame asks for it): the path's last opaque vertex,
+        Manifold NEE (``manifold_nee.py``, kept only when the frame asks for it): the path's last opaque vertex,
         its ray-origin offset, and the first glass vertex after it.
     mn_pdf : (n,) float64 or None
         The BSDF strategy's pdf of the chain so far: the opaque vertex's sample pdf times the Fresnel choices'.

@@ -14,8 +14,8 @@ table gives samples per second, relative RMSE against the renderer's own
 reference (visible bulb masked), the time each needs to reach scenesem's
 64-spp error, and the error each reaches in 10 s and 60 s (interpolated). The
 equal-time table then renders every renderer and pixel filter (scenesem box,
-gaussian, gaussian-splat; Mitsuba scalar_rgb box and gaussian, llvm_ad_rgb
-gaussian) at the spp its measured samples/s fits in each budget
+gaussian, gaussian-splat, and the splat with manifold NEE; Mitsuba scalar_rgb
+box and gaussian, llvm_ad_rgb gaussian) at the spp its measured samples/s fits in each budget
 (``plan.peer_budgets``, 10 s and 60 s by default), against its own reference.
 A Lambert, direct-light-only render checks that camera, geometry and light
 units agree.
@@ -408,11 +408,16 @@ def _equal_error(ctx: Context, sec: SectionResult, pf: PeerFrame, pool, mitsuba_
     return {keys[name]: (ref, ref_seconds[name], name in cached) for name, ref in reference.items()}, llvm_ok
 
 
+#: The equal-time table's row of scenesem with manifold NEE (``RenderConfig.manifold_nee``; the splat filter).
+MANIFOLD = ("scenesem", "gaussian-splat, --manifold-nee")
+
+
 def _equal_time(ctx: Context, sec: SectionResult, pf: PeerFrame, pool, mitsuba_export, known: dict,
                 llvm_ok: bool, store: ReferenceStore, references) -> None:
     """Each renderer and pixel filter at the spp that fits each time budget, against its own reference.
 
-    scenesem with ``box``, ``gaussian`` and ``gaussian-splat``, Mitsuba scalar_rgb with ``box`` and ``gaussian``
+    scenesem with ``box``, ``gaussian`` and ``gaussian-splat`` (and the splat with ``--manifold-nee``, against the
+    splat's reference: the same image), Mitsuba scalar_rgb with ``box`` and ``gaussian``
     (and llvm_ad_rgb ``gaussian`` when it renders): samples/s measured at a calibration spp, then ``spp =
     budget * rate / pixels`` rendered and its actual time reported; the references ``known`` from
     :func:`_equal_error` are reused, the others rendered here (two halves, other seeds).
@@ -426,10 +431,11 @@ def _equal_time(ctx: Context, sec: SectionResult, pf: PeerFrame, pool, mitsuba_e
     folder = ctx.dir(f"peers/{pf.name}/mitsuba")
     version = mitsuba_export.mi.__version__
 
-    def scenesem(pixel_filter: str):
+    def scenesem(pixel_filter: str, manifold_nee: bool = False):
         def render(spp: int, seed: int):
             rc = RenderConfig(spp=spp, max_depth=depth, seed=seed, frame_index=int(round(t * 1000)),
-                              workers=p.workers, aovs=frozenset({"beauty"}), filter=pixel_filter)
+                              workers=p.workers, aovs=frozenset({"beauty"}), filter=pixel_filter,
+                              manifold_nee=manifold_nee)
             r = render_frame(frame, cam, rc, pool=pool)
             return r.beauty[..., :3].astype(np.float64), r.stats.seconds
         return render
@@ -442,6 +448,8 @@ def _equal_time(ctx: Context, sec: SectionResult, pf: PeerFrame, pool, mitsuba_e
         return render
 
     renderers = {("scenesem", f): scenesem(f) for f in ("box", "gaussian", "gaussian-splat")}
+    # manifold NEE (--manifold-nee): the same image as the splat's (unbiased), so the splat's reference
+    renderers[MANIFOLD] = scenesem("gaussian-splat", manifold_nee=True)
     for f in ("box", "gaussian"):
         renderers[(mitsuba_export.VARIANT, f)] = mitsuba(mitsuba_export.VARIANT, f)
     if llvm_ok:
@@ -453,13 +461,14 @@ def _equal_time(ctx: Context, sec: SectionResult, pf: PeerFrame, pool, mitsuba_e
     load_start = os.getloadavg()
     for render in renderers.values():  # warm-up
         render(WARMUP_SPP, 0)
-    todo = {k: r for k, r in renderers.items() if k not in known}
+    todo = {k: r for k, r in renderers.items() if k not in known and k != MANIFOLD}
     reference, ref_seconds, cached = references(todo, lambda k: k)
     for k, (ref, secs, was_cached) in known.items():  # the ones _equal_error has
         if k in renderers:
             reference[k], ref_seconds[k] = ref, secs
             if was_cached:
                 cached.add(k)
+    reference[MANIFOLD] = reference[("scenesem", "gaussian-splat")]
     bright = np.zeros((bh, bw), dtype=bool)
     for ref in reference.values():  # the visible bulb, as any renderer and filter sees it
         bright |= bright_mask(ref)
