@@ -225,3 +225,23 @@ def test_the_compiled_solve_makes_the_numpy_references_chains(monkeypatch):
     assert np.allclose(compiled.first[:, both], reference.first[:, both], rtol=0, atol=1e-7)
     assert np.allclose(compiled.g[both], reference.g[both], rtol=1e-7)
     assert np.allclose(compiled.throughput[both], reference.throughput[both], rtol=1e-9)
+
+
+def test_the_glass_bounds_prefilter_never_drops_a_segment_that_crosses_glass(monkeypatch):
+    """The seed skips segments that meet no glass object's bounding box: on random segments through and past a
+    shell, the seeds with the prefilter are exactly those without it."""
+    _, _, solver = _solver(_frame(_shell()))
+    rng = np.random.default_rng(17)
+    n = 4000
+    a = rng.uniform(-3.0, 3.0, (3, n))
+    a[2] = rng.uniform(0.01, 3.0, n)
+    b = rng.uniform(-3.0, 3.0, (3, n))
+    lift = np.zeros((3, n))
+    lift += (b - a) * 1e-6
+    with_filter = solver.seed(a, lift, b, 4)
+    assert solver._meets_glass(a + lift, b).mean() < 0.9  # it filters something
+    monkeypatch.setattr(solver, "_meets_glass", lambda p, q: np.ones(p.shape[1], dtype=bool))
+    without = solver.seed(a, lift, b, 4)
+    assert with_filter[3].sum() > 100
+    for got, want in zip(with_filter, without, strict=True):
+        assert np.array_equal(got, want)

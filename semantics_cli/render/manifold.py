@@ -107,6 +107,18 @@ class ManifoldSolver:
         self.glass = np.asarray(kind, dtype=np.int64)[rows] == KIND_GLASS
         self.ior = np.asarray(ior, dtype=f64)[rows]
         self.area2 = np.linalg.norm(np.cross(self.e1, self.e2), axis=1)  # |e1 x e2|: area per unit (u, v)
+        # the glass objects' bounding boxes (lo, hi: (B, 3)): a segment that meets none crosses no glass
+        rows = np.flatnonzero(self.glass)
+        lo_t = np.minimum(self.p0[rows], np.minimum(self.p0[rows] + self.e1[rows], self.p0[rows] + self.e2[rows]))
+        hi_t = np.maximum(self.p0[rows], np.maximum(self.p0[rows] + self.e1[rows], self.p0[rows] + self.e2[rows]))
+        objects, which = np.unique(self.obj[rows], return_inverse=True)
+        self.box_lo = np.full((objects.size, 3), np.inf)
+        self.box_hi = np.full((objects.size, 3), -np.inf)
+        np.minimum.at(self.box_lo, which, lo_t)
+        np.maximum.at(self.box_hi, which, hi_t)
+        pad = 2.0 * float(self.offset.max()) if self.offset.size else 0.0
+        self.box_lo -= pad
+        self.box_hi += pad
         self._spheres = None
 
     def spheres(self, ctx) -> tuple[list, np.ndarray]:
@@ -135,7 +147,7 @@ class ManifoldSolver:
         count = np.zeros(n, dtype=np.int64)
         direction = y - d
         direction /= np.maximum(np.linalg.norm(direction, axis=0), 1e-300)
-        ok = vec.dot(direction, lift) > 0
+        ok = (vec.dot(direction, lift) > 0) & self._meets_glass(d + lift, y)
         origin = d + lift
         alive = ok.copy()
         limit = np.minimum(np.broadcast_to(max_count, (n,)), kmax)
@@ -173,6 +185,22 @@ class ManifoldSolver:
             origin[:, lanes] = (p + self.ng[pg] * (self.offset[pg] * side)[:, None]).T
         ok &= count >= 1
         return tri, bary, count, ok
+
+    def _meets_glass(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """(n,) bool: the segments ``a -> b`` ((3, n)) meet some glass object's bounding box (slab test; the
+        seed's rays need not be traced for the others: they would cross no glass)."""
+        n = a.shape[1]
+        hit = np.zeros(n, dtype=bool)
+        if self.box_lo.shape[0] == 0 or n == 0:
+            return hit
+        delta = (b - a).T[:, None, :]  # (n, 1, 3)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / delta
+            t0 = (self.box_lo[None] - a.T[:, None, :]) * inv
+            t1 = (self.box_hi[None] - a.T[:, None, :]) * inv
+        near = np.nan_to_num(np.minimum(t0, t1), nan=-np.inf).max(axis=2)
+        far = np.nan_to_num(np.maximum(t0, t1), nan=np.inf).min(axis=2)
+        return np.any((near <= far) & (far >= 0.0) & (near <= 1.0), axis=1)
 
     # ---- the chain's geometry ---------------------------------------------------------------------------------------
 
