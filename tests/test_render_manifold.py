@@ -29,11 +29,13 @@ def _shell(radius: float = 1.0, thickness: float = 0.05) -> Mesh:
                 np.concatenate([outer.normals, inner.normals]))
 
 
-def _frame(glass: Mesh, floor_material: Material = FLOOR, light_radius: float = 0.1, radiance: float = 5.0):
+def _frame(glass: Mesh, floor_material: Material = FLOOR, light_radius: float = 0.1, radiance: float = 5.0,
+           kind: str = "sphere"):
     floor = testscenes.quad(10.0, 10.0)
     floor = Mesh(floor.vertices, floor.triangles, np.tile([0.0, 0.0, 1.0], (floor.vertices.shape[0], 1)))
-    light = Light(path="/bulb", kind="sphere", world_from_light=testscenes.translate(1.0, 0.6, 3.0),
-                  radiance=(radiance,) * 3, radius=light_radius)
+    # a rect or disk emits towards its local -Z: the default frame faces down onto the floor
+    light = Light(path="/bulb", kind=kind, world_from_light=testscenes.translate(1.0, 0.6, 3.0),
+                  radiance=(radiance,) * 3, radius=light_radius, width=2 * light_radius, height=2 * light_radius)
     return testscenes.frame_from_meshes([floor, glass], ["/floor", "/glass"], (floor_material, GLASS), [0, 1], [light])
 
 
@@ -166,12 +168,13 @@ def _render(frame, camera, spp, seeds, manifold_nee):
     return np.array(out)
 
 
-def test_manifold_nee_agrees_with_bsdf_sampling_alone_and_is_less_noisy():
-    """The floor seen through the shell, lit by a small bulb through it (E S S D S S L): a sharp metal floor, so
+@pytest.mark.parametrize("kind", ["sphere", "rect"])
+def test_manifold_nee_agrees_with_bsdf_sampling_alone_and_is_less_noisy(kind):
+    """The floor seen through the shell, lit by a small light through it (E S S D S S L): a sharp metal floor, so
     both strategies make these paths and the MIS weights must add up to 1 on each. MNEE's mean under the shell
     equals BSDF sampling's (with the caustic light paths, the default) within 4 standard errors, at a small
-    fraction of its per-pixel variance."""
-    frame = _frame(_shell(), METAL, light_radius=0.1, radiance=50.0)
+    fraction of its per-pixel variance; a sphere light (sampled by its cone) and a rect (by area)."""
+    frame = _frame(_shell(), METAL, light_radius=0.1, radiance=50.0, kind=kind)
     camera = testscenes.look_at_camera((0.3, -0.2, 6.0), (0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0), width=16, height=12,
                                        vertical_fov_deg=20.0)
     on = _render(frame, camera, 64, 6, True)

@@ -215,7 +215,7 @@ render_options = _stack(
                       "unbiased). More: less caustic noise per sample, more time; 0 = none (README: the measured "
                       "trade)."),
     click.option("--manifold-nee", is_flag=True,
-                 help="Light a diffuse point seen through glass by a sphere light behind glass along refraction "
+                 help="Light a diffuse point seen through glass by a sphere, rect or disk light behind glass along refraction "
                       "chains solved by Newton's method (manifold next-event estimation, joined to BSDF sampling "
                       "by MIS: unbiased). Far less noise behind glass per sample, several times the time per "
                       "sample (README: the measured trade)."),

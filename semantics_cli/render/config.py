@@ -84,8 +84,8 @@ class RenderConfig:
         renders (``clamp > 0``).
     manifold_nee : bool
         Manifold next-event estimation through smooth glass (``manifold_nee.py``): at diffuse and glossy vertices
-        past the first hit, a sphere light's sample seen through glass is connected by a refraction chain solved
-        with Newton's method, combined with BSDF sampling by MIS (unbiased). Off by default: those frames run the
+        past the first hit, a sphere, rect or disk light's sample seen through glass is connected by a refraction
+        chain solved with Newton's method, combined with BSDF sampling by MIS (unbiased). Off by default: those frames run the
         wavefront stages, not the fused bounce (README "Manifold NEE" has the trade).
     dome_sampling : {"luminance", "uniform"}
         How a textured dome light is sampled: by the texture's luminance (the

@@ -30,7 +30,7 @@ import numpy as np
 
 from semantics_cli.render import kernels, manifold_kernels, vec
 from semantics_cli.render.bsdf import KIND_GLASS, fresnel_dielectric
-from semantics_cli.render.lights import SphereLight
+from semantics_cli.render.lights import SphereLight, _PlanarLight
 
 #: Longest glass chain a solve follows (a thin shell is 2, a shell and a solid ball behind it 4).
 MAX_VERTICES = 4
@@ -119,17 +119,18 @@ class ManifoldSolver:
         pad = 2.0 * float(self.offset.max()) if self.offset.size else 0.0
         self.box_lo -= pad
         self.box_hi += pad
-        self._spheres = None
+        self._lights = None
 
-    def spheres(self, ctx) -> tuple[list, np.ndarray]:
-        """The frame's sphere lights with the probability MNEE chooses each (its own choice, in proportion to
-        their NEE selection probabilities: every MNEE vertex samples a sphere light) and their CDF."""
-        if self._spheres is None:
-            found = [light for light in ctx.lights.lights if isinstance(light, SphereLight)]
+    def lights(self, ctx) -> tuple[list, np.ndarray]:
+        """The frame's sphere, rect and disk lights (:func:`supports`) with the probability MNEE chooses each (its
+        own choice, in proportion to their NEE selection probabilities: every MNEE vertex samples one of them)
+        and their CDF."""
+        if self._lights is None:
+            found = [light for light in ctx.lights.lights if supports(light)]
             weight = np.array([max(float(light.select_prob), 1e-300) for light in found])
             prob = weight / weight.sum()
-            self._spheres = (list(zip(found, prob, strict=True)), np.cumsum(prob))
-        return self._spheres
+            self._lights = (list(zip(found, prob, strict=True)), np.cumsum(prob))
+        return self._lights
 
     # ---- seeding -------------------------------------------------------------------------------------------------
 
@@ -524,10 +525,52 @@ class ManifoldSolver:
 
 
 def build(ctx) -> ManifoldSolver | None:
-    """The frame's solver when ``RenderConfig.manifold_nee`` asks for it and the frame has glass and a sphere
-    light (None: nothing for it to do)."""
+    """The frame's solver when ``RenderConfig.manifold_nee`` asks for it and the frame has glass and a sphere,
+    rect or disk light (None: nothing for it to do)."""
     if not ctx.config.manifold_nee or not ctx.any_glass or "beauty" not in ctx.config.aovs:
         return None
-    if not any(isinstance(light, SphereLight) for light in ctx.lights.lights):
+    if not any(supports(light) for light in ctx.lights.lights):
         return None
     return ManifoldSolver(ctx.accel, ctx.table, ctx.tri_material, ctx.materials.kind, ctx.materials.ior, ctx.robust)
+
+
+def supports(light) -> bool:
+    """Lights MNEE samples: spheres (by their cone, like NEE) and rects and disks (uniformly by area)."""
+    return isinstance(light, (SphereLight, _PlanarLight))
+
+
+def light_point(light, y: np.ndarray) -> np.ndarray:
+    """The unit normal (3, n) at points ``y`` of ``light`` on the side it emits to (for a rect or disk: towards
+    where its light goes, ``-nz``)."""
+    if isinstance(light, SphereLight):
+        return (y - np.asarray(light.centre, dtype=np.float64)[:, None]) / light.r
+    return np.broadcast_to(-np.asarray(light.nz, dtype=np.float64)[:, None], y.shape).copy()
+
+
+def area_pdf(light, d: np.ndarray, y: np.ndarray, ny: np.ndarray) -> np.ndarray:
+    """The pdf in area measure with which NEE's sampling from ``d`` picks the light's point ``y`` (normal ``ny``):
+    a sphere's cone pdf converted (0 where ``y`` is not on the cap ``d`` sees), a rect's or disk's
+    ``1 / area``; every array (3, n) float64."""
+    if not isinstance(light, SphereLight):
+        return np.full(d.shape[1], 1.0 / light.area if light.area > 0 else 0.0)
+    c = np.asarray(light.centre, dtype=np.float64)[:, None]
+    d2c = np.sum((c - d) ** 2, axis=0)
+    v = d - y
+    dist2 = np.maximum(np.sum(v * v, axis=0), 1e-300)
+    cos_y = np.sum(ny * v, axis=0) / np.sqrt(dist2)
+    outside = d2c > light.r * light.r
+    pdf = light._pdf_from(np.where(outside, d2c, 1.0))
+    return np.where(outside & (cos_y > 0), pdf * cos_y / dist2, 0.0)
+
+
+def ray_point(light, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Where rays (``o``, unit ``d``: (3, n) float64) that cross ``light`` meet it (the near side of a sphere)."""
+    if isinstance(light, SphereLight):
+        c = np.asarray(light.centre, dtype=np.float64)[:, None]
+        oc = o - c
+        b = np.sum(oc * d, axis=0)
+        disc = b * b - (np.sum(oc * oc, axis=0) - light.r * light.r)
+        return o + d * (-b - np.sqrt(np.maximum(disc, 0.0)))
+    nz = np.asarray(light.nz, dtype=np.float64)[:, None]
+    t = (light.plane - np.sum(o * nz, axis=0)) / np.sum(d * nz, axis=0)
+    return o + d * t

@@ -11,8 +11,9 @@ the light with the probability of hitting it through a lens: the glass table's
 dome pixels hold 86 % of its beauty's variance (README "Manifold NEE").
 
 What: at a diffuse or glossy vertex ``D`` that is not the camera's first hit, a
-sample point ``y`` on a sphere light (chosen among the sphere lights in
-proportion to their NEE probabilities, with the vertex's own NEE uniforms);
+sample point ``y`` on a sphere, rect or disk light (chosen among those in
+proportion to their NEE probabilities, with the vertex's own NEE uniforms;
+a sphere's point by its cone as NEE samples it, a rect's or disk's by area);
 when the straight segment ``D -> y`` crosses only smooth glass of the soup, the
 refraction chain ``manifold.ManifoldSolver.solve`` finds from it adds
 
@@ -20,7 +21,7 @@ refraction chain ``manifold.ManifoldSolver.solve`` finds from it adds
 
 with ``w0`` the direction to ``x1``, ``T_i = 1 - F_i`` the Fresnel
 transmittances, ``eta_i^2`` the same radiance scaling the camera path's
-refractions apply, ``p_A`` the sphere light's cone pdf in area measure at ``y``
+refractions apply, ``p_A`` the light's sampling pdf in area measure at ``y``
 and ``G = d omega_0 / dA_y`` the chain's generalised geometry term.
 
 MIS: the solve is a deterministic function of ``(D, y)``, so the strategy's pdf
@@ -35,9 +36,10 @@ every path, so the estimator stays unbiased where the solve fails (those paths
 keep BSDF weight 1). The bias left is the solve's tolerance and rounding
 (``manifold.py``): far below any render's noise.
 
-Where it applies (``RenderConfig.manifold_nee``): sphere lights, chains on the
-triangle soup (not on instanced copies or native curves), non-first vertices
-(first hits: the caustic light paths). Frames that ask for it run the wavefront
+Where it applies (``RenderConfig.manifold_nee``): sphere, rect and disk lights
+(not distant ones, nor domes), chains of refractions on the triangle soup (not
+on instanced copies or native curves), non-first vertices (first hits: the
+caustic light paths). Frames that ask for it run the wavefront
 stages (``fused.fallback_reason``).
 """
 
@@ -47,23 +49,9 @@ import numpy as np
 
 from semantics_cli.render import vec
 from semantics_cli.render.bsdf import GlossyLobes, fresnel_dielectric, lambert_eval
-from semantics_cli.render.lights import SphereLight
-from semantics_cli.render.manifold import MATCH, MAX_VERTICES
+from semantics_cli.render.manifold import MATCH, MAX_VERTICES, area_pdf, light_point, ray_point
 from semantics_cli.render.sampling import PAIR_LIGHT, orthonormal_basis, pair_index, to_local
 from semantics_cli.render.wavefront import add_columns
-
-
-def area_pdf(light: SphereLight, d: np.ndarray, y: np.ndarray, ny: np.ndarray) -> np.ndarray:
-    """The sphere light's cone-sampling pdf from ``d`` of its point ``y`` (normal ``ny``), in area measure
-    (0 where ``y`` is not on the cap ``d`` sees); every array (3, n) float64."""
-    c = np.asarray(light.centre, dtype=np.float64)[:, None]
-    d2c = np.sum((c - d) ** 2, axis=0)
-    v = d - y
-    dist2 = np.maximum(np.sum(v * v, axis=0), 1e-300)
-    cos_y = np.sum(ny * v, axis=0) / np.sqrt(dist2)
-    outside = d2c > light.r * light.r
-    pdf = light._pdf_from(np.where(outside, d2c, 1.0))
-    return np.where(outside & (cos_y > 0), pdf * cos_y / dist2, 0.0)
 
 
 def _bsdf(ctx, v, rows: np.ndarray, w0: np.ndarray):
@@ -97,11 +85,11 @@ def add_light(ctx, depth: int, paths, v) -> None:
     n = len(paths)
     if solver is None or depth == 0 or budget < 1 or n == 0:
         return
-    spheres, cdf = solver.spheres(ctx)
-    choice = np.minimum(np.searchsorted(cdf, v.u_select, side="right"), len(spheres) - 1)
+    lights, cdf = solver.lights(ctx)
+    choice = np.minimum(np.searchsorted(cdf, v.u_select, side="right"), len(lights) - 1)
     lu0, lu1 = ctx.sampler.get2d(pair_index(depth, PAIR_LIGHT), paths.keys)
     si = v.si
-    for j, (light, sel) in enumerate(spheres):  # loop over the sphere lights
+    for j, (light, sel) in enumerate(lights):  # loop over the sphere, rect and disk lights
         r = np.flatnonzero(choice == j)
         if r.size == 0:
             continue
@@ -109,7 +97,7 @@ def add_light(ctx, depth: int, paths, v) -> None:
         wi, dist, _, _ = light.sample(p32, vec.take(si.ns, r), lu0[r], lu1[r])
         d = p32.astype(np.float64)
         y = d + wi.astype(np.float64) * dist
-        ny = (y - np.asarray(light.centre, dtype=np.float64)[:, None]) / light.r
+        ny = light_point(light, y)
         lift = vec.take(si.ng, r).astype(np.float64) * np.take(si.offset, r).astype(np.float64)
         chains = solver.solve(d, lift, y, ny, budget)
         pa = area_pdf(light, d, y, ny)
@@ -161,20 +149,15 @@ def cross_glass(ctx, paths, si, directions: np.ndarray, mat: np.ndarray, side: n
     paths.mn_first[:, first] = vec.take(si.p, first)
 
 
-def bsdf_weights(ctx, depth: int, light: SphereLight, paths, rows: np.ndarray, origins: np.ndarray,
+def bsdf_weights(ctx, depth: int, light, paths, rows: np.ndarray, origins: np.ndarray,
                  directions: np.ndarray) -> np.ndarray:
     """MIS weights (m,) of the light found by BSDF-sampled rays (``origins``, ``directions``, (3, m)) of the
     paths ``rows`` at loop depth ``depth``, whose chains from their last opaque vertex are refractions only:
     1 where the solve from that vertex to the ray's light point would not make the same chain."""
-    c = np.asarray(light.centre, dtype=np.float64)[:, None]
-    o = origins.astype(np.float64)
     dd = directions.astype(np.float64)
     dd /= np.linalg.norm(dd, axis=0)
-    oc = o - c
-    b = np.sum(oc * dd, axis=0)
-    disc = b * b - (np.sum(oc * oc, axis=0) - light.r * light.r)
-    y = o + dd * (-b - np.sqrt(np.maximum(disc, 0.0)))
-    ny = (y - c) / light.r
+    y = ray_point(light, origins.astype(np.float64), dd)
+    ny = light_point(light, y)
     d = vec.take(paths.mn_origin, rows)
     lift = vec.take(paths.mn_lift, rows)
     count = np.take(paths.mn_count, rows).astype(np.int64)
@@ -185,7 +168,7 @@ def bsdf_weights(ctx, depth: int, light: SphereLight, paths, rows: np.ndarray, o
     near = MATCH * reach + 16.0 * np.linalg.norm(lift, axis=0)
     same = chains.ok & (chains.count == count) & (np.linalg.norm(chains.first - first, axis=0) <= near)
     p_b = np.take(paths.mn_pdf, rows) * chains.g
-    sel = dict((id(q), s) for q, s in ctx.manifold.spheres(ctx)[0])[id(light)]
+    sel = dict((id(q), s) for q, s in ctx.manifold.lights(ctx)[0])[id(light)]
     p_m = sel * area_pdf(light, d, y, ny)
     with np.errstate(invalid="ignore", divide="ignore"):
         w = p_b * p_b / (p_b * p_b + p_m * p_m)

@@ -15,12 +15,11 @@ from dataclasses import fields
 import numpy as np
 
 from semantics_cli.render import fused as fused_bounce
-from semantics_cli.render import kernels, manifold_nee, vec
+from semantics_cli.render import kernels, manifold, manifold_nee, vec
 from semantics_cli.render.bsdf import KIND_GLASS, KIND_GLOSSY, KIND_LAMBERT
 from semantics_cli.render.camera import generate_camera_rays
 from semantics_cli.render.curve_hits import curves_to_world
 from semantics_cli.render.film import TileFilm
-from semantics_cli.render.lights import SphereLight
 from semantics_cli.render.rays import HitBatch, RayBatch
 from semantics_cli.render.sampling import PAIR_FILTER, PAIR_ROULETTE, pair_index, power_heuristic
 from semantics_cli.render.scatter import (
@@ -160,7 +159,7 @@ def add_light_emission(ctx: FrameContext, wave: Wavefront, hits: HitBatch, depth
                 if lt.size:
                     w[lt] = ctx.caustics.light_weight(light, vec.take(wave.origins, sel[lt]),
                                                       vec.take(wave.directions, sel[lt]), ratio[lt])
-            if paths.mn_count is not None and isinstance(light, SphereLight):  # after glass: against MNEE
+            if paths.mn_count is not None and manifold.supports(light):  # after glass: against MNEE
                 mn = np.flatnonzero((prev_pdf == 0) & (np.take(paths.mn_count, rows) >= 1))
                 if mn.size:
                     w[mn] = manifold_nee.bsdf_weights(ctx, depth, light, paths, rows[mn], vec.take(wave.origins, sel[mn]),
