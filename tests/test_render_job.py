@@ -306,3 +306,25 @@ def test_camera_auto_renders_a_stage_without_a_camera_as_its_encoding_does(tmp_p
     ids = [k for k in a if k != aovs.PART_BEAUTY]
     assert ids and all(np.array_equal(a[k].pixels, b[k].pixels) for k in ids)
     assert len(np.unique(a[ids[0]].pixels)) >= 3  # both cubes and the background are in the frame
+
+
+def test_manifold_nee_option_reaches_the_renderer(tmp_path):
+    """``--manifold-nee``: the bundled frame's floor seen through its glass rings and lit through them gets the
+    chains' light (another beauty, the same id AOV), the header says so, and the console says which path ran."""
+    from click.testing import CliRunner
+
+    from semantics_cli.cli.app import cli
+
+    parts = {}
+    for flag in ((), ("--manifold-nee",)):
+        out = tmp_path / f"r{len(flag)}" / "t.####.exr"
+        res = CliRunner().invoke(cli, ["render", str(TABLE), "-o", str(out), "--frames", "30", "--spp", "2",
+                                        "--resolution", "64x36", "--aovs", "beauty,id", "--workers", "1", *flag])
+        assert res.exit_code == 0, res.output
+        assert ("--manifold-nee: manifold NEE through glass" in res.output) == bool(flag)
+        parts[bool(flag)] = read_exr(Path(str(out).replace("####", "0030")))
+    assert parts[True][aovs.PART_BEAUTY].attributes[aovs.H_MANIFOLD_NEE] == "1"
+    assert parts[False][aovs.PART_BEAUTY].attributes[aovs.H_MANIFOLD_NEE] == "0"
+    assert not np.array_equal(parts[True][aovs.PART_BEAUTY].pixels, parts[False][aovs.PART_BEAUTY].pixels)
+    ids = [k for k in parts[True] if k != aovs.PART_BEAUTY]
+    assert ids and all(np.array_equal(parts[True][k].pixels, parts[False][k].pixels) for k in ids)

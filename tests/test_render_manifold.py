@@ -248,3 +248,16 @@ def test_the_glass_bounds_prefilter_never_drops_a_segment_that_crosses_glass(mon
     assert with_filter[3].sum() > 100
     for got, want in zip(with_filter, without, strict=True):
         assert np.array_equal(got, want)
+
+
+def test_a_render_with_manifold_nee_is_the_same_for_any_worker_count():
+    frame = _frame(_shell(), METAL, light_radius=0.1, radiance=50.0)
+    camera = testscenes.look_at_camera((0.3, -0.2, 6.0), (0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0), width=16, height=12,
+                                       vertical_fov_deg=20.0)
+    images = []
+    for workers, batch in ((1, 1 << 18), (2, 1 << 18), (1, 256)):  # tiles over processes, passes in small batches
+        cfg = RenderConfig(spp=8, max_depth=6, seed=3, aovs=frozenset({"beauty"}), manifold_nee=True, workers=workers,
+                           batch_size=batch)
+        images.append(render_frame(frame, camera, cfg).beauty)
+    assert np.array_equal(images[0], images[1])
+    assert np.array_equal(images[0], images[2])

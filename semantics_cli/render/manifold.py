@@ -529,6 +529,8 @@ def build(ctx) -> ManifoldSolver | None:
     rect or disk light (None: nothing for it to do)."""
     if not ctx.config.manifold_nee or not ctx.any_glass or "beauty" not in ctx.config.aovs:
         return None
+    if ctx.coverage:  # alpha-blended surfaces pass rays by chance: a chain's visibility would be too (not modelled)
+        return None
     if not any(supports(light) for light in ctx.lights.lights):
         return None
     return ManifoldSolver(ctx.accel, ctx.table, ctx.tri_material, ctx.materials.kind, ctx.materials.ior, ctx.robust)

@@ -39,7 +39,7 @@ keep BSDF weight 1). The bias left is the solve's tolerance and rounding
 Where it applies (``RenderConfig.manifold_nee``): sphere, rect and disk lights
 (not distant ones, nor domes), chains of refractions on the triangle soup (not
 on instanced copies or native curves), non-first vertices (first hits: the
-caustic light paths). Frames that ask for it run the wavefront
+caustic light paths); not in frames with alpha-blended coverage surfaces. Frames that ask for it run the wavefront
 stages (``fused.fallback_reason``).
 """
 
