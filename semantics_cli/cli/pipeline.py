@@ -196,6 +196,7 @@ def render(scene, output, name, frames, spp, resolution, camera, workers, pixel_
       scenesem render out/table.encoded.usda -o 'r/t.####.exr' --frames 1-24 --spp 16 --resume
       scenesem render data/table.usda -o 'r/plain.####.exr' --aovs beauty,id,crypto --resolution 640x360
       scenesem render out/table.encoded.usda -o 'r/t.####.exr' --spp 8 --denoise
+      scenesem render out/table.encoded.usda -o 'r/t.####.exr' --spp 16 --manifold-nee   # lit through glass
       scenesem render out/table.encoded.usda -o 'r/t.####.exr' --aovs beauty,mask,id,depth,motion --spp 16
       scenesem render out/big.usda -o 'r/big.####.exr' --aovs mask,id --max-memory 3G --verbose
       scenesem render creature.usda -o 'r/cage.####.exr' --aovs beauty --subdivision-level 0

@@ -162,8 +162,8 @@ def add_light_emission(ctx: FrameContext, wave: Wavefront, hits: HitBatch, depth
             if paths.mn_count is not None and manifold.supports(light):  # after glass: against MNEE
                 mn = np.flatnonzero((prev_pdf == 0) & (np.take(paths.mn_count, rows) >= 1))
                 if mn.size:
-                    w[mn] = manifold_nee.bsdf_weights(ctx, depth, light, paths, rows[mn], vec.take(wave.origins, sel[mn]),
-                                                  vec.take(wave.directions, sel[mn]))
+                    w[mn] = manifold_nee.bsdf_weights(ctx, depth, light, paths, rows[mn],
+                                                      vec.take(wave.origins, sel[mn]), vec.take(wave.directions, sel[mn]))
             add_columns(paths.radiance, rows, vec.take(paths.beta, rows) * (light.radiance32 * w))
 
 
