@@ -19,7 +19,7 @@ from semantics_cli.tools.bench.sections import REGISTRY, SECTIONS
 from tests.conftest import TABLE
 
 QUICK_SECTIONS = ("encode", "coverage", "bits", "render", "denoise", "dome", "variance", "storage", "decode", "export",
-                  "motion", "sequence", "peers")
+                  "motion", "manifold", "sequence", "peers")
 HAVE_MPL = importlib.util.find_spec("matplotlib") is not None
 
 

@@ -52,6 +52,18 @@ def _fresnel(cos_i, eta):
     return 0.5 * (r_par * r_par + r_perp * r_perp)
 
 
+def _lanes(seed: int, n: int, spread: float):
+    """``n`` floor points within ``spread`` of the origin, their ray lift (1e-4 up), and light points facing down
+    on the bulb of :func:`_frame` (with their normals)."""
+    rng = np.random.default_rng(seed)
+    d = np.zeros((3, n))
+    d[:2] = rng.uniform(-spread, spread, (2, n))
+    lift = np.zeros((3, n))
+    lift[2] = 1e-4
+    y, ny = _light_points(rng, n, np.array([1.0, 0.6, 3.0]), 0.1)
+    return d, lift, y, ny
+
+
 def _light_points(rng, n, centre, radius):
     ny = np.stack([rng.uniform(-0.4, 0.4, n), rng.uniform(-0.4, 0.4, n), -np.ones(n)])
     ny /= np.linalg.norm(ny, axis=0)
@@ -69,13 +81,8 @@ def test_a_slab_chain_has_the_closed_form_geometry_term_and_transmittance():
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     slab = Mesh(pts, np.arange(pts.shape[0]).reshape(-1, 3), np.repeat(nrm, 3, axis=0))
     _, _, solver = _solver(_frame(slab.transformed(testscenes.translate(0.0, 0.0, 1.0 + t / 2))))
-    rng = np.random.default_rng(3)
     n = 16
-    d = np.zeros((3, n))
-    d[:2] = rng.uniform(-0.8, 0.8, (2, n))
-    lift = np.zeros((3, n))
-    lift[2] = 1e-4
-    y, ny = _light_points(rng, n, np.array([1.0, 0.6, 3.0]), 0.1)
+    d, lift, y, ny = _lanes(3, n, 0.8)
     chains = solver.solve(d, lift, y, ny, 4)
     assert chains.ok.all() and (chains.count == 2).all()
     for i in range(n):  # loop over the lanes (closed form per lane)
@@ -117,14 +124,8 @@ def test_a_shell_chain_refracts_by_snell_and_its_geometry_term_matches_forward_t
     traced forward through the shell by Snell's law, to the area they cover on the light's tangent plane."""
     frame = _frame(_shell())
     acc, ctx, solver = _solver(frame)
-    rng = np.random.default_rng(5)
     n = 8
-    d = np.zeros((3, n))
-    d[:2] = rng.uniform(-0.5, 0.5, (2, n))
-    lift = np.zeros((3, n))
-    lift[2] = 1e-4
-    centre = np.array([1.0, 0.6, 3.0])
-    y, ny = _light_points(rng, n, centre, 0.1)
+    d, lift, y, ny = _lanes(5, n, 0.5)
     chains = solver.solve(d, lift, y, ny, 4)
     assert chains.ok.all() and (chains.count == 2).all()
     table = ctx.table
@@ -212,13 +213,8 @@ def test_the_compiled_solve_makes_the_numpy_references_chains(monkeypatch):
     if not kernels.ACTIVE:
         pytest.skip("numba is not installed: the numpy solve is the only one")
     _, _, solver = _solver(_frame(_shell()))
-    rng = np.random.default_rng(11)
     n = 400
-    d = np.zeros((3, n))
-    d[:2] = rng.uniform(-0.9, 0.9, (2, n))
-    lift = np.zeros((3, n))
-    lift[2] = 1e-4
-    y, ny = _light_points(rng, n, np.array([1.0, 0.6, 3.0]), 0.1)
+    d, lift, y, ny = _lanes(11, n, 0.9)
     compiled = solver.solve(d, lift, y, ny, 4)
     monkeypatch.setattr(kernels, "ACTIVE", False)
     reference = solver.solve(d, lift, y, ny, 4)

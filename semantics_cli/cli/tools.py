@@ -10,6 +10,7 @@ from pathlib import Path
 import click
 
 from semantics_cli.cli.options import guarded, parse_resolution, run_with_bar
+from semantics_cli.tools.bench.names import SECTIONS as BENCH_SECTIONS
 
 
 @click.command()
@@ -91,9 +92,7 @@ def _parse_peer_frames(ctx, param, value):
 @click.argument("scene", type=click.Path(dir_okay=False), required=False)
 @click.option("--out", "out_dir", default="bench-out", show_default=True, type=click.Path(file_okay=False), help="Report folder.")
 @click.option("--section", "sections", multiple=True,
-              type=click.Choice(["encode", "coverage", "bits", "render", "denoise", "dome", "stages", "variance", "storage",
-                                 "decode", "scaling", "scale", "export", "motion", "textures", "sequence", "subdivision",
-                                 "peers", "subdivision-peer"]),
+              type=click.Choice(list(BENCH_SECTIONS)),
               help="Run only these sections (repeatable; default: all but peers and subdivision-peer).")
 @click.option("--peers", is_flag=True,
               help="Also render with Mitsuba 3 and Blender Cycles when installed (SCENESEM_BPY_PYTHON: a Python with bpy).")
@@ -119,7 +118,8 @@ def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, re
     luminance vs uniform sampling); mask storage limits found by trying;
     decode time; Dask scaling; COCO export speed and memory; motion vectors
     (warp PSNR, round trip, cost beside the mask pass); textures (samples/s
-    with and without texture maps on the same frame); frames in sequence (what
+    with and without texture maps on the same frame); manifold NEE through glass
+    (samples/s and error at equal time with and without it); frames in sequence (what
     is kept from the frame before against a set-up from scratch); optional
     peers.
     Baselines are measured in the same run.
@@ -132,6 +132,7 @@ def bench(scene, out_dir, sections, peers, quick, workers, beauty_resolution, re
       scenesem bench --section motion --out bench-motion
       scenesem bench --section scale --out bench-scale
       scenesem bench --section textures --out bench-textures
+      scenesem bench --section manifold --out bench-manifold
       scenesem bench --section sequence --out bench-sequence
       scenesem bench --section peers --peers --beauty-resolution 320x180 --reference-spp 512 --peer-budgets 2,6
       scenesem bench --section peers --peers --reference-cache bench-out/peer-references

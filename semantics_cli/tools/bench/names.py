@@ -11,5 +11,5 @@ __all__ = ["SECTIONS"]
 
 #: Section names in run order (``BenchConfig.sections`` is a subset).
 SECTIONS: tuple[str, ...] = ("encode", "coverage", "bits", "render", "denoise", "dome", "stages", "variance",
-                             "storage", "decode", "scaling", "scale", "export", "motion", "textures", "sequence",
-                             "subdivision", "peers", "subdivision-peer")
+                             "storage", "decode", "scaling", "scale", "export", "motion", "textures", "manifold",
+                             "sequence", "subdivision", "peers", "subdivision-peer")
