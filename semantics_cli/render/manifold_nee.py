@@ -78,8 +78,8 @@ def _bsdf(ctx, v, rows: np.ndarray, w0: np.ndarray):
 
 
 def add_light(ctx, depth: int, paths, v) -> None:
-    """MNEE at one kind's opaque vertices ``v`` (columns of ``paths``, their NEE's light choice and sample):
-    the chains' light added to ``paths.radiance``, MIS-weighted against BSDF sampling."""
+    """MNEE at one kind's opaque vertices ``v`` (columns of ``paths``; a light of its own choosing, sampled with the
+    vertices' NEE uniforms): the chains' light added to ``paths.radiance``, MIS-weighted against BSDF sampling."""
     solver = ctx.manifold
     budget = min(MAX_VERTICES, ctx.config.max_depth - depth - 1)
     n = len(paths)
