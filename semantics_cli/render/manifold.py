@@ -222,14 +222,21 @@ class ManifoldSolver:
         length = np.linalg.norm(ns, axis=-1, keepdims=True)
         return np.where(length > 1e-12, ns / np.maximum(length, 1e-300), tb["ng"])
 
-    def _residual(self, tb: dict, basis, bary, d, y, eta_in, eta_out) -> np.ndarray:
-        """Constraint (m, 2k): the tangential half vector of every vertex in its triangle's fixed basis."""
-        x = self._points(tb, bary)
+    @staticmethod
+    def _directions(d: np.ndarray, x: np.ndarray, y: np.ndarray):
+        """Unit directions (m, k, 3) from each chain point ``x`` towards the point before it (``d`` for the first)
+        and the one after it (``y`` for the last)."""
         chain = np.concatenate([d[:, None], x, y[:, None]], axis=1)
         wi = chain[:, :-2] - x
         wi /= np.linalg.norm(wi, axis=-1, keepdims=True)
         wo = chain[:, 2:] - x
         wo /= np.linalg.norm(wo, axis=-1, keepdims=True)
+        return wi, wo
+
+    def _residual(self, tb: dict, basis, bary, d, y, eta_in, eta_out) -> np.ndarray:
+        """Constraint (m, 2k): the tangential half vector of every vertex in its triangle's fixed basis."""
+        x = self._points(tb, bary)
+        wi, wo = self._directions(d, x, y)
         h = eta_in[..., None] * wi + eta_out[..., None] * wo
         ns = self._normals(tb, bary)
         r = h - ns * np.sum(h * ns, axis=-1, keepdims=True)
@@ -303,11 +310,7 @@ class ManifoldSolver:
         eta_in, eta_out, obj = eta_in[keep], eta_out[keep], obj[keep]
         x = self._points(sub, bary)
         ns = self._normals(sub, bary)
-        chain = np.concatenate([d[:, None], x, y[:, None]], axis=1)
-        wi = chain[:, :-2] - x
-        wi /= np.linalg.norm(wi, axis=-1, keepdims=True)
-        wo = chain[:, 2:] - x
-        wo /= np.linalg.norm(wo, axis=-1, keepdims=True)
+        wi, wo = self._directions(d, x, y)
         ng = sub["ng"]
         side_in = np.sum(wi * ng, axis=-1)
         side_out = np.sum(wo * ng, axis=-1)
